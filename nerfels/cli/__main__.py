@@ -1,0 +1,5 @@
+import sys
+
+from nerfels.cli import main
+
+sys.exit(main())

@@ -1,0 +1,69 @@
+"""Small numpy helpers for I/O code and evaluation (float64, no autograd).
+
+The torch functions in ``se3.py`` are the reference; these are the same formulas for
+code that lives on arrays read from disk.  Shapes follow the same conventions.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def invert_pose(T: np.ndarray) -> np.ndarray:
+    """Rigid inverse of ``T [..., 4, 4]``."""
+    T = np.asarray(T, dtype=np.float64)
+    Rt = np.swapaxes(T[..., :3, :3], -1, -2)
+    out = np.zeros_like(T)
+    out[..., :3, :3] = Rt
+    out[..., :3, 3] = -(Rt @ T[..., :3, 3:4])[..., 0]
+    out[..., 3, 3] = 1
+    return out
+
+
+def transform_points_np(T: np.ndarray, p: np.ndarray) -> np.ndarray:
+    """Apply ``T_a_b [4, 4]`` to ``p_b [..., 3]`` -> ``p_a [..., 3]``."""
+    T = np.asarray(T, dtype=np.float64)
+    return np.asarray(p) @ T[:3, :3].T + T[:3, 3]
+
+
+def relative_pose(T_world_ref: np.ndarray, T_world_query: np.ndarray) -> np.ndarray:
+    """``T_query_ref = inv(T_world_query) @ T_world_ref`` ``[..., 4, 4]``."""
+    return invert_pose(T_world_query) @ np.asarray(T_world_ref, dtype=np.float64)
+
+
+def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
+    """Geodesic angle of ``R [..., 3, 3]`` in degrees (atan2 form, accurate near 0 and 180)."""
+    R = np.asarray(R, dtype=np.float64)
+    s = 0.5 * np.stack([R[..., 2, 1] - R[..., 1, 2], R[..., 0, 2] - R[..., 2, 0], R[..., 1, 0] - R[..., 0, 1]], -1)
+    c = (np.trace(R, axis1=-2, axis2=-1) - 1) / 2
+    return np.degrees(np.arctan2(np.linalg.norm(s, axis=-1), c))
+
+
+def pose_errors_np(T_est: np.ndarray, T_gt: np.ndarray) -> tuple[np.ndarray | float, np.ndarray | float]:
+    """(translation error, rotation error in degrees) of ``T_est`` against ``T_gt``."""
+    T_est = np.asarray(T_est, dtype=np.float64)
+    T_gt = np.asarray(T_gt, dtype=np.float64)
+    t_err = np.linalg.norm(T_est[..., :3, 3] - T_gt[..., :3, 3], axis=-1)
+    r_err = rotation_angle_deg(np.swapaxes(T_est[..., :3, :3], -1, -2) @ T_gt[..., :3, :3])
+    if t_err.ndim == 0:
+        return float(t_err), float(r_err)
+    return t_err, r_err
+
+
+def is_rigid(T: np.ndarray, tol: float = 1e-3) -> tuple[bool, str]:
+    """Whether ``T [4, 4]`` is a finite rigid transform; the reason when it is not."""
+    T = np.asarray(T, dtype=np.float64)
+    if T.shape != (4, 4):
+        return False, f"expected a 4x4 matrix, got shape {T.shape}"
+    if not np.all(np.isfinite(T)):
+        return False, "contains nan or inf"
+    R = T[:3, :3]
+    ortho = np.abs(R.T @ R - np.eye(3)).max()
+    if ortho > tol:
+        return False, f"rotation part is not orthonormal (max |R^T R - I| = {ortho:.2e} > {tol:g})"
+    det = np.linalg.det(R)
+    if abs(det - 1) > tol:
+        return False, f"rotation part has determinant {det:.6f}, expected +1"
+    if np.abs(T[3] - [0, 0, 0, 1]).max() > tol:
+        return False, f"last row is {T[3].tolist()}, expected [0, 0, 0, 1]"
+    return True, ""

@@ -1,0 +1,46 @@
+"""Registry of pose-estimation methods the evaluation harness can run by name.
+
+Built-in methods live in modules of this package and are imported only when asked
+for (``get_method("pnp")`` imports ``nerfels.methods.pnp``), so listing names is cheap.
+A module registers its factory with ``@register("name")``.
+"""
+
+from __future__ import annotations
+
+import importlib
+
+from nerfels.errors import ConfigError
+from nerfels.methods.base import Method, MethodContext, MethodFactory, PoseResult
+
+# name -> module that registers it.  Add a line here when a method module is added.
+_BUILTIN_MODULES: dict[str, str] = {
+    "pnp": "nerfels.methods.pnp",
+}
+
+_FACTORIES: dict[str, MethodFactory] = {}
+
+
+def register(name: str):
+    """Class/function decorator: ``@register("pnp")`` over a ``MethodContext -> Method`` factory."""
+
+    def deco(factory: MethodFactory) -> MethodFactory:
+        _FACTORIES[name] = factory
+        return factory
+
+    return deco
+
+
+def available_methods() -> list[str]:
+    return sorted(set(_BUILTIN_MODULES) | set(_FACTORIES))
+
+
+def get_method(name: str, context: MethodContext) -> Method:
+    """Build the method registered as ``name`` for ``context``; ConfigError if unknown."""
+    if name not in _FACTORIES and name in _BUILTIN_MODULES:
+        importlib.import_module(_BUILTIN_MODULES[name])
+    if name not in _FACTORIES:
+        raise ConfigError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
+    return _FACTORIES[name](context)
+
+
+__all__ = ["Method", "MethodContext", "PoseResult", "register", "get_method", "available_methods"]

@@ -1,0 +1,86 @@
+"""The contract between the evaluation harness and a pose-estimation method.
+
+A method is a registered name (``pnp``, ``nerfels``, ``colour``, ``planar``,
+``inerf``) whose factory builds an object with one entry point,
+
+    estimate(ref: Frame, query: Frame, observers=()) -> PoseResult
+
+The harness knows nothing else about it: it hands over frames and stores the result.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Protocol, Sequence
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+
+
+@dataclass(frozen=True)
+class MethodContext:
+    """What a method may know about the run besides the pair itself.
+
+    Attributes:
+        features: feature preset name (``sift``, ``disk``, ``aliked+lightglue``, ``gt``).
+        keypoint_noise_px: std of Gaussian noise added to query keypoints (``gt`` only).
+        model_path: a trained model file, for methods that need one.
+        seed: base seed; the harness derives one per pair from it and the pair's names.
+        options: method-specific options from the command line (name -> value).
+    """
+
+    features: str = "sift"
+    keypoint_noise_px: float = 0.0
+    model_path: Path | None = None
+    seed: int = 0
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class PoseResult:
+    """Outcome of one pair.
+
+    Attributes:
+        status: ``"ok"`` or ``"failed"``.  A failed result has ``T_query_ref = None``
+            and a ``reason``; it is never a NaN pose.
+        T_query_ref: estimated relative pose ``[4, 4]`` mapping reference-camera points
+            to query-camera points.
+        reason: why it failed (empty when ok).
+        n_matches: tentative matches used.
+        n_inliers: inliers of the final model.
+        seconds: wall time per stage (``{"features": .., "pnp": .., ...}``).
+        T_query_ref_init: the initial (PnP) pose for methods that refine one.
+        extras: JSON-serialisable method-specific numbers (loss terms, ...).
+    """
+
+    status: str
+    T_query_ref: np.ndarray | None = None  # [4, 4]
+    reason: str = ""
+    n_matches: int = 0
+    n_inliers: int = 0
+    seconds: dict[str, float] = field(default_factory=dict)
+    T_query_ref_init: np.ndarray | None = None  # [4, 4]
+    extras: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.status not in ("ok", "failed"):
+            raise ValueError(f"PoseResult.status must be 'ok' or 'failed', got {self.status!r}")
+        if self.status == "ok":
+            T = self.T_query_ref
+            if T is None or np.shape(T) != (4, 4) or not np.all(np.isfinite(T)):
+                raise ValueError("PoseResult with status 'ok' needs a finite 4x4 T_query_ref")
+
+    @staticmethod
+    def failed(reason: str, **kw: Any) -> "PoseResult":
+        return PoseResult(status="failed", T_query_ref=None, reason=reason, **kw)
+
+
+class Method(Protocol):
+    name: str
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult: ...
+
+
+MethodFactory = Callable[[MethodContext], Method]
