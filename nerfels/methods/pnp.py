@@ -1,0 +1,153 @@
+"""The ``pnp`` method: match features, lift reference keypoints with depth, PnP + RANSAC.
+
+This is the paper's "vanilla PnP" baseline and the initialisation of every refining
+method.  Per pair:
+
+1. ``features``: the feature preset (``context.features``) matches the two frames;
+2. ``pnp``: reference keypoints with valid, continuous depth become 3D points in the
+   reference camera (``nerfels.pose.lift``), and PnP + RANSAC on the query keypoints
+   gives ``T_query_ref`` (``nerfels.pose.pnp``).
+
+Options (``context.options``, values may be strings as typed on a command line):
+every field of ``PnPConfig`` except ``seed`` by its name (``ransac_px=8``,
+``solver=opencv``, ``refine=false``, ...), every field of ``LiftConfig`` with a
+``lift_`` prefix (``lift_interpolation=nearest``, ``lift_max_relative_range=0.1``),
+and ``features_<name>=value``, forwarded to the feature preset as ``name=value``.
+
+Randomness: one seed per pair, ``zlib.crc32(f"{context.seed}:{ref.name}:{query.name}")``,
+drives both the feature preset's rng (the ``gt`` preset's keypoint noise) and RANSAC,
+so a pair gets the same result whatever order or worker it is evaluated in.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+import zlib
+from typing import Any, Sequence
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError
+from nerfels.features.base import FeaturePipeline
+from nerfels.methods import register
+from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.pose.lift import LiftConfig, lift_keypoints
+from nerfels.pose.pnp import PnPConfig, estimate_pnp
+
+_LIFT_PREFIX = "lift_"
+_FEATURES_PREFIX = "features_"
+
+
+def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
+    """Seed in ``[0, 2**32)`` for one ordered (reference, query) pair."""
+    return zlib.crc32(f"{int(base_seed)}:{ref_name}:{query_name}".encode("utf-8"))
+
+
+def _coerce(name: str, value: Any, default: Any) -> Any:
+    """``value`` converted to the type of the field's ``default`` (strings from argv allowed)."""
+    try:
+        if isinstance(default, bool):
+            if isinstance(value, str):
+                low = value.strip().lower()
+                if low in ("1", "true", "yes", "on"):
+                    return True
+                if low in ("0", "false", "no", "off"):
+                    return False
+                raise ValueError(value)
+            return bool(value)
+        if isinstance(default, int):
+            f = float(value)
+            if f != int(f):
+                raise ValueError(value)
+            return int(f)
+        if isinstance(default, float):
+            return float(value)
+        return str(value)
+    except (TypeError, ValueError):
+        kind = type(default).__name__
+        raise ConfigError(f"pnp option {name!r}: expected a {kind}, got {value!r}") from None
+
+
+def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:
+    """(PnP config, lift config, feature options) from the method's options."""
+    pnp_fields = {f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name != "seed"}
+    lift_fields = {f.name: f.default for f in dataclasses.fields(LiftConfig)}
+    pnp_kw: dict[str, Any] = {}
+    lift_kw: dict[str, Any] = {}
+    feat_kw: dict[str, Any] = {}
+    for key, value in options.items():
+        if key in pnp_fields:
+            pnp_kw[key] = _coerce(key, value, pnp_fields[key])
+        elif key.startswith(_LIFT_PREFIX) and key[len(_LIFT_PREFIX):] in lift_fields:
+            field = key[len(_LIFT_PREFIX):]
+            lift_kw[field] = _coerce(key, value, lift_fields[field])
+        elif key.startswith(_FEATURES_PREFIX) and len(key) > len(_FEATURES_PREFIX):
+            feat_kw[key[len(_FEATURES_PREFIX):]] = value
+        else:
+            valid = sorted(pnp_fields) + sorted(_LIFT_PREFIX + k for k in lift_fields) + [_FEATURES_PREFIX + "<name>"]
+            raise ConfigError(f"unknown pnp option {key!r}; valid options: {', '.join(valid)}")
+    return PnPConfig(**pnp_kw), LiftConfig(**lift_kw), feat_kw
+
+
+class PnPMethod:
+    """Feature matching + depth lifting + PnP/RANSAC for one run's settings.
+
+    Build it with ``get_method("pnp", context)``; tests may pass a pipeline directly.
+    """
+
+    name = "pnp"
+
+    def __init__(
+        self,
+        pipeline: FeaturePipeline,
+        pnp_config: PnPConfig = PnPConfig(),
+        lift_config: LiftConfig = LiftConfig(),
+        seed: int = 0,
+    ):
+        self.pipeline = pipeline
+        self.pnp_config = pnp_config
+        self.lift_config = lift_config
+        self.seed = int(seed)
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
+        """``T_query_ref`` for one pair.  ``observers`` are accepted for the common
+        interface; PnP has no iterations to report."""
+        seed = pair_seed(self.seed, ref.name, query.name)
+        t0 = time.perf_counter()
+        matches = self.pipeline.match_pair(ref, query, np.random.default_rng(seed))
+        t1 = time.perf_counter()
+        lifted = lift_keypoints(matches.xy_ref, ref.depth, ref.K, self.lift_config)
+        valid = lifted.valid
+        result = estimate_pnp(
+            lifted.points[valid],
+            matches.xy_query[valid],
+            query.K,
+            query.width,
+            query.height,
+            dataclasses.replace(self.pnp_config, seed=seed),
+        )
+        t2 = time.perf_counter()
+        seconds = {"features": t1 - t0, "pnp": t2 - t1}
+        extras = {
+            "n_valid_depth": lifted.n_valid,
+            "lift": lifted.counts(),
+            "solver": result.solver,
+            "ransac_iterations": result.ransac_iterations,
+            "pair_seed": seed,
+        }
+        common = dict(n_matches=len(matches), n_inliers=result.n_inliers, seconds=seconds, extras=extras)
+        if not result.ok:
+            return PoseResult.failed(result.reason, **common)
+        return PoseResult(status="ok", T_query_ref=result.T_query_ref, **common)
+
+
+@register("pnp")
+def make_pnp(context: MethodContext) -> PnPMethod:
+    """Factory for ``get_method("pnp", context)``."""
+    from nerfels.features import get_features  # the feature presets import heavy libraries
+
+    pnp_config, lift_config, feat_kw = _split_options(dict(context.options))
+    pipeline = get_features(context.features, keypoint_noise_px=context.keypoint_noise_px, **feat_kw)
+    return PnPMethod(pipeline, pnp_config, lift_config, seed=context.seed)
