@@ -1,0 +1,67 @@
+"""``nerfels pairs``: select reference/query pairs of a sequence by their overlap."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "pairs"
+HELP = "Select frame pairs whose symmetric depth overlap lies in a range; write them as CSV."
+EPILOG = """\
+The overlap of two frames is the mean of the fraction of each frame's back-projected
+depth that lands inside the other image (paper, supplementary), counting only points
+whose depth agrees with the other frame's depth (--no-depth-check: count all).
+
+examples:
+  nerfels pairs ../shared/data/7scenes-redkitchen --stride 5 --out pairs.csv
+  nerfels pairs ../shared/data/hololens-000 --stride 2 --max-pairs 100 --seed 1 --out pairs.csv
+  nerfels pairs DATASET --min-overlap 0.4 --max-overlap 0.6 --pixel-stride 4 --out pairs.csv
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, ...)")
+    parser.add_argument("--out", required=True, metavar="CSV", help="pairs file to write (ref,query,overlap,rot_deg,trans_m)")
+    parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect from the folder)")
+    parser.add_argument("--stride", type=int, default=10, metavar="K", help="scan every K-th frame (default 10)")
+    parser.add_argument("--min-overlap", type=float, default=0.4, help="smallest overlap kept (default 0.4)")
+    parser.add_argument("--max-overlap", type=float, default=0.8, help="largest overlap kept (default 0.8)")
+    parser.add_argument("--max-pairs", type=int, default=None, metavar="N", help="keep N of the passing pairs at random")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the --max-pairs draw (default 0)")
+    parser.add_argument("--no-depth-check", action="store_true", help="count occluded points too (the paper's plain overlap)")
+    parser.add_argument("--pixel-stride", type=int, default=8, metavar="P", help="use every P-th pixel in each direction (default 8)")
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    import numpy as np
+
+    from nerfels.data import open_sequence
+    from nerfels.data.pairs import OverlapConfig, search_pairs, write_pairs_csv
+
+    start = time.perf_counter()
+    config = OverlapConfig(pixel_stride=args.pixel_stride, depth_check=not args.no_depth_check)
+    sequence = open_sequence(args.dataset, format=args.format)
+    result = search_pairs(
+        sequence,
+        stride=args.stride,
+        min_overlap=args.min_overlap,
+        max_overlap=args.max_overlap,
+        max_pairs=args.max_pairs,
+        seed=args.seed,
+        config=config,
+    )
+    write_pairs_csv(args.out, result.pairs)
+
+    summary = (
+        f"{len(result.frames)} frames scanned, {result.n_tested} pairs tested "
+        f"({result.n_prefiltered} of {result.n_candidates} skipped by the frustum test), "
+        f"{result.n_passed} found in [{args.min_overlap:g}, {args.max_overlap:g}]"
+    )
+    if len(result.pairs) != result.n_passed:
+        summary += f", {len(result.pairs)} kept"
+    if result.pairs:
+        med = {k: float(np.median([getattr(p, k) for p in result.pairs])) for k in ("overlap", "rot_deg", "trans_m")}
+        summary += f"; median overlap {med['overlap']:.2f}, rot {med['rot_deg']:.1f} deg, trans {med['trans_m']:.2f} m"
+    print(f"{summary} -> {args.out} ({time.perf_counter() - start:.1f} s)")
+    return 0
