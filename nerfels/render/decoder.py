@@ -1,0 +1,200 @@
+"""The code-conditioned Nerfel decoder: a NeRF MLP that also takes a latent code.
+
+Architecture (Mildenhall et al. 2020, fig. 7; Nerfels supplementary, "Network
+Architecture"), for ``x`` a point divided by the sphere radius, ``d`` a unit view
+direction and ``c`` the Nerfel code:
+
+    in     = [gamma_Lx(x), c]                                      (63 + 64 = 127 for `paper`)
+    h_0    = relu(W_0 in)
+    h_i    = relu(W_i h_{i-1})          or relu(W_i [h_{i-1}, in]) right after a skip layer
+    sigma  = act(w_sigma h_{D-1})                                  (density head, view independent)
+    f      = W_feat h_{D-1}                                        (no activation, as NeRF)
+    rgb    = sigmoid(W_rgb relu(W_view [f, gamma_Lphi(d)]))        (view branch, width W/2)
+
+The skip re-concatenates the *whole* input (encoding and code) after the layers listed
+in ``DecoderConfig.skips`` (0-based); NeRF's ``skips=(4,)`` means the sixth layer sees
+``[h_4, in]``.  (The paper's text says "every 3 layers"; the issue fixes NeRF's single
+skip after layer 4 for the `paper` preset, and ``skips`` is a config field.)
+
+Coarse and fine networks: NeRF trains two MLPs of the same shape, one per sampling pass.
+``DecoderConfig.separate_fine`` keeps that (the `paper` preset); the `cpu` preset queries
+one shared MLP for both passes, which halves the parameters and training work.
+
+Linear layers whose input is a concatenation are applied part by part (``W [a, b] =
+W_a a + W_b b``), which is the same function but lets a code or view direction that
+is shared by many samples be multiplied once and broadcast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal, Protocol
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor, nn
+
+from nerfels.errors import ConfigError
+from nerfels.render.encoding import encoding_dim, positional_encoding
+
+
+@dataclass(frozen=True)
+class DecoderConfig:
+    """Sizes and activations of the Nerfel decoder (every size is a field).
+
+    Attributes:
+        code_dim: length ``d_c`` of a Nerfel code.
+        n_freqs_xyz: positional-encoding frequencies ``L_x`` for points.
+        n_freqs_dir: positional-encoding frequencies ``L_phi`` for view directions.
+        include_input: whether the encodings contain the raw input (NeRF does).
+        width: hidden width of the trunk.
+        depth: number of trunk layers (the first maps the input to ``width``).
+        skips: 0-based trunk layers after whose output the input is re-concatenated.
+        view_width: width of the single view-dependent hidden layer (NeRF: ``width // 2``).
+        density_activation: ``"relu"`` (NeRF) or ``"softplus"`` (smooth: a density
+            gradient everywhere, useful when the renderer is inverted for pose).
+        separate_fine: one MLP per sampling pass (NeRF) instead of one shared MLP.
+    """
+
+    code_dim: int = 64
+    n_freqs_xyz: int = 10
+    n_freqs_dir: int = 4
+    include_input: bool = True
+    width: int = 128
+    depth: int = 4
+    skips: tuple[int, ...] = (2,)
+    view_width: int = 64
+    density_activation: Literal["relu", "softplus"] = "softplus"
+    separate_fine: bool = False
+
+    def __post_init__(self) -> None:
+        for name in ("code_dim", "width", "depth", "view_width"):
+            if getattr(self, name) < 1:
+                raise ConfigError(f"DecoderConfig.{name} must be >= 1, got {getattr(self, name)}")
+        for name in ("n_freqs_xyz", "n_freqs_dir"):
+            if getattr(self, name) < 0:
+                raise ConfigError(f"DecoderConfig.{name} must be >= 0, got {getattr(self, name)}")
+        if not isinstance(self.skips, tuple) or any(not 0 <= s < self.depth - 1 for s in self.skips):
+            raise ConfigError(f"DecoderConfig.skips must be a tuple of layer indices in [0, depth - 1) = "
+                              f"[0, {self.depth - 1}), got {self.skips!r}")
+        if self.density_activation not in ("relu", "softplus"):
+            raise ConfigError(f"DecoderConfig.density_activation must be 'relu' or 'softplus', "
+                              f"got {self.density_activation!r}")
+        if not (self.include_input or self.n_freqs_xyz > 0) or not (self.include_input or self.n_freqs_dir > 0):
+            raise ConfigError("DecoderConfig: an encoding without the raw input needs n_freqs > 0")
+
+    @property
+    def point_encoding_dim(self) -> int:
+        return encoding_dim(3, self.n_freqs_xyz, self.include_input)
+
+    @property
+    def dir_encoding_dim(self) -> int:
+        return encoding_dim(3, self.n_freqs_dir, self.include_input)
+
+    @staticmethod
+    def preset(name: str) -> "DecoderConfig":
+        """``"paper"``: NeRF's MLP (8 x 256, skip after layer 4, 128-wide view layer, two
+        networks, ReLU density) with ``d_c = 64``, ``L_x = 10``, ``L_phi = 4``.
+        ``"cpu"`` (the default): 4 x 128 with a skip after layer 2, 64-wide view layer, one
+        shared network, softplus density; sized for CPU rendering, to be re-measured."""
+        if name == "paper":
+            return DecoderConfig(width=256, depth=8, skips=(4,), view_width=128, density_activation="relu",
+                                 separate_fine=True)
+        if name == "cpu":
+            return DecoderConfig()
+        raise ConfigError(f"unknown decoder preset {name!r}; expected one of 'paper', 'cpu'")
+
+    def replace(self, **changes) -> "DecoderConfig":
+        return dataclasses.replace(self, **changes)
+
+
+class RadianceField(Protocol):
+    """What the renderer needs from a decoder (``NerfelDecoder``, or a test field)."""
+
+    def __call__(self, x: Tensor, d: Tensor, code: Tensor, *, fine: bool = False,
+                 density_noise: Tensor | None = None) -> tuple[Tensor, Tensor]: ...
+
+
+def _split_linear(layer: nn.Linear, parts: list[Tensor]) -> Tensor:
+    """``layer(cat(parts, -1))`` without materialising the broadcast concatenation."""
+    out, start = None, 0
+    for p in parts:
+        term = F.linear(p, layer.weight[:, start:start + p.shape[-1]])
+        out = term if out is None else out + term
+        start += p.shape[-1]
+    if start != layer.in_features:
+        raise ValueError(f"inputs have {start} features in total, layer expects {layer.in_features}")
+    return out + layer.bias
+
+
+class NerfelMLP(nn.Module):
+    """One NeRF MLP (see the module docstring); ``NerfelDecoder`` holds one or two."""
+
+    def __init__(self, config: DecoderConfig):
+        super().__init__()
+        self.config = config
+        c = config
+        in_dim = c.point_encoding_dim + c.code_dim
+        dims_in = [in_dim] + [c.width + (in_dim if i - 1 in c.skips else 0) for i in range(1, c.depth)]
+        self.trunk = nn.ModuleList(nn.Linear(n, c.width) for n in dims_in)
+        self.density_head = nn.Linear(c.width, 1)
+        self.feature = nn.Linear(c.width, c.width)
+        self.view = nn.Linear(c.width + c.dir_encoding_dim, c.view_width)
+        self.rgb_head = nn.Linear(c.view_width, 3)
+
+    def forward(self, x_enc: Tensor,  # [..., E_x] encoded normalised points
+                d_enc: Tensor,  # [..., E_d] encoded unit directions (broadcastable)
+                code: Tensor,  # [..., d_c] (broadcastable)
+                ) -> tuple[Tensor, Tensor]:
+        """Raw (pre-activation) density ``[...]`` and RGB in ``[0, 1]`` ``[..., 3]``."""
+        inputs = [x_enc, code]
+        h = torch.relu(_split_linear(self.trunk[0], inputs))
+        for i in range(1, len(self.trunk)):
+            parts = [h] + inputs if i - 1 in self.config.skips else [h]
+            h = torch.relu(_split_linear(self.trunk[i], parts))
+        raw_sigma = self.density_head(h)[..., 0]
+        v = torch.relu(_split_linear(self.view, [self.feature(h), d_enc]))
+        return raw_sigma, torch.sigmoid(self.rgb_head(v))
+
+
+class NerfelDecoder(nn.Module):
+    """Code-conditioned radiance field of a Nerfel in its canonical frame.
+
+    ``forward(x, d, code)`` maps normalised points ``x [..., 3]`` (canonical-frame points
+    divided by the sphere radius, so the sphere is the unit ball), unit view directions
+    ``d [..., 3]`` and codes ``code [..., d_c]`` -- the three broadcast against each other
+    over the leading dimensions -- to densities ``sigma [...]`` (per metre: the renderer
+    integrates them over metric ray length) and colours ``rgb [..., 3]`` in ``[0, 1]``.
+    """
+
+    def __init__(self, config: DecoderConfig | None = None):
+        super().__init__()
+        self.config = config or DecoderConfig.preset("cpu")
+        self.coarse = NerfelMLP(self.config)
+        self.fine = NerfelMLP(self.config) if self.config.separate_fine else None
+
+    def forward(self, x: Tensor,  # [..., 3] normalised canonical points
+                d: Tensor,  # [..., 3] unit directions in the canonical frame
+                code: Tensor,  # [..., d_c]
+                *, fine: bool = False,
+                density_noise: Tensor | None = None,  # [...] added to the raw density (training)
+                ) -> tuple[Tensor, Tensor]:
+        """Density ``sigma [...] >= 0`` (per metre) and colour ``rgb [..., 3]``.
+
+        ``fine`` selects the fine network when the decoder has two (``separate_fine``).
+        ``density_noise`` is added before the density activation, NeRF's regulariser
+        (std 0.2 in the paper's training).
+        """
+        c = self.config
+        if x.shape[-1] != 3 or d.shape[-1] != 3:
+            raise ValueError(f"x and d must be [..., 3], got {tuple(x.shape)} and {tuple(d.shape)}")
+        if code.shape[-1] != c.code_dim:
+            raise ValueError(f"code must be [..., {c.code_dim}] (DecoderConfig.code_dim), got {tuple(code.shape)}")
+        mlp = self.fine if fine and self.fine is not None else self.coarse
+        raw_sigma, rgb = mlp(positional_encoding(x, c.n_freqs_xyz, c.include_input),
+                             positional_encoding(d, c.n_freqs_dir, c.include_input), code)
+        if density_noise is not None:
+            raw_sigma = raw_sigma + density_noise
+        sigma = torch.relu(raw_sigma) if c.density_activation == "relu" else F.softplus(raw_sigma)
+        return sigma, rgb

@@ -1,0 +1,337 @@
+"""Batched volume rendering of Nerfels (the fast path; ``reference.py`` is the slow one).
+
+A Nerfel is a radiance field inside the sphere of radius ``r_s`` (0.3 m) centred at the
+origin of its canonical frame.  Rendering a ray (Mildenhall et al. 2020, eq. 3) with
+samples ``t_i`` inside the sphere, each standing for a length ``delta_i``
+(``sampling.sample_intervals``):
+
+    tau_i   = sigma_i delta_i |d|                   optical depth (sigma per metre)
+    alpha_i = 1 - exp(-tau_i)
+    T_i     = prod_{j<i} (1 - alpha_j) = exp(-sum_{j<i} tau_j)
+    w_i     = T_i alpha_i
+    rgb = sum_i w_i c_i,   alpha = sum_i w_i = 1 - T_S,   t = sum_i w_i t_i
+
+Outputs are *premultiplied*: no background is added, so a caller composites over any
+background ``b`` with ``rgb + (1 - alpha) b``; ``t`` is premultiplied the same way
+(``RenderOutput.expected_t`` divides by ``alpha``, ``RenderOutput.depth_z`` converts to
+the z coordinate of the rays' frame, ``depth = o_z + d_z t``, 0 where nothing was hit,
+as docs/conventions.md wants depths).  ``t`` is the ray parameter of ``o + t d``: rigid
+transforms keep it, so it is the same in the camera and the Nerfel frame.
+
+Many Nerfels along one ray: every (ray, Nerfel) pair whose ray meets the sphere gets its
+own samples; all samples of all Nerfels a ray meets are merged, sorted by ``t`` and
+composited together (joint compositing by depth).  Overlapping spheres are thus resolved
+by visibility, not by an arbitrary order as in the paper.  Each sample keeps the
+interval ``delta_i`` it was given inside its own sphere.
+
+Misses cost nothing: pairs whose ray misses the sphere are dropped before the decoder
+runs, so the number of evaluated samples is ``(#pairs) x S`` (a dynamic shape; on the
+CPU this is far cheaper than evaluating static ``R x K x S`` samples).  Rays that meet no
+sphere get ``rgb = 0``, ``alpha = 0``, ``t = 0``.
+
+Hierarchical sampling (NeRF): ``n_coarse`` stratified samples per pair (jittered in
+training, bin centres otherwise), then ``n_fine`` inverse-CDF samples of the coarse
+weights (``sampling.sample_pdf``; their positions follow the sphere's entry and exit
+points but not the weights), shaded together with the coarse ones by the fine network.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.se3 import rotate_vectors, transform_points
+from nerfels.render.decoder import RadianceField
+from nerfels.render.sampling import bin_edges, intersect_sphere, sample_intervals, sample_pdf, stratified_samples
+
+
+@dataclass(frozen=True)
+class RenderConfig:
+    """How Nerfels are sampled and composited.
+
+    Attributes:
+        radius: Nerfel sphere radius ``r_s`` in metres (paper: 0.3).
+        n_coarse: stratified samples per ray and Nerfel.
+        n_fine: importance samples per ray and Nerfel (0: coarse pass only).
+        density_noise_std: std of the noise added to the raw density in training (NeRF).
+        mask_alpha_threshold: the mask ``M_R`` is ``alpha > threshold`` (the paper writes
+            ``alpha > 0``, which with a softplus density holds for every ray that meets
+            the sphere; 0.5 keeps pixels that are mostly covered).
+        fine_includes_coarse: the fine pass shades the coarse samples too (NeRF), so it
+            sees ``n_coarse + n_fine`` samples.
+    """
+
+    radius: float = 0.3
+    n_coarse: int = 32
+    n_fine: int = 32
+    density_noise_std: float = 0.2
+    mask_alpha_threshold: float = 0.5
+    fine_includes_coarse: bool = True
+
+    def __post_init__(self) -> None:
+        if not self.radius > 0:
+            raise ConfigError(f"RenderConfig.radius must be > 0 (metres), got {self.radius}")
+        if self.n_coarse < 1:
+            raise ConfigError(f"RenderConfig.n_coarse must be >= 1, got {self.n_coarse}")
+        if self.n_fine < 0:
+            raise ConfigError(f"RenderConfig.n_fine must be >= 0, got {self.n_fine}")
+        if self.density_noise_std < 0:
+            raise ConfigError(f"RenderConfig.density_noise_std must be >= 0, got {self.density_noise_std}")
+        if not 0 <= self.mask_alpha_threshold < 1:
+            raise ConfigError(f"RenderConfig.mask_alpha_threshold must be in [0, 1), got {self.mask_alpha_threshold}")
+
+    @property
+    def n_fine_pass_samples(self) -> int:
+        """Samples per pair shaded by the fine pass."""
+        return self.n_fine + (self.n_coarse if self.fine_includes_coarse else 0)
+
+    @staticmethod
+    def preset(name: str) -> "RenderConfig":
+        """``"paper"``: 64 coarse + 128 fine samples, noise std 0.2, r_s = 0.3 m.
+        ``"cpu"`` (the default): 32 coarse + 32 fine samples."""
+        if name == "paper":
+            return RenderConfig(n_coarse=64, n_fine=128)
+        if name == "cpu":
+            return RenderConfig()
+        raise ConfigError(f"unknown render preset {name!r}; expected one of 'paper', 'cpu'")
+
+    def replace(self, **changes) -> "RenderConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True)
+class RenderOutput:
+    """One rendering pass over rays of batch shape ``[...]``.
+
+    ``P`` is the number of (ray, Nerfel) pairs whose ray meets the sphere and ``S`` the
+    samples per pair; ``ray_index`` indexes the flattened rays and ``nerfel_index`` the
+    rows of the codes (and poses) that were rendered.
+    """
+
+    rgb: Tensor  # [..., 3] premultiplied colour sum_i w_i c_i
+    alpha: Tensor  # [...] accumulated opacity sum_i w_i
+    t: Tensor  # [...] premultiplied expected ray parameter sum_i w_i t_i
+    mask: Tensor  # [...] bool, alpha > RenderConfig.mask_alpha_threshold (M_R)
+    weights: Tensor  # [P, S] compositing weights w_i (joint over all Nerfels of the ray)
+    t_samples: Tensor  # [P, S] sample ray parameters, sorted within each pair
+    ray_index: Tensor  # [P] long
+    nerfel_index: Tensor  # [P] long
+
+    def expected_t(self, eps: float = 1e-6) -> Tensor:
+        """Expected ray parameter of the visible surface ``t / alpha`` ``[...]``, 0 where ``alpha <= eps``."""
+        ok = self.alpha > eps
+        return torch.where(ok, self.t / torch.where(ok, self.alpha, torch.ones_like(self.alpha)),
+                           torch.zeros_like(self.t))
+
+    def depth_z(self, rays_o: Tensor,  # [..., 3] the rays given to the render call
+                rays_d: Tensor,  # [..., 3]
+                eps: float = 1e-6) -> Tensor:
+        """Depth (z coordinate in the rays' frame) ``o_z + d_z t / alpha`` ``[...]``, 0 where ``alpha <= eps``."""
+        ok = self.alpha > eps
+        z = rays_o[..., 2] + rays_d[..., 2] * self.expected_t(eps)
+        return torch.where(ok, z, torch.zeros_like(z))
+
+
+@dataclass(frozen=True)
+class RenderResult:
+    """The coarse pass and, when ``n_fine > 0``, the fine pass."""
+
+    coarse: RenderOutput
+    fine: RenderOutput | None
+
+    @property
+    def final(self) -> RenderOutput:
+        return self.fine if self.fine is not None else self.coarse
+
+
+@dataclass(frozen=True)
+class _Pairs:
+    """(ray, Nerfel) pairs whose ray meets the sphere, ordered by ray, in the Nerfel frame."""
+
+    ray_index: Tensor  # [P] long, non-decreasing
+    nerfel_index: Tensor  # [P] long
+    o: Tensor  # [P, 3]
+    d: Tensor  # [P, 3]
+    near: Tensor  # [P]
+    far: Tensor  # [P]
+    code: Tensor  # [P, d_c]
+
+
+def _check_rays(rays_o: Tensor, rays_d: Tensor) -> None:
+    if rays_o.shape[-1:] != (3,) or rays_o.shape != rays_d.shape:
+        raise ValueError(f"rays_o and rays_d must both be [..., 3] of the same shape, got "
+                         f"{tuple(rays_o.shape)} and {tuple(rays_d.shape)}")
+    if rays_d.numel() and not bool(((rays_d * rays_d).sum(-1) > 0).all()):
+        raise ValueError("rays_d has zero-length directions")
+
+
+def composite(tau: Tensor,  # [P, S] optical depths sigma_i delta_i |d|
+              rgb: Tensor,  # [P, S, 3]
+              t: Tensor,  # [P, S] sorted within each pair
+              ray_index: Tensor,  # [P] long, non-decreasing
+              n_rays: int) -> tuple[Tensor, Tensor, Tensor, Tensor]:
+    """Composite the samples of all pairs of each ray jointly, sorted by ``t``.
+
+    Returns ``rgb [n_rays, 3]``, ``alpha [n_rays]``, ``t [n_rays]`` (premultiplied) and
+    the weights ``[P, S]`` of every sample in the joint compositing.
+    """
+    P, S = tau.shape
+    dev = tau.device
+    counts = torch.bincount(ray_index, minlength=n_rays)  # [R] pairs per ray
+    rows = torch.nonzero(counts, as_tuple=True)[0]  # [Rh] rays with at least one pair
+    row_of_ray = torch.zeros(n_rays, dtype=torch.long, device=dev)
+    row_of_ray[rows] = torch.arange(rows.numel(), device=dev)
+    H = int(counts.max()) if P else 1  # most Nerfels met by one ray
+    slot = torch.arange(P, device=dev) - (torch.cumsum(counts, 0) - counts)[ray_index]
+    # Scatter the pairs of each ray side by side: [Rh, H * S], padding has tau = 0.
+    flat = ((row_of_ray[ray_index] * H + slot) * S)[:, None] + torch.arange(S, device=dev)  # [P, S]
+    flat = flat.reshape(-1)
+    n_flat = rows.numel() * H * S
+
+    def dense(v: Tensor, fill: float = 0.0) -> Tensor:  # [P, S, ...] -> [Rh, H * S, ...]
+        tail = v.shape[2:]
+        out = v.new_full((n_flat, *tail), fill).index_put((flat,), v.reshape(P * S, *tail))
+        return out.reshape(rows.numel(), H * S, *tail)
+
+    tau_r, rgb_r, t_r = dense(tau), dense(rgb), dense(t)
+    order = None
+    if H > 1:
+        # Sort by t, padding last; a stable sort keeps equal t in pair order.
+        key = dense(t.detach(), float("inf"))
+        order = torch.sort(key, dim=-1, stable=True).indices
+        tau_r, t_r = tau_r.gather(-1, order), t_r.gather(-1, order)
+        rgb_r = rgb_r.gather(-2, order[..., None].expand(-1, -1, 3))
+    # Exclusive cumulative optical depth: T_i = exp(-sum_{j<i} tau_j).
+    acc = torch.cat([torch.zeros_like(tau_r[:, :1]), torch.cumsum(tau_r, -1)[:, :-1]], -1)
+    w = torch.exp(-acc) * -torch.expm1(-tau_r)  # [Rh, H * S]
+    out_rgb = tau.new_zeros(n_rays, 3).index_copy(0, rows, (w[..., None] * rgb_r).sum(-2))
+    out_alpha = tau.new_zeros(n_rays).index_copy(0, rows, w.sum(-1))
+    out_t = tau.new_zeros(n_rays).index_copy(0, rows, (w * t_r).sum(-1))
+    if order is not None:
+        w = torch.zeros_like(w).scatter(-1, order, w)  # back to pair-major layout
+    weights = w.reshape(-1)[flat].reshape(P, S)
+    return out_rgb, out_alpha, out_t, weights
+
+
+def _shade(decoder: RadianceField, pairs: _Pairs, t: Tensor,  # [P, S]
+           n_rays: int, batch_shape: torch.Size, config: RenderConfig, *, fine: bool, train: bool,
+           generator: torch.Generator | None) -> RenderOutput:
+    """Evaluate the decoder at samples ``t`` of every pair and composite per ray."""
+    P, S = t.shape
+    delta = sample_intervals(t, pairs.near, pairs.far)  # [P, S] ray-parameter lengths
+    d_norm = torch.linalg.vector_norm(pairs.d, dim=-1, keepdim=True)  # [P, 1]
+    x = (pairs.o[:, None, :] + t[..., None] * pairs.d[:, None, :]) / config.radius  # [P, S, 3] in the unit ball
+    noise = None
+    if train and config.density_noise_std > 0:
+        noise = config.density_noise_std * torch.randn((P, S), generator=generator, dtype=t.dtype, device=t.device)
+    # Direction and code are per pair: the decoder broadcasts them over the samples.
+    sigma, rgb = decoder(x, (pairs.d / d_norm)[:, None, :], pairs.code[:, None, :], fine=fine, density_noise=noise)
+    tau = sigma * delta * d_norm  # metric length: delta is in units of |d|
+    rgb_r, alpha_r, t_r, weights = composite(tau, rgb, t, pairs.ray_index, n_rays)
+    alpha_r = alpha_r.reshape(batch_shape)
+    return RenderOutput(rgb=rgb_r.reshape(*batch_shape, 3), alpha=alpha_r, t=t_r.reshape(batch_shape),
+                        mask=alpha_r > config.mask_alpha_threshold, weights=weights, t_samples=t,
+                        ray_index=pairs.ray_index, nerfel_index=pairs.nerfel_index)
+
+
+def _render_pairs(decoder: RadianceField, pairs: _Pairs, n_rays: int, batch_shape: torch.Size,
+                  config: RenderConfig, train: bool, generator: torch.Generator | None) -> RenderResult:
+    """Coarse pass, then (``n_fine > 0``) importance sampling and the fine pass."""
+    t_coarse = stratified_samples(pairs.near, pairs.far, config.n_coarse, jitter=train, generator=generator)
+    coarse = _shade(decoder, pairs, t_coarse, n_rays, batch_shape, config, fine=False, train=train,
+                    generator=generator)
+    if config.n_fine == 0:
+        return RenderResult(coarse=coarse, fine=None)
+    bins = bin_edges(pairs.near, pairs.far, config.n_coarse)  # the coarse strata, one weight each
+    t_fine = sample_pdf(bins, coarse.weights, config.n_fine, deterministic=not train, generator=generator)
+    if config.fine_includes_coarse:
+        t_fine = torch.cat([t_coarse, t_fine], dim=-1)
+    t_fine = torch.sort(t_fine, dim=-1).values
+    fine = _shade(decoder, pairs, t_fine, n_rays, batch_shape, config, fine=True, train=train, generator=generator)
+    return RenderResult(coarse=coarse, fine=fine)
+
+
+def render_rays(decoder: RadianceField,
+                code: Tensor,  # [d_c] one Nerfel, or [..., d_c] one code per ray
+                rays_o: Tensor,  # [..., 3] in the Nerfel's canonical frame
+                rays_d: Tensor,  # [..., 3] in the Nerfel's canonical frame, any non-zero length
+                config: RenderConfig, *, train: bool = False,
+                generator: torch.Generator | None = None) -> RenderResult:
+    """Render rays given in the canonical frame of their Nerfel (the training call).
+
+    ``code`` is one Nerfel's code, or one code per ray (a training batch drawn from many
+    Nerfels).  ``train`` jitters the coarse samples, draws the fine ones at random and
+    adds density noise, all from ``generator``; otherwise rendering is deterministic.
+    Outputs have the rays' batch shape ``[...]``; ``nerfel_index`` is 0 for a single code
+    and the flattened ray index for per-ray codes.
+    """
+    _check_rays(rays_o, rays_d)
+    batch_shape = rays_o.shape[:-1]
+    o, d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
+    if code.dim() == 1:
+        per_ray = False
+    elif code.shape[:-1] == batch_shape:
+        per_ray = True
+    else:
+        raise ValueError(f"code must be [d_c] or [..., d_c] matching the rays' batch shape {tuple(batch_shape)}, "
+                         f"got {tuple(code.shape)}")
+    near, far, hit = intersect_sphere(o, d, config.radius)
+    ray_index = torch.nonzero(hit, as_tuple=True)[0]
+    codes = code.reshape(-1, code.shape[-1])
+    nerfel_index = ray_index if per_ray else torch.zeros_like(ray_index)
+    pairs = _Pairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o[ray_index], d=d[ray_index],
+                   near=near[ray_index], far=far[ray_index], code=codes[nerfel_index])
+    return _render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
+
+
+def _candidate_pairs(T_nerfel_cam: Tensor, o: Tensor, d: Tensor, radius: float) -> tuple[Tensor, Tensor]:
+    """``(ray_index, nerfel_index)`` of the pairs whose ray may meet the sphere, ray-major.
+
+    Tested in the rays' frame against the sphere centres ``c_k`` with matrix products, so
+    that memory is ``[R, K]`` scalars, not ``[R, K, 3]``.  A small margin keeps grazing
+    rays; ``intersect_sphere`` then decides exactly (a false candidate gets zero length).
+    """
+    with torch.no_grad():
+        R, t = T_nerfel_cam[:, :3, :3], T_nerfel_cam[:, :3, 3]
+        c = -(R.transpose(-1, -2) @ t[..., None])[..., 0]  # [K, 3] centres in the rays' frame
+        u = d / torch.linalg.vector_norm(d, dim=-1, keepdim=True)  # [R, 3]
+        oc_u = u @ c.T - (o * u).sum(-1, keepdim=True)  # [R, K] (c - o) . u
+        oc2 = (c * c).sum(-1) - 2 * o @ c.T + (o * o).sum(-1, keepdim=True)  # [R, K] |c - o|^2
+        h2 = radius * radius - (oc2 - oc_u * oc_u)
+        candidate = (h2 > -1e-3 * radius * radius) & (oc_u + radius > 0)
+        ray_index, nerfel_index = torch.nonzero(candidate, as_tuple=True)
+    return ray_index, nerfel_index
+
+
+def render_nerfels(decoder: RadianceField,
+                   codes: Tensor,  # [K, d_c]
+                   T_nerfel_cam: Tensor,  # [K, 4, 4] maps ray-frame (camera) points into each Nerfel's frame
+                   rays_o: Tensor,  # [..., 3] in the camera (or any common) frame
+                   rays_d: Tensor,  # [..., 3] same frame, any non-zero length
+                   config: RenderConfig, *, train: bool = False,
+                   generator: torch.Generator | None = None) -> RenderResult:
+    """Render ``K`` Nerfels, each with its own code and pose, into the same rays.
+
+    Every ray is tested against every sphere; the samples of all Nerfels a ray meets are
+    composited jointly in order of ``t`` (module docstring).  Differentiable with respect
+    to the codes, the decoder, the poses and the rays.  ``t`` and ``depth_z`` refer to
+    the rays' frame.
+    """
+    _check_rays(rays_o, rays_d)
+    if codes.dim() != 2 or T_nerfel_cam.shape != (codes.shape[0], 4, 4):
+        raise ValueError(f"codes must be [K, d_c] and T_nerfel_cam [K, 4, 4], got {tuple(codes.shape)} and "
+                         f"{tuple(T_nerfel_cam.shape)}")
+    batch_shape = rays_o.shape[:-1]
+    o, d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
+    ray_index, nerfel_index = _candidate_pairs(T_nerfel_cam, o, d, config.radius)
+    T = T_nerfel_cam[nerfel_index]  # [P, 4, 4]
+    o_n = transform_points(T, o[ray_index][:, None, :])[:, 0]  # [P, 3]
+    d_n = rotate_vectors(T, d[ray_index][:, None, :])[:, 0]
+    near, far, _ = intersect_sphere(o_n, d_n, config.radius)
+    pairs = _Pairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o_n, d=d_n, near=near, far=far,
+                   code=codes[nerfel_index])
+    return _render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
