@@ -7,7 +7,7 @@ format reports bad input the same way.
 The pieces:
 
 * text: :func:`read_numbers`, :func:`read_matrix`, :func:`read_intrinsics`;
-* validation: :func:`check_K`, :func:`pose_problem`, :func:`check_pose`;
+* validation: :func:`check_K`, :func:`check_pose` (via ``geometry.numpy_ops.is_rigid``);
 * images: :func:`read_color`, :func:`read_depth_raw`, :func:`depth_to_metres`;
 * registration: :func:`resample_depth` (fast, separable) and
   :func:`resample_depth_reference` (slow, obvious) move a depth map into the colour
@@ -27,6 +27,7 @@ import numpy as np
 
 from nerfels.data.frame import Frame, Sequence
 from nerfels.errors import ConfigError, DatasetError
+from nerfels.geometry.numpy_ops import is_rigid
 
 # Tolerance of the rigidity check on pose rotations: max |R^T R - I| and |det R - 1|.
 # The 7-Scenes poses (KinectFusion output written with 7 significant digits) reach
@@ -111,32 +112,16 @@ def check_K(K: np.ndarray, source: str | Path) -> np.ndarray:  # [3, 3]
     return K
 
 
-def pose_problem(T: np.ndarray, tol: float = RIGID_TOL) -> str | None:  # T: [4, 4]
-    """Why ``T`` is not a rigid 4x4 transform, or None when it is.
+def check_pose(T: np.ndarray, source: str | Path, where: str = "") -> np.ndarray:  # [4, 4]
+    """Raise a DatasetError naming ``source`` unless ``T`` is rigid; return it as float64.
 
-    Checks: finite, last row ``[0, 0, 0, 1]``, ``max |R^T R - I| <= tol`` and
-    ``|det R - 1| <= tol`` (so reflections and scaled rotations fail).
+    Rigid means finite, last row ``[0, 0, 0, 1]``, ``max |R^T R - I|`` and
+    ``|det R - 1|`` within :data:`RIGID_TOL` (so reflections and scaled rotations
+    fail).  ``where`` prefixes the problem, e.g. ``"line 3: "``.
     """
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4):
-        return f"pose must be 4x4, found shape {T.shape}"
-    if not np.isfinite(T).all():
-        return "pose contains nan/inf"
-    if np.abs(T[3] - [0, 0, 0, 1]).max() > tol:
-        return f"pose's last row must be [0, 0, 0, 1], found {T[3].tolist()}"
-    R = T[:3, :3]
-    ortho = float(np.abs(R.T @ R - np.eye(3)).max())
-    det = float(np.linalg.det(R))
-    if ortho > tol or abs(det - 1) > tol:
-        return f"pose rotation is not rigid: max|R^T R - I| = {ortho:.2e}, det R = {det:.6f} (tolerance {tol:g})"
-    return None
-
-
-def check_pose(T: np.ndarray, source: str | Path) -> np.ndarray:  # [4, 4]
-    """Raise a DatasetError naming ``source`` unless ``T`` is rigid; return it as float64."""
-    problem = pose_problem(T)
-    if problem is not None:
-        raise DatasetError(source, problem)
+    ok, reason = is_rigid(T, RIGID_TOL)
+    if not ok:
+        raise DatasetError(source, f"{where}pose is not a rigid transform: {reason}")
     return np.asarray(T, dtype=np.float64)
 
 

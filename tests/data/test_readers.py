@@ -436,7 +436,7 @@ def _corrupt_pose(T: np.ndarray, how: str) -> np.ndarray:
     return T
 
 
-@pytest.mark.parametrize("how, message", [("scaled", "not rigid"), ("reflected", "det R = -1"), ("nan", "nan/inf")])
+@pytest.mark.parametrize("how, message", [("scaled", "not orthonormal"), ("reflected", "determinant -1"), ("nan", "nan or inf")])
 def test_sevenscenes_rejects_bad_poses(tmp_path, how, message):
     truth = write_sevenscenes(tmp_path / "seq")
     path = tmp_path / "seq" / "frame-000002.pose.txt"
@@ -527,7 +527,7 @@ def test_hololens_bad_input(tmp_path):
     rows = np.loadtxt(tmp_path / "b" / "poses.txt")
     rows[1, :3] *= 2
     np.savetxt(tmp_path / "b" / "poses.txt", rows)
-    with pytest.raises(DatasetError, match="line 2: pose rotation is not rigid") as exc:
+    with pytest.raises(DatasetError, match="line 2: pose is not a rigid transform") as exc:
         open_sequence(tmp_path / "b")
     assert exc.value.path.name == "poses.txt"
 
@@ -546,7 +546,7 @@ def test_hololens_bad_input(tmp_path):
 def test_scannet_bad_input(tmp_path):
     truth = write_scannet(tmp_path / "a", bad_pose_ids=())
     np.savetxt(tmp_path / "a" / "pose" / "10.txt", _corrupt_pose(truth["poses"][10], "scaled"))
-    with pytest.raises(DatasetError, match="not rigid") as exc:
+    with pytest.raises(DatasetError, match="not a rigid transform") as exc:
         open_sequence(tmp_path / "a")
     assert exc.value.path == tmp_path / "a" / "pose" / "10.txt"
 

@@ -9,7 +9,8 @@ import pytest
 
 from nerfels.cli import main as cli_main
 from nerfels.data import detect_format, open_sequence
-from nerfels.data.io import pose_problem
+from nerfels.data.io import RIGID_TOL
+from nerfels.geometry.numpy_ops import is_rigid
 
 EXPECTED = {
     # folder: (format, frames, width, height, fx, fy, cx, cy)
@@ -26,7 +27,7 @@ def test_real_sequence_counts_resolution_K_and_rigid_poses(shared_data, folder):
     seq = open_sequence(root)
     assert (seq.format, len(seq), seq.width, seq.height) == (fmt, frames, width, height)
     np.testing.assert_allclose(seq.K, [[fx, 0, cx], [0, fy, cy], [0, 0, 1]], atol=1e-3)
-    assert all(pose_problem(T) is None for T in seq.poses)
+    assert all(is_rigid(T, RIGID_TOL)[0] for T in seq.poses)
     assert np.isfinite(seq.poses).all()
 
     for i in (0, len(seq) - 1):

@@ -49,7 +49,7 @@ def detect_format(path: str | Path) -> str:
     """
     root = Path(path)
     if not root.is_dir():
-        raise DatasetError(root, "dataset folder is missing")
+        raise DatasetError(root, "is a file, expected a dataset folder" if root.exists() else "dataset folder is missing")
     found = [name for name, reader in FORMATS.items() if reader.detect(root)]
     if not found:
         expected = "; ".join(f"{name}: {reader.expects}" for name, reader in FORMATS.items())
@@ -87,7 +87,7 @@ def open_sequence(
     """
     root = Path(path)
     if not root.is_dir():
-        raise DatasetError(root, "dataset folder is missing")
+        raise DatasetError(root, "is a file, expected a dataset folder" if root.exists() else "dataset folder is missing")
     if format is None:
         format = detect_format(root)
     if format not in FORMATS:

@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import DepthFormat, build_sequence, limit_frames, pose_problem, read_intrinsics, read_numbers
+from nerfels.data.io import DepthFormat, build_sequence, check_pose, limit_frames, read_intrinsics, read_numbers
 from nerfels.errors import DatasetError
 
 NAME = "hololens"
@@ -66,8 +66,7 @@ def open_hololens(
             raise DatasetError(pose_file, f"line {lineno}: expected 16 numbers (a flattened 4x4), found {len(values)}")
     poses = np.array([values for _, values in rows], dtype=np.float64).reshape(-1, 4, 4)
     for (lineno, _), T in zip(rows, poses):
-        if (problem := pose_problem(T)) is not None:
-            raise DatasetError(pose_file, f"line {lineno}: {problem}")
+        check_pose(T, pose_file, where=f"line {lineno}: ")
 
     keep = len(limit_frames(images, max_frames))
     images, poses = images[:keep], poses[:keep]

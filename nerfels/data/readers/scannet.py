@@ -23,7 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import DepthFormat, build_sequence, limit_frames, pose_problem, read_intrinsics, read_matrix
+from nerfels.data.io import DepthFormat, build_sequence, check_pose, limit_frames, read_intrinsics, read_matrix
 from nerfels.errors import DatasetError
 
 NAME = "scannet"
@@ -79,8 +79,7 @@ def open_scannet(
         if not np.isfinite(T).all():
             skipped.append(i)  # tracking failure, by ScanNet's own convention
             continue
-        if (problem := pose_problem(T)) is not None:
-            raise DatasetError(poses_found[i], problem)
+        check_pose(T, poses_found[i])
         ids.append(i)
         poses.append(T)
         if max_frames is not None and len(ids) >= max_frames:
