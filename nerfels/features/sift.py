@@ -1,0 +1,110 @@
+"""The ``sift`` preset: OpenCV SIFT keypoints + mutual nearest neighbour with a ratio test.
+
+This is the paper's feature setting (SIFT, Lowe's ratio 0.7).
+
+Pixel convention.  OpenCV documents pixel centres at integer coordinates, but SIFT's
+``KeyPoint.pt`` is a quarter pixel too far right and down: SIFT first doubles the image
+with ``INTER_LINEAR`` (whose sample ``x`` of the doubled image lies at ``x / 2 - 0.25``
+in the original) and then reports ``pt = x / 2``.  Coarser octaves subsample that
+doubled image at even positions, so the offset is the same ``+0.25`` in every octave.
+``tests/features/test_sift.py`` measures it on Gaussian blobs at known sub-pixel
+centres; ``extract_sift`` subtracts it so that keypoints follow ``docs/conventions.md``.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError
+from nerfels.features.base import Keypoints, PairMatches
+from nerfels.features.image import check_resize_max, check_rgb, resize_longest, to_original_pixels
+from nerfels.features.matching import mutual_nn_ratio, nn_ratio
+
+# OpenCV SIFT's KeyPoint.pt minus this is the keypoint in pixel-centre coordinates
+# (see the module docstring), with the default nOctaveLayers / firstOctave = -1.
+OPENCV_SIFT_PT_OFFSET = 0.25
+
+
+@dataclass(frozen=True)
+class SiftConfig:
+    """Settings of the ``sift`` preset.
+
+    Attributes:
+        max_keypoints: keep at most this many keypoints, the strongest by response.
+        ratio: Lowe's ratio threshold (a match needs ``d1 < ratio * d2``).
+        mutual: require mutual nearest neighbours (ratio test in both directions).
+        resize_max: run SIFT on a copy whose longest side is this many pixels
+            (None: the full image); keypoints are returned in original pixels.
+        contrast_threshold: OpenCV's ``contrastThreshold`` (its default, 0.04).
+    """
+
+    max_keypoints: int = 4096
+    ratio: float = 0.7
+    mutual: bool = True
+    resize_max: int | None = None
+    contrast_threshold: float = 0.04
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.max_keypoints, (int, np.integer)) or self.max_keypoints < 1:
+            raise ConfigError(f"sift: max_keypoints must be a positive integer, got {self.max_keypoints!r}")
+        if not 0.0 < self.ratio <= 1.0:
+            raise ConfigError(f"sift: ratio must be in (0, 1], got {self.ratio!r}")
+        if not self.contrast_threshold >= 0.0:
+            raise ConfigError(f"sift: contrast_threshold must be >= 0, got {self.contrast_threshold!r}")
+        check_resize_max(self.resize_max)
+
+
+def extract_sift(
+    rgb: np.ndarray,  # [H, W, 3] uint8
+    max_keypoints: int = 4096,
+    resize_max: int | None = None,
+    contrast_threshold: float = 0.04,
+) -> Keypoints:
+    """SIFT keypoints of an RGB image, in the original image's pixel-centre coordinates.
+
+    Returns at most ``max_keypoints`` keypoints (strongest response first) with their
+    responses as scores and the raw OpenCV 128-D descriptors.
+    """
+    gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    small, scale = resize_longest(gray, resize_max)
+    sift = cv2.SIFT_create(nfeatures=max_keypoints, contrastThreshold=contrast_threshold)
+    kps, desc = sift.detectAndCompute(small, None)
+    if not kps:
+        return Keypoints(np.zeros((0, 2)), np.zeros(0, np.float32), np.zeros((0, 128), np.float32))
+    xy = np.array([k.pt for k in kps], dtype=np.float64) - OPENCV_SIFT_PT_OFFSET
+    response = np.array([k.response for k in kps], dtype=np.float32)
+    # OpenCV's retainBest keeps every keypoint tied with the last one, so it can return
+    # a few more than nfeatures; a stable sort keeps its order among equal responses.
+    order = np.argsort(-response, kind="stable")[:max_keypoints]
+    return Keypoints(
+        xy=to_original_pixels(xy[order], scale),
+        scores=response[order],
+        descriptors=np.asarray(desc, dtype=np.float32)[order],
+    )
+
+
+class SiftPipeline:
+    """OpenCV SIFT + (mutual) nearest neighbour with Lowe's ratio test."""
+
+    name = "sift"
+
+    def __init__(self, config: SiftConfig = SiftConfig()):
+        self.config = config
+
+    def extract(self, frame: Frame) -> Keypoints:
+        c = self.config
+        return extract_sift(check_rgb(frame), c.max_keypoints, c.resize_max, c.contrast_threshold)
+
+    def match(self, kp_ref: Keypoints, kp_query: Keypoints) -> PairMatches:
+        """Match two keypoint sets by their descriptors."""
+        matcher = mutual_nn_ratio if self.config.mutual else nn_ratio
+        idx_ref, idx_query, scores = matcher(kp_ref.descriptors, kp_query.descriptors, self.config.ratio)
+        return PairMatches(kp_ref, kp_query, idx_ref, idx_query, scores)
+
+    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator | None = None) -> PairMatches:
+        """Extract both frames and match them (deterministic: ``rng`` is unused)."""
+        return self.match(self.extract(ref), self.extract(query))
