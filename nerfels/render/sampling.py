@@ -12,7 +12,7 @@ import torch
 from torch import Tensor
 
 # Added to every coarse weight before the pdf is formed (NeRF's sample_pdf): a ray whose
-# coarse weights are all zero still gets fine samples, spread uniformly.
+# coarse weights are all zero still gets fine samples, equally many per bin.
 PDF_EPS = 1e-5
 
 
