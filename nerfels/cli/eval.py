@@ -1,0 +1,80 @@
+"""``nerfels eval``: run a pose-estimation method over every pair of a pairs file."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "eval"
+HELP = "Evaluate a method on the pairs of a sequence: results.json, table.md, curves.png."
+EPILOG = """\
+For each pair the estimated T_query_ref is compared with the ground truth
+inv(T_world_query) @ T_world_ref (translation error in metres, rotation error in
+degrees).  A failed pair counts as infinite error.  Rerunning with the same --out
+resumes: pairs already in results.json are not rerun; a different configuration is
+refused unless --overwrite.  Results do not depend on --workers.
+
+examples:
+  nerfels pairs ../shared/data/hololens-000 --stride 2 --out pairs.csv
+  nerfels eval ../shared/data/hololens-000 --pairs pairs.csv --method pnp --features sift --out runs/holo-sift
+  nerfels eval DATASET --pairs pairs.csv --features gt --keypoint-noise 1.0 --seed 3 --out runs/gt-noise1
+  nerfels eval DATASET --pairs pairs.csv --features sift --workers 4 --max-pairs 100 --out runs/quick
+  nerfels eval DATASET --pairs pairs.csv --option ransac_px=8 --option solver=opencv --out runs/opencv
+  nerfels compare runs/holo-sift runs/quick --out runs/compare
+"""
+
+
+def _parse_option(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, found {text!r}")
+    return key.strip(), value.strip()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("--pairs", required=True, metavar="CSV", help="pairs file (ref,query,overlap,rot_deg,trans_m)")
+    parser.add_argument("--method", default="pnp", help="registered method (default pnp)")
+    parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt (default sift)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="output folder for results.json, table.md, curves.png")
+    parser.add_argument("--max-pairs", type=int, default=None, metavar="N", help="evaluate only the first N pairs")
+    parser.add_argument("--workers", type=int, default=1, metavar="N", help="processes to run pairs in (default 1)")
+    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
+                        help="std (pixels) of noise on query keypoints, gt features only (default 0)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed; each pair derives its own (default 0)")
+    parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
+    parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
+    parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
+                        help="method option (repeatable), e.g. --option ransac_px=8")
+    parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from nerfels.eval.harness import run_evaluation
+    from nerfels.eval.report import format_table, run_label
+    from nerfels.methods import MethodContext
+
+    context = MethodContext(
+        features=args.features,
+        keypoint_noise_px=args.keypoint_noise,
+        model_path=Path(args.model) if args.model else None,
+        seed=args.seed,
+        options=dict(args.option),
+    )
+    results = run_evaluation(
+        args.dataset,
+        args.pairs,
+        args.method,
+        context,
+        args.out,
+        workers=args.workers,
+        max_pairs=args.max_pairs,
+        format=args.format,
+        progress=not args.no_progress,
+        overwrite=args.overwrite,
+    )
+    print(format_table([(run_label(results), results)]))
+    print(f"wrote {Path(args.out) / 'results.json'}, table.md and curves.png")
+    return 0

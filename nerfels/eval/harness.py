@@ -1,0 +1,481 @@
+"""The evaluation harness: run a registered method over every pair of a pairs file.
+
+``run_evaluation`` opens a sequence, runs ``get_method(name, context).estimate`` on each
+reference/query pair (in this process or in ``workers`` spawned ones), compares each
+estimated ``T_query_ref`` with the ground truth ``inv(T_world_query) @ T_world_ref``,
+and keeps ``OUT/results.json`` up to date:
+
+- **strict JSON**, written atomically (temporary file + ``os.replace``) at most every
+  ``save_every_s`` seconds and at the end, also when interrupted: the file always
+  parses and holds every pair finished before its last save;
+- **resumable**: pairs already in ``results.json`` with the same config are not rerun;
+  a different config is refused (``ConfigError``) unless ``overwrite``;
+- **deterministic**: each pair's randomness comes from ``pair_seed(seed, ref, query)``
+  (``nerfels.methods.pnp.pair_seed``: methods derive their generators from it, and the
+  harness reseeds the global RNGs of ``random``, numpy, torch and OpenCV with it before
+  each pair for any method that draws from those), and records are ordered as
+  in the pairs file, so ``workers=1`` and ``workers=N`` write the same file up to the
+  ``seconds`` timings;
+- **robust**: a method that returns ``failed`` or raises gives a failed record (error
+  ``null``, the exception as ``reason``), never a dead run.
+
+At the end it also writes ``OUT/table.md`` and ``OUT/curves.png``.
+"""
+
+from __future__ import annotations
+
+import importlib
+import json
+import math
+import os
+import random
+import signal
+import sys
+import time
+import traceback
+from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any, Iterable, Iterator, Sequence
+
+import numpy as np
+
+from nerfels.data.pairs import PairRecord, read_pairs_csv
+from nerfels.errors import ConfigError, DatasetError, NerfelsError
+from nerfels.eval.metrics import summarize
+from nerfels.eval.report import RESULTS_NAME, errors_of, load_results, write_json_atomic, write_run_report
+from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+from nerfels.methods import MethodContext, PoseResult, get_method
+# The pnp method's per-pair seed: one formula, so the harness and methods agree.
+from nerfels.methods.pnp import pair_seed
+
+# Keys of a pair record that depend on wall time, not on the inputs.
+TIMING_KEYS = ("seconds",)
+# Traceback lines kept in a record of a method that raised: enough to find the bug.
+_TRACEBACK_LINES = 12
+
+
+def _seed_global_rngs(seed: int) -> None:
+    """Reseed the global RNGs a method might use without asking (OpenCV's RANSAC, ...).
+
+    Only libraries already imported are touched: importing torch here would cost a
+    second for methods that never use it.
+    """
+    random.seed(seed)
+    np.random.seed(seed)
+    if "torch" in sys.modules:
+        sys.modules["torch"].manual_seed(seed)
+    if "cv2" in sys.modules:
+        sys.modules["cv2"].setRNGSeed(seed & 0x7FFFFFFF)  # a C int
+
+
+def jsonable(obj: Any) -> Any:
+    """``obj`` as strict-JSON-ready Python: numpy to lists/scalars, non-finite floats to
+    None, paths to strings, tuples to lists; anything else unknown to its ``repr``
+    (a method's ``extras`` must not be able to kill the run or corrupt the file)."""
+    if obj is None or isinstance(obj, (bool, str)):
+        return obj
+    if isinstance(obj, (int, np.integer)):
+        return int(obj)
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.bool_):
+        return bool(obj)
+    if isinstance(obj, np.ndarray):
+        return jsonable(obj.tolist())
+    if isinstance(obj, Path):
+        return str(obj)
+    if isinstance(obj, dict):
+        return {str(k): jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [jsonable(v) for v in obj]
+    if hasattr(obj, "item") and callable(obj.item):  # 0-d torch tensors and the like
+        try:
+            return jsonable(obj.item())
+        except (TypeError, ValueError, RuntimeError):
+            pass
+    return repr(obj)
+
+
+def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
+    """The config a run is identified by (stored in ``results.json``, compared on resume):
+    the method, every field of its context and the sequence format.  Not the worker count
+    nor ``max_pairs``: they do not change any pair's result."""
+    model = context.model_path
+    return {
+        "method": method_name,
+        "features": context.features,
+        "keypoint_noise_px": float(context.keypoint_noise_px),
+        "seed": int(context.seed),
+        "model_path": str(Path(model).expanduser().resolve()) if model is not None else None,
+        "options": jsonable(dict(context.options)),
+        "format": format,
+    }
+
+
+def _context_from_config(config: dict) -> MethodContext:
+    return MethodContext(
+        features=config["features"],
+        keypoint_noise_px=config["keypoint_noise_px"],
+        model_path=Path(config["model_path"]) if config["model_path"] else None,
+        seed=config["seed"],
+        options=config["options"],
+    )
+
+
+class PairEvaluator:
+    """One method on one sequence: evaluates pairs by name.  Built once per process."""
+
+    def __init__(self, sequence, method_name: str, context: MethodContext):
+        self.sequence = sequence
+        self.context = context
+        self.method = get_method(method_name, context)
+
+    def evaluate(self, ref_name: str, query_name: str) -> dict:
+        """The JSON record of one pair (see ``run_evaluation`` for its keys)."""
+        seq = self.sequence
+        _seed_global_rngs(pair_seed(self.context.seed, ref_name, query_name))
+        t0 = time.perf_counter()
+        # Frames that cannot be read are a dataset problem, not a method failure: raise.
+        ref, query = seq[ref_name], seq[query_name]
+        t_load = time.perf_counter() - t0
+        tb = None
+        t1 = time.perf_counter()
+        try:
+            result = self.method.estimate(ref, query)
+            if not isinstance(result, PoseResult):
+                raise TypeError(f"estimate returned {type(result).__name__}, expected PoseResult")
+        except Exception as exc:  # a bug in the method must not kill a long run
+            result = PoseResult.failed(f"{type(exc).__name__}: {exc}")
+            tb = traceback.format_exc().strip().splitlines()[-_TRACEBACK_LINES:]
+        t_total = time.perf_counter() - t1
+
+        T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)  # T_query_ref
+        rec: dict[str, Any] = {"ref": ref_name, "query": query_name, "status": result.status}
+        if result.status == "ok":
+            t_err, r_err = pose_errors_np(result.T_query_ref, T_gt)
+            rec.update(t_err_m=float(t_err), r_err_deg=float(r_err))
+        else:
+            rec.update(t_err_m=None, r_err_deg=None)
+        rec.update(
+            n_matches=int(result.n_matches),
+            n_inliers=int(result.n_inliers),
+            seconds=jsonable({**result.seconds, "load_frames": t_load, "total": t_total}),
+            reason=result.reason,
+        )
+        if tb is not None:
+            rec["traceback"] = tb
+        if result.T_query_ref_init is not None:
+            t0_err, r0_err = pose_errors_np(result.T_query_ref_init, T_gt)
+            rec.update(t_err_init_m=jsonable(t0_err), r_err_init_deg=jsonable(r0_err))
+        rec["T_query_ref"] = jsonable(np.asarray(result.T_query_ref)) if result.T_query_ref is not None else None
+        rec["extras"] = jsonable(result.extras)
+        return rec
+
+
+# ---- worker processes ------------------------------------------------------------
+
+_WORKER: dict[str, Any] = {}
+
+
+def _limit_threads(n: int) -> dict[str, int]:
+    """Set torch / OpenCV to ``n`` threads where imported; return the previous counts."""
+    before = {}
+    if "torch" in sys.modules:
+        torch = sys.modules["torch"]
+        before["torch"] = torch.get_num_threads()
+        torch.set_num_threads(n)
+    if "cv2" in sys.modules:
+        cv2 = sys.modules["cv2"]
+        before["cv2"] = cv2.getNumThreads()
+        cv2.setNumThreads(n)
+    return before
+
+
+def _restore_threads(before: dict[str, int]) -> None:
+    if "torch" in before:
+        sys.modules["torch"].set_num_threads(before["torch"])
+    if "cv2" in before:
+        sys.modules["cv2"].setNumThreads(before["cv2"])
+
+
+def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_name: str,
+                 method_module: str | None, config: dict, threads: int) -> None:
+    """Spawned-process initializer: open the sequence and build the method once.
+
+    Errors are stored, not raised: a raising initializer breaks the whole pool with no
+    message, while ``_worker_evaluate`` can hand the error back to the main process.
+    """
+    # N processes each with all cores' worth of threads would oversubscribe the CPU.
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    # Ctrl-C is the main process's to handle: it saves results and stops the pool.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        if method_module is not None:
+            importlib.import_module(method_module)  # registers methods defined outside nerfels
+        from nerfels.data import open_sequence
+
+        seq = open_sequence(dataset, format=format, **open_kwargs)
+        _WORKER["evaluator"] = PairEvaluator(seq, method_name, _context_from_config(config))
+        # After the method's imports, so that what it pulled in is limited too (torch
+        # imported later reads OMP_NUM_THREADS, set above).
+        _limit_threads(threads)
+    except BaseException as exc:  # noqa: BLE001 - handed back to the main process
+        _WORKER["error"] = _error_payload(exc)
+
+
+def _error_payload(exc: BaseException) -> tuple[bool, str, str]:
+    return (isinstance(exc, NerfelsError), f"{type(exc).__name__}: {exc}", traceback.format_exc())
+
+
+def _worker_evaluate(key: tuple[str, str]) -> tuple[str, Any]:
+    if "error" in _WORKER:
+        return "error", _WORKER["error"]
+    try:
+        return "ok", _WORKER["evaluator"].evaluate(*key)
+    except Exception as exc:  # noqa: BLE001 - dataset errors; re-raised in the main process
+        return "error", _error_payload(exc)
+
+
+def _raise_worker_error(payload: tuple[bool, str, str]) -> None:
+    is_user_error, message, tb = payload
+    if is_user_error:
+        # Our own errors already say what to fix; the original type may not unpickle.
+        raise NerfelsError(message)
+    raise RuntimeError(f"evaluation worker failed: {message}\n--- worker traceback ---\n{tb}")
+
+
+def _registering_module(method_name: str) -> str | None:
+    """The module a spawned worker must import for ``method_name`` to be registered.
+
+    Built-in methods register themselves on ``get_method``; methods registered by other
+    code (a plugin, a test) live in the module that defined their factory.  ``__main__``
+    needs no import: spawn re-runs the main script in each worker.
+    """
+    from nerfels import methods
+
+    if method_name in methods._BUILTIN_MODULES:  # noqa: SLF001 - the registry's own table
+        return None
+    factory = methods._FACTORIES.get(method_name)  # noqa: SLF001
+    if factory is None:
+        raise ConfigError(f"unknown method {method_name!r}; available: {', '.join(methods.available_methods())}")
+    module = getattr(factory, "__module__", None)
+    return None if module in (None, "__main__", "__mp_main__") else module
+
+
+def _run_parallel(
+    keys: list[tuple[str, str]], workers: int, init_args: tuple, on_record
+) -> None:
+    ctx = get_context("spawn")
+    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args)
+    try:
+        pending = {ex.submit(_worker_evaluate, k) for k in keys}
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in done:
+                kind, payload = fut.result()
+                if kind == "error":
+                    _raise_worker_error(payload)
+                on_record(payload)
+    except BaseException:
+        # Interrupted or failed: drop queued pairs and stop workers mid-pair, since the
+        # main process has already saved every finished one.
+        procs = list((getattr(ex, "_processes", None) or {}).values())  # no public terminate
+        ex.shutdown(wait=False, cancel_futures=True)
+        for proc in procs:
+            proc.terminate()
+        raise
+    ex.shutdown(wait=True)
+
+
+# ---- the run -----------------------------------------------------------------------
+
+
+def _as_pairs(pairs: str | Path | Iterable[PairRecord | tuple[str, str]]) -> tuple[list[tuple[str, str]], str | None]:
+    if isinstance(pairs, (str, Path)):
+        return [(p.ref, p.query) for p in read_pairs_csv(pairs)], str(Path(pairs).resolve())
+    keys = []
+    for p in pairs:
+        keys.append((p.ref, p.query) if isinstance(p, PairRecord) else (str(p[0]), str(p[1])))
+    if len(set(keys)) != len(keys):
+        raise ConfigError("pairs: a (ref, query) pair is listed twice")
+    return keys, None
+
+
+def _check_names(seq, keys: list[tuple[str, str]], source: str | None) -> None:
+    names = set(seq.names)
+    for i, (ref, query) in enumerate(keys):
+        missing = [n for n in (ref, query) if n not in names]
+        if missing:
+            where = Path(source) if source else Path(str(seq.root))
+            sample = ", ".join(seq.names[:3])
+            raise DatasetError(
+                where,
+                f"pair {i + 1} ({ref}, {query}): no frame named {missing[0]!r} in {seq.root} "
+                f"(its frames are named like {sample}, ...)",
+            )
+
+
+def _resume_records(
+    path: Path, dataset: str, config: dict, all_keys: list[tuple[str, str]]
+) -> dict[tuple[str, str], dict]:
+    """Records of an earlier run in ``path`` to keep; ConfigError if that run differs."""
+    old = load_results(path)
+    # Compare as JSON would store them (tuples vs lists, int vs float seeds, ...).
+    stored, now = old.get("config"), json.loads(json.dumps(config))
+    differ = [k for k in sorted(set(now) | set(stored or {})) if (stored or {}).get(k) != now.get(k)]
+    if old.get("dataset") != dataset:
+        differ.insert(0, "dataset")
+    if differ:
+        detail = "; ".join(
+            f"{k}: stored {old.get('dataset') if k == 'dataset' else (stored or {}).get(k)!r}, "
+            f"now {dataset if k == 'dataset' else now.get(k)!r}"
+            for k in differ
+        )
+        raise ConfigError(
+            f"{path}: holds results of a different run ({detail}); pass --overwrite to discard "
+            f"them or choose another --out"
+        )
+    records = {(r["ref"], r["query"]): r for r in old["pairs"]}
+    unknown = sorted(set(records) - set(all_keys))
+    if unknown:
+        raise ConfigError(
+            f"{path}: holds {len(unknown)} pairs that are not in the pairs file (first: {unknown[0]}); "
+            "it was made with another pairs file: pass --overwrite or choose another --out"
+        )
+    return records
+
+
+def run_evaluation(
+    dataset_path: str | Path,
+    pairs: str | Path | Sequence[PairRecord | tuple[str, str]],
+    method_name: str,
+    context: MethodContext,
+    out_dir: str | Path,
+    workers: int = 1,
+    max_pairs: int | None = None,
+    format: str | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    open_kwargs: dict | None = None,
+    threads_per_worker: int = 1,
+    save_every_s: float = 1.0,
+) -> dict:
+    """Evaluate ``method_name`` on the pairs of a sequence; return the results dict.
+
+    Args:
+        dataset_path: a sequence folder ``nerfels.data.open_sequence`` can read.
+        pairs: a pairs CSV (``ref,query,overlap,rot_deg,trans_m``), or PairRecords /
+            ``(ref, query)`` tuples.
+        method_name: a registered method (``nerfels.methods.available_methods()``).
+        context: the method's context (features, keypoint noise, seed, model, options).
+        out_dir: where ``results.json``, ``table.md`` and ``curves.png`` go (created).
+        workers: processes to run pairs in (1 = this process; >1 spawns them, each
+            opening the sequence and building the method once).
+        max_pairs: evaluate only the first ``max_pairs`` pairs of the file.
+        format: the sequence format (None = detect); ``open_kwargs`` go to the reader.
+        progress: show a tqdm progress bar.
+        overwrite: discard an existing ``results.json`` of a different config.
+        threads_per_worker: torch / OpenCV threads per process, in both modes, so
+            results do not depend on how many threads split a reduction.
+        save_every_s: at most this long between saves of ``results.json``.
+
+    Returns:
+        ``{"dataset", "pairs_file", "method", "features", "config", "complete",
+        "pairs": [record, ...], "summary": summarize(...)}``.  A record holds ``ref``,
+        ``query``, ``status`` (``ok``/``failed``), ``t_err_m`` and ``r_err_deg`` (None
+        when failed), ``n_matches``, ``n_inliers``, ``seconds`` (the method's stages plus
+        ``load_frames`` and ``total``), ``reason``, ``T_query_ref`` (4x4 list or None),
+        ``extras``; also ``t_err_init_m`` / ``r_err_init_deg`` when the method reports
+        an initial pose, and ``traceback`` when it raised.
+    """
+    from tqdm.auto import tqdm
+
+    from nerfels.data import open_sequence
+
+    if not isinstance(context, MethodContext):
+        raise ConfigError(f"context must be a MethodContext, found {type(context).__name__}")
+    if not isinstance(workers, int) or workers < 1:
+        raise ConfigError(f"workers must be an integer >= 1, found {workers!r}")
+    if max_pairs is not None and (not isinstance(max_pairs, int) or max_pairs < 1):
+        raise ConfigError(f"max_pairs must be an integer >= 1, found {max_pairs!r}")
+    open_kwargs = dict(open_kwargs or {})
+    all_keys, pairs_file = _as_pairs(pairs)
+    keys = all_keys[:max_pairs] if max_pairs is not None else all_keys
+    seq = open_sequence(dataset_path, format=format, **open_kwargs)
+    _check_names(seq, all_keys, pairs_file)
+    dataset = str(Path(dataset_path).resolve())
+    config = run_config(method_name, context, seq.format)
+    if open_kwargs:
+        config["open_kwargs"] = jsonable(open_kwargs)
+    method_module = _registering_module(method_name)
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    results_path = out_dir / RESULTS_NAME
+    records: dict[tuple[str, str], dict] = {}
+    if results_path.exists() and not overwrite:
+        records = _resume_records(results_path, dataset, config, all_keys)
+    order = {k: i for i, k in enumerate(all_keys)}
+    todo = [k for k in keys if k not in records]
+
+    def snapshot() -> dict:
+        recs = sorted(records.values(), key=lambda r: order[(r["ref"], r["query"])])
+        res = {
+            "dataset": dataset,
+            "pairs_file": pairs_file,
+            "method": method_name,
+            "features": context.features,
+            "config": config,
+            "complete": all(k in records for k in keys),
+            "pairs": recs,
+        }
+        res["summary"] = summarize(*errors_of(res))
+        return res
+
+    last_save = [time.monotonic()]
+
+    def save() -> None:
+        write_json_atomic(results_path, snapshot())
+        last_save[0] = time.monotonic()
+
+    bar = tqdm(
+        total=len(keys), initial=len(keys) - len(todo), disable=not progress,
+        desc=f"{method_name} / {context.features}", unit="pair", dynamic_ncols=True,
+    )
+    n_failed = [sum(r["status"] != "ok" for r in records.values())]
+
+    def on_record(rec: dict) -> None:
+        records[(rec["ref"], rec["query"])] = rec
+        n_failed[0] += rec["status"] != "ok"
+        bar.update(1)
+        bar.set_postfix(failed=n_failed[0], refresh=False)
+        if time.monotonic() - last_save[0] >= save_every_s:
+            save()
+
+    try:
+        if todo and workers == 1:
+            evaluator = PairEvaluator(seq, method_name, context)
+            before = _limit_threads(threads_per_worker)
+            try:
+                for k in todo:
+                    on_record(evaluator.evaluate(*k))
+            finally:
+                _restore_threads(before)
+        elif todo:
+            init_args = (dataset, seq.format, open_kwargs, method_name, method_module, config, threads_per_worker)
+            _run_parallel(todo, min(workers, len(todo)), init_args, on_record)
+    finally:
+        bar.close()
+        # Whatever happened, the file on disk holds every finished pair.
+        save()
+    results = snapshot()
+    write_run_report(results, out_dir)
+    return results
+
+
+def iter_records(results: dict) -> Iterator[dict]:
+    """The pair records of a results dict without their timing fields (for comparisons)."""
+    for rec in results["pairs"]:
+        yield {k: v for k, v in rec.items() if k not in TIMING_KEYS}

@@ -1,0 +1,276 @@
+"""Reports of evaluation runs: results files, Markdown tables, cumulative error curves.
+
+A run is the dict ``run_evaluation`` writes to ``DIR/results.json``; everything here
+reads only its ``method``, ``features``, ``config``, ``pairs`` and ``summary`` keys, so
+runs of any method compare side by side.  Plotting uses matplotlib's Agg canvas on a
+private ``Figure`` (never pyplot), so it touches no global backend state.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import tempfile
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from nerfels.errors import DatasetError
+from nerfels.eval.metrics import AUC_THRESHOLDS_DEG, CUTOFFS_M, as_errors, cumulative_curve, summarize
+
+RESULTS_NAME = "results.json"
+
+
+def write_json_atomic(path: str | Path, obj: Any) -> None:
+    """Write strict JSON (no NaN/Infinity) so that ``path`` is always old or new, never torn.
+
+    The text goes to a temporary file in the same directory (same filesystem, so the
+    rename is atomic), is flushed to disk, then ``os.replace``s the target.  If
+    serialisation fails the target is untouched and the temporary file removed.
+    """
+    path = Path(path)
+    text = json.dumps(obj, indent=1, allow_nan=False)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "w", encoding="utf-8") as f:
+            f.write(text)
+            f.write("\n")
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        # Interrupted or failed: leave the previous file as it was.
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def load_results(path: str | Path) -> dict:
+    """Read a run's ``results.json`` (``path`` is the file or its directory).
+
+    DatasetError naming the file when it is missing, not JSON, or lacks the keys a
+    report needs.
+    """
+    path = Path(path)
+    if path.is_dir():
+        path = path / RESULTS_NAME
+    if not path.is_file():
+        raise DatasetError(path, "no results file here; run `nerfels eval ... --out DIR` first")
+    try:
+        results = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise DatasetError(path, f"not valid JSON ({exc})") from None
+    if not isinstance(results, dict):
+        raise DatasetError(path, f"expected a JSON object, found {type(results).__name__}")
+    missing = [k for k in ("method", "features", "config", "pairs") if k not in results]
+    if missing:
+        raise DatasetError(path, f"not a nerfels results file: missing keys {missing}")
+    if not isinstance(results["pairs"], list):
+        raise DatasetError(path, "'pairs' must be a list")
+    for i, rec in enumerate(results["pairs"]):
+        if not isinstance(rec, dict) or not {"ref", "query", "status", "t_err_m", "r_err_deg"} <= set(rec):
+            raise DatasetError(path, f"pairs[{i}] lacks ref/query/status/t_err_m/r_err_deg")
+    return results
+
+
+def errors_of(results: dict, keys: set[tuple[str, str]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Translation ``[N]`` (m) and rotation ``[N]`` (deg) errors of a run's pairs, failures
+    as ``inf``; only the pairs whose ``(ref, query)`` is in ``keys`` when given."""
+    recs = [p for p in results["pairs"] if keys is None or (p["ref"], p["query"]) in keys]
+    ok = [p["status"] == "ok" for p in recs]
+    t = as_errors([p["t_err_m"] if good else None for p, good in zip(recs, ok)], "t_err_m")
+    r = as_errors([p["r_err_deg"] if good else None for p, good in zip(recs, ok)], "r_err_deg")
+    return t, r
+
+
+def run_label(results: dict) -> str:
+    """A short name for a run: ``method / features``, plus keypoint noise when non-zero."""
+    label = f"{results['method']} / {results['features']}"
+    noise = (results.get("config") or {}).get("keypoint_noise_px") or 0.0
+    if noise:
+        label += f" (noise {noise:g} px)"
+    return label
+
+
+def _fmt(x: float | None, digits: int) -> str:
+    return "–" if x is None else f"{x:.{digits}f}"
+
+
+def _pct(x: float | None) -> str:
+    return "–" if x is None else f"{100.0 * x:.1f}"
+
+
+def format_table(runs: Sequence[tuple[str, dict]]) -> str:
+    """Markdown: the paper's Table 1 numbers, then the standard metrics, one row per run.
+
+    Args:
+        runs: ``(label, results)`` pairs, ``results`` holding ``method``, ``features``
+            and ``summary`` (as ``summarize`` returns it).
+    """
+    cut_head = " | ".join(f"t @{c:g} m | R @{c:g} m | n @{c:g} m" for c in CUTOFFS_M)
+    lines = [
+        "Mean translation error (m) and rotation error (deg) over the pairs whose translation",
+        "error is under each cut-off, and how many pairs that is (the paper's Table 1).",
+        "",
+        f"| run | method | features | pairs | failed | {cut_head} |",
+        "|" + "---|" * (5 + 3 * len(CUTOFFS_M)),
+    ]
+    for label, res in runs:
+        s = res["summary"]
+        cells = []
+        for c in CUTOFFS_M:
+            cut = s["cutoffs"][str(c)]
+            cells += [_fmt(cut["mean_t_err_m"], 4), _fmt(cut["mean_r_err_deg"], 4), str(cut["n"])]
+        lines.append(
+            f"| {label} | {res['method']} | {res['features']} | {s['n_pairs']} | {s['n_failed']} | "
+            + " | ".join(cells)
+            + " |"
+        )
+    auc_head = " | ".join(f"AUC @{a:g}° (%)" for a in AUC_THRESHOLDS_DEG)
+    lines += [
+        "",
+        "Medians count failed pairs as infinite error; recalls and AUCs (of the rotation",
+        "error) are over all pairs, failures included.",
+        "",
+        f"| run | median t (m) | median R (deg) | recall 5 cm 5° (%) | recall 10 cm 10° (%) | {auc_head} |",
+        "|" + "---|" * (5 + len(AUC_THRESHOLDS_DEG)),
+    ]
+    for label, res in runs:
+        s = res["summary"]
+        aucs = " | ".join(_pct(s["auc_r_deg"][f"{a:g}"]) for a in AUC_THRESHOLDS_DEG)
+        lines.append(
+            f"| {label} | {_fmt(s['median_t_err_m'], 4)} | {_fmt(s['median_r_err_deg'], 3)} | "
+            f"{_pct(s['recall']['5cm_5deg'])} | {_pct(s['recall']['10cm_10deg'])} | {aucs} |"
+        )
+    return "\n".join(lines) + "\n"
+
+
+def write_table(runs: Sequence[tuple[str, dict]], path: str | Path, title: str | None = None) -> None:
+    """Write ``format_table(runs)`` to ``path`` (Markdown), under ``# title`` when given."""
+    text = format_table(runs)
+    if title:
+        text = f"# {title}\n\n{text}"
+    Path(path).write_text(text, encoding="utf-8")
+
+
+def plot_curves(
+    runs: Sequence[tuple[str, Sequence[float | None], Sequence[float | None]]],
+    path: str | Path,
+    t_max_m: float = 1.0,
+    r_max_deg: float = 20.0,
+    size_px: tuple[int, int] = (1200, 480),
+    dpi: int = 100,
+) -> None:
+    """Cumulative error curves of several runs overlaid, translation left, rotation right.
+
+    Args:
+        runs: ``(label, t_errs [N] metres, r_errs [N] degrees)`` per run; failed pairs
+            as ``inf`` or None (they keep the curve below 1: the y axis is the fraction
+            of all the run's pairs with error at most x).
+        path: the PNG to write, ``size_px`` (width, height) pixels.
+        t_max_m, r_max_deg: x-axis ranges.
+    """
+    # Agg canvas on a private Figure: no pyplot, no global backend switch, no GUI.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax_t, ax_r = fig.subplots(1, 2)
+    for label, t_errs, r_errs in runs:
+        t, r = as_errors(t_errs, "t_errs"), as_errors(r_errs, "r_errs")
+        n_failed = int((~np.isfinite(t) | ~np.isfinite(r)).sum())
+        name = f"{label} ({t.size} pairs, {n_failed} failed)"
+        line = None
+        for ax, errs, x_max in ((ax_t, t, t_max_m), (ax_r, r, r_max_deg)):
+            x, y = cumulative_curve(errs)
+            # A step curve from (0, 0), held at its last value to the axis end.
+            xs = np.concatenate([[0.0], x, [max(x_max, x[-1] if x.size else 0.0)]])
+            ys = np.concatenate([[0.0], y, [y[-1] if y.size else 0.0]])
+            kw = {"color": line.get_color()} if line is not None else {}
+            (line,) = ax.step(xs, ys, where="post", label=name, **kw)
+    for c in CUTOFFS_M:
+        if c <= t_max_m:
+            ax_t.axvline(c, color="0.7", lw=0.8, ls="--", zorder=0)
+    ax_t.set(xlim=(0, t_max_m), ylim=(0, 1.0), xlabel="translation error (m)", ylabel="fraction of pairs")
+    ax_r.set(xlim=(0, r_max_deg), ylim=(0, 1.0), xlabel="rotation error (deg)", ylabel="fraction of pairs")
+    ax_t.set_title("Cumulative translation error")
+    ax_r.set_title("Cumulative rotation error")
+    for ax in (ax_t, ax_r):
+        ax.grid(True, alpha=0.3)
+    ax_r.legend(loc="lower right", fontsize="small")
+    fig.tight_layout()
+    # No bbox_inches="tight": it would change the pixel size the caller asked for.
+    fig.savefig(path, dpi=dpi, format="png")
+
+
+def write_run_report(results: dict, out_dir: str | Path) -> None:
+    """``table.md`` and ``curves.png`` of one run in ``out_dir``."""
+    out_dir = Path(out_dir)
+    label = run_label(results)
+    write_table([(label, results)], out_dir / "table.md", title=f"{label} on {results.get('dataset', '?')}")
+    t, r = errors_of(results)
+    plot_curves([(label, t, r)], out_dir / "curves.png")
+
+
+def _unique_labels(results: Sequence[dict], dirs: Sequence[Path]) -> list[str]:
+    labels = [run_label(r) for r in results]
+    for i, lab in enumerate(labels):
+        if labels.count(lab) > 1:
+            labels[i] = f"{lab} [{dirs[i].name}]"
+    # Still clashing (same directory name twice): fall back to the position.
+    return [f"{lab} #{i + 1}" if labels.count(lab) > 1 else lab for i, lab in enumerate(labels)]
+
+
+def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
+    """Overlay several runs: ``table.md``, ``curves.png`` and ``compare.json`` in ``out_dir``.
+
+    Each run's numbers are over its own pairs.  When the runs did not evaluate the same
+    pairs, the table adds a second section over the pairs common to all of them (and
+    ``compare.json`` a ``summary_common`` per run), since numbers over different pairs
+    do not compare.
+
+    Returns the ``compare.json`` dict.
+    """
+    dirs = [Path(d) for d in run_dirs]
+    if not dirs:
+        raise DatasetError(Path(out_dir), "compare needs at least one run directory")
+    loaded = [load_results(d) for d in dirs]
+    for res in loaded:
+        # Summaries are recomputed from the pairs: older or partial files compare too.
+        res["summary"] = summarize(*errors_of(res))
+    labels = _unique_labels(loaded, dirs)
+    key_sets = [{(p["ref"], p["query"]) for p in res["pairs"]} for res in loaded]
+    common = set.intersection(*key_sets)
+    same_pairs = all(k == key_sets[0] for k in key_sets)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+
+    text = "# Comparison\n\n" + format_table(list(zip(labels, loaded)))
+    runs_json = []
+    for d, label, res in zip(dirs, labels, loaded):
+        entry = {
+            "dir": str(d),
+            "label": label,
+            "dataset": res.get("dataset"),
+            "method": res["method"],
+            "features": res["features"],
+            "config": res["config"],
+            "summary": res["summary"],
+        }
+        if not same_pairs:
+            entry["summary_common"] = summarize(*errors_of(res, common))
+        runs_json.append(entry)
+    if not same_pairs:
+        common_runs = [(lab, {**res, "summary": e["summary_common"]}) for lab, res, e in zip(labels, loaded, runs_json)]
+        text += (
+            f"\n## Over the {len(common)} pairs common to all runs\n\n"
+            f"The runs evaluated different pairs ({', '.join(str(len(k)) for k in key_sets)}); "
+            "only these numbers compare like with like.\n\n" + format_table(common_runs)
+        )
+    (out_dir / "table.md").write_text(text, encoding="utf-8")
+    plot_curves([(lab, *errors_of(res)) for lab, res in zip(labels, loaded)], out_dir / "curves.png")
+    compare = {"runs": runs_json, "same_pairs": same_pairs, "n_common_pairs": len(common)}
+    write_json_atomic(out_dir / "compare.json", compare)
+    return compare

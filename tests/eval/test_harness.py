@@ -1,0 +1,318 @@
+"""The evaluation harness end to end on a tiny synthetic sequence.
+
+``perturbed-gt`` below is a real (if simple) method: it returns the ground-truth
+``T_query_ref`` right-multiplied by a rotation of a known angle and a translation of a
+known length, both drawn from the pair's seed, so the harness must report exactly
+those errors.  Options make it fail, raise, log its calls or get interrupted on chosen
+pairs.  It is registered at import; spawned workers find it because the harness
+imports the module that registered it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import signal
+import struct
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfels.cli import main as cli_main
+from nerfels.data.pairs import PairRecord, write_pairs_csv
+from nerfels.errors import ConfigError, DatasetError, NerfelsError
+from nerfels.eval.harness import jsonable, run_config, run_evaluation
+from nerfels.eval.report import write_json_atomic
+from nerfels.geometry.numpy_ops import relative_pose
+from nerfels.methods import MethodContext, PoseResult, register
+from nerfels.methods.pnp import pair_seed
+
+HERE = Path(__file__).resolve().parent
+N_FRAMES = 6
+
+
+def expected_perturbation(seed: int, ref: str, query: str) -> tuple[float, float, np.ndarray, np.ndarray]:
+    """(angle deg, length m, unit axis [3], unit direction [3]) the test method applies."""
+    rng = np.random.default_rng(pair_seed(seed, ref, query))
+    angle = float(rng.uniform(0.5, 12.0))
+    length = float(rng.uniform(0.01, 0.6))
+    axis = rng.normal(size=3)
+    direction = rng.normal(size=3)
+    return angle, length, axis / np.linalg.norm(axis), direction / np.linalg.norm(direction)
+
+
+def _rotation(axis: np.ndarray, angle_deg: float) -> np.ndarray:  # [3] -> [3, 3] (Rodrigues)
+    a = math.radians(angle_deg)
+    Kx = np.array([[0, -axis[2], axis[1]], [axis[2], 0, -axis[0]], [-axis[1], axis[0], 0]])
+    return np.eye(3) + math.sin(a) * Kx + (1 - math.cos(a)) * Kx @ Kx
+
+
+class PerturbedGroundTruth:
+    """T_est = T_gt @ [R_d, t_d]: rotation error = angle(R_d), translation error = |t_d|
+    (t_est - t_gt = R_gt t_d), both exact."""
+
+    name = "perturbed-gt"
+
+    def __init__(self, context: MethodContext):
+        if context.options.get("bad_option"):
+            raise ConfigError(f"perturbed-gt: bad_option={context.options['bad_option']!r} is not valid")
+        self.context = context
+        self.opts = context.options
+        self.calls = 0
+
+    def estimate(self, ref, query, observers=()):
+        key = [ref.name, query.name]
+        self.calls += 1
+        if "log" in self.opts:
+            with open(self.opts["log"], "a") as f:
+                f.write(f"{ref.name},{query.name}\n")
+        if self.opts.get("interrupt_after") and self.calls > self.opts["interrupt_after"]:
+            raise KeyboardInterrupt
+        time.sleep(self.opts.get("sleep_s", 0.0))
+        if key in self.opts.get("fail", []):
+            return PoseResult.failed("chosen to fail", n_matches=3)
+        if key in self.opts.get("raise", []):
+            raise ValueError("boom")
+        angle, length, axis, direction = expected_perturbation(self.context.seed, ref.name, query.name)
+        D = np.eye(4)
+        D[:3, :3] = _rotation(axis, angle)
+        D[:3, 3] = length * direction
+        T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+        # A global-RNG draw: identical across worker counts only because the harness
+        # reseeds the global RNGs per pair.
+        extras = {"global_draw": float(np.random.random()), "nan_value": math.nan, "arr": np.arange(2)}
+        return PoseResult(
+            status="ok", T_query_ref=T_gt @ D, n_matches=10, n_inliers=7, seconds={"solve": 1e-3}, extras=extras
+        )
+
+
+@register("perturbed-gt")
+def make_perturbed_gt(context: MethodContext) -> PerturbedGroundTruth:
+    return PerturbedGroundTruth(context)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory) -> tuple[Path, Path, list[tuple[str, str]]]:
+    """(sequence folder, pairs CSV, pair keys): 6 small synthetic frames, 10 pairs."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("eval")
+    seq = write_synthetic_sequence(root / "seq", SynthConfig(frames=N_FRAMES, width=40, height=30), progress=False)
+    names = [f"frame-{i:06d}" for i in range(N_FRAMES)]
+    keys = [(names[i], names[j]) for i in range(N_FRAMES) for j in range(i + 1, N_FRAMES) if j - i <= 2]
+    pairs = root / "pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(r, q, 0.5, 10.0, 0.3) for r, q in keys])
+    return seq, pairs, keys
+
+
+def _without_timing(results: dict) -> dict:
+    out = {k: v for k, v in results.items() if k != "pairs"}
+    out["pairs"] = [{k: v for k, v in rec.items() if k != "seconds"} for rec in results["pairs"]]
+    return out
+
+
+def _strict_load(path: Path) -> dict:
+    def no_constants(token):
+        raise ValueError(f"non-strict JSON token {token}")
+
+    return json.loads(path.read_text(), parse_constant=no_constants)
+
+
+def test_errors_are_exact_and_workers_give_identical_results(scene, tmp_path):
+    seq, pairs, keys = scene
+    ctx = MethodContext(features="gt", seed=7, options={"fail": [list(keys[1])], "raise": [list(keys[4])]})
+    r1 = run_evaluation(seq, pairs, "perturbed-gt", ctx, tmp_path / "w1", workers=1, progress=False)
+    r2 = run_evaluation(seq, pairs, "perturbed-gt", ctx, tmp_path / "w2", workers=2, progress=False)
+    assert _without_timing(r1) == _without_timing(r2)
+    assert _strict_load(tmp_path / "w2" / "results.json") == r2
+    assert [(p["ref"], p["query"]) for p in r2["pairs"]] == keys  # pairs-file order
+
+    for rec in r1["pairs"]:
+        key = (rec["ref"], rec["query"])
+        if key in (keys[1], keys[4]):
+            continue
+        angle, length, _, _ = expected_perturbation(7, *key)
+        assert rec["status"] == "ok"
+        assert rec["r_err_deg"] == pytest.approx(angle, abs=1e-6)
+        assert rec["t_err_m"] == pytest.approx(length, abs=1e-9)
+        assert (rec["n_matches"], rec["n_inliers"]) == (10, 7)
+        assert set(rec["seconds"]) == {"solve", "load_frames", "total"}
+        assert rec["extras"]["nan_value"] is None and rec["extras"]["arr"] == [0, 1]
+        np.testing.assert_allclose(np.array(rec["T_query_ref"]).shape, (4, 4))
+
+    failed, raised = r1["pairs"][1], r1["pairs"][4]
+    assert failed["status"] == "failed" and failed["reason"] == "chosen to fail" and failed["n_matches"] == 3
+    assert raised["status"] == "failed" and raised["reason"] == "ValueError: boom"
+    assert any("boom" in line for line in raised["traceback"])
+    for rec in (failed, raised):
+        assert rec["t_err_m"] is None and rec["r_err_deg"] is None and rec["T_query_ref"] is None
+
+    s = r1["summary"]
+    assert s["n_pairs"] == len(keys) and s["n_failed"] == 2
+    ok_t = sorted(expected_perturbation(7, *k)[1] for i, k in enumerate(keys) if i not in (1, 4))
+    n_under = sum(t < 0.25 for t in ok_t)
+    assert s["cutoffs"]["0.25"]["n"] == n_under
+    assert s["cutoffs"]["0.25"]["mean_t_err_m"] == pytest.approx(np.mean([t for t in ok_t if t < 0.25]))
+    assert s["median_t_err_m"] == pytest.approx(float(np.median(ok_t + [math.inf, math.inf])))
+    assert r1["complete"] is True
+    assert r1["config"] == run_config("perturbed-gt", ctx, "7scenes")
+
+    # The report files: a Markdown table and a real PNG of the size plot_curves draws.
+    assert "| perturbed-gt / gt |" in (tmp_path / "w1" / "table.md").read_text()
+    png = (tmp_path / "w1" / "curves.png").read_bytes()
+    assert png[:8] == b"\x89PNG\r\n\x1a\n"
+    assert struct.unpack(">II", png[16:24]) == (1200, 480)
+
+
+def test_resume_reruns_nothing_and_extends_max_pairs(scene, tmp_path):
+    seq, pairs, keys = scene
+    log = tmp_path / "calls.txt"
+    ctx = MethodContext(features="gt", options={"log": str(log)})
+    out = tmp_path / "run"
+    first = run_evaluation(seq, pairs, "perturbed-gt", ctx, out, max_pairs=4, progress=False)
+    assert len(first["pairs"]) == 4 and first["complete"] is True
+    assert log.read_text().splitlines() == [f"{r},{q}" for r, q in keys[:4]]
+
+    # The full run computes only the remaining pairs, and keeps the first four as they were.
+    full = run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False)
+    assert log.read_text().splitlines() == [f"{r},{q}" for r, q in keys]
+    assert full["pairs"][:4] == first["pairs"]
+    # A third run reruns nothing at all; the timings stay those of the first runs.
+    again = run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False, workers=2)
+    assert len(log.read_text().splitlines()) == len(keys)
+    assert again["pairs"] == full["pairs"]
+
+
+def test_config_mismatch_is_refused_unless_overwrite(scene, tmp_path):
+    seq, pairs, _ = scene
+    out = tmp_path / "run"
+    run_evaluation(seq, pairs, "perturbed-gt", MethodContext(features="gt", seed=1), out, max_pairs=2, progress=False)
+    with pytest.raises(ConfigError, match=r"seed: stored 1, now 2.*--overwrite"):
+        run_evaluation(seq, pairs, "perturbed-gt", MethodContext(features="gt", seed=2), out, progress=False)
+    res = run_evaluation(
+        seq, pairs, "perturbed-gt", MethodContext(features="gt", seed=2), out, max_pairs=2, progress=False, overwrite=True
+    )
+    assert res["config"]["seed"] == 2 and len(res["pairs"]) == 2
+    assert json.loads((out / "results.json").read_text())["config"]["seed"] == 2
+
+
+def test_results_from_another_pairs_file_are_refused(scene, tmp_path):
+    seq, pairs, keys = scene
+    out = tmp_path / "run"
+    ctx = MethodContext(features="gt")
+    run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False)
+    with pytest.raises(ConfigError, match="not in the pairs file"):
+        run_evaluation(seq, keys[:3], "perturbed-gt", ctx, out, progress=False)
+
+
+def test_interrupt_leaves_valid_partial_results_and_resumes(scene, tmp_path):
+    seq, pairs, keys = scene
+    log = tmp_path / "calls.txt"
+    out = tmp_path / "run"
+    ctx = MethodContext(features="gt", options={"log": str(log), "interrupt_after": 3})
+    with pytest.raises(KeyboardInterrupt):
+        run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False, save_every_s=3600)
+    partial = _strict_load(out / "results.json")
+    assert [(p["ref"], p["query"]) for p in partial["pairs"]] == keys[:3]
+    assert partial["complete"] is False and partial["summary"]["n_pairs"] == 3
+    # interrupt_after counts calls per built method, so a fresh run gets through 3 more.
+    with pytest.raises(KeyboardInterrupt):
+        run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False)
+    assert len(_strict_load(out / "results.json")["pairs"]) == 6
+    calls = log.read_text().splitlines()
+    # Each run calls its interrupted pair once more; no finished pair is ever rerun.
+    assert calls == [f"{r},{q}" for r, q in keys[:4]] + [f"{r},{q}" for r, q in keys[3:7]]
+
+
+def test_killed_run_always_leaves_a_parseable_file(scene, tmp_path):
+    """SIGKILL a run mid-way while reading results.json as fast as possible: every read
+    parses (atomic replace), and the file holds the pairs finished by then."""
+    seq, pairs, _ = scene
+    out = tmp_path / "run"
+    script = f"""
+import sys
+sys.path.insert(0, {str(HERE)!r})
+import test_harness
+from nerfels.eval.harness import run_evaluation
+from nerfels.methods import MethodContext
+run_evaluation({str(seq)!r}, {str(pairs)!r}, "perturbed-gt", MethodContext(features="gt", options={{"sleep_s": 0.15}}),
+               {str(out)!r}, progress=False, save_every_s=0.0)
+"""
+    proc = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    results = out / "results.json"
+    reads, n_pairs, deadline = 0, 0, time.monotonic() + 60
+    try:
+        while n_pairs < 3 and time.monotonic() < deadline and proc.poll() is None:
+            if results.exists():
+                n_pairs = len(_strict_load(results)["pairs"])
+                reads += 1
+    finally:
+        proc.send_signal(signal.SIGKILL)
+        proc.wait()
+    assert proc.returncode == -signal.SIGKILL, proc.stderr.read().decode()[-2000:]
+    assert n_pairs >= 3 and reads > 1
+    final = _strict_load(results)
+    assert final["complete"] is False and len(final["pairs"]) >= 3
+
+
+def test_write_json_atomic_keeps_old_file_on_failure(tmp_path):
+    path = tmp_path / "results.json"
+    write_json_atomic(path, {"a": 1})
+    with pytest.raises(ValueError):
+        write_json_atomic(path, {"a": math.nan})  # strict JSON refuses NaN before touching the file
+    with pytest.raises(TypeError):
+        write_json_atomic(path, {"a": object()})
+    assert json.loads(path.read_text()) == {"a": 1}
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["results.json"]
+
+
+def test_worker_errors_reach_the_caller(scene, tmp_path):
+    seq, pairs, _ = scene
+    ctx = MethodContext(features="gt", options={"bad_option": "x"})
+    with pytest.raises(NerfelsError, match="bad_option='x' is not valid"):
+        run_evaluation(seq, pairs, "perturbed-gt", ctx, tmp_path / "run", workers=2, progress=False)
+
+
+def test_bad_inputs_are_named(scene, tmp_path):
+    seq, pairs, _ = scene
+    ctx = MethodContext(features="gt")
+    with pytest.raises(DatasetError, match=r"pair 2 \(frame-000000, frame-000099\): no frame named 'frame-000099'"):
+        run_evaluation(seq, [("frame-000000", "frame-000001"), ("frame-000000", "frame-000099")], "perturbed-gt",
+                       ctx, tmp_path / "a", progress=False)
+    with pytest.raises(ConfigError, match="unknown method 'nope'"):
+        run_evaluation(seq, pairs, "nope", ctx, tmp_path / "b", progress=False)
+    with pytest.raises(ConfigError, match="workers"):
+        run_evaluation(seq, pairs, "perturbed-gt", ctx, tmp_path / "c", workers=0, progress=False)
+    (tmp_path / "d").mkdir()
+    (tmp_path / "d" / "results.json").write_text("{not json")
+    with pytest.raises(DatasetError, match="not valid JSON"):
+        run_evaluation(seq, pairs, "perturbed-gt", ctx, tmp_path / "d", progress=False)
+
+
+def test_jsonable_is_strict():
+    obj = {"x": np.float32(1.5), "y": [math.inf, np.int64(3)], "z": np.array([[1.0, np.nan]]), 4: Path("/a"), "b": np.bool_(True)}
+    assert jsonable(obj) == {"x": 1.5, "y": [None, 3], "z": [[1.0, None]], "4": "/a", "b": True}
+    json.dumps(jsonable(obj), allow_nan=False)
+
+
+def test_cli_eval_writes_the_three_files(scene, tmp_path, capsys):
+    seq, pairs, _ = scene
+    out = tmp_path / "cli"
+    rc = cli_main(["eval", str(seq), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
+                   "--out", str(out), "--max-pairs", "3", "--seed", "5", "--option", "sleep_s=0", "--no-progress"])
+    assert rc == 0
+    assert sorted(p.name for p in out.iterdir()) == ["curves.png", "results.json", "table.md"]
+    res = _strict_load(out / "results.json")
+    assert res["config"]["seed"] == 5 and res["config"]["options"] == {"sleep_s": "0"}
+    assert len(res["pairs"]) == 3
+    assert "perturbed-gt / gt" in capsys.readouterr().out
+    # A mismatching rerun is a clean CLI error (exit 1, no traceback).
+    rc = cli_main(["eval", str(seq), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
+                   "--out", str(out), "--no-progress"])
+    assert rc == 1
+    assert "different run" in capsys.readouterr().err
