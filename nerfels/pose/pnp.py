@@ -29,8 +29,7 @@ at most ``ransac_px``.  Failures (too few matches, degenerate geometry, too few
 inliers, solver exceptions, non-finite or non-rigid output) return a ``PnPResult``
 with ``status="failed"`` and a reason; nothing is raised for them.
 
-Default threshold: 4 px at 640x480 (see ``PnPConfig.ransac_px``); hloc uses 12 px for
-SuperPoint keypoints on ~1024 px images, which is looser than SIFT on VGA needs.
+Default threshold: 4 px at 640x480, chosen by measurement (see ``PnPConfig.ransac_px``).
 """
 
 from __future__ import annotations
@@ -60,9 +59,13 @@ class PnPConfig:
         solver: ``"poselib"`` or ``"opencv"`` (``"poselib"`` falls back to OpenCV when
             poselib is not importable).
         ransac_px: inlier threshold on the reprojection error, in query pixels.
-            4 px: on the HoloLens and 7-Scenes pairs with SIFT, 2-8 px gave the same
-            median errors within noise and 1 px lost inliers (measurement in the
-            project report); at 1 px keypoint noise 4 px keeps ~99.9 % of inliers.
+            4 px, measured with OpenCV SIFT (ratio 0.8) + poselib on the shared real
+            pairs (median rotation / translation error at 1, 2, 4, 8, 12 px):
+            HoloLens 2 frames apart 0.60/0.39/0.38/0.44/0.45 deg, 7-Scenes 10 apart
+            1.02/1.00/0.84/0.83/0.84 deg, 20 apart 1.72/1.62/1.60/1.77/1.78 deg:
+            1-2 px lose inliers, 8-12 px admit bad ones.  hloc's 12 px is for
+            SuperPoint on ~1024 px images.  At 1 px Gaussian noise 4 px keeps
+            99.97 % of true inliers.
         max_iterations: RANSAC iteration cap.
         min_iterations: RANSAC iterations always run (poselib only).
         confidence: RANSAC success probability that stops sampling early.
