@@ -146,8 +146,17 @@ class PnPMethod:
 @register("pnp")
 def make_pnp(context: MethodContext) -> PnPMethod:
     """Factory for ``get_method("pnp", context)``."""
-    from nerfels.features import get_features  # the feature presets import heavy libraries
+    from nerfels.features import get_config, get_features  # presets import heavy libraries lazily
 
     pnp_config, lift_config, feat_kw = _split_options(dict(context.options))
-    pipeline = get_features(context.features, keypoint_noise_px=context.keypoint_noise_px, **feat_kw)
+    # Keypoint noise is an option of the presets that simulate it (``gt``) only.
+    preset_fields = {f.name for f in dataclasses.fields(get_config(context.features))}
+    if "keypoint_noise_px" in preset_fields:
+        feat_kw.setdefault("keypoint_noise_px", context.keypoint_noise_px)
+    elif context.keypoint_noise_px:
+        raise ConfigError(
+            f"keypoint_noise_px={context.keypoint_noise_px:g} needs a feature preset that simulates "
+            f"keypoint noise (e.g. 'gt'); preset {context.features!r} detects real keypoints"
+        )
+    pipeline = get_features(context.features, **feat_kw)
     return PnPMethod(pipeline, pnp_config, lift_config, seed=context.seed)

@@ -213,3 +213,11 @@ def test_registered_method_with_sift(pair):
     t_err, r_err = pose_errors_np(res.T_query_ref, T_gt)
     assert r_err < 0.5 and t_err < 0.05
     assert res.n_inliers >= 30
+
+
+def test_keypoint_noise_needs_a_noise_preset():
+    _feature_presets()
+    with pytest.raises(ConfigError, match="keypoint_noise_px=1 needs a feature preset"):
+        get_method("pnp", MethodContext(features="sift", keypoint_noise_px=1.0))
+    with pytest.raises(ConfigError, match="unknown feature preset"):
+        get_method("pnp", MethodContext(features="surf"))
