@@ -221,3 +221,18 @@ def test_keypoint_noise_needs_a_noise_preset():
         get_method("pnp", MethodContext(features="sift", keypoint_noise_px=1.0))
     with pytest.raises(ConfigError, match="unknown feature preset"):
         get_method("pnp", MethodContext(features="surf"))
+
+
+def test_real_hololens_pair_with_sift(shared_data):
+    """A real pair 4 capture frames apart: SIFT + PnP lands within the sensor's error floor
+    (measured 0.32 deg / 2.5 cm; HoloLens depth is sparse, so most matches lack depth)."""
+    _feature_presets()
+    from nerfels.data.readers import open_sequence
+
+    seq = open_sequence(shared_data / "hololens-000")
+    ref, query = seq[10], seq[12]
+    res = get_method("pnp", MethodContext(features="sift")).estimate(ref, query)
+    assert res.status == "ok", res.reason
+    t_err, r_err = pose_errors_np(res.T_query_ref, relative_pose(ref.T_world_cam, query.T_world_cam))
+    assert r_err < 1.5 and t_err < 0.08
+    assert res.n_inliers >= 15 and res.extras["lift"]["invalid_depth"] > 0
