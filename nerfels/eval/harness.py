@@ -25,6 +25,7 @@ At the end it also writes ``OUT/table.md`` and ``OUT/curves.png``.
 from __future__ import annotations
 
 import importlib
+import importlib.util
 import json
 import math
 import os
@@ -200,7 +201,7 @@ def _restore_threads(before: dict[str, int]) -> None:
 
 
 def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_name: str,
-                 method_module: str | None, config: dict, threads: int) -> None:
+                 method_module: tuple[str, str | None] | None, config: dict, threads: int) -> None:
     """Spawned-process initializer: open the sequence and build the method once.
 
     Errors are stored, not raised: a raising initializer breaks the whole pool with no
@@ -213,7 +214,7 @@ def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_nam
     signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         if method_module is not None:
-            importlib.import_module(method_module)  # registers methods defined outside nerfels
+            _import_registering_module(method_module)  # methods registered outside nerfels
         from nerfels.data import open_sequence
 
         seq = open_sequence(dataset, format=format, **open_kwargs)
@@ -246,12 +247,15 @@ def _raise_worker_error(payload: tuple[bool, str, str]) -> None:
     raise RuntimeError(f"evaluation worker failed: {message}\n--- worker traceback ---\n{tb}")
 
 
-def _registering_module(method_name: str) -> str | None:
-    """The module a spawned worker must import for ``method_name`` to be registered.
+def _registering_module(method_name: str) -> tuple[str, str | None] | None:
+    """``(module name, its file)`` a spawned worker must import for ``method_name`` to be
+    registered, or None when nothing needs importing.
 
     Built-in methods register themselves on ``get_method``; methods registered by other
-    code (a plugin, a test) live in the module that defined their factory.  ``__main__``
-    needs no import: spawn re-runs the main script in each worker.
+    code (a plugin, a test) live in the module that defined their factory.  The file is
+    the fallback for modules not importable by name from a fresh process (pytest's
+    importlib mode, a script's folder not on ``sys.path``).  ``__main__`` needs no
+    import: spawn re-runs the main script in each worker.
     """
     from nerfels import methods
 
@@ -260,8 +264,30 @@ def _registering_module(method_name: str) -> str | None:
     factory = methods._FACTORIES.get(method_name)  # noqa: SLF001
     if factory is None:
         raise ConfigError(f"unknown method {method_name!r}; available: {', '.join(methods.available_methods())}")
-    module = getattr(factory, "__module__", None)
-    return None if module in (None, "__main__", "__mp_main__") else module
+    name = getattr(factory, "__module__", None)
+    if name in (None, "__main__", "__mp_main__"):
+        return None
+    return name, getattr(sys.modules.get(name), "__file__", None)
+
+
+def _import_registering_module(module: tuple[str, str | None]) -> None:
+    name, file = module
+    if name in sys.modules:
+        return
+    try:
+        importlib.import_module(name)
+        return
+    except ModuleNotFoundError:
+        if file is None:
+            raise
+    # Load the file under the same name, so that its factory registers as it did in the
+    # main process.
+    spec = importlib.util.spec_from_file_location(name, file)
+    if spec is None or spec.loader is None:
+        raise ImportError(f"cannot load module {name!r} from {file}")
+    mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
+    spec.loader.exec_module(mod)
 
 
 def _run_parallel(
