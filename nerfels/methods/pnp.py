@@ -65,9 +65,9 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
         if isinstance(default, float):
             return float(value)
         return str(value)
-    except (TypeError, ValueError):
-        kind = type(default).__name__
-        raise ConfigError(f"pnp option {name!r}: expected a {kind}, got {value!r}") from None
+    except (TypeError, ValueError, OverflowError):
+        kind = {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
+        raise ConfigError(f"pnp option {name!r}: expected {kind}, got {value!r}") from None
 
 
 def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:

@@ -228,7 +228,7 @@ def _solve_opencv(xy: np.ndarray, X: np.ndarray, K: np.ndarray, config: PnPConfi
     params.threshold = float(config.ransac_px)
     params.confidence = float(config.confidence)
     params.maxIterations = int(config.max_iterations)
-    params.randomGeneratorState = int(config.seed)
+    params.randomGeneratorState = int(config.seed) & 0x7FFFFFFF  # a C int: keep 31 bits
     params.isParallel = False  # parallel USAC is not reproducible
     ok, _, rvec, tvec, inl = cv2.solvePnPRansac(
         X.astype(np.float64), xy.astype(np.float64), K.astype(np.float64), None, params=params

@@ -12,7 +12,7 @@ from scipy.spatial.transform import Rotation
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.features.base import Keypoints, PairMatches
-from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose, transform_points_np
+from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose, transform_points_np
 from nerfels.methods import MethodContext, PoseResult, get_method
 from nerfels.methods.pnp import PnPMethod, _split_options, pair_seed
 from nerfels.pose.lift import LiftConfig
@@ -89,12 +89,14 @@ class ExactMatches:
         self.seen_seeds: list[int] = []
 
     def extract(self, frame: Frame) -> Keypoints:
-        raise NotImplementedError("ExactMatches only matches pairs")
+        """A regular grid of pixel centres every ``step`` pixels."""
+        v, u = np.mgrid[2 : frame.height - 2 : self.step, 2 : frame.width - 2 : self.step].reshape(2, -1)
+        xy = np.stack([u, v], -1).astype(np.float64)[: self.limit]
+        return Keypoints(xy=xy, scores=np.ones(len(xy), np.float32), descriptors=np.zeros((len(xy), 0), np.float32))
 
     def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
         self.seen_seeds.append(int(rng.integers(2**31)))
-        v, u = np.mgrid[2 : H - 2 : self.step, 2 : W - 2 : self.step].reshape(2, -1).astype(np.float64)
-        xy_ref = np.stack([u, v], -1)[: self.limit]
+        xy_ref = self.extract(ref).xy
         z = ref.depth[xy_ref[:, 1].astype(int), xy_ref[:, 0].astype(int)].astype(np.float64)
         X_ref = np.concatenate([xy_ref, np.ones((len(xy_ref), 1))], -1) @ np.linalg.inv(ref.K).T * z[:, None]
         X_q = transform_points_np(relative_pose(ref.T_world_cam, query.T_world_cam), X_ref)
@@ -177,9 +179,9 @@ def test_options_map_to_configs():
         _split_options({"ransac": 4})
     with pytest.raises(ConfigError, match="'seed'"):
         _split_options({"seed": 4})  # the seed comes from MethodContext.seed
-    with pytest.raises(ConfigError, match="'max_iterations': expected a int, got '1.5'"):
+    with pytest.raises(ConfigError, match="'max_iterations': expected an integer, got '1.5'"):
         _split_options({"max_iterations": "1.5"})
-    with pytest.raises(ConfigError, match="'refine': expected a bool"):
+    with pytest.raises(ConfigError, match="'refine': expected true or false"):
         _split_options({"refine": "maybe"})
     with pytest.raises(ConfigError, match="solver"):
         _split_options({"solver": "ransac"})
@@ -236,3 +238,15 @@ def test_real_hololens_pair_with_sift(shared_data):
     t_err, r_err = pose_errors_np(res.T_query_ref, relative_pose(ref.T_world_cam, query.T_world_cam))
     assert r_err < 1.5 and t_err < 0.08
     assert res.n_inliers >= 15 and res.extras["lift"]["invalid_depth"] > 0
+
+
+def test_large_pair_seeds_work_with_opencv(pair):
+    """crc32 seeds use all 32 bits; OpenCV's RNG state is a C int (regression)."""
+    ref, query, T_gt = pair
+    names = [(f"r{i}", f"q{i}") for i in range(40)]
+    big = next((r, q) for r, q in names if pair_seed(0, r, q) >= 2**31)
+    a = Frame(big[0], ref.rgb, ref.depth, ref.K, ref.T_world_cam)
+    b = Frame(big[1], query.rgb, query.depth, query.K, query.T_world_cam)
+    res = PnPMethod(ExactMatches(noise_px=0.5), PnPConfig(solver="opencv")).estimate(a, b)
+    assert res.status == "ok", res.reason
+    assert pose_errors_np(res.T_query_ref, T_gt)[1] < 0.1

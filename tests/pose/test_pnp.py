@@ -111,10 +111,12 @@ def test_poselib_pinhole_projection_matches_K():
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
-def test_fixed_seed_is_deterministic(solver):
+@pytest.mark.parametrize("seed", [11, 2**31, 2**32 - 1])  # any crc32 value is a valid seed
+def test_fixed_seed_is_deterministic(solver, seed):
     T_gt, X, xy, _ = sample_problem(np.random.default_rng(3), outlier_ratio=0.6)
-    a = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver, seed=11))
-    b = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver, seed=11))
+    a = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver, seed=seed))
+    b = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver, seed=seed))
+    assert a.ok, a.reason
     np.testing.assert_array_equal(a.T_query_ref, b.T_query_ref)
     np.testing.assert_array_equal(a.inliers, b.inliers)
 
