@@ -28,6 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-pairs", type=int, default=None, metavar="N", help="keep N of the passing pairs at random")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of the --max-pairs draw (default 0)")
     parser.add_argument("--no-depth-check", action="store_true", help="count occluded points too (the paper's plain overlap)")
+    parser.add_argument("--combine", choices=("mean", "min"), default="mean",
+                        help="join the two directions by their mean (the paper, default) or the stricter min")
     parser.add_argument("--pixel-stride", type=int, default=8, metavar="P", help="use every P-th pixel in each direction (default 8)")
 
 
@@ -40,7 +42,9 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.data.pairs import OverlapConfig, search_pairs, write_pairs_csv
 
     start = time.perf_counter()
-    config = OverlapConfig(pixel_stride=args.pixel_stride, depth_check=not args.no_depth_check)
+    config = OverlapConfig(
+        pixel_stride=args.pixel_stride, depth_check=not args.no_depth_check, combine=args.combine
+    )
     sequence = open_sequence(args.dataset, format=args.format)
     result = search_pairs(
         sequence,

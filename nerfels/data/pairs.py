@@ -44,6 +44,9 @@ PAIRS_HEADER = ("ref", "query", "overlap", "rot_deg", "trans_m")
 # division in the projection without excluding any real measurement.
 _MIN_Z = 1e-6
 
+# How the two directional overlaps become one number (OverlapConfig.combine).
+_COMBINE = {"mean": lambda ab, ba: 0.5 * (ab + ba), "min": min}
+
 
 @dataclass(frozen=True)
 class OverlapConfig:
@@ -60,6 +63,8 @@ class OverlapConfig:
         missing_depth_counts: with ``depth_check``, whether a point landing on a pixel
             without valid depth counts as visible (True) or not (False: its visibility
             cannot be confirmed).
+        combine: how :func:`overlap` joins the two directions: ``"mean"`` (the paper's
+            average) or ``"min"`` (stricter: both views must see that much of each other).
     """
 
     pixel_stride: int = 8
@@ -67,8 +72,11 @@ class OverlapConfig:
     rel_tol: float = 0.05
     abs_tol: float = 0.05
     missing_depth_counts: bool = False
+    combine: str = "mean"
 
     def __post_init__(self) -> None:
+        if self.combine not in _COMBINE:
+            raise ConfigError(f"OverlapConfig.combine must be one of {sorted(_COMBINE)}, found {self.combine!r}")
         if not isinstance(self.pixel_stride, (int, np.integer)) or self.pixel_stride < 1:
             raise ConfigError(f"OverlapConfig.pixel_stride must be an integer >= 1, found {self.pixel_stride!r}")
         for name in ("rel_tol", "abs_tol"):
@@ -235,9 +243,10 @@ def directional_overlap(
 
 
 def overlap(frame_a: Frame | FrameView, frame_b: Frame | FrameView, config: OverlapConfig = OverlapConfig()) -> float:
-    """Symmetric overlap: the mean of ``a -> b`` and ``b -> a`` (paper, supplementary)."""
+    """Symmetric overlap: the mean (paper, supplementary) or, with ``config.combine ==
+    "min"``, the smaller of :func:`directional_overlap` ``a -> b`` and ``b -> a``."""
     a, b = _as_view(frame_a, config), _as_view(frame_b, config)
-    return 0.5 * (directional_overlap(a, b, config) + directional_overlap(b, a, config))
+    return float(_COMBINE[config.combine](directional_overlap(a, b, config), directional_overlap(b, a, config)))
 
 
 def directional_overlap_reference(frame_a: Frame, frame_b: Frame, config: OverlapConfig = OverlapConfig()) -> float:
@@ -305,16 +314,18 @@ def _box_corners(box: np.ndarray) -> np.ndarray:  # [2, 3] -> [8, 3]
     return box[idx, [0, 1, 2]]
 
 
-def can_overlap(frame_a: FrameView, frame_b: FrameView) -> bool:
-    """Cheap test: False only if neither frame's points can project into the other.
+def can_overlap(frame_a: FrameView, frame_b: FrameView, combine: str = "mean") -> bool:
+    """Cheap test: False only if the pair's :func:`overlap` is certainly 0.
 
     Conservative by construction: ``a``'s points lie in the (convex) box ``a.box_cam``;
     if all eight corners of that box lie strictly outside one of ``b``'s frustum planes,
     so does every point of ``a``, so ``a -> b`` is exactly 0 (with or without the depth
-    check).  When that holds both ways the symmetric overlap is 0.  A small margin keeps
-    floating-point rounding from ever rejecting a pair the exact test would accept.
+    check).  The mean is 0 when that holds both ways, the min (``combine="min"``) when it
+    holds either way.  A small margin keeps floating-point rounding from ever rejecting
+    a pair the exact test would accept.
     """
-    return _may_see(frame_a, frame_b) or _may_see(frame_b, frame_a)
+    ab, ba = _may_see(frame_a, frame_b), _may_see(frame_b, frame_a)
+    return (ab and ba) if combine == "min" else (ab or ba)
 
 
 def _may_see(a: FrameView, b: FrameView) -> bool:
@@ -380,16 +391,18 @@ def search_pairs(
     n_prefiltered = 0
     # The pre-filter only proves "overlap == 0", which passes when min_overlap == 0.
     prefilter = min_overlap > 0.0
+    combine = _COMBINE[config.combine]
     for a, b in tqdm(candidates, desc="overlap", unit="pair", disable=not progress, leave=False):
         va, vb = views[a], views[b]
-        if prefilter and not can_overlap(va, vb):
+        if prefilter and not can_overlap(va, vb, config.combine):
             n_prefiltered += 1
             continue
         o_ab = directional_overlap(va, vb, config)
-        # The mean cannot reach min_overlap if o_ab + 1 falls short: skip b -> a.
-        if o_ab + 1.0 < 2.0 * min_overlap:
+        # b -> a is at most 1, so the combined value is at most combine(o_ab, 1): when
+        # that falls short of min_overlap, b -> a need not be computed.
+        if combine(o_ab, 1.0) < min_overlap:
             continue
-        value = 0.5 * (o_ab + directional_overlap(vb, va, config))
+        value = float(combine(o_ab, directional_overlap(vb, va, config)))
         if min_overlap <= value <= max_overlap:
             rot, trans = relative_motion(va.T_world_cam, vb.T_world_cam)
             passed.append(PairRecord(sequence.names[indices[a]], sequence.names[indices[b]], value, rot, trans))

@@ -124,6 +124,19 @@ def test_sideways_translation_on_a_plane_overlaps_by_the_known_fraction(pixel_st
         assert overlap(a, b, cfg) == pytest.approx(1 - fraction, abs=1.0 / W)
 
 
+def test_a_closer_camera_sees_part_of_the_far_one_and_combine_picks_mean_or_min():
+    # b halfway to the wall sees the central half (in each direction) of a's footprint:
+    # a -> b = 1/4 and b -> a = 1, so the mean is 5/8 and the min 1/4.
+    a, b = make_frame(pose(), wall_z=3.0), make_frame(pose(c=(0.0, 0.0, 1.5)), wall_z=3.0)
+    mean, least = OverlapConfig(pixel_stride=2), OverlapConfig(pixel_stride=2, combine="min")
+    tol = 2 * 2 / H
+    assert directional_overlap(a, b, mean) == pytest.approx(0.25, abs=tol)
+    assert directional_overlap(b, a, mean) == 1.0
+    assert overlap(a, b, mean) == pytest.approx(0.625, abs=tol)
+    assert overlap(a, b, least) == directional_overlap(a, b, mean)
+    assert overlap(b, a, least) == overlap(a, b, least)
+
+
 @pytest.mark.parametrize("depth_check", [True, False])
 def test_a_query_looking_away_sees_nothing(depth_check):
     # Rotated 180 deg about y: every point is behind the query (and would project inside
@@ -233,13 +246,17 @@ def test_frustum_prefilter_never_drops_an_overlapping_pair():
                           wall_z=4.0) for i in range(4)]
     cfg = OverlapConfig(pixel_stride=4, depth_check=False)  # the loosest overlap
     views = [frame_view(f, cfg) for f in frames]
-    rejected = 0
+    rejected = rejected_min = 0
     for i, a in enumerate(views):
         for b in views[i + 1 :]:
+            ab, ba = directional_overlap(a, b, cfg), directional_overlap(b, a, cfg)
             if not can_overlap(a, b):
                 rejected += 1
-                assert directional_overlap(a, b, cfg) == 0.0 and directional_overlap(b, a, cfg) == 0.0
-    assert rejected >= 10  # the test is not vacuous
+                assert ab == 0.0 and ba == 0.0
+            if not can_overlap(a, b, combine="min"):
+                rejected_min += 1
+                assert min(ab, ba) == 0.0
+    assert rejected >= 10 and rejected_min > rejected  # the test is not vacuous
 
 
 # ---------------------------------------------------------------------- pair search
@@ -290,6 +307,21 @@ def test_pair_records_carry_the_analytic_relative_pose():
     assert relative_motion(T_wr, T_wq) == pytest.approx((45.0, 0.5))
 
 
+def test_find_pairs_with_min_combine_uses_the_weaker_direction():
+    # Frames along the optical axis: the one behind sees the one in front's view and more.
+    seq = make_sequence([pose(c=(0.0, 0.0, z)) for z in (0.0, 0.5, 1.0, 1.5)], wall_z=3.0)
+    for combine in ("mean", "min"):
+        cfg = OverlapConfig(pixel_stride=2, combine=combine)
+        pairs = find_pairs(seq, stride=1, min_overlap=0.3, max_overlap=0.9, config=cfg, progress=False)
+        want = [(seq.names[i], seq.names[j]) for i in range(4) for j in range(i + 1, 4)
+                if 0.3 <= overlap(seq[i], seq[j], cfg) <= 0.9]
+        assert [(p.ref, p.query) for p in pairs] == want and want
+        for p in pairs:
+            assert p.overlap == overlap(seq[p.ref], seq[p.query], cfg)
+    # (0, 3): a -> b is (1.5 / 3)^2 = 1/4 of the far view, b -> a all of it.
+    assert overlap(seq[0], seq[3], OverlapConfig(pixel_stride=2, combine="min")) == pytest.approx(0.25, abs=0.1)
+
+
 def test_zero_min_overlap_keeps_pairs_that_cannot_overlap():
     away = make_sequence([pose(), pose(rot_y(180.0))], wall_z=3.0)
     pairs = find_pairs(away, stride=1, min_overlap=0.0, max_overlap=0.5, progress=False)
@@ -327,6 +359,8 @@ def test_bad_search_arguments_raise_config_errors():
         OverlapConfig(pixel_stride=0)
     with pytest.raises(ConfigError, match="rel_tol"):
         OverlapConfig(rel_tol=-0.1)
+    with pytest.raises(ConfigError, match="combine"):
+        OverlapConfig(combine="max")
     with pytest.raises(ConfigError, match="abs_tol"):
         OverlapConfig(abs_tol=float("nan"))
 
@@ -417,7 +451,7 @@ def test_cli_writes_pairs_and_prints_a_summary(tmp_path, monkeypatch, capsys):
     assert summary.startswith("8 frames scanned, 27 pairs tested (1 of 28 skipped") and "11 found in [0.42, 0.8]" in summary
     assert "median overlap 0.70" in summary and str(out) in summary
 
-    assert main(argv + ["--max-pairs", "3", "--seed", "4", "--no-depth-check"]) == 0
+    assert main(argv + ["--max-pairs", "3", "--seed", "4", "--no-depth-check", "--combine", "min"]) == 0
     assert len(read_pairs_csv(out)) == 3
     assert "3 kept" in capsys.readouterr().out
     # Bad values are reported without a traceback.
