@@ -15,13 +15,13 @@ Solvers (``PnPConfig.solver``):
   ``PINHOLE`` model projects ``u = fx x / z + cx`` with no half-pixel shift, i.e. the
   same pixel-centre-at-integer convention as ``docs/conventions.md``, so ``K``'s
   entries are passed unchanged (tested: a noise-free synthetic projection recovers
-  the pose to ~1e-9).  Its RANSAC takes a ``seed``, and runs single-threaded, so a
-  fixed seed gives bit-identical results.
+  the pose to better than 1e-6).  Its RANSAC takes a ``seed`` and runs
+  single-threaded, so a fixed seed gives bit-identical results.
 - ``"opencv"`` (fallback, and used automatically when poselib cannot be imported):
   ``cv2.solvePnPRansac`` with USAC/MAGSAC++ scoring (never OpenCV's classic RANSAC),
   configured through ``cv2.UsacParams`` so that the seed is ours
-  (``randomGeneratorState``), then ``cv2.solvePnPRefineLM`` on the inliers.  OpenCV
-  uses the same projection as poselib.
+  (``randomGeneratorState`` takes the seed's low 31 bits; single-threaded), then
+  ``cv2.solvePnPRefineLM`` on the inliers.  OpenCV uses the same projection.
 
 The final inlier set is recomputed from the final pose for both solvers: a match is an
 inlier when the point is in front of the query camera and its reprojection error is
