@@ -99,6 +99,7 @@ class FrameView:
             coordinates, ``[M, 3]``.
         box_cam: axis-aligned bounds of ``points_cam`` as ``[2, 3]`` (min row, max row),
             used by the frustum pre-filter; None when ``M == 0``.
+        pixel_stride: the ``OverlapConfig.pixel_stride`` the points were sampled with.
     """
 
     name: str
@@ -107,6 +108,7 @@ class FrameView:
     depth: np.ndarray  # [H, W]
     points_cam: np.ndarray  # [M, 3]
     box_cam: np.ndarray | None  # [2, 3]
+    pixel_stride: int
 
     @property
     def height(self) -> int:
@@ -195,11 +197,19 @@ def frame_view(frame: Frame, config: OverlapConfig = OverlapConfig()) -> FrameVi
         depth=depth,
         points_cam=points,
         box_cam=box,
+        pixel_stride=s,
     )
 
 
 def _as_view(frame: Frame | FrameView, config: OverlapConfig) -> FrameView:
-    return frame if isinstance(frame, FrameView) else frame_view(frame, config)
+    if not isinstance(frame, FrameView):
+        return frame_view(frame, config)
+    if frame.pixel_stride != config.pixel_stride:
+        raise ConfigError(
+            f"frame view {frame.name!r} was sampled with pixel_stride={frame.pixel_stride}, "
+            f"but the config asks for pixel_stride={config.pixel_stride}"
+        )
+    return frame
 
 
 def directional_overlap(
@@ -213,8 +223,8 @@ def directional_overlap(
     ``d`` at the nearest pixel: ``|z - d| <= max(abs_tol, rel_tol d)``.
     A frame without valid depth sees nothing and is seen by nothing: 0.0.
 
-    Accepts frames or precomputed :class:`FrameView`\\ s (which must have been built with
-    the same ``pixel_stride``; the view's stored points are used as they are).
+    Accepts frames or precomputed :class:`FrameView`\\ s (built with the same
+    ``pixel_stride``, else ConfigError).
     """
     a, b = _as_view(frame_a, config), _as_view(frame_b, config)
     if len(a.points_cam) == 0:

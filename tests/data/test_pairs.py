@@ -236,6 +236,8 @@ def test_overlap_is_symmetric_and_accepts_views():
         for b in frames:
             assert overlap(a, b, cfg) == overlap(b, a, cfg)
             assert overlap(frame_view(a, cfg), frame_view(b, cfg), cfg) == overlap(a, b, cfg)
+    with pytest.raises(ConfigError, match="pixel_stride=4"):
+        overlap(frame_view(frames[0], cfg), frames[1], OverlapConfig(pixel_stride=2))
 
 
 def test_frustum_prefilter_never_drops_an_overlapping_pair():
