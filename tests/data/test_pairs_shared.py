@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import pytest
-
 from nerfels.cli import main
 from nerfels.data import open_sequence
 from nerfels.data.pairs import OverlapConfig, overlap, read_pairs_csv
