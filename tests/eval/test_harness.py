@@ -316,3 +316,28 @@ def test_cli_eval_writes_the_three_files(scene, tmp_path, capsys):
                    "--out", str(out), "--no-progress"])
     assert rc == 1
     assert "different run" in capsys.readouterr().err
+
+
+@pytest.mark.slow
+def test_pnp_with_gt_matches_end_to_end(tmp_path):
+    """The real ``pnp`` method on exact ``gt`` matches of a synthetic scene: errors at
+    round-off level without noise; with keypoint noise, the same file from 1 and 2 workers."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    seq = write_synthetic_sequence(tmp_path / "seq", SynthConfig(frames=16, width=160, height=120), progress=False)
+    names = [f"frame-{i:06d}" for i in range(16)]
+    pairs = tmp_path / "pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(names[i], names[i + 1], 0.5, 10.0, 0.3) for i in range(6)])
+
+    exact = run_evaluation(seq, pairs, "pnp", MethodContext(features="gt"), tmp_path / "exact", progress=False)
+    s = exact["summary"]
+    assert s["n_failed"] == 0
+    assert s["cutoffs"]["0.25"]["n"] == 6
+    assert s["cutoffs"]["0.25"]["mean_t_err_m"] < 1e-6 and s["cutoffs"]["0.25"]["mean_r_err_deg"] < 1e-5
+    assert s["recall"]["5cm_5deg"] == 1.0 and s["auc_r_deg"]["5"] > 0.9999
+
+    noisy = MethodContext(features="gt", keypoint_noise_px=1.0, seed=3)
+    n1 = run_evaluation(seq, pairs, "pnp", noisy, tmp_path / "n1", progress=False)
+    n2 = run_evaluation(seq, pairs, "pnp", noisy, tmp_path / "n2", workers=2, progress=False)
+    assert _without_timing(n1) == _without_timing(n2)
+    assert n1["summary"]["median_r_err_deg"] > 1e-3  # the noise did reach the poses
