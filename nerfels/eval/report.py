@@ -215,10 +215,8 @@ def write_run_report(results: dict, out_dir: str | Path) -> None:
 
 
 def _unique_labels(results: Sequence[dict], dirs: Sequence[Path]) -> list[str]:
-    labels = [run_label(r) for r in results]
-    for i, lab in enumerate(labels):
-        if labels.count(lab) > 1:
-            labels[i] = f"{lab} [{dirs[i].name}]"
+    base = [run_label(r) for r in results]
+    labels = [f"{lab} [{d.name}]" if base.count(lab) > 1 else lab for lab, d in zip(base, dirs)]
     # Still clashing (same directory name twice): fall back to the position.
     return [f"{lab} #{i + 1}" if labels.count(lab) > 1 else lab for i, lab in enumerate(labels)]
 
