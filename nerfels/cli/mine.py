@@ -1,0 +1,87 @@
+"""``nerfels mine``: mine Nerfels (3D keypoints, canonical frames, crops) from an RGB-D sequence."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "mine"
+HELP = "Mine Nerfels from a sequence with depth and ground-truth poses into MINED.npz + MINED.json."
+EPILOG = """\
+Keypoints of every frame are associated into 3D keypoints with the ground-truth depth
+and poses; those seen in more than t_f frames from a wide spread of directions become
+Nerfels (t_f chosen so that about --target-fraction of the 3D keypoints pass, as in the
+paper), each with a canonical frame and one crop per observing frame.  Running again
+with the same settings reuses MINED.npz (the settings' hash is in MINED.json);
+different settings recompute it.
+
+examples:
+  nerfels mine ../shared/data/hololens-000 --out mined/hololens --max-frames 60
+  nerfels mine ../shared/data/7scenes-redkitchen --out mined/kitchen --crop-size 48 --max-nerfels 128
+  nerfels mine synth/room --out mined/room --t-f 5 --paper
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synth)")
+    parser.add_argument("--out", required=True, metavar="MINED", help="output path; writes MINED.npz and MINED.json")
+    parser.add_argument("--features", default="sift", metavar="PRESET", help="keypoint preset (default sift)")
+    parser.add_argument("--max-keypoints", type=int, default=None, metavar="K", help="keypoints per frame (preset default)")
+    parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect from the folder)")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames")
+    parser.add_argument("--paper", action="store_true",
+                        help="start from the paper's settings (80 px crops, every observation, no cap) instead of the CPU default")
+    parser.add_argument("--crop-size", type=int, default=None, metavar="S", help="crop side in pixels (default 32; paper 80)")
+    parser.add_argument("--max-nerfels", type=int, default=None, metavar="N", help="cap on Nerfels (default 256; 0: no cap)")
+    parser.add_argument("--max-crops", type=int, default=None, metavar="N",
+                        help="cap on crops per Nerfel (default 24; 0: no cap)")
+    parser.add_argument("--radius", type=float, default=None, metavar="M", help="sphere radius r_s in metres (default 0.3)")
+    parser.add_argument("--target-fraction", type=float, default=None, metavar="F",
+                        help="choose t_f so that this fraction of 3D keypoints pass (default 0.2)")
+    parser.add_argument("--t-f", type=int, default=None, metavar="T", help="fixed t_f instead of --target-fraction")
+    parser.add_argument("--min-spacing", type=float, default=None, metavar="M", help="metres between Nerfels (default 0.15)")
+    parser.add_argument("--seed", type=int, default=None, help="seed of the validation split (default 0)")
+    parser.add_argument("--force", action="store_true", help="recompute even when a matching result exists")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def config_from_args(args: argparse.Namespace):
+    """The :class:`MiningConfig` the arguments describe."""
+    from nerfels.mining import MiningConfig
+
+    over: dict = {"features": args.features}
+    if args.max_keypoints is not None:
+        over["feature_options"] = {"max_keypoints": args.max_keypoints}
+    simple = {"crop_size": args.crop_size, "radius": args.radius, "min_spacing": args.min_spacing, "seed": args.seed}
+    over.update({k: v for k, v in simple.items() if v is not None})
+    if args.max_nerfels is not None:
+        over["max_nerfels"] = args.max_nerfels or None
+    if args.max_crops is not None:
+        over["max_crops_per_nerfel"] = args.max_crops or None
+    if args.t_f is not None:
+        over.update(t_f=args.t_f, target_fraction=None)
+    elif args.target_fraction is not None:
+        over["target_fraction"] = args.target_fraction
+    return MiningConfig.paper(**over) if args.paper else MiningConfig.cpu(**over)
+
+
+def run(args: argparse.Namespace) -> int:
+    import time
+
+    from nerfels.errors import ConfigError
+    from nerfels.mining import mine_dataset, mined_paths
+
+    if args.t_f is not None and args.target_fraction is not None:
+        raise ConfigError("give either --t-f or --target-fraction, not both")
+    start = time.perf_counter()
+    config = config_from_args(args)
+    mined, reused = mine_dataset(args.dataset, args.out, config, format=args.format, max_frames=args.max_frames,
+                                 force=args.force, progress=not args.quiet)
+    npz, js = mined_paths(args.out)
+    counts = mined.meta.get("counts", {})
+    detail = ""
+    if counts:
+        detail = (f" from {counts['frames']} frames ({counts['keypoints_3d']} 3D keypoints, "
+                  f"{counts['candidates']} seen in more than t_f = {mined.meta['t_f']} frames)")
+    how = "reused" if reused else "mined"
+    print(f"{how} {mined.summary()}{detail} -> {npz} + {js.name} ({time.perf_counter() - start:.1f} s)")
+    return 0

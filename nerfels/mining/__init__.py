@@ -1,0 +1,24 @@
+"""Mining Nerfels: 3D keypoints from ground-truth depth and poses, canonical frames, crops.
+
+    from nerfels.mining import MiningConfig, mine_dataset, MinedSet
+    mined, reused = mine_dataset("../shared/data/hololens-000", "mined/hololens", MiningConfig(), max_frames=60)
+    mined.summary()                      # "212 Nerfels, 3801 crops of 32x32 (...)"
+    i = mined.crops_of(0, "train")       # crop rows of Nerfel 0 used for training
+    mined.rgb[i], mined.K_crop[i], mined.T_nerfel_cam[i]
+    MinedSet.load("mined/hololens")      # .npz + .json written by mine_dataset / save
+
+See :mod:`nerfels.mining.mine` for the stages and :class:`MiningConfig` for the settings.
+"""
+
+from nerfels.mining.canonical import CanonicalFrames, SpherePoints, canonical_pose, canonical_rotation
+from nerfels.mining.crops import Crops, crop_intrinsics, extract_crops, sphere_bounds
+from nerfels.mining.mine import (MINING_VERSION, MinedSet, MiningConfig, config_hash, mine, mine_dataset, mined_paths,
+                                 split_observations)
+from nerfels.mining.tracks import (AssociationConfig, Selection, SelectionConfig, Tracks, associate, select_tracks)
+
+__all__ = [
+    "CanonicalFrames", "SpherePoints", "canonical_pose", "canonical_rotation", "Crops", "crop_intrinsics",
+    "extract_crops", "sphere_bounds", "MINING_VERSION", "MinedSet", "MiningConfig", "config_hash", "mine",
+    "mine_dataset", "mined_paths", "split_observations", "AssociationConfig", "Selection", "SelectionConfig",
+    "Tracks", "associate", "select_tracks",
+]

@@ -1,0 +1,269 @@
+"""Fixed-size crops of a frame around the projection of a Nerfel's sphere.
+
+A crop is the square image region that covers the projected sphere of radius ``r_s``
+around a Nerfel's canonical origin, resampled to ``S x S`` pixels.  It is a camera in
+its own right: the frame's camera (same pose) with intrinsics scaled and shifted so
+that its pixel centres are the resampling positions.  With the pixel-centre convention
+of ``docs/conventions.md`` (pixel ``(u, v)`` covers ``[u - 0.5, u + 0.5]``), a region of
+the frame spanning ``[u_c - h, u_c + h]`` mapped onto the crop span ``[-0.5, S - 0.5]``
+gives, with ``s = S / (2 h)``,
+
+    u' = s (u - u_c + h) - 0.5,   i.e.   fx' = s fx,   cx' = s (cx - u_c + h) - 0.5,
+
+which is ``PinholeCamera.crop`` at top-left pixel ``u_c - h + 0.5`` followed by
+``PinholeCamera.scale(s)``.  The centre of the crop, ``((S - 1) / 2, (S - 1) / 2)``,
+is the projection of the sphere centre.
+
+Resampling: RGB is bilinear.  A sphere 0.3 m across seen from a few metres covers
+hundreds of pixels, so an ``S = 32`` crop shrinks it by 5-10x and plain bilinear
+sampling would alias; with ``antialias`` the crop samples level ``L`` of a 2x2
+box-filter pyramid (mip-mapping) chosen so that the sampling step there is between 1
+and 2 level pixels.  Depth is nearest-neighbour from the full-resolution depth (never
+averaged across depth edges), and the mask marks crop pixels whose back-projected depth
+lies inside the sphere.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nerfels.geometry import PinholeCamera
+
+# The sphere must lie at least this far (metres) in front of the camera plane for its
+# projection to be a bounded ellipse we can crop; closer observations are skipped.
+MIN_SPHERE_CLEARANCE = 0.05
+
+
+def sphere_bounds(
+    center_cam: np.ndarray,  # [..., 3] sphere centres in the camera frame
+    radius: float,
+    camera: PinholeCamera,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Square pixel window around the projected centre that contains a sphere's projection.
+
+    The extreme ``u`` of the projected sphere come from the planes ``x = m z`` through
+    the camera centre tangent to the sphere: ``|x_c - m z_c| = r sqrt(1 + m^2)``, i.e.
+    ``m = (x_c z_c +- r sqrt(x_c^2 + z_c^2 - r^2)) / (z_c^2 - r^2)`` and ``u = fx m + cx``
+    (likewise for ``v``).  The projected centre is not the centre of the ellipse when
+    the sphere is off-axis, so the half side is the largest distance from the projected
+    centre to any of the four extremes.
+
+    Returns:
+        ``uv_center [..., 2]`` (projection of the centre), ``half [...]`` (half side of
+        the square in pixels) and ``ok [...]``: the sphere lies entirely at
+        ``z > MIN_SPHERE_CLEARANCE``.  ``half`` is NaN where not ok.
+    """
+    c = np.asarray(center_cam, dtype=np.float64)
+    x, y, z = c[..., 0], c[..., 1], c[..., 2]
+    r = float(radius)
+    ok = z - r > MIN_SPHERE_CLEARANCE
+    zs = np.where(ok, z, 1.0)
+    denom = np.where(ok, zs**2 - r**2, 1.0)
+    u_c = camera.fx * x / zs + camera.cx
+    v_c = camera.fy * y / zs + camera.cy
+    half = np.zeros_like(z)
+    for coord, f in ((x, camera.fx), (y, camera.fy)):
+        root = r * np.sqrt(np.maximum(coord**2 + zs**2 - r**2, 0.0))
+        for sign in (1.0, -1.0):
+            m = (coord * zs + sign * root) / denom
+            # extreme minus projected centre: (f m + c) - (f coord / z + c)
+            half = np.maximum(half, np.abs(f * (m - coord / zs)))
+    half = np.where(ok, half, np.nan)
+    return np.stack([u_c, v_c], -1), half, ok
+
+
+def crop_intrinsics(
+    camera: PinholeCamera,
+    uv_center: np.ndarray,  # [M, 2]
+    half: np.ndarray,  # [M]
+    size: int,
+) -> np.ndarray:
+    """Intrinsics ``[M, 4]`` ``(fx, fy, cx, cy)`` of ``size x size`` crops of ``camera``.
+
+    The crop spans ``[u_c - half, u_c + half] x [v_c - half, v_c + half]`` of the frame
+    (see the module docstring for the formula).
+    """
+    uv_center = np.asarray(uv_center, dtype=np.float64)
+    s = size / (2.0 * np.asarray(half, dtype=np.float64))
+    return np.stack([
+        s * camera.fx,
+        s * camera.fy,
+        s * (camera.cx - uv_center[:, 0] + half) - 0.5,
+        s * (camera.cy - uv_center[:, 1] + half) - 0.5,
+    ], -1)
+
+
+def crop_camera(K_crop: np.ndarray, size: int) -> PinholeCamera:
+    """The :class:`PinholeCamera` of one crop from its ``(fx, fy, cx, cy)`` row."""
+    fx, fy, cx, cy = (float(k) for k in K_crop)
+    return PinholeCamera(fx, fy, cx, cy, int(size), int(size))
+
+
+def crop_pixel_centres(size: int) -> np.ndarray:
+    """Pixel centres ``[S, S, 2]`` (u, v) of an ``S x S`` crop."""
+    v, u = np.meshgrid(np.arange(size, dtype=np.float64), np.arange(size, dtype=np.float64), indexing="ij")
+    return np.stack([u, v], -1)
+
+
+def crop_to_frame_pixels(
+    K_crop: np.ndarray,  # [M, 4]
+    camera: PinholeCamera,
+    size: int,
+) -> np.ndarray:
+    """Frame pixel coordinates ``[M, S, S, 2]`` of every crop pixel centre.
+
+    Crop and frame share the camera pose, so the same ray passes through crop pixel
+    ``u'`` and frame pixel ``u = fx (u' - cx') / fx' + cx``.
+    """
+    K_crop = np.asarray(K_crop, dtype=np.float64)
+    g = crop_pixel_centres(size)  # [S, S, 2]
+    fx, fy, cx, cy = (K_crop[:, i, None, None] for i in range(4))
+    u = camera.fx * (g[None, ..., 0] - cx) / fx + camera.cx
+    v = camera.fy * (g[None, ..., 1] - cy) / fy + camera.cy
+    return np.stack([u, v], -1)
+
+
+def box_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:  # image: [H, W, C]
+    """``levels + 1`` images: ``image`` as float32, then repeated 2x2 box averages.
+
+    An odd last row/column is dropped before averaging, which leaves the camera of the
+    level unchanged apart from the scale: level ``L`` has intrinsics
+    ``camera.scale(2**-L)`` (pixel ``(u, v)`` of level ``L`` covers frame pixels
+    ``[2^L u, 2^L (u + 1))``).
+    """
+    out = [np.asarray(image, dtype=np.float32)]
+    for _ in range(levels):
+        prev = out[-1]
+        H, W = prev.shape[0] // 2, prev.shape[1] // 2
+        if H == 0 or W == 0:
+            break
+        out.append(prev[: 2 * H, : 2 * W].reshape(H, 2, W, 2, -1).mean((1, 3)))
+    return out
+
+
+def bilinear(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples of ``image [H, W, C]`` at ``uv [..., 2]`` -> ``[..., C]``, ``inside [...]``.
+
+    Pixel centres are at integers; positions in the outer half pixel (``[-0.5, 0]``,
+    ``[W - 1, W - 0.5]``) take the edge value, positions outside the image area give
+    0 and ``inside = False``.
+    """
+    H, W = image.shape[:2]
+    u, v = uv[..., 0], uv[..., 1]
+    inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
+    u = np.clip(u, 0.0, W - 1.0)
+    v = np.clip(v, 0.0, H - 1.0)
+    u0 = np.minimum(np.floor(u).astype(np.int64), max(W - 2, 0))
+    v0 = np.minimum(np.floor(v).astype(np.int64), max(H - 2, 0))
+    u1, v1 = np.minimum(u0 + 1, W - 1), np.minimum(v0 + 1, H - 1)
+    a, b = (u - u0)[..., None], (v - v0)[..., None]
+    out = ((1 - a) * (1 - b) * image[v0, u0] + a * (1 - b) * image[v0, u1]
+           + (1 - a) * b * image[v1, u0] + a * b * image[v1, u1])
+    return np.where(inside[..., None], out, 0.0), inside
+
+
+def nearest(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Nearest-pixel samples of ``image [H, W, ...]`` at ``uv [..., 2]`` (0 outside)."""
+    H, W = image.shape[:2]
+    iu = np.floor(uv[..., 0] + 0.5).astype(np.int64)
+    iv = np.floor(uv[..., 1] + 0.5).astype(np.int64)
+    inside = (iu >= 0) & (iu < W) & (iv >= 0) & (iv < H)
+    vals = image[np.clip(iv, 0, H - 1), np.clip(iu, 0, W - 1)]
+    mask = inside.reshape(inside.shape + (1,) * (vals.ndim - inside.ndim))
+    return np.where(mask, vals, 0).astype(image.dtype), inside
+
+
+def mip_level(K_crop: np.ndarray, camera: PinholeCamera, max_level: int) -> np.ndarray:
+    """Pyramid level ``[M]`` per crop: ``floor(log2(step))`` for a step of ``fx / fx'`` pixels."""
+    step = camera.fx / np.asarray(K_crop, dtype=np.float64)[:, 0]
+    level = np.floor(np.log2(np.maximum(step, 1.0)) + 1e-9).astype(np.int64)
+    return np.clip(level, 0, max_level)
+
+
+@dataclass(frozen=True, eq=False)
+class Crops:
+    """Crops of one frame (``M`` crops of ``S x S`` pixels).
+
+    Attributes:
+        rgb: ``[M, S, S, 3]`` uint8 (0 outside the frame).
+        depth: ``[M, S, S]`` float32 z-depth in metres, nearest-neighbour (0 = invalid).
+        mask: ``[M, S, S]`` bool, back-projected depth inside the sphere.
+        K_crop: ``[M, 4]`` float64 crop intrinsics ``(fx, fy, cx, cy)``.
+        T_nerfel_cam: ``[M, 4, 4]`` float64, the crop camera in the Nerfel's frame.
+        level: ``[M]`` pyramid level the RGB was sampled from (0 = full resolution).
+        ok: ``[M]`` bool, False where the sphere is not entirely in front of the camera
+            (those rows are all zeros and must be dropped).
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+    K_crop: np.ndarray
+    T_nerfel_cam: np.ndarray
+    level: np.ndarray
+    ok: np.ndarray
+
+
+def extract_crops(
+    rgb: np.ndarray,  # [H, W, 3] uint8
+    depth: np.ndarray,  # [H, W] float32 metres
+    camera: PinholeCamera,
+    T_world_cam: np.ndarray,  # [4, 4]
+    T_world_nerfel: np.ndarray,  # [M, 4, 4]
+    radius: float,
+    size: int,
+    antialias: bool = True,
+    max_level: int = 4,
+) -> Crops:
+    """Crops of one frame around the spheres (radius ``radius``) at the Nerfels' origins."""
+    M = len(T_world_nerfel)
+    T_world_nerfel = np.asarray(T_world_nerfel, dtype=np.float64).reshape(M, 4, 4)
+    T_world_cam = np.asarray(T_world_cam, dtype=np.float64)
+    R_wc, t_wc = T_world_cam[:3, :3], T_world_cam[:3, 3]
+    # T_nerfel_cam = inv(T_world_nerfel) @ T_world_cam, batched
+    R_wn, t_wn = T_world_nerfel[:, :3, :3], T_world_nerfel[:, :3, 3]
+    R_nw = np.swapaxes(R_wn, -1, -2)
+    T_nerfel_cam = np.zeros((M, 4, 4))
+    T_nerfel_cam[:, :3, :3] = R_nw @ R_wc
+    T_nerfel_cam[:, :3, 3] = np.einsum("mij,mj->mi", R_nw, t_wc - t_wn)
+    T_nerfel_cam[:, 3, 3] = 1.0
+    # sphere centres (Nerfel origins) in the camera frame
+    center_cam = (t_wn - t_wc) @ R_wc  # [M, 3] = R_wc^T (t_wn - t_wc)
+
+    uv_c, half, ok = sphere_bounds(center_cam, radius, camera)
+    S = int(size)
+    rgb_out = np.zeros((M, S, S, 3), np.uint8)
+    depth_out = np.zeros((M, S, S), np.float32)
+    mask_out = np.zeros((M, S, S), bool)
+    K_crop = np.zeros((M, 4))
+    level = np.zeros(M, np.int64)
+    idx = np.flatnonzero(ok)
+    if len(idx):
+        K_crop[idx] = crop_intrinsics(camera, uv_c[idx], half[idx], S)
+        uv = crop_to_frame_pixels(K_crop[idx], camera, S)  # [m, S, S, 2] frame pixels
+        level[idx] = mip_level(K_crop[idx], camera, max_level) if antialias else 0
+        pyramid = box_pyramid(rgb, int(level.max()))
+        colour = np.zeros((len(idx), S, S, 3), np.float32)
+        for L in np.unique(level[idx]):
+            sel = level[idx] == L
+            L = min(int(L), len(pyramid) - 1)
+            # frame pixel u -> level-L pixel (u + 0.5) / 2^L - 0.5 (camera.scale(2^-L))
+            uv_L = (uv[sel] + 0.5) / 2.0**L - 0.5
+            colour[sel], _ = bilinear(pyramid[L], uv_L)
+            level[idx[sel]] = L
+        rgb_out[idx] = np.clip(np.round(colour), 0, 255).astype(np.uint8)
+        z, _ = nearest(np.asarray(depth, np.float32), uv)
+        z = np.where(np.isfinite(z) & (z > 0), z, 0.0).astype(np.float32)
+        depth_out[idx] = z
+        # back-project along the crop rays (z-depth is shared: same camera pose)
+        g = crop_pixel_centres(S)
+        Kc = K_crop[idx]
+        x = (g[None, ..., 0] - Kc[:, 2, None, None]) / Kc[:, 0, None, None] * z
+        y = (g[None, ..., 1] - Kc[:, 3, None, None]) / Kc[:, 1, None, None] * z
+        p_cam = np.stack([x, y, z], -1)  # [m, S, S, 3]
+        T = T_nerfel_cam[idx]
+        p_n = np.einsum("mij,mhwj->mhwi", T[:, :3, :3], p_cam) + T[:, None, None, :3, 3]
+        mask_out[idx] = (z > 0) & (np.linalg.norm(p_n, axis=-1) <= radius)
+    return Crops(rgb_out, depth_out, mask_out, K_crop, T_nerfel_cam, level, ok)

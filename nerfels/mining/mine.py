@@ -1,0 +1,675 @@
+"""Mining Nerfels from an RGB-D sequence with ground-truth poses (paper, section 4).
+
+Stages, each timed:
+
+1. **detect**: keypoints of every frame with a feature preset (default ``sift``, the
+   family used at test time); each keypoint's depth is read at its nearest pixel;
+2. **associate**: keypoints of different frames that back-project to the same place and
+   reproject consistently become one 3D keypoint (:mod:`nerfels.mining.tracks`);
+3. **select**: 3D keypoints seen in more than ``t_f`` frames from a wide spread of
+   directions, ``t_f`` chosen so that about ``target_fraction`` of them pass, spaced
+   out and capped (:func:`nerfels.mining.tracks.select_tracks`);
+4. **canonical**: a canonical frame per Nerfel from the scene points and normals inside
+   its sphere (:mod:`nerfels.mining.canonical`);
+5. **crops**: for every kept observation, an ``S x S`` crop around the projected sphere
+   with its intrinsics and its pose ``T_nerfel_cam`` (:mod:`nerfels.mining.crops`);
+6. **split**: a held-out set of observations per Nerfel for validation
+   (:func:`split_observations`).
+
+:func:`mine` runs them on a :class:`~nerfels.data.frame.Sequence`; :func:`mine_dataset`
+adds the cache: the result is one ``.npz`` plus a ``.json`` of metadata beside it, reused
+when the JSON's ``config_hash`` (config, feature settings, dataset path and frames, code
+version) matches.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import hashlib
+import json
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import numpy as np
+
+from nerfels.data.frame import Sequence
+from nerfels.errors import ConfigError, DatasetError, NerfelsError
+from nerfels.geometry import PinholeCamera
+from nerfels.mining.canonical import SpherePoints
+from nerfels.mining.crops import crop_camera, extract_crops
+from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, Tracks, associate, backproject,
+                                   sample_keypoint_depth, select_tracks, view_directions)
+
+# Bump when a change of this package changes what is mined from the same inputs, so
+# that cached results made by older code are recomputed.
+MINING_VERSION = 1
+
+
+@dataclass(frozen=True)
+class MiningConfig:
+    """Everything that decides what is mined (all of it goes into the cache key).
+
+    Attributes:
+        features: feature preset detecting the keypoints (``nerfels.features.PRESETS``).
+        feature_options: options of that preset (fields of its config).
+        merge_radius: metres between back-projected keypoints of one 3D keypoint.
+        max_reproj_px: pixels between a keypoint and another's reprojection.
+        max_depth_jump: relative depth change around a keypoint above which its depth
+            is not trusted.
+        target_fraction: choose ``t_f`` so that this fraction of the 3D keypoints are
+            kept (the paper's 0.2); None to use ``t_f``.
+        t_f: fixed frame-count threshold (keep 3D keypoints seen in more than ``t_f``
+            frames); only with ``target_fraction=None``.
+        min_view_angle_deg: least largest-angle between two of a keypoint's viewing rays.
+        min_spacing: metres between Nerfels (greedy suppression, longest tracks first).
+        max_nerfels: cap on the number of Nerfels (None: no cap).
+        radius: sphere radius ``r_s`` in metres (the paper's 0.3).
+        crop_size: side ``S`` of the square crops in pixels.
+        max_crops_per_nerfel: keep at most this many observations per Nerfel, chosen by
+            farthest-point sampling of their viewing directions (None: all).
+        antialias: sample the RGB from a box-filter pyramid level matching the crop's
+            scale (False: bilinear from the full-resolution image).
+        point_grid: scene points per frame and Nerfel for the canonical frame are
+            sampled on a ``point_grid x point_grid`` lattice.
+        val_fraction: fraction of each Nerfel's observations held out for validation.
+        val_widest: of those, how many are the observations farthest in viewing
+            direction from the rest (the others are drawn at random).
+        min_train: never hold out so many that fewer than this many remain for training.
+        seed: seeds the random part of the validation split.
+    """
+
+    features: str = "sift"
+    feature_options: Mapping[str, Any] = field(default_factory=dict)
+    merge_radius: float = 0.015
+    max_reproj_px: float = 2.0
+    max_depth_jump: float = 0.05
+    target_fraction: float | None = 0.2
+    t_f: int | None = None
+    min_view_angle_deg: float = 10.0
+    min_spacing: float = 0.15
+    max_nerfels: int | None = 256
+    radius: float = 0.3
+    crop_size: int = 32
+    max_crops_per_nerfel: int | None = 24
+    antialias: bool = True
+    point_grid: int = 24
+    val_fraction: float = 0.2
+    val_widest: int = 1
+    min_train: int = 3
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "feature_options", dict(self.feature_options))
+        _ = (self.association, self.selection)  # the sub-configs validate their fields
+        checks = [
+            ("radius", self.radius > 0, "> 0 metres"),
+            ("crop_size", isinstance(self.crop_size, (int, np.integer)) and self.crop_size >= 2, "an integer >= 2"),
+            ("max_crops_per_nerfel", self.max_crops_per_nerfel is None
+             or (isinstance(self.max_crops_per_nerfel, (int, np.integer)) and self.max_crops_per_nerfel >= 2),
+             "None or an integer >= 2"),
+            ("point_grid", isinstance(self.point_grid, (int, np.integer)) and self.point_grid >= 1, "an integer >= 1"),
+            ("val_fraction", 0 <= self.val_fraction < 1, "in [0, 1)"),
+            ("val_widest", isinstance(self.val_widest, (int, np.integer)) and self.val_widest >= 0, "an integer >= 0"),
+            ("min_train", isinstance(self.min_train, (int, np.integer)) and self.min_train >= 1, "an integer >= 1"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"MiningConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+
+    @property
+    def association(self) -> AssociationConfig:
+        return AssociationConfig(self.merge_radius, self.max_reproj_px, self.max_depth_jump)
+
+    @property
+    def selection(self) -> SelectionConfig:
+        return SelectionConfig(self.target_fraction, self.t_f, self.min_view_angle_deg, self.min_spacing, self.max_nerfels)
+
+    @staticmethod
+    def cpu(**overrides: Any) -> "MiningConfig":
+        """The CPU default: 32 px crops, at most 256 Nerfels of at most 24 crops each."""
+        return MiningConfig(**overrides)
+
+    @staticmethod
+    def paper(**overrides: Any) -> "MiningConfig":
+        """The paper's settings: ``r_s = 0.3``, ``N_c ~ 0.2 |K|``, every observation, no cap.
+
+        The paper trains its decoder on 80 x 60 images; crops here are square (a
+        sphere projects to a near-circle), so the paper preset uses 80 x 80.
+        """
+        base = dict(crop_size=80, max_nerfels=None, max_crops_per_nerfel=None, min_spacing=0.0)
+        return MiningConfig(**{**base, **overrides})
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> "MiningConfig":
+        names = {f.name for f in dataclasses.fields(MiningConfig)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"MiningConfig has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
+        return MiningConfig(**d)
+
+
+# ----------------------------------------------------------------------- result type
+
+_CROP_ARRAYS = ("rgb", "depth", "mask", "K_crop", "T_nerfel_cam", "nerfel_index", "frame_index", "keypoint_xy", "is_val")
+_NERFEL_ARRAYS = ("T_world_nerfel", "keypoint_xyz", "n_frames", "view_angle_deg", "normal_coherence", "n_points")
+
+
+@dataclass(frozen=True, eq=False)
+class MinedSet:
+    """Mined Nerfels of one sequence: ``N`` Nerfels and ``M`` crops of ``S x S`` pixels.
+
+    Per crop (rows sorted by Nerfel, then frame):
+        rgb ``[M, S, S, 3]`` uint8; depth ``[M, S, S]`` float32 metres (0 invalid,
+        nearest-neighbour); mask ``[M, S, S]`` bool (back-projected depth inside the
+        sphere); K_crop ``[M, 4]`` ``(fx, fy, cx, cy)`` of the crop camera;
+        T_nerfel_cam ``[M, 4, 4]`` the crop camera in its Nerfel's canonical frame;
+        nerfel_index ``[M]``; frame_index ``[M]`` into ``frame_names``; keypoint_xy
+        ``[M, 2]`` the detection in the full frame's pixels; is_val ``[M]`` bool.
+    Per Nerfel:
+        T_world_nerfel ``[N, 4, 4]``; keypoint_xyz ``[N, 3]`` the 3D keypoint (world);
+        n_frames ``[N]`` frames observing it (before the per-Nerfel crop cap);
+        view_angle_deg ``[N]`` largest angle between two viewing rays;
+        normal_coherence ``[N]`` |mean unit normal| inside the sphere (1 = planar);
+        n_points ``[N]`` scene points that fixed the origin.
+    And: radius ``r_s``, frame_names, meta (config, dataset, counts, ``t_f``, timings).
+    """
+
+    rgb: np.ndarray
+    depth: np.ndarray
+    mask: np.ndarray
+    K_crop: np.ndarray
+    T_nerfel_cam: np.ndarray
+    nerfel_index: np.ndarray
+    frame_index: np.ndarray
+    keypoint_xy: np.ndarray
+    is_val: np.ndarray
+    T_world_nerfel: np.ndarray
+    keypoint_xyz: np.ndarray
+    n_frames: np.ndarray
+    view_angle_deg: np.ndarray
+    normal_coherence: np.ndarray
+    n_points: np.ndarray
+    radius: float
+    frame_names: tuple[str, ...]
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        M, N = len(self.rgb), len(self.T_world_nerfel)
+        S = self.rgb.shape[1] if self.rgb.ndim == 4 else -1
+        expected = {
+            "rgb": (M, S, S, 3), "depth": (M, S, S), "mask": (M, S, S), "K_crop": (M, 4), "T_nerfel_cam": (M, 4, 4),
+            "nerfel_index": (M,), "frame_index": (M,), "keypoint_xy": (M, 2), "is_val": (M,),
+            "T_world_nerfel": (N, 4, 4), "keypoint_xyz": (N, 3), "n_frames": (N,), "view_angle_deg": (N,),
+            "normal_coherence": (N,), "n_points": (N,),
+        }
+        for name, shape in expected.items():
+            if tuple(getattr(self, name).shape) != shape:
+                raise ValueError(f"MinedSet.{name} must have shape {shape}, got {tuple(getattr(self, name).shape)}")
+        if M and (self.nerfel_index.min() < 0 or self.nerfel_index.max() >= N):
+            raise ValueError(f"MinedSet.nerfel_index must lie in [0, {N})")
+        if M and (self.frame_index.min() < 0 or self.frame_index.max() >= len(self.frame_names)):
+            raise ValueError(f"MinedSet.frame_index must lie in [0, {len(self.frame_names)})")
+
+    # ------------------------------------------------------------------ views
+    @property
+    def n_nerfels(self) -> int:
+        return len(self.T_world_nerfel)
+
+    @property
+    def n_crops(self) -> int:
+        return len(self.rgb)
+
+    @property
+    def crop_size(self) -> int:
+        return int(self.rgb.shape[1])
+
+    @property
+    def T_world_cam(self) -> np.ndarray:  # [M, 4, 4]
+        """Each crop's camera pose in the world, ``T_world_nerfel[n] @ T_nerfel_cam``."""
+        return self.T_world_nerfel[self.nerfel_index] @ self.T_nerfel_cam
+
+    @property
+    def keypoint_nerfel(self) -> np.ndarray:  # [N, 3]
+        """Each 3D keypoint in its Nerfel's canonical frame."""
+        R, t = self.T_world_nerfel[:, :3, :3], self.T_world_nerfel[:, :3, 3]
+        return np.einsum("nji,nj->ni", R, self.keypoint_xyz - t)
+
+    def crops_of(self, nerfel: int, split: str = "all") -> np.ndarray:
+        """Crop indices of one Nerfel; ``split`` is ``"all"``, ``"train"`` or ``"val"``."""
+        sel = self.nerfel_index == nerfel
+        if split == "train":
+            sel &= ~self.is_val
+        elif split == "val":
+            sel &= self.is_val
+        elif split != "all":
+            raise ValueError(f"split must be 'all', 'train' or 'val', got {split!r}")
+        return np.flatnonzero(sel)
+
+    def camera(self, crop: int) -> PinholeCamera:
+        """The :class:`PinholeCamera` of crop ``crop``."""
+        return crop_camera(self.K_crop[crop], self.crop_size)
+
+    def frame_name(self, crop: int) -> str:
+        return self.frame_names[int(self.frame_index[crop])]
+
+    def select_crops(self, keep: np.ndarray) -> "MinedSet":
+        """The same Nerfels with only the crops where ``keep [M]`` (bool or indices) holds."""
+        idx = np.flatnonzero(keep) if np.asarray(keep).dtype == bool else np.asarray(keep, dtype=np.int64)
+        return dataclasses.replace(self, **{k: getattr(self, k)[idx] for k in _CROP_ARRAYS})
+
+    def train(self) -> "MinedSet":
+        return self.select_crops(~self.is_val)
+
+    def val(self) -> "MinedSet":
+        return self.select_crops(self.is_val)
+
+    def summary(self) -> str:
+        t_f = self.meta.get("t_f")
+        return (f"{self.n_nerfels} Nerfels, {self.n_crops} crops of {self.crop_size}x{self.crop_size} "
+                f"({int(self.is_val.sum())} held out), r_s = {self.radius:g} m" + (f", t_f = {t_f}" if t_f else ""))
+
+    # ------------------------------------------------------------------ I/O
+    def save(self, path: str | Path) -> tuple[Path, Path]:
+        """Write ``PATH.npz`` and ``PATH.json`` atomically (each via a temporary file + ``os.replace``).
+
+        The JSON is written last: it marks the pair complete.  Returns both paths.
+        """
+        npz, js = mined_paths(path)
+        npz.parent.mkdir(parents=True, exist_ok=True)
+        arrays = {k: getattr(self, k) for k in _CROP_ARRAYS + _NERFEL_ARRAYS}
+        arrays["radius"] = np.float64(self.radius)
+        arrays["frame_names"] = np.asarray(self.frame_names, dtype=str)
+        tmp = npz.with_name(f".{npz.name}.tmp-{os.getpid()}")
+        try:
+            with open(tmp, "wb") as f:
+                np.savez(f, **arrays)
+            os.replace(tmp, npz)
+        finally:
+            tmp.unlink(missing_ok=True)
+        meta = {**self.meta, "npz": npz.name, "n_nerfels": self.n_nerfels, "n_crops": self.n_crops,
+                "crop_size": self.crop_size, "radius": self.radius, "frame_names": list(self.frame_names)}
+        _write_json_atomic(js, meta)
+        return npz, js
+
+    @staticmethod
+    def load(path: str | Path) -> "MinedSet":
+        """Read a set written by :meth:`save` (``path``: the ``.npz``, the ``.json`` or their stem)."""
+        npz, js = mined_paths(path)
+        if not npz.is_file():
+            raise DatasetError(npz, "mined Nerfels file is missing (run `nerfels mine` first)")
+        meta: dict = {}
+        if js.is_file():
+            try:
+                meta = json.loads(js.read_text())
+            except ValueError as exc:
+                raise DatasetError(js, f"is not valid JSON ({exc})") from None
+        try:
+            with np.load(npz, allow_pickle=False) as data:
+                missing = [k for k in _CROP_ARRAYS + _NERFEL_ARRAYS + ("radius", "frame_names") if k not in data]
+                if missing:
+                    raise DatasetError(npz, f"is not a mined Nerfels file: arrays {', '.join(missing)} are missing")
+                arrays = {k: data[k] for k in _CROP_ARRAYS + _NERFEL_ARRAYS}
+                radius, names = float(data["radius"]), tuple(str(n) for n in data["frame_names"])
+        except (OSError, ValueError) as exc:
+            raise DatasetError(npz, f"could not be read as .npz ({exc})") from None
+        meta.pop("frame_names", None)
+        try:
+            return MinedSet(**arrays, radius=radius, frame_names=names, meta=meta)
+        except ValueError as exc:
+            raise DatasetError(npz, f"inconsistent mined Nerfels file: {exc}") from None
+
+
+def mined_paths(path: str | Path) -> tuple[Path, Path]:
+    """``(PATH.npz, PATH.json)`` for an output path given with or without either suffix."""
+    p = Path(path)
+    stem = p.with_suffix("") if p.suffix in (".npz", ".json") else p
+    return stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".json")
+
+
+def _write_json_atomic(path: Path, obj: Any) -> None:
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, Path):
+        return str(obj)
+    if dataclasses.is_dataclass(obj):
+        return dataclasses.asdict(obj)
+    if isinstance(obj, Mapping):
+        return dict(obj)
+    return str(obj)
+
+
+# ------------------------------------------------------------------- pipeline pieces
+
+
+def farthest_directions(
+    dirs: np.ndarray,  # [n, 3] unit viewing directions
+    k: int,
+) -> np.ndarray:
+    """``k`` indices by farthest-point sampling on the sphere of directions (sorted).
+
+    Starts from the direction closest to the mean, then repeatedly adds the direction
+    whose smallest angle to the chosen ones is largest (ties: lowest index).
+    """
+    n = len(dirs)
+    if k >= n:
+        return np.arange(n)
+    mean = dirs.mean(0)
+    chosen = [int(np.argmax(dirs @ mean))]
+    best_cos = dirs @ dirs[chosen[0]]
+    for _ in range(k - 1):
+        best_cos[chosen] = np.inf
+        c = int(np.argmin(best_cos))
+        chosen.append(c)
+        best_cos = np.maximum(best_cos, dirs @ dirs[c])
+    return np.sort(np.asarray(chosen, dtype=np.int64))
+
+
+def split_observations(
+    dirs: np.ndarray,  # [n, 3] unit directions from the Nerfel toward each observing camera
+    val_fraction: float,
+    val_widest: int,
+    min_train: int,
+    rng: np.random.Generator,
+) -> np.ndarray:
+    """Held-out mask ``[n]`` for one Nerfel's observations.
+
+    ``n_val = min(round(val_fraction * n), n - min_train)`` (none when that is < 1).
+    The first ``min(val_widest, n_val)`` are chosen one at a time as the observation
+    whose smallest angle to the remaining (training) observations is largest -- the
+    widest baseline to what training sees; the rest are drawn uniformly at random from
+    the remaining observations.
+    """
+    n = len(dirs)
+    n_val = min(int(round(val_fraction * n)), n - min_train)
+    is_val = np.zeros(n, bool)
+    if n_val < 1:
+        return is_val
+    cos = np.clip(dirs @ dirs.T, -1.0, 1.0)
+    for _ in range(min(val_widest, n_val)):
+        train = ~is_val
+        # for every candidate, its largest cosine (smallest angle) to the other training views
+        c = np.where(train[None, :] & ~np.eye(n, dtype=bool), cos, -np.inf).max(1)
+        c[is_val] = np.inf
+        is_val[int(np.argmin(c))] = True
+    rest = np.flatnonzero(~is_val)
+    n_random = n_val - int(is_val.sum())
+    if n_random > 0:
+        is_val[rng.choice(rest, size=n_random, replace=False)] = True
+    return is_val
+
+
+@dataclass(frozen=True, eq=False)
+class Detections:
+    """Keypoints of all frames with valid depth, concatenated (``O`` observations)."""
+
+    frame: np.ndarray  # [O]
+    keypoint: np.ndarray  # [O] index within the frame's detections
+    xy: np.ndarray  # [O, 2]
+    xyz: np.ndarray  # [O, 3] world
+    score: np.ndarray  # [O]
+    n_detected: int  # keypoints before the depth check
+
+
+def detect(sequence: Sequence, frames: np.ndarray, extractor, max_depth_jump: float, progress: bool = True) -> Detections:
+    """Run ``extractor`` on ``frames`` and lift the keypoints with their depth."""
+    from tqdm import tqdm
+
+    parts: list[tuple] = []
+    n_detected = 0
+    for f in tqdm(frames, desc="mine: detect", unit="frame", disable=not progress):
+        frame = sequence[int(f)]
+        kp = extractor.extract(frame)
+        n_detected += len(kp)
+        z = sample_keypoint_depth(frame.depth, kp.xy, max_depth_jump)
+        ok = np.flatnonzero(z > 0)
+        xyz = backproject(kp.xy[ok], z[ok], frame.K, frame.T_world_cam)
+        parts.append((np.full(len(ok), f, np.int64), ok, kp.xy[ok], xyz, kp.scores[ok]))
+    cat = [np.concatenate([p[i] for p in parts]) if parts else None for i in range(5)]
+    return Detections(cat[0], cat[1].astype(np.int64), cat[2].reshape(-1, 2), cat[3].reshape(-1, 3),
+                      cat[4].astype(np.float32), n_detected)
+
+
+def frame_normals(
+    depth: np.ndarray,  # [H, W] metres
+    camera: PinholeCamera,
+    max_rel_curvature: float = 0.002,
+) -> np.ndarray:  # [H, W, 3]
+    """Camera-frame unit normals of a depth map via ``depth_to_normals``, 0 where unreliable.
+
+    ``depth_to_normals`` drops pixels next to depth jumps above 5%; a small step (a
+    picture 2 cm proud of a wall at 4 m is a 0.5% jump) passes that test and tilts the
+    normals along its edge.  Such pixels are also dropped here: on a plane the second
+    difference of depth along a row or column is only ``~2 (dd)^2 / d`` (perspective),
+    so a pixel is kept when ``|d[u-1] - 2 d[u] + d[u+1]| <= max_rel_curvature * d`` in
+    both directions.
+    """
+    import torch
+
+    from nerfels.geometry import depth_to_normals
+
+    d = np.asarray(depth, np.float64)
+    n, ok = depth_to_normals(torch.from_numpy(d), camera)
+    n, ok = n.numpy(), ok.numpy()
+    curv_u = np.zeros_like(d)
+    curv_v = np.zeros_like(d)
+    curv_u[:, 1:-1] = np.abs(d[:, :-2] - 2 * d[:, 1:-1] + d[:, 2:])
+    curv_v[1:-1, :] = np.abs(d[:-2, :] - 2 * d[1:-1, :] + d[2:, :])
+    ok &= (curv_u <= max_rel_curvature * d) & (curv_v <= max_rel_curvature * d)
+    return np.where(ok[..., None], n, 0.0)
+
+
+def mine(
+    sequence: Sequence,
+    config: MiningConfig = MiningConfig(),
+    *,
+    frames: np.ndarray | None = None,
+    extractor=None,
+    progress: bool = True,
+) -> MinedSet:
+    """Mine Nerfels from ``sequence`` (module docstring); nothing is read or written but frames.
+
+    Args:
+        frames: frame indices to use (default: all).
+        extractor: a feature pipeline with ``extract(frame) -> Keypoints`` (default:
+            ``get_features(config.features, **config.feature_options)``).
+    Raises NerfelsError when no 3D keypoint passes the selection.
+    """
+    from tqdm import tqdm
+
+    timings: dict[str, float] = {}
+    start = clock = time.perf_counter()
+
+    def lap(name: str) -> None:
+        nonlocal clock
+        now = time.perf_counter()
+        timings[name] = round(now - clock, 3)
+        clock = now
+
+    if extractor is None:
+        from nerfels.features import get_features
+
+        extractor = get_features(config.features, **config.feature_options)
+    frames = np.arange(len(sequence)) if frames is None else np.asarray(frames, dtype=np.int64)
+    if len(frames) < 2:
+        raise DatasetError(sequence.root, f"mining needs at least 2 frames, got {len(frames)}")
+    poses = np.asarray(sequence.poses, dtype=np.float64)
+    camera = PinholeCamera.from_K(sequence.K, sequence.width, sequence.height)
+
+    det = detect(sequence, frames, extractor, config.max_depth_jump, progress)
+    lap("detect")
+    tracks = associate(det.frame, det.xy, det.xyz, sequence.K, poses, config.association, det.keypoint, det.score)
+    lap("associate")
+    sel = select_tracks(tracks, poses, config.selection)
+    lap("select")
+    if len(sel.tracks) == 0:
+        raise NerfelsError(
+            f"{sequence.root}: no 3D keypoint is seen in more than t_f = {sel.t_f} frames from at least "
+            f"{config.min_view_angle_deg:g} degrees apart ({sel.n_keypoints_3d} 3D keypoints from {len(frames)} "
+            f"frames); use more frames, a lower min_view_angle_deg or a lower t_f")
+
+    # Observations of the chosen tracks, capped per Nerfel by spread of viewing directions.
+    dirs_all = view_directions(tracks, poses)
+    obs_n, obs_i = [], []
+    mean_dirs = np.zeros((len(sel.tracks), 3))
+    for n, t in enumerate(sel.tracks):
+        s = tracks.observations(int(t))
+        d = dirs_all[s]
+        mean_dirs[n] = d.mean(0)
+        k = len(d) if config.max_crops_per_nerfel is None else config.max_crops_per_nerfel
+        pick = farthest_directions(d, k)
+        obs_i.append(np.arange(s.start, s.stop)[pick])
+        obs_n.append(np.full(len(pick), n, np.int64))
+    obs_n, obs_i = np.concatenate(obs_n), np.concatenate(obs_i)
+    obs_frame = tracks.obs_frame[obs_i]
+    keypoints = tracks.xyz[sel.tracks]
+
+    # Canonical frames: scene points of every observing frame (not only the capped ones).
+    all_obs = np.concatenate([np.arange(tracks.offsets[t], tracks.offsets[t + 1]) for t in sel.tracks])
+    all_n = np.repeat(np.arange(len(sel.tracks)), tracks.n_frames[sel.tracks])
+    points = SpherePoints(keypoints, mean_dirs, config.radius, config.point_grid)
+    for f in tqdm(np.unique(tracks.obs_frame[all_obs]), desc="mine: canonical", unit="frame", disable=not progress):
+        frame = sequence[int(f)]
+        points.add_frame(all_n[tracks.obs_frame[all_obs] == f], frame.depth, frame_normals(frame.depth, camera),
+                         camera, frame.T_world_cam)
+    canon = points.finish()
+    lap("canonical")
+
+    # Crops, frame by frame (each image is decoded once).
+    parts = []
+    bar = tqdm(total=len(obs_i), desc="mine: crops", unit="crop", disable=not progress)
+    for f in np.unique(obs_frame):
+        rows = np.flatnonzero(obs_frame == f)
+        frame = sequence[int(f)]
+        c = extract_crops(frame.rgb, frame.depth, camera, frame.T_world_cam, canon.T_world_nerfel[obs_n[rows]],
+                          config.radius, config.crop_size, config.antialias)
+        ok = np.flatnonzero(c.ok)
+        parts.append((rows[ok], c.rgb[ok], c.depth[ok], c.mask[ok], c.K_crop[ok], c.T_nerfel_cam[ok]))
+        bar.update(len(rows))
+    bar.close()
+    rows = np.concatenate([p[0] for p in parts])
+    order = np.argsort(obs_i[rows], kind="stable")  # back to (Nerfel, frame) order
+    rows = rows[order]
+    rgb, depth, mask, K_crop, T_nc = (np.concatenate([p[k] for p in parts])[order] for k in range(1, 6))
+    lap("crops")
+
+    # Nerfels left with fewer than two crops (spheres reaching behind their cameras) go.
+    nerfel = obs_n[rows]
+    counts = np.bincount(nerfel, minlength=len(sel.tracks))
+    kept = np.flatnonzero(counts >= 2)
+    remap = np.full(len(sel.tracks), -1, np.int64)
+    remap[kept] = np.arange(len(kept))
+    keep_rows = remap[nerfel] >= 0
+    nerfel = remap[nerfel[keep_rows]]
+    rows, rgb, depth, mask, K_crop, T_nc = (a[keep_rows] for a in (rows, rgb, depth, mask, K_crop, T_nc))
+
+    rng = np.random.default_rng(config.seed)
+    is_val = np.zeros(len(rows), bool)
+    for n in range(len(kept)):
+        r = np.flatnonzero(nerfel == n)
+        d = T_nc[r, :3, 3] / np.linalg.norm(T_nc[r, :3, 3], axis=1, keepdims=True)
+        is_val[r] = split_observations(d, config.val_fraction, config.val_widest, config.min_train, rng)
+    lap("split")
+    timings["total"] = round(time.perf_counter() - start, 3)
+
+    tr = sel.tracks[kept]
+    meta = {
+        "dataset": str(sequence.root), "format": sequence.format, "config": config.to_dict(),
+        "mining_version": MINING_VERSION, "t_f": sel.t_f, "timings_s": timings,
+        "counts": {
+            "frames": int(len(frames)), "keypoints_detected": det.n_detected, "keypoints_with_depth": int(len(det.frame)),
+            "tracks": int(len(tracks)), "keypoints_3d": sel.n_keypoints_3d, "candidates": sel.n_candidates,
+            "after_spacing": sel.n_spaced, "selected": int(len(sel.tracks)), "nerfels": int(len(kept)),
+            "crops": int(len(rows)), "val_crops": int(is_val.sum()),
+            "crops_dropped_behind_camera": int(len(obs_i) - len(np.concatenate([p[0] for p in parts]))),
+        },
+    }
+    return MinedSet(
+        rgb=rgb, depth=depth, mask=mask, K_crop=K_crop, T_nerfel_cam=T_nc, nerfel_index=nerfel,
+        frame_index=tracks.obs_frame[obs_i[rows]], keypoint_xy=tracks.obs_xy[obs_i[rows]], is_val=is_val,
+        T_world_nerfel=canon.T_world_nerfel[kept], keypoint_xyz=tracks.xyz[tr], n_frames=tracks.n_frames[tr],
+        view_angle_deg=sel.view_angle_deg[tr], normal_coherence=canon.normal_coherence[kept],
+        n_points=canon.n_points[kept], radius=float(config.radius), frame_names=tuple(sequence.names), meta=meta,
+    )
+
+
+# ----------------------------------------------------------------------------- cache
+
+
+def config_hash(config: MiningConfig, sequence: Sequence, frames: np.ndarray) -> str:
+    """SHA-256 of everything that decides the result: config, feature settings, data, code version."""
+    from nerfels.features import get_config
+
+    key = {
+        "mining_version": MINING_VERSION,
+        "config": config.to_dict(),
+        "features": dataclasses.asdict(get_config(config.features, **config.feature_options)),
+        "dataset": str(Path(sequence.root).resolve()),
+        "format": sequence.format,
+        "K": np.asarray(sequence.K).round(9).tolist(),
+        "frames": [sequence.names[int(f)] for f in frames],
+    }
+    blob = json.dumps(key, sort_keys=True, default=_json_default).encode()
+    return hashlib.sha256(blob).hexdigest()
+
+
+def mine_dataset(
+    dataset: str | Path | Sequence,
+    out: str | Path,
+    config: MiningConfig = MiningConfig(),
+    *,
+    format: str | None = None,
+    max_frames: int | None = None,
+    force: bool = False,
+    progress: bool = True,
+) -> tuple[MinedSet, bool]:
+    """Mine ``dataset`` into ``out`` (``.npz`` + ``.json``), reusing a matching earlier result.
+
+    Args:
+        dataset: a sequence folder (opened with ``nerfels.data.open_sequence``) or an
+            open :class:`Sequence`.
+        out: output path, with or without the ``.npz`` suffix.
+        max_frames: use only the first ``max_frames`` frames.
+        force: recompute even when a result with the same ``config_hash`` exists.
+    Returns:
+        the set and whether it was reused from disk.
+    """
+    if isinstance(dataset, Sequence):
+        sequence = dataset
+    else:
+        from nerfels.data.readers import open_sequence
+
+        sequence = open_sequence(dataset, format=format)
+    if max_frames is not None and max_frames < 2:
+        raise ConfigError(f"max_frames must be at least 2, got {max_frames}")
+    frames = np.arange(len(sequence) if max_frames is None else min(max_frames, len(sequence)))
+    key = config_hash(config, sequence, frames)
+    npz, js = mined_paths(out)
+    if not force and npz.is_file() and js.is_file():
+        try:
+            old = json.loads(js.read_text()).get("config_hash")
+        except ValueError:
+            old = None
+        if old == key:
+            return MinedSet.load(npz), True
+    mined = mine(sequence, config, frames=frames, progress=progress)
+    mined = dataclasses.replace(mined, meta={**mined.meta, "config_hash": key,
+                                             "frames_used": [sequence.names[int(f)] for f in frames]})
+    mined.save(npz)
+    return mined, False
