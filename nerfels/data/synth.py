@@ -33,7 +33,6 @@ import json
 import os
 import shutil
 import tempfile
-import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -83,7 +82,7 @@ class SynthConfig:
 
     def __post_init__(self) -> None:
         checks = [
-            ("frames", self.frames >= 2, "at least 2"),
+            ("frames", self.frames >= 1, "at least 1"),
             ("width", self.width >= 8, "at least 8"),
             ("height", self.height >= 8, "at least 8"),
             ("hfov_deg", 5.0 <= self.hfov_deg <= 150.0, "in [5, 150]"),
@@ -723,11 +722,9 @@ def write_synthetic_sequence(
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     tmp.chmod(0o755)  # mkdtemp makes it private; the finished folder should read like any other
     try:
-        start = time.perf_counter()
         for i in tqdm(range(config.frames), desc=f"synth {out.name}", unit="frame", disable=not progress):
             rgb, depth, normals = render_frame(scene, K, poses[i], config.width, config.height)
             write_frame(tmp, i, rgb, depth, normals, poses[i])
-        seconds = time.perf_counter() - start
         np.savetxt(tmp / "camera-intrinsics.txt", K, fmt="%.9f")
         info = {
             "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "seed": config.seed,
@@ -748,9 +745,6 @@ def write_synthetic_sequence(
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
-    if progress:
-        print(f"wrote {config.frames} frames of {config.width}x{config.height} to {out} "
-              f"({config.frames / seconds:.2f} frames/s)")
     return out
 
 

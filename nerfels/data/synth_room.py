@@ -15,6 +15,7 @@ download. Grey images are tinted so that the room is not grey.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -57,8 +58,11 @@ PHOTO_TEXTURES = (
 )
 
 
+@functools.lru_cache(maxsize=None)
 def load_texture(name: str) -> tuple[np.ndarray, float]:
     """Load one library texture: (float32 RGB ``[S, S, 3]`` in ``[0, 1]``, width / height of the original).
+
+    Cached per process (read-only arrays): decoding the photographs dominates building a room.
 
     The image is resampled to ``TEXTURE_SIZE`` squared with area averaging and
     multiplied by its tint; the original aspect ratio is returned so that photographs
@@ -79,7 +83,9 @@ def load_texture(name: str) -> tuple[np.ndarray, float]:
     img = img[:, :, :3].astype(np.float32) / 255.0
     aspect = img.shape[1] / img.shape[0]
     img = cv2.resize(img, (TEXTURE_SIZE, TEXTURE_SIZE), interpolation=cv2.INTER_AREA)
-    return np.clip(img * np.asarray(tint, np.float32), 0.0, 1.0), float(aspect)
+    img = np.clip(img * np.asarray(tint, np.float32), 0.0, 1.0)
+    img.setflags(write=False)  # cached and shared between scenes
+    return img, float(aspect)
 
 
 @dataclass

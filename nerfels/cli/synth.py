@@ -1,0 +1,47 @@
+"""``nerfels synth``: write a synthetic RGB-D sequence with exact depth, poses and normals."""
+
+from __future__ import annotations
+
+NAME = "synth"
+HELP = "render a synthetic RGB-D sequence (7-Scenes layout) with exact ground truth"
+EPILOG = """\
+examples:
+  nerfels synth out/room0                       # procedural room, seed 0, 60 frames 640x480
+  nerfels synth out/room3 --seed 3 --frames 120
+  nerfels synth out/small --width 160 --height 120 --frames 10
+  nerfels synth out/bunny --mesh bunny.ply --up y   # orbit round a coloured/textured mesh
+
+The folder reads like 7-Scenes data (`nerfels.data.open_sequence(OUT)`), plus exact
+per-frame normals (frame-XXXXXX.normal.npy, camera frame) and scene.json describing how
+it was made. OUT is replaced only when the new sequence is complete; a non-empty OUT
+that is not a previous synth output needs --force.
+"""
+
+
+def add_arguments(parser) -> None:
+    parser.add_argument("out", metavar="OUT", help="output folder")
+    parser.add_argument("--seed", type=int, default=0, help="room layout and trajectory seed (default 0)")
+    parser.add_argument("--frames", type=int, default=60, help="frames on the closed trajectory (default 60)")
+    parser.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
+    parser.add_argument("--height", type=int, default=480, help="image height in pixels (default 480)")
+    parser.add_argument("--hfov", type=float, default=62.71, help="horizontal field of view in degrees (default 62.71: fx = 525 at 640 px)")
+    parser.add_argument("--mesh", metavar="FILE", help="render this mesh (.ply/.obj/...) on an orbit instead of a room")
+    parser.add_argument("--up", choices=("x", "y", "z"), default="z", help="the mesh's up axis for the orbit (default z)")
+    parser.add_argument("--force", action="store_true", help="replace a non-empty OUT that is not a synth output")
+    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args) -> int:
+    import time
+
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    config = SynthConfig(seed=args.seed, frames=args.frames, width=args.width, height=args.height,
+                         hfov_deg=args.hfov, mesh_up=args.up)
+    start = time.perf_counter()
+    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.force, progress=not args.quiet)
+    seconds = time.perf_counter() - start
+    if not args.quiet:
+        print(f"wrote {config.frames} frames of {config.width}x{config.height} to {out} in {seconds:.1f} s "
+              f"({config.frames / seconds:.2f} frames/s, scene building included)")
+    return 0

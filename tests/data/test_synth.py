@@ -1,0 +1,362 @@
+"""Tests for nerfels.data.synth: exact geometry, colours, normals, files, determinism."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+
+import cv2
+import numpy as np
+import pytest
+
+from nerfels.data import synth
+from nerfels.data.synth import (
+    Scene,
+    SynthConfig,
+    build_room,
+    camera_rays,
+    cast_rays,
+    cast_rays_brute_force,
+    look_at,
+    pixel_grid,
+    render_frame,
+    room_trajectory,
+    write_synthetic_sequence,
+)
+from nerfels.data.synth_room import PHOTO_ASPECT, load_texture
+from nerfels.errors import ConfigError, DatasetError
+from nerfels.geometry.numpy_ops import relative_pose, rotation_angle_deg
+
+W, H = 160, 120
+
+
+@pytest.fixture(scope="module")
+def config() -> SynthConfig:
+    return SynthConfig(seed=3, frames=12, width=W, height=H)
+
+
+@pytest.fixture(scope="module")
+def room(config) -> Scene:
+    return build_room(config)
+
+
+@pytest.fixture(scope="module")
+def poses(room, config) -> np.ndarray:
+    return room_trajectory(room, config)[0]
+
+
+@pytest.fixture(scope="module")
+def written(tmp_path_factory, config) -> Path:
+    return write_synthetic_sequence(tmp_path_factory.mktemp("synth") / "seq", config, progress=False)
+
+
+def _backproject(K, T_world_cam, depth):  # depth [H, W] -> world points [H * W, 3]
+    uv = pixel_grid(depth.shape[1], depth.shape[0])
+    _, dirs = camera_rays(K, T_world_cam, uv)
+    return T_world_cam[:3, 3] + dirs * depth.reshape(-1, 1).astype(np.float64)
+
+
+def _project(K, T_world_cam, points):  # world [N, 3] -> (uv [N, 2], z [N])
+    p = (points - T_world_cam[:3, 3]) @ T_world_cam[:3, :3]
+    q = p @ K.T
+    return q[:, :2] / q[:, 2:], p[:, 2]
+
+
+def _plane_scene(ambient: float = 1.0) -> tuple[Scene, np.ndarray]:
+    """A 20 m floor quad at z = 0 with a random 64x64 texture, 1 texel per cm, texel (0, 0) at the origin."""
+    tex = np.random.default_rng(7).integers(0, 256, (1, 64, 64, 3), dtype=np.uint8)
+    c = np.array([[-10, -10, 0], [10, -10, 0], [10, 10, 0], [-10, 10, 0]], float)
+    tris = c[[[0, 1, 2], [0, 2, 3]]]
+    uv = tris[..., :2] * 100.0  # texel = world cm
+    scene = Scene(
+        triangles=tris, face_texture=np.zeros(2, np.int32), face_uv=uv,
+        face_color=np.zeros((2, 3, 3), np.float32), face_tint=np.ones((2, 3), np.float32),
+        textures=tex, texture_names=("random",), light_position=np.array([0.0, 0.0, 5.0]), ambient=ambient,
+    )
+    return scene, tex[0]
+
+
+def test_depth_is_z_and_pixel_centres_are_integers():
+    """Looking straight down from 1.5 m at a textured floor: every depth is exactly 1.5
+    (z-depth, not ray length); normals face the camera; and the colour at pixel (u, v) is
+    the texture sampled at the world point of the ray K^-1 [u, v, 1] (a half-pixel
+    error would move it by 0.4 texels of a random texture and fail)."""
+    scene, tex = _plane_scene()
+    K = np.array([[100.0, 0, 31.5], [0, 100.0, 23.5], [0, 0, 1]])
+    T = look_at(np.array([0.013, -0.021, 1.5]), np.array([0.013, -0.021, 0.0]), np.array([0.0, 1.0, 0.0]))
+    rgb, depth, normals = render_frame(scene, K, T, 64, 48)
+    np.testing.assert_allclose(depth, 1.5, atol=1e-6)
+    np.testing.assert_allclose(normals.reshape(-1, 3), np.tile([0.0, 0.0, -1.0], (64 * 48, 1)), atol=1e-6)
+    X = _backproject(K, T, depth)
+    np.testing.assert_allclose(X[:, 2], 0.0, atol=1e-6)
+    # Slow, obvious bilinear lookup of the texture at each pixel's world point.
+    xy = X[:, :2] * 100.0
+    x0, y0 = np.floor(xy[:, 0]).astype(int), np.floor(xy[:, 1]).astype(int)
+    fx, fy = (xy[:, 0] - x0)[:, None], (xy[:, 1] - y0)[:, None]
+    t = tex.astype(np.float64)
+    at = lambda y, x: t[y % 64, x % 64]  # noqa: E731
+    want = (at(y0, x0) * (1 - fx) + at(y0, x0 + 1) * fx) * (1 - fy) + (at(y0 + 1, x0) * (1 - fx) + at(y0 + 1, x0 + 1) * fx) * fy
+    assert np.abs(rgb.reshape(-1, 3).astype(np.float64) - want).max() <= 0.5 + 1e-3
+
+
+def test_fast_render_path_matches_cast_rays(room, poses, config):
+    """render_frame's per-face folded path equals the straightforward cast_rays."""
+    T = poses[4]
+    rgb, depth, normals = render_frame(room, config.K, T, W, H)
+    o, d = camera_rays(config.K, T, pixel_grid(W, H))
+    hits = cast_rays(room, o, d)
+    assert (hits.face >= 0).all(), "a closed room has no background"
+    np.testing.assert_allclose(depth.ravel(), hits.t, rtol=1e-6)
+    np.testing.assert_array_equal(rgb.reshape(-1, 3), np.round(hits.colors * 255).astype(np.uint8))
+    np.testing.assert_allclose(normals.reshape(-1, 3), hits.normals @ T[:3, :3], atol=1e-6)
+
+
+def test_cast_rays_matches_brute_force(room, poses, config):
+    """Embree + float64 re-intersection against every-ray-every-triangle Moller-Trumbore."""
+    rng = np.random.default_rng(0)
+    uv = rng.uniform([-0.5, -0.5], [W - 0.5, H - 0.5], (200, 2))
+    for T in poses[[0, 7]]:
+        o, d = camera_rays(config.K, T, uv)
+        fast, slow = cast_rays(room, o, d), cast_rays_brute_force(room, o, d)
+        np.testing.assert_array_equal(fast.face >= 0, slow.face >= 0)
+        np.testing.assert_allclose(fast.t, slow.t, atol=1e-9)
+        np.testing.assert_allclose(fast.points, slow.points, atol=1e-9)
+        # Faces may differ only where a ray hits an edge shared by coplanar triangles.
+        np.testing.assert_allclose(fast.colors, slow.colors, atol=1e-9)
+        np.testing.assert_allclose(np.abs((fast.normals * slow.normals).sum(1)), 1.0, atol=1e-9)
+
+
+@pytest.mark.parametrize("a, b", [(0, 3), (2, 9), (5, 6)])
+def test_two_views_agree_exactly(room, poses, config, a, b):
+    """Back-project frame a's (float) depth, project into frame b at the exact sub-pixel
+    location and re-cast b's ray there: the surface b sees is the same point (1e-6 m) with
+    the same colour wherever it is not hidden by something nearer, and b never sees
+    *behind* a point that a saw (that would be a hole or an inconsistent depth)."""
+    K = config.K
+    rgb_a, depth_a, _ = render_frame(room, K, poses[a], W, H)
+    X = _backproject(K, poses[a], depth_a)
+    uv, z_pred = _project(K, poses[b], X)
+    inside = (z_pred > 0) & (uv[:, 0] > -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < H - 0.5)
+    o, d = camera_rays(K, poses[b], uv[inside])
+    hits = cast_rays(room, o, d)
+    dz = hits.t - z_pred[inside]
+    assert (dz < 1e-6).all(), f"b sees up to {dz.max():.3g} m behind a's surface"
+    covisible = np.abs(dz) < 1e-6
+    assert covisible.sum() > 0.2 * H * W, f"only {covisible.sum()} co-visible pixels"
+    np.testing.assert_allclose(hits.points[covisible], X[inside][covisible], atol=1e-6)
+    # Colours are functions of the surface point: equal up to uint8 rounding.
+    col_b = np.round(hits.colors[covisible] * 255)
+    col_a = rgb_a.reshape(-1, 3)[inside][covisible].astype(np.float64)
+    assert np.abs(col_b - col_a).max() <= 1.0
+
+
+def test_written_files_agree_within_a_millimetre(written, room, config):
+    """The files alone are consistent to 1 mm: depth PNGs hold z rounded to the millimetre
+    (so a PNG pixel is within 0.5 mm of the exact z at its centre); back-projecting frame
+    a's PNG depth and projecting into b predicts b's exact depth at that sub-pixel spot
+    within 1 mm (0.5 mm rounding of a, stretched by at most 2x from a's ray to b's z).
+    Read through the 7-Scenes reader, as every tool will read it."""
+    from nerfels.data import open_sequence
+
+    seq = open_sequence(written)
+    assert seq.format == "7scenes" and len(seq) == config.frames and (seq.width, seq.height) == (W, H)
+    np.testing.assert_allclose(seq.K, config.K, atol=1e-8)
+    a, b = seq[1], seq[4]
+    for f in (a, b):
+        rgb, depth, _ = render_frame(room, config.K, f.T_world_cam, W, H)
+        np.testing.assert_array_equal(f.rgb, rgb)
+        assert np.abs(f.depth - depth).max() <= 0.5e-3 + 1e-6
+    X = _backproject(seq.K, a.T_world_cam, a.depth)
+    uv, z_pred = _project(seq.K, b.T_world_cam, X)
+    inside = (z_pred > 0) & (uv[:, 0] > -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] > -0.5) & (uv[:, 1] < H - 0.5)
+    o, d = camera_rays(seq.K, b.T_world_cam, uv[inside])
+    z_true = cast_rays(room, o, d).t
+    dz = z_true - z_pred[inside]
+    covisible = np.abs(dz) < 0.01  # nearer surfaces (occluders) are centimetres or more in front
+    assert covisible.sum() > 0.2 * H * W
+    assert np.abs(dz[covisible]).max() <= 1e-3
+    assert (dz < 1e-3).all()
+
+
+def test_room_normals_are_the_walls_normals(room, poses, config, written):
+    """Floor, ceiling and wall pixels (found from their world points) have the walls'
+    inward normals; the float16 files hold the same normals."""
+    L, D, Hr = room.description["room_size"]
+    checked = 0
+    for i in (0, 6):
+        T = poses[i]
+        _, depth, normals = render_frame(room, config.K, T, W, H)
+        X = _backproject(config.K, T, depth)
+        n_world = normals.reshape(-1, 3) @ T[:3, :3].T
+        for mask, want in [
+            (np.abs(X[:, 2]) < 1e-6, [0, 0, 1]), (np.abs(X[:, 2] - Hr) < 1e-6, [0, 0, -1]),
+            (np.abs(X[:, 0]) < 1e-6, [1, 0, 0]), (np.abs(X[:, 0] - L) < 1e-6, [-1, 0, 0]),
+            (np.abs(X[:, 1]) < 1e-6, [0, 1, 0]), (np.abs(X[:, 1] - D) < 1e-6, [0, -1, 0]),
+        ]:
+            np.testing.assert_allclose(n_world[mask], np.broadcast_to(want, n_world[mask].shape), atol=1e-6)
+            checked += mask.sum()
+        stored = np.load(written / f"frame-{i:06d}.normal.npy")
+        assert stored.dtype == np.float16 and stored.shape == (H, W, 3)
+        np.testing.assert_allclose(stored, normals, atol=1e-3)
+    assert (np.abs(np.abs(X[:, 2])) < 1e-6).sum() > 100, "no floor in view"
+    assert checked > 0.5 * 2 * H * W
+
+
+def test_scene_json_and_layout(written, config):
+    info = json.loads((written / "scene.json").read_text())
+    assert info["generator"] == synth.GENERATOR and info["seed"] == config.seed
+    assert info["frames"] == config.frames and [info["width"], info["height"]] == [W, H]
+    np.testing.assert_allclose(info["K"], config.K)
+    assert "camera" in info["files"]["normal"].lower()
+    types = {o["type"] for o in info["scene"]["objects"]}
+    assert {"room", "photo"} <= types and len(types) >= 4
+    assert np.loadtxt(written / "camera-intrinsics.txt").shape == (3, 3)
+    assert not list(written.parent.glob(".seq.*")), "temporary folders left behind"
+
+
+def test_trajectory_gives_wide_baselines_at_the_default_length(room):
+    """Frames 10 apart on the default 60-frame loop: 10-50 degrees, median 15-40, 0.3-1.5 m apart; smooth and closed."""
+    cfg = SynthConfig(seed=3)
+    poses, _ = room_trajectory(room, cfg)
+    assert poses.shape == (60, 4, 4)
+    j = (np.arange(60) + 10) % 60
+    rot = rotation_angle_deg(relative_pose(poses, poses[j])[:, :3, :3])
+    dist = np.linalg.norm(poses[:, :3, 3] - poses[j, :3, 3], axis=1)
+    assert 15 <= np.median(rot) <= 40 and rot.max() < 55, rot
+    assert 0.3 <= np.median(dist) <= 1.5, dist
+    step = np.linalg.norm(np.diff(poses[np.r_[0:60, 0], :3, 3], axis=0), axis=1)
+    assert step.max() < 1.6 * step.min() + 0.05, "steps along the loop should be even, including the closing one"
+
+
+def test_same_seed_gives_identical_files(tmp_path):
+    cfg = SynthConfig(seed=11, frames=2, width=48, height=36)
+    one = write_synthetic_sequence(tmp_path / "one", cfg, progress=False)
+    two = write_synthetic_sequence(tmp_path / "two", cfg, progress=False)
+    other = write_synthetic_sequence(tmp_path / "other", replace(cfg, seed=12), progress=False)
+    files = sorted(p.name for p in one.iterdir())
+    assert files == sorted(p.name for p in two.iterdir()) and len(files) == 2 * 4 + 2
+    for name in files:
+        assert (one / name).read_bytes() == (two / name).read_bytes(), name
+    assert (one / "frame-000000.color.png").read_bytes() != (other / "frame-000000.color.png").read_bytes()
+
+
+def test_mesh_orbit_renders_valid_depth(tmp_path):
+    """A vertex-coloured icosphere: every hit lies on the sphere's facets (between the
+    inscribed and circumscribed radius), the sphere is framed with background round it,
+    and colours come from the vertex colours (pure green stays green)."""
+    import trimesh
+
+    sphere = trimesh.creation.icosphere(subdivisions=3, radius=0.5)
+    sphere.apply_translation([1.0, 2.0, 0.3])
+    sphere.visual.vertex_colors = np.tile([0, 200, 0, 255], (len(sphere.vertices), 1)).astype(np.uint8)
+    path = tmp_path / "sphere.ply"
+    sphere.export(path)
+    cfg = SynthConfig(seed=0, frames=3, width=64, height=48)
+    out = write_synthetic_sequence(tmp_path / "orbit", cfg, mesh=path, progress=False)
+    info = json.loads((out / "scene.json").read_text())
+    assert info["scene"]["kind"] == "mesh" and info["trajectory"]["type"] == "orbit"
+    r_in = 0.5 * np.cos(np.radians(10))  # icosphere(3) facets are within ~5 degrees of the sphere
+    for i in range(3):
+        depth = cv2.imread(str(out / f"frame-{i:06d}.depth.png"), cv2.IMREAD_UNCHANGED)
+        rgb = cv2.imread(str(out / f"frame-{i:06d}.color.png"))[:, :, ::-1]
+        T = np.loadtxt(out / f"frame-{i:06d}.pose.txt")
+        hit = depth > 0
+        assert 0.1 < hit.mean() < 0.8 and hit[24, 32], "sphere centred and framed"
+        assert not hit[0].any() and not hit[-1].any() and not hit[:, 0].any() and not hit[:, -1].any()
+        X = _backproject(cfg.K, T, depth / 1000.0)[hit.ravel()]
+        r = np.linalg.norm(X - [1.0, 2.0, 0.3], axis=1)
+        assert r.min() > r_in - 2e-3 and r.max() < 0.5 + 2e-3
+        assert (rgb[hit][:, [0, 2]] == 0).all() and (rgb[hit][:, 1] > 40).all()
+        assert (rgb[~hit] == 0).all()
+
+
+def test_textured_mesh_uses_its_texture(tmp_path):
+    """An .obj quad with UVs and a PNG texture: the rendered centre shows the texel the UVs point to."""
+    import trimesh
+    from PIL import Image
+
+    img = np.zeros((8, 8, 3), np.uint8)
+    img[:4, :4] = [255, 0, 0]  # top-left quarter red (UV v near 1)
+    img[4:, 4:] = [0, 0, 255]  # bottom-right blue
+    quad = trimesh.Trimesh([[0, 0, 0], [1, 0, 0], [1, 1, 0], [0, 1, 0]], [[0, 1, 2], [0, 2, 3]], process=False)
+    quad.visual = trimesh.visual.TextureVisuals(uv=[[0, 0], [1, 0], [1, 1], [0, 1]], image=Image.fromarray(img))
+    quad.export(tmp_path / "quad.obj")
+    cfg = SynthConfig(ambient=1.0)
+    scene = synth.load_mesh_scene(tmp_path / "quad.obj", cfg)
+    assert len(scene.textures) == 1 and (scene.face_texture == 0).all()
+    K = np.array([[50.0, 0, 15.5], [0, 50.0, 15.5], [0, 0, 1]])
+    for point, colour in [((0.2, 0.8), [255, 0, 0]), ((0.8, 0.2), [0, 0, 255]), ((0.2, 0.2), [0, 0, 0])]:
+        c = np.array([*point, 0.0])
+        T = look_at(c + [0, 0, 2.0], c, np.array([0.0, 1.0, 0.0]))
+        rgb, depth, _ = render_frame(scene, K, T, 32, 32)
+        np.testing.assert_allclose(depth[14:18, 14:18], 2.0, atol=1e-6)
+        np.testing.assert_array_equal(rgb[15, 15], colour)
+
+
+def test_refuses_to_overwrite_foreign_folders_and_survives_interruption(tmp_path, monkeypatch):
+    cfg = SynthConfig(seed=0, frames=2, width=32, height=24)
+    foreign = tmp_path / "notes"
+    foreign.mkdir()
+    (foreign / "keep.txt").write_text("mine")
+    with pytest.raises(DatasetError, match="not empty"):
+        write_synthetic_sequence(foreign, cfg, progress=False)
+    assert (foreign / "keep.txt").read_text() == "mine"
+
+    out = write_synthetic_sequence(tmp_path / "seq", cfg, progress=False)
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+
+    calls = []
+
+    def failing_render(*args, **kwargs):
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_render(*args, **kwargs)
+
+    real_render = synth.render_frame
+    monkeypatch.setattr(synth, "render_frame", failing_render)
+    with pytest.raises(KeyboardInterrupt):
+        write_synthetic_sequence(out, replace(cfg, seed=5), progress=False)
+    monkeypatch.undo()
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before, "the good scene was touched"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "seq"], "partial folder left behind"
+
+    # A previous synth output is replaced without --force; a foreign folder with it.
+    write_synthetic_sequence(out, replace(cfg, seed=5), progress=False)
+    assert json.loads((out / "scene.json").read_text())["seed"] == 5
+    write_synthetic_sequence(foreign, cfg, force=True, progress=False)
+    assert not (foreign / "keep.txt").exists() and (foreign / "scene.json").exists()
+
+
+def test_cli_writes_a_readable_sequence(tmp_path, capsys):
+    from nerfels.cli import main
+    from nerfels.data import open_sequence
+
+    assert main(["synth", str(tmp_path / "s"), "--frames", "2", "--width", "40", "--height", "30", "--seed", "4"]) == 0
+    assert "frames/s" in capsys.readouterr().out
+    seq = open_sequence(tmp_path / "s")
+    assert len(seq) == 2 and seq[1].rgb.shape == (30, 40, 3) and (seq[1].depth > 0).all()
+    assert main(["synth", str(tmp_path / "t"), "--frames", "0"]) == 1
+    assert "SynthConfig.frames" in capsys.readouterr().err
+
+
+def test_config_validation_names_the_field():
+    with pytest.raises(ConfigError, match="SynthConfig.width must be at least 8, got 4"):
+        SynthConfig(width=4)
+    with pytest.raises(ConfigError, match="mesh_up"):
+        SynthConfig(mesh_up="w")
+
+
+def test_missing_or_bad_mesh_file_is_a_dataset_error(tmp_path):
+    with pytest.raises(DatasetError, match="missing"):
+        synth.load_mesh_scene(tmp_path / "none.ply", SynthConfig())
+    (tmp_path / "bad.ply").write_text("not a mesh")
+    with pytest.raises(DatasetError, match="bad.ply"):
+        synth.load_mesh_scene(tmp_path / "bad.ply", SynthConfig())
+
+
+def test_photo_aspects_match_the_images():
+    for name, aspect in PHOTO_ASPECT.items():
+        img, found = load_texture(name)
+        assert img.shape == (512, 512, 3) and abs(found - aspect) < 1e-9, name
