@@ -45,6 +45,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
     parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
+    parser.add_argument("--threads", type=int, default=1, metavar="T",
+                        help="torch/OpenCV threads per worker (default 1; results are the same for any "
+                             "--workers at a fixed --threads)")
     parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -74,6 +77,7 @@ def run(args: argparse.Namespace) -> int:
         format=args.format,
         progress=not args.no_progress,
         overwrite=args.overwrite,
+        threads_per_worker=args.threads,
     )
     print(format_table([(run_label(results), results)]))
     print(f"wrote {Path(args.out) / 'results.json'}, table.md and curves.png")

@@ -37,7 +37,7 @@ import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import Any, Iterable, Sequence
 
 import numpy as np
 
@@ -50,8 +50,6 @@ from nerfels.methods import MethodContext, PoseResult, get_method
 # The pnp method's per-pair seed: one formula, so the harness and methods agree.
 from nerfels.methods.pnp import pair_seed
 
-# Keys of a pair record that depend on wall time, not on the inputs.
-TIMING_KEYS = ("seconds",)
 # Traceback lines kept in a record of a method that raised: enough to find the bug.
 _TRACEBACK_LINES = 12
 
@@ -320,12 +318,17 @@ def _run_parallel(
 
 def _as_pairs(pairs: str | Path | Iterable[PairRecord | tuple[str, str]]) -> tuple[list[tuple[str, str]], str | None]:
     if isinstance(pairs, (str, Path)):
-        return [(p.ref, p.query) for p in read_pairs_csv(pairs)], str(Path(pairs).resolve())
+        keys = [(p.ref, p.query) for p in read_pairs_csv(pairs)]
+        if not keys:
+            raise DatasetError(Path(pairs), "no pairs after the header")
+        return keys, str(Path(pairs).resolve())
     keys = []
     for p in pairs:
         keys.append((p.ref, p.query) if isinstance(p, PairRecord) else (str(p[0]), str(p[1])))
     if len(set(keys)) != len(keys):
         raise ConfigError("pairs: a (ref, query) pair is listed twice")
+    if not keys:
+        raise ConfigError("pairs: no pairs to evaluate")
     return keys, None
 
 
@@ -424,6 +427,8 @@ def run_evaluation(
         raise ConfigError(f"context must be a MethodContext, found {type(context).__name__}")
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers must be an integer >= 1, found {workers!r}")
+    if not isinstance(threads_per_worker, int) or threads_per_worker < 1:
+        raise ConfigError(f"threads_per_worker must be an integer >= 1, found {threads_per_worker!r}")
     if max_pairs is not None and (not isinstance(max_pairs, int) or max_pairs < 1):
         raise ConfigError(f"max_pairs must be an integer >= 1, found {max_pairs!r}")
     open_kwargs = dict(open_kwargs or {})
@@ -461,10 +466,12 @@ def run_evaluation(
         return res
 
     last_save = [time.monotonic()]
+    unsaved = [0]  # records finished since the last save
 
     def save() -> None:
         write_json_atomic(results_path, snapshot())
         last_save[0] = time.monotonic()
+        unsaved[0] = 0
 
     bar = tqdm(
         total=len(keys), initial=len(keys) - len(todo), disable=not progress,
@@ -474,6 +481,7 @@ def run_evaluation(
 
     def on_record(rec: dict) -> None:
         records[(rec["ref"], rec["query"])] = rec
+        unsaved[0] += 1
         n_failed[0] += rec["status"] != "ok"
         bar.update(1)
         bar.set_postfix(failed=n_failed[0], refresh=False)
@@ -494,14 +502,13 @@ def run_evaluation(
             _run_parallel(todo, min(workers, len(todo)), init_args, on_record)
     finally:
         bar.close()
-        # Whatever happened, the file on disk holds every finished pair.
-        save()
+        # Whatever happened, the file on disk holds every finished pair.  Only if there
+        # is one: a run that failed to start must not leave a file that then blocks a
+        # corrected config.
+        if unsaved[0]:
+            save()
+    save()
     results = snapshot()
     write_run_report(results, out_dir)
     return results
 
-
-def iter_records(results: dict) -> Iterator[dict]:
-    """The pair records of a results dict without their timing fields (for comparisons)."""
-    for rec in results["pairs"]:
-        yield {k: v for k, v in rec.items() if k not in TIMING_KEYS}

@@ -9,7 +9,6 @@ private ``Figure`` (never pyplot), so it touches no global backend state.
 from __future__ import annotations
 
 import json
-import math
 import os
 import tempfile
 from pathlib import Path
@@ -193,8 +192,9 @@ def plot_curves(
     for c in CUTOFFS_M:
         if c <= t_max_m:
             ax_t.axvline(c, color="0.7", lw=0.8, ls="--", zorder=0)
-    ax_t.set(xlim=(0, t_max_m), ylim=(0, 1.0), xlabel="translation error (m)", ylabel="fraction of pairs")
-    ax_r.set(xlim=(0, r_max_deg), ylim=(0, 1.0), xlabel="rotation error (deg)", ylabel="fraction of pairs")
+    # Small margins, so that curves of exact runs (x = 0) and at 100% stay visible.
+    ax_t.set(xlim=(-0.01 * t_max_m, t_max_m), ylim=(0, 1.02), xlabel="translation error (m)", ylabel="fraction of pairs")
+    ax_r.set(xlim=(-0.01 * r_max_deg, r_max_deg), ylim=(0, 1.02), xlabel="rotation error (deg)", ylabel="fraction of pairs")
     ax_t.set_title("Cumulative translation error")
     ax_r.set_title("Cumulative rotation error")
     for ax in (ax_t, ax_r):

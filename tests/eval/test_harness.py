@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import signal
 import struct
 import subprocess
@@ -341,3 +340,16 @@ def test_pnp_with_gt_matches_end_to_end(tmp_path):
     n2 = run_evaluation(seq, pairs, "pnp", noisy, tmp_path / "n2", workers=2, progress=False)
     assert _without_timing(n1) == _without_timing(n2)
     assert n1["summary"]["median_r_err_deg"] > 1e-3  # the noise did reach the poses
+
+
+def test_failed_start_leaves_no_file_to_block_a_corrected_run(scene, tmp_path):
+    seq, pairs, _ = scene
+    out = tmp_path / "run"
+    with pytest.raises(ConfigError, match="bad_option"):
+        run_evaluation(seq, pairs, "perturbed-gt", MethodContext(features="gt", options={"bad_option": 1}), out,
+                       progress=False)
+    assert not (out / "results.json").exists()
+    res = run_evaluation(seq, pairs, "perturbed-gt", MethodContext(features="gt"), out, max_pairs=1, progress=False)
+    assert len(res["pairs"]) == 1
+    with pytest.raises(ConfigError, match="no pairs"):
+        run_evaluation(seq, [], "perturbed-gt", MethodContext(features="gt"), tmp_path / "empty", progress=False)
