@@ -573,6 +573,9 @@ def mine(
     nerfel = obs_n[rows]
     counts = np.bincount(nerfel, minlength=len(sel.tracks))
     kept = np.flatnonzero(counts >= 2)
+    if len(kept) == 0:
+        raise NerfelsError(f"{sequence.root}: none of the {len(sel.tracks)} selected 3D keypoints has two observations "
+                           f"whose sphere (r_s = {config.radius:g} m) lies in front of the camera; lower radius")
     remap = np.full(len(sel.tracks), -1, np.int64)
     remap[kept] = np.arange(len(kept))
     keep_rows = remap[nerfel] >= 0
