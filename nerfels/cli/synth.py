@@ -27,6 +27,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--hfov", type=float, default=62.71, help="horizontal field of view in degrees (default 62.71: fx = 525 at 640 px)")
     parser.add_argument("--mesh", metavar="FILE", help="render this mesh (.ply/.obj/...) on an orbit instead of a room")
     parser.add_argument("--up", choices=("x", "y", "z"), default="z", help="the mesh's up axis for the orbit (default z)")
+    parser.add_argument("--workers", type=int, default=None, help="frames rendered at once (default: one per CPU, at most 4)")
     parser.add_argument("--force", action="store_true", help="replace a non-empty OUT that is not a synth output")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -39,7 +40,8 @@ def run(args) -> int:
     config = SynthConfig(seed=args.seed, frames=args.frames, width=args.width, height=args.height,
                          hfov_deg=args.hfov, mesh_up=args.up)
     start = time.perf_counter()
-    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.force, progress=not args.quiet)
+    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.force,
+                                   progress=not args.quiet, workers=args.workers)
     seconds = time.perf_counter() - start
     if not args.quiet:
         print(f"wrote {config.frames} frames of {config.width}x{config.height} to {out} in {seconds:.1f} s "

@@ -39,7 +39,6 @@ from pathlib import Path
 import numpy as np
 
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
-from nerfels.geometry.numpy_ops import invert_pose
 
 GENERATOR = "nerfels.synth"
 GENERATOR_VERSION = 1
@@ -227,6 +226,8 @@ class _EmbreeFirstHit:
             vertices=((pts - self.origin) * self.scale).astype(np.float32),
             indices=np.arange(3 * F, dtype=np.int32).reshape(F, 3),
         )
+        # Embree builds its BVH on the first query: make that happen here, in one thread.
+        self.first_hit(np.zeros(3), np.array([[0.0, 0.0, 1.0]]))
 
     def first_hit(self, origins: np.ndarray, directions: np.ndarray) -> np.ndarray:
         """Face index ``[N]`` (int64, -1 = miss) of rays ``origins [N, 3]`` (or one ``[3]``), ``directions [N, 3]``."""
@@ -534,9 +535,9 @@ def load_mesh_scene(path: str | Path, config: SynthConfig) -> Scene:
     textures = np.zeros((0, 1, 1, 3), np.uint8)
     names: tuple[str, ...] = ()
     visual = mesh.visual
-    image = getattr(getattr(visual, "material", None), "image", None) if visual.kind == "texture" else None
-    if image is None and getattr(visual, "material", None) is not None and visual.kind == "texture":
-        image = getattr(visual.material, "baseColorTexture", None)
+    material = getattr(visual, "material", None) if visual.kind == "texture" else None
+    # SimpleMaterial (OBJ) has .image, PBRMaterial (glTF) .baseColorTexture.
+    image = getattr(material, "image", None) or getattr(material, "baseColorTexture", None)
     uv = getattr(visual, "uv", None)
     if image is not None and uv is not None and len(uv) == len(mesh.vertices):
         import cv2
@@ -696,7 +697,7 @@ def write_frame(folder: Path, index: int, rgb: np.ndarray, depth: np.ndarray, no
 
 def write_synthetic_sequence(
     out: str | Path, config: SynthConfig = SynthConfig(), mesh: str | Path | None = None, *,
-    force: bool = False, progress: bool = True,
+    force: bool = False, progress: bool = True, workers: int | None = None,
 ) -> Path:
     """Render and write a sequence into folder ``out``; returns its path.
 
@@ -705,9 +706,17 @@ def write_synthetic_sequence(
     is written into a temporary sibling folder that replaces ``out`` only when complete,
     so an interrupted run never leaves half a scene over a good one. ``out`` may be
     missing, empty or a previous output of this generator; anything else needs ``force``.
-    Same config and mesh -> byte-identical files.
+    Same config and mesh -> byte-identical files, whatever ``workers``.
+
+    ``workers`` frames are rendered at once in threads (Embree, NumPy's large-array
+    loops and the PNG encoder release the GIL); default: one per CPU, at most 4.
     """
+    from concurrent.futures import ThreadPoolExecutor
+
     from tqdm import tqdm
+
+    if workers is not None and workers < 1:
+        raise ConfigError(f"workers must be at least 1, got {workers}")
 
     out = Path(out)
     _check_target(out, force)
@@ -721,10 +730,28 @@ def write_synthetic_sequence(
     K = config.K
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.partial-", dir=out.parent))
     tmp.chmod(0o755)  # mkdtemp makes it private; the finished folder should read like any other
+    n_workers = min(workers or min(4, os.cpu_count() or 1), config.frames)
+
+    def render_and_write(i: int) -> None:
+        rgb, depth, normals = render_frame(scene, K, poses[i], config.width, config.height)
+        write_frame(tmp, i, rgb, depth, normals, poses[i])
+
+    # Build the lazily cached per-scene data now, not concurrently inside the threads.
+    scene._affine, scene._intersector  # noqa: B018
     try:
-        for i in tqdm(range(config.frames), desc=f"synth {out.name}", unit="frame", disable=not progress):
-            rgb, depth, normals = render_frame(scene, K, poses[i], config.width, config.height)
-            write_frame(tmp, i, rgb, depth, normals, poses[i])
+        bar = tqdm(total=config.frames, desc=f"synth {out.name}", unit="frame", disable=not progress)
+        if n_workers == 1:
+            for i in range(config.frames):
+                render_and_write(i)
+                bar.update()
+        else:
+            pool = ThreadPoolExecutor(n_workers, thread_name_prefix="synth")
+            try:
+                for _ in pool.map(render_and_write, range(config.frames)):
+                    bar.update()
+            finally:  # on an error or Ctrl-C, do not render the frames still queued
+                pool.shutdown(wait=True, cancel_futures=True)
+        bar.close()
         np.savetxt(tmp / "camera-intrinsics.txt", K, fmt="%.9f")
         info = {
             "generator": GENERATOR, "generator_version": GENERATOR_VERSION, "seed": config.seed,

@@ -230,9 +230,10 @@ def test_trajectory_gives_wide_baselines_at_the_default_length(room):
 
 
 def test_same_seed_gives_identical_files(tmp_path):
+    """Same seed -> byte-identical files, rendered by one worker thread or two."""
     cfg = SynthConfig(seed=11, frames=2, width=48, height=36)
-    one = write_synthetic_sequence(tmp_path / "one", cfg, progress=False)
-    two = write_synthetic_sequence(tmp_path / "two", cfg, progress=False)
+    one = write_synthetic_sequence(tmp_path / "one", cfg, progress=False, workers=1)
+    two = write_synthetic_sequence(tmp_path / "two", cfg, progress=False, workers=2)
     other = write_synthetic_sequence(tmp_path / "other", replace(cfg, seed=12), progress=False)
     files = sorted(p.name for p in one.iterdir())
     assert files == sorted(p.name for p in two.iterdir()) and len(files) == 2 * 4 + 2
