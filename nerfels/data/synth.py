@@ -52,8 +52,9 @@ class SynthConfig:
 
     Attributes:
         seed: seeds the room layout, its textures' offsets and the trajectory's phase.
-        frames: number of frames on the closed trajectory (default 60: frames 10 apart
-            are 20-45 degrees and about 1 m apart, most such pairs overlap 40-80%).
+        frames: number of frames on the closed trajectory. Default 60: frames 10 apart
+            are a median 20-30 degrees (10-50) and 0.5-0.7 m apart, and about 80% of
+            such pairs overlap 40-80% (measured on seeds 0-2).
         width, height: image size in pixels.
         hfov_deg: horizontal field of view; the default gives fx = fy = 525 at 640 px,
             like a Kinect colour camera. The principal point is the image centre,
@@ -61,8 +62,8 @@ class SynthConfig:
         ambient: share of light that does not depend on the surface's orientation.
         n_objects: pieces of furniture to place (fewer if they do not fit).
         n_photos: framed photographs to hang on the walls.
-        yaw_amplitude_deg: the camera's heading swings by this much either side of its
-            mean while it goes once round its ellipse.
+        yaw_amplitude_deg: the look-at target drifts sideways so that the heading
+            swings by about this much either side of the room's view axis per loop.
         pitch_deg: mean pitch (negative looks down).
         mesh_up: the up axis of a ``--mesh`` model ("x", "y" or "z") the orbit turns about.
     """
@@ -638,16 +639,17 @@ def room_trajectory(scene: Scene, config: SynthConfig) -> tuple[np.ndarray, dict
 
 
 def orbit_trajectory(scene: Scene, config: SynthConfig) -> tuple[np.ndarray, dict]:
-    """One turn round a mesh, looking at its bounding-box centre, framing its bounding sphere.
+    """One turn round a mesh, looking at its bounding-box centre, framing the sphere round it.
 
     Elevation varies smoothly between 10 and 40 degrees; the distance keeps the
     bounding sphere inside the narrower field of view.
     """
     lo, hi = scene.bounds
-    centre, radius = (lo + hi) / 2, float(np.linalg.norm(hi - lo) / 2)
+    centre = (lo + hi) / 2
+    radius = float(np.linalg.norm(scene.triangles.reshape(-1, 3) - centre, axis=1).max())  # encloses the mesh
     K = config.K
     half_fov = min(np.arctan(config.width / 2 / K[0, 0]), np.arctan(config.height / 2 / K[1, 1]))
-    dist = 1.15 * radius / np.sin(half_fov)
+    dist = 1.1 * radius / np.sin(half_fov)
     k = "xyz".index(config.mesh_up)
     up, e1, e2 = np.eye(3)[k], np.eye(3)[(k + 1) % 3], np.eye(3)[(k + 2) % 3]
     phase = np.random.default_rng([config.seed, 2]).uniform(0, 2 * np.pi)
