@@ -781,7 +781,8 @@ def _replace_folder(tmp: Path, out: Path, force: bool) -> None:
     """Move the finished ``tmp`` into place at ``out``, replacing what is allowed to be replaced."""
     _check_target(out, force)  # again: something may have appeared while we rendered
     if out.exists():
-        old = out.with_name(f".{out.name}.old-{os.getpid()}")
+        # Renaming onto an empty folder is allowed: a unique one avoids leftovers of a crash.
+        old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))
         os.replace(out, old)
         os.replace(tmp, out)
         shutil.rmtree(old, ignore_errors=True)
