@@ -1,0 +1,213 @@
+"""``nerfels train``: mine (or reuse mined) Nerfels of a scene and train the decoder and codes."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "train"
+HELP = "Train the Nerfel decoder and one code per Nerfel on a scene's mined crops (writes model.pt + model.json)."
+EPILOG = """\
+Mines the dataset first (cached: an earlier result with the same settings is reused),
+unless --mined names a mined .npz.  Checkpoints go to --out atomically every
+--checkpoint-every iterations or --checkpoint-minutes minutes; --resume continues an
+interrupted run from --out (iteration count, Adam state and learning-rate schedule).
+Beside model.pt: model.json (val/train PSNR, planar-patch comparison, PSNR history,
+footprint), model.tsne.png and model.tsne.npy (t-SNE of the codes).
+
+examples:
+  nerfels train ../shared/data/hololens-000 --out runs/holo/model.pt --minutes 30
+  nerfels train synth/ --out model.pt --iters 2000 --max-frames 40
+  nerfels train synth/ --out model.pt --mined mined/synth.npz --preset paper --minutes 10
+  nerfels train synth/ --out model.pt --iters 4000 --resume
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("--out", required=True, metavar="MODEL.pt", help="model file to write")
+    parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="decoder/sampling preset (default cpu)")
+    parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
+                        "unless --minutes is given); also the length of the learning-rate schedule")
+    parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
+                        "(with no --iters the learning rate decays over this time)")
+    parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
+    parser.add_argument("--mined", default=None, metavar="MINED.npz", help="use this mined set instead of mining")
+    parser.add_argument("--mined-out", default=None, metavar="PATH", help="where mining caches its result "
+                        "(default: beside --out, <stem>.mined.npz)")
+    parser.add_argument("--features", default="sift", help="feature preset used for mining (default sift)")
+    parser.add_argument("--format", default=None, help="dataset format (default: detect)")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="mine only the first N frames")
+    parser.add_argument("--batch-rays", type=int, default=1024, metavar="B", help="rays per step (default 1024)")
+    parser.add_argument("--lr", type=float, default=5e-4, help="initial learning rate (default 5e-4)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of codes, weights and ray draws")
+    parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N", help="checkpoint every N steps")
+    parser.add_argument("--checkpoint-minutes", type=float, default=5.0, metavar="M", help="and every M minutes")
+    parser.add_argument("--val-every", type=int, default=500, metavar="N", help="validate every N steps (default 500)")
+    parser.add_argument("--val-minutes", type=float, default=2.0, metavar="M", help="and every M minutes (default 2)")
+    parser.add_argument("--val-crops", type=int, default=64, metavar="K", help="held-out crops in periodic validation")
+    parser.add_argument("--final-val-crops", type=int, default=512, metavar="K", help="held-out crops in the final one")
+    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    parser.add_argument("--no-footprint", action="store_true", help="skip reading every frame's depth for the footprint")
+    parser.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import os
+    import time
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from nerfels.errors import ConfigError
+    from nerfels.mining import MinedSet, MiningConfig, mine_dataset
+    from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, fit, load_checkpoint, resume_trainer,
+                               save_checkpoint, validate, validation_rows)
+
+    out = Path(args.out)
+    progress = not args.quiet
+    if args.iters is not None and args.iters < 1:
+        raise ConfigError(f"--iters must be >= 1, got {args.iters}")
+    if args.minutes is not None and not args.minutes > 0:
+        raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
+    max_seconds = None if args.minutes is None else 60.0 * args.minutes
+
+    # ---- data
+    if args.mined:
+        mined_path = Path(args.mined)
+        mined = MinedSet.load(mined_path)
+    else:
+        mined_path = Path(args.mined_out) if args.mined_out else out.with_name(out.stem + ".mined.npz")
+        mined, reused = mine_dataset(args.dataset, mined_path, MiningConfig(features=args.features),
+                                     format=args.format, max_frames=args.max_frames, progress=progress)
+        print(("reused " if reused else "mined ") + f"{mined_path}: {mined.summary()}")
+    rays = RaySet.from_mined(mined)
+
+    # ---- trainer
+    history: list = []
+    if args.resume and out.is_file():
+        ckpt = load_checkpoint(out)
+        trainer = resume_trainer(ckpt, device=args.device, max_seconds=max_seconds)
+        history = [tuple(h) for h in ckpt.history]
+        if args.iters is not None:
+            trainer.config = trainer.config.replace(iters=args.iters)
+        print(f"resumed {out} at iteration {trainer.iteration} ({trainer.seconds:.0f} s trained)")
+    else:
+        if args.resume:
+            print(f"--resume: {out} does not exist yet, starting a new run")
+        iters = args.iters if args.iters is not None else (10**9 if max_seconds else 20000)
+        config = TrainConfig.preset(args.preset, batch_rays=args.batch_rays, lr=args.lr, iters=iters, seed=args.seed)
+        config = config.replace(render=config.render.replace(radius=float(mined.radius)))
+        trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
+    if trainer.n_nerfels != mined.n_nerfels:
+        raise ConfigError(f"{out} has {trainer.n_nerfels} codes but {mined_path} has {mined.n_nerfels} Nerfels")
+    meta = {"dataset": str(args.dataset), "preset": args.preset}
+    val_rows = validation_rows(mined, args.val_crops, seed=0)
+    cfg = trainer.config
+
+    def checkpoint() -> None:
+        save_checkpoint(out, trainer, mined.T_world_nerfel, mined.radius, mined_path=str(mined_path),
+                        history=history, meta=meta)
+
+    last = {"ckpt_it": trainer.iteration, "ckpt_t": time.monotonic(), "val_it": trainer.iteration,
+            "val_t": time.monotonic()}
+
+    def observer(tr: AutoDecoder, stats) -> None:
+        now = time.monotonic()
+        if (tr.iteration - last["val_it"] >= args.val_every or now - last["val_t"] >= 60 * args.val_minutes):
+            rep = validate(tr.decoder, tr.codes.detach(), mined, cfg.render, background=cfg.background, rows=val_rows)
+            history.append((tr.iteration, round(tr.seconds, 2), rep.val_psnr))
+            if progress:
+                from tqdm import tqdm
+
+                tqdm.write(f"iter {tr.iteration}: {rep.summary()}")
+            last["val_it"], last["val_t"] = tr.iteration, time.monotonic()
+        if (tr.iteration - last["ckpt_it"] >= args.checkpoint_every or now - last["ckpt_t"] >= 60 * args.checkpoint_minutes):
+            checkpoint()
+            last["ckpt_it"], last["ckpt_t"] = tr.iteration, time.monotonic()
+
+    max_iters = args.iters if args.iters is not None else (None if max_seconds else cfg.iters)
+    try:
+        result = fit(trainer, rays, max_iters=max_iters, max_seconds=max_seconds, observers=[observer],
+                     progress=progress)
+    except KeyboardInterrupt:
+        checkpoint()
+        print(f"interrupted: checkpoint at iteration {trainer.iteration} in {out}; continue with --resume")
+        raise
+
+    # ---- final validation, reports
+    final_rows = validation_rows(mined, args.final_val_crops, seed=0)
+    rep = validate(trainer.decoder, trainer.codes.detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
+    history.append((trainer.iteration, round(trainer.seconds, 2), rep.val_psnr))
+    checkpoint()
+    model = NerfelModel.from_trainer(trainer, mined.T_world_nerfel, mined.radius, str(mined_path), meta)
+    train_psnr = _train_psnr(model, mined, final_rows, cfg)
+    report = {
+        "val_psnr": rep.val_psnr, "val_psnr_full": rep.nerfel.psnr_full, "train_psnr": train_psnr,
+        "val_psnr_region": "masked (crop pixels whose depth lies in the sphere)",
+        "n_nerfels": mined.n_nerfels, "iters": trainer.iteration, "seconds": round(trainer.seconds, 2),
+        "stopped": result.stopped, "params": sum(p.numel() for p in model.decoder.parameters()),
+        "bytes": None, "preset": args.preset, "config": cfg.to_dict(), "mined": str(mined_path),
+        "validation": rep.to_dict(), "history": [list(h) for h in history],
+        "planar": {"psnr_masked": rep.planar.psnr_masked, "psnr_full": rep.planar.psnr_full,
+                   "nerfel_wide_psnr_masked": rep.nerfel_wide.psnr_masked,
+                   "planar_wide_psnr_masked": rep.planar_wide.psnr_masked, "n_wide": rep.nerfel_wide.n_crops,
+                   "nerfels_better": bool(rep.nerfel.psnr_masked > rep.planar.psnr_masked),
+                   "nerfels_better_wide": bool(rep.nerfel_wide.psnr_masked > rep.planar_wide.psnr_masked)},
+    }
+    from nerfels.train.footprint import count_valid_depth, footprint
+
+    dense = 0
+    if not args.no_footprint:
+        from nerfels.data import open_sequence
+
+        seq = open_sequence(mined.meta.get("dataset", args.dataset), format=mined.meta.get("format"))
+        names = mined.meta.get("frames_used") or list(mined.frame_names)
+        dense = count_valid_depth(seq, [seq.index(n) for n in names])
+    fp = footprint(model, mined, dense)
+    report["bytes"] = fp.model_bytes
+    report["footprint"] = fp.to_dict()
+    if not args.no_tsne:
+        from nerfels.train.tsne import plot_tsne, thumbnails, tsne_codes
+
+        xy = tsne_codes(model.codes.cpu().numpy(), seed=args.seed)
+        np.save(out.with_suffix(".tsne.npy"), xy)
+        plot_tsne(xy, thumbnails(mined), out.with_suffix(".tsne.png"))
+        report["tsne"] = {"npy": out.with_suffix(".tsne.npy").name, "png": out.with_suffix(".tsne.png").name}
+    js = out.with_suffix(".json")
+    tmp = js.with_name(f".{js.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
+    os.replace(tmp, js)
+    print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
+          f"-> {out}, {js.name}")
+    return 0
+
+
+def _train_psnr(model, mined, val_rows, cfg) -> float:
+    """Masked PSNR of rendered training crops (as many as validated, fixed subset)."""
+    import numpy as np
+
+    from nerfels.train.autodecoder import render_crops
+    from nerfels.train.validate import psnr_from_mse
+
+    rows = np.flatnonzero(~np.asarray(mined.is_val))
+    if len(rows) > max(len(val_rows), 1):
+        rows = np.sort(np.random.default_rng(1).choice(rows, size=max(len(val_rows), 1), replace=False))
+    rgb, alpha, _ = render_crops(model.decoder, model.codes, mined.K_crop[rows], mined.T_nerfel_cam[rows],
+                                 mined.nerfel_index[rows], mined.crop_size, cfg.render)
+    pred = (rgb + (1 - alpha[..., None]) * cfg.background).numpy()
+    target = mined.rgb[rows].astype(np.float64) / 255.0
+    m = mined.mask[rows]
+    return psnr_from_mse(float(((pred - target) ** 2)[m].mean())) if m.any() else float("nan")
+
+
+def _json_default(obj):
+    import numpy as np
+
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    return str(obj)

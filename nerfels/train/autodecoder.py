@@ -1,0 +1,566 @@
+"""Auto-decoder training of the Nerfel decoder and codes (paper, section 4, Eq. 1).
+
+The decoder weights ``Theta`` and one code ``c_i`` per Nerfel are optimised jointly on
+the mined crops (``nerfels.mining.MinedSet``), with the codes kept on the unit sphere:
+
+    Theta*, C* = argmin_{Theta, C} L(Theta, C),    C = {c : |c|_2 = 1}
+
+Codes start from ``N(0, 1/d_c)`` and are normalised at once; after every Adam step they
+are projected back onto the sphere (``c <- c / |c|``).  Adam's learning rate decays
+exponentially from ``lr`` to ``lr * lr_final_factor`` over the run (supplementary,
+"Training Settings": 5e-4 decayed by 0.1).
+
+Rays.  Every pixel centre of a training crop gives one ray in its Nerfel's canonical
+frame, ``PinholeCamera(crop).rays(uv, T_nerfel_cam, normalize=False)``: directions have
+camera ``z = 1``, so a ray parameter ``t`` *is* the crop camera's z-depth (rigid
+transforms keep ``t``).  A batch is ``batch_rays`` rays drawn uniformly across all
+Nerfels and crops.  Pixels are classified by their RGB-D measurement and the sphere:
+
+* **inside** (the crop's ``mask``): the back-projected depth lies in the sphere;
+* **free**: the ray crosses the sphere and the measured surface lies beyond its exit,
+  so the sphere is empty along this ray;
+* **occluded** (surface in front of the sphere's entry), **no depth**, or **miss** (the
+  ray does not meet the sphere: it renders ``alpha = 0`` whatever the weights): not
+  drawn for training -- they say nothing about the sphere's content.
+
+Loss per rendering pass (coarse and fine both, as NeRF's coarse-to-fine training):
+
+    L = w_rgb   mean_{inside, free} |rgb + (1 - alpha) b - rgb*|^2      rgb* = crop colour inside, b on free
+      + w_alpha mean_{inside, free} (alpha - [inside])^2
+      + w_depth mean_{inside} |t_pm - alpha z*|                       (L1 in metres)
+
+with ``rgb`` and ``t_pm`` the renderer's premultiplied outputs, ``b`` a fixed background
+colour and ``z*`` the crop's depth.  So a rendered Nerfel is opaque with the scene's
+colour and depth where the scene surface passes through its sphere, and transparent
+elsewhere: composited into a query image over its mask ``M_R = {alpha > 0.5}`` it shows
+only the keypoint's 3D neighbourhood.  The depth term is ``alpha |E[t] - z*|``, which is
+the L1 depth error once the pixel is opaque and stays bounded while ``alpha`` is small
+(``E[t] = t_pm / alpha`` is not).  Density noise (``RenderConfig.density_noise_std``,
+0.2) perturbs the raw densities in training.
+
+The library gives the step (:meth:`AutoDecoder.step`); :func:`fit` is a loop with
+observers (progress bar, validation, checkpoints) that the CLI drives.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry import PinholeCamera
+from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
+from nerfels.render.sampling import intersect_sphere
+
+PRESETS = ("cpu", "paper")
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """How the decoder and codes are trained (module docstring for the loss).
+
+    Attributes:
+        decoder: decoder sizes (``DecoderConfig.preset``).
+        render: sampling and density noise (``RenderConfig.preset``); its ``radius``
+            must be the mined sphere radius.
+        batch_rays: rays per step, drawn across all Nerfels and crops (paper: 1024).
+        lr: Adam's initial learning rate (paper: 5e-4).
+        lr_final_factor: the rate decays exponentially to ``lr * lr_final_factor`` at
+            the end of the run (paper: 0.1).
+        iters: run length in steps, which fixes the schedule (paper: 800k).
+        rgb_weight, alpha_weight, depth_weight: loss weights (module docstring).
+        background: grey level in ``[0, 1]`` behind a rendered Nerfel (RGB target of
+            free pixels).
+        coarse_weight: weight of the coarse pass's loss relative to the fine one (NeRF: 1).
+        seed: seeds code initialisation, weight initialisation and ray draws.
+    """
+
+    decoder: DecoderConfig = field(default_factory=lambda: DecoderConfig.preset("cpu"))
+    render: RenderConfig = field(default_factory=lambda: RenderConfig.preset("cpu"))
+    batch_rays: int = 1024
+    lr: float = 5e-4
+    lr_final_factor: float = 0.1
+    iters: int = 20000
+    rgb_weight: float = 1.0
+    alpha_weight: float = 0.5
+    depth_weight: float = 0.5
+    background: float = 0.0
+    coarse_weight: float = 1.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
+            ("lr", self.lr > 0, "> 0"),
+            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
+            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
+            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
+            ("alpha_weight", self.alpha_weight >= 0, ">= 0"),
+            ("depth_weight", self.depth_weight >= 0, ">= 0"),
+            ("background", 0 <= self.background <= 1, "in [0, 1]"),
+            ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"TrainConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+
+    @staticmethod
+    def preset(name: str, **overrides: Any) -> "TrainConfig":
+        """``"cpu"`` (default): the ``cpu`` decoder and render presets; ``"paper"``: the
+        paper's 8 x 256 NeRF MLP pair with 64 + 128 samples.  Both: 1024 rays, Adam 5e-4
+        decayed to 0.1x, density noise 0.2."""
+        if name not in PRESETS:
+            raise ConfigError(f"unknown training preset {name!r}; expected one of {', '.join(PRESETS)}")
+        return TrainConfig(decoder=DecoderConfig.preset(name), render=RenderConfig.preset(name), **overrides)
+
+    def replace(self, **changes: Any) -> "TrainConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["decoder"]["skips"] = list(self.decoder.skips)
+        return d
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> "TrainConfig":
+        d = dict(d)
+        names = {f.name for f in dataclasses.fields(TrainConfig)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"TrainConfig has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
+        dec = dict(d.pop("decoder", {}))
+        if "skips" in dec:
+            dec["skips"] = tuple(dec["skips"])
+        return TrainConfig(decoder=DecoderConfig(**dec), render=RenderConfig(**d.pop("render", {})), **d)
+
+
+def learning_rate(config: TrainConfig, progress: float) -> float:
+    """``lr * lr_final_factor ** progress`` for ``progress`` in ``[0, 1]`` (clamped)."""
+    p = min(max(float(progress), 0.0), 1.0)
+    return config.lr * config.lr_final_factor ** p
+
+
+def init_codes(n: int, dim: int, generator: torch.Generator | None = None) -> Tensor:
+    """``[n, dim]`` codes drawn from ``N(0, 1/dim)`` and normalised onto the unit sphere.
+
+    (A ``N(0, 1/d)`` vector already has norm ~1; normalising makes Eq. 1's constraint hold
+    exactly from the first step.)
+    """
+    c = torch.randn(n, dim, generator=generator, dtype=torch.float32) / math.sqrt(dim)
+    return c / torch.linalg.vector_norm(c, dim=-1, keepdim=True).clamp_min(1e-12)
+
+
+def project_codes_(codes: Tensor) -> None:  # [N, d_c], in place
+    """Project codes back onto the unit sphere (after an optimiser step)."""
+    with torch.no_grad():
+        codes.div_(torch.linalg.vector_norm(codes, dim=-1, keepdim=True).clamp_min(1e-12))
+
+
+# ------------------------------------------------------------------------ ray sets
+
+INSIDE, FREE, OCCLUDED, NO_DEPTH, MISS = 0, 1, 2, 3, 4
+
+
+def crop_rays(K_crop: np.ndarray,  # [M, 4] (fx, fy, cx, cy)
+              T_nerfel_cam: np.ndarray,  # [M, 4, 4]
+              size: int) -> tuple[Tensor, Tensor]:
+    """Rays through every pixel centre of each crop, in its Nerfel's frame.
+
+    Returns ``o [M, S*S, 3]`` and ``d [M, S*S, 3]`` (float32, ``z = 1`` in the crop
+    camera, so ``t`` is the camera z-depth), pixels in row-major (``v``, then ``u``) order.
+    """
+    S = int(size)
+    v, u = torch.meshgrid(torch.arange(S, dtype=torch.float64), torch.arange(S, dtype=torch.float64), indexing="ij")
+    uv = torch.stack([u, v], -1).reshape(-1, 2)  # [S*S, 2]
+    T = torch.as_tensor(np.asarray(T_nerfel_cam), dtype=torch.float64)
+    o_all, d_all = [], []
+    for k, T_k in zip(np.asarray(K_crop, dtype=np.float64), T):
+        o, d = PinholeCamera(*map(float, k), S, S).rays(uv, T_k, normalize=False)
+        o_all.append(o)
+        d_all.append(d)
+    if not o_all:
+        return torch.zeros(0, S * S, 3), torch.zeros(0, S * S, 3)
+    return torch.stack(o_all).float(), torch.stack(d_all).float()
+
+
+def classify_pixels(rays_o: Tensor,  # [..., 3] z = 1 camera directions in the Nerfel frame
+                    rays_d: Tensor,  # [..., 3]
+                    depth: Tensor,  # [...] camera z-depth in metres, 0 = invalid
+                    mask: Tensor,  # [...] bool, back-projected depth inside the sphere
+                    radius: float) -> Tensor:
+    """Pixel classes ``[...]`` (``INSIDE``, ``FREE``, ``OCCLUDED``, ``NO_DEPTH``, ``MISS``), module docstring.
+
+    ``mask`` is authoritative for ``INSIDE`` (it is the mining's in-sphere test); the
+    others compare the depth with the ray's sphere entry and exit ``t`` (= z-depth).
+    """
+    near, far, hit = intersect_sphere(rays_o.double(), rays_d.double(), radius)
+    z = depth.double()
+    cls = torch.full(depth.shape, MISS, dtype=torch.uint8)
+    cls[hit & ~(z > 0)] = NO_DEPTH
+    cls[hit & (z > 0) & (z < near)] = OCCLUDED
+    cls[hit & (z > 0) & (z > far)] = FREE
+    cls[mask] = INSIDE
+    # a masked pixel on a grazing ray with no sampled interval cannot be rendered
+    cls[mask & ~hit] = MISS
+    return cls
+
+
+@dataclass(frozen=True, eq=False)
+class RaySet:
+    """The training rays of a set of crops, only the pixels that are drawn (``INSIDE``/``FREE``).
+
+    ``R`` pixels in all; ``crop`` indexes the crops given to :meth:`from_crops`.
+    """
+
+    o: Tensor  # [M, 3] crop camera centre in its Nerfel frame (shared by the crop's rays)
+    d: Tensor  # [R, 3] z = 1 ray directions in the Nerfel frame
+    crop: Tensor  # [R] long
+    nerfel: Tensor  # [R] long, the ray's Nerfel (row of the codes)
+    rgb: Tensor  # [R, 3] uint8 target colour
+    depth: Tensor  # [R] float32 z-depth (metres)
+    inside: Tensor  # [R] bool
+
+    @property
+    def n_rays(self) -> int:
+        return int(self.d.shape[0])
+
+    @staticmethod
+    def from_crops(rgb: np.ndarray,  # [M, S, S, 3] uint8
+                   depth: np.ndarray,  # [M, S, S]
+                   mask: np.ndarray,  # [M, S, S] bool
+                   K_crop: np.ndarray,  # [M, 4]
+                   T_nerfel_cam: np.ndarray,  # [M, 4, 4]
+                   nerfel_index: np.ndarray,  # [M]
+                   radius: float) -> "RaySet":
+        """Rays of every drawn pixel of the crops (module docstring for which)."""
+        M, S = len(rgb), int(np.asarray(rgb).shape[1]) if len(rgb) else 0
+        o, d = crop_rays(K_crop, T_nerfel_cam, S)  # [M, S*S, 3]
+        z = torch.as_tensor(np.asarray(depth, np.float32)).reshape(M, -1)
+        cls = classify_pixels(o, d, z, torch.as_tensor(np.asarray(mask, bool)).reshape(M, -1), radius)
+        crop, pix = torch.nonzero(cls <= FREE, as_tuple=True)
+        colours = torch.as_tensor(np.asarray(rgb, np.uint8)).reshape(M, -1, 3)
+        nerfel = torch.as_tensor(np.asarray(nerfel_index, np.int64))
+        return RaySet(o=o[:, 0].contiguous(), d=d[crop, pix].contiguous(), crop=crop, nerfel=nerfel[crop],
+                      rgb=colours[crop, pix].contiguous(), depth=z[crop, pix].contiguous(),
+                      inside=cls[crop, pix] == INSIDE)
+
+    @staticmethod
+    def from_mined(mined, rows: np.ndarray | None = None) -> "RaySet":
+        """Rays of the crops ``rows`` of a ``MinedSet`` (default: its training crops)."""
+        rows = np.flatnonzero(~np.asarray(mined.is_val)) if rows is None else np.asarray(rows, np.int64)
+        return RaySet.from_crops(mined.rgb[rows], mined.depth[rows], mined.mask[rows], mined.K_crop[rows],
+                                 mined.T_nerfel_cam[rows], mined.nerfel_index[rows], mined.radius)
+
+
+@dataclass(frozen=True)
+class Batch:
+    """A training batch of ``B`` rays."""
+
+    o: Tensor  # [B, 3]
+    d: Tensor  # [B, 3]
+    nerfel: Tensor  # [B] long
+    rgb: Tensor  # [B, 3] float in [0, 1]
+    depth: Tensor  # [B]
+    inside: Tensor  # [B] bool
+
+    def to(self, device: torch.device | str) -> "Batch":
+        return Batch(*(getattr(self, f.name).to(device) for f in dataclasses.fields(self)))
+
+
+def draw_batch(rays: RaySet, n: int, generator: torch.Generator) -> Batch:
+    """``n`` rays drawn uniformly (with replacement) from all drawn pixels of all crops."""
+    if rays.n_rays == 0:
+        raise ConfigError("no training ray: no crop pixel sees a surface inside or behind its Nerfel's sphere")
+    i = torch.randint(0, rays.n_rays, (n,), generator=generator)
+    return Batch(o=rays.o[rays.crop[i]], d=rays.d[i], nerfel=rays.nerfel[i], rgb=rays.rgb[i].float() / 255.0,
+                 depth=rays.depth[i], inside=rays.inside[i])
+
+
+# ------------------------------------------------------------------------ losses
+
+
+@dataclass(frozen=True)
+class LossTerms:
+    """Loss of one rendering pass (scalars)."""
+
+    total: Tensor
+    rgb: Tensor
+    alpha: Tensor
+    depth: Tensor
+    psnr: float  # of the composited colour over the batch's rays
+
+
+def pass_loss(out, batch: Batch, config: TrainConfig) -> LossTerms:
+    """The module docstring's loss for one :class:`~nerfels.render.RenderOutput`."""
+    inside = batch.inside.to(out.alpha.dtype)
+    bg = config.background
+    target = torch.where(batch.inside[:, None], batch.rgb, torch.full_like(batch.rgb, bg))
+    pred = out.rgb + (1 - out.alpha[:, None]) * bg
+    mse = ((pred - target) ** 2).mean()
+    alpha = ((out.alpha - inside) ** 2).mean()
+    n_in = inside.sum().clamp_min(1.0)
+    depth = ((out.t - out.alpha * batch.depth).abs() * inside).sum() / n_in
+    total = config.rgb_weight * mse + config.alpha_weight * alpha + config.depth_weight * depth
+    psnr = -10.0 * math.log10(max(float(mse.detach()), 1e-10))
+    return LossTerms(total=total, rgb=mse.detach(), alpha=alpha.detach(), depth=depth.detach(), psnr=psnr)
+
+
+# ------------------------------------------------------------------------ the trainer
+
+
+@dataclass(frozen=True)
+class StepStats:
+    """What one training step did (detached, CPU-side)."""
+
+    iteration: int  # steps done after this one
+    loss: float
+    rgb_mse: float
+    alpha_mse: float
+    depth_l1: float  # metres, fine pass (or coarse when there is none)
+    psnr: float  # training-batch PSNR of the final pass (composited colour)
+    lr: float
+    seconds: float  # training time so far (all sessions of a resumed run)
+
+
+class AutoDecoder:
+    """Decoder + unit-norm codes + Adam: the state that :meth:`step` advances.
+
+    ``iteration`` and ``seconds`` count all sessions of a resumed run; the learning
+    rate depends only on them (``progress``), so a resumed run continues the schedule.
+    """
+
+    def __init__(self, config: TrainConfig, n_nerfels: int, *, device: str | torch.device = "cpu",
+                 max_seconds: float | None = None):
+        if n_nerfels < 1:
+            raise ConfigError(f"training needs at least one Nerfel, got {n_nerfels}")
+        self.config = config
+        self.device = torch.device(device)
+        self.max_seconds = max_seconds
+        torch.manual_seed(config.seed)  # decoder weight initialisation
+        self.decoder = NerfelDecoder(config.decoder).to(self.device)
+        g = torch.Generator().manual_seed(config.seed)
+        self.codes = torch.nn.Parameter(init_codes(n_nerfels, config.decoder.code_dim, g).to(self.device))
+        self.optimizer = torch.optim.Adam(list(self.decoder.parameters()) + [self.codes], lr=config.lr)
+        self.generator = torch.Generator().manual_seed(config.seed + 1)  # ray draws (CPU)
+        self.render_generator = torch.Generator(device=self.device).manual_seed(config.seed + 2)
+        self.iteration = 0
+        self.seconds = 0.0
+
+    @property
+    def n_nerfels(self) -> int:
+        return int(self.codes.shape[0])
+
+    def progress(self) -> float:
+        """Fraction of the run done: steps over ``iters``, or time over ``max_seconds`` if further."""
+        p = self.iteration / self.config.iters
+        if self.max_seconds:
+            p = max(p, self.seconds / self.max_seconds)
+        return min(p, 1.0)
+
+    def current_lr(self) -> float:
+        return learning_rate(self.config, self.progress())
+
+    def step(self, rays: RaySet) -> StepStats:
+        """One Adam step on ``batch_rays`` rays drawn from ``rays``; codes re-projected after."""
+        start = time.perf_counter()
+        cfg = self.config
+        lr = self.current_lr()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        batch = draw_batch(rays, cfg.batch_rays, self.generator).to(self.device)
+        self.decoder.train()
+        result = render_rays(self.decoder, self.codes[batch.nerfel], batch.o, batch.d, cfg.render, train=True,
+                             generator=self.render_generator)
+        final = pass_loss(result.final, batch, cfg)
+        loss = final.total
+        if result.fine is not None and cfg.coarse_weight > 0:
+            loss = loss + cfg.coarse_weight * pass_loss(result.coarse, batch, cfg).total
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        project_codes_(self.codes)
+        self.iteration += 1
+        self.seconds += time.perf_counter() - start
+        return StepStats(iteration=self.iteration, loss=float(loss.detach()), rgb_mse=float(final.rgb),
+                         alpha_mse=float(final.alpha), depth_l1=float(final.depth), psnr=final.psnr, lr=lr,
+                         seconds=self.seconds)
+
+    # state for checkpoints (nerfels.train.checkpoint)
+    def state_dict(self) -> dict:
+        return {
+            "decoder": self.decoder.state_dict(), "codes": self.codes.detach().cpu().clone(),
+            "optimizer": self.optimizer.state_dict(), "iteration": self.iteration, "seconds": self.seconds,
+            "max_seconds": self.max_seconds, "generator": self.generator.get_state(),
+            "render_generator": self.render_generator.get_state(),
+        }
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        codes = state["codes"]
+        if tuple(codes.shape) != tuple(self.codes.shape):
+            raise ConfigError(f"checkpoint has codes of shape {tuple(codes.shape)}, this run needs "
+                              f"{tuple(self.codes.shape)} (a different mined set?)")
+        self.decoder.load_state_dict(state["decoder"])
+        with torch.no_grad():
+            self.codes.copy_(codes.to(self.device))
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.iteration = int(state["iteration"])
+        self.seconds = float(state["seconds"])
+        self.generator.set_state(state["generator"])
+        if self.device.type == "cpu":
+            self.render_generator.set_state(state["render_generator"])
+
+
+# ------------------------------------------------------------------------ the loop
+
+Observer = Callable[["AutoDecoder", StepStats], None]
+
+
+@dataclass(frozen=True)
+class FitResult:
+    """How :func:`fit` ended."""
+
+    iterations: int  # total steps (all sessions)
+    seconds: float  # total training seconds (all sessions)
+    stopped: str  # "iters", "time" or "observer"
+    last: StepStats | None
+
+
+class StopTraining(Exception):
+    """Raised by an observer to end :func:`fit` cleanly after the current step."""
+
+
+def fit(trainer: AutoDecoder, rays: RaySet, *, max_iters: int | None = None, max_seconds: float | None = None,
+        observers: Sequence[Observer] = (), progress: bool = True) -> FitResult:
+    """Step until ``max_iters`` total steps or ``max_seconds`` total training seconds.
+
+    Both count all sessions of a resumed run (``trainer.iteration``, ``trainer.seconds``);
+    with neither, the run stops at ``config.iters``.  Each observer is called after every
+    step with the trainer and the step's stats (checkpoints, validation, logging) and may
+    raise :class:`StopTraining`.  A tqdm bar shows loss and training PSNR.
+    """
+    from tqdm import tqdm
+
+    if max_iters is None and max_seconds is None:
+        max_iters = trainer.config.iters
+    total = max_iters if max_iters is not None else None
+    bar = tqdm(total=total, initial=trainer.iteration if total else 0, desc="train", unit="it",
+               disable=not progress, dynamic_ncols=True)
+    last, stopped = None, "iters"
+    try:
+        while True:
+            if max_iters is not None and trainer.iteration >= max_iters:
+                stopped = "iters"
+                break
+            if max_seconds is not None and trainer.seconds >= max_seconds:
+                stopped = "time"
+                break
+            last = trainer.step(rays)
+            bar.update(1)
+            bar.set_postfix(loss=f"{last.loss:.4f}", psnr=f"{last.psnr:.2f}", lr=f"{last.lr:.1e}", refresh=False)
+            try:
+                for obs in observers:
+                    obs(trainer, last)
+            except StopTraining:
+                stopped = "observer"
+                break
+    finally:
+        bar.close()
+    return FitResult(iterations=trainer.iteration, seconds=trainer.seconds, stopped=stopped, last=last)
+
+
+# ------------------------------------------------------------------------ the trained model
+
+
+@dataclass(frozen=True, eq=False)
+class NerfelModel:
+    """A trained Nerfel scene model (what ``load_model`` returns); treat it as read-only.
+
+    Attributes:
+        decoder: the decoder, in eval mode with gradients off.
+        codes: ``[N, d_c]`` unit-norm codes.
+        T_world_nerfel: ``[N, 4, 4]`` float64 canonical frames.
+        config: the training config (decoder and render settings included).
+        radius: sphere radius ``r_s`` (metres).
+        mined_path: the mined set the model was trained on (may be None).
+        iteration, seconds: training steps and seconds.
+        meta: anything else stored with the model (dataset, mined hash, ...).
+    """
+
+    decoder: NerfelDecoder
+    codes: Tensor
+    T_world_nerfel: Tensor
+    config: TrainConfig
+    radius: float
+    mined_path: str | None = None
+    iteration: int = 0
+    seconds: float = 0.0
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def n_nerfels(self) -> int:
+        return int(self.codes.shape[0])
+
+    @property
+    def render_config(self) -> RenderConfig:
+        return self.config.render
+
+    def render_crops(self, K_crop: np.ndarray,  # [M, 4]
+                     T_nerfel_cam: np.ndarray,  # [M, 4, 4]
+                     nerfel_index: np.ndarray,  # [M]
+                     size: int, chunk: int = 8192) -> tuple[Tensor, Tensor, Tensor]:
+        """Deterministic renders of crops: premultiplied ``rgb [M, S, S, 3]``, ``alpha [M, S, S]``
+        and z-depth ``[M, S, S]`` (0 where alpha is ~0)."""
+        return render_crops(self.decoder, self.codes, K_crop, T_nerfel_cam, nerfel_index, size, self.config.render,
+                            chunk=chunk)
+
+    @staticmethod
+    def from_trainer(trainer: AutoDecoder, T_world_nerfel: np.ndarray, radius: float,
+                     mined_path: str | None = None, meta: Mapping[str, Any] | None = None) -> "NerfelModel":
+        """A detached, eval-mode copy of the trainer's decoder and codes."""
+        import copy
+
+        decoder = copy.deepcopy(trainer.decoder).eval().requires_grad_(False)
+        return NerfelModel(decoder=decoder, codes=trainer.codes.detach().clone(),
+                           T_world_nerfel=torch.as_tensor(np.asarray(T_world_nerfel), dtype=torch.float64),
+                           config=trainer.config, radius=float(radius), mined_path=mined_path,
+                           iteration=trainer.iteration, seconds=trainer.seconds, meta=dict(meta or {}))
+
+
+@torch.no_grad()
+def render_crops(decoder: NerfelDecoder, codes: Tensor,  # [N, d_c]
+                 K_crop: np.ndarray,  # [M, 4]
+                 T_nerfel_cam: np.ndarray,  # [M, 4, 4]
+                 nerfel_index: np.ndarray,  # [M]
+                 size: int, config: RenderConfig, chunk: int = 8192) -> tuple[Tensor, Tensor, Tensor]:
+    """Deterministic renders of whole crops, ``chunk`` rays at a time (eval mode, no noise).
+
+    Returns premultiplied ``rgb [M, S, S, 3]``, ``alpha [M, S, S]`` and z-depth
+    ``[M, S, S]`` (the crop camera's; 0 where nothing was hit), all float32 on the CPU.
+    """
+    M, S = len(K_crop), int(size)
+    device = codes.device
+    o, d = crop_rays(K_crop, T_nerfel_cam, S)  # [M, S*S, 3]
+    o, d = o.reshape(-1, 3), d.reshape(-1, 3)
+    per_ray = torch.as_tensor(np.asarray(nerfel_index, np.int64)).repeat_interleave(S * S)
+    was_training = decoder.training
+    decoder.eval()
+    rgb, alpha, t = [], [], []
+    try:
+        for s in range(0, o.shape[0], chunk):
+            out = render_rays(decoder, codes[per_ray[s:s + chunk].to(device)], o[s:s + chunk].to(device),
+                              d[s:s + chunk].to(device), config, train=False).final
+            rgb.append(out.rgb.float().cpu())
+            alpha.append(out.alpha.float().cpu())
+            t.append(out.expected_t().float().cpu())
+    finally:
+        decoder.train(was_training)
+    if not rgb:
+        return torch.zeros(0, S, S, 3), torch.zeros(0, S, S), torch.zeros(0, S, S)
+    return (torch.cat(rgb).reshape(M, S, S, 3), torch.cat(alpha).reshape(M, S, S), torch.cat(t).reshape(M, S, S))

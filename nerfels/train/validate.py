@@ -1,0 +1,259 @@
+"""Validation of a trained model on held-out crops, against a planar-patch baseline.
+
+Nerfel PSNR.  Each held-out crop is rendered from its own camera (deterministic, eval
+mode) and composited over the training background ``b``.  Two regions:
+
+* **masked** (the headline): the crop's in-sphere mask (scene surface inside the
+  sphere), target the crop's colour -- what a Nerfel must reproduce in a query image;
+* **full crop**: every pixel, target the crop's colour inside the mask and ``b``
+  elsewhere (the training target), so a Nerfel that is opaque where the scene is not
+  inside its sphere loses here.
+
+PSNR of a set of crops is ``-10 log10`` of the MSE pooled over all their pixels
+(colours in ``[0, 1]``), not a mean of per-crop PSNRs.
+
+Planar baseline (paper, "Nerfels vs. planar patches").  For a held-out crop ``v`` the
+nearest training crop ``t`` of the same Nerfel -- nearest in viewing direction, the
+unit vector from the camera centre to the Nerfel origin in the Nerfel frame -- is
+warped into ``v`` by the homography of the fronto-parallel plane through the Nerfel
+origin: in ``t``'s camera frame the plane ``n^T X = d`` with ``n = (0, 0, 1)`` and ``d``
+the origin's depth.  With ``X_v = R X_t + t`` (``T_v_t = inv(T_nerfel_v) T_nerfel_t``),
+a point of the plane has ``n^T X_t / d = 1``, so
+
+    X_v = (R + t n^T / d) X_t,     H_v_t = K_v (R + t n^T / d) K_t^-1.
+
+(Hartley & Zisserman write ``R - t n^T / d`` for the plane ``n^T X + d = 0``, the same
+plane with the sign of ``d`` flipped.)  The warp samples bilinearly at pixel centres
+(``cv2.warpPerspective`` with ``WARP_INVERSE_MAP``, whose integer coordinates are pixel
+centres, as in docs/conventions.md); pixels mapping outside ``t`` get ``b``.  Masked
+PSNR warps ``t``'s raw colours (the most favourable planar prediction), full-crop PSNR
+warps ``t``'s training target (colour in its mask, ``b`` elsewhere).
+
+Every report gives both methods overall and for *wide* baselines, where the angle
+between the held-out and the nearest training viewing direction exceeds ``wide_deg``
+(20 degrees).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+
+from nerfels.render import NerfelDecoder, RenderConfig
+
+
+def psnr_from_mse(mse: float) -> float:
+    """``-10 log10(mse)`` for colours in ``[0, 1]`` (inf for a perfect match)."""
+    return float("inf") if mse <= 0 else -10.0 * math.log10(mse)
+
+
+def view_directions(T_nerfel_cam: np.ndarray) -> np.ndarray:  # [M, 4, 4] -> [M, 3]
+    """Unit viewing directions in the Nerfel frame: from each camera centre toward the origin."""
+    c = np.asarray(T_nerfel_cam, np.float64)[:, :3, 3]
+    return -c / np.linalg.norm(c, axis=-1, keepdims=True).clip(1e-12)
+
+
+def nearest_train_crops(T_nerfel_cam: np.ndarray,  # [M, 4, 4]
+                        nerfel_index: np.ndarray,  # [M]
+                        val_rows: np.ndarray,  # [V]
+                        train_rows: np.ndarray,  # [T]
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """For each val crop, the training crop of the same Nerfel nearest in viewing direction.
+
+    Returns its row ``[V]`` (-1 where the Nerfel has no training crop) and the angle in
+    degrees between the two directions ``[V]`` (NaN where none).
+    """
+    dirs = view_directions(T_nerfel_cam)
+    nerfel_index = np.asarray(nerfel_index)
+    best = np.full(len(val_rows), -1, np.int64)
+    angle = np.full(len(val_rows), np.nan)
+    train_rows = np.asarray(train_rows, np.int64)
+    for i, v in enumerate(np.asarray(val_rows, np.int64)):
+        cand = train_rows[nerfel_index[train_rows] == nerfel_index[v]]
+        if len(cand) == 0:
+            continue
+        cos = np.clip(dirs[cand] @ dirs[v], -1.0, 1.0)
+        j = int(np.argmax(cos))
+        best[i] = cand[j]
+        angle[i] = math.degrees(math.acos(cos[j]))
+    return best, angle
+
+
+def K_matrix(k: np.ndarray) -> np.ndarray:  # [4] (fx, fy, cx, cy) -> [3, 3]
+    fx, fy, cx, cy = (float(x) for x in k)
+    return np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]])
+
+
+def plane_homography(K_src: np.ndarray,  # [3, 3]
+                     K_dst: np.ndarray,  # [3, 3]
+                     T_dst_src: np.ndarray,  # [4, 4] maps source-camera points to the destination camera
+                     normal: np.ndarray,  # [3] plane normal in the source camera frame
+                     distance: float) -> np.ndarray:
+    """``H [3, 3]`` mapping source pixels to destination pixels for the plane ``n^T X = d``
+    (source camera frame): ``K_dst (R + t n^T / d) K_src^-1`` (module docstring)."""
+    R, t = T_dst_src[:3, :3], T_dst_src[:3, 3]
+    return K_dst @ (R + np.outer(t, normal) / distance) @ np.linalg.inv(K_src)
+
+
+def warp_planar(image: np.ndarray,  # [S, S, C] float32, the source crop
+                H_dst_src: np.ndarray,  # [3, 3]
+                size: int, fill: float) -> tuple[np.ndarray, np.ndarray]:
+    """The source crop warped into an ``S x S`` destination by ``H`` (bilinear, pixel centres
+    at integers), and the destination pixels covered by the source ``[S, S]`` bool."""
+    import cv2
+
+    src = np.ascontiguousarray(image, dtype=np.float32)
+    H_src_dst = np.linalg.inv(H_dst_src)
+    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
+    out = cv2.warpPerspective(src, H_src_dst, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT,
+                              borderValue=(fill,) * 4)
+    # coverage: the destination pixel centre maps inside the source's pixel area
+    v, u = np.meshgrid(np.arange(size, dtype=np.float64), np.arange(size, dtype=np.float64), indexing="ij")
+    p = np.stack([u, v, np.ones_like(u)], -1) @ H_src_dst.T
+    w = p[..., 2]
+    ok = w > 1e-12
+    us, vs = p[..., 0] / np.where(ok, w, 1.0), p[..., 1] / np.where(ok, w, 1.0)
+    S_src = src.shape[0]
+    covered = ok & (us >= -0.5) & (us <= src.shape[1] - 0.5) & (vs >= -0.5) & (vs <= S_src - 0.5)
+    return out.reshape(size, size, -1), covered
+
+
+def planar_prediction(mined, val_row: int, train_row: int, background: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Planar-patch predictions of crop ``val_row`` from crop ``train_row`` (same Nerfel).
+
+    Returns the warped raw colours ``[S, S, 3]``, the warped training target
+    ``[S, S, 3]`` (colour in its mask, ``background`` elsewhere) and the coverage ``[S, S]``.
+    """
+    S = mined.crop_size
+    T_v, T_t = np.asarray(mined.T_nerfel_cam[val_row], np.float64), np.asarray(mined.T_nerfel_cam[train_row], np.float64)
+    T_v_t = np.linalg.inv(T_v) @ T_t
+    T_t_n = np.linalg.inv(T_t)
+    d = float(T_t_n[2, 3])  # depth of the Nerfel origin in the training camera
+    H = plane_homography(K_matrix(mined.K_crop[train_row]), K_matrix(mined.K_crop[val_row]), T_v_t,
+                         np.array([0.0, 0.0, 1.0]), d)
+    rgb_t = mined.rgb[train_row].astype(np.float32) / 255.0
+    target_t = np.where(mined.mask[train_row][..., None], rgb_t, np.float32(background))
+    raw, covered = warp_planar(rgb_t, H, S, background)
+    tgt, _ = warp_planar(target_t, H, S, background)
+    return raw, tgt, covered
+
+
+@dataclass(frozen=True)
+class MethodScores:
+    """PSNRs (dB) of one method on a set of crops."""
+
+    psnr_masked: float
+    psnr_full: float
+    n_crops: int
+
+
+@dataclass(frozen=True)
+class ValidationReport:
+    """Nerfel vs planar-patch PSNR on held-out crops (module docstring).
+
+    ``wins_masked`` is the fraction of crops where the Nerfel's masked PSNR beats the
+    planar one; ``*_wide`` restricts to baselines wider than ``wide_deg``.
+    """
+
+    nerfel: MethodScores
+    planar: MethodScores
+    nerfel_wide: MethodScores
+    planar_wide: MethodScores
+    wins_masked: float
+    wide_deg: float
+    median_baseline_deg: float
+    planar_coverage: float  # fraction of masked pixels the warped training crop covers
+    per_crop: dict  # lists: row, angle_deg, nerfel_masked_mse, planar_masked_mse, n_masked
+
+    @property
+    def val_psnr(self) -> float:
+        """The headline: Nerfel PSNR over the masked region of all held-out crops."""
+        return self.nerfel.psnr_masked
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["val_psnr"] = self.val_psnr
+        return d
+
+    def summary(self) -> str:
+        return (f"val PSNR (masked) {self.nerfel.psnr_masked:.2f} dB vs planar {self.planar.psnr_masked:.2f} dB; "
+                f"full crop {self.nerfel.psnr_full:.2f} vs {self.planar.psnr_full:.2f}; "
+                f"> {self.wide_deg:g} deg ({self.nerfel_wide.n_crops} crops): {self.nerfel_wide.psnr_masked:.2f} vs "
+                f"{self.planar_wide.psnr_masked:.2f}; Nerfel better on {100 * self.wins_masked:.0f}% of crops")
+
+
+def _scores(sq_masked: np.ndarray, n_masked: np.ndarray, sq_full: np.ndarray, n_full: int, sel: np.ndarray) -> MethodScores:
+    """Pooled PSNRs over the crops where ``sel``: ``sq_*`` are per-crop sums of squared errors."""
+    m = float(sq_masked[sel].sum() / max(n_masked[sel].sum(), 1))
+    f = float(sq_full[sel].sum() / max(n_full * int(sel.sum()), 1))
+    return MethodScores(psnr_masked=psnr_from_mse(m) if sel.any() else float("nan"),
+                        psnr_full=psnr_from_mse(f) if sel.any() else float("nan"), n_crops=int(sel.sum()))
+
+
+def validation_rows(mined, max_crops: int | None = None, seed: int = 0) -> np.ndarray:
+    """Held-out crop rows; at most ``max_crops`` of them, a fixed random subset (sorted)."""
+    rows = np.flatnonzero(np.asarray(mined.is_val))
+    if max_crops is not None and len(rows) > max_crops:
+        rows = np.sort(np.random.default_rng(seed).choice(rows, size=max_crops, replace=False))
+    return rows
+
+
+def validate(decoder: NerfelDecoder, codes: torch.Tensor,  # [N, d_c]
+             mined, render_config: RenderConfig, *, background: float = 0.0, rows: np.ndarray | None = None,
+             wide_deg: float = 20.0, chunk: int = 8192) -> ValidationReport:
+    """Nerfel and planar-patch PSNR on the held-out crops ``rows`` of ``mined`` (default: all)."""
+    from nerfels.train.autodecoder import render_crops
+
+    rows = validation_rows(mined) if rows is None else np.asarray(rows, np.int64)
+    rows = rows[np.isin(mined.nerfel_index[rows], np.unique(mined.nerfel_index[~mined.is_val]))]
+    train_rows = np.flatnonzero(~np.asarray(mined.is_val))
+    nearest, angle = nearest_train_crops(mined.T_nerfel_cam, mined.nerfel_index, rows, train_rows)
+    S = mined.crop_size
+    b = float(background)
+    rgb, alpha, _ = render_crops(decoder, codes, mined.K_crop[rows], mined.T_nerfel_cam[rows],
+                                 mined.nerfel_index[rows], S, render_config, chunk=chunk)
+    pred = (rgb + (1 - alpha[..., None]) * b).numpy().astype(np.float64)  # [V, S, S, 3]
+    V = len(rows)
+    sq = {k: np.zeros(V) for k in ("n_m", "n_f", "p_m", "p_f")}
+    n_masked = np.zeros(V)
+    coverage = np.zeros(V)
+    for i, (r, t) in enumerate(zip(rows, nearest)):
+        target = mined.rgb[r].astype(np.float64) / 255.0
+        mask = np.asarray(mined.mask[r], bool)
+        full_target = np.where(mask[..., None], target, b)
+        raw, tgt, covered = planar_prediction(mined, int(r), int(t), b)
+        n_masked[i] = mask.sum()
+        coverage[i] = covered[mask].sum()
+        sq["n_m"][i] = ((pred[i] - target) ** 2)[mask].sum() / 3
+        sq["n_f"][i] = ((pred[i] - full_target) ** 2).sum() / 3
+        sq["p_m"][i] = ((raw - target) ** 2)[mask].sum() / 3
+        sq["p_f"][i] = ((tgt - full_target) ** 2).sum() / 3
+    all_ = np.ones(V, bool)
+    wide = angle > wide_deg
+    per_n = sq["n_m"] / np.maximum(n_masked, 1)
+    per_p = sq["p_m"] / np.maximum(n_masked, 1)
+    has = n_masked > 0
+    return ValidationReport(
+        nerfel=_scores(sq["n_m"], n_masked, sq["n_f"], S * S, all_),
+        planar=_scores(sq["p_m"], n_masked, sq["p_f"], S * S, all_),
+        nerfel_wide=_scores(sq["n_m"], n_masked, sq["n_f"], S * S, wide),
+        planar_wide=_scores(sq["p_m"], n_masked, sq["p_f"], S * S, wide),
+        wins_masked=float((per_n[has] < per_p[has]).mean()) if has.any() else float("nan"),
+        wide_deg=float(wide_deg),
+        median_baseline_deg=float(np.median(angle)) if V else float("nan"),
+        planar_coverage=float(coverage.sum() / max(n_masked.sum(), 1)),
+        per_crop={"row": rows.tolist(), "angle_deg": angle.tolist(), "nerfel_masked_mse": per_n.tolist(),
+                  "planar_masked_mse": per_p.tolist(), "n_masked": n_masked.astype(int).tolist()},
+    )
+
+
+def mean_colour_psnr(mined, rows: np.ndarray | None = None) -> float:
+    """Masked PSNR of predicting every held-out pixel by the mean training colour (a floor)."""
+    rows = validation_rows(mined) if rows is None else np.asarray(rows, np.int64)
+    train = ~np.asarray(mined.is_val)
+    mean = (mined.rgb[train][mined.mask[train]].astype(np.float64) / 255.0).mean(0)
+    val = mined.rgb[rows][mined.mask[rows]].astype(np.float64) / 255.0
+    return psnr_from_mse(float(((val - mean) ** 2).mean()))
