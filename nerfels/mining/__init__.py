@@ -2,7 +2,7 @@
 
     from nerfels.mining import MiningConfig, mine_dataset, MinedSet
     mined, reused = mine_dataset("../shared/data/hololens-000", "mined/hololens", MiningConfig(), max_frames=60)
-    mined.summary()                      # "212 Nerfels, 3801 crops of 32x32 (...)"
+    mined.summary()                      # "178 Nerfels, 1197 crops of 32x32 (238 held out), r_s = 0.3 m, t_f = 3"
     i = mined.crops_of(0, "train")       # crop rows of Nerfel 0 used for training
     mined.rgb[i], mined.K_crop[i], mined.T_nerfel_cam[i]
     MinedSet.load("mined/hololens")      # .npz + .json written by mine_dataset / save

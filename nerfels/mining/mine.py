@@ -563,8 +563,9 @@ def mine(
         parts.append((rows[ok], c.rgb[ok], c.depth[ok], c.mask[ok], c.K_crop[ok], c.T_nerfel_cam[ok]))
         bar.update(len(rows))
     bar.close()
-    rows = np.concatenate([p[0] for p in parts])
-    order = np.argsort(obs_i[rows], kind="stable")  # back to (Nerfel, frame) order
+    rows = np.concatenate([p[0] for p in parts])  # positions in the (Nerfel, frame)-ordered observations
+    n_behind = len(obs_i) - len(rows)
+    order = np.argsort(rows, kind="stable")  # back to (Nerfel, frame) order
     rows = rows[order]
     rgb, depth, mask, K_crop, T_nc = (np.concatenate([p[k] for p in parts])[order] for k in range(1, 6))
     lap("crops")
@@ -600,7 +601,7 @@ def mine(
             "tracks": int(len(tracks)), "keypoints_3d": sel.n_keypoints_3d, "candidates": sel.n_candidates,
             "after_spacing": sel.n_spaced, "selected": int(len(sel.tracks)), "nerfels": int(len(kept)),
             "crops": int(len(rows)), "val_crops": int(is_val.sum()),
-            "crops_dropped_behind_camera": int(len(obs_i) - len(np.concatenate([p[0] for p in parts]))),
+            "crops_dropped_behind_camera": int(n_behind),
         },
     }
     return MinedSet(

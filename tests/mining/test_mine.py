@@ -56,6 +56,8 @@ def test_counts_and_adaptive_t_f(mined):
     assert np.all(m.n_frames > m.meta["t_f"])
     assert np.all(m.view_angle_deg >= 10)
     assert c["nerfels"] == m.n_nerfels and c["crops"] == m.n_crops
+    order = np.lexsort((m.frame_index, m.nerfel_index))
+    np.testing.assert_array_equal(order, np.arange(m.n_crops))  # rows sorted by Nerfel, then frame
     for n in range(m.n_nerfels):  # every crop of a Nerfel comes from a different frame
         assert len(set(m.frame_index[m.crops_of(n)])) == len(m.crops_of(n)) >= 2
     kp = m.keypoint_xyz
