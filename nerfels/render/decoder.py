@@ -117,15 +117,25 @@ class RadianceField(Protocol):
 
 
 def _split_linear(layer: nn.Linear, parts: list[Tensor]) -> Tensor:
-    """``layer(cat(parts, -1))`` without materialising the broadcast concatenation."""
+    """``layer(cat(parts, -1))`` without materialising the broadcast concatenation.
+
+    Each part is multiplied by its own block of columns, so a code or direction shared
+    by all samples of a ray (leading shape ``[P, 1]``) is multiplied once per ray and
+    broadcast in the sum.  The first part carries the bias (fused into its product).
+    """
     out, start = None, 0
     for p in parts:
-        term = F.linear(p, layer.weight[:, start:start + p.shape[-1]])
-        out = term if out is None else out + term
+        term_w = layer.weight[:, start:start + p.shape[-1]]
+        if out is None:
+            out = F.linear(p, term_w, layer.bias)
+        else:
+            term = F.linear(p, term_w)
+            # In place when the sum keeps out's shape (add saves nothing for backward).
+            out = out.add_(term) if torch.broadcast_shapes(out.shape, term.shape) == out.shape else out + term
         start += p.shape[-1]
     if start != layer.in_features:
         raise ValueError(f"inputs have {start} features in total, layer expects {layer.in_features}")
-    return out + layer.bias
+    return out
 
 
 class NerfelMLP(nn.Module):
@@ -151,8 +161,8 @@ class NerfelMLP(nn.Module):
         inputs = [x_enc, code]
         h = torch.relu(_split_linear(self.trunk[0], inputs))
         for i in range(1, len(self.trunk)):
-            parts = [h] + inputs if i - 1 in self.config.skips else [h]
-            h = torch.relu(_split_linear(self.trunk[i], parts))
+            h = self.trunk[i](h) if i - 1 not in self.config.skips else _split_linear(self.trunk[i], [h] + inputs)
+            h = torch.relu(h)
         raw_sigma = self.density_head(h)[..., 0]
         v = torch.relu(_split_linear(self.view, [self.feature(h), d_enc]))
         return raw_sigma, torch.sigmoid(self.rgb_head(v))

@@ -110,3 +110,17 @@ def test_bad_configs_and_inputs_name_the_field():
     with pytest.raises(ValueError, match=r"\[..., 3\]"):
         dec(torch.zeros(2, 2), torch.zeros(2, 3), torch.zeros(2, 64))
     assert DecoderConfig().replace(width=64).width == 64
+
+
+def test_split_linear_equals_linear_of_the_broadcast_concatenation():
+    from nerfels.render.decoder import _split_linear
+
+    torch.manual_seed(3)
+    layer = torch.nn.Linear(2 + 5 + 3, 4).double()
+    small = torch.randn(6, 1, 2, dtype=torch.float64)  # first part broadcast: the sum cannot be in place
+    big = torch.randn(6, 7, 5, dtype=torch.float64)
+    mid = torch.randn(6, 1, 3, dtype=torch.float64)
+    expected = layer(torch.cat([small.expand(6, 7, 2), big, mid.expand(6, 7, 3)], -1))
+    torch.testing.assert_close(_split_linear(layer, [small, big, mid]), expected, rtol=0, atol=1e-13)
+    with pytest.raises(ValueError, match="layer expects 10"):
+        _split_linear(layer, [small, big])
