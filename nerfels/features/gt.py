@@ -27,7 +27,7 @@ paper).  Noisy keypoints are not clipped to the image, so the noise stays Gaussi
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -45,18 +45,21 @@ class GtConfig:
     Attributes:
         base: the preset whose extractor detects the reference keypoints (``sift``,
             ``disk``, ``aliked+lightglue``, ...); only its keypoints are used.
-        base_options: options of that preset (as for ``get_features``).
+        base_options: options of that preset (as for ``get_features``), a mapping or
+            (name, value) pairs; kept as sorted pairs.
         keypoint_noise_px: std (pixels) of the Gaussian noise on query keypoints.
         depth_rel_tol: relative tolerance of the query-depth visibility check;
             None skips the check (in front and in image only).
     """
 
     base: str = "sift"
-    base_options: Mapping[str, Any] = field(default_factory=dict)
+    base_options: Mapping[str, Any] | tuple[tuple[str, Any], ...] = ()
     keypoint_noise_px: float = 0.0
     depth_rel_tol: float | None = 0.05
 
     def __post_init__(self) -> None:
+        # Stored as sorted (name, value) pairs so that the config stays hashable.
+        object.__setattr__(self, "base_options", tuple(sorted(dict(self.base_options).items())))
         if self.base == "gt":
             raise ConfigError("gt: base must be an image-feature preset (e.g. 'sift'), not 'gt' itself")
         if not (np.isfinite(self.keypoint_noise_px) and self.keypoint_noise_px >= 0):

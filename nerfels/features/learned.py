@@ -9,12 +9,16 @@ follow kornia's own loaders: DISK's checkpoint nests the weights under
 ``"extractor"``; older LightGlue checkpoints (the DISK one) name the attention blocks
 ``self_attn.{i}`` / ``cross_attn.{i}`` where kornia has ``transformers.{i}.*``.
 
-Pixel convention.  kornia's DISK returns the integer (column, row) of heatmap maxima
-and ALIKED maps its normalised soft-argmax back with ``(x + 1) / 2 * (W - 1)``: both
-put pixel centres at integer coordinates, as ``docs/conventions.md`` does, so no
-offset is applied.  ``tests/features/test_learned.py`` checks it: the keypoints of a
-mirrored image are the mirrored keypoints ``u -> W - 1 - u`` (a half-pixel convention
-error would show as a 1 px shift of ``u + u_mirrored``).
+Pixel convention.  kornia's DISK returns the integer (column, row) of heatmap maxima,
+and ALIKED maps its normalised soft-argmax back with ``(x + 1) / 2 * (W - 1)`` after
+normalising the pixel index ``i`` to ``i / (W - 1) * 2 - 1``: in both, a keypoint at
+pixel index ``i`` has coordinate ``i``, i.e. pixel centres at integers, as in
+``docs/conventions.md`` (kornia's local-feature docs say the same).  So no offset is
+applied.  (Mirror check, 7 images at 320x240: median of ``u + u_mirrored - (W - 1)``
+is 0.0 px for DISK in u but -1.0 in v, and +1.0 / -1.0 px for ALIKED: opposite signs
+per axis, so not a coordinate convention offset, which would be the same in both
+axes, but the networks' own lack of mirror symmetry.  SIFT, for comparison, gives
+0.0 / 0.0 after its quarter-pixel correction.)
 
 Everything runs on the CPU in float32 under ``torch.inference_mode()``; the networks
 are loaded on first use and kept by the pipeline object, nothing else is cached.

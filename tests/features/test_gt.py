@@ -13,7 +13,7 @@ from scipy.spatial.transform import Rotation
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.features import get_features
+from nerfels.features import get_config, get_features
 from nerfels.features.base import Keypoints
 from nerfels.features.gt import GtConfig, GtPipeline, project_to_query, snap_to_pixels
 
@@ -196,3 +196,13 @@ def test_bad_config_and_inputs():
     bad = Frame("query", query.rgb, query.depth[:10], K, T_WORLD_QUERY)
     with pytest.raises(ValueError, match="frame 'query': depth"):
         gt().match_pair(ref, bad)
+
+
+def test_base_options_reach_the_base_extractor_and_the_config_is_hashable():
+    config = get_config("gt", base_options={"max_keypoints": 500, "ratio": 0.8})
+    assert config.base_options == (("max_keypoints", 500), ("ratio", 0.8))
+    assert hash(config) == hash(GtConfig(base_options=(("ratio", 0.8), ("max_keypoints", 500))))
+    p = GtPipeline(config)
+    assert p.base.config.max_keypoints == 500
+    with pytest.raises(ConfigError, match="no option nfeatures"):
+        get_features("gt", base_options={"nfeatures": 5})
