@@ -25,7 +25,7 @@ a point of the plane has ``n^T X_t / d = 1``, so
 (Hartley & Zisserman write ``R - t n^T / d`` for the plane ``n^T X + d = 0``, the same
 plane with the sign of ``d`` flipped.)  The warp samples bilinearly at pixel centres
 (``cv2.warpPerspective`` with ``WARP_INVERSE_MAP``, whose integer coordinates are pixel
-centres, as in docs/conventions.md); pixels mapping outside ``t`` get ``b``.  Masked
+centres, as in docs/conventions.md); pixels mapping outside ``t`` get ``b`` (blended with it within half a pixel of ``t``'s border).  Masked
 PSNR warps ``t``'s raw colours (the most favourable planar prediction), full-crop PSNR
 warps ``t``'s training target (colour in its mask, ``b`` elsewhere).
 
@@ -110,14 +110,15 @@ def warp_planar(image: np.ndarray,  # [S, S, C] float32, the source crop
     flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
     out = cv2.warpPerspective(src, H_src_dst, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT,
                               borderValue=(fill,) * 4)
-    # coverage: the destination pixel centre maps inside the source's pixel area
+    # coverage: the destination pixel centre maps between source pixel centres, where the
+    # bilinear sample uses source pixels only (no blend with the border value)
     v, u = np.meshgrid(np.arange(size, dtype=np.float64), np.arange(size, dtype=np.float64), indexing="ij")
     p = np.stack([u, v, np.ones_like(u)], -1) @ H_src_dst.T
     w = p[..., 2]
     ok = w > 1e-12
     us, vs = p[..., 0] / np.where(ok, w, 1.0), p[..., 1] / np.where(ok, w, 1.0)
     S_src = src.shape[0]
-    covered = ok & (us >= -0.5) & (us <= src.shape[1] - 0.5) & (vs >= -0.5) & (vs <= S_src - 0.5)
+    covered = ok & (us >= 0) & (us <= src.shape[1] - 1) & (vs >= 0) & (vs <= S_src - 1)
     return out.reshape(size, size, -1), covered
 
 
