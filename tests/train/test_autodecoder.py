@@ -88,10 +88,13 @@ def test_ray_set_draws_only_informative_pixels(tiny_mined):
 
 @pytest.fixture(scope="module")
 def trained(tiny_mined):
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)  # module-scoped: runs before the per-test thread fixture
     trainer = AutoDecoder(tiny_config(), tiny_mined.n_nerfels)
     rays = RaySet.from_mined(tiny_mined)
     losses = []
     fit(trainer, rays, observers=[lambda tr, s: losses.append(s.loss)], progress=False)
+    torch.set_num_threads(threads)
     return trainer, losses
 
 
