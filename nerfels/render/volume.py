@@ -186,33 +186,33 @@ def composite(tau: Tensor,  # [P, S] optical depths sigma_i delta_i |d|
     row_of_ray = torch.zeros(n_rays, dtype=torch.long, device=dev)
     row_of_ray[rows] = torch.arange(rows.numel(), device=dev)
     H = int(counts.max()) if P else 1  # most Nerfels met by one ray
-    slot = torch.arange(P, device=dev) - (torch.cumsum(counts, 0) - counts)[ray_index]
-    # Scatter the pairs of each ray side by side: [Rh, H * S], padding has tau = 0.
-    flat = ((row_of_ray[ray_index] * H + slot) * S)[:, None] + torch.arange(S, device=dev)  # [P, S]
-    flat = flat.reshape(-1)
-    n_flat = rows.numel() * H * S
+    order = flat = None
+    if H == 1:
+        # At most one pair per ray (no overlaps): pair p is row p already.
+        tau_r, rgb_r, t_r = tau, rgb, t
+    else:
+        # Lay the pairs of each ray side by side, [Rh, H * S] (padding: tau = 0), and sort
+        # by t with the padding last; a stable sort keeps equal t in pair order.
+        slot = torch.arange(P, device=dev) - (torch.cumsum(counts, 0) - counts)[ray_index]
+        flat = (((row_of_ray[ray_index] * H + slot) * S)[:, None] + torch.arange(S, device=dev)).reshape(-1)
 
-    def dense(v: Tensor, fill: float = 0.0) -> Tensor:  # [P, S, ...] -> [Rh, H * S, ...]
-        tail = v.shape[2:]
-        out = v.new_full((n_flat, *tail), fill).index_put((flat,), v.reshape(P * S, *tail))
-        return out.reshape(rows.numel(), H * S, *tail)
+        def dense(v: Tensor, fill: float = 0.0) -> Tensor:  # [P, S, ...] -> [Rh, H * S, ...]
+            tail = v.shape[2:]
+            out = v.new_full((rows.numel() * H * S, *tail), fill).index_put((flat,), v.reshape(P * S, *tail))
+            return out.reshape(rows.numel(), H * S, *tail)
 
-    tau_r, rgb_r, t_r = dense(tau), dense(rgb), dense(t)
-    order = None
-    if H > 1:
-        # Sort by t, padding last; a stable sort keeps equal t in pair order.
-        key = dense(t.detach(), float("inf"))
-        order = torch.sort(key, dim=-1, stable=True).indices
-        tau_r, t_r = tau_r.gather(-1, order), t_r.gather(-1, order)
-        rgb_r = rgb_r.gather(-2, order[..., None].expand(-1, -1, 3))
+        order = torch.sort(dense(t.detach(), float("inf")), dim=-1, stable=True).indices
+        tau_r, t_r = dense(tau).gather(-1, order), dense(t).gather(-1, order)
+        rgb_r = dense(rgb).gather(-2, order[..., None].expand(-1, -1, 3))
     # Exclusive cumulative optical depth: T_i = exp(-sum_{j<i} tau_j).
     acc = torch.cat([torch.zeros_like(tau_r[:, :1]), torch.cumsum(tau_r, -1)[:, :-1]], -1)
     w = torch.exp(-acc) * -torch.expm1(-tau_r)  # [Rh, H * S]
     out_rgb = tau.new_zeros(n_rays, 3).index_copy(0, rows, (w[..., None] * rgb_r).sum(-2))
     out_alpha = tau.new_zeros(n_rays).index_copy(0, rows, w.sum(-1))
     out_t = tau.new_zeros(n_rays).index_copy(0, rows, (w * t_r).sum(-1))
-    if order is not None:
-        w = torch.zeros_like(w).scatter(-1, order, w)  # back to pair-major layout
+    if order is None:
+        return out_rgb, out_alpha, out_t, w
+    w = torch.zeros_like(w).scatter(-1, order, w)  # back to pair-major layout
     weights = w.reshape(-1)[flat].reshape(P, S)
     return out_rgb, out_alpha, out_t, weights
 
