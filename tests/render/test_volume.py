@@ -64,6 +64,9 @@ def test_render_nerfels_matches_reference_values_and_gradients(n_fine, separate_
     hits_per_ray = torch.bincount(fast.coarse.ray_index, minlength=6)
     assert hits_per_ray[4] == 0 and int(hits_per_ray.max()) == 3
     assert 3 not in fast.coarse.nerfel_index.tolist()
+    inside = fast.coarse.t_samples[fast.coarse.nerfel_index == 2]  # camera centre inside C: near = 0
+    torch.testing.assert_close(inside[:, 0] * 2 * config.n_coarse, inside[:, -1] * 2 * config.n_coarse
+                               / (2 * config.n_coarse - 1))
     for name in ("coarse", "fine"):
         f, r = getattr(fast, name), ref[name]
         if n_fine == 0 and name == "fine":
