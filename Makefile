@@ -27,3 +27,8 @@ demo: install
 
 clean:
 	rm -rf $(VENV) build *.egg-info
+
+# Figures of docs/results.md (need ../shared/data; long: tens of minutes on 2 cores).
+.PHONY: results-pnp
+results-pnp: install
+	bash scripts/results_pnp.sh ../shared/data runs/results
