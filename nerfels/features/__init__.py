@@ -76,7 +76,9 @@ def get_config(name: str, **options: Any):
     valid = [f.name for f in dataclasses.fields(config) if f.name not in _FIXED.get(name, ())]
     unknown = sorted(set(options) - set(valid))
     if unknown:
-        raise ConfigError(f"feature preset {name!r} has no option {', '.join(unknown)}; its options are {', '.join(valid)}")
+        raise ConfigError(
+            f"feature preset {name!r} has no option {', '.join(unknown)}; its options are {', '.join(valid)}"
+        )
     return dataclasses.replace(config, **options)
 
 

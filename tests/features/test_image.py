@@ -33,7 +33,8 @@ def test_blob_centroid_in_the_small_image_maps_back_to_its_centre(size, resize_m
 def test_mapping_formula_and_identity():
     scale = np.array([0.5, 0.25])
     # The image's outer edges -0.5 and W_small - 0.5 map to -0.5 and W - 0.5.
-    np.testing.assert_allclose(to_original_pixels([[-0.5, -0.5], [319.5, 119.5]], scale), [[-0.5, -0.5], [639.5, 479.5]])
+    edges = to_original_pixels([[-0.5, -0.5], [319.5, 119.5]], scale)
+    np.testing.assert_allclose(edges, [[-0.5, -0.5], [639.5, 479.5]])
     np.testing.assert_allclose(to_original_pixels([[0.0, 0.0]], scale), [[0.5, 1.5]])
     img = np.zeros((48, 64, 3), np.uint8)
     same, s = resize_longest(img, 64)
