@@ -1,0 +1,217 @@
+"""Benchmarks: speed targets measured on the machine at hand, as JSON-ready dicts.
+
+Timed tests are flaky on shared CI machines, so speed targets live here instead of
+in the test suite.  Each benchmark is a function ``bench_<name>(ctx) -> dict`` that
+returns its measurements (seconds, rates) and the target it is compared against,
+run by ``nerfels bench`` (``nerfels bench --list`` shows them).  Every benchmark
+warms up once and reports the best of ``repeats`` runs, since the slowest runs on a
+shared machine measure the other jobs, not the code.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import tempfile
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class BenchContext:
+    """Inputs every benchmark may use.
+
+    Attributes:
+        dataset: an RGB-D sequence to measure on where a benchmark uses real frames
+            (None: benchmarks render a small synthetic scene of their own).
+        repeats: timed runs per measurement (the best is reported).
+        workdir: scratch folder for files a benchmark writes.
+    """
+
+    dataset: Path | None
+    repeats: int
+    workdir: Path
+
+
+def _best_of(fn: Callable[[], object], repeats: int) -> float:
+    fn()  # warm-up: imports, allocations, lazy model loading
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times)
+
+
+def _synthetic_sequence(ctx: BenchContext, frames: int = 12, width: int = 640, height: int = 480):
+    """A cached synthetic sequence under the workdir (rendered once per bench run)."""
+    from nerfels.data import open_sequence
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    out = ctx.workdir / f"synth-{frames}-{width}x{height}"
+    if not (out / "scene.json").exists():
+        write_synthetic_sequence(out, SynthConfig(seed=0, frames=frames, width=width, height=height), progress=False)
+    return open_sequence(out)
+
+
+def _sequence(ctx: BenchContext):
+    if ctx.dataset is None:
+        return _synthetic_sequence(ctx)
+    from nerfels.data import open_sequence
+
+    return open_sequence(ctx.dataset)
+
+
+def bench_se3(ctx: BenchContext) -> dict:
+    """SE(3) exp + log on 100k twists (float64)."""
+    import torch
+
+    from nerfels.geometry.se3 import se3_exp, se3_log
+
+    xi = torch.randn(100_000, 6, dtype=torch.float64, generator=torch.Generator().manual_seed(0))
+    s = _best_of(lambda: se3_log(se3_exp(xi)), ctx.repeats)
+    return {"twists": 100_000, "seconds": s, "exp_log_per_s": 100_000 / s}
+
+
+def bench_synth(ctx: BenchContext) -> dict:
+    """Rendering one 640x480 frame of the default synthetic room (issue target: >= 2 frames/s)."""
+    from nerfels.data.synth import SynthConfig, build_room, render_frame, room_trajectory
+
+    config = SynthConfig(seed=0, frames=12)
+    scene = build_room(config)
+    poses, _ = room_trajectory(scene, config)
+    s = _best_of(lambda: render_frame(scene, config.K, poses[3], config.width, config.height), ctx.repeats)
+    return {"resolution": [config.width, config.height], "seconds_per_frame": s, "frames_per_s": 1 / s,
+            "target_frames_per_s": 2.0, "meets_target": 1 / s >= 2.0}
+
+
+def bench_pairs(ctx: BenchContext) -> dict:
+    """Overlap of every pair of a sequence's frames, extrapolated to 100 frames (4950 pairs;
+    issue target: under 60 s for every 10th frame of a 1000-frame sequence)."""
+    from nerfels.data.pairs import search_pairs
+
+    seq = _sequence(ctx)
+    stride = max(1, len(seq) // 24)  # about 24 frames: 276 pairs, enough to time
+    t0 = time.perf_counter()
+    found = search_pairs(seq, stride=stride, progress=False)
+    s = time.perf_counter() - t0
+    n_frames = len(range(0, len(seq), stride))
+    n_pairs = n_frames * (n_frames - 1) // 2
+    per_pair = s / max(n_pairs, 1)
+    return {"frames": n_frames, "pairs_tested": n_pairs, "seconds": s, "seconds_per_pair": per_pair,
+            "pairs_found": len(found.pairs) if hasattr(found, "pairs") else None,
+            "extrapolated_seconds_100_frames": per_pair * 4950, "target_seconds_100_frames": 60.0,
+            "meets_target": per_pair * 4950 < 60.0}
+
+
+def bench_features(ctx: BenchContext) -> dict:
+    """Seconds per pair (extract both frames + match) for each feature preset."""
+    from nerfels.features import get_features
+
+    seq = _sequence(ctx)
+    ref, query = seq[0], seq[min(2, len(seq) - 1)]
+    out = {"resolution": [ref.width, ref.height], "presets": {}}
+    for name in ("sift", "disk", "aliked+lightglue", "gt"):
+        pipe = get_features(name)
+        rng = np.random.default_rng(0)
+        matches = pipe.match_pair(ref, query, rng)
+        s = _best_of(lambda: pipe.match_pair(ref, query, np.random.default_rng(0)), ctx.repeats)
+        out["presets"][name] = {"seconds_per_pair": s, "matches": len(matches)}
+    return out
+
+
+def bench_pnp(ctx: BenchContext) -> dict:
+    """PnP + RANSAC on 1000 sampled matches with 50% outliers and 1 px noise."""
+    from nerfels.pose.pnp import PnPConfig, estimate_pnp
+
+    rng = np.random.default_rng(0)
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    X = np.c_[rng.uniform(-2, 2, (1000, 2)), rng.uniform(2, 6, 1000)]
+    uv = X[:, :2] / X[:, 2:] * 500 + [319.5, 239.5] + rng.normal(0, 1, (1000, 2))
+    uv[:500] = rng.uniform([0, 0], [640, 480], (500, 2))
+    out = {}
+    for solver in ("poselib", "opencv"):
+        config = PnPConfig(solver=solver, seed=0)
+        res = estimate_pnp(X, uv, K, 640, 480, config)
+        s = _best_of(lambda: estimate_pnp(X, uv, K, 640, 480, config), ctx.repeats)
+        out[solver] = {"seconds": s, "status": res.status, "n_inliers": res.n_inliers}
+    return out
+
+
+def bench_render(ctx: BenchContext) -> dict:
+    """Nerfel volume rendering: rays/s for 1024 rays through one sphere, per preset."""
+    import torch
+
+    from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
+
+    g = torch.Generator().manual_seed(0)
+    R = 1024
+    target = torch.nn.functional.normalize(torch.randn(R, 3, generator=g), dim=-1) * 0.2 * torch.rand(R, 1, generator=g)
+    o = torch.tensor([0.0, 0.0, -1.0]).expand(R, 3)
+    d = torch.nn.functional.normalize(target - o, dim=-1)
+    out = {"rays": R, "torch_threads": torch.get_num_threads(), "presets": {}}
+    for preset in ("cpu", "paper"):
+        dec = NerfelDecoder(DecoderConfig.preset(preset))
+        cfg = RenderConfig.preset(preset)
+        code = torch.randn(dec.config.code_dim, generator=g) / 8
+
+        def infer():
+            with torch.no_grad():
+                render_rays(dec, code, o, d, cfg)
+
+        def train():
+            res = render_rays(dec, code, o, d, cfg, train=True, generator=torch.Generator().manual_seed(1))
+            res.final.rgb.sum().backward()
+
+        reps = ctx.repeats if preset == "cpu" else 1
+        out["presets"][preset] = {"no_grad_rays_per_s": R / _best_of(infer, reps),
+                                  "train_rays_per_s": R / _best_of(train, reps)}
+    return out
+
+
+BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
+    "se3": bench_se3,
+    "synth": bench_synth,
+    "pairs": bench_pairs,
+    "features": bench_features,
+    "pnp": bench_pnp,
+    "render": bench_render,
+}
+
+
+def machine_info() -> dict:
+    """What the numbers were measured on (they mean little without it)."""
+    import torch
+
+    load = os.getloadavg() if hasattr(os, "getloadavg") else None
+    return {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
+            "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "load_average_1_5_15": list(load) if load else None}
+
+
+def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int = 3,
+                   workdir: Path | None = None, progress: bool = True) -> dict:
+    """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``."""
+    from tqdm import tqdm
+
+    from nerfels.errors import ConfigError
+
+    unknown = [n for n in names if n not in BENCHMARKS]
+    if unknown:
+        raise ConfigError(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(BENCHMARKS)}")
+    if repeats < 1:
+        raise ConfigError(f"repeats must be >= 1, got {repeats}")
+    with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
+        ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp))
+        ctx.workdir.mkdir(parents=True, exist_ok=True)
+        results = {}
+        for name in tqdm(names, desc="bench", unit="benchmark", disable=not progress):
+            t0 = time.perf_counter()
+            results[name] = BENCHMARKS[name](ctx)
+            results[name]["wall_seconds"] = time.perf_counter() - t0
+    return {"machine": machine_info(), "dataset": str(dataset) if dataset else None, "repeats": repeats,
+            "results": results}

@@ -1,0 +1,46 @@
+"""``nerfels bench``: measure the speed targets on this machine, JSON out."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "bench"
+HELP = "Run speed benchmarks (synthesis, pairs, features, PnP, rendering) and write JSON."
+EPILOG = """examples:
+  nerfels bench                                 # all benchmarks, JSON to stdout
+  nerfels bench synth pairs --out bench.json    # a subset, to a file
+  nerfels bench features --dataset ../shared/data/hololens-000
+  nerfels bench --list
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("names", nargs="*", help="benchmarks to run (default: all; see --list)")
+    p.add_argument("--list", action="store_true", help="list the benchmarks and exit")
+    p.add_argument("--dataset", help="an RGB-D sequence for the benchmarks that use frames "
+                                     "(default: a small synthetic scene rendered on the fly)")
+    p.add_argument("--repeats", type=int, default=3, help="timed runs per measurement; the best is kept (default 3)")
+    p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    from pathlib import Path
+
+    from nerfels.bench import BENCHMARKS, run_benchmarks
+
+    if args.list:
+        for name, fn in BENCHMARKS.items():
+            print(f"{name:10s} {(fn.__doc__ or '').splitlines()[0]}")
+        return 0
+    result = run_benchmarks(args.names or list(BENCHMARKS), dataset=Path(args.dataset) if args.dataset else None,
+                            repeats=args.repeats, progress=not args.quiet)
+    if args.out:
+        from nerfels.eval.report import write_json_atomic
+
+        write_json_atomic(args.out, result)
+        print(f"wrote {args.out}")
+    else:
+        print(json.dumps(result, indent=2))
+    return 0

@@ -1,0 +1,34 @@
+"""``nerfels bench``: the fast benchmarks run and report sane, JSON-serialisable numbers."""
+
+import json
+
+import pytest
+
+from nerfels.bench import BENCHMARKS, run_benchmarks
+from nerfels.cli import main
+from nerfels.errors import ConfigError
+
+
+def test_fast_benchmarks_report_numbers(tmp_path):
+    res = run_benchmarks(["se3", "pnp"], repeats=1, workdir=tmp_path, progress=False)
+    json.dumps(res, allow_nan=False)
+    assert res["machine"]["cpus"] >= 1
+    assert res["results"]["se3"]["exp_log_per_s"] > 0
+    for solver in ("poselib", "opencv"):
+        r = res["results"]["pnp"][solver]
+        # 500 of the 1000 sampled matches are inliers with 1 px noise; RANSAC at 4 px finds ~all of them.
+        assert r["status"] == "ok" and 490 <= r["n_inliers"] <= 510 and r["seconds"] > 0
+
+
+def test_unknown_benchmark_is_a_clear_error():
+    with pytest.raises(ConfigError, match="unknown benchmark"):
+        run_benchmarks(["nope"], progress=False)
+
+
+def test_cli_writes_json_file(tmp_path, capsys):
+    out = tmp_path / "bench.json"
+    assert main(["bench", "pnp", "--repeats", "1", "--quiet", "--out", str(out)]) == 0
+    assert set(json.loads(out.read_text())["results"]) == {"pnp"}
+    assert main(["bench", "--list"]) == 0
+    listed = capsys.readouterr().out
+    assert all(name in listed for name in BENCHMARKS)
