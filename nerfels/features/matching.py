@@ -21,6 +21,9 @@ from __future__ import annotations
 
 import numpy as np
 
+from nerfels.data.frame import Frame
+from nerfels.features.base import Keypoints, PairMatches
+
 
 def _check_descriptors(desc_ref: np.ndarray, desc_query: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     desc_ref = np.asarray(desc_ref, dtype=np.float64)
@@ -147,3 +150,21 @@ def mutual_nn_ratio_reference(desc_ref: np.ndarray, desc_query: np.ndarray, rati
             if i_back == i and r < ratio:
                 out.append((i, j, 1.0 - r))
     return out
+
+
+class RatioTestMatching:
+    """``match`` / ``match_pair`` for pipelines whose config has ``mutual`` and ``ratio``.
+
+    Shared by the descriptor-based presets (SIFT, DISK): nearest-neighbour matching of
+    their descriptors with Lowe's ratio test, mutual or one-directional.
+    """
+
+    def match(self, kp_ref: Keypoints, kp_query: Keypoints) -> PairMatches:
+        """Match two keypoint sets by their descriptors."""
+        matcher = mutual_nn_ratio if self.config.mutual else nn_ratio
+        idx_ref, idx_query, scores = matcher(kp_ref.descriptors, kp_query.descriptors, self.config.ratio)
+        return PairMatches(kp_ref, kp_query, idx_ref, idx_query, scores)
+
+    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator | None = None) -> PairMatches:
+        """Extract both frames and match them (deterministic: ``rng`` is unused)."""
+        return self.match(self.extract(ref), self.extract(query))

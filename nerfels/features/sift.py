@@ -20,9 +20,9 @@ import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.features.base import Keypoints, PairMatches
+from nerfels.features.base import Keypoints
 from nerfels.features.image import check_resize_max, check_rgb, resize_longest, to_original_pixels
-from nerfels.features.matching import mutual_nn_ratio, nn_ratio
+from nerfels.features.matching import RatioTestMatching
 
 # OpenCV SIFT's KeyPoint.pt minus this is the keypoint in pixel-centre coordinates
 # (see the module docstring), with the default nOctaveLayers / firstOctave = -1.
@@ -87,7 +87,7 @@ def extract_sift(
     )
 
 
-class SiftPipeline:
+class SiftPipeline(RatioTestMatching):
     """OpenCV SIFT + (mutual) nearest neighbour with Lowe's ratio test."""
 
     name = "sift"
@@ -99,12 +99,3 @@ class SiftPipeline:
         c = self.config
         return extract_sift(check_rgb(frame), c.max_keypoints, c.resize_max, c.contrast_threshold)
 
-    def match(self, kp_ref: Keypoints, kp_query: Keypoints) -> PairMatches:
-        """Match two keypoint sets by their descriptors."""
-        matcher = mutual_nn_ratio if self.config.mutual else nn_ratio
-        idx_ref, idx_query, scores = matcher(kp_ref.descriptors, kp_query.descriptors, self.config.ratio)
-        return PairMatches(kp_ref, kp_query, idx_ref, idx_query, scores)
-
-    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator | None = None) -> PairMatches:
-        """Extract both frames and match them (deterministic: ``rng`` is unused)."""
-        return self.match(self.extract(ref), self.extract(query))
