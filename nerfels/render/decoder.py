@@ -122,16 +122,15 @@ def _split_linear(layer: nn.Linear, parts: list[Tensor]) -> Tensor:
     Each part is multiplied by its own block of columns, so a code or direction shared
     by all samples of a ray (leading shape ``[P, 1]``) is multiplied once per ray and
     broadcast in the sum.  The first part carries the bias (fused into its product).
+    The sums are out of place: an in-place add into a linear's output made autograd
+    copy the whole ``[P, S, W]`` activation back in the backward pass (measured: ~20%
+    of a training step).
     """
     out, start = None, 0
     for p in parts:
         term_w = layer.weight[:, start:start + p.shape[-1]]
-        if out is None:
-            out = F.linear(p, term_w, layer.bias)
-        else:
-            term = F.linear(p, term_w)
-            # In place when the sum keeps out's shape (add saves nothing for backward).
-            out = out.add_(term) if torch.broadcast_shapes(out.shape, term.shape) == out.shape else out + term
+        term = F.linear(p, term_w, layer.bias if out is None else None)
+        out = term if out is None else out + term
         start += p.shape[-1]
     if start != layer.in_features:
         raise ValueError(f"inputs have {start} features in total, layer expects {layer.in_features}")
@@ -158,14 +157,23 @@ class NerfelMLP(nn.Module):
                 code: Tensor,  # [..., d_c] (broadcastable)
                 ) -> tuple[Tensor, Tensor]:
         """Raw (pre-activation) density ``[...]`` and RGB in ``[0, 1]`` ``[..., 3]``."""
+        c = self.config
         inputs = [x_enc, code]
-        h = torch.relu(_split_linear(self.trunk[0], inputs))
+        # relu_ in place: each pre-activation is a fresh tensor that nothing else saves.
+        h = torch.relu_(_split_linear(self.trunk[0], inputs))
         for i in range(1, len(self.trunk)):
-            h = self.trunk[i](h) if i - 1 not in self.config.skips else _split_linear(self.trunk[i], [h] + inputs)
-            h = torch.relu(h)
-        raw_sigma = self.density_head(h)[..., 0]
-        v = torch.relu(_split_linear(self.view, [self.feature(h), d_enc]))
-        return raw_sigma, torch.sigmoid(self.rgb_head(v))
+            h = self.trunk[i](h) if i - 1 not in c.skips else _split_linear(self.trunk[i], [h] + inputs)
+            h = torch.relu_(h)
+        # The feature layer has no activation, so the view layer's feature block composes
+        # with it: W_vf (W_feat h + b_feat) = (W_vf W_feat) h + W_vf b_feat.  One [W -> 1 + V]
+        # product per sample (density head stacked on top) replaces W -> W and W -> V ones;
+        # the parameters (and their gradients, through the products) are NeRF's.
+        w_vf = self.view.weight[:, :c.width]  # [V, W]
+        head_w = torch.cat([self.density_head.weight, w_vf @ self.feature.weight])  # [1 + V, W]
+        head_b = torch.cat([self.density_head.bias, w_vf @ self.feature.bias + self.view.bias])
+        out = F.linear(h, head_w, head_b)  # [..., 1 + V]
+        v = torch.relu_(out[..., 1:] + F.linear(d_enc, self.view.weight[:, c.width:]))
+        return out[..., 0], torch.sigmoid(self.rgb_head(v))
 
 
 class NerfelDecoder(nn.Module):
