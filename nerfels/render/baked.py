@@ -1,0 +1,268 @@
+"""Baked Nerfels: a radiance field sampled once on a voxel grid, rendered by trilinear lookup.
+
+After a Nerfel's code has been recovered (``nerfels.solve.inversion``) its field no
+longer changes, so the joint pose optimisation need not evaluate the MLP every step:
+``bake`` evaluates density and colour at the ``G^3`` vertices of a grid over the
+sphere's bounding cube ``[-r_s, r_s]^3`` of its canonical frame, and ``render_baked``
+renders with the field
+
+    sigma(x), rgb(x) = trilinear interpolation of the grid at x            (x in the ball)
+
+through ``render_nerfels`` itself: the same sphere intersection, stratified and
+importance sampling, interval lengths and joint compositing by depth as the MLP
+renderer (``volume.py``), with the grid standing in for the decoder.  Trilinear
+interpolation (``torch.nn.functional.grid_sample`` on a 5D volume with
+``align_corners=True``, so grid vertex ``i`` sits at ``-r + 2 r i / (G - 1)``) is
+differentiable with respect to the sample positions, so gradients reach the Nerfel
+poses and the rays.  The interpolated quantity is the *activated* density (per metre)
+and the colour in ``[0, 1]`` (both stay in range under convex combinations).
+
+View dependence (``BakeConfig.colour``).  A grid stores one colour per vertex, so the
+viewing direction is fixed at baking time:
+
+* ``"fixed"`` (default): every vertex is shaded for one direction, the reference
+  camera's ray toward the Nerfel's origin (``-view_origin / |view_origin|``; without a
+  ``view_origin``, ``[0, 0, -1]``: looking down the canonical ``+z``, which mining
+  turns toward the observing cameras).  The joint optimisation renders the Nerfel in a
+  query view close to the reference view, so one direction is the simplest defensible
+  choice.
+* ``"per_voxel"``: every vertex is shaded for the ray from ``view_origin`` (the
+  reference camera centre) through that vertex, which reproduces the reference view's
+  view-dependent colour exactly at the vertices.
+
+Many Nerfels.  ``BakedGrid`` lays the ``K`` grids side by side along ``x`` in one
+``[1, 4, G, G, K G]`` atlas; a sample of Nerfel ``k`` at normalised ``x`` reads atlas
+column ``k G + (x + 1) (G - 1) / 2``, which never leaves block ``k`` because samples lie
+in the unit ball (coordinates are clamped to ``[-1, 1]`` against rounding).  One
+``grid_sample`` call then serves every sample of every Nerfel.
+
+The MLP renderer stays the reference: ``tests/render/test_baked.py`` compares baked
+and MLP renders (PSNR) and baked pose gradients with finite differences.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+from typing import Literal, Sequence
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.render.decoder import RadianceField
+from nerfels.render.volume import RenderConfig, RenderResult, render_nerfels
+
+COLOUR_MODES = ("fixed", "per_voxel")
+
+
+@dataclass(frozen=True)
+class BakeConfig:
+    """How a Nerfel's field is baked (module docstring).
+
+    Attributes:
+        resolution: grid vertices ``G`` per axis over ``[-r_s, r_s]`` (vertex spacing
+            ``2 r_s / (G - 1)``: 1.9 cm at 32 and r_s = 0.3 m).
+        radius: sphere radius ``r_s`` in metres; must equal the ``RenderConfig.radius``
+            used to render.
+        colour: ``"fixed"`` or ``"per_voxel"`` view direction (module docstring).
+        fine: shade with the decoder's fine network (the one whose output is the final
+            render) when it has two.
+        chunk: vertices per decoder call (bounds memory, not the result).
+    """
+
+    resolution: int = 32
+    radius: float = 0.3
+    colour: Literal["fixed", "per_voxel"] = "fixed"
+    fine: bool = True
+    chunk: int = 65536
+
+    def __post_init__(self) -> None:
+        if not (isinstance(self.resolution, int) and self.resolution >= 2):
+            raise ConfigError(f"BakeConfig.resolution must be an integer >= 2, got {self.resolution!r}")
+        if not self.radius > 0:
+            raise ConfigError(f"BakeConfig.radius must be > 0 (metres), got {self.radius!r}")
+        if self.colour not in COLOUR_MODES:
+            raise ConfigError(f"BakeConfig.colour must be one of {COLOUR_MODES}, got {self.colour!r}")
+        if not (isinstance(self.chunk, int) and self.chunk >= 1):
+            raise ConfigError(f"BakeConfig.chunk must be an integer >= 1, got {self.chunk!r}")
+
+    @staticmethod
+    def preset(name: str) -> "BakeConfig":
+        """``"cpu"`` (default): 32^3, fixed direction; ``"fine"``: 48^3, fixed direction."""
+        if name == "cpu":
+            return BakeConfig()
+        if name == "fine":
+            return BakeConfig(resolution=48)
+        raise ConfigError(f"unknown bake preset {name!r}; expected one of 'cpu', 'fine'")
+
+    def replace(self, **changes) -> "BakeConfig":
+        return dataclasses.replace(self, **changes)
+
+
+@dataclass(frozen=True, eq=False)
+class BakedNerfel:
+    """One baked Nerfel: ``grid [4, G, G, G]`` = (sigma per metre, r, g, b), indexed ``[c, z, y, x]``.
+
+    Vertex ``(i, j, k)`` of the last three axes sits at canonical-frame point
+    ``-r + 2 r (k, j, i) / (G - 1)`` (x from the last axis, as ``grid_sample`` reads it).
+    """
+
+    grid: Tensor  # [4, G, G, G]
+    radius: float
+    colour: str = "fixed"
+    view_dir: Tensor | None = None  # [3] the fixed direction ("fixed" mode), canonical frame
+
+    def __post_init__(self) -> None:
+        g = self.grid
+        if g.dim() != 4 or g.shape[0] != 4 or not (g.shape[1] == g.shape[2] == g.shape[3] >= 2):
+            raise ValueError(f"BakedNerfel.grid must be [4, G, G, G] with G >= 2, got {tuple(g.shape)}")
+
+    @property
+    def resolution(self) -> int:
+        return int(self.grid.shape[-1])
+
+
+@dataclass(frozen=True, eq=False)
+class BakedGrid:
+    """``K`` baked Nerfels of one resolution as one atlas ``[1, 4, G, G, K G]`` (module docstring)."""
+
+    atlas: Tensor  # [1, 4, G, G, K * G]
+    n_nerfels: int
+    radius: float
+
+    @property
+    def resolution(self) -> int:
+        return int(self.atlas.shape[2])
+
+    @staticmethod
+    def stack(baked: Sequence[BakedNerfel]) -> "BakedGrid":
+        """The atlas of ``baked`` (all of one resolution and radius), Nerfel ``k`` in block ``k``."""
+        baked = list(baked)
+        if not baked:
+            raise ValueError("BakedGrid.stack needs at least one BakedNerfel")
+        G, r = baked[0].resolution, baked[0].radius
+        for i, b in enumerate(baked):
+            if b.resolution != G or b.radius != r:
+                raise ValueError(f"baked Nerfel {i} has resolution {b.resolution} and radius {b.radius}; "
+                                 f"Nerfel 0 has {G} and {r}: bake them with one BakeConfig")
+        return BakedGrid(atlas=torch.cat([b.grid for b in baked], dim=-1)[None], n_nerfels=len(baked), radius=r)
+
+
+class BakedField:
+    """The grid as a ``RadianceField``: ``code`` carries the Nerfel's block index.
+
+    ``render_nerfels`` hands each (ray, Nerfel) pair the row of ``codes`` of its Nerfel;
+    ``render_baked`` passes ``codes = [[0], [1], ..., [K - 1]]``, so the "code" a sample
+    receives is the index of its block in the atlas (exact in float for K < 2^24).
+    The direction is ignored: colour was fixed at baking time.
+    """
+
+    def __init__(self, grid: BakedGrid):
+        self.grid = grid
+
+    def __call__(self, x: Tensor,  # [P, S, 3] normalised canonical points (the unit ball)
+                 d: Tensor,  # [P, 1, 3] unused
+                 code: Tensor,  # [P, 1, 1] float block index
+                 *, fine: bool = False, density_noise: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        if density_noise is not None:
+            raise ValueError("a baked field has no raw density to perturb: render it with train=False")
+        G, K = self.grid.resolution, self.grid.n_nerfels
+        atlas = self.grid.atlas if self.grid.atlas.dtype == x.dtype else self.grid.atlas.to(x.dtype)
+        xc = x.clamp(-1.0, 1.0)
+        # Atlas column of block k: k G + (x + 1) (G - 1) / 2, normalised with align_corners.
+        col = code[..., 0].to(x.dtype) * G + (xc[..., 0] + 1) * (0.5 * (G - 1))
+        X = col * (2.0 / (K * G - 1)) - 1.0
+        coords = torch.stack([X, xc[..., 1], xc[..., 2]], -1)  # [P, S, 3]
+        shape = coords.shape[:-1]
+        out = F.grid_sample(atlas, coords.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
+                            align_corners=True)  # [1, 4, 1, 1, P * S]
+        out = out.reshape(4, -1).T.reshape(*shape, 4)
+        return out[..., 0].clamp_min(0.0), out[..., 1:]
+
+
+def grid_points(resolution: int, radius: float, dtype=torch.float32,
+                device: torch.device | str | None = None) -> Tensor:
+    """Canonical-frame vertices ``[G, G, G, 3]`` indexed ``[z, y, x]`` (``BakedNerfel``'s layout)."""
+    s = torch.linspace(-radius, radius, resolution, dtype=dtype, device=device)
+    z, y, x = torch.meshgrid(s, s, s, indexing="ij")
+    return torch.stack([x, y, z], -1)
+
+
+@torch.no_grad()
+def bake(decoder: RadianceField,
+         code: Tensor,  # [d_c]
+         config: BakeConfig | None = None, *,
+         view_origin: Tensor | None = None,  # [3] reference camera centre in the canonical frame
+         ) -> BakedNerfel:
+    """Evaluate ``decoder`` with ``code`` on the grid (module docstring for the colour modes).
+
+    ``view_origin`` is the reference camera centre in the Nerfel's canonical frame (the
+    translation of ``T_nerfel_cam``); ``"per_voxel"`` needs it, ``"fixed"`` uses it for
+    its direction when given.
+    """
+    config = config or BakeConfig()
+    if code.dim() != 1:
+        raise ValueError(f"code must be [d_c] (one Nerfel), got {tuple(code.shape)}")
+    G, r = config.resolution, config.radius
+    dtype, device = code.dtype, code.device
+    pts = grid_points(G, r, dtype, device).reshape(-1, 3)  # [G^3, 3]
+    view_dir = None
+    if config.colour == "per_voxel":
+        if view_origin is None:
+            raise ValueError("BakeConfig.colour = 'per_voxel' needs view_origin (the camera centre in the "
+                             "Nerfel frame)")
+        dirs = pts - view_origin.to(dtype=dtype, device=device)
+        dirs = dirs / torch.linalg.vector_norm(dirs, dim=-1, keepdim=True).clamp_min(1e-9)
+    else:
+        if view_origin is not None:
+            o = view_origin.to(dtype=dtype, device=device)
+            if float(torch.linalg.vector_norm(o)) <= 1e-9:
+                raise ValueError("view_origin is the Nerfel origin: no direction toward it")
+            view_dir = -o / torch.linalg.vector_norm(o)
+        else:
+            view_dir = torch.tensor([0.0, 0.0, -1.0], dtype=dtype, device=device)
+        dirs = view_dir.expand_as(pts)
+    was_training = getattr(decoder, "training", False)
+    if hasattr(decoder, "eval"):
+        decoder.eval()
+    try:
+        sigma, rgb = [], []
+        for s in range(0, pts.shape[0], config.chunk):
+            sg, c = decoder(pts[s:s + config.chunk] / r, dirs[s:s + config.chunk], code, fine=config.fine)
+            sigma.append(sg)
+            rgb.append(c)
+    finally:
+        if was_training:
+            decoder.train()
+    values = torch.cat([torch.cat(sigma)[:, None], torch.cat(rgb)], -1)  # [G^3, 4]
+    grid = values.T.reshape(4, G, G, G).contiguous()
+    return BakedNerfel(grid=grid, radius=r, colour=config.colour, view_dir=view_dir)
+
+
+def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
+                 T_nerfel_cam: Tensor,  # [K, 4, 4] maps ray-frame points into each Nerfel's frame
+                 rays_o: Tensor,  # [..., 3] in the camera (or any common) frame
+                 rays_d: Tensor,  # [..., 3] same frame, any non-zero length
+                 config: RenderConfig) -> RenderResult:
+    """Render ``K`` baked Nerfels into the rays, as ``render_nerfels`` renders decoders.
+
+    Same outputs (``RenderResult`` of ``RenderOutput``s, premultiplied colour, joint
+    compositing by depth) and differentiable with respect to ``T_nerfel_cam`` and the
+    rays; not with respect to the grid's contents' codes (they are baked).  Pass a
+    ``BakedGrid`` (built once with ``BakedGrid.stack``) inside an optimisation loop.
+    """
+    grid = baked if isinstance(baked, BakedGrid) else BakedGrid.stack(baked)
+    if T_nerfel_cam.shape != (grid.n_nerfels, 4, 4):
+        raise ValueError(f"T_nerfel_cam must be [{grid.n_nerfels}, 4, 4] (one pose per baked Nerfel), got "
+                         f"{tuple(T_nerfel_cam.shape)}")
+    if abs(config.radius - grid.radius) > 1e-12:
+        raise ConfigError(f"RenderConfig.radius is {config.radius} but the Nerfels were baked with radius "
+                          f"{grid.radius}")
+    index = torch.arange(grid.n_nerfels, dtype=rays_o.dtype, device=rays_o.device)[:, None]  # [K, 1]
+    return render_nerfels(BakedField(grid), index, T_nerfel_cam, rays_o, rays_d, config, train=False)
+
+
+__all__ = ["COLOUR_MODES", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField", "grid_points", "bake",
+           "render_baked"]
