@@ -15,6 +15,8 @@ from nerfels.methods.base import Method, MethodContext, MethodFactory, PoseResul
 # name -> module that registers it.  Add a line here when a method module is added.
 _BUILTIN_MODULES: dict[str, str] = {
     "pnp": "nerfels.methods.pnp",
+    "colour": "nerfels.methods.colour",
+    "planar": "nerfels.methods.planar",
 }
 
 _FACTORIES: dict[str, MethodFactory] = {}

@@ -30,11 +30,11 @@ import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.features.base import FeaturePipeline
+from nerfels.features.base import FeaturePipeline, PairMatches
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.pose.lift import LiftConfig, lift_keypoints
-from nerfels.pose.pnp import PnPConfig, estimate_pnp
+from nerfels.pose.lift import LiftConfig, LiftedPoints, lift_keypoints
+from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
 
 _LIFT_PREFIX = "lift_"
 _FEATURES_PREFIX = "features_"
@@ -45,8 +45,9 @@ def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
     return zlib.crc32(f"{int(base_seed)}:{ref_name}:{query_name}".encode("utf-8"))
 
 
-def _coerce(name: str, value: Any, default: Any) -> Any:
-    """``value`` converted to the type of the field's ``default`` (strings from argv allowed)."""
+def _coerce(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
+    """``value`` converted to the type of the field's ``default`` (strings from argv allowed);
+    ``method`` names the method in the error message."""
     try:
         if isinstance(default, bool):
             if isinstance(value, str):
@@ -67,7 +68,7 @@ def _coerce(name: str, value: Any, default: Any) -> Any:
         return str(value)
     except (TypeError, ValueError, OverflowError):
         kind = {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
-        raise ConfigError(f"pnp option {name!r}: expected {kind}, got {value!r}") from None
+        raise ConfigError(f"{method} option {name!r}: expected {kind}, got {value!r}") from None
 
 
 def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:
@@ -91,6 +92,29 @@ def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict
     return PnPConfig(**pnp_kw), LiftConfig(**lift_kw), feat_kw
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
+class PnPStages:
+    """Everything ``PnPMethod.solve`` computed for one pair.
+
+    Attributes:
+        matches: the feature preset's matches (``M`` of them).
+        lifted: the reference keypoints lifted with depth (``[M]`` rows).
+        pnp: PnP on the matches with valid depth (its ``inliers`` index that subset).
+        inliers: ``[M]`` bool over all matches: PnP inliers (valid depth implied).
+        seed: the pair's seed.
+        seconds: ``{"features": .., "pnp": ..}``.
+        extras: JSON-ready facts the ``pnp`` method reports.
+    """
+
+    matches: PairMatches
+    lifted: LiftedPoints
+    pnp: PnPResult
+    inliers: np.ndarray  # [M] bool
+    seed: int
+    seconds: dict[str, float]
+    extras: dict[str, Any]
+
+
 class PnPMethod:
     """Feature matching + depth lifting + PnP/RANSAC for one run's settings.
 
@@ -111,9 +135,9 @@ class PnPMethod:
         self.lift_config = lift_config
         self.seed = int(seed)
 
-    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
-        """``T_query_ref`` for one pair.  ``observers`` are accepted for the common
-        interface; PnP has no iterations to report."""
+    def solve(self, ref: Frame, query: Frame) -> PnPStages:
+        """Match, lift and solve one pair, keeping every intermediate (refining methods
+        start from them)."""
         seed = pair_seed(self.seed, ref.name, query.name)
         t0 = time.perf_counter()
         matches = self.pipeline.match_pair(ref, query, np.random.default_rng(seed))
@@ -129,7 +153,8 @@ class PnPMethod:
             dataclasses.replace(self.pnp_config, seed=seed),
         )
         t2 = time.perf_counter()
-        seconds = {"features": t1 - t0, "pnp": t2 - t1}
+        inliers = np.zeros(len(matches), bool)
+        inliers[np.flatnonzero(valid)[result.inliers]] = True
         extras = {
             "n_valid_depth": lifted.n_valid,
             "lift": lifted.counts(),
@@ -137,10 +162,17 @@ class PnPMethod:
             "ransac_iterations": result.ransac_iterations,
             "pair_seed": seed,
         }
-        common = dict(n_matches=len(matches), n_inliers=result.n_inliers, seconds=seconds, extras=extras)
-        if not result.ok:
-            return PoseResult.failed(result.reason, **common)
-        return PoseResult(status="ok", T_query_ref=result.T_query_ref, **common)
+        return PnPStages(matches, lifted, result, inliers, seed, {"features": t1 - t0, "pnp": t2 - t1}, extras)
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
+        """``T_query_ref`` for one pair.  ``observers`` are accepted for the common
+        interface; PnP has no iterations to report."""
+        st = self.solve(ref, query)
+        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=dict(st.seconds),
+                      extras=dict(st.extras))
+        if not st.pnp.ok:
+            return PoseResult.failed(st.pnp.reason, **common)
+        return PoseResult(status="ok", T_query_ref=st.pnp.T_query_ref, **common)
 
 
 @register("pnp")

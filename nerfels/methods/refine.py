@@ -1,0 +1,199 @@
+"""Shared plumbing of the methods that refine the PnP pose photometrically.
+
+``colour``, ``planar`` (and, with a trained model, ``nerfels``) all run, per pair:
+
+1. ``features`` and ``pnp``: exactly the ``pnp`` method (``PnPMethod.solve``: same
+   matches, same per-pair seed, same RANSAC), whose pose is ``T_query_ref_init``;
+2. ``select``: ``nerfels.solve.select_keypoints`` over the PnP inliers (8 x 6 grid,
+   best 6 by the reference keypoint's detection score);
+3. ``refine``: the method's patch model is built on the selected keypoints and
+   ``nerfels.solve.refine_pose`` optimises Eq. 3 from the PnP pose.
+
+A pair whose PnP fails is a failed pair (the PnP reason), never an exception.  A
+refinement that met a non-finite value returns its best finite iterate (status still
+``ok``; ``extras["refine"]["status"] == "fallback"`` and the message say so).
+
+Options (``context.options``; strings from a command line are converted):
+
+- ``preset``: ``paper-real`` (default) or ``paper-synthetic`` (``JointConfig.preset``);
+- every other ``JointConfig`` field by name except ``emit_every``: ``lambda_photo``,
+  ``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``robust``
+  (``none``/``huber``/``cauchy``), ``robust_scale_px``; they override the preset;
+- ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection;
+- the method's own patch options (``colour``: ``footprint_radius``; ``planar``:
+  ``patch_size``);
+- everything else goes to the ``pnp`` method's option parser (``ransac_px``,
+  ``lift_*``, ``features_*``, ...).
+
+``extras``: the ``pnp`` method's extras plus ``n_selected``, ``selected`` (reference
+keypoint positions), ``iterations``, ``loss_initial``/``loss_final`` (each term),
+``refine`` (the ``JointResult`` summary) and the configs used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError
+from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
+
+_JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px")
+
+
+@dataclass(frozen=True, eq=False)
+class SelectedKeypoints:
+    """The keypoints chosen for patches, with what a patch model needs.
+
+    Attributes:
+        index: ``[K]`` indices into the pair's matches.
+        xy_ref: ``[K, 2]`` reference keypoints (pixels).
+        points_ref: ``[K, 3]`` their 3D points in the reference camera (metres).
+        depth_ref: ``[K]`` their z-depths (metres).
+        xy_query: ``[K, 2]`` the matched query keypoints.
+        camera_ref, camera_query: ``PinholeCamera``s of the two frames.
+    """
+
+    index: np.ndarray  # [K]
+    xy_ref: np.ndarray  # [K, 2]
+    points_ref: np.ndarray  # [K, 3]
+    depth_ref: np.ndarray  # [K]
+    xy_query: np.ndarray  # [K, 2]
+    camera_ref: Any
+    camera_query: Any
+
+
+# (reference frame, query frame, selected keypoints, the method's patch options) -> PatchModel
+PatchBuilder = Callable[[Frame, Frame, SelectedKeypoints, dict], Any]
+
+
+def _parse_grid(value: Any, method: str) -> tuple[int, int]:
+    """``"8x6"``, ``"8,6"`` or a pair -> ``(8, 6)``."""
+    try:
+        if isinstance(value, str):
+            parts = value.lower().replace(",", "x").split("x")
+        else:
+            parts = list(value)
+        if len(parts) != 2:
+            raise ValueError(value)
+        out = tuple(int(_coerce("grid", p, 0, method)) for p in parts)
+    except (ValueError, TypeError, ConfigError):
+        raise ConfigError(f"{method} option 'grid': expected columns x rows such as '8x6', got {value!r}") from None
+    return out  # type: ignore[return-value]
+
+
+def split_refine_options(
+    method: str, options: dict[str, Any], patch_defaults: dict[str, Any]
+) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
+    """(JointConfig, SelectionConfig, patch options, the rest for the ``pnp`` parser)."""
+    from nerfels.solve.joint import JointConfig
+    from nerfels.solve.selection import SelectionConfig
+
+    defaults = {f.name: f.default for f in dataclasses.fields(JointConfig)}
+    joint_kw: dict[str, Any] = {}
+    sel_kw: dict[str, Any] = {}
+    patch_kw = dict(patch_defaults)
+    rest: dict[str, Any] = {}
+    preset = "paper-real"
+    for key, value in options.items():
+        if key == "preset":
+            preset = str(value)
+        elif key in _JOINT_OPTIONS:
+            joint_kw[key] = _coerce(key, value, defaults[key], method)
+        elif key == "n_select":
+            sel_kw[key] = _coerce(key, value, 0, method)
+        elif key == "grid":
+            sel_kw[key] = _parse_grid(value, method)
+        elif key in patch_defaults:
+            patch_kw[key] = _coerce(key, value, patch_defaults[key], method)
+        else:
+            rest[key] = value
+    return JointConfig.preset(preset, **joint_kw), SelectionConfig(**sel_kw), patch_kw, rest
+
+
+def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
+    return ["preset", *_JOINT_OPTIONS, "n_select", "grid", *patch_defaults]
+
+
+class RefineMethod:
+    """PnP -> selection -> joint PnP + photometric refinement with one patch model.
+
+    Args:
+        name: the method's registered name.
+        pnp: the ``PnPMethod`` whose ``solve`` gives matches, inliers and the initial pose.
+        joint: ``JointConfig``; selection: ``SelectionConfig``.
+        build_patches: ``PatchBuilder`` making the method's patch model.
+        patch_options: the builder's options (JSON-ready, reported in extras).
+    """
+
+    def __init__(self, name: str, pnp: PnPMethod, joint, selection, build_patches: PatchBuilder,
+                 patch_options: dict[str, Any]):
+        self.name = name
+        self.pnp = pnp
+        self.joint = joint
+        self.selection = selection
+        self.build_patches = build_patches
+        self.patch_options = dict(patch_options)
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
+        """Refined ``T_query_ref`` for one pair; ``observers`` see the ``refine`` stage."""
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.solve.joint import refine_pose
+        from nerfels.solve.patches import image_tensor
+        from nerfels.solve.selection import select_keypoints
+
+        st = self.pnp.solve(ref, query)
+        seconds = dict(st.seconds)
+        extras: dict[str, Any] = dict(st.extras)
+        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=seconds, extras=extras)
+        if not st.pnp.ok:
+            return PoseResult.failed(st.pnp.reason, **common)
+
+        t0 = time.perf_counter()
+        m = st.matches
+        xy_ref, xy_query = m.xy_ref, m.xy_query
+        scores = m.kp_ref.scores[m.idx_ref]
+        sel = select_keypoints(xy_ref, scores, st.inliers, ref.width, ref.height, self.selection)
+        cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
+        cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
+        chosen = SelectedKeypoints(sel, xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], xy_query[sel],
+                                   cam_ref, cam_query)
+        t1 = time.perf_counter()
+        model = self.build_patches(ref, query, chosen, self.patch_options)
+        inl = st.inliers
+        res = refine_pose(st.pnp.T_query_ref, st.lifted.points[inl], xy_query[inl], cam_query,
+                          image_tensor(query.rgb), model, self.joint, observers)
+        t2 = time.perf_counter()
+        seconds.update(select=t1 - t0, refine=t2 - t1)
+        extras.update(
+            n_selected=int(len(sel)),
+            selected=xy_ref[sel],
+            iterations=res.iterations,
+            loss_initial=res.loss_initial,
+            loss_final=res.loss_final,
+            refine=res.summary(),
+            joint_config=self.joint.to_dict(),
+            selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
+            patch_options=self.patch_options,
+        )
+        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+
+
+def make_refine_method(name: str, context: MethodContext, build_patches: PatchBuilder,
+                       patch_defaults: dict[str, Any]) -> RefineMethod:
+    """Factory body shared by the refining methods (module docstring for the options)."""
+    joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
+    try:
+        pnp = make_pnp(dataclasses.replace(context, options=rest))
+    except ConfigError as exc:
+        if str(exc).startswith("unknown pnp option"):
+            raise ConfigError(f"{name}: {exc}; or one of the {name} method's own options: "
+                              f"{', '.join(refine_option_names(patch_defaults))}") from None
+        raise
+    return RefineMethod(name, pnp, joint, selection, build_patches, patch_options)

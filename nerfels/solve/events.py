@@ -1,0 +1,325 @@
+"""Observer events: the only channel through which a solver's progress leaves the solver.
+
+Every iterative stage (the joint PnP + photometric refinement here, the Nerfel
+inversion later) takes a sequence of observers and calls ``observer.on_event(event)``
+with three kinds of typed, frozen, CPU-side (numpy, detached from autograd) events:
+
+``StageStart`` -- once, before the first step:
+    ``stage`` (str, e.g. ``"refine"``), ``nerfel`` (int or None: which Nerfel a
+    per-Nerfel stage works on), ``config`` (JSON-ready dict: the stage's frozen
+    config), ``T_query_ref`` (``[..., 4, 4]`` float64, the initial pose(s)),
+    ``info`` (JSON-ready dict: problem sizes such as ``n_points``, ``n_patches``,
+    ``patch_shape``, ``image_size``, the patch model's name).
+
+``StepState`` -- every ``emit_every`` steps, and always at the final step:
+    ``stage``, ``nerfel``, ``step`` (int, 0 = the initial pose; step ``k`` is the
+    state *before* update ``k``; the last step ``iters`` is the final pose),
+    ``T_query_ref`` (``[..., 4, 4]``), ``losses`` (dict of floats, each term
+    separately: ``reprojection`` in px^2 summed over keypoints, ``photometric`` the
+    mean squared colour error (unweighted), ``total`` = reprojection +
+    lambda_photo x photometric), ``lr`` (the learning rate of the update that follows
+    this state; for the final step, the rate of the last update),
+    ``reprojection_px`` (``[M]`` float64 pixel distance per keypoint, or None for
+    stages without keypoints), ``patch_losses`` (``[P]`` float64 mean squared colour
+    error per patch/Nerfel, NaN where its mask is empty), ``patch_counts`` (``[P]``
+    int64 mask pixels per patch), and the heavy fields, present only for observers
+    that asked for them through their ``wants`` set (else None):
+
+    - ``patches`` (``"patches"``): a ``PatchImages`` with, per patch ``p`` and patch
+      sample ``(i, j)`` of the patch's ``h x w`` layout, ``uv [P, h, w, 2]`` the query
+      pixel of the sample, ``rendered [P, h, w, 3]`` the patch model's colours,
+      ``observed [P, h, w, 3]`` the query image sampled bilinearly at ``uv``,
+      ``residual [P, h, w, 3]`` = rendered - observed (0 outside the mask) and
+      ``mask [P, h, w]`` (bool) the samples that enter the loss.  Colours in [0, 1].
+    - ``codes`` (``"codes"``): ``[P, D]`` float the current latent codes of patch
+      models that have them (Nerfels); None for models without codes.
+
+``StageEnd`` -- once, after the last step:
+    ``stage``, ``nerfel``, ``T_query_ref`` (the returned pose(s)), ``seconds``
+    (wall time of the stage), ``result`` (JSON-ready dict: ``status`` ``"ok"`` or
+    ``"fallback"``, ``message``, ``iterations``, ``best_step``, ``loss_initial``,
+    ``loss_final``, ...).
+
+An observer is any object with ``on_event(event)`` and, optionally, ``wants``
+(a frozenset drawn from ``HEAVY_FIELDS``; absent = nothing heavy).  Building the
+events costs nothing when no observer is attached (``Emitter.active`` is False and
+the solver skips every conversion), and the heavy fields are copied out of the
+forward pass the solver computes anyway, so asking for them never triggers an extra
+rendering.
+
+``Recorder`` keeps every event in memory and saves them to one ``.npz`` file (arrays
+as npz entries, everything else as a JSON string entry), loadable with
+``allow_pickle=False``, so a run can be replayed without re-solving::
+
+    rec = Recorder(wants={"patches"})
+    refine_pose(..., observers=[rec])
+    rec.save("run.npz")
+    again = Recorder.load("run.npz")
+    again.history("refine", "total")   # [n_steps] float64, as emitted
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
+
+import numpy as np
+
+from nerfels.errors import DatasetError
+
+HEAVY_FIELDS = frozenset({"patches", "codes"})
+"""Names an observer may put in its ``wants`` set."""
+
+_FORMAT = "nerfels-events-v1"
+
+
+def _frozen_array(a: Any, dtype=None) -> np.ndarray:
+    """A read-only numpy copy (events must not change under an observer's feet)."""
+    out = np.array(a, dtype=dtype, copy=True)
+    out.setflags(write=False)
+    return out
+
+
+@dataclass(frozen=True, eq=False)
+class PatchImages:
+    """Rendered and observed patches of one step (module docstring for the fields)."""
+
+    uv: np.ndarray  # [P, h, w, 2]
+    rendered: np.ndarray  # [P, h, w, 3]
+    observed: np.ndarray  # [P, h, w, 3]
+    residual: np.ndarray  # [P, h, w, 3]
+    mask: np.ndarray  # [P, h, w] bool
+
+    def __post_init__(self) -> None:
+        P, h, w = self.mask.shape
+        for name, last in (("uv", 2), ("rendered", 3), ("observed", 3), ("residual", 3)):
+            shape = getattr(self, name).shape
+            if shape != (P, h, w, last):
+                raise ValueError(f"PatchImages.{name} must have shape {(P, h, w, last)}, got {shape}")
+
+
+@dataclass(frozen=True, eq=False)
+class StageStart:
+    """A stage begins (module docstring for the fields)."""
+
+    stage: str
+    config: dict
+    T_query_ref: np.ndarray  # [..., 4, 4]
+    nerfel: int | None = None
+    info: dict = field(default_factory=dict)
+
+
+@dataclass(frozen=True, eq=False)
+class StepState:
+    """The solver's state at one step (module docstring for the fields)."""
+
+    stage: str
+    step: int
+    T_query_ref: np.ndarray  # [..., 4, 4]
+    losses: dict
+    lr: float
+    nerfel: int | None = None
+    reprojection_px: np.ndarray | None = None  # [M]
+    patch_losses: np.ndarray | None = None  # [P]
+    patch_counts: np.ndarray | None = None  # [P]
+    patches: PatchImages | None = None
+    codes: np.ndarray | None = None  # [P, D]
+
+
+@dataclass(frozen=True, eq=False)
+class StageEnd:
+    """A stage ends (module docstring for the fields)."""
+
+    stage: str
+    result: dict
+    T_query_ref: np.ndarray  # [..., 4, 4]
+    seconds: float
+    nerfel: int | None = None
+
+
+Event = StageStart | StepState | StageEnd
+_KINDS: dict[str, type] = {"StageStart": StageStart, "StepState": StepState, "StageEnd": StageEnd}
+
+
+@runtime_checkable
+class Observer(Protocol):
+    """Receives a stage's events.  May define ``wants`` (subset of ``HEAVY_FIELDS``)."""
+
+    def on_event(self, event: Event) -> None: ...
+
+
+def observer_wants(observer: Any) -> frozenset[str]:
+    """The heavy fields ``observer`` asked for; ValueError naming an unknown one."""
+    wants = frozenset(getattr(observer, "wants", frozenset()) or ())
+    unknown = wants - HEAVY_FIELDS
+    if unknown:
+        raise ValueError(
+            f"observer {type(observer).__name__} wants unknown field(s) {sorted(unknown)}; "
+            f"known heavy fields: {sorted(HEAVY_FIELDS)}"
+        )
+    return wants
+
+
+class Emitter:
+    """What a solver holds to talk to its observers.
+
+    ``active`` is False without observers: the solver then builds no events at all.
+    ``wants(name)`` says whether any observer asked for a heavy field, so the solver
+    copies it out only then; ``emit`` strips heavy fields an observer did not ask for.
+    """
+
+    def __init__(self, observers: Sequence[Any] = (), emit_every: int = 1):
+        if not (isinstance(emit_every, int) and emit_every >= 1):
+            raise ValueError(f"emit_every must be an integer >= 1, got {emit_every!r}")
+        self.observers = tuple(observers)
+        for obs in self.observers:
+            if not callable(getattr(obs, "on_event", None)):
+                raise TypeError(f"observer {obs!r} has no on_event(event) method")
+        self._wants = [observer_wants(o) for o in self.observers]
+        self.union = frozenset().union(*self._wants) if self._wants else frozenset()
+        self.emit_every = emit_every
+        self.active = bool(self.observers)
+
+    def wants(self, name: str) -> bool:
+        return name in self.union
+
+    def due(self, step: int, last: bool = False) -> bool:
+        """Whether step ``step`` is emitted (every ``emit_every``-th, and the last)."""
+        return self.active and (last or step % self.emit_every == 0)
+
+    def emit(self, event: Event) -> None:
+        for obs, wants in zip(self.observers, self._wants):
+            if isinstance(event, StepState) and (
+                (event.patches is not None and "patches" not in wants)
+                or (event.codes is not None and "codes" not in wants)
+            ):
+                obs.on_event(dataclasses.replace(
+                    event,
+                    patches=event.patches if "patches" in wants else None,
+                    codes=event.codes if "codes" in wants else None,
+                ))
+            else:
+                obs.on_event(event)
+
+
+# ---- the recorder ------------------------------------------------------------------
+
+
+def _jsonable(obj: Any) -> Any:
+    """Plain-JSON version of config/result values (numpy scalars and arrays to lists)."""
+    if isinstance(obj, dict):
+        return {str(k): _jsonable(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_jsonable(v) for v in obj]
+    if isinstance(obj, np.ndarray):
+        return _jsonable(obj.tolist())
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, float) and not np.isfinite(obj):
+        return repr(obj)  # 'nan' / 'inf': strict JSON has no such numbers
+    if isinstance(obj, Path):
+        return str(obj)
+    return obj
+
+
+def _unjson_float(v: Any) -> Any:
+    return float(v) if isinstance(v, str) and v in ("nan", "inf", "-inf") else v
+
+
+class Recorder:
+    """An observer that keeps every event in memory; ``save``/``load`` to one ``.npz``.
+
+    Args:
+        wants: heavy fields to record (``{"patches", "codes"}``); default none.
+    """
+
+    def __init__(self, wants: Iterable[str] = ()):
+        self.wants = frozenset(wants)
+        observer_wants(self)  # validate
+        self.events: list[Event] = []
+
+    def on_event(self, event: Event) -> None:
+        self.events.append(event)
+
+    # -- queries ----------------------------------------------------------------------
+
+    def steps(self, stage: str | None = None, nerfel: int | None = None) -> list[StepState]:
+        """The recorded ``StepState``s, optionally of one stage (and Nerfel)."""
+        return [e for e in self.events if isinstance(e, StepState) and (stage is None or e.stage == stage)
+                and (nerfel is None or e.nerfel == nerfel)]
+
+    def history(self, stage: str, term: str) -> np.ndarray:
+        """``[n_steps]`` float64: loss ``term`` at every recorded step of ``stage``."""
+        return np.array([s.losses[term] for s in self.steps(stage)], dtype=np.float64)
+
+    def poses(self, stage: str) -> np.ndarray:
+        """``[n_steps, ..., 4, 4]``: the recorded poses of ``stage``."""
+        return np.stack([s.T_query_ref for s in self.steps(stage)])
+
+    # -- persistence ------------------------------------------------------------------
+
+    def save(self, path: str | Path) -> Path:
+        """Write all events to ``path`` (``.npz``); returns the path written."""
+        path = Path(path)
+        arrays: dict[str, np.ndarray] = {}
+        meta: list[dict] = []
+        for i, event in enumerate(self.events):
+            entry: dict[str, Any] = {"kind": type(event).__name__, "fields": {}, "arrays": []}
+            for f in dataclasses.fields(event):
+                value = getattr(event, f.name)
+                if isinstance(value, np.ndarray):
+                    arrays[f"{i}/{f.name}"] = value
+                    entry["arrays"].append(f.name)
+                elif isinstance(value, PatchImages):
+                    for g in dataclasses.fields(PatchImages):
+                        arrays[f"{i}/{f.name}/{g.name}"] = getattr(value, g.name)
+                    entry["arrays"].append(f.name)
+                    entry["patches"] = True
+                else:
+                    entry["fields"][f.name] = _jsonable(value)
+            meta.append(entry)
+        header = {"format": _FORMAT, "wants": sorted(self.wants), "events": meta}
+        arrays["__meta__"] = np.array(json.dumps(header))  # a unicode scalar: no pickle needed
+        with open(path, "wb") as fh:  # an open handle keeps numpy from appending ".npz"
+            np.savez_compressed(fh, **arrays)
+        return path
+
+    @staticmethod
+    def load(path: str | Path) -> "Recorder":
+        """Read a file written by ``save`` (no pickle); DatasetError if it is not one."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                header = json.loads(str(data["__meta__"]))
+                arrays = {k: data[k] for k in data.files if k != "__meta__"}
+        except (OSError, ValueError, KeyError) as exc:
+            raise DatasetError(path, f"not a nerfels event recording ({type(exc).__name__}: {exc})") from None
+        if header.get("format") != _FORMAT:
+            raise DatasetError(path, f"format {header.get('format')!r}, expected {_FORMAT!r}")
+        rec = Recorder(wants=header.get("wants", ()))
+        for i, entry in enumerate(header["events"]):
+            cls = _KINDS.get(entry["kind"])
+            if cls is None:
+                raise DatasetError(path, f"event {i} has unknown kind {entry['kind']!r}")
+            kw = dict(entry["fields"])
+            for name in entry["arrays"]:
+                if name == "patches":
+                    kw[name] = PatchImages(**{g.name: _frozen_array(arrays[f"{i}/patches/{g.name}"])
+                                              for g in dataclasses.fields(PatchImages)})
+                else:
+                    kw[name] = _frozen_array(arrays[f"{i}/{name}"])
+            if "losses" in kw:
+                kw["losses"] = {k: _unjson_float(v) for k, v in kw["losses"].items()}
+            if "lr" in kw:
+                kw["lr"] = float(kw["lr"])
+            rec.events.append(cls(**kw))
+        return rec
+
+
+__all__ = [
+    "HEAVY_FIELDS", "PatchImages", "StageStart", "StepState", "StageEnd", "Event", "Observer", "Emitter",
+    "Recorder", "observer_wants",
+]

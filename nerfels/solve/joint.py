@@ -1,0 +1,452 @@
+"""Joint PnP + photometric pose refinement (paper, section 5, Eq. 3).
+
+Starting from the PnP pose ``T_init``, minimise over the twist ``xi`` (``[omega, v]``,
+initialised to 0) with ``T = se3_exp(xi) @ T_init`` (left update, docs/conventions.md):
+
+    L(T) = sum_i rho(|pi(T X_i) - x_i|^2)                                (px^2)
+         + lambda_photo * (1 / |M|) sum_{s in M} |c_s(T) - I_q(uv_s(T))|^2   (colour^2)
+
+- the first term runs over the PnP inliers: reference points ``X_i`` (metres, reference
+  camera) and their query keypoints ``x_i`` (pixels); squared pixel distances, summed,
+  with an optional robust ``rho`` (``none``: ``r^2``; ``huber``: ``r^2`` for
+  ``r <= s``, else ``2 s r - s^2``; ``cauchy``: ``s^2 log(1 + r^2 / s^2)``, ``s`` =
+  ``robust_scale_px``; all equal ``r^2`` for small ``r``, so lambda keeps its meaning);
+- the second runs over ``M``, the union of the patch masks of a ``PatchModel``
+  (``nerfels.solve.patches``): samples of all patches together (a query pixel reached
+  by two patches counts twice), colours in ``[0, 1]``, squared norm of the RGB
+  difference, *averaged* over the samples.  The query image is sampled bilinearly at
+  the model's query pixels.  No samples: the term is 0.
+
+With these units the paper's ``lambda_photo`` (1000 real, 10000 synthetic) weighs a
+mean colour error of 0.01 (a tenth of the colour range, squared) like 10 or 100 px^2 of
+summed reprojection error.
+
+Optimiser (paper, "Real-World Results"): Adam, learning rate ``1e-2``, exponential
+decay ``0.8``, 200 iterations.  The paper does not say what the decay is per; the
+method builds on iNeRF, whose published optimiser sets ``lr * 0.8 ** ((k + 1) / 100)``
+after step ``k``, i.e. a smooth decay by 0.8 every 100 steps, and that is what
+``lr_decay=0.8, lr_decay_steps=100`` do: update ``k`` (0-based) uses
+``lr * lr_decay ** (k / lr_decay_steps)``.  Presets: ``paper-real`` (the default,
+``lambda_photo = 1000``, 200 iterations) and ``paper-synthetic`` (``lambda_photo =
+10000`` and the 1000 iterations of the paper's synthetic experiment).
+
+Never a NaN pose: a non-finite loss or gradient stops the run, and the result is the
+lowest-loss finite iterate seen (at worst ``T_init``), with ``status = "fallback"`` and
+the reason in ``message``.
+
+Steps and observers: ``JointOptimizer`` does one update per ``step()`` (drivers may
+stop, inspect or resume); ``refine_pose`` runs it to the end.  Step ``k`` evaluates the
+loss at the pose before update ``k``; the evaluation at step ``iters`` gives the final
+pose's loss, so the patch model renders ``iters + 1`` times, whatever the observers
+(``nerfels.solve.events`` for what they receive).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.camera import PinholeCamera
+from nerfels.geometry.numpy_ops import is_rigid
+from nerfels.geometry.se3 import se3_exp, transform_points
+from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
+from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
+
+ROBUST_LOSSES = ("none", "huber", "cauchy")
+LOSS_TERMS = ("reprojection", "photometric", "total")
+
+_PRESETS: dict[str, dict[str, Any]] = {
+    "paper-real": {},
+    "paper-synthetic": {"lambda_photo": 10000.0, "iters": 1000},
+}
+PRESETS = tuple(_PRESETS)
+
+
+@dataclass(frozen=True)
+class JointConfig:
+    """Settings of the joint optimisation (module docstring for the loss and units).
+
+    Attributes:
+        iters: Adam updates (paper: 200 real, 1000 synthetic).
+        lr: initial learning rate on the twist (radians / metres per unit; paper 1e-2).
+        lr_decay: factor the rate decays by every ``lr_decay_steps`` updates (paper 0.8).
+        lr_decay_steps: decay period in updates, applied smoothly (iNeRF: 100).
+        lambda_photo: weight of the photometric term (paper 1000 real, 10000 synthetic).
+        robust: ``"none"``, ``"huber"`` or ``"cauchy"`` on the reprojection term.
+        robust_scale_px: the robust loss's scale ``s`` in pixels.
+        emit_every: observers get a ``StepState`` every this many steps (and the last).
+    """
+
+    iters: int = 200
+    lr: float = 1e-2
+    lr_decay: float = 0.8
+    lr_decay_steps: float = 100.0
+    lambda_photo: float = 1000.0
+    robust: str = "none"
+    robust_scale_px: float = 4.0
+    emit_every: int = 1
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("iters", isinstance(self.iters, (int, np.integer)) and self.iters >= 0, "an integer >= 0"),
+            ("lr", math.isfinite(self.lr) and self.lr > 0, "a finite number > 0"),
+            ("lr_decay", 0 < self.lr_decay <= 1, "in (0, 1]"),
+            ("lr_decay_steps", math.isfinite(self.lr_decay_steps) and self.lr_decay_steps > 0, "a finite number > 0"),
+            ("lambda_photo", math.isfinite(self.lambda_photo) and self.lambda_photo >= 0, "a finite number >= 0"),
+            ("robust", self.robust in ROBUST_LOSSES, f"one of {', '.join(ROBUST_LOSSES)}"),
+            ("robust_scale_px", math.isfinite(self.robust_scale_px) and self.robust_scale_px > 0, "a finite number > 0"),
+            ("emit_every", isinstance(self.emit_every, (int, np.integer)) and self.emit_every >= 1, "an integer >= 1"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"JointConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+
+    @staticmethod
+    def preset(name: str, **overrides: Any) -> "JointConfig":
+        """``paper-real`` (default settings) or ``paper-synthetic``, with ``overrides``."""
+        if name not in _PRESETS:
+            raise ConfigError(f"unknown joint-optimisation preset {name!r}; expected one of {', '.join(PRESETS)}")
+        return JointConfig(**{**_PRESETS[name], **overrides})
+
+    def lr_at(self, k: int) -> float:
+        """Learning rate of update ``k`` (0-based)."""
+        return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+@dataclass(frozen=True, eq=False)
+class JointResult:
+    """Outcome of ``refine_pose``.
+
+    Attributes:
+        T_query_ref: the refined pose ``[4, 4]`` (always finite and rigid).
+        T_query_ref_init: the initial (PnP) pose ``[4, 4]``.
+        status: ``"ok"``, or ``"fallback"`` when a non-finite value stopped the run and
+            the best finite iterate was returned.
+        message: why a fallback happened (empty when ok).
+        iterations: Adam updates performed.
+        returned_step: the step whose pose is returned (``iterations`` when ok).
+        best_step: the step with the lowest total loss.
+        history: ``{"reprojection", "photometric", "total": [n_steps] float64,
+            "lr": [iterations] float64}``; ``n_steps = iterations + 1`` evaluations
+            (the last possibly non-finite when the run stopped).
+        seconds: wall time.
+    """
+
+    T_query_ref: np.ndarray  # [4, 4]
+    T_query_ref_init: np.ndarray  # [4, 4]
+    status: str
+    message: str
+    iterations: int
+    returned_step: int
+    best_step: int
+    history: dict[str, np.ndarray]
+    seconds: float
+
+    def losses_at(self, step: int) -> dict[str, float]:
+        return {k: float(self.history[k][step]) for k in LOSS_TERMS}
+
+    @property
+    def loss_initial(self) -> dict[str, float]:
+        return self.losses_at(0)
+
+    @property
+    def loss_final(self) -> dict[str, float]:
+        """Loss terms of the returned pose."""
+        return self.losses_at(self.returned_step)
+
+    def summary(self) -> dict:
+        """JSON-ready numbers (for ``StageEnd.result`` and method extras)."""
+        return {
+            "status": self.status, "message": self.message, "iterations": self.iterations,
+            "returned_step": self.returned_step, "best_step": self.best_step,
+            "loss_initial": self.loss_initial, "loss_final": self.loss_final, "seconds": self.seconds,
+        }
+
+
+class Adam:
+    """Adam (Kingma & Ba 2015) on one parameter tensor, as ``torch.optim.Adam`` with its
+    defaults (betas 0.9, 0.999, eps 1e-8, bias correction, no weight decay).
+
+    Written out because constructing ``torch.optim.Adam`` imports ``torch._dynamo``,
+    about 2.5 s of start-up per process for an optimiser of 6 numbers (tested equal
+    to torch's step for step).
+    """
+
+    def __init__(self, param: Tensor, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
+        self.param = param
+        self.b1, self.b2 = betas
+        self.eps = eps
+        self.m = torch.zeros_like(param)
+        self.v = torch.zeros_like(param)
+        self.t = 0
+
+    @torch.no_grad()
+    def step(self, grad: Tensor, lr: float) -> None:
+        """``param -= lr * m_hat / (sqrt(v_hat) + eps)``."""
+        self.t += 1
+        self.m.mul_(self.b1).add_(grad, alpha=1 - self.b1)
+        self.v.mul_(self.b2).addcmul_(grad, grad, value=1 - self.b2)
+        m_hat = self.m / (1 - self.b1**self.t)
+        v_hat = self.v / (1 - self.b2**self.t)
+        self.param.sub_(lr * m_hat / (v_hat.sqrt() + self.eps))
+
+
+def robust_loss(r2: Tensor,  # [...] squared residuals, px^2
+                kind: str, scale: float) -> Tensor:
+    """``rho(r^2)`` ``[...]`` (module docstring); ``rho(r^2) ~ r^2`` for small ``r``."""
+    if kind == "none":
+        return r2
+    s2 = scale * scale
+    if kind == "huber":
+        # sqrt only where used: its gradient at r2 = 0 would be inf * 0 = nan.
+        r = torch.sqrt(torch.where(r2 > s2, r2, torch.full_like(r2, s2)))
+        return torch.where(r2 <= s2, r2, 2 * scale * r - s2)
+    if kind == "cauchy":
+        return s2 * torch.log1p(r2 / s2)
+    raise ConfigError(f"robust loss must be one of {', '.join(ROBUST_LOSSES)}, got {kind!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class LossTerms:
+    """One evaluation of the loss (tensors keep the autograd graph).
+
+    ``total``, ``reprojection``, ``photometric`` are scalars; ``reprojection_px [M]``
+    the per-keypoint pixel errors; ``patch_mse [P]`` and ``patch_counts [P]`` the
+    per-patch mean squared colour error and sample counts; ``prediction`` and
+    ``observed [P, S, 3]`` the patch model's output and the query samples (None
+    without a patch model).
+    """
+
+    total: Tensor
+    reprojection: Tensor
+    photometric: Tensor
+    reprojection_px: Tensor  # [M]
+    patch_mse: Tensor | None  # [P]
+    patch_counts: Tensor | None  # [P]
+    prediction: PatchPrediction | None
+    observed: Tensor | None  # [P, S, 3]
+
+
+class JointOptimizer:
+    """Adam on the left twist of ``T_init``, one update per ``step()``.
+
+    Args:
+        T_init: initial pose ``[4, 4]`` (numpy or torch), finite and rigid.
+        points_ref: PnP-inlier 3D points ``[M, 3]`` in the reference camera (metres).
+        xy_query: their query keypoints ``[M, 2]`` (pixels).
+        camera: the query camera.
+        query_image: ``[3, H, W]`` float in ``[0, 1]`` (``patches.image_tensor``).
+        patch_model: a ``PatchModel``, or None for reprojection only.
+        config: a ``JointConfig``.
+        observers: receive the stage's events (``nerfels.solve.events``).
+        stage: the stage name in the events.
+    """
+
+    def __init__(self, T_init, points_ref: np.ndarray, xy_query: np.ndarray, camera: PinholeCamera,
+                 query_image: Tensor | None, patch_model: PatchModel | None, config: JointConfig = JointConfig(),
+                 observers: Sequence[Any] = (), stage: str = "refine"):
+        T0 = np.asarray(T_init.detach().cpu() if isinstance(T_init, Tensor) else T_init, dtype=np.float64)
+        ok, why = is_rigid(T0, tol=1e-6)
+        if not ok:
+            raise ValueError(f"refine_pose: T_init must be a finite rigid 4x4 transform: {why}")
+        X = np.asarray(points_ref, dtype=np.float64)
+        xy = np.asarray(xy_query, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 3 or xy.shape != (len(X), 2):
+            raise ValueError(f"refine_pose: need points_ref [M, 3] and xy_query [M, 2], got {X.shape} and {xy.shape}")
+        if not (np.isfinite(X).all() and np.isfinite(xy).all()):
+            raise ValueError("refine_pose: points_ref and xy_query must be finite")
+        if patch_model is not None:
+            if query_image is None or query_image.ndim != 3 or query_image.shape[0] != 3:
+                raise ValueError(f"refine_pose: query_image must be [3, H, W], got "
+                                 f"{None if query_image is None else tuple(query_image.shape)}")
+            if tuple(query_image.shape[1:]) != (camera.height, camera.width):
+                raise ValueError(f"refine_pose: query_image is {tuple(query_image.shape[1:])} (H, W) but the camera "
+                                 f"is {camera.height}x{camera.width}")
+        self.config = config
+        self.camera = camera
+        self.patch_model = patch_model
+        self.query_image = None if query_image is None else query_image.to(torch.float64)
+        self.stage = stage
+        self.T_init = torch.from_numpy(T0)
+        self.points = torch.from_numpy(X)
+        self.xy = torch.from_numpy(xy)
+        self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+        self.adam = Adam(self.xi)
+        self.emitter = Emitter(observers, int(config.emit_every))
+        self.step_index = 0  # the next step to evaluate
+        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr")}
+        self._best = (math.inf, 0, T0.copy())  # (total, step, pose)
+        self._stopped = ""  # fallback reason once a non-finite value appeared
+        self._done = False
+        self._result: JointResult | None = None
+        self._t0 = time.perf_counter()
+        if self.emitter.active:
+            info = {"n_points": len(X), "n_patches": 0 if patch_model is None else int(patch_model.n_patches),
+                    "patch_shape": None if patch_model is None else list(patch_model.patch_shape),
+                    "image_size": [camera.width, camera.height]}
+            cfg = {"joint": config.to_dict(), "patch_model": None if patch_model is None else patch_model.config()}
+            self.emitter.emit(StageStart(stage=stage, config=cfg, T_query_ref=T0.copy(), info=info))
+
+    # -- the loss -----------------------------------------------------------------------
+
+    def pose(self) -> Tensor:
+        """Current ``T_query_ref [4, 4]`` (differentiable in ``xi``)."""
+        return se3_exp(self.xi) @ self.T_init
+
+    def evaluate(self, T: Tensor) -> LossTerms:
+        """The loss terms at ``T [4, 4]``."""
+        cfg = self.config
+        uv, _ = self.camera.project(transform_points(T, self.points))  # [M, 2]
+        r2 = ((uv - self.xy) ** 2).sum(-1)  # [M] px^2
+        reproj = robust_loss(r2, cfg.robust, cfg.robust_scale_px).sum()
+        zero = torch.zeros((), dtype=torch.float64)
+        if self.patch_model is None:
+            return LossTerms(reproj, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None)
+        pred = self.patch_model.predict(T)
+        observed, inside = sample_bilinear(self.query_image, pred.uv)  # [P, S, 3], [P, S]
+        mask = pred.mask & inside
+        # where() rather than a product: a NaN outside the mask must not leak into the sum.
+        e2 = torch.where(mask, ((pred.colour - observed) ** 2).sum(-1), zero)  # [P, S]
+        counts = mask.sum(-1)  # [P]
+        n = counts.sum()
+        photo = e2.sum() / n.clamp(min=1)
+        patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
+        total = reproj + cfg.lambda_photo * photo
+        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed)
+
+    # -- steps ----------------------------------------------------------------------------
+
+    @property
+    def done(self) -> bool:
+        return self._done
+
+    def step(self) -> bool:
+        """Evaluate the current pose, report it, and (unless finished) update once.
+
+        Returns False once the run is over (after the final evaluation or a stop on a
+        non-finite value); then call ``result()``.
+        """
+        if self._done:
+            return False
+        k = self.step_index
+        last = k >= self.config.iters
+        T = self.pose()
+        terms = self.evaluate(T)
+        values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
+        for name, v in values.items():
+            self.history[name].append(v)
+        T_np = T.detach().numpy().copy()
+        finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
+        if finite and values["total"] < self._best[0]:
+            self._best = (values["total"], k, T_np)
+        lr = self.config.lr_at(min(k, max(self.config.iters - 1, 0)))
+        if self.emitter.due(k, last or not finite):
+            self._emit(k, T_np, values, terms, lr)
+        if not finite:
+            self._stop(f"non-finite loss or pose at step {k}")
+            return False
+        if last:
+            self._done = True
+            return False
+        (grad,) = torch.autograd.grad(terms.total, self.xi)
+        if not bool(torch.isfinite(grad).all()):
+            self._stop(f"non-finite gradient at step {k}")
+            return False
+        self.adam.step(grad, lr)
+        self.history["lr"].append(lr)
+        self.step_index = k + 1
+        return True
+
+    def _stop(self, reason: str) -> None:
+        self._stopped = reason
+        self._done = True
+
+    def _emit(self, k: int, T_np: np.ndarray, values: dict, terms: LossTerms, lr: float) -> None:
+        """Build the step's event from what the forward pass already computed."""
+        patches = codes = None
+        pm = self.patch_model
+        if pm is not None and self.emitter.wants("patches"):
+            pred = terms.prediction
+            P, (h, w) = pm.n_patches, pm.patch_shape
+            mask = (pred.mask & sample_bilinear(self.query_image, pred.uv.detach())[1]).detach()
+            rendered = pred.colour.detach().expand_as(terms.observed)
+            observed = terms.observed.detach()
+            residual = torch.where(mask[..., None], rendered - observed, torch.zeros((), dtype=rendered.dtype))
+            patches = PatchImages(
+                uv=pred.uv.detach().numpy().reshape(P, h, w, 2).copy(),
+                rendered=rendered.numpy().reshape(P, h, w, 3).copy(),
+                observed=observed.numpy().reshape(P, h, w, 3).copy(),
+                residual=residual.numpy().reshape(P, h, w, 3).copy(),
+                mask=mask.numpy().reshape(P, h, w).copy(),
+            )
+        if pm is not None and self.emitter.wants("codes"):
+            c = pm.codes()
+            codes = None if c is None else c.detach().cpu().numpy().copy()
+        self.emitter.emit(StepState(
+            stage=self.stage, step=k, T_query_ref=T_np, losses=dict(values), lr=float(lr),
+            reprojection_px=terms.reprojection_px.numpy().copy(),
+            patch_losses=None if terms.patch_mse is None else terms.patch_mse.numpy().copy(),
+            patch_counts=None if terms.patch_counts is None else terms.patch_counts.numpy().astype(np.int64),
+            patches=patches, codes=codes,
+        ))
+
+    def result(self) -> JointResult:
+        """The outcome (runs the remaining steps first if needed; ends the stage)."""
+        if self._result is not None:
+            return self._result
+        while self.step():
+            pass
+        best_total, best_step, best_T = self._best
+        n_steps = len(self.history["total"])
+        if self._stopped:
+            status = "fallback"
+            message = f"{self._stopped}; returned the best finite iterate (step {best_step})"
+            T, returned = best_T, best_step
+        else:
+            status, message = "ok", ""
+            T, returned = self.pose().detach().numpy().copy(), n_steps - 1
+        if not np.isfinite(best_total):  # not even the initial pose evaluated finitely
+            status, message = "fallback", f"{self._stopped or 'non-finite loss'}; returned the initial pose"
+            T, returned = self.T_init.numpy().copy(), 0
+        history = {k: np.asarray(v, dtype=np.float64) for k, v in self.history.items()}
+        res = JointResult(
+            T_query_ref=T, T_query_ref_init=self.T_init.numpy().copy(), status=status, message=message,
+            iterations=len(history["lr"]), returned_step=returned, best_step=best_step, history=history,
+            seconds=time.perf_counter() - self._t0,
+        )
+        if self.emitter.active:
+            self.emitter.emit(StageEnd(stage=self.stage, result=res.summary(), T_query_ref=T.copy(),
+                                       seconds=res.seconds))
+        self._result = res
+        return res
+
+
+def refine_pose(
+    T_init,  # [4, 4]
+    points_ref: np.ndarray,  # [M, 3]
+    xy_query: np.ndarray,  # [M, 2]
+    camera: PinholeCamera,
+    query_image: Tensor | None = None,  # [3, H, W] in [0, 1]
+    patch_model: PatchModel | None = None,
+    config: JointConfig = JointConfig(),
+    observers: Sequence[Any] = (),
+    stage: str = "refine",
+) -> JointResult:
+    """Run the joint optimisation of Eq. 3 to the end (``JointOptimizer`` for the args)."""
+    return JointOptimizer(T_init, points_ref, xy_query, camera, query_image, patch_model, config,
+                          observers, stage).result()
+
+
+__all__ = ["Adam", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "refine_pose", "robust_loss", "PRESETS",
+           "ROBUST_LOSSES", "LOSS_TERMS"]
