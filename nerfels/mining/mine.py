@@ -45,7 +45,10 @@ from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, Tracks, a
 
 # Bump when a change of this package changes what is mined from the same inputs, so
 # that cached results made by older code are recomputed.
-MINING_VERSION = 1
+MINING_VERSION = 2  # 2: held-out split by a cone of viewing directions (val_split="cone")
+
+
+VAL_SPLITS = ("cone", "widest")
 
 
 @dataclass(frozen=True)
@@ -74,11 +77,19 @@ class MiningConfig:
             scale (False: bilinear from the full-resolution image).
         point_grid: scene points per frame and Nerfel for the canonical frame are
             sampled on a ``point_grid x point_grid`` lattice.
-        val_fraction: fraction of each Nerfel's observations held out for validation.
-        val_widest: of those, how many are the observations farthest in viewing
-            direction from the rest (the others are drawn at random).
+        val_split: how each Nerfel's observations are held out (:func:`split_observations`):
+            ``"cone"`` (default) holds out the observations within ``val_cone_deg`` of
+            the most extreme viewing direction, so that validation sees baselines that
+            training does not cover; ``"widest"`` holds out the ``val_widest`` most
+            isolated observations plus random ones (validation then mostly sits between
+            training views: on HoloLens a median of 4 deg to the nearest one).
+        val_fraction: ``"cone"``: the most of each Nerfel's observations held out;
+            ``"widest"``: the fraction held out.
+        val_cone_deg: half-angle of the held-out cone of viewing directions (``"cone"``).
+        val_widest: how many of the held-out observations are the most isolated ones
+            (``"widest"``).
         min_train: never hold out so many that fewer than this many remain for training.
-        seed: seeds the random part of the validation split.
+        seed: seeds the random part of the ``"widest"`` split.
     """
 
     features: str = "sift"
@@ -96,7 +107,9 @@ class MiningConfig:
     max_crops_per_nerfel: int | None = 24
     antialias: bool = True
     point_grid: int = 24
-    val_fraction: float = 0.2
+    val_split: str = "cone"
+    val_fraction: float = 0.3
+    val_cone_deg: float = 20.0
     val_widest: int = 1
     min_train: int = 3
     seed: int = 0
@@ -111,7 +124,9 @@ class MiningConfig:
              or (isinstance(self.max_crops_per_nerfel, (int, np.integer)) and self.max_crops_per_nerfel >= 2),
              "None or an integer >= 2"),
             ("point_grid", isinstance(self.point_grid, (int, np.integer)) and self.point_grid >= 1, "an integer >= 1"),
+            ("val_split", self.val_split in VAL_SPLITS, f"one of {', '.join(map(repr, VAL_SPLITS))}"),
             ("val_fraction", 0 <= self.val_fraction < 1, "in [0, 1)"),
+            ("val_cone_deg", 0 <= self.val_cone_deg <= 180, "in [0, 180] degrees"),
             ("val_widest", isinstance(self.val_widest, (int, np.integer)) and self.val_widest >= 0, "an integer >= 0"),
             ("min_train", isinstance(self.min_train, (int, np.integer)) and self.min_train >= 1, "an integer >= 1"),
         ]
@@ -388,7 +403,7 @@ def split_observations(
     min_train: int,
     rng: np.random.Generator,
 ) -> np.ndarray:
-    """Held-out mask ``[n]`` for one Nerfel's observations.
+    """Held-out mask ``[n]`` for one Nerfel's observations, the ``"widest"`` rule.
 
     ``n_val = min(round(val_fraction * n), n - min_train)`` (none when that is < 1).
     The first ``min(val_widest, n_val)`` are chosen one at a time as the observation
@@ -412,6 +427,40 @@ def split_observations(
     n_random = n_val - int(is_val.sum())
     if n_random > 0:
         is_val[rng.choice(rest, size=n_random, replace=False)] = True
+    return is_val
+
+
+def split_cone(
+    dirs: np.ndarray,  # [n, 3] unit directions from the Nerfel toward each observing camera
+    val_fraction: float,
+    cone_deg: float,
+    min_train: int,
+) -> np.ndarray:
+    """Held-out mask ``[n]`` for one Nerfel's observations, the ``"cone"`` rule.
+
+    The cone's axis is the observation farthest in angle from the mean viewing
+    direction (an extreme of the direction distribution; ties: lowest index).  Every
+    observation within ``cone_deg`` of the axis is held out, nearest to the axis first,
+    but at most ``n_max = min(round(val_fraction * n), n - min_train)`` of them (none when
+    ``n_max < 1``).  So the held-out set is a cap of the sphere of directions: every
+    training direction is farther from the axis than every held-out one, and the axis
+    observation itself (the widest baseline) is always held out; its angle to the
+    nearest training view is at least ``cone_deg`` when the cap on the count does not bind.
+    """
+    n = len(dirs)
+    n_max = min(int(round(val_fraction * n)), n - min_train)
+    is_val = np.zeros(n, bool)
+    if n_max < 1:
+        return is_val
+    mean = dirs.mean(0)
+    norm = np.linalg.norm(mean)
+    # Opposed views average to ~0: any axis is then as extreme as any other; take the first.
+    axis = int(np.argmin(dirs @ (mean / norm))) if norm > 1e-9 else 0
+    angle = np.degrees(np.arccos(np.clip(dirs @ dirs[axis], -1.0, 1.0)))
+    angle[axis] = 0.0  # exactly, whatever the rounding of dirs[axis] . dirs[axis]
+    order = np.argsort(angle, kind="stable")
+    k = min(n_max, int((angle <= cone_deg).sum()))
+    is_val[order[:k]] = True
     return is_val
 
 
@@ -588,7 +637,10 @@ def mine(
     for n in range(len(kept)):
         r = np.flatnonzero(nerfel == n)
         d = T_nc[r, :3, 3] / np.linalg.norm(T_nc[r, :3, 3], axis=1, keepdims=True)
-        is_val[r] = split_observations(d, config.val_fraction, config.val_widest, config.min_train, rng)
+        if config.val_split == "cone":
+            is_val[r] = split_cone(d, config.val_fraction, config.val_cone_deg, config.min_train)
+        else:
+            is_val[r] = split_observations(d, config.val_fraction, config.val_widest, config.min_train, rng)
     lap("split")
     timings["total"] = round(time.perf_counter() - start, 3)
 

@@ -17,6 +17,7 @@ from nerfels.data.synth import SynthConfig, write_synthetic_sequence
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose
 from nerfels.mining import MinedSet, MiningConfig, mine_dataset, mined_paths, split_observations
+from nerfels.mining.mine import split_cone
 
 
 @pytest.fixture(scope="session")
@@ -154,17 +155,49 @@ def test_split_observations_holds_out_the_widest_baseline():
     assert not split_observations(dirs[:3], 0.2, 1, 3, rng).any()
 
 
-def test_mined_split_includes_each_nerfels_widest_observation(mined):
+def test_split_cone_holds_out_a_cap_of_directions_round_the_extreme_one():
+    # an arc of viewing directions 0..55 deg in the x-z plane, 5 deg apart (12 views)
+    a = np.radians(np.arange(0, 56, 5.0))
+    dirs = np.stack([np.sin(a), np.zeros_like(a), np.cos(a)], 1)
+    val = split_cone(dirs, 0.5, 20.0, 3)
+    # the mean is at 27.5 deg, farthest from the 0 deg view: the axis
+    np.testing.assert_array_equal(np.flatnonzero(val), [0, 1, 2, 3, 4])  # 0..20 deg
+    # its nearest training view is 25 deg away: a baseline wider than the cone
+    cos = dirs[val] @ dirs[~val].T
+    assert np.degrees(np.arccos(cos.max(1)))[0] == pytest.approx(25.0)
+    # the count cap binds: the 3 views nearest the axis
+    np.testing.assert_array_equal(np.flatnonzero(split_cone(dirs, 0.25, 20.0, 3)), [0, 1, 2])
+    assert split_cone(dirs, 0.9, 180.0, 3).sum() == 9  # never fewer than min_train left
+    assert not split_cone(dirs[:3], 0.5, 20.0, 3).any()
+    assert split_cone(dirs, 0.5, 0.0, 3).sum() == 1  # a zero cone: the axis alone
+
+
+def test_mined_split_holds_out_each_nerfels_widest_observation_and_its_cone(mined):
     m, _ = mined
+    cfg = MiningConfig()
+    assert cfg.val_split == "cone"
+    n_checked = 0
     for n in range(m.n_nerfels):
         rows = m.crops_of(n)
         d = m.T_nerfel_cam[rows, :3, 3]
         d /= np.linalg.norm(d, axis=1, keepdims=True)
-        n_val = int(m.is_val[rows].sum())
-        assert n_val == min(round(0.2 * len(rows)), len(rows) - 3) or (n_val == 0 and len(rows) - 3 < 1)
-        if n_val:
-            cos = d @ d.T - 2 * np.eye(len(rows))
-            assert m.is_val[rows][np.argmin(cos.max(1))]  # the most isolated viewing direction
+        val = m.is_val[rows]
+        n_max = min(round(cfg.val_fraction * len(rows)), len(rows) - cfg.min_train)
+        if n_max < 1:
+            assert not val.any()
+            continue
+        mean = d.mean(0) / np.linalg.norm(d.mean(0))
+        axis = int(np.argmin(d @ mean))
+        ang = np.degrees(np.arccos(np.clip(d @ d[axis], -1, 1)))
+        assert val[axis]  # the most extreme viewing direction is held out
+        assert 1 <= val.sum() <= n_max and ang[val].max() <= cfg.val_cone_deg + 1e-9
+        assert ang[val].max() <= ang[~val].min()  # a cap: every training view lies outside
+        # the axis's baseline to training exceeds the cone unless the count cap cut the cone short
+        base = np.degrees(np.arccos(np.clip((d[axis] @ d[~val].T).max(), -1, 1)))
+        if val.sum() < n_max:
+            assert base > cfg.val_cone_deg
+        n_checked += 1
+    assert n_checked >= 3
 
 
 def test_views(mined):
@@ -234,6 +267,10 @@ def test_config_validation():
         MiningConfig(t_f=3)
     with pytest.raises(ConfigError, match="val_fraction"):
         MiningConfig(val_fraction=1.0)
+    with pytest.raises(ConfigError, match="val_split"):
+        MiningConfig(val_split="random")
+    with pytest.raises(ConfigError, match="val_cone_deg"):
+        MiningConfig(val_cone_deg=-1.0)
     with pytest.raises(ConfigError, match="no field"):
         MiningConfig.from_dict({"crop": 3})
     c = MiningConfig.paper()
