@@ -31,7 +31,9 @@ warps ``t``'s training target (colour in its mask, ``b`` elsewhere).
 
 Every report gives both methods overall and for *wide* baselines, where the angle
 between the held-out and the nearest training viewing direction exceeds ``wide_deg``
-(20 degrees).
+(20 degrees), the distribution of those baseline angles (percentiles) and both
+methods' PSNR per baseline bin (``BASELINE_BINS_DEG``).  The mining's ``"cone"`` split
+(``MiningConfig.val_split``) is what gives held-out views wide baselines at all.
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ import numpy as np
 import torch
 
 from nerfels.render import NerfelDecoder, RenderConfig
+
+
+# Edges (degrees) of the baseline bins of ValidationReport.by_baseline.
+BASELINE_BINS_DEG = (0.0, 5.0, 10.0, 20.0, 40.0, 180.0)
+BASELINE_PERCENTILES = (10, 25, 50, 75, 90, 100)
 
 
 def psnr_from_mse(mse: float) -> float:
@@ -168,6 +175,8 @@ class ValidationReport:
     median_baseline_deg: float
     planar_coverage: float  # fraction of masked pixels the warped training crop covers
     per_crop: dict  # lists: row, angle_deg, nerfel_masked_mse, planar_masked_mse, n_masked
+    baseline_percentiles_deg: dict  # {"p10": ..., ..., "p100": ...} of the held-out crops' baselines
+    by_baseline: list  # per BASELINE_BINS_DEG bin: lo_deg, hi_deg, n_crops, nerfel_psnr_masked, planar_psnr_masked
 
     @property
     def val_psnr(self) -> float:
@@ -180,10 +189,21 @@ class ValidationReport:
         return d
 
     def summary(self) -> str:
+        p = self.baseline_percentiles_deg
         return (f"val PSNR (masked) {self.nerfel.psnr_masked:.2f} dB vs planar {self.planar.psnr_masked:.2f} dB; "
                 f"full crop {self.nerfel.psnr_full:.2f} vs {self.planar.psnr_full:.2f}; "
                 f"> {self.wide_deg:g} deg ({self.nerfel_wide.n_crops} crops): {self.nerfel_wide.psnr_masked:.2f} vs "
-                f"{self.planar_wide.psnr_masked:.2f}; Nerfel better on {100 * self.wins_masked:.0f}% of crops")
+                f"{self.planar_wide.psnr_masked:.2f}; Nerfel better on {100 * self.wins_masked:.0f}% of crops; "
+                f"baselines p25/p50/p75 {p.get('p25', float('nan')):.1f}/{p.get('p50', float('nan')):.1f}/"
+                f"{p.get('p75', float('nan')):.1f} deg")
+
+    def baseline_table(self) -> str:
+        """A markdown table of both methods' masked PSNR per baseline bin."""
+        lines = ["| baseline (deg) | crops | Nerfel PSNR | planar PSNR |", "|---|---|---|---|"]
+        for b in self.by_baseline:
+            lines.append(f"| {b['lo_deg']:g}-{b['hi_deg']:g} | {b['n_crops']} | {b['nerfel_psnr_masked']:.2f} | "
+                         f"{b['planar_psnr_masked']:.2f} |")
+        return "\n".join(lines)
 
 
 def _scores(sq_masked: np.ndarray, n_masked: np.ndarray, sq_full: np.ndarray, n_full: int, sel: np.ndarray) -> MethodScores:
@@ -246,6 +266,13 @@ def validate(decoder: NerfelDecoder, codes: torch.Tensor,  # [N, d_c]
         wide_deg=float(wide_deg),
         median_baseline_deg=float(np.median(angle)) if V else float("nan"),
         planar_coverage=float(coverage.sum() / max(n_masked.sum(), 1)),
+        baseline_percentiles_deg={f"p{q}": float(np.percentile(angle, q)) if V else float("nan")
+                                  for q in BASELINE_PERCENTILES},
+        by_baseline=[{"lo_deg": lo, "hi_deg": hi, "n_crops": int(sel.sum()),
+                      "nerfel_psnr_masked": _scores(sq["n_m"], n_masked, sq["n_f"], S * S, sel).psnr_masked,
+                      "planar_psnr_masked": _scores(sq["p_m"], n_masked, sq["p_f"], S * S, sel).psnr_masked}
+                     for lo, hi in zip(BASELINE_BINS_DEG[:-1], BASELINE_BINS_DEG[1:])
+                     for sel in [(angle > lo) & (angle <= hi) | ((lo == 0.0) & (angle == 0.0))]],
         per_crop={"row": rows.tolist(), "angle_deg": angle.tolist(), "nerfel_masked_mse": per_n.tolist(),
                   "planar_masked_mse": per_p.tolist(), "n_masked": n_masked.astype(int).tolist()},
     )

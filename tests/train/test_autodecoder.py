@@ -119,3 +119,27 @@ def test_validation_psnr_matches_direct_computation(trained, tiny_mined):
     mse = ((pred - target) ** 2)[m.mask[rows]].mean()
     assert report.nerfel.psnr_masked == pytest.approx(-10 * np.log10(mse), abs=1e-4)
     assert report.nerfel.n_crops == len(rows)
+
+
+def test_validation_reports_baseline_distribution_and_bins(trained, tiny_mined):
+    from nerfels.train.validate import BASELINE_BINS_DEG
+
+    trainer, _ = trained
+    m = tiny_mined
+    report = validate(trainer.decoder, trainer.codes.detach(), m, trainer.config.render)
+    angle = np.asarray(report.per_crop["angle_deg"])
+    assert report.baseline_percentiles_deg["p50"] == pytest.approx(np.median(angle))
+    assert report.baseline_percentiles_deg["p100"] == pytest.approx(angle.max())
+    bins = report.by_baseline
+    assert [b["lo_deg"] for b in bins] == list(BASELINE_BINS_DEG[:-1])
+    assert sum(b["n_crops"] for b in bins) == len(angle)  # every crop in exactly one bin
+    # a bin's PSNR is the pooled masked MSE of its crops
+    per = np.asarray(report.per_crop["nerfel_masked_mse"]) * np.asarray(report.per_crop["n_masked"])
+    n = np.asarray(report.per_crop["n_masked"])
+    for b in bins:
+        sel = (angle > b["lo_deg"]) & (angle <= b["hi_deg"]) | ((b["lo_deg"] == 0) & (angle == 0))
+        if sel.any():
+            assert b["nerfel_psnr_masked"] == pytest.approx(-10 * np.log10(per[sel].sum() / n[sel].sum()), abs=1e-6)
+    wide = angle > report.wide_deg
+    assert report.nerfel_wide.n_crops == int(wide.sum())
+    assert "| baseline (deg) |" in report.baseline_table() and "baselines p25/p50/p75" in report.summary()
