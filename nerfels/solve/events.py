@@ -226,6 +226,11 @@ def _jsonable(obj: Any) -> Any:
 
 
 def _unjson_float(v: Any) -> Any:
+    """Undo ``_jsonable``'s spelling of non-finite floats, inside dicts and lists too."""
+    if isinstance(v, dict):
+        return {k: _unjson_float(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_unjson_float(x) for x in v]
     return float(v) if isinstance(v, str) and v in ("nan", "inf", "-inf") else v
 
 
@@ -311,8 +316,9 @@ class Recorder:
                                               for g in dataclasses.fields(PatchImages)})
                 else:
                     kw[name] = _frozen_array(arrays[f"{i}/{name}"])
-            if "losses" in kw:
-                kw["losses"] = {k: _unjson_float(v) for k, v in kw["losses"].items()}
+            for name in ("losses", "result"):
+                if name in kw:
+                    kw[name] = _unjson_float(kw[name])
             if "lr" in kw:
                 kw["lr"] = float(kw["lr"])
             rec.events.append(cls(**kw))
