@@ -1,0 +1,702 @@
+"""Nerfel inversion (paper, section 5.1, Eq. 2): recover a Nerfel's code and canonical pose
+from one RGB-D reference crop around a keypoint.
+
+    crop = reference_crop(ref.rgb, ref.depth, camera, keypoint_xy, keypoint_depth, radius=0.3, size=32)
+    res = invert_nerfel(model.decoder, crop, InversionConfig.preset("cpu"), model.render_config,
+                        train_codes=model.codes, background=model.config.background)
+    res.code, res.T_cam_nerfel          # the Nerfel in the reference camera frame
+    res.nearest_code, res.nearest_cosine, res.photometric_error
+
+**The crop** is the mining's (``nerfels.mining.crops``): the square around the
+projection of the sphere of radius ``r_s`` centred at the back-projected keypoint
+``k = z K^-1 [u, v, 1]``, resampled to ``S x S`` (``extract_crops`` with the keypoint as
+a Nerfel origin).  Its pixels are classified as in training
+(``nerfels.train.classify_pixels`` against the sphere around ``k``): *inside* (the
+crop's mask: depth back-projects into the sphere) and *free* (the sphere is empty along
+the ray: the surface lies beyond it) enter the loss; occluded pixels, pixels without
+depth and rays that miss the sphere say nothing about its content and are left out.
+
+**The loss** of a hypothesis ``(P_N, c)``, with ``rgb``/``alpha``/``t`` the renderer's
+premultiplied outputs over the background ``b`` the model was trained with:
+
+    L = w_rgb   mean_inside |rgb + (1 - alpha) b - I_k|^2          (Eq. 2 over the mask M)
+      + w_alpha mean_{inside, free} (alpha - [inside])^2            (alpha agrees with M)
+      + w_depth mean_inside |t - alpha z|                           (optional, off in `paper`)
+
+the first term is the paper's photometric error restricted to the pixels the Nerfel
+should explain, the second keeps the Nerfel transparent where the scene leaves its
+sphere empty, which the photometric term alone cannot see; ``t`` is the camera z-depth
+(rays have camera ``z = 1`` directions) and ``z`` the crop's depth.
+
+**Poses** are ``T_cam_nerfel = exp(xi) P0`` (left-multiplied twists ``[omega, v]`` in
+the camera frame, ``docs/conventions.md``) with ``xi ~ N(0, 1e-5)`` per component (the
+paper's "10e-6") around ``n_hypotheses`` initial poses ``P0`` (``initial_poses``): the
+origin at ``k``; the canonical ``+z`` axis -- which mining turns toward the observing
+cameras -- spread over the cap of directions within ``cone_deg`` of the direction from
+``k`` toward the camera (a Fibonacci spiral on the cap, its azimuth measured from the
+camera's x axis: a set of directions rotated about the viewing ray); the roll about
+``z`` fixed, as in mining, by ``up_cam`` (the world's ``[0, 1, 0]`` in the camera frame,
+``R_cam_world[:, 1]``) when the reference pose is known, otherwise spread along a
+golden-ratio sequence over ``[0, 2 pi)``.  **Codes** start from ``N(0, 1/d_c)``
+normalised and are projected back onto the unit sphere after every step (as in
+training).
+
+**Optimisation.**  Adam on ``(omega, v, c)`` per hypothesis with separate rates and an
+exponential decay to ``lr_final_factor``; all live hypotheses are rendered in one call
+(rays of hypothesis ``h`` in the frame of ``h``, one code per ray), and the batched loss
+is the *sum* of the per-hypothesis losses, so each hypothesis follows exactly the path
+it would follow alone (Adam is elementwise).  Every step draws ``ray_budget / live`` of the
+crop's loss pixels, the same for all hypotheses, so their losses are comparable; every
+``prune_every`` steps the hypotheses are ranked by their mean loss since the last prune
+and the best ``prune_keep`` fraction survive.  At the end the survivors are evaluated
+on all loss pixels and the best is returned.
+
+**Observers** (``nerfels.solve.events``) get ``StageStart`` / ``StepState`` /
+``StageEnd`` with ``stage = "inversion"`` and ``nerfel`` the caller's index.  In this
+stage the pose fields (``T_query_ref``) hold the hypotheses' ``T_cam_nerfel [H, 4, 4]``
+(pruned ones frozen at their last pose; ``StageEnd``: the returned ``[4, 4]``).
+``StepState.losses``: ``total``, ``photometric``, ``alpha``, ``depth`` of the best live
+hypothesis on this step's pixels, ``mean_total`` over live ones and ``alive``;
+``patch_losses [H]`` each hypothesis's total (NaN once pruned), ``patch_counts [H]``
+the inside pixels drawn.  Heavy fields: ``patches`` (``S x S`` crop images per
+hypothesis: ``uv`` crop pixel centres, ``rendered`` composited colour, ``observed``
+crop colour inside / background on free pixels, ``residual``, ``mask`` the pixels that
+entered this step's loss -- all False for pruned hypotheses) and ``codes [H, d_c]``.
+The last ``StepState`` (``step = iters``) is the final full-crop evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry import PinholeCamera
+from nerfels.geometry.se3 import make_pose, se3_exp, se3_inverse
+from nerfels.mining.canonical import canonical_rotation
+from nerfels.mining.crops import crop_camera, extract_crops
+from nerfels.render import RenderConfig, render_rays
+from nerfels.render.decoder import RadianceField
+from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
+from nerfels.train.autodecoder import FREE, INSIDE, classify_pixels, init_codes
+
+STAGE = "inversion"
+_GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # golden-ratio fraction: low-discrepancy 1D sequence
+_GOLDEN_ANGLE = math.pi * (3.0 - math.sqrt(5.0))  # Fibonacci-spiral azimuth step
+
+_PRESETS: dict[str, dict[str, Any]] = {
+    # The paper: 16 initialisations optimised to the end, every pixel, the model's sampling.
+    "paper": dict(iters=300, ray_budget=None, prune_every=0, n_coarse=None, n_fine=None),
+    # CPU default: 1536 rays a step, coarse samples only, halving every 10 steps (16 -> 1 at step 40).
+    "cpu": dict(),
+}
+PRESETS = tuple(_PRESETS)
+
+
+@dataclass(frozen=True)
+class InversionConfig:
+    """Settings of the inversion (module docstring for the loss, poses and pruning).
+
+    Attributes:
+        n_hypotheses: initial poses (paper: 16).
+        cone_deg: half-angle of the cap of initial ``+z`` directions around the
+            direction toward the camera (90: the whole facing hemisphere).
+        xi_init_var: variance of the initial twist components (paper: "10e-6" = 1e-5).
+        iters: Adam steps.
+        lr_rot, lr_trans, lr_code: Adam's initial rates on omega (rad), v (m) and the code.
+        lr_final_factor: rates decay exponentially to this fraction at the last step.
+        ray_budget: rays rendered per step over all live hypotheses: each draws
+            ``ray_budget // live`` loss pixels (the same ones for every hypothesis), so a
+            step costs about the same before and after pruning and the survivors see
+            more pixels; None: every loss pixel every step.
+        prune_every: steps between prunings (0: never prune).
+        prune_keep: fraction of the live hypotheses a pruning keeps (rounded up).
+        n_coarse, n_fine: samples per ray (None: the model's ``RenderConfig``).
+        rgb_weight, alpha_weight, depth_weight: loss weights.
+        crop_size: side ``S`` of the reference crop (the model's mined crop size).
+        antialias: mip-mapped crop resampling, as mining does by default.
+        emit_every: observers get a ``StepState`` every this many steps (and the last).
+        seed: seeds the initial twists, codes and pixel draws.
+    """
+
+    n_hypotheses: int = 16
+    cone_deg: float = 60.0
+    xi_init_var: float = 1e-5
+    iters: int = 60
+    lr_rot: float = 0.02
+    lr_trans: float = 0.01
+    lr_code: float = 0.05
+    lr_final_factor: float = 0.2
+    ray_budget: int | None = 1536
+    prune_every: int = 10
+    prune_keep: float = 0.5
+    n_coarse: int | None = 16
+    n_fine: int | None = 0
+    rgb_weight: float = 1.0
+    alpha_weight: float = 0.5
+    depth_weight: float = 0.0
+    crop_size: int = 32
+    antialias: bool = True
+    emit_every: int = 1
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        def is_int(v, lo):
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo
+
+        checks = [
+            ("n_hypotheses", is_int(self.n_hypotheses, 1), "an integer >= 1"),
+            ("cone_deg", 0 <= self.cone_deg <= 90, "in [0, 90] degrees"),
+            ("xi_init_var", self.xi_init_var >= 0, ">= 0"),
+            ("iters", is_int(self.iters, 0), "an integer >= 0"),
+            ("lr_rot", self.lr_rot > 0, "> 0"),
+            ("lr_trans", self.lr_trans > 0, "> 0"),
+            ("lr_code", self.lr_code >= 0, ">= 0"),
+            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
+            ("ray_budget", self.ray_budget is None or is_int(self.ray_budget, 1), "None or an integer >= 1"),
+            ("prune_every", is_int(self.prune_every, 0), "an integer >= 0"),
+            ("prune_keep", 0 < self.prune_keep < 1, "in (0, 1)"),
+            ("n_coarse", self.n_coarse is None or is_int(self.n_coarse, 1), "None or an integer >= 1"),
+            ("n_fine", self.n_fine is None or is_int(self.n_fine, 0), "None or an integer >= 0"),
+            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
+            ("alpha_weight", self.alpha_weight >= 0, ">= 0"),
+            ("depth_weight", self.depth_weight >= 0, ">= 0"),
+            ("crop_size", is_int(self.crop_size, 2), "an integer >= 2"),
+            ("emit_every", is_int(self.emit_every, 1), "an integer >= 1"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"InversionConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+
+    @staticmethod
+    def preset(name: str, **overrides: Any) -> "InversionConfig":
+        """``"cpu"`` (the defaults: 60 steps of 1536 rays with 16 coarse samples, halving
+        the hypotheses every 10 steps, so one is left for the last 20) or ``"paper"`` (300 steps on every pixel
+        with the model's sampling, no pruning), with ``overrides``."""
+        if name not in _PRESETS:
+            raise ConfigError(f"unknown inversion preset {name!r}; expected one of {', '.join(PRESETS)}")
+        return InversionConfig(**{**_PRESETS[name], **overrides})
+
+    def replace(self, **changes: Any) -> "InversionConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def render_config(self, model_render: RenderConfig) -> RenderConfig:
+        """The model's ``RenderConfig`` with this config's sample counts, without density noise."""
+        return model_render.replace(
+            n_coarse=model_render.n_coarse if self.n_coarse is None else self.n_coarse,
+            n_fine=model_render.n_fine if self.n_fine is None else self.n_fine, density_noise_std=0.0)
+
+
+# ------------------------------------------------------------------ the reference crop
+
+
+@dataclass(frozen=True, eq=False)
+class ReferenceCrop:
+    """The crop of a reference frame around one keypoint's sphere (``S x S`` pixels).
+
+    Attributes:
+        rgb: ``[S, S, 3]`` float32 in ``[0, 1]``.
+        depth: ``[S, S]`` float32 camera z-depth (0 = invalid).
+        mask: ``[S, S]`` bool, depth back-projects into the sphere around ``center_cam``.
+        classes: ``[S, S]`` uint8 pixel classes (``nerfels.train.autodecoder`` INSIDE, FREE, ...).
+        rays_d: ``[S * S, 3]`` float64 camera-frame ray directions (``z = 1``), row-major.
+        center_cam: ``[3]`` float64 the back-projected keypoint (sphere centre), camera frame.
+        K_crop: ``[4]`` float64 crop intrinsics ``(fx, fy, cx, cy)``.
+        radius: sphere radius ``r_s`` (metres).
+    """
+
+    rgb: Tensor
+    depth: Tensor
+    mask: Tensor
+    classes: Tensor
+    rays_d: Tensor
+    center_cam: Tensor
+    K_crop: np.ndarray
+    radius: float
+
+    @property
+    def size(self) -> int:
+        return int(self.rgb.shape[0])
+
+    @property
+    def loss_pixels(self) -> Tensor:
+        """Row-major indices ``[N]`` of the pixels that enter the loss (inside or free)."""
+        return torch.nonzero((self.classes.reshape(-1) == INSIDE) | (self.classes.reshape(-1) == FREE),
+                             as_tuple=True)[0]
+
+
+def reference_crop(rgb: np.ndarray,  # [H, W, 3] uint8
+                   depth: np.ndarray,  # [H, W] float32 metres, 0 = invalid
+                   camera: PinholeCamera,
+                   keypoint_xy: np.ndarray,  # [2] pixel (u, v)
+                   keypoint_depth: float,  # metres (z)
+                   radius: float, size: int, *, antialias: bool = True) -> ReferenceCrop:
+    """Crop around the sphere of ``radius`` at the back-projected keypoint, as mining crops.
+
+    ValueError when the depth is not positive or the sphere is not entirely in front of
+    the camera (mining skips such observations too).
+    """
+    xy = np.asarray(keypoint_xy, dtype=np.float64).reshape(-1)
+    if xy.shape != (2,) or not np.isfinite(xy).all():
+        raise ValueError(f"keypoint_xy must be a finite (u, v) pair, got {keypoint_xy!r}")
+    z = float(keypoint_depth)
+    if not (math.isfinite(z) and z > 0):
+        raise ValueError(f"keypoint_depth must be a positive z-depth in metres, got {keypoint_depth!r}")
+    center = np.array([(xy[0] - camera.cx) / camera.fx * z, (xy[1] - camera.cy) / camera.fy * z, z])
+    # The camera frame plays the world, the keypoint the Nerfel origin (identity rotation).
+    T_cam_kp = np.eye(4)
+    T_cam_kp[:3, 3] = center
+    crops = extract_crops(rgb, depth, camera, np.eye(4), T_cam_kp[None], radius, size, antialias=antialias)
+    if not crops.ok[0]:
+        raise ValueError(f"the sphere of radius {radius} m around the keypoint at depth {z:.3f} m is not entirely "
+                         f"in front of the camera: no crop")
+    S = int(size)
+    cam = crop_camera(crops.K_crop[0], S)
+    uv = cam.pixel_grid().reshape(-1, 2)  # [S*S, 2] row-major
+    _, d = cam.rays(uv, normalize=False)  # [S*S, 3] camera frame, z = 1
+    c = torch.as_tensor(center)
+    dep = torch.as_tensor(crops.depth[0])
+    mask = torch.as_tensor(crops.mask[0])
+    classes = classify_pixels((-c).expand_as(d), d, dep.reshape(-1), mask.reshape(-1), radius).reshape(S, S)
+    return ReferenceCrop(rgb=torch.as_tensor(crops.rgb[0].astype(np.float32) / 255.0), depth=dep, mask=mask,
+                         classes=classes, rays_d=d, center_cam=c, K_crop=crops.K_crop[0].copy(), radius=float(radius))
+
+
+# ------------------------------------------------------------------ initial poses
+
+
+def initial_poses(center_cam: Tensor,  # [3] the back-projected keypoint, camera frame
+                  n: int, cone_deg: float, up_cam: Tensor | None = None,  # [3]
+                  ) -> Tensor:
+    """``T_cam_nerfel [n, 4, 4]`` float64 (module docstring): origin at ``center_cam``,
+    ``+z`` on a Fibonacci spiral over the cap within ``cone_deg`` of the direction toward
+    the camera (hypothesis 0 on the axis when ``n == 1``), roll from ``up_cam`` or spread."""
+    c = torch.as_tensor(center_cam, dtype=torch.float64).reshape(3)
+    v = -c / torch.linalg.vector_norm(c)  # from the keypoint toward the camera
+    # Azimuth origin: the camera's x axis made orthogonal to v (v is never near +-x for a
+    # keypoint in front of the camera with a positive depth and a sane field of view).
+    ex = torch.tensor([1.0, 0.0, 0.0], dtype=torch.float64)
+    e1 = ex - (ex @ v) * v
+    e1 = e1 / torch.linalg.vector_norm(e1)
+    e2 = torch.linalg.cross(v, e1)
+    i = torch.arange(n, dtype=torch.float64)
+    cos_a = math.cos(math.radians(cone_deg))
+    # Equal-area cap samples: cos(theta) uniform in [cos_a, 1] at the strata centres.
+    cos_t = 1.0 - (1.0 - cos_a) * (i + 0.5) / n if n > 1 else torch.ones(1, dtype=torch.float64)
+    sin_t = torch.sqrt((1.0 - cos_t**2).clamp_min(0.0))
+    phi = i * _GOLDEN_ANGLE
+    z = cos_t[:, None] * v + sin_t[:, None] * (torch.cos(phi)[:, None] * e1 + torch.sin(phi)[:, None] * e2)
+    if up_cam is not None:
+        up = tuple(float(u) for u in torch.as_tensor(up_cam, dtype=torch.float64).reshape(3))
+        R = torch.as_tensor(canonical_rotation(z.numpy(), up=up)[0])
+    else:
+        # An upright camera's up (-y) as a start, then roll about z by a golden-ratio sequence.
+        R0 = torch.as_tensor(canonical_rotation(z.numpy(), up=(0.0, -1.0, 0.0))[0])
+        psi = 2 * math.pi * ((i * _GOLDEN) % 1.0)
+        cp, sp = torch.cos(psi), torch.sin(psi)
+        Rz = torch.zeros(n, 3, 3, dtype=torch.float64)
+        Rz[:, 0, 0], Rz[:, 0, 1], Rz[:, 1, 0], Rz[:, 1, 1], Rz[:, 2, 2] = cp, -sp, sp, cp, 1.0
+        R = R0 @ Rz
+    return make_pose(R, c.expand(n, 3))
+
+
+# ------------------------------------------------------------------ results
+
+
+@dataclass(frozen=True, eq=False)
+class InversionResult:
+    """Outcome of one Nerfel's inversion.
+
+    Attributes:
+        code: ``[d_c]`` unit-norm recovered code (float32, detached).
+        T_cam_nerfel: ``[4, 4]`` float64, the Nerfel's canonical frame in the reference
+            camera frame (``p_cam = T_cam_nerfel p_nerfel``).
+        loss_history: ``[iters]`` float64, the best live hypothesis's loss at every step
+            (on that step's pixel draw).
+        photometric_error: final mean squared colour error over the crop's mask (all
+            inside pixels), composited over the background.
+        alpha_error: final mean ``(alpha - [inside])^2`` over all loss pixels.
+        loss_final: final total loss over all loss pixels.
+        hypothesis: index of the returned hypothesis among the initial poses.
+        hypothesis_losses: ``[H]`` each hypothesis's mean loss over its last ranking
+            window (pruned ones) or its final full evaluation (survivors).
+        T_cam_nerfel_init: ``[H, 4, 4]`` the initial poses ``P0``.
+        nearest_code, nearest_cosine, nearest_l2: the training code closest to ``code``
+            (largest cosine = smallest L2 distance on the unit sphere, ``sqrt(2 - 2 cos)``);
+            None when no training codes were given.
+        normal_error_deg, translation_error, rotation_error_deg: against a ground-truth
+            canonical frame when given: angle between the recovered and exact ``+z`` (the
+            normal), distance between the origins (metres), geodesic rotation angle.
+        n_inside, n_free: the crop's loss pixels.
+        seconds: wall time.
+    """
+
+    code: Tensor
+    T_cam_nerfel: Tensor
+    loss_history: np.ndarray
+    photometric_error: float
+    alpha_error: float
+    loss_final: float
+    hypothesis: int
+    hypothesis_losses: np.ndarray
+    T_cam_nerfel_init: Tensor
+    nearest_code: int | None
+    nearest_cosine: float | None
+    nearest_l2: float | None
+    normal_error_deg: float | None
+    translation_error: float | None
+    rotation_error_deg: float | None
+    n_inside: int
+    n_free: int
+    seconds: float
+
+    @property
+    def T_nerfel_cam(self) -> Tensor:
+        """``[4, 4]`` the inverse pose (what ``render_nerfels`` takes)."""
+        return se3_inverse(self.T_cam_nerfel)
+
+    def summary(self) -> dict:
+        """JSON-ready scalars (``StageEnd.result``)."""
+        keys = ("photometric_error", "alpha_error", "loss_final", "hypothesis", "nearest_code", "nearest_cosine",
+                "nearest_l2", "normal_error_deg", "translation_error", "rotation_error_deg", "n_inside", "n_free",
+                "seconds")
+        return {"status": "ok", "iterations": int(len(self.loss_history)), **{k: getattr(self, k) for k in keys}}
+
+
+def pose_errors_to(T_cam_nerfel: Tensor,  # [4, 4]
+                   T_cam_nerfel_gt: Tensor,  # [4, 4]
+                   ) -> tuple[float, float, float]:
+    """``(normal angle deg, origin distance m, rotation angle deg)`` between two canonical frames."""
+    T, G = T_cam_nerfel.double(), torch.as_tensor(T_cam_nerfel_gt, dtype=torch.float64)
+    cos_n = float((T[:3, 2] @ G[:3, 2]).clamp(-1.0, 1.0))
+    cos_r = float(((torch.trace(T[:3, :3].T @ G[:3, :3]) - 1) / 2).clamp(-1.0, 1.0))
+    return math.degrees(math.acos(cos_n)), float(torch.linalg.vector_norm(T[:3, 3] - G[:3, 3])), \
+        math.degrees(math.acos(cos_r))
+
+
+def nearest_code(code: Tensor,  # [d_c] unit norm
+                 train_codes: Tensor,  # [N, d_c] unit norm
+                 ) -> tuple[int, float, float]:
+    """``(index, cosine, L2)`` of the training code closest to ``code`` on the unit sphere."""
+    c = code.double() / torch.linalg.vector_norm(code.double())
+    C = train_codes.double() / torch.linalg.vector_norm(train_codes.double(), dim=-1, keepdim=True)
+    cos = C @ c
+    i = int(torch.argmax(cos))
+    return i, float(cos[i]), float(torch.sqrt((2 - 2 * cos[i]).clamp_min(0.0)))
+
+
+# ------------------------------------------------------------------ the optimiser
+
+
+def _field_dtype(decoder: RadianceField, default: torch.dtype) -> torch.dtype:
+    """The dtype a decoder computes in: its first parameter's, else ``default`` (analytic fields)."""
+    params = getattr(decoder, "parameters", None)
+    first = next(iter(params()), None) if callable(params) else None
+    return first.dtype if first is not None else default
+
+
+@dataclass(frozen=True)
+class _Terms:
+    """Per-hypothesis loss terms ``[A]`` of one rendering."""
+
+    total: Tensor
+    photometric: Tensor
+    alpha: Tensor
+    depth: Tensor
+
+
+class NerfelInversion:
+    """Batched inversion of one crop from given initial states; :meth:`step` is one Adam step.
+
+    ``invert_nerfel`` drives it; tests and debuggers may drive it themselves.  All ``H``
+    hypotheses start live; ``prune`` keeps the best; ``finish`` evaluates the survivors
+    on every loss pixel.
+    """
+
+    def __init__(self, decoder: RadianceField, crop: ReferenceCrop, config: InversionConfig, render: RenderConfig,
+                 T0: Tensor,  # [H, 4, 4] initial T_cam_nerfel
+                 xi0: Tensor,  # [H, 6] initial twists
+                 code0: Tensor,  # [H, d_c] initial codes (normalised here)
+                 *, background: float = 0.0, generator: torch.Generator | None = None):
+        H = T0.shape[0]
+        if T0.shape != (H, 4, 4) or xi0.shape != (H, 6) or code0.dim() != 2 or code0.shape[0] != H:
+            raise ValueError(f"T0 must be [H, 4, 4], xi0 [H, 6] and code0 [H, d_c]; got {tuple(T0.shape)}, "
+                             f"{tuple(xi0.shape)}, {tuple(code0.shape)}")
+        if abs(render.radius - crop.radius) > 1e-12:
+            raise ConfigError(f"RenderConfig.radius is {render.radius} but the crop was cut for radius {crop.radius}")
+        self.decoder, self.crop, self.config, self.render = decoder, crop, config, render
+        self.background = float(background)
+        self.generator = generator or torch.Generator().manual_seed(config.seed)
+        self.dtype = _field_dtype(decoder, code0.dtype)
+        self.T0 = T0.double()
+        self.omega = xi0[:, :3].double().clone().requires_grad_(True)
+        self.v = xi0[:, 3:].double().clone().requires_grad_(True)
+        c = code0.to(self.dtype)
+        self.code = (c / torch.linalg.vector_norm(c, dim=-1, keepdim=True).clamp_min(1e-12)).requires_grad_(True)
+        self.optim = torch.optim.Adam([{"params": [self.omega], "lr": config.lr_rot},
+                                       {"params": [self.v], "lr": config.lr_trans},
+                                       {"params": [self.code], "lr": config.lr_code}])
+        self.alive = torch.arange(H)
+        self.step_index = 0
+        self.pixels = crop.loss_pixels  # [N]
+        if self.pixels.numel() == 0:
+            raise ValueError("the reference crop has no pixel inside or behind the sphere: nothing to invert")
+        flat_cls = crop.classes.reshape(-1)
+        self.inside_all = flat_cls == INSIDE  # [S*S]
+        self.target_all = torch.where(self.inside_all[:, None], crop.rgb.reshape(-1, 3),
+                                      torch.full((crop.size ** 2, 3), self.background)).to(self.dtype)
+        self.depth_all = crop.depth.reshape(-1).to(self.dtype)
+        self.window = torch.zeros(H, dtype=torch.float64)  # summed losses since the last prune
+        self.window_steps = 0
+        self.frozen_loss = torch.full((H,), float("nan"), dtype=torch.float64)
+        self.frozen_T = self.poses().detach().clone()
+        self.last: dict[str, Any] = {}
+
+    @property
+    def n_hypotheses(self) -> int:
+        return int(self.T0.shape[0])
+
+    def poses(self) -> Tensor:
+        """``T_cam_nerfel [H, 4, 4]`` of every hypothesis at the current parameters."""
+        return se3_exp(torch.cat([self.omega, self.v], -1)) @ self.T0
+
+    def _lr_scale(self) -> float:
+        return self.config.lr_final_factor ** (self.step_index / max(self.config.iters, 1))
+
+    def draw(self) -> Tensor:
+        """This step's loss pixels ``[n]`` (row-major crop indices), shared by all hypotheses."""
+        budget = self.config.ray_budget
+        n = None if budget is None else max(1, budget // max(int(self.alive.numel()), 1))
+        if n is None or n >= self.pixels.numel():
+            return self.pixels
+        return self.pixels[torch.randperm(self.pixels.numel(), generator=self.generator)[:n]]
+
+    def render_terms(self, which: Tensor,  # [A] hypothesis indices
+                     pix: Tensor,  # [n] crop pixels
+                     ) -> tuple[_Terms, Any]:
+        """Render hypotheses ``which`` at pixels ``pix`` in one call; per-hypothesis losses."""
+        A, n = which.numel(), pix.numel()
+        T_nc = se3_inverse(self.poses()[which]).to(self.dtype)  # [A, 4, 4]
+        d = self.crop.rays_d[pix].to(self.dtype)  # [n, 3] camera frame
+        d_n = d @ T_nc[:, :3, :3].transpose(-1, -2)  # [A, n, 3] in each hypothesis's frame
+        o_n = T_nc[:, None, :3, 3].expand(A, n, 3)
+        codes = self.code[which][:, None, :].expand(A, n, self.code.shape[-1])
+        out = render_rays(self.decoder, codes, o_n, d_n, self.render, train=False).final
+        inside = self.inside_all[pix].to(self.dtype)  # [n]
+        pred = out.rgb + (1 - out.alpha[..., None]) * self.background  # [A, n, 3]
+        n_in = inside.sum().clamp_min(1.0)
+        photo = (((pred - self.target_all[pix]) ** 2).mean(-1) * inside).sum(-1) / n_in
+        alpha = ((out.alpha - inside) ** 2).mean(-1)
+        depth = ((out.t - out.alpha * self.depth_all[pix]).abs() * inside).sum(-1) / n_in
+        c = self.config
+        total = c.rgb_weight * photo + c.alpha_weight * alpha + c.depth_weight * depth
+        return _Terms(total=total, photometric=photo, alpha=alpha, depth=depth), (out, pred, pix)
+
+    def step(self) -> _Terms:
+        """One Adam step of every live hypothesis on a fresh pixel draw; the terms before it."""
+        pix = self.draw()
+        scale = self._lr_scale()
+        for g, lr in zip(self.optim.param_groups, (self.config.lr_rot, self.config.lr_trans, self.config.lr_code)):
+            g["lr"] = lr * scale
+        self.optim.zero_grad(set_to_none=False)
+        terms, render = self.render_terms(self.alive, pix)
+        # The sum, not the mean: each hypothesis's gradient is what it would be alone.
+        terms.total.sum().backward()
+        self.last = {"terms": terms, "render": render, "which": self.alive.clone(), "lr": self.config.lr_rot * scale}
+        self.optim.step()
+        with torch.no_grad():
+            self.code.div_(torch.linalg.vector_norm(self.code, dim=-1, keepdim=True).clamp_min(1e-12))
+        self.window[self.alive] += terms.total.detach().double()
+        self.window_steps += 1
+        self.step_index += 1
+        return terms
+
+    def prune(self) -> Tensor:
+        """Keep the best ``prune_keep`` of the live hypotheses by mean loss since the last
+        prune (rounded up, at least one); returns the pruned indices."""
+        A = self.alive.numel()
+        keep = max(1, math.ceil(A * self.config.prune_keep))
+        if keep >= A or self.window_steps == 0:
+            return self.alive[:0]
+        mean = self.window[self.alive] / self.window_steps
+        order = torch.argsort(mean, stable=True)
+        dropped = self.alive[order[keep:]]
+        with torch.no_grad():
+            self.frozen_T[dropped] = self.poses()[dropped].detach()
+        self.frozen_loss[dropped] = mean[order[keep:]]
+        self.alive = torch.sort(self.alive[order[:keep]]).values
+        self.window.zero_()
+        self.window_steps = 0
+        return dropped
+
+    def current_poses(self) -> Tensor:
+        """``[H, 4, 4]``: live hypotheses at their current pose, pruned ones frozen."""
+        with torch.no_grad():
+            T = self.frozen_T.clone()
+            T[self.alive] = self.poses()[self.alive]
+        return T
+
+    @torch.no_grad()
+    def finish(self) -> tuple[int, _Terms, Any]:
+        """Evaluate the survivors on every loss pixel; ``(best index, its terms [1], render)``."""
+        terms, render = self.render_terms(self.alive, self.pixels)
+        self.last = {"terms": terms, "render": render, "which": self.alive.clone(),
+                     "lr": self.config.lr_rot * self.config.lr_final_factor}
+        self.frozen_loss[self.alive] = terms.total.double()
+        j = int(torch.argmin(terms.total))
+        return int(self.alive[j]), terms, render
+
+
+# ------------------------------------------------------------------ events
+
+
+def _patch_images(inv: NerfelInversion) -> PatchImages:
+    """``PatchImages`` over all ``H`` hypotheses from the last rendering (module docstring)."""
+    H, S = inv.n_hypotheses, inv.crop.size
+    out, pred, pix = inv.last["render"]
+    which = inv.last["which"]
+    rendered = torch.zeros(H, S * S, 3, dtype=torch.float64)
+    mask = torch.zeros(H, S * S, dtype=torch.bool)
+    rendered[which[:, None], pix[None, :]] = pred.detach().double()
+    mask[which[:, None], pix[None, :]] = True
+    observed = inv.target_all.double()[None].expand(H, -1, -1)
+    residual = torch.where(mask[..., None], rendered - observed, torch.zeros_like(rendered))
+    v, u = torch.meshgrid(torch.arange(S, dtype=torch.float64), torch.arange(S, dtype=torch.float64), indexing="ij")
+    uv = torch.stack([u, v], -1)[None].expand(H, S, S, 2)
+    return PatchImages(uv=uv.numpy().copy(), rendered=rendered.reshape(H, S, S, 3).numpy(),
+                       observed=observed.reshape(H, S, S, 3).numpy().copy(),
+                       residual=residual.reshape(H, S, S, 3).numpy(), mask=mask.reshape(H, S, S).numpy())
+
+
+def _emit_step(emitter: Emitter, inv: NerfelInversion, step: int, nerfel: int | None) -> None:
+    terms: _Terms = inv.last["terms"]
+    which = inv.last["which"]
+    j = int(torch.argmin(terms.total.detach()))
+    H = inv.n_hypotheses
+    per = np.full(H, np.nan)
+    per[which.numpy()] = terms.total.detach().double().numpy()
+    n_in = int(inv.inside_all[inv.last["render"][2]].sum())
+    counts = np.zeros(H, np.int64)
+    counts[which.numpy()] = n_in
+    losses = {"total": float(terms.total[j]), "photometric": float(terms.photometric[j]),
+              "alpha": float(terms.alpha[j]), "depth": float(terms.depth[j]),
+              "mean_total": float(terms.total.detach().mean()), "alive": float(which.numel())}
+    emitter.emit(StepState(
+        stage=STAGE, step=step, nerfel=nerfel, T_query_ref=inv.current_poses().numpy(), losses=losses,
+        lr=float(inv.last["lr"]), patch_losses=per, patch_counts=counts,
+        patches=_patch_images(inv) if emitter.wants("patches") else None,
+        codes=inv.code.detach().double().numpy().copy() if emitter.wants("codes") else None))
+
+
+# ------------------------------------------------------------------ entry points
+
+
+def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: InversionConfig | None = None,
+                  render: RenderConfig | None = None, *,
+                  train_codes: Tensor | None = None,  # [N, d_c] for the nearest-code report
+                  background: float = 0.0,
+                  up_cam: Tensor | None = None,  # [3] world up in the camera frame, if known
+                  T_cam_nerfel_gt: Tensor | None = None,  # [4, 4] exact canonical frame, if known
+                  T0: Tensor | None = None,  # [H, 4, 4] initial poses (default: initial_poses)
+                  xi0: Tensor | None = None,  # [H, 6] initial twists (default: N(0, xi_init_var))
+                  code0: Tensor | None = None,  # [H, d_c] initial codes (default: N(0, 1/d_c) normalised)
+                  nerfel: int | None = None, observers: Sequence[Any] = ()) -> InversionResult:
+    """Recover a Nerfel's code and pose from ``crop`` (module docstring for every step).
+
+    ``render`` is the model's ``RenderConfig`` (its sample counts are overridden by the
+    config's ``n_coarse``/``n_fine``); ``background`` the grey level it was trained with.
+    """
+    t_start = time.perf_counter()
+    config = config or InversionConfig()
+    render = config.render_config(render or RenderConfig(radius=crop.radius))
+    gen = torch.Generator().manual_seed(config.seed)
+    if T0 is None:
+        T0 = initial_poses(crop.center_cam, config.n_hypotheses, config.cone_deg, up_cam)
+    H = T0.shape[0]
+    if xi0 is None:
+        xi0 = math.sqrt(config.xi_init_var) * torch.randn(H, 6, generator=gen, dtype=torch.float64)
+    if code0 is None:
+        code_dim = getattr(getattr(decoder, "config", None), "code_dim", None)
+        if code_dim is None:
+            raise ValueError("code0 is required for a decoder without config.code_dim")
+        code0 = init_codes(H, int(code_dim), gen)
+    inv = NerfelInversion(decoder, crop, config, render, T0, xi0, code0, background=background, generator=gen)
+    emitter = Emitter(observers, int(config.emit_every))
+    if emitter.active:
+        info = {"n_hypotheses": H, "crop_size": crop.size, "n_inside": int(inv.inside_all.sum()),
+                "n_loss_pixels": int(inv.pixels.numel()), "center_cam": crop.center_cam.tolist(),
+                "code_dim": int(code0.shape[-1])}
+        emitter.emit(StageStart(stage=STAGE, nerfel=nerfel, config=config.to_dict(), T_query_ref=T0.double().numpy(),
+                                info=info))
+    history = np.zeros(config.iters)
+    for k in range(config.iters):
+        if config.prune_every and k > 0 and k % config.prune_every == 0:
+            inv.prune()
+        terms = inv.step()
+        history[k] = float(terms.total.detach().min())
+        if emitter.due(k):
+            _emit_step(emitter, inv, k, nerfel)
+    best, terms, _ = inv.finish()
+    j = int(torch.argmin(terms.total))
+    if emitter.active:
+        _emit_step(emitter, inv, config.iters, nerfel)
+    with torch.no_grad():
+        T_best = inv.poses()[best].detach().clone()
+        code = inv.code[best].detach().float().clone()
+    near = nearest_code(code, train_codes) if train_codes is not None and len(train_codes) else (None, None, None)
+    errs = pose_errors_to(T_best, T_cam_nerfel_gt) if T_cam_nerfel_gt is not None else (None, None, None)
+    res = InversionResult(
+        code=code, T_cam_nerfel=T_best, loss_history=history, photometric_error=float(terms.photometric[j]),
+        alpha_error=float(terms.alpha[j]), loss_final=float(terms.total[j]), hypothesis=best,
+        hypothesis_losses=inv.frozen_loss.numpy().copy(), T_cam_nerfel_init=T0.double().clone(),
+        nearest_code=near[0], nearest_cosine=near[1], nearest_l2=near[2], normal_error_deg=errs[0],
+        translation_error=errs[1], rotation_error_deg=errs[2], n_inside=int(inv.inside_all.sum()),
+        n_free=int(inv.pixels.numel() - inv.inside_all.sum()), seconds=time.perf_counter() - t_start)
+    if emitter.active:
+        emitter.emit(StageEnd(stage=STAGE, nerfel=nerfel, result=res.summary(), T_query_ref=T_best.numpy().copy(),
+                              seconds=res.seconds))
+    return res
+
+
+def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
+                     depth: np.ndarray,  # [H, W] float32 reference depth (metres)
+                     camera: PinholeCamera,
+                     keypoints_xy: np.ndarray,  # [K, 2]
+                     keypoint_depths: np.ndarray,  # [K] metres
+                     config: InversionConfig | None = None, *,
+                     up_cam: Tensor | None = None,  # [3]
+                     observers: Sequence[Any] = (), progress: bool = False) -> list[InversionResult]:
+    """Invert one Nerfel per keypoint with a trained ``NerfelModel`` (``nerfels.train.load_model``).
+
+    Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.
+    """
+    from tqdm import tqdm
+
+    config = config or InversionConfig()
+    xy = np.asarray(keypoints_xy, np.float64).reshape(-1, 2)
+    z = np.asarray(keypoint_depths, np.float64).reshape(-1)
+    if len(xy) != len(z):
+        raise ValueError(f"keypoints_xy has {len(xy)} rows but keypoint_depths {len(z)} entries")
+    out = []
+    for i in tqdm(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):
+        crop = reference_crop(rgb, depth, camera, xy[i], z[i], model.radius, config.crop_size,
+                              antialias=config.antialias)
+        out.append(invert_nerfel(model.decoder, crop, config.replace(seed=config.seed + i), model.render_config,
+                                 train_codes=model.codes, background=model.config.background, up_cam=up_cam,
+                                 nerfel=i, observers=observers))
+    return out
+
+
+__all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
+           "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel",
+           "invert_keypoints"]
