@@ -579,7 +579,8 @@ def _patch_images(inv: NerfelInversion) -> PatchImages:
 
 
 def _emit_step(emitter: Emitter, inv: NerfelInversion, step: int, nerfel: int | None) -> None:
-    terms: _Terms = inv.last["terms"]
+    t = inv.last["terms"]
+    terms = _Terms(t.total.detach(), t.photometric.detach(), t.alpha.detach(), t.depth.detach())
     which = inv.last["which"]
     j = int(torch.argmin(terms.total.detach()))
     H = inv.n_hypotheses
