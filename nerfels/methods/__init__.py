@@ -17,6 +17,7 @@ _BUILTIN_MODULES: dict[str, str] = {
     "pnp": "nerfels.methods.pnp",
     "colour": "nerfels.methods.colour",
     "planar": "nerfels.methods.planar",
+    "nerfels": "nerfels.methods.nerfels",
 }
 
 _FACTORIES: dict[str, MethodFactory] = {}

@@ -1,0 +1,254 @@
+"""The ``nerfels`` method: PnP refined photometrically with Nerfels (paper, section 5).
+
+Per pair, with a trained model (``context.model_path``, a ``model.pt`` from ``nerfels
+train``):
+
+1. ``features``, ``pnp``: exactly the ``pnp`` method (``PnPMethod.solve``); its pose is
+   ``T_query_ref_init``.  A failed PnP is a failed pair.
+2. ``select``: ``nerfels.solve.select_keypoints`` (8 x 6 grid, best 6 by detection
+   score) over the PnP inliers with valid depth whose Nerfel sphere lies entirely in
+   front of the reference camera (depth > ``r_s``: inversion needs the whole crop).
+3. ``invert``: Eq. 2 per selected keypoint (``nerfels.solve.inversion.invert_nerfel``):
+   its code and ``T_ref_nerfel`` in the reference camera frame.  The roll of the initial
+   poses comes from the reference camera's up (``up_cam = R_cam_world[:, 1]``, the
+   convention mining used for the canonical frames).  This uses the reference *pose*,
+   which is fair in the paper's setting: the reference is a mapped frame whose pose and
+   depth are known (its depth already lifts the PnP points); only the query is unknown.
+   ``use_up=false`` spreads the roll over hypotheses instead.
+4. ``bake``: each recovered Nerfel is evaluated once on a voxel grid
+   (``nerfels.render.baked``; ``bake_resolution``, colour shaded for the reference view),
+   so the 200 pose iterations do trilinear lookups instead of MLP evaluations;
+   ``renderer=mlp`` renders with the decoder instead (the reference; no bake stage).
+5. ``refine``: Eq. 3 (``nerfels.solve.refine_pose``) with ``NerfelPatches``: the
+   Nerfels rendered at ``T_query_ref @ T_ref_nerfel`` into the query pixels their spheres
+   cover at the PnP pose, masked by rendered alpha (M_R).
+
+Options (``context.options``, strings from a command line are converted): everything
+``nerfels.methods.refine`` takes (``preset``, ``lambda_photo``, ``iters``, ``lr``, ...,
+``n_select``, ``grid``, and the ``pnp`` method's options), plus
+
+- ``renderer``: ``baked`` (default) or ``mlp``; ``bake_resolution`` (32);
+- ``patch_size``: at most ``patch_size^2`` query pixels per Nerfel (16);
+- ``render_coarse``, ``render_fine``: samples per ray and Nerfel in the refinement
+  (default 24 and 0; -1: the model's own ``RenderConfig``);
+- ``inversion_preset``: ``pair`` (default, sized for the 20 s per pair CPU target:
+  4 hypotheses on the cone, 30 steps of 512 rays with 12 coarse samples, halving every
+  10 steps), ``cpu`` or ``paper`` (``InversionConfig.preset``); ``inversion_iters``,
+  ``inversion_hypotheses``, ``inversion_rays``, ``inversion_coarse``,
+  ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
+  when its mined set's ``.json`` is readable, else 32) override it; ``use_up`` (true).
+
+``extras``: the ``pnp`` extras plus ``n_selected``, ``selected``, ``iterations``,
+``loss_initial``/``loss_final`` (each term), ``refine`` (the ``JointResult`` summary),
+``inversion`` (per Nerfel: ``loss_final``, ``photometric_error``, ``alpha_error``,
+``nearest_code``, ``nearest_cosine``, ``nearest_l2``, ``seconds``), ``renderer``,
+``skipped`` (keypoints whose crop could not be cut) and the configs used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError, DatasetError
+from nerfels.methods import register
+from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
+from nerfels.methods.refine import refine_option_names, split_refine_options
+
+RENDERERS = ("baked", "mlp")
+
+# The method's own inversion preset: overrides of InversionConfig's "cpu" preset sized
+# so that 6 Nerfels invert in a few seconds on 2 cores (README "speed" for the numbers).
+PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_fine=0, prune_every=10)
+
+PATCH_DEFAULTS: dict[str, Any] = {
+    "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
+    "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
+    "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "use_up": True,
+}
+
+
+def _mined_crop_size(model) -> int | None:
+    """The crop size of the mined set the model was trained on, from its ``.json`` (or None)."""
+    if not model.mined_path:
+        return None
+    p = Path(model.mined_path)
+    js = p.with_suffix(".json") if p.suffix in (".npz", ".json") else p.with_name(p.name + ".json")
+    try:
+        return int(json.loads(js.read_text())["crop_size"])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+
+
+def inversion_config(options: dict[str, Any], model) -> Any:
+    """The ``InversionConfig`` of ``options`` (module docstring) for ``model``."""
+    from nerfels.solve.inversion import InversionConfig
+
+    name = str(options["inversion_preset"])
+    cfg = InversionConfig.preset("cpu", **PAIR_INVERSION) if name == "pair" else InversionConfig.preset(name)
+    crop = _mined_crop_size(model)
+    if crop is not None:
+        cfg = cfg.replace(crop_size=crop)
+    fields = {"inversion_iters": "iters", "inversion_hypotheses": "n_hypotheses", "inversion_rays": "ray_budget",
+              "inversion_coarse": "n_coarse", "inversion_fine": "n_fine", "inversion_crop_size": "crop_size"}
+    changes = {f: int(options[k]) for k, f in fields.items() if int(options[k]) >= 0}
+    return cfg.replace(**changes) if changes else cfg
+
+
+def _load(path: Path | None):
+    from nerfels.train import load_model
+
+    if path is None:
+        raise ConfigError("the nerfels method needs a trained model: pass --model model.pt (MethodContext.model_path)")
+    try:
+        return load_model(path)
+    except DatasetError as exc:
+        raise ConfigError(f"nerfels method: model {exc.path}: {exc.problem}") from None
+
+
+class NerfelsMethod:
+    """PnP -> selection -> Nerfel inversion -> bake -> joint PnP + Nerfel photometric refinement.
+
+    Args:
+        model: a ``NerfelModel`` (``nerfels.train.load_model``).
+        pnp: the ``PnPMethod`` giving matches, inliers and the initial pose.
+        joint, selection: ``JointConfig``, ``SelectionConfig``.
+        inversion: ``InversionConfig``.
+        options: the Nerfel options (``PATCH_DEFAULTS`` keys, converted).
+    """
+
+    name = "nerfels"
+
+    def __init__(self, model, pnp: PnPMethod, joint, selection, inversion, options: dict[str, Any]):
+        from nerfels.render.baked import BakeConfig
+
+        if options["renderer"] not in RENDERERS:
+            raise ConfigError(f"nerfels option 'renderer': expected one of {', '.join(RENDERERS)}, "
+                              f"got {options['renderer']!r}")
+        self.model, self.pnp, self.joint, self.selection, self.inversion = model, pnp, joint, selection, inversion
+        self.options = dict(options)
+        self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(model.radius))
+        render = model.render_config
+        if int(options["render_coarse"]) >= 0:
+            render = render.replace(n_coarse=int(options["render_coarse"]))
+        if int(options["render_fine"]) >= 0:
+            render = render.replace(n_fine=int(options["render_fine"]))
+        self.render = render.replace(density_noise_std=0.0)
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
+        """Refined ``T_query_ref`` for one pair; ``observers`` see ``inversion`` (one
+        stage per Nerfel) and ``refine``."""
+        import torch
+
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.solve.inversion import invert_nerfel, reference_crop
+        from nerfels.solve.joint import refine_pose
+        from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
+        from nerfels.solve.patches import image_tensor
+        from nerfels.solve.selection import select_keypoints
+
+        st = self.pnp.solve(ref, query)
+        seconds = dict(st.seconds)
+        extras: dict[str, Any] = dict(st.extras)
+        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=seconds, extras=extras)
+        if not st.pnp.ok:
+            return PoseResult.failed(st.pnp.reason, **common)
+        model, r = self.model, float(self.model.radius)
+
+        # -- select: PnP inliers whose sphere is in front of the reference camera
+        t0 = time.perf_counter()
+        m = st.matches
+        xy_ref, xy_query = m.xy_ref, m.xy_query
+        depth = st.lifted.depth
+        usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * r)
+        sel = select_keypoints(xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, self.selection)
+        cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
+        cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
+        t1 = time.perf_counter()
+
+        # -- invert: one Nerfel per selected keypoint, in the reference camera frame
+        up = None
+        if self.options["use_up"] and ref.T_world_cam is not None and np.isfinite(ref.T_world_cam).all():
+            up = torch.as_tensor(np.asarray(ref.T_world_cam, np.float64)[:3, :3].T[:, 1].copy())  # R_cam_world[:, 1]
+        inv_cfg = self.inversion
+        codes, poses, inv_report, kept, skipped = [], [], [], [], []
+        for i, k in enumerate(sel):
+            try:
+                crop = reference_crop(ref.rgb, ref.depth, cam_ref, xy_ref[k], float(depth[k]), r, inv_cfg.crop_size,
+                                      antialias=inv_cfg.antialias)
+                res = invert_nerfel(model.decoder, crop, inv_cfg.replace(seed=inv_cfg.seed + i), model.render_config,
+                                    train_codes=model.codes, background=model.config.background, up_cam=up,
+                                    nerfel=i, observers=observers)
+            except ValueError as exc:  # a crop without usable pixels: that keypoint carries no Nerfel
+                skipped.append({"keypoint": xy_ref[k].tolist(), "reason": str(exc)})
+                continue
+            kept.append(int(k))
+            codes.append(res.code)
+            poses.append(res.T_cam_nerfel)
+            inv_report.append({k2: res.summary()[k2] for k2 in (
+                "loss_final", "photometric_error", "alpha_error", "nearest_code", "nearest_cosine", "nearest_l2",
+                "hypothesis", "seconds")})
+        t2 = time.perf_counter()
+
+        # -- bake (fast renderer) and refine
+        patch_model, baked_seconds = None, 0.0
+        if codes:
+            C, T_rn = torch.stack(codes), torch.stack(poses)
+            baked = None
+            if self.options["renderer"] == "baked":
+                baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
+            baked_seconds = time.perf_counter() - t2
+            patch_model = NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render,
+                                        baked=baked, patch_size=int(self.options["patch_size"]),
+                                        background=float(model.config.background))
+        t3 = time.perf_counter()
+        inl = st.inliers
+        res = refine_pose(st.pnp.T_query_ref, st.lifted.points[inl], xy_query[inl], cam_query,
+                          image_tensor(query.rgb) if patch_model is not None else None, patch_model, self.joint,
+                          observers)
+        t4 = time.perf_counter()
+        seconds.update(select=t1 - t0, invert=t2 - t1, bake=baked_seconds, refine=t4 - t3)
+        kept_idx = np.asarray(kept, np.int64)
+        extras.update(
+            n_selected=int(len(kept_idx)),
+            selected=xy_ref[kept_idx],
+            skipped=skipped,
+            iterations=res.iterations,
+            loss_initial=res.loss_initial,
+            loss_final=res.loss_final,
+            refine=res.summary(),
+            inversion=inv_report,
+            renderer=self.options["renderer"],
+            joint_config=self.joint.to_dict(),
+            selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
+            inversion_config=inv_cfg.to_dict(),
+            render_config=dataclasses.asdict(self.render),
+            patch_options=self.options,
+            up_known=up is not None,
+        )
+        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+
+
+@register("nerfels")
+def make_nerfels(context: MethodContext) -> NerfelsMethod:
+    """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
+    joint, selection, options, rest = split_refine_options("nerfels", dict(context.options), PATCH_DEFAULTS)
+    try:
+        pnp = make_pnp(dataclasses.replace(context, options=rest))
+    except ConfigError as exc:
+        if str(exc).startswith("unknown pnp option"):
+            raise ConfigError(f"nerfels: {exc}; or one of the nerfels method's own options: "
+                              f"{', '.join(refine_option_names(PATCH_DEFAULTS))}") from None
+        raise
+    model = _load(context.model_path)
+    return NerfelsMethod(model, pnp, joint, selection, inversion_config(options, model), options)
+
+
+__all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]

@@ -1,0 +1,179 @@
+"""The Nerfel patch model: the photometric term of Eq. 3 rendered by the recovered Nerfels.
+
+After inversion (``nerfels.solve.inversion``) each selected reference keypoint has a
+Nerfel: a code ``c_p`` and its canonical frame ``T_ref_nerfel_p`` in the reference
+camera.  At a candidate pose ``T_query_ref`` the Nerfels sit at
+
+    T_query_nerfel_p = T_query_ref @ T_ref_nerfel_p
+
+in the query camera, and ``predict`` renders all of them *jointly* (one
+``render_nerfels`` / ``render_baked`` call, samples of every sphere a ray meets
+composited by depth) into fixed query pixels:
+
+- **pixels** (chosen once, at the initial PnP pose ``T_query_ref_init``): for Nerfel
+  ``p``, the axis-aligned bounding box of its sphere's projection into the query image
+  (exact: the tangent planes through the camera's x and y axes), sampled by a
+  ``size x size`` grid of *integer* query pixels -- every pixel when the box is
+  smaller than ``size`` pixels per side, otherwise ``size`` evenly spread rounded
+  positions.  ``size = patch_size`` bounds the budget to ``size^2`` rays per Nerfel.
+  The pixels stay fixed while the pose moves (as in iNeRF); the gradient reaches the
+  pose through the rendered colours.
+- **colour**: the renderer's premultiplied ``rgb`` composited over the background the
+  model was trained with, ``rgb + (1 - alpha) b`` (as in training and inversion).
+- **mask** ``M_R``: the rendered ``alpha`` exceeds ``RenderConfig.mask_alpha_threshold``
+  (``RenderOutput.mask``; re-evaluated at every pose) and the pixel lies inside the
+  query image.  Pixels not covered by any Nerfel do not count.
+
+The field is either the decoder (the MLP, the reference) or the Nerfels baked to voxel
+grids (``nerfels.render.baked``, the fast path); both go through the same renderer,
+and the test compares this model with ``render_nerfels`` called directly.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.camera import PinholeCamera
+from nerfels.geometry.se3 import se3_inverse
+from nerfels.render.baked import BakeConfig, BakedGrid, bake, render_baked
+from nerfels.render.decoder import RadianceField
+from nerfels.render.volume import RenderConfig, RenderOutput, render_nerfels
+from nerfels.solve.patches import PatchPrediction, inside_bilinear
+
+
+def sphere_bbox(center: np.ndarray,  # [P, 3] sphere centres in the camera frame
+                radius: float, camera: PinholeCamera) -> np.ndarray:
+    """``[P, 4]`` ``(u0, u1, v0, v1)``: exact pixel bounding boxes of the spheres' images.
+
+    Along ``u`` the extremes are the planes through the camera's ``y`` axis tangent to
+    the sphere: angles ``atan2(x, z) -/+ asin(r / sqrt(x^2 + z^2))``; likewise ``v``.
+    ValueError where a sphere is not entirely in front of the camera (no finite box).
+    """
+    c = np.asarray(center, np.float64).reshape(-1, 3)
+    boxes = []
+    for a, f, p0 in ((0, camera.fx, camera.cx), (1, camera.fy, camera.cy)):
+        rho = np.hypot(c[:, a], c[:, 2])
+        phi = np.arctan2(c[:, a], c[:, 2])
+        with np.errstate(invalid="ignore"):
+            half = np.arcsin(np.clip(radius / rho, -1.0, 1.0))
+        lo, hi = phi - half, phi + half
+        if not ((c[:, 2] > radius) & (lo > -math.pi / 2) & (hi < math.pi / 2)).all():
+            raise ValueError(f"a Nerfel sphere of radius {radius} m is not entirely in front of the query camera "
+                             f"(centres {c.tolist()})")
+        boxes += [f * np.tan(lo) + p0, f * np.tan(hi) + p0]
+    return np.stack(boxes, -1)
+
+
+def _axis_pixels(lo: float, hi: float, size: int) -> np.ndarray:
+    """``[size]`` integer pixel positions covering ``[lo, hi]`` (module docstring)."""
+    if hi - lo >= size - 1:
+        return np.round(np.linspace(lo, hi, size))
+    start = math.floor(0.5 * (lo + hi) - 0.5 * (size - 1) + 0.5)
+    return start + np.arange(size, dtype=np.float64)
+
+
+def patch_pixels(center: np.ndarray,  # [P, 3] sphere centres in the query camera frame
+                 radius: float, camera: PinholeCamera, size: int) -> np.ndarray:
+    """``[P, size * size, 2]`` float64 integer query pixels ``(u, v)`` per Nerfel, rows (v)
+    outer, over the bounding box of each sphere's projection (module docstring)."""
+    out = []
+    for u0, u1, v0, v1 in sphere_bbox(center, radius, camera):
+        u = _axis_pixels(u0, u1, size)
+        v = _axis_pixels(v0, v1, size)
+        vv, uu = np.meshgrid(v, u, indexing="ij")
+        out.append(np.stack([uu.reshape(-1), vv.reshape(-1)], -1))
+    return np.stack(out)
+
+
+def bake_nerfels(decoder: RadianceField, codes: Tensor,  # [P, d_c]
+                 T_ref_nerfel: Tensor,  # [P, 4, 4]
+                 config: BakeConfig) -> BakedGrid:
+    """Bake every Nerfel, its colour shaded for the reference view (``view_origin`` = the
+    reference camera centre in the Nerfel frame), into one atlas."""
+    T_nr = se3_inverse(T_ref_nerfel.double()).to(codes.dtype)  # [P, 4, 4]
+    return BakedGrid.stack([bake(decoder, codes[p], config, view_origin=T_nr[p, :3, 3]) for p in range(len(codes))])
+
+
+class NerfelPatches:
+    """Recovered Nerfels rendered into the query image (module docstring).
+
+    Args:
+        decoder: the model's decoder (used when ``baked`` is None).
+        codes: ``[P, d_c]`` the recovered codes.
+        T_ref_nerfel: ``[P, 4, 4]`` the recovered canonical frames in the reference camera.
+        T_query_ref_init: ``[4, 4]`` the pose at which the pixels are chosen.
+        camera_query: the query camera.
+        render: how to sample the spheres (radius = the model's ``r_s``).
+        baked: the Nerfels baked with ``bake_nerfels`` (same order), or None for the MLP.
+        patch_size: ``size``: at most ``size^2`` query pixels per Nerfel.
+        background: grey level the model was trained over.
+    """
+
+    name = "nerfels"
+
+    def __init__(self, decoder: RadianceField | None, codes: Tensor, T_ref_nerfel: Tensor, T_query_ref_init,
+                 camera_query: PinholeCamera, render: RenderConfig, *, baked: BakedGrid | None = None,
+                 patch_size: int = 16, background: float = 0.0):
+        if not (isinstance(patch_size, (int, np.integer)) and 2 <= patch_size <= 128):
+            raise ConfigError(f"nerfel patches: patch_size must be an integer in [2, 128], got {patch_size!r}")
+        P = int(codes.shape[0])
+        if codes.dim() != 2 or tuple(T_ref_nerfel.shape) != (P, 4, 4):
+            raise ValueError(f"codes must be [P, d_c] and T_ref_nerfel [P, 4, 4], got {tuple(codes.shape)} and "
+                             f"{tuple(T_ref_nerfel.shape)}")
+        if baked is None and decoder is None:
+            raise ValueError("NerfelPatches needs a decoder or baked Nerfels")
+        if baked is not None and baked.n_nerfels != P:
+            raise ValueError(f"baked holds {baked.n_nerfels} Nerfels but {P} codes were given")
+        self.decoder, self.baked = decoder, baked
+        self._codes = codes.detach()
+        self.T_ref_nerfel = torch.as_tensor(T_ref_nerfel, dtype=torch.float64).detach()
+        self.camera = camera_query
+        self.render = render.replace(density_noise_std=0.0)
+        self.background = float(background)
+        self.size = int(patch_size)
+        self.patch_shape = (self.size, self.size)
+        self.n_patches = P
+        if baked is not None:
+            self.dtype = baked.atlas.dtype
+        else:
+            first = next(iter(decoder.parameters()), None) if hasattr(decoder, "parameters") else None
+            self.dtype = first.dtype if first is not None else codes.dtype
+        T0 = torch.as_tensor(np.asarray(T_query_ref_init, np.float64))
+        centres = (T0 @ self.T_ref_nerfel)[:, :3, 3].numpy()  # [P, 3] in the query camera
+        self.uv = torch.from_numpy(patch_pixels(centres, render.radius, camera_query, self.size))  # [P, S, 2]
+        _, d = camera_query.rays(self.uv.reshape(-1, 2), normalize=False)  # [P*S, 3], z = 1
+        self.rays_d = d.to(self.dtype)
+        self.rays_o = torch.zeros_like(self.rays_d)
+        self.inside = inside_bilinear(self.uv, camera_query.width, camera_query.height)  # [P, S]
+
+    def render_output(self, T_query_ref: Tensor) -> RenderOutput:
+        """The final pass of the joint rendering at ``T_query_ref [4, 4]`` over all ``P * S`` rays."""
+        T_nq = se3_inverse(T_query_ref.to(torch.float64) @ self.T_ref_nerfel).to(self.dtype)  # [P, 4, 4]
+        if self.baked is not None:
+            return render_baked(self.baked, T_nq, self.rays_o, self.rays_d, self.render).final
+        return render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, self.rays_o, self.rays_d,
+                              self.render).final
+
+    def predict(self, T_query_ref: Tensor) -> PatchPrediction:
+        out = self.render_output(T_query_ref)
+        P, S = self.uv.shape[:2]
+        colour = (out.rgb + (1 - out.alpha[..., None]) * self.background).to(torch.float64).reshape(P, S, 3)
+        return PatchPrediction(uv=self.uv, colour=colour, mask=out.mask.reshape(P, S) & self.inside)
+
+    def codes(self) -> Tensor:
+        """``[P, d_c]`` the recovered codes (fixed during the pose optimisation)."""
+        return self._codes
+
+    def config(self) -> dict:
+        return {"model": self.name, "patch_size": self.size, "renderer": "baked" if self.baked is not None else "mlp",
+                "bake_resolution": None if self.baked is None else self.baked.resolution,
+                "n_coarse": self.render.n_coarse, "n_fine": self.render.n_fine,
+                "mask_alpha_threshold": self.render.mask_alpha_threshold, "background": self.background}
+
+
+__all__ = ["NerfelPatches", "bake_nerfels", "patch_pixels", "sphere_bbox"]
