@@ -12,7 +12,10 @@ unless --mined names a mined .npz.  Checkpoints go to --out atomically every
 --checkpoint-every iterations or --checkpoint-minutes minutes; --resume continues an
 interrupted run from --out (iteration count, Adam state and learning-rate schedule).
 Beside model.pt: model.json (val/train PSNR, planar-patch comparison, PSNR history,
-footprint), model.tsne.png and model.tsne.npy (t-SNE of the codes).
+footprint), model.tsne.png and model.tsne.npy (t-SNE of the codes), model.strip.png
+(held-out crops spread over the baseline angles: observed | Nerfel | planar patch).
+Training runs on --threads torch threads (default 1: on 2 shared cores one thread
+was 2-3x faster per step than two, measured with the cpu preset).
 
 examples:
   nerfels train ../shared/data/hololens-000 --out runs/holo/model.pt --minutes 30
@@ -37,7 +40,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--features", default="sift", help="feature preset used for mining (default sift)")
     parser.add_argument("--format", default=None, help="dataset format (default: detect)")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="mine only the first N frames")
-    parser.add_argument("--batch-rays", type=int, default=1024, metavar="B", help="rays per step (default 1024)")
+    parser.add_argument("--batch-rays", type=int, default=None, metavar="B",
+                        help="rays per step (default: the preset's, 1024 for both)")
     parser.add_argument("--lr", type=float, default=5e-4, help="initial learning rate (default 5e-4)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of codes, weights and ray draws")
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N", help="checkpoint every N steps")
@@ -49,6 +53,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
     parser.add_argument("--no-footprint", action="store_true", help="skip reading every frame's depth for the footprint")
     parser.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
+    parser.add_argument("--strip", type=int, default=12, metavar="K",
+                        help="held-out crops in model.strip.png (default 12; 0: none)")
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -72,6 +79,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--iters must be >= 1, got {args.iters}")
     if args.minutes is not None and not args.minutes > 0:
         raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
+    if args.threads < 1:
+        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     max_seconds = None if args.minutes is None else 60.0 * args.minutes
 
     # ---- data
@@ -98,7 +108,8 @@ def run(args: argparse.Namespace) -> int:
         if args.resume:
             print(f"--resume: {out} does not exist yet, starting a new run")
         iters = args.iters if args.iters is not None else (10**9 if max_seconds else 20000)
-        config = TrainConfig.preset(args.preset, batch_rays=args.batch_rays, lr=args.lr, iters=iters, seed=args.seed)
+        over = {} if args.batch_rays is None else {"batch_rays": args.batch_rays}
+        config = TrainConfig.preset(args.preset, lr=args.lr, iters=iters, seed=args.seed, **over)
         config = config.replace(render=config.render.replace(radius=float(mined.radius)))
         trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
     if trainer.n_nerfels != mined.n_nerfels:
@@ -176,10 +187,22 @@ def run(args: argparse.Namespace) -> int:
         np.save(out.with_suffix(".tsne.npy"), xy)
         plot_tsne(xy, thumbnails(mined), out.with_suffix(".tsne.png"))
         report["tsne"] = {"npy": out.with_suffix(".tsne.npy").name, "png": out.with_suffix(".tsne.png").name}
+    if args.strip > 0 and rep.per_crop["row"]:
+        import cv2
+
+        from nerfels.train.validate import comparison_strip
+
+        # crops at evenly spaced quantiles of the baseline angle, narrowest first
+        by_angle = np.asarray(rep.per_crop["row"])[np.argsort(rep.per_crop["angle_deg"], kind="stable")]
+        pick = by_angle[np.unique(np.linspace(0, len(by_angle) - 1, min(args.strip, len(by_angle))).round().astype(int))]
+        strip = comparison_strip(model.decoder, model.codes, mined, cfg.render, pick, background=cfg.background)
+        cv2.imwrite(str(out.with_suffix(".strip.png")), strip[..., ::-1])
+        report["strip"] = {"png": out.with_suffix(".strip.png").name, "rows": pick.tolist()}
     js = out.with_suffix(".json")
     tmp = js.with_name(f".{js.name}.tmp-{os.getpid()}")
     tmp.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
     os.replace(tmp, js)
+    print(rep.baseline_table())
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
           f"-> {out}, {js.name}")
     return 0

@@ -285,3 +285,33 @@ def mean_colour_psnr(mined, rows: np.ndarray | None = None) -> float:
     mean = (mined.rgb[train][mined.mask[train]].astype(np.float64) / 255.0).mean(0)
     val = mined.rgb[rows][mined.mask[rows]].astype(np.float64) / 255.0
     return psnr_from_mse(float(((val - mean) ** 2).mean()))
+
+
+def comparison_strip(decoder: NerfelDecoder, codes: torch.Tensor,  # [N, d_c]
+                     mined, render_config: RenderConfig, rows: np.ndarray,  # [V] held-out crop rows
+                     *, background: float = 0.0, scale: int = 3) -> np.ndarray:
+    """A picture of held-out crops: one row per crop, ``observed | Nerfel | planar``.
+
+    Each panel is the crop upscaled ``scale`` times (nearest neighbour), pixels outside
+    the crop's in-sphere mask darkened to a quarter, so the compared region stands out.
+    Returns ``uint8 [V * (S * scale + 2), 3 * (S * scale + 2), 3]`` RGB (2-pixel white gaps).
+    """
+    from nerfels.train.autodecoder import render_crops
+
+    rows = np.asarray(rows, np.int64)
+    train_rows = np.flatnonzero(~np.asarray(mined.is_val))
+    nearest, _ = nearest_train_crops(mined.T_nerfel_cam, mined.nerfel_index, rows, train_rows)
+    S = mined.crop_size
+    rgb, alpha, _ = render_crops(decoder, codes, mined.K_crop[rows], mined.T_nerfel_cam[rows],
+                                 mined.nerfel_index[rows], S, render_config)
+    pred = (rgb + (1 - alpha[..., None]) * background).numpy()
+    cell = S * scale + 2
+    out = np.full((len(rows) * cell, 3 * cell, 3), 255, np.uint8)
+    for i, (r, t) in enumerate(zip(rows, nearest)):
+        observed = mined.rgb[r].astype(np.float32) / 255.0
+        planar = planar_prediction(mined, int(r), int(t), background)[0] if t >= 0 else np.full_like(observed, background)
+        dim = np.where(np.asarray(mined.mask[r], bool)[..., None], 1.0, 0.25)
+        for j, img in enumerate((observed, pred[i], planar)):
+            big = np.repeat(np.repeat(np.clip(img * dim, 0, 1), scale, 0), scale, 1)
+            out[i * cell + 1:i * cell + 1 + S * scale, j * cell + 1:j * cell + 1 + S * scale] = (255 * big + 0.5).astype(np.uint8)
+    return out

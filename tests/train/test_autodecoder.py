@@ -143,3 +143,22 @@ def test_validation_reports_baseline_distribution_and_bins(trained, tiny_mined):
     wide = angle > report.wide_deg
     assert report.nerfel_wide.n_crops == int(wide.sum())
     assert "| baseline (deg) |" in report.baseline_table() and "baselines p25/p50/p75" in report.summary()
+
+
+def test_comparison_strip_shows_observed_nerfel_and_planar(trained, tiny_mined):
+    from nerfels.train.validate import comparison_strip, planar_prediction
+
+    trainer, _ = trained
+    m = tiny_mined
+    rows = np.flatnonzero(m.is_val)[:2]
+    img = comparison_strip(trainer.decoder, trainer.codes.detach(), m, trainer.config.render, rows, scale=2)
+    S, cell = m.crop_size, m.crop_size * 2 + 2
+    assert img.shape == (2 * cell, 3 * cell, 3) and img.dtype == np.uint8
+    r = rows[0]
+    observed = img[1:1 + 2 * S:2, 1:1 + 2 * S:2].astype(float) / 255
+    dim = np.where(m.mask[r][..., None], 1.0, 0.25)
+    np.testing.assert_allclose(observed, m.rgb[r] / 255.0 * dim, atol=0.6 / 255 + 1e-6)
+    rgb, alpha, _ = render_crops(trainer.decoder, trainer.codes.detach(), m.K_crop[[r]], m.T_nerfel_cam[[r]],
+                                 m.nerfel_index[[r]], S, trainer.config.render)
+    nerfel = img[1:1 + 2 * S:2, cell + 1:cell + 1 + 2 * S:2].astype(float) / 255
+    np.testing.assert_allclose(nerfel, np.clip(rgb[0].numpy() * dim, 0, 1), atol=0.6 / 255 + 1e-6)
