@@ -204,7 +204,7 @@ class NerfelsMethod:
             baked = None
             if self.options["renderer"] == "baked":
                 baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
-            baked_seconds = time.perf_counter() - t2
+                baked_seconds = time.perf_counter() - t2  # the MLP renderer bakes nothing: 0
             patch_model = NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render,
                                         baked=baked, patch_size=int(self.options["patch_size"]),
                                         background=float(model.config.background))

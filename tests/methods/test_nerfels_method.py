@@ -1,0 +1,144 @@
+"""The ``nerfels`` method on a tiny trained model: stages and extras, lambda 0 equals
+reprojection-only refinement, observers see inversion and refine, options and model
+errors, and ``run_evaluation`` end to end with a failed PnP as a failed pair."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from nerfels.data.pairs import PairRecord, write_pairs_csv
+from nerfels.data.readers import open_sequence
+from nerfels.errors import ConfigError
+from nerfels.eval.harness import run_evaluation
+from nerfels.methods import MethodContext, available_methods, get_method
+from nerfels.solve.events import Recorder, StageEnd, StageStart
+
+FAST = {"iters": 20, "inversion_iters": 8, "inversion_hypotheses": 2, "patch_size": 8}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+def _context(scene, **options):
+    return MethodContext(features="gt", keypoint_noise_px=1.0, seed=3, model_path=scene.model,
+                         options={**FAST, **options})
+
+
+def test_registered_and_needs_a_model(nerfels_scene, tmp_path):
+    assert "nerfels" in available_methods()
+    with pytest.raises(ConfigError, match="needs a trained model"):
+        get_method("nerfels", MethodContext(features="gt"))
+    missing = tmp_path / "nope.pt"
+    with pytest.raises(ConfigError, match="nope.pt"):
+        get_method("nerfels", MethodContext(features="gt", model_path=missing))
+    bad = tmp_path / "bad.pt"
+    bad.write_text("not a model")
+    with pytest.raises(ConfigError, match="bad.pt"):
+        get_method("nerfels", MethodContext(features="gt", model_path=bad))
+
+
+def test_options_are_parsed_and_checked(nerfels_scene):
+    m = get_method("nerfels", _context(nerfels_scene, renderer="mlp", inversion_preset="cpu", inversion_rays="256",
+                                       inversion_coarse="6", render_coarse="10", lambda_photo="5", grid="4x3",
+                                       use_up="false", ransac_px="6"))
+    assert m.options["renderer"] == "mlp" and m.options["use_up"] is False
+    assert (m.inversion.iters, m.inversion.n_hypotheses, m.inversion.ray_budget, m.inversion.n_coarse) == (8, 2, 256, 6)
+    assert m.inversion.crop_size == 12  # the model's mined crop size, read from its mined set
+    assert m.render.n_coarse == 10 and m.joint.lambda_photo == 5.0 and m.selection.grid == (4, 3)
+    assert m.pnp.pnp_config.ransac_px == 6.0
+    d = get_method("nerfels", MethodContext(features="gt", model_path=nerfels_scene.model))
+    assert (d.inversion.n_hypotheses, d.inversion.iters, d.inversion.ray_budget) == (4, 30, 512)  # the "pair" preset
+    assert d.joint.iters == 200 and d.options["renderer"] == "baked"
+    with pytest.raises(ConfigError, match="renderer"):
+        get_method("nerfels", _context(nerfels_scene, renderer="gpu"))
+    with pytest.raises(ConfigError, match="unknown inversion preset"):
+        get_method("nerfels", _context(nerfels_scene, inversion_preset="fast"))
+    with pytest.raises(ConfigError, match="nerfels method's own options"):
+        get_method("nerfels", _context(nerfels_scene, bogus=1))
+
+
+def test_pair_end_to_end_with_observers(nerfels_scene):
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[0], seq[1]
+    method = get_method("nerfels", _context(nerfels_scene))
+    rec = Recorder()
+    res = method.estimate(ref, query, observers=[rec])
+    assert res.status == "ok", res.reason
+    assert set(res.seconds) == {"features", "pnp", "select", "invert", "bake", "refine"}
+    pnp = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3)).estimate(ref, query)
+    np.testing.assert_array_equal(res.T_query_ref_init, pnp.T_query_ref)  # same seed, same PnP
+    ex = res.extras
+    n = ex["n_selected"]
+    assert 1 <= n <= 6 and len(ex["inversion"]) == n and ex["renderer"] == "baked" and ex["up_known"]
+    for inv in ex["inversion"]:
+        assert np.isfinite(inv["loss_final"]) and 0 <= inv["nearest_l2"] <= 2 and inv["nearest_code"] >= 0
+    assert ex["iterations"] == 20 and set(ex["loss_initial"]) == {"reprojection", "photometric", "total"}
+    assert ex["loss_initial"]["photometric"] > 0 and ex["refine"]["status"] == "ok"
+    # the Recorder holds the whole pair: one inversion stage per Nerfel, then the refinement
+    starts = [e for e in rec.events if isinstance(e, StageStart)]
+    assert [e.stage for e in starts] == ["inversion"] * n + ["refine"]
+    assert [e.nerfel for e in starts[:-1]] == list(range(n))
+    assert len(rec.steps("inversion", nerfel=0)) == 8 + 1 and len(rec.steps("refine")) == 21
+    assert starts[-1].info["n_patches"] == n and starts[-1].config["patch_model"]["renderer"] == "baked"
+    end = rec.events[-1]
+    assert isinstance(end, StageEnd) and end.stage == "refine"
+    np.testing.assert_array_equal(end.T_query_ref, res.T_query_ref)
+
+
+def test_lambda_zero_is_reprojection_only_refinement(nerfels_scene):
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.solve.joint import refine_pose
+
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[2], seq[3]
+    method = get_method("nerfels", _context(nerfels_scene, lambda_photo=0, iters=30))
+    res = method.estimate(ref, query)
+    assert res.status == "ok" and res.extras["n_selected"] >= 1
+    st = method.pnp.solve(ref, query)
+    cam = PinholeCamera.from_K(query.K, query.width, query.height)
+    only = refine_pose(st.pnp.T_query_ref, st.lifted.points[st.inliers], st.matches.xy_query[st.inliers], cam,
+                       config=method.joint)
+    np.testing.assert_allclose(res.T_query_ref, only.T_query_ref, rtol=0, atol=1e-12)
+    assert res.extras["loss_final"]["reprojection"] == pytest.approx(only.loss_final["reprojection"], rel=1e-12)
+
+
+def test_mlp_renderer_agrees_with_baked(nerfels_scene):
+    """Same inversion (same seeds), MLP vs baked rendering in the refinement: the initial
+    photometric losses agree to the baking error and both refinements run."""
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[4], seq[5]
+    out = {}
+    for r in ("baked", "mlp"):
+        res = get_method("nerfels", _context(nerfels_scene, renderer=r, iters=3)).estimate(ref, query)
+        assert res.status == "ok" and res.extras["renderer"] == r
+        out[r] = res
+    assert out["mlp"].seconds["bake"] == 0.0
+    a, b = (out[r].extras["loss_initial"]["photometric"] for r in ("baked", "mlp"))
+    assert a == pytest.approx(b, rel=0.25), (a, b)
+
+
+def test_through_the_harness_and_failed_pnp(nerfels_scene, tmp_path):
+    names = [f"frame-{i:06d}" for i in range(12)]
+    pairs = tmp_path / "pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(names[i], names[i + 1], 0.5, 10.0, 0.3) for i in (0, 6)])
+    ctx = _context(nerfels_scene)
+    out = run_evaluation(nerfels_scene.seq, pairs, "nerfels", ctx, tmp_path / "run", progress=False)
+    assert out["summary"]["n_failed"] == 0
+    for rec in out["pairs"]:
+        assert rec["status"] == "ok" and np.isfinite(rec["r_err_deg"]) and np.isfinite(rec["r_err_init_deg"])
+        assert {"features", "pnp", "select", "invert", "bake", "refine"} <= set(rec["seconds"])
+        assert rec["extras"]["n_selected"] >= 1 and len(rec["extras"]["inversion"]) == rec["extras"]["n_selected"]
+    # PnP cannot succeed with 10^6 required matches: failed pairs, no exception, no refinement
+    bad = MethodContext(features="gt", model_path=nerfels_scene.model, options={**FAST, "min_matches": 10**6})
+    out = run_evaluation(nerfels_scene.seq, pairs, "nerfels", bad, tmp_path / "fail", progress=False)
+    assert out["summary"]["n_failed"] == 2
+    for rec in out["pairs"]:
+        assert rec["status"] == "failed" and "traceback" not in rec and rec["reason"]
+        assert "refine" not in rec["seconds"] and rec["T_query_ref"] is None
