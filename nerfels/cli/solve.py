@@ -1,0 +1,144 @@
+"""``nerfels solve``: one reference/query pair end to end, with errors, timings and losses."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "solve"
+HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
+EPILOG = """\
+Prints the initial (PnP) and final errors against the ground truth
+inv(T_world_query) @ T_world_ref, seconds per stage and the loss terms of the joint
+optimisation before and after; --json prints one JSON object instead (keys: ref,
+query, method, status, reason, n_matches, n_inliers, errors {initial, final:
+{t_err_m, r_err_deg}}, seconds, loss_initial, loss_final, T_query_ref,
+T_query_ref_init, extras).  --save-history attaches a Recorder to every iterative
+stage (Nerfel inversion, refinement) and saves it as .npz for replay.
+
+examples:
+  nerfels train out/room0 --out model.pt --minutes 30
+  nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt
+  nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt --json
+  nerfels solve out/room0 --ref frame-000010 --query frame-000014 --method planar --option iters=100
+  nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt --save-history run.npz
+  nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt --option renderer=mlp
+"""
+
+
+def _parse_option(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key.strip():
+        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, found {text!r}")
+    return key.strip(), value.strip()
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("--ref", required=True, metavar="NAME", help="reference frame name (or index)")
+    parser.add_argument("--query", required=True, metavar="NAME", help="query frame name (or index)")
+    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
+    parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar, pnp "
+                                                            "(default nerfels)")
+    parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt "
+                                                           "(default sift)")
+    parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
+                        help="method option (repeatable), e.g. --option iters=100")
+    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
+                        help="std (pixels) of noise on query keypoints, gt features only (default 0)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
+    parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
+    parser.add_argument("--threads", type=int, default=None, metavar="T", help="torch threads (default: torch's)")
+    parser.add_argument("--save-history", default=None, metavar="FILE.npz",
+                        help="record every solver step (inversion, refinement) to this file")
+    parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+
+def _frame(seq, name: str):
+    """``seq[name]``, or ``seq[int(name)]`` for an index; ConfigError naming the frame."""
+    from nerfels.errors import ConfigError
+
+    if name in seq.names:
+        return seq[name]
+    if name.lstrip("-").isdigit() and -len(seq) <= int(name) < len(seq):
+        return seq[int(name)]
+    raise ConfigError(f"frame {name!r} is not in {seq.root} ({len(seq)} frames, e.g. {', '.join(seq.names[:3])})")
+
+
+def solve_pair(args: argparse.Namespace) -> dict:
+    """Run the pair; the JSON-ready report (EPILOG for its keys)."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from nerfels.data.readers import open_sequence
+    from nerfels.eval.harness import jsonable
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.solve.events import Recorder
+
+    seq = open_sequence(args.dataset, format=args.format)
+    ref, query = _frame(seq, args.ref), _frame(seq, args.query)
+    context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
+                            model_path=Path(args.model) if args.model else None, seed=args.seed,
+                            options=dict(args.option))
+    method = get_method(args.method, context)
+    recorder = Recorder() if args.save_history else None
+    result = method.estimate(ref, query, observers=[recorder] if recorder else [])
+    if recorder is not None:
+        recorder.save(args.save_history)
+
+    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+
+    def errors(T):
+        if T is None:
+            return None
+        t, r = pose_errors_np(T, T_gt)
+        return {"t_err_m": float(t), "r_err_deg": float(r)}
+
+    init = result.T_query_ref_init if result.T_query_ref_init is not None else result.T_query_ref
+    return jsonable({
+        "ref": ref.name, "query": query.name, "method": args.method, "features": args.features,
+        "status": result.status, "reason": result.reason, "n_matches": int(result.n_matches),
+        "n_inliers": int(result.n_inliers),
+        "errors": {"initial": errors(init), "final": errors(result.T_query_ref)},
+        "seconds": {**result.seconds, "total": float(sum(result.seconds.values()))},
+        "loss_initial": result.extras.get("loss_initial"), "loss_final": result.extras.get("loss_final"),
+        "T_query_ref": None if result.T_query_ref is None else np.asarray(result.T_query_ref),
+        "T_query_ref_init": None if result.T_query_ref_init is None else np.asarray(result.T_query_ref_init),
+        "history": args.save_history, "extras": result.extras,
+    })
+
+
+def format_report(rep: dict) -> str:
+    """The text report of ``solve_pair``'s result."""
+    lines = [f"{rep['method']} on {rep['ref']} -> {rep['query']} ({rep['features']}): {rep['status']}"
+             + (f" ({rep['reason']})" if rep["reason"] else ""),
+             f"  matches {rep['n_matches']}, inliers {rep['n_inliers']}"]
+    for label, key in (("initial (PnP)", "initial"), ("final", "final")):
+        e = rep["errors"][key]
+        if e is not None:
+            lines.append(f"  {label:<14} t_err {e['t_err_m']:.4f} m   r_err {e['r_err_deg']:.3f} deg")
+    lines.append("  seconds        " + "  ".join(f"{k} {v:.2f}" for k, v in rep["seconds"].items()))
+    li, lf = rep["loss_initial"], rep["loss_final"]
+    if li and lf:
+        for term in li:
+            lines.append(f"  loss {term:<13} {li[term]:.6g} -> {lf[term]:.6g}")
+    ex = rep["extras"]
+    for i, inv in enumerate(ex.get("inversion") or []):
+        lines.append(f"  nerfel {i}: inversion loss {inv['loss_final']:.4f}, nearest training code "
+                     f"{inv['nearest_code']} (L2 {inv['nearest_l2']:.3f}), {inv['seconds']:.2f} s")
+    if rep["history"]:
+        lines.append(f"  wrote {rep['history']}")
+    return "\n".join(lines)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(max(1, int(args.threads)))
+    rep = solve_pair(args)
+    print(json.dumps(rep) if args.json else format_report(rep))
+    return 0 if rep["status"] == "ok" else 1
