@@ -47,7 +47,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    parser.add_argument("--threads", type=int, default=None, metavar="T", help="torch threads (default: torch's)")
+    parser.add_argument("--threads", type=int, default=1, metavar="T",
+                        help="torch threads (default 1: on shared cores two threads measured 4x slower)")
     parser.add_argument("--save-history", default=None, metavar="FILE.npz",
                         help="record every solver step (inversion, refinement) to this file")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -135,10 +136,13 @@ def format_report(rep: dict) -> str:
 def run(args: argparse.Namespace) -> int:
     import json
 
-    if args.threads is not None:
-        import torch
+    import torch
 
-        torch.set_num_threads(max(1, int(args.threads)))
+    from nerfels.errors import ConfigError
+
+    if args.threads < 1:
+        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
     rep = solve_pair(args)
     print(json.dumps(rep) if args.json else format_report(rep))
     return 0 if rep["status"] == "ok" else 1

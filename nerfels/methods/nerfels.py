@@ -65,7 +65,13 @@ from nerfels.methods.refine import refine_option_names, split_refine_options
 RENDERERS = ("baked", "mlp")
 
 # The method's own inversion preset: overrides of InversionConfig's "cpu" preset sized
-# so that 6 Nerfels invert in a few seconds on 2 cores (README "speed" for the numbers).
+# for the 20 s per pair target.  Measured on one 640x480 synthetic pair (SIFT, the `cpu`
+# 4 x 128 decoder trained ~6 min, 1 torch thread, a 2-core machine at load ~7): 2.4-2.6 s
+# per Nerfel (the first pays ~2.5 s more: torch.optim.Adam's one-off import), 17.7 s for
+# 6; bake 1.3 s; refine 10.3 s (200 iterations, 6 x 16^2 rays, 24 samples): 31 s a pair
+# there, over the target on that load.  The `cpu` preset (16 hypotheses, 60 steps of 1536
+# rays) took 13 s per Nerfel (80 s for 6) for a mean final inversion loss of 0.043
+# against this preset's 0.055, the same final pose on that pair.
 PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_fine=0, prune_every=10)
 
 PATCH_DEFAULTS: dict[str, Any] = {
