@@ -41,7 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", default=None, help="dataset format (default: detect)")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="mine only the first N frames")
     parser.add_argument("--batch-rays", type=int, default=None, metavar="B",
-                        help="rays per step (default: the preset's, 1024 for both)")
+                        help="rays per step (default: the preset's, cpu 512, paper 1024)")
     parser.add_argument("--lr", type=float, default=5e-4, help="initial learning rate (default 5e-4)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of codes, weights and ray draws")
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N", help="checkpoint every N steps")

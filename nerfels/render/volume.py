@@ -67,7 +67,7 @@ class RenderConfig:
 
     radius: float = 0.3
     n_coarse: int = 32
-    n_fine: int = 32
+    n_fine: int = 0
     density_noise_std: float = 0.2
     mask_alpha_threshold: float = 0.5
     fine_includes_coarse: bool = True
@@ -92,7 +92,10 @@ class RenderConfig:
     @staticmethod
     def preset(name: str) -> "RenderConfig":
         """``"paper"``: 64 coarse + 128 fine samples, noise std 0.2, r_s = 0.3 m.
-        ``"cpu"`` (the default): 32 coarse + 32 fine samples."""
+        ``"cpu"`` (the default): 32 stratified samples, no fine pass -- measured best at
+        equal wall time on the CPU with the `cpu` decoder (``DecoderConfig.preset``
+        gives the numbers): a fine pass doubles or triples the shaded samples per ray for
+        no measurable gain in validation PSNR at the same training time."""
         if name == "paper":
             return RenderConfig(n_coarse=64, n_fine=128)
         if name == "cpu":

@@ -70,7 +70,7 @@ class TrainConfig:
         decoder: decoder sizes (``DecoderConfig.preset``).
         render: sampling and density noise (``RenderConfig.preset``); its ``radius``
             must be the mined sphere radius.
-        batch_rays: rays per step, drawn across all Nerfels and crops (paper: 1024).
+        batch_rays: rays per step, drawn across all Nerfels and crops (paper: 1024; cpu: 512).
         lr: Adam's initial learning rate (paper: 5e-4).
         lr_final_factor: the rate decays exponentially to ``lr * lr_final_factor`` at
             the end of the run (paper: 0.1).
@@ -84,7 +84,7 @@ class TrainConfig:
 
     decoder: DecoderConfig = field(default_factory=lambda: DecoderConfig.preset("cpu"))
     render: RenderConfig = field(default_factory=lambda: RenderConfig.preset("cpu"))
-    batch_rays: int = 1024
+    batch_rays: int = 512
     lr: float = 5e-4
     lr_final_factor: float = 0.1
     iters: int = 20000
@@ -113,12 +113,17 @@ class TrainConfig:
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "TrainConfig":
-        """``"cpu"`` (default): the ``cpu`` decoder and render presets; ``"paper"``: the
-        paper's 8 x 256 NeRF MLP pair with 64 + 128 samples.  Both: 1024 rays, Adam 5e-4
-        decayed to 0.1x, density noise 0.2."""
+        """``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
+        samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep
+        (``DecoderConfig.preset`` has the numbers; ``scripts/results_train.sh`` the
+        commands; ~10 steps/s on one shared core vs ~0.8 for the previous 4 x 128, 32 + 32
+        preset); ``"paper"``: the paper's 8 x 256 NeRF MLP pair with 64 + 128 samples and
+        1024 rays.  Both: Adam 5e-4 decayed to 0.1x, density noise 0.2."""
         if name not in PRESETS:
             raise ConfigError(f"unknown training preset {name!r}; expected one of {', '.join(PRESETS)}")
-        return TrainConfig(decoder=DecoderConfig.preset(name), render=RenderConfig.preset(name), **overrides)
+        base = {"batch_rays": 512 if name == "cpu" else 1024}
+        return TrainConfig(decoder=DecoderConfig.preset(name), render=RenderConfig.preset(name),
+                           **{**base, **overrides})
 
     def replace(self, **changes: Any) -> "TrainConfig":
         return dataclasses.replace(self, **changes)

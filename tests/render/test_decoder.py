@@ -32,7 +32,8 @@ def test_cpu_preset_is_the_default_and_shares_one_network():
     assert DecoderConfig() == DecoderConfig.preset("cpu")
     dec = NerfelDecoder()
     assert dec.fine is None
-    assert [_sizes(l) for l in dec.coarse.trunk] == [(127, 128), (128, 128), (128, 128), (128 + 127, 128)]
+    assert [_sizes(l) for l in dec.coarse.trunk] == [(127, 64), (64, 64), (64, 64), (64 + 127, 64)]
+    assert _sizes(dec.coarse.view) == (64 + 27, 32)
     x, d, c = torch.rand(5, 3), F.normalize(torch.randn(5, 3), dim=-1), torch.randn(5, 64)
     assert torch.equal(dec(x, d, c)[0], dec(x, d, c, fine=True)[0])
 

@@ -35,6 +35,9 @@ def test_presets_and_config_round_trip():
     assert (paper.render.n_coarse, paper.render.n_fine, paper.render.density_noise_std) == (64, 128, 0.2)
     assert (paper.batch_rays, paper.lr, paper.lr_final_factor) == (1024, 5e-4, 0.1)
     assert TrainConfig.from_dict(paper.to_dict()) == paper
+    cpu = TrainConfig.preset("cpu")
+    assert cpu == TrainConfig() and cpu.batch_rays == 512 and cpu.render.n_fine == 0 and cpu.decoder.width == 64
+    assert TrainConfig.preset("cpu", batch_rays=64).batch_rays == 64
     with pytest.raises(ConfigError, match="preset"):
         TrainConfig.preset("gpu")
     with pytest.raises(ConfigError, match="batch_rays"):
