@@ -33,7 +33,8 @@ def _parse_option(text: str) -> tuple[str, str]:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("dataset", metavar="DATASET",
+                        help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--ref", required=True, metavar="NAME", help="reference frame name (or index)")
     parser.add_argument("--query", required=True, metavar="NAME", help="query frame name (or index)")
     parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")

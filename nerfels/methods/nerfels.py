@@ -59,7 +59,7 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
+from nerfels.methods.pnp import PnPMethod, make_pnp
 from nerfels.methods.refine import refine_option_names, split_refine_options
 
 RENDERERS = ("baked", "mlp")
