@@ -3,7 +3,7 @@
 #   1. the equal-wall-time sweep that chose the `cpu` preset (HoloLens mined set);
 #   2. `cpu`-preset training on a synthetic room and on HoloLens (val PSNR over time,
 #      Nerfel vs planar patches overall and > 20 deg, footprint, it/s, strip PNGs);
-#   3. the `paper` preset for the same minutes on HoloLens.
+#   3. the `paper` preset against `cpu` at equal wall time on HoloLens.
 # Usage: bash scripts/results_train.sh [DATA_DIR] [OUT_DIR] [MINUTES] [SWEEP_SECONDS]
 # Timings are wall-clock on whatever else the machine runs: record `uptime` beside them.
 set -euo pipefail
@@ -67,12 +67,57 @@ for name, (dec, ren, batch) in CANDIDATES.items():
     json.dump(results, open(out, "w"), indent=1)
 PYEOF
 
-# 2 + 3. HoloLens: the cpu and the paper preset trained at the same time for the same
-#    minutes (so both see the same machine load), then the synthetic room (cpu preset).
+# 2. HoloLens, cpu preset, MINUTES of training (docs/results.md: 8, while a paper-preset
+#    job ran beside it for the first ~12 minutes), then the synthetic room (6 minutes).
 "$NERFELS" train "$DATA/hololens-000" --mined "$OUT/holo.npz" --out "$OUT/holo-cpu/model.pt" --preset cpu \
   --minutes "$MINUTES" --val-minutes 2 --val-crops 48 --final-val-crops 256 --quiet &
-"$NERFELS" train "$DATA/hololens-000" --mined "$OUT/holo.npz" --out "$OUT/holo-paper/model.pt" --preset paper \
-  --minutes "$MINUTES" --val-minutes 4 --val-crops 48 --final-val-crops 256 --quiet &
+wait
+# cpu vs paper at equal wall time, measured directly (the paper preset's periodic and
+# final crop validation alone would take hours on a CPU): both presets train 240 s at
+# the same time, scored on the same 512 held-out rays (PSNR of the composited colour).
+for preset in cpu paper; do
+  "$PY" - "$OUT/holo" "$preset" 240 "$OUT/eqtime-$preset.json" <<'PYEOF' &
+"""cpu vs paper preset at equal wall time: PSNR on 512 fixed held-out rays (see scripts/results_train.sh)."""
+import json, os, sys, time
+import numpy as np, torch
+from nerfels.mining import MinedSet
+from nerfels.render import render_rays
+from nerfels.train import AutoDecoder, RaySet, TrainConfig, fit
+from nerfels.train.autodecoder import draw_batch
+
+mined_path, preset, seconds, out = sys.argv[1], sys.argv[2], float(sys.argv[3]), sys.argv[4]
+torch.set_num_threads(1)
+mined = MinedSet.load(mined_path)
+rays = RaySet.from_mined(mined)
+val = RaySet.from_mined(mined, np.flatnonzero(mined.is_val))
+batch = draw_batch(val, 512, torch.Generator().manual_seed(123))  # the same rays for every preset
+cfg = TrainConfig.preset(preset, iters=10**9, seed=0)
+cfg = cfg.replace(render=cfg.render.replace(radius=float(mined.radius)))
+tr = AutoDecoder(cfg, mined.n_nerfels, max_seconds=seconds)
+
+def held_out_psnr():
+    tr.decoder.eval()
+    with torch.no_grad():
+        o = render_rays(tr.decoder, tr.codes[batch.nerfel], batch.o, batch.d, cfg.render).final
+    tr.decoder.train()
+    target = torch.where(batch.inside[:, None], batch.rgb, torch.full_like(batch.rgb, cfg.background))
+    pred = o.rgb + (1 - o.alpha[:, None]) * cfg.background
+    return float(-10 * torch.log10(((pred - target) ** 2).mean()))
+
+curve = [(0, 0.0, held_out_psnr())]
+marks = [seconds * 0.5]
+def obs(t, s):
+    if marks and t.seconds >= marks[0]:
+        marks.pop(0)
+        curve.append((t.iteration, round(t.seconds, 1), held_out_psnr()))
+res = fit(tr, rays, max_seconds=seconds, observers=[obs], progress=False)
+curve.append((tr.iteration, round(tr.seconds, 1), held_out_psnr()))
+r = {"preset": preset, "iters": tr.iteration, "seconds": round(tr.seconds, 1), "s_per_it": round(tr.seconds / tr.iteration, 3),
+     "held_out_ray_psnr_curve": curve, "loadavg": os.getloadavg()[0]}
+print(r)
+json.dump(r, open(out, "w"), indent=1)
+PYEOF
+done
 wait
 SYNTH="$OUT/synth-s0"
 if [ -f runs/results/synth-s0/scene.json ]; then SYNTH=runs/results/synth-s0; fi
