@@ -20,6 +20,11 @@ for ds in hololens-000 7scenes-redkitchen; do
   "$NERFELS" compare "$OUT/pnp/$ds-sift" "$OUT/pnp/$ds-disk" "$OUT/pnp/$ds-aliked+lightglue" --out "$OUT/pnp/$ds-compare"
 done
 
+# HoloLens with the stricter pair rule (the smaller of the two directional overlaps).
+"$NERFELS" pairs "$DATA/hololens-000" --stride 1 --combine min --max-pairs 60 --seed 0 --out "$OUT/pairs/hololens-000-min.csv"
+"$NERFELS" eval "$DATA/hololens-000" --pairs "$OUT/pairs/hololens-000-min.csv" --method pnp --features sift \
+  --out "$OUT/pnp/hololens-000-min-sift" --workers "$WORKERS" --no-progress
+
 # The paper's synthetic experiment, PnP part: gt matches with keypoint noise.
 [ -f "$OUT/synth-s0/scene.json" ] || "$NERFELS" synth "$OUT/synth-s0" --seed 0 --frames 60
 "$NERFELS" pairs "$OUT/synth-s0" --stride 1 --max-pairs 100 --seed 0 --out "$OUT/pairs/synth-s0.csv"
