@@ -40,7 +40,7 @@ from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
 from nerfels.mining.canonical import SpherePoints
 from nerfels.mining.crops import crop_camera, extract_crops
-from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, Tracks, associate, backproject,
+from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, associate, backproject,
                                    sample_keypoint_depth, select_tracks, view_directions)
 
 # Bump when a change of this package changes what is mined from the same inputs, so

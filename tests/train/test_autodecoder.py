@@ -7,7 +7,6 @@ import pytest
 import torch
 
 from nerfels.errors import ConfigError
-from nerfels.render import RenderConfig
 from nerfels.train import (AutoDecoder, RaySet, TrainConfig, classify_pixels, crop_rays, fit, init_codes,
                            learning_rate, mean_colour_psnr, render_crops, validate)
 from nerfels.train.autodecoder import FREE, INSIDE, MISS, NO_DEPTH, OCCLUDED
@@ -149,7 +148,7 @@ def test_validation_reports_baseline_distribution_and_bins(trained, tiny_mined):
 
 
 def test_comparison_strip_shows_observed_nerfel_and_planar(trained, tiny_mined):
-    from nerfels.train.validate import comparison_strip, planar_prediction
+    from nerfels.train.validate import comparison_strip
 
     trainer, _ = trained
     m = tiny_mined
