@@ -1,0 +1,122 @@
+"""``nerfels record``: one pair solved with a rerun recording sink attached, or a saved
+event history (``nerfels solve --save-history``) converted into a rerun recording."""
+
+from __future__ import annotations
+
+import argparse
+
+from nerfels.cli.solve import _frame, _parse_option
+
+NAME = "record"
+HELP = "Solve one pair and write a rerun recording (.rrd) of every solver step, or convert a saved history."
+EPILOG = """\
+Writes a .rrd (open it with `rerun run.rrd`; no viewer is started here): the scene
+(reference depth as points, reference / ground-truth / PnP / estimated query cameras,
+Nerfel spheres), per-patch observed, rendered, residual and mask images, and every
+loss term and the pose error per step, on the timelines refine_step and
+inversion_step (nerfels_viz.rerun_sink documents the entity tree).  The file is
+written to a temporary name and renamed when complete, so a failed run leaves any
+earlier recording in place.  With --history FILE.npz the recorded events are replayed
+instead of solving; DATASET with --ref/--query then adds the scene.
+
+examples:
+  nerfels record out/room0 --ref frame-000010 --query frame-000014 --model model.pt --out run.rrd
+  nerfels record out/room0 --ref 10 --query 14 --method planar --option iters=100 --out planar.rrd
+  nerfels solve out/room0 --ref 10 --query 14 --model model.pt --save-history run.npz
+  nerfels record --history run.npz --out run.rrd
+  nerfels record out/room0 --ref 10 --query 14 --history run.npz --out run.rrd
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", nargs="?", default=None,
+                        help="sequence folder (needed unless --history is given)")
+    parser.add_argument("--ref", default=None, metavar="NAME", help="reference frame name (or index)")
+    parser.add_argument("--query", default=None, metavar="NAME", help="query frame name (or index)")
+    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
+    parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar "
+                                                            "(default nerfels)")
+    parser.add_argument("--features", default="sift", help="feature preset (default sift)")
+    parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
+                        help="method option (repeatable), e.g. --option iters=100")
+    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
+                        help="std (pixels) of noise on query keypoints, gt features only (default 0)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
+    parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    parser.add_argument("--history", default=None, metavar="FILE.npz",
+                        help="replay this saved event history instead of solving")
+    parser.add_argument("--out", default="run.rrd", metavar="FILE.rrd", help="recording to write (default run.rrd)")
+    parser.add_argument("--max-points", type=int, default=20000, metavar="N",
+                        help="at most N reference depth points in the scene (default 20000)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+
+    from nerfels.errors import ConfigError
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+    from nerfels_viz.rerun_sink import RerunSink, replay
+
+    if args.threads < 1:
+        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    if args.max_points < 1:
+        raise ConfigError(f"--max-points must be >= 1, got {args.max_points}")
+    out = Path(args.out)
+    if out.suffix != ".rrd":
+        raise ConfigError(f"--out must name a .rrd file, got {args.out!r}")
+    if not out.parent.is_dir():
+        raise ConfigError(f"--out {args.out}: folder {out.parent} does not exist")
+    have_pair = args.ref is not None and args.query is not None
+    if args.history is None and (args.dataset is None or not have_pair):
+        raise ConfigError("nerfels record needs DATASET --ref A --query B (to solve), or --history FILE.npz")
+    if (args.ref is None) != (args.query is None):
+        raise ConfigError("--ref and --query go together")
+    if have_pair and args.dataset is None:
+        raise ConfigError("--ref/--query need DATASET")
+    torch.set_num_threads(args.threads)
+
+    ref = query = T_gt = None
+    if args.dataset is not None and have_pair:
+        from nerfels.data.readers import open_sequence
+
+        seq = open_sequence(args.dataset, format=args.format)
+        ref, query = _frame(seq, args.ref), _frame(seq, args.query)
+        if ref.T_world_cam is not None and query.T_world_cam is not None:
+            T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+            if not np.isfinite(T_gt).all():
+                T_gt = None
+
+    if args.history is not None:
+        from nerfels.solve.events import Recorder
+
+        recorder = Recorder.load(args.history)
+        with RerunSink(out, max_points=args.max_points) as sink:
+            if ref is not None:
+                sink.log_scene(ref, query, T_query_ref_gt=T_gt)
+            n = replay(recorder.events, sink)
+        steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
+        print(f"replayed {n} events from {args.history} (steps: {steps}); wrote {out}")
+        return 0
+
+    from nerfels.methods import MethodContext, get_method
+
+    context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
+                            model_path=Path(args.model) if args.model else None, seed=args.seed,
+                            options=dict(args.option))
+    method = get_method(args.method, context)
+    radius = getattr(getattr(method, "model", None), "radius", None)
+    with RerunSink(out, max_points=args.max_points) as sink:
+        sink.log_scene(ref, query, T_query_ref_gt=T_gt, nerfel_radius=None if radius is None else float(radius))
+        result = method.estimate(ref, query, observers=[sink])
+    line = f"{args.method} on {ref.name} -> {query.name}: {result.status}" + (
+        f" ({result.reason})" if result.reason else "")
+    if T_gt is not None and result.T_query_ref is not None:
+        t, r = pose_errors_np(result.T_query_ref, T_gt)
+        line += f", t_err {float(t):.4f} m, r_err {float(r):.3f} deg"
+    steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
+    print(f"{line}\n  steps: {steps}\n  wrote {out}")
+    return 0 if result.status == "ok" else 1

@@ -1,0 +1,419 @@
+"""A solver observer that writes a rerun recording (``.rrd``), headless.
+
+``RerunSink`` owns its own ``rerun.RecordingStream`` (never rerun's global one) that
+streams into a temporary file next to the target; ``close()`` sends the blueprint,
+flushes and renames the file into place, so a failed run never leaves a half-written
+recording over a good one (``abort()`` / an exception inside ``with`` discards it)::
+
+    with RerunSink("run.rrd") as sink:
+        sink.log_scene(ref, query, T_query_ref_gt=relative_pose(ref.T_world_cam, query.T_world_cam))
+        method.estimate(ref, query, observers=[sink])
+
+**Entity tree** (fixed; ``ENTITY_TREE`` lists it).  ``world`` is the *reference camera
+frame* -- the frame the solver works in (OpenCV axes, ``ViewCoordinates.RDF``), so the
+reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
+
+- ``world/points``: the reference depth lifted to a coloured point cloud (subsampled to
+  at most ``max_points``), static;
+- ``world/ref``, ``world/query_gt``: ``Transform3D`` (static) with a child ``image``
+  holding ``Pinhole`` + ``Image`` (and ``keypoints``, ``Points2D``, when matches are
+  given); ``query_gt`` only with a ground truth;
+- ``world/query_init``: the PnP pose (``StageStart`` of ``refine``), static, ``Pinhole``
+  only; ``world/query_est``: the estimated query camera, one ``Transform3D`` per
+  ``refine_step``, its ``image`` the query image and, with matches, ``image/reprojection``
+  (``LineStrips2D`` from each query keypoint to its reference point projected at the
+  current pose);
+- ``world/nerfels/<i>``: Nerfel ``i``'s sphere at its recovered pose
+  (``Ellipsoids3D`` with the radius given to ``log_scene``, else a point), static once
+  its inversion ends; ``world/nerfels/<i>/hypotheses``: the centres of the inversion's
+  hypotheses per ``inversion_step``;
+- ``nerfels/<p>/{observed,rendered,residual,mask}``: patch ``p`` of the ``refine``
+  stage per ``refine_step`` (Nerfel ``p`` for the nerfels method, the planar/colour
+  patch prediction for the others); ``nerfels/<i>/inversion/{observed,rendered,residual,
+  mask}``: the best hypothesis' crop of Nerfel ``i``'s inversion per ``inversion_step``.
+  Residuals are ``rendered - observed`` averaged over channels and drawn with a diverging
+  map over the fixed range ``[-residual_range, residual_range]`` (the same colours at
+  every step and in every run); pixels outside the mask are grey;
+- ``plots/refine/<term>`` (every loss term, ``lr``), ``plots/refine/patch/<p>`` (each
+  patch's photometric error), ``plots/refine/reprojection_px/{mean,max}``,
+  ``plots/refine/pose_error/{t_err_m,r_err_deg}`` (with a ground truth): ``Scalars``
+  per ``refine_step``; ``plots/inversion/<i>/<term>`` and
+  ``plots/inversion/<i>/hypothesis/<h>`` per ``inversion_step``;
+- ``log``: one ``TextLog`` per stage start and end.
+
+**Timelines**: ``refine_step`` and ``inversion_step`` (the events' ``step``; each
+Nerfel's inversion starts again at 0 on its own entities).  The blueprint (3D view of
+``world``, the loss plots, the first ``blueprint_patches`` patches) is built in code
+and sent with the recording when it is closed.
+"""
+
+from __future__ import annotations
+
+import os
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, transform_points_np
+from nerfels.solve.events import PatchImages, StageEnd, StageStart, StepState
+
+APPLICATION_ID = "nerfels"
+TIMELINES = {"refine": "refine_step", "inversion": "inversion_step"}
+"""Stage name -> the rerun timeline its steps go on (other stages: ``<stage>_step``)."""
+
+ENTITY_TREE = (
+    "world", "world/points", "world/ref", "world/ref/image", "world/query_gt", "world/query_gt/image",
+    "world/query_init", "world/query_est", "world/query_est/image", "world/query_est/image/reprojection",
+    "world/nerfels/<i>", "world/nerfels/<i>/hypotheses",
+    "nerfels/<p>/observed", "nerfels/<p>/rendered", "nerfels/<p>/residual", "nerfels/<p>/mask",
+    "nerfels/<i>/inversion/observed", "nerfels/<i>/inversion/rendered", "nerfels/<i>/inversion/residual",
+    "nerfels/<i>/inversion/mask",
+    "plots/refine/<term>", "plots/refine/patch/<p>", "plots/refine/reprojection_px/mean",
+    "plots/refine/reprojection_px/max", "plots/refine/pose_error/t_err_m", "plots/refine/pose_error/r_err_deg",
+    "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "log",
+)
+"""The documented entity paths (module docstring); ``<i>``/``<p>``/``<h>``/``<term>`` are filled in."""
+
+_MASKED_GREY = np.array([96, 96, 96], np.uint8)
+
+
+def timeline(stage: str) -> str:
+    """The timeline of ``stage``'s steps (``TIMELINES``)."""
+    return TIMELINES.get(stage, f"{stage}_step")
+
+
+def residual_colours(residual: np.ndarray,  # [..., h, w, 3] rendered - observed
+                     mask: np.ndarray,  # [..., h, w] bool
+                     value_range: float) -> np.ndarray:
+    """``[..., h, w, 3]`` uint8: the channel-mean residual on a blue-white-red map.
+
+    ``-value_range`` is pure blue, 0 white, ``+value_range`` pure red (clipped beyond);
+    pixels outside ``mask`` are grey.  The range is fixed by the caller, never taken
+    from the data, so colours compare across steps.
+    """
+    if not value_range > 0:
+        raise ValueError(f"residual range must be > 0, got {value_range}")
+    s = np.clip(np.asarray(residual, np.float64).mean(-1) / value_range, -1.0, 1.0)  # [..., h, w]
+    pos, neg = np.clip(s, 0, 1), np.clip(-s, 0, 1)
+    # red channel fades only for negative values, blue only for positive, green for both
+    rgb = np.stack([1 - neg, 1 - pos - neg, 1 - pos], -1)
+    out = np.round(255 * rgb).astype(np.uint8)
+    out[~np.asarray(mask, bool)] = _MASKED_GREY
+    return out
+
+
+def _u8(rgb: np.ndarray) -> np.ndarray:
+    """Colours in [0, 1] -> uint8 (NaN as black)."""
+    return np.round(255 * np.clip(np.nan_to_num(np.asarray(rgb, np.float64)), 0, 1)).astype(np.uint8)
+
+
+def depth_points(frame: Frame, max_points: int) -> tuple[np.ndarray, np.ndarray]:
+    """(``[N, 3]`` points in the camera frame, ``[N, 3]`` uint8 colours) of the valid
+    depth pixels on a regular grid, ``N <= max_points``.
+
+    Pixel centres are at integer coordinates (docs/conventions.md): ``X = z K^-1 [u, v, 1]``.
+    """
+    H, W = frame.depth.shape
+    stride = max(1, int(np.ceil(np.sqrt(H * W / max(1, max_points)))))
+    v, u = np.mgrid[0:H:stride, 0:W:stride]
+    z = frame.depth[v, u].astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
+    u, v, z = u[ok], v[ok], z[ok]
+    K = np.asarray(frame.K, np.float64)
+    x = (u - K[0, 2] - K[0, 1] * (v - K[1, 2]) / K[1, 1]) / K[0, 0]
+    y = (v - K[1, 2]) / K[1, 1]
+    pts = np.stack([x * z, y * z, z], -1)
+    return pts[:max_points], frame.rgb[v, u][:max_points]
+
+
+def _depth_at(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
+    """``[M]`` depth at the nearest pixel of each ``xy [M, 2]`` (NaN outside / invalid)."""
+    H, W = depth.shape
+    u, v = np.round(xy[:, 0]).astype(int), np.round(xy[:, 1]).astype(int)
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    z = np.full(len(xy), np.nan)
+    z[inside] = depth[v[inside], u[inside]]
+    z[~(z > 0)] = np.nan
+    return z
+
+
+class RerunSink:
+    """Observer writing every event of a solve into a rerun recording (module docstring).
+
+    Args:
+        path: the ``.rrd`` to write (replaced atomically by ``close``).
+        application_id: rerun application id (``"nerfels"``).
+        recording_id: rerun recording id (default: a fresh UUID).
+        max_points: at most this many reference depth points in ``world/points``.
+        residual_range: the fixed colour range of the residual images (colours in [0, 1]).
+        patches: ask the solvers for ``PatchImages`` (``wants = {"patches"}``) and log them.
+        blueprint_patches: how many patches get their own row in the blueprint.
+    """
+
+    def __init__(self, path: str | Path, *, application_id: str = APPLICATION_ID, recording_id: str | None = None,
+                 max_points: int = 20000, residual_range: float = 0.25, patches: bool = True,
+                 blueprint_patches: int = 6):
+        import rerun as rr
+
+        if not residual_range > 0:
+            raise ValueError(f"residual_range must be > 0, got {residual_range}")
+        if max_points < 1:
+            raise ValueError(f"max_points must be >= 1, got {max_points}")
+        self.path = Path(path)
+        self.tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+        self.max_points, self.residual_range = int(max_points), float(residual_range)
+        self.blueprint_patches = int(blueprint_patches)
+        self.wants = frozenset({"patches"}) if patches else frozenset()
+        self.recording_id = recording_id or str(uuid.uuid4())
+        self.rr = rr
+        self.rec = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
+        self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
+        self.T_query_ref_gt: np.ndarray | None = None
+        self.K_query: np.ndarray | None = None
+        self._match_points: tuple[np.ndarray, np.ndarray] | None = None  # (points_ref [M, 3], xy_query [M, 2])
+        self.nerfel_radius: float | None = None
+        self.n_patches = 0  # patches seen in the refine stage
+        self.nerfels_seen: set[int] = set()  # Nerfels seen in inversion stages
+        self.steps: dict[str, int] = {}  # StepStates logged per stage
+        self._closed = False
+        self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
+
+    # -- scene context ----------------------------------------------------------------
+
+    def _camera(self, entity: str, frame: Frame, T_ref_cam: np.ndarray | None, image: bool,
+                colour: tuple[int, int, int], static: bool = True) -> None:
+        rr = self.rr
+        if T_ref_cam is not None:
+            self.rec.log(entity, rr.Transform3D(translation=T_ref_cam[:3, 3], mat3x3=T_ref_cam[:3, :3]),
+                         static=static)
+        K = np.asarray(frame.K, np.float64).copy()
+        K[:2, 2] += 0.5  # rerun puts pixel (0, 0)'s corner at 0; ours has its centre there
+        self.rec.log(f"{entity}/image", rr.Pinhole(image_from_camera=K, resolution=[frame.width, frame.height],
+                                                   camera_xyz=rr.ViewCoordinates.RDF, color=colour,
+                                                   image_plane_distance=0.2), static=True)
+        if image:
+            self.rec.log(f"{entity}/image", rr.Image(frame.rgb), static=True)
+
+    def log_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
+                  matches: Any = None, nerfel_radius: float | None = None) -> None:
+        """Log the static scene once, before solving: the reference depth as points, both
+        cameras with their images, the ground-truth query camera (when given) and the
+        matches' keypoints (a ``PairMatches``, optional).  ``nerfel_radius`` (metres) draws
+        the Nerfels as spheres."""
+        rr = self.rr
+        pts, cols = depth_points(ref, self.max_points)
+        self.rec.log("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)), static=True)
+        self._camera("world/ref", ref, np.eye(4), True, (80, 160, 255))
+        self.K_query = np.asarray(query.K, np.float64)
+        self._camera("world/query_est", query, None, True, (255, 140, 0))
+        if T_query_ref_gt is not None:
+            T_gt = np.asarray(T_query_ref_gt, np.float64)
+            if T_gt.shape != (4, 4) or not np.isfinite(T_gt).all():
+                raise ValueError(f"T_query_ref_gt must be a finite [4, 4] pose, got shape {T_gt.shape}")
+            self.T_query_ref_gt = T_gt
+            self._camera("world/query_gt", query, invert_pose(T_gt), True, (60, 200, 60))
+        if matches is not None:
+            xy_ref, xy_query = np.asarray(matches.xy_ref, np.float64), np.asarray(matches.xy_query, np.float64)
+            self.rec.log("world/ref/image/keypoints", rr.Points2D(xy_ref + 0.5, colors=(80, 160, 255)), static=True)
+            self.rec.log("world/query_est/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(255, 140, 0)),
+                         static=True)
+            if T_query_ref_gt is not None:
+                self.rec.log("world/query_gt/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(60, 200, 60)),
+                             static=True)
+            # reference points of the matches (depth at the keypoint) for the reprojection lines
+            z = _depth_at(ref.depth, xy_ref)
+            ok = np.isfinite(z)
+            K = np.asarray(ref.K, np.float64)
+            ray = np.linalg.solve(K, np.concatenate([xy_ref[ok], np.ones((ok.sum(), 1))], 1).T).T
+            self._match_points = (ray * z[ok, None], xy_query[ok])
+        if nerfel_radius is not None:
+            if not nerfel_radius > 0:
+                raise ValueError(f"nerfel_radius must be > 0 metres, got {nerfel_radius}")
+            self.nerfel_radius = float(nerfel_radius)
+
+    # -- events -----------------------------------------------------------------------
+
+    def on_event(self, event) -> None:
+        if self._closed:
+            raise RuntimeError(f"RerunSink for {self.path} is closed")
+        if isinstance(event, StepState):
+            self.rec.set_time(timeline(event.stage), sequence=int(event.step))
+            if event.stage == "inversion":
+                self._inversion_step(event)
+            else:
+                self._refine_step(event)
+            self.steps[event.stage] = self.steps.get(event.stage, 0) + 1
+        elif isinstance(event, StageStart):
+            self.rec.reset_time()
+            who = "" if event.nerfel is None else f" (Nerfel {event.nerfel})"
+            self.rec.log("log", self.rr.TextLog(f"{event.stage}{who} start: {event.info}"))
+            if event.stage == "refine":
+                T = np.asarray(event.T_query_ref, np.float64)
+                self.rec.log("world/query_init", self.rr.Transform3D(translation=invert_pose(T)[:3, 3],
+                                                                     mat3x3=invert_pose(T)[:3, :3]), static=True)
+                if self.K_query is not None:
+                    w, h = (event.info.get("image_size") or [None, None])[:2]
+                    if w is not None:
+                        K = self.K_query.copy()
+                        K[:2, 2] += 0.5
+                        self.rec.log("world/query_init/image", self.rr.Pinhole(
+                            image_from_camera=K, resolution=[w, h], camera_xyz=self.rr.ViewCoordinates.RDF,
+                            color=(200, 60, 200), image_plane_distance=0.15), static=True)
+        elif isinstance(event, StageEnd):
+            self.rec.reset_time()
+            who = "" if event.nerfel is None else f" (Nerfel {event.nerfel})"
+            self.rec.log("log", self.rr.TextLog(f"{event.stage}{who} end after {event.seconds:.2f} s: "
+                                                f"{event.result.get('status')} {event.result.get('message', '')}"))
+            if event.stage == "inversion" and event.nerfel is not None:
+                self._nerfel_sphere(int(event.nerfel), np.asarray(event.T_query_ref, np.float64))
+        else:
+            raise TypeError(f"RerunSink: not an event: {type(event).__name__}")
+
+    def _scalars(self, prefix: str, values: dict[str, float]) -> None:
+        for name, value in values.items():
+            if value is not None and np.isfinite(value):
+                self.rec.log(f"{prefix}/{name}", self.rr.Scalars(float(value)))
+
+    def _patch_images(self, prefix: str, patches: PatchImages, index: int) -> None:
+        rr = self.rr
+        self.rec.log(f"{prefix}/observed", rr.Image(_u8(patches.observed[index])))
+        self.rec.log(f"{prefix}/rendered", rr.Image(_u8(patches.rendered[index])))
+        self.rec.log(f"{prefix}/residual", rr.Image(residual_colours(patches.residual[index], patches.mask[index],
+                                                                     self.residual_range)))
+        self.rec.log(f"{prefix}/mask", rr.Image(patches.mask[index].astype(np.uint8) * 255))
+
+    def _refine_step(self, s: StepState) -> None:
+        rr = self.rr
+        base = f"plots/{s.stage}"
+        self._scalars(base, {**s.losses, "lr": s.lr})
+        T = np.asarray(s.T_query_ref, np.float64)
+        if s.patch_losses is not None:
+            self.n_patches = max(self.n_patches, len(s.patch_losses))
+            self._scalars(f"{base}/patch", {str(p): v for p, v in enumerate(s.patch_losses)})
+        if s.reprojection_px is not None and len(s.reprojection_px):
+            self._scalars(f"{base}/reprojection_px", {"mean": float(np.mean(s.reprojection_px)),
+                                                      "max": float(np.max(s.reprojection_px))})
+        if self.T_query_ref_gt is not None and np.isfinite(T).all():
+            t_err, r_err = pose_errors_np(T, self.T_query_ref_gt)
+            self._scalars(f"{base}/pose_error", {"t_err_m": float(t_err), "r_err_deg": float(r_err)})
+        if s.stage == "refine" and np.isfinite(T).all():
+            T_ref_query = invert_pose(T)
+            self.rec.log("world/query_est", rr.Transform3D(translation=T_ref_query[:3, 3], mat3x3=T_ref_query[:3, :3]))
+            if self._match_points is not None and self.K_query is not None:
+                X, xy = self._match_points
+                p = transform_points_np(T, X) @ self.K_query.T
+                front = p[:, 2] > 1e-9
+                proj = p[front, :2] / p[front, 2:]
+                strips = np.stack([xy[front], proj], 1) + 0.5  # [M, 2, 2]
+                self.rec.log("world/query_est/image/reprojection", rr.LineStrips2D(strips, colors=(255, 60, 60)))
+        if s.patches is not None:
+            for p in range(s.patches.mask.shape[0]):
+                self._patch_images(f"nerfels/{p}", s.patches, p)
+
+    def _inversion_step(self, s: StepState) -> None:
+        rr = self.rr
+        i = -1 if s.nerfel is None else int(s.nerfel)
+        self.nerfels_seen.add(i)
+        base = f"plots/inversion/{i}"
+        self._scalars(base, s.losses)
+        per = s.patch_losses
+        if per is not None:
+            self._scalars(f"{base}/hypothesis", {str(h): v for h, v in enumerate(per)})
+        T = np.asarray(s.T_query_ref, np.float64).reshape(-1, 4, 4)  # [H, 4, 4] T_ref_nerfel hypotheses
+        self.rec.log(f"world/nerfels/{i}/hypotheses", rr.Points3D(T[:, :3, 3], colors=(255, 200, 0),
+                                                                   radii=rr.Radius.ui_points(4.0)))
+        if s.patches is not None:
+            best = 0
+            if per is not None and np.isfinite(per).any():
+                best = int(np.nanargmin(per))
+            self._patch_images(f"nerfels/{i}/inversion", s.patches, best)
+
+    def _nerfel_sphere(self, i: int, T_ref_nerfel: np.ndarray) -> None:
+        rr = self.rr
+        T = T_ref_nerfel.reshape(4, 4)
+        if self.nerfel_radius is not None:
+            from scipy.spatial.transform import Rotation
+
+            q = Rotation.from_matrix(T[:3, :3]).as_quat()  # xyzw, rerun's order
+            self.rec.log(f"world/nerfels/{i}", rr.Ellipsoids3D(
+                centers=[T[:3, 3]], half_sizes=[[self.nerfel_radius] * 3], quaternions=[q], colors=(255, 200, 0),
+                labels=[str(i)], fill_mode="wireframe"), static=True)
+        else:
+            self.rec.log(f"world/nerfels/{i}", rr.Points3D([T[:3, 3]], colors=(255, 200, 0), labels=[str(i)],
+                                                           radii=rr.Radius.ui_points(6.0)), static=True)
+        self.nerfels_seen.add(i)
+
+    # -- blueprint and file -----------------------------------------------------------
+
+    def blueprint(self):
+        """The view layout: the 3D scene, the loss plots and the first patches."""
+        import rerun.blueprint as rrb
+
+        plots = [rrb.TimeSeriesView(origin="plots/refine", name="refine losses")]
+        plots += [rrb.TimeSeriesView(origin=f"plots/inversion/{i}", name=f"inversion {i}")
+                  for i in sorted(self.nerfels_seen)[: self.blueprint_patches]]
+        n = max(self.n_patches, len(self.nerfels_seen))
+        rows = [rrb.Horizontal(*(rrb.Spatial2DView(origin=f"nerfels/{p}/{kind}", name=f"{p} {kind}")
+                                 for kind in ("observed", "rendered", "residual", "mask")))
+                for p in range(min(n, self.blueprint_patches))]
+        right = [rrb.Tabs(*plots)]
+        if rows:
+            right.append(rrb.Vertical(*rows))
+        return rrb.Blueprint(
+            rrb.Horizontal(
+                rrb.Vertical(rrb.Spatial3DView(origin="world", name="scene"),
+                             rrb.TextLogView(origin="log", name="stages"), row_shares=[4, 1]),
+                rrb.Vertical(*right),
+            ),
+            collapse_panels=False,
+        )
+
+    def close(self) -> Path:
+        """Send the blueprint, flush, and move the recording to ``path``; returns it."""
+        if self._closed:
+            return self.path
+        self._closed = True
+        try:
+            self.rec.send_blueprint(self.blueprint(), make_active=True, make_default=True)
+            self.rec.flush()
+            self.rec.disconnect()  # closes the file (writes rerun's footer)
+        except BaseException:
+            self.tmp_path.unlink(missing_ok=True)
+            raise
+        os.replace(self.tmp_path, self.path)
+        return self.path
+
+    def abort(self) -> None:
+        """Stop recording and delete the temporary file; ``path`` is left as it was."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.rec.disconnect()
+        finally:
+            self.tmp_path.unlink(missing_ok=True)
+
+    def __enter__(self) -> "RerunSink":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+def replay(events, sink: RerunSink) -> int:
+    """Feed recorded events (``Recorder.events``) to ``sink``; the number fed."""
+    n = 0
+    for event in events:
+        sink.on_event(event)
+        n += 1
+    return n
+
+
+__all__ = ["RerunSink", "replay", "residual_colours", "depth_points", "timeline", "TIMELINES", "ENTITY_TREE",
+           "APPLICATION_ID"]
