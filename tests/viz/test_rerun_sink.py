@@ -1,0 +1,253 @@
+"""``nerfels_viz.rerun_sink`` and ``nerfels record``: recordings of a short planar solve
+on a tiny synthetic pair pass ``rerun rrd verify`` and, read back with rerun's own
+reader (``rerun.chunk.RrdReader``), hold the documented entities with one row per
+emitted step on each timeline and the values the solver emitted; hand-made inversion
+events fill the ``inversion_step`` timeline; the file is replaced atomically."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from nerfels.cli import main  # noqa: E402
+from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose  # noqa: E402
+from nerfels.methods import MethodContext, get_method  # noqa: E402
+from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, StepState  # noqa: E402
+from nerfels_viz.rerun_sink import RerunSink, depth_points, residual_colours  # noqa: E402
+
+RERUN_CLI = Path(sys.executable).parent / "rerun"
+ITERS = 12
+
+
+def read_rrd(path: Path) -> tuple[set[str], dict[tuple[str, str], list]]:
+    """(static entity paths, {(entity, timeline): [(step, record batch row dict), ...]})."""
+    static: set[str] = set()
+    rows: dict[tuple[str, str], list] = defaultdict(list)
+    reader = rr.chunk.RrdReader(path)
+    for chunk in reader.stream():
+        if chunk.is_static:
+            static.add(chunk.entity_path)
+            continue
+        batch = chunk.to_record_batch()
+        if "log_time" in batch.schema.names:  # wall-clock ns: pyarrow cannot make datetimes of them
+            batch = batch.drop_columns(["log_time"])
+        batch = batch.to_pylist()
+        for tl in chunk.timeline_names:
+            if tl != "log_time":
+                rows[(chunk.entity_path, tl)] += [(row[tl], row) for row in batch]
+    for key in rows:
+        rows[key].sort(key=lambda r: r[0])
+    return static, rows
+
+
+def verify(path: Path) -> None:
+    if not RERUN_CLI.exists():
+        pytest.skip(f"the rerun CLI is not installed next to {sys.executable}")
+    proc = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(path)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+
+
+@pytest.fixture(scope="module")
+def seq_path(tmp_path_factory) -> Path:
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("rr") / "seq"
+    write_synthetic_sequence(root, SynthConfig(frames=3, width=160, height=120), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def solved(seq_path, tmp_path_factory):
+    """One planar solve with a Recorder and a RerunSink attached: (frames, result, recorder, rrd)."""
+    from nerfels.data.readers import open_sequence
+
+    seq = open_sequence(seq_path)
+    ref, query = seq[0], seq[1]
+    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+    method = get_method("planar", MethodContext(features="gt", options={"iters": ITERS}))
+    rec = Recorder(wants={"patches"})
+    out = tmp_path_factory.mktemp("rr_out") / "planar.rrd"
+    matches = method.pnp.pipeline.match_pair(ref, query, np.random.default_rng(0))
+    with RerunSink(out, recording_id="planar-test") as sink:
+        sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches)
+        res = method.estimate(ref, query, observers=[rec, sink])
+    assert res.status == "ok", res.reason
+    return ref, query, T_gt, res, rec, out
+
+
+def test_residual_colours_use_the_fixed_range():
+    res = np.zeros((1, 5, 3))
+    res[0, 1] = 0.5  # +range: red
+    res[0, 2] = -0.5  # -range: blue
+    res[0, 3] = 1.0  # beyond the range: clipped to red
+    res[0, 4] = 0.25  # half the range: pink
+    mask = np.ones((1, 5), bool)
+    out = residual_colours(res, mask, 0.5)
+    np.testing.assert_array_equal(out[0], [[255, 255, 255], [255, 0, 0], [0, 0, 255], [255, 0, 0], [255, 128, 128]])
+    mask[0, 0] = False
+    assert residual_colours(res, mask, 0.5)[0, 0].tolist() == [96, 96, 96]
+    # the range, not the data, fixes the colours: scaling the data changes them
+    assert residual_colours(res * 0.5, np.ones((1, 5), bool), 0.5)[0, 1].tolist() == [255, 128, 128]
+    with pytest.raises(ValueError, match="range"):
+        residual_colours(res, mask, 0.0)
+
+
+def test_depth_points_reproject_to_their_pixels():
+    from nerfels.data.frame import Frame
+
+    H, W = 30, 40
+    K = np.array([[50.0, 0, 19.5], [0, 55.0, 14.5], [0, 0, 1]])
+    v, u = np.mgrid[0:H, 0:W]
+    depth = (1.0 + 0.01 * u + 0.02 * v).astype(np.float32)
+    depth[0, 0] = 0  # invalid
+    rgb = np.zeros((H, W, 3), np.uint8)
+    rgb[..., 0] = u
+    frame = Frame(name="f", rgb=rgb, depth=depth, K=K, T_world_cam=np.eye(4))
+    pts, cols = depth_points(frame, max_points=300)
+    assert 0 < len(pts) <= 300 and len(cols) == len(pts)
+    p = pts @ K.T
+    uv = p[:, :2] / p[:, 2:]
+    np.testing.assert_allclose(uv, np.round(uv), atol=1e-9)  # every point lands on a pixel centre
+    ui, vi = np.round(uv).astype(int).T
+    np.testing.assert_allclose(pts[:, 2], depth[vi, ui], rtol=1e-6)
+    np.testing.assert_array_equal(cols[:, 0], ui)
+    assert not ((ui == 0) & (vi == 0)).any()
+
+
+def test_recording_of_a_planar_solve(solved):
+    ref, query, T_gt, res, rec, out = solved
+    verify(out)
+    reader = rr.chunk.RrdReader(out)
+    assert [r.recording_id for r in reader.recordings()] == ["planar-test"]
+    assert len(reader.blueprints()) == 1  # the blueprint travels with the recording
+    assert rr.get_global_data_recording() is None  # the sink never touched rerun's global stream
+    static, rows = read_rrd(out)
+    for path in ("/world", "/world/points", "/world/ref", "/world/ref/image", "/world/query_gt",
+                 "/world/query_gt/image", "/world/query_init", "/world/query_est/image",
+                 "/world/ref/image/keypoints", "/world/query_est/image/keypoints"):
+        assert path in static, path
+    steps = rec.steps("refine")
+    n = len(steps)
+    assert n == ITERS + 1
+    P = steps[0].patches.mask.shape[0]
+    timed = [f"/plots/refine/{t}" for t in ("total", "reprojection", "photometric", "lr")]
+    timed += [f"/plots/refine/pose_error/{t}" for t in ("t_err_m", "r_err_deg")]
+    timed += [f"/plots/refine/reprojection_px/{t}" for t in ("mean", "max")]
+    timed += ["/world/query_est", "/world/query_est/image/reprojection"]
+    timed += [f"/nerfels/{p}/{k}" for p in range(P) for k in ("observed", "rendered", "residual", "mask")]
+    for path in timed:
+        got = [s for s, _ in rows[(path, "refine_step")]]
+        assert got == [s.step for s in steps], path  # one row per emitted step
+    assert not any(tl == "inversion_step" for _, tl in rows)
+    # values: the losses as emitted, the pose error of each step's pose, the final camera
+    total = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/total", "refine_step")]]
+    np.testing.assert_allclose(total, rec.history("refine", "total"), rtol=1e-12)
+    r_err = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/pose_error/r_err_deg", "refine_step")]]
+    np.testing.assert_allclose(r_err, [pose_errors_np(s.T_query_ref, T_gt)[1] for s in steps], rtol=1e-9)
+    last = rows[("/world/query_est", "refine_step")][-1][1]
+    np.testing.assert_allclose(last["Transform3D:translation"][0], invert_pose(res.T_query_ref)[:3, 3], atol=1e-9)
+    patch0 = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/patch/0", "refine_step")]]
+    np.testing.assert_allclose(patch0, [s.patch_losses[0] for s in steps], rtol=1e-12)
+    img = rows[("/nerfels/0/observed", "refine_step")][-1][1]
+    h, w = steps[-1].patches.mask.shape[1:]
+    expect = np.round(255 * np.clip(steps[-1].patches.observed[0], 0, 1)).astype(np.uint8)
+    np.testing.assert_array_equal(np.array(img["Image:buffer"][0], np.uint8).reshape(h, w, 3), expect)
+
+
+def test_cli_record_and_history_replay(seq_path, solved, tmp_path, capsys):
+    out = tmp_path / "cli.rrd"
+    assert main(["record", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+                 "--option", f"iters={ITERS}", "--out", str(out)]) == 0
+    assert f"refine {ITERS + 1}" in capsys.readouterr().out
+    verify(out)
+    static, rows = read_rrd(out)
+    assert "/world/query_gt" in static and len(rows[("/plots/refine/total", "refine_step")]) == ITERS + 1
+    # a saved history replays into the same timeline, with the scene when the pair is given
+    *_, rec, _ = solved
+    hist = tmp_path / "run.npz"
+    rec.save(hist)
+    for extra, has_scene in (([], False), ([str(seq_path), "--ref", "0", "--query", "1"], True)):
+        conv = tmp_path / f"hist{int(has_scene)}.rrd"
+        assert main(["record", *extra, "--history", str(hist), "--out", str(conv)]) == 0
+        assert f"refine {ITERS + 1}" in capsys.readouterr().out
+        verify(conv)
+        static, rows = read_rrd(conv)
+        assert ("/world/points" in static) == has_scene and "/world/query_init" in static
+        total = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/total", "refine_step")]]
+        np.testing.assert_allclose(total, rec.history("refine", "total"), rtol=1e-12)
+        assert len(rows[("/nerfels/0/residual", "refine_step")]) == ITERS + 1
+
+
+def _inversion_events(nerfel: int, H: int = 3, steps: int = 4, S: int = 6):
+    rng = np.random.default_rng(nerfel)
+    T0 = np.tile(np.eye(4), (H, 1, 1))
+    T0[:, :3, 3] = [0.1 * nerfel, 0.0, 2.0]
+    yield StageStart(stage="inversion", nerfel=nerfel, config={}, T_query_ref=T0, info={"n_hypotheses": H})
+    for k in range(steps):
+        per = rng.uniform(0.1, 1.0, H)
+        obs = rng.uniform(0, 1, (H, S, S, 3))
+        ren = rng.uniform(0, 1, (H, S, S, 3))
+        uv = np.zeros((H, S, S, 2))
+        patches = PatchImages(uv=uv, rendered=ren, observed=obs, residual=ren - obs, mask=np.ones((H, S, S), bool))
+        yield StepState(stage="inversion", step=k, nerfel=nerfel, T_query_ref=T0, losses={"total": float(per.min()),
+                        "photometric": 0.5}, lr=0.01, patch_losses=per, patch_counts=np.full(H, S * S),
+                        patches=patches)
+    yield StageEnd(stage="inversion", nerfel=nerfel, result={"status": "ok"}, T_query_ref=T0[0], seconds=0.1)
+
+
+def test_inversion_events_fill_the_inversion_timeline(tmp_path):
+    out = tmp_path / "inv.rrd"
+    events = [e for i in range(2) for e in _inversion_events(i)]
+    with RerunSink(out) as sink:
+        for e in events:
+            sink.on_event(e)
+    verify(out)
+    static, rows = read_rrd(out)
+    for i in range(2):
+        assert f"/world/nerfels/{i}" in static
+        for path in (f"/plots/inversion/{i}/total", f"/plots/inversion/{i}/hypothesis/2",
+                     f"/world/nerfels/{i}/hypotheses", f"/nerfels/{i}/inversion/residual"):
+            assert [s for s, _ in rows[(path, "inversion_step")]] == [0, 1, 2, 3], path
+        # the crop shown is the best hypothesis' one
+        steps = [e for e in events if isinstance(e, StepState) and e.nerfel == i]
+        for (_, row), s in zip(rows[(f"/nerfels/{i}/inversion/observed", "inversion_step")], steps):
+            best = int(np.argmin(s.patch_losses))
+            expect = np.round(255 * s.patches.observed[best]).astype(np.uint8)
+            np.testing.assert_array_equal(np.array(row["Image:buffer"][0], np.uint8).reshape(6, 6, 3), expect)
+    assert not any(tl == "refine_step" for _, tl in rows)
+
+
+def test_failed_run_leaves_the_old_recording(tmp_path):
+    out = tmp_path / "keep.rrd"
+    out.write_bytes(b"a good recording")
+    with pytest.raises(RuntimeError, match="boom"):
+        with RerunSink(out) as sink:
+            sink.on_event(next(_inversion_events(0)))
+            raise RuntimeError("boom")
+    assert out.read_bytes() == b"a good recording"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.rrd"]  # no temporary file left behind
+    with RerunSink(out) as sink:
+        pass
+    verify(out)  # a complete run replaces it
+
+
+def test_cli_errors_name_the_problem(seq_path, tmp_path, capsys):
+    assert main(["record", "--out", str(tmp_path / "x.rrd")]) == 1
+    assert "--history" in capsys.readouterr().err
+    assert main(["record", str(seq_path), "--ref", "0", "--query", "1", "--out", str(tmp_path / "x.txt")]) == 1
+    assert ".rrd" in capsys.readouterr().err
+    assert main(["record", str(seq_path), "--ref", "0", "--query", "1", "--out", str(tmp_path / "no" / "x.rrd")]) == 1
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["record", str(seq_path), "--ref", "0", "--query", "nope", "--method", "planar", "--features", "gt",
+                 "--out", str(tmp_path / "x.rrd")]) == 1
+    assert "frame 'nope'" in capsys.readouterr().err
+    assert not (tmp_path / "x.rrd").exists()
+    with pytest.raises(ValueError, match="residual_range"):
+        RerunSink(tmp_path / "y.rrd", residual_range=0)
