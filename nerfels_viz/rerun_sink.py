@@ -28,8 +28,9 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   its inversion ends; ``world/nerfels/<i>/hypotheses``: the centres of the inversion's
   hypotheses per ``inversion_step``;
 - ``nerfels/<p>/{observed,rendered,residual,mask}``: patch ``p`` of the ``refine``
-  stage per ``refine_step`` (Nerfel ``p`` for the nerfels method, the planar/colour
-  patch prediction for the others); ``nerfels/<i>/inversion/{observed,rendered,residual,
+  stage per ``refine_step`` (for the nerfels method ``p`` is the Nerfel's index -- the
+  same ``i`` as its inversion -- for planar/colour the patch prediction of keypoint
+  ``p``); ``nerfels/<i>/inversion/{observed,rendered,residual,
   mask}``: the best hypothesis' crop of Nerfel ``i``'s inversion per ``inversion_step``.
   Residuals are ``rendered - observed`` averaged over channels and drawn with a diverging
   map over the fixed range ``[-residual_range, residual_range]`` (the same colours at
@@ -177,6 +178,9 @@ class RerunSink:
         self.nerfel_radius: float | None = None
         self.n_patches = 0  # patches seen in the refine stage
         self.nerfels_seen: set[int] = set()  # Nerfels seen in inversion stages
+        # Nerfels whose inversion ended, in order: the refine stage's patch p is the p-th
+        # of them (a keypoint whose crop could not be cut has no inversion and no patch)
+        self.inverted: list[int] = []
         self.steps: dict[str, int] = {}  # StepStates logged per stage
         self._closed = False
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
@@ -268,6 +272,8 @@ class RerunSink:
             self.rec.log("log", self.rr.TextLog(f"{event.stage}{who} end after {event.seconds:.2f} s: "
                                                 f"{event.result.get('status')} {event.result.get('message', '')}"))
             if event.stage == "inversion" and event.nerfel is not None:
+                if int(event.nerfel) not in self.inverted:
+                    self.inverted.append(int(event.nerfel))
                 self._nerfel_sphere(int(event.nerfel), np.asarray(event.T_query_ref, np.float64))
         else:
             raise TypeError(f"RerunSink: not an event: {type(event).__name__}")
@@ -285,14 +291,20 @@ class RerunSink:
                                                                      self.residual_range)))
         self.rec.log(f"{prefix}/mask", rr.Image(patches.mask[index].astype(np.uint8) * 255))
 
+    def patch_name(self, p: int, n_patches: int) -> int:
+        """The ``nerfels/<i>`` index of the refine stage's patch ``p``: the Nerfel it
+        renders when every patch is an inverted Nerfel, else ``p`` itself."""
+        return self.inverted[p] if len(self.inverted) == n_patches else p
+
     def _refine_step(self, s: StepState) -> None:
         rr = self.rr
         base = f"plots/{s.stage}"
         self._scalars(base, {**s.losses, "lr": s.lr})
         T = np.asarray(s.T_query_ref, np.float64)
         if s.patch_losses is not None:
-            self.n_patches = max(self.n_patches, len(s.patch_losses))
-            self._scalars(f"{base}/patch", {str(p): v for p, v in enumerate(s.patch_losses)})
+            P = len(s.patch_losses)
+            self.n_patches = max(self.n_patches, P)
+            self._scalars(f"{base}/patch", {str(self.patch_name(p, P)): v for p, v in enumerate(s.patch_losses)})
         if s.reprojection_px is not None and len(s.reprojection_px):
             self._scalars(f"{base}/reprojection_px", {"mean": float(np.mean(s.reprojection_px)),
                                                       "max": float(np.max(s.reprojection_px))})
@@ -310,8 +322,9 @@ class RerunSink:
                 strips = np.stack([xy[front], proj], 1) + 0.5  # [M, 2, 2]
                 self.rec.log("world/query_est/image/reprojection", rr.LineStrips2D(strips, colors=(255, 60, 60)))
         if s.patches is not None:
-            for p in range(s.patches.mask.shape[0]):
-                self._patch_images(f"nerfels/{p}", s.patches, p)
+            P = s.patches.mask.shape[0]
+            for p in range(P):
+                self._patch_images(f"nerfels/{self.patch_name(p, P)}", s.patches, p)
 
     def _inversion_step(self, s: StepState) -> None:
         rr = self.rr
@@ -340,7 +353,7 @@ class RerunSink:
             q = Rotation.from_matrix(T[:3, :3]).as_quat()  # xyzw, rerun's order
             self.rec.log(f"world/nerfels/{i}", rr.Ellipsoids3D(
                 centers=[T[:3, 3]], half_sizes=[[self.nerfel_radius] * 3], quaternions=[q], colors=(255, 200, 0),
-                labels=[str(i)], fill_mode="wireframe"), static=True)
+                labels=[str(i)], fill_mode=rr.components.FillMode.MajorWireframe), static=True)
         else:
             self.rec.log(f"world/nerfels/{i}", rr.Points3D([T[:3, 3]], colors=(255, 200, 0), labels=[str(i)],
                                                            radii=rr.Radius.ui_points(6.0)), static=True)
@@ -355,10 +368,10 @@ class RerunSink:
         plots = [rrb.TimeSeriesView(origin="plots/refine", name="refine losses")]
         plots += [rrb.TimeSeriesView(origin=f"plots/inversion/{i}", name=f"inversion {i}")
                   for i in sorted(self.nerfels_seen)[: self.blueprint_patches]]
-        n = max(self.n_patches, len(self.nerfels_seen))
+        names = [self.patch_name(p, self.n_patches) for p in range(self.n_patches)] or sorted(self.nerfels_seen)
         rows = [rrb.Horizontal(*(rrb.Spatial2DView(origin=f"nerfels/{p}/{kind}", name=f"{p} {kind}")
                                  for kind in ("observed", "rendered", "residual", "mask")))
-                for p in range(min(n, self.blueprint_patches))]
+                for p in names[: self.blueprint_patches]]
         right = [rrb.Tabs(*plots)]
         if rows:
             right.append(rrb.Vertical(*rows))

@@ -28,6 +28,21 @@ examples:
 """
 
 
+class _KnownMatches:
+    """A feature pipeline handing out matches computed once, so the scene's keypoints
+    are exactly those the method solves with and nothing is matched twice."""
+
+    def __init__(self, pipeline, matches):
+        self.pipeline, self.matches = pipeline, matches
+        self.name = getattr(pipeline, "name", "features")
+
+    def extract(self, frame):
+        return self.pipeline.extract(frame)
+
+    def match_pair(self, ref, query, rng):
+        return self.matches
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", nargs="?", default=None,
                         help="sequence folder (needed unless --history is given)")
@@ -109,8 +124,16 @@ def run(args: argparse.Namespace) -> int:
                             options=dict(args.option))
     method = get_method(args.method, context)
     radius = getattr(getattr(method, "model", None), "radius", None)
+    matches = None
+    pnp = getattr(method, "pnp", None)  # every refining method runs the pnp method's stages first
+    if pnp is not None and hasattr(pnp, "pipeline"):
+        from nerfels.methods.pnp import pair_seed
+
+        matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
+        pnp.pipeline = _KnownMatches(pnp.pipeline, matches)
     with RerunSink(out, max_points=args.max_points) as sink:
-        sink.log_scene(ref, query, T_query_ref_gt=T_gt, nerfel_radius=None if radius is None else float(radius))
+        sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches,
+                       nerfel_radius=None if radius is None else float(radius))
         result = method.estimate(ref, query, observers=[sink])
     line = f"{args.method} on {ref.name} -> {query.name}: {result.status}" + (
         f" ({result.reason})" if result.reason else "")

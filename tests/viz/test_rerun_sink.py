@@ -168,7 +168,9 @@ def test_cli_record_and_history_replay(seq_path, solved, tmp_path, capsys):
     assert f"refine {ITERS + 1}" in capsys.readouterr().out
     verify(out)
     static, rows = read_rrd(out)
-    assert "/world/query_gt" in static and len(rows[("/plots/refine/total", "refine_step")]) == ITERS + 1
+    assert {"/world/query_gt", "/world/ref/image/keypoints"} <= static
+    assert len(rows[("/plots/refine/total", "refine_step")]) == ITERS + 1
+    assert len(rows[("/world/query_est/image/reprojection", "refine_step")]) == ITERS + 1
     # a saved history replays into the same timeline, with the scene when the pair is given
     *_, rec, _ = solved
     hist = tmp_path / "run.npz"
@@ -251,3 +253,41 @@ def test_cli_errors_name_the_problem(seq_path, tmp_path, capsys):
     assert not (tmp_path / "x.rrd").exists()
     with pytest.raises(ValueError, match="residual_range"):
         RerunSink(tmp_path / "y.rrd", residual_range=0)
+
+
+def test_cli_record_nerfels_method(tmp_path_factory, capsys):
+    """The nerfels method end to end: one inversion per Nerfel on ``inversion_step``, the
+    spheres at the model's radius, the refine patches under the Nerfels' own indices."""
+    import torch
+
+    from nerfels.train import load_model
+
+    from ..methods.conftest import make_nerfels_scene
+
+    scene = make_nerfels_scene(tmp_path_factory.getbasetemp())  # shared with tests/methods and tests/cli
+    out = tmp_path_factory.mktemp("rr_nerfels") / "nerfels.rrd"
+    before = torch.get_num_threads()
+    try:
+        assert main(["record", str(scene.seq), "--ref", "0", "--query", "1", "--model", str(scene.model),
+                     "--features", "gt", "--keypoint-noise", "1", "--option", "iters=6", "--option", "inversion_iters=4",
+                     "--option", "inversion_hypotheses=2", "--option", "patch_size=8", "--out", str(out)]) == 0
+    finally:
+        torch.set_num_threads(before)
+    assert "refine 7" in capsys.readouterr().out
+    verify(out)
+    static, rows = read_rrd(out)
+    inverted = sorted({int(e.split("/")[3]) for e, tl in rows if e.startswith("/plots/inversion/")})
+    assert inverted
+    radius = float(load_model(scene.model).radius)
+    reader = rr.chunk.RrdReader(out)
+    spheres = {c.entity_path: c.to_record_batch().to_pylist()[0] for c in reader.stream()
+               if c.is_static and c.entity_path.startswith("/world/nerfels/")}
+    for i in inverted:
+        assert [s for s, _ in rows[(f"/plots/inversion/{i}/total", "inversion_step")]] == [0, 1, 2, 3, 4]
+        assert len(rows[(f"/nerfels/{i}/inversion/rendered", "inversion_step")]) == 5
+        assert len(rows[(f"/nerfels/{i}/rendered", "refine_step")]) == 7  # patch p is inverted Nerfel p
+        np.testing.assert_allclose(spheres[f"/world/nerfels/{i}"]["Ellipsoids3D:half_sizes"][0], [radius] * 3,
+                                   rtol=1e-6)
+    for path in ("/world/ref/image/keypoints", "/world/query_est/image/keypoints"):
+        assert path in static, path
+    assert len(rows[("/world/query_est/image/reprojection", "refine_step")]) == 7
