@@ -40,6 +40,9 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   ``plots/refine/pose_error/{t_err_m,r_err_deg}`` (with a ground truth): ``Scalars``
   per ``refine_step``; ``plots/inversion/<i>/<term>`` and
   ``plots/inversion/<i>/hypothesis/<h>`` per ``inversion_step``;
+- ``codes/tsne``: the model's t-SNE of its training codes (``log_codes``, static 2D
+  points labelled by training index), ``codes/tsne/recovered``: each recovered Nerfel's
+  nearest training code;
 - ``log``: one ``TextLog`` per stage start and end.
 
 **Timelines**: ``refine_step`` and ``inversion_step`` (the events' ``step``; each
@@ -74,7 +77,8 @@ ENTITY_TREE = (
     "nerfels/<i>/inversion/mask",
     "plots/refine/<term>", "plots/refine/patch/<p>", "plots/refine/reprojection_px/mean",
     "plots/refine/reprojection_px/max", "plots/refine/pose_error/t_err_m", "plots/refine/pose_error/r_err_deg",
-    "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "log",
+    "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "codes/tsne", "codes/tsne/recovered",
+    "log",
 )
 """The documented entity paths (module docstring); ``<i>``/``<p>``/``<h>``/``<term>`` are filled in."""
 
@@ -182,6 +186,7 @@ class RerunSink:
         # of them (a keypoint whose crop could not be cut has no inversion and no patch)
         self.inverted: list[int] = []
         self.steps: dict[str, int] = {}  # StepStates logged per stage
+        self.has_codes = False
         self._closed = False
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
 
@@ -237,6 +242,27 @@ class RerunSink:
             if not nerfel_radius > 0:
                 raise ValueError(f"nerfel_radius must be > 0 metres, got {nerfel_radius}")
             self.nerfel_radius = float(nerfel_radius)
+
+    def log_codes(self, xy_tsne: np.ndarray,  # [N, 2] t-SNE of the model's training codes
+                  nearest: dict[int, int] | None = None) -> None:
+        """Log ``codes/tsne`` (static): the training codes' t-SNE coordinates
+        (``model.tsne.npy`` from ``nerfels train``) and, with ``nearest`` (Nerfel ``i`` ->
+        index of its nearest training code), the recovered Nerfels at those codes."""
+        rr = self.rr
+        xy = np.asarray(xy_tsne, np.float64)
+        if xy.ndim != 2 or xy.shape[1] != 2 or not np.isfinite(xy).all():
+            raise ValueError(f"t-SNE coordinates must be a finite [N, 2] array, got shape {xy.shape}")
+        self.rec.log("codes/tsne", rr.Points2D(xy, labels=[str(n) for n in range(len(xy))], show_labels=False,
+                                               colors=(150, 150, 150), radii=rr.Radius.ui_points(4.0)), static=True)
+        if nearest:
+            bad = {i: c for i, c in nearest.items() if not 0 <= int(c) < len(xy)}
+            if bad:
+                raise ValueError(f"nearest training codes {bad} are outside the {len(xy)} t-SNE points")
+            items = sorted(nearest.items())
+            self.rec.log("codes/tsne/recovered", rr.Points2D(
+                xy[[int(c) for _, c in items]], labels=[f"nerfel {i} ~ {c}" for i, c in items],
+                colors=(255, 200, 0), radii=rr.Radius.ui_points(7.0)), static=True)
+        self.has_codes = True
 
     # -- events -----------------------------------------------------------------------
 
@@ -372,6 +398,8 @@ class RerunSink:
         rows = [rrb.Horizontal(*(rrb.Spatial2DView(origin=f"nerfels/{p}/{kind}", name=f"{p} {kind}")
                                  for kind in ("observed", "rendered", "residual", "mask")))
                 for p in names[: self.blueprint_patches]]
+        if self.has_codes:
+            plots.append(rrb.Spatial2DView(origin="codes/tsne", name="codes t-SNE"))
         right = [rrb.Tabs(*plots)]
         if rows:
             right.append(rrb.Vertical(*rows))

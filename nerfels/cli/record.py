@@ -43,6 +43,36 @@ class _KnownMatches:
         return self.matches
 
 
+def _log_codes(sink, model_path, method, result):
+    """Log the model's t-SNE (``MODEL.tsne.npy``, written by ``nerfels train``) with each
+    recovered Nerfel's nearest training code; the file used, or None when there is none."""
+    from pathlib import Path
+
+    import numpy as np
+
+    from nerfels.errors import DatasetError
+
+    if model_path is None or getattr(method, "model", None) is None:
+        return None
+    path = Path(model_path).with_suffix(".tsne.npy")
+    if not path.exists():
+        return None
+    try:
+        xy = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(path, f"not a t-SNE .npy ({exc})") from None
+    n_codes = len(method.model.codes)
+    if xy.shape != (n_codes, 2):
+        raise DatasetError(path, f"expected [{n_codes}, 2] t-SNE coordinates (one per training code), "
+                                 f"found shape {xy.shape}")
+    inv = result.extras.get("inversion") or []
+    nearest = None
+    if len(inv) == len(sink.inverted):  # extras["inversion"] lists the inverted Nerfels in order
+        nearest = {i: int(r["nearest_code"]) for i, r in zip(sink.inverted, inv) if r.get("nearest_code") is not None}
+    sink.log_codes(xy, nearest)
+    return path
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", nargs="?", default=None,
                         help="sequence folder (needed unless --history is given)")
@@ -135,11 +165,12 @@ def run(args: argparse.Namespace) -> int:
         sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches,
                        nerfel_radius=None if radius is None else float(radius))
         result = method.estimate(ref, query, observers=[sink])
+        tsne = _log_codes(sink, args.model, method, result)
     line = f"{args.method} on {ref.name} -> {query.name}: {result.status}" + (
         f" ({result.reason})" if result.reason else "")
     if T_gt is not None and result.T_query_ref is not None:
         t, r = pose_errors_np(result.T_query_ref, T_gt)
         line += f", t_err {float(t):.4f} m, r_err {float(r):.3f} deg"
     steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
-    print(f"{line}\n  steps: {steps}\n  wrote {out}")
+    print(f"{line}\n  steps: {steps}" + (f"\n  codes/tsne from {tsne}" if tsne else "") + f"\n  wrote {out}")
     return 0 if result.status == "ok" else 1

@@ -257,7 +257,10 @@ def test_cli_errors_name_the_problem(seq_path, tmp_path, capsys):
 
 def test_cli_record_nerfels_method(tmp_path_factory, capsys):
     """The nerfels method end to end: one inversion per Nerfel on ``inversion_step``, the
-    spheres at the model's radius, the refine patches under the Nerfels' own indices."""
+    spheres at the model's radius, the refine patches under the Nerfels' own indices, the
+    model's t-SNE with the recovered Nerfels at training codes."""
+    import shutil
+
     import torch
 
     from nerfels.train import load_model
@@ -265,15 +268,21 @@ def test_cli_record_nerfels_method(tmp_path_factory, capsys):
     from ..methods.conftest import make_nerfels_scene
 
     scene = make_nerfels_scene(tmp_path_factory.getbasetemp())  # shared with tests/methods and tests/cli
-    out = tmp_path_factory.mktemp("rr_nerfels") / "nerfels.rrd"
+    work = tmp_path_factory.mktemp("rr_nerfels")
+    out, model = work / "nerfels.rrd", work / "model.pt"
+    shutil.copy(scene.model, model)  # the t-SNE goes next to a copy: the shared scene stays as it was
+    n_codes = len(load_model(model).codes)
+    xy = np.stack([np.arange(n_codes, dtype=np.float64), np.arange(n_codes) ** 2.0], -1)
+    np.save(work / "model.tsne.npy", xy)
     before = torch.get_num_threads()
     try:
-        assert main(["record", str(scene.seq), "--ref", "0", "--query", "1", "--model", str(scene.model),
+        assert main(["record", str(scene.seq), "--ref", "0", "--query", "1", "--model", str(model),
                      "--features", "gt", "--keypoint-noise", "1", "--option", "iters=6", "--option", "inversion_iters=4",
                      "--option", "inversion_hypotheses=2", "--option", "patch_size=8", "--out", str(out)]) == 0
     finally:
         torch.set_num_threads(before)
-    assert "refine 7" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "refine 7" in printed and "codes/tsne from" in printed
     verify(out)
     static, rows = read_rrd(out)
     inverted = sorted({int(e.split("/")[3]) for e, tl in rows if e.startswith("/plots/inversion/")})
@@ -291,3 +300,10 @@ def test_cli_record_nerfels_method(tmp_path_factory, capsys):
     for path in ("/world/ref/image/keypoints", "/world/query_est/image/keypoints"):
         assert path in static, path
     assert len(rows[("/world/query_est/image/reprojection", "refine_step")]) == 7
+    tsne = {c.entity_path: c.to_record_batch().to_pylist()[0] for c in reader.stream()
+            if c.is_static and c.entity_path.startswith("/codes/")}
+    np.testing.assert_allclose(tsne["/codes/tsne"]["Points2D:positions"], xy, rtol=1e-6)
+    recovered = np.array(tsne["/codes/tsne/recovered"]["Points2D:positions"])
+    assert len(recovered) == len(inverted)
+    for p in recovered:  # each at one training code's coordinates
+        assert np.isclose(xy, p, rtol=1e-6).all(-1).any()
