@@ -45,10 +45,16 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   nearest training code;
 - ``log``: one ``TextLog`` per stage start and end.
 
+Non-finite values (a patch whose mask is empty at a step) are not logged, so such a
+series has no row at that step.  2D positions are shifted by +0.5 px and the principal
+point likewise, because rerun puts the *corner* of pixel (0, 0) at the origin while
+docs/conventions.md puts its centre there.
+
 **Timelines**: ``refine_step`` and ``inversion_step`` (the events' ``step``; each
 Nerfel's inversion starts again at 0 on its own entities).  The blueprint (3D view of
 ``world``, the loss plots, the first ``blueprint_patches`` patches) is built in code
-and sent with the recording when it is closed.
+and sent with the recording when it is closed.  A sink dropped without ``close`` or
+``abort`` leaves only its temporary ``.<name>.<pid>.<id>.tmp`` file, never ``path``.
 """
 
 from __future__ import annotations

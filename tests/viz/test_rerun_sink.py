@@ -277,8 +277,8 @@ def test_cli_record_nerfels_method(tmp_path_factory, capsys):
     before = torch.get_num_threads()
     try:
         assert main(["record", str(scene.seq), "--ref", "0", "--query", "1", "--model", str(model),
-                     "--features", "gt", "--keypoint-noise", "1", "--option", "iters=6", "--option", "inversion_iters=4",
-                     "--option", "inversion_hypotheses=2", "--option", "patch_size=8", "--out", str(out)]) == 0
+                     "--features", "gt", "--keypoint-noise", "1", "--option", "iters=6",
+                     "--option", "inversion_iters=4", "--option", "inversion_hypotheses=2", "--option", "patch_size=8", "--out", str(out)]) == 0
     finally:
         torch.set_num_threads(before)
     printed = capsys.readouterr().out
