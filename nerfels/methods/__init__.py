@@ -18,6 +18,7 @@ _BUILTIN_MODULES: dict[str, str] = {
     "colour": "nerfels.methods.colour",
     "planar": "nerfels.methods.planar",
     "nerfels": "nerfels.methods.nerfels",
+    "simulated": "nerfels.methods.simulated",
 }
 
 _FACTORIES: dict[str, MethodFactory] = {}

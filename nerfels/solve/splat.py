@@ -1,0 +1,335 @@
+"""Simulated Nerfels: exact coloured point clouds splatted differentiably into the query.
+
+The paper's synthetic experiment ("Synthetic Results") replaces the Nerfel decoder by
+a differentiable point renderer (PyTorch3D's Pulsar) drawing, for each selected
+keypoint, the coloured point cloud that the reference frame's ground-truth depth gives
+inside the Nerfel sphere: what a perfect decoder would render.  ``SplatPatches`` is
+that model, with a small splatting renderer of our own (``splat``) in place of Pulsar.
+
+**Points** (once, from the reference frame): every valid pixel of the reference depth
+is back-projected; those within ``radius`` (``r_s``, 0.3 m) of keypoint ``p``'s 3D
+point form its cloud, coloured by the reference image at their pixel.  A cloud larger
+than ``max_points`` keeps the pixels on a grid of stride ``s = ceil(sqrt(n /
+max_points))`` (``u % s == 0 and v % s == 0``), each then standing for ``s x s``
+reference pixels.
+
+**Query pixels** (once, at the first pose: ``T_query_ref_init`` when given, else the
+first ``predict`` call, which ``refine_pose`` makes at the PnP pose): as
+``NerfelPatches`` -- the bounding box of the sphere's projection, sampled by a
+``patch_size x patch_size`` grid of integer pixels (``nerfel_patches.patch_pixels``).
+A sphere not entirely in front of the query camera has no finite box; its pixels then
+cover the box of its cloud's projected points instead.
+
+**Splatting** at pose ``T`` (Pulsar-like, differentiable through the projections):
+point ``i`` of a patch lands at ``uv_i`` with query depth ``z_i``.  It stands for a
+surface element of ``a_i = (s z_ref,i f_q / (f_ref z_i))^2`` query pixels (its
+reference pixel area, scaled by depth; foreshortening ignored), and draws an isotropic
+Gaussian of
+
+    sigma_i^2 = (sigma_scale * sqrt(a_i))^2 + sigma_min_px^2
+
+(footprint proportional to the projected point spacing, plus about half a pixel for
+the pixel's own area).  At query pixel ``x``, with ``d_i = |x - uv_i|``,
+
+    g_i   = exp(-d_i^2 / (2 sigma_i^2))                  footprint
+    w_i   = g_i * exp(-(z_i - z_min) / tau)             soft z-test (z_min cancels)
+    c(x)  = sum_i w_i c_i / sum_i w_i                    colour
+    a(x)  = sum_i a_i / (2 pi sigma_i^2) * g_i           coverage (~1 on a surface)
+
+The colour is computed as a softmax over ``log w_i = -d_i^2 / (2 sigma_i^2) - z_i /
+tau`` (stable; ``z_min`` is only the shift that softmax does itself).  A point of the
+nearest surface outweighs one ``tau`` behind it by ``e``, so a surface 0.1 m behind
+another (``tau`` = 0.02 m) is hidden.  ``a(x)`` is the normalised Gaussians' sum, 1
+inside a densely sampled surface and 1/2 on its border; the mask is ``a(x) >
+mask_alpha`` (0.5): where the cloud covers the pixel.
+
+**Which points a pixel sees** (memory and time): ``splat`` gives each pixel its
+``neighbours`` nearest points by normalised distance ``d_i / sigma_i``, chosen at every
+call under ``no_grad`` patch by patch (``[S, N]`` per patch, never ``[P, S, N]`` with
+the autograd graph); values and gradients then use those ``[P, S, K]`` only.  A point
+beyond the ``K``-th neighbour has ``g_i <= g_K``; with ``K = 32`` and the spacing above
+that is ``d / sigma >~ 2.4``, a weight ``< 0.06`` of the nearest's, and it moves
+nothing within the tolerances the tests check against ``splat_reference``, the dense
+slow path over all points.  The choice is discrete and made per pose, so the gradient
+is that of the rendering with the chosen neighbours (exact where the choice does not
+change, i.e. almost everywhere).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.camera import PinholeCamera
+from nerfels.geometry.se3 import transform_points
+from nerfels.solve.nerfel_patches import _axis_pixels, patch_pixels
+from nerfels.solve.patches import PatchPrediction, inside_bilinear
+
+# Points closer than this to the query camera's plane (metres) are not splatted.
+_MIN_Z = 1e-6
+# Log-weight of padding / invalid points: exp() of it is 0, softmax stays finite.
+_NEG = -1e30
+
+
+@dataclass(frozen=True)
+class SplatConfig:
+    """Settings of the simulated Nerfels (module docstring for the formulas).
+
+    Attributes:
+        radius: the Nerfel sphere radius ``r_s`` in metres (paper 0.3).
+        patch_size: at most ``patch_size^2`` query pixels per Nerfel.
+        max_points: at most about this many points per cloud (stride subsampling).
+        sigma_scale: footprint sigma per projected point spacing.
+        sigma_min_px: footprint sigma added in quadrature (pixels); with
+            ``sigma_scale = 0`` the footprint is this fixed radius.
+        tau: soft z-test depth scale in metres.
+        mask_alpha: coverage above which a pixel counts.
+        neighbours: ``K``, points blended per pixel (``splat``).
+    """
+
+    radius: float = 0.3
+    patch_size: int = 16
+    max_points: int = 2048
+    sigma_scale: float = 0.5
+    sigma_min_px: float = 0.5
+    tau: float = 0.02
+    mask_alpha: float = 0.5
+    neighbours: int = 32
+
+    def __post_init__(self) -> None:
+        def pos_int(v, lo, hi):
+            return isinstance(v, (int, np.integer)) and lo <= v <= hi
+
+        checks = [
+            ("radius", math.isfinite(self.radius) and self.radius > 0, "a finite number > 0 (metres)"),
+            ("patch_size", pos_int(self.patch_size, 2, 128), "an integer in [2, 128]"),
+            ("max_points", pos_int(self.max_points, 1, 1 << 20), "an integer in [1, 2^20]"),
+            ("sigma_scale", math.isfinite(self.sigma_scale) and self.sigma_scale >= 0, "a finite number >= 0"),
+            ("sigma_min_px", math.isfinite(self.sigma_min_px) and self.sigma_min_px >= 0, "a finite number >= 0"),
+            ("tau", math.isfinite(self.tau) and self.tau > 0, "a finite number > 0 (metres)"),
+            ("mask_alpha", math.isfinite(self.mask_alpha) and self.mask_alpha >= 0, "a finite number >= 0"),
+            ("neighbours", pos_int(self.neighbours, 1, 4096), "an integer in [1, 4096]"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"SplatConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        if self.sigma_scale == 0 and self.sigma_min_px == 0:
+            raise ConfigError("SplatConfig: sigma_scale and sigma_min_px cannot both be 0 (zero-width footprints)")
+
+
+def _log_weights(pix: Tensor,  # [..., S, 1, 2] or [..., S, K, 2] broadcastable
+                 uv: Tensor,  # [..., S|1, K, 2]
+                 z: Tensor, sigma2: Tensor, valid: Tensor,  # [..., S|1, K]
+                 tau: float) -> tuple[Tensor, Tensor]:
+    """Footprints ``g`` and soft-z log-weights ``log w`` ``[..., S, K]`` (module docstring)."""
+    d2 = ((pix - uv) ** 2).sum(-1)  # [..., S, K]
+    log_g = -d2 / (2 * sigma2)
+    g = torch.where(valid, torch.exp(log_g), torch.zeros((), dtype=d2.dtype))
+    log_w = torch.where(valid, log_g - z / tau, torch.full((), _NEG, dtype=d2.dtype))
+    return g, log_w
+
+
+def _blend(g: Tensor, log_w: Tensor,  # [..., S, K]
+           colour: Tensor,  # [..., S|1, K, 3]
+           opacity: Tensor,  # [..., S|1, K]
+           ) -> tuple[Tensor, Tensor]:
+    w = torch.softmax(log_w, -1)  # [..., S, K]; all-invalid rows: uniform, masked by alpha = 0
+    return (w[..., None] * colour).sum(-2), (opacity * g).sum(-1)
+
+
+def splat_reference(pixels: Tensor,  # [P, S, 2] query pixels
+                    uv: Tensor,  # [P, N, 2] projected points
+                    z: Tensor,  # [P, N] their query depths
+                    colour: Tensor,  # [P, N, 3]
+                    sigma2: Tensor,  # [P, N] footprint variances, px^2
+                    opacity: Tensor,  # [P, N] a_i / (2 pi sigma_i^2)
+                    valid: Tensor,  # [P, N] bool
+                    tau: float) -> tuple[Tensor, Tensor]:
+    """Slow path: every pixel blends every point of its patch.  ``(colour [P, S, 3],
+    alpha [P, S])``; memory ``O(P S N)``."""
+    g, log_w = _log_weights(pixels[:, :, None, :], uv[:, None], z[:, None], sigma2[:, None], valid[:, None], tau)
+    return _blend(g, log_w, colour[:, None], opacity[:, None])
+
+
+def splat(pixels: Tensor,  # [P, S, 2]
+          uv: Tensor,  # [P, N, 2]
+          z: Tensor,  # [P, N]
+          colour: Tensor,  # [P, N, 3]
+          sigma2: Tensor,  # [P, N]
+          opacity: Tensor,  # [P, N]
+          valid: Tensor,  # [P, N]
+          tau: float, neighbours: int = 32) -> tuple[Tensor, Tensor]:
+    """Fast path of ``splat_reference``: each pixel blends its ``neighbours`` nearest
+    points by ``d / sigma`` (module docstring).  ``(colour [P, S, 3], alpha [P, S])``."""
+    P, S = pixels.shape[:2]
+    N = uv.shape[1]
+    K = min(int(neighbours), N)
+    if K == N:
+        return splat_reference(pixels, uv, z, colour, sigma2, opacity, valid, tau)
+    with torch.no_grad():
+        idx = torch.empty(P, S, K, dtype=torch.long)
+        for p in range(P):  # [S, N] at a time, no graph
+            d2 = ((pixels[p, :, None, :] - uv[p, None].detach()) ** 2).sum(-1) / sigma2[p].detach()
+            d2 = torch.where(valid[p], d2, torch.full((), math.inf, dtype=d2.dtype))
+            idx[p] = torch.topk(d2, K, dim=-1, largest=False, sorted=False).indices
+    flat = idx.reshape(P, S * K)
+
+    def take(x: Tensor) -> Tensor:  # [P, N, ...] -> [P, S, K, ...]
+        ix = flat.reshape(P, S * K, *([1] * (x.dim() - 2))).expand(P, S * K, *x.shape[2:])
+        return torch.gather(x, 1, ix).reshape(P, S, K, *x.shape[2:])
+
+    g, log_w = _log_weights(pixels[:, :, None, :], take(uv), take(z), take(sigma2), take(valid), tau)
+    return _blend(g, log_w, take(colour), take(opacity))
+
+
+@dataclass(frozen=True, eq=False)
+class PointClouds:
+    """The simulated Nerfels: padded per-keypoint clouds in the reference camera.
+
+    ``points [P, N, 3]`` (metres), ``colour [P, N, 3]`` in ``[0, 1]``, ``valid [P, N]``,
+    ``stride [P]`` (reference pixels per point side), ``n_points [P]``.
+    """
+
+    points: Tensor  # [P, N, 3]
+    colour: Tensor  # [P, N, 3]
+    valid: Tensor  # [P, N]
+    stride: Tensor  # [P]
+    n_points: np.ndarray  # [P]
+
+
+def extract_clouds(ref_image: Tensor,  # [3, H, W] in [0, 1]
+                   depth_ref: np.ndarray,  # [H, W] metres, 0 = invalid
+                   centres: np.ndarray,  # [P, 3] sphere centres in the reference camera
+                   camera_ref: PinholeCamera, radius: float, max_points: int) -> PointClouds:
+    """Back-project the reference depth and keep, per centre, the points within
+    ``radius`` (subsampled to about ``max_points``; module docstring)."""
+    depth = np.asarray(depth_ref, dtype=np.float64)
+    H, W = camera_ref.height, camera_ref.width
+    if depth.shape != (H, W) or tuple(ref_image.shape) != (3, H, W):
+        raise ValueError(f"reference depth {depth.shape} and image {tuple(ref_image.shape)} must be [{H}, {W}] and "
+                         f"[3, {H}, {W}] (the reference camera's size)")
+    ok = np.isfinite(depth) & (depth > 0)
+    v, u = np.nonzero(ok)
+    z = depth[v, u]
+    X = np.stack([(u - camera_ref.cx) / camera_ref.fx * z, (v - camera_ref.cy) / camera_ref.fy * z, z], -1)
+    img = ref_image.to(torch.float64).permute(1, 2, 0).numpy()  # [H, W, 3]
+    clouds, strides = [], []
+    for c in np.asarray(centres, np.float64):
+        inside = np.nonzero(((X - c) ** 2).sum(-1) <= radius * radius)[0]
+        s = max(1, math.ceil(math.sqrt(len(inside) / max_points)))
+        if s > 1:
+            inside = inside[(u[inside] % s == 0) & (v[inside] % s == 0)]
+        clouds.append(inside)
+        strides.append(s)
+    n = np.array([len(i) for i in clouds], dtype=np.int64)
+    N = max(1, int(n.max(initial=0)))
+    P = len(clouds)
+    pts, col = np.zeros((P, N, 3)), np.zeros((P, N, 3))
+    valid = np.zeros((P, N), dtype=bool)
+    for p, ix in enumerate(clouds):
+        pts[p, : len(ix)] = X[ix]
+        col[p, : len(ix)] = img[v[ix], u[ix]]
+        valid[p, : len(ix)] = True
+    return PointClouds(torch.from_numpy(pts), torch.from_numpy(col), torch.from_numpy(valid),
+                       torch.tensor(strides, dtype=torch.float64), n)
+
+
+class SplatPatches:
+    """Simulated Nerfels splatted into the query (module docstring).
+
+    Args:
+        ref_image: reference image ``[3, H, W]`` in ``[0, 1]`` (``image_tensor``).
+        depth_ref: the reference frame's ground-truth depth ``[H, W]`` (metres, 0 = invalid).
+        points_ref: the selected keypoints' 3D points ``[P, 3]`` in the reference camera
+            (the sphere centres).
+        camera_ref, camera_query: the two cameras.
+        config: ``SplatConfig``.
+        T_query_ref_init: ``[4, 4]`` pose at which the query pixels are chosen; None:
+            at the first ``predict`` call.
+    """
+
+    name = "simulated"
+
+    def __init__(self, ref_image: Tensor, depth_ref: np.ndarray, points_ref: np.ndarray, camera_ref: PinholeCamera,
+                 camera_query: PinholeCamera, config: SplatConfig = SplatConfig(), T_query_ref_init=None):
+        X = np.asarray(points_ref, dtype=np.float64)
+        if X.ndim != 2 or X.shape[1] != 3 or not np.isfinite(X).all():
+            raise ValueError(f"points_ref must be a finite [P, 3] array, got shape {X.shape}")
+        self.settings = config
+        self.camera_ref, self.camera = camera_ref, camera_query
+        self.centres = X
+        self.clouds = extract_clouds(ref_image, depth_ref, X, camera_ref, config.radius, config.max_points)
+        self.n_patches = len(X)
+        self.patch_shape = (config.patch_size, config.patch_size)
+        # Reference pixel side of each point in metres per metre of depth, times f_q: the
+        # projected spacing is this times z_ref / z_query (module docstring).
+        f_ref = math.sqrt(camera_ref.fx * camera_ref.fy)
+        f_q = math.sqrt(camera_query.fx * camera_query.fy)
+        self._spacing_num = self.clouds.stride[:, None] * self.clouds.points[..., 2] * (f_q / f_ref)  # [P, N]
+        self.uv: Tensor | None = None  # [P, S, 2] once chosen
+        self.inside: Tensor | None = None
+        if T_query_ref_init is not None:
+            self.choose_pixels(T_query_ref_init)
+
+    def choose_pixels(self, T_query_ref) -> None:
+        """Fix the query pixels at ``T_query_ref [4, 4]`` (module docstring)."""
+        T = torch.as_tensor(np.asarray(T_query_ref.detach() if isinstance(T_query_ref, Tensor) else T_query_ref,
+                                       np.float64))
+        c_q = transform_points(T, torch.from_numpy(self.centres)).numpy()  # [P, 3]
+        size, out = self.settings.patch_size, []
+        for p in range(self.n_patches):
+            try:
+                out.append(patch_pixels(c_q[p : p + 1], self.settings.radius, self.camera, size)[0])
+            except ValueError:  # sphere crosses the camera plane: the box of its points in front
+                out.append(self._points_box_pixels(T, p))
+        self.uv = torch.from_numpy(np.stack(out))  # [P, S, 2] integer pixels
+        self.inside = inside_bilinear(self.uv, self.camera.width, self.camera.height)
+
+    def _points_box_pixels(self, T: Tensor, p: int) -> np.ndarray:
+        pts = transform_points(T, self.clouds.points[p][self.clouds.valid[p]])
+        front = pts[:, 2] > _MIN_Z
+        size = self.settings.patch_size
+        if not bool(front.any()):
+            lo, hi = np.zeros(2), np.zeros(2)  # nothing visible: any pixels, masked out below
+        else:
+            uv, _ = self.camera.project(pts[front])
+            lim = np.array([self.camera.width - 1.0, self.camera.height - 1.0])
+            lo = np.clip(uv.min(0).values.numpy(), 0, lim)
+            hi = np.clip(uv.max(0).values.numpy(), 0, lim)
+        vv, uu = np.meshgrid(_axis_pixels(lo[1], hi[1], size), _axis_pixels(lo[0], hi[0], size), indexing="ij")
+        return np.stack([uu.reshape(-1), vv.reshape(-1)], -1)
+
+    def render(self, T_query_ref: Tensor, reference: bool = False) -> tuple[Tensor, Tensor]:
+        """``(colour [P, S, 3], alpha [P, S])`` at ``T_query_ref [4, 4]`` on the chosen
+        pixels; ``reference``: the dense ``splat_reference`` instead of ``splat``."""
+        if self.uv is None:
+            self.choose_pixels(T_query_ref)
+        c = self.clouds
+        p = transform_points(T_query_ref, c.points.reshape(-1, 3)).reshape(c.points.shape)  # [P, N, 3]
+        uv, zq = self.camera.project(p, eps=_MIN_Z)  # [P, N, 2], [P, N]
+        valid = c.valid & (zq > _MIN_Z)
+        zs = torch.where(valid, zq, torch.ones((), dtype=zq.dtype))
+        area = (self._spacing_num / zs) ** 2  # [P, N] query px^2 per point
+        sigma2 = self.settings.sigma_scale ** 2 * area + self.settings.sigma_min_px ** 2
+        opacity = area / (2 * math.pi * sigma2)
+        if reference:
+            return splat_reference(self.uv, uv, zs, c.colour, sigma2, opacity, valid, self.settings.tau)
+        return splat(self.uv, uv, zs, c.colour, sigma2, opacity, valid, self.settings.tau, self.settings.neighbours)
+
+    def predict(self, T_query_ref: Tensor) -> PatchPrediction:
+        colour, alpha = self.render(T_query_ref)
+        return PatchPrediction(uv=self.uv, colour=colour, mask=(alpha > self.settings.mask_alpha) & self.inside)
+
+    def codes(self) -> None:
+        return None
+
+    def config(self) -> dict:
+        return {"model": self.name, **asdict(self.settings), "n_points": self.clouds.n_points.tolist()}
+
+
+__all__ = ["SplatConfig", "SplatPatches", "PointClouds", "extract_clouds", "splat", "splat_reference"]
