@@ -52,6 +52,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="torch threads (default 1: on shared cores two threads measured 4x slower)")
     parser.add_argument("--save-history", default=None, metavar="FILE.npz",
                         help="record every solver step (inversion, refinement) to this file")
+    parser.add_argument("--record", default=None, metavar="FILE.rrd",
+                        help="also write a rerun recording of every solver step (nerfels_viz); open with `rerun FILE.rrd`")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
@@ -85,11 +87,25 @@ def solve_pair(args: argparse.Namespace) -> dict:
                             options=dict(args.option))
     method = get_method(args.method, context)
     recorder = Recorder() if args.save_history else None
-    result = method.estimate(ref, query, observers=[recorder] if recorder else [])
+    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+    sink = None
+    if args.record:
+        # The visualisation package is imported only here: the core never depends on it.
+        from nerfels_viz.rerun_sink import RerunSink
+
+        sink = RerunSink(args.record)
+        radius = getattr(getattr(method, "model", None), "radius", None)
+        sink.log_scene(ref, query, T_query_ref_gt=T_gt, nerfel_radius=None if radius is None else float(radius))
+    try:
+        result = method.estimate(ref, query, observers=[o for o in (recorder, sink) if o is not None])
+    except BaseException:
+        if sink is not None:
+            sink.abort()  # never leave a half-written recording over a good one
+        raise
+    if sink is not None:
+        sink.close()
     if recorder is not None:
         recorder.save(args.save_history)
-
-    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
 
     def errors(T):
         if T is None:

@@ -307,3 +307,17 @@ def test_cli_record_nerfels_method(tmp_path_factory, capsys):
     assert len(recovered) == len(inverted)
     for p in recovered:  # each at one training code's coordinates
         assert np.isclose(xy, p, rtol=1e-6).all(-1).any()
+
+
+def test_solve_record_writes_a_verified_recording(seq_path, tmp_path, capsys):
+    """``nerfels solve --record`` attaches the sink beside the Recorder: both see every step."""
+    rrd, hist = tmp_path / "solve.rrd", tmp_path / "solve.npz"
+    assert main(["solve", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+                 "--option", f"iters={ITERS}", "--record", str(rrd), "--save-history", str(hist), "--json"]) == 0
+    capsys.readouterr()
+    verify(rrd)
+    static, rows = read_rrd(rrd)
+    assert {"/world/points", "/world/query_gt", "/world/query_est/image"} <= static
+    n_steps = len(Recorder.load(hist).steps("refine"))
+    assert n_steps == ITERS + 1
+    assert len(rows[("/world/query_est", "refine_step")]) == n_steps
