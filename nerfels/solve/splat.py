@@ -127,7 +127,8 @@ def _log_weights(pix: Tensor,  # [..., S, 1, 2] or [..., S, K, 2] broadcastable
                  z: Tensor, sigma2: Tensor, valid: Tensor,  # [..., S|1, K]
                  tau: float) -> tuple[Tensor, Tensor]:
     """Footprints ``g`` and soft-z log-weights ``log w`` ``[..., S, K]`` (module docstring)."""
-    d2 = ((pix - uv) ** 2).sum(-1)  # [..., S, K]
+    diff = pix - uv
+    d2 = diff[..., 0] ** 2 + diff[..., 1] ** 2  # [..., S, K]; not .sum(-1): slow over a last dim of 2
     log_g = -d2 / (2 * sigma2)
     g = torch.where(valid, torch.exp(log_g), torch.zeros((), dtype=d2.dtype))
     log_w = torch.where(valid, log_g - z / tau, torch.full((), _NEG, dtype=d2.dtype))
@@ -174,17 +175,16 @@ def splat(pixels: Tensor,  # [P, S, 2]
     with torch.no_grad():
         idx = torch.empty(P, S, K, dtype=torch.long)
         for p in range(P):  # [S, N] at a time, no graph
-            d2 = ((pixels[p, :, None, :] - uv[p, None].detach()) ** 2).sum(-1) / sigma2[p].detach()
+            d2 = torch.cdist(pixels[p], uv[p].detach()) ** 2 / sigma2[p].detach()  # [S, N]
             d2 = torch.where(valid[p], d2, torch.full((), math.inf, dtype=d2.dtype))
             idx[p] = torch.topk(d2, K, dim=-1, largest=False, sorted=False).indices
-    flat = idx.reshape(P, S * K)
-
-    def take(x: Tensor) -> Tensor:  # [P, N, ...] -> [P, S, K, ...]
-        ix = flat.reshape(P, S * K, *([1] * (x.dim() - 2))).expand(P, S * K, *x.shape[2:])
-        return torch.gather(x, 1, ix).reshape(P, S, K, *x.shape[2:])
-
-    g, log_w = _log_weights(pixels[:, :, None, :], take(uv), take(z), take(sigma2), take(valid), tau)
-    return _blend(g, log_w, take(colour), take(opacity))
+    # One gather of every per-point quantity (and one scatter in the backward pass).
+    packed = torch.cat([uv, z[..., None], sigma2[..., None], opacity[..., None], colour], -1)  # [P, N, 8]
+    ix = idx.reshape(P, S * K, 1).expand(P, S * K, packed.shape[-1])
+    near = torch.gather(packed, 1, ix).reshape(P, S, K, -1)  # [P, S, K, 8]
+    ok = torch.gather(valid, 1, idx.reshape(P, S * K)).reshape(P, S, K)
+    g, log_w = _log_weights(pixels[:, :, None, :], near[..., :2], near[..., 2], near[..., 3], ok, tau)
+    return _blend(g, log_w, near[..., 5:], near[..., 4])
 
 
 @dataclass(frozen=True, eq=False)

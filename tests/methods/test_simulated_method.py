@@ -1,0 +1,77 @@
+"""The ``simulated`` method (PnP + simulated Nerfels): registered, options parsed and
+checked, refines from the PnP pose, and runs through ``run_evaluation`` on ``gt``
+matches with 4 px keypoint noise (see that test for what it does to the error)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nerfels.data.pairs import PairRecord, write_pairs_csv
+from nerfels.errors import ConfigError
+from nerfels.eval.harness import run_evaluation
+from nerfels.methods import MethodContext, available_methods, get_method
+
+from ..solve.conftest import make_wall_pair
+from .test_refine_methods import WallMatches
+
+
+def test_registered_and_options():
+    assert "simulated" in available_methods()
+    m = get_method("simulated", MethodContext(features="gt", options={
+        "preset": "paper-synthetic", "iters": "30", "radius": "0.25", "patch_size": "12", "tau": "0.05",
+        "sigma_scale": "0.4", "neighbours": "16", "n_select": "4"}))
+    assert (m.joint.lambda_photo, m.joint.iters, m.selection.n_select) == (1e4, 30, 4)
+    assert m.patch_options["radius"] == 0.25 and m.patch_options["patch_size"] == 12
+    assert m.patch_options["neighbours"] == 16 and m.patch_options["tau"] == 0.05
+    with pytest.raises(ConfigError, match="SplatConfig.tau"):
+        get_method("simulated", MethodContext(features="gt", options={"tau": 0}))
+    with pytest.raises(ConfigError, match="simulated option 'radius'"):
+        get_method("simulated", MethodContext(features="gt", options={"radius": "big"}))
+
+
+def test_refines_the_wall_from_the_pnp_pose():
+    wall = make_wall_pair(160, 120)
+    method = get_method("simulated", MethodContext(features="gt", options={"iters": 20, "ransac_px": 12}))
+    method.pnp.pipeline = WallMatches(wall)
+    res = method.estimate(wall.ref, wall.query)
+    assert res.status == "ok", res.reason
+    assert set(res.seconds) == {"features", "pnp", "select", "refine"}
+    ex = res.extras
+    assert ex["n_selected"] == 6 and ex["iterations"] == 20 and ex["refine"]["status"] == "ok"
+    assert ex["loss_final"]["total"] < ex["loss_initial"]["total"]
+    assert ex["patch_options"]["radius"] == 0.3
+
+
+def test_simulated_through_the_harness_beats_pnp_at_4px_noise(tmp_path):
+    """Tiny synthetic room (160 x 120), 4 consecutive pairs, ``gt`` matches with 4 px noise
+    (a lot at this size; 7-26 PnP inliers), 100 iterations at the paper's synthetic
+    lambda (10000).
+
+    Measured (seed 5), rotation deg / translation m per pair, PnP -> simulated:
+    3.55/0.324 -> 3.00/0.297, 8.61/0.423 -> 7.51/0.353, 57.4/3.75 -> 57.8/3.75 (a PnP
+    failure the photometric term cannot rescue), 10.0/0.715 -> 8.53/0.641; medians
+    9.31 -> 8.02 deg and 0.569 -> 0.497 m.  (With the default lambda 1000 the pose
+    barely moves: medians 9.31 -> 9.36 deg, 0.569 -> 0.571 m.)  Asserted: every pair
+    ok and finite, refined from the PnP pose (Adam at lr 1e-2 and this lambda need not end
+    below its initial loss: one pair ends at 1094 from 970), both medians lower than PnP's, no pair
+    more than 1.5x worse."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    seq = write_synthetic_sequence(tmp_path / "seq", SynthConfig(frames=5, width=160, height=120), progress=False)
+    names = [f"frame-{i:06d}" for i in range(5)]
+    pairs = tmp_path / "pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(names[i], names[i + 1], 0.5, 10.0, 0.3) for i in range(4)])
+    ctx = dict(features="gt", keypoint_noise_px=4.0, seed=5)
+    pnp = run_evaluation(seq, pairs, "pnp", MethodContext(**ctx), tmp_path / "pnp", progress=False)
+    out = run_evaluation(seq, pairs, "simulated", MethodContext(**ctx, options={"iters": 100, "lambda_photo": 1e4}), tmp_path / "sim",
+                         progress=False)
+    assert out["summary"]["n_failed"] == 0
+    r = np.array([[p["r_err_deg"], p["t_err_m"]] for p in out["pairs"]])
+    r0 = np.array([[p["r_err_deg"], p["t_err_m"]] for p in pnp["pairs"]])
+    assert np.isfinite(r).all()
+    for rec, base in zip(out["pairs"], pnp["pairs"]):
+        assert rec["r_err_init_deg"] == pytest.approx(base["r_err_deg"], abs=1e-12)
+        assert rec["extras"]["iterations"] == 100 and rec["extras"]["refine"]["status"] == "ok"
+    assert np.median(r[:, 0]) < np.median(r0[:, 0]) and np.median(r[:, 1]) < np.median(r0[:, 1])
+    assert (r <= 1.5 * r0).all()
