@@ -44,13 +44,17 @@ inside a densely sampled surface and 1/2 on its border; the mask is ``a(x) >
 mask_alpha`` (0.5): where the cloud covers the pixel.
 
 **Which points a pixel sees** (memory and time): ``splat`` gives each pixel its
-``neighbours`` nearest points by normalised distance ``d_i / sigma_i``, chosen at every
-call under ``no_grad`` patch by patch (``[S, N]`` per patch, never ``[P, S, N]`` with
-the autograd graph); values and gradients then use those ``[P, S, K]`` only.  A point
-beyond the ``K``-th neighbour has ``g_i <= g_K``; with ``K = 32`` and the spacing above
-that is ``d / sigma >~ 2.4``, a weight ``< 0.06`` of the nearest's, and it moves
-nothing within the tolerances the tests check against ``splat_reference``, the dense
-slow path over all points.  The choice is discrete and made per pose, so the gradient
+``neighbours`` nearest points by normalised distance ``d_i / sigma_i``, chosen under
+``no_grad`` patch by patch (``nearest_points``: ``[S, N]`` per patch, never ``[P, S,
+N]`` with the autograd graph); values and gradients then use those ``[P, S, K]`` only.
+``SplatPatches`` keeps a choice until some point has moved more than ``reselect_px``
+(0.25 px) from where it was when chosen: late iterations, which move the pose little,
+skip the ``topk``.  A point
+beyond the ``K``-th neighbour has ``g_i <= g_K``: on one surface sampled at the
+projected spacing ``a`` the 32 nearest fill a disc of radius ~3.2 ``sqrt(a)``, so
+``d / sigma >~ 4.5`` (``g < 4e-5``); two overlapping surfaces (an occlusion) halve
+the disc's area, ``d / sigma >~ 3.2`` (``g < 0.006``); the tests bound the difference
+from ``splat_reference``, the dense slow path over all points.  The choice is discrete and made per pose, so the gradient
 is that of the rendering with the chosen neighbours (exact where the choice does not
 change, i.e. almost everywhere).
 """
@@ -90,6 +94,8 @@ class SplatConfig:
         tau: soft z-test depth scale in metres.
         mask_alpha: coverage above which a pixel counts.
         neighbours: ``K``, points blended per pixel (``splat``).
+        reselect_px: ``SplatPatches`` chooses the neighbours again once a point has
+            moved more than this (pixels) since the last choice (0: at every pose).
     """
 
     radius: float = 0.3
@@ -100,6 +106,7 @@ class SplatConfig:
     tau: float = 0.02
     mask_alpha: float = 0.5
     neighbours: int = 32
+    reselect_px: float = 0.25
 
     def __post_init__(self) -> None:
         def pos_int(v, lo, hi):
@@ -114,6 +121,7 @@ class SplatConfig:
             ("tau", math.isfinite(self.tau) and self.tau > 0, "a finite number > 0 (metres)"),
             ("mask_alpha", math.isfinite(self.mask_alpha) and self.mask_alpha >= 0, "a finite number >= 0"),
             ("neighbours", pos_int(self.neighbours, 1, 4096), "an integer in [1, 4096]"),
+            ("reselect_px", math.isfinite(self.reselect_px) and self.reselect_px >= 0, "a finite number >= 0"),
         ]
         for name, ok, expected in checks:
             if not ok:
@@ -157,6 +165,25 @@ def splat_reference(pixels: Tensor,  # [P, S, 2] query pixels
     return _blend(g, log_w, colour[:, None], opacity[:, None])
 
 
+@torch.no_grad()
+def nearest_points(pixels: Tensor,  # [P, S, 2]
+                   uv: Tensor,  # [P, N, 2]
+                   sigma2: Tensor,  # [P, N]
+                   valid: Tensor,  # [P, N]
+                   neighbours: int) -> Tensor:
+    """``[P, S, K]`` indices of each pixel's ``K = min(neighbours, N)`` nearest valid
+    points by ``d / sigma`` (invalid ones only where fewer are valid).  ``[S, N]``
+    distances one patch at a time, without the autograd graph."""
+    P, S = pixels.shape[:2]
+    K = min(int(neighbours), uv.shape[1])
+    idx = torch.empty(P, S, K, dtype=torch.long)
+    for p in range(P):
+        d2 = torch.cdist(pixels[p], uv[p].detach()) ** 2 / sigma2[p].detach()  # [S, N]
+        d2 = torch.where(valid[p], d2, torch.full((), math.inf, dtype=d2.dtype))
+        idx[p] = torch.topk(d2, K, dim=-1, largest=False, sorted=False).indices
+    return idx
+
+
 def splat(pixels: Tensor,  # [P, S, 2]
           uv: Tensor,  # [P, N, 2]
           z: Tensor,  # [P, N]
@@ -164,20 +191,19 @@ def splat(pixels: Tensor,  # [P, S, 2]
           sigma2: Tensor,  # [P, N]
           opacity: Tensor,  # [P, N]
           valid: Tensor,  # [P, N]
-          tau: float, neighbours: int = 32) -> tuple[Tensor, Tensor]:
+          tau: float, neighbours: int = 32,
+          index: Tensor | None = None,  # [P, S, K] from nearest_points
+          ) -> tuple[Tensor, Tensor]:
     """Fast path of ``splat_reference``: each pixel blends its ``neighbours`` nearest
-    points by ``d / sigma`` (module docstring).  ``(colour [P, S, 3], alpha [P, S])``."""
+    points by ``d / sigma`` (module docstring), or the points ``index`` names.
+    ``(colour [P, S, 3], alpha [P, S])``."""
     P, S = pixels.shape[:2]
-    N = uv.shape[1]
-    K = min(int(neighbours), N)
-    if K == N:
-        return splat_reference(pixels, uv, z, colour, sigma2, opacity, valid, tau)
-    with torch.no_grad():
-        idx = torch.empty(P, S, K, dtype=torch.long)
-        for p in range(P):  # [S, N] at a time, no graph
-            d2 = torch.cdist(pixels[p], uv[p].detach()) ** 2 / sigma2[p].detach()  # [S, N]
-            d2 = torch.where(valid[p], d2, torch.full((), math.inf, dtype=d2.dtype))
-            idx[p] = torch.topk(d2, K, dim=-1, largest=False, sorted=False).indices
+    if index is None:
+        if min(int(neighbours), uv.shape[1]) == uv.shape[1]:
+            return splat_reference(pixels, uv, z, colour, sigma2, opacity, valid, tau)
+        index = nearest_points(pixels, uv, sigma2, valid, neighbours)
+    idx = index
+    K = idx.shape[-1]
     # One gather of every per-point quantity (and one scatter in the backward pass).
     packed = torch.cat([uv, z[..., None], sigma2[..., None], opacity[..., None], colour], -1)  # [P, N, 8]
     ix = idx.reshape(P, S * K, 1).expand(P, S * K, packed.shape[-1])
@@ -273,6 +299,8 @@ class SplatPatches:
         self._spacing_num = self.clouds.stride[:, None] * self.clouds.points[..., 2] * (f_q / f_ref)  # [P, N]
         self.uv: Tensor | None = None  # [P, S, 2] once chosen
         self.inside: Tensor | None = None
+        self._index: Tensor | None = None  # [P, S, K] neighbour choice and the uv [P, N, 2] it was made at
+        self._index_uv: Tensor | None = None
         if T_query_ref_init is not None:
             self.choose_pixels(T_query_ref_init)
 
@@ -288,6 +316,7 @@ class SplatPatches:
             except ValueError:  # sphere crosses the camera plane: the box of its points in front
                 out.append(self._points_box_pixels(T, p))
         self.uv = torch.from_numpy(np.stack(out))  # [P, S, 2] integer pixels
+        self._index = self._index_uv = None
         self.inside = inside_bilinear(self.uv, self.camera.width, self.camera.height)
 
     def _points_box_pixels(self, T: Tensor, p: int) -> np.ndarray:
@@ -319,7 +348,14 @@ class SplatPatches:
         opacity = area / (2 * math.pi * sigma2)
         if reference:
             return splat_reference(self.uv, uv, zs, c.colour, sigma2, opacity, valid, self.settings.tau)
-        return splat(self.uv, uv, zs, c.colour, sigma2, opacity, valid, self.settings.tau, self.settings.neighbours)
+        cfg = self.settings
+        moved = math.inf  # how far a valid point went since the last choice (padding moves arbitrarily)
+        if self._index_uv is not None:
+            moved = float(torch.where(valid[..., None], (uv.detach() - self._index_uv).abs(), 0.0).max())
+        if moved > cfg.reselect_px:
+            self._index = nearest_points(self.uv, uv, sigma2, valid, cfg.neighbours)
+            self._index_uv = uv.detach().clone()
+        return splat(self.uv, uv, zs, c.colour, sigma2, opacity, valid, cfg.tau, index=self._index)
 
     def predict(self, T_query_ref: Tensor) -> PatchPrediction:
         colour, alpha = self.render(T_query_ref)
@@ -332,4 +368,4 @@ class SplatPatches:
         return {"model": self.name, **asdict(self.settings), "n_points": self.clouds.n_points.tolist()}
 
 
-__all__ = ["SplatConfig", "SplatPatches", "PointClouds", "extract_clouds", "splat", "splat_reference"]
+__all__ = ["SplatConfig", "SplatPatches", "PointClouds", "extract_clouds", "nearest_points", "splat", "splat_reference"]

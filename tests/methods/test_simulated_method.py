@@ -49,10 +49,10 @@ def test_simulated_through_the_harness_beats_pnp_at_4px_noise(tmp_path):
     lambda (10000).
 
     Measured (seed 5), rotation deg / translation m per pair, PnP -> simulated:
-    3.55/0.324 -> 3.00/0.297, 8.61/0.423 -> 7.51/0.353, 57.4/3.75 -> 57.8/3.75 (a PnP
+    3.55/0.324 -> 2.99/0.297, 8.61/0.423 -> 7.50/0.353, 57.4/3.75 -> 57.7/3.76 (a PnP
     failure the photometric term cannot rescue), 10.0/0.715 -> 8.53/0.641; medians
     9.31 -> 8.02 deg and 0.569 -> 0.497 m.  (With the default lambda 1000 the pose
-    barely moves: medians 9.31 -> 9.36 deg, 0.569 -> 0.571 m.)  Asserted: every pair
+    barely moves: medians 9.31 -> 9.36 deg, 0.569 -> 0.574 m.)  About 1.5 s per pair.  Asserted: every pair
     ok and finite, refined from the PnP pose (Adam at lr 1e-2 and this lambda need not end
     below its initial loss: one pair ends at 1094 from 970), both medians lower than PnP's, no pair
     more than 1.5x worse."""

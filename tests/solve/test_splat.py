@@ -123,6 +123,24 @@ def test_fast_path_equals_the_dense_reference(wall_pair):
         np.testing.assert_allclose(gf.numpy(), gr.numpy(), rtol=2e-2, atol=1e-3 * float(gr.abs().max()))
 
 
+def test_kept_neighbour_choice_matches_choosing_at_every_pose(wall_pair):
+    """Along a small pose path, ``reselect_px = 0.25`` (reuse) renders as ``0`` (choose
+    at every pose), and a move beyond 0.25 px makes a new choice."""
+    fresh = _model(wall_pair, n=3, config=SplatConfig(reselect_px=0.0))
+    kept = _model(wall_pair, n=3)
+    T = torch.from_numpy(wall_pair.T_gt)
+    first = None
+    for k in range(6):
+        Tk = se3_exp(torch.tensor([0, 0, 0, 0.0004 * k, 0, 0], dtype=torch.float64)) @ T  # ~0.04 px per step
+        cf, af = fresh.render(Tk)
+        ck, ak = kept.render(Tk)
+        first = kept._index if first is None else first
+        assert kept._index is first  # not chosen again
+        assert float((cf - ck).abs().max()) < 1e-4 and float((af - ak).abs().max()) < 1e-3
+    kept.render(se3_exp(torch.tensor([0, 0, 0, 0.01, 0, 0], dtype=torch.float64)) @ T)  # ~1 px
+    assert kept._index is not first
+
+
 def test_splat_of_a_single_point_is_its_gaussian():
     """One point: colour is the point's, coverage ``a / (2 pi sigma^2) exp(-d^2 / 2 sigma^2)``;
     two points at one pixel: the nearer one wins by ``exp(dz / tau)``."""
@@ -144,9 +162,8 @@ def test_splat_of_a_single_point_is_its_gaussian():
 
 def test_pose_gradients_match_central_differences(wall_pair):
     """d/dxi of a random linear function of colours and coverage at ``exp(xi) T``, against
-    float64 central differences (h = 1e-6), for the dense reference (smooth everywhere)
-    and the fast path (its neighbour choice is piecewise constant: on a regular lattice
-    a tie at the K-th neighbour can flip within +-h, so it gets 1e-3)."""
+    float64 central differences (h = 1e-6), for the dense reference and the fast path
+    (whose neighbour choice, made at ``xi0``, is kept within ``reselect_px``: smooth)."""
     m = _model(wall_pair, n=2, T_init=wall_pair.T_gt)
     T0 = torch.from_numpy(wall_pair.T_gt)
     xi0 = torch.tensor([0.004, -0.003, 0.002, 0.01, 0.005, -0.01], dtype=torch.float64)
@@ -155,7 +172,7 @@ def test_pose_gradients_match_central_differences(wall_pair):
     wc = torch.randn(c0.shape, generator=gen, dtype=torch.float64)
     wa = torch.randn(a0.shape, generator=gen, dtype=torch.float64)
 
-    for reference, rtol in ((True, 1e-6), (False, 1e-3)):
+    for reference, rtol in ((True, 1e-6), (False, 1e-6)):
         def f(xi):
             c, a = m.render(se3_exp(xi) @ T0, reference=reference)
             return (wc * c).sum() + (wa * a).sum()
