@@ -49,14 +49,13 @@ mask_alpha`` (0.5): where the cloud covers the pixel.
 N]`` with the autograd graph); values and gradients then use those ``[P, S, K]`` only.
 ``SplatPatches`` keeps a choice until some point has moved more than ``reselect_px``
 (0.25 px) from where it was when chosen: late iterations, which move the pose little,
-skip the ``topk``.  A point
-beyond the ``K``-th neighbour has ``g_i <= g_K``: on one surface sampled at the
+skip the ``topk``.  A point beyond the ``K``-th neighbour has ``g_i <= g_K``: on one surface sampled at the
 projected spacing ``a`` the 32 nearest fill a disc of radius ~3.2 ``sqrt(a)``, so
 ``d / sigma >~ 4.5`` (``g < 4e-5``); two overlapping surfaces (an occlusion) halve
 the disc's area, ``d / sigma >~ 3.2`` (``g < 0.006``); the tests bound the difference
-from ``splat_reference``, the dense slow path over all points.  The choice is discrete and made per pose, so the gradient
-is that of the rendering with the chosen neighbours (exact where the choice does not
-change, i.e. almost everywhere).
+from ``splat_reference``, the dense slow path over all points.  The choice is discrete,
+so the gradient is that of the rendering with the chosen neighbours (exact: it is
+constant near any pose).
 """
 
 from __future__ import annotations

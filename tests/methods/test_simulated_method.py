@@ -64,8 +64,8 @@ def test_simulated_through_the_harness_beats_pnp_at_4px_noise(tmp_path):
     write_pairs_csv(pairs, [PairRecord(names[i], names[i + 1], 0.5, 10.0, 0.3) for i in range(4)])
     ctx = dict(features="gt", keypoint_noise_px=4.0, seed=5)
     pnp = run_evaluation(seq, pairs, "pnp", MethodContext(**ctx), tmp_path / "pnp", progress=False)
-    out = run_evaluation(seq, pairs, "simulated", MethodContext(**ctx, options={"iters": 100, "lambda_photo": 1e4}), tmp_path / "sim",
-                         progress=False)
+    sim = MethodContext(**ctx, options={"iters": 100, "lambda_photo": 1e4})
+    out = run_evaluation(seq, pairs, "simulated", sim, tmp_path / "sim", progress=False)
     assert out["summary"]["n_failed"] == 0
     r = np.array([[p["r_err_deg"], p["t_err_m"]] for p in out["pairs"]])
     r0 = np.array([[p["r_err_deg"], p["t_err_m"]] for p in pnp["pairs"]])

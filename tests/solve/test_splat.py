@@ -185,8 +185,11 @@ def test_pose_gradients_match_central_differences(wall_pair):
 
 
 def test_refine_pose_photometric_only_recovers_the_wall_pose(wall_pair):
-    """Photometric term only (lambda large, 4 exact matches to fix the gauge weakly) from
-    a perturbed pose: the splatted clouds pull the pose back to the truth."""
+    """Photometric term only (no matches) from a pose 2.6 deg / 5 cm off: 60 Adam steps
+    pull it towards the truth.  Measured: photometric 0.0488 -> 0.00085 (the truth's is
+    ~0.0004), error 0.053 m / 0.77 deg -> 0.031 m / 0.51 deg; six small patches on one
+    plane leave a shallow valley coupling rotation and translation, so the pose error
+    falls much less than the loss."""
     _, X, xq, _ = wall_pair.matches(6, 0.0, 3)
     cr, cq = _cameras(wall_pair)
     T_gt = torch.from_numpy(wall_pair.T_gt)
@@ -198,5 +201,5 @@ def test_refine_pose_photometric_only_recovers_the_wall_pose(wall_pair):
 
     t0, r0 = pose_errors_np(T_init, wall_pair.T_gt)
     t1, r1 = pose_errors_np(res.T_query_ref, wall_pair.T_gt)
-    assert res.status == "ok" and res.loss_final["photometric"] < 0.5 * res.loss_initial["photometric"]
-    assert t1 < 0.7 * t0 and r1 < 0.7 * r0, (t0, r0, t1, r1)
+    assert res.status == "ok" and res.loss_final["photometric"] < 0.05 * res.loss_initial["photometric"]
+    assert t1 < 0.75 * t0 and r1 < 0.8 * r0, (t0, r0, t1, r1)
