@@ -59,8 +59,8 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.pnp import PnPMethod, make_pnp
-from nerfels.methods.refine import refine_option_names, split_refine_options
+from nerfels.methods.pnp import PnPMethod
+from nerfels.methods.refine import split_and_make_pnp
 
 RENDERERS = ("baked", "mlp")
 
@@ -245,14 +245,7 @@ class NerfelsMethod:
 @register("nerfels")
 def make_nerfels(context: MethodContext) -> NerfelsMethod:
     """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
-    joint, selection, options, rest = split_refine_options("nerfels", dict(context.options), PATCH_DEFAULTS)
-    try:
-        pnp = make_pnp(dataclasses.replace(context, options=rest))
-    except ConfigError as exc:
-        if str(exc).startswith("unknown pnp option"):
-            raise ConfigError(f"nerfels: {exc}; or one of the nerfels method's own options: "
-                              f"{', '.join(refine_option_names(PATCH_DEFAULTS))}") from None
-        raise
+    joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
     model = _load(context.model_path)
     return NerfelsMethod(model, pnp, joint, selection, inversion_config(options, model), options)
 

@@ -185,9 +185,10 @@ class RefineMethod:
         return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
 
 
-def make_refine_method(name: str, context: MethodContext, build_patches: PatchBuilder,
-                       patch_defaults: dict[str, Any]) -> RefineMethod:
-    """Factory body shared by the refining methods (module docstring for the options)."""
+def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[str, Any]):
+    """Split ``context.options`` into the refining method's own and the PnP stage's, and
+    build that PnP stage: ``(joint, selection, patch_options, pnp)``.  An option neither
+    knows is a ConfigError listing both sets."""
     joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
     try:
         pnp = make_pnp(dataclasses.replace(context, options=rest))
@@ -196,4 +197,11 @@ def make_refine_method(name: str, context: MethodContext, build_patches: PatchBu
             raise ConfigError(f"{name}: {exc}; or one of the {name} method's own options: "
                               f"{', '.join(refine_option_names(patch_defaults))}") from None
         raise
+    return joint, selection, patch_options, pnp
+
+
+def make_refine_method(name: str, context: MethodContext, build_patches: PatchBuilder,
+                       patch_defaults: dict[str, Any]) -> RefineMethod:
+    """Factory body shared by the refining methods (module docstring for the options)."""
+    joint, selection, patch_options, pnp = split_and_make_pnp(name, context, patch_defaults)
     return RefineMethod(name, pnp, joint, selection, build_patches, patch_options)
