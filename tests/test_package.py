@@ -44,3 +44,15 @@ def test_no_command_prints_usage(capsys):
     assert main([]) == 2
     assert "COMMAND" in capsys.readouterr().out
     assert build_parser().prog == "nerfels"
+
+
+def test_visualisation_plugs_in_through_entry_points():
+    """nerfels_viz adds `record` and the rerun observer by entry points, not by core imports."""
+    from nerfels.cli import plugin_observer
+    from nerfels.errors import NerfelsError
+
+    names = {m.NAME: m for m in _command_modules()}
+    assert names["record"].__name__ == "nerfels_viz.cli_record"
+    assert plugin_observer("rerun").__name__ == "RerunSink"
+    with pytest.raises(NerfelsError, match="no 'nope' observer"):
+        plugin_observer("nope")

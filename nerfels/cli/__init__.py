@@ -10,6 +10,11 @@ Each subcommand lives in its own module of this package and defines
 
 Modules are discovered by name, so adding a subcommand touches no other file.
 Heavy imports (torch, OpenCV, ...) happen inside ``run`` so ``--help`` stays fast.
+
+Other installed packages add subcommands through the ``nerfels.commands`` entry-point
+group (a module with the same four names), and observers through ``nerfels.observers``
+(a factory ``(path) -> Observer``): that is how ``nerfels_viz`` contributes
+``nerfels record`` and ``nerfels solve --record`` without the core depending on it.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import argparse
 import importlib
 import pkgutil
 import sys
+from importlib.metadata import entry_points
 from types import ModuleType
 
 from nerfels import __version__
@@ -32,7 +38,27 @@ def _command_modules() -> list[ModuleType]:
         mod = importlib.import_module(f"{__name__}.{info.name}")
         if hasattr(mod, "NAME") and hasattr(mod, "run"):
             mods.append(mod)
+    names = {m.NAME for m in mods}
+    for ep in sorted(entry_points(group="nerfels.commands"), key=lambda e: e.name):
+        try:
+            mod = ep.load()
+        except Exception as exc:  # a broken plugin must not take the core commands down with it
+            print(f"nerfels: warning: plugin command {ep.name!r} ({ep.value}) failed to load: {exc}", file=sys.stderr)
+            continue
+        if mod.NAME not in names:  # a plugin never shadows a core command
+            mods.append(mod)
+            names.add(mod.NAME)
     return mods
+
+
+def plugin_observer(kind: str):
+    """The observer factory an installed package registers as ``kind`` in the
+    ``nerfels.observers`` entry-point group; NerfelsError naming what to install if none."""
+    for ep in entry_points(group="nerfels.observers"):
+        if ep.name == kind:
+            return ep.load()
+    raise NerfelsError(f"no {kind!r} observer is installed (it comes with nerfels_viz: "
+                       f"pip install -e . in the nerfels repository)")
 
 
 def build_parser() -> argparse.ArgumentParser:

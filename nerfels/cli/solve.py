@@ -90,10 +90,10 @@ def solve_pair(args: argparse.Namespace) -> dict:
     T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
     sink = None
     if args.record:
-        # The visualisation package is imported only here: the core never depends on it.
-        from nerfels_viz.rerun_sink import RerunSink
+        # The recording sink is a plugin (nerfels_viz registers it): the core never imports it.
+        from nerfels.cli import plugin_observer
 
-        sink = RerunSink(args.record)
+        sink = plugin_observer("rerun")(args.record)
         radius = getattr(getattr(method, "model", None), "radius", None)
         sink.log_scene(ref, query, T_query_ref_gt=T_gt, nerfel_radius=None if radius is None else float(radius))
     try:

@@ -1,5 +1,9 @@
 """``nerfels record``: one pair solved with a rerun recording sink attached, or a saved
-event history (``nerfels solve --save-history``) converted into a rerun recording."""
+event history (``nerfels solve --save-history``) converted into a rerun recording.
+
+Registered as a subcommand of the core CLI through the ``nerfels.commands`` entry point
+(pyproject.toml), so the core never imports this package.
+"""
 
 from __future__ import annotations
 
