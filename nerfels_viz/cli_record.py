@@ -9,7 +9,8 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli.solve import _frame, _parse_option
+from nerfels.cli._args import parse_option
+from nerfels.cli.solve import _frame
 
 NAME = "record"
 HELP = "Solve one pair and write a rerun recording (.rrd) of every solver step, or convert a saved history."
@@ -86,7 +87,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar "
                                                             "(default nerfels)")
     parser.add_argument("--features", default="sift", help="feature preset (default sift)")
-    parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
+    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option iters=100")
     parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import parse_option
+
 NAME = "eval"
 HELP = "Evaluate a method on the pairs of a sequence: results.json, table.md, curves.png."
 EPILOG = """\
@@ -23,13 +25,6 @@ examples:
 """
 
 
-def _parse_option(text: str) -> tuple[str, str]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, found {text!r}")
-    return key.strip(), value.strip()
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--pairs", required=True, metavar="CSV", help="pairs file (ref,query,overlap,rot_deg,trans_m)")
@@ -43,7 +38,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed; each pair derives its own (default 0)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
-    parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
+    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch/OpenCV threads per worker (default 1; results are the same for any "

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import parse_option
+
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
 EPILOG = """\
@@ -25,13 +27,6 @@ examples:
 """
 
 
-def _parse_option(text: str) -> tuple[str, str]:
-    key, sep, value = text.partition("=")
-    if not sep or not key.strip():
-        raise argparse.ArgumentTypeError(f"expected KEY=VALUE, found {text!r}")
-    return key.strip(), value.strip()
-
-
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET",
                         help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
@@ -42,7 +37,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                             "(default nerfels)")
     parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt "
                                                            "(default sift)")
-    parser.add_argument("--option", action="append", type=_parse_option, default=[], metavar="KEY=VALUE",
+    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option iters=100")
     parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")
