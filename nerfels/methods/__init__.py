@@ -19,6 +19,8 @@ _BUILTIN_MODULES: dict[str, str] = {
     "planar": "nerfels.methods.planar",
     "nerfels": "nerfels.methods.nerfels",
     "simulated": "nerfels.methods.simulated",
+    "nerfels-known": "nerfels.methods.known",
+    "inerf": "nerfels.methods.inerf",
 }
 
 _FACTORIES: dict[str, MethodFactory] = {}
