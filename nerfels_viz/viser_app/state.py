@@ -1,0 +1,312 @@
+"""The replay model of the viser app: a solver's event history as one step timeline.
+
+Pure numpy, no viser: ``Timeline(events)`` turns the events of a solve (a ``Recorder``'s
+``events``, live or loaded from ``.npz``) into one **global step index** across stages:
+every ``StepState`` is one step, in the order emitted -- the inversion of Nerfel 0,
+of Nerfel 1, ..., then the joint refinement.  For each global step ``k`` it answers
+what the app shows:
+
+- ``pose_at(k)``: the estimated ``T_query_ref`` (the refine step's pose; before the
+  refinement, during the inversions, the initial PnP pose of the refine ``StageStart``
+  when the history holds it, else None);
+- ``nerfel_poses_at(k)``: ``T_ref_nerfel`` of each Nerfel known at ``k``: the result of
+  every inversion that ended before ``k`` and, for the one being inverted, its best
+  hypothesis (lowest per-hypothesis loss) at ``k``;
+- ``hypotheses_at(k)``: the centres of the current inversion's hypotheses;
+- ``patches_at(k)``: per Nerfel (or patch) the latest images at or before ``k``
+  (inversion crops while it is inverted, query patches during the refinement);
+- the loss / pose-error series for the plots and a one-line label of the step.
+
+Patch names follow ``nerfels_viz.rerun_sink``: the refine stage's patch ``p`` is the
+``p``-th inverted Nerfel when every patch is an inverted Nerfel (method ``nerfels``),
+else ``p`` itself (``planar``/``colour``: one patch per selected keypoint).
+
+``planar_at_pixels`` predicts, at given query pixels, the colours the planar-patch
+model (``nerfels.solve.patches.PlanarPatches``) gives for a fronto-parallel plane
+through a point: the app's "planar" column beside a Nerfel's rendering.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np
+from nerfels.solve.events import StageEnd, StageStart, StepState
+
+INVERSION = "inversion"
+REFINE = "refine"
+
+
+@dataclass(frozen=True, eq=False)
+class PatchView:
+    """The images of one Nerfel / patch at one step (colours in [0, 1]).
+
+    Attributes:
+        observed, rendered, residual: ``[h, w, 3]``; residual = rendered - observed.
+        mask: ``[h, w]`` bool, the samples in the loss.
+        uv: ``[h, w, 2]`` the pixels the samples sit at (query pixels in the refinement,
+            crop pixels in an inversion).
+        stage: ``"inversion"`` or ``"refine"`` (the stage the images come from).
+        global_step: the global step they were emitted at.
+    """
+
+    observed: np.ndarray  # [h, w, 3]
+    rendered: np.ndarray  # [h, w, 3]
+    residual: np.ndarray  # [h, w, 3]
+    mask: np.ndarray  # [h, w]
+    uv: np.ndarray  # [h, w, 2]
+    stage: str
+    global_step: int
+
+
+@dataclass(frozen=True, eq=False)
+class TimelineStep:
+    """One global step: which stage / Nerfel / stage step it is, and its event."""
+
+    index: int
+    stage: str
+    nerfel: int | None
+    step: int
+    event: StepState
+
+
+def _best(per: np.ndarray | None) -> int:
+    """Index of the lowest finite per-hypothesis loss (0 when none is finite)."""
+    if per is None or not np.isfinite(per).any():
+        return 0
+    return int(np.nanargmin(per))
+
+
+class Timeline:
+    """A solve's events as one global step index (module docstring).
+
+    Args:
+        events: ``StageStart`` / ``StepState`` / ``StageEnd`` in emission order.
+        T_query_ref_gt: ``[4, 4]`` ground-truth pose, for the pose-error series.
+    """
+
+    def __init__(self, events, T_query_ref_gt: np.ndarray | None = None):
+        self.T_query_ref_gt = None if T_query_ref_gt is None else np.asarray(T_query_ref_gt, np.float64)
+        self.steps: list[TimelineStep] = []
+        self.T_query_ref_init: np.ndarray | None = None  # [4, 4] refine StageStart pose
+        self.T_query_ref_final: np.ndarray | None = None  # [4, 4] refine StageEnd pose
+        self.inverted: list[int] = []  # Nerfels whose inversion ended, in order
+        self.nerfel_final: dict[int, tuple[int, np.ndarray]] = {}  # i -> (ended before global step, T_ref_nerfel)
+        self.nearest_code: dict[int, int] = {}  # i -> nearest training code (inversion StageEnd result)
+        self.results: dict[str, dict] = {}  # stage (+ Nerfel) -> StageEnd result
+        self.stage_starts: dict[str, StageStart] = {}
+        self._patch_snap: list[dict] = []  # per global step: name -> global step of its latest images
+        self._latest: dict = {}
+        for event in events:
+            self._add(event)
+
+    # -- building ---------------------------------------------------------------------
+
+    def _key(self, stage: str, nerfel: int | None) -> str:
+        return stage if nerfel is None else f"{stage}/{nerfel}"
+
+    def _add(self, event) -> None:
+        if isinstance(event, StageStart):
+            self.stage_starts[self._key(event.stage, event.nerfel)] = event
+            if event.stage == REFINE:
+                self.T_query_ref_init = np.asarray(event.T_query_ref, np.float64).reshape(4, 4)
+        elif isinstance(event, StageEnd):
+            self.results[self._key(event.stage, event.nerfel)] = dict(event.result)
+            if event.stage == REFINE:
+                self.T_query_ref_final = np.asarray(event.T_query_ref, np.float64).reshape(4, 4)
+            elif event.stage == INVERSION and event.nerfel is not None:
+                i = int(event.nerfel)
+                if i not in self.inverted:
+                    self.inverted.append(i)
+                self.nerfel_final[i] = (len(self.steps), np.asarray(event.T_query_ref, np.float64).reshape(4, 4))
+                code = event.result.get("nearest_code")
+                if code is not None:
+                    self.nearest_code[i] = int(code)
+        elif isinstance(event, StepState):
+            k = len(self.steps)
+            self.steps.append(TimelineStep(k, event.stage, event.nerfel, int(event.step), event))
+            if event.patches is not None:
+                if event.stage == INVERSION:
+                    self._latest[-1 if event.nerfel is None else int(event.nerfel)] = k
+                else:
+                    P = event.patches.mask.shape[0]
+                    for p in range(P):
+                        self._latest[self.patch_name(p, P)] = k
+            self._patch_snap.append(dict(self._latest))
+        else:
+            raise TypeError(f"Timeline: not an event: {type(event).__name__}")
+
+    def patch_name(self, p: int, n_patches: int) -> int:
+        """The Nerfel index of the refine stage's patch ``p`` (module docstring)."""
+        return self.inverted[p] if len(self.inverted) == n_patches else p
+
+    # -- queries ----------------------------------------------------------------------
+
+    def __len__(self) -> int:
+        return len(self.steps)
+
+    def _check(self, k: int) -> TimelineStep:
+        if not 0 <= k < len(self.steps):
+            raise IndexError(f"global step {k} outside the timeline's {len(self.steps)} steps")
+        return self.steps[k]
+
+    def pose_at(self, k: int) -> np.ndarray | None:
+        """``[4, 4]`` estimated ``T_query_ref`` at global step ``k`` (module docstring)."""
+        s = self._check(k)
+        if s.stage == REFINE:
+            return np.asarray(s.event.T_query_ref, np.float64).reshape(4, 4)
+        if s.stage == INVERSION:
+            return self.T_query_ref_init
+        # another pose-valued stage: its pose when it is one
+        T = np.asarray(s.event.T_query_ref, np.float64)
+        return T.reshape(4, 4) if T.size == 16 else self.T_query_ref_init
+
+    def nerfel_poses_at(self, k: int) -> dict[int, np.ndarray]:
+        """``{i: [4, 4] T_ref_nerfel}`` of the Nerfels known at global step ``k``."""
+        s = self._check(k)
+        out = {i: T for i, (end, T) in self.nerfel_final.items() if end <= k}
+        if s.stage == INVERSION and s.nerfel is not None:
+            T = np.asarray(s.event.T_query_ref, np.float64).reshape(-1, 4, 4)
+            out[int(s.nerfel)] = T[_best(s.event.patch_losses)]
+        return out
+
+    def hypotheses_at(self, k: int) -> np.ndarray | None:
+        """``[H, 3]`` centres of the inversion hypotheses at ``k`` (None outside an inversion)."""
+        s = self._check(k)
+        if s.stage != INVERSION:
+            return None
+        return np.asarray(s.event.T_query_ref, np.float64).reshape(-1, 4, 4)[:, :3, 3]
+
+    def patches_at(self, k: int) -> dict[int, PatchView]:
+        """``{name: PatchView}``: each Nerfel's / patch's latest images at or before ``k``."""
+        self._check(k)
+        out = {}
+        for name, j in self._patch_snap[k].items():
+            e = self.steps[j].event
+            pi = e.patches
+            p = _best(e.patch_losses) if e.stage == INVERSION else self._patch_index(name, pi.mask.shape[0])
+            out[name] = PatchView(pi.observed[p], pi.rendered[p], pi.residual[p], pi.mask[p], pi.uv[p], e.stage, j)
+        return out
+
+    def _patch_index(self, name: int, n_patches: int) -> int:
+        return self.inverted.index(name) if len(self.inverted) == n_patches else name
+
+    def indices(self, stage: str, nerfel: int | None = None) -> np.ndarray:
+        """``[n]`` int: the global steps of ``stage`` (and Nerfel)."""
+        return np.array([s.index for s in self.steps if s.stage == stage and (nerfel is None or s.nerfel == nerfel)],
+                        np.int64)
+
+    def series(self, stage: str, term: str, nerfel: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(``[n]`` stage steps, ``[n]`` float64 loss ``term``) of ``stage``'s steps (NaN where absent)."""
+        steps = [s for s in self.steps if s.stage == stage and (nerfel is None or s.nerfel == nerfel)]
+        x = np.array([s.step for s in steps], np.float64)
+        y = np.array([float(s.event.losses.get(term, np.nan)) for s in steps], np.float64)
+        return x, y
+
+    def pose_errors(self, stage: str = REFINE) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
+        """(``[n]`` stage steps, ``[n]`` translation errors m, ``[n]`` rotation errors deg)
+        of ``stage`` against the ground truth; None without one."""
+        if self.T_query_ref_gt is None:
+            return None
+        steps = [s for s in self.steps if s.stage == stage]
+        if not steps:
+            return np.zeros(0), np.zeros(0), np.zeros(0)
+        T = np.stack([np.asarray(s.event.T_query_ref, np.float64).reshape(4, 4) for s in steps])
+        t, r = pose_errors_np(T, self.T_query_ref_gt[None])
+        return np.array([s.step for s in steps], np.float64), np.atleast_1d(t), np.atleast_1d(r)
+
+    def nerfels(self) -> list[int]:
+        """Every Nerfel / patch name the timeline has images or a pose for, sorted."""
+        names = set(self.nerfel_final) | {int(s.nerfel) for s in self.steps if s.stage == INVERSION
+                                          and s.nerfel is not None}
+        if self._patch_snap:
+            names |= set(self._patch_snap[-1])
+        return sorted(names)
+
+    def stage_length(self, k: int) -> int:
+        """How many steps the stage (and Nerfel) of global step ``k`` has in the timeline."""
+        s = self._check(k)
+        return sum(1 for t in self.steps if t.stage == s.stage and t.nerfel == s.nerfel)
+
+    def label(self, k: int) -> str:
+        """One line naming global step ``k``: stage, Nerfel, stage step and losses."""
+        s = self._check(k)
+        last = max(t.step for t in self.steps if t.stage == s.stage and t.nerfel == s.nerfel)
+        who = "" if s.nerfel is None else f" of Nerfel {s.nerfel}"
+        terms = ", ".join(f"{n} {v:.4g}" for n, v in s.event.losses.items())
+        line = f"step {k + 1}/{len(self)}: {s.stage}{who}, iteration {s.step}/{last} ({terms})"
+        T = self.pose_at(k)
+        if self.T_query_ref_gt is not None and T is not None and np.isfinite(T).all():
+            t, r = pose_errors_np(T, self.T_query_ref_gt)
+            line += f"; query error {100 * t:.2f} cm, {r:.3f} deg"
+        return line
+
+
+def T_ref_query(T_query_ref: np.ndarray) -> np.ndarray:  # [4, 4] -> [4, 4]
+    """The query camera's pose in the reference frame (the app's world), ``inv(T_query_ref)``."""
+    return invert_pose(T_query_ref)
+
+
+def sample_bilinear_np(image: np.ndarray,  # [H, W, C] float
+                       xy: np.ndarray,  # [..., 2] pixel coordinates (centres at integers)
+                       ) -> tuple[np.ndarray, np.ndarray]:
+    """(``[..., C]`` bilinear samples, ``[...]`` bool inside): ``xy`` is inside where all
+    four neighbouring pixel centres exist (``0 <= u <= W - 1``, ``0 <= v <= H - 1``), as
+    ``nerfels.solve.patches.sample_bilinear``; outside samples are 0."""
+    H, W = image.shape[:2]
+    u, v = xy[..., 0], xy[..., 1]
+    inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
+    uc, vc = np.where(inside, u, 0.0), np.where(inside, v, 0.0)
+    u0 = np.clip(np.floor(uc).astype(np.int64), 0, max(W - 2, 0))
+    v0 = np.clip(np.floor(vc).astype(np.int64), 0, max(H - 2, 0))
+    fu, fv = (uc - u0)[..., None], (vc - v0)[..., None]
+    u1, v1 = np.minimum(u0 + 1, W - 1), np.minimum(v0 + 1, H - 1)
+    out = ((1 - fu) * (1 - fv) * image[v0, u0] + fu * (1 - fv) * image[v0, u1]
+           + (1 - fu) * fv * image[v1, u0] + fu * fv * image[v1, u1])
+    return np.where(inside[..., None], out, 0.0), inside
+
+
+def planar_at_pixels(ref_rgb: np.ndarray,  # [H, W, 3] uint8 (or float in [0, 1]) reference image
+                     K_ref: np.ndarray,  # [3, 3]
+                     K_query: np.ndarray,  # [3, 3]
+                     T_query_ref: np.ndarray,  # [4, 4]
+                     plane_z: float,  # metres: the plane z = plane_z in the reference camera
+                     uv: np.ndarray,  # [..., 2] query pixels
+                     ) -> tuple[np.ndarray, np.ndarray]:
+    """(``[..., 3]`` colours in [0, 1], ``[...]`` bool valid): the planar-patch prediction
+    at query pixels ``uv``.
+
+    ``PlanarPatches`` maps reference pixels forward through the plane ``z = z_kp``
+    (fronto-parallel to the reference camera) into the query; this is the inverse map:
+    the query ray ``r = K_q^-1 [u, v, 1]`` meets the plane, moved into the reference
+    frame, at ``X_ref = R^T (lambda r - t)`` with ``lambda = (z_kp + (R^T t)_z) / (R^T r)_z``
+    (the z row of ``R^T (lambda r - t) = z_kp``), and the reference image is sampled
+    bilinearly at ``K_ref X_ref / z``.  Valid: the plane point lies in front of both
+    cameras and its reference pixel inside the reference image.
+    """
+    if not plane_z > 0:
+        raise ValueError(f"plane_z must be > 0 metres (a plane in front of the reference camera), got {plane_z}")
+    img = np.asarray(ref_rgb, np.float64)
+    if ref_rgb.dtype == np.uint8:
+        img = img / 255.0
+    T = np.asarray(T_query_ref, np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    uv = np.asarray(uv, np.float64)
+    rays = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], -1) @ np.linalg.inv(np.asarray(K_query, np.float64)).T
+    rr = rays @ R  # [..., 3] R^T r (row form)
+    Rt_t = R.T @ t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (plane_z + Rt_t[2]) / rr[..., 2]
+    X_ref = lam[..., None] * rr - Rt_t  # [..., 3]
+    p = X_ref @ np.asarray(K_ref, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = p[..., :2] / p[..., 2:]
+    colours, inside = sample_bilinear_np(img, xy)
+    valid = inside & np.isfinite(lam) & (lam > 0) & (X_ref[..., 2] > 0)
+    return np.where(valid[..., None], colours, 0.0), valid
+
+
+__all__ = ["Timeline", "TimelineStep", "PatchView", "planar_at_pixels", "sample_bilinear_np", "T_ref_query",
+           "INVERSION", "REFINE"]
