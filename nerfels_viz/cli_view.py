@@ -1,0 +1,69 @@
+"""``nerfels view``: serve the viser browser app (``nerfels_viz.viser_app``) for a sequence.
+
+Registered as a subcommand of the core CLI through the ``nerfels.commands`` entry point
+(pyproject.toml), so the core never imports this package.
+"""
+
+from __future__ import annotations
+
+import argparse
+
+from nerfels.cli._args import parse_option
+
+NAME = "view"
+HELP = "Serve a browser app to pick a pair, run a method and step through its inversion and refinement."
+EPILOG = """\
+Serves http://HOST:PORT (printed at start; Ctrl-C stops it).  In the page: pick a pair
+(the --pairs CSV's dropdown, or frame names), a method and a feature preset, press Run;
+the solve runs in a worker thread while the step slider (play/pause) walks through
+the inversion of every Nerfel and then the joint refinement, moving the estimated
+query camera, the Nerfel spheres and the per-Nerfel strips (observed | rendered |
+planar | residual), beside the loss and pose-error plots and the code t-SNE
+(MODEL.tsne.npy beside --model).  Drag the yellow gizmo on the query camera and tick
+"Start from gizmo" to run again from that initial pose instead of PnP.  --history
+shows a saved event history (nerfels solve --save-history) without solving; it needs
+--ref/--query, the pair it was solved on.  Port 0 picks a free port.
+
+examples:
+  nerfels view out/room0 --model model.pt --pairs pairs.csv
+  nerfels view out/room0 --model model.pt --ref frame-000010 --query frame-000014 --port 8081
+  nerfels view out/room0 --method planar --features gt --ref 10 --query 14 --option iters=100
+  nerfels solve out/room0 --ref 10 --query 14 --model model.pt --save-history run.npz
+  nerfels view out/room0 --model model.pt --ref 10 --query 14 --history run.npz
+  nerfels view out/room0 --model model.pt --host 0.0.0.0 --port 0
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
+    parser.add_argument("--pairs", default=None, metavar="PAIRS.csv", help="pairs CSV (nerfels pairs) for the pair "
+                                                                          "dropdown")
+    parser.add_argument("--ref", default=None, metavar="NAME", help="reference frame of the initial pair")
+    parser.add_argument("--query", default=None, metavar="NAME", help="query frame of the initial pair")
+    parser.add_argument("--history", default=None, metavar="FILE.npz",
+                        help="show this saved event history at start (needs --ref/--query)")
+    parser.add_argument("--method", default="nerfels", help="the GUI's default method (default nerfels)")
+    parser.add_argument("--features", default="sift", help="the GUI's default feature preset (default sift)")
+    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
+                        help="default method option (repeatable), e.g. --option iters=100")
+    parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; 0.0.0.0 for "
+                                                           "every interface)")
+    parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads of a solve (default 1)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from nerfels.errors import ConfigError
+    from nerfels_viz.viser_app import ViewerApp
+
+    if not 0 <= args.port <= 65535:
+        raise ConfigError(f"--port must be in 0..65535, got {args.port}")
+    if args.history is not None and (args.ref is None or args.query is None):
+        raise ConfigError("--history needs --ref and --query (the pair it was solved on)")
+    app = ViewerApp(args.dataset, model=args.model, pairs_csv=args.pairs, history=args.history, ref=args.ref,
+                    query=args.query, method=args.method, features=args.features, options=dict(args.option),
+                    host=args.host, port=args.port, threads=args.threads)
+    print(f"nerfels view: serving {app.url} (Ctrl-C to stop)", flush=True)
+    app.wait()
+    return 0
