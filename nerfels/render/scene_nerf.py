@@ -1,0 +1,434 @@
+"""A full-scene NeRF: the paper's iNeRF baseline (Table 1, "Dense pixels / iNeRF").
+
+The paper compares Nerfels with "a vanilla iNeRF network trained to capture an entire
+scene using the same network architecture and capacity that is used in our rendering
+decoder", trained with an iMAP-style depth loss (section 6, "Comparison to iNerf").
+This module is that network and its renderer; ``nerfels.train.scene`` trains it and
+``nerfels.methods.inerf`` inverts it for the query pose.
+
+Network.  The Nerfel decoder's MLP (``nerfels.render.decoder.NerfelDecoder``, the same
+``DecoderConfig`` presets: positional encoding, trunk, skip, density head, view branch)
+with its code input reduced to one entry that is held at 0: the field is not code
+conditioned.  (A 64-entry fixed code would only add dead columns to the first layer;
+with ``code_dim = 1`` the scene NeRF has the decoder's parameters minus ``63 x width``.)
+
+Bounds.  The scene lives in a box, axis-aligned in a *scene frame*: the frame whose
+origin is the box centre and whose axes are the principal axes of the back-projected
+depth points (so a long corridor gets a long, thin box, not a world-axes one).
+``SceneBounds.from_depth`` takes the box from robust quantiles of those points plus a
+margin, and the ray-length range ``[near, far]`` (metres along the ray) from quantiles
+of the measured ray lengths.  A ray ``o + t d`` (world frame, any ``|d| > 0``) is
+sampled on
+
+    [t_0, t_1] = [max(t_box_in, near / |d|), min(t_box_out, far / |d|)]
+
+with ``t_box`` the slab-test entry and exit of the box (in the scene frame), so the
+samples of a room-sized box are spent between the nearest and farthest surfaces the
+sensor saw, not on the whole box diagonal.  Rays with ``t_1 <= t_0`` render nothing.
+
+Rendering reuses ``nerfels.render.volume`` unchanged: the hit rays become the renderer's
+(ray, field) pairs with their box-clipped ``[near, far]`` and the fixed code, and its
+coarse/fine sampling, interval lengths and compositing do the rest (``RenderConfig``:
+``n_coarse``, ``n_fine``, density noise).  Points are handed to the MLP in the scene
+frame divided by ``SceneBounds.scale`` (the largest box half-extent), so the box fits
+in ``[-1, 1]^3`` where the positional encoding is meant to work; the renderer's
+``radius`` field carries that scale.  Outputs are premultiplied (``RenderOutput``): a
+caller composites over the fixed background with ``rgb + (1 - alpha) b``.  With camera
+rays of ``z = 1`` directions (``PinholeCamera.rays(normalize=False)``) the premultiplied
+ray parameter ``t`` is the premultiplied z-depth (rigid maps keep ``t``).
+
+``render_scene_reference`` is the slow per-ray reference of ``SceneNerf.render`` (the
+box and clipping written out per axis, sharing ``nerfels.render.reference``'s interval,
+inverse-CDF and compositing helpers), for the tests.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.render.decoder import DecoderConfig, NerfelDecoder, RadianceField
+from nerfels.render.volume import RenderConfig, RenderResult, _check_rays, _Pairs, _render_pairs
+
+SCENE_CODE_DIM = 1  # the fixed, zero code (module docstring)
+_DIR_EPS = 1e-12  # |d_i| below this is treated as parallel to slab i
+
+
+@dataclass(frozen=True)
+class SceneNerfConfig:
+    """Network and sampling of a scene NeRF.
+
+    Attributes:
+        decoder: the Nerfel decoder sizes (``DecoderConfig.preset``) with ``code_dim = 1``.
+        render: samples per ray (``n_coarse``, ``n_fine``) and training density noise; its
+            ``radius`` is replaced by the scene's ``SceneBounds.scale`` when rendering.
+        background: grey level in ``[0, 1]`` behind the scene (rays leaving the box).
+    """
+
+    decoder: DecoderConfig = dataclasses.field(
+        default_factory=lambda: DecoderConfig.preset("cpu").replace(code_dim=SCENE_CODE_DIM))
+    render: RenderConfig = dataclasses.field(default_factory=lambda: RenderConfig(n_coarse=32, n_fine=16))
+    background: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.decoder.code_dim != SCENE_CODE_DIM:
+            raise ConfigError(f"SceneNerfConfig.decoder.code_dim must be {SCENE_CODE_DIM} (the scene NeRF has no "
+                              f"code), got {self.decoder.code_dim}")
+        if not 0 <= self.background <= 1:
+            raise ConfigError(f"SceneNerfConfig.background must be in [0, 1], got {self.background}")
+
+    @staticmethod
+    def preset(name: str) -> "SceneNerfConfig":
+        """``"cpu"``: the `cpu` decoder (4 x 64, skip after layer 2, softplus density) with
+        32 coarse + 16 fine samples on one shared MLP (a scene ray spans metres, not a
+        0.6 m sphere, so it gets a fine pass the Nerfel preset does without).
+        ``"paper"``: NeRF's 8 x 256 coarse + fine pair with 64 + 128 samples, the paper
+        decoder.  Both: density noise 0.2, black background."""
+        if name == "cpu":
+            return SceneNerfConfig()
+        if name == "paper":
+            return SceneNerfConfig(decoder=DecoderConfig.preset("paper").replace(code_dim=SCENE_CODE_DIM),
+                                   render=RenderConfig.preset("paper"))
+        raise ConfigError(f"unknown scene NeRF preset {name!r}; expected one of 'cpu', 'paper'")
+
+    def replace(self, **changes: Any) -> "SceneNerfConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        d["decoder"]["skips"] = list(self.decoder.skips)
+        return d
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> "SceneNerfConfig":
+        d = dict(d)
+        unknown = sorted(set(d) - {"decoder", "render", "background"})
+        if unknown:
+            raise ConfigError(f"SceneNerfConfig has no field {', '.join(unknown)}")
+        dec = dict(d.get("decoder", {}))
+        if "skips" in dec:
+            dec["skips"] = tuple(dec["skips"])
+        return SceneNerfConfig(decoder=DecoderConfig(**dec), render=RenderConfig(**d.get("render", {})),
+                               background=float(d.get("background", 0.0)))
+
+
+@dataclass(frozen=True)
+class SceneBounds:
+    """Where a scene NeRF's rays are sampled (module docstring).
+
+    Attributes:
+        T_scene_world: ``[4, 4]`` rigid map from world points to the scene frame (box
+            centre at the origin, box axes along the scene frame's axes).
+        half_extent: the box's half sizes along the scene axes (metres).
+        near, far: the range of distances along a ray (metres, ``0 <= near < far``).
+    """
+
+    T_scene_world: tuple  # 4 x 4 nested tuples (hashable, frozen); ``matrix`` gives the array
+    half_extent: tuple[float, float, float]
+    near: float
+    far: float
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.T_scene_world, np.float64)
+        if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+            raise ConfigError(f"SceneBounds.T_scene_world must be a finite 4x4 matrix, got shape {T.shape}")
+        R = T[:3, :3]
+        if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and abs(np.linalg.det(R) - 1) < 1e-6
+                and np.allclose(T[3], [0, 0, 0, 1])):
+            raise ConfigError("SceneBounds.T_scene_world must be a rigid transform (rotation + translation)")
+        h = tuple(float(x) for x in self.half_extent)
+        if len(h) != 3 or not all(x > 0 and math.isfinite(x) for x in h):
+            raise ConfigError(f"SceneBounds.half_extent must be three positive lengths, got {self.half_extent!r}")
+        if not (0 <= self.near < self.far and math.isfinite(self.far)):
+            raise ConfigError(f"SceneBounds needs 0 <= near < far (metres), got near={self.near}, far={self.far}")
+        object.__setattr__(self, "T_scene_world", tuple(tuple(float(x) for x in row) for row in T))
+        object.__setattr__(self, "half_extent", h)
+
+    @property
+    def matrix(self) -> np.ndarray:
+        """``T_scene_world`` as a ``[4, 4]`` float64 array."""
+        return np.asarray(self.T_scene_world, np.float64)
+
+    @property
+    def scale(self) -> float:
+        """The largest half-extent: points are divided by it before encoding."""
+        return max(self.half_extent)
+
+    def to_dict(self) -> dict:
+        return {"T_scene_world": [list(r) for r in self.T_scene_world], "half_extent": list(self.half_extent),
+                "near": self.near, "far": self.far}
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> "SceneBounds":
+        try:
+            return SceneBounds(T_scene_world=tuple(tuple(r) for r in d["T_scene_world"]),
+                               half_extent=tuple(d["half_extent"]), near=float(d["near"]), far=float(d["far"]))
+        except (KeyError, TypeError) as exc:
+            raise ConfigError(f"SceneBounds: missing or malformed field ({exc})") from None
+
+    @staticmethod
+    def from_points(points: np.ndarray,  # [N, 3] world points on surfaces
+                    ray_lengths: np.ndarray,  # [N] their distances from the camera centres (metres)
+                    *, quantile: float = 0.002, margin: float = 0.05, min_margin_m: float = 0.1) -> "SceneBounds":
+        """The box and ray range of a cloud of surface points (module docstring).
+
+        The box axes are the principal axes of ``points``; its faces lie at the
+        ``quantile`` and ``1 - quantile`` quantiles along each axis, pushed out by
+        ``margin`` of the extent (at least ``min_margin_m``).  ``near`` is 0.8x the
+        ``quantile`` quantile of ``ray_lengths``, ``far`` 1.2x the ``1 - quantile`` one.
+        """
+        P = np.asarray(points, np.float64).reshape(-1, 3)
+        L = np.asarray(ray_lengths, np.float64).reshape(-1)
+        ok = np.isfinite(P).all(1) & np.isfinite(L) & (L > 0)
+        P, L = P[ok], L[ok]
+        if len(P) < 10:
+            raise ConfigError(f"scene bounds need surface points from the depth maps; got {len(P)} valid ones")
+        if not 0 <= quantile < 0.5:
+            raise ConfigError(f"quantile must be in [0, 0.5), got {quantile}")
+        mean = P.mean(0)
+        _, vecs = np.linalg.eigh(np.cov((P - mean).T))
+        R = vecs[:, ::-1].T  # rows: principal axes, largest spread first
+        if np.linalg.det(R) < 0:
+            R[2] *= -1
+        q = (P - mean) @ R.T  # [N, 3] in the principal frame
+        lo, hi = np.quantile(q, quantile, axis=0), np.quantile(q, 1 - quantile, axis=0)
+        pad = np.maximum(margin * (hi - lo), min_margin_m)
+        lo, hi = lo - pad, hi + pad
+        centre = mean + R.T @ ((lo + hi) / 2)
+        T = np.eye(4)
+        T[:3, :3] = R
+        T[:3, 3] = -R @ centre
+        near = 0.8 * float(np.quantile(L, quantile))
+        far = 1.2 * float(np.quantile(L, 1 - quantile))
+        return SceneBounds(T_scene_world=tuple(map(tuple, T)), half_extent=tuple((hi - lo) / 2), near=near, far=far)
+
+    @staticmethod
+    def from_depth(depths: list[np.ndarray],  # each [H, W] metres, 0 = invalid
+                   Ks: list[np.ndarray],  # each [3, 3]
+                   T_world_cams: list[np.ndarray],  # each [4, 4]
+                   *, stride: int = 8, **kwargs: Any) -> "SceneBounds":
+        """``from_points`` on every ``stride``-th pixel (both axes) of valid depth of the frames."""
+        pts, lens = [], []
+        for depth, K, T in zip(depths, Ks, T_world_cams):
+            z = np.asarray(depth, np.float64)[::stride, ::stride]
+            v, u = np.mgrid[0:depth.shape[0]:stride, 0:depth.shape[1]:stride].astype(np.float64)
+            ok = z > 0
+            K = np.asarray(K, np.float64)
+            d = np.stack([(u[ok] - K[0, 2]) / K[0, 0], (v[ok] - K[1, 2]) / K[1, 1], np.ones(ok.sum())], -1)
+            p_cam = d * z[ok][:, None]
+            T = np.asarray(T, np.float64)
+            pts.append(p_cam @ T[:3, :3].T + T[:3, 3])
+            lens.append(np.linalg.norm(p_cam, axis=-1))
+        if not pts:
+            raise ConfigError("scene bounds need at least one frame with depth")
+        return SceneBounds.from_points(np.concatenate(pts), np.concatenate(lens), **kwargs)
+
+
+def box_near_far(rays_o: Tensor,  # [..., 3] in the scene frame
+                 rays_d: Tensor,  # [..., 3] in the scene frame, any non-zero length
+                 half_extent: tuple[float, float, float], near: float, far: float) -> tuple[Tensor, Tensor, Tensor]:
+    """Ray-parameter interval ``[t_0, t_1]`` of each ray inside the box and the ray range.
+
+    Slab test: ``t_in = max_i min(t_i^-, t_i^+)``, ``t_out = min_i max(t_i^-, t_i^+)``
+    with ``t_i^-+ = (-+h_i - o_i) / d_i``; a direction parallel to slab ``i`` (``|d_i| <
+    1e-12``) gets ``-+inf``-like bounds when the origin is between the slab's faces, an
+    empty interval otherwise.  Then ``t_0 = max(t_in, near / |d|, 0)`` and ``t_1 =
+    min(t_out, far / |d|)``.  Returns ``t_0 [...]``, ``t_1 [...]`` (both 0 for a miss) and
+    ``hit [...]`` (bool, ``t_1 > t_0``).  Differentiable in ``o`` and ``d`` (the
+    selected faces' planes).
+    """
+    h = torch.tensor(half_extent, dtype=rays_o.dtype, device=rays_o.device)
+    parallel = rays_d.abs() < _DIR_EPS
+    safe_d = torch.where(parallel, torch.full_like(rays_d, _DIR_EPS), rays_d)
+    ta, tb = (-h - rays_o) / safe_d, (h - rays_o) / safe_d  # [..., 3]
+    big = torch.full_like(ta, 1e30)
+    inside_slab = rays_o.abs() <= h
+    # A parallel ray never crosses its slab's faces: the whole line or nothing.
+    lo = torch.where(parallel, torch.where(inside_slab, -big, big), torch.minimum(ta, tb))
+    hi = torch.where(parallel, torch.where(inside_slab, big, -big), torch.maximum(ta, tb))
+    t_in, t_out = lo.max(-1).values, hi.min(-1).values
+    d_norm = torch.linalg.vector_norm(rays_d, dim=-1)
+    t0 = torch.maximum(torch.maximum(t_in, near / d_norm), torch.zeros_like(t_in))
+    t1 = torch.minimum(t_out, far / d_norm)
+    hit = t1 > t0
+    zero = torch.zeros_like(t0)
+    return torch.where(hit, t0, zero), torch.where(hit, t1, zero), hit
+
+
+def _to_scene(T_scene_world: Tensor, rays_o: Tensor, rays_d: Tensor) -> tuple[Tensor, Tensor]:
+    R, t = T_scene_world[:3, :3], T_scene_world[:3, 3]
+    return rays_o @ R.T + t, rays_d @ R.T
+
+
+class SceneNerf:
+    """A scene NeRF: the decoder MLP, the scene's bounds and the sampling config.
+
+    ``render(rays_o, rays_d)`` takes world-frame rays ``[..., 3]`` (any batch shape,
+    directions of any non-zero length) and returns the renderer's ``RenderResult``
+    (premultiplied colour, opacity and ray parameter per ray; module docstring).  The
+    decoder is an ``nn.Module``: train it through ``parameters()``.
+    """
+
+    def __init__(self, config: SceneNerfConfig, bounds: SceneBounds, decoder: NerfelDecoder | None = None):
+        self.config = config
+        self.bounds = bounds
+        self.decoder = decoder if decoder is not None else NerfelDecoder(config.decoder)
+        if self.decoder.config != config.decoder:
+            raise ConfigError("SceneNerf: the decoder's config differs from SceneNerfConfig.decoder")
+        self._render_config = config.render.replace(radius=bounds.scale)
+
+    @property
+    def render_config(self) -> RenderConfig:
+        """The renderer's config (``radius`` = the normalising scale)."""
+        return self._render_config
+
+    def parameters(self):
+        return self.decoder.parameters()
+
+    @property
+    def n_params(self) -> int:
+        return sum(p.numel() for p in self.decoder.parameters())
+
+    def code(self, like: Tensor) -> Tensor:
+        """The fixed zero code ``[1]`` in ``like``'s dtype and device."""
+        return like.new_zeros(SCENE_CODE_DIM)
+
+    def render(self, rays_o: Tensor,  # [..., 3] world frame
+               rays_d: Tensor,  # [..., 3] world frame, any non-zero length
+               *, train: bool = False, generator: torch.Generator | None = None,
+               render_config: RenderConfig | None = None) -> RenderResult:
+        """Render world rays (module docstring); ``render_config`` overrides the sample
+        counts (its ``radius`` is ignored: the scale is the scene's)."""
+        _check_rays(rays_o, rays_d)
+        config = self._render_config if render_config is None else render_config.replace(radius=self.bounds.scale)
+        batch_shape = rays_o.shape[:-1]
+        T = torch.as_tensor(self.bounds.matrix, dtype=rays_o.dtype, device=rays_o.device)
+        o, d = _to_scene(T, rays_o.reshape(-1, 3), rays_d.reshape(-1, 3))
+        b = self.bounds
+        near, far, hit = box_near_far(o, d, b.half_extent, b.near, b.far)
+        ray_index = torch.nonzero(hit, as_tuple=True)[0]
+        code = self.code(o)
+        pairs = _Pairs(ray_index=ray_index, nerfel_index=torch.zeros_like(ray_index), o=o[ray_index],
+                       d=d[ray_index], near=near[ray_index], far=far[ray_index],
+                       code=code.expand(ray_index.numel(), SCENE_CODE_DIM))
+        return _render_pairs(self.decoder, pairs, o.shape[0], batch_shape, config, train, generator)
+
+    @torch.no_grad()
+    def render_image(self, K: np.ndarray,  # [3, 3]
+                     T_world_cam: np.ndarray,  # [4, 4]
+                     width: int, height: int, *, chunk: int = 8192,
+                     render_config: RenderConfig | None = None) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Deterministic render of a whole image: ``rgb [H, W, 3]`` (composited over the
+        background, float32 in [0, 1]), z-depth ``[H, W]`` (``t / alpha``, 0 where alpha
+        is ~0) and ``alpha [H, W]``."""
+        from nerfels.geometry.camera import PinholeCamera
+
+        cam = PinholeCamera.from_K(np.asarray(K, np.float64), int(width), int(height))
+        o, d = cam.rays(cam.pixel_grid().reshape(-1, 2), torch.as_tensor(np.asarray(T_world_cam, np.float64)),
+                        normalize=False)
+        was = self.decoder.training
+        self.decoder.eval()
+        rgb, depth, alpha = [], [], []
+        try:
+            for s in range(0, o.shape[0], chunk):
+                out = self.render(o[s:s + chunk].float(), d[s:s + chunk].float(), render_config=render_config).final
+                rgb.append(out.rgb + (1 - out.alpha[:, None]) * self.config.background)
+                depth.append(out.expected_t())  # z = 1 camera directions: t is the z-depth
+                alpha.append(out.alpha)
+        finally:
+            self.decoder.train(was)
+        shape = (int(height), int(width))
+        return (torch.cat(rgb).reshape(*shape, 3).numpy(), torch.cat(depth).reshape(shape).numpy(),
+                torch.cat(alpha).reshape(shape).numpy())
+
+
+# ------------------------------------------------------------------------ slow reference
+
+
+def render_scene_reference(decoder: RadianceField,
+                           code: Tensor,  # [1]
+                           bounds: SceneBounds,
+                           rays_o: Tensor,  # [..., 3] world
+                           rays_d: Tensor,  # [..., 3] world
+                           config: RenderConfig,
+                           ) -> dict[str, tuple[Tensor, Tensor, Tensor] | None]:
+    """Slow reference of ``SceneNerf.render`` (evaluation mode), one ray and one sample
+    at a time: ``{"coarse": (rgb [..., 3], alpha [...], t [...]), "fine": ... or None}``.
+
+    Box entry and exit are written out per axis with python comparisons; ``config``'s
+    ``radius`` is ignored (points are divided by ``bounds.scale``).
+    """
+    from nerfels.render.reference import _composite_ray, _intervals, _inverse_cdf
+
+    T = torch.as_tensor(bounds.matrix, dtype=rays_o.dtype)
+    R, tr = T[:3, :3], T[:3, 3]
+    scale = bounds.scale
+    batch_shape = rays_o.shape[:-1]
+    o_all, d_all = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
+    coarse, fine = [], []
+    for r in range(o_all.shape[0]):
+        o = torch.stack([sum(R[i, j] * o_all[r, j] for j in range(3)) + tr[i] for i in range(3)])
+        d = torch.stack([sum(R[i, j] * d_all[r, j] for j in range(3)) for i in range(3)])
+        norm = torch.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        t_in, t_out = None, None
+        empty = False
+        for i in range(3):
+            h = bounds.half_extent[i]
+            if abs(float(d[i].detach())) < _DIR_EPS:
+                empty |= abs(float(o[i].detach())) > h
+                continue
+            a, b = (-h - o[i]) / d[i], (h - o[i]) / d[i]
+            lo, hi = (a, b) if float(a.detach()) < float(b.detach()) else (b, a)
+            t_in = lo if t_in is None or float(lo.detach()) > float(t_in.detach()) else t_in
+            t_out = hi if t_out is None or float(hi.detach()) < float(t_out.detach()) else t_out
+        t0 = bounds.near / norm
+        if t_in is not None and float(t_in.detach()) > float(t0.detach()):
+            t0 = t_in
+        if float(t0.detach()) < 0:
+            t0 = t0 * 0
+        t1 = bounds.far / norm
+        if t_out is not None and float(t_out.detach()) < float(t1.detach()):
+            t1 = t_out
+        zero = rays_o.new_zeros(())
+        if empty or float(t1.detach()) <= float(t0.detach()):
+            coarse.append((rays_o.new_zeros(3), zero, zero))
+            fine.append((rays_o.new_zeros(3), zero, zero))
+            continue
+
+        def shade(ts: list[Tensor], is_fine: bool):
+            samples = []
+            for i, (t, delta) in enumerate(zip(ts, _intervals(ts, t0, t1))):
+                sigma, colour = decoder((o + t * d) / scale, d / norm, code, fine=is_fine)
+                samples.append((t, delta * norm, sigma, colour, (0, i)))
+            return _composite_ray(samples)
+
+        n = config.n_coarse
+        ts_c = [t0 + (t1 - t0) * (i + 0.5) / n for i in range(n)]
+        rgb, alpha, t_acc, w = shade(ts_c, False)
+        coarse.append((rgb, alpha, t_acc))
+        if config.n_fine > 0:
+            edges = [t0 + (t1 - t0) * i / n for i in range(n + 1)]
+            ts_f = _inverse_cdf(edges, [float(w[(0, i)].detach()) for i in range(n)], config.n_fine)
+            if config.fine_includes_coarse:
+                ts_f = ts_f + ts_c
+            ts_f = sorted(ts_f, key=lambda t: float(t.detach()))
+            rgb, alpha, t_acc, _ = shade(ts_f, True)
+            fine.append((rgb, alpha, t_acc))
+
+    def stack(rows):
+        return (torch.stack([x[0] for x in rows]).reshape(*batch_shape, 3),
+                torch.stack([x[1] for x in rows]).reshape(batch_shape),
+                torch.stack([x[2] for x in rows]).reshape(batch_shape))
+
+    return {"coarse": stack(coarse), "fine": stack(fine) if config.n_fine > 0 else None}
+
+
+__all__ = ["SceneNerfConfig", "SceneBounds", "SceneNerf", "box_near_far", "render_scene_reference",
+           "SCENE_CODE_DIM"]
