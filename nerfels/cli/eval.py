@@ -21,6 +21,8 @@ examples:
   nerfels eval DATASET --pairs pairs.csv --features gt --keypoint-noise 1.0 --seed 3 --out runs/gt-noise1
   nerfels eval DATASET --pairs pairs.csv --features sift --workers 4 --max-pairs 100 --out runs/quick
   nerfels eval DATASET --pairs pairs.csv --option ransac_px=8 --option solver=opencv --out runs/opencv
+  nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --out runs/disk-pnp
+  nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --method planar --out runs/disk-planar
   nerfels compare runs/holo-sift runs/quick --out runs/compare
 """
 
@@ -43,6 +45,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch/OpenCV threads per worker (default 1; results are the same for any "
                              "--workers at a fixed --threads)")
+    parser.add_argument("--match-cache", default=None, metavar="DIR",
+                        help="cache each pair's feature matches in DIR (one npz per pair, keyed by a hash of the "
+                             "preset, its options, both frames and the seed) and reuse them in later runs of any "
+                             "method; results are identical to uncached runs up to timings")
     parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
@@ -73,6 +79,7 @@ def run(args: argparse.Namespace) -> int:
         progress=not args.no_progress,
         overwrite=args.overwrite,
         threads_per_worker=args.threads,
+        match_cache=args.match_cache,
     )
     print(format_table([(run_label(results), results)]))
     print(f"wrote {Path(args.out) / 'results.json'}, table.md and curves.png")

@@ -17,7 +17,12 @@ and keeps ``OUT/results.json`` up to date:
   in the pairs file, so ``workers=1`` and ``workers=N`` write the same file up to the
   ``seconds`` timings;
 - **robust**: a method that returns ``failed`` or raises gives a failed record (error
-  ``null``, the exception as ``reason``), never a dead run.
+  ``null``, the exception as ``reason``), never a dead run;
+- **opt-in matches cache**: with ``match_cache=DIR`` the method's PnP stage reads and
+  writes each pair's feature matches in ``DIR`` (``nerfels.eval.match_cache``), so runs
+  of several methods on the same matches compute them once; results are identical to
+  an uncached run up to timings, and each record says ``"match_cache": "hit"`` or
+  ``"miss"``.  The cache is not part of the run's config.
 
 At the end it also writes ``OUT/table.md`` and ``OUT/curves.png``.
 """
@@ -125,10 +130,15 @@ def _context_from_config(config: dict) -> MethodContext:
 class PairEvaluator:
     """One method on one sequence: evaluates pairs by name.  Built once per process."""
 
-    def __init__(self, sequence, method_name: str, context: MethodContext):
+    def __init__(self, sequence, method_name: str, context: MethodContext, match_cache: str | Path | None = None):
         self.sequence = sequence
         self.context = context
         self.method = get_method(method_name, context)
+        self.cached = None
+        if match_cache is not None:
+            from nerfels.eval.match_cache import MatchCache, attach_match_cache
+
+            self.cached = attach_match_cache(self.method, MatchCache(match_cache))
 
     def evaluate(self, ref_name: str, query_name: str) -> dict:
         """The JSON record of one pair (see ``run_evaluation`` for its keys)."""
@@ -140,6 +150,8 @@ class PairEvaluator:
         t_load = time.perf_counter() - t0
         tb = None
         t1 = time.perf_counter()
+        if self.cached is not None:
+            self.cached.last_hit = None
         try:
             result = self.method.estimate(ref, query)
             if not isinstance(result, PoseResult):
@@ -164,6 +176,8 @@ class PairEvaluator:
         )
         if tb is not None:
             rec["traceback"] = tb
+        if self.cached is not None and self.cached.last_hit is not None:
+            rec["match_cache"] = "hit" if self.cached.last_hit else "miss"
         if result.T_query_ref_init is not None:
             t0_err, r0_err = pose_errors_np(result.T_query_ref_init, T_gt)
             rec.update(t_err_init_m=jsonable(t0_err), r_err_init_deg=jsonable(r0_err))
@@ -199,7 +213,8 @@ def _restore_threads(before: dict[str, int]) -> None:
 
 
 def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_name: str,
-                 method_module: tuple[str, str | None] | None, config: dict, threads: int) -> None:
+                 method_module: tuple[str, str | None] | None, config: dict, threads: int,
+                 match_cache: str | None = None) -> None:
     """Spawned-process initializer: open the sequence and build the method once.
 
     Errors are stored, not raised: a raising initializer breaks the whole pool with no
@@ -216,7 +231,7 @@ def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_nam
         from nerfels.data import open_sequence
 
         seq = open_sequence(dataset, format=format, **open_kwargs)
-        _WORKER["evaluator"] = PairEvaluator(seq, method_name, _context_from_config(config))
+        _WORKER["evaluator"] = PairEvaluator(seq, method_name, _context_from_config(config), match_cache)
         # After the method's imports, so that what it pulled in is limited too (torch
         # imported later reads OMP_NUM_THREADS, set above).
         _limit_threads(threads)
@@ -390,6 +405,7 @@ def run_evaluation(
     open_kwargs: dict | None = None,
     threads_per_worker: int = 1,
     save_every_s: float = 1.0,
+    match_cache: str | Path | None = None,
 ) -> dict:
     """Evaluate ``method_name`` on the pairs of a sequence; return the results dict.
 
@@ -409,6 +425,9 @@ def run_evaluation(
         threads_per_worker: torch / OpenCV threads per process, in both modes, so
             results do not depend on how many threads split a reduction.
         save_every_s: at most this long between saves of ``results.json``.
+        match_cache: a folder caching each pair's feature matches across runs
+            (``nerfels.eval.match_cache``); None (default) computes them every time.
+            The method must have a PnP stage (ConfigError otherwise).
 
     Returns:
         ``{"dataset", "pairs_file", "method", "features", "config", "complete",
@@ -417,7 +436,8 @@ def run_evaluation(
         when failed), ``n_matches``, ``n_inliers``, ``seconds`` (the method's stages plus
         ``load_frames`` and ``total``), ``reason``, ``T_query_ref`` (4x4 list or None),
         ``extras``; also ``t_err_init_m`` / ``r_err_init_deg`` when the method reports
-        an initial pose, and ``traceback`` when it raised.
+        an initial pose, ``traceback`` when it raised, and ``match_cache`` (``hit`` /
+        ``miss``) when ``match_cache`` is given.
     """
     from tqdm.auto import tqdm
 
@@ -490,7 +510,7 @@ def run_evaluation(
 
     try:
         if todo and workers == 1:
-            evaluator = PairEvaluator(seq, method_name, context)
+            evaluator = PairEvaluator(seq, method_name, context, match_cache)
             before = _limit_threads(threads_per_worker)
             try:
                 for k in todo:
@@ -498,7 +518,8 @@ def run_evaluation(
             finally:
                 _restore_threads(before)
         elif todo:
-            init_args = (dataset, seq.format, open_kwargs, method_name, method_module, config, threads_per_worker)
+            init_args = (dataset, seq.format, open_kwargs, method_name, method_module, config, threads_per_worker,
+                         None if match_cache is None else str(Path(match_cache).resolve()))
             _run_parallel(todo, min(workers, len(todo)), init_args, on_record)
     finally:
         bar.close()
