@@ -124,12 +124,11 @@ def strip_image(view: PatchView, planar: np.ndarray | None = None,  # [h, w, 3] 
 def tsne_image(xy: np.ndarray,  # [N, 2] t-SNE of the training codes
                nearest: dict[int, int]) -> np.ndarray:
     """``[H, W, 3]`` uint8 plot of the codes' t-SNE, recovered Nerfels' nearest codes marked."""
-    import matplotlib
-
-    matplotlib.use("Agg", force=False)
+    from matplotlib.backends.backend_agg import FigureCanvasAgg  # no global backend switch
     from matplotlib.figure import Figure
 
     fig = Figure(figsize=(3.2, 3.0), dpi=100)
+    canvas = FigureCanvasAgg(fig)
     ax = fig.add_axes((0.02, 0.02, 0.96, 0.9))
     ax.scatter(xy[:, 0], xy[:, 1], s=4, c="#999999")
     for i, c in sorted(nearest.items()):
@@ -138,8 +137,8 @@ def tsne_image(xy: np.ndarray,  # [N, 2] t-SNE of the training codes
     ax.set_title("codes (t-SNE); marked: Nerfels' nearest", fontsize=8)
     ax.set_xticks([])
     ax.set_yticks([])
-    fig.canvas.draw()
-    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    canvas.draw()
+    return np.asarray(canvas.buffer_rgba())[..., :3].copy()
 
 
 def _available_methods() -> list[str]:
@@ -303,7 +302,7 @@ class ViewerApp:
             self._place_gizmo()
             self._status(f"history: {len(self.timeline)} steps of {self.ref.name} -> {self.query.name}")
             if len(self.timeline):
-                self._set_step(len(self.timeline) - 1)
+                self.show_step(len(self.timeline) - 1)
 
     def run(self, ref: str | None = None, query: str | None = None, method: str | None = None,
             features: str | None = None, options: dict | None = None,
@@ -335,7 +334,11 @@ class ViewerApp:
 
     def show_step(self, k: int) -> None:
         """Move the step slider (and with it the scene and images) to global step ``k``."""
-        self.gui["step"].value = int(k)
+        slider = self.gui["step"]
+        if slider.value == int(k):  # assigning the same value fires no callback
+            self._set_step(int(k))
+        else:
+            slider.value = int(k)
 
     # -- GUI --------------------------------------------------------------------------
 
@@ -396,11 +399,13 @@ class ViewerApp:
         except (ConfigError, DatasetError, KeyError, ValueError) as exc:
             self._status(f"**error:** {exc}")
 
+    def gizmo_pose(self) -> np.ndarray:
+        """``[4, 4]`` ``T_query_ref`` of the gizmo's current pose (the pose a run "from gizmo" starts at)."""
+        h = self.nodes["/world/query_drag"]
+        return invert_pose(viser_to_pose(h.wxyz, h.position))
+
     def _run_clicked(self) -> None:
-        init = None
-        if self.gui["from_gizmo"].value:
-            h = self.nodes["/world/query_drag"]
-            init = invert_pose(viser_to_pose(h.wxyz, h.position))
+        init = self.gizmo_pose() if self.gui["from_gizmo"].value else None
         self.run(options=parse_options(self.gui["options"].value), T_query_ref_init=init)
 
     def _status(self, text: str) -> None:
@@ -676,9 +681,7 @@ class ViewerApp:
                         self._update_plots()
                         last_plot = time.monotonic()
                     if len(tl) and self.gui["follow"].value:
-                        if slider.value == len(tl) - 1:
-                            self._set_step(len(tl) - 1)
-                        slider.value = len(tl) - 1
+                        self.show_step(len(tl) - 1)
                     self._seen = n
                     if done:
                         self._finish(w)
