@@ -6,17 +6,25 @@
 #   stages (default: all, in this order):
 #     synth     the synthetic experiment: gt matches at 0/1/2/4/8 px keypoint noise on
 #               the 20 pairs runs/results/pairs/synth-s0-20.csv: pnp, nerfels, simulated
-#     sweep     lambda_photo sweep at 4 px (nerfels and simulated)
-#     sift      both real sequences, 120 pairs each, sift: nerfels, colour, planar
-#     learned   the first $LEARNED_PAIRS pairs of each real sequence with disk and
-#               aliked+lightglue: pnp, nerfels, colour, planar (matches computed once,
-#               kept in the --match-cache)
-#     mlp       baked vs MLP renderer on 5 pairs of each real sequence (nerfels, sift)
-#     report    compare tables/figures, runtime table, docs/figures/refine-*.png
+#     sift      both real sequences, sift, 120 pairs each: colour, planar, then nerfels
+#               on the first $NERFELS_PAIRS pairs (default all 120)
+#     sweep     lambda_photo sweep at 4 px on the synthetic pairs (nerfels, simulated;
+#               lambdas $SWEEP, default "1e3 1e5 1e6"; 1e4 is the synth stage's)
+#     learned   the first $LEARNED_PAIRS pairs (default 20) of each real sequence with
+#               the presets $LEARNED (default "aliked+lightglue disk"): pnp, colour,
+#               planar, nerfels; matches computed once, kept in the --match-cache
+#     mlp       baked vs MLP renderer of the nerfels method (scripts/refine_baked_vs_mlp.py):
+#               patch PSNR at the PnP pose on $PSNR_PAIRS pairs per sequence (default 5,
+#               no iterations), final-pose difference after 200 iterations on
+#               $MLP_POSE_PAIRS pairs per sequence (default 5; the MLP renderer costs
+#               ~2 s per iteration here, so this is the expensive part)
+#     report    nerfels compare per experiment, scripts/refine_report.py: tables and
+#               docs/figures/refine-*.png
 # Needs: runs/results/synth-s0 and runs/results/pairs/*.csv (scripts/results_pnp.sh,
 # scripts/results_simulated.sh), the models of scripts/results_train.sh
 # (runs/train/{synth,holo,kitchen}-cpu/model.pt) and ../shared/data.
-# Every eval resumes: rerunning the script skips pairs already done.
+# Every eval resumes: rerunning the script (or raising a pair count) computes only the
+# pairs not yet done.  docs/results.md §3 says which counts its numbers used.
 set -euo pipefail
 DATA=${DATA:-../shared/data}
 RES=${RES:-runs/results}
@@ -25,6 +33,11 @@ N=${NERFELS:-.venv/bin/nerfels}
 PY=${PYTHON:-.venv/bin/python}
 WORKERS=${WORKERS:-2}
 LEARNED_PAIRS=${LEARNED_PAIRS:-20}
+LEARNED=${LEARNED:-aliked+lightglue disk}
+NERFELS_PAIRS=${NERFELS_PAIRS:-120}
+SWEEP=${SWEEP:-1e3 1e5 1e6}
+PSNR_PAIRS=${PSNR_PAIRS:-5}
+MLP_POSE_PAIRS=${MLP_POSE_PAIRS:-5}
 CACHE=${CACHE:-$OUT/match-cache}
 SYNTH=$RES/synth-s0
 SYNTH_PAIRS=$RES/pairs/synth-s0-20.csv
@@ -53,7 +66,7 @@ stage_synth() {
 }
 
 stage_sweep() {
-  for lam in 1e3 1e5 1e6; do
+  for lam in $SWEEP; do
     ev "$SYNTH" "$SYNTH_PAIRS" "$OUT/synth/simulated-noise4-lambda$lam" --method simulated --features gt \
       --keypoint-noise 4 "${SYNTH_JOINT[@]}" --option lambda_photo=$lam
     ev "$SYNTH" "$SYNTH_PAIRS" "$OUT/synth/nerfels-noise4-lambda$lam" --method nerfels --model "$SYNTH_MODEL" \
@@ -63,23 +76,24 @@ stage_sweep() {
 
 stage_sift() {
   for ds in hololens-000 7scenes-redkitchen; do
-    ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-sift-nerfels" --method nerfels --model "${MODEL[$ds]}" --features sift
     for m in colour planar; do
       ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-sift-$m" --method $m --features sift
     done
   done
+  for ds in hololens-000 7scenes-redkitchen; do
+    ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-sift-nerfels" --method nerfels --model "${MODEL[$ds]}" \
+      --features sift --max-pairs "$NERFELS_PAIRS"
+  done
 }
 
 stage_learned() {
-  for ds in hololens-000 7scenes-redkitchen; do
-    for f in disk aliked+lightglue; do
+  for f in $LEARNED; do
+    for ds in hololens-000 7scenes-redkitchen; do
       # pnp first: it fills the matches cache the refining methods then read.
-      ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-$f-pnp" --method pnp --features $f \
-        --max-pairs "$LEARNED_PAIRS" --match-cache "$CACHE"
-      ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-$f-nerfels" --method nerfels --model "${MODEL[$ds]}" \
-        --features $f --max-pairs "$LEARNED_PAIRS" --match-cache "$CACHE"
-      for m in colour planar; do
-        ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-$f-$m" --method $m --features $f \
+      for m in pnp colour planar nerfels; do
+        local model=()
+        [ $m = nerfels ] && model=(--model "${MODEL[$ds]}")
+        ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-$f-$m" --method $m "${model[@]}" --features "$f" \
           --max-pairs "$LEARNED_PAIRS" --match-cache "$CACHE"
       done
     done
@@ -88,25 +102,13 @@ stage_learned() {
 
 stage_mlp() {
   for ds in hololens-000 7scenes-redkitchen; do
-    # The first 5 pairs whose sift PnP succeeded (a failed PnP has no refinement to compare).
-    "$PY" - "$RES/pnp/$ds-sift/results.json" "$OUT/pairs/$ds-mlp5.csv" <<'EOF'
-import csv, json, sys
-from pathlib import Path
-ok = [(p["ref"], p["query"]) for p in json.load(open(sys.argv[1]))["pairs"] if p["status"] == "ok"][:5]
-Path(sys.argv[2]).parent.mkdir(parents=True, exist_ok=True)
-with open(sys.argv[2], "w", newline="") as f:
-    w = csv.writer(f)
-    w.writerow(["ref", "query", "overlap", "rot_deg", "trans_m"])
-    w.writerows([[r, q, "", "", ""] for r, q in ok])
-EOF
-    for r in baked mlp; do
-      ev "$DATA/$ds" "$OUT/pairs/$ds-mlp5.csv" "$OUT/mlp/$ds-$r" --method nerfels --model "${MODEL[$ds]}" \
-        --features sift --option renderer=$r
-    done
+    echo "== $(date +%T) $OUT/mlp/$ds" >&2
+    "$PY" scripts/refine_baked_vs_mlp.py "$DATA/$ds" --model "${MODEL[$ds]}" \
+      --pnp-results "$RES/pnp/$ds-sift/results.json" -n "$PSNR_PAIRS" --iters 0 --out "$OUT/mlp/$ds-psnr.json"
+    [ "$MLP_POSE_PAIRS" -gt 0 ] || continue
+    "$PY" scripts/refine_baked_vs_mlp.py "$DATA/$ds" --model "${MODEL[$ds]}" \
+      --pnp-results "$RES/pnp/$ds-sift/results.json" -n "$MLP_POSE_PAIRS" --iters 200 --out "$OUT/mlp/$ds-pose.json"
   done
-  "$PY" scripts/refine_baked_vs_mlp.py --out "$OUT/mlp" \
-    "$OUT/mlp/hololens-000-baked" "$OUT/mlp/hololens-000-mlp" \
-    "$OUT/mlp/7scenes-redkitchen-baked" "$OUT/mlp/7scenes-redkitchen-mlp"
 }
 
 stage_report() {
@@ -116,8 +118,8 @@ stage_report() {
   for ds in hololens-000 7scenes-redkitchen; do
     "$N" compare "$RES/pnp/$ds-sift" "$OUT/$ds-sift-nerfels" "$OUT/$ds-sift-colour" "$OUT/$ds-sift-planar" \
       --out "$OUT/$ds-sift-compare"
-    for f in disk aliked+lightglue; do
-      [ -f "$OUT/$ds-$f-planar/results.json" ] || continue
+    for f in $LEARNED; do
+      [ -f "$OUT/$ds-$f-nerfels/results.json" ] || continue
       "$N" compare "$OUT/$ds-$f-pnp" "$OUT/$ds-$f-nerfels" "$OUT/$ds-$f-colour" "$OUT/$ds-$f-planar" \
         --out "$OUT/$ds-$f-compare"
     done
@@ -126,7 +128,7 @@ stage_report() {
 }
 
 stages=("$@")
-[ ${#stages[@]} -gt 0 ] || stages=(synth sweep sift learned mlp report)
+[ ${#stages[@]} -gt 0 ] || stages=(synth sift sweep learned mlp report)
 for s in "${stages[@]}"; do
   "stage_$s"
 done
