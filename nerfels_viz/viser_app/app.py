@@ -372,12 +372,21 @@ class ViewerApp:
             g["fps"] = gui.add_slider("Steps per second", min=1, max=60, step=1, initial_value=15)
             g["follow"] = gui.add_checkbox("Follow the solve", initial_value=True)
             g["step_label"] = gui.add_markdown("no steps yet")
-        self._plot_folder = gui.add_folder("Plots")
-        with gui.add_folder("Nerfels") as self._strip_folder:
-            g["strip_legend"] = gui.add_markdown("per Nerfel: observed | rendered | planar | residual")
-        with gui.add_folder("Codes") as self._codes_folder:
+        # strips, plots and codes in a second panel docked left, beside the 3D view
+        panel = gui.add_panel()
+        self._strip_folder = panel.add_tab("Nerfels", viser.Icon.PHOTO)
+        self._plot_folder = panel.add_tab("Plots", viser.Icon.CHART_LINE)
+        self._codes_folder = panel.add_tab("Codes", viser.Icon.CHART_DOTS)
+        with self._strip_folder:
+            g["strip_legend"] = gui.add_markdown("per Nerfel / patch: observed | rendered | planar | residual "
+                                                 f"(residual: blue -{RESIDUAL_RANGE} .. red +{RESIDUAL_RANGE})",
+                                                 order=0)
+        with self._codes_folder:
             g["tsne_note"] = gui.add_markdown("no t-SNE (needs MODEL.tsne.npy beside --model)"
                                               if self.tsne is None else "")
+        panel.dock_left()
+        panel.set_width(360)
+        self._panel = panel
 
         g["step"].on_update(lambda _e: self._guarded(lambda: self._set_step(int(g["step"].value))))
         g["show_pair"].on_click(lambda _e: self._guarded(lambda: self.set_pair(g["ref"].value, g["query"].value)))
@@ -435,7 +444,8 @@ class ViewerApp:
             self.nodes.pop(name).remove()
         with self.server.atomic():
             self.nodes["/world/points"] = scene.add_point_cloud("/world/points", pts.astype(np.float32), cols,
-                                                                point_size=0.004 * depth, point_shape="rounded")
+                                                                point_size=self._point_size(len(pts), depth),
+                                                                point_shape="square", point_shading="flat")
             self._frustum("/world/ref", ref, np.eye(4), COLOURS["ref"], True, s)
             self._frustum("/world/query_gt", query, None if self.T_gt is None else invert_pose(self.T_gt),
                           COLOURS["query_gt"], True, s)
@@ -447,7 +457,7 @@ class ViewerApp:
             self.nodes["/world/hypotheses"] = scene.add_point_cloud(
                 "/world/hypotheses", np.zeros((1, 3), np.float32), COLOURS["nerfel"], point_size=0.01 * depth,
                 point_shape="circle", visible=False)
-            self.server.initial_camera.position = (0.0, -0.8 * depth, -1.2 * depth)
+            self.server.initial_camera.position = (0.0, -0.5 * depth, -0.9 * depth)
             self.server.initial_camera.look_at = (0.0, 0.0, depth)
             self.server.initial_camera.up = (0.0, -1.0, 0.0)
 
@@ -462,6 +472,13 @@ class ViewerApp:
                                  "press **Run** to start there")
 
         self._place_gizmo()
+
+    def _point_size(self, n: int, depth: float) -> float:
+        """World-unit point size that about tiles the reference view: the pixel footprint
+        at the median depth times the subsampling stride."""
+        ref = self.ref
+        stride = np.sqrt(ref.width * ref.height / max(1, n))
+        return float(1.2 * stride * depth / ref.K[0, 0])
 
     def _place_gizmo(self) -> None:
         """Put the gizmo at the run's initial pose, else at the ground truth (drag from there)."""
