@@ -25,7 +25,10 @@ train``):
 
 Options (``context.options``, strings from a command line are converted): everything
 ``nerfels.methods.refine`` takes (``preset``, ``lambda_photo``, ``iters``, ``lr``, ...,
-``n_select``, ``grid``, and the ``pnp`` method's options), plus
+``n_select``, ``grid``, and the ``pnp`` method's options; for the paper's ablations
+``reprojection=false``, photometric term only, and ``init_perturb_m`` /
+``init_perturb_deg``, a seeded move of the PnP pose that the Nerfels' query pixels and
+the refinement then start from), plus
 
 - ``renderer``: ``baked`` (default) or ``mlp``; ``bake_resolution`` (32);
 - ``patch_size``: at most ``patch_size^2`` query pixels per Nerfel (16);
@@ -155,9 +158,6 @@ class NerfelsMethod:
 
         from nerfels.geometry.camera import PinholeCamera
         from nerfels.solve.inversion import invert_nerfel, reference_crop
-        from nerfels.solve.joint import refine_pose
-        from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
-        from nerfels.solve.patches import image_tensor
         from nerfels.solve.selection import select_keypoints
 
         st = self.pnp.solve(ref, query)
@@ -171,7 +171,7 @@ class NerfelsMethod:
         # -- select: PnP inliers whose sphere is in front of the reference camera
         t0 = time.perf_counter()
         m = st.matches
-        xy_ref, xy_query = m.xy_ref, m.xy_query
+        xy_ref = m.xy_ref
         depth = st.lifted.depth
         usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * r)
         sel = select_keypoints(xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, self.selection)
@@ -203,24 +203,8 @@ class NerfelsMethod:
                 "hypothesis", "seconds")})
         t2 = time.perf_counter()
 
-        # -- bake (fast renderer) and refine
-        patch_model, baked_seconds = None, 0.0
-        if codes:
-            C, T_rn = torch.stack(codes), torch.stack(poses)
-            baked = None
-            if self.options["renderer"] == "baked":
-                baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
-                baked_seconds = time.perf_counter() - t2  # the MLP renderer bakes nothing: 0
-            patch_model = NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render,
-                                        baked=baked, patch_size=int(self.options["patch_size"]),
-                                        background=float(model.config.background))
-        t3 = time.perf_counter()
-        inl = st.inliers
-        res = refine_pose(st.pnp.T_query_ref, st.lifted.points[inl], xy_query[inl], cam_query,
-                          image_tensor(query.rgb) if patch_model is not None else None, patch_model, self.joint,
-                          observers)
-        t4 = time.perf_counter()
-        seconds.update(select=t1 - t0, invert=t2 - t1, bake=baked_seconds, refine=t4 - t3)
+        res, baked_seconds, refine_seconds = self.bake_and_refine(st, query, cam_query, codes, poses, observers)
+        seconds.update(select=t1 - t0, invert=t2 - t1, bake=baked_seconds, refine=refine_seconds)
         kept_idx = np.asarray(kept, np.int64)
         extras.update(
             n_selected=int(len(kept_idx)),
@@ -240,6 +224,36 @@ class NerfelsMethod:
             up_known=up is not None,
         )
         return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+
+    def bake_and_refine(self, st, query: Frame, cam_query, codes: list, poses: list, observers: Sequence[Any] = ()):
+        """Bake the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their ``T_ref_nerfel
+        [4, 4]``) unless ``renderer=mlp``, and run Eq. 3 from the PnP stage ``st``'s pose
+        (reprojection only when there are no Nerfels).  Returns ``(JointResult, bake
+        seconds, refine seconds)``."""
+        import torch
+
+        from nerfels.solve.joint import refine_pose
+        from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
+        from nerfels.solve.patches import image_tensor
+
+        model = self.model
+        t2 = time.perf_counter()
+        patch_model, baked_seconds = None, 0.0
+        if codes:
+            C, T_rn = torch.stack(codes), torch.stack(poses)
+            baked = None
+            if self.options["renderer"] == "baked":
+                baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
+                baked_seconds = time.perf_counter() - t2  # the MLP renderer bakes nothing: 0
+            patch_model = NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render,
+                                        baked=baked, patch_size=int(self.options["patch_size"]),
+                                        background=float(model.config.background))
+        t3 = time.perf_counter()
+        inl = st.inliers
+        res = refine_pose(st.pnp.T_query_ref, st.lifted.points[inl], st.matches.xy_query[inl], cam_query,
+                          image_tensor(query.rgb) if patch_model is not None else None, patch_model, self.joint,
+                          observers)
+        return res, baked_seconds, time.perf_counter() - t3
 
 
 @register("nerfels")

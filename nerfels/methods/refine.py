@@ -18,7 +18,16 @@ Options (``context.options``; strings from a command line are converted):
 - ``preset``: ``paper-real`` (default) or ``paper-synthetic`` (``JointConfig.preset``);
 - every other ``JointConfig`` field by name except ``emit_every``: ``lambda_photo``,
   ``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``robust``
-  (``none``/``huber``/``cauchy``), ``robust_scale_px``; they override the preset;
+  (``none``/``huber``/``cauchy``), ``robust_scale_px``, ``reprojection`` (true;
+  ``false`` optimises the photometric term alone, the paper's first ablation); they
+  override the preset;
+- ``init_perturb_m`` and ``init_perturb_deg`` (default 0, off): move the PnP pose by a
+  rigid motion of exactly this translation (metres) and rotation (degrees) against it,
+  in a direction drawn from the pair's seed (``nerfels.solve.joint.perturb_pose``), so
+  refinements start from a chosen initial error (the ablations' bins).  The moved pose
+  is the method's ``T_query_ref_init`` (the harness's ``t_err_init_m`` /
+  ``r_err_init_deg`` measure it) and ``extras["init_perturbation"]`` records the sizes
+  and the unperturbed PnP pose;
 - ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection;
 - the method's own patch options (``colour``: ``footprint_radius``; ``planar``:
   ``patch_size``);
@@ -44,7 +53,12 @@ from nerfels.errors import ConfigError
 from nerfels.methods.base import MethodContext, PoseResult
 from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
 
-_JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px")
+_JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
+                  "reprojection")
+# Initial-pose perturbation (ablations; module docstring): option -> default (0 = off).
+_PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
+# Mixed with the pair's seed so the perturbation's draw is independent of RANSAC's.
+_PERTURB_SALT = 0x9E7B
 
 
 @dataclass(frozen=True, eq=False)
@@ -118,7 +132,35 @@ def split_refine_options(
 
 
 def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
-    return ["preset", *_JOINT_OPTIONS, "n_select", "grid", *patch_defaults]
+    return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", *patch_defaults]
+
+
+class PerturbedPnP:
+    """The ``pnp`` stage with its pose moved by a seeded rigid motion (module docstring).
+
+    ``solve`` returns the wrapped stage's ``PnPStages`` with ``pnp.T_query_ref`` replaced
+    by ``perturb_pose(T, translation_m, rotation_deg, (pair seed, salt))``; a failed PnP
+    is returned as it is.
+    """
+
+    def __init__(self, pnp: PnPMethod, translation_m: float, rotation_deg: float):
+        from nerfels.solve.joint import perturb_pose
+
+        perturb_pose(np.eye(4), translation_m, rotation_deg, 0)  # bad sizes fail here, not on the first pair
+        self.pnp, self.translation_m, self.rotation_deg = pnp, float(translation_m), float(rotation_deg)
+        self.name = pnp.name
+
+    def solve(self, ref: Frame, query: Frame):
+        from nerfels.solve.joint import perturb_pose
+
+        st = self.pnp.solve(ref, query)
+        if not st.pnp.ok:
+            return st
+        T = perturb_pose(st.pnp.T_query_ref, self.translation_m, self.rotation_deg, (st.seed, _PERTURB_SALT))
+        extras = {**st.extras, "init_perturbation": {
+            "translation_m": self.translation_m, "rotation_deg": self.rotation_deg,
+            "T_query_ref_pnp": np.asarray(st.pnp.T_query_ref).tolist()}}
+        return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T), extras=extras)
 
 
 class RefineMethod:
@@ -187,9 +229,11 @@ class RefineMethod:
 
 def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[str, Any]):
     """Split ``context.options`` into the refining method's own and the PnP stage's, and
-    build that PnP stage: ``(joint, selection, patch_options, pnp)``.  An option neither
-    knows is a ConfigError listing both sets."""
+    build that PnP stage: ``(joint, selection, patch_options, pnp)`` (a ``PerturbedPnP``
+    when ``init_perturb_m`` or ``init_perturb_deg`` is set).  An option neither knows is
+    a ConfigError listing both sets."""
     joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
+    perturb = {k: _coerce(k, rest.pop(k), d, name) for k, d in _PERTURB_OPTIONS.items() if k in rest}
     try:
         pnp = make_pnp(dataclasses.replace(context, options=rest))
     except ConfigError as exc:
@@ -197,6 +241,8 @@ def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[s
             raise ConfigError(f"{name}: {exc}; or one of the {name} method's own options: "
                               f"{', '.join(refine_option_names(patch_defaults))}") from None
         raise
+    if any(perturb.values()):  # off by default: the plain PnP stage, untouched
+        pnp = PerturbedPnP(pnp, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))
     return joint, selection, patch_options, pnp
 
 

@@ -21,6 +21,19 @@ With these units the paper's ``lambda_photo`` (1000 real, 10000 synthetic) weigh
 mean colour error of 0.01 (a tenth of the colour range, squared) like 10 or 100 px^2 of
 summed reprojection error.
 
+Photometric only (the paper's first ablation, section 6.3): ``reprojection=False``
+drops the first term, ``L(T) = lambda_photo * photometric``.  The reprojection error
+is still computed and reported in ``history["reprojection"]`` (a diagnostic of where
+the keypoints land), but it is no part of ``total`` and sends no gradient, so the
+keypoints do not influence the result.  Without the geometric term a step whose
+Nerfels cover no query pixel has no loss at all (0, a flat minimum that would always
+be "best"), so such a step stops the run like a non-finite one (``fallback``, best
+iterate *with* photometric samples, at worst ``T_init``).
+
+Initial-pose perturbation (the ablations' initial-error bins): ``perturb_pose`` moves
+a pose by a seeded rigid motion whose pose error against the unperturbed pose is
+exactly the requested translation (metres) and rotation (degrees).
+
 Optimiser (paper, "Real-World Results"): Adam, learning rate ``1e-2``, exponential
 decay ``0.8``, 200 iterations.  The paper does not say what the decay is per; the
 method builds on iNeRF, whose published optimiser sets ``lr * 0.8 ** ((k + 1) / 100)``
@@ -83,6 +96,8 @@ class JointConfig:
         robust: ``"none"``, ``"huber"`` or ``"cauchy"`` on the reprojection term.
         robust_scale_px: the robust loss's scale ``s`` in pixels.
         emit_every: observers get a ``StepState`` every this many steps (and the last).
+        reprojection: keep the reprojection term (default); False optimises
+            ``lambda_photo * photometric`` alone (module docstring; ablation).
     """
 
     iters: int = 200
@@ -93,6 +108,7 @@ class JointConfig:
     robust: str = "none"
     robust_scale_px: float = 4.0
     emit_every: int = 1
+    reprojection: bool = True
 
     def __post_init__(self) -> None:
         checks = [
@@ -104,10 +120,13 @@ class JointConfig:
             ("robust", self.robust in ROBUST_LOSSES, f"one of {', '.join(ROBUST_LOSSES)}"),
             ("robust_scale_px", math.isfinite(self.robust_scale_px) and self.robust_scale_px > 0, "a finite number > 0"),
             ("emit_every", isinstance(self.emit_every, (int, np.integer)) and self.emit_every >= 1, "an integer >= 1"),
+            ("reprojection", isinstance(self.reprojection, (bool, np.bool_)), "True or False"),
         ]
         for name, ok, expected in checks:
             if not ok:
                 raise ConfigError(f"JointConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        if not self.reprojection and self.lambda_photo == 0:
+            raise ConfigError("JointConfig: reprojection=False with lambda_photo=0 leaves no loss term to optimise")
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "JointConfig":
@@ -266,6 +285,8 @@ class JointOptimizer:
             raise ValueError(f"refine_pose: need points_ref [M, 3] and xy_query [M, 2], got {X.shape} and {xy.shape}")
         if not (np.isfinite(X).all() and np.isfinite(xy).all()):
             raise ValueError("refine_pose: points_ref and xy_query must be finite")
+        if patch_model is None and not config.reprojection:
+            raise ValueError("refine_pose: reprojection=False (photometric only) needs a patch model")
         if patch_model is not None:
             if query_image is None or query_image.ndim != 3 or query_image.shape[0] != 3:
                 raise ValueError(f"refine_pose: query_image must be [3, H, W], got "
@@ -322,7 +343,10 @@ class JointOptimizer:
         n = counts.sum()
         photo = e2.sum() / n.clamp(min=1)
         patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
-        total = reproj + cfg.lambda_photo * photo
+        if cfg.reprojection:
+            total = reproj + cfg.lambda_photo * photo
+        else:  # photometric only: the keypoints are reported, not optimised
+            total = cfg.lambda_photo * photo
         return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed)
 
     # -- steps ----------------------------------------------------------------------------
@@ -348,13 +372,19 @@ class JointOptimizer:
             self.history[name].append(v)
         T_np = T.detach().numpy().copy()
         finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
-        if finite and values["total"] < self._best[0]:
+        # Photometric only: no covered pixel means no loss at all (module docstring).
+        empty = not self.config.reprojection and int(terms.patch_counts.sum()) == 0
+        if finite and not empty and values["total"] < self._best[0]:
             self._best = (values["total"], k, T_np)
         lr = self.config.lr_at(min(k, max(self.config.iters - 1, 0)))
-        if self.emitter.due(k, last or not finite):
+        if self.emitter.due(k, last or not finite or empty):
             self._emit(k, T_np, values, terms, lr)
         if not finite:
             self._stop(f"non-finite loss or pose at step {k}")
+            return False
+        if empty:
+            self._stop(f"no photometric samples at step {k} (photometric only: the patches left the query image "
+                       f"or their masks)")
             return False
         if last:
             self._done = True
@@ -416,7 +446,7 @@ class JointOptimizer:
         else:
             status, message = "ok", ""
             T, returned = self.pose().detach().numpy().copy(), n_steps - 1
-        if not np.isfinite(best_total):  # not even the initial pose evaluated finitely
+        if not np.isfinite(best_total):  # not even the initial pose evaluated finitely (or with samples)
             status, message = "fallback", f"{self._stopped or 'non-finite loss'}; returned the initial pose"
             T, returned = self.T_init.numpy().copy(), 0
         history = {k: np.asarray(v, dtype=np.float64) for k, v in self.history.items()}
@@ -430,6 +460,38 @@ class JointOptimizer:
                                        seconds=res.seconds))
         self._result = res
         return res
+
+
+def perturb_pose(T: np.ndarray,  # [4, 4]
+                 translation_m: float, rotation_deg: float, seed) -> np.ndarray:
+    """``T`` moved by a random rigid motion of the given size: ``[4, 4]`` float64.
+
+    The rotation is ``R' = dR @ R`` with ``dR`` a rotation by exactly ``rotation_deg``
+    about a uniformly random axis; the translation is ``t' = t + d`` with ``d`` of norm
+    exactly ``translation_m`` in a uniformly random direction.  So the pose error of
+    ``T'`` against ``T`` (docs/conventions.md: ``|t' - t|`` and the geodesic angle of
+    ``R'^T R``) is exactly ``(translation_m, rotation_deg)``.  ``seed`` is anything
+    ``numpy.random.default_rng`` takes (the methods pass the pair's seed), so the
+    motion is a pure function of it.
+    """
+    from scipy.spatial.transform import Rotation
+
+    T0 = np.asarray(T, dtype=np.float64)
+    ok, why = is_rigid(T0, tol=1e-6)
+    if not ok:
+        raise ValueError(f"perturb_pose: T must be a finite rigid 4x4 transform: {why}")
+    if not (math.isfinite(translation_m) and translation_m >= 0):
+        raise ConfigError(f"initial-pose perturbation: translation must be a finite number >= 0 m, got {translation_m!r}")
+    if not (math.isfinite(rotation_deg) and 0 <= rotation_deg <= 180):
+        raise ConfigError(f"initial-pose perturbation: rotation must be in [0, 180] degrees, got {rotation_deg!r}")
+    rng = np.random.default_rng(seed)
+    axis, direction = rng.normal(size=(2, 3))
+    axis /= np.linalg.norm(axis)
+    direction /= np.linalg.norm(direction)
+    out = T0.copy()
+    out[:3, :3] = Rotation.from_rotvec(np.deg2rad(rotation_deg) * axis).as_matrix() @ T0[:3, :3]
+    out[:3, 3] = T0[:3, 3] + translation_m * direction
+    return out
 
 
 def refine_pose(
@@ -448,5 +510,5 @@ def refine_pose(
                           observers, stage).result()
 
 
-__all__ = ["Adam", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "refine_pose", "robust_loss", "PRESETS",
-           "ROBUST_LOSSES", "LOSS_TERMS"]
+__all__ = ["Adam", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose",
+           "robust_loss", "PRESETS", "ROBUST_LOSSES", "LOSS_TERMS"]

@@ -1,0 +1,195 @@
+"""The ``nerfels-known`` method: Nerfels whose codes and canonical poses are known (paper, section 6.3).
+
+The paper's "Nerfels vs. Planar patches" ablation "by-passes optimising the code and
+codes' pose and assumes these were recovered".  Here they are the training ones: the
+model (``model.pt``) stores every mined Nerfel's code ``c_i`` and canonical frame
+``T_world_nerfel_i`` in world coordinates, and the reference frame's pose (known, as in
+the ``nerfels`` method: the reference is a mapped frame) brings them into the reference
+camera, ``T_ref_nerfel_i = inv(T_world_ref) @ T_world_nerfel_i``.  Per pair:
+
+1. ``features``, ``pnp``: exactly the ``pnp`` method; its pose is ``T_query_ref_init``.
+2. ``select`` (``visible_nerfels``, ``select_known_nerfels``): the training Nerfels
+   visible in the reference frame -- centre ``z > 1.05 r_s`` (the whole sphere in
+   front, as the ``nerfels`` method asks of keypoints), centre projecting inside the
+   image, and depth-consistent: the reference depth at the centre's nearest pixel is
+   valid and within ``visible_depth_tol`` (0.1 m) of the centre's z (an occluded Nerfel
+   fails it) -- whose sphere is also in front of the query camera at the PnP pose (the
+   query pixels are chosen there).  Of these, the 8 x 6 grid selection of
+   ``nerfels.solve.select_keypoints`` keeps ``n_select`` (6), one per cell, scored by
+   minus the reference-pixel distance from the Nerfel's centre to the nearest PnP-inlier
+   keypoint: Nerfels were mined at keypoints, and the one a current match anchors is the
+   one the ``nerfels`` method would have recovered there.
+3. ``bake``, ``refine``: the ``nerfels`` method's own (``NerfelsMethod.bake_and_refine``:
+   baked grids, ``NerfelPatches``, Eq. 3) with the selected training codes and frames.
+
+Options: everything ``nerfels.methods.refine`` takes (``preset``, ``lambda_photo``,
+``iters``, ..., ``reprojection``, ``init_perturb_m``, ``init_perturb_deg``,
+``n_select``, ``grid`` and the ``pnp`` method's options), the ``nerfels`` method's
+rendering options ``renderer``, ``bake_resolution``, ``patch_size``,
+``render_coarse``, ``render_fine``, and ``visible_depth_tol`` (metres).
+
+``extras``: the ``pnp`` extras plus ``n_visible`` (Nerfels passing step 2 in both
+frames), ``n_selected``, ``nerfel_index`` (training indices of the selected Nerfels),
+``selected`` (their centres' reference pixels), ``anchor_px`` (their scores' distances),
+``iterations``, ``loss_initial`` / ``loss_final``, ``refine`` and the configs used.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from dataclasses import dataclass
+from typing import Any, Sequence
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError
+from nerfels.methods import register
+from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, _load
+from nerfels.methods.refine import split_and_make_pnp
+
+KNOWN_DEFAULTS: dict[str, Any] = {
+    **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine")},
+    "visible_depth_tol": 0.1,
+}
+
+
+@dataclass(frozen=True, eq=False)
+class VisibleNerfels:
+    """Training Nerfels visible in a reference frame (module docstring, step 2).
+
+    Attributes:
+        index: ``[K]`` int64 indices into the model's Nerfels (codes, frames).
+        xy_ref: ``[K, 2]`` their centres' reference pixels.
+        depth: ``[K]`` their centres' z in the reference camera (metres).
+        T_ref_nerfel: ``[K, 4, 4]`` float64 canonical frames in the reference camera.
+    """
+
+    index: np.ndarray  # [K]
+    xy_ref: np.ndarray  # [K, 2]
+    depth: np.ndarray  # [K]
+    T_ref_nerfel: np.ndarray  # [K, 4, 4]
+
+    def subset(self, keep: np.ndarray) -> "VisibleNerfels":
+        """The rows ``keep`` (bool ``[K]`` or indices)."""
+        return VisibleNerfels(self.index[keep], self.xy_ref[keep], self.depth[keep], self.T_ref_nerfel[keep])
+
+
+def visible_nerfels(T_world_nerfel: np.ndarray,  # [N, 4, 4]
+                    T_world_ref: np.ndarray,  # [4, 4]
+                    K: np.ndarray,  # [3, 3] reference intrinsics
+                    depth_ref: np.ndarray,  # [H, W] metres, 0 = invalid
+                    radius: float, depth_tol: float) -> VisibleNerfels:
+    """The Nerfels whose centre is in front (``z > 1.05 radius``), inside the reference
+    image and within ``depth_tol`` of the reference depth at its nearest pixel."""
+    from nerfels.geometry.numpy_ops import invert_pose
+
+    T_wn = np.asarray(T_world_nerfel, np.float64)
+    depth_ref = np.asarray(depth_ref)
+    if T_wn.ndim != 3 or T_wn.shape[1:] != (4, 4) or depth_ref.ndim != 2:
+        raise ValueError(f"visible_nerfels: need T_world_nerfel [N, 4, 4] and depth_ref [H, W], got "
+                         f"{T_wn.shape} and {depth_ref.shape}")
+    H, W = depth_ref.shape
+    T_rn = invert_pose(np.asarray(T_world_ref, np.float64)) @ T_wn  # [N, 4, 4]
+    c = T_rn[:, :3, 3]  # [N, 3] centres in the reference camera
+    z = c[:, 2]
+    front = z > 1.05 * radius
+    zs = np.where(front, z, 1.0)  # no division by ~0 behind the camera
+    uv = (c[:, :2] / zs[:, None]) * np.diag(K)[:2] + K[:2, 2]  # [N, 2]
+    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < H - 0.5)
+    ui = np.clip(np.round(uv[:, 0]), 0, W - 1).astype(np.int64)
+    vi = np.clip(np.round(uv[:, 1]), 0, H - 1).astype(np.int64)
+    d = depth_ref[vi, ui].astype(np.float64)  # [N] the surface seen at the centre's pixel
+    keep = inside & (d > 0) & (np.abs(d - z) <= depth_tol)
+    idx = np.flatnonzero(keep)
+    return VisibleNerfels(idx.astype(np.int64), uv[idx], z[idx], T_rn[idx])
+
+
+def select_known_nerfels(vis: VisibleNerfels, T_query_ref_init: np.ndarray,  # [4, 4]
+                         width_query: int, height_query: int, K_query: np.ndarray,  # [3, 3]
+                         anchors_ref: np.ndarray,  # [M, 2] PnP-inlier reference keypoints
+                         width_ref: int, height_ref: int, radius: float, selection) -> tuple[np.ndarray, np.ndarray]:
+    """``(rows [k], anchor distances [k])``: rows of ``vis`` chosen by the grid selection
+    among the Nerfels in front of the query camera at ``T_query_ref_init`` with their
+    centre inside the query image (module docstring, step 2), best first."""
+    from nerfels.solve.selection import select_keypoints
+
+    cq = (np.asarray(T_query_ref_init, np.float64) @ vis.T_ref_nerfel)[:, :3, 3]  # [K, 3] centres in the query
+    front = cq[:, 2] > 1.05 * radius
+    zs = np.where(front, cq[:, 2], 1.0)
+    uv = (cq[:, :2] / zs[:, None]) * np.diag(K_query)[:2] + K_query[:2, 2]
+    usable = front & (uv[:, 0] >= -0.5) & (uv[:, 0] < width_query - 0.5) & (uv[:, 1] >= -0.5) \
+        & (uv[:, 1] < height_query - 0.5)
+    anchors = np.asarray(anchors_ref, np.float64).reshape(-1, 2)
+    if len(anchors) == 0 or len(vis.index) == 0:
+        return np.zeros(0, np.int64), np.zeros(0)
+    dist = np.sqrt(((vis.xy_ref[:, None, :] - anchors[None]) ** 2).sum(-1)).min(1)  # [K] px
+    rows = select_keypoints(vis.xy_ref, -dist, usable, width_ref, height_ref, selection)
+    return rows, dist[rows]
+
+
+class KnownNerfelsMethod(NerfelsMethod):
+    """PnP -> visible training Nerfels -> grid selection -> bake -> Eq. 3 (module docstring).
+
+    Args: as ``NerfelsMethod`` without the inversion config; ``options`` are the
+    ``KNOWN_DEFAULTS`` keys, converted.
+    """
+
+    name = "nerfels-known"
+
+    def __init__(self, model, pnp, joint, selection, options: dict[str, Any]):
+        super().__init__(model, pnp, joint, selection, None, options)
+        tol = float(options["visible_depth_tol"])
+        if not (np.isfinite(tol) and tol > 0):
+            raise ConfigError(f"nerfels-known option 'visible_depth_tol': expected a number > 0 (metres), got {tol!r}")
+        self.depth_tol = tol
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
+        """Refined ``T_query_ref`` for one pair with the training Nerfels; ``observers``
+        see ``refine``."""
+        import torch
+
+        st = self.pnp.solve(ref, query)
+        seconds, extras = dict(st.seconds), dict(st.extras)
+        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=seconds, extras=extras)
+        if not st.pnp.ok:
+            return PoseResult.failed(st.pnp.reason, **common)
+        if ref.T_world_cam is None or not np.isfinite(ref.T_world_cam).all() or ref.depth is None:
+            return PoseResult.failed("nerfels-known needs the reference frame's pose and depth", **common)
+        from nerfels.geometry.camera import PinholeCamera
+
+        t0 = time.perf_counter()
+        model, r = self.model, float(self.model.radius)
+        vis = visible_nerfels(model.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, r, self.depth_tol)
+        anchors = st.matches.xy_ref[st.inliers]
+        rows, anchor_px = select_known_nerfels(vis, st.pnp.T_query_ref, query.width, query.height, query.K, anchors,
+                                               ref.width, ref.height, r, self.selection)
+        chosen = vis.subset(rows)
+        codes = [model.codes[int(i)] for i in chosen.index]
+        poses = [torch.from_numpy(T.copy()) for T in chosen.T_ref_nerfel]
+        cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
+        t1 = time.perf_counter()
+        res, baked_seconds, refine_seconds = self.bake_and_refine(st, query, cam_query, codes, poses, observers)
+        seconds.update(select=t1 - t0, bake=baked_seconds, refine=refine_seconds)
+        extras.update(
+            n_visible=int(len(vis.index)), n_selected=int(len(rows)), nerfel_index=chosen.index,
+            selected=chosen.xy_ref, anchor_px=anchor_px, iterations=res.iterations,
+            loss_initial=res.loss_initial, loss_final=res.loss_final, refine=res.summary(),
+            renderer=self.options["renderer"], joint_config=self.joint.to_dict(),
+            selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
+            render_config=dataclasses.asdict(self.render), patch_options=self.options,
+        )
+        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+
+
+@register("nerfels-known")
+def make_known(context: MethodContext) -> KnownNerfelsMethod:
+    """Factory for ``get_method("nerfels-known", context)`` (module docstring for the options)."""
+    joint, selection, options, pnp = split_and_make_pnp("nerfels-known", context, KNOWN_DEFAULTS)
+    return KnownNerfelsMethod(_load(context.model_path), pnp, joint, selection, options)
+
+
+__all__ = ["KnownNerfelsMethod", "VisibleNerfels", "make_known", "select_known_nerfels", "visible_nerfels",
+           "KNOWN_DEFAULTS"]

@@ -1,0 +1,133 @@
+"""The ``nerfels-known`` method on a tiny trained model: visibility of the training
+Nerfels against a per-Nerfel reference, occlusion by the reference depth, the grid
+selection, and that the codes and canonical frames it refines with are exactly the
+checkpoint's."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from nerfels.data.readers import open_sequence
+from nerfels.errors import ConfigError
+from nerfels.geometry.numpy_ops import invert_pose
+from nerfels.methods import MethodContext, available_methods, get_method
+from nerfels.methods.known import KnownNerfelsMethod, select_known_nerfels, visible_nerfels
+from nerfels.solve.selection import SelectionConfig, grid_cells
+from nerfels.train import load_model
+
+FAST = {"iters": 10, "patch_size": 8}
+
+
+def _visible_reference(T_world_nerfel, T_world_ref, K, depth, radius, tol):
+    """One Nerfel at a time, the module docstring's rule written out."""
+    H, W = depth.shape
+    out = []
+    for i, T in enumerate(T_world_nerfel):
+        c = (np.linalg.inv(T_world_ref) @ T)[:3, 3]
+        if c[2] <= 1.05 * radius:
+            continue
+        u, v = K[0, 0] * c[0] / c[2] + K[0, 2], K[1, 1] * c[1] / c[2] + K[1, 2]
+        if not (-0.5 <= u < W - 0.5 and -0.5 <= v < H - 0.5):
+            continue
+        d = float(depth[int(min(max(round(v), 0), H - 1)), int(min(max(round(u), 0), W - 1))])
+        if d > 0 and abs(d - c[2]) <= tol:
+            out.append(i)
+    return out
+
+
+def test_visible_nerfels_match_the_reference(nerfels_scene):
+    seq = open_sequence(nerfels_scene.seq)
+    model = load_model(nerfels_scene.model)
+    T_wn = model.T_world_nerfel.numpy()
+    counts = []
+    for frame in (seq[0], seq[5], seq[11]):
+        vis = visible_nerfels(T_wn, frame.T_world_cam, frame.K, frame.depth, model.radius, 0.1)
+        ref = _visible_reference(T_wn, frame.T_world_cam, frame.K, frame.depth, model.radius, 0.1)
+        assert vis.index.tolist() == ref
+        np.testing.assert_allclose(vis.T_ref_nerfel, invert_pose(frame.T_world_cam) @ T_wn[vis.index], atol=1e-12)
+        np.testing.assert_allclose(vis.depth, vis.T_ref_nerfel[:, 2, 3])
+        counts.append(len(ref))
+    assert min(counts) >= 2 and max(counts) < model.n_nerfels  # some in view, never all of the room
+
+
+def test_depth_decides_visibility(nerfels_scene):
+    seq = open_sequence(nerfels_scene.seq)
+    model = load_model(nerfels_scene.model)
+    f = seq[0]
+    T_wn = model.T_world_nerfel.numpy()
+    vis = visible_nerfels(T_wn, f.T_world_cam, f.K, f.depth, model.radius, 0.1)
+    assert len(vis.index) >= 2
+    occluder = np.full_like(f.depth, 0.0)
+    occluder[:] = np.maximum(f.depth - 0.5, 0.01)  # a surface half a metre in front of everything
+    assert len(visible_nerfels(T_wn, f.T_world_cam, f.K, occluder, model.radius, 0.1).index) == 0
+    assert len(visible_nerfels(T_wn, f.T_world_cam, f.K, np.zeros_like(f.depth), model.radius, 0.1).index) == 0
+    # A looser tolerance keeps every one the strict one keeps.
+    loose = visible_nerfels(T_wn, f.T_world_cam, f.K, f.depth, model.radius, 0.6)
+    assert set(vis.index) <= set(loose.index)
+
+
+def test_selection_is_one_per_cell_nearest_anchor_first(nerfels_scene):
+    seq = open_sequence(nerfels_scene.seq)
+    model = load_model(nerfels_scene.model)
+    f = seq[0]
+    vis = visible_nerfels(model.T_world_nerfel.numpy(), f.T_world_cam, f.K, f.depth, model.radius, 0.1)
+    anchors = vis.xy_ref[:1] + 0.5  # one keypoint next to the first visible Nerfel
+    cfg = SelectionConfig(n_select=3, grid=(2, 2))
+    rows, dist = select_known_nerfels(vis, np.eye(4), f.width, f.height, f.K, anchors, f.width, f.height,
+                                      model.radius, cfg)
+    assert 1 <= len(rows) <= 3 and rows[0] == 0 and dist[0] == pytest.approx(np.sqrt(0.5))
+    assert (np.diff(dist) >= 0).all()
+    cells = grid_cells(vis.xy_ref[rows], f.width, f.height, cfg.grid)
+    assert len(set(cells.tolist())) == len(rows)
+    # Behind the query camera at the initial pose: nothing can be rendered there.
+    behind = np.diag([1.0, 1.0, -1.0, 1.0]) @ np.diag([1.0, -1.0, 1.0, 1.0])  # a proper rotation by pi about x
+    rows, _ = select_known_nerfels(vis, behind, f.width, f.height, f.K, anchors, f.width, f.height, model.radius, cfg)
+    assert len(rows) == 0
+
+
+def test_refines_with_exactly_the_checkpoint_codes_and_frames(nerfels_scene, monkeypatch):
+    assert "nerfels-known" in available_methods()
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[0], seq[1]
+    method = get_method("nerfels-known", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3,
+                                                       model_path=nerfels_scene.model, options=FAST))
+    assert isinstance(method, KnownNerfelsMethod)
+    seen = {}
+    inner = KnownNerfelsMethod.bake_and_refine
+
+    def spy(self, st, q, cam, codes, poses, observers=()):
+        seen.update(codes=[c.clone() for c in codes], poses=[p.clone() for p in poses])
+        return inner(self, st, q, cam, codes, poses, observers)
+
+    monkeypatch.setattr(KnownNerfelsMethod, "bake_and_refine", spy)
+    res = method.estimate(ref, query)
+    assert res.status == "ok", res.reason
+    assert set(res.seconds) == {"features", "pnp", "select", "bake", "refine"}
+    ex = res.extras
+    idx = np.asarray(ex["nerfel_index"])
+    assert 1 <= ex["n_selected"] == len(idx) == len(seen["codes"]) <= 6 and ex["n_visible"] >= len(idx)
+    ckpt = load_model(nerfels_scene.model)
+    for i, c, T in zip(idx, seen["codes"], seen["poses"]):
+        assert torch.equal(c, ckpt.codes[i])  # the training code, bit for bit
+        np.testing.assert_allclose(T.numpy(), invert_pose(ref.T_world_cam) @ ckpt.T_world_nerfel[i].numpy(),
+                                   atol=1e-12)
+    vis = visible_nerfels(ckpt.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, ckpt.radius, 0.1)
+    assert set(idx.tolist()) <= set(vis.index.tolist())
+    pnp = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3)).estimate(ref, query)
+    np.testing.assert_array_equal(res.T_query_ref_init, pnp.T_query_ref)
+    assert ex["iterations"] == 10 and ex["refine"]["status"] == "ok" and ex["loss_initial"]["photometric"] > 0
+
+
+def test_options_are_checked(nerfels_scene):
+    ctx = dict(features="gt", model_path=nerfels_scene.model)
+    m = get_method("nerfels-known", MethodContext(**ctx, options={"visible_depth_tol": "0.2", "n_select": 3,
+                                                                  "reprojection": "false"}))
+    assert m.depth_tol == 0.2 and m.selection.n_select == 3 and m.joint.reprojection is False
+    with pytest.raises(ConfigError, match="visible_depth_tol"):
+        get_method("nerfels-known", MethodContext(**ctx, options={"visible_depth_tol": 0}))
+    with pytest.raises(ConfigError, match="nerfels-known method's own options"):
+        get_method("nerfels-known", MethodContext(**ctx, options={"inversion_iters": 5}))  # nothing is inverted
+    with pytest.raises(ConfigError, match="needs a trained model"):
+        get_method("nerfels-known", MethodContext(features="gt"))
