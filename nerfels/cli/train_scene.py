@@ -1,0 +1,183 @@
+"""``nerfels train-scene``: train a full-scene NeRF (the iNeRF baseline's map) on a sequence."""
+
+from __future__ import annotations
+
+import argparse
+
+NAME = "train-scene"
+HELP = "Train a full-scene NeRF on a sequence's frames and poses, for --method inerf (writes scene_nerf.pt + .json)."
+EPILOG = """\
+The network is the Nerfel decoder's MLP (same --preset) without a code, bounded by a
+box fitted to the depth maps (nerfels.render.scene_nerf); the loss is colour MSE plus
+an iMAP-style L1 depth term (nerfels.train.scene).  Every --val-stride-th frame is
+held out; beside --out go OUT.json (validation PSNR on the held-out frames, the
+mean-colour PSNR they must beat, depth L1, history, parameters) and OUT.png (held-out
+frames: observed | rendered | sensor depth | rendered depth).  Checkpoints are atomic;
+--resume continues the iteration count and learning-rate schedule.
+
+examples:
+  nerfels train-scene ../shared/data/hololens-000 --out runs/scene/holo.pt --minutes 8 --max-frames 250
+  nerfels train-scene synth/ --out scene_nerf.pt --iters 2000 --preset cpu
+  nerfels train-scene synth/ --out scene_nerf.pt --iters 4000 --resume
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("--out", required=True, metavar="SCENE_NERF.pt", help="model file to write")
+    parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="network/sampling preset (default cpu)")
+    parser.add_argument("--iters", type=int, default=None, metavar="N",
+                        help="total steps (default 20000 unless --minutes is given)")
+    parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
+                        "(with no --iters the learning rate decays over this time)")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames")
+    parser.add_argument("--format", default=None, help="dataset format (default: detect)")
+    parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
+    parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help="rays per step (cpu 512, paper 1024)")
+    parser.add_argument("--lr", type=float, default=5e-4, help="initial learning rate (default 5e-4)")
+    parser.add_argument("--depth-weight", type=float, default=0.5, help="weight of the L1 depth loss (default 0.5)")
+    parser.add_argument("--downsample", type=int, default=2, metavar="S", help="train on frames reduced S times (2)")
+    parser.add_argument("--val-stride", type=int, default=10, metavar="K", help="hold out every K-th frame (10)")
+    parser.add_argument("--val-downsample", type=int, default=4, metavar="S",
+                        help="render held-out frames at 1/S resolution (4)")
+    parser.add_argument("--val-frames", type=int, default=4, metavar="N", help="held-out frames per periodic check")
+    parser.add_argument("--final-val-frames", type=int, default=16, metavar="N", help="held-out frames at the end")
+    parser.add_argument("--val-minutes", type=float, default=2.0, metavar="M", help="validate every M minutes (2)")
+    parser.add_argument("--checkpoint-minutes", type=float, default=2.0, metavar="M", help="checkpoint every M minutes")
+    parser.add_argument("--figure-frames", type=int, default=4, metavar="N", help="held-out frames in OUT.png (4)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of weights and ray draws")
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
+def _pick(n: int, k: int):
+    import numpy as np
+
+    return np.unique(np.linspace(0, n - 1, min(k, n)).round().astype(int)) if n and k > 0 else np.zeros(0, int)
+
+
+def run(args: argparse.Namespace) -> int:
+    import json
+    import os
+    import time
+    from pathlib import Path
+
+    import torch
+    from tqdm import tqdm
+
+    from nerfels.data import open_sequence
+    from nerfels.errors import ConfigError
+    from nerfels.train.autodecoder import fit
+    from nerfels.train.scene import (FrameSet, SceneTrainConfig, SceneTrainer, comparison_image,
+                                     load_scene_checkpoint, save_scene_checkpoint, scene_bounds, split_frames,
+                                     validate_scene)
+
+    out = Path(args.out)
+    progress = not args.quiet
+    for name, value, ok in (("--iters", args.iters, args.iters is None or args.iters >= 1),
+                            ("--minutes", args.minutes, args.minutes is None or args.minutes > 0),
+                            ("--threads", args.threads, args.threads >= 1),
+                            ("--max-frames", args.max_frames, args.max_frames is None or args.max_frames >= 2)):
+        if not ok:
+            raise ConfigError(f"{name} must be positive (--max-frames at least 2), got {value}")
+    torch.set_num_threads(args.threads)
+    max_seconds = None if args.minutes is None else 60.0 * args.minutes
+
+    seq = open_sequence(args.dataset, format=args.format, max_frames=args.max_frames)
+    history: list = []
+    if args.resume and out.is_file():
+        ckpt = load_scene_checkpoint(out)
+        trainer = ckpt.trainer(max_seconds=max_seconds)
+        history = list(ckpt.history)
+        if args.iters is not None:
+            trainer.config = trainer.config.replace(iters=args.iters)
+        print(f"resumed {out} at iteration {trainer.iteration} ({trainer.seconds:.0f} s trained)")
+        cfg = trainer.config
+    else:
+        if args.resume:
+            print(f"--resume: {out} does not exist yet, starting a new run")
+        iters = args.iters if args.iters is not None else (10**9 if max_seconds else 20000)
+        over = {} if args.batch_rays is None else {"batch_rays": args.batch_rays}
+        cfg = SceneTrainConfig.preset(args.preset, lr=args.lr, iters=iters, seed=args.seed,
+                                      depth_weight=args.depth_weight, downsample=args.downsample,
+                                      val_stride=args.val_stride, val_downsample=args.val_downsample, **over)
+        trainer = None
+    train_idx, val_idx = split_frames(len(seq), cfg.val_stride)
+    t0 = time.perf_counter()
+    train_frames = [seq[int(i)] for i in tqdm(train_idx, desc="load frames", disable=not progress)]
+    if trainer is None:
+        trainer = SceneTrainer(cfg, scene_bounds(train_frames), max_seconds=max_seconds)
+    frames = FrameSet.from_frames(train_frames, cfg.downsample)
+    mean_colour = frames.mean_colour()
+    del train_frames
+    held = [seq[int(i)] for i in val_idx]
+    val_all = FrameSet.from_frames(held, cfg.val_downsample) if held else None
+    print(f"{len(frames)} training frames at {frames.width}x{frames.height}, {len(val_idx)} held out; "
+          f"box {'x'.join(f'{2 * h:.2f}' for h in trainer.model.bounds.half_extent)} m, rays "
+          f"{trainer.model.bounds.near:.2f}-{trainer.model.bounds.far:.2f} m; {trainer.model.n_params} parameters "
+          f"(loaded in {time.perf_counter() - t0:.0f} s)")
+
+    def subset(k: int):
+        if val_all is None:
+            return None
+        rows = _pick(len(val_all), k)
+        return FrameSet(names=tuple(val_all.names[i] for i in rows), rgb=val_all.rgb[rows], depth=val_all.depth[rows],
+                        K=val_all.K[rows], T_world_cam=val_all.T_world_cam[rows])
+
+    val_quick = subset(args.val_frames)
+    meta = {"dataset": str(args.dataset), "format": seq.format, "preset": args.preset,
+            "train_frames": [seq.names[int(i)] for i in train_idx], "held_out": [seq.names[int(i)] for i in val_idx]}
+
+    def checkpoint() -> None:
+        save_scene_checkpoint(out, trainer, history=history, meta=meta)
+
+    last = {"ckpt": time.monotonic(), "val": time.monotonic()}
+
+    def observer(tr, stats) -> None:
+        now = time.monotonic()
+        if val_quick is not None and now - last["val"] >= 60 * args.val_minutes:
+            rep = validate_scene(tr.model, val_quick, mean_colour)
+            history.append((tr.iteration, round(tr.seconds, 2), rep.psnr))
+            if progress:
+                tqdm.write(f"iter {tr.iteration}: {rep.summary()}")
+            last["val"] = time.monotonic()
+        if now - last["ckpt"] >= 60 * args.checkpoint_minutes:
+            checkpoint()
+            last["ckpt"] = time.monotonic()
+
+    max_iters = args.iters if args.iters is not None else (None if max_seconds else cfg.iters)
+    try:
+        result = fit(trainer, frames, max_iters=max_iters, max_seconds=max_seconds, observers=[observer],
+                     progress=progress)
+    except KeyboardInterrupt:
+        checkpoint()
+        print(f"interrupted: checkpoint at iteration {trainer.iteration} in {out}; continue with --resume")
+        raise
+
+    report: dict = {"iters": trainer.iteration, "seconds": round(trainer.seconds, 2), "stopped": result.stopped,
+                    "steps_per_second": trainer.iteration / max(trainer.seconds, 1e-9), "preset": args.preset,
+                    "params": trainer.model.n_params, "n_train_frames": len(frames), "n_held_out": len(val_idx),
+                    "train_resolution": [frames.width, frames.height], "bounds": trainer.model.bounds.to_dict(),
+                    "config": cfg.to_dict(), "last_batch_psnr": result.last.psnr if result.last else None}
+    model = trainer.model
+    model.decoder.eval()
+    if val_all is not None:
+        rep = validate_scene(model, subset(args.final_val_frames), mean_colour)
+        history.append((trainer.iteration, round(trainer.seconds, 2), rep.psnr))
+        report.update(val_psnr=rep.psnr, mean_colour_psnr=rep.mean_colour_psnr, val_depth_l1_m=rep.depth_l1,
+                      validation=rep.to_dict())
+        if args.figure_frames > 0:
+            import cv2
+
+            fig = comparison_image(model, subset(args.figure_frames))
+            cv2.imwrite(str(out.with_suffix(".png")), fig[..., ::-1])
+            report["figure"] = out.with_suffix(".png").name
+    checkpoint()
+    report["history"] = [list(h) for h in history]
+    js = out.with_suffix(".json")
+    tmp = js.with_name(f".{js.name}.tmp-{os.getpid()}")
+    tmp.write_text(json.dumps(report, indent=2) + "\n")
+    os.replace(tmp, js)
+    summary = rep.summary() if val_all is not None else "no held-out frames"
+    print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {summary} -> {out}, {js.name}")
+    return 0

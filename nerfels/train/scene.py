@@ -1,0 +1,524 @@
+"""Training a full-scene NeRF on a sequence's frames (the iNeRF baseline's map).
+
+The scene NeRF (``nerfels.render.scene_nerf``) is fitted to the frames of a sequence
+with their ground-truth poses.  Every step draws ``batch_rays`` pixels uniformly over
+all training frames and pixels (at ``1 / downsample`` of the frames' resolution, colour
+averaged over each block of pixels, so intrinsics scale exactly by
+docs/conventions.md), and renders the rays through the pixel centres with ``z = 1``
+camera directions, so the ray parameter is the z-depth.  Loss per rendering pass
+(coarse and fine, NeRF's coarse-to-fine training):
+
+    L = w_rgb   mean_rays |rgb + (1 - alpha) b - rgb*|^2
+      + w_depth mean_{rays with depth} |t_pm - z*|                 (L1, metres)
+
+with ``rgb`` and ``t_pm = sum_i w_i t_i`` the renderer's premultiplied colour and ray
+parameter, ``b`` the fixed background and ``z*`` the measured depth.  The depth term is
+iMAP's geometric loss (Sucar et al. 2021, eq. 5, without its variance normalisation),
+which the paper adds to iNeRF "to make the comparison more fair" (its ray-rendered depth
+``D = sum_i w_i d_i`` is the premultiplied ``t_pm``, so free space is pushed towards
+opaque surfaces as well).  Adam's learning rate decays exponentially from ``lr`` to
+``lr * lr_final_factor`` over the run (the Nerfel decoder's schedule).
+
+Held-out frames: every ``val_stride``-th frame (from ``val_stride // 2``) is kept out
+of training; validation renders them whole at ``1 / val_downsample`` resolution and
+reports PSNR over all pixels, the PSNR of predicting the training frames' mean colour
+everywhere (the bar any model must clear), and the L1 error of the rendered depth where
+the sensor has depth.
+
+Checkpoints (``save_scene_checkpoint``) hold the model, the optimiser, iteration count,
+seconds and RNG states; writes are atomic, and ``SceneTrainer.load_state_dict`` resumes
+the schedule where it stopped.  ``fit`` (``nerfels.train.autodecoder.fit``) drives the
+steps with a progress bar and observers; ``nerfels train-scene`` drives it all.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError, DatasetError
+from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
+from nerfels.train.validate import psnr_from_mse
+
+FORMAT = "nerfels-scene-nerf"
+VERSION = 1
+PRESETS = ("cpu", "paper")
+
+
+@dataclass(frozen=True)
+class SceneTrainConfig:
+    """How a scene NeRF is trained (module docstring for the loss).
+
+    Attributes:
+        model: network and sampling (``SceneNerfConfig.preset``).
+        batch_rays: rays per step (cpu 512, as the Nerfel decoder's; paper 1024).
+        lr, lr_final_factor: Adam's rate, decayed exponentially to ``lr * lr_final_factor``.
+        iters: run length in steps (fixes the schedule unless a time limit is set).
+        rgb_weight, depth_weight: loss weights (colour MSE; depth L1 in metres).
+        coarse_weight: weight of the coarse pass's loss when there is a fine pass.
+        downsample: integer factor the training frames are reduced by (block means).
+        val_stride: every ``val_stride``-th frame is held out (0: none).
+        val_downsample: factor the held-out frames are rendered at in validation.
+        seed: weight initialisation and ray draws.
+    """
+
+    model: SceneNerfConfig = field(default_factory=SceneNerfConfig)
+    batch_rays: int = 512
+    lr: float = 5e-4
+    lr_final_factor: float = 0.1
+    iters: int = 20000
+    rgb_weight: float = 1.0
+    depth_weight: float = 0.5
+    coarse_weight: float = 1.0
+    downsample: int = 2
+    val_stride: int = 10
+    val_downsample: int = 4
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        checks = [
+            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
+            ("lr", self.lr > 0, "> 0"),
+            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
+            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
+            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
+            ("depth_weight", self.depth_weight >= 0, ">= 0"),
+            ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
+            ("downsample", isinstance(self.downsample, int) and self.downsample >= 1, "an integer >= 1"),
+            ("val_stride", isinstance(self.val_stride, int) and self.val_stride >= 0, "an integer >= 0"),
+            ("val_downsample", isinstance(self.val_downsample, int) and self.val_downsample >= 1, "an integer >= 1"),
+        ]
+        for name, ok, expected in checks:
+            if not ok:
+                raise ConfigError(f"SceneTrainConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+
+    @staticmethod
+    def preset(name: str, **overrides: Any) -> "SceneTrainConfig":
+        """``"cpu"``: the `cpu` scene NeRF, 512 rays per step, half-resolution frames;
+        ``"paper"``: the paper decoder (NeRF's MLP pair, 64 + 128 samples) on 1024 rays.
+        Both: Adam 5e-4 decayed to 0.1x, depth weight 0.5 (the Nerfel decoder's)."""
+        if name not in PRESETS:
+            raise ConfigError(f"unknown scene training preset {name!r}; expected one of {', '.join(PRESETS)}")
+        base: dict[str, Any] = {"model": SceneNerfConfig.preset(name), "batch_rays": 512 if name == "cpu" else 1024}
+        return SceneTrainConfig(**{**base, **overrides})
+
+    def replace(self, **changes: Any) -> "SceneTrainConfig":
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
+        d["model"] = self.model.to_dict()
+        return d
+
+    @staticmethod
+    def from_dict(d: Mapping[str, Any]) -> "SceneTrainConfig":
+        d = dict(d)
+        names = {f.name for f in dataclasses.fields(SceneTrainConfig)}
+        unknown = sorted(set(d) - names)
+        if unknown:
+            raise ConfigError(f"SceneTrainConfig has no field {', '.join(unknown)}")
+        model = SceneNerfConfig.from_dict(d.pop("model", {}))
+        return SceneTrainConfig(model=model, **d)
+
+
+# ------------------------------------------------------------------------ frames
+
+
+def downsample_frame(rgb: np.ndarray,  # [H, W, 3] uint8
+                     depth: np.ndarray,  # [H, W] metres, 0 = invalid
+                     K: np.ndarray,  # [3, 3]
+                     factor: int, max_rel_spread: float = 0.05) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Block-average a frame by an integer ``factor``: ``(rgb [h, w, 3], depth [h, w], K')``.
+
+    Colour is the mean of each ``factor x factor`` block; depth the block mean where every
+    pixel of the block has depth and they spread by at most ``max_rel_spread`` of the
+    mean (else 0: a block across an edge has no single depth).  ``K'`` follows the
+    conventions' scaling, ``f' = f / s``, ``c' = (c + 0.5) / s - 0.5``.  Rows and columns
+    that do not fill a block are dropped.
+    """
+    if factor == 1:
+        return rgb, depth.astype(np.float32), np.asarray(K, np.float64)
+    H, W = depth.shape
+    h, w = H // factor, W // factor
+    blocks = rgb[:h * factor, :w * factor].reshape(h, factor, w, factor, 3).astype(np.float32)
+    rgb_s = np.clip(np.rint(blocks.mean((1, 3))), 0, 255).astype(np.uint8)
+    z = depth[:h * factor, :w * factor].reshape(h, factor, w, factor).astype(np.float32)
+    zmin, zmax, zmean = z.min((1, 3)), z.max((1, 3)), z.mean((1, 3))
+    ok = (zmin > 0) & (zmax - zmin <= max_rel_spread * zmean)
+    K2 = np.asarray(K, np.float64).copy()
+    K2[0, 0] /= factor
+    K2[1, 1] /= factor
+    K2[0, 2] = (K2[0, 2] + 0.5) / factor - 0.5
+    K2[1, 2] = (K2[1, 2] + 0.5) / factor - 0.5
+    return rgb_s, np.where(ok, zmean, 0.0).astype(np.float32), K2
+
+
+@dataclass(frozen=True, eq=False)
+class FrameSet:
+    """Frames at one resolution, stacked for ray draws (``F`` frames of ``H x W``)."""
+
+    names: tuple[str, ...]
+    rgb: Tensor  # [F, H, W, 3] uint8
+    depth: Tensor  # [F, H, W] float32 metres, 0 = invalid
+    K: Tensor  # [F, 3, 3] float64
+    T_world_cam: Tensor  # [F, 4, 4] float64
+
+    def __len__(self) -> int:
+        return len(self.names)
+
+    @property
+    def height(self) -> int:
+        return int(self.rgb.shape[1])
+
+    @property
+    def width(self) -> int:
+        return int(self.rgb.shape[2])
+
+    def mean_colour(self) -> Tensor:
+        """Mean colour ``[3]`` in ``[0, 1]`` over all pixels of all frames."""
+        return self.rgb.reshape(-1, 3).double().mean(0) / 255.0
+
+    @staticmethod
+    def from_frames(frames: Sequence[Any], downsample: int = 1) -> "FrameSet":
+        """Stack ``nerfels.data.Frame``s reduced by ``downsample`` (``downsample_frame``)."""
+        if not frames:
+            raise ConfigError("a FrameSet needs at least one frame")
+        rgb, depth, K, T, names = [], [], [], [], []
+        for f in frames:
+            r, d, k = downsample_frame(f.rgb, f.depth, f.K, downsample)
+            if rgb and r.shape != rgb[0].shape:
+                raise DatasetError(f.name, f"frame is {r.shape[1]}x{r.shape[0]} after downsampling, the first frame "
+                                           f"{rgb[0].shape[1]}x{rgb[0].shape[0]}: a sequence must have one image size")
+            rgb.append(r)
+            depth.append(d)
+            K.append(k)
+            T.append(np.asarray(f.T_world_cam, np.float64))
+            names.append(f.name)
+        return FrameSet(names=tuple(names), rgb=torch.as_tensor(np.stack(rgb)), depth=torch.as_tensor(np.stack(depth)),
+                        K=torch.as_tensor(np.stack(K)), T_world_cam=torch.as_tensor(np.stack(T)))
+
+
+def split_frames(n: int, val_stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Indices ``(train, held_out)`` of ``n`` frames: every ``val_stride``-th from
+    ``val_stride // 2`` is held out (none for 0; always at least one training frame)."""
+    idx = np.arange(n)
+    if val_stride <= 0 or n < 2:
+        return idx, idx[:0]
+    held = (idx % val_stride) == (val_stride // 2)
+    return idx[~held], idx[held]
+
+
+def pixel_rays(K: Tensor,  # [..., 3, 3] float64
+               T_world_cam: Tensor,  # [..., 4, 4] float64
+               u: Tensor,  # [...] pixel columns
+               v: Tensor,  # [...] pixel rows
+               ) -> tuple[Tensor, Tensor]:
+    """World rays through pixels ``(u, v)`` with ``z = 1`` camera directions:
+    ``o [..., 3]``, ``d [..., 3]`` (float64; ``t`` along them is the z-depth)."""
+    x = (u.double() - K[..., 0, 2]) / K[..., 0, 0]
+    y = (v.double() - K[..., 1, 2]) / K[..., 1, 1]
+    d_cam = torch.stack([x, y, torch.ones_like(x)], -1)
+    R, t = T_world_cam[..., :3, :3], T_world_cam[..., :3, 3]
+    return t, (R @ d_cam[..., None])[..., 0]
+
+
+@dataclass(frozen=True)
+class RayBatch:
+    """``B`` training rays and their targets."""
+
+    o: Tensor  # [B, 3] float32 world
+    d: Tensor  # [B, 3] float32 world, z = 1 in the camera
+    rgb: Tensor  # [B, 3] float in [0, 1]
+    depth: Tensor  # [B] metres, 0 = none
+
+
+def draw_rays(frames: FrameSet, n: int, generator: torch.Generator) -> RayBatch:
+    """``n`` pixels drawn uniformly (with replacement) over all frames and pixels."""
+    f = torch.randint(0, len(frames), (n,), generator=generator)
+    v = torch.randint(0, frames.height, (n,), generator=generator)
+    u = torch.randint(0, frames.width, (n,), generator=generator)
+    o, d = pixel_rays(frames.K[f], frames.T_world_cam[f], u, v)
+    return RayBatch(o=o.float(), d=d.float(), rgb=frames.rgb[f, v, u].float() / 255.0, depth=frames.depth[f, v, u])
+
+
+# ------------------------------------------------------------------------ training
+
+
+@dataclass(frozen=True)
+class SceneLoss:
+    """Loss of one rendering pass."""
+
+    total: Tensor
+    rgb_mse: float
+    depth_l1: float  # metres, over rays with depth
+    psnr: float
+
+
+def scene_loss(out, batch: RayBatch, config: SceneTrainConfig) -> SceneLoss:
+    """The module docstring's loss for one ``RenderOutput``."""
+    bg = config.model.background
+    pred = out.rgb + (1 - out.alpha[:, None]) * bg
+    mse = ((pred - batch.rgb) ** 2).mean()
+    has = batch.depth > 0
+    depth = (out.t - batch.depth).abs()[has].mean() if bool(has.any()) else mse.new_zeros(())
+    total = config.rgb_weight * mse + config.depth_weight * depth
+    m = float(mse.detach())
+    return SceneLoss(total=total, rgb_mse=m, depth_l1=float(depth.detach()), psnr=psnr_from_mse(max(m, 1e-10)))
+
+
+@dataclass(frozen=True)
+class SceneStepStats:
+    """What one training step did (``fit`` reads ``loss``, ``psnr`` and ``lr``)."""
+
+    iteration: int
+    loss: float
+    rgb_mse: float
+    depth_l1: float
+    psnr: float  # training-batch PSNR of the final pass
+    lr: float
+    seconds: float
+
+
+class SceneTrainer:
+    """Scene NeRF + Adam: the state that :meth:`step` advances (a ``fit``-compatible trainer).
+
+    ``iteration`` and ``seconds`` count every session of a resumed run; the learning
+    rate depends only on them, so a resumed run continues the schedule.
+    """
+
+    def __init__(self, config: SceneTrainConfig, bounds: SceneBounds, *, max_seconds: float | None = None):
+        self.config = config
+        self.max_seconds = max_seconds
+        torch.manual_seed(config.seed)  # weight initialisation
+        self.model = SceneNerf(config.model, bounds)
+        self.optimizer = torch.optim.Adam(list(self.model.parameters()), lr=config.lr)
+        self.generator = torch.Generator().manual_seed(config.seed + 1)  # ray draws
+        self.render_generator = torch.Generator().manual_seed(config.seed + 2)  # jitter, density noise
+        self.iteration = 0
+        self.seconds = 0.0
+
+    def progress(self) -> float:
+        p = self.iteration / self.config.iters
+        if self.max_seconds:
+            p = max(p, self.seconds / self.max_seconds)
+        return min(p, 1.0)
+
+    def current_lr(self) -> float:
+        return self.config.lr * self.config.lr_final_factor ** self.progress()
+
+    def step(self, frames: FrameSet) -> SceneStepStats:
+        """One Adam step on ``batch_rays`` rays drawn from ``frames``."""
+        start = time.perf_counter()
+        cfg = self.config
+        lr = self.current_lr()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        batch = draw_rays(frames, cfg.batch_rays, self.generator)
+        self.model.decoder.train()
+        result = self.model.render(batch.o, batch.d, train=True, generator=self.render_generator)
+        final = scene_loss(result.final, batch, cfg)
+        loss = final.total
+        if result.fine is not None and cfg.coarse_weight > 0:
+            loss = loss + cfg.coarse_weight * scene_loss(result.coarse, batch, cfg).total
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        self.optimizer.step()
+        self.iteration += 1
+        self.seconds += time.perf_counter() - start
+        return SceneStepStats(iteration=self.iteration, loss=float(loss.detach()), rgb_mse=final.rgb_mse,
+                              depth_l1=final.depth_l1, psnr=final.psnr, lr=lr, seconds=self.seconds)
+
+    def state_dict(self) -> dict:
+        return {"decoder": {k: v.detach().clone() for k, v in self.model.decoder.state_dict().items()},
+                "optimizer": self.optimizer.state_dict(), "iteration": self.iteration, "seconds": self.seconds,
+                "max_seconds": self.max_seconds, "generator": self.generator.get_state(),
+                "render_generator": self.render_generator.get_state()}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.model.decoder.load_state_dict(state["decoder"])
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.iteration = int(state["iteration"])
+        self.seconds = float(state["seconds"])
+        self.generator.set_state(state["generator"])
+        self.render_generator.set_state(state["render_generator"])
+
+
+# ------------------------------------------------------------------------ validation
+
+
+@dataclass(frozen=True)
+class SceneValidation:
+    """Held-out frames rendered whole (module docstring)."""
+
+    psnr: float  # over all pixels of all held-out frames
+    mean_colour_psnr: float  # predicting the training frames' mean colour everywhere
+    depth_l1: float  # metres, pixels with sensor depth
+    per_frame_psnr: tuple[float, ...]
+    names: tuple[str, ...]
+    width: int
+    height: int
+
+    def summary(self) -> str:
+        return (f"val PSNR {self.psnr:.2f} dB (mean colour {self.mean_colour_psnr:.2f} dB), depth L1 "
+                f"{self.depth_l1:.3f} m on {len(self.names)} frames at {self.width}x{self.height}")
+
+    def to_dict(self) -> dict:
+        return {"psnr": self.psnr, "mean_colour_psnr": self.mean_colour_psnr, "depth_l1_m": self.depth_l1,
+                "per_frame_psnr": list(self.per_frame_psnr), "frames": list(self.names),
+                "resolution": [self.width, self.height]}
+
+
+def render_frames(model: SceneNerf, frames: FrameSet, chunk: int = 8192) -> tuple[np.ndarray, np.ndarray]:
+    """Deterministic renders ``rgb [F, H, W, 3]`` (composited) and z-depth ``[F, H, W]``."""
+    rgb, depth = [], []
+    for i in range(len(frames)):
+        r, d, _ = model.render_image(frames.K[i].numpy(), frames.T_world_cam[i].numpy(), frames.width, frames.height,
+                                     chunk=chunk)
+        rgb.append(r)
+        depth.append(d)
+    return np.stack(rgb), np.stack(depth)
+
+
+def validate_scene(model: SceneNerf, held_out: FrameSet, mean_colour: Tensor,  # [3]
+                   chunk: int = 8192) -> SceneValidation:
+    """PSNR, mean-colour PSNR and depth L1 of ``model`` on the ``held_out`` frames."""
+    rgb, depth = render_frames(model, held_out, chunk)
+    target = held_out.rgb.numpy().astype(np.float64) / 255.0
+    err = ((rgb.astype(np.float64) - target) ** 2).mean(-1)  # [F, H, W]
+    mean_err = ((target - mean_colour.numpy()) ** 2).mean(-1)
+    z = held_out.depth.numpy()
+    has = z > 0
+    return SceneValidation(psnr=psnr_from_mse(float(err.mean())), mean_colour_psnr=psnr_from_mse(float(mean_err.mean())),
+                           depth_l1=float(np.abs(depth - z)[has].mean()) if has.any() else float("nan"),
+                           per_frame_psnr=tuple(psnr_from_mse(float(e.mean())) for e in err), names=held_out.names,
+                           width=held_out.width, height=held_out.height)
+
+
+def comparison_image(model: SceneNerf, frames: FrameSet, chunk: int = 8192) -> np.ndarray:
+    """Rows of ``observed | rendered | sensor depth | rendered depth`` per frame, uint8 RGB."""
+    import matplotlib
+
+    rgb, depth = render_frames(model, frames, chunk)
+    z = frames.depth.numpy()
+    top = max(float(np.quantile(z[z > 0], 0.99)) if (z > 0).any() else 1.0, 1e-3)
+    cmap = matplotlib.colormaps["turbo"]
+
+    def colour_depth(d):
+        out = (cmap(np.clip(d / top, 0, 1))[..., :3] * 255).astype(np.uint8)
+        out[d <= 0] = 0
+        return out
+
+    rows = [np.concatenate([frames.rgb[i].numpy(), (np.clip(rgb[i], 0, 1) * 255).astype(np.uint8),
+                            colour_depth(z[i]), colour_depth(depth[i])], 1) for i in range(len(frames))]
+    return np.concatenate(rows, 0)
+
+
+# ------------------------------------------------------------------------ checkpoints
+
+
+@dataclass(frozen=True, eq=False)
+class SceneCheckpoint:
+    """Everything in a ``scene_nerf.pt``."""
+
+    config: SceneTrainConfig
+    bounds: SceneBounds
+    decoder_state: Mapping[str, Tensor]
+    trainer_state: Mapping[str, Any] | None
+    history: list = field(default_factory=list)
+    meta: Mapping[str, Any] = field(default_factory=dict)
+
+    @property
+    def iteration(self) -> int:
+        return int(self.trainer_state["iteration"]) if self.trainer_state else int(self.meta.get("iteration", 0))
+
+    @property
+    def seconds(self) -> float:
+        return float(self.trainer_state["seconds"]) if self.trainer_state else float(self.meta.get("seconds", 0.0))
+
+    def model(self) -> SceneNerf:
+        """The frozen model (decoder in eval mode, no gradients)."""
+        model = SceneNerf(self.config.model, self.bounds)
+        model.decoder.load_state_dict(self.decoder_state)
+        model.decoder.eval().requires_grad_(False)
+        return model
+
+    def trainer(self, max_seconds: float | None = None) -> SceneTrainer:
+        """A trainer restored to this checkpoint (optimiser, iteration, RNG states)."""
+        if self.trainer_state is None:
+            raise DatasetError("scene_nerf.pt", "holds no trainer state to resume from")
+        tr = SceneTrainer(self.config, self.bounds, max_seconds=max_seconds if max_seconds is not None
+                          else self.trainer_state.get("max_seconds"))
+        tr.load_state_dict(self.trainer_state)
+        return tr
+
+
+def save_scene_checkpoint(path: str | Path, trainer: SceneTrainer, *, history: list | None = None,
+                          meta: Mapping[str, Any] | None = None) -> Path:
+    """Write ``path`` atomically (a temporary sibling, then ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    state = trainer.state_dict()
+    blob = {"format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
+            "bounds": trainer.model.bounds.to_dict(), "decoder": state["decoder"], "trainer": state,
+            "history": [list(h) for h in (history or [])],
+            "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds}}
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    try:
+        torch.save(blob, tmp)
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+    return path
+
+
+def load_scene_checkpoint(path: str | Path) -> SceneCheckpoint:
+    """Read a ``scene_nerf.pt``; DatasetError naming the file if it is missing or not one."""
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(path, "scene NeRF file is missing (train one with `nerfels train-scene`)")
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=False)  # RNG states are stored too
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise DatasetError(path, f"could not be read as a torch checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
+        found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        hint = " (a Nerfel model.pt: use it with --method nerfels)" if found == "nerfels-model" else ""
+        raise DatasetError(path, f"is not a scene NeRF (expected format {FORMAT!r}, found {found!r}){hint}")
+    if blob.get("version") != VERSION:
+        raise DatasetError(path, f"has scene NeRF format version {blob.get('version')}, this code reads {VERSION}")
+    try:
+        return SceneCheckpoint(config=SceneTrainConfig.from_dict(blob["config"]),
+                               bounds=SceneBounds.from_dict(blob["bounds"]), decoder_state=blob["decoder"],
+                               trainer_state=blob.get("trainer"), history=[tuple(h) for h in blob.get("history", [])],
+                               meta=blob.get("meta", {}))
+    except (KeyError, ConfigError) as exc:
+        raise DatasetError(path, f"scene NeRF file is incomplete or malformed ({exc})") from None
+
+
+def load_scene_nerf(path: str | Path) -> SceneNerf:
+    """The trained scene NeRF in ``path``, ready to render (eval mode, no gradients)."""
+    ckpt = load_scene_checkpoint(path)
+    try:
+        return ckpt.model()
+    except RuntimeError as exc:  # state dict does not fit the config
+        raise DatasetError(path, f"weights do not match the stored config ({exc})") from None
+
+
+def scene_bounds(frames: Sequence[Any], stride: int = 8) -> SceneBounds:
+    """``SceneBounds.from_depth`` of full-resolution ``Frame``s."""
+    return SceneBounds.from_depth([f.depth for f in frames], [f.K for f in frames], [f.T_world_cam for f in frames],
+                                  stride=stride)
+
+
+__all__ = ["SceneTrainConfig", "FrameSet", "RayBatch", "SceneLoss", "SceneStepStats", "SceneTrainer",
+           "SceneValidation", "SceneCheckpoint", "downsample_frame", "split_frames", "pixel_rays", "draw_rays",
+           "scene_loss", "render_frames", "validate_scene", "comparison_image", "save_scene_checkpoint",
+           "load_scene_checkpoint", "load_scene_nerf", "scene_bounds", "FORMAT", "VERSION"]
