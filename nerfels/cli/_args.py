@@ -12,3 +12,16 @@ def parse_option(text: str) -> tuple[str, str]:
     if not sep or not key.strip():
         raise argparse.ArgumentTypeError(f"expected KEY=VALUE, found {text!r}")
     return key.strip(), value.strip()
+
+
+def option_dict(args: argparse.Namespace) -> dict[str, str]:
+    """``--option KEY=VALUE`` pairs as a dict, with ``--no-reprojection`` (where the
+    subcommand has it) as ``reprojection=false``; ConfigError when both say otherwise."""
+    from nerfels.errors import ConfigError
+
+    options = dict(args.option)
+    if getattr(args, "no_reprojection", False):
+        if options.get("reprojection", "false").strip().lower() not in ("0", "false", "no", "off"):
+            raise ConfigError(f"--no-reprojection contradicts --option reprojection={options['reprojection']}")
+        options["reprojection"] = "false"
+    return options

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import parse_option
+from nerfels.cli._args import option_dict, parse_option
 
 NAME = "eval"
 HELP = "Evaluate a method on the pairs of a sequence: results.json, table.md, curves.png."
@@ -23,6 +23,8 @@ examples:
   nerfels eval DATASET --pairs pairs.csv --option ransac_px=8 --option solver=opencv --out runs/opencv
   nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --out runs/disk-pnp
   nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --method planar --out runs/disk-planar
+  nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --no-reprojection --out runs/photo-only
+  nerfels eval DATASET --pairs pairs.csv --method colour --option init_perturb_m=0.6 --out runs/far
   nerfels compare runs/holo-sift runs/quick --out runs/compare
 """
 
@@ -42,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
+    parser.add_argument("--no-reprojection", action="store_true",
+                        help="photometric term only in the joint optimisation (the paper's ablation); the same as "
+                             "--option reprojection=false, for the refining methods")
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch/OpenCV threads per worker (default 1; results are the same for any "
                              "--workers at a fixed --threads)")
@@ -65,7 +70,7 @@ def run(args: argparse.Namespace) -> int:
         keypoint_noise_px=args.keypoint_noise,
         model_path=Path(args.model) if args.model else None,
         seed=args.seed,
-        options=dict(args.option),
+        options=option_dict(args),
     )
     results = run_evaluation(
         args.dataset,

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import parse_option
+from nerfels.cli._args import option_dict, parse_option
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
@@ -24,6 +24,7 @@ examples:
   nerfels solve out/room0 --ref frame-000010 --query frame-000014 --method planar --option iters=100
   nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt --save-history run.npz
   nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt --option renderer=mlp
+  nerfels solve out/room0 --ref frame-000010 --query frame-000014 --model model.pt --no-reprojection
 """
 
 
@@ -39,6 +40,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                            "(default sift)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option iters=100")
+    parser.add_argument("--no-reprojection", action="store_true",
+                        help="photometric term only in the joint optimisation (the paper's ablation); the same as "
+                             "--option reprojection=false, for the refining methods")
     parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
@@ -79,7 +83,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
     ref, query = _frame(seq, args.ref), _frame(seq, args.query)
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
-                            options=dict(args.option))
+                            options=option_dict(args))
     method = get_method(args.method, context)
     recorder = Recorder() if args.save_history else None
     T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)

@@ -111,3 +111,30 @@ def test_harness_initial_errors_measure_the_perturbed_pose(nerfels_scene, tmp_pa
     assert t == pytest.approx(0.6, abs=1e-9) and r == pytest.approx(5.0, abs=1e-6)
     # PnP itself is accurate here, so the initial error is close to the perturbation.
     assert abs(rec["t_err_init_m"] - 0.6) < 0.05
+
+
+def test_no_reprojection_flag_of_eval_and_solve(nerfels_scene):
+    import argparse
+
+    from nerfels.cli import eval as eval_cli
+    from nerfels.cli import solve as solve_cli
+    from nerfels.cli._args import option_dict
+
+    def parse(module, *argv):
+        parser = argparse.ArgumentParser()
+        module.add_arguments(parser)
+        return parser.parse_args(list(argv))
+
+    ev = ["DATASET", "--pairs", "p.csv", "--out", "o"]
+    assert option_dict(parse(eval_cli, *ev, "--no-reprojection", "--option", "iters=3")) == {
+        "iters": "3", "reprojection": "false"}
+    assert option_dict(parse(eval_cli, *ev, "--option", "iters=3")) == {"iters": "3"}  # off: options untouched
+    assert option_dict(parse(eval_cli, *ev, "--no-reprojection", "--option", "reprojection=off")) == {
+        "reprojection": "false"}
+    with pytest.raises(ConfigError, match="contradicts"):
+        option_dict(parse(eval_cli, *ev, "--no-reprojection", "--option", "reprojection=true"))
+    args = parse(solve_cli, str(nerfels_scene.seq), "--ref", "0", "--query", "1", "--method", "colour", "--features",
+                 "gt", "--no-reprojection", "--option", "iters=3", "--json")
+    rep = solve_cli.solve_pair(args)
+    assert rep["status"] == "ok" and rep["extras"]["joint_config"]["reprojection"] is False
+    assert rep["loss_initial"]["total"] == pytest.approx(1000.0 * rep["loss_initial"]["photometric"], rel=1e-12)
