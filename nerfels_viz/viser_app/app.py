@@ -457,7 +457,7 @@ class ViewerApp:
             self.nodes["/world/hypotheses"] = scene.add_point_cloud(
                 "/world/hypotheses", np.zeros((1, 3), np.float32), COLOURS["nerfel"], point_size=0.01 * depth,
                 point_shape="circle", visible=False)
-            self.server.initial_camera.position = (0.0, -0.5 * depth, -0.9 * depth)
+            self.server.initial_camera.position = (0.0, -0.35 * depth, -0.5 * depth)
             self.server.initial_camera.look_at = (0.0, 0.0, depth)
             self.server.initial_camera.up = (0.0, -1.0, 0.0)
 
