@@ -332,8 +332,10 @@ def run(args: argparse.Namespace) -> int:
     method = get_method(pair.method, context)
     # Match once so the recording's keypoints are exactly those the method solves with.
     pnp = method.pnp
+    t1 = time.perf_counter()
     matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
     pnp.pipeline = _KnownMatches(pnp.pipeline, matches)
+    seconds["match"] = time.perf_counter() - t1
     noise = f", {pair.keypoint_noise_px:g} px keypoint noise" if pair.keypoint_noise_px else ""
     print(f"solving {ref.name} -> {query.name} with {pair.method} ({pair.features} features{noise}) ...")
 
@@ -355,6 +357,7 @@ def run(args: argparse.Namespace) -> int:
         "ref": ref.name, "query": query.name, "method": pair.method, "features": pair.features,
         "keypoint_noise_px": pair.keypoint_noise_px, "options": pair.options, "status": result.status,
         "reason": result.reason, "n_matches": int(result.n_matches), "n_inliers": int(result.n_inliers),
+        "n_selected": result.extras.get("n_selected"), "n_inverted": len(result.extras.get("inversion") or []),
         "errors": errors, "stage_seconds": result.seconds, "seconds": seconds, "steps": dict(sink.steps),
         "T_query_ref": result.T_query_ref, "T_query_ref_init": result.T_query_ref_init, "T_query_ref_gt": T_gt,
         "recording": str(rrd), "history": str(history), "scene": str(scene),
@@ -367,30 +370,25 @@ def run(args: argparse.Namespace) -> int:
         if key in errors:
             print(f"  {label:<14} t_err {errors[key]['t_err_m']:.4f} m   r_err {errors[key]['r_err_deg']:.3f} deg")
     print("  stage seconds  " + "  ".join(f"{k} {v:.2f}" for k, v in result.seconds.items())
-          + f"  (solve + record {seconds['solve_and_record']:.1f} s, scene {seconds['scene']:.1f} s)")
+          + f"  (matching {seconds['match']:.2f} s before; solve + record {seconds['solve_and_record']:.1f} s, "
+            f"scene {seconds['scene']:.1f} s)")
     print("  steps          " + (", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"))
     print(f"  wrote {rrd} (open with `rerun {rrd}`), {history}, {out / 'demo.json'}")
     if result.status != "ok":
         return 1
     if args.headless:
         return 0
-    return _serve(args, scene, assets, history, ref.name, query.name)
+    return _serve(args, scene, assets, recorder, ref.name, query.name)
 
 
-def _serve(args: argparse.Namespace, scene: Path, assets: DemoAssets, history: Path, ref: str, query: str) -> int:
-    """Serve the viser app with the demo run loaded, until Ctrl-C."""
-    try:
-        from nerfels_viz.viser_app import ViewerApp
-    except ModuleNotFoundError as exc:
-        if exc.name not in ("nerfels_viz.viser_app", "viser"):
-            raise
-        print(f"the viser app (nerfels_viz.viser_app) is not available yet ({exc}); the recording above holds the "
-              f"whole run: open it with `rerun {args.record or Path(args.out) / 'demo.rrd'}`")
-        return 0
+def _serve(args: argparse.Namespace, scene: Path, assets: DemoAssets, recorder, ref: str, query: str) -> int:
+    """Serve the viser app with the demo run (``recorder``'s events) loaded, until Ctrl-C."""
+    from nerfels_viz.viser_app import ViewerApp
+
     pair = assets.pair
-    app = ViewerApp(scene, model=assets.model, pairs_csv=assets.pairs_csv, history=history, ref=ref, query=query,
+    app = ViewerApp(scene, model=assets.model, pairs_csv=assets.pairs_csv, history=recorder, ref=ref, query=query,
                     method=pair.method, features=pair.features, options=dict(pair.options), host=args.host,
-                    port=args.port)
+                    port=args.port, threads=args.threads)
     print(f"viewer: {app.url}  (the demo run is loaded; Ctrl-C stops the server)", flush=True)
     app.wait()
     return 0

@@ -1,0 +1,184 @@
+"""``nerfels demo --headless`` end to end on the shipped assets (one run, ~30-50 s on 2
+shared cores), and the recipe / scene-cache checks around it.
+
+The run must regenerate the scene byte-for-byte (its content digest is checked against
+``assets/demo/recipe.json``), write a recording that ``rerun rrd verify`` accepts and
+that holds the documented entities with one row per recorded step, a history that
+``Recorder.load`` reads back with inversion and refine steps, and print finite errors
+that are the errors of the pose it saved against the scene's ground truth.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+rr = pytest.importorskip("rerun")
+
+from nerfels.cli import main  # noqa: E402
+from nerfels.errors import DatasetError, NerfelsError  # noqa: E402
+from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose  # noqa: E402
+from nerfels.solve.events import Recorder  # noqa: E402
+from nerfels_viz import cli_demo  # noqa: E402
+
+from .test_rerun_sink import read_rrd, verify  # noqa: E402
+
+ERR_LINE = re.compile(r"^\s+(initial \(PnP\)|final)\s+t_err (\S+) m\s+r_err (\S+) deg$", re.M)
+
+
+@pytest.fixture(scope="module")
+def demo(tmp_path_factory):
+    """(out folder, stdout, demo.json) of one ``nerfels demo --headless`` run."""
+    import contextlib
+    import io
+
+    out = tmp_path_factory.mktemp("demo")
+    buf = io.StringIO()
+    with contextlib.redirect_stdout(buf):  # capsys is function-scoped; this fixture runs once per module
+        rc = main(["demo", "--headless", "--out", str(out), "--quiet"])
+    text = buf.getvalue()
+    assert rc == 0, text
+    return out, text, json.loads((out / "demo.json").read_text())
+
+
+def test_demo_prints_finite_errors_of_the_saved_pose(demo):
+    out, text, summary = demo
+    printed = {m.group(1): (float(m.group(2)), float(m.group(3))) for m in ERR_LINE.finditer(text)}
+    assert set(printed) == {"initial (PnP)", "final"}, text
+    assert all(np.isfinite(v).all() for v in printed.values())
+    assert "stage seconds" in text and "invert" in text and "refine" in text
+
+    # the errors are those of the saved poses against the ground truth of the scene's own files
+    pair = cli_demo.load_assets().pair
+    assert (summary["ref"], summary["query"]) == (pair.ref, pair.query)
+    T_world = {n: np.loadtxt(out / "scene" / f"{n}.pose.txt") for n in (pair.ref, pair.query)}
+    T_gt = relative_pose(T_world[pair.ref], T_world[pair.query])
+    for label, key, T_key in (("initial (PnP)", "initial", "T_query_ref_init"), ("final", "final", "T_query_ref")):
+        T = np.asarray(summary[T_key], np.float64)
+        assert T.shape == (4, 4) and np.isfinite(T).all()
+        np.testing.assert_allclose(T[:3, :3] @ T[:3, :3].T, np.eye(3), atol=1e-9)  # a rotation, not NaN
+        t_err, r_err = pose_errors_np(T, T_gt)
+        assert printed[label] == pytest.approx((t_err, r_err), abs=1e-3)
+        assert summary["errors"][key]["r_err_deg"] == pytest.approx(r_err, abs=1e-9)
+    # the refinement moved the estimate away from PnP (this is what the demo shows)
+    T_final, T_init = (np.asarray(summary[k]) for k in ("T_query_ref", "T_query_ref_init"))
+    moved_t, moved_r = pose_errors_np(T_final, T_init)
+    assert moved_t > 1e-3 or moved_r > 0.01
+    # the PnP pose is no better than ~2 deg / 15 cm away (what pair.json documents)
+    assert summary["errors"]["initial"]["r_err_deg"] < 3.0 and summary["errors"]["initial"]["t_err_m"] < 0.2
+
+
+def test_demo_history_has_inversion_and_refine_steps(demo):
+    out, _, summary = demo
+    rec = Recorder.load(out / "demo.npz")
+    inv, ref = rec.steps("inversion"), rec.steps("refine")
+    assert len(inv) == summary["steps"]["inversion"] > 0
+    assert len(ref) == summary["steps"]["refine"] > 1
+    assert len({s.nerfel for s in inv}) == summary["n_inverted"] >= 1  # one inversion per inverted Nerfel
+    # the Recorder asked for patches and codes: both are in the saved history
+    assert all(s.patches is not None for s in ref) and all(s.patches is not None for s in inv)
+    assert any(s.codes is not None for s in inv)
+    poses = rec.poses("refine")  # [n_steps, 4, 4]
+    assert np.isfinite(poses).all()
+    # the refinement starts at the PnP pose
+    np.testing.assert_allclose(poses[0], np.asarray(summary["T_query_ref_init"]), atol=1e-9)
+
+
+def test_demo_recording_is_valid_with_the_documented_entities(demo):
+    out, _, summary = demo
+    rrd = out / "demo.rrd"
+    verify(rrd)
+    assert len(rr.chunk.RrdReader(rrd).blueprints()) == 1
+    static, rows = read_rrd(rrd)
+    for entity in ("world", "world/points", "world/ref", "world/ref/image", "world/query_gt", "world/query_gt/image",
+                   "world/query_init", "world/query_est/image", "world/ref/image/keypoints", "codes/tsne",
+                   "codes/tsne/recovered"):
+        assert "/" + entity in static, entity
+    rec = Recorder.load(out / "demo.npz")
+    refine = rec.steps("refine")
+    inverted = sorted({s.nerfel for s in rec.steps("inversion")})
+    assert len(inverted) == summary["n_inverted"]
+    for i in inverted:
+        assert f"/world/nerfels/{i}" in static
+        steps = [s.step for s in rec.steps("inversion", nerfel=i)]
+        for entity in ("inversion/observed", "inversion/rendered", "inversion/residual", "inversion/mask"):
+            assert [s for s, _ in rows[(f"/nerfels/{i}/{entity}", "inversion_step")]] == steps, (i, entity)
+        assert [s for s, _ in rows[(f"/plots/inversion/{i}/total", "inversion_step")]] == steps
+    # one row per refine step on the estimated camera, the loss plots and each patch
+    steps = [s.step for s in refine]
+    n_patches = refine[0].patches.mask.shape[0]
+    timed = ["/world/query_est", "/plots/refine/total", "/plots/refine/reprojection", "/plots/refine/photometric",
+             "/plots/refine/pose_error/t_err_m", "/plots/refine/pose_error/r_err_deg"]
+    assert n_patches == len(inverted)  # every inverted Nerfel is a patch, named by its inversion index
+    timed += [f"/nerfels/{i}/{k}" for i in inverted for k in ("observed", "rendered", "residual", "mask")]
+    for entity in timed:
+        assert [s for s, _ in rows[(entity, "refine_step")]] == steps, entity
+    # the recorded curve starts at the printed PnP error
+    r_err = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/pose_error/r_err_deg", "refine_step")]]
+    assert np.isfinite(r_err).all()
+    assert r_err[0] == pytest.approx(summary["errors"]["initial"]["r_err_deg"], abs=1e-9)
+
+
+def test_scene_cache_is_reused_and_a_wrong_digest_is_an_error(demo, tmp_path):
+    out, _, _ = demo
+    assets = cli_demo.load_assets()
+    folder, reused = cli_demo.ensure_scene(assets, out / "scene", progress=False)
+    assert reused and folder == out / "scene"
+    assert cli_demo.scene_digest(folder) == assets.content_sha256
+    # a tiny scene under a recipe whose digest it does not match: rendered, then refused
+    from dataclasses import replace
+
+    from nerfels.data.synth import SynthConfig
+
+    tiny = replace(assets, synth=SynthConfig(frames=2, width=32, height=24), content_sha256="0" * 64)
+    with pytest.raises(NerfelsError, match="no longer reproduces"):
+        cli_demo.ensure_scene(tiny, tmp_path / "tiny", progress=False)
+    # a cached scene whose pixels changed is rendered again (digest is over decoded pixels)
+    good = replace(tiny, content_sha256=cli_demo.scene_digest(tmp_path / "tiny"))
+    import cv2
+
+    png = tmp_path / "tiny" / "frame-000000.color.png"
+    img = cv2.imread(str(png))
+    img[0, 0] ^= 255
+    cv2.imwrite(str(png), img)
+    assert cli_demo.scene_digest(tmp_path / "tiny") != good.content_sha256
+    _, reused = cli_demo.ensure_scene(good, tmp_path / "tiny", progress=False)
+    assert not reused and cli_demo.scene_digest(tmp_path / "tiny") == good.content_sha256
+    with pytest.raises(NerfelsError, match="generator version"):
+        cli_demo.ensure_scene(replace(good, generator_version=good.generator_version + 1), tmp_path / "t2")
+
+
+def test_shipped_assets_are_small_and_consistent():
+    root = cli_demo.ASSETS
+    total = sum(p.stat().st_size for p in root.parent.rglob("*") if p.is_file())
+    assert total < 2 * 2**20, f"assets/ holds {total} bytes"
+    assets = cli_demo.load_assets()
+    model = json.loads((root / "model.json").read_text())
+    assert assets.synth.seed == 0 and (assets.synth.width, assets.synth.height, assets.synth.frames) == (320, 240, 60)
+    assert np.load(root / "model.tsne.npy").shape == (model["n_nerfels"], 2)
+    assert assets.pair.method == "nerfels"
+
+
+def test_bad_assets_name_the_file_and_field(tmp_path, capsys):
+    root = tmp_path / "assets"
+    shutil.copytree(cli_demo.ASSETS, root)
+    pair = json.loads((root / "pair.json").read_text())
+    del pair["query"]
+    (root / "pair.json").write_text(json.dumps(pair))
+    with pytest.raises(DatasetError, match="query"):
+        cli_demo.load_assets(root)
+    recipe = json.loads((root / "recipe.json").read_text())
+    recipe["synth_config"]["width"] = 3
+    (root / "recipe.json").write_text(json.dumps(recipe))
+    with pytest.raises(DatasetError, match="width"):
+        cli_demo.load_assets(root)
+    (root / "recipe.json").unlink()
+    assert main(["demo", "--headless", "--assets", str(root), "--out", str(tmp_path / "o")]) == 1
+    assert "recipe.json" in capsys.readouterr().err
+    assert main(["demo", "--headless", "--record", str(tmp_path / "x.txt"), "--out", str(tmp_path / "o")]) == 1
+    assert ".rrd" in capsys.readouterr().err
