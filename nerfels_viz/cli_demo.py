@@ -43,7 +43,7 @@ is already there and its content digest matches; a few seconds otherwise), solve
 pair of assets/demo/pair.json with the nerfels method and the model of assets/demo,
 and writes into DIR: demo.rrd (the rerun recording: open it with `rerun demo.rrd`),
 demo.npz (the Recorder history, for replay without re-solving) and demo.json (errors,
-timings, steps).  Both files are written to temporary names and renamed when complete.
+timings, steps).  Each is written to a temporary name and renamed when complete.
 Then it serves the viser app with that run loaded and prints its URL (Ctrl-C stops
 it); --headless stops after writing the files.
 
@@ -232,7 +232,7 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True) 
     from nerfels.errors import NerfelsError
 
     folder = Path(folder)
-    rebuild = ("rebuild the assets with scripts/make_demo_assets.sh (it retrains the demo model on the new scene)")
+    rebuild = "rebuild the assets with RETRAIN=1 bash scripts/make_demo_assets.sh (a new model for the new scene)"
     if assets.generator_version != GENERATOR_VERSION:
         raise NerfelsError(f"{assets.root / RECIPE_FILE}: the demo scene was made by synthetic generator version "
                            f"{assets.generator_version}, this code is version {GENERATOR_VERSION}, so it cannot "
@@ -250,7 +250,8 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True) 
     if digest != assets.content_sha256:
         raise NerfelsError(f"the scene rendered into {folder} from {assets.root / RECIPE_FILE} has content digest "
                            f"{digest[:12]}..., the recipe expects {assets.content_sha256[:12]}...: this code's "
-                           f"synthetic renderer no longer reproduces the scene the demo model was trained on; {rebuild}")
+                           f"synthetic renderer no longer reproduces the scene the demo model was trained on; "
+                           f"{rebuild}")
     return folder, False
 
 
@@ -364,8 +365,9 @@ def run(args: argparse.Namespace) -> int:
     })
     write_json_atomic(out / "demo.json", summary)
 
-    print(f"{pair.method} on {ref.name} -> {query.name}: {result.status}" + (f" ({result.reason})" if result.reason else "")
-          + f"; {result.n_matches} matches, {result.n_inliers} PnP inliers")
+    reason = f" ({result.reason})" if result.reason else ""
+    print(f"{pair.method} on {ref.name} -> {query.name}: {result.status}{reason}; {result.n_matches} matches, "
+          f"{result.n_inliers} PnP inliers")
     for key, label in (("initial", "initial (PnP)"), ("final", "final")):
         if key in errors:
             print(f"  {label:<14} t_err {errors[key]['t_err_m']:.4f} m   r_err {errors[key]['r_err_deg']:.3f} deg")

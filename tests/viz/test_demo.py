@@ -13,7 +13,6 @@ from __future__ import annotations
 import json
 import re
 import shutil
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -69,8 +68,9 @@ def test_demo_prints_finite_errors_of_the_saved_pose(demo):
     T_final, T_init = (np.asarray(summary[k]) for k in ("T_query_ref", "T_query_ref_init"))
     moved_t, moved_r = pose_errors_np(T_final, T_init)
     assert moved_t > 1e-3 or moved_r > 0.01
-    # the PnP pose is no better than ~2 deg / 15 cm away (what pair.json documents)
-    assert summary["errors"]["initial"]["r_err_deg"] < 3.0 and summary["errors"]["initial"]["t_err_m"] < 0.2
+    # a sane pair: PnP is close (assets/README.md documents 0.011 m / 0.18 deg) and so is the refined pose
+    for key in ("initial", "final"):
+        assert summary["errors"][key]["r_err_deg"] < 1.0 and summary["errors"][key]["t_err_m"] < 0.05
 
 
 def test_demo_history_has_inversion_and_refine_steps(demo):
