@@ -26,14 +26,13 @@ from __future__ import annotations
 
 import csv
 import math
-import os
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
 
 import numpy as np
 
+from nerfels.atomic import atomic_write
 from nerfels.data.frame import Frame, Sequence
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose, relative_pose, rotation_angle_deg
@@ -457,17 +456,11 @@ def write_pairs_csv(path: str | Path, pairs: Iterable[PairRecord]) -> None:
     path = Path(path)
     if not path.parent.is_dir():
         raise DatasetError(path, f"cannot write the pairs file: folder {path.parent} does not exist")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", newline="", encoding="utf-8") as f:
-            writer = csv.writer(f, lineterminator="\n")
-            writer.writerow(PAIRS_HEADER)
-            for p in pairs:
-                writer.writerow([p.ref, p.query, f"{p.overlap:.4f}", f"{p.rot_deg:.4f}", f"{p.trans_m:.4f}"])
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path, newline="") as f:
+        writer = csv.writer(f, lineterminator="\n")
+        writer.writerow(PAIRS_HEADER)
+        for p in pairs:
+            writer.writerow([p.ref, p.query, f"{p.overlap:.4f}", f"{p.rot_deg:.4f}", f"{p.trans_m:.4f}"])
 
 
 def read_pairs_csv(path: str | Path) -> list[PairRecord]:

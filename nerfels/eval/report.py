@@ -9,13 +9,12 @@ private ``Figure`` (never pyplot), so it touches no global backend state.
 from __future__ import annotations
 
 import json
-import os
-import tempfile
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
+from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.eval.metrics import AUC_THRESHOLDS_DEG, CUTOFFS_M, as_errors, cumulative_curve, summarize
 
@@ -25,24 +24,13 @@ RESULTS_NAME = "results.json"
 def write_json_atomic(path: str | Path, obj: Any) -> None:
     """Write strict JSON (no NaN/Infinity) so that ``path`` is always old or new, never torn.
 
-    The text goes to a temporary file in the same directory (same filesystem, so the
-    rename is atomic), is flushed to disk, then ``os.replace``s the target.  If
-    serialisation fails the target is untouched and the temporary file removed.
+    Serialisation happens before anything is written, so a value that is not strict
+    JSON leaves the target untouched (``nerfels.atomic.atomic_write`` does the rest).
     """
-    path = Path(path)
     text = json.dumps(obj, indent=1, allow_nan=False)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-            f.write("\n")
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        # Interrupted or failed: leave the previous file as it was.
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_write(path) as f:
+        f.write(text)
+        f.write("\n")
 
 
 def load_results(path: str | Path) -> dict:

@@ -68,6 +68,7 @@ from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
 
 import numpy as np
 
+from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 
 HEAVY_FIELDS = frozenset({"patches", "codes"})
@@ -267,7 +268,7 @@ class Recorder:
     # -- persistence ------------------------------------------------------------------
 
     def save(self, path: str | Path) -> Path:
-        """Write all events to ``path`` (``.npz``); returns the path written."""
+        """Write all events to ``path`` (``.npz``, atomically); returns the path written."""
         path = Path(path)
         arrays: dict[str, np.ndarray] = {}
         meta: list[dict] = []
@@ -288,7 +289,9 @@ class Recorder:
             meta.append(entry)
         header = {"format": _FORMAT, "wants": sorted(self.wants), "events": meta}
         arrays["__meta__"] = np.array(json.dumps(header))  # a unicode scalar: no pickle needed
-        with open(path, "wb") as fh:  # an open handle keeps numpy from appending ".npz"
+        # Atomic, so an interrupted save never replaces a good history with half of one;
+        # an open handle also keeps numpy from appending ".npz".
+        with atomic_write(path, "wb") as fh:
             np.savez_compressed(fh, **arrays)
         return path
 
