@@ -119,8 +119,9 @@ json.dump(r, open(out, "w"), indent=1)
 PYEOF
 done
 wait
+# The documented model (and the demo's, assets/demo) is trained on the 320x240 render;
+# never substitute the 640x480 evaluation scene of results_pnp.sh.
 SYNTH="$OUT/synth-s0"
-if [ -f runs/results/synth-s0/scene.json ]; then SYNTH=runs/results/synth-s0; fi
 [ -f "$SYNTH/scene.json" ] || "$NERFELS" synth "$SYNTH" --seed 0 --width 320 --height 240 --workers 1 --quiet
 "$NERFELS" mine "$SYNTH" --out "$OUT/synth" --quiet
 "$NERFELS" train "$SYNTH" --mined "$OUT/synth.npz" --out "$OUT/synth-cpu/model.pt" --preset cpu \
