@@ -227,7 +227,8 @@ def pixel_rays(K: Tensor,  # [..., 3, 3] float64
     y = (v.double() - K[..., 1, 2]) / K[..., 1, 1]
     d_cam = torch.stack([x, y, torch.ones_like(x)], -1)
     R, t = T_world_cam[..., :3, :3], T_world_cam[..., :3, 3]
-    return t, (R @ d_cam[..., None])[..., 0]
+    d = (R @ d_cam[..., None])[..., 0]
+    return t.expand_as(d), d
 
 
 @dataclass(frozen=True)
