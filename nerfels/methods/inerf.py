@@ -34,9 +34,11 @@ Per pair, with ``context.model_path`` a ``scene_nerf.pt``:
    the last finite iterate with ``status = "fallback"``.
 
 Settings (``InerfConfig``), presets: ``inerf`` (the default: iNeRF's published
-optimiser, lr 0.01, decay 0.8 per 100 steps, 300 iterations, 2048 rays) and ``cpu``
-(100 iterations of 512 rays: what the CPU budget of this project's evaluation allows;
-``docs/results-inerf.md`` measures both speeds).
+optimiser, lr 0.01, decay 0.8 per 100 steps, 300 iterations, 2048 rays, the model's
+coarse + fine samples) and ``cpu`` (100 iterations of 512 rays, coarse samples only --
+the shared coarse/fine MLP of the `cpu` scene NeRF is trained on both passes, so its
+coarse pass is a trained renderer too -- about 1/12 of the work: what the CPU budget of
+this project's evaluation allows; ``docs/results-inerf.md`` measures both speeds).
 
 Options (``context.options``; strings are converted): ``preset``, every ``InerfConfig``
 field by name (``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``batch_rays``,
@@ -83,7 +85,7 @@ KEYPOINT_SOURCES = ("detected", "matched")
 
 _PRESETS: dict[str, dict[str, Any]] = {
     "inerf": {},
-    "cpu": {"iters": 100, "batch_rays": 512},
+    "cpu": {"iters": 100, "batch_rays": 512, "render_fine": 0},
 }
 PRESETS = tuple(_PRESETS)
 
@@ -139,7 +141,7 @@ class InerfConfig:
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "InerfConfig":
-        """``inerf`` (iNeRF's settings) or ``cpu`` (100 x 512 rays), with field overrides."""
+        """``inerf`` (iNeRF's settings) or ``cpu`` (100 x 512 coarse-only rays), with field overrides."""
         if name not in _PRESETS:
             raise ConfigError(f"unknown inerf preset {name!r}; expected one of {', '.join(PRESETS)}")
         return InerfConfig(**{**_PRESETS[name], **overrides})
