@@ -24,6 +24,7 @@ from __future__ import annotations
 import argparse
 import os
 import shutil
+import signal
 import socket
 import struct
 import subprocess
@@ -177,8 +178,10 @@ class _HeadlessViewer:
                "--window-size", f"{width}x{height}", "--threads", "1"]  # one thread: the CPU is shared
         env = {**os.environ, "XDG_RUNTIME_DIR": str(runtime)}
         self._log = open(self.log_path, "wb")
+        # its own session: rerun-sdk's ``rerun`` script is a Python wrapper that starts the real
+        # binary as a child, so stopping only the wrapper would leave the viewer running
         self.proc = subprocess.Popen(cmd, stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
-                                     env=env)
+                                     env=env, start_new_session=True)
 
     def log_tail(self, n: int = 15) -> str:
         lines = self.log_path.read_text(errors="replace").splitlines()
@@ -194,14 +197,29 @@ class _HeadlessViewer:
                     "(Debian: apt-get install mesa-vulkan-drivers)")
         return NerfelsError(f"rerun headless viewer: {what}\n--- viewer log (last lines) ---\n{tail}{hint}")
 
+    def _signal_group(self, sig: int) -> None:
+        try:
+            os.killpg(self.proc.pid, sig)  # the wrapper and the viewer binary it started
+        except ProcessLookupError:
+            pass
+
+    def _group_alive(self) -> bool:
+        try:
+            os.killpg(self.proc.pid, 0)
+            return True
+        except ProcessLookupError:
+            return False
+
     def close(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.terminate()
-            try:
-                self.proc.wait(10)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5)
+        """Stop the wrapper and the viewer (SIGTERM, then SIGKILL after 10 s)."""
+        self._signal_group(signal.SIGTERM)
+        deadline = time.monotonic() + 10
+        while self._group_alive() and time.monotonic() < deadline:
+            self.proc.poll()  # reap the wrapper, else its zombie keeps the group alive
+            time.sleep(0.1)
+        if self._group_alive():
+            self._signal_group(signal.SIGKILL)
+        self.proc.wait(5)
         self._log.close()
         self._tmp.cleanup()
 

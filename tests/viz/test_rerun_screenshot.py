@@ -125,3 +125,16 @@ def test_headless_viewer_shows_the_chosen_time(tmp_path):
     assert start.time == 0
     green, red = _colour_fraction(start.path, (0, 255, 0)), _colour_fraction(start.path, (0, 0, 255))
     assert red > 0.01 and green == 0.0, (green, red)
+    assert _viewers(cfg) == []  # both viewers (the rerun wrapper and its binary) were stopped
+
+
+def _viewers(cfg) -> list[int]:
+    """Pids of running headless rerun viewers of ``cfg``'s size."""
+    psutil = pytest.importorskip("psutil")
+    size = f"{cfg.width}x{cfg.height}"
+    found = []
+    for p in psutil.process_iter(["cmdline", "status"]):
+        cmd = p.info["cmdline"] or []
+        if "--headless" in cmd and size in cmd and p.info["status"] != psutil.STATUS_ZOMBIE:
+            found.append(p.pid)
+    return found
