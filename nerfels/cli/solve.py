@@ -15,7 +15,8 @@ optimisation before and after; --json prints one JSON object instead (keys: ref,
 query, method, status, reason, n_matches, n_inliers, errors {initial, final:
 {t_err_m, r_err_deg}}, seconds, loss_initial, loss_final, T_query_ref,
 T_query_ref_init, extras).  --save-history attaches a Recorder to every iterative
-stage (Nerfel inversion, refinement) and saves it as .npz for replay.
+stage (Nerfel inversion, refinement), with patch images and codes, and saves it as
+.npz for replay (nerfels view --history, nerfels record --history).
 
 examples:
   nerfels train out/room0 --out model.pt --minutes 30
@@ -85,7 +86,9 @@ def solve_pair(args: argparse.Namespace) -> dict:
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
                             options=option_dict(args))
     method = get_method(args.method, context)
-    recorder = Recorder() if args.save_history else None
+    # With the patch images and codes, so a replay (nerfels view --history, nerfels
+    # record --history) shows the strips and the t-SNE marks, not only the poses.
+    recorder = Recorder(wants={"patches", "codes"}) if args.save_history else None
     T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
     sink = None
     if args.record:
