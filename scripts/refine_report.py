@@ -143,34 +143,66 @@ def synth_section(out: Path, figures: Path) -> list[str]:
         lines.append(f"| {n} | {len(keys)} | " + " | ".join(cells) + " |")
     lines.append("")
 
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.2))
+    fig, axes = plt.subplots(2, 2, figsize=(11, 7.6))
     colours = {"pnp": "tab:grey", "nerfels": "tab:blue", "simulated": "tab:orange"}
     names = {"pnp": "PnP", "nerfels": "PnP + Nerfels (trained decoder)", "simulated": "PnP + simulated Nerfels"}
     offs = {"pnp": -0.06, "nerfels": 0.0, "simulated": 0.06}
-    for ax, idx, unit in ((axes[0], 0, "translation error (m)"), (axes[1], 1, "rotation error (°)")):
+    floors = (1e-5, 1e-4)  # PnP at 0 px is exact to ~1e-9: drawn at the floor
+    for col, unit in ((0, "translation error (m)"), (1, "rotation error (°)")):
+        ax, axr = axes[0, col], axes[1, col]
         for m in ("pnp", "nerfels", "simulated"):
             ns = [n for n in NOISES if (m, n) in stats]
             if not ns:
                 continue
-            q = np.array([stats[(m, n)][idx] for n in ns])  # [len, 3]
+            q = np.maximum(np.array([stats[(m, n)][col] for n in ns]), floors[col])  # [len, 3]
             x = np.array([max(n, 0.5) for n in ns]) * (1 + offs[m])
             ax.errorbar(x, q[:, 1], yerr=[q[:, 1] - q[:, 0], q[:, 2] - q[:, 1]], marker="o", capsize=3,
                         color=colours[m], label=names[m])
-        ax.set_xscale("log", base=2)
+            if m == "pnp":
+                continue
+            # Per-pair relative change against PnP on the same pair, in %: median and IQR.
+            rel_n, rel_q = [], []
+            for n in ns:
+                if n == 0:
+                    continue
+                key = "t_err" if col == 0 else "r_err"
+                unit_key = "_m" if col == 0 else "_deg"
+                recs = [p for p in runs[(m, n)]["pairs"] if p["status"] == "ok" and p.get(f"{key}_init{unit_key}")]
+                ch = [100 * (p[f"{key}{unit_key}"] / p[f"{key}_init{unit_key}"] - 1) for p in recs]
+                if ch:
+                    rel_n.append(n)
+                    rel_q.append(np.percentile(ch, [25, 50, 75]))
+            if rel_n:
+                rq = np.array(rel_q)
+                xr = np.array(rel_n, float) * (1 + offs[m])
+                axr.errorbar(xr, rq[:, 1], yerr=[rq[:, 1] - rq[:, 0], rq[:, 2] - rq[:, 1]], marker="o", capsize=3,
+                             color=colours[m], label=names[m])
         ax.set_yscale("log")
-        ax.set_xticks([0.5, 1, 2, 4, 8], ["0", "1", "2", "4", "8"])
-        ax.set_xlabel("keypoint noise (px, std)")
+        ax.set_ylim(bottom=floors[col] * 0.7)
         ax.set_ylabel(f"median {unit}")
-        ax.grid(True, which="both", alpha=0.3)
-    axes[0].legend(fontsize=8)
-    fig.suptitle("Synthetic room (640x480), gt matches, 20 pairs: median and 25-75th percentiles")
+        axr.axhline(0, color="tab:grey", lw=1)
+        axr.set_ylabel(f"change of the {unit.split(' (')[0]} vs PnP (%)")
+        for a_ in (ax, axr):
+            a_.set_xscale("log", base=2)
+            a_.set_xticks([0.5, 1, 2, 4, 8], ["0", "1", "2", "4", "8"])
+            a_.set_xlim(0.4, 10)
+            a_.set_xlabel("keypoint noise (px, std)")
+            a_.grid(True, which="both", alpha=0.3)
+    axes[0, 0].legend(fontsize=8)
+    axes[0, 0].text(0.5, floors[0] * 1.15, "PnP exact", fontsize=7, color="tab:grey")
+    fig.suptitle("Synthetic room (640x480), gt matches, 20 pairs: median, bars 25-75th percentiles;\n"
+                 "bottom: per-pair change of the error against PnP (negative = better)")
     fig.tight_layout()
     figures.mkdir(parents=True, exist_ok=True)
-    fig.savefig(figures / "refine-synth-noise.png", dpi=110)
+    fig.savefig(figures / "refine-synth-noise.png", dpi=100)
     plt.close(fig)
 
     # lambda sweep at 4 px
     rows = []
+    for n in (4, 8):
+        r = load(out / "synth" / f"reproj-noise{n}")
+        if r is not None:
+            rows.append((f"reprojection only ({n} px)", "0", r))
     for m in ("nerfels", "simulated"):
         for lam, d in (("1e3", f"{m}-noise4-lambda1e3"), ("1e4", f"{m}-noise4"), ("1e5", f"{m}-noise4-lambda1e5"),
                        ("1e6", f"{m}-noise4-lambda1e6")):
@@ -178,20 +210,23 @@ def synth_section(out: Path, figures: Path) -> list[str]:
             if r is not None:
                 rows.append((m, lam, r))
     if rows:
-        base = runs[("pnp", 4)]
-        lines += ["### lambda_photo sweep at 4 px", "",
+        lines += ["### lambda_photo sweep at 4 px (and lambda 0 at 4 and 8 px)", "",
                   "| method | lambda | pairs | median t (m) | median R (°) | mean R (°) | better R / t | "
                   "median reprojection / lambda x photometric at the PnP pose |", "|" + "---|" * 8]
-        if base is not None:
+        for n in (4, 8):
+            base = runs[("pnp", n)]
+            if base is None:
+                continue
             t, R = errors(base)
-            lines.append(f"| pnp | – | {len(t)} | {f(float(np.median(t)), 4)} | {f(float(np.median(R)), 3)} | "
+            lines.append(f"| pnp ({n} px) | – | {len(t)} | {f(float(np.median(t)), 4)} | {f(float(np.median(R)), 3)} | "
                          f"{f(float(np.mean(R)), 3)} | | |")
         for m, lam, r in rows:
             t, R = errors(r)
             imp = improved(r)
             ratio = [p["extras"]["loss_initial"]["reprojection"]
-                     / max(p["extras"]["joint_config"]["lambda_photo"] * p["extras"]["loss_initial"]["photometric"], 1e-12)
-                     for p in r["pairs"] if p["status"] == "ok" and p["extras"].get("loss_initial")]
+                     / (p["extras"]["joint_config"]["lambda_photo"] * p["extras"]["loss_initial"]["photometric"])
+                     for p in r["pairs"] if p["status"] == "ok" and p["extras"].get("loss_initial")
+                     and p["extras"]["joint_config"]["lambda_photo"] > 0]
             lines.append(f"| {m} | {lam} | {len(t)} | {f(float(np.median(t)), 4)} | {f(float(np.median(R)), 3)} | "
                          f"{f(float(np.mean(R)), 3)} | {imp[0]} / {imp[1]} of {imp[2]} | "
                          f"{f(float(np.median(ratio)), 2) if ratio else '–'} |")

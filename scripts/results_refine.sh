@@ -6,8 +6,9 @@
 #   stages (default: all, in this order):
 #     synth     the synthetic experiment: gt matches at 0/1/2/4/8 px keypoint noise on
 #               the 20 pairs runs/results/pairs/synth-s0-20.csv: pnp, nerfels, simulated
-#     sift      both real sequences, sift, 120 pairs each: colour, planar, then nerfels
-#               on the first $NERFELS_PAIRS pairs (default all 120)
+#     reproj    lambda_photo = 0 at 4 and 8 px (reprojection-only refinement)
+#     sift      both real sequences, sift: colour and planar on the first $PATCH_PAIRS
+#               pairs, then nerfels on the first $NERFELS_PAIRS (defaults: all 120)
 #     sweep     lambda_photo sweep at 4 px on the synthetic pairs (nerfels, simulated;
 #               lambdas $SWEEP, default "1e3 1e5 1e6"; 1e4 is the synth stage's)
 #     learned   the first $LEARNED_PAIRS pairs (default 20) of each real sequence with
@@ -35,6 +36,7 @@ WORKERS=${WORKERS:-2}
 LEARNED_PAIRS=${LEARNED_PAIRS:-20}
 LEARNED=${LEARNED:-aliked+lightglue disk}
 NERFELS_PAIRS=${NERFELS_PAIRS:-120}
+PATCH_PAIRS=${PATCH_PAIRS:-120}
 SWEEP=${SWEEP:-1e3 1e5 1e6}
 PSNR_PAIRS=${PSNR_PAIRS:-5}
 MLP_POSE_PAIRS=${MLP_POSE_PAIRS:-5}
@@ -74,10 +76,20 @@ stage_sweep() {
   done
 }
 
+stage_reproj() {
+  # lambda_photo = 0: the joint optimiser on the reprojection term alone (the patch model
+  # is irrelevant then), to separate what the photometric term does from what re-solving
+  # the reprojection term over the PnP inliers does.
+  for n in 4 8; do
+    ev "$SYNTH" "$SYNTH_PAIRS" "$OUT/synth/reproj-noise$n" --method simulated --features gt --keypoint-noise $n \
+      "${SYNTH_JOINT[@]}" --option lambda_photo=0
+  done
+}
+
 stage_sift() {
   for ds in hololens-000 7scenes-redkitchen; do
     for m in colour planar; do
-      ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-sift-$m" --method $m --features sift
+      ev "$DATA/$ds" "$RES/pairs/$ds.csv" "$OUT/$ds-sift-$m" --method $m --features sift --max-pairs "$PATCH_PAIRS"
     done
   done
   for ds in hololens-000 7scenes-redkitchen; do
@@ -128,7 +140,7 @@ stage_report() {
 }
 
 stages=("$@")
-[ ${#stages[@]} -gt 0 ] || stages=(synth sift sweep learned mlp report)
+[ ${#stages[@]} -gt 0 ] || stages=(synth reproj sift sweep learned mlp report)
 for s in "${stages[@]}"; do
   "stage_$s"
 done
