@@ -25,7 +25,7 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   current pose);
 - ``world/nerfels/<i>``: Nerfel ``i``'s sphere at its recovered pose
   (``Ellipsoids3D`` with the radius given to ``log_scene``, else a point), static once
-  its inversion ends; ``world/nerfels/<i>/hypotheses``: the centres of the inversion's
+  its (first) inversion ends; ``world/nerfels/<i>/hypotheses``: the centres of the inversion's
   hypotheses per ``inversion_step``;
 - ``nerfels/<p>/{observed,rendered,residual,mask}``: patch ``p`` of the ``refine``
   stage per ``refine_step`` (for the nerfels method ``p`` is the Nerfel's index -- the
@@ -35,15 +35,32 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   Residuals are ``rendered - observed`` averaged over channels and drawn with a diverging
   map over the fixed range ``[-residual_range, residual_range]`` (the same colours at
   every step and in every run); pixels outside the mask are grey;
-- ``plots/refine/<term>`` (every loss term, ``lr``), ``plots/refine/patch/<p>`` (each
-  patch's photometric error), ``plots/refine/reprojection_px/{mean,max}``,
-  ``plots/refine/pose_error/{t_err_m,r_err_deg}`` (with a ground truth): ``Scalars``
-  per ``refine_step``; ``plots/inversion/<i>/<term>`` and
-  ``plots/inversion/<i>/hypothesis/<h>`` per ``inversion_step``;
+- ``plots/refine/...``: ``Scalars`` per ``refine_step``, one subtree per quantity so
+  that each blueprint plot holds one unit (a px^2 sum of tens of thousands at the PnP
+  pose no longer flattens a colour error of 0.01 or a learning rate of 0.001):
+
+  - ``plots/refine/loss/<term>``: every loss term as emitted (``total``,
+    ``reprojection``, ``photometric``) and ``loss/lambda_photometric`` = ``lambda_photo``
+    x ``photometric`` (the stage's config), the term as it enters ``total``;
+  - ``plots/refine/patch/<p>``: each patch's photometric error (mean squared colour),
+    plotted beside ``loss/photometric``, its mean over all patches;
+  - ``plots/refine/reprojection_px/{mean,median,max}``: the per-keypoint pixel
+    distances at the step;
+  - ``plots/refine/pose_error/{t_err_m,r_err_deg}`` (with a ground truth);
+  - ``plots/refine/lr``: the learning rate;
+
+  each series carries a static ``SeriesLines`` with its legend name (logged once, with
+  its first value).  Other iterative stages use ``plots/<stage>/`` the same way.
+  ``plots/inversion/<i>/<term>`` and ``plots/inversion/<i>/hypothesis/<h>`` per
+  ``inversion_step``;
 - ``codes/tsne``: the model's t-SNE of its training codes (``log_codes``, static 2D
   points labelled by training index), ``codes/tsne/recovered``: each recovered Nerfel's
   nearest training code;
-- ``log``: one ``TextLog`` per stage start and end.
+- ``log``: one ``TextLog`` per stage start and end, on the stage's step timeline: the
+  start at the stage's first emitted step, the end at its last (step 0 for a stage that
+  emitted none), so the log view lists them beside the data of the current time;
+  refine entries are on ``refine_step``, each Nerfel's inversion entries on
+  ``inversion_step``.  A fallback end is a ``WARN``, everything else ``INFO``.
 
 Non-finite values (a patch whose mask is empty at a step) are not logged, so such a
 series has no row at that step.  2D positions are shifted by +0.5 px and the principal
@@ -52,8 +69,12 @@ docs/conventions.md puts its centre there.
 
 **Timelines**: ``refine_step`` and ``inversion_step`` (the events' ``step``; each
 Nerfel's inversion starts again at 0 on its own entities).  The blueprint (3D view of
-``world``, the loss plots, the first ``blueprint_patches`` patches) is built in code
-and sent with the recording when it is closed.  A sink dropped without ``close`` or
+``world`` and the stage log; the refine plots "loss terms", "photometric per Nerfel",
+"reprojection px", "t error (m)", "R error (deg)", "learning rate" in a grid, each a
+``TimeSeriesView`` on its subtree of ``plots/refine``; the inversion plots, one tab per
+Nerfel, with the codes' t-SNE; the first ``blueprint_patches`` patches as rows of
+observed / rendered / residual / mask) is built in code and sent with the recording when
+it is closed.  Static entities are logged once each (one static row per entity).  A sink dropped without ``close`` or
 ``abort`` leaves only its temporary ``.<name>.<pid>.<id>.tmp`` file, never ``path``.
 """
 
@@ -81,14 +102,23 @@ ENTITY_TREE = (
     "nerfels/<p>/observed", "nerfels/<p>/rendered", "nerfels/<p>/residual", "nerfels/<p>/mask",
     "nerfels/<i>/inversion/observed", "nerfels/<i>/inversion/rendered", "nerfels/<i>/inversion/residual",
     "nerfels/<i>/inversion/mask",
-    "plots/refine/<term>", "plots/refine/patch/<p>", "plots/refine/reprojection_px/mean",
-    "plots/refine/reprojection_px/max", "plots/refine/pose_error/t_err_m", "plots/refine/pose_error/r_err_deg",
+    "plots/refine/loss/<term>", "plots/refine/loss/lambda_photometric", "plots/refine/patch/<p>",
+    "plots/refine/reprojection_px/mean", "plots/refine/reprojection_px/median", "plots/refine/reprojection_px/max",
+    "plots/refine/pose_error/t_err_m", "plots/refine/pose_error/r_err_deg", "plots/refine/lr",
     "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "codes/tsne", "codes/tsne/recovered",
     "log",
 )
 """The documented entity paths (module docstring); ``<i>``/``<p>``/``<h>``/``<term>`` are filled in."""
 
 _MASKED_GREY = np.array([96, 96, 96], np.uint8)
+
+SERIES_NAMES = {
+    "loss/total": "total", "loss/reprojection": "reprojection (px^2)",
+    "loss/lambda_photometric": "lambda x photometric", "loss/photometric": "photometric (all patches)",
+    "reprojection_px/mean": "mean", "reprojection_px/median": "median", "reprojection_px/max": "max",
+    "pose_error/t_err_m": "t error (m)", "pose_error/r_err_deg": "R error (deg)", "lr": "learning rate",
+}
+"""Legend name of a series, by its path below ``plots/<stage>/`` (else the path's last part)."""
 
 
 def timeline(stage: str) -> str:
@@ -192,25 +222,37 @@ class RerunSink:
         # of them (a keypoint whose crop could not be cut has no inversion and no patch)
         self.inverted: list[int] = []
         self.steps: dict[str, int] = {}  # StepStates logged per stage
+        self.lambda_photo: dict[str, float] = {}  # stage -> lambda_photo of its config (StageStart)
+        self._series: set[str] = set()  # series entities whose SeriesLines (legend name) is logged
+        self._static: set[str] = set()  # entities logged as static, each once
+        # (stage, nerfel) -> the StageStart text, logged at the stage's first step; then
+        # the last step seen, where its StageEnd text goes
+        self._stage_start: dict[tuple[str, int | None], str] = {}
+        self._last_step: dict[tuple[str, int | None], int] = {}
         self.has_codes = False
         self._closed = False
-        self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
+        self._log_static("world", rr.ViewCoordinates.RDF)
+
+    def _log_static(self, entity: str, *archetypes) -> None:
+        """Log ``entity``'s static data in one row (all archetypes together).  Static data
+        is logged once: a second call for the same entity is a bug in the caller."""
+        if entity in self._static:
+            raise RuntimeError(f"RerunSink: static entity {entity!r} logged twice")
+        self._static.add(entity)
+        self.rec.log(entity, *archetypes, static=True)
 
     # -- scene context ----------------------------------------------------------------
 
-    def _camera(self, entity: str, frame: Frame, T_ref_cam: np.ndarray | None, image: bool,
-                colour: tuple[int, int, int], static: bool = True) -> None:
+    def _camera(self, entity: str, frame: Frame, T_ref_cam: np.ndarray | None,  # [4, 4] or None
+                image: bool, colour: tuple[int, int, int]) -> None:
         rr = self.rr
         if T_ref_cam is not None:
-            self.rec.log(entity, rr.Transform3D(translation=T_ref_cam[:3, 3], mat3x3=T_ref_cam[:3, :3]),
-                         static=static)
+            self._log_static(entity, rr.Transform3D(translation=T_ref_cam[:3, 3], mat3x3=T_ref_cam[:3, :3]))
         K = np.asarray(frame.K, np.float64).copy()
         K[:2, 2] += 0.5  # rerun puts pixel (0, 0)'s corner at 0; ours has its centre there
-        self.rec.log(f"{entity}/image", rr.Pinhole(image_from_camera=K, resolution=[frame.width, frame.height],
-                                                   camera_xyz=rr.ViewCoordinates.RDF, color=colour,
-                                                   image_plane_distance=0.2), static=True)
-        if image:
-            self.rec.log(f"{entity}/image", rr.Image(frame.rgb), static=True)
+        pinhole = rr.Pinhole(image_from_camera=K, resolution=[frame.width, frame.height],
+                             camera_xyz=rr.ViewCoordinates.RDF, color=colour, image_plane_distance=0.2)
+        self._log_static(f"{entity}/image", pinhole, *([rr.Image(frame.rgb)] if image else []))
 
     def log_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
                   matches: Any = None, nerfel_radius: float | None = None) -> None:
@@ -220,7 +262,7 @@ class RerunSink:
         the Nerfels as spheres."""
         rr = self.rr
         pts, cols = depth_points(ref, self.max_points)
-        self.rec.log("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)), static=True)
+        self._log_static("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
         self._camera("world/ref", ref, np.eye(4), True, (80, 160, 255))
         self.K_query = np.asarray(query.K, np.float64)
         self._camera("world/query_est", query, None, True, (255, 140, 0))
@@ -232,12 +274,10 @@ class RerunSink:
             self._camera("world/query_gt", query, invert_pose(T_gt), True, (60, 200, 60))
         if matches is not None:
             xy_ref, xy_query = np.asarray(matches.xy_ref, np.float64), np.asarray(matches.xy_query, np.float64)
-            self.rec.log("world/ref/image/keypoints", rr.Points2D(xy_ref + 0.5, colors=(80, 160, 255)), static=True)
-            self.rec.log("world/query_est/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(255, 140, 0)),
-                         static=True)
+            self._log_static("world/ref/image/keypoints", rr.Points2D(xy_ref + 0.5, colors=(80, 160, 255)))
+            self._log_static("world/query_est/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(255, 140, 0)))
             if T_query_ref_gt is not None:
-                self.rec.log("world/query_gt/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(60, 200, 60)),
-                             static=True)
+                self._log_static("world/query_gt/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(60, 200, 60)))
             # reference points of the matches (depth at the keypoint) for the reprojection lines
             z = _depth_at(ref.depth, xy_ref)
             ok = np.isfinite(z)
@@ -258,16 +298,16 @@ class RerunSink:
         xy = np.asarray(xy_tsne, np.float64)
         if xy.ndim != 2 or xy.shape[1] != 2 or not np.isfinite(xy).all():
             raise ValueError(f"t-SNE coordinates must be a finite [N, 2] array, got shape {xy.shape}")
-        self.rec.log("codes/tsne", rr.Points2D(xy, labels=[str(n) for n in range(len(xy))], show_labels=False,
-                                               colors=(150, 150, 150), radii=rr.Radius.ui_points(4.0)), static=True)
+        self._log_static("codes/tsne", rr.Points2D(xy, labels=[str(n) for n in range(len(xy))], show_labels=False,
+                                                   colors=(150, 150, 150), radii=rr.Radius.ui_points(4.0)))
         if nearest:
             bad = {i: c for i, c in nearest.items() if not 0 <= int(c) < len(xy)}
             if bad:
                 raise ValueError(f"nearest training codes {bad} are outside the {len(xy)} t-SNE points")
             items = sorted(nearest.items())
-            self.rec.log("codes/tsne/recovered", rr.Points2D(
+            self._log_static("codes/tsne/recovered", rr.Points2D(
                 xy[[int(c) for _, c in items]], labels=[f"nerfel {i} ~ {c}" for i, c in items],
-                colors=(255, 200, 0), radii=rr.Radius.ui_points(7.0)), static=True)
+                colors=(255, 200, 0), radii=rr.Radius.ui_points(7.0)))
         self.has_codes = True
 
     # -- events -----------------------------------------------------------------------
@@ -276,7 +316,11 @@ class RerunSink:
         if self._closed:
             raise RuntimeError(f"RerunSink for {self.path} is closed")
         if isinstance(event, StepState):
+            key = (event.stage, event.nerfel)
             self.rec.set_time(timeline(event.stage), sequence=int(event.step))
+            if key in self._stage_start:  # the stage's first step: its start goes here
+                self.rec.log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
+            self._last_step[key] = int(event.step)
             if event.stage == "inversion":
                 self._inversion_step(event)
             else:
@@ -284,25 +328,36 @@ class RerunSink:
             self.steps[event.stage] = self.steps.get(event.stage, 0) + 1
         elif isinstance(event, StageStart):
             self.rec.reset_time()
-            who = "" if event.nerfel is None else f" (Nerfel {event.nerfel})"
-            self.rec.log("log", self.rr.TextLog(f"{event.stage}{who} start: {event.info}"))
-            if event.stage == "refine":
-                T = np.asarray(event.T_query_ref, np.float64)
-                self.rec.log("world/query_init", self.rr.Transform3D(translation=invert_pose(T)[:3, 3],
-                                                                     mat3x3=invert_pose(T)[:3, :3]), static=True)
+            key = (event.stage, event.nerfel)
+            self._stage_start[key] = f"{event.stage}{self._who(event)} start: {event.info}"
+            self._last_step.pop(key, None)
+            lam = (event.config.get("joint") or event.config).get("lambda_photo") if event.config else None
+            if lam is not None and np.isfinite(lam):
+                self.lambda_photo[event.stage] = float(lam)
+            if event.stage == "refine" and "world/query_init" not in self._static:  # the first: the PnP pose
+                T_ref_query = invert_pose(np.asarray(event.T_query_ref, np.float64))
+                self._log_static("world/query_init", self.rr.Transform3D(translation=T_ref_query[:3, 3],
+                                                                         mat3x3=T_ref_query[:3, :3]))
                 if self.K_query is not None:
                     w, h = (event.info.get("image_size") or [None, None])[:2]
                     if w is not None:
                         K = self.K_query.copy()
                         K[:2, 2] += 0.5
-                        self.rec.log("world/query_init/image", self.rr.Pinhole(
+                        self._log_static("world/query_init/image", self.rr.Pinhole(
                             image_from_camera=K, resolution=[w, h], camera_xyz=self.rr.ViewCoordinates.RDF,
-                            color=(200, 60, 200), image_plane_distance=0.15), static=True)
+                            color=(200, 60, 200), image_plane_distance=0.15))
         elif isinstance(event, StageEnd):
+            key = (event.stage, event.nerfel)
+            # the end goes at the stage's last step (step 0, with its start, when it emitted none)
             self.rec.reset_time()
-            who = "" if event.nerfel is None else f" (Nerfel {event.nerfel})"
-            self.rec.log("log", self.rr.TextLog(f"{event.stage}{who} end after {event.seconds:.2f} s: "
-                                                f"{event.result.get('status')} {event.result.get('message', '')}"))
+            self.rec.set_time(timeline(event.stage), sequence=self._last_step.pop(key, 0))
+            if key in self._stage_start:
+                self.rec.log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
+            status = event.result.get("status")
+            self.rec.log("log", self.rr.TextLog(
+                f"{event.stage}{self._who(event)} end after {event.seconds:.2f} s: {status} "
+                f"{event.result.get('message', '')}".rstrip(), level="INFO" if status in (None, "ok") else "WARN"))
+            self.rec.reset_time()
             if event.stage == "inversion" and event.nerfel is not None:
                 if int(event.nerfel) not in self.inverted:
                     self.inverted.append(int(event.nerfel))
@@ -310,10 +365,24 @@ class RerunSink:
         else:
             raise TypeError(f"RerunSink: not an event: {type(event).__name__}")
 
-    def _scalars(self, prefix: str, values: dict[str, float]) -> None:
+    @staticmethod
+    def _who(event) -> str:
+        return "" if event.nerfel is None else f" (Nerfel {event.nerfel})"
+
+    def _scalars(self, prefix: str, values: dict[str, float], names: dict[str, str] | None = None) -> None:
+        """``Scalars`` at ``prefix/<name>`` for each finite value; a series' first value
+        comes with its static ``SeriesLines`` (legend name: ``names``, else
+        ``SERIES_NAMES`` by the path below ``plots/<stage>/``, else ``<name>``)."""
         for name, value in values.items():
-            if value is not None and np.isfinite(value):
-                self.rec.log(f"{prefix}/{name}", self.rr.Scalars(float(value)))
+            if value is None or not np.isfinite(value):
+                continue
+            entity = f"{prefix}/{name}"
+            if entity not in self._series:
+                self._series.add(entity)
+                below = entity.split("/", 2)[-1]  # below plots/<stage>/
+                label = (names or {}).get(name) or SERIES_NAMES.get(below, name)
+                self._log_static(entity, self.rr.SeriesLines(names=label))
+            self.rec.log(entity, self.rr.Scalars(float(value)))
 
     def _patch_images(self, prefix: str, patches: PatchImages, index: int) -> None:
         rr = self.rr
@@ -331,15 +400,26 @@ class RerunSink:
     def _refine_step(self, s: StepState) -> None:
         rr = self.rr
         base = f"plots/{s.stage}"
-        self._scalars(base, {**s.losses, "lr": s.lr})
+        losses = dict(s.losses)
+        lam = self.lambda_photo.get(s.stage)
+        if lam is not None and losses.get("photometric") is not None:
+            losses["lambda_photometric"] = lam * float(losses["photometric"])  # as it enters total
+        self._scalars(f"{base}/loss", losses)
+        self._scalars(base, {"lr": s.lr})
         T = np.asarray(s.T_query_ref, np.float64)
         if s.patch_losses is not None:
             P = len(s.patch_losses)
             self.n_patches = max(self.n_patches, P)
-            self._scalars(f"{base}/patch", {str(self.patch_name(p, P)): v for p, v in enumerate(s.patch_losses)})
-        if s.reprojection_px is not None and len(s.reprojection_px):
-            self._scalars(f"{base}/reprojection_px", {"mean": float(np.mean(s.reprojection_px)),
-                                                      "max": float(np.max(s.reprojection_px))})
+            nerfels = len(self.inverted) == P  # patch p renders inverted Nerfel patch_name(p)
+            names = {str(self.patch_name(p, P)): f"{'nerfel' if nerfels else 'patch'} {self.patch_name(p, P)}"
+                     for p in range(P)}
+            self._scalars(f"{base}/patch", {str(self.patch_name(p, P)): v for p, v in enumerate(s.patch_losses)},
+                          names)
+        px = None if s.reprojection_px is None else np.asarray(s.reprojection_px, np.float64)
+        if px is not None and np.isfinite(px).any():
+            px = px[np.isfinite(px)]
+            self._scalars(f"{base}/reprojection_px", {"mean": float(px.mean()), "median": float(np.median(px)),
+                                                      "max": float(px.max())})
         if self.T_query_ref_gt is not None and np.isfinite(T).all():
             t_err, r_err = pose_errors_np(T, self.T_query_ref_gt)
             self._scalars(f"{base}/pose_error", {"t_err_m": float(t_err), "r_err_deg": float(r_err)})
@@ -366,7 +446,8 @@ class RerunSink:
         self._scalars(base, s.losses)
         per = s.patch_losses
         if per is not None:
-            self._scalars(f"{base}/hypothesis", {str(h): v for h, v in enumerate(per)})
+            self._scalars(f"{base}/hypothesis", {str(h): v for h, v in enumerate(per)},
+                          {str(h): f"hypothesis {h}" for h in range(len(per))})
         T = np.asarray(s.T_query_ref, np.float64).reshape(-1, 4, 4)  # [H, 4, 4] T_ref_nerfel hypotheses
         self.rec.log(f"world/nerfels/{i}/hypotheses", rr.Points3D(T[:, :3, 3], colors=(255, 200, 0),
                                                                    radii=rr.Radius.ui_points(4.0)))
@@ -378,45 +459,82 @@ class RerunSink:
 
     def _nerfel_sphere(self, i: int, T_ref_nerfel: np.ndarray) -> None:
         rr = self.rr
+        self.nerfels_seen.add(i)
+        if f"world/nerfels/{i}" in self._static:  # static once: a Nerfel inverted again keeps its first pose
+            return
         T = T_ref_nerfel.reshape(4, 4)
         if self.nerfel_radius is not None:
             from scipy.spatial.transform import Rotation
 
             q = Rotation.from_matrix(T[:3, :3]).as_quat()  # xyzw, rerun's order
-            self.rec.log(f"world/nerfels/{i}", rr.Ellipsoids3D(
+            self._log_static(f"world/nerfels/{i}", rr.Ellipsoids3D(
                 centers=[T[:3, 3]], half_sizes=[[self.nerfel_radius] * 3], quaternions=[q], colors=(255, 200, 0),
-                labels=[str(i)], fill_mode=rr.components.FillMode.MajorWireframe), static=True)
+                labels=[str(i)], fill_mode=rr.components.FillMode.MajorWireframe))
         else:
-            self.rec.log(f"world/nerfels/{i}", rr.Points3D([T[:3, 3]], colors=(255, 200, 0), labels=[str(i)],
-                                                           radii=rr.Radius.ui_points(6.0)), static=True)
+            self._log_static(f"world/nerfels/{i}", rr.Points3D([T[:3, 3]], colors=(255, 200, 0), labels=[str(i)],
+                                                               radii=rr.Radius.ui_points(6.0)))
         self.nerfels_seen.add(i)
 
     # -- blueprint and file -----------------------------------------------------------
 
-    def blueprint(self):
-        """The view layout: the 3D scene, the loss plots and the first patches."""
+    def _has_series(self, prefix: str) -> bool:
+        """Whether any series was logged below ``prefix`` (an entity path without ``/``)."""
+        return any(e.startswith(prefix + "/") or e == prefix for e in self._series)
+
+    def _refine_plots(self, stage: str = "refine") -> list:
+        """One ``TimeSeriesView`` per quantity of ``plots/<stage>`` that was logged (a
+        view's contents are one unit, so no series flattens another)."""
         import rerun.blueprint as rrb
 
-        plots = [rrb.TimeSeriesView(origin="plots/refine", name="refine losses")]
-        plots += [rrb.TimeSeriesView(origin=f"plots/inversion/{i}", name=f"inversion {i}")
-                  for i in sorted(self.nerfels_seen)[: self.blueprint_patches]]
+        base = f"/plots/{stage}"
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
+        specs = [  # (subtree, name, contents)
+            ("loss", "loss terms", ["+ $origin/**", "- $origin/photometric"]),
+            ("patch", "photometric per Nerfel" if self.inverted else "photometric per patch",
+             ["+ $origin/**", f"+ {base}/loss/photometric"]),
+            ("reprojection_px", "reprojection px", ["+ $origin/**"]),
+            ("pose_error/t_err_m", "t error (m)", ["+ $origin"]),
+            ("pose_error/r_err_deg", "R error (deg)", ["+ $origin"]),
+            ("lr", "learning rate", ["+ $origin"]),
+        ]
+        return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=name, plot_legend=legend)
+                for sub, name, contents in specs if self._has_series(f"plots/{stage}/{sub}")]
+
+    def blueprint(self):
+        """The view layout (module docstring): the 3D scene over the stage log; the refine
+        plots in a grid over the inversion plots (a tab per Nerfel) and the t-SNE; the
+        first ``blueprint_patches`` patches as rows of observed / rendered / residual /
+        mask."""
+        import rerun.blueprint as rrb
+
+        left = rrb.Vertical(rrb.Spatial3DView(origin="world", name="scene"),
+                            rrb.TextLogView(origin="log", name="stages"), row_shares=[4, 1])
+        columns, shares = [left], [5.0]
+        middle = []
+        refine = self._refine_plots()
+        if refine:
+            middle.append(rrb.Grid(*refine, grid_columns=2, name="refine"))
+        # the t-SNE (static) first: the inversion plots are empty on the refine_step timeline
+        tabs = [rrb.Spatial2DView(origin="codes/tsne", name="codes t-SNE")] if self.has_codes else []
+        tabs += [rrb.TimeSeriesView(origin=f"plots/inversion/{i}", name=f"inversion {i}",
+                                    plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightTop))
+                 for i in sorted(self.nerfels_seen)[: self.blueprint_patches]]
+        if tabs:
+            middle.append(rrb.Tabs(*tabs, active_tab=0))
+        if middle:
+            columns.append(rrb.Vertical(*middle, row_shares=[3, 1.2] if len(middle) == 2 else None))
+            shares.append(4.0)
         names = [self.patch_name(p, self.n_patches) for p in range(self.n_patches)] or sorted(self.nerfels_seen)
-        rows = [rrb.Horizontal(*(rrb.Spatial2DView(origin=f"nerfels/{p}/{kind}", name=f"{p} {kind}")
-                                 for kind in ("observed", "rendered", "residual", "mask")))
+        # short titles: four views share a narrow column
+        kinds = {"observed": "obs", "rendered": "ren", "residual": "res", "mask": "mask"}
+        rows = [rrb.Horizontal(*(rrb.Spatial2DView(origin=f"nerfels/{p}/{kind}", name=f"{p} {short}")
+                                 for kind, short in kinds.items()))
                 for p in names[: self.blueprint_patches]]
-        if self.has_codes:
-            plots.append(rrb.Spatial2DView(origin="codes/tsne", name="codes t-SNE"))
-        right = [rrb.Tabs(*plots)]
         if rows:
-            right.append(rrb.Vertical(*rows))
-        return rrb.Blueprint(
-            rrb.Horizontal(
-                rrb.Vertical(rrb.Spatial3DView(origin="world", name="scene"),
-                             rrb.TextLogView(origin="log", name="stages"), row_shares=[4, 1]),
-                rrb.Vertical(*right),
-            ),
-            collapse_panels=False,
-        )
+            columns.append(rrb.Vertical(*rows))
+            shares.append(3.8)
+        shares[0] = 4.2 if rows else shares[0]
+        return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=False)
 
     def close(self) -> Path:
         """Send the blueprint, flush, and move the recording to ``path``; returns it."""

@@ -112,7 +112,7 @@ def test_demo_recording_is_valid_with_the_documented_entities(demo):
     # one row per refine step on the estimated camera, the loss plots and each patch
     steps = [s.step for s in refine]
     n_patches = refine[0].patches.mask.shape[0]
-    timed = ["/world/query_est", "/plots/refine/total", "/plots/refine/reprojection", "/plots/refine/photometric",
+    timed = ["/world/query_est", "/plots/refine/loss/total", "/plots/refine/loss/reprojection", "/plots/refine/loss/photometric",
              "/plots/refine/pose_error/t_err_m", "/plots/refine/pose_error/r_err_deg"]
     assert n_patches == len(inverted)  # every inverted Nerfel is a patch, named by its inversion index
     timed += [f"/nerfels/{i}/{k}" for i in inverted for k in ("observed", "rendered", "residual", "mask")]

@@ -1,8 +1,9 @@
 """``nerfels_viz.rerun_sink`` and ``nerfels record``: recordings of a short planar solve
 on a tiny synthetic pair pass ``rerun rrd verify`` and, read back with rerun's own
 reader (``rerun.chunk.RrdReader``), hold the documented entities with one row per
-emitted step on each timeline and the values the solver emitted; hand-made inversion
-events fill the ``inversion_step`` timeline; the file is replaced atomically."""
+emitted step on each timeline and the values the solver emitted, one plot subtree per
+unit, each static entity once and the stage log on the step timelines; hand-made
+inversion events fill the ``inversion_step`` timeline; the file is replaced atomically."""
 
 from __future__ import annotations
 
@@ -47,6 +48,32 @@ def read_rrd(path: Path) -> tuple[set[str], dict[tuple[str, str], list]]:
     return static, rows
 
 
+def static_rows(path: Path) -> dict[str, int]:
+    """{static entity path: number of static rows logged to it} (1 when logged once)."""
+    count: dict[str, int] = defaultdict(int)
+    for chunk in rr.chunk.RrdReader(path).stream():
+        if chunk.is_static:
+            count[chunk.entity_path] += chunk.to_record_batch().num_rows
+    return dict(count)
+
+
+def texts(rows, timeline: str) -> list[tuple[int, str]]:
+    """The ``/log`` entries on ``timeline`` as (time, text), in time order."""
+    return [(t, row["TextLog:text"][0] if isinstance(row["TextLog:text"], list) else row["TextLog:text"])
+            for t, row in rows[("/log", timeline)]]
+
+
+def in_view(view, entity: str) -> bool:
+    """Whether ``entity`` is in a blueprint view's contents (the ``+``/``-`` rules with
+    ``$origin`` and ``/**`` that ``RerunSink.blueprint`` uses; a ``-`` rule wins)."""
+    def match(rule: str) -> bool:
+        rule = rule.replace("$origin", str(view.origin).rstrip("/"))
+        return entity == rule[:-3] or entity.startswith(rule[:-2]) if rule.endswith("/**") else entity == rule
+
+    rules = [r.split(" ", 1) for r in view.contents]
+    return any(op == "+" and match(r) for op, r in rules) and not any(op == "-" and match(r) for op, r in rules)
+
+
 def verify(path: Path) -> None:
     if not RERUN_CLI.exists():
         pytest.skip(f"the rerun CLI is not installed next to {sys.executable}")
@@ -65,7 +92,8 @@ def seq_path(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def solved(seq_path, tmp_path_factory):
-    """One planar solve with a Recorder and a RerunSink attached: (frames, result, recorder, rrd)."""
+    """One planar solve with a Recorder and a RerunSink attached: (ref, query, T_gt,
+    result, recorder, rrd, the sink's refine plot views)."""
     from nerfels.data.readers import open_sequence
 
     seq = open_sequence(seq_path)
@@ -79,7 +107,7 @@ def solved(seq_path, tmp_path_factory):
         sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches)
         res = method.estimate(ref, query, observers=[rec, sink])
     assert res.status == "ok", res.reason
-    return ref, query, T_gt, res, rec, out
+    return ref, query, T_gt, res, rec, out, sink._refine_plots()
 
 
 def test_residual_colours_use_the_fixed_range():
@@ -122,7 +150,7 @@ def test_depth_points_reproject_to_their_pixels():
 
 
 def test_recording_of_a_planar_solve(solved):
-    ref, query, T_gt, res, rec, out = solved
+    ref, query, T_gt, res, rec, out, _ = solved
     verify(out)
     reader = rr.chunk.RrdReader(out)
     assert [r.recording_id for r in reader.recordings()] == ["planar-test"]
@@ -137,18 +165,35 @@ def test_recording_of_a_planar_solve(solved):
     n = len(steps)
     assert n == ITERS + 1
     P = steps[0].patches.mask.shape[0]
-    timed = [f"/plots/refine/{t}" for t in ("total", "reprojection", "photometric", "lr")]
+    timed = [f"/plots/refine/loss/{t}" for t in ("total", "reprojection", "photometric", "lambda_photometric")]
+    timed += ["/plots/refine/lr"] + [f"/plots/refine/patch/{p}" for p in range(P)]
     timed += [f"/plots/refine/pose_error/{t}" for t in ("t_err_m", "r_err_deg")]
-    timed += [f"/plots/refine/reprojection_px/{t}" for t in ("mean", "max")]
+    timed += [f"/plots/refine/reprojection_px/{t}" for t in ("mean", "median", "max")]
     timed += ["/world/query_est", "/world/query_est/image/reprojection"]
     timed += [f"/nerfels/{p}/{k}" for p in range(P) for k in ("observed", "rendered", "residual", "mask")]
     for path in timed:
         got = [s for s, _ in rows[(path, "refine_step")]]
         assert got == [s.step for s in steps], path  # one row per emitted step
     assert not any(tl == "inversion_step" for _, tl in rows)
+    # the old flat layout is gone: every refine series sits in its quantity's subtree
+    assert not any(e.count("/") == 3 and e.startswith("/plots/refine/") and e != "/plots/refine/lr"
+                   for e, _ in rows), sorted(e for e, _ in rows if e.startswith("/plots/refine/"))
     # values: the losses as emitted, the pose error of each step's pose, the final camera
-    total = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/total", "refine_step")]]
-    np.testing.assert_allclose(total, rec.history("refine", "total"), rtol=1e-12)
+    def series(path):
+        return np.array([row["Scalars:scalars"][0] for _, row in rows[(path, "refine_step")]])
+
+    np.testing.assert_allclose(series("/plots/refine/loss/total"), rec.history("refine", "total"), rtol=1e-12)
+    lam = next(e for e in rec.events if isinstance(e, StageStart)).config["joint"]["lambda_photo"]
+    assert lam > 0
+    photo = rec.history("refine", "photometric")
+    np.testing.assert_allclose(series("/plots/refine/loss/lambda_photometric"), lam * photo, rtol=1e-12)
+    # with the reprojection term on, total = reprojection + lambda x photometric
+    np.testing.assert_allclose(series("/plots/refine/loss/reprojection") + lam * photo,
+                               series("/plots/refine/loss/total"), rtol=1e-9)
+    np.testing.assert_allclose(series("/plots/refine/lr"), [s.lr for s in steps], rtol=1e-12)
+    for name, fn in (("mean", np.mean), ("median", np.median), ("max", np.max)):
+        np.testing.assert_allclose(series(f"/plots/refine/reprojection_px/{name}"),
+                                   [fn(s.reprojection_px) for s in steps], rtol=1e-12, err_msg=name)
     r_err = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/pose_error/r_err_deg", "refine_step")]]
     np.testing.assert_allclose(r_err, [pose_errors_np(s.T_query_ref, T_gt)[1] for s in steps], rtol=1e-9)
     last = rows[("/world/query_est", "refine_step")][-1][1]
@@ -159,6 +204,40 @@ def test_recording_of_a_planar_solve(solved):
     h, w = steps[-1].patches.mask.shape[1:]
     expect = np.round(255 * np.clip(steps[-1].patches.observed[0], 0, 1)).astype(np.uint8)
     np.testing.assert_array_equal(np.array(img["Image:buffer"][0], np.uint8).reshape(h, w, 3), expect)
+    # residuals: the fixed range at every step (sink default 0.25), never the step's own extremes
+    for (_, row), s in zip(rows[("/nerfels/0/residual", "refine_step")], steps):
+        got = np.array(row["Image:buffer"][0], np.uint8).reshape(h, w, 3)
+        np.testing.assert_array_equal(got, residual_colours(s.patches.residual[0], s.patches.mask[0], 0.25))
+    # the stage log: refine's start at its first step, its end at its last, on refine_step
+    log = texts(rows, "refine_step")
+    assert [t for t, _ in log] == [steps[0].step, steps[-1].step], log
+    assert log[0][1].startswith("refine start:") and log[1][1].startswith("refine end after")
+    # static data once each: one static row per entity, the legend names among them
+    counts = static_rows(out)
+    assert {e: c for e, c in counts.items() if c != 1} == {}
+    legend = {c.entity_path: c.to_record_batch().to_pylist()[0] for c in reader.stream()
+              if c.is_static and c.entity_path.startswith("/plots/")}
+    assert legend["/plots/refine/loss/lambda_photometric"]["SeriesLines:names"] == ["lambda x photometric"]
+    assert legend["/plots/refine/pose_error/t_err_m"]["SeriesLines:names"] == ["t error (m)"]
+    assert legend["/plots/refine/patch/0"]["SeriesLines:names"] == ["patch 0"]  # planar: no Nerfels
+
+
+def test_blueprint_gives_each_unit_its_own_plot(solved):
+    """Every refine series is in exactly one of the blueprint's refine plots, the raw
+    photometric error beside the per-patch errors (same unit), not beside the px^2 terms."""
+    *_, out, views = solved
+    _, rows = read_rrd(out)
+    by_name = {v.name: v for v in views}
+    assert sorted(by_name) == sorted(["loss terms", "photometric per patch", "reprojection px", "t error (m)",
+                                      "R error (deg)", "learning rate"])
+    plotted = sorted({e for e, tl in rows if tl == "refine_step" and e.startswith("/plots/refine/")})
+    assert len(plotted) > 10
+    for e in plotted:
+        homes = [v.name for v in views if in_view(v, e)]
+        assert len(homes) == 1, (e, homes)
+    assert in_view(by_name["photometric per patch"], "/plots/refine/loss/photometric")
+    assert [e for e in plotted if in_view(by_name["loss terms"], e)] == [
+        "/plots/refine/loss/lambda_photometric", "/plots/refine/loss/reprojection", "/plots/refine/loss/total"]
 
 
 def test_cli_record_and_history_replay(seq_path, solved, tmp_path, capsys):
@@ -169,10 +248,10 @@ def test_cli_record_and_history_replay(seq_path, solved, tmp_path, capsys):
     verify(out)
     static, rows = read_rrd(out)
     assert {"/world/query_gt", "/world/ref/image/keypoints"} <= static
-    assert len(rows[("/plots/refine/total", "refine_step")]) == ITERS + 1
+    assert len(rows[("/plots/refine/loss/total", "refine_step")]) == ITERS + 1
     assert len(rows[("/world/query_est/image/reprojection", "refine_step")]) == ITERS + 1
     # a saved history replays into the same timeline, with the scene when the pair is given
-    *_, rec, _ = solved
+    *_, rec, _, _ = solved
     hist = tmp_path / "run.npz"
     rec.save(hist)
     for extra, has_scene in (([], False), ([str(seq_path), "--ref", "0", "--query", "1"], True)):
@@ -182,9 +261,11 @@ def test_cli_record_and_history_replay(seq_path, solved, tmp_path, capsys):
         verify(conv)
         static, rows = read_rrd(conv)
         assert ("/world/points" in static) == has_scene and "/world/query_init" in static
-        total = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/total", "refine_step")]]
+        total = [row["Scalars:scalars"][0] for _, row in rows[("/plots/refine/loss/total", "refine_step")]]
         np.testing.assert_allclose(total, rec.history("refine", "total"), rtol=1e-12)
         assert len(rows[("/nerfels/0/residual", "refine_step")]) == ITERS + 1
+        assert [t for t, _ in texts(rows, "refine_step")] == [0, ITERS]
+        assert {e: c for e, c in static_rows(conv).items() if c != 1} == {}
 
 
 def _inversion_events(nerfel: int, H: int = 3, steps: int = 4, S: int = 6):
@@ -224,6 +305,32 @@ def test_inversion_events_fill_the_inversion_timeline(tmp_path):
             expect = np.round(255 * s.patches.observed[best]).astype(np.uint8)
             np.testing.assert_array_equal(np.array(row["Image:buffer"][0], np.uint8).reshape(6, 6, 3), expect)
     assert not any(tl == "refine_step" for _, tl in rows)
+    # each inversion's start at its step 0, its end at its last step (3), on inversion_step
+    log = texts(rows, "inversion_step")
+    assert sorted(log) == sorted([(0, f"inversion (Nerfel {i}) start: {{'n_hypotheses': 3}}") for i in range(2)]
+                                 + [(3, f"inversion (Nerfel {i}) end after 0.10 s: ok") for i in range(2)])
+    assert {e: c for e, c in static_rows(out).items() if c != 1} == {}
+
+
+def test_stage_log_without_steps_and_a_repeated_inversion(tmp_path):
+    """A stage that emits no step logs its start and end at step 0 (a fallback as a
+    warning); a Nerfel inverted twice keeps the sphere of its first inversion, logged once."""
+    out = tmp_path / "edge.rrd"
+    T = np.eye(4)
+    with RerunSink(out) as sink:
+        sink.on_event(StageStart(stage="refine", config={"joint": {"lambda_photo": 10.0}}, T_query_ref=T))
+        sink.on_event(StageEnd(stage="refine", result={"status": "fallback", "message": "no points"},
+                               T_query_ref=T, seconds=0.5))
+        for _ in range(2):
+            for e in _inversion_events(0):
+                sink.on_event(e)
+    assert sink.lambda_photo == {"refine": 10.0}
+    static, rows = read_rrd(out)
+    assert [(t, row["TextLog:text"][0], row["TextLog:level"][0]) for t, row in rows[("/log", "refine_step")]] == [
+        (0, "refine start: {}", "INFO"), (0, "refine end after 0.50 s: fallback no points", "WARN")]
+    assert len(rows[("/log", "inversion_step")]) == 4  # two starts, two ends
+    assert static_rows(out)["/world/nerfels/0"] == 1
+    assert "/world/query_init" in static
 
 
 def test_failed_run_leaves_the_old_recording(tmp_path):
