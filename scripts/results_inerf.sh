@@ -4,15 +4,16 @@
 # Usage: bash scripts/results_inerf.sh [STAGE ...]
 #   stages (default: all, in this order):
 #     train    scene NeRFs (cpu preset, 8 training minutes, first 250 frames, 1 thread) of
-#              hololens-000 and 7scenes-redkitchen -> $RES/inerf/{holo,kitchen}-scene.{pt,json,png}
+#              hololens-000 and 7scenes-redkitchen -> $RES/inerf/{holo,kitchen}-scene.{pt,json,png},
+#              docs/figures/inerf-heldout-{holo,kitchen}.png
 #     eval     nerfels eval --method inerf (preset cpu: 100 iterations of 512 rays) with sift
 #              on the first $PAIRS pairs (default 30) of each sequence's pairs file
 #     speed    it/s of the iNeRF preset (2048 rays) on the first 2 pairs, 20 iterations each
 #     renders  docs/figures/inerf-renders.png: each sequence's first query frame, real vs the
 #              scene NeRF at the ground-truth pose and at two perturbed poses
-#     compare  nerfels compare against the PnP runs in $RES/pnp (and Nerfel runs when present);
+#     compare  PnP on the same pairs, nerfels compare (with Nerfel runs when present);
 #              docs/figures/inerf-curves-<sequence>.png
-# Needs ../shared/data, $RES/pairs/*.csv and $RES/pnp/*-sift (scripts/results_pnp.sh).
+# Needs ../shared/data and $RES/pairs/*.csv (scripts/results_pnp.sh).
 # Every eval resumes: rerunning computes only the pairs not yet done.
 set -euo pipefail
 DATA=${DATA:-../shared/data}
@@ -30,9 +31,10 @@ for stage in $STAGES; do
   train)
     for s in $SEQS; do
       ds=${s%%:*}; short=${s##*:}
-      [ -f "$OUT/$short-scene.json" ] && continue
+      [ -f "$OUT/$short-scene.json" ] && { cp "$OUT/$short-scene.png" "docs/figures/inerf-heldout-$short.png"; continue; }
       $NERFELS train-scene "$DATA/$ds" --out "$OUT/$short-scene.pt" --preset cpu --minutes 8 --max-frames 250 \
         --threads 1 --val-minutes 4
+      cp "$OUT/$short-scene.png" "docs/figures/inerf-heldout-$short.png"
     done ;;
   eval)
     for s in $SEQS; do
@@ -89,7 +91,11 @@ EOF
   compare)
     for s in $SEQS; do
       ds=${s%%:*}
-      runs=("$RES/pnp/$ds-sift" "$OUT/$ds-sift")
+      # PnP on the same first $PAIRS pairs (seconds: sift + RANSAC only), so the curves
+      # compare like with like; the same per-pair seeds as $RES/pnp/$ds-sift
+      $NERFELS eval "$DATA/$ds" --pairs "$RES/pairs/$ds.csv" --method pnp --features sift --max-pairs "$PAIRS" \
+        --threads 1 --workers 1 --out "$OUT/$ds-sift-pnp"
+      runs=("$OUT/$ds-sift-pnp" "$OUT/$ds-sift")
       [ -f "$RES/refine/$ds-sift-nerfels/results.json" ] && runs+=("$RES/refine/$ds-sift-nerfels")
       $NERFELS compare "${runs[@]}" --out "$OUT/$ds-compare"
       cp "$OUT/$ds-compare/curves.png" "docs/figures/inerf-curves-$ds.png"
