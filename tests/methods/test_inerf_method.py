@@ -60,6 +60,7 @@ def test_optimiser_reduces_a_small_pose_error_with_an_exact_renderer():
     interest[::7, ::5] = True
     res = refine_inerf(room_render, T_wr, T_init, K, image, interest, cfg, [rec], seed=1)
     t1, r1 = (float(e) for e in pose_errors(torch.as_tensor(res.T_query_ref), torch.as_tensor(T_gt)))
+    # measured: 1.54 deg / 7.2 cm -> 0.21 deg / 0.66 cm, loss 1e-3 -> 4e-6 (uint8 image)
     assert r1 < 0.3 * r0 and t1 < 0.3 * t0, (r0, t0, r1, t1)
     assert res.status == "ok" and res.iterations == 80 and res.losses[-1] < 0.2 * res.losses[0]
     # events: start, every 10th step and the final one, end
