@@ -19,7 +19,8 @@ Options (``context.options``; strings from a command line are converted):
 - every other ``JointConfig`` field by name except ``emit_every``: ``lambda_photo``,
   ``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``robust``
   (``none``/``huber``/``cauchy``), ``robust_scale_px``, ``reprojection`` (true;
-  ``false`` optimises the photometric term alone, the paper's first ablation); they
+  ``false`` optimises the photometric term alone, the paper's first ablation),
+  ``returned`` (``final``, the paper; ``best`` returns the lowest-loss iterate); they
   override the preset;
 - ``init_perturb_m`` and ``init_perturb_deg`` (default 0, off): move the PnP pose by a
   rigid motion of exactly this translation (metres) and rotation (degrees) against it,
@@ -54,7 +55,7 @@ from nerfels.methods.base import MethodContext, PoseResult
 from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
 
 _JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
-                  "reprojection")
+                  "reprojection", "returned")
 # Initial-pose perturbation (ablations; module docstring): option -> default (0 = off).
 _PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
 # Mixed with the pair's seed so the perturbation's draw is independent of RANSAC's.

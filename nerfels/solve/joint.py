@@ -74,6 +74,7 @@ from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, Ste
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
 ROBUST_LOSSES = ("none", "huber", "cauchy")
+RETURNED = ("final", "best")  # JointConfig.returned
 LOSS_TERMS = ("reprojection", "photometric", "total")
 
 _PRESETS: dict[str, dict[str, Any]] = {
@@ -98,6 +99,10 @@ class JointConfig:
         emit_every: observers get a ``StepState`` every this many steps (and the last).
         reprojection: keep the reprojection term (default); False optimises
             ``lambda_photo * photometric`` alone (module docstring; ablation).
+        returned: which iterate a run that finished normally returns: ``"final"``
+            (default, the paper: the pose after the last update) or ``"best"`` (the
+            lowest total loss seen, which guards against a rising loss in the last
+            steps at the price of departing from the paper's procedure).
     """
 
     iters: int = 200
@@ -109,6 +114,7 @@ class JointConfig:
     robust_scale_px: float = 4.0
     emit_every: int = 1
     reprojection: bool = True
+    returned: str = "final"
 
     def __post_init__(self) -> None:
         checks = [
@@ -121,6 +127,7 @@ class JointConfig:
             ("robust_scale_px", math.isfinite(self.robust_scale_px) and self.robust_scale_px > 0, "a finite number > 0"),
             ("emit_every", isinstance(self.emit_every, (int, np.integer)) and self.emit_every >= 1, "an integer >= 1"),
             ("reprojection", isinstance(self.reprojection, (bool, np.bool_)), "True or False"),
+            ("returned", self.returned in RETURNED, f"one of {', '.join(RETURNED)}"),
         ]
         for name, ok, expected in checks:
             if not ok:
@@ -442,6 +449,9 @@ class JointOptimizer:
         if self._stopped:
             status = "fallback"
             message = f"{self._stopped}; returned the best finite iterate (step {best_step})"
+            T, returned = best_T, best_step
+        elif self.config.returned == "best":
+            status, message = "ok", ""
             T, returned = best_T, best_step
         else:
             status, message = "ok", ""

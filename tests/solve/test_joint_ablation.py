@@ -136,3 +136,21 @@ def test_perturb_pose_rejects_bad_sizes(wall_pair):
         perturb_pose(wall_pair.T_gt, 0.1, float("nan"), 0)
     with pytest.raises(ValueError, match="rigid"):
         perturb_pose(np.full((4, 4), np.nan), 0.1, 1.0, 0)
+
+
+def test_returned_best_gives_the_lowest_loss_iterate(wall_pair):
+    """``returned="best"`` returns the recorded lowest-total step; ``"final"`` (default)
+    the last; both share the trajectory."""
+    X, xq, cam, model = _setup(wall_pair)
+    T0 = perturb_pose(wall_pair.T_gt, 0.03, 1.5, 5)
+    img = image_tensor(wall_pair.query.rgb)
+    # A large rate makes the loss oscillate, so the best step is not the last one.
+    final = refine_pose(T0, X, xq, cam, img, model, JointConfig(iters=30, lr=0.05))
+    best = refine_pose(T0, X, xq, cam, img, model, JointConfig(iters=30, lr=0.05, returned="best"))
+    assert JointConfig().returned == "final"
+    np.testing.assert_array_equal(final.history["total"], best.history["total"])
+    k = int(np.argmin(final.history["total"]))
+    assert best.returned_step == best.best_step == k and final.returned_step == 30
+    assert k < 30 and best.history["total"][k] < best.history["total"][-1]
+    with pytest.raises(ConfigError, match="returned"):
+        JointConfig(returned="last")
