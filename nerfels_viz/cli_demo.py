@@ -390,7 +390,7 @@ def _serve(args: argparse.Namespace, scene: Path, assets: DemoAssets, recorder, 
     pair = assets.pair
     app = ViewerApp(scene, model=assets.model, pairs_csv=assets.pairs_csv, history=recorder, ref=ref, query=query,
                     method=pair.method, features=pair.features, options=dict(pair.options), host=args.host,
-                    port=args.port, threads=args.threads)
+                    port=args.port, threads=args.threads, keypoint_noise_px=pair.keypoint_noise_px)
     print(f"viewer: {app.url}  (the demo run is loaded; Ctrl-C stops the server)", flush=True)
     app.wait()
     return 0

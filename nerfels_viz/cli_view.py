@@ -45,6 +45,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="show this saved event history at start (needs --ref/--query)")
     parser.add_argument("--method", default="nerfels", help="the GUI's default method (default nerfels)")
     parser.add_argument("--features", default="sift", help="the GUI's default feature preset (default sift)")
+    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
+                        help="the GUI's default std (px) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="default method option (repeatable), e.g. --option iters=100")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; 0.0.0.0 for "
@@ -63,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--history needs --ref and --query (the pair it was solved on)")
     app = ViewerApp(args.dataset, model=args.model, pairs_csv=args.pairs, history=args.history, ref=args.ref,
                     query=args.query, method=args.method, features=args.features, options=dict(args.option),
-                    host=args.host, port=args.port, threads=args.threads)
+                    host=args.host, port=args.port, threads=args.threads, keypoint_noise_px=args.keypoint_noise)
     print(f"nerfels view: serving {app.url} (Ctrl-C to stop)", flush=True)
     app.wait()
     return 0

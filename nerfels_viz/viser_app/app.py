@@ -165,6 +165,8 @@ class ViewerApp:
             ``ref`` and ``query`` (the pair it was solved on).
         ref, query: frame names (or indices) of the initial pair.
         method, features, options: the GUI's defaults for a run.
+        keypoint_noise_px: the GUI's default std (px) of the noise on query keypoints,
+            ``gt`` features only (the paper's synthetic experiment).
         host, port: where to serve; ``port=0`` picks a free port.
         threads: torch threads of a solve (1: the cores are shared).
     """
@@ -172,7 +174,7 @@ class ViewerApp:
     def __init__(self, dataset: str | Path, model: str | Path | None = None, pairs_csv: str | Path | None = None,
                  history: str | Path | Recorder | None = None, ref: str | None = None, query: str | None = None,
                  method: str = "nerfels", features: str = "sift", options: dict | None = None,
-                 host: str = "127.0.0.1", port: int = 8080, threads: int = 1):
+                 host: str = "127.0.0.1", port: int = 8080, threads: int = 1, keypoint_noise_px: float = 0.0):
         from nerfels.data.readers import open_sequence
 
         self.seq = open_sequence(dataset)
@@ -201,6 +203,9 @@ class ViewerApp:
             raise ConfigError(f"threads must be >= 1, got {threads}")
         self.threads = int(threads)
         self.options = dict(options or {})
+        if not (np.isfinite(keypoint_noise_px) and keypoint_noise_px >= 0):
+            raise ConfigError(f"keypoint_noise_px must be a finite number >= 0, got {keypoint_noise_px!r}")
+        self.keypoint_noise_px = float(keypoint_noise_px)
 
         self._lock = threading.RLock()
         self._closed = threading.Event()
@@ -306,7 +311,7 @@ class ViewerApp:
 
     def run(self, ref: str | None = None, query: str | None = None, method: str | None = None,
             features: str | None = None, options: dict | None = None,
-            T_query_ref_init: np.ndarray | None = None) -> SolveWorker:
+            T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float | None = None) -> SolveWorker:
         """Start solving a pair in the worker thread (defaults: the GUI's values); returns the worker.
 
         ``T_query_ref_init`` ``[4, 4]`` starts a refining method there instead of at PnP.
@@ -321,7 +326,8 @@ class ViewerApp:
             method = method or self.gui["method"].value
             features = features or self.gui["features"].value
             opts = dict(self.options if options is None else options)
-            m = build_method(method, features, opts, self.model_path, T_query_ref_init)
+            noise = float(self.gui["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
+            m = build_method(method, features, opts, self.model_path, T_query_ref_init, keypoint_noise_px=noise)
             if self.radius is None and getattr(m, "model", None) is not None:
                 self.radius = float(m.model.radius)
             self.result = None
@@ -359,6 +365,8 @@ class ViewerApp:
             g["show_pair"] = gui.add_button("Show pair")
             g["method"] = gui.add_dropdown("Method", methods, initial_value=method)
             g["features"] = gui.add_dropdown("Features", feats, initial_value=features)
+            g["noise"] = gui.add_number("Keypoint noise (px)", initial_value=self.keypoint_noise_px, min=0.0,
+                                        step=0.5, hint="std of the noise on query keypoints (gt features only)")
             g["options"] = gui.add_text("Options", initial_value=", ".join(f"{k}={v}" for k, v in self.options.items()),
                                         hint="method options KEY=VALUE, comma separated (e.g. iters=100)")
             g["from_gizmo"] = gui.add_checkbox("Start from gizmo", initial_value=False,

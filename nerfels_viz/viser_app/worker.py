@@ -67,12 +67,13 @@ class FixedInitialPose:
 
 
 def build_method(method: str, features: str, options: dict | None, model_path: str | Path | None,
-                 T_query_ref_init: np.ndarray | None = None):
-    """The registered ``method`` for one run, starting from ``T_query_ref_init`` when given."""
+                 T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float = 0.0):
+    """The registered ``method`` for one run, starting from ``T_query_ref_init`` when given;
+    ``keypoint_noise_px`` perturbs the query keypoints of ``gt`` features."""
     from nerfels.methods import MethodContext, get_method
 
     context = MethodContext(features=features, model_path=Path(model_path) if model_path else None,
-                            options=dict(options or {}))
+                            options=dict(options or {}), keypoint_noise_px=float(keypoint_noise_px))
     m = get_method(method, context)
     if T_query_ref_init is not None:
         if not hasattr(m, "pnp"):

@@ -314,6 +314,25 @@ def test_a_dragged_gizmo_pose_is_where_the_refinement_starts(app):
     app.gui["from_gizmo"].value = False
 
 
+def test_keypoint_noise_field_reaches_the_gt_features(app):
+    """The GUI's noise (px) goes to the method context: exact gt matches give an exact
+    PnP start, 4 px of noise a start that is off."""
+    from nerfels.geometry.numpy_ops import pose_errors_np
+
+    starts = {}
+    for noise in (0.0, 4.0):
+        app.gui["noise"].value = noise
+        app.gui["options"].value = "iters=2"
+        app._run_clicked()
+        assert app.worker.join(60) and app.worker.error is None
+        starts[noise] = pose_errors_np(app.worker.result.T_query_ref_init, app.T_gt)
+    app.gui["noise"].value = 0.0
+    assert starts[0.0][0] < 1e-6 and starts[0.0][1] < 1e-4
+    assert starts[4.0][1] > 1e-3
+    with pytest.raises(ConfigError, match="keypoint_noise_px"):
+        ViewerApp(app.seq.root, keypoint_noise_px=-1.0, port=0)
+
+
 def test_bad_input_is_refused(seq_path, tmp_path):
     with pytest.raises(ConfigError, match="ref and query"):
         ViewerApp(seq_path, history=Recorder(), port=0)
