@@ -117,40 +117,48 @@ def synth_section(out: Path, figures: Path) -> list[str]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    runs = {(m, n): load(out / "synth" / f"{m}-noise{n}") for m in ("pnp", "nerfels", "simulated") for n in NOISES}
+    runs = {(m, n): load(out / "synth" / f"{m}-noise{n}") for m in ("pnp", "nerfels", "simulated", "reproj")
+            for n in NOISES}
     lines = ["### Synthetic scene: error against keypoint noise", "",
-             "| noise (px) | pairs | PnP t (m) | PnP R (°) | Nerfels t (m) | Nerfels R (°) | Nerfels better R / t "
-             "| simulated t (m) | simulated R (°) | simulated better R / t |",
-             "|" + "---|" * 10]
+             "| noise (px) | method | pairs | median t (m) | median R (°) | mean R (°) | per-pair change of t / R "
+             "vs PnP, median (%) | better than PnP: R / t |",
+             "|" + "---|" * 8]
     stats = {}
+    labels = {"pnp": "PnP", "reproj": "λ = 0 (reprojection only)", "nerfels": "Nerfels", "simulated": "simulated Nerfels"}
     for n in NOISES:
-        cells, keys = [], None
-        avail = [runs[(m, n)] for m in ("pnp", "nerfels", "simulated") if runs[(m, n)] is not None]
+        avail = [runs[(m, n)] for m in ("pnp", "nerfels", "simulated", "reproj") if runs[(m, n)] is not None]
         if not avail:
             continue
         keys = set.intersection(*(keys_of(r) for r in avail))
-        for m in ("pnp", "nerfels", "simulated"):
+        for m in ("pnp", "reproj", "nerfels", "simulated"):
             r = runs[(m, n)]
             if r is None:
-                cells += ["–", "–"] + ([""] if m != "pnp" else [])
                 continue
             t, R = errors(r, keys)
             stats[(m, n)] = (np.percentile(t, [25, 50, 75]), np.percentile(R, [25, 50, 75]))
-            cells += [f(float(np.median(t)), 4), f(float(np.median(R)), 3)]
+            ch, imp_s = "", ""
             if m != "pnp":
+                recs = [q for q in r["pairs"] if (q["ref"], q["query"]) in keys and q["status"] == "ok"
+                        and q.get("r_err_init_deg")]
+                if recs and n > 0:
+                    ct = np.median([100 * (q["t_err_m"] / q["t_err_init_m"] - 1) for q in recs])
+                    cr = np.median([100 * (q["r_err_deg"] / q["r_err_init_deg"] - 1) for q in recs])
+                    ch = f"{ct:+.1f} / {cr:+.1f}"
                 imp = improved(r, keys)
-                cells.append(f"{imp[0]} / {imp[1]} of {imp[2]}" if imp else "")
-        lines.append(f"| {n} | {len(keys)} | " + " | ".join(cells) + " |")
+                imp_s = f"{imp[0]} / {imp[1]} of {imp[2]}" if imp else ""
+            lines.append(f"| {n} | {labels[m]} | {len(keys)} | {f(float(np.median(t)), 4)} | "
+                         f"{f(float(np.median(R)), 3)} | {f(float(np.mean(R)), 3)} | {ch} | {imp_s} |")
     lines.append("")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.6))
-    colours = {"pnp": "tab:grey", "nerfels": "tab:blue", "simulated": "tab:orange"}
-    names = {"pnp": "PnP", "nerfels": "PnP + Nerfels (trained decoder)", "simulated": "PnP + simulated Nerfels"}
-    offs = {"pnp": -0.06, "nerfels": 0.0, "simulated": 0.06}
+    colours = {"pnp": "tab:grey", "nerfels": "tab:blue", "simulated": "tab:orange", "reproj": "tab:green"}
+    names = {"pnp": "PnP", "nerfels": "PnP + Nerfels (trained decoder)", "simulated": "PnP + simulated Nerfels",
+             "reproj": "reprojection term only (lambda 0)"}
+    offs = {"pnp": -0.06, "nerfels": 0.0, "simulated": 0.06, "reproj": 0.12}
     floors = (1e-5, 1e-4)  # PnP at 0 px is exact to ~1e-9: drawn at the floor
     for col, unit in ((0, "translation error (m)"), (1, "rotation error (°)")):
         ax, axr = axes[0, col], axes[1, col]
-        for m in ("pnp", "nerfels", "simulated"):
+        for m in ("pnp", "nerfels", "simulated", "reproj"):
             ns = [n for n in NOISES if (m, n) in stats]
             if not ns:
                 continue
@@ -199,10 +207,9 @@ def synth_section(out: Path, figures: Path) -> list[str]:
 
     # lambda sweep at 4 px
     rows = []
-    for n in (4, 8):
-        r = load(out / "synth" / f"reproj-noise{n}")
-        if r is not None:
-            rows.append((f"reprojection only ({n} px)", "0", r))
+    r = load(out / "synth" / "reproj-noise4")
+    if r is not None:
+        rows.append(("reprojection only", "0", r))
     for m in ("nerfels", "simulated"):
         for lam, d in (("1e3", f"{m}-noise4-lambda1e3"), ("1e4", f"{m}-noise4"), ("1e5", f"{m}-noise4-lambda1e5"),
                        ("1e6", f"{m}-noise4-lambda1e6")):
@@ -210,10 +217,10 @@ def synth_section(out: Path, figures: Path) -> list[str]:
             if r is not None:
                 rows.append((m, lam, r))
     if rows:
-        lines += ["### lambda_photo sweep at 4 px (and lambda 0 at 4 and 8 px)", "",
+        lines += ["### lambda_photo sweep at 4 px", "",
                   "| method | lambda | pairs | median t (m) | median R (°) | mean R (°) | better R / t | "
                   "median reprojection / lambda x photometric at the PnP pose |", "|" + "---|" * 8]
-        for n in (4, 8):
+        for n in (4,):
             base = runs[("pnp", n)]
             if base is None:
                 continue
@@ -243,16 +250,14 @@ def real_section(res_dir: Path, out: Path, figures: Path) -> list[str]:
             rows = [(m, r) for m, r in rows if r is not None]
             if len(rows) < 2:
                 continue
-            lines += [f"### {seq}, {feat}", "", paper_table(rows)]
-            # Also each refining run over all of its own pairs when it covers more than the table.
-            common = set.intersection(*(keys_of(r) for _, r in rows))
-            extra = [(m, r) for m, r in rows if len(keys_of(r)) > len(common) and m != "pnp"]
-            if extra and pnp is not None:
-                lines += [f"Over all pairs of the runs that cover more (each beside PnP on the same pairs):", ""]
-                for m, r in extra:
-                    lines += [paper_table([("pnp", {**pnp, "pairs": [p for p in pnp["pairs"]
-                                                                    if (p["ref"], p["query"]) in keys_of(r)]}),
-                                           (m, r)])]
+            # One table per pair count: the runs covering the most pairs over those pairs
+            # (pnp restricted to them), then every run over the pairs they all share.
+            sizes = sorted({len(keys_of(r)) for m, r in rows if m != "pnp"}, reverse=True)
+            for size in sizes:
+                sel = [(m, r) for m, r in rows if m != "pnp" and len(keys_of(r)) >= size]
+                keys = set.intersection(*(keys_of(r) for _, r in sel))
+                sub = [("pnp", {**pnp, "pairs": [q for q in pnp["pairs"] if (q["ref"], q["query"]) in keys]})] + sel
+                lines += [f"### {seq}, {feat}, {len(keys)} pairs", "", paper_table(sub)]
         curves = out / f"{seq}-sift-compare" / "curves.png"
         if curves.is_file():
             shutil.copyfile(curves, figures / f"refine-{seq}.png")
