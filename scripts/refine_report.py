@@ -119,18 +119,20 @@ def synth_section(out: Path, figures: Path) -> list[str]:
 
     runs = {(m, n): load(out / "synth" / f"{m}-noise{n}") for m in ("pnp", "nerfels", "simulated", "reproj")
             for n in NOISES}
+    runs.update({("sim1e5", n): load(out / "synth" / f"simulated-noise{n}-lambda1e5") for n in NOISES})
     lines = ["### Synthetic scene: error against keypoint noise", "",
              "| noise (px) | method | pairs | median t (m) | median R (°) | mean R (°) | per-pair change of t / R "
              "vs PnP, median (%) | better than PnP: R / t |",
              "|" + "---|" * 8]
     stats = {}
-    labels = {"pnp": "PnP", "reproj": "λ = 0 (reprojection only)", "nerfels": "Nerfels", "simulated": "simulated Nerfels"}
+    labels = {"pnp": "PnP", "reproj": "λ = 0 (reprojection only)", "nerfels": "Nerfels", "simulated": "simulated Nerfels",
+              "sim1e5": "simulated Nerfels, λ = 1e5"}
     for n in NOISES:
         avail = [runs[(m, n)] for m in ("pnp", "nerfels", "simulated", "reproj") if runs[(m, n)] is not None]
         if not avail:
             continue
         keys = set.intersection(*(keys_of(r) for r in avail))
-        for m in ("pnp", "reproj", "nerfels", "simulated"):
+        for m in ("pnp", "reproj", "nerfels", "simulated", "sim1e5"):
             r = runs[(m, n)]
             if r is None:
                 continue
@@ -151,14 +153,15 @@ def synth_section(out: Path, figures: Path) -> list[str]:
     lines.append("")
 
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.6))
-    colours = {"pnp": "tab:grey", "nerfels": "tab:blue", "simulated": "tab:orange", "reproj": "tab:green"}
+    colours = {"pnp": "tab:grey", "nerfels": "tab:blue", "simulated": "tab:orange", "reproj": "tab:green",
+               "sim1e5": "tab:red"}
     names = {"pnp": "PnP", "nerfels": "PnP + Nerfels (trained decoder)", "simulated": "PnP + simulated Nerfels",
-             "reproj": "reprojection term only (lambda 0)"}
-    offs = {"pnp": -0.06, "nerfels": 0.0, "simulated": 0.06, "reproj": 0.12}
+             "reproj": "reprojection term only (lambda 0)", "sim1e5": "PnP + simulated Nerfels, lambda 1e5"}
+    offs = {"pnp": -0.06, "nerfels": 0.0, "simulated": 0.06, "reproj": 0.12, "sim1e5": 0.18}
     floors = (1e-5, 1e-4)  # PnP at 0 px is exact to ~1e-9: drawn at the floor
     for col, unit in ((0, "translation error (m)"), (1, "rotation error (°)")):
         ax, axr = axes[0, col], axes[1, col]
-        for m in ("pnp", "nerfels", "simulated", "reproj"):
+        for m in ("pnp", "nerfels", "simulated", "reproj", "sim1e5"):
             ns = [n for n in NOISES if (m, n) in stats]
             if not ns:
                 continue

@@ -6,7 +6,8 @@
 #   stages (default: all, in this order):
 #     synth     the synthetic experiment: gt matches at 0/1/2/4/8 px keypoint noise on
 #               the 20 pairs runs/results/pairs/synth-s0-20.csv: pnp, nerfels, simulated
-#     reproj    lambda_photo = 0 at 4 and 8 px (reprojection-only refinement)
+#     reproj    lambda_photo = 0 at 1, 2, 4 and 8 px (reprojection-only refinement)
+#     balanced  simulated Nerfels at lambda 1e5 at 0/1/2/8 px (4 px: the sweep)
 #     sift      both real sequences, sift: colour and planar on the first $PATCH_PAIRS
 #               pairs, then nerfels on the first $NERFELS_PAIRS (defaults: all 120)
 #     sweep     lambda_photo sweep at 4 px on the synthetic pairs (nerfels, simulated;
@@ -80,9 +81,18 @@ stage_reproj() {
   # lambda_photo = 0: the joint optimiser on the reprojection term alone (the patch model
   # is irrelevant then), to separate what the photometric term does from what re-solving
   # the reprojection term over the PnP inliers does.
-  for n in 4 8; do
+  for n in 4 8 1 2; do
     ev "$SYNTH" "$SYNTH_PAIRS" "$OUT/synth/reproj-noise$n" --method simulated --features gt --keypoint-noise $n \
       "${SYNTH_JOINT[@]}" --option lambda_photo=0
+  done
+}
+
+stage_balanced() {
+  # Simulated Nerfels with lambda_photo = 1e5 at every noise level: the lambda at which
+  # the two terms of Eq. 3 are of the same order with gt matches (see the sweep).
+  for n in 8 2 1 0; do
+    ev "$SYNTH" "$SYNTH_PAIRS" "$OUT/synth/simulated-noise$n-lambda1e5" --method simulated --features gt \
+      --keypoint-noise $n "${SYNTH_JOINT[@]}" --option lambda_photo=1e5
   done
 }
 
@@ -140,7 +150,7 @@ stage_report() {
 }
 
 stages=("$@")
-[ ${#stages[@]} -gt 0 ] || stages=(synth reproj sift sweep learned mlp report)
+[ ${#stages[@]} -gt 0 ] || stages=(synth reproj sift sweep balanced learned mlp report)
 for s in "${stages[@]}"; do
   "stage_$s"
 done
