@@ -74,6 +74,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import check_fields
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.methods import register
@@ -122,7 +123,7 @@ class InerfConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        checks = [
+        check_fields(self, [
             ("iters", isinstance(self.iters, int) and self.iters >= 0, "an integer >= 0"),
             ("lr", self.lr > 0, "> 0"),
             ("lr_decay", 0 < self.lr_decay <= 1, "in (0, 1]"),
@@ -134,10 +135,7 @@ class InerfConfig:
             ("render_fine", self.render_fine >= -1, ">= -1"),
             ("patch_grid", isinstance(self.patch_grid, int) and self.patch_grid >= 1, "an integer >= 1"),
             ("emit_every", isinstance(self.emit_every, int) and self.emit_every >= 1, "an integer >= 1"),
-        ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"InerfConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        ])
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "InerfConfig":

@@ -53,6 +53,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import config_from_dict, config_to_dict
 from nerfels.errors import ConfigError
 from nerfels.render.decoder import DecoderConfig, NerfelDecoder, RadianceField
 from nerfels.render.volume import RenderConfig, RenderResult, _check_rays, _Pairs, _render_pairs
@@ -102,21 +103,11 @@ class SceneNerfConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["decoder"]["skips"] = list(self.decoder.skips)
-        return d
+        return config_to_dict(self)
 
     @staticmethod
     def from_dict(d: Mapping[str, Any]) -> "SceneNerfConfig":
-        d = dict(d)
-        unknown = sorted(set(d) - {"decoder", "render", "background"})
-        if unknown:
-            raise ConfigError(f"SceneNerfConfig has no field {', '.join(unknown)}")
-        dec = dict(d.get("decoder", {}))
-        if "skips" in dec:
-            dec["skips"] = tuple(dec["skips"])
-        return SceneNerfConfig(decoder=DecoderConfig(**dec), render=RenderConfig(**d.get("render", {})),
-                               background=float(d.get("background", 0.0)))
+        return config_from_dict(SceneNerfConfig, d)
 
 
 @dataclass(frozen=True)

@@ -54,6 +54,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import check_fields, config_from_dict, config_to_dict
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
@@ -96,7 +97,7 @@ class TrainConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        checks = [
+        check_fields(self, [
             ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
             ("lr", self.lr > 0, "> 0"),
             ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
@@ -106,10 +107,7 @@ class TrainConfig:
             ("depth_weight", self.depth_weight >= 0, ">= 0"),
             ("background", 0 <= self.background <= 1, "in [0, 1]"),
             ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
-        ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"TrainConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        ])
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "TrainConfig":
@@ -129,21 +127,11 @@ class TrainConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        d = dataclasses.asdict(self)
-        d["decoder"]["skips"] = list(self.decoder.skips)
-        return d
+        return config_to_dict(self)
 
     @staticmethod
     def from_dict(d: Mapping[str, Any]) -> "TrainConfig":
-        d = dict(d)
-        names = {f.name for f in dataclasses.fields(TrainConfig)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"TrainConfig has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
-        dec = dict(d.pop("decoder", {}))
-        if "skips" in dec:
-            dec["skips"] = tuple(dec["skips"])
-        return TrainConfig(decoder=DecoderConfig(**dec), render=RenderConfig(**d.pop("render", {})), **d)
+        return config_from_dict(TrainConfig, d)
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:

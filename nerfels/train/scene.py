@@ -44,6 +44,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import check_fields, config_from_dict, config_to_dict
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
 from nerfels.train.validate import psnr_from_mse
@@ -84,7 +85,7 @@ class SceneTrainConfig:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        checks = [
+        check_fields(self, [
             ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
             ("lr", self.lr > 0, "> 0"),
             ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
@@ -95,10 +96,7 @@ class SceneTrainConfig:
             ("downsample", isinstance(self.downsample, int) and self.downsample >= 1, "an integer >= 1"),
             ("val_stride", isinstance(self.val_stride, int) and self.val_stride >= 0, "an integer >= 0"),
             ("val_downsample", isinstance(self.val_downsample, int) and self.val_downsample >= 1, "an integer >= 1"),
-        ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"SceneTrainConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        ])
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "SceneTrainConfig":
@@ -114,19 +112,11 @@ class SceneTrainConfig:
         return dataclasses.replace(self, **changes)
 
     def to_dict(self) -> dict:
-        d = {f.name: getattr(self, f.name) for f in dataclasses.fields(self)}
-        d["model"] = self.model.to_dict()
-        return d
+        return config_to_dict(self)
 
     @staticmethod
     def from_dict(d: Mapping[str, Any]) -> "SceneTrainConfig":
-        d = dict(d)
-        names = {f.name for f in dataclasses.fields(SceneTrainConfig)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"SceneTrainConfig has no field {', '.join(unknown)}")
-        model = SceneNerfConfig.from_dict(d.pop("model", {}))
-        return SceneTrainConfig(model=model, **d)
+        return config_from_dict(SceneTrainConfig, d)
 
 
 # ------------------------------------------------------------------------ frames

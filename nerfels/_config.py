@@ -1,0 +1,84 @@
+"""Helpers shared by the frozen config dataclasses: field checks and (de)serialisation.
+
+Every config checks its fields in ``__post_init__`` with one list of ``(field, ok,
+expected)`` rows, and the first failing row raises a ``ConfigError`` that names the
+class, the field, what was expected and what was found::
+
+    def __post_init__(self) -> None:
+        check_fields(self, [
+            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
+            ("lr", self.lr > 0, "> 0"),
+        ])
+
+Configs are stored (``torch.save``, JSON) as plain nested dicts: ``config_to_dict``
+writes nested configs as dicts and tuples as lists; ``config_from_dict`` reads them
+back, rebuilding nested configs and tuples from the field annotations and refusing
+keys the class does not have.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import typing
+from typing import Any, Iterable, Mapping, TypeVar
+
+from nerfels.errors import ConfigError
+
+C = TypeVar("C")
+
+
+def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]]) -> None:
+    """Raise ``ConfigError("Cls.field must be <expected>, got <value>")`` for the first
+    ``(field, ok, expected)`` row of ``checks`` whose ``ok`` is false."""
+    for name, ok, expected in checks:
+        if not ok:
+            raise ConfigError(f"{type(config).__name__}.{name} must be {expected}, got {getattr(config, name)!r}")
+
+
+def config_to_dict(config: Any) -> dict:
+    """The fields of a (nested) config dataclass as a plain dict: nested configs as dicts,
+    tuples as lists (what JSON would give back anyway)."""
+
+    def plain(value: Any) -> Any:
+        if dataclasses.is_dataclass(value) and not isinstance(value, type):
+            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+        if isinstance(value, (tuple, list)):
+            return [plain(v) for v in value]
+        return value
+
+    return plain(config)
+
+
+@functools.lru_cache(maxsize=None)
+def _field_types(cls: type) -> dict[str, Any]:
+    # get_type_hints resolves the string annotations of `from __future__ import annotations`
+    return typing.get_type_hints(cls)
+
+
+def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
+    """``cls`` from a dict of :func:`config_to_dict` (missing fields take their defaults).
+
+    A field annotated with a config dataclass is rebuilt from its dict, a ``tuple[...]``
+    field from its list; a key that is no field of ``cls`` (at any depth) is a
+    ``ConfigError`` naming it and the fields there are.
+    """
+    if not isinstance(d, Mapping):
+        raise ConfigError(f"{cls.__name__} must be stored as a mapping of its fields, got {type(d).__name__}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = sorted(set(d) - set(names))
+    if unknown:
+        raise ConfigError(f"{cls.__name__} has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
+    types = _field_types(cls)
+    kwargs = {}
+    for name, value in d.items():
+        t = types[name]
+        if dataclasses.is_dataclass(t) and isinstance(value, Mapping):
+            value = config_from_dict(t, value)
+        elif typing.get_origin(t) is tuple and isinstance(value, list):
+            value = tuple(value)
+        kwargs[name] = value
+    return cls(**kwargs)
+
+
+__all__ = ["check_fields", "config_to_dict", "config_from_dict"]

@@ -1,0 +1,69 @@
+"""Config helpers: the first failing check names class, field, expectation and value;
+dict round trips rebuild nested configs and tuples and refuse unknown keys."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import pytest
+
+from nerfels._config import check_fields, config_from_dict, config_to_dict
+from nerfels.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class _Inner:
+    skips: tuple[int, ...] = (2,)
+    width: int = 4
+
+
+@dataclass(frozen=True)
+class _Outer:
+    inner: _Inner = field(default_factory=_Inner)
+    lr: float = 0.1
+    name: str | None = None
+
+    def __post_init__(self) -> None:
+        check_fields(self, [("lr", self.lr > 0, "> 0"),
+                            ("name", self.name is None or bool(self.name), "None or a non-empty string")])
+
+
+def test_check_fields_raises_on_the_first_failing_row():
+    _Outer(lr=0.5)
+    with pytest.raises(ConfigError, match=r"^_Outer\.lr must be > 0, got -1\.0$"):
+        _Outer(lr=-1.0, name="")
+    with pytest.raises(ConfigError, match=r"^_Outer\.name must be None or a non-empty string, got ''$"):
+        _Outer(name="")
+
+
+def test_dict_round_trip_rebuilds_nested_configs_and_tuples():
+    cfg = _Outer(inner=_Inner(skips=(0, 3), width=7), lr=0.25, name="x")
+    d = config_to_dict(cfg)
+    assert d == {"inner": {"skips": [0, 3], "width": 7}, "lr": 0.25, "name": "x"}
+    back = config_from_dict(_Outer, d)
+    assert back == cfg and isinstance(back.inner, _Inner) and back.inner.skips == (0, 3)
+    # missing fields take the class defaults, nested ones too
+    assert config_from_dict(_Outer, {"inner": {"width": 9}}) == _Outer(inner=_Inner(width=9))
+
+
+def test_from_dict_refuses_unknown_keys_at_any_depth():
+    with pytest.raises(ConfigError, match=r"_Outer has no field bogus; its fields are inner, lr, name"):
+        config_from_dict(_Outer, {"bogus": 1})
+    with pytest.raises(ConfigError, match=r"_Inner has no field depth; its fields are skips, width"):
+        config_from_dict(_Outer, {"inner": {"depth": 3}})
+    with pytest.raises(ConfigError, match="mapping"):
+        config_from_dict(_Outer, [1, 2])
+
+
+def test_real_configs_round_trip():
+    from nerfels.render.scene_nerf import SceneNerfConfig
+    from nerfels.train.autodecoder import TrainConfig
+    from nerfels.train.scene import SceneTrainConfig
+
+    for preset in ("cpu", "paper"):
+        for cls in (TrainConfig, SceneTrainConfig, SceneNerfConfig):
+            cfg = cls.preset(preset)
+            d = cfg.to_dict()
+            assert cls.from_dict(d) == cfg
+            assert d["decoder" if cls is not SceneTrainConfig else "model"] is not None
+    assert TrainConfig.preset("cpu").to_dict()["decoder"]["skips"] == [2]
