@@ -261,9 +261,20 @@ def real_section(res_dir: Path, out: Path, figures: Path) -> list[str]:
                 keys = set.intersection(*(keys_of(r) for _, r in sel))
                 sub = [("pnp", {**pnp, "pairs": [q for q in pnp["pairs"] if (q["ref"], q["query"]) in keys]})] + sel
                 lines += [f"### {seq}, {feat}, {len(keys)} pairs", "", paper_table(sub)]
-        curves = out / f"{seq}-sift-compare" / "curves.png"
-        if curves.is_file():
-            shutil.copyfile(curves, figures / f"refine-{seq}.png")
+        # Cumulative curves of the sift runs over the pairs all four share (the nerfels
+        # run covers fewer pairs than the others).
+        runs = [(m, load(res_dir / "pnp" / f"{seq}-sift") if m == "pnp" else load(out / f"{seq}-sift-{m}"))
+                for m in ("pnp", "nerfels", "colour", "planar")]
+        runs = [(m, r) for m, r in runs if r is not None]
+        if len(runs) > 1:
+            from nerfels.eval.report import plot_curves
+
+            keys = set.intersection(*(keys_of(r) for _, r in runs))
+            curves = []
+            for m, r in runs:
+                t, R = errors(r, keys)
+                curves.append((f"{m} / sift", t.tolist(), R.tolist()))
+            plot_curves(curves, figures / f"refine-{seq}.png", t_max_m=0.3, r_max_deg=5.0)
     return lines
 
 

@@ -19,7 +19,7 @@
 #               patch PSNR at the PnP pose on $PSNR_PAIRS pairs per sequence (default 5,
 #               no iterations), final-pose difference after 200 iterations on
 #               $MLP_POSE_PAIRS pairs per sequence (default 5; the MLP renderer costs
-#               ~2 s per iteration here, so this is the expensive part)
+#               ~0.4 s per iteration here, 73 s a pair, so this is the expensive part)
 #     report    nerfels compare per experiment, scripts/refine_report.py: tables and
 #               docs/figures/refine-*.png
 # Needs: runs/results/synth-s0 and runs/results/pairs/*.csv (scripts/results_pnp.sh,
