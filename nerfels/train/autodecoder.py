@@ -305,6 +305,17 @@ def pass_loss(out, batch: Batch, config: TrainConfig) -> LossTerms:
     return LossTerms(total=total, rgb=mse.detach(), alpha=alpha.detach(), depth=depth.detach(), psnr=psnr)
 
 
+def coarse_fine_loss(result, loss_of: Callable[[Any], Any], coarse_weight: float) -> tuple[Any, Tensor]:
+    """NeRF's coarse-to-fine objective of a ``RenderResult``: ``(terms, total)`` with
+    ``terms = loss_of(result.final)`` and ``total = terms.total + coarse_weight *
+    loss_of(result.coarse).total`` when there is a fine pass (else ``terms.total``)."""
+    final = loss_of(result.final)
+    loss = final.total
+    if result.fine is not None and coarse_weight > 0:
+        loss = loss + coarse_weight * loss_of(result.coarse).total
+    return final, loss
+
+
 # ------------------------------------------------------------------------ the trainer
 
 
@@ -322,7 +333,49 @@ class StepStats:
     seconds: float  # training time so far (all sessions of a resumed run)
 
 
-class AutoDecoder:
+class ScheduledTrainer:
+    """What every :func:`fit`-driven trainer shares: the learning-rate schedule over its
+    step and time counters, and the optimiser, counter and RNG state a resumed run needs.
+
+    A subclass sets ``config`` (with ``iters``, ``lr``, ``lr_final_factor``), ``optimizer``,
+    ``generator`` (ray draws), ``render_generator`` (density noise), ``iteration``,
+    ``seconds`` and ``max_seconds``, and implements ``step``.
+    """
+
+    def progress(self) -> float:
+        """Fraction of the run done: steps over ``iters``, or time over ``max_seconds`` if further."""
+        p = self.iteration / self.config.iters
+        if self.max_seconds:
+            p = max(p, self.seconds / self.max_seconds)
+        return min(p, 1.0)
+
+    def current_lr(self) -> float:
+        return learning_rate(self.config, self.progress())
+
+    def _update_lr(self) -> float:
+        """Set the optimiser's rate to the schedule's current one (start of a step); returns it."""
+        lr = self.current_lr()
+        for group in self.optimizer.param_groups:
+            group["lr"] = lr
+        return lr
+
+    def loop_state(self) -> dict:
+        """Optimiser, counters and RNG states: the part of ``state_dict`` besides the weights."""
+        return {"optimizer": self.optimizer.state_dict(), "iteration": self.iteration, "seconds": self.seconds,
+                "max_seconds": self.max_seconds, "generator": self.generator.get_state(),
+                "render_generator": self.render_generator.get_state()}
+
+    def load_loop_state(self, state: Mapping[str, Any]) -> None:
+        """Restore what :meth:`loop_state` returned."""
+        self.optimizer.load_state_dict(state["optimizer"])
+        self.iteration = int(state["iteration"])
+        self.seconds = float(state["seconds"])
+        self.generator.set_state(state["generator"])
+        if self.render_generator.device.type == "cpu":  # a CPU state does not fit a CUDA generator
+            self.render_generator.set_state(state["render_generator"])
+
+
+class AutoDecoder(ScheduledTrainer):
     """Decoder + unit-norm codes + Adam: the state that :meth:`step` advances.
 
     ``iteration`` and ``seconds`` count all sessions of a resumed run; the learning
@@ -350,31 +403,16 @@ class AutoDecoder:
     def n_nerfels(self) -> int:
         return int(self.codes.shape[0])
 
-    def progress(self) -> float:
-        """Fraction of the run done: steps over ``iters``, or time over ``max_seconds`` if further."""
-        p = self.iteration / self.config.iters
-        if self.max_seconds:
-            p = max(p, self.seconds / self.max_seconds)
-        return min(p, 1.0)
-
-    def current_lr(self) -> float:
-        return learning_rate(self.config, self.progress())
-
     def step(self, rays: RaySet) -> StepStats:
         """One Adam step on ``batch_rays`` rays drawn from ``rays``; codes re-projected after."""
         start = time.perf_counter()
         cfg = self.config
-        lr = self.current_lr()
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        lr = self._update_lr()
         batch = draw_batch(rays, cfg.batch_rays, self.generator).to(self.device)
         self.decoder.train()
         result = render_rays(self.decoder, self.codes[batch.nerfel], batch.o, batch.d, cfg.render, train=True,
                              generator=self.render_generator)
-        final = pass_loss(result.final, batch, cfg)
-        loss = final.total
-        if result.fine is not None and cfg.coarse_weight > 0:
-            loss = loss + cfg.coarse_weight * pass_loss(result.coarse, batch, cfg).total
+        final, loss = coarse_fine_loss(result, lambda out: pass_loss(out, batch, cfg), cfg.coarse_weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -387,12 +425,7 @@ class AutoDecoder:
 
     # state for checkpoints (nerfels.train.checkpoint)
     def state_dict(self) -> dict:
-        return {
-            "decoder": self.decoder.state_dict(), "codes": self.codes.detach().cpu().clone(),
-            "optimizer": self.optimizer.state_dict(), "iteration": self.iteration, "seconds": self.seconds,
-            "max_seconds": self.max_seconds, "generator": self.generator.get_state(),
-            "render_generator": self.render_generator.get_state(),
-        }
+        return {"decoder": self.decoder.state_dict(), "codes": self.codes.detach().cpu().clone(), **self.loop_state()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         codes = state["codes"]
@@ -402,12 +435,7 @@ class AutoDecoder:
         self.decoder.load_state_dict(state["decoder"])
         with torch.no_grad():
             self.codes.copy_(codes.to(self.device))
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.iteration = int(state["iteration"])
-        self.seconds = float(state["seconds"])
-        self.generator.set_state(state["generator"])
-        if self.device.type == "cpu":
-            self.render_generator.set_state(state["render_generator"])
+        self.load_loop_state(state)
 
 
 # ------------------------------------------------------------------------ the loop

@@ -15,7 +15,6 @@ interrupted run leaves the previous checkpoint intact.
 
 from __future__ import annotations
 
-import os
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -23,6 +22,7 @@ from typing import Any, Mapping
 import numpy as np
 import torch
 
+from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.render import NerfelDecoder
 from nerfels.train.autodecoder import AutoDecoder, NerfelModel, TrainConfig
@@ -31,8 +31,63 @@ FORMAT = "nerfels-model"
 VERSION = 1
 
 
+def write_checkpoint_file(path: str | Path, blob: Mapping[str, Any]) -> Path:
+    """``torch.save`` ``blob`` to ``path`` atomically (``nerfels.atomic``: an interrupted
+    write leaves the previous file intact), creating the folder; returns the path."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with atomic_write(path, "wb") as f:
+        torch.save(blob, f)
+    return path
+
+
+def read_checkpoint_file(path: str | Path, format: str, version: int, kind: str, missing_hint: str,
+                         hints: Mapping[str, str] | None = None) -> dict:
+    """The dict in ``path``, checked to be ``format`` at ``version``.
+
+    ``DatasetError`` naming the file when it is missing (``missing_hint`` says how to make
+    one), unreadable, another format (``hints[found_format]`` is appended, e.g. which
+    method reads it) or another version; ``kind`` names the file in the messages.
+    """
+    path = Path(path)
+    if not path.is_file():
+        raise DatasetError(path, f"{kind} file is missing ({missing_hint})")
+    try:
+        # numpy arrays and RNG states are stored too, so this is not weights_only
+        blob = torch.load(path, map_location="cpu", weights_only=False)
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise DatasetError(path, f"could not be read as a torch checkpoint ({type(exc).__name__}: {exc})") from None
+    if not isinstance(blob, dict) or blob.get("format") != format:
+        found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
+        hint = (hints or {}).get(found, "")
+        raise DatasetError(path, f"is not a {kind} (expected format {format!r}, found {found!r}){hint}")
+    if blob.get("version") != version:
+        raise DatasetError(path, f"has {kind} format version {blob.get('version')}, this code reads {version}")
+    return blob
+
+
+class TrainedCounters:
+    """``iteration``, ``seconds`` and the resume time limit of a checkpoint dataclass with
+    ``trainer_state`` (None when it was saved without one) and ``meta`` fields."""
+
+    @property
+    def iteration(self) -> int:
+        return int(self.trainer_state["iteration"]) if self.trainer_state else int(self.meta.get("iteration", 0))
+
+    @property
+    def seconds(self) -> float:
+        return float(self.trainer_state["seconds"]) if self.trainer_state else float(self.meta.get("seconds", 0.0))
+
+    def resume_max_seconds(self, max_seconds: float | None, file: str) -> float | None:
+        """The time limit of a resumed run: ``max_seconds``, else the stored one;
+        DatasetError naming ``file`` when there is no trainer state to resume from."""
+        if self.trainer_state is None:
+            raise DatasetError(file, "holds no trainer state to resume from")
+        return max_seconds if max_seconds is not None else self.trainer_state.get("max_seconds")
+
+
 @dataclass(frozen=True, eq=False)
-class Checkpoint:
+class Checkpoint(TrainedCounters):
     """Everything in a ``model.pt`` (module docstring)."""
 
     config: TrainConfig
@@ -44,14 +99,6 @@ class Checkpoint:
     mined_path: str | None
     history: list = field(default_factory=list)
     meta: Mapping[str, Any] = field(default_factory=dict)
-
-    @property
-    def iteration(self) -> int:
-        return int(self.trainer_state["iteration"]) if self.trainer_state else int(self.meta.get("iteration", 0))
-
-    @property
-    def seconds(self) -> float:
-        return float(self.trainer_state["seconds"]) if self.trainer_state else float(self.meta.get("seconds", 0.0))
 
     def model(self) -> NerfelModel:
         """The frozen model (decoder in eval mode, no gradients)."""
@@ -69,8 +116,6 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
                     mined_path: str | None = None, history: list | None = None,
                     meta: Mapping[str, Any] | None = None) -> Path:
     """Write ``path`` atomically from the trainer's current state; returns the path."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     state = trainer.state_dict()
     blob = {
         "format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
@@ -80,30 +125,12 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
         "history": [list(h) for h in (history or [])],
         "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds},
     }
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_checkpoint_file(path, blob)
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
     """Read a ``model.pt`` written by :func:`save_checkpoint`."""
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(path, "model file is missing (train one with `nerfels train`)")
-    try:
-        # numpy arrays and RNG states are stored too, so this is not weights_only
-        blob = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many types for a corrupt file
-        raise DatasetError(path, f"could not be read as a torch checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        raise DatasetError(path, f"is not a nerfels model (expected format {FORMAT!r}, found "
-                                 f"{blob.get('format') if isinstance(blob, dict) else type(blob).__name__!r})")
-    if blob.get("version") != VERSION:
-        raise DatasetError(path, f"has model format version {blob.get('version')}, this code reads {VERSION}")
+    blob = read_checkpoint_file(path, FORMAT, VERSION, "nerfels model", "train one with `nerfels train`")
     return Checkpoint(config=TrainConfig.from_dict(blob["config"]), decoder_state=blob["decoder"],
                       codes=blob["codes"], T_world_nerfel=np.asarray(blob["T_world_nerfel"], np.float64),
                       radius=float(blob["radius"]), trainer_state=blob.get("trainer"),
@@ -119,9 +146,7 @@ def load_model(path: str | Path) -> NerfelModel:
 def resume_trainer(checkpoint: Checkpoint, *, device: str | torch.device = "cpu",
                    max_seconds: float | None = None) -> AutoDecoder:
     """A trainer restored from ``checkpoint`` (optimiser moments, iteration, RNG states)."""
-    if checkpoint.trainer_state is None:
-        raise DatasetError("model.pt", "holds no trainer state to resume from")
     trainer = AutoDecoder(checkpoint.config, int(checkpoint.codes.shape[0]), device=device,
-                          max_seconds=max_seconds if max_seconds is not None else checkpoint.trainer_state.get("max_seconds"))
+                          max_seconds=checkpoint.resume_max_seconds(max_seconds, "model.pt"))
     trainer.load_state_dict(checkpoint.trainer_state)
     return trainer

@@ -34,7 +34,6 @@ steps with a progress bar and observers; ``nerfels train-scene`` drives it all.
 from __future__ import annotations
 
 import dataclasses
-import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -47,6 +46,8 @@ from torch import Tensor
 from nerfels._config import check_fields, config_from_dict, config_to_dict
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
+from nerfels.train.autodecoder import ScheduledTrainer, coarse_fine_loss
+from nerfels.train.checkpoint import TrainedCounters, read_checkpoint_file, write_checkpoint_file
 from nerfels.train.validate import psnr_from_mse
 
 FORMAT = "nerfels-scene-nerf"
@@ -278,7 +279,7 @@ class SceneStepStats:
     seconds: float
 
 
-class SceneTrainer:
+class SceneTrainer(ScheduledTrainer):
     """Scene NeRF + Adam: the state that :meth:`step` advances (a ``fit``-compatible trainer).
 
     ``iteration`` and ``seconds`` count every session of a resumed run; the learning
@@ -296,29 +297,15 @@ class SceneTrainer:
         self.iteration = 0
         self.seconds = 0.0
 
-    def progress(self) -> float:
-        p = self.iteration / self.config.iters
-        if self.max_seconds:
-            p = max(p, self.seconds / self.max_seconds)
-        return min(p, 1.0)
-
-    def current_lr(self) -> float:
-        return self.config.lr * self.config.lr_final_factor ** self.progress()
-
     def step(self, frames: FrameSet) -> SceneStepStats:
         """One Adam step on ``batch_rays`` rays drawn from ``frames``."""
         start = time.perf_counter()
         cfg = self.config
-        lr = self.current_lr()
-        for group in self.optimizer.param_groups:
-            group["lr"] = lr
+        lr = self._update_lr()
         batch = draw_rays(frames, cfg.batch_rays, self.generator)
         self.model.decoder.train()
         result = self.model.render(batch.o, batch.d, train=True, generator=self.render_generator)
-        final = scene_loss(result.final, batch, cfg)
-        loss = final.total
-        if result.fine is not None and cfg.coarse_weight > 0:
-            loss = loss + cfg.coarse_weight * scene_loss(result.coarse, batch, cfg).total
+        final, loss = coarse_fine_loss(result, lambda out: scene_loss(out, batch, cfg), cfg.coarse_weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()
@@ -329,17 +316,11 @@ class SceneTrainer:
 
     def state_dict(self) -> dict:
         return {"decoder": {k: v.detach().clone() for k, v in self.model.decoder.state_dict().items()},
-                "optimizer": self.optimizer.state_dict(), "iteration": self.iteration, "seconds": self.seconds,
-                "max_seconds": self.max_seconds, "generator": self.generator.get_state(),
-                "render_generator": self.render_generator.get_state()}
+                **self.loop_state()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         self.model.decoder.load_state_dict(state["decoder"])
-        self.optimizer.load_state_dict(state["optimizer"])
-        self.iteration = int(state["iteration"])
-        self.seconds = float(state["seconds"])
-        self.generator.set_state(state["generator"])
-        self.render_generator.set_state(state["render_generator"])
+        self.load_loop_state(state)
 
 
 # ------------------------------------------------------------------------ validation
@@ -416,7 +397,7 @@ def comparison_image(model: SceneNerf, frames: FrameSet, chunk: int = 8192) -> n
 
 
 @dataclass(frozen=True, eq=False)
-class SceneCheckpoint:
+class SceneCheckpoint(TrainedCounters):
     """Everything in a ``scene_nerf.pt``."""
 
     config: SceneTrainConfig
@@ -425,14 +406,6 @@ class SceneCheckpoint:
     trainer_state: Mapping[str, Any] | None
     history: list = field(default_factory=list)
     meta: Mapping[str, Any] = field(default_factory=dict)
-
-    @property
-    def iteration(self) -> int:
-        return int(self.trainer_state["iteration"]) if self.trainer_state else int(self.meta.get("iteration", 0))
-
-    @property
-    def seconds(self) -> float:
-        return float(self.trainer_state["seconds"]) if self.trainer_state else float(self.meta.get("seconds", 0.0))
 
     def model(self) -> SceneNerf:
         """The frozen model (decoder in eval mode, no gradients)."""
@@ -443,48 +416,26 @@ class SceneCheckpoint:
 
     def trainer(self, max_seconds: float | None = None) -> SceneTrainer:
         """A trainer restored to this checkpoint (optimiser, iteration, RNG states)."""
-        if self.trainer_state is None:
-            raise DatasetError("scene_nerf.pt", "holds no trainer state to resume from")
-        tr = SceneTrainer(self.config, self.bounds, max_seconds=max_seconds if max_seconds is not None
-                          else self.trainer_state.get("max_seconds"))
+        tr = SceneTrainer(self.config, self.bounds, max_seconds=self.resume_max_seconds(max_seconds, "scene_nerf.pt"))
         tr.load_state_dict(self.trainer_state)
         return tr
 
 
 def save_scene_checkpoint(path: str | Path, trainer: SceneTrainer, *, history: list | None = None,
                           meta: Mapping[str, Any] | None = None) -> Path:
-    """Write ``path`` atomically (a temporary sibling, then ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
+    """Write ``path`` atomically (``nerfels.train.checkpoint.write_checkpoint_file``)."""
     state = trainer.state_dict()
     blob = {"format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
             "bounds": trainer.model.bounds.to_dict(), "decoder": state["decoder"], "trainer": state,
             "history": [list(h) for h in (history or [])],
             "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds}}
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        torch.save(blob, tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-    return path
+    return write_checkpoint_file(path, blob)
 
 
 def load_scene_checkpoint(path: str | Path) -> SceneCheckpoint:
     """Read a ``scene_nerf.pt``; DatasetError naming the file if it is missing or not one."""
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(path, "scene NeRF file is missing (train one with `nerfels train-scene`)")
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=False)  # RNG states are stored too
-    except Exception as exc:  # torch raises many types for a corrupt file
-        raise DatasetError(path, f"could not be read as a torch checkpoint ({type(exc).__name__}: {exc})") from None
-    if not isinstance(blob, dict) or blob.get("format") != FORMAT:
-        found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
-        hint = " (a Nerfel model.pt: use it with --method nerfels)" if found == "nerfels-model" else ""
-        raise DatasetError(path, f"is not a scene NeRF (expected format {FORMAT!r}, found {found!r}){hint}")
-    if blob.get("version") != VERSION:
-        raise DatasetError(path, f"has scene NeRF format version {blob.get('version')}, this code reads {VERSION}")
+    blob = read_checkpoint_file(path, FORMAT, VERSION, "scene NeRF", "train one with `nerfels train-scene`",
+                                hints={"nerfels-model": " (a Nerfel model.pt: use it with --method nerfels)"})
     try:
         return SceneCheckpoint(config=SceneTrainConfig.from_dict(blob["config"]),
                                bounds=SceneBounds.from_dict(blob["bounds"]), decoder_state=blob["decoder"],
