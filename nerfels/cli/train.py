@@ -60,29 +60,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    import os
     import time
     from pathlib import Path
 
     import numpy as np
-    import torch
 
+    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resumed, run_limits, write_report
     from nerfels.errors import ConfigError
     from nerfels.mining import MinedSet, MiningConfig, mine_dataset
-    from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, fit, load_checkpoint, resume_trainer,
+    from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, resume_trainer,
                                save_checkpoint, validate, validation_rows)
 
     out = Path(args.out)
     progress = not args.quiet
-    if args.iters is not None and args.iters < 1:
-        raise ConfigError(f"--iters must be >= 1, got {args.iters}")
-    if args.minutes is not None and not args.minutes > 0:
-        raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
-    torch.set_num_threads(args.threads)
-    max_seconds = None if args.minutes is None else 60.0 * args.minutes
+    max_seconds = run_limits(args)
 
     # ---- data
     if args.mined:
@@ -101,15 +92,11 @@ def run(args: argparse.Namespace) -> int:
         ckpt = load_checkpoint(out)
         trainer = resume_trainer(ckpt, device=args.device, max_seconds=max_seconds)
         history = [tuple(h) for h in ckpt.history]
-        if args.iters is not None:
-            trainer.config = trainer.config.replace(iters=args.iters)
-        print(f"resumed {out} at iteration {trainer.iteration} ({trainer.seconds:.0f} s trained)")
+        resumed(trainer, args, out)
     else:
         if args.resume:
             print(f"--resume: {out} does not exist yet, starting a new run")
-        iters = args.iters if args.iters is not None else (10**9 if max_seconds else 20000)
-        over = {} if args.batch_rays is None else {"batch_rays": args.batch_rays}
-        config = TrainConfig.preset(args.preset, lr=args.lr, iters=iters, seed=args.seed, **over)
+        config = TrainConfig.preset(args.preset, **preset_overrides(args, max_seconds))
         config = config.replace(render=config.render.replace(radius=float(mined.radius)))
         trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
     if trainer.n_nerfels != mined.n_nerfels:
@@ -139,14 +126,7 @@ def run(args: argparse.Namespace) -> int:
             checkpoint()
             last["ckpt_it"], last["ckpt_t"] = tr.iteration, time.monotonic()
 
-    max_iters = args.iters if args.iters is not None else (None if max_seconds else cfg.iters)
-    try:
-        result = fit(trainer, rays, max_iters=max_iters, max_seconds=max_seconds, observers=[observer],
-                     progress=progress)
-    except KeyboardInterrupt:
-        checkpoint()
-        print(f"interrupted: checkpoint at iteration {trainer.iteration} in {out}; continue with --resume")
-        raise
+    result = fit_with_checkpoint(trainer, rays, args, max_seconds, observer, checkpoint, out, progress)
 
     # ---- final validation, reports
     final_rows = validation_rows(mined, args.final_val_crops, seed=0)
@@ -199,9 +179,7 @@ def run(args: argparse.Namespace) -> int:
         cv2.imwrite(str(out.with_suffix(".strip.png")), strip[..., ::-1])
         report["strip"] = {"png": out.with_suffix(".strip.png").name, "rows": pick.tolist()}
     js = out.with_suffix(".json")
-    tmp = js.with_name(f".{js.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(report, indent=2, default=_json_default) + "\n")
-    os.replace(tmp, js)
+    write_report(js, report, default=_json_default)
     print(rep.baseline_table())
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
           f"-> {out}, {js.name}")

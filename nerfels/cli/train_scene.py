@@ -57,31 +57,23 @@ def _pick(n: int, k: int):
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-    import os
     import time
     from pathlib import Path
 
-    import torch
     from tqdm import tqdm
 
+    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resumed, run_limits, write_report
     from nerfels.data import open_sequence
     from nerfels.errors import ConfigError
-    from nerfels.train.autodecoder import fit
     from nerfels.train.scene import (FrameSet, SceneTrainConfig, SceneTrainer, comparison_image,
                                      load_scene_checkpoint, save_scene_checkpoint, scene_bounds, split_frames,
                                      validate_scene)
 
     out = Path(args.out)
     progress = not args.quiet
-    for name, value, ok in (("--iters", args.iters, args.iters is None or args.iters >= 1),
-                            ("--minutes", args.minutes, args.minutes is None or args.minutes > 0),
-                            ("--threads", args.threads, args.threads >= 1),
-                            ("--max-frames", args.max_frames, args.max_frames is None or args.max_frames >= 2)):
-        if not ok:
-            raise ConfigError(f"{name} must be positive (--max-frames at least 2), got {value}")
-    torch.set_num_threads(args.threads)
-    max_seconds = None if args.minutes is None else 60.0 * args.minutes
+    max_seconds = run_limits(args)
+    if args.max_frames is not None and args.max_frames < 2:
+        raise ConfigError(f"--max-frames must be at least 2 (one to train on, one to hold out), got {args.max_frames}")
 
     seq = open_sequence(args.dataset, format=args.format, max_frames=args.max_frames)
     history: list = []
@@ -89,18 +81,14 @@ def run(args: argparse.Namespace) -> int:
         ckpt = load_scene_checkpoint(out)
         trainer = ckpt.trainer(max_seconds=max_seconds)
         history = list(ckpt.history)
-        if args.iters is not None:
-            trainer.config = trainer.config.replace(iters=args.iters)
-        print(f"resumed {out} at iteration {trainer.iteration} ({trainer.seconds:.0f} s trained)")
+        resumed(trainer, args, out)
         cfg = trainer.config
     else:
         if args.resume:
             print(f"--resume: {out} does not exist yet, starting a new run")
-        iters = args.iters if args.iters is not None else (10**9 if max_seconds else 20000)
-        over = {} if args.batch_rays is None else {"batch_rays": args.batch_rays}
-        cfg = SceneTrainConfig.preset(args.preset, lr=args.lr, iters=iters, seed=args.seed,
-                                      depth_weight=args.depth_weight, downsample=args.downsample,
-                                      val_stride=args.val_stride, val_downsample=args.val_downsample, **over)
+        cfg = SceneTrainConfig.preset(args.preset, depth_weight=args.depth_weight, downsample=args.downsample,
+                                      val_stride=args.val_stride, val_downsample=args.val_downsample,
+                                      **preset_overrides(args, max_seconds))
         trainer = None
     train_idx, val_idx = split_frames(len(seq), cfg.val_stride)
     t0 = time.perf_counter()
@@ -145,14 +133,7 @@ def run(args: argparse.Namespace) -> int:
             checkpoint()
             last["ckpt"] = time.monotonic()
 
-    max_iters = args.iters if args.iters is not None else (None if max_seconds else cfg.iters)
-    try:
-        result = fit(trainer, frames, max_iters=max_iters, max_seconds=max_seconds, observers=[observer],
-                     progress=progress)
-    except KeyboardInterrupt:
-        checkpoint()
-        print(f"interrupted: checkpoint at iteration {trainer.iteration} in {out}; continue with --resume")
-        raise
+    result = fit_with_checkpoint(trainer, frames, args, max_seconds, observer, checkpoint, out, progress)
 
     report: dict = {"iters": trainer.iteration, "seconds": round(trainer.seconds, 2), "stopped": result.stopped,
                     "steps_per_second": trainer.iteration / max(trainer.seconds, 1e-9), "preset": args.preset,
@@ -175,9 +156,7 @@ def run(args: argparse.Namespace) -> int:
     checkpoint()
     report["history"] = [list(h) for h in history]
     js = out.with_suffix(".json")
-    tmp = js.with_name(f".{js.name}.tmp-{os.getpid()}")
-    tmp.write_text(json.dumps(report, indent=2) + "\n")
-    os.replace(tmp, js)
+    write_report(js, report)
     summary = rep.summary() if val_all is not None else "no held-out frames"
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {summary} -> {out}, {js.name}")
     return 0

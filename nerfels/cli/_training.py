@@ -1,0 +1,73 @@
+"""Pieces shared by the training subcommands ``train`` and ``train-scene`` (not a
+subcommand: the leading underscore keeps it out of discovery).
+
+Both take ``--iters``, ``--minutes``, ``--threads``, ``--resume``, ``--preset``, ``--lr``,
+``--batch-rays`` and ``--seed``; with neither ``--iters`` nor ``--minutes`` a run is 20000
+steps, with ``--minutes`` alone the learning rate decays over the time.
+"""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+from typing import Any, Callable
+
+DEFAULT_ITERS = 20000
+
+
+def run_limits(args: argparse.Namespace) -> float | None:
+    """Check ``--iters``, ``--minutes``, ``--threads`` (ConfigError naming the flag), set
+    torch's thread count; returns the time limit in seconds (None without ``--minutes``)."""
+    import torch
+
+    from nerfels.errors import ConfigError
+
+    if args.iters is not None and args.iters < 1:
+        raise ConfigError(f"--iters must be >= 1, got {args.iters}")
+    if args.minutes is not None and not args.minutes > 0:
+        raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
+    if args.threads < 1:
+        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    torch.set_num_threads(args.threads)
+    return None if args.minutes is None else 60.0 * args.minutes
+
+
+def preset_overrides(args: argparse.Namespace, max_seconds: float | None) -> dict[str, Any]:
+    """Config fields a new run takes from the flags: ``lr``, ``seed``, ``iters`` (``--iters``,
+    else effectively unbounded under ``--minutes``, else 20000) and ``batch_rays`` if given."""
+    iters = args.iters if args.iters is not None else (10**9 if max_seconds else DEFAULT_ITERS)
+    over = {} if args.batch_rays is None else {"batch_rays": args.batch_rays}
+    return {"lr": args.lr, "iters": iters, "seed": args.seed, **over}
+
+
+def resumed(trainer: Any, args: argparse.Namespace, out: Path) -> None:
+    """A resumed trainer takes a new ``--iters`` (the schedule's length); says where it stands."""
+    if args.iters is not None:
+        trainer.config = trainer.config.replace(iters=args.iters)
+    print(f"resumed {out} at iteration {trainer.iteration} ({trainer.seconds:.0f} s trained)")
+
+
+def fit_with_checkpoint(trainer: Any, data: Any, args: argparse.Namespace, max_seconds: float | None,
+                        observer: Callable, checkpoint: Callable[[], None], out: Path, progress: bool):
+    """``nerfels.train.fit`` to ``--iters`` / ``--minutes`` (else the config's ``iters``);
+    Ctrl-C writes a checkpoint before it ends the run.  Returns the ``FitResult``."""
+    from nerfels.train.autodecoder import fit
+
+    max_iters = args.iters if args.iters is not None else (None if max_seconds else trainer.config.iters)
+    try:
+        return fit(trainer, data, max_iters=max_iters, max_seconds=max_seconds, observers=[observer],
+                   progress=progress)
+    except KeyboardInterrupt:
+        checkpoint()
+        print(f"interrupted: checkpoint at iteration {trainer.iteration} in {out}; continue with --resume")
+        raise
+
+
+def write_report(path: Path, report: dict, default: Callable | None = None) -> None:
+    """``report`` as indented JSON at ``path``, atomically."""
+    import json
+
+    from nerfels.atomic import atomic_write
+
+    with atomic_write(path) as f:
+        f.write(json.dumps(report, indent=2, default=default) + "\n")
