@@ -282,7 +282,7 @@ def runtime_section(res_dir: Path, out: Path) -> tuple[list[str], dict]:
     runs = []
     for seq in SEQS:
         for feat in ("sift", "disk", "aliked+lightglue"):
-            for m in ("nerfels", "colour", "planar"):
+            for m in ("pnp", "nerfels", "colour", "planar"):
                 runs.append((f"{seq}, {feat}, {m}", out / f"{seq}-{feat}-{m}"))
     for n in NOISES:
         runs.append((f"synthetic {n} px, nerfels", out / "synth" / f"nerfels-noise{n}"))
