@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces docs/results-ablations.md (issue 7, "Ablations"; paper section 6.3):
+# Reproduces docs/results.md §5 (issue 7, "Ablations"; paper section 6.3):
 #   1. photometric-only joint optimisation (reprojection=false) vs the full joint, from
 #      the PnP pose (initial errors < 0.25 m) and from the PnP pose moved by 0.6 m / 5 deg
 #      (initial errors > 0.5 m), HoloLens, SIFT, the `nerfels` method;

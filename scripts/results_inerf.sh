@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces docs/results-inerf.md (issue 7, "iNeRF on a full-scene NeRF").
+# Reproduces docs/results.md §4 (issue 7, "iNeRF on a full-scene NeRF").
 #
 # Usage: bash scripts/results_inerf.sh [STAGE ...]
 #   stages (default: all, in this order):

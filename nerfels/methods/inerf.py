@@ -38,7 +38,7 @@ optimiser, lr 0.01, decay 0.8 per 100 steps, 300 iterations, 2048 rays, the mode
 coarse + fine samples) and ``cpu`` (100 iterations of 512 rays, coarse samples only --
 the shared coarse/fine MLP of the `cpu` scene NeRF is trained on both passes, so its
 coarse pass is a trained renderer too -- about 1/12 of the work: what the CPU budget of
-this project's evaluation allows; ``docs/results-inerf.md`` measures both speeds).
+this project's evaluation allows; ``docs/results.md`` §4 measures both speeds).
 
 Options (``context.options``; strings are converted): ``preset``, every ``InerfConfig``
 field by name (``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``batch_rays``,
