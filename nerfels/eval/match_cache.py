@@ -30,14 +30,13 @@ from __future__ import annotations
 import dataclasses
 import hashlib
 import json
-import os
-import tempfile
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from nerfels.atomic import atomic_write
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
@@ -171,14 +170,8 @@ class MatchCache:
             "query_desc": matches.kp_query.descriptors,
             "idx_ref": matches.idx_ref, "idx_query": matches.idx_query, "scores": matches.scores,
         }
-        fd, tmp = tempfile.mkstemp(prefix=f".{key[:16]}.", suffix=".npz.tmp", dir=self.root)
-        try:
-            with os.fdopen(fd, "wb") as f:
-                np.savez(f, meta=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
-            os.replace(tmp, self.path(key))
-        except BaseException:
-            Path(tmp).unlink(missing_ok=True)
-            raise
+        with atomic_write(self.path(key), "wb") as f:
+            np.savez(f, meta=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
         return self.path(key)
 
 
