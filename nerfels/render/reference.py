@@ -43,7 +43,9 @@ def _sphere_near_far(o: Tensor, d: Tensor, radius: float) -> tuple[Tensor, Tenso
     return near, t1
 
 
-def _intervals(ts: list[Tensor], near: Tensor, far: Tensor) -> list[Tensor]:
+def ray_intervals(ts: list[Tensor], near: Tensor, far: Tensor) -> list[Tensor]:
+    """The length each sorted sample ``ts[i]`` of ``[near, far]`` stands for: from the
+    midpoint with its left neighbour (or ``near``) to the one with its right (or ``far``)."""
     out = []
     for i in range(len(ts)):
         lo = near if i == 0 else (ts[i - 1] + ts[i]) / 2
@@ -52,7 +54,7 @@ def _intervals(ts: list[Tensor], near: Tensor, far: Tensor) -> list[Tensor]:
     return out
 
 
-def _inverse_cdf(edges: list[Tensor], weights: list[float], n: int) -> list[Tensor]:
+def inverse_cdf(edges: list[Tensor], weights: list[float], n: int) -> list[Tensor]:
     """Deterministic inverse-CDF samples at ``u = i / (n - 1)`` (``u = 0`` when ``n = 1``)."""
     w = [wi + _PDF_EPS for wi in weights]
     total = sum(w)
@@ -70,8 +72,8 @@ def _inverse_cdf(edges: list[Tensor], weights: list[float], n: int) -> list[Tens
     return samples
 
 
-def _composite_ray(samples: list[tuple[Tensor, Tensor, Tensor, Tensor, tuple[int, int]]],
-                   ) -> tuple[Tensor, Tensor, Tensor, dict[tuple[int, int], Tensor]]:
+def composite_ray(samples: list[tuple[Tensor, Tensor, Tensor, Tensor, tuple[int, int]]],
+                  ) -> tuple[Tensor, Tensor, Tensor, dict[tuple[int, int], Tensor]]:
     """``samples``: ``(t, delta_metric, sigma, rgb, key)``; returns rgb, alpha, t and w by key."""
     samples = sorted(samples, key=lambda s: float(s[0].detach()))
     transmittance = 1.0
@@ -102,12 +104,12 @@ def _render_ray(decoder: RadianceField, hits: list[tuple[int, Tensor, Tensor, Te
         for k, ts in ts_by_k.items():
             o, d, code, near, far = spans[k]
             norm = torch.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
-            for i, (t, delta) in enumerate(zip(ts, _intervals(ts, near, far))):
+            for i, (t, delta) in enumerate(zip(ts, ray_intervals(ts, near, far))):
                 sigma, colour = decoder((o + t * d) / config.radius, d / norm, code, fine=fine)
                 samples.append((t, delta * norm, sigma, colour, (k, i)))
         if not samples:
             return (like.new_zeros(3), zero, zero), {}
-        rgb, alpha, t_acc, w = _composite_ray(samples)
+        rgb, alpha, t_acc, w = composite_ray(samples)
         return (rgb, alpha, t_acc), w
 
     n = config.n_coarse
@@ -120,7 +122,7 @@ def _render_ray(decoder: RadianceField, hits: list[tuple[int, Tensor, Tensor, Te
     fine_t = {}
     for k, (o, d, code, near, far) in spans.items():
         edges = [near + (far - near) * i / n for i in range(n + 1)]
-        ts = _inverse_cdf(edges, [float(w_coarse[(k, i)].detach()) for i in range(n)], config.n_fine)
+        ts = inverse_cdf(edges, [float(w_coarse[(k, i)].detach()) for i in range(n)], config.n_fine)
         if config.fine_includes_coarse:
             ts = ts + coarse_t[k]
         fine_t[k] = sorted(ts, key=lambda t: float(t.detach()))

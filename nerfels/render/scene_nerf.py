@@ -56,7 +56,7 @@ from torch import Tensor
 from nerfels._config import config_from_dict, config_to_dict
 from nerfels.errors import ConfigError
 from nerfels.render.decoder import DecoderConfig, NerfelDecoder, RadianceField
-from nerfels.render.volume import RenderConfig, RenderResult, _check_rays, _Pairs, _render_pairs
+from nerfels.render.volume import RayPairs, RenderConfig, RenderResult, check_rays, render_pairs
 
 SCENE_CODE_DIM = 1  # the fixed, zero code (module docstring)
 _DIR_EPS = 1e-12  # |d_i| below this is treated as parallel to slab i
@@ -297,7 +297,7 @@ class SceneNerf:
                render_config: RenderConfig | None = None) -> RenderResult:
         """Render world rays (module docstring); ``render_config`` overrides the sample
         counts (its ``radius`` is ignored: the scale is the scene's)."""
-        _check_rays(rays_o, rays_d)
+        check_rays(rays_o, rays_d)
         config = self._render_config if render_config is None else render_config.replace(radius=self.bounds.scale)
         batch_shape = rays_o.shape[:-1]
         T = torch.as_tensor(self.bounds.matrix, dtype=rays_o.dtype, device=rays_o.device)
@@ -306,10 +306,10 @@ class SceneNerf:
         near, far, hit = box_near_far(o, d, b.half_extent, b.near, b.far)
         ray_index = torch.nonzero(hit, as_tuple=True)[0]
         code = self.code(o)
-        pairs = _Pairs(ray_index=ray_index, nerfel_index=torch.zeros_like(ray_index), o=o[ray_index],
+        pairs = RayPairs(ray_index=ray_index, nerfel_index=torch.zeros_like(ray_index), o=o[ray_index],
                        d=d[ray_index], near=near[ray_index], far=far[ray_index],
                        code=code.expand(ray_index.numel(), SCENE_CODE_DIM))
-        return _render_pairs(self.decoder, pairs, o.shape[0], batch_shape, config, train, generator)
+        return render_pairs(self.decoder, pairs, o.shape[0], batch_shape, config, train, generator)
 
     @torch.no_grad()
     def render_image(self, K: np.ndarray,  # [3, 3]
@@ -356,7 +356,7 @@ def render_scene_reference(decoder: RadianceField,
     Box entry and exit are written out per axis with python comparisons; ``config``'s
     ``radius`` is ignored (points are divided by ``bounds.scale``).
     """
-    from nerfels.render.reference import _composite_ray, _intervals, _inverse_cdf
+    from nerfels.render.reference import composite_ray, inverse_cdf, ray_intervals
 
     T = torch.as_tensor(bounds.matrix, dtype=rays_o.dtype)
     R, tr = T[:3, :3], T[:3, 3]
@@ -395,10 +395,10 @@ def render_scene_reference(decoder: RadianceField,
 
         def shade(ts: list[Tensor], is_fine: bool):
             samples = []
-            for i, (t, delta) in enumerate(zip(ts, _intervals(ts, t0, t1))):
+            for i, (t, delta) in enumerate(zip(ts, ray_intervals(ts, t0, t1))):
                 sigma, colour = decoder((o + t * d) / scale, d / norm, code, fine=is_fine)
                 samples.append((t, delta * norm, sigma, colour, (0, i)))
-            return _composite_ray(samples)
+            return composite_ray(samples)
 
         n = config.n_coarse
         ts_c = [t0 + (t1 - t0) * (i + 0.5) / n for i in range(n)]
@@ -406,7 +406,7 @@ def render_scene_reference(decoder: RadianceField,
         coarse.append((rgb, alpha, t_acc))
         if config.n_fine > 0:
             edges = [t0 + (t1 - t0) * i / n for i in range(n + 1)]
-            ts_f = _inverse_cdf(edges, [float(w[(0, i)].detach()) for i in range(n)], config.n_fine)
+            ts_f = inverse_cdf(edges, [float(w[(0, i)].detach()) for i in range(n)], config.n_fine)
             if config.fine_includes_coarse:
                 ts_f = ts_f + ts_c
             ts_f = sorted(ts_f, key=lambda t: float(t.detach()))

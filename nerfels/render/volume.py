@@ -152,8 +152,10 @@ class RenderResult:
 
 
 @dataclass(frozen=True)
-class _Pairs:
-    """(ray, Nerfel) pairs whose ray meets the sphere, ordered by ray, in the Nerfel frame."""
+class RayPairs:
+    """(ray, field) pairs whose ray meets the field's bounds, ordered by ray, in the
+    field's frame: what :func:`render_pairs` renders (Nerfels: the sphere and the Nerfel
+    frame; ``nerfels.render.scene_nerf``: the scene box and the scene frame)."""
 
     ray_index: Tensor  # [P] long, non-decreasing
     nerfel_index: Tensor  # [P] long
@@ -164,7 +166,9 @@ class _Pairs:
     code: Tensor  # [P, d_c]
 
 
-def _check_rays(rays_o: Tensor, rays_d: Tensor) -> None:
+def check_rays(rays_o: Tensor, rays_d: Tensor) -> None:
+    """ValueError unless ``rays_o`` and ``rays_d`` are both ``[..., 3]`` of one shape and
+    every direction has non-zero length."""
     if rays_o.shape[-1:] != (3,) or rays_o.shape != rays_d.shape:
         raise ValueError(f"rays_o and rays_d must both be [..., 3] of the same shape, got "
                          f"{tuple(rays_o.shape)} and {tuple(rays_d.shape)}")
@@ -220,7 +224,7 @@ def composite(tau: Tensor,  # [P, S] optical depths sigma_i delta_i |d|
     return out_rgb, out_alpha, out_t, weights
 
 
-def _shade(decoder: RadianceField, pairs: _Pairs, t: Tensor,  # [P, S]
+def _shade(decoder: RadianceField, pairs: RayPairs, t: Tensor,  # [P, S]
            n_rays: int, batch_shape: torch.Size, config: RenderConfig, *, fine: bool, train: bool,
            generator: torch.Generator | None) -> RenderOutput:
     """Evaluate the decoder at samples ``t`` of every pair and composite per ray."""
@@ -241,8 +245,8 @@ def _shade(decoder: RadianceField, pairs: _Pairs, t: Tensor,  # [P, S]
                         ray_index=pairs.ray_index, nerfel_index=pairs.nerfel_index)
 
 
-def _render_pairs(decoder: RadianceField, pairs: _Pairs, n_rays: int, batch_shape: torch.Size,
-                  config: RenderConfig, train: bool, generator: torch.Generator | None) -> RenderResult:
+def render_pairs(decoder: RadianceField, pairs: RayPairs, n_rays: int, batch_shape: torch.Size,
+                 config: RenderConfig, train: bool, generator: torch.Generator | None) -> RenderResult:
     """Coarse pass, then (``n_fine > 0``) importance sampling and the fine pass."""
     t_coarse = stratified_samples(pairs.near, pairs.far, config.n_coarse, jitter=train, generator=generator)
     coarse = _shade(decoder, pairs, t_coarse, n_rays, batch_shape, config, fine=False, train=train,
@@ -272,7 +276,7 @@ def render_rays(decoder: RadianceField,
     Outputs have the rays' batch shape ``[...]``; ``nerfel_index`` is 0 for a single code
     and the flattened ray index for per-ray codes.
     """
-    _check_rays(rays_o, rays_d)
+    check_rays(rays_o, rays_d)
     batch_shape = rays_o.shape[:-1]
     o, d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
     if code.dim() == 1:
@@ -286,9 +290,9 @@ def render_rays(decoder: RadianceField,
     ray_index = torch.nonzero(hit, as_tuple=True)[0]
     codes = code.reshape(-1, code.shape[-1])
     nerfel_index = ray_index if per_ray else torch.zeros_like(ray_index)
-    pairs = _Pairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o[ray_index], d=d[ray_index],
+    pairs = RayPairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o[ray_index], d=d[ray_index],
                    near=near[ray_index], far=far[ray_index], code=codes[nerfel_index])
-    return _render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
+    return render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
 
 
 def _candidate_pairs(T_nerfel_cam: Tensor, o: Tensor, d: Tensor, radius: float) -> tuple[Tensor, Tensor]:
@@ -324,7 +328,7 @@ def render_nerfels(decoder: RadianceField,
     to the codes, the decoder, the poses and the rays.  ``t`` and ``depth_z`` refer to
     the rays' frame.
     """
-    _check_rays(rays_o, rays_d)
+    check_rays(rays_o, rays_d)
     if codes.dim() != 2 or T_nerfel_cam.shape != (codes.shape[0], 4, 4):
         raise ValueError(f"codes must be [K, d_c] and T_nerfel_cam [K, 4, 4], got {tuple(codes.shape)} and "
                          f"{tuple(T_nerfel_cam.shape)}")
@@ -335,6 +339,6 @@ def render_nerfels(decoder: RadianceField,
     o_n = transform_points(T, o[ray_index][:, None, :])[:, 0]  # [P, 3]
     d_n = rotate_vectors(T, d[ray_index][:, None, :])[:, 0]
     near, far, _ = intersect_sphere(o_n, d_n, config.radius)
-    pairs = _Pairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o_n, d=d_n, near=near, far=far,
+    pairs = RayPairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o_n, d=d_n, near=near, far=far,
                    code=codes[nerfel_index])
-    return _render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
+    return render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
