@@ -17,6 +17,7 @@ from typing import Any, Callable, Protocol, Sequence
 import numpy as np
 
 from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError, DatasetError
 
 
 @dataclass(frozen=True)
@@ -36,6 +37,18 @@ class MethodContext:
     model_path: Path | None = None
     seed: int = 0
     options: dict[str, Any] = field(default_factory=dict)
+
+
+def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:
+    """``load(path)`` for a method that needs a trained model (``MethodContext.model_path``):
+    ConfigError ``"the <method> method needs <needs>"`` when ``path`` is None, and the
+    loader's DatasetError as a ConfigError naming the method, the file and the problem."""
+    if path is None:
+        raise ConfigError(f"the {method} method needs {needs}")
+    try:
+        return load(path)
+    except DatasetError as exc:
+        raise ConfigError(f"{method} method: model {exc.path}: {exc.problem}") from None
 
 
 @dataclass(frozen=True, eq=False)

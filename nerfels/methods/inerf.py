@@ -68,6 +68,7 @@ from __future__ import annotations
 import dataclasses
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -76,10 +77,10 @@ from torch import Tensor
 
 from nerfels._config import check_fields
 from nerfels.data.frame import Frame
-from nerfels.errors import ConfigError, DatasetError
+from nerfels.errors import ConfigError
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
+from nerfels.methods.base import MethodContext, PoseResult, load_method_model
+from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
 
 STAGE = "inerf"
 KEYPOINT_SOURCES = ("detected", "matched")
@@ -336,22 +337,17 @@ def split_options(options: dict[str, Any]) -> tuple[InerfConfig, str, dict[str, 
                 raise ConfigError(f"inerf option 'keypoints': expected one of {', '.join(KEYPOINT_SOURCES)}, "
                                   f"got {value!r}")
         elif key in _OWN:
-            kw[key] = _coerce(key, value, _OWN[key], "inerf")
+            kw[key] = coerce_option(key, value, _OWN[key], "inerf")
         else:
             rest[key] = value
     return InerfConfig.preset(preset, **kw), keypoints, rest
 
 
-def _load(path):
+def _load(path: Path | None):
     from nerfels.train.scene import load_scene_nerf
 
-    if path is None:
-        raise ConfigError("the inerf method needs a scene NeRF: pass --model scene_nerf.pt (from `nerfels "
-                          "train-scene`; MethodContext.model_path)")
-    try:
-        return load_scene_nerf(path)
-    except DatasetError as exc:
-        raise ConfigError(f"inerf method: model {exc.path}: {exc.problem}") from None
+    return load_method_model("inerf", path, load_scene_nerf, "a scene NeRF: pass --model scene_nerf.pt (from "
+                             "`nerfels train-scene`; MethodContext.model_path)")
 
 
 class InerfMethod:
@@ -409,13 +405,7 @@ class InerfMethod:
 def make_inerf(context: MethodContext) -> InerfMethod:
     """Factory for ``get_method("inerf", context)`` (module docstring for the options)."""
     config, keypoints, rest = split_options(dict(context.options))
-    try:
-        pnp = make_pnp(dataclasses.replace(context, options=rest))
-    except ConfigError as exc:
-        if str(exc).startswith("unknown pnp option"):
-            raise ConfigError(f"inerf: {exc}; or one of the inerf method's own options: preset, keypoints, "
-                              f"{', '.join(_OWN)}") from None
-        raise
+    pnp = make_pnp_stage("inerf", context, rest, ["preset", "keypoints", *_OWN])
     return InerfMethod(_load(context.model_path), pnp, config, keypoints)
 
 

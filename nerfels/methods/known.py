@@ -47,7 +47,7 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, _load
+from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, load_nerfel_model
 from nerfels.methods.refine import split_and_make_pnp
 
 KNOWN_DEFAULTS: dict[str, Any] = {
@@ -188,7 +188,7 @@ class KnownNerfelsMethod(NerfelsMethod):
 def make_known(context: MethodContext) -> KnownNerfelsMethod:
     """Factory for ``get_method("nerfels-known", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels-known", context, KNOWN_DEFAULTS)
-    return KnownNerfelsMethod(_load(context.model_path), pnp, joint, selection, options)
+    return KnownNerfelsMethod(load_nerfel_model(context.model_path, "nerfels-known"), pnp, joint, selection, options)
 
 
 __all__ = ["KnownNerfelsMethod", "VisibleNerfels", "make_known", "select_known_nerfels", "visible_nerfels",

@@ -59,9 +59,9 @@ from typing import Any, Sequence
 import numpy as np
 
 from nerfels.data.frame import Frame
-from nerfels.errors import ConfigError, DatasetError
+from nerfels.errors import ConfigError
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.base import MethodContext, PoseResult, load_method_model
 from nerfels.methods.pnp import PnPMethod
 from nerfels.methods.refine import split_and_make_pnp
 
@@ -111,15 +111,13 @@ def inversion_config(options: dict[str, Any], model) -> Any:
     return cfg.replace(**changes) if changes else cfg
 
 
-def _load(path: Path | None):
+def load_nerfel_model(path: Path | None, method: str = "nerfels"):
+    """The ``NerfelModel`` of ``MethodContext.model_path`` for ``method`` (ConfigError
+    when there is none or it cannot be read)."""
     from nerfels.train import load_model
 
-    if path is None:
-        raise ConfigError("the nerfels method needs a trained model: pass --model model.pt (MethodContext.model_path)")
-    try:
-        return load_model(path)
-    except DatasetError as exc:
-        raise ConfigError(f"nerfels method: model {exc.path}: {exc.problem}") from None
+    return load_method_model(method, path, load_model,
+                             "a trained model: pass --model model.pt (MethodContext.model_path)")
 
 
 class NerfelsMethod:
@@ -260,8 +258,8 @@ class NerfelsMethod:
 def make_nerfels(context: MethodContext) -> NerfelsMethod:
     """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
-    model = _load(context.model_path)
+    model = load_nerfel_model(context.model_path)
     return NerfelsMethod(model, pnp, joint, selection, inversion_config(options, model), options)
 
 
-__all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]
+__all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]

@@ -38,6 +38,7 @@ from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
 
 _LIFT_PREFIX = "lift_"
 _FEATURES_PREFIX = "features_"
+_UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
 
 
 def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
@@ -45,9 +46,10 @@ def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
     return zlib.crc32(f"{int(base_seed)}:{ref_name}:{query_name}".encode("utf-8"))
 
 
-def _coerce(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
+def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
     """``value`` converted to the type of the field's ``default`` (strings from argv allowed);
-    ``method`` names the method in the error message."""
+    ``method`` names the method in the error message.  Shared by the methods built on this
+    one (``refine``, ``inerf``)."""
     try:
         if isinstance(default, bool):
             if isinstance(value, str):
@@ -80,15 +82,15 @@ def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict
     feat_kw: dict[str, Any] = {}
     for key, value in options.items():
         if key in pnp_fields:
-            pnp_kw[key] = _coerce(key, value, pnp_fields[key])
+            pnp_kw[key] = coerce_option(key, value, pnp_fields[key])
         elif key.startswith(_LIFT_PREFIX) and key[len(_LIFT_PREFIX):] in lift_fields:
             field = key[len(_LIFT_PREFIX):]
-            lift_kw[field] = _coerce(key, value, lift_fields[field])
+            lift_kw[field] = coerce_option(key, value, lift_fields[field])
         elif key.startswith(_FEATURES_PREFIX) and len(key) > len(_FEATURES_PREFIX):
             feat_kw[key[len(_FEATURES_PREFIX):]] = value
         else:
             valid = sorted(pnp_fields) + sorted(_LIFT_PREFIX + k for k in lift_fields) + [_FEATURES_PREFIX + "<name>"]
-            raise ConfigError(f"unknown pnp option {key!r}; valid options: {', '.join(valid)}")
+            raise ConfigError(f"{_UNKNOWN_OPTION} {key!r}; valid options: {', '.join(valid)}")
     return PnPConfig(**pnp_kw), LiftConfig(**lift_kw), feat_kw
 
 
@@ -192,3 +194,17 @@ def make_pnp(context: MethodContext) -> PnPMethod:
         )
     pipeline = get_features(context.features, **feat_kw)
     return PnPMethod(pipeline, pnp_config, lift_config, seed=context.seed)
+
+
+def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
+                   own_options: Sequence[str]) -> PnPMethod:
+    """The PnP stage of a method built on this one: :func:`make_pnp` with the ``options``
+    the method did not take itself.  An option PnP does not know either is a ConfigError
+    that lists the method's ``own_options`` too."""
+    try:
+        return make_pnp(dataclasses.replace(context, options=options))
+    except ConfigError as exc:
+        if str(exc).startswith(_UNKNOWN_OPTION):
+            raise ConfigError(f"{method}: {exc}; or one of the {method} method's own options: "
+                              f"{', '.join(own_options)}") from None
+        raise

@@ -52,7 +52,7 @@ import numpy as np
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.pnp import PnPMethod, _coerce, make_pnp
+from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
 
 _JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
                   "reprojection", "returned")
@@ -97,7 +97,7 @@ def _parse_grid(value: Any, method: str) -> tuple[int, int]:
             parts = list(value)
         if len(parts) != 2:
             raise ValueError(value)
-        out = tuple(int(_coerce("grid", p, 0, method)) for p in parts)
+        out = tuple(int(coerce_option("grid", p, 0, method)) for p in parts)
     except (ValueError, TypeError, ConfigError):
         raise ConfigError(f"{method} option 'grid': expected columns x rows such as '8x6', got {value!r}") from None
     return out  # type: ignore[return-value]
@@ -120,13 +120,13 @@ def split_refine_options(
         if key == "preset":
             preset = str(value)
         elif key in _JOINT_OPTIONS:
-            joint_kw[key] = _coerce(key, value, defaults[key], method)
+            joint_kw[key] = coerce_option(key, value, defaults[key], method)
         elif key == "n_select":
-            sel_kw[key] = _coerce(key, value, 0, method)
+            sel_kw[key] = coerce_option(key, value, 0, method)
         elif key == "grid":
             sel_kw[key] = _parse_grid(value, method)
         elif key in patch_defaults:
-            patch_kw[key] = _coerce(key, value, patch_defaults[key], method)
+            patch_kw[key] = coerce_option(key, value, patch_defaults[key], method)
         else:
             rest[key] = value
     return JointConfig.preset(preset, **joint_kw), SelectionConfig(**sel_kw), patch_kw, rest
@@ -234,14 +234,8 @@ def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[s
     when ``init_perturb_m`` or ``init_perturb_deg`` is set).  An option neither knows is
     a ConfigError listing both sets."""
     joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
-    perturb = {k: _coerce(k, rest.pop(k), d, name) for k, d in _PERTURB_OPTIONS.items() if k in rest}
-    try:
-        pnp = make_pnp(dataclasses.replace(context, options=rest))
-    except ConfigError as exc:
-        if str(exc).startswith("unknown pnp option"):
-            raise ConfigError(f"{name}: {exc}; or one of the {name} method's own options: "
-                              f"{', '.join(refine_option_names(patch_defaults))}") from None
-        raise
+    perturb = {k: coerce_option(k, rest.pop(k), d, name) for k, d in _PERTURB_OPTIONS.items() if k in rest}
+    pnp = make_pnp_stage(name, context, rest, refine_option_names(patch_defaults))
     if any(perturb.values()):  # off by default: the plain PnP stage, untouched
         pnp = PerturbedPnP(pnp, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))
     return joint, selection, patch_options, pnp
