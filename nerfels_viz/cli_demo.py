@@ -29,8 +29,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from nerfels.cli.solve import _frame
-from nerfels_viz.cli_record import _KnownMatches, _log_codes
+from nerfels.cli.solve import find_frame
+from nerfels_viz.cli_record import KnownMatches, log_model_codes
 
 if TYPE_CHECKING:
     from nerfels.data.synth import SynthConfig
@@ -326,7 +326,7 @@ def run(args: argparse.Namespace) -> int:
     seconds = {"scene": time.perf_counter() - t0}
     print(("reused" if reused else "rendered") + f" the demo scene in {scene} ({seconds['scene']:.1f} s)")
     seq = open_sequence(scene)
-    ref, query = _frame(seq, pair.ref), _frame(seq, pair.query)
+    ref, query = find_frame(seq, pair.ref), find_frame(seq, pair.query)
     T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
     context = MethodContext(features=pair.features, keypoint_noise_px=pair.keypoint_noise_px,
                             model_path=assets.model, seed=pair.seed, options=dict(pair.options))
@@ -335,7 +335,7 @@ def run(args: argparse.Namespace) -> int:
     pnp = method.pnp
     t1 = time.perf_counter()
     matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
-    pnp.pipeline = _KnownMatches(pnp.pipeline, matches)
+    pnp.pipeline = KnownMatches(pnp.pipeline, matches)
     seconds["match"] = time.perf_counter() - t1
     noise = f", {pair.keypoint_noise_px:g} px keypoint noise" if pair.keypoint_noise_px else ""
     print(f"solving {ref.name} -> {query.name} with {pair.method} ({pair.features} features{noise}) ...")
@@ -345,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
     with RerunSink(rrd, max_points=args.max_points) as sink:
         sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches, nerfel_radius=float(method.model.radius))
         result = method.estimate(ref, query, observers=[recorder, sink])
-        _log_codes(sink, assets.model, method, result)
+        log_model_codes(sink, assets.model, method, result)
     seconds["solve_and_record"] = time.perf_counter() - t1
     _save_history(recorder, history)
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import parse_option
-from nerfels.cli.solve import _frame
+from nerfels.cli.solve import find_frame
 
 NAME = "record"
 HELP = "Solve one pair and write a rerun recording (.rrd) of every solver step, or convert a saved history."
@@ -33,7 +33,7 @@ examples:
 """
 
 
-class _KnownMatches:
+class KnownMatches:
     """A feature pipeline handing out matches computed once, so the scene's keypoints
     are exactly those the method solves with and nothing is matched twice."""
 
@@ -48,7 +48,7 @@ class _KnownMatches:
         return self.matches
 
 
-def _log_codes(sink, model_path, method, result):
+def log_model_codes(sink, model_path, method, result):
     """Log the model's t-SNE (``MODEL.tsne.npy``, written by ``nerfels train``) with each
     recovered Nerfel's nearest training code; the file used, or None when there is none."""
     from pathlib import Path
@@ -134,7 +134,7 @@ def run(args: argparse.Namespace) -> int:
         from nerfels.data.readers import open_sequence
 
         seq = open_sequence(args.dataset, format=args.format)
-        ref, query = _frame(seq, args.ref), _frame(seq, args.query)
+        ref, query = find_frame(seq, args.ref), find_frame(seq, args.query)
         if ref.T_world_cam is not None and query.T_world_cam is not None:
             T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
             if not np.isfinite(T_gt).all():
@@ -165,12 +165,12 @@ def run(args: argparse.Namespace) -> int:
         from nerfels.methods.pnp import pair_seed
 
         matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
-        pnp.pipeline = _KnownMatches(pnp.pipeline, matches)
+        pnp.pipeline = KnownMatches(pnp.pipeline, matches)
     with RerunSink(out, max_points=args.max_points) as sink:
         sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches,
                        nerfel_radius=None if radius is None else float(radius))
         result = method.estimate(ref, query, observers=[sink])
-        tsne = _log_codes(sink, args.model, method, result)
+        tsne = log_model_codes(sink, args.model, method, result)
     line = f"{args.method} on {ref.name} -> {query.name}: {result.status}" + (
         f" ({result.reason})" if result.reason else "")
     if T_gt is not None and result.T_query_ref is not None:

@@ -146,7 +146,7 @@ def residual_colours(residual: np.ndarray,  # [..., h, w, 3] rendered - observed
     return out
 
 
-def _u8(rgb: np.ndarray) -> np.ndarray:
+def to_uint8(rgb: np.ndarray) -> np.ndarray:
     """Colours in [0, 1] -> uint8 (NaN as black)."""
     return np.round(255 * np.clip(np.nan_to_num(np.asarray(rgb, np.float64)), 0, 1)).astype(np.uint8)
 
@@ -386,8 +386,8 @@ class RerunSink:
 
     def _patch_images(self, prefix: str, patches: PatchImages, index: int) -> None:
         rr = self.rr
-        self.rec.log(f"{prefix}/observed", rr.Image(_u8(patches.observed[index])))
-        self.rec.log(f"{prefix}/rendered", rr.Image(_u8(patches.rendered[index])))
+        self.rec.log(f"{prefix}/observed", rr.Image(to_uint8(patches.observed[index])))
+        self.rec.log(f"{prefix}/rendered", rr.Image(to_uint8(patches.rendered[index])))
         self.rec.log(f"{prefix}/residual", rr.Image(residual_colours(patches.residual[index], patches.mask[index],
                                                                      self.residual_range)))
         self.rec.log(f"{prefix}/mask", rr.Image(patches.mask[index].astype(np.uint8) * 255))
@@ -581,4 +581,4 @@ def replay(events, sink: RerunSink) -> int:
 
 
 __all__ = ["RerunSink", "replay", "residual_colours", "depth_points", "timeline", "TIMELINES", "ENTITY_TREE",
-           "APPLICATION_ID"]
+           "APPLICATION_ID", "to_uint8"]

@@ -57,7 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
-def _frame(seq, name: str):
+def find_frame(seq, name: str):
     """``seq[name]``, or ``seq[int(name)]`` for an index; ConfigError naming the frame."""
     from nerfels.errors import ConfigError
 
@@ -81,7 +81,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
     from nerfels.solve.events import Recorder
 
     seq = open_sequence(args.dataset, format=args.format)
-    ref, query = _frame(seq, args.ref), _frame(seq, args.query)
+    ref, query = find_frame(seq, args.ref), find_frame(seq, args.query)
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
                             options=option_dict(args))

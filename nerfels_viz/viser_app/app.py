@@ -47,7 +47,7 @@ import viser.transforms as vtf
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose
 from nerfels.solve.events import Recorder
-from nerfels_viz.rerun_sink import _u8 as to_uint8
+from nerfels_viz.rerun_sink import to_uint8
 from nerfels_viz.rerun_sink import depth_points, residual_colours
 from nerfels_viz.viser_app.state import INVERSION, REFINE, PatchView, Timeline, planar_at_pixels
 from nerfels_viz.viser_app.worker import SolveWorker, build_method
@@ -277,9 +277,9 @@ class ViewerApp:
 
     def set_pair(self, ref: str, query: str) -> None:
         """Show pair (``ref``, ``query``): its point cloud and cameras; clears the timeline."""
-        from nerfels.cli.solve import _frame
+        from nerfels.cli.solve import find_frame
 
-        ref_f, query_f = _frame(self.seq, str(ref)), _frame(self.seq, str(query))
+        ref_f, query_f = find_frame(self.seq, str(ref)), find_frame(self.seq, str(query))
         with self._lock:
             if self.worker is not None and self.worker.running:
                 raise ConfigError("a solve is running; change the pair when it has finished")
