@@ -35,6 +35,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from nerfels.atomic import atomic_write
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 
 DEFAULT_TIMELINE = "refine_step"
@@ -301,9 +302,8 @@ def take_screenshot(rrd: str | Path, out: str | Path, config: ScreenshotConfig =
             raise viewer.failure(f"no screenshot in {shots} tries")
         w, h = png_size(png)
         out.parent.mkdir(parents=True, exist_ok=True)
-        tmp = out.with_name(f".{out.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(png)
-        os.replace(tmp, out)  # atomic: a README never links a half-written PNG
+        with atomic_write(out, "wb") as f:  # a README never links a half-written PNG
+            f.write(png)
         return ScreenshotResult(out, w, h, name, t, shots, settled)
     finally:
         viewer.close()
