@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from nerfels.cli.solve import find_frame
-from nerfels_viz.cli_record import KnownMatches, log_model_codes
+from nerfels_viz.cli_record import log_model_codes, match_once
 
 if TYPE_CHECKING:
     from nerfels.data.synth import SynthConfig
@@ -273,22 +273,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
-def _save_history(recorder, path: Path) -> None:
-    """``recorder.save`` to a temporary sibling, renamed into place when complete."""
-    import os
-
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    try:
-        recorder.save(tmp)
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
 def run(args: argparse.Namespace) -> int:
     import time
 
-    import numpy as np
     import torch
 
     from nerfels.data.readers import open_sequence
@@ -297,7 +284,6 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.eval.report import write_json_atomic
     from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
     from nerfels.methods import MethodContext, get_method
-    from nerfels.methods.pnp import pair_seed
     from nerfels.solve.events import Recorder
     from nerfels_viz.rerun_sink import RerunSink
 
@@ -331,11 +317,8 @@ def run(args: argparse.Namespace) -> int:
     context = MethodContext(features=pair.features, keypoint_noise_px=pair.keypoint_noise_px,
                             model_path=assets.model, seed=pair.seed, options=dict(pair.options))
     method = get_method(pair.method, context)
-    # Match once so the recording's keypoints are exactly those the method solves with.
-    pnp = method.pnp
     t1 = time.perf_counter()
-    matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
-    pnp.pipeline = KnownMatches(pnp.pipeline, matches)
+    matches = match_once(method, ref, query)  # the recording's keypoints are those the method solves with
     seconds["match"] = time.perf_counter() - t1
     noise = f", {pair.keypoint_noise_px:g} px keypoint noise" if pair.keypoint_noise_px else ""
     print(f"solving {ref.name} -> {query.name} with {pair.method} ({pair.features} features{noise}) ...")
@@ -347,7 +330,7 @@ def run(args: argparse.Namespace) -> int:
         result = method.estimate(ref, query, observers=[recorder, sink])
         log_model_codes(sink, assets.model, method, result)
     seconds["solve_and_record"] = time.perf_counter() - t1
-    _save_history(recorder, history)
+    recorder.save(history)  # atomic (nerfels.atomic)
 
     errors = {}
     for key, T in (("initial", result.T_query_ref_init), ("final", result.T_query_ref)):

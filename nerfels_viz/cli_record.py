@@ -48,6 +48,23 @@ class KnownMatches:
         return self.matches
 
 
+def match_once(method, ref, query):
+    """Match ``ref`` -> ``query`` once with the method's PnP stage (every refining method
+    runs the ``pnp`` method's stages first) and make that stage hand out these matches
+    (``KnownMatches``), so a recording's keypoints are exactly those the method solves
+    with; the matches, or None for a method without a PnP stage."""
+    import numpy as np
+
+    from nerfels.methods.pnp import pair_seed
+
+    pnp = getattr(method, "pnp", None)
+    if pnp is None or not hasattr(pnp, "pipeline"):
+        return None
+    matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
+    pnp.pipeline = KnownMatches(pnp.pipeline, matches)
+    return matches
+
+
 def log_model_codes(sink, model_path, method, result):
     """Log the model's t-SNE (``MODEL.tsne.npy``, written by ``nerfels train``) with each
     recovered Nerfel's nearest training code; the file used, or None when there is none."""
@@ -159,13 +176,7 @@ def run(args: argparse.Namespace) -> int:
                             options=dict(args.option))
     method = get_method(args.method, context)
     radius = getattr(getattr(method, "model", None), "radius", None)
-    matches = None
-    pnp = getattr(method, "pnp", None)  # every refining method runs the pnp method's stages first
-    if pnp is not None and hasattr(pnp, "pipeline"):
-        from nerfels.methods.pnp import pair_seed
-
-        matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
-        pnp.pipeline = KnownMatches(pnp.pipeline, matches)
+    matches = match_once(method, ref, query)
     with RerunSink(out, max_points=args.max_points) as sink:
         sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches,
                        nerfel_radius=None if radius is None else float(radius))
