@@ -70,29 +70,19 @@ def log_model_codes(sink, model_path, method, result):
     recovered Nerfel's nearest training code; the file used, or None when there is none."""
     from pathlib import Path
 
-    import numpy as np
-
-    from nerfels.errors import DatasetError
+    from nerfels.train.tsne import read_tsne
 
     if model_path is None or getattr(method, "model", None) is None:
         return None
-    path = Path(model_path).with_suffix(".tsne.npy")
-    if not path.exists():
+    xy = read_tsne(model_path, len(method.model.codes))
+    if xy is None:
         return None
-    try:
-        xy = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise DatasetError(path, f"not a t-SNE .npy ({exc})") from None
-    n_codes = len(method.model.codes)
-    if xy.shape != (n_codes, 2):
-        raise DatasetError(path, f"expected [{n_codes}, 2] t-SNE coordinates (one per training code), "
-                                 f"found shape {xy.shape}")
     inv = result.extras.get("inversion") or []
     nearest = None
     if len(inv) == len(sink.inverted):  # extras["inversion"] lists the inverted Nerfels in order
         nearest = {i: int(r["nearest_code"]) for i, r in zip(sink.inverted, inv) if r.get("nearest_code") is not None}
     sink.log_codes(xy, nearest)
-    return path
+    return Path(model_path).with_suffix(".tsne.npy")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:

@@ -31,6 +31,25 @@ def tsne_codes(codes: np.ndarray,  # [N, d_c]
     return tsne.fit_transform(codes)
 
 
+def read_tsne(model_path: str | Path, n_codes: int) -> np.ndarray | None:
+    """The ``[n_codes, 2]`` t-SNE that ``nerfels train`` writes beside a model
+    (``MODEL.tsne.npy``), or None when there is none; DatasetError when it is not a
+    ``.npy`` of one 2D point per training code."""
+    from nerfels.errors import DatasetError
+
+    path = Path(model_path).with_suffix(".tsne.npy")
+    if not path.exists():
+        return None
+    try:
+        xy = np.load(path, allow_pickle=False)
+    except (OSError, ValueError) as exc:
+        raise DatasetError(path, f"not a t-SNE .npy ({exc})") from None
+    if xy.shape != (n_codes, 2):
+        raise DatasetError(path, f"expected [{n_codes}, 2] t-SNE coordinates (one per training code), "
+                                 f"found shape {xy.shape}")
+    return np.asarray(xy, np.float64)
+
+
 def thumbnails(mined) -> np.ndarray:
     """One crop per Nerfel ``[N, S, S, 3]`` uint8: its first training crop (else its first crop)."""
     out = np.zeros((mined.n_nerfels, mined.crop_size, mined.crop_size, 3), np.uint8)

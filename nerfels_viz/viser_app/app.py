@@ -47,8 +47,7 @@ import viser.transforms as vtf
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose
 from nerfels.solve.events import Recorder
-from nerfels_viz.rerun_sink import to_uint8
-from nerfels_viz.rerun_sink import depth_points, residual_colours
+from nerfels_viz.rerun_sink import depth_points, residual_colours, to_uint8
 from nerfels_viz.viser_app.state import INVERSION, REFINE, PatchView, Timeline, planar_at_pixels
 from nerfels_viz.viser_app.worker import SolveWorker, build_method
 
@@ -661,22 +660,11 @@ class ViewerApp:
 
     def _load_model(self, path: Path) -> None:
         from nerfels.train import load_model
+        from nerfels.train.tsne import read_tsne
 
-        try:
-            model = load_model(path)
-        except DatasetError:
-            raise
+        model = load_model(path)
         self.radius = float(model.radius)
-        tsne = path.with_suffix(".tsne.npy")
-        if tsne.exists():
-            try:
-                xy = np.load(tsne, allow_pickle=False)
-            except (OSError, ValueError) as exc:
-                raise DatasetError(tsne, f"not a t-SNE .npy ({exc})") from None
-            if xy.shape != (len(model.codes), 2):
-                raise DatasetError(tsne, f"expected [{len(model.codes)}, 2] t-SNE coordinates (one per training "
-                                         f"code), found shape {xy.shape}")
-            self.tsne = np.asarray(xy, np.float64)
+        self.tsne = read_tsne(path, len(model.codes))
 
     # -- background threads -----------------------------------------------------------
 
