@@ -17,6 +17,7 @@ import argparse
 import time
 from pathlib import Path
 
+
 def main(argv=None) -> int:
     import torch
 

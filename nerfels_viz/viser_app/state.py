@@ -32,7 +32,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np
+from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.solve.events import StageEnd, StageStart, StepState
 
 INVERSION = "inversion"
@@ -193,11 +193,6 @@ class Timeline:
     def _patch_index(self, name: int, n_patches: int) -> int:
         return self.inverted.index(name) if len(self.inverted) == n_patches else name
 
-    def indices(self, stage: str, nerfel: int | None = None) -> np.ndarray:
-        """``[n]`` int: the global steps of ``stage`` (and Nerfel)."""
-        return np.array([s.index for s in self.steps if s.stage == stage and (nerfel is None or s.nerfel == nerfel)],
-                        np.int64)
-
     def series(self, stage: str, term: str, nerfel: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(``[n]`` stage steps, ``[n]`` float64 loss ``term``) of ``stage``'s steps (NaN where absent)."""
         steps = [s for s in self.steps if s.stage == stage and (nerfel is None or s.nerfel == nerfel)]
@@ -217,19 +212,6 @@ class Timeline:
         t, r = pose_errors_np(T, self.T_query_ref_gt[None])
         return np.array([s.step for s in steps], np.float64), np.atleast_1d(t), np.atleast_1d(r)
 
-    def nerfels(self) -> list[int]:
-        """Every Nerfel / patch name the timeline has images or a pose for, sorted."""
-        names = set(self.nerfel_final) | {int(s.nerfel) for s in self.steps if s.stage == INVERSION
-                                          and s.nerfel is not None}
-        if self._patch_snap:
-            names |= set(self._patch_snap[-1])
-        return sorted(names)
-
-    def stage_length(self, k: int) -> int:
-        """How many steps the stage (and Nerfel) of global step ``k`` has in the timeline."""
-        s = self._check(k)
-        return sum(1 for t in self.steps if t.stage == s.stage and t.nerfel == s.nerfel)
-
     def label(self, k: int) -> str:
         """One line naming global step ``k``: stage, Nerfel, stage step and losses."""
         s = self._check(k)
@@ -242,11 +224,6 @@ class Timeline:
             t, r = pose_errors_np(T, self.T_query_ref_gt)
             line += f"; query error {100 * t:.2f} cm, {r:.3f} deg"
         return line
-
-
-def T_ref_query(T_query_ref: np.ndarray) -> np.ndarray:  # [4, 4] -> [4, 4]
-    """The query camera's pose in the reference frame (the app's world), ``inv(T_query_ref)``."""
-    return invert_pose(T_query_ref)
 
 
 def sample_bilinear_np(image: np.ndarray,  # [H, W, C] float
@@ -308,5 +285,5 @@ def planar_at_pixels(ref_rgb: np.ndarray,  # [H, W, 3] uint8 (or float in [0, 1]
     return np.where(valid[..., None], colours, 0.0), valid
 
 
-__all__ = ["Timeline", "TimelineStep", "PatchView", "planar_at_pixels", "sample_bilinear_np", "T_ref_query",
+__all__ = ["Timeline", "TimelineStep", "PatchView", "planar_at_pixels", "sample_bilinear_np",
            "INVERSION", "REFINE"]
