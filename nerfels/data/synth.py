@@ -38,6 +38,7 @@ from pathlib import Path
 
 import numpy as np
 
+from nerfels._config import check_fields
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 
 GENERATOR = "nerfels.synth"
@@ -94,9 +95,7 @@ class SynthConfig:
             ("mesh_up", self.mesh_up in ("x", "y", "z"), "one of x, y, z"),
             ("seed", 0 <= self.seed < 2**63, "in [0, 2^63)"),
         ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"SynthConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        check_fields(self, checks)
 
     @property
     def K(self) -> np.ndarray:

@@ -35,6 +35,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
+from nerfels._config import check_fields
 from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
@@ -130,9 +131,7 @@ class MiningConfig:
             ("val_widest", isinstance(self.val_widest, (int, np.integer)) and self.val_widest >= 0, "an integer >= 0"),
             ("min_train", isinstance(self.min_train, (int, np.integer)) and self.min_train >= 1, "an integer >= 1"),
         ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"MiningConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        check_fields(self, checks)
 
     @property
     def association(self) -> AssociationConfig:

@@ -77,6 +77,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.geometry.se3 import make_pose, se3_exp, se3_inverse
@@ -171,9 +172,7 @@ class InversionConfig:
             ("crop_size", is_int(self.crop_size, 2), "an integer >= 2"),
             ("emit_every", is_int(self.emit_every, 1), "an integer >= 1"),
         ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"InversionConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        check_fields(self, checks)
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "InversionConfig":

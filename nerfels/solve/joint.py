@@ -66,6 +66,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
@@ -129,9 +130,7 @@ class JointConfig:
             ("reprojection", isinstance(self.reprojection, (bool, np.bool_)), "True or False"),
             ("returned", self.returned in RETURNED, f"one of {', '.join(RETURNED)}"),
         ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"JointConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        check_fields(self, checks)
         if not self.reprojection and self.lambda_photo == 0:
             raise ConfigError("JointConfig: reprojection=False with lambda_photo=0 leaves no loss term to optimise")
 

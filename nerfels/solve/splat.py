@@ -67,6 +67,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from nerfels._config import check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.se3 import transform_points
@@ -122,9 +123,7 @@ class SplatConfig:
             ("neighbours", pos_int(self.neighbours, 1, 4096), "an integer in [1, 4096]"),
             ("reselect_px", math.isfinite(self.reselect_px) and self.reselect_px >= 0, "a finite number >= 0"),
         ]
-        for name, ok, expected in checks:
-            if not ok:
-                raise ConfigError(f"SplatConfig.{name} must be {expected}, got {getattr(self, name)!r}")
+        check_fields(self, checks)
         if self.sigma_scale == 0 and self.sigma_min_px == 0:
             raise ConfigError("SplatConfig: sigma_scale and sigma_min_px cannot both be 0 (zero-width footprints)")
 
