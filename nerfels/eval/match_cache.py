@@ -215,12 +215,15 @@ def attach_match_cache(method: Any, cache: MatchCache) -> CachedPipeline:
     """Wrap the feature pipeline of ``method``'s PnP stage in a ``CachedPipeline``.
 
     ``method`` is a ``PnPMethod`` or a method holding one as ``.pnp`` (every refining
-    method: ``nerfels``, ``colour``, ``planar``, ``simulated``).  Raises ConfigError for
+    method: ``nerfels``, ``colour``, ``planar``, ``simulated``), possibly inside a
+    wrapper that holds it as ``.pnp`` in turn (``init_perturb_m``'s ``PerturbedPnP``).  Raises ConfigError for
     a method without such a stage: there is nothing to cache.
     """
     from nerfels.methods.pnp import PnPMethod
 
     stage = method if isinstance(method, PnPMethod) else getattr(method, "pnp", None)
+    while stage is not None and not isinstance(stage, PnPMethod):  # a wrapped stage, e.g. refine.PerturbedPnP
+        stage = getattr(stage, "pnp", None)
     if not isinstance(stage, PnPMethod):
         raise ConfigError(f"--match-cache: method {getattr(method, 'name', type(method).__name__)!r} has no "
                           "PnP feature-matching stage whose matches could be cached")

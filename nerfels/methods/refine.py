@@ -151,6 +151,20 @@ class PerturbedPnP:
         self.pnp, self.translation_m, self.rotation_deg = pnp, float(translation_m), float(rotation_deg)
         self.name = pnp.name
 
+    # The wrapped stage's matcher and seed, so whoever swaps the stage's pipeline (the
+    # match cache, ``nerfels record``'s match-once) swaps the one ``solve`` uses.
+    @property
+    def pipeline(self):
+        return self.pnp.pipeline
+
+    @pipeline.setter
+    def pipeline(self, value) -> None:
+        self.pnp.pipeline = value
+
+    @property
+    def seed(self) -> int:
+        return self.pnp.seed
+
     def solve(self, ref: Frame, query: Frame):
         from nerfels.solve.joint import perturb_pose
 

@@ -17,7 +17,7 @@ from nerfels.cli import main as cli_main
 from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.errors import ConfigError
 from nerfels.eval.harness import run_evaluation
-from nerfels.eval.match_cache import CachedPipeline, MatchCache, match_key
+from nerfels.eval.match_cache import CachedPipeline, MatchCache, attach_match_cache, match_key
 from nerfels.methods import MethodContext, PoseResult, register
 
 N_FRAMES = 4
@@ -180,3 +180,17 @@ def test_errors_and_cli(scene, tmp_path, capsys):
     assert [r["match_cache"] for r in r2["pairs"]] == ["hit"] * len(keys)
     assert _strip(r1) == _strip(r2)
     assert len(_files(cache)) == len(keys)
+
+
+def test_a_perturbed_pnp_stage_is_cached_too(scene, tmp_path):
+    """``init_perturb_m`` wraps the PnP stage (``refine.PerturbedPnP``): the cache wraps the
+    inner stage's pipeline, the one its ``solve`` matches with, and the wrapper's
+    ``pipeline`` is that same object."""
+    from nerfels.methods import get_method
+    from nerfels.methods.pnp import PnPMethod
+
+    m = get_method("planar", MethodContext(features="gt", options={"init_perturb_m": 0.1}))
+    assert not isinstance(m.pnp, PnPMethod)
+    cached = attach_match_cache(m, MatchCache(tmp_path / "c"))
+    assert m.pnp.pnp.pipeline is cached and m.pnp.pipeline is cached
+    assert m.pnp.seed == m.pnp.pnp.seed
