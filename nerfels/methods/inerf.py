@@ -373,9 +373,8 @@ class InerfMethod:
     def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
         """``T_query_ref`` for one pair; ``observers`` see the ``inerf`` stage."""
         st = self.pnp.solve(ref, query)
-        seconds = dict(st.seconds)
-        extras: dict[str, Any] = dict(st.extras)
-        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=seconds, extras=extras)
+        common = st.result_fields()
+        seconds, extras = common["seconds"], common["extras"]
         if not st.pnp.ok:
             return PoseResult.failed(st.pnp.reason, **common)
         T_wr = np.asarray(ref.T_world_cam, np.float64)

@@ -152,8 +152,8 @@ class KnownNerfelsMethod(NerfelsMethod):
         import torch
 
         st = self.pnp.solve(ref, query)
-        seconds, extras = dict(st.seconds), dict(st.extras)
-        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=seconds, extras=extras)
+        common = st.result_fields()
+        seconds, extras = common["seconds"], common["extras"]
         if not st.pnp.ok:
             return PoseResult.failed(st.pnp.reason, **common)
         if ref.T_world_cam is None or not np.isfinite(ref.T_world_cam).all() or ref.depth is None:

@@ -116,6 +116,13 @@ class PnPStages:
     seconds: dict[str, float]
     extras: dict[str, Any]
 
+    def result_fields(self) -> dict[str, Any]:
+        """The ``PoseResult`` fields every method built on PnP reports: ``n_matches``,
+        ``n_inliers`` and fresh copies of ``seconds`` and ``extras`` (a refining method
+        adds its own stages and facts to those copies)."""
+        return dict(n_matches=len(self.matches), n_inliers=self.pnp.n_inliers, seconds=dict(self.seconds),
+                    extras=dict(self.extras))
+
 
 class PnPMethod:
     """Feature matching + depth lifting + PnP/RANSAC for one run's settings.
@@ -170,8 +177,7 @@ class PnPMethod:
         """``T_query_ref`` for one pair.  ``observers`` are accepted for the common
         interface; PnP has no iterations to report."""
         st = self.solve(ref, query)
-        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=dict(st.seconds),
-                      extras=dict(st.extras))
+        common = st.result_fields()
         if not st.pnp.ok:
             return PoseResult.failed(st.pnp.reason, **common)
         return PoseResult(status="ok", T_query_ref=st.pnp.T_query_ref, **common)

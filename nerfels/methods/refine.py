@@ -206,9 +206,8 @@ class RefineMethod:
         from nerfels.solve.selection import select_keypoints
 
         st = self.pnp.solve(ref, query)
-        seconds = dict(st.seconds)
-        extras: dict[str, Any] = dict(st.extras)
-        common = dict(n_matches=len(st.matches), n_inliers=st.pnp.n_inliers, seconds=seconds, extras=extras)
+        common = st.result_fields()
+        seconds, extras = common["seconds"], common["extras"]
         if not st.pnp.ok:
             return PoseResult.failed(st.pnp.reason, **common)
 
