@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import pytest
+import torch
 from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.spatial.transform import Rotation
 
@@ -99,3 +100,13 @@ def make_wall_pair(width: int = 320, height: int = 240, angle_scale: float = 1.0
 @pytest.fixture(scope="session")
 def wall_pair() -> WallPair:
     return make_wall_pair()
+
+
+@pytest.fixture
+def one_torch_thread():
+    """One intra-op torch thread for the test (restored after): small renders run faster
+    on one thread than on two fighting over shared cores."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

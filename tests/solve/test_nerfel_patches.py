@@ -20,13 +20,8 @@ f64 = torch.float64
 R_S = 0.3
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    """Small renders: one intra-op thread is faster than two fighting over shared cores."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+# Small renders: one intra-op thread is faster than two fighting over shared cores.
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 class BlobField:
