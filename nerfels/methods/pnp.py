@@ -183,6 +183,49 @@ class PnPMethod:
         return PoseResult(status="ok", T_query_ref=st.pnp.T_query_ref, **common)
 
 
+
+class InitialPoseOverride:
+    """A ``pnp`` stage whose ``solve`` reports another initial pose: the base of the
+    stage wrappers that move where a refining method starts (the ablations' perturbed
+    starts, the viewer's dragged pose) without touching the method.
+
+    ``solve`` runs the wrapped stage and, when PnP succeeded, replaces
+    ``pnp.T_query_ref`` by ``initial_pose(stages)`` and ``extras`` by
+    ``initial_extras(stages)``; a failed PnP is returned as it is (no inliers to refine
+    with: the pair fails as it would have).  The wrapped stage's ``pipeline`` (get and
+    set) and ``seed`` pass through, so whoever swaps the matcher (the match cache,
+    ``nerfels record``'s match-once) swaps the one ``solve`` uses.
+    """
+
+    def __init__(self, pnp):
+        self.pnp = pnp
+        self.name = getattr(pnp, "name", "pnp")
+
+    @property
+    def pipeline(self):
+        return self.pnp.pipeline
+
+    @pipeline.setter
+    def pipeline(self, value) -> None:
+        self.pnp.pipeline = value
+
+    @property
+    def seed(self) -> int:
+        return self.pnp.seed
+
+    def initial_pose(self, stages: PnPStages) -> np.ndarray:  # [4, 4] T_query_ref
+        raise NotImplementedError
+
+    def initial_extras(self, stages: PnPStages) -> dict[str, Any]:
+        return stages.extras
+
+    def solve(self, ref: Frame, query: Frame) -> PnPStages:
+        st = self.pnp.solve(ref, query)
+        if not st.pnp.ok:
+            return st
+        return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=self.initial_pose(st)),
+                                   extras=self.initial_extras(st))
+
 @register("pnp")
 def make_pnp(context: MethodContext) -> PnPMethod:
     """Factory for ``get_method("pnp", context)``."""

@@ -52,7 +52,7 @@ import numpy as np
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.pnp import InitialPoseOverride, PnPMethod, coerce_option, make_pnp_stage
 
 _JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
                   "reprojection", "returned")
@@ -136,46 +136,28 @@ def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
     return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", *patch_defaults]
 
 
-class PerturbedPnP:
-    """The ``pnp`` stage with its pose moved by a seeded rigid motion (module docstring).
-
-    ``solve`` returns the wrapped stage's ``PnPStages`` with ``pnp.T_query_ref`` replaced
-    by ``perturb_pose(T, translation_m, rotation_deg, (pair seed, salt))``; a failed PnP
-    is returned as it is.
-    """
+class PerturbedPnP(InitialPoseOverride):
+    """The ``pnp`` stage with its pose moved by a seeded rigid motion (module docstring):
+    ``perturb_pose(T, translation_m, rotation_deg, (pair seed, salt))``, recorded in
+    ``extras["init_perturbation"]`` with the unperturbed PnP pose."""
 
     def __init__(self, pnp: PnPMethod, translation_m: float, rotation_deg: float):
         from nerfels.solve.joint import perturb_pose
 
         perturb_pose(np.eye(4), translation_m, rotation_deg, 0)  # bad sizes fail here, not on the first pair
-        self.pnp, self.translation_m, self.rotation_deg = pnp, float(translation_m), float(rotation_deg)
-        self.name = pnp.name
+        super().__init__(pnp)
+        self.translation_m, self.rotation_deg = float(translation_m), float(rotation_deg)
 
-    # The wrapped stage's matcher and seed, so whoever swaps the stage's pipeline (the
-    # match cache, ``nerfels record``'s match-once) swaps the one ``solve`` uses.
-    @property
-    def pipeline(self):
-        return self.pnp.pipeline
-
-    @pipeline.setter
-    def pipeline(self, value) -> None:
-        self.pnp.pipeline = value
-
-    @property
-    def seed(self) -> int:
-        return self.pnp.seed
-
-    def solve(self, ref: Frame, query: Frame):
+    def initial_pose(self, stages) -> np.ndarray:
         from nerfels.solve.joint import perturb_pose
 
-        st = self.pnp.solve(ref, query)
-        if not st.pnp.ok:
-            return st
-        T = perturb_pose(st.pnp.T_query_ref, self.translation_m, self.rotation_deg, (st.seed, _PERTURB_SALT))
-        extras = {**st.extras, "init_perturbation": {
+        return perturb_pose(stages.pnp.T_query_ref, self.translation_m, self.rotation_deg,
+                            (stages.seed, _PERTURB_SALT))
+
+    def initial_extras(self, stages) -> dict[str, Any]:
+        return {**stages.extras, "init_perturbation": {
             "translation_m": self.translation_m, "rotation_deg": self.rotation_deg,
-            "T_query_ref_pnp": np.asarray(st.pnp.T_query_ref).tolist()}}
-        return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T), extras=extras)
+            "T_query_ref_pnp": np.asarray(stages.pnp.T_query_ref).tolist()}}
 
 
 class RefineMethod:

@@ -16,7 +16,6 @@ Methods without a ``pnp`` stage (``pnp`` itself) cannot take one: ConfigError.
 
 from __future__ import annotations
 
-import dataclasses
 import threading
 import time
 import traceback
@@ -26,6 +25,7 @@ from typing import Any
 import numpy as np
 
 from nerfels.errors import ConfigError
+from nerfels.methods.pnp import InitialPoseOverride
 from nerfels.solve.events import Recorder
 
 
@@ -49,21 +49,18 @@ class LiveRecorder(Recorder):
         return len(self.events)
 
 
-class FixedInitialPose:
+class FixedInitialPose(InitialPoseOverride):
     """A ``pnp`` stage whose ``solve`` reports ``T_query_ref_init`` as its pose (module docstring)."""
 
     def __init__(self, pnp, T_query_ref_init: np.ndarray):  # [4, 4]
         T = np.asarray(T_query_ref_init, np.float64)
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ConfigError(f"initial pose must be a finite [4, 4] matrix, got shape {T.shape}")
-        self.pnp, self.T = pnp, T
-        self.pipeline, self.seed = getattr(pnp, "pipeline", None), getattr(pnp, "seed", 0)
+        super().__init__(pnp)
+        self.T = T
 
-    def solve(self, ref, query):
-        st = self.pnp.solve(ref, query)
-        if not st.pnp.ok:  # no inliers to refine with: the pair fails as it would have
-            return st
-        return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=self.T.copy()))
+    def initial_pose(self, stages) -> np.ndarray:
+        return self.T.copy()
 
 
 def build_method(method: str, features: str, options: dict | None, model_path: str | Path | None,
