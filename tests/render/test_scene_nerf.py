@@ -46,14 +46,8 @@ def _rays(model: SceneNerf):
     return o_w, d_w
 
 
-def _loss(rgb, alpha, t, seed=7):
-    g = torch.Generator().manual_seed(seed)
-    w = torch.randn(rgb.numel() + alpha.numel() + t.numel(), generator=g, dtype=f64)
-    return torch.cat([rgb.reshape(-1), alpha.reshape(-1), t.reshape(-1)]) @ w
-
-
 @pytest.mark.parametrize("n_fine, separate_fine", [(0, False), (5, True), (4, False)])
-def test_render_matches_reference_values_and_gradients(n_fine, separate_fine):
+def test_render_matches_reference_values_and_gradients(n_fine, separate_fine, compare_passes):
     model = _tiny(separate_fine, n_fine)
     o, d = _rays(model)
     o, d = o.clone().requires_grad_(), d.clone().requires_grad_()
@@ -63,22 +57,10 @@ def test_render_matches_reference_values_and_gradients(n_fine, separate_fine):
     # the rays exercise what they claim: a miss, hits, the parallel ray
     assert float(fast.coarse.alpha[3].detach()) == 0 and float(fast.coarse.alpha[4].detach()) == 0
     assert float(fast.final.alpha[[0, 1, 2, 5, 6]].detach().min()) > 1e-3
-    for name in ("coarse", "fine"):
-        f, r = getattr(fast, name), ref[name]
-        if n_fine == 0 and name == "fine":
-            assert f is None and r is None
-            continue
-        for a, b in zip((f.rgb, f.alpha, f.t), r):
-            torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
-        g_fast = torch.autograd.grad(_loss(f.rgb, f.alpha, f.t), [o, d] + params, allow_unused=True,
-                                     retain_graph=True)
-        g_ref = torch.autograd.grad(_loss(*r), [o, d] + params, allow_unused=True, retain_graph=True)
-        for a, b in zip(g_fast, g_ref):
-            if a is None or b is None:
-                assert (a is None or float(a.abs().max()) == 0) and (b is None or float(b.abs().max()) == 0)
-                continue
-            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-10)
-        assert float(g_fast[0].abs().sum()) > 0  # gradients reach the ray origins (the pose)
+    grads = compare_passes(fast, ref, [o, d] + params, grad_atol=1e-10)
+    assert (n_fine == 0) == ("fine" not in grads)
+    for g in grads.values():
+        assert float(g[0].abs().sum()) > 0  # gradients reach the ray origins (the pose)
 
 
 class _Constant(torch.nn.Module):

@@ -45,14 +45,8 @@ def _scene(seed=0):
     return codes, T_nerfel_cam, o, d
 
 
-def _loss(out_rgb, out_alpha, out_t, seed=7):
-    g = torch.Generator().manual_seed(seed)
-    w = torch.randn(out_rgb.numel() + 2 * out_alpha.numel(), generator=g, dtype=f64)
-    return torch.cat([out_rgb.reshape(-1), out_alpha.reshape(-1), out_t.reshape(-1)]) @ w
-
-
 @pytest.mark.parametrize("n_fine, separate_fine", [(0, False), (5, True), (5, False)])
-def test_render_nerfels_matches_reference_values_and_gradients(n_fine, separate_fine):
+def test_render_nerfels_matches_reference_values_and_gradients(n_fine, separate_fine, compare_passes):
     dec = _tiny_decoder(separate_fine=separate_fine)
     codes, T, o, d = _scene()
     config = RenderConfig(n_coarse=6, n_fine=n_fine)
@@ -67,27 +61,16 @@ def test_render_nerfels_matches_reference_values_and_gradients(n_fine, separate_
     inside = fast.coarse.t_samples[fast.coarse.nerfel_index == 2]  # camera centre inside C: near = 0
     torch.testing.assert_close(inside[:, 0] * 2 * config.n_coarse, inside[:, -1] * 2 * config.n_coarse
                                / (2 * config.n_coarse - 1))
-    for name in ("coarse", "fine"):
-        f, r = getattr(fast, name), ref[name]
-        if n_fine == 0 and name == "fine":
-            assert f is None and r is None
-            continue
-        for a, b in zip((f.rgb, f.alpha, f.t), r):
-            torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
+    grads = compare_passes(fast, ref, inputs + params, grad_atol=1e-11)
+    assert (n_fine == 0) == ("fine" not in grads)
+    for name, g in grads.items():
+        f = getattr(fast, name)
         assert float(f.alpha[4].detach()) == 0 and float(f.alpha.detach().max()) > 0.3
-        g_fast = torch.autograd.grad(_loss(f.rgb, f.alpha, f.t), inputs + params, allow_unused=True,
-                                     retain_graph=True)
-        g_ref = torch.autograd.grad(_loss(*r), inputs + params, allow_unused=True, retain_graph=True)
-        for i, (a, b) in enumerate(zip(g_fast, g_ref)):
-            if b is None:  # e.g. the fine network in the coarse pass
-                assert a is None or float(a.abs().max()) == 0, i
-                continue
-            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11, msg=f"gradient {i}")
-        assert float(g_fast[1].abs().sum()) > 0  # poses get gradients
+        assert float(g[1].abs().sum()) > 0  # poses get gradients
 
 
 @pytest.mark.parametrize("per_ray_codes", [False, True])
-def test_render_rays_matches_reference(per_ray_codes):
+def test_render_rays_matches_reference(per_ray_codes, compare_passes):
     dec = _tiny_decoder(1)
     g = torch.Generator().manual_seed(1)
     o = torch.randn(7, 3, generator=g, dtype=f64) * 0.5
@@ -99,12 +82,9 @@ def test_render_rays_matches_reference(per_ray_codes):
     inputs = [x.clone().requires_grad_() for x in (code, o, d)]
     fast = render_rays(dec, *inputs, config)
     ref = render_rays_reference(dec, *inputs, config)
-    for f, r in ((fast.coarse, ref["coarse"]), (fast.fine, ref["fine"])):
-        for a, b in zip((f.rgb, f.alpha, f.t), r):
-            torch.testing.assert_close(a, b, rtol=0, atol=1e-12)
-        for a, b in zip(torch.autograd.grad(_loss(f.rgb, f.alpha, f.t), inputs, retain_graph=True),
-                        torch.autograd.grad(_loss(*r), inputs, retain_graph=True)):
-            torch.testing.assert_close(a, b, rtol=1e-9, atol=1e-11)
+    grads = compare_passes(fast, ref, inputs, grad_atol=1e-11)
+    assert set(grads) == {"coarse", "fine"}
+    assert all(g is not None for gs in grads.values() for g in gs)  # code, origins, directions all reach the output
     assert 0 < int(fast.coarse.ray_index.numel()) < 7
 
 
