@@ -14,6 +14,13 @@ def parse_option(text: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
+def add_no_reprojection(parser: argparse.ArgumentParser) -> None:
+    """``--no-reprojection`` (read back by :func:`option_dict`)."""
+    parser.add_argument("--no-reprojection", action="store_true",
+                        help="photometric term only in the joint optimisation (the paper's ablation); the same as "
+                             "--option reprojection=false, for the refining methods")
+
+
 def option_dict(args: argparse.Namespace) -> dict[str, str]:
     """``--option KEY=VALUE`` pairs as a dict, with ``--no-reprojection`` (where the
     subcommand has it) as ``reprojection=false``; ConfigError when both say otherwise."""

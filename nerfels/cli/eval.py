@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import option_dict, parse_option
+from nerfels.cli._args import add_no_reprojection, option_dict, parse_option
 
 NAME = "eval"
 HELP = "Evaluate a method on the pairs of a sequence: results.json, table.md, curves.png."
@@ -44,9 +44,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
-    parser.add_argument("--no-reprojection", action="store_true",
-                        help="photometric term only in the joint optimisation (the paper's ablation); the same as "
-                             "--option reprojection=false, for the refining methods")
+    add_no_reprojection(parser)
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch/OpenCV threads per worker (default 1; results are the same for any "
                              "--workers at a fixed --threads)")

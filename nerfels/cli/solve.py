@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import option_dict, parse_option
+from nerfels.cli._args import add_no_reprojection, option_dict, parse_option
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
@@ -41,9 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                            "(default sift)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option iters=100")
-    parser.add_argument("--no-reprojection", action="store_true",
-                        help="photometric term only in the joint optimisation (the paper's ablation); the same as "
-                             "--option reprojection=false, for the refining methods")
+    add_no_reprojection(parser)
     parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
