@@ -208,7 +208,7 @@ def write_recipe(scene: str | Path, out: str | Path) -> dict:
     to ``out`` atomically; returns it.  ``scripts/make_demo_assets.sh`` calls this."""
     from nerfels.data.synth import GENERATOR, SCENE_FILE
     from nerfels.errors import DatasetError
-    from nerfels.eval.report import write_json_atomic
+    from nerfels.jsonio import write_json
 
     scene = Path(scene)
     info = _read_json(scene / SCENE_FILE)
@@ -217,7 +217,7 @@ def write_recipe(scene: str | Path, out: str | Path) -> dict:
     recipe = {"format": RECIPE_FORMAT, "version": RECIPE_VERSION, "generator": GENERATOR,
               "generator_version": info["generator_version"], "synth_config": info["config"],
               "frames": info["frames"], "content_sha256": scene_digest(scene), "content_rule": DIGEST_RULE}
-    write_json_atomic(out, recipe)
+    write_json(out, recipe)
     return recipe
 
 
@@ -280,8 +280,7 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.data.readers import open_sequence
     from nerfels.errors import ConfigError
-    from nerfels.eval.harness import jsonable
-    from nerfels.eval.report import write_json_atomic
+    from nerfels.jsonio import jsonable, write_json
     from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
     from nerfels.methods import MethodContext, get_method
     from nerfels.solve.events import Recorder
@@ -346,7 +345,7 @@ def run(args: argparse.Namespace) -> int:
         "T_query_ref": result.T_query_ref, "T_query_ref_init": result.T_query_ref_init, "T_query_ref_gt": T_gt,
         "recording": str(rrd), "history": str(history), "scene": str(scene),
     })
-    write_json_atomic(out / "demo.json", summary)
+    write_json(out / "demo.json", summary)
 
     reason = f" ({result.reason})" if result.reason else ""
     print(f"{pair.method} on {ref.name} -> {query.name}: {result.status}{reason}; {result.n_matches} matches, "

@@ -40,6 +40,22 @@ def preset_overrides(args: argparse.Namespace, max_seconds: float | None) -> dic
     return {"lr": args.lr, "iters": iters, "seed": args.seed, **over}
 
 
+def resume_from(args: argparse.Namespace, out: Path,
+                restore: Callable[[Path], tuple[Any, list]]) -> tuple[Any, list]:
+    """``(trainer, history)``: under ``--resume`` when ``out`` exists, ``restore(out)`` (read
+    the checkpoint, check it, rebuild its trainer; then :func:`resumed`), else ``(None, [])``
+    (saying so under ``--resume``).  Called before mining or loading frames, so a wrong or
+    unsafe file fails before the expensive work."""
+    if not args.resume:
+        return None, []
+    if not out.is_file():
+        print(f"--resume: {out} does not exist yet, starting a new run")
+        return None, []
+    trainer, history = restore(out)
+    resumed(trainer, args, out)
+    return trainer, history
+
+
 def resumed(trainer: Any, args: argparse.Namespace, out: Path) -> None:
     """A resumed trainer takes a new ``--iters`` (the schedule's length); says where it stands."""
     if args.iters is not None:
@@ -63,11 +79,9 @@ def fit_with_checkpoint(trainer: Any, data: Any, args: argparse.Namespace, max_s
         raise
 
 
-def write_report(path: Path, report: dict, default: Callable | None = None) -> None:
-    """``report`` as indented JSON at ``path``, atomically."""
-    import json
+def write_report(path: Path, report: dict) -> None:
+    """``report`` as indented strict JSON at ``path``, atomically (numpy values as
+    numbers, NaN -- e.g. the PSNR of no held-out crops -- as null)."""
+    from nerfels.jsonio import write_json
 
-    from nerfels.atomic import atomic_write
-
-    with atomic_write(path) as f:
-        f.write(json.dumps(report, indent=2, default=default) + "\n")
+    write_json(path, report, indent=2)

@@ -25,10 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
     from pathlib import Path
 
     from nerfels.bench import BENCHMARKS, run_benchmarks
+    from nerfels.jsonio import dumps
 
     if args.list:
         for name, fn in BENCHMARKS.items():
@@ -37,10 +37,10 @@ def run(args: argparse.Namespace) -> int:
     result = run_benchmarks(args.names or list(BENCHMARKS), dataset=Path(args.dataset) if args.dataset else None,
                             repeats=args.repeats, progress=not args.quiet)
     if args.out:
-        from nerfels.eval.report import write_json_atomic
+        from nerfels.jsonio import write_json
 
-        write_json_atomic(args.out, result)
+        write_json(args.out, result)
         print(f"wrote {args.out}")
     else:
-        print(json.dumps(result, indent=2))
+        print(dumps(result, indent=2))
     return 0

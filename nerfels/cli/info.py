@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import json
 
 NAME = "info"
 HELP = "Show an RGB-D sequence's format, frames, resolution, intrinsics, depth range and trajectory."
@@ -79,12 +78,13 @@ def _fmt_K(K: list[list[float]]) -> str:
 def run(args: argparse.Namespace) -> int:
     from nerfels.data import open_sequence
     from nerfels.errors import ConfigError
+    from nerfels.jsonio import dumps
 
     if args.depth_samples < 1:
         raise ConfigError(f"--depth-samples must be >= 1, found {args.depth_samples}")
     info = summarize(open_sequence(args.dataset, args.format), args.depth_samples)
     if args.json:
-        print(json.dumps(info))
+        print(dumps(info))
         return 0
     if info["depth_min_m"] is None:
         depth = "no valid depth"

@@ -73,7 +73,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
     import numpy as np
 
     from nerfels.data.readers import open_sequence
-    from nerfels.eval.harness import jsonable
+    from nerfels.jsonio import jsonable
     from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
     from nerfels.methods import MethodContext, get_method
     from nerfels.solve.events import Recorder
@@ -151,15 +151,14 @@ def format_report(rep: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import json
-
     import torch
 
     from nerfels.errors import ConfigError
+    from nerfels.jsonio import dumps
 
     if args.threads < 1:
         raise ConfigError(f"--threads must be >= 1, got {args.threads}")
     torch.set_num_threads(args.threads)
     rep = solve_pair(args)
-    print(json.dumps(rep) if args.json else format_report(rep))
+    print(dumps(rep) if args.json else format_report(rep))
     return 0 if rep["status"] == "ok" else 1

@@ -65,7 +65,7 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resumed, run_limits, write_report
+    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
     from nerfels.errors import ConfigError
     from nerfels.mining import MinedSet, MiningConfig, mine_dataset
     from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, resume_trainer,
@@ -74,6 +74,13 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     progress = not args.quiet
     max_seconds = run_limits(args)
+
+    # ---- the checkpoint of --resume first: a wrong or unsafe file fails before mining
+    def restore(path: Path):
+        ckpt = load_checkpoint(path)
+        return resume_trainer(ckpt, device=args.device, max_seconds=max_seconds), [tuple(h) for h in ckpt.history]
+
+    trainer, history = resume_from(args, out, restore)
 
     # ---- data
     if args.mined:
@@ -86,16 +93,8 @@ def run(args: argparse.Namespace) -> int:
         print(("reused " if reused else "mined ") + f"{mined_path}: {mined.summary()}")
     rays = RaySet.from_mined(mined)
 
-    # ---- trainer
-    history: list = []
-    if args.resume and out.is_file():
-        ckpt = load_checkpoint(out)
-        trainer = resume_trainer(ckpt, device=args.device, max_seconds=max_seconds)
-        history = [tuple(h) for h in ckpt.history]
-        resumed(trainer, args, out)
-    else:
-        if args.resume:
-            print(f"--resume: {out} does not exist yet, starting a new run")
+    # ---- a new trainer (its sphere radius comes from the mined set)
+    if trainer is None:
         config = TrainConfig.preset(args.preset, **preset_overrides(args, max_seconds))
         config = config.replace(render=config.render.replace(radius=float(mined.radius)))
         trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
@@ -179,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
         cv2.imwrite(str(out.with_suffix(".strip.png")), strip[..., ::-1])
         report["strip"] = {"png": out.with_suffix(".strip.png").name, "rows": pick.tolist()}
     js = out.with_suffix(".json")
-    write_report(js, report, default=_json_default)
+    write_report(js, report)
     print(rep.baseline_table())
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
           f"-> {out}, {js.name}")
@@ -202,13 +201,3 @@ def _train_psnr(model, mined, val_rows, cfg) -> float:
     target = mined.rgb[rows].astype(np.float64) / 255.0
     m = mined.mask[rows]
     return psnr_from_mse(float(((pred - target) ** 2)[m].mean())) if m.any() else float("nan")
-
-
-def _json_default(obj):
-    import numpy as np
-
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    return str(obj)

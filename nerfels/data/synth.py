@@ -40,6 +40,7 @@ import numpy as np
 
 from nerfels._config import check_fields
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
+from nerfels.jsonio import dumps
 
 GENERATOR = "nerfels.synth"
 GENERATOR_VERSION = 1
@@ -768,7 +769,7 @@ def write_synthetic_sequence(
             "shading": "albedo * (ambient + (1 - ambient) * |n . l|), point light, no shadows, view-independent",
             "scene": scene.description, "trajectory": traj, "config": asdict(config),
         }
-        (tmp / SCENE_FILE).write_text(json.dumps(info, indent=2, sort_keys=True) + "\n")
+        (tmp / SCENE_FILE).write_text(dumps(info, indent=2, sort_keys=True) + "\n")
         _replace_folder(tmp, out, force)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)

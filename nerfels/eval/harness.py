@@ -29,20 +29,24 @@ At the end it also writes ``OUT/table.md`` and ``OUT/curves.png``.
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import importlib.util
 import json
-import math
+import multiprocessing
+import multiprocessing.process
 import os
 import random
 import signal
 import sys
+import threading
 import time
 import traceback
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Iterable, Sequence
+from typing import Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -51,6 +55,7 @@ from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.eval.metrics import summarize
 from nerfels.eval.report import RESULTS_NAME, errors_of, load_results, write_json_atomic, write_run_report
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+from nerfels.jsonio import dumps, jsonable
 from nerfels.methods import MethodContext, PoseResult, get_method
 # The pnp method's per-pair seed: one formula, so the harness and methods agree.
 from nerfels.methods.pnp import pair_seed
@@ -71,34 +76,6 @@ def _seed_global_rngs(seed: int) -> None:
         sys.modules["torch"].manual_seed(seed)
     if "cv2" in sys.modules:
         sys.modules["cv2"].setRNGSeed(seed & 0x7FFFFFFF)  # a C int
-
-
-def jsonable(obj: Any) -> Any:
-    """``obj`` as strict-JSON-ready Python: numpy to lists/scalars, non-finite floats to
-    None, paths to strings, tuples to lists; anything else unknown to its ``repr``
-    (a method's ``extras`` must not be able to kill the run or corrupt the file)."""
-    if obj is None or isinstance(obj, (bool, str)):
-        return obj
-    if isinstance(obj, (int, np.integer)):
-        return int(obj)
-    if isinstance(obj, (float, np.floating)):
-        return float(obj) if math.isfinite(obj) else None
-    if isinstance(obj, np.bool_):
-        return bool(obj)
-    if isinstance(obj, np.ndarray):
-        return jsonable(obj.tolist())
-    if isinstance(obj, Path):
-        return str(obj)
-    if isinstance(obj, dict):
-        return {str(k): jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [jsonable(v) for v in obj]
-    if hasattr(obj, "item") and callable(obj.item):  # 0-d torch tensors and the like
-        try:
-            return jsonable(obj.item())
-        except (TypeError, ValueError, RuntimeError):
-            pass
-    return repr(obj)
 
 
 def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
@@ -190,6 +167,52 @@ class PairEvaluator:
 
 _WORKER: dict[str, Any] = {}
 
+# The signals the main process handles: Ctrl-C, and SIGTERM / SIGHUP, which the
+# console script turns into the same KeyboardInterrupt (nerfels.cli._signals).  It saves
+# every finished pair and stops the workers, so the workers ignore them: a signal sent
+# to the whole process group (a closed terminal, systemd, ``kill -- -PGID``) must not
+# kill a worker first and turn the orderly stop into a broken pool.
+_MAIN_PROCESS_SIGNALS = tuple(getattr(signal, n) for n in ("SIGINT", "SIGTERM", "SIGHUP") if hasattr(signal, n))
+
+
+@contextlib.contextmanager
+def _main_process_signals_blocked() -> Iterator[None]:
+    """Block the main process's signals in this thread while the pool starts.
+
+    A spawned process inherits the signal mask of the thread that starts it, so no
+    signal can end a worker (default action) before ``_init_worker`` ignores them; the
+    resource tracker multiprocessing starts here keeps SIGHUP blocked for good (it
+    ignores SIGINT and SIGTERM itself).  Signals that arrive meanwhile reach this
+    process when the block ends.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, _MAIN_PROCESS_SIGNALS)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+
+
+def _ignore_main_process_signals() -> None:
+    """In a worker: ignore the main process's signals (then unblock them, blocked since
+    the spawn, so that processes a method starts get a clean mask), and exit as soon
+    as the main process is gone: a worker deaf to SIGTERM must not outlive a main
+    process that was killed outright (SIGKILL, out of memory)."""
+    for signum in _MAIN_PROCESS_SIGNALS:
+        signal.signal(signum, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, _MAIN_PROCESS_SIGNALS)
+    parent = multiprocessing.parent_process()
+    if parent is not None:
+        threading.Thread(target=_exit_with_parent, args=(parent,), daemon=True, name="nerfels-parent-watch").start()
+
+
+def _exit_with_parent(parent: multiprocessing.process.BaseProcess) -> None:
+    parent.join()  # returns once the main process has exited (its end of the spawn pipe closed)
+    os._exit(1)  # no cleanup to do: the main process held every finished pair
+
 
 def _limit_threads(n: int) -> dict[str, int]:
     """Set torch / OpenCV to ``n`` threads where imported; return the previous counts."""
@@ -223,8 +246,9 @@ def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_nam
     # N processes each with all cores' worth of threads would oversubscribe the CPU.
     for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
         os.environ[var] = str(threads)
-    # Ctrl-C is the main process's to handle: it saves results and stops the pool.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C, SIGTERM and SIGHUP are the main process's to handle: it saves results and
+    # stops the pool.
+    _ignore_main_process_signals()
     try:
         if method_module is not None:
             _import_registering_module(method_module)  # methods registered outside nerfels
@@ -307,23 +331,32 @@ def _run_parallel(
     keys: list[tuple[str, str]], workers: int, init_args: tuple, on_record
 ) -> None:
     ctx = get_context("spawn")
-    ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args)
+    with _main_process_signals_blocked():  # the pool's queues start the resource tracker
+        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args)
     try:
-        pending = {ex.submit(_worker_evaluate, k) for k in keys}
+        with _main_process_signals_blocked():  # spawn starts the workers inside submit
+            pending = {ex.submit(_worker_evaluate, k) for k in keys}
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
-                kind, payload = fut.result()
+                try:
+                    kind, payload = fut.result()
+                except BrokenProcessPool:
+                    raise NerfelsError(
+                        "an evaluation worker process ended abruptly (killed, or out of memory?); the pairs "
+                        "finished before are kept in results.json: rerun the same command to resume"
+                    ) from None
                 if kind == "error":
                     _raise_worker_error(payload)
                 on_record(payload)
     except BaseException:
         # Interrupted or failed: drop queued pairs and stop workers mid-pair, since the
-        # main process has already saved every finished one.
+        # main process has already saved every finished one.  SIGKILL: the workers
+        # ignore SIGTERM (``_MAIN_PROCESS_SIGNALS``) and have nothing to save.
         procs = list((getattr(ex, "_processes", None) or {}).values())  # no public terminate
         ex.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
-            proc.terminate()
+            proc.kill()
         raise
     ex.shutdown(wait=True)
 
@@ -361,13 +394,33 @@ def _check_names(seq, keys: list[tuple[str, str]], source: str | None) -> None:
             )
 
 
+def _make_dirs(path: Path) -> list[Path]:
+    """``mkdir -p path``; returns the folders it created, deepest first."""
+    missing = []
+    p = path
+    while not p.exists() and p.parent != p:
+        missing.append(p)
+        p = p.parent
+    path.mkdir(parents=True, exist_ok=True)
+    return missing
+
+
+def _remove_empty_dirs(dirs: list[Path]) -> None:
+    """Remove ``dirs`` (deepest first) while they are empty; never anything in them."""
+    for d in dirs:
+        try:
+            d.rmdir()
+        except OSError:  # not empty (something else wrote there) or already gone
+            return
+
+
 def _resume_records(
     path: Path, dataset: str, config: dict, all_keys: list[tuple[str, str]]
 ) -> dict[tuple[str, str], dict]:
     """Records of an earlier run in ``path`` to keep; ConfigError if that run differs."""
     old = load_results(path)
     # Compare as JSON would store them (tuples vs lists, int vs float seeds, ...).
-    stored, now = old.get("config"), json.loads(json.dumps(config))
+    stored, now = old.get("config"), json.loads(dumps(config))
     differ = [k for k in sorted(set(now) | set(stored or {})) if (stored or {}).get(k) != now.get(k)]
     if old.get("dataset") != dataset:
         differ.insert(0, "dataset")
@@ -463,7 +516,7 @@ def run_evaluation(
     method_module = _registering_module(method_name)
 
     out_dir = Path(out_dir)
-    out_dir.mkdir(parents=True, exist_ok=True)
+    created = _make_dirs(out_dir)
     results_path = out_dir / RESULTS_NAME
     records: dict[tuple[str, str], dict] = {}
     if results_path.exists() and not overwrite:
@@ -521,6 +574,12 @@ def run_evaluation(
             init_args = (dataset, seq.format, open_kwargs, method_name, method_module, config, threads_per_worker,
                          None if match_cache is None else str(Path(match_cache).resolve()))
             _run_parallel(todo, min(workers, len(todo)), init_args, on_record)
+    except BaseException:
+        if not unsaved[0] and not results_path.exists():
+            # Failed or interrupted before any pair finished (a frame that cannot be
+            # read, a method that cannot be built): leave no empty --out folder behind.
+            _remove_empty_dirs(created)
+        raise
     finally:
         bar.close()
         # Whatever happened, the file on disk holds every finished pair.  Only if there

@@ -40,6 +40,7 @@ from nerfels.atomic import atomic_write
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
+from nerfels.jsonio import dumps, jsonable
 
 # Bump when the key or the file layout changes: old files then simply miss.
 CACHE_VERSION = 1
@@ -71,8 +72,6 @@ def _frame_key(frame: Frame) -> dict[str, Any]:
 
 def _config_dict(pipeline: FeaturePipeline) -> Any:
     """The pipeline's config as JSON-ready data (a dataclass, or None)."""
-    from nerfels.eval.harness import jsonable  # the harness imports this module lazily
-
     config = getattr(pipeline, "config", None)
     if config is None:
         return None
@@ -92,7 +91,7 @@ def match_key(pipeline: FeaturePipeline, ref: Frame, query: Frame, rng: np.rando
         "query": _frame_key(query),
         "rng": _rng_state(rng),
     }
-    text = json.dumps(payload, sort_keys=True, separators=(",", ":"))
+    text = dumps(payload, sort_keys=True, separators=(",", ":"))
     return hashlib.sha256(text.encode()).hexdigest()
 
 
@@ -163,7 +162,7 @@ class MatchCache:
     def store(self, key: str, matches: PairMatches, rng_after: Any) -> Path:
         """Write ``matches`` under ``key`` atomically; returns the file."""
         self.root.mkdir(parents=True, exist_ok=True)
-        meta = json.dumps({"version": CACHE_VERSION, "key": key, "rng_after": rng_after})
+        meta = dumps({"version": CACHE_VERSION, "key": key, "rng_after": rng_after})
         arrays = {
             "ref_xy": matches.kp_ref.xy, "ref_scores": matches.kp_ref.scores, "ref_desc": matches.kp_ref.descriptors,
             "query_xy": matches.kp_query.xy, "query_scores": matches.kp_query.scores,

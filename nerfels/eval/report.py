@@ -14,23 +14,19 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.eval.metrics import AUC_THRESHOLDS_DEG, CUTOFFS_M, as_errors, cumulative_curve, summarize
+from nerfels.jsonio import write_json
 
 RESULTS_NAME = "results.json"
 
 
 def write_json_atomic(path: str | Path, obj: Any) -> None:
-    """Write strict JSON (no NaN/Infinity) so that ``path`` is always old or new, never torn.
-
-    Serialisation happens before anything is written, so a value that is not strict
-    JSON leaves the target untouched (``nerfels.atomic.atomic_write`` does the rest).
-    """
-    text = json.dumps(obj, indent=1, allow_nan=False)
-    with atomic_write(path) as f:
-        f.write(text)
-        f.write("\n")
+    """Write ``obj``, already plain strict JSON data, so that ``path`` is always old or
+    new, never torn; ValueError (NaN/Infinity) or TypeError (not JSON data) before
+    anything is written.  For values that still need converting (numpy, non-finite
+    floats as null) use ``nerfels.jsonio.write_json``."""
+    write_json(path, obj, convert=False)
 
 
 def load_results(path: str | Path) -> dict:
@@ -258,5 +254,5 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
     (out_dir / "table.md").write_text(text, encoding="utf-8")
     plot_curves([(lab, *errors_of(res)) for lab, res in zip(labels, loaded)], out_dir / "curves.png")
     compare = {"runs": runs_json, "same_pairs": same_pairs, "n_common_pairs": len(common)}
-    write_json_atomic(out_dir / "compare.json", compare)
+    write_json(out_dir / "compare.json", compare)
     return compare

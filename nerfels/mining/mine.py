@@ -39,6 +39,7 @@ from nerfels._config import check_fields
 from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
+from nerfels.jsonio import dumps, write_json
 from nerfels.mining.canonical import SpherePoints
 from nerfels.mining.crops import crop_camera, extract_crops
 from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, associate, backproject,
@@ -308,7 +309,7 @@ class MinedSet:
             tmp.unlink(missing_ok=True)
         meta = {**self.meta, "npz": npz.name, "n_nerfels": self.n_nerfels, "n_crops": self.n_crops,
                 "crop_size": self.crop_size, "radius": self.radius, "frame_names": list(self.frame_names)}
-        _write_json_atomic(js, meta)
+        write_json(js, meta, indent=2, sort_keys=True)
         return npz, js
 
     @staticmethod
@@ -344,29 +345,6 @@ def mined_paths(path: str | Path) -> tuple[Path, Path]:
     p = Path(path)
     stem = p.with_suffix("") if p.suffix in (".npz", ".json") else p
     return stem.with_name(stem.name + ".npz"), stem.with_name(stem.name + ".json")
-
-
-def _write_json_atomic(path: Path, obj: Any) -> None:
-    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
-    try:
-        tmp.write_text(json.dumps(obj, indent=2, sort_keys=True, default=_json_default) + "\n")
-        os.replace(tmp, path)
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, Path):
-        return str(obj)
-    if dataclasses.is_dataclass(obj):
-        return dataclasses.asdict(obj)
-    if isinstance(obj, Mapping):
-        return dict(obj)
-    return str(obj)
 
 
 # ------------------------------------------------------------------- pipeline pieces
@@ -680,7 +658,7 @@ def config_hash(config: MiningConfig, sequence: Sequence, frames: np.ndarray) ->
         "K": np.asarray(sequence.K).round(9).tolist(),
         "frames": [sequence.names[int(f)] for f in frames],
     }
-    blob = json.dumps(key, sort_keys=True, default=_json_default).encode()
+    blob = dumps(key, sort_keys=True).encode()
     return hashlib.sha256(blob).hexdigest()
 
 

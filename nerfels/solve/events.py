@@ -62,6 +62,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
@@ -70,6 +71,7 @@ import numpy as np
 
 from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
+from nerfels.jsonio import dumps, jsonable, unjson_nonfinite
 
 HEAVY_FIELDS = frozenset({"patches", "codes"})
 """Names an observer may put in its ``wants`` set."""
@@ -128,6 +130,10 @@ class StepState:
     patch_counts: np.ndarray | None = None  # [P]
     patches: PatchImages | None = None
     codes: np.ndarray | None = None  # [P, D]
+    # Levenberg-Marquardt steps only (None for Adam): the damping mu of the step that
+    # follows this state, and whether the step that led here was accepted.
+    damping: float | None = None
+    accepted: bool | None = None
 
 
 @dataclass(frozen=True, eq=False)
@@ -209,32 +215,6 @@ class Emitter:
 # ---- the recorder ------------------------------------------------------------------
 
 
-def _jsonable(obj: Any) -> Any:
-    """Plain-JSON version of config/result values (numpy scalars and arrays to lists)."""
-    if isinstance(obj, dict):
-        return {str(k): _jsonable(v) for k, v in obj.items()}
-    if isinstance(obj, (list, tuple)):
-        return [_jsonable(v) for v in obj]
-    if isinstance(obj, np.ndarray):
-        return _jsonable(obj.tolist())
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, float) and not np.isfinite(obj):
-        return repr(obj)  # 'nan' / 'inf': strict JSON has no such numbers
-    if isinstance(obj, Path):
-        return str(obj)
-    return obj
-
-
-def _unjson_float(v: Any) -> Any:
-    """Undo ``_jsonable``'s spelling of non-finite floats, inside dicts and lists too."""
-    if isinstance(v, dict):
-        return {k: _unjson_float(x) for k, x in v.items()}
-    if isinstance(v, list):
-        return [_unjson_float(x) for x in v]
-    return float(v) if isinstance(v, str) and v in ("nan", "inf", "-inf") else v
-
-
 class Recorder:
     """An observer that keeps every event in memory; ``save``/``load`` to one ``.npz``.
 
@@ -285,10 +265,10 @@ class Recorder:
                     entry["arrays"].append(f.name)
                     entry["patches"] = True
                 else:
-                    entry["fields"][f.name] = _jsonable(value)
+                    entry["fields"][f.name] = jsonable(value)
             meta.append(entry)
         header = {"format": _FORMAT, "wants": sorted(self.wants), "events": meta}
-        arrays["__meta__"] = np.array(json.dumps(header))  # a unicode scalar: no pickle needed
+        arrays["__meta__"] = np.array(dumps(header))  # a unicode scalar: no pickle needed
         # Atomic, so an interrupted save never replaces a good history with half of one;
         # an open handle also keeps numpy from appending ".npz".
         with atomic_write(path, "wb") as fh:
@@ -319,11 +299,15 @@ class Recorder:
                                               for g in dataclasses.fields(PatchImages)})
                 else:
                     kw[name] = _frozen_array(arrays[f"{i}/{name}"])
+            # Non-finite floats are null since strict JSON, 'nan'/'inf' strings before.
             for name in ("losses", "result"):
                 if name in kw:
-                    kw[name] = _unjson_float(kw[name])
-            if "lr" in kw:
-                kw["lr"] = float(kw["lr"])
+                    kw[name] = unjson_nonfinite(kw[name])
+            if "losses" in kw:  # a dict of floats: null can only have been non-finite
+                kw["losses"] = {k: math.nan if v is None else v for k, v in kw["losses"].items()}
+            for name in ("lr", "seconds"):
+                if name in kw:
+                    kw[name] = math.nan if kw[name] is None else float(kw[name])
             rec.events.append(cls(**kw))
         return rec
 

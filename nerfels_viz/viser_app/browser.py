@@ -25,6 +25,8 @@ import urllib.error
 import urllib.request
 from pathlib import Path
 
+from nerfels.jsonio import dumps
+
 CHROMIUM_ARGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
                  "--enable-unsafe-swiftshader")  # software WebGL for the 3D canvas
@@ -83,7 +85,7 @@ class Browser:
             raise
 
     def _call(self, method: str, path: str, body: dict | None = None):
-        data = None if body is None else json.dumps(body).encode()
+        data = None if body is None else dumps(body).encode()
         req = urllib.request.Request(self._base + path, data=data, method=method,
                                      headers={"Content-Type": "application/json"})
         try:
