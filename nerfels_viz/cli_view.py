@@ -22,7 +22,14 @@ planar | residual), beside the loss and pose-error plots and the code t-SNE
 (MODEL.tsne.npy beside --model).  Drag the yellow gizmo on the query camera and tick
 "Start from gizmo" to run again from that initial pose instead of PnP.  --history
 shows a saved event history (nerfels solve --save-history) without solving; it needs
---ref/--query, the pair it was solved on.  Port 0 picks a free port.
+--ref/--query, the pair it was solved on.
+
+Everything is checked before anything is served: the method, features, --option
+values and --model (the default method is built once), the frames of --ref/--query
+and of every pair in --pairs, --history, --host and --port.  A port in use is an
+error (--port 0 picks a free one).  The app has no authentication: anyone who can
+reach the port can see the sequence and start solves, so the default --host is
+127.0.0.1; any other address prints the addresses bound and a warning.
 
 examples:
   nerfels view out/room0 --model model.pt --pairs pairs.csv
@@ -50,12 +57,16 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="default method option (repeatable), e.g. --option iters=100")
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; 0.0.0.0 for "
-                                                           "every interface)")
-    parser.add_argument("--port", type=int, default=8080, help="port (default 8080; 0 picks a free one)")
+                                                           "every interface, which exposes the app: no "
+                                                           "authentication)")
+    parser.add_argument("--port", type=int, default=8080, help="port (default 8080; in use: an error; 0 picks a "
+                                                             "free one)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads of a solve (default 1)")
 
 
 def run(args: argparse.Namespace) -> int:
+    import sys
+
     from nerfels.errors import ConfigError
     from nerfels_viz.viser_app import ViewerApp
 
@@ -66,6 +77,8 @@ def run(args: argparse.Namespace) -> int:
     app = ViewerApp(args.dataset, model=args.model, pairs_csv=args.pairs, history=args.history, ref=args.ref,
                     query=args.query, method=args.method, features=args.features, options=dict(args.option),
                     host=args.host, port=args.port, threads=args.threads, keypoint_noise_px=args.keypoint_noise)
-    print(f"nerfels view: serving {app.url} (Ctrl-C to stop)", flush=True)
+    print(f"nerfels view: serving {app.url} (listening on {app.bind_text}; Ctrl-C to stop)", flush=True)
+    if app.exposure_warning:
+        print(f"nerfels view: warning: {app.exposure_warning}", file=sys.stderr, flush=True)
     app.wait()
     return 0

@@ -30,11 +30,24 @@ nearest training codes marked (``tsne``).
 
 A solve runs in a ``worker.SolveWorker`` thread; a poll thread turns its events into
 the timeline and updates the GUI inside ``server.atomic()``, so the page keeps
-answering while the solver works.
+answering while the solver works.  One solve at a time: every client shares the app,
+and a client pressing **Run** (or changing the pair) while a solve runs is told so in
+a notification of its own, the status line keeps showing the running solve.
+
+Serving: the app has no authentication; anyone who reaches the port can see the
+sequence and start solves.  Everything the server needs is checked before it binds
+(method, features, options, model, frames, pairs, history, host, port: ConfigError),
+a port in use is an error (``port=0`` picks a free one; viser itself would silently
+serve on the next port), ``app.bind`` lists the real bound addresses and
+``app.exposure_warning`` says when they are not loopback only.  viser's share-URL
+tunnel (a public URL through share.viser.studio, asked for by any client's message)
+is refused and its button hidden.
 """
 
 from __future__ import annotations
 
+import ipaddress
+import socket
 import threading
 import time
 from pathlib import Path
@@ -50,6 +63,10 @@ from nerfels.solve.events import Recorder
 from nerfels_viz.rerun_sink import depth_points, residual_colours, to_uint8
 from nerfels_viz.viser_app.state import INVERSION, REFINE, PatchView, Timeline, planar_at_pixels
 from nerfels_viz.viser_app.worker import SolveWorker, build_method
+
+
+class SolveBusy(ConfigError):
+    """Refused because a solve is running (told to the asking client only)."""
 
 SCENE_NODES = ("/world/points", "/world/ref", "/world/query_gt", "/world/query_init", "/world/query_est",
                "/world/query_drag", "/world/query_drag/camera", "/world/nerfels/<i>", "/world/hypotheses")
@@ -74,6 +91,77 @@ def parse_options(text: str) -> dict[str, str]:
             raise ConfigError(f"option {item!r}: expected KEY=VALUE (e.g. iters=100)")
         out[key.strip()] = value.strip()
     return out
+
+
+def check_keypoint_noise(value: float) -> float:
+    """``value`` as a float; ConfigError unless it is a finite number >= 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise ConfigError(f"keypoint_noise_px must be a finite number >= 0, got {value!r}")
+    return v
+
+
+def _address_text(address: str, port: int) -> str:
+    """``127.0.0.1:8080`` / ``[::1]:8080``."""
+    return f"[{address}]:{port}" if ":" in address else f"{address}:{port}"
+
+
+def check_bind(host: str, port: int) -> list[str]:
+    """The addresses a server on ``host``:``port`` binds, each checked by binding it once.
+
+    The same sockets asyncio's ``create_server`` (under viser) opens: one per passive
+    ``getaddrinfo`` result, ``SO_REUSEADDR`` (a port in TIME_WAIT is free) and IPv6-only
+    IPv6 sockets.  ConfigError naming the host and port when the host does not resolve or
+    an address cannot be bound (in use, not permitted, not this machine's): viser would
+    instead try the next port, up to 1000 times, and hang when none binds.
+    """
+    if not 0 <= int(port) <= 65535:
+        raise ConfigError(f"port must be in 0..65535, got {port}")
+    try:
+        infos = socket.getaddrinfo(host or None, port, type=socket.SOCK_STREAM, flags=socket.AI_PASSIVE)
+    except (socket.gaierror, UnicodeError) as exc:
+        raise ConfigError(f"host {host!r}: cannot resolve it ({exc})") from None
+    out: list[str] = []
+    for family, kind, proto, _, addr in infos:
+        if addr[0] in out:
+            continue
+        with socket.socket(family, kind, proto) as s:
+            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+            if family == socket.AF_INET6:
+                s.setsockopt(socket.IPPROTO_IPV6, socket.IPV6_V6ONLY, 1)
+            try:
+                s.bind(addr)
+            except OSError as exc:
+                hint = "; pick another port, or port 0 for a free one" if port else ""
+                raise ConfigError(f"cannot serve on {_address_text(addr[0], port)} (host {host!r}): "
+                                  f"{exc.strerror or exc}{hint}") from None
+        out.append(addr[0])
+    return out
+
+
+def is_loopback(address: str) -> bool:
+    """Whether ``address`` (an IP literal, maybe with an IPv6 ``%zone``) is a loopback address."""
+    return ipaddress.ip_address(address.split("%")[0]).is_loopback
+
+
+def exposure_warning(bind: list[str], port: int) -> str | None:
+    """None when every address in ``bind`` is loopback, else a sentence on what that exposes."""
+    if all(is_loopback(a) for a in bind):
+        return None
+    where = ", ".join(_address_text(a, port) for a in bind)
+    return (f"listening on {where}, not only on loopback: the app has no authentication, so anyone who can "
+            "reach this port can see the sequence and start solves")
+
+
+class _LocalViserServer(viser.ViserServer):
+    """A ``ViserServer`` that refuses share-URL requests: any client may send one, and the
+    tunnel it opens would put this unauthenticated app on a public URL."""
+
+    def request_share_url(self, verbose: bool = True) -> None:
+        return None
 
 
 def pose_to_viser(T: np.ndarray) -> tuple[np.ndarray, np.ndarray]:  # [4, 4] -> ([4] wxyz, [3] position)
@@ -166,14 +254,21 @@ class ViewerApp:
         method, features, options: the GUI's defaults for a run.
         keypoint_noise_px: the GUI's default std (px) of the noise on query keypoints,
             ``gt`` features only (the paper's synthetic experiment).
-        host, port: where to serve; ``port=0`` picks a free port.
+        host, port: where to serve; ``port=0`` picks a free port, a port in use is a
+            ConfigError.  Any host other than a loopback address lets every machine that
+            reaches it use the app, which has no authentication (``exposure_warning``).
         threads: torch threads of a solve (1: the cores are shared).
+
+    Every argument is checked before the server starts (ConfigError or DatasetError,
+    nothing served): the default method is built once with the options, the model and
+    the features, and every frame named (``ref``, ``query``, the pairs CSV) is looked up.
     """
 
     def __init__(self, dataset: str | Path, model: str | Path | None = None, pairs_csv: str | Path | None = None,
                  history: str | Path | Recorder | None = None, ref: str | None = None, query: str | None = None,
                  method: str = "nerfels", features: str = "sift", options: dict | None = None,
                  host: str = "127.0.0.1", port: int = 8080, threads: int = 1, keypoint_noise_px: float = 0.0):
+        from nerfels.cli.solve import find_frame
         from nerfels.data.readers import open_sequence
 
         self.seq = open_sequence(dataset)
@@ -187,6 +282,11 @@ class ViewerApp:
             from nerfels.data.pairs import read_pairs_csv
 
             self.pairs = read_pairs_csv(pairs_csv)
+            for p in self.pairs:
+                try:
+                    find_frame(self.seq, p.ref), find_frame(self.seq, p.query)
+                except ConfigError as exc:
+                    raise ConfigError(f"{pairs_csv}: pair {p.ref} -> {p.query}: {exc}") from None
         methods, feats = _available_methods(), _available_features()
         if method not in methods:
             raise ConfigError(f"unknown method {method!r}; available: {', '.join(methods)}")
@@ -202,9 +302,12 @@ class ViewerApp:
             raise ConfigError(f"threads must be >= 1, got {threads}")
         self.threads = int(threads)
         self.options = dict(options or {})
-        if not (np.isfinite(keypoint_noise_px) and keypoint_noise_px >= 0):
-            raise ConfigError(f"keypoint_noise_px must be a finite number >= 0, got {keypoint_noise_px!r}")
-        self.keypoint_noise_px = float(keypoint_noise_px)
+        self.keypoint_noise_px = check_keypoint_noise(keypoint_noise_px)
+        if ref is not None:
+            find_frame(self.seq, str(ref)), find_frame(self.seq, str(query))
+        # the GUI's defaults must make a method (options, model, features) before anything is served
+        build_method(method, features, self.options, self.model_path, keypoint_noise_px=self.keypoint_noise_px)
+        self.bind = check_bind(host, port)  # the bound addresses; the port is filled in below
 
         self._lock = threading.RLock()
         self._closed = threading.Event()
@@ -219,8 +322,12 @@ class ViewerApp:
         self._seen = 0
         self._playing = False
 
-        self.server = viser.ViserServer(host=host, port=port, label="nerfels", verbose=False)
+        self.server = _LocalViserServer(host=host, port=port, label="nerfels", verbose=False)
         try:
+            if port and self.server.get_port() != port:  # taken between check_bind and viser's bind
+                raise ConfigError(f"port {port} on {host!r} was taken before the server could bind it; "
+                                  "pick another port, or port 0 for a free one")
+            self.server.gui.configure_theme(show_share_button=False)
             self.server.scene.set_up_direction("-y")  # OpenCV: y points down
             self._build_gui(methods, feats, method, features)
             if ref is None and self.pairs:
@@ -245,9 +352,20 @@ class ViewerApp:
 
     @property
     def url(self) -> str:
-        host = self.server.get_host()
-        host = "127.0.0.1" if host in ("0.0.0.0", "") else host
-        return f"http://{host}:{self.port}"
+        """``http://HOST:PORT`` that opens the app on this machine (127.0.0.1 for a wildcard host)."""
+        host = {"": "127.0.0.1", "0.0.0.0": "127.0.0.1", "::": "::1"}.get(self.server.get_host(),
+                                                                         self.server.get_host())
+        return f"http://{_address_text(host, self.port)}"
+
+    @property
+    def bind_text(self) -> str:
+        """The bound addresses with the port: ``127.0.0.1:8080``, ``0.0.0.0:8080, [::]:8080``."""
+        return ", ".join(_address_text(a, self.port) for a in self.bind)
+
+    @property
+    def exposure_warning(self) -> str | None:
+        """None when the app listens on loopback only, else what that exposes (``exposure_warning``)."""
+        return exposure_warning(self.bind, self.port)
 
     def wait(self) -> None:
         """Serve until Ctrl-C (KeyboardInterrupt), then close."""
@@ -260,10 +378,14 @@ class ViewerApp:
             self.close()
 
     def close(self) -> None:
-        """Stop the server and the app's threads (a running solve finishes in its daemon thread)."""
+        """Stop a running solve (at its next event), the app's threads and the server."""
         if self._closed.is_set():
             return
         self._closed.set()
+        w = self.worker
+        if w is not None and w.running:
+            w.stop()
+            w.join(timeout=5.0)  # a solve between events (a long step) ends in its daemon thread
         for t in getattr(self, "_threads", ()):
             t.join(timeout=2.0)
         self.server.stop()
@@ -281,7 +403,7 @@ class ViewerApp:
         ref_f, query_f = find_frame(self.seq, str(ref)), find_frame(self.seq, str(query))
         with self._lock:
             if self.worker is not None and self.worker.running:
-                raise ConfigError("a solve is running; change the pair when it has finished")
+                raise SolveBusy("a solve is running; change the pair when it has finished")
             self.ref, self.query = ref_f, query_f
             self.T_gt = None
             if ref_f.T_world_cam is not None and query_f.T_world_cam is not None:
@@ -317,7 +439,8 @@ class ViewerApp:
         """
         with self._lock:
             if self.worker is not None and self.worker.running:
-                raise ConfigError("a solve is already running; wait for it to finish")
+                raise SolveBusy(f"a solve is already running ({self.ref.name} -> {self.query.name}); "
+                                "wait for it to finish")
             ref = ref or self.gui["ref"].value
             query = query or self.gui["query"].value
             if self.ref is None or ref != self.ref.name or query != self.query.name:
@@ -325,7 +448,7 @@ class ViewerApp:
             method = method or self.gui["method"].value
             features = features or self.gui["features"].value
             opts = dict(self.options if options is None else options)
-            noise = float(self.gui["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
+            noise = check_keypoint_noise(self.gui["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
             m = build_method(method, features, opts, self.model_path, T_query_ref_init, keypoint_noise_px=noise)
             if self.radius is None and getattr(m, "model", None) is not None:
                 self.radius = float(m.model.radius)
@@ -355,9 +478,12 @@ class ViewerApp:
                 g["pair"] = gui.add_dropdown("Pair", labels, initial_value=labels[0])
 
                 @g["pair"].on_update
-                def _(_event) -> None:
-                    p = self.pairs[labels.index(g["pair"].value)]
-                    self._guarded(lambda: self.set_pair(p.ref, p.query))
+                def _(event) -> None:
+                    def show() -> None:
+                        p = self.pairs[labels.index(g["pair"].value)]
+                        self.set_pair(p.ref, p.query)
+
+                    self._guarded(show, event)
 
             g["ref"] = gui.add_text("Reference", initial_value="")
             g["query"] = gui.add_text("Query", initial_value="")
@@ -395,10 +521,10 @@ class ViewerApp:
         panel.set_width(360)
         self._panel = panel
 
-        g["step"].on_update(lambda _e: self._guarded(lambda: self._set_step(int(g["step"].value))))
-        g["show_pair"].on_click(lambda _e: self._guarded(lambda: self.set_pair(g["ref"].value, g["query"].value)))
-        g["run"].on_click(lambda _e: self._guarded(self._run_clicked))
-        g["reset_gizmo"].on_click(lambda _e: self._guarded(self._reset_gizmo))
+        g["step"].on_update(lambda e: self._guarded(lambda: self._set_step(int(g["step"].value)), e))
+        g["show_pair"].on_click(lambda e: self._guarded(lambda: self.set_pair(g["ref"].value, g["query"].value), e))
+        g["run"].on_click(lambda e: self._guarded(self._run_clicked, e))
+        g["reset_gizmo"].on_click(lambda e: self._guarded(self._reset_gizmo, e))
 
         @g["play"].on_click
         def _(_event) -> None:
@@ -408,10 +534,18 @@ class ViewerApp:
             if self._playing and g["step"].value >= len(self.timeline) - 1:
                 g["step"].value = 0  # play again from the start
 
-    def _guarded(self, fn) -> None:
-        """Run a GUI callback; an error becomes the status line instead of a dead callback."""
+    def _guarded(self, fn, event=None) -> None:
+        """Run a GUI callback; an error becomes the status line instead of a dead callback,
+        except ``SolveBusy``: a notification to the client of ``event`` only (the status line
+        keeps showing the running solve to every client)."""
         try:
             fn()
+        except SolveBusy as exc:
+            client = getattr(event, "client", None)
+            if client is None:
+                self._status(f"**busy:** {exc}")
+            else:
+                client.add_notification("nerfels: busy", str(exc), color="yellow", auto_close_seconds=10.0)
         except (ConfigError, DatasetError, KeyError, ValueError) as exc:
             self._status(f"**error:** {exc}")
 
@@ -734,5 +868,5 @@ class ViewerApp:
             self.gui["step"].value = k + 1
 
 
-__all__ = ["ViewerApp", "SCENE_NODES", "parse_options", "pose_to_viser", "viser_to_pose", "strip_image",
-           "tsne_image"]
+__all__ = ["ViewerApp", "SolveBusy", "SCENE_NODES", "check_bind", "check_keypoint_noise", "is_loopback",
+           "exposure_warning", "parse_options", "pose_to_viser", "viser_to_pose", "strip_image", "tsne_image"]

@@ -12,6 +12,10 @@ gets its matches, inliers and initial pose from its ``pnp`` stage's ``solve``, s
 ``T_query_ref`` swapped for the given pose.  The solver then starts from it (the
 Nerfels' query pixels are chosen at that pose too, as they would be at the PnP pose).
 Methods without a ``pnp`` stage (``pnp`` itself) cannot take one: ConfigError.
+
+``SolveWorker.stop()`` (the app calls it on close) ends a solve at its next event:
+the recorder raises ``SolveStopped`` inside the solver's observer call, the worker
+thread catches it and ends with ``stopped`` set, no result and no error.
 """
 
 from __future__ import annotations
@@ -29,14 +33,22 @@ from nerfels.methods.pnp import InitialPoseOverride
 from nerfels.solve.events import Recorder
 
 
+class SolveStopped(Exception):
+    """Raised by a stopped ``LiveRecorder`` inside the solver, to end the solve at its next event."""
+
+
 class LiveRecorder(Recorder):
-    """A ``Recorder`` whose events may be read (``snapshot``) from another thread."""
+    """A ``Recorder`` whose events may be read (``snapshot``) from another thread;
+    once ``stop`` is set, the next event raises ``SolveStopped`` instead of being kept."""
 
     def __init__(self, wants=("patches",)):
         super().__init__(wants=wants)
         self._lock = threading.Lock()
+        self.stop = threading.Event()
 
     def on_event(self, event) -> None:
+        if self.stop.is_set():
+            raise SolveStopped("the solve was stopped")
         with self._lock:
             self.events.append(event)
 
@@ -84,7 +96,8 @@ class SolveWorker:
     """Runs ``method.estimate(ref, query)`` in a daemon thread.
 
     Attributes (readable from any thread): ``recorder`` (``LiveRecorder``), ``result``
-    (``PoseResult`` once done), ``error`` (the traceback text if it raised), ``seconds``.
+    (``PoseResult`` once done), ``error`` (the traceback text if it raised), ``seconds``,
+    ``stopped`` (``stop()`` ended it before the solver returned).
     """
 
     def __init__(self, method, ref, query, threads: int = 1):
@@ -93,6 +106,7 @@ class SolveWorker:
         self.result: Any = None
         self.error: str | None = None
         self.seconds = 0.0
+        self.stopped = False
         self._thread = threading.Thread(target=self._run, name="nerfels-solve", daemon=True)
 
     def start(self) -> "SolveWorker":
@@ -106,6 +120,8 @@ class SolveWorker:
         try:
             torch.set_num_threads(self.threads)  # shared cores: one thread is faster (nerfels solve --threads)
             self.result = self.method.estimate(self.ref, self.query, observers=[self.recorder])
+        except SolveStopped:
+            self.stopped = True
         except Exception:  # reported in the GUI; the app keeps serving
             self.error = traceback.format_exc()
         finally:
@@ -114,6 +130,10 @@ class SolveWorker:
     @property
     def running(self) -> bool:
         return self._thread.is_alive()
+
+    def stop(self) -> None:
+        """Ask the solve to end at its next event (returns at once; ``join`` to wait)."""
+        self.recorder.stop.set()
 
     def join(self, timeout: float | None = None) -> bool:
         """Wait for the solve; whether it finished."""
@@ -124,4 +144,4 @@ class SolveWorker:
         return self.recorder.snapshot()
 
 
-__all__ = ["SolveWorker", "LiveRecorder", "FixedInitialPose", "build_method"]
+__all__ = ["SolveWorker", "SolveStopped", "LiveRecorder", "FixedInitialPose", "build_method"]

@@ -11,13 +11,12 @@ from __future__ import annotations
 import os
 import time
 
+import cv2
 import numpy as np
 import pytest
 
-pytest.importorskip("viser")
-cv2 = pytest.importorskip("cv2")
-
-from nerfels_viz.viser_app.browser import Browser, find_chromium  # noqa: E402
+from nerfels_viz.viser_app import ViewerApp
+from nerfels_viz.viser_app.browser import Browser, find_chromium
 
 W, H = 96, 72
 WINDOW = (1280, 800)
@@ -42,7 +41,6 @@ def app(tmp_path_factory):
     from nerfels.data.synth import SynthConfig, write_synthetic_sequence
     from nerfels.methods import MethodContext, get_method
     from nerfels.solve.events import Recorder
-    from nerfels_viz.viser_app import ViewerApp
 
     torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("browser") / "seq"

@@ -16,16 +16,15 @@ import shutil
 
 import numpy as np
 import pytest
+import rerun as rr
 
-rr = pytest.importorskip("rerun")
+from nerfels.cli import main
+from nerfels.errors import DatasetError, NerfelsError
+from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+from nerfels.solve.events import Recorder
+from nerfels_viz import cli_demo
 
-from nerfels.cli import main  # noqa: E402
-from nerfels.errors import DatasetError, NerfelsError  # noqa: E402
-from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose  # noqa: E402
-from nerfels.solve.events import Recorder  # noqa: E402
-from nerfels_viz import cli_demo  # noqa: E402
-
-from .test_rerun_sink import read_rrd, verify  # noqa: E402
+from .test_rerun_sink import read_rrd, verify
 
 ERR_LINE = re.compile(r"^\s+(initial \(PnP\)|final)\s+t_err (\S+) m\s+r_err (\S+) deg$", re.M)
 

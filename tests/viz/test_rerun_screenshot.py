@@ -11,14 +11,14 @@ from __future__ import annotations
 import glob
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
+import psutil  # a dependency of rerun-sdk (psutil>=7.0), itself a hard one
 import pytest
+import rerun as rr
 
-rr = pytest.importorskip("rerun")
-cv2 = pytest.importorskip("cv2")
-
-from nerfels.errors import ConfigError, DatasetError  # noqa: E402
-from nerfels_viz.rerun_screenshot import (  # noqa: E402
+from nerfels.errors import ConfigError, DatasetError
+from nerfels_viz.rerun_screenshot import (
     PANELS_COLLAPSED,
     ScreenshotConfig,
     collapse_panels,
@@ -130,7 +130,6 @@ def test_headless_viewer_shows_the_chosen_time(tmp_path):
 
 def _viewers(cfg) -> list[int]:
     """Pids of running headless rerun viewers of ``cfg``'s size."""
-    psutil = pytest.importorskip("psutil")
     size = f"{cfg.width}x{cfg.height}"
     found = []
     for p in psutil.process_iter(["cmdline", "status"]):

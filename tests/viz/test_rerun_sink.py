@@ -14,14 +14,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import rerun as rr
 
-rr = pytest.importorskip("rerun")
-
-from nerfels.cli import main  # noqa: E402
-from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose  # noqa: E402
-from nerfels.methods import MethodContext, get_method  # noqa: E402
-from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, StepState  # noqa: E402
-from nerfels_viz.rerun_sink import RerunSink, depth_points, residual_colours  # noqa: E402
+from nerfels.cli import main
+from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose
+from nerfels.methods import MethodContext, get_method
+from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, StepState
+from nerfels_viz.rerun_sink import RerunSink, depth_points, residual_colours
 
 RERUN_CLI = Path(sys.executable).parent / "rerun"
 ITERS = 12

@@ -15,15 +15,14 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import viser
 
-viser = pytest.importorskip("viser")
-
-from nerfels.errors import ConfigError  # noqa: E402
-from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose  # noqa: E402
-from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, StepState  # noqa: E402
-from nerfels_viz.viser_app import SCENE_NODES, Timeline, ViewerApp  # noqa: E402
-from nerfels_viz.viser_app.app import parse_options, viser_to_pose  # noqa: E402
-from nerfels_viz.viser_app.state import planar_at_pixels  # noqa: E402
+from nerfels.errors import ConfigError
+from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose
+from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, StepState
+from nerfels_viz.viser_app import SCENE_NODES, Timeline, ViewerApp
+from nerfels_viz.viser_app.app import parse_options, viser_to_pose
+from nerfels_viz.viser_app.state import planar_at_pixels
 
 W, H = 96, 72
 
