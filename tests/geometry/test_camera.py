@@ -93,3 +93,36 @@ def test_normals_reject_depth_discontinuity():
     normals, ok = depth_to_normals(torch.as_tensor(depth), cam)
     assert not ok[5:-5, 15].any() and not ok[5:-5, 16].any()
     assert np.allclose(normals.numpy()[5:-5, 5:10], [0, 0, -1])
+
+
+def test_pixel_centres_against_written_out_values():
+    """docs/conventions.md: pixel ``(u, v)`` (column u, row v) has its centre at the integer
+    coordinates ``(u, v)`` and covers ``[u - 0.5, u + 0.5] x [v - 0.5, v + 0.5]``.  Every
+    expected value is written out by hand, none is derived from ``pixel_grid`` (a grid
+    moved by half a pixel would otherwise move its own expectations with it)."""
+    cam = PinholeCamera(fx=100.0, fy=80.0, cx=2.0, cy=1.0, width=5, height=3)  # non-square: rows != columns
+    grid = cam.pixel_grid()
+    assert grid.shape == (3, 5, 2)
+    assert grid[0, 0].tolist() == [0.0, 0.0] and grid[0, 4].tolist() == [4.0, 0.0]
+    assert grid[2, 0].tolist() == [0.0, 2.0] and grid[2, 4].tolist() == [4.0, 2.0]
+    assert grid[1, 3].tolist() == [3.0, 1.0]
+    # every centre is inside the image, and so are the outer edges of the corner pixels
+    assert cam.in_image(grid).all()
+    assert cam.in_image(torch.tensor([[-0.5, -0.5], [4.5, 2.5]], dtype=torch.float64)).all()
+    # the pixel at (cx, cy) looks along the optical axis; pixel (0, 0) along (-cx/fx, -cy/fy, 1)
+    _, d = cam.rays(grid[1, 2], normalize=False)
+    assert d.tolist() == [0.0, 0.0, 1.0]
+    _, d = cam.rays(grid[0, 0], normalize=False)
+    assert d.tolist() == [-0.02, -0.0125, 1.0]
+    # a point 0.05 m right of and 0.025 m below the axis at 2 m projects to (2 + 2.5, 1 + 1)
+    uv, z = cam.project(torch.tensor([0.05, 0.025, 2.0], dtype=torch.float64))
+    torch.testing.assert_close(uv, torch.tensor([4.5, 2.0], dtype=torch.float64), rtol=0, atol=1e-12)
+    assert float(z) == 2.0
+    # depth_to_points back-projects the array element [v, u] through the centre (u, v)
+    depth = torch.full((3, 5), 2.0, dtype=torch.float64)
+    P, valid = depth_to_points(depth, cam)
+    assert valid.all()
+    expected = {(0, 0): [-0.04, -0.025, 2.0], (0, 4): [0.04, -0.025, 2.0], (2, 1): [-0.02, 0.025, 2.0],
+                (1, 2): [0.0, 0.0, 2.0]}
+    for (v, u), p in expected.items():
+        torch.testing.assert_close(P[v, u], torch.tensor(p, dtype=torch.float64), rtol=0, atol=1e-15)

@@ -187,16 +187,7 @@ def test_options_map_to_configs():
         _split_options({"solver": "ransac"})
 
 
-def _feature_presets():
-    import nerfels.features as features
-
-    if not hasattr(features, "get_features"):
-        pytest.skip("nerfels.features.get_features is not available yet")
-    return features
-
-
 def test_registered_method_with_gt_features(pair):
-    _feature_presets()
     ref, query, T_gt = pair
     method = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, seed=0))
     res = method.estimate(ref, query)
@@ -207,7 +198,6 @@ def test_registered_method_with_gt_features(pair):
 
 
 def test_registered_method_with_sift(pair):
-    _feature_presets()
     ref, query, T_gt = pair
     method = get_method("pnp", MethodContext(features="sift", options={"ransac_px": 4}))
     res = method.estimate(ref, query)
@@ -218,7 +208,6 @@ def test_registered_method_with_sift(pair):
 
 
 def test_keypoint_noise_needs_a_noise_preset():
-    _feature_presets()
     with pytest.raises(ConfigError, match="keypoint_noise_px=1 needs a feature preset"):
         get_method("pnp", MethodContext(features="sift", keypoint_noise_px=1.0))
     with pytest.raises(ConfigError, match="unknown feature preset"):
@@ -228,7 +217,6 @@ def test_keypoint_noise_needs_a_noise_preset():
 def test_real_hololens_pair_with_sift(shared_data):
     """A real pair 4 capture frames apart: SIFT + PnP lands within the sensor's error floor
     (measured 0.32 deg / 2.5 cm; HoloLens depth is sparse, so most matches lack depth)."""
-    _feature_presets()
     from nerfels.data.readers import open_sequence
 
     seq = open_sequence(shared_data / "hololens-000")
