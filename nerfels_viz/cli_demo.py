@@ -373,6 +373,11 @@ def _serve(args: argparse.Namespace, scene: Path, assets: DemoAssets, recorder, 
     app = ViewerApp(scene, model=assets.model, pairs_csv=assets.pairs_csv, history=recorder, ref=ref, query=query,
                     method=pair.method, features=pair.features, options=dict(pair.options), host=args.host,
                     port=args.port, threads=args.threads, keypoint_noise_px=pair.keypoint_noise_px)
-    print(f"viewer: {app.url}  (the demo run is loaded; Ctrl-C stops the server)", flush=True)
+    print(f"viewer: {app.url}  (the demo run is loaded; listening on {app.bind_text}; Ctrl-C stops the server)",
+          flush=True)
+    if app.exposure_warning:
+        import sys
+
+        print(f"nerfels demo: warning: {app.exposure_warning}", file=sys.stderr, flush=True)
     app.wait()
     return 0
