@@ -21,6 +21,7 @@ _BUILTIN_MODULES: dict[str, str] = {
     "simulated": "nerfels.methods.simulated",
     "nerfels-known": "nerfels.methods.known",
     "inerf": "nerfels.methods.inerf",
+    "dense": "nerfels.methods.dense",
 }
 
 _FACTORIES: dict[str, MethodFactory] = {}

@@ -233,7 +233,12 @@ def make_pnp(context: MethodContext) -> PnPMethod:
 
     pnp_config, lift_config, feat_kw = _split_options(dict(context.options))
     # Keypoint noise is an option of the presets that simulate it (``gt``) only.
-    preset_fields = {f.name for f in dataclasses.fields(get_config(context.features))}
+    preset = get_config(context.features)
+    preset_fields = {f.name for f in dataclasses.fields(preset)}
+    # Typed like the preset's field (argv gives strings); unknown names and None-default
+    # fields pass through for get_features to check.
+    feat_kw = {k: v if getattr(preset, k, None) is None else coerce_option(_FEATURES_PREFIX + k, v, getattr(preset, k))
+               for k, v in feat_kw.items()}
     if "keypoint_noise_px" in preset_fields:
         feat_kw.setdefault("keypoint_noise_px", context.keypoint_noise_px)
     elif context.keypoint_noise_px:

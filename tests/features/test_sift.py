@@ -100,3 +100,18 @@ def test_bad_options_and_inputs_are_named(frame_of):
     bad = frame_of(np.zeros((32, 32, 3), np.float32), name="frame-7")
     with pytest.raises(ValueError, match="frame 'frame-7': rgb must be a uint8"):
         get_features("sift").extract(bad)
+
+
+def test_command_line_strings_reach_the_preset_typed():
+    """``--option features_<name>=VALUE`` arrives as a string; the pnp stage types it like
+    the preset's field (it used to reach SiftConfig as a str: a TypeError, or a truthy
+    'false')."""
+    from nerfels.methods import MethodContext, get_method
+
+    opts = {"features_ratio": "0.8", "features_mutual": "false", "features_max_keypoints": "1000",
+            "features_contrast_threshold": "0.01"}
+    config = get_method("pnp", MethodContext(features="sift", options=opts)).pipeline.config
+    assert (config.ratio, config.mutual, config.max_keypoints, config.contrast_threshold) == (0.8, False, 1000, 0.01)
+    assert type(config.max_keypoints) is int
+    with pytest.raises(ConfigError, match="pnp option 'features_ratio': expected a number, got 'abc'"):
+        get_method("pnp", MethodContext(features="sift", options={"features_ratio": "abc"}))
