@@ -158,3 +158,11 @@ def test_options_are_parsed_and_checked():
         DenseConfig(iterations=(0, 0))
     with pytest.raises(ConfigError, match="or one of the dense method's own options: depth_max"):
         get_method("dense", MethodContext(features="gt", options={"lambda_photo": 1}))
+
+
+def test_missing_open3d_is_a_one_line_config_error(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "open3d", None)  # what an install without the extra sees
+    with pytest.raises(ConfigError, match=r"the dense method needs Open3D.*pip install -e '\.\[dense\]'"):
+        get_method("dense", MethodContext(features="gt"))
