@@ -55,6 +55,26 @@ def test_robust_losses():
         robust_loss(r2, "tukey", 1.0)
 
 
+@pytest.mark.parametrize("scale", [0.5, 1.5, 4.0])
+def test_huber_against_its_definition_on_both_sides_of_every_threshold(scale):
+    """Huber written out independently (module docstring: ``r^2`` for ``r <= s``, else
+    ``2 s r - s^2``) with its derivative in ``r^2`` (1, else ``s / r``), on residuals that
+    cover the band between ``r^2 = s`` and ``r^2 = s^2`` from both sides: a threshold
+    compared with ``s`` instead of ``s^2`` changes the value there, for ``s`` below 1
+    (``s^2 < s``) as for ``s`` above 1.  Derivatives are analytic, not finite
+    differences of the function under test."""
+    s = scale
+    r = np.concatenate([np.linspace(0.0, 3.0 * s, 61), [np.sqrt(s), s - 1e-6, s + 1e-6]])
+    r2 = torch.tensor(r * r, dtype=torch.float64, requires_grad=True)
+    expected = np.where(r <= s, r * r, 2 * s * r - s * s)
+    rho = robust_loss(r2, "huber", s)
+    np.testing.assert_allclose(rho.detach().numpy(), expected, rtol=1e-12, atol=1e-12)
+    (g,) = torch.autograd.grad(rho.sum(), r2)
+    np.testing.assert_allclose(g.numpy(), np.where(r <= s, 1.0, s / np.maximum(r, 1e-300)), rtol=1e-9, atol=0)
+    # the band between r^2 = s and r^2 = s^2 is really sampled
+    assert ((r * r > min(s, s * s)) & (r * r < max(s, s * s))).sum() >= 3
+
+
 def test_presets_schedule_and_config_errors():
     real, synth = JointConfig.preset("paper-real"), JointConfig.preset("paper-synthetic")
     assert (real.iters, real.lr, real.lambda_photo, real.lr_decay) == (200, 1e-2, 1000.0, 0.8)
