@@ -40,6 +40,9 @@ class SiftConfig:
         resize_max: run SIFT on a copy whose longest side is this many pixels
             (None: the full image); keypoints are returned in original pixels.
         contrast_threshold: OpenCV's ``contrastThreshold`` (its default, 0.04).
+        root: RootSIFT descriptors (Arandjelovic & Zisserman, CVPR 2012): each
+            descriptor L1-normalised and square-rooted, so that L2 distances between
+            them compare the Hellinger kernel of the originals.
     """
 
     max_keypoints: int = 4096
@@ -47,6 +50,7 @@ class SiftConfig:
     mutual: bool = True
     resize_max: int | None = None
     contrast_threshold: float = 0.04
+    root: bool = False
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_keypoints, (int, np.integer)) or self.max_keypoints < 1:
@@ -63,11 +67,13 @@ def extract_sift(
     max_keypoints: int = 4096,
     resize_max: int | None = None,
     contrast_threshold: float = 0.04,
+    root: bool = False,
 ) -> Keypoints:
     """SIFT keypoints of an RGB image, in the original image's pixel-centre coordinates.
 
     Returns at most ``max_keypoints`` keypoints (strongest response first) with their
-    responses as scores and the raw OpenCV 128-D descriptors.
+    responses as scores and the OpenCV 128-D descriptors (RootSIFT ones with ``root``:
+    ``sqrt(d / |d|_1)``, unit L2 norm).
     """
     gray = cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
     small, scale = resize_longest(gray, resize_max)
@@ -80,11 +86,10 @@ def extract_sift(
     # OpenCV's retainBest keeps every keypoint tied with the last one, so it can return
     # a few more than nfeatures; a stable sort keeps its order among equal responses.
     order = np.argsort(-response, kind="stable")[:max_keypoints]
-    return Keypoints(
-        xy=to_original_pixels(xy[order], scale),
-        scores=response[order],
-        descriptors=np.asarray(desc, dtype=np.float32)[order],
-    )
+    desc = np.asarray(desc, dtype=np.float32)[order]  # [N, 128], entries >= 0
+    if root:
+        desc = np.sqrt(desc / np.maximum(desc.sum(1, keepdims=True), 1e-12))
+    return Keypoints(xy=to_original_pixels(xy[order], scale), scores=response[order], descriptors=desc)
 
 
 class SiftPipeline(RatioTestMatching):
@@ -97,5 +102,5 @@ class SiftPipeline(RatioTestMatching):
 
     def extract(self, frame: Frame) -> Keypoints:
         c = self.config
-        return extract_sift(check_rgb(frame), c.max_keypoints, c.resize_max, c.contrast_threshold)
+        return extract_sift(check_rgb(frame), c.max_keypoints, c.resize_max, c.contrast_threshold, c.root)
 

@@ -115,3 +115,19 @@ def test_command_line_strings_reach_the_preset_typed():
     assert type(config.max_keypoints) is int
     with pytest.raises(ConfigError, match="pnp option 'features_ratio': expected a number, got 'abc'"):
         get_method("pnp", MethodContext(features="sift", options={"features_ratio": "abc"}))
+
+
+def test_rootsift_is_the_square_root_of_the_l1_normalised_descriptor(homography_pair):
+    raw = extract_sift(homography_pair.ref.rgb)
+    root = extract_sift(homography_pair.ref.rgb, root=True)
+    np.testing.assert_array_equal(root.xy, raw.xy)  # same keypoints, only descriptors change
+    expected = np.sqrt(raw.descriptors / raw.descriptors.sum(1, keepdims=True))
+    np.testing.assert_allclose(root.descriptors, expected, rtol=1e-6)
+    np.testing.assert_allclose(np.linalg.norm(root.descriptors, axis=1), 1.0, atol=1e-5)
+    # |sqrt(a) - sqrt(b)|^2 = 2 - 2 * Hellinger(a, b) for L1-normalised a, b
+    a, b = raw.descriptors[:2] / raw.descriptors[:2].sum(1, keepdims=True)
+    assert np.sum((root.descriptors[0] - root.descriptors[1]) ** 2) == pytest.approx(2 - 2 * np.sum(np.sqrt(a * b)),
+                                                                                      rel=1e-5)
+    m = SiftPipeline(SiftConfig(root=True)).match_pair(homography_pair.ref, homography_pair.query)
+    err = homography_pair.errors(m)
+    assert len(m) >= 150 and np.mean(err < 3.0) > 0.95
