@@ -62,7 +62,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resumed, run_limits, write_report
+    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
     from nerfels.data import open_sequence
     from nerfels.errors import ConfigError
     from nerfels.train.scene import (FrameSet, SceneTrainConfig, SceneTrainer, comparison_image,
@@ -75,21 +75,19 @@ def run(args: argparse.Namespace) -> int:
     if args.max_frames is not None and args.max_frames < 2:
         raise ConfigError(f"--max-frames must be at least 2 (one to train on, one to hold out), got {args.max_frames}")
 
-    seq = open_sequence(args.dataset, format=args.format, max_frames=args.max_frames)
-    history: list = []
-    if args.resume and out.is_file():
-        ckpt = load_scene_checkpoint(out)
-        trainer = ckpt.trainer(max_seconds=max_seconds)
-        history = list(ckpt.history)
-        resumed(trainer, args, out)
+    # the checkpoint of --resume first: a wrong or unsafe file fails before the frames load
+    def restore(path: Path):
+        ckpt = load_scene_checkpoint(path)
+        return ckpt.trainer(max_seconds=max_seconds), list(ckpt.history)
+
+    trainer, history = resume_from(args, out, restore)
+    if trainer is not None:
         cfg = trainer.config
     else:
-        if args.resume:
-            print(f"--resume: {out} does not exist yet, starting a new run")
         cfg = SceneTrainConfig.preset(args.preset, depth_weight=args.depth_weight, downsample=args.downsample,
                                       val_stride=args.val_stride, val_downsample=args.val_downsample,
                                       **preset_overrides(args, max_seconds))
-        trainer = None
+    seq = open_sequence(args.dataset, format=args.format, max_frames=args.max_frames)
     train_idx, val_idx = split_frames(len(seq), cfg.val_stride)
     t0 = time.perf_counter()
     train_frames = [seq[int(i)] for i in tqdm(train_idx, desc="load frames", disable=not progress)]

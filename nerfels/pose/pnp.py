@@ -39,6 +39,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nerfels._config import check_floats
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid
 
@@ -96,6 +97,7 @@ class PnPConfig:
     min_relative_spread_3d: float = 1e-3
 
     def __post_init__(self) -> None:
+        check_floats(self)  # NaN and infinity first: `inf > 0` passes the checks below
         if self.solver not in ("poselib", "opencv"):
             raise ConfigError(f"PnPConfig.solver must be 'poselib' or 'opencv', got {self.solver!r}")
         if not self.ransac_px > 0:

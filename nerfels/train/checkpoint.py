@@ -4,17 +4,28 @@ One ``torch.save`` dict (format ``FORMAT``, version ``VERSION``) with
 
 * ``config``: ``TrainConfig.to_dict()`` (decoder and render settings included);
 * ``decoder``: the decoder's state dict; ``codes [N, d_c]``; ``T_world_nerfel [N, 4, 4]``
-  (float64); ``radius``;
+  (a float64 tensor; files written before it was one hold a numpy array); ``radius``;
 * ``trainer``: ``AutoDecoder.state_dict()`` (Adam moments, iteration, seconds, RNG
   states) so ``--resume`` continues the iteration count and the learning-rate schedule;
 * ``mined_path``, ``history`` (``[(iter, seconds, val_psnr)]``) and ``meta``.
 
 Writes are atomic (a temporary file in the same folder, then ``os.replace``), so an
 interrupted run leaves the previous checkpoint intact.
+
+Reads never run code from the file: models are downloaded and shared, and a pickle can
+call anything (``os.system``) while it is read.  ``read_checkpoint_file`` uses
+``torch.load(weights_only=True)``, which builds only tensors, numbers, strings, lists,
+tuples and dicts, plus numeric numpy arrays (``NUMPY_ARRAY_GLOBALS``) for the files
+written before ``T_world_nerfel`` was stored as a tensor; a file that asks for anything
+else is refused with a ``DatasetError`` naming the file and the global it asked for.
 """
 
 from __future__ import annotations
 
+import pickle
+import re
+import threading
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping
@@ -30,6 +41,62 @@ from nerfels.train.autodecoder import AutoDecoder, NerfelModel, TrainConfig
 FORMAT = "nerfels-model"
 VERSION = 1
 
+# What ``pickle`` needs to rebuild a numeric numpy array (numpy 2 and numpy 1 spellings
+# of the reconstructor).  None of these runs code: ``_reconstruct`` makes an empty array
+# of an allow-listed class (only ``ndarray`` is), ``dtype`` builds a dtype from its code,
+# and only numeric dtype classes may take a state, so no object array gets built.
+NUMPY_ARRAY_GLOBALS = [
+    np.ndarray, np.dtype,
+    (np._core.multiarray._reconstruct, "numpy._core.multiarray._reconstruct"),
+    (np._core.multiarray._reconstruct, "numpy.core.multiarray._reconstruct"),
+    *sorted({type(np.dtype(c)) for c in "?bBhHiIlLqQefdFD"}, key=lambda t: t.__name__),
+]
+# ``torch.serialization.safe_globals`` edits one process-wide list; loads in several
+# threads (the viewer's worker) take turns so one cannot drop another's entries.
+_LOAD_LOCK = threading.Lock()
+
+
+def _one_line(exc: BaseException) -> str:
+    """``Type: first line of the message`` (torch's messages run over many lines)."""
+    lines = [ln.strip() for ln in str(exc).splitlines() if ln.strip()]
+    return f"{type(exc).__name__}: {lines[0]}" if lines else type(exc).__name__
+
+
+def _reader_reason(exc: pickle.UnpicklingError) -> tuple[str, bool]:
+    """Why torch's weights-only reader stopped, in a few words, and whether it refused
+    something the file asked for (a global, or building a type it does not allow) rather
+    than failing to parse the file (not a pickle, or an opcode it does not read)."""
+    text = str(exc)
+    found = re.search(r"GLOBAL (\S+)", text)
+    if found:
+        return f"it asks for the Python global {found.group(1)}", True
+    after = text.split("WeightsUnpickler error:", 1)[-1]
+    reason = next((ln.strip() for ln in after.splitlines() if ln.strip()), "") or _one_line(exc)
+    return reason, bool(re.match(r"(Can only|Trying to)", reason))
+
+
+def safe_torch_load(path: str | Path) -> Any:
+    """``torch.load(path)`` that cannot run code from the file (module docstring).
+
+    ``DatasetError`` naming ``path`` when torch's weights-only reader refuses the file
+    (naming the global it asked for) or the file cannot be read.
+    """
+    try:
+        with _LOAD_LOCK, torch.serialization.safe_globals(NUMPY_ARRAY_GLOBALS), warnings.catch_warnings():
+            # a pickle newer than torch's protocol 2 is read or refused all the same; the
+            # warning about it would be a second line under a one-line error
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            return torch.load(path, map_location="cpu", weights_only=True)
+    except pickle.UnpicklingError as exc:
+        reason, refused = _reader_reason(exc)
+        if not refused:
+            raise DatasetError(path, f"could not be read as a torch checkpoint (UnpicklingError: {reason})") from None
+        raise DatasetError(path, f"refused by the weights-only reader ({reason}): a model file holds only "
+                                 "tensors, numbers, strings and numeric arrays, and anything else could run code when "
+                                 "read (use a file you trust, or retrain)") from None
+    except Exception as exc:  # torch raises many types for a corrupt file
+        raise DatasetError(path, f"could not be read as a torch checkpoint ({_one_line(exc)})") from None
+
 
 def write_checkpoint_file(path: str | Path, blob: Mapping[str, Any]) -> Path:
     """``torch.save`` ``blob`` to ``path`` atomically (``nerfels.atomic``: an interrupted
@@ -43,7 +110,8 @@ def write_checkpoint_file(path: str | Path, blob: Mapping[str, Any]) -> Path:
 
 def read_checkpoint_file(path: str | Path, format: str, version: int, kind: str, missing_hint: str,
                          hints: Mapping[str, str] | None = None) -> dict:
-    """The dict in ``path``, checked to be ``format`` at ``version``.
+    """The dict in ``path`` (read by :func:`safe_torch_load`: no code from the file runs),
+    checked to be ``format`` at ``version``.
 
     ``DatasetError`` naming the file when it is missing (``missing_hint`` says how to make
     one), unreadable, another format (``hints[found_format]`` is appended, e.g. which
@@ -52,11 +120,7 @@ def read_checkpoint_file(path: str | Path, format: str, version: int, kind: str,
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, f"{kind} file is missing ({missing_hint})")
-    try:
-        # numpy arrays and RNG states are stored too, so this is not weights_only
-        blob = torch.load(path, map_location="cpu", weights_only=False)
-    except Exception as exc:  # torch raises many types for a corrupt file
-        raise DatasetError(path, f"could not be read as a torch checkpoint ({type(exc).__name__}: {exc})") from None
+    blob = safe_torch_load(path)
     if not isinstance(blob, dict) or blob.get("format") != format:
         found = blob.get("format") if isinstance(blob, dict) else type(blob).__name__
         hint = (hints or {}).get(found, "")
@@ -68,7 +132,8 @@ def read_checkpoint_file(path: str | Path, format: str, version: int, kind: str,
 
 class TrainedCounters:
     """``iteration``, ``seconds`` and the resume time limit of a checkpoint dataclass with
-    ``trainer_state`` (None when it was saved without one) and ``meta`` fields."""
+    ``trainer_state`` (None when it was saved without one), ``meta`` and ``path`` (the
+    file it was read from, for messages) fields."""
 
     @property
     def iteration(self) -> int:
@@ -80,10 +145,20 @@ class TrainedCounters:
 
     def resume_max_seconds(self, max_seconds: float | None, file: str) -> float | None:
         """The time limit of a resumed run: ``max_seconds``, else the stored one;
-        DatasetError naming ``file`` when there is no trainer state to resume from."""
+        DatasetError naming ``path`` (else ``file``) when there is no trainer state to
+        resume from."""
         if self.trainer_state is None:
-            raise DatasetError(file, "holds no trainer state to resume from")
+            raise DatasetError(self.path or file, "holds no trainer state to resume from")
         return max_seconds if max_seconds is not None else self.trainer_state.get("max_seconds")
+
+    def restore(self, trainer: Any, file: str) -> Any:
+        """``trainer.load_state_dict(trainer_state)``; a state that does not fit (another
+        network, missing keys) is a DatasetError naming ``path`` (else ``file``)."""
+        try:
+            trainer.load_state_dict(self.trainer_state)
+        except (KeyError, TypeError, ValueError, RuntimeError, AttributeError) as exc:
+            raise DatasetError(self.path or file, f"trainer state cannot be restored ({_one_line(exc)})") from None
+        return trainer
 
 
 @dataclass(frozen=True, eq=False)
@@ -99,11 +174,17 @@ class Checkpoint(TrainedCounters):
     mined_path: str | None
     history: list = field(default_factory=list)
     meta: Mapping[str, Any] = field(default_factory=dict)
+    path: str | None = None
 
     def model(self) -> NerfelModel:
-        """The frozen model (decoder in eval mode, no gradients)."""
+        """The frozen model (decoder in eval mode, no gradients); DatasetError naming the
+        file when the weights do not fit the stored config."""
         decoder = NerfelDecoder(self.config.decoder)
-        decoder.load_state_dict(self.decoder_state)
+        try:
+            decoder.load_state_dict(self.decoder_state)
+        except RuntimeError as exc:
+            raise DatasetError(self.path or "model.pt", f"weights do not match the stored config ({_one_line(exc)})") \
+                from None
         decoder.eval().requires_grad_(False)
         return NerfelModel(decoder=decoder, codes=self.codes.clone(),
                            T_world_nerfel=torch.as_tensor(self.T_world_nerfel, dtype=torch.float64),
@@ -120,7 +201,7 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
     blob = {
         "format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
         "decoder": {k: v.detach().cpu() for k, v in state["decoder"].items()},
-        "codes": state["codes"], "T_world_nerfel": np.asarray(T_world_nerfel, np.float64), "radius": float(radius),
+        "codes": state["codes"], "T_world_nerfel": torch.as_tensor(np.asarray(T_world_nerfel, np.float64)), "radius": float(radius),
         "trainer": state, "mined_path": None if mined_path is None else str(mined_path),
         "history": [list(h) for h in (history or [])],
         "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds},
@@ -129,13 +210,24 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
-    """Read a ``model.pt`` written by :func:`save_checkpoint`."""
+    """Read a ``model.pt`` written by :func:`save_checkpoint` (or before it stored
+    ``T_world_nerfel`` as a tensor); DatasetError naming the file if it is missing, unsafe
+    or malformed."""
     blob = read_checkpoint_file(path, FORMAT, VERSION, "nerfels model", "train one with `nerfels train`")
-    return Checkpoint(config=TrainConfig.from_dict(blob["config"]), decoder_state=blob["decoder"],
-                      codes=blob["codes"], T_world_nerfel=np.asarray(blob["T_world_nerfel"], np.float64),
-                      radius=float(blob["radius"]), trainer_state=blob.get("trainer"),
-                      mined_path=blob.get("mined_path"), history=[tuple(h) for h in blob.get("history", [])],
-                      meta=blob.get("meta", {}))
+    try:
+        codes, T = blob["codes"], np.asarray(blob["T_world_nerfel"], np.float64)
+        if not (isinstance(codes, torch.Tensor) and codes.ndim == 2 and T.shape == (codes.shape[0], 4, 4)):
+            raise ValueError(f"codes [N, d_c] and T_world_nerfel [N, 4, 4] expected, found "
+                             f"{tuple(getattr(codes, 'shape', ()))} and {T.shape}")
+        trainer = blob.get("trainer")
+        if not (trainer is None or isinstance(trainer, dict)) or not isinstance(blob["decoder"], dict):
+            raise ValueError("decoder and trainer states must be dicts")
+        return Checkpoint(config=TrainConfig.from_dict(blob["config"]), decoder_state=blob["decoder"], codes=codes,
+                          T_world_nerfel=T, radius=float(blob["radius"]), trainer_state=trainer,
+                          mined_path=blob.get("mined_path"), history=[tuple(h) for h in blob.get("history", [])],
+                          meta=blob.get("meta", {}), path=str(path))
+    except (KeyError, TypeError, ValueError) as exc:  # ConfigError (a config field) is a ValueError
+        raise DatasetError(path, f"nerfels model file is incomplete or malformed ({_one_line(exc)})") from None
 
 
 def load_model(path: str | Path) -> NerfelModel:
@@ -148,5 +240,4 @@ def resume_trainer(checkpoint: Checkpoint, *, device: str | torch.device = "cpu"
     """A trainer restored from ``checkpoint`` (optimiser moments, iteration, RNG states)."""
     trainer = AutoDecoder(checkpoint.config, int(checkpoint.codes.shape[0]), device=device,
                           max_seconds=checkpoint.resume_max_seconds(max_seconds, "model.pt"))
-    trainer.load_state_dict(checkpoint.trainer_state)
-    return trainer
+    return checkpoint.restore(trainer, "model.pt")

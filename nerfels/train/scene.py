@@ -406,6 +406,7 @@ class SceneCheckpoint(TrainedCounters):
     trainer_state: Mapping[str, Any] | None
     history: list = field(default_factory=list)
     meta: Mapping[str, Any] = field(default_factory=dict)
+    path: str | None = None
 
     def model(self) -> SceneNerf:
         """The frozen model (decoder in eval mode, no gradients)."""
@@ -417,8 +418,7 @@ class SceneCheckpoint(TrainedCounters):
     def trainer(self, max_seconds: float | None = None) -> SceneTrainer:
         """A trainer restored to this checkpoint (optimiser, iteration, RNG states)."""
         tr = SceneTrainer(self.config, self.bounds, max_seconds=self.resume_max_seconds(max_seconds, "scene_nerf.pt"))
-        tr.load_state_dict(self.trainer_state)
-        return tr
+        return self.restore(tr, "scene_nerf.pt")
 
 
 def save_scene_checkpoint(path: str | Path, trainer: SceneTrainer, *, history: list | None = None,
@@ -437,10 +437,13 @@ def load_scene_checkpoint(path: str | Path) -> SceneCheckpoint:
     blob = read_checkpoint_file(path, FORMAT, VERSION, "scene NeRF", "train one with `nerfels train-scene`",
                                 hints={"nerfels-model": " (a Nerfel model.pt: use it with --method nerfels)"})
     try:
+        trainer = blob.get("trainer")
+        if not (trainer is None or isinstance(trainer, dict)) or not isinstance(blob["decoder"], dict):
+            raise ConfigError("decoder and trainer states must be dicts")
         return SceneCheckpoint(config=SceneTrainConfig.from_dict(blob["config"]),
                                bounds=SceneBounds.from_dict(blob["bounds"]), decoder_state=blob["decoder"],
-                               trainer_state=blob.get("trainer"), history=[tuple(h) for h in blob.get("history", [])],
-                               meta=blob.get("meta", {}))
+                               trainer_state=trainer, history=[tuple(h) for h in blob.get("history", [])],
+                               meta=blob.get("meta", {}), path=str(path))
     except (KeyError, ConfigError) as exc:
         raise DatasetError(path, f"scene NeRF file is incomplete or malformed ({exc})") from None
 

@@ -1,0 +1,145 @@
+"""Model files are read without running code from them: a malicious pickle saved as
+``model.pt`` / ``scene_nerf.pt`` is refused by every command that loads one (its payload
+never runs; one error line naming the file), and ``--resume`` checks its checkpoint
+before mining or loading frames."""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+import torch
+
+from nerfels.cli import main
+
+
+class Payload:
+    """Unpickling this runs ``exec`` of a line that creates ``marker``."""
+
+    def __init__(self, marker: Path):
+        self.marker = str(marker)
+
+    def __reduce__(self):
+        return exec, (f"open({self.marker!r}, 'w').close()",)
+
+
+def write_malicious(path: Path, marker: Path, kind: str) -> Path:
+    """``kind`` ``"zip"``: a ``torch.save`` file that looks like a model (right format and
+    version) with the payload as its codes; ``"raw2"`` / ``"raw4"``: a bare pickle of the
+    payload at protocol 2 (torch's legacy format starts so) or 4."""
+    if kind == "zip":
+        torch.save({"format": "nerfels-model", "version": 1, "codes": Payload(marker)}, path)
+    else:
+        path.write_bytes(pickle.dumps(Payload(marker), protocol=int(kind[-1])))
+    return path
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory):
+    """A 6-frame 64 x 48 synthetic room and a pairs CSV of two of its frames (~1 s)."""
+    from nerfels.data.pairs import PairRecord, write_pairs_csv
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("safe_seq")
+    write_synthetic_sequence(root / "seq", SynthConfig(frames=6, width=64, height=48), progress=False, workers=1)
+    write_pairs_csv(root / "pairs.csv", [PairRecord("frame-000000", "frame-000001", 0.7, 2.0, 0.1)])
+    return root
+
+
+@pytest.fixture(autouse=True)
+def _restore_threads():
+    before = torch.get_num_threads()
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.mark.parametrize("kind", ["zip", "raw2", "raw4"])
+def test_payload_is_live_under_an_unsafe_load(tmp_path, kind):
+    """The test's payload does run when a file is unpickled the old way, so its absence
+    below means the load refused it."""
+    marker = tmp_path / "ran"
+    path = write_malicious(tmp_path / "model.pt", marker, kind)
+    try:
+        torch.load(path, weights_only=False)
+    except RuntimeError:  # a bare pickle runs while torch reads its "magic number", then fails
+        assert kind.startswith("raw")
+    assert marker.is_file()
+
+
+def _commands(seq: Path, evil: Path, out: Path) -> dict[str, list[str]]:
+    ds, pairs = str(seq / "seq"), str(seq / "pairs.csv")
+    pair = ["--ref", "frame-000000", "--query", "frame-000001"]
+    return {
+        "solve": ["solve", ds, *pair, "--model", str(evil), "--features", "gt", "--threads", "1"],
+        "eval-nerfels": ["eval", ds, "--pairs", pairs, "--method", "nerfels", "--model", str(evil), "--features", "gt",
+                         "--out", str(out / "eval-nerfels"), "--no-progress"],
+        "eval-inerf": ["eval", ds, "--pairs", pairs, "--method", "inerf", "--model", str(evil), "--features", "gt",
+                       "--out", str(out / "eval-inerf"), "--no-progress"],
+        "train": ["train", ds, "--out", str(evil), "--resume", "--iters", "2", "--quiet"],
+        "train-scene": ["train-scene", ds, "--out", str(evil), "--resume", "--iters", "2", "--quiet"],
+    }
+
+
+@pytest.mark.parametrize("kind", ["zip", "raw2"])
+@pytest.mark.parametrize("command", ["solve", "eval-nerfels", "eval-inerf", "train", "train-scene"])
+def test_every_loading_command_refuses_a_malicious_model(seq, tmp_path, capsys, command, kind):
+    marker = tmp_path / "ran"
+    evil = write_malicious(tmp_path / ("scene_nerf.pt" if command in ("eval-inerf", "train-scene") else "model.pt"),
+                           marker, kind)
+    before = evil.read_bytes()
+    assert main(_commands(seq, evil, tmp_path)[command]) == 1
+    err = capsys.readouterr().err.strip()
+    assert not marker.exists(), "the payload ran"
+    assert len(err.splitlines()) == 1 and str(evil) in err and "refused" in err, err
+    assert "asks for the Python global exec)" in err  # names what the file asked for
+    assert evil.read_bytes() == before  # --resume did not write over it
+    # nothing was mined or evaluated before the refusal
+    assert not list(tmp_path.glob("*.mined.*")) and not list(tmp_path.glob("eval-*/results.json"))
+
+
+def test_view_refuses_before_serving(seq, tmp_path):
+    """The real console script: exit 1 with one line on stderr, no URL printed (a served
+    app would block until the timeout)."""
+    marker = tmp_path / "ran"
+    # a bare pickle of protocol 4: torch would also warn about the protocol, on a second line
+    evil = write_malicious(tmp_path / "model.pt", marker, "raw4")
+    exe = Path(sys.executable).with_name("nerfels")
+    proc = subprocess.run([str(exe), "view", str(seq / "seq"), "--model", str(evil), "--port", "0"],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 1, proc.stderr
+    assert not marker.exists(), "the payload ran"
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("nerfels view: error: ") and str(evil) in lines[0], proc.stderr
+    assert "serving" not in proc.stdout
+
+
+@pytest.mark.parametrize("command,wrong", [("train", "nerfels-scene-nerf"), ("train-scene", "nerfels-model")])
+def test_resume_with_a_wrong_file_fails_before_mining_or_loading_frames(tmp_path, capsys, command, wrong):
+    """The dataset does not exist: a run that mined or opened frames first would fail on
+    the dataset; it fails on the checkpoint, naming it and what it holds."""
+    out = tmp_path / "x.pt"
+    torch.save({"format": wrong, "version": 1}, out)
+    assert main([command, str(tmp_path / "no-such-dataset"), "--out", str(out), "--resume", "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and str(out) in err and f"found {wrong!r}" in err, err
+    assert "no-such-dataset" not in err
+    assert not list(tmp_path.glob("*.mined.*"))
+
+
+def test_resume_without_trainer_state_fails_before_mining(tmp_path, capsys):
+    """A model.pt saved without the optimiser state (e.g. stripped for sharing) cannot be
+    resumed: said before mining, naming the file."""
+    from nerfels.render import DecoderConfig
+    from nerfels.train import AutoDecoder, TrainConfig, save_checkpoint
+
+    trainer = AutoDecoder(TrainConfig(decoder=DecoderConfig(width=16, depth=2, skips=(), view_width=8, code_dim=4)), 3)
+    out = save_checkpoint(tmp_path / "model.pt", trainer, torch.eye(4, dtype=torch.float64).expand(3, 4, 4).numpy(), 0.3)
+    blob = torch.load(out, weights_only=True)
+    blob["trainer"] = None
+    torch.save(blob, out)
+    assert main(["train", str(tmp_path / "no-such-dataset"), "--out", str(out), "--resume", "--quiet"]) == 1
+    err = capsys.readouterr().err.strip()
+    assert err == f"nerfels train: error: {out}: holds no trainer state to resume from"
