@@ -2,7 +2,8 @@
 
 Every config checks its fields in ``__post_init__`` with one list of ``(field, ok,
 expected)`` rows, and the first failing row raises a ``ConfigError`` that names the
-class, the field, what was expected and what was found::
+class, the field, what was expected and what was found (float fields are checked
+first, by one rule: never NaN, infinite only where the default is)::
 
     def __post_init__(self) -> None:
         check_fields(self, [
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import dataclasses
 import functools
+import math
 import typing
 from typing import Any, Iterable, Mapping, TypeVar
 
@@ -28,9 +30,38 @@ from nerfels.errors import ConfigError
 C = TypeVar("C")
 
 
+def float_problem(value: float, default: Any) -> str | None:
+    """What a float setting ``value`` must be instead, or None when it is fine.
+
+    NaN is never a setting.  Infinity is one only for a field whose ``default`` is
+    infinite, where it means "no limit" (``LiftConfig.max_depth``); anywhere else it
+    would slip through a check such as ``ransac_px > 0`` and make a solver report
+    nonsense as success.  The one rule behind ``--option`` values
+    (``nerfels.methods.pnp.coerce_option``) and config fields (:func:`check_floats`).
+    """
+    if math.isnan(value):
+        return "a number, not NaN"
+    if math.isinf(value) and not (isinstance(default, float) and math.isinf(default)):
+        return "finite"
+    return None
+
+
+def check_floats(config: Any) -> None:
+    """Raise ``ConfigError("Cls.field must be finite, got inf")`` for the first float
+    field of the dataclass ``config`` that :func:`float_problem` refuses."""
+    for f in dataclasses.fields(config):
+        value = getattr(config, f.name)
+        if isinstance(value, float):
+            problem = float_problem(value, f.default)
+            if problem:
+                raise ConfigError(f"{type(config).__name__}.{f.name} must be {problem}, got {value!r}")
+
+
 def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]]) -> None:
     """Raise ``ConfigError("Cls.field must be <expected>, got <value>")`` for the first
-    ``(field, ok, expected)`` row of ``checks`` whose ``ok`` is false."""
+    ``(field, ok, expected)`` row of ``checks`` whose ``ok`` is false, after the float
+    fields' own check (:func:`check_floats`: never NaN, infinite only where the default is)."""
+    check_floats(config)
     for name, ok, expected in checks:
         if not ok:
             raise ConfigError(f"{type(config).__name__}.{name} must be {expected}, got {getattr(config, name)!r}")
@@ -81,4 +112,4 @@ def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
     return cls(**kwargs)
 
 
-__all__ = ["check_fields", "config_to_dict", "config_from_dict"]
+__all__ = ["check_fields", "check_floats", "float_problem", "config_to_dict", "config_from_dict"]

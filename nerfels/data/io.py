@@ -138,11 +138,42 @@ def resolve_K(K: np.ndarray | None, what: str) -> np.ndarray | None:
 # ---------------------------------------------------------------------------- images
 
 
+_JPEG_START, _JPEG_END = b"\xff\xd8\xff", b"\xff\xd9"
+_PNG_SIGNATURE = b"\x89PNG\r\n\x1a\n"
+# Where the end marker must lie: writers may pad a file (NULs, a trailer), but not by more.
+_TAIL_BYTES = 1024
+
+
+def check_complete(path: Path) -> None:
+    """DatasetError naming ``path`` when a JPEG or PNG file is cut short.
+
+    libjpeg decodes a truncated JPEG with a warning ("Premature end of JPEG file"),
+    grey where the data stopped, and OpenCV returns that image as if it were whole;
+    so the file must hold its end marker: a JPEG its end-of-image marker FFD9 (which
+    cannot occur inside the entropy-coded data, where every FF byte is followed by 00
+    or a restart marker D0-D7), a PNG its IEND chunk with the CRC, both within the
+    last 1 KiB.  Reads 1 KiB of the file, not the image; other formats pass unchecked.
+    """
+    with open(path, "rb") as f:
+        head = f.read(len(_PNG_SIGNATURE))
+        size = f.seek(0, 2)
+        f.seek(max(0, size - _TAIL_BYTES))
+        tail = f.read()
+    if head.startswith(_JPEG_START) and _JPEG_END not in tail:
+        raise DatasetError(path, f"truncated JPEG: no end-of-image marker (FFD9) in its last bytes ({size} bytes in all)")
+    if head == _PNG_SIGNATURE:
+        i = tail.rfind(b"IEND")
+        if i < 0 or i + 8 > len(tail):  # the chunk type and its 4-byte CRC
+            raise DatasetError(path, f"truncated PNG: no IEND chunk at its end ({size} bytes in all)")
+
+
 def read_color(path: Path) -> np.ndarray:
-    """Decode a colour image as uint8 RGB ``[H, W, 3]`` (grey images are expanded)."""
+    """Decode a colour image as uint8 RGB ``[H, W, 3]`` (grey images are expanded);
+    DatasetError for a missing, truncated (:func:`check_complete`) or undecodable file."""
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "colour image is missing")
+    check_complete(path)
     bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
     if bgr is None:
         raise DatasetError(path, "cannot be decoded as an image")
@@ -151,10 +182,12 @@ def read_color(path: Path) -> np.ndarray:
 
 
 def read_depth_raw(path: Path) -> np.ndarray:
-    """Decode a depth PNG as its raw uint16 values ``[H, W]``, refusing anything else."""
+    """Decode a depth PNG as its raw uint16 values ``[H, W]``, refusing anything else
+    (a truncated file too: :func:`check_complete`)."""
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "depth image is missing")
+    check_complete(path)
     raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
     if raw is None:
         raise DatasetError(path, "cannot be decoded as an image")

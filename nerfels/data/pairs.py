@@ -25,6 +25,7 @@ metres with 0 meaning invalid, ``T_query_ref = inv(T_world_query) @ T_world_ref`
 from __future__ import annotations
 
 import csv
+import io
 import math
 from dataclasses import dataclass
 from pathlib import Path
@@ -463,6 +464,22 @@ def write_pairs_csv(path: str | Path, pairs: Iterable[PairRecord]) -> None:
             writer.writerow([p.ref, p.query, f"{p.overlap:.4f}", f"{p.rot_deg:.4f}", f"{p.trans_m:.4f}"])
 
 
+def _csv_rows(path: Path, data: bytes) -> list[tuple[int, list[str]]]:
+    """``(line, fields)`` of the non-blank CSV rows of ``data``, the bytes of ``path``;
+    DatasetError naming the file, and the byte and line, for bytes that are not UTF-8."""
+    try:
+        text = data.decode("utf-8-sig")  # a BOM (spreadsheet exports) is not part of the header
+    except UnicodeDecodeError as exc:
+        line = data.count(b"\n", 0, exc.start) + 1
+        raise DatasetError(path, f"line {line}: not UTF-8 text (byte 0x{data[exc.start]:02x} at offset "
+                                 f"{exc.start}); save the pairs file as UTF-8") from None
+    reader = csv.reader(io.StringIO(text, newline=""))
+    try:
+        return [(reader.line_num, row) for row in reader if any(c.strip() for c in row)]
+    except csv.Error as exc:
+        raise DatasetError(path, f"line {reader.line_num}: not a valid CSV row ({exc})") from None
+
+
 def read_pairs_csv(path: str | Path) -> list[PairRecord]:
     """Read a pairs CSV written by :func:`write_pairs_csv`.
 
@@ -470,13 +487,14 @@ def read_pairs_csv(path: str | Path) -> list[PairRecord]:
     other than ``ref,query,overlap,rot_deg,trans_m``, a row without exactly five fields,
     an empty name, ``ref == query``, a number that does not parse or is not finite,
     ``overlap`` outside ``[0, 1]``, ``rot_deg`` outside ``[0, 180]``, a negative
-    ``trans_m``, or a pair listed twice.  Blank lines are ignored.
+    ``trans_m``, a pair listed twice, bytes that are not UTF-8 (the byte offset and
+    line), or text the CSV reader refuses.  Blank lines and a UTF-8 byte-order mark are
+    ignored.
     """
     path = Path(path)
     if not path.is_file():
         raise DatasetError(path, "pairs file not found")
-    with path.open(newline="", encoding="utf-8") as f:
-        rows = [(line, row) for line, row in enumerate(csv.reader(f), start=1) if any(c.strip() for c in row)]
+    rows = _csv_rows(path, path.read_bytes())
     expected = ",".join(PAIRS_HEADER)
     if not rows:
         raise DatasetError(path, f"empty pairs file; expected the header {expected}")

@@ -28,6 +28,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from nerfels._config import float_problem
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, PairMatches
@@ -49,7 +50,8 @@ def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
 def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
     """``value`` converted to the type of the field's ``default`` (strings from argv allowed);
     ``method`` names the method in the error message.  Shared by the methods built on this
-    one (``refine``, ``inerf``)."""
+    one (``refine``, ``inerf``).  A float is never NaN, and infinite only where the
+    default is (``nerfels._config.float_problem``)."""
     try:
         if isinstance(default, bool):
             if isinstance(value, str):
@@ -66,11 +68,16 @@ def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> A
                 raise ValueError(value)
             return int(f)
         if isinstance(default, float):
-            return float(value)
-        return str(value)
+            out = float(value)
+        else:
+            return str(value)
     except (TypeError, ValueError, OverflowError):
         kind = {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
         raise ConfigError(f"{method} option {name!r}: expected {kind}, got {value!r}") from None
+    problem = float_problem(out, default)
+    if problem:
+        raise ConfigError(f"{method} option {name!r}: must be {problem}, got {value!r}")
+    return out
 
 
 def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:
