@@ -22,11 +22,13 @@ from __future__ import annotations
 import argparse
 import importlib
 import pkgutil
+import signal
 import sys
 from importlib.metadata import entry_points
 from types import ModuleType
 
 from nerfels import __version__
+from nerfels.cli._signals import interrupt_on_signals, signal_name, silence_stdout, stdout_closed
 from nerfels.errors import NerfelsError
 
 
@@ -83,20 +85,44 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = build_parser()
-    args = parser.parse_args(argv)
-    if not getattr(args, "_run", None):
-        parser.print_help()
-        return 2
-    try:
-        return int(args._run(args) or 0)
-    except NerfelsError as exc:
-        # Errors we raise on purpose already name the file/field: no traceback.
-        print(f"nerfels {args.command}: error: {exc}", file=sys.stderr)
-        return 1
-    except KeyboardInterrupt:
-        print(f"nerfels {args.command}: interrupted", file=sys.stderr)
-        return 130
+    """Run ``nerfels ARGV``; returns the exit status.
+
+    0 success, 1 a ``NerfelsError`` (printed as one line, no traceback), 2 usage; a run
+    ended by Ctrl-C, SIGTERM or SIGHUP returns 128 + the signal number (130, 143, 129)
+    after the same cleanup (checkpoint, saved results: ``_signals``), and a closed
+    stdout (``nerfels solve ... | head -1``) ends quietly with 141, as SIGPIPE would.
+    """
+    command = "nerfels"
+    with interrupt_on_signals() as received:
+        try:
+            parser = build_parser()
+            args = parser.parse_args(argv)
+            if not getattr(args, "_run", None):
+                parser.print_help()
+                return 2
+            command = f"nerfels {args.command}"
+            try:
+                status = int(args._run(args) or 0)
+            except NerfelsError as exc:
+                # Errors we raise on purpose already name the file/field: no traceback.
+                print(f"{command}: error: {exc}", file=sys.stderr)
+                status = 1
+            sys.stdout.flush()  # a closed pipe raises here, where it is handled, not at exit
+        except KeyboardInterrupt as exc:
+            signum = getattr(exc, "signum", signal.SIGINT)  # Terminated says which signal
+            how = "interrupted" if signum == signal.SIGINT else f"interrupted by {signal_name(signum)}"
+            print(f"{command}: {how}", file=sys.stderr)
+            return 128 + signum
+        except BrokenPipeError:
+            if not stdout_closed():
+                raise  # some other pipe: a bug to see, not a reader that went away
+            silence_stdout()
+            return 128 + signal.SIGPIPE
+    if received:
+        # A command that stops early on an interrupt and returns (the viewer's server).
+        print(f"{command}: interrupted by {signal_name(received[0])}", file=sys.stderr)
+        return 128 + received[0]
+    return status
 
 
 if __name__ == "__main__":  # pragma: no cover

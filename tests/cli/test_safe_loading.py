@@ -143,3 +143,108 @@ def test_resume_without_trainer_state_fails_before_mining(tmp_path, capsys):
     assert main(["train", str(tmp_path / "no-such-dataset"), "--out", str(out), "--resume", "--quiet"]) == 1
     err = capsys.readouterr().err.strip()
     assert err == f"nerfels train: error: {out}: holds no trainer state to resume from"
+
+
+# ---------------------------------------------------------------- the other readers
+
+
+def _pickled_object_array(marker: Path):
+    """An object array whose element unpickles by running the payload."""
+    import numpy as np
+
+    a = np.empty(1, dtype=object)
+    a[0] = Payload(marker)
+    return a
+
+
+def test_npz_and_npy_readers_refuse_pickled_objects(tmp_path):
+    """Histories, mined sets, match caches and t-SNE files read with allow_pickle=False: an
+    object array in them is an error naming the file (a cache miss for the match cache),
+    and its payload never runs."""
+    import numpy as np
+
+    from nerfels.errors import DatasetError
+    from nerfels.eval.match_cache import _ARRAYS, MatchCache
+    from nerfels.mining import MinedSet
+    from nerfels.mining.mine import _CROP_ARRAYS, _NERFEL_ARRAYS
+    from nerfels.solve.events import Recorder
+    from nerfels.train.tsne import read_tsne
+
+    marker = tmp_path / "ran"
+    evil = _pickled_object_array(marker)
+    live = tmp_path / "live.npy"
+    np.save(live, evil)
+    np.load(live, allow_pickle=True)
+    assert marker.is_file()  # the payload is live under a pickle-allowing load
+    marker.unlink()
+
+    history = tmp_path / "run.npz"
+    np.savez(history, __meta__=evil)
+    with pytest.raises(DatasetError, match="not a nerfels event recording") as info:
+        Recorder.load(history)
+    assert str(info.value).startswith(str(history))
+
+    mined = tmp_path / "mined.npz"
+    np.savez(mined, **{k: evil for k in _CROP_ARRAYS + _NERFEL_ARRAYS + ("radius", "frame_names")})
+    with pytest.raises(DatasetError, match="could not be read as .npz") as info:
+        MinedSet.load(mined)
+    assert str(info.value).startswith(str(mined))
+
+    cache = MatchCache(tmp_path / "cache")
+    cache.root.mkdir()
+    np.savez(cache.path("k"), **{k: evil for k in _ARRAYS}, meta=evil)
+    assert cache.load("k") is None  # recomputed, not unpickled
+
+    model = tmp_path / "model.pt"
+    np.save(model.with_suffix(".tsne.npy"), evil)
+    with pytest.raises(DatasetError, match="not a t-SNE .npy") as info:
+        read_tsne(model, 1)
+    assert str(info.value).startswith(str(model.with_suffix(".tsne.npy")))
+    assert not marker.exists(), "a payload ran"
+
+
+def _calls(tree):
+    """``(dotted name, call node)`` of every call in ``tree`` whose callee is a dotted name."""
+    import ast
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.Call):
+            parts, f = [], node.func
+            while isinstance(f, ast.Attribute):
+                parts.append(f.attr)
+                f = f.value
+            if isinstance(f, ast.Name):
+                yield ".".join([f.id, *reversed(parts)]), node
+
+
+def test_no_reader_in_the_packages_can_unpickle():
+    """Every torch.load passes weights_only=True, every np.load allow_pickle=False, and
+    nothing calls pickle / joblib / dill loaders or torch.jit.load (a new reader that
+    forgets it fails here)."""
+    import ast
+
+    root = Path(__file__).resolve().parents[2]
+    files = sorted([*(root / "nerfels").rglob("*.py"), *(root / "nerfels_viz").rglob("*.py")])
+    assert len(files) > 50
+    seen = {"torch.load": 0, "np.load": 0}
+    bad = []
+    for path in files:
+        for name, call in _calls(ast.parse(path.read_text(encoding="utf-8"))):
+            kw = {k.arg: k.value for k in call.keywords}
+            where = f"{path.relative_to(root)}:{call.lineno}"
+            if name == "torch.load":
+                seen[name] += 1
+                if not (isinstance(kw.get("weights_only"), ast.Constant) and kw["weights_only"].value is True):
+                    bad.append(f"{where} torch.load without weights_only=True")
+            elif name in ("np.load", "numpy.load"):
+                seen["np.load"] += 1
+                if not (isinstance(kw.get("allow_pickle"), ast.Constant) and kw["allow_pickle"].value is False):
+                    bad.append(f"{where} np.load without allow_pickle=False")
+            elif name.split(".")[0] in ("pickle", "cPickle", "joblib", "dill", "shelve", "marshal") and \
+                    name.split(".")[-1] in ("load", "loads", "open", "Unpickler"):
+                bad.append(f"{where} {name}")
+            elif name in ("torch.jit.load", "pd.read_pickle", "pandas.read_pickle"):
+                bad.append(f"{where} {name}")
+    assert not bad, bad
+    # the readers this test is about exist (checkpoint, learned features; tsne, mined, cache, history)
+    assert seen["torch.load"] >= 2 and seen["np.load"] >= 4, seen

@@ -72,7 +72,7 @@ class PerturbedGroundTruth:
                 f.write(f"{ref.name},{query.name}\n")
         if self.opts.get("interrupt_after") and self.calls > self.opts["interrupt_after"]:
             raise KeyboardInterrupt
-        time.sleep(self.opts.get("sleep_s", 0.0))
+        time.sleep(float(self.opts.get("sleep_s", 0.0)))  # a string from --option
         if key in self.opts.get("fail", []):
             return PoseResult.failed("chosen to fail", n_matches=3)
         if key in self.opts.get("raise", []):
