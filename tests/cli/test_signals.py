@@ -137,6 +137,32 @@ def test_stdout_closed_tells_a_gone_reader(monkeypatch, tmp_path):
         assert stdout_closed() is False  # a file has no reader to lose
 
 
+def test_main_reports_a_signal_a_command_handled_and_reraises_other_broken_pipes(monkeypatch, capsys,
+                                                                                 sigterm_guard):
+    """A command that stops early on the interrupt and returns (the viewer's server does)
+    still exits 143 with the line; a BrokenPipeError that is not stdout's is a bug and
+    is not hidden as 141."""
+    from nerfels.cli import info
+
+    def stops_early(args):
+        try:
+            signal.raise_signal(signal.SIGTERM)
+        except KeyboardInterrupt:
+            return 0  # stopped serving, as ViewerApp.wait does
+        raise AssertionError("SIGTERM did not interrupt")
+
+    monkeypatch.setattr(info, "run", stops_early)  # build_parser reads it from the module
+    assert main(["info", "."]) == 128 + signal.SIGTERM
+    assert capsys.readouterr().err == "nerfels info: interrupted by SIGTERM\n"
+
+    def other_pipe(args):
+        raise BrokenPipeError("a worker's pipe")
+
+    monkeypatch.setattr(info, "run", other_pipe)
+    with pytest.raises(BrokenPipeError, match="a worker's pipe"):
+        main(["info", "."])
+
+
 # ---- eval in this process: the exit status, the saved pairs, resuming -----------------------
 
 
