@@ -51,6 +51,21 @@ def _rotation(axis: np.ndarray, angle_deg: float) -> np.ndarray:  # [3] -> [3, 3
     return np.eye(3) + math.sin(a) * Kx + (1 - math.cos(a)) * Kx @ Kx
 
 
+def perturbation_matrix(seed: int, ref: str, query: str) -> np.ndarray:
+    """``[4, 4]`` ``[R_d, t_d]`` of ``expected_perturbation``: rotation of its angle about its
+    axis, translation of its length along its direction."""
+    angle, length, axis, direction = expected_perturbation(seed, ref, query)
+    D = np.eye(4)
+    D[:3, :3] = _rotation(axis, angle)
+    D[:3, 3] = length * direction
+    return D
+
+
+def pose_file(seq: Path, name: str) -> np.ndarray:
+    """``T_world_cam [4, 4]`` of frame ``name`` read straight from its 7-Scenes pose file."""
+    return np.loadtxt(seq / f"{name}.pose.txt")
+
+
 class PerturbedGroundTruth:
     """T_est = T_gt @ [R_d, t_d]: rotation error = angle(R_d), translation error = |t_d|
     (t_est - t_gt = R_gt t_d), both exact."""
@@ -77,10 +92,7 @@ class PerturbedGroundTruth:
             return PoseResult.failed("chosen to fail", n_matches=3)
         if key in self.opts.get("raise", []):
             raise ValueError("boom")
-        angle, length, axis, direction = expected_perturbation(self.context.seed, ref.name, query.name)
-        D = np.eye(4)
-        D[:3, :3] = _rotation(axis, angle)
-        D[:3, 3] = length * direction
+        D = perturbation_matrix(self.context.seed, ref.name, query.name)
         T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
         # A global-RNG draw: identical across worker counts only because the harness
         # reseeds the global RNGs per pair.
@@ -143,6 +155,11 @@ def test_errors_are_exact_and_workers_give_identical_results(scene, tmp_path):
         assert set(rec["seconds"]) == {"solve", "load_frames", "total"}
         assert rec["extras"]["nan_value"] is None and rec["extras"]["arr"] == [0, 1]
         np.testing.assert_allclose(np.array(rec["T_query_ref"]).shape, (4, 4))
+        # the stored pose is the method's T_query_ref itself (not its inverse, not the ground
+        # truth): rebuilt here from the frames' pose files, inv(T_world_query) @ T_world_ref
+        T_gt = np.linalg.inv(pose_file(seq, key[1])) @ pose_file(seq, key[0])
+        np.testing.assert_allclose(np.array(rec["T_query_ref"]), T_gt @ perturbation_matrix(7, *key), rtol=0,
+                                   atol=2e-9)  # measured 5.0e-10: the pose files' text precision
 
     failed, raised = r1["pairs"][1], r1["pairs"][4]
     assert failed["status"] == "failed" and failed["reason"] == "chosen to fail" and failed["n_matches"] == 3
