@@ -201,7 +201,9 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
     blob = {
         "format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
         "decoder": {k: v.detach().cpu() for k, v in state["decoder"].items()},
-        "codes": state["codes"], "T_world_nerfel": torch.as_tensor(np.asarray(T_world_nerfel, np.float64)), "radius": float(radius),
+        # a tensor, not an ndarray: the file then needs no allow-listed global to read
+        "codes": state["codes"], "T_world_nerfel": torch.as_tensor(np.asarray(T_world_nerfel, np.float64)),
+        "radius": float(radius),
         "trainer": state, "mined_path": None if mined_path is None else str(mined_path),
         "history": [list(h) for h in (history or [])],
         "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds},

@@ -136,7 +136,8 @@ def test_resume_without_trainer_state_fails_before_mining(tmp_path, capsys):
     from nerfels.train import AutoDecoder, TrainConfig, save_checkpoint
 
     trainer = AutoDecoder(TrainConfig(decoder=DecoderConfig(width=16, depth=2, skips=(), view_width=8, code_dim=4)), 3)
-    out = save_checkpoint(tmp_path / "model.pt", trainer, torch.eye(4, dtype=torch.float64).expand(3, 4, 4).numpy(), 0.3)
+    T_world_nerfel = torch.eye(4, dtype=torch.float64).expand(3, 4, 4).numpy()  # [3, 4, 4]
+    out = save_checkpoint(tmp_path / "model.pt", trainer, T_world_nerfel, 0.3)
     blob = torch.load(out, weights_only=True)
     blob["trainer"] = None
     torch.save(blob, out)

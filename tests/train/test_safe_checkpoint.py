@@ -5,25 +5,21 @@ plain values and numeric arrays is refused with one line naming the file."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import numpy as np
 import pytest
 import torch
 
 from nerfels.errors import DatasetError
 from nerfels.render import DecoderConfig
-from nerfels.train import AutoDecoder, RaySet, TrainConfig, fit, load_checkpoint, load_model, resume_trainer, save_checkpoint
+from nerfels.train import (AutoDecoder, RaySet, TrainConfig, fit, load_checkpoint, load_model, resume_trainer,
+                           save_checkpoint)
 from nerfels.train.checkpoint import safe_torch_load
 
 from .conftest import tiny_config
 
-DEMO_MODEL = __import__("pathlib").Path(__file__).resolve().parents[2] / "assets" / "demo" / "model.pt"
-
-
-def _rigid(n: int, seed: int = 0) -> np.ndarray:
-    """``[n, 4, 4]`` float64 rigid transforms."""
-    from nerfels.geometry import random_se3
-
-    return random_se3((n,), generator=torch.Generator().manual_seed(seed), dtype=torch.float64).numpy()
+DEMO_MODEL = Path(__file__).resolve().parents[2] / "assets" / "demo" / "model.pt"
 
 
 @pytest.fixture(scope="module")
