@@ -143,6 +143,12 @@ class PnPResult:
         seconds: wall time of the whole call.
         solver: the solver that ran (``poselib`` / ``opencv``).
         ransac_iterations: RANSAC iterations reported by the solver (0 if unknown).
+        refine_inliers: ``[M]`` bool, the matches the solver's final refinement
+            minimised over (poselib: its RANSAC inliers, measured before the bundle
+            adjustment, which can differ from ``inliers``), or None when no refinement ran.
+        refine_loss: that refinement's robust loss on the pixel distance (``"cauchy"``
+            for poselib's bundle adjustment, ``"none"`` for OpenCV's LM; ``""`` if none).
+        refine_scale_px: its scale in query pixels (poselib: half of ``ransac_px``).
     """
 
     status: str
@@ -154,6 +160,9 @@ class PnPResult:
     seconds: float = 0.0
     solver: str = ""
     ransac_iterations: int = 0
+    refine_inliers: np.ndarray | None = None  # [M] bool
+    refine_loss: str = ""
+    refine_scale_px: float = 0.0
 
     @property
     def ok(self) -> bool:
@@ -195,10 +204,18 @@ def _degeneracy(xy: np.ndarray, X: np.ndarray, config: PnPConfig) -> str:
     return ""
 
 
+# What poselib's estimate_absolute_pose (v2.0.5) refines after RANSAC: a Cauchy loss
+# (BundleOptions' default) whose scale its Python wrapper sets to half the RANSAC
+# threshold in pixels (pybind/pyposelib.cc: loss_scale = 0.5 * max_reproj_error), over
+# the RANSAC inliers; PoseLib/robust.cc divides residuals and scale alike by the focal
+# length, which leaves the minimiser that of the pixel-space loss.
+POSELIB_REFINE_LOSS, POSELIB_REFINE_SCALE_OF_THRESHOLD = "cauchy", 0.5
+
+
 def _solve_poselib(
     xy: np.ndarray, X: np.ndarray, K: np.ndarray, width: int, height: int, config: PnPConfig
-) -> tuple[np.ndarray, int]:
-    """(T_query_ref [4, 4], RANSAC iterations) from poselib."""
+) -> tuple[np.ndarray, int, np.ndarray]:
+    """(T_query_ref [4, 4], RANSAC iterations, the bundle adjustment's inliers [N] bool) from poselib."""
     camera = {
         "model": "PINHOLE",
         "width": int(width),
@@ -213,15 +230,17 @@ def _solve_poselib(
         "seed": int(config.seed),
     }
     # max_iterations = 0 turns poselib's final bundle adjustment off.
+    # loss_type / loss_scale stay poselib's (POSELIB_REFINE_*; a test checks LM reproduces the pose).
     bundle_opt = {"max_iterations": int(config.refine_iterations) if config.refine else 0}
     pose, info = poselib.estimate_absolute_pose(xy, X, camera, ransac_opt, bundle_opt)
     T = np.eye(4)
     T[:3, :] = np.asarray(pose.Rt, dtype=np.float64)
-    return T, int(info.get("iterations", 0))
+    return T, int(info.get("iterations", 0)), np.asarray(info.get("inliers", np.zeros(len(xy))), dtype=bool)
 
 
-def _solve_opencv(xy: np.ndarray, X: np.ndarray, K: np.ndarray, config: PnPConfig) -> tuple[np.ndarray, int]:
-    """(T_query_ref [4, 4], 0) from OpenCV USAC/MAGSAC++ and LM refinement."""
+def _solve_opencv(xy: np.ndarray, X: np.ndarray, K: np.ndarray,
+                  config: PnPConfig) -> tuple[np.ndarray, int, np.ndarray]:
+    """(T_query_ref [4, 4], 0, the LM refinement's inliers [N] bool) from OpenCV USAC/MAGSAC++ and LM."""
     import cv2
 
     params = cv2.UsacParams()
@@ -247,7 +266,9 @@ def _solve_opencv(xy: np.ndarray, X: np.ndarray, K: np.ndarray, config: PnPConfi
     T = np.eye(4)
     T[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64))[0]
     T[:3, 3] = np.asarray(tvec, dtype=np.float64).ravel()
-    return T, 0  # OpenCV does not report how many iterations it ran
+    used = np.zeros(len(xy), bool)
+    used[inl.ravel()] = True
+    return T, 0, used  # OpenCV does not report how many iterations it ran
 
 
 def estimate_pnp(
@@ -292,9 +313,9 @@ def estimate_pnp(
 
     try:
         if solver == "poselib":
-            T, iterations = _solve_poselib(xy, X, K, width, height, config)
+            T, iterations, *refined = _solve_poselib(xy, X, K, width, height, config)
         else:
-            T, iterations = _solve_opencv(xy, X, K, config)
+            T, iterations, *refined = _solve_opencv(xy, X, K, config)
     except Exception as e:  # a solver's internal failure is a failed pair, not a crashed run
         return failed(f"{solver} solver failed: {type(e).__name__}: {e}")
 
@@ -310,4 +331,13 @@ def estimate_pnp(
     if reason:
         return failed(f"inlier set is {reason}", iterations)
     inliers[idx[inl]] = True
-    return PnPResult("ok", T, inliers, M, n_inl, "", time.perf_counter() - t0, solver, iterations)
+    refine_inliers, loss, scale = None, "", 0.0
+    if config.refine and config.refine_iterations > 0 and refined:  # (a stand-in solver may not say)
+        refine_inliers = np.zeros(M, bool)
+        refine_inliers[idx[refined[0]]] = True
+        if solver == "poselib":
+            loss, scale = POSELIB_REFINE_LOSS, POSELIB_REFINE_SCALE_OF_THRESHOLD * float(config.ransac_px)
+        else:
+            loss, scale = "none", 1.0
+    return PnPResult("ok", T, inliers, M, n_inl, "", time.perf_counter() - t0, solver, iterations,
+                     refine_inliers, loss, scale)

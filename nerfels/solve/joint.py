@@ -72,15 +72,22 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
+from nerfels.solve.lm import (Damping, ResidualBlock, bilinear_derivative, damped_step, normal_equations,
+                              patch_jacobian, reprojection_jacobian, robust_sigma)
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
 ROBUST_LOSSES = ("none", "huber", "cauchy")
 RETURNED = ("final", "best")  # JointConfig.returned
+SOLVERS = ("adam", "lm")  # JointConfig.solver
+WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
 LOSS_TERMS = ("reprojection", "photometric", "total")
 
 _PRESETS: dict[str, dict[str, Any]] = {
     "paper-real": {},
+    "paper": {},  # the paper's real-data configuration under its short name
     "paper-synthetic": {"lambda_photo": 10000.0, "iters": 1000},
+    # Levenberg-Marquardt on the noise-model objective (module docstring, "Noise model").
+    "noise": {"solver": "lm", "weighting": "noise", "lambda_photo": 1.0, "iters": 50},
 }
 PRESETS = tuple(_PRESETS)
 
@@ -104,6 +111,25 @@ class JointConfig:
             (default, the paper: the pose after the last update) or ``"best"`` (the
             lowest total loss seen, which guards against a rising loss in the last
             steps at the price of departing from the paper's procedure).
+        solver: ``"adam"`` (the paper) or ``"lm"`` (Levenberg-Marquardt with IRLS,
+            ``nerfels.solve.lm``; ``iters`` then caps the LM iterations, accepted or
+            rejected, and ``lr*`` are unused).
+        weighting: ``"paper"`` (Eq. 3 as written: summed px^2 + lambda_photo x mean
+            colour^2) or ``"noise"`` (module docstring: each term a mean of residuals
+            whitened by its robustly estimated noise scale; ``lambda_photo`` then weighs
+            the photometric mean against the reprojection mean, 1 = equal trust).
+        robust_photo: ``"none"``, ``"huber"`` or ``"cauchy"`` on the photometric term
+            (per sample, on the RGB difference's norm).
+        robust_photo_scale: its scale: colour units under ``paper``, multiples of the
+            estimated ``sigma_photo`` under ``noise``.
+        sigma_px_min: floor of the estimated reprojection noise (px, ``noise`` only).
+        sigma_photo_min: floor of the estimated colour noise (``noise`` only).
+        affine_brightness: per-patch gain and bias on the predicted colours (DSO's
+            affine brightness), solved in closed form at every evaluation.
+        lm_damping: initial Marquardt damping ``mu`` (relative to diag(H)).
+        lm_step_tol: LM stops when the step's norm (rad / m) is below this.
+        lm_cost_tol: LM stops when an accepted step lowers the cost by less than this
+            fraction of it.
     """
 
     iters: int = 200
@@ -116,6 +142,16 @@ class JointConfig:
     emit_every: int = 1
     reprojection: bool = True
     returned: str = "final"
+    solver: str = "adam"
+    weighting: str = "paper"
+    robust_photo: str = "none"
+    robust_photo_scale: float = 3.0
+    sigma_px_min: float = 0.25
+    sigma_photo_min: float = 0.005
+    affine_brightness: bool = False
+    lm_damping: float = 1e-3
+    lm_step_tol: float = 1e-10
+    lm_cost_tol: float = 1e-10
 
     def __post_init__(self) -> None:
         checks = [
@@ -129,6 +165,18 @@ class JointConfig:
             ("emit_every", isinstance(self.emit_every, (int, np.integer)) and self.emit_every >= 1, "an integer >= 1"),
             ("reprojection", isinstance(self.reprojection, (bool, np.bool_)), "True or False"),
             ("returned", self.returned in RETURNED, f"one of {', '.join(RETURNED)}"),
+            ("solver", self.solver in SOLVERS, f"one of {', '.join(SOLVERS)}"),
+            ("weighting", self.weighting in WEIGHTINGS, f"one of {', '.join(WEIGHTINGS)}"),
+            ("robust_photo", self.robust_photo in ROBUST_LOSSES, f"one of {', '.join(ROBUST_LOSSES)}"),
+            ("robust_photo_scale", math.isfinite(self.robust_photo_scale) and self.robust_photo_scale > 0,
+             "a finite number > 0"),
+            ("sigma_px_min", math.isfinite(self.sigma_px_min) and self.sigma_px_min > 0, "a finite number > 0"),
+            ("sigma_photo_min", math.isfinite(self.sigma_photo_min) and self.sigma_photo_min > 0,
+             "a finite number > 0"),
+            ("affine_brightness", isinstance(self.affine_brightness, (bool, np.bool_)), "True or False"),
+            ("lm_damping", math.isfinite(self.lm_damping) and self.lm_damping > 0, "a finite number > 0"),
+            ("lm_step_tol", math.isfinite(self.lm_step_tol) and self.lm_step_tol >= 0, "a finite number >= 0"),
+            ("lm_cost_tol", math.isfinite(self.lm_cost_tol) and self.lm_cost_tol >= 0, "a finite number >= 0"),
         ]
         check_fields(self, checks)
         if not self.reprojection and self.lambda_photo == 0:
@@ -136,7 +184,8 @@ class JointConfig:
 
     @staticmethod
     def preset(name: str, **overrides: Any) -> "JointConfig":
-        """``paper-real`` (default settings) or ``paper-synthetic``, with ``overrides``."""
+        """``paper-real`` (default settings; also ``paper``), ``paper-synthetic`` or
+        ``noise`` (LM on the noise-model objective), with ``overrides``."""
         if name not in _PRESETS:
             raise ConfigError(f"unknown joint-optimisation preset {name!r}; expected one of {', '.join(PRESETS)}")
         return JointConfig(**{**_PRESETS[name], **overrides})
@@ -166,6 +215,9 @@ class JointResult:
             "lr": [iterations] float64}``; ``n_steps = iterations + 1`` evaluations
             (the last possibly non-finite when the run stopped).
         seconds: wall time.
+        info: solver details (JSON-ready): ``solver``, ``weighting``, and where they
+            apply ``sigma_px`` / ``sigma_photo`` (the noise model's scales), ``jacobian``
+            (how the LM photometric Jacobian was computed), ``rejected`` (LM steps).
     """
 
     T_query_ref: np.ndarray  # [4, 4]
@@ -177,6 +229,7 @@ class JointResult:
     best_step: int
     history: dict[str, np.ndarray]
     seconds: float
+    info: dict = dataclasses.field(default_factory=dict)
 
     def losses_at(self, step: int) -> dict[str, float]:
         return {k: float(self.history[k][step]) for k in LOSS_TERMS}
@@ -196,6 +249,7 @@ class JointResult:
             "status": self.status, "message": self.message, "iterations": self.iterations,
             "returned_step": self.returned_step, "best_step": self.best_step,
             "loss_initial": self.loss_initial, "loss_final": self.loss_final, "seconds": self.seconds,
+            **self.info,
         }
 
 
@@ -310,9 +364,24 @@ class JointOptimizer:
         self.xy = torch.from_numpy(xy)
         self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
         self.adam = Adam(self.xi)
+        # Eq. 3 as the paper writes it, evaluated by the original code (bit-identical Adam runs).
+        self._plain = config.weighting == "paper" and config.robust_photo == "none" and not config.affine_brightness
+        self.sigma_px = self.sigma_photo = 1.0
+        if config.weighting == "noise":
+            self.sigma_px, self.sigma_photo = self._noise_scales(self.T_init)
+        # LM state: the current pose, its terms (with or without Jacobians), the damping.
+        self._lm_T = self.T_init.clone()
+        self._lm_terms: tuple[LossTerms, list[ResidualBlock]] | None = None
+        self._lm_has_J = False
+        self._lm_damping = Damping(config.lm_damping)
+        self._lm_accepted: bool | None = None
+        self._lm_converged = ""
+        self._lm_rejected = 0
+        self._jacobian_how = ""
         self.emitter = Emitter(observers, int(config.emit_every))
         self.step_index = 0  # the next step to evaluate
-        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr")}
+        lm_keys = ("damping", "accepted") if config.solver == "lm" else ()
+        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys)}
         self._best = (math.inf, 0, T0.copy())  # (total, step, pose)
         self._stopped = ""  # fallback reason once a non-finite value appeared
         self._done = False
@@ -328,12 +397,87 @@ class JointOptimizer:
     # -- the loss -----------------------------------------------------------------------
 
     def pose(self) -> Tensor:
-        """Current ``T_query_ref [4, 4]`` (differentiable in ``xi``)."""
+        """Current ``T_query_ref [4, 4]`` (differentiable in ``xi`` for Adam)."""
+        if self.config.solver == "lm":
+            return self._lm_T
         return se3_exp(self.xi) @ self.T_init
+
+    def _noise_scales(self, T: Tensor) -> tuple[float, float]:
+        """``(sigma_px, sigma_photo)``: 1.4826 MAD of the reprojection and colour residual
+        components at ``T`` (the start), floored (module docstring, "Noise model")."""
+        cfg = self.config
+        with torch.no_grad():
+            uv, _ = self.camera.project(transform_points(T, self.points))
+            sigma_px = robust_sigma(uv - self.xy, cfg.sigma_px_min)
+            sigma_photo = cfg.sigma_photo_min
+            if self.patch_model is not None:
+                e, mask, _ = self._colour_residuals(self.patch_model.predict(T))
+                sigma_photo = robust_sigma(e[mask], cfg.sigma_photo_min)
+        return sigma_px, sigma_photo
+
+    def _colour_residuals(self, pred: PatchPrediction) -> tuple[Tensor, Tensor, Tensor]:
+        """``(e [P, S, 3], mask [P, S], observed [P, S, 3])``: predicted minus observed colours,
+        after the per-patch affine brightness when it is on."""
+        observed, inside = sample_bilinear(self.query_image, pred.uv)  # [P, S, 3], [P, S]
+        mask = pred.mask & inside
+        colour = pred.colour.expand_as(observed)
+        if self.config.affine_brightness:
+            gain, bias = affine_brightness(colour.detach(), observed.detach(), mask)  # [P], [P]
+            colour = gain[:, None, None] * colour + bias[:, None, None]
+        return colour - observed, mask, observed
+
+    def _terms(self, T: Tensor, jacobian: bool = False) -> tuple[LossTerms, list[ResidualBlock]]:
+        """The loss terms at ``T [4, 4]`` under any weighting, and the residual blocks of the
+        cost (``ResidualBlock``, with Jacobians in the left twist when ``jacobian``)."""
+        cfg = self.config
+        noise = cfg.weighting == "noise"
+        if jacobian:
+            uv, J_r = reprojection_jacobian(T, self.points, self.camera)  # [M, 2], [M, 2, 6]
+        else:
+            uv, J_r = self.camera.project(transform_points(T, self.points))[0], None
+        r = uv - self.xy  # [M, 2] px
+        r2 = (r**2).sum(-1)
+        reproj = robust_loss(r2, cfg.robust, cfg.robust_scale_px).sum()
+        # noise: the mean over the keypoints of rho(r^2) / sigma_px^2 (duplicates change nothing)
+        w_r = 1.0 / (max(len(r), 1) * self.sigma_px**2) if noise else 1.0
+        blocks = [ResidualBlock(r, torch.ones(len(r), dtype=torch.bool), w_r, cfg.robust, cfg.robust_scale_px, J_r)]
+        if not cfg.reprojection:
+            blocks = []
+        zero = torch.zeros((), dtype=torch.float64)
+        reproj_total = w_r * reproj if cfg.reprojection else zero
+        if self.patch_model is None:
+            return LossTerms(reproj_total, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None), blocks
+        pred = self.patch_model.predict(T)
+        e, mask, observed = self._colour_residuals(pred)  # [P, S, 3], [P, S]
+        e2 = torch.where(mask, (e**2).sum(-1), zero)  # [P, S]
+        counts = mask.sum(-1)  # [P]
+        n = counts.sum().clamp(min=1)
+        photo = e2.sum() / n
+        patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
+        if noise:  # the mean over the samples of rho(|e|^2 / sigma^2), kernel scale in sigma units
+            w_p, scale_p = cfg.lambda_photo / (float(n) * self.sigma_photo**2), cfg.robust_photo_scale * self.sigma_photo
+        else:
+            w_p, scale_p = cfg.lambda_photo / float(n), cfg.robust_photo_scale
+        J_e = None
+        if jacobian:
+            J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach())  # [P, S, 2|3, 6]
+            du, dv = bilinear_derivative(self.query_image, pred.uv.detach())  # [P, S, 3] each
+            gain = 1.0
+            if cfg.affine_brightness:
+                gain = affine_brightness(pred.colour.expand_as(observed).detach(), observed.detach(), mask)[0]
+                gain = gain[:, None, None, None]
+            J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
+            J_e = J_e.reshape(-1, 3, 6)
+        photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e)
+        blocks.append(photo_block)
+        total = reproj_total + photo_block.cost()
+        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed), blocks
 
     def evaluate(self, T: Tensor) -> LossTerms:
         """The loss terms at ``T [4, 4]``."""
         cfg = self.config
+        if not self._plain:
+            return self._terms(T)[0]
         uv, _ = self.camera.project(transform_points(T, self.points))  # [M, 2]
         r2 = ((uv - self.xy) ** 2).sum(-1)  # [M] px^2
         reproj = robust_loss(r2, cfg.robust, cfg.robust_scale_px).sum()
@@ -369,6 +513,8 @@ class JointOptimizer:
         """
         if self._done:
             return False
+        if self.config.solver == "lm":
+            return self._lm_step()
         k = self.step_index
         last = k >= self.config.iters
         T = self.pose()
@@ -404,11 +550,75 @@ class JointOptimizer:
         self.step_index = k + 1
         return True
 
+    def _lm_step(self) -> bool:
+        """One Levenberg-Marquardt iteration (``nerfels.solve.lm``): report the current pose,
+        propose a damped Gauss-Newton step, keep it only if it lowers the cost."""
+        cfg = self.config
+        k = self.step_index
+        last = k >= cfg.iters or bool(self._lm_converged)
+        with torch.no_grad():
+            if self._lm_terms is None or (not last and not self._lm_has_J):
+                self._lm_terms = self._terms(self._lm_T, jacobian=not last)
+                self._lm_has_J = not last
+        terms, blocks = self._lm_terms
+        values = {name: float(getattr(terms, name)) for name in LOSS_TERMS}
+        for name, v in values.items():
+            self.history[name].append(v)
+        T_np = self._lm_T.numpy().copy()
+        finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
+        empty = not cfg.reprojection and int(terms.patch_counts.sum()) == 0
+        if finite and not empty and values["total"] < self._best[0]:
+            self._best = (values["total"], k, T_np)
+        mu = self._lm_damping.mu
+        if self.emitter.due(k, last or not finite or empty):
+            self._emit(k, T_np, values, terms, 0.0, damping=mu, accepted=self._lm_accepted)
+        if not finite:
+            self._stop(f"non-finite loss or pose at step {k}")
+            return False
+        if empty:
+            self._stop(f"no photometric samples at step {k} (photometric only: the patches left the query image "
+                       f"or their masks)")
+            return False
+        if last:
+            self._done = True
+            return False
+        with torch.no_grad():
+            H, g = normal_equations(blocks)
+            delta = damped_step(H, g, mu)  # [6]
+            self.history["lr"].append(0.0)
+            self.history["damping"].append(mu)
+            self.step_index = k + 1
+            if not bool(torch.isfinite(delta).all()):
+                self._stop(f"non-finite LM step at step {k}")
+                return False
+            if float(delta.norm()) < cfg.lm_step_tol:
+                self._lm_converged, self._lm_accepted = "step below lm_step_tol", False
+                self.history["accepted"].append(0.0)
+                return True
+            T_new = se3_exp(delta) @ self._lm_T
+            cand = self._terms(T_new)
+            new_total = float(cand[0].total)
+            if math.isfinite(new_total) and new_total < values["total"]:
+                self._lm_T, self._lm_terms, self._lm_has_J = T_new, cand, False
+                self._lm_damping.accepted()
+                self._lm_accepted = True
+                if values["total"] - new_total <= cfg.lm_cost_tol * abs(values["total"]):
+                    self._lm_converged = "cost decrease below lm_cost_tol"
+            else:
+                self._lm_damping.rejected()
+                self._lm_accepted = False
+                self._lm_rejected += 1
+                if self._lm_damping.exhausted:
+                    self._lm_converged = "damping at its maximum: no step lowers the cost"
+            self.history["accepted"].append(float(self._lm_accepted))
+        return True
+
     def _stop(self, reason: str) -> None:
         self._stopped = reason
         self._done = True
 
-    def _emit(self, k: int, T_np: np.ndarray, values: dict, terms: LossTerms, lr: float) -> None:
+    def _emit(self, k: int, T_np: np.ndarray, values: dict, terms: LossTerms, lr: float,
+              damping: float | None = None, accepted: bool | None = None) -> None:
         """Build the step's event from what the forward pass already computed."""
         patches = codes = None
         pm = self.patch_model
@@ -434,7 +644,7 @@ class JointOptimizer:
             reprojection_px=terms.reprojection_px.numpy().copy(),
             patch_losses=None if terms.patch_mse is None else terms.patch_mse.numpy().copy(),
             patch_counts=None if terms.patch_counts is None else terms.patch_counts.numpy().astype(np.int64),
-            patches=patches, codes=codes,
+            patches=patches, codes=codes, damping=damping, accepted=accepted,
         ))
 
     def result(self) -> JointResult:
@@ -462,13 +672,44 @@ class JointOptimizer:
         res = JointResult(
             T_query_ref=T, T_query_ref_init=self.T_init.numpy().copy(), status=status, message=message,
             iterations=len(history["lr"]), returned_step=returned, best_step=best_step, history=history,
-            seconds=time.perf_counter() - self._t0,
+            seconds=time.perf_counter() - self._t0, info=self._info(),
         )
         if self.emitter.active:
             self.emitter.emit(StageEnd(stage=self.stage, result=res.summary(), T_query_ref=T.copy(),
                                        seconds=res.seconds))
         self._result = res
         return res
+
+
+    def _info(self) -> dict:
+        cfg = self.config
+        info: dict[str, Any] = {"solver": cfg.solver, "weighting": cfg.weighting}
+        if cfg.weighting == "noise":
+            info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo)
+        if cfg.solver == "lm":
+            info.update(rejected=self._lm_rejected, converged=self._lm_converged, jacobian=self._jacobian_how)
+        return info
+
+
+def affine_brightness(colour: Tensor,  # [P, S, 3] predicted
+                      observed: Tensor,  # [P, S, 3]
+                      mask: Tensor,  # [P, S] bool
+                      ) -> tuple[Tensor, Tensor]:
+    """Per-patch ``(gain [P], bias [P])`` minimising ``sum_{s in mask} |gain c_s + bias - o_s|^2``
+    over the three channels (closed-form linear regression); ``(1, mean(o - c))`` where
+    the predicted colours are constant and ``(1, 0)`` for empty patches."""
+    m = mask[..., None].expand_as(colour).to(colour.dtype)  # [P, S, 3]
+    n = m.sum((1, 2)).clamp(min=1)  # [P]
+    mc = (m * colour).sum((1, 2)) / n
+    mo = (m * observed).sum((1, 2)) / n
+    dc = (colour - mc[:, None, None]) * m
+    do = (observed - mo[:, None, None]) * m
+    var = (dc * dc).sum((1, 2))
+    cov = (dc * do).sum((1, 2))
+    flat = var <= 1e-12 * n
+    gain = torch.where(flat, torch.ones_like(var), cov / torch.where(flat, torch.ones_like(var), var))
+    bias = mo - gain * mc
+    return gain, bias
 
 
 def perturb_pose(T: np.ndarray,  # [4, 4]
@@ -519,5 +760,5 @@ def refine_pose(
                           observers, stage).result()
 
 
-__all__ = ["Adam", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose",
-           "robust_loss", "PRESETS", "ROBUST_LOSSES", "LOSS_TERMS"]
+__all__ = ["Adam", "affine_brightness", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose",
+           "robust_loss", "PRESETS", "ROBUST_LOSSES", "SOLVERS", "WEIGHTINGS", "LOSS_TERMS"]

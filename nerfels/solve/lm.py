@@ -1,0 +1,251 @@
+"""Levenberg-Marquardt with IRLS on a 6-DoF left twist: the second-order pieces.
+
+The joint objective (``nerfels.solve.joint``) is a sum of robust residual blocks,
+
+    C(xi) = sum_b  a_b  sum_i  rho_b(|r_bi(xi)|^2),     T(xi) = exp(xi) T_k
+
+with ``r_bi`` a ``d``-vector (``d = 2`` pixels for a keypoint, ``d = 3`` colours for a
+patch sample), ``a_b`` the block's weight and ``rho_b`` one of ``joint.robust_loss``'s
+kernels.  Around the current pose ``T_k`` (``xi = 0``), with ``J_bi = d r_bi / d xi``
+and the IRLS weights ``w_bi = rho_b'(|r_bi|^2)`` (Triggs et al. 2000, sec. 4.3; what
+poselib's ``lm_impl`` does), Gauss-Newton approximates
+
+    H = sum a_b w_bi J_bi^T J_bi,     g = sum a_b w_bi J_bi^T r_bi      (= grad C / 2)
+
+and Levenberg-Marquardt solves ``(H + mu diag(H)) delta = -g`` (Marquardt's scaling,
+so radians and metres are damped alike).  A step is *accepted* only when the true
+robust cost at ``exp(delta) T_k`` is lower (then ``mu /= 10``); otherwise it is
+rejected, the pose stays and ``mu *= 10`` -- so the returned cost never exceeds the
+start's.  Run to a stationary point of ``C``, this is the fixed point of IRLS.
+
+Jacobians: the reprojection block analytically (``reprojection_jacobian``: for a
+query-frame point ``p = (x, y, z)``, ``d p / d xi = [-[p]_x, I]`` under the left
+update, times the pinhole's ``d uv / d p``), the photometric block by forward-mode
+autograd (``patch_jacobian``: the six pose tangents pushed through the patch model's
+``predict`` in one vectorised pass) chained with the exact derivative of the bilinear
+sampling of the query image (``bilinear_derivative``; PyTorch's ``grid_sample`` has
+no forward-mode rule, so it is applied by hand).  Tests
+check each Jacobian against the other and against central finite differences in
+float64 (tests/solve/test_lm.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Callable
+
+import torch
+from torch import Tensor
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.camera import PinholeCamera
+from nerfels.geometry.so3 import hat
+
+# Damping bounds and factor (poselib's lm_impl: 1e-10 .. 1e10, x/÷ 10).
+MU_MIN, MU_MAX, MU_FACTOR = 1e-10, 1e10, 10.0
+
+
+def bilinear_derivative(image: Tensor,  # [C, H, W]
+                         uv: Tensor,  # [..., 2]
+                         ) -> tuple[Tensor, Tensor]:
+    """``(d/du, d/dv)`` ``[..., C]`` of the bilinear interpolation of ``image`` at ``uv``.
+
+    With ``u0 = floor(u)`` (clamped to ``[0, W - 2]``) and ``fu = u - u0`` (likewise
+    ``v``): ``d/du = (1 - fv) (I[v0, u0+1] - I[v0, u0]) + fv (I[v0+1, u0+1] - I[v0+1, u0])``
+    and symmetrically ``d/dv``.  Outside the image ``grid_sample``'s border clamp makes
+    the value constant, so the derivative there is 0.
+    """
+    C, H, W = image.shape
+    u, v = uv[..., 0], uv[..., 1]
+    u0 = u.detach().floor().clamp(0, W - 2)
+    v0 = v.detach().floor().clamp(0, H - 2)
+    fu, fv = (u - u0).clamp(0, 1), (v - v0).clamp(0, 1)
+    i00 = (v0 * W + u0).long()
+    flat = image.reshape(C, H * W).to(uv.dtype)
+
+    def at(idx: Tensor) -> Tensor:  # [..., C]
+        return flat[:, idx.reshape(-1)].T.reshape(*idx.shape, C)
+
+    I00, I01, I10, I11 = at(i00), at(i00 + 1), at(i00 + W), at(i00 + W + 1)
+    fu, fv = fu[..., None], fv[..., None]
+    du = (1 - fv) * (I01 - I00) + fv * (I11 - I10)
+    dv = (1 - fu) * (I10 - I00) + fu * (I11 - I01)
+    inside_u = ((u >= 0) & (u <= W - 1))[..., None]
+    inside_v = ((v >= 0) & (v <= H - 1))[..., None]
+    zero = torch.zeros((), dtype=uv.dtype)
+    return torch.where(inside_u, du, zero), torch.where(inside_v, dv, zero)
+
+
+def reprojection_jacobian(T: Tensor,  # [4, 4] T_query_ref
+                          points: Tensor,  # [M, 3] reference camera
+                          camera: PinholeCamera) -> tuple[Tensor, Tensor]:
+    """``uv [M, 2]`` projections and ``J [M, 2, 6]`` = ``d uv / d xi`` of ``exp(xi) T`` at 0."""
+    p = points @ T[:3, :3].T + T[:3, 3]  # [M, 3] query camera
+    uv, _ = camera.project(p)
+    x, y, z = p.unbind(-1)
+    zs = torch.where(z.abs() > 1e-9, z, torch.full_like(z, 1e-9))
+    zero = torch.zeros_like(z)
+    d_uv_d_p = torch.stack([  # [M, 2, 3]
+        torch.stack([camera.fx / zs, zero, -camera.fx * x / zs**2], -1),
+        torch.stack([zero, camera.fy / zs, -camera.fy * y / zs**2], -1),
+    ], -2)
+    eye = torch.eye(3, dtype=p.dtype).expand(len(p), 3, 3)
+    d_p_d_xi = torch.cat([-hat(p), eye], -1)  # [M, 3, 6]: omega x p + v
+    return uv, d_uv_d_p @ d_p_d_xi
+
+
+def pose_tangents(T: Tensor,  # [4, 4]
+                  ) -> Tensor:
+    """``[6, 4, 4]``: ``d (exp(xi) T) / d xi_j`` at ``xi = 0`` = ``G_j T`` with the generators
+    ``G_j`` of ``[omega, v]`` (``hat(e_j)`` in the rotation block, ``e_j`` in the translation
+    column)."""
+    G = torch.zeros(6, 4, 4, dtype=T.dtype)
+    G[:3, :3, :3] = hat(torch.eye(3, dtype=T.dtype))
+    G[3:, :3, 3] = torch.eye(3, dtype=T.dtype)
+    return G @ T
+
+
+def patch_jacobian(model, T: Tensor,  # [4, 4]
+                   fd_step: float = 1e-6) -> tuple[Tensor, Tensor, str]:
+    """``(J_uv [P, S, 2, 6], J_colour [P, S, 3, 6], how)``: derivatives of a patch model's
+    query pixels and colours in the left twist at ``T``.
+
+    ``how = "forward-ad"``: the six pose tangents ``G_j T`` pushed through
+    ``model.predict`` by ``torch.func.jvp`` in one ``vmap``.  A model whose operations
+    have no forward-mode rule (``grid_sample``, used by the baked Nerfels) gets central
+    differences of step ``fd_step`` along ``exp(+-h e_j) T`` instead (``how = "central-
+    differences"``; float64, so the error is O(h^2) away from the bilinear kinks).
+    """
+    tangents = pose_tangents(T)
+
+    def f(Tx: Tensor) -> tuple[Tensor, Tensor]:
+        p = model.predict(Tx)
+        return p.uv, p.colour
+
+    try:
+        d_uv, d_colour = torch.func.vmap(lambda t: torch.func.jvp(f, (T,), (t,))[1])(tangents)  # [6, P, S, .]
+        how = "forward-ad"
+    except (NotImplementedError, RuntimeError):
+        from nerfels.geometry.se3 import se3_exp
+
+        eye = torch.eye(6, dtype=T.dtype)
+        cols = []
+        with torch.no_grad():
+            for j in range(6):
+                plus, minus = f(se3_exp(fd_step * eye[j]) @ T), f(se3_exp(-fd_step * eye[j]) @ T)
+                cols.append([(a - b) / (2 * fd_step) for a, b in zip(plus, minus)])
+        d_uv = torch.stack([c[0] for c in cols])
+        d_colour = torch.stack([c[1] for c in cols])
+        how = "central-differences"
+    return d_uv.movedim(0, -1), d_colour.movedim(0, -1), how
+
+
+def robust_weight(r2: Tensor,  # [...] squared residual norms
+                  kind: str, scale: float) -> Tensor:
+    """IRLS weights ``rho'(r^2)`` ``[...]`` of ``joint.robust_loss``'s kernels (1 for small r)."""
+    if kind == "none":
+        return torch.ones_like(r2)
+    if kind == "huber":
+        r = torch.sqrt(r2.clamp(min=scale * scale))
+        return torch.where(r2 <= scale * scale, torch.ones_like(r2), scale / r)
+    if kind == "cauchy":
+        return 1.0 / (1.0 + r2 / (scale * scale))
+    raise ConfigError(f"robust loss must be one of none, huber, cauchy, got {kind!r}")
+
+
+@dataclass(frozen=True, eq=False)
+class ResidualBlock:
+    """One group of residuals of the cost: ``weight * sum_i rho(|r_i|^2)``.
+
+    ``r [N, d]`` residuals (rows with ``valid`` False contribute nothing), ``J [N, d, 6]``
+    their Jacobian in the twist (None when only the cost is needed), ``robust`` and
+    ``scale`` the kernel (in the units of ``r``), ``weight`` the block's factor.
+    """
+
+    r: Tensor  # [N, d]
+    valid: Tensor  # [N] bool
+    weight: float
+    robust: str = "none"
+    scale: float = 1.0
+    J: Tensor | None = None  # [N, d, 6]
+
+    def cost(self) -> Tensor:
+        """The block's scalar cost."""
+        from nerfels.solve.joint import robust_loss
+
+        r2 = (self.r**2).sum(-1)
+        rho = torch.where(self.valid, robust_loss(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
+        return self.weight * rho.sum()
+
+    def normal_equations(self) -> tuple[Tensor, Tensor]:
+        """``(H [6, 6], g [6])`` of this block (module docstring)."""
+        if self.J is None:
+            raise ValueError("ResidualBlock.normal_equations needs the Jacobian J")
+        r2 = (self.r**2).sum(-1)
+        w = torch.where(self.valid, robust_weight(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
+        w = self.weight * w  # [N]
+        J = self.J.reshape(len(w), -1, self.J.shape[-1])  # [N, d, 6]
+        H = torch.einsum("n,ndi,ndj->ij", w, J, J)
+        g = torch.einsum("n,ndi,nd->i", w, J, self.r)
+        return H, g
+
+
+def damped_step(H: Tensor,  # [6, 6]
+                g: Tensor,  # [6]
+                mu: float) -> Tensor:
+    """``delta [6]`` solving ``(H + mu diag(H)) delta = -g``; a tiny floor on the diagonal
+    keeps a direction the cost does not see (e.g. no photometric samples) from going
+    singular."""
+    d = torch.diagonal(H).clamp(min=1e-12 * float(torch.diagonal(H).abs().max().clamp(min=1e-300)))
+    A = H + torch.diag(mu * d)
+    A = A + torch.diag(torch.full_like(d, 1e-300))
+    try:
+        return -torch.linalg.solve(A, g)
+    except RuntimeError:  # singular even damped: a gradient step scaled by the diagonal
+        return -g / (mu * d).clamp(min=1e-300)
+
+
+class Damping:
+    """The LM damping ``mu`` and its update rule (module docstring)."""
+
+    def __init__(self, mu0: float):
+        if not (math.isfinite(mu0) and mu0 > 0):
+            raise ConfigError(f"LM damping must be a finite number > 0, got {mu0!r}")
+        self.mu = float(mu0)
+
+    def accepted(self) -> None:
+        self.mu = max(MU_MIN, self.mu / MU_FACTOR)
+
+    def rejected(self) -> None:
+        self.mu = min(MU_MAX, self.mu * MU_FACTOR)
+
+    @property
+    def exhausted(self) -> bool:
+        """Damping at its cap: no step along the gradient lowers the cost any more."""
+        return self.mu >= MU_MAX
+
+
+def normal_equations(blocks: list[ResidualBlock]) -> tuple[Tensor, Tensor]:
+    """Sum of the blocks' ``(H, g)``."""
+    H = torch.zeros(6, 6, dtype=torch.float64)
+    g = torch.zeros(6, dtype=torch.float64)
+    for b in blocks:
+        Hb, gb = b.normal_equations()
+        H, g = H + Hb, g + gb
+    return H, g
+
+
+def robust_sigma(r: Tensor,  # [...] residual components
+                 floor: float) -> float:
+    """``max(1.4826 * median(|r|), floor)``: the noise scale of zero-mean residuals, robust to
+    outliers (the MAD about 0); ``floor`` where there are none or all are tiny."""
+    a = r.detach().abs().reshape(-1)
+    a = a[torch.isfinite(a)]
+    if a.numel() == 0:
+        return float(floor)
+    return max(1.4826 * float(a.median()), float(floor))
+
+
+__all__ = ["bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
+           "damped_step", "Damping", "normal_equations", "robust_sigma"]
