@@ -63,7 +63,7 @@ from nerfels.errors import ConfigError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, PoseResult, load_method_model
 from nerfels.methods.pnp import PnPMethod
-from nerfels.methods.refine import split_and_make_pnp
+from nerfels.methods.refine import refine_from_pnp, split_and_make_pnp
 
 RENDERERS = ("baked", "mlp")
 
@@ -229,7 +229,6 @@ class NerfelsMethod:
         seconds, refine seconds)``."""
         import torch
 
-        from nerfels.solve.joint import refine_pose
         from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
         from nerfels.solve.patches import image_tensor
 
@@ -246,10 +245,8 @@ class NerfelsMethod:
                                         baked=baked, patch_size=int(self.options["patch_size"]),
                                         background=float(model.config.background))
         t3 = time.perf_counter()
-        inl = st.inliers
-        res = refine_pose(st.pnp.T_query_ref, st.lifted.points[inl], st.matches.xy_query[inl], cam_query,
-                          image_tensor(query.rgb) if patch_model is not None else None, patch_model, self.joint,
-                          observers)
+        res = refine_from_pnp(st, st.pnp.T_query_ref, self.joint, cam_query,
+                              image_tensor(query.rgb) if patch_model is not None else None, patch_model, observers)
         return res, baked_seconds, time.perf_counter() - t3
 
 

@@ -15,7 +15,16 @@ refinement that met a non-finite value returns its best finite iterate (status s
 
 Options (``context.options``; strings from a command line are converted):
 
-- ``preset``: ``paper-real`` (default) or ``paper-synthetic`` (``JointConfig.preset``);
+- ``preset``: ``paper-real`` (default; also ``paper``), ``paper-synthetic`` or ``noise``
+  (Levenberg-Marquardt on the noise-model objective) (``JointConfig.preset``);
+- ``solver`` (``adam``, the paper, or ``lm``) and ``weighting`` (``paper`` or
+  ``noise``), with ``robust_photo``, ``robust_photo_scale``, ``affine_brightness``,
+  ``sigma_px_min``, ``sigma_photo_min``, ``lm_damping``, ``lm_step_tol``, ``lm_cost_tol``
+  (``JointConfig``).  Under ``weighting=noise`` the reprojection term is the PnP
+  stage's own final objective (``refine_from_pnp``): its loss and scale (poselib: Cauchy
+  at half ``ransac_px``) over the matches it refined, replacing ``robust`` and
+  ``robust_scale_px``, so that with ``lambda_photo=0`` the refinement returns the PnP
+  pose and only the photometric term moves it;
 - every other ``JointConfig`` field by name except ``emit_every``: ``lambda_photo``,
   ``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``robust``
   (``none``/``huber``/``cauchy``), ``robust_scale_px``, ``reprojection`` (true;
@@ -55,7 +64,8 @@ from nerfels.methods.base import MethodContext, PoseResult
 from nerfels.methods.pnp import InitialPoseOverride, PnPMethod, coerce_option, make_pnp_stage
 
 _JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
-                  "reprojection", "returned")
+                  "reprojection", "returned", "solver", "weighting", "robust_photo", "robust_photo_scale",
+                  "sigma_px_min", "sigma_photo_min", "affine_brightness", "lm_damping", "lm_step_tol", "lm_cost_tol")
 # Initial-pose perturbation (ablations; module docstring): option -> default (0 = off).
 _PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
 # Mixed with the pair's seed so the perturbation's draw is independent of RANSAC's.
@@ -136,6 +146,21 @@ def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
     return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", *patch_defaults]
 
 
+def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=()):
+    """``refine_pose`` from a PnP stage's output (``PnPStages``) with the matches and the
+    reprojection kernel the weighting calls for: ``paper``, the final inliers with
+    ``joint``'s kernel; ``noise``, the matches the PnP solver's final refinement ran over
+    with its loss and scale (module docstring)."""
+    from nerfels.solve.joint import refine_pose
+
+    used, cfg = st.inliers, joint
+    if joint.weighting == "noise" and st.pnp.refine_inliers is not None:
+        used = st.pnp.refine_inliers
+        cfg = dataclasses.replace(joint, robust=st.pnp.refine_loss, robust_scale_px=st.pnp.refine_scale_px)
+    return refine_pose(T_init, st.lifted.points[used], st.matches.xy_query[used], camera_query, query_image,
+                       patch_model, cfg, observers)
+
+
 class PerturbedPnP(InitialPoseOverride):
     """The ``pnp`` stage with its pose moved by a seeded rigid motion (module docstring):
     ``perturb_pose(T, translation_m, rotation_deg, (pair seed, salt))``, recorded in
@@ -183,7 +208,6 @@ class RefineMethod:
     def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
         """Refined ``T_query_ref`` for one pair; ``observers`` see the ``refine`` stage."""
         from nerfels.geometry.camera import PinholeCamera
-        from nerfels.solve.joint import refine_pose
         from nerfels.solve.patches import image_tensor
         from nerfels.solve.selection import select_keypoints
 
@@ -204,9 +228,8 @@ class RefineMethod:
                                    cam_ref, cam_query)
         t1 = time.perf_counter()
         model = self.build_patches(ref, query, chosen, self.patch_options)
-        inl = st.inliers
-        res = refine_pose(st.pnp.T_query_ref, st.lifted.points[inl], xy_query[inl], cam_query,
-                          image_tensor(query.rgb), model, self.joint, observers)
+        res = refine_from_pnp(st, st.pnp.T_query_ref, self.joint, cam_query, image_tensor(query.rgb), model,
+                              observers)
         t2 = time.perf_counter()
         seconds.update(select=t1 - t0, refine=t2 - t1)
         extras.update(
