@@ -7,8 +7,11 @@
 
 Presets (``PRESETS`` maps each name to a one-line description):
 
-- ``sift``: OpenCV SIFT (up to 4096 keypoints) + mutual nearest neighbour with
-  Lowe's ratio test 0.7, the paper's setting.
+- ``sift``: OpenCV SIFT (up to 4096 keypoints, contrast threshold 0.01), RootSIFT
+  descriptors, mutual nearest neighbour with Lowe's ratio test 0.8 (tuned on real
+  pairs: ``SiftConfig``'s docstring has the measurements).
+- ``sift-v1``: the ``sift`` preset before issue #11: contrast threshold 0.04, raw
+  descriptors, ratio 0.7 (the paper's setting).
 - ``disk``: kornia DISK + nearest neighbour with ratio test 0.9 (stands in for the
   paper's D2-Net row).
 - ``aliked+lightglue``: kornia ALIKED (top 2048) + kornia LightGlue with its ALIKED
@@ -35,7 +38,8 @@ from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
 
 PRESETS: dict[str, str] = {
-    "sift": "OpenCV SIFT (4096) + mutual nearest neighbour, ratio test 0.7 (the paper's setting)",
+    "sift": "OpenCV SIFT (4096, contrast 0.01) + RootSIFT, mutual nearest neighbour, ratio test 0.8",
+    "sift-v1": "OpenCV SIFT (4096) + mutual nearest neighbour, ratio test 0.7 (the paper's setting; sift before #11)",
     "disk": "kornia DISK (4096) + nearest neighbour, ratio test 0.9 (stands in for D2-Net)",
     "aliked+lightglue": "kornia ALIKED (top 2048) + LightGlue, ALIKED weights (stands in for SuperPoint+SuperGlue)",
     "disk+lightglue": "kornia DISK (top 2048) + LightGlue, DISK weights",
@@ -51,6 +55,10 @@ def _default_config(name: str):
         from nerfels.features.sift import SiftConfig
 
         return SiftConfig()
+    if name == "sift-v1":
+        from nerfels.features.sift import SIFT_V1
+
+        return SIFT_V1
     if name == "disk":
         from nerfels.features.learned import DiskConfig
 
@@ -88,10 +96,10 @@ def get_features(name: str, **options: Any) -> FeaturePipeline:
     Networks are loaded on first use and kept by the returned object.
     """
     config = get_config(name, **options)
-    if name == "sift":
+    if name in ("sift", "sift-v1"):
         from nerfels.features.sift import SiftPipeline
 
-        return SiftPipeline(config)
+        return SiftPipeline(config, name)
     if name == "disk":
         from nerfels.features.learned import DiskPipeline
 

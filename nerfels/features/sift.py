@@ -1,6 +1,8 @@
 """The ``sift`` preset: OpenCV SIFT keypoints + mutual nearest neighbour with a ratio test.
 
-This is the paper's feature setting (SIFT, Lowe's ratio 0.7).
+Two presets share this module: ``sift`` (the defaults of ``SiftConfig``, tuned on real
+RGB-D pairs, see its docstring) and ``sift-v1`` (``SIFT_V1``: the paper's SIFT with
+Lowe's ratio 0.7, this preset's setting before issue #11, kept so old tables reproduce).
 
 Pixel convention.  OpenCV documents pixel centres at integer coordinates, but SIFT's
 ``KeyPoint.pt`` is a quarter pixel too far right and down: SIFT first doubles the image
@@ -31,7 +33,20 @@ OPENCV_SIFT_PT_OFFSET = 0.25
 
 @dataclass(frozen=True)
 class SiftConfig:
-    """Settings of the ``sift`` preset.
+    """Settings of the ``sift`` preset (``SIFT_V1`` for ``sift-v1``).
+
+    The defaults were chosen by PnP success and accuracy on 40 HoloLens pairs
+    (``nerfels pairs ../shared/data/hololens-000 --stride 3 --max-pairs 40 --seed 0``,
+    ``nerfels eval ... --method pnp``; solved pairs, median rotation / translation
+    error over the 22 pairs every variant solves): ``sift-v1`` (contrast 0.04, ratio
+    0.7) 22/40, 0.335 deg / 2.17 cm; contrast 0.01: 25, 0.367 / 1.95; ratio 0.8: 25,
+    0.317 / 2.21; RootSIFT: 23, 0.360 / 2.34; mutual off: 23, 0.320 / 2.70; contrast
+    0.01 + ratio 0.8: 28, 0.354 / 1.86; contrast 0.01 + ratio 0.8 + RootSIFT (these
+    defaults): 29, 0.335 / 1.78 (0.444 deg over its 29; a plain OpenCV pipeline solves
+    26 at 0.48 deg).  The failures were pairs with 0-5 matches in all (most over
+    35-180 degrees apart): OpenCV's default contrast threshold leaves only 150-1900 of
+    the 4096 keypoints on these 540 x 360 images, and ratio 0.7 on top of the mutual
+    check kept too few.  Lifting lost fewer (``lift_interpolation=nearest``: 24).
 
     Attributes:
         max_keypoints: keep at most this many keypoints, the strongest by response.
@@ -46,11 +61,11 @@ class SiftConfig:
     """
 
     max_keypoints: int = 4096
-    ratio: float = 0.7
+    ratio: float = 0.8
     mutual: bool = True
     resize_max: int | None = None
-    contrast_threshold: float = 0.04
-    root: bool = False
+    contrast_threshold: float = 0.01
+    root: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.max_keypoints, (int, np.integer)) or self.max_keypoints < 1:
@@ -60,6 +75,10 @@ class SiftConfig:
         if not self.contrast_threshold >= 0.0:
             raise ConfigError(f"sift: contrast_threshold must be >= 0, got {self.contrast_threshold!r}")
         check_resize_max(self.resize_max)
+
+
+SIFT_V1 = SiftConfig(ratio=0.7, contrast_threshold=0.04, root=False)
+"""The ``sift-v1`` preset: the ``sift`` preset before issue #11 (the paper's ratio 0.7)."""
 
 
 def extract_sift(
@@ -95,10 +114,9 @@ def extract_sift(
 class SiftPipeline(RatioTestMatching):
     """OpenCV SIFT + (mutual) nearest neighbour with Lowe's ratio test."""
 
-    name = "sift"
-
-    def __init__(self, config: SiftConfig = SiftConfig()):
+    def __init__(self, config: SiftConfig = SiftConfig(), name: str = "sift"):
         self.config = config
+        self.name = name  # ``sift`` or ``sift-v1``: the match cache keys on it
 
     def extract(self, frame: Frame) -> Keypoints:
         c = self.config

@@ -131,3 +131,14 @@ def test_rootsift_is_the_square_root_of_the_l1_normalised_descriptor(homography_
     m = SiftPipeline(SiftConfig(root=True)).match_pair(homography_pair.ref, homography_pair.query)
     err = homography_pair.errors(m)
     assert len(m) >= 150 and np.mean(err < 3.0) > 0.95
+
+
+def test_sift_v1_keeps_the_old_setting():
+    from nerfels.features.sift import SIFT_V1
+
+    old = get_features("sift-v1")
+    assert old.name == "sift-v1" and old.config == SIFT_V1
+    assert (SIFT_V1.ratio, SIFT_V1.contrast_threshold, SIFT_V1.root, SIFT_V1.mutual) == (0.7, 0.04, False, True)
+    new = get_features("sift")
+    assert new.name == "sift" and (new.config.ratio, new.config.contrast_threshold, new.config.root) == (0.8, 0.01, True)
+    assert get_features("sift-v1", ratio=0.75).config.ratio == 0.75  # options still override
