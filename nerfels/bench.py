@@ -173,6 +173,71 @@ def bench_render(ctx: BenchContext) -> dict:
     return out
 
 
+def _refine_run(features: str, ctx_options: dict, ref, query) -> dict:
+    """One ``planar`` refinement of a pair: seconds of the refine stage, iterations, the
+    cost after every step, and the errors against the frames' poses."""
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.solve.events import Recorder
+
+    method = get_method("planar", MethodContext(features=features, options=ctx_options))
+    rec = Recorder()
+    res = method.estimate(ref, query, observers=[rec])
+    if res.status != "ok":
+        return {"status": res.status}
+    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+    t, r = pose_errors_np(res.T_query_ref, T_gt)
+    t0, r0 = pose_errors_np(res.T_query_ref_init, T_gt)
+    return {"status": "ok", "seconds": res.seconds["refine"], "iterations": res.extras["iterations"],
+            "costs": rec.history("refine", "total"), "t_err_m": t, "r_err_deg": r, "t_err_pnp_m": t0,
+            "r_err_pnp_deg": r0}
+
+
+def bench_solver(ctx: BenchContext) -> dict:
+    """Adam-200 against Levenberg-Marquardt on the same pairs and the same objective (Eq. 3,
+    planar patches): seconds, iterations, final cost, errors; LM's goal is Adam-200's cost
+    in <= 15 iterations and >= 5x less time."""
+    seq = _sequence(ctx)
+    step = 2 if ctx.dataset is None else 4
+    n_pairs = 6
+    pairs = [(seq[i], seq[i + step]) for i in range(0, min(len(seq) - step, n_pairs * step), step)][:n_pairs]
+    # synthetic: exact matches with 2 px noise; real frames: SIFT
+    features, base = ("gt", {"features_keypoint_noise_px": 2.0}) if ctx.dataset is None else ("sift", {})
+    runs = {"adam": [], "lm": []}
+    for ref, query in pairs:
+        for solver in ("adam", "lm"):
+            runs[solver].append(_refine_run(features, {**base, "solver": solver}, ref, query))
+    ok = [i for i in range(len(pairs)) if runs["adam"][i]["status"] == "ok" and runs["lm"][i]["status"] == "ok"]
+    out: dict = {"pairs": len(pairs), "pairs_ok": len(ok), "patch_model": "planar",
+                 "dataset": str(ctx.dataset) if ctx.dataset else "synthetic"}
+    if not ok:
+        return out
+    to_cost = []
+    for i in ok:
+        target = runs["adam"][i]["costs"][-1]
+        hit = np.flatnonzero(runs["lm"][i]["costs"] <= target * (1 + 1e-9))
+        to_cost.append(int(hit[0]) if len(hit) else None)
+    for solver in ("adam", "lm"):
+        rs = [runs[solver][i] for i in ok]
+        out[solver] = {
+            "seconds": float(np.sum([r["seconds"] for r in rs])),
+            "iterations": float(np.median([r["iterations"] for r in rs])),
+            "final_cost": float(np.median([r["costs"][-1] for r in rs])),
+            "median_r_err_deg": float(np.median([r["r_err_deg"] for r in rs])),
+            "median_t_err_m": float(np.median([r["t_err_m"] for r in rs])),
+            "per_pair": [{k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in r.items() if k != "costs"}
+                         | {"final_cost": float(r["costs"][-1])} for r in rs],
+        }
+    reached = [c for c in to_cost if c is not None]
+    out["lm"]["iterations_to_adam_cost"] = float(np.median(reached)) if len(reached) == len(to_cost) else None
+    out["lm"]["iterations_to_adam_cost_per_pair"] = to_cost
+    out["median_r_err_pnp_deg"] = float(np.median([runs["adam"][i]["r_err_pnp_deg"] for i in ok]))
+    out["speedup"] = out["adam"]["seconds"] / max(out["lm"]["seconds"], 1e-12)
+    out["meets_target"] = bool(out["lm"]["iterations_to_adam_cost"] is not None
+                               and out["lm"]["iterations_to_adam_cost"] <= 15 and out["speedup"] >= 5)
+    return out
+
+
 BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
     "se3": bench_se3,
     "synth": bench_synth,
@@ -180,6 +245,7 @@ BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
     "features": bench_features,
     "pnp": bench_pnp,
     "render": bench_render,
+    "solver": bench_solver,
 }
 
 
