@@ -15,6 +15,8 @@ from nerfels.eval.harness import run_evaluation
 from nerfels.methods import MethodContext, available_methods, get_method
 from nerfels.solve.events import Recorder, StageEnd, StageStart
 
+from ._selection import assert_grid_selection
+
 FAST = {"iters": 20, "inversion_iters": 8, "inversion_hypotheses": 2, "patch_size": 8}
 
 
@@ -80,6 +82,14 @@ def test_pair_end_to_end_with_observers(nerfels_scene):
     for inv in ex["inversion"]:
         assert np.isfinite(inv["loss_final"]) and 0 <= inv["nearest_l2"] <= 2 and inv["nearest_code"] >= 0
     assert ex["iterations"] == 20 and set(ex["loss_initial"]) == {"reprojection", "photometric", "total"}
+    # one Nerfel per cell of the 8 x 6 grid over the 160 x 120 reference: the reference
+    # selection over the same PnP stage, with the method's usable rule (a sphere in front)
+    st = method.pnp.solve(ref, query)
+    depth = st.lifted.depth
+    usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * float(method.model.radius))
+    assert ex["skipped"] == [] and n == 6
+    assert_grid_selection(ex["selected"], st.matches.xy_ref, st.matches.kp_ref.scores[st.matches.idx_ref], usable,
+                          ref.width, ref.height)
     assert ex["loss_initial"]["photometric"] > 0 and ex["refine"]["status"] == "ok"
     # the Recorder holds the whole pair: one inversion stage per Nerfel, then the refinement
     starts = [e for e in rec.events if isinstance(e, StageStart)]

@@ -15,6 +15,7 @@ from nerfels.methods import MethodContext, available_methods, get_method
 from nerfels.solve.events import Recorder, StageEnd, StageStart
 
 from ..solve.conftest import make_wall_pair
+from ._selection import assert_grid_selection
 
 
 class WallMatches:
@@ -63,6 +64,10 @@ def test_method_refines_from_the_pnp_pose_and_reports_stages(wall, name):
     assert set(res.seconds) == {"features", "pnp", "select", "refine"}
     ex = res.extras
     assert ex["n_selected"] == 6 and ex["iterations"] == 60 and ex["refine"]["status"] == "ok"
+    # one patch per cell of the 8 x 6 grid over the 320 x 240 reference, as the reference selects
+    st = method.pnp.solve(wall.ref, wall.query)
+    assert_grid_selection(ex["selected"], st.matches.xy_ref, st.matches.kp_ref.scores[st.matches.idx_ref],
+                          st.inliers, wall.ref.width, wall.ref.height)
     assert ex["loss_final"]["total"] < ex["loss_initial"]["total"]
     assert ex["pair_seed"] == base.extras["pair_seed"]
     assert isinstance(rec.events[0], StageStart) and isinstance(rec.events[-1], StageEnd)
