@@ -6,8 +6,13 @@ import argparse
 
 NAME = "info"
 HELP = "Show an RGB-D sequence's format, frames, resolution, intrinsics, depth range and trajectory."
-EPILOG = """examples:
+EPILOG = """\
+DATASET may also be a collection (a folder of sequences, one or two levels down): one
+line per scene, with the totals; --json gives {"collection": true, "scenes": [...]}.
+
+examples:
   nerfels info ../shared/data/7scenes-redkitchen
+  nerfels info scans_test/ --depth-samples 5
   nerfels info ../shared/data/hololens-000 --json
   nerfels info path/to/rgbd_dataset_freiburg1_xyz --format tum
 """
@@ -16,7 +21,7 @@ DEPTH_SAMPLES = 20
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", metavar="DATASET", help="the sequence folder")
+    parser.add_argument("dataset", metavar="DATASET", help="the sequence folder, or a folder of sequences")
     parser.add_argument(
         "--format",
         choices=["7scenes", "hololens", "scannet", "tum"],
@@ -82,6 +87,11 @@ def run(args: argparse.Namespace) -> int:
 
     if args.depth_samples < 1:
         raise ConfigError(f"--depth-samples must be >= 1, found {args.depth_samples}")
+    from nerfels.data.collection import find_collection
+
+    collection = find_collection(args.dataset, args.format)
+    if collection is not None:
+        return _print_collection(collection, args)
     info = summarize(open_sequence(args.dataset, args.format), args.depth_samples)
     if args.json:
         print(dumps(info))
@@ -109,4 +119,26 @@ def run(args: argparse.Namespace) -> int:
     ]
     for key, value in lines:
         print(f"{key:<12} {value}")
+    return 0
+
+
+def _print_collection(collection, args: argparse.Namespace) -> int:
+    """``info`` of a collection: one summary per scene, and the totals."""
+    from nerfels.jsonio import dumps
+
+    scenes = [{"name": scene.name, **summarize(scene.open(), args.depth_samples)} for scene in collection.scenes]
+    total = {"path": str(collection.root), "collection": True, "scenes_count": len(scenes),
+             "frames": sum(s["frames"] for s in scenes),
+             "trajectory_m": sum(s["trajectory_m"] for s in scenes), "scenes": scenes}
+    if args.json:
+        print(dumps(total))
+        return 0
+    print(f"collection {total['path']}: {len(scenes)} scenes, {total['frames']} frames, "
+          f"{total['trajectory_m']:.3f} m of trajectory")
+    width = max(len(s["name"]) for s in scenes)
+    print(f"{'scene':<{width}}  format    frames  resolution  fx        depth range (m)  valid  trajectory")
+    for s in scenes:
+        depth = "no valid depth" if s["depth_min_m"] is None else f"{s['depth_min_m']:.2f} .. {s['depth_max_m']:.2f}"
+        print(f"{s['name']:<{width}}  {s['format']:<8}  {s['frames']:>6}  {s['width']:>4} x {s['height']:<4}  "
+              f"{s['K'][0][0]:<8.2f}  {depth:<15}  {100 * s['depth_valid_fraction']:>4.0f}%  {s['trajectory_m']:.3f} m")
     return 0

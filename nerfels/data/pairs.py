@@ -15,7 +15,8 @@ to reference; average the two.  We follow it and add two things:
 once (a :class:`FrameView`), skips pairs that a conservative frustum test proves cannot
 overlap, and keeps those in ``[min_overlap, max_overlap]`` as :class:`PairRecord`\\ s.
 ``write_pairs_csv`` / ``read_pairs_csv`` own the pairs file format
-(``ref,query,overlap,rot_deg,trans_m``) that the evaluation harness reads.
+(``ref,query,overlap,rot_deg,trans_m``) that the evaluation harness reads; pairs of a
+scene collection (``nerfels.data.collection``) add a leading ``scene`` column.
 
 Shapes follow ``docs/conventions.md``: OpenCV camera axes, pixel centres at integer
 coordinates (an image of width ``W`` spans ``u in [-0.5, W - 0.5)``), depth as z in
@@ -39,6 +40,8 @@ from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose, relative_pose, rotation_angle_deg
 
 PAIRS_HEADER = ("ref", "query", "overlap", "rot_deg", "trans_m")
+# The header of a collection's pairs: the scene (its name in the collection) first.
+SCENE_PAIRS_HEADER = ("scene", *PAIRS_HEADER)
 
 # A point counts as "in front of the camera" above this depth (metres): guards the
 # division in the projection without excluding any real measurement.
@@ -130,6 +133,8 @@ class PairRecord:
         rot_deg: rotation angle of the ground-truth ``T_query_ref``, degrees.
         trans_m: translation norm of the ground-truth ``T_query_ref``, metres (the
             distance between the two camera centres).
+        scene: the scene of a collection the two frames belong to; None for a pair of
+            a single sequence.
     """
 
     ref: str
@@ -137,6 +142,7 @@ class PairRecord:
     overlap: float
     rot_deg: float
     trans_m: float
+    scene: str | None = None
 
 
 @dataclass(frozen=True)
@@ -449,19 +455,26 @@ def find_pairs(
 
 
 def write_pairs_csv(path: str | Path, pairs: Iterable[PairRecord]) -> None:
-    """Write pairs as CSV (header ``ref,query,overlap,rot_deg,trans_m``, 4 decimals).
+    """Write pairs as CSV (header ``ref,query,overlap,rot_deg,trans_m``, 4 decimals), with a
+    leading ``scene`` column when the pairs have scenes (all of them must, or none).
 
     Atomic: the rows go to a temporary file next to ``path`` that then replaces it, so a
     reader never sees half a file and an interrupted run leaves the old file intact.
     """
     path = Path(path)
+    pairs = list(pairs)
     if not path.parent.is_dir():
         raise DatasetError(path, f"cannot write the pairs file: folder {path.parent} does not exist")
+    with_scene = [p.scene is not None for p in pairs]
+    if any(with_scene) and not all(with_scene):
+        raise ConfigError(f"{path}: pairs with and without a scene cannot share one pairs file")
+    scenes = bool(pairs) and all(with_scene)
     with atomic_write(path, newline="") as f:
         writer = csv.writer(f, lineterminator="\n")
-        writer.writerow(PAIRS_HEADER)
+        writer.writerow(SCENE_PAIRS_HEADER if scenes else PAIRS_HEADER)
         for p in pairs:
-            writer.writerow([p.ref, p.query, f"{p.overlap:.4f}", f"{p.rot_deg:.4f}", f"{p.trans_m:.4f}"])
+            row = [p.ref, p.query, f"{p.overlap:.4f}", f"{p.rot_deg:.4f}", f"{p.trans_m:.4f}"]
+            writer.writerow([p.scene, *row] if scenes else row)
 
 
 def _csv_rows(path: Path, data: bytes) -> list[tuple[int, list[str]]]:
@@ -484,12 +497,12 @@ def read_pairs_csv(path: str | Path) -> list[PairRecord]:
     """Read a pairs CSV written by :func:`write_pairs_csv`.
 
     Raises DatasetError naming the file and line for: a missing or empty file, a header
-    other than ``ref,query,overlap,rot_deg,trans_m``, a row without exactly five fields,
-    an empty name, ``ref == query``, a number that does not parse or is not finite,
-    ``overlap`` outside ``[0, 1]``, ``rot_deg`` outside ``[0, 180]``, a negative
-    ``trans_m``, a pair listed twice, bytes that are not UTF-8 (the byte offset and
-    line), or text the CSV reader refuses.  Blank lines and a UTF-8 byte-order mark are
-    ignored.
+    other than ``ref,query,overlap,rot_deg,trans_m`` (or the same after ``scene,``), a
+    row without exactly as many fields, an empty name (or scene), ``ref == query``, a
+    number that does not parse or is not finite, ``overlap`` outside ``[0, 1]``,
+    ``rot_deg`` outside ``[0, 180]``, a negative ``trans_m``, a pair listed twice (in
+    the same scene), bytes that are not UTF-8 (the byte offset and line), or text the
+    CSV reader refuses.  Blank lines and a UTF-8 byte-order mark are ignored.
     """
     path = Path(path)
     if not path.is_file():
@@ -499,14 +512,23 @@ def read_pairs_csv(path: str | Path) -> list[PairRecord]:
     if not rows:
         raise DatasetError(path, f"empty pairs file; expected the header {expected}")
     line, header = rows[0]
-    if tuple(h.strip() for h in header) != PAIRS_HEADER:
-        raise DatasetError(path, f"line {line}: expected the header {expected}, found {','.join(header)}")
+    fields = tuple(h.strip() for h in header)
+    if fields not in (PAIRS_HEADER, SCENE_PAIRS_HEADER):
+        raise DatasetError(path, f"line {line}: expected the header {expected} (or scene,{expected}), "
+                                 f"found {','.join(header)}")
+    with_scene = fields == SCENE_PAIRS_HEADER
+    expected = ",".join(fields)
 
     pairs: list[PairRecord] = []
-    seen: dict[tuple[str, str], int] = {}
+    seen: dict[tuple[str | None, str, str], int] = {}
     for line, row in rows[1:]:
-        if len(row) != len(PAIRS_HEADER):
-            raise DatasetError(path, f"line {line}: expected {len(PAIRS_HEADER)} fields ({expected}), found {len(row)}: {row}")
+        if len(row) != len(fields):
+            raise DatasetError(path, f"line {line}: expected {len(fields)} fields ({expected}), found {len(row)}: {row}")
+        scene = row[0].strip() if with_scene else None
+        if with_scene:
+            if not scene:
+                raise DatasetError(path, f"line {line}: empty scene name in {row}")
+            row = row[1:]
         ref, query = row[0].strip(), row[1].strip()
         if not ref or not query:
             raise DatasetError(path, f"line {line}: empty frame name in {row}")
@@ -528,8 +550,10 @@ def read_pairs_csv(path: str | Path) -> list[PairRecord]:
             raise DatasetError(path, f"line {line}: rot_deg must be in [0, 180], found {rot}")
         if trans < 0.0:
             raise DatasetError(path, f"line {line}: trans_m must be >= 0, found {trans}")
-        if (ref, query) in seen:
-            raise DatasetError(path, f"line {line}: pair ({ref}, {query}) repeats line {seen[ref, query]}")
-        seen[ref, query] = line
-        pairs.append(PairRecord(ref, query, ov, rot, trans))
+        key = (scene, ref, query)
+        if key in seen:
+            where = f" in scene {scene!r}" if with_scene else ""
+            raise DatasetError(path, f"line {line}: pair ({ref}, {query}){where} repeats line {seen[key]}")
+        seen[key] = line
+        pairs.append(PairRecord(ref, query, ov, rot, trans, scene))
     return pairs
