@@ -29,8 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from nerfels.cli.solve import find_frame
-from nerfels_viz.cli_record import log_model_codes, match_once
+from nerfels_viz.cli_record import log_model_codes
 
 if TYPE_CHECKING:
     from nerfels.data.synth import SynthConfig
@@ -274,15 +273,21 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from nerfels.numerics import pin_cpu_numerics
+
+    # First, before torch and numpy load (they read it once): the same bits on any x86-64
+    # machine, so the printed errors are the documented ones (nerfels/numerics.py).
+    if not pin_cpu_numerics()["effective"]:
+        print("note: torch or numpy was loaded before the demo pinned its CPU numerics (nerfels.numerics); "
+              "the errors may differ from the documented ones")
     import time
 
     import torch
 
-    from nerfels.data.readers import open_sequence
     from nerfels.errors import ConfigError
     from nerfels.jsonio import jsonable, write_json
-    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
-    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods import MethodContext
+    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
     from nerfels.solve.events import Recorder
     from nerfels_viz.rerun_sink import RerunSink
 
@@ -304,51 +309,52 @@ def run(args: argparse.Namespace) -> int:
     if not rrd.parent.is_dir():
         raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")
     history = rrd.with_suffix(".npz")
-    pair = assets.pair
+    demo = assets.pair
 
     t0 = time.perf_counter()
     scene, reused = ensure_scene(assets, Path(args.scene) if args.scene else out / "scene", progress=not args.quiet)
     seconds = {"scene": time.perf_counter() - t0}
     print(("reused" if reused else "rendered") + f" the demo scene in {scene} ({seconds['scene']:.1f} s)")
-    seq = open_sequence(scene)
-    ref, query = find_frame(seq, pair.ref), find_frame(seq, pair.query)
-    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
-    context = MethodContext(features=pair.features, keypoint_noise_px=pair.keypoint_noise_px,
-                            model_path=assets.model, seed=pair.seed, options=dict(pair.options))
-    method = get_method(pair.method, context)
+    pair = open_pair(scene, demo.ref, demo.query)
+    ref, query = pair.ref, pair.query
+    context = MethodContext(features=demo.features, keypoint_noise_px=demo.keypoint_noise_px,
+                            model_path=assets.model, seed=demo.seed, options=dict(demo.options))
     t1 = time.perf_counter()
-    matches = match_once(method, ref, query)  # the recording's keypoints are those the method solves with
+    # matched once: the recording's keypoints are those the method solves with
+    run = prepare_pair(pair, MethodSpec(demo.method, context), match_once=True)
     seconds["match"] = time.perf_counter() - t1
-    noise = f", {pair.keypoint_noise_px:g} px keypoint noise" if pair.keypoint_noise_px else ""
-    print(f"solving {ref.name} -> {query.name} with {pair.method} ({pair.features} features{noise}) ...")
+    noise = f", {demo.keypoint_noise_px:g} px keypoint noise" if demo.keypoint_noise_px else ""
+    print(f"solving {ref.name} -> {query.name} with {demo.method} ({demo.features} features{noise}) ...")
 
     recorder = Recorder(wants={"patches", "codes"})
     t1 = time.perf_counter()
     with RerunSink(rrd, max_points=args.max_points) as sink:
-        sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches, nerfel_radius=float(method.model.radius))
-        result = method.estimate(ref, query, observers=[recorder, sink])
-        log_model_codes(sink, assets.model, method, result)
+        sink.log_scene(ref, query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
+                       nerfel_radius=run.nerfel_radius)
+        result = run.estimate(observers=[recorder, sink])
+        log_model_codes(sink, assets.model, run.method, result)
     seconds["solve_and_record"] = time.perf_counter() - t1
     recorder.save(history)  # atomic (nerfels.atomic)
 
     errors = {}
     for key, T in (("initial", result.T_query_ref_init), ("final", result.T_query_ref)):
-        if T is not None:
-            t_err, r_err = pose_errors_np(T, T_gt)
-            errors[key] = {"t_err_m": float(t_err), "r_err_deg": float(r_err)}
+        e = pair.errors(T)
+        if e is not None:
+            errors[key] = {"t_err_m": e[0], "r_err_deg": e[1]}
     summary = jsonable({
-        "ref": ref.name, "query": query.name, "method": pair.method, "features": pair.features,
-        "keypoint_noise_px": pair.keypoint_noise_px, "options": pair.options, "status": result.status,
+        "ref": ref.name, "query": query.name, "method": demo.method, "features": demo.features,
+        "keypoint_noise_px": demo.keypoint_noise_px, "options": demo.options, "status": result.status,
         "reason": result.reason, "n_matches": int(result.n_matches), "n_inliers": int(result.n_inliers),
         "n_selected": result.extras.get("n_selected"), "n_inverted": len(result.extras.get("inversion") or []),
         "errors": errors, "stage_seconds": result.seconds, "seconds": seconds, "steps": dict(sink.steps),
-        "T_query_ref": result.T_query_ref, "T_query_ref_init": result.T_query_ref_init, "T_query_ref_gt": T_gt,
+        "T_query_ref": result.T_query_ref, "T_query_ref_init": result.T_query_ref_init,
+        "T_query_ref_gt": pair.T_query_ref_gt,
         "recording": str(rrd), "history": str(history), "scene": str(scene),
     })
     write_json(out / "demo.json", summary)
 
     reason = f" ({result.reason})" if result.reason else ""
-    print(f"{pair.method} on {ref.name} -> {query.name}: {result.status}{reason}; {result.n_matches} matches, "
+    print(f"{demo.method} on {ref.name} -> {query.name}: {result.status}{reason}; {result.n_matches} matches, "
           f"{result.n_inliers} PnP inliers")
     for key, label in (("initial", "initial (PnP)"), ("final", "final")):
         if key in errors:

@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import parse_option
-from nerfels.cli.solve import find_frame
 
 NAME = "record"
 HELP = "Solve one pair and write a rerun recording (.rrd) of every solver step, or convert a saved history."
@@ -31,38 +30,6 @@ examples:
   nerfels record --history run.npz --out run.rrd
   nerfels record out/room0 --ref 10 --query 14 --history run.npz --out run.rrd
 """
-
-
-class KnownMatches:
-    """A feature pipeline handing out matches computed once, so the scene's keypoints
-    are exactly those the method solves with and nothing is matched twice."""
-
-    def __init__(self, pipeline, matches):
-        self.pipeline, self.matches = pipeline, matches
-        self.name = getattr(pipeline, "name", "features")
-
-    def extract(self, frame):
-        return self.pipeline.extract(frame)
-
-    def match_pair(self, ref, query, rng):
-        return self.matches
-
-
-def match_once(method, ref, query):
-    """Match ``ref`` -> ``query`` once with the method's PnP stage (every refining method
-    runs the ``pnp`` method's stages first) and make that stage hand out these matches
-    (``KnownMatches``), so a recording's keypoints are exactly those the method solves
-    with; the matches, or None for a method without a PnP stage."""
-    import numpy as np
-
-    from nerfels.methods.pnp import pair_seed
-
-    pnp = getattr(method, "pnp", None)
-    if pnp is None or not hasattr(pnp, "pipeline"):
-        return None
-    matches = pnp.pipeline.match_pair(ref, query, np.random.default_rng(pair_seed(pnp.seed, ref.name, query.name)))
-    pnp.pipeline = KnownMatches(pnp.pipeline, matches)
-    return matches
 
 
 def log_model_codes(sink, model_path, method, result):
@@ -111,11 +78,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    import numpy as np
     import torch
 
     from nerfels.errors import ConfigError
-    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
     from nerfels_viz.rerun_sink import RerunSink, replay
 
     if args.threads < 1:
@@ -136,47 +101,42 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--ref/--query need DATASET")
     torch.set_num_threads(args.threads)
 
-    ref = query = T_gt = None
+    pair = None
     if args.dataset is not None and have_pair:
-        from nerfels.data.readers import open_sequence
+        from nerfels.pipeline import open_pair
 
-        seq = open_sequence(args.dataset, format=args.format)
-        ref, query = find_frame(seq, args.ref), find_frame(seq, args.query)
-        if ref.T_world_cam is not None and query.T_world_cam is not None:
-            T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
-            if not np.isfinite(T_gt).all():
-                T_gt = None
+        pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
 
     if args.history is not None:
         from nerfels.solve.events import Recorder
 
         recorder = Recorder.load(args.history)
         with RerunSink(out, max_points=args.max_points) as sink:
-            if ref is not None:
-                sink.log_scene(ref, query, T_query_ref_gt=T_gt)
+            if pair is not None:
+                sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt)
             n = replay(recorder.events, sink)
         steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
         print(f"replayed {n} events from {args.history} (steps: {steps}); wrote {out}")
         return 0
 
-    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods import MethodContext
+    from nerfels.pipeline import MethodSpec, prepare_pair
 
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
                             options=dict(args.option))
-    method = get_method(args.method, context)
-    radius = getattr(getattr(method, "model", None), "radius", None)
-    matches = match_once(method, ref, query)
+    # matched once: the recording's keypoints are exactly those the method solves with
+    run = prepare_pair(pair, MethodSpec(args.method, context), match_once=True)
     with RerunSink(out, max_points=args.max_points) as sink:
-        sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches,
-                       nerfel_radius=None if radius is None else float(radius))
-        result = method.estimate(ref, query, observers=[sink])
-        tsne = log_model_codes(sink, args.model, method, result)
-    line = f"{args.method} on {ref.name} -> {query.name}: {result.status}" + (
+        sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
+                       nerfel_radius=run.nerfel_radius)
+        result = run.estimate(observers=[sink])
+        tsne = log_model_codes(sink, args.model, run.method, result)
+    line = f"{args.method} on {pair.ref.name} -> {pair.query.name}: {result.status}" + (
         f" ({result.reason})" if result.reason else "")
-    if T_gt is not None and result.T_query_ref is not None:
-        t, r = pose_errors_np(result.T_query_ref, T_gt)
-        line += f", t_err {float(t):.4f} m, r_err {float(r):.3f} deg"
+    err = pair.errors(result.T_query_ref)
+    if err is not None:
+        line += f", t_err {err[0]:.4f} m, r_err {err[1]:.3f} deg"
     steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
     print(f"{line}\n  steps: {steps}" + (f"\n  codes/tsne from {tsne}" if tsne else "") + f"\n  wrote {out}")
     return 0 if result.status == "ok" else 1

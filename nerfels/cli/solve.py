@@ -55,49 +55,34 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
-def find_frame(seq, name: str):
-    """``seq[name]``, or ``seq[int(name)]`` for an index; ConfigError naming the frame."""
-    from nerfels.errors import ConfigError
-
-    if name in seq.names:
-        return seq[name]
-    if name.lstrip("-").isdigit() and -len(seq) <= int(name) < len(seq):
-        return seq[int(name)]
-    raise ConfigError(f"frame {name!r} is not in {seq.root} ({len(seq)} frames, e.g. {', '.join(seq.names[:3])})")
-
-
 def solve_pair(args: argparse.Namespace) -> dict:
-    """Run the pair; the JSON-ready report (EPILOG for its keys)."""
+    """Run the pair (``nerfels.pipeline``); the JSON-ready report (EPILOG for its keys)."""
     from pathlib import Path
 
     import numpy as np
 
-    from nerfels.data.readers import open_sequence
     from nerfels.jsonio import jsonable
-    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
-    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods import MethodContext
+    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
     from nerfels.solve.events import Recorder
 
-    seq = open_sequence(args.dataset, format=args.format)
-    ref, query = find_frame(seq, args.ref), find_frame(seq, args.query)
+    pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
                             options=option_dict(args))
-    method = get_method(args.method, context)
+    run = prepare_pair(pair, MethodSpec(args.method, context))
     # With the patch images and codes, so a replay (nerfels view --history, nerfels
     # record --history) shows the strips and the t-SNE marks, not only the poses.
     recorder = Recorder(wants={"patches", "codes"}) if args.save_history else None
-    T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
     sink = None
     if args.record:
         # The recording sink is a plugin (nerfels_viz registers it): the core never imports it.
         from nerfels.cli import plugin_observer
 
         sink = plugin_observer("rerun")(args.record)
-        radius = getattr(getattr(method, "model", None), "radius", None)
-        sink.log_scene(ref, query, T_query_ref_gt=T_gt, nerfel_radius=None if radius is None else float(radius))
+        sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, nerfel_radius=run.nerfel_radius)
     try:
-        result = method.estimate(ref, query, observers=[o for o in (recorder, sink) if o is not None])
+        result = run.estimate(observers=[o for o in (recorder, sink) if o is not None])
     except BaseException:
         if sink is not None:
             sink.abort()  # never leave a half-written recording over a good one
@@ -108,14 +93,12 @@ def solve_pair(args: argparse.Namespace) -> dict:
         recorder.save(args.save_history)
 
     def errors(T):
-        if T is None:
-            return None
-        t, r = pose_errors_np(T, T_gt)
-        return {"t_err_m": float(t), "r_err_deg": float(r)}
+        e = pair.errors(T)
+        return None if e is None else {"t_err_m": e[0], "r_err_deg": e[1]}
 
     init = result.T_query_ref_init if result.T_query_ref_init is not None else result.T_query_ref
     return jsonable({
-        "ref": ref.name, "query": query.name, "method": args.method, "features": args.features,
+        "ref": pair.ref.name, "query": pair.query.name, "method": args.method, "features": args.features,
         "status": result.status, "reason": result.reason, "n_matches": int(result.n_matches),
         "n_inliers": int(result.n_inliers),
         "errors": {"initial": errors(init), "final": errors(result.T_query_ref)},

@@ -14,7 +14,7 @@ from typing import Callable, Iterator, Sequence as TypingSequence
 
 import numpy as np
 
-from nerfels.errors import DatasetError
+from nerfels.errors import ConfigError, DatasetError
 
 
 @dataclass(frozen=True, eq=False)
@@ -106,6 +106,17 @@ class Sequence:
         if not -len(self) <= i < len(self):
             raise IndexError(f"{self.root}: frame index {key} out of range for {len(self)} frames")
         return self._cached(i % len(self))  # type: ignore[attr-defined]
+
+    def find_frame(self, name: str) -> Frame:
+        """The frame a user named: ``self[name]``, or ``self[int(name)]`` for an index
+        (``"3"``, ``"-1"``), as ``--ref`` / ``--query`` take them; ConfigError naming the
+        frame, the folder and a few of its names."""
+        if name in self._index:  # type: ignore[attr-defined]
+            return self[name]
+        if name.lstrip("-").isdigit() and -len(self) <= int(name) < len(self):
+            return self[int(name)]
+        raise ConfigError(f"frame {name!r} is not in {self.root} ({len(self)} frames, "
+                          f"e.g. {', '.join(self.names[:3])})")
 
     def frames(self, indices: TypingSequence[int]) -> list[Frame]:
         return [self[i] for i in indices]

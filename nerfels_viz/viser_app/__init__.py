@@ -7,10 +7,13 @@ refinement; or replay a saved event history without solving.
     print(app.url)
     app.wait()          # until Ctrl-C
 
-- ``app``: ``ViewerApp`` (server, scene nodes, GUI; ``SCENE_NODES`` names the nodes);
+- ``app``: ``ViewerApp`` (checks, binding, serving; composes the three below);
+- ``scene``: ``Scene``, the 3D scene nodes (``SCENE_NODES`` names them);
+- ``panels``: the GUI, one module per panel (``panels.PANELS``);
+- ``controller``: ``Controller``, the pair, the timeline and the solve, one at a time;
 - ``state``: ``Timeline``, the pure-python replay model (events -> global steps);
-- ``worker``: ``SolveWorker`` (a solve in a thread) and ``FixedInitialPose`` (start a
-  refining method from a dragged pose).
+- ``worker``: ``SolveWorker`` (a ``nerfels.pipeline.PairRun`` solved in a thread);
+- ``browser``: headless Chromium through Selenium (``screenshots``, the browser test).
 """
 
 from nerfels_viz.viser_app.app import SCENE_NODES, ViewerApp

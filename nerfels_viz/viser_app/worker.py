@@ -1,17 +1,11 @@
 """Solve one pair in a worker thread, collecting its events for the app.
 
-The app's GUI thread never runs the solver: ``SolveWorker.start()`` runs
-``method.estimate`` in a daemon thread with a ``LiveRecorder`` attached (a
-``nerfels.solve.events.Recorder`` that may be read while it is being written), and
-the app polls ``worker.events()`` to refresh its timeline.
-
-A dragged initial pose (the app's transform gizmo) replaces the PnP pose of the
-refining methods: every refining method (``planar``, ``colour``, ``nerfels``, ...)
-gets its matches, inliers and initial pose from its ``pnp`` stage's ``solve``, so
-``FixedInitialPose`` wraps that stage and returns the PnP stages with
-``T_query_ref`` swapped for the given pose.  The solver then starts from it (the
-Nerfels' query pixels are chosen at that pose too, as they would be at the PnP pose).
-Methods without a ``pnp`` stage (``pnp`` itself) cannot take one: ConfigError.
+The app's GUI thread never runs the solver: ``SolveWorker(run).start()`` runs
+``run.estimate`` (a ``nerfels.pipeline.PairRun``: the pair with its method built, from
+PnP or from a dragged initial pose, ``MethodSpec.T_query_ref_init``) in a daemon
+thread with a ``LiveRecorder`` attached (a ``nerfels.solve.events.Recorder`` that may
+be read while it is being written), and the app polls ``worker.events()`` to refresh
+its timeline.
 
 ``SolveWorker.stop()`` (the app calls it on close) ends a solve at its next event:
 the recorder raises ``SolveStopped`` inside the solver's observer call, the worker
@@ -23,13 +17,9 @@ from __future__ import annotations
 import threading
 import time
 import traceback
-from pathlib import Path
 from typing import Any
 
-import numpy as np
-
-from nerfels.errors import ConfigError
-from nerfels.methods.pnp import InitialPoseOverride
+from nerfels.pipeline import PairRun
 from nerfels.solve.events import Recorder
 
 
@@ -61,47 +51,16 @@ class LiveRecorder(Recorder):
         return len(self.events)
 
 
-class FixedInitialPose(InitialPoseOverride):
-    """A ``pnp`` stage whose ``solve`` reports ``T_query_ref_init`` as its pose (module docstring)."""
-
-    def __init__(self, pnp, T_query_ref_init: np.ndarray):  # [4, 4]
-        T = np.asarray(T_query_ref_init, np.float64)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise ConfigError(f"initial pose must be a finite [4, 4] matrix, got shape {T.shape}")
-        super().__init__(pnp)
-        self.T = T
-
-    def initial_pose(self, stages) -> np.ndarray:
-        return self.T.copy()
-
-
-def build_method(method: str, features: str, options: dict | None, model_path: str | Path | None,
-                 T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float = 0.0):
-    """The registered ``method`` for one run, starting from ``T_query_ref_init`` when given;
-    ``keypoint_noise_px`` perturbs the query keypoints of ``gt`` features."""
-    from nerfels.methods import MethodContext, get_method
-
-    context = MethodContext(features=features, model_path=Path(model_path) if model_path else None,
-                            options=dict(options or {}), keypoint_noise_px=float(keypoint_noise_px))
-    m = get_method(method, context)
-    if T_query_ref_init is not None:
-        if not hasattr(m, "pnp"):
-            raise ConfigError(f"method {method!r} has no PnP stage to start from a dragged pose; "
-                              "use a refining method (nerfels, planar, colour)")
-        m.pnp = FixedInitialPose(m.pnp, T_query_ref_init)
-    return m
-
-
 class SolveWorker:
-    """Runs ``method.estimate(ref, query)`` in a daemon thread.
+    """Runs ``run.estimate`` (a ``nerfels.pipeline.PairRun``) in a daemon thread.
 
     Attributes (readable from any thread): ``recorder`` (``LiveRecorder``), ``result``
     (``PoseResult`` once done), ``error`` (the traceback text if it raised), ``seconds``,
     ``stopped`` (``stop()`` ended it before the solver returned).
     """
 
-    def __init__(self, method, ref, query, threads: int = 1):
-        self.method, self.ref, self.query, self.threads = method, ref, query, int(threads)
+    def __init__(self, run: PairRun, threads: int = 1):
+        self.run, self.threads = run, int(threads)
         self.recorder = LiveRecorder()
         self.result: Any = None
         self.error: str | None = None
@@ -119,7 +78,7 @@ class SolveWorker:
         t0 = time.perf_counter()
         try:
             torch.set_num_threads(self.threads)  # shared cores: one thread is faster (nerfels solve --threads)
-            self.result = self.method.estimate(self.ref, self.query, observers=[self.recorder])
+            self.result = self.run.estimate(observers=[self.recorder])
         except SolveStopped:
             self.stopped = True
         except Exception:  # reported in the GUI; the app keeps serving
@@ -144,4 +103,4 @@ class SolveWorker:
         return self.recorder.snapshot()
 
 
-__all__ = ["SolveWorker", "SolveStopped", "LiveRecorder", "FixedInitialPose", "build_method"]
+__all__ = ["SolveWorker", "SolveStopped", "LiveRecorder"]

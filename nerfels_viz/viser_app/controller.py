@@ -1,0 +1,326 @@
+"""The viser app's controller: it owns the shown pair, the timeline and the solve.
+
+``Controller`` holds one ``state.Timeline`` (the events of a loaded history or of the
+running solve, over one global step index) and the selected step, and tells the
+``scene.Scene`` and every panel (``panels.PANELS``) when either changes: a new
+timeline (``Panel.on_timeline``) or a new step (``Scene.show_step``,
+``Panel.on_step``, in one ``server.atomic()`` batch).  A solve runs in a
+``worker.SolveWorker`` thread; a poll thread turns its events into the timeline every
+0.25 s, so the page keeps answering while the solver works.  One solve at a time:
+every client shares the controller, and a client pressing **Run** (or changing the
+pair) while a solve runs is told so in a notification of its own (``SolveBusy``), the
+status line keeps showing the running solve.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+from typing import Any
+
+import numpy as np
+
+from nerfels.data.frame import Sequence
+from nerfels.errors import ConfigError, DatasetError
+from nerfels.geometry.numpy_ops import invert_pose
+from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
+from nerfels.solve.events import Recorder
+from nerfels_viz.viser_app.panels import PANELS
+from nerfels_viz.viser_app.scene import Scene
+from nerfels_viz.viser_app.state import Timeline
+from nerfels_viz.viser_app.worker import SolveWorker
+
+POLL_S = 0.25  # seconds between looks at a running solve's events
+
+
+class SolveBusy(ConfigError):
+    """Refused because a solve is running (told to the asking client only)."""
+
+
+def parse_options(text: str) -> dict[str, str]:
+    """``"iters=100, n_select=4"`` -> ``{"iters": "100", "n_select": "4"}``; ConfigError on a bad item."""
+    out: dict[str, str] = {}
+    for item in (t.strip() for t in text.replace(";", ",").split(",")):
+        if not item:
+            continue
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"option {item!r}: expected KEY=VALUE (e.g. iters=100)")
+        out[key.strip()] = value.strip()
+    return out
+
+
+def check_keypoint_noise(value: float) -> float:
+    """``value`` as a float; ConfigError unless it is a finite number >= 0."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        v = float("nan")
+    if not (np.isfinite(v) and v >= 0):
+        raise ConfigError(f"keypoint_noise_px must be a finite number >= 0, got {value!r}")
+    return v
+
+
+class Controller:
+    """The pair, timeline and solve of one server, and the scene and panels that show them.
+
+    Args:
+        server: the viser server (configured; its GUI and scene are filled here).
+        seq: the sequence pairs are taken from.
+        defaults: the GUI's defaults for a run (method, features, options, noise, model).
+        methods, features: the names the method and feature dropdowns offer.
+        pairs: the pairs CSV's rows for the pair dropdown (``nerfels.data.pairs``).
+        radius: the Nerfel sphere radius (the model's), or None.
+        tsne: ``[N, 2]`` the model's code t-SNE, or None.
+        threads: torch threads of a solve.
+
+    Nothing runs until ``start()``; ``stop()`` ends a running solve (at its next event)
+    and the controller's threads.
+    """
+
+    def __init__(self, server, seq: Sequence, defaults: MethodSpec, methods: list[str], features: list[str],
+                 pairs: list | None = None, radius: float | None = None, tsne: np.ndarray | None = None,
+                 threads: int = 1):
+        self.server, self.seq, self.defaults = server, seq, defaults
+        self.methods, self.features, self.pairs = methods, features, list(pairs or [])
+        self.tsne, self.threads = tsne, int(threads)
+        self._lock = threading.RLock()
+        self._closed = threading.Event()
+        self.pair: Pair | None = None
+        self.timeline = Timeline([])
+        self.worker: SolveWorker | None = None
+        self.result = None
+        self.drag_pose: np.ndarray | None = None  # [4, 4] T_ref_query of the gizmo once dragged
+        self._seen = 0  # events shown of the running solve; -1: a new solve, -2: finished and shown
+        self.scene = Scene(server, radius, on_drag=self._dragged)
+        self.gui: dict[str, Any] = {}
+        self.dock = server.gui.add_panel()  # strips, plots and codes: tabs docked left, beside the 3D view
+        self.panels = [make(self) for make in PANELS]
+        self.dock.dock_left()
+        self.dock.set_width(360)
+        self._threads = [threading.Thread(target=self._poll_loop, name="nerfels-view-poll", daemon=True)] + [
+            threading.Thread(target=p.loop, args=(self._closed,), name=f"nerfels-view-{type(p).__name__}",
+                             daemon=True) for p in self.panels if p.loop is not None]
+
+    # -- what is shown ------------------------------------------------------------------
+
+    @property
+    def nodes(self) -> dict[str, Any]:
+        """The scene's nodes by name (``scene.SCENE_NODES``)."""
+        return self.scene.nodes
+
+    @property
+    def radius(self) -> float | None:
+        return self.scene.radius
+
+    @property
+    def ref(self):
+        return None if self.pair is None else self.pair.ref
+
+    @property
+    def query(self):
+        return None if self.pair is None else self.pair.query
+
+    @property
+    def T_gt(self) -> np.ndarray | None:  # [4, 4]
+        """The shown pair's ground-truth ``T_query_ref`` (None without poses)."""
+        return None if self.pair is None else self.pair.T_query_ref_gt
+
+    # -- lifetime -----------------------------------------------------------------------
+
+    def start(self) -> None:
+        for t in self._threads:
+            t.start()
+
+    def stop(self) -> None:
+        """Stop a running solve (at its next event) and the controller's threads."""
+        self._closed.set()
+        w = self.worker
+        if w is not None and w.running:
+            w.stop()
+            w.join(timeout=5.0)  # a solve between events (a long step) ends in its daemon thread
+        for t in self._threads:
+            if t.is_alive():
+                t.join(timeout=2.0)
+
+    # -- actions ------------------------------------------------------------------------
+
+    def set_pair(self, ref: str, query: str) -> None:
+        """Show pair (``ref``, ``query``): its point cloud and cameras; clears the timeline."""
+        pair = open_pair(self.seq, ref, query)
+        with self._lock:
+            if self.worker is not None and self.worker.running:
+                raise SolveBusy("a solve is running; change the pair when it has finished")
+            self.pair = pair
+            self.gui["ref"].value, self.gui["query"].value = pair.ref.name, pair.query.name
+            self.scene.show_pair(pair)
+            self._set_timeline(Timeline([], self.T_gt))
+            self._place_gizmo()
+
+    def load_history(self, history: Recorder, ref: str | None = None, query: str | None = None) -> None:
+        """Show a recorded solve (a ``Recorder`` or its ``.npz``) without solving; with
+        ``ref``/``query`` it is the pair's history (else the current pair's)."""
+        if not isinstance(history, Recorder):
+            history = Recorder.load(history)
+        if ref is not None:
+            self.set_pair(ref, query)
+        if self.pair is None:
+            raise ConfigError("load_history: no pair is shown; pass ref and query")
+        with self._lock:
+            self.worker = None
+            self._set_timeline(Timeline(history.events, self.T_gt))
+            self._place_gizmo()
+            self._status(f"history: {len(self.timeline)} steps of {self.ref.name} -> {self.query.name}")
+            if len(self.timeline):
+                self.show_step(len(self.timeline) - 1)
+
+    def run(self, ref: str | None = None, query: str | None = None, method: str | None = None,
+            features: str | None = None, options: dict | None = None,
+            T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float | None = None) -> SolveWorker:
+        """Start solving a pair in the worker thread (defaults: the GUI's values); returns the worker.
+
+        ``T_query_ref_init`` ``[4, 4]`` starts a refining method there instead of at PnP.
+        """
+        g = self.gui
+        with self._lock:
+            if self.worker is not None and self.worker.running:
+                raise SolveBusy(f"a solve is already running ({self.ref.name} -> {self.query.name}); "
+                                "wait for it to finish")
+            ref = ref or g["ref"].value
+            query = query or g["query"].value
+            if self.pair is None or ref != self.ref.name or query != self.query.name:
+                self.set_pair(ref, query)
+            method = method or g["method"].value
+            features = features or g["features"].value
+            noise = check_keypoint_noise(g["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
+            context = dataclasses.replace(
+                self.defaults.context, features=features, keypoint_noise_px=noise,
+                options=dict(self.defaults.context.options if options is None else options))
+            run = prepare_pair(self.pair, MethodSpec(method, context, T_query_ref_init))
+            if self.scene.radius is None:
+                self.scene.radius = run.nerfel_radius
+            self.result = None
+            self._seen = -1
+            self._set_timeline(Timeline([], self.T_gt))
+            self.worker = SolveWorker(run, threads=self.threads).start()
+            start = "the dragged pose" if T_query_ref_init is not None else "PnP"
+            self._status(f"solving {self.ref.name} -> {self.query.name} with {method} ({features}) from {start} ...")
+            return self.worker
+
+    def show_step(self, k: int) -> None:
+        """Move the step slider (and with it the scene and images) to global step ``k``."""
+        slider = self.gui["step"]
+        if slider.value == int(k):  # assigning the same value fires no callback
+            self.set_step(int(k))
+        else:
+            slider.value = int(k)
+
+    def set_step(self, k: int) -> None:
+        """Show global step ``k``: the scene and every panel, in one atomic batch."""
+        with self._lock:
+            tl = self.timeline
+            if not 0 <= k < len(tl):
+                return
+            with self.server.atomic():
+                self.scene.show_step(tl, k)
+                for p in self.panels:
+                    p.on_step(tl, k)
+
+    def gizmo_pose(self) -> np.ndarray:
+        """``[4, 4]`` ``T_query_ref`` of the gizmo's current pose (the pose a run "from gizmo" starts at)."""
+        return self.scene.gizmo_pose()
+
+    def reset_gizmo(self) -> None:
+        self._place_gizmo()
+        self.gui["from_gizmo"].value = False
+
+    def guarded(self, fn, event=None) -> None:
+        """Run a GUI callback; an error becomes the status line instead of a dead callback,
+        except ``SolveBusy``: a notification to the client of ``event`` only (the status line
+        keeps showing the running solve to every client)."""
+        try:
+            fn()
+        except SolveBusy as exc:
+            client = getattr(event, "client", None)
+            if client is None:
+                self._status(f"**busy:** {exc}")
+            else:
+                client.add_notification("nerfels: busy", str(exc), color="yellow", auto_close_seconds=10.0)
+        except (ConfigError, DatasetError, KeyError, ValueError) as exc:
+            self._status(f"**error:** {exc}")
+
+    def _run_clicked(self) -> None:
+        init = self.gizmo_pose() if self.gui["from_gizmo"].value else None
+        self.run(options=parse_options(self.gui["options"].value), T_query_ref_init=init)
+
+    def _status(self, text: str) -> None:
+        self.gui["status"].content = text
+
+    # -- internals ----------------------------------------------------------------------
+
+    def _dragged(self, T_ref_query: np.ndarray) -> None:  # [4, 4]
+        self.drag_pose = T_ref_query
+        self.gui["from_gizmo"].value = True
+        err = self.pair.errors(invert_pose(T_ref_query))
+        if err is not None:
+            self._status(f"gizmo pose: {100 * err[0]:.1f} cm, {err[1]:.2f} deg from the ground truth; "
+                         "press **Run** to start there")
+
+    def _place_gizmo(self) -> None:
+        """Put the gizmo at the run's initial pose, else at the ground truth (drag from there)."""
+        T = self.timeline.T_query_ref_init
+        self.scene.place_gizmo(T if T is not None else self.T_gt)
+        self.drag_pose = None
+
+    def _set_timeline(self, timeline: Timeline, live: bool = False) -> None:
+        """Show a (new or grown) timeline in every panel; with no steps, hide the step nodes."""
+        with self._lock:
+            self.timeline = timeline
+            for p in self.panels:
+                p.on_timeline(timeline, live)
+            if len(timeline) == 0:
+                with self.server.atomic():
+                    self.scene.hide_steps()
+
+    def _poll_loop(self) -> None:
+        """Turn a running solve's new events into the timeline, every ``POLL_S`` seconds."""
+        while not self._closed.wait(POLL_S):
+            w = self.worker
+            if w is None:
+                continue
+            try:
+                n = len(w.recorder)
+                done = not w.running
+                if n == self._seen and not done:
+                    continue
+                if done and self._seen == -2:  # finished and shown
+                    continue
+                with self._lock:
+                    if w is not self.worker:
+                        continue
+                    self._set_timeline(Timeline(w.events(), self.T_gt), live=not done)
+                    if len(self.timeline) and self.gui["follow"].value:
+                        self.show_step(len(self.timeline) - 1)
+                    self._seen = n
+                    if done:
+                        self._finish(w)
+                        self._seen = -2
+            except Exception as exc:  # never let the poll thread die silently
+                self._status(f"**error while updating:** {type(exc).__name__}: {exc}")
+
+    def _finish(self, w: SolveWorker) -> None:
+        self.result = w.result
+        self._place_gizmo()
+        if w.error is not None:
+            self._status(f"**solve failed:** `{w.error.strip().splitlines()[-1]}`")
+            return
+        r = w.result
+        line = f"**{r.status}** after {w.seconds:.1f} s" + (f" ({r.reason})" if r.reason else "")
+        for label, T in (("initial", r.T_query_ref_init), ("final", r.T_query_ref)):
+            err = self.pair.errors(T)
+            if err is not None:
+                line += f"; {label} {100 * err[0]:.2f} cm, {err[1]:.3f} deg"
+        self._status(line)
+
+
+__all__ = ["Controller", "SolveBusy", "parse_options", "check_keypoint_noise"]

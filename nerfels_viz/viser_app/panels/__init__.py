@@ -1,0 +1,27 @@
+"""The viser app's GUI panels, one module each.
+
+A panel is a ``Panel`` subclass built with the app's controller (``Controller``): its
+constructor adds its GUI elements (naming each in ``app.gui``) and wires their callbacks
+to the controller; the controller calls its hooks when the shown timeline changes
+(``on_timeline``) or the selected step moves (``on_step``), and runs its ``loop`` (if it
+has one) in a thread of its own until the app closes.  ``PANELS`` lists them in page
+order: a new panel is a new module here and one entry in that list.
+
+- ``controls.ControlsPanel``: pair, method, features, options, gizmo start, Run, status;
+- ``steps.StepsPanel``: the step slider, Play / Pause, speed, follow, the step's label;
+- ``strips.StripsPanel`` (tab "Nerfels"): per Nerfel observed | rendered | planar | residual;
+- ``plots.PlotsPanel`` (tab "Plots"): loss, pose error, inversion loss (uPlot);
+- ``codes.CodesPanel`` (tab "Codes"): the model's code t-SNE, the Nerfels' nearest codes marked.
+"""
+
+from nerfels_viz.viser_app.panels.base import Panel
+from nerfels_viz.viser_app.panels.codes import CodesPanel
+from nerfels_viz.viser_app.panels.controls import ControlsPanel
+from nerfels_viz.viser_app.panels.plots import PlotsPanel
+from nerfels_viz.viser_app.panels.steps import StepsPanel
+from nerfels_viz.viser_app.panels.strips import StripsPanel
+
+PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, CodesPanel)
+"""The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
+
+__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "CodesPanel"]

@@ -1,0 +1,55 @@
+"""The controls of a run: pair, method, features, noise, options, gizmo start, Run, status.
+
+GUI names (``app.gui``): ``pair`` (the pairs CSV's dropdown, when given), ``ref``,
+``query``, ``show_pair``, ``method``, ``features``, ``noise``, ``options``
+(``KEY=VALUE, ...``), ``from_gizmo``, ``reset_gizmo``, ``run``, ``status``.
+"""
+
+from __future__ import annotations
+
+import viser
+
+from nerfels_viz.viser_app.panels.base import Panel
+
+
+class ControlsPanel(Panel):
+    """The "Pair" folder (module docstring)."""
+
+    def __init__(self, app):
+        super().__init__(app)
+        gui, g = app.server.gui, app.gui
+        d = app.defaults
+        with gui.add_folder("Pair"):
+            if app.pairs:
+                labels = [f"{p.ref} -> {p.query} ({100 * p.overlap:.0f}%)" for p in app.pairs]
+                g["pair"] = gui.add_dropdown("Pair", labels, initial_value=labels[0])
+
+                @g["pair"].on_update
+                def _(event) -> None:
+                    def show() -> None:
+                        p = app.pairs[labels.index(g["pair"].value)]
+                        app.set_pair(p.ref, p.query)
+
+                    app.guarded(show, event)
+
+            g["ref"] = gui.add_text("Reference", initial_value="")
+            g["query"] = gui.add_text("Query", initial_value="")
+            g["show_pair"] = gui.add_button("Show pair")
+            g["method"] = gui.add_dropdown("Method", app.methods, initial_value=d.name)
+            g["features"] = gui.add_dropdown("Features", app.features, initial_value=d.context.features)
+            g["noise"] = gui.add_number("Keypoint noise (px)", initial_value=d.context.keypoint_noise_px, min=0.0,
+                                        step=0.5, hint="std of the noise on query keypoints (gt features only)")
+            g["options"] = gui.add_text("Options",
+                                        initial_value=", ".join(f"{k}={v}" for k, v in d.context.options.items()),
+                                        hint="method options KEY=VALUE, comma separated (e.g. iters=100)")
+            g["from_gizmo"] = gui.add_checkbox("Start from gizmo", initial_value=False,
+                                               hint="start the refinement at the dragged gizmo pose instead of PnP")
+            g["reset_gizmo"] = gui.add_button("Reset gizmo")
+            g["run"] = gui.add_button("Run", icon=viser.Icon.PLAYER_PLAY)
+            g["status"] = gui.add_markdown("pick a pair and press **Run**")
+        g["show_pair"].on_click(lambda e: app.guarded(lambda: app.set_pair(g["ref"].value, g["query"].value), e))
+        g["run"].on_click(lambda e: app.guarded(app._run_clicked, e))
+        g["reset_gizmo"].on_click(lambda e: app.guarded(app.reset_gizmo, e))
+
+
+__all__ = ["ControlsPanel"]
