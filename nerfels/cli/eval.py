@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import add_no_reprojection, option_dict, parse_option
+from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "eval"
 HELP = "Evaluate a method on the pairs of a sequence: results.json, table.md, curves.png."
@@ -13,7 +14,14 @@ For each pair the estimated T_query_ref is compared with the ground truth
 inv(T_world_query) @ T_world_ref (translation error in metres, rotation error in
 degrees).  A failed pair counts as infinite error.  Rerunning with the same --out
 resumes: pairs already in results.json are not rerun; a different configuration is
-refused unless --overwrite.  Results do not depend on --workers.
+refused unless --overwrite.  Results do not depend on --workers or --ray.
+
+DATASET may be a collection (a folder of sequences) with a pairs file made on it
+(`nerfels pairs COLLECTION`, a scene column): table.md gives the totals over all
+scenes and one row per scene; --model may hold {scene} for per-scene models (as
+`nerfels train-many` writes them).  --ray runs the pairs as Ray tasks, on a new local
+instance or on a cluster (README: "Running on a Ray cluster"); frames are read by path
+on each node, so the data must be at the same path there.
 
 examples:
   nerfels pairs ../shared/data/hololens-000 --stride 2 --out pairs.csv
@@ -25,12 +33,15 @@ examples:
   nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --method planar --out runs/disk-planar
   nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --no-reprojection --out runs/photo-only
   nerfels eval DATASET --pairs pairs.csv --method colour --option init_perturb_m=0.6 --out runs/far
+  nerfels eval DATASET --pairs pairs.csv --features sift --ray --out runs/ray-local
+  nerfels eval scans_test/ --pairs scan-pairs.csv --method nerfels --model runs/many/{scene}/model.pt --ray auto --out runs/scannet
   nerfels compare runs/holo-sift runs/quick --out runs/compare
 """
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("dataset", metavar="DATASET",
+                        help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic), or a folder of them")
     parser.add_argument("--pairs", required=True, metavar="CSV", help="pairs file (ref,query,overlap,rot_deg,trans_m)")
     parser.add_argument("--method", default="pnp", help="registered method (default pnp)")
     parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt (default sift)")
@@ -54,15 +65,20 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "method; results are identical to uncached runs up to timings")
     parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_ray_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from nerfels.eval.harness import run_evaluation
-    from nerfels.eval.report import format_table, run_label
+    from nerfels.errors import ConfigError
+    from nerfels.eval.report import format_table, scene_rows
     from nerfels.methods import MethodContext
 
+    ray = ray_options(args)
+    if ray is not None and args.workers != 1:
+        raise ConfigError("--ray and --workers exclude each other: Ray runs as many tasks as the cluster has CPUs")
     context = MethodContext(
         features=args.features,
         keypoint_noise_px=args.keypoint_noise,
@@ -83,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
         overwrite=args.overwrite,
         threads_per_worker=args.threads,
         match_cache=args.match_cache,
+        ray=ray,
     )
-    print(format_table([(run_label(results), results)]))
+    print(format_table(scene_rows(results)))
     print(f"wrote {Path(args.out) / 'results.json'}, table.md and curves.png")
     return 0

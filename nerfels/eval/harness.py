@@ -1,7 +1,9 @@
 """The evaluation harness: run a registered method over every pair of a pairs file.
 
-``run_evaluation`` opens a sequence, runs ``get_method(name, context).estimate`` on each
-reference/query pair (in this process or in ``workers`` spawned ones), compares each
+``run_evaluation`` opens a sequence, or the scenes of a collection
+(``nerfels.data.collection``), runs ``get_method(name, context).estimate`` on each
+reference/query pair (in this process, in ``workers`` spawned ones, or as Ray tasks on a
+local instance or a cluster: ``nerfels.eval.ray_backend``), compares each
 estimated ``T_query_ref`` with the ground truth ``inv(T_world_query) @ T_world_ref``,
 and keeps ``OUT/results.json`` up to date:
 
@@ -24,6 +26,14 @@ and keeps ``OUT/results.json`` up to date:
   an uncached run up to timings, and each record says ``"match_cache": "hit"`` or
   ``"miss"``.  The cache is not part of the run's config.
 
+Every backend solves a pair with the same code: a :class:`PairSolver` built from an
+:class:`EvalSpec` (folders, formats, method and config, by value) opens each scene and
+builds the method once per process, then evaluates pairs by key ``(scene, ref, query)``
+(``scene`` None for a single sequence, whose records then have no ``scene`` key).  In a
+collection the pair seed is that of the scene evaluated alone, so a scene's records
+equal those of a run on that scene; ``--model`` may name each scene's model with
+``{scene}`` (``runs/many/{scene}/model.pt``, as ``nerfels train-many`` writes them).
+
 At the end it also writes ``OUT/table.md`` and ``OUT/curves.png``.
 """
 
@@ -42,11 +52,13 @@ import sys
 import threading
 import time
 import traceback
+from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
+from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import Any, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -59,6 +71,9 @@ from nerfels.jsonio import dumps, jsonable
 from nerfels.methods import MethodContext, PoseResult, get_method
 # The pnp method's per-pair seed: one formula, so the harness and methods agree.
 from nerfels.methods.pnp import pair_seed
+
+if TYPE_CHECKING:  # ray is imported only by the Ray backend, when a run asks for it
+    from nerfels.eval.ray_backend import RayOptions
 
 # Traceback lines kept in a record of a method that raised: enough to find the bug.
 _TRACEBACK_LINES = 12
@@ -94,18 +109,36 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
     }
 
 
-def _context_from_config(config: dict) -> MethodContext:
+# In a collection's --model, the placeholder for each scene's name.
+SCENE_PLACEHOLDER = "{scene}"
+
+PairKey = tuple  # (scene: str | None, ref: str, query: str)
+
+
+def scene_model_path(model_path: str | None, scene: str | None) -> str | None:
+    """``model_path`` with ``{scene}`` replaced by the scene's name (unchanged without it)."""
+    if model_path is None or scene is None:
+        return model_path
+    return model_path.replace(SCENE_PLACEHOLDER, scene)
+
+
+def _context_from_config(config: dict, scene: str | None = None, model_file: str | None = None) -> MethodContext:
+    """The method context of ``config`` for one scene; ``model_file`` replaces the model's
+    path (a worker's local copy of it)."""
+    model = model_file or scene_model_path(config["model_path"], scene)
     return MethodContext(
         features=config["features"],
         keypoint_noise_px=config["keypoint_noise_px"],
-        model_path=Path(config["model_path"]) if config["model_path"] else None,
+        model_path=Path(model) if model else None,
         seed=config["seed"],
         options=config["options"],
     )
 
 
 class PairEvaluator:
-    """One method on one sequence: evaluates pairs by name.  Built once per process."""
+    """One method on one sequence: evaluates pairs by name.  Built once per process (per
+    model: the scenes of a collection sharing a model share the evaluator, passing their
+    own ``sequence`` to :meth:`evaluate`)."""
 
     def __init__(self, sequence, method_name: str, context: MethodContext, match_cache: str | Path | None = None):
         self.sequence = sequence
@@ -117,9 +150,10 @@ class PairEvaluator:
 
             self.cached = attach_match_cache(self.method, MatchCache(match_cache))
 
-    def evaluate(self, ref_name: str, query_name: str) -> dict:
-        """The JSON record of one pair (see ``run_evaluation`` for its keys)."""
-        seq = self.sequence
+    def evaluate(self, ref_name: str, query_name: str, sequence=None) -> dict:
+        """The JSON record of one pair of ``sequence`` (default: the evaluator's; see
+        ``run_evaluation`` for its keys)."""
+        seq = self.sequence if sequence is None else sequence
         _seed_global_rngs(pair_seed(self.context.seed, ref_name, query_name))
         t0 = time.perf_counter()
         # Frames that cannot be read are a dataset problem, not a method failure: raise.
@@ -161,6 +195,115 @@ class PairEvaluator:
         rec["T_query_ref"] = jsonable(np.asarray(result.T_query_ref)) if result.T_query_ref is not None else None
         rec["extras"] = jsonable(result.extras)
         return rec
+
+
+@dataclass(frozen=True)
+class EvalSpec:
+    """What any process needs to evaluate the pairs of one run, by value (picklable, and
+    small: frames travel by path, models by path or through Ray's object store).
+
+    Attributes:
+        scenes: ``(scene, sequence folder, format)`` per scene the pairs use (scene None
+            for a single sequence).
+        open_kwargs: keyword arguments of ``open_sequence``.
+        method_name: the registered method.
+        method_module: ``(module, file)`` a fresh process must import for the method to
+            be registered (``_registering_module``), or None.
+        config: the run's config (``run_config``): the method's context.
+        threads: torch / OpenCV threads per process.
+        match_cache: the matches cache folder, or None.
+    """
+
+    scenes: tuple[tuple[str | None, str, str], ...]
+    open_kwargs: dict
+    method_name: str
+    method_module: tuple[str, str | None] | None
+    config: dict
+    threads: int
+    match_cache: str | None = None
+
+    def model_path(self, scene: str | None) -> str | None:
+        """The model file of ``scene`` (``--model`` with ``{scene}`` replaced), or None."""
+        return scene_model_path(self.config["model_path"], scene)
+
+
+class PairSolver:
+    """Evaluates the pairs of one run by key ``(scene, ref, query)``: the one code path of
+    every backend (this process, worker processes, Ray tasks).
+
+    Each scene's sequence is opened on first use (``sequences`` may pass ones already
+    open) and the method is built once per model file, so a process pays for both once.
+    ``local_model(path)`` maps a model file to the file to load (Ray workers: a local
+    copy of the bytes from the object store); the identity by default.
+    """
+
+    def __init__(self, spec: EvalSpec, sequences: dict | None = None,
+                 local_model: Callable[[str], str] | None = None, limit_threads: bool = True):
+        self.spec = spec
+        self._limit = limit_threads
+        self._folders = {scene: (folder, fmt) for scene, folder, fmt in spec.scenes}
+        self._sequences = dict(sequences or {})
+        self._evaluators: dict[str | None, PairEvaluator] = {}
+        self._local_model = local_model
+
+    def sequence(self, scene: str | None):
+        if scene not in self._sequences:
+            from nerfels.data import open_sequence
+
+            folder, fmt = self._folders[scene]
+            self._sequences[scene] = open_sequence(folder, format=fmt, **self.spec.open_kwargs)
+        return self._sequences[scene]
+
+    def evaluator(self, scene: str | None) -> PairEvaluator:
+        model = self.spec.model_path(scene)
+        if model not in self._evaluators:
+            if self.spec.method_module is not None:
+                _import_registering_module(self.spec.method_module)  # methods registered outside nerfels
+            local = self._local_model(model) if (model is not None and self._local_model is not None) else None
+            context = _context_from_config(self.spec.config, scene, local)
+            self._evaluators[model] = PairEvaluator(self.sequence(scene), self.spec.method_name, context,
+                                                    self.spec.match_cache)
+            if self._limit:  # after the method's imports, so that what it pulled in is limited too
+                _limit_threads(self.spec.threads)
+        return self._evaluators[model]
+
+    def evaluate(self, key: PairKey) -> dict:
+        """The record of one pair (``run_evaluation`` lists its keys), with ``scene`` first
+        for a pair of a collection."""
+        scene, ref, query = key
+        rec = self.evaluator(scene).evaluate(ref, query, self.sequence(scene))
+        return rec if scene is None else {"scene": scene, **rec}
+
+
+def lost_record(key: PairKey, reason: str) -> dict:
+    """The failed record of a pair whose process died each time it ran it (killed, out of
+    memory, node lost): the keys of a failed :meth:`PairEvaluator.evaluate` record."""
+    scene, ref, query = key
+    rec = {"ref": ref, "query": query, "status": "failed", "t_err_m": None, "r_err_deg": None, "n_matches": 0,
+           "n_inliers": 0, "seconds": {}, "reason": reason, "T_query_ref": None, "extras": {}}
+    return rec if scene is None else {"scene": scene, **rec}
+
+
+def limit_process_threads(threads: int) -> None:
+    """A worker's thread limits before anything heavy is imported: N processes each with
+    all cores' worth of threads would oversubscribe the CPU (torch imported later reads
+    OMP_NUM_THREADS)."""
+    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
+        os.environ[var] = str(threads)
+    _limit_threads(threads)
+
+
+def solve_in_worker(solver: PairSolver | None, key: PairKey) -> tuple[str, Any]:
+    """``("ok", record)`` of one pair, or ``("error", payload)`` for an error that must
+    stop the run (a frame that cannot be read, a method that cannot be built), for the
+    main process to re-raise with ``raise_worker_error``; ``solver`` None hands back the
+    error stored when the worker started."""
+    if "error" in _WORKER:
+        return "error", _WORKER["error"]
+    try:
+        return "ok", solver.evaluate(key)
+    except Exception as exc:  # noqa: BLE001 - dataset errors; re-raised in the main process
+        return "error", _error_payload(exc)
 
 
 # ---- worker processes ------------------------------------------------------------
@@ -235,30 +378,21 @@ def _restore_threads(before: dict[str, int]) -> None:
         sys.modules["cv2"].setNumThreads(before["cv2"])
 
 
-def _init_worker(dataset: str, format: str | None, open_kwargs: dict, method_name: str,
-                 method_module: tuple[str, str | None] | None, config: dict, threads: int,
-                 match_cache: str | None = None) -> None:
-    """Spawned-process initializer: open the sequence and build the method once.
+def _init_worker(spec: EvalSpec) -> None:
+    """Spawned-process initializer: thread limits, the main process's signals ignored, the
+    solver that opens scenes and builds the method on first use.
 
     Errors are stored, not raised: a raising initializer breaks the whole pool with no
     message, while ``_worker_evaluate`` can hand the error back to the main process.
     """
-    # N processes each with all cores' worth of threads would oversubscribe the CPU.
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = str(threads)
+    limit_process_threads(spec.threads)
     # Ctrl-C, SIGTERM and SIGHUP are the main process's to handle: it saves results and
     # stops the pool.
     _ignore_main_process_signals()
     try:
-        if method_module is not None:
-            _import_registering_module(method_module)  # methods registered outside nerfels
-        from nerfels.data import open_sequence
-
-        seq = open_sequence(dataset, format=format, **open_kwargs)
-        _WORKER["evaluator"] = PairEvaluator(seq, method_name, _context_from_config(config), match_cache)
-        # After the method's imports, so that what it pulled in is limited too (torch
-        # imported later reads OMP_NUM_THREADS, set above).
-        _limit_threads(threads)
+        solver = PairSolver(spec)
+        solver.evaluator(spec.scenes[0][0])  # open and build now: a broken method fails the run at once
+        _WORKER["solver"] = solver
     except BaseException as exc:  # noqa: BLE001 - handed back to the main process
         _WORKER["error"] = _error_payload(exc)
 
@@ -267,16 +401,11 @@ def _error_payload(exc: BaseException) -> tuple[bool, str, str]:
     return (isinstance(exc, NerfelsError), f"{type(exc).__name__}: {exc}", traceback.format_exc())
 
 
-def _worker_evaluate(key: tuple[str, str]) -> tuple[str, Any]:
-    if "error" in _WORKER:
-        return "error", _WORKER["error"]
-    try:
-        return "ok", _WORKER["evaluator"].evaluate(*key)
-    except Exception as exc:  # noqa: BLE001 - dataset errors; re-raised in the main process
-        return "error", _error_payload(exc)
+def _worker_evaluate(key: PairKey) -> tuple[str, Any]:
+    return solve_in_worker(_WORKER.get("solver"), key)
 
 
-def _raise_worker_error(payload: tuple[bool, str, str]) -> None:
+def raise_worker_error(payload: tuple[bool, str, str]) -> None:
     is_user_error, message, tb = payload
     if is_user_error:
         # Our own errors already say what to fix; the original type may not unpickle.
@@ -327,12 +456,10 @@ def _import_registering_module(module: tuple[str, str | None]) -> None:
     spec.loader.exec_module(mod)
 
 
-def _run_parallel(
-    keys: list[tuple[str, str]], workers: int, init_args: tuple, on_record
-) -> None:
+def _run_parallel(keys: list[PairKey], workers: int, spec: EvalSpec, on_record) -> None:
     ctx = get_context("spawn")
     with _main_process_signals_blocked():  # the pool's queues start the resource tracker
-        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=init_args)
+        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(spec,))
     try:
         with _main_process_signals_blocked():  # spawn starts the workers inside submit
             pending = {ex.submit(_worker_evaluate, k) for k in keys}
@@ -347,7 +474,7 @@ def _run_parallel(
                         "finished before are kept in results.json: rerun the same command to resume"
                     ) from None
                 if kind == "error":
-                    _raise_worker_error(payload)
+                    raise_worker_error(payload)
                 on_record(payload)
     except BaseException:
         # Interrupted or failed: drop queued pairs and stop workers mid-pair, since the
@@ -364,15 +491,17 @@ def _run_parallel(
 # ---- the run -----------------------------------------------------------------------
 
 
-def _as_pairs(pairs: str | Path | Iterable[PairRecord | tuple[str, str]]) -> tuple[list[tuple[str, str]], str | None]:
+def _as_pairs(pairs: str | Path | Iterable[PairRecord | tuple[str, str]]) -> tuple[list[PairKey], str | None]:
+    """``(scene, ref, query)`` keys of the pairs (scene None without a scene column) and
+    the pairs file's resolved path (None for pairs given in memory)."""
     if isinstance(pairs, (str, Path)):
-        keys = [(p.ref, p.query) for p in read_pairs_csv(pairs)]
+        keys = [(p.scene, p.ref, p.query) for p in read_pairs_csv(pairs)]
         if not keys:
             raise DatasetError(Path(pairs), "no pairs after the header")
         return keys, str(Path(pairs).resolve())
     keys = []
     for p in pairs:
-        keys.append((p.ref, p.query) if isinstance(p, PairRecord) else (str(p[0]), str(p[1])))
+        keys.append((p.scene, p.ref, p.query) if isinstance(p, PairRecord) else (None, str(p[0]), str(p[1])))
     if len(set(keys)) != len(keys):
         raise ConfigError("pairs: a (ref, query) pair is listed twice")
     if not keys:
@@ -380,18 +509,60 @@ def _as_pairs(pairs: str | Path | Iterable[PairRecord | tuple[str, str]]) -> tup
     return keys, None
 
 
-def _check_names(seq, keys: list[tuple[str, str]], source: str | None) -> None:
+def _open_scenes(dataset_path: str | Path, keys: list[PairKey], format: str | None, open_kwargs: dict,
+                 source: str | None) -> tuple[dict, tuple, str]:
+    """Open the sequence, or the scenes of a collection the pairs use: ``(sequences by
+    scene, EvalSpec.scenes, the format for the run's config)``; DatasetError naming the
+    pairs file when pairs and dataset disagree (a scene column for a single sequence, a
+    scene the collection lacks, ...)."""
+    from nerfels.data import open_sequence
+    from nerfels.data.collection import find_collection
+
+    where = Path(source) if source else Path(dataset_path)
+    collection = find_collection(dataset_path, format) if Path(dataset_path).is_dir() else None
+    with_scene = {k[0] is not None for k in keys}
+    if collection is None:
+        if True in with_scene:
+            raise DatasetError(where, f"the pairs name scenes (first: {next(k[0] for k in keys if k[0])!r}) but "
+                                      f"{dataset_path} is a single sequence: pass the collection's folder")
+        seq = open_sequence(dataset_path, format=format, **open_kwargs)
+        _check_names(seq, keys, source)
+        return {None: seq}, ((None, str(Path(dataset_path).resolve()), seq.format),), seq.format
+    if None in with_scene:
+        raise DatasetError(where, f"{dataset_path} is a collection of {len(collection)} scenes, but the pairs have "
+                                  "no scene column: make them with `nerfels pairs` on the collection")
+    sequences, scenes = {}, []
+    for name in dict.fromkeys(k[0] for k in keys):  # scenes in pairs-file order
+        try:
+            scene = collection[name]
+        except DatasetError:
+            raise DatasetError(where, f"scene {name!r} is not in the collection {collection.root} "
+                                      f"(its scenes: {', '.join(collection.names[:3])}, ...)") from None
+        sequences[name] = scene.open(**open_kwargs)
+        scenes.append((name, str(scene.path.resolve()), scene.format))
+    for name, seq in sequences.items():
+        _check_names(seq, [k for k in keys if k[0] == name], source)
+    return sequences, tuple(scenes), "+".join(sorted({fmt for _, _, fmt in scenes}))
+
+
+def _check_names(seq, keys: list[PairKey], source: str | None) -> None:
     names = set(seq.names)
-    for i, (ref, query) in enumerate(keys):
+    for i, (scene, ref, query) in enumerate(keys):
         missing = [n for n in (ref, query) if n not in names]
         if missing:
             where = Path(source) if source else Path(str(seq.root))
             sample = ", ".join(seq.names[:3])
+            in_scene = f"scene {scene}, " if scene is not None else ""
             raise DatasetError(
                 where,
-                f"pair {i + 1} ({ref}, {query}): no frame named {missing[0]!r} in {seq.root} "
+                f"pair {i + 1} ({in_scene}{ref}, {query}): no frame named {missing[0]!r} in {seq.root} "
                 f"(its frames are named like {sample}, ...)",
             )
+
+
+def record_key(rec: dict) -> PairKey:
+    """The ``(scene, ref, query)`` key of a ``results.json`` record."""
+    return rec.get("scene"), rec["ref"], rec["query"]
 
 
 def _make_dirs(path: Path) -> list[Path]:
@@ -414,9 +585,7 @@ def _remove_empty_dirs(dirs: list[Path]) -> None:
             return
 
 
-def _resume_records(
-    path: Path, dataset: str, config: dict, all_keys: list[tuple[str, str]]
-) -> dict[tuple[str, str], dict]:
+def _resume_records(path: Path, dataset: str, config: dict, all_keys: list[PairKey]) -> dict[PairKey, dict]:
     """Records of an earlier run in ``path`` to keep; ConfigError if that run differs."""
     old = load_results(path)
     # Compare as JSON would store them (tuples vs lists, int vs float seeds, ...).
@@ -434,11 +603,12 @@ def _resume_records(
             f"{path}: holds results of a different run ({detail}); pass --overwrite to discard "
             f"them or choose another --out"
         )
-    records = {(r["ref"], r["query"]): r for r in old["pairs"]}
-    unknown = sorted(set(records) - set(all_keys))
+    records = {record_key(r): r for r in old["pairs"]}
+    unknown = sorted(set(records) - set(all_keys), key=str)
     if unknown:
         raise ConfigError(
-            f"{path}: holds {len(unknown)} pairs that are not in the pairs file (first: {unknown[0]}); "
+            f"{path}: holds {len(unknown)} pairs that are not in the pairs file (first: "
+            f"{unknown[0][1:] if unknown[0][0] is None else unknown[0]}); "
             "it was made with another pairs file: pass --overwrite or choose another --out"
         )
     return records
@@ -459,15 +629,18 @@ def run_evaluation(
     threads_per_worker: int = 1,
     save_every_s: float = 1.0,
     match_cache: str | Path | None = None,
+    ray: "RayOptions | None" = None,
 ) -> dict:
-    """Evaluate ``method_name`` on the pairs of a sequence; return the results dict.
+    """Evaluate ``method_name`` on the pairs of a sequence or collection; return the results dict.
 
     Args:
-        dataset_path: a sequence folder ``nerfels.data.open_sequence`` can read.
-        pairs: a pairs CSV (``ref,query,overlap,rot_deg,trans_m``), or PairRecords /
-            ``(ref, query)`` tuples.
+        dataset_path: a sequence folder ``nerfels.data.open_sequence`` can read, or a
+            collection of them (``nerfels.data.collection``).
+        pairs: a pairs CSV (``ref,query,overlap,rot_deg,trans_m``, after ``scene`` for
+            a collection), or PairRecords / ``(ref, query)`` tuples.
         method_name: a registered method (``nerfels.methods.available_methods()``).
-        context: the method's context (features, keypoint noise, seed, model, options).
+        context: the method's context (features, keypoint noise, seed, model, options);
+            in a collection ``{scene}`` in the model path names each scene's model.
         out_dir: where ``results.json``, ``table.md`` and ``curves.png`` go (created).
         workers: processes to run pairs in (1 = this process; >1 spawns them, each
             opening the sequence and building the method once).
@@ -475,17 +648,21 @@ def run_evaluation(
         format: the sequence format (None = detect); ``open_kwargs`` go to the reader.
         progress: show a tqdm progress bar.
         overwrite: discard an existing ``results.json`` of a different config.
-        threads_per_worker: torch / OpenCV threads per process, in both modes, so
+        threads_per_worker: torch / OpenCV threads per process, in every mode, so
             results do not depend on how many threads split a reduction.
         save_every_s: at most this long between saves of ``results.json``.
         match_cache: a folder caching each pair's feature matches across runs
             (``nerfels.eval.match_cache``); None (default) computes them every time.
             The method must have a PnP stage (ConfigError otherwise).
+        ray: run the pairs as Ray tasks (``nerfels.eval.ray_backend.RayOptions``: the
+            cluster's address, resources per task, retries) instead of ``workers``.
 
     Returns:
         ``{"dataset", "pairs_file", "method", "features", "config", "complete",
-        "pairs": [record, ...], "summary": summarize(...)}``.  A record holds ``ref``,
-        ``query``, ``status`` (``ok``/``failed``), ``t_err_m`` and ``r_err_deg`` (None
+        "pairs": [record, ...], "summary": summarize(...)}``, and for a collection
+        ``"summary_by_scene": {scene: summarize(...)}``.  A record holds ``ref``,
+        ``query`` (after ``scene`` in a collection), ``status`` (``ok``/``failed``),
+        ``t_err_m`` and ``r_err_deg`` (None
         when failed), ``n_matches``, ``n_inliers``, ``seconds`` (the method's stages plus
         ``load_frames`` and ``total``), ``reason``, ``T_query_ref`` (4x4 list or None),
         ``extras``; also ``t_err_init_m`` / ``r_err_init_deg`` when the method reports
@@ -493,8 +670,6 @@ def run_evaluation(
         ``miss``) when ``match_cache`` is given.
     """
     from tqdm.auto import tqdm
-
-    from nerfels.data import open_sequence
 
     if not isinstance(context, MethodContext):
         raise ConfigError(f"context must be a MethodContext, found {type(context).__name__}")
@@ -507,25 +682,27 @@ def run_evaluation(
     open_kwargs = dict(open_kwargs or {})
     all_keys, pairs_file = _as_pairs(pairs)
     keys = all_keys[:max_pairs] if max_pairs is not None else all_keys
-    seq = open_sequence(dataset_path, format=format, **open_kwargs)
-    _check_names(seq, all_keys, pairs_file)
+    sequences, scenes, run_format = _open_scenes(dataset_path, all_keys, format, open_kwargs, pairs_file)
+    is_collection = None not in sequences
     dataset = str(Path(dataset_path).resolve())
-    config = run_config(method_name, context, seq.format)
+    config = run_config(method_name, context, run_format)
     if open_kwargs:
         config["open_kwargs"] = jsonable(open_kwargs)
-    method_module = _registering_module(method_name)
+    spec = EvalSpec(scenes=scenes, open_kwargs=open_kwargs, method_name=method_name,
+                    method_module=_registering_module(method_name), config=config, threads=threads_per_worker,
+                    match_cache=None if match_cache is None else str(Path(match_cache).resolve()))
 
     out_dir = Path(out_dir)
     created = _make_dirs(out_dir)
     results_path = out_dir / RESULTS_NAME
-    records: dict[tuple[str, str], dict] = {}
+    records: dict[PairKey, dict] = {}
     if results_path.exists() and not overwrite:
         records = _resume_records(results_path, dataset, config, all_keys)
     order = {k: i for i, k in enumerate(all_keys)}
     todo = [k for k in keys if k not in records]
 
     def snapshot() -> dict:
-        recs = sorted(records.values(), key=lambda r: order[(r["ref"], r["query"])])
+        recs = sorted(records.values(), key=lambda r: order[record_key(r)])
         res = {
             "dataset": dataset,
             "pairs_file": pairs_file,
@@ -536,6 +713,9 @@ def run_evaluation(
             "pairs": recs,
         }
         res["summary"] = summarize(*errors_of(res))
+        if is_collection:
+            res["summary_by_scene"] = {name: summarize(*errors_of(res, scene=name))
+                                       for name in dict.fromkeys(r["scene"] for r in recs)}
         return res
 
     last_save = [time.monotonic()]
@@ -553,7 +733,7 @@ def run_evaluation(
     n_failed = [sum(r["status"] != "ok" for r in records.values())]
 
     def on_record(rec: dict) -> None:
-        records[(rec["ref"], rec["query"])] = rec
+        records[record_key(rec)] = rec
         unsaved[0] += 1
         n_failed[0] += rec["status"] != "ok"
         bar.update(1)
@@ -562,18 +742,21 @@ def run_evaluation(
             save()
 
     try:
-        if todo and workers == 1:
-            evaluator = PairEvaluator(seq, method_name, context, match_cache)
+        if todo and ray is not None:
+            from nerfels.eval.ray_backend import run_ray
+
+            run_ray(todo, spec, ray, on_record)
+        elif todo and workers == 1:
+            solver = PairSolver(spec, sequences, limit_threads=False)
+            solver.evaluator(todo[0][0])  # built before the limit, so that its imports are restored too
             before = _limit_threads(threads_per_worker)
             try:
                 for k in todo:
-                    on_record(evaluator.evaluate(*k))
+                    on_record(solver.evaluate(k))
             finally:
                 _restore_threads(before)
         elif todo:
-            init_args = (dataset, seq.format, open_kwargs, method_name, method_module, config, threads_per_worker,
-                         None if match_cache is None else str(Path(match_cache).resolve()))
-            _run_parallel(todo, min(workers, len(todo)), init_args, on_record)
+            _run_parallel(todo, min(workers, len(todo)), spec, on_record)
     except BaseException:
         if not unsaved[0] and not results_path.exists():
             # Failed or interrupted before any pair finished (a frame that cannot be
@@ -591,4 +774,3 @@ def run_evaluation(
     results = snapshot()
     write_run_report(results, out_dir)
     return results
-

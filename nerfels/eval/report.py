@@ -57,10 +57,19 @@ def load_results(path: str | Path) -> dict:
     return results
 
 
-def errors_of(results: dict, keys: set[tuple[str, str]] | None = None) -> tuple[np.ndarray, np.ndarray]:
+def pair_key(rec: dict) -> tuple[str, str] | tuple[str, str, str]:
+    """A record's identity: ``(ref, query)``, or ``(scene, ref, query)`` for a pair of a
+    collection (the same frame names recur across scenes)."""
+    return (rec["ref"], rec["query"]) if rec.get("scene") is None else (rec["scene"], rec["ref"], rec["query"])
+
+
+def errors_of(results: dict, keys: set[tuple] | None = None,
+              scene: str | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Translation ``[N]`` (m) and rotation ``[N]`` (deg) errors of a run's pairs, failures
-    as ``inf``; only the pairs whose ``(ref, query)`` is in ``keys`` when given."""
-    recs = [p for p in results["pairs"] if keys is None or (p["ref"], p["query"]) in keys]
+    as ``inf``; only the pairs whose :func:`pair_key` is in ``keys`` when given, and only
+    those of ``scene`` when given."""
+    recs = [p for p in results["pairs"] if (keys is None or pair_key(p) in keys)
+            and (scene is None or p.get("scene") == scene)]
     ok = [p["status"] == "ok" for p in recs]
     t = as_errors([p["t_err_m"] if good else None for p, good in zip(recs, ok)], "t_err_m")
     r = as_errors([p["r_err_deg"] if good else None for p, good in zip(recs, ok)], "r_err_deg")
@@ -189,11 +198,24 @@ def plot_curves(
     fig.savefig(path, dpi=dpi, format="png")
 
 
+def scene_rows(results: dict) -> list[tuple[str, dict]]:
+    """``(label, results)`` rows for :func:`format_table`: the run over all its pairs, and
+    for a collection's run one row per scene (in pairs-file order) over that scene's."""
+    label = run_label(results)
+    scenes = list(dict.fromkeys(p["scene"] for p in results["pairs"] if p.get("scene") is not None))
+    if not scenes:
+        return [(label, results)]
+    rows = [(f"{label}: all {len(scenes)} scenes", results)]
+    rows += [(scene, {**results, "summary": summarize(*errors_of(results, scene=scene))}) for scene in scenes]
+    return rows
+
+
 def write_run_report(results: dict, out_dir: str | Path) -> None:
-    """``table.md`` and ``curves.png`` of one run in ``out_dir``."""
+    """``table.md`` (one row per scene after the total, for a collection) and
+    ``curves.png`` of one run in ``out_dir``."""
     out_dir = Path(out_dir)
     label = run_label(results)
-    write_table([(label, results)], out_dir / "table.md", title=f"{label} on {results.get('dataset', '?')}")
+    write_table(scene_rows(results), out_dir / "table.md", title=f"{label} on {results.get('dataset', '?')}")
     t, r = errors_of(results)
     plot_curves([(label, t, r)], out_dir / "curves.png")
 
@@ -223,7 +245,7 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
         # Summaries are recomputed from the pairs: older or partial files compare too.
         res["summary"] = summarize(*errors_of(res))
     labels = _unique_labels(loaded, dirs)
-    key_sets = [{(p["ref"], p["query"]) for p in res["pairs"]} for res in loaded]
+    key_sets = [{pair_key(p) for p in res["pairs"]} for res in loaded]
     common = set.intersection(*key_sets)
     same_pairs = all(k == key_sets[0] for k in key_sets)
     out_dir = Path(out_dir)

@@ -1,0 +1,234 @@
+"""Ray as the execution backend of ``nerfels eval --ray`` and ``nerfels train-many``.
+
+Pairs run as Ray tasks on a local Ray instance (the default) or on an existing cluster
+(``address="auto"``, ``"HOST:PORT"``, ``"ray://HOST:10001"``).  A task solves one pair
+with the harness's own code path (``harness.PairSolver`` via ``solve_in_worker``, as a
+worker process does), so poses are bit-identical to ``--workers 1`` at the same
+``--threads``.  What travels:
+
+- **frames by path**: the ``EvalSpec`` holds each scene's folder, so every node must see
+  the data at the same path (shared storage);
+- **models once per worker**: each model file's bytes go into Ray's object store once
+  (``ray.put``); a worker process fetches them on its first pair that needs them, keeps a
+  local copy and builds the method once, then reuses it for every later pair;
+- **records back**: each task returns its record; the driver keeps ``results.json``
+  (atomic, resumable) as with ``--workers``.
+
+A task whose worker dies (killed, out of memory, node lost) is retried ``max_retries``
+times by Ray, then recorded as a failed pair with the reason; a finished pair is never
+lost.  ``ray`` is imported only here, when a run asks for it, so ``import nerfels``
+never touches it.
+
+Safe by default: a local instance starts no dashboard unless asked, usage statistics
+are off (``RAY_USAGE_STATS_ENABLED=0`` unless set), and Ray 2.61's token authentication
+(on by default: ``~/.ray/auth_token``) guards its ports.  Ray 2.61 binds its gRPC
+servers (GCS, raylet, workers) to all interfaces whatever the node IP, which nerfels
+cannot change; a warning is printed when a local instance runs without authentication.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import hashlib
+import os
+import signal
+import sys
+import tempfile
+import uuid
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterator
+
+from nerfels._config import check_fields
+from nerfels.errors import ConfigError, NerfelsError
+from nerfels.eval.harness import (EvalSpec, PairKey, PairSolver, limit_process_threads, lost_record,
+                                  raise_worker_error, solve_in_worker)
+
+
+@dataclass(frozen=True)
+class RayOptions:
+    """Where and how pairs (or trainings) run as Ray tasks.
+
+    Attributes:
+        address: None for a new local instance (or the Ray connection this process
+            already has); ``"auto"`` for the cluster this node belongs to; ``"HOST:PORT"``
+            of a head node's GCS; ``"ray://HOST:PORT"`` for a Ray client server.
+        cpus_per_task: CPUs Ray reserves for each task (``num_cpus``).
+        gpus_per_task: GPUs Ray reserves for each task (``num_gpus``; fractions share one).
+        max_retries: times Ray reruns a task whose worker died before it is recorded as
+            a failed pair.
+        local_cpus: CPUs of a new local instance (None: all of this machine's).
+        dashboard: start the dashboard with a new local instance (on 127.0.0.1).
+    """
+
+    address: str | None = None
+    cpus_per_task: float = 1.0
+    gpus_per_task: float = 0.0
+    max_retries: int = 2
+    local_cpus: int | None = None
+    dashboard: bool = False
+
+    def __post_init__(self) -> None:
+        check_fields(self, [
+            ("cpus_per_task", isinstance(self.cpus_per_task, (int, float)) and self.cpus_per_task > 0, "a number > 0"),
+            ("gpus_per_task", isinstance(self.gpus_per_task, (int, float)) and self.gpus_per_task >= 0,
+             "a number >= 0"),
+            ("max_retries", isinstance(self.max_retries, int) and self.max_retries >= 0, "an integer >= 0"),
+            ("local_cpus", self.local_cpus is None or (isinstance(self.local_cpus, int) and self.local_cpus >= 1),
+             "None or an integer >= 1"),
+        ])
+        if self.address is not None and (not isinstance(self.address, str) or not self.address.strip()):
+            raise ConfigError(f"RayOptions.address must be None, 'auto', HOST:PORT or ray://HOST:PORT, "
+                              f"found {self.address!r}")
+
+
+def _import_ray():
+    try:
+        import ray
+    except ImportError:  # pragma: no cover - a dependency; missing only in a broken install
+        raise ConfigError("--ray needs the ray package (pip install 'ray>=2.40', done by `make install`)") from None
+    return ray
+
+
+@contextlib.contextmanager
+def ray_session(options: RayOptions) -> Iterator[Any]:
+    """Connect to Ray for the duration of the block; yields the ``ray`` module.
+
+    Reuses the connection this process already has (a test's, a notebook's) and leaves
+    it open; otherwise starts a local instance (``address`` None) or connects to the
+    cluster at ``address``, and disconnects at the end (a local instance stops then).
+    ``ray.init`` replaces the process's SIGTERM handler; the caller's handlers are put
+    back, so the command's own Ctrl-C / SIGTERM handling (save, then stop) still holds.
+    """
+    ray = _import_ray()
+    if ray.is_initialized():
+        yield ray
+        return
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report sent anywhere
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
+    if options.address is None:
+        kwargs.update(address="local", num_cpus=options.local_cpus, include_dashboard=options.dashboard)
+    else:
+        kwargs.update(address=options.address)
+    try:
+        ray.init(**kwargs)
+    except ConnectionError as exc:
+        raise NerfelsError(f"--ray {options.address}: cannot connect to a Ray cluster there ({exc})") from None
+    finally:
+        for signum, handler in handlers.items():
+            if handler is not None and signal.getsignal(signum) is not handler:
+                signal.signal(signum, handler)
+    try:
+        if options.address is None and not _token_auth_on():
+            print("nerfels: warning: the local Ray instance runs without token authentication "
+                  "(RAY_AUTH_MODE); Ray binds its ports on every interface", file=sys.stderr)
+        yield ray
+    finally:
+        ray.shutdown()
+
+
+def _token_auth_on() -> bool:
+    try:  # ray 2.5x+: token authentication, on by default
+        from ray._raylet import AuthenticationMode, get_authentication_mode
+    except ImportError:  # pragma: no cover - an older ray without it
+        return False
+    return get_authentication_mode() == AuthenticationMode.TOKEN
+
+
+# ---- in a Ray worker process ----------------------------------------------------------
+
+# This worker's solver of the run it last served: (run id, PairSolver).  Built on the
+# worker's first pair of a run, so the sequence is opened and the method (with its
+# model) built once per worker, not per pair.
+_STATE: dict[str, Any] = {}
+
+
+class _ObjectStoreModels:
+    """``path -> local file``: a model's bytes fetched from the object store once, written
+    to a private temporary folder (the method loads a file)."""
+
+    def __init__(self, refs: dict[str, Any]):
+        self.refs = refs
+        self.files: dict[str, str] = {}
+        self.folder: str | None = None
+
+    def __call__(self, path: str) -> str:
+        if path not in self.refs:
+            return path  # not readable where the run started: the method names the file
+        if path not in self.files:
+            import ray
+
+            data = ray.get(self.refs[path])
+            self.folder = self.folder or tempfile.mkdtemp(prefix="nerfels-ray-models-")
+            local = Path(self.folder) / f"{hashlib.sha256(path.encode()).hexdigest()[:16]}-{Path(path).name}"
+            local.write_bytes(data)
+            self.files[path] = str(local)
+        return self.files[path]
+
+
+def _solve_task(run_id: str, boxed: list, key: PairKey) -> tuple[str, Any]:
+    """One pair in a Ray worker: ``solve_in_worker``'s ``("ok", record)`` or ``("error",
+    payload)``.  ``boxed`` is ``[spec ref, {model path: bytes ref}]``: refs inside a list
+    are not fetched by Ray for every task, only here, once per worker and run."""
+    if _STATE.get("run_id") != run_id:
+        import ray
+
+        spec_ref, model_refs = boxed
+        spec: EvalSpec = ray.get(spec_ref)
+        limit_process_threads(spec.threads)
+        _STATE.clear()
+        _STATE.update(run_id=run_id, solver=PairSolver(spec, local_model=_ObjectStoreModels(model_refs)))
+    return solve_in_worker(_STATE["solver"], key)
+
+
+# ---- in the driver ----------------------------------------------------------------------
+
+
+def _model_refs(ray, spec: EvalSpec) -> dict[str, Any]:
+    """Each distinct model file of the run, put into the object store once."""
+    paths = {spec.model_path(scene) for scene, _, _ in spec.scenes} - {None}
+    return {p: ray.put(Path(p).read_bytes()) for p in sorted(paths) if Path(p).is_file()}
+
+
+def _death_reason(exc: BaseException, attempts: int) -> str:
+    first = str(exc).strip().splitlines()[0] if str(exc).strip() else ""
+    return f"Ray task lost after {attempts} attempts: {type(exc).__name__}: {first}"[:500]
+
+
+def run_ray(keys: list[PairKey], spec: EvalSpec, options: RayOptions, on_record: Callable[[dict], None]) -> None:
+    """Evaluate ``keys`` as Ray tasks, handing each record to ``on_record`` as it arrives.
+
+    A task's error that must stop the run (``solve_in_worker``'s ``"error"``) is raised
+    here as in the process pool; a task that died ``1 + max_retries`` times gives a
+    failed record.  Interrupted or failed, the pending tasks are cancelled before the
+    error propagates (the caller has saved every record by then).
+    """
+    with ray_session(options) as ray:
+        task = ray.remote(
+            num_cpus=options.cpus_per_task, num_gpus=options.gpus_per_task, max_retries=options.max_retries,
+            retry_exceptions=False,
+            max_calls=0,  # keep workers (and their built methods) alive; Ray's default for GPU tasks is 1
+        )(_solve_task)
+        boxed = [ray.put(spec), _model_refs(ray, spec)]
+        run_id = uuid.uuid4().hex
+        pending = {task.remote(run_id, boxed, key): key for key in keys}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    key = pending.pop(ref)
+                    try:
+                        kind, payload = ray.get(ref)
+                    except ray.exceptions.RayTaskError:
+                        raise  # not a method's error (those are records): a bug to see
+                    except ray.exceptions.RayError as exc:  # the worker or its node died every time
+                        on_record(lost_record(key, _death_reason(exc, 1 + options.max_retries)))
+                        continue
+                    if kind == "error":
+                        raise_worker_error(payload)
+                    on_record(payload)
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise

@@ -1,0 +1,220 @@
+"""``eval --ray`` and ``train-many`` on a real local Ray instance (started once for the
+module on this machine, 2 CPUs, no dashboard; stopped at the end).
+
+The method is the harness tests' ``perturbed-gt`` (exact, known errors; a global-RNG
+draw that only the harness's per-pair reseeding makes reproducible), and ``dies-once``,
+the same method whose process SIGKILLs itself on chosen pairs: once (a marker file
+remembers it), or every time.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfels.data.pairs import PairRecord, write_pairs_csv
+from nerfels.eval.harness import run_evaluation
+from nerfels.eval.ray_backend import RayOptions
+from nerfels.methods import MethodContext, register
+
+from .test_harness import PerturbedGroundTruth, perturbation_matrix, pose_file
+
+HERE = Path(__file__).resolve().parent
+N_FRAMES = 6
+SCENES = ("scene-a", "scene-b", "scene-c")
+
+
+class DiesOnce(PerturbedGroundTruth):
+    """``perturbed-gt`` whose worker process is killed (SIGKILL) on the pairs of option
+    ``die_once`` the first time it meets them (per ``marker_dir``), and on those of
+    ``die_always`` every time.  Each attempt is logged to ``log`` first."""
+
+    name = "dies-once"
+
+    def estimate(self, ref, query, observers=()):
+        key = [ref.name, query.name]
+        if key in self.opts.get("die_once", []) or key in self.opts.get("die_always", []):
+            marker = Path(self.opts["marker_dir"]) / f"{ref.name},{query.name}"
+            if key in self.opts.get("die_always", []) or not marker.exists():
+                marker.touch()
+                with open(self.opts["log"], "a") as f:
+                    f.write(f"{ref.name},{query.name},died\n")
+                os.kill(os.getpid(), signal.SIGKILL)
+        return super().estimate(ref, query, observers)
+
+
+@register("dies-once")
+def make_dies_once(context: MethodContext) -> DiesOnce:
+    return DiesOnce(context)
+
+
+@pytest.fixture(scope="module")
+def ray_instance():
+    """One local Ray instance for the module; the test process's signal handlers (which
+    ``ray.init`` replaces) are put back."""
+    import ray
+
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
+    t0 = time.perf_counter()
+    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    started = time.perf_counter() - t0
+    for s, h in handlers.items():
+        signal.signal(s, h)
+    try:
+        yield ray, started
+    finally:
+        ray.shutdown()
+
+
+@pytest.fixture(scope="module")
+def collection(tmp_path_factory) -> tuple[Path, Path, list[tuple[str, str, str]]]:
+    """(collection folder, pairs CSV with a scene column, keys): three 6-frame 40x30
+    synthetic scenes, 9 pairs each."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("ray")
+    for seed, name in enumerate(SCENES):
+        write_synthetic_sequence(root / "scenes" / name, SynthConfig(seed=seed, frames=N_FRAMES, width=40, height=30),
+                                 progress=False)
+    names = [f"frame-{i:06d}" for i in range(N_FRAMES)]
+    keys = [(s, names[i], names[j]) for s in SCENES for i in range(N_FRAMES) for j in range(i + 1, N_FRAMES)
+            if j - i <= 2]
+    pairs = root / "pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(r, q, 0.5, 10.0, 0.3, s) for s, r, q in keys])
+    return root / "scenes", pairs, keys
+
+
+def _poses(results: dict) -> dict:
+    return {(p.get("scene"), p["ref"], p["query"]): p["T_query_ref"] for p in results["pairs"]}
+
+
+def _without_timing(results: dict) -> dict:
+    out = {k: v for k, v in results.items() if k != "pairs"}
+    out["pairs"] = [{k: v for k, v in rec.items() if k != "seconds"} for rec in results["pairs"]]
+    return out
+
+
+@pytest.mark.timeout(120)
+def test_ray_gives_the_records_of_one_worker_on_a_collection(ray_instance, collection, tmp_path):
+    root, pairs, keys = collection
+    ctx = MethodContext(features="gt", seed=7, options={"fail": [list(keys[1][1:])]})
+    one = run_evaluation(root, pairs, "perturbed-gt", ctx, tmp_path / "w1", progress=False)
+    ray = run_evaluation(root, pairs, "perturbed-gt", ctx, tmp_path / "ray", progress=False, ray=RayOptions())
+    # Bit-identical poses, errors, global-RNG draws, in pairs-file order.
+    assert _without_timing(ray) == _without_timing(one)
+    assert [(p["scene"], p["ref"], p["query"]) for p in ray["pairs"]] == keys
+    assert json.loads((tmp_path / "ray" / "results.json").read_text())["pairs"] == ray["pairs"]
+    for rec in ray["pairs"]:
+        if rec["status"] == "ok":  # the pose is the method's, rebuilt from the scene's own pose files
+            seq = root / rec["scene"]
+            T_gt = np.linalg.inv(pose_file(seq, rec["query"])) @ pose_file(seq, rec["ref"])
+            np.testing.assert_allclose(rec["T_query_ref"], T_gt @ perturbation_matrix(7, rec["ref"], rec["query"]),
+                                       rtol=0, atol=2e-9)
+    assert sum(r["status"] != "ok" for r in ray["pairs"]) == 3  # the chosen pair fails in each scene
+    # Each scene's records are those of a run on that scene alone (same pair seeds).
+    alone = run_evaluation(root / "scene-b", [k[1:] for k in keys if k[0] == "scene-b"], "perturbed-gt", ctx,
+                           tmp_path / "alone", progress=False)
+    assert [{k: v for k, v in r.items() if k not in ("scene", "seconds")} for r in ray["pairs"]
+            if r["scene"] == "scene-b"] == [{k: v for k, v in r.items() if k != "seconds"} for r in alone["pairs"]]
+    assert ray["summary_by_scene"]["scene-b"] == alone["summary"]
+    # table.md: the total over the 27 pairs, then one row per scene.
+    table = (tmp_path / "ray" / "table.md").read_text()
+    assert "| perturbed-gt / gt: all 3 scenes | perturbed-gt | gt | 27 | 3 |" in table
+    for scene in SCENES:
+        assert f"| {scene} | perturbed-gt | gt | 9 | 1 |" in table
+
+
+@pytest.mark.timeout(180)
+def test_killed_tasks_are_retried_then_recorded_as_failed(ray_instance, collection, tmp_path):
+    root, _, keys = collection
+    scene_keys = [k[1:] for k in keys if k[0] == "scene-a"]
+    log, markers = tmp_path / "calls.txt", tmp_path / "markers"
+    markers.mkdir()
+    once, always = list(scene_keys[2]), list(scene_keys[5])
+    ctx = MethodContext(features="gt", seed=3, options={"die_once": [once], "die_always": [always],
+                                                         "marker_dir": str(markers), "log": str(log)})
+    res = run_evaluation(root / "scene-a", scene_keys, "dies-once", ctx, tmp_path / "ray", progress=False,
+                         ray=RayOptions(max_retries=1))
+    by_key = {(p["ref"], p["query"]): p for p in res["pairs"]}
+    assert len(by_key) == len(scene_keys) and res["complete"] is True
+    calls = log.read_text().splitlines()
+    # Killed once, rerun by Ray: the pose of an undisturbed run.
+    assert calls.count(f"{once[0]},{once[1]},died") == 1 and calls.count(f"{once[0]},{once[1]}") == 1
+    reference = run_evaluation(root / "scene-a", scene_keys, "perturbed-gt", MethodContext(features="gt", seed=3),
+                               tmp_path / "w1", progress=False)
+    for rec in reference["pairs"]:
+        key = (rec["ref"], rec["query"])
+        if list(key) != always:
+            assert by_key[key]["status"] == "ok" and by_key[key]["T_query_ref"] == rec["T_query_ref"]
+    # Killed on both attempts: a failed pair with the reason, not a dead run.
+    lost = by_key[tuple(always)]
+    assert calls.count(f"{always[0]},{always[1]},died") == 2
+    assert lost["status"] == "failed" and lost["T_query_ref"] is None and lost["t_err_m"] is None
+    assert lost["reason"].startswith("Ray task lost after 2 attempts: ")
+    assert res["summary"]["n_failed"] == 1
+
+
+@pytest.mark.timeout(180)
+def test_sigterm_mid_run_keeps_finished_pairs_and_the_run_resumes(ray_instance, collection, tmp_path):
+    """``nerfels eval --ray`` in a subprocess (its own local Ray instance) gets SIGTERM after
+    a few pairs: exit 143, every finished pair in results.json; resuming here (the
+    module's instance) runs only the others."""
+    root, pairs, keys = collection
+    out, log = tmp_path / "run", tmp_path / "calls.txt"
+    argv = ["eval", str(root), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt", "--out",
+            str(out), "--option", "sleep_s=0.4", "--option", f"log={log}", "--no-progress"]
+    script = ("import sys; sys.path.insert(0, sys.argv[1]); import test_harness\n"  # registers perturbed-gt
+              "from nerfels.cli import main; sys.exit(main(sys.argv[2:]))")
+    proc = subprocess.Popen([sys.executable, "-c", script, str(HERE), *argv, "--ray", "--ray-local-cpus", "2"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = out / "results.json"
+    deadline = time.monotonic() + 120
+    try:
+        while time.monotonic() < deadline and proc.poll() is None:
+            if results.exists() and len(json.loads(results.read_text())["pairs"]) >= 3:
+                break
+            time.sleep(0.1)
+        proc.send_signal(signal.SIGTERM)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    assert "nerfels eval: interrupted by SIGTERM" in err
+    partial = json.loads(results.read_text())
+    done = [(p["scene"], p["ref"], p["query"]) for p in partial["pairs"]]
+    assert 3 <= len(done) < len(keys) and partial["complete"] is False
+    # Resume on the module's instance: the finished pairs are kept as they were.
+    options = {"sleep_s": "0.4", "log": str(log)}
+    full = run_evaluation(root, pairs, "perturbed-gt", MethodContext(features="gt", options=options), out,
+                          progress=False, ray=RayOptions())
+    assert full["complete"] is True and len(full["pairs"]) == len(keys)
+    # Kept as they were, timings included: a finished pair was not rerun.
+    assert [p for p in full["pairs"] if (p["scene"], p["ref"], p["query"]) in set(done)] == partial["pairs"]
+    # Every pair ran; only those in flight (or not yet collected) at the signal ran twice.
+    assert len(keys) <= len(log.read_text().splitlines()) < len(keys) + 2 * 2 + 2
+
+
+@pytest.mark.timeout(30)
+def test_the_local_instance_starts_no_dashboard_and_authenticates(ray_instance):
+    import psutil
+    from ray._raylet import AuthenticationMode, get_authentication_mode
+
+    ray, started = ray_instance
+    # Ray 2.61 still runs its dashboard process, in --minimal mode (no web UI), on 127.0.0.1.
+    dash = [" ".join(p.info["cmdline"] or []) for p in psutil.process_iter(["cmdline"])
+            if "dashboard/dashboard.py" in " ".join(p.info["cmdline"] or [])]
+    assert all("--minimal" in c and "--host=127.0.0.1" in c for c in dash)
+    listening = {c.laddr.port for c in psutil.net_connections(kind="inet") if c.status == psutil.CONN_LISTEN}
+    assert 8265 not in listening  # the dashboard's web port
+    assert get_authentication_mode() == AuthenticationMode.TOKEN
+    assert 0 < started < 60
