@@ -1,31 +1,22 @@
-"""Drive a headless Chromium through chromedriver's W3C WebDriver HTTP protocol (urllib only).
-
-For the real-browser test and the README screenshots of the app: load a page, wait
-for the React client to render, take a PNG screenshot, read the DOM.  Chromium's own
-``--screenshot`` / ``--virtual-time-budget`` never finishes on viser's page (its
-websocket and render loop keep the page busy), so a WebDriver session is used instead.
+"""A headless Chromium session driven with Selenium, for the real-browser test and the
+README screenshots of the app: load a page, wait for the React client to render, take
+a PNG screenshot, read the DOM.  Chromium's own ``--screenshot`` /
+``--virtual-time-budget`` never finishes on viser's page (its websocket and render loop
+keep the page busy), so a WebDriver session is used instead.
 
     python -m nerfels_viz.viser_app.browser http://127.0.0.1:8080 out.png --wait 8
 
 Needs ``chromium`` and ``chromedriver`` on PATH (Debian packages ``chromium`` and
-``chromium-driver``).
+``chromium-driver``); Selenium is told both paths, so it never downloads a driver.
 """
 
 from __future__ import annotations
 
 import argparse
-import base64
-import json
 import shutil
-import socket
-import subprocess
 import tempfile
 import time
-import urllib.error
-import urllib.request
 from pathlib import Path
-
-from nerfels.jsonio import dumps
 
 CHROMIUM_ARGS = ("--headless=new", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
                  "--disable-background-networking", "--disable-component-update", "--disable-sync",
@@ -39,108 +30,78 @@ def find_chromium() -> tuple[str, str] | None:
     return (chromium, driver) if chromium and driver else None
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 class Browser:
-    """One headless Chromium session (``with Browser() as b: b.open(url); b.screenshot(path)``).
+    """One headless Chromium session with a fresh profile
+    (``with Browser() as b: b.open(url); b.screenshot(path)``).
 
     Args:
         width, height: the window size in pixels.
         chromium, chromedriver: the binaries (default: found on PATH).
+        timeout: seconds a page load or script may take.
     """
 
     def __init__(self, width: int = 1280, height: int = 800, chromium: str | None = None,
                  chromedriver: str | None = None, timeout: float = 30.0):
+        from selenium import webdriver
+        from selenium.webdriver.chrome.service import Service
+
         found = find_chromium()
         if (chromium is None or chromedriver is None) and found is None:
             raise FileNotFoundError("chromium and chromedriver must be on PATH (Debian: chromium, chromium-driver)")
         chromium, chromedriver = chromium or found[0], chromedriver or found[1]
-        self.timeout = timeout
         self._profile = tempfile.TemporaryDirectory(prefix="nerfels-chromium-")
-        port = _free_port()
-        self._driver = subprocess.Popen([chromedriver, f"--port={port}"], stdout=subprocess.DEVNULL,
-                                        stderr=subprocess.DEVNULL)
-        self._base = f"http://127.0.0.1:{port}"
-        self.session = None
+        options = webdriver.ChromeOptions()
+        options.binary_location = chromium
+        for arg in (*CHROMIUM_ARGS, f"--window-size={width},{height}", f"--user-data-dir={self._profile.name}"):
+            options.add_argument(arg)
         try:
-            deadline = time.monotonic() + timeout
-            while True:
-                try:
-                    self._call("GET", "/status")
-                    break
-                except (urllib.error.URLError, ConnectionError, OSError):
-                    if time.monotonic() > deadline:
-                        raise TimeoutError(f"chromedriver did not answer within {timeout} s") from None
-                    time.sleep(0.05)
-            args = [*CHROMIUM_ARGS, f"--window-size={width},{height}", f"--user-data-dir={self._profile.name}"]
-            caps = {"capabilities": {"alwaysMatch": {"browserName": "chrome",
-                                                     "goog:chromeOptions": {"binary": chromium, "args": args}}}}
-            self.session = self._call("POST", "/session", caps)["sessionId"]
+            self.driver = webdriver.Chrome(options=options, service=Service(executable_path=chromedriver))
+            self.driver.set_page_load_timeout(timeout)
+            self.driver.set_script_timeout(timeout)
         except BaseException:
-            self.close()
+            self._profile.cleanup()
             raise
 
-    def _call(self, method: str, path: str, body: dict | None = None):
-        data = None if body is None else dumps(body).encode()
-        req = urllib.request.Request(self._base + path, data=data, method=method,
-                                     headers={"Content-Type": "application/json"})
-        try:
-            with urllib.request.urlopen(req, timeout=self.timeout) as r:
-                return json.loads(r.read())["value"]
-        except urllib.error.HTTPError as exc:  # WebDriver errors come as JSON bodies
-            raise RuntimeError(f"webdriver {method} {path}: {exc.read().decode('utf-8', 'replace')[:500]}") from None
-
-    def _s(self, path: str) -> str:
-        return f"/session/{self.session}{path}"
-
     def open(self, url: str) -> None:
-        self._call("POST", self._s("/url"), {"url": url})
+        self.driver.get(url)
 
     def script(self, js: str, *args):
         """Run ``js`` (a function body; ``arguments[i]`` are ``args``) in the page; its return value."""
-        return self._call("POST", self._s("/execute/sync"), {"script": js, "args": list(args)})
+        return self.driver.execute_script(js, *args)
 
     def source(self) -> str:
         """The current DOM, serialised."""
-        return self._call("GET", self._s("/source"))
+        return self.driver.page_source
 
     def wait_for_text(self, texts, timeout: float = 20.0) -> float:
         """Wait until every string in ``texts`` is in the page's visible text; seconds waited."""
+        from selenium.common.exceptions import TimeoutException
+        from selenium.webdriver.support.ui import WebDriverWait
+
+        def body(driver) -> str:
+            return driver.execute_script("return document.body ? document.body.innerText : '';") or ""
+
         t0 = time.monotonic()
-        while True:
-            body = self.script("return document.body ? document.body.innerText : '';") or ""
-            if all(t in body for t in texts):
-                return time.monotonic() - t0
-            if time.monotonic() - t0 > timeout:
-                missing = [t for t in texts if t not in body]
-                raise TimeoutError(f"page text lacks {missing} after {timeout} s")
-            time.sleep(0.2)
+        try:
+            WebDriverWait(self.driver, timeout, poll_frequency=0.2).until(lambda d: all(t in body(d) for t in texts))
+        except TimeoutException:
+            missing = [t for t in texts if t not in body(self.driver)]
+            raise TimeoutError(f"page text lacks {missing} after {timeout} s") from None
+        return time.monotonic() - t0
 
     def screenshot(self, path: str | Path | None = None) -> bytes:
         """PNG bytes of the window (also written to ``path`` when given)."""
-        png = base64.b64decode(self._call("GET", self._s("/screenshot")))
+        png = self.driver.get_screenshot_as_png()
         if path is not None:
             Path(path).write_bytes(png)
         return png
 
     def close(self) -> None:
+        """End the session and chromedriver (``quit``) and remove the profile."""
         try:
-            if self.session is not None:
-                self._call("DELETE", self._s(""))
-        except Exception:  # the driver may already be gone; the process is stopped below
-            pass
-        self.session = None
-        if self._driver.poll() is None:
-            self._driver.terminate()
-            try:
-                self._driver.wait(5)
-            except subprocess.TimeoutExpired:
-                self._driver.kill()
-        self._profile.cleanup()
+            self.driver.quit()
+        finally:
+            self._profile.cleanup()
 
     def __enter__(self) -> "Browser":
         return self

@@ -7,7 +7,7 @@
 writes ``OUT/viser-app.png`` (the last refine step: frustums, point cloud, Nerfel
 spheres, the per-Nerfel strips) and ``OUT/viser-inversion.png`` (a step in the middle
 of the second Nerfel's inversion: its hypotheses and crops), with headless Chromium
-(``nerfels_viz.viser_app.browser``).  ``--history run.npz`` shows a saved history
+driven by Selenium (``nerfels_viz.viser_app.browser``).  ``--history run.npz`` shows a saved history
 instead of solving; ``--save-history`` keeps the solve's.
 """
 

@@ -1,7 +1,8 @@
-"""A real headless Chromium loads the viser app (``nerfels_viz.viser_app``) showing a
-recorded planar solve: the GUI's pair / run / step controls are in the page, and a
-screenshot shows a rendered 3D scene -- the canvas between the two panels varies with
-the scene nodes shown and is near-uniform once they are hidden.
+"""A real headless Chromium (driven with Selenium, ``viser_app.browser``) loads the viser
+app (``nerfels_viz.viser_app``) showing a recorded planar solve: the GUI's pair / run /
+step controls are in the page, and a screenshot shows a rendered 3D scene -- the
+canvas between the two panels varies with the scene nodes shown and is near-uniform
+once they are hidden.
 
 Skips when Chromium / chromedriver are absent, unless ``CI`` is set (``.ci/run``
 installs them), where that is a failure."""
@@ -78,6 +79,9 @@ def test_page_renders_the_scene_and_the_controls(app, browser_tools, tmp_path):
         assert "frame-000000" in b.script(
             "return Array.from(document.querySelectorAll('input')).map(e => e.value).join(' ');")
         assert b.script("return document.querySelectorAll('canvas').length;") >= 1
+        assert b.script("return arguments[0] + arguments[1];", 40, 2) == 42  # arguments pass through
+        with pytest.raises(TimeoutError, match=r"lacks \['no such text 91'\] after 0.5 s"):
+            b.wait_for_text(["Run", "no such text 91"], timeout=0.5)
         time.sleep(3.0)  # let the scene's messages arrive and the software renderer draw
         shown = b.screenshot(tmp_path / "shown.png")
         with app.server.atomic():
