@@ -218,3 +218,32 @@ def test_the_local_instance_starts_no_dashboard_and_authenticates(ray_instance):
     assert 8265 not in listening  # the dashboard's web port
     assert get_authentication_mode() == AuthenticationMode.TOKEN
     assert 0 < started < 60
+
+
+@pytest.mark.timeout(240)
+def test_train_many_trains_each_scene_as_a_ray_task_and_resumes_per_scene(ray_instance, collection, tmp_path,
+                                                                           capsys):
+    from nerfels.cli import main
+    from nerfels.train.scene import load_scene_checkpoint
+
+    root, _, _ = collection
+    out = tmp_path / "many"
+    argv = ["train-many", str(root), "--out", str(out), "--scene-nerf", "--iters", "3", "--scenes", "scene-a",
+            "scene-c", "--train-args", "--downsample 1 --val-stride 3 --val-downsample 2 --batch-rays 32", "--ray"]
+    assert main(argv) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    assert [r["scene"] for r in summary["scenes"]] == ["scene-a", "scene-c"]
+    for row in summary["scenes"]:
+        report = json.loads((out / row["scene"] / "scene_nerf.json").read_text())
+        assert row["status"] == "ok" and row["iters"] == report["iters"] == 3
+        assert row["val_psnr"] == report["val_psnr"]
+        assert load_scene_checkpoint(out / row["scene"] / "scene_nerf.pt").iteration == 3
+    table = (out / "summary.md").read_text()
+    assert "| scene-a | ok | 3 |" in table and "| scene-c | ok | 3 |" in table
+    # Rerun: both reports exist, nothing trains again (the checkpoints keep their mtime).
+    before = {s: (out / s / "scene_nerf.pt").stat().st_mtime_ns for s in ("scene-a", "scene-c")}
+    capsys.readouterr()
+    assert main(argv) == 0
+    assert "2 scenes: 2 done before, 0 to train" in capsys.readouterr().out
+    assert before == {s: (out / s / "scene_nerf.pt").stat().st_mtime_ns for s in ("scene-a", "scene-c")}
+    assert [r["status"] for r in json.loads((out / "summary.json").read_text())["scenes"]] == ["done", "done"]

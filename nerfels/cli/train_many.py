@@ -1,0 +1,183 @@
+"""``nerfels train-many``: one decoder (or scene NeRF) per scene of a collection, as Ray tasks."""
+
+from __future__ import annotations
+
+import argparse
+
+from nerfels.cli._ray import add_ray_arguments, ray_options
+
+NAME = "train-many"
+HELP = "Train one decoder per scene of a collection (or one scene NeRF, --scene-nerf), optionally as Ray tasks."
+EPILOG = """\
+Each scene of COLLECTION (a folder of sequences, see `nerfels info`) is trained by the
+`train` command (`train-scene` with --scene-nerf) into OUT/SCENE/model.pt (scene_nerf.pt)
+with its report beside it (model.json / scene_nerf.json) and its log (train.log).  A
+scene whose report exists is done and skipped; any other resumes from its checkpoint
+(--resume is always passed), so rerunning the same command continues an interrupted
+run scene by scene.  At the end OUT/summary.md and OUT/summary.json list every
+scene's report.  Without --ray the scenes train one after another in this process;
+with --ray each scene is a Ray task with --ray-cpus-per-task / --ray-gpus-per-task
+(a task whose worker dies is rerun from its last checkpoint --ray-retries times).
+Evaluate with `nerfels eval COLLECTION --model OUT/{scene}/model.pt ...`.
+
+examples:
+  nerfels train-many scans_test/ --out runs/many --minutes 10 --ray
+  nerfels train-many scans_test/ --out runs/many --iters 20000 --ray auto --ray-gpus-per-task 1 --device cuda
+  nerfels train-many synth-scenes/ --out runs/many-scene --scene-nerf --iters 2000 --train-args "--downsample 4"
+"""
+
+SUMMARY_FIELDS = {
+    "train": ("iters", "seconds", "n_nerfels", "val_psnr", "train_psnr"),
+    "train-scene": ("iters", "seconds", "val_psnr", "mean_colour_psnr", "val_depth_l1_m"),
+}
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("dataset", metavar="COLLECTION", help="a folder of sequences (one or two levels down)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="OUT/SCENE/model.pt per scene, summary.md")
+    parser.add_argument("--scene-nerf", action="store_true", help="train full-scene NeRFs (iNeRF's baseline) instead")
+    parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="preset (default cpu)")
+    parser.add_argument("--iters", type=int, default=None, metavar="N", help="steps per scene (as train's --iters)")
+    parser.add_argument("--minutes", type=float, default=None, metavar="M", help="minutes per scene")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="only the first N frames per scene")
+    parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help="rays per step")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of every scene's training")
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads per scene (default 1)")
+    parser.add_argument("--device", default=None, help="torch device of the decoder training (train only)")
+    parser.add_argument("--train-args", default="", metavar="ARGS",
+                        help="more flags for each scene's train / train-scene command, as one string")
+    parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENE", help="train only these scenes")
+    add_ray_arguments(parser)
+
+
+def scene_argv(args: argparse.Namespace, command: str, scene, out) -> list[str]:
+    """The ``train`` / ``train-scene`` command line of one scene (always ``--resume``)."""
+    import shlex
+
+    argv = [command, str(scene.path), "--out", str(out), "--format", scene.format, "--preset", args.preset,
+            "--seed", str(args.seed), "--threads", str(args.threads), "--resume", "--quiet"]
+    for flag, value in (("--iters", args.iters), ("--minutes", args.minutes), ("--max-frames", args.max_frames),
+                        ("--batch-rays", args.batch_rays)):
+        if value is not None:
+            argv += [flag, str(value)]
+    if args.device is not None:
+        argv += ["--device", args.device]
+    return argv + shlex.split(args.train_args)
+
+
+def train_scene(argv: list[str], log: str) -> tuple[str, str]:
+    """Run one scene's training command, its output to ``log``; ``("ok", "")`` or
+    ``("failed", reason)``.  Also the body of each Ray task: it parses argv with the
+    console script's own parser and runs the command (no signal handlers installed, so
+    it runs in any thread)."""
+    import contextlib
+    import traceback
+
+    from nerfels.cli import build_parser
+    from nerfels.errors import NerfelsError
+
+    with open(log, "a", encoding="utf-8") as f, contextlib.redirect_stdout(f), contextlib.redirect_stderr(f):
+        try:
+            args = build_parser().parse_args(argv)
+            status = int(args._run(args) or 0)
+            return ("ok", "") if status == 0 else ("failed", f"exit status {status} (see {log})")
+        except NerfelsError as exc:
+            print(f"error: {exc}")
+            return "failed", str(exc)
+        except SystemExit as exc:  # argparse refused a --train-args flag
+            return "failed", f"bad arguments for {argv[0]} (exit {exc.code}; see {log})"
+        except Exception as exc:  # noqa: BLE001 - one scene's bug must not end the others
+            traceback.print_exc()
+            return "failed", f"{type(exc).__name__}: {exc}"
+
+
+def run(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from nerfels.data.collection import find_collection
+    from nerfels.errors import ConfigError
+
+    collection = find_collection(args.dataset)
+    if collection is None:
+        raise ConfigError(f"{args.dataset} is a single sequence: train it with `nerfels train` "
+                          f"(train-many takes a folder of sequences)")
+    scenes = [collection[name] for name in args.scenes] if args.scenes else list(collection.scenes)
+    command = "train-scene" if args.scene_nerf else "train"
+    if args.scene_nerf and args.device is not None:
+        raise ConfigError("--device applies to the decoder training; train-scene runs on the CPU")
+    model_name = "scene_nerf.pt" if args.scene_nerf else "model.pt"
+    out_dir = Path(args.out)
+    jobs, status = [], {}
+    for scene in scenes:
+        out = out_dir / scene.name / model_name
+        if out.with_suffix(".json").is_file():
+            status[scene.name] = ("done", "report exists: skipped")
+            continue
+        out.parent.mkdir(parents=True, exist_ok=True)
+        jobs.append((scene.name, scene_argv(args, command, scene, out), str(out.parent / "train.log")))
+    print(f"{len(scenes)} scenes: {len(scenes) - len(jobs)} done before, {len(jobs)} to train ({command})")
+
+    ray = ray_options(args)
+    try:
+        if ray is None:
+            for name, argv, log in jobs:
+                status[name] = train_scene(argv, log)
+                print(f"{name}: {status[name][0]} {status[name][1]}".rstrip())
+        elif jobs:
+            _run_ray(jobs, ray, status)
+    finally:
+        _write_summary(out_dir, scenes, model_name, command, status)
+    failed = [n for n, (s, _) in status.items() if s == "failed"]
+    print(f"wrote {out_dir / 'summary.md'} and summary.json ({len(failed)} of {len(scenes)} scenes failed)")
+    return 1 if failed else 0
+
+
+def _run_ray(jobs: list, options, status: dict) -> None:
+    """Each scene's training as a Ray task; records each outcome as it arrives."""
+    from nerfels.eval.ray_backend import ray_session
+
+    with ray_session(options) as ray:
+        task = ray.remote(num_cpus=options.cpus_per_task, num_gpus=options.gpus_per_task,
+                          max_retries=options.max_retries, retry_exceptions=False)(train_scene)
+        pending = {task.remote(argv, log): name for name, argv, log in jobs}
+        try:
+            while pending:
+                done, _ = ray.wait(list(pending), num_returns=1)
+                for ref in done:
+                    name = pending.pop(ref)
+                    try:
+                        status[name] = ray.get(ref)
+                    except ray.exceptions.RayError as exc:  # its worker died every time
+                        status[name] = ("failed", f"Ray task lost: {type(exc).__name__}")
+                    print(f"{name}: {status[name][0]} {status[name][1]}".rstrip())
+        except BaseException:
+            for ref in pending:
+                ray.cancel(ref, force=True)
+            raise
+
+
+def _write_summary(out_dir, scenes, model_name: str, command: str, status: dict) -> None:
+    """``summary.json`` (each scene's status and report) and ``summary.md`` (a table of the
+    reports' main numbers), atomically."""
+    import json
+
+    from nerfels.atomic import atomic_write
+    from nerfels.jsonio import write_json
+
+    rows = []
+    for scene in scenes:
+        report_path = out_dir / scene.name / model_name.replace(".pt", ".json")
+        report = json.loads(report_path.read_text()) if report_path.is_file() else None
+        state, reason = status.get(scene.name, ("not run", ""))
+        rows.append({"scene": scene.name, "status": state, "reason": reason,
+                     "model": str(out_dir / scene.name / model_name) if report else None,
+                     **{k: (report or {}).get(k) for k in SUMMARY_FIELDS[command]}})
+    write_json(out_dir / "summary.json", {"command": command, "scenes": rows}, indent=2)
+    fields = SUMMARY_FIELDS[command]
+    lines = [f"# {command} over {len(rows)} scenes", "", "| scene | status | " + " | ".join(fields) + " |",
+             "|" + "---|" * (2 + len(fields))]
+    for r in rows:
+        cells = ["–" if r[k] is None else (f"{r[k]:.3f}" if isinstance(r[k], float) else str(r[k])) for k in fields]
+        lines.append(f"| {r['scene']} | {r['status']} | " + " | ".join(cells) + " |")
+    with atomic_write(out_dir / "summary.md") as f:
+        f.write("\n".join(lines) + "\n")
