@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import parse_option
+from nerfels.cli._args import add_method_arguments, method_spec
 
 NAME = "record"
 HELP = "Solve one pair and write a rerun recording (.rrd) of every solver step, or convert a saved history."
@@ -57,15 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sequence folder (needed unless --history is given)")
     parser.add_argument("--ref", default=None, metavar="NAME", help="reference frame name (or index)")
     parser.add_argument("--query", default=None, metavar="NAME", help="query frame name (or index)")
-    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
-    parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar "
-                                                            "(default nerfels)")
-    parser.add_argument("--features", default="sift", help="feature preset (default sift)")
-    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
-                        help="method option (repeatable), e.g. --option iters=100")
-    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
-                        help="std (pixels) of noise on query keypoints, gt features only (default 0)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
+    add_method_arguments(parser)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--history", default=None, metavar="FILE.npz",
@@ -119,14 +111,10 @@ def run(args: argparse.Namespace) -> int:
         print(f"replayed {n} events from {args.history} (steps: {steps}); wrote {out}")
         return 0
 
-    from nerfels.methods import MethodContext
-    from nerfels.pipeline import MethodSpec, prepare_pair
+    from nerfels.pipeline import prepare_pair
 
-    context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
-                            model_path=Path(args.model) if args.model else None, seed=args.seed,
-                            options=dict(args.option))
     # matched once: the recording's keypoints are exactly those the method solves with
-    run = prepare_pair(pair, MethodSpec(args.method, context), match_once=True)
+    run = prepare_pair(pair, method_spec(args), match_once=True)
     with RerunSink(out, max_points=args.max_points) as sink:
         sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
                        nerfel_radius=run.nerfel_radius)

@@ -32,3 +32,32 @@ def option_dict(args: argparse.Namespace) -> dict[str, str]:
             raise ConfigError(f"--no-reprojection contradicts --option reprojection={options['reprojection']}")
         options["reprojection"] = "false"
     return options
+
+
+def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+    """What one pair's method is built from (read back by :func:`method_spec`): ``--model``,
+    ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``."""
+    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
+    parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar, pnp, ... "
+                                                            "(default nerfels)")
+    parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt "
+                                                           "(default sift)")
+    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
+                        help="method option (repeatable), e.g. --option iters=100")
+    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
+                        help="std (pixels) of noise on query keypoints, gt features only (default 0)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
+
+
+def method_spec(args: argparse.Namespace):
+    """The ``nerfels.pipeline.MethodSpec`` of :func:`add_method_arguments`' arguments
+    (options through :func:`option_dict`)."""
+    from pathlib import Path
+
+    from nerfels.methods import MethodContext
+    from nerfels.pipeline import MethodSpec
+
+    context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
+                            model_path=Path(args.model) if args.model else None, seed=args.seed,
+                            options=option_dict(args))
+    return MethodSpec(args.method, context)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_no_reprojection, option_dict, parse_option
+from nerfels.cli._args import add_method_arguments, add_no_reprojection, method_spec
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
@@ -34,17 +34,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--ref", required=True, metavar="NAME", help="reference frame name (or index)")
     parser.add_argument("--query", required=True, metavar="NAME", help="query frame name (or index)")
-    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
-    parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar, pnp "
-                                                            "(default nerfels)")
-    parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt "
-                                                           "(default sift)")
-    parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
-                        help="method option (repeatable), e.g. --option iters=100")
+    add_method_arguments(parser)
     add_no_reprojection(parser)
-    parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
-                        help="std (pixels) of noise on query keypoints, gt features only (default 0)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch threads (default 1: on shared cores two threads measured 4x slower)")
@@ -57,20 +48,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def solve_pair(args: argparse.Namespace) -> dict:
     """Run the pair (``nerfels.pipeline``); the JSON-ready report (EPILOG for its keys)."""
-    from pathlib import Path
-
     import numpy as np
 
     from nerfels.jsonio import jsonable
-    from nerfels.methods import MethodContext
-    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
+    from nerfels.pipeline import open_pair, prepare_pair
     from nerfels.solve.events import Recorder
 
     pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
-    context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
-                            model_path=Path(args.model) if args.model else None, seed=args.seed,
-                            options=option_dict(args))
-    run = prepare_pair(pair, MethodSpec(args.method, context))
+    run = prepare_pair(pair, method_spec(args))
     # With the patch images and codes, so a replay (nerfels view --history, nerfels
     # record --history) shows the strips and the t-SNE marks, not only the poses.
     recorder = Recorder(wants={"patches", "codes"}) if args.save_history else None
