@@ -155,7 +155,7 @@ def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, pa
 
     used, cfg = st.inliers, joint
     if joint.weighting == "noise" and st.pnp.refine_inliers is not None:
-        used = st.pnp.refine_inliers
+        used = np.flatnonzero(st.lifted.valid)[st.pnp.refine_inliers]  # it indexes the valid-depth matches
         cfg = dataclasses.replace(joint, robust=st.pnp.refine_loss, robust_scale_px=st.pnp.refine_scale_px)
     return refine_pose(T_init, st.lifted.points[used], st.matches.xy_query[used], camera_query, query_image,
                        patch_model, cfg, observers)
