@@ -29,19 +29,34 @@ from .test_rerun_sink import read_rrd, verify
 ERR_LINE = re.compile(r"^\s+(initial \(PnP\)|final)\s+t_err (\S+) m\s+r_err (\S+) deg$", re.M)
 
 
+DOCUMENTED = {"initial (PnP)": (0.0113, 0.181), "final": (0.0075, 0.200)}
+"""(t_err m, r_err deg) as README.md and assets/README.md quote them, at the printed precision."""
+
+
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
-    """(out folder, stdout, demo.json) of one ``nerfels demo --headless`` run."""
-    import contextlib
-    import io
+    """(out folder, stdout, demo.json) of one ``nerfels demo --headless`` run, in its own
+    process as a user runs it: the demo pins its CPU numerics before torch and numpy
+    load (nerfels/numerics.py), which this test process has already loaded."""
+    import subprocess
+    import sys
 
     out = tmp_path_factory.mktemp("demo")
-    buf = io.StringIO()
-    with contextlib.redirect_stdout(buf):  # capsys is function-scoped; this fixture runs once per module
-        rc = main(["demo", "--headless", "--out", str(out), "--quiet"])
-    text = buf.getvalue()
-    assert rc == 0, text
-    return out, text, json.loads((out / "demo.json").read_text())
+    proc = subprocess.run([sys.executable, "-m", "nerfels.cli", "demo", "--headless", "--out", str(out), "--quiet"],
+                          capture_output=True, text=True, timeout=600)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    return out, proc.stdout, json.loads((out / "demo.json").read_text())
+
+
+def test_demo_prints_the_documented_errors(demo):
+    """The printed errors are the documented ones, to the last printed digit, on any x86-64
+    machine with the default one thread (measured 0.011312 m / 0.180617 deg PnP and
+    0.007454 m / 0.200413 deg final with the pinned numerics)."""
+    _, text, summary = demo
+    assert "note: torch or numpy was loaded" not in text  # the pin came first
+    printed = {m.group(1): (m.group(2), m.group(3)) for m in ERR_LINE.finditer(text)}
+    assert printed == {k: (f"{t:.4f}", f"{r:.3f}") for k, (t, r) in DOCUMENTED.items()}, text
+    assert (summary["n_matches"], summary["n_inliers"]) == (41, 37)
 
 
 def test_demo_prints_finite_errors_of_the_saved_pose(demo):
