@@ -216,7 +216,7 @@ def refine_inerf(render: RenderFn,
     """iNeRF's pose optimisation from ``T_query_ref_init`` (module docstring, step 3)."""
     from nerfels.geometry.se3 import se3_exp, se3_inverse
     from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-    from nerfels.solve.joint import Adam
+    from nerfels.solve.optim import Adam
     from nerfels.train.scene import pixel_rays
 
     H, W = image.shape[:2]

@@ -86,6 +86,7 @@ from nerfels.mining.crops import crop_camera, extract_crops
 from nerfels.render import RenderConfig, render_rays
 from nerfels.render.decoder import RadianceField
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
+from nerfels.solve.optim import Adam
 from nerfels.train.autodecoder import FREE, INSIDE, classify_pixels, init_codes
 
 STAGE = "inversion"
@@ -415,7 +416,8 @@ class _Terms:
 
 
 class NerfelInversion:
-    """Batched inversion of one crop from given initial states; :meth:`step` is one Adam step.
+    """Batched inversion of one crop from given initial states; :meth:`step` is one Adam step
+    (``solve.optim.Adam``).
 
     ``invert_nerfel`` drives it; tests and debuggers may drive it themselves.  All ``H``
     hypotheses start live; ``prune`` keeps the best; ``finish`` evaluates the survivors
@@ -442,9 +444,9 @@ class NerfelInversion:
         self.v = xi0[:, 3:].double().clone().requires_grad_(True)
         c = code0.to(self.dtype)
         self.code = (c / torch.linalg.vector_norm(c, dim=-1, keepdim=True).clamp_min(1e-12)).requires_grad_(True)
-        self.optim = torch.optim.Adam([{"params": [self.omega], "lr": config.lr_rot},
-                                       {"params": [self.v], "lr": config.lr_trans},
-                                       {"params": [self.code], "lr": config.lr_code}])
+        # torch.optim.Adam's arithmetic (bit-identical to the results before solve.optim)
+        # without its torch._dynamo import (seconds of start-up).
+        self.optim = Adam([self.omega, self.v, self.code], rule="torch")
         self.alive = torch.arange(H)
         self.step_index = 0
         self.pixels = crop.loss_pixels  # [N]
@@ -505,14 +507,12 @@ class NerfelInversion:
         """One Adam step of every live hypothesis on a fresh pixel draw; the terms before it."""
         pix = self.draw()
         scale = self._lr_scale()
-        for g, lr in zip(self.optim.param_groups, (self.config.lr_rot, self.config.lr_trans, self.config.lr_code)):
-            g["lr"] = lr * scale
-        self.optim.zero_grad(set_to_none=False)
+        lrs = [lr * scale for lr in (self.config.lr_rot, self.config.lr_trans, self.config.lr_code)]
         terms, render = self.render_terms(self.alive, pix)
         # The sum, not the mean: each hypothesis's gradient is what it would be alone.
-        terms.total.sum().backward()
+        grads = torch.autograd.grad(terms.total.sum(), self.optim.params, allow_unused=True, materialize_grads=True)
         self.last = {"terms": terms, "render": render, "which": self.alive.clone(), "lr": self.config.lr_rot * scale}
-        self.optim.step()
+        self.optim.step(grads, lrs)
         with torch.no_grad():
             self.code.div_(torch.linalg.vector_norm(self.code, dim=-1, keepdim=True).clamp_min(1e-12))
         self.window[self.alive] += terms.total.detach().double()

@@ -72,8 +72,9 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-from nerfels.solve.lm import (Damping, ResidualBlock, bilinear_derivative, damped_step, normal_equations,
-                              patch_jacobian, reprojection_jacobian, robust_sigma)
+from nerfels.solve.lm import (ResidualBlock, bilinear_derivative, normal_equations, patch_jacobian,
+                              reprojection_jacobian, robust_sigma)
+from nerfels.solve.optim import Adam, LevenbergMarquardt
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
 ROBUST_LOSSES = ("none", "huber", "cauchy")
@@ -253,34 +254,6 @@ class JointResult:
         }
 
 
-class Adam:
-    """Adam (Kingma & Ba 2015) on one parameter tensor, as ``torch.optim.Adam`` with its
-    defaults (betas 0.9, 0.999, eps 1e-8, bias correction, no weight decay).
-
-    Written out because constructing ``torch.optim.Adam`` imports ``torch._dynamo``,
-    about 2.5 s of start-up per process for an optimiser of 6 numbers (tested equal
-    to torch's step for step).
-    """
-
-    def __init__(self, param: Tensor, betas: tuple[float, float] = (0.9, 0.999), eps: float = 1e-8):
-        self.param = param
-        self.b1, self.b2 = betas
-        self.eps = eps
-        self.m = torch.zeros_like(param)
-        self.v = torch.zeros_like(param)
-        self.t = 0
-
-    @torch.no_grad()
-    def step(self, grad: Tensor, lr: float) -> None:
-        """``param -= lr * m_hat / (sqrt(v_hat) + eps)``."""
-        self.t += 1
-        self.m.mul_(self.b1).add_(grad, alpha=1 - self.b1)
-        self.v.mul_(self.b2).addcmul_(grad, grad, value=1 - self.b2)
-        m_hat = self.m / (1 - self.b1**self.t)
-        v_hat = self.v / (1 - self.b2**self.t)
-        self.param.sub_(lr * m_hat / (v_hat.sqrt() + self.eps))
-
-
 def robust_loss(r2: Tensor,  # [...] squared residuals, px^2
                 kind: str, scale: float) -> Tensor:
     """``rho(r^2)`` ``[...]`` (module docstring); ``rho(r^2) ~ r^2`` for small ``r``."""
@@ -373,10 +346,8 @@ class JointOptimizer:
         self._lm_T = self.T_init.clone()
         self._lm_terms: tuple[LossTerms, list[ResidualBlock]] | None = None
         self._lm_has_J = False
-        self._lm_damping = Damping(config.lm_damping)
+        self._lm = LevenbergMarquardt(config.lm_damping, config.lm_step_tol, config.lm_cost_tol)
         self._lm_accepted: bool | None = None
-        self._lm_converged = ""
-        self._lm_rejected = 0
         self._jacobian_how = ""
         self.emitter = Emitter(observers, int(config.emit_every))
         self.step_index = 0  # the next step to evaluate
@@ -555,7 +526,7 @@ class JointOptimizer:
         propose a damped Gauss-Newton step, keep it only if it lowers the cost."""
         cfg = self.config
         k = self.step_index
-        last = k >= cfg.iters or bool(self._lm_converged)
+        last = k >= cfg.iters or self._lm.done
         with torch.no_grad():
             if self._lm_terms is None or (not last and not self._lm_has_J):
                 self._lm_terms = self._terms(self._lm_T, jacobian=not last)
@@ -569,7 +540,7 @@ class JointOptimizer:
         empty = not cfg.reprojection and int(terms.patch_counts.sum()) == 0
         if finite and not empty and values["total"] < self._best[0]:
             self._best = (values["total"], k, T_np)
-        mu = self._lm_damping.mu
+        mu = self._lm.mu
         if self.emitter.due(k, last or not finite or empty):
             self._emit(k, T_np, values, terms, 0.0, damping=mu, accepted=self._lm_accepted)
         if not finite:
@@ -584,32 +555,24 @@ class JointOptimizer:
             return False
         with torch.no_grad():
             H, g = normal_equations(blocks)
-            delta = damped_step(H, g, mu)  # [6]
             self.history["lr"].append(0.0)
             self.history["damping"].append(mu)
             self.step_index = k + 1
-            if not bool(torch.isfinite(delta).all()):
-                self._stop(f"non-finite LM step at step {k}")
+            candidate: list = []
+
+            def trial(delta: Tensor) -> float:  # the cost at exp(delta) T, kept for the commit
+                T_new = se3_exp(delta) @ self._lm_T
+                candidate[:] = [T_new, self._terms(T_new)]
+                return float(candidate[1][0].total)
+
+            info = self._lm.step(H, g, values["total"], trial)
+            if info.failed:
+                self._stop(f"{info.failed} at step {k}")
                 return False
-            if float(delta.norm()) < cfg.lm_step_tol:
-                self._lm_converged, self._lm_accepted = "step below lm_step_tol", False
-                self.history["accepted"].append(0.0)
-                return True
-            T_new = se3_exp(delta) @ self._lm_T
-            cand = self._terms(T_new)
-            new_total = float(cand[0].total)
-            if math.isfinite(new_total) and new_total < values["total"]:
-                self._lm_T, self._lm_terms, self._lm_has_J = T_new, cand, False
-                self._lm_damping.accepted()
-                self._lm_accepted = True
-                if values["total"] - new_total <= cfg.lm_cost_tol * abs(values["total"]):
-                    self._lm_converged = "cost decrease below lm_cost_tol"
-            else:
-                self._lm_damping.rejected()
-                self._lm_accepted = False
-                self._lm_rejected += 1
-                if self._lm_damping.exhausted:
-                    self._lm_converged = "damping at its maximum: no step lowers the cost"
+            if info.accepted:
+                self._lm_T, self._lm_terms = candidate
+                self._lm_has_J = False
+            self._lm_accepted = bool(info.accepted)
             self.history["accepted"].append(float(self._lm_accepted))
         return True
 
@@ -687,7 +650,7 @@ class JointOptimizer:
         if cfg.weighting == "noise":
             info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo)
         if cfg.solver == "lm":
-            info.update(rejected=self._lm_rejected, converged=self._lm_converged, jacobian=self._jacobian_how)
+            info.update(rejected=self._lm.rejected, converged=self._lm.converged, jacobian=self._jacobian_how)
         return info
 
 

@@ -1,0 +1,116 @@
+"""Before/after check of the optimiser layer (issue #11): the three users of Adam -- the
+joint refinement, the Nerfel inversion and the iNeRF baseline -- and the joint LM give
+bit-identical poses and histories.
+
+    .venv/bin/python scripts/optim_bit_identity.py save /tmp/optim-before.npz   # on the old code
+    .venv/bin/python scripts/optim_bit_identity.py check /tmp/optim-before.npz  # on the new code
+
+``check`` prints one line per array and exits 1 on any difference (``np.array_equal``,
+not a tolerance).  Problems: the analytic wall pair of tests/solve/conftest.py (planar
+patches, Adam under three configurations, LM under the noise preset), the closed-form
+plane Nerfel of tests/solve/test_inversion.py (cpu preset, and every pixel without
+pruning), the analytic room of tests/methods/test_inerf_method.py (two seeds).
+"""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+
+import numpy as np
+import torch
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+
+def runs() -> dict[str, np.ndarray]:
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.geometry.se3 import se3_exp
+    from nerfels.methods.inerf import InerfConfig, refine_inerf
+    from nerfels.pose.pnp import PnPConfig, estimate_pnp
+    from nerfels.solve.events import Recorder
+    from nerfels.solve.inversion import InversionConfig, invert_nerfel
+    from nerfels.solve.joint import JointConfig, refine_pose
+    from nerfels.solve.patches import PlanarPatches, image_tensor
+    from tests.methods.test_inerf_method import _room_pair, room_render
+    from tests.solve.conftest import make_wall_pair
+    from tests.solve.test_inversion import PlaneScene, _codes
+
+    torch.set_num_threads(1)
+    out: dict[str, np.ndarray] = {}
+    pair = make_wall_pair()
+    cam = PinholeCamera.from_K(pair.query.K, pair.query.width, pair.query.height)
+    for seed in (0, 1):
+        xy, X, xq, _ = pair.matches(12, 4.0, seed)
+        pnp = estimate_pnp(X, xq, pair.query.K, cam.width, cam.height, PnPConfig(ransac_px=12))
+        model = PlanarPatches(image_tensor(pair.ref.rgb), xy[:6], X[:6, 2], cam, cam, 16)
+        for name, cfg in {"adam": JointConfig(iters=60, lambda_photo=1e4),
+                          "adam-huber": JointConfig(iters=40, robust="huber", returned="best"),
+                          "adam-photo": JointConfig(iters=40, reprojection=False, lambda_photo=1e4),
+                          "lm-noise": JointConfig.preset("noise", iters=20)}.items():
+            rec = Recorder()
+            res = refine_pose(pnp.T_query_ref, X, xq, cam, image_tensor(pair.query.rgb), model, cfg, [rec])
+            key = f"joint/{name}/{seed}"
+            out[f"{key}/T"] = res.T_query_ref
+            for k, v in res.history.items():
+                out[f"{key}/history/{k}"] = v
+            out[f"{key}/events/poses"] = rec.poses("refine")
+            out[f"{key}/events/lr"] = np.array([s.lr for s in rec.steps("refine")])
+    plane = PlaneScene()
+    for name, cfg, size in (("cpu", InversionConfig.preset("cpu"), 32),
+                            ("all-pixels", InversionConfig(iters=8, ray_budget=None, prune_every=0, crop_size=16), 16)):
+        rec = Recorder(wants={"codes"})
+        res = invert_nerfel(plane.field, plane.crop(size), cfg, plane.render, up_cam=plane.up,
+                            code0=_codes(cfg.n_hypotheses), observers=[rec])
+        key = f"inversion/{name}"
+        out[f"{key}/T"] = res.T_cam_nerfel.numpy()
+        out[f"{key}/code"] = res.code.numpy()
+        out[f"{key}/history"] = res.loss_history
+        out[f"{key}/hypothesis_losses"] = res.hypothesis_losses
+        out[f"{key}/events/poses"] = rec.poses("inversion")
+        out[f"{key}/events/codes"] = np.stack([s.codes for s in rec.steps("inversion")])
+    K, W, H, T_wr, T_gt, image = _room_pair()
+    xi0 = torch.tensor([0.02, -0.015, 0.01, 0.04, -0.03, 0.05], dtype=torch.float64)
+    T_init = (se3_exp(xi0) @ torch.as_tensor(T_gt)).numpy()
+    interest = np.zeros((H, W), bool)
+    interest[::7, ::5] = True
+    for seed in (1, 2):
+        rec = Recorder()
+        res = refine_inerf(room_render, T_wr, T_init, K, image, interest,
+                           InerfConfig.preset("cpu", iters=40, batch_rays=256), [rec], seed=seed)
+        out[f"inerf/{seed}/T"] = res.T_query_ref
+        out[f"inerf/{seed}/losses"] = res.losses
+        out[f"inerf/{seed}/events/poses"] = rec.poses("inerf")
+        out[f"inerf/{seed}/events/lr"] = np.array([s.lr for s in rec.steps("inerf")])
+    return out
+
+
+def main(argv: list[str]) -> int:
+    if len(argv) != 2 or argv[0] not in ("save", "check"):
+        print(__doc__)
+        return 2
+    mode, path = argv
+    got = runs()
+    if mode == "save":
+        np.savez(path, **got)
+        print(f"saved {len(got)} arrays to {path}")
+        return 0
+    with np.load(path, allow_pickle=False) as before:
+        names = sorted(set(before.files) | set(got))
+        bad = 0
+        for k in names:
+            if k not in before.files or k not in got:
+                print(f"MISSING {k}")
+                bad += 1
+                continue
+            same = before[k].shape == got[k].shape and np.array_equal(before[k], got[k], equal_nan=True)
+            bad += not same
+            diff = "" if same else f" max |diff| {np.nanmax(np.abs(before[k] - got[k])) if before[k].shape == got[k].shape else 'shape'}"
+            print(f"{'same' if same else 'DIFFERENT'} {k} {before[k].shape}{diff}")
+    print(f"{len(names) - bad} of {len(names)} arrays bit-identical")
+    return 1 if bad else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main(sys.argv[1:]))
