@@ -12,6 +12,7 @@ from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.data.readers import open_sequence
 from nerfels.errors import ConfigError
 from nerfels.eval.harness import run_evaluation
+from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext, available_methods, get_method
 from nerfels.solve.events import Recorder, StageEnd, StageStart
 
@@ -76,6 +77,14 @@ def test_pair_end_to_end_with_observers(nerfels_scene):
     assert set(res.seconds) == {"features", "pnp", "select", "invert", "bake", "refine"}
     pnp = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3)).estimate(ref, query)
     np.testing.assert_array_equal(res.T_query_ref_init, pnp.T_query_ref)  # same seed, same PnP
+    # accurate against the scene's exact poses (the frames are 0.32 m / 20.6 deg apart);
+    # measured PnP 0.0255 m / 0.370 deg, refined 0.0230 m / 0.499 deg: this 400-step model
+    # moves the pose, it does not improve it (docs/results.md §3.2 on the CPU-trained models)
+    T_gt = np.linalg.inv(query.T_world_cam) @ ref.T_world_cam
+    t_err, r_err = pose_errors_np(res.T_query_ref, T_gt)
+    assert t_err < 0.025 and r_err < 0.55, (t_err, r_err)
+    t0_err, r0_err = pose_errors_np(res.T_query_ref_init, T_gt)
+    assert t0_err < 0.028 and r0_err < 0.41, (t0_err, r0_err)
     ex = res.extras
     n = ex["n_selected"]
     assert 1 <= n <= 6 and len(ex["inversion"]) == n and ex["renderer"] == "baked" and ex["up_known"]
