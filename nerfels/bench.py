@@ -30,11 +30,14 @@ class BenchContext:
             (None: benchmarks render a small synthetic scene of their own).
         repeats: timed runs per measurement (the best is reported).
         workdir: scratch folder for files a benchmark writes.
+        tiny: the smallest configuration each benchmark supports (tests of the JSON's
+            keys, not measurements).
     """
 
     dataset: Path | None
     repeats: int
     workdir: Path
+    tiny: bool = False
 
 
 def _best_of(fn: Callable[[], object], repeats: int) -> float:
@@ -197,13 +200,20 @@ def bench_solver(ctx: BenchContext) -> dict:
     """Adam-200 against Levenberg-Marquardt on the same pairs and the same objective (Eq. 3,
     planar patches): seconds, iterations, final cost, errors; LM's goal is Adam-200's cost
     in <= 15 iterations and >= 5x less time."""
-    seq = _sequence(ctx)
+    if ctx.tiny and ctx.dataset is None:
+        seq = _synthetic_sequence(ctx, frames=4, width=160, height=120)
+    else:
+        seq = _sequence(ctx)
     step = 2 if ctx.dataset is None else 4
-    n_pairs = 6
+    n_pairs = 1 if ctx.tiny else 6
     pairs = [(seq[i], seq[i + step]) for i in range(0, min(len(seq) - step, n_pairs * step), step)][:n_pairs]
     # synthetic: exact matches with 2 px noise; real frames: SIFT
     features, base = ("gt", {"features_keypoint_noise_px": 2.0}) if ctx.dataset is None else ("sift", {})
     runs = {"adam": [], "lm": []}
+    # Warm-up outside the timed runs, once per solver (torch.func's first use costs about a
+    # second, which would otherwise land on LM's first pair).
+    for solver in ("adam", "lm"):
+        _refine_run(features, {**base, "solver": solver}, *pairs[0])
     for ref, query in pairs:
         for solver in ("adam", "lm"):
             runs[solver].append(_refine_run(features, {**base, "solver": solver}, ref, query))
@@ -238,6 +248,110 @@ def bench_solver(ctx: BenchContext) -> dict:
     return out
 
 
+def bench_eval_backends(ctx: BenchContext) -> dict:
+    """``eval --workers 2`` against ``eval --ray`` on a 2-CPU local instance, same pairs
+    (issue target: Ray within 10% of processes' throughput), and Ray's start-up seconds."""
+    from nerfels.data.pairs import PairRecord, read_pairs_csv, write_pairs_csv
+    from nerfels.eval.harness import run_evaluation
+    from nerfels.eval.ray_backend import RayOptions, ray_session
+    from nerfels.methods import MethodContext
+
+    seq = _synthetic_sequence(ctx, frames=12, width=320, height=240)
+    names = seq.names
+    pairs = ctx.workdir / "eval-backends-pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(names[i], names[j], 0.5, 10.0, 0.3) for i in range(len(names))
+                            for j in range(i + 1, len(names)) if j - i <= 3])
+    n_pairs = len(read_pairs_csv(pairs))
+    context = MethodContext(features="sift")  # pnp with SIFT: a real per-pair cost, no model
+    small = n_pairs // 3
+    runs: dict[str, dict[int, float]] = {"workers_2": {}, "ray_2_cpus": {}}
+    poses = {}
+
+    def evaluate(kind: str, n: int, i: int, **kw) -> None:
+        t0 = time.perf_counter()
+        res = run_evaluation(seq.root, pairs, "pnp", context, ctx.workdir / f"eval-{kind}-{n}-{i}", max_pairs=n,
+                             progress=False, **kw)
+        runs[kind][n] = min(runs[kind].get(n, float("inf")), time.perf_counter() - t0)
+        if n == n_pairs:
+            poses[kind] = [p["T_query_ref"] for p in res["pairs"]]
+
+    for i in range(ctx.repeats):
+        for n in (small, n_pairs):
+            evaluate("workers_2", n, i, workers=2)
+    t0 = time.perf_counter()
+    with ray_session(RayOptions(local_cpus=2)):
+        startup = time.perf_counter() - t0
+        for i in range(ctx.repeats):
+            for n in (small, n_pairs):
+                evaluate("ray_2_cpus", n, i, ray=RayOptions())
+    out = {"pairs": n_pairs, "method": "pnp / sift", "resolution": [seq.width, seq.height],
+           "ray_startup_seconds": startup, "identical_poses": poses["workers_2"] == poses["ray_2_cpus"]}
+    for kind, times in runs.items():
+        # Throughput from the difference of a run of all pairs and one of a third of them:
+        # the fixed costs (spawning or reusing workers, building the method) cancel.
+        rate = (n_pairs - small) / max(times[n_pairs] - times[small], 1e-9)
+        out[kind] = {"seconds_all_pairs": times[n_pairs], f"seconds_{small}_pairs": times[small],
+                     "pairs_per_s": rate, "fixed_seconds": times[small] - small / rate}
+    out["ray_over_workers"] = out["ray_2_cpus"]["pairs_per_s"] / out["workers_2"]["pairs_per_s"]
+    out["target_ratio"] = 0.9
+    out["meets_target"] = out["ray_over_workers"] >= 0.9
+    return out
+
+
+DEMO_ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demo"
+
+
+def _demo_pair(ctx: BenchContext):
+    """``(ref, query, model path)``: the demo pair (``assets/demo``: the recipe's synthetic
+    room, rendered once under the workdir, its pair and its decoder)."""
+    import json
+
+    from nerfels.data import open_sequence
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    recipe = json.loads((DEMO_ASSETS / "recipe.json").read_text())
+    pair = json.loads((DEMO_ASSETS / "pair.json").read_text())
+    out = ctx.workdir / "demo-scene"
+    if not (out / "scene.json").exists():
+        write_synthetic_sequence(out, SynthConfig(**recipe["synth_config"]), progress=False)
+    seq = open_sequence(out)
+    return seq[pair["ref"]], seq[pair["query"]], DEMO_ASSETS / "model.pt"
+
+
+def bench_pair(ctx: BenchContext) -> dict:
+    """One whole ``nerfels`` pair with the defaults (SIFT, PnP, 6 Nerfels inverted, baked and
+    refined with Eq. 3) on the demo pair: seconds stage by stage (issue target: <= 4 s on
+    2 cores).  ``cold_seconds`` is the first call in the process (lazy imports, first
+    kernels); ``seconds`` and ``stages`` the best of ``repeats`` warm calls."""
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+    from nerfels.methods import MethodContext, get_method
+
+    ref, query, model = _demo_pair(ctx)
+    # tiny: the same stages with a handful of iterations each (a test of the JSON's keys)
+    options = {"iters": 3, "inversion_iters": 2, "inversion_hypotheses": 2} if ctx.tiny else {}
+    t0 = time.perf_counter()
+    method = get_method("nerfels", MethodContext(features="sift", model_path=model, options=options))
+    build = time.perf_counter() - t0
+    runs = []
+    for _ in range(1 + ctx.repeats):  # the first is the cold call
+        t0 = time.perf_counter()
+        res = method.estimate(ref, query)
+        runs.append((time.perf_counter() - t0, res))
+    cold, _ = runs[0]
+    seconds, best = min(runs[1:], key=lambda r: r[0])
+    out = {"pair": [ref.name, query.name], "resolution": [query.width, query.height], "features": "sift",
+           "status": best.status, "build_seconds": build, "cold_seconds": cold, "seconds": seconds,
+           "stages": {k: float(v) for k, v in best.seconds.items()}, "target_seconds": 4.0,
+           "meets_target": seconds <= 4.0}
+    if best.status == "ok":
+        T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+        out["n_nerfels"] = int(best.extras["n_selected"])
+        out["iterations"] = int(best.extras["iterations"])
+        out["t_err_m"], out["r_err_deg"] = (float(e) for e in pose_errors_np(best.T_query_ref, T_gt))
+        out["t_err_pnp_m"], out["r_err_pnp_deg"] = (float(e) for e in pose_errors_np(best.T_query_ref_init, T_gt))
+    return out
+
+
 BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
     "se3": bench_se3,
     "synth": bench_synth,
@@ -246,6 +360,8 @@ BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
     "pnp": bench_pnp,
     "render": bench_render,
     "solver": bench_solver,
+    "pair": bench_pair,
+    "eval-backends": bench_eval_backends,
 }
 
 
@@ -260,8 +376,9 @@ def machine_info() -> dict:
 
 
 def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int = 3,
-                   workdir: Path | None = None, progress: bool = True) -> dict:
-    """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``."""
+                   workdir: Path | None = None, progress: bool = True, tiny: bool = False) -> dict:
+    """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``
+    (``tiny``: ``BenchContext.tiny``)."""
     from tqdm import tqdm
 
     from nerfels.errors import ConfigError
@@ -272,7 +389,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
     if repeats < 1:
         raise ConfigError(f"repeats must be >= 1, got {repeats}")
     with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
-        ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp))
+        ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny)
         ctx.workdir.mkdir(parents=True, exist_ok=True)
         results = {}
         for name in tqdm(names, desc="bench", unit="benchmark", disable=not progress):
