@@ -21,10 +21,11 @@ for the CPU they find:
 - ATen's vectorised kernels (reductions, ``exp``, ...) exist per instruction set;
   ``ATEN_CPU_CAPABILITY=avx2`` keeps an AVX-512 machine on the AVX2 ones (a machine
   without AVX2 falls back to what it has).
-- OpenBLAS (numpy: the descriptor distances of feature matching) picks a kernel per
-  core type and splits products over its threads (1 and 2 threads gave different bits
-  of the distance matrix): one thread, and the Haswell (AVX2) kernels where the CPU
-  has AVX2 and FMA.
+- OpenBLAS (numpy: the descriptor distances of feature matching) splits products over
+  its threads (1 and 2 threads gave different bits of the distance matrix): one
+  thread.  Its kernel family (``OPENBLAS_CORETYPE``) is left to the machine: some
+  hosts set it on purpose because older OpenBLAS builds compute wrong results on
+  their cores.
 
 The libraries read these variables once, when they load, so ``pin_cpu_numerics`` must
 run before torch or numpy is imported: first thing in an entry point.
@@ -34,27 +35,15 @@ from __future__ import annotations
 
 import os
 import sys
-from pathlib import Path
 
 PINNED = {"MKL_CBWR": "COMPATIBLE", "MKL_DYNAMIC": "FALSE", "OMP_DYNAMIC": "FALSE", "ATEN_CPU_CAPABILITY": "avx2",
           "OPENBLAS_NUM_THREADS": "1"}
 """Environment variables ``pin_cpu_numerics`` sets (module docstring for why)."""
-OPENBLAS_CORETYPE = "Haswell"
-"""OpenBLAS's kernel family on CPUs with AVX2 and FMA (forcing it elsewhere would crash)."""
-
-
-def _has_avx2_fma(cpuinfo: Path = Path("/proc/cpuinfo")) -> bool:
-    try:
-        text = cpuinfo.read_text()
-    except OSError:
-        return False
-    flags = next((line.split(":", 1)[1].split() for line in text.splitlines() if line.startswith("flags")), [])
-    return "avx2" in flags and "fma" in flags
 
 
 def pin_cpu_numerics() -> dict[str, str | bool]:
-    """Set ``PINNED``'s variables (and ``OPENBLAS_CORETYPE`` where the CPU has AVX2 and
-    FMA) unless the caller's environment already sets them (a user's choice wins).
+    """Set ``PINNED``'s variables unless the caller's environment already sets them (a
+    user's choice wins).
 
     Returns the values in effect and ``"effective"``: False when torch or numpy was
     already imported, so that the variables came too late for this process (an
@@ -62,8 +51,6 @@ def pin_cpu_numerics() -> dict[str, str | bool]:
     before a command runs).
     """
     wanted = dict(PINNED)
-    if _has_avx2_fma():
-        wanted["OPENBLAS_CORETYPE"] = OPENBLAS_CORETYPE
     effective = not ({"torch", "numpy"} & set(sys.modules))
     for key, value in wanted.items():
         os.environ.setdefault(key, value)

@@ -13,14 +13,14 @@ from nerfels import numerics
 
 
 def test_pins_with_user_settings_winning_and_reports_lateness(monkeypatch):
-    for key in (*numerics.PINNED, "OPENBLAS_CORETYPE"):
+    for key in numerics.PINNED:
         monkeypatch.delenv(key, raising=False)
     monkeypatch.setenv("ATEN_CPU_CAPABILITY", "default")  # a user's choice
     got = numerics.pin_cpu_numerics()
     assert got["effective"] is False  # torch is loaded in this process
     assert got["MKL_CBWR"] == "COMPATIBLE" and got["OPENBLAS_NUM_THREADS"] == "1" and got["MKL_DYNAMIC"] == "FALSE"
     assert got["ATEN_CPU_CAPABILITY"] == "default"
-    assert ("OPENBLAS_CORETYPE" in got) == numerics._has_avx2_fma()
+    assert "OPENBLAS_CORETYPE" not in got  # the machine's choice (some hosts set it on purpose)
 
 
 def test_a_fresh_process_is_pinned_before_torch_loads():
