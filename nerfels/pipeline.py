@@ -30,11 +30,12 @@ from typing import Any, Sequence as TypingSequence
 import numpy as np
 
 from nerfels.data.frame import Frame, Sequence
+from nerfels.data.pairs import pair_seed
 from nerfels.errors import ConfigError
 from nerfels.features.base import PairMatches
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.methods import Method, MethodContext, PoseResult, get_method
-from nerfels.methods.pnp import InitialPoseOverride, PnPStages, pair_seed
+from nerfels.methods.pnp import InitialPoseOverride, PnPStages
 
 
 @dataclass(frozen=True, eq=False)

@@ -28,6 +28,7 @@ from __future__ import annotations
 import csv
 import io
 import math
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Iterable
@@ -49,6 +50,12 @@ _MIN_Z = 1e-6
 
 # How the two directional overlaps become one number (OverlapConfig.combine).
 _COMBINE = {"mean": lambda ab, ba: 0.5 * (ab + ba), "min": min}
+
+
+def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
+    """Seed in ``[0, 2**32)`` for one ordered (reference, query) pair (the harness's and every
+    method's per-pair randomness; ``nerfels.data.collection.scene_seed`` is a scene's)."""
+    return zlib.crc32(f"{int(base_seed)}:{ref_name}:{query_name}".encode("utf-8"))
 
 
 @dataclass(frozen=True)

@@ -13,7 +13,7 @@ and keeps ``OUT/results.json`` up to date:
 - **resumable**: pairs already in ``results.json`` with the same config are not rerun;
   a different config is refused (``ConfigError``) unless ``overwrite``;
 - **deterministic**: each pair's randomness comes from ``pair_seed(seed, ref, query)``
-  (``nerfels.methods.pnp.pair_seed``: methods derive their generators from it, and the
+  (``nerfels.data.pairs.pair_seed``: methods derive their generators from it, and the
   harness reseeds the global RNGs of ``random``, numpy, torch and OpenCV with it before
   each pair for any method that draws from those), and records are ordered as
   in the pairs file, so ``workers=1`` and ``workers=N`` write the same file up to the
@@ -62,7 +62,7 @@ from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from nerfels.data.pairs import PairRecord, read_pairs_csv
+from nerfels.data.pairs import PairRecord, pair_seed, read_pairs_csv
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.eval.metrics import summarize
 from nerfels.eval.report import RESULTS_NAME, errors_of, load_results, write_json_atomic, write_run_report
@@ -70,7 +70,6 @@ from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.jsonio import dumps, jsonable
 from nerfels.methods import MethodContext, PoseResult, get_method
 # The pnp method's per-pair seed: one formula, so the harness and methods agree.
-from nerfels.methods.pnp import pair_seed
 
 if TYPE_CHECKING:  # ray is imported only by the Ray backend, when a run asks for it
     from nerfels.eval.ray_backend import RayOptions

@@ -23,13 +23,13 @@ from __future__ import annotations
 
 import dataclasses
 import time
-import zlib
 from typing import Any, Sequence
 
 import numpy as np
 
 from nerfels._config import float_problem
 from nerfels.data.frame import Frame
+from nerfels.data.pairs import pair_seed
 from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, PairMatches
 from nerfels.methods import register
@@ -40,11 +40,6 @@ from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
 _LIFT_PREFIX = "lift_"
 _FEATURES_PREFIX = "features_"
 _UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
-
-
-def pair_seed(base_seed: int, ref_name: str, query_name: str) -> int:
-    """Seed in ``[0, 2**32)`` for one ordered (reference, query) pair."""
-    return zlib.crc32(f"{int(base_seed)}:{ref_name}:{query_name}".encode("utf-8"))
 
 
 def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> Any:

@@ -7,18 +7,17 @@
     mined.rgb[i], mined.K_crop[i], mined.T_nerfel_cam[i]
     MinedSet.load("mined/hololens")      # .npz + .json written by mine_dataset / save
 
-See :mod:`nerfels.mining.mine` for the stages and :class:`MiningConfig` for the settings.
+See :mod:`nerfels.mining.mine` for the stages and :class:`MiningConfig` for the settings; the
+canonical frames and crops it computes are ``nerfels.render.canonical`` and
+``nerfels.render.crops`` (the inversion crops a query the same way).
 """
 
-from nerfels.mining.canonical import CanonicalFrames, SpherePoints, canonical_pose, canonical_rotation
-from nerfels.mining.crops import Crops, crop_intrinsics, extract_crops, sphere_bounds
 from nerfels.mining.mine import (MINING_VERSION, MinedSet, MiningConfig, config_hash, mine, mine_dataset, mined_paths,
                                  split_observations)
 from nerfels.mining.tracks import (AssociationConfig, Selection, SelectionConfig, Tracks, associate, select_tracks)
 
 __all__ = [
-    "CanonicalFrames", "SpherePoints", "canonical_pose", "canonical_rotation", "Crops", "crop_intrinsics",
-    "extract_crops", "sphere_bounds", "MINING_VERSION", "MinedSet", "MiningConfig", "config_hash", "mine",
+    "MINING_VERSION", "MinedSet", "MiningConfig", "config_hash", "mine",
     "mine_dataset", "mined_paths", "split_observations", "AssociationConfig", "Selection", "SelectionConfig",
     "Tracks", "associate", "select_tracks",
 ]

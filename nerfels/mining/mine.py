@@ -10,9 +10,9 @@ Stages, each timed:
    directions, ``t_f`` chosen so that about ``target_fraction`` of them pass, spaced
    out and capped (:func:`nerfels.mining.tracks.select_tracks`);
 4. **canonical**: a canonical frame per Nerfel from the scene points and normals inside
-   its sphere (:mod:`nerfels.mining.canonical`);
+   its sphere (:mod:`nerfels.render.canonical`);
 5. **crops**: for every kept observation, an ``S x S`` crop around the projected sphere
-   with its intrinsics and its pose ``T_nerfel_cam`` (:mod:`nerfels.mining.crops`);
+   with its intrinsics and its pose ``T_nerfel_cam`` (:mod:`nerfels.render.crops`);
 6. **split**: a held-out set of observations per Nerfel for validation
    (:func:`split_observations`).
 
@@ -40,8 +40,8 @@ from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
 from nerfels.jsonio import dumps, write_json
-from nerfels.mining.canonical import SpherePoints
-from nerfels.mining.crops import crop_camera, extract_crops
+from nerfels.render.canonical import SpherePoints
+from nerfels.render.crops import crop_camera, extract_crops
 from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, associate, backproject,
                                    sample_keypoint_depth, select_tracks, view_directions)
 

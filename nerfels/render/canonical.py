@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nerfels.geometry import PinholeCamera
-from nerfels.mining.crops import nearest, sphere_bounds
+from nerfels.render.crops import nearest, sphere_bounds
 
 UP = (0.0, 1.0, 0.0)
 FALLBACK_UP = (0.0, 0.0, 1.0)

@@ -28,8 +28,11 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+import torch
+from torch import Tensor
 
 from nerfels.geometry import PinholeCamera
+from nerfels.render.sampling import intersect_sphere
 
 # The sphere must lie at least this far (metres) in front of the camera plane for its
 # projection to be a bounded ellipse we can crop; closer observations are skipped.
@@ -267,3 +270,30 @@ def extract_crops(
         p_n = np.einsum("mij,mhwj->mhwi", T[:, :3, :3], p_cam) + T[:, None, None, :3, 3]
         mask_out[idx] = (z > 0) & (np.linalg.norm(p_n, axis=-1) <= radius)
     return Crops(rgb_out, depth_out, mask_out, K_crop, T_nerfel_cam, level, ok)
+
+
+# Classes of a crop's pixels by their RGB-D measurement and the sphere (training draws
+# INSIDE and FREE; the inversion fits the same two): nerfels.train.autodecoder's docstring.
+INSIDE, FREE, OCCLUDED, NO_DEPTH, MISS = 0, 1, 2, 3, 4
+
+
+def classify_pixels(rays_o: Tensor,  # [..., 3] z = 1 camera directions in the Nerfel frame
+                    rays_d: Tensor,  # [..., 3]
+                    depth: Tensor,  # [...] camera z-depth in metres, 0 = invalid
+                    mask: Tensor,  # [...] bool, back-projected depth inside the sphere
+                    radius: float) -> Tensor:
+    """Pixel classes ``[...]`` (``INSIDE``, ``FREE``, ``OCCLUDED``, ``NO_DEPTH``, ``MISS``; ``nerfels.train.autodecoder``).
+
+    ``mask`` is authoritative for ``INSIDE`` (it is the mining's in-sphere test); the
+    others compare the depth with the ray's sphere entry and exit ``t`` (= z-depth).
+    """
+    near, far, hit = intersect_sphere(rays_o.double(), rays_d.double(), radius)
+    z = depth.double()
+    cls = torch.full(depth.shape, MISS, dtype=torch.uint8)
+    cls[hit & ~(z > 0)] = NO_DEPTH
+    cls[hit & (z > 0) & (z < near)] = OCCLUDED
+    cls[hit & (z > 0) & (z > far)] = FREE
+    cls[mask] = INSIDE
+    # a masked pixel on a grazing ray with no sampled interval cannot be rendered
+    cls[mask & ~hit] = MISS
+    return cls

@@ -28,6 +28,7 @@ is shared by many samples be multiplied once and broadcast.
 from __future__ import annotations
 
 import dataclasses
+import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
 
@@ -225,3 +226,13 @@ class NerfelDecoder(nn.Module):
             raw_sigma = raw_sigma + density_noise
         sigma = torch.relu(raw_sigma) if c.density_activation == "relu" else F.softplus(raw_sigma)
         return sigma, rgb
+
+
+def init_codes(n: int, dim: int, generator: torch.Generator | None = None) -> Tensor:
+    """``[n, dim]`` codes drawn from ``N(0, 1/dim)`` and normalised onto the unit sphere.
+
+    (A ``N(0, 1/d)`` vector already has norm ~1; normalising makes Eq. 1's constraint hold
+    exactly from the first step.)
+    """
+    c = torch.randn(n, dim, generator=generator, dtype=torch.float32) / math.sqrt(dim)
+    return c / torch.linalg.vector_norm(c, dim=-1, keepdim=True).clamp_min(1e-12)

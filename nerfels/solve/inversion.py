@@ -7,11 +7,11 @@ from one RGB-D reference crop around a keypoint.
     res.code, res.T_cam_nerfel          # the Nerfel in the reference camera frame
     res.nearest_code, res.nearest_cosine, res.photometric_error
 
-**The crop** is the mining's (``nerfels.mining.crops``): the square around the
+**The crop** is the mining's (``nerfels.render.crops``): the square around the
 projection of the sphere of radius ``r_s`` centred at the back-projected keypoint
 ``k = z K^-1 [u, v, 1]``, resampled to ``S x S`` (``extract_crops`` with the keypoint as
 a Nerfel origin).  Its pixels are classified as in training
-(``nerfels.train.classify_pixels`` against the sphere around ``k``): *inside* (the
+(``nerfels.render.crops.classify_pixels`` against the sphere around ``k``): *inside* (the
 crop's mask: depth back-projects into the sphere) and *free* (the sphere is empty along
 the ray: the surface lies beyond it) enter the loss; occluded pixels, pixels without
 depth and rays that miss the sphere say nothing about its content and are left out.
@@ -81,13 +81,12 @@ from nerfels._config import check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.geometry.se3 import make_pose, se3_exp, se3_inverse
-from nerfels.mining.canonical import canonical_rotation
-from nerfels.mining.crops import crop_camera, extract_crops
 from nerfels.render import RenderConfig, render_rays
-from nerfels.render.decoder import RadianceField
+from nerfels.render.canonical import canonical_rotation
+from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_camera, extract_crops
+from nerfels.render.decoder import RadianceField, init_codes
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
 from nerfels.solve.optim import Adam
-from nerfels.train.autodecoder import FREE, INSIDE, classify_pixels, init_codes
 
 STAGE = "inversion"
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # golden-ratio fraction: low-discrepancy 1D sequence
@@ -208,7 +207,7 @@ class ReferenceCrop:
         rgb: ``[S, S, 3]`` float32 in ``[0, 1]``.
         depth: ``[S, S]`` float32 camera z-depth (0 = invalid).
         mask: ``[S, S]`` bool, depth back-projects into the sphere around ``center_cam``.
-        classes: ``[S, S]`` uint8 pixel classes (``nerfels.train.autodecoder`` INSIDE, FREE, ...).
+        classes: ``[S, S]`` uint8 pixel classes (``nerfels.render.crops`` INSIDE, FREE, ...).
         rays_d: ``[S * S, 3]`` float64 camera-frame ray directions (``z = 1``), row-major.
         center_cam: ``[3]`` float64 the back-projected keypoint (sphere centre), camera frame.
         K_crop: ``[4]`` float64 crop intrinsics ``(fx, fy, cx, cy)``.

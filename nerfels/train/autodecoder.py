@@ -58,7 +58,8 @@ from nerfels._config import check_fields, config_from_dict, config_to_dict
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
-from nerfels.render.sampling import intersect_sphere
+from nerfels.render.crops import FREE, INSIDE, classify_pixels
+from nerfels.render.decoder import init_codes
 
 PRESETS = ("cpu", "paper")
 
@@ -140,16 +141,6 @@ def learning_rate(config: TrainConfig, progress: float) -> float:
     return config.lr * config.lr_final_factor ** p
 
 
-def init_codes(n: int, dim: int, generator: torch.Generator | None = None) -> Tensor:
-    """``[n, dim]`` codes drawn from ``N(0, 1/dim)`` and normalised onto the unit sphere.
-
-    (A ``N(0, 1/d)`` vector already has norm ~1; normalising makes Eq. 1's constraint hold
-    exactly from the first step.)
-    """
-    c = torch.randn(n, dim, generator=generator, dtype=torch.float32) / math.sqrt(dim)
-    return c / torch.linalg.vector_norm(c, dim=-1, keepdim=True).clamp_min(1e-12)
-
-
 def project_codes_(codes: Tensor) -> None:  # [N, d_c], in place
     """Project codes back onto the unit sphere (after an optimiser step)."""
     with torch.no_grad():
@@ -157,9 +148,6 @@ def project_codes_(codes: Tensor) -> None:  # [N, d_c], in place
 
 
 # ------------------------------------------------------------------------ ray sets
-
-INSIDE, FREE, OCCLUDED, NO_DEPTH, MISS = 0, 1, 2, 3, 4
-
 
 def crop_rays(K_crop: np.ndarray,  # [M, 4] (fx, fy, cx, cy)
               T_nerfel_cam: np.ndarray,  # [M, 4, 4]
@@ -181,28 +169,6 @@ def crop_rays(K_crop: np.ndarray,  # [M, 4] (fx, fy, cx, cy)
     if not o_all:
         return torch.zeros(0, S * S, 3), torch.zeros(0, S * S, 3)
     return torch.stack(o_all).float(), torch.stack(d_all).float()
-
-
-def classify_pixels(rays_o: Tensor,  # [..., 3] z = 1 camera directions in the Nerfel frame
-                    rays_d: Tensor,  # [..., 3]
-                    depth: Tensor,  # [...] camera z-depth in metres, 0 = invalid
-                    mask: Tensor,  # [...] bool, back-projected depth inside the sphere
-                    radius: float) -> Tensor:
-    """Pixel classes ``[...]`` (``INSIDE``, ``FREE``, ``OCCLUDED``, ``NO_DEPTH``, ``MISS``), module docstring.
-
-    ``mask`` is authoritative for ``INSIDE`` (it is the mining's in-sphere test); the
-    others compare the depth with the ray's sphere entry and exit ``t`` (= z-depth).
-    """
-    near, far, hit = intersect_sphere(rays_o.double(), rays_d.double(), radius)
-    z = depth.double()
-    cls = torch.full(depth.shape, MISS, dtype=torch.uint8)
-    cls[hit & ~(z > 0)] = NO_DEPTH
-    cls[hit & (z > 0) & (z < near)] = OCCLUDED
-    cls[hit & (z > 0) & (z > far)] = FREE
-    cls[mask] = INSIDE
-    # a masked pixel on a grazing ray with no sampled interval cannot be rendered
-    cls[mask & ~hit] = MISS
-    return cls
 
 
 @dataclass(frozen=True, eq=False)

@@ -29,7 +29,7 @@ from nerfels.eval.harness import jsonable, run_config, run_evaluation
 from nerfels.eval.report import write_json_atomic
 from nerfels.geometry.numpy_ops import relative_pose
 from nerfels.methods import MethodContext, PoseResult, register
-from nerfels.methods.pnp import pair_seed
+from nerfels.data.pairs import pair_seed
 
 HERE = Path(__file__).resolve().parent
 N_FRAMES = 6

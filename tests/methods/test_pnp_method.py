@@ -14,7 +14,8 @@ from nerfels.errors import ConfigError
 from nerfels.features.base import Keypoints, PairMatches
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose, transform_points_np
 from nerfels.methods import MethodContext, PoseResult, get_method
-from nerfels.methods.pnp import PnPMethod, _split_options, pair_seed
+from nerfels.data.pairs import pair_seed
+from nerfels.methods.pnp import PnPMethod, _split_options
 from nerfels.pose.lift import LiftConfig
 from nerfels.pose.pnp import PnPConfig
 

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from nerfels.geometry import PinholeCamera
-from nerfels.mining.canonical import SpherePoints, canonical_pose, canonical_rotation
+from nerfels.render.canonical import SpherePoints, canonical_pose, canonical_rotation
 from nerfels.mining.mine import frame_normals
 
 CAM = PinholeCamera(300.0, 300.0, 99.5, 79.5, 200, 160)

@@ -8,7 +8,7 @@ import torch
 import torch.nn.functional as F
 
 from nerfels.geometry import PinholeCamera
-from nerfels.mining.crops import (bilinear, box_pyramid, crop_intrinsics, crop_to_frame_pixels, extract_crops,
+from nerfels.render.crops import (bilinear, box_pyramid, crop_intrinsics, crop_to_frame_pixels, extract_crops,
                                   nearest, sphere_bounds)
 
 CAM = PinholeCamera(480.0, 470.0, 161.3, 118.7, 320, 240)

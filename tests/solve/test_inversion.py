@@ -11,7 +11,7 @@ import torch
 
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera, make_pose, se3_inverse
-from nerfels.mining.canonical import canonical_rotation
+from nerfels.render.canonical import canonical_rotation
 from nerfels.render import RenderConfig, render_nerfels
 from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState
 from nerfels.solve.inversion import (InversionConfig, NerfelInversion, initial_poses, invert_nerfel, nearest_code,

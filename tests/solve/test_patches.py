@@ -11,7 +11,7 @@ import torch
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.se3 import se3_exp
-from nerfels.mining.crops import bilinear
+from nerfels.render.crops import bilinear
 from nerfels.solve.patches import ColourPatches, PlanarPatches, image_tensor, sample_bilinear
 from nerfels.train.validate import plane_homography
 

@@ -7,9 +7,10 @@ import pytest
 import torch
 
 from nerfels.errors import ConfigError
-from nerfels.train import (AutoDecoder, RaySet, TrainConfig, classify_pixels, crop_rays, fit, init_codes,
-                           learning_rate, mean_colour_psnr, render_crops, validate)
-from nerfels.train.autodecoder import FREE, INSIDE, MISS, NO_DEPTH, OCCLUDED
+from nerfels.render.crops import FREE, INSIDE, MISS, NO_DEPTH, OCCLUDED, classify_pixels
+from nerfels.render.decoder import init_codes
+from nerfels.train import (AutoDecoder, RaySet, TrainConfig, crop_rays, fit, learning_rate, mean_colour_psnr,
+                           render_crops, validate)
 
 from .conftest import tiny_config
 
