@@ -1,0 +1,40 @@
+"""``nerfels bench solver`` and ``nerfels bench pair`` on their tiny configurations: the
+JSON keys the issue names, with numbers that are consistent with each other (the
+speedup is the ratio of the seconds, the pair's stages sum to at most its seconds)."""
+
+import json
+
+import pytest
+
+from nerfels.bench import run_benchmarks
+
+
+@pytest.fixture(scope="module")
+def results(tmp_path_factory):
+    res = run_benchmarks(["solver", "pair"], repeats=1, workdir=tmp_path_factory.mktemp("bench"), progress=False,
+                         tiny=True)
+    json.dumps(res, allow_nan=False)  # strict JSON
+    return res["results"]
+
+
+def test_solver_bench_reports_the_issue_keys(results):
+    r = results["solver"]
+    assert r["pairs"] == r["pairs_ok"] == 1
+    for key in ("seconds", "final_cost"):
+        assert r["adam"][key] > 0
+    assert r["lm"]["seconds"] > 0 and 1 <= r["lm"]["iterations"] <= 20
+    ladder = r["lm"]["iterations_to_adam_cost"]
+    assert ladder is None or 0 <= ladder <= r["lm"]["iterations"]
+    assert r["speedup"] == pytest.approx(r["adam"]["seconds"] / r["lm"]["seconds"])
+    # LM never ends above its start, and on this pair at or below Adam-20's cost
+    assert r["lm"]["final_cost"] <= r["adam"]["final_cost"] * (1 + 1e-9)
+
+
+def test_pair_bench_reports_every_stage(results):
+    r = results["pair"]
+    assert r["status"] == "ok" and r["pair"] == ["frame-000010", "frame-000018"] and r["n_nerfels"] == 6
+    assert set(r["stages"]) == {"features", "pnp", "select", "invert", "bake", "refine"}
+    assert all(v >= 0 for v in r["stages"].values())
+    assert sum(r["stages"].values()) <= r["seconds"] <= r["cold_seconds"] + 1e-9
+    assert r["iterations"] == 3 and r["target_seconds"] == 4.0 and r["meets_target"] == (r["seconds"] <= 4.0)
+    assert r["t_err_m"] >= 0 and r["r_err_pnp_deg"] >= 0
