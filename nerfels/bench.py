@@ -250,6 +250,56 @@ def bench_solver(ctx: BenchContext) -> dict:
     return out
 
 
+def bench_eval_backends(ctx: BenchContext) -> dict:
+    """``eval --workers 2`` against ``eval --ray`` on a 2-CPU local instance, same pairs
+    (issue target: Ray within 10% of processes' throughput), and Ray's start-up seconds."""
+    from nerfels.data.pairs import PairRecord, read_pairs_csv, write_pairs_csv
+    from nerfels.eval.harness import run_evaluation
+    from nerfels.eval.ray_backend import RayOptions, ray_session
+    from nerfels.methods import MethodContext
+
+    seq = _synthetic_sequence(ctx, frames=12, width=320, height=240)
+    names = seq.names
+    pairs = ctx.workdir / "eval-backends-pairs.csv"
+    write_pairs_csv(pairs, [PairRecord(names[i], names[j], 0.5, 10.0, 0.3) for i in range(len(names))
+                            for j in range(i + 1, len(names)) if j - i <= 3])
+    n_pairs = len(read_pairs_csv(pairs))
+    context = MethodContext(features="sift")  # pnp with SIFT: a real per-pair cost, no model
+    small = n_pairs // 3
+    runs: dict[str, dict[int, float]] = {"workers_2": {}, "ray_2_cpus": {}}
+    poses = {}
+
+    def evaluate(kind: str, n: int, i: int, **kw) -> None:
+        t0 = time.perf_counter()
+        res = run_evaluation(seq.root, pairs, "pnp", context, ctx.workdir / f"eval-{kind}-{n}-{i}", max_pairs=n,
+                             progress=False, **kw)
+        runs[kind][n] = min(runs[kind].get(n, float("inf")), time.perf_counter() - t0)
+        if n == n_pairs:
+            poses[kind] = [p["T_query_ref"] for p in res["pairs"]]
+
+    for i in range(ctx.repeats):
+        for n in (small, n_pairs):
+            evaluate("workers_2", n, i, workers=2)
+    t0 = time.perf_counter()
+    with ray_session(RayOptions(local_cpus=2)):
+        startup = time.perf_counter() - t0
+        for i in range(ctx.repeats):
+            for n in (small, n_pairs):
+                evaluate("ray_2_cpus", n, i, ray=RayOptions())
+    out = {"pairs": n_pairs, "method": "pnp / sift", "resolution": [seq.width, seq.height],
+           "ray_startup_seconds": startup, "identical_poses": poses["workers_2"] == poses["ray_2_cpus"]}
+    for kind, times in runs.items():
+        # Throughput from the difference of a run of all pairs and one of a third of them:
+        # the fixed costs (spawning or reusing workers, building the method) cancel.
+        rate = (n_pairs - small) / max(times[n_pairs] - times[small], 1e-9)
+        out[kind] = {"seconds_all_pairs": times[n_pairs], f"seconds_{small}_pairs": times[small],
+                     "pairs_per_s": rate, "fixed_seconds": times[small] - small / rate}
+    out["ray_over_workers"] = out["ray_2_cpus"]["pairs_per_s"] / out["workers_2"]["pairs_per_s"]
+    out["target_ratio"] = 0.9
+    out["meets_target"] = out["ray_over_workers"] >= 0.9
+    return out
+
+
 DEMO_ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demo"
 
 
@@ -313,6 +363,7 @@ BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
     "render": bench_render,
     "solver": bench_solver,
     "pair": bench_pair,
+    "eval-backends": bench_eval_backends,
 }
 
 
