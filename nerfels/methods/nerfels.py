@@ -155,7 +155,7 @@ class NerfelsMethod:
         import torch
 
         from nerfels.geometry.camera import PinholeCamera
-        from nerfels.solve.inversion import invert_nerfel, reference_crop
+        from nerfels.solve.inversion import invert_keypoints
         from nerfels.solve.selection import select_keypoints
 
         st = self.pnp.solve(ref, query)
@@ -182,15 +182,11 @@ class NerfelsMethod:
             up = torch.as_tensor(np.asarray(ref.T_world_cam, np.float64)[:3, :3].T[:, 1].copy())  # R_cam_world[:, 1]
         inv_cfg = self.inversion
         codes, poses, inv_report, kept, skipped = [], [], [], [], []
-        for i, k in enumerate(sel):
-            try:
-                crop = reference_crop(ref.rgb, ref.depth, cam_ref, xy_ref[k], float(depth[k]), r, inv_cfg.crop_size,
-                                      antialias=inv_cfg.antialias)
-                res = invert_nerfel(model.decoder, crop, inv_cfg.replace(seed=inv_cfg.seed + i), model.render_config,
-                                    train_codes=model.codes, background=model.config.background, up_cam=up,
-                                    nerfel=i, observers=observers)
-            except ValueError as exc:  # a crop without usable pixels: that keypoint carries no Nerfel
-                skipped.append({"keypoint": xy_ref[k].tolist(), "reason": str(exc)})
+        inverted = invert_keypoints(model, ref.rgb, ref.depth, cam_ref, xy_ref[sel], depth[sel], inv_cfg, up_cam=up,
+                                    observers=observers, skip_unusable=True)
+        for k, res in zip(sel, inverted):
+            if isinstance(res, ValueError):  # a crop without usable pixels: that keypoint carries no Nerfel
+                skipped.append({"keypoint": xy_ref[k].tolist(), "reason": str(res)})
                 continue
             kept.append(int(k))
             codes.append(res.code)

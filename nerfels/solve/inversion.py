@@ -674,10 +674,13 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
                      keypoint_depths: np.ndarray,  # [K] metres
                      config: InversionConfig | None = None, *,
                      up_cam: Tensor | None = None,  # [3]
-                     observers: Sequence[Any] = (), progress: bool = False) -> list[InversionResult]:
+                     observers: Sequence[Any] = (), progress: bool = False,
+                     skip_unusable: bool = False) -> list[InversionResult | ValueError]:
     """Invert one Nerfel per keypoint with a trained ``NerfelModel`` (``nerfels.train.load_model``).
 
-    Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.
+    Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.  A
+    keypoint whose crop has no usable pixel raises ValueError, or with ``skip_unusable``
+    leaves that ValueError in its place in the list (the ``nerfels`` method skips it).
     """
     from tqdm import tqdm
 
@@ -688,11 +691,17 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
         raise ValueError(f"keypoints_xy has {len(xy)} rows but keypoint_depths {len(z)} entries")
     out = []
     for i in tqdm(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):
-        crop = reference_crop(rgb, depth, camera, xy[i], z[i], model.radius, config.crop_size,
-                              antialias=config.antialias)
-        out.append(invert_nerfel(model.decoder, crop, config.replace(seed=config.seed + i), model.render_config,
-                                 train_codes=model.codes, background=model.config.background, up_cam=up_cam,
-                                 nerfel=i, observers=observers))
+        try:
+            crop = reference_crop(rgb, depth, camera, xy[i], float(z[i]), model.radius, config.crop_size,
+                                  antialias=config.antialias)
+            out.append(invert_nerfel(model.decoder, crop, config.replace(seed=config.seed + i),
+                                     model.render_config, train_codes=model.codes,
+                                     background=model.config.background, up_cam=up_cam, nerfel=i,
+                                     observers=observers))
+        except ValueError as exc:
+            if not skip_unusable:
+                raise
+            out.append(exc)
     return out
 
 

@@ -14,8 +14,8 @@ from nerfels.geometry import PinholeCamera, make_pose, se3_inverse
 from nerfels.render.canonical import canonical_rotation
 from nerfels.render import RenderConfig, render_nerfels
 from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState
-from nerfels.solve.inversion import (InversionConfig, NerfelInversion, initial_poses, invert_nerfel, nearest_code,
-                                     reference_crop)
+from nerfels.solve.inversion import (InversionConfig, NerfelInversion, initial_poses, invert_keypoints,
+                                     invert_nerfel, nearest_code, reference_crop)
 
 f64 = torch.float64
 RADIUS = 0.3
@@ -305,3 +305,26 @@ def test_baked_recovered_nerfel_matches_the_mlp(tiny_model):
     assert float(ref.alpha.mean()) > 0.2  # the rays see the Nerfel
     psnr = -10 * math.log10(float(((ref.rgb - out.rgb) ** 2).mean()))
     assert psnr > 28.0, psnr
+
+
+def test_invert_keypoints_is_invert_nerfel_per_keypoint_and_skips_unusable(tiny_model):
+    """``invert_keypoints`` (the ``nerfels`` method's inversion loop) gives keypoint ``i``
+    exactly ``invert_nerfel`` on its reference crop with seed ``config.seed + i`` and
+    event index ``i``; a keypoint with no usable crop (here: behind the camera) raises,
+    or with ``skip_unusable`` leaves its ValueError in place and the others unchanged."""
+    mined, model, seq = tiny_model
+    frame, cam, xy, z, _, up = _training_view(mined, seq, 0)
+    cfg = InversionConfig(iters=3, n_hypotheses=2, crop_size=mined.crop_size, seed=5)
+    xys, zs = np.stack([xy, xy, xy + 1.0]), np.array([z, -1.0, z])
+    rec = Recorder()
+    out = invert_keypoints(model, frame.rgb, frame.depth, cam, xys, zs, cfg, up_cam=up, observers=[rec],
+                           skip_unusable=True)
+    assert len(out) == 3 and isinstance(out[1], ValueError)
+    for i in (0, 2):
+        crop = reference_crop(frame.rgb, frame.depth, cam, xys[i], float(zs[i]), model.radius, cfg.crop_size)
+        alone = invert_nerfel(model.decoder, crop, cfg.replace(seed=5 + i), model.render_config,
+                              train_codes=model.codes, background=model.config.background, up_cam=up)
+        assert torch.equal(out[i].code, alone.code) and torch.equal(out[i].T_cam_nerfel, alone.T_cam_nerfel)
+    assert sorted({e.nerfel for e in rec.events if isinstance(e, StageStart)}) == [0, 2]
+    with pytest.raises(ValueError):
+        invert_keypoints(model, frame.rgb, frame.depth, cam, xys, zs, cfg, up_cam=up)
