@@ -13,12 +13,13 @@
 #     basin     the PnP pose moved by $BASIN_M m and $BASIN_DEG deg (init_perturb_m/deg)
 #               on the first $BASIN_PAIRS PnP-solved pairs of holo40: planar with
 #               lambda_photo=0 (reprojection only) and joint, under adam-paper and lm-noise
-#     synth     the synthetic experiment of §3.1 (gt matches, 0/2/8 px) with simulated
-#               under lm-noise (no hand-tuned lambda)
+#     synth     the synthetic experiment of §3.1 (gt matches, $SYNTH_NOISE px) with simulated
+#               under each of $SYNTH_CONFIGS (default lm-noise: no hand-tuned lambda)
 #     report    scripts/solver_report.py: the tables of §3.6 into $OUT/report.md
 # Configurations (names used in the run folders):
 #     adam-paper  --option solver=adam --option weighting=paper (the paper-real preset)
 #     lm-noise    --option preset=noise (solver=lm, weighting=noise, lambda_photo=1, 50 iterations)
+#     lm-noise-lambdaX  the same with --option lambda_photo=X
 # Every eval resumes: rerunning (or raising a count) computes only the missing pairs.
 set -euo pipefail
 DATA=${DATA:-../shared/data}
@@ -37,7 +38,16 @@ SYNTH_NOISE=${SYNTH_NOISE:-8 2 0}
 CACHE=${CACHE:-$OUT/match-cache}
 HOLO_MODEL=${HOLO_MODEL:-$OUT/train/holo-cpu/model.pt}
 RES=${RES:-runs/results}
-declare -A CFG=([adam-paper]="--option solver=adam --option weighting=paper" [lm-noise]="--option preset=noise")
+SYNTH_CONFIGS=${SYNTH_CONFIGS:-lm-noise}
+
+cfg() {  # cfg NAME: the --option arguments of a configuration (header)
+  case $1 in
+    adam-paper) echo "--option solver=adam --option weighting=paper" ;;
+    lm-noise) echo "--option preset=noise" ;;
+    lm-noise-lambda*) echo "--option preset=noise --option lambda_photo=${1#lm-noise-lambda}" ;;
+    *) echo "unknown configuration $1" >&2; return 1 ;;
+  esac
+}
 
 ev() {  # ev DATASET PAIRS OUTDIR ARGS...: one resumable nerfels eval
   local ds=$1 pairs=$2 out=$3
@@ -59,7 +69,7 @@ refine_all() {  # refine_all DATASET PAIRS OUTDIR MODEL "METHODS" "CONFIGS" [EXT
         extra=(--model "$model")
       fi
       # shellcheck disable=SC2086
-      ev "$ds" "$pairs" "$out/$m-$c" --method "$m" --features sift --match-cache "$CACHE" ${CFG[$c]} \
+      ev "$ds" "$pairs" "$out/$m-$c" --method "$m" --features sift --match-cache "$CACHE" $(cfg "$c") \
         "${extra[@]}" "$@"
     done
   done
@@ -115,10 +125,10 @@ PYEOF
       for c in adam-paper lm-noise; do
         # shellcheck disable=SC2086
         ev "$DATA/hololens-000" "$p" "$OUT/basin/reproj-$c-${m}m-${d}deg" --method planar --features sift \
-          --match-cache "$CACHE" ${CFG[$c]} --option lambda_photo=0 --option init_perturb_m=$m --option init_perturb_deg=$d
+          --match-cache "$CACHE" $(cfg "$c") --option lambda_photo=0 --option init_perturb_m=$m --option init_perturb_deg=$d
         # shellcheck disable=SC2086
         ev "$DATA/hololens-000" "$p" "$OUT/basin/planar-$c-${m}m-${d}deg" --method planar --features sift \
-          --match-cache "$CACHE" ${CFG[$c]} --option init_perturb_m=$m --option init_perturb_deg=$d
+          --match-cache "$CACHE" $(cfg "$c") --option init_perturb_m=$m --option init_perturb_deg=$d
       done
     done
   done
@@ -135,8 +145,11 @@ stage_synth() {
   fi
   for n in $SYNTH_NOISE; do
     ev "$synth" "$pairs" "$OUT/synth/pnp-noise$n" --method pnp --features gt --keypoint-noise "$n"
-    ev "$synth" "$pairs" "$OUT/synth/simulated-lm-noise-noise$n" --method simulated --features gt \
-      --keypoint-noise "$n" ${CFG[lm-noise]}
+    for c in $SYNTH_CONFIGS; do
+      # shellcheck disable=SC2046
+      ev "$synth" "$pairs" "$OUT/synth/simulated-$c-noise$n" --method simulated --features gt \
+        --keypoint-noise "$n" $(cfg "$c")
+    done
   done
 }
 

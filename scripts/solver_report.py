@@ -42,7 +42,8 @@ def err(p: dict) -> tuple[float, float]:
 
 def run_order(name: str) -> tuple:
     m, _, c = name.partition("-")
-    return (METHOD_ORDER.index(m) if m in METHOD_ORDER else 99, CONFIG_ORDER.index(c) if c in CONFIG_ORDER else -1)
+    return (METHOD_ORDER.index(m) if m in METHOD_ORDER else 99,
+            CONFIG_ORDER.index(c) if c in CONFIG_ORDER else len(CONFIG_ORDER), c)
 
 
 def real_table(exp_dir: Path) -> list[str]:
@@ -96,8 +97,18 @@ def basin_table(basin: Path) -> list[str]:
     if not cells:
         return []
     perts = sorted({k[0] for k in cells}, key=lambda s: tuple(float(x) for x in re.findall(r"[\d.]+", s)))
+    from nerfels.geometry.numpy_ops import pose_errors_np
+
     lines = ["| start: PnP moved by | objective | solver + weighting | pairs | within 5 cm and 1° | "
-             "median t (cm) | median R (°) |", "|" + "---|" * 7]
+             "median t (cm) | median R (°) | back at the PnP pose (< 1 mm, 0.01°) |", "|" + "---|" * 8]
+    pnp = load(basin.parent / "holo40" / "pnp")
+    if pnp is not None:  # the unperturbed PnP poses of the same pairs
+        keys = set.intersection(*(keys_of(r) for r in cells.values()))
+        ok = [p for k, p in by_pair(pnp).items() if k in keys and p["status"] == "ok"]
+        inside = sum(p["t_err_m"] < 0.05 and p["r_err_deg"] < 1.0 for p in ok)
+        lines.append(f"| – (PnP itself) | – | – | {len(ok)} | {inside} of {len(ok)} | "
+                     f"{f(100 * float(np.median([p['t_err_m'] for p in ok])), 2)} | "
+                     f"{f(float(np.median([p['r_err_deg'] for p in ok])), 3)} | |")
     for pert in perts:
         for obj, label in (("reproj", "reprojection only (lambda_photo=0)"), ("planar", "joint, planar patches")):
             for c in CONFIG_ORDER:
@@ -108,34 +119,49 @@ def basin_table(basin: Path) -> list[str]:
                 t = np.array([p["t_err_m"] for p in ok])
                 R = np.array([p["r_err_deg"] for p in ok])
                 inside = int(((t < 0.05) & (R < 1.0)).sum())
+                back = 0
+                for p in ok:
+                    dt, dr = pose_errors_np(np.array(p["T_query_ref"]),
+                                            np.array(p["extras"]["init_perturbation"]["T_query_ref_pnp"]))
+                    back += int(dt < 1e-3 and dr < 0.01)
                 lines.append(f"| {pert} | {label} | {c} | {len(ok)} | {inside} of {len(ok)} | "
-                             f"{f(100 * float(np.median(t)), 2)} | {f(float(np.median(R)), 3)} |")
+                             f"{f(100 * float(np.median(t)), 2)} | {f(float(np.median(R)), 3)} | {back} of {len(ok)} |")
     return lines + [""]
 
 
 def synth_table(synth: Path) -> list[str]:
+    """Per noise level and configuration: simulated Nerfels against PnP on the same pairs."""
     lines = []
     for d in sorted(synth.glob("pnp-noise*"), key=lambda p: int(p.name[len("pnp-noise"):])):
         n = d.name[len("pnp-noise"):]
-        pnp, sim = load(d), load(synth / f"simulated-lm-noise-noise{n}")
-        if pnp is None or sim is None:
-            continue
-        if not lines:
-            lines = ["| noise (px) | pairs | PnP median t (m) / R (°) | simulated, lm-noise: median t (m) / R (°) | "
-                     "change of the median R | median per-pair change of t / R (%) | better R / t than PnP |",
-                     "|" + "---|" * 7]
-        base, recs = by_pair(pnp), by_pair(sim)
-        keys = [k for k, p in base.items() if p["status"] == "ok" and k in recs and recs[k]["status"] == "ok"]
-        t0, r0 = (np.array([err(base[k])[i] for k in keys]) for i in (0, 1))
-        t, r = (np.array([err(recs[k])[i] for k in keys]) for i in (0, 1))
-        pos = (t0 > 0) & (r0 > 0)
-        ch = (f"{100 * np.median(t[pos] / t0[pos] - 1):+.1f} / {100 * np.median(r[pos] / r0[pos] - 1):+.1f}"
-              if pos.any() and n != "0" else "–")
-        mr0, mr = float(np.median(r0)), float(np.median(r))
-        gain = f"{100 * (mr / mr0 - 1):+.1f}%" if mr0 > 1e-6 else "–"
-        lines.append(f"| {n} | {len(keys)} | {np.median(t0):.4f} / {mr0:.3f} | {np.median(t):.4f} / {mr:.3f} | "
-                     f"{gain} | {ch} | {int((r < r0).sum())} / {int((t < t0).sum())} of {len(keys)} |")
+        pnp = load(d)
+        sims = sorted(synth.glob(f"simulated-*-noise{n}"), key=lambda p: run_order("simulated-" + config_of(p, n)))
+        for sd in sims:
+            sim = load(sd)
+            if pnp is None or sim is None:
+                continue
+            if not lines:
+                lines = ["| noise (px) | configuration | pairs | PnP median t (m) / R (°) | simulated: median t (m) / R (°) "
+                         "| change of the median R | median per-pair change of t / R (%) | better R / t than PnP |",
+                         "|" + "---|" * 8]
+            base, recs = by_pair(pnp), by_pair(sim)
+            keys = [k for k, p in base.items() if p["status"] == "ok" and k in recs and recs[k]["status"] == "ok"]
+            t0, r0 = (np.array([err(base[k])[i] for k in keys]) for i in (0, 1))
+            t, r = (np.array([err(recs[k])[i] for k in keys]) for i in (0, 1))
+            pos = (t0 > 0) & (r0 > 0)
+            ch = (f"{100 * np.median(t[pos] / t0[pos] - 1):+.1f} / {100 * np.median(r[pos] / r0[pos] - 1):+.1f}"
+                  if pos.any() and n != "0" else "–")
+            mr0, mr = float(np.median(r0)), float(np.median(r))
+            gain = f"{100 * (mr / mr0 - 1):+.1f}%" if mr0 > 1e-6 else "–"
+            lines.append(f"| {n} | {config_of(sd, n)} | {len(keys)} | {np.median(t0):.4f} / {mr0:.3f} | "
+                         f"{np.median(t):.4f} / {mr:.3f} | {gain} | {ch} | "
+                         f"{int((r < r0).sum())} / {int((t < t0).sum())} of {len(keys)} |")
     return lines + [""] if lines else []
+
+
+def config_of(run: Path, noise: str) -> str:
+    """``simulated-<config>-noise<n>`` -> ``<config>``."""
+    return run.name[len("simulated-"):-len(f"-noise{noise}")]
 
 
 def main(argv=None) -> int:
