@@ -2,8 +2,9 @@
 
 Stages, each timed:
 
-1. **detect**: keypoints of every frame with a feature preset (default ``sift``, the
-   family used at test time); each keypoint's depth is read at its nearest pixel;
+1. **detect**: keypoints of every frame with a feature preset (default ``sift-v1``, the
+   family used at test time, in the setting every trained model and mined set so far
+   was made with); each keypoint's depth is read at its nearest pixel;
 2. **associate**: keypoints of different frames that back-project to the same place and
    reproject consistently become one 3D keypoint (:mod:`nerfels.mining.tracks`);
 3. **select**: 3D keypoints seen in more than ``t_f`` frames from a wide spread of
@@ -59,6 +60,9 @@ class MiningConfig:
 
     Attributes:
         features: feature preset detecting the keypoints (``nerfels.features.PRESETS``).
+            ``sift-v1``: the ``sift`` preset's retuning (issue #11) was measured for
+            pair matching (PnP success), not for mining; the committed models and the
+            training tests' quality floors were made with this setting.
         feature_options: options of that preset (fields of its config).
         merge_radius: metres between back-projected keypoints of one 3D keypoint.
         max_reproj_px: pixels between a keypoint and another's reprojection.
@@ -94,7 +98,7 @@ class MiningConfig:
         seed: seeds the random part of the ``"widest"`` split.
     """
 
-    features: str = "sift"
+    features: str = "sift-v1"
     feature_options: Mapping[str, Any] = field(default_factory=dict)
     merge_radius: float = 0.015
     max_reproj_px: float = 2.0
