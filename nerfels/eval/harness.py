@@ -292,13 +292,10 @@ def limit_process_threads(threads: int) -> None:
     _limit_threads(threads)
 
 
-def solve_in_worker(solver: PairSolver | None, key: PairKey) -> tuple[str, Any]:
+def solve_in_worker(solver: PairSolver, key: PairKey) -> tuple[str, Any]:
     """``("ok", record)`` of one pair, or ``("error", payload)`` for an error that must
     stop the run (a frame that cannot be read, a method that cannot be built), for the
-    main process to re-raise with ``raise_worker_error``; ``solver`` None hands back the
-    error stored when the worker started."""
-    if "error" in _WORKER:
-        return "error", _WORKER["error"]
+    main process to re-raise with ``raise_worker_error``."""
     try:
         return "ok", solver.evaluate(key)
     except Exception as exc:  # noqa: BLE001 - dataset errors; re-raised in the main process
@@ -307,7 +304,41 @@ def solve_in_worker(solver: PairSolver | None, key: PairKey) -> tuple[str, Any]:
 
 # ---- worker processes ------------------------------------------------------------
 
-_WORKER: dict[str, Any] = {}
+
+@dataclass(frozen=True)
+class PairWorker:
+    """What one worker process holds: its solver, or the error that kept it from being
+    built (handed back for every pair, so the main process raises it at once).
+
+    Built by the pool's initializer (:meth:`start`); the pool's tasks reach it through
+    ``_PROCESS_WORKER``, the one piece of process state, because ProcessPoolExecutor
+    gives an initializer no other way to hand an object to the tasks.
+    """
+
+    solver: PairSolver | None = None
+    error: tuple[bool, str, str] | None = None
+
+    @classmethod
+    def start(cls, spec: EvalSpec) -> "PairWorker":
+        """Open the first scene and build the method now, so that a broken method fails
+        the run at its first pair; an error is stored, not raised (a raising initializer
+        breaks the whole pool with no message)."""
+        try:
+            solver = PairSolver(spec)
+            solver.evaluator(spec.scenes[0][0])
+            return cls(solver=solver)
+        except BaseException as exc:  # noqa: BLE001 - handed back to the main process
+            return cls(error=_error_payload(exc))
+
+    def solve(self, key: PairKey) -> tuple[str, Any]:
+        """``solve_in_worker``'s answer for ``key``, or the start-up error."""
+        if self.error is not None:
+            return "error", self.error
+        return solve_in_worker(self.solver, key)
+
+
+# This process's worker when it is one of the pool's (set by ``_init_worker`` only).
+_PROCESS_WORKER: PairWorker | None = None
 
 # The signals the main process handles: Ctrl-C, and SIGTERM / SIGHUP, which the
 # console script turns into the same KeyboardInterrupt (nerfels.cli._signals).  It saves
@@ -378,22 +409,14 @@ def _restore_threads(before: dict[str, int]) -> None:
 
 
 def _init_worker(spec: EvalSpec) -> None:
-    """Spawned-process initializer: thread limits, the main process's signals ignored, the
-    solver that opens scenes and builds the method on first use.
-
-    Errors are stored, not raised: a raising initializer breaks the whole pool with no
-    message, while ``_worker_evaluate`` can hand the error back to the main process.
-    """
+    """Spawned-process initializer, the worker's entry point: thread limits, the main
+    process's signals ignored, then its :class:`PairWorker`."""
+    global _PROCESS_WORKER
     limit_process_threads(spec.threads)
     # Ctrl-C, SIGTERM and SIGHUP are the main process's to handle: it saves results and
     # stops the pool.
     _ignore_main_process_signals()
-    try:
-        solver = PairSolver(spec)
-        solver.evaluator(spec.scenes[0][0])  # open and build now: a broken method fails the run at once
-        _WORKER["solver"] = solver
-    except BaseException as exc:  # noqa: BLE001 - handed back to the main process
-        _WORKER["error"] = _error_payload(exc)
+    _PROCESS_WORKER = PairWorker.start(spec)
 
 
 def _error_payload(exc: BaseException) -> tuple[bool, str, str]:
@@ -401,7 +424,7 @@ def _error_payload(exc: BaseException) -> tuple[bool, str, str]:
 
 
 def _worker_evaluate(key: PairKey) -> tuple[str, Any]:
-    return solve_in_worker(_WORKER.get("solver"), key)
+    return _PROCESS_WORKER.solve(key)
 
 
 def raise_worker_error(payload: tuple[bool, str, str]) -> None:
@@ -424,12 +447,9 @@ def _registering_module(method_name: str) -> tuple[str, str | None] | None:
     """
     from nerfels import methods
 
-    if method_name in methods._BUILTIN_MODULES:  # noqa: SLF001 - the registry's own table
+    if methods.is_builtin(method_name):
         return None
-    factory = methods._FACTORIES.get(method_name)  # noqa: SLF001
-    if factory is None:
-        raise ConfigError(f"unknown method {method_name!r}; available: {', '.join(methods.available_methods())}")
-    name = getattr(factory, "__module__", None)
+    name = getattr(methods.get_factory(method_name), "__module__", None)
     if name in (None, "__main__", "__mp_main__"):
         return None
     return name, getattr(sys.modules.get(name), "__file__", None)

@@ -38,16 +38,30 @@ def register(name: str):
 
 
 def available_methods() -> list[str]:
+    """Every method name, built-in or registered, sorted."""
     return sorted(set(_BUILTIN_MODULES) | set(_FACTORIES))
 
 
-def get_method(name: str, context: MethodContext) -> Method:
-    """Build the method registered as ``name`` for ``context``; ConfigError if unknown."""
+def is_builtin(name: str) -> bool:
+    """Whether ``name`` is a method of this package (registered by importing its module,
+    which ``get_factory`` does), as opposed to one registered by other code."""
+    return name in _BUILTIN_MODULES
+
+
+def get_factory(name: str) -> MethodFactory:
+    """The ``MethodContext -> Method`` factory registered as ``name`` (importing its
+    built-in module first); ConfigError listing the available names if unknown."""
     if name not in _FACTORIES and name in _BUILTIN_MODULES:
         importlib.import_module(_BUILTIN_MODULES[name])
     if name not in _FACTORIES:
         raise ConfigError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
-    return _FACTORIES[name](context)
+    return _FACTORIES[name]
 
 
-__all__ = ["Method", "MethodContext", "PoseResult", "register", "get_method", "available_methods"]
+def get_method(name: str, context: MethodContext) -> Method:
+    """Build the method registered as ``name`` for ``context``; ConfigError if unknown."""
+    return get_factory(name)(context)
+
+
+__all__ = ["Method", "MethodContext", "PoseResult", "register", "get_method", "get_factory", "is_builtin",
+           "available_methods"]

@@ -370,3 +370,28 @@ def test_failed_start_leaves_no_file_to_block_a_corrected_run(scene, tmp_path):
     assert len(res["pairs"]) == 1
     with pytest.raises(ConfigError, match="no pairs"):
         run_evaluation(seq, [], "perturbed-gt", MethodContext(features="gt"), tmp_path / "empty", progress=False)
+
+
+def test_pair_worker_holds_its_solver_or_its_start_error(scene):
+    """A worker process's state is one PairWorker: the solver's records, or the error its
+    start met, handed back for every pair (no module dict filled in by the initializer)."""
+    from nerfels.eval.harness import EvalSpec, PairWorker
+
+    seq, _, keys = scene
+
+    def spec(options: dict) -> EvalSpec:
+        ctx = MethodContext(features="gt", seed=3, options=options)
+        return EvalSpec(scenes=((None, str(seq), None),), open_kwargs={}, method_name="perturbed-gt",
+                        method_module=None, config=run_config("perturbed-gt", ctx, None), threads=1)
+
+    worker = PairWorker.start(spec({}))
+    assert worker.error is None
+    kind, rec = worker.solve((None, *keys[1]))
+    angle, length, _, _ = expected_perturbation(3, *keys[1])
+    assert kind == "ok" and (rec["ref"], rec["query"]) == keys[1]
+    assert rec["t_err_m"] == pytest.approx(length, abs=1e-9) and rec["r_err_deg"] == pytest.approx(angle, abs=1e-6)
+
+    broken = PairWorker.start(spec({"bad_option": "x"}))
+    assert broken.solver is None
+    kind, payload = broken.solve((None, *keys[0]))
+    assert kind == "error" and payload[:2] == (True, "ConfigError: perturbed-gt: bad_option='x' is not valid")
