@@ -182,6 +182,12 @@ class ViewerApp(Controller):
             history = Recorder.load(history)
         if threads < 1:
             raise ConfigError(f"threads must be >= 1, got {threads}")
+        import torch
+
+        # The viewer's start, in the main thread: torch's thread count is process-wide, so
+        # it is set once here, and each solve's worker thread picks it up (shared cores:
+        # one thread is faster, as for nerfels solve --threads).
+        torch.set_num_threads(threads)
         if ref is not None:
             seq.find_frame(str(ref)), seq.find_frame(str(query))
         defaults = MethodSpec(method, MethodContext(features=features, model_path=model_path,
@@ -197,8 +203,7 @@ class ViewerApp(Controller):
                 raise ConfigError(f"port {port} on {host!r} was taken before the server could bind it; "
                                   "pick another port, or port 0 for a free one")
             server.gui.configure_theme(show_share_button=False)
-            super().__init__(server, seq, defaults, methods, feats, pairs=pairs, radius=radius, tsne=tsne,
-                             threads=threads)
+            super().__init__(server, seq, defaults, methods, feats, pairs=pairs, radius=radius, tsne=tsne)
             if ref is None and self.pairs:
                 ref, query = self.pairs[0].ref, self.pairs[0].query
             if ref is not None:

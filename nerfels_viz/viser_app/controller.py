@@ -72,18 +72,16 @@ class Controller:
         pairs: the pairs CSV's rows for the pair dropdown (``nerfels.data.pairs``).
         radius: the Nerfel sphere radius (the model's), or None.
         tsne: ``[N, 2]`` the model's code t-SNE, or None.
-        threads: torch threads of a solve.
 
     Nothing runs until ``start()``; ``stop()`` ends a running solve (at its next event)
     and the controller's threads.
     """
 
     def __init__(self, server, seq: Sequence, defaults: MethodSpec, methods: list[str], features: list[str],
-                 pairs: list | None = None, radius: float | None = None, tsne: np.ndarray | None = None,
-                 threads: int = 1):
+                 pairs: list | None = None, radius: float | None = None, tsne: np.ndarray | None = None):
         self.server, self.seq, self.defaults = server, seq, defaults
         self.methods, self.features, self.pairs = methods, features, list(pairs or [])
-        self.tsne, self.threads = tsne, int(threads)
+        self.tsne = tsne
         self._lock = threading.RLock()
         self._closed = threading.Event()
         self.pair: Pair | None = None
@@ -202,7 +200,7 @@ class Controller:
             self.result = None
             self._seen = -1
             self._set_timeline(Timeline([], self.T_gt))
-            self.worker = SolveWorker(run, threads=self.threads).start()
+            self.worker = SolveWorker(run).start()
             start = "the dragged pose" if T_query_ref_init is not None else "PnP"
             self._status(f"solving {self.ref.name} -> {self.query.name} with {method} ({features}) from {start} ...")
             return self.worker

@@ -59,8 +59,8 @@ class SolveWorker:
     ``stopped`` (``stop()`` ended it before the solver returned).
     """
 
-    def __init__(self, run: PairRun, threads: int = 1):
-        self.run, self.threads = run, int(threads)
+    def __init__(self, run: PairRun):
+        self.run = run
         self.recorder = LiveRecorder()
         self.result: Any = None
         self.error: str | None = None
@@ -73,11 +73,10 @@ class SolveWorker:
         return self
 
     def _run(self) -> None:
-        import torch
-
+        # No thread count set here: it is process-wide, set once by the viewer's start
+        # (``ViewerApp``), and this thread's first parallel op picks it up.
         t0 = time.perf_counter()
         try:
-            torch.set_num_threads(self.threads)  # shared cores: one thread is faster (nerfels solve --threads)
             self.result = self.run.estimate(observers=[self.recorder])
         except SolveStopped:
             self.stopped = True

@@ -374,3 +374,36 @@ def test_nerfels_method_puts_spheres_at_the_recovered_poses(seq_path, tiny_model
         assert a.nodes["/world/hypotheses"].visible
         assert "tsne" in a.gui and a.gui["tsne"].image.std() > 5
         assert set(tl.nearest_code) == set(tl.inverted)
+
+
+def test_the_viewer_sets_torch_threads_once_and_its_solves_run_with_them(seq_path):
+    """``threads`` is set at the viewer's start, in the main thread; the solve's worker
+    thread (which sets nothing) runs with that count."""
+    import torch
+
+    from nerfels.methods import MethodContext, PoseResult, register
+    from nerfels.methods import _FACTORIES  # noqa: PLC2701 - to leave the registry as found
+
+    class ThreadsProbe:
+        """The ground-truth pose, with the torch thread count the estimate ran under."""
+
+        def __init__(self, context: MethodContext):
+            self.context = context
+
+        def estimate(self, ref, query, observers=()):
+            return PoseResult(status="ok", T_query_ref=relative_pose(ref.T_world_cam, query.T_world_cam),
+                              extras={"threads": torch.get_num_threads(),
+                                      "thread": threading.current_thread().name})
+
+    register("test-threads-probe")(ThreadsProbe)
+    before = torch.get_num_threads()
+    try:
+        with ViewerApp(seq_path, ref="0", query="1", method="test-threads-probe", features="gt", threads=2,
+                       port=0) as a:
+            assert torch.get_num_threads() == 2
+            worker = a.run()
+            assert worker.join(30) and worker.error is None
+            assert worker.result.extras == {"threads": 2, "thread": "nerfels-solve"}
+    finally:
+        _FACTORIES.pop("test-threads-probe")
+        torch.set_num_threads(before)
