@@ -11,6 +11,9 @@ first, by one rule: never NaN, infinite only where the default is)::
             ("lr", self.lr > 0, "> 0"),
         ])
 
+A config dataclass derives from :class:`Config` for ``replace``, ``to_dict``,
+``from_dict`` and ``preset`` (named presets from its class-level ``PRESETS``).
+
 Configs are stored (``torch.save``, JSON) as plain nested dicts: ``config_to_dict``
 writes nested configs as dicts and tuples as lists; ``config_from_dict`` reads them
 back, rebuilding nested configs and tuples from the field annotations and refusing
@@ -23,7 +26,7 @@ import dataclasses
 import functools
 import math
 import typing
-from typing import Any, Iterable, Mapping, TypeVar
+from typing import Any, ClassVar, Iterable, Mapping, TypeVar
 
 from nerfels.errors import ConfigError
 
@@ -112,4 +115,37 @@ def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
     return cls(**kwargs)
 
 
-__all__ = ["check_fields", "check_floats", "float_problem", "config_to_dict", "config_from_dict"]
+class Config:
+    """Base of the frozen config dataclasses: what each of them offers, written once.
+
+    A subclass sets ``PRESETS`` (name -> the fields that differ from the defaults; its
+    first entry is listed first in errors) and ``PRESET_KIND`` (the word naming its
+    presets in errors: ``"unknown decoder preset 'x'; expected one of paper, cpu"``).
+    """
+
+    PRESETS: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
+    PRESET_KIND: ClassVar[str] = "config"
+
+    @classmethod
+    def preset(cls: type[C], name: str, **overrides: Any) -> C:
+        """The preset ``name`` (``PRESETS``) with field ``overrides``; ConfigError naming
+        the presets if ``name`` is none of them."""
+        if name not in cls.PRESETS:
+            raise ConfigError(f"unknown {cls.PRESET_KIND} preset {name!r}; expected one of {', '.join(cls.PRESETS)}")
+        return cls(**{**cls.PRESETS[name], **overrides})
+
+    def replace(self: C, **changes: Any) -> C:
+        """A copy with ``changes`` (checked again by ``__post_init__``)."""
+        return dataclasses.replace(self, **changes)
+
+    def to_dict(self) -> dict:
+        """:func:`config_to_dict` of this config."""
+        return config_to_dict(self)
+
+    @classmethod
+    def from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
+        """:func:`config_from_dict` into this class."""
+        return config_from_dict(cls, d)
+
+
+__all__ = ["Config", "check_fields", "check_floats", "float_problem", "config_to_dict", "config_from_dict"]

@@ -42,7 +42,6 @@ and MLP renders (PSNR) and baked pose gradients with finite differences.
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 from typing import Literal, Sequence
 
@@ -50,6 +49,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.render.decoder import RadianceField
 from nerfels.render.volume import RenderConfig, RenderResult, render_nerfels
@@ -58,7 +58,7 @@ COLOUR_MODES = ("fixed", "per_voxel")
 
 
 @dataclass(frozen=True)
-class BakeConfig:
+class BakeConfig(Config):
     """How a Nerfel's field is baked (module docstring).
 
     Attributes:
@@ -88,17 +88,9 @@ class BakeConfig:
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ConfigError(f"BakeConfig.chunk must be an integer >= 1, got {self.chunk!r}")
 
-    @staticmethod
-    def preset(name: str) -> "BakeConfig":
-        """``"cpu"`` (default): 32^3, fixed direction; ``"fine"``: 48^3, fixed direction."""
-        if name == "cpu":
-            return BakeConfig()
-        if name == "fine":
-            return BakeConfig(resolution=48)
-        raise ConfigError(f"unknown bake preset {name!r}; expected one of 'cpu', 'fine'")
-
-    def replace(self, **changes) -> "BakeConfig":
-        return dataclasses.replace(self, **changes)
+    # ``"cpu"`` (default): 32^3, fixed direction; ``"fine"``: 48^3, fixed direction.
+    PRESETS = {"cpu": {}, "fine": {"resolution": 48}}
+    PRESET_KIND = "bake"
 
 
 @dataclass(frozen=True, eq=False)

@@ -27,7 +27,6 @@ is shared by many samples be multiplied once and broadcast.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from dataclasses import dataclass
 from typing import Literal, Protocol
@@ -36,12 +35,13 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
+from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.render.encoding import encoding_dim, positional_encoding
 
 
 @dataclass(frozen=True)
-class DecoderConfig:
+class DecoderConfig(Config):
     """Sizes and activations of the Nerfel decoder (every size is a field).
 
     Attributes:
@@ -93,30 +93,23 @@ class DecoderConfig:
     def dir_encoding_dim(self) -> int:
         return encoding_dim(3, self.n_freqs_dir, self.include_input)
 
-    @staticmethod
-    def preset(name: str) -> "DecoderConfig":
-        """``"paper"``: NeRF's MLP (8 x 256, skip after layer 4, 128-wide view layer, two
-        networks, ReLU density) with ``d_c = 64``, ``L_x = 10``, ``L_phi = 4``.
-        ``"cpu"`` (the default): 4 x 64 with a skip after layer 2, 32-wide view layer, one
-        shared network, softplus density (36k parameters).
-
-        The `cpu` sizes (with ``RenderConfig.preset("cpu")``'s 32 coarse samples, no fine
-        pass, and 512-ray batches) were chosen by measurement: an equal-wall-time sweep on
-        the mined HoloLens set (``scripts/results_train.sh``, step 1; 90 s each, one torch
-        thread, same seed and held-out crops, load average 5-7 on 2 cores).  Masked val
-        PSNR (dB) / steps per second: 4x128 32+32 fine-over-coarse (the old preset) 11.45 /
-        0.8; 4x128 32+16 11.62 / 2.1; 4x128 32 11.63 / 2.5; 4x64 32 11.54 / 5.8; 4x64 16+16
-        11.66 / 3.6; 4x64 32 at 512 rays 11.70 / 10.0 (the winner; the spread is small at
-        this length, the training-batch PSNR 13.4 vs 11.2 for the old preset is not)."""
-        if name == "paper":
-            return DecoderConfig(width=256, depth=8, skips=(4,), view_width=128, density_activation="relu",
-                                 separate_fine=True)
-        if name == "cpu":
-            return DecoderConfig()
-        raise ConfigError(f"unknown decoder preset {name!r}; expected one of 'paper', 'cpu'")
-
-    def replace(self, **changes) -> "DecoderConfig":
-        return dataclasses.replace(self, **changes)
+    # ``"paper"``: NeRF's MLP (8 x 256, skip after layer 4, 128-wide view layer, two
+    # networks, ReLU density) with ``d_c = 64``, ``L_x = 10``, ``L_phi = 4``.
+    # ``"cpu"`` (the default): 4 x 64 with a skip after layer 2, 32-wide view layer, one
+    # shared network, softplus density (36k parameters).
+    #
+    # The `cpu` sizes (with ``RenderConfig.preset("cpu")``'s 32 coarse samples, no fine
+    # pass, and 512-ray batches) were chosen by measurement: an equal-wall-time sweep on
+    # the mined HoloLens set (``scripts/results_train.sh``, step 1; 90 s each, one torch
+    # thread, same seed and held-out crops, load average 5-7 on 2 cores).  Masked val
+    # PSNR (dB) / steps per second: 4x128 32+32 fine-over-coarse (the old preset) 11.45 /
+    # 0.8; 4x128 32+16 11.62 / 2.1; 4x128 32 11.63 / 2.5; 4x64 32 11.54 / 5.8; 4x64 16+16
+    # 11.66 / 3.6; 4x64 32 at 512 rays 11.70 / 10.0 (the winner; the spread is small at
+    # this length, the training-batch PSNR 13.4 vs 11.2 for the old preset is not).
+    PRESETS = {"paper": {"width": 256, "depth": 8, "skips": (4,), "view_width": 128, "density_activation": "relu",
+                         "separate_fine": True},
+               "cpu": {}}
+    PRESET_KIND = "decoder"
 
 
 class RadianceField(Protocol):

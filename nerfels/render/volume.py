@@ -37,12 +37,12 @@ points but not the weights), shaded together with the coarse ones by the fine ne
 
 from __future__ import annotations
 
-import dataclasses
 from dataclasses import dataclass
 
 import torch
 from torch import Tensor
 
+from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.geometry.se3 import rotate_vectors, transform_points
 from nerfels.render.decoder import RadianceField
@@ -50,7 +50,7 @@ from nerfels.render.sampling import bin_edges, intersect_sphere, sample_interval
 
 
 @dataclass(frozen=True)
-class RenderConfig:
+class RenderConfig(Config):
     """How Nerfels are sampled and composited.
 
     Attributes:
@@ -89,21 +89,13 @@ class RenderConfig:
         """Samples per pair shaded by the fine pass."""
         return self.n_fine + (self.n_coarse if self.fine_includes_coarse else 0)
 
-    @staticmethod
-    def preset(name: str) -> "RenderConfig":
-        """``"paper"``: 64 coarse + 128 fine samples, noise std 0.2, r_s = 0.3 m.
-        ``"cpu"`` (the default): 32 stratified samples, no fine pass -- measured best at
-        equal wall time on the CPU with the `cpu` decoder (``DecoderConfig.preset``
-        gives the numbers): a fine pass doubles or triples the shaded samples per ray for
-        no measurable gain in validation PSNR at the same training time."""
-        if name == "paper":
-            return RenderConfig(n_coarse=64, n_fine=128)
-        if name == "cpu":
-            return RenderConfig()
-        raise ConfigError(f"unknown render preset {name!r}; expected one of 'paper', 'cpu'")
-
-    def replace(self, **changes) -> "RenderConfig":
-        return dataclasses.replace(self, **changes)
+    # ``"paper"``: 64 coarse + 128 fine samples, noise std 0.2, r_s = 0.3 m.
+    # ``"cpu"`` (the default): 32 stratified samples, no fine pass -- measured best at
+    # equal wall time on the CPU with the `cpu` decoder (``DecoderConfig.preset``
+    # gives the numbers): a fine pass doubles or triples the shaded samples per ray for
+    # no measurable gain in validation PSNR at the same training time.
+    PRESETS = {"paper": {"n_coarse": 64, "n_fine": 128}, "cpu": {}}
+    PRESET_KIND = "render"
 
 
 @dataclass(frozen=True)
