@@ -14,15 +14,16 @@ guide): a recording sink logs the scene (``run.matches``, ``run.nerfel_radius``)
 the solver's first event, the viewer runs ``estimate`` in a worker thread.
 
 ``MethodSpec.T_query_ref_init`` starts a refining method at a given pose instead of at
-PnP (``FixedInitialPose``, the viewer's dragged gizmo); ``prepare_pair(...,
-match_once=True)`` matches the pair once and has the method solve with exactly those
-matches (``KnownMatches``), so a recording's keypoints are the solver's.  Both replace
-the method's ``pnp`` stage (or its matcher) here, and only here, after
-``nerfels.methods.get_method`` has built it.
+PnP (``MethodContext.initial_pose``: a ``FixedInitialPose`` stage, the viewer's dragged
+gizmo); ``prepare_pair(..., match_once=True)`` matches the pair once and has the method
+solve with exactly those matches (``MethodContext.matcher``: a ``MatchOnce`` stage), so a
+recording's keypoints are the solver's.  Both are stages the method is built with
+(``nerfels.methods.stages``); nothing here touches a built method.
 """
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence as TypingSequence
@@ -31,11 +32,11 @@ import numpy as np
 
 from nerfels.data.frame import Frame, Sequence
 from nerfels.data.pairs import pair_seed
-from nerfels.errors import ConfigError
 from nerfels.features.base import PairMatches
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.methods import Method, MethodContext, PoseResult, get_method
-from nerfels.methods.pnp import InitialPoseOverride, PnPStages
+from nerfels.methods.pnp import FixedInitialPose  # noqa: F401  (re-exported: what T_query_ref_init builds)
+from nerfels.methods.stages import MatchOnce
 
 
 @dataclass(frozen=True, eq=False)
@@ -96,48 +97,17 @@ class MethodSpec:
     T_query_ref_init: np.ndarray | None = None  # [4, 4]
 
 
-class FixedInitialPose(InitialPoseOverride):
-    """A ``pnp`` stage whose ``solve`` reports ``T_query_ref_init`` as its pose: the
-    refining method then starts there, with PnP's matches and inliers (its Nerfels'
-    query pixels are chosen at that pose, as they would be at the PnP pose)."""
-
-    def __init__(self, pnp, T_query_ref_init: np.ndarray):  # [4, 4]
-        T = np.asarray(T_query_ref_init, np.float64)
-        if T.shape != (4, 4) or not np.isfinite(T).all():
-            raise ConfigError(f"initial pose must be a finite [4, 4] matrix, got shape {T.shape}")
-        super().__init__(pnp)
-        self.T = T
-
-    def initial_pose(self, stages: PnPStages) -> np.ndarray:  # [4, 4]
-        return self.T.copy()
-
-
-class KnownMatches:
-    """A feature pipeline handing out matches computed once (``prepare_pair(...,
-    match_once=True)``), so nothing is matched twice."""
-
-    def __init__(self, pipeline, matches: PairMatches):
-        self.pipeline, self.matches = pipeline, matches
-        self.name = getattr(pipeline, "name", "features")
-
-    def extract(self, frame: Frame):
-        return self.pipeline.extract(frame)
-
-    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
-        return self.matches
-
-
-def build_method(spec: MethodSpec) -> Method:
-    """The registered method of ``spec`` (``get_method``), starting from
-    ``spec.T_query_ref_init`` when given; ConfigError for a method without a PnP stage
-    to start from it."""
-    method = get_method(spec.name, spec.context)
+def build_method(spec: MethodSpec, matcher=None) -> Method:
+    """The registered method of ``spec`` (``get_method``), built to start from
+    ``spec.T_query_ref_init`` when given (``MethodContext.initial_pose``; ConfigError for
+    a method without a PnP stage to start from it) and to match with ``matcher`` (a
+    ``nerfels.methods.stages.MatcherStage``) when given."""
+    context = spec.context
     if spec.T_query_ref_init is not None:
-        if not hasattr(method, "pnp"):
-            raise ConfigError(f"method {spec.name!r} has no PnP stage to start from a given initial pose; "
-                              "use a refining method (nerfels, planar, colour)")
-        method.pnp = FixedInitialPose(method.pnp, spec.T_query_ref_init)
-    return method
+        context = dataclasses.replace(context, initial_pose=spec.T_query_ref_init)
+    if matcher is not None:
+        context = dataclasses.replace(context, matcher=matcher)
+    return get_method(spec.name, context)
 
 
 @dataclass(frozen=True, eq=False)
@@ -169,18 +139,17 @@ class PairRun:
 
 
 def prepare_pair(pair: Pair, spec: MethodSpec, match_once: bool = False) -> PairRun:
-    """Build ``spec``'s method for ``pair``; with ``match_once`` match the pair now with
-    the method's PnP stage (same seed as its ``solve``) and make that stage hand out
-    these matches, kept as ``PairRun.matches`` (None for a method without a PnP stage)."""
-    method = build_method(spec)
+    """Build ``spec``'s method for ``pair``; with ``match_once`` build it with a
+    ``MatchOnce`` matcher stage and match the pair now (the seed its PnP stage matches
+    with, ``pair_seed(context.seed, ...)``), so its ``solve`` hands out these matches,
+    kept as ``PairRun.matches`` (None for a method without a PnP stage)."""
+    once = MatchOnce() if match_once else None
+    method = build_method(spec, matcher=once)
     matches = None
-    pnp = getattr(method, "pnp", None)
-    if match_once and pnp is not None and hasattr(pnp, "pipeline"):
-        rng = np.random.default_rng(pair_seed(pnp.seed, pair.ref.name, pair.query.name))
-        matches = pnp.pipeline.match_pair(pair.ref, pair.query, rng)
-        pnp.pipeline = KnownMatches(pnp.pipeline, matches)
+    if once is not None and once.pipeline is not None:  # the method built a PnP stage on it
+        rng = np.random.default_rng(pair_seed(spec.context.seed, pair.ref.name, pair.query.name))
+        matches = once.match_pair(pair.ref, pair.query, rng)
     return PairRun(pair, spec, method, matches)
 
 
-__all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "PairRun", "prepare_pair", "FixedInitialPose",
-           "KnownMatches"]
+__all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "PairRun", "prepare_pair", "FixedInitialPose"]

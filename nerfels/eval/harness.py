@@ -55,7 +55,7 @@ import traceback
 from collections.abc import Callable
 from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from multiprocessing import get_context
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
@@ -142,12 +142,16 @@ class PairEvaluator:
     def __init__(self, sequence, method_name: str, context: MethodContext, match_cache: str | Path | None = None):
         self.sequence = sequence
         self.context = context
-        self.method = get_method(method_name, context)
-        self.cached = None
-        if match_cache is not None:
-            from nerfels.eval.match_cache import MatchCache, attach_match_cache
+        self.cache = None
+        if match_cache is not None:  # the method is built with the cache as its matcher stage
+            from nerfels.eval.match_cache import MatchCache
 
-            self.cached = attach_match_cache(self.method, MatchCache(match_cache))
+            self.cache = MatchCache(match_cache)
+            context = replace(context, matcher=self.cache)
+        self.method = get_method(method_name, context)
+        if self.cache is not None and not self.cache.pipelines:
+            raise ConfigError(f"--match-cache: method {method_name!r} has no PnP feature-matching stage whose "
+                              "matches could be cached")
 
     def evaluate(self, ref_name: str, query_name: str, sequence=None) -> dict:
         """The JSON record of one pair of ``sequence`` (default: the evaluator's; see
@@ -160,8 +164,8 @@ class PairEvaluator:
         t_load = time.perf_counter() - t0
         tb = None
         t1 = time.perf_counter()
-        if self.cached is not None:
-            self.cached.last_hit = None
+        if self.cache is not None:
+            self.cache.last_hit = None
         try:
             result = self.method.estimate(ref, query)
             if not isinstance(result, PoseResult):
@@ -186,8 +190,8 @@ class PairEvaluator:
         )
         if tb is not None:
             rec["traceback"] = tb
-        if self.cached is not None and self.cached.last_hit is not None:
-            rec["match_cache"] = "hit" if self.cached.last_hit else "miss"
+        if self.cache is not None and self.cache.last_hit is not None:
+            rec["match_cache"] = "hit" if self.cache.last_hit else "miss"
         if result.T_query_ref_init is not None:
             t0_err, r0_err = pose_errors_np(result.T_query_ref_init, T_gt)
             rec.update(t_err_init_m=jsonable(t0_err), r_err_init_deg=jsonable(r0_err))

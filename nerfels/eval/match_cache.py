@@ -3,7 +3,8 @@
 Learned presets (``disk``, ``aliked+lightglue``) spend 10-20 s per pair on the CPU
 extracting and matching, and every method that starts from PnP (``pnp``, ``nerfels``,
 ``colour``, ``planar``, ...) recomputes exactly the same matches.  ``nerfels eval
---match-cache DIR`` (``run_evaluation(..., match_cache=DIR)``) wraps the method's
+--match-cache DIR`` (``run_evaluation(..., match_cache=DIR)``) builds the method with
+the ``MatchCache`` as its matcher stage (``MethodContext.matcher``), which wraps the
 feature pipeline in a ``CachedPipeline``: the first run of a pair writes
 ``DIR/<key>.npz``, later runs -- of any method -- read it back.
 
@@ -122,11 +123,15 @@ def _restore_rng(rng: np.random.Generator, state: Any) -> None:
 
 
 class MatchCache:
-    """A folder of cached matches (module docstring for the key and guarantees).
+    """A folder of cached matches (module docstring for the key and guarantees), and the
+    matcher stage (``nerfels.methods.stages.MatcherStage``) that reads and writes it.
 
     Attributes:
         root: the folder (created on first write).
         hits, misses: counts since construction (this process only).
+        last_hit: whether the latest ``match_pair`` through it came from the folder
+            (None before any, or after the caller reset it).
+        pipelines: the ``CachedPipeline``s ``wrap`` made (empty: no PnP stage used it).
     """
 
     def __init__(self, root: str | Path):
@@ -135,6 +140,14 @@ class MatchCache:
             raise ConfigError(f"match cache {self.root}: exists and is not a folder")
         self.hits = 0
         self.misses = 0
+        self.last_hit: bool | None = None
+        self.pipelines: list[CachedPipeline] = []
+
+    def wrap(self, pipeline: FeaturePipeline) -> "CachedPipeline":
+        """The matcher stage: ``pipeline``'s matches through this cache."""
+        cached = CachedPipeline(pipeline, self)
+        self.pipelines.append(cached)
+        return cached
 
     def path(self, key: str) -> Path:
         return self.root / f"{key}.npz"
@@ -201,35 +214,13 @@ class CachedPipeline:
             matches, rng_after = found
             _restore_rng(rng, rng_after)
             self.cache.hits += 1
-            self.last_hit = True
+            self.last_hit = self.cache.last_hit = True
             return matches
         matches = self.pipeline.match_pair(ref, query, rng)
         self.cache.store(key, matches, _rng_state(rng))
         self.cache.misses += 1
-        self.last_hit = False
+        self.last_hit = self.cache.last_hit = False
         return matches
 
 
-def attach_match_cache(method: Any, cache: MatchCache) -> CachedPipeline:
-    """Wrap the feature pipeline of ``method``'s PnP stage in a ``CachedPipeline``.
-
-    ``method`` is a ``PnPMethod`` or a method holding one as ``.pnp`` (every refining
-    method: ``nerfels``, ``colour``, ``planar``, ``simulated``), possibly inside a
-    wrapper that holds it as ``.pnp`` in turn (``init_perturb_m``'s ``PerturbedPnP``).  Raises ConfigError for
-    a method without such a stage: there is nothing to cache.
-    """
-    from nerfels.methods.pnp import PnPMethod
-
-    stage = method if isinstance(method, PnPMethod) else getattr(method, "pnp", None)
-    while stage is not None and not isinstance(stage, PnPMethod):  # a wrapped stage, e.g. refine.PerturbedPnP
-        stage = getattr(stage, "pnp", None)
-    if not isinstance(stage, PnPMethod):
-        raise ConfigError(f"--match-cache: method {getattr(method, 'name', type(method).__name__)!r} has no "
-                          "PnP feature-matching stage whose matches could be cached")
-    if isinstance(stage.pipeline, CachedPipeline):
-        return stage.pipeline
-    stage.pipeline = CachedPipeline(stage.pipeline, cache)
-    return stage.pipeline
-
-
-__all__ = ["CACHE_VERSION", "MatchCache", "CachedPipeline", "attach_match_cache", "match_key"]
+__all__ = ["CACHE_VERSION", "MatchCache", "CachedPipeline", "match_key"]

@@ -12,12 +12,15 @@ from __future__ import annotations
 
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Protocol, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence
 
 import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
+
+if TYPE_CHECKING:  # stages.py builds on this module
+    from nerfels.methods.stages import MatcherStage
 
 
 @dataclass(frozen=True)
@@ -30,6 +33,15 @@ class MethodContext:
         model_path: a trained model file, for methods that need one.
         seed: base seed; the harness derives one per pair from it and the pair's names.
         options: method-specific options from the command line (name -> value).
+        matcher: where a PnP-based method's matches come from
+            (``nerfels.methods.stages.MatcherStage``: a match cache, matches computed
+            once, a given matcher); None: the feature preset itself.
+        initial_pose: ``[4, 4]`` ``T_query_ref`` a refining method starts from instead of
+            the PnP pose (``FixedInitialPose``); None: PnP.  ``pnp`` refuses one.
+
+    ``matcher`` and ``initial_pose`` are consumed when the method is built
+    (``nerfels.methods.pnp.make_pnp_stage``); they are not part of a run's written
+    config (``nerfels.eval.harness.run_config`` lists what is) nor of equality.
     """
 
     features: str = "sift"
@@ -37,6 +49,8 @@ class MethodContext:
     model_path: Path | None = None
     seed: int = 0
     options: dict[str, Any] = field(default_factory=dict)
+    matcher: MatcherStage | None = field(default=None, compare=False)
+    initial_pose: np.ndarray | None = field(default=None, compare=False)  # [4, 4]
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:
@@ -91,6 +105,9 @@ class PoseResult:
 
 
 class Method(Protocol):
+    """What the harness, the pipeline and the viewer call.  Methods built on PnP derive
+    from ``nerfels.methods.stages.PnPBasedMethod`` (their stages composed at build time)."""
+
     name: str
 
     def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult: ...

@@ -65,8 +65,9 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid, transform_points_np
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.base import MethodContext
 from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.stages import PairFailed, PnPBasedMethod
 
 STAGE = "dense"
 # Open3D's weight of the depth term in the hybrid energy (RGBDOdometryJacobian.cpp).
@@ -248,7 +249,7 @@ _OWN = {f.name: f.default for f in dataclasses.fields(DenseConfig)}
 _PERTURB = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}  # as nerfels.methods.refine's options
 
 
-class DenseMethod:
+class DenseMethod(PnPBasedMethod):
     """PnP -> Open3D's dense RGB-D odometry (module docstring).
 
     Args:
@@ -262,21 +263,18 @@ class DenseMethod:
     def __init__(self, pnp: PnPMethod, config: DenseConfig = DenseConfig()):
         self.pnp, self.config = pnp, config
 
-    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
-        """``T_query_ref`` for one pair; ``observers`` see the ``dense`` stage."""
-        st = self.pnp.solve(ref, query)
-        common = st.result_fields()
-        seconds, extras = common["seconds"], common["extras"]
-        if not st.pnp.ok:
-            return PoseResult.failed(st.pnp.reason, **common)
+    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
+                   extras: dict) -> np.ndarray:  # [4, 4]
+        """``T_query_ref`` from the PnP stage's output ``st`` (``PnPBasedMethod.estimate``);
+        ``observers`` see the ``dense`` stage."""
         try:
             res = refine_dense(ref, query, st.pnp.T_query_ref, self.config, observers)
         except ValueError as exc:  # frames Open3D cannot take (different cameras, skew)
-            return PoseResult.failed(f"dense: {exc}", **common)
+            raise PairFailed(f"dense: {exc}") from None
         seconds.update(dense=res.seconds)
         extras.update(loss_initial=res.loss_initial, loss_final=res.loss_final, dense=res.summary(),
                       information=res.information, dense_config=self.config.to_dict())
-        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+        return res.T_query_ref
 
 
 def split_options(options: dict[str, Any]) -> tuple[DenseConfig, dict[str, float], dict[str, Any]]:
@@ -301,12 +299,7 @@ def make_dense(context: MethodContext) -> DenseMethod:
     """Factory for ``get_method("dense", context)`` (module docstring for the options)."""
     _open3d()  # a missing Open3D fails when the method is built, not on the first pair
     config, perturb, rest = split_options(dict(context.options))
-    pnp = make_pnp_stage(STAGE, context, rest, [*_OWN, *_PERTURB])
-    if any(perturb.values()):
-        from nerfels.methods.refine import PerturbedPnP
-
-        pnp = PerturbedPnP(pnp, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))
-    return DenseMethod(pnp, config)
+    return DenseMethod(make_pnp_stage(STAGE, context, rest, [*_OWN, *_PERTURB], perturb), config)
 
 
 __all__ = ["DenseConfig", "DenseMethod", "DenseResult", "LAMBDA_HYBRID_DEPTH", "STAGE", "hybrid_energy",

@@ -79,8 +79,9 @@ from nerfels._config import check_fields
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult, load_method_model
+from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.stages import PairFailed, PnPBasedMethod
 
 STAGE = "inerf"
 KEYPOINT_SOURCES = ("detected", "matched")
@@ -350,7 +351,7 @@ def _load(path: Path | None):
                              "`nerfels train-scene`; MethodContext.model_path)")
 
 
-class InerfMethod:
+class InerfMethod(PnPBasedMethod):
     """PnP -> interest regions -> iNeRF on a scene NeRF (module docstring).
 
     Args:
@@ -370,17 +371,14 @@ class InerfMethod:
             render = render.replace(n_fine=config.render_fine)
         self.render_config = render.replace(density_noise_std=0.0)
 
-    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
-        """``T_query_ref`` for one pair; ``observers`` see the ``inerf`` stage."""
-        st = self.pnp.solve(ref, query)
-        common = st.result_fields()
-        seconds, extras = common["seconds"], common["extras"]
-        if not st.pnp.ok:
-            return PoseResult.failed(st.pnp.reason, **common)
+    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
+                   extras: dict) -> np.ndarray:  # [4, 4]
+        """``T_query_ref`` from the PnP stage's output ``st`` (``PnPBasedMethod.estimate``);
+        ``observers`` see the ``inerf`` stage."""
         T_wr = np.asarray(ref.T_world_cam, np.float64)
         if T_wr.shape != (4, 4) or not np.isfinite(T_wr).all():
-            return PoseResult.failed("the reference frame has no pose: iNeRF needs it to place the query in the "
-                                     "scene NeRF's world frame", **common)
+            raise PairFailed("the reference frame has no pose: iNeRF needs it to place the query in the "
+                             "scene NeRF's world frame")
         t0 = time.perf_counter()
         m = st.matches
         xy = m.xy_query if self.keypoints == "matched" else m.kp_query.xy
@@ -397,7 +395,7 @@ class InerfMethod:
                       loss_final=summary["loss_final"], n_interest_pixels=int(interest.sum()),
                       inerf={"status": res.status, "message": res.message}, inerf_config=self.config.to_dict(),
                       keypoints=self.keypoints, render_config=dataclasses.asdict(self.render_config))
-        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+        return res.T_query_ref
 
 
 @register("inerf")

@@ -46,7 +46,8 @@ import numpy as np
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.base import MethodContext
+from nerfels.methods.stages import PairFailed
 from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, load_nerfel_model
 from nerfels.methods.refine import split_and_make_pnp
 
@@ -146,18 +147,14 @@ class KnownNerfelsMethod(NerfelsMethod):
             raise ConfigError(f"nerfels-known option 'visible_depth_tol': expected a number > 0 (metres), got {tol!r}")
         self.depth_tol = tol
 
-    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
-        """Refined ``T_query_ref`` for one pair with the training Nerfels; ``observers``
-        see ``refine``."""
+    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
+                   extras: dict) -> np.ndarray:  # [4, 4]
+        """Refined ``T_query_ref`` from the PnP stage's output ``st`` with the training
+        Nerfels (``PnPBasedMethod.estimate``); ``observers`` see ``refine``."""
         import torch
 
-        st = self.pnp.solve(ref, query)
-        common = st.result_fields()
-        seconds, extras = common["seconds"], common["extras"]
-        if not st.pnp.ok:
-            return PoseResult.failed(st.pnp.reason, **common)
         if ref.T_world_cam is None or not np.isfinite(ref.T_world_cam).all() or ref.depth is None:
-            return PoseResult.failed("nerfels-known needs the reference frame's pose and depth", **common)
+            raise PairFailed("nerfels-known needs the reference frame's pose and depth")
         from nerfels.geometry.camera import PinholeCamera
 
         t0 = time.perf_counter()
@@ -181,7 +178,7 @@ class KnownNerfelsMethod(NerfelsMethod):
             selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
             render_config=dataclasses.asdict(self.render), patch_options=self.options,
         )
-        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+        return res.T_query_ref
 
 
 @register("nerfels-known")

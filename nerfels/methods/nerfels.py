@@ -61,9 +61,10 @@ import numpy as np
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult, load_method_model
+from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.pnp import PnPMethod
 from nerfels.methods.refine import refine_from_pnp, split_and_make_pnp
+from nerfels.methods.stages import PnPBasedMethod
 
 RENDERERS = ("baked", "mlp")
 
@@ -120,7 +121,7 @@ def load_nerfel_model(path: Path | None, method: str = "nerfels"):
                              "a trained model: pass --model model.pt (MethodContext.model_path)")
 
 
-class NerfelsMethod:
+class NerfelsMethod(PnPBasedMethod):
     """PnP -> selection -> Nerfel inversion -> bake -> joint PnP + Nerfel photometric refinement.
 
     Args:
@@ -149,20 +150,17 @@ class NerfelsMethod:
             render = render.replace(n_fine=int(options["render_fine"]))
         self.render = render.replace(density_noise_std=0.0)
 
-    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
-        """Refined ``T_query_ref`` for one pair; ``observers`` see ``inversion`` (one
-        stage per Nerfel) and ``refine``."""
+    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
+                   extras: dict) -> np.ndarray:  # [4, 4]
+        """Refined ``T_query_ref`` from the PnP stage's output ``st``
+        (``PnPBasedMethod.estimate``); ``observers`` see ``inversion`` (one stage per
+        Nerfel) and ``refine``."""
         import torch
 
         from nerfels.geometry.camera import PinholeCamera
         from nerfels.solve.inversion import invert_keypoints
         from nerfels.solve.selection import select_keypoints
 
-        st = self.pnp.solve(ref, query)
-        common = st.result_fields()
-        seconds, extras = common["seconds"], common["extras"]
-        if not st.pnp.ok:
-            return PoseResult.failed(st.pnp.reason, **common)
         model, r = self.model, float(self.model.radius)
 
         # -- select: PnP inliers whose sphere is in front of the reference camera
@@ -216,7 +214,7 @@ class NerfelsMethod:
             patch_options=self.options,
             up_known=up is not None,
         )
-        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+        return res.T_query_ref
 
     def bake_and_refine(self, st, query: Frame, cam_query, codes: list, poses: list, observers: Sequence[Any] = ()):
         """Bake the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their ``T_ref_nerfel

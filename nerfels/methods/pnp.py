@@ -187,33 +187,20 @@ class PnPMethod:
 
 
 class InitialPoseOverride:
-    """A ``pnp`` stage whose ``solve`` reports another initial pose: the base of the
-    stage wrappers that move where a refining method starts (the ablations' perturbed
-    starts, the viewer's dragged pose) without touching the method.
+    """An initial-pose stage (``stages.InitialPoseStage``) that runs the wrapped stage and
+    reports another initial pose: the base of the stages that move where a refining
+    method starts (the ablations' perturbed starts, the viewer's dragged pose).
 
     ``solve`` runs the wrapped stage and, when PnP succeeded, replaces
     ``pnp.T_query_ref`` by ``initial_pose(stages)`` and ``extras`` by
     ``initial_extras(stages)``; a failed PnP is returned as it is (no inliers to refine
-    with: the pair fails as it would have).  The wrapped stage's ``pipeline`` (get and
-    set) and ``seed`` pass through, so whoever swaps the matcher (the match cache,
-    ``nerfels record``'s match-once) swaps the one ``solve`` uses.
+    with: the pair fails as it would have).  Composed by :func:`make_pnp_stage` when the
+    method is built; the matcher is the wrapped stage's, chosen then too.
     """
 
     def __init__(self, pnp):
         self.pnp = pnp
         self.name = getattr(pnp, "name", "pnp")
-
-    @property
-    def pipeline(self):
-        return self.pnp.pipeline
-
-    @pipeline.setter
-    def pipeline(self, value) -> None:
-        self.pnp.pipeline = value
-
-    @property
-    def seed(self) -> int:
-        return self.pnp.seed
 
     def initial_pose(self, stages: PnPStages) -> np.ndarray:  # [4, 4] T_query_ref
         raise NotImplementedError
@@ -228,9 +215,67 @@ class InitialPoseOverride:
         return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=self.initial_pose(st)),
                                    extras=self.initial_extras(st))
 
+
+# Mixed with the pair's seed so the perturbation's draw is independent of RANSAC's.
+_PERTURB_SALT = 0x9E7B
+
+
+class PerturbedPnP(InitialPoseOverride):
+    """The ``pnp`` stage with its pose moved by a seeded rigid motion of exactly
+    ``translation_m`` metres and ``rotation_deg`` degrees (the ``init_perturb_m`` /
+    ``init_perturb_deg`` options): ``perturb_pose(T, translation_m, rotation_deg, (pair
+    seed, salt))``, recorded in ``extras["init_perturbation"]`` with the unperturbed PnP
+    pose."""
+
+    def __init__(self, pnp: PnPMethod, translation_m: float, rotation_deg: float):
+        from nerfels.solve.joint import perturb_pose
+
+        perturb_pose(np.eye(4), translation_m, rotation_deg, 0)  # bad sizes fail here, not on the first pair
+        super().__init__(pnp)
+        self.translation_m, self.rotation_deg = float(translation_m), float(rotation_deg)
+
+    def initial_pose(self, stages) -> np.ndarray:
+        from nerfels.solve.joint import perturb_pose
+
+        return perturb_pose(stages.pnp.T_query_ref, self.translation_m, self.rotation_deg,
+                            (stages.seed, _PERTURB_SALT))
+
+    def initial_extras(self, stages) -> dict[str, Any]:
+        return {**stages.extras, "init_perturbation": {
+            "translation_m": self.translation_m, "rotation_deg": self.rotation_deg,
+            "T_query_ref_pnp": np.asarray(stages.pnp.T_query_ref).tolist()}}
+
+
+class FixedInitialPose(InitialPoseOverride):
+    """A ``pnp`` stage whose ``solve`` reports ``T_query_ref_init`` as its pose
+    (``MethodContext.initial_pose``): the refining method then starts there, with PnP's
+    matches and inliers (its Nerfels' query pixels are chosen at that pose, as they would
+    be at the PnP pose)."""
+
+    def __init__(self, pnp, T_query_ref_init: np.ndarray):  # [4, 4]
+        T = np.asarray(T_query_ref_init, np.float64)
+        if T.shape != (4, 4) or not np.isfinite(T).all():
+            raise ConfigError(f"initial pose must be a finite [4, 4] matrix, got shape {T.shape}")
+        super().__init__(pnp)
+        self.T = T
+
+    def initial_pose(self, stages: PnPStages) -> np.ndarray:  # [4, 4]
+        return self.T.copy()
+
+
 @register("pnp")
 def make_pnp(context: MethodContext) -> PnPMethod:
-    """Factory for ``get_method("pnp", context)``."""
+    """Factory for ``get_method("pnp", context)``: the stage alone, matching with
+    ``context.matcher``'s pipeline; ConfigError for ``context.initial_pose`` (PnP has no
+    initial pose to start from)."""
+    if context.initial_pose is not None:
+        raise ConfigError("method 'pnp' has no PnP stage to start from a given initial pose; "
+                          "use a refining method (nerfels, planar, colour)")
+    return _pnp_method(context)
+
+
+def _pnp_method(context: MethodContext) -> PnPMethod:
+    """The ``PnPMethod`` of ``context``'s features, options, seed and matcher."""
     from nerfels.features import get_config, get_features  # presets import heavy libraries lazily
 
     pnp_config, lift_config, feat_kw = _split_options(dict(context.options))
@@ -249,18 +294,29 @@ def make_pnp(context: MethodContext) -> PnPMethod:
             f"keypoint noise (e.g. 'gt'); preset {context.features!r} detects real keypoints"
         )
     pipeline = get_features(context.features, **feat_kw)
+    if context.matcher is not None:  # a match cache, matches computed once, a given matcher
+        pipeline = context.matcher.wrap(pipeline)
     return PnPMethod(pipeline, pnp_config, lift_config, seed=context.seed)
 
 
 def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
-                   own_options: Sequence[str]) -> PnPMethod:
-    """The PnP stage of a method built on this one: :func:`make_pnp` with the ``options``
-    the method did not take itself.  An option PnP does not know either is a ConfigError
-    that lists the method's ``own_options`` too."""
+                   own_options: Sequence[str], perturb: dict[str, float] | None = None):
+    """The initial-pose stage (``stages.InitialPoseStage``) of a method built on PnP,
+    composed once: the ``PnPMethod`` of ``context`` (its matcher ``context.matcher``)
+    with the ``options`` the method did not take itself; a ``PerturbedPnP`` around it
+    when ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero; a
+    ``FixedInitialPose`` outermost for ``context.initial_pose``.  An option PnP does not
+    know either is a ConfigError that lists the method's ``own_options`` too."""
     try:
-        return make_pnp(dataclasses.replace(context, options=options))
+        stage = _pnp_method(dataclasses.replace(context, options=options))
     except ConfigError as exc:
         if str(exc).startswith(_UNKNOWN_OPTION):
             raise ConfigError(f"{method}: {exc}; or one of the {method} method's own options: "
                               f"{', '.join(own_options)}") from None
         raise
+    perturb = perturb or {}
+    if any(perturb.values()):  # off by default: the plain PnP stage, untouched
+        stage = PerturbedPnP(stage, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))
+    if context.initial_pose is not None:
+        stage = FixedInitialPose(stage, context.initial_pose)
+    return stage

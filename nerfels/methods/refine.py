@@ -38,6 +38,10 @@ Options (``context.options``; strings from a command line are converted):
   is the method's ``T_query_ref_init`` (the harness's ``t_err_init_m`` /
   ``r_err_init_deg`` measure it) and ``extras["init_perturbation"]`` records the sizes
   and the unperturbed PnP pose;
+- ``blur_sigmas`` (``JointConfig.blur_sigmas``; ``"4,2,1,0"``: Gaussian blurs in
+  pixels, coarse to fine; default none): the refinement runs once per level on the
+  query and reference images blurred alike by ``nerfels.solve.blur.blur_rgb``, the
+  patch model rebuilt from the blurred reference (``RefineMethod.level_inputs``);
 - ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection;
 - the method's own patch options (``colour``: ``footprint_radius``; ``planar``:
   ``patch_size``);
@@ -60,16 +64,17 @@ import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.methods.base import MethodContext, PoseResult
-from nerfels.methods.pnp import InitialPoseOverride, PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.base import MethodContext
+# PerturbedPnP lives beside the PnP stage now (make_pnp_stage composes it); imported here for its users
+from nerfels.methods.pnp import PerturbedPnP, PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.stages import PnPBasedMethod
 
 _JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
                   "reprojection", "returned", "solver", "weighting", "robust_photo", "robust_photo_scale",
-                  "sigma_px_min", "sigma_photo_min", "affine_brightness", "lm_damping", "lm_step_tol", "lm_cost_tol")
+                  "sigma_px_min", "sigma_photo_min", "affine_brightness", "lm_damping", "lm_step_tol", "lm_cost_tol",
+                  "blur_sigmas")
 # Initial-pose perturbation (ablations; module docstring): option -> default (0 = off).
 _PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
-# Mixed with the pair's seed so the perturbation's draw is independent of RANSAC's.
-_PERTURB_SALT = 0x9E7B
 
 
 @dataclass(frozen=True, eq=False)
@@ -113,6 +118,17 @@ def _parse_grid(value: Any, method: str) -> tuple[int, int]:
     return out  # type: ignore[return-value]
 
 
+def _parse_sigmas(value: Any, method: str) -> tuple[float, ...]:
+    """``"4,2,1,0"`` (or a sequence of numbers) -> ``(4.0, 2.0, 1.0, 0.0)``; ``""`` -> ``()``."""
+    parts = [p for p in value.split(",") if p.strip()] if isinstance(value, str) else list(value)
+    out = tuple(coerce_option("blur_sigmas", p, 0.0, method) for p in parts)  # numbers, never NaN
+    bad = [b for b in out if b < 0]
+    if bad:
+        raise ConfigError(f"{method} option 'blur_sigmas': Gaussian sigmas must be >= 0 pixels, got {bad[0]!r} "
+                          f"in {value!r}")
+    return out
+
+
 def split_refine_options(
     method: str, options: dict[str, Any], patch_defaults: dict[str, Any]
 ) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
@@ -129,6 +145,8 @@ def split_refine_options(
     for key, value in options.items():
         if key == "preset":
             preset = str(value)
+        elif key == "blur_sigmas":  # a list: before the scalar options' coercion
+            joint_kw[key] = _parse_sigmas(value, method)
         elif key in _JOINT_OPTIONS:
             joint_kw[key] = coerce_option(key, value, defaults[key], method)
         elif key == "n_select":
@@ -146,11 +164,13 @@ def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
     return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", *patch_defaults]
 
 
-def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=()):
+def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=(),
+                    level_inputs=None):
     """``refine_pose`` from a PnP stage's output (``PnPStages``) with the matches and the
     reprojection kernel the weighting calls for: ``paper``, the final inliers with
     ``joint``'s kernel; ``noise``, the matches the PnP solver's final refinement ran over
-    with its loss and scale (module docstring)."""
+    with its loss and scale (module docstring).  ``level_inputs``: ``refine_pose``'s, for
+    ``joint.blur_sigmas``."""
     from nerfels.solve.joint import refine_pose
 
     used, cfg = st.inliers, joint
@@ -158,34 +178,10 @@ def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, pa
         used = np.flatnonzero(st.lifted.valid)[st.pnp.refine_inliers]  # it indexes the valid-depth matches
         cfg = dataclasses.replace(joint, robust=st.pnp.refine_loss, robust_scale_px=st.pnp.refine_scale_px)
     return refine_pose(T_init, st.lifted.points[used], st.matches.xy_query[used], camera_query, query_image,
-                       patch_model, cfg, observers)
+                       patch_model, cfg, observers, level_inputs=level_inputs)
 
 
-class PerturbedPnP(InitialPoseOverride):
-    """The ``pnp`` stage with its pose moved by a seeded rigid motion (module docstring):
-    ``perturb_pose(T, translation_m, rotation_deg, (pair seed, salt))``, recorded in
-    ``extras["init_perturbation"]`` with the unperturbed PnP pose."""
-
-    def __init__(self, pnp: PnPMethod, translation_m: float, rotation_deg: float):
-        from nerfels.solve.joint import perturb_pose
-
-        perturb_pose(np.eye(4), translation_m, rotation_deg, 0)  # bad sizes fail here, not on the first pair
-        super().__init__(pnp)
-        self.translation_m, self.rotation_deg = float(translation_m), float(rotation_deg)
-
-    def initial_pose(self, stages) -> np.ndarray:
-        from nerfels.solve.joint import perturb_pose
-
-        return perturb_pose(stages.pnp.T_query_ref, self.translation_m, self.rotation_deg,
-                            (stages.seed, _PERTURB_SALT))
-
-    def initial_extras(self, stages) -> dict[str, Any]:
-        return {**stages.extras, "init_perturbation": {
-            "translation_m": self.translation_m, "rotation_deg": self.rotation_deg,
-            "T_query_ref_pnp": np.asarray(stages.pnp.T_query_ref).tolist()}}
-
-
-class RefineMethod:
+class RefineMethod(PnPBasedMethod):
     """PnP -> selection -> joint PnP + photometric refinement with one patch model.
 
     Args:
@@ -205,17 +201,28 @@ class RefineMethod:
         self.build_patches = build_patches
         self.patch_options = dict(patch_options)
 
-    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
-        """Refined ``T_query_ref`` for one pair; ``observers`` see the ``refine`` stage."""
+    def level_inputs(self, ref: Frame, query: Frame, chosen: SelectedKeypoints):
+        """``sigma -> (query image [3, H, W], patch model)`` with both frames' colours blurred
+        by ``sigma`` px through the one ``blur_rgb`` (``JointOptimizer``'s ``level_inputs``).
+        The blurred frames carry float colours in [0, 1], which ``image_tensor`` (what every
+        builder reads the colours through) takes like uint8."""
+        from nerfels.solve.blur import blur_rgb
+        from nerfels.solve.patches import image_tensor
+
+        def build(sigma: float):
+            ref_b = dataclasses.replace(ref, rgb=blur_rgb(ref.rgb, sigma))
+            query_b = dataclasses.replace(query, rgb=blur_rgb(query.rgb, sigma))
+            return image_tensor(query_b.rgb), self.build_patches(ref_b, query_b, chosen, self.patch_options)
+
+        return build
+
+    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
+                   extras: dict) -> np.ndarray:  # [4, 4]
+        """Refined ``T_query_ref`` from the PnP stage's output ``st``
+        (``PnPBasedMethod.estimate``); ``observers`` see the ``refine`` stage."""
         from nerfels.geometry.camera import PinholeCamera
         from nerfels.solve.patches import image_tensor
         from nerfels.solve.selection import select_keypoints
-
-        st = self.pnp.solve(ref, query)
-        common = st.result_fields()
-        seconds, extras = common["seconds"], common["extras"]
-        if not st.pnp.ok:
-            return PoseResult.failed(st.pnp.reason, **common)
 
         t0 = time.perf_counter()
         m = st.matches
@@ -228,8 +235,9 @@ class RefineMethod:
                                    cam_ref, cam_query)
         t1 = time.perf_counter()
         model = self.build_patches(ref, query, chosen, self.patch_options)
+        levels = self.level_inputs(ref, query, chosen) if self.joint.blur_sigmas else None
         res = refine_from_pnp(st, st.pnp.T_query_ref, self.joint, cam_query, image_tensor(query.rgb), model,
-                              observers)
+                              observers, levels)
         t2 = time.perf_counter()
         seconds.update(select=t1 - t0, refine=t2 - t1)
         extras.update(
@@ -243,19 +251,17 @@ class RefineMethod:
             selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
             patch_options=self.patch_options,
         )
-        return PoseResult(status="ok", T_query_ref=res.T_query_ref, T_query_ref_init=st.pnp.T_query_ref, **common)
+        return res.T_query_ref
 
 
 def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[str, Any]):
     """Split ``context.options`` into the refining method's own and the PnP stage's, and
-    build that PnP stage: ``(joint, selection, patch_options, pnp)`` (a ``PerturbedPnP``
-    when ``init_perturb_m`` or ``init_perturb_deg`` is set).  An option neither knows is
+    build that PnP stage (``make_pnp_stage``): ``(joint, selection, patch_options, pnp)``
+    (a ``PerturbedPnP`` when ``init_perturb_m`` or ``init_perturb_deg`` is set).  An option neither knows is
     a ConfigError listing both sets."""
     joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
     perturb = {k: coerce_option(k, rest.pop(k), d, name) for k, d in _PERTURB_OPTIONS.items() if k in rest}
-    pnp = make_pnp_stage(name, context, rest, refine_option_names(patch_defaults))
-    if any(perturb.values()):  # off by default: the plain PnP stage, untouched
-        pnp = PerturbedPnP(pnp, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))
+    pnp = make_pnp_stage(name, context, rest, refine_option_names(patch_defaults), perturb)
     return joint, selection, patch_options, pnp
 
 

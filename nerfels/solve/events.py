@@ -22,8 +22,11 @@ with three kinds of typed, frozen, CPU-side (numpy, detached from autograd) even
     ``reprojection_px`` (``[M]`` float64 pixel distance per keypoint, or None for
     stages without keypoints), ``patch_losses`` (``[P]`` float64 mean squared colour
     error per patch/Nerfel, NaN where its mask is empty), ``patch_counts`` (``[P]``
-    int64 mask pixels per patch), and the heavy fields, present only for observers
-    that asked for them through their ``wants`` set (else None):
+    int64 mask pixels per patch), ``damping`` / ``accepted`` (Levenberg-Marquardt
+    only), ``level`` (coarse-to-fine runs only: the index into the stage config's
+    ``blur_sigmas`` of the blur the step's loss was evaluated at), and the heavy fields,
+    present only for observers that asked for them through their ``wants`` set (else
+    None):
 
     - ``patches`` (``"patches"``): a ``PatchImages`` with, per patch ``p`` and patch
       sample ``(i, j)`` of the patch's ``h x w`` layout, ``uv [P, h, w, 2]`` the query
@@ -134,6 +137,9 @@ class StepState:
     # follows this state, and whether the step that led here was accepted.
     damping: float | None = None
     accepted: bool | None = None
+    # Coarse-to-fine runs only (JointConfig.blur_sigmas; None otherwise): the index of
+    # the blur level this step's loss was evaluated at.
+    level: int | None = None
 
 
 @dataclass(frozen=True, eq=False)

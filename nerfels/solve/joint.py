@@ -47,6 +47,22 @@ Never a NaN pose: a non-finite loss or gradient stops the run, and the result is
 lowest-loss finite iterate seen (at worst ``T_init``), with ``status = "fallback"`` and
 the reason in ``message``.
 
+Coarse to fine (``blur_sigmas``, e.g. ``(4, 2, 1, 0)``): the bilinear photometric
+gradient only sees about a pixel, so a start several pixels off stalls.  The run goes
+through one level per sigma, coarse to fine; at level ``l`` the query image and the
+patch model's own images are blurred by ``sigma_l`` pixels alike
+(``nerfels.solve.blur.blur_rgb``; the caller's ``level_inputs(sigma)`` gives both,
+level sigma 0 uses ``query_image`` and ``patch_model`` as given).  Each level starts at
+the pose the previous one ended at, with a fresh optimiser state (Adam's moments, LM's
+damping) and, under ``weighting=noise``, noise scales re-estimated at that pose (the
+blur lowers the colour noise).  Adam gives level ``l`` the updates up to
+``round(iters (l + 1) / L)`` (the learning-rate schedule runs on over the whole run);
+LM runs each level to convergence or ``iters`` iterations.  Step indices run on across
+levels (``StepState.level`` and ``history["level"]`` say which); losses of different
+levels are different objectives, so ``returned="best"`` and the fallback choose among
+the iterates of the level the run ended in.  ``()`` is one level on the images as given, the run
+without this option, bit for bit.
+
 Steps and observers: ``JointOptimizer`` does one update per ``step()`` (drivers may
 stop, inspect or resume); ``refine_pose`` runs it to the end.  Step ``k`` evaluates the
 loss at the pose before update ``k``; the evaluation at step ``iters`` gives the final
@@ -60,13 +76,13 @@ import dataclasses
 import math
 import time
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any, Callable, Sequence
 
 import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields
+from nerfels._config import check_fields, config_to_dict
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
@@ -131,6 +147,10 @@ class JointConfig:
         lm_step_tol: LM stops when the step's norm (rad / m) is below this.
         lm_cost_tol: LM stops when an accepted step lowers the cost by less than this
             fraction of it.
+        blur_sigmas: coarse-to-fine schedule (module docstring, "Coarse to fine"):
+            Gaussian blurs in pixels applied to the query image and to the images the
+            patch model predicts from, one level each, in this order (e.g. ``(4.0,
+            2.0, 1.0, 0.0)``); ``()`` (default): one level on the images as given.
     """
 
     iters: int = 200
@@ -153,6 +173,7 @@ class JointConfig:
     lm_damping: float = 1e-3
     lm_step_tol: float = 1e-10
     lm_cost_tol: float = 1e-10
+    blur_sigmas: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         checks = [
@@ -178,6 +199,10 @@ class JointConfig:
             ("lm_damping", math.isfinite(self.lm_damping) and self.lm_damping > 0, "a finite number > 0"),
             ("lm_step_tol", math.isfinite(self.lm_step_tol) and self.lm_step_tol >= 0, "a finite number >= 0"),
             ("lm_cost_tol", math.isfinite(self.lm_cost_tol) and self.lm_cost_tol >= 0, "a finite number >= 0"),
+            ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
+                isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
+                and math.isfinite(b) and b >= 0 for b in self.blur_sigmas),
+             "a tuple of finite numbers >= 0 (Gaussian sigmas in pixels, coarse to fine)"),
         ]
         check_fields(self, checks)
         if not self.reprojection and self.lambda_photo == 0:
@@ -196,7 +221,8 @@ class JointConfig:
         return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
 
     def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """The fields, JSON-ready (``blur_sigmas`` as a list, as JSON gives it back)."""
+        return config_to_dict(self)
 
 
 @dataclass(frozen=True, eq=False)
@@ -303,11 +329,16 @@ class JointOptimizer:
         config: a ``JointConfig``.
         observers: receive the stage's events (``nerfels.solve.events``).
         stage: the stage name in the events.
+        level_inputs: for ``config.blur_sigmas`` with a patch model: ``sigma ->
+            (query_image [3, H, W], patch_model)`` on both images blurred by ``sigma``
+            pixels (``nerfels.solve.blur.blur_rgb``), called once per level with
+            ``sigma > 0`` when the level begins.
     """
 
     def __init__(self, T_init, points_ref: np.ndarray, xy_query: np.ndarray, camera: PinholeCamera,
                  query_image: Tensor | None, patch_model: PatchModel | None, config: JointConfig = JointConfig(),
-                 observers: Sequence[Any] = (), stage: str = "refine"):
+                 observers: Sequence[Any] = (), stage: str = "refine",
+                 level_inputs: Callable[[float], tuple[Tensor, PatchModel]] | None = None):
         T0 = np.asarray(T_init.detach().cpu() if isinstance(T_init, Tensor) else T_init, dtype=np.float64)
         ok, why = is_rigid(T0, tol=1e-6)
         if not ok:
@@ -327,6 +358,9 @@ class JointOptimizer:
             if tuple(query_image.shape[1:]) != (camera.height, camera.width):
                 raise ValueError(f"refine_pose: query_image is {tuple(query_image.shape[1:])} (H, W) but the camera "
                                  f"is {camera.height}x{camera.width}")
+        if patch_model is not None and level_inputs is None and any(b > 0 for b in config.blur_sigmas):
+            raise ConfigError("JointConfig.blur_sigmas: blurred levels need level_inputs (the query image and the "
+                              "patch model on blurred images); this patch model cannot be rebuilt blurred")
         self.config = config
         self.camera = camera
         self.patch_model = patch_model
@@ -337,11 +371,24 @@ class JointOptimizer:
         self.xy = torch.from_numpy(xy)
         self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
         self.adam = Adam(self.xi)
+        self._T_base = self.T_init  # Adam's twist is on this pose (the level's start pose)
         # Eq. 3 as the paper writes it, evaluated by the original code (bit-identical Adam runs).
         self._plain = config.weighting == "paper" and config.robust_photo == "none" and not config.affine_brightness
         self.sigma_px = self.sigma_photo = 1.0
+        # Coarse-to-fine levels (module docstring): the images as given, the current level.
+        self._levels = tuple(float(b) for b in config.blur_sigmas)
+        self._level_inputs = level_inputs
+        self._given = (self.query_image, patch_model)
+        self.level = 0
+        self._level_start = 0  # the step the current level began at
+        self._level_log: list[dict] = []
+        self._lm_rejected = 0  # LM steps rejected in the levels before the current one
+        if self._levels:
+            self._set_level_images(0)
         if config.weighting == "noise":
             self.sigma_px, self.sigma_photo = self._noise_scales(self.T_init)
+        if self._levels:
+            self._log_level(0)
         # LM state: the current pose, its terms (with or without Jacobians), the damping.
         self._lm_T = self.T_init.clone()
         self._lm_terms: tuple[LossTerms, list[ResidualBlock]] | None = None
@@ -352,7 +399,8 @@ class JointOptimizer:
         self.emitter = Emitter(observers, int(config.emit_every))
         self.step_index = 0  # the next step to evaluate
         lm_keys = ("damping", "accepted") if config.solver == "lm" else ()
-        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys)}
+        level_keys = ("level",) if self._levels else ()
+        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys, *level_keys)}
         self._best = (math.inf, 0, T0.copy())  # (total, step, pose)
         self._stopped = ""  # fallback reason once a non-finite value appeared
         self._done = False
@@ -371,7 +419,52 @@ class JointOptimizer:
         """Current ``T_query_ref [4, 4]`` (differentiable in ``xi`` for Adam)."""
         if self.config.solver == "lm":
             return self._lm_T
-        return se3_exp(self.xi) @ self.T_init
+        return se3_exp(self.xi) @ self._T_base
+
+    # -- coarse-to-fine levels (module docstring) -------------------------------------------
+
+    def _set_level_images(self, level: int) -> None:
+        """Point the loss at level ``level``'s query image and patch model."""
+        sigma = self._levels[level]
+        self.query_image, self.patch_model = self._given
+        if sigma > 0 and self.patch_model is not None:  # without patches no term sees the images
+            image, model = self._level_inputs(sigma)
+            image = image.to(torch.float64)
+            if tuple(image.shape) != tuple(self._given[0].shape):
+                raise ValueError(f"refine_pose: level_inputs({sigma}) gave a query image of shape "
+                                 f"{tuple(image.shape)}, expected {tuple(self._given[0].shape)}")
+            self.query_image, self.patch_model = image, model
+
+    def _log_level(self, level: int) -> None:
+        entry = {"sigma": self._levels[level], "start_step": self._level_start}
+        if self.config.weighting == "noise":
+            entry.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo)
+        self._level_log.append(entry)
+
+    def _enter_level(self, level: int) -> None:
+        """Begin level ``level`` at the current pose: its images, a fresh optimiser state,
+        the noise scales re-estimated there, the best iterate forgotten (other objective)."""
+        cfg = self.config
+        T = self.pose().detach().clone()
+        self.level, self._level_start = level, self.step_index
+        self._set_level_images(level)
+        self._T_base = T
+        self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+        self.adam = Adam(self.xi)
+        self._lm_T, self._lm_terms, self._lm_has_J, self._lm_accepted = T, None, False, None
+        self._lm_rejected += self._lm.rejected
+        self._lm = LevenbergMarquardt(cfg.lm_damping, cfg.lm_step_tol, cfg.lm_cost_tol)
+        if cfg.weighting == "noise":
+            self.sigma_px, self.sigma_photo = self._noise_scales(T)
+        self._best = (math.inf, self.step_index, T.numpy().copy())
+        self._log_level(level)
+
+    def _adam_level(self, k: int) -> int:
+        """The level of Adam's step ``k``: level ``l`` ends after update ``round(iters (l + 1) / L)``."""
+        L, level = len(self._levels), self.level
+        while level < L - 1 and k >= round(self.config.iters * (level + 1) / L):
+            level += 1
+        return level
 
     def _noise_scales(self, T: Tensor) -> tuple[float, float]:
         """``(sigma_px, sigma_photo)``: 1.4826 MAD of the reprojection and colour residual
@@ -487,12 +580,16 @@ class JointOptimizer:
         if self.config.solver == "lm":
             return self._lm_step()
         k = self.step_index
+        if self._levels and self._adam_level(k) != self.level:
+            self._enter_level(self._adam_level(k))
         last = k >= self.config.iters
         T = self.pose()
         terms = self.evaluate(T)
         values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
         for name, v in values.items():
             self.history[name].append(v)
+        if self._levels:
+            self.history["level"].append(float(self.level))
         T_np = T.detach().numpy().copy()
         finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
         # Photometric only: no covered pixel means no loss at all (module docstring).
@@ -526,7 +623,11 @@ class JointOptimizer:
         propose a damped Gauss-Newton step, keep it only if it lowers the cost."""
         cfg = self.config
         k = self.step_index
-        last = k >= cfg.iters or self._lm.done
+        level_over = k - self._level_start >= cfg.iters or self._lm.done  # converged or capped
+        if level_over and self.level < len(self._levels) - 1:
+            self._enter_level(self.level + 1)
+            level_over = False
+        last = level_over
         with torch.no_grad():
             if self._lm_terms is None or (not last and not self._lm_has_J):
                 self._lm_terms = self._terms(self._lm_T, jacobian=not last)
@@ -535,6 +636,8 @@ class JointOptimizer:
         values = {name: float(getattr(terms, name)) for name in LOSS_TERMS}
         for name, v in values.items():
             self.history[name].append(v)
+        if self._levels:
+            self.history["level"].append(float(self.level))
         T_np = self._lm_T.numpy().copy()
         finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
         empty = not cfg.reprojection and int(terms.patch_counts.sum()) == 0
@@ -608,6 +711,7 @@ class JointOptimizer:
             patch_losses=None if terms.patch_mse is None else terms.patch_mse.numpy().copy(),
             patch_counts=None if terms.patch_counts is None else terms.patch_counts.numpy().astype(np.int64),
             patches=patches, codes=codes, damping=damping, accepted=accepted,
+            level=self.level if self._levels else None,
         ))
 
     def result(self) -> JointResult:
@@ -650,7 +754,10 @@ class JointOptimizer:
         if cfg.weighting == "noise":
             info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo)
         if cfg.solver == "lm":
-            info.update(rejected=self._lm.rejected, converged=self._lm.converged, jacobian=self._jacobian_how)
+            info.update(rejected=self._lm_rejected + self._lm.rejected, converged=self._lm.converged,
+                        jacobian=self._jacobian_how)
+        if self._levels:
+            info.update(levels=[dict(e) for e in self._level_log])
         return info
 
 
@@ -717,10 +824,11 @@ def refine_pose(
     config: JointConfig = JointConfig(),
     observers: Sequence[Any] = (),
     stage: str = "refine",
+    level_inputs: Callable[[float], tuple[Tensor, PatchModel]] | None = None,
 ) -> JointResult:
     """Run the joint optimisation of Eq. 3 to the end (``JointOptimizer`` for the args)."""
     return JointOptimizer(T_init, points_ref, xy_query, camera, query_image, patch_model, config,
-                          observers, stage).result()
+                          observers, stage, level_inputs).result()
 
 
 __all__ = ["Adam", "affine_brightness", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose",

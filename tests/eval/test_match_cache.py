@@ -17,7 +17,7 @@ from nerfels.cli import main as cli_main
 from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.errors import ConfigError
 from nerfels.eval.harness import run_evaluation
-from nerfels.eval.match_cache import CachedPipeline, MatchCache, attach_match_cache, match_key
+from nerfels.eval.match_cache import CachedPipeline, MatchCache, match_key
 from nerfels.methods import MethodContext, PoseResult, register
 
 N_FRAMES = 4
@@ -183,14 +183,24 @@ def test_errors_and_cli(scene, tmp_path, capsys):
 
 
 def test_a_perturbed_pnp_stage_is_cached_too(scene, tmp_path):
-    """``init_perturb_m`` wraps the PnP stage (``refine.PerturbedPnP``): the cache wraps the
-    inner stage's pipeline, the one its ``solve`` matches with, and the wrapper's
-    ``pipeline`` is that same object."""
+    """``init_perturb_m`` wraps the PnP stage (``PerturbedPnP``): a method built with the
+    cache as its matcher stage (``MethodContext.matcher``) matches through it inside the
+    wrapper, so a second solve of the pair reads it and ends at the same pose."""
+    from nerfels.data import open_sequence
     from nerfels.methods import get_method
     from nerfels.methods.pnp import PnPMethod
 
-    m = get_method("planar", MethodContext(features="gt", options={"init_perturb_m": 0.1}))
+    seq = open_sequence(scene[0])
+    cache = MatchCache(tmp_path / "c")
+    ctx = MethodContext(features="gt", keypoint_noise_px=1.0, options={"init_perturb_m": 0.1, "iters": 2},
+                        matcher=cache)
+    m = get_method("planar", ctx)
     assert not isinstance(m.pnp, PnPMethod)
-    cached = attach_match_cache(m, MatchCache(tmp_path / "c"))
-    assert m.pnp.pnp.pipeline is cached and m.pnp.pipeline is cached
-    assert m.pnp.seed == m.pnp.pnp.seed
+    assert len(cache.pipelines) == 1 and m.pnp.pnp.pipeline is cache.pipelines[0]
+    first = m.estimate(seq[0], seq[1])
+    assert (cache.misses, cache.hits, cache.last_hit) == (1, 0, False) and first.status == "ok"
+    second = m.estimate(seq[0], seq[1])
+    assert (cache.misses, cache.hits, cache.last_hit) == (1, 1, True)
+    np.testing.assert_array_equal(second.T_query_ref, first.T_query_ref)
+    np.testing.assert_array_equal(second.T_query_ref_init, first.T_query_ref_init)
+    assert first.extras["init_perturbation"]["translation_m"] == 0.1

@@ -16,6 +16,7 @@ from nerfels.errors import ConfigError  # noqa: E402
 from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pose  # noqa: E402
 from nerfels.methods import MethodContext, available_methods, get_method  # noqa: E402
 from nerfels.methods.dense import DenseConfig, refine_dense  # noqa: E402
+from nerfels.methods.stages import GivenMatcher  # noqa: E402
 from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState  # noqa: E402
 from nerfels.solve.joint import perturb_pose  # noqa: E402
 
@@ -112,8 +113,8 @@ class TrueMatches:
 def test_method_refines_the_perturbed_pnp_start_and_reports_the_stage(room_pair):
     ref, query, T_gt = room_pair
     method = get_method("dense", MethodContext(features="gt", options={
-        "init_perturb_m": "0.02", "init_perturb_deg": "1", "depth_max": "6", "iterations": "20,10,5"}))
-    method.pnp.pipeline = TrueMatches(T_gt)  # through the perturbing wrapper to the PnP stage
+        "init_perturb_m": "0.02", "init_perturb_deg": "1", "depth_max": "6", "iterations": "20,10,5"},
+        matcher=GivenMatcher(TrueMatches(T_gt))))  # the PnP stage inside the perturbing one matches with it
     rec = Recorder()
     res = method.estimate(ref, query, observers=[rec])
     assert res.status == "ok", res.reason

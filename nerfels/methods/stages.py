@@ -1,0 +1,138 @@
+"""The stages a method built on PnP is composed of, declared once.
+
+Every method but ``pnp`` itself runs, per pair,
+
+1. a **matcher** stage: the feature preset's ``match_pair``, or what a ``MatcherStage``
+   makes of it (a match cache, matches computed once, a given matcher);
+2. an **initial-pose** stage (``InitialPoseStage.solve(ref, query) -> PnPStages``): PnP
+   + RANSAC on those matches (``PnPMethod``), optionally moved (``PerturbedPnP``, the
+   ablations) or replaced by a given pose (``FixedInitialPose``, the viewer's gizmo);
+3. its **refinement** from that pose (``PnPBasedMethod.refine_pnp``).
+
+Stages are chosen when the method is built: ``MethodContext.matcher`` and
+``MethodContext.initial_pose`` are consumed by ``nerfels.methods.pnp.make_pnp_stage``
+(the factory every such method calls), so nobody rewires a built method afterwards.
+``PnPBasedMethod.estimate`` is the opening and closing every such method shares.
+"""
+
+from __future__ import annotations
+
+from abc import ABC, abstractmethod
+from typing import TYPE_CHECKING, Any, Protocol, Sequence
+
+import numpy as np
+
+from nerfels.data.frame import Frame
+from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
+from nerfels.methods.base import PoseResult
+
+if TYPE_CHECKING:  # the stage's output type; pnp.py imports this module's users
+    from nerfels.methods.pnp import PnPStages
+
+
+class MatcherStage(Protocol):
+    """Where a PnP stage's matches come from (``MethodContext.matcher``): given the
+    feature preset's pipeline, the pipeline the stage matches with."""
+
+    def wrap(self, pipeline: FeaturePipeline) -> FeaturePipeline: ...
+
+
+class InitialPoseStage(Protocol):
+    """Matches, lifted points and an initial ``T_query_ref`` for one pair."""
+
+    def solve(self, ref: Frame, query: Frame) -> "PnPStages": ...
+
+
+class GivenMatcher:
+    """A ``MatcherStage`` that matches with ``pipeline`` instead of the preset's (tests'
+    exact correspondences, a caller's own matcher)."""
+
+    def __init__(self, pipeline: FeaturePipeline):
+        self.pipeline = pipeline
+
+    def wrap(self, pipeline: FeaturePipeline) -> FeaturePipeline:
+        return self.pipeline
+
+
+class MatchOnce:
+    """A ``MatcherStage`` that computes a pair's matches once and hands the same object
+    out again (``nerfels.pipeline.prepare_pair(..., match_once=True)``: a recording's
+    keypoints are the solver's).  ``matches`` is the latest pair's, None before the first.
+    """
+
+    def __init__(self):
+        self.pipeline: FeaturePipeline | None = None
+        self.matches: PairMatches | None = None
+        self._names: tuple[str, str] | None = None
+
+    def wrap(self, pipeline: FeaturePipeline) -> FeaturePipeline:
+        self.pipeline = pipeline
+        return _OnceMatcher(self)
+
+    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
+        """The pair's matches: computed by the wrapped pipeline the first time (with
+        ``rng``), the same object for the same pair (by names) afterwards."""
+        if self.pipeline is None:
+            raise RuntimeError("MatchOnce.match_pair before a PnP stage wrapped a pipeline")
+        if self._names != (ref.name, query.name):
+            self.matches = self.pipeline.match_pair(ref, query, rng)
+            self._names = (ref.name, query.name)
+        return self.matches
+
+
+class _OnceMatcher:
+    """The ``FeaturePipeline`` face of a ``MatchOnce`` (what the PnP stage holds)."""
+
+    def __init__(self, once: MatchOnce):
+        self.once = once
+        self.name = getattr(once.pipeline, "name", "features")
+
+    def extract(self, frame: Frame) -> Keypoints:
+        return self.once.pipeline.extract(frame)
+
+    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
+        return self.once.match_pair(ref, query, rng)
+
+
+class PairFailed(Exception):
+    """Raised by ``PnPBasedMethod.refine_pnp``: the pair fails with this reason (a
+    ``PoseResult.failed`` carrying the PnP stage's counts, seconds and extras)."""
+
+
+class PnPBasedMethod(ABC):
+    """A method that refines (or replaces) an initial-pose stage's pose.
+
+    ``estimate`` runs ``self.pnp.solve``, fails the pair with PnP's reason when PnP
+    failed, else calls ``refine_pnp`` and returns its pose with the stage's pose as
+    ``T_query_ref_init`` and the stage's ``result_fields()`` (``n_matches``,
+    ``n_inliers``, ``seconds``, ``extras``), to which ``refine_pnp`` adds its own.
+
+    Attributes:
+        name: the registered name.
+        pnp: the ``InitialPoseStage`` (composed by ``make_pnp_stage``).
+    """
+
+    name: str
+    pnp: InitialPoseStage
+
+    @abstractmethod
+    def refine_pnp(self, st: "PnPStages", ref: Frame, query: Frame, observers: Sequence[Any],
+                   seconds: dict[str, float], extras: dict[str, Any]) -> np.ndarray:  # [4, 4]
+        """The refined ``T_query_ref`` from the successful stage output ``st``, adding
+        this method's stage seconds and facts to ``seconds`` and ``extras``; raises
+        ``PairFailed`` for a pair the method cannot solve."""
+
+    def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
+        """``T_query_ref`` for one pair; ``observers`` see the method's stages."""
+        st = self.pnp.solve(ref, query)
+        common = st.result_fields()
+        if not st.pnp.ok:
+            return PoseResult.failed(st.pnp.reason, **common)
+        try:
+            T = self.refine_pnp(st, ref, query, observers, common["seconds"], common["extras"])
+        except PairFailed as exc:
+            return PoseResult.failed(str(exc), **common)
+        return PoseResult(status="ok", T_query_ref=T, T_query_ref_init=st.pnp.T_query_ref, **common)
+
+
+__all__ = ["MatcherStage", "InitialPoseStage", "GivenMatcher", "MatchOnce", "PairFailed", "PnPBasedMethod"]
