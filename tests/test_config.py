@@ -67,3 +67,53 @@ def test_real_configs_round_trip():
             assert cls.from_dict(d) == cfg
             assert d["decoder" if cls is not SceneTrainConfig else "model"] is not None
     assert TrainConfig.preset("cpu").to_dict()["decoder"]["skips"] == [2]
+
+
+def _config_classes():
+    from nerfels.render.baked import BakeConfig
+    from nerfels.render.decoder import DecoderConfig
+    from nerfels.render.scene_nerf import SceneNerfConfig
+    from nerfels.render.volume import RenderConfig
+    from nerfels.solve.inversion import InversionConfig
+    from nerfels.train.autodecoder import TrainConfig
+    from nerfels.train.scene import SceneTrainConfig
+
+    return [BakeConfig, DecoderConfig, SceneNerfConfig, RenderConfig, InversionConfig, TrainConfig, SceneTrainConfig]
+
+
+def test_config_base_presets_replace_and_round_trip():
+    """Every config on the shared base: each preset is the defaults with its PRESETS
+    fields, overrides win, ``replace`` re-checks, and ``from_dict(to_dict())`` is exact."""
+    import dataclasses
+
+    from nerfels._config import Config
+
+    for cls in _config_classes():
+        assert issubclass(cls, Config) and cls.PRESETS, cls
+        for name, fields in cls.PRESETS.items():
+            c = cls.preset(name)
+            assert c == cls(**fields) and cls.from_dict(c.to_dict()) == c, (cls, name)
+            assert c.to_dict() == config_to_dict(c)
+        first = next(iter(cls.PRESETS))
+        numeric = next((f.name for f in dataclasses.fields(cls) if type(getattr(cls(), f.name)) in (int, float)))
+        default = getattr(cls(), numeric)
+        value = default // 2 if type(default) is int else default / 2  # valid for each class's first number
+        assert getattr(cls.preset(first, **{numeric: value}), numeric) == value
+        assert cls().replace(**{numeric: value}) == dataclasses.replace(cls(), **{numeric: value})
+        with pytest.raises(ConfigError, match=rf"unknown {cls.PRESET_KIND} preset 'nope'; expected one of "
+                                              rf"{', '.join(cls.PRESETS)}$"):
+            cls.preset("nope")
+
+
+def test_presets_hold_the_documented_values():
+    from nerfels.render.decoder import DecoderConfig
+    from nerfels.render.scene_nerf import SCENE_CODE_DIM, SceneNerfConfig
+    from nerfels.train.autodecoder import PRESETS, TrainConfig
+
+    paper = DecoderConfig.preset("paper")
+    assert (paper.width, paper.depth, paper.skips, paper.view_width, paper.separate_fine) == (256, 8, (4,), 128, True)
+    assert SceneNerfConfig.preset("paper").decoder.code_dim == SCENE_CODE_DIM
+    assert SceneNerfConfig.preset("paper").render.n_fine == 128
+    assert PRESETS == ("cpu", "paper")
+    assert [TrainConfig.preset(p).batch_rays for p in PRESETS] == [512, 1024]
+    assert TrainConfig.preset("paper", lr=1e-3).decoder == paper

@@ -53,7 +53,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import config_from_dict, config_to_dict
+from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.render.decoder import DecoderConfig, NerfelDecoder, RadianceField
 from nerfels.render.volume import RayPairs, RenderConfig, RenderResult, check_rays, render_pairs
@@ -63,7 +63,7 @@ _DIR_EPS = 1e-12  # |d_i| below this is treated as parallel to slab i
 
 
 @dataclass(frozen=True)
-class SceneNerfConfig:
+class SceneNerfConfig(Config):
     """Network and sampling of a scene NeRF.
 
     Attributes:
@@ -85,29 +85,14 @@ class SceneNerfConfig:
         if not 0 <= self.background <= 1:
             raise ConfigError(f"SceneNerfConfig.background must be in [0, 1], got {self.background}")
 
-    @staticmethod
-    def preset(name: str) -> "SceneNerfConfig":
-        """``"cpu"``: the `cpu` decoder (4 x 64, skip after layer 2, softplus density) with
-        32 coarse + 16 fine samples on one shared MLP (a scene ray spans metres, not a
-        0.6 m sphere, so it gets a fine pass the Nerfel preset does without).
-        ``"paper"``: NeRF's 8 x 256 coarse + fine pair with 64 + 128 samples, the paper
-        decoder.  Both: density noise 0.2, black background."""
-        if name == "cpu":
-            return SceneNerfConfig()
-        if name == "paper":
-            return SceneNerfConfig(decoder=DecoderConfig.preset("paper").replace(code_dim=SCENE_CODE_DIM),
-                                   render=RenderConfig.preset("paper"))
-        raise ConfigError(f"unknown scene NeRF preset {name!r}; expected one of 'cpu', 'paper'")
-
-    def replace(self, **changes: Any) -> "SceneNerfConfig":
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @staticmethod
-    def from_dict(d: Mapping[str, Any]) -> "SceneNerfConfig":
-        return config_from_dict(SceneNerfConfig, d)
+    # ``"cpu"``: the `cpu` decoder (4 x 64, skip after layer 2, softplus density) with
+    # 32 coarse + 16 fine samples on one shared MLP (a scene ray spans metres, not a
+    # 0.6 m sphere, so it gets a fine pass the Nerfel preset does without).
+    # ``"paper"``: NeRF's 8 x 256 coarse + fine pair with 64 + 128 samples, the paper
+    # decoder.  Both: density noise 0.2, black background.
+    PRESETS = {"cpu": {}, "paper": {"decoder": DecoderConfig.preset("paper").replace(code_dim=SCENE_CODE_DIM),
+                                 "render": RenderConfig.preset("paper")}}
+    PRESET_KIND = "scene NeRF"
 
 
 @dataclass(frozen=True)

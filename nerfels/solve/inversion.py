@@ -67,7 +67,6 @@ The last ``StepState`` (``step = iters``) is the final full-crop evaluation.
 
 from __future__ import annotations
 
-import dataclasses
 import math
 import time
 from dataclasses import dataclass
@@ -77,7 +76,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields
+from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.geometry.se3 import make_pose, se3_exp, se3_inverse
@@ -102,7 +101,7 @@ PRESETS = tuple(_PRESETS)
 
 
 @dataclass(frozen=True)
-class InversionConfig:
+class InversionConfig(Config):
     """Settings of the inversion (module docstring for the loss, poses and pruning).
 
     Attributes:
@@ -174,20 +173,11 @@ class InversionConfig:
         ]
         check_fields(self, checks)
 
-    @staticmethod
-    def preset(name: str, **overrides: Any) -> "InversionConfig":
-        """``"cpu"`` (the defaults: 60 steps of 1536 rays with 16 coarse samples, halving
-        the hypotheses every 10 steps, so one is left for the last 20) or ``"paper"`` (300 steps on every pixel
-        with the model's sampling, no pruning), with ``overrides``."""
-        if name not in _PRESETS:
-            raise ConfigError(f"unknown inversion preset {name!r}; expected one of {', '.join(PRESETS)}")
-        return InversionConfig(**{**_PRESETS[name], **overrides})
-
-    def replace(self, **changes: Any) -> "InversionConfig":
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
+    # ``"cpu"`` (the defaults: 60 steps of 1536 rays with 16 coarse samples, halving
+    # the hypotheses every 10 steps, so one is left for the last 20) or ``"paper"`` (300 steps on every pixel
+    # with the model's sampling, no pruning), with ``overrides``.
+    PRESETS = _PRESETS
+    PRESET_KIND = "inversion"
 
     def render_config(self, model_render: RenderConfig) -> RenderConfig:
         """The model's ``RenderConfig`` with this config's sample counts, without density noise."""

@@ -54,18 +54,16 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields, config_from_dict, config_to_dict
+from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
 from nerfels.render.crops import FREE, INSIDE, classify_pixels
 from nerfels.render.decoder import init_codes
 
-PRESETS = ("cpu", "paper")
-
 
 @dataclass(frozen=True)
-class TrainConfig:
+class TrainConfig(Config):
     """How the decoder and codes are trained (module docstring for the loss).
 
     Attributes:
@@ -110,29 +108,18 @@ class TrainConfig:
             ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
         ])
 
-    @staticmethod
-    def preset(name: str, **overrides: Any) -> "TrainConfig":
-        """``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
-        samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep
-        (``DecoderConfig.preset`` has the numbers; ``scripts/results_train.sh`` the
-        commands; ~10 steps/s on one shared core vs ~0.8 for the previous 4 x 128, 32 + 32
-        preset); ``"paper"``: the paper's 8 x 256 NeRF MLP pair with 64 + 128 samples and
-        1024 rays.  Both: Adam 5e-4 decayed to 0.1x, density noise 0.2."""
-        if name not in PRESETS:
-            raise ConfigError(f"unknown training preset {name!r}; expected one of {', '.join(PRESETS)}")
-        base = {"batch_rays": 512 if name == "cpu" else 1024}
-        return TrainConfig(decoder=DecoderConfig.preset(name), render=RenderConfig.preset(name),
-                           **{**base, **overrides})
+    # ``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
+    # samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep
+    # (``DecoderConfig.preset`` has the numbers; ``scripts/results_train.sh`` the
+    # commands; ~10 steps/s on one shared core vs ~0.8 for the previous 4 x 128, 32 + 32
+    # preset); ``"paper"``: the paper's 8 x 256 NeRF MLP pair with 64 + 128 samples and
+    # 1024 rays.  Both: Adam 5e-4 decayed to 0.1x, density noise 0.2.
+    PRESETS = {name: {"decoder": DecoderConfig.preset(name), "render": RenderConfig.preset(name),
+                      "batch_rays": 512 if name == "cpu" else 1024} for name in ("cpu", "paper")}
+    PRESET_KIND = "training"
 
-    def replace(self, **changes: Any) -> "TrainConfig":
-        return dataclasses.replace(self, **changes)
 
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @staticmethod
-    def from_dict(d: Mapping[str, Any]) -> "TrainConfig":
-        return config_from_dict(TrainConfig, d)
+PRESETS = tuple(TrainConfig.PRESETS)
 
 
 def learning_rate(config: TrainConfig, progress: float) -> float:

@@ -33,7 +33,6 @@ steps with a progress bar and observers; ``nerfels train-scene`` drives it all.
 
 from __future__ import annotations
 
-import dataclasses
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -43,7 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields, config_from_dict, config_to_dict
+from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
 from nerfels.train.autodecoder import ScheduledTrainer, coarse_fine_loss
@@ -52,11 +51,10 @@ from nerfels.train.validate import psnr_from_mse
 
 FORMAT = "nerfels-scene-nerf"
 VERSION = 1
-PRESETS = ("cpu", "paper")
 
 
 @dataclass(frozen=True)
-class SceneTrainConfig:
+class SceneTrainConfig(Config):
     """How a scene NeRF is trained (module docstring for the loss).
 
     Attributes:
@@ -99,25 +97,15 @@ class SceneTrainConfig:
             ("val_downsample", isinstance(self.val_downsample, int) and self.val_downsample >= 1, "an integer >= 1"),
         ])
 
-    @staticmethod
-    def preset(name: str, **overrides: Any) -> "SceneTrainConfig":
-        """``"cpu"``: the `cpu` scene NeRF, 512 rays per step, half-resolution frames;
-        ``"paper"``: the paper decoder (NeRF's MLP pair, 64 + 128 samples) on 1024 rays.
-        Both: Adam 5e-4 decayed to 0.1x, depth weight 0.5 (the Nerfel decoder's)."""
-        if name not in PRESETS:
-            raise ConfigError(f"unknown scene training preset {name!r}; expected one of {', '.join(PRESETS)}")
-        base: dict[str, Any] = {"model": SceneNerfConfig.preset(name), "batch_rays": 512 if name == "cpu" else 1024}
-        return SceneTrainConfig(**{**base, **overrides})
+    # ``"cpu"``: the `cpu` scene NeRF, 512 rays per step, half-resolution frames;
+    # ``"paper"``: the paper decoder (NeRF's MLP pair, 64 + 128 samples) on 1024 rays.
+    # Both: Adam 5e-4 decayed to 0.1x, depth weight 0.5 (the Nerfel decoder's).
+    PRESETS = {name: {"model": SceneNerfConfig.preset(name), "batch_rays": 512 if name == "cpu" else 1024}
+               for name in ("cpu", "paper")}
+    PRESET_KIND = "scene training"
 
-    def replace(self, **changes: Any) -> "SceneTrainConfig":
-        return dataclasses.replace(self, **changes)
 
-    def to_dict(self) -> dict:
-        return config_to_dict(self)
-
-    @staticmethod
-    def from_dict(d: Mapping[str, Any]) -> "SceneTrainConfig":
-        return config_from_dict(SceneTrainConfig, d)
+PRESETS = tuple(SceneTrainConfig.PRESETS)
 
 
 # ------------------------------------------------------------------------ frames
