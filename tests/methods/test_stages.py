@@ -1,0 +1,96 @@
+"""``nerfels.methods.stages``: the matcher stages and the initial-pose stage a method is
+built with (``MethodContext.matcher`` / ``initial_pose``), on exact ``gt`` matches of a
+small synthetic sequence."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from nerfels.errors import ConfigError
+from nerfels.methods import MethodContext, get_method
+from nerfels.methods.pnp import FixedInitialPose, PerturbedPnP, PnPMethod
+from nerfels.methods.stages import GivenMatcher, MatchOnce, PnPBasedMethod
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory):
+    from nerfels.data import open_sequence
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("stages")
+    return open_sequence(write_synthetic_sequence(root / "seq", SynthConfig(frames=3, width=160, height=120),
+                                                  progress=False))
+
+
+class Counting:
+    """The ``gt`` preset, counting its ``match_pair`` calls."""
+
+    def __init__(self, pipeline):
+        self.pipeline, self.name, self.calls = pipeline, pipeline.name, 0
+
+    def extract(self, frame):
+        return self.pipeline.extract(frame)
+
+    def match_pair(self, ref, query, rng):
+        self.calls += 1
+        return self.pipeline.match_pair(ref, query, rng)
+
+
+def test_match_once_matches_each_pair_once(seq):
+    from nerfels.features import get_features
+
+    counting = Counting(get_features("gt", keypoint_noise_px=1.0))
+    once = MatchOnce()
+    face = once.wrap(counting)
+    first = once.match_pair(seq[0], seq[1], np.random.default_rng(0))
+    assert face.match_pair(seq[0], seq[1], np.random.default_rng(9)) is first and counting.calls == 1
+    assert face.match_pair(seq[1], seq[2], np.random.default_rng(0)) is not first and counting.calls == 2
+
+    # built into a method: its PnP stage solves with the matches computed once
+    once = MatchOnce()
+    method = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, matcher=once))
+    a = method.estimate(seq[0], seq[1])
+    kept = once.matches
+    b = method.estimate(seq[0], seq[1])
+    assert once.matches is kept and a.n_matches == len(kept)
+    np.testing.assert_array_equal(a.T_query_ref, b.T_query_ref)
+    plain = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0)).estimate(seq[0], seq[1])
+    np.testing.assert_array_equal(a.T_query_ref, plain.T_query_ref)  # same seed, same matches, same pose
+
+
+def test_given_matcher_and_initial_pose_are_composed_at_build(seq):
+    from nerfels.features import get_features
+
+    counting = Counting(get_features("gt"))
+    T0 = np.eye(4)
+    T0[:3, 3] = [0.05, 0.0, 0.0]
+    ctx = MethodContext(features="gt", matcher=GivenMatcher(counting), initial_pose=T0,
+                        options={"iters": 1, "init_perturb_m": 0.01})
+    m = get_method("planar", ctx)
+    assert isinstance(m, PnPBasedMethod)
+    assert isinstance(m.pnp, FixedInitialPose) and isinstance(m.pnp.pnp, PerturbedPnP)  # the given pose outermost
+    assert isinstance(m.pnp.pnp.pnp, PnPMethod) and m.pnp.pnp.pnp.pipeline is counting
+    res = m.estimate(seq[0], seq[1])
+    assert res.status == "ok" and counting.calls == 1
+    np.testing.assert_array_equal(res.T_query_ref_init, T0)
+    assert res.extras["init_perturbation"]["translation_m"] == 0.01  # the stage below still reports its move
+    # neither field takes part in equality (nor in the harness's written config)
+    assert ctx == MethodContext(features="gt", options={"iters": 1, "init_perturb_m": 0.01})
+    with pytest.raises(ConfigError, match="method 'pnp' has no PnP stage"):
+        get_method("pnp", MethodContext(features="gt", initial_pose=T0))
+
+
+def test_a_failed_pnp_is_a_failed_pair_through_the_template(seq):
+    """The base's opening: PnP's failure reason and counts, no refinement stage run."""
+    from nerfels.features import get_features
+
+    class Few(Counting):
+        def match_pair(self, ref, query, rng):
+            m = super().match_pair(ref, query, rng)
+            return type(m)(m.kp_ref, m.kp_query, m.idx_ref[:3], m.idx_query[:3], m.scores[:3])
+
+    m = get_method("planar", MethodContext(features="gt", matcher=GivenMatcher(Few(get_features("gt")))))
+    res = m.estimate(seq[0], seq[1])
+    assert res.status == "failed" and "too few matches" in res.reason
+    assert res.n_matches == 3 and set(res.seconds) == {"features", "pnp"} and res.T_query_ref_init is None
