@@ -60,8 +60,9 @@ blur lowers the colour noise).  Adam gives level ``l`` the updates up to
 LM runs each level to convergence or ``iters`` iterations.  Step indices run on across
 levels (``StepState.level`` and ``history["level"]`` say which); losses of different
 levels are different objectives, so ``returned="best"`` and the fallback choose among
-the iterates of the level the run ended in.  ``()`` is one level on the images as given, the run
-without this option, bit for bit.
+the iterates of the level the run ended in; a run whose pose ends above the start's
+cost on the finest level returns the start (with a message).  ``()`` is one level on
+the images as given, the run without this option, bit for bit.
 
 Steps and observers: ``JointOptimizer`` does one update per ``step()`` (drivers may
 stop, inspect or resume); ``refine_pose`` runs it to the end.  Step ``k`` evaluates the
@@ -735,6 +736,17 @@ class JointOptimizer:
         if not np.isfinite(best_total):  # not even the initial pose evaluated finitely (or with samples)
             status, message = "fallback", f"{self._stopped or 'non-finite loss'}; returned the initial pose"
             T, returned = self.T_init.numpy().copy(), 0
+        elif len(self._levels) > 1 and not self._stopped:
+            # Each level is its own objective, and the best iterate is chosen within the
+            # last one: a coarse level may have led where the finest objective is above
+            # the start's.  Never return such a pose.
+            with torch.no_grad():
+                c_start = float(self.evaluate(self.T_init).total)
+                c_end = float(self.evaluate(torch.as_tensor(T, dtype=torch.float64)).total)
+            if not c_end <= c_start:
+                message = (f"coarse to fine ended at a finest-level cost of {c_end:.6g}, above the start's "
+                           f"{c_start:.6g}; returned the initial pose")
+                T, returned = self.T_init.numpy().copy(), 0
         history = {k: np.asarray(v, dtype=np.float64) for k, v in self.history.items()}
         res = JointResult(
             T_query_ref=T, T_query_ref_init=self.T_init.numpy().copy(), status=status, message=message,

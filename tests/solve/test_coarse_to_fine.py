@@ -157,3 +157,21 @@ def test_method_option_blurs_both_frames_through_one_function(wall):
     want = PlanarPatches(image_tensor(blur_rgb(wall.pair.ref.rgb, 2.0)), wall.xy, wall.X[:, 2], wall.cam, wall.cam, 8)
     np.testing.assert_array_equal(model.ref_colour.numpy(), want.ref_colour.numpy())
     assert model.size == 8
+
+
+def test_a_schedule_never_returns_a_pose_above_the_starts_finest_cost(wall, one_torch_thread):
+    """A coarse level that pulls the pose away (here its query image is shifted by 20 px,
+    a stand-in for a blurred objective whose minimum lies elsewhere) and a finest level
+    too short to come back: the run returns the start, whose finest-level cost is lower."""
+    T0 = wall.pair.T_gt.copy()
+
+    def shifted_inputs(sigma: float):
+        image, model = wall.inputs(sigma)
+        return (image.roll(20, dims=1) if sigma > 0 else image), model
+
+    config = JointConfig(**{**LM_PHOTO, "iters": 2}, blur_sigmas=(2.0, 0.0))
+    res = refine_pose(T0, wall.X, wall.xq, wall.cam, image_tensor(wall.pair.query.rgb), wall.model(0.0), config,
+                      level_inputs=shifted_inputs)
+    assert res.status == "ok" and "above the start's" in res.message, res.message
+    np.testing.assert_array_equal(res.T_query_ref, T0)
+    assert res.returned_step == 0
