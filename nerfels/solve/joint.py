@@ -586,29 +586,9 @@ class JointOptimizer:
         last = k >= self.config.iters
         T = self.pose()
         terms = self.evaluate(T)
-        values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
-        for name, v in values.items():
-            self.history[name].append(v)
-        if self._levels:
-            self.history["level"].append(float(self.level))
-        T_np = T.detach().numpy().copy()
-        finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
-        # Photometric only: no covered pixel means no loss at all (module docstring).
-        empty = not self.config.reprojection and int(terms.patch_counts.sum()) == 0
-        if finite and not empty and values["total"] < self._best[0]:
-            self._best = (values["total"], k, T_np)
         lr = self.config.lr_at(min(k, max(self.config.iters - 1, 0)))
-        if self.emitter.due(k, last or not finite or empty):
-            self._emit(k, T_np, values, terms, lr)
-        if not finite:
-            self._stop(f"non-finite loss or pose at step {k}")
-            return False
-        if empty:
-            self._stop(f"no photometric samples at step {k} (photometric only: the patches left the query image "
-                       f"or their masks)")
-            return False
-        if last:
-            self._done = True
+        values = self._record(k, T.detach(), terms, last, lr)
+        if values is None:
             return False
         (grad,) = torch.autograd.grad(terms.total, self.xi)
         if not bool(torch.isfinite(grad).all()):
@@ -634,28 +614,9 @@ class JointOptimizer:
                 self._lm_terms = self._terms(self._lm_T, jacobian=not last)
                 self._lm_has_J = not last
         terms, blocks = self._lm_terms
-        values = {name: float(getattr(terms, name)) for name in LOSS_TERMS}
-        for name, v in values.items():
-            self.history[name].append(v)
-        if self._levels:
-            self.history["level"].append(float(self.level))
-        T_np = self._lm_T.numpy().copy()
-        finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
-        empty = not cfg.reprojection and int(terms.patch_counts.sum()) == 0
-        if finite and not empty and values["total"] < self._best[0]:
-            self._best = (values["total"], k, T_np)
         mu = self._lm.mu
-        if self.emitter.due(k, last or not finite or empty):
-            self._emit(k, T_np, values, terms, 0.0, damping=mu, accepted=self._lm_accepted)
-        if not finite:
-            self._stop(f"non-finite loss or pose at step {k}")
-            return False
-        if empty:
-            self._stop(f"no photometric samples at step {k} (photometric only: the patches left the query image "
-                       f"or their masks)")
-            return False
-        if last:
-            self._done = True
+        values = self._record(k, self._lm_T, terms, last, 0.0, damping=mu, accepted=self._lm_accepted)
+        if values is None:
             return False
         with torch.no_grad():
             H, g = normal_equations(blocks)
@@ -679,6 +640,33 @@ class JointOptimizer:
             self._lm_accepted = bool(info.accepted)
             self.history["accepted"].append(float(self._lm_accepted))
         return True
+
+    def _record(self, k: int, T: Tensor, terms: LossTerms, last: bool, lr: float,
+                damping: float | None = None, accepted: bool | None = None) -> dict[str, float] | None:
+        """Log step ``k``'s evaluation at ``T [4, 4]`` (history, best iterate, event), and
+        end the run on a non-finite value, on no photometric samples or after the last
+        step: the loss values when the solver should go on updating, else None."""
+        values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
+        for name, v in values.items():
+            self.history[name].append(v)
+        if self._levels:
+            self.history["level"].append(float(self.level))
+        T_np = T.numpy().copy()
+        finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
+        # Photometric only: no covered pixel means no loss at all (module docstring).
+        empty = not self.config.reprojection and int(terms.patch_counts.sum()) == 0
+        if finite and not empty and values["total"] < self._best[0]:
+            self._best = (values["total"], k, T_np)
+        if self.emitter.due(k, last or not finite or empty):
+            self._emit(k, T_np, values, terms, lr, damping=damping, accepted=accepted)
+        if not finite:
+            self._stop(f"non-finite loss or pose at step {k}")
+        elif empty:
+            self._stop(f"no photometric samples at step {k} (photometric only: the patches left the query image "
+                       f"or their masks)")
+        elif last:
+            self._done = True
+        return None if self._done else values
 
     def _stop(self, reason: str) -> None:
         self._stopped = reason
