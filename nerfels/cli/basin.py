@@ -1,0 +1,151 @@
+"""``nerfels basin``: the convergence basin of one pair, as basin.json and basin.png."""
+
+from __future__ import annotations
+
+import argparse
+
+from nerfels.cli._args import add_method_arguments, method_spec
+
+NAME = "basin"
+HELP = "Map the convergence basin of one pair: starts perturbed over a grid of translation and rotation sizes."
+EPILOG = """\
+The pair is matched once and solved by PnP once; the PnP pose is then moved by every
+cell's translation (0 .. --max-t metres) and rotation (0 .. --max-r degrees), --grid
+sizes per axis, in --per-cell seeded directions (seed (--seed, i_t, i_r, k)), and the
+method is run to the end from each start on those same matches.  Writes
+DIR/basin.json (strict JSON: method, pair, config, grid, share_converged [t][r],
+complete, runs: t_init_m, r_init_deg, cell, k, seed, t_err_m, r_err_deg, converged,
+status, reason, seconds, T_query_ref_init, T_query_ref) after every run, and
+DIR/basin.png (the share that converged per cell: final error within --converged-t
+metres and --converged-r degrees of the ground truth).  Ctrl-C keeps the finished
+runs (complete: false) and draws them.
+
+examples:
+  nerfels basin out/room0 --ref frame-000010 --query frame-000014 --method planar --features gt --out runs/basin
+  nerfels basin out/room0 --ref 10 --query 14 --method planar --option solver=lm --option weighting=noise \\
+      --grid 5 --max-t 0.2 --max-r 10 --per-cell 3 --out runs/basin-lm
+"""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    from nerfels.eval.basin import BasinConfig
+
+    d = BasinConfig()
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (with ground-truth poses)")
+    parser.add_argument("--ref", required=True, metavar="NAME", help="reference frame name (or index)")
+    parser.add_argument("--query", required=True, metavar="NAME", help="query frame name (or index)")
+    add_method_arguments(parser)
+    parser.add_argument("--grid", type=int, default=d.grid, metavar="N", help=f"sizes per axis (default {d.grid})")
+    parser.add_argument("--max-t", type=float, default=d.max_t_m, metavar="M",
+                        help=f"largest translation perturbation, metres (default {d.max_t_m})")
+    parser.add_argument("--max-r", type=float, default=d.max_r_deg, metavar="DEG",
+                        help=f"largest rotation perturbation, degrees (default {d.max_r_deg})")
+    parser.add_argument("--per-cell", type=int, default=d.per_cell, metavar="K",
+                        help=f"seeded starts per cell (default {d.per_cell})")
+    parser.add_argument("--converged-t", type=float, default=d.converged_t_m, metavar="M",
+                        help=f"converged: final translation error at most M metres (default {d.converged_t_m})")
+    parser.add_argument("--converged-r", type=float, default=d.converged_r_deg, metavar="DEG",
+                        help=f"converged: final rotation error at most DEG degrees (default {d.converged_r_deg})")
+    parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    parser.add_argument("--out", required=True, metavar="DIR", help="folder for basin.json and basin.png")
+    parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+
+
+def _config(args: argparse.Namespace):
+    """The ``BasinConfig`` of the arguments; ConfigError naming the flag for a bad value."""
+    from nerfels.errors import ConfigError
+    from nerfels.eval.basin import BasinConfig
+
+    flags = {"grid": "--grid", "max_t_m": "--max-t", "max_r_deg": "--max-r", "per_cell": "--per-cell",
+             "seed": "--seed", "converged_t_m": "--converged-t", "converged_r_deg": "--converged-r"}
+    try:
+        return BasinConfig(grid=args.grid, max_t_m=args.max_t, max_r_deg=args.max_r, per_cell=args.per_cell,
+                           seed=args.seed, converged_t_m=args.converged_t, converged_r_deg=args.converged_r)
+    except ConfigError as exc:
+        text = str(exc)
+        for field, flag in flags.items():  # "BasinConfig.grid must be ..." -> "--grid must be ..."
+            text = text.replace(f"BasinConfig.{field} ", f"{flag} ")
+        raise ConfigError(text) from None
+
+
+def run(args: argparse.Namespace) -> int:
+    import dataclasses
+    import time
+    from pathlib import Path
+
+    import numpy as np
+    import torch
+    from tqdm import tqdm
+
+    from nerfels.errors import ConfigError
+    from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, cell_shares, plot_basin,
+                                    run_record)
+    from nerfels.jsonio import write_json
+    from nerfels.methods.stages import MatchOnce, PnPBasedMethod
+    from nerfels.pipeline import build_method, open_pair
+
+    config = _config(args)
+    if args.threads < 1:
+        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    spec = method_spec(args)
+    if {"init_perturb_m", "init_perturb_deg"} & set(spec.context.options):
+        raise ConfigError("--option init_perturb_m/init_perturb_deg: nerfels basin perturbs the start itself "
+                          "(--grid, --max-t, --max-r)")
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise ConfigError(f"--out {args.out}: not a folder")
+    torch.set_num_threads(args.threads)
+
+    pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
+    if pair.T_query_ref_gt is None:
+        raise ConfigError(f"{args.dataset}: pair {pair.ref.name} -> {pair.query.name} has no ground-truth pose; "
+                          f"a basin needs one to judge convergence")
+    # Matched once: every start's method is built on this MatchOnce, so all solve with
+    # the matches its first solve computes (with the pair's seed, as PnP would).
+    once = MatchOnce()
+    base = build_method(spec, matcher=once)
+    if not isinstance(base, PnPBasedMethod):
+        raise ConfigError(f"method {args.method!r} has no PnP stage to start from a given pose; "
+                          f"use a refining method (planar, colour, nerfels, ...)")
+    # The method's declared initial-pose stage, run once: the centre of the grid.
+    st = base.pnp.solve(pair.ref, pair.query)
+    if not st.pnp.ok:
+        raise ConfigError(f"PnP failed on {pair.ref.name} -> {pair.query.name} ({st.pnp.reason}): no start to perturb")
+    T_pnp = np.asarray(st.pnp.T_query_ref, np.float64)
+    starts = basin_starts(T_pnp, config)
+    about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features,
+             "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_pnp,
+             "pnp_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_pnp)))}
+
+    out.mkdir(parents=True, exist_ok=True)
+    runs: list[dict] = []
+    complete = False
+
+    def write() -> dict:
+        doc = basin_document(args.method, config, runs, complete, **about)
+        write_json(out / BASIN_JSON, doc)
+        return doc
+
+    try:
+        bar = tqdm(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
+        for start in bar:
+            method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), matcher=once)
+            t0 = time.perf_counter()
+            result = method.estimate(pair.ref, pair.query)
+            runs.append(run_record(start, result.status, result.reason, result.T_query_ref,
+                                   time.perf_counter() - t0, pair.T_query_ref_gt, config))
+            bar.set_postfix(converged=f"{sum(r['converged'] for r in runs)}/{len(runs)}")
+            write()
+        complete = True
+    finally:
+        # Ctrl-C (or an error) keeps the finished runs: basin.json says complete: false.
+        if runs:
+            plot_basin(write(), out / BASIN_PNG)
+    share, _ = cell_shares(runs, config)
+    secs = [r["seconds"] for r in runs]
+    print(f"{args.method} on {pair.ref.name} -> {pair.query.name}: {sum(r['converged'] for r in runs)} of "
+          f"{len(runs)} starts converged (<= {100 * config.converged_t_m:g} cm, <= {config.converged_r_deg:g} deg); "
+          f"{sum(secs):.1f} s solving, {np.median(secs):.2f} s median per start\n  wrote {out / BASIN_JSON}, "
+          f"{out / BASIN_PNG}")
+    return 0

@@ -1,0 +1,199 @@
+"""The convergence basin of one pair: starts perturbed over a grid of magnitudes.
+
+A basin grid has ``N`` translation magnitudes ``t_i`` (metres) and ``N`` rotation
+magnitudes ``r_j`` (degrees), evenly spaced from 0 to the maxima
+(``grid_magnitudes``; a grid of 1 is the single cell at the maxima).  Cell ``(i, j)``
+holds ``per_cell`` starts, each the centre pose (the pair's PnP pose) moved by
+``nerfels.solve.joint.perturb_pose`` by exactly ``t_i`` metres and ``r_j`` degrees in
+a direction drawn from the seed ``(seed, i, j, k)`` (``start_seed``), so every start
+is a pure function of the config and its place in the grid.  Each start is solved to
+the end by the caller (``nerfels basin``: the same matches, one method built per
+start at its pose); ``run_record`` turns the outcome into one ``basin.json`` entry
+with its errors against the ground truth, ``cell_shares`` gives the share that
+converged (within ``converged_t_m`` and ``converged_r_deg``) per cell, and
+``plot_basin`` draws it as a heat map.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from nerfels._config import Config, check_fields
+from nerfels.geometry.numpy_ops import pose_errors_np
+from nerfels.solve.joint import perturb_pose
+
+BASIN_JSON = "basin.json"
+BASIN_PNG = "basin.png"
+
+
+@dataclass(frozen=True)
+class BasinConfig(Config):
+    """One basin grid.
+
+    Attributes:
+        grid: magnitudes per axis (``N``; ``N * N`` cells).
+        max_t_m: the largest translation perturbation, metres (>= 0).
+        max_r_deg: the largest rotation perturbation, degrees (in [0, 180]).
+        per_cell: seeded starts per cell.
+        seed: base seed of the starts' directions (>= 0).
+        converged_t_m, converged_r_deg: a run converged when it succeeded and its final
+            pose is within both of the ground truth (defaults 5 cm, 1 degree).
+    """
+
+    grid: int = 5
+    max_t_m: float = 0.2
+    max_r_deg: float = 10.0
+    per_cell: int = 3
+    seed: int = 0
+    converged_t_m: float = 0.05
+    converged_r_deg: float = 1.0
+
+    def __post_init__(self) -> None:
+        def is_int(v: Any) -> bool:
+            return isinstance(v, int) and not isinstance(v, bool)
+
+        check_fields(self, [
+            ("grid", is_int(self.grid) and self.grid >= 1, "an integer >= 1"),
+            ("max_t_m", self.max_t_m >= 0, ">= 0 metres"),
+            ("max_r_deg", 0 <= self.max_r_deg <= 180, "in [0, 180] degrees"),
+            ("per_cell", is_int(self.per_cell) and self.per_cell >= 1, "an integer >= 1"),
+            ("seed", is_int(self.seed) and self.seed >= 0, "an integer >= 0"),
+            ("converged_t_m", self.converged_t_m > 0, "> 0 metres"),
+            ("converged_r_deg", self.converged_r_deg > 0, "> 0 degrees"),
+        ])
+
+
+def grid_magnitudes(config: BasinConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(translations ``[N]`` metres, rotations ``[N]`` degrees): ``linspace(0, max, N)``,
+    or the maxima alone for ``N = 1``."""
+    if config.grid == 1:
+        return np.array([config.max_t_m]), np.array([config.max_r_deg])
+    return np.linspace(0.0, config.max_t_m, config.grid), np.linspace(0.0, config.max_r_deg, config.grid)
+
+
+def start_seed(config: BasinConfig, i_t: int, i_r: int, k: int) -> tuple[int, int, int, int]:
+    """The seed of start ``k`` of cell ``(i_t, i_r)`` (``numpy.random.default_rng`` takes it)."""
+    return (config.seed, int(i_t), int(i_r), int(k))
+
+
+@dataclass(frozen=True, eq=False)
+class BasinStart:
+    """One start of the grid.
+
+    Attributes:
+        i_t, i_r: the cell (translation index, rotation index); k: the start in it.
+        t_init_m, r_init_deg: the cell's magnitudes (the start's distance from the centre).
+        seed: ``start_seed(config, i_t, i_r, k)``.
+        T_query_ref_init: ``[4, 4]`` the centre moved by exactly those magnitudes.
+    """
+
+    i_t: int
+    i_r: int
+    k: int
+    t_init_m: float
+    r_init_deg: float
+    seed: tuple[int, int, int, int]
+    T_query_ref_init: np.ndarray  # [4, 4]
+
+
+def basin_starts(T_center: np.ndarray,  # [4, 4] the PnP pose
+                 config: BasinConfig) -> list[BasinStart]:
+    """Every start of the grid around ``T_center``, cell by cell (translation major),
+    ``per_cell`` per cell."""
+    ts, rs = grid_magnitudes(config)
+    out = []
+    for i_t, t in enumerate(ts):
+        for i_r, r in enumerate(rs):
+            for k in range(config.per_cell):
+                seed = start_seed(config, i_t, i_r, k)
+                out.append(BasinStart(i_t, i_r, k, float(t), float(r), seed,
+                                      perturb_pose(T_center, float(t), float(r), seed)))
+    return out
+
+
+def run_record(start: BasinStart, status: str, reason: str | None, T_query_ref: np.ndarray | None,  # [4, 4]
+               seconds: float, T_query_ref_gt: np.ndarray,  # [4, 4]
+               config: BasinConfig) -> dict[str, Any]:
+    """One ``basin.json`` run: the start (cell, magnitudes, seed, pose), the outcome
+    (``status``, ``reason``, final pose, ``seconds``), its errors against
+    ``T_query_ref_gt`` (None for a failed run or a non-finite pose) and ``converged``."""
+    t_err = r_err = None
+    if status == "ok" and T_query_ref is not None and np.isfinite(T_query_ref).all():
+        t_err, r_err = pose_errors_np(T_query_ref, T_query_ref_gt)
+    ok = t_err is not None and t_err <= config.converged_t_m and r_err <= config.converged_r_deg
+    return {
+        "t_init_m": start.t_init_m, "r_init_deg": start.r_init_deg, "cell": [start.i_t, start.i_r], "k": start.k,
+        "seed": list(start.seed), "t_err_m": t_err, "r_err_deg": r_err, "converged": bool(ok),
+        "status": status, "reason": reason, "seconds": float(seconds),
+        "T_query_ref_init": np.asarray(start.T_query_ref_init).tolist(),
+        "T_query_ref": None if T_query_ref is None else np.asarray(T_query_ref, np.float64).tolist(),
+    }
+
+
+def cell_shares(runs: Sequence[dict], config: BasinConfig) -> tuple[np.ndarray, np.ndarray]:
+    """(share converged ``[N_t, N_r]``, NaN where a cell has no run yet; runs per cell
+    ``[N_t, N_r]`` int) of ``run_record`` entries."""
+    n = np.zeros((config.grid, config.grid), int)
+    ok = np.zeros((config.grid, config.grid), int)
+    for run in runs:
+        i_t, i_r = run["cell"]
+        n[i_t, i_r] += 1
+        ok[i_t, i_r] += bool(run["converged"])
+    with np.errstate(invalid="ignore", divide="ignore"):
+        share = np.where(n > 0, ok / np.maximum(n, 1), np.nan)
+    return share, n
+
+
+def basin_document(method: str, config: BasinConfig, runs: Sequence[dict], complete: bool,
+                   **about: Any) -> dict[str, Any]:
+    """The ``basin.json`` object: ``method``, the config, the grid's magnitudes, the
+    per-cell shares, whether every start ran (``complete``), ``about`` (pair, features,
+    options, poses) and ``runs``."""
+    ts, rs = grid_magnitudes(config)
+    share, n = cell_shares(runs, config)
+    return {"method": method, **about, "config": config.to_dict(),
+            "grid": {"t_init_m": ts.tolist(), "r_init_deg": rs.tolist()},
+            "share_converged": share, "runs_per_cell": n, "complete": bool(complete), "runs": list(runs)}
+
+
+def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560), dpi: int = 100) -> None:
+    """The heat map of ``doc["share_converged"]`` (a ``basin_document``): translation
+    magnitude across, rotation magnitude up, each cell labelled converged/run; the
+    thresholds in the title; written atomically to ``path`` as a ``size_px`` PNG."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from nerfels.atomic import atomic_write
+
+    config = BasinConfig.from_dict(doc["config"])
+    share, n = cell_shares(doc["runs"], config)
+    ts, rs = (np.asarray(doc["grid"][k], float) for k in ("t_init_m", "r_init_deg"))
+    fig = Figure(figsize=(size_px[0] / dpi, size_px[1] / dpi), dpi=dpi)
+    FigureCanvasAgg(fig)
+    ax = fig.subplots()
+    # rows: rotation, columns: translation; a cell without a run yet stays blank (NaN)
+    im = ax.imshow(share.T, origin="lower", cmap="viridis", vmin=0.0, vmax=1.0, aspect="auto")
+    for i_t in range(config.grid):
+        for i_r in range(config.grid):
+            if n[i_t, i_r]:
+                converged = int(round(share[i_t, i_r] * n[i_t, i_r]))
+                ax.text(i_t, i_r, f"{converged}/{n[i_t, i_r]}", ha="center", va="center",
+                        color="white" if share[i_t, i_r] < 0.6 else "black", fontsize="small")
+    ax.set_xticks(range(config.grid), [f"{100 * t:.3g}" for t in ts])
+    ax.set_yticks(range(config.grid), [f"{r:.3g}" for r in rs])
+    ax.set(xlabel="start translation perturbation (cm)", ylabel="start rotation perturbation (deg)")
+    pair = f" {doc['ref']} -> {doc['query']}" if "ref" in doc and "query" in doc else ""
+    ax.set_title(f"{doc['method']}{pair}: share converged\n(final error <= {100 * config.converged_t_m:g} cm "
+                 f"and <= {config.converged_r_deg:g} deg; {len(doc['runs'])} runs)", fontsize="medium")
+    fig.colorbar(im, ax=ax, label="share converged")
+    fig.tight_layout()
+    with atomic_write(path, "wb") as f:
+        fig.savefig(f, dpi=dpi, format="png")
+
+
+__all__ = ["BASIN_JSON", "BASIN_PNG", "BasinConfig", "BasinStart", "grid_magnitudes", "start_seed", "basin_starts",
+           "run_record", "cell_shares", "basin_document", "plot_basin"]
