@@ -63,8 +63,9 @@ def real_table(exp_dir: Path) -> list[str]:
     keys = sorted(keys)
     lines = [f"{len(keys)} pairs PnP solved (of {len(base)} in the pairs file); every run over the same pairs.", "",
              "| run | failed | t @0.25 m | R @0.25 m | n @0.25 m | t @0.5 m | R @0.5 m | n @0.5 m | t @1 m | R @1 m | "
-             "n @1 m | median R (°) | median t (cm) | worse R / t than PnP | median per-pair change of R (°) / t (cm) |",
-             "|" + "---|" * 15]
+             "n @1 m | median R (°) | median t (cm) | worse R / t than PnP | median per-pair change of R (°) / t (cm) | "
+             "median s: refine (dense) / whole pair |",
+             "|" + "---|" * 16]
     t0 = np.array([err(base[k])[0] for k in keys])
     r0 = np.array([err(base[k])[1] for k in keys])
     for name in ["pnp", *runs]:
@@ -81,8 +82,13 @@ def real_table(exp_dir: Path) -> list[str]:
             ok = np.isfinite(t) & np.isfinite(r)
             worse = f"{int((r[ok] > r0[ok]).sum())} / {int((t[ok] > t0[ok]).sum())} of {int(ok.sum())}"
             change = f"{np.median(r[ok] - r0[ok]):+.3f} / {100 * np.median(t[ok] - t0[ok]):+.2f}"
+        stage = "dense" if name == "dense" else "refine"
+        secs = [(recs[k]["seconds"].get(stage), recs[k]["seconds"]["total"]) for k in keys if recs[k]["status"] == "ok"]
+        timing = "–" if name == "pnp" else (f"{np.median([a for a, _ in secs if a is not None]):.2f} / "
+                                            f"{np.median([b for _, b in secs]):.1f}")
         lines.append(f"| {name} | {s['n_failed']} | " + " | ".join(cells)
-                     + f" | {f(s['median_r_err_deg'], 3)} | {f(100 * s['median_t_err_m'], 2)} | {worse} | {change} |")
+                     + f" | {f(s['median_r_err_deg'], 3)} | {f(100 * s['median_t_err_m'], 2)} | {worse} | {change} | "
+                       f"{timing} |")
     return lines + [""]
 
 
@@ -103,7 +109,7 @@ def basin_table(basin: Path) -> list[str]:
              "median t (cm) | median R (°) | back at the PnP pose (< 1 mm, 0.01°) |", "|" + "---|" * 8]
     pnp = load(basin.parent / "holo40" / "pnp")
     if pnp is not None:  # the unperturbed PnP poses of the same pairs
-        keys = set.intersection(*(keys_of(r) for r in cells.values()))
+        keys = set.intersection(*(keys_of(r) for r in cells.values() if r.get("complete")))
         ok = [p for k, p in by_pair(pnp).items() if k in keys and p["status"] == "ok"]
         inside = sum(p["t_err_m"] < 0.05 and p["r_err_deg"] < 1.0 for p in ok)
         lines.append(f"| – (PnP itself) | – | – | {len(ok)} | {inside} of {len(ok)} | "
