@@ -110,6 +110,24 @@ def build_method(spec: MethodSpec, matcher=None) -> Method:
     return get_method(spec.name, context)
 
 
+def start_pose(pair: Pair, spec: MethodSpec, matcher=None) -> np.ndarray:  # [4, 4]
+    """The ``T_query_ref`` ``spec``'s method starts refining from: its declared
+    initial-pose stage (``PnPBasedMethod.pnp``) run once on ``pair``, matching with
+    ``matcher`` when given (a ``MatchOnce`` then holds the matches for every later
+    build).  ConfigError for a method without such a stage or a failed PnP."""
+    from nerfels.errors import ConfigError
+    from nerfels.methods.stages import PnPBasedMethod
+
+    method = build_method(spec, matcher=matcher)
+    if not isinstance(method, PnPBasedMethod):
+        raise ConfigError(f"method {spec.name!r} has no PnP stage to start from a given pose; "
+                          f"use a refining method (planar, colour, nerfels, ...)")
+    st = method.pnp.solve(pair.ref, pair.query)
+    if not st.pnp.ok:
+        raise ConfigError(f"PnP failed on {pair.ref.name} -> {pair.query.name} ({st.pnp.reason}): no start")
+    return np.asarray(st.pnp.T_query_ref, np.float64)
+
+
 @dataclass(frozen=True, eq=False)
 class PairRun:
     """A pair with the method built to solve it.
@@ -152,4 +170,4 @@ def prepare_pair(pair: Pair, spec: MethodSpec, match_once: bool = False) -> Pair
     return PairRun(pair, spec, method, matches)
 
 
-__all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "PairRun", "prepare_pair", "FixedInitialPose"]
+__all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "start_pose", "PairRun", "prepare_pair", "FixedInitialPose"]

@@ -29,6 +29,13 @@ examples:
   nerfels solve out/room0 --ref 10 --query 14 --model model.pt --save-history run.npz
   nerfels record --history run.npz --out run.rrd
   nerfels record out/room0 --ref 10 --query 14 --history run.npz --out run.rrd
+  nerfels record out/room0 --ref 10 --query 14 --model model.pt --method nerfels --method planar --out cmp.rrd
+
+With several --method the runs are compared: each is logged under runs/<method>/ on
+the shared timelines, all solving with the same matches (matched once) from the same
+start (the first refining method's PnP pose; a `pnp` run is that pose), and the
+blueprint puts them side by side (the scene and the overlaid loss and pose error of
+all runs, then a column per run).
 """
 
 
@@ -57,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="sequence folder (needed unless --history is given)")
     parser.add_argument("--ref", default=None, metavar="NAME", help="reference frame name (or index)")
     parser.add_argument("--query", default=None, metavar="NAME", help="query frame name (or index)")
-    add_method_arguments(parser)
+    add_method_arguments(parser, several_methods=True)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--history", default=None, metavar="FILE.npz",
@@ -91,6 +98,12 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--ref and --query go together")
     if have_pair and args.dataset is None:
         raise ConfigError("--ref/--query need DATASET")
+    methods = args.method or ["nerfels"]
+    if len(set(methods)) != len(methods):
+        raise ConfigError(f"--method: each method once, got {', '.join(methods)}")
+    if len(methods) > 1 and args.history is not None:
+        raise ConfigError("--history replays one run; it takes at most one --method")
+    args.method = methods[0]  # what method_spec reads; a compare run builds the others from it
     torch.set_num_threads(args.threads)
 
     pair = None
@@ -111,6 +124,9 @@ def run(args: argparse.Namespace) -> int:
         print(f"replayed {n} events from {args.history} (steps: {steps}); wrote {out}")
         return 0
 
+    if len(methods) > 1:
+        return record_compare(args, pair, methods, out)
+
     from nerfels.pipeline import prepare_pair
 
     # matched once: the recording's keypoints are exactly those the method solves with
@@ -128,3 +144,37 @@ def run(args: argparse.Namespace) -> int:
     steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
     print(f"{line}\n  steps: {steps}" + (f"\n  codes/tsne from {tsne}" if tsne else "") + f"\n  wrote {out}")
     return 0 if result.status == "ok" else 1
+
+
+def record_compare(args: argparse.Namespace, pair, methods: list[str], out) -> int:
+    """Solve ``pair`` with each of ``methods`` on one set of matches from one start and
+    record them side by side (``CompareSink``); 0 when every run succeeded."""
+    import dataclasses
+
+    from nerfels.methods.stages import MatchOnce
+    from nerfels.pipeline import PairRun, build_method, start_pose
+    from nerfels_viz.rerun_sink import CompareSink
+
+    spec = method_spec(args)
+    specs = {m: dataclasses.replace(spec, name=m) for m in methods}
+    once = MatchOnce()
+    refining = [m for m in methods if m != "pnp"]
+    # one start for all: PnP once on the shared matches (a pnp run's own result is that pose)
+    T_start = start_pose(pair, specs[refining[0]], matcher=once)
+    runs = {m: PairRun(pair, specs[m], build_method(dataclasses.replace(
+        specs[m], T_query_ref_init=None if m == "pnp" else T_start), matcher=once), once.matches) for m in methods}
+    lines, status = [], 0
+    with CompareSink(out, methods, max_points=args.max_points) as sink:
+        sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=once.matches,
+                       nerfel_radius={m: r.nerfel_radius for m, r in runs.items()})
+        for m, run in runs.items():
+            result = run.estimate(observers=[sink.run(m)])
+            log_model_codes(sink.run(m), args.model, run.method, result)
+            err = pair.errors(result.T_query_ref)
+            lines.append(f"  {m}: {result.status}" + (f" ({result.reason})" if result.reason else "")
+                         + (f", t_err {err[0]:.4f} m, r_err {err[1]:.3f} deg" if err is not None else "")
+                         + f"; steps: {', '.join(f'{k} {v}' for k, v in sorted(sink.run(m).steps.items())) or 'none'}")
+            status = status or int(result.status != "ok")
+    print(f"{len(methods)} runs on {pair.ref.name} -> {pair.query.name}, one start:\n" + "\n".join(lines)
+          + f"\n  wrote {out}")
+    return status

@@ -170,6 +170,16 @@ def depth_points(frame: Frame, max_points: int) -> tuple[np.ndarray, np.ndarray]
     return pts[:max_points], frame.rgb[v, u][:max_points]
 
 
+def _check_gt(T_query_ref_gt: np.ndarray | None) -> np.ndarray | None:  # [4, 4]
+    """The ground truth as float64 ``[4, 4]``, or None; ValueError when not finite [4, 4]."""
+    if T_query_ref_gt is None:
+        return None
+    T_gt = np.asarray(T_query_ref_gt, np.float64)
+    if T_gt.shape != (4, 4) or not np.isfinite(T_gt).all():
+        raise ValueError(f"T_query_ref_gt must be a finite [4, 4] pose, got shape {T_gt.shape}")
+    return T_gt
+
+
 def _depth_at(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
     """``[M]`` depth at the nearest pixel of each ``xy [M, 2]`` (NaN outside / invalid)."""
     H, W = depth.shape
@@ -196,7 +206,8 @@ class RerunSink:
 
     def __init__(self, path: str | Path, *, application_id: str = APPLICATION_ID, recording_id: str | None = None,
                  max_points: int = 20000, residual_range: float = 0.25, patches: bool = True,
-                 blueprint_patches: int = 6):
+                 blueprint_patches: int = 6, parent: "RerunSink | None" = None, root: str = "",
+                 label: str | None = None, camera_colour: tuple[int, int, int] = (255, 140, 0)):
         import rerun as rr
 
         if not residual_range > 0:
@@ -204,14 +215,19 @@ class RerunSink:
         if max_points < 1:
             raise ValueError(f"max_points must be >= 1, got {max_points}")
         self.path = Path(path)
-        self.tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
         self.max_points, self.residual_range = int(max_points), float(residual_range)
         self.blueprint_patches = int(blueprint_patches)
         self.wants = frozenset({"patches"}) if patches else frozenset()
-        self.recording_id = recording_id or str(uuid.uuid4())
         self.rr = rr
-        self.rec = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
-        self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
+        self.parent, self.root, self.label = parent, root.strip("/"), label
+        self.camera_colour = tuple(camera_colour)
+        if parent is None:
+            self.tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+            self.recording_id = recording_id or str(uuid.uuid4())
+            self.rec = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
+            self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
+        else:  # one run of a CompareSink: its parent's stream and file
+            self.tmp_path, self.recording_id, self.rec = parent.tmp_path, parent.recording_id, parent.rec
         self.T_query_ref_gt: np.ndarray | None = None
         self.K_query: np.ndarray | None = None
         self._match_points: tuple[np.ndarray, np.ndarray] | None = None  # (points_ref [M, 3], xy_query [M, 2])
@@ -233,13 +249,22 @@ class RerunSink:
         self._closed = False
         self._log_static("world", rr.ViewCoordinates.RDF)
 
+    def entity(self, path: str) -> str:
+        """The recorded entity path of ``path`` of the entity tree: ``<root>/<path>``
+        for one run of a ``CompareSink``, ``path`` itself otherwise."""
+        return f"{self.root}/{path}" if self.root else path
+
+    def _log(self, entity: str, *archetypes) -> None:
+        """Log ``entity`` (a path of the entity tree) at the stream's current time."""
+        self.rec.log(self.entity(entity), *archetypes)
+
     def _log_static(self, entity: str, *archetypes) -> None:
         """Log ``entity``'s static data in one row (all archetypes together).  Static data
         is logged once: a second call for the same entity is a bug in the caller."""
         if entity in self._static:
             raise RuntimeError(f"RerunSink: static entity {entity!r} logged twice")
         self._static.add(entity)
-        self.rec.log(entity, *archetypes, static=True)
+        self.rec.log(self.entity(entity), *archetypes, static=True)
 
     # -- scene context ----------------------------------------------------------------
 
@@ -260,24 +285,38 @@ class RerunSink:
         cameras with their images, the ground-truth query camera (when given) and the
         matches' keypoints (a ``PairMatches``, optional).  ``nerfel_radius`` (metres) draws
         the Nerfels as spheres."""
+        self.log_shared_scene(ref, query, T_query_ref_gt, matches)
+        self.log_run_scene(ref, query, T_query_ref_gt, matches, nerfel_radius)
+
+    def log_shared_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
+                         matches: Any = None) -> None:
+        """The part of ``log_scene`` every run of a pair shares: the reference depth, the
+        reference and ground-truth cameras, their keypoints."""
         rr = self.rr
         pts, cols = depth_points(ref, self.max_points)
         self._log_static("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
         self._camera("world/ref", ref, np.eye(4), True, (80, 160, 255))
-        self.K_query = np.asarray(query.K, np.float64)
-        self._camera("world/query_est", query, None, True, (255, 140, 0))
-        if T_query_ref_gt is not None:
-            T_gt = np.asarray(T_query_ref_gt, np.float64)
-            if T_gt.shape != (4, 4) or not np.isfinite(T_gt).all():
-                raise ValueError(f"T_query_ref_gt must be a finite [4, 4] pose, got shape {T_gt.shape}")
-            self.T_query_ref_gt = T_gt
+        T_gt = _check_gt(T_query_ref_gt)
+        if T_gt is not None:
             self._camera("world/query_gt", query, invert_pose(T_gt), True, (60, 200, 60))
         if matches is not None:
             xy_ref, xy_query = np.asarray(matches.xy_ref, np.float64), np.asarray(matches.xy_query, np.float64)
             self._log_static("world/ref/image/keypoints", rr.Points2D(xy_ref + 0.5, colors=(80, 160, 255)))
-            self._log_static("world/query_est/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(255, 140, 0)))
-            if T_query_ref_gt is not None:
+            if T_gt is not None:
                 self._log_static("world/query_gt/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(60, 200, 60)))
+
+    def log_run_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
+                      matches: Any = None, nerfel_radius: float | None = None) -> None:
+        """The part of ``log_scene`` that is this run's: the estimated query camera and its
+        keypoints, and what the step logging needs (ground truth, matches' reference
+        points, the Nerfel radius)."""
+        rr = self.rr
+        self.K_query = np.asarray(query.K, np.float64)
+        self._camera("world/query_est", query, None, True, self.camera_colour)
+        self.T_query_ref_gt = _check_gt(T_query_ref_gt)
+        if matches is not None:
+            xy_ref, xy_query = np.asarray(matches.xy_ref, np.float64), np.asarray(matches.xy_query, np.float64)
+            self._log_static("world/query_est/image/keypoints", rr.Points2D(xy_query + 0.5, colors=self.camera_colour))
             # reference points of the matches (depth at the keypoint) for the reprojection lines
             z = _depth_at(ref.depth, xy_ref)
             ok = np.isfinite(z)
@@ -319,7 +358,7 @@ class RerunSink:
             key = (event.stage, event.nerfel)
             self.rec.set_time(timeline(event.stage), sequence=int(event.step))
             if key in self._stage_start:  # the stage's first step: its start goes here
-                self.rec.log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
+                self._log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
             self._last_step[key] = int(event.step)
             if event.stage == "inversion":
                 self._inversion_step(event)
@@ -352,9 +391,9 @@ class RerunSink:
             self.rec.reset_time()
             self.rec.set_time(timeline(event.stage), sequence=self._last_step.pop(key, 0))
             if key in self._stage_start:
-                self.rec.log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
+                self._log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
             status = event.result.get("status")
-            self.rec.log("log", self.rr.TextLog(
+            self._log("log", self.rr.TextLog(
                 f"{event.stage}{self._who(event)} end after {event.seconds:.2f} s: {status} "
                 f"{event.result.get('message', '')}".rstrip(), level="INFO" if status in (None, "ok") else "WARN"))
             self.rec.reset_time()
@@ -381,16 +420,16 @@ class RerunSink:
                 self._series.add(entity)
                 below = entity.split("/", 2)[-1]  # below plots/<stage>/
                 label = (names or {}).get(name) or SERIES_NAMES.get(below, name)
-                self._log_static(entity, self.rr.SeriesLines(names=label))
-            self.rec.log(entity, self.rr.Scalars(float(value)))
+                self._log_static(entity, self.rr.SeriesLines(names=f"{self.label}: {label}" if self.label else label))
+            self._log(entity, self.rr.Scalars(float(value)))
 
     def _patch_images(self, prefix: str, patches: PatchImages, index: int) -> None:
         rr = self.rr
-        self.rec.log(f"{prefix}/observed", rr.Image(to_uint8(patches.observed[index])))
-        self.rec.log(f"{prefix}/rendered", rr.Image(to_uint8(patches.rendered[index])))
-        self.rec.log(f"{prefix}/residual", rr.Image(residual_colours(patches.residual[index], patches.mask[index],
+        self._log(f"{prefix}/observed", rr.Image(to_uint8(patches.observed[index])))
+        self._log(f"{prefix}/rendered", rr.Image(to_uint8(patches.rendered[index])))
+        self._log(f"{prefix}/residual", rr.Image(residual_colours(patches.residual[index], patches.mask[index],
                                                                      self.residual_range)))
-        self.rec.log(f"{prefix}/mask", rr.Image(patches.mask[index].astype(np.uint8) * 255))
+        self._log(f"{prefix}/mask", rr.Image(patches.mask[index].astype(np.uint8) * 255))
 
     def patch_name(self, p: int, n_patches: int) -> int:
         """The ``nerfels/<i>`` index of the refine stage's patch ``p``: the Nerfel it
@@ -425,14 +464,14 @@ class RerunSink:
             self._scalars(f"{base}/pose_error", {"t_err_m": float(t_err), "r_err_deg": float(r_err)})
         if s.stage == "refine" and np.isfinite(T).all():
             T_ref_query = invert_pose(T)
-            self.rec.log("world/query_est", rr.Transform3D(translation=T_ref_query[:3, 3], mat3x3=T_ref_query[:3, :3]))
+            self._log("world/query_est", rr.Transform3D(translation=T_ref_query[:3, 3], mat3x3=T_ref_query[:3, :3]))
             if self._match_points is not None and self.K_query is not None:
                 X, xy = self._match_points
                 p = transform_points_np(T, X) @ self.K_query.T
                 front = p[:, 2] > 1e-9
                 proj = p[front, :2] / p[front, 2:]
                 strips = np.stack([xy[front], proj], 1) + 0.5  # [M, 2, 2]
-                self.rec.log("world/query_est/image/reprojection", rr.LineStrips2D(strips, colors=(255, 60, 60)))
+                self._log("world/query_est/image/reprojection", rr.LineStrips2D(strips, colors=(255, 60, 60)))
         if s.patches is not None:
             P = s.patches.mask.shape[0]
             for p in range(P):
@@ -449,7 +488,7 @@ class RerunSink:
             self._scalars(f"{base}/hypothesis", {str(h): v for h, v in enumerate(per)},
                           {str(h): f"hypothesis {h}" for h in range(len(per))})
         T = np.asarray(s.T_query_ref, np.float64).reshape(-1, 4, 4)  # [H, 4, 4] T_ref_nerfel hypotheses
-        self.rec.log(f"world/nerfels/{i}/hypotheses", rr.Points3D(T[:, :3, 3], colors=(255, 200, 0),
+        self._log(f"world/nerfels/{i}/hypotheses", rr.Points3D(T[:, :3, 3], colors=(255, 200, 0),
                                                                    radii=rr.Radius.ui_points(4.0)))
         if s.patches is not None:
             best = 0
@@ -486,7 +525,7 @@ class RerunSink:
         view's contents are one unit, so no series flattens another)."""
         import rerun.blueprint as rrb
 
-        base = f"/plots/{stage}"
+        base = "/" + self.entity(f"plots/{stage}")
         legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
         specs = [  # (subtree, name, contents)
             ("loss", "loss terms", ["+ $origin/**", "- $origin/photometric"]),
@@ -499,6 +538,18 @@ class RerunSink:
         ]
         return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=name, plot_legend=legend)
                 for sub, name, contents in specs if self._has_series(f"plots/{stage}/{sub}")]
+
+    def _patch_rows(self) -> list:
+        """The first ``blueprint_patches`` patches as rows of observed / rendered /
+        residual / mask views."""
+        import rerun.blueprint as rrb
+
+        names = [self.patch_name(p, self.n_patches) for p in range(self.n_patches)] or sorted(self.nerfels_seen)
+        # short titles: four views share a narrow column
+        kinds = {"observed": "obs", "rendered": "ren", "residual": "res", "mask": "mask"}
+        return [rrb.Horizontal(*(rrb.Spatial2DView(origin=self.entity(f"nerfels/{p}/{kind}"), name=f"{p} {short}")
+                                 for kind, short in kinds.items()))
+                for p in names[: self.blueprint_patches]]
 
     def blueprint(self):
         """The view layout (module docstring): the 3D scene over the stage log; the refine
@@ -524,25 +575,24 @@ class RerunSink:
         if middle:
             columns.append(rrb.Vertical(*middle, row_shares=[3, 1.2] if len(middle) == 2 else None))
             shares.append(4.0)
-        names = [self.patch_name(p, self.n_patches) for p in range(self.n_patches)] or sorted(self.nerfels_seen)
-        # short titles: four views share a narrow column
-        kinds = {"observed": "obs", "rendered": "ren", "residual": "res", "mask": "mask"}
-        rows = [rrb.Horizontal(*(rrb.Spatial2DView(origin=f"nerfels/{p}/{kind}", name=f"{p} {short}")
-                                 for kind, short in kinds.items()))
-                for p in names[: self.blueprint_patches]]
+        rows = self._patch_rows()
         if rows:
             columns.append(rrb.Vertical(*rows))
             shares.append(3.8)
         shares[0] = 4.2 if rows else shares[0]
         return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=False)
 
-    def close(self) -> Path:
-        """Send the blueprint, flush, and move the recording to ``path``; returns it."""
+    def close(self, layout=None) -> Path:
+        """Send the blueprint (``layout()`` when given, else ``blueprint()``), flush, and
+        move the recording to ``path``; returns it.  A run of a ``CompareSink`` only stops
+        taking events (the compare sink owns the file)."""
         if self._closed:
             return self.path
         self._closed = True
+        if self.parent is not None:
+            return self.path
         try:
-            self.rec.send_blueprint(self.blueprint(), make_active=True, make_default=True)
+            self.rec.send_blueprint((layout or self.blueprint)(), make_active=True, make_default=True)
             self.rec.flush()
             self.rec.disconnect()  # closes the file (writes rerun's footer)
         except BaseException:
@@ -556,12 +606,114 @@ class RerunSink:
         if self._closed:
             return
         self._closed = True
+        if self.parent is not None:
+            return
         try:
             self.rec.disconnect()
         finally:
             self.tmp_path.unlink(missing_ok=True)
 
     def __enter__(self) -> "RerunSink":
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+RUN_COLOURS = ((255, 140, 0), (200, 60, 200), (0, 190, 190), (230, 50, 50), (120, 120, 255), (150, 110, 40))
+"""The estimated query camera's colour of each run of a ``CompareSink``, in order."""
+
+
+class CompareSink:
+    """One recording of several runs of one pair, side by side.
+
+    The shared scene (``world/points``, ``world/ref``, ``world/query_gt``, the reference
+    keypoints) is logged once by an owning ``RerunSink``; run ``name``'s own entities
+    (its ``world/query_init``, ``world/query_est``, ``world/nerfels``, ``nerfels/``,
+    ``plots/``, ``codes/``, ``log``) go under ``runs/<name>/`` (``RerunSink.entity``), on
+    the same ``refine_step`` / ``inversion_step`` timelines, its camera in its own colour
+    (``RUN_COLOURS``) and its series' legends prefixed with its name.  ``close`` sends a
+    blueprint with the 3D scene of all runs, their stage logs and the loss and pose error
+    of all runs overlaid in the first column, then one column per run (its refine plots
+    over its patch rows), and moves the file into place as ``RerunSink.close`` does::
+
+        with CompareSink("cmp.rrd", ["nerfels", "planar"]) as sink:
+            sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches)
+            for name, method in methods.items():
+                method.estimate(ref, query, observers=[sink.run(name)])
+    """
+
+    def __init__(self, path: str | Path, names: list[str], **kwargs: Any):
+        if not names or len(set(names)) != len(names):
+            raise ValueError(f"CompareSink needs distinct run names, got {names}")
+        bad = [n for n in names if not n or "/" in n]
+        if bad:
+            raise ValueError(f"run names must be non-empty and without '/', got {bad}")
+        self.main = RerunSink(path, **kwargs)
+        self.path = self.main.path
+        self.runs = {n: RerunSink(path, parent=self.main, root=f"runs/{n}", label=n,
+                                  camera_colour=RUN_COLOURS[k % len(RUN_COLOURS)],
+                                  **{k2: v for k2, v in kwargs.items() if k2 not in ("application_id", "recording_id")})
+                     for k, n in enumerate(names)}
+
+    def run(self, name: str) -> RerunSink:
+        """The observer of run ``name`` (its entities under ``runs/<name>/``)."""
+        return self.runs[name]
+
+    def log_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
+                  matches: Any = None, nerfel_radius: dict[str, float | None] | None = None) -> None:
+        """The shared scene once, then each run's part (``RerunSink.log_run_scene``);
+        ``nerfel_radius`` maps a run to its Nerfel radius (metres)."""
+        self.main.log_shared_scene(ref, query, T_query_ref_gt, matches)
+        for name, sink in self.runs.items():
+            sink.log_run_scene(ref, query, T_query_ref_gt, matches, (nerfel_radius or {}).get(name))
+
+    @property
+    def steps(self) -> dict[str, dict[str, int]]:
+        """Steps logged per run and stage."""
+        return {n: dict(s.steps) for n, s in self.runs.items()}
+
+    def blueprint(self):
+        """The side-by-side layout (class docstring)."""
+        import rerun.blueprint as rrb
+
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
+        names = list(self.runs)
+        overlays = [rrb.TimeSeriesView(origin="/", name=f"{title}, all runs", plot_legend=legend,
+                                       contents=[f"+ /runs/{n}/plots/refine/{sub}" for n in names])
+                    for sub, title in (("loss/total", "total loss"), ("pose_error/t_err_m", "t error (m)"),
+                                       ("pose_error/r_err_deg", "R error (deg)"))
+                    if any(s._has_series(f"plots/refine/{sub}") for s in self.runs.values())]
+        scene = rrb.Spatial3DView(origin="/", name="scene", contents=["+ /world/**"] + [f"+ /runs/{n}/world/**"
+                                                                                       for n in names])
+        log = rrb.TextLogView(origin="/", name="stages", contents=[f"+ /runs/{n}/log" for n in names])
+        columns = [rrb.Vertical(scene, log, *overlays, row_shares=[4, 1] + [1.5] * len(overlays))]
+        for n, sink in self.runs.items():
+            parts = []
+            plots = sink._refine_plots()
+            if plots:
+                parts.append(rrb.Grid(*plots, grid_columns=2, name=f"{n} refine"))
+            parts += sink._patch_rows()
+            if parts:
+                columns.append(rrb.Vertical(*parts, name=n))
+        return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=False)
+
+    def close(self) -> Path:
+        """Send the blueprint (``blueprint``) and move the recording to ``path``."""
+        for sink in self.runs.values():
+            sink.close()
+        return self.main.close(layout=self.blueprint)
+
+    def abort(self) -> None:
+        """Discard the recording; ``path`` is left as it was."""
+        for sink in self.runs.values():
+            sink.abort()
+        self.main.abort()
+
+    def __enter__(self) -> "CompareSink":
         return self
 
     def __exit__(self, exc_type, exc, tb) -> None:
@@ -580,5 +732,5 @@ def replay(events, sink: RerunSink) -> int:
     return n
 
 
-__all__ = ["RerunSink", "replay", "residual_colours", "depth_points", "timeline", "TIMELINES", "ENTITY_TREE",
+__all__ = ["RerunSink", "CompareSink", "RUN_COLOURS", "replay", "residual_colours", "depth_points", "timeline", "TIMELINES", "ENTITY_TREE",
            "APPLICATION_ID", "to_uint8"]

@@ -34,12 +34,18 @@ def option_dict(args: argparse.Namespace) -> dict[str, str]:
     return options
 
 
-def add_method_arguments(parser: argparse.ArgumentParser) -> None:
+def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool = False) -> None:
     """What one pair's method is built from (read back by :func:`method_spec`): ``--model``,
-    ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``."""
+    ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``.  With
+    ``several_methods``, ``--method`` repeats (a list, None when not given)."""
     parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
-    parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar, pnp, ... "
-                                                            "(default nerfels)")
+    if several_methods:
+        parser.add_argument("--method", action="append", default=None,
+                            help="registered method (repeatable: the runs are compared side by side): nerfels, "
+                                 "colour, planar, pnp, ... (default nerfels)")
+    else:
+        parser.add_argument("--method", default="nerfels", help="registered method: nerfels, colour, planar, pnp, ... "
+                                                                "(default nerfels)")
     parser.add_argument("--features", default="sift", help="feature preset: sift, disk, aliked+lightglue, gt "
                                                            "(default sift)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",

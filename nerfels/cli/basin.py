@@ -28,24 +28,22 @@ examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    from nerfels.eval.basin import BasinConfig
-
-    d = BasinConfig()
+    # No defaults here: BasinConfig's fill in what is not given (importing it at parser
+    # build would load numpy and torch for every command's --help).
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (with ground-truth poses)")
     parser.add_argument("--ref", required=True, metavar="NAME", help="reference frame name (or index)")
     parser.add_argument("--query", required=True, metavar="NAME", help="query frame name (or index)")
     add_method_arguments(parser)
-    parser.add_argument("--grid", type=int, default=d.grid, metavar="N", help=f"sizes per axis (default {d.grid})")
-    parser.add_argument("--max-t", type=float, default=d.max_t_m, metavar="M",
-                        help=f"largest translation perturbation, metres (default {d.max_t_m})")
-    parser.add_argument("--max-r", type=float, default=d.max_r_deg, metavar="DEG",
-                        help=f"largest rotation perturbation, degrees (default {d.max_r_deg})")
-    parser.add_argument("--per-cell", type=int, default=d.per_cell, metavar="K",
-                        help=f"seeded starts per cell (default {d.per_cell})")
-    parser.add_argument("--converged-t", type=float, default=d.converged_t_m, metavar="M",
-                        help=f"converged: final translation error at most M metres (default {d.converged_t_m})")
-    parser.add_argument("--converged-r", type=float, default=d.converged_r_deg, metavar="DEG",
-                        help=f"converged: final rotation error at most DEG degrees (default {d.converged_r_deg})")
+    parser.add_argument("--grid", type=int, metavar="N", help="sizes per axis (default BasinConfig.grid, 5)")
+    parser.add_argument("--max-t", type=float, metavar="M",
+                        help="largest translation perturbation, metres (default BasinConfig.max_t_m, 0.2)")
+    parser.add_argument("--max-r", type=float, metavar="DEG",
+                        help="largest rotation perturbation, degrees (default BasinConfig.max_r_deg, 10)")
+    parser.add_argument("--per-cell", type=int, metavar="K", help="seeded starts per cell (default 3)")
+    parser.add_argument("--converged-t", type=float, metavar="M",
+                        help="converged: final translation error at most M metres (default 0.05)")
+    parser.add_argument("--converged-r", type=float, metavar="DEG",
+                        help="converged: final rotation error at most DEG degrees (default 1)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for basin.json and basin.png")
@@ -59,9 +57,10 @@ def _config(args: argparse.Namespace):
 
     flags = {"grid": "--grid", "max_t_m": "--max-t", "max_r_deg": "--max-r", "per_cell": "--per-cell",
              "seed": "--seed", "converged_t_m": "--converged-t", "converged_r_deg": "--converged-r"}
+    given = {"grid": args.grid, "max_t_m": args.max_t, "max_r_deg": args.max_r, "per_cell": args.per_cell,
+             "seed": args.seed, "converged_t_m": args.converged_t, "converged_r_deg": args.converged_r}
     try:
-        return BasinConfig(grid=args.grid, max_t_m=args.max_t, max_r_deg=args.max_r, per_cell=args.per_cell,
-                           seed=args.seed, converged_t_m=args.converged_t, converged_r_deg=args.converged_r)
+        return BasinConfig(**{k: v for k, v in given.items() if v is not None})
     except ConfigError as exc:
         text = str(exc)
         for field, flag in flags.items():  # "BasinConfig.grid must be ..." -> "--grid must be ..."
@@ -82,8 +81,8 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, cell_shares, plot_basin,
                                     run_record)
     from nerfels.jsonio import write_json
-    from nerfels.methods.stages import MatchOnce, PnPBasedMethod
-    from nerfels.pipeline import build_method, open_pair
+    from nerfels.methods.stages import MatchOnce
+    from nerfels.pipeline import build_method, open_pair, start_pose
 
     config = _config(args)
     if args.threads < 1:
@@ -104,15 +103,7 @@ def run(args: argparse.Namespace) -> int:
     # Matched once: every start's method is built on this MatchOnce, so all solve with
     # the matches its first solve computes (with the pair's seed, as PnP would).
     once = MatchOnce()
-    base = build_method(spec, matcher=once)
-    if not isinstance(base, PnPBasedMethod):
-        raise ConfigError(f"method {args.method!r} has no PnP stage to start from a given pose; "
-                          f"use a refining method (planar, colour, nerfels, ...)")
-    # The method's declared initial-pose stage, run once: the centre of the grid.
-    st = base.pnp.solve(pair.ref, pair.query)
-    if not st.pnp.ok:
-        raise ConfigError(f"PnP failed on {pair.ref.name} -> {pair.query.name} ({st.pnp.reason}): no start to perturb")
-    T_pnp = np.asarray(st.pnp.T_query_ref, np.float64)
+    T_pnp = start_pose(pair, spec, matcher=once)  # PnP once, on the matches every start reuses
     starts = basin_starts(T_pnp, config)
     about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features,
              "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_pnp,

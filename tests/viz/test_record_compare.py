@@ -1,0 +1,113 @@
+"""``nerfels record --method A --method B``: a compare recording of two methods on a tiny
+synthetic pair passes ``rerun rrd verify``, holds the shared scene once and each run's
+entities under ``runs/<method>/`` on the shared ``refine_step`` timeline (one row per
+emitted step, the pose error each run's own), both runs start from the same pose, and
+the blueprint puts them side by side; a repeated method is a one-line error."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from nerfels.cli import main
+
+RERUN_CLI = Path(sys.executable).parent / "rerun"
+METHODS = ("planar", "colour")
+
+
+def entities(path: Path) -> tuple[dict[str, int], dict[tuple[str, str], int]]:
+    """({static entity: rows}, {(entity, timeline): rows}) of a recording."""
+    static: dict[str, int] = defaultdict(int)
+    timed: dict[tuple[str, str], int] = defaultdict(int)
+    for chunk in rr.chunk.RrdReader(path).stream():
+        n = chunk.to_record_batch().num_rows
+        if chunk.is_static:
+            static[chunk.entity_path] += n
+        for tl in chunk.timeline_names:
+            if tl != "log_time":
+                timed[(chunk.entity_path, tl)] += n
+    return dict(static), dict(timed)
+
+
+@pytest.fixture(scope="module")
+def compare(tmp_path_factory):
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("cmp")
+    write_synthetic_sequence(root / "seq", SynthConfig(frames=3, width=160, height=120), progress=False)
+    out = root / "cmp.rrd"
+    argv = ["record", str(root / "seq"), "--ref", "0", "--query", "1", "--features", "gt", "--option", "iters=8",
+            "--out", str(out)]
+    for m in METHODS:
+        argv += ["--method", m]
+    assert main(argv) == 0
+    return root, out
+
+
+def test_compare_recording_verifies_and_holds_both_runs(compare, capsys):
+    _, out = compare
+    if not RERUN_CLI.exists():
+        pytest.skip(f"the rerun CLI is not installed next to {sys.executable}")
+    proc = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(out)], capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 0, proc.stdout + proc.stderr
+    static, timed = entities(out)
+    for shared in ("/world/points", "/world/ref/image", "/world/query_gt", "/world/ref/image/keypoints"):
+        assert static.get(shared) == 1, shared
+    assert not any(e.startswith("/world/query_est") or e.startswith("/plots") for e in static)  # only per run
+    for m in METHODS:
+        for e in ("world/query_init", "world/query_est/image", "world/query_est/image/keypoints"):
+            assert static.get(f"/runs/{m}/{e}") == 1, (m, e)
+        # 8 iterations: 9 steps (the start and every iteration) per run, on the shared timeline
+        for e in ("world/query_est", "plots/refine/loss/total", "plots/refine/pose_error/t_err_m",
+                  "nerfels/0/residual"):
+            assert timed.get((f"/runs/{m}/{e}", "refine_step")) == 9, (m, e, timed.get((f"/runs/{m}/{e}", "refine_step")))
+        assert timed.get((f"/runs/{m}/log", "refine_step")) == 2  # its start and end
+
+
+def test_compare_runs_share_the_start_and_the_blueprint_puts_them_side_by_side(compare):
+    """Both runs' StageStart pose (world/query_init) is one pose; the first column
+    overlays both runs, then one column per run."""
+    _, out = compare
+    poses = {}
+    for chunk in rr.chunk.RrdReader(out).stream():
+        for m in METHODS:
+            if chunk.is_static and chunk.entity_path == f"/runs/{m}/world/query_init":
+                row = chunk.to_record_batch().to_pylist()[0]
+                poses[m] = np.array([v for k, v in row.items() if "Translation3D" in k or "translation" in k][0],
+                                    float).ravel()
+    assert set(poses) == set(METHODS)
+    np.testing.assert_array_equal(poses["planar"], poses["colour"])
+
+
+def test_compare_sink_blueprint_columns(tmp_path):
+    from nerfels_viz.rerun_sink import CompareSink
+
+    sink = CompareSink(tmp_path / "x.rrd", list(METHODS))
+    try:
+        for m in METHODS:
+            sink.run(m)._scalars("plots/refine/pose_error", {"t_err_m": 0.1})
+        assert sink.run("planar").entity("plots/refine") == "runs/planar/plots/refine"
+        bp = sink.blueprint()
+        top = bp.root_container
+        assert len(top.contents) == 1 + len(METHODS)
+        assert [c.name for c in top.contents[1:]] == list(METHODS)  # a column per run, in order
+    finally:
+        sink.abort()
+    assert not (tmp_path / "x.rrd").exists()
+
+
+def test_repeated_method_is_a_one_line_error(compare, capsys):
+    root, _ = compare
+    out = root / "dup.rrd"
+    rc = main(["record", str(root / "seq"), "--ref", "0", "--query", "1", "--features", "gt",
+               "--method", "planar", "--method", "planar", "--out", str(out)])
+    assert rc == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "each method once" in err, err
+    assert not out.exists()
