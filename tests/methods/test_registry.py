@@ -30,6 +30,13 @@ def test_registered_method_is_listed_but_not_builtin():
 
 
 def test_unknown_method_lists_the_available_ones():
-    with pytest.raises(ConfigError, match=r"unknown method 'nope'; available: colour, dense, inerf, nerfels, nerfels-known, planar, pnp"):
+    # Other test modules register their own methods (the harness's 'dies-once', ...), so
+    # the list is every available name, sorted, with all the built-ins in it.
+    with pytest.raises(ConfigError) as err:
         get_factory("nope")
+    prefix = "unknown method 'nope'; available: "
+    assert str(err.value).startswith(prefix)
+    listed = str(err.value)[len(prefix):].split(", ")
+    assert listed == available_methods() == sorted(listed)
+    assert {"colour", "dense", "inerf", "nerfels", "nerfels-known", "planar", "pnp", "simulated"} <= set(listed)
     assert not is_builtin("nope")
