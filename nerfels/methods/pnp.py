@@ -108,6 +108,9 @@ class PnPStages:
         seed: the pair's seed.
         seconds: ``{"features": .., "pnp": ..}``.
         extras: JSON-ready facts the ``pnp`` method reports.
+        T_query_ref_pnp: ``[4, 4]`` PnP's own solution where an ``InitialPoseOverride``
+            replaced ``pnp.T_query_ref`` by another start (None: ``pnp.T_query_ref`` is
+            PnP's own); ``pnp_pose`` gives it either way.
     """
 
     matches: PairMatches
@@ -117,6 +120,13 @@ class PnPStages:
     seed: int
     seconds: dict[str, float]
     extras: dict[str, Any]
+    T_query_ref_pnp: np.ndarray | None = None  # [4, 4]
+
+    @property
+    def pnp_pose(self) -> np.ndarray:  # [4, 4]
+        """PnP's own ``T_query_ref``, whatever start an override reports (the pose its
+        ``refine_inliers`` were refined at)."""
+        return self.pnp.T_query_ref if self.T_query_ref_pnp is None else self.T_query_ref_pnp
 
     def result_fields(self) -> dict[str, Any]:
         """The ``PoseResult`` fields every method built on PnP reports: ``n_matches``,
@@ -193,7 +203,8 @@ class InitialPoseOverride:
 
     ``solve`` runs the wrapped stage and, when PnP succeeded, replaces
     ``pnp.T_query_ref`` by ``initial_pose(stages)`` and ``extras`` by
-    ``initial_extras(stages)``; a failed PnP is returned as it is (no inliers to refine
+    ``initial_extras(stages)``, keeping PnP's own pose in ``T_query_ref_pnp`` (the
+    innermost one when overrides nest); a failed PnP is returned as it is (no inliers to refine
     with: the pair fails as it would have).  Composed by :func:`make_pnp_stage` when the
     method is built; the matcher is the wrapped stage's, chosen then too.
     """
@@ -213,7 +224,7 @@ class InitialPoseOverride:
         if not st.pnp.ok:
             return st
         return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=self.initial_pose(st)),
-                                   extras=self.initial_extras(st))
+                                   extras=self.initial_extras(st), T_query_ref_pnp=st.pnp_pose)
 
 
 # Mixed with the pair's seed so the perturbation's draw is independent of RANSAC's.

@@ -24,7 +24,10 @@ Options (``context.options``; strings from a command line are converted):
   stage's own final objective (``refine_from_pnp``): its loss and scale (poselib: Cauchy
   at half ``ransac_px``) over the matches it refined, replacing ``robust`` and
   ``robust_scale_px``, so that with ``lambda_photo=0`` the refinement returns the PnP
-  pose and only the photometric term moves it;
+  pose and only the photometric term moves it; its noise scale ``sigma_px`` is measured
+  at PnP's own solution over those matches (``reprojection_sigma``), whatever start
+  ``init_perturb_*`` or a given initial pose chose (at a moved start the residuals are
+  the move, not keypoint noise), while ``sigma_photo`` is estimated at the start;
 - every other ``JointConfig`` field by name except ``emit_every``: ``lambda_photo``,
   ``iters``, ``lr``, ``lr_decay``, ``lr_decay_steps``, ``robust``
   (``none``/``huber``/``cauchy``), ``robust_scale_px``, ``reprojection`` (true;
@@ -169,16 +172,20 @@ def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, pa
     """``refine_pose`` from a PnP stage's output (``PnPStages``) with the matches and the
     reprojection kernel the weighting calls for: ``paper``, the final inliers with
     ``joint``'s kernel; ``noise``, the matches the PnP solver's final refinement ran over
-    with its loss and scale (module docstring).  ``level_inputs``: ``refine_pose``'s, for
-    ``joint.blur_sigmas``."""
-    from nerfels.solve.joint import refine_pose
+    with its loss and scale (module docstring), and under ``noise`` the reprojection noise
+    scale measured over those matches at PnP's own pose ``st.pnp_pose``, not at
+    ``T_init``.  ``level_inputs``: ``refine_pose``'s, for ``joint.blur_sigmas``."""
+    from nerfels.solve.joint import refine_pose, reprojection_sigma
 
-    used, cfg = st.inliers, joint
+    used, cfg, sigma_px = st.inliers, joint, None
     if joint.weighting == "noise" and st.pnp.refine_inliers is not None:
         used = np.flatnonzero(st.lifted.valid)[st.pnp.refine_inliers]  # it indexes the valid-depth matches
         cfg = dataclasses.replace(joint, robust=st.pnp.refine_loss, robust_scale_px=st.pnp.refine_scale_px)
-    return refine_pose(T_init, st.lifted.points[used], st.matches.xy_query[used], camera_query, query_image,
-                       patch_model, cfg, observers, level_inputs=level_inputs)
+    X, xy = st.lifted.points[used], st.matches.xy_query[used]  # [N, 3], [N, 2]
+    if joint.weighting == "noise":
+        sigma_px = reprojection_sigma(st.pnp_pose, X, xy, camera_query, joint.sigma_px_min)
+    return refine_pose(T_init, X, xy, camera_query, query_image, patch_model, cfg, observers,
+                       level_inputs=level_inputs, sigma_px=sigma_px)
 
 
 class RefineMethod(PnPBasedMethod):

@@ -244,7 +244,8 @@ class JointResult:
             (the last possibly non-finite when the run stopped).
         seconds: wall time.
         info: solver details (JSON-ready): ``solver``, ``weighting``, and where they
-            apply ``sigma_px`` / ``sigma_photo`` (the noise model's scales), ``jacobian``
+            apply ``sigma_px`` / ``sigma_photo`` (the noise model's scales) with
+            ``sigma_px_source`` (``"start"``: estimated there; ``"given"``), ``jacobian``
             (how the LM photometric Jacobian was computed), ``rejected`` (LM steps).
     """
 
@@ -334,12 +335,17 @@ class JointOptimizer:
             (query_image [3, H, W], patch_model)`` on both images blurred by ``sigma``
             pixels (``nerfels.solve.blur.blur_rgb``), called once per level with
             ``sigma > 0`` when the level begins.
+        sigma_px: under ``weighting=noise``, the reprojection noise scale (px) to use on
+            every level, e.g. ``reprojection_sigma`` at the PnP solution (a property of
+            the keypoints: at a perturbed start the residuals are the perturbation);
+            None (default): estimated at the start pose and at each level's start.
     """
 
     def __init__(self, T_init, points_ref: np.ndarray, xy_query: np.ndarray, camera: PinholeCamera,
                  query_image: Tensor | None, patch_model: PatchModel | None, config: JointConfig = JointConfig(),
                  observers: Sequence[Any] = (), stage: str = "refine",
-                 level_inputs: Callable[[float], tuple[Tensor, PatchModel]] | None = None):
+                 level_inputs: Callable[[float], tuple[Tensor, PatchModel]] | None = None,
+                 sigma_px: float | None = None):
         T0 = np.asarray(T_init.detach().cpu() if isinstance(T_init, Tensor) else T_init, dtype=np.float64)
         ok, why = is_rigid(T0, tol=1e-6)
         if not ok:
@@ -359,6 +365,9 @@ class JointOptimizer:
             if tuple(query_image.shape[1:]) != (camera.height, camera.width):
                 raise ValueError(f"refine_pose: query_image is {tuple(query_image.shape[1:])} (H, W) but the camera "
                                  f"is {camera.height}x{camera.width}")
+        if sigma_px is not None and not (math.isfinite(sigma_px) and sigma_px > 0):
+            raise ValueError(f"refine_pose: sigma_px must be a finite number > 0 (px) or None, got {sigma_px!r}")
+        self._sigma_px_given = None if sigma_px is None else float(sigma_px)
         if patch_model is not None and level_inputs is None and any(b > 0 for b in config.blur_sigmas):
             raise ConfigError("JointConfig.blur_sigmas: blurred levels need level_inputs (the query image and the "
                               "patch model on blurred images); this patch model cannot be rebuilt blurred")
@@ -469,11 +478,12 @@ class JointOptimizer:
 
     def _noise_scales(self, T: Tensor) -> tuple[float, float]:
         """``(sigma_px, sigma_photo)``: 1.4826 MAD of the reprojection and colour residual
-        components at ``T`` (the start), floored (module docstring, "Noise model")."""
+        components at ``T`` (the start), floored; ``sigma_px`` the given one if any."""
         cfg = self.config
+        sigma_px = self._sigma_px_given
+        if sigma_px is None:
+            sigma_px = reprojection_sigma(T, self.points, self.xy, self.camera, cfg.sigma_px_min)
         with torch.no_grad():
-            uv, _ = self.camera.project(transform_points(T, self.points))
-            sigma_px = robust_sigma(uv - self.xy, cfg.sigma_px_min)
             sigma_photo = cfg.sigma_photo_min
             if self.patch_model is not None:
                 e, mask, _ = self._colour_residuals(self.patch_model.predict(T))
@@ -752,7 +762,8 @@ class JointOptimizer:
         cfg = self.config
         info: dict[str, Any] = {"solver": cfg.solver, "weighting": cfg.weighting}
         if cfg.weighting == "noise":
-            info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo)
+            info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo,
+                        sigma_px_source="start" if self._sigma_px_given is None else "given")
         if cfg.solver == "lm":
             info.update(rejected=self._lm_rejected + self._lm.rejected, converged=self._lm.converged,
                         jacobian=self._jacobian_how)
@@ -825,11 +836,28 @@ def refine_pose(
     observers: Sequence[Any] = (),
     stage: str = "refine",
     level_inputs: Callable[[float], tuple[Tensor, PatchModel]] | None = None,
+    sigma_px: float | None = None,
 ) -> JointResult:
     """Run the joint optimisation of Eq. 3 to the end (``JointOptimizer`` for the args)."""
     return JointOptimizer(T_init, points_ref, xy_query, camera, query_image, patch_model, config,
-                          observers, stage, level_inputs).result()
+                          observers, stage, level_inputs, sigma_px).result()
 
 
-__all__ = ["Adam", "affine_brightness", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose",
+def reprojection_sigma(T,  # [4, 4] T_query_ref (numpy or torch)
+                       points_ref,  # [M, 3] reference-camera points, metres
+                       xy_query,  # [M, 2] their query keypoints, pixels
+                       camera: PinholeCamera, floor: float) -> float:
+    """The reprojection noise scale (px) of ``weighting=noise``: 1.4826 MAD of the
+    reprojection residual components at ``T``, at least ``floor``.  At PnP's own solution
+    over its refined inliers it measures the keypoints' noise, whatever start the
+    refinement is then given (``refine_from_pnp``)."""
+    def f64(a):
+        return a.to(torch.float64) if isinstance(a, Tensor) else torch.from_numpy(np.asarray(a, np.float64))
+
+    with torch.no_grad():
+        uv, _ = camera.project(transform_points(f64(T), f64(points_ref)))
+        return robust_sigma(uv - f64(xy_query), floor)
+
+
+__all__ = ["Adam", "affine_brightness", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose", "reprojection_sigma",
            "robust_loss", "PRESETS", "ROBUST_LOSSES", "SOLVERS", "WEIGHTINGS", "LOSS_TERMS"]
