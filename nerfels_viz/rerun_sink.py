@@ -191,7 +191,21 @@ def _depth_at(depth: np.ndarray, xy: np.ndarray) -> np.ndarray:
     return z
 
 
-class RerunSink:
+class _Recording:
+    """``with`` support for a recording sink: ``close()`` (publish ``path``) when the block
+    ends normally, ``abort()`` (leave ``path`` as it was) when it raises."""
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        if exc_type is None:
+            self.close()
+        else:
+            self.abort()
+
+
+class RerunSink(_Recording):
     """Observer writing every event of a solve into a rerun recording (module docstring).
 
     Args:
@@ -613,21 +627,12 @@ class RerunSink:
         finally:
             self.tmp_path.unlink(missing_ok=True)
 
-    def __enter__(self) -> "RerunSink":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
-
 
 RUN_COLOURS = ((255, 140, 0), (200, 60, 200), (0, 190, 190), (230, 50, 50), (120, 120, 255), (150, 110, 40))
 """The estimated query camera's colour of each run of a ``CompareSink``, in order."""
 
 
-class CompareSink:
+class CompareSink(_Recording):
     """One recording of several runs of one pair, side by side.
 
     The shared scene (``world/points``, ``world/ref``, ``world/query_gt``, the reference
@@ -712,15 +717,6 @@ class CompareSink:
         for sink in self.runs.values():
             sink.abort()
         self.main.abort()
-
-    def __enter__(self) -> "CompareSink":
-        return self
-
-    def __exit__(self, exc_type, exc, tb) -> None:
-        if exc_type is None:
-            self.close()
-        else:
-            self.abort()
 
 
 def replay(events, sink: RerunSink) -> int:
