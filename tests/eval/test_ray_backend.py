@@ -15,6 +15,7 @@ import signal
 import subprocess
 import sys
 import time
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -163,13 +164,9 @@ def test_killed_tasks_are_retried_then_recorded_as_failed(ray_instance, collecti
     assert res["summary"]["n_failed"] == 1
 
 
-@pytest.mark.timeout(180)
-def test_sigterm_mid_run_keeps_finished_pairs_and_the_run_resumes(ray_instance, collection, tmp_path):
-    """``nerfels eval --ray`` in a subprocess (its own local Ray instance) gets SIGTERM after
-    a few pairs: exit 143, every finished pair in results.json; resuming here (the
-    module's instance) runs only the others."""
-    root, pairs, keys = collection
-    out, log = tmp_path / "run", tmp_path / "calls.txt"
+def _eval_ray_then_sigterm(root: Path, pairs: Path, out: Path, log: Path) -> tuple[int, str]:
+    """``nerfels eval --ray`` in a subprocess (its own local Ray instance), sent SIGTERM
+    once results.json holds 3 pairs; its exit status and stderr."""
     argv = ["eval", str(root), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt", "--out",
             str(out), "--option", "sleep_s=0.4", "--option", f"log={log}", "--no-progress"]
     script = ("import sys; sys.path.insert(0, sys.argv[1]); import test_harness\n"  # registers perturbed-gt
@@ -188,7 +185,27 @@ def test_sigterm_mid_run_keeps_finished_pairs_and_the_run_resumes(ray_instance, 
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
+    return proc.returncode, err
+
+
+@pytest.mark.timeout(300)
+def test_sigterm_mid_run_keeps_finished_pairs_and_the_run_resumes(ray_instance, collection, tmp_path):
+    """``nerfels eval --ray`` in a subprocess (its own local Ray instance) gets SIGTERM after
+    a few pairs: exit 143, every finished pair in results.json; resuming here (the
+    module's instance) runs only the others."""
+    root, pairs, keys = collection
+    out, log = tmp_path / "run", tmp_path / "calls.txt"
+    code, err = _eval_ray_then_sigterm(root, pairs, out, log)
+    if code != 128 + signal.SIGTERM and "_raylet.so" in err:
+        # Ray 2.61's core worker sometimes dies in its own C++ teardown (a stack trace
+        # from _raylet.so, exit 1) when the driver shuts down right after a SIGTERM: seen
+        # once in five full runs of the suite, never alone.  A fresh run gets one retry;
+        # a second crash, or any failure of our own, fails the test.
+        warnings.warn(f"Ray crashed in its teardown after SIGTERM (exit {code}); retrying once")
+        out, log = tmp_path / "run-retry", tmp_path / "calls-retry.txt"
+        code, err = _eval_ray_then_sigterm(root, pairs, out, log)
+    results = out / "results.json"
+    assert code == 128 + signal.SIGTERM, err[:3000]
     assert "nerfels eval: interrupted by SIGTERM" in err
     partial = json.loads(results.read_text())
     done = [(p["scene"], p["ref"], p["query"]) for p in partial["pairs"]]
