@@ -134,26 +134,19 @@ def run(args: argparse.Namespace) -> int:
 
 def _run_ray(jobs: list, options, status: dict) -> None:
     """Each scene's training as a Ray task; records each outcome as it arrives."""
-    from nerfels.eval.ray_backend import ray_session
+    from nerfels.eval.ray_backend import ray_session, tasks_as_completed
 
     with ray_session(options) as ray:
         task = ray.remote(num_cpus=options.cpus_per_task, num_gpus=options.gpus_per_task,
                           max_retries=options.max_retries, retry_exceptions=False)(train_scene)
         pending = {task.remote(argv, log): name for name, argv, log in jobs}
-        try:
-            while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
-                for ref in done:
-                    name = pending.pop(ref)
-                    try:
-                        status[name] = ray.get(ref)
-                    except ray.exceptions.RayError as exc:  # its worker died every time
-                        status[name] = ("failed", f"Ray task lost: {type(exc).__name__}")
-                    print(f"{name}: {status[name][0]} {status[name][1]}".rstrip())
-        except BaseException:
-            for ref in pending:
-                ray.cancel(ref, force=True)
-            raise
+        with tasks_as_completed(ray, pending) as finished:
+            for name, ref in finished:
+                try:
+                    status[name] = ray.get(ref)
+                except ray.exceptions.RayError as exc:  # its worker died every time
+                    status[name] = ("failed", f"Ray task lost: {type(exc).__name__}")
+                print(f"{name}: {status[name][0]} {status[name][1]}".rstrip())
 
 
 def _write_summary(out_dir, scenes, model_name: str, command: str, status: dict) -> None:

@@ -213,22 +213,34 @@ def run_ray(keys: list[PairKey], spec: EvalSpec, options: RayOptions, on_record:
         boxed = [ray.put(spec), _model_refs(ray, spec)]
         run_id = uuid.uuid4().hex
         pending = {task.remote(run_id, boxed, key): key for key in keys}
-        try:
-            while pending:
-                done, _ = ray.wait(list(pending), num_returns=1)
-                for ref in done:
-                    key = pending.pop(ref)
-                    try:
-                        kind, payload = ray.get(ref)
-                    except ray.exceptions.RayTaskError:
-                        raise  # not a method's error (those are records): a bug to see
-                    except ray.exceptions.RayError as exc:  # the worker or its node died every time
-                        on_record(lost_record(key, _death_reason(exc, 1 + options.max_retries)))
-                        continue
-                    if kind == "error":
-                        raise_worker_error(payload)
-                    on_record(payload)
-        except BaseException:
-            for ref in pending:
-                ray.cancel(ref, force=True)
-            raise
+        with tasks_as_completed(ray, pending) as finished:
+            for key, ref in finished:
+                try:
+                    kind, payload = ray.get(ref)
+                except ray.exceptions.RayTaskError:
+                    raise  # not a method's error (those are records): a bug to see
+                except ray.exceptions.RayError as exc:  # the worker or its node died every time
+                    on_record(lost_record(key, _death_reason(exc, 1 + options.max_retries)))
+                    continue
+                if kind == "error":
+                    raise_worker_error(payload)
+                on_record(payload)
+
+
+@contextlib.contextmanager
+def tasks_as_completed(ray, pending: dict) -> Iterator[Iterator[tuple[Any, Any]]]:
+    """Iterate ``(pending[ref], ref)`` as each Ray task finishes (popping it from
+    ``pending``); on any exception in the block, the tasks still pending are cancelled
+    before it propagates (the caller has kept every finished result by then)."""
+    def finished() -> Iterator[tuple[Any, Any]]:
+        while pending:
+            done, _ = ray.wait(list(pending), num_returns=1)
+            for ref in done:
+                yield pending.pop(ref), ref
+
+    try:
+        yield finished()
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
