@@ -43,6 +43,20 @@ after step ``k``, i.e. a smooth decay by 0.8 every 100 steps, and that is what
 ``lambda_photo = 1000``, 200 iterations) and ``paper-synthetic`` (``lambda_photo =
 10000`` and the 1000 iterations of the paper's synthetic experiment).
 
+Noise model (``weighting="noise"``, issue 11): instead of a bare ``lambda_photo`` whose
+meaning changes with the number of inliers and pixels, each term is a *mean* of
+residuals whitened by its noise scale,
+
+    L(T) = (1 / N) sum_i rho(r_i^2 / sigma_px^2) + lambda_photo (1 / |M|) sum_s rho_c(e_s^2 / sigma_photo^2)
+
+with ``sigma = 1.4826 MAD`` of the residual components, floored (``sigma_px_min``,
+``sigma_photo_min``): ``sigma_px`` over the keypoints (the PnP stage passes the value at
+its own solution, ``nerfels.methods.refine.refine_from_pnp``), ``sigma_photo`` over the
+patch samples at the start pose.  Duplicating every match or pixel leaves the minimiser
+unchanged, and ``lambda_photo = 1`` trusts both terms equally.  With the PnP stage's own
+kernel and matches the reprojection term is PnP's final objective, so at
+``lambda_photo = 0`` the refinement returns PnP's pose.
+
 Never a NaN pose: a non-finite loss or gradient stops the run, and the result is the
 lowest-loss finite iterate seen (at worst ``T_init``), with ``status = "fallback"`` and
 the reason in ``message``.
@@ -83,7 +97,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields, config_to_dict
+from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
@@ -111,7 +125,7 @@ PRESETS = tuple(_PRESETS)
 
 
 @dataclass(frozen=True)
-class JointConfig:
+class JointConfig(Config):
     """Settings of the joint optimisation (module docstring for the loss and units).
 
     Attributes:
@@ -209,21 +223,14 @@ class JointConfig:
         if not self.reprojection and self.lambda_photo == 0:
             raise ConfigError("JointConfig: reprojection=False with lambda_photo=0 leaves no loss term to optimise")
 
-    @staticmethod
-    def preset(name: str, **overrides: Any) -> "JointConfig":
-        """``paper-real`` (default settings; also ``paper``), ``paper-synthetic`` or
-        ``noise`` (LM on the noise-model objective), with ``overrides``."""
-        if name not in _PRESETS:
-            raise ConfigError(f"unknown joint-optimisation preset {name!r}; expected one of {', '.join(PRESETS)}")
-        return JointConfig(**{**_PRESETS[name], **overrides})
+    # preset(name, **overrides) (Config): ``paper-real`` (default settings; also
+    # ``paper``), ``paper-synthetic`` or ``noise`` (LM on the noise-model objective).
+    PRESETS = _PRESETS
+    PRESET_KIND = "joint-optimisation"
 
     def lr_at(self, k: int) -> float:
         """Learning rate of update ``k`` (0-based)."""
         return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
-
-    def to_dict(self) -> dict:
-        """The fields, JSON-ready (``blur_sigmas`` as a list, as JSON gives it back)."""
-        return config_to_dict(self)
 
 
 @dataclass(frozen=True, eq=False)
