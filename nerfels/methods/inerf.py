@@ -75,7 +75,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields
+from nerfels._config import Config, check_fields
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
@@ -94,7 +94,7 @@ PRESETS = tuple(_PRESETS)
 
 
 @dataclass(frozen=True)
-class InerfConfig:
+class InerfConfig(Config):
     """iNeRF's pose optimisation (module docstring).
 
     Attributes:
@@ -139,22 +139,14 @@ class InerfConfig:
             ("emit_every", isinstance(self.emit_every, int) and self.emit_every >= 1, "an integer >= 1"),
         ])
 
-    @staticmethod
-    def preset(name: str, **overrides: Any) -> "InerfConfig":
-        """``inerf`` (iNeRF's settings) or ``cpu`` (100 x 512 coarse-only rays), with field overrides."""
-        if name not in _PRESETS:
-            raise ConfigError(f"unknown inerf preset {name!r}; expected one of {', '.join(PRESETS)}")
-        return InerfConfig(**{**_PRESETS[name], **overrides})
+    # preset(name, **overrides) (Config): ``inerf`` (iNeRF's settings) or ``cpu`` (100 x
+    # 512 coarse-only rays).
+    PRESETS = _PRESETS
+    PRESET_KIND = "inerf"
 
     def lr_at(self, k: int) -> float:
         """Learning rate of update ``k`` (0-based)."""
         return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
-
-    def replace(self, **changes: Any) -> "InerfConfig":
-        return dataclasses.replace(self, **changes)
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
 
 
 def interest_mask(xy: np.ndarray,  # [N, 2] keypoints (u, v)
