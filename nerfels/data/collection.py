@@ -23,9 +23,10 @@ import dataclasses
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 from nerfels.data.frame import Sequence
-from nerfels.data.pairs import OverlapConfig, PairSearch, search_pairs
+from nerfels.data.pairs import PairSearch, search_pairs
 from nerfels.data.readers import FORMATS, detect_format, open_sequence
 from nerfels.errors import ConfigError, DatasetError
 
@@ -141,17 +142,9 @@ def scene_seed(base_seed: int, scene: str) -> int:
     return zlib.crc32(f"{int(base_seed)}:{scene}".encode("utf-8"))
 
 
-def search_collection_pairs(
-    collection: Collection,
-    stride: int = 10,
-    min_overlap: float = 0.4,
-    max_overlap: float = 0.8,
-    max_pairs: int | None = None,
-    seed: int = 0,
-    config: OverlapConfig = OverlapConfig(),
-    progress: bool = True,
-) -> dict[str, PairSearch]:
-    """:func:`nerfels.data.pairs.search_pairs` on every scene, by scene name.
+def search_collection_pairs(collection: Collection, seed: int = 0, **options: Any) -> dict[str, PairSearch]:
+    """:func:`nerfels.data.pairs.search_pairs` on every scene, by scene name, with its
+    keyword ``options`` (``stride``, ``max_pairs``, ...).
 
     ``max_pairs`` is per scene, each scene's draw seeded with ``scene_seed(seed, name)``,
     so a scene's pairs are those ``nerfels pairs`` picks on that scene alone with that
@@ -159,8 +152,7 @@ def search_collection_pairs(
     """
     out = {}
     for scene in collection.scenes:
-        found = search_pairs(scene.open(), stride, min_overlap, max_overlap, max_pairs,
-                             scene_seed(seed, scene.name), config, progress)
+        found = search_pairs(scene.open(), seed=scene_seed(seed, scene.name), **options)
         out[scene.name] = dataclasses.replace(
             found, pairs=tuple(dataclasses.replace(p, scene=scene.name) for p in found.pairs))
     return out
