@@ -23,6 +23,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import typing
 from typing import Any, Sequence
 
 import numpy as np
@@ -285,6 +286,24 @@ def make_pnp(context: MethodContext) -> PnPMethod:
     return _pnp_method(context)
 
 
+def _coerce_feature_option(preset: Any, name: str, value: Any) -> Any:
+    """``features_<name>=value`` typed like the preset's field ``name``.  A field whose
+    default is None (``resize_max: int | None``) takes ``none`` or a value of its
+    annotation's other type, so ``--option features_resize_max=270`` reaches the preset
+    as the integer 270; other names pass through unchanged."""
+    default = getattr(preset, name, None)
+    if default is not None:
+        return coerce_option(_FEATURES_PREFIX + name, value, default)
+    if name not in {f.name for f in dataclasses.fields(preset)}:
+        return value
+    if value is None or (isinstance(value, str) and value.strip().lower() == "none"):
+        return None
+    kinds = [t for t in typing.get_args(typing.get_type_hints(type(preset))[name]) if t is not type(None)]
+    if len(kinds) == 1 and kinds[0] in (bool, int, float, str):
+        return coerce_option(_FEATURES_PREFIX + name, value, kinds[0]())
+    return value
+
+
 def _pnp_method(context: MethodContext) -> PnPMethod:
     """The ``PnPMethod`` of ``context``'s features, options, seed and matcher."""
     from nerfels.features import get_config, get_features  # presets import heavy libraries lazily
@@ -293,10 +312,9 @@ def _pnp_method(context: MethodContext) -> PnPMethod:
     # Keypoint noise is an option of the presets that simulate it (``gt``) only.
     preset = get_config(context.features)
     preset_fields = {f.name for f in dataclasses.fields(preset)}
-    # Typed like the preset's field (argv gives strings); unknown names and None-default
-    # fields pass through for get_features to check.
-    feat_kw = {k: v if getattr(preset, k, None) is None else coerce_option(_FEATURES_PREFIX + k, v, getattr(preset, k))
-               for k, v in feat_kw.items()}
+    # Typed like the preset's field (argv gives strings); unknown names pass through for
+    # get_features to check.
+    feat_kw = {k: _coerce_feature_option(preset, k, v) for k, v in feat_kw.items()}
     if "keypoint_noise_px" in preset_fields:
         feat_kw.setdefault("keypoint_noise_px", context.keypoint_noise_px)
     elif context.keypoint_noise_px:

@@ -239,3 +239,20 @@ def test_large_pair_seeds_work_with_opencv(pair):
     res = PnPMethod(ExactMatches(noise_px=0.5), PnPConfig(solver="opencv")).estimate(a, b)
     assert res.status == "ok", res.reason
     assert pose_errors_np(res.T_query_ref, T_gt)[1] < 0.1
+
+
+def test_feature_options_with_a_none_default_are_typed_by_their_annotation():
+    # ``SiftConfig.resize_max: int | None = None``: argv gives '270', the preset needs 270.
+    def resize_max(value):
+        return get_method("pnp", MethodContext(features="sift", options={"features_resize_max": value})).pipeline.config.resize_max
+
+    assert resize_max("270") == 270 and isinstance(resize_max("270"), int)
+    assert resize_max(180) == 180
+    assert resize_max("none") is None and resize_max("None") is None
+    with pytest.raises(ConfigError, match="'features_resize_max': expected an integer, got '2.5'"):
+        resize_max("2.5")
+    with pytest.raises(ConfigError, match="resize_max must be None or an integer >= 16"):
+        resize_max("8")  # typed, then the preset's own check
+    # Fields with a non-None default keep their coercion.
+    method = get_method("pnp", MethodContext(features="sift", options={"features_max_keypoints": "256"}))
+    assert method.pipeline.config.max_keypoints == 256
