@@ -71,14 +71,16 @@ def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]]) -> None:
 
 
 def config_to_dict(config: Any) -> dict:
-    """The fields of a (nested) config dataclass as a plain dict: nested configs as dicts,
-    tuples as lists (what JSON would give back anyway)."""
+    """The fields of a (nested) config dataclass as a plain dict: nested configs and
+    mappings as new dicts, tuples as lists (what JSON would give back anyway)."""
 
     def plain(value: Any) -> Any:
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
             return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
         if isinstance(value, (tuple, list)):
             return [plain(v) for v in value]
+        if isinstance(value, Mapping):  # a copy: the dict must not alias the frozen config's field
+            return {k: plain(v) for k, v in value.items()}
         return value
 
     return plain(config)
@@ -95,7 +97,8 @@ def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
 
     A field annotated with a config dataclass is rebuilt from its dict, a ``tuple[...]``
     field from its list; a key that is no field of ``cls`` (at any depth) is a
-    ``ConfigError`` naming it and the fields there are.
+    ``ConfigError`` naming it and the fields there are, and so is a missing field that
+    has no default.
     """
     if not isinstance(d, Mapping):
         raise ConfigError(f"{cls.__name__} must be stored as a mapping of its fields, got {type(d).__name__}")
@@ -103,6 +106,11 @@ def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
     unknown = sorted(set(d) - set(names))
     if unknown:
         raise ConfigError(f"{cls.__name__} has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
+    required = [f.name for f in dataclasses.fields(cls)
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
+    missing = [name for name in required if name not in d]
+    if missing:
+        raise ConfigError(f"{cls.__name__} is missing field {', '.join(missing)}")
     types = _field_types(cls)
     kwargs = {}
     for name, value in d.items():

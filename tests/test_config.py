@@ -55,6 +55,43 @@ def test_from_dict_refuses_unknown_keys_at_any_depth():
         config_from_dict(_Outer, [1, 2])
 
 
+def test_from_dict_names_missing_fields_without_defaults_and_to_dict_copies_mappings():
+    @dataclass(frozen=True)
+    class _Needs:
+        near: float
+        far: float
+        options: dict = field(default_factory=dict)
+
+    with pytest.raises(ConfigError, match=r"^_Needs is missing field near, far$"):
+        config_from_dict(_Needs, {})
+    cfg = _Needs(near=0.5, far=2.0, options={"k": (1, 2)})
+    d = config_to_dict(cfg)
+    assert d == {"near": 0.5, "far": 2.0, "options": {"k": [1, 2]}}
+    d["options"]["k"] = 3  # a new dict, not the frozen config's own
+    assert cfg.options == {"k": (1, 2)}
+
+
+def test_configs_without_presets_store_the_same_dicts():
+    """DenseConfig and SceneBounds on the base: the dicts they wrote by hand before."""
+    import numpy as np
+
+    from nerfels.methods.dense import DenseConfig
+    from nerfels.render.scene_nerf import SceneBounds
+
+    dense = DenseConfig(depth_max=3.5, iterations=(4, 2))
+    assert dense.to_dict() == {"depth_max": 3.5, "depth_min": 0.0, "depth_diff_max": 0.03, "iterations": [4, 2]}
+    assert DenseConfig.from_dict(dense.to_dict()) == dense and DenseConfig.from_dict({}).iterations == (20, 10, 5)
+    T = np.eye(4)
+    T[:3, 3] = (0.5, -1.0, 2.0)
+    b = SceneBounds(T_scene_world=tuple(map(tuple, T)), half_extent=(1, 2, 3), near=0, far=5)
+    assert b.to_dict() == {"T_scene_world": T.tolist(), "half_extent": [1.0, 2.0, 3.0], "near": 0.0, "far": 5.0}
+    assert type(b.near) is float and SceneBounds.from_dict(b.to_dict()) == b
+    with pytest.raises(ConfigError, match="SceneBounds is missing field far"):
+        SceneBounds.from_dict({k: v for k, v in b.to_dict().items() if k != "far"})
+    with pytest.raises(ConfigError, match="SceneBounds fields must be numbers"):
+        SceneBounds.from_dict({**b.to_dict(), "half_extent": None})
+
+
 def test_real_configs_round_trip():
     from nerfels.render.scene_nerf import SceneNerfConfig
     from nerfels.train.autodecoder import TrainConfig
@@ -70,6 +107,7 @@ def test_real_configs_round_trip():
 
 
 def _config_classes():
+    from nerfels.mining.mine import MiningConfig
     from nerfels.render.baked import BakeConfig
     from nerfels.render.decoder import DecoderConfig
     from nerfels.render.scene_nerf import SceneNerfConfig
@@ -78,7 +116,8 @@ def _config_classes():
     from nerfels.train.autodecoder import TrainConfig
     from nerfels.train.scene import SceneTrainConfig
 
-    return [BakeConfig, DecoderConfig, SceneNerfConfig, RenderConfig, InversionConfig, TrainConfig, SceneTrainConfig]
+    return [BakeConfig, DecoderConfig, SceneNerfConfig, RenderConfig, InversionConfig, TrainConfig, SceneTrainConfig,
+            MiningConfig]
 
 
 def test_config_base_presets_replace_and_round_trip():

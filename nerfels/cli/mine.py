@@ -61,7 +61,7 @@ def config_from_args(args: argparse.Namespace):
         over.update(t_f=args.t_f, target_fraction=None)
     elif args.target_fraction is not None:
         over["target_fraction"] = args.target_fraction
-    return MiningConfig.paper(**over) if args.paper else MiningConfig.cpu(**over)
+    return MiningConfig.preset("paper" if args.paper else "cpu", **over)
 
 
 def run(args: argparse.Namespace) -> int:

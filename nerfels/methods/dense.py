@@ -60,7 +60,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from nerfels._config import check_fields
+from nerfels._config import Config, check_fields
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid, transform_points_np
@@ -75,7 +75,7 @@ LAMBDA_HYBRID_DEPTH = 0.968
 
 
 @dataclass(frozen=True)
-class DenseConfig:
+class DenseConfig(Config):
     """Settings of Open3D's RGB-D odometry; defaults are ``OdometryOption()``'s (0.20).
 
     Attributes:
@@ -103,9 +103,6 @@ class DenseConfig:
              and all(isinstance(k, (int, np.integer)) and k >= 0 for k in its) and sum(its) >= 1,
              "one or more integers >= 0 (per pyramid level, coarsest first) with a positive sum"),
         ])
-
-    def to_dict(self) -> dict:
-        return {**dataclasses.asdict(self), "iterations": list(self.iterations)}
 
 
 def parse_iterations(value: Any) -> tuple[int, ...]:

@@ -36,7 +36,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from nerfels._config import check_fields
+from nerfels._config import Config, check_fields
 from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
@@ -55,7 +55,7 @@ VAL_SPLITS = ("cone", "widest")
 
 
 @dataclass(frozen=True)
-class MiningConfig:
+class MiningConfig(Config):
     """Everything that decides what is mined (all of it goes into the cache key).
 
     Attributes:
@@ -146,31 +146,14 @@ class MiningConfig:
     def selection(self) -> SelectionConfig:
         return SelectionConfig(self.target_fraction, self.t_f, self.min_view_angle_deg, self.min_spacing, self.max_nerfels)
 
-    @staticmethod
-    def cpu(**overrides: Any) -> "MiningConfig":
-        """The CPU default: 32 px crops, at most 256 Nerfels of at most 24 crops each."""
-        return MiningConfig(**overrides)
-
-    @staticmethod
-    def paper(**overrides: Any) -> "MiningConfig":
-        """The paper's settings: ``r_s = 0.3``, ``N_c ~ 0.2 |K|``, every observation, no cap.
-
-        The paper trains its decoder on 80 x 60 images; crops here are square (a
-        sphere projects to a near-circle), so the paper preset uses 80 x 80.
-        """
-        base = dict(crop_size=80, max_nerfels=None, max_crops_per_nerfel=None, min_spacing=0.0)
-        return MiningConfig(**{**base, **overrides})
-
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
-    @staticmethod
-    def from_dict(d: Mapping[str, Any]) -> "MiningConfig":
-        names = {f.name for f in dataclasses.fields(MiningConfig)}
-        unknown = sorted(set(d) - names)
-        if unknown:
-            raise ConfigError(f"MiningConfig has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
-        return MiningConfig(**d)
+    # preset(name, **overrides) (Config): ``"cpu"`` (the defaults: 32 px crops, at most
+    # 256 Nerfels of at most 24 crops each) or ``"paper"`` (``r_s = 0.3``, ``N_c ~ 0.2
+    # |K|``, every observation, no cap).  The paper trains its decoder on 80 x 60
+    # images; crops here are square (a sphere projects to a near-circle), so the paper
+    # preset uses 80 x 80.
+    PRESETS = {"cpu": {}, "paper": {"crop_size": 80, "max_nerfels": None, "max_crops_per_nerfel": None,
+                                    "min_spacing": 0.0}}
+    PRESET_KIND = "mining"
 
 
 # ----------------------------------------------------------------------- result type

@@ -47,7 +47,7 @@ from __future__ import annotations
 import dataclasses
 import math
 from dataclasses import dataclass
-from typing import Any, Mapping
+from typing import Any
 
 import numpy as np
 import torch
@@ -96,7 +96,7 @@ class SceneNerfConfig(Config):
 
 
 @dataclass(frozen=True)
-class SceneBounds:
+class SceneBounds(Config):
     """Where a scene NeRF's rays are sampled (module docstring).
 
     Attributes:
@@ -104,6 +104,8 @@ class SceneBounds:
             centre at the origin, box axes along the scene frame's axes).
         half_extent: the box's half sizes along the scene axes (metres).
         near, far: the range of distances along a ray (metres, ``0 <= near < far``).
+
+    Stored in ``scene_nerf.pt`` by ``to_dict`` / ``from_dict`` (Config; no presets).
     """
 
     T_scene_world: tuple  # 4 x 4 nested tuples (hashable, frozen); ``matrix`` gives the array
@@ -112,20 +114,26 @@ class SceneBounds:
     far: float
 
     def __post_init__(self) -> None:
-        T = np.asarray(self.T_scene_world, np.float64)
+        try:
+            T = np.asarray(self.T_scene_world, np.float64)
+            h = tuple(float(x) for x in self.half_extent)
+            near, far = float(self.near), float(self.far)
+        except (TypeError, ValueError) as exc:  # e.g. a malformed "bounds" entry of a scene_nerf.pt
+            raise ConfigError(f"SceneBounds fields must be numbers ({exc})") from None
         if T.shape != (4, 4) or not np.all(np.isfinite(T)):
             raise ConfigError(f"SceneBounds.T_scene_world must be a finite 4x4 matrix, got shape {T.shape}")
         R = T[:3, :3]
         if not (np.allclose(R.T @ R, np.eye(3), atol=1e-6) and abs(np.linalg.det(R) - 1) < 1e-6
                 and np.allclose(T[3], [0, 0, 0, 1])):
             raise ConfigError("SceneBounds.T_scene_world must be a rigid transform (rotation + translation)")
-        h = tuple(float(x) for x in self.half_extent)
         if len(h) != 3 or not all(x > 0 and math.isfinite(x) for x in h):
             raise ConfigError(f"SceneBounds.half_extent must be three positive lengths, got {self.half_extent!r}")
-        if not (0 <= self.near < self.far and math.isfinite(self.far)):
+        if not (0 <= near < far and math.isfinite(far)):
             raise ConfigError(f"SceneBounds needs 0 <= near < far (metres), got near={self.near}, far={self.far}")
         object.__setattr__(self, "T_scene_world", tuple(tuple(float(x) for x in row) for row in T))
         object.__setattr__(self, "half_extent", h)
+        object.__setattr__(self, "near", near)
+        object.__setattr__(self, "far", far)
 
     @property
     def matrix(self) -> np.ndarray:
@@ -136,18 +144,6 @@ class SceneBounds:
     def scale(self) -> float:
         """The largest half-extent: points are divided by it before encoding."""
         return max(self.half_extent)
-
-    def to_dict(self) -> dict:
-        return {"T_scene_world": [list(r) for r in self.T_scene_world], "half_extent": list(self.half_extent),
-                "near": self.near, "far": self.far}
-
-    @staticmethod
-    def from_dict(d: Mapping[str, Any]) -> "SceneBounds":
-        try:
-            return SceneBounds(T_scene_world=tuple(tuple(r) for r in d["T_scene_world"]),
-                               half_extent=tuple(d["half_extent"]), near=float(d["near"]), far=float(d["far"]))
-        except (KeyError, TypeError) as exc:
-            raise ConfigError(f"SceneBounds: missing or malformed field ({exc})") from None
 
     @staticmethod
     def from_points(points: np.ndarray,  # [N, 3] world points on surfaces

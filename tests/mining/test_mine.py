@@ -273,9 +273,16 @@ def test_config_validation():
         MiningConfig(val_cone_deg=-1.0)
     with pytest.raises(ConfigError, match="no field"):
         MiningConfig.from_dict({"crop": 3})
-    c = MiningConfig.paper()
+    c = MiningConfig.preset("paper")
     assert (c.radius, c.target_fraction, c.crop_size, c.max_nerfels) == (0.3, 0.2, 80, None)
+    assert MiningConfig.preset("cpu") == MiningConfig()
+    with pytest.raises(ConfigError, match="unknown mining preset 'x'; expected one of cpu, paper"):
+        MiningConfig.preset("x")
     assert MiningConfig.from_dict(MiningConfig().to_dict()) == MiningConfig()
+    # to_dict is a copy: changing it leaves the frozen config (and its cache key) alone
+    opts = MiningConfig(feature_options={"max_keypoints": 100})
+    opts.to_dict()["feature_options"]["max_keypoints"] = 5
+    assert opts.feature_options == {"max_keypoints": 100}
 
 
 def test_cli_mine(room, tmp_path, capsys):
