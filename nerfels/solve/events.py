@@ -24,7 +24,11 @@ with three kinds of typed, frozen, CPU-side (numpy, detached from autograd) even
     error per patch/Nerfel, NaN where its mask is empty), ``patch_counts`` (``[P]``
     int64 mask pixels per patch), ``damping`` / ``accepted`` (Levenberg-Marquardt
     only), ``level`` (coarse-to-fine runs only: the index into the stage config's
-    ``blur_sigmas`` of the blur the step's loss was evaluated at), and the heavy fields,
+    ``blur_sigmas`` of the blur the step's loss was evaluated at), ``costs`` (the joint
+    refinement: ``{"reprojection", "photometric"}``, the two terms of ``total`` after
+    the weighting, i.e. under ``weighting=noise`` divided by the noise scales; they sum
+    to ``total``), ``brightness`` (``[P, 2]`` float64 per-patch gain and bias of the
+    affine brightness, ``affine_brightness=True`` only), and the heavy fields,
     present only for observers that asked for them through their ``wants`` set (else
     None):
 
@@ -140,6 +144,10 @@ class StepState:
     # Coarse-to-fine runs only (JointConfig.blur_sigmas; None otherwise): the index of
     # the blur level this step's loss was evaluated at.
     level: int | None = None
+    # The joint refinement only: the terms of losses["total"] after the weighting (the
+    # noise model's scales, lambda), and per-patch (gain, bias) under affine brightness.
+    costs: dict | None = None
+    brightness: np.ndarray | None = None  # [P, 2]
 
 
 @dataclass(frozen=True, eq=False)
@@ -306,11 +314,12 @@ class Recorder:
                 else:
                     kw[name] = _frozen_array(arrays[f"{i}/{name}"])
             # Non-finite floats are null since strict JSON, 'nan'/'inf' strings before.
-            for name in ("losses", "result"):
-                if name in kw:
+            for name in ("losses", "result", "costs"):
+                if kw.get(name) is not None:
                     kw[name] = unjson_nonfinite(kw[name])
-            if "losses" in kw:  # a dict of floats: null can only have been non-finite
-                kw["losses"] = {k: math.nan if v is None else v for k, v in kw["losses"].items()}
+            for name in ("losses", "costs"):  # dicts of floats: null can only have been non-finite
+                if kw.get(name) is not None:
+                    kw[name] = {k: math.nan if v is None else v for k, v in kw[name].items()}
             for name in ("lr", "seconds"):
                 if name in kw:
                     kw[name] = math.nan if kw[name] is None else float(kw[name])

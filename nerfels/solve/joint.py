@@ -312,7 +312,10 @@ class LossTerms:
     the per-keypoint pixel errors; ``patch_mse [P]`` and ``patch_counts [P]`` the
     per-patch mean squared colour error and sample counts; ``prediction`` and
     ``observed [P, S, 3]`` the patch model's output and the query samples (None
-    without a patch model).
+    without a patch model); ``costs`` the two terms of ``total`` after the weighting
+    (``(reprojection, photometric)`` scalars summing to ``total``: under ``noise``
+    divided by the noise scales, the photometric one times ``lambda_photo``);
+    ``brightness [P, 2]`` the per-patch (gain, bias) of ``affine_brightness`` (else None).
     """
 
     total: Tensor
@@ -323,6 +326,8 @@ class LossTerms:
     patch_counts: Tensor | None  # [P]
     prediction: PatchPrediction | None
     observed: Tensor | None  # [P, S, 3]
+    costs: tuple[Tensor, Tensor] | None = None
+    brightness: Tensor | None = None  # [P, 2]
 
 
 class JointOptimizer:
@@ -493,20 +498,22 @@ class JointOptimizer:
         with torch.no_grad():
             sigma_photo = cfg.sigma_photo_min
             if self.patch_model is not None:
-                e, mask, _ = self._colour_residuals(self.patch_model.predict(T))
+                e, mask, _, _ = self._colour_residuals(self.patch_model.predict(T))
                 sigma_photo = robust_sigma(e[mask], cfg.sigma_photo_min)
         return sigma_px, sigma_photo
 
-    def _colour_residuals(self, pred: PatchPrediction) -> tuple[Tensor, Tensor, Tensor]:
-        """``(e [P, S, 3], mask [P, S], observed [P, S, 3])``: predicted minus observed colours,
-        after the per-patch affine brightness when it is on."""
+    def _colour_residuals(self, pred: PatchPrediction) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+        """``(e [P, S, 3], mask [P, S], observed [P, S, 3], brightness [P, 2] or None)``:
+        predicted minus observed colours, after the per-patch affine brightness (gain,
+        bias) when it is on."""
         observed, inside = sample_bilinear(self.query_image, pred.uv)  # [P, S, 3], [P, S]
         mask = pred.mask & inside
         colour = pred.colour.expand_as(observed)
-        if self.config.affine_brightness:
-            gain, bias = affine_brightness(colour.detach(), observed.detach(), mask)  # [P], [P]
-            colour = gain[:, None, None] * colour + bias[:, None, None]
-        return colour - observed, mask, observed
+        if not self.config.affine_brightness:
+            return colour - observed, mask, observed, None
+        gain, bias = affine_brightness(colour.detach(), observed.detach(), mask)  # [P], [P]
+        colour = gain[:, None, None] * colour + bias[:, None, None]
+        return colour - observed, mask, observed, torch.stack([gain, bias], -1)
 
     def _terms(self, T: Tensor, jacobian: bool = False) -> tuple[LossTerms, list[ResidualBlock]]:
         """The loss terms at ``T [4, 4]`` under any weighting, and the residual blocks of the
@@ -528,9 +535,10 @@ class JointOptimizer:
         zero = torch.zeros((), dtype=torch.float64)
         reproj_total = w_r * reproj if cfg.reprojection else zero
         if self.patch_model is None:
-            return LossTerms(reproj_total, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None), blocks
+            return LossTerms(reproj_total, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None,
+                             (reproj_total, zero)), blocks
         pred = self.patch_model.predict(T)
-        e, mask, observed = self._colour_residuals(pred)  # [P, S, 3], [P, S]
+        e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P, 2]
         e2 = torch.where(mask, (e**2).sum(-1), zero)  # [P, S]
         counts = mask.sum(-1)  # [P]
         n = counts.sum().clamp(min=1)
@@ -544,16 +552,15 @@ class JointOptimizer:
         if jacobian:
             J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach())  # [P, S, 2|3, 6]
             du, dv = bilinear_derivative(self.query_image, pred.uv.detach())  # [P, S, 3] each
-            gain = 1.0
-            if cfg.affine_brightness:
-                gain = affine_brightness(pred.colour.expand_as(observed).detach(), observed.detach(), mask)[0]
-                gain = gain[:, None, None, None]
+            gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
             J_e = J_e.reshape(-1, 3, 6)
         photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e)
         blocks.append(photo_block)
-        total = reproj_total + photo_block.cost()
-        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed), blocks
+        photo_cost = photo_block.cost()
+        total = reproj_total + photo_cost
+        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed,
+                         (reproj_total, photo_cost), brightness), blocks
 
     def evaluate(self, T: Tensor) -> LossTerms:
         """The loss terms at ``T [4, 4]``."""
@@ -565,7 +572,7 @@ class JointOptimizer:
         reproj = robust_loss(r2, cfg.robust, cfg.robust_scale_px).sum()
         zero = torch.zeros((), dtype=torch.float64)
         if self.patch_model is None:
-            return LossTerms(reproj, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None)
+            return LossTerms(reproj, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None, (reproj, zero))
         pred = self.patch_model.predict(T)
         observed, inside = sample_bilinear(self.query_image, pred.uv)  # [P, S, 3], [P, S]
         mask = pred.mask & inside
@@ -579,7 +586,8 @@ class JointOptimizer:
             total = reproj + cfg.lambda_photo * photo
         else:  # photometric only: the keypoints are reported, not optimised
             total = cfg.lambda_photo * photo
-        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed)
+        costs = (reproj if cfg.reprojection else zero, cfg.lambda_photo * photo)
+        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed, costs)
 
     # -- steps ----------------------------------------------------------------------------
 
@@ -718,6 +726,9 @@ class JointOptimizer:
             patch_counts=None if terms.patch_counts is None else terms.patch_counts.numpy().astype(np.int64),
             patches=patches, codes=codes, damping=damping, accepted=accepted,
             level=self.level if self._levels else None,
+            costs=None if terms.costs is None else {"reprojection": float(terms.costs[0].detach()),
+                                                    "photometric": float(terms.costs[1].detach())},
+            brightness=None if terms.brightness is None else terms.brightness.detach().numpy().copy(),
         ))
 
     def result(self) -> JointResult:

@@ -319,3 +319,45 @@ def test_lm_configuration_errors():
     noise = JointConfig.preset("noise")
     assert (noise.solver, noise.weighting, noise.lambda_photo) == ("lm", "noise", 1.0)
     assert JointConfig.preset("paper") == JointConfig.preset("paper-real") == JointConfig()
+
+
+def test_steps_carry_the_weighted_costs_and_the_brightness_fit(wall_pair, tmp_path):
+    """``StepState.costs`` are the two terms of the total after the weighting: under the
+    noise model the reprojection sum over M keypoints / (M sigma_px^2) and lambda times the
+    mean squared colour error / sigma_photo^2 (no robust kernels), under the paper's
+    weighting the sum and lambda x the mean; they add up to the total.  Under affine
+    brightness ``StepState.brightness`` is each patch's (gain, bias) fit, at the true
+    pose of a query darkened to 0.7 I + 0.08 about (0.7, 0.08); both survive a save/load."""
+    X, xq, cam, model = _planar(wall_pair, 0, noise=2.0)
+    img = image_tensor(wall_pair.query.rgb)
+    cfg = JointConfig.preset("noise", lambda_photo=4.0, iters=6)
+    rec = Recorder()
+    res = refine_pose(wall_pair.T_gt, X, xq, cam, img, model, cfg, observers=[rec])
+    steps = rec.steps("refine")
+    assert len(steps) >= 2 and all(s.brightness is None for s in steps)
+    sp, sc = res.info["sigma_px"], res.info["sigma_photo"]
+    for s in steps:
+        c, L = s.costs, s.losses
+        assert c["reprojection"] == pytest.approx(L["reprojection"] / (len(X) * sp**2), rel=1e-12)
+        assert c["photometric"] == pytest.approx(4.0 * L["photometric"] / sc**2, rel=1e-12)
+        assert c["reprojection"] + c["photometric"] == pytest.approx(L["total"], rel=1e-12)
+    adam = Recorder()
+    refine_pose(wall_pair.T_gt, X, xq, cam, img, model, JointConfig(lambda_photo=1e4, iters=3), observers=[adam])
+    for s in adam.steps("refine"):
+        assert s.costs["reprojection"] == s.losses["reprojection"]
+        assert s.costs["photometric"] == pytest.approx(1e4 * s.losses["photometric"], rel=1e-12)
+    dark = 0.7 * img + 0.08
+    rec = Recorder()
+    refine_pose(wall_pair.T_gt, X, xq, cam, dark, model,
+                JointConfig.preset("noise", affine_brightness=True, lambda_photo=4.0, iters=4), observers=[rec])
+    first = rec.steps("refine")[0]
+    pred = model.predict(torch.from_numpy(wall_pair.T_gt))
+    observed, inside = sample_bilinear(dark, pred.uv)
+    gain, bias = affine_brightness(pred.colour.expand_as(observed), observed, pred.mask & inside)
+    assert first.brightness.shape == (model.n_patches, 2)
+    np.testing.assert_array_equal(first.brightness, np.stack([gain.numpy(), bias.numpy()], -1))
+    np.testing.assert_allclose(first.brightness, np.broadcast_to([0.7, 0.08], first.brightness.shape), atol=0.02)
+    again = Recorder.load(rec.save(tmp_path / "run.npz")).steps("refine")
+    for a, b in zip(rec.steps("refine"), again):
+        assert a.costs == b.costs
+        np.testing.assert_array_equal(a.brightness, b.brightness)
