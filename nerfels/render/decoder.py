@@ -11,6 +11,23 @@ direction and ``c`` the Nerfel code:
     f      = W_feat h_{D-1}                                        (no activation, as NeRF)
     rgb    = sigmoid(W_rgb relu(W_view [f, gamma_Lphi(d)]))        (view branch, width W/2)
 
+Textured Nerfels (``DecoderConfig.texture_res > 0``, preset ``textured``).  An MLP with
+a 64-d code and 36k shared weights renders a Nerfel's mean colour and silhouette but
+cannot store the texture of 256 Nerfels (docs/results.md §2).  A textured Nerfel keeps
+the code and the shared MLP for its *shape* (density) and base colour, and adds a
+per-Nerfel explicit colour residual: a small ``R x R x 3`` image ``T`` on the canonical
+``xy`` plane (the surface's tangent plane: mining turns ``+z`` along the mean normal),
+looked up by orthographic projection along ``z`` (``nerfels.render.texture``):
+
+    rgb    = sigmoid(W_rgb relu(...) + T(x_x, x_y))                (residual in logit space)
+
+The residual lives in logit space so that colours stay in ``[0, 1]`` without a clamp.
+What the renderer calls a Nerfel's "code" is then its *latent*, ``[c, vec(T)]`` of
+``code_dim + 3 R^2`` numbers: the first ``code_dim`` are the unit-norm code (t-SNE,
+nearest training code), the rest the texture, whose side ``R`` is read off the latent's
+length -- the MLP never sees ``T``, so a Nerfel inverted at test time may carry a finer
+texture than the training ones (``InversionConfig.texture_res``).
+
 The skip re-concatenates the *whole* input (encoding and code) after the layers listed
 in ``DecoderConfig.skips`` (0-based); NeRF's ``skips=(4,)`` means the sixth layer sees
 ``[h_4, in]``.  (The paper's text says "every 3 layers"; the issue fixes NeRF's single
@@ -38,6 +55,7 @@ from torch import Tensor, nn
 from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.render.encoding import encoding_dim, positional_encoding
+from nerfels.render.texture import TextureLookup, split_latent
 
 
 @dataclass(frozen=True)
@@ -56,6 +74,8 @@ class DecoderConfig(Config):
         density_activation: ``"relu"`` (NeRF) or ``"softplus"`` (smooth: a density
             gradient everywhere, useful when the renderer is inverted for pose).
         separate_fine: one MLP per sampling pass (NeRF) instead of one shared MLP.
+        texture_res: side ``R`` of the training Nerfels' colour-residual textures
+            (module docstring; 0: none, the MLP alone renders colour).
     """
 
     code_dim: int = 64
@@ -68,12 +88,13 @@ class DecoderConfig(Config):
     view_width: int = 32
     density_activation: Literal["relu", "softplus"] = "softplus"
     separate_fine: bool = False
+    texture_res: int = 0
 
     def __post_init__(self) -> None:
         for name in ("code_dim", "width", "depth", "view_width"):
             if getattr(self, name) < 1:
                 raise ConfigError(f"DecoderConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("n_freqs_xyz", "n_freqs_dir"):
+        for name in ("n_freqs_xyz", "n_freqs_dir", "texture_res"):
             if getattr(self, name) < 0:
                 raise ConfigError(f"DecoderConfig.{name} must be >= 0, got {getattr(self, name)}")
         if not isinstance(self.skips, tuple) or any(not 0 <= s < self.depth - 1 for s in self.skips):
@@ -82,8 +103,19 @@ class DecoderConfig(Config):
         if self.density_activation not in ("relu", "softplus"):
             raise ConfigError(f"DecoderConfig.density_activation must be 'relu' or 'softplus', "
                               f"got {self.density_activation!r}")
+        if self.texture_res == 1:
+            raise ConfigError("DecoderConfig.texture_res must be 0 (no texture) or >= 2, got 1")
         if not (self.include_input or self.n_freqs_xyz > 0) or not (self.include_input or self.n_freqs_dir > 0):
             raise ConfigError("DecoderConfig: an encoding without the raw input needs n_freqs > 0")
+
+    @property
+    def textured(self) -> bool:
+        return self.texture_res > 0
+
+    @property
+    def latent_dim(self) -> int:
+        """Length of a training Nerfel's latent: the code, then its texture (module docstring)."""
+        return self.code_dim + 3 * self.texture_res ** 2
 
     @property
     def point_encoding_dim(self) -> int:
@@ -93,6 +125,8 @@ class DecoderConfig(Config):
     def dir_encoding_dim(self) -> int:
         return encoding_dim(3, self.n_freqs_dir, self.include_input)
 
+    # ``"textured"``: the ``cpu`` MLP with 16 x 16 colour residuals per training Nerfel
+    # (module docstring); ``"cpu-mlp"`` is today's ``"cpu"`` under the name the tables use.
     # ``"paper"``: NeRF's MLP (8 x 256, skip after layer 4, 128-wide view layer, two
     # networks, ReLU density) with ``d_c = 64``, ``L_x = 10``, ``L_phi = 4``.
     # ``"cpu"`` (the default): 4 x 64 with a skip after layer 2, 32-wide view layer, one
@@ -108,7 +142,8 @@ class DecoderConfig(Config):
     # this length, the training-batch PSNR 13.4 vs 11.2 for the old preset is not).
     PRESETS = {"paper": {"width": 256, "depth": 8, "skips": (4,), "view_width": 128, "density_activation": "relu",
                          "separate_fine": True},
-               "cpu": {}}
+               "cpu": {}, "cpu-mlp": {},
+               "textured": {"texture_res": 16}}
     PRESET_KIND = "decoder"
 
 
@@ -159,7 +194,7 @@ class NerfelMLP(nn.Module):
                 d_enc: Tensor,  # [..., E_d] encoded unit directions (broadcastable)
                 code: Tensor,  # [..., d_c] (broadcastable)
                 ) -> tuple[Tensor, Tensor]:
-        """Raw (pre-activation) density ``[...]`` and RGB in ``[0, 1]`` ``[..., 3]``."""
+        """Raw (pre-activation) density ``[...]`` and RGB logits ``[..., 3]`` (the decoder applies the sigmoid)."""
         c = self.config
         inputs = [x_enc, code]
         # relu_ in place: each pre-activation is a fresh tensor that nothing else saves.
@@ -176,7 +211,7 @@ class NerfelMLP(nn.Module):
         head_b = torch.cat([self.density_head.bias, w_vf @ self.feature.bias + self.view.bias])
         out = F.linear(h, head_w, head_b)  # [..., 1 + V]
         v = torch.relu_(out[..., 1:] + F.linear(d_enc, self.view.weight[:, c.width:]))
-        return out[..., 0], torch.sigmoid(self.rgb_head(v))
+        return out[..., 0], self.rgb_head(v)
 
 
 class NerfelDecoder(nn.Module):
@@ -197,28 +232,41 @@ class NerfelDecoder(nn.Module):
 
     def forward(self, x: Tensor,  # [..., 3] normalised canonical points
                 d: Tensor,  # [..., 3] unit directions in the canonical frame
-                code: Tensor,  # [..., d_c]
+                code: Tensor,  # [..., d_c], or [..., d_c + 3 R^2] latents of a textured decoder
                 *, fine: bool = False,
                 density_noise: Tensor | None = None,  # [...] added to the raw density (training)
+                texture: TextureLookup | None = None,
                 ) -> tuple[Tensor, Tensor]:
         """Density ``sigma [...] >= 0`` (per metre) and colour ``rgb [..., 3]``.
 
         ``fine`` selects the fine network when the decoder has two (``separate_fine``).
         ``density_noise`` is added before the density activation, NeRF's regulariser
-        (std 0.2 in the paper's training).
+        (std 0.2 in the paper's training).  A textured decoder takes latents as ``code``
+        (module docstring), or codes with the textures given as ``texture`` (a table and
+        one row per leading index of ``x``: what the renderer passes, so that a texture is
+        never copied per ray).
         """
         c = self.config
         if x.shape[-1] != 3 or d.shape[-1] != 3:
             raise ValueError(f"x and d must be [..., 3], got {tuple(x.shape)} and {tuple(d.shape)}")
+        if c.textured and texture is None and code.shape[-1] > c.code_dim:
+            code, texture = split_latent(code, c.code_dim, x)
         if code.shape[-1] != c.code_dim:
-            raise ValueError(f"code must be [..., {c.code_dim}] (DecoderConfig.code_dim), got {tuple(code.shape)}")
+            what = f"[..., {c.code_dim}] (DecoderConfig.code_dim)"
+            if c.textured:
+                what += f" or latents [..., {c.code_dim} + 3 R^2]"
+            raise ValueError(f"code must be {what}, got {tuple(code.shape)}")
+        if texture is not None and not c.textured:
+            raise ValueError("this decoder has no texture (DecoderConfig.texture_res = 0)")
         mlp = self.fine if fine and self.fine is not None else self.coarse
-        raw_sigma, rgb = mlp(positional_encoding(x, c.n_freqs_xyz, c.include_input),
-                             positional_encoding(d, c.n_freqs_dir, c.include_input), code)
+        raw_sigma, logit = mlp(positional_encoding(x, c.n_freqs_xyz, c.include_input),
+                               positional_encoding(d, c.n_freqs_dir, c.include_input), code)
+        if texture is not None:
+            logit = logit + texture.sample(x)
         if density_noise is not None:
             raw_sigma = raw_sigma + density_noise
         sigma = torch.relu(raw_sigma) if c.density_activation == "relu" else F.softplus(raw_sigma)
-        return sigma, rgb
+        return sigma, torch.sigmoid(logit)
 
 
 def init_codes(n: int, dim: int, generator: torch.Generator | None = None) -> Tensor:

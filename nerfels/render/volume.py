@@ -46,6 +46,7 @@ from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.geometry.se3 import rotate_vectors, transform_points
 from nerfels.render.decoder import RadianceField
+from nerfels.render.texture import TextureLookup, texture_side
 from nerfels.render.sampling import bin_edges, intersect_sphere, sample_intervals, sample_pdf, stratified_samples
 
 
@@ -156,6 +157,21 @@ class RayPairs:
     near: Tensor  # [P]
     far: Tensor  # [P]
     code: Tensor  # [P, d_c]
+    texture: TextureLookup | None = None  # textured decoders: row ``nerfel_index`` of the latents' textures
+
+
+def pair_codes(decoder: RadianceField, codes: Tensor,  # [K, d_c] codes, or [K, d_c + 3 R^2] latents
+               nerfel_index: Tensor,  # [P] long
+               ) -> tuple[Tensor, TextureLookup | None]:
+    """Per-pair codes ``[P, d_c]`` and, for a textured decoder given latents, the lookup of
+    their textures by ``nerfel_index`` (no texture is copied per pair)."""
+    cfg = getattr(decoder, "config", None)
+    code_dim = getattr(cfg, "code_dim", None)
+    if getattr(cfg, "texture_res", 0) and codes.shape[-1] > code_dim:
+        R = texture_side(codes.shape[-1] - code_dim)
+        table = codes[:, code_dim:].reshape(codes.shape[0], R, R, 3)
+        return codes[:, :code_dim][nerfel_index], TextureLookup(table=table, index=nerfel_index[:, None])
+    return codes[nerfel_index], None
 
 
 def check_rays(rays_o: Tensor, rays_d: Tensor) -> None:
@@ -228,7 +244,9 @@ def _shade(decoder: RadianceField, pairs: RayPairs, t: Tensor,  # [P, S]
     if train and config.density_noise_std > 0:
         noise = config.density_noise_std * torch.randn((P, S), generator=generator, dtype=t.dtype, device=t.device)
     # Direction and code are per pair: the decoder broadcasts them over the samples.
-    sigma, rgb = decoder(x, (pairs.d / d_norm)[:, None, :], pairs.code[:, None, :], fine=fine, density_noise=noise)
+    extra = {} if pairs.texture is None else {"texture": pairs.texture}
+    sigma, rgb = decoder(x, (pairs.d / d_norm)[:, None, :], pairs.code[:, None, :], fine=fine, density_noise=noise,
+                         **extra)
     tau = sigma * delta * d_norm  # metric length: delta is in units of |d|
     rgb_r, alpha_r, t_r, weights = composite(tau, rgb, t, pairs.ray_index, n_rays)
     alpha_r = alpha_r.reshape(batch_shape)
@@ -259,19 +277,28 @@ def render_rays(decoder: RadianceField,
                 rays_o: Tensor,  # [..., 3] in the Nerfel's canonical frame
                 rays_d: Tensor,  # [..., 3] in the Nerfel's canonical frame, any non-zero length
                 config: RenderConfig, *, train: bool = False,
-                generator: torch.Generator | None = None) -> RenderResult:
+                generator: torch.Generator | None = None,
+                code_index: Tensor | None = None,  # [...] long: ``code`` is a table [K, d_c], row per ray
+                ) -> RenderResult:
     """Render rays given in the canonical frame of their Nerfel (the training call).
 
     ``code`` is one Nerfel's code, or one code per ray (a training batch drawn from many
     Nerfels).  ``train`` jitters the coarse samples, draws the fine ones at random and
     adds density noise, all from ``generator``; otherwise rendering is deterministic.
     Outputs have the rays' batch shape ``[...]``; ``nerfel_index`` is 0 for a single code
-    and the flattened ray index for per-ray codes.
+    and the flattened ray index for per-ray codes.  With ``code_index``, ``code`` is a
+    table ``[K, d_c]`` and ray ``i`` renders row ``code_index[i]`` (``nerfel_index``): many
+    rays share a code (or a textured latent) without a per-ray copy.
     """
     check_rays(rays_o, rays_d)
     batch_shape = rays_o.shape[:-1]
     o, d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
-    if code.dim() == 1:
+    if code_index is not None:
+        if code.dim() != 2 or code_index.shape != batch_shape:
+            raise ValueError(f"with code_index, code must be a table [K, d_c] and code_index the rays' batch shape "
+                             f"{tuple(batch_shape)}, got {tuple(code.shape)} and {tuple(code_index.shape)}")
+        per_ray = None
+    elif code.dim() == 1:
         per_ray = False
     elif code.shape[:-1] == batch_shape:
         per_ray = True
@@ -281,9 +308,13 @@ def render_rays(decoder: RadianceField,
     near, far, hit = intersect_sphere(o, d, config.radius)
     ray_index = torch.nonzero(hit, as_tuple=True)[0]
     codes = code.reshape(-1, code.shape[-1])
-    nerfel_index = ray_index if per_ray else torch.zeros_like(ray_index)
+    if per_ray is None:
+        nerfel_index = code_index.reshape(-1)[ray_index]
+    else:
+        nerfel_index = ray_index if per_ray else torch.zeros_like(ray_index)
+    pair_code, texture = pair_codes(decoder, codes, nerfel_index)
     pairs = RayPairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o[ray_index], d=d[ray_index],
-                   near=near[ray_index], far=far[ray_index], code=codes[nerfel_index])
+                     near=near[ray_index], far=far[ray_index], code=pair_code, texture=texture)
     return render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)
 
 
@@ -331,6 +362,7 @@ def render_nerfels(decoder: RadianceField,
     o_n = transform_points(T, o[ray_index][:, None, :])[:, 0]  # [P, 3]
     d_n = rotate_vectors(T, d[ray_index][:, None, :])[:, 0]
     near, far, _ = intersect_sphere(o_n, d_n, config.radius)
+    pair_code, texture = pair_codes(decoder, codes, nerfel_index)
     pairs = RayPairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o_n, d=d_n, near=near, far=far,
-                   code=codes[nerfel_index])
+                     code=pair_code, texture=texture)
     return render_pairs(decoder, pairs, o.shape[0], batch_shape, config, train, generator)

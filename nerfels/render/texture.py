@@ -1,0 +1,126 @@
+"""Colour-residual textures of textured Nerfels (``DecoderConfig.texture_res``).
+
+A texture is an ``R x R x 3`` image on the ``xy`` plane of a Nerfel's canonical frame,
+over the square ``[-1, 1]^2`` of normalised coordinates (the sphere's bounding square):
+texel ``(i, j)`` (row ``i`` along ``y``, column ``j`` along ``x``) sits at
+``(-1 + 2 j / (R - 1), -1 + 2 i / (R - 1))`` (``align_corners`` convention), and a point
+``x`` of the unit ball reads the bilinear interpolation at ``(x_x, x_y)``: orthographic
+projection along the canonical ``z``, the mean surface normal.  Values are logit-space
+residuals added to the MLP's colour logits (``nerfels.render.decoder``).
+
+Lookups never copy a texture per ray: :class:`TextureLookup` holds the table of all
+textures and, per leading index of the points, the row to read, and gathers only the
+four texels of each sample.  :func:`splat_texture` is the inverse direction, used to
+initialise textures from back-projected crop pixels.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import torch
+from torch import Tensor
+
+
+def texture_side(n_values: int) -> int:
+    """``R`` of a flattened ``R x R x 3`` texture of ``n_values`` numbers (ValueError otherwise)."""
+    r = math.isqrt(max(int(n_values) // 3, 0))
+    if r < 2 or 3 * r * r != int(n_values):
+        raise ValueError(f"a texture has 3 R^2 values with R >= 2; got {n_values}")
+    return r
+
+
+@dataclass(frozen=True)
+class TextureLookup:
+    """Textures ``table [K, R, R, 3]`` and the row ``index`` (long, broadcastable to the
+    points' leading shape) each point reads."""
+
+    table: Tensor  # [K, R, R, 3]
+    index: Tensor  # [...] long
+
+    @property
+    def resolution(self) -> int:
+        return int(self.table.shape[1])
+
+    def sample(self, x: Tensor,  # [..., 3] normalised canonical points
+               ) -> Tensor:
+        """Bilinear texture values ``[..., 3]`` at ``(x_x, x_y)`` (clamped to the square);
+        differentiable with respect to the table and to ``x``."""
+        K, R = self.table.shape[0], self.resolution
+        lead = x.shape[:-1]
+        idx = self.index.expand(lead)
+        scale = 0.5 * (R - 1)
+        u = (x[..., 0].clamp(-1.0, 1.0) + 1.0) * scale  # column coordinate
+        v = (x[..., 1].clamp(-1.0, 1.0) + 1.0) * scale  # row coordinate
+        j0 = u.detach().floor().clamp(0, R - 2)
+        i0 = v.detach().floor().clamp(0, R - 2)
+        fu, fv = (u - j0)[..., None], (v - i0)[..., None]
+        flat = (idx * (R * R) + i0.long() * R + j0.long()).reshape(-1)
+        tab = self.table.reshape(K * R * R, 3).to(x.dtype)
+
+        def at(offset: int) -> Tensor:
+            return tab.index_select(0, flat + offset).reshape(*lead, 3)
+
+        top = at(0) * (1 - fu) + at(1) * fu
+        bottom = at(R) * (1 - fu) + at(R + 1) * fu
+        return top * (1 - fv) + bottom * fv
+
+
+def split_latent(latent: Tensor,  # [..., d_c + 3 R^2], leading shape broadcastable to x's
+                 code_dim: int, x: Tensor,  # [..., 3]
+                 ) -> tuple[Tensor, TextureLookup]:
+    """Codes ``[..., d_c]`` and the lookup of the textures carried by ``latent`` (one per
+    leading index of ``latent``, broadcast over ``x``'s leading shape)."""
+    R = texture_side(latent.shape[-1] - code_dim)
+    lead = latent.shape[:-1]
+    table = latent[..., code_dim:].reshape(-1, R, R, 3)
+    index = torch.arange(table.shape[0], device=latent.device).reshape(lead) if lead else \
+        torch.zeros((), dtype=torch.long, device=latent.device)
+    while index.dim() < x.dim() - 1:  # align trailing dims as broadcasting does
+        index = index[None]
+    return latent[..., :code_dim], TextureLookup(table=table, index=index)
+
+
+def splat_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y)
+                  values: Tensor,  # [n, C]
+                  resolution: int,
+                  weights: Tensor | None = None,  # [n] per-sample weights (default 1)
+                  ) -> tuple[Tensor, Tensor]:
+    """Bilinear splat, the adjoint of :meth:`TextureLookup.sample`: weighted sums
+    ``[R, R, C]`` and total weights ``[R, R]`` (divide for the average)."""
+    R = int(resolution)
+    n, C = values.shape
+    w = torch.ones(n, dtype=values.dtype, device=values.device) if weights is None else weights.to(values.dtype)
+    scale = 0.5 * (R - 1)
+    u = (xy[:, 0].clamp(-1.0, 1.0) + 1.0) * scale
+    v = (xy[:, 1].clamp(-1.0, 1.0) + 1.0) * scale
+    j0, i0 = u.floor().clamp(0, R - 2), v.floor().clamp(0, R - 2)
+    fu, fv = u - j0, v - i0
+    base = i0.long() * R + j0.long()
+    acc = values.new_zeros(R * R, C)
+    tot = values.new_zeros(R * R)
+    for off, wk in ((0, (1 - fu) * (1 - fv)), (1, fu * (1 - fv)), (R, (1 - fu) * fv), (R + 1, fu * fv)):
+        acc.index_add_(0, base + off, values * (w * wk)[:, None])
+        tot.index_add_(0, base + off, w * wk)
+    return acc.reshape(R, R, C), tot.reshape(R, R)
+
+
+def logit(p: Tensor, eps: float = 0.02) -> Tensor:
+    """``log(p / (1 - p))`` with ``p`` clamped to ``[eps, 1 - eps]`` (a finite residual)."""
+    p = p.clamp(eps, 1 - eps)
+    return torch.log(p) - torch.log1p(-p)
+
+
+def residual_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y) of observed surface points
+                     target: Tensor,  # [n, 3] their observed colours in [0, 1]
+                     base: Tensor | float,  # [n, 3] (or a scalar) the colour the MLP alone gives there
+                     resolution: int, min_weight: float = 1e-3) -> Tensor:
+    """The logit residual ``[R, R, 3]`` that turns ``base`` into ``target`` on average at each
+    texel (bilinear splat of ``logit(target) - logit(base)``); 0 where no point lands."""
+    b = base if isinstance(base, Tensor) else torch.full_like(target, float(base))
+    acc, tot = splat_texture(xy, logit(target) - logit(b), resolution)
+    return torch.where(tot[..., None] > min_weight, acc / tot.clamp_min(min_weight)[..., None], torch.zeros_like(acc))
+
+
+__all__ = ["TextureLookup", "texture_side", "split_latent", "splat_texture", "logit", "residual_texture"]
