@@ -19,7 +19,8 @@ import numpy as np
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
 
-if TYPE_CHECKING:  # stages.py builds on this module
+if TYPE_CHECKING:  # stages.py and memo.py build on this module
+    from nerfels.methods.memo import PnPMemo
     from nerfels.methods.stages import MatcherStage
 
 
@@ -38,8 +39,12 @@ class MethodContext:
             once, a given matcher); None: the feature preset itself.
         initial_pose: ``[4, 4]`` ``T_query_ref`` a refining method starts from instead of
             the PnP pose (``FixedInitialPose``); None: PnP.  ``pnp`` refuses one.
+        pnp_memo: a ``nerfels.methods.memo.PnPMemo``: a refining method's PnP stage
+            (matches, lifted points, PnP) is computed once per pair and settings and
+            reused by every method built with the same memo (the viewer changing a
+            refinement option); None: computed every run.  ``pnp`` itself ignores it.
 
-    ``matcher`` and ``initial_pose`` are consumed when the method is built
+    ``matcher``, ``initial_pose`` and ``pnp_memo`` are consumed when the method is built
     (``nerfels.methods.pnp.make_pnp_stage``); they are not part of a run's written
     config (``nerfels.eval.harness.run_config`` lists what is) nor of equality.
     """
@@ -51,6 +56,7 @@ class MethodContext:
     options: dict[str, Any] = field(default_factory=dict)
     matcher: MatcherStage | None = field(default=None, compare=False)
     initial_pose: np.ndarray | None = field(default=None, compare=False)  # [4, 4]
+    pnp_memo: PnPMemo | None = field(default=None, compare=False)
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:

@@ -332,7 +332,8 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
                    own_options: Sequence[str], perturb: dict[str, float] | None = None):
     """The initial-pose stage (``stages.InitialPoseStage``) of a method built on PnP,
     composed once: the ``PnPMethod`` of ``context`` (its matcher ``context.matcher``)
-    with the ``options`` the method did not take itself; a ``PerturbedPnP`` around it
+    with the ``options`` the method did not take itself, answered from
+    ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``PerturbedPnP`` around it
     when ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero; a
     ``FixedInitialPose`` outermost for ``context.initial_pose``.  An option PnP does not
     know either is a ConfigError that lists the method's ``own_options`` too."""
@@ -343,6 +344,8 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
             raise ConfigError(f"{method}: {exc}; or one of the {method} method's own options: "
                               f"{', '.join(own_options)}") from None
         raise
+    if context.pnp_memo is not None:  # innermost: a moved start moves the reused PnP pose
+        stage = context.pnp_memo.wrap(stage)
     perturb = perturb or {}
     if any(perturb.values()):  # off by default: the plain PnP stage, untouched
         stage = PerturbedPnP(stage, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))
