@@ -21,8 +21,9 @@ from hypothesis import strategies as st
 
 from nerfels.data.frame import Frame
 from nerfels.data.io import check_pose, read_intrinsics, read_matrix
-from nerfels.data.pairs import (OverlapConfig, PairRecord, directional_overlap, directional_overlap_reference,
-                                overlap, read_pairs_csv, write_pairs_csv)
+from nerfels.data.pairs import (OverlapConfig, PairRecord, directional_overlap, overlap, read_pairs_csv,
+                                write_pairs_csv)
+from nerfels.data.reference import directional_overlap_reference
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.se3 import se3_exp, se3_log
 from nerfels.geometry.so3 import so3_exp, so3_log

@@ -9,9 +9,9 @@ The pieces:
 * text: :func:`read_numbers`, :func:`read_matrix`, :func:`read_intrinsics`;
 * validation: :func:`check_K`, :func:`check_pose` (via ``geometry.numpy_ops.is_rigid``);
 * images: :func:`read_color`, :func:`read_depth_raw`, :func:`depth_to_metres`;
-* registration: :func:`resample_depth` (fast, separable) and
-  :func:`resample_depth_reference` (slow, obvious) move a depth map into the colour
-  camera when the two have different intrinsics;
+* registration: :func:`resample_depth` (fast, separable; its slow, obvious twin is
+  :func:`nerfels.data.reference.resample_depth_reference`) moves a depth map into the
+  colour camera when the two have different intrinsics;
 * :func:`build_sequence` turns per-frame file lists into a lazy
   :class:`~nerfels.data.frame.Sequence`, checking the first frame at open time.
 """
@@ -262,7 +262,8 @@ def resample_depth(
 
     Because the footprints are rectangles, the z-buffer minimum over a rectangle of
     sources is the minimum over rows of the minimum over columns: the warp runs as two
-    1-D passes.  :func:`resample_depth_reference` is the per-pixel loop it must equal.
+    1-D passes.  :func:`nerfels.data.reference.resample_depth_reference` is the per-pixel loop it must
+    equal.
     """
     Hd, Wd = depth.shape
     ax, bx = K[0, 0] / K_depth[0, 0], K[0, 2] - K[0, 0] / K_depth[0, 0] * K_depth[0, 2]
@@ -282,39 +283,6 @@ def resample_depth(
         out[sel] = np.minimum(out[sel], cols[first[sel] + k])
     out[np.isinf(out)] = 0.0
     return out
-
-
-def resample_depth_reference(
-    depth: np.ndarray,  # [Hd, Wd]
-    K_depth: np.ndarray,  # [3, 3]
-    K: np.ndarray,  # [3, 3]
-    width: int,
-    height: int,
-) -> np.ndarray:  # [height, width]
-    """Slow, obvious version of :func:`resample_depth`: loop over depth pixels, z-buffer.
-
-    For each valid depth pixel, back-project its centre and footprint corners with
-    ``K_depth``, project with ``K`` and write its depth to the covered colour pixels
-    (and the one its centre lands on) unless a nearer depth is already there.
-    """
-    out = np.full((height, width), np.inf, dtype=np.float64)
-    Kinv = np.linalg.inv(K_depth)
-    for v in range(depth.shape[0]):
-        for u in range(depth.shape[1]):
-            z = float(depth[v, u])
-            if z <= 0:
-                continue
-            pts = [K @ (Kinv @ np.array([x, y, 1.0]) * z) for x, y in ((u, v), (u - 0.5, v - 0.5), (u + 0.5, v + 0.5))]
-            (uc, vc), (u0, v0), (u1, v1) = [(p[0] / p[2], p[1] / p[2]) for p in pts]
-            cu, cv = np.floor(uc + 0.5), np.floor(vc + 0.5)
-            us = range(int(min(np.ceil(u0), cu)), int(max(np.ceil(u1) - 1, cu)) + 1)
-            vs = range(int(min(np.ceil(v0), cv)), int(max(np.ceil(v1) - 1, cv)) + 1)
-            for y in vs:
-                for x in us:
-                    if 0 <= x < width and 0 <= y < height:
-                        out[y, x] = min(out[y, x], z)
-    out[np.isinf(out)] = 0
-    return out.astype(np.float32)
 
 
 # ------------------------------------------------------------------------- sequence

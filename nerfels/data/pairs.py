@@ -21,6 +21,8 @@ scene collection (``nerfels.data.collection``) add a leading ``scene`` column.
 Shapes follow ``docs/conventions.md``: OpenCV camera axes, pixel centres at integer
 coordinates (an image of width ``W`` spans ``u in [-0.5, W - 0.5)``), depth as z in
 metres with 0 meaning invalid, ``T_query_ref = inv(T_world_query) @ T_world_ref``.
+:func:`nerfels.data.reference.directional_overlap_reference` is the per-pixel loop that
+:func:`directional_overlap` must equal.
 """
 
 from __future__ import annotations
@@ -270,42 +272,6 @@ def overlap(frame_a: Frame | FrameView, frame_b: Frame | FrameView, config: Over
     "min"``, the smaller of :func:`directional_overlap` ``a -> b`` and ``b -> a``."""
     a, b = _as_view(frame_a, config), _as_view(frame_b, config)
     return float(_COMBINE[config.combine](directional_overlap(a, b, config), directional_overlap(b, a, config)))
-
-
-def directional_overlap_reference(frame_a: Frame, frame_b: Frame, config: OverlapConfig = OverlapConfig()) -> float:
-    """Slow, per-pixel reference of :func:`directional_overlap` (for tests).
-
-    Walks the subsampled pixels of ``a`` one by one with homogeneous 4x4 algebra and a
-    general matrix inverse, sharing no code with the fast path.
-    """
-    depth_a, depth_b = np.asarray(frame_a.depth), np.asarray(frame_b.depth)
-    K_a, K_b = np.asarray(frame_a.K, float), np.asarray(frame_b.K, float)
-    T_b_world = np.linalg.inv(np.asarray(frame_b.T_world_cam, float))
-    H_b, W_b = depth_b.shape
-    s = config.pixel_stride
-    total = seen = 0
-    for v in range(s // 2, depth_a.shape[0], s):
-        for u in range(s // 2, depth_a.shape[1], s):
-            z = float(depth_a[v, u])
-            if not (math.isfinite(z) and z > 0):
-                continue
-            total += 1
-            x_cam = np.array([(u - K_a[0, 2]) / K_a[0, 0] * z, (v - K_a[1, 2]) / K_a[1, 1] * z, z, 1.0])
-            xb, yb, zb, _ = T_b_world @ (np.asarray(frame_a.T_world_cam, float) @ x_cam)
-            if zb <= _MIN_Z:
-                continue
-            ub, vb = K_b[0, 0] * xb / zb + K_b[0, 2], K_b[1, 1] * yb / zb + K_b[1, 2]
-            if not (-0.5 <= ub < W_b - 0.5 and -0.5 <= vb < H_b - 0.5):
-                continue
-            if config.depth_check:
-                d = float(depth_b[int(math.floor(vb + 0.5)), int(math.floor(ub + 0.5))])
-                if not (math.isfinite(d) and d > 0):
-                    seen += int(config.missing_depth_counts)
-                    continue
-                if abs(zb - d) > max(config.abs_tol, config.rel_tol * d):
-                    continue
-            seen += 1
-    return seen / total if total else 0.0
 
 
 # ------------------------------------------------------------------ frustum pre-filter

@@ -8,6 +8,9 @@ Table 1 (``inf`` is never under a cut-off).  NaN is not a valid error and is ref
 Summaries are plain dicts of Python floats/ints with ``None`` where a value does not
 exist (the median when more than half the pairs failed, a mean over zero pairs), so
 they serialise to strict JSON as they are.
+
+:func:`nerfels.eval.reference.pose_auc_reference` integrates the curve of
+:func:`pose_auc` numerically, for the tests.
 """
 
 from __future__ import annotations
@@ -95,19 +98,6 @@ def pose_auc(errors: np.ndarray, thresholds: Sequence[float]) -> list[float | No
         ys = np.concatenate([r[:last], [r[last - 1]]])
         aucs.append(float(np.sum(np.diff(xs) * (ys[1:] + ys[:-1]) / 2.0) / t))
     return aucs
-
-
-def pose_auc_reference(errors: np.ndarray, threshold: float, samples: int = 200_001) -> float:
-    """Slow reference for ``pose_auc`` at one threshold: the same piecewise-linear curve,
-    sampled densely on ``[0, t]`` and integrated numerically."""
-    n = errors.size
-    e_sorted = np.sort(errors[errors < threshold])
-    xp = np.concatenate([[0.0], e_sorted])
-    fp = np.concatenate([[0.0], np.arange(1, e_sorted.size + 1) / n])
-    x = np.linspace(0.0, threshold, samples)
-    # np.interp holds the last value flat past xp[-1], exactly the tail of the curve.
-    y = np.interp(x, xp, fp)
-    return float(np.trapezoid(y, x) / threshold)
 
 
 def cumulative_curve(errors: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

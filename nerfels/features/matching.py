@@ -13,8 +13,8 @@ The ratio test needs two candidates, so a set with fewer than two descriptors on
 searched side gives no match.  Scores are ``1 - d1 / d2`` (the worse of the two
 directions for the mutual matcher): in ``[0, 1]``, higher is more distinctive.
 
-``*_reference`` functions are slow, loop-based versions of the same rules, kept to
-test the vectorised ones against.
+:mod:`nerfels.features.reference` holds slow, loop-based versions of the same rules,
+kept to test the vectorised ones against.
 """
 
 from __future__ import annotations
@@ -112,44 +112,6 @@ def mutual_nn_ratio(
     keep = mutual & (r_both < ratio)
     idx_ref = np.flatnonzero(keep).astype(np.int64)
     return idx_ref, nn_rq[keep].astype(np.int64), (1.0 - r_both[keep]).astype(np.float32)
-
-
-def _nearest_two_loop(d: np.ndarray, i: int, others: np.ndarray) -> tuple[int, float, float]:
-    best, d1, d2 = -1, np.inf, np.inf
-    for j in range(len(others)):
-        dj = float(np.sqrt(((d[i] - others[j]) ** 2).sum()))
-        if dj < d1:
-            best, d1, d2 = j, dj, d1
-        elif dj < d2:
-            d2 = dj
-    return best, d1, d2
-
-
-def nn_ratio_reference(desc_ref: np.ndarray, desc_query: np.ndarray, ratio: float):
-    """Loop-based ``nn_ratio`` (slow; for tests)."""
-    desc_ref, desc_query = _check_descriptors(desc_ref, desc_query)
-    out = []
-    if len(desc_query) >= 2:
-        for i in range(len(desc_ref)):
-            j, d1, d2 = _nearest_two_loop(desc_ref, i, desc_query)
-            r = d1 / d2 if d2 > 0 else 1.0
-            if r < ratio:
-                out.append((i, j, 1.0 - r))
-    return out
-
-
-def mutual_nn_ratio_reference(desc_ref: np.ndarray, desc_query: np.ndarray, ratio: float):
-    """Loop-based ``mutual_nn_ratio`` (slow; for tests)."""
-    desc_ref, desc_query = _check_descriptors(desc_ref, desc_query)
-    out = []
-    if len(desc_ref) >= 2 and len(desc_query) >= 2:
-        for i in range(len(desc_ref)):
-            j, d1, d2 = _nearest_two_loop(desc_ref, i, desc_query)
-            i_back, e1, e2 = _nearest_two_loop(desc_query, j, desc_ref)
-            r = max(d1 / d2 if d2 > 0 else 1.0, e1 / e2 if e2 > 0 else 1.0)
-            if i_back == i and r < ratio:
-                out.append((i, j, 1.0 - r))
-    return out
 
 
 class RatioTestMatching:

@@ -13,6 +13,10 @@ out one number at a time and sharing no code with it except the decoder:
 * fine samples: inverse CDF of the pdf ``(w_j + 1e-5) / sum`` on the coarse bins at
   ``u = linspace(0, 1, n_fine)``, merged with the coarse samples.
 
+``render_scene_reference`` does the same for the full-scene NeRF
+(``scene_nerf.SceneNerf.render``): the box entry and exit written out per axis, then
+the same sampling and compositing as above.
+
 Use it in tests only (tiny decoders, a handful of rays).
 """
 
@@ -22,6 +26,7 @@ import torch
 from torch import Tensor
 
 from nerfels.render.decoder import RadianceField
+from nerfels.render.scene_nerf import _DIR_EPS, SceneBounds
 from nerfels.render.volume import RenderConfig
 
 _PDF_EPS = 1e-5
@@ -180,6 +185,78 @@ def render_rays_reference(decoder: RadianceField,
         c, f = _render_ray(decoder, [(0, o_all[r], d_all[r], codes[r if codes.shape[0] > 1 else 0])], config, rays_o)
         coarse.append(c)
         fine.append(f)
+    return {"coarse": _stack(coarse, batch_shape),
+            "fine": None if config.n_fine == 0 else _stack(fine, batch_shape)}
+
+
+def render_scene_reference(decoder: RadianceField,
+                           code: Tensor,  # [1]
+                           bounds: SceneBounds,
+                           rays_o: Tensor,  # [..., 3] world
+                           rays_d: Tensor,  # [..., 3] world
+                           config: RenderConfig,
+                           ) -> dict[str, tuple[Tensor, Tensor, Tensor] | None]:
+    """Reference of ``scene_nerf.SceneNerf.render`` (evaluation mode), one ray and one sample
+    at a time: ``{"coarse": (rgb [..., 3], alpha [...], t [...]), "fine": ... or None}``.
+
+    Box entry and exit are written out per axis with python comparisons; ``config``'s
+    ``radius`` is ignored (points are divided by ``bounds.scale``).
+    """
+    T = torch.as_tensor(bounds.matrix, dtype=rays_o.dtype)
+    R, tr = T[:3, :3], T[:3, 3]
+    scale = bounds.scale
+    batch_shape = rays_o.shape[:-1]
+    o_all, d_all = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
+    coarse, fine = [], []
+    for r in range(o_all.shape[0]):
+        o = torch.stack([sum(R[i, j] * o_all[r, j] for j in range(3)) + tr[i] for i in range(3)])
+        d = torch.stack([sum(R[i, j] * d_all[r, j] for j in range(3)) for i in range(3)])
+        norm = torch.sqrt(d[0] * d[0] + d[1] * d[1] + d[2] * d[2])
+        t_in, t_out = None, None
+        empty = False
+        for i in range(3):
+            h = bounds.half_extent[i]
+            if abs(float(d[i].detach())) < _DIR_EPS:
+                empty |= abs(float(o[i].detach())) > h
+                continue
+            a, b = (-h - o[i]) / d[i], (h - o[i]) / d[i]
+            lo, hi = (a, b) if float(a.detach()) < float(b.detach()) else (b, a)
+            t_in = lo if t_in is None or float(lo.detach()) > float(t_in.detach()) else t_in
+            t_out = hi if t_out is None or float(hi.detach()) < float(t_out.detach()) else t_out
+        t0 = bounds.near / norm
+        if t_in is not None and float(t_in.detach()) > float(t0.detach()):
+            t0 = t_in
+        if float(t0.detach()) < 0:
+            t0 = t0 * 0
+        t1 = bounds.far / norm
+        if t_out is not None and float(t_out.detach()) < float(t1.detach()):
+            t1 = t_out
+        zero = rays_o.new_zeros(())
+        if empty or float(t1.detach()) <= float(t0.detach()):
+            coarse.append((rays_o.new_zeros(3), zero, zero))
+            fine.append((rays_o.new_zeros(3), zero, zero))
+            continue
+
+        def shade(ts: list[Tensor], is_fine: bool):
+            samples = []
+            for i, (t, delta) in enumerate(zip(ts, ray_intervals(ts, t0, t1))):
+                sigma, colour = decoder((o + t * d) / scale, d / norm, code, fine=is_fine)
+                samples.append((t, delta * norm, sigma, colour, (0, i)))
+            return composite_ray(samples)
+
+        n = config.n_coarse
+        ts_c = [t0 + (t1 - t0) * (i + 0.5) / n for i in range(n)]
+        rgb, alpha, t_acc, w = shade(ts_c, False)
+        coarse.append((rgb, alpha, t_acc))
+        if config.n_fine > 0:
+            edges = [t0 + (t1 - t0) * i / n for i in range(n + 1)]
+            ts_f = inverse_cdf(edges, [float(w[(0, i)].detach()) for i in range(n)], config.n_fine)
+            if config.fine_includes_coarse:
+                ts_f = ts_f + ts_c
+            ts_f = sorted(ts_f, key=lambda t: float(t.detach()))
+            rgb, alpha, t_acc, _ = shade(ts_f, True)
+            fine.append((rgb, alpha, t_acc))
+
     return {"coarse": _stack(coarse, batch_shape),
             "fine": None if config.n_fine == 0 else _stack(fine, batch_shape)}
 

@@ -10,6 +10,9 @@ Cells: keypoint ``(u, v)`` (pixel centres at integers, the image spanning
 ``floor((v + 0.5) * rows / H)``, clipped into the grid.  Ties (equal scores) go to the
 lower keypoint index, in the cells and in the final ranking, so the selection is a
 pure function of its inputs.
+
+:func:`nerfels.solve.reference.select_keypoints_reference` is the loop that
+:func:`select_keypoints` must equal.
 """
 
 from __future__ import annotations
@@ -82,18 +85,3 @@ def select_keypoints(
     winners = idx[order[first]]
     ranked = winners[np.lexsort((winners, -scores[winners]))]
     return ranked[: config.n_select].astype(np.int64)
-
-
-def select_keypoints_reference(xy, scores, usable, width, height, config=SelectionConfig()) -> np.ndarray:
-    """Slow loop version of ``select_keypoints`` (the test reference)."""
-    cols, rows = config.grid
-    best: dict[tuple[int, int], int] = {}
-    for i, ((u, v), s, ok) in enumerate(zip(np.asarray(xy, float), np.asarray(scores, float), usable)):
-        if not (ok and np.isfinite(s) and np.isfinite(u) and np.isfinite(v)):
-            continue
-        c = (min(max(int(np.floor((u + 0.5) * cols / width)), 0), cols - 1),
-             min(max(int(np.floor((v + 0.5) * rows / height)), 0), rows - 1))
-        if c not in best or s > scores[best[c]]:  # strict: the earlier index keeps a tie
-            best[c] = i
-    ranked = sorted(best.values(), key=lambda i: (-float(scores[i]), i))
-    return np.array(ranked[: config.n_select], np.int64)

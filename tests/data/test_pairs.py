@@ -15,7 +15,6 @@ from nerfels.data.pairs import (
     PairRecord,
     can_overlap,
     directional_overlap,
-    directional_overlap_reference,
     find_pairs,
     frame_view,
     overlap,
@@ -24,6 +23,7 @@ from nerfels.data.pairs import (
     search_pairs,
     write_pairs_csv,
 )
+from nerfels.data.reference import directional_overlap_reference
 from nerfels.errors import ConfigError, DatasetError
 
 W, H, F = 64, 48, 60.0

@@ -13,7 +13,8 @@ from scipy.spatial.transform import Rotation
 
 from nerfels.cli import main as cli_main
 from nerfels.data import FORMATS, detect_format, open_sequence
-from nerfels.data.io import resample_depth, resample_depth_reference
+from nerfels.data.io import resample_depth
+from nerfels.data.reference import resample_depth_reference
 from nerfels.data.readers.tum import associate, interpolate_poses
 from nerfels.errors import ConfigError, DatasetError
 

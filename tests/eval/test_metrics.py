@@ -14,10 +14,10 @@ from nerfels.eval.metrics import (
     cutoff_means,
     median_error,
     pose_auc,
-    pose_auc_reference,
     recall,
     summarize,
 )
+from nerfels.eval.reference import pose_auc_reference
 
 INF = math.inf
 

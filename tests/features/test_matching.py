@@ -6,13 +6,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from nerfels.features.matching import (
-    mutual_nn_ratio,
-    mutual_nn_ratio_reference,
-    nn_ratio,
-    nn_ratio_reference,
-    pairwise_distances,
-)
+from nerfels.features.matching import mutual_nn_ratio, nn_ratio, pairwise_distances
+from nerfels.features.reference import mutual_nn_ratio_reference, nn_ratio_reference
 
 
 def _pairs(idx_ref, idx_query) -> set[tuple[int, int]]:

@@ -6,7 +6,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from nerfels.solve.selection import SelectionConfig, select_keypoints_reference
+from nerfels.solve.reference import select_keypoints_reference
+from nerfels.solve.selection import SelectionConfig
 
 
 def true_cells(xy: np.ndarray,  # [K, 2] keypoints (u, v)

@@ -6,9 +6,10 @@ import numpy as np
 import pytest
 
 from nerfels.errors import ConfigError
+from nerfels.mining.reference import associate_reference
 from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, Tracks, _tracks_from_labels, associate,
-                                   associate_reference, backproject, choose_t_f, max_view_angle,
-                                   sample_keypoint_depth, select_tracks, space_out)
+                                   backproject, choose_t_f, max_view_angle, sample_keypoint_depth, select_tracks,
+                                   space_out)
 
 K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
 W, H = 640, 480

@@ -13,8 +13,8 @@ from nerfels.pose.lift import (
     LIFT_OUTSIDE,
     LiftConfig,
     lift_keypoints,
-    lift_keypoints_reference,
 )
+from nerfels.pose.reference import lift_keypoints_reference
 
 H, W = 48, 64
 K = np.array([[60.0, 0.0, 31.5], [0.0, 58.0, 23.5], [0.0, 0.0, 1.0]])

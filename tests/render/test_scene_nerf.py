@@ -8,8 +8,8 @@ import torch
 from nerfels.errors import ConfigError
 from nerfels.geometry import make_pose, random_rotation
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig
-from nerfels.render.scene_nerf import (SceneBounds, SceneNerf, SceneNerfConfig, box_near_far,
-                                       render_scene_reference)
+from nerfels.render.reference import render_scene_reference
+from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig, box_near_far
 
 f64 = torch.float64
 

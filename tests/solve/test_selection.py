@@ -6,7 +6,8 @@ import numpy as np
 import pytest
 
 from nerfels.errors import ConfigError
-from nerfels.solve.selection import SelectionConfig, grid_cells, select_keypoints, select_keypoints_reference
+from nerfels.solve.reference import select_keypoints_reference
+from nerfels.solve.selection import SelectionConfig, grid_cells, select_keypoints
 
 W, H = 640, 480  # 8 x 6 cells of 80 x 80 px
 
