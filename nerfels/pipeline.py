@@ -19,6 +19,10 @@ gizmo); ``prepare_pair(..., match_once=True)`` matches the pair once and has the
 solve with exactly those matches (``MethodContext.matcher``: a ``MatchOnce`` stage), so a
 recording's keypoints are the solver's.  Both are stages the method is built with
 (``nerfels.methods.stages``); nothing here touches a built method.
+
+``prepare_compare(pair, spec, ["nerfels", "planar"])`` builds several methods for one
+pair on one set of matches (one ``MatchOnce``) from one start (a compare recording,
+the viewer's Compare tab).
 """
 
 from __future__ import annotations
@@ -170,4 +174,42 @@ def prepare_pair(pair: Pair, spec: MethodSpec, match_once: bool = False) -> Pair
     return PairRun(pair, spec, method, matches)
 
 
-__all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "start_pose", "PairRun", "prepare_pair", "FixedInitialPose"]
+def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
+                    options: dict[str, dict] | None = None) -> dict[str, PairRun]:
+    """``{method: PairRun}`` of each of ``methods`` (in order) on ``pair``, every one built
+    from ``spec`` but its name (and its options where ``options`` names the method: that
+    dict instead of ``spec.context.options``; methods take different options, ``pnp``
+    no refinement ones), all solving with the same matches (one ``MatchOnce``, matched
+    now) from the same start: ``spec.T_query_ref_init`` when given, else the first
+    refining method's PnP pose (``start_pose``); a ``pnp`` run is PnP itself on those
+    matches (that pose when no start is given).  ConfigError for no method, a repeated
+    one, no refining method to start from (only ``pnp``), or options for a method not
+    in ``methods``."""
+    from nerfels.errors import ConfigError
+
+    methods, options = list(methods), dict(options or {})
+    if not methods or len(set(methods)) != len(methods):
+        raise ConfigError(f"compare: each method once, at least one; got {', '.join(methods) or 'none'}")
+    refining = [m for m in methods if m != "pnp"]
+    if not refining:
+        raise ConfigError("compare: needs a refining method besides pnp (nerfels, planar, colour, ...)")
+    stray = sorted(set(options) - set(methods))
+    if stray:
+        raise ConfigError(f"compare: options for {', '.join(stray)}, which is not compared ({', '.join(methods)})")
+    specs = {m: dataclasses.replace(
+        spec, name=m, T_query_ref_init=None,
+        context=dataclasses.replace(spec.context, options=dict(options[m])) if m in options else spec.context)
+        for m in methods}
+    once = MatchOnce()
+    T_start = start_pose(pair, specs[refining[0]], matcher=once)  # matches the pair once, for every build
+    if spec.T_query_ref_init is not None:
+        T_start = np.asarray(spec.T_query_ref_init, np.float64)
+    runs = {}
+    for m in methods:
+        built = specs[m] if m == "pnp" else dataclasses.replace(specs[m], T_query_ref_init=T_start)
+        runs[m] = PairRun(pair, built, build_method(built, matcher=once), once.matches)
+    return runs
+
+
+__all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "start_pose", "PairRun", "prepare_pair",
+           "prepare_compare", "FixedInitialPose"]

@@ -149,23 +149,15 @@ def run(args: argparse.Namespace) -> int:
 def record_compare(args: argparse.Namespace, pair, methods: list[str], out) -> int:
     """Solve ``pair`` with each of ``methods`` on one set of matches from one start and
     record them side by side (``CompareSink``); 0 when every run succeeded."""
-    import dataclasses
-
-    from nerfels.methods.stages import MatchOnce
-    from nerfels.pipeline import PairRun, build_method, start_pose
+    from nerfels.pipeline import prepare_compare
     from nerfels_viz.rerun_sink import CompareSink
 
-    spec = method_spec(args)
-    specs = {m: dataclasses.replace(spec, name=m) for m in methods}
-    once = MatchOnce()
-    refining = [m for m in methods if m != "pnp"]
     # one start for all: PnP once on the shared matches (a pnp run's own result is that pose)
-    T_start = start_pose(pair, specs[refining[0]], matcher=once)
-    runs = {m: PairRun(pair, specs[m], build_method(dataclasses.replace(
-        specs[m], T_query_ref_init=None if m == "pnp" else T_start), matcher=once), once.matches) for m in methods}
+    runs = prepare_compare(pair, method_spec(args), methods)
+    matches = next(iter(runs.values())).matches
     lines, status = [], 0
     with CompareSink(out, methods, max_points=args.max_points) as sink:
-        sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=once.matches,
+        sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=matches,
                        nerfel_radius={m: r.nerfel_radius for m, r in runs.items()})
         for m, run in runs.items():
             result = run.estimate(observers=[sink.run(m)])

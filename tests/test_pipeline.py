@@ -2,8 +2,9 @@
 synthetic sequence with exact poses.  The pair's ground truth is the frames' poses
 composed; a pair solved through the pipeline is bit-identical to the method run by
 hand; matched once, the method solves with exactly those matches (same seed, same
-noisy keypoints, same pose); a given initial pose is where the refinement starts; and
-bad input is a ConfigError naming the frame, the method or the pose."""
+noisy keypoints, same pose); a given initial pose is where the refinement starts;
+methods prepared for a compare share one set of matches and one start; and bad input
+is a ConfigError naming the frame, the method or the pose."""
 
 from __future__ import annotations
 
@@ -15,7 +16,7 @@ import pytest
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np
 from nerfels.methods import MethodContext, get_method
-from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
+from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_compare, prepare_pair
 from nerfels.solve.events import Recorder, StageStart
 
 W, H = 96, 72
@@ -126,3 +127,37 @@ def test_a_given_initial_pose_is_where_the_refinement_starts(seq_path):
         prepare_pair(pair, MethodSpec("planar", MethodContext(features="gt"), T_query_ref_init=bad))
     with pytest.raises(ConfigError, match="unknown method 'nope'"):
         prepare_pair(pair, MethodSpec("nope"))
+
+
+def test_compare_runs_share_the_matches_and_the_start(seq_path):
+    """``prepare_compare``: one ``MatchOnce`` for every run (the same matches object, the
+    noisy keypoints drawn once), every refining run starting at the first one's PnP pose
+    (a ``pnp`` run is that pose), each run equal to its method run by hand from that
+    start; a given start replaces PnP's; bad method lists are refused."""
+    context = MethodContext(features="gt", keypoint_noise_px=2.0, options={"iters": 3})
+    pair = open_pair(seq_path, "0", "1")
+    runs = prepare_compare(pair, MethodSpec("planar", context), ["pnp", "planar", "colour"], options={"pnp": {}})
+    assert list(runs) == ["pnp", "planar", "colour"] and [r.spec.name for r in runs.values()] == list(runs)
+    assert runs["pnp"].matches is not None and all(r.matches is runs["pnp"].matches for r in runs.values())
+    results = {m: r.estimate() for m, r in runs.items()}
+    assert all(r.status == "ok" for r in results.values())
+    T_start = results["pnp"].T_query_ref
+    for m in ("planar", "colour"):
+        np.testing.assert_array_equal(results[m].T_query_ref_init, T_start)
+        by_hand = get_method(m, MethodContext(features="gt", keypoint_noise_px=2.0, options={"iters": 3},
+                                              initial_pose=T_start)).estimate(pair.ref, pair.query)
+        np.testing.assert_array_equal(results[m].T_query_ref, by_hand.T_query_ref)
+    T0 = pair.T_query_ref_gt.copy()
+    T0[:3, 3] += [0.04, -0.02, 0.01]
+    given = prepare_compare(pair, MethodSpec("planar", context, T_query_ref_init=T0), ["planar", "pnp"],
+                            options={"pnp": {}})
+    np.testing.assert_array_equal(given["planar"].estimate().T_query_ref_init, T0)
+    np.testing.assert_array_equal(given["pnp"].estimate().T_query_ref, T_start)  # PnP itself
+    for bad, match in ((["planar", "planar"], "each method once"), ([], "each method once"),
+                       (["pnp"], "a refining method besides pnp")):
+        with pytest.raises(ConfigError, match=match):
+            prepare_compare(pair, MethodSpec("planar", context), bad)
+    with pytest.raises(ConfigError, match="options for dense, which is not compared"):
+        prepare_compare(pair, MethodSpec("planar", context), ["planar", "colour"], options={"dense": {}})
+    with pytest.raises(ConfigError, match="unknown pnp option 'iters'"):  # the shared options reach every method
+        prepare_compare(pair, MethodSpec("planar", context), ["planar", "pnp"])
