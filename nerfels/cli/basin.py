@@ -70,7 +70,6 @@ def _config(args: argparse.Namespace):
 
 def run(args: argparse.Namespace) -> int:
     import dataclasses
-    import time
     from pathlib import Path
 
     import numpy as np
@@ -78,8 +77,7 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from nerfels.errors import ConfigError
-    from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, cell_shares, plot_basin,
-                                    run_record)
+    from nerfels.eval.basin import BASIN_JSON, BASIN_PNG, basin_document, basin_starts, plot_basin, solve_starts
     from nerfels.jsonio import write_json
     from nerfels.methods.stages import MatchOnce
     from nerfels.pipeline import build_method, open_pair, start_pose
@@ -118,14 +116,14 @@ def run(args: argparse.Namespace) -> int:
         write_json(out / BASIN_JSON, doc)
         return doc
 
+    def solve(start):  # one method per start, built at its pose, on the matches computed once
+        method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), matcher=once)
+        return method.estimate(pair.ref, pair.query)
+
     try:
         bar = tqdm(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
-        for start in bar:
-            method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), matcher=once)
-            t0 = time.perf_counter()
-            result = method.estimate(pair.ref, pair.query)
-            runs.append(run_record(start, result.status, result.reason, result.T_query_ref,
-                                   time.perf_counter() - t0, pair.T_query_ref_gt, config))
+        for record in solve_starts(bar, solve, pair.T_query_ref_gt, config):
+            runs.append(record)
             bar.set_postfix(converged=f"{sum(r['converged'] for r in runs)}/{len(runs)}")
             write()
         complete = True
@@ -133,7 +131,6 @@ def run(args: argparse.Namespace) -> int:
         # Ctrl-C (or an error) keeps the finished runs: basin.json says complete: false.
         if runs:
             plot_basin(write(), out / BASIN_PNG)
-    share, _ = cell_shares(runs, config)
     secs = [r["seconds"] for r in runs]
     print(f"{args.method} on {pair.ref.name} -> {pair.query.name}: {sum(r['converged'] for r in runs)} of "
           f"{len(runs)} starts converged (<= {100 * config.converged_t_m:g} cm, <= {config.converged_r_deg:g} deg); "

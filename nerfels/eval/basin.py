@@ -6,19 +6,21 @@ magnitudes ``r_j`` (degrees), evenly spaced from 0 to the maxima
 holds ``per_cell`` starts, each the centre pose (the pair's PnP pose) moved by
 ``nerfels.solve.joint.perturb_pose`` by exactly ``t_i`` metres and ``r_j`` degrees in
 a direction drawn from the seed ``(seed, i, j, k)`` (``start_seed``), so every start
-is a pure function of the config and its place in the grid.  Each start is solved to
-the end by the caller (``nerfels basin``: the same matches, one method built per
-start at its pose); ``run_record`` turns the outcome into one ``basin.json`` entry
-with its errors against the ground truth, ``cell_shares`` gives the share that
-converged (within ``converged_t_m`` and ``converged_r_deg``) per cell, and
-``plot_basin`` draws it as a heat map.
+is a pure function of the config and its place in the grid.  ``solve_starts`` solves
+each start to the end with the caller's solver (``nerfels basin``: the same matches,
+one method built per start at its pose; the viewer's Basin tab: the same, with the
+PnP stage reused) and yields ``run_record``s, one ``basin.json`` entry each with its
+errors against the ground truth; ``cell_shares`` gives the share that converged
+(within ``converged_t_m`` and ``converged_r_deg``) per cell, and ``basin_figure`` /
+``plot_basin`` draw it as a heat map.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
@@ -134,6 +136,22 @@ def run_record(start: BasinStart, status: str, reason: str | None, T_query_ref: 
     }
 
 
+def solve_starts(starts: Iterable[BasinStart], solve: Callable[[BasinStart], Any],
+                 T_query_ref_gt: np.ndarray,  # [4, 4]
+                 config: BasinConfig) -> Iterator[dict[str, Any]]:
+    """Solve every start in order and yield its ``run_record`` as it finishes.
+
+    ``solve(start)`` runs the method from ``start.T_query_ref_init`` to the end and
+    returns its ``PoseResult`` (``status``, ``reason``, ``T_query_ref``); the record's
+    ``seconds`` are its wall time.  A caller stops early by not asking for the next
+    record (Ctrl-C, a Stop button): the yielded ones are complete."""
+    for start in starts:
+        t0 = time.perf_counter()
+        result = solve(start)
+        yield run_record(start, result.status, result.reason, result.T_query_ref, time.perf_counter() - t0,
+                         T_query_ref_gt, config)
+
+
 def cell_shares(runs: Sequence[dict], config: BasinConfig) -> tuple[np.ndarray, np.ndarray]:
     """(share converged ``[N_t, N_r]``, NaN where a cell has no run yet; runs per cell
     ``[N_t, N_r]`` int) of ``run_record`` entries."""
@@ -160,14 +178,13 @@ def basin_document(method: str, config: BasinConfig, runs: Sequence[dict], compl
             "share_converged": share, "runs_per_cell": n, "complete": bool(complete), "runs": list(runs)}
 
 
-def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560), dpi: int = 100) -> None:
-    """The heat map of ``doc["share_converged"]`` (a ``basin_document``): translation
-    magnitude across, rotation magnitude up, each cell labelled converged/run; the
-    thresholds in the title; written atomically to ``path`` as a ``size_px`` PNG."""
+def basin_figure(doc: dict, size_px: tuple[int, int] = (640, 560), dpi: int = 100):
+    """The heat map of ``doc["share_converged"]`` (a ``basin_document``, complete or
+    not) as a matplotlib ``Figure`` on an Agg canvas: translation magnitude across,
+    rotation magnitude up, each cell labelled converged/run, a cell without a run yet
+    blank; the thresholds in the title."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-
-    from nerfels.atomic import atomic_write
 
     config = BasinConfig.from_dict(doc["config"])
     share, n = cell_shares(doc["runs"], config)
@@ -191,9 +208,24 @@ def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560
                  f"and <= {config.converged_r_deg:g} deg; {len(doc['runs'])} runs)", fontsize="medium")
     fig.colorbar(im, ax=ax, label="share converged")
     fig.tight_layout()
+    return fig
+
+
+def basin_image(doc: dict, size_px: tuple[int, int] = (640, 560), dpi: int = 100) -> np.ndarray:
+    """``[H, W, 3]`` uint8: ``basin_figure`` rendered (``size_px`` = (W, H))."""
+    fig = basin_figure(doc, size_px, dpi)
+    fig.canvas.draw()
+    return np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+
+
+def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560), dpi: int = 100) -> None:
+    """``basin_figure`` written atomically to ``path`` as a ``size_px`` PNG."""
+    from nerfels.atomic import atomic_write
+
+    fig = basin_figure(doc, size_px, dpi)
     with atomic_write(path, "wb") as f:
         fig.savefig(f, dpi=dpi, format="png")
 
 
 __all__ = ["BASIN_JSON", "BASIN_PNG", "BasinConfig", "BasinStart", "grid_magnitudes", "start_seed", "basin_starts",
-           "run_record", "cell_shares", "basin_document", "plot_basin"]
+           "run_record", "solve_starts", "cell_shares", "basin_document", "basin_figure", "basin_image", "plot_basin"]
