@@ -23,9 +23,11 @@ import numpy as np
 from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose
+from nerfels.methods.memo import PnPMemo
 from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
 from nerfels.solve.events import Recorder
 from nerfels_viz.viser_app.panels import PANELS
+from nerfels_viz.viser_app.panels.options import gui_options
 from nerfels_viz.viser_app.scene import Scene
 from nerfels_viz.viser_app.state import Timeline
 from nerfels_viz.viser_app.worker import SolveWorker
@@ -89,6 +91,9 @@ class Controller:
         self.worker: SolveWorker | None = None
         self.result = None
         self.drag_pose: np.ndarray | None = None  # [4, 4] T_ref_query of the gizmo once dragged
+        # every run's matches and PnP, reused by later runs whose PnP settings agree (a
+        # changed solver, lambda or start refines again only; panels.options)
+        self.memo = PnPMemo()
         self._seen = 0  # events shown of the running solve; -1: a new solve, -2: finished and shown
         self.scene = Scene(server, radius, on_drag=self._dragged)
         self.gui: dict[str, Any] = {}
@@ -188,13 +193,9 @@ class Controller:
             query = query or g["query"].value
             if self.pair is None or ref != self.ref.name or query != self.query.name:
                 self.set_pair(ref, query)
-            method = method or g["method"].value
-            features = features or g["features"].value
-            noise = check_keypoint_noise(g["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
-            context = dataclasses.replace(
-                self.defaults.context, features=features, keypoint_noise_px=noise,
-                options=dict(self.defaults.context.options if options is None else options))
-            run = prepare_pair(self.pair, MethodSpec(method, context, T_query_ref_init))
+            spec = self.run_spec(method, features, options, T_query_ref_init, keypoint_noise_px)
+            method, features = spec.name, spec.context.features
+            run = prepare_pair(self.pair, spec)
             if self.scene.radius is None:
                 self.scene.radius = run.nerfel_radius
             self.result = None
@@ -204,6 +205,21 @@ class Controller:
             start = "the dragged pose" if T_query_ref_init is not None else "PnP"
             self._status(f"solving {self.ref.name} -> {self.query.name} with {method} ({features}) from {start} ...")
             return self.worker
+
+    def run_spec(self, method: str | None = None, features: str | None = None, options: dict | None = None,
+                 T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float | None = None) -> MethodSpec:
+        """The ``MethodSpec`` of a run: the values given, else the GUI's method, features
+        and noise and the app's default options; built with the app's ``PnPMemo``."""
+        g = self.gui
+        noise = check_keypoint_noise(g["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
+        context = dataclasses.replace(
+            self.defaults.context, features=features or g["features"].value, keypoint_noise_px=noise,
+            options=dict(self.defaults.context.options if options is None else options), pnp_memo=self.memo)
+        return MethodSpec(method or g["method"].value, context, T_query_ref_init)
+
+    def gui_options(self) -> dict[str, str]:
+        """The options the GUI asks for: the Options text and the option fields (``panels.options``)."""
+        return gui_options(self.gui, parse_options(self.gui["options"].value))
 
     def show_step(self, k: int) -> None:
         """Move the step slider (and with it the scene and images) to global step ``k``."""
@@ -249,7 +265,7 @@ class Controller:
 
     def _run_clicked(self) -> None:
         init = self.gizmo_pose() if self.gui["from_gizmo"].value else None
-        self.run(options=parse_options(self.gui["options"].value), T_query_ref_init=init)
+        self.run(options=self.gui_options(), T_query_ref_init=init)
 
     def _status(self, text: str) -> None:
         self.gui["status"].content = text
@@ -314,6 +330,8 @@ class Controller:
             return
         r = w.result
         line = f"**{r.status}** after {w.seconds:.1f} s" + (f" ({r.reason})" if r.reason else "")
+        if r.seconds.get("features") == 0.0 and r.seconds.get("pnp") == 0.0:  # PnPMemo's mark of a reuse
+            line += " (matches and PnP reused)"
         for label, T in (("initial", r.T_query_ref_init), ("final", r.T_query_ref)):
             err = self.pair.errors(T)
             if err is not None:

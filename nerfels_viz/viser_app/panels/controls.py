@@ -2,7 +2,9 @@
 
 GUI names (``app.gui``): ``pair`` (the pairs CSV's dropdown, when given), ``ref``,
 ``query``, ``show_pair``, ``method``, ``features``, ``noise``, ``options``
-(``KEY=VALUE, ...``), ``from_gizmo``, ``reset_gizmo``, ``run``, ``status``.
+(``KEY=VALUE, ...``), the refinement option fields of ``options.add_option_fields``
+(``solver``, ``weighting``, ``lambda``, ``iters``), ``from_gizmo``, ``reset_gizmo``,
+``run``, ``status``.
 """
 
 from __future__ import annotations
@@ -10,6 +12,7 @@ from __future__ import annotations
 import viser
 
 from nerfels_viz.viser_app.panels.base import Panel
+from nerfels_viz.viser_app.panels.options import add_option_fields
 
 
 class ControlsPanel(Panel):
@@ -42,6 +45,7 @@ class ControlsPanel(Panel):
             g["options"] = gui.add_text("Options",
                                         initial_value=", ".join(f"{k}={v}" for k, v in d.context.options.items()),
                                         hint="method options KEY=VALUE, comma separated (e.g. iters=100)")
+            add_option_fields(gui, g)
             g["from_gizmo"] = gui.add_checkbox("Start from gizmo", initial_value=False,
                                                hint="start the refinement at the dragged gizmo pose instead of PnP")
             g["reset_gizmo"] = gui.add_button("Reset gizmo")

@@ -1,0 +1,64 @@
+"""The refinement options a debugging session changes most, as fields of their own.
+
+``add_option_fields`` puts four fields under the free-text **Options** of the controls
+(``controls.ControlsPanel``): **Solver** (``adam`` | ``lm``), **Weighting** (``paper`` |
+``noise``), **Lambda** (``lambda_photo``) and **Iterations** (``iters``), each starting
+at "method default" (the first dropdown entry, an empty box), which passes nothing, so
+a method without these options (``pnp``, ``dense``) still runs.  ``gui_options`` reads
+the free text (where the app's ``--option`` defaults stay) and the four fields into
+one option dict for a run; an option given in both is a ConfigError naming it.
+
+What a changed option re-runs: every run of the app is built with the controller's
+``nerfels.methods.memo.PnPMemo``, so a run whose features, keypoint noise and PnP
+options equal an earlier run's on the same pair reuses that run's matches and PnP
+and only refines again (these four fields, ``n_select``, a patch option, the gizmo
+start); a changed feature preset, noise or PnP option (``ransac_px``, ``lift_*``)
+matches and solves PnP afresh.
+
+GUI names (``app.gui``): ``solver``, ``weighting``, ``lambda``, ``iters``.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+from nerfels.errors import ConfigError
+
+DEFAULT = "method default"
+FIELDS = {"solver": "solver", "weighting": "weighting", "lambda": "lambda_photo", "iters": "iters"}
+"""GUI name -> the method option it sets."""
+
+
+def add_option_fields(gui, g: dict) -> None:
+    """Add the four fields (module docstring), each at "method default", to ``gui``
+    (inside the caller's folder), named in ``g``.  The app's default options
+    (``--option``) stay in the free text."""
+    from nerfels.solve.joint import SOLVERS, WEIGHTINGS
+
+    for name, label, values, hint in (
+            ("solver", "Solver", SOLVERS, "joint refinement solver: Adam (the paper) or Levenberg-Marquardt"),
+            ("weighting", "Weighting", WEIGHTINGS, "paper: Eq. 3 as written; noise: each term whitened by its "
+                                                  "noise scale")):
+        g[name] = gui.add_dropdown(label, (DEFAULT, *values), initial_value=DEFAULT, hint=hint)
+    for name, label, hint in (("lambda", "Lambda", "lambda_photo: weight of the photometric term (empty: the "
+                                                   "method's default)"),
+                              ("iters", "Iterations", "refinement iterations (empty: the method's default)")):
+        g[name] = gui.add_text(label, initial_value="", hint=hint)
+
+
+def gui_options(g: dict, text_options: dict[str, str]) -> dict[str, str]:
+    """The options of a run: ``text_options`` (the free text, parsed) plus every field
+    not at "method default"; ConfigError for an option given in both."""
+    out = dict(text_options)
+    for name, key in FIELDS.items():
+        value = str(g[name].value).strip()
+        if value in ("", DEFAULT):
+            continue
+        if key in out:
+            raise ConfigError(f"option {key!r} given twice: in Options ({key}={out[key]}) and in the "
+                              f"{g[name].label} field ({value}); clear one")
+        out[key] = value
+    return out
+
+
+__all__ = ["add_option_fields", "gui_options", "FIELDS", "DEFAULT"]

@@ -1,0 +1,105 @@
+"""The viser app's refinement option fields (``panels.options``) and what a changed
+option re-runs: on a tiny synthetic pair, switching the Solver field from adam to lm
+(or changing Lambda / Iterations) runs no feature matching and no PnP again (the
+app's ``PnPMemo``), and the new result equals a direct run of the method with that
+option; a changed keypoint noise matches and solves PnP afresh; an option set in both
+the free text and its field is refused with both named."""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from nerfels.errors import ConfigError
+from nerfels.methods import MethodContext, get_method
+from nerfels_viz.viser_app import ViewerApp
+
+W, H = 96, 72
+
+
+@pytest.fixture(scope="module")
+def seq_path(tmp_path_factory):
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("viser-options") / "seq"
+    write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
+    return root
+
+
+@pytest.fixture
+def calls(monkeypatch):
+    """Counts of the real ``gt`` matching and PnP + RANSAC calls (the real ones run)."""
+    import nerfels.methods.pnp as pnp_module
+    from nerfels.features.gt import GtPipeline
+
+    counts = {"match": 0, "pnp": 0}
+    match, estimate = GtPipeline.match_pair, pnp_module.estimate_pnp
+
+    def counting_match(self, *a, **kw):
+        counts["match"] += 1
+        return match(self, *a, **kw)
+
+    def counting_pnp(*a, **kw):
+        counts["pnp"] += 1
+        return estimate(*a, **kw)
+
+    monkeypatch.setattr(GtPipeline, "match_pair", counting_match)
+    monkeypatch.setattr(pnp_module, "estimate_pnp", counting_pnp)
+    return counts
+
+
+def _run(app):
+    """Press Run; wait until the solve is done and its status shown."""
+    app._run_clicked()
+    w = app.worker
+    assert w.join(60) and w.error is None, w.error
+    deadline = time.time() + 10
+    while app._seen != -2 and time.time() < deadline:
+        time.sleep(0.02)
+    return w.result
+
+
+def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, calls):
+    with ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", keypoint_noise_px=1.0,
+                   port=0) as app:
+        g = app.gui
+        assert {g["solver"].value, g["weighting"].value, g["lambda"].value, g["iters"].value} == {"method default", ""}
+        assert app.gui_options() == {}  # nothing set: the method's defaults
+        g["solver"].value, g["iters"].value = "adam", "6"
+        assert app.gui_options() == {"solver": "adam", "iters": "6"}
+        adam = _run(app)
+        assert calls == {"match": 1, "pnp": 1}
+        g["solver"].value, g["weighting"].value, g["lambda"].value = "lm", "noise", "10"
+        lm = _run(app)
+        assert calls == {"match": 1, "pnp": 1}, "the solver change re-ran matching or PnP"
+        assert "matches and PnP reused" in g["status"].content
+        g["iters"].value = "3"
+        short = _run(app)
+        assert calls == {"match": 1, "pnp": 1} and app.memo.hits == 2
+        ref, query = app.pair.ref, app.pair.query
+        for result, options in ((adam, {"solver": "adam", "iters": "6"}),
+                                (lm, {"solver": "lm", "weighting": "noise", "lambda_photo": "10", "iters": "6"}),
+                                (short, {"solver": "lm", "weighting": "noise", "lambda_photo": "10", "iters": "3"})):
+            direct = get_method("planar", MethodContext(features="gt", keypoint_noise_px=1.0,
+                                                        options=options)).estimate(ref, query)
+            assert result.status == direct.status == "ok"
+            np.testing.assert_array_equal(result.T_query_ref, direct.T_query_ref)
+            np.testing.assert_array_equal(result.T_query_ref_init, direct.T_query_ref_init)
+            assert result.extras["iterations"] == direct.extras["iterations"] == int(options["iters"])
+        assert not np.array_equal(adam.T_query_ref, lm.T_query_ref)
+        # the shown estimate at the last step is the lm run's final pose
+        assert len(app.timeline) == 4 and np.array_equal(app.timeline.pose_at(3), short.T_query_ref)
+
+        # keypoint noise decides the matches: matched and solved afresh
+        g["noise"].value = 2.0
+        _run(app)
+        assert calls["match"] == 1 + 4 and calls["pnp"] == 1 + 4  # + the three direct runs above
+        assert "reused" not in g["status"].content
+
+        g["options"].value = "iters=4"  # both in the text and in its field
+        with pytest.raises(ConfigError, match=r"'iters' given twice: in Options \(iters=4\) and in the Iterations"):
+            app._run_clicked()
+        g["iters"].value = ""
+        assert app.gui_options() == {"iters": "4", "solver": "lm", "weighting": "noise", "lambda_photo": "10"}
