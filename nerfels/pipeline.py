@@ -178,11 +178,12 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
                     options: dict[str, dict] | None = None) -> dict[str, PairRun]:
     """``{method: PairRun}`` of each of ``methods`` (in order) on ``pair``, every one built
     from ``spec`` but its name (and its options where ``options`` names the method: that
-    dict instead of ``spec.context.options``; methods take different options, ``pnp``
-    no refinement ones), all solving with the same matches (one ``MatchOnce``, matched
-    now) from the same start: ``spec.T_query_ref_init`` when given, else the first
-    refining method's PnP pose (``start_pose``); a ``pnp`` run is PnP itself on those
-    matches (that pose when no start is given).  ConfigError for no method, a repeated
+    dict instead of ``spec.context.options``; methods take different options), all
+    solving with the same matches (one ``MatchOnce``, matched now) from the same start:
+    ``spec.T_query_ref_init`` when given, else the first refining method's PnP pose
+    (``start_pose``); a ``pnp`` run is PnP itself on those matches, by default with the
+    PnP settings of the shared options (``nerfels.methods.pnp.pnp_options``: that pose
+    when no start is given).  ConfigError for no method, a repeated
     one, no refining method to start from (only ``pnp``), or options for a method not
     in ``methods``."""
     from nerfels.errors import ConfigError
@@ -196,6 +197,10 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
     stray = sorted(set(options) - set(methods))
     if stray:
         raise ConfigError(f"compare: options for {', '.join(stray)}, which is not compared ({', '.join(methods)})")
+    if "pnp" in methods and "pnp" not in options:
+        from nerfels.methods.pnp import pnp_options
+
+        options["pnp"] = pnp_options(dict(spec.context.options))
     specs = {m: dataclasses.replace(
         spec, name=m, T_query_ref_init=None,
         context=dataclasses.replace(spec.context, options=dict(options[m])) if m in options else spec.context)

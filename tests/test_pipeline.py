@@ -136,7 +136,9 @@ def test_compare_runs_share_the_matches_and_the_start(seq_path):
     start; a given start replaces PnP's; bad method lists are refused."""
     context = MethodContext(features="gt", keypoint_noise_px=2.0, options={"iters": 3})
     pair = open_pair(seq_path, "0", "1")
-    runs = prepare_compare(pair, MethodSpec("planar", context), ["pnp", "planar", "colour"], options={"pnp": {}})
+    context = MethodContext(features="gt", keypoint_noise_px=2.0, options={"iters": 3, "ransac_px": 6})
+    runs = prepare_compare(pair, MethodSpec("planar", context), ["pnp", "planar", "colour"])
+    assert runs["pnp"].spec.context.options == {"ransac_px": 6}  # the PnP settings of the shared options
     assert list(runs) == ["pnp", "planar", "colour"] and [r.spec.name for r in runs.values()] == list(runs)
     assert runs["pnp"].matches is not None and all(r.matches is runs["pnp"].matches for r in runs.values())
     results = {m: r.estimate() for m, r in runs.items()}
@@ -144,13 +146,12 @@ def test_compare_runs_share_the_matches_and_the_start(seq_path):
     T_start = results["pnp"].T_query_ref
     for m in ("planar", "colour"):
         np.testing.assert_array_equal(results[m].T_query_ref_init, T_start)
-        by_hand = get_method(m, MethodContext(features="gt", keypoint_noise_px=2.0, options={"iters": 3},
+        by_hand = get_method(m, MethodContext(features="gt", keypoint_noise_px=2.0, options=context.options,
                                               initial_pose=T_start)).estimate(pair.ref, pair.query)
         np.testing.assert_array_equal(results[m].T_query_ref, by_hand.T_query_ref)
     T0 = pair.T_query_ref_gt.copy()
     T0[:3, 3] += [0.04, -0.02, 0.01]
-    given = prepare_compare(pair, MethodSpec("planar", context, T_query_ref_init=T0), ["planar", "pnp"],
-                            options={"pnp": {}})
+    given = prepare_compare(pair, MethodSpec("planar", context, T_query_ref_init=T0), ["planar", "pnp"])
     np.testing.assert_array_equal(given["planar"].estimate().T_query_ref_init, T0)
     np.testing.assert_array_equal(given["pnp"].estimate().T_query_ref, T_start)  # PnP itself
     for bad, match in ((["planar", "planar"], "each method once"), ([], "each method once"),
@@ -159,5 +160,5 @@ def test_compare_runs_share_the_matches_and_the_start(seq_path):
             prepare_compare(pair, MethodSpec("planar", context), bad)
     with pytest.raises(ConfigError, match="options for dense, which is not compared"):
         prepare_compare(pair, MethodSpec("planar", context), ["planar", "colour"], options={"dense": {}})
-    with pytest.raises(ConfigError, match="unknown pnp option 'iters'"):  # the shared options reach every method
-        prepare_compare(pair, MethodSpec("planar", context), ["planar", "pnp"])
+    with pytest.raises(ConfigError, match="unknown pnp option 'iters'"):  # a method's own options are its own
+        prepare_compare(pair, MethodSpec("planar", context), ["planar", "pnp"], options={"pnp": {"iters": 3}})

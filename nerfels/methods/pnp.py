@@ -76,20 +76,46 @@ def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> A
     return out
 
 
+def _option_fields() -> tuple[dict[str, Any], dict[str, Any]]:
+    """({PnPConfig field: default} but the seed, {LiftConfig field: default})."""
+    return ({f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name != "seed"},
+            {f.name: f.default for f in dataclasses.fields(LiftConfig)})
+
+
+def _option_kind(key: str) -> str | None:
+    """``"pnp"``, ``"lift"`` or ``"features"``: where the ``pnp`` option ``key`` goes; None
+    when the ``pnp`` method does not take it."""
+    pnp_fields, lift_fields = _option_fields()
+    if key in pnp_fields:
+        return "pnp"
+    if key.startswith(_LIFT_PREFIX) and key[len(_LIFT_PREFIX):] in lift_fields:
+        return "lift"
+    if key.startswith(_FEATURES_PREFIX) and len(key) > len(_FEATURES_PREFIX):
+        return "features"
+    return None
+
+
+def pnp_options(options: dict[str, Any]) -> dict[str, Any]:
+    """The entries of ``options`` the ``pnp`` method takes (PnP, ``lift_*``,
+    ``features_*``): what of a refining method's options reaches its PnP stage, so a
+    ``pnp`` run built with them solves PnP as that method's stage does."""
+    return {k: v for k, v in options.items() if _option_kind(k) is not None}
+
+
 def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:
     """(PnP config, lift config, feature options) from the method's options."""
-    pnp_fields = {f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name != "seed"}
-    lift_fields = {f.name: f.default for f in dataclasses.fields(LiftConfig)}
+    pnp_fields, lift_fields = _option_fields()
     pnp_kw: dict[str, Any] = {}
     lift_kw: dict[str, Any] = {}
     feat_kw: dict[str, Any] = {}
     for key, value in options.items():
-        if key in pnp_fields:
+        kind = _option_kind(key)
+        if kind == "pnp":
             pnp_kw[key] = coerce_option(key, value, pnp_fields[key])
-        elif key.startswith(_LIFT_PREFIX) and key[len(_LIFT_PREFIX):] in lift_fields:
+        elif kind == "lift":
             field = key[len(_LIFT_PREFIX):]
             lift_kw[field] = coerce_option(key, value, lift_fields[field])
-        elif key.startswith(_FEATURES_PREFIX) and len(key) > len(_FEATURES_PREFIX):
+        elif kind == "features":
             feat_kw[key[len(_FEATURES_PREFIX):]] = value
         else:
             valid = sorted(pnp_fields) + sorted(_LIFT_PREFIX + k for k in lift_fields) + [_FEATURES_PREFIX + "<name>"]

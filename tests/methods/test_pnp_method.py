@@ -256,3 +256,21 @@ def test_feature_options_with_a_none_default_are_typed_by_their_annotation():
     # Fields with a non-None default keep their coercion.
     method = get_method("pnp", MethodContext(features="sift", options={"features_max_keypoints": "256"}))
     assert method.pipeline.config.max_keypoints == 256
+
+
+def test_pnp_options_are_what_the_pnp_method_takes():
+    """``pnp_options`` keeps the PnP, ``lift_*`` and ``features_*`` entries of a refining
+    method's options; the ``pnp`` method accepts exactly those and refuses the rest."""
+    from nerfels.errors import ConfigError
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods.pnp import pnp_options
+
+    opts = {"iters": 3, "ransac_px": 6, "lift_max_depth": 5.0, "features_max_keypoints": 500, "lift_nope": 1,
+            "lambda_photo": 1.0, "features_": 2}
+    kept = pnp_options(opts)
+    assert kept == {"ransac_px": 6, "lift_max_depth": 5.0, "features_max_keypoints": 500}
+    get_method("pnp", MethodContext(features="gt", options={k: v for k, v in kept.items()
+                                                            if not k.startswith("features_")}))
+    for k in set(opts) - set(kept):
+        with pytest.raises(ConfigError, match="unknown pnp option"):
+            get_method("pnp", MethodContext(features="gt", options={k: opts[k]}))
