@@ -29,12 +29,22 @@ for the CPU they find:
 
 The libraries read these variables once, when they load, so ``pin_cpu_numerics`` must
 run before torch or numpy is imported: first thing in an entry point.
+
+Thread counts and the global RNGs are process state too, set here only:
+:func:`set_threads` is the one setter of thread counts, called once by each entry point
+(a command's ``run``, the viewer's start, an evaluation worker's start), never from a
+library function or a worker thread (torch's count is process-wide: a call from any
+thread changes every thread's); :func:`seed_global_rngs` is the one reseeding of the
+global generators, by the evaluation harness at the start of each pair.
 """
 
 from __future__ import annotations
 
 import os
 import sys
+from typing import Any
+
+from nerfels.errors import ConfigError
 
 PINNED = {"MKL_CBWR": "COMPATIBLE", "MKL_DYNAMIC": "FALSE", "OMP_DYNAMIC": "FALSE", "ATEN_CPU_CAPABILITY": "avx2",
           "OPENBLAS_NUM_THREADS": "1"}
@@ -55,3 +65,69 @@ def pin_cpu_numerics() -> dict[str, str | bool]:
     for key, value in wanted.items():
         os.environ.setdefault(key, value)
     return {**{k: os.environ[k] for k in wanted}, "effective": effective}
+
+
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")
+"""What torch (OpenMP, MKL) and numpy (OpenBLAS) read for their thread counts when they load."""
+
+
+def set_threads(n: int, what: str = "threads", *, opencv: bool = False) -> dict[str, Any]:
+    """Give torch ``n`` threads, and OpenCV too with ``opencv`` (the evaluation's
+    ``--threads``; a command's ``--threads`` is torch's alone); ``what`` names the setting
+    in the error if ``n`` is not an integer >= 1.  Returns what was there before, for
+    :func:`restore_threads`.
+
+    A library already loaded is set directly; one not loaded yet is not imported for
+    this (torch costs seconds, and a PnP evaluation worker never needs it): the
+    variables of ``THREAD_VARIABLES`` it reads when it loads are set instead, so it
+    starts with ``n``.
+    """
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise ConfigError(f"{what} must be an integer >= 1, got {n!r}")
+    before: dict[str, Any] = {"environ": {k: os.environ.get(k) for k in THREAD_VARIABLES}}
+    for key in THREAD_VARIABLES:
+        os.environ[key] = str(n)
+    torch, cv2 = sys.modules.get("torch"), (sys.modules.get("cv2") if opencv else None)
+    if torch is not None:
+        before["torch"] = torch.get_num_threads()
+        torch.set_num_threads(n)
+    if cv2 is not None:
+        before["cv2"] = cv2.getNumThreads()
+        cv2.setNumThreads(n)
+    return before
+
+
+def seed_global_rngs(seed: int) -> None:
+    """Reseed the global generators of ``random``, numpy, torch and OpenCV with ``seed``.
+
+    Methods draw from generators seeded from their pair's seed; this is for one that
+    draws from a global generator without asking, so that its pair's result does not
+    depend on the pairs a process solved before (``workers=1`` and ``workers=N`` agree).
+    As in :func:`set_threads`, torch and OpenCV are reseeded only if loaded (a library
+    loaded later starts from its own fixed default seed).
+    """
+    import random
+
+    import numpy as np
+
+    random.seed(seed)
+    np.random.seed(seed)
+    torch, cv2 = sys.modules.get("torch"), sys.modules.get("cv2")
+    if torch is not None:
+        torch.manual_seed(seed)
+    if cv2 is not None:
+        cv2.setRNGSeed(seed & 0x7FFFFFFF)  # a C int
+
+
+def restore_threads(before: dict[str, Any]) -> None:
+    """Undo :func:`set_threads` (``before`` is what it returned): for an in-process
+    caller, such as ``run_evaluation`` in a test, that must leave the process as it was."""
+    for key, value in before["environ"].items():
+        if value is None:
+            os.environ.pop(key, None)
+        else:
+            os.environ[key] = value
+    if "torch" in before:
+        sys.modules["torch"].set_num_threads(before["torch"])
+    if "cv2" in before:
+        sys.modules["cv2"].setNumThreads(before["cv2"])

@@ -282,17 +282,15 @@ def run(args: argparse.Namespace) -> int:
               "the errors may differ from the documented ones")
     import time
 
-    import torch
-
     from nerfels.errors import ConfigError
     from nerfels.jsonio import jsonable, write_json
     from nerfels.methods import MethodContext
+    from nerfels.numerics import set_threads
     from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
     from nerfels.solve.events import Recorder
     from nerfels_viz.rerun_sink import RerunSink
 
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    set_threads(args.threads, "--threads")
     if not 0 <= args.port <= 65535:
         raise ConfigError(f"--port must be in [0, 65535], got {args.port}")
     if args.max_points < 1:
@@ -304,7 +302,6 @@ def run(args: argparse.Namespace) -> int:
     if rrd.suffix != ".rrd":
         raise ConfigError(f"--record must name a .rrd file, got {args.record!r}")
     assets = load_assets(args.assets)
-    torch.set_num_threads(args.threads)
     out.mkdir(parents=True, exist_ok=True)
     if not rrd.parent.is_dir():
         raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")

@@ -77,13 +77,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    import torch
-
     from nerfels.errors import ConfigError
+    from nerfels.numerics import set_threads
     from nerfels_viz.rerun_sink import RerunSink, replay
 
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    set_threads(args.threads, "--threads")
     if args.max_points < 1:
         raise ConfigError(f"--max-points must be >= 1, got {args.max_points}")
     out = Path(args.out)
@@ -104,7 +102,6 @@ def run(args: argparse.Namespace) -> int:
     if len(methods) > 1 and args.history is not None:
         raise ConfigError("--history replays one run; it takes at most one --method")
     args.method = methods[0]  # what method_spec reads; a compare run builds the others from it
-    torch.set_num_threads(args.threads)
 
     pair = None
     if args.dataset is not None and have_pair:

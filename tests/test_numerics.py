@@ -31,3 +31,66 @@ def test_a_fresh_process_is_pinned_before_torch_loads():
     assert out.returncode == 0, out.stderr
     effective, capability = out.stdout.split()
     assert effective == "True" and capability in ("AVX2", "DEFAULT")  # never AVX512 once pinned
+
+
+def test_set_threads_sets_loaded_libraries_and_the_variables_and_restores_them(monkeypatch):
+    import cv2
+
+    for key in numerics.THREAD_VARIABLES:
+        monkeypatch.delenv(key, raising=False)
+    monkeypatch.setenv("OMP_NUM_THREADS", "7")  # a user's setting, back after restore
+    torch_before, cv2_before = torch.get_num_threads(), cv2.getNumThreads()
+    other = 1 if torch_before != 1 else 2
+    before = numerics.set_threads(other, opencv=True)
+    try:
+        assert torch.get_num_threads() == other and cv2.getNumThreads() == other
+        assert all(os.environ[k] == str(other) for k in numerics.THREAD_VARIABLES)
+    finally:
+        numerics.restore_threads(before)
+    assert torch.get_num_threads() == torch_before and cv2.getNumThreads() == cv2_before
+    assert os.environ["OMP_NUM_THREADS"] == "7"
+    assert "MKL_NUM_THREADS" not in os.environ and "OPENBLAS_NUM_THREADS" not in os.environ
+    # a command's --threads is torch's alone: OpenCV keeps its count
+    cv2.setNumThreads(3)
+    before = numerics.set_threads(other)
+    try:
+        assert torch.get_num_threads() == other and cv2.getNumThreads() == 3 and "cv2" not in before
+    finally:
+        numerics.restore_threads(before)
+        cv2.setNumThreads(cv2_before)
+
+
+def test_set_threads_refuses_counts_below_one_naming_the_setting():
+    import pytest
+
+    from nerfels.errors import ConfigError
+
+    for bad in (0, -1, True, 1.5, "2"):
+        with pytest.raises(ConfigError, match=r"^--threads must be an integer >= 1, got "):
+            numerics.set_threads(bad, "--threads")
+
+
+def test_set_threads_before_torch_loads_reaches_torch_without_importing_it():
+    code = ("import sys; from nerfels.numerics import set_threads; set_threads(1); "
+            "loaded = 'torch' in sys.modules; import torch; print(loaded, torch.get_num_threads())")
+    env = {k: v for k, v in os.environ.items() if k not in numerics.THREAD_VARIABLES}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert out.stdout.split() == ["False", "1"]
+
+
+def test_seed_global_rngs_repeats_every_global_draw():
+    import random
+
+    import numpy as np
+
+    def draws():
+        return random.random(), float(np.random.random()), float(torch.rand(()))
+
+    numerics.seed_global_rngs(12345)
+    first = draws()
+    numerics.seed_global_rngs(99)
+    other = draws()
+    numerics.seed_global_rngs(12345)
+    assert draws() == first
+    assert all(a != b for a, b in zip(first, other))

@@ -17,18 +17,16 @@ DEFAULT_ITERS = 20000
 
 def run_limits(args: argparse.Namespace) -> float | None:
     """Check ``--iters``, ``--minutes``, ``--threads`` (ConfigError naming the flag), set
-    torch's thread count; returns the time limit in seconds (None without ``--minutes``)."""
-    import torch
-
+    the thread count (``numerics.set_threads``); returns the time limit in seconds (None
+    without ``--minutes``)."""
     from nerfels.errors import ConfigError
+    from nerfels.numerics import set_threads
 
     if args.iters is not None and args.iters < 1:
         raise ConfigError(f"--iters must be >= 1, got {args.iters}")
     if args.minutes is not None and not args.minutes > 0:
         raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads, "--threads")
     return None if args.minutes is None else 60.0 * args.minutes
 
 

@@ -73,18 +73,17 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import numpy as np
-    import torch
     from tqdm import tqdm
 
     from nerfels.errors import ConfigError
     from nerfels.eval.basin import BASIN_JSON, BASIN_PNG, basin_document, basin_starts, plot_basin, solve_starts
     from nerfels.jsonio import write_json
     from nerfels.methods.stages import MatchOnce
+    from nerfels.numerics import set_threads
     from nerfels.pipeline import build_method, open_pair, start_pose
 
     config = _config(args)
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
+    set_threads(args.threads, "--threads")
     spec = method_spec(args)
     if {"init_perturb_m", "init_perturb_deg"} & set(spec.context.options):
         raise ConfigError("--option init_perturb_m/init_perturb_deg: nerfels basin perturbs the start itself "
@@ -92,7 +91,6 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: not a folder")
-    torch.set_num_threads(args.threads)
 
     pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
     if pair.T_query_ref_gt is None:

@@ -119,14 +119,10 @@ def format_report(rep: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
-    import torch
-
-    from nerfels.errors import ConfigError
     from nerfels.jsonio import dumps
+    from nerfels.numerics import set_threads
 
-    if args.threads < 1:
-        raise ConfigError(f"--threads must be >= 1, got {args.threads}")
-    torch.set_num_threads(args.threads)
+    set_threads(args.threads, "--threads")
     rep = solve_pair(args)
     print(dumps(rep) if args.json else format_report(rep))
     return 0 if rep["status"] == "ok" else 1

@@ -14,10 +14,9 @@ and keeps ``OUT/results.json`` up to date:
   a different config is refused (``ConfigError``) unless ``overwrite``;
 - **deterministic**: each pair's randomness comes from ``pair_seed(seed, ref, query)``
   (``nerfels.data.pairs.pair_seed``: methods derive their generators from it, and the
-  harness reseeds the global RNGs of ``random``, numpy, torch and OpenCV with it before
-  each pair for any method that draws from those), and records are ordered as
-  in the pairs file, so ``workers=1`` and ``workers=N`` write the same file up to the
-  ``seconds`` timings;
+  harness reseeds the global RNGs with it before each pair, ``numerics.seed_global_rngs``,
+  for any method that draws from those), and records are ordered as in the pairs file,
+  so ``workers=1`` and ``workers=N`` write the same file up to the ``seconds`` timings;
 - **robust**: a method that returns ``failed`` or raises gives a failed record (error
   ``null``, the exception as ``reason``), never a dead run;
 - **opt-in matches cache**: with ``match_cache=DIR`` the method's PnP stage reads and
@@ -46,7 +45,6 @@ import json
 import multiprocessing
 import multiprocessing.process
 import os
-import random
 import signal
 import sys
 import threading
@@ -69,27 +67,13 @@ from nerfels.eval.report import RESULTS_NAME, errors_of, load_results, write_jso
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.jsonio import dumps, jsonable
 from nerfels.methods import MethodContext, PoseResult, get_method
-# The pnp method's per-pair seed: one formula, so the harness and methods agree.
+from nerfels.numerics import restore_threads, seed_global_rngs, set_threads
 
 if TYPE_CHECKING:  # ray is imported only by the Ray backend, when a run asks for it
     from nerfels.eval.ray_backend import RayOptions
 
 # Traceback lines kept in a record of a method that raised: enough to find the bug.
 _TRACEBACK_LINES = 12
-
-
-def _seed_global_rngs(seed: int) -> None:
-    """Reseed the global RNGs a method might use without asking (OpenCV's RANSAC, ...).
-
-    Only libraries already imported are touched: importing torch here would cost a
-    second for methods that never use it.
-    """
-    random.seed(seed)
-    np.random.seed(seed)
-    if "torch" in sys.modules:
-        sys.modules["torch"].manual_seed(seed)
-    if "cv2" in sys.modules:
-        sys.modules["cv2"].setRNGSeed(seed & 0x7FFFFFFF)  # a C int
 
 
 def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
@@ -157,7 +141,7 @@ class PairEvaluator:
         """The JSON record of one pair of ``sequence`` (default: the evaluator's; see
         ``run_evaluation`` for its keys)."""
         seq = self.sequence if sequence is None else sequence
-        _seed_global_rngs(pair_seed(self.context.seed, ref_name, query_name))
+        seed_global_rngs(pair_seed(self.context.seed, ref_name, query_name))  # each pair starts from its own seed
         t0 = time.perf_counter()
         # Frames that cannot be read are a dataset problem, not a method failure: raise.
         ref, query = seq[ref_name], seq[query_name]
@@ -241,9 +225,8 @@ class PairSolver:
     """
 
     def __init__(self, spec: EvalSpec, sequences: dict | None = None,
-                 local_model: Callable[[str], str] | None = None, limit_threads: bool = True):
+                 local_model: Callable[[str], str] | None = None):
         self.spec = spec
-        self._limit = limit_threads
         self._folders = {scene: (folder, fmt) for scene, folder, fmt in spec.scenes}
         self._sequences = dict(sequences or {})
         self._evaluators: dict[str | None, PairEvaluator] = {}
@@ -266,8 +249,6 @@ class PairSolver:
             context = _context_from_config(self.spec.config, scene, local)
             self._evaluators[model] = PairEvaluator(self.sequence(scene), self.spec.method_name, context,
                                                     self.spec.match_cache)
-            if self._limit:  # after the method's imports, so that what it pulled in is limited too
-                _limit_threads(self.spec.threads)
         return self._evaluators[model]
 
     def evaluate(self, key: PairKey) -> dict:
@@ -285,15 +266,6 @@ def lost_record(key: PairKey, reason: str) -> dict:
     rec = {"ref": ref, "query": query, "status": "failed", "t_err_m": None, "r_err_deg": None, "n_matches": 0,
            "n_inliers": 0, "seconds": {}, "reason": reason, "T_query_ref": None, "extras": {}}
     return rec if scene is None else {"scene": scene, **rec}
-
-
-def limit_process_threads(threads: int) -> None:
-    """A worker's thread limits before anything heavy is imported: N processes each with
-    all cores' worth of threads would oversubscribe the CPU (torch imported later reads
-    OMP_NUM_THREADS)."""
-    for var in ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS"):
-        os.environ[var] = str(threads)
-    _limit_threads(threads)
 
 
 def solve_in_worker(solver: PairSolver, key: PairKey) -> tuple[str, Any]:
@@ -391,32 +363,13 @@ def _exit_with_parent(parent: multiprocessing.process.BaseProcess) -> None:
     os._exit(1)  # no cleanup to do: the main process held every finished pair
 
 
-def _limit_threads(n: int) -> dict[str, int]:
-    """Set torch / OpenCV to ``n`` threads where imported; return the previous counts."""
-    before = {}
-    if "torch" in sys.modules:
-        torch = sys.modules["torch"]
-        before["torch"] = torch.get_num_threads()
-        torch.set_num_threads(n)
-    if "cv2" in sys.modules:
-        cv2 = sys.modules["cv2"]
-        before["cv2"] = cv2.getNumThreads()
-        cv2.setNumThreads(n)
-    return before
-
-
-def _restore_threads(before: dict[str, int]) -> None:
-    if "torch" in before:
-        sys.modules["torch"].set_num_threads(before["torch"])
-    if "cv2" in before:
-        sys.modules["cv2"].setNumThreads(before["cv2"])
-
-
 def _init_worker(spec: EvalSpec) -> None:
-    """Spawned-process initializer, the worker's entry point: thread limits, the main
-    process's signals ignored, then its :class:`PairWorker`."""
+    """Spawned-process initializer, the worker's entry point: thread limits (before the
+    method is built: N processes each with all cores' worth of threads would
+    oversubscribe the CPU), the main process's signals ignored, then its
+    :class:`PairWorker`."""
     global _PROCESS_WORKER
-    limit_process_threads(spec.threads)
+    set_threads(spec.threads, opencv=True)
     # Ctrl-C, SIGTERM and SIGHUP are the main process's to handle: it saves results and
     # stops the pool.
     _ignore_main_process_signals()
@@ -770,14 +723,14 @@ def run_evaluation(
 
             run_ray(todo, spec, ray, on_record)
         elif todo and workers == 1:
-            solver = PairSolver(spec, sequences, limit_threads=False)
+            solver = PairSolver(spec, sequences)
             solver.evaluator(todo[0][0])  # built before the limit, so that its imports are restored too
-            before = _limit_threads(threads_per_worker)
+            before = set_threads(threads_per_worker, opencv=True)
             try:
                 for k in todo:
                     on_record(solver.evaluate(k))
             finally:
-                _restore_threads(before)
+                restore_threads(before)
         elif todo:
             _run_parallel(todo, min(workers, len(todo)), spec, on_record)
     except BaseException:

@@ -41,8 +41,9 @@ from typing import Any, Callable, Iterator
 
 from nerfels._config import check_fields
 from nerfels.errors import ConfigError, NerfelsError
-from nerfels.eval.harness import (EvalSpec, PairKey, PairSolver, limit_process_threads, lost_record,
-                                  raise_worker_error, solve_in_worker)
+from nerfels.eval.harness import (EvalSpec, PairKey, PairSolver, lost_record, raise_worker_error,
+                                  solve_in_worker)
+from nerfels.numerics import set_threads
 
 
 @dataclass(frozen=True)
@@ -176,7 +177,7 @@ def _solve_task(run_id: str, boxed: list, key: PairKey) -> tuple[str, Any]:
 
         spec_ref, model_refs = boxed
         spec: EvalSpec = ray.get(spec_ref)
-        limit_process_threads(spec.threads)
+        set_threads(spec.threads, opencv=True)  # this worker's entry into the run, before its method is built
         _STATE.clear()
         _STATE.update(run_id=run_id, solver=PairSolver(spec, local_model=_ObjectStoreModels(model_refs)))
     return solve_in_worker(_STATE["solver"], key)

@@ -35,6 +35,7 @@ import viser
 
 from nerfels.errors import ConfigError
 from nerfels.methods import MethodContext
+from nerfels.numerics import set_threads
 from nerfels.pipeline import MethodSpec, build_method
 from nerfels.solve.events import Recorder
 from nerfels_viz.viser_app.controller import Controller, SolveBusy, check_keypoint_noise, parse_options
@@ -180,14 +181,10 @@ class ViewerApp(Controller):
             raise ConfigError("a history needs the pair it was solved on: pass ref and query")
         if history is not None and not isinstance(history, Recorder):
             history = Recorder.load(history)
-        if threads < 1:
-            raise ConfigError(f"threads must be >= 1, got {threads}")
-        import torch
-
         # The viewer's start, in the main thread: torch's thread count is process-wide, so
         # it is set once here, and each solve's worker thread picks it up (shared cores:
         # one thread is faster, as for nerfels solve --threads).
-        torch.set_num_threads(threads)
+        set_threads(threads)
         if ref is not None:
             seq.find_frame(str(ref)), seq.find_frame(str(query))
         defaults = MethodSpec(method, MethodContext(features=features, model_path=model_path,

@@ -19,8 +19,6 @@ from pathlib import Path
 
 
 def main(argv=None) -> int:
-    import torch
-
     from nerfels.solve.events import Recorder
     from nerfels_viz.viser_app import ViewerApp
     from nerfels_viz.viser_app.browser import DISMISS_TOASTS, Browser
@@ -38,8 +36,7 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="docs/figures", help="folder for viser-app.png and viser-inversion.png")
     p.add_argument("--size", default="1600x1000", help="browser window WIDTHxHEIGHT")
     p.add_argument("--wait", type=float, default=6.0, help="seconds to let the page render")
-    a = p.parse_args(argv)
-    torch.set_num_threads(1)
+    a = p.parse_args(argv)  # the app sets its threads (one: the default)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     w, h = (int(v) for v in a.size.lower().split("x"))
