@@ -154,6 +154,7 @@ class Controller:
         with self._lock:
             if self.worker is not None and self.worker.running:
                 raise SolveBusy("a solve is running; change the pair when it has finished")
+            self._refuse_if_busy("change the pair")
             self.pair = pair
             self.gui["ref"].value, self.gui["query"].value = pair.ref.name, pair.query.name
             self.scene.show_pair(pair)
@@ -189,6 +190,7 @@ class Controller:
             if self.worker is not None and self.worker.running:
                 raise SolveBusy(f"a solve is already running ({self.ref.name} -> {self.query.name}); "
                                 "wait for it to finish")
+            self._refuse_if_busy("run")
             ref = ref or g["ref"].value
             query = query or g["query"].value
             if self.pair is None or ref != self.ref.name or query != self.query.name:
@@ -266,6 +268,13 @@ class Controller:
     def _run_clicked(self) -> None:
         init = self.gizmo_pose() if self.gui["from_gizmo"].value else None
         self.run(options=self.gui_options(), T_query_ref_init=init)
+
+    def _refuse_if_busy(self, what: str) -> None:
+        """SolveBusy when a panel's own solves run (``Panel.busy``: a compare)."""
+        for p in self.panels:
+            why = p.busy()
+            if why:
+                raise SolveBusy(f"{why}; {what} when it has finished")
 
     def _status(self, text: str) -> None:
         self.gui["status"].content = text

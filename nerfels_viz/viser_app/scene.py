@@ -15,7 +15,9 @@ name to its viser handle):
   to drag an initial pose (``gizmo_pose``; a run "from the gizmo" starts there,
   ``nerfels.pipeline.MethodSpec.T_query_ref_init``);
 - ``/world/nerfels/<i>``: Nerfel ``i``'s sphere at its pose at the selected step;
-- ``/world/hypotheses``: the centres of the current inversion's hypotheses.
+- ``/world/hypotheses``: the centres of the current inversion's hypotheses;
+- ``/world/compare/<method>``: a compared run's estimate (``query_frustum``, owned by
+  ``panels.compare``, not in ``Scene.nodes``).
 """
 
 from __future__ import annotations
@@ -32,7 +34,8 @@ from nerfels_viz.rerun_sink import depth_points
 from nerfels_viz.viser_app.state import Timeline
 
 SCENE_NODES = ("/world/points", "/world/ref", "/world/query_gt", "/world/query_init", "/world/query_est",
-               "/world/query_drag", "/world/query_drag/camera", "/world/nerfels/<i>", "/world/hypotheses")
+               "/world/query_drag", "/world/query_drag/camera", "/world/nerfels/<i>", "/world/hypotheses",
+               "/world/compare/<method>")
 """The documented scene node names (module docstring); ``<i>`` is a Nerfel index."""
 
 COLOURS = {"ref": (80, 160, 255), "query_gt": (60, 200, 60), "query_init": (200, 60, 200),
@@ -86,7 +89,7 @@ class Scene:
         scene, ref, query = self.server.scene, pair.ref, pair.query
         pts, cols = depth_points(ref, MAX_POINTS)
         depth = float(np.median(pts[:, 2])) if len(pts) else 1.0
-        s = 0.12 * depth
+        s = self._frustum_scale = 0.12 * depth
         self._default_radius = 0.05 * depth  # without a model: a size that reads at this scene's scale
         for name in [n for n in self.nodes if n.startswith(_NERFELS)]:
             self.nodes.pop(name).remove()
@@ -122,6 +125,12 @@ class Scene:
             name, fov=2 * np.arctan2(frame.height / 2, fy), aspect=frame.width / frame.height, scale=scale,
             color=colour, image=_small(frame.rgb) if image else None, wxyz=wxyz, position=pos,
             visible=T_ref_cam is not None, thickness=2.0, thickness_units="screen")
+
+    def query_frustum(self, name: str, colour) -> Any:
+        """A new hidden query-camera frustum (no image) in ``colour`` at node ``name``,
+        sized as the pair's; the caller places and removes it (it is not in ``nodes``)."""
+        self._frustum(name, self.pair.query, None, colour, False, self._frustum_scale)
+        return self.nodes.pop(name)
 
     def _point_size(self, n: int, depth: float) -> float:
         """World-unit point size that about tiles the reference view: the pixel footprint

@@ -22,6 +22,7 @@ from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, relative_pos
 from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, StepState
 from nerfels_viz.viser_app import SCENE_NODES, Timeline, ViewerApp
 from nerfels_viz.viser_app.app import parse_options, viser_to_pose
+from nerfels_viz.viser_app.panels.markers import curve_data
 from nerfels_viz.viser_app.state import planar_at_pixels
 
 W, H = 96, 72
@@ -261,7 +262,7 @@ def test_slider_moves_the_estimated_camera_through_the_recorded_poses(app, plana
     img = app.gui["strip/0"].image
     assert img.dtype == np.uint8 and img.shape[0] >= 32 and img.std() > 5
     assert {"loss", "pose_error"} <= set(app.gui)
-    assert len(app.gui["pose_error"].data[0]) == 13
+    assert len(curve_data(app.gui["pose_error"].data)[0]) == 13  # the curve, without the step marker's points
 
 
 def test_worker_solve_fills_the_timeline_while_http_answers(app):

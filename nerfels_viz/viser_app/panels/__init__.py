@@ -11,17 +11,21 @@ order: a new panel is a new module here and one entry in that list.
 - ``steps.StepsPanel``: the step slider, Play / Pause, speed, follow, the step's label;
 - ``strips.StripsPanel`` (tab "Nerfels"): per Nerfel observed | rendered | planar | residual;
 - ``plots.PlotsPanel`` (tab "Plots"): loss, pose error, inversion loss (uPlot);
-- ``codes.CodesPanel`` (tab "Codes"): the model's code t-SNE, the Nerfels' nearest codes marked.
+- ``codes.CodesPanel`` (tab "Codes"): the model's code t-SNE, the Nerfels' nearest codes marked;
+- ``compare.ComparePanel`` (tab "Compare"): several methods on one pair's matches and start, in lockstep.
 """
 
 from nerfels_viz.viser_app.panels.base import Panel
 from nerfels_viz.viser_app.panels.codes import CodesPanel
+from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.panels.controls import ControlsPanel
 from nerfels_viz.viser_app.panels.plots import PlotsPanel
 from nerfels_viz.viser_app.panels.steps import StepsPanel
 from nerfels_viz.viser_app.panels.strips import StripsPanel
 
-PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, CodesPanel)
+PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, CodesPanel,
+                                   ComparePanel)
 """The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
 
-__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "CodesPanel"]
+__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "CodesPanel",
+           "ComparePanel"]

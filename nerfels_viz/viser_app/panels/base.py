@@ -31,5 +31,10 @@ class Panel:
     def on_step(self, tl: "Timeline", k: int) -> None:
         """Global step ``k`` of ``tl`` is selected (inside ``server.atomic()``, under the lock)."""
 
+    def busy(self) -> str | None:
+        """Why the controller must not start a solve or change the pair now (the panel's
+        own solves are running), else None."""
+        return None
+
 
 __all__ = ["Panel"]

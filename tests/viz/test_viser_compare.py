@@ -1,0 +1,203 @@
+"""The viser app's Compare tab (``panels.compare``, ``compare.Lockstep``) and the step
+markers of its plots (``panels.markers``), on a tiny synthetic sequence with exact
+poses: a two-method compare's table holds the final errors of the methods run directly
+on the same (noisy) matches from the same start; one slider steps both runs (each
+camera at its run's pose of that iteration, in its own colour; the plots' marker at
+the slider's iteration); the strips hold a row per run; a running compare refuses
+other solves; and in single mode every plot marks the selected step."""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np
+from nerfels.methods import MethodContext, get_method
+from nerfels.methods.pnp import pnp_options
+from nerfels.solve.events import StepState
+from nerfels_viz.viser_app import ViewerApp
+from nerfels_viz.viser_app.app import SolveBusy, viser_to_pose
+from nerfels_viz.viser_app.compare import RUN_COLOURS, css
+from nerfels_viz.viser_app.panels.compare import ComparePanel, parse_compare_options, run_options
+from nerfels_viz.viser_app.panels.markers import curve_data, marker_x, stage_marker, with_marker
+from nerfels_viz.viser_app.panels.strips import strip_image
+from nerfels_viz.viser_app.scene import COLOURS
+
+W, H = 96, 72
+METHODS = ["planar", "colour"]
+NOISE = 2.0  # px on the gt query keypoints: PnP's start is off the truth
+ITERS = 8
+
+
+@pytest.fixture(scope="module")
+def seq_path(tmp_path_factory) -> Path:
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("viser-compare") / "seq"
+    write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
+    return root
+
+
+@pytest.fixture(scope="module")
+def app(seq_path):
+    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": ITERS},
+                  keypoint_noise_px=NOISE, port=0)
+    yield a
+    a.close()
+
+
+def _panel(app) -> ComparePanel:
+    return next(p for p in app.panels if isinstance(p, ComparePanel))
+
+
+def _wait_shown(panel, timeout=60.0) -> None:
+    assert panel.worker.join(timeout), "compare did not finish"
+    deadline = time.time() + 10
+    while panel._seen != -2 and time.time() < deadline:  # the panel's loop shows the finished compare
+        time.sleep(0.05)
+    assert panel._seen == -2
+
+
+@pytest.fixture(scope="module")
+def compared(app):
+    panel = _panel(app)
+    worker = panel.run(METHODS, options="")
+    with pytest.raises(SolveBusy, match="a compare is running"):
+        app.run()
+    with pytest.raises(SolveBusy, match="a compare is running"):
+        panel.run(METHODS, options="")
+    _wait_shown(panel)
+    return panel, worker
+
+
+def test_table_holds_the_errors_of_the_methods_run_directly(app, compared):
+    """Each run's final error is the error of its method run by hand with the same
+    options, the same noisy gt matches (same pair seed) and PnP's start."""
+    panel, worker = compared
+    opts = app.gui_options()
+    context = MethodContext(features="gt", keypoint_noise_px=NOISE, options=opts)
+    pnp = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=NOISE, options=pnp_options(opts)))
+    T_start = pnp.estimate(app.ref, app.query).T_query_ref
+    assert pose_errors_np(T_start, app.T_gt)[0] > 1e-4  # the noise moved the start off the truth
+    for m in METHODS:
+        res = worker.workers[m].result
+        assert worker.workers[m].error is None and res.status == "ok"
+        np.testing.assert_array_equal(res.T_query_ref_init, T_start)
+        direct = get_method(m, MethodContext(features="gt", keypoint_noise_px=NOISE, options=opts,
+                                             initial_pose=T_start)).estimate(app.ref, app.query)
+        want = app.pair.errors(direct.T_query_ref)
+        row = panel.table[m]
+        assert row["status"] == "ok" and row["iterations"] == ITERS
+        np.testing.assert_allclose(row["final"], want, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(row["start"], app.pair.errors(T_start), rtol=0, atol=1e-12)
+        assert f"{100 * want[0]:.2f} / {want[1]:.3f}" in app.gui["compare_table"].content
+    assert context.options == opts
+    assert panel.table["planar"]["final"] != panel.table["colour"]["final"]  # two methods, two answers
+
+
+def test_one_slider_steps_every_run_in_its_own_colour(app, compared):
+    panel, worker = compared
+    slider = app.gui["compare_step"]
+    assert slider.max == ITERS and slider.value == ITERS and not slider.disabled
+    poses = {m: [e.T_query_ref for e in worker.workers[m].recorder.snapshot()
+                 if isinstance(e, StepState) and e.stage == "refine"] for m in METHODS}
+    assert all(len(p) == ITERS + 1 for p in poses.values())
+    for s in (0, 3, ITERS, 5):
+        slider.value = s
+        for m in METHODS:
+            h = panel.nodes[m]
+            np.testing.assert_allclose(viser_to_pose(h.wxyz, h.position), invert_pose(poses[m][s]), atol=1e-9)
+            assert h.visible
+        for key in ("compare_loss", "compare_t_err", "compare_r_err"):
+            assert marker_x(app.gui[key].data) == s, key
+        assert app.gui["compare_step_label"].content.startswith(f"iteration {s} of {ITERS}")
+    # the curves: per run its loss and errors at every iteration
+    x, *ys = curve_data(app.gui["compare_t_err"].data)
+    np.testing.assert_array_equal(x, np.arange(ITERS + 1))
+    for m, y in zip(METHODS, ys):
+        t = pose_errors_np(np.stack(poses[m]), app.T_gt[None])[0]
+        np.testing.assert_allclose(y, 100 * t, rtol=1e-12)
+    # colours: one per run, distinct, none a scene camera's; the curves and frustums wear them
+    colours = [tuple(panel.nodes[m].color) for m in METHODS]
+    assert colours == list(RUN_COLOURS[:2]) and len(set(colours)) == 2
+    assert not set(colours) & {tuple(c) for c in COLOURS.values()}
+    assert len(set(RUN_COLOURS)) == len(RUN_COLOURS)
+    strokes = [s.get("stroke") for s in app.gui["compare_loss"].series[1:3]]
+    assert strokes == [css(c) for c in colours]
+
+
+def test_strips_hold_a_row_per_run(app, compared):
+    panel, _ = compared
+    app.gui["compare_step"].value = 2
+    strips = {k: h for k, h in app.gui.items() if k.startswith("compare_strip/") and h.visible}
+    assert strips
+    ls = panel.lockstep
+    for key, h in strips.items():
+        name = int(key.split("/")[1])
+        img = h.image
+        # each row: the run's colour band, then observed | rendered | residual of its patch
+        top = 0
+        for j, m in enumerate(METHODS):
+            row = strip_image(ls.patches_at(m, 2)[name])
+            h_row, w_row = row.shape[:2]
+            assert (img[top: top + h_row, :8] == RUN_COLOURS[j]).all(), (key, m)
+            np.testing.assert_array_equal(img[top: top + h_row, 10: 10 + w_row], row)
+            top += h_row + 2
+        assert img.shape[0] == top - 2
+
+
+def test_single_mode_plots_mark_the_selected_step(app, compared):
+    """After the compare, a single run: every plot's marker is at the selected step's iteration."""
+    worker = app.run(method="planar")
+    assert worker.join(60) and worker.error is None
+    deadline = time.time() + 10
+    while app._seen != -2 and time.time() < deadline:
+        time.sleep(0.05)
+    tl = app.timeline
+    assert len(tl) == ITERS + 1
+    assert not any(h.visible for h in _panel(app).nodes.values())  # the compare's cameras stepped aside
+    for k in (0, 4, ITERS):
+        app.show_step(k)
+        assert app.gui["step"].value == k
+        for key in ("loss", "pose_error"):
+            assert marker_x(app.gui[key].data) == tl.steps[k].step == k, key
+
+
+def test_marker_data_and_stage_positions():
+    x = np.array([0.0, 1, 2, 3])
+    y = np.array([4.0, 3, 2, 1])
+    data = with_marker(x, [y], 2.0)
+    np.testing.assert_array_equal(data[0], [0, 1, 2, 2, 2, 3])
+    np.testing.assert_array_equal(data[1], [4, 3, 2, np.nan, np.nan, 1])
+    np.testing.assert_array_equal(data[2], [np.nan, np.nan, np.nan, 0, 1, np.nan])
+    assert marker_x(data) == 2.0
+    for back in curve_data(data), with_marker(x, [y], None)[:2]:
+        np.testing.assert_array_equal(back[0], x)
+        np.testing.assert_array_equal(back[1], y)
+    assert marker_x(with_marker(x, [y], None)) is None
+    # a plot of a stage marks its first iteration before the stage, its last after it
+    from tests.viz.test_viser_app import _events  # two Nerfels' inversions (3 steps), a 4-step refinement
+
+    from nerfels_viz.viser_app import Timeline
+
+    tl = Timeline(_events(np.random.default_rng(0))[0])
+    assert [stage_marker(tl, k, "refine") for k in (0, 5, 6, 8)] == [0.0, 0.0, 0.0, 2.0]
+    assert [stage_marker(tl, k, "inversion") for k in (1, 4, 7)] == [1.0, 1.0, 2.0]
+
+
+def test_compare_options_and_refusals(app, compared):
+    assert parse_compare_options("iters=5, planar.patch_size=8", METHODS) == ({"iters": "5"},
+                                                                              {"planar": {"patch_size": "8"}})
+    with pytest.raises(ConfigError, match="'dense' is not a compared method"):
+        parse_compare_options("dense.iterations=5", METHODS)
+    opts = run_options({"iters": "5", "ransac_px": "6"}, {"pnp": {"min_inliers": "6"}, "planar": {"patch_size": "8"}},
+                       ["pnp", "planar"])
+    assert opts == {"pnp": {"ransac_px": "6", "min_inliers": "6"},
+                    "planar": {"iters": "5", "ransac_px": "6", "patch_size": "8"}}
+    panel = _panel(app)
+    with pytest.raises(ConfigError, match="two or more methods"):
+        panel.run(["planar"])
