@@ -15,6 +15,7 @@ from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.methods import MethodContext, get_method
 from nerfels.methods.pnp import PnPMethod
 from nerfels.methods.refine import PerturbedPnP
+from nerfels.methods.stages import GivenMatcher
 
 from ..solve.conftest import make_wall_pair
 from .test_refine_methods import WallMatches
@@ -26,10 +27,8 @@ def wall():
 
 
 def _method(wall, name="planar", **options):
-    m = get_method(name, MethodContext(features="gt", options={"ransac_px": 12, **options}))
-    pnp = m.pnp.pnp if isinstance(m.pnp, PerturbedPnP) else m.pnp
-    pnp.pipeline = WallMatches(wall)
-    return m
+    return get_method(name, MethodContext(features="gt", options={"ransac_px": 12, **options},
+                                          matcher=GivenMatcher(WallMatches(wall))))
 
 
 @pytest.mark.parametrize("name", ["colour", "planar", "simulated"])
@@ -73,9 +72,8 @@ def test_perturbation_moves_the_initial_pose_by_the_asked_sizes(wall, t_m, r_deg
 
 def test_perturbation_draw_depends_on_the_pair_seed(wall):
     def init(seed):
-        m = get_method("colour", MethodContext(features="gt", seed=seed,
+        m = get_method("colour", MethodContext(features="gt", seed=seed, matcher=GivenMatcher(WallMatches(wall)),
                                                options={"ransac_px": 12, "iters": 0, "init_perturb_m": 0.5}))
-        m.pnp.pnp.pipeline = WallMatches(wall)
         return m.estimate(wall.ref, wall.query).T_query_ref_init
 
     assert pose_errors_np(init(0), init(1))[0] > 1e-3

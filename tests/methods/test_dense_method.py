@@ -136,11 +136,10 @@ def test_method_refines_the_perturbed_pnp_start_and_reports_the_stage(room_pair)
 
 def test_failures_are_failed_pairs(room_pair):
     ref, query, T_gt = room_pair
-    method = get_method("dense", MethodContext(features="gt"))
-    method.pnp.pipeline = TrueMatches(T_gt, n=3)
+    method = get_method("dense", MethodContext(features="gt", matcher=GivenMatcher(TrueMatches(T_gt, n=3))))
     res = method.estimate(ref, query)
     assert res.status == "failed" and "too few matches" in res.reason and "dense" not in res.seconds
-    method.pnp.pipeline = TrueMatches(T_gt)
+    method = get_method("dense", MethodContext(features="gt", matcher=GivenMatcher(TrueMatches(T_gt))))
     other = dataclasses.replace(query, K=query.K * np.array([[1.01], [1.01], [1]]))
     res = method.estimate(ref, other)
     assert res.status == "failed" and "different image sizes or intrinsics" in res.reason

@@ -10,6 +10,7 @@ import pytest
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext, get_method
+from nerfels.methods.stages import GivenMatcher
 
 from ..solve.conftest import make_wall_pair
 from .test_refine_methods import WallMatches
@@ -39,13 +40,12 @@ def test_noise_weighting_with_no_photometric_weight_returns_the_pnp_pose(wall):
     objective (poselib's Cauchy over its RANSAC inliers), so the pose does not move; with
     the paper's summed squares over the final inliers it does."""
     opts = {"solver": "lm", "weighting": "noise", "lambda_photo": 0, "ransac_px": 12}
-    method = get_method("planar", MethodContext(features="gt", options=opts))
-    method.pnp.pipeline = WallMatches(wall, n=40, noise_px=2.0)
+    matcher = GivenMatcher(WallMatches(wall, n=40, noise_px=2.0))
+    method = get_method("planar", MethodContext(features="gt", options=opts, matcher=matcher))
     res = method.estimate(wall.ref, wall.query)
     assert res.status == "ok" and res.extras["refine"]["solver"] == "lm"
     t, r = pose_errors_np(res.T_query_ref, res.T_query_ref_init)
     assert t < 1e-6 and np.deg2rad(r) < 1e-6, (t, r)
-    paper = get_method("planar", MethodContext(features="gt", options={**opts, "weighting": "paper"}))
-    paper.pnp.pipeline = WallMatches(wall, n=40, noise_px=2.0)
+    paper = get_method("planar", MethodContext(features="gt", options={**opts, "weighting": "paper"}, matcher=matcher))
     moved = paper.estimate(wall.ref, wall.query)
     assert pose_errors_np(moved.T_query_ref, moved.T_query_ref_init)[0] > 1e-5

@@ -11,7 +11,7 @@ import pytest
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext, get_method
-from nerfels.methods.pnp import FixedInitialPose, PerturbedPnP
+from nerfels.methods.stages import GivenMatcher
 from nerfels.solve.joint import JointConfig, refine_pose, reprojection_sigma
 
 from ..solve.conftest import make_wall_pair, one_torch_thread  # noqa: F401 (fixture)
@@ -25,12 +25,8 @@ def wall():
 
 def _planar(wall, options, initial_pose=None):
     """The ``planar`` method on the wall pair (40 matches, 1 px keypoint noise)."""
-    method = get_method("planar", MethodContext(features="gt", options=options, initial_pose=initial_pose))
-    inner = method.pnp
-    while isinstance(inner, (PerturbedPnP, FixedInitialPose)):  # the overrides wrap the PnPMethod
-        inner = inner.pnp
-    inner.pipeline = WallMatches(wall, n=40, noise_px=1.0)
-    return method
+    return get_method("planar", MethodContext(features="gt", options=options, initial_pose=initial_pose,
+                                              matcher=GivenMatcher(WallMatches(wall, n=40, noise_px=1.0))))
 
 
 def test_sigma_px_is_measured_at_the_pnp_pose_whatever_the_start(wall, one_torch_thread):

@@ -11,6 +11,7 @@ import pytest
 from nerfels.features.base import Keypoints, PairMatches
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext, get_method
+from nerfels.methods.stages import GivenMatcher
 
 from ..solve.conftest import make_wall_pair
 from .test_refine_methods import WallMatches
@@ -45,8 +46,8 @@ def wall():
 
 def test_noise_weighting_with_unlifted_matches_returns_the_pnp_pose(wall):
     opts = {"solver": "lm", "weighting": "noise", "lambda_photo": 0, "ransac_px": 12}
-    method = get_method("planar", MethodContext(features="gt", options=opts))
-    method.pnp.pipeline = WallMatchesSomeUnlifted(wall, n_out=7, n=40, noise_px=2.0)
+    matcher = GivenMatcher(WallMatchesSomeUnlifted(wall, n_out=7, n=40, noise_px=2.0))
+    method = get_method("planar", MethodContext(features="gt", options=opts, matcher=matcher))
     res = method.estimate(wall.ref, wall.query)
     assert res.status == "ok", res.reason
     assert res.extras["n_valid_depth"] == 40  # the 7 leading matches were not lifted

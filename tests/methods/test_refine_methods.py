@@ -12,6 +12,7 @@ from nerfels.eval.harness import run_evaluation
 from nerfels.features.base import Keypoints, PairMatches
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext, available_methods, get_method
+from nerfels.methods.stages import GivenMatcher
 from nerfels.solve.events import Recorder, StageEnd, StageStart
 
 from ..solve.conftest import make_wall_pair
@@ -51,13 +52,12 @@ def test_registered():
 
 @pytest.mark.parametrize("name", ["colour", "planar"])
 def test_method_refines_from_the_pnp_pose_and_reports_stages(wall, name):
-    method = get_method(name, MethodContext(features="gt", options={"iters": 60, "ransac_px": 12}))
-    method.pnp.pipeline = WallMatches(wall)  # the same PnP stage, on the wall's matches
+    on_wall = GivenMatcher(WallMatches(wall))  # the same PnP stage, on the wall's matches
+    method = get_method(name, MethodContext(features="gt", options={"iters": 60, "ransac_px": 12}, matcher=on_wall))
     rec = Recorder()
     res = method.estimate(wall.ref, wall.query, observers=[rec])
     assert res.status == "ok", res.reason
-    pnp = get_method("pnp", MethodContext(features="gt", options={"ransac_px": 12}))
-    pnp.pipeline = WallMatches(wall)
+    pnp = get_method("pnp", MethodContext(features="gt", options={"ransac_px": 12}, matcher=on_wall))
     base = pnp.estimate(wall.ref, wall.query)
     np.testing.assert_array_equal(res.T_query_ref_init, base.T_query_ref)  # same seed, same PnP
     assert not np.array_equal(res.T_query_ref, res.T_query_ref_init)
@@ -77,8 +77,7 @@ def test_method_refines_from_the_pnp_pose_and_reports_stages(wall, name):
 
 @pytest.mark.parametrize("name", ["colour", "planar"])
 def test_failed_pnp_is_a_failed_pair(wall, name):
-    method = get_method(name, MethodContext(features="gt"))
-    method.pnp.pipeline = WallMatches(wall, n=3)
+    method = get_method(name, MethodContext(features="gt", matcher=GivenMatcher(WallMatches(wall, n=3))))
     res = method.estimate(wall.ref, wall.query)
     assert res.status == "failed" and "too few matches" in res.reason and res.T_query_ref is None
     assert res.n_matches == 3 and "refine" not in res.seconds

@@ -11,6 +11,7 @@ from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.errors import ConfigError
 from nerfels.eval.harness import run_evaluation
 from nerfels.methods import MethodContext, available_methods, get_method
+from nerfels.methods.stages import GivenMatcher
 
 from ..solve.conftest import make_wall_pair
 from .test_refine_methods import WallMatches
@@ -32,8 +33,8 @@ def test_registered_and_options():
 
 def test_refines_the_wall_from_the_pnp_pose():
     wall = make_wall_pair(160, 120)
-    method = get_method("simulated", MethodContext(features="gt", options={"iters": 20, "ransac_px": 12}))
-    method.pnp.pipeline = WallMatches(wall)
+    method = get_method("simulated", MethodContext(features="gt", options={"iters": 20, "ransac_px": 12},
+                                                   matcher=GivenMatcher(WallMatches(wall))))
     res = method.estimate(wall.ref, wall.query)
     assert res.status == "ok", res.reason
     assert set(res.seconds) == {"features", "pnp", "select", "refine"}
