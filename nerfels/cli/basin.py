@@ -76,7 +76,8 @@ def run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from nerfels.errors import ConfigError
-    from nerfels.eval.basin import BASIN_JSON, BASIN_PNG, basin_document, basin_starts, plot_basin, solve_starts
+    from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, check_basin_options,
+                                    plot_basin, solve_starts)
     from nerfels.jsonio import write_json
     from nerfels.methods.stages import MatchOnce
     from nerfels.numerics import set_threads
@@ -85,9 +86,7 @@ def run(args: argparse.Namespace) -> int:
     config = _config(args)
     set_threads(args.threads, "--threads")
     spec = method_spec(args)
-    if {"init_perturb_m", "init_perturb_deg"} & set(spec.context.options):
-        raise ConfigError("--option init_perturb_m/init_perturb_deg: nerfels basin perturbs the start itself "
-                          "(--grid, --max-t, --max-r)")
+    check_basin_options(spec.context.options, "nerfels basin", "--grid, --max-t, --max-r")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: not a folder")

@@ -69,6 +69,18 @@ class BasinConfig(Config):
         ])
 
 
+def check_basin_options(options: dict[str, Any], who: str = "a basin",
+                        sizes: str = "its grid, largest translation and rotation") -> None:
+    """ConfigError when a method's ``options`` perturb the start themselves
+    (``init_perturb_m`` / ``init_perturb_deg``): ``who`` (the basin) sets every start by
+    ``sizes``."""
+    from nerfels.errors import ConfigError
+
+    given = sorted({"init_perturb_m", "init_perturb_deg"} & set(options))
+    if given:
+        raise ConfigError(f"option {'/'.join(given)}: {who} perturbs the start itself ({sizes})")
+
+
 def grid_magnitudes(config: BasinConfig) -> tuple[np.ndarray, np.ndarray]:
     """(translations ``[N]`` metres, rotations ``[N]`` degrees): ``linspace(0, max, N)``,
     or the maxima alone for ``N = 1``."""
@@ -228,4 +240,5 @@ def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560
 
 
 __all__ = ["BASIN_JSON", "BASIN_PNG", "BasinConfig", "BasinStart", "grid_magnitudes", "start_seed", "basin_starts",
-           "run_record", "solve_starts", "cell_shares", "basin_document", "basin_figure", "basin_image", "plot_basin"]
+           "run_record", "solve_starts", "check_basin_options", "cell_shares", "basin_document", "basin_figure",
+           "basin_image", "plot_basin"]

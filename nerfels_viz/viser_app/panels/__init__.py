@@ -12,10 +12,15 @@ order: a new panel is a new module here and one entry in that list.
 - ``strips.StripsPanel`` (tab "Nerfels"): per Nerfel observed | rendered | planar | residual;
 - ``plots.PlotsPanel`` (tab "Plots"): loss, pose error, inversion loss (uPlot);
 - ``codes.CodesPanel`` (tab "Codes"): the model's code t-SNE, the Nerfels' nearest codes marked;
+- ``basin.BasinPanel`` (tab "Basin"): the pair's convergence basin mapped live, a cell's start replayed;
 - ``compare.ComparePanel`` (tab "Compare"): several methods on one pair's matches and start, in lockstep.
+
+``options`` is no panel: the refinement option fields the controls add (solver,
+weighting, lambda, iterations) and the option dict of a run.
 """
 
 from nerfels_viz.viser_app.panels.base import Panel
+from nerfels_viz.viser_app.panels.basin import BasinPanel
 from nerfels_viz.viser_app.panels.codes import CodesPanel
 from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.panels.controls import ControlsPanel
@@ -23,9 +28,9 @@ from nerfels_viz.viser_app.panels.plots import PlotsPanel
 from nerfels_viz.viser_app.panels.steps import StepsPanel
 from nerfels_viz.viser_app.panels.strips import StripsPanel
 
-PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, CodesPanel,
+PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, CodesPanel, BasinPanel,
                                    ComparePanel)
 """The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
 
-__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "CodesPanel",
+__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "CodesPanel", "BasinPanel",
            "ComparePanel"]
