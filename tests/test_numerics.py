@@ -23,13 +23,18 @@ def test_pins_with_user_settings_winning_and_reports_lateness(monkeypatch):
     assert "OPENBLAS_CORETYPE" not in got  # the machine's choice (some hosts set it on purpose)
 
 
+def _fresh_python(code: str, unset) -> list[str]:
+    """The words ``code`` prints in a new interpreter whose environment lacks ``unset``."""
+    env = {k: v for k, v in os.environ.items() if k not in unset}
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
+    assert out.returncode == 0, out.stderr
+    return out.stdout.split()
+
+
 def test_a_fresh_process_is_pinned_before_torch_loads():
     code = ("from nerfels.numerics import pin_cpu_numerics; p = pin_cpu_numerics(); import torch; "
             "print(p['effective'], torch.backends.cpu.get_cpu_capability())")
-    env = {k: v for k, v in os.environ.items() if k not in numerics.PINNED}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
-    assert out.returncode == 0, out.stderr
-    effective, capability = out.stdout.split()
+    effective, capability = _fresh_python(code, numerics.PINNED)
     assert effective == "True" and capability in ("AVX2", "DEFAULT")  # never AVX512 once pinned
 
 
@@ -73,10 +78,7 @@ def test_set_threads_refuses_counts_below_one_naming_the_setting():
 def test_set_threads_before_torch_loads_reaches_torch_without_importing_it():
     code = ("import sys; from nerfels.numerics import set_threads; set_threads(1); "
             "loaded = 'torch' in sys.modules; import torch; print(loaded, torch.get_num_threads())")
-    env = {k: v for k, v in os.environ.items() if k not in numerics.THREAD_VARIABLES}
-    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120)
-    assert out.returncode == 0, out.stderr
-    assert out.stdout.split() == ["False", "1"]
+    assert _fresh_python(code, numerics.THREAD_VARIABLES) == ["False", "1"]
 
 
 def test_seed_global_rngs_repeats_every_global_draw():
