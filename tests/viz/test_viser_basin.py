@@ -15,6 +15,7 @@ import pytest
 from nerfels.errors import ConfigError
 from nerfels.eval.basin import BasinConfig
 from nerfels_viz.viser_app import ViewerApp
+from nerfels_viz.viser_app.controller import SolveBusy
 from nerfels_viz.viser_app.panels.basin import BasinPanel
 
 W, H = 96, 72
@@ -54,6 +55,8 @@ def test_the_basin_tab_maps_what_nerfels_basin_writes_and_replays_a_cell(seq_pat
         g["solver"].value, g["options"].value = "lm", "iters=8"
         assert panel.config() == BasinConfig(**GRID)
         g["basin_run"].value = True  # a click
+        with pytest.raises(SolveBusy, match="a basin is being mapped"):
+            app.run()
         assert panel.wait(120), "the basin did not finish"
         assert "**done**: 8/8 starts" in g["basin_status"].content, g["basin_status"].content
         runs, cli = panel.runs, basin_json["runs"]

@@ -4,7 +4,8 @@
 options of the controls (``Controller.run_spec``, ``gui_options``) exactly as ``nerfels
 basin`` does (``nerfels.eval.basin``: the PnP pose moved over a grid of translation and
 rotation sizes, ``per_cell`` seeded directions each, every start run to the end on the
-same matches), in the panel's own thread (``loop``), so the page keeps answering.  The
+same matches), in the panel's own thread (``loop``), so the page keeps answering;
+meanwhile the app refuses other solves and pair changes (``busy``).  The
 app's ``PnPMemo`` gives every start the matches and PnP of the pair computed once (or
 by the last **Run**).  The heat map (share converged per cell, ``basin_image``) is
 redrawn as runs finish; **Stop** ends the map after the run in progress.
@@ -107,9 +108,14 @@ class BasinPanel(Panel):
         from nerfels.errors import ConfigError
         from nerfels.eval.basin import check_basin_options
 
+        from nerfels_viz.viser_app.controller import SolveBusy
+
         app = self.app
         if self.running.is_set():
             raise ConfigError("a basin is being mapped; press Stop first")
+        if app.worker is not None and app.worker.running:
+            raise SolveBusy("a solve is running; map a basin when it has finished")
+        app._refuse_if_busy("map a basin")  # another panel's solves (a compare)
         if app.pair is None:
             raise ConfigError("no pair is shown: pick a pair first")
         if app.pair.T_query_ref_gt is None:
@@ -124,6 +130,10 @@ class BasinPanel(Panel):
         self.running.set()  # before the thread picks it up: a second press is refused at once
         self._asked = _Job(app.pair, spec, config)
         self._wake.set()
+
+    def busy(self) -> str | None:
+        """While a map is computed the app runs nothing else and keeps the pair (``Panel.busy``)."""
+        return "a basin is being mapped (Stop in the Basin tab ends it)" if self.running.is_set() else None
 
     def wait(self, timeout: float | None = None) -> bool:
         """Wait until no map is being computed; whether that happened within ``timeout``."""
