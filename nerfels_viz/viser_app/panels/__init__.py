@@ -11,6 +11,7 @@ order: a new panel is a new module here and one entry in that list.
 - ``steps.StepsPanel``: the step slider, Play / Pause, speed, follow, the step's label;
 - ``strips.StripsPanel`` (tab "Nerfels"): per Nerfel observed | rendered | planar | residual;
 - ``plots.PlotsPanel`` (tab "Plots"): loss, pose error, inversion loss (uPlot);
+- ``solver.SolverPanel`` (tab "Solver"): the refinement's damping, accepted steps, weighted costs, brightness;
 - ``codes.CodesPanel`` (tab "Codes"): the model's code t-SNE, the Nerfels' nearest codes marked;
 - ``basin.BasinPanel`` (tab "Basin"): the pair's convergence basin mapped live, a cell's start replayed;
 - ``compare.ComparePanel`` (tab "Compare"): several methods on one pair's matches and start, in lockstep.
@@ -25,12 +26,13 @@ from nerfels_viz.viser_app.panels.codes import CodesPanel
 from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.panels.controls import ControlsPanel
 from nerfels_viz.viser_app.panels.plots import PlotsPanel
+from nerfels_viz.viser_app.panels.solver import SolverPanel
 from nerfels_viz.viser_app.panels.steps import StepsPanel
 from nerfels_viz.viser_app.panels.strips import StripsPanel
 
-PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, CodesPanel, BasinPanel,
-                                   ComparePanel)
+PANELS: tuple[type[Panel], ...] = (ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, SolverPanel, CodesPanel,
+                                   BasinPanel, ComparePanel)
 """The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
 
-__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "CodesPanel", "BasinPanel",
-           "ComparePanel"]
+__all__ = ["Panel", "PANELS", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel", "SolverPanel", "CodesPanel",
+           "BasinPanel", "ComparePanel"]
