@@ -150,6 +150,25 @@ def test_strips_hold_a_row_per_run(app, compared):
         assert img.shape[0] == top - 2
 
 
+def test_a_compared_run_is_shown_on_the_step_slider(app, compared):
+    """``Show on the Step slider`` loads one compared run as the app's timeline: its
+    steps, poses and final pose, with the Solver and Plots tabs on it."""
+    panel, worker = compared
+    assert app.gui["compare_inspect"].options == tuple(METHODS) and not app.gui["compare_show"].disabled
+    app.gui["compare_inspect"].value = "colour"
+    app.gui["compare_show"].value = True  # a click: a button runs its callbacks on every assignment
+    tl = app.timeline
+    steps = worker.workers["colour"].recorder.steps("refine")
+    assert len(tl) == len(steps) == ITERS + 1 and app.gui["step"].value == ITERS
+    est = app.nodes["/world/query_est"]
+    np.testing.assert_allclose(viser_to_pose(est.wxyz, est.position),
+                               invert_pose(worker.workers["colour"].result.T_query_ref), atol=1e-9)
+    assert "| loss: total |" in app.gui["solver_state"].content
+    assert not any(h.visible for h in panel.nodes.values())  # the compare's cameras stepped aside
+    app.gui["compare_step"].value = 1  # and come back with the compare's slider
+    assert all(h.visible for h in panel.nodes.values())
+
+
 def test_single_mode_plots_mark_the_selected_step(app, compared):
     """After the compare, a single run: every plot's marker is at the selected step's iteration."""
     worker = app.run(method="planar")

@@ -10,7 +10,9 @@ slider walks every run at once (``compare.Lockstep``): each estimate's camera
 total loss and the translation / rotation errors of all runs overlaid (step marked,
 ``markers``), per Nerfel / patch one strip with a row per run (a band in the run's
 colour, then observed | rendered | residual), and a table of each run's start and
-final errors.
+final errors.  **Show on the Step slider** loads one compared run as the app's own
+timeline (the Nerfels, Plots and Solver tabs then show it, the compare's cameras step
+aside).
 
 Options: every run gets the Pair panel's options (its fields and Options text,
 ``Controller.gui_options``) updated by this tab's ``KEY=VALUE`` items, and
@@ -20,7 +22,8 @@ Options: every run gets the Pair panel's options (its fields and Options text,
 
 GUI names (``app.gui``): ``compare/<method>`` (the checkboxes), ``compare_options``,
 ``compare_run``, ``compare_status``, ``compare_step``, ``compare_step_label``,
-``compare_table``, ``compare_loss``, ``compare_t_err``, ``compare_r_err``,
+``compare_table``, ``compare_inspect`` (a compared run) and ``compare_show`` (its
+button), ``compare_loss``, ``compare_t_err``, ``compare_r_err``,
 ``compare_strip_legend``, ``compare_strip/<i>``.  ``panel.table`` holds the table's
 numbers, ``panel.nodes`` the frustums by method.
 """
@@ -45,6 +48,7 @@ from nerfels_viz.viser_app.state import PatchView, Timeline
 
 POLL_S = 0.25  # seconds between looks at a running compare
 BAND_PX = 8  # width of a strip row's colour band
+LATE = 1e9  # viser order of the strips' legend: after the plots, which appear when the first run reports
 _NODE = "/world/compare/"
 
 
@@ -122,14 +126,18 @@ class ComparePanel(Panel):
             g["compare_step"] = gui.add_slider("Iteration", min=0, max=0, step=1, initial_value=0, disabled=True)
             g["compare_step_label"] = gui.add_markdown("")
             g["compare_table"] = gui.add_markdown("")
+            g["compare_inspect"] = gui.add_dropdown("Inspect run", ("-",), initial_value="-", disabled=True)
+            g["compare_show"] = gui.add_button("Show on the Step slider", disabled=True,
+                                               hint="load this run as the app's timeline (Nerfels, Plots, Solver tabs)")
             self.plots = {key: MarkedPlot(app, self.tab, key, title, log) for key, title, log in (
                 ("compare_loss", "total loss per run (log)", True), ("compare_t_err", "translation error (cm)", False),
                 ("compare_r_err", "rotation error (deg)", False))}
             g["compare_strip_legend"] = gui.add_markdown(
                 "per Nerfel / patch, a row per run: observed | rendered | residual "
-                f"(blue -{RESIDUAL_RANGE} .. red +{RESIDUAL_RANGE})")
+                f"(blue -{RESIDUAL_RANGE} .. red +{RESIDUAL_RANGE})", order=LATE)
         g["compare_run"].on_click(lambda e: app.guarded(self._run_clicked, e))
         g["compare_step"].on_update(lambda e: app.guarded(lambda: self.show(int(g["compare_step"].value)), e))
+        g["compare_show"].on_click(lambda e: app.guarded(lambda: self.inspect(g["compare_inspect"].value), e))
 
     # -- actions ------------------------------------------------------------------------
 
@@ -189,6 +197,20 @@ class ComparePanel(Panel):
         g = self.app.gui
         self.run(T_query_ref_init=self.app.gizmo_pose() if g["from_gizmo"].value else None)
 
+    def inspect(self, method: str) -> None:
+        """Load compared run ``method`` (finished) as the app's timeline, at its last step."""
+        from nerfels.solve.events import Recorder
+        from nerfels_viz.viser_app.controller import SolveBusy
+
+        w = self.worker
+        if w is None or method not in w.workers:
+            raise ConfigError(f"compare: no compared run {method!r} to show")
+        if w.running:
+            raise SolveBusy("a compare is running; show a run when it has finished")
+        rec = Recorder(wants=w.workers[method].recorder.wants)
+        rec.events = w.workers[method].events()
+        self.app.load_history(rec)
+
     def stop(self) -> None:
         w = self.worker
         if w is not None and w.running:
@@ -222,7 +244,11 @@ class ComparePanel(Panel):
                 slider.value = ls.last  # its callback shows the iteration
             else:
                 self.show(int(slider.value))
-            status = self.app.gui["compare_status"]
+            g = self.app.gui
+            if not w.running:
+                g["compare_inspect"].options = tuple(w.runs)
+                g["compare_inspect"].disabled = g["compare_show"].disabled = False
+            status = g["compare_status"]
             if w.running:
                 status.content = f"solving **{w.current}** ({list(w.runs).index(w.current) + 1}/{len(w.runs)}) ..." \
                     if w.current else "starting ..."
@@ -304,7 +330,7 @@ class ComparePanel(Panel):
             h = gui.get(key)
             if h is None:
                 with self.tab:
-                    gui[key] = self.app.server.gui.add_image(img, label=label, format="png")
+                    gui[key] = self.app.server.gui.add_image(img, label=label, format="png", order=LATE + 1 + name)
             else:
                 h.image, h.label, h.visible = img, label, True
         for key, h in gui.items():
@@ -325,6 +351,7 @@ class ComparePanel(Panel):
             plot.hide()
         g = self.app.gui
         g["compare_table"].content = g["compare_step_label"].content = ""
+        g["compare_inspect"].disabled = g["compare_show"].disabled = True
         g["compare_step"].value = 0  # before its max: the value must stay in range
         g["compare_step"].max, g["compare_step"].disabled = 0, True
 

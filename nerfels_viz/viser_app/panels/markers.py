@@ -63,10 +63,12 @@ class MarkedPlot:
         key: its name in ``app.gui``.
         title: the chart's title.
         log: a logarithmic y axis (values <= 0 are not drawn).
+        order: its place in the container (viser's ``order``; default: where it is first shown).
     """
 
-    def __init__(self, app, container, key: str, title: str, log: bool = False):
+    def __init__(self, app, container, key: str, title: str, log: bool = False, order: float | None = None):
         self.app, self.container, self.key, self.title, self.log = app, container, key, title, log
+        self.order = order
         self.x = np.zeros(0)
         self.ys: list[np.ndarray] = []
         self.labels: list[str] = []
@@ -98,7 +100,7 @@ class MarkedPlot:
                                   MARKER_SCALE: {"auto": False, "range": (0.0, 1.0)}}
         with self.container:
             self.app.gui[self.key] = self.app.server.gui.add_uplot(data, series, title=self.title, scales=scales,
-                                                                   aspect=1.6)
+                                                                   aspect=1.6, order=self.order)
 
     def mark(self, at: float | None) -> None:
         """Move the marker to ``x = at`` (None: no marker)."""
