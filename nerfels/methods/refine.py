@@ -188,25 +188,50 @@ def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, pa
                        level_inputs=level_inputs, sigma_px=sigma_px)
 
 
+class JointRefinement:
+    """The ``stages.RefinementStage`` of the photometric methods: :func:`refine_from_pnp`
+    from the stage's own pose with ``joint`` (a ``JointConfig``), in the query camera and
+    image."""
+
+    def __init__(self, joint):
+        self.joint = joint
+
+    def refine(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+        """``JointResult`` of Eq. 3 from ``st.pnp.T_query_ref`` against ``patch_model``
+        (None: reprojection only, no image needed)."""
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.solve.patches import image_tensor
+
+        camera_query = PinholeCamera.from_K(query.K, query.width, query.height)
+        image = image_tensor(query.rgb) if patch_model is not None else None
+        return refine_from_pnp(st, st.pnp.T_query_ref, self.joint, camera_query, image, patch_model, observers,
+                               level_inputs)
+
+
 class RefineMethod(PnPBasedMethod):
     """PnP -> selection -> joint PnP + photometric refinement with one patch model.
 
     Args:
         name: the method's registered name.
         pnp: the ``PnPMethod`` whose ``solve`` gives matches, inliers and the initial pose.
-        joint: ``JointConfig``; selection: ``SelectionConfig``.
+        refinement: the ``RefinementStage`` (``JointRefinement``); selection: ``SelectionConfig``.
         build_patches: ``PatchBuilder`` making the method's patch model.
         patch_options: the builder's options (JSON-ready, reported in extras).
     """
 
-    def __init__(self, name: str, pnp: PnPMethod, joint, selection, build_patches: PatchBuilder,
-                 patch_options: dict[str, Any]):
+    def __init__(self, name: str, pnp: PnPMethod, refinement: JointRefinement, selection,
+                 build_patches: PatchBuilder, patch_options: dict[str, Any]):
         self.name = name
         self.pnp = pnp
-        self.joint = joint
+        self.refinement = refinement
         self.selection = selection
         self.build_patches = build_patches
         self.patch_options = dict(patch_options)
+
+    @property
+    def joint(self):
+        """The refinement stage's ``JointConfig``."""
+        return self.refinement.joint
 
     def level_inputs(self, ref: Frame, query: Frame, chosen: SelectedKeypoints):
         """``sigma -> (query image [3, H, W], patch model)`` with both frames' colours blurred
@@ -228,7 +253,6 @@ class RefineMethod(PnPBasedMethod):
         """Refined ``T_query_ref`` from the PnP stage's output ``st``
         (``PnPBasedMethod.estimate``); ``observers`` see the ``refine`` stage."""
         from nerfels.geometry.camera import PinholeCamera
-        from nerfels.solve.patches import image_tensor
         from nerfels.solve.selection import select_keypoints
 
         t0 = time.perf_counter()
@@ -243,8 +267,7 @@ class RefineMethod(PnPBasedMethod):
         t1 = time.perf_counter()
         model = self.build_patches(ref, query, chosen, self.patch_options)
         levels = self.level_inputs(ref, query, chosen) if self.joint.blur_sigmas else None
-        res = refine_from_pnp(st, st.pnp.T_query_ref, self.joint, cam_query, image_tensor(query.rgb), model,
-                              observers, levels)
+        res = self.refinement.refine(st, query, model, observers, levels)
         t2 = time.perf_counter()
         seconds.update(select=t1 - t0, refine=t2 - t1)
         extras.update(
@@ -276,4 +299,4 @@ def make_refine_method(name: str, context: MethodContext, build_patches: PatchBu
                        patch_defaults: dict[str, Any]) -> RefineMethod:
     """Factory body shared by the refining methods (module docstring for the options)."""
     joint, selection, patch_options, pnp = split_and_make_pnp(name, context, patch_defaults)
-    return RefineMethod(name, pnp, joint, selection, build_patches, patch_options)
+    return RefineMethod(name, pnp, JointRefinement(joint), selection, build_patches, patch_options)

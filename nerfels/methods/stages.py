@@ -7,11 +7,15 @@ Every method but ``pnp`` itself runs, per pair,
 2. an **initial-pose** stage (``InitialPoseStage.solve(ref, query) -> PnPStages``): PnP
    + RANSAC on those matches (``PnPMethod``), optionally moved (``PerturbedPnP``, the
    ablations) or replaced by a given pose (``FixedInitialPose``, the viewer's gizmo);
-3. its **refinement** from that pose (``PnPBasedMethod.refine_pnp``).
+3. its **refinement** from that pose (``PnPBasedMethod.refine_pnp``); the photometric
+   methods (``colour``, ``planar``, ``simulated``) build a patch model for the pair and
+   hand it to their ``RefinementStage`` (the joint solver and its settings:
+   ``nerfels.methods.refine.JointRefinement``).
 
 Stages are chosen when the method is built: ``MethodContext.matcher`` and
 ``MethodContext.initial_pose`` are consumed by ``nerfels.methods.pnp.make_pnp_stage``
-(the factory every such method calls), so nobody rewires a built method afterwards.
+(the factory every such method calls), the refinement stage by the method's factory
+from its options, so nobody rewires a built method afterwards.
 ``PnPBasedMethod.estimate`` is the opening and closing every such method shares.
 """
 
@@ -41,6 +45,19 @@ class InitialPoseStage(Protocol):
     """Matches, lifted points and an initial ``T_query_ref`` for one pair."""
 
     def solve(self, ref: Frame, query: Frame) -> "PnPStages": ...
+
+
+class RefinementStage(Protocol):
+    """Eq. 3 from an initial-pose stage's pose: the pose refined against a patch model
+    (``nerfels.solve.patches.PatchModel``, built by the method for the pair; None:
+    reprojection only), with the solver and its settings (``joint``: a ``JointConfig``)
+    chosen when the method is built.  ``level_inputs``: ``sigma -> (query image, patch
+    model)`` for coarse-to-fine levels (``JointConfig.blur_sigmas``)."""
+
+    joint: Any
+
+    def refine(self, st: "PnPStages", query: Frame, patch_model: Any, observers: Sequence[Any] = (),
+               level_inputs: Any = None) -> Any: ...  # JointResult
 
 
 class GivenMatcher:
@@ -135,4 +152,4 @@ class PnPBasedMethod(ABC):
         return PoseResult(status="ok", T_query_ref=T, T_query_ref_init=st.pnp.T_query_ref, **common)
 
 
-__all__ = ["MatcherStage", "InitialPoseStage", "GivenMatcher", "MatchOnce", "PairFailed", "PnPBasedMethod"]
+__all__ = ["MatcherStage", "InitialPoseStage", "RefinementStage", "GivenMatcher", "MatchOnce", "PairFailed", "PnPBasedMethod"]
