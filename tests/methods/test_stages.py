@@ -94,3 +94,35 @@ def test_a_failed_pnp_is_a_failed_pair_through_the_template(seq):
     res = m.estimate(seq[0], seq[1])
     assert res.status == "failed" and "too few matches" in res.reason
     assert res.n_matches == 3 and set(res.seconds) == {"features", "pnp"} and res.T_query_ref_init is None
+
+
+def test_the_refinement_stage_is_composed_at_build_and_is_the_joint_solve(seq):
+    """``planar``'s refinement stage carries the options' JointConfig, and its ``refine``
+    is ``refine_pose`` from the PnP pose over the inliers against the method's patch
+    model, bit for bit, as ``estimate`` returns it."""
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.methods.refine import JointRefinement, SelectedKeypoints
+    from nerfels.solve.joint import refine_pose
+    from nerfels.solve.patches import image_tensor
+    from nerfels.solve.selection import select_keypoints
+
+    m = get_method("planar", MethodContext(features="gt", options={"iters": 3, "lambda_photo": 50}))
+    assert isinstance(m.refinement, JointRefinement) and m.joint is m.refinement.joint
+    assert (m.joint.iters, m.joint.lambda_photo) == (3, 50.0)
+    with pytest.raises(AttributeError):
+        m.joint = m.joint.replace(iters=1)  # the stage is chosen at build, not rewired
+    ref, query = seq[0], seq[1]
+    st = m.pnp.solve(ref, query)
+    mt = st.matches
+    sel = select_keypoints(mt.xy_ref, mt.kp_ref.scores[mt.idx_ref], st.inliers, ref.width, ref.height, m.selection)
+    cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
+    cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
+    chosen = SelectedKeypoints(sel, mt.xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], mt.xy_query[sel],
+                               cam_ref, cam_query)
+    staged = m.refinement.refine(st, query, m.build_patches(ref, query, chosen, m.patch_options))
+    direct = refine_pose(st.pnp.T_query_ref, st.lifted.points[st.inliers], mt.xy_query[st.inliers], cam_query,
+                         image_tensor(query.rgb), m.build_patches(ref, query, chosen, m.patch_options), m.joint)
+    assert staged.iterations == direct.iterations == 3
+    assert not np.array_equal(staged.T_query_ref, st.pnp.T_query_ref)  # it moved: three real steps
+    np.testing.assert_array_equal(staged.T_query_ref, direct.T_query_ref)
+    np.testing.assert_array_equal(m.estimate(ref, query).T_query_ref, staged.T_query_ref)
