@@ -26,7 +26,6 @@ import numpy as np
 
 from nerfels._config import Config, check_fields
 from nerfels.geometry.numpy_ops import pose_errors_np
-from nerfels.solve.joint import perturb_pose
 
 BASIN_JSON = "basin.json"
 BASIN_PNG = "basin.png"
@@ -118,6 +117,8 @@ def basin_starts(T_center: np.ndarray,  # [4, 4] the PnP pose
                  config: BasinConfig) -> list[BasinStart]:
     """Every start of the grid around ``T_center``, cell by cell (translation major),
     ``per_cell`` per cell."""
+    from nerfels.solve.joint import perturb_pose  # torch: not loaded by merely reading a config
+
     ts, rs = grid_magnitudes(config)
     out = []
     for i_t, t in enumerate(ts):

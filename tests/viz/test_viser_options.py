@@ -103,3 +103,10 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, ca
             app._run_clicked()
         g["iters"].value = ""
         assert app.gui_options() == {"iters": "4", "solver": "lm", "weighting": "noise", "lambda_photo": "10"}
+
+
+def test_the_fields_offer_the_joint_solvers_and_weightings():
+    from nerfels.solve import joint
+    from nerfels_viz.viser_app.panels import options
+
+    assert options.SOLVERS == tuple(joint.SOLVERS) and options.WEIGHTINGS == tuple(joint.WEIGHTINGS)

@@ -1,8 +1,7 @@
 """The controls of a run: pair, method, features, noise, options, gizmo start, Run, status.
 
-GUI names (``app.gui``): ``pair`` (the pairs CSV's dropdown, when given), ``ref``,
-``query``, ``show_pair``, ``method``, ``features``, ``noise``, ``options``
-(``KEY=VALUE, ...``), the refinement option fields of ``options.add_option_fields``
+GUI names (``app.gui``): ``ref``, ``query`` (the pair list is ``pairs.PairsPanel``'s),
+``show_pair``, ``method``, ``features``, ``noise``, ``options`` (``KEY=VALUE, ...``), the refinement option fields of ``options.add_option_fields``
 (``solver``, ``weighting``, ``lambda``, ``iters``), ``from_gizmo``, ``reset_gizmo``,
 ``run``, ``status``.
 """
@@ -23,18 +22,6 @@ class ControlsPanel(Panel):
         gui, g = app.server.gui, app.gui
         d = app.defaults
         with gui.add_folder("Pair"):
-            if app.pairs:
-                labels = [f"{p.ref} -> {p.query} ({100 * p.overlap:.0f}%)" for p in app.pairs]
-                g["pair"] = gui.add_dropdown("Pair", labels, initial_value=labels[0])
-
-                @g["pair"].on_update
-                def _(event) -> None:
-                    def show() -> None:
-                        p = app.pairs[labels.index(g["pair"].value)]
-                        app.set_pair(p.ref, p.query)
-
-                    app.guarded(show, event)
-
             g["ref"] = gui.add_text("Reference", initial_value="")
             g["query"] = gui.add_text("Query", initial_value="")
             g["show_pair"] = gui.add_button("Show pair")

@@ -25,6 +25,10 @@ from typing import Any
 from nerfels.errors import ConfigError
 
 DEFAULT = "method default"
+# nerfels.solve.joint's SOLVERS and WEIGHTINGS, written out: importing joint loads torch,
+# seconds the first screen need not wait (tests/viz/test_viser_options.py checks they agree)
+SOLVERS = ("adam", "lm")
+WEIGHTINGS = ("paper", "noise")
 FIELDS = {"solver": "solver", "weighting": "weighting", "lambda": "lambda_photo", "iters": "iters"}
 """GUI name -> the method option it sets."""
 
@@ -33,8 +37,6 @@ def add_option_fields(gui, g: dict) -> None:
     """Add the four fields (module docstring), each at "method default", to ``gui``
     (inside the caller's folder), named in ``g``.  The app's default options
     (``--option``) stay in the free text."""
-    from nerfels.solve.joint import SOLVERS, WEIGHTINGS
-
     for name, label, values, hint in (
             ("solver", "Solver", SOLVERS, "joint refinement solver: Adam (the paper) or Levenberg-Marquardt"),
             ("weighting", "Weighting", WEIGHTINGS, "paper: Eq. 3 as written; noise: each term whitened by its "
@@ -61,4 +63,4 @@ def gui_options(g: dict, text_options: dict[str, str]) -> dict[str, str]:
     return out
 
 
-__all__ = ["add_option_fields", "gui_options", "FIELDS", "DEFAULT"]
+__all__ = ["add_option_fields", "gui_options", "FIELDS", "DEFAULT", "SOLVERS", "WEIGHTINGS"]
