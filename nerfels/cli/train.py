@@ -12,7 +12,10 @@ unless --mined names a mined .npz.  Checkpoints go to --out atomically every
 --checkpoint-every iterations or --checkpoint-minutes minutes; --resume continues an
 interrupted run from --out (iteration count, Adam state and learning-rate schedule).
 Beside model.pt: model.json (val/train PSNR, planar-patch comparison, PSNR history,
-footprint), model.tsne.png and model.tsne.npy (t-SNE of the codes), model.strip.png
+footprint, and the cross-view PSNR: each Nerfel inverted from one held-out view and
+rendered at another, against the planar warp and the depth splat of the same crop,
+per baseline bin; nerfels.train.crossview), model.crossview.png (those pairs:
+observed | Nerfel | planar | splat), model.tsne.png and model.tsne.npy (t-SNE of the codes), model.strip.png
 (held-out crops spread over the baseline angles: observed | Nerfel | planar patch).
 Training runs on --threads torch threads (default 1: on 2 shared cores one thread
 was 2-3x faster per step than two, measured with the cpu preset).
@@ -28,7 +31,9 @@ examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--out", required=True, metavar="MODEL.pt", help="model file to write")
-    parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="decoder/sampling preset (default cpu)")
+    parser.add_argument("--preset", choices=("cpu", "cpu-mlp", "textured", "paper"), default="cpu",
+                        help="decoder/sampling preset (default cpu = cpu-mlp, the 4 x 64 MLP; textured: the same "
+                        "MLP with a 16 x 16 colour residual per Nerfel; paper: NeRF's MLP)")
     parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
                         "unless --minutes is given); also the length of the learning-rate schedule")
     parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
@@ -55,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
     parser.add_argument("--strip", type=int, default=12, metavar="K",
                         help="held-out crops in model.strip.png (default 12; 0: none)")
+    parser.add_argument("--cross-view", type=int, default=12, metavar="K",
+                        help="held-out pairs per baseline bin for the cross-view PSNR (default 12; 0: skip)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
@@ -98,6 +105,10 @@ def run(args: argparse.Namespace) -> int:
         config = TrainConfig.preset(args.preset, **preset_overrides(args, max_seconds))
         config = config.replace(render=config.render.replace(radius=float(mined.radius)))
         trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
+        if config.decoder.textured:
+            from nerfels.train.autodecoder import textures_from_crops
+
+            trainer.init_textures(textures_from_crops(mined, config.decoder.texture_res))
     if trainer.n_nerfels != mined.n_nerfels:
         raise ConfigError(f"{out} has {trainer.n_nerfels} codes but {mined_path} has {mined.n_nerfels} Nerfels")
     meta = {"dataset": str(args.dataset), "preset": args.preset}
@@ -114,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     def observer(tr: AutoDecoder, stats) -> None:
         now = time.monotonic()
         if (tr.iteration - last["val_it"] >= args.val_every or now - last["val_t"] >= 60 * args.val_minutes):
-            rep = validate(tr.decoder, tr.codes.detach(), mined, cfg.render, background=cfg.background, rows=val_rows)
+            rep = validate(tr.decoder, tr.latents().detach(), mined, cfg.render, background=cfg.background, rows=val_rows)
             history.append((tr.iteration, round(tr.seconds, 2), rep.val_psnr))
             if progress:
                 from tqdm import tqdm
@@ -129,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
 
     # ---- final validation, reports
     final_rows = validation_rows(mined, args.final_val_crops, seed=0)
-    rep = validate(trainer.decoder, trainer.codes.detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
+    rep = validate(trainer.decoder, trainer.latents().detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
     history.append((trainer.iteration, round(trainer.seconds, 2), rep.val_psnr))
     checkpoint()
     model = NerfelModel.from_trainer(trainer, mined.T_world_nerfel, mined.radius, str(mined_path), meta)
@@ -174,12 +185,25 @@ def run(args: argparse.Namespace) -> int:
         # crops at evenly spaced quantiles of the baseline angle, narrowest first
         by_angle = np.asarray(rep.per_crop["row"])[np.argsort(rep.per_crop["angle_deg"], kind="stable")]
         pick = by_angle[np.unique(np.linspace(0, len(by_angle) - 1, min(args.strip, len(by_angle))).round().astype(int))]
-        strip = comparison_strip(model.decoder, model.codes, mined, cfg.render, pick, background=cfg.background)
+        strip = comparison_strip(model.decoder, model.latents, mined, cfg.render, pick, background=cfg.background)
         cv2.imwrite(str(out.with_suffix(".strip.png")), strip[..., ::-1])
         report["strip"] = {"png": out.with_suffix(".strip.png").name, "rows": pick.tolist()}
+    cross = None
+    if args.cross_view > 0:
+        import cv2
+
+        from nerfels.train.crossview import cross_view_psnr, cross_view_strip
+
+        cross, images = cross_view_psnr(model, mined, per_bin=args.cross_view, progress=progress, keep_images=True)
+        report["cross_view_psnr"] = cross.to_dict()
+        png = out.with_suffix(".crossview.png")
+        cv2.imwrite(str(png), cross_view_strip(images)[..., ::-1])
+        report["cross_view_psnr"]["png"] = png.name
     js = out.with_suffix(".json")
     write_report(js, report)
     print(rep.baseline_table())
+    if cross is not None:
+        print(cross.table())
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
           f"-> {out}, {js.name}")
     return 0
@@ -195,7 +219,7 @@ def _train_psnr(model, mined, val_rows, cfg) -> float:
     rows = np.flatnonzero(~np.asarray(mined.is_val))
     if len(rows) > max(len(val_rows), 1):
         rows = np.sort(np.random.default_rng(1).choice(rows, size=max(len(val_rows), 1), replace=False))
-    rgb, alpha, _ = render_crops(model.decoder, model.codes, mined.K_crop[rows], mined.T_nerfel_cam[rows],
+    rgb, alpha, _ = render_crops(model.decoder, model.latents, mined.K_crop[rows], mined.T_nerfel_cam[rows],
                                  mined.nerfel_index[rows], mined.crop_size, cfg.render)
     pred = (rgb + (1 - alpha[..., None]) * cfg.background).numpy()
     target = mined.rgb[rows].astype(np.float64) / 255.0

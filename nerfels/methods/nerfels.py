@@ -36,7 +36,8 @@ the refinement then start from), plus
   (default 24 and 0; -1: the model's own ``RenderConfig``);
 - ``inversion_preset``: ``pair`` (default, sized for the 20 s per pair CPU target:
   4 hypotheses on the cone, 30 steps of 512 rays with 12 coarse samples, halving every
-  10 steps), ``cpu`` or ``paper`` (``InversionConfig.preset``); ``inversion_iters``,
+  10 steps; for a textured model, ``depth``: one hypothesis from the reference depth,
+  then the texture), ``cpu``, ``depth`` or ``paper`` (``InversionConfig.preset``); ``inversion_iters``,
   ``inversion_hypotheses``, ``inversion_rays``, ``inversion_coarse``,
   ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
   when its mined set's ``.json`` is readable, else 32) override it; ``use_up`` (true).
@@ -102,7 +103,11 @@ def inversion_config(options: dict[str, Any], model) -> Any:
     from nerfels.solve.inversion import InversionConfig
 
     name = str(options["inversion_preset"])
-    cfg = InversionConfig.preset("cpu", **PAIR_INVERSION) if name == "pair" else InversionConfig.preset(name)
+    if name == "pair":
+        textured = getattr(model.config.decoder, "texture_res", 0) > 0
+        cfg = InversionConfig.preset("depth") if textured else InversionConfig.preset("cpu", **PAIR_INVERSION)
+    else:
+        cfg = InversionConfig.preset(name)
     crop = _mined_crop_size(model)
     if crop is not None:
         cfg = cfg.replace(crop_size=crop)
@@ -187,7 +192,7 @@ class NerfelsMethod(PnPBasedMethod):
                 skipped.append({"keypoint": xy_ref[k].tolist(), "reason": str(res)})
                 continue
             kept.append(int(k))
-            codes.append(res.code)
+            codes.append(res.latent)  # the code, with its texture for a textured decoder
             poses.append(res.T_cam_nerfel)
             inv_report.append({k2: res.summary()[k2] for k2 in (
                 "loss_final", "photometric_error", "alpha_error", "nearest_code", "nearest_cosine", "nearest_l2",

@@ -258,15 +258,24 @@ class NerfelDecoder(nn.Module):
             raise ValueError(f"code must be {what}, got {tuple(code.shape)}")
         if texture is not None and not c.textured:
             raise ValueError("this decoder has no texture (DecoderConfig.texture_res = 0)")
+        sigma, logit = self.field(x, d, code, fine=fine, density_noise=density_noise)
+        if texture is not None:
+            logit = logit + texture.sample(x)
+        return sigma, torch.sigmoid(logit)
+
+    def field(self, x: Tensor, d: Tensor, code: Tensor,  # [..., 3], [..., 3], [..., d_c]
+              *, fine: bool = False, density_noise: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        """Density ``sigma [...]`` and the MLP's colour *logits* ``[..., 3]`` (before any
+        texture and the sigmoid): what ``forward`` composes, for callers that keep the MLP
+        fixed while a texture changes (``nerfels.solve.inversion.fit_texture``)."""
+        c = self.config
         mlp = self.fine if fine and self.fine is not None else self.coarse
         raw_sigma, logit = mlp(positional_encoding(x, c.n_freqs_xyz, c.include_input),
                                positional_encoding(d, c.n_freqs_dir, c.include_input), code)
-        if texture is not None:
-            logit = logit + texture.sample(x)
         if density_noise is not None:
             raw_sigma = raw_sigma + density_noise
         sigma = torch.relu(raw_sigma) if c.density_activation == "relu" else F.softplus(raw_sigma)
-        return sigma, torch.sigmoid(logit)
+        return sigma, logit
 
 
 def init_codes(n: int, dim: int, generator: torch.Generator | None = None) -> Tensor:

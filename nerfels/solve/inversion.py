@@ -96,6 +96,12 @@ _PRESETS: dict[str, dict[str, Any]] = {
     "paper": dict(iters=300, ray_budget=None, prune_every=0, n_coarse=None, n_fine=None),
     # CPU default: 1536 rays a step, coarse samples only, halving every 10 steps (16 -> 1 at step 40).
     "cpu": dict(),
+    # RGB-D start: one hypothesis at the canonical frame the crop's own depth gives
+    # (``depth_pose``, mining's rule on one view), 24 steps of 768 rays with the depth
+    # term on and small pose rates (the depth already places the surface; measured on
+    # HoloLens the cone preset's rates let an origin drift 0.5 m), then the texture.
+    "depth": dict(init="depth", n_hypotheses=1, iters=24, ray_budget=768, prune_every=0, depth_weight=0.5,
+                  lr_trans=0.002, lr_rot=0.005),
 }
 PRESETS = tuple(_PRESETS)
 
@@ -123,6 +129,14 @@ class InversionConfig(Config):
         crop_size: side ``S`` of the reference crop (the model's mined crop size).
         antialias: mip-mapped crop resampling, as mining does by default.
         emit_every: observers get a ``StepState`` every this many steps (and the last).
+        init: ``"cone"`` (the paper: ``n_hypotheses`` poses over the cap of
+            ``cone_deg``) or ``"depth"`` (one pose from the crop's depth, ``depth_pose``;
+            the cone when the depth gives no normal).
+        texture_res: side ``R`` of the texture a textured decoder's Nerfel is given
+            after the code and pose (``fit_texture``); None: the decoder's training
+            ``texture_res``; 0: none.  Ignored for an untextured decoder.
+        texture_iters, lr_texture: Adam steps and rate (logit units) of the texture fit
+            after its closed-form start.
         seed: seeds the initial twists, codes and pixel draws.
     """
 
@@ -145,6 +159,10 @@ class InversionConfig(Config):
     crop_size: int = 32
     antialias: bool = True
     emit_every: int = 1
+    init: str = "cone"
+    texture_res: int | None = 32
+    texture_iters: int = 15
+    lr_texture: float = 0.1
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -170,6 +188,11 @@ class InversionConfig(Config):
             ("depth_weight", self.depth_weight >= 0, ">= 0"),
             ("crop_size", is_int(self.crop_size, 2), "an integer >= 2"),
             ("emit_every", is_int(self.emit_every, 1), "an integer >= 1"),
+            ("init", self.init in ("cone", "depth"), "'cone' or 'depth'"),
+            ("texture_res", self.texture_res is None or (is_int(self.texture_res, 0) and self.texture_res != 1),
+             "None, 0 or an integer >= 2"),
+            ("texture_iters", is_int(self.texture_iters, 0), "an integer >= 0"),
+            ("lr_texture", self.lr_texture > 0, "> 0"),
         ]
         check_fields(self, checks)
 
@@ -299,6 +322,105 @@ def initial_poses(center_cam: Tensor,  # [3] the back-projected keypoint, camera
     return make_pose(R, c.expand(n, 3))
 
 
+def depth_pose(crop: ReferenceCrop, up_cam: Tensor | None = None,  # [3]
+               ) -> Tensor | None:
+    """``T_cam_nerfel [4, 4]`` float64 from the crop's own depth, mining's rule
+    (``nerfels.render.canonical``) on one view: the origin at the mean of the in-sphere
+    points, ``+z`` the mean of their depth normals (facing the camera), the roll from
+    ``up_cam`` (else an upright camera's up, ``-y``).  None when no normal is valid."""
+    from nerfels.geometry.depth import depth_to_normals
+
+    S = crop.size
+    inside = (crop.classes == INSIDE) & (crop.depth > 0)
+    if not bool(inside.any()):
+        return None
+    pts = crop.rays_d.reshape(S, S, 3) * crop.depth.double()[..., None]  # [S, S, 3] camera frame
+    origin = pts[inside].mean(0)
+    normals, ok = depth_to_normals(crop.depth.double(), crop_camera(crop.K_crop, S))
+    ok = ok & inside
+    if not bool(ok.any()):
+        return None
+    z = normals[ok].mean(0)
+    if float(torch.linalg.vector_norm(z)) < 1e-3:
+        return None
+    z = z / torch.linalg.vector_norm(z)
+    up = (0.0, -1.0, 0.0) if up_cam is None else tuple(float(u) for u in torch.as_tensor(up_cam).reshape(3))
+    R = torch.as_tensor(canonical_rotation(z.numpy()[None], up=up)[0][0])
+    return make_pose(R[None], origin[None])[0]
+
+
+class _FixedField:
+    """A textured decoder with its MLP evaluated once: the first call records density and
+    colour logits at the renderer's (deterministic) samples, later calls add only the
+    texture.  Rendering the same rays again then costs a texture lookup and compositing."""
+
+    def __init__(self, decoder):
+        self.decoder, self.config = decoder, decoder.config
+        self.cache: tuple[Tensor, Tensor, Tensor] | None = None
+
+    def __call__(self, x: Tensor, d: Tensor, code: Tensor, *, fine: bool = False,
+                 density_noise: Tensor | None = None, texture=None) -> tuple[Tensor, Tensor]:
+        if self.cache is None or self.cache[0].shape != x.shape:
+            with torch.no_grad():
+                self.cache = (x, *self.decoder.field(x, d, code, fine=fine))
+        x0, sigma, logit = self.cache
+        if texture is None:
+            return sigma, torch.sigmoid(logit)
+        return sigma, torch.sigmoid(logit + texture.sample(x0))
+
+
+def fit_texture(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d_c]
+                T_cam_nerfel: Tensor,  # [4, 4]
+                resolution: int, render: RenderConfig, *, iters: int = 15, lr: float = 0.1,
+                background: float = 0.0) -> tuple[Tensor, float, float]:
+    """The colour residual ``[R, R, 3]`` of a textured decoder's Nerfel with ``code`` at
+    ``T_cam_nerfel``, fitted to the crop; ``(texture, photometric error before, after)``.
+
+    Closed-form start: the crop's in-sphere pixels back-projected with their depth into
+    the Nerfel frame and splatted onto its ``xy`` plane, as the logit residual between
+    the observed colour and the colour the code alone renders at that pixel
+    (``nerfels.render.texture.residual_texture``); then ``iters`` Adam steps on the
+    texture alone over every loss pixel (code, pose and density fixed, so the MLP is
+    evaluated once: ``_FixedField``).
+    """
+    from nerfels.render.texture import residual_texture
+
+    dtype = _field_dtype(decoder, torch.float32)
+    R = int(resolution)
+    pix = crop.loss_pixels
+    inside = (crop.classes.reshape(-1) == INSIDE)[pix]
+    T_nc = se3_inverse(T_cam_nerfel.double())
+    d_cam = crop.rays_d[pix]  # [n, 3] z = 1
+    d_n = (d_cam @ T_nc[:3, :3].T).to(dtype)
+    o_n = T_nc[:3, 3].expand_as(d_cam).to(dtype)
+    target = crop.rgb.reshape(-1, 3)[pix].to(dtype)
+    code = code.detach().to(dtype)
+    n_in = max(int(inside.sum()), 1)
+    field = _FixedField(decoder)
+
+    def photometric(latent: Tensor) -> tuple[Tensor, Any]:
+        out = render_rays(field, latent, o_n, d_n, render, train=False).final
+        pred = out.rgb + (1 - out.alpha[..., None]) * background
+        return (((pred - target) ** 2).mean(-1) * inside).sum() / n_in, out
+
+    with torch.no_grad():
+        before, out = photometric(code)
+        base = out.rgb / out.alpha.clamp_min(1e-6)[..., None]  # the code's own colour at each pixel
+        depth = crop.depth.reshape(-1)[pix].double()
+        has = inside & (depth > 0) & (out.alpha > 1e-3)
+        p_n = (d_cam[has] * depth[has, None]) @ T_nc[:3, :3].T + T_nc[:3, 3]
+        tex = residual_texture((p_n[:, :2] / crop.radius).to(dtype), target[has], base[has], R)
+    tex = tex.clone().requires_grad_(True)
+    optim = Adam([tex], rule="torch")
+    for _ in range(int(iters)):
+        loss, _ = photometric(torch.cat([code, tex.reshape(-1)]))
+        (g,) = torch.autograd.grad(loss, [tex])
+        optim.step([g], [lr])
+    with torch.no_grad():
+        after, _ = photometric(torch.cat([code, tex.reshape(-1)]))
+    return tex.detach(), float(before), float(after)
+
+
 # ------------------------------------------------------------------ results
 
 
@@ -328,6 +450,8 @@ class InversionResult:
             normal), distance between the origins (metres), geodesic rotation angle.
         n_inside, n_free: the crop's loss pixels.
         seconds: wall time.
+        texture: ``[R, R, 3]`` the colour residual fitted for a textured decoder, else None.
+        photometric_error_base: the photometric error before the texture (None without one).
     """
 
     code: Tensor
@@ -348,6 +472,15 @@ class InversionResult:
     n_inside: int
     n_free: int
     seconds: float
+    texture: Tensor | None = None
+    photometric_error_base: float | None = None
+
+    @property
+    def latent(self) -> Tensor:
+        """What the renderer takes for this Nerfel: the code, with the texture when there is one."""
+        if self.texture is None:
+            return self.code
+        return torch.cat([self.code, self.texture.reshape(-1).to(self.code.dtype)])
 
     @property
     def T_nerfel_cam(self) -> Tensor:
@@ -358,7 +491,7 @@ class InversionResult:
         """JSON-ready scalars (``StageEnd.result``)."""
         keys = ("photometric_error", "alpha_error", "loss_final", "hypothesis", "nearest_code", "nearest_cosine",
                 "nearest_l2", "normal_error_deg", "translation_error", "rotation_error_deg", "n_inside", "n_free",
-                "seconds")
+                "seconds", "photometric_error_base")
         return {"status": "ok", "iterations": int(len(self.loss_history)), **{k: getattr(self, k) for k in keys}}
 
 
@@ -609,6 +742,9 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
     config = config or InversionConfig()
     render = config.render_config(render or RenderConfig(radius=crop.radius))
     gen = torch.Generator().manual_seed(config.seed)
+    if T0 is None and config.init == "depth":
+        T_depth = depth_pose(crop, up_cam)
+        T0 = None if T_depth is None else T_depth[None]
     if T0 is None:
         T0 = initial_poses(crop.center_cam, config.n_hypotheses, config.cone_deg, up_cam)
     H = T0.shape[0]
@@ -642,10 +778,19 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
     with torch.no_grad():
         T_best = inv.poses()[best].detach().clone()
         code = inv.code[best].detach().float().clone()
+    texture, photo_base, photo = None, None, float(terms.photometric[j])
+    dec_cfg = getattr(decoder, "config", None)
+    R = getattr(dec_cfg, "texture_res", 0) if config.texture_res is None else config.texture_res
+    if getattr(dec_cfg, "texture_res", 0) and R:
+        texture, photo_base, photo = fit_texture(decoder, crop, code, T_best, R, render, iters=config.texture_iters,
+                                                 lr=config.lr_texture, background=background)
+    if train_codes is not None and dec_cfg is not None and train_codes.shape[-1] > dec_cfg.code_dim:
+        train_codes = train_codes[:, :dec_cfg.code_dim]  # latents: the codes are their first d_c numbers
     near = nearest_code(code, train_codes) if train_codes is not None and len(train_codes) else (None, None, None)
     errs = pose_errors_to(T_best, T_cam_nerfel_gt) if T_cam_nerfel_gt is not None else (None, None, None)
     res = InversionResult(
-        code=code, T_cam_nerfel=T_best, loss_history=history, photometric_error=float(terms.photometric[j]),
+        code=code, T_cam_nerfel=T_best, loss_history=history, photometric_error=photo,
+        texture=texture, photometric_error_base=photo_base,
         alpha_error=float(terms.alpha[j]), loss_final=float(terms.total[j]), hypothesis=best,
         hypothesis_losses=inv.frozen_loss.numpy().copy(), T_cam_nerfel_init=T0.double().clone(),
         nearest_code=near[0], nearest_cosine=near[1], nearest_l2=near[2], normal_error_deg=errs[0],
@@ -696,5 +841,6 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
 
 
 __all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
-           "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel",
+           "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "depth_pose",
+           "fit_texture",
            "invert_keypoints"]

@@ -9,7 +9,7 @@
     fit(trainer, RaySet.from_mined(mined))
     save_checkpoint("model.pt", trainer, mined.T_world_nerfel, mined.radius)
     model = load_model("model.pt")                     # decoder, codes, T_world_nerfel, config
-    print(validate(model.decoder, model.codes, mined, model.render_config).summary())
+    print(validate(model.decoder, model.latents, mined, model.render_config).summary())
 
 ``nerfels train`` (``nerfels/cli/train.py``) drives all of it, with checkpoints,
 ``--resume``, ``model.json``, a t-SNE plot and the footprint report.

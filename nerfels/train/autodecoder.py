@@ -79,6 +79,8 @@ class TrainConfig(Config):
         background: grey level in ``[0, 1]`` behind a rendered Nerfel (RGB target of
             free pixels).
         coarse_weight: weight of the coarse pass's loss relative to the fine one (NeRF: 1).
+        texture_lr: Adam's initial rate on the textures of a textured decoder (logit
+            units; decays with ``lr``'s schedule).
         seed: seeds code initialisation, weight initialisation and ray draws.
     """
 
@@ -93,6 +95,7 @@ class TrainConfig(Config):
     depth_weight: float = 0.5
     background: float = 0.0
     coarse_weight: float = 1.0
+    texture_lr: float = 0.01
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -106,6 +109,7 @@ class TrainConfig(Config):
             ("depth_weight", self.depth_weight >= 0, ">= 0"),
             ("background", 0 <= self.background <= 1, "in [0, 1]"),
             ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
+            ("texture_lr", self.texture_lr > 0, "> 0"),
         ])
 
     # ``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
@@ -114,8 +118,12 @@ class TrainConfig(Config):
     # commands; ~10 steps/s on one shared core vs ~0.8 for the previous 4 x 128, 32 + 32
     # preset); ``"paper"``: the paper's 8 x 256 NeRF MLP pair with 64 + 128 samples and
     # 1024 rays.  Both: Adam 5e-4 decayed to 0.1x, density noise 0.2.
-    PRESETS = {name: {"decoder": DecoderConfig.preset(name), "render": RenderConfig.preset(name),
-                      "batch_rays": 512 if name == "cpu" else 1024} for name in ("cpu", "paper")}
+    # ``"textured"``: the ``cpu`` preset with the ``textured`` decoder (16 x 16 colour
+    # residuals per Nerfel, initialised from the back-projected training crops).
+    # ``"cpu-mlp"``: ``"cpu"`` under the name the tables use.
+    PRESETS = {name: {"decoder": DecoderConfig.preset(name),
+                      "render": RenderConfig.preset("paper" if name == "paper" else "cpu"),
+                      "batch_rays": 1024 if name == "paper" else 512} for name in ("cpu", "paper", "cpu-mlp", "textured")}
     PRESET_KIND = "training"
 
 
@@ -126,6 +134,58 @@ def learning_rate(config: TrainConfig, progress: float) -> float:
     """``lr * lr_final_factor ** progress`` for ``progress`` in ``[0, 1]`` (clamped)."""
     p = min(max(float(progress), 0.0), 1.0)
     return config.lr * config.lr_final_factor ** p
+
+
+def join_latents(codes: Tensor,  # [N, d_c]
+                 textures: Tensor | None,  # [N, R, R, 3] or None
+                 ) -> Tensor:
+    """The renderer's per-Nerfel input: ``codes``, or ``[codes, vec(textures)]`` ``[N, d_c + 3 R^2]``."""
+    if textures is None:
+        return codes
+    return torch.cat([codes, textures.reshape(textures.shape[0], -1).to(codes.dtype)], -1)
+
+
+def textures_from_crops(mined, resolution: int, rows: np.ndarray | None = None) -> Tensor:
+    """Initial textures ``[N, R, R, 3]`` of a textured model: for every Nerfel, the logit
+    residual of its crops' in-sphere pixels (``rows``, default the training crops)
+    back-projected with their depth into the canonical frame and splatted onto the ``xy``
+    plane, around the Nerfel's mean colour (what the code and MLP are left to carry)."""
+    from nerfels.render.texture import logit, splat_texture
+
+    rows = np.flatnonzero(~np.asarray(mined.is_val)) if rows is None else np.asarray(rows, np.int64)
+    S, R, r = mined.crop_size, int(resolution), float(mined.radius)
+    N = mined.n_nerfels
+    acc = torch.zeros(N, R * R, 3, dtype=torch.float64)
+    tot = torch.zeros(N, R * R, dtype=torch.float64)
+    mean_sum = torch.zeros(N, 3, dtype=torch.float64)
+    mean_n = torch.zeros(N, dtype=torch.float64)
+    v, u = np.meshgrid(np.arange(S, dtype=np.float64), np.arange(S, dtype=np.float64), indexing="ij")
+    xy_all, col_all, k_all = [], [], []
+    for row in rows:
+        m = np.asarray(mined.mask[row], bool) & (np.asarray(mined.depth[row]) > 0)
+        if not m.any():
+            continue
+        fx, fy, cx, cy = (float(x) for x in mined.K_crop[row])
+        z = np.asarray(mined.depth[row], np.float64)[m]
+        pts = np.stack([(u[m] - cx) / fx * z, (v[m] - cy) / fy * z, z], -1)  # camera frame
+        T = np.asarray(mined.T_nerfel_cam[row], np.float64)
+        p_n = pts @ T[:3, :3].T + T[:3, 3]
+        xy_all.append(p_n[:, :2] / r)
+        col_all.append(np.asarray(mined.rgb[row], np.float64)[m] / 255.0)
+        k_all.append(np.full(len(z), int(mined.nerfel_index[row])))
+    if not xy_all:
+        return torch.zeros(N, R, R, 3)
+    xy, col, k = (torch.as_tensor(np.concatenate(a)) for a in (xy_all, col_all, k_all))
+    mean_sum.index_add_(0, k, col)
+    mean_n.index_add_(0, k, torch.ones_like(k, dtype=torch.float64))
+    mean = mean_sum / mean_n.clamp_min(1)[:, None]
+    res = logit(col) - logit(mean[k])  # [n, 3]
+    for n in torch.unique(k).tolist():
+        sel = k == n
+        a, t = splat_texture(xy[sel], res[sel], R)
+        acc[n], tot[n] = a.reshape(-1, 3), t.reshape(-1)
+    tex = torch.where(tot[..., None] > 1e-3, acc / tot.clamp_min(1e-3)[..., None], torch.zeros_like(acc))
+    return tex.reshape(N, R, R, 3).float()
 
 
 def project_codes_(codes: Tensor) -> None:  # [N, d_c], in place
@@ -309,7 +369,7 @@ class ScheduledTrainer:
         """Set the optimiser's rate to the schedule's current one (start of a step); returns it."""
         lr = self.current_lr()
         for group in self.optimizer.param_groups:
-            group["lr"] = lr
+            group["lr"] = lr * group.get("lr_scale", 1.0)
         return lr
 
     def loop_state(self) -> dict:
@@ -346,7 +406,13 @@ class AutoDecoder(ScheduledTrainer):
         self.decoder = NerfelDecoder(config.decoder).to(self.device)
         g = torch.Generator().manual_seed(config.seed)
         self.codes = torch.nn.Parameter(init_codes(n_nerfels, config.decoder.code_dim, g).to(self.device))
-        self.optimizer = torch.optim.Adam(list(self.decoder.parameters()) + [self.codes], lr=config.lr)
+        groups = [{"params": list(self.decoder.parameters()) + [self.codes]}]
+        self.textures = None  # [N, R, R, 3] logit colour residuals of a textured decoder
+        if config.decoder.textured:
+            R = config.decoder.texture_res
+            self.textures = torch.nn.Parameter(torch.zeros(n_nerfels, R, R, 3, device=self.device))
+            groups.append({"params": [self.textures], "lr_scale": config.texture_lr / config.lr})
+        self.optimizer = torch.optim.Adam(groups, lr=config.lr)
         self.generator = torch.Generator().manual_seed(config.seed + 1)  # ray draws (CPU)
         self.render_generator = torch.Generator(device=self.device).manual_seed(config.seed + 2)
         self.iteration = 0
@@ -356,6 +422,18 @@ class AutoDecoder(ScheduledTrainer):
     def n_nerfels(self) -> int:
         return int(self.codes.shape[0])
 
+    def latents(self) -> Tensor:
+        """``[N, d_c]`` codes, or ``[N, d_c + 3 R^2]`` codes and textures (the renderer's "codes")."""
+        return join_latents(self.codes, self.textures)
+
+    def init_textures(self, textures: Tensor) -> None:
+        """Start the textures from ``textures [N, R, R, 3]`` (``textures_from_crops``)."""
+        if self.textures is None or tuple(textures.shape) != tuple(self.textures.shape):
+            raise ConfigError(f"initial textures of shape {tuple(textures.shape)} do not fit this trainer's "
+                              f"{None if self.textures is None else tuple(self.textures.shape)}")
+        with torch.no_grad():
+            self.textures.copy_(textures.to(self.textures))
+
     def step(self, rays: RaySet) -> StepStats:
         """One Adam step on ``batch_rays`` rays drawn from ``rays``; codes re-projected after."""
         start = time.perf_counter()
@@ -363,8 +441,12 @@ class AutoDecoder(ScheduledTrainer):
         lr = self._update_lr()
         batch = draw_batch(rays, cfg.batch_rays, self.generator).to(self.device)
         self.decoder.train()
-        result = render_rays(self.decoder, self.codes[batch.nerfel], batch.o, batch.d, cfg.render, train=True,
-                             generator=self.render_generator)
+        if self.textures is None:
+            result = render_rays(self.decoder, self.codes[batch.nerfel], batch.o, batch.d, cfg.render, train=True,
+                                 generator=self.render_generator)
+        else:  # latents by index: a texture is not copied per ray
+            result = render_rays(self.decoder, self.latents(), batch.o, batch.d, cfg.render, train=True,
+                                 generator=self.render_generator, code_index=batch.nerfel)
         final, loss = coarse_fine_loss(result, lambda out: pass_loss(out, batch, cfg), cfg.coarse_weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
@@ -378,7 +460,10 @@ class AutoDecoder(ScheduledTrainer):
 
     # state for checkpoints (nerfels.train.checkpoint)
     def state_dict(self) -> dict:
-        return {"decoder": self.decoder.state_dict(), "codes": self.codes.detach().cpu().clone(), **self.loop_state()}
+        state = {"decoder": self.decoder.state_dict(), "codes": self.codes.detach().cpu().clone(), **self.loop_state()}
+        if self.textures is not None:
+            state["textures"] = self.textures.detach().cpu().clone()
+        return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
         codes = state["codes"]
@@ -388,6 +473,8 @@ class AutoDecoder(ScheduledTrainer):
         self.decoder.load_state_dict(state["decoder"])
         with torch.no_grad():
             self.codes.copy_(codes.to(self.device))
+            if self.textures is not None:
+                self.textures.copy_(state["textures"].to(self.device))
         self.load_loop_state(state)
 
 
@@ -465,6 +552,7 @@ class NerfelModel:
         mined_path: the mined set the model was trained on (may be None).
         iteration, seconds: training steps and seconds.
         meta: anything else stored with the model (dataset, mined hash, ...).
+        textures: ``[N, R, R, 3]`` colour residuals of a textured decoder, else None.
     """
 
     decoder: NerfelDecoder
@@ -476,10 +564,16 @@ class NerfelModel:
     iteration: int = 0
     seconds: float = 0.0
     meta: Mapping[str, Any] = field(default_factory=dict)
+    textures: Tensor | None = None
 
     @property
     def n_nerfels(self) -> int:
         return int(self.codes.shape[0])
+
+    @property
+    def latents(self) -> Tensor:
+        """What the renderer takes per Nerfel: the codes, with the textures when textured (``join_latents``)."""
+        return join_latents(self.codes, self.textures)
 
     @property
     def render_config(self) -> RenderConfig:
@@ -491,7 +585,7 @@ class NerfelModel:
                      size: int, chunk: int = 8192) -> tuple[Tensor, Tensor, Tensor]:
         """Deterministic renders of crops: premultiplied ``rgb [M, S, S, 3]``, ``alpha [M, S, S]``
         and z-depth ``[M, S, S]`` (0 where alpha is ~0)."""
-        return render_crops(self.decoder, self.codes, K_crop, T_nerfel_cam, nerfel_index, size, self.config.render,
+        return render_crops(self.decoder, self.latents, K_crop, T_nerfel_cam, nerfel_index, size, self.config.render,
                             chunk=chunk)
 
     @staticmethod
@@ -501,14 +595,16 @@ class NerfelModel:
         import copy
 
         decoder = copy.deepcopy(trainer.decoder).eval().requires_grad_(False)
+        textures = None if trainer.textures is None else trainer.textures.detach().clone()
         return NerfelModel(decoder=decoder, codes=trainer.codes.detach().clone(),
                            T_world_nerfel=torch.as_tensor(np.asarray(T_world_nerfel), dtype=torch.float64),
                            config=trainer.config, radius=float(radius), mined_path=mined_path,
-                           iteration=trainer.iteration, seconds=trainer.seconds, meta=dict(meta or {}))
+                           iteration=trainer.iteration, seconds=trainer.seconds, meta=dict(meta or {}),
+                           textures=textures)
 
 
 @torch.no_grad()
-def render_crops(decoder: NerfelDecoder, codes: Tensor,  # [N, d_c]
+def render_crops(decoder: NerfelDecoder, codes: Tensor,  # [N, d_c] codes (or latents, ``NerfelModel.latents``)
                  K_crop: np.ndarray,  # [M, 4]
                  T_nerfel_cam: np.ndarray,  # [M, 4, 4]
                  nerfel_index: np.ndarray,  # [M]
@@ -528,8 +624,8 @@ def render_crops(decoder: NerfelDecoder, codes: Tensor,  # [N, d_c]
     rgb, alpha, t = [], [], []
     try:
         for s in range(0, o.shape[0], chunk):
-            out = render_rays(decoder, codes[per_ray[s:s + chunk].to(device)], o[s:s + chunk].to(device),
-                              d[s:s + chunk].to(device), config, train=False).final
+            out = render_rays(decoder, codes, o[s:s + chunk].to(device), d[s:s + chunk].to(device), config,
+                              train=False, code_index=per_ray[s:s + chunk].to(device)).final
             rgb.append(out.rgb.float().cpu())
             alpha.append(out.alpha.float().cpu())
             t.append(out.expected_t().float().cpu())

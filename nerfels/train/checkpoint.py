@@ -3,7 +3,7 @@
 One ``torch.save`` dict (format ``FORMAT``, version ``VERSION``) with
 
 * ``config``: ``TrainConfig.to_dict()`` (decoder and render settings included);
-* ``decoder``: the decoder's state dict; ``codes [N, d_c]``; ``T_world_nerfel [N, 4, 4]``
+* ``decoder``: the decoder's state dict; ``codes [N, d_c]``; ``textures [N, R, R, 3]`` (textured decoders only); ``T_world_nerfel [N, 4, 4]``
   (a float64 tensor; files written before it was one hold a numpy array); ``radius``;
 * ``trainer``: ``AutoDecoder.state_dict()`` (Adam moments, iteration, seconds, RNG
   states) so ``--resume`` continues the iteration count and the learning-rate schedule;
@@ -175,6 +175,7 @@ class Checkpoint(TrainedCounters):
     history: list = field(default_factory=list)
     meta: Mapping[str, Any] = field(default_factory=dict)
     path: str | None = None
+    textures: torch.Tensor | None = None  # [N, R, R, 3] of a textured decoder
 
     def model(self) -> NerfelModel:
         """The frozen model (decoder in eval mode, no gradients); DatasetError naming the
@@ -190,7 +191,8 @@ class Checkpoint(TrainedCounters):
                            T_world_nerfel=torch.as_tensor(self.T_world_nerfel, dtype=torch.float64),
                            config=self.config, radius=self.radius, mined_path=self.mined_path,
                            iteration=self.iteration, seconds=self.seconds,
-                           meta={**self.meta, "history": list(self.history)})
+                           meta={**self.meta, "history": list(self.history)},
+                           textures=None if self.textures is None else self.textures.clone())
 
 
 def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.ndarray, radius: float, *,
@@ -204,6 +206,7 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
         # a tensor, not an ndarray: the file then needs no allow-listed global to read
         "codes": state["codes"], "T_world_nerfel": torch.as_tensor(np.asarray(T_world_nerfel, np.float64)),
         "radius": float(radius),
+        **({"textures": state["textures"]} if "textures" in state else {}),
         "trainer": state, "mined_path": None if mined_path is None else str(mined_path),
         "history": [list(h) for h in (history or [])],
         "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds},
@@ -221,10 +224,16 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         if not (isinstance(codes, torch.Tensor) and codes.ndim == 2 and T.shape == (codes.shape[0], 4, 4)):
             raise ValueError(f"codes [N, d_c] and T_world_nerfel [N, 4, 4] expected, found "
                              f"{tuple(getattr(codes, 'shape', ()))} and {T.shape}")
+        config = TrainConfig.from_dict(blob["config"])
+        textures = blob.get("textures")
+        R = config.decoder.texture_res
+        if R and not (isinstance(textures, torch.Tensor) and tuple(textures.shape) == (codes.shape[0], R, R, 3)):
+            raise ValueError(f"a textured decoder needs textures [{codes.shape[0]}, {R}, {R}, 3], found "
+                             f"{tuple(getattr(textures, 'shape', ())) or None}")
         trainer = blob.get("trainer")
         if not (trainer is None or isinstance(trainer, dict)) or not isinstance(blob["decoder"], dict):
             raise ValueError("decoder and trainer states must be dicts")
-        return Checkpoint(config=TrainConfig.from_dict(blob["config"]), decoder_state=blob["decoder"], codes=codes,
+        return Checkpoint(config=config, decoder_state=blob["decoder"], codes=codes, textures=textures if R else None,
                           T_world_nerfel=T, radius=float(blob["radius"]), trainer_state=trainer,
                           mined_path=blob.get("mined_path"), history=[tuple(h) for h in blob.get("history", [])],
                           meta=blob.get("meta", {}), path=str(path))
