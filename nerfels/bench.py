@@ -367,6 +367,18 @@ BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
 }
 
 
+def available_benchmarks() -> dict[str, Callable[[BenchContext], dict]]:
+    """``BENCHMARKS`` plus the benchmarks other installed packages add through the
+    ``nerfels.benchmarks`` entry-point group (``nerfels_viz``: ``view``, the viewer's
+    start and step redraw), which the core cannot import itself."""
+    from importlib.metadata import entry_points
+
+    out = dict(BENCHMARKS)
+    for ep in sorted(entry_points(group="nerfels.benchmarks"), key=lambda e: e.name):
+        out.setdefault(ep.name, ep.load())
+    return out
+
+
 def machine_info() -> dict:
     """What the numbers were measured on (they mean little without it)."""
     import torch
@@ -385,9 +397,10 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
 
     from nerfels.errors import ConfigError
 
-    unknown = [n for n in names if n not in BENCHMARKS]
+    benchmarks = available_benchmarks()
+    unknown = [n for n in names if n not in benchmarks]
     if unknown:
-        raise ConfigError(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(BENCHMARKS)}")
+        raise ConfigError(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(benchmarks)}")
     if repeats < 1:
         raise ConfigError(f"repeats must be >= 1, got {repeats}")
     with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
@@ -396,7 +409,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         results = {}
         for name in tqdm(names, desc="bench", unit="benchmark", disable=not progress):
             t0 = time.perf_counter()
-            results[name] = BENCHMARKS[name](ctx)
+            results[name] = benchmarks[name](ctx)
             results[name]["wall_seconds"] = time.perf_counter() - t0
     return {"machine": machine_info(), "dataset": str(dataset) if dataset else None, "repeats": repeats,
             "results": results}

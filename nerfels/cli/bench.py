@@ -10,6 +10,7 @@ EPILOG = """examples:
   nerfels bench                                 # all benchmarks, JSON to stdout
   nerfels bench synth pairs --out bench.json    # a subset, to a file
   nerfels bench features --dataset ../shared/data/hololens-000
+  nerfels bench view --dataset ../shared/data/hololens-000 --out view.json   # the viewer's start and redraw
   nerfels bench --list
 """
 
@@ -27,14 +28,15 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from nerfels.bench import BENCHMARKS, run_benchmarks
+    from nerfels.bench import available_benchmarks, run_benchmarks
     from nerfels.jsonio import dumps
 
+    benchmarks = available_benchmarks()
     if args.list:
-        for name, fn in BENCHMARKS.items():
-            print(f"{name:10s} {(fn.__doc__ or '').splitlines()[0]}")
+        for name, fn in benchmarks.items():
+            print(f"{name:13s} {(fn.__doc__ or '').splitlines()[0]}")
         return 0
-    result = run_benchmarks(args.names or list(BENCHMARKS), dataset=Path(args.dataset) if args.dataset else None,
+    result = run_benchmarks(args.names or list(benchmarks), dataset=Path(args.dataset) if args.dataset else None,
                             repeats=args.repeats, progress=not args.quiet)
     if args.out:
         from nerfels.jsonio import write_json
