@@ -179,26 +179,31 @@ class Lockstep:
 
     def error_curve(self, method: str) -> tuple[np.ndarray, np.ndarray, np.ndarray] | None:
         """(``[n]`` iterations, ``[n]`` translation errors m, ``[n]`` rotation errors deg), None
-        without a ground truth."""
+        without a ground truth; a solved run without pose steps (``pnp``) is one point at
+        iteration 0, its result's pose."""
         if self.T_gt is None:
             return None
         it, idx = self._axis[method]
-        if not len(idx):
+        res = self.runs[method].result
+        if len(idx):
+            T = np.stack([self.runs[method].timeline.pose_at(int(k)) for k in idx])
+        elif res is not None and res.T_query_ref is not None:
+            it, T = np.zeros(1, np.int64), np.asarray(res.T_query_ref, np.float64)[None]
+        else:
             return np.zeros(0), np.zeros(0), np.zeros(0)
-        T = np.stack([self.runs[method].timeline.pose_at(int(k)) for k in idx])
         t, r = pose_errors_np(T, self.T_gt[None])
         return it.astype(np.float64), np.atleast_1d(t), np.atleast_1d(r)
 
     def aligned(self, curves: dict[str, tuple[np.ndarray, np.ndarray]]) -> tuple[np.ndarray, list[np.ndarray]]:
-        """(``[n]`` the union of the curves' iterations, one ``[n]`` series per curve, NaN
-        where a run has no value): one x array for a uPlot chart."""
+        """(``[n]`` the union of the curves' iterations, one ``[n]`` series per curve): one x
+        array for a uPlot chart.  Between and after its points a run keeps its latest value
+        (what the lockstep shows there); NaN only before its first point."""
         xs = [x for x, _ in curves.values() if len(x)]
         x = np.unique(np.concatenate(xs)) if xs else np.zeros(0)
         out = []
         for xi, yi in curves.values():
-            y = np.full(len(x), np.nan)
-            y[np.searchsorted(x, xi)] = yi
-            out.append(y)
+            j = np.searchsorted(xi, x, side="right") - 1  # [n] the latest point at or before each x
+            out.append(np.where(j >= 0, np.asarray(yi, np.float64)[np.maximum(j, 0)] if len(xi) else np.nan, np.nan))
         return x, out
 
     def final_errors(self) -> dict[str, tuple[float, float] | None]:

@@ -9,6 +9,11 @@ spheres, the per-Nerfel strips) and ``OUT/viser-inversion.png`` (a step in the m
 of the second Nerfel's inversion: its hypotheses and crops), with headless Chromium
 driven by Selenium (``nerfels_viz.viser_app.browser``).  ``--history run.npz`` shows a saved history
 instead of solving; ``--save-history`` keeps the solve's.
+
+``--compare nerfels,planar,colour,pnp`` photographs the Compare tab instead: those
+methods on the pair (one set of matches, one start; ``--compare-options`` as the tab
+takes them, e.g. ``nerfels.inversion_crop_size=32``), the lockstep slider at
+``--compare-iteration`` (default: the middle), into ``OUT/viser-compare.png``.
 """
 
 from __future__ import annotations
@@ -36,14 +41,22 @@ def main(argv=None) -> int:
     p.add_argument("--out", default="docs/figures", help="folder for viser-app.png and viser-inversion.png")
     p.add_argument("--size", default="1600x1000", help="browser window WIDTHxHEIGHT")
     p.add_argument("--wait", type=float, default=6.0, help="seconds to let the page render")
+    p.add_argument("--options", default="", help="the app's method options, KEY=VALUE, comma separated")
+    p.add_argument("--compare", default=None, metavar="M1,M2,...", help="photograph a compare of these methods")
+    p.add_argument("--compare-options", default="", help="the Compare tab's options (METHOD.KEY=VALUE for one)")
+    p.add_argument("--compare-iteration", type=int, default=None, help="the compare slider's iteration")
     a = p.parse_args(argv)  # the app sets its threads (one: the default)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
     w, h = (int(v) for v in a.size.lower().split("x"))
 
+    from nerfels_viz.viser_app.controller import parse_options
+
     app = ViewerApp(a.dataset, model=a.model, history=a.history, ref=a.ref, query=a.query, method=a.method,
-                    features=a.features, port=0)
+                    features=a.features, options=parse_options(a.options), port=0)
     try:
+        if a.compare:
+            return compare_shot(app, a.compare.split(","), a.compare_options, a.compare_iteration, out, w, h, a.wait)
         if a.history is None:
             t0 = time.perf_counter()
             worker = app.run()
@@ -79,6 +92,35 @@ def main(argv=None) -> int:
         print(f"wrote {out / 'viser-app.png'}" + (f" and {out / 'viser-inversion.png'}" if inv else ""))
     finally:
         app.close()
+    return 0
+
+
+def compare_shot(app, methods: list[str], options: str, iteration: int | None, out: Path, w: int, h: int,
+                 wait: float) -> int:
+    """Compare ``methods`` in ``app``'s Compare tab and photograph it (module docstring)."""
+    from selenium.webdriver.common.by import By
+
+    from nerfels_viz.viser_app.browser import DISMISS_TOASTS, Browser
+    from nerfels_viz.viser_app.panels.compare import ComparePanel
+
+    panel = next(p for p in app.panels if isinstance(p, ComparePanel))
+    t0 = time.perf_counter()
+    worker = panel.run(methods, options=options)
+    worker.join()
+    while panel._seen != -2:  # the panel's loop shows the finished compare
+        time.sleep(0.1)
+    print(f"compared in {time.perf_counter() - t0:.1f} s:\n{app.gui['compare_table'].content}")
+    ls = panel.lockstep
+    app.gui["compare_step"].value = ls.last // 2 if iteration is None else iteration
+    with Browser(w, h) as b:
+        b.open(app.url)
+        b.wait_for_text(["Run", "Compare"], timeout=60)
+        b.driver.find_elements(By.XPATH, "//*[@role='tab'][normalize-space()='Compare']")[0].click()
+        time.sleep(wait)
+        b.script(DISMISS_TOASTS)
+        time.sleep(0.5)
+        b.screenshot(out / "viser-compare.png")
+    print(f"wrote {out / 'viser-compare.png'}")
     return 0
 
 

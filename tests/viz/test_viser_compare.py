@@ -97,6 +97,7 @@ def test_table_holds_the_errors_of_the_methods_run_directly(app, compared):
         assert f"{100 * want[0]:.2f} / {want[1]:.3f}" in app.gui["compare_table"].content
     assert context.options == opts
     assert panel.table["planar"]["final"] != panel.table["colour"]["final"]  # two methods, two answers
+    assert set(panel.checked()) == set(METHODS)  # the boxes show what is compared (in the list's order)
 
 
 def test_one_slider_steps_every_run_in_its_own_colour(app, compared):
@@ -191,9 +192,13 @@ def test_marker_data_and_stage_positions():
     y = np.array([4.0, 3, 2, 1])
     data = with_marker(x, [y], 2.0)
     np.testing.assert_array_equal(data[0], [0, 1, 2, 2, 2, 3])
-    np.testing.assert_array_equal(data[1], [4, 3, 2, np.nan, np.nan, 1])
+    np.testing.assert_array_equal(data[1], [4, 3, 2, 2, 2, 1])  # the curve repeats its own point: no gap, no NaN
     np.testing.assert_array_equal(data[2], [np.nan, np.nan, np.nan, 0, 1, np.nan])
     assert marker_x(data) == 2.0
+    between = with_marker(x, [y], 1.25)  # between two points: on the line joining them
+    np.testing.assert_array_equal(between[0], [0, 1, 1.25, 1.25, 2, 3])
+    np.testing.assert_array_equal(between[1], [4, 3, 2.75, 2.75, 2, 1])
+    assert np.isnan(with_marker(x, [y], 7.0)[1][-2:]).all()  # beyond the curve: nothing to repeat
     for back in curve_data(data), with_marker(x, [y], None)[:2]:
         np.testing.assert_array_equal(back[0], x)
         np.testing.assert_array_equal(back[1], y)
@@ -220,3 +225,39 @@ def test_compare_options_and_refusals(app, compared):
     panel = _panel(app)
     with pytest.raises(ConfigError, match="two or more methods"):
         panel.run(["planar"])
+
+
+def test_lockstep_holds_each_run_at_its_latest_step():
+    """``Lockstep``: at iteration s a run shows its latest step at or before s (its last
+    after it ends), a run without steps (``pnp``) its result's pose, a pending one the
+    shared start; aligned curves keep a run's latest value and are NaN only before its
+    first point."""
+    from nerfels.methods import PoseResult
+    from nerfels_viz.viser_app import Timeline
+    from nerfels_viz.viser_app.compare import Lockstep, RunState
+    from tests.viz.test_viser_app import _events, _pose
+
+    rng = np.random.default_rng(3)
+    ev, _, _, refine_poses = _events(rng)
+    T_gt, T_start, T_pnp = _pose(rng), _pose(rng), _pose(rng)
+    a = Timeline(ev, T_gt)  # 6 inversion steps, then refine iterations 0..3
+    ls = Lockstep([RunState("a", RUN_COLOURS[0], a),
+                   RunState("pnp", RUN_COLOURS[1], Timeline([]), PoseResult("ok", T_query_ref=T_pnp)),
+                   RunState("b", RUN_COLOURS[2], Timeline([]))], T_start, T_gt)
+    assert ls.last == 3 and ls.methods == ["a", "pnp", "b"]
+    np.testing.assert_array_equal(ls.iterations("a"), [0, 1, 2, 3])
+    assert [ls.index_at("a", s) for s in (0, 2, 3, 9)] == [6, 8, 9, 9]  # global steps after the inversions
+    np.testing.assert_array_equal(ls.pose_at("a", 9), refine_poses[-1])
+    np.testing.assert_array_equal(ls.pose_at("pnp", 2), T_pnp)
+    np.testing.assert_array_equal(ls.pose_at("b", 2), T_start)
+    x, t, r = ls.error_curve("pnp")
+    np.testing.assert_array_equal(x, [0.0])
+    np.testing.assert_allclose((t[0], r[0]), pose_errors_np(T_pnp, T_gt))
+    assert len(ls.error_curve("b")[0]) == 0
+    x, ys = ls.aligned({"a": (np.array([0.0, 2.0]), np.array([5.0, 7.0])), "c": (np.array([1.0]), np.array([3.0])),
+                        "b": (np.zeros(0), np.zeros(0))})
+    np.testing.assert_array_equal(x, [0, 1, 2])
+    np.testing.assert_array_equal(ys[0], [5, 5, 7])
+    np.testing.assert_array_equal(ys[1], [np.nan, 3, 3])
+    assert np.isnan(ys[2]).all()
+    assert ls.final_errors() == {"a": None, "pnp": pytest.approx(pose_errors_np(T_pnp, T_gt)), "b": None}

@@ -187,6 +187,8 @@ class ComparePanel(Panel):
             init.visible = True
             for j, m in enumerate(methods):
                 self.nodes[m] = app.scene.query_frustum(f"{_NODE}{m}", run_colour(j))
+            for m in app.methods:  # the boxes say what is compared, however it was asked for
+                g[f"compare/{m}"].value = m in methods
             self._T_start = T_start
             self._seen = -1
             self.worker = CompareWorker(runs).start()
@@ -256,23 +258,26 @@ class ComparePanel(Panel):
                 status.content = f"compared {len(w.runs)} runs in {w.seconds:.1f} s (one set of matches, one start)"
 
     def _plots(self, ls: Lockstep) -> None:
-        methods = ls.methods
-        colours = [css(ls.runs[m].colour) for m in methods]
-        x, ys = ls.aligned({m: ls.curve(m, "total") for m in methods})
+        def colours(methods):
+            return [css(ls.runs[m].colour) for m in methods]
+
+        losses = {m: c for m in ls.methods if np.isfinite((c := ls.curve(m, "total"))[1]).any()}  # not pnp's
+        x, ys = ls.aligned(losses)
         if len(x):
-            self.plots["compare_loss"].set(x, ys, methods, colours)
-        errs = {m: ls.error_curve(m) for m in methods}
-        if all(e is not None for e in errs.values()):
-            for key, j, scale in (("compare_t_err", 1, 100.0), ("compare_r_err", 2, 1.0)):
-                x, ys = ls.aligned({m: (e[0], scale * e[j]) for m, e in errs.items()})
-                if len(x):
-                    self.plots[key].set(x, ys, methods, colours)
+            self.plots["compare_loss"].set(x, ys, list(losses), colours(losses))
+        errs = {m: e for m in ls.methods if (e := ls.error_curve(m)) is not None and len(e[0])}
+        for key, j, scale in (("compare_t_err", 1, 100.0), ("compare_r_err", 2, 1.0)):
+            x, ys = ls.aligned({m: (e[0], scale * e[j]) for m, e in errs.items()})
+            # a linear chart needs finite curves (markers): a run from its first point on
+            first = {m: e[0][0] for m, e in errs.items()}
+            if len(x) and all(v == x[0] for v in first.values()):
+                self.plots[key].set(x, ys, list(errs), colours(errs))
 
     def _table(self, ls: Lockstep) -> None:
         pair = self.app.pair
         final = ls.final_errors()
         self.table = {}
-        lines = ["| run | status | start cm / deg | final cm / deg | iterations | s |", "|---|---|---|---|---|---|"]
+        lines = ["| run | status | start cm / deg | final cm / deg | iters | s |", "|---|---|---|---|---|---|"]
         start = pair.errors(self._T_start)
         for m, r in ls.runs.items():
             res = r.result
@@ -292,7 +297,7 @@ class ComparePanel(Panel):
             why = f" ({r.error or res.reason})" if (r.error or (res is not None and res.reason)) else ""
             seconds = f"{r.seconds:.1f}" if res is not None or r.error else ""
             swatch = f'<span style="color:{css(r.colour)}">&#9632;</span>'
-            lines.append(f"| {swatch} {m} | {status}{why} | {fmt(row['start'])} | {fmt(row['final'])} | "
+            lines.append(f"| {swatch}&nbsp;{m} | {status}{why} | {fmt(row['start'])} | {fmt(row['final'])} | "
                          f"{row['iterations']} | {seconds} |")
         self.app.gui["compare_table"].content = "\n".join(lines)
 

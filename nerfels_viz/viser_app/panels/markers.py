@@ -1,9 +1,13 @@
 """uPlot charts with the selected step marked: a vertical line at the slider's step.
 
 viser's uPlot takes data and options only (no JavaScript hooks or plugins), so the
-marker is data: two points at ``x = at`` inserted into the shared x array, where the
-curves are null (drawn across, ``spanGaps``) and a last series on its own fixed
-``[0, 1]`` scale goes from 0 to 1 -- a line across the plot's height.
+marker is data: two points at ``x = at`` inserted into the shared x array, where each
+curve repeats its own value there (so its line is unchanged) and a last series on its
+own fixed ``[0, 1]`` scale goes from 0 to 1 -- a line across the plot's height.
+
+The data reaches the browser as ``Float64Array``s, where a gap cannot be ``null``: a
+NaN in a curve of a linear chart makes uPlot's auto range NaN and the chart blank, so
+callers give linear charts finite curves (log charts skip values <= 0 and NaN).
 ``MarkedPlot`` keeps the curves and redraws with the marker wherever it is moved;
 ``marker_x`` / ``curve_data`` read a chart's data back (tests, screenshots).
 
@@ -35,10 +39,21 @@ def with_marker(x: np.ndarray,  # [n] ascending
         return (x, *ys, np.full(len(x), np.nan))
     i = int(np.searchsorted(x, at, side="right"))  # after the curve's own point at ``at``
     x2 = np.insert(x, i, [at, at])
-    ys2 = [np.insert(y, i, [np.nan, np.nan]) for y in ys]
+    ys2 = [np.insert(y, i, [v, v]) for y, v in ((y, _value_at(x, y, i, at)) for y in ys)]
     m = np.full(len(x2), np.nan)
     m[i], m[i + 1] = 0.0, 1.0
     return (x2, *ys2, m)
+
+
+def _value_at(x: np.ndarray, y: np.ndarray, i: int, at: float) -> float:
+    """The curve ``y(x)`` at ``at``, ``x[i - 1] <= at < x[i]``: its own point there, else
+    the line between its neighbours (NaN outside the curve or across a gap)."""
+    if i > 0 and x[i - 1] == at:
+        return float(y[i - 1])
+    if 0 < i < len(x):
+        f = (at - x[i - 1]) / (x[i] - x[i - 1])
+        return float((1 - f) * y[i - 1] + f * y[i])
+    return float("nan")
 
 
 def marker_x(data: Sequence[np.ndarray]) -> float | None:
