@@ -15,6 +15,14 @@
 #               lambda_photo=0 (reprojection only) and joint, under adam-paper and lm-noise
 #     synth     the synthetic experiment of §3.1 (gt matches, $SYNTH_NOISE px) with simulated
 #               under each of $SYNTH_CONFIGS (default lm-noise: no hand-tuned lambda)
+#     weak      a weak-PnP regime like the paper's: SIFT on images downscaled to a longest
+#               side of $WEAK_RESIZE px, at most $WEAK_KEYPOINTS keypoints, on the first
+#               $WEAK_PAIRS pairs of holo150 (--option features_resize_max / features_max_keypoints;
+#               the refinement still sees the full images): pnp, dense, $WEAK_METHODS under $WEAK_CONFIGS
+#     patches   gain against the number of patches on holo40's pairs: $PATCH_METHODS under
+#               $PATCH_CONFIGS with --option n_select=N for N in $PATCH_COUNTS, on a
+#               $PATCH_GRID grid (8x6 has only 48 cells, one patch each); the report
+#               compares them with holo40's pnp and dense
 #     report    scripts/solver_report.py: the tables of §3.6 into $OUT/report.md
 # Configurations (names used in the run folders):
 #     adam-paper  --option solver=adam --option weighting=paper (the paper-real preset)
@@ -39,6 +47,15 @@ CACHE=${CACHE:-$OUT/match-cache}
 HOLO_MODEL=${HOLO_MODEL:-$OUT/train/holo-cpu/model.pt}
 RES=${RES:-runs/results}
 SYNTH_CONFIGS=${SYNTH_CONFIGS:-lm-noise}
+WEAK_RESIZE=${WEAK_RESIZE:-135}
+WEAK_KEYPOINTS=${WEAK_KEYPOINTS:-64}
+WEAK_PAIRS=${WEAK_PAIRS:-60}
+WEAK_METHODS=${WEAK_METHODS:-planar simulated nerfels}
+WEAK_CONFIGS=${WEAK_CONFIGS:-adam-paper lm-noise}
+PATCH_COUNTS=${PATCH_COUNTS:-6 12 24 48}
+PATCH_GRID=${PATCH_GRID:-16x12}
+PATCH_METHODS=${PATCH_METHODS:-simulated planar}
+PATCH_CONFIGS=${PATCH_CONFIGS:-lm-noise}
 
 cfg() {  # cfg NAME: the --option arguments of a configuration (header)
   case $1 in
@@ -75,17 +92,25 @@ refine_all() {  # refine_all DATASET PAIRS OUTDIR MODEL "METHODS" "CONFIGS" [EXT
   done
 }
 
-stage_holo40() {
+holo40_pairs() {
   mkdir -p "$OUT/pairs"
   [ -f "$OUT/pairs/holo-40.csv" ] || "$N" pairs "$DATA/hololens-000" --stride 2 --max-pairs 40 --seed 0 \
     --out "$OUT/pairs/holo-40.csv"
+}
+
+stage_holo40() {
+  holo40_pairs
   refine_all "$DATA/hololens-000" "$OUT/pairs/holo-40.csv" "$OUT/holo40" "$HOLO_MODEL" "$METHODS" "$CONFIGS"
 }
 
-stage_holo150() {
+holo150_pairs() {
   mkdir -p "$OUT/pairs"
   [ -f "$OUT/pairs/holo-150.csv" ] || "$N" pairs "$DATA/hololens-000" --stride 1 --max-pairs 150 --seed 0 \
     --out "$OUT/pairs/holo-150.csv"
+}
+
+stage_holo150() {
+  holo150_pairs
   refine_all "$DATA/hololens-000" "$OUT/pairs/holo-150.csv" "$OUT/holo150" "" "$METHODS150" "$CONFIGS150"
 }
 
@@ -149,6 +174,29 @@ stage_synth() {
       # shellcheck disable=SC2046
       ev "$synth" "$pairs" "$OUT/synth/simulated-$c-noise$n" --method simulated --features gt \
         --keypoint-noise "$n" $(cfg "$c")
+    done
+  done
+}
+
+stage_weak() {
+  holo150_pairs
+  local p="$OUT/pairs/holo-150-first$WEAK_PAIRS.csv"
+  [ -f "$p" ] || head -n $((WEAK_PAIRS + 1)) "$OUT/pairs/holo-150.csv" > "$p"  # header + the first pairs
+  refine_all "$DATA/hololens-000" "$p" "$OUT/weak" "$HOLO_MODEL" "$WEAK_METHODS" "$WEAK_CONFIGS" \
+    --option features_resize_max="$WEAK_RESIZE" --option features_max_keypoints="$WEAK_KEYPOINTS"
+}
+
+stage_patches() {
+  holo40_pairs
+  # holo40's pnp and dense, the rows the report compares with (resumed: nothing to do once they ran)
+  refine_all "$DATA/hololens-000" "$OUT/pairs/holo-40.csv" "$OUT/holo40" "" "" ""
+  for c in $PATCH_CONFIGS; do
+    for m in $PATCH_METHODS; do
+      for n in $PATCH_COUNTS; do
+        # shellcheck disable=SC2046
+        ev "$DATA/hololens-000" "$OUT/pairs/holo-40.csv" "$OUT/patches/$m-$c-n$n" --method "$m" --features sift \
+          --match-cache "$CACHE" $(cfg "$c") --option n_select="$n" --option grid="$PATCH_GRID"
+      done
     done
   done
 }

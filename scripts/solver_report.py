@@ -11,7 +11,10 @@ Reads ``OUT/<experiment>/<run>/results.json`` and writes ``OUT/report.md``:
 - ``basin``: the share of pairs that end within 5 cm and 1 deg of the ground truth when
   the refinement starts from the PnP pose moved by ``init_perturb_m/deg``;
 - ``synth``: simulated Nerfels under the noise model on the synthetic room (§3.1's
-  pairs), against PnP, per keypoint-noise level.
+  pairs), against PnP, per keypoint-noise level;
+- ``weak``: the real-experiment table for the weak-PnP regime (downscaled SIFT);
+- ``patches``: the gain against the number of patches (``<method>-<config>-n<N>``)
+  on holo40's pairs, beside holo40's PnP, dense and 6-patch (8x6 grid) runs.
 
 Usage: python scripts/solver_report.py [--out runs/issue11]
 """
@@ -26,7 +29,7 @@ from pathlib import Path
 import numpy as np
 from refine_report import f, keys_of, load  # scripts/refine_report.py (same folder)
 
-REAL = ("holo40", "holo150", "kitchen")
+REAL = ("holo40", "holo150", "kitchen", "weak")
 CONFIG_ORDER = ("adam-paper", "lm-noise")
 METHOD_ORDER = ("pnp", "dense", "planar", "simulated", "colour", "nerfels")
 
@@ -165,6 +168,58 @@ def synth_table(synth: Path) -> list[str]:
     return lines + [""] if lines else []
 
 
+def patches_table(patches: Path, holo40: Path) -> list[str]:
+    """Per method, configuration and patch count: median errors and their change against
+    PnP, beside the dense baseline's, over the PnP-solved pairs every run covers."""
+    runs = {}
+    for d in patches.iterdir() if patches.is_dir() else ():
+        m = re.fullmatch(r"(\w+)-(.+)-n(\d+)", d.name)
+        r = load(d)
+        if m and r is not None:
+            runs[(m[1], m[2], int(m[3]), str(r["config"]["options"].get("grid", "8x6")))] = r
+    pnp, dense = load(holo40 / "pnp"), load(holo40 / "dense")
+    if not runs or pnp is None or dense is None:
+        return []
+    for m, c in {(k[0], k[1]) for k in runs}:  # the 6-patch default (8x6 grid) of holo40
+        r = load(holo40 / f"{m}-{c}")
+        if r is not None:
+            runs[(m, c, 6, "8x6")] = r
+    base = by_pair(pnp)
+    keys = {k for k, p in base.items() if p["status"] == "ok"} & keys_of(dense)
+    for r in runs.values():
+        keys &= keys_of(r)
+    keys = sorted(keys)
+    t0 = np.array([err(base[k])[0] for k in keys])
+    r0 = np.array([err(base[k])[1] for k in keys])
+    mt0, mr0 = float(np.median(t0)), float(np.median(r0))
+    lines = [f"{len(keys)} pairs PnP solved (of {len(base)}); PnP's median {mr0:.3f}° / {100 * mt0:.2f} cm.", "",
+             "| run | patches asked (grid) | patches used, median (min–max) | median R (°) | median t (cm) | "
+             "change of the median R / t | median per-pair change of R (°) / t (cm) | worse R / t than PnP | "
+             "median refine s |", "|" + "---|" * 9]
+
+    def row(name: str, asked: str, res: dict) -> str:
+        recs = by_pair(res)
+        t = np.array([err(recs[k])[0] for k in keys])
+        r = np.array([err(recs[k])[1] for k in keys])
+        used = [recs[k]["extras"].get("n_selected") for k in keys if recs[k]["status"] == "ok"]
+        used = [u for u in used if u is not None]
+        used_s = f"{np.median(used):g} ({min(used)}–{max(used)})" if used else "–"
+        stage = "dense" if name == "dense" else "refine"
+        secs = [recs[k]["seconds"].get(stage) for k in keys if recs[k]["status"] == "ok"]
+        secs = [x for x in secs if x is not None]
+        secs_s = f"{np.median(secs):.2f}" if secs else "–"
+        mt, mr = float(np.median(t)), float(np.median(r))
+        return (f"| {name} | {asked} | {used_s} | {mr:.3f} | {100 * mt:.2f} | "
+                f"{100 * (mr / mr0 - 1):+.1f}% / {100 * (mt / mt0 - 1):+.1f}% | "
+                f"{np.median(r - r0):+.3f} / {100 * np.median(t - t0):+.2f} | "
+                f"{int((r > r0).sum())} / {int((t > t0).sum())} of {len(keys)} | {secs_s} |")
+
+    lines.append(row("dense", "–", dense))
+    for (m, c, n, g) in sorted(runs, key=lambda k: (run_order(f"{k[0]}-{k[1]}"), k[2], k[3] != "8x6")):
+        lines.append(row(f"{m}-{c}", f"{n} ({g})", runs[(m, c, n, g)]))
+    return lines + [""]
+
+
 def config_of(run: Path, noise: str) -> str:
     """``simulated-<config>-noise<n>`` -> ``<config>``."""
     return run.name[len("simulated-"):-len(f"-noise{noise}")]
@@ -181,6 +236,7 @@ def main(argv=None) -> int:
             lines += [f"### {exp}", ""] + real_table(out / exp)
     lines += ["### basin", ""] + basin_table(out / "basin")
     lines += ["### synth", ""] + synth_table(out / "synth")
+    lines += ["### patches", ""] + patches_table(out / "patches", out / "holo40")
     (out / "report.md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
