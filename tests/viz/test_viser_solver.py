@@ -71,7 +71,7 @@ def test_solver_tab_shows_what_lm_emitted_at_each_step(seq_path):
                 assert marker_x(app.gui[key].data) == e.step, key
         x, *ys = curve_data(app.gui["solver_damping"].data)
         np.testing.assert_array_equal(x, [s.step for s in steps])
-        np.testing.assert_array_equal(ys[0], [s.damping for s in steps])
+        np.testing.assert_allclose(ys[0], np.log10([s.damping for s in steps]), rtol=1e-15)
         x, rep, photo, total = curve_data(app.gui["solver_costs"].data)
         np.testing.assert_array_equal(photo, [s.costs["photometric"] for s in steps])
         np.testing.assert_array_equal(total, [s.losses["total"] for s in steps])

@@ -9,7 +9,8 @@ the per-term costs after the weighting (``StepState.costs``: what the solver
 minimises, divided by the noise scales under ``weighting=noise``), the coarse-to-fine
 level, and per patch the affine brightness gain and bias (``StepState.brightness``,
 ``affine_brightness=true``).  Plots, the step marked (``markers``): the costs per term
-and the damping over the iterations.
+and log10 of the damping over the iterations (a linear axis: uPlot's log ticks print
+1e-10 as 0).
 
 GUI names (``app.gui``): ``solver_state`` (markdown), ``solver_costs``,
 ``solver_damping``.  ``solver_state(tl, k)`` gives the numbers the table shows.
@@ -70,7 +71,7 @@ def state_markdown(st: dict) -> str:
     rows += [(f"loss: {n}", _g(v)) for n, v in st["losses"].items()]
     if st["costs"]:
         total = sum(st["costs"].values())
-        rows += [(f"cost after weighting: {n}", f"{_g(v)}" + (f" ({100 * v / total:.0f}%)" if total > 0 else ""))
+        rows += [(f"cost after weighting: {n}", f"{_g(v)}" + (f" ({100 * v / total:.3g}%)" if total > 0 else ""))
                  for n, v in st["costs"].items()]
     out = ["| | |", "|---|---|"] + [f"| {a} | {b} |" for a, b in rows]
     b = st["brightness"]
@@ -89,7 +90,7 @@ class SolverPanel(Panel):
         with self.tab:
             app.gui["solver_state"] = app.server.gui.add_markdown("no steps yet")
         self.plots = {"solver_costs": MarkedPlot(app, self.tab, "solver_costs", "costs after weighting (log)", True),
-                      "solver_damping": MarkedPlot(app, self.tab, "solver_damping", "LM damping (log)", True)}
+                      "solver_damping": MarkedPlot(app, self.tab, "solver_damping", "log10 LM damping", False)}
 
     def on_timeline(self, tl, live: bool = False) -> None:
         steps = [s for s in tl.steps if s.stage == REFINE]
@@ -107,8 +108,8 @@ class SolverPanel(Panel):
             self.plots["solver_costs"].set(x, ys, terms + ["total"], [COST_COLOURS.get(t, "#888") for t in terms]
                                            + [COST_COLOURS["total"]])
         if all(s.event.damping is not None for s in steps) and len(steps) >= 2:
-            self.plots["solver_damping"].set(x, [np.array([s.event.damping for s in steps], np.float64)],
-                                             ["damping"], ["#a23b72"])
+            self.plots["solver_damping"].set(x, [np.log10([s.event.damping for s in steps])], ["log10 damping"],
+                                             ["#a23b72"])
         else:
             self.plots["solver_damping"].hide()
 
