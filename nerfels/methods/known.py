@@ -49,7 +49,7 @@ from nerfels.methods import register
 from nerfels.methods.base import MethodContext
 from nerfels.methods.stages import PairFailed
 from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, load_nerfel_model
-from nerfels.methods.refine import split_and_make_pnp
+from nerfels.methods.refine import JointRefinement, split_and_make_pnp
 
 KNOWN_DEFAULTS: dict[str, Any] = {
     **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine")},
@@ -140,8 +140,8 @@ class KnownNerfelsMethod(NerfelsMethod):
 
     name = "nerfels-known"
 
-    def __init__(self, model, pnp, joint, selection, options: dict[str, Any]):
-        super().__init__(model, pnp, joint, selection, None, options)
+    def __init__(self, model, pnp, refinement, selection, options: dict[str, Any]):
+        super().__init__(model, pnp, refinement, selection, None, options)
         tol = float(options["visible_depth_tol"])
         if not (np.isfinite(tol) and tol > 0):
             raise ConfigError(f"nerfels-known option 'visible_depth_tol': expected a number > 0 (metres), got {tol!r}")
@@ -185,7 +185,8 @@ class KnownNerfelsMethod(NerfelsMethod):
 def make_known(context: MethodContext) -> KnownNerfelsMethod:
     """Factory for ``get_method("nerfels-known", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels-known", context, KNOWN_DEFAULTS)
-    return KnownNerfelsMethod(load_nerfel_model(context.model_path, "nerfels-known"), pnp, joint, selection, options)
+    return KnownNerfelsMethod(load_nerfel_model(context.model_path, "nerfels-known"), pnp, JointRefinement(joint),
+                              selection, options)
 
 
 __all__ = ["KnownNerfelsMethod", "VisibleNerfels", "make_known", "select_known_nerfels", "visible_nerfels",

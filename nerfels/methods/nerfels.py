@@ -64,7 +64,7 @@ from nerfels.errors import ConfigError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.pnp import PnPMethod
-from nerfels.methods.refine import refine_from_pnp, split_and_make_pnp
+from nerfels.methods.refine import JointRefinement, split_and_make_pnp
 from nerfels.methods.stages import PnPBasedMethod
 
 RENDERERS = ("baked", "mlp")
@@ -132,20 +132,22 @@ class NerfelsMethod(PnPBasedMethod):
     Args:
         model: a ``NerfelModel`` (``nerfels.train.load_model``).
         pnp: the ``PnPMethod`` giving matches, inliers and the initial pose.
-        joint, selection: ``JointConfig``, ``SelectionConfig``.
+        refinement: the ``RefinementStage`` (``JointRefinement``); selection: ``SelectionConfig``.
         inversion: ``InversionConfig``.
         options: the Nerfel options (``PATCH_DEFAULTS`` keys, converted).
     """
 
     name = "nerfels"
 
-    def __init__(self, model, pnp: PnPMethod, joint, selection, inversion, options: dict[str, Any]):
+    def __init__(self, model, pnp: PnPMethod, refinement: JointRefinement, selection, inversion,
+                 options: dict[str, Any]):
         from nerfels.render.baked import BakeConfig
 
         if options["renderer"] not in RENDERERS:
             raise ConfigError(f"nerfels option 'renderer': expected one of {', '.join(RENDERERS)}, "
                               f"got {options['renderer']!r}")
-        self.model, self.pnp, self.joint, self.selection, self.inversion = model, pnp, joint, selection, inversion
+        self.model, self.pnp, self.refinement = model, pnp, refinement
+        self.selection, self.inversion = selection, inversion
         self.options = dict(options)
         self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(model.radius))
         render = model.render_config
@@ -154,6 +156,11 @@ class NerfelsMethod(PnPBasedMethod):
         if int(options["render_fine"]) >= 0:
             render = render.replace(n_fine=int(options["render_fine"]))
         self.render = render.replace(density_noise_std=0.0)
+
+    @property
+    def joint(self):
+        """The refinement stage's ``JointConfig``."""
+        return self.refinement.joint
 
     def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
                    extras: dict) -> np.ndarray:  # [4, 4]
@@ -223,13 +230,12 @@ class NerfelsMethod(PnPBasedMethod):
 
     def bake_and_refine(self, st, query: Frame, cam_query, codes: list, poses: list, observers: Sequence[Any] = ()):
         """Bake the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their ``T_ref_nerfel
-        [4, 4]``) unless ``renderer=mlp``, and run Eq. 3 from the PnP stage ``st``'s pose
-        (reprojection only when there are no Nerfels).  Returns ``(JointResult, bake
-        seconds, refine seconds)``."""
+        [4, 4]``) unless ``renderer=mlp``, and run the refinement stage (Eq. 3) from the PnP
+        stage ``st``'s pose (reprojection only when there are no Nerfels).  Returns
+        ``(JointResult, bake seconds, refine seconds)``."""
         import torch
 
         from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
-        from nerfels.solve.patches import image_tensor
 
         model = self.model
         t2 = time.perf_counter()
@@ -244,8 +250,7 @@ class NerfelsMethod(PnPBasedMethod):
                                         baked=baked, patch_size=int(self.options["patch_size"]),
                                         background=float(model.config.background))
         t3 = time.perf_counter()
-        res = refine_from_pnp(st, st.pnp.T_query_ref, self.joint, cam_query,
-                              image_tensor(query.rgb) if patch_model is not None else None, patch_model, observers)
+        res = self.refinement.refine(st, query, patch_model, observers)
         return res, baked_seconds, time.perf_counter() - t3
 
 
@@ -254,7 +259,7 @@ def make_nerfels(context: MethodContext) -> NerfelsMethod:
     """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
     model = load_nerfel_model(context.model_path)
-    return NerfelsMethod(model, pnp, joint, selection, inversion_config(options, model), options)
+    return NerfelsMethod(model, pnp, JointRefinement(joint), selection, inversion_config(options, model), options)
 
 
 __all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]

@@ -8,9 +8,10 @@ Every method but ``pnp`` itself runs, per pair,
    + RANSAC on those matches (``PnPMethod``), optionally moved (``PerturbedPnP``, the
    ablations) or replaced by a given pose (``FixedInitialPose``, the viewer's gizmo);
 3. its **refinement** from that pose (``PnPBasedMethod.refine_pnp``); the photometric
-   methods (``colour``, ``planar``, ``simulated``) build a patch model for the pair and
-   hand it to their ``RefinementStage`` (the joint solver and its settings:
-   ``nerfels.methods.refine.JointRefinement``).
+   methods (``colour``, ``planar``, ``simulated``, ``nerfels``, ``nerfels-known``) build a
+   patch model for the pair and hand it to their ``RefinementStage`` (the joint solver
+   and its settings: ``nerfels.methods.refine.JointRefinement``); ``dense`` and
+   ``inerf`` run their own solvers (Open3D's odometry, iNeRF's loop).
 
 Stages are chosen when the method is built: ``MethodContext.matcher`` and
 ``MethodContext.initial_pose`` are consumed by ``nerfels.methods.pnp.make_pnp_stage``
