@@ -147,12 +147,16 @@ def test_config_base_presets_replace_and_round_trip():
 def test_presets_hold_the_documented_values():
     from nerfels.render.decoder import DecoderConfig
     from nerfels.render.scene_nerf import SCENE_CODE_DIM, SceneNerfConfig
+    from nerfels.render.volume import RenderConfig
     from nerfels.train.autodecoder import PRESETS, TrainConfig
 
     paper = DecoderConfig.preset("paper")
     assert (paper.width, paper.depth, paper.skips, paper.view_width, paper.separate_fine) == (256, 8, (4,), 128, True)
     assert SceneNerfConfig.preset("paper").decoder.code_dim == SCENE_CODE_DIM
     assert SceneNerfConfig.preset("paper").render.n_fine == 128
-    assert PRESETS == ("cpu", "paper")
-    assert [TrainConfig.preset(p).batch_rays for p in PRESETS] == [512, 1024]
+    assert PRESETS == ("cpu", "paper", "cpu-mlp", "textured")
+    assert [TrainConfig.preset(p).batch_rays for p in PRESETS] == [512, 1024, 512, 512]
+    assert TrainConfig.preset("cpu-mlp") == TrainConfig.preset("cpu")  # today's decoder under the tables' name
+    textured = TrainConfig.preset("textured")
+    assert textured.decoder == DecoderConfig.preset("cpu", texture_res=16) and textured.render == RenderConfig.preset("cpu")
     assert TrainConfig.preset("paper", lr=1e-3).decoder == paper

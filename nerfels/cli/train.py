@@ -14,7 +14,7 @@ interrupted run from --out (iteration count, Adam state and learning-rate schedu
 Beside model.pt: model.json (val/train PSNR, planar-patch comparison, PSNR history,
 footprint, and the cross-view PSNR: each Nerfel inverted from one held-out view and
 rendered at another, against the planar warp and the depth splat of the same crop,
-per baseline bin; nerfels.train.crossview), model.crossview.png (those pairs:
+per baseline bin; nerfels.eval.crossview), model.crossview.png (those pairs:
 observed | Nerfel | planar | splat), model.tsne.png and model.tsne.npy (t-SNE of the codes), model.strip.png
 (held-out crops spread over the baseline angles: observed | Nerfel | planar patch).
 Training runs on --threads torch threads (default 1: on 2 shared cores one thread
@@ -192,7 +192,7 @@ def run(args: argparse.Namespace) -> int:
     if args.cross_view > 0:
         import cv2
 
-        from nerfels.train.crossview import cross_view_psnr, cross_view_strip
+        from nerfels.eval.crossview import cross_view_psnr, cross_view_strip
 
         cross, images = cross_view_psnr(model, mined, per_bin=args.cross_view, progress=progress, keep_images=True)
         report["cross_view_psnr"] = cross.to_dict()

@@ -97,11 +97,11 @@ _PRESETS: dict[str, dict[str, Any]] = {
     # CPU default: 1536 rays a step, coarse samples only, halving every 10 steps (16 -> 1 at step 40).
     "cpu": dict(),
     # RGB-D start: one hypothesis at the canonical frame the crop's own depth gives
-    # (``depth_pose``, mining's rule on one view), 24 steps of 768 rays with the depth
+    # (``depth_pose``, mining's rule on one view), 16 steps of 512 rays with the depth
     # term on and small pose rates (the depth already places the surface; measured on
     # HoloLens the cone preset's rates let an origin drift 0.5 m), then the texture.
-    "depth": dict(init="depth", n_hypotheses=1, iters=24, ray_budget=768, prune_every=0, depth_weight=0.5,
-                  lr_trans=0.002, lr_rot=0.005),
+    "depth": dict(init="depth", n_hypotheses=1, iters=16, ray_budget=512, prune_every=0, depth_weight=0.5,
+                  lr_trans=0.002, lr_rot=0.005, texture_iters=10),
 }
 PRESETS = tuple(_PRESETS)
 

@@ -141,7 +141,7 @@ def test_depth_pose_matches_the_exact_plane_of_a_synthetic_wall():
 
 def test_inversion_fits_a_texture_that_lowers_the_reference_error(trained_textured, tiny_mined):
     from nerfels.solve.inversion import InversionConfig, invert_nerfel
-    from nerfels.train.crossview import crop_of
+    from nerfels.eval.crossview import crop_of
 
     row = int(np.flatnonzero(tiny_mined.is_val)[0])
     crop = crop_of(tiny_mined, row)
@@ -158,7 +158,7 @@ def test_inversion_fits_a_texture_that_lowers_the_reference_error(trained_textur
 def test_cross_view_comparators_are_exact_on_the_reference_view(tiny_mined):
     """A crop predicted from itself: the planar warp is the identity and the splat
     reproduces it (synthetic depth is exact)."""
-    from nerfels.train.crossview import splat_prediction
+    from nerfels.eval.crossview import splat_prediction
     from nerfels.train.validate import planar_prediction
 
     row = int(np.flatnonzero(tiny_mined.is_val)[0])
@@ -171,7 +171,7 @@ def test_cross_view_comparators_are_exact_on_the_reference_view(tiny_mined):
 
 def test_cross_view_report_bins_and_pairs(trained_textured, tiny_mined):
     from nerfels.solve.inversion import InversionConfig
-    from nerfels.train.crossview import BINS, bin_of, cross_view_psnr, held_out_pairs
+    from nerfels.eval.crossview import BINS, bin_of, cross_view_psnr, held_out_pairs
 
     pairs = held_out_pairs(tiny_mined, per_bin=2)
     assert pairs and all(a != b and tiny_mined.nerfel_index[a] == tiny_mined.nerfel_index[b] for a, b, _ in pairs)
