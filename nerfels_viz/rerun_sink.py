@@ -48,6 +48,13 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
     distances at the step;
   - ``plots/refine/pose_error/{t_err_m,r_err_deg}`` (with a ground truth);
   - ``plots/refine/lr``: the learning rate;
+  - ``plots/refine/cost/{reprojection,photometric}``: the total's two terms after the
+    weighting (``StepState.costs``: under ``weighting=noise`` divided by the noise
+    scales), when the solver emits them;
+  - ``plots/refine/solver/{log10_damping,accepted}``: Levenberg-Marquardt's damping
+    (log10) and whether the step that led here was accepted (1 or 0; none at step 0);
+  - ``plots/refine/brightness/{gain,bias}/<p>``: each patch's affine brightness gain
+    and bias (``affine_brightness=true``);
 
   each series carries a static ``SeriesLines`` with its legend name (logged once, with
   its first value).  Other iterative stages use ``plots/<stage>/`` the same way.
@@ -105,6 +112,8 @@ ENTITY_TREE = (
     "plots/refine/loss/<term>", "plots/refine/loss/lambda_photometric", "plots/refine/patch/<p>",
     "plots/refine/reprojection_px/mean", "plots/refine/reprojection_px/median", "plots/refine/reprojection_px/max",
     "plots/refine/pose_error/t_err_m", "plots/refine/pose_error/r_err_deg", "plots/refine/lr",
+    "plots/refine/cost/reprojection", "plots/refine/cost/photometric", "plots/refine/solver/log10_damping",
+    "plots/refine/solver/accepted", "plots/refine/brightness/gain/<p>", "plots/refine/brightness/bias/<p>",
     "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "codes/tsne", "codes/tsne/recovered",
     "log",
 )
@@ -117,6 +126,8 @@ SERIES_NAMES = {
     "loss/lambda_photometric": "lambda x photometric", "loss/photometric": "photometric (all patches)",
     "reprojection_px/mean": "mean", "reprojection_px/median": "median", "reprojection_px/max": "max",
     "pose_error/t_err_m": "t error (m)", "pose_error/r_err_deg": "R error (deg)", "lr": "learning rate",
+    "cost/reprojection": "reprojection (weighted)", "cost/photometric": "photometric (weighted)",
+    "solver/log10_damping": "log10 damping", "solver/accepted": "step accepted",
 }
 """Legend name of a series, by its path below ``plots/<stage>/`` (else the path's last part)."""
 
@@ -468,6 +479,16 @@ class RerunSink(_Recording):
                      for p in range(P)}
             self._scalars(f"{base}/patch", {str(self.patch_name(p, P)): v for p, v in enumerate(s.patch_losses)},
                           names)
+        if s.costs:
+            self._scalars(f"{base}/cost", s.costs)
+        if s.damping is not None:
+            self._scalars(f"{base}/solver", {"log10_damping": float(np.log10(s.damping)),
+                                             "accepted": None if s.accepted is None else float(s.accepted)})
+        if s.brightness is not None:
+            P = len(s.brightness)
+            for j, kind in enumerate(("gain", "bias")):
+                self._scalars(f"{base}/brightness/{kind}", {str(self.patch_name(p, P)): float(s.brightness[p, j])
+                                                            for p in range(P)})
         px = None if s.reprojection_px is None else np.asarray(s.reprojection_px, np.float64)
         if px is not None and np.isfinite(px).any():
             px = px[np.isfinite(px)]
@@ -549,6 +570,11 @@ class RerunSink(_Recording):
             ("pose_error/t_err_m", "t error (m)", ["+ $origin"]),
             ("pose_error/r_err_deg", "R error (deg)", ["+ $origin"]),
             ("lr", "learning rate", ["+ $origin"]),
+            ("cost", "costs after weighting", ["+ $origin/**"]),
+            ("solver/log10_damping", "LM damping (log10)", ["+ $origin"]),
+            ("solver/accepted", "LM step accepted", ["+ $origin"]),
+            ("brightness/gain", "brightness gain per patch", ["+ $origin/**"]),
+            ("brightness/bias", "brightness bias per patch", ["+ $origin/**"]),
         ]
         return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=name, plot_legend=legend)
                 for sub, name, contents in specs if self._has_series(f"plots/{stage}/{sub}")]

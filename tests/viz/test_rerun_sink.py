@@ -228,7 +228,7 @@ def test_blueprint_gives_each_unit_its_own_plot(solved):
     _, rows = read_rrd(out)
     by_name = {v.name: v for v in views}
     assert sorted(by_name) == sorted(["loss terms", "photometric per patch", "reprojection px", "t error (m)",
-                                      "R error (deg)", "learning rate"])
+                                      "R error (deg)", "learning rate", "costs after weighting"])
     plotted = sorted({e for e, tl in rows if tl == "refine_step" and e.startswith("/plots/refine/")})
     assert len(plotted) > 10
     for e in plotted:
@@ -427,3 +427,52 @@ def test_solve_record_writes_a_verified_recording(seq_path, tmp_path, capsys):
     n_steps = len(Recorder.load(hist).steps("refine"))
     assert n_steps == ITERS + 1
     assert len(rows[("/world/query_est", "refine_step")]) == n_steps
+
+
+def test_recording_holds_the_solvers_own_state(seq_path, tmp_path):
+    """An LM solve with the noise model and affine brightness: the recording holds, per
+    refine step, the costs after the weighting, log10 of the damping, whether the step
+    that led there was accepted (none at step 0) and each patch's gain and bias, equal
+    to the emitted events, each series in one blueprint plot of its own."""
+    from nerfels.data.readers import open_sequence
+
+    seq = open_sequence(seq_path)
+    ref, query = seq[0], seq[1]
+    opts = {"solver": "lm", "weighting": "noise", "affine_brightness": True, "lambda_photo": 1.0, "iters": 8,
+            "lm_damping": 1e-6}
+    method = get_method("planar", MethodContext(features="gt", keypoint_noise_px=2.0, options=opts))
+    rec = Recorder()
+    out = tmp_path / "lm.rrd"
+    with RerunSink(out) as sink:
+        res = method.estimate(ref, query, observers=[rec, sink])
+        views = sink._refine_plots()
+    assert res.status == "ok", res.reason
+    verify(out)
+    _, rows = read_rrd(out)
+    steps = rec.steps("refine")
+    assert len(steps) >= 3 and all(s.accepted is not None for s in steps[1:])
+
+    def series(path):
+        got = rows[(path, "refine_step")]
+        return [t for t, _ in got], np.array([row["Scalars:scalars"][0] for _, row in got])
+
+    for term in ("reprojection", "photometric"):
+        t, v = series(f"/plots/refine/cost/{term}")
+        assert t == [s.step for s in steps]
+        np.testing.assert_array_equal(v, [s.costs[term] for s in steps])
+    t, v = series("/plots/refine/solver/log10_damping")
+    np.testing.assert_allclose(v, np.log10([s.damping for s in steps]), rtol=1e-15)
+    t, v = series("/plots/refine/solver/accepted")
+    assert t == [s.step for s in steps[1:]]
+    np.testing.assert_array_equal(v, [float(s.accepted) for s in steps[1:]])
+    P = len(steps[0].brightness)
+    for p in range(P):
+        for j, kind in enumerate(("gain", "bias")):
+            _, v = series(f"/plots/refine/brightness/{kind}/{p}")
+            np.testing.assert_array_equal(v, [s.brightness[p, j] for s in steps])
+    names = [v.name for v in views]
+    for name in ("costs after weighting", "LM damping (log10)", "LM step accepted", "brightness gain per patch",
+                 "brightness bias per patch"):
+        assert name in names, name
+    for e in {e for e, tl in rows if tl == "refine_step" and e.startswith("/plots/refine/")}:
+        assert len([v.name for v in views if in_view(v, e)]) == 1, e
