@@ -31,9 +31,12 @@ class StepsPanel(Panel):
 
         @g["play"].on_click
         def _(_event) -> None:
-            self._set_playing(not self.playing)
-            if self.playing and g["step"].value >= len(app.timeline) - 1:
-                g["step"].value = 0  # play again from the start
+            play = not self.playing
+            if play and g["step"].value >= len(app.timeline) - 1:
+                # play again from the start; before playing, or the loop may see the last
+                # step first and stop at once (a click in a browser lost that race)
+                g["step"].value = 0
+            self._set_playing(play)
 
     def _set_playing(self, playing: bool) -> None:
         self.playing = playing
