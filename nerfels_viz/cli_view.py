@@ -14,13 +14,17 @@ NAME = "view"
 HELP = "Serve a browser app to pick a pair, run a method and step through its inversion and refinement."
 EPILOG = """\
 Serves http://HOST:PORT (printed at start; Ctrl-C stops it).  In the page: pick a pair
-(the --pairs CSV's dropdown, or frame names), a method and a feature preset, press Run;
+(the --pairs CSV's dropdown; without one, the pairs nerfels pairs would choose, searched
+in the background; two clicks on the trajectory's cameras; or frame names), a method,
+a feature preset and the solver options, press Run;
 the solve runs in a worker thread while the step slider (play/pause) walks through
 the inversion of every Nerfel and then the joint refinement, moving the estimated
 query camera, the Nerfel spheres and the per-Nerfel strips (observed | rendered |
 planar | residual), beside the loss and pose-error plots and the code t-SNE
 (MODEL.tsne.npy beside --model).  Drag the yellow gizmo on the query camera and tick
-"Start from gizmo" to run again from that initial pose instead of PnP.  --history
+"Start from gizmo" to run again from that initial pose instead of PnP; a run that only
+changes the refinement reuses the matches and PnP.  The Basin tab maps the pair's
+convergence basin (as nerfels basin does) and replays any start.  --history
 shows a saved event history (nerfels solve --save-history) without solving; it needs
 --ref/--query, the pair it was solved on.
 
@@ -33,6 +37,7 @@ reach the port can see the sequence and start solves, so the default --host is
 
 examples:
   nerfels view out/room0 --model model.pt --pairs pairs.csv
+  nerfels view ../shared/data/hololens-000 --method pnp          # the trajectory: click two cameras
   nerfels view out/room0 --model model.pt --ref frame-000010 --query frame-000014 --port 8081
   nerfels view out/room0 --method planar --features gt --ref 10 --query 14 --option iters=100
   nerfels solve out/room0 --ref 10 --query 14 --model model.pt --save-history run.npz
