@@ -8,7 +8,6 @@ other solves; and in single mode every plot marks the selected step."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -26,6 +25,7 @@ from nerfels_viz.viser_app.panels.compare import ComparePanel, parse_compare_opt
 from nerfels_viz.viser_app.panels.markers import curve_data, marker_x, stage_marker, with_marker
 from nerfels_viz.viser_app.panels.strips import strip_image
 from nerfels_viz.viser_app.scene import COLOURS
+from tests.viz.helpers import tiny_sequence, wait_shown
 
 W, H = 96, 72
 METHODS = ["planar", "colour"]
@@ -35,11 +35,7 @@ ITERS = 8
 
 @pytest.fixture(scope="module")
 def seq_path(tmp_path_factory) -> Path:
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-
-    root = tmp_path_factory.mktemp("viser-compare") / "seq"
-    write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
-    return root
+    return tiny_sequence(tmp_path_factory, "viser-compare", 3, W, H)
 
 
 @pytest.fixture(scope="module")
@@ -56,10 +52,7 @@ def _panel(app) -> ComparePanel:
 
 def _wait_shown(panel, timeout=60.0) -> None:
     assert panel.worker.join(timeout), "compare did not finish"
-    deadline = time.time() + 10
-    while panel._seen != -2 and time.time() < deadline:  # the panel's loop shows the finished compare
-        time.sleep(0.05)
-    assert panel._seen == -2
+    assert wait_shown(panel)  # the panel's loop shows the finished compare
 
 
 @pytest.fixture(scope="module")
@@ -173,10 +166,7 @@ def test_a_compared_run_is_shown_on_the_step_slider(app, compared):
 def test_single_mode_plots_mark_the_selected_step(app, compared):
     """After the compare, a single run: every plot's marker is at the selected step's iteration."""
     worker = app.run(method="planar")
-    assert worker.join(60) and worker.error is None
-    deadline = time.time() + 10
-    while app._seen != -2 and time.time() < deadline:
-        time.sleep(0.05)
+    assert worker.join(60) and worker.error is None and wait_shown(app)
     tl = app.timeline
     assert len(tl) == ITERS + 1
     assert not any(h.visible for h in _panel(app).nodes.values())  # the compare's cameras stepped aside

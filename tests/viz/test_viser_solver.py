@@ -7,7 +7,6 @@ and mark the selected step; an Adam run shows its learning rate and no damping."
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ import pytest
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app.panels.markers import curve_data, marker_x
 from nerfels_viz.viser_app.panels.solver import solver_state, state_markdown
+from tests.viz.helpers import tiny_sequence, wait_shown
 
 W, H = 96, 72
 LM = {"solver": "lm", "weighting": "noise", "affine_brightness": "true", "lambda_photo": "1", "lm_damping": "1e-6",
@@ -24,20 +24,13 @@ LM = {"solver": "lm", "weighting": "noise", "affine_brightness": "true", "lambda
 
 @pytest.fixture(scope="module")
 def seq_path(tmp_path_factory) -> Path:
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-
-    root = tmp_path_factory.mktemp("viser-solver") / "seq"
-    write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
-    return root
+    return tiny_sequence(tmp_path_factory, "viser-solver", 3, W, H)
 
 
 def _solve(app, options):
     worker = app.run(method="planar", options=options)
     assert worker.join(60) and worker.error is None, worker.error
-    deadline = time.time() + 10
-    while app._seen != -2 and time.time() < deadline:
-        time.sleep(0.05)
-    assert app._seen == -2
+    assert wait_shown(app)
     return worker
 
 
