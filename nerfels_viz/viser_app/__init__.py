@@ -13,6 +13,8 @@ refinement; or replay a saved event history without solving.
 - ``controller``: ``Controller``, the pair, the timeline and the solve, one at a time;
 - ``state``: ``Timeline``, the pure-python replay model (events -> global steps);
 - ``worker``: ``SolveWorker`` (a ``nerfels.pipeline.PairRun`` solved in a thread);
+- ``compare``: ``CompareWorker`` (several methods solved in turn) and ``Lockstep`` (their
+  events on one iteration axis), behind the Compare tab;
 - ``browser``: headless Chromium through Selenium (``screenshots``, the browser test).
 """
 
