@@ -4,7 +4,8 @@
         seq = open_sequence(shared_data / "hololens-000")
 
 Tests that use the fixture are marked ``shared_data`` automatically, so
-``pytest -m "not shared_data"`` deselects them.
+``pytest -m "not shared_data"`` deselects them.  ``pnp_calls`` counts the real ``gt``
+feature matching and PnP + RANSAC calls (what a reused PnP stage must not repeat).
 """
 
 from __future__ import annotations
@@ -32,3 +33,26 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if "shared_data" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.shared_data)
+
+
+@pytest.fixture
+def pnp_calls(monkeypatch) -> dict[str, int]:
+    """``{"match": n, "pnp": m}``: calls of the ``gt`` preset's ``match_pair`` and of
+    ``estimate_pnp`` in ``nerfels.methods.pnp`` during the test; the real ones run."""
+    import nerfels.methods.pnp as pnp_module
+    from nerfels.features.gt import GtPipeline
+
+    counts = {"match": 0, "pnp": 0}
+    match, estimate = GtPipeline.match_pair, pnp_module.estimate_pnp
+
+    def counting_match(self, *a, **kw):
+        counts["match"] += 1
+        return match(self, *a, **kw)
+
+    def counting_pnp(*a, **kw):
+        counts["pnp"] += 1
+        return estimate(*a, **kw)
+
+    monkeypatch.setattr(GtPipeline, "match_pair", counting_match)
+    monkeypatch.setattr(pnp_module, "estimate_pnp", counting_pnp)
+    return counts

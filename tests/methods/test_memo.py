@@ -35,28 +35,6 @@ def _one_thread():
     torch.set_num_threads(before)
 
 
-@pytest.fixture
-def calls(monkeypatch):
-    """Counts of the real feature matching (``gt`` preset) and PnP + RANSAC calls."""
-    import nerfels.methods.pnp as pnp_module
-    from nerfels.features.gt import GtPipeline
-
-    counts = {"match": 0, "pnp": 0}
-    match, estimate = GtPipeline.match_pair, pnp_module.estimate_pnp
-
-    def counting_match(self, *a, **kw):
-        counts["match"] += 1
-        return match(self, *a, **kw)
-
-    def counting_pnp(*a, **kw):
-        counts["pnp"] += 1
-        return estimate(*a, **kw)
-
-    monkeypatch.setattr(GtPipeline, "match_pair", counting_match)
-    monkeypatch.setattr(pnp_module, "estimate_pnp", counting_pnp)
-    return counts
-
-
 def _context(memo=None, noise=1.0, **options) -> MethodContext:
     return MethodContext(features="gt", keypoint_noise_px=noise, options={"iters": 6, **options}, pnp_memo=memo)
 
@@ -68,37 +46,37 @@ def _same_result(a, b) -> None:
     assert (a.n_matches, a.n_inliers) == (b.n_matches, b.n_inliers)
 
 
-def test_a_changed_solver_reuses_matches_and_pnp_and_equals_a_fresh_run(seq, calls):
+def test_a_changed_solver_reuses_matches_and_pnp_and_equals_a_fresh_run(seq, pnp_calls):
     memo = PnPMemo()
     ref, query = seq[0], seq[1]
     adam = get_method("planar", _context(memo, solver="adam")).estimate(ref, query)
-    assert calls == {"match": 1, "pnp": 1} and (memo.hits, memo.misses) == (0, 1)
+    assert pnp_calls == {"match": 1, "pnp": 1} and (memo.hits, memo.misses) == (0, 1)
     lm = get_method("planar", _context(memo, solver="lm", weighting="noise", lambda_photo=10.0)).estimate(ref, query)
-    assert calls == {"match": 1, "pnp": 1} and (memo.hits, memo.misses) == (1, 1)
+    assert pnp_calls == {"match": 1, "pnp": 1} and (memo.hits, memo.misses) == (1, 1)
     assert lm.seconds["features"] == 0.0 and lm.seconds["pnp"] == 0.0 and lm.seconds["refine"] > 0
     colour = get_method("colour", _context(memo, solver="lm")).estimate(ref, query)  # another method, same PnP
-    assert calls == {"match": 1, "pnp": 1} and memo.hits == 2
+    assert pnp_calls == {"match": 1, "pnp": 1} and memo.hits == 2
 
     fresh = {k: get_method(m, _context(**o)).estimate(ref, query) for k, (m, o) in {
         "adam": ("planar", {"solver": "adam"}),
         "lm": ("planar", {"solver": "lm", "weighting": "noise", "lambda_photo": 10.0}),
         "colour": ("colour", {"solver": "lm"})}.items()}
-    assert calls == {"match": 4, "pnp": 4}  # the fresh runs match and solve PnP each time
+    assert pnp_calls == {"match": 4, "pnp": 4}  # the fresh runs match and solve PnP each time
     _same_result(adam, fresh["adam"])
     _same_result(lm, fresh["lm"])
     _same_result(colour, fresh["colour"])
     assert not np.array_equal(adam.T_query_ref, lm.T_query_ref)  # the option did change the refinement
 
 
-def test_features_noise_and_pnp_options_miss_and_compute_afresh(seq, calls):
+def test_features_noise_and_pnp_options_miss_and_compute_afresh(seq, pnp_calls):
     memo = PnPMemo()
     ref, query = seq[0], seq[1]
     get_method("planar", _context(memo)).estimate(ref, query)
     noisy = get_method("planar", _context(memo, noise=3.0)).estimate(ref, query)
-    assert calls == {"match": 2, "pnp": 2} and memo.misses == 2
+    assert pnp_calls == {"match": 2, "pnp": 2} and memo.misses == 2
     _same_result(noisy, get_method("planar", _context(noise=3.0)).estimate(ref, query))
     get_method("planar", _context(memo, ransac_px=7.5)).estimate(ref, query)  # PnP's own option
-    assert calls["pnp"] == 4 and memo.misses == 3
+    assert pnp_calls["pnp"] == 4 and memo.misses == 3
     get_method("planar", _context(memo)).estimate(ref, seq[2])  # another pair
     assert memo.misses == 4
     get_method("planar", _context(memo, iters=3)).estimate(ref, query)  # a refinement option: a hit
@@ -109,7 +87,7 @@ def test_features_noise_and_pnp_options_miss_and_compute_afresh(seq, calls):
     assert memo.misses == 5 and memo.hits == 1
 
 
-def test_a_given_start_moves_the_reused_pnp_pose(seq, calls):
+def test_a_given_start_moves_the_reused_pnp_pose(seq, pnp_calls):
     from nerfels.solve.joint import perturb_pose
 
     memo = PnPMemo()
@@ -118,7 +96,7 @@ def test_a_given_start_moves_the_reused_pnp_pose(seq, calls):
     start = perturb_pose(first.T_query_ref_init, 0.05, 2.0, 3)
     ctx = dataclasses.replace(_context(memo), initial_pose=start)
     moved = get_method("planar", ctx).estimate(ref, query)
-    assert memo.hits == 1 and calls["pnp"] == 1
+    assert memo.hits == 1 and pnp_calls["pnp"] == 1
     np.testing.assert_array_equal(moved.T_query_ref_init, start)
     _same_result(moved, get_method("planar", dataclasses.replace(ctx, pnp_memo=None)).estimate(ref, query))
     # the memo's size bounds what it keeps

@@ -9,7 +9,6 @@ installs them), where that is a failure."""
 
 from __future__ import annotations
 
-import os
 import time
 
 import cv2
@@ -17,21 +16,10 @@ import numpy as np
 import pytest
 
 from nerfels_viz.viser_app import ViewerApp
-from nerfels_viz.viser_app.browser import Browser, find_chromium
+from nerfels_viz.viser_app.browser import Browser
 
 W, H = 96, 72
 WINDOW = (1280, 800)
-
-
-@pytest.fixture(scope="module")
-def browser_tools():
-    found = find_chromium()
-    if found is None:
-        msg = "chromium and chromedriver are not on PATH (Debian packages chromium, chromium-driver)"
-        if os.environ.get("CI"):
-            pytest.fail(f"{msg}; CI is set, where .ci/run installs them")
-        pytest.skip(msg)
-    return found
 
 
 @pytest.fixture(scope="module")

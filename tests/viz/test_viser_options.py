@@ -28,28 +28,6 @@ def seq_path(tmp_path_factory):
     return root
 
 
-@pytest.fixture
-def calls(monkeypatch):
-    """Counts of the real ``gt`` matching and PnP + RANSAC calls (the real ones run)."""
-    import nerfels.methods.pnp as pnp_module
-    from nerfels.features.gt import GtPipeline
-
-    counts = {"match": 0, "pnp": 0}
-    match, estimate = GtPipeline.match_pair, pnp_module.estimate_pnp
-
-    def counting_match(self, *a, **kw):
-        counts["match"] += 1
-        return match(self, *a, **kw)
-
-    def counting_pnp(*a, **kw):
-        counts["pnp"] += 1
-        return estimate(*a, **kw)
-
-    monkeypatch.setattr(GtPipeline, "match_pair", counting_match)
-    monkeypatch.setattr(pnp_module, "estimate_pnp", counting_pnp)
-    return counts
-
-
 def _run(app):
     """Press Run; wait until the solve is done and its status shown."""
     app._run_clicked()
@@ -61,7 +39,7 @@ def _run(app):
     return w.result
 
 
-def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, calls):
+def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pnp_calls):
     with ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", keypoint_noise_px=1.0,
                    port=0) as app:
         g = app.gui
@@ -70,14 +48,14 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, ca
         g["solver"].value, g["iters"].value = "adam", "6"
         assert app.gui_options() == {"solver": "adam", "iters": "6"}
         adam = _run(app)
-        assert calls == {"match": 1, "pnp": 1}
+        assert pnp_calls == {"match": 1, "pnp": 1}
         g["solver"].value, g["weighting"].value, g["lambda"].value = "lm", "noise", "10"
         lm = _run(app)
-        assert calls == {"match": 1, "pnp": 1}, "the solver change re-ran matching or PnP"
+        assert pnp_calls == {"match": 1, "pnp": 1}, "the solver change re-ran matching or PnP"
         assert "matches and PnP reused" in g["status"].content
         g["iters"].value = "3"
         short = _run(app)
-        assert calls == {"match": 1, "pnp": 1} and app.memo.hits == 2
+        assert pnp_calls == {"match": 1, "pnp": 1} and app.memo.hits == 2
         ref, query = app.pair.ref, app.pair.query
         for result, options in ((adam, {"solver": "adam", "iters": "6"}),
                                 (lm, {"solver": "lm", "weighting": "noise", "lambda_photo": "10", "iters": "6"}),
@@ -95,7 +73,7 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, ca
         # keypoint noise decides the matches: matched and solved afresh
         g["noise"].value = 2.0
         _run(app)
-        assert calls["match"] == 1 + 4 and calls["pnp"] == 1 + 4  # + the three direct runs above
+        assert pnp_calls["match"] == 1 + 4 and pnp_calls["pnp"] == 1 + 4  # + the three direct runs above
         assert "reused" not in g["status"].content
 
         g["options"].value = "iters=4"  # both in the text and in its field
