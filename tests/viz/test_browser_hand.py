@@ -3,7 +3,7 @@ gizmo is dragged by one of its arrows with real pointer events (press, move, rel
 at pixels projected from the browser's own camera), which ticks "Start from gizmo";
 the **Run** button starts the refinement at the dragged pose; **Play** walks the step
 slider through the run; a click on the slider's track selects a step, and the
-estimated camera and the step label show that step.
+estimated camera, the step label and every plot's marker show that step.
 
 Skips when Chromium / chromedriver are absent, unless ``CI`` is set (``.ci/run``
 installs them), where that is a failure."""
@@ -20,6 +20,7 @@ from nerfels.geometry.numpy_ops import invert_pose
 from nerfels.solve.events import StageStart
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app.browser import Browser
+from nerfels_viz.viser_app.panels.markers import marker_x
 from nerfels_viz.viser_app.scene import viser_to_pose
 
 W, H = 96, 72
@@ -148,4 +149,6 @@ def test_drag_the_gizmo_run_play_and_pick_a_step_like_a_hand(app, browser_tools)
         np.testing.assert_allclose(viser_to_pose(est.wxyz, est.position), invert_pose(app.timeline.pose_at(k)),
                                    atol=1e-6)
         b.wait_for_text([f"step {k + 1}/{n}"], timeout=10)  # the label the page shows
+        for key in ("loss", "pose_error"):  # every plot marks that step
+            assert marker_x(app.gui[key].data) == app.timeline.steps[k].step == k, key
     assert time.perf_counter() - t0 < 120
