@@ -54,6 +54,8 @@ def test_the_basin_tab_maps_what_nerfels_basin_writes_and_replays_a_cell(seq_pat
         g["basin_max_r"].value, g["basin_per_cell"].value = 40.0, 2
         g["solver"].value, g["options"].value = "lm", "iters=8"
         assert panel.config() == BasinConfig(**GRID)
+        with pytest.raises(ConfigError, match="no basin has been mapped yet"):
+            panel.document()
         g["basin_run"].value = True  # a click
         with pytest.raises(SolveBusy, match="a basin is being mapped"):
             app.run()

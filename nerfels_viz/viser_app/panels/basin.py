@@ -202,7 +202,11 @@ class BasinPanel(Panel):
         """The ``basin.json`` document of the map shown (``basin_document``)."""
         from nerfels.eval.basin import basin_document
 
+        from nerfels.errors import ConfigError
+
         job = self.job
+        if job is None:
+            raise ConfigError("no basin has been mapped yet: press Run basin")
         with self._lock:
             runs = list(self.runs)
         n = job.config.grid ** 2 * job.config.per_cell

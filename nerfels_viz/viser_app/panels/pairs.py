@@ -22,6 +22,8 @@ from __future__ import annotations
 import threading
 import time
 
+import numpy as np
+
 from nerfels_viz.viser_app.panels.base import Panel
 
 SEARCHING = "(searching pairs by overlap ...)"
@@ -98,7 +100,11 @@ class PairsPanel(Panel):
         if shown == self._shown:
             return
         self._shown = shown
-        self.trajectory.anchor(pair.ref.T_world_cam)
+        T = None if pair is None else pair.ref.T_world_cam
+        if T is not None and np.isfinite(T).all():
+            self.trajectory.anchor(T)
+        # without the reference's pose the trajectory cannot be placed beside the pair
+        self.trajectory.set_visible(T is not None and np.isfinite(T).all() and self.app.gui["show_trajectory"].value)
         self.trajectory.pick(None)
         self._relist()
 
