@@ -34,6 +34,31 @@ def option_dict(args: argparse.Namespace) -> dict[str, str]:
     return options
 
 
+# What --device moves in the commands that solve pairs (solve, eval).
+METHOD_DEVICE = ("the trained model of nerfels, nerfels-known and inerf is evaluated there (inversion, baking, "
+                 "rendering); features, PnP and the pose solver stay on the CPU")
+
+
+def add_device_argument(parser: argparse.ArgumentParser, what: str) -> None:
+    """``--device`` (default cpu; read back, checked, by :func:`device_arg`); ``what``
+    says what runs there."""
+    parser.add_argument("--device", default="cpu", metavar="DEVICE",
+                        help=f"torch device: cpu (default), cuda, cuda:N or mps; {what}")
+
+
+def device_arg(args: argparse.Namespace) -> str:
+    """``--device`` checked (``nerfels.render.device.check_device``: a one-line ConfigError
+    naming the flag and the value when this torch cannot use it), as ``"cpu"`` or the
+    device's name.  Each command calls it first, before any mining, loading or solving.
+    Under ``--ray ADDRESS`` (a cluster: the tasks run on its nodes, which check it
+    where they run) only the name is checked here."""
+    from nerfels.cli._ray import LOCAL
+    from nerfels.render.device import check_device
+
+    dev = check_device(args.device, "--device", here=getattr(args, "ray", None) in (None, LOCAL))
+    return "cpu" if dev.type == "cpu" else str(dev)
+
+
 def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool = False) -> None:
     """What one pair's method is built from (read back by :func:`method_spec`): ``--model``,
     ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``.  With
@@ -57,7 +82,7 @@ def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool 
 
 def method_spec(args: argparse.Namespace):
     """The ``nerfels.pipeline.MethodSpec`` of :func:`add_method_arguments`' arguments
-    (options through :func:`option_dict`)."""
+    (options through :func:`option_dict`; ``--device`` where the command has it)."""
     from pathlib import Path
 
     from nerfels.methods import MethodContext
@@ -65,5 +90,5 @@ def method_spec(args: argparse.Namespace):
 
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
-                            options=option_dict(args))
+                            options=option_dict(args), device=getattr(args, "device", "cpu"))
     return MethodSpec(args.method, context)

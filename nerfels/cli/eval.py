@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_no_reprojection, option_dict, parse_option
+from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_no_reprojection, device_arg, option_dict,
+                               parse_option)
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "eval"
@@ -56,6 +57,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
     add_no_reprojection(parser)
+    add_device_argument(parser, METHOD_DEVICE + " (in every worker)")
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch/OpenCV threads per worker (default 1; results are the same for any "
                              "--workers at a fixed --threads)")
@@ -76,6 +78,7 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.eval.report import format_table, scene_rows
     from nerfels.methods import MethodContext
 
+    args.device = device_arg(args)  # before the pairs, the frames and the model
     ray = ray_options(args)
     if ray is not None and args.workers != 1:
         raise ConfigError("--ray and --workers exclude each other: Ray runs as many tasks as the cluster has CPUs")
@@ -85,6 +88,7 @@ def run(args: argparse.Namespace) -> int:
         model_path=Path(args.model) if args.model else None,
         seed=args.seed,
         options=option_dict(args),
+        device=args.device,
     )
     results = run_evaluation(
         args.dataset,

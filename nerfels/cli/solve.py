@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_method_arguments, add_no_reprojection, method_spec
+from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_method_arguments, add_no_reprojection,
+                               device_arg, method_spec)
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
@@ -39,6 +40,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch threads (default 1: on shared cores two threads measured 4x slower)")
+    add_device_argument(parser, METHOD_DEVICE)
     parser.add_argument("--save-history", default=None, metavar="FILE.npz",
                         help="record every solver step (inversion, refinement) to this file")
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
@@ -122,6 +124,7 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.jsonio import dumps
     from nerfels.numerics import set_threads
 
+    args.device = device_arg(args)  # before the frames and the model
     set_threads(args.threads, "--threads")
     rep = solve_pair(args)
     print(dumps(rep) if args.json else format_report(rep))

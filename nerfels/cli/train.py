@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import add_device_argument, device_arg
+
 NAME = "train"
 HELP = "Train the Nerfel decoder and one code per Nerfel on a scene's mined crops (writes model.pt + model.json)."
 EPILOG = """\
@@ -55,7 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--val-minutes", type=float, default=2.0, metavar="M", help="and every M minutes (default 2)")
     parser.add_argument("--val-crops", type=int, default=64, metavar="K", help="held-out crops in periodic validation")
     parser.add_argument("--final-val-crops", type=int, default=512, metavar="K", help="held-out crops in the final one")
-    parser.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    add_device_argument(parser, "decoder, codes, textures and batches train there, mining stays on the CPU "
+                        "(scripts/train_gpu.sh)")
     parser.add_argument("--no-footprint", action="store_true", help="skip reading every frame's depth for the footprint")
     parser.add_argument("--no-tsne", action="store_true", help="skip the t-SNE plot")
     parser.add_argument("--strip", type=int, default=12, metavar="K",
@@ -75,9 +78,10 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
     from nerfels.errors import ConfigError
     from nerfels.mining import MinedSet, MiningConfig, mine_dataset
-    from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, resume_trainer,
-                               save_checkpoint, validate, validation_rows)
+    from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, model_on,
+                               resume_trainer, save_checkpoint, validate, validation_rows)
 
+    args.device = device_arg(args)  # before the checkpoint, the mining and the frames
     out = Path(args.out)
     progress = not args.quiet
     max_seconds = run_limits(args)
@@ -143,7 +147,10 @@ def run(args: argparse.Namespace) -> int:
     rep = validate(trainer.decoder, trainer.latents().detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
     history.append((trainer.iteration, round(trainer.seconds, 2), rep.val_psnr))
     checkpoint()
-    model = NerfelModel.from_trainer(trainer, mined.T_world_nerfel, mined.radius, str(mined_path), meta)
+    # The reports build their tensors on the CPU: the codes come here, the decoder stays
+    # on its device behind a DeviceField (model_on; on the CPU the model itself).
+    model = model_on(NerfelModel.from_trainer(trainer, mined.T_world_nerfel, mined.radius, str(mined_path), meta),
+                     trainer.device)
     train_psnr = _train_psnr(model, mined, final_rows, cfg)
     report = {
         "val_psnr": rep.val_psnr, "val_psnr_full": rep.nerfel.psnr_full, "train_psnr": train_psnr,

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import device_arg
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "train-many"
@@ -43,7 +44,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help="rays per step")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of every scene's training")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads per scene (default 1)")
-    parser.add_argument("--device", default=None, help="torch device of the decoder training (train only)")
+    parser.add_argument("--device", default=None, help="torch device of each scene's training (train's and "
+                        "train-scene's --device)")
     parser.add_argument("--train-args", default="", metavar="ARGS",
                         help="more flags for each scene's train / train-scene command, as one string")
     parser.add_argument("--scenes", nargs="+", default=None, metavar="SCENE", help="train only these scenes")
@@ -97,14 +99,14 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.data.collection import find_collection
     from nerfels.errors import ConfigError
 
+    if args.device is not None:
+        args.device = device_arg(args)  # once here, not as a failure of every scene
     collection = find_collection(args.dataset)
     if collection is None:
         raise ConfigError(f"{args.dataset} is a single sequence: train it with `nerfels train` "
                           f"(train-many takes a folder of sequences)")
     scenes = [collection[name] for name in args.scenes] if args.scenes else list(collection.scenes)
     command = "train-scene" if args.scene_nerf else "train"
-    if args.scene_nerf and args.device is not None:
-        raise ConfigError("--device applies to the decoder training; train-scene runs on the CPU")
     model_name = "scene_nerf.pt" if args.scene_nerf else "model.pt"
     out_dir = Path(args.out)
     jobs, status = [], {}

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import add_device_argument, device_arg
+
 NAME = "train-scene"
 HELP = "Train a full-scene NeRF on a sequence's frames and poses, for --method inerf (writes scene_nerf.pt + .json)."
 EPILOG = """\
@@ -47,6 +49,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--figure-frames", type=int, default=4, metavar="N", help="held-out frames in OUT.png (4)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of weights and ray draws")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    add_device_argument(parser, "the network, its rendering and the loss run there, frames and ray draws stay on "
+                        "the CPU")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
@@ -69,6 +73,7 @@ def run(args: argparse.Namespace) -> int:
                                      load_scene_checkpoint, save_scene_checkpoint, scene_bounds, split_frames,
                                      validate_scene)
 
+    args.device = device_arg(args)  # before the checkpoint and the frames
     out = Path(args.out)
     progress = not args.quiet
     max_seconds = run_limits(args)
@@ -78,7 +83,7 @@ def run(args: argparse.Namespace) -> int:
     # the checkpoint of --resume first: a wrong or unsafe file fails before the frames load
     def restore(path: Path):
         ckpt = load_scene_checkpoint(path)
-        return ckpt.trainer(max_seconds=max_seconds), list(ckpt.history)
+        return ckpt.trainer(max_seconds=max_seconds, device=args.device), list(ckpt.history)
 
     trainer, history = resume_from(args, out, restore)
     if trainer is not None:
@@ -92,7 +97,7 @@ def run(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     train_frames = [seq[int(i)] for i in tqdm(train_idx, desc="load frames", disable=not progress)]
     if trainer is None:
-        trainer = SceneTrainer(cfg, scene_bounds(train_frames), max_seconds=max_seconds)
+        trainer = SceneTrainer(cfg, scene_bounds(train_frames), device=args.device, max_seconds=max_seconds)
     frames = FrameSet.from_frames(train_frames, cfg.downsample)
     mean_colour = frames.mean_colour()
     del train_frames

@@ -79,8 +79,11 @@ _TRACEBACK_LINES = 12
 def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
     """The config a run is identified by (stored in ``results.json``, compared on resume):
     the method, every field of its context and the sequence format.  Not the worker count
-    nor ``max_pairs``: they do not change any pair's result."""
+    nor ``max_pairs``: they do not change any pair's result.  The device only when it is
+    not the CPU (an accelerator's arithmetic differs in the last bits, so a run there is
+    another run; files written before there was a device stay resumable)."""
     model = context.model_path
+    device = {} if context.device == "cpu" else {"device": str(context.device)}
     return {
         "method": method_name,
         "features": context.features,
@@ -89,6 +92,7 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
         "model_path": str(Path(model).expanduser().resolve()) if model is not None else None,
         "options": jsonable(dict(context.options)),
         "format": format,
+        **device,
     }
 
 

@@ -34,6 +34,11 @@ class MethodContext:
         model_path: a trained model file, for methods that need one.
         seed: base seed; the harness derives one per pair from it and the pair's names.
         options: method-specific options from the command line (name -> value).
+        device: the torch device a method that renders a trained model (``nerfels``,
+            ``nerfels-known``, ``inerf``) evaluates it on (``cpu``, ``cuda``, ``cuda:N``);
+            matching, PnP and the pose solver stay on the CPU, and methods without a
+            model ignore it.  Checked when such a method is built
+            (``nerfels.render.device.check_device``).
         matcher: where a PnP-based method's matches come from
             (``nerfels.methods.stages.MatcherStage``: a match cache, matches computed
             once, a given matcher); None: the feature preset itself.
@@ -54,6 +59,7 @@ class MethodContext:
     model_path: Path | None = None
     seed: int = 0
     options: dict[str, Any] = field(default_factory=dict)
+    device: str = "cpu"
     matcher: MatcherStage | None = field(default=None, compare=False)
     initial_pose: np.ndarray | None = field(default=None, compare=False)  # [4, 4]
     pnp_memo: PnPMemo | None = field(default=None, compare=False)

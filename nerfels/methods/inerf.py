@@ -169,12 +169,14 @@ RenderFn = Callable[[Tensor, Tensor], Tensor]
 
 
 def scene_render_fn(model, render_config=None) -> RenderFn:
-    """``RenderFn`` of a ``SceneNerf``: deterministic rendering over its background."""
+    """``RenderFn`` of a ``SceneNerf``: deterministic rendering over its background, on
+    the model's device (the rays go there, the colours come back to the rays' device)."""
     bg = float(model.config.background)
+    dev = model.device
 
     def render(o: Tensor, d: Tensor) -> Tensor:
-        out = model.render(o, d, render_config=render_config).final
-        return out.rgb + (1 - out.alpha[:, None]) * bg
+        out = model.render(o.to(dev), d.to(dev), render_config=render_config).final
+        return (out.rgb + (1 - out.alpha[:, None]) * bg).to(o.device)
 
     return render
 
@@ -336,11 +338,12 @@ def split_options(options: dict[str, Any]) -> tuple[InerfConfig, str, dict[str, 
     return InerfConfig.preset(preset, **kw), keypoints, rest
 
 
-def _load(path: Path | None):
+def _load(path: Path | None, device: str = "cpu"):
     from nerfels.train.scene import load_scene_nerf
 
-    return load_method_model("inerf", path, load_scene_nerf, "a scene NeRF: pass --model scene_nerf.pt (from "
-                             "`nerfels train-scene`; MethodContext.model_path)")
+    return load_method_model("inerf", path, lambda p: load_scene_nerf(p, device=device),
+                             "a scene NeRF: pass --model scene_nerf.pt (from `nerfels train-scene`; "
+                             "MethodContext.model_path)")
 
 
 class InerfMethod(PnPBasedMethod):
@@ -395,7 +398,7 @@ def make_inerf(context: MethodContext) -> InerfMethod:
     """Factory for ``get_method("inerf", context)`` (module docstring for the options)."""
     config, keypoints, rest = split_options(dict(context.options))
     pnp = make_pnp_stage("inerf", context, rest, ["preset", "keypoints", *_OWN])
-    return InerfMethod(_load(context.model_path), pnp, config, keypoints)
+    return InerfMethod(_load(context.model_path, context.device), pnp, config, keypoints)
 
 
 __all__ = ["InerfConfig", "InerfMethod", "InerfResult", "interest_mask", "refine_inerf", "scene_render_fn",

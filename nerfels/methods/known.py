@@ -185,8 +185,8 @@ class KnownNerfelsMethod(NerfelsMethod):
 def make_known(context: MethodContext) -> KnownNerfelsMethod:
     """Factory for ``get_method("nerfels-known", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels-known", context, KNOWN_DEFAULTS)
-    return KnownNerfelsMethod(load_nerfel_model(context.model_path, "nerfels-known"), pnp, JointRefinement(joint),
-                              selection, options)
+    model = load_nerfel_model(context.model_path, "nerfels-known", context.device)
+    return KnownNerfelsMethod(model, pnp, JointRefinement(joint), selection, options)
 
 
 __all__ = ["KnownNerfelsMethod", "VisibleNerfels", "make_known", "select_known_nerfels", "visible_nerfels",

@@ -117,12 +117,14 @@ def inversion_config(options: dict[str, Any], model) -> Any:
     return cfg.replace(**changes) if changes else cfg
 
 
-def load_nerfel_model(path: Path | None, method: str = "nerfels"):
-    """The ``NerfelModel`` of ``MethodContext.model_path`` for ``method`` (ConfigError
-    when there is none or it cannot be read)."""
+def load_nerfel_model(path: Path | None, method: str = "nerfels", device: str = "cpu"):
+    """The ``NerfelModel`` of ``MethodContext.model_path`` for ``method``, its decoder
+    evaluated on ``device`` (``MethodContext.device``; ``nerfels.train.model_on``: the
+    codes and everything built from them stay on the CPU); ConfigError when there is no
+    model, it cannot be read or this torch cannot use the device."""
     from nerfels.train import load_model
 
-    return load_method_model(method, path, load_model,
+    return load_method_model(method, path, lambda p: load_model(p, device=device),
                              "a trained model: pass --model model.pt (MethodContext.model_path)")
 
 
@@ -258,7 +260,7 @@ class NerfelsMethod(PnPBasedMethod):
 def make_nerfels(context: MethodContext) -> NerfelsMethod:
     """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
-    model = load_nerfel_model(context.model_path)
+    model = load_nerfel_model(context.model_path, device=context.device)
     return NerfelsMethod(model, pnp, JointRefinement(joint), selection, inversion_config(options, model), options)
 
 

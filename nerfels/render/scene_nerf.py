@@ -56,6 +56,7 @@ from torch import Tensor
 from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.render.decoder import DecoderConfig, NerfelDecoder
+from nerfels.render.device import module_device
 from nerfels.render.volume import RayPairs, RenderConfig, RenderResult, check_rays, render_pairs
 
 SCENE_CODE_DIM = 1  # the fixed, zero code (module docstring)
@@ -268,6 +269,11 @@ class SceneNerf:
     def n_params(self) -> int:
         return sum(p.numel() for p in self.decoder.parameters())
 
+    @property
+    def device(self) -> torch.device:
+        """Where the network lives: ``render`` takes rays there."""
+        return module_device(self.decoder)
+
     def code(self, like: Tensor) -> Tensor:
         """The fixed zero code ``[1]`` in ``like``'s dtype and device."""
         return like.new_zeros(SCENE_CODE_DIM)
@@ -307,18 +313,20 @@ class SceneNerf:
                         normalize=False)
         was = self.decoder.training
         self.decoder.eval()
+        dev = self.device  # rays built on the CPU, rendered where the network is
         rgb, depth, alpha = [], [], []
         try:
             for s in range(0, o.shape[0], chunk):
-                out = self.render(o[s:s + chunk].float(), d[s:s + chunk].float(), render_config=render_config).final
+                out = self.render(o[s:s + chunk].float().to(dev), d[s:s + chunk].float().to(dev),
+                                  render_config=render_config).final
                 rgb.append(out.rgb + (1 - out.alpha[:, None]) * self.config.background)
                 depth.append(out.expected_t())  # z = 1 camera directions: t is the z-depth
                 alpha.append(out.alpha)
         finally:
             self.decoder.train(was)
         shape = (int(height), int(width))
-        return (torch.cat(rgb).reshape(*shape, 3).numpy(), torch.cat(depth).reshape(shape).numpy(),
-                torch.cat(alpha).reshape(shape).numpy())
+        return (torch.cat(rgb).reshape(*shape, 3).cpu().numpy(), torch.cat(depth).reshape(shape).cpu().numpy(),
+                torch.cat(alpha).reshape(shape).cpu().numpy())
 
 
 __all__ = ["SceneNerfConfig", "SceneBounds", "SceneNerf", "box_near_far", "SCENE_CODE_DIM"]

@@ -384,7 +384,9 @@ class ScheduledTrainer:
         self.iteration = int(state["iteration"])
         self.seconds = float(state["seconds"])
         self.generator.set_state(state["generator"])
-        if self.render_generator.device.type == "cpu":  # a CPU state does not fit a CUDA generator
+        # A generator's state fits only its own device type (a run resumed on another
+        # device restarts the jitter stream from its seed).
+        if state["render_generator"].numel() == self.render_generator.get_state().numel():
             self.render_generator.set_state(state["render_generator"])
 
 

@@ -26,7 +26,7 @@ import pickle
 import re
 import threading
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -36,6 +36,7 @@ import torch
 from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.render import NerfelDecoder
+from nerfels.render.device import check_device, field_on
 from nerfels.train.autodecoder import AutoDecoder, NerfelModel, TrainConfig
 
 FORMAT = "nerfels-model"
@@ -241,9 +242,25 @@ def load_checkpoint(path: str | Path) -> Checkpoint:
         raise DatasetError(path, f"nerfels model file is incomplete or malformed ({_one_line(exc)})") from None
 
 
-def load_model(path: str | Path) -> NerfelModel:
-    """The trained model in ``path`` (``model.pt``), ready to render: one call."""
-    return load_checkpoint(path).model()
+def model_on(model: NerfelModel, device: str | torch.device) -> NerfelModel:
+    """``model`` for test-time use with its decoder evaluated on ``device``
+    (``nerfels.render.device.field_on``: behind a ``DeviceField`` unless on the CPU) and
+    its codes, textures and frames on the CPU, where the inversion, the baking, the patch
+    models and the reports build their tensors; ``model`` itself on the CPU.  ConfigError
+    naming the device when this torch cannot use it."""
+    decoder = field_on(model.decoder, device)
+    if decoder is model.decoder and model.codes.device.type == "cpu":
+        return model
+    return replace(model, decoder=decoder, codes=model.codes.cpu(), T_world_nerfel=model.T_world_nerfel.cpu(),
+                   textures=None if model.textures is None else model.textures.cpu())
+
+
+def load_model(path: str | Path, device: str | torch.device = "cpu") -> NerfelModel:
+    """The trained model in ``path`` (``model.pt``), ready to render: one call.  With
+    ``device`` its decoder is evaluated there (:func:`model_on`); the device is checked
+    before the file is read."""
+    check_device(device)
+    return model_on(load_checkpoint(path).model(), device)
 
 
 def resume_trainer(checkpoint: Checkpoint, *, device: str | torch.device = "cpu",

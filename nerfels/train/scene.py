@@ -44,6 +44,7 @@ from torch import Tensor
 
 from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError, DatasetError
+from nerfels.render.device import check_device
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
 from nerfels.train.autodecoder import ScheduledTrainer, coarse_fine_loss
 from nerfels.train.checkpoint import TrainedCounters, read_checkpoint_file, write_checkpoint_file
@@ -219,6 +220,10 @@ class RayBatch:
     rgb: Tensor  # [B, 3] float in [0, 1]
     depth: Tensor  # [B] metres, 0 = none
 
+    def to(self, device: torch.device | str) -> "RayBatch":
+        return RayBatch(o=self.o.to(device), d=self.d.to(device), rgb=self.rgb.to(device),
+                        depth=self.depth.to(device))
+
 
 def draw_rays(frames: FrameSet, n: int, generator: torch.Generator) -> RayBatch:
     """``n`` pixels drawn uniformly (with replacement) over all frames and pixels."""
@@ -271,17 +276,22 @@ class SceneTrainer(ScheduledTrainer):
     """Scene NeRF + Adam: the state that :meth:`step` advances (a ``fit``-compatible trainer).
 
     ``iteration`` and ``seconds`` count every session of a resumed run; the learning
-    rate depends only on them, so a resumed run continues the schedule.
+    rate depends only on them, so a resumed run continues the schedule.  On ``device``
+    live the network, the rendering and the loss; rays are drawn on the CPU (the
+    frames stay there) and moved, so the draws do not depend on the device.
     """
 
-    def __init__(self, config: SceneTrainConfig, bounds: SceneBounds, *, max_seconds: float | None = None):
+    def __init__(self, config: SceneTrainConfig, bounds: SceneBounds, *, device: str | torch.device = "cpu",
+                 max_seconds: float | None = None):
         self.config = config
         self.max_seconds = max_seconds
-        torch.manual_seed(config.seed)  # weight initialisation
+        self.device = check_device(device)
+        torch.manual_seed(config.seed)  # weight initialisation (on the CPU: the same weights on any device)
         self.model = SceneNerf(config.model, bounds)
+        self.model.decoder.to(self.device)
         self.optimizer = torch.optim.Adam(list(self.model.parameters()), lr=config.lr)
-        self.generator = torch.Generator().manual_seed(config.seed + 1)  # ray draws
-        self.render_generator = torch.Generator().manual_seed(config.seed + 2)  # jitter, density noise
+        self.generator = torch.Generator().manual_seed(config.seed + 1)  # ray draws (CPU)
+        self.render_generator = torch.Generator(device=self.device).manual_seed(config.seed + 2)  # jitter, noise
         self.iteration = 0
         self.seconds = 0.0
 
@@ -290,7 +300,7 @@ class SceneTrainer(ScheduledTrainer):
         start = time.perf_counter()
         cfg = self.config
         lr = self._update_lr()
-        batch = draw_rays(frames, cfg.batch_rays, self.generator)
+        batch = draw_rays(frames, cfg.batch_rays, self.generator).to(self.device)
         self.model.decoder.train()
         result = self.model.render(batch.o, batch.d, train=True, generator=self.render_generator)
         final, loss = coarse_fine_loss(result, lambda out: scene_loss(out, batch, cfg), cfg.coarse_weight)
@@ -303,7 +313,7 @@ class SceneTrainer(ScheduledTrainer):
                               depth_l1=final.depth_l1, psnr=final.psnr, lr=lr, seconds=self.seconds)
 
     def state_dict(self) -> dict:
-        return {"decoder": {k: v.detach().clone() for k, v in self.model.decoder.state_dict().items()},
+        return {"decoder": {k: v.detach().cpu().clone() for k, v in self.model.decoder.state_dict().items()},
                 **self.loop_state()}
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -403,9 +413,10 @@ class SceneCheckpoint(TrainedCounters):
         model.decoder.eval().requires_grad_(False)
         return model
 
-    def trainer(self, max_seconds: float | None = None) -> SceneTrainer:
-        """A trainer restored to this checkpoint (optimiser, iteration, RNG states)."""
-        tr = SceneTrainer(self.config, self.bounds, max_seconds=self.resume_max_seconds(max_seconds, "scene_nerf.pt"))
+    def trainer(self, max_seconds: float | None = None, device: str | torch.device = "cpu") -> SceneTrainer:
+        """A trainer on ``device`` restored to this checkpoint (optimiser, iteration, RNG states)."""
+        tr = SceneTrainer(self.config, self.bounds, device=device,
+                          max_seconds=self.resume_max_seconds(max_seconds, "scene_nerf.pt"))
         return self.restore(tr, "scene_nerf.pt")
 
 
@@ -436,13 +447,18 @@ def load_scene_checkpoint(path: str | Path) -> SceneCheckpoint:
         raise DatasetError(path, f"scene NeRF file is incomplete or malformed ({exc})") from None
 
 
-def load_scene_nerf(path: str | Path) -> SceneNerf:
-    """The trained scene NeRF in ``path``, ready to render (eval mode, no gradients)."""
+def load_scene_nerf(path: str | Path, device: str | torch.device = "cpu") -> SceneNerf:
+    """The trained scene NeRF in ``path``, ready to render (eval mode, no gradients), its
+    network on ``device`` (checked before the file is read; ``SceneNerf.render`` takes
+    rays there, ``render_image`` returns numpy)."""
+    dev = check_device(device)
     ckpt = load_scene_checkpoint(path)
     try:
-        return ckpt.model()
+        model = ckpt.model()
     except RuntimeError as exc:  # state dict does not fit the config
         raise DatasetError(path, f"weights do not match the stored config ({exc})") from None
+    model.decoder.to(dev)
+    return model
 
 
 def scene_bounds(frames: Sequence[Any], stride: int = 8) -> SceneBounds:
