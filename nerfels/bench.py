@@ -320,15 +320,12 @@ def _demo_pair(ctx: BenchContext):
     return seq[pair["ref"]], seq[pair["query"]], DEMO_ASSETS / "model.pt"
 
 
-def bench_pair(ctx: BenchContext) -> dict:
-    """One whole ``nerfels`` pair with the defaults (SIFT, PnP, 6 Nerfels inverted, baked and
-    refined with Eq. 3) on the demo pair: seconds stage by stage (issue target: <= 4 s on
-    2 cores).  ``cold_seconds`` is the first call in the process (lazy imports, first
-    kernels); ``seconds`` and ``stages`` the best of ``repeats`` warm calls."""
+def _pair_run(ctx: BenchContext, model: Path, ref, query) -> dict:
+    """One whole ``nerfels`` pair with ``model`` and the defaults, timed cold and warm
+    (``bench_pair``'s fields)."""
     from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
     from nerfels.methods import MethodContext, get_method
 
-    ref, query, model = _demo_pair(ctx)
     # tiny: the same stages with a handful of iterations each (a test of the JSON's keys)
     options = {"iters": 3, "inversion_iters": 2, "inversion_hypotheses": 2} if ctx.tiny else {}
     t0 = time.perf_counter()
@@ -342,15 +339,47 @@ def bench_pair(ctx: BenchContext) -> dict:
     cold, _ = runs[0]
     seconds, best = min(runs[1:] or runs, key=lambda r: r[0])
     out = {"pair": [ref.name, query.name], "resolution": [query.width, query.height], "features": "sift",
-           "status": best.status, "build_seconds": build, "cold_seconds": cold, "seconds": seconds,
-           "stages": {k: float(v) for k, v in best.seconds.items()}, "target_seconds": 4.0,
-           "meets_target": seconds <= 4.0}
+           "model": str(model), "status": best.status, "build_seconds": build, "cold_seconds": cold,
+           "seconds": seconds, "stages": {k: float(v) for k, v in best.seconds.items()}}
     if best.status == "ok":
         T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
         out["n_nerfels"] = int(best.extras["n_selected"])
         out["iterations"] = int(best.extras["iterations"])
         out["t_err_m"], out["r_err_deg"] = (float(e) for e in pose_errors_np(best.T_query_ref, T_gt))
         out["t_err_pnp_m"], out["r_err_pnp_deg"] = (float(e) for e in pose_errors_np(best.T_query_ref_init, T_gt))
+    return out
+
+
+def bench_pair(ctx: BenchContext) -> dict:
+    """One whole ``nerfels`` pair with the defaults (SIFT, PnP, 6 Nerfels inverted, baked and
+    refined with Eq. 3) on the demo pair: seconds stage by stage (issue target: <= 4 s on
+    2 cores).  ``cold_seconds`` is the first call in the process (lazy imports, first
+    kernels); ``seconds`` and ``stages`` the best of ``repeats`` warm calls."""
+    ref, query, model = _demo_pair(ctx)
+    out = _pair_run(ctx, model, ref, query)
+    return {**out, "target_seconds": 4.0, "meets_target": out["seconds"] <= 4.0}
+
+
+def bench_textured(ctx: BenchContext) -> dict:
+    """The demo pair with the shipped textured model (``assets/demo/model.pt``: inversion
+    preset ``depth`` + texture) against the ``cpu-mlp`` decoder it replaced
+    (``assets/demo/model-cpu-mlp.pt``: the ``pair`` inversion), side by side in one run:
+    stage seconds, the ratios, and issue 12's targets (inverting the Nerfels <= 2 s; the
+    joint loop, bake + refine, at least as fast as the untextured baked path)."""
+    ref, query, model = _demo_pair(ctx)
+    runs = {"textured": _pair_run(ctx, model, ref, query),
+            "cpu-mlp": _pair_run(ctx, DEMO_ASSETS / "model-cpu-mlp.pt", ref, query)}
+    st = {k: r["stages"] for k, r in runs.items()}
+
+    def joint(s):
+        return s.get("bake", 0.0) + s.get("refine", 0.0)
+
+    out = {**runs, "invert_seconds": st["textured"].get("invert"),
+           "invert_speedup": st["cpu-mlp"].get("invert", float("nan")) / max(st["textured"].get("invert", 0.0), 1e-9),
+           "joint_ratio": joint(st["textured"]) / max(joint(st["cpu-mlp"]), 1e-9),
+           "target_invert_seconds": 2.0}
+    out["meets_invert_target"] = bool(out["invert_seconds"] is not None and out["invert_seconds"] <= 2.0)
+    out["meets_joint_target"] = bool(out["joint_ratio"] <= 1.0)
     return out
 
 
@@ -363,6 +392,7 @@ BENCHMARKS: dict[str, Callable[[BenchContext], dict]] = {
     "render": bench_render,
     "solver": bench_solver,
     "pair": bench_pair,
+    "textured": bench_textured,
     "eval-backends": bench_eval_backends,
 }
 

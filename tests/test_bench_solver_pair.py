@@ -11,7 +11,7 @@ from nerfels.bench import run_benchmarks
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    res = run_benchmarks(["solver", "pair"], repeats=1, workdir=tmp_path_factory.mktemp("bench"), progress=False,
+    res = run_benchmarks(["solver", "pair", "textured"], repeats=1, workdir=tmp_path_factory.mktemp("bench"), progress=False,
                          tiny=True)
     json.dumps(res, allow_nan=False)  # strict JSON
     return res["results"]
@@ -38,3 +38,16 @@ def test_pair_bench_reports_every_stage(results):
     assert sum(r["stages"].values()) <= r["seconds"] <= r["cold_seconds"] + 1e-9
     assert r["iterations"] == 3 and r["target_seconds"] == 4.0 and r["meets_target"] == (r["seconds"] <= 4.0)
     assert r["t_err_m"] >= 0 and r["r_err_pnp_deg"] >= 0
+
+
+def test_textured_bench_compares_both_demo_models_on_one_pair(results):
+    r = results["textured"]
+    for name in ("textured", "cpu-mlp"):
+        assert r[name]["status"] == "ok" and r[name]["pair"] == ["frame-000010", "frame-000018"]
+        assert set(r[name]["stages"]) == {"features", "pnp", "select", "invert", "bake", "refine"}
+    assert r["textured"]["model"].endswith("model.pt") and r["cpu-mlp"]["model"].endswith("model-cpu-mlp.pt")
+    st_t, st_m = r["textured"]["stages"], r["cpu-mlp"]["stages"]
+    assert r["invert_seconds"] == st_t["invert"]
+    assert r["invert_speedup"] == pytest.approx(st_m["invert"] / st_t["invert"])
+    assert r["joint_ratio"] == pytest.approx((st_t["bake"] + st_t["refine"]) / (st_m["bake"] + st_m["refine"]))
+    assert r["meets_invert_target"] == (r["invert_seconds"] <= 2.0) and r["meets_joint_target"] == (r["joint_ratio"] <= 1.0)
