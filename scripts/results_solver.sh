@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces docs/results.md §3.6 (issue 11): the refining methods under the paper's
+# Reproduces docs/results.md §3.6–§3.8 (issue 11): the refining methods under the paper's
 # Adam + summed-squares weighting against Levenberg-Marquardt + the noise model, beside
 # PnP and the dense Open3D baseline, all on the same matches (one --match-cache).
 #
