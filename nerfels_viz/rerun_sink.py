@@ -83,6 +83,12 @@ Nerfel, with the codes' t-SNE; the first ``blueprint_patches`` patches as rows o
 observed / rendered / residual / mask) is built in code and sent with the recording when
 it is closed.  Static entities are logged once each (one static row per entity).  A sink dropped without ``close`` or
 ``abort`` leaves only its temporary ``.<name>.<pid>.<id>.tmp`` file, never ``path``.
+
+Several runs of one pair in one recording: ``CompareSink`` (``nerfels record --method A
+--method B``: run ``A``'s part of the tree under ``runs/A/``) and ``BasinSink``
+(``nerfels basin --record``: each start of the grid under ``basin/t<i_t>_r<i_r>/k<k>/``,
+its final pose and errors, the heat map ``basin/map``); the scene they share is logged
+once at the top.
 """
 
 from __future__ import annotations
@@ -331,13 +337,13 @@ class RerunSink(_Recording):
                 self._log_static("world/query_gt/image/keypoints", rr.Points2D(xy_query + 0.5, colors=(60, 200, 60)))
 
     def log_run_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
-                      matches: Any = None, nerfel_radius: float | None = None) -> None:
-        """The part of ``log_scene`` that is this run's: the estimated query camera and its
-        keypoints, and what the step logging needs (ground truth, matches' reference
-        points, the Nerfel radius)."""
+                      matches: Any = None, nerfel_radius: float | None = None, image: bool = True) -> None:
+        """The part of ``log_scene`` that is this run's: the estimated query camera (with
+        the query image unless ``image`` is False) and its keypoints, and what the step
+        logging needs (ground truth, matches' reference points, the Nerfel radius)."""
         rr = self.rr
         self.K_query = np.asarray(query.K, np.float64)
-        self._camera("world/query_est", query, None, True, self.camera_colour)
+        self._camera("world/query_est", query, None, image, self.camera_colour)
         self.T_query_ref_gt = _check_gt(T_query_ref_gt)
         if matches is not None:
             xy_ref, xy_query = np.asarray(matches.xy_ref, np.float64), np.asarray(matches.xy_query, np.float64)
@@ -352,6 +358,25 @@ class RerunSink(_Recording):
             if not nerfel_radius > 0:
                 raise ValueError(f"nerfel_radius must be > 0 metres, got {nerfel_radius}")
             self.nerfel_radius = float(nerfel_radius)
+
+    def log_start_camera(self, T_query_ref: np.ndarray,  # [4, 4] the pose the refinement starts from
+                         image_size: Any = None) -> None:
+        """``world/query_init`` (static): the start pose, and with ``image_size`` (w, h)
+        and a query camera from ``log_scene`` its frustum.  Logged once: the first call
+        wins (the first refine stage's ``StageStart``, or a basin start logged before it
+        solves)."""
+        if "world/query_init" in self._static:
+            return
+        T_ref_query = invert_pose(np.asarray(T_query_ref, np.float64))
+        self._log_static("world/query_init", self.rr.Transform3D(translation=T_ref_query[:3, 3],
+                                                                 mat3x3=T_ref_query[:3, :3]))
+        w, h = (list(image_size) if image_size is not None else [None, None])[:2]
+        if self.K_query is not None and w is not None:
+            K = self.K_query.copy()
+            K[:2, 2] += 0.5
+            self._log_static("world/query_init/image", self.rr.Pinhole(
+                image_from_camera=K, resolution=[w, h], camera_xyz=self.rr.ViewCoordinates.RDF,
+                color=(200, 60, 200), image_plane_distance=0.15))
 
     def log_codes(self, xy_tsne: np.ndarray,  # [N, 2] t-SNE of the model's training codes
                   nearest: dict[int, int] | None = None) -> None:
@@ -398,18 +423,8 @@ class RerunSink(_Recording):
             lam = (event.config.get("joint") or event.config).get("lambda_photo") if event.config else None
             if lam is not None and np.isfinite(lam):
                 self.lambda_photo[event.stage] = float(lam)
-            if event.stage == "refine" and "world/query_init" not in self._static:  # the first: the PnP pose
-                T_ref_query = invert_pose(np.asarray(event.T_query_ref, np.float64))
-                self._log_static("world/query_init", self.rr.Transform3D(translation=T_ref_query[:3, 3],
-                                                                         mat3x3=T_ref_query[:3, :3]))
-                if self.K_query is not None:
-                    w, h = (event.info.get("image_size") or [None, None])[:2]
-                    if w is not None:
-                        K = self.K_query.copy()
-                        K[:2, 2] += 0.5
-                        self._log_static("world/query_init/image", self.rr.Pinhole(
-                            image_from_camera=K, resolution=[w, h], camera_xyz=self.rr.ViewCoordinates.RDF,
-                            color=(200, 60, 200), image_plane_distance=0.15))
+            if event.stage == "refine":  # the first: the PnP pose
+                self.log_start_camera(event.T_query_ref, event.info.get("image_size"))
         elif isinstance(event, StageEnd):
             key = (event.stage, event.nerfel)
             # the end goes at the stage's last step (step 0, with its start, when it emitted none)
@@ -745,6 +760,137 @@ class CompareSink(_Recording):
         self.main.abort()
 
 
+CONVERGED_COLOURS = {True: (40, 220, 90), False: (230, 50, 50)}
+"""A basin start's final camera: converged (green) or not (red)."""
+
+
+def basin_root(i_t: int, i_r: int, k: int) -> str:
+    """The entity subtree of start ``k`` of basin cell ``(i_t, i_r)``: ``basin/t<i_t>_r<i_r>/k<k>``."""
+    return f"basin/t{int(i_t)}_r{int(i_r)}/k{int(k)}"
+
+
+class BasinSink(_Recording):
+    """One recording of a convergence-basin grid (``nerfels basin --record``).
+
+    The shared scene (``world/points``, ``world/ref``, ``world/query_gt``, the reference
+    keypoints) and the grid's centre, the PnP pose (``world/query_pnp``, static), are
+    logged once by an owning ``RerunSink``.  Start ``k`` of cell ``(i_t, i_r)`` is a run
+    under ``basin/t<i_t>_r<i_r>/k<k>/`` (``basin_root``; ``start`` gives its observer):
+    its start camera ``world/query_init`` (the perturbed pose, logged before it solves),
+    its estimated camera ``world/query_est`` and its curves ``plots/refine/...`` (loss
+    terms, pose error, ...) on the shared ``refine_step`` timeline, every start from step
+    0, its stage log ``log``; when it ends (``finish``), ``world/query_final``: its
+    ``basin.json`` record as ``AnyValues`` (``t_err_m``, ``r_err_deg``, ``converged``,
+    ``status``, ``reason``, ``seconds``, ``t_init_m``, ``r_init_deg``) with, for a finite
+    final pose, that pose and its frustum, green when it converged, red when not
+    (``CONVERGED_COLOURS``).  ``basin/map`` (static) is the heat map of the document
+    given to ``log_map`` (``nerfels.eval.basin.basin_image``).
+
+    No patch images, no query image per start and no reprojection lines: a 5 x 5 x 3 grid
+    is 75 runs of a few hundred steps, and those would make the file gigabytes.  The
+    blueprint shows the 3D scene of every start over the stage log, then the map over
+    the translation error, rotation error and total loss of every start overlaid::
+
+        with BasinSink("basin.rrd") as sink:
+            sink.log_scene(ref, query, T_query_ref_gt=T_gt, T_query_ref_pnp=T_pnp)
+            for record in solve_starts(starts, lambda s: method_at(s).estimate(
+                    ref, query, observers=[sink.start(s)]), T_gt, config):
+                sink.finish(record)
+            sink.log_map(basin_document(...))
+    """
+
+    def __init__(self, path: str | Path, **kwargs: Any):
+        self.main = RerunSink(path, patches=False, **kwargs)
+        self.path = self.main.path
+        self.runs: dict[str, RerunSink] = {}  # basin_root -> its run's sink, in start order
+        self._scene: tuple | None = None  # (ref, query, T_query_ref_gt, nerfel_radius) for every start
+
+    def log_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
+                  T_query_ref_pnp: np.ndarray | None = None,  # [4, 4] the grid's centre
+                  matches: Any = None, nerfel_radius: float | None = None) -> None:
+        """The shared scene once (``RerunSink.log_shared_scene``) and the grid's centre
+        ``world/query_pnp``; every start's run gets ``T_query_ref_gt`` (its pose error
+        curves) and ``nerfel_radius``."""
+        self.main.log_shared_scene(ref, query, T_query_ref_gt, matches)
+        if T_query_ref_pnp is not None:
+            T_ref_query = invert_pose(np.asarray(T_query_ref_pnp, np.float64))
+            self.main._camera("world/query_pnp", query, T_ref_query, False, (240, 240, 240))
+        self._scene = (ref, query, T_query_ref_gt, nerfel_radius)
+
+    def start(self, start) -> RerunSink:
+        """The observer of one start (a ``nerfels.eval.basin.BasinStart``): a run under its
+        ``basin_root``, its start camera logged."""
+        if self._scene is None:
+            raise RuntimeError("BasinSink.start before log_scene")
+        root = basin_root(start.i_t, start.i_r, start.k)
+        if root in self.runs:
+            raise RuntimeError(f"BasinSink: start {root} logged twice")
+        ref, query, T_gt, radius = self._scene
+        sink = RerunSink(self.path, parent=self.main, root=root, patches=False,
+                         label=f"t {100 * start.t_init_m:.3g} cm, r {start.r_init_deg:.3g} deg, #{start.k}")
+        sink.log_run_scene(ref, query, T_gt, None, radius, image=False)
+        sink.log_start_camera(start.T_query_ref_init, (query.width, query.height))
+        self.runs[root] = sink
+        return sink
+
+    def finish(self, record: dict) -> None:
+        """Log a finished start's ``basin.json`` record (``nerfels.eval.basin.run_record``)
+        as its ``world/query_final`` (class docstring); its run takes no more events."""
+        rr = self.main.rr
+        sink = self.runs[basin_root(*record["cell"], record["k"])]
+        values = {k: record[k] for k in ("t_init_m", "r_init_deg", "t_err_m", "r_err_deg", "converged", "status",
+                                         "reason", "seconds") if record.get(k) is not None}
+        parts = [rr.AnyValues(**values)]
+        T = None if record.get("T_query_ref") is None else np.asarray(record["T_query_ref"], np.float64)
+        if T is not None and np.isfinite(T).all():
+            T_ref_query = invert_pose(T)
+            parts.append(rr.Transform3D(translation=T_ref_query[:3, 3], mat3x3=T_ref_query[:3, :3]))
+        sink._log_static("world/query_final", *parts)
+        if len(parts) == 2:  # a frustum only where there is a pose to place it at
+            query = self._scene[1]
+            K = np.asarray(query.K, np.float64).copy()
+            K[:2, 2] += 0.5
+            sink._log_static("world/query_final/image", rr.Pinhole(
+                image_from_camera=K, resolution=[query.width, query.height], camera_xyz=rr.ViewCoordinates.RDF,
+                color=CONVERGED_COLOURS[bool(record["converged"])], image_plane_distance=0.15))
+        sink.close()
+
+    def log_map(self, doc: dict) -> None:
+        """``basin/map`` (static, once): the heat map of ``doc`` (a ``basin_document``)."""
+        from nerfels.eval.basin import basin_image
+
+        self.main._log_static("basin/map", self.main.rr.Image(basin_image(doc)))
+
+    def blueprint(self):
+        """The layout (class docstring)."""
+        import rerun.blueprint as rrb
+
+        legend = rrb.PlotLegend(corner=rrb.Corner2D.RightTop)
+        scene = rrb.Spatial3DView(origin="/", name="scene", contents=["+ /world/**", "+ /basin/**", "- /basin/map"])
+        log = rrb.TextLogView(origin="/", name="stages", contents=["+ /basin/**"])
+        right = [rrb.Spatial2DView(origin="basin/map", name="share converged")]
+        right += [rrb.TimeSeriesView(origin="/", name=f"{title}, every start", plot_legend=legend,
+                                     contents=[f"+ /{root}/plots/refine/{sub}" for root in self.runs])
+                  for sub, title in (("pose_error/t_err_m", "t error (m)"), ("pose_error/r_err_deg", "R error (deg)"),
+                                     ("loss/total", "total loss"))
+                  if any(s._has_series(f"plots/refine/{sub}") for s in self.runs.values())]
+        return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, log, row_shares=[4, 1]),
+                                            rrb.Vertical(*right, row_shares=[3] + [2] * (len(right) - 1))),
+                             collapse_panels=False)
+
+    def close(self) -> Path:
+        """Send the blueprint (``blueprint``) and move the recording to ``path``."""
+        for sink in self.runs.values():
+            sink.close()
+        return self.main.close(layout=self.blueprint)
+
+    def abort(self) -> None:
+        """Discard the recording; ``path`` is left as it was."""
+        for sink in self.runs.values():
+            sink.abort()
+        self.main.abort()
+
+
 def replay(events, sink: RerunSink) -> int:
     """Feed recorded events (``Recorder.events``) to ``sink``; the number fed."""
     n = 0
@@ -754,5 +900,5 @@ def replay(events, sink: RerunSink) -> int:
     return n
 
 
-__all__ = ["RerunSink", "CompareSink", "RUN_COLOURS", "replay", "residual_colours", "depth_points", "timeline", "TIMELINES", "ENTITY_TREE",
+__all__ = ["RerunSink", "CompareSink", "BasinSink", "basin_root", "RUN_COLOURS", "CONVERGED_COLOURS", "replay", "residual_colours", "depth_points", "timeline", "TIMELINES", "ENTITY_TREE",
            "APPLICATION_ID", "to_uint8"]

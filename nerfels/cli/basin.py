@@ -20,10 +20,20 @@ DIR/basin.png (the share that converged per cell: final error within --converged
 metres and --converged-r degrees of the ground truth).  Ctrl-C keeps the finished
 runs (complete: false) and draws them.
 
+With --record FILE.rrd a rerun recording is written too (nerfels_viz; open it with
+`rerun FILE.rrd`): the shared scene and the PnP centre (world/query_pnp), every start's
+run under basin/t<i_t>_r<i_r>/k<k>/ (its start camera world/query_init, its estimated
+camera and curves plots/refine/... on the refine_step timeline, its stage log, and
+world/query_final: the final pose with its basin.json errors, green when it converged,
+red when not) and the heat map as the image basin/map, with a blueprint.  No patch
+images (a grid would make gigabytes); a run's seconds then include its logging.
+
 examples:
   nerfels basin out/room0 --ref frame-000010 --query frame-000014 --method planar --features gt --out runs/basin
   nerfels basin out/room0 --ref 10 --query 14 --method planar --option solver=lm --option weighting=noise \\
       --grid 5 --max-t 0.2 --max-r 10 --per-cell 3 --out runs/basin-lm
+  nerfels basin out/room0 --ref 10 --query 14 --method planar --grid 3 --per-cell 1 --out runs/basin \\
+      --record runs/basin/basin.rrd
 """
 
 
@@ -47,6 +57,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for basin.json and basin.png")
+    parser.add_argument("--record", default=None, metavar="FILE.rrd",
+                        help="also write a rerun recording of every start's run and the map (nerfels_viz)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
 
 
@@ -90,6 +102,17 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: not a folder")
+    sink_factory = None
+    if args.record is not None:
+        rrd = Path(args.record)
+        if rrd.suffix != ".rrd":
+            raise ConfigError(f"--record must name a .rrd file, got {args.record!r}")
+        if not (rrd.parent.is_dir() or rrd.parent.resolve() == out.resolve()):
+            raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")
+        # The recording sink is a plugin (nerfels_viz registers it): the core never imports it.
+        from nerfels.cli import plugin_observer
+
+        sink_factory = plugin_observer("rerun-basin")
 
     pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
     if pair.T_query_ref_gt is None:
@@ -107,6 +130,7 @@ def run(args: argparse.Namespace) -> int:
     out.mkdir(parents=True, exist_ok=True)
     runs: list[dict] = []
     complete = False
+    sink = None
 
     def write() -> dict:
         doc = basin_document(args.method, config, runs, complete, **about)
@@ -115,22 +139,37 @@ def run(args: argparse.Namespace) -> int:
 
     def solve(start):  # one method per start, built at its pose, on the matches computed once
         method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), matcher=once)
-        return method.estimate(pair.ref, pair.query)
+        return method.estimate(pair.ref, pair.query, observers=[sink.start(start)] if sink is not None else [])
 
     try:
+        if sink_factory is not None:
+            sink = sink_factory(args.record)
+            sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_pnp=T_pnp,
+                           matches=once.matches)
         bar = tqdm(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
         for record in solve_starts(bar, solve, pair.T_query_ref_gt, config):
             runs.append(record)
+            if sink is not None:
+                sink.finish(record)
             bar.set_postfix(converged=f"{sum(r['converged'] for r in runs)}/{len(runs)}")
             write()
         complete = True
     finally:
-        # Ctrl-C (or an error) keeps the finished runs: basin.json says complete: false.
-        if runs:
-            plot_basin(write(), out / BASIN_PNG)
+        # Ctrl-C (or an error) keeps the finished runs: basin.json says complete: false
+        # (and so does the recording's map; a start cut short has no query_final).
+        try:
+            if runs:
+                doc = write()
+                plot_basin(doc, out / BASIN_PNG)
+                if sink is not None:
+                    sink.log_map(doc)
+                    sink.close()
+        finally:
+            if sink is not None:
+                sink.abort()  # after close a no-op; else no run finished or writing failed: an earlier file stays
     secs = [r["seconds"] for r in runs]
     print(f"{args.method} on {pair.ref.name} -> {pair.query.name}: {sum(r['converged'] for r in runs)} of "
           f"{len(runs)} starts converged (<= {100 * config.converged_t_m:g} cm, <= {config.converged_r_deg:g} deg); "
           f"{sum(secs):.1f} s solving, {np.median(secs):.2f} s median per start\n  wrote {out / BASIN_JSON}, "
-          f"{out / BASIN_PNG}")
+          f"{out / BASIN_PNG}" + (f", {args.record}" if sink is not None else ""))
     return 0

@@ -1,0 +1,141 @@
+"""``nerfels basin --record``: the recording of a 2 x 2 grid (one start per cell) of planar
+on a tiny synthetic pair passes ``rerun rrd verify``; its entity paths are the shared
+scene, the map and one ``basin/t<i_t>_r<i_r>/k<k>/`` subtree per start and nothing else;
+each start's camera is its ``basin.json`` start pose, its final camera and final errors
+are its record's, its pose-error curve runs on ``refine_step`` and ends at the record's
+errors; the map is ``basin_image`` of ``basin.json``; a bad ``--record`` is a one-line
+error that writes nothing."""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rerun as rr
+
+from nerfels.cli import main
+from nerfels.geometry.numpy_ops import invert_pose
+
+from .helpers import tiny_sequence
+from .test_rerun_sink import read_rrd, verify
+
+ITERS = 12
+CELLS = ("t0_r0", "t0_r1", "t1_r0", "t1_r1")
+SHARED = {"/__properties", "/world", "/world/points", "/world/ref", "/world/ref/image", "/world/ref/image/keypoints",
+          "/world/query_gt", "/world/query_gt/image", "/world/query_gt/image/keypoints", "/world/query_pnp",
+          "/world/query_pnp/image", "/basin/map"}
+
+
+def static_values(path: Path) -> dict[str, dict]:
+    """{static entity path: its static row's columns (component name -> first value)}."""
+    out: dict[str, dict] = defaultdict(dict)
+    for chunk in rr.chunk.RrdReader(path).stream():
+        if chunk.is_static:
+            (row,) = chunk.to_record_batch().to_pylist()
+            out[chunk.entity_path].update({k: v[0] for k, v in row.items() if isinstance(v, list)})
+    return dict(out)
+
+
+def pose_of(columns: dict) -> np.ndarray:  # [4, 4] T_ref_cam of a static Transform3D row
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(columns["Transform3D:mat3x3"], float).reshape(3, 3).T  # rerun stores it column major
+    T[:3, 3] = columns["Transform3D:translation"]
+    return T
+
+
+@pytest.fixture(scope="module")
+def basin(tmp_path_factory):
+    seq = tiny_sequence(tmp_path_factory, "basinrec", width=160, height=120)
+    out = seq.parent / "b"
+    rc = main(["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+               "--option", f"iters={ITERS}", "--grid", "2", "--per-cell", "1", "--max-t", "0.1", "--max-r", "4",
+               "--no-progress", "--out", str(out), "--record", str(out / "basin.rrd")])
+    assert rc == 0
+    return seq, out, json.loads((out / "basin.json").read_text())
+
+
+def test_basin_recording_verifies_and_holds_one_subtree_per_start(basin):
+    _, out, doc = basin
+    rrd = out / "basin.rrd"
+    verify(rrd)
+    static, rows = read_rrd(rrd)
+    paths = static | {e for e, _ in rows}
+    runs = {e.split("/")[2] + "/" + e.split("/")[3] for e in paths if e.startswith("/basin/t")}
+    assert runs == {f"{c}/k0" for c in CELLS}  # one subtree per start of the 2 x 2 x 1 grid
+    stray = {e for e in paths - SHARED if not any(e.startswith(f"/basin/{c}/k0/") or e == f"/basin/{c}/k0"
+                                                      for c in CELLS)}
+    assert stray == set()
+    assert SHARED - {"/__properties"} <= static  # the shared scene and the map, once each
+    world = {"world", "world/query_init", "world/query_init/image", "world/query_est", "world/query_est/image",
+             "world/query_final", "world/query_final/image"}
+    for c in CELLS:
+        run = f"/basin/{c}/k0"
+        own = {e[len(run) + 1:] for e in paths if e.startswith(run + "/")}
+        # its cameras, its curves, its log: no patch images, no reprojection lines (the size of a real grid)
+        assert {e for e in own if e.startswith("world")} == world, (run, own)
+        assert all(e.startswith("plots/refine/") for e in own - world - {"log"}), (run, own)
+        assert {"world/query_init", "world/query_init/image", "world/query_est/image", "world/query_final",
+                "world/query_final/image"} <= {e[len(run) + 1:] for e in static if e.startswith(run + "/")}
+        # the start and every iteration on the shared step timeline, every start from 0
+        for e in ("world/query_est", "plots/refine/loss/total", "plots/refine/pose_error/t_err_m",
+                  "plots/refine/pose_error/r_err_deg"):
+            steps = [t for t, _ in rows[(f"{run}/{e}", "refine_step")]]
+            assert steps == list(range(ITERS + 1)), (run, e, steps)
+        assert [t for t, _ in rows[(f"{run}/log", "refine_step")]] == [0, ITERS]  # its start and end
+    # the query image once (the shared ground-truth camera), not once per start
+    images = {e for e, cols in static_values(rrd).items() if "Image:buffer" in cols}
+    assert images == {"/world/ref/image", "/world/query_gt/image", "/basin/map"}
+
+
+def test_basin_recording_holds_basin_json_starts_finals_and_errors(basin):
+    _, out, doc = basin
+    rrd = out / "basin.rrd"
+    values = static_values(rrd)
+    _, rows = read_rrd(rrd)
+    assert len(doc["runs"]) == len(CELLS)
+    np.testing.assert_allclose(pose_of(values["/world/query_pnp"]), invert_pose(np.array(doc["T_query_ref_pnp"])),
+                               atol=1e-6)  # float32 in the file
+    for record in doc["runs"]:
+        run = "/basin/t{}_r{}/k{}".format(*record["cell"], record["k"])
+        final = values[f"{run}/world/query_final"]
+        for key in ("t_init_m", "r_init_deg", "t_err_m", "r_err_deg", "converged", "status", "seconds"):
+            assert final[key] == record[key], (run, key)  # exactly basin.json's
+        np.testing.assert_allclose(pose_of(final), invert_pose(np.array(record["T_query_ref"])), atol=1e-6)
+        np.testing.assert_allclose(pose_of(values[f"{run}/world/query_init"]),
+                                   invert_pose(np.array(record["T_query_ref_init"])), atol=1e-6)
+        colour = values[f"{run}/world/query_final/image"]["Pinhole:color"]
+        assert colour == (0x28DC5AFF if record["converged"] else 0xE63232FF)  # green / red, RGBA
+        # planar returns the pose after its last step (returned="final"): the curve ends at the record
+        for key in ("t_err_m", "r_err_deg"):
+            last = rows[(f"{run}/plots/refine/pose_error/{key}", "refine_step")][-1][1]["Scalars:scalars"][0]
+            assert last == pytest.approx(record[key], rel=1e-12, abs=1e-15), (run, key)
+    assert {r["converged"] for r in doc["runs"]} == {True, False}  # both colours are checked
+
+
+def test_basin_recording_map_is_the_heat_map_of_basin_json(basin):
+    from nerfels.eval.basin import basin_image
+
+    _, out, doc = basin
+    image = static_values(out / "basin.rrd")["/basin/map"]
+    expected = basin_image(doc)  # [560, 640, 3]
+    assert (image["Image:format"]["width"], image["Image:format"]["height"]) == (640, 560)
+    np.testing.assert_array_equal(np.asarray(image["Image:buffer"], np.uint8).reshape(expected.shape), expected)
+
+
+@pytest.mark.parametrize("record,expected", [
+    ("basin.txt", "--record must name a .rrd file, got"),
+    ("missing/basin.rrd", "does not exist"),
+])
+def test_bad_record_is_a_one_line_error_and_writes_nothing(basin, tmp_path, capsys, record, expected):
+    seq, _, _ = basin
+    out = tmp_path / "b"
+    rc = main(["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+               "--grid", "1", "--per-cell", "1", "--no-progress", "--out", str(out),
+               "--record", str(tmp_path / record)])
+    assert rc == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("nerfels basin: error:") and expected in err, err
+    assert not out.exists() and not (tmp_path / record).exists()
