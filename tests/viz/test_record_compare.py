@@ -1,13 +1,11 @@
 """``nerfels record --method A --method B``: a compare recording of two methods on a tiny
 synthetic pair passes ``rerun rrd verify``, holds the shared scene once and each run's
-entities under ``runs/<method>/`` on the shared ``refine_step`` timeline (one row per
+entities under ``runs/<method>/`` (and nothing else) on the shared ``refine_step`` timeline (one row per
 emitted step, the pose error each run's own), both runs start from the same pose, and
 the blueprint puts them side by side; a repeated method is a one-line error."""
 
 from __future__ import annotations
 
-import subprocess
-import sys
 from collections import defaultdict
 from pathlib import Path
 
@@ -17,7 +15,8 @@ import rerun as rr
 
 from nerfels.cli import main
 
-RERUN_CLI = Path(sys.executable).parent / "rerun"
+from .test_rerun_sink import verify
+
 METHODS = ("planar", "colour")
 
 
@@ -52,13 +51,16 @@ def compare(tmp_path_factory):
 
 def test_compare_recording_verifies_and_holds_both_runs(compare, capsys):
     _, out = compare
-    if not RERUN_CLI.exists():
-        pytest.skip(f"the rerun CLI is not installed next to {sys.executable}")
-    proc = subprocess.run([str(RERUN_CLI), "rrd", "verify", str(out)], capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 0, proc.stdout + proc.stderr
+    verify(out)
     static, timed = entities(out)
     for shared in ("/world/points", "/world/ref/image", "/world/query_gt", "/world/ref/image/keypoints"):
         assert static.get(shared) == 1, shared
+    # every entity is the shared scene or one run's: nothing else at the top
+    paths = set(static) | {e for e, _ in timed}
+    shared = {"/__properties", "/world", "/world/points", "/world/ref", "/world/ref/image", "/world/ref/image/keypoints",
+              "/world/query_gt", "/world/query_gt/image", "/world/query_gt/image/keypoints"}
+    assert {e for e in paths - shared if not any(e.startswith(f"/runs/{m}/") for m in METHODS)} == set()
+    assert {e.split("/")[2] for e in paths if e.startswith("/runs/")} == set(METHODS)
     assert not any(e.startswith("/world/query_est") or e.startswith("/plots") for e in static)  # only per run
     for m in METHODS:
         for e in ("world/query_init", "world/query_est/image", "world/query_est/image/keypoints"):
