@@ -169,8 +169,16 @@ def test_scene_cache_is_reused_and_a_wrong_digest_is_an_error(demo, tmp_path):
 
 def test_shipped_assets_are_small_and_consistent():
     root = cli_demo.ASSETS
-    total = sum(p.stat().st_size for p in root.parent.rglob("*") if p.is_file())
-    assert total < 2 * 2**20, f"assets/ holds {total} bytes"
+    files = [p for p in root.parent.rglob("*") if p.is_file()]
+    total = sum(p.stat().st_size for p in files)
+    # issue 12: three textured models (demo, HoloLens, redkitchen), each <= 5 MB, and the
+    # demo's former cpu-mlp decoder for the benchmarks' side-by-side run
+    assert total < 12 * 2**20, f"assets/ holds {total} bytes"
+    models = [p for p in files if p.suffix == ".pt"]
+    assert {p.parent.name for p in models} >= {"demo", "hololens-000", "7scenes-redkitchen"}
+    assert all(p.stat().st_size <= 5_000_000 for p in models), [(p, p.stat().st_size) for p in models]
+    for p in models:  # every shipped model has its report beside it
+        assert p.with_suffix(".json").is_file(), p
     assets = cli_demo.load_assets()
     model = json.loads((root / "model.json").read_text())
     assert assets.synth.seed == 0 and (assets.synth.width, assets.synth.height, assets.synth.frames) == (320, 240, 60)
