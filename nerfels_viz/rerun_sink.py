@@ -233,12 +233,17 @@ class RerunSink(_Recording):
         residual_range: the fixed colour range of the residual images (colours in [0, 1]).
         patches: ask the solvers for ``PatchImages`` (``wants = {"patches"}``) and log them.
         blueprint_patches: how many patches get their own row in the blueprint.
+        batch_scalars: keep the ``Scalars`` series in memory and send each as one
+            column when the sink closes (``send_columns``): the same rows at a fraction
+            of the per-step cost (a basin's many runs in one file, ``BasinSink``); the
+            file is only published at ``close`` anyway.
     """
 
     def __init__(self, path: str | Path, *, application_id: str = APPLICATION_ID, recording_id: str | None = None,
                  max_points: int = 20000, residual_range: float = 0.25, patches: bool = True,
                  blueprint_patches: int = 6, parent: "RerunSink | None" = None, root: str = "",
-                 label: str | None = None, camera_colour: tuple[int, int, int] = (255, 140, 0)):
+                 label: str | None = None, camera_colour: tuple[int, int, int] = (255, 140, 0),
+                 batch_scalars: bool = False):
         import rerun as rr
 
         if not residual_range > 0:
@@ -277,6 +282,10 @@ class RerunSink(_Recording):
         self._stage_start: dict[tuple[str, int | None], str] = {}
         self._last_step: dict[tuple[str, int | None], int] = {}
         self.has_codes = False
+        # (recorded entity, timeline) -> (steps, values) of the series kept for close
+        # (batch_scalars); None: each value is logged as it comes
+        self._columns: dict[tuple[str, str], tuple[list[int], list[float]]] | None = {} if batch_scalars else None
+        self._time: tuple[str, int] | None = None  # (timeline, step) of the StepState being logged
         self._closed = False
         self._log_static("world", rr.ViewCoordinates.RDF)
 
@@ -407,6 +416,7 @@ class RerunSink(_Recording):
         if isinstance(event, StepState):
             key = (event.stage, event.nerfel)
             self.rec.set_time(timeline(event.stage), sequence=int(event.step))
+            self._time = (timeline(event.stage), int(event.step))
             if key in self._stage_start:  # the stage's first step: its start goes here
                 self._log("log", self.rr.TextLog(self._stage_start.pop(key), level="INFO"))
             self._last_step[key] = int(event.step)
@@ -461,7 +471,12 @@ class RerunSink(_Recording):
                 below = entity.split("/", 2)[-1]  # below plots/<stage>/
                 label = (names or {}).get(name) or SERIES_NAMES.get(below, name)
                 self._log_static(entity, self.rr.SeriesLines(names=f"{self.label}: {label}" if self.label else label))
-            self._log(entity, self.rr.Scalars(float(value)))
+            if self._columns is None:
+                self._log(entity, self.rr.Scalars(float(value)))
+            else:  # sent as one column at close (_send_columns), at this step
+                steps, vals = self._columns.setdefault((self.entity(entity), self._time[0]), ([], []))
+                steps.append(self._time[1])
+                vals.append(float(value))
 
     def _patch_images(self, prefix: str, patches: PatchImages, index: int) -> None:
         rr = self.rr
@@ -645,8 +660,10 @@ class RerunSink(_Recording):
             return self.path
         self._closed = True
         if self.parent is not None:
+            self._send_columns()
             return self.path
         try:
+            self._send_columns()
             self.rec.send_blueprint((layout or self.blueprint)(), make_active=True, make_default=True)
             self.rec.flush()
             self.rec.disconnect()  # closes the file (writes rerun's footer)
@@ -656,11 +673,20 @@ class RerunSink(_Recording):
         os.replace(self.tmp_path, self.path)
         return self.path
 
+    def _send_columns(self) -> None:
+        """Send the series kept by ``batch_scalars``, one column each."""
+        rr = self.rr
+        for (entity, tl), (steps, values) in (self._columns or {}).items():
+            self.rec.send_columns(entity, indexes=[rr.TimeColumn(tl, sequence=steps)],
+                                  columns=rr.Scalars.columns(scalars=values))
+        self._columns = None if self._columns is None else {}
+
     def abort(self) -> None:
         """Stop recording and delete the temporary file; ``path`` is left as it was."""
         if self._closed:
             return
         self._closed = True
+        self._columns = None if self._columns is None else {}  # dropped, never sent
         if self.parent is not None:
             return
         try:
@@ -826,7 +852,7 @@ class BasinSink(_Recording):
         if root in self.runs:
             raise RuntimeError(f"BasinSink: start {root} logged twice")
         ref, query, T_gt, radius = self._scene
-        sink = RerunSink(self.path, parent=self.main, root=root, patches=False,
+        sink = RerunSink(self.path, parent=self.main, root=root, patches=False, batch_scalars=True,
                          label=f"t {100 * start.t_init_m:.3g} cm, r {start.r_init_deg:.3g} deg, #{start.k}")
         sink.log_run_scene(ref, query, T_gt, None, radius, image=False)
         sink.log_start_camera(start.T_query_ref_init, (query.width, query.height))

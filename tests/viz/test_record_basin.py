@@ -4,7 +4,8 @@ scene, the map and one ``basin/t<i_t>_r<i_r>/k<k>/`` subtree per start and nothi
 each start's camera is its ``basin.json`` start pose, its final camera and final errors
 are its record's, its pose-error curve runs on ``refine_step`` and ends at the record's
 errors; the map is ``basin_image`` of ``basin.json``; a bad ``--record`` is a one-line
-error that writes nothing."""
+error that writes nothing.  The starts' series are sent as columns at close
+(``batch_scalars``): the same rows as logging each value as it comes."""
 
 from __future__ import annotations
 
@@ -20,7 +21,7 @@ from nerfels.cli import main
 from nerfels.geometry.numpy_ops import invert_pose
 
 from .helpers import tiny_sequence
-from .test_rerun_sink import read_rrd, verify
+from .test_rerun_sink import _inversion_events, read_rrd, verify
 
 ITERS = 12
 CELLS = ("t0_r0", "t0_r1", "t1_r0", "t1_r1")
@@ -139,3 +140,38 @@ def test_bad_record_is_a_one_line_error_and_writes_nothing(basin, tmp_path, caps
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("nerfels basin: error:") and expected in err, err
     assert not out.exists() and not (tmp_path / record).exists()
+
+
+def test_batched_series_hold_the_rows_logged_one_by_one(basin, tmp_path):
+    """An LM + affine-brightness planar solve and two Nerfels' inversions replayed into a
+    sink logging each value and one sending columns: every series has the same (step,
+    value) rows on each timeline."""
+    from nerfels.data.readers import open_sequence
+    from nerfels.geometry.numpy_ops import relative_pose
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.solve.events import Recorder
+    from nerfels_viz.rerun_sink import RerunSink, replay
+
+    seq = open_sequence(basin[0])
+    ref, query = seq[0], seq[1]
+    rec = Recorder()
+    method = get_method("planar", MethodContext(features="gt", options={"iters": 6, "solver": "lm",
+                                                                        "affine_brightness": True}))
+    assert method.estimate(ref, query, observers=[rec]).status == "ok"
+    events = [e for i in range(2) for e in _inversion_events(i)] + list(rec.events)
+    series = []
+    for batch in (False, True):
+        out = tmp_path / f"batch-{batch}.rrd"
+        with RerunSink(out, patches=False, batch_scalars=batch) as sink:
+            sink.log_scene(ref, query, T_query_ref_gt=relative_pose(ref.T_world_cam, query.T_world_cam))
+            replay(events, sink)
+        verify(out)
+        _, rows = read_rrd(out)
+        series.append({key: [(t, r["Scalars:scalars"]) for t, r in v] for key, v in rows.items()
+                       if "Scalars:scalars" in v[0][1]})
+    logged, batched = series
+    assert batched == logged
+    timelines = {tl for _, tl in logged}
+    assert timelines == {"refine_step", "inversion_step"}
+    for e in ("/plots/refine/solver/log10_damping", "/plots/refine/brightness/gain/0", "/plots/inversion/1/total"):
+        assert any(key[0] == e for key in logged), e
