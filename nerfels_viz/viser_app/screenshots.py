@@ -14,6 +14,12 @@ instead of solving; ``--save-history`` keeps the solve's.
 methods on the pair (one set of matches, one start; ``--compare-options`` as the tab
 takes them, e.g. ``nerfels.inversion_crop_size=32``), the lockstep slider at
 ``--compare-iteration`` (default: the middle), into ``OUT/viser-compare.png``.
+
+``--basin`` photographs the Basin tab instead: the pair's basin mapped with the method
+and ``--options`` of the controls over ``--basin-grid`` sizes per axis up to
+``--basin-max-t`` metres and ``--basin-max-r`` degrees, ``--basin-per-cell`` starts
+each, then start 0 of cell ``--basin-cell I_T,I_R`` (default: the largest of both)
+replayed at its last step, into ``OUT/viser-basin.png``.
 """
 
 from __future__ import annotations
@@ -45,6 +51,12 @@ def main(argv=None) -> int:
     p.add_argument("--compare", default=None, metavar="M1,M2,...", help="photograph a compare of these methods")
     p.add_argument("--compare-options", default="", help="the Compare tab's options (METHOD.KEY=VALUE for one)")
     p.add_argument("--compare-iteration", type=int, default=None, help="the compare slider's iteration")
+    p.add_argument("--basin", action="store_true", help="photograph the Basin tab after mapping the pair's basin")
+    p.add_argument("--basin-grid", type=int, default=5, help="the Basin tab's sizes per axis")
+    p.add_argument("--basin-max-t", type=float, default=0.2, help="its largest translation (m)")
+    p.add_argument("--basin-max-r", type=float, default=10.0, help="its largest rotation (deg)")
+    p.add_argument("--basin-per-cell", type=int, default=1, help="its starts per cell")
+    p.add_argument("--basin-cell", default=None, metavar="I_T,I_R", help="the cell whose start 0 is replayed")
     a = p.parse_args(argv)  # the app sets its threads (one: the default)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -57,6 +69,8 @@ def main(argv=None) -> int:
     try:
         if a.compare:
             return compare_shot(app, a.compare.split(","), a.compare_options, a.compare_iteration, out, w, h, a.wait)
+        if a.basin:
+            return basin_shot(app, a, out, w, h)
         if a.history is None:
             t0 = time.perf_counter()
             worker = app.run()
@@ -121,6 +135,40 @@ def compare_shot(app, methods: list[str], options: str, iteration: int | None, o
         time.sleep(0.5)
         b.screenshot(out / "viser-compare.png")
     print(f"wrote {out / 'viser-compare.png'}")
+    return 0
+
+
+def basin_shot(app, a: argparse.Namespace, out: Path, w: int, h: int) -> int:
+    """Map the shown pair's basin in ``app``'s Basin tab, replay one start and photograph
+    the tab (module docstring)."""
+    from selenium.webdriver.common.by import By
+
+    from nerfels_viz.viser_app.browser import DISMISS_TOASTS, Browser
+    from nerfels_viz.viser_app.panels.basin import BasinPanel
+
+    panel = next(p for p in app.panels if isinstance(p, BasinPanel))
+    g = app.gui
+    g["basin_grid"].value, g["basin_max_t"].value = a.basin_grid, a.basin_max_t
+    g["basin_max_r"].value, g["basin_per_cell"].value = a.basin_max_r, a.basin_per_cell
+    t0 = time.perf_counter()
+    panel.start()  # the tab's fields, the controls' method and options, as its button does
+    panel.wait()
+    print(f"mapped in {time.perf_counter() - t0:.1f} s: {g['basin_status'].content}")
+    if len(panel.runs) != a.basin_grid ** 2 * a.basin_per_cell:
+        raise SystemExit(f"the basin did not finish: {g['basin_status'].content}")
+    i_t, i_r = ((a.basin_grid - 1,) * 2 if a.basin_cell is None else (int(v) for v in a.basin_cell.split(",")))
+    panel.replay(i_t, i_r, 0)
+    app.show_step(len(app.timeline) - 1)
+    print(g["status"].content)
+    with Browser(w, h) as b:
+        b.open(app.url)
+        b.wait_for_text(["Run", "Basin"], timeout=60)
+        b.driver.find_elements(By.XPATH, "//*[@role='tab'][normalize-space()='Basin']")[0].click()
+        time.sleep(a.wait)
+        b.script(DISMISS_TOASTS)
+        time.sleep(0.5)
+        b.screenshot(out / "viser-basin.png")
+    print(f"wrote {out / 'viser-basin.png'}")
     return 0
 
 
