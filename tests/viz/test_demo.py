@@ -29,7 +29,7 @@ from .test_rerun_sink import read_rrd, verify
 ERR_LINE = re.compile(r"^\s+(initial \(PnP\)|final)\s+t_err (\S+) m\s+r_err (\S+) deg$", re.M)
 
 
-DOCUMENTED = {"initial (PnP)": (0.0113, 0.181), "final": (0.0075, 0.200)}
+DOCUMENTED = {"initial (PnP)": (0.0113, 0.181), "final": (0.0063, 0.085)}
 """(t_err m, r_err deg) as README.md and assets/README.md quote them, at the printed precision."""
 
 
@@ -51,7 +51,8 @@ def demo(tmp_path_factory):
 def test_demo_prints_the_documented_errors(demo):
     """The printed errors are the documented ones, to the last printed digit, on any x86-64
     machine with the default one thread (measured 0.011312 m / 0.180617 deg PnP and
-    0.007454 m / 0.200413 deg final with the pinned numerics)."""
+    0.006277 m / 0.085497 deg final with the pinned numerics and the textured decoder of
+    issue 12; the cpu-mlp decoder it replaced gave 0.007454 m / 0.200413 deg)."""
     _, text, summary = demo
     assert "note: torch or numpy was loaded" not in text  # the pin came first
     printed = {m.group(1): (m.group(2), m.group(3)) for m in ERR_LINE.finditer(text)}
