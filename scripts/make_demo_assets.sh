@@ -3,11 +3,12 @@
 # each file is and how the demo pair was chosen).
 #
 #   1. the scene: the seed-0 synthetic room, 60 frames at 320x240 (~5 s);
-#   2. the model: SIFT-mined, `cpu` preset, 6 minutes on one torch thread -- the
-#      synthetic run of scripts/results_train.sh, which made the shipped model.  It is
-#      taken from MODEL_DIR (default runs/train/synth-cpu) when that exists, else (or
-#      with RETRAIN=1) trained again here; training stops on time, so a retrained model
-#      is a similar one, not the same bytes;
+#   2. the model: SIFT-mined, `textured` preset, 25 minutes on one torch thread -- the
+#      demo run of scripts/make_textured_models.sh, which made the shipped model (the
+#      `cpu-mlp` model it replaced, 6 minutes of `cpu`, is kept as model-cpu-mlp.pt).  It
+#      is taken from MODEL_DIR (default runs/tex/demo) when that exists, else (or with
+#      RETRAIN=1) trained again here; training stops on time, so a retrained model is a
+#      similar one, not the same bytes;
 #   3. a check that the model belongs to the regenerated scene: re-mine the scene and
 #      validate on the held-out crops that model.json lists -- the PSNR must equal
 #      model.json's (it did to the last digit: 21.0862 dB);
@@ -19,7 +20,7 @@
 # Timings are wall-clock on whatever else the machine runs: record `uptime` beside them.
 set -euo pipefail
 WORK=${1:-runs/demo-assets}
-MODEL_DIR=${MODEL_DIR:-runs/train/synth-cpu}
+MODEL_DIR=${MODEL_DIR:-runs/tex/demo}
 NERFELS=${NERFELS:-.venv/bin/nerfels}
 PY=${PY:-.venv/bin/python}
 ASSETS=assets/demo
@@ -33,8 +34,8 @@ uptime
 if [ "${RETRAIN:-0}" = 1 ] || [ ! -f "$MODEL_DIR/model.pt" ]; then
   MODEL_DIR="$WORK/model"
   "$NERFELS" mine "$WORK/scene" --out "$WORK/synth" --quiet
-  "$NERFELS" train "$WORK/scene" --mined "$WORK/synth.npz" --out "$MODEL_DIR/model.pt" --preset cpu \
-    --minutes 6 --val-minutes 2 --val-crops 48 --final-val-crops 256 --threads 1 --quiet
+  "$NERFELS" train "$WORK/scene" --mined "$WORK/synth.npz" --out "$MODEL_DIR/model.pt" --preset textured \
+    --minutes 25 --val-minutes 2 --val-crops 48 --final-val-crops 256 --threads 1 --quiet
 fi
 cp "$MODEL_DIR/model.pt" "$MODEL_DIR/model.json" "$MODEL_DIR/model.tsne.npy" "$ASSETS/"
 
@@ -53,7 +54,7 @@ report = json.loads(model_path.with_suffix(".json").read_text())
 mined, _ = mine_dataset(scene, check, MiningConfig(features="sift"), progress=False)
 model = load_model(model_path)
 rows = np.asarray(report["validation"]["per_crop"]["row"])
-rep = validate(model.decoder, model.codes, mined, model.render_config, background=model.config.background, rows=rows)
+rep = validate(model.decoder, model.latents, mined, model.render_config, background=model.config.background, rows=rows)
 print(f"validation on the regenerated scene: {rep.val_psnr:.4f} dB (model.json: {report['val_psnr']:.4f} dB), "
       f"planar {rep.planar.psnr_masked:.4f} dB (model.json: {report['validation']['planar']['psnr_masked']:.4f} dB)")
 if abs(rep.val_psnr - report["val_psnr"]) > 1e-6:
