@@ -699,7 +699,28 @@ RUN_COLOURS = ((255, 140, 0), (200, 60, 200), (0, 190, 190), (230, 50, 50), (120
 """The estimated query camera's colour of each run of a ``CompareSink``, in order."""
 
 
-class CompareSink(_Recording):
+class _MultiRunRecording(_Recording):
+    """A recording of several runs: ``main`` (the owning ``RerunSink``, shared scene) and
+    ``runs`` (one sink per run under its own entity root); the subclass's ``blueprint``
+    property lays them out."""
+
+    main: RerunSink
+    runs: dict[str, RerunSink]
+
+    def close(self) -> Path:
+        """Send the blueprint (``blueprint``) and move the recording to ``path``."""
+        for sink in self.runs.values():
+            sink.close()
+        return self.main.close(layout=self.blueprint)
+
+    def abort(self) -> None:
+        """Discard the recording; ``path`` is left as it was."""
+        for sink in self.runs.values():
+            sink.abort()
+        self.main.abort()
+
+
+class CompareSink(_MultiRunRecording):
     """One recording of several runs of one pair, side by side.
 
     The shared scene (``world/points``, ``world/ref``, ``world/query_gt``, the reference
@@ -773,18 +794,6 @@ class CompareSink(_Recording):
                 columns.append(rrb.Vertical(*parts, name=n))
         return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=False)
 
-    def close(self) -> Path:
-        """Send the blueprint (``blueprint``) and move the recording to ``path``."""
-        for sink in self.runs.values():
-            sink.close()
-        return self.main.close(layout=self.blueprint)
-
-    def abort(self) -> None:
-        """Discard the recording; ``path`` is left as it was."""
-        for sink in self.runs.values():
-            sink.abort()
-        self.main.abort()
-
 
 CONVERGED_COLOURS = {True: (40, 220, 90), False: (230, 50, 50)}
 """A basin start's final camera: converged (green) or not (red)."""
@@ -795,7 +804,7 @@ def basin_root(i_t: int, i_r: int, k: int) -> str:
     return f"basin/t{int(i_t)}_r{int(i_r)}/k{int(k)}"
 
 
-class BasinSink(_Recording):
+class BasinSink(_MultiRunRecording):
     """One recording of a convergence-basin grid (``nerfels basin --record``).
 
     The shared scene (``world/points``, ``world/ref``, ``world/query_gt``, the reference
@@ -903,18 +912,6 @@ class BasinSink(_Recording):
         return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, log, row_shares=[4, 1]),
                                             rrb.Vertical(*right, row_shares=[3] + [2] * (len(right) - 1))),
                              collapse_panels=False)
-
-    def close(self) -> Path:
-        """Send the blueprint (``blueprint``) and move the recording to ``path``."""
-        for sink in self.runs.values():
-            sink.close()
-        return self.main.close(layout=self.blueprint)
-
-    def abort(self) -> None:
-        """Discard the recording; ``path`` is left as it was."""
-        for sink in self.runs.values():
-            sink.abort()
-        self.main.abort()
 
 
 def replay(events, sink: RerunSink) -> int:

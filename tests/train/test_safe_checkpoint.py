@@ -20,6 +20,7 @@ from nerfels.train.checkpoint import safe_torch_load
 from .conftest import tiny_config
 
 DEMO_MODEL = Path(__file__).resolve().parents[2] / "assets" / "demo" / "model.pt"
+OLD_DEMO_MODEL = DEMO_MODEL.with_name("model-cpu-mlp.pt")  # the demo's cpu-mlp decoder, saved in the old layout
 
 
 @pytest.fixture(scope="module")
@@ -76,14 +77,18 @@ def test_files_with_numpy_arrays_still_load_and_resume_exactly(trained, tiny_min
     assert all(torch.equal(a, s["exp_avg"]) for a, s in zip(moments, trained.optimizer.state_dict()["state"].values()))
 
 
-def test_the_shipped_demo_model_loads():
-    assert "numpy.ndarray" in torch.serialization.get_unsafe_globals_in_checkpoint(DEMO_MODEL)  # the old layout
-    model = load_model(DEMO_MODEL)
+@pytest.mark.parametrize("path", [OLD_DEMO_MODEL, DEMO_MODEL], ids=["old-layout", "textured"])
+def test_the_shipped_demo_models_load(path):
+    unsafe = torch.serialization.get_unsafe_globals_in_checkpoint(path)
+    # the old layout stored T_world_nerfel as an ndarray (an allow-listed global); new files need none
+    assert unsafe == [] if path == DEMO_MODEL else "numpy.ndarray" in unsafe
+    model = load_model(path)
     T = model.T_world_nerfel.numpy()
     assert model.n_nerfels == 256 and T.shape == (256, 4, 4) and T.dtype == np.float64
     R = T[:, :3, :3]
     np.testing.assert_allclose(R.transpose(0, 2, 1) @ R, np.broadcast_to(np.eye(3), R.shape), atol=1e-9)
     np.testing.assert_array_equal(T[:, 3], np.broadcast_to([0.0, 0.0, 0.0, 1.0], (256, 4)))
+    assert (model.textures is None) == (path == OLD_DEMO_MODEL)
 
 
 def _one_line_error(path, match: str, load=load_model) -> str:

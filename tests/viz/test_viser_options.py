@@ -16,16 +16,14 @@ from nerfels.errors import ConfigError
 from nerfels.methods import MethodContext, get_method
 from nerfels_viz.viser_app import ViewerApp
 
+from tests.viz.helpers import tiny_sequence
+
 W, H = 96, 72
 
 
 @pytest.fixture(scope="module")
 def seq_path(tmp_path_factory):
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-
-    root = tmp_path_factory.mktemp("viser-options") / "seq"
-    write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
-    return root
+    return tiny_sequence(tmp_path_factory, "viser-options", frames=3, width=W, height=H)
 
 
 def _run(app):

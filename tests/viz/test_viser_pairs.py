@@ -20,16 +20,14 @@ from nerfels_viz.viser_app.panels.pairs import NO_PAIR, PairsPanel, pair_label
 from nerfels_viz.viser_app.scene import viser_to_pose
 from nerfels_viz.viser_app.trajectory import MAX_POINTS, ROOT, trajectory_points
 
+from tests.viz.helpers import tiny_sequence
+
 W, H = 96, 72
 
 
 @pytest.fixture(scope="module")
 def seq_path(tmp_path_factory):
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-
-    root = tmp_path_factory.mktemp("viser-pairs") / "seq"
-    write_synthetic_sequence(root, SynthConfig(frames=5, width=W, height=H), progress=False)
-    return root
+    return tiny_sequence(tmp_path_factory, "viser-pairs", frames=5, width=W, height=H)
 
 
 def _panel(app) -> PairsPanel:
