@@ -48,17 +48,24 @@ def bin_of(angle_deg: float) -> int:
     return len(BINS) - 1
 
 
-def held_out_pairs(mined, per_bin: int, seed: int = 0) -> list[tuple[int, int, float]]:
-    """Ordered pairs ``(A, B, angle)`` of distinct held-out crops of one Nerfel, at most
-    ``per_bin`` per baseline bin (a seeded draw), sorted by angle."""
+def held_out_pairs(mined, per_bin: int, seed: int = 0, targets: str = "held-out") -> list[tuple[int, int, float]]:
+    """Ordered pairs ``(A, B, angle)`` of distinct crops of one Nerfel, ``A`` held out and
+    ``B`` held out too (``targets="held-out"``, the metric) or any crop of that Nerfel
+    (``"any"``: training views as targets too, which the cone split needs for baselines
+    past 20 degrees; the decoder has seen those pixels in training), at most ``per_bin``
+    per baseline bin (a seeded draw), sorted by angle."""
+    if targets not in ("held-out", "any"):
+        raise ValueError(f"targets must be 'held-out' or 'any', got {targets!r}")
     val = np.flatnonzero(np.asarray(mined.is_val))
     dirs = view_directions(mined.T_nerfel_cam)
     by_bin: list[list[tuple[int, int, float]]] = [[] for _ in BINS]
     nerfel = np.asarray(mined.nerfel_index)
+    every = np.arange(len(nerfel))
     for n in np.unique(nerfel[val]):
         rows = val[nerfel[val] == n]
+        dsts = rows if targets == "held-out" else every[nerfel == n]
         for a in rows:
-            for b in rows:
+            for b in dsts:
                 if a != b:
                     ang = math.degrees(math.acos(float(np.clip(dirs[a] @ dirs[b], -1.0, 1.0))))
                     by_bin[bin_of(ang)].append((int(a), int(b), ang))
@@ -150,10 +157,12 @@ class CrossViewReport:
 
 
 def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, seed: int = 0,
-                    progress: bool = False, keep_images: bool = False) -> tuple[CrossViewReport, list]:
+                    progress: bool = False, keep_images: bool = False,
+                    targets: str = "held-out") -> tuple[CrossViewReport, list]:
     """The module docstring's metric for ``model`` (a ``NerfelModel``) on ``mined``'s held-out
-    crops.  Returns the report and, with ``keep_images``, per pair ``(observed, nerfel,
-    planar, splat, mask)`` images for strips (else an empty list)."""
+    crops (``targets``: see ``held_out_pairs``).  Returns the report and, with
+    ``keep_images``, per pair ``(observed, nerfel, planar, splat, mask)`` images for
+    strips (else an empty list)."""
     import time
 
     from tqdm import tqdm
@@ -165,7 +174,7 @@ def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, s
     inv_cfg = inversion or InversionConfig.preset("depth", crop_size=mined.crop_size)
     b = float(model.config.background)
     S = mined.crop_size
-    pairs = held_out_pairs(mined, per_bin, seed)
+    pairs = held_out_pairs(mined, per_bin, seed, targets)
     sq = {k: np.zeros(len(BINS)) for k in ("nerfel", "planar", "splat")}
     npx = np.zeros(len(BINS))
     n = [0] * len(BINS)

@@ -189,3 +189,17 @@ def test_cross_view_report_bins_and_pairs(trained_textured, tiny_mined):
     rows = [p for p in d["pairs"] if bin_of(p["angle_deg"]) == i]
     mse = sum(p["planar_mse"] * p["n_masked"] for p in rows) / sum(p["n_masked"] for p in rows)
     assert d["planar"][i] == pytest.approx(psnr_from_mse(mse), rel=1e-9)
+
+
+def test_cross_view_pairs_with_any_target_reach_training_views(tiny_mined):
+    from nerfels.eval.crossview import BINS, bin_of, held_out_pairs
+
+    held = held_out_pairs(tiny_mined, per_bin=1000)
+    anyp = held_out_pairs(tiny_mined, per_bin=1000, targets="any")
+    assert set(held) <= set(anyp)
+    assert all(tiny_mined.is_val[a] and tiny_mined.nerfel_index[a] == tiny_mined.nerfel_index[b] for a, b, _ in anyp)
+    assert any(not tiny_mined.is_val[b] for _, b, _ in anyp)
+    few = held_out_pairs(tiny_mined, per_bin=2, targets="any")
+    assert np.bincount([bin_of(p[2]) for p in few], minlength=len(BINS)).max() <= 2
+    with pytest.raises(ValueError, match="targets"):
+        held_out_pairs(tiny_mined, per_bin=2, targets="train")
