@@ -70,15 +70,28 @@ def test_page_renders_the_scene_and_the_controls(app, browser_tools, tmp_path):
         assert b.script("return arguments[0] + arguments[1];", 40, 2) == 42  # arguments pass through
         with pytest.raises(TimeoutError, match=r"lacks \['no such text 91'\] after 0.5 s"):
             b.wait_for_text(["Run", "no such text 91"], timeout=0.5)
-        time.sleep(3.0)  # let the scene's messages arrive and the software renderer draw
-        shown = b.screenshot(tmp_path / "shown.png")
+        # let the scene's messages arrive and the software renderer draw: on a loaded
+        # machine 3 s was not always enough, so wait until the 3D view has settled
+        shown, prev = None, -1
+        for k in range(8):
+            time.sleep(3.0 if k == 0 else 1.5)
+            shown = b.screenshot(tmp_path / "shown.png")
+            n = _distinct(_canvas_region(shown)[1])
+            if n == prev:
+                break
+            prev = n
+        trajectories = [p.trajectory for p in app.panels if getattr(p, "trajectory", None) is not None]
         with app.server.atomic():
             for h in app.nodes.values():
                 h.visible = False
+            for t in trajectories:  # the first screen's frustums and points are scene nodes too
+                t.set_visible(False)
         time.sleep(2.0)
         hidden = b.screenshot(tmp_path / "hidden.png")
         for name in ("/world/points", "/world/ref", "/world/query_gt"):
             app.nodes[name].visible = True
+        for t in trajectories:
+            t.set_visible(True)
     img, view = _canvas_region(shown)
     _, view_hidden = _canvas_region(hidden)
     assert img.shape[1] == WINDOW[0]
