@@ -80,37 +80,28 @@ def held_out_pairs(mined, per_bin: int, seed: int = 0, targets: str = "held-out"
 
 def crop_of(mined, row: int):
     """The ``ReferenceCrop`` of mined crop ``row`` (the Nerfel origin as the sphere centre)."""
-    from nerfels.render.crops import classify_pixels, crop_camera
-    from nerfels.solve.inversion import ReferenceCrop
+    from nerfels.solve.inversion import crop_from_arrays
 
-    S, r = mined.crop_size, float(mined.radius)
-    cam = crop_camera(np.asarray(mined.K_crop[row], np.float64), S)
-    _, d = cam.rays(cam.pixel_grid().reshape(-1, 2), normalize=False)  # [S*S, 3] z = 1
-    c = torch.as_tensor(np.linalg.inv(np.asarray(mined.T_nerfel_cam[row], np.float64))[:3, 3])
-    dep = torch.as_tensor(np.asarray(mined.depth[row], np.float32))
-    mask = torch.as_tensor(np.asarray(mined.mask[row], bool))
-    classes = classify_pixels((-c).expand_as(d), d, dep.reshape(-1), mask.reshape(-1), r).reshape(S, S)
-    return ReferenceCrop(rgb=torch.as_tensor(np.asarray(mined.rgb[row], np.float32) / 255.0), depth=dep, mask=mask,
-                         classes=classes, rays_d=d, center_cam=c, K_crop=np.asarray(mined.K_crop[row], np.float64).copy(),
-                         radius=r)
+    center = np.linalg.inv(np.asarray(mined.T_nerfel_cam[row], np.float64))[:3, 3]
+    return crop_from_arrays(mined.rgb[row], mined.depth[row], mined.mask[row], mined.K_crop[row], center,
+                            float(mined.radius))
 
 
 def splat_prediction(mined, ref_row: int, dst_row: int, background: float) -> np.ndarray:
     """``[S, S, 3]`` crop ``ref_row``'s in-sphere pixels splatted into crop ``dst_row``
     (exact depth, the ``simulated`` renderer's blending), ``background`` where uncovered."""
+    from nerfels.render.crops import crop_surface_points
     from nerfels.solve.splat import SplatConfig, splat_reference
 
     S = mined.crop_size
     cfg = SplatConfig(**SPLAT)
-    m = np.asarray(mined.mask[ref_row], bool) & (np.asarray(mined.depth[ref_row]) > 0)
+    pts, m = crop_surface_points(mined.depth[ref_row], mined.mask[ref_row], mined.K_crop[ref_row])
     out = np.full((S, S, 3), background, np.float64)
     if not m.any():
         return out
-    v, u = np.nonzero(m)
-    z = np.asarray(mined.depth[ref_row], np.float64)[m]
+    z = pts[:, 2]
     fa = np.asarray(mined.K_crop[ref_row], np.float64)
     fb = np.asarray(mined.K_crop[dst_row], np.float64)
-    pts = np.stack([(u - fa[2]) / fa[0] * z, (v - fa[3]) / fa[1] * z, z], -1)
     T_b_a = np.linalg.inv(np.asarray(mined.T_nerfel_cam[dst_row], np.float64)) @ np.asarray(mined.T_nerfel_cam[ref_row], np.float64)
     pb = pts @ T_b_a[:3, :3].T + T_b_a[:3, 3]
     ok = pb[:, 2] > 1e-6

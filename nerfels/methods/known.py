@@ -164,7 +164,8 @@ class KnownNerfelsMethod(NerfelsMethod):
         rows, anchor_px = select_known_nerfels(vis, st.pnp.T_query_ref, query.width, query.height, query.K, anchors,
                                                ref.width, ref.height, r, self.selection)
         chosen = vis.subset(rows)
-        codes = [model.latents[int(i)] for i in chosen.index]
+        latents = model.latents  # codes with their textures, built once
+        codes = [latents[int(i)] for i in chosen.index]
         poses = [torch.from_numpy(T.copy()) for T in chosen.T_ref_nerfel]
         cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
         t1 = time.perf_counter()

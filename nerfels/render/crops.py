@@ -110,6 +110,20 @@ def crop_pixel_centres(size: int) -> np.ndarray:
     return np.stack([u, v], -1)
 
 
+def crop_surface_points(depth: np.ndarray,  # [S, S] z-depth (0 = invalid)
+                        mask: np.ndarray,  # [S, S] bool, depth inside the sphere
+                        K_crop: np.ndarray,  # [4] (fx, fy, cx, cy)
+                        ) -> tuple[np.ndarray, np.ndarray]:
+    """The crop's in-sphere surface points ``[n, 3]`` (float64, crop camera frame,
+    row-major, ``geometry.depth.depth_to_points``) and which pixels they are ``[S, S]``."""
+    from nerfels.geometry.depth import depth_to_points
+
+    d = torch.as_tensor(np.asarray(depth, np.float64))
+    pts, valid = depth_to_points(d, crop_camera(K_crop, d.shape[-1]))
+    m = np.asarray(mask, bool) & valid.numpy()
+    return pts.numpy()[m], m
+
+
 def crop_to_frame_pixels(
     K_crop: np.ndarray,  # [M, 4]
     camera: PinholeCamera,

@@ -67,19 +67,36 @@ class TextureLookup:
         return top * (1 - fv) + bottom * fv
 
 
+def split_table(latents: Tensor,  # [..., d_c + 3 R^2]
+                code_dim: int) -> tuple[Tensor, Tensor]:
+    """Codes ``[..., d_c]`` and textures ``[n, R, R, 3]`` (one per leading index, flattened)
+    of latents, ``R`` read off their length."""
+    R = texture_side(latents.shape[-1] - code_dim)
+    return latents[..., :code_dim], latents[..., code_dim:].reshape(-1, R, R, 3)
+
+
+def join_latents(codes: Tensor,  # [..., d_c]
+                 textures: Tensor | None,  # [..., R, R, 3] (one per code) or None
+                 ) -> Tensor:
+    """The renderer's per-Nerfel input, the inverse of ``split_table``: ``codes``, or
+    ``[codes, vec(textures)]`` ``[..., d_c + 3 R^2]``."""
+    if textures is None:
+        return codes
+    return torch.cat([codes, textures.reshape(*codes.shape[:-1], -1).to(codes.dtype)], -1)
+
+
 def split_latent(latent: Tensor,  # [..., d_c + 3 R^2], leading shape broadcastable to x's
                  code_dim: int, x: Tensor,  # [..., 3]
                  ) -> tuple[Tensor, TextureLookup]:
     """Codes ``[..., d_c]`` and the lookup of the textures carried by ``latent`` (one per
     leading index of ``latent``, broadcast over ``x``'s leading shape)."""
-    R = texture_side(latent.shape[-1] - code_dim)
+    code, table = split_table(latent, code_dim)
     lead = latent.shape[:-1]
-    table = latent[..., code_dim:].reshape(-1, R, R, 3)
     index = torch.arange(table.shape[0], device=latent.device).reshape(lead) if lead else \
         torch.zeros((), dtype=torch.long, device=latent.device)
     while index.dim() < x.dim() - 1:  # align trailing dims as broadcasting does
         index = index[None]
-    return latent[..., :code_dim], TextureLookup(table=table, index=index)
+    return code, TextureLookup(table=table, index=index)
 
 
 def splat_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y)
@@ -123,4 +140,4 @@ def residual_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y) of observ
     return torch.where(tot[..., None] > min_weight, acc / tot.clamp_min(min_weight)[..., None], torch.zeros_like(acc))
 
 
-__all__ = ["TextureLookup", "texture_side", "split_latent", "splat_texture", "logit", "residual_texture"]
+__all__ = ["TextureLookup", "texture_side", "split_table", "join_latents", "split_latent", "splat_texture", "logit", "residual_texture"]

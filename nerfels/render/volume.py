@@ -46,7 +46,7 @@ from nerfels._config import Config
 from nerfels.errors import ConfigError
 from nerfels.geometry.se3 import rotate_vectors, transform_points
 from nerfels.render.decoder import RadianceField
-from nerfels.render.texture import TextureLookup, texture_side
+from nerfels.render.texture import TextureLookup, split_table
 from nerfels.render.sampling import bin_edges, intersect_sphere, sample_intervals, sample_pdf, stratified_samples
 
 
@@ -168,9 +168,8 @@ def pair_codes(decoder: RadianceField, codes: Tensor,  # [K, d_c] codes, or [K, 
     cfg = getattr(decoder, "config", None)
     code_dim = getattr(cfg, "code_dim", None)
     if getattr(cfg, "texture_res", 0) and codes.shape[-1] > code_dim:
-        R = texture_side(codes.shape[-1] - code_dim)
-        table = codes[:, code_dim:].reshape(codes.shape[0], R, R, 3)
-        return codes[:, :code_dim][nerfel_index], TextureLookup(table=table, index=nerfel_index[:, None])
+        code_table, table = split_table(codes, code_dim)
+        return code_table[nerfel_index], TextureLookup(table=table, index=nerfel_index[:, None])
     return codes[nerfel_index], None
 
 
@@ -293,25 +292,21 @@ def render_rays(decoder: RadianceField,
     check_rays(rays_o, rays_d)
     batch_shape = rays_o.shape[:-1]
     o, d = rays_o.reshape(-1, 3), rays_d.reshape(-1, 3)
-    if code_index is not None:
+    near, far, hit = intersect_sphere(o, d, config.radius)
+    ray_index = torch.nonzero(hit, as_tuple=True)[0]
+    if code_index is not None:  # a table, one row per ray
         if code.dim() != 2 or code_index.shape != batch_shape:
             raise ValueError(f"with code_index, code must be a table [K, d_c] and code_index the rays' batch shape "
                              f"{tuple(batch_shape)}, got {tuple(code.shape)} and {tuple(code_index.shape)}")
-        per_ray = None
-    elif code.dim() == 1:
-        per_ray = False
-    elif code.shape[:-1] == batch_shape:
-        per_ray = True
+        nerfel_index = code_index.reshape(-1)[ray_index]
+    elif code.dim() == 1:  # one code for every ray
+        nerfel_index = torch.zeros_like(ray_index)
+    elif code.shape[:-1] == batch_shape:  # a code per ray
+        nerfel_index = ray_index
     else:
         raise ValueError(f"code must be [d_c] or [..., d_c] matching the rays' batch shape {tuple(batch_shape)}, "
                          f"got {tuple(code.shape)}")
-    near, far, hit = intersect_sphere(o, d, config.radius)
-    ray_index = torch.nonzero(hit, as_tuple=True)[0]
     codes = code.reshape(-1, code.shape[-1])
-    if per_ray is None:
-        nerfel_index = code_index.reshape(-1)[ray_index]
-    else:
-        nerfel_index = ray_index if per_ray else torch.zeros_like(ray_index)
     pair_code, texture = pair_codes(decoder, codes, nerfel_index)
     pairs = RayPairs(ray_index=ray_index, nerfel_index=nerfel_index, o=o[ray_index], d=d[ray_index],
                      near=near[ray_index], far=far[ray_index], code=pair_code, texture=texture)

@@ -84,6 +84,7 @@ from nerfels.render import RenderConfig, render_rays
 from nerfels.render.canonical import canonical_rotation
 from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_camera, extract_crops
 from nerfels.render.decoder import RadianceField, init_codes
+from nerfels.render.texture import join_latents
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
 from nerfels.solve.optim import Adam
 
@@ -272,16 +273,28 @@ def reference_crop(rgb: np.ndarray,  # [H, W, 3] uint8
     if not crops.ok[0]:
         raise ValueError(f"the sphere of radius {radius} m around the keypoint at depth {z:.3f} m is not entirely "
                          f"in front of the camera: no crop")
-    S = int(size)
-    cam = crop_camera(crops.K_crop[0], S)
+    return crop_from_arrays(crops.rgb[0], crops.depth[0], crops.mask[0], crops.K_crop[0], center, radius)
+
+
+def crop_from_arrays(rgb: np.ndarray,  # [S, S, 3] uint8
+                     depth: np.ndarray,  # [S, S] float32 camera z-depth (0 = invalid)
+                     mask: np.ndarray,  # [S, S] bool, depth inside the sphere
+                     K_crop: np.ndarray,  # [4] (fx, fy, cx, cy)
+                     center_cam: np.ndarray,  # [3] the sphere centre in the camera frame
+                     radius: float) -> ReferenceCrop:
+    """The ``ReferenceCrop`` of an already cut crop (``reference_crop``'s, or a mined one:
+    ``nerfels.eval.crossview.crop_of``): its rays and pixel classes."""
+    S = int(np.asarray(rgb).shape[0])
+    cam = crop_camera(np.asarray(K_crop, np.float64), S)
     uv = cam.pixel_grid().reshape(-1, 2)  # [S*S, 2] row-major
     _, d = cam.rays(uv, normalize=False)  # [S*S, 3] camera frame, z = 1
-    c = torch.as_tensor(center)
-    dep = torch.as_tensor(crops.depth[0])
-    mask = torch.as_tensor(crops.mask[0])
-    classes = classify_pixels((-c).expand_as(d), d, dep.reshape(-1), mask.reshape(-1), radius).reshape(S, S)
-    return ReferenceCrop(rgb=torch.as_tensor(crops.rgb[0].astype(np.float32) / 255.0), depth=dep, mask=mask,
-                         classes=classes, rays_d=d, center_cam=c, K_crop=crops.K_crop[0].copy(), radius=float(radius))
+    c = torch.as_tensor(np.asarray(center_cam, np.float64))
+    dep = torch.as_tensor(np.asarray(depth, np.float32))
+    m = torch.as_tensor(np.asarray(mask, bool))
+    classes = classify_pixels((-c).expand_as(d), d, dep.reshape(-1), m.reshape(-1), radius).reshape(S, S)
+    return ReferenceCrop(rgb=torch.as_tensor(np.asarray(rgb).astype(np.float32) / 255.0), depth=dep, mask=m,
+                         classes=classes, rays_d=d, center_cam=c, K_crop=np.asarray(K_crop, np.float64).copy(),
+                         radius=float(radius))
 
 
 # ------------------------------------------------------------------ initial poses
@@ -413,11 +426,11 @@ def fit_texture(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d
     tex = tex.clone().requires_grad_(True)
     optim = Adam([tex], rule="torch")
     for _ in range(int(iters)):
-        loss, _ = photometric(torch.cat([code, tex.reshape(-1)]))
+        loss, _ = photometric(join_latents(code, tex))
         (g,) = torch.autograd.grad(loss, [tex])
         optim.step([g], [lr])
     with torch.no_grad():
-        after, _ = photometric(torch.cat([code, tex.reshape(-1)]))
+        after, _ = photometric(join_latents(code, tex))
     return tex.detach(), float(before), float(after)
 
 
@@ -478,9 +491,7 @@ class InversionResult:
     @property
     def latent(self) -> Tensor:
         """What the renderer takes for this Nerfel: the code, with the texture when there is one."""
-        if self.texture is None:
-            return self.code
-        return torch.cat([self.code, self.texture.reshape(-1).to(self.code.dtype)])
+        return join_latents(self.code, self.texture)
 
     @property
     def T_nerfel_cam(self) -> Tensor:
@@ -841,6 +852,6 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
 
 
 __all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
-           "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "depth_pose",
+           "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "depth_pose",
            "fit_texture",
            "invert_keypoints"]

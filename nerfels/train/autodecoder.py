@@ -58,8 +58,9 @@ from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
-from nerfels.render.crops import FREE, INSIDE, classify_pixels
+from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_surface_points
 from nerfels.render.decoder import init_codes
+from nerfels.render.texture import join_latents
 
 
 @dataclass(frozen=True)
@@ -136,15 +137,6 @@ def learning_rate(config: TrainConfig, progress: float) -> float:
     return config.lr * config.lr_final_factor ** p
 
 
-def join_latents(codes: Tensor,  # [N, d_c]
-                 textures: Tensor | None,  # [N, R, R, 3] or None
-                 ) -> Tensor:
-    """The renderer's per-Nerfel input: ``codes``, or ``[codes, vec(textures)]`` ``[N, d_c + 3 R^2]``."""
-    if textures is None:
-        return codes
-    return torch.cat([codes, textures.reshape(textures.shape[0], -1).to(codes.dtype)], -1)
-
-
 def textures_from_crops(mined, resolution: int, rows: np.ndarray | None = None) -> Tensor:
     """Initial textures ``[N, R, R, 3]`` of a textured model: for every Nerfel, the logit
     residual of its crops' in-sphere pixels (``rows``, default the training crops)
@@ -153,26 +145,22 @@ def textures_from_crops(mined, resolution: int, rows: np.ndarray | None = None) 
     from nerfels.render.texture import logit, splat_texture
 
     rows = np.flatnonzero(~np.asarray(mined.is_val)) if rows is None else np.asarray(rows, np.int64)
-    S, R, r = mined.crop_size, int(resolution), float(mined.radius)
+    R, r = int(resolution), float(mined.radius)
     N = mined.n_nerfels
     acc = torch.zeros(N, R * R, 3, dtype=torch.float64)
     tot = torch.zeros(N, R * R, dtype=torch.float64)
     mean_sum = torch.zeros(N, 3, dtype=torch.float64)
     mean_n = torch.zeros(N, dtype=torch.float64)
-    v, u = np.meshgrid(np.arange(S, dtype=np.float64), np.arange(S, dtype=np.float64), indexing="ij")
     xy_all, col_all, k_all = [], [], []
     for row in rows:
-        m = np.asarray(mined.mask[row], bool) & (np.asarray(mined.depth[row]) > 0)
+        pts, m = crop_surface_points(mined.depth[row], mined.mask[row], mined.K_crop[row])  # camera frame
         if not m.any():
             continue
-        fx, fy, cx, cy = (float(x) for x in mined.K_crop[row])
-        z = np.asarray(mined.depth[row], np.float64)[m]
-        pts = np.stack([(u[m] - cx) / fx * z, (v[m] - cy) / fy * z, z], -1)  # camera frame
         T = np.asarray(mined.T_nerfel_cam[row], np.float64)
         p_n = pts @ T[:3, :3].T + T[:3, 3]
         xy_all.append(p_n[:, :2] / r)
         col_all.append(np.asarray(mined.rgb[row], np.float64)[m] / 255.0)
-        k_all.append(np.full(len(z), int(mined.nerfel_index[row])))
+        k_all.append(np.full(len(pts), int(mined.nerfel_index[row])))
     if not xy_all:
         return torch.zeros(N, R, R, 3)
     xy, col, k = (torch.as_tensor(np.concatenate(a)) for a in (xy_all, col_all, k_all))
@@ -443,12 +431,11 @@ class AutoDecoder(ScheduledTrainer):
         lr = self._update_lr()
         batch = draw_batch(rays, cfg.batch_rays, self.generator).to(self.device)
         self.decoder.train()
-        if self.textures is None:
-            result = render_rays(self.decoder, self.codes[batch.nerfel], batch.o, batch.d, cfg.render, train=True,
-                                 generator=self.render_generator)
-        else:  # latents by index: a texture is not copied per ray
-            result = render_rays(self.decoder, self.latents(), batch.o, batch.d, cfg.render, train=True,
-                                 generator=self.render_generator, code_index=batch.nerfel)
+        # textured: the latents table and a row per ray, so no texture is copied per ray;
+        # untextured: one code per ray, as before textures (bit for bit)
+        codes, index = (self.codes[batch.nerfel], None) if self.textures is None else (self.latents(), batch.nerfel)
+        result = render_rays(self.decoder, codes, batch.o, batch.d, cfg.render, train=True,
+                             generator=self.render_generator, code_index=index)
         final, loss = coarse_fine_loss(result, lambda out: pass_loss(out, batch, cfg), cfg.coarse_weight)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()

@@ -50,7 +50,8 @@ def footprint(model, mined, dense_points: int) -> Footprint:
     """The footprint of ``model`` (a ``NerfelModel``) trained on ``mined``."""
     params = list(model.decoder.parameters())
     dec = sum(p.numel() * p.element_size() for p in params)
-    codes = model.latents.numel() * model.latents.element_size()  # with the textures of a textured model
+    latents = model.latents  # codes, with the textures of a textured model
+    codes = latents.numel() * latents.element_size()
     frames = model.T_world_nerfel.numel() * model.T_world_nerfel.element_size()
     crops = sum(np.asarray(getattr(mined, k)).nbytes for k in ("rgb", "depth", "mask", "K_crop", "T_nerfel_cam"))
     return Footprint(decoder_bytes=int(dec), codes_bytes=int(codes), frames_bytes=int(frames),
