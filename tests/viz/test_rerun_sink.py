@@ -341,8 +341,9 @@ def test_failed_run_leaves_the_old_recording(tmp_path):
             raise RuntimeError("boom")
     assert out.read_bytes() == b"a good recording"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.rrd"]  # no temporary file left behind
-    with RerunSink(out) as sink:
+    with RerunSink(out):  # a run that logs nothing still completes
         pass
+    assert out.read_bytes() != b"a good recording"
     verify(out)  # a complete run replaces it
 
 
