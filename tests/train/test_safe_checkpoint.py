@@ -66,7 +66,10 @@ def test_files_with_numpy_arrays_still_load_and_resume_exactly(trained, tiny_min
     assert "numpy._core.multiarray._reconstruct" in torch.serialization.get_unsafe_globals_in_checkpoint(path)
     before = list(torch.serialization.get_safe_globals())
     ckpt = load_checkpoint(path)
-    assert torch.serialization.get_safe_globals() == before  # the allow-list does not outlive the load
+    # the allow-list does not outlive the load: nothing numpy is left on it (torch itself
+    # may register its own classes, e.g. torch.distributed's, the first time it loads)
+    added = [g for g in torch.serialization.get_safe_globals() if g not in before]
+    assert not [g for g in added if "numpy" in str(getattr(g, "__module__", g))], added
     assert np.array_equal(ckpt.T_world_nerfel, tiny_mined.T_world_nerfel)
     resumed = resume_trainer(ckpt)
     assert resumed.iteration == trained.iteration == 3
