@@ -30,28 +30,72 @@ def run_limits(args: argparse.Namespace) -> float | None:
     return None if args.minutes is None else 60.0 * args.minutes
 
 
+DEFAULT_PRESET = "cpu"
+DEFAULT_LR = 5e-4
+
+
+def preset_name(args: argparse.Namespace) -> str:
+    """``--preset`` of a new run (``cpu`` when not given)."""
+    return args.preset if args.preset is not None else DEFAULT_PRESET
+
+
 def preset_overrides(args: argparse.Namespace, max_seconds: float | None) -> dict[str, Any]:
-    """Config fields a new run takes from the flags: ``lr``, ``seed``, ``iters`` (``--iters``,
-    else effectively unbounded under ``--minutes``, else 20000) and ``batch_rays`` if given."""
+    """Config fields a new run takes from the flags: ``lr`` (default 5e-4), ``seed``, ``iters``
+    (``--iters``, else effectively unbounded under ``--minutes``, else 20000) and ``batch_rays``
+    if given."""
     iters = args.iters if args.iters is not None else (10**9 if max_seconds else DEFAULT_ITERS)
     over = {} if args.batch_rays is None else {"batch_rays": args.batch_rays}
-    return {"lr": args.lr, "iters": iters, "seed": args.seed, **over}
+    return {"lr": args.lr if args.lr is not None else DEFAULT_LR, "iters": iters, "seed": args.seed, **over}
+
+
+def check_output(args: argparse.Namespace, out: Path) -> None:
+    """Refuse to replace work: ``out`` must not be a folder, and an existing ``out`` is
+    continued only under ``--resume`` and replaced only under ``--overwrite``
+    (ConfigError naming the path and both flags).  Called before anything is read."""
+    from nerfels.errors import ConfigError
+
+    if args.resume and args.overwrite:
+        raise ConfigError("give either --resume or --overwrite, not both")
+    if out.is_dir():
+        raise ConfigError(f"--out {out} is a folder; give the model file to write, e.g. {out / 'model.pt'}")
+    if out.exists() and not (args.resume or args.overwrite):
+        raise ConfigError(f"--out {out} exists; pass --resume to continue training it or --overwrite to replace it")
+    if not out.parent.is_dir() and out.parent.exists():
+        raise ConfigError(f"--out {out}: {out.parent} is not a folder")
+
+
+def check_resumed_flags(args: argparse.Namespace, out: Path, config: Any, preset: str | None) -> None:
+    """A resumed run keeps its checkpoint's settings: ``--preset``, ``--lr`` and
+    ``--batch-rays`` given and different from the stored ones are a ConfigError naming
+    the flag and both values (they would otherwise be ignored while the report said
+    otherwise)."""
+    from nerfels.errors import ConfigError
+
+    given = [("--preset", args.preset, preset), ("--lr", args.lr, getattr(config, "lr", None)),
+             ("--batch-rays", args.batch_rays, getattr(config, "batch_rays", None))]
+    for flag, value, stored in given:
+        if value is not None and stored is not None and value != stored:
+            raise ConfigError(f"{flag} {value} differs from {out}'s {stored}: a resumed run keeps its checkpoint's "
+                              f"settings; drop {flag}, or start a new run with --overwrite")
 
 
 def resume_from(args: argparse.Namespace, out: Path,
-                restore: Callable[[Path], tuple[Any, list]]) -> tuple[Any, list]:
-    """``(trainer, history)``: under ``--resume`` when ``out`` exists, ``restore(out)`` (read
-    the checkpoint, check it, rebuild its trainer; then :func:`resumed`), else ``(None, [])``
-    (saying so under ``--resume``).  Called before mining or loading frames, so a wrong or
-    unsafe file fails before the expensive work."""
+                restore: Callable[[Path], tuple[Any, list, str | None]]) -> tuple[Any, list, str]:
+    """``(trainer, history, preset)``: under ``--resume`` when ``out`` exists,
+    ``restore(out)`` (read the checkpoint, check it, rebuild its trainer, its stored preset
+    name; then :func:`check_resumed_flags` and :func:`resumed`), else ``(None, [],
+    preset_name(args))`` (saying so under ``--resume``).  Called before mining or loading
+    frames, so a wrong or unsafe file or a refused flag fails before the expensive work."""
+    check_output(args, out)
     if not args.resume:
-        return None, []
+        return None, [], preset_name(args)
     if not out.is_file():
         print(f"--resume: {out} does not exist yet, starting a new run")
-        return None, []
-    trainer, history = restore(out)
+        return None, [], preset_name(args)
+    trainer, history, preset = restore(out)
+    check_resumed_flags(args, out, trainer.config, preset)
     resumed(trainer, args, out)
-    return trainer, history
+    return trainer, history, preset if preset is not None else preset_name(args)
 
 
 def resumed(trainer: Any, args: argparse.Namespace, out: Path) -> None:

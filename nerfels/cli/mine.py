@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._mining import add_mining_arguments, mining_config_from_args
+
 NAME = "mine"
 HELP = "Mine Nerfels from a sequence with depth and ground-truth poses into MINED.npz + MINED.json."
 EPILOG = """\
@@ -25,53 +27,26 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synth)")
     parser.add_argument("--out", required=True, metavar="MINED", help="output path; writes MINED.npz and MINED.json")
     parser.add_argument("--features", default="sift", metavar="PRESET", help="keypoint preset (default sift)")
-    parser.add_argument("--max-keypoints", type=int, default=None, metavar="K", help="keypoints per frame (preset default)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect from the folder)")
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames")
     parser.add_argument("--paper", action="store_true",
                         help="start from the paper's settings (80 px crops, every observation, no cap) instead of the CPU default")
-    parser.add_argument("--crop-size", type=int, default=None, metavar="S", help="crop side in pixels (default 32; paper 80)")
-    parser.add_argument("--max-nerfels", type=int, default=None, metavar="N", help="cap on Nerfels (default 256; 0: no cap)")
-    parser.add_argument("--max-crops", type=int, default=None, metavar="N",
-                        help="cap on crops per Nerfel (default 24; 0: no cap)")
-    parser.add_argument("--radius", type=float, default=None, metavar="M", help="sphere radius r_s in metres (default 0.3)")
-    parser.add_argument("--target-fraction", type=float, default=None, metavar="F",
-                        help="choose t_f so that this fraction of 3D keypoints pass (default 0.2)")
-    parser.add_argument("--t-f", type=int, default=None, metavar="T", help="fixed t_f instead of --target-fraction")
-    parser.add_argument("--min-spacing", type=float, default=None, metavar="M", help="metres between Nerfels (default 0.15)")
     parser.add_argument("--seed", type=int, default=None, help="seed of the validation split (default 0)")
     parser.add_argument("--force", action="store_true", help="recompute even when a matching result exists")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_mining_arguments(parser)
 
 
 def config_from_args(args: argparse.Namespace):
     """The :class:`MiningConfig` the arguments describe."""
-    from nerfels.mining import MiningConfig
-
-    over: dict = {"features": args.features}
-    if args.max_keypoints is not None:
-        over["feature_options"] = {"max_keypoints": args.max_keypoints}
-    simple = {"crop_size": args.crop_size, "radius": args.radius, "min_spacing": args.min_spacing, "seed": args.seed}
-    over.update({k: v for k, v in simple.items() if v is not None})
-    if args.max_nerfels is not None:
-        over["max_nerfels"] = args.max_nerfels or None
-    if args.max_crops is not None:
-        over["max_crops_per_nerfel"] = args.max_crops or None
-    if args.t_f is not None:
-        over.update(t_f=args.t_f, target_fraction=None)
-    elif args.target_fraction is not None:
-        over["target_fraction"] = args.target_fraction
-    return MiningConfig.preset("paper" if args.paper else "cpu", **over)
+    return mining_config_from_args(args, paper=args.paper, seed=args.seed)
 
 
 def run(args: argparse.Namespace) -> int:
     import time
 
-    from nerfels.errors import ConfigError
     from nerfels.mining import mine_dataset, mined_paths
 
-    if args.t_f is not None and args.target_fraction is not None:
-        raise ConfigError("give either --t-f or --target-fraction, not both")
     start = time.perf_counter()
     config = config_from_args(args)
     mined, reused = mine_dataset(args.dataset, args.out, config, format=args.format, max_frames=args.max_frames,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import add_device_argument, device_arg
+from nerfels.cli._mining import add_mining_arguments, mining_config_from_args
 
 NAME = "train"
 HELP = "Train the Nerfel decoder and one code per Nerfel on a scene's mined crops (writes model.pt + model.json)."
@@ -33,7 +34,7 @@ examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--out", required=True, metavar="MODEL.pt", help="model file to write")
-    parser.add_argument("--preset", choices=("cpu", "cpu-mlp", "textured", "paper"), default="cpu",
+    parser.add_argument("--preset", choices=("cpu", "cpu-mlp", "textured", "paper"), default=None,
                         help="decoder/sampling preset (default cpu = cpu-mlp, the 4 x 64 MLP; textured: the same "
                         "MLP with a 16 x 16 colour residual per Nerfel; paper: NeRF's MLP)")
     parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
@@ -41,6 +42,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
                         "(with no --iters the learning rate decays over this time)")
     parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out (refused without it)")
     parser.add_argument("--mined", default=None, metavar="MINED.npz", help="use this mined set instead of mining")
     parser.add_argument("--mined-out", default=None, metavar="PATH", help="where mining caches its result "
                         "(default: beside --out, <stem>.mined.npz)")
@@ -49,7 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="mine only the first N frames")
     parser.add_argument("--batch-rays", type=int, default=None, metavar="B",
                         help="rays per step (default: the preset's, cpu 512, paper 1024)")
-    parser.add_argument("--lr", type=float, default=5e-4, help="initial learning rate (default 5e-4)")
+    parser.add_argument("--lr", type=float, default=None, help="initial learning rate (default 5e-4)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of codes, weights and ray draws")
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N", help="checkpoint every N steps")
     parser.add_argument("--checkpoint-minutes", type=float, default=5.0, metavar="M", help="and every M minutes")
@@ -67,6 +69,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="held-out pairs per baseline bin for the cross-view PSNR (default 12; 0: skip)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    add_mining_arguments(parser)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -77,7 +80,7 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
     from nerfels.errors import ConfigError
-    from nerfels.mining import MinedSet, MiningConfig, mine_dataset
+    from nerfels.mining import MinedSet, mine_dataset
     from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, model_on,
                                resume_trainer, save_checkpoint, validate, validation_rows)
 
@@ -89,9 +92,10 @@ def run(args: argparse.Namespace) -> int:
     # ---- the checkpoint of --resume first: a wrong or unsafe file fails before mining
     def restore(path: Path):
         ckpt = load_checkpoint(path)
-        return resume_trainer(ckpt, device=args.device, max_seconds=max_seconds), [tuple(h) for h in ckpt.history]
+        return (resume_trainer(ckpt, device=args.device, max_seconds=max_seconds), [tuple(h) for h in ckpt.history],
+                ckpt.meta.get("preset"))
 
-    trainer, history = resume_from(args, out, restore)
+    trainer, history, preset = resume_from(args, out, restore)
 
     # ---- data
     if args.mined:
@@ -99,14 +103,14 @@ def run(args: argparse.Namespace) -> int:
         mined = MinedSet.load(mined_path)
     else:
         mined_path = Path(args.mined_out) if args.mined_out else out.with_name(out.stem + ".mined.npz")
-        mined, reused = mine_dataset(args.dataset, mined_path, MiningConfig(features=args.features),
+        mined, reused = mine_dataset(args.dataset, mined_path, mining_config_from_args(args),
                                      format=args.format, max_frames=args.max_frames, progress=progress)
         print(("reused " if reused else "mined ") + f"{mined_path}: {mined.summary()}")
     rays = RaySet.from_mined(mined)
 
     # ---- a new trainer (its sphere radius comes from the mined set)
     if trainer is None:
-        config = TrainConfig.preset(args.preset, **preset_overrides(args, max_seconds))
+        config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds))
         config = config.replace(render=config.render.replace(radius=float(mined.radius)))
         trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
         if config.decoder.textured:
@@ -115,7 +119,8 @@ def run(args: argparse.Namespace) -> int:
             trainer.init_textures(textures_from_crops(mined, config.decoder.texture_res))
     if trainer.n_nerfels != mined.n_nerfels:
         raise ConfigError(f"{out} has {trainer.n_nerfels} codes but {mined_path} has {mined.n_nerfels} Nerfels")
-    meta = {"dataset": str(args.dataset), "preset": args.preset}
+    # what the model needs at test time travels inside it, never through the mined set's path
+    meta = {"dataset": str(args.dataset), "preset": preset, "crop_size": int(mined.crop_size)}
     val_rows = validation_rows(mined, args.val_crops, seed=0)
     cfg = trainer.config
 
@@ -157,7 +162,7 @@ def run(args: argparse.Namespace) -> int:
         "val_psnr_region": "masked (crop pixels whose depth lies in the sphere)",
         "n_nerfels": mined.n_nerfels, "iters": trainer.iteration, "seconds": round(trainer.seconds, 2),
         "stopped": result.stopped, "params": sum(p.numel() for p in model.decoder.parameters()),
-        "bytes": None, "preset": args.preset, "config": cfg.to_dict(), "mined": str(mined_path),
+        "bytes": None, "preset": preset, "config": cfg.to_dict(), "mined": str(mined_path),
         "validation": rep.to_dict(), "history": [list(h) for h in history],
         "planar": {"psnr_masked": rep.planar.psnr_masked, "psnr_full": rep.planar.psnr_full,
                    "nerfel_wide_psnr_masked": rep.nerfel_wide.psnr_masked,
@@ -173,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
 
         seq = open_sequence(mined.meta.get("dataset", args.dataset), format=mined.meta.get("format"))
         names = mined.meta.get("frames_used") or list(mined.frame_names)
-        dense = count_valid_depth(seq, [seq.index(n) for n in names])
+        dense = count_valid_depth(seq, [seq.index(n) for n in names], progress=progress)
     fp = footprint(model, mined, dense)
     report["bytes"] = fp.model_bytes
     report["footprint"] = fp.to_dict()

@@ -112,7 +112,7 @@ def run(args: argparse.Namespace) -> int:
     jobs, status = [], {}
     for scene in scenes:
         out = out_dir / scene.name / model_name
-        if out.with_suffix(".json").is_file():
+        if out.with_suffix(".json").is_file() and out.is_file():
             status[scene.name] = ("done", "report exists: skipped")
             continue
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -151,19 +151,35 @@ def _run_ray(jobs: list, options, status: dict) -> None:
                 print(f"{name}: {status[name][0]} {status[name][1]}".rstrip())
 
 
-def _write_summary(out_dir, scenes, model_name: str, command: str, status: dict) -> None:
-    """``summary.json`` (each scene's status and report) and ``summary.md`` (a table of the
-    reports' main numbers), atomically."""
+def _read_report(path) -> dict | None:
+    """A scene's training report, or None when it is missing or not a JSON object (a
+    corrupt report is a failed scene in the summary, not a traceback)."""
     import json
 
+    try:
+        report = json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+    return report if isinstance(report, dict) else None
+
+
+def _write_summary(out_dir, scenes, model_name: str, command: str, status: dict) -> None:
+    """``summary.json`` (each scene's status and report) and ``summary.md`` (a table of the
+    reports' main numbers), atomically; a scene whose model or report is missing or
+    unreadable is marked failed in ``status`` too."""
     from nerfels.atomic import atomic_write
     from nerfels.jsonio import write_json
 
     rows = []
     for scene in scenes:
         report_path = out_dir / scene.name / model_name.replace(".pt", ".json")
-        report = json.loads(report_path.read_text()) if report_path.is_file() else None
-        state, reason = status.get(scene.name, ("not run", ""))
+        report, state, reason = _read_report(report_path), *status.get(scene.name, ("not run", ""))
+        if state in ("done", "ok") and not (out_dir / scene.name / model_name).is_file():
+            state, reason = "failed", f"{model_name} missing beside its report"
+        elif state in ("done", "ok") and report is None:
+            state, reason = "failed", f"{report_path.name} unreadable (not a JSON object)"
+        if state == "failed":
+            status[scene.name] = (state, reason)
         rows.append({"scene": scene.name, "status": state, "reason": reason,
                      "model": str(out_dir / scene.name / model_name) if report else None,
                      **{k: (report or {}).get(k) for k in SUMMARY_FIELDS[command]}})

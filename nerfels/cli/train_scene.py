@@ -27,7 +27,7 @@ examples:
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--out", required=True, metavar="SCENE_NERF.pt", help="model file to write")
-    parser.add_argument("--preset", choices=("cpu", "paper"), default="cpu", help="network/sampling preset (default cpu)")
+    parser.add_argument("--preset", choices=("cpu", "paper"), default=None, help="network/sampling preset (default cpu)")
     parser.add_argument("--iters", type=int, default=None, metavar="N",
                         help="total steps (default 20000 unless --minutes is given)")
     parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
@@ -35,8 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames")
     parser.add_argument("--format", default=None, help="dataset format (default: detect)")
     parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out (refused without it)")
     parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help="rays per step (cpu 512, paper 1024)")
-    parser.add_argument("--lr", type=float, default=5e-4, help="initial learning rate (default 5e-4)")
+    parser.add_argument("--lr", type=float, default=None, help="initial learning rate (default 5e-4)")
     parser.add_argument("--depth-weight", type=float, default=0.5, help="weight of the L1 depth loss (default 0.5)")
     parser.add_argument("--downsample", type=int, default=2, metavar="S", help="train on frames reduced S times (2)")
     parser.add_argument("--val-stride", type=int, default=10, metavar="K", help="hold out every K-th frame (10)")
@@ -83,13 +84,13 @@ def run(args: argparse.Namespace) -> int:
     # the checkpoint of --resume first: a wrong or unsafe file fails before the frames load
     def restore(path: Path):
         ckpt = load_scene_checkpoint(path)
-        return ckpt.trainer(max_seconds=max_seconds, device=args.device), list(ckpt.history)
+        return ckpt.trainer(max_seconds=max_seconds, device=args.device), list(ckpt.history), ckpt.meta.get("preset")
 
-    trainer, history = resume_from(args, out, restore)
+    trainer, history, preset = resume_from(args, out, restore)
     if trainer is not None:
         cfg = trainer.config
     else:
-        cfg = SceneTrainConfig.preset(args.preset, depth_weight=args.depth_weight, downsample=args.downsample,
+        cfg = SceneTrainConfig.preset(preset, depth_weight=args.depth_weight, downsample=args.downsample,
                                       val_stride=args.val_stride, val_downsample=args.val_downsample,
                                       **preset_overrides(args, max_seconds))
     seq = open_sequence(args.dataset, format=args.format, max_frames=args.max_frames)
@@ -116,7 +117,7 @@ def run(args: argparse.Namespace) -> int:
                         K=val_all.K[rows], T_world_cam=val_all.T_world_cam[rows])
 
     val_quick = subset(args.val_frames)
-    meta = {"dataset": str(args.dataset), "format": seq.format, "preset": args.preset,
+    meta = {"dataset": str(args.dataset), "format": seq.format, "preset": preset,
             "train_frames": [seq.names[int(i)] for i in train_idx], "held_out": [seq.names[int(i)] for i in val_idx]}
 
     def checkpoint() -> None:
@@ -139,7 +140,7 @@ def run(args: argparse.Namespace) -> int:
     result = fit_with_checkpoint(trainer, frames, args, max_seconds, observer, checkpoint, out, progress)
 
     report: dict = {"iters": trainer.iteration, "seconds": round(trainer.seconds, 2), "stopped": result.stopped,
-                    "steps_per_second": trainer.iteration / max(trainer.seconds, 1e-9), "preset": args.preset,
+                    "steps_per_second": trainer.iteration / max(trainer.seconds, 1e-9), "preset": preset,
                     "params": trainer.model.n_params, "n_train_frames": len(frames), "n_held_out": len(val_idx),
                     "train_resolution": [frames.width, frames.height], "bounds": trainer.model.bounds.to_dict(),
                     "config": cfg.to_dict(), "last_batch_psnr": result.last.psnr if result.last else None}

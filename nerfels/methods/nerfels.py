@@ -87,7 +87,12 @@ PATCH_DEFAULTS: dict[str, Any] = {
 
 
 def _mined_crop_size(model) -> int | None:
-    """The crop size of the mined set the model was trained on, from its ``.json`` (or None)."""
+    """The crop size the model was trained on: stored in the model (``meta["crop_size"]``,
+    every model `nerfels train` writes), else -- a model from before that -- from its mined
+    set's ``.json`` when that file is found, else None."""
+    stored = (model.meta or {}).get("crop_size")
+    if stored is not None:
+        return int(stored)
     if not model.mined_path:
         return None
     p = Path(model.mined_path)

@@ -532,10 +532,8 @@ def mine(
     sel = select_tracks(tracks, poses, config.selection)
     lap("select")
     if len(sel.tracks) == 0:
-        raise NerfelsError(
-            f"{sequence.root}: no 3D keypoint is seen in more than t_f = {sel.t_f} frames from at least "
-            f"{config.min_view_angle_deg:g} degrees apart ({sel.n_keypoints_3d} 3D keypoints from {len(frames)} "
-            f"frames); use more frames, a lower min_view_angle_deg or a lower t_f")
+        raise NerfelsError(no_selection_message(sequence.root, tracks.n_frames, sel, config.min_view_angle_deg,
+                                                len(frames)))
 
     # Observations of the chosen tracks, capped per Nerfel by spread of viewing directions.
     dirs_all = view_directions(tracks, poses)
@@ -693,3 +691,22 @@ def mine_dataset(
                                              "frames_used": [sequence.names[int(f)] for f in frames]})
     mined.save(npz)
     return mined, False
+
+
+def no_selection_message(root, n_frames: np.ndarray,  # [T] frames seeing each track
+                         sel, min_view_angle_deg: float, n_used_frames: int) -> str:
+    """The one-line error of a selection that kept no 3D keypoint, with what it would
+    take: the widest view angle the sequence offers (over the tracks seen in more than
+    ``t_f`` frames, and over all tracks) and the flags that set the thresholds."""
+    n = np.asarray(n_frames)
+    angle = np.asarray(sel.view_angle_deg)
+    seen = (n >= 2) & (n > sel.t_f)
+    widest_tf = float(angle[seen].max()) if seen.any() else float("nan")
+    widest = float(angle[n >= 2].max()) if (n >= 2).any() else float("nan")
+    best_n = int(n.max()) if len(n) else 0
+    offer = (f"the widest view angle of a 3D keypoint seen in more than t_f = {sel.t_f} frames is {widest_tf:.1f} "
+             f"degrees" if seen.any() else f"no 3D keypoint is seen in more than {sel.t_f} frames")
+    return (f"{root}: no 3D keypoint is seen in more than t_f = {sel.t_f} frames from at least "
+            f"{min_view_angle_deg:g} degrees apart ({sel.n_keypoints_3d} 3D keypoints from {n_used_frames} frames; "
+            f"{offer}, over all 3D keypoints {widest:.1f} degrees; the longest track has {best_n} frames); use more "
+            f"frames, a lower --min-view-angle or a lower --t-f")

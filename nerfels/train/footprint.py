@@ -35,12 +35,12 @@ class Footprint:
         return d
 
 
-def count_valid_depth(sequence, frames) -> int:
-    """Valid (``> 0``, finite) depth pixels over ``frames`` of ``sequence``."""
+def count_valid_depth(sequence, frames, progress: bool = False) -> int:
+    """Valid (``> 0``, finite) depth pixels over ``frames`` of ``sequence`` (a bar only with ``progress``)."""
     from tqdm import tqdm
 
     total = 0
-    for f in tqdm(list(frames), desc="footprint: depth", unit="frame", leave=False):
+    for f in tqdm(list(frames), desc="footprint: depth", unit="frame", leave=False, disable=not progress):
         d = sequence[int(f)].depth
         total += int(np.count_nonzero(np.isfinite(d) & (d > 0)))
     return total
