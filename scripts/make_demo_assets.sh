@@ -34,7 +34,7 @@ uptime
 if [ "${RETRAIN:-0}" = 1 ] || [ ! -f "$MODEL_DIR/model.pt" ]; then
   MODEL_DIR="$WORK/model"
   "$NERFELS" mine "$WORK/scene" --out "$WORK/synth" --quiet
-  "$NERFELS" train "$WORK/scene" --mined "$WORK/synth.npz" --out "$MODEL_DIR/model.pt" --preset textured \
+  "$NERFELS" train "$WORK/scene" --overwrite --mined "$WORK/synth.npz" --out "$MODEL_DIR/model.pt" --preset textured \
     --minutes 25 --val-minutes 2 --val-crops 48 --final-val-crops 256 --threads 1 --quiet
 fi
 cp "$MODEL_DIR/model.pt" "$MODEL_DIR/model.json" "$MODEL_DIR/model.tsne.npy" "$ASSETS/"

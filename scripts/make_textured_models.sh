@@ -24,11 +24,11 @@ mkdir -p "$WORK"
 "$N" synth "$WORK/demo-scene" --seed 0 --frames 60 --width 320 --height 240 --workers 1 --quiet
 "$N" mine "$WORK/demo-scene" --out "$WORK/demo.mined" --quiet
 
-"$N" train "$DATA/hololens-000" --mined "$WORK/holo.mined.npz" --out "$WORK/holo/model.pt" \
+"$N" train "$DATA/hololens-000" --overwrite --mined "$WORK/holo.mined.npz" --out "$WORK/holo/model.pt" \
   --preset textured --minutes "$MINUTES" --quiet
-"$N" train "$DATA/7scenes-redkitchen" --mined "$WORK/kitchen.mined.npz" --out "$WORK/kitchen/model.pt" \
+"$N" train "$DATA/7scenes-redkitchen" --overwrite --mined "$WORK/kitchen.mined.npz" --out "$WORK/kitchen/model.pt" \
   --preset textured --minutes "$MINUTES" --quiet
-"$N" train "$WORK/demo-scene" --mined "$WORK/demo.mined.npz" --out "$WORK/demo/model.pt" \
+"$N" train "$WORK/demo-scene" --overwrite --mined "$WORK/demo.mined.npz" --out "$WORK/demo/model.pt" \
   --preset textured --minutes "$MINUTES" --val-crops 48 --final-val-crops 256 --quiet
 
 mkdir -p assets/models/hololens-000 assets/models/7scenes-redkitchen

@@ -69,7 +69,7 @@ PYEOF
 
 # 2. HoloLens, cpu preset, MINUTES of training (docs/results.md: 8, while a paper-preset
 #    job ran beside it for the first ~12 minutes), then the synthetic room (6 minutes).
-"$NERFELS" train "$DATA/hololens-000" --mined "$OUT/holo.npz" --out "$OUT/holo-cpu/model.pt" --preset cpu \
+"$NERFELS" train "$DATA/hololens-000" --overwrite --mined "$OUT/holo.npz" --out "$OUT/holo-cpu/model.pt" --preset cpu \
   --minutes "$MINUTES" --val-minutes 2 --val-crops 48 --final-val-crops 256 --quiet &
 wait
 # cpu vs paper at equal wall time, measured directly (the paper preset's periodic and
@@ -124,6 +124,6 @@ wait
 SYNTH="$OUT/synth-s0"
 [ -f "$SYNTH/scene.json" ] || "$NERFELS" synth "$SYNTH" --seed 0 --width 320 --height 240 --workers 1 --quiet
 "$NERFELS" mine "$SYNTH" --out "$OUT/synth" --quiet
-"$NERFELS" train "$SYNTH" --mined "$OUT/synth.npz" --out "$OUT/synth-cpu/model.pt" --preset cpu \
+"$NERFELS" train "$SYNTH" --overwrite --mined "$OUT/synth.npz" --out "$OUT/synth-cpu/model.pt" --preset cpu \
   --minutes "${MINUTES_SYNTH:-6}" --val-minutes 2 --val-crops 48 --final-val-crops 256 --quiet
 uptime

@@ -46,7 +46,7 @@ t0=$(date +%s)
 # shellcheck disable=SC2086  # MINE_ARGS is a list of flags
 "$NERFELS" mine "$DATA" --out "$MINED" --quiet $MINE_ARGS
 t1=$(date +%s)
-"$NERFELS" train "$DATA" --out "$OUT" --mined "$MINED.npz" --preset paper --device "$DEVICE" --minutes "$MINUTES" \
+"$NERFELS" train "$DATA" --overwrite --out "$OUT" --mined "$MINED.npz" --preset paper --device "$DEVICE" --minutes "$MINUTES" \
   --threads "$THREADS" --quiet
 t2=$(date +%s)
 
