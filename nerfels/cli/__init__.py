@@ -20,6 +20,7 @@ group (a module with the same four names), and observers through ``nerfels.obser
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import pkgutil
 import signal
@@ -84,6 +85,23 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+# What a user fixes on their side: a full or read-only disk, a path that is a file where a
+# folder is needed or the reverse, a missing or forbidden path.
+_FILE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPERM, errno.EISDIR, errno.ENOTDIR,
+                errno.EEXIST, errno.ENOENT, errno.ENAMETOOLONG}
+
+
+def file_problem(exc: OSError) -> str | None:
+    """The one-line message of an ``OSError`` about a path the user gave (a full or
+    read-only disk, a file where a folder is needed, ...), or None for any other."""
+    if exc.errno not in _FILE_ERRNOS or BrokenPipeError in type(exc).__mro__:
+        return None
+    # os.replace(tmp, target) names both: the target is the path the user gave
+    where = exc.filename2 if exc.filename2 is not None else exc.filename if exc.filename is not None else "output"
+    hint = " (disk full)" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
+    return f"{where}: {exc.strerror or type(exc).__name__}{hint}"
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run ``nerfels ARGV``; returns the exit status.
 
@@ -106,6 +124,11 @@ def main(argv: list[str] | None = None) -> int:
             except NerfelsError as exc:
                 # Errors we raise on purpose already name the file/field: no traceback.
                 print(f"{command}: error: {exc}", file=sys.stderr)
+                status = 1
+            except OSError as exc:
+                if not file_problem(exc):
+                    raise  # not a file the user named: a bug to see
+                print(f"{command}: error: {file_problem(exc)}", file=sys.stderr)
                 status = 1
             sys.stdout.flush()  # a closed pipe raises here, where it is handled, not at exit
         except KeyboardInterrupt as exc:
