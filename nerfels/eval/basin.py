@@ -58,10 +58,11 @@ class BasinConfig(Config):
             return isinstance(v, int) and not isinstance(v, bool)
 
         check_fields(self, [
-            ("grid", is_int(self.grid) and self.grid >= 1, "an integer >= 1"),
+            # bounded before any start runs: 25 x 25 x 20 = 12500 solves is days of CPU already
+            ("grid", is_int(self.grid) and 1 <= self.grid <= 25, "an integer in [1, 25]"),
             ("max_t_m", self.max_t_m >= 0, ">= 0 metres"),
             ("max_r_deg", 0 <= self.max_r_deg <= 180, "in [0, 180] degrees"),
-            ("per_cell", is_int(self.per_cell) and self.per_cell >= 1, "an integer >= 1"),
+            ("per_cell", is_int(self.per_cell) and 1 <= self.per_cell <= 20, "an integer in [1, 20]"),
             ("seed", is_int(self.seed) and self.seed >= 0, "an integer >= 0"),
             ("converged_t_m", self.converged_t_m > 0, "> 0 metres"),
             ("converged_r_deg", self.converged_r_deg > 0, "> 0 degrees"),

@@ -43,6 +43,35 @@ _FEATURES_PREFIX = "features_"
 _UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
 
 
+# Upper bounds on the size options, checked before anything is allocated: each far above
+# every preset (in brackets) and below what exhausts this project's 24 GiB machines
+# (100000 inversion hypotheses did; a bake grid's memory grows as resolution^3 per Nerfel,
+# a refinement's history by ~0.6 MB per step in the viewer).
+SIZE_BOUNDS: dict[str, tuple[int, str]] = {
+    "inversion_hypotheses": (64, "hypotheses per Nerfel [1-8]"),
+    "inversion_crop_size": (256, "reference crop side in pixels [32; paper 80]"),
+    "inversion_rays": (65536, "rays per inversion step [512-1536]"),
+    "inversion_coarse": (512, "samples per ray [12-64]"),
+    "inversion_fine": (512, "samples per ray [0-128]"),
+    "inversion_iters": (10000, "inversion steps [16-300]"),
+    "bake_resolution": (128, "bake grid vertices per axis [32]"),
+    "render_coarse": (512, "samples per ray [24-64]"),
+    "render_fine": (512, "samples per ray [0-128]"),
+    "patch_size": (128, "patch side in pixels [16]"),
+    "iters": (10000, "refinement steps [200; paper synthetic 1000]"),
+    "batch_rays": (65536, "rays per step [512-1024]"),
+    "max_iterations": (10000, "solver steps"),
+}
+
+
+def size_problem(name: str, value: Any) -> str | None:
+    """Why the size option ``name`` = ``value`` is refused (over :data:`SIZE_BOUNDS`), or None."""
+    bound = SIZE_BOUNDS.get(name)
+    if bound is None or not isinstance(value, (int, float)) or isinstance(value, bool) or value <= bound[0]:
+        return None
+    return f"at most {bound[0]} ({bound[1]}; larger sizes exhaust memory)"
+
+
 def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
     """``value`` converted to the type of the field's ``default`` (strings from argv allowed);
     ``method`` names the method in the error message.  Shared by the methods built on this
@@ -62,14 +91,19 @@ def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> A
             f = float(value)
             if f != int(f):
                 raise ValueError(value)
-            return int(f)
-        if isinstance(default, float):
+            out = int(f)
+        elif isinstance(default, float):
             out = float(value)
         else:
             return str(value)
     except (TypeError, ValueError, OverflowError):
         kind = {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
         raise ConfigError(f"{method} option {name!r}: expected {kind}, got {value!r}") from None
+    problem = size_problem(name, out)
+    if problem:
+        raise ConfigError(f"{method} option {name!r}: must be {problem}, got {value!r}")
+    if isinstance(out, int):
+        return out
     problem = float_problem(out, default)
     if problem:
         raise ConfigError(f"{method} option {name!r}: must be {problem}, got {value!r}")

@@ -136,10 +136,10 @@ def test_small_basin_run_writes_the_grid_its_errors_and_the_map(seq_path, tmp_pa
 
 
 @pytest.mark.parametrize("argv,expected", [
-    (["--grid", "0"], "--grid must be an integer >= 1, got 0"),
+    (["--grid", "0"], "--grid must be an integer in [1, 25], got 0"),
     (["--max-t", "-0.5"], "--max-t must be >= 0 metres, got -0.5"),
     (["--max-r", "-2"], "--max-r must be in [0, 180] degrees, got -2.0"),
-    (["--per-cell", "0"], "--per-cell must be an integer >= 1, got 0"),
+    (["--per-cell", "0"], "--per-cell must be an integer in [1, 20], got 0"),
     (["--method", "pnp"], "method 'pnp' has no PnP stage to start from a given pose"),
     (["--option", "init_perturb_m=0.1"], "nerfels basin perturbs the start itself"),
 ])
