@@ -160,6 +160,10 @@ class KnownNerfelsMethod(NerfelsMethod):
         t0 = time.perf_counter()
         model, r = self.model, float(self.model.radius)
         vis = visible_nerfels(model.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, r, self.depth_tol)
+        if len(vis.index) == 0:
+            # not a pair without texture: a model of another scene (or another world frame)
+            raise PairFailed(f"none of the model's {model.n_nerfels} training Nerfels is visible in reference "
+                             f"{ref.name} (is the model trained on this sequence, in its world frame?)")
         anchors = st.matches.xy_ref[st.inliers]
         rows, anchor_px = select_known_nerfels(vis, st.pnp.T_query_ref, query.width, query.height, query.K, anchors,
                                                ref.width, ref.height, r, self.selection)

@@ -131,3 +131,18 @@ def test_options_are_checked(nerfels_scene):
         get_method("nerfels-known", MethodContext(**ctx, options={"inversion_iters": 5}))  # nothing is inverted
     with pytest.raises(ConfigError, match="needs a trained model"):
         get_method("nerfels-known", MethodContext(features="gt"))
+
+
+def test_a_model_of_another_scene_fails_the_pair_with_the_reason(nerfels_scene):
+    """Every training Nerfel moved 100 m away (as a model of another scene sits): no
+    Nerfel is visible, and the pair fails saying so instead of an `ok` PnP pose."""
+    from dataclasses import replace
+
+    seq = open_sequence(nerfels_scene.seq)
+    method = get_method("nerfels-known", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3,
+                                                       model_path=nerfels_scene.model, options=FAST))
+    T = method.model.T_world_nerfel.clone()
+    T[:, :3, 3] += 100.0
+    method.model = replace(method.model, T_world_nerfel=T)
+    res = method.estimate(seq[0], seq[1])
+    assert res.status == "failed" and "none of the model's" in res.reason and "visible in reference" in res.reason
