@@ -227,6 +227,15 @@ def _unique_labels(results: Sequence[dict], dirs: Sequence[Path]) -> list[str]:
     return [f"{lab} #{i + 1}" if labels.count(lab) > 1 else lab for i, lab in enumerate(labels)]
 
 
+def _dataset_id(results: dict) -> str:
+    """A run's dataset as one comparable string: the absolute, normalised path where it
+    exists here, else the path as the run stored it."""
+    import os
+
+    d = str(results.get("dataset"))
+    return os.path.normpath(os.path.abspath(d)) if Path(d).exists() else os.path.normpath(d)
+
+
 def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
     """Overlay several runs: ``table.md``, ``curves.png`` and ``compare.json`` in ``out_dir``.
 
@@ -245,8 +254,12 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
         # Summaries are recomputed from the pairs: older or partial files compare too.
         res["summary"] = summarize(*errors_of(res))
     labels = _unique_labels(loaded, dirs)
-    key_sets = [{pair_key(p) for p in res["pairs"]} for res in loaded]
-    common = set.intersection(*key_sets)
+    # A pair is its frames *in its dataset*: runs of two sequences whose frame names match
+    # share no pair.
+    datasets = [_dataset_id(res) for res in loaded]
+    key_sets = [{(ds, *pair_key(p)) for p in res["pairs"]} for ds, res in zip(datasets, loaded)]
+    common_ds = set.intersection(*key_sets)
+    common = {k[1:] for k in common_ds}
     same_pairs = all(k == key_sets[0] for k in key_sets)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -268,13 +281,15 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
         runs_json.append(entry)
     if not same_pairs:
         common_runs = [(lab, {**res, "summary": e["summary_common"]}) for lab, res, e in zip(labels, loaded, runs_json)]
+        differ = (f" on {len(set(datasets))} different datasets ({', '.join(sorted(set(datasets)))})"
+                  if len(set(datasets)) > 1 else "")
         text += (
-            f"\n## Over the {len(common)} pairs common to all runs\n\n"
-            f"The runs evaluated different pairs ({', '.join(str(len(k)) for k in key_sets)}); "
+            f"\n## Over the {len(common_ds)} pairs common to all runs\n\n"
+            f"The runs evaluated different pairs{differ} ({', '.join(str(len(k)) for k in key_sets)}); "
             "only these numbers compare like with like.\n\n" + format_table(common_runs)
         )
     (out_dir / "table.md").write_text(text, encoding="utf-8")
     plot_curves([(lab, *errors_of(res)) for lab, res in zip(labels, loaded)], out_dir / "curves.png")
-    compare = {"runs": runs_json, "same_pairs": same_pairs, "n_common_pairs": len(common)}
+    compare = {"runs": runs_json, "same_pairs": same_pairs, "n_common_pairs": len(common_ds)}
     write_json(out_dir / "compare.json", compare)
     return compare

@@ -178,3 +178,16 @@ def test_cli_compare(tmp_path, capsys):
     assert sorted(p.name for p in (tmp_path / "cmp").iterdir()) == ["compare.json", "curves.png", "table.md"]
     assert cli_main(["compare", str(tmp_path / "missing"), "--out", str(tmp_path / "cmp2")]) == 1
     assert "no results file" in capsys.readouterr().err
+
+
+def test_compare_never_pairs_up_frames_of_different_datasets(tmp_path):
+    """Two sequences with the same frame names: the pairs are not common, whatever their names."""
+    pairs = [(0.1, 2.0), (0.3, 4.0)]
+    a = _write_run(tmp_path / "a", {**fake_run("pnp", "sift", pairs), "dataset": str(tmp_path / "seq-a")})
+    b = _write_run(tmp_path / "b", {**fake_run("nerfels", "sift", pairs), "dataset": str(tmp_path / "seq-b")})
+    c = _write_run(tmp_path / "c", {**fake_run("planar", "sift", pairs), "dataset": str(tmp_path / "x" / ".." / "seq-a")})
+    cmp = compare_runs([a, b], tmp_path / "cmp")
+    assert cmp["same_pairs"] is False and cmp["n_common_pairs"] == 0
+    assert "on 2 different datasets" in (tmp_path / "cmp" / "table.md").read_text()
+    same = compare_runs([a, c], tmp_path / "cmp2")  # one dataset spelt two ways
+    assert same["same_pairs"] is True and same["n_common_pairs"] == 2
