@@ -331,6 +331,7 @@ def run(args: argparse.Namespace) -> int:
         result = run.estimate(observers=[recorder, sink])
         log_model_codes(sink, assets.model, run.method, result)
     seconds["solve_and_record"] = time.perf_counter() - t1
+    recorder.set_pair(scene, ref.name, query.name)
     recorder.save(history)  # atomic (nerfels.atomic)
 
     errors = {}

@@ -113,6 +113,8 @@ def run(args: argparse.Namespace) -> int:
         from nerfels.solve.events import Recorder
 
         recorder = Recorder.load(args.history)
+        if pair is not None:
+            recorder.check_pair(args.dataset, pair.ref.name, pair.query.name, args.history)
         with RerunSink(out, max_points=args.max_points) as sink:
             if pair is not None:
                 sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt)

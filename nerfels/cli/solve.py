@@ -77,6 +77,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
     if sink is not None:
         sink.close()
     if recorder is not None:
+        recorder.set_pair(args.dataset, pair.ref.name, pair.query.name)  # a replay elsewhere is refused
         recorder.save(args.save_history)
 
     def errors(T):

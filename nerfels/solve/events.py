@@ -240,6 +240,30 @@ class Recorder:
         self.wants = frozenset(wants)
         observer_wants(self)  # validate
         self.events: list[Event] = []
+        # what was solved: {"dataset": name, "dataset_path": path, "ref": name, "query": name}
+        # (set by the driver that saves the history; None in histories written before it)
+        self.pair: dict[str, str] | None = None
+
+    def set_pair(self, dataset: str | Path, ref: str, query: str) -> None:
+        """Say which pair of which dataset these events solved; saved with them, and
+        checked by :meth:`check_pair` where the history is replayed."""
+        root = Path(dataset)
+        self.pair = {"dataset": root.resolve().name or str(root), "dataset_path": str(root.resolve()),
+                     "ref": str(ref), "query": str(query)}
+
+    def check_pair(self, dataset: str | Path, ref: str, query: str, source: str | Path = "history") -> None:
+        """ConfigError naming ``source`` when this history was solved on another pair or
+        dataset (the dataset by its folder's name, so a moved copy still replays); a
+        history that does not say (written before histories did) passes."""
+        from nerfels.errors import ConfigError
+
+        if self.pair is None:
+            return
+        here = {"dataset": Path(dataset).resolve().name or str(dataset), "ref": str(ref), "query": str(query)}
+        theirs = {k: self.pair.get(k) for k in here}
+        if theirs != here:
+            raise ConfigError(f"{source}: solved on {theirs['dataset']} {theirs['ref']} -> {theirs['query']}, "
+                              f"not {here['dataset']} {here['ref']} -> {here['query']}; replay it on its own pair")
 
     def on_event(self, event: Event) -> None:
         self.events.append(event)
@@ -281,7 +305,8 @@ class Recorder:
                 else:
                     entry["fields"][f.name] = jsonable(value)
             meta.append(entry)
-        header = {"format": _FORMAT, "wants": sorted(self.wants), "events": meta}
+        header = {"format": _FORMAT, "wants": sorted(self.wants), "events": meta,
+                  **({"pair": self.pair} if self.pair is not None else {})}
         arrays["__meta__"] = np.array(dumps(header))  # a unicode scalar: no pickle needed
         # Atomic, so an interrupted save never replaces a good history with half of one;
         # an open handle also keeps numpy from appending ".npz".
@@ -302,6 +327,11 @@ class Recorder:
         if header.get("format") != _FORMAT:
             raise DatasetError(path, f"format {header.get('format')!r}, expected {_FORMAT!r}")
         rec = Recorder(wants=header.get("wants", ()))
+        pair = header.get("pair")
+        if pair is not None:
+            if not (isinstance(pair, dict) and all(isinstance(pair.get(k), str) for k in ("dataset", "ref", "query"))):
+                raise DatasetError(path, "'pair' must hold the dataset, ref and query names")
+            rec.pair = {k: str(v) for k, v in pair.items()}
         for i, entry in enumerate(header["events"]):
             cls = _KINDS.get(entry["kind"])
             if cls is None:

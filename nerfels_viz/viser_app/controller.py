@@ -170,6 +170,7 @@ class Controller:
             self.set_pair(ref, query)
         if self.pair is None:
             raise ConfigError("load_history: no pair is shown; pass ref and query")
+        history.check_pair(self.seq.root, self.ref.name, self.query.name)
         with self._lock:
             self.worker = None
             self._set_timeline(Timeline(history.events, self.T_gt))
