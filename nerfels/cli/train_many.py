@@ -54,8 +54,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def scene_argv(args: argparse.Namespace, command: str, scene, out) -> list[str]:
     """The ``train`` / ``train-scene`` command line of one scene (always ``--resume``)."""
-    import shlex
-
     argv = [command, str(scene.path), "--out", str(out), "--format", scene.format, "--preset", args.preset,
             "--seed", str(args.seed), "--threads", str(args.threads), "--resume", "--quiet"]
     for flag, value in (("--iters", args.iters), ("--minutes", args.minutes), ("--max-frames", args.max_frames),
@@ -64,7 +62,20 @@ def scene_argv(args: argparse.Namespace, command: str, scene, out) -> list[str]:
             argv += [flag, str(value)]
     if args.device is not None:
         argv += ["--device", args.device]
-    return argv + shlex.split(args.train_args)
+    return argv + split_train_args(args.train_args)
+
+
+def split_train_args(text: str) -> list[str]:
+    """``--train-args`` as argv words; ConfigError naming the flag when it does not split
+    (an unterminated quote)."""
+    import shlex
+
+    from nerfels.errors import ConfigError
+
+    try:
+        return shlex.split(text)
+    except ValueError as exc:
+        raise ConfigError(f"--train-args {text!r}: {exc}") from None
 
 
 def train_scene(argv: list[str], log: str) -> tuple[str, str]:
@@ -101,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
 
     if args.device is not None:
         args.device = device_arg(args)  # once here, not as a failure of every scene
+    split_train_args(args.train_args)  # and a bad --train-args before any scene folder is made
     collection = find_collection(args.dataset)
     if collection is None:
         raise ConfigError(f"{args.dataset} is a single sequence: train it with `nerfels train` "

@@ -165,6 +165,11 @@ class ViewerApp(Controller):
             from nerfels.data.pairs import read_pairs_csv
 
             pairs = read_pairs_csv(pairs_csv)
+            scenes = sorted({p.scene for p in pairs if p.scene is not None})
+            if scenes:  # as eval refuses it: the viewer shows one sequence, whose frames have no scene
+                raise ConfigError(f"{pairs_csv}: the pairs name scenes of a collection ({', '.join(scenes[:3])}"
+                                  f"{', ...' if len(scenes) > 3 else ''}) but {dataset} is one sequence: view one "
+                                  f"scene's folder with pairs made by `nerfels pairs` on it")
             for p in pairs:
                 try:
                     seq.find_frame(p.ref), seq.find_frame(p.query)

@@ -29,3 +29,13 @@ def test_missing_model_or_corrupt_report_is_failed(tmp_path):
     assert rows["list"]["status"] == "failed"
     assert [n for n, (s, _) in status.items() if s == "failed"] == ["no-model", "corrupt", "list"]
     assert "| no-model | failed |" in (tmp_path / "summary.md").read_text()
+
+
+def test_unterminated_train_args_is_one_line_before_anything_is_made(tmp_path, capsys):
+    from nerfels.cli import main
+
+    (tmp_path / "coll").mkdir()
+    rc = main(["train-many", str(tmp_path / "coll"), "--out", str(tmp_path / "out"), "--train-args", "--lr '1e-3"])
+    assert rc == 1 and not (tmp_path / "out").exists()
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("nerfels train-many: error: --train-args \"--lr '1e-3\": No closing quotation") and "\n" not in err

@@ -452,3 +452,15 @@ def test_bind_addresses_and_the_exposure_warning():
     for bad in (-1, float("nan"), float("inf"), "abc", None):
         with pytest.raises(ConfigError, match="keypoint_noise_px"):
             app_module.check_keypoint_noise(bad)
+
+
+def test_a_collection_pairs_csv_is_refused_as_eval_refuses_it(seq_path, tmp_path, servers):
+    """Pairs with a scene column belong to a collection: the viewer shows one sequence."""
+    from nerfels.data import open_sequence
+
+    seq = open_sequence(seq_path)
+    scened = tmp_path / "scene-pairs.csv"
+    scened.write_text(f"scene,ref,query,overlap,rot_deg,trans_m\nroom0,{seq.names[0]},{seq.names[1]},0.5,1.0,0.1\n")
+    with pytest.raises(ConfigError, match=r"scene-pairs\.csv: the pairs name scenes of a collection \(room0\)"):
+        ViewerApp(seq_path, pairs_csv=scened, method="planar", features="gt", port=0)
+    assert servers == []
