@@ -324,6 +324,18 @@ class Recorder:
                 arrays = {k: data[k] for k in data.files if k != "__meta__"}
         except (OSError, ValueError, KeyError) as exc:
             raise DatasetError(path, f"not a nerfels event recording ({type(exc).__name__}: {exc})") from None
+        if not isinstance(header, dict):
+            raise DatasetError(path, f"the header must be a JSON object, found {type(header).__name__}")
+        try:
+            return Recorder._from_header(header, arrays, path)
+        except (TypeError, KeyError, AttributeError, ValueError) as exc:  # a malformed (hand-edited, foreign) file
+            if isinstance(exc, DatasetError):
+                raise
+            raise DatasetError(path, f"malformed event recording ({type(exc).__name__}: {exc})") from None
+
+    @staticmethod
+    def _from_header(header: dict, arrays: dict, path: Path) -> "Recorder":
+        """The recorder a checked header and its arrays describe (``load``)."""
         if header.get("format") != _FORMAT:
             raise DatasetError(path, f"format {header.get('format')!r}, expected {_FORMAT!r}")
         rec = Recorder(wants=header.get("wants", ()))

@@ -47,7 +47,12 @@ def read_tsne(model_path: str | Path, n_codes: int) -> np.ndarray | None:
     if xy.shape != (n_codes, 2):
         raise DatasetError(path, f"expected [{n_codes}, 2] t-SNE coordinates (one per training code), "
                                  f"found shape {xy.shape}")
-    return np.asarray(xy, np.float64)
+    if not (np.issubdtype(xy.dtype, np.floating) or np.issubdtype(xy.dtype, np.integer)):
+        raise DatasetError(path, f"expected numeric t-SNE coordinates, found dtype {xy.dtype}")
+    xy = np.asarray(xy, np.float64)
+    if not np.isfinite(xy).all():
+        raise DatasetError(path, f"{int((~np.isfinite(xy)).any(axis=1).sum())} t-SNE points are not finite")
+    return xy
 
 
 def thumbnails(mined) -> np.ndarray:

@@ -62,3 +62,24 @@ def test_record_refuses_a_history_of_another_pair(tmp_path, capsys):
                "--history", str(tmp_path / "h.npz"), "--out", str(out)])
     assert rc == 1 and not out.exists()
     assert "solved on room frame-000010 -> frame-000018, not room frame-000001 -> frame-000002" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("break_it", [
+    lambda h: h.update(events=3), lambda h: h.update(events=[3]), lambda h: h["events"][0].pop("kind"),
+    lambda h: h["events"][0].update(fields={"bogus": 1}), lambda h: h["events"][0].update(arrays=["nope"]),
+    lambda h: [1],
+], ids=["events-not-a-list", "event-not-an-object", "no-kind", "unknown-field", "missing-array", "header-a-list"])
+def test_a_malformed_history_is_one_line_naming_the_file(tmp_path, break_it):
+    import json
+
+    path = _history(tmp_path)
+    with np.load(path) as data:
+        arrays = {k: data[k] for k in data.files}
+    header = json.loads(str(arrays["__meta__"]))
+    replaced = break_it(header)  # mutates the header; the last case replaces it
+    header = replaced if isinstance(replaced, list) else header
+    arrays["__meta__"] = np.array(json.dumps(header))
+    np.savez(path, **arrays)
+    with pytest.raises(DatasetError, match=r"h\.npz: ") as info:
+        Recorder.load(path)
+    assert "\n" not in str(info.value)

@@ -24,3 +24,14 @@ def test_read_tsne_refuses_a_wrong_shape_or_a_non_npy(tmp_path):
     (tmp_path / "other.tsne.npy").write_bytes(b"not numpy")
     with pytest.raises(DatasetError, match="not a t-SNE .npy"):
         read_tsne(tmp_path / "other.pt", 5)
+
+
+def test_read_tsne_refuses_strings_and_non_finite_points(tmp_path):
+    np.save(tmp_path / "model.tsne.npy", np.array([["a", "b"]] * 5))
+    with pytest.raises(DatasetError, match=r"model.tsne.npy: expected numeric t-SNE coordinates, found dtype <U1"):
+        read_tsne(tmp_path / "model.pt", 5)
+    xy = np.zeros((5, 2))
+    xy[3, 1] = np.nan
+    np.save(tmp_path / "model.tsne.npy", xy)
+    with pytest.raises(DatasetError, match="1 t-SNE points are not finite"):
+        read_tsne(tmp_path / "model.pt", 5)
