@@ -667,11 +667,28 @@ class RerunSink(_Recording):
             self.rec.send_blueprint((layout or self.blueprint)(), make_active=True, make_default=True)
             self.rec.flush()
             self.rec.disconnect()  # closes the file (writes rerun's footer)
+        except RuntimeError as exc:  # rerun's file writer died: a full or vanished disk
+            raise self._write_failed(exc) from None
         except BaseException:
             self.tmp_path.unlink(missing_ok=True)
             raise
         os.replace(self.tmp_path, self.path)
         return self.path
+
+    def _write_failed(self, exc: BaseException) -> Exception:
+        """The one-line error of a recording rerun could not write (the temporary file
+        removed first, ``path`` left as it was)."""
+        import shutil
+
+        from nerfels.errors import NerfelsError
+
+        try:
+            full = shutil.disk_usage(self.tmp_path.parent).free < (4 << 20)  # measured before the unlink frees it
+        except OSError:
+            full = False
+        self.tmp_path.unlink(missing_ok=True)
+        return NerfelsError(f"{self.path}: the recording could not be written ({exc})"
+                            + ("; the disk is full" if full else ""))
 
     def _send_columns(self) -> None:
         """Send the series kept by ``batch_scalars``, one column each."""
