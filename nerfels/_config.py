@@ -15,9 +15,11 @@ A config dataclass derives from :class:`Config` for ``replace``, ``to_dict``,
 ``from_dict`` and ``preset`` (named presets from its class-level ``PRESETS``).
 
 Configs are stored (``torch.save``, JSON) as plain nested dicts: ``config_to_dict``
-writes nested configs as dicts and tuples as lists; ``config_from_dict`` reads them
-back, rebuilding nested configs and tuples from the field annotations and refusing
-keys the class does not have.
+writes nested configs as dicts, tuples as lists and paths as strings; ``config_from_dict``
+reads them back, rebuilding nested configs, tuples and paths from the field
+annotations and refusing keys the class does not have.  A field marked
+``field(..., metadata={STORED: False})`` holds run-time state (a cache, a live object)
+and is neither written nor read (``MethodContext.matcher``).
 """
 
 from __future__ import annotations
@@ -25,12 +27,25 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import os
+import sys
+import types
 import typing
+from pathlib import Path
 from typing import Any, ClassVar, Iterable, Mapping, TypeVar
 
 from nerfels.errors import ConfigError
 
 C = TypeVar("C")
+
+STORED = "nerfels.stored"
+"""The ``dataclasses.field`` metadata key: ``False`` keeps a field out of
+:func:`config_to_dict` and :func:`config_from_dict` (run-time state, not settings)."""
+
+
+def stored_fields(cls_or_config: Any) -> list[dataclasses.Field]:
+    """The fields of a config dataclass that :func:`config_to_dict` writes, in order."""
+    return [f for f in dataclasses.fields(cls_or_config) if f.metadata.get(STORED, True)]
 
 
 def float_problem(value: float, default: Any) -> str | None:
@@ -71,12 +86,15 @@ def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]]) -> None:
 
 
 def config_to_dict(config: Any) -> dict:
-    """The fields of a (nested) config dataclass as a plain dict: nested configs and
-    mappings as new dicts, tuples as lists (what JSON would give back anyway)."""
+    """The stored fields (:func:`stored_fields`) of a (nested) config dataclass as a plain
+    dict: nested configs and mappings as new dicts, tuples as lists, paths as strings
+    (what JSON would give back anyway)."""
 
     def plain(value: Any) -> Any:
         if dataclasses.is_dataclass(value) and not isinstance(value, type):
-            return {f.name: plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+            return {f.name: plain(getattr(value, f.name)) for f in stored_fields(value)}
+        if isinstance(value, Path):
+            return os.fspath(value)
         if isinstance(value, (tuple, list)):
             return [plain(v) for v in value]
         if isinstance(value, Mapping):  # a copy: the dict must not alias the frozen config's field
@@ -89,7 +107,23 @@ def config_to_dict(config: Any) -> dict:
 @functools.lru_cache(maxsize=None)
 def _field_types(cls: type) -> dict[str, Any]:
     # get_type_hints resolves the string annotations of `from __future__ import annotations`
-    return typing.get_type_hints(cls)
+    try:
+        return typing.get_type_hints(cls)
+    except NameError:  # an annotation names a type imported only under TYPE_CHECKING
+        pass
+    space = vars(sys.modules[cls.__module__])
+    hints = {}
+    for f in dataclasses.fields(cls):
+        try:
+            hints[f.name] = eval(f.type, space) if isinstance(f.type, str) else f.type  # noqa: S307 - own source
+        except NameError:
+            hints[f.name] = Any  # only a run-time field's annotation can be unresolvable here
+    return hints
+
+
+def _is_path_type(t: Any) -> bool:
+    """Whether annotation ``t`` is ``Path`` or ``Path | None``."""
+    return t is Path or (typing.get_origin(t) in (typing.Union, types.UnionType) and Path in typing.get_args(t))
 
 
 def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
@@ -102,23 +136,25 @@ def config_from_dict(cls: type[C], d: Mapping[str, Any]) -> C:
     """
     if not isinstance(d, Mapping):
         raise ConfigError(f"{cls.__name__} must be stored as a mapping of its fields, got {type(d).__name__}")
-    names = [f.name for f in dataclasses.fields(cls)]
+    names = [f.name for f in stored_fields(cls)]
     unknown = sorted(set(d) - set(names))
     if unknown:
         raise ConfigError(f"{cls.__name__} has no field {', '.join(unknown)}; its fields are {', '.join(sorted(names))}")
-    required = [f.name for f in dataclasses.fields(cls)
+    required = [f.name for f in stored_fields(cls)
                 if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING]
     missing = [name for name in required if name not in d]
     if missing:
         raise ConfigError(f"{cls.__name__} is missing field {', '.join(missing)}")
-    types = _field_types(cls)
+    hints = _field_types(cls)
     kwargs = {}
     for name, value in d.items():
-        t = types[name]
+        t = hints[name]
         if dataclasses.is_dataclass(t) and isinstance(value, Mapping):
             value = config_from_dict(t, value)
         elif typing.get_origin(t) is tuple and isinstance(value, list):
             value = tuple(value)
+        elif isinstance(value, str) and _is_path_type(t):
+            value = Path(value)
         kwargs[name] = value
     return cls(**kwargs)
 
@@ -156,4 +192,5 @@ class Config:
         return config_from_dict(cls, d)
 
 
-__all__ = ["Config", "check_fields", "check_floats", "float_problem", "config_to_dict", "config_from_dict"]
+__all__ = ["Config", "STORED", "stored_fields", "check_fields", "check_floats", "float_problem", "config_to_dict",
+           "config_from_dict"]

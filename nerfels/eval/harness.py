@@ -78,21 +78,25 @@ _TRACEBACK_LINES = 12
 
 def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
     """The config a run is identified by (stored in ``results.json``, compared on resume):
-    the method, every field of its context and the sequence format.  Not the worker count
-    nor ``max_pairs``: they do not change any pair's result.  The device only when it is
-    not the CPU (an accelerator's arithmetic differs in the last bits, so a run there is
-    another run; files written before there was a device stay resumable)."""
-    model = context.model_path
-    device = {} if context.device == "cpu" else {"device": str(context.device)}
+    the method, the stored fields of its context (``MethodContext.to_dict``; the model's
+    path resolved) and the sequence format.  Not the worker count nor ``max_pairs``: they
+    do not change any pair's result.  The device only when it is not the CPU (an
+    accelerator's arithmetic differs in the last bits, so a run there is another run;
+    files written before there was a device stay resumable).  ``_context_from_config``
+    is its inverse."""
+    ctx = context.to_dict()
+    model = ctx.pop("model_path")
+    device = ctx.pop("device")
     return {
         "method": method_name,
-        "features": context.features,
-        "keypoint_noise_px": float(context.keypoint_noise_px),
-        "seed": int(context.seed),
+        "features": ctx.pop("features"),
+        "keypoint_noise_px": float(ctx.pop("keypoint_noise_px")),
+        "seed": int(ctx.pop("seed")),
         "model_path": str(Path(model).expanduser().resolve()) if model is not None else None,
-        "options": jsonable(dict(context.options)),
+        "options": jsonable(ctx.pop("options")),
         "format": format,
-        **device,
+        **ctx,  # a field MethodContext gains is stored too
+        **({} if device == "cpu" else {"device": str(device)}),
     }
 
 
@@ -110,16 +114,15 @@ def scene_model_path(model_path: str | None, scene: str | None) -> str | None:
 
 
 def _context_from_config(config: dict, scene: str | None = None, model_file: str | None = None) -> MethodContext:
-    """The method context of ``config`` for one scene; ``model_file`` replaces the model's
-    path (a worker's local copy of it)."""
-    model = model_file or scene_model_path(config["model_path"], scene)
-    return MethodContext(
-        features=config["features"],
-        keypoint_noise_px=config["keypoint_noise_px"],
-        model_path=Path(model) if model else None,
-        seed=config["seed"],
-        options=config["options"],
-    )
+    """The method context of ``config`` (``run_config``) for one scene: every stored
+    field of it, device included (``MethodContext.from_dict``); ``model_file`` replaces
+    the model's path (a worker's local copy of it)."""
+    from nerfels._config import stored_fields
+
+    fields = {f.name for f in stored_fields(MethodContext)}
+    stored = {k: v for k, v in config.items() if k in fields}
+    stored["model_path"] = model_file or scene_model_path(config["model_path"], scene)
+    return MethodContext.from_dict(stored)
 
 
 class PairEvaluator:

@@ -16,6 +16,7 @@ from typing import TYPE_CHECKING, Any, Callable, Protocol, Sequence
 
 import numpy as np
 
+from nerfels._config import STORED, Config
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
 
@@ -25,7 +26,7 @@ if TYPE_CHECKING:  # stages.py and memo.py build on this module
 
 
 @dataclass(frozen=True)
-class MethodContext:
+class MethodContext(Config):
     """What a method may know about the run besides the pair itself.
 
     Attributes:
@@ -51,7 +52,11 @@ class MethodContext:
 
     ``matcher``, ``initial_pose`` and ``pnp_memo`` are consumed when the method is built
     (``nerfels.methods.pnp.make_pnp_stage``); they are not part of a run's written
-    config (``nerfels.eval.harness.run_config`` lists what is) nor of equality.
+    config nor of equality.  The other fields round-trip through ``to_dict`` /
+    ``from_dict`` (the ``Config`` base; ``model_path`` as a string): a run's config
+    (``nerfels.eval.harness.run_config``) is built from ``to_dict`` and every backend
+    (this process, worker processes, Ray tasks) rebuilds the context with ``from_dict``,
+    device included.
     """
 
     features: str = "sift"
@@ -60,9 +65,9 @@ class MethodContext:
     seed: int = 0
     options: dict[str, Any] = field(default_factory=dict)
     device: str = "cpu"
-    matcher: MatcherStage | None = field(default=None, compare=False)
-    initial_pose: np.ndarray | None = field(default=None, compare=False)  # [4, 4]
-    pnp_memo: PnPMemo | None = field(default=None, compare=False)
+    matcher: MatcherStage | None = field(default=None, compare=False, metadata={STORED: False})
+    initial_pose: np.ndarray | None = field(default=None, compare=False, metadata={STORED: False})  # [4, 4]
+    pnp_memo: PnPMemo | None = field(default=None, compare=False, metadata={STORED: False})
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:

@@ -264,3 +264,17 @@ def test_train_many_trains_each_scene_as_a_ray_task_and_resumes_per_scene(ray_in
     assert "2 scenes: 2 done before, 0 to train" in capsys.readouterr().out
     assert before == {s: (out / s / "scene_nerf.pt").stat().st_mtime_ns for s in ("scene-a", "scene-c")}
     assert [r["status"] for r in json.loads((out / "summary.json").read_text())["scenes"]] == ["done", "done"]
+
+
+@pytest.mark.timeout(120)
+def test_ray_tasks_build_the_method_on_the_runs_device(ray_instance, collection, tmp_path):
+    """The device of the run's context reaches the method each Ray task builds (through
+    the run's config, ``_context_from_config``); ``device-echo`` reports it."""
+    from .test_context_roundtrip import make_device_echo  # noqa: F401  (registers device-echo)
+
+    root, pairs, keys = collection
+    ctx = MethodContext(features="gt", options={"k": "v"}, device="cuda:0")
+    res = run_evaluation(root, pairs, "device-echo", ctx, tmp_path / "ray", progress=False, ray=RayOptions())
+    assert res["config"]["device"] == "cuda:0" and len(res["pairs"]) == len(keys)
+    assert {rec["extras"]["device"] for rec in res["pairs"]} == {"cuda:0"}
+    assert all(rec["status"] == "ok" and rec["extras"]["options"] == {"k": "v"} for rec in res["pairs"])
