@@ -423,7 +423,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
                    workdir: Path | None = None, progress: bool = True, tiny: bool = False) -> dict:
     """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``
     (``tiny``: ``BenchContext.tiny``)."""
-    from tqdm import tqdm
+    from nerfels.progress import progress
 
     from nerfels.errors import ConfigError
 
@@ -437,7 +437,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny)
         ctx.workdir.mkdir(parents=True, exist_ok=True)
         results = {}
-        for name in tqdm(names, desc="bench", unit="benchmark", disable=not progress):
+        for name in progress(names, desc="bench", unit="benchmark", disable=not progress):
             t0 = time.perf_counter()
             results[name] = benchmarks[name](ctx)
             results[name]["wall_seconds"] = time.perf_counter() - t0

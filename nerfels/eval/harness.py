@@ -629,7 +629,7 @@ def run_evaluation(
             opening the sequence and building the method once).
         max_pairs: evaluate only the first ``max_pairs`` pairs of the file.
         format: the sequence format (None = detect); ``open_kwargs`` go to the reader.
-        progress: show a tqdm progress bar.
+        progress: show progress (a bar on a terminal, a few lines in a log: ``nerfels.progress``).
         overwrite: discard an existing ``results.json`` of a different config.
         threads_per_worker: torch / OpenCV threads per process, in every mode, so
             results do not depend on how many threads split a reduction.
@@ -652,7 +652,7 @@ def run_evaluation(
         an initial pose, ``traceback`` when it raised, and ``match_cache`` (``hit`` /
         ``miss``) when ``match_cache`` is given.
     """
-    from tqdm.auto import tqdm
+    from nerfels.progress import progress
 
     if not isinstance(context, MethodContext):
         raise ConfigError(f"context must be a MethodContext, found {type(context).__name__}")
@@ -709,7 +709,7 @@ def run_evaluation(
         last_save[0] = time.monotonic()
         unsaved[0] = 0
 
-    bar = tqdm(
+    bar = progress(
         total=len(keys), initial=len(keys) - len(todo), disable=not progress,
         desc=f"{method_name} / {context.features}", unit="pair", dynamic_ncols=True,
     )

@@ -493,14 +493,14 @@ def fit(trainer: AutoDecoder, rays: RaySet, *, max_iters: int | None = None, max
     Both count all sessions of a resumed run (``trainer.iteration``, ``trainer.seconds``);
     with neither, the run stops at ``config.iters``.  Each observer is called after every
     step with the trainer and the step's stats (checkpoints, validation, logging) and may
-    raise :class:`StopTraining`.  A tqdm bar shows loss and training PSNR.
+    raise :class:`StopTraining`.  A progress bar (``nerfels.progress``) shows loss and training PSNR.
     """
-    from tqdm import tqdm
+    from nerfels.progress import progress
 
     if max_iters is None and max_seconds is None:
         max_iters = trainer.config.iters
     total = max_iters if max_iters is not None else None
-    bar = tqdm(total=total, initial=trainer.iteration if total else 0, desc="train", unit="it",
+    bar = progress(total=total, initial=trainer.iteration if total else 0, desc="train", unit="it",
                disable=not progress, dynamic_ncols=True)
     last, stopped = None, "iters"
     try:

@@ -37,10 +37,10 @@ class Footprint:
 
 def count_valid_depth(sequence, frames, progress: bool = False) -> int:
     """Valid (``> 0``, finite) depth pixels over ``frames`` of ``sequence`` (a bar only with ``progress``)."""
-    from tqdm import tqdm
+    from nerfels.progress import progress as progress_bar
 
     total = 0
-    for f in tqdm(list(frames), desc="footprint: depth", unit="frame", leave=False, disable=not progress):
+    for f in progress_bar(list(frames), desc="footprint: depth", unit="frame", leave=False, disable=not progress):
         d = sequence[int(f)].depth
         total += int(np.count_nonzero(np.isfinite(d) & (d > 0)))
     return total
