@@ -300,24 +300,17 @@ def bench_eval_backends(ctx: BenchContext) -> dict:
     return out
 
 
-DEMO_ASSETS = Path(__file__).resolve().parents[1] / "assets" / "demo"
-
-
 def _demo_pair(ctx: BenchContext):
-    """``(ref, query, model path)``: the demo pair (``assets/demo``: the recipe's synthetic
-    room, rendered once under the workdir, its pair and its decoder)."""
-    import json
-
+    """``(ref, query, demo assets)``: the demo pair (``nerfels.data.demo``: the recipe's
+    synthetic room, rendered once under the workdir and checked against its digest, its
+    pair and its decoders)."""
     from nerfels.data import open_sequence
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.data.demo import ensure_scene, load_assets
 
-    recipe = json.loads((DEMO_ASSETS / "recipe.json").read_text())
-    pair = json.loads((DEMO_ASSETS / "pair.json").read_text())
-    out = ctx.workdir / "demo-scene"
-    if not (out / "scene.json").exists():
-        write_synthetic_sequence(out, SynthConfig(**recipe["synth_config"]), progress=False)
-    seq = open_sequence(out)
-    return seq[pair["ref"]], seq[pair["query"]], DEMO_ASSETS / "model.pt"
+    assets = load_assets()
+    scene, _ = ensure_scene(assets, ctx.workdir / "demo-scene", progress=False)
+    seq = open_sequence(scene)
+    return seq[assets.pair.ref], seq[assets.pair.query], assets
 
 
 def _pair_run(ctx: BenchContext, model: Path, ref, query) -> dict:
@@ -355,8 +348,8 @@ def bench_pair(ctx: BenchContext) -> dict:
     refined with Eq. 3) on the demo pair: seconds stage by stage (issue target: <= 4 s on
     2 cores).  ``cold_seconds`` is the first call in the process (lazy imports, first
     kernels); ``seconds`` and ``stages`` the best of ``repeats`` warm calls."""
-    ref, query, model = _demo_pair(ctx)
-    out = _pair_run(ctx, model, ref, query)
+    ref, query, assets = _demo_pair(ctx)
+    out = _pair_run(ctx, assets.model, ref, query)
     return {**out, "target_seconds": 4.0, "meets_target": out["seconds"] <= 4.0}
 
 
@@ -366,9 +359,9 @@ def bench_textured(ctx: BenchContext) -> dict:
     (``assets/demo/model-cpu-mlp.pt``: the ``pair`` inversion), side by side in one run:
     stage seconds, the ratios, and issue 12's targets (inverting the Nerfels <= 2 s; the
     joint loop, bake + refine, at least as fast as the untextured baked path)."""
-    ref, query, model = _demo_pair(ctx)
-    runs = {"textured": _pair_run(ctx, model, ref, query),
-            "cpu-mlp": _pair_run(ctx, DEMO_ASSETS / "model-cpu-mlp.pt", ref, query)}
+    ref, query, assets = _demo_pair(ctx)
+    runs = {"textured": _pair_run(ctx, assets.model, ref, query),
+            "cpu-mlp": _pair_run(ctx, assets.root / "model-cpu-mlp.pt", ref, query)}
     st = {k: r["stages"] for k, r in runs.items()}
 
     def joint(s):
@@ -423,7 +416,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
                    workdir: Path | None = None, progress: bool = True, tiny: bool = False) -> dict:
     """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``
     (``tiny``: ``BenchContext.tiny``)."""
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
 
@@ -437,7 +430,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny)
         ctx.workdir.mkdir(parents=True, exist_ok=True)
         results = {}
-        for name in progress(names, desc="bench", unit="benchmark", disable=not progress):
+        for name in progress_bar(names, desc="bench", unit="benchmark", disable=not progress):
             t0 = time.perf_counter()
             results[name] = benchmarks[name](ctx)
             results[name]["wall_seconds"] = time.perf_counter() - t0

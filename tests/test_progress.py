@@ -105,3 +105,15 @@ def test_commands_with_stderr_to_a_file_write_a_few_plain_lines(tmp_path):
         lines = [ln for ln in logs["pairs"].splitlines() if ln.startswith(desc + ":")]
         assert 2 <= len(lines) <= 11 and lines[-1].startswith(f"{desc}: done, {n}/{n} "), logs["pairs"]
     assert len(logs["pairs"].splitlines()) <= 30
+
+
+def test_progress_false_writes_nothing(tmp_path, capsys, monkeypatch):
+    """A loop's own ``progress`` flag still turns its lines off (and on)."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    monkeypatch.delenv(ENV, raising=False)
+    write_synthetic_sequence(tmp_path / "a", SynthConfig(frames=3, width=16, height=12), progress=False)
+    assert capsys.readouterr().err == ""
+    write_synthetic_sequence(tmp_path / "b", SynthConfig(frames=3, width=16, height=12), progress=True)
+    err = capsys.readouterr().err
+    assert err.splitlines()[0] == "synth b: 0/3 frame" and err.splitlines()[-1].startswith("synth b: done, 3/3")

@@ -28,7 +28,7 @@ import sys
 from importlib.metadata import entry_points
 from types import ModuleType
 
-from nerfels import __version__
+from nerfels._version import __version__
 from nerfels.cli._signals import interrupt_on_signals, signal_name, silence_stdout, stdout_closed
 from nerfels.errors import NerfelsError
 

@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     import numpy as np
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
     from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, check_basin_options,
@@ -146,7 +146,7 @@ def run(args: argparse.Namespace) -> int:
             sink = sink_factory(args.record)
             sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_pnp=T_pnp,
                            matches=once.matches)
-        bar = progress(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
+        bar = progress_bar(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
         for record in solve_starts(bar, solve, pair.T_query_ref_gt, config):
             runs.append(record)
             if sink is not None:

@@ -46,12 +46,12 @@ def summarize(seq, depth_samples: int = DEPTH_SAMPLES) -> dict:
     colour camera.
     """
     import numpy as np
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     n = len(seq)
     picks = np.unique(np.linspace(0, n - 1, min(max(depth_samples, 1), n)).round().astype(int))
     lo, hi, valid, total = np.inf, -np.inf, 0, 0
-    for i in progress(picks, desc="depth range", unit="frame", leave=False, disable=len(picks) < 5):
+    for i in progress_bar(picks, desc="depth range", unit="frame", leave=False, disable=len(picks) < 5):
         d = seq[int(i)].depth
         good = d[d > 0]
         total += d.size

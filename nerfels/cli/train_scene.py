@@ -67,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
     from nerfels.data import open_sequence
@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     seq = open_sequence(args.dataset, format=args.format, max_frames=args.max_frames)
     train_idx, val_idx = split_frames(len(seq), cfg.val_stride)
     t0 = time.perf_counter()
-    train_frames = [seq[int(i)] for i in progress(train_idx, desc="load frames", disable=not progress)]
+    train_frames = [seq[int(i)] for i in progress_bar(train_idx, desc="load frames", disable=not progress)]
     if trainer is None:
         trainer = SceneTrainer(cfg, scene_bounds(train_frames), device=args.device, max_seconds=max_seconds)
     frames = FrameSet.from_frames(train_frames, cfg.downsample)

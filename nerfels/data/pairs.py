@@ -358,7 +358,7 @@ def search_pairs(
     many of the passing pairs are drawn at random with ``numpy.random.default_rng(seed)``.
     The result is sorted by sequence position of ``ref`` then ``query``.
     """
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     if not isinstance(stride, (int, np.integer)) or stride < 1:
         raise ConfigError(f"stride must be an integer >= 1, found {stride!r}")
@@ -372,7 +372,7 @@ def search_pairs(
     indices = list(range(0, len(sequence), stride))
     views = [
         frame_view(sequence[i], config)
-        for i in progress(indices, desc="back-projecting", unit="frame", disable=not progress, leave=False)
+        for i in progress_bar(indices, desc="back-projecting", unit="frame", disable=not progress, leave=False)
     ]
     n = len(views)
     candidates = [(a, b) for a in range(n) for b in range(a + 1, n)]
@@ -381,7 +381,7 @@ def search_pairs(
     # The pre-filter only proves "overlap == 0", which passes when min_overlap == 0.
     prefilter = min_overlap > 0.0
     combine = _COMBINE[config.combine]
-    for a, b in progress(candidates, desc="overlap", unit="pair", disable=not progress, leave=False):
+    for a, b in progress_bar(candidates, desc="overlap", unit="pair", disable=not progress, leave=False):
         va, vb = views[a], views[b]
         if prefilter and not can_overlap(va, vb, config.combine):
             n_prefiltered += 1

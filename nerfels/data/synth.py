@@ -715,7 +715,7 @@ def write_synthetic_sequence(
     """
     from concurrent.futures import ThreadPoolExecutor
 
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     if workers is not None and workers < 1:
         raise ConfigError(f"workers must be at least 1, got {workers}")
@@ -741,7 +741,7 @@ def write_synthetic_sequence(
     # Build the lazily cached per-scene data now, not concurrently inside the threads.
     scene._affine, scene._intersector  # noqa: B018
     try:
-        bar = progress(total=config.frames, desc=f"synth {out.name}", unit="frame", disable=not progress)
+        bar = progress_bar(total=config.frames, desc=f"synth {out.name}", unit="frame", disable=not progress)
         if n_workers == 1:
             for i in range(config.frames):
                 render_and_write(i)

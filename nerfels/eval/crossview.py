@@ -156,7 +156,7 @@ def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, s
     strips (else an empty list)."""
     import time
 
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     from nerfels.solve.inversion import InversionConfig, invert_nerfel
     from nerfels.train.autodecoder import render_crops
@@ -171,7 +171,7 @@ def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, s
     n = [0] * len(BINS)
     rows, images = [], []
     T_world_cam = mined.T_world_cam
-    for a, bb, ang in progress(pairs, desc="cross-view", unit="pair", disable=not progress):
+    for a, bb, ang in progress_bar(pairs, desc="cross-view", unit="pair", disable=not progress):
         crop = crop_of(mined, a)
         up = torch.as_tensor(np.asarray(T_world_cam[a], np.float64)[:3, :3].T[:, 1].copy())
         try:

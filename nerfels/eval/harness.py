@@ -652,7 +652,7 @@ def run_evaluation(
         an initial pose, ``traceback`` when it raised, and ``match_cache`` (``hit`` /
         ``miss``) when ``match_cache`` is given.
     """
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     if not isinstance(context, MethodContext):
         raise ConfigError(f"context must be a MethodContext, found {type(context).__name__}")
@@ -709,7 +709,7 @@ def run_evaluation(
         last_save[0] = time.monotonic()
         unsaved[0] = 0
 
-    bar = progress(
+    bar = progress_bar(
         total=len(keys), initial=len(keys) - len(todo), disable=not progress,
         desc=f"{method_name} / {context.features}", unit="pair", dynamic_ncols=True,
     )

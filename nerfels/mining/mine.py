@@ -442,11 +442,11 @@ class Detections:
 
 def detect(sequence: Sequence, frames: np.ndarray, extractor, max_depth_jump: float, progress: bool = True) -> Detections:
     """Run ``extractor`` on ``frames`` and lift the keypoints with their depth."""
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     parts: list[tuple] = []
     n_detected = 0
-    for f in progress(frames, desc="mine: detect", unit="frame", disable=not progress):
+    for f in progress_bar(frames, desc="mine: detect", unit="frame", disable=not progress):
         frame = sequence[int(f)]
         kp = extractor.extract(frame)
         n_detected += len(kp)
@@ -504,7 +504,7 @@ def mine(
             ``get_features(config.features, **config.feature_options)``).
     Raises NerfelsError when no 3D keypoint passes the selection.
     """
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     timings: dict[str, float] = {}
     start = clock = time.perf_counter()
@@ -555,7 +555,7 @@ def mine(
     all_obs = np.concatenate([np.arange(tracks.offsets[t], tracks.offsets[t + 1]) for t in sel.tracks])
     all_n = np.repeat(np.arange(len(sel.tracks)), tracks.n_frames[sel.tracks])
     points = SpherePoints(keypoints, mean_dirs, config.radius, config.point_grid)
-    for f in progress(np.unique(tracks.obs_frame[all_obs]), desc="mine: canonical", unit="frame", disable=not progress):
+    for f in progress_bar(np.unique(tracks.obs_frame[all_obs]), desc="mine: canonical", unit="frame", disable=not progress):
         frame = sequence[int(f)]
         points.add_frame(all_n[tracks.obs_frame[all_obs] == f], frame.depth, frame_normals(frame.depth, camera),
                          camera, frame.T_world_cam)
@@ -564,7 +564,7 @@ def mine(
 
     # Crops, frame by frame (each image is decoded once).
     parts = []
-    bar = progress(total=len(obs_i), desc="mine: crops", unit="crop", disable=not progress)
+    bar = progress_bar(total=len(obs_i), desc="mine: crops", unit="crop", disable=not progress)
     for f in np.unique(obs_frame):
         rows = np.flatnonzero(obs_frame == f)
         frame = sequence[int(f)]

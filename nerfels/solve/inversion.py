@@ -828,7 +828,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     keypoint whose crop has no usable pixel raises ValueError, or with ``skip_unusable``
     leaves that ValueError in its place in the list (the ``nerfels`` method skips it).
     """
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     config = config or InversionConfig()
     xy = np.asarray(keypoints_xy, np.float64).reshape(-1, 2)
@@ -836,7 +836,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     if len(xy) != len(z):
         raise ValueError(f"keypoints_xy has {len(xy)} rows but keypoint_depths {len(z)} entries")
     out = []
-    for i in progress(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):
+    for i in progress_bar(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):
         try:
             crop = reference_crop(rgb, depth, camera, xy[i], float(z[i]), model.radius, config.crop_size,
                                   antialias=config.antialias)

@@ -343,7 +343,7 @@ class ScheduledTrainer:
     ``seconds`` and ``max_seconds``, and implements ``step``.
     """
 
-    def progress(self) -> float:
+    def progress_bar(self) -> float:
         """Fraction of the run done: steps over ``iters``, or time over ``max_seconds`` if further."""
         p = self.iteration / self.config.iters
         if self.max_seconds:
@@ -495,12 +495,12 @@ def fit(trainer: AutoDecoder, rays: RaySet, *, max_iters: int | None = None, max
     step with the trainer and the step's stats (checkpoints, validation, logging) and may
     raise :class:`StopTraining`.  A progress bar (``nerfels.progress``) shows loss and training PSNR.
     """
-    from nerfels.progress import progress
+    from nerfels.progress import progress as progress_bar
 
     if max_iters is None and max_seconds is None:
         max_iters = trainer.config.iters
     total = max_iters if max_iters is not None else None
-    bar = progress(total=total, initial=trainer.iteration if total else 0, desc="train", unit="it",
+    bar = progress_bar(total=total, initial=trainer.iteration if total else 0, desc="train", unit="it",
                disable=not progress, dynamic_ncols=True)
     last, stopped = None, "iters"
     try:

@@ -169,7 +169,7 @@ def test_scene_cache_is_reused_and_a_wrong_digest_is_an_error(demo, tmp_path):
 
 
 def test_shipped_assets_are_small_and_consistent():
-    root = cli_demo.ASSETS
+    root = cli_demo.load_assets().root
     files = [p for p in root.parent.rglob("*") if p.is_file()]
     total = sum(p.stat().st_size for p in files)
     # issue 12: three textured models (demo, HoloLens, redkitchen), each <= 5 MB, and the
@@ -189,7 +189,7 @@ def test_shipped_assets_are_small_and_consistent():
 
 def test_bad_assets_name_the_file_and_field(tmp_path, capsys):
     root = tmp_path / "assets"
-    shutil.copytree(cli_demo.ASSETS, root)
+    shutil.copytree(cli_demo.load_assets().root, root)
     pair = json.loads((root / "pair.json").read_text())
     del pair["query"]
     (root / "pair.json").write_text(json.dumps(pair))
