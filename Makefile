@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install test demo clean
+.PHONY: install test demo clean api-docs wheel wheel-demo
 
 install: $(STAMP)
 
@@ -26,7 +26,25 @@ demo: install
 	$(VENV)/bin/nerfels demo
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) build *.egg-info docs/api dist
+
+# The API reference, from the docstrings (pdoc, the `docs` extra): docs/api/index.html.
+API_MODULES := nerfels nerfels.api nerfels.pipeline nerfels.methods nerfels.eval nerfels.data \
+               nerfels.solve.events nerfels.resources nerfels.progress nerfels.errors
+api-docs: install
+	$(PY) -m pip install -q -e '.[docs]'
+	rm -rf docs/api
+	$(PY) -m pdoc --docformat google --output-directory docs/api $(API_MODULES)
+
+# The wheel (demo and shipped models as package data) in dist/.
+wheel: install
+	$(PY) -m pip wheel -q --no-deps --no-build-isolation -w dist .
+
+# `nerfels demo --headless` from that wheel installed outside the checkout: a folder of
+# its own first on PYTHONPATH (the dependencies are this venv's), run from a temporary
+# folder, so neither the checkout nor the editable install can answer an import.
+wheel-demo: wheel
+	bash scripts/wheel_demo.sh $(PY) dist
 
 # Figures of docs/results.md (need ../shared/data; long: tens of minutes on 2 cores).
 .PHONY: results-pnp

@@ -14,7 +14,7 @@ Each function is a thin layer over the modules that every command uses, so a pai
 solved here is solved as ``nerfels solve`` solves it: :func:`solve_pair` builds a
 ``nerfels.pipeline.MethodSpec`` and runs ``nerfels.pipeline.prepare_pair``;
 :func:`evaluate` is ``nerfels.eval.run_evaluation`` (``nerfels eval``); :func:`load_model`
-is ``nerfels.train.checkpoint.load_model``; :func:`methods` and :func:`register` are the
+is ``nerfels.train.checkpoint.load_model``; :func:`available_methods` and :func:`register` are the
 method registry (``nerfels.methods``).  Errors are ``nerfels.errors.NerfelsError``
 subclasses with one-line messages naming the file, field or value at fault.
 """
@@ -72,7 +72,7 @@ def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | Non
 
     Args:
         pair: from :func:`open_pair`.
-        method: a registered method (:func:`methods`): ``nerfels`` (needs ``model``),
+        method: a registered method (:func:`available_methods`): ``nerfels`` (needs ``model``),
             ``planar``, ``colour``, ``pnp``, ``inerf``, ...
         model: the trained model file (``model.pt``) of a method that renders one.
         features: the feature preset of the PnP stage (``sift``, ``disk``,
@@ -152,11 +152,12 @@ def load_model(path: str | Path, device: str = "cpu") -> "NerfelModel":
     return _load_model(path, device)
 
 
-def methods() -> list[str]:
-    """The registered method names, sorted (built-in and registered with :func:`register`)."""
-    from nerfels.methods import available_methods
+def available_methods() -> list[str]:
+    """The registered method names, sorted (built-in and registered with :func:`register`).
+    (Not named ``methods``: ``nerfels.methods`` is the package of the methods themselves.)"""
+    from nerfels.methods import available_methods as _available
 
-    return available_methods()
+    return _available()
 
 
 def register(name: str) -> Callable[[Callable[["MethodContext"], "Method"]], Callable[["MethodContext"], "Method"]]:
@@ -186,5 +187,5 @@ def shipped_model(name: str = "demo") -> Path:
     return _shipped_model(name)
 
 
-__all__ = ["open_pair", "solve_pair", "evaluate", "load_model", "methods", "register", "context", "demo_scene",
-           "shipped_model"]
+__all__ = ["open_pair", "solve_pair", "evaluate", "load_model", "available_methods", "register", "context",
+           "demo_scene", "shipped_model"]
