@@ -31,6 +31,7 @@ if TYPE_CHECKING:
     from nerfels.data.pairs import PairRecord
     from nerfels.methods.base import Method, MethodContext, PoseResult
     from nerfels.pipeline import Pair
+    from nerfels.solve.events import Observer
     from nerfels.train.autodecoder import NerfelModel
 
 
@@ -65,7 +66,7 @@ def context(*, model: str | Path | None = None, features: str = "sift", options:
 
 
 def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = None, features: str = "sift",
-               options: Mapping[str, Any] | None = None, observers: Sequence[Callable[[Any], None]] = (),
+               options: Mapping[str, Any] | None = None, observers: "Sequence[Observer]" = (),
                seed: int = 0, device: str = "cpu", keypoint_noise_px: float = 0.0,
                initial_pose: "np.ndarray | None" = None) -> "PoseResult":
     """Estimate ``T_query_ref`` of ``pair`` with a registered method.
@@ -79,8 +80,9 @@ def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | Non
             ``aliked+lightglue``, ``gt``).
         options: method options, as ``nerfels solve --option KEY=VALUE`` takes them
             (``{"iters": 100}``; values may be strings or numbers).
-        observers: callables given every event of every stage (``StageStart``,
-            ``StepState``, ``StageEnd``; ``nerfels.solve.events.Recorder`` keeps them).
+        observers: objects with ``on_event(event)`` (``nerfels.solve.events.Observer``),
+            given every event of every stage (``StageStart``, ``StepState``,
+            ``StageEnd``); ``nerfels.Recorder`` keeps them (``save`` writes them as .npz).
         seed: the base seed (the pair's own seed derives from it and the frame names).
         device: where a method with a model evaluates its decoder (``cpu``, ``cuda``,
             ``cuda:N``).

@@ -47,13 +47,19 @@ def test_solve_pair_is_the_pipelines_solve(scene):
 
     pair = nerfels.open_pair(scene, 0, "frame-000002")
     assert (pair.ref.name, pair.query.name) == ("frame-000000", "frame-000002")
-    events = []
-    res = nerfels.solve_pair(pair, method="pnp", features="gt", seed=3, observers=[events.append])
+    res = nerfels.solve_pair(pair, method="pnp", features="gt", seed=3)
     ref = prepare_pair(pair, MethodSpec("pnp", nerfels.MethodContext(features="gt", seed=3))).estimate()
     assert res.status == "ok" and np.array_equal(res.T_query_ref, ref.T_query_ref)
     t_err, r_err = pair.errors(res.T_query_ref)
     assert t_err < 1e-6 and r_err < 1e-4
     assert isinstance(res, nerfels.PoseResult)
+    # a refining method from that start, observed: every step reaches the recorder
+    rec = nerfels.Recorder()
+    refined = nerfels.solve_pair(pair, method="planar", features="gt", options={"iters": "3"}, observers=[rec],
+                                 initial_pose=res.T_query_ref)
+    assert refined.status == "ok" and np.array_equal(refined.T_query_ref_init, res.T_query_ref)
+    steps = [e for e in rec.events if type(e).__name__ == "StepState"]
+    assert [type(e).__name__ for e in rec.events][0] == "StageStart" and len(steps) == 4  # iterations 0..3
     with pytest.raises(ConfigError, match="unknown method 'nope'"):
         nerfels.solve_pair(pair, method="nope")
     with pytest.raises(ConfigError, match=r"initial_pose must be a finite \[4, 4\]"):
