@@ -343,7 +343,7 @@ class ScheduledTrainer:
     ``seconds`` and ``max_seconds``, and implements ``step``.
     """
 
-    def progress_bar(self) -> float:
+    def progress(self) -> float:
         """Fraction of the run done: steps over ``iters``, or time over ``max_seconds`` if further."""
         p = self.iteration / self.config.iters
         if self.max_seconds:
