@@ -121,6 +121,55 @@ def fit_with_checkpoint(trainer: Any, data: Any, args: argparse.Namespace, max_s
         raise
 
 
+REPORT_SHARE = 0.10  # of the training's own seconds, for the end-of-run reports
+REPORT_MIN_SECONDS = 30.0  # however short the training (`--iters 1`)
+
+
+class ReportBudget:
+    """The time the end-of-training reports may take (issue 21: reports in proportion).
+
+    ``--report-minutes`` when given, else 10% of the training's seconds but at least 30 s.
+    Each report asks :meth:`count` how many of its units (held-out crops, cross-view pairs
+    per bin) fit its ``share`` of what is left, from the seconds one probe unit took.
+    """
+
+    def __init__(self, args: argparse.Namespace, training_seconds: float):
+        import time
+
+        minutes = getattr(args, "report_minutes", None)
+        self.seconds = 60.0 * minutes if minutes is not None else max(REPORT_MIN_SECONDS,
+                                                                      REPORT_SHARE * float(training_seconds))
+        self.start = time.monotonic()
+        self.capped: dict[str, tuple[int, int]] = {}
+
+    def left(self) -> float:
+        import time
+
+        return max(0.0, self.seconds - (time.monotonic() - self.start))
+
+    def count(self, name: str, wanted: int, unit_seconds: float, share: float, least: int = 1) -> int:
+        """How many of ``wanted`` units of ``unit_seconds`` each fit ``share`` of the time
+        left (at least ``least``); a cut is remembered for :meth:`summary`."""
+        fit = int(share * self.left() / max(unit_seconds, 1e-6))
+        n = int(min(wanted, max(least, fit)))
+        if n < wanted:
+            self.capped[name] = (n, wanted)
+        else:
+            self.capped.pop(name, None)
+        return n
+
+    def to_dict(self) -> dict:
+        return {"budget_s": round(self.seconds, 1), "seconds": round(self.seconds - self.left(), 1),
+                "capped": {k: {"used": n, "asked": w} for k, (n, w) in self.capped.items()}}
+
+    def summary(self) -> str | None:
+        """One line naming what was cut to fit, or None."""
+        if not self.capped:
+            return None
+        cuts = ", ".join(f"{n} of {w} {name}" for name, (n, w) in self.capped.items())
+        return f"reports cut to fit {self.seconds:.0f} s: {cuts} (--report-minutes to change)"
+
+
 def write_report(path: Path, report: dict) -> None:
     """``report`` as indented strict JSON at ``path``, atomically (numpy values as
     numbers, NaN -- e.g. the PSNR of no held-out crops -- as null)."""

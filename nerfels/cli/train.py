@@ -68,6 +68,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--cross-view", type=int, default=12, metavar="K",
                         help="held-out pairs per baseline bin for the cross-view PSNR (default 12; 0: skip)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    parser.add_argument("--report-minutes", type=float, default=None, metavar="M",
+                        help="time for the end-of-training reports (default: 10%% of the training's time, at least "
+                             "30 s); the held-out crops and cross-view pairs are cut to fit and the report says so")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_mining_arguments(parser)
 
@@ -78,7 +81,8 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
+    from nerfels.cli._training import (ReportBudget, fit_with_checkpoint, preset_overrides, resume_from, run_limits,
+                                       write_report)
     from nerfels.errors import ConfigError
     from nerfels.mining import MinedSet, mine_dataset
     from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, model_on,
@@ -145,10 +149,19 @@ def run(args: argparse.Namespace) -> int:
             checkpoint()
             last["ckpt_it"], last["ckpt_t"] = tr.iteration, time.monotonic()
 
+    started = {"iteration": trainer.iteration, "seconds": trainer.seconds}
     result = fit_with_checkpoint(trainer, rays, args, max_seconds, observer, checkpoint, out, progress)
 
-    # ---- final validation, reports
+    # ---- final validation, reports: in proportion to the training (ReportBudget)
+    budget = ReportBudget(args, trainer.seconds - started["seconds"])
+    # A crop costs a forward pass of crop_size^2 rays: a third of a training step's
+    # seconds (forward and backward) per batch_rays rays, as this run measured them.
+    step_s = (trainer.seconds - started["seconds"]) / max(trainer.iteration - started["iteration"], 1)
+    per_crop = step_s * mined.crop_size ** 2 / cfg.batch_rays / 3
     final_rows = validation_rows(mined, args.final_val_crops, seed=0)
+    # rendered twice: the held-out crops, then as many training crops for the train PSNR
+    n = budget.count("held-out crops", len(final_rows), 2 * per_crop, share=0.5, least=1)
+    final_rows = validation_rows(mined, n, seed=0) if n < len(final_rows) else final_rows
     rep = validate(trainer.decoder, trainer.latents().detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
     history.append((trainer.iteration, round(trainer.seconds, 2), rep.val_psnr))
     checkpoint()
@@ -189,30 +202,46 @@ def run(args: argparse.Namespace) -> int:
         np.save(out.with_suffix(".tsne.npy"), xy)
         plot_tsne(xy, thumbnails(mined), out.with_suffix(".tsne.png"))
         report["tsne"] = {"npy": out.with_suffix(".tsne.npy").name, "png": out.with_suffix(".tsne.png").name}
-    if args.strip > 0 and rep.per_crop["row"]:
+    n_strip = budget.count("strip crops", min(args.strip, len(rep.per_crop["row"])), per_crop, share=0.3, least=0)
+    if n_strip > 0:
         import cv2
 
         from nerfels.train.validate import comparison_strip
 
         # crops at evenly spaced quantiles of the baseline angle, narrowest first
         by_angle = np.asarray(rep.per_crop["row"])[np.argsort(rep.per_crop["angle_deg"], kind="stable")]
-        pick = by_angle[np.unique(np.linspace(0, len(by_angle) - 1, min(args.strip, len(by_angle))).round().astype(int))]
+        pick = by_angle[np.unique(np.linspace(0, len(by_angle) - 1, n_strip).round().astype(int))]
         strip = comparison_strip(model.decoder, model.latents, mined, cfg.render, pick, background=cfg.background)
         cv2.imwrite(str(out.with_suffix(".strip.png")), strip[..., ::-1])
         report["strip"] = {"png": out.with_suffix(".strip.png").name, "rows": pick.tolist()}
     cross = None
-    if args.cross_view > 0:
+    # A cross-view pair inverts a crop (16 steps of up to crop_size^2 rays) and renders three:
+    # skipped when even one pair per baseline bin does not fit what is left.
+    per_pair = 16 * 3 * per_crop + 3 * per_crop
+    if args.cross_view > 0 and budget.count("cross-view pairs per bin", args.cross_view, 5 * per_pair, share=0.9,
+                                            least=0) == 0:
+        print(f"cross-view PSNR skipped: one pair per bin would take ~{5 * per_pair:.0f} s of the reports' "
+              f"{budget.seconds:.0f} s (--report-minutes to give it time)")
+    elif args.cross_view > 0:
         import cv2
 
         from nerfels.eval.crossview import cross_view_psnr, cross_view_strip
 
-        cross, images = cross_view_psnr(model, mined, per_bin=args.cross_view, progress=progress, keep_images=True)
+        # one pair per bin first: its seconds say how many per bin fit what is left
+        t_probe = time.perf_counter()
+        cross, images = cross_view_psnr(model, mined, per_bin=1, progress=False, keep_images=True)
+        per_bin = budget.count("cross-view pairs per bin", args.cross_view, time.perf_counter() - t_probe, share=0.9)
+        if per_bin > 1:
+            cross, images = cross_view_psnr(model, mined, per_bin=per_bin, progress=progress, keep_images=True)
         report["cross_view_psnr"] = cross.to_dict()
         png = out.with_suffix(".crossview.png")
         cv2.imwrite(str(png), cross_view_strip(images)[..., ::-1])
         report["cross_view_psnr"]["png"] = png.name
+    report["reports"] = budget.to_dict()
     js = out.with_suffix(".json")
     write_report(js, report)
+    if budget.summary():
+        print(budget.summary())
     print(rep.baseline_table())
     if cross is not None:
         print(cross.table())

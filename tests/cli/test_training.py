@@ -40,3 +40,18 @@ def test_write_report(tmp_path):
     write_report(path, {"a": 1, "b": [1.5]})
     assert json.loads(path.read_text()) == {"a": 1, "b": [1.5]} and path.read_text().endswith("\n")
     assert [p.name for p in tmp_path.iterdir()] == ["r.json"]
+
+
+def test_report_budget_counts_what_fits_and_says_what_it_cut(monkeypatch):
+    from nerfels.cli._training import ReportBudget
+
+    b = ReportBudget(argparse.Namespace(report_minutes=None), training_seconds=10.0)
+    assert b.seconds == 30.0  # at least 30 s however short the training
+    assert ReportBudget(argparse.Namespace(report_minutes=None), 1500.0).seconds == 150.0  # 10% of 25 minutes
+    assert ReportBudget(argparse.Namespace(report_minutes=2.0), 1500.0).seconds == 120.0
+    monkeypatch.setattr(b, "left", lambda: 20.0)
+    assert b.count("crops", 512, 0.5, share=0.5) == 20 and b.capped["crops"] == (20, 512)  # 10 s / 0.5 s
+    assert b.count("crops", 8, 0.5, share=0.5) == 8 and "crops" not in b.capped  # all fit: no cut recorded
+    assert b.count("pairs", 12, 100.0, share=0.9, least=0) == 0 and b.capped["pairs"] == (0, 12)
+    assert b.count("one", 5, 100.0, share=0.9, least=1) == 1
+    assert b.summary() == "reports cut to fit 30 s: 0 of 12 pairs, 1 of 5 one (--report-minutes to change)"

@@ -116,3 +116,19 @@ def test_shipped_models_store_their_crop_size(path):
 
     root = Path(__file__).resolve().parents[2]
     assert load_checkpoint(root / path).meta["crop_size"] == 32  # mined with 32 px crops (assets/README.md)
+
+
+def test_reports_fit_their_budget_and_say_what_they_cut(tiny_mined, tmp_path, capsys):
+    mined = tmp_path / "m"
+    tiny_mined.save(mined)
+    out = tmp_path / "r.pt"
+    fast = ["--batch-rays", "64", "--no-footprint", "--no-tsne", "--quiet", "--threads", "1", "--val-crops", "8"]
+    assert main(["train", "unused", "--out", str(out), "--mined", f"{mined}.npz", "--iters", "2", *fast,
+                 "--report-minutes", "1e-6", "--strip", "3", "--cross-view", "4"]) == 0
+    report = json.loads(out.with_suffix(".json").read_text())
+    capped = report["reports"]["capped"]
+    assert capped["held-out crops"]["used"] == 1 and report["validation"]["nerfel"]["n_crops"] <= 1
+    assert capped["cross-view pairs per bin"] == {"used": 0, "asked": 4} and "cross_view_psnr" not in report
+    assert capped["strip crops"]["used"] == 0 and "strip" not in report
+    text = capsys.readouterr().out
+    assert "reports cut to fit 0 s" in text and "cross-view PSNR skipped" in text
