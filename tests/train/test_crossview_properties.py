@@ -1,0 +1,48 @@
+"""``cross_view_psnr``'s accounting on the tiny mined scene: every pair's errors are the
+masked means of the images it returns (not sums over the crop, not another crop's
+mask), each bin's PSNR pools them by pixel count, and every target is a held-out crop.
+An untrained decoder is enough: the numbers checked are bookkeeping, not quality."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from .conftest import tiny_config
+
+
+def test_cross_view_errors_are_masked_means_of_the_returned_images(tiny_mined):
+    from nerfels.eval.crossview import BINS, bin_of, cross_view_psnr, splat_prediction
+    from nerfels.solve.inversion import InversionConfig
+    from nerfels.train import AutoDecoder, NerfelModel
+    from nerfels.train.validate import planar_prediction, psnr_from_mse
+
+    model = NerfelModel.from_trainer(AutoDecoder(tiny_config(), tiny_mined.n_nerfels), tiny_mined.T_world_nerfel,
+                                     tiny_mined.radius)
+    inv = InversionConfig.preset("depth", crop_size=tiny_mined.crop_size, iters=2)
+    rep, images = cross_view_psnr(model, tiny_mined, per_bin=3, inversion=inv, keep_images=True)
+    assert len(rep.pairs) == len(images) >= 3
+    b = float(model.config.background)
+    partial = 0
+    for row, (ang, target, pred, planar, splat, mask) in zip(rep.pairs, images):
+        a, d = row["ref"], row["dst"]
+        assert tiny_mined.is_val[a] and tiny_mined.is_val[d] and a != d
+        assert ang == pytest.approx(row["angle_deg"], abs=1e-3)
+        np.testing.assert_array_equal(mask, tiny_mined.mask[d])
+        np.testing.assert_array_equal(target, tiny_mined.rgb[d] / 255.0)
+        np.testing.assert_allclose(splat, splat_prediction(tiny_mined, a, d, b), atol=1e-12)
+        np.testing.assert_allclose(planar, planar_prediction(tiny_mined, d, a, b)[0], atol=1e-6)
+        assert row["n_masked"] == int(mask.sum())
+        for name, img in (("nerfel", pred), ("planar", planar), ("splat", splat)):
+            assert row[f"{name}_mse"] == pytest.approx(float(((img - target) ** 2)[mask].mean()), rel=1e-9)
+        partial += int(not mask.all())
+    assert partial > 0  # some masks leave pixels out, so a whole-crop error would differ
+    for i in range(len(BINS)):
+        rows = [p for p in rep.pairs if bin_of(p["angle_deg"]) == i]
+        assert rep.n[i] == len(rows)
+        for name in ("nerfel", "planar", "splat"):
+            if not rows:
+                assert getattr(rep, name)[i] is None
+                continue
+            mse = sum(p[f"{name}_mse"] * p["n_masked"] for p in rows) / sum(p["n_masked"] for p in rows)
+            assert getattr(rep, name)[i] == pytest.approx(psnr_from_mse(mse), rel=1e-9)
