@@ -46,3 +46,40 @@ def test_cross_view_errors_are_masked_means_of_the_returned_images(tiny_mined):
                 continue
             mse = sum(p[f"{name}_mse"] * p["n_masked"] for p in rows) / sum(p["n_masked"] for p in rows)
             assert getattr(rep, name)[i] == pytest.approx(psnr_from_mse(mse), rel=1e-9)
+
+
+def test_the_nerfel_is_rendered_at_the_true_relative_pose_of_the_second_view(tiny_mined, monkeypatch):
+    """The inverted Nerfel (its pose in A estimated from A alone) is rendered into B through
+    the ground-truth ``T_B_A``: the camera B it is rendered from satisfies
+    ``T_B_nerfel = T_B_A T_A_nerfel(estimated)``.  Both real functions run; the test
+    only records what they were given and returned."""
+    import nerfels.solve.inversion as inversion
+    import nerfels.train.autodecoder as autodecoder
+    from nerfels.eval.crossview import cross_view_psnr
+    from nerfels.solve.inversion import InversionConfig
+    from nerfels.train import AutoDecoder, NerfelModel
+
+    seen: dict[str, list] = {"inverted": [], "rendered": []}
+    invert, render = inversion.invert_nerfel, autodecoder.render_crops
+
+    def recording_invert(*a, **kw):
+        res = invert(*a, **kw)
+        seen["inverted"].append(res.T_cam_nerfel.numpy().copy())
+        return res
+
+    def recording_render(decoder, latents, K_crop, T_nerfel_cam, *a, **kw):
+        seen["rendered"].append(np.asarray(T_nerfel_cam, np.float64)[0].copy())
+        return render(decoder, latents, K_crop, T_nerfel_cam, *a, **kw)
+
+    monkeypatch.setattr(inversion, "invert_nerfel", recording_invert)
+    monkeypatch.setattr(autodecoder, "render_crops", recording_render)
+    model = NerfelModel.from_trainer(AutoDecoder(tiny_config(), tiny_mined.n_nerfels), tiny_mined.T_world_nerfel,
+                                     tiny_mined.radius)
+    inv = InversionConfig.preset("depth", crop_size=tiny_mined.crop_size, iters=2)
+    rep, _ = cross_view_psnr(model, tiny_mined, per_bin=3, inversion=inv)
+    assert len(rep.pairs) == len(seen["rendered"]) == len(seen["inverted"]) >= 3
+    for row, T_cam_nerfel, T_nerfel_camb in zip(rep.pairs, seen["inverted"], seen["rendered"]):
+        T_na, T_nb = (np.asarray(tiny_mined.T_nerfel_cam[k], np.float64) for k in (row["ref"], row["dst"]))
+        T_b_a = np.linalg.inv(T_nb) @ T_na
+        np.testing.assert_allclose(np.linalg.inv(T_nerfel_camb), T_b_a @ T_cam_nerfel, atol=1e-9)
+        assert np.abs(T_b_a - np.eye(4)).max() > 1e-3  # a real second view
