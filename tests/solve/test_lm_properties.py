@@ -226,3 +226,32 @@ def test_reprojection_jacobian_with_distinct_focal_lengths():
     np.testing.assert_allclose(J.numpy(), fd, rtol=1e-6, atol=1e-4)
     # the u rows scale with fx, the v rows with fy
     assert math.isclose(float(J[:, 0, 3].abs().mean() / J[:, 1, 4].abs().mean()), CAM.fx / CAM.fy, rel_tol=0.2)
+
+
+def test_bilinear_derivative_on_the_last_row_and_column_by_hand():
+    """On ``u = W - 1`` (or ``v = H - 1``) the cell is the last one, ``[W - 2, W - 1]``, so
+    d/du is the one-sided difference of the two last columns; past the border it is 0.
+    A non-square image (W != H) so that the two axes cannot be confused."""
+    from nerfels.solve.lm import bilinear_derivative
+
+    rng = np.random.default_rng(3)
+    H_, W_ = 7, 11
+    img = rng.uniform(0, 1, (3, H_, W_))
+    I = torch.from_numpy(img)
+    uv = torch.tensor([[W_ - 1, 2.3], [4.6, H_ - 1], [W_ - 1, H_ - 1], [0.0, 0.0], [W_ - 0.5, 3.2], [5.2, -0.3]],
+                      dtype=F64)
+    du, dv = bilinear_derivative(I, uv)
+
+    def by_hand(u, v):
+        u0, v0 = min(int(np.floor(u)), W_ - 2), min(int(np.floor(v)), H_ - 2)
+        fu, fv = u - u0, v - v0
+        d_u = (1 - fv) * (img[:, v0, u0 + 1] - img[:, v0, u0]) + fv * (img[:, v0 + 1, u0 + 1] - img[:, v0 + 1, u0])
+        d_v = (1 - fu) * (img[:, v0 + 1, u0] - img[:, v0, u0]) + fu * (img[:, v0 + 1, u0 + 1] - img[:, v0, u0 + 1])
+        return d_u, d_v
+
+    for k in range(4):
+        want_u, want_v = by_hand(*uv[k].tolist())
+        np.testing.assert_allclose(du[k].numpy(), want_u, rtol=1e-12, atol=1e-15)
+        np.testing.assert_allclose(dv[k].numpy(), want_v, rtol=1e-12, atol=1e-15)
+    assert float(du[4].abs().max()) == 0.0 and float(dv[4].abs().max()) > 0  # past the right border in u only
+    assert float(dv[5].abs().max()) == 0.0 and float(du[5].abs().max()) > 0  # above the top border in v only

@@ -83,3 +83,19 @@ def test_the_nerfel_is_rendered_at_the_true_relative_pose_of_the_second_view(tin
         T_b_a = np.linalg.inv(T_nb) @ T_na
         np.testing.assert_allclose(np.linalg.inv(T_nerfel_camb), T_b_a @ T_cam_nerfel, atol=1e-9)
         assert np.abs(T_b_a - np.eye(4)).max() > 1e-3  # a real second view
+
+
+def test_crop_of_puts_the_sphere_at_the_nerfel_origin(tiny_mined):
+    """``crop_of``'s sphere centre is the Nerfel origin in the crop camera (the crops are
+    centred on it: it projects to the crop's centre pixel) at the radius mined with."""
+    from nerfels.eval.crossview import crop_of
+
+    S = tiny_mined.crop_size
+    for row in np.flatnonzero(tiny_mined.is_val)[:6]:
+        crop = crop_of(tiny_mined, int(row))
+        c = crop.center_cam.numpy()
+        T = np.asarray(tiny_mined.T_nerfel_cam[row], np.float64)
+        np.testing.assert_allclose(T[:3, :3] @ c + T[:3, 3], 0.0, atol=1e-9)  # the origin, in the Nerfel frame
+        fx, fy, cx, cy = tiny_mined.K_crop[row]
+        assert (fx * c[0] / c[2] + cx, fy * c[1] / c[2] + cy) == pytest.approx(((S - 1) / 2, (S - 1) / 2), abs=1e-6)
+        assert crop.radius == tiny_mined.radius
