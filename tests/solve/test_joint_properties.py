@@ -123,14 +123,18 @@ def test_patch_jacobian_central_difference_fallback_matches_autograd(wall_pair):
     J_uv, J_c, how = patch_jacobian(model, T)
     assert how == "central-differences"
 
-    def colour(xi):
-        return model.predict(se3_exp(xi) @ T).colour
-
-    J_ad = torch.autograd.functional.jacobian(colour, torch.zeros(6, dtype=F64))  # [P, S, 3, 6]
-    ok = _smooth(model.predict(T).uv)
-    torch.testing.assert_close(J_c[ok], J_ad[ok], rtol=1e-4, atol=1e-6)
-    J_uv_ad = torch.autograd.functional.jacobian(lambda xi: model.predict(se3_exp(xi) @ T).uv, torch.zeros(6, dtype=F64))
-    torch.testing.assert_close(J_uv, J_uv_ad, rtol=1e-6, atol=1e-5)
+    ok = _smooth(model.predict(T).uv)  # [P, S]: away from the kinks of the bilinear shading
+    rng = np.random.default_rng(1)
+    for _ in range(3):  # J^T w by reverse mode for random weights w: one backward pass each
+        w = torch.from_numpy(rng.normal(size=J_c.shape[:-1])) * ok[..., None]
+        xi = torch.zeros(6, dtype=F64, requires_grad=True)
+        p = model.predict(se3_exp(xi) @ T)
+        g_c, = torch.autograd.grad((w * p.colour).sum(), xi)
+        torch.testing.assert_close(torch.einsum("psck,psc->k", J_c, w), g_c, rtol=1e-5, atol=1e-7)
+        w_uv = torch.from_numpy(rng.normal(size=J_uv.shape[:-1]))
+        xi = torch.zeros(6, dtype=F64, requires_grad=True)
+        g_uv, = torch.autograd.grad((w_uv * model.predict(se3_exp(xi) @ T).uv).sum(), xi)
+        torch.testing.assert_close(torch.einsum("psck,psc->k", J_uv, w_uv), g_uv, rtol=1e-6, atol=1e-6)
     assert float(J_c.abs().max()) > 1e-3
 
 
