@@ -278,3 +278,29 @@ def test_perturb_pose_moves_the_pose_on_the_left(rotation_deg):
         t, r = pose_errors_np(PA, A)
         assert t == pytest.approx(0.07, abs=1e-12) and r == pytest.approx(rotation_deg, abs=1e-6)
         np.testing.assert_allclose(PA[3], [0, 0, 0, 1])
+
+
+@pytest.mark.parametrize("weighting", ["noise", "paper"])
+def test_lm_gradient_is_half_the_autograd_gradient_of_the_whole_cost(wall_pair, weighting):
+    """The LM's ``g = sum a w J^T r`` over both blocks equals half the reverse-mode gradient of
+    the total cost the Adam path differentiates, with every piece switched on (robust
+    kernels on both terms, affine brightness with gains != 1, pose-dependent colours):
+    one identity that sees a wrong weight, kernel weight, gain or Jacobian sign anywhere."""
+    from nerfels.solve.lm import normal_equations
+
+    X, xq, cam, planar = _planar(wall_pair, 8, noise=2.0)
+    model = Shaded(planar)
+    query = 0.7 * image_tensor(wall_pair.query.rgb) + 0.05
+    T = torch.from_numpy(perturb_pose(wall_pair.T_gt, 0.01, 0.5, 2))
+    cfg = JointConfig(solver="lm", weighting=weighting, lambda_photo=2.0 if weighting == "noise" else 500.0,
+                      robust="huber", robust_scale_px=1.5, robust_photo="cauchy",  # scales != 1: s^2 != s
+                      robust_photo_scale=0.5 if weighting == "noise" else 0.02, affine_brightness=True)
+    opt = JointOptimizer(T.numpy(), X, xq, cam, query, model, cfg)
+    terms, blocks = opt._terms(T, jacobian=True)
+    assert float((terms.brightness[:, 0] - 1).abs().mean()) > 0.1
+    _, g = normal_equations(blocks)
+    xi = torch.zeros(6, dtype=F64, requires_grad=True)
+    (grad,) = torch.autograd.grad(opt._terms(se3_exp(xi) @ T)[0].total, xi)
+    # both take the bilinear cell of floor(uv), so no kink exception is needed here
+    torch.testing.assert_close(g, grad / 2, rtol=2e-4, atol=1e-8)
+    assert float(g.abs().max()) > 1e-3
