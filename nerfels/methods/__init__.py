@@ -22,6 +22,7 @@ _BUILTIN_MODULES: dict[str, str] = {
     "nerfels-known": "nerfels.methods.known",
     "inerf": "nerfels.methods.inerf",
     "dense": "nerfels.methods.dense",
+    "direct": "nerfels.methods.direct",
 }
 
 _FACTORIES: dict[str, MethodFactory] = {}
