@@ -413,9 +413,9 @@ def residual_scale(r: np.ndarray, config: DirectConfig) -> float:
     s2 = max(1.4826 * float(np.median(np.abs(r))), floor) ** 2
     if config.robust == "student-t":
         nu, r2 = config.student_nu, r * r
-        for _ in range(50):
+        for _ in range(30):
             new = float(np.mean(r2 * (nu + 1) / (nu + r2 / s2)))
-            done = abs(new - s2) <= 1e-6 * s2
+            done = abs(new - s2) <= 1e-4 * s2
             s2 = max(new, floor**2)
             if done:
                 break
@@ -572,6 +572,24 @@ def fit_brightness(level: Level, points: np.ndarray, T: np.ndarray) -> np.ndarra
 # ------------------------------------------------------------------------ the solver
 
 
+def se3_exp_np(xi: np.ndarray) -> np.ndarray:  # [4, 4]
+    """``nerfels.geometry.se3.se3_exp`` of one twist ``[6]`` in numpy (the same closed form
+    and Taylor branch, tested against it): an LM trial costs no torch call."""
+    w, v = np.asarray(xi[:3], np.float64), np.asarray(xi[3:], np.float64)
+    t2 = float(w @ w)
+    if t2 < 1e-6:
+        A, B, C = 1 - t2 / 6 + t2**2 / 120, 0.5 - t2 / 24 + t2**2 / 720, 1 / 6 - t2 / 120 + t2**2 / 5040
+    else:
+        t = math.sqrt(t2)
+        A, B, C = math.sin(t) / t, (1 - math.cos(t)) / t2, (t - math.sin(t)) / (t2 * t)
+    W = np.array([[0.0, -w[2], w[1]], [w[2], 0.0, -w[0]], [-w[1], w[0], 0.0]])
+    W2 = W @ W
+    out = np.eye(4)
+    out[:3, :3] = np.eye(3) + A * W + B * W2
+    out[:3, 3] = (np.eye(3) + B * W + C * W2) @ v
+    return out
+
+
 @dataclass(frozen=True, eq=False)
 class DirectResult:
     """Outcome of ``align``.
@@ -647,7 +665,6 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
     import torch
 
     from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-    from nerfels.geometry.se3 import se3_exp
     from nerfels.solve.optim import LevenbergMarquardt
 
     t0 = time.perf_counter()
@@ -664,9 +681,6 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
             "n_points": 0 if reproj is None else int(len(reproj.points))}
     if emitter.active:
         emitter.emit(StageStart(stage=STAGE, config=cfg.to_dict(), T_query_ref=T0.copy(), info=info))
-
-    def expm(delta6: np.ndarray) -> np.ndarray:
-        return se3_exp(torch.from_numpy(np.ascontiguousarray(delta6, np.float64))).numpy()
 
     def event(k: int, T: np.ndarray, ab: np.ndarray, ev: Evaluation, lv: Level, damping, accepted) -> None:
         grp = samples.group
@@ -730,7 +744,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
 
                 def trial(delta, T=T, ab=ab, prob=prob, sigma=sigma) -> float:
                     d = delta.numpy()
-                    T_new = expm(d[:6]) @ T
+                    T_new = se3_exp_np(d[:6]) @ T
                     ab_new = ab + d[6:8] if cfg.affine_brightness else ab
                     new_terms = prob.residuals(T_new, ab_new, jacobian=True)
                     e_new = prob.evaluate(T_new, ab_new, sigma, False, (new_terms[0], new_terms[1], None,
@@ -868,4 +882,4 @@ def make_direct(context: MethodContext) -> DirectMethod:
 __all__ = ["DirectConfig", "DirectMethod", "DirectResult", "Level", "Problem", "Reprojection", "STAGE", "Samples",
            "align", "bilinear", "build_levels", "fit_brightness", "grey", "half", "kernel", "level_K",
            "make_direct", "patch_samples", "photometric_terms", "pixel_samples", "reprojection_terms",
-           "residual_scale", "select_gradient_pixels", "split_options", "valid_depth"]
+           "residual_scale", "se3_exp_np", "select_gradient_pixels", "split_options", "valid_depth"]

@@ -20,6 +20,8 @@ from nerfels.methods.stages import GivenMatcher  # noqa: E402
 from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState  # noqa: E402
 from nerfels.solve.joint import perturb_pose  # noqa: E402
 
+from ._matches import TrueMatches  # noqa: E402
+
 
 @pytest.fixture(scope="module")
 def room_pair() -> tuple[Frame, Frame, np.ndarray]:
@@ -82,32 +84,6 @@ def test_depth_max_truncates_and_too_little_depth_falls_back(room_pair):
     # The default 4 m keeps most of the room: it still converges.
     ok = refine_dense(ref, query, T0, DenseConfig())
     assert ok.status == "ok" and pose_errors_np(ok.T_query_ref, T_gt)[0] < 5e-3
-
-
-class TrueMatches:
-    """A feature pipeline giving the query projections of a grid of reference pixels with
-    depth: exact 2D-3D matches for the PnP stage (``n`` of them; fewer than 6 make PnP fail)."""
-
-    name = "true"
-    config = None
-
-    def __init__(self, T_gt: np.ndarray, n: int = 64):
-        self.T_gt, self.n = T_gt, n
-
-    def match_pair(self, ref, query, rng):
-        from nerfels.features.base import Keypoints, PairMatches
-        from nerfels.geometry.numpy_ops import transform_points_np
-
-        side = int(np.ceil(np.sqrt(self.n)))
-        u, v = np.meshgrid(np.linspace(20, ref.width - 21, side), np.linspace(20, ref.height - 21, side))
-        xy = np.stack([u.ravel(), v.ravel()], -1)[: self.n].round()
-        z = ref.depth[xy[:, 1].astype(int), xy[:, 0].astype(int)].astype(np.float64)
-        X = np.c_[xy, np.ones(len(xy))] @ np.linalg.inv(ref.K).T * z[:, None]
-        p = transform_points_np(self.T_gt, X) @ query.K.T
-        xq = p[:, :2] / p[:, 2:]
-        kp = lambda a: Keypoints(a, np.ones(len(a), np.float32), np.zeros((len(a), 0), np.float32))  # noqa: E731
-        idx = np.arange(len(xy))
-        return PairMatches(kp(xy), kp(xq), idx, idx, np.ones(len(xy), np.float32))
 
 
 def test_method_refines_the_perturbed_pnp_start_and_reports_the_stage(room_pair):
