@@ -73,7 +73,7 @@ Observers (``nerfels.solve.events``) see the ``direct`` stage as the joint refin
 final pose (``losses``: ``photometric`` the mean squared grey residual over the samples in
 the image, ``reprojection`` the summed px^2 of the PnP inliers (a diagnostic unless the
 term is on), ``total`` the cost; ``costs`` its two terms; ``damping``, ``accepted``,
-``level``; ``brightness`` ``[[exp(alpha), beta]]``; ``reprojection_px``; ``patch_losses``
+``level`` (the pass, 0 = the coarsest pyramid level; the final pose's step has the finest); ``brightness`` ``[[exp(alpha), beta]]``; ``reprojection_px``; ``patch_losses``
 / ``patch_counts`` per patch, or one group for a pixel set; the heavy ``patches`` field
 as ``PatchImages``: each patch's window, or, for a pixel set, one map of the reference
 image at a stride with each sample in its cell) and ``StageEnd``.
@@ -602,7 +602,8 @@ class DirectResult:
         loss_initial, loss_final: ``{"photometric", "reprojection", "total"}`` at the start
             and the returned pose on the finest level (with the final ``sigma``).
         sigma: the grey-level noise scale at the returned pose.
-        levels: per level ``{"level", "iterations", "rejected", "converged", "sigma"}``.
+        levels: per pass, coarse to fine, ``{"level", "iterations", "rejected", "converged", "sigma"}``
+            (``level``: the pyramid level, 0 = the images as given).
         n_samples: the samples; seconds: wall time.
     """
 

@@ -140,7 +140,7 @@ def test_the_method_end_to_end_never_reads_the_query_depth(room_pair):
     method = _method(T_gt, init_perturb_m="0.03", init_perturb_deg="1.5")
     for depth in (None, Tripwire()):
         blind = dataclasses.replace(query, depth=depth)
-        rec = Recorder()
+        rec = Recorder(wants={"patches"})
         res = method.estimate(ref, blind, observers=[rec])
         assert res.status == "ok", res.reason
         assert pose_errors_np(res.T_query_ref_init, T_gt) == pytest.approx((0.03, 1.5), abs=1e-4)  # PnP is exact
@@ -162,6 +162,12 @@ def test_the_method_end_to_end_never_reads_the_query_depth(room_pair):
     assert steps[-1].losses["total"] == pytest.approx(ex["loss_final"]["total"])
     assert all(s.damping is not None for s in steps[:-1]) and steps[-1].brightness.shape == (1, 2)
     assert steps[-1].reprojection_px.shape == (res.n_inliers,) and float(np.median(steps[-1].reprojection_px)) < 0.1
+    # a pixel set's residual map: the reference image at a stride of 2 (at most ~160 cells wide), each
+    # sample in its cell, its query pixel at full resolution
+    maps = steps[-1].patches
+    assert maps.mask.shape == (1, 120, 160) and 1500 < maps.mask.sum() <= 2000
+    np.testing.assert_allclose(maps.residual[maps.mask], (maps.rendered - maps.observed)[maps.mask])
+    assert (maps.uv[maps.mask][:, 0] >= 0).all() and (maps.uv[maps.mask][:, 0] <= ref.width - 1).all()
 
 
 def test_affine_brightness_invariance(room_pair):
