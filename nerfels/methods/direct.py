@@ -296,12 +296,12 @@ def gradient_magnitude(image: np.ndarray) -> np.ndarray:  # [H, W]
 
 
 def _block_median(mag: np.ndarray, block: int = _BLOCK) -> np.ndarray:  # [H, W]
-    """Each pixel's ``block x block`` block median of ``mag`` (DSO's threshold map)."""
+    """Each pixel's ``block x block`` block median of ``mag`` (DSO's threshold map); the
+    last row and column of blocks are filled out with the image's edge values."""
     H, W = mag.shape
     hb, wb = -(-H // block), -(-W // block)
-    pad = np.full((hb * block, wb * block), np.nan)
-    pad[:H, :W] = mag
-    med = np.nanmedian(pad.reshape(hb, block, wb, block).transpose(0, 2, 1, 3).reshape(hb, wb, -1), -1)
+    pad = np.pad(mag, ((0, hb * block - H), (0, wb * block - W)), mode="edge")
+    med = np.median(pad.reshape(hb, block, wb, block).transpose(0, 2, 1, 3).reshape(hb, wb, -1), -1)
     return np.repeat(np.repeat(med, block, 0), block, 1)[:H, :W]
 
 
@@ -314,8 +314,9 @@ def select_gradient_pixels(image: np.ndarray,  # [H, W] grey
     cand = np.flatnonzero(valid)
     if n == 0 or len(cand) <= n:
         return cand
-    mag = gradient_magnitude(image).reshape(-1)
-    strong = cand[mag[cand] > _block_median(gradient_magnitude(image)).reshape(-1)[cand] + min_gradient]
+    mag2 = gradient_magnitude(image)
+    mag = mag2.reshape(-1)
+    strong = cand[mag[cand] > _block_median(mag2).reshape(-1)[cand] + min_gradient]
     v, u = np.divmod(strong, W)
     chosen = strong
     d = max(1.0, math.sqrt(H * W / n))
