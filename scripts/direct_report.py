@@ -25,8 +25,9 @@ from pathlib import Path
 
 import numpy as np
 
-SETS = ("p6", "p12", "p48", "g500", "g2000", "g8000", "all")
-LABELS = {"p6": "6 patches", "p12": "12 patches", "p48": "48 patches", "g500": "~500 px", "g2000": "~2000 px",
+SETS = ("p6", "p12", "p48", "g50", "g100", "g200", "g500", "g2000", "g8000", "all")
+LABELS = {"p6": "6 patches", "p12": "12 patches", "p48": "48 patches", "g50": "~50 px", "g100": "~100 px",
+          "g200": "~200 px", "g500": "~500 px", "g2000": "~2000 px",
           "g8000": "~8000 px", "all": "all px"}
 EXPERIMENTS = {"holo40": "HoloLens, the 40 pairs (SIFT)", "weak": "HoloLens, weak keypoints (§3.7)",
                "kitchen": "redkitchen, 60 pairs (SIFT)"}
@@ -93,7 +94,7 @@ def share(x: float, x0: float, xd: float) -> str:
     return "–" if not x0 > xd else f"{100 * (x0 - x) / (x0 - xd):.0f}%"
 
 
-FAMILIES = {"patches": ("p6", "p12", "p48"), "gradient": ("g500", "g2000", "g8000", "all")}
+FAMILIES = {"patches": ("p6", "p12", "p48"), "gradient": ("g50", "g100", "g200", "g500", "g2000", "g8000", "all")}
 
 
 def half_gain(stats: dict, key: str, family: str) -> str:

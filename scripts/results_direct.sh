@@ -18,7 +18,8 @@
 #     p6    --option direct_patches=6  (the paper's 8 x 6 grid)
 #     p12   --option direct_patches=12 --option grid=16x12
 #     p48   --option direct_patches=48 --option grid=16x12
-#     g500 g2000 g8000  --option direct_pixels=N (the gradient selection; g2000 is the default)
+#     g50 g100 g200 g500 g2000 g8000  --option direct_pixels=N (the gradient selection; g2000 is
+#           the default)
 #     all   --option direct_pixels=0 (every pixel with valid depth)
 # Every eval resumes: rerunning computes only the missing pairs.
 set -euo pipefail
@@ -27,7 +28,7 @@ OUT=${OUT:-runs/direct}
 N=${NERFELS:-.venv/bin/nerfels}
 PY=${PYTHON:-.venv/bin/python}
 WORKERS=${WORKERS:-1}
-SETS=${SETS:-p6 p12 p48 g500 g2000 g8000 all}
+SETS=${SETS:-p6 p12 p48 g50 g100 g200 g500 g2000 g8000 all}
 HOLO_CACHE=${HOLO_CACHE:-/work/cache/hololens-000-sift}
 KITCHEN_CACHE=${KITCHEN_CACHE:-/work/cache/7scenes-redkitchen-sift}
 WEAK=(--option features_resize_max=135 --option features_max_keypoints=64)
