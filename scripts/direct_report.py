@@ -10,7 +10,7 @@ samples and the median seconds of the refinement stage; the share of ``dense``'s
 each run recovers; and, per regime, the number of samples at which the curve first
 reaches half of the default ``direct`` run's (``direct-g2000``) gain over PnP (log-linear
 interpolation between the curve's points).  Draws ``--figures/direct_coverage.png``:
-median R and t against the median number of samples, one row per regime, with PnP and
+median R and t against the median number of samples (log-log), one row per regime, with PnP and
 ``dense`` as horizontal lines.
 
 Usage: python scripts/direct_report.py [--out runs/direct] [--figures docs/figures]
@@ -143,8 +143,11 @@ def table(exp: Path) -> tuple[list[str], dict]:
                      f"{s['failed']} / {s['fallback']} | {secs} |")
     lines += ["", "Half of the default direct run's gain over PnP (direct-g2000, in the medians) is reached, "
                   "log-linearly interpolated between the curve's points:"]
-    for fam in FAMILIES:
+    fams = [fam for fam, sets in FAMILIES.items() if sum(f"direct-{s}" in stats for s in sets) >= 2]
+    for fam in fams:
         lines.append(f"- {fam}: rotation {half_gain(stats, 'R', fam)}, translation {half_gain(stats, 't', fam)}")
+    if not fams:
+        lines.pop()  # no curve in this experiment
     lines.append("")
     return lines, stats
 
@@ -154,6 +157,7 @@ def figure(all_stats: dict, path: Path) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
+    import matplotlib.ticker
 
     exps = [e for e in ("holo40", "weak") if e in all_stats]
     fig, axes = plt.subplots(len(exps), 2, figsize=(10, 3.6 * len(exps)), squeeze=False)
@@ -167,15 +171,22 @@ def figure(all_stats: dict, path: Path) -> None:
                 if pts:
                     ax.plot([q[0] for q in pts], [q[1] for q in pts], marker=marker, color=colour,
                             label="direct: patches' pixels" if kind == "p" else "direct: gradient-selected pixels")
+                    labels: dict = {}  # points that coincide (12 and 48 patches with ~11 inliers) share a label
                     for x, y, lab in pts:
-                        ax.annotate(lab, (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
+                        labels.setdefault((x, y), []).append(lab)
+                    for (x, y), labs in labels.items():
+                        ax.annotate(" = ".join(labs), (x, y), textcoords="offset points", xytext=(4, 4), fontsize=7)
             ax.axhline(scale * st["pnp"][key], color="k", ls="--", lw=1, label="pnp")
             if "dense" in st:
                 ax.axhline(scale * st["dense"][key], color="tab:green", ls=":", lw=1.5,
                            label="dense (uses the query's depth)")
             ax.set_xscale("log")
+            ax.set_yscale("log")  # the few-sample end is several times PnP's error
+            ax.yaxis.set_major_formatter(matplotlib.ticker.FormatStrFormatter("%.2g"))
+            ax.yaxis.set_minor_formatter(matplotlib.ticker.FormatStrFormatter("%.2g"))
+            ax.tick_params(axis="y", which="minor", labelsize=7)
             ax.set_xlabel("photometric samples (median per pair)")
-            ax.set_ylabel(unit)
+            ax.set_ylabel(unit + ", log")
             ax.set_title(f"{EXPERIMENTS[exp]}", fontsize=9)
             ax.grid(alpha=0.3)
             if row == 0 and col == 0:

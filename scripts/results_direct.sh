@@ -12,7 +12,7 @@
 #              keypoints; the first 60 pairs of `--stride 1 --max-pairs 150 --seed 0`): the same
 #     kitchen  7scenes-redkitchen, the 60 pairs of §3.6 inside the first 250 frames: pnp, dense,
 #              direct (default sample set)
-#     reproj   direct with --option reprojection=true on holo40 and weak
+#     reproj   direct with --option reprojection=true on holo40, weak and (after kitchen) kitchen
 #     report   scripts/direct_report.py: the tables and docs/figures/direct_coverage.png
 # Sample sets (run folder names; each adds --option arguments to `--method direct`):
 #     p6    --option direct_patches=6  (the paper's 8 x 6 grid)
@@ -112,6 +112,10 @@ stage_reproj() {
     --match-cache "$HOLO_CACHE" --option reprojection=true
   ev "$DATA/hololens-000" "$OUT/pairs/holo-150-first60.csv" "$OUT/weak/direct-g2000-reproj" --method direct \
     --features sift --match-cache "$HOLO_CACHE" --option reprojection=true "${WEAK[@]}"
+  if [ -f "$OUT/pairs/kitchen-250.csv" ]; then  # after the stage kitchen
+    ev "$DATA/7scenes-redkitchen" "$OUT/pairs/kitchen-250.csv" "$OUT/kitchen/direct-g2000-reproj" --method direct \
+      --features sift --match-cache "$KITCHEN_CACHE" --option reprojection=true
+  fi
 }
 
 stage_report() {
