@@ -193,6 +193,13 @@ class Timeline:
     def _patch_index(self, name: int, n_patches: int) -> int:
         return self.inverted.index(name) if len(self.inverted) == n_patches else name
 
+    def pose_stage(self) -> str:
+        """The stage whose steps move the query pose: ``refine`` when the run has it, else
+        the first other stage with steps that is not a Nerfel's inversion (``dense``,
+        ``direct``, ``inerf``); ``refine`` when there is none yet."""
+        stages = [s.stage for s in self.steps if s.stage != INVERSION]
+        return REFINE if REFINE in stages or not stages else stages[0]
+
     def series(self, stage: str, term: str, nerfel: int | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(``[n]`` stage steps, ``[n]`` float64 loss ``term``) of ``stage``'s steps (NaN where absent)."""
         steps = [s for s in self.steps if s.stage == stage and (nerfel is None or s.nerfel == nerfel)]

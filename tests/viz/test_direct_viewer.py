@@ -37,6 +37,10 @@ def test_direct_beside_planar_in_a_compare(tmp_path):
     view = views[0]
     assert view.mask.shape == (120, 160) and 300 < view.mask.sum() <= 500  # stride 1 at 160 px wide
     assert len(ls.patches_at("planar", ls.last)) >= 1
+    # the Plots tab draws a run's pose stage: direct's own, planar's refine
+    assert states[1].timeline.pose_stage() == "direct" and states[0].timeline.pose_stage() == "refine"
+    x, total = states[1].timeline.series("direct", "total")
+    assert len(x) == direct.extras["iterations"] + 1 and np.isfinite(total).all()
     t, _ = pair.errors(direct.T_query_ref)
     t0, _ = pair.errors(direct.T_query_ref_init)
     assert t < t0  # the noisy keypoints' PnP pose, improved

@@ -1,5 +1,8 @@
 """Tab "Plots": the refinement's loss terms and pose error, the inversions' losses (uPlot).
 
+The refinement is the run's ``Timeline.pose_stage()``: ``refine``, or the pose stage of a
+method without one (``dense``, ``direct``, ``inerf``).
+
 GUI names (``app.gui``): ``loss`` (refine loss terms, log axis), ``pose_error`` (cm and
 degrees against the ground truth), ``inversion_loss`` (one series per Nerfel, log axis).
 Each marks the selected step (``markers``: a vertical line at its iteration).
@@ -39,12 +42,14 @@ class PlotsPanel(Panel):
         if live and time.monotonic() - self._last < LIVE_REFRESH_S:
             return
         self._last = time.monotonic()
-        x, _ = tl.series(REFINE, "total")
+        pose = tl.pose_stage()  # refine, or the stage of a method without one (dense, direct, inerf)
+        self._stage["loss"] = self._stage["pose_error"] = pose
+        x, _ = tl.series(pose, "total")
         if len(x) >= 2:
             terms = [t for t in ("total", "reprojection", "photometric") if t in tl.steps[-1].event.losses
-                     or any(s.stage == REFINE and t in s.event.losses for s in tl.steps)]
-            self._uplot("loss", (x, *[tl.series(REFINE, t)[1] for t in terms]), terms)
-            err = tl.pose_errors(REFINE)
+                     or any(s.stage == pose and t in s.event.losses for s in tl.steps)]
+            self._uplot("loss", (x, *[tl.series(pose, t)[1] for t in terms]), terms)
+            err = tl.pose_errors(pose)
             if err is not None:
                 xe, t, r = err
                 self._uplot("pose_error", (xe, 100 * t, r), ["t_err cm", "r_err deg"])
