@@ -10,8 +10,9 @@ Every method but ``pnp`` itself runs, per pair,
 3. its **refinement** from that pose (``PnPBasedMethod.refine_pnp``); the photometric
    methods (``colour``, ``planar``, ``simulated``, ``nerfels``, ``nerfels-known``) build a
    patch model for the pair and hand it to their ``RefinementStage`` (the joint solver
-   and its settings: ``nerfels.methods.refine.JointRefinement``); ``dense`` and
-   ``inerf`` run their own solvers (Open3D's odometry, iNeRF's loop).
+   and its settings: ``nerfels.methods.refine.JointRefinement``); ``dense``, ``direct``
+   and ``inerf`` run their own solvers (Open3D's odometry, the direct alignment, iNeRF's
+   loop).
 
 Stages are chosen when the method is built: ``MethodContext.matcher`` and
 ``MethodContext.initial_pose`` are consumed by ``nerfels.methods.pnp.make_pnp_stage``
