@@ -177,6 +177,7 @@ class NerfelsMethod(PnPBasedMethod):
         import torch
 
         from nerfels.geometry.camera import PinholeCamera
+        from nerfels.methods.evidence import emit_selection
         from nerfels.solve.inversion import invert_keypoints
         from nerfels.solve.selection import select_keypoints
 
@@ -189,6 +190,7 @@ class NerfelsMethod(PnPBasedMethod):
         depth = st.lifted.depth
         usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * r)
         sel = select_keypoints(xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, self.selection)
+        emit_selection(observers, sel, usable, self.selection)
         cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
         cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
         t1 = time.perf_counter()

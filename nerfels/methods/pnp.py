@@ -248,8 +248,12 @@ class PnPMethod:
 
     def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
         """``T_query_ref`` for one pair.  ``observers`` are accepted for the common
-        interface; PnP has no iterations to report."""
+        interface; PnP has no iterations to report, only its matches (``PnPMatches``, to
+        observers that want ``"matches"``)."""
+        from nerfels.methods.evidence import emit_pnp_matches
+
         st = self.solve(ref, query)
+        emit_pnp_matches(observers, st, query)
         common = st.result_fields()
         if not st.pnp.ok:
             return PoseResult.failed(st.pnp.reason, **common)

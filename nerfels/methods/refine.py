@@ -253,6 +253,7 @@ class RefineMethod(PnPBasedMethod):
         """Refined ``T_query_ref`` from the PnP stage's output ``st``
         (``PnPBasedMethod.estimate``); ``observers`` see the ``refine`` stage."""
         from nerfels.geometry.camera import PinholeCamera
+        from nerfels.methods.evidence import emit_selection
         from nerfels.solve.selection import select_keypoints
 
         t0 = time.perf_counter()
@@ -260,6 +261,7 @@ class RefineMethod(PnPBasedMethod):
         xy_ref, xy_query = m.xy_ref, m.xy_query
         scores = m.kp_ref.scores[m.idx_ref]
         sel = select_keypoints(xy_ref, scores, st.inliers, ref.width, ref.height, self.selection)
+        emit_selection(observers, sel, st.inliers, self.selection)
         cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
         cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
         chosen = SelectedKeypoints(sel, xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], xy_query[sel],

@@ -143,7 +143,10 @@ class PnPBasedMethod(ABC):
 
     def estimate(self, ref: Frame, query: Frame, observers: Sequence[Any] = ()) -> PoseResult:
         """``T_query_ref`` for one pair; ``observers`` see the method's stages."""
+        from nerfels.methods.evidence import emit_pnp_matches
+
         st = self.pnp.solve(ref, query)
+        emit_pnp_matches(observers, st, query)  # only to observers that want "matches"
         common = st.result_fields()
         if not st.pnp.ok:
             return PoseResult.failed(st.pnp.reason, **common)

@@ -47,6 +47,26 @@ with three kinds of typed, frozen, CPU-side (numpy, detached from autograd) even
     ``"fallback"``, ``message``, ``iterations``, ``best_step``, ``loss_initial``,
     ``loss_final``, ...).
 
+Two more events go only to observers that want ``"matches"`` (the whole event is the
+heavy field; an observer without it never sees them):
+
+``PnPMatches`` -- once per pair, after the PnP stage of a method built on PnP (the
+``pnp`` method too), also when PnP failed:
+    ``stage`` (``"pnp"``), ``kp_ref`` / ``kp_query`` (``[N_r, 2]`` / ``[N_q, 2]`` every
+    detected keypoint), ``xy_ref`` / ``xy_query`` (``[M, 2]`` the tentative matches'
+    pixels), ``valid`` (``[M]`` bool: the reference keypoint has a lifted depth),
+    ``inliers`` (``[M]`` bool: PnP inliers), ``points_ref`` (``[M, 3]`` lifted
+    reference-camera points, NaN where not valid), ``K_query`` (``[3, 3]``),
+    ``T_query_ref`` (``[4, 4]`` PnP's pose, NaN when it failed), ``result``
+    (JSON-ready: ``status``, ``reason``, ``n_matches``, ``n_inliers``, ``n_valid_depth``,
+    ``seconds`` ``{"features", "pnp"}``; both 0.0 when a ``PnPMemo`` reused them).
+
+``Selection`` -- once, when a refining method has chosen its patches' keypoints:
+    ``stage`` (``"select"``), ``selected`` (``[K]`` int64 indices into the
+    ``PnPMatches`` rows, best first: Nerfel / patch ``i`` of the later stages is
+    keypoint ``selected[i]``), ``grid`` (``(columns, rows)``), ``n_select``,
+    ``usable`` (``[M]`` bool: the matches the selection could pick).
+
 An observer is any object with ``on_event(event)`` and, optionally, ``wants``
 (a frozenset drawn from ``HEAVY_FIELDS``; absent = nothing heavy).  Building the
 events costs nothing when no observer is attached (``Emitter.active`` is False and
@@ -80,7 +100,7 @@ from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.jsonio import dumps, jsonable, unjson_nonfinite
 
-HEAVY_FIELDS = frozenset({"patches", "codes"})
+HEAVY_FIELDS = frozenset({"patches", "codes", "matches"})
 """Names an observer may put in its ``wants`` set."""
 
 _FORMAT = "nerfels-events-v1"
@@ -161,8 +181,49 @@ class StageEnd:
     nerfel: int | None = None
 
 
-Event = StageStart | StepState | StageEnd
-_KINDS: dict[str, type] = {"StageStart": StageStart, "StepState": StepState, "StageEnd": StageEnd}
+@dataclass(frozen=True, eq=False)
+class PnPMatches:
+    """The PnP stage's matches and inliers (module docstring; ``"matches"`` only)."""
+
+    kp_ref: np.ndarray  # [N_r, 2]
+    kp_query: np.ndarray  # [N_q, 2]
+    xy_ref: np.ndarray  # [M, 2]
+    xy_query: np.ndarray  # [M, 2]
+    valid: np.ndarray  # [M] bool
+    inliers: np.ndarray  # [M] bool
+    points_ref: np.ndarray  # [M, 3]
+    K_query: np.ndarray  # [3, 3]
+    T_query_ref: np.ndarray  # [4, 4]
+    result: dict
+    stage: str = "pnp"
+    nerfel: int | None = None
+
+    def __post_init__(self) -> None:
+        M = len(self.xy_ref)
+        for name, shape in (("xy_query", (M, 2)), ("valid", (M,)), ("inliers", (M,)), ("points_ref", (M, 3)),
+                            ("K_query", (3, 3)), ("T_query_ref", (4, 4))):
+            if np.shape(getattr(self, name)) != shape:
+                raise ValueError(f"PnPMatches.{name} must have shape {shape}, got {np.shape(getattr(self, name))}")
+
+
+@dataclass(frozen=True, eq=False)
+class Selection:
+    """The keypoints a refining method chose (module docstring; ``"matches"`` only)."""
+
+    selected: np.ndarray  # [K] int64 into the PnPMatches rows
+    usable: np.ndarray  # [M] bool
+    grid: tuple
+    n_select: int
+    stage: str = "select"
+    nerfel: int | None = None
+
+
+MATCH_EVENTS = (PnPMatches, Selection)
+"""The events only observers that want ``"matches"`` receive."""
+
+Event = StageStart | StepState | StageEnd | PnPMatches | Selection
+_KINDS: dict[str, type] = {"StageStart": StageStart, "StepState": StepState, "StageEnd": StageEnd,
+                           "PnPMatches": PnPMatches, "Selection": Selection}
 
 
 @runtime_checkable
@@ -213,7 +274,10 @@ class Emitter:
 
     def emit(self, event: Event) -> None:
         for obs, wants in zip(self.observers, self._wants):
-            if isinstance(event, StepState) and (
+            if isinstance(event, MATCH_EVENTS):
+                if "matches" in wants:
+                    obs.on_event(event)
+            elif isinstance(event, StepState) and (
                 (event.patches is not None and "patches" not in wants)
                 or (event.codes is not None and "codes" not in wants)
             ):
@@ -362,6 +426,8 @@ class Recorder:
             for name in ("losses", "costs"):  # dicts of floats: null can only have been non-finite
                 if kw.get(name) is not None:
                     kw[name] = {k: math.nan if v is None else v for k, v in kw[name].items()}
+            if "grid" in kw and isinstance(kw["grid"], list):
+                kw["grid"] = tuple(kw["grid"])
             for name in ("lr", "seconds"):
                 if name in kw:
                     kw[name] = math.nan if kw[name] is None else float(kw[name])
@@ -370,6 +436,7 @@ class Recorder:
 
 
 __all__ = [
-    "HEAVY_FIELDS", "PatchImages", "StageStart", "StepState", "StageEnd", "Event", "Observer", "Emitter",
+    "HEAVY_FIELDS", "PatchImages", "StageStart", "StepState", "StageEnd", "PnPMatches", "Selection",
+    "MATCH_EVENTS", "Event", "Observer", "Emitter",
     "Recorder", "observer_wants",
 ]
