@@ -17,6 +17,9 @@ what the app shows:
   (inversion crops while it is inverted, query patches during the refinement);
 - the loss / pose-error series for the plots and a one-line label of the step.
 
+``PnPMatches`` and ``Selection`` events (observers that want ``"matches"``) are kept as
+``matches`` and ``selection``; the StageEnds' seconds add up per stage in ``stage_seconds``.
+
 Patch names follow ``nerfels_viz.rerun_sink``: the refine stage's patch ``p`` is the
 ``p``-th inverted Nerfel when every patch is an inverted Nerfel (method ``nerfels``),
 else ``p`` itself (``planar``/``colour``: one patch per selected keypoint).
@@ -33,7 +36,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from nerfels.geometry.numpy_ops import pose_errors_np
-from nerfels.solve.events import StageEnd, StageStart, StepState
+from nerfels.solve.events import PnPMatches, Selection, StageEnd, StageStart, StepState
 
 INVERSION = "inversion"
 REFINE = "refine"
@@ -97,6 +100,9 @@ class Timeline:
         self.nearest_code: dict[int, int] = {}  # i -> nearest training code (inversion StageEnd result)
         self.results: dict[str, dict] = {}  # stage (+ Nerfel) -> StageEnd result
         self.stage_starts: dict[str, StageStart] = {}
+        self.matches: PnPMatches | None = None  # the PnP stage's matches (observers wanting "matches")
+        self.selection: Selection | None = None  # the keypoints the method chose
+        self.stage_seconds: dict[str, float] = {}  # stage -> seconds of its StageEnds ("inversion": "invert")
         self._patch_snap: list[dict] = []  # per global step: name -> global step of its latest images
         self._latest: dict = {}
         for event in events:
@@ -112,8 +118,15 @@ class Timeline:
             self.stage_starts[self._key(event.stage, event.nerfel)] = event
             if event.stage == REFINE:
                 self.T_query_ref_init = np.asarray(event.T_query_ref, np.float64).reshape(4, 4)
+        elif isinstance(event, PnPMatches):
+            self.matches = event
+        elif isinstance(event, Selection):
+            self.selection = event
         elif isinstance(event, StageEnd):
             self.results[self._key(event.stage, event.nerfel)] = dict(event.result)
+            name = "invert" if event.stage == INVERSION else event.stage
+            if np.isfinite(event.seconds):
+                self.stage_seconds[name] = self.stage_seconds.get(name, 0.0) + float(event.seconds)
             if event.stage == REFINE:
                 self.T_query_ref_final = np.asarray(event.T_query_ref, np.float64).reshape(4, 4)
             elif event.stage == INVERSION and event.nerfel is not None:
