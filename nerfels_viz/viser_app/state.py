@@ -233,12 +233,14 @@ class Timeline:
         return np.array([s.step for s in steps], np.float64), np.atleast_1d(t), np.atleast_1d(r)
 
     def label(self, k: int) -> str:
-        """One line naming global step ``k``: stage, Nerfel, stage step and losses."""
+        """One line naming global step ``k``: ``step k/last`` as the step slider counts
+        (0 .. ``len - 1``), stage, Nerfel, stage step, losses and the query error (cm, deg)."""
         s = self._check(k)
         last = max(t.step for t in self.steps if t.stage == s.stage and t.nerfel == s.nerfel)
         who = "" if s.nerfel is None else f" of Nerfel {s.nerfel}"
         terms = ", ".join(f"{n} {v:.4g}" for n, v in s.event.losses.items())
-        line = f"step {k + 1}/{len(self)}: {s.stage}{who}, iteration {s.step}/{last} ({terms})"
+        # the step slider's own numbers: its value k of 0 .. len - 1
+        line = f"step {k}/{len(self) - 1}: {s.stage}{who}, iteration {s.step}/{last} ({terms})"
         T = self.pose_at(k)
         if self.T_query_ref_gt is not None and T is not None and np.isfinite(T).all():
             t, r = pose_errors_np(T, self.T_query_ref_gt)

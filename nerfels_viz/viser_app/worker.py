@@ -31,7 +31,7 @@ class LiveRecorder(Recorder):
     """A ``Recorder`` whose events may be read (``snapshot``) from another thread;
     once ``stop`` is set, the next event raises ``SolveStopped`` instead of being kept."""
 
-    def __init__(self, wants=("patches",)):
+    def __init__(self, wants=("patches", "matches")):
         super().__init__(wants=wants)
         self._lock = threading.Lock()
         self.stop = threading.Event()

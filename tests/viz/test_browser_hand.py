@@ -148,7 +148,7 @@ def test_drag_the_gizmo_run_play_and_pick_a_step_like_a_hand(app, browser_tools)
         est = app.nodes["/world/query_est"]
         np.testing.assert_allclose(viser_to_pose(est.wxyz, est.position), invert_pose(app.timeline.pose_at(k)),
                                    atol=1e-6)
-        b.wait_for_text([f"step {k + 1}/{n}"], timeout=10)  # the label the page shows
+        b.wait_for_text([f"step {k}/{n - 1}"], timeout=10)  # the label the page shows
         for key in ("loss", "pose_error"):  # every plot marks that step
             assert marker_x(app.gui[key].data) == app.timeline.steps[k].step == k, key
     assert time.perf_counter() - t0 < 120

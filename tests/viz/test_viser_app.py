@@ -252,7 +252,7 @@ def test_slider_moves_the_estimated_camera_through_the_recorded_poses(app, plana
         app.show_step(k)
         np.testing.assert_allclose(viser_to_pose(est.wxyz, est.position), invert_pose(poses[k]), atol=1e-9)
         assert est.visible
-        assert app.gui["step_label"].content.startswith(f"step {k + 1}/13: refine")
+        assert app.gui["step_label"].content.startswith(f"step {k}/12: refine")
     # the initial pose node is the refine stage's start; one strip per planar patch
     init = app.nodes["/world/query_init"]
     np.testing.assert_allclose(viser_to_pose(init.wxyz, init.position), invert_pose(poses[0]), atol=1e-9)

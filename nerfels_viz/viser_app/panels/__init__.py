@@ -7,10 +7,12 @@ to the controller; the controller calls its hooks when the shown timeline change
 has one) in a thread of its own until the app closes.  ``PANELS`` lists them in page
 order: a new panel is a new module here and one entry in that list.
 
+- ``verdict.VerdictPanel``: the verdict on the shown run and the cameras' colour key, at the top;
 - ``pairs.PairsPanel``: the pair list (the pairs CSV, or pairs searched in the background)
   and the trajectory, whose cameras a click makes a pair of;
 - ``controls.ControlsPanel``: pair, method, features, options, gizmo start, Run, status;
 - ``steps.StepsPanel``: the step slider, Play / Pause, speed, follow, the step's label;
+- ``evidence.EvidencePanel`` (tab "Images"): the pair's images with keypoints, matches, inliers, grid, Nerfels, residuals; the Nerfels' scores;
 - ``strips.StripsPanel`` (tab "Nerfels"): per Nerfel observed | rendered | planar | residual;
 - ``plots.PlotsPanel`` (tab "Plots"): loss, pose error, inversion loss (uPlot);
 - ``solver.SolverPanel`` (tab "Solver"): the refinement's damping, accepted steps, weighted costs, brightness;
@@ -27,15 +29,17 @@ from nerfels_viz.viser_app.panels.basin import BasinPanel
 from nerfels_viz.viser_app.panels.codes import CodesPanel
 from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.panels.controls import ControlsPanel
+from nerfels_viz.viser_app.panels.evidence import EvidencePanel
 from nerfels_viz.viser_app.panels.pairs import PairsPanel
 from nerfels_viz.viser_app.panels.plots import PlotsPanel
 from nerfels_viz.viser_app.panels.solver import SolverPanel
 from nerfels_viz.viser_app.panels.steps import StepsPanel
 from nerfels_viz.viser_app.panels.strips import StripsPanel
+from nerfels_viz.viser_app.panels.verdict import VerdictPanel
 
-PANELS: tuple[type[Panel], ...] = (PairsPanel, ControlsPanel, StepsPanel, StripsPanel, PlotsPanel, SolverPanel,
-                                   CodesPanel, BasinPanel, ComparePanel)
+PANELS: tuple[type[Panel], ...] = (VerdictPanel, PairsPanel, ControlsPanel, StepsPanel, EvidencePanel, StripsPanel,
+                                   PlotsPanel, SolverPanel, CodesPanel, BasinPanel, ComparePanel)
 """The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
 
-__all__ = ["Panel", "PANELS", "PairsPanel", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel",
+__all__ = ["Panel", "PANELS", "VerdictPanel", "EvidencePanel", "PairsPanel", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel",
            "SolverPanel", "CodesPanel", "BasinPanel", "ComparePanel"]

@@ -79,11 +79,16 @@ class MarkedPlot:
         title: the chart's title.
         log: a logarithmic y axis (values <= 0 are not drawn).
         order: its place in the container (viser's ``order``; default: where it is first shown).
+        unit: the y axis' label (its one unit, e.g. ``"cm"``); None: no label.
+
+    Every chart's legend shows its series' names (not the values under the cursor, which
+    read "--" until hovered) and leaves room above the top tick.
     """
 
-    def __init__(self, app, container, key: str, title: str, log: bool = False, order: float | None = None):
+    def __init__(self, app, container, key: str, title: str, log: bool = False, order: float | None = None,
+                 unit: str | None = None):
         self.app, self.container, self.key, self.title, self.log = app, container, key, title, log
-        self.order = order
+        self.order, self.unit = order, unit
         self.x = np.zeros(0)
         self.ys: list[np.ndarray] = []
         self.labels: list[str] = []
@@ -113,9 +118,14 @@ class MarkedPlot:
                                scale=MARKER_SCALE, spanGaps=False),)
         scales: dict[str, Any] = {"x": {"time": False, "auto": True}, "y": {"distr": 3 if self.log else 1},
                                   MARKER_SCALE: {"auto": False, "range": (0.0, 1.0)}}
+        axes = None
+        if self.unit is not None:
+            axes = ({}, {"label": self.unit, "labelSize": 16, "size": 48})
         with self.container:
             self.app.gui[self.key] = self.app.server.gui.add_uplot(data, series, title=self.title, scales=scales,
-                                                                   aspect=1.6, order=self.order)
+                                                                   aspect=1.6, order=self.order, axes=axes,
+                                                                   legend={"live": False},
+                                                                   padding=(14, 12, 0, 0))
 
     def mark(self, at: float | None) -> None:
         """Move the marker to ``x = at`` (None: no marker)."""

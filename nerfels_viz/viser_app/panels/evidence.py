@@ -1,0 +1,108 @@
+"""Tab "Images": the pair's images with the evidence of the pose (``nerfels_viz.evidence``).
+
+The reference (top) over the query (bottom) with the PnP stage's keypoints, tentative
+matches, inliers (green) and outliers (red; no depth: grey-blue), the selection grid,
+the chosen Nerfels (yellow rings) and, at the selected step, each inlier's residual
+line from its observed query keypoint to where its lifted point projects at the step's
+pose (white end; lengthened by the "residual length x" factor).  Needs the run's
+``PnPMatches`` (the app's runs ask for them; a history recorded without ``"matches"``
+has none and says so).  Under the image: the per-Nerfel scores and the selection's
+warnings (``nerfels_viz.scores``).
+
+GUI names (``app.gui``): ``evidence_note``, ``evidence`` (the image), ``layer/<name>``
+(one checkbox per ``evidence.Layers`` field), ``residual_gain``, ``scores`` (markdown).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import viser
+
+from nerfels_viz.evidence import LEGEND, Layers, evidence_image, inlier_residuals
+from nerfels_viz.scores import scores_markdown, timeline_scores
+from nerfels_viz.viser_app.panels.base import Panel
+
+WIDTH = 340  # pixels: the left dock is 360 wide
+NO_MATCHES = "this history carries no matches (recorded without `matches`): run the pair to see them"
+
+
+class EvidencePanel(Panel):
+    """The "Images" tab (module docstring)."""
+
+    def __init__(self, app):
+        super().__init__(app)
+        gui, g = app.server.gui, app.gui
+        self.tab = app.dock.add_tab("Images", viser.Icon.PHOTO_SEARCH)
+        self._k: int | None = None
+        with self.tab:
+            g["evidence_note"] = gui.add_markdown(LEGEND)
+            with gui.add_folder("Layers", expand_by_default=False):
+                for name in Layers.names():
+                    g[f"layer/{name}"] = cb = gui.add_checkbox(name.replace("_", " "),
+                                                               initial_value=getattr(Layers(), name))
+                    cb.on_update(lambda e: app.guarded(self.redraw, e))
+                g["residual_gain"] = gui.add_number("residual length x", initial_value=5.0, min=1.0, max=50.0,
+                                                    step=1.0, hint="residual lines drawn this many times longer")
+                g["residual_gain"].on_update(lambda e: app.guarded(self.redraw, e))
+            g["evidence"] = gui.add_image(np.full((8, WIDTH, 3), 255, np.uint8), label="reference | query",
+                                          format="jpeg", jpeg_quality=90, visible=False)
+            g["scores"] = gui.add_markdown("")
+
+    def layers(self) -> Layers:
+        g = self.app.gui
+        return Layers(**{name: bool(g[f"layer/{name}"].value) for name in Layers.names()})
+
+    def image(self, tl, k: int | None) -> np.ndarray | None:
+        """The evidence image of timeline ``tl`` at global step ``k`` (None: PnP's pose)."""
+        m, pair = tl.matches, self.app.pair
+        if m is None or pair is None:
+            return None
+        T = tl.pose_at(k) if k is not None and 0 <= k < len(tl) else None
+        if T is None or not np.isfinite(T).all():
+            T = m.T_query_ref
+        idx, proj, _ = inlier_residuals(m.xy_query, m.points_ref, m.inliers, m.K_query, T)
+        sel = tl.selection
+        selected = None
+        if sel is not None:
+            selected = np.asarray(sel.selected, np.int64)
+            if tl.inverted:  # the Nerfels kept
+                selected = selected[[i for i in tl.inverted if i < len(selected)]]
+        return evidence_image(pair.ref.rgb, pair.query.rgb, m.xy_ref, m.xy_query, m.inliers, m.valid,
+                              kp_ref=m.kp_ref, kp_query=m.kp_query, selected=selected,
+                              grid=None if sel is None else tuple(sel.grid), residuals=(idx, proj),
+                              layers=self.layers(), width=WIDTH,
+                              residual_gain=float(self.app.gui["residual_gain"].value))
+
+    def redraw(self) -> None:
+        with self.app._lock:
+            self._show(self.app.timeline, self._k)
+
+    def _show(self, tl, k: int | None) -> None:
+        g = self.app.gui
+        img = self.image(tl, k)
+        if img is None:
+            g["evidence"].visible = False
+            g["evidence_note"].content = NO_MATCHES if len(tl) else LEGEND
+            return
+        g["evidence_note"].content = LEGEND
+        g["evidence"].image = img
+        step = "PnP's pose" if k is None or tl.pose_at(k) is None else f"step {k}/{len(tl) - 1}"
+        m = tl.matches
+        g["evidence"].label = (f"reference | query: {m.result.get('n_matches')} matches, "
+                               f"{int(np.count_nonzero(m.inliers))} inliers; residuals at {step}")
+        g["evidence"].visible = True
+
+    def on_timeline(self, tl, live: bool = False) -> None:
+        if len(tl) == 0:
+            self._k = None
+            self._show(tl, None)
+        if not live:
+            scores, warnings = timeline_scores(tl)
+            self.app.gui["scores"].content = scores_markdown(scores, warnings) if (scores or warnings) else ""
+
+    def on_step(self, tl, k: int) -> None:
+        self._k = k
+        self._show(tl, k)
+
+
+__all__ = ["EvidencePanel"]
