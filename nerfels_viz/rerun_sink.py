@@ -23,6 +23,16 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   ``refine_step``, its ``image`` the query image and, with matches, ``image/reprojection``
   (``LineStrips2D`` from each query keypoint to its reference point projected at the
   current pose);
+- ``world/ref/image/evidence/{inliers,outliers,no_depth}`` and
+  ``world/query_est/image/evidence/{inliers,outliers,no_depth}``: the PnP stage's
+  matches (``PnPMatches``, the sink wants ``"matches"``) on both images, static, coloured
+  as ``nerfels_viz.evidence.COLOURS`` (inliers green, outliers red, no depth grey-blue;
+  each its own entity, so each is toggled in the viewer); ``world/ref/image/evidence/grid``
+  (the selection grid, ``LineStrips2D``) and ``.../evidence/chosen`` (the selected
+  keypoints, labelled with their Nerfel / patch index), static, from ``Selection``;
+  ``world/query_est/image/evidence/residuals``: per ``refine_step``, each PnP inlier's
+  line from its observed query keypoint to its lifted point projected at the step's pose
+  (inlier green); the ``log`` gets PnP's counts and, for a failed PnP, its reason;
 - ``world/nerfels/<i>``: Nerfel ``i``'s sphere at its recovered pose
   (``Ellipsoids3D`` with the radius given to ``log_scene``, else a point), static once
   its (first) inversion ends; ``world/nerfels/<i>/hypotheses``: the centres of the inversion's
@@ -102,7 +112,7 @@ import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, transform_points_np
-from nerfels.solve.events import PatchImages, StageEnd, StageStart, StepState
+from nerfels.solve.events import PatchImages, PnPMatches, Selection, StageEnd, StageStart, StepState
 
 APPLICATION_ID = "nerfels"
 TIMELINES = {"refine": "refine_step", "inversion": "inversion_step"}
@@ -111,6 +121,10 @@ TIMELINES = {"refine": "refine_step", "inversion": "inversion_step"}
 ENTITY_TREE = (
     "world", "world/points", "world/ref", "world/ref/image", "world/query_gt", "world/query_gt/image",
     "world/query_init", "world/query_est", "world/query_est/image", "world/query_est/image/reprojection",
+    "world/ref/image/evidence/inliers", "world/ref/image/evidence/outliers", "world/ref/image/evidence/no_depth",
+    "world/ref/image/evidence/grid", "world/ref/image/evidence/chosen", "world/query_est/image/evidence/inliers",
+    "world/query_est/image/evidence/outliers", "world/query_est/image/evidence/no_depth",
+    "world/query_est/image/evidence/residuals",
     "world/nerfels/<i>", "world/nerfels/<i>/hypotheses",
     "nerfels/<p>/observed", "nerfels/<p>/rendered", "nerfels/<p>/residual", "nerfels/<p>/mask",
     "nerfels/<i>/inversion/observed", "nerfels/<i>/inversion/rendered", "nerfels/<i>/inversion/residual",
@@ -253,7 +267,7 @@ class RerunSink(_Recording):
         self.path = Path(path)
         self.max_points, self.residual_range = int(max_points), float(residual_range)
         self.blueprint_patches = int(blueprint_patches)
-        self.wants = frozenset({"patches"}) if patches else frozenset()
+        self.wants = frozenset({"patches", "matches"}) if patches else frozenset({"matches"})
         self.rr = rr
         self.parent, self.root, self.label = parent, root.strip("/"), label
         self.camera_colour = tuple(camera_colour)
@@ -267,6 +281,8 @@ class RerunSink(_Recording):
         self.T_query_ref_gt: np.ndarray | None = None
         self.K_query: np.ndarray | None = None
         self._match_points: tuple[np.ndarray, np.ndarray] | None = None  # (points_ref [M, 3], xy_query [M, 2])
+        self._inliers: tuple[np.ndarray, np.ndarray] | None = None  # PnPMatches' (points [N, 3], xy_query [N, 2])
+        self.ref_size: tuple[int, int] | None = None  # (width, height) of the reference image
         self.nerfel_radius: float | None = None
         self.n_patches = 0  # patches seen in the refine stage
         self.nerfels_seen: set[int] = set()  # Nerfels seen in inversion stages
@@ -333,6 +349,7 @@ class RerunSink(_Recording):
         """The part of ``log_scene`` every run of a pair shares: the reference depth, the
         reference and ground-truth cameras, their keypoints."""
         rr = self.rr
+        self.ref_size = (int(ref.width), int(ref.height))
         pts, cols = depth_points(ref, self.max_points)
         self._log_static("world/points", rr.Points3D(pts, colors=cols, radii=rr.Radius.ui_points(1.5)))
         self._camera("world/ref", ref, np.eye(4), True, (80, 160, 255))
@@ -425,6 +442,10 @@ class RerunSink(_Recording):
             else:
                 self._refine_step(event)
             self.steps[event.stage] = self.steps.get(event.stage, 0) + 1
+        elif isinstance(event, PnPMatches):
+            self._pnp_matches(event)
+        elif isinstance(event, Selection):
+            self._selection(event)
         elif isinstance(event, StageStart):
             self.rec.reset_time()
             key = (event.stage, event.nerfel)
@@ -453,6 +474,49 @@ class RerunSink(_Recording):
                 self._nerfel_sphere(int(event.nerfel), np.asarray(event.T_query_ref, np.float64))
         else:
             raise TypeError(f"RerunSink: not an event: {type(event).__name__}")
+
+    def _pnp_matches(self, m: PnPMatches) -> None:
+        """The PnP stage's matches on both images (module docstring), static."""
+        from nerfels_viz.evidence import COLOURS
+
+        rr = self.rr
+        self.rec.reset_time()
+        classes = {"inliers": m.inliers, "outliers": m.valid & ~m.inliers, "no_depth": ~m.valid}
+        for name, which in classes.items():
+            colour = COLOURS["inlier" if name == "inliers" else "outlier" if name == "outliers" else name]
+            for cam, xy in (("world/ref", m.xy_ref), ("world/query_est", m.xy_query)):
+                entity = f"{cam}/image/evidence/{name}"
+                if entity not in self._static:
+                    self._log_static(entity, rr.Points2D(np.asarray(xy, np.float64)[which] + 0.5, colors=colour,
+                                                         radii=rr.Radius.ui_points(3.0)))
+        self._inliers = (np.asarray(m.points_ref)[m.inliers], np.asarray(m.xy_query)[m.inliers])
+        self._last_xy_ref = np.asarray(m.xy_ref, np.float64)
+        if self.K_query is None:
+            self.K_query = np.asarray(m.K_query, np.float64)
+        r = m.result
+        ok = r.get("status") == "ok"
+        self._log("log", rr.TextLog(
+            f"pnp: {r.get('n_matches')} matches, {r.get('n_valid_depth')} with depth, {r.get('n_inliers')} inliers"
+            + ("" if ok else f"; failed: {r.get('reason', '')}"), level="INFO" if ok else "WARN"))
+
+    def _selection(self, sel: Selection) -> None:
+        """The selection grid and the chosen keypoints on the reference image, static."""
+        from nerfels_viz.evidence import COLOURS
+
+        rr = self.rr
+        size = self.ref_size or (self.parent.ref_size if self.parent is not None else None)
+        m_xy = getattr(self, "_last_xy_ref", None)
+        if size is not None and "world/ref/image/evidence/grid" not in self._static:
+            W, H = size
+            cols, rows = sel.grid
+            strips = [[[c * W / cols, 0.0], [c * W / cols, float(H)]] for c in range(1, cols)]
+            strips += [[[0.0, r * H / rows], [float(W), r * H / rows]] for r in range(1, rows)]
+            self._log_static("world/ref/image/evidence/grid", rr.LineStrips2D(strips, colors=COLOURS["grid"]))
+        if m_xy is not None and "world/ref/image/evidence/chosen" not in self._static:
+            idx = np.asarray(sel.selected, np.int64)
+            self._log_static("world/ref/image/evidence/chosen", rr.Points2D(
+                m_xy[idx] + 0.5, colors=COLOURS["chosen"], radii=rr.Radius.ui_points(8.0),
+                labels=[str(i) for i in range(len(idx))]))
 
     @staticmethod
     def _who(event) -> str:
@@ -537,6 +601,15 @@ class RerunSink(_Recording):
                 proj = p[front, :2] / p[front, 2:]
                 strips = np.stack([xy[front], proj], 1) + 0.5  # [M, 2, 2]
                 self._log("world/query_est/image/reprojection", rr.LineStrips2D(strips, colors=(255, 60, 60)))
+            if self._inliers is not None and self.K_query is not None and len(self._inliers[0]):
+                from nerfels_viz.evidence import COLOURS
+
+                X, xy = self._inliers
+                p = transform_points_np(T, X) @ self.K_query.T
+                front = p[:, 2] > 1e-9
+                proj = p[front, :2] / p[front, 2:]
+                self._log("world/query_est/image/evidence/residuals",
+                          rr.LineStrips2D(np.stack([xy[front], proj], 1) + 0.5, colors=COLOURS["inlier"]))
         if s.patches is not None:
             P = s.patches.mask.shape[0]
             for p in range(P):
