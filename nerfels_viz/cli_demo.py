@@ -136,7 +136,7 @@ def run(args: argparse.Namespace) -> int:
     noise = f", {demo.keypoint_noise_px:g} px keypoint noise" if demo.keypoint_noise_px else ""
     print(f"solving {ref.name} -> {query.name} with {demo.method} ({demo.features} features{noise}) ...")
 
-    recorder = Recorder(wants={"patches", "codes"})
+    recorder = Recorder(wants={"patches", "codes", "matches"})  # matches: the viewer's Images tab
     t1 = time.perf_counter()
     with RerunSink(rrd, max_points=args.max_points) as sink:
         sink.log_scene(ref, query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,

@@ -58,9 +58,9 @@ def solve_pair(args: argparse.Namespace) -> dict:
 
     pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
     run = prepare_pair(pair, method_spec(args))
-    # With the patch images and codes, so a replay (nerfels view --history, nerfels
-    # record --history) shows the strips and the t-SNE marks, not only the poses.
-    recorder = Recorder(wants={"patches", "codes"}) if args.save_history else None
+    # With the patch images, codes and matches, so a replay (nerfels view --history,
+    # nerfels record --history) shows the strips, the t-SNE marks and the evidence images.
+    recorder = Recorder(wants={"patches", "codes", "matches"}) if args.save_history else None
     sink = None
     if args.record:
         # The recording sink is a plugin (nerfels_viz registers it): the core never imports it.
