@@ -18,11 +18,15 @@ W, H = 96, 72
 WINDOW = (1400, 900)
 
 RECT = """
-const hits = document.evaluate("//*[contains(text(), arguments_0)]".replace('arguments_0', JSON.stringify(arguments[0])),
-    document, null, XPathResult.ORDERED_NODE_SNAPSHOT_TYPE, null);
+const walker = document.createTreeWalker(document.body, NodeFilter.SHOW_TEXT);
 const out = [];
-for (let i = 0; i < hits.snapshotLength; i++) {
-  const r = hits.snapshotItem(i).getBoundingClientRect();
+for (let n = walker.nextNode(); n; n = walker.nextNode()) {
+  const i = n.nodeValue.indexOf(arguments[0]);
+  if (i < 0) continue;
+  const range = document.createRange();
+  range.setStart(n, i);
+  range.setEnd(n, i + arguments[0].length);
+  const r = range.getBoundingClientRect();
   if (r.width > 0 && r.height > 0) out.push([r.left, r.top, r.right, r.bottom]);
 }
 return [out, window.innerWidth, window.innerHeight, document.scrollingElement.scrollTop];
@@ -61,7 +65,7 @@ def test_the_verdict_is_above_the_fold_at_1400x900(app, browser_tools, tmp_path)
         time.sleep(2.0)
         b.script(DISMISS_TOASTS)
         b.screenshot(tmp_path / "verdict.png")
-        for text in (words, "median inlier residual", "ground truth"):
+        for text in (words, "median inlier residual", "inliers", "ground truth"):
             rects, width, height, scroll = b.script(RECT, text)
             assert rects, text
             left, top, right, bottom = rects[0]
