@@ -28,6 +28,7 @@ the viewer's Compare tab).
 from __future__ import annotations
 
 import dataclasses
+import re
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Sequence as TypingSequence
@@ -174,6 +175,44 @@ def prepare_pair(pair: Pair, spec: MethodSpec, match_once: bool = False) -> Pair
     return PairRun(pair, spec, method, matches)
 
 
+_UNKNOWN_OPTION = re.compile(r"unknown pnp option '([^']+)'")
+
+
+def options_taken(name: str, context: MethodContext, options: dict[str, Any]) -> set[str]:
+    """The keys of ``options`` method ``name`` takes: the method is built with them (no
+    model, matcher, start or memo: its option check comes first) and each key it refuses
+    as unknown is left out in turn; any other error ends the search (a value's problem is
+    the real build's to report)."""
+    from nerfels.errors import ConfigError
+
+    opts = dict(options)
+    trial = dataclasses.replace(context, model_path=None, matcher=None, initial_pose=None, pnp_memo=None)
+    while True:
+        try:
+            get_method(name, dataclasses.replace(trial, options=dict(opts)))
+        except ConfigError as exc:
+            m = _UNKNOWN_OPTION.search(str(exc))
+            if m is not None and m.group(1) in opts:
+                del opts[m.group(1)]
+                continue
+        return set(opts)
+
+
+def options_per_method(methods: TypingSequence[str], context: MethodContext,
+                       options: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """``{method: the entries of options it takes}`` (``options_taken``): a shared option
+    goes only to the methods that take it; ConfigError naming an option none of
+    ``methods`` takes."""
+    from nerfels.errors import ConfigError
+
+    taken = {m: options_taken(m, context, options) for m in methods}
+    orphans = sorted(set(options) - set().union(*taken.values()))
+    if orphans:
+        raise ConfigError(f"option{'s' if len(orphans) > 1 else ''} {', '.join(repr(k) for k in orphans)}: "
+                          f"taken by none of the compared methods ({', '.join(methods)})")
+    return {m: {k: v for k, v in options.items() if k in taken[m]} for m in methods}
+
+
 def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
                     options: dict[str, dict] | None = None) -> dict[str, PairRun]:
     """``{method: PairRun}`` of each of ``methods`` (in order) on ``pair``, every one built
@@ -183,9 +222,11 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
     ``spec.T_query_ref_init`` when given, else the first refining method's PnP pose
     (``start_pose``); a ``pnp`` run is PnP itself on those matches, by default with the
     PnP settings of the shared options (``nerfels.methods.pnp.pnp_options``: that pose
-    when no start is given).  ConfigError for no method, a repeated
-    one, no refining method to start from (only ``pnp``), or options for a method not
-    in ``methods``."""
+    when no start is given).  The shared options (``spec.context.options``) go to each
+    method ``options`` does not name only as far as it takes them
+    (``options_per_method``).  ConfigError for no method, a repeated
+    one, no refining method to start from (only ``pnp``), options for a method not
+    in ``methods``, or a shared option none of the methods without their own takes."""
     from nerfels.errors import ConfigError
 
     methods, options = list(methods), dict(options or {})
@@ -201,6 +242,9 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
         from nerfels.methods.pnp import pnp_options
 
         options["pnp"] = pnp_options(dict(spec.context.options))
+    shared_to = [m for m in methods if m not in options]
+    if shared_to and spec.context.options:
+        options.update(options_per_method(shared_to, spec.context, dict(spec.context.options)))
     specs = {m: dataclasses.replace(
         spec, name=m, T_query_ref_init=None,
         context=dataclasses.replace(spec.context, options=dict(options[m])) if m in options else spec.context)
@@ -217,4 +261,4 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
 
 
 __all__ = ["Pair", "open_pair", "MethodSpec", "build_method", "start_pose", "PairRun", "prepare_pair",
-           "prepare_compare", "FixedInitialPose"]
+           "prepare_compare", "options_taken", "options_per_method", "FixedInitialPose"]
