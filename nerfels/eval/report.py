@@ -198,6 +198,72 @@ def plot_curves(
     fig.savefig(path, dpi=dpi, format="png")
 
 
+def zoomed_range(errs: Sequence[np.ndarray], cap: float, floor: float, q: float = 95.0,
+                 margin: float = 1.25) -> float:
+    """An x-axis end that shows where the errors lie: ``margin`` x the ``q``-th percentile
+    of every finite error in ``errs`` (all runs together), within ``[floor, cap]``; ``cap``
+    when none is finite."""
+    finite = np.concatenate([np.asarray(e, np.float64)[np.isfinite(np.asarray(e, np.float64))] for e in errs]
+                            or [np.zeros(0)])
+    if finite.size == 0:
+        return float(cap)
+    return float(min(cap, max(floor, margin * np.percentile(finite, q))))
+
+
+def pair_deltas(labels: Sequence[str], loaded: Sequence[dict], pnp: int, keys: set | None = None) -> list[dict]:
+    """Per pair common to every run (and in ``keys``, ``pair_key``s, when given: the
+    caller's pairs of one dataset), each run's errors and its change against run ``pnp``
+    (``t`` in metres, ``r`` in degrees; None where a run failed the pair), in the pnp
+    run's pair order."""
+    by_key = [{pair_key(p): p for p in res["pairs"]} for res in loaded]
+    common = set.intersection(*(set(b) for b in by_key))
+    if keys is not None:
+        common &= set(keys)
+
+    def err(rec):
+        if rec["status"] != "ok" or rec.get("t_err_m") is None or rec.get("r_err_deg") is None:
+            return None
+        return float(rec["t_err_m"]), float(rec["r_err_deg"])
+
+    rows = []
+    for p in loaded[pnp]["pairs"]:
+        key = pair_key(p)
+        if key not in common:
+            continue
+        base = err(p)
+        row = {"pair": " -> ".join(key[-2:]) if len(key) == 2 else f"{key[0]}: {key[1]} -> {key[2]}", "runs": {}}
+        for lab, b in zip(labels, by_key):
+            e = err(b[key])
+            d = None if e is None or base is None else (e[0] - base[0], e[1] - base[1])
+            row["runs"][lab] = {"t_err_m": None if e is None else e[0], "r_err_deg": None if e is None else e[1],
+                                "dt_m": None if d is None else d[0], "dr_deg": None if d is None else d[1]}
+        rows.append(row)
+    return rows
+
+
+def format_pair_deltas(rows: list[dict], pnp_label: str) -> str:
+    """Markdown: one row per pair, PnP's errors (cm, deg) then each other run's change
+    against them (negative: nearer the ground truth; "failed" where a run failed)."""
+    if not rows:
+        return ""
+    others = [lab for lab in rows[0]["runs"] if lab != pnp_label]
+    head = ["pair", f"{pnp_label} (cm, deg)"] + [f"{lab}: change (cm, deg)" for lab in others]
+    lines = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
+    for row in rows:
+        b = row["runs"][pnp_label]
+        cells = [row["pair"], "failed" if b["t_err_m"] is None else f"{100 * b['t_err_m']:.2f}, {b['r_err_deg']:.3f}"]
+        for lab in others:
+            r = row["runs"][lab]
+            if r["t_err_m"] is None:
+                cells.append("failed")
+            elif r["dt_m"] is None:
+                cells.append(f"{100 * r['t_err_m']:.2f}, {r['r_err_deg']:.3f} (PnP failed)")
+            else:
+                cells.append(f"{100 * r['dt_m']:+.2f}, {r['dr_deg']:+.3f}")
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
 def scene_rows(results: dict) -> list[tuple[str, dict]]:
     """``(label, results)`` rows for :func:`format_table`: the run over all its pairs, and
     for a collection's run one row per scene (in pairs-file order) over that scene's."""
@@ -288,8 +354,20 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
             f"The runs evaluated different pairs{differ} ({', '.join(str(len(k)) for k in key_sets)}); "
             "only these numbers compare like with like.\n\n" + format_table(common_runs)
         )
+    pnp = next((i for i, res in enumerate(loaded) if res["method"] == "pnp"), None)
+    deltas = None
+    if pnp is not None and len(loaded) > 1:
+        deltas = pair_deltas(labels, loaded, pnp, keys=common if len(common_ds) else set())
+        text += (f"\n## Per pair against {labels[pnp]}\n\n{len(deltas)} pairs that every run solved or failed; each run's change "
+                 "of the translation (cm) and rotation (deg) error against PnP's (negative: nearer the ground "
+                 "truth).\n\n" + format_pair_deltas(deltas, labels[pnp]))
     (out_dir / "table.md").write_text(text, encoding="utf-8")
-    plot_curves([(lab, *errors_of(res)) for lab, res in zip(labels, loaded)], out_dir / "curves.png")
+    curves = [(lab, *errors_of(res)) for lab, res in zip(labels, loaded)]
+    # zoomed to the data: the axes end a little past where 95% of every run's finite errors lie
+    plot_curves(curves, out_dir / "curves.png", t_max_m=zoomed_range([c[1] for c in curves], 1.0, 1e-3),
+                r_max_deg=zoomed_range([c[2] for c in curves], 20.0, 1e-2))
     compare = {"runs": runs_json, "same_pairs": same_pairs, "n_common_pairs": len(common_ds)}
+    if deltas is not None:
+        compare["pairs_against_pnp"] = deltas
     write_json(out_dir / "compare.json", compare)
     return compare
