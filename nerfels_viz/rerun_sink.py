@@ -246,6 +246,8 @@ class RerunSink(_Recording):
         max_points: at most this many reference depth points in ``world/points``.
         residual_range: the fixed colour range of the residual images (colours in [0, 1]).
         patches: ask the solvers for ``PatchImages`` (``wants = {"patches"}``) and log them.
+        matches: ask the methods for ``PnPMatches`` / ``Selection`` (``"matches"``) and
+            log the evidence entities (off for a basin's many starts).
         blueprint_patches: how many patches get their own row in the blueprint.
         batch_scalars: keep the ``Scalars`` series in memory and send each as one
             column when the sink closes (``send_columns``): the same rows at a fraction
@@ -257,7 +259,7 @@ class RerunSink(_Recording):
                  max_points: int = 20000, residual_range: float = 0.25, patches: bool = True,
                  blueprint_patches: int = 6, parent: "RerunSink | None" = None, root: str = "",
                  label: str | None = None, camera_colour: tuple[int, int, int] = (255, 140, 0),
-                 batch_scalars: bool = False):
+                 batch_scalars: bool = False, matches: bool = True):
         import rerun as rr
 
         if not residual_range > 0:
@@ -267,7 +269,7 @@ class RerunSink(_Recording):
         self.path = Path(path)
         self.max_points, self.residual_range = int(max_points), float(residual_range)
         self.blueprint_patches = int(blueprint_patches)
-        self.wants = frozenset({"patches", "matches"}) if patches else frozenset({"matches"})
+        self.wants = frozenset(({"patches"} if patches else set()) | ({"matches"} if matches else set()))
         self.rr = rr
         self.parent, self.root, self.label = parent, root.strip("/"), label
         self.camera_colour = tuple(camera_colour)
@@ -951,7 +953,7 @@ class BasinSink(_MultiRunRecording):
         if root in self.runs:
             raise RuntimeError(f"BasinSink: start {root} logged twice")
         ref, query, T_gt, radius = self._scene
-        sink = RerunSink(self.path, parent=self.main, root=root, patches=False, batch_scalars=True,
+        sink = RerunSink(self.path, parent=self.main, root=root, patches=False, matches=False, batch_scalars=True,
                          label=f"t {100 * start.t_init_m:.3g} cm, r {start.r_init_deg:.3g} deg, #{start.k}")
         sink.log_run_scene(ref, query, T_gt, None, radius, image=False)
         sink.log_start_camera(start.T_query_ref_init, (query.width, query.height))
@@ -971,6 +973,15 @@ class BasinSink(_MultiRunRecording):
             T_ref_query = invert_pose(T)
             parts.append(rr.Transform3D(translation=T_ref_query[:3, 3], mat3x3=T_ref_query[:3, :3]))
         sink._log_static("world/query_final", *parts)
+        # the verdict of the start in words: a run can end "ok" far from the truth
+        t_err, r_err = record.get("t_err_m"), record.get("r_err_deg")
+        where = "" if t_err is None else f" at {100 * t_err:.2f} cm, {r_err:.3f} deg from the ground truth"
+        verdict = "converged" if record.get("converged") else ("failed" if record.get("status") != "ok" else "diverged")
+        sink._log("log", rr.TextLog(
+            f"start cell {tuple(record['cell'])} k {record['k']} ({100 * record['t_init_m']:.3g} cm, "
+            f"{record['r_init_deg']:.3g} deg): {verdict}{where} (solver status {record.get('status')})"
+            + (f": {record['reason']}" if record.get("reason") else ""),
+            level="INFO" if record.get("converged") else "WARN"))
         if len(parts) == 2:  # a frustum only where there is a pose to place it at
             query = self._scene[1]
             K = np.asarray(query.K, np.float64).copy()

@@ -2,7 +2,7 @@
 
 A basin grid has ``N`` translation magnitudes ``t_i`` (metres) and ``N`` rotation
 magnitudes ``r_j`` (degrees), evenly spaced from 0 to the maxima
-(``grid_magnitudes``; a grid of 1 is the single cell at the maxima).  Cell ``(i, j)``
+(``grid_magnitudes``; a grid of 1 is the single cell at 0 and 0: the centre itself).  Cell ``(i, j)``
 holds ``per_cell`` starts, each the centre pose (the pair's PnP pose) moved by
 ``nerfels.solve.joint.perturb_pose`` by exactly ``t_i`` metres and ``r_j`` degrees in
 a direction drawn from the seed ``(seed, i, j, k)`` (``start_seed``), so every start
@@ -83,9 +83,9 @@ def check_basin_options(options: dict[str, Any], who: str = "a basin",
 
 def grid_magnitudes(config: BasinConfig) -> tuple[np.ndarray, np.ndarray]:
     """(translations ``[N]`` metres, rotations ``[N]`` degrees): ``linspace(0, max, N)``,
-    or the maxima alone for ``N = 1``."""
+    whose first entry is 0: for ``N = 1`` the centre itself (the start, unperturbed)."""
     if config.grid == 1:
-        return np.array([config.max_t_m]), np.array([config.max_r_deg])
+        return np.zeros(1), np.zeros(1)
     return np.linspace(0.0, config.max_t_m, config.grid), np.linspace(0.0, config.max_r_deg, config.grid)
 
 

@@ -30,12 +30,14 @@ def _centre() -> np.ndarray:
     return T
 
 
-def test_grid_magnitudes_are_even_from_zero_and_the_maxima_for_one_cell():
+def test_grid_magnitudes_are_even_from_zero_and_the_start_itself_for_one_cell():
     ts, rs = grid_magnitudes(BasinConfig(grid=5, max_t_m=0.2, max_r_deg=10.0))
     np.testing.assert_allclose(ts, [0.0, 0.05, 0.1, 0.15, 0.2], atol=1e-15)
     np.testing.assert_allclose(rs, [0.0, 2.5, 5.0, 7.5, 10.0], atol=1e-15)
     ts, rs = grid_magnitudes(BasinConfig(grid=1, max_t_m=0.07, max_r_deg=3.0))
-    assert ts.tolist() == [0.07] and rs.tolist() == [3.0]
+    assert ts.tolist() == [0.0] and rs.tolist() == [0.0]  # --grid 1: the start itself
+    (start,) = basin_starts(np.eye(4), BasinConfig(grid=1, per_cell=1, max_t_m=0.07, max_r_deg=3.0))
+    np.testing.assert_allclose(start.T_query_ref_init, np.eye(4), atol=1e-12)
 
 
 def test_every_start_is_exactly_its_cells_perturbation_and_reproducible_by_seed():

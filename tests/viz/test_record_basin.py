@@ -175,3 +175,18 @@ def test_batched_series_hold_the_rows_logged_one_by_one(basin, tmp_path):
     assert timelines == {"refine_step", "inversion_step"}
     for e in ("/plots/refine/solver/log10_damping", "/plots/refine/brightness/gain/0", "/plots/inversion/1/total"):
         assert any(key[0] == e for key in logged), e
+
+
+def test_basin_recording_says_converged_or_diverged_in_words(basin):
+    """A start that ends "ok" far from the truth is logged as diverged, with its errors."""
+    _, out, doc = basin
+    logs = {}
+    for c in rr.chunk.RrdReader(out / "basin.rrd").stream():
+        if c.entity_path.endswith("/log"):
+            logs.setdefault(c.entity_path, []).extend(str(x) for x in c.to_record_batch().column("TextLog:text")
+                                                      .to_pylist())
+    for record in doc["runs"]:
+        run = "/basin/t{}_r{}/k{}/log".format(*record["cell"], record["k"])
+        word = "converged" if record["converged"] else "diverged" if record["status"] == "ok" else "failed"
+        line = next(x for x in logs[run] if "start cell" in x)
+        assert f": {word} at {100 * record['t_err_m']:.2f} cm" in line and "solver status ok" in line, line
