@@ -188,7 +188,7 @@ class NerfelsMethod(PnPBasedMethod):
         m = st.matches
         xy_ref = m.xy_ref
         depth = st.lifted.depth
-        usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * r)
+        usable = self.selection.usable_of(st.inliers & np.isfinite(depth) & (depth > 1.05 * r))
         sel = select_keypoints(xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, self.selection)
         emit_selection(observers, sel, usable, self.selection)
         cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)

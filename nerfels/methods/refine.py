@@ -45,7 +45,8 @@ Options (``context.options``; strings from a command line are converted):
   pixels, coarse to fine; default none): the refinement runs once per level on the
   query and reference images blurred alike by ``nerfels.solve.blur.blur_rgb``, the
   patch model rebuilt from the blurred reference (``RefineMethod.level_inputs``);
-- ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection;
+- ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection, and
+  ``drop_matches`` (``"17 42"``: match indices never selected, ``SelectionConfig.drop_matches``);
 - the method's own patch options (``colour``: ``footprint_radius``; ``planar``:
   ``patch_size``);
 - everything else goes to the ``pnp`` method's option parser (``ransac_px``,
@@ -59,6 +60,7 @@ keypoint positions), ``iterations``, ``loss_initial``/``loss_final`` (each term)
 from __future__ import annotations
 
 import dataclasses
+import re
 import time
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -132,6 +134,18 @@ def _parse_sigmas(value: Any, method: str) -> tuple[float, ...]:
     return out
 
 
+def _parse_drop(value: Any, method: str) -> tuple[int, ...]:
+    """``"17 42"`` (or ``17+42``, or a list) -> ``(17, 42)``: match indices never selected."""
+    if isinstance(value, (list, tuple)):
+        items = [str(v) for v in value]
+    else:
+        items = [t for t in re.split(r"[\s+/]+", str(value).strip()) if t]
+    if not all(re.fullmatch(r"\d+", t) for t in items):
+        raise ConfigError(f"{method} option 'drop_matches': expected match indices >= 0 separated by spaces or "
+                          f"'+', got {value!r}")
+    return tuple(int(t) for t in items)
+
+
 def split_refine_options(
     method: str, options: dict[str, Any], patch_defaults: dict[str, Any]
 ) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
@@ -156,6 +170,8 @@ def split_refine_options(
             sel_kw[key] = coerce_option(key, value, 0, method)
         elif key == "grid":
             sel_kw[key] = _parse_grid(value, method)
+        elif key == "drop_matches":
+            sel_kw[key] = _parse_drop(value, method)
         elif key in patch_defaults:
             patch_kw[key] = coerce_option(key, value, patch_defaults[key], method)
         else:
@@ -164,7 +180,7 @@ def split_refine_options(
 
 
 def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
-    return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", *patch_defaults]
+    return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", "drop_matches", *patch_defaults]
 
 
 def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=(),
@@ -260,8 +276,9 @@ class RefineMethod(PnPBasedMethod):
         m = st.matches
         xy_ref, xy_query = m.xy_ref, m.xy_query
         scores = m.kp_ref.scores[m.idx_ref]
-        sel = select_keypoints(xy_ref, scores, st.inliers, ref.width, ref.height, self.selection)
-        emit_selection(observers, sel, st.inliers, self.selection)
+        usable = self.selection.usable_of(st.inliers)
+        sel = select_keypoints(xy_ref, scores, usable, ref.width, ref.height, self.selection)
+        emit_selection(observers, sel, usable, self.selection)
         cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
         cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
         chosen = SelectedKeypoints(sel, xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], xy_query[sel],

@@ -29,10 +29,14 @@ class SelectionConfig:
     """Attributes:
         n_select: patches kept per reference image (paper: 6).
         grid: ``(columns, rows)`` of the grid over the reference image (paper: 8 x 6).
+        drop_matches: indices of matches never selected (the viewer's "drop this Nerfel
+            and re-run": the next best keypoint of its cell, if any, takes its place);
+            default none.
     """
 
     n_select: int = 6
     grid: tuple[int, int] = (8, 6)
+    drop_matches: tuple[int, ...] = ()
 
     def __post_init__(self) -> None:
         if not (isinstance(self.n_select, (int, np.integer)) and self.n_select >= 1):
@@ -41,6 +45,17 @@ class SelectionConfig:
         if len(g) != 2 or not all(isinstance(x, (int, np.integer)) and x >= 1 for x in g):
             raise ConfigError(f"SelectionConfig.grid must be (columns, rows) of integers >= 1, got {self.grid!r}")
         object.__setattr__(self, "grid", (int(g[0]), int(g[1])))
+        d = tuple(self.drop_matches)
+        if not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0 for x in d):
+            raise ConfigError(f"SelectionConfig.drop_matches must be match indices >= 0, got {self.drop_matches!r}")
+        object.__setattr__(self, "drop_matches", tuple(sorted({int(x) for x in d})))
+
+    def usable_of(self, usable: np.ndarray) -> np.ndarray:  # [M] bool -> [M] bool
+        """``usable`` without the dropped matches (``drop_matches``; indices past ``M`` drop nothing)."""
+        out = np.asarray(usable, bool).copy()
+        idx = [i for i in self.drop_matches if i < len(out)]
+        out[idx] = False
+        return out
 
 
 def grid_cells(xy: np.ndarray,  # [M, 2]

@@ -79,3 +79,21 @@ def test_a_failed_pnp_still_tells_its_matches_and_reason(seq):
         (ev,) = rec.events
         assert ev.result["status"] == "failed" and ev.result["reason"] == res.reason and len(ev.xy_ref) == 3
         assert not ev.inliers.any() and np.isnan(ev.T_query_ref).all()
+
+
+def test_drop_matches_leaves_those_keypoints_out_of_the_selection(seq):
+    from nerfels.errors import ConfigError
+
+    base = Recorder(wants={"matches"})
+    get_method("planar", MethodContext(features="gt", options={"iters": 1, "n_select": 4})).estimate(
+        seq[0], seq[1], observers=[base])
+    sel0 = base.events[1].selected
+    rec = Recorder(wants={"matches"})
+    res = get_method("planar", MethodContext(features="gt", options={"iters": 1, "n_select": 4,
+                                                                     "drop_matches": f"{sel0[0]} {sel0[2]}"})).estimate(
+        seq[0], seq[1], observers=[rec])
+    sel = rec.events[1]
+    assert res.status == "ok" and sel0[0] not in sel.selected and sel0[2] not in sel.selected
+    assert not sel.usable[sel0[0]] and set(sel0[[1, 3]]) <= set(sel.selected) and len(sel.selected) == 4
+    with pytest.raises(ConfigError, match="drop_matches"):
+        get_method("planar", MethodContext(features="gt", options={"drop_matches": "1,x"}))

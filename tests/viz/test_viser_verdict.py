@@ -90,3 +90,23 @@ def test_a_failed_pnp_says_why(app):
     text = app.gui["verdict"].content
     assert text.startswith("**failed**: ") and app.worker.result.reason in text
     assert app.gui["evidence"].visible  # the matches of a failed pair are still drawn
+
+
+def test_drop_a_nerfel_and_rerun(app):
+    app.gui["options"].value = "iters=3"
+    app.run(options={"iters": 3})
+    _settle(app)
+    first = app.timeline.selection
+    assert first is not None and len(first.selected) >= 2
+    names = list(app.gui["drop_nerfel"].options)
+    assert names[0] == "(none)" and len(names) == 1 + len(first.selected)
+    app.gui["drop_nerfel"].value = names[2]  # patch 1
+    dropped = int(first.selected[1])
+    app.panels[[type(p).__name__ for p in app.panels].index("EvidencePanel")].drop_and_rerun()
+    _settle(app)
+    again = app.timeline.selection
+    assert dropped not in again.selected and not again.usable[dropped]
+    # the same matches (the memo), the other keypoints kept
+    assert set(first.selected) - {dropped} <= set(again.selected)
+    assert f"drop_matches={dropped}" in app.gui["options"].value
+    app.gui["options"].value = ""

@@ -9,8 +9,14 @@ pose (white end; lengthened by the "residual length x" factor).  Needs the run's
 has none and says so).  Under the image: the per-Nerfel scores and the selection's
 warnings (``nerfels_viz.scores``).
 
+"Drop and re-run" runs the pair again with the chosen Nerfel's keypoint left out of
+the selection (the refining methods' ``drop_matches`` option, added to the run's
+options; the next best keypoint of its grid cell, if any, takes its place), on the same
+matches and PnP (the app's ``PnPMemo``).
+
 GUI names (``app.gui``): ``evidence_note``, ``evidence`` (the image), ``layer/<name>``
-(one checkbox per ``evidence.Layers`` field), ``residual_gain``, ``scores`` (markdown).
+(one checkbox per ``evidence.Layers`` field), ``residual_gain``, ``scores`` (markdown),
+``drop_nerfel`` (the Nerfels of the shown run), ``drop_rerun`` (the button).
 """
 
 from __future__ import annotations
@@ -18,10 +24,18 @@ from __future__ import annotations
 import numpy as np
 import viser
 
+from nerfels.errors import ConfigError
 from nerfels_viz.evidence import LEGEND, Layers, evidence_image, inlier_residuals
 from nerfels_viz.scores import scores_markdown, timeline_scores
 from nerfels_viz.viser_app.panels.base import Panel
 
+
+def parse_options(text: str) -> dict[str, str]:
+    from nerfels_viz.viser_app.controller import parse_options as parse
+
+    return parse(text)
+
+NONE = "(none)"
 WIDTH = 340  # pixels: the left dock is 360 wide
 NO_MATCHES = "this history carries no matches (recorded without `matches`): run the pair to see them"
 
@@ -47,6 +61,41 @@ class EvidencePanel(Panel):
             g["evidence"] = gui.add_image(np.full((8, WIDTH, 3), 255, np.uint8), label="reference | query",
                                           format="jpeg", jpeg_quality=90, visible=False)
             g["scores"] = gui.add_markdown("")
+            g["drop_nerfel"] = gui.add_dropdown("Drop Nerfel", (NONE,), initial_value=NONE,
+                                                hint="leave this Nerfel's keypoint out of the selection")
+            g["drop_rerun"] = gui.add_button("Drop and re-run", disabled=True)
+        g["drop_rerun"].on_click(lambda e: app.guarded(self.drop_and_rerun, e))
+
+    def chosen(self, tl) -> dict[int, int]:
+        """``{Nerfel / patch index: match index}`` of the shown run's kept selection."""
+        sel = tl.selection
+        if sel is None:
+            return {}
+        idx = np.asarray(sel.selected, np.int64)
+        names = tl.inverted if tl.inverted else list(range(len(idx)))
+        return {int(i): int(idx[i]) for i in names if i < len(idx)}
+
+    def drop_and_rerun(self):
+        """Run the pair again without the chosen Nerfel's keypoint (module docstring)."""
+        app, g = self.app, self.app.gui
+        choice = g["drop_nerfel"].value
+        chosen = self.chosen(app.timeline)
+        if choice == NONE or not chosen:
+            raise ConfigError("pick a Nerfel to drop (the shown run has a selection)")
+        i = int(choice.split()[1])
+        if i not in chosen:
+            raise ConfigError(f"Nerfel {i} is not in the shown run's selection")
+        options = app.gui_options()
+        from nerfels.methods.refine import _parse_drop
+
+        dropped = set(_parse_drop(options.get("drop_matches", ""), "viewer"))
+        dropped.add(chosen[i])
+        options["drop_matches"] = " ".join(str(k) for k in sorted(dropped))
+        items = parse_options(g["options"].value)  # kept in the Options text: later runs drop it too
+        items["drop_matches"] = options["drop_matches"]
+        g["options"].value = ", ".join(f"{k}={v}" for k, v in items.items())
+        init = app.gizmo_pose() if g["from_gizmo"].value else None
+        return app.run(options=options, T_query_ref_init=init)
 
     def layers(self) -> Layers:
         g = self.app.gui
@@ -99,6 +148,12 @@ class EvidencePanel(Panel):
         if not live:
             scores, warnings = timeline_scores(tl)
             self.app.gui["scores"].content = scores_markdown(scores, warnings) if (scores or warnings) else ""
+            g = self.app.gui
+            bad = {s.nerfel for s in scores if s.bad}
+            names = [f"Nerfel {i}" + (" (flagged)" if i in bad else "") for i in sorted(self.chosen(tl))]
+            g["drop_nerfel"].options = tuple([NONE] + names)
+            g["drop_nerfel"].value = next((n for n in names if "flagged" in n), NONE)
+            g["drop_rerun"].disabled = not names
 
     def on_step(self, tl, k: int) -> None:
         self._k = k
