@@ -2,16 +2,19 @@
 
 Per Nerfel (``NerfelScore``, ``score_nerfel``): its inversion loss, its mask coverage
 (the share of its refinement patch's samples that enter the loss: a Nerfel whose
-rendering is transparent over most of its patch covers little), the L2 distance of its
+rendering is transparent over most of its patch covers little), its rendering's mean
+colour over its refinement patch against the query's there (the inversion's crop
+before the refinement), the L2 distance of its
 code to the nearest training code (codes on the unit sphere: 0 the same code, sqrt(2)
 orthogonal), the PSNR of its rendering against the reference crop it was inverted from
-(over the crop's loss mask, colours in [0, 1]) and its rendering's mean colour.  Flags
+(over the crop's loss mask, colours in [0, 1]).  Flags
 (``FLAGS``' thresholds):
 
 - ``coverage < 0.25``: "almost empty mask";
 - ``mean colour < 0.08`` while the crop's is above 0.2: "renders nearly black";
 - ``PSNR < 15 dB``: "renders far from its crop";
-- ``code distance > 1.0``: "far from every training code";
+- ``code distance > 1.4``: "far from every training code" (about orthogonal to the
+  nearest: the demo's well-placed Nerfels lie 0.9 to 1.2 from theirs);
 - ``loss > 3x`` the median of the selection's losses (3 or more Nerfels): "inversion
   loss high".
 
@@ -29,7 +32,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 FLAGS = {"coverage_min": 0.25, "dark_max": 0.08, "dark_observed_min": 0.2, "psnr_min": 15.0,
-         "code_l2_max": 1.0, "loss_ratio_max": 3.0, "area_min": 0.05}
+         "code_l2_max": 1.4, "loss_ratio_max": 3.0, "area_min": 0.05}
 """The thresholds of the flags and warnings (module docstring)."""
 
 
@@ -164,8 +167,9 @@ def timeline_scores(tl) -> tuple[list[NerfelScore], list[str]]:
                 bright = float(pi.rendered[h][m].mean())
                 obs_bright = float(pi.observed[h][m].mean())
         v = views.get(i)
-        if v is not None and v.stage == REFINE:
+        if v is not None and v.stage == REFINE:  # what the refinement sees of it
             cov = float(np.mean(v.mask))
+            bright, obs_bright = float(v.rendered.mean()), float(v.observed.mean())
         raw.append((i, loss, cov, code_l2, p_db, bright, obs_bright))
     losses = [r[1] for r in raw]
     for i, loss, cov, code_l2, p_db, bright, obs_bright in raw:

@@ -26,11 +26,11 @@ def test_each_flag_on_a_constructed_nerfel():
                         others_losses=[0.01, 0.012, 0.011])
     assert not good.bad and good.flags == ()
     # the demo's Nerfel 1: nearly black, an almost empty mask
-    bad = score_nerfel(1, loss=0.2, coverage=0.04, code_l2=1.3, psnr_db=9.0, brightness=0.02,
+    bad = score_nerfel(1, loss=0.2, coverage=0.04, code_l2=1.5, psnr_db=9.0, brightness=0.02,
                        observed_brightness=0.5, others_losses=[0.01, 0.2, 0.012, 0.011])
     text = " | ".join(bad.flags)
     for words in ("almost empty mask (4% of its patch)", "renders nearly black", "renders far from its crop (9.0 dB)",
-                  "far from every training code (L2 1.30)", "inversion loss high"):
+                  "far from every training code (L2 1.50)", "inversion loss high"):
         assert words in text, words
     # a dark crop rendered dark is no fault
     assert not score_nerfel(2, brightness=0.03, observed_brightness=0.05).bad
@@ -87,6 +87,7 @@ def test_scores_of_a_timeline():
     scores, warnings = timeline_scores(Timeline(events))
     (s,) = scores
     assert s.nerfel == 0 and s.loss == 0.01 and s.code_l2 == 0.4 and s.psnr_db == float("inf")
+    # coverage and colour from the refinement's patch, the PSNR from the inversion's best hypothesis
     assert s.coverage == 0.125 and s.brightness == 0.5 and s.flags == ("almost empty mask (12% of its patch)",)
     # one Nerfel kept of the three selected: too few to cluster
     assert warnings == []
