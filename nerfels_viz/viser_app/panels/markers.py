@@ -118,9 +118,11 @@ class MarkedPlot:
                                scale=MARKER_SCALE, spanGaps=False),)
         scales: dict[str, Any] = {"x": {"time": False, "auto": True}, "y": {"distr": 3 if self.log else 1},
                                   MARKER_SCALE: {"auto": False, "range": (0.0, 1.0)}}
-        axes = None
+        # a y axis wide enough for "1,000" (a log axis' top tick was cut at the left), its unit as its label
+        y_axis: dict[str, Any] = {"size": 56}
         if self.unit is not None:
-            axes = ({}, {"label": self.unit, "labelSize": 16, "size": 48})
+            y_axis.update(label=self.unit, labelSize=16)
+        axes = ({}, y_axis)
         with self.container:
             self.app.gui[self.key] = self.app.server.gui.add_uplot(data, series, title=self.title, scales=scales,
                                                                    aspect=1.6, order=self.order, axes=axes,
