@@ -13,6 +13,11 @@ one after: ``Trajectory`` adds
 
 Frame poses come from ``Sequence.poses`` (known when the sequence is opened), so only
 the few point-cloud frames are read from disk.
+
+The first screen's camera frames the trajectory (``frame_view``): it looks at the
+cameras' centre from above and behind the anchor camera, far enough that every camera
+lies inside the part of the window the two panels leave visible (``VISIBLE_FRACTION``
+of its width at 1400 x 900); a shown pair re-frames the view on the pair (``scene``).
 """
 
 from __future__ import annotations
@@ -30,6 +35,29 @@ ROOT = "/trajectory"
 POINT_FRAMES = 6  # frames whose depth makes the trajectory's point cloud
 MAX_POINTS = 30000
 COLOURS = {"camera": (150, 150, 150), "picked": (80, 160, 255)}
+VISIBLE_FRACTION = 0.5  # of the window's width between the left dock (360 px) and the controls (~340 px) at 1400
+VIEW_FOV_DEG = 75.0  # viser's initial vertical field of view
+VIEW_ASPECT = 1400 / 900
+
+
+def frame_view(points: np.ndarray,  # [N, 3] in the scene's frame (OpenCV axes: up is -y)
+               fov_deg: float = VIEW_FOV_DEG, aspect: float = VIEW_ASPECT,
+               visible: float = VISIBLE_FRACTION, margin: float = 1.15) -> tuple[np.ndarray, np.ndarray]:
+    """(camera position ``[3]``, look-at ``[3]``) that shows every point of ``points``
+    inside the central ``visible`` share of the view's width and inside its height: the
+    look-at is the points' bounding-box centre, the camera above and behind it (along
+    ``(0, -1, -1) / sqrt(2)``) at the distance where the sphere around the points fits the
+    narrower of the two half angles, times ``margin``."""
+    P = np.asarray(points, np.float64).reshape(-1, 3)
+    P = P[np.isfinite(P).all(-1)]
+    if len(P) == 0:
+        return np.array([0.0, -1.0, -1.0]), np.zeros(3)
+    centre = 0.5 * (P.min(0) + P.max(0))
+    radius = max(float(np.linalg.norm(P - centre, axis=-1).max()), 1e-3)
+    tan_v = np.tan(np.radians(fov_deg) / 2)
+    half = min(np.arctan(tan_v), np.arctan(tan_v * aspect * visible))
+    d = margin * radius / np.sin(half)
+    return centre + d * np.array([0.0, -1.0, -1.0]) / np.sqrt(2.0), centre
 
 
 def trajectory_points(seq: Sequence, n_frames: int = POINT_FRAMES,
@@ -87,6 +115,12 @@ class Trajectory:
                 h.on_click(lambda event, i=int(i): self._clicked(i))
                 self.cameras[int(i)] = h
         self.anchor(poses[int(np.flatnonzero(ok)[0])] if ok.any() else np.eye(4))
+        if len(centres):  # the first screen: the whole trajectory in the visible part of the window
+            T = invert_pose(poses[int(np.flatnonzero(ok)[0])])
+            position, look_at = frame_view(centres @ T[:3, :3].T + T[:3, 3])
+            server.initial_camera.position = tuple(position)
+            server.initial_camera.look_at = tuple(look_at)
+            server.initial_camera.up = (0.0, -1.0, 0.0)
 
     def _clicked(self, i: int) -> None:
         if self.on_click is not None:
@@ -117,4 +151,4 @@ class Trajectory:
         self.nodes[ROOT].visible = bool(visible)
 
 
-__all__ = ["Trajectory", "trajectory_points", "ROOT", "POINT_FRAMES", "MAX_POINTS"]
+__all__ = ["Trajectory", "trajectory_points", "frame_view", "ROOT", "POINT_FRAMES", "MAX_POINTS"]
