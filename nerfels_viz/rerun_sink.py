@@ -32,7 +32,8 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   keypoints, labelled with their Nerfel / patch index), static, from ``Selection``;
   ``world/query_est/image/evidence/residuals``: per ``refine_step``, each PnP inlier's
   line from its observed query keypoint to its lifted point projected at the step's pose
-  (inlier green); the ``log`` gets PnP's counts and, for a failed PnP, its reason;
+  (inlier green); the ``log`` gets PnP's counts and, for a failed PnP, its reason (a
+  compared run of a ``CompareSink`` draws its query's only: the reference is shared);
 - ``world/nerfels/<i>``: Nerfel ``i``'s sphere at its recovered pose
   (``Ellipsoids3D`` with the radius given to ``log_scene``, else a point), static once
   its (first) inversion ends; ``world/nerfels/<i>/hypotheses``: the centres of the inversion's
@@ -486,7 +487,9 @@ class RerunSink(_Recording):
         classes = {"inliers": m.inliers, "outliers": m.valid & ~m.inliers, "no_depth": ~m.valid}
         for name, which in classes.items():
             colour = COLOURS["inlier" if name == "inliers" else "outlier" if name == "outliers" else name]
-            for cam, xy in (("world/ref", m.xy_ref), ("world/query_est", m.xy_query)):
+            # a compared run (a parent's) has no reference camera of its own: its query's only
+            cams = (("world/ref", m.xy_ref),) * (self.parent is None) + (("world/query_est", m.xy_query),)
+            for cam, xy in cams:
                 entity = f"{cam}/image/evidence/{name}"
                 if entity not in self._static:
                     self._log_static(entity, rr.Points2D(np.asarray(xy, np.float64)[which] + 0.5, colors=colour,
@@ -506,7 +509,9 @@ class RerunSink(_Recording):
         from nerfels_viz.evidence import COLOURS
 
         rr = self.rr
-        size = self.ref_size or (self.parent.ref_size if self.parent is not None else None)
+        if self.parent is not None:  # a compared run: no reference camera of its own
+            return
+        size = self.ref_size
         m_xy = getattr(self, "_last_xy_ref", None)
         if size is not None and "world/ref/image/evidence/grid" not in self._static:
             W, H = size
