@@ -74,8 +74,23 @@ def inlier_residuals(xy_query: np.ndarray,  # [M, 2]
     return idx, proj, np.linalg.norm(proj - np.asarray(xy_query, np.float64)[idx], axis=-1)
 
 
+_RESIZED: dict = {}  # (id, width) -> (the source array, its resampled copy, scale): the last few
+
+
 def _resize(img: np.ndarray, width: int) -> tuple[np.ndarray, float]:
-    """``img`` resampled (nearest pixel centre) to ``width`` columns, and the scale."""
+    """``img`` resampled (nearest pixel centre) to ``width`` columns, and the scale; a
+    copy of the last few results (a pair's frames are redrawn at every step)."""
+    hit = _RESIZED.get((id(img), width))
+    if hit is not None and hit[0] is img:
+        return hit[1].copy(), hit[2]
+    out, s = _resize_now(img, width)
+    if len(_RESIZED) >= 4:
+        _RESIZED.pop(next(iter(_RESIZED)))
+    _RESIZED[(id(img), width)] = (img, out, s)
+    return out.copy(), s
+
+
+def _resize_now(img: np.ndarray, width: int) -> tuple[np.ndarray, float]:
     H, W = img.shape[:2]
     s = width / W
     h = max(1, int(round(H * s)))
@@ -101,21 +116,36 @@ class _Canvas:
         ok = (x >= c0) & (x < c1) & (y >= r0) & (y < r1)
         self.img[y[ok], x[ok]] = colour
 
-    def line(self, p0, p1, colour, box) -> None:
-        p0, p1 = np.asarray(p0, np.float64), np.asarray(p1, np.float64)
-        n = int(np.ceil(np.max(np.abs(p1 - p0)))) + 1 if np.isfinite(p0).all() and np.isfinite(p1).all() else 0
-        if n <= 0:
+    def lines(self, p0, p1, colour, box) -> None:
+        """Segments ``p0[i] -> p1[i]`` (``[n, 2]`` each), all in one colour, one write."""
+        p0, p1 = np.asarray(p0, np.float64).reshape(-1, 2), np.asarray(p1, np.float64).reshape(-1, 2)
+        ok = np.isfinite(p0).all(-1) & np.isfinite(p1).all(-1)
+        p0, p1 = p0[ok], p1[ok]
+        if not len(p0):
             return
-        t = np.linspace(0.0, 1.0, n + 1)
-        self._put(p0[0] + t * (p1[0] - p0[0]), p0[1] + t * (p1[1] - p0[1]), colour, box)
+        n = int(np.ceil(np.abs(p1 - p0).max())) + 2  # samples per segment: at least one per pixel of the longest
+        t = np.linspace(0.0, 1.0, n)[None, :, None]
+        pts = (p0[:, None] + t * (p1 - p0)[:, None]).reshape(-1, 2)
+        self._put(pts[:, 0], pts[:, 1], colour, box)
 
-    def dot(self, p, radius: int, colour, box) -> None:
-        if not np.isfinite(p).all():
+    def line(self, p0, p1, colour, box) -> None:
+        self.lines([p0], [p1], colour, box)
+
+    def dots(self, p, radius: int, colour, box) -> None:
+        """Filled discs of ``radius`` px at ``p`` (``[n, 2]``), one write."""
+        p = np.asarray(p, np.float64).reshape(-1, 2)
+        p = p[np.isfinite(p).all(-1)]
+        if not len(p):
             return
         d = np.arange(-radius, radius + 1)
         dx, dy = np.meshgrid(d, d)
         keep = dx ** 2 + dy ** 2 <= radius ** 2 + radius
-        self._put(p[0] + dx[keep], p[1] + dy[keep], colour, box)
+        off = np.stack([dx[keep], dy[keep]], -1)  # [k, 2]
+        pts = (p[:, None] + off[None]).reshape(-1, 2)
+        self._put(pts[:, 0], pts[:, 1], colour, box)
+
+    def dot(self, p, radius: int, colour, box) -> None:
+        self.dots([p], radius, colour, box)
 
     def ring(self, p, radius: float, colour, box) -> None:
         if not np.isfinite(p).all():
@@ -179,24 +209,22 @@ def evidence_image(ref_rgb: np.ndarray,  # [H_r, W_r, 3] uint8 (or float in [0, 
                 cv._put(p[:, 0], p[:, 1], COLOURS["keypoint"], box)
     pr, pq = to_r(xy_ref), to_q(xy_query)
     if layers.matches:
-        for i in range(M):
-            cv.line(pr[i], pq[i], COLOURS["match"], box_all)
+        cv.lines(pr, pq, COLOURS["match"], box_all)
     if layers.outliers:
-        for i in np.flatnonzero(~inliers):
-            c = COLOURS["outlier"] if valid[i] else COLOURS["no_depth"]
-            cv.dot(pr[i], 1, c, box_r)
-            cv.dot(pq[i], 1, c, box_q)
+        for which, c in ((~inliers & valid, COLOURS["outlier"]), (~inliers & ~valid, COLOURS["no_depth"])):
+            cv.dots(pr[which], 1, c, box_r)
+            cv.dots(pq[which], 1, c, box_q)
     if layers.inliers:
-        for i in np.flatnonzero(inliers):
-            cv.dot(pr[i], 1, COLOURS["inlier"], box_r)
-            cv.dot(pq[i], 1, COLOURS["inlier"], box_q)
+        cv.dots(pr[inliers], 1, COLOURS["inlier"], box_r)
+        cv.dots(pq[inliers], 1, COLOURS["inlier"], box_q)
     if layers.residuals and residuals is not None:
-        idx, proj = residuals
-        for i, p in zip(np.asarray(idx, np.int64), np.asarray(proj, np.float64).reshape(-1, 2)):
-            end = xy_query[i] + residual_gain * (p - xy_query[i])
-            cv.line(to_q(xy_query[i]), to_q(end), COLOURS["inlier"], box_q)
+        idx = np.asarray(residuals[0], np.int64)
+        proj = np.asarray(residuals[1], np.float64).reshape(-1, 2)
+        if len(idx):
+            end = xy_query[idx] + residual_gain * (proj - xy_query[idx])
+            cv.lines(to_q(xy_query[idx]), to_q(end), COLOURS["inlier"], box_q)
             e = to_q(end)
-            cv._put(np.array([e[0]]), np.array([e[1]]), COLOURS["projected"], box_q)
+            cv._put(e[:, 0], e[:, 1], COLOURS["projected"], box_q)
     if layers.chosen and selected is not None:
         for i in np.asarray(selected, np.int64):
             if 0 <= i < M:

@@ -186,8 +186,8 @@ def timeline_verdict(tl, result=None, error: str | None = None, done: bool = Tru
     if result is not None:
         n_matches, n_inliers = result.n_matches, result.n_inliers
         seconds = {**seconds, **{k: v for k, v in result.seconds.items() if v is not None}}
-        if result.status == "failed":
-            status, reason = "failed", result.reason or reason
+        if result.status == "failed":  # PnP's own failure keeps its stage's name
+            status, reason = "failed", reason if reason.startswith("PnP: ") else (result.reason or reason)
         else:
             T_final = result.T_query_ref
             if result.T_query_ref_init is not None:

@@ -88,7 +88,7 @@ def test_a_failed_pnp_says_why(app):
     _settle(app)
     assert app.worker.result.status == "failed"
     text = app.gui["verdict"].content
-    assert text.startswith("**failed**: ") and app.worker.result.reason in text
+    assert text.startswith("**failed**: PnP: ") and app.worker.result.reason in text
     assert app.gui["evidence"].visible  # the matches of a failed pair are still drawn
 
 
