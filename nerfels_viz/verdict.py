@@ -4,8 +4,9 @@
 PnP's pose better or worse against the ground truth, how it started and ended, on how
 many matches and inliers, the inliers' median reprojection residual, the time per stage
 and, for a failed pair, why.  ``timeline_verdict`` reads those inputs off a
-``viser_app.state.Timeline`` (its ``PnPMatches`` and refine stage events) and, when the
-run finished in this process, its ``PoseResult``.
+``viser_app.state.Timeline`` (its ``PnPMatches`` and the events of its pose stage,
+``Timeline.pose_stage``: ``refine``, or ``dense`` / ``direct`` / ``inerf``'s own) and, when
+the run finished in this process, its ``PoseResult``.
 
 Units: translation errors in **centimetres**, rotation errors in degrees (the viewer's
 units throughout; recordings and the CLI's JSON keep metres).
@@ -179,7 +180,13 @@ def timeline_verdict(tl, result=None, error: str | None = None, done: bool = Tru
         for k, v in (m.result.get("seconds") or {}).items():
             seconds.setdefault(k, v)
     T_start, T_final = tl.T_query_ref_init, tl.T_query_ref_final
-    refine = tl.results.get("refine", {})
+    stage = tl.pose_stage() if hasattr(tl, "pose_stage") else "refine"
+    own = [st for st in tl.steps if st.stage == stage]
+    if stage != "refine" and own:  # a method whose own stage moves the pose (dense, direct, inerf)
+        T_start = np.asarray(own[0].event.T_query_ref, np.float64).reshape(4, 4)
+        if stage in tl.results:  # ended: its last step is the pose it returned
+            T_final = np.asarray(own[-1].event.T_query_ref, np.float64).reshape(4, 4)
+    refine = tl.results.get(stage, {})
     if refine.get("status") == "fallback":
         status, reason = "fallback", str(refine.get("message", ""))
     converged = refine.get("converged")

@@ -82,3 +82,17 @@ def test_the_verdict_of_a_timeline():
     failed = Timeline([_matches(np.full((4, 4), np.nan), "failed", "too few inliers: 2 of 3")], T_gt)
     f = timeline_verdict(failed)
     assert f.kind == "failed" and "PnP: too few inliers: 2 of 3" in f.headline
+
+
+def test_the_verdict_of_a_method_with_its_own_pose_stage():
+    """A ``dense`` / ``direct`` history: the stage's first and last steps are its start and end."""
+    T_gt = _moved(0.01)
+    events = [_matches(np.eye(4)),
+              StageStart(stage="direct", config={}, T_query_ref=np.eye(4)),
+              StepState(stage="direct", step=0, T_query_ref=np.eye(4), losses={"total": 1.0}, lr=float("nan")),
+              StepState(stage="direct", step=5, T_query_ref=_moved(0.008), losses={"total": 0.5}, lr=float("nan")),
+              StageEnd(stage="direct", result={"status": "ok"}, T_query_ref=_moved(0.008), seconds=2.0)]
+    v = timeline_verdict(Timeline(events, T_gt))
+    assert v.kind == "better" and "1.00 cm, 0.00 deg \u2192 0.20 cm" in v.headline and "direct 2.0 s" in v.markdown
+    running = timeline_verdict(Timeline(events[:-1], T_gt), done=False)
+    assert running.kind == "running"
