@@ -338,7 +338,8 @@ def test_bad_values_from_a_client_become_an_error_line_not_a_solve(app):
 
 
 def test_close_stops_a_running_solve(seq_path):
-    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": 100000}, port=0)
+    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": 10000},
+                  port=0)  # the most steps a refinement takes (methods.pnp.SIZE_BOUNDS): far longer than the test
     try:
         w = a.run()
         assert _wait(lambda: len(w.recorder) > 3)  # inside the refinement
