@@ -15,7 +15,8 @@ the solver's first event, the viewer runs ``estimate`` in a worker thread.
 
 ``MethodSpec.T_query_ref_init`` starts a refining method at a given pose instead of at
 PnP (``MethodContext.initial_pose``: a ``FixedInitialPose`` stage, the viewer's dragged
-gizmo); ``prepare_pair(..., match_once=True)`` matches the pair once and has the method
+gizmo; the pose is projected onto SE(3)), ``MethodContext.start = "gt"`` at the pair's
+ground truth (``GroundTruthStart``); ``prepare_pair(..., match_once=True)`` matches the pair once and has the method
 solve with exactly those matches (``MethodContext.matcher``: a ``MatchOnce`` stage), so a
 recording's keypoints are the solver's.  Both are stages the method is built with
 (``nerfels.methods.stages``); nothing here touches a built method.
@@ -249,6 +250,9 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
         spec, name=m, T_query_ref_init=None,
         context=dataclasses.replace(spec.context, options=dict(options[m])) if m in options else spec.context)
         for m in methods}
+    if "pnp" in specs:  # PnP itself has no start (a ground-truth start is the refining methods')
+        specs["pnp"] = dataclasses.replace(specs["pnp"], context=dataclasses.replace(specs["pnp"].context,
+                                                                                     start="pnp"))
     once = MatchOnce()
     T_start = start_pose(pair, specs[refining[0]], matcher=once)  # matches the pair once, for every build
     if spec.T_query_ref_init is not None:

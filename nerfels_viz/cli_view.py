@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import parse_option
+from nerfels.cli._args import add_start_argument, parse_option
 
 NAME = "view"
 HELP = "Serve a browser app to pick a pair, run a method and step through its inversion and refinement."
@@ -61,6 +61,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the GUI's default std (px) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="default method option (repeatable), e.g. --option iters=100")
+    add_start_argument(parser)
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; 0.0.0.0 for "
                                                            "every interface, which exposes the app: no "
                                                            "authentication)")
@@ -81,7 +82,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError("--history needs --ref and --query (the pair it was solved on)")
     app = ViewerApp(args.dataset, model=args.model, pairs_csv=args.pairs, history=args.history, ref=args.ref,
                     query=args.query, method=args.method, features=args.features, options=dict(args.option),
-                    host=args.host, port=args.port, threads=args.threads, keypoint_noise_px=args.keypoint_noise)
+                    host=args.host, port=args.port, threads=args.threads, keypoint_noise_px=args.keypoint_noise,
+                    start=args.start)
     print(f"nerfels view: serving {app.url} (listening on {app.bind_text}; Ctrl-C to stop)", flush=True)
     if app.exposure_warning:
         print(f"nerfels view: warning: {app.exposure_warning}", file=sys.stderr, flush=True)

@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from nerfels.errors import ConfigError
-from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np
+from nerfels.geometry.numpy_ops import invert_pose, nearest_rigid, pose_errors_np
 from nerfels.methods import MethodContext, get_method
 from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_compare, prepare_pair
 from nerfels.solve.events import Recorder, StageStart
@@ -115,10 +115,12 @@ def test_a_given_initial_pose_is_where_the_refinement_starts(seq_path):
     spec = MethodSpec("planar", MethodContext(features="gt", options={"iters": 2}), T_query_ref_init=T0)
     res = prepare_pair(pair, spec).estimate([rec])
     assert res.status == "ok"
-    np.testing.assert_array_equal(res.T_query_ref_init, T0)
+    # the given pose projected onto SE(3) (the text pose files are rigid to ~1e-9 only)
+    np.testing.assert_array_equal(res.T_query_ref_init, nearest_rigid(T0))
+    np.testing.assert_allclose(res.T_query_ref_init, T0, atol=1e-8)
     start = [e for e in rec.events if isinstance(e, StageStart) and e.stage == "refine"]
     assert len(start) == 1
-    np.testing.assert_array_equal(start[0].T_query_ref, T0)
+    np.testing.assert_array_equal(start[0].T_query_ref, nearest_rigid(T0))
     with pytest.raises(ConfigError, match="method 'pnp' has no PnP stage"):
         prepare_pair(pair, MethodSpec("pnp", MethodContext(features="gt"), T_query_ref_init=T0))
     bad = invert_pose(T0)
@@ -152,7 +154,7 @@ def test_compare_runs_share_the_matches_and_the_start(seq_path):
     T0 = pair.T_query_ref_gt.copy()
     T0[:3, 3] += [0.04, -0.02, 0.01]
     given = prepare_compare(pair, MethodSpec("planar", context, T_query_ref_init=T0), ["planar", "pnp"])
-    np.testing.assert_array_equal(given["planar"].estimate().T_query_ref_init, T0)
+    np.testing.assert_array_equal(given["planar"].estimate().T_query_ref_init, nearest_rigid(T0))  # on SE(3)
     np.testing.assert_array_equal(given["pnp"].estimate().T_query_ref, T_start)  # PnP itself
     for bad, match in ((["planar", "planar"], "each method once"), ([], "each method once"),
                        (["pnp"], "a refining method besides pnp")):

@@ -61,7 +61,7 @@ def device_arg(args: argparse.Namespace) -> str:
 
 def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool = False) -> None:
     """What one pair's method is built from (read back by :func:`method_spec`): ``--model``,
-    ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``.  With
+    ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``, ``--start``.  With
     ``several_methods``, ``--method`` repeats (a list, None when not given)."""
     parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
     if several_methods:
@@ -78,6 +78,14 @@ def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool 
     parser.add_argument("--keypoint-noise", type=float, default=0.0, metavar="PX",
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed (default 0)")
+    add_start_argument(parser)
+
+
+def add_start_argument(parser: argparse.ArgumentParser) -> None:
+    """``--start pnp|gt`` (``MethodContext.start``)."""
+    parser.add_argument("--start", default="pnp", choices=("pnp", "gt"),
+                        help="where a refining method starts: pnp (default, the PnP pose) or gt (the ground truth, "
+                             "projected onto SE(3); the errors are then the drift from the truth)")
 
 
 def method_spec(args: argparse.Namespace):
@@ -90,5 +98,6 @@ def method_spec(args: argparse.Namespace):
 
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
-                            options=option_dict(args), device=getattr(args, "device", "cpu"))
+                            options=option_dict(args), device=getattr(args, "device", "cpu"),
+                            start=getattr(args, "start", "pnp"))
     return MethodSpec(args.method, context)

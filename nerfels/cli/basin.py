@@ -12,7 +12,10 @@ EPILOG = """\
 The pair is matched once and solved by PnP once; the PnP pose is then moved by every
 cell's translation (0 .. --max-t metres) and rotation (0 .. --max-r degrees), --grid
 sizes per axis, in --per-cell seeded directions (seed (--seed, i_t, i_r, k)), and the
-method is run to the end from each start on those same matches.  Writes
+method is run to the end from each start on those same matches (--start gt: the
+ground truth, projected onto SE(3), is moved instead of the PnP pose, so the map is
+the basin around the truth; T_query_ref_pnp and pnp_errors then hold that centre and
+start says which it is).  Writes
 DIR/basin.json (strict JSON: method, pair, config, grid, share_converged [t][r],
 complete, runs: t_init_m, r_init_deg, cell, k, seed, t_err_m, r_err_deg, converged,
 status, reason, seconds, T_query_ref_init, T_query_ref) after every run, and
@@ -121,9 +124,10 @@ def run(args: argparse.Namespace) -> int:
     # Matched once: every start's method is built on this MatchOnce, so all solve with
     # the matches its first solve computes (with the pair's seed, as PnP would).
     once = MatchOnce()
-    T_pnp = start_pose(pair, spec, matcher=once)  # PnP once, on the matches every start reuses
+    # PnP once, on the matches every start reuses; the grid's centre (PnP, or --start gt's truth)
+    T_pnp = start_pose(pair, spec, matcher=once)
     starts = basin_starts(T_pnp, config)
-    about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features,
+    about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features, "start": args.start,
              "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_pnp,
              "pnp_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_pnp)))}
 

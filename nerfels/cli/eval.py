@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_no_reprojection, device_arg, option_dict,
-                               parse_option)
+from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_no_reprojection, add_start_argument,
+                               device_arg, option_dict, parse_option)
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "eval"
@@ -34,6 +34,8 @@ examples:
   nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --method planar --out runs/disk-planar
   nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --no-reprojection --out runs/photo-only
   nerfels eval DATASET --pairs pairs.csv --method colour --option init_perturb_m=0.6 --out runs/far
+  nerfels eval DATASET --pairs pairs.csv --method planar --start gt --option preset=noise \
+      --option reprojection=false --out runs/drift    # the photometric term's drift from the truth
   nerfels eval DATASET --pairs pairs.csv --features sift --ray --out runs/ray-local
   nerfels eval scans_test/ --pairs scan-pairs.csv --method nerfels --model runs/many/{scene}/model.pt --ray auto --out runs/scannet
   nerfels compare runs/holo-sift runs/quick --out runs/compare
@@ -57,6 +59,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
     add_no_reprojection(parser)
+    add_start_argument(parser)
     add_device_argument(parser, METHOD_DEVICE + " (in every worker)")
     parser.add_argument("--threads", type=int, default=1, metavar="T",
                         help="torch/OpenCV threads per worker (default 1; results are the same for any "
@@ -89,6 +92,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         options=option_dict(args),
         device=args.device,
+        start=args.start,
     )
     results = run_evaluation(
         args.dataset,

@@ -82,11 +82,13 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
     path resolved) and the sequence format.  Not the worker count nor ``max_pairs``: they
     do not change any pair's result.  The device only when it is not the CPU (an
     accelerator's arithmetic differs in the last bits, so a run there is another run;
-    files written before there was a device stay resumable).  ``_context_from_config``
-    is its inverse."""
+    files written before there was a device stay resumable), the start
+    (``MethodContext.start``) only when it is not ``pnp``.  ``_context_from_config`` is
+    its inverse."""
     ctx = context.to_dict()
     model = ctx.pop("model_path")
     device = ctx.pop("device")
+    start = ctx.pop("start")  # likewise only when not PnP's (a ground-truth start is another run)
     return {
         "method": method_name,
         "features": ctx.pop("features"),
@@ -97,6 +99,7 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
         "format": format,
         **ctx,  # a field MethodContext gains is stored too
         **({} if device == "cpu" else {"device": str(device)}),
+        **({} if start == "pnp" else {"start": str(start)}),
     }
 
 

@@ -67,3 +67,27 @@ def is_rigid(T: np.ndarray, tol: float = 1e-3) -> tuple[bool, str]:
     if np.abs(T[3] - [0, 0, 0, 1]).max() > tol:
         return False, f"last row is {T[3].tolist()}, expected [0, 0, 0, 1]"
     return True, ""
+
+
+def nearest_rigid(T: np.ndarray, tol: float = 1e-3) -> np.ndarray:
+    """The rigid transform nearest ``T [4, 4]``: ``[4, 4]`` float64 with the rotation part
+    replaced by its nearest rotation in the Frobenius norm (the polar factor ``U V^T`` of
+    the SVD ``R = U S V^T``) and the last row set to ``[0, 0, 0, 1]``.
+
+    Pose files store float32 (HoloLens' ``poses.txt``): their rotations are orthonormal
+    to about 1e-6 only, which the solvers' rigidity checks (1e-6) refuse.  ``T`` must be
+    rigid within ``tol`` (``is_rigid``) already: ValueError with the reason otherwise, so
+    a wrong matrix is never silently turned into some rotation.  A matrix rigid to 1e-12
+    already (a solver's pose) is returned unchanged, bit for bit.
+    """
+    ok, why = is_rigid(T, tol=tol)
+    if not ok:
+        raise ValueError(why)
+    T = np.asarray(T, dtype=np.float64)
+    if is_rigid(T, tol=1e-12)[0] and (T[3] == [0, 0, 0, 1]).all():
+        return T.copy()  # rigid to rounding already (a solver's pose): kept bit for bit
+    U, _, Vt = np.linalg.svd(T[:3, :3])
+    out = np.eye(4)
+    out[:3, :3] = U @ Vt  # det(U Vt) = +1: is_rigid checked det(R) ~ 1
+    out[:3, 3] = T[:3, 3]
+    return out

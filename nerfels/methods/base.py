@@ -25,6 +25,10 @@ if TYPE_CHECKING:  # stages.py and memo.py build on this module
     from nerfels.methods.stages import MatcherStage
 
 
+# MethodContext.start: the refining methods' starting poses.
+START_POSES = ("pnp", "gt")
+
+
 @dataclass(frozen=True)
 class MethodContext(Config):
     """What a method may know about the run besides the pair itself.
@@ -49,6 +53,11 @@ class MethodContext(Config):
             (matches, lifted points, PnP) is computed once per pair and settings and
             reused by every method built with the same memo (the viewer changing a
             refinement option); None: computed every run.  ``pnp`` itself ignores it.
+        start: where a refining method starts (``START_POSES``): ``"pnp"`` (default,
+            PnP's pose) or ``"gt"`` (the pair's ground truth ``inv(T_world_query) @
+            T_world_ref`` projected onto SE(3), ``GroundTruthStart``: the errors are
+            then the drift from the truth); part of the run's config.  An
+            ``initial_pose`` overrides it; ``pnp`` refuses ``"gt"``.
 
     ``matcher``, ``initial_pose`` and ``pnp_memo`` are consumed when the method is built
     (``nerfels.methods.pnp.make_pnp_stage``); they are not part of a run's written
@@ -68,6 +77,7 @@ class MethodContext(Config):
     matcher: MatcherStage | None = field(default=None, compare=False, metadata={STORED: False})
     initial_pose: np.ndarray | None = field(default=None, compare=False, metadata={STORED: False})  # [4, 4]
     pnp_memo: PnPMemo | None = field(default=None, compare=False, metadata={STORED: False})
+    start: str = "pnp"
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:

@@ -34,7 +34,7 @@ from nerfels.data.pairs import pair_seed
 from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, PairMatches
 from nerfels.methods import register
-from nerfels.methods.base import MethodContext, PoseResult
+from nerfels.methods.base import START_POSES, MethodContext, PoseResult
 from nerfels.pose.lift import LiftConfig, LiftedPoints, lift_keypoints
 from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
 
@@ -333,10 +333,45 @@ class FixedInitialPose(InitialPoseOverride):
         if T.shape != (4, 4) or not np.isfinite(T).all():
             raise ConfigError(f"initial pose must be a finite [4, 4] matrix, got shape {T.shape}")
         super().__init__(pnp)
-        self.T = T
+        self.T = start_on_se3(T, "initial pose")
 
     def initial_pose(self, stages: PnPStages) -> np.ndarray:  # [4, 4]
         return self.T.copy()
+
+
+def start_on_se3(T: np.ndarray, what: str) -> np.ndarray:  # [4, 4]
+    """``T`` projected onto SE(3) (``nearest_rigid``: a pose read from a float32 file is
+    rigid to ~1e-6 only, which the solvers refuse); ConfigError naming ``what`` when ``T``
+    is not a rigid transform to begin with."""
+    from nerfels.geometry.numpy_ops import nearest_rigid
+
+    try:
+        return nearest_rigid(T)
+    except ValueError as exc:
+        raise ConfigError(f"{what} is not a rigid transform: {exc}") from None
+
+
+class GroundTruthStart(InitialPoseOverride):
+    """A ``pnp`` stage whose ``solve`` reports the pair's ground truth ``inv(T_world_query)
+    @ T_world_ref`` (projected onto SE(3), ``start_on_se3``) as its pose
+    (``MethodContext.start = "gt"``): the refining method starts at the truth with PnP's
+    matches and inliers, so its errors are the drift from the truth.  A pair whose frame
+    has no finite pose fails with that reason (as a failed PnP would)."""
+
+    def solve(self, ref: Frame, query: Frame) -> PnPStages:
+        from nerfels.geometry.numpy_ops import relative_pose
+
+        st = self.pnp.solve(ref, query)
+        if not st.pnp.ok:
+            return st
+        missing = [f.name for f in (ref, query) if f.T_world_cam is None or not np.isfinite(f.T_world_cam).all()]
+        if missing:
+            reason = f"--start gt: frame {missing[0]} has no ground-truth pose"
+            return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, status="failed", reason=reason))
+        T_gt = start_on_se3(relative_pose(ref.T_world_cam, query.T_world_cam),
+                            f"ground truth {ref.name} -> {query.name}")
+        return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T_gt),
+                                   extras={**st.extras, "start": "gt"}, T_query_ref_pnp=st.pnp_pose)
 
 
 @register("pnp")
@@ -344,7 +379,7 @@ def make_pnp(context: MethodContext) -> PnPMethod:
     """Factory for ``get_method("pnp", context)``: the stage alone, matching with
     ``context.matcher``'s pipeline; ConfigError for ``context.initial_pose`` (PnP has no
     initial pose to start from)."""
-    if context.initial_pose is not None:
+    if context.initial_pose is not None or context.start != "pnp":
         raise ConfigError("method 'pnp' has no PnP stage to start from a given initial pose; "
                           "use a refining method (nerfels, planar, colour)")
     return _pnp_method(context)
@@ -397,9 +432,11 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
     """The initial-pose stage (``stages.InitialPoseStage``) of a method built on PnP,
     composed once: the ``PnPMethod`` of ``context`` (its matcher ``context.matcher``)
     with the ``options`` the method did not take itself, answered from
-    ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``PerturbedPnP`` around it
-    when ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero; a
-    ``FixedInitialPose`` outermost for ``context.initial_pose``.  An option PnP does not
+    ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``GroundTruthStart``
+    around it for ``context.start == "gt"``; a ``PerturbedPnP`` around that when
+    ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero (so it moves the
+    truth under ``start="gt"``); a ``FixedInitialPose`` outermost for
+    ``context.initial_pose``.  An option PnP does not
     know either is a ConfigError that lists the method's ``own_options`` too."""
     try:
         stage = _pnp_method(dataclasses.replace(context, options=options))
@@ -410,6 +447,10 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
         raise
     if context.pnp_memo is not None:  # innermost: a moved start moves the reused PnP pose
         stage = context.pnp_memo.wrap(stage)
+    if context.start not in START_POSES:
+        raise ConfigError(f"start must be one of {', '.join(START_POSES)}, got {context.start!r}")
+    if context.start == "gt":  # inside the perturbation: init_perturb_* then moves the truth
+        stage = GroundTruthStart(stage)
     perturb = perturb or {}
     if any(perturb.values()):  # off by default: the plain PnP stage, untouched
         stage = PerturbedPnP(stage, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))

@@ -145,6 +145,7 @@ class ViewerApp(Controller):
             ConfigError.  Any host other than a loopback address lets every machine that
             reaches it use the app, which has no authentication (``exposure_warning``).
         threads: torch threads of a solve (1: the cores are shared).
+        start: where a refining method starts, ``"pnp"`` or ``"gt"`` (``MethodContext.start``).
 
     Every argument is checked before the server starts (ConfigError or DatasetError,
     nothing served): the default method is built once with the options, the model and
@@ -154,7 +155,8 @@ class ViewerApp(Controller):
     def __init__(self, dataset: str | Path, model: str | Path | None = None, pairs_csv: str | Path | None = None,
                  history: str | Path | Recorder | None = None, ref: str | None = None, query: str | None = None,
                  method: str = "nerfels", features: str = "sift", options: dict | None = None,
-                 host: str = "127.0.0.1", port: int = 8080, threads: int = 1, keypoint_noise_px: float = 0.0):
+                 host: str = "127.0.0.1", port: int = 8080, threads: int = 1, keypoint_noise_px: float = 0.0,
+                 start: str = "pnp"):
         from nerfels.data.readers import open_sequence
 
         seq = open_sequence(dataset)
@@ -193,7 +195,7 @@ class ViewerApp(Controller):
         if ref is not None:
             seq.find_frame(str(ref)), seq.find_frame(str(query))
         defaults = MethodSpec(method, MethodContext(features=features, model_path=model_path,
-                                                    options=dict(options or {}),
+                                                    options=dict(options or {}), start=start,
                                                     keypoint_noise_px=check_keypoint_noise(keypoint_noise_px)))
         # the GUI's defaults must make a method (options, model, features) before anything is served
         build_method(defaults)
