@@ -22,7 +22,7 @@ from nerfels.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:  # stages.py and memo.py build on this module
     from nerfels.methods.memo import PnPMemo
-    from nerfels.methods.stages import MatcherStage
+    from nerfels.methods.stages import MatcherStage, RefinementCapture
 
 
 # MethodContext.start: the refining methods' starting poses.
@@ -58,6 +58,9 @@ class MethodContext(Config):
             T_world_ref`` projected onto SE(3), ``GroundTruthStart``: the errors are
             then the drift from the truth); part of the run's config.  An
             ``initial_pose`` overrides it; ``pnp`` refuses ``"gt"``.
+        refinement_capture: a ``nerfels.methods.stages.RefinementCapture`` the
+            photometric methods wrap their refinement stage in (what the refinement was
+            given: ``nerfels diagnose``); None: the stage alone.  Not in the config.
 
     ``matcher``, ``initial_pose`` and ``pnp_memo`` are consumed when the method is built
     (``nerfels.methods.pnp.make_pnp_stage``); they are not part of a run's written
@@ -78,6 +81,7 @@ class MethodContext(Config):
     initial_pose: np.ndarray | None = field(default=None, compare=False, metadata={STORED: False})  # [4, 4]
     pnp_memo: PnPMemo | None = field(default=None, compare=False, metadata={STORED: False})
     start: str = "pnp"
+    refinement_capture: RefinementCapture | None = field(default=None, compare=False)
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:

@@ -49,7 +49,7 @@ from nerfels.methods import register
 from nerfels.methods.base import MethodContext
 from nerfels.methods.stages import PairFailed
 from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, load_nerfel_model
-from nerfels.methods.refine import JointRefinement, split_and_make_pnp
+from nerfels.methods.refine import refinement_stage, split_and_make_pnp
 
 KNOWN_DEFAULTS: dict[str, Any] = {
     **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine")},
@@ -191,7 +191,7 @@ def make_known(context: MethodContext) -> KnownNerfelsMethod:
     """Factory for ``get_method("nerfels-known", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels-known", context, KNOWN_DEFAULTS)
     model = load_nerfel_model(context.model_path, "nerfels-known", context.device)
-    return KnownNerfelsMethod(model, pnp, JointRefinement(joint), selection, options)
+    return KnownNerfelsMethod(model, pnp, refinement_stage(joint, context), selection, options)
 
 
 __all__ = ["KnownNerfelsMethod", "VisibleNerfels", "make_known", "select_known_nerfels", "visible_nerfels",

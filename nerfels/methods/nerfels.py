@@ -64,7 +64,7 @@ from nerfels.errors import ConfigError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.pnp import PnPMethod
-from nerfels.methods.refine import JointRefinement, split_and_make_pnp
+from nerfels.methods.refine import JointRefinement, refinement_stage, split_and_make_pnp
 from nerfels.methods.stages import PnPBasedMethod
 
 RENDERERS = ("baked", "mlp")
@@ -268,7 +268,8 @@ def make_nerfels(context: MethodContext) -> NerfelsMethod:
     """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
     joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
     model = load_nerfel_model(context.model_path, device=context.device)
-    return NerfelsMethod(model, pnp, JointRefinement(joint), selection, inversion_config(options, model), options)
+    return NerfelsMethod(model, pnp, refinement_stage(joint, context), selection, inversion_config(options, model),
+                         options)
 
 
 __all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]

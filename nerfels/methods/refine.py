@@ -191,7 +191,16 @@ def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, pa
     with its loss and scale (module docstring), and under ``noise`` the reprojection noise
     scale measured over those matches at PnP's own pose ``st.pnp_pose``, not at
     ``T_init``.  ``level_inputs``: ``refine_pose``'s, for ``joint.blur_sigmas``."""
-    from nerfels.solve.joint import refine_pose, reprojection_sigma
+    return joint_problem(st, T_init, joint, camera_query, query_image, patch_model, observers,
+                         level_inputs).result()
+
+
+def joint_problem(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=(),
+                  level_inputs=None):
+    """The ``JointOptimizer`` :func:`refine_from_pnp` runs, not yet stepped: the objective
+    of a refinement from ``st`` (``nerfels.solve.information`` and ``nerfels diagnose``
+    evaluate it at other poses)."""
+    from nerfels.solve.joint import JointOptimizer, reprojection_sigma
 
     used, cfg, sigma_px = st.inliers, joint, None
     if joint.weighting == "noise" and st.pnp.refine_inliers is not None:
@@ -200,8 +209,15 @@ def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, pa
     X, xy = st.lifted.points[used], st.matches.xy_query[used]  # [N, 3], [N, 2]
     if joint.weighting == "noise":
         sigma_px = reprojection_sigma(st.pnp_pose, X, xy, camera_query, joint.sigma_px_min)
-    return refine_pose(T_init, X, xy, camera_query, query_image, patch_model, cfg, observers,
-                       level_inputs=level_inputs, sigma_px=sigma_px)
+    return JointOptimizer(T_init, X, xy, camera_query, query_image, patch_model, cfg, observers,
+                          level_inputs=level_inputs, sigma_px=sigma_px)
+
+
+def refinement_stage(joint, context: MethodContext):
+    """The photometric methods' ``RefinementStage``: ``JointRefinement(joint)``, wrapped by
+    ``context.refinement_capture`` when given (``stages.RefinementCapture``)."""
+    stage = JointRefinement(joint)
+    return stage if context.refinement_capture is None else context.refinement_capture.wrap(stage)
 
 
 class JointRefinement:
@@ -318,4 +334,4 @@ def make_refine_method(name: str, context: MethodContext, build_patches: PatchBu
                        patch_defaults: dict[str, Any]) -> RefineMethod:
     """Factory body shared by the refining methods (module docstring for the options)."""
     joint, selection, patch_options, pnp = split_and_make_pnp(name, context, patch_defaults)
-    return RefineMethod(name, pnp, JointRefinement(joint), selection, build_patches, patch_options)
+    return RefineMethod(name, pnp, refinement_stage(joint, context), selection, build_patches, patch_options)

@@ -113,6 +113,36 @@ class _OnceMatcher:
         return self.once.match_pair(ref, query, rng)
 
 
+class RefinementCapture:
+    """Keeps what a method's refinement stage was given and returned, for a caller that
+    studies the objective afterwards (``nerfels diagnose``): built into the method
+    (``MethodContext.refinement_capture``, consumed by ``refine.refinement_stage``), it
+    wraps the method's ``RefinementStage`` and records, per ``refine`` call, ``st`` (the
+    ``PnPStages``), ``query``, ``patch_model``, ``level_inputs`` and the ``result`` (a
+    ``JointResult``); ``joint`` is the wrapped stage's ``JointConfig``.  All None before
+    the first refinement."""
+
+    def __init__(self):
+        self.joint = self.st = self.query = self.patch_model = self.level_inputs = self.result = None
+
+    def wrap(self, stage: RefinementStage) -> RefinementStage:
+        self.joint = stage.joint
+        return _CapturedRefinement(stage, self)
+
+
+class _CapturedRefinement:
+    """The ``RefinementStage`` face of a ``RefinementCapture``."""
+
+    def __init__(self, stage: RefinementStage, capture: RefinementCapture):
+        self.stage, self.capture, self.joint = stage, capture, stage.joint
+
+    def refine(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+        c = self.capture
+        c.st, c.query, c.patch_model, c.level_inputs, c.result = st, query, patch_model, level_inputs, None
+        c.result = self.stage.refine(st, query, patch_model, observers, level_inputs)
+        return c.result
+
+
 class PairFailed(Exception):
     """Raised by ``PnPBasedMethod.refine_pnp``: the pair fails with this reason (a
     ``PoseResult.failed`` carrying the PnP stage's counts, seconds and extras)."""
@@ -157,4 +187,5 @@ class PnPBasedMethod(ABC):
         return PoseResult(status="ok", T_query_ref=T, T_query_ref_init=st.pnp.T_query_ref, **common)
 
 
-__all__ = ["MatcherStage", "InitialPoseStage", "RefinementStage", "GivenMatcher", "MatchOnce", "PairFailed", "PnPBasedMethod"]
+__all__ = ["MatcherStage", "InitialPoseStage", "RefinementStage", "GivenMatcher", "MatchOnce", "RefinementCapture",
+           "PairFailed", "PnPBasedMethod"]

@@ -515,9 +515,29 @@ class JointOptimizer:
         colour = gain[:, None, None] * colour + bias[:, None, None]
         return colour - observed, mask, observed, torch.stack([gain, bias], -1)
 
-    def _terms(self, T: Tensor, jacobian: bool = False) -> tuple[LossTerms, list[ResidualBlock]]:
+    def term_blocks(self, T: Tensor,  # [4, 4]
+                    jacobian: bool = True) -> dict[str, ResidualBlock]:
+        """``{"reprojection": block, "photometric": block}`` (the latter with a patch model):
+        each term's ``ResidualBlock`` at ``T`` as the cost weighs it (noise scales,
+        ``lambda_photo``, kernels, affine brightness), Jacobians in the left twist when
+        ``jacobian``.  The reprojection block is there under ``reprojection=False`` too
+        (no part of the cost then; ``nerfels.solve.information`` compares the terms)."""
+        with torch.no_grad():
+            blocks = self._terms(T, jacobian=jacobian, keep_reprojection=True)[1]
+        return dict(zip(("reprojection", "photometric"), blocks))
+
+    def noise_scales(self) -> tuple[float, float]:
+        """``(sigma_px, sigma_photo)``: under ``weighting=noise`` the scales the cost is
+        whitened by; else those the noise model would estimate at ``T_init``."""
+        if self.config.weighting == "noise":
+            return self.sigma_px, self.sigma_photo
+        return self._noise_scales(self.T_init)
+
+    def _terms(self, T: Tensor, jacobian: bool = False,
+               keep_reprojection: bool = False) -> tuple[LossTerms, list[ResidualBlock]]:
         """The loss terms at ``T [4, 4]`` under any weighting, and the residual blocks of the
-        cost (``ResidualBlock``, with Jacobians in the left twist when ``jacobian``)."""
+        cost (``ResidualBlock``, with Jacobians in the left twist when ``jacobian``; the
+        reprojection block first, kept under ``reprojection=False`` with ``keep_reprojection``)."""
         cfg = self.config
         noise = cfg.weighting == "noise"
         if jacobian:
@@ -530,7 +550,7 @@ class JointOptimizer:
         # noise: the mean over the keypoints of rho(r^2) / sigma_px^2 (duplicates change nothing)
         w_r = 1.0 / (max(len(r), 1) * self.sigma_px**2) if noise else 1.0
         blocks = [ResidualBlock(r, torch.ones(len(r), dtype=torch.bool), w_r, cfg.robust, cfg.robust_scale_px, J_r)]
-        if not cfg.reprojection:
+        if not cfg.reprojection and not keep_reprojection:
             blocks = []
         zero = torch.zeros((), dtype=torch.float64)
         reproj_total = w_r * reproj if cfg.reprojection else zero

@@ -1,0 +1,296 @@
+"""Where the pose information is: each term's gradient, Hessian, bias and covariance.
+
+At a pose ``T`` (``T_query_ref``) the joint objective (``nerfels.solve.joint``) is a sum
+of residual blocks (``nerfels.solve.lm``), ``C(xi) = sum_b a_b sum_i rho_b(|r_bi|^2)``
+over the left twist ``xi`` of ``exp(xi) T``.  For each term ``b`` (``reprojection``,
+``photometric``, and every patch of the photometric term: the rows of one patch), as the
+solver weighs it (noise scales, ``lambda_photo``, robust kernels, affine brightness),
+with the solver's own residuals and Jacobians (``JointOptimizer.term_blocks``):
+
+- ``gradient`` ``[6]``: ``dC_b / dxi = 2 sum a_b w_i J_i^T r_i`` (``w_i = rho'``: IRLS);
+- ``hessian`` ``[6, 6]``: the Gauss-Newton approximation ``2 sum a_b w_i J_i^T J_i`` of
+  ``d^2 C_b / dxi^2`` (exact where the residuals vanish);
+- ``shift`` ``[6]``: ``-H^+ g``, the Gauss-Newton step that term alone would make from
+  ``T``: at the truth, the term's *bias* (where its minimum lies, to first order).  The
+  pseudo-inverse ignores the directions the term does not see (a single patch sees
+  about two); ``rank`` says how many it sees;
+- ``fisher`` ``[6, 6]``: the information of the term's residuals,
+  ``sum w_i J_i^T J_i / sigma_b^2`` with ``sigma_b`` the residual scale per component
+  (``JointOptimizer.noise_scales``: the noise model's robust estimate, ``1.4826 MAD``),
+  whatever the weight ``a_b`` the objective gives it; its inverse ``covariance`` is the
+  pose covariance the term implies alone (infinite along what it does not see).  The
+  photometric samples are treated as independent, which neighbouring pixels are not
+  (bilinear interpolation, blur): the photometric covariance is optimistic;
+- derived, in the units of ``docs/conventions.md``'s pose errors: ``shift_t_m`` and
+  ``shift_r_deg``, the translation and rotation error of ``exp(shift) T`` against ``T``
+  (so at the truth they compare with a run's drift); ``sigma_r_deg [3]`` (per axis of
+  the twist's rotation, query frame) and ``sigma_t_m [3]`` (per axis of ``T``'s
+  translation, ``dt = -[t]_x omega + v``); ``centre_cov_m2 [3, 3]``: the covariance of
+  the query camera's centre in the reference camera frame (``c = -R^T t``,
+  ``dc = -R^T v``), for ellipsoids.
+
+``joint``: the objective as configured (the terms in the cost: photometric alone under
+``reprojection=False``): its gradient, Hessian and shift (the undamped LM step from
+``T``); its fisher the sum of the included terms' (information adds).
+
+``cost_slices``: each term's cost along the six twist axes through a pose, ``C_b(exp(s
+e_j) T)``, rotation axes in degrees and translation axes in metres.
+
+Tests: gradients and Hessians against central differences of the block costs in
+float64, the camera-centre and translation Jacobians against differences, and closed
+forms: the reprojection shift from a known offset is that offset, and its covariance is
+the Monte-Carlo covariance of the least-squares pose under known pixel noise
+(tests/solve/test_information.py).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from nerfels.geometry.se3 import pose_errors, se3_exp
+from nerfels.solve.lm import ResidualBlock
+
+AXES = ("rx", "ry", "rz", "tx", "ty", "tz")  # the twist's order (docs/conventions.md: [omega, v])
+# Eigenvalues below this fraction of the largest (of the diagonally scaled matrix) count as unseen.
+RANK_RTOL = 1e-9
+
+
+def _f64(T) -> Tensor:
+    return T.detach().to(torch.float64) if isinstance(T, Tensor) else torch.from_numpy(np.asarray(T, np.float64))
+
+
+def _hat(v: np.ndarray) -> np.ndarray:
+    return np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]], dtype=np.float64)
+
+
+def pseudo_inverse(A: np.ndarray,  # [n, n] symmetric positive semi-definite
+                   rtol: float = RANK_RTOL) -> tuple[np.ndarray, np.ndarray, int]:
+    """``(A^+ [n, n], null [n, k], rank)`` of a PSD matrix in mixed units (radians, metres):
+    a generalised inverse (``A A^+ A = A``; the inverse when ``A`` has full rank).
+
+    The matrix is first scaled by its diagonal (``D^-1/2 A D^-1/2``) so that the rank
+    does not depend on the units; eigenvalues at most ``rtol`` times the largest count as
+    zero.  ``null``'s columns span what ``A`` does not see (zero-diagonal axes included).
+    """
+    A = 0.5 * (A + A.T)
+    d = np.diag(A).copy()
+    seen = d > 0
+    s = np.where(seen, 1.0 / np.sqrt(np.where(seen, d, 1.0)), 0.0)
+    w, U = np.linalg.eigh(A * s[:, None] * s[None, :])
+    keep = w > rtol * max(float(w.max(initial=0.0)), 1e-300)
+    inv = (U[:, keep] / w[keep]) @ U[:, keep].T
+    A_plus = inv * s[:, None] * s[None, :]
+    # unseen directions in the original coordinates: the dropped eigenvectors (scaled
+    # back; they are orthogonal to the range of A) and the zero-diagonal axes
+    null = [U[:, ~keep] * np.where(seen, s, 1.0)[:, None]] if (~keep).any() else []
+    null += [np.eye(len(d))[:, ~seen]] if (~seen).any() else []
+    N = np.concatenate(null, 1) if null else np.zeros((len(d), 0))
+    if N.shape[1]:  # an orthonormal basis of their span
+        Q, sv, _ = np.linalg.svd(N, full_matrices=False)
+        N = Q[:, sv > 1e-12 * sv.max()]
+    return A_plus, N, int(keep.sum())
+
+
+def _variances(cov: np.ndarray, null: np.ndarray, F: np.ndarray) -> np.ndarray:
+    """``diag(F cov F^T)`` ``[m]``, infinite where a row of ``F [m, 6]`` reaches into the
+    unseen directions ``null [6, k]``."""
+    var = np.einsum("mi,ij,mj->m", F, cov, F)
+    if null.shape[1]:
+        leak = np.linalg.norm(F @ null, axis=1) > 1e-6 * np.linalg.norm(F, axis=1).clip(min=1e-300)
+        var = np.where(leak, np.inf, var)
+    return var
+
+
+@dataclass(frozen=True, eq=False)
+class TermInformation:
+    """One term's figures at one pose (module docstring; twist order ``[omega, v]``).
+
+    Attributes:
+        gradient: ``[6]``; hessian: ``[6, 6]`` (Gauss-Newton); shift: ``[6]`` ``-H^+ g``.
+        rank: how many twist directions the Hessian sees (6: all).
+        fisher: ``[6, 6]`` information; covariance: ``[6, 6]`` its pseudo-inverse (inf
+            entries where a direction is unseen); sigma: the residual scale used.
+        cost: the term's weighted cost at the pose; n: residual rows counted.
+        shift_t_m, shift_r_deg: the pose error of ``exp(shift) T`` against ``T``.
+        sigma_t_m: ``[3]`` std of ``T``'s translation (m); sigma_r_deg: ``[3]`` std of the
+            rotation about the query axes (deg); centre_cov_m2: ``[3, 3]`` covariance of
+            the query camera centre in the reference frame (inf where unseen).
+    """
+
+    gradient: np.ndarray
+    hessian: np.ndarray
+    shift: np.ndarray
+    rank: int
+    fisher: np.ndarray
+    covariance: np.ndarray
+    sigma: float
+    cost: float
+    n: int
+    shift_t_m: float
+    shift_r_deg: float
+    sigma_t_m: np.ndarray
+    sigma_r_deg: np.ndarray
+    centre_cov_m2: np.ndarray
+
+    def to_dict(self) -> dict:
+        """JSON-ready (``nerfels.jsonio``: inf becomes null)."""
+        return {"gradient": self.gradient, "hessian": self.hessian, "shift": self.shift, "rank": self.rank,
+                "shift_t_m": self.shift_t_m, "shift_r_deg": self.shift_r_deg, "sigma_t_m": self.sigma_t_m,
+                "sigma_r_deg": self.sigma_r_deg, "fisher": self.fisher, "covariance": self.covariance,
+                "centre_cov_m2": self.centre_cov_m2, "sigma": self.sigma, "cost": self.cost, "n": self.n}
+
+
+def term_information(T,  # [4, 4] T_query_ref
+                     gradient: np.ndarray, hessian: np.ndarray,  # [6], [6, 6]
+                     fisher: np.ndarray,  # [6, 6]
+                     sigma: float, cost: float, n: int) -> TermInformation:
+    """The derived figures (module docstring) of a term's gradient, Hessian and fisher at
+    ``T``."""
+    T = _f64(T)
+    H_plus, _, rank = pseudo_inverse(hessian)
+    shift = -H_plus @ gradient
+    t_err, r_err = pose_errors(se3_exp(torch.from_numpy(shift)) @ T, T)
+    cov, null, _ = pseudo_inverse(fisher)
+    R, t = T[:3, :3].numpy(), T[:3, 3].numpy()
+    F_t = np.concatenate([-_hat(t), np.eye(3)], 1)  # [3, 6]: dt / dxi
+    F_c = np.concatenate([np.zeros((3, 3)), -R.T], 1)  # [3, 6]: dc / dxi, c = -R^T t
+    var_r = _variances(cov, null, np.eye(6)[:3])
+    var_t = _variances(cov, null, F_t)
+    C = F_c @ cov @ F_c.T
+    if null.shape[1]:
+        leak = np.linalg.norm(F_c @ null, axis=1) > 1e-6
+        C = np.where(leak[:, None] | leak[None, :], np.inf, C)
+    cov_out = cov.copy()
+    if null.shape[1]:
+        leak6 = np.linalg.norm(null, axis=1) > 1e-6
+        cov_out = np.where(leak6[:, None] | leak6[None, :], np.inf, cov_out)
+    return TermInformation(
+        gradient=gradient, hessian=hessian, shift=shift, rank=rank, fisher=fisher, covariance=cov_out,
+        sigma=float(sigma), cost=float(cost), n=int(n), shift_t_m=float(t_err), shift_r_deg=float(r_err),
+        sigma_t_m=np.sqrt(var_t), sigma_r_deg=np.degrees(np.sqrt(var_r)), centre_cov_m2=C)
+
+
+def _block_figures(block: ResidualBlock) -> tuple[np.ndarray, np.ndarray, np.ndarray, float, int]:
+    """``(gradient [6], hessian [6, 6], unweighted IRLS J^T W J [6, 6], cost, rows)``."""
+    H, g = block.normal_equations()  # sum a w J^T J, sum a w J^T r
+    unit = ResidualBlock(block.r, block.valid, 1.0, block.robust, block.scale, block.J)
+    H1, _ = unit.normal_equations()
+    return (2 * g).numpy(), (2 * H).numpy(), H1.numpy(), float(block.cost()), int(block.valid.sum())
+
+
+def _patch_blocks(block: ResidualBlock, n_patches: int) -> list[ResidualBlock]:
+    """The photometric block's rows split per patch (``[P * S]`` rows, patch-major)."""
+    S = len(block.r) // n_patches
+    return [ResidualBlock(block.r[p * S:(p + 1) * S], block.valid[p * S:(p + 1) * S], block.weight, block.robust,
+                          block.scale, block.J[p * S:(p + 1) * S]) for p in range(n_patches)]
+
+
+@dataclass(frozen=True, eq=False)
+class PoseInformation:
+    """``pose_information``'s answer at one pose.
+
+    Attributes:
+        T_query_ref: ``[4, 4]`` the pose.
+        terms: ``{"reprojection", "photometric", "joint"}`` -> ``TermInformation``
+            (``photometric`` only with a patch model).
+        patches: one ``TermInformation`` per patch of the photometric term.
+        in_cost: the terms the objective contains (``reprojection`` is left out under
+            ``reprojection=False``).
+        sigmas: ``{"reprojection": px, "photometric": colour}`` residual scales used.
+    """
+
+    T_query_ref: np.ndarray
+    terms: dict[str, TermInformation]
+    patches: list[TermInformation]
+    in_cost: tuple[str, ...]
+    sigmas: dict[str, float]
+
+    def to_dict(self) -> dict:
+        return {"T_query_ref": self.T_query_ref, "in_cost": list(self.in_cost), "sigmas": dict(self.sigmas),
+                "terms": {k: v.to_dict() for k, v in self.terms.items()},
+                "patches": [p.to_dict() for p in self.patches]}
+
+
+def pose_information(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
+                     sigmas: tuple[float, float] | None = None, patches: bool = True) -> PoseInformation:
+    """Each term's gradient, Hessian, shift and covariance at ``T`` (module docstring).
+
+    Args:
+        problem: a ``nerfels.solve.joint.JointOptimizer`` (its objective is evaluated at
+            ``T``, it is not stepped): e.g. ``nerfels.methods.refine.joint_problem``.
+        T: the pose ``[4, 4]``.
+        sigmas: ``(sigma_px, sigma_photo)`` residual scales of the fisher; None: the
+            problem's (``JointOptimizer.noise_scales``).
+        patches: also each patch's figures.
+    """
+    T = _f64(T)
+    if T.shape != (4, 4):
+        raise ValueError(f"pose_information: T must be [4, 4], got {tuple(T.shape)}")
+    sigma_px, sigma_photo = problem.noise_scales() if sigmas is None else sigmas
+    scale = {"reprojection": float(sigma_px), "photometric": float(sigma_photo)}
+    blocks = problem.term_blocks(T, jacobian=True)
+    in_cost = tuple(k for k in blocks if k != "reprojection" or problem.config.reprojection)
+    terms: dict[str, TermInformation] = {}
+    joint_g, joint_H, joint_F, joint_c, joint_n = np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)), 0.0, 0
+    for name, block in blocks.items():
+        g, H, H1, c, n = _block_figures(block)
+        F = H1 / scale[name] ** 2
+        terms[name] = term_information(T, g, H, F, scale[name], c, n)
+        if name in in_cost:
+            joint_g, joint_H, joint_F, joint_c, joint_n = joint_g + g, joint_H + H, joint_F + F, joint_c + c, joint_n + n
+    terms["joint"] = term_information(T, joint_g, joint_H, joint_F, math.nan, joint_c, joint_n)
+    per_patch: list[TermInformation] = []
+    if patches and "photometric" in blocks:
+        for b in _patch_blocks(blocks["photometric"], int(problem.patch_model.n_patches)):
+            g, H, H1, c, n = _block_figures(b)
+            per_patch.append(term_information(T, g, H, H1 / scale["photometric"] ** 2, scale["photometric"], c, n))
+    return PoseInformation(T.numpy().copy(), terms, per_patch, in_cost, scale)
+
+
+def term_costs(problem, T) -> dict[str, float]:  # [4, 4]
+    """``{"reprojection", "photometric", "total"}``: each term's weighted cost at ``T`` and
+    the objective's (the terms in the cost)."""
+    blocks = problem.term_blocks(_f64(T), jacobian=False)
+    with torch.no_grad():
+        out = {k: float(b.cost()) for k, b in blocks.items()}
+    out["total"] = sum(v for k, v in out.items() if k != "reprojection" or problem.config.reprojection)
+    return out
+
+
+def cost_slices(problem, T,  # [4, 4] the centre of the slices
+                offsets_t_m: Sequence[float], offsets_r_deg: Sequence[float]) -> dict[str, np.ndarray]:
+    """``{term: [6, n]}``: the costs (``term_costs``) at ``exp(s e_j) T`` for each axis
+    ``j`` of ``AXES``, ``s`` from ``offsets_r_deg`` (converted to radians) on the rotation
+    axes and ``offsets_t_m`` on the translation axes (both of length ``n``)."""
+    T = _f64(T)
+    ot, orad = np.asarray(offsets_t_m, np.float64), np.radians(np.asarray(offsets_r_deg, np.float64))
+    if ot.shape != orad.shape or ot.ndim != 1:
+        raise ValueError(f"cost_slices: offsets must be two 1-D lists of one length, got {ot.shape} and {orad.shape}")
+    out: dict[str, np.ndarray] = {}
+    for j in range(6):
+        for i, s in enumerate(orad if j < 3 else ot):
+            xi = torch.zeros(6, dtype=torch.float64)
+            xi[j] = float(s)
+            for k, v in term_costs(problem, se3_exp(xi) @ T).items():
+                out.setdefault(k, np.full((6, len(ot)), np.nan))[j, i] = v
+    return out
+
+
+def twist_coordinates(T, T_centre) -> np.ndarray:  # [4, 4], [4, 4]
+    """``[6]``: ``log(T T_centre^-1)`` with the rotation in degrees and the translation in
+    metres, the coordinates of ``T`` on ``cost_slices``' axes through ``T_centre``."""
+    from nerfels.geometry.se3 import se3_inverse, se3_log
+
+    xi = se3_log(_f64(T) @ se3_inverse(_f64(T_centre))).numpy().copy()
+    xi[:3] = np.degrees(xi[:3])
+    return xi
+
+
+__all__ = ["AXES", "PoseInformation", "TermInformation", "cost_slices", "pose_information", "pseudo_inverse",
+           "term_costs", "term_information", "twist_coordinates"]
