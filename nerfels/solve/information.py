@@ -292,5 +292,37 @@ def twist_coordinates(T, T_centre) -> np.ndarray:  # [4, 4], [4, 4]
     return xi
 
 
-__all__ = ["AXES", "PoseInformation", "TermInformation", "cost_slices", "pose_information", "pseudo_inverse",
+def patch_anchors(model) -> np.ndarray | None:  # [P, 3]
+    """Each patch's 3D anchor in the reference camera (metres): the keypoint's point
+    (``ColourPatches.points_ref``, ``SplatPatches.centres``), the centre of a planar
+    patch's grid on its plane, a Nerfel's centre (``NerfelPatches.T_ref_nerfel``); None
+    for a model without one."""
+    if hasattr(model, "T_ref_nerfel"):
+        return np.asarray(model.T_ref_nerfel[:, :3, 3], np.float64)
+    if hasattr(model, "centres"):
+        return np.asarray(model.centres, np.float64).reshape(-1, 3)
+    pts = getattr(model, "points_ref", None)
+    if pts is None:
+        return None
+    pts = np.asarray(pts, np.float64)
+    return pts.mean(1) if pts.ndim == 3 else pts
+
+
+def patch_pulls(anchors: np.ndarray,  # [P, 3] reference camera
+                camera, T,  # [4, 4] T_query_ref
+                shifts: np.ndarray,  # [P, 6] each patch's own shift at T
+                ) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv [P, 2], pull [P, 2])``: each anchor's query pixel at ``T`` and the image motion
+    of that pixel under the patch's own shift, ``pi(exp(shift_p) T X_p) - pi(T X_p)``."""
+    T = _f64(T)
+    X = torch.from_numpy(np.asarray(anchors, np.float64))
+    uv = camera.project(X @ T[:3, :3].T + T[:3, 3])[0]
+    moved = []
+    for p, d in enumerate(np.asarray(shifts, np.float64)):
+        Tp = se3_exp(torch.from_numpy(np.nan_to_num(d))) @ T
+        moved.append(camera.project(X[p] @ Tp[:3, :3].T + Tp[:3, 3])[0])
+    return uv.numpy(), (torch.stack(moved) - uv).numpy()
+
+
+__all__ = ["AXES", "patch_anchors", "patch_pulls", "PoseInformation", "TermInformation", "cost_slices", "pose_information", "pseudo_inverse",
            "term_costs", "term_information", "twist_coordinates"]
