@@ -205,20 +205,25 @@ class Controller:
             self._seen = -1
             self._set_timeline(Timeline([], self.T_gt))
             self.worker = SolveWorker(run).start()
-            start = "the dragged pose" if T_query_ref_init is not None else "PnP"
+            start = ("the dragged pose" if T_query_ref_init is not None
+                     else "the ground truth" if spec.context.start == "gt" else "PnP")
             self._status(f"solving {self.ref.name} -> {self.query.name} with {method} ({features}) from {start} ...")
             return self.worker
 
     def run_spec(self, method: str | None = None, features: str | None = None, options: dict | None = None,
                  T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float | None = None) -> MethodSpec:
-        """The ``MethodSpec`` of a run: the values given, else the GUI's method, features
-        and noise and the app's default options; built with the app's ``PnPMemo``."""
+        """The ``MethodSpec`` of a run: the values given, else the GUI's method, features,
+        noise and start and the app's default options; built with the app's ``PnPMemo``."""
         g = self.gui
         noise = check_keypoint_noise(g["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
+        method = method or g["method"].value
+        # the Start choice (PnP has no start of its own: it ignores it)
+        start = "pnp" if method == "pnp" else (g["start"].value if "start" in g else self.defaults.context.start)
         context = dataclasses.replace(
             self.defaults.context, features=features or g["features"].value, keypoint_noise_px=noise,
-            options=dict(self.defaults.context.options if options is None else options), pnp_memo=self.memo)
-        return MethodSpec(method or g["method"].value, context, T_query_ref_init)
+            options=dict(self.defaults.context.options if options is None else options), pnp_memo=self.memo,
+            start=start)
+        return MethodSpec(method, context, T_query_ref_init)
 
     def gui_options(self) -> dict[str, str]:
         """The options the GUI asks for: the Options text and the option fields (``panels.options``)."""

@@ -333,6 +333,26 @@ def test_keypoint_noise_field_reaches_the_gt_features(app):
         ViewerApp(app.seq.root, keypoint_noise_px=-1.0, port=0)
 
 
+def test_the_start_choice_starts_at_the_truth(app):
+    """The "Start" dropdown (issue 20): gt starts the refinement at the ground truth
+    (projected onto SE(3)) under 4 px keypoint noise, where PnP's start is off; a pnp run
+    ignores it."""
+    from nerfels.geometry.numpy_ops import nearest_rigid, pose_errors_np
+
+    assert app.gui["start"].value == "pnp"
+    app.gui["start"].value, app.gui["noise"].value, app.gui["options"].value = "gt", 4.0, "iters=2"
+    try:
+        app._run_clicked()
+        assert app.worker.join(60) and app.worker.error is None
+        np.testing.assert_allclose(app.worker.result.T_query_ref_init, nearest_rigid(app.T_gt), atol=1e-12)
+        assert app.run_spec(method="pnp").context.start == "pnp"
+    finally:
+        app.gui["start"].value, app.gui["noise"].value = "pnp", 0.0
+    app._run_clicked()
+    assert app.worker.join(60) and app.worker.error is None
+    assert pose_errors_np(app.worker.result.T_query_ref_init, app.T_gt)[1] < 1e-4  # exact matches: PnP exact
+
+
 def test_bad_input_is_refused(seq_path, tmp_path):
     with pytest.raises(ConfigError, match="ref and query"):
         ViewerApp(seq_path, history=Recorder(), port=0)

@@ -2,7 +2,7 @@
 
 GUI names (``app.gui``): ``ref``, ``query`` (the pair list is ``pairs.PairsPanel``'s),
 ``show_pair``, ``method``, ``features``, ``noise``, ``options`` (``KEY=VALUE, ...``), the refinement option fields of ``options.add_option_fields``
-(``solver``, ``weighting``, ``lambda``, ``iters``), ``from_gizmo``, ``reset_gizmo``,
+(``solver``, ``weighting``, ``lambda``, ``iters``), ``start`` (``pnp`` / ``gt``), ``from_gizmo``, ``reset_gizmo``,
 ``run``, ``status``.
 """
 
@@ -33,6 +33,8 @@ class ControlsPanel(Panel):
                                         initial_value=", ".join(f"{k}={v}" for k, v in d.context.options.items()),
                                         hint="method options KEY=VALUE, comma separated (e.g. iters=100)")
             add_option_fields(gui, g)
+            g["start"] = gui.add_dropdown("Start", ("pnp", "gt"), initial_value=d.context.start,
+                                          hint="where a refining method starts: PnP's pose or the ground truth")
             g["from_gizmo"] = gui.add_checkbox("Start from gizmo", initial_value=False,
                                                hint="start the refinement at the dragged gizmo pose instead of PnP")
             g["reset_gizmo"] = gui.add_button("Reset gizmo")
