@@ -58,6 +58,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cost slices reach +-DEG degrees about each rotation axis (default 2)")
     parser.add_argument("--slice-n", type=int, default=21, metavar="N",
                         help="poses per slice, odd so that 0 is one of them (default 21)")
+    parser.add_argument("--match-cache", default=None, metavar="DIR",
+                        help="read and write the pair's matches in this cache (nerfels eval --match-cache)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for diagnosis.json and diagnosis.png")
@@ -119,7 +121,13 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
                           f"a diagnosis measures the objective at the truth")
     spec = method_spec(args)
     capture = RefinementCapture()
-    spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, refinement_capture=capture))
+    matcher = spec.context.matcher
+    if args.match_cache is not None:
+        from nerfels.eval.match_cache import MatchCache
+
+        matcher = MatchCache(args.match_cache)
+    spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, refinement_capture=capture,
+                                                                 matcher=matcher))
     result = prepare_pair(pair, spec).estimate()
     if result.status != "ok":
         raise ConfigError(f"{args.method} failed on {pair.ref.name} -> {pair.query.name}: {result.reason}")

@@ -168,3 +168,27 @@ def test_cli_solve_and_eval_start_at_the_truth(tmp_path, capsys):
     assert doc["config"]["start"] == "gt"
     (rec,) = doc["pairs"]
     assert rec["t_err_m"] < 1e-9 and rec["r_err_deg"] < 1e-4  # the drift from the truth, none here
+
+
+def test_cli_basin_maps_the_basin_around_the_truth(tmp_path, capsys):
+    """``nerfels basin --start gt``: the grid is centred on the (projected) truth, so the
+    zero-size cell's start is the truth even under keypoint noise, and basin.json says so."""
+    from nerfels.cli import main
+    from nerfels.data.readers import open_sequence
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    seq = write_synthetic_sequence(tmp_path / "seq", SynthConfig(frames=2, width=W, height=H), progress=False)
+    out = tmp_path / "basin"
+    assert main(["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+                 "--keypoint-noise", "2", "--option", "iters=1", "--grid", "2", "--per-cell", "1", "--max-t", "0.05",
+                 "--max-r", "2", "--start", "gt", "--no-progress", "--out", str(out)]) == 0
+    doc = json.loads((out / "basin.json").read_text())
+    s = open_sequence(seq)
+    T_gt = nearest_rigid(relative_pose(s[0].T_world_cam, s[1].T_world_cam))
+    assert doc["start"] == "gt"
+    np.testing.assert_allclose(doc["T_query_ref_pnp"], T_gt, atol=1e-12)  # the grid's centre
+    (zero,) = [r for r in doc["runs"] if r["t_init_m"] == 0 and r["r_init_deg"] == 0]
+    np.testing.assert_allclose(zero["T_query_ref_init"], T_gt, atol=1e-12)
+    far = [r for r in doc["runs"] if r["t_init_m"] > 0]
+    assert all(pose_errors_np(np.array(r["T_query_ref_init"]), T_gt)[0] == pytest.approx(0.05, abs=1e-9)
+               for r in far)
