@@ -187,7 +187,7 @@ def diagnosis_figure(doc: dict, rgb, dpi: int = 100):
             y = np.asarray(values[j], float)
             lo, hi = np.nanmin(y), np.nanmax(y)
             ax.plot(x, (y - lo) / (hi - lo if hi > lo else 1.0), color=colours.get(term, "grey"),
-                    lw=2 if term == "total" else 1.2, label=term)
+                    lw=1.2, ls="--" if term == "total" else "-", label=term, zorder=3 if term == "total" else 2)
         for k, (c, ls) in marks.items():
             ax.axvline(float(sl["marks"][k][j]), color=c, ls=ls, lw=1, label=k)
         ax.set_xlim(x[0], x[-1])
