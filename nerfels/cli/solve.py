@@ -12,9 +12,11 @@ HELP = "Estimate the pose of one pair (default method nerfels) and report errors
 EPILOG = """\
 Prints the initial (PnP) and final errors against the ground truth
 inv(T_world_query) @ T_world_ref, seconds per stage and the loss terms of the joint
-optimisation before and after; --json prints one JSON object instead (keys: ref,
-query, method, status, reason, n_matches, n_inliers, errors {initial, final:
-{t_err_m, r_err_deg}}, seconds, loss_initial, loss_final, T_query_ref,
+optimisation before and after; --start gt starts the refinement at the ground truth
+(projected onto SE(3)) instead of PnP, so the final errors are the drift from the
+truth; --json prints one JSON object instead (keys: ref, query, method, start,
+status, reason, n_matches, n_inliers, errors {initial, final: {t_err_m,
+r_err_deg}}, seconds, loss_initial, loss_final, T_query_ref,
 T_query_ref_init, extras).  --save-history attaches a Recorder to every iterative
 stage (Nerfel inversion, refinement), with patch images and codes, and saves it as
 .npz for replay (nerfels view --history, nerfels record --history).
@@ -87,7 +89,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
     init = result.T_query_ref_init if result.T_query_ref_init is not None else result.T_query_ref
     return jsonable({
         "ref": pair.ref.name, "query": pair.query.name, "method": args.method, "features": args.features,
-        "status": result.status, "reason": result.reason, "n_matches": int(result.n_matches),
+        "start": args.start, "status": result.status, "reason": result.reason, "n_matches": int(result.n_matches),
         "n_inliers": int(result.n_inliers),
         "errors": {"initial": errors(init), "final": errors(result.T_query_ref)},
         "seconds": {**result.seconds, "total": float(sum(result.seconds.values()))},
@@ -103,7 +105,8 @@ def format_report(rep: dict) -> str:
     lines = [f"{rep['method']} on {rep['ref']} -> {rep['query']} ({rep['features']}): {rep['status']}"
              + (f" ({rep['reason']})" if rep["reason"] else ""),
              f"  matches {rep['n_matches']}, inliers {rep['n_inliers']}"]
-    for label, key in (("initial (PnP)", "initial"), ("final", "final")):
+    for label, key in ((f"initial ({'PnP' if rep.get('start', 'pnp') == 'pnp' else 'truth'})", "initial"),
+                       ("final", "final")):
         e = rep["errors"][key]
         if e is not None:
             lines.append(f"  {label:<14} t_err {e['t_err_m']:.4f} m   r_err {e['r_err_deg']:.3f} deg")

@@ -157,6 +157,7 @@ def test_cli_solve_and_eval_start_at_the_truth(tmp_path, capsys):
     assert main(args + ["--start", "gt"]) == 0
     rep = json.loads(capsys.readouterr().out)
     assert rep["errors"]["initial"]["t_err_m"] < 1e-9 and rep["errors"]["final"]["r_err_deg"] < 1e-4
+    assert rep["start"] == "gt"
     assert main(args) == 0  # PnP's start on noisy keypoints: an error
     assert json.loads(capsys.readouterr().out)["errors"]["initial"]["t_err_m"] > 1e-4
     (tmp_path / "pairs.csv").write_text("ref,query,overlap,rot_deg,trans_m\nframe-000000,frame-000001,0.5,1,0.1\n")
