@@ -109,3 +109,26 @@ def test_bad_input_is_one_line(seq, tmp_path, capsys):
     assert main(["diagnose", str(seq), *ARGS[:-1], "4", "--out", str(tmp_path / "b")]) == 1
     assert "--slice-n must be an odd integer" in capsys.readouterr().err
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_nerfels_method_is_diagnosed_too(tmp_path_factory, tmp_path):
+    """The ``nerfels`` method's refinement (baked Nerfels, inverted codes) goes through the
+    same capture: the figures exist, photometric only the joint objective is that term."""
+    from ..methods.conftest import make_nerfels_scene
+
+    scene = make_nerfels_scene(tmp_path_factory.getbasetemp())  # shared with tests/methods when run together
+    out = tmp_path / "n"
+    assert main(["diagnose", str(scene.seq), "--ref", "frame-000000", "--query", "frame-000001", "--model",
+                 str(scene.model), "--method", "nerfels", "--features", "gt", "--keypoint-noise", "1",
+                 "--option", "preset=noise", "--option", "reprojection=false", "--option", "iters=6",
+                 "--option", "inversion_iters=6", "--option", "inversion_hypotheses=2", "--option", "patch_size=8",
+                 "--slice-n", "3", "--out", str(out)]) == 0
+    doc = json.loads((out / "diagnosis.json").read_text())
+    assert doc["at"]["final"]["terms"]["joint"]["rank"] >= 1 and len(doc["at"]["gt"]["patches"]) >= 1
+    assert doc["at"]["final"]["in_cost"] == ["photometric"]
+    for k in ("gt", "start", "final"):
+        pho = doc["at"][k]["terms"]["photometric"]
+        assert np.isfinite(pho["gradient"]).all() and np.isfinite(pho["hessian"]).all()
+    # the joint objective is the photometric term alone here, its step the photometric one
+    np.testing.assert_allclose(doc["at"]["start"]["terms"]["joint"]["shift"],
+                               doc["at"]["start"]["terms"]["photometric"]["shift"], atol=1e-12)
