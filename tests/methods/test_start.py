@@ -193,3 +193,18 @@ def test_cli_basin_maps_the_basin_around_the_truth(tmp_path, capsys):
     far = [r for r in doc["runs"] if r["t_init_m"] > 0]
     assert all(pose_errors_np(np.array(r["T_query_ref_init"]), T_gt)[0] == pytest.approx(0.05, abs=1e-9)
                for r in far)
+
+
+def test_a_compare_from_the_truth_keeps_pnp_its_own(tmp_path):
+    """``nerfels record --method planar --method pnp --start gt`` (``prepare_compare``): the
+    refining run starts at the truth, the pnp run is PnP itself."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.pipeline import MethodSpec, open_pair, prepare_compare
+
+    seq = write_synthetic_sequence(tmp_path / "seq", SynthConfig(frames=2, width=W, height=H), progress=False)
+    pair = open_pair(seq, "0", "1")
+    ctx = MethodContext(features="gt", keypoint_noise_px=2.0, start="gt", options={"iters": 0})
+    runs = prepare_compare(pair, MethodSpec("planar", ctx), ["planar", "pnp"])
+    res = {m: r.estimate() for m, r in runs.items()}
+    np.testing.assert_allclose(res["planar"].T_query_ref_init, nearest_rigid(pair.T_query_ref_gt), atol=1e-15)
+    assert pair.errors(res["pnp"].T_query_ref)[0] > 1e-4  # noisy keypoints: PnP is off the truth
