@@ -62,9 +62,9 @@ class MethodContext(Config):
             photometric methods wrap their refinement stage in (what the refinement was
             given: ``nerfels diagnose``); None: the stage alone.  Not in the config.
 
-    ``matcher``, ``initial_pose`` and ``pnp_memo`` are consumed when the method is built
-    (``nerfels.methods.pnp.make_pnp_stage``); they are not part of a run's written
-    config nor of equality.  The other fields round-trip through ``to_dict`` /
+    ``matcher``, ``initial_pose``, ``pnp_memo`` and ``refinement_capture`` are consumed
+    when the method is built (``nerfels.methods.pnp.make_pnp_stage``); they are not
+    part of a run's written config nor of equality.  The other fields round-trip through ``to_dict`` /
     ``from_dict`` (the ``Config`` base; ``model_path`` as a string): a run's config
     (``nerfels.eval.harness.run_config``) is built from ``to_dict`` and every backend
     (this process, worker processes, Ray tasks) rebuilds the context with ``from_dict``,
@@ -81,7 +81,7 @@ class MethodContext(Config):
     initial_pose: np.ndarray | None = field(default=None, compare=False, metadata={STORED: False})  # [4, 4]
     pnp_memo: PnPMemo | None = field(default=None, compare=False, metadata={STORED: False})
     start: str = "pnp"
-    refinement_capture: RefinementCapture | None = field(default=None, compare=False)
+    refinement_capture: RefinementCapture | None = field(default=None, compare=False, metadata={STORED: False})
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:
