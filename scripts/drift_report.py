@@ -1,0 +1,86 @@
+"""Tables of docs/results.md §3.12 from the runs of scripts/results_drift.sh.
+
+For each sequence folder under --out (holo40, kitchen): PnP's own error and each drift
+run's error (started at the truth: the drift from it), medians over the pairs PnP solved,
+the ratio to PnP's median, and the pairs whose drift exceeds PnP's own error on that pair.
+
+    python scripts/drift_report.py --out runs/drift [--per-pair]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+RUNS = {
+    "direct-g2000": "`direct`, 2000 gradient-selected px (default)",
+    "direct-g500": "`direct`, `direct_pixels=500`",
+    "direct-p6": "`direct`, `direct_patches=6` (the six keypoint patches' pixels)",
+    "planar-noise": "`planar`, `preset=noise` (six 16x16 patches, LM)",
+}
+
+
+def load(path: Path) -> dict:
+    d = json.loads(path.read_text())
+    if not d.get("complete"):
+        print(f"warning: {path} is incomplete", file=sys.stderr)
+    return {(p["ref"], p["query"]): p for p in d["pairs"]}
+
+
+def table(folder: Path, per_pair: bool) -> str:
+    pnp = load(folder / "pnp" / "results.json")
+    keys = [k for k, p in pnp.items() if p["status"] == "ok"]
+    pr = np.array([pnp[k]["r_err_deg"] for k in keys])
+    pt = np.array([pnp[k]["t_err_m"] for k in keys]) * 100
+    mr, mt = np.median(pr), np.median(pt)
+    lines = [f"{folder.name}: PnP solves {len(keys)} of {len(pnp)} pairs; medians over those {len(keys)}", "",
+             "| start at the truth, photometric term only | median drift R (deg) | median drift t (cm) "
+             "| drift / PnP's error (R / t) | drift > PnP's error on the pair (R) | (t) | not `ok` | max start error (deg / cm) |",
+             "|---|---|---|---|---|---|---|---|",
+             f"| PnP's own error on the same {len(keys)} pairs (for scale) | {mr:.3f} | {mt:.2f} | 1 | – | – | – | – |"]
+    per = {}
+    for run, label in RUNS.items():
+        f = folder / run / "results.json"
+        if not f.exists():
+            continue
+        res = load(f)
+        got = [k for k in keys if k in res]
+        if len(got) < len(keys):
+            label += f" ({len(got)} of {len(keys)} pairs done)"
+        r = np.array([res[k]["r_err_deg"] if res[k]["r_err_deg"] is not None else np.nan for k in got])
+        t = np.array([res[k]["t_err_m"] if res[k]["t_err_m"] is not None else np.nan for k in got]) * 100
+        pr_, pt_ = pr[[keys.index(k) for k in got]], pt[[keys.index(k) for k in got]]
+        notok = sum(res[k]["status"] != "ok" or res[k].get("extras", {}).get("direct", {}).get("status", "ok") != "ok"
+                    for k in got)
+        r0 = max((res[k].get("r_err_init_deg") or 0.0) for k in got)
+        t0 = max((res[k].get("t_err_init_m") or 0.0) for k in got) * 100
+        dr, dt = np.nanmedian(r), np.nanmedian(t)
+        lines.append(f"| {label} | {dr:.3f} | {dt:.2f} | {dr / mr:.2f} / {dt / mt:.2f} | {int((r > pr_).sum())} of {len(got)} "
+                     f"| {int((t > pt_).sum())} of {len(got)} | {notok} | {r0:.1e} / {t0:.1e} |")
+        per[run] = dict(zip(got, zip(r, t)))
+    if per_pair:
+        runs = list(per)
+        lines += ["", "| pair | PnP error (deg / cm) | " + " | ".join(runs) + " |", "|---|---|" + "---|" * len(runs)]
+        for i, k in enumerate(keys):
+            cells = [f"{per[r][k][0]:.3f} / {per[r][k][1]:.2f}" if k in per[r] else "–" for r in runs]
+            lines.append(f"| {k[0]} -> {k[1]} | {pr[i]:.3f} / {pt[i]:.2f} | " + " | ".join(cells) + " |")
+    return "\n".join(lines)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--out", type=Path, default=Path("runs/drift"))
+    ap.add_argument("--per-pair", action="store_true")
+    a = ap.parse_args()
+    parts = [table(a.out / s, a.per_pair) for s in ("holo40", "kitchen") if (a.out / s / "pnp" / "results.json").exists()]
+    text = "\n\n".join(parts) + "\n"
+    (a.out / "report.md").write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
