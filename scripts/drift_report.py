@@ -16,6 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nerfels.geometry.numpy_ops import pose_errors_np
+
 RUNS = {
     "direct-g2000": "`direct`, 2000 gradient-selected px (default)",
     "direct-g500": "`direct`, `direct_pixels=500`",
@@ -62,6 +64,7 @@ def table(folder: Path, per_pair: bool) -> str:
         lines.append(f"| {label} | {dr:.3f} | {dt:.2f} | {dr / mr:.2f} / {dt / mt:.2f} | {int((r > pr_).sum())} of {len(got)} "
                      f"| {int((t > pt_).sum())} of {len(got)} | {notok} | {r0:.1e} / {t0:.1e} |")
         per[run] = dict(zip(got, zip(r, t)))
+    lines += agreement(folder, pnp, keys)
     if per_pair:
         runs = list(per)
         lines += ["", "| pair | PnP error (deg / cm) | " + " | ".join(runs) + " |", "|---|---|" + "---|" * len(runs)]
@@ -69,6 +72,43 @@ def table(folder: Path, per_pair: bool) -> str:
             cells = [f"{per[r][k][0]:.3f} / {per[r][k][1]:.2f}" if k in per[r] else "–" for r in runs]
             lines.append(f"| {k[0]} -> {k[1]} | {pr[i]:.3f} / {pt[i]:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def agreement(folder: Path, pnp: dict, keys: list) -> list[str]:
+    """Where each photometric optimum lies against PnP's pose: the distance of the final pose
+    started at the truth from PnP's pose (beside PnP's own distance from the truth), and, for
+    the runs also started at PnP (``from-pnp/``), the distance between the two final poses."""
+    rows = []
+    for run, label in RUNS.items():
+        f = folder / run / "results.json"
+        if not f.exists():
+            continue
+        res = load(f)
+        got = [k for k in keys if k in res and res[k]["status"] == "ok"]
+        T = {k: np.array(res[k]["T_query_ref"]) for k in got}
+        Tp = {k: np.array(pnp[k]["T_query_ref"]) for k in got}
+        to_pnp = np.array([pose_errors_np(T[k], Tp[k]) for k in got])  # [N, (t m, r deg)]
+        closer = int(sum(to_pnp[i, 1] < pnp[k]["r_err_deg"] for i, k in enumerate(got)))
+        cell = "–"
+        g = folder / "from-pnp" / run / "results.json"
+        if g.exists():
+            other = load(g)
+            both = [k for k in got if k in other and other[k]["status"] == "ok"]
+            d = np.array([pose_errors_np(T[k], np.array(other[k]["T_query_ref"])) for k in both])
+            dr = np.array([other[k]["r_err_deg"] for k in both])
+            dt = np.array([other[k]["t_err_m"] for k in both]) * 100
+            cell = (f"{np.median(d[:, 1]):.3f} / {np.median(d[:, 0]) * 100:.2f} ({len(both)} pairs; from PnP it ends "
+                    f"{np.median(dr):.3f} / {np.median(dt):.2f} from the truth)")
+        rows.append(f"| {label} | {np.median(to_pnp[:, 1]):.3f} / {np.median(to_pnp[:, 0]) * 100:.2f} "
+                    f"| {closer} of {len(got)} | {cell} |")
+    if not rows:
+        return []
+    pr = np.median([pnp[k]["r_err_deg"] for k in keys])
+    pt = np.median([pnp[k]["t_err_m"] for k in keys]) * 100
+    return ["", f"Where the optimum lies (medians, deg / cm; PnP's pose is {pr:.3f} / {pt:.2f} from the truth):", "",
+            "| started at the truth, photometric only | final pose from PnP's pose | pairs nearer PnP's pose (R) than the truth is "
+            "| final pose from the truth start against the final pose from the PnP start |",
+            "|---|---|---|---|", *rows]
 
 
 def main() -> None:

@@ -16,7 +16,9 @@
 #     direct-g500   --method direct --option direct_pixels=500
 #     direct-p6     --method direct --option direct_patches=6       (the six keypoint patches' pixels)
 #     planar-noise  --method planar --option preset=noise            (LM to convergence)
-# each with --start gt --option reprojection=false.  Every eval resumes.
+# each with --start gt --option reprojection=false; and, to see whether the photometric minimum
+# is one point whatever the start, the runs of $PNP_RUNS again from the PnP pose (the same
+# options without --start gt) under from-pnp/.  Every eval resumes.
 set -euo pipefail
 DATA=${DATA:-../shared/data}
 OUT=${OUT:-runs/drift}
@@ -24,6 +26,7 @@ N=${NERFELS:-nerfels}  # a command line: NERFELS="python -m nerfels.cli" works t
 PY=${PYTHON:-python}
 WORKERS=${WORKERS:-1}
 RUNS=${RUNS:-direct-g2000 direct-g500 direct-p6 planar-noise}
+PNP_RUNS=${PNP_RUNS:-direct-g2000 direct-p6}
 HOLO_CACHE=${HOLO_CACHE:-/work/cache/hololens-000-sift}
 KITCHEN_CACHE=${KITCHEN_CACHE:-/work/cache/7scenes-redkitchen-sift}
 
@@ -50,6 +53,11 @@ drift() {  # drift DATASET PAIRS OUTDIR CACHE
   for r in $RUNS; do
     # shellcheck disable=SC2046
     ev "$ds" "$pairs" "$out/$r" $(run_opts "$r") --start gt --option reprojection=false \
+      --features sift --match-cache "$cache"
+  done
+  for r in $PNP_RUNS; do
+    # shellcheck disable=SC2046
+    ev "$ds" "$pairs" "$out/from-pnp/$r" $(run_opts "$r") --option reprojection=false \
       --features sift --match-cache "$cache"
   done
 }
