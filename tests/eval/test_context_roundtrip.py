@@ -62,7 +62,7 @@ def test_method_context_round_trips_through_to_dict(tmp_path):
                         initial_pose=np.eye(4))  # run-time state: not stored
     d = ctx.to_dict()
     assert d == {"features": "gt", "keypoint_noise_px": 0.5, "model_path": str(tmp_path / "m.pt"), "seed": 3,
-                 "options": {"iters": 7, "fail": [["a", "b"]]}, "device": "cuda:1"}
+                 "options": {"iters": 7, "fail": [["a", "b"]]}, "device": "cuda:1", "start": "pnp"}
     back = MethodContext.from_dict(d)
     assert back == ctx and isinstance(back.model_path, Path) and back.initial_pose is None
     assert MethodContext.from_dict({}) == MethodContext()  # an old config: every default, the CPU
@@ -77,6 +77,10 @@ def test_the_device_survives_run_config():
     assert _context_from_config(run_config("x", ctx, "7scenes")) == ctx
     cpu = run_config("x", MethodContext(), None)
     assert "device" not in cpu and _context_from_config(cpu).device == "cpu"  # files of before: still the CPU
+    # the start likewise: stored only when it is not PnP's, and read back
+    assert "start" not in cpu and _context_from_config(cpu).start == "pnp"
+    gt = MethodContext(features="disk", seed=5, start="gt")
+    assert run_config("x", gt, None)["start"] == "gt" and _context_from_config(run_config("x", gt, None)) == gt
 
 
 @pytest.mark.parametrize("workers", [1, 2])
