@@ -33,6 +33,14 @@ def load(path: Path) -> dict:
     return {(p["ref"], p["query"]): p for p in d["pairs"]}
 
 
+def boot_ratio(drift: np.ndarray, own: np.ndarray, n: int = 2000) -> tuple[float, float]:
+    """5th and 95th percentiles of median(drift) / median(own) over pairs resampled together
+    (seeded): how far the ratio of two medians over this many pairs moves."""
+    idx = np.random.default_rng(0).integers(0, len(drift), size=(n, len(drift)))
+    ratio = np.nanmedian(drift[idx], axis=1) / np.median(own[idx], axis=1)
+    return float(np.percentile(ratio, 5)), float(np.percentile(ratio, 95))
+
+
 def table(folder: Path, per_pair: bool) -> str:
     pnp = load(folder / "pnp" / "results.json")
     keys = [k for k, p in pnp.items() if p["status"] == "ok"]
@@ -41,9 +49,9 @@ def table(folder: Path, per_pair: bool) -> str:
     mr, mt = np.median(pr), np.median(pt)
     lines = [f"{folder.name}: PnP solves {len(keys)} of {len(pnp)} pairs; medians over those {len(keys)}", "",
              "| start at the truth, photometric term only | median drift R (deg) | median drift t (cm) "
-             "| drift / PnP's error (R / t) | drift > PnP's error on the pair (R) | (t) | not `ok` | max start error (deg / cm) |",
-             "|---|---|---|---|---|---|---|---|",
-             f"| PnP's own error on the same {len(keys)} pairs (for scale) | {mr:.3f} | {mt:.2f} | 1 | – | – | – | – |"]
+             "| drift / PnP's error (R / t) | 90% bootstrap interval of the ratio (R / t) | drift > PnP's error on the pair (R) | (t) | not `ok` | max start error (deg / cm) |",
+             "|---|---|---|---|---|---|---|---|---|",
+             f"| PnP's own error on the same {len(keys)} pairs (for scale) | {mr:.3f} | {mt:.2f} | 1 | – | – | – | – | – |"]
     per = {}
     for run, label in RUNS.items():
         f = folder / run / "results.json"
@@ -61,7 +69,9 @@ def table(folder: Path, per_pair: bool) -> str:
         r0 = max((res[k].get("r_err_init_deg") or 0.0) for k in got)
         t0 = max((res[k].get("t_err_init_m") or 0.0) for k in got) * 100
         dr, dt = np.nanmedian(r), np.nanmedian(t)
-        lines.append(f"| {label} | {dr:.3f} | {dt:.2f} | {dr / mr:.2f} / {dt / mt:.2f} | {int((r > pr_).sum())} of {len(got)} "
+        (rlo, rhi), (tlo, thi) = boot_ratio(r, pr_), boot_ratio(t, pt_)
+        lines.append(f"| {label} | {dr:.3f} | {dt:.2f} | {dr / mr:.2f} / {dt / mt:.2f} "
+                     f"| {rlo:.2f}–{rhi:.2f} / {tlo:.2f}–{thi:.2f} | {int((r > pr_).sum())} of {len(got)} "
                      f"| {int((t > pt_).sum())} of {len(got)} | {notok} | {r0:.1e} / {t0:.1e} |")
         per[run] = dict(zip(got, zip(r, t)))
     lines += agreement(folder, pnp, keys)
@@ -116,7 +126,7 @@ def main() -> None:
     ap.add_argument("--out", type=Path, default=Path("runs/drift"))
     ap.add_argument("--per-pair", action="store_true")
     a = ap.parse_args()
-    parts = [table(a.out / s, a.per_pair) for s in ("holo40", "kitchen") if (a.out / s / "pnp" / "results.json").exists()]
+    parts = [table(a.out / s, a.per_pair) for s in ("holo40", "kitchen", "synth") if (a.out / s / "pnp" / "results.json").exists()]
     text = "\n\n".join(parts) + "\n"
     (a.out / "report.md").write_text(text)
     print(text)

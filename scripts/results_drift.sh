@@ -10,6 +10,10 @@
 #              (§3.6), SIFT, the shared match cache: pnp, then the four drift runs
 #     kitchen  7scenes-redkitchen, the 60 pairs of §3.6 inside the first 250 frames (built as
 #              scripts/results_direct.sh builds them): the same
+#     synth    the synthetic room of §3.1/§3.6 (`nerfels synth ... --seed 0 --frames 60`, the first 20
+#              pairs of `nerfels pairs ... --stride 1 --max-pairs 100 --seed 0`), `gt` matches with
+#              $SYNTH_NOISE px of keypoint noise (PnP's error for scale; the photometric runs never
+#              read the keypoints except direct_patches=6's patch centres and planar's patches)
 #     report   scripts/drift_report.py: the tables
 # Drift runs (folder names):
 #     direct-g2000  --method direct                                 (default: 2000 px)
@@ -29,6 +33,7 @@ RUNS=${RUNS:-direct-g2000 direct-g500 direct-p6 planar-noise}
 PNP_RUNS=${PNP_RUNS:-direct-g2000 direct-p6}
 HOLO_CACHE=${HOLO_CACHE:-/work/cache/hololens-000-sift}
 KITCHEN_CACHE=${KITCHEN_CACHE:-/work/cache/7scenes-redkitchen-sift}
+SYNTH_NOISE=${SYNTH_NOISE:-8}
 
 run_opts() {  # run_opts NAME: the method and --option arguments of a drift run
   case $1 in
@@ -47,18 +52,17 @@ ev() {  # ev DATASET PAIRS OUTDIR ARGS...: one resumable nerfels eval
   nice -n 10 $N eval "$ds" --pairs "$pairs" --out "$out" --workers "$WORKERS" --threads 1 --no-progress "$@" > /dev/null
 }
 
-drift() {  # drift DATASET PAIRS OUTDIR CACHE
-  local ds=$1 pairs=$2 out=$3 cache=$4
-  ev "$ds" "$pairs" "$out/pnp" --method pnp --features sift --match-cache "$cache"
+drift() {  # drift DATASET PAIRS OUTDIR FEATURE-ARGS...
+  local ds=$1 pairs=$2 out=$3
+  shift 3
+  ev "$ds" "$pairs" "$out/pnp" --method pnp "$@"
   for r in $RUNS; do
     # shellcheck disable=SC2046
-    ev "$ds" "$pairs" "$out/$r" $(run_opts "$r") --start gt --option reprojection=false \
-      --features sift --match-cache "$cache"
+    ev "$ds" "$pairs" "$out/$r" $(run_opts "$r") --start gt --option reprojection=false "$@"
   done
   for r in $PNP_RUNS; do
     # shellcheck disable=SC2046
-    ev "$ds" "$pairs" "$out/from-pnp/$r" $(run_opts "$r") --option reprojection=false \
-      --features sift --match-cache "$cache"
+    ev "$ds" "$pairs" "$out/from-pnp/$r" $(run_opts "$r") --option reprojection=false "$@"
   done
 }
 
@@ -66,7 +70,7 @@ stage_holo40() {
   mkdir -p "$OUT/pairs"
   [ -f "$OUT/pairs/holo-40.csv" ] || $N pairs "$DATA/hololens-000" --stride 2 --max-pairs 40 --seed 0 \
     --out "$OUT/pairs/holo-40.csv"
-  drift "$DATA/hololens-000" "$OUT/pairs/holo-40.csv" "$OUT/holo40" "$HOLO_CACHE"
+  drift "$DATA/hololens-000" "$OUT/pairs/holo-40.csv" "$OUT/holo40" --features sift --match-cache "$HOLO_CACHE"
 }
 
 stage_kitchen() {
@@ -86,7 +90,18 @@ write_pairs_csv(sys.argv[3], [cand[i] for i in idx])
 print(f"redkitchen: {len(idx)} of {len(cand)} pairs inside the first 250 frames")
 PYEOF
   fi
-  drift "$DATA/7scenes-redkitchen" "$OUT/pairs/kitchen-250.csv" "$OUT/kitchen" "$KITCHEN_CACHE"
+  drift "$DATA/7scenes-redkitchen" "$OUT/pairs/kitchen-250.csv" "$OUT/kitchen" --features sift \
+    --match-cache "$KITCHEN_CACHE"
+}
+
+stage_synth() {
+  local synth=$OUT/synth-s0
+  mkdir -p "$OUT/pairs"
+  [ -f "$synth/scene.json" ] || $N synth "$synth" --seed 0 --frames 60
+  [ -f "$OUT/pairs/synth-s0.csv" ] || $N pairs "$synth" --stride 1 --max-pairs 100 --seed 0 \
+    --out "$OUT/pairs/synth-s0.csv"
+  [ -f "$OUT/pairs/synth-s0-20.csv" ] || head -21 "$OUT/pairs/synth-s0.csv" > "$OUT/pairs/synth-s0-20.csv"
+  drift "$synth" "$OUT/pairs/synth-s0-20.csv" "$OUT/synth" --features gt --keypoint-noise "$SYNTH_NOISE"
 }
 
 stage_report() {
