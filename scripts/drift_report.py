@@ -98,7 +98,6 @@ def agreement(folder: Path, pnp: dict, keys: list) -> list[str]:
         T = {k: np.array(res[k]["T_query_ref"]) for k in got}
         Tp = {k: np.array(pnp[k]["T_query_ref"]) for k in got}
         to_pnp = np.array([pose_errors_np(T[k], Tp[k]) for k in got])  # [N, (t m, r deg)]
-        closer = int(sum(to_pnp[i, 1] < pnp[k]["r_err_deg"] for i, k in enumerate(got)))
         cell = "–"
         g = folder / "from-pnp" / run / "results.json"
         if g.exists():
@@ -110,15 +109,15 @@ def agreement(folder: Path, pnp: dict, keys: list) -> list[str]:
             cell = (f"{np.median(d[:, 1]):.3f} / {np.median(d[:, 0]) * 100:.2f} ({len(both)} pairs; from PnP it ends "
                     f"{np.median(dr):.3f} / {np.median(dt):.2f} from the truth)")
         rows.append(f"| {label} | {np.median(to_pnp[:, 1]):.3f} / {np.median(to_pnp[:, 0]) * 100:.2f} "
-                    f"| {closer} of {len(got)} | {cell} |")
+                    f"| {cell} |")
     if not rows:
         return []
     pr = np.median([pnp[k]["r_err_deg"] for k in keys])
     pt = np.median([pnp[k]["t_err_m"] for k in keys]) * 100
     return ["", f"Where the optimum lies (medians, deg / cm; PnP's pose is {pr:.3f} / {pt:.2f} from the truth):", "",
-            "| started at the truth, photometric only | final pose from PnP's pose | pairs nearer PnP's pose (R) than the truth is "
+            "| started at the truth, photometric only | final pose from PnP's pose "
             "| final pose from the truth start against the final pose from the PnP start |",
-            "|---|---|---|---|", *rows]
+            "|---|---|---|", *rows]
 
 
 def main() -> None:
