@@ -74,6 +74,7 @@ def table(folder: Path, per_pair: bool) -> str:
                      f"| {rlo:.2f}–{rhi:.2f} / {tlo:.2f}–{thi:.2f} | {int((r > pr_).sum())} of {len(got)} "
                      f"| {int((t > pt_).sum())} of {len(got)} | {notok} | {r0:.1e} / {t0:.1e} |")
         per[run] = dict(zip(got, zip(r, t)))
+    lines += paired(per, keys)
     lines += agreement(folder, pnp, keys)
     if per_pair:
         runs = list(per)
@@ -82,6 +83,18 @@ def table(folder: Path, per_pair: bool) -> str:
             cells = [f"{per[r][k][0]:.3f} / {per[r][k][1]:.2f}" if k in per[r] else "–" for r in runs]
             lines.append(f"| {k[0]} -> {k[1]} | {pr[i]:.3f} / {pt[i]:.2f} | " + " | ".join(cells) + " |")
     return "\n".join(lines)
+
+
+def paired(per: dict, keys: list) -> list[str]:
+    """Per-pair comparisons of the drifts: on how many pairs one run ends nearer the truth."""
+    out = []
+    for a, b in (("direct-g2000", "direct-p6"), ("direct-p6", "planar-noise"), ("direct-g2000", "planar-noise")):
+        if a in per and b in per:
+            ks = [k for k in keys if k in per[a] and k in per[b]]
+            nr = sum(per[a][k][0] < per[b][k][0] for k in ks)  # NaN (a failed run) compares False
+            nt = sum(per[a][k][1] < per[b][k][1] for k in ks)
+            out.append(f"- {a} ends nearer the truth than {b} on {nr} (R) / {nt} (t) of {len(ks)} pairs")
+    return [""] + out if out else []
 
 
 def agreement(folder: Path, pnp: dict, keys: list) -> list[str]:
@@ -106,7 +119,8 @@ def agreement(folder: Path, pnp: dict, keys: list) -> list[str]:
             d = np.array([pose_errors_np(T[k], np.array(other[k]["T_query_ref"])) for k in both])
             dr = np.array([other[k]["r_err_deg"] for k in both])
             dt = np.array([other[k]["t_err_m"] for k in both]) * 100
-            cell = (f"{np.median(d[:, 1]):.3f} / {np.median(d[:, 0]) * 100:.2f} ({len(both)} pairs; from PnP it ends "
+            same = int((d[:, 1] < 0.01).sum())
+            cell = (f"{np.median(d[:, 1]):.3f} / {np.median(d[:, 0]) * 100:.2f} (within 0.01° on {same} of {len(both)} pairs; from PnP it ends "
                     f"{np.median(dr):.3f} / {np.median(dt):.2f} from the truth)")
         rows.append(f"| {label} | {np.median(to_pnp[:, 1]):.3f} / {np.median(to_pnp[:, 0]) * 100:.2f} "
                     f"| {cell} |")
