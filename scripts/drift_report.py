@@ -22,6 +22,8 @@ RUNS = {
     "direct-g2000": "`direct`, 2000 gradient-selected px (default)",
     "direct-g500": "`direct`, `direct_pixels=500`",
     "direct-p6": "`direct`, `direct_patches=6` (the six keypoint patches' pixels)",
+    "direct-p12": "`direct`, `direct_patches=12` (`grid=16x12`)",
+    "direct-p48": "`direct`, `direct_patches=48` (`grid=16x12`)",
     "planar-noise": "`planar`, `preset=noise` (six 16x16 patches, LM)",
 }
 

@@ -20,6 +20,8 @@
 #     direct-g500   --method direct --option direct_pixels=500
 #     direct-p6     --method direct --option direct_patches=6       (the six keypoint patches' pixels)
 #     planar-noise  --method planar --option preset=noise            (LM to convergence)
+#     direct-p12, direct-p48  --option direct_patches=12|48 --option grid=16x12 (more patches;
+#                   not in the default RUNS: RUNS="direct-p12 direct-p48" PNP_RUNS=" " ... holo40)
 # each with --start gt --option reprojection=false; and, to see whether the photometric minimum
 # is one point whatever the start, the runs of $PNP_RUNS again from the PnP pose (the same
 # options without --start gt) under from-pnp/.  Every eval resumes.
@@ -40,6 +42,8 @@ run_opts() {  # run_opts NAME: the method and --option arguments of a drift run
     direct-g2000) echo "--method direct" ;;
     direct-g500) echo "--method direct --option direct_pixels=500" ;;
     direct-p6) echo "--method direct --option direct_patches=6" ;;
+    direct-p12) echo "--method direct --option direct_patches=12 --option grid=16x12" ;;
+    direct-p48) echo "--method direct --option direct_patches=48 --option grid=16x12" ;;
     planar-noise) echo "--method planar --option preset=noise" ;;
     *) echo "unknown drift run $1" >&2; return 1 ;;
   esac
