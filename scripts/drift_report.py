@@ -1,4 +1,4 @@
-"""Tables of docs/results.md §3.12 from the runs of scripts/results_drift.sh.
+"""Tables of docs/results.md §3.13 from the runs of scripts/results_drift.sh.
 
 For each sequence folder under --out (holo40, kitchen): PnP's own error and each drift
 run's error (started at the truth: the drift from it), medians over the pairs PnP solved,

@@ -1,5 +1,5 @@
 #!/usr/bin/env bash
-# Reproduces docs/results.md §3.12 (issue 20): the photometric term alone, started at the
+# Reproduces docs/results.md §3.13 (issue 20): the photometric term alone, started at the
 # ground truth (--start gt --option reprojection=false), dense (`direct`, gradient-selected
 # pixels) against the six keypoint patches (`direct_patches=6`, `planar` with the noise
 # preset), each method's final error being its drift from the truth, beside PnP's own error.

@@ -1,4 +1,4 @@
-"""scripts/drift_report.py (docs/results.md §3.12) on hand-built results files: medians over
+"""scripts/drift_report.py (docs/results.md §3.13) on hand-built results files: medians over
 the pairs PnP solved, the ratio to PnP's median, the per-pair counts, the bootstrap interval
 and the distance between the poses from two starts, each checked against numbers by hand."""
 
