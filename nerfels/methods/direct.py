@@ -434,6 +434,15 @@ class Level:
     ref_values: np.ndarray  # [M]
 
 
+MAX_LOG_GAIN = 50.0  # exp(50) ~ 5e21: far past any exposure, still finite in float64 squares
+
+
+def _gain(log_gain: float) -> float:
+    """``exp(alpha)``, the brightness gain; an LM trial's huge ``alpha`` gives a huge but
+    finite gain (its cost then rejects the trial) instead of an OverflowError."""
+    return math.exp(min(float(log_gain), MAX_LOG_GAIN))
+
+
 def photometric_terms(level: Level, points: np.ndarray,  # [M, 3]
                       T: np.ndarray,  # [4, 4]
                       ab: np.ndarray,  # [2] alpha, beta (zeros without affine brightness)
@@ -451,7 +460,7 @@ def photometric_terms(level: Level, points: np.ndarray,  # [M, 3]
     v = K[1, 1] * y / zs + K[1, 2]
     value, gu, gv, inside = bilinear(level.query, u, v)
     valid = front & inside
-    gain = math.exp(ab[0]) if affine else 1.0
+    gain = _gain(ab[0]) if affine else 1.0
     r = value - (gain * level.ref_values + (ab[1] if affine else 0.0))
     r = np.where(valid, r, 0.0)
     J = None
@@ -693,7 +702,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
         patches = None
         if emitter.wants("patches"):
             G, (h, w) = samples.n_groups, samples.layout
-            gain = math.exp(ab[0]) if cfg.affine_brightness else 1.0
+            gain = _gain(ab[0]) if cfg.affine_brightness else 1.0
             pred = gain * lv.ref_values + (ab[1] if cfg.affine_brightness else 0.0)
             uv_full = (ev.uv + 0.5) * 2**lv.index - 0.5
             rows, cols = samples.cells[:, 0], samples.cells[:, 1]
@@ -711,7 +720,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
             patch_losses=patch_losses, patch_counts=counts, patches=patches, damping=damping, accepted=accepted,
             level=count - 1 - lv.index,
             costs={"photometric": ev.photo_cost, "reprojection": ev.reproj_cost},
-            brightness=np.array([[math.exp(ab[0]) if cfg.affine_brightness else 1.0,
+            brightness=np.array([[_gain(ab[0]) if cfg.affine_brightness else 1.0,
                                   ab[1] if cfg.affine_brightness else 0.0]])))
 
     finest = Problem(levels[0], samples, cfg, reproj)
@@ -786,7 +795,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
         end = None
     res = DirectResult(
         T_query_ref=T, status=status, message=message,
-        brightness=np.array([math.exp(ab[0]), ab[1]]) if cfg.affine_brightness else np.array([1.0, 0.0]),
+        brightness=np.array([_gain(ab[0]), ab[1]]) if cfg.affine_brightness else np.array([1.0, 0.0]),
         iterations=k, loss_initial=_losses(start) if start is not None else {},
         loss_final=_losses(end) if end is not None else {}, sigma=float(sigma), levels=log, n_samples=M,
         seconds=time.perf_counter() - t0)

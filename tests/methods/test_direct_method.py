@@ -289,3 +289,15 @@ def test_compare_prepares_direct_beside_the_other_methods(room_pair):
     np.testing.assert_array_equal(results["planar"].T_query_ref_init, results["pnp"].T_query_ref)
     t_err, r_err = pose_errors_np(results["direct"].T_query_ref, T_gt)  # PnP is exact here: direct stays near it
     assert t_err < 1e-3 and r_err < 0.02
+
+
+def test_a_huge_log_gain_in_a_trial_is_finite_not_an_overflow(room_pair):
+    """An LM trial can propose a log-gain past exp's range (redkitchen frame-000280 ->
+    frame-000330 with six patches raised OverflowError): the residuals stay finite and huge."""
+    ref, query, T_gt = room_pair
+    cfg = DirectConfig(direct_pixels=200)
+    samples = pixel_samples(ref, cfg)
+    lv = build_levels(grey(ref.rgb), grey(query.rgb), ref.K, query.K, samples, 1)[0]
+    r, valid, J, _ = photometric_terms(lv, samples.points, T_gt, np.array([1000.0, 0.0]))
+    assert valid.any() and np.isfinite(r).all() and np.isfinite(J).all()
+    assert np.abs(r[valid & (lv.ref_values > 0.05)]).min() > 1e18  # a cost any accepted step beats
