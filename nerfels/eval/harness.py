@@ -191,6 +191,7 @@ class PairEvaluator:
             rec.update(t_err_init_m=jsonable(t0_err), r_err_init_deg=jsonable(r0_err))
         rec["T_query_ref"] = jsonable(np.asarray(result.T_query_ref)) if result.T_query_ref is not None else None
         rec["extras"] = jsonable(result.extras)
+        rec["confidence"] = jsonable(result.confidence)
         return rec
 
 
@@ -274,7 +275,8 @@ def lost_record(key: PairKey, reason: str) -> dict:
     memory, node lost): the keys of a failed :meth:`PairEvaluator.evaluate` record."""
     scene, ref, query = key
     rec = {"ref": ref, "query": query, "status": "failed", "t_err_m": None, "r_err_deg": None, "n_matches": 0,
-           "n_inliers": 0, "seconds": {}, "reason": reason, "T_query_ref": None, "extras": {}}
+           "n_inliers": 0, "seconds": {}, "reason": reason, "T_query_ref": None, "extras": {},
+           "confidence": None}
     return rec if scene is None else {"scene": scene, **rec}
 
 
@@ -651,7 +653,8 @@ def run_evaluation(
         ``t_err_m`` and ``r_err_deg`` (None
         when failed), ``n_matches``, ``n_inliers``, ``seconds`` (the method's stages plus
         ``load_frames`` and ``total``), ``reason``, ``T_query_ref`` (4x4 list or None),
-        ``extras``; also ``t_err_init_m`` / ``r_err_init_deg`` when the method reports
+        ``extras``, ``confidence`` (the PnP stage's confidence criteria,
+        ``PoseResult.confidence``, or None); also ``t_err_init_m`` / ``r_err_init_deg`` when the method reports
         an initial pose, ``traceback`` when it raised, and ``match_cache`` (``hit`` /
         ``miss``) when ``match_cache`` is given.
     """

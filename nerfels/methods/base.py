@@ -111,6 +111,10 @@ class PoseResult:
         seconds: wall time per stage (``{"features": .., "pnp": .., ...}``).
         T_query_ref_init: the initial (PnP) pose for methods that refine one.
         extras: JSON-serialisable method-specific numbers (loss terms, ...).
+        confidence: the PnP stage's confidence criteria
+            (``nerfels.pose.confidence.PoseConfidence.to_dict``: inliers, inlier ratio,
+            grid coverage, hull fraction, matches behind the camera, second-best margin),
+            also for a pose that failed the test; None where none was measured.
     """
 
     status: str
@@ -121,6 +125,7 @@ class PoseResult:
     seconds: dict[str, float] = field(default_factory=dict)
     T_query_ref_init: np.ndarray | None = None  # [4, 4]
     extras: dict[str, Any] = field(default_factory=dict)
+    confidence: dict[str, Any] | None = None
 
     def __post_init__(self) -> None:
         if self.status not in ("ok", "failed"):

@@ -9,10 +9,16 @@ method.  Per pair:
    gives ``T_query_ref`` (``nerfels.pose.pnp``).
 
 Options (``context.options``, values may be strings as typed on a command line):
-every field of ``PnPConfig`` except ``seed`` by its name (``ransac_px=8``,
+every field of ``PnPConfig`` except ``seed`` and ``accept`` by its name (``ransac_px=8``,
 ``solver=opencv``, ``refine=false``, ...), every field of ``LiftConfig`` with a
 ``lift_`` prefix (``lift_interpolation=nearest``, ``lift_max_relative_range=0.1``),
-and ``features_<name>=value``, forwarded to the feature preset as ``name=value``.
+every field of the confidence test's ``ConfidenceConfig`` with an ``accept_`` prefix
+(``accept_min_inliers=20``, ``accept_enabled=false``), and ``features_<name>=value``,
+forwarded to the feature preset as ``name=value``.
+
+A pose that fails the confidence test (``nerfels.pose.confidence``) is a failed pair
+whose reason says which criterion failed; its criteria values are the result's
+``confidence`` either way (``PoseResult.confidence``, ``results.json``).
 
 Randomness: one seed per pair, ``zlib.crc32(f"{context.seed}:{ref.name}:{query.name}")``,
 drives both the feature preset's rng (the ``gt`` preset's keypoint noise) and RANSAC,
@@ -35,10 +41,12 @@ from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, PairMatches
 from nerfels.methods import register
 from nerfels.methods.base import START_POSES, MethodContext, PoseResult
+from nerfels.pose.confidence import ConfidenceConfig
 from nerfels.pose.lift import LiftConfig, LiftedPoints, lift_keypoints
 from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
 
 _LIFT_PREFIX = "lift_"
+_ACCEPT_PREFIX = "accept_"
 _FEATURES_PREFIX = "features_"
 _UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
 
@@ -111,26 +119,33 @@ def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> A
 
 
 def _option_fields() -> tuple[dict[str, Any], dict[str, Any]]:
-    """({PnPConfig field: default} but the seed, {LiftConfig field: default})."""
-    return ({f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name != "seed"},
+    """({PnPConfig field: default} but the seed and the nested ``accept``, {LiftConfig field: default})."""
+    return ({f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name not in ("seed", "accept")},
             {f.name: f.default for f in dataclasses.fields(LiftConfig)})
 
 
+def _accept_fields() -> dict[str, Any]:
+    """{ConfidenceConfig field: default} (the ``accept_*`` options)."""
+    return {f.name: f.default for f in dataclasses.fields(ConfidenceConfig)}
+
+
 def _option_kind(key: str) -> str | None:
-    """``"pnp"``, ``"lift"`` or ``"features"``: where the ``pnp`` option ``key`` goes; None
-    when the ``pnp`` method does not take it."""
+    """``"pnp"``, ``"lift"``, ``"accept"`` or ``"features"``: where the ``pnp`` option ``key``
+    goes; None when the ``pnp`` method does not take it."""
     pnp_fields, lift_fields = _option_fields()
     if key in pnp_fields:
         return "pnp"
     if key.startswith(_LIFT_PREFIX) and key[len(_LIFT_PREFIX):] in lift_fields:
         return "lift"
+    if key.startswith(_ACCEPT_PREFIX) and key[len(_ACCEPT_PREFIX):] in _accept_fields():
+        return "accept"
     if key.startswith(_FEATURES_PREFIX) and len(key) > len(_FEATURES_PREFIX):
         return "features"
     return None
 
 
 def pnp_options(options: dict[str, Any]) -> dict[str, Any]:
-    """The entries of ``options`` the ``pnp`` method takes (PnP, ``lift_*``,
+    """The entries of ``options`` the ``pnp`` method takes (PnP, ``lift_*``, ``accept_*``,
     ``features_*``): what of a refining method's options reaches its PnP stage, so a
     ``pnp`` run built with them solves PnP as that method's stage does."""
     return {k: v for k, v in options.items() if _option_kind(k) is not None}
@@ -141,6 +156,7 @@ def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict
     pnp_fields, lift_fields = _option_fields()
     pnp_kw: dict[str, Any] = {}
     lift_kw: dict[str, Any] = {}
+    accept_kw: dict[str, Any] = {}
     feat_kw: dict[str, Any] = {}
     for key, value in options.items():
         kind = _option_kind(key)
@@ -149,12 +165,16 @@ def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict
         elif kind == "lift":
             field = key[len(_LIFT_PREFIX):]
             lift_kw[field] = coerce_option(key, value, lift_fields[field])
+        elif kind == "accept":
+            field = key[len(_ACCEPT_PREFIX):]
+            accept_kw[field] = coerce_option(key, value, _accept_fields()[field])
         elif kind == "features":
             feat_kw[key[len(_FEATURES_PREFIX):]] = value
         else:
-            valid = sorted(pnp_fields) + sorted(_LIFT_PREFIX + k for k in lift_fields) + [_FEATURES_PREFIX + "<name>"]
+            valid = (sorted(pnp_fields) + sorted(_LIFT_PREFIX + k for k in lift_fields)
+                     + sorted(_ACCEPT_PREFIX + k for k in _accept_fields()) + [_FEATURES_PREFIX + "<name>"])
             raise ConfigError(f"{_UNKNOWN_OPTION} {key!r}; valid options: {', '.join(valid)}")
-    return PnPConfig(**pnp_kw), LiftConfig(**lift_kw), feat_kw
+    return PnPConfig(**pnp_kw, accept=ConfidenceConfig(**accept_kw)), LiftConfig(**lift_kw), feat_kw
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -191,10 +211,12 @@ class PnPStages:
 
     def result_fields(self) -> dict[str, Any]:
         """The ``PoseResult`` fields every method built on PnP reports: ``n_matches``,
-        ``n_inliers`` and fresh copies of ``seconds`` and ``extras`` (a refining method
-        adds its own stages and facts to those copies)."""
+        ``n_inliers``, PnP's ``confidence`` (its criteria values, None when PnP found no
+        pose) and fresh copies of ``seconds`` and ``extras`` (a refining method adds its
+        own stages and facts to those copies)."""
+        conf = self.pnp.confidence
         return dict(n_matches=len(self.matches), n_inliers=self.pnp.n_inliers, seconds=dict(self.seconds),
-                    extras=dict(self.extras))
+                    extras=dict(self.extras), confidence=None if conf is None else conf.to_dict())
 
 
 class PnPMethod:

@@ -34,6 +34,7 @@ Default threshold: 4 px at 640x480, chosen by measurement (see ``PnPConfig.ransa
 
 from __future__ import annotations
 
+import dataclasses
 import time
 from dataclasses import dataclass
 
@@ -42,6 +43,7 @@ import numpy as np
 from nerfels._config import check_floats
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid
+from nerfels.pose.confidence import ConfidenceConfig, PoseConfidence, measure_confidence
 
 try:  # poselib is a declared dependency; the OpenCV path exists for installs without it.
     import poselib
@@ -81,6 +83,8 @@ class PnPConfig:
         min_relative_spread_3d: the 3D points' standard deviation along their
             second principal axis, divided by their median distance from the reference
             camera, must exceed this (all nearly collinear or coincident: degenerate).
+        accept: the confidence test after RANSAC (``nerfels.pose.confidence``): a pose
+            that fails it is a failed pair with the reason in words.
     """
 
     solver: str = "poselib"
@@ -95,6 +99,7 @@ class PnPConfig:
     min_inliers: int = 6
     min_spread_px: float = 2.0
     min_relative_spread_3d: float = 1e-3
+    accept: ConfidenceConfig = ConfidenceConfig()
 
     def __post_init__(self) -> None:
         check_floats(self)  # NaN and infinity first: `inf > 0` passes the checks below
@@ -121,6 +126,8 @@ class PnPConfig:
             raise ConfigError(f"PnPConfig.seed must be in [0, 2**32), got {self.seed!r}")
         if self.min_spread_px < 0 or self.min_relative_spread_3d < 0:
             raise ConfigError("PnPConfig.min_spread_px and min_relative_spread_3d must be >= 0")
+        if not isinstance(self.accept, ConfidenceConfig):
+            raise ConfigError(f"PnPConfig.accept must be a ConfidenceConfig, got {type(self.accept).__name__}")
 
     @property
     def effective_solver(self) -> str:
@@ -149,6 +156,8 @@ class PnPResult:
         refine_loss: that refinement's robust loss on the pixel distance (``"cauchy"``
             for poselib's bundle adjustment, ``"none"`` for OpenCV's LM; ``""`` if none).
         refine_scale_px: its scale in query pixels (poselib: half of ``ransac_px``).
+        confidence: the criteria values of the final pose (``PoseConfidence``), also when
+            it failed the confidence test; None when no pose was found.
     """
 
     status: str
@@ -163,6 +172,7 @@ class PnPResult:
     refine_inliers: np.ndarray | None = None  # [M] bool
     refine_loss: str = ""
     refine_scale_px: float = 0.0
+    confidence: PoseConfidence | None = None
 
     @property
     def ok(self) -> bool:
@@ -330,6 +340,11 @@ def estimate_pnp(
     reason = _degeneracy(xy[inl], X[inl], config)
     if reason:
         return failed(f"inlier set is {reason}", iterations)
+    second = _second_hypothesis(xy, X, K, width, height, inl, config) if config.accept.second_iterations else None
+    confidence = measure_confidence(T, X, xy, inl, width, height, config.accept, second)
+    reason = config.accept.check(confidence)
+    if reason:
+        return dataclasses.replace(failed(reason, iterations), confidence=confidence)
     inliers[idx[inl]] = True
     refine_inliers, loss, scale = None, "", 0.0
     if config.refine and config.refine_iterations > 0 and refined:  # (a stand-in solver may not say)
@@ -340,4 +355,30 @@ def estimate_pnp(
         else:
             loss, scale = "none", 1.0
     return PnPResult("ok", T, inliers, M, n_inl, "", time.perf_counter() - t0, solver, iterations,
-                     refine_inliers, loss, scale)
+                     refine_inliers, loss, scale, confidence)
+
+
+def _second_hypothesis(xy: np.ndarray, X: np.ndarray, K: np.ndarray, width: int, height: int,
+                       inl: np.ndarray, config: PnPConfig) -> int:
+    """Inliers of the best pose RANSAC finds among the matches that are not ``inl`` (the
+    first pose's inliers), counted among those matches: the support of a second,
+    independent hypothesis (``ConfidenceConfig.second_iterations`` iterations, no
+    refinement, the same solver and threshold).  0 when fewer than 4 matches remain or
+    the solver finds nothing."""
+    rest = ~inl
+    if rest.sum() < 4:
+        return 0
+    cfg = dataclasses.replace(config, max_iterations=config.accept.second_iterations,
+                              min_iterations=min(config.min_iterations, config.accept.second_iterations),
+                              refine=False)
+    Xr, xyr = X[rest], xy[rest]
+    try:
+        if config.effective_solver == "poselib":
+            T2 = _solve_poselib(xyr, Xr, K, width, height, cfg)[0]
+        else:
+            T2 = _solve_opencv(xyr, Xr, K, cfg)[0]
+    except Exception:  # no model on the leftovers: nothing competes with the first pose
+        return 0
+    if not np.isfinite(T2).all():
+        return 0
+    return int((reprojection_errors(T2, Xr, xyr, K) <= config.ransac_px).sum())

@@ -1,0 +1,216 @@
+"""Is a RANSAC pose worth trusting?  The confidence test run after PnP + RANSAC.
+
+RANSAC always returns its best hypothesis; on a pair with few true matches that can be a
+pose 180 degrees off supported by a handful of chance inliers.  ``measure_confidence``
+describes the final pose's support by numbers, and ``ConfidenceConfig.check`` turns them
+into a verdict with the reason in words:
+
+- ``n_inliers`` and ``inlier_ratio``: inliers of the final pose, and their share of the
+  usable 2D-3D matches (finite, lifted with depth) RANSAC saw;
+- ``coverage``: the share of the cells of a ``grid_cols x grid_rows`` grid over the query
+  image that hold at least one inlier, and ``hull_fraction``: the area of the inliers'
+  convex hull over the image's (both 1 for inliers spread over the whole image);
+- ``behind_fraction``: the share of *all* usable matches whose 3D point lies behind the
+  query camera at the final pose.  Every inlier is in front of both cameras by
+  construction (reference points are lifted from positive depth, and a point behind the
+  query camera has an infinite reprojection error, ``pnp.reprojection_errors``), so
+  cheirality is checked on the matches: a pose turned around puts the scene behind it;
+- ``second_inliers`` and ``margin``: the inliers of the best pose RANSAC finds on the
+  matches that are *not* inliers of the first (a second, independent hypothesis), and
+  ``n_inliers / max(second_inliers, 1)``.  A true pose stands far above what chance
+  consensus among outliers reaches; a chance pose does not.
+
+The default thresholds were measured on real pairs (docs/results.md, "A pose is ok only
+when it deserves it"), not guessed; each field's docstring gives its measurement.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from nerfels._config import check_fields
+
+
+@dataclass(frozen=True)
+class ConfidenceConfig:
+    """Thresholds of the confidence test (``PnPConfig.accept``; ``--option accept_<field>=V``).
+
+    A pose passes when every criterion holds; ``enabled=False`` reports the numbers and
+    accepts every pose RANSAC returns (the behaviour before the test existed).
+
+    Attributes:
+        enabled: apply the thresholds (the numbers are measured either way).
+        min_inliers: fewer inliers fail.  COLMAP's ``abs_pose_min_num_inliers`` is 30
+            (at a 12 px threshold, for registering an image into a model).
+        min_inlier_ratio: a lower ``n_inliers / usable matches`` fails.  COLMAP's
+            ``abs_pose_min_inlier_ratio`` is 0.25.
+        grid_cols, grid_rows: the grid of ``coverage`` (the selection's 8 x 6 grid).
+        min_coverage: a smaller share of occupied grid cells fails.
+        min_hull_fraction: a smaller convex-hull area over the image area fails.
+        max_behind_fraction: a larger share of usable matches behind the query camera fails.
+        min_margin: a smaller ``n_inliers / max(second_inliers, 1)`` fails.
+        second_iterations: RANSAC iterations of the second hypothesis (0: not run, and
+            the margin criterion is skipped).
+    """
+
+    enabled: bool = True
+    min_inliers: int = 12
+    min_inlier_ratio: float = 0.0
+    grid_cols: int = 8
+    grid_rows: int = 6
+    min_coverage: float = 0.0
+    min_hull_fraction: float = 0.0
+    max_behind_fraction: float = 1.0
+    min_margin: float = 0.0
+    second_iterations: int = 1000
+
+    def __post_init__(self) -> None:
+        check_fields(self, [
+            ("min_inliers", isinstance(self.min_inliers, int) and self.min_inliers >= 0, "an integer >= 0"),
+            ("min_inlier_ratio", 0 <= self.min_inlier_ratio <= 1, "in [0, 1]"),
+            ("grid_cols", isinstance(self.grid_cols, int) and 1 <= self.grid_cols <= 1000, "an integer in [1, 1000]"),
+            ("grid_rows", isinstance(self.grid_rows, int) and 1 <= self.grid_rows <= 1000, "an integer in [1, 1000]"),
+            ("min_coverage", 0 <= self.min_coverage <= 1, "in [0, 1]"),
+            ("min_hull_fraction", 0 <= self.min_hull_fraction <= 1, "in [0, 1]"),
+            ("max_behind_fraction", 0 <= self.max_behind_fraction <= 1, "in [0, 1]"),
+            ("min_margin", self.min_margin >= 0, ">= 0"),
+            ("second_iterations", isinstance(self.second_iterations, int) and 0 <= self.second_iterations <= 10**6,
+             "an integer in [0, 1000000]"),
+        ])
+
+    def check(self, c: "PoseConfidence") -> str:
+        """``""`` when ``c`` passes every threshold (or the test is off), else the reason:
+        ``"low confidence: 8 of 24 inliers (33%), ...; needs ..."`` naming what failed."""
+        if not self.enabled:
+            return ""
+        needs = []
+        if c.n_inliers < self.min_inliers:
+            needs.append(f"at least {self.min_inliers} inliers (accept_min_inliers)")
+        if c.inlier_ratio < self.min_inlier_ratio:
+            needs.append(f"an inlier ratio of at least {self.min_inlier_ratio:.0%} (accept_min_inlier_ratio)")
+        if c.coverage < self.min_coverage:
+            needs.append(f"inliers in at least {self.min_coverage:.0%} of the {self.grid_cols}x{self.grid_rows} "
+                         f"grid cells (accept_min_coverage)")
+        if c.hull_fraction < self.min_hull_fraction:
+            needs.append(f"an inlier hull of at least {self.min_hull_fraction:.0%} of the image "
+                         f"(accept_min_hull_fraction)")
+        if c.behind_fraction > self.max_behind_fraction:
+            needs.append(f"at most {self.max_behind_fraction:.0%} of the matches behind the camera "
+                         f"(accept_max_behind_fraction)")
+        if c.second_inliers is not None and c.margin < self.min_margin:
+            needs.append(f"{self.min_margin:g}x the inliers of the second-best pose (accept_min_margin)")
+        if not needs:
+            return ""
+        return f"low confidence: {c.describe()}; needs {', '.join(needs)}"
+
+
+@dataclass(frozen=True)
+class PoseConfidence:
+    """The criteria values of one pose (see the module docstring).
+
+    ``second_inliers`` is None when no second hypothesis was run (``margin`` is then inf).
+    """
+
+    n_inliers: int
+    n_usable: int
+    inlier_ratio: float
+    coverage: float
+    hull_fraction: float
+    behind_fraction: float
+    second_inliers: int | None
+    margin: float
+
+    def describe(self) -> str:
+        """``"8 of 24 inliers (33%), spread over 4% of the image (3% of the grid cells), 0% of
+        the matches behind the camera, 1.1x the second-best pose's 7"``."""
+        text = (f"{self.n_inliers} of {self.n_usable} inliers ({self.inlier_ratio:.0%}), spread over "
+                f"{self.hull_fraction:.0%} of the image ({self.coverage:.0%} of the grid cells), "
+                f"{self.behind_fraction:.0%} of the matches behind the camera")
+        if self.second_inliers is not None:
+            text += f", {self.margin:.1f}x the second-best pose's {self.second_inliers}"
+        return text
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"n_inliers": self.n_inliers, "n_usable": self.n_usable, "inlier_ratio": self.inlier_ratio,
+                "coverage": self.coverage, "hull_fraction": self.hull_fraction,
+                "behind_fraction": self.behind_fraction, "second_inliers": self.second_inliers,
+                "margin": self.margin}
+
+
+def convex_hull_area(xy: np.ndarray) -> float:  # xy [N, 2]
+    """Area of the convex hull of ``xy`` (0 for fewer than 3 points or collinear ones):
+    Andrew's monotone chain, then the shoelace formula."""
+    pts = np.unique(np.asarray(xy, np.float64), axis=0)
+    if len(pts) < 3:
+        return 0.0
+    pts = pts[np.lexsort((pts[:, 1], pts[:, 0]))]
+
+    def half(points: np.ndarray) -> list:
+        chain: list = []
+        for p in points:
+            while len(chain) >= 2:
+                (ax, ay), (bx, by) = chain[-2], chain[-1]
+                if (bx - ax) * (p[1] - ay) - (by - ay) * (p[0] - ax) > 0:
+                    break
+                chain.pop()
+            chain.append(p)
+        return chain
+
+    hull = np.array(half(pts)[:-1] + half(pts[::-1])[:-1])
+    if len(hull) < 3:
+        return 0.0
+    x, y = hull[:, 0], hull[:, 1]
+    return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
+
+
+def grid_coverage(xy: np.ndarray, width: int, height: int, cols: int, rows: int) -> float:  # xy [N, 2]
+    """Share of the ``cols x rows`` cells over the image ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``
+    (docs/conventions.md) holding at least one of ``xy``; points outside count nowhere."""
+    xy = np.asarray(xy, np.float64)
+    u = np.floor((xy[:, 0] + 0.5) * cols / width).astype(np.int64)
+    v = np.floor((xy[:, 1] + 0.5) * rows / height).astype(np.int64)
+    inside = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
+    return float(len(np.unique(v[inside] * cols + u[inside])) / (cols * rows))
+
+
+def behind_fraction(T_query_ref: np.ndarray, points_ref: np.ndarray) -> float:  # [4, 4], [M, 3]
+    """Share of ``points_ref`` whose depth in the query camera is not positive."""
+    if len(points_ref) == 0:
+        return 0.0
+    z = points_ref @ T_query_ref[2, :3] + T_query_ref[2, 3]
+    return float(np.mean(z <= 1e-9))
+
+
+def measure_confidence(
+    T_query_ref: np.ndarray,  # [4, 4]
+    points_ref: np.ndarray,  # [M, 3] the usable matches RANSAC saw
+    xy_query: np.ndarray,  # [M, 2]
+    inliers: np.ndarray,  # [M] bool
+    width: int,
+    height: int,
+    config: ConfidenceConfig = ConfidenceConfig(),
+    second_inliers: int | None = None,
+) -> PoseConfidence:
+    """The criteria values of the pose ``T_query_ref`` with ``inliers`` among the usable
+    matches (``second_inliers``: the second hypothesis's inlier count, if one was run)."""
+    inliers = np.asarray(inliers, bool)
+    n_inl, n = int(inliers.sum()), len(inliers)
+    xy_in = np.asarray(xy_query, np.float64)[inliers]
+    margin = float("inf") if second_inliers is None else n_inl / max(int(second_inliers), 1)
+    return PoseConfidence(
+        n_inliers=n_inl,
+        n_usable=n,
+        inlier_ratio=n_inl / n if n else 0.0,
+        coverage=grid_coverage(xy_in, width, height, config.grid_cols, config.grid_rows),
+        hull_fraction=convex_hull_area(xy_in) / float(width * height),
+        behind_fraction=behind_fraction(np.asarray(T_query_ref, np.float64), np.asarray(points_ref, np.float64)),
+        second_inliers=None if second_inliers is None else int(second_inliers),
+        margin=margin,
+    )
+
+
+__all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "convex_hull_area", "grid_coverage",
+           "behind_fraction"]
