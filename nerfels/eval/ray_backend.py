@@ -20,10 +20,32 @@ lost.  ``ray`` is imported only here, when a run asks for it, so ``import nerfel
 never touches it.
 
 Safe by default: a local instance starts no dashboard unless asked, usage statistics
-are off (``RAY_USAGE_STATS_ENABLED=0`` unless set), and Ray 2.61's token authentication
-(on by default: ``~/.ray/auth_token``) guards its ports.  Ray 2.61 binds its gRPC
-servers (GCS, raylet, workers) to all interfaces whatever the node IP, which nerfels
-cannot change; a warning is printed when a local instance runs without authentication.
+are off (``RAY_USAGE_STATS_ENABLED=0`` unless set), Ray 2.61's token authentication
+(on by default: ``~/.ray/auth_token``) guards its ports, and the local instance is
+bound to the loopback interface.  Ray's gRPC servers (GCS, raylet, object manager,
+every worker's core worker) listen on 127.0.0.1 only when the node's IP address is
+127.0.0.1 (``listen_to_localhost_only`` in Ray's C++), but ``ray.init`` replaces a
+loopback ``_node_ip_address`` by the machine's routable address unless Ray's
+single-machine mode is on (``ray_constants.ENABLE_RAY_CLUSTER`` false, what Ray does on
+macOS and Windows).  ``ray_session`` turns that mode on for the duration of starting a
+local instance and passes ``_node_ip_address="127.0.0.1"`` and
+``dashboard_host="127.0.0.1"``; then the GCS, raylet, workers, runtime-env agent and
+dashboard all listen on loopback (``tests/eval/test_ray_backend.py`` lists every
+listening socket of the run's processes).  What cannot be bound: a cluster
+(``--ray auto``, ``HOST:PORT``) is as its head was started (``ray start
+--node-ip-address``), and a driver joining one must be reachable from its nodes; and
+an older Ray without that mode (a warning says so).  Token authentication stays on
+either way (a warning is printed when a local instance runs without it).
+
+Teardown: while a session is open, SIGINT, SIGTERM and SIGHUP are recorded instead of
+interrupting whatever Ray call the main thread is in, and delivered to the command's
+own handlers between Ray calls (``tasks_as_completed`` waits in slices of
+``SIGNAL_POLL_S``); pending tasks are cancelled (and their cancellation awaited) only
+on an instance this session does not stop itself -- a local instance's
+``ray.shutdown()`` ends its workers -- so no cancellation is in flight when Ray tears
+down.  Before this, a SIGTERM mid-run (``ray.cancel(force=True)`` of every pending task
+followed at once by ``ray.shutdown()``) occasionally ended the driver with a C++ stack
+trace from ``_raylet.so`` and exit 1 instead of 143.
 """
 
 from __future__ import annotations
@@ -34,6 +56,7 @@ import os
 import signal
 import sys
 import tempfile
+import threading
 import uuid
 from dataclasses import dataclass
 from pathlib import Path
@@ -91,42 +114,139 @@ def _import_ray():
     return ray
 
 
+LOOPBACK = "127.0.0.1"
+# How long tasks_as_completed waits for a task before it delivers a deferred signal.
+SIGNAL_POLL_S = 0.25
+# How long an interrupted run waits for its cancelled tasks to settle (a shared instance).
+CANCEL_SETTLE_S = 10.0
+_DEFERRABLE = tuple(s for s in (signal.SIGINT, getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None))
+                    if s is not None)
+
+
+class _DeferredSignals:
+    """While active (main thread only), the deferrable signals whose handler is a Python
+    callable are recorded instead of handled; :meth:`deliver` runs each recorded signal's
+    own handler (which raises ``KeyboardInterrupt`` / ``Terminated`` for the command to
+    save and stop) at a point the caller chooses: between Ray calls, never inside one.
+    Leaving restores the handlers and delivers what is still recorded."""
+
+    def __init__(self) -> None:
+        self.previous: dict[int, Any] = {}
+        self.pending: list[int] = []
+        self.active = False
+
+    def __enter__(self) -> "_DeferredSignals":
+        if threading.current_thread() is threading.main_thread():
+            for signum in _DEFERRABLE:
+                handler = signal.getsignal(signum)
+                if callable(handler):
+                    self.previous[signum] = handler
+                    signal.signal(signum, self._record)
+        self.active = True
+        return self
+
+    def _record(self, signum: int, frame) -> None:
+        self.pending.append(signum)
+
+    def deliver(self) -> None:
+        while self.pending:
+            signum = self.pending.pop(0)
+            self.previous[signum](signum, None)
+
+    def __exit__(self, exc_type, exc, tb) -> None:
+        self.active = False
+        for signum, handler in self.previous.items():
+            signal.signal(signum, handler)
+        if exc_type is None:
+            self.deliver()
+        else:  # already unwinding: the handlers still see (and record) the signals
+            with contextlib.suppress(KeyboardInterrupt):
+                self.deliver()
+
+
+# The deferral of the session open in this process (None outside ray_session).
+_SESSION: dict[str, Any] = {"signals": None, "owns_instance": False}
+
+
+def deliver_deferred_signals() -> None:
+    """Run the handlers of the signals recorded since the last call (a no-op outside a
+    ``ray_session``): the one place an interrupt leaves a Ray session's loop."""
+    if _SESSION["signals"] is not None:
+        _SESSION["signals"].deliver()
+
+
+def _init_local(ray, kwargs: dict[str, Any]) -> None:
+    """``ray.init`` of a local instance bound to the loopback interface (module docstring)."""
+    try:
+        from ray._private import ray_constants
+        cluster_mode = ray_constants.ENABLE_RAY_CLUSTER
+    except (ImportError, AttributeError):  # pragma: no cover - another Ray layout
+        ray.init(**kwargs)
+        print("nerfels: warning: this Ray version cannot be bound to the loopback interface; the local "
+              "instance listens on every interface (token authentication still applies)", file=sys.stderr)
+        return
+    ray_constants.ENABLE_RAY_CLUSTER = False  # keeps _node_ip_address=127.0.0.1 as given
+    try:
+        ray.init(**kwargs, _node_ip_address=LOOPBACK, dashboard_host=LOOPBACK)
+    finally:
+        ray_constants.ENABLE_RAY_CLUSTER = cluster_mode
+
+
 @contextlib.contextmanager
 def ray_session(options: RayOptions) -> Iterator[Any]:
     """Connect to Ray for the duration of the block; yields the ``ray`` module.
 
     Reuses the connection this process already has (a test's, a notebook's) and leaves
-    it open; otherwise starts a local instance (``address`` None) or connects to the
-    cluster at ``address``, and disconnects at the end (a local instance stops then).
-    ``ray.init`` replaces the process's SIGTERM handler; the caller's handlers are put
-    back, so the command's own Ctrl-C / SIGTERM handling (save, then stop) still holds.
+    it open; otherwise starts a local instance (``address`` None) on the loopback
+    interface, or connects to the cluster at ``address``, and disconnects at the end (a
+    local instance stops then).  ``ray.init`` replaces the process's SIGTERM handler;
+    the caller's handlers are put back, so the command's own Ctrl-C / SIGTERM handling
+    (save, then stop) still holds.  Once connected, until disconnected, those signals
+    are deferred (``_DeferredSignals``): ``tasks_as_completed`` delivers them between
+    Ray calls, and the rest arrive after ``ray.shutdown()``.
     """
     ray = _import_ray()
     if ray.is_initialized():
-        yield ray
+        with _session_signals(owns_instance=False):
+            yield ray
         return
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")  # no usage report sent anywhere
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     kwargs: dict[str, Any] = {"log_to_driver": False, "configure_logging": False}
-    if options.address is None:
-        kwargs.update(address="local", num_cpus=options.local_cpus, include_dashboard=options.dashboard)
-    else:
-        kwargs.update(address=options.address)
     try:
-        ray.init(**kwargs)
+        if options.address is None:
+            _init_local(ray, dict(kwargs, address="local", num_cpus=options.local_cpus,
+                                  include_dashboard=options.dashboard))
+        else:
+            ray.init(**kwargs, address=options.address)
     except ConnectionError as exc:
         raise NerfelsError(f"--ray {options.address}: cannot connect to a Ray cluster there ({exc})") from None
     finally:
         for signum, handler in handlers.items():
             if handler is not None and signal.getsignal(signum) is not handler:
                 signal.signal(signum, handler)
-    try:
-        if options.address is None and not _token_auth_on():
-            print("nerfels: warning: the local Ray instance runs without token authentication "
-                  "(RAY_AUTH_MODE); Ray binds its ports on every interface", file=sys.stderr)
-        yield ray
-    finally:
-        ray.shutdown()
+    with _session_signals(owns_instance=options.address is None):
+        try:
+            if options.address is None and not _token_auth_on():
+                print("nerfels: warning: the local Ray instance runs without token authentication "
+                      "(RAY_AUTH_MODE)", file=sys.stderr)
+            yield ray
+        finally:
+            ray.shutdown()
+
+
+@contextlib.contextmanager
+def _session_signals(owns_instance: bool) -> Iterator[None]:
+    """Signals deferred for the block (the outermost session's deferral only)."""
+    if _SESSION["signals"] is not None:  # nested (a run inside a bench's session): the outer one defers
+        yield
+        return
+    with _DeferredSignals() as deferred:
+        _SESSION.update(signals=deferred, owns_instance=owns_instance)
+        try:
+            yield
+        finally:
+            _SESSION.update(signals=None, owns_instance=False)
 
 
 def _token_auth_on() -> bool:
@@ -231,17 +351,27 @@ def run_ray(keys: list[PairKey], spec: EvalSpec, options: RayOptions, on_record:
 @contextlib.contextmanager
 def tasks_as_completed(ray, pending: dict) -> Iterator[Iterator[tuple[Any, Any]]]:
     """Iterate ``(pending[ref], ref)`` as each Ray task finishes (popping it from
-    ``pending``); on any exception in the block, the tasks still pending are cancelled
-    before it propagates (the caller has kept every finished result by then)."""
+    ``pending``), delivering the session's deferred signals between waits of at most
+    ``SIGNAL_POLL_S``.  On any exception in the block (an interrupt included) the tasks
+    still pending are stopped before it propagates (the caller has kept every finished
+    result by then): on a local instance this session started, by its own
+    ``ray.shutdown()``, which ends every worker; elsewhere (a shared instance, a cluster)
+    by ``ray.cancel(force=True)``, and the cancellations are awaited (at most
+    ``CANCEL_SETTLE_S``) so that none is in flight when the connection closes."""
     def finished() -> Iterator[tuple[Any, Any]]:
         while pending:
-            done, _ = ray.wait(list(pending), num_returns=1)
+            deliver_deferred_signals()
+            done, _ = ray.wait(list(pending), num_returns=1, timeout=SIGNAL_POLL_S)
             for ref in done:
                 yield pending.pop(ref), ref
+        deliver_deferred_signals()
 
     try:
         yield finished()
     except BaseException:
-        for ref in pending:
-            ray.cancel(ref, force=True)
+        if pending and not _SESSION["owns_instance"]:
+            refs = list(pending)
+            for ref in refs:
+                ray.cancel(ref, force=True)
+            ray.wait(refs, num_returns=len(refs), timeout=CANCEL_SETTLE_S)
         raise

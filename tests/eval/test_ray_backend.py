@@ -15,7 +15,6 @@ import signal
 import subprocess
 import sys
 import time
-import warnings
 from pathlib import Path
 
 import numpy as np
@@ -195,15 +194,7 @@ def test_sigterm_mid_run_keeps_finished_pairs_and_the_run_resumes(ray_instance, 
     module's instance) runs only the others."""
     root, pairs, keys = collection
     out, log = tmp_path / "run", tmp_path / "calls.txt"
-    code, err = _eval_ray_then_sigterm(root, pairs, out, log)
-    if code != 128 + signal.SIGTERM and "_raylet.so" in err:
-        # Ray 2.61's core worker sometimes dies in its own C++ teardown (a stack trace
-        # from _raylet.so, exit 1) when the driver shuts down right after a SIGTERM: seen
-        # once in five full runs of the suite, never alone.  A fresh run gets one retry;
-        # a second crash, or any failure of our own, fails the test.
-        warnings.warn(f"Ray crashed in its teardown after SIGTERM (exit {code}); retrying once")
-        out, log = tmp_path / "run-retry", tmp_path / "calls-retry.txt"
-        code, err = _eval_ray_then_sigterm(root, pairs, out, log)
+    code, err = _eval_ray_then_sigterm(root, pairs, out, log)  # no retry: the teardown race is fixed
     results = out / "results.json"
     assert code == 128 + signal.SIGTERM, err[:3000]
     assert "nerfels eval: interrupted by SIGTERM" in err
@@ -219,6 +210,78 @@ def test_sigterm_mid_run_keeps_finished_pairs_and_the_run_resumes(ray_instance, 
     assert [p for p in full["pairs"] if (p["scene"], p["ref"], p["query"]) in set(done)] == partial["pairs"]
     # Every pair ran; only those in flight (or not yet collected) at the signal ran twice.
     assert len(keys) <= len(log.read_text().splitlines()) < len(keys) + 2 * 2 + 2
+
+
+def _tree_listening(proc) -> tuple[set, dict]:
+    """(the listening (ip, port, pid) of ``proc`` and its descendants, {pid: create time})."""
+    import psutil
+
+    procs = [proc]
+    try:
+        procs += proc.children(recursive=True)
+    except psutil.Error:
+        pass
+    sockets, alive = set(), {}
+    for p in procs:
+        try:
+            alive[p.pid] = p.create_time()
+            sockets |= {(c.laddr.ip, c.laddr.port, p.pid) for c in p.net_connections(kind="inet")
+                        if c.status == psutil.CONN_LISTEN}
+        except psutil.Error:  # ended meanwhile
+            pass
+    return sockets, alive
+
+
+@pytest.mark.timeout(300)
+def test_an_eval_ray_run_listens_on_loopback_only_and_leaves_nothing_listening(collection, tmp_path):
+    """``nerfels eval --ray`` in a subprocess (its own local instance): every socket any of
+    its processes (driver, GCS, raylet, workers, agents, dashboard) listens on while it
+    runs is on the loopback interface, and once it has exited none of those processes is
+    alive and nothing listens on those ports."""
+    import psutil
+
+    root, pairs, keys = collection
+    argv = ["eval", str(root / "scene-a"), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
+            "--out", str(tmp_path / "run"), "--option", "sleep_s=0.3", "--max-pairs", "6", "--no-progress",
+            "--ray", "--ray-local-cpus", "1"]
+    script = ("import sys; sys.path.insert(0, sys.argv[1]); import test_harness\n"
+              "from nerfels.cli import main; sys.exit(main(sys.argv[2:]))")
+    scene_pairs = tmp_path / "pairs.csv"  # the collection's scene-a pairs, without the scene column
+    write_pairs_csv(scene_pairs, [PairRecord(r, q, 0.5, 10.0, 0.3) for s, r, q in keys if s == "scene-a"])
+    argv[3] = str(scene_pairs)
+    proc = subprocess.Popen([sys.executable, "-c", script, str(HERE), *argv], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    root_proc = psutil.Process(proc.pid)
+    sockets, seen = set(), {}
+    try:
+        while proc.poll() is None:
+            now, alive = _tree_listening(root_proc)
+            sockets |= now
+            seen.update(alive)
+            time.sleep(0.1)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    assert len(json.loads((tmp_path / "run" / "results.json").read_text())["pairs"]) == 6
+    # The GCS, the raylet (two ports) and at least one core worker were seen listening.
+    ray_pids = {pid for _, _, pid in sockets}
+    assert len(sockets) >= 4 and len(ray_pids) >= 3, sockets
+    assert {ip for ip, _, _ in sockets} <= {"127.0.0.1", "::ffff:127.0.0.1", "::1"}, sockets
+    # Ended: none of the run's processes is alive (a live pid with another start time is a reused pid).
+    deadline = time.monotonic() + 20
+    while True:
+        left = {pid for pid, created in seen.items() if psutil.pid_exists(pid)
+                and psutil.Process(pid).create_time() == created}
+        if not left or time.monotonic() > deadline:
+            break
+        time.sleep(0.2)
+    assert not left, [" ".join(psutil.Process(p).cmdline())[:120] for p in left]
+    addresses = {(ip, port) for ip, port, _ in sockets}
+    still = {(c.laddr.ip, c.laddr.port, c.pid) for c in psutil.net_connections(kind="inet")
+             if c.status == psutil.CONN_LISTEN and (c.laddr.ip, c.laddr.port) in addresses}
+    assert not still, still
 
 
 @pytest.mark.timeout(30)
@@ -278,3 +341,36 @@ def test_ray_tasks_build_the_method_on_the_runs_device(ray_instance, collection,
     assert res["config"]["device"] == "cuda:0" and len(res["pairs"]) == len(keys)
     assert {rec["extras"]["device"] for rec in res["pairs"]} == {"cuda:0"}
     assert all(rec["status"] == "ok" and rec["extras"]["options"] == {"k": "v"} for rec in res["pairs"])
+
+
+@pytest.mark.timeout(30)
+def test_signals_in_a_ray_session_wait_for_a_point_between_ray_calls():
+    """Inside the deferral a SIGTERM does not interrupt (the main thread may be in a Ray
+    call); ``deliver_deferred_signals`` raises it through the command's own handler, which
+    sees it once; a signal left undelivered arrives when the deferral ends."""
+    from nerfels.cli._signals import Terminated, interrupt_on_signals
+    from nerfels.eval import ray_backend
+
+    with interrupt_on_signals() as received:
+        with ray_backend._session_signals(owns_instance=True):
+            os.kill(os.getpid(), signal.SIGTERM)
+            time.sleep(0.05)  # the handler has run: recorded, nothing raised
+            assert received == [] and ray_backend._SESSION["signals"].pending == [signal.SIGTERM]
+            with pytest.raises(Terminated) as info:
+                ray_backend.deliver_deferred_signals()
+            assert info.value.signum == signal.SIGTERM and received == [signal.SIGTERM]
+            ray_backend.deliver_deferred_signals()  # nothing left
+        assert ray_backend._SESSION["signals"] is None  # deferral over, handlers restored
+    with interrupt_on_signals() as received:
+        with pytest.raises(Terminated):
+            with ray_backend._session_signals(owns_instance=False):
+                os.kill(os.getpid(), signal.SIGTERM)
+                time.sleep(0.05)
+        assert received == [signal.SIGTERM]
+    # Ctrl-C's default handler is deferred the same way.
+    with ray_backend._session_signals(owns_instance=True):
+        os.kill(os.getpid(), signal.SIGINT)
+        time.sleep(0.05)
+        with pytest.raises(KeyboardInterrupt):
+            ray_backend.deliver_deferred_signals()
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler

@@ -1,0 +1,217 @@
+"""The confidence test after RANSAC (``nerfels.pose.confidence``) on synthetic
+correspondences with exact ground truth: a well-supported pose passes with its criteria
+values computed independently here; few inliers, inliers clustered in one corner,
+matches behind the camera and two equally supported poses fail with the reason naming
+the criterion; the geometry helpers against closed forms and scipy."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+from scipy.spatial import ConvexHull
+from scipy.spatial.transform import Rotation
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.numpy_ops import pose_errors_np
+from nerfels.pose.confidence import (ConfidenceConfig, PoseConfidence, behind_fraction, convex_hull_area,
+                                     grid_coverage, measure_confidence)
+from nerfels.pose.pnp import PnPConfig, estimate_pnp
+
+from .test_pnp import H, K, W, project, sample_problem
+
+SOLVERS = ["poselib", "opencv"]
+DEFAULT = ConfidenceConfig()
+
+
+def _pose(deg: float, axis, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(deg) * np.asarray(axis, float) / np.linalg.norm(axis)).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _points_seen_at(T: np.ndarray, uv: np.ndarray, z: np.ndarray) -> np.ndarray:  # [N, 2], [N] -> [N, 3]
+    """Reference-camera points that the query camera ``T`` (``T_query_ref``) sees at pixels
+    ``uv`` with depths ``z``."""
+    p_query = np.concatenate([uv, np.ones((len(uv), 1))], -1) @ np.linalg.inv(K).T * z[:, None]
+    T_inv = np.linalg.inv(T)
+    return p_query @ T_inv[:3, :3].T + T_inv[:3, 3]
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_well_supported_pose_passes_with_its_criteria_values(solver):
+    rng = np.random.default_rng(11)
+    T_gt, X, xy, is_out = sample_problem(rng, n=300, noise_px=0.5, outlier_ratio=0.3)
+    res = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver))
+    assert res.ok, res.reason
+    t_err, r_err = pose_errors_np(res.T_query_ref, T_gt)
+    assert r_err < 0.2 and t_err < 0.02
+    c = res.confidence
+    assert isinstance(c, PoseConfidence)
+    inl = res.inliers
+    assert c.n_inliers == res.n_inliers == inl.sum() and c.n_usable == 300
+    assert c.inlier_ratio == pytest.approx(inl.sum() / 300)
+    assert 0.68 <= c.inlier_ratio <= 0.72  # the true inliers, and a chance outlier or two
+    # Independent computations: scipy's hull, the cells counted by a double loop.
+    assert c.hull_fraction == pytest.approx(ConvexHull(xy[inl]).volume / (W * H), rel=1e-12)
+    cells = {(int((u + 0.5) // (W / DEFAULT.grid_cols)), int((v + 0.5) // (H / DEFAULT.grid_rows))) for u, v in xy[inl]}
+    assert c.coverage == pytest.approx(len(cells) / (DEFAULT.grid_cols * DEFAULT.grid_rows))
+    assert c.behind_fraction == 0.0
+    # The second hypothesis only finds chance consensus among the 90 outliers.
+    assert c.second_inliers is not None and c.second_inliers < 10 and c.margin > 20
+    assert DEFAULT.check(c) == ""
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_few_inliers_fail_by_name(solver):
+    """Exact matches that RANSAC finds, but fewer than ``min_inliers`` among many outliers."""
+    rng = np.random.default_rng(12)
+    n_true = DEFAULT.min_inliers - 2
+    T_gt, X, xy, _ = sample_problem(rng, n=n_true, noise_px=0.0)
+    X_out = rng.uniform([-2, -1.5, 1], [2, 1.5, 6], (30, 3))
+    xy_out = rng.uniform([0, 0], [W - 1, H - 1], (30, 2))
+    res = estimate_pnp(np.concatenate([X, X_out]), np.concatenate([xy, xy_out]), K, W, H,
+                       PnPConfig(solver=solver, min_inliers=4))
+    assert res.status == "failed" and res.T_query_ref is None and not res.inliers.any()
+    assert res.reason.startswith(f"low confidence: {n_true} of {n_true + 30} inliers")
+    assert f"needs at least {DEFAULT.min_inliers} inliers (accept_min_inliers)" in res.reason
+    # The failed pose still says why, by numbers.
+    assert res.confidence.n_inliers == n_true
+    # With the test off, the same pose is accepted.
+    off = estimate_pnp(np.concatenate([X, X_out]), np.concatenate([xy, xy_out]), K, W, H,
+                       PnPConfig(solver=solver, min_inliers=4, accept=ConfidenceConfig(enabled=False)))
+    assert off.ok and off.n_inliers == n_true and pose_errors_np(off.T_query_ref, T_gt)[1] < 1e-4
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_inliers_clustered_in_one_corner_fail_by_name(solver):
+    """Many exact inliers, all in a 48 x 40 px corner of the query image."""
+    rng = np.random.default_rng(13)
+    T_gt = _pose(8.0, [0.3, 1.0, 0.1], [0.2, -0.05, 0.1])
+    uv = rng.uniform([2, 2], [50, 42], (150, 2))
+    X = _points_seen_at(T_gt, uv, rng.uniform(1.5, 4.0, 150))
+    res = estimate_pnp(X, uv, K, W, H, PnPConfig(solver=solver))
+    assert res.status == "failed"
+    assert res.reason.startswith("low confidence: 150 of 150 inliers (100%), spread over 1% of the image")
+    assert "(accept_min_hull_fraction)" in res.reason or "(accept_min_coverage)" in res.reason
+    assert "accept_min_inliers" not in res.reason and "accept_min_inlier_ratio" not in res.reason
+    assert res.confidence.coverage == pytest.approx(1 / (DEFAULT.grid_cols * DEFAULT.grid_rows))
+    assert res.confidence.hull_fraction < 48 * 40 / (W * H)
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_matches_behind_the_camera_fail_by_name(solver):
+    """A correct pose with good inliers, while most matched points lie behind the query
+    camera at that pose (e.g. depth from the wrong side of a mirror): cheirality."""
+    rng = np.random.default_rng(14)
+    T_gt, X, xy, _ = sample_problem(rng, n=60, noise_px=0.0)
+    # 140 points behind the query camera, at pixels where they would be if mirrored.
+    uv_b = rng.uniform([0, 0], [W - 1, H - 1], (140, 2))
+    X_b = _points_seen_at(T_gt, uv_b, -rng.uniform(1.0, 4.0, 140))
+    cfg = PnPConfig(solver=solver, accept=dataclasses.replace(DEFAULT, min_inlier_ratio=0.0, max_behind_fraction=0.5))
+    res = estimate_pnp(np.concatenate([X, X_b]), np.concatenate([xy, uv_b]), K, W, H, cfg)
+    assert res.status == "failed"
+    assert res.confidence.behind_fraction == pytest.approx(0.7)
+    assert "70% of the matches behind the camera" in res.reason
+    assert "needs at most 50% of the matches behind the camera (accept_max_behind_fraction)" in res.reason
+    # Every inlier is in front of the camera (cheirality of each inlier, by construction).
+    z = np.concatenate([X, X_b]) @ T_gt[2, :3] + T_gt[2, 3]
+    off = estimate_pnp(np.concatenate([X, X_b]), np.concatenate([xy, uv_b]), K, W, H,
+                       dataclasses.replace(cfg, accept=ConfidenceConfig(enabled=False)))
+    assert off.ok and off.n_inliers == 60 and (z[off.inliers] > 0).all()
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_two_equally_supported_poses_fail_on_the_margin(solver):
+    """Half the matches agree with one pose, half with another 40 degrees away: whichever
+    RANSAC returns, the second hypothesis has as many inliers."""
+    rng = np.random.default_rng(15)
+    T_a, X_a, xy_a, _ = sample_problem(rng, n=80, noise_px=0.0)
+    T_b = _pose(40.0, [0.0, 1.0, 0.2], [0.5, 0.0, 0.3]) @ T_a
+    uv_b = rng.uniform([0, 0], [W - 1, H - 1], (80, 2))
+    X_b = _points_seen_at(T_b, uv_b, rng.uniform(1.5, 5.0, 80))
+    cfg = PnPConfig(solver=solver, accept=dataclasses.replace(DEFAULT, min_inlier_ratio=0.0, min_margin=1.5))
+    res = estimate_pnp(np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b]), K, W, H, cfg)
+    assert res.status == "failed"
+    assert res.confidence.n_inliers == 80 and res.confidence.second_inliers == 80
+    assert res.confidence.margin == pytest.approx(1.0)
+    assert "1.0x the second-best pose's 80" in res.reason and "(accept_min_margin)" in res.reason
+    # second_iterations=0: no second hypothesis, no margin criterion.
+    cfg0 = dataclasses.replace(cfg, accept=dataclasses.replace(cfg.accept, second_iterations=0))
+    res0 = estimate_pnp(np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b]), K, W, H, cfg0)
+    assert res0.ok and res0.confidence.second_inliers is None and res0.confidence.margin == np.inf
+
+
+def test_each_threshold_names_itself():
+    c = PoseConfidence(n_inliers=8, n_usable=24, inlier_ratio=8 / 24, coverage=2 / 48, hull_fraction=0.04,
+                       behind_fraction=0.25, second_inliers=7, margin=8 / 7)
+    strict = ConfidenceConfig(min_inliers=9, min_inlier_ratio=0.34, min_coverage=0.05, min_hull_fraction=0.05,
+                              max_behind_fraction=0.2, min_margin=1.2)
+    reason = strict.check(c)
+    assert reason.startswith("low confidence: 8 of 24 inliers (33%), spread over 4% of the image (4% of the "
+                             "grid cells), 25% of the matches behind the camera, 1.1x the second-best pose's 7; "
+                             "needs ")
+    # Thresholds at the values themselves pass (they are inclusive), one criterion at a time.
+    loose = ConfidenceConfig(min_inliers=8, min_inlier_ratio=8 / 24, min_coverage=2 / 48, min_hull_fraction=0.04,
+                             max_behind_fraction=0.25, min_margin=8 / 7)
+    assert loose.check(c) == ""
+    for name in ("min_inliers", "min_inlier_ratio", "min_coverage", "min_hull_fraction", "max_behind_fraction",
+                 "min_margin"):
+        assert f"(accept_{name})" in reason
+        at = dataclasses.replace(strict, **{name: getattr(loose, name)})
+        assert f"(accept_{name})" not in at.check(c) and at.check(c).count("(accept_") == 5
+    assert dataclasses.replace(strict, enabled=False).check(c) == ""
+
+
+def test_convex_hull_area_against_closed_forms_and_scipy():
+    square = np.array([[0, 0], [4, 0], [4, 4], [0, 4], [2, 2], [1, 3], [4, 2]], float)  # interior and edge points
+    assert convex_hull_area(square) == 16.0
+    assert convex_hull_area(np.array([[0, 0], [3, 0], [0, 2]], float)) == 3.0
+    assert convex_hull_area(np.array([[0, 0], [1, 1], [2, 2], [5, 5]], float)) == 0.0  # collinear
+    assert convex_hull_area(np.zeros((2, 2))) == 0.0 and convex_hull_area(np.zeros((0, 2))) == 0.0
+    assert convex_hull_area(np.tile([[3.0, 4.0]], (10, 1))) == 0.0
+    rng = np.random.default_rng(0)
+    for _ in range(20):
+        pts = rng.normal(size=(rng.integers(3, 200), 2)) * rng.uniform(1, 100, 2)
+        assert convex_hull_area(pts) == pytest.approx(ConvexHull(pts).volume, rel=1e-10)
+
+
+def test_grid_coverage_cell_edges():
+    # An image of 8 x 6 pixels with a 4 x 3 grid: each cell is 2 x 2 pixels of area.
+    # Pixel u covers [u - 0.5, u + 0.5]: u = 1.49 is in cell 0, u = 1.5 on the edge goes to cell 1.
+    assert grid_coverage(np.array([[1.49, 0.0]]), 8, 6, 4, 3) == 1 / 12
+    assert grid_coverage(np.array([[1.49, 0.0], [1.5, 0.0]]), 8, 6, 4, 3) == 2 / 12
+    every_pixel = np.stack(np.meshgrid(np.arange(8.0), np.arange(6.0)), -1).reshape(-1, 2)
+    assert grid_coverage(every_pixel, 8, 6, 4, 3) == 1.0
+    # The image's outer edges belong to it; beyond them nothing counts.
+    assert grid_coverage(np.array([[-0.5, -0.5], [7.49, 5.49]]), 8, 6, 4, 3) == 2 / 12
+    assert grid_coverage(np.array([[-0.6, 0.0], [7.5, 0.0], [0.0, 5.5]]), 8, 6, 4, 3) == 0.0
+
+
+def test_behind_fraction_is_the_share_with_non_positive_depth():
+    T = _pose(180.0, [0, 1, 0], [0, 0, 0])  # turned around: z -> -z
+    X = np.array([[0, 0, 2.0], [0.1, 0, 3.0], [0, 0, -1.0], [0, 0.2, 0.0]])
+    assert behind_fraction(np.eye(4), X) == 0.5  # z = 0 counts as behind
+    assert behind_fraction(T, X) == 0.75
+    assert behind_fraction(T, X[:2]) == 1.0 and behind_fraction(np.eye(4), np.zeros((0, 3))) == 0.0
+
+
+def test_measure_confidence_without_a_second_hypothesis():
+    T_gt, X, xy, _ = sample_problem(np.random.default_rng(3), n=50, noise_px=0.0)
+    c = measure_confidence(T_gt, X, xy, np.ones(50, bool), W, H)
+    assert c.second_inliers is None and c.margin == np.inf and c.n_inliers == 50 and c.inlier_ratio == 1.0
+    assert "second-best" not in c.describe()
+    d = c.to_dict()
+    assert d["n_inliers"] == 50 and d["second_inliers"] is None and set(d) == {f.name for f in dataclasses.fields(c)}
+
+
+def test_config_validation():
+    for bad in ({"min_inliers": -1}, {"min_inlier_ratio": 1.5}, {"min_coverage": -0.1}, {"grid_cols": 0},
+                {"max_behind_fraction": 2.0}, {"min_margin": -1.0}, {"min_hull_fraction": float("nan")},
+                {"second_iterations": -5}):
+        with pytest.raises(ConfigError, match="ConfidenceConfig." + next(iter(bad))):
+            ConfidenceConfig(**bad)
+    with pytest.raises(ConfigError, match="PnPConfig.accept"):
+        PnPConfig(accept={"min_inliers": 3})
