@@ -140,6 +140,12 @@ class PoseConfidence:
                 "margin": self.margin}
 
 
+def describe_confidence(values: dict[str, Any]) -> str:
+    """``PoseConfidence.describe`` of a ``to_dict()`` (as ``PoseResult.confidence`` and
+    results.json hold it)."""
+    return PoseConfidence(**values).describe()
+
+
 def convex_hull_area(xy: np.ndarray) -> float:  # xy [N, 2]
     """Area of the convex hull of ``xy`` (0 for fewer than 3 points or collinear ones):
     Andrew's monotone chain, then the shoelace formula."""
@@ -212,5 +218,5 @@ def measure_confidence(
     )
 
 
-__all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "convex_hull_area", "grid_coverage",
-           "behind_fraction"]
+__all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "describe_confidence", "convex_hull_area",
+           "grid_coverage", "behind_fraction"]

@@ -25,6 +25,7 @@ from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose
 from nerfels.methods.memo import PnPMemo
 from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
+from nerfels.pose.confidence import describe_confidence
 from nerfels.solve.events import Recorder
 from nerfels_viz.viser_app.panels import PANELS
 from nerfels_viz.viser_app.panels.options import gui_options
@@ -347,6 +348,8 @@ class Controller:
         line = f"**{r.status}** after {w.seconds:.1f} s" + (f" ({r.reason})" if r.reason else "")
         if r.seconds.get("features") == 0.0 and r.seconds.get("pnp") == 0.0:  # PnPMemo's mark of a reuse
             line += " (matches and PnP reused)"
+        if r.status == "ok" and r.confidence:  # a failed pose's reason already says it
+            line += f"; confidence: {describe_confidence(r.confidence)}"
         for label, T in (("initial", r.T_query_ref_init), ("final", r.T_query_ref)):
             err = self.pair.errors(T)
             if err is not None:

@@ -215,3 +215,38 @@ def test_config_validation():
             ConfidenceConfig(**bad)
     with pytest.raises(ConfigError, match="PnPConfig.accept"):
         PnPConfig(accept={"min_inliers": 3})
+
+
+def test_results_json_carries_the_confidence_and_options_reach_the_test(tmp_path):
+    """``nerfels eval`` with the real ``pnp`` method on exact ``gt`` matches of a small
+    synthetic scene: each record's ``confidence`` holds the criteria of its pose; an
+    ``accept_*`` option changes the verdict, and the failed record says why."""
+    import json
+
+    from nerfels.data.pairs import PairRecord, write_pairs_csv
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.eval.harness import run_evaluation
+    from nerfels.methods import MethodContext, get_method
+
+    seq = write_synthetic_sequence(tmp_path / "seq", SynthConfig(frames=3, width=160, height=120), progress=False)
+    pairs = tmp_path / "pairs.csv"
+    write_pairs_csv(pairs, [PairRecord("frame-000000", "frame-000001", 0.5, 10.0, 0.3)])
+    res = run_evaluation(seq, pairs, "pnp", MethodContext(features="gt"), tmp_path / "ok", progress=False)
+    rec = json.loads((tmp_path / "ok" / "results.json").read_text())["pairs"][0]
+    assert rec == res["pairs"][0] and rec["status"] == "ok" and rec["r_err_deg"] < 1e-5
+    c = rec["confidence"]
+    assert set(c) == {f.name for f in dataclasses.fields(PoseConfidence)}
+    assert c["n_inliers"] == rec["n_inliers"] > 0 and c["inlier_ratio"] == 1.0  # exact matches: all inliers
+    assert 0 < c["hull_fraction"] <= 1 and 0 < c["coverage"] <= 1 and c["behind_fraction"] == 0.0
+
+    strict = MethodContext(features="gt", options={"accept_min_inliers": str(c["n_inliers"] + 1)})
+    failed = run_evaluation(seq, pairs, "pnp", strict, tmp_path / "strict", progress=False)["pairs"][0]
+    assert failed["status"] == "failed" and failed["T_query_ref"] is None
+    assert failed["reason"].startswith(f"low confidence: {c['n_inliers']} of {c['n_inliers']} inliers (100%)")
+    assert f"needs at least {c['n_inliers'] + 1} inliers (accept_min_inliers)" in failed["reason"]
+    assert failed["confidence"] == c
+    assert get_method("pnp", MethodContext(options={"accept_enabled": "false"})).pnp_config.accept.enabled is False
+    with pytest.raises(ConfigError, match="accept_min_inliers"):
+        get_method("pnp", MethodContext(options={"accept_min_inliers": "many"}))
+    with pytest.raises(ConfigError, match="accept_min_margin"):  # listed among the valid options
+        get_method("pnp", MethodContext(options={"accept_nonsense": 1}))
