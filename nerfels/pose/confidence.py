@@ -7,9 +7,9 @@ into a verdict with the reason in words:
 
 - ``n_inliers`` and ``inlier_ratio``: inliers of the final pose, and their share of the
   usable 2D-3D matches (finite, lifted with depth) RANSAC saw;
-- ``coverage``: the share of the cells of a ``grid_cols x grid_rows`` grid over the query
-  image that hold at least one inlier, and ``hull_fraction``: the area of the inliers'
-  convex hull over the image's (both 1 for inliers spread over the whole image);
+- ``cells``: how many cells of a ``grid_cols x grid_rows`` grid over the query image hold
+  at least one inlier (``coverage`` = their share), and ``hull_fraction``: the area of the
+  inliers' convex hull over the image's (1 for inliers spread over the whole image);
 - ``behind_fraction``: the share of *all* usable matches whose 3D point lies behind the
   query camera at the final pose.  Every inlier is in front of both cameras by
   construction (reference points are lifted from positive depth, and a point behind the
@@ -20,8 +20,13 @@ into a verdict with the reason in words:
   ``n_inliers / max(second_inliers, 1)``.  A true pose stands far above what chance
   consensus among outliers reaches; a chance pose does not.
 
-The default thresholds were measured on real pairs (docs/results.md, "A pose is ok only
-when it deserves it"), not guessed; each field's docstring gives its measurement.
+The default thresholds were measured on real pairs (docs/results.md §7, "A pose is ok
+only when it deserves it"), not guessed; each field's docstring gives its measurement.
+Measured over 288 PnP poses of sift, disk and aliked+lightglue on the HoloLens and
+redkitchen pair files (231 within 10 degrees, 15 further off): the gross poses are chance
+consensus of 6-44 inliers packed into a small part of the image (hull 0.4-3.9 % of the
+image, 2-5 of the 48 cells); inlier count, inlier ratio, margin, cheirality do not
+separate them from accurate poses; only the spread does.
 """
 
 from __future__ import annotations
@@ -43,28 +48,42 @@ class ConfidenceConfig:
 
     Attributes:
         enabled: apply the thresholds (the numbers are measured either way).
-        min_inliers: fewer inliers fail.  COLMAP's ``abs_pose_min_num_inliers`` is 30
-            (at a 12 px threshold, for registering an image into a model).
-        min_inlier_ratio: a lower ``n_inliers / usable matches`` fails.  COLMAP's
-            ``abs_pose_min_inlier_ratio`` is 0.25.
-        grid_cols, grid_rows: the grid of ``coverage`` (the selection's 8 x 6 grid).
-        min_coverage: a smaller share of occupied grid cells fails.
-        min_hull_fraction: a smaller convex-hull area over the image area fails.
-        max_behind_fraction: a larger share of usable matches behind the query camera fails.
-        min_margin: a smaller ``n_inliers / max(second_inliers, 1)`` fails.
+        min_inliers: fewer inliers fail.  6, ``PnPConfig.min_inliers``: gross poses had
+            6-44 inliers and accurate ones as few as 6 (HoloLens sift 0.67 deg with 7),
+            so any higher default loses accurate poses without removing a gross one the
+            spread keeps.  COLMAP's ``abs_pose_min_num_inliers`` (30, for registering an
+            image into a model) would drop 46 of the 231 accurate poses and keep 2 gross.
+        min_inlier_ratio: a lower ``n_inliers / usable matches`` fails.  0: gross poses
+            had ratios 0.29-0.75, accurate ones from 0.22; COLMAP's
+            ``abs_pose_min_inlier_ratio`` 0.25 removes no gross pose and loses one accurate.
+        grid_cols, grid_rows: the grid of ``cells`` (the selection's 8 x 6 grid).
+        min_cells: fewer occupied grid cells fail.  4 of 48: gross poses occupied 2-5
+            cells; 3 of the 231 accurate poses occupy fewer than 4.
+        min_hull_fraction: a smaller convex-hull area of the inliers over the image area
+            fails.  0.02: every gross pose with 4 or more cells had a hull under 2 %
+            (1.0-1.9 %); the one gross pose with a larger hull (3.9 %) had 3 cells.
+            Together with ``min_cells``: 4 of the 231 accurate poses fail.
+        max_behind_fraction: a larger share of usable matches behind the query camera
+            fails.  0.5: no measured pose, accurate or gross, had a single match behind
+            the camera; a pose that puts most of the matched scene behind itself
+            contradicts the depth it was lifted with (a safety net, not a measured cut).
+        min_margin: a smaller ``n_inliers / max(second_inliers, 1)`` fails.  1: a second
+            pose among the left-over matches with more support than the returned one means
+            RANSAC missed the best consensus (a logical bound: gross poses had margins
+            1.5-6, accurate ones from 1.29, so no measured cut separates them).
         second_iterations: RANSAC iterations of the second hypothesis (0: not run, and
-            the margin criterion is skipped).
+            the margin criterion is skipped).  1000 cost under 10 ms a pair next to PnP's own.
     """
 
     enabled: bool = True
-    min_inliers: int = 12
+    min_inliers: int = 6
     min_inlier_ratio: float = 0.0
     grid_cols: int = 8
     grid_rows: int = 6
-    min_coverage: float = 0.0
-    min_hull_fraction: float = 0.0
-    max_behind_fraction: float = 1.0
-    min_margin: float = 0.0
+    min_cells: int = 4
+    min_hull_fraction: float = 0.02
+    max_behind_fraction: float = 0.5
+    min_margin: float = 1.0
     second_iterations: int = 1000
 
     def __post_init__(self) -> None:
@@ -73,7 +92,8 @@ class ConfidenceConfig:
             ("min_inlier_ratio", 0 <= self.min_inlier_ratio <= 1, "in [0, 1]"),
             ("grid_cols", isinstance(self.grid_cols, int) and 1 <= self.grid_cols <= 1000, "an integer in [1, 1000]"),
             ("grid_rows", isinstance(self.grid_rows, int) and 1 <= self.grid_rows <= 1000, "an integer in [1, 1000]"),
-            ("min_coverage", 0 <= self.min_coverage <= 1, "in [0, 1]"),
+            ("min_cells", isinstance(self.min_cells, int) and 0 <= self.min_cells <= self.grid_cols * self.grid_rows,
+             "an integer in [0, grid_cols * grid_rows]"),
             ("min_hull_fraction", 0 <= self.min_hull_fraction <= 1, "in [0, 1]"),
             ("max_behind_fraction", 0 <= self.max_behind_fraction <= 1, "in [0, 1]"),
             ("min_margin", self.min_margin >= 0, ">= 0"),
@@ -91,9 +111,9 @@ class ConfidenceConfig:
             needs.append(f"at least {self.min_inliers} inliers (accept_min_inliers)")
         if c.inlier_ratio < self.min_inlier_ratio:
             needs.append(f"an inlier ratio of at least {self.min_inlier_ratio:.0%} (accept_min_inlier_ratio)")
-        if c.coverage < self.min_coverage:
-            needs.append(f"inliers in at least {self.min_coverage:.0%} of the {self.grid_cols}x{self.grid_rows} "
-                         f"grid cells (accept_min_coverage)")
+        if c.cells < self.min_cells:
+            needs.append(f"inliers in at least {self.min_cells} of the {self.grid_cols}x{self.grid_rows} grid cells "
+                         f"(accept_min_cells)")
         if c.hull_fraction < self.min_hull_fraction:
             needs.append(f"an inlier hull of at least {self.min_hull_fraction:.0%} of the image "
                          f"(accept_min_hull_fraction)")
@@ -117,6 +137,8 @@ class PoseConfidence:
     n_inliers: int
     n_usable: int
     inlier_ratio: float
+    cells: int
+    grid_cells: int
     coverage: float
     hull_fraction: float
     behind_fraction: float
@@ -124,10 +146,12 @@ class PoseConfidence:
     margin: float
 
     def describe(self) -> str:
-        """``"8 of 24 inliers (33%), spread over 4% of the image (3% of the grid cells), 0% of
-        the matches behind the camera, 1.1x the second-best pose's 7"``."""
+        """``"8 of 24 inliers (33%), spread over 4% of the image (3 of 48 grid cells), 0% of
+        the matches behind the camera, 1.1x the second-best pose's 7"`` (the hull's share
+        with one decimal under 10 %)."""
+        hull = f"{self.hull_fraction:.1%}" if self.hull_fraction < 0.0995 else f"{self.hull_fraction:.0%}"
         text = (f"{self.n_inliers} of {self.n_usable} inliers ({self.inlier_ratio:.0%}), spread over "
-                f"{self.hull_fraction:.0%} of the image ({self.coverage:.0%} of the grid cells), "
+                f"{hull} of the image ({self.cells} of {self.grid_cells} grid cells), "
                 f"{self.behind_fraction:.0%} of the matches behind the camera")
         if self.second_inliers is not None:
             text += f", {self.margin:.1f}x the second-best pose's {self.second_inliers}"
@@ -135,7 +159,8 @@ class PoseConfidence:
 
     def to_dict(self) -> dict[str, Any]:
         return {"n_inliers": self.n_inliers, "n_usable": self.n_usable, "inlier_ratio": self.inlier_ratio,
-                "coverage": self.coverage, "hull_fraction": self.hull_fraction,
+                "cells": self.cells, "grid_cells": self.grid_cells, "coverage": self.coverage,
+                "hull_fraction": self.hull_fraction,
                 "behind_fraction": self.behind_fraction, "second_inliers": self.second_inliers,
                 "margin": self.margin}
 
@@ -172,14 +197,19 @@ def convex_hull_area(xy: np.ndarray) -> float:  # xy [N, 2]
     return float(0.5 * abs(np.dot(x, np.roll(y, -1)) - np.dot(y, np.roll(x, -1))))
 
 
-def grid_coverage(xy: np.ndarray, width: int, height: int, cols: int, rows: int) -> float:  # xy [N, 2]
-    """Share of the ``cols x rows`` cells over the image ``[-0.5, W - 0.5] x [-0.5, H - 0.5]``
-    (docs/conventions.md) holding at least one of ``xy``; points outside count nowhere."""
+def occupied_cells(xy: np.ndarray, width: int, height: int, cols: int, rows: int) -> int:  # xy [N, 2]
+    """How many of the ``cols x rows`` cells over the image ``[-0.5, W - 0.5] x [-0.5, H -
+    0.5]`` (docs/conventions.md) hold at least one of ``xy``; points outside count nowhere."""
     xy = np.asarray(xy, np.float64)
     u = np.floor((xy[:, 0] + 0.5) * cols / width).astype(np.int64)
     v = np.floor((xy[:, 1] + 0.5) * rows / height).astype(np.int64)
     inside = (u >= 0) & (u < cols) & (v >= 0) & (v < rows)
-    return float(len(np.unique(v[inside] * cols + u[inside])) / (cols * rows))
+    return int(len(np.unique(v[inside] * cols + u[inside])))
+
+
+def grid_coverage(xy: np.ndarray, width: int, height: int, cols: int, rows: int) -> float:  # xy [N, 2]
+    """``occupied_cells`` as a share of the ``cols x rows`` cells."""
+    return occupied_cells(xy, width, height, cols, rows) / (cols * rows)
 
 
 def behind_fraction(T_query_ref: np.ndarray, points_ref: np.ndarray) -> float:  # [4, 4], [M, 3]
@@ -206,11 +236,15 @@ def measure_confidence(
     n_inl, n = int(inliers.sum()), len(inliers)
     xy_in = np.asarray(xy_query, np.float64)[inliers]
     margin = float("inf") if second_inliers is None else n_inl / max(int(second_inliers), 1)
+    cells = occupied_cells(xy_in, width, height, config.grid_cols, config.grid_rows)
+    grid_cells = config.grid_cols * config.grid_rows
     return PoseConfidence(
         n_inliers=n_inl,
         n_usable=n,
         inlier_ratio=n_inl / n if n else 0.0,
-        coverage=grid_coverage(xy_in, width, height, config.grid_cols, config.grid_rows),
+        cells=cells,
+        grid_cells=grid_cells,
+        coverage=cells / grid_cells,
         hull_fraction=convex_hull_area(xy_in) / float(width * height),
         behind_fraction=behind_fraction(np.asarray(T_query_ref, np.float64), np.asarray(points_ref, np.float64)),
         second_inliers=None if second_inliers is None else int(second_inliers),
@@ -219,4 +253,4 @@ def measure_confidence(
 
 
 __all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "describe_confidence", "convex_hull_area",
-           "grid_coverage", "behind_fraction"]
+           "grid_coverage", "occupied_cells", "behind_fraction"]

@@ -367,10 +367,15 @@ def test_signals_in_a_ray_session_wait_for_a_point_between_ray_calls():
                 os.kill(os.getpid(), signal.SIGTERM)
                 time.sleep(0.05)
         assert received == [signal.SIGTERM]
-    # Ctrl-C's default handler is deferred the same way.
-    with ray_backend._session_signals(owns_instance=True):
-        os.kill(os.getpid(), signal.SIGINT)
-        time.sleep(0.05)
-        with pytest.raises(KeyboardInterrupt):
-            ray_backend.deliver_deferred_signals()
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    # Ctrl-C's default handler is deferred the same way (set here: the module's Ray
+    # instance may have left a handler of its own).
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    try:
+        with ray_backend._session_signals(owns_instance=True):
+            os.kill(os.getpid(), signal.SIGINT)
+            time.sleep(0.05)
+            with pytest.raises(KeyboardInterrupt):
+                ray_backend.deliver_deferred_signals()
+        assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    finally:
+        signal.signal(signal.SIGINT, before if before is not None else signal.default_int_handler)

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.pose.confidence import (ConfidenceConfig, PoseConfidence, behind_fraction, convex_hull_area,
-                                     grid_coverage, measure_confidence)
+                                     describe_confidence, grid_coverage, measure_confidence, occupied_cells)
 from nerfels.pose.pnp import PnPConfig, estimate_pnp
 
 from .test_pnp import H, K, W, project, sample_problem
@@ -57,7 +57,8 @@ def test_a_well_supported_pose_passes_with_its_criteria_values(solver):
     # Independent computations: scipy's hull, the cells counted by a double loop.
     assert c.hull_fraction == pytest.approx(ConvexHull(xy[inl]).volume / (W * H), rel=1e-12)
     cells = {(int((u + 0.5) // (W / DEFAULT.grid_cols)), int((v + 0.5) // (H / DEFAULT.grid_rows))) for u, v in xy[inl]}
-    assert c.coverage == pytest.approx(len(cells) / (DEFAULT.grid_cols * DEFAULT.grid_rows))
+    assert c.cells == len(cells) and c.grid_cells == DEFAULT.grid_cols * DEFAULT.grid_rows == 48
+    assert c.coverage == len(cells) / 48
     assert c.behind_fraction == 0.0
     # The second hypothesis only finds chance consensus among the 90 outliers.
     assert c.second_inliers is not None and c.second_inliers < 10 and c.margin > 20
@@ -68,14 +69,14 @@ def test_a_well_supported_pose_passes_with_its_criteria_values(solver):
 def test_few_inliers_fail_by_name(solver):
     """Exact matches that RANSAC finds, but fewer than ``min_inliers`` among many outliers."""
     rng = np.random.default_rng(12)
-    n_true = DEFAULT.min_inliers - 2
+    n_true, n_out = DEFAULT.min_inliers - 1, 10
     T_gt, X, xy, _ = sample_problem(rng, n=n_true, noise_px=0.0)
-    X_out = rng.uniform([-2, -1.5, 1], [2, 1.5, 6], (30, 3))
-    xy_out = rng.uniform([0, 0], [W - 1, H - 1], (30, 2))
+    X_out = rng.uniform([-2, -1.5, 1], [2, 1.5, 6], (n_out, 3))
+    xy_out = rng.uniform([0, 0], [W - 1, H - 1], (n_out, 2))
     res = estimate_pnp(np.concatenate([X, X_out]), np.concatenate([xy, xy_out]), K, W, H,
                        PnPConfig(solver=solver, min_inliers=4))
     assert res.status == "failed" and res.T_query_ref is None and not res.inliers.any()
-    assert res.reason.startswith(f"low confidence: {n_true} of {n_true + 30} inliers")
+    assert res.reason.startswith(f"low confidence: {n_true} of {n_true + n_out} inliers")
     assert f"needs at least {DEFAULT.min_inliers} inliers (accept_min_inliers)" in res.reason
     # The failed pose still says why, by numbers.
     assert res.confidence.n_inliers == n_true
@@ -94,11 +95,18 @@ def test_inliers_clustered_in_one_corner_fail_by_name(solver):
     X = _points_seen_at(T_gt, uv, rng.uniform(1.5, 4.0, 150))
     res = estimate_pnp(X, uv, K, W, H, PnPConfig(solver=solver))
     assert res.status == "failed"
-    assert res.reason.startswith("low confidence: 150 of 150 inliers (100%), spread over 1% of the image")
-    assert "(accept_min_hull_fraction)" in res.reason or "(accept_min_coverage)" in res.reason
+    hull = ConvexHull(uv).volume / (W * H)
+    assert res.reason.startswith(f"low confidence: 150 of 150 inliers (100%), spread over {hull:.1%} of the "
+                                 f"image (1 of 48 grid cells)")
+    assert ("needs inliers in at least 4 of the 8x6 grid cells (accept_min_cells), an inlier hull of at least "
+            "2% of the image (accept_min_hull_fraction)") in res.reason
     assert "accept_min_inliers" not in res.reason and "accept_min_inlier_ratio" not in res.reason
-    assert res.confidence.coverage == pytest.approx(1 / (DEFAULT.grid_cols * DEFAULT.grid_rows))
-    assert res.confidence.hull_fraction < 48 * 40 / (W * H)
+    assert res.confidence.cells == 1 and res.confidence.hull_fraction == pytest.approx(hull)
+    # The same inliers over the whole image pass.
+    uv_all = rng.uniform([0, 0], [W - 1, H - 1], (150, 2))
+    res = estimate_pnp(_points_seen_at(T_gt, uv_all, rng.uniform(1.5, 4.0, 150)), uv_all, K, W, H,
+                       PnPConfig(solver=solver))
+    assert res.ok and res.confidence.cells >= 40 and pose_errors_np(res.T_query_ref, T_gt)[1] < 1e-4
 
 
 @pytest.mark.parametrize("solver", SOLVERS)
@@ -110,7 +118,7 @@ def test_matches_behind_the_camera_fail_by_name(solver):
     # 140 points behind the query camera, at pixels where they would be if mirrored.
     uv_b = rng.uniform([0, 0], [W - 1, H - 1], (140, 2))
     X_b = _points_seen_at(T_gt, uv_b, -rng.uniform(1.0, 4.0, 140))
-    cfg = PnPConfig(solver=solver, accept=dataclasses.replace(DEFAULT, min_inlier_ratio=0.0, max_behind_fraction=0.5))
+    cfg = PnPConfig(solver=solver)  # the defaults: at most half of the matches behind the camera
     res = estimate_pnp(np.concatenate([X, X_b]), np.concatenate([xy, uv_b]), K, W, H, cfg)
     assert res.status == "failed"
     assert res.confidence.behind_fraction == pytest.approx(0.7)
@@ -145,19 +153,19 @@ def test_two_equally_supported_poses_fail_on_the_margin(solver):
 
 
 def test_each_threshold_names_itself():
-    c = PoseConfidence(n_inliers=8, n_usable=24, inlier_ratio=8 / 24, coverage=2 / 48, hull_fraction=0.04,
-                       behind_fraction=0.25, second_inliers=7, margin=8 / 7)
-    strict = ConfidenceConfig(min_inliers=9, min_inlier_ratio=0.34, min_coverage=0.05, min_hull_fraction=0.05,
+    c = PoseConfidence(n_inliers=8, n_usable=24, inlier_ratio=8 / 24, cells=2, grid_cells=48, coverage=2 / 48,
+                       hull_fraction=0.04, behind_fraction=0.25, second_inliers=7, margin=8 / 7)
+    strict = ConfidenceConfig(min_inliers=9, min_inlier_ratio=0.34, min_cells=3, min_hull_fraction=0.05,
                               max_behind_fraction=0.2, min_margin=1.2)
     reason = strict.check(c)
-    assert reason.startswith("low confidence: 8 of 24 inliers (33%), spread over 4% of the image (4% of the "
-                             "grid cells), 25% of the matches behind the camera, 1.1x the second-best pose's 7; "
-                             "needs ")
+    assert reason.startswith("low confidence: 8 of 24 inliers (33%), spread over 4.0% of the image (2 of 48 grid "
+                             "cells), 25% of the matches behind the camera, 1.1x the second-best pose's 7; needs ")
+    assert describe_confidence(c.to_dict()) == c.describe()
     # Thresholds at the values themselves pass (they are inclusive), one criterion at a time.
-    loose = ConfidenceConfig(min_inliers=8, min_inlier_ratio=8 / 24, min_coverage=2 / 48, min_hull_fraction=0.04,
+    loose = ConfidenceConfig(min_inliers=8, min_inlier_ratio=8 / 24, min_cells=2, min_hull_fraction=0.04,
                              max_behind_fraction=0.25, min_margin=8 / 7)
     assert loose.check(c) == ""
-    for name in ("min_inliers", "min_inlier_ratio", "min_coverage", "min_hull_fraction", "max_behind_fraction",
+    for name in ("min_inliers", "min_inlier_ratio", "min_cells", "min_hull_fraction", "max_behind_fraction",
                  "min_margin"):
         assert f"(accept_{name})" in reason
         at = dataclasses.replace(strict, **{name: getattr(loose, name)})
@@ -181,6 +189,7 @@ def test_convex_hull_area_against_closed_forms_and_scipy():
 def test_grid_coverage_cell_edges():
     # An image of 8 x 6 pixels with a 4 x 3 grid: each cell is 2 x 2 pixels of area.
     # Pixel u covers [u - 0.5, u + 0.5]: u = 1.49 is in cell 0, u = 1.5 on the edge goes to cell 1.
+    assert occupied_cells(np.array([[1.49, 0.0]]), 8, 6, 4, 3) == 1
     assert grid_coverage(np.array([[1.49, 0.0]]), 8, 6, 4, 3) == 1 / 12
     assert grid_coverage(np.array([[1.49, 0.0], [1.5, 0.0]]), 8, 6, 4, 3) == 2 / 12
     every_pixel = np.stack(np.meshgrid(np.arange(8.0), np.arange(6.0)), -1).reshape(-1, 2)
@@ -208,7 +217,7 @@ def test_measure_confidence_without_a_second_hypothesis():
 
 
 def test_config_validation():
-    for bad in ({"min_inliers": -1}, {"min_inlier_ratio": 1.5}, {"min_coverage": -0.1}, {"grid_cols": 0},
+    for bad in ({"min_inliers": -1}, {"min_inlier_ratio": 1.5}, {"min_cells": 49}, {"grid_cols": 0},
                 {"max_behind_fraction": 2.0}, {"min_margin": -1.0}, {"min_hull_fraction": float("nan")},
                 {"second_iterations": -5}):
         with pytest.raises(ConfigError, match="ConfidenceConfig." + next(iter(bad))):
@@ -237,7 +246,7 @@ def test_results_json_carries_the_confidence_and_options_reach_the_test(tmp_path
     c = rec["confidence"]
     assert set(c) == {f.name for f in dataclasses.fields(PoseConfidence)}
     assert c["n_inliers"] == rec["n_inliers"] > 0 and c["inlier_ratio"] == 1.0  # exact matches: all inliers
-    assert 0 < c["hull_fraction"] <= 1 and 0 < c["coverage"] <= 1 and c["behind_fraction"] == 0.0
+    assert 0 < c["hull_fraction"] <= 1 and 4 <= c["cells"] <= 48 and c["behind_fraction"] == 0.0
 
     strict = MethodContext(features="gt", options={"accept_min_inliers": str(c["n_inliers"] + 1)})
     failed = run_evaluation(seq, pairs, "pnp", strict, tmp_path / "strict", progress=False)["pairs"][0]
