@@ -22,11 +22,13 @@ into a verdict with the reason in words:
 
 The default thresholds were measured on real pairs (docs/results.md §7, "A pose is ok
 only when it deserves it"), not guessed; each field's docstring gives its measurement.
-Measured over 288 PnP poses of sift, disk and aliked+lightglue on the HoloLens and
-redkitchen pair files (231 within 10 degrees, 15 further off): the gross poses are chance
-consensus of 6-44 inliers packed into a small part of the image (hull 0.4-3.9 % of the
-image, 2-5 of the 48 cells); inlier count, inlier ratio, margin, cheirality do not
-separate them from accurate poses; only the spread does.
+Measured over 291 PnP poses of sift, disk and aliked+lightglue on the HoloLens and
+redkitchen pair files (273 within 10 degrees of the ground truth, 18 further off): 14 of
+the 18 gross poses are chance consensus of 6-44 inliers packed into a small part of the
+image (hull 0.4-3.9 % of the image, 2-5 of the 48 cells), and inlier count, inlier
+ratio, margin and cheirality do not separate them from accurate poses: only the spread
+does.  The other 4 (aliked+lightglue on HoloLens pairs 63-130 degrees apart: 19-81
+inliers over 6-12 cells) pass every criterion measured; the test does not catch them.
 """
 
 from __future__ import annotations
@@ -52,17 +54,17 @@ class ConfidenceConfig:
             6-44 inliers and accurate ones as few as 6 (HoloLens sift 0.67 deg with 7),
             so any higher default loses accurate poses without removing a gross one the
             spread keeps.  COLMAP's ``abs_pose_min_num_inliers`` (30, for registering an
-            image into a model) would drop 46 of the 231 accurate poses and keep 2 gross.
+            image into a model) would drop 49 of the 273 accurate poses and keep 4 gross.
         min_inlier_ratio: a lower ``n_inliers / usable matches`` fails.  0: gross poses
             had ratios 0.29-0.75, accurate ones from 0.22; COLMAP's
-            ``abs_pose_min_inlier_ratio`` 0.25 removes no gross pose and loses one accurate.
+            ``abs_pose_min_inlier_ratio`` 0.25 removes no gross pose and loses 2 accurate.
         grid_cols, grid_rows: the grid of ``cells`` (the selection's 8 x 6 grid).
-        min_cells: fewer occupied grid cells fail.  4 of 48: gross poses occupied 2-5
-            cells; 3 of the 231 accurate poses occupy fewer than 4.
+        min_cells: fewer occupied grid cells fail.  4 of 48: the chance-consensus poses
+            occupied 2-5 cells; 2 of the 273 accurate poses occupy fewer than 4.
         min_hull_fraction: a smaller convex-hull area of the inliers over the image area
-            fails.  0.02: every gross pose with 4 or more cells had a hull under 2 %
-            (1.0-1.9 %); the one gross pose with a larger hull (3.9 %) had 3 cells.
-            Together with ``min_cells``: 4 of the 231 accurate poses fail.
+            fails.  0.02: every chance-consensus pose with 4 or more cells had a hull
+            under 2 % (0.5-1.9 %); the one with a larger hull (3.9 %) had 3 cells.
+            Together with ``min_cells``: 4 of the 273 accurate poses fail.
         max_behind_fraction: a larger share of usable matches behind the query camera
             fails.  0.5: no measured pose, accurate or gross, had a single match behind
             the camera; a pose that puts most of the matched scene behind itself
@@ -72,7 +74,7 @@ class ConfidenceConfig:
             RANSAC missed the best consensus (a logical bound: gross poses had margins
             1.5-6, accurate ones from 1.29, so no measured cut separates them).
         second_iterations: RANSAC iterations of the second hypothesis (0: not run, and
-            the margin criterion is skipped).  1000 cost under 10 ms a pair next to PnP's own.
+            the margin criterion is skipped).
     """
 
     enabled: bool = True
