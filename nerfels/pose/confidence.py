@@ -63,7 +63,7 @@ class ConfidenceConfig:
             occupied 2-5 cells; 2 of the 273 accurate poses occupy fewer than 4.
         min_hull_fraction: a smaller convex-hull area of the inliers over the image area
             fails.  0.02: every chance-consensus pose with 4 or more cells had a hull
-            under 2 % (0.5-1.9 %); the one with a larger hull (3.9 %) had 3 cells.
+            under 2 % (at most 1.9 %); the one with a larger hull (3.9 %) had 3 cells.
             Together with ``min_cells``: 4 of the 273 accurate poses fail.
         max_behind_fraction: a larger share of usable matches behind the query camera
             fails.  0.5: no measured pose, accurate or gross, had a single match behind
