@@ -27,7 +27,12 @@ The final inlier set is recomputed from the final pose for both solvers: a match
 inlier when the point is in front of the query camera and its reprojection error is
 at most ``ransac_px``.  Failures (too few matches, degenerate geometry, too few
 inliers, solver exceptions, non-finite or non-rigid output) return a ``PnPResult``
-with ``status="failed"`` and a reason; nothing is raised for them.
+with ``status="failed"`` and a reason; nothing is raised for them.  A pose that passes
+them then goes through the confidence test (``nerfels.pose.confidence``, thresholds
+``PnPConfig.accept``): the inliers' spread over the image, matches behind the camera, a
+second RANSAC hypothesis on the left-over matches; a pose that fails it is failed too,
+the reason naming the criterion, and ``PnPResult.confidence`` holds the criteria values
+either way.
 
 Default threshold: 4 px at 640x480, chosen by measurement (see ``PnPConfig.ransac_px``).
 """
