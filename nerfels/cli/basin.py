@@ -15,7 +15,9 @@ sizes per axis, in --per-cell seeded directions (seed (--seed, i_t, i_r, k)), an
 method is run to the end from each start on those same matches (--start gt: the
 ground truth, projected onto SE(3), is moved instead of the PnP pose, so the map is
 the basin around the truth; T_query_ref_pnp and pnp_errors then hold that centre and
-start says which it is).  Writes
+start says which it is; the nerfels method inverts and bakes its
+Nerfels once, for the first start: nerfels.methods.memo's InversionMemo; the others
+reuse them, bit for bit).  Writes
 DIR/basin.json (strict JSON: method, pair, config, grid, share_converged [t][r],
 complete, runs: t_init_m, r_init_deg, cell, k, seed, t_err_m, r_err_deg, converged,
 status, reason, seconds, T_query_ref_init, T_query_ref) after every run, and
@@ -94,6 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, check_basin_options,
                                     plot_basin, solve_starts)
     from nerfels.jsonio import write_json
+    from nerfels.methods.memo import InversionMemo
     from nerfels.methods.stages import MatchOnce
     from nerfels.numerics import set_threads
     from nerfels.pipeline import build_method, open_pair, start_pose
@@ -102,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads, "--threads")
     spec = method_spec(args)
     check_basin_options(spec.context.options, "nerfels basin", "--grid, --max-t, --max-r")
+    # the Nerfels of the reference do not depend on the start: inverted and baked once
+    spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, inversion_memo=InversionMemo()))
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: not a folder")

@@ -21,7 +21,7 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, DatasetError
 
 if TYPE_CHECKING:  # stages.py and memo.py build on this module
-    from nerfels.methods.memo import PnPMemo
+    from nerfels.methods.memo import InversionMemo, PnPMemo
     from nerfels.methods.stages import MatcherStage, RefinementCapture
 
 
@@ -61,8 +61,13 @@ class MethodContext(Config):
         refinement_capture: a ``nerfels.methods.stages.RefinementCapture`` the
             photometric methods wrap their refinement stage in (what the refinement was
             given: ``nerfels diagnose``); None: the stage alone.  Not in the config.
+        inversion_memo: a ``nerfels.methods.memo.InversionMemo``: the ``nerfels``
+            method's inverted Nerfels and their bake are computed once per reference
+            crop, config and model and reused by every method built with the same memo
+            (a basin's starts, the viewer's runs, a second query); None: every run
+            inverts.  Other methods ignore it.
 
-    ``matcher``, ``initial_pose``, ``pnp_memo`` and ``refinement_capture`` are consumed
+    ``matcher``, ``initial_pose``, ``pnp_memo``, ``inversion_memo`` and ``refinement_capture`` are consumed
     when the method is built (``nerfels.methods.pnp.make_pnp_stage``); they are not
     part of a run's written config nor of equality.  The other fields round-trip through ``to_dict`` /
     ``from_dict`` (the ``Config`` base; ``model_path`` as a string): a run's config
@@ -82,6 +87,7 @@ class MethodContext(Config):
     pnp_memo: PnPMemo | None = field(default=None, compare=False, metadata={STORED: False})
     start: str = "pnp"
     refinement_capture: RefinementCapture | None = field(default=None, compare=False, metadata={STORED: False})
+    inversion_memo: InversionMemo | None = field(default=None, compare=False, metadata={STORED: False})
 
 
 def load_method_model(method: str, path: Path | None, load: Callable[[Path], Any], needs: str) -> Any:

@@ -1,4 +1,4 @@
-"""PnP computed once per pair and settings: the stages an option change does not affect.
+"""PnP and the Nerfels computed once: the stages an option change does not affect.
 
 A refining method's run is matches -> PnP -> refinement (``nerfels.methods.stages``).
 While debugging a pair one changes the refinement's options (``solver``, ``weighting``,
@@ -29,14 +29,30 @@ basin``'s starts) moves the reused PnP pose exactly as it would a fresh one.  A 
 run reports 0 seconds for the ``features`` and ``pnp`` stages (they did not run) and
 otherwise the same counts and extras; its pose equals a fresh run's bit for bit
 (``tests/methods/test_memo.py``).
+
+**The Nerfels.**  An ``InversionMemo`` (``MethodContext.inversion_memo``) does the same
+for the ``nerfels`` method's inversion and bake, which a new start (the gizmo, a basin
+cell), a refinement option or a second query against the same reference does not
+change: a Nerfel's code, texture and canonical pose depend only on its reference crop,
+the inversion config (seed included), the up vector and the model.  Each Nerfel is kept
+under ``nerfels.solve.inversion.inversion_key`` (content digests: the crop, the config,
+the model by ``model_digest``, a SHA-256 of its state), the baked grids under
+``bake_key`` (the model, the Nerfels' latents and poses, the bake config), so a hit can
+never be another model's or another frame's.  A reused Nerfel is exactly the stored
+result (``tests/methods/test_inversion_memo.py``: bit-identical codes, textures, poses
+and final pose against a fresh run); its observers get a ``StageStart`` / ``StageEnd``
+flagged ``reused`` (``nerfels.solve.inversion.reused_events``).  ``store`` (optional,
+``nerfels.eval.inversion_cache.InversionCache``) backs it on disk across processes.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
+import json
 import threading
 from collections import OrderedDict
-from typing import TYPE_CHECKING, Any
+from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
@@ -141,4 +157,149 @@ class MemoPnP:
         return self.memo.solve(self.stage, ref, query)
 
 
-__all__ = ["PnPMemo", "MemoPnP"]
+def model_digest(model: Any) -> str:
+    """Hex SHA-256 of what a ``NerfelModel`` renders and reports with: its decoder's
+    weights and buffers (``state_dict``, names, dtypes, shapes, bytes; a ``DeviceField``'s
+    wrapped decoder), the training codes and textures, the radius and the training config
+    (decoder, render settings, background).  Equal for the same file loaded twice, on any
+    device; different for a model trained one step further."""
+    from nerfels.solve.inversion import feed_digest
+
+    h = hashlib.sha256()
+    config = getattr(model, "config", None)
+    to_dict = getattr(config, "to_dict", None)
+    h.update(json.dumps({"radius": float(model.radius), "config": to_dict() if callable(to_dict) else repr(config)},
+                        sort_keys=True, default=repr).encode())
+    decoder = getattr(model.decoder, "decoder", model.decoder)  # a DeviceField's own decoder
+    for name, value in sorted(decoder.state_dict().items()):
+        feed_digest(h, f"decoder.{name}", value)
+    feed_digest(h, "codes", model.codes)
+    feed_digest(h, "textures", getattr(model, "textures", None))
+    return h.hexdigest()
+
+
+def bake_key(model_digest: str, latents: Any,  # [P, d] tensor
+             T_ref_nerfel: Any,  # [P, 4, 4] tensor
+             config: Any) -> str:
+    """Hex SHA-256 of what decides ``nerfels.solve.nerfel_patches.bake_nerfels``: the model,
+    the Nerfels' latents and poses, the ``BakeConfig``."""
+    from nerfels.solve.inversion import MEMO_VERSION, feed_digest
+
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": MEMO_VERSION, "model": model_digest, "bake": repr(config)}).encode())
+    feed_digest(h, "latents", latents)
+    feed_digest(h, "T_ref_nerfel", T_ref_nerfel)
+    return h.hexdigest()
+
+
+class InversionMemo:
+    """Inverted Nerfels and baked grids by content key (module docstring); thread-safe.
+
+    Args:
+        size: Nerfels kept in memory (least recently used dropped first; about 15 kB each
+            for a textured ``32 x 32`` model), and ``size // 8`` bakes.
+        store: an optional backing store with ``load(key) -> InversionResult | None`` and
+            ``save(key, result)`` (``nerfels.eval.inversion_cache.InversionCache``):
+            consulted on a memory miss, written on every new inversion.
+
+    Attributes:
+        hits, misses: Nerfels answered from the memo (memory or store) / inverted.
+        store_hits: of the hits, those read from the store.
+        bake_hits, bake_misses: bakes reused / computed.
+    """
+
+    def __init__(self, size: int = 512, store: Any = None):
+        if not isinstance(size, int) or isinstance(size, bool) or size < 1:
+            raise ValueError(f"InversionMemo size must be an integer >= 1, got {size!r}")
+        self.size, self.store = size, store
+        self.hits = self.misses = self.store_hits = 0
+        self.bake_hits = self.bake_misses = 0
+        self._entries: OrderedDict[str, Any] = OrderedDict()
+        self._bakes: OrderedDict[str, Any] = OrderedDict()
+        self._digests: dict[int, tuple[Any, str]] = {}
+        self._lock = threading.Lock()
+
+    def digest(self, model: Any) -> str:
+        """``model_digest(model)``, computed once per model object held by this memo."""
+        with self._lock:
+            known = self._digests.get(id(model))
+            if known is not None and known[0] is model:
+                return known[1]
+        d = model_digest(model)
+        with self._lock:
+            self._digests[id(model)] = (model, d)  # holds the model: its id cannot be reused meanwhile
+            while len(self._digests) > 4:
+                self._digests.pop(next(iter(self._digests)))
+        return d
+
+    def bind(self, model: Any) -> "BoundInversionMemo":
+        """The view ``invert_keypoints(..., memo=...)`` takes for ``model``."""
+        return BoundInversionMemo(self, self.digest(model))
+
+    def get(self, key: str):
+        """The ``InversionResult`` stored under ``key`` (a copy, ``reused=True``), or None."""
+        with self._lock:
+            res = self._entries.get(key)
+            if res is not None:
+                self._entries.move_to_end(key)
+                self.hits += 1
+                return res.copy(reused=True)
+        res = self.store.load(key) if self.store is not None else None
+        if res is None:
+            return None
+        with self._lock:
+            self.hits += 1
+            self.store_hits += 1
+            self._remember(self._entries, key, res, self.size)
+        return res.copy(reused=True)
+
+    def put(self, key: str, result: Any) -> None:
+        """Keep a fresh inversion (a copy) under ``key``, and write it to the store."""
+        kept = result.copy(reused=False)
+        with self._lock:
+            self.misses += 1
+            self._remember(self._entries, key, kept, self.size)
+        if self.store is not None:
+            self.store.save(key, kept)
+
+    def bake(self, key: str, compute: Callable[[], Any]) -> tuple[Any, bool]:
+        """``(the bake under key, reused)``: ``compute()`` once per key (in memory only;
+        a bake is a fraction of a second against the inversions' seconds)."""
+        with self._lock:
+            baked = self._bakes.get(key)
+            if baked is not None:
+                self._bakes.move_to_end(key)
+                self.bake_hits += 1
+                return baked, True
+        baked = compute()
+        with self._lock:
+            self.bake_misses += 1
+            self._remember(self._bakes, key, baked, max(1, self.size // 8))
+        return baked, False
+
+    @staticmethod
+    def _remember(table: OrderedDict, key: str, value: Any, size: int) -> None:
+        table[key] = value
+        table.move_to_end(key)
+        while len(table) > size:
+            table.popitem(last=False)
+
+    def __len__(self) -> int:
+        return len(self._entries)
+
+
+@dataclasses.dataclass(frozen=True, eq=False)
+class BoundInversionMemo:
+    """An ``InversionMemo`` for one model: what ``invert_keypoints`` calls."""
+
+    memo: InversionMemo
+    model_digest: str
+
+    def get(self, key: str):
+        return self.memo.get(key)
+
+    def put(self, key: str, result: Any) -> None:
+        self.memo.put(key, result)
+
+
+__all__ = ["PnPMemo", "MemoPnP", "InversionMemo", "BoundInversionMemo", "model_digest", "bake_key"]

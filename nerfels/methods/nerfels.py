@@ -42,6 +42,12 @@ the refinement then start from), plus
   ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
   when its mined set's ``.json`` is readable, else 32) override it; ``use_up`` (true).
 
+With ``MethodContext.inversion_memo`` (``nerfels.methods.memo.InversionMemo``) the
+inversion and the bake are answered from the memo where a method built with it already
+computed them for the same reference crops, config and model (a basin's starts, the
+viewer's reruns): the reused Nerfels are bit-identical, their events are flagged
+``reused``, and ``extras["inversion_reused"]`` / ``extras["bake_reused"]`` count them.
+
 ``extras``: the ``pnp`` extras plus ``n_selected``, ``selected``, ``iterations``,
 ``loss_initial``/``loss_final`` (each term), ``refine`` (the ``JointResult`` summary),
 ``inversion`` (per Nerfel: ``loss_final``, ``photometric_error``, ``alpha_error``,
@@ -142,12 +148,13 @@ class NerfelsMethod(PnPBasedMethod):
         refinement: the ``RefinementStage`` (``JointRefinement``); selection: ``SelectionConfig``.
         inversion: ``InversionConfig``.
         options: the Nerfel options (``PATCH_DEFAULTS`` keys, converted).
+        memo: an ``InversionMemo`` (``MethodContext.inversion_memo``), or None.
     """
 
     name = "nerfels"
 
     def __init__(self, model, pnp: PnPMethod, refinement: JointRefinement, selection, inversion,
-                 options: dict[str, Any]):
+                 options: dict[str, Any], memo=None):
         from nerfels.render.baked import BakeConfig
 
         if options["renderer"] not in RENDERERS:
@@ -156,6 +163,7 @@ class NerfelsMethod(PnPBasedMethod):
         self.model, self.pnp, self.refinement = model, pnp, refinement
         self.selection, self.inversion = selection, inversion
         self.options = dict(options)
+        self.memo = memo
         self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(model.radius))
         render = model.render_config
         if int(options["render_coarse"]) >= 0:
@@ -202,7 +210,8 @@ class NerfelsMethod(PnPBasedMethod):
         inv_cfg = self.inversion
         codes, poses, inv_report, kept, skipped = [], [], [], [], []
         inverted = invert_keypoints(model, ref.rgb, ref.depth, cam_ref, xy_ref[sel], depth[sel], inv_cfg, up_cam=up,
-                                    observers=observers, skip_unusable=True)
+                                    observers=observers, skip_unusable=True,
+                                    memo=None if self.memo is None else self.memo.bind(model))
         for k, res in zip(sel, inverted):
             if isinstance(res, ValueError):  # a crop without usable pixels: that keypoint carries no Nerfel
                 skipped.append({"keypoint": xy_ref[k].tolist(), "reason": str(res)})
@@ -215,10 +224,12 @@ class NerfelsMethod(PnPBasedMethod):
                 "hypothesis", "seconds")})
         t2 = time.perf_counter()
 
-        res, baked_seconds, refine_seconds = self.bake_and_refine(st, query, cam_query, codes, poses, observers)
+        res, baked_seconds, refine_seconds = self.bake_and_refine(st, query, cam_query, codes, poses, observers,
+                                                                  extras)
         seconds.update(select=t1 - t0, invert=t2 - t1, bake=baked_seconds, refine=refine_seconds)
         kept_idx = np.asarray(kept, np.int64)
         extras.update(
+            inversion_reused=int(sum(not isinstance(r, ValueError) and r.reused for r in inverted)),
             n_selected=int(len(kept_idx)),
             selected=xy_ref[kept_idx],
             skipped=skipped,
@@ -237,9 +248,11 @@ class NerfelsMethod(PnPBasedMethod):
         )
         return res.T_query_ref
 
-    def bake_and_refine(self, st, query: Frame, cam_query, codes: list, poses: list, observers: Sequence[Any] = ()):
+    def bake_and_refine(self, st, query: Frame, cam_query, codes: list, poses: list, observers: Sequence[Any] = (),
+                        extras: dict | None = None):
         """Bake the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their ``T_ref_nerfel
-        [4, 4]``) unless ``renderer=mlp``, and run the refinement stage (Eq. 3) from the PnP
+        [4, 4]``) unless ``renderer=mlp`` (from ``self.memo`` when it holds that bake:
+        ``extras["bake_reused"]``), and run the refinement stage (Eq. 3) from the PnP
         stage ``st``'s pose (reprojection only when there are no Nerfels).  Returns
         ``(JointResult, bake seconds, refine seconds)``."""
         import torch
@@ -253,7 +266,16 @@ class NerfelsMethod(PnPBasedMethod):
             C, T_rn = torch.stack(codes), torch.stack(poses)
             baked = None
             if self.options["renderer"] == "baked":
-                baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
+                if self.memo is None:
+                    baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
+                else:
+                    from nerfels.methods.memo import bake_key
+
+                    key = bake_key(self.memo.digest(model), C, T_rn, self.bake_config)
+                    baked, reused = self.memo.bake(key, lambda: bake_nerfels(model.decoder, C, T_rn,
+                                                                             self.bake_config))
+                    if extras is not None:
+                        extras["bake_reused"] = bool(reused)
                 baked_seconds = time.perf_counter() - t2  # the MLP renderer bakes nothing: 0
             patch_model = NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render,
                                         baked=baked, patch_size=int(self.options["patch_size"]),
@@ -269,7 +291,7 @@ def make_nerfels(context: MethodContext) -> NerfelsMethod:
     joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
     model = load_nerfel_model(context.model_path, device=context.device)
     return NerfelsMethod(model, pnp, refinement_stage(joint, context), selection, inversion_config(options, model),
-                         options)
+                         options, memo=context.inversion_memo)
 
 
 __all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]

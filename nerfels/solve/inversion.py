@@ -63,13 +63,24 @@ hypothesis: ``uv`` crop pixel centres, ``rendered`` composited colour, ``observe
 crop colour inside / background on free pixels, ``residual``, ``mask`` the pixels that
 entered this step's loss -- all False for pruned hypotheses) and ``codes [H, d_c]``.
 The last ``StepState`` (``step = iters``) is the final full-crop evaluation.
+
+**Reuse.**  ``invert_nerfel`` is a pure function of the crop, the config (its seed
+included), the up vector and the model (decoder weights, render settings, background,
+training codes), so ``invert_keypoints(..., memo=...)`` answers a keypoint from a memo
+(``nerfels.methods.memo.InversionMemo``) under ``inversion_key``: a SHA-256 of those
+inputs' content (the model by a digest of its state), never of object ids.  A reused
+Nerfel is the stored ``InversionResult`` (``reused=True``, its tensors copied), and its
+observers get a ``StageStart`` and a ``StageEnd`` with ``info["reused"]`` /
+``result["reused"]`` True and no ``StepState`` (``reused_events``).
 """
 
 from __future__ import annotations
 
+import hashlib
+import json
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any, Sequence
 
 import numpy as np
@@ -465,6 +476,8 @@ class InversionResult:
         seconds: wall time.
         texture: ``[R, R, 3]`` the colour residual fitted for a textured decoder, else None.
         photometric_error_base: the photometric error before the texture (None without one).
+        reused: True when this result came from a memo (``invert_keypoints``' ``memo``)
+            instead of being computed now; ``seconds`` is then the original inversion's.
     """
 
     code: Tensor
@@ -487,6 +500,7 @@ class InversionResult:
     seconds: float
     texture: Tensor | None = None
     photometric_error_base: float | None = None
+    reused: bool = False
 
     @property
     def latent(self) -> Tensor:
@@ -503,7 +517,18 @@ class InversionResult:
         keys = ("photometric_error", "alpha_error", "loss_final", "hypothesis", "nearest_code", "nearest_cosine",
                 "nearest_l2", "normal_error_deg", "translation_error", "rotation_error_deg", "n_inside", "n_free",
                 "seconds", "photometric_error_base")
-        return {"status": "ok", "iterations": int(len(self.loss_history)), **{k: getattr(self, k) for k in keys}}
+        return {"status": "ok", "iterations": int(len(self.loss_history)), **{k: getattr(self, k) for k in keys},
+                "reused": bool(self.reused)}
+
+    def copy(self, **changes: Any) -> "InversionResult":
+        """This result with its tensors and arrays copied (a memo hands out copies, so no
+        caller can change what it stores), with ``changes`` applied."""
+        def dup(v):
+            return v.clone() if isinstance(v, Tensor) else v.copy() if isinstance(v, np.ndarray) else v
+
+        return replace(self, **{f: dup(getattr(self, f)) for f in ("code", "T_cam_nerfel", "loss_history",
+                                                                   "hypothesis_losses", "T_cam_nerfel_init",
+                                                                   "texture")}, **changes)
 
 
 def pose_errors_to(T_cam_nerfel: Tensor,  # [4, 4]
@@ -813,6 +838,56 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
     return res
 
 
+# Bump when what decides an inversion changes (the key's inputs or invert_nerfel's
+# arithmetic): stored results under an older version then simply miss.
+MEMO_VERSION = 1
+
+
+def feed_digest(h, name: str, a: Any) -> None:
+    """Feed ``name``, dtype, shape and bytes of ``a`` (a tensor, an array or None) into ``h``."""
+    h.update(name.encode())
+    if a is None:
+        h.update(b"none")
+        return
+    a = np.ascontiguousarray(a.detach().cpu().numpy() if isinstance(a, Tensor) else np.asarray(a))
+    h.update(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+
+
+def inversion_key(model_digest: str, crop: ReferenceCrop, config: InversionConfig,
+                  up_cam: Tensor | None = None,  # [3]
+                  ) -> str:
+    """The hex SHA-256 of everything that decides ``invert_nerfel`` on ``crop`` with
+    ``config`` (its seed included) and ``up_cam`` for the model whose state digests to
+    ``model_digest`` (``nerfels.methods.memo.model_digest``: decoder weights, render
+    settings, background, training codes): the crop's content (colour, depth, mask, pixel
+    classes, rays, centre, intrinsics, radius), the config's fields and ``MEMO_VERSION``."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": MEMO_VERSION, "model": str(model_digest), "config": config.to_dict(),
+                         "radius": float(crop.radius)}, sort_keys=True).encode())
+    for name in ("rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop"):
+        feed_digest(h, name, getattr(crop, name))
+    feed_digest(h, "up_cam", None if up_cam is None else torch.as_tensor(up_cam, dtype=torch.float64).reshape(3))
+    return h.hexdigest()
+
+
+def reused_events(observers: Sequence[Any], result: InversionResult, config: InversionConfig,
+                  crop: ReferenceCrop, nerfel: int | None, seconds: float) -> None:
+    """The events of an inversion answered from a memo: ``StageStart`` (the initial poses,
+    ``info["reused"] = True``) and ``StageEnd`` (the stored result, ``result["reused"] =
+    True``, ``seconds`` the lookup's wall time), no ``StepState``: nothing was optimised."""
+    emitter = Emitter(observers, int(config.emit_every))
+    if not emitter.active:
+        return
+    info = {"n_hypotheses": int(result.T_cam_nerfel_init.shape[0]), "crop_size": crop.size,
+            "n_inside": int(result.n_inside), "n_loss_pixels": int(result.n_inside + result.n_free),
+            "center_cam": crop.center_cam.tolist(), "code_dim": int(result.code.shape[-1]), "reused": True}
+    emitter.emit(StageStart(stage=STAGE, nerfel=nerfel, config=config.to_dict(),
+                            T_query_ref=result.T_cam_nerfel_init.double().numpy(), info=info))
+    emitter.emit(StageEnd(stage=STAGE, nerfel=nerfel, result=result.summary(),
+                          T_query_ref=result.T_cam_nerfel.double().numpy().copy(), seconds=float(seconds)))
+
+
 def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
                      depth: np.ndarray,  # [H, W] float32 reference depth (metres)
                      camera: PinholeCamera,
@@ -821,12 +896,15 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
                      config: InversionConfig | None = None, *,
                      up_cam: Tensor | None = None,  # [3]
                      observers: Sequence[Any] = (), progress: bool = False,
-                     skip_unusable: bool = False) -> list[InversionResult | ValueError]:
+                     skip_unusable: bool = False, memo: Any = None) -> list[InversionResult | ValueError]:
     """Invert one Nerfel per keypoint with a trained ``NerfelModel`` (``nerfels.train.load_model``).
 
     Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.  A
     keypoint whose crop has no usable pixel raises ValueError, or with ``skip_unusable``
     leaves that ValueError in its place in the list (the ``nerfels`` method skips it).
+    ``memo`` (``nerfels.methods.memo.InversionMemo.bind(model)``: ``model_digest``,
+    ``get(key)``, ``put(key, result)``) answers a keypoint inverted before under the same
+    ``inversion_key`` (module docstring, "Reuse") and keeps every new inversion.
     """
     from nerfels.progress import progress as progress_bar
 
@@ -838,12 +916,21 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     out = []
     for i in progress_bar(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):
         try:
+            t0 = time.perf_counter()
             crop = reference_crop(rgb, depth, camera, xy[i], float(z[i]), model.radius, config.crop_size,
                                   antialias=config.antialias)
-            out.append(invert_nerfel(model.decoder, crop, config.replace(seed=config.seed + i),
-                                     model.render_config, train_codes=model.codes,
-                                     background=model.config.background, up_cam=up_cam, nerfel=i,
-                                     observers=observers))
+            cfg = config.replace(seed=config.seed + i)
+            key = None if memo is None else inversion_key(memo.model_digest, crop, cfg, up_cam)
+            found = None if key is None else memo.get(key)
+            if found is not None:
+                reused_events(observers, found, cfg, crop, i, time.perf_counter() - t0)
+                out.append(found)
+                continue
+            res = invert_nerfel(model.decoder, crop, cfg, model.render_config, train_codes=model.codes,
+                                background=model.config.background, up_cam=up_cam, nerfel=i, observers=observers)
+            if key is not None:
+                memo.put(key, res)
+            out.append(res)
         except ValueError as exc:
             if not skip_unusable:
                 raise
@@ -854,4 +941,4 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
 __all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
            "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "depth_pose",
            "fit_texture",
-           "invert_keypoints"]
+           "invert_keypoints", "inversion_key", "reused_events", "feed_digest", "MEMO_VERSION"]

@@ -23,7 +23,7 @@ import numpy as np
 from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose
-from nerfels.methods.memo import PnPMemo
+from nerfels.methods.memo import InversionMemo, PnPMemo
 from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
 from nerfels.solve.events import Recorder
 from nerfels_viz.viser_app.panels import PANELS
@@ -94,6 +94,9 @@ class Controller:
         # every run's matches and PnP, reused by later runs whose PnP settings agree (a
         # changed solver, lambda or start refines again only; panels.options)
         self.memo = PnPMemo()
+        # every run's inverted Nerfels and bake, reused by later runs on the same reference
+        # crops and model (a new start, a changed refinement option, a basin cell)
+        self.inversion_memo = InversionMemo()
         self._seen = 0  # events shown of the running solve; -1: a new solve, -2: finished and shown
         self.scene = Scene(server, radius, on_drag=self._dragged)
         self.gui: dict[str, Any] = {}
@@ -213,7 +216,8 @@ class Controller:
     def run_spec(self, method: str | None = None, features: str | None = None, options: dict | None = None,
                  T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float | None = None) -> MethodSpec:
         """The ``MethodSpec`` of a run: the values given, else the GUI's method, features,
-        noise and start and the app's default options; built with the app's ``PnPMemo``."""
+        noise and start and the app's default options; built with the app's ``PnPMemo`` and
+        ``InversionMemo``."""
         g = self.gui
         noise = check_keypoint_noise(g["noise"].value if keypoint_noise_px is None else keypoint_noise_px)
         method = method or g["method"].value
@@ -222,7 +226,7 @@ class Controller:
         context = dataclasses.replace(
             self.defaults.context, features=features or g["features"].value, keypoint_noise_px=noise,
             options=dict(self.defaults.context.options if options is None else options), pnp_memo=self.memo,
-            start=start)
+            start=start, inversion_memo=self.inversion_memo)
         return MethodSpec(method, context, T_query_ref_init)
 
     def gui_options(self) -> dict[str, str]:
@@ -347,6 +351,8 @@ class Controller:
         line = f"**{r.status}** after {w.seconds:.1f} s" + (f" ({r.reason})" if r.reason else "")
         if r.seconds.get("features") == 0.0 and r.seconds.get("pnp") == 0.0:  # PnPMemo's mark of a reuse
             line += " (matches and PnP reused)"
+        if r.extras.get("inversion_reused"):  # InversionMemo's count
+            line += f" (reused {r.extras['inversion_reused']} inverted Nerfels)"
         for label, T in (("initial", r.T_query_ref_init), ("final", r.T_query_ref)):
             err = self.pair.errors(T)
             if err is not None:

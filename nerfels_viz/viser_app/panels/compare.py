@@ -172,7 +172,8 @@ class ComparePanel(Panel):
             shared, own = parse_compare_options(g["compare_options"].value if options is None else options, methods)
             shared = {**app.gui_options(), **shared}
             context = dataclasses.replace(app.defaults.context, features=g["features"].value, options=shared,
-                                          keypoint_noise_px=check_keypoint_noise(g["noise"].value))
+                                          keypoint_noise_px=check_keypoint_noise(g["noise"].value),
+                                          inversion_memo=app.inversion_memo)
             runs = prepare_compare(app.pair, MethodSpec(methods[0], context, T_query_ref_init), methods,
                                    options=run_options(shared, own, methods))
             for r in runs.values():

@@ -1,0 +1,179 @@
+"""``nerfels.methods.memo.InversionMemo`` (``MethodContext.inversion_memo``): a ``nerfels``
+method built again with another refinement option or start reuses the Nerfels (and the
+bake) of the first build -- ``invert_nerfel`` does not run again -- and returns exactly
+the pose a fresh build returns; the reused Nerfels are bit-identical to fresh ones; the
+key sees the model's weights, the inversion config and the reference content; observers
+get a reused ``StageStart`` / ``StageEnd`` per Nerfel and no inversion steps."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from nerfels.methods import MethodContext, get_method
+from nerfels.methods.memo import InversionMemo, model_digest
+from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
+@pytest.fixture(scope="module")
+def scene(tmp_path_factory):
+    from tests.methods.conftest import make_nerfels_scene
+
+    return make_nerfels_scene(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="module")
+def pair(scene):
+    from nerfels.data import open_sequence
+
+    seq = open_sequence(scene.seq)
+    return seq[2], seq[4]
+
+
+@pytest.fixture
+def inversions(monkeypatch):
+    """How often ``invert_nerfel`` really ran."""
+    import nerfels.solve.inversion as inv
+
+    calls = {"n": 0}
+    real = inv.invert_nerfel
+
+    def counted(*a, **kw):
+        calls["n"] += 1
+        return real(*a, **kw)
+
+    monkeypatch.setattr(inv, "invert_nerfel", counted)
+    return calls
+
+
+# Small but real: 2 hypotheses, 6 steps, 8 refinement iterations.
+BASE = {"iters": 8, "inversion_iters": 6, "inversion_hypotheses": 2, "inversion_rays": 128}
+
+
+def _method(scene, memo=None, initial_pose=None, **options):
+    return get_method("nerfels", MethodContext(features="gt", model_path=scene.model, options={**BASE, **options},
+                                               inversion_memo=memo, initial_pose=initial_pose))
+
+
+def test_a_changed_option_reuses_the_nerfels_and_equals_a_fresh_run(scene, pair, inversions):
+    ref, query = pair
+    memo = InversionMemo()
+    first = _method(scene, memo).estimate(ref, query)
+    n = first.extras["n_selected"]
+    assert first.status == "ok" and n >= 2 and inversions["n"] == n
+    assert first.extras["inversion_reused"] == 0 and first.extras["bake_reused"] is False
+    assert (memo.hits, memo.misses, memo.bake_hits, memo.bake_misses) == (0, n, 0, 1)
+
+    rec = Recorder()
+    again = _method(scene, memo, solver="lm", lambda_photo=300.0).estimate(ref, query, observers=[rec])
+    assert inversions["n"] == n  # nothing inverted again
+    assert again.extras["inversion_reused"] == n and again.extras["bake_reused"] is True
+    assert (memo.hits, memo.misses, memo.bake_hits) == (n, n, 1)
+    assert again.seconds["invert"] < first.seconds["invert"]
+
+    fresh = _method(scene, None, solver="lm", lambda_photo=300.0).estimate(ref, query)
+    assert inversions["n"] == 2 * n
+    np.testing.assert_array_equal(again.T_query_ref, fresh.T_query_ref)
+    assert again.extras["iterations"] == fresh.extras["iterations"]
+    for a, b in zip(again.extras["inversion"], fresh.extras["inversion"]):
+        assert {k: v for k, v in a.items() if k != "seconds"} == {k: v for k, v in b.items() if k != "seconds"}
+    assert not np.array_equal(first.T_query_ref, again.T_query_ref)  # the option did change the refinement
+
+    # the observers: per Nerfel a StageStart and a StageEnd flagged reused, no step
+    inv = [e for e in rec.events if e.stage == "inversion"]
+    assert [type(e) for e in inv] == [StageStart, StageEnd] * n
+    assert all(e.info["reused"] for e in inv if isinstance(e, StageStart))
+    assert all(e.result["reused"] for e in inv if isinstance(e, StageEnd))
+    assert [e.nerfel for e in inv] == [i for i in range(n) for _ in range(2)]
+    assert any(isinstance(e, StepState) and e.stage == "refine" for e in rec.events)
+
+
+def test_a_new_start_reuses_them_and_the_result_is_a_fresh_runs(scene, pair, inversions):
+    """A basin cell or the viewer's gizmo: the start moves, the Nerfels do not."""
+    ref, query = pair
+    memo = InversionMemo()
+    pnp = _method(scene, memo).estimate(ref, query)
+    n = inversions["n"]
+    from nerfels.solve.joint import perturb_pose
+
+    T0 = perturb_pose(pnp.T_query_ref_init, 0.03, 2.0, 7)
+    moved = _method(scene, memo, initial_pose=T0).estimate(ref, query)
+    assert inversions["n"] == n and moved.extras["inversion_reused"] == pnp.extras["n_selected"]
+    np.testing.assert_array_equal(moved.T_query_ref_init, T0)
+    fresh = _method(scene, None, initial_pose=T0).estimate(ref, query)
+    np.testing.assert_array_equal(moved.T_query_ref, fresh.T_query_ref)
+
+
+def test_reused_nerfels_are_bit_identical_to_fresh_ones(scene, pair):
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.solve.inversion import InversionConfig, invert_keypoints
+    from nerfels.train import load_model
+
+    ref, _ = pair
+    model = load_model(scene.model)
+    cam = PinholeCamera.from_K(ref.K, ref.width, ref.height)
+    xy = np.array([[60.0, 50.0], [100.0, 70.0]])
+    z = ref.depth[xy[:, 1].astype(int), xy[:, 0].astype(int)].astype(np.float64)
+    cfg = InversionConfig.preset("cpu", n_hypotheses=2, iters=5, ray_budget=128, crop_size=12)
+    memo = InversionMemo()
+    a = invert_keypoints(model, ref.rgb, ref.depth, cam, xy, z, cfg, memo=memo.bind(model))
+    b = invert_keypoints(model, ref.rgb, ref.depth, cam, xy, z, cfg, memo=memo.bind(model))
+    c = invert_keypoints(load_model(scene.model), ref.rgb, ref.depth, cam, xy, z, cfg)  # fresh, another load
+    assert [r.reused for r in a] == [False, False] and [r.reused for r in b] == [True, True]
+    for x, y, w in zip(a, b, c):
+        for f in ("code", "T_cam_nerfel", "T_cam_nerfel_init"):
+            assert torch.equal(getattr(x, f), getattr(y, f)) and torch.equal(getattr(y, f), getattr(w, f))
+        np.testing.assert_array_equal(y.loss_history, w.loss_history)
+        np.testing.assert_array_equal(y.hypothesis_losses, w.hypothesis_losses)
+        assert (y.loss_final, y.photometric_error, y.hypothesis) == (w.loss_final, w.photometric_error, w.hypothesis)
+    # a handed-out copy cannot change what the memo keeps
+    b[0].code.zero_()
+    d = invert_keypoints(model, ref.rgb, ref.depth, cam, xy, z, cfg, memo=memo.bind(model))
+    assert torch.equal(d[0].code, a[0].code) and memo.hits == 4
+
+
+def test_the_key_sees_the_model_the_config_and_the_reference(scene, pair):
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.solve.inversion import InversionConfig, invert_keypoints
+    from nerfels.train import load_model
+
+    ref, _ = pair
+    model = load_model(scene.model)
+    assert model_digest(model) == model_digest(load_model(scene.model))  # the same file loaded twice
+    cam = PinholeCamera.from_K(ref.K, ref.width, ref.height)
+    xy = np.array([[60.0, 50.0]])
+    z = np.array([float(ref.depth[50, 60])])
+    cfg = InversionConfig.preset("cpu", n_hypotheses=2, iters=3, ray_budget=64, crop_size=12)
+    memo = InversionMemo()
+
+    def run(m=model, rgb=ref.rgb, config=cfg):
+        return invert_keypoints(m, rgb, ref.depth, cam, xy, z, config, memo=memo.bind(m))[0]
+
+    run()
+    assert run().reused and memo.misses == 1
+    assert not run(config=cfg.replace(iters=4)).reused  # another inversion config
+    assert not run(config=cfg.replace(seed=1)).reused  # another seed
+    brighter = np.clip(ref.rgb.astype(np.int16) + 9, 0, 255).astype(np.uint8)
+    assert not run(rgb=brighter).reused  # another reference image
+    other = load_model(scene.model)
+    with torch.no_grad():
+        next(other.decoder.parameters()).add_(1e-6)  # one weight moved
+    assert model_digest(other) != model_digest(model)
+    assert not run(m=other).reused
+    assert memo.misses == 5 and memo.hits == 1
+
+
+def test_memo_size_is_checked():
+    with pytest.raises(ValueError, match="size"):
+        InversionMemo(size=0)
