@@ -32,12 +32,17 @@ class BenchContext:
         workdir: scratch folder for files a benchmark writes.
         tiny: the smallest configuration each benchmark supports (tests of the JSON's
             keys, not measurements).
+        model: a trained ``model.pt`` for the benchmarks that solve with Nerfels on
+            ``dataset`` (``pair``); None: the demo's.
+        pairs: pairs of the sequence a per-pair benchmark solves (``pair``).
     """
 
     dataset: Path | None
     repeats: int
     workdir: Path
     tiny: bool = False
+    model: Path | None = None
+    pairs: int = 5
 
 
 def _best_of(fn: Callable[[], object], repeats: int) -> float:
@@ -343,14 +348,163 @@ def _pair_run(ctx: BenchContext, model: Path, ref, query) -> dict:
     return out
 
 
+# The `paper` configuration of `nerfels bench pair`: the refinement's paper preset (Adam,
+# 200 iterations, the paper's weighting), every table's "adam-paper" run.  The inversion
+# is the method's own in both configurations (the paper's 300 steps of 16 hypotheses on
+# every pixel is minutes a Nerfel on a CPU, and no table ran it).
+PAPER_OPTIONS = {"preset": "paper"}
+PAIR_GOALS = {"seconds": 2.0, "rerun_seconds": 0.3, "speedup": 8.0}
+"""Issue 21's goals for ``bench_pair`` (HoloLens with its shipped model, 2 cores)."""
+
+
+def _pair_candidates(ctx: BenchContext):
+    """``(sequence, candidate (ref, query) names, model path, features, noise px)`` of
+    ``bench_pair``: the demo (its pair first, then ``assets/demo/pairs.csv``) without a
+    dataset; else the draw of ``nerfels pairs DATASET --stride 2 --max-pairs 40 --seed 0``
+    (stride 1 under 40 frames), spread over the sequence: every ``40 / N``-th first."""
+    from nerfels.data.pairs import read_pairs_csv, search_pairs
+    from nerfels.errors import ConfigError
+
+    if ctx.dataset is None:
+        from nerfels.data import open_sequence
+
+        ref, query, assets = _demo_pair(ctx)  # renders the demo scene under the workdir once
+        seq = open_sequence(ctx.workdir / "demo-scene")
+        names = [(ref.name, query.name)] + [(p.ref, p.query) for p in read_pairs_csv(assets.pairs_csv)
+                                            if (p.ref, p.query) != (ref.name, query.name)]
+        model = ctx.model or assets.model
+    else:
+        if ctx.model is None:
+            raise ConfigError("bench pair: --dataset needs --model MODEL.pt (a model trained on that sequence)")
+        from nerfels.data import open_sequence
+
+        seq = open_sequence(ctx.dataset)
+        found = search_pairs(seq, stride=2 if len(seq) >= 40 else 1, max_pairs=40, seed=0, progress=False).pairs
+        step = max(1, len(found) // max(ctx.pairs, 1))
+        spread = list(range(0, len(found), step))
+        names = [(found[i].ref, found[i].query) for i in spread + [i for i in range(len(found)) if i not in spread]]
+        model = ctx.model
+    if not names:
+        raise ConfigError(f"bench pair: no pair of {ctx.dataset} has an overlap in [0.4, 0.8]")
+    # tiny (tests): exact matches with 1 px of noise (SIFT finds too few on 160 x 120 frames)
+    features, noise = ("gt", 1.0) if ctx.tiny else ("sift", 0.0)
+    return seq, names, Path(model), features, noise
+
+
+def _median(values) -> float | None:
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
 def bench_pair(ctx: BenchContext) -> dict:
-    """One whole ``nerfels`` pair with the defaults (SIFT, PnP, 6 Nerfels inverted, baked and
-    refined with Eq. 3) on the demo pair: seconds stage by stage (issue target: <= 4 s on
-    2 cores).  ``cold_seconds`` is the first call in the process (lazy imports, first
-    kernels); ``seconds`` and ``stages`` the best of ``repeats`` warm calls."""
-    ref, query, assets = _demo_pair(ctx)
-    out = _pair_run(ctx, assets.model, ref, query)
-    return {**out, "target_seconds": 4.0, "meets_target": out["seconds"] <= 4.0}
+    """Whole ``nerfels`` pairs (features, PnP, selection, inversion, bake, refinement) on
+    ``pairs`` pairs of a sequence with its model (default: the demo's), with the defaults
+    and with the ``paper`` preset, in one run (issue 21's goals, ``PAIR_GOALS``):
+    ``seconds`` / ``stages`` the medians of a warm whole pair under the defaults,
+    ``rerun_seconds`` the median re-solve of the same pair after a refinement option
+    changed (``lambda_photo`` halved; the memos skip matching, PnP, inversion and bake),
+    ``paper_seconds``, ``speedup = paper_seconds / seconds``, the median errors of both
+    configurations (and PnP's) over the pairs both solved, ``meets`` per goal and, for a
+    missed one, ``held_back_by``: the stage with the largest median share."""
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods.memo import InversionMemo, PnPMemo
+
+    seq, names, model, features, noise = _pair_candidates(ctx)
+    tiny = {"iters": 3, "inversion_iters": 2, "inversion_hypotheses": 2} if ctx.tiny else {}
+    builds: list[float] = []
+
+    def solve(ref, query, options, inversion_memo=None, pnp_memo=None):
+        t0 = time.perf_counter()
+        method = get_method("nerfels", MethodContext(features=features, keypoint_noise_px=noise, model_path=model,
+                                                     options={**tiny, **options}, inversion_memo=inversion_memo,
+                                                     pnp_memo=pnp_memo))
+        t1 = time.perf_counter()
+        res = method.estimate(ref, query)
+        builds.append(t1 - t0)
+        return time.perf_counter() - t1, res, method
+
+    def errors(res, ref, query) -> dict:
+        T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
+        t, r = pose_errors_np(res.T_query_ref, T_gt)
+        return {"t_err_m": float(t), "r_err_deg": float(r)}
+
+    ref0, query0 = seq.find_frame(names[0][0]), seq.find_frame(names[0][1])
+    cold, _, _ = solve(ref0, query0, {})  # imports, first kernels, the model's first load
+    runs, failed = [], []
+    for ref_name, query_name in names:
+        if len(runs) >= ctx.pairs:
+            break
+        ref, query = seq.find_frame(ref_name), seq.find_frame(query_name)
+        memo, pnp_memo = InversionMemo(), PnPMemo()
+        seconds, res, method = solve(ref, query, {}, memo, pnp_memo)
+        if res.status != "ok":
+            failed.append({"pair": [ref_name, query_name], "reason": res.reason})
+            continue
+        changed = {"lambda_photo": 0.5 * float(method.joint.lambda_photo)}
+        rerun, again, _ = solve(ref, query, changed, memo, pnp_memo)
+        paper_seconds, paper, _ = solve(ref, query, PAPER_OPTIONS)
+        run = {"pair": [ref_name, query_name], "seconds": seconds, "stages": dict(res.seconds),
+               "n_nerfels": int(res.extras["n_selected"]), "iterations": int(res.extras["iterations"]),
+               "rerun_seconds": rerun, "rerun_stages": dict(again.seconds),
+               "rerun_reused": {"nerfels": int(again.extras.get("inversion_reused", 0)),
+                                "bake": bool(again.extras.get("bake_reused", False))},
+               "paper_seconds": paper_seconds, "paper_stages": dict(paper.seconds), "paper_status": paper.status,
+               "pnp": errors(_pnp_estimate(res), ref, query), "defaults": errors(res, ref, query),
+               "paper": errors(paper, ref, query) if paper.status == "ok" else None,
+               "paper_iterations": int(paper.extras.get("iterations", 0))}
+        runs.append(run)
+
+    def stage_medians(key: str) -> dict:
+        stages = sorted({k for r in runs for k in r[key]})
+        return {k: _median([r[key].get(k) for r in runs]) for k in stages}
+
+    out: dict = {"dataset": str(ctx.dataset) if ctx.dataset else "demo", "model": str(model), "features": features,
+                 "resolution": [int(ref0.width), int(ref0.height)], "pairs_asked": ctx.pairs, "pairs": len(runs),
+                 "pairs_tried": len(runs) + len(failed), "pnp_failed": failed, "cold_seconds": cold,
+                 "build_seconds": _median(builds), "defaults_options": dict(tiny),
+                 "paper_options": {**tiny, **PAPER_OPTIONS}, "rerun_option": "lambda_photo halved",
+                 "goals": dict(PAIR_GOALS, errors="median t and R errors no worse than the paper preset's")}
+    if not runs:
+        return out
+    both = [r for r in runs if r["paper"] is not None]
+    out.update(
+        seconds=_median([r["seconds"] for r in runs]), stages=stage_medians("stages"),
+        rerun_seconds=_median([r["rerun_seconds"] for r in runs]), rerun_stages=stage_medians("rerun_stages"),
+        paper_seconds=_median([r["paper_seconds"] for r in runs]), paper_stages=stage_medians("paper_stages"),
+        errors={name: {"median_t_err_m": _median([r[name]["t_err_m"] for r in both]),
+                       "median_r_err_deg": _median([r[name]["r_err_deg"] for r in both])}
+                for name in ("pnp", "defaults", "paper")},
+        errors_pairs=len(both), per_pair=runs)
+    out["speedup"] = out["paper_seconds"] / max(out["seconds"], 1e-12)
+    e = out["errors"]
+    errors_ok = bool(both) and all(e["defaults"][k] <= e["paper"][k] for k in ("median_t_err_m", "median_r_err_deg"))
+    out["meets"] = {"seconds": out["seconds"] <= PAIR_GOALS["seconds"],
+                    "rerun_seconds": out["rerun_seconds"] <= PAIR_GOALS["rerun_seconds"],
+                    "speedup": out["speedup"] >= PAIR_GOALS["speedup"], "errors": errors_ok}
+
+    def largest(stages: dict, total: float) -> str:
+        name = max(stages, key=lambda k: stages[k] or 0.0)
+        return f"{name}: {stages[name]:.2f} of {total:.2f} s (median)"
+
+    held = {}
+    if not out["meets"]["seconds"]:
+        held["seconds"] = largest(out["stages"], out["seconds"])
+    if not out["meets"]["rerun_seconds"]:
+        held["rerun_seconds"] = largest(out["rerun_stages"], out["rerun_seconds"])
+    if not out["meets"]["speedup"]:  # what keeps the defaults from being 8x faster than the paper
+        held["speedup"] = largest(out["stages"], out["seconds"])
+    if not out["meets"]["errors"]:
+        held["errors"] = "refine: the defaults' final poses (median errors above the paper preset's)"
+    out["held_back_by"] = held
+    return out
+
+
+def _pnp_estimate(res):
+    """``res`` with its initial (PnP) pose as its estimate: PnP's errors on the same pair."""
+    import dataclasses
+
+    return dataclasses.replace(res, T_query_ref=res.T_query_ref_init)
 
 
 def bench_textured(ctx: BenchContext) -> dict:
@@ -413,9 +567,10 @@ def machine_info() -> dict:
 
 
 def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int = 3,
-                   workdir: Path | None = None, progress: bool = True, tiny: bool = False) -> dict:
+                   workdir: Path | None = None, progress: bool = True, tiny: bool = False,
+                   model: Path | None = None, pairs: int = 5) -> dict:
     """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``
-    (``tiny``: ``BenchContext.tiny``)."""
+    (``tiny``, ``model``, ``pairs``: ``BenchContext``'s)."""
     from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
@@ -426,8 +581,15 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         raise ConfigError(f"unknown benchmark(s) {', '.join(unknown)}; available: {', '.join(benchmarks)}")
     if repeats < 1:
         raise ConfigError(f"repeats must be >= 1, got {repeats}")
+    if isinstance(pairs, bool) or not isinstance(pairs, int) or pairs < 1:
+        raise ConfigError(f"pairs must be an integer >= 1, got {pairs!r}")
+    if model is not None and not Path(model).is_file():
+        raise ConfigError(f"--model {model}: no such file")
+    if "pair" in names and dataset is not None and model is None:  # before any benchmark runs
+        raise ConfigError("bench pair: --dataset needs --model MODEL.pt (a model trained on that sequence)")
     with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
-        ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny)
+        ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny,
+                           model=None if model is None else Path(model), pairs=pairs)
         ctx.workdir.mkdir(parents=True, exist_ok=True)
         results = {}
         for name in progress_bar(names, desc="bench", unit="benchmark", disable=not progress):
@@ -435,4 +597,4 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
             results[name] = benchmarks[name](ctx)
             results[name]["wall_seconds"] = time.perf_counter() - t0
     return {"machine": machine_info(), "dataset": str(dataset) if dataset else None, "repeats": repeats,
-            "results": results}
+            "model": None if model is None else str(model), "results": results}

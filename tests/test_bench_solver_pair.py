@@ -1,6 +1,7 @@
-"""``nerfels bench solver`` and ``nerfels bench pair`` on their tiny configurations: the
+"""``nerfels bench solver`` and ``nerfels bench textured`` on their tiny configurations: the
 JSON keys the issue names, with numbers that are consistent with each other (the
-speedup is the ratio of the seconds, the pair's stages sum to at most its seconds)."""
+speedup is the ratio of the seconds, the pair's stages sum to at most its seconds).
+``nerfels bench pair``: tests/test_bench_pair.py."""
 
 import json
 
@@ -11,7 +12,7 @@ from nerfels.bench import run_benchmarks
 
 @pytest.fixture(scope="module")
 def results(tmp_path_factory):
-    res = run_benchmarks(["solver", "pair", "textured"], repeats=1, workdir=tmp_path_factory.mktemp("bench"), progress=False,
+    res = run_benchmarks(["solver", "textured"], repeats=1, workdir=tmp_path_factory.mktemp("bench"), progress=False,
                          tiny=True)
     json.dumps(res, allow_nan=False)  # strict JSON
     return res["results"]
@@ -28,16 +29,6 @@ def test_solver_bench_reports_the_issue_keys(results):
     assert r["speedup"] == pytest.approx(r["adam"]["seconds"] / r["lm"]["seconds"])
     # LM never ends above its start, and on this pair at or below Adam-20's cost
     assert r["lm"]["final_cost"] <= r["adam"]["final_cost"] * (1 + 1e-9)
-
-
-def test_pair_bench_reports_every_stage(results):
-    r = results["pair"]
-    assert r["status"] == "ok" and r["pair"] == ["frame-000010", "frame-000018"] and r["n_nerfels"] == 6
-    assert set(r["stages"]) == {"features", "pnp", "select", "invert", "bake", "refine"}
-    assert all(v >= 0 for v in r["stages"].values())
-    assert sum(r["stages"].values()) <= r["seconds"] <= r["cold_seconds"] + 1e-9
-    assert r["iterations"] == 3 and r["target_seconds"] == 4.0 and r["meets_target"] == (r["seconds"] <= 4.0)
-    assert r["t_err_m"] >= 0 and r["r_err_pnp_deg"] >= 0
 
 
 def test_textured_bench_compares_both_demo_models_on_one_pair(results):

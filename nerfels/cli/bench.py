@@ -11,6 +11,8 @@ EPILOG = """examples:
   nerfels bench synth pairs --out bench.json    # a subset, to a file
   nerfels bench features --dataset ../shared/data/hololens-000
   nerfels bench view --dataset ../shared/data/hololens-000 --out view.json   # the viewer's start and redraw
+  nerfels bench pair --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \
+      --pairs 5 --out pair.json     # whole nerfels pairs: defaults, a re-run, the paper preset
   nerfels bench --list
 """
 
@@ -21,6 +23,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", help="an RGB-D sequence for the benchmarks that use frames "
                                      "(default: a small synthetic scene rendered on the fly)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per measurement; the best is kept (default 3)")
+    p.add_argument("--model", metavar="MODEL.pt", help="a trained model of --dataset, for `pair` (default: the demo's; "
+                                                       "needed with --dataset)")
+    p.add_argument("--pairs", type=int, default=5, metavar="N", help="pairs of the sequence `pair` solves (default 5)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -37,7 +42,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"{name:13s} {(fn.__doc__ or '').splitlines()[0]}")
         return 0
     result = run_benchmarks(args.names or list(benchmarks), dataset=Path(args.dataset) if args.dataset else None,
-                            repeats=args.repeats, progress=not args.quiet)
+                            repeats=args.repeats, progress=not args.quiet,
+                            model=Path(args.model) if args.model else None, pairs=args.pairs)
     if args.out:
         from nerfels.jsonio import write_json
 

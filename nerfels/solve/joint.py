@@ -449,6 +449,7 @@ class JointOptimizer:
         """Point the loss at level ``level``'s query image and patch model."""
         sigma = self._levels[level]
         self.query_image, self.patch_model = self._given
+        self._jacobian_how = ""  # another patch model: patch_jacobian finds out again
         if sigma > 0 and self.patch_model is not None:  # without patches no term sees the images
             image, model = self._level_inputs(sigma)
             image = image.to(torch.float64)
@@ -570,7 +571,8 @@ class JointOptimizer:
             w_p, scale_p = cfg.lambda_photo / float(n), cfg.robust_photo_scale
         J_e = None
         if jacobian:
-            J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach())  # [P, S, 2|3, 6]
+            J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(),  # [P, S, 2|3, 6]
+                                                           how=self._jacobian_how or None)
             du, dv = bilinear_derivative(self.query_image, pred.uv.detach())  # [P, S, 3] each
             gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]

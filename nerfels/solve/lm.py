@@ -107,7 +107,7 @@ def pose_tangents(T: Tensor,  # [4, 4]
 
 
 def patch_jacobian(model, T: Tensor,  # [4, 4]
-                   fd_step: float = 1e-6) -> tuple[Tensor, Tensor, str]:
+                   fd_step: float = 1e-6, how: str | None = None) -> tuple[Tensor, Tensor, str]:
     """``(J_uv [P, S, 2, 6], J_colour [P, S, 3, 6], how)``: derivatives of a patch model's
     query pixels and colours in the left twist at ``T``.
 
@@ -116,6 +116,9 @@ def patch_jacobian(model, T: Tensor,  # [4, 4]
     have no forward-mode rule (``grid_sample``, used by the baked Nerfels) gets central
     differences of step ``fd_step`` along ``exp(+-h e_j) T`` instead (``how = "central-
     differences"``; float64, so the error is O(h^2) away from the bilinear kinks).
+    ``how="central-differences"`` (what an earlier call on the same model returned)
+    skips the forward-mode attempt that is bound to fail (about a tenth of a second per
+    call for baked Nerfels); the result is the same.
     """
     tangents = pose_tangents(T)
 
@@ -124,6 +127,8 @@ def patch_jacobian(model, T: Tensor,  # [4, 4]
         return p.uv, p.colour
 
     try:
+        if how == "central-differences":
+            raise NotImplementedError("known: no forward-mode rule")
         d_uv, d_colour = torch.func.vmap(lambda t: torch.func.jvp(f, (T,), (t,))[1])(tangents)  # [6, P, S, .]
         how = "forward-ad"
     except (NotImplementedError, RuntimeError):
