@@ -68,6 +68,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cache each pair's feature matches in DIR (one npz per pair, keyed by a hash of the "
                              "preset, its options, both frames and the seed) and reuse them in later runs of any "
                              "method; results are identical to uncached runs up to timings")
+    parser.add_argument("--inversion-cache", default=None, metavar="DIR",
+                        help="keep the nerfels method's inverted Nerfels in DIR (one npz per Nerfel, keyed by a hash "
+                             "of its reference crop, the inversion config and the model's state) and reuse them in "
+                             "later runs, e.g. with another refinement option; results are identical up to timings")
     parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_ray_arguments(parser)
@@ -108,6 +112,7 @@ def run(args: argparse.Namespace) -> int:
         threads_per_worker=args.threads,
         match_cache=args.match_cache,
         ray=ray,
+        inversion_cache=args.inversion_cache,
     )
     print(format_table(scene_rows(results)))
     print(f"wrote {Path(args.out) / 'results.json'}, table.md and curves.png")

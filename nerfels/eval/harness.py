@@ -23,7 +23,9 @@ and keeps ``OUT/results.json`` up to date:
   writes each pair's feature matches in ``DIR`` (``nerfels.eval.match_cache``), so runs
   of several methods on the same matches compute them once; results are identical to
   an uncached run up to timings, and each record says ``"match_cache": "hit"`` or
-  ``"miss"``.  The cache is not part of the run's config.
+  ``"miss"``.  The cache is not part of the run's config.  Likewise ``inversion_cache=DIR``
+  keeps the ``nerfels`` method's inverted Nerfels (``nerfels.eval.inversion_cache``): a
+  later run on the same pairs and model with another refinement option inverts nothing.
 
 Every backend solves a pair with the same code: a :class:`PairSolver` built from an
 :class:`EvalSpec` (folders, formats, method and config, by value) opens each scene and
@@ -133,10 +135,16 @@ class PairEvaluator:
     model: the scenes of a collection sharing a model share the evaluator, passing their
     own ``sequence`` to :meth:`evaluate`)."""
 
-    def __init__(self, sequence, method_name: str, context: MethodContext, match_cache: str | Path | None = None):
+    def __init__(self, sequence, method_name: str, context: MethodContext, match_cache: str | Path | None = None,
+                 inversion_cache: str | Path | None = None):
         self.sequence = sequence
         self.context = context
         self.cache = None
+        if inversion_cache is not None:  # a nerfels method's Nerfels through a memo backed by the folder
+            from nerfels.eval.inversion_cache import InversionCache
+            from nerfels.methods.memo import InversionMemo
+
+            context = replace(context, inversion_memo=InversionMemo(store=InversionCache(inversion_cache)))
         if match_cache is not None:  # the method is built with the cache as its matcher stage
             from nerfels.eval.match_cache import MatchCache
 
@@ -209,6 +217,7 @@ class EvalSpec:
         config: the run's config (``run_config``): the method's context.
         threads: torch / OpenCV threads per process.
         match_cache: the matches cache folder, or None.
+        inversion_cache: the inverted Nerfels' folder, or None.
     """
 
     scenes: tuple[tuple[str | None, str, str], ...]
@@ -218,6 +227,7 @@ class EvalSpec:
     config: dict
     threads: int
     match_cache: str | None = None
+    inversion_cache: str | None = None
 
     def model_path(self, scene: str | None) -> str | None:
         """The model file of ``scene`` (``--model`` with ``{scene}`` replaced), or None."""
@@ -258,7 +268,7 @@ class PairSolver:
             local = self._local_model(model) if (model is not None and self._local_model is not None) else None
             context = _context_from_config(self.spec.config, scene, local)
             self._evaluators[model] = PairEvaluator(self.sequence(scene), self.spec.method_name, context,
-                                                    self.spec.match_cache)
+                                                    self.spec.match_cache, self.spec.inversion_cache)
         return self._evaluators[model]
 
     def evaluate(self, key: PairKey) -> dict:
@@ -616,6 +626,7 @@ def run_evaluation(
     save_every_s: float = 1.0,
     match_cache: str | Path | None = None,
     ray: "RayOptions | None" = None,
+    inversion_cache: str | Path | None = None,
 ) -> dict:
     """Evaluate ``method_name`` on the pairs of a sequence or collection; return the results dict.
 
@@ -640,6 +651,8 @@ def run_evaluation(
         match_cache: a folder caching each pair's feature matches across runs
             (``nerfels.eval.match_cache``); None (default) computes them every time.
             The method must have a PnP stage (ConfigError otherwise).
+        inversion_cache: a folder keeping the ``nerfels`` method's inverted Nerfels
+            across runs (``nerfels.eval.inversion_cache``); other methods ignore it.
         ray: run the pairs as Ray tasks (``nerfels.eval.ray_backend.RayOptions``: the
             cluster's address, resources per task, retries) instead of ``workers``.
 
@@ -676,7 +689,8 @@ def run_evaluation(
         config["open_kwargs"] = jsonable(open_kwargs)
     spec = EvalSpec(scenes=scenes, open_kwargs=open_kwargs, method_name=method_name,
                     method_module=_registering_module(method_name), config=config, threads=threads_per_worker,
-                    match_cache=None if match_cache is None else str(Path(match_cache).resolve()))
+                    match_cache=None if match_cache is None else str(Path(match_cache).resolve()),
+                    inversion_cache=None if inversion_cache is None else str(Path(inversion_cache).resolve()))
 
     out_dir = Path(out_dir)
     created = _make_dirs(out_dir)
