@@ -413,15 +413,17 @@ def bench_pair(ctx: BenchContext) -> dict:
     seq, names, model, features, noise = _pair_candidates(ctx)
     tiny = {"iters": 3, "inversion_iters": 2, "inversion_hypotheses": 2} if ctx.tiny else {}
     builds: list[float] = []
+    cpu: list[float] = []  # the process's CPU seconds of the latest solve
 
     def solve(ref, query, options, inversion_memo=None, pnp_memo=None):
         t0 = time.perf_counter()
         method = get_method("nerfels", MethodContext(features=features, keypoint_noise_px=noise, model_path=model,
                                                      options={**tiny, **options}, inversion_memo=inversion_memo,
                                                      pnp_memo=pnp_memo))
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         res = method.estimate(ref, query)
         builds.append(t1 - t0)
+        cpu.append(time.process_time() - c1)
         return time.perf_counter() - t1, res, method
 
     def errors(res, ref, query) -> dict:
@@ -442,9 +444,12 @@ def bench_pair(ctx: BenchContext) -> dict:
             failed.append({"pair": [ref_name, query_name], "reason": res.reason})
             continue
         changed = {"lambda_photo": 0.5 * float(method.joint.lambda_photo)}
+        cpu_seconds = cpu[-1]
         rerun, again, _ = solve(ref, query, changed, memo, pnp_memo)
+        rerun_cpu = cpu[-1]
         paper_seconds, paper, _ = solve(ref, query, PAPER_OPTIONS)
         run = {"pair": [ref_name, query_name], "seconds": seconds, "stages": dict(res.seconds),
+               "cpu_seconds": cpu_seconds, "rerun_cpu_seconds": rerun_cpu, "paper_cpu_seconds": cpu[-1],
                "n_nerfels": int(res.extras["n_selected"]), "iterations": int(res.extras["iterations"]),
                "rerun_seconds": rerun, "rerun_stages": dict(again.seconds),
                "rerun_reused": {"nerfels": int(again.extras.get("inversion_reused", 0)),
@@ -475,7 +480,11 @@ def bench_pair(ctx: BenchContext) -> dict:
         errors={name: {"median_t_err_m": _median([r[name]["t_err_m"] for r in both]),
                        "median_r_err_deg": _median([r[name]["r_err_deg"] for r in both])}
                 for name in ("pnp", "defaults", "paper")},
-        errors_pairs=len(both), per_pair=runs)
+        errors_pairs=len(both), per_pair=runs,
+        # the process's CPU seconds (all its threads): what a loaded machine's wall clock hides
+        cpu_seconds=_median([r["cpu_seconds"] for r in runs]),
+        rerun_cpu_seconds=_median([r["rerun_cpu_seconds"] for r in runs]),
+        paper_cpu_seconds=_median([r["paper_cpu_seconds"] for r in runs]))
     out["speedup"] = out["paper_seconds"] / max(out["seconds"], 1e-12)
     e = out["errors"]
     errors_ok = bool(both) and all(e["defaults"][k] <= e["paper"][k] for k in ("median_t_err_m", "median_r_err_deg"))

@@ -48,6 +48,7 @@ def test_the_issue_keys_and_medians(result):
     for name in ("pnp", "defaults", "paper"):
         assert r["errors"][name]["median_t_err_m"] >= 0 and r["errors"][name]["median_r_err_deg"] >= 0
     assert r["errors_pairs"] == 2
+    assert r["cpu_seconds"] > 0 and r["paper_cpu_seconds"] > 0 and 0 < r["rerun_cpu_seconds"] < r["cpu_seconds"]
 
 
 def test_the_rerun_reuses_everything_and_is_faster(result):
