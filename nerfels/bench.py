@@ -354,6 +354,7 @@ def _pair_run(ctx: BenchContext, model: Path, ref, query) -> dict:
 # every pixel is minutes a Nerfel on a CPU, and no table ran it).
 PAPER_OPTIONS = {"preset": "paper"}
 PAIR_GOALS = {"seconds": 2.0, "rerun_seconds": 0.3, "speedup": 8.0}
+ERRORS_RTOL = 1e-6  # the defaults' median errors may exceed the paper's by this fraction (float noise)
 """Issue 21's goals for ``bench_pair`` (HoloLens with its shipped model, 2 cores)."""
 
 
@@ -487,7 +488,10 @@ def bench_pair(ctx: BenchContext) -> dict:
         paper_cpu_seconds=_median([r["paper_cpu_seconds"] for r in runs]))
     out["speedup"] = out["paper_seconds"] / max(out["seconds"], 1e-12)
     e = out["errors"]
-    errors_ok = bool(both) and all(e["defaults"][k] <= e["paper"][k] for k in ("median_t_err_m", "median_r_err_deg"))
+    # "no worse" up to float noise: the same configuration differs in the 8th digit between
+    # two runs with 2 torch threads (reductions split differently)
+    errors_ok = bool(both) and all(e["defaults"][k] <= e["paper"][k] * (1 + ERRORS_RTOL) + 1e-12
+                                   for k in ("median_t_err_m", "median_r_err_deg"))
     out["meets"] = {"seconds": out["seconds"] <= PAIR_GOALS["seconds"],
                     "rerun_seconds": out["rerun_seconds"] <= PAIR_GOALS["rerun_seconds"],
                     "speedup": out["speedup"] >= PAIR_GOALS["speedup"], "errors": errors_ok}

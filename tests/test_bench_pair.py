@@ -9,7 +9,7 @@ import json
 import numpy as np
 import pytest
 
-from nerfels.bench import PAIR_GOALS, run_benchmarks
+from nerfels.bench import ERRORS_RTOL, PAIR_GOALS, run_benchmarks
 from nerfels.errors import ConfigError
 
 STAGES = {"features", "pnp", "select", "invert", "bake", "refine"}
@@ -67,8 +67,9 @@ def test_goals_and_what_holds_them_back(result):
     assert r["meets"]["rerun_seconds"] == (r["rerun_seconds"] <= 0.3)
     assert r["meets"]["speedup"] == (r["speedup"] >= 8.0)
     e = r["errors"]
-    assert r["meets"]["errors"] == (e["defaults"]["median_t_err_m"] <= e["paper"]["median_t_err_m"]
-                                    and e["defaults"]["median_r_err_deg"] <= e["paper"]["median_r_err_deg"])
+    tol = 1 + ERRORS_RTOL
+    assert r["meets"]["errors"] == (e["defaults"]["median_t_err_m"] <= e["paper"]["median_t_err_m"] * tol + 1e-12
+                                    and e["defaults"]["median_r_err_deg"] <= e["paper"]["median_r_err_deg"] * tol + 1e-12)
     assert set(r["held_back_by"]) == {k for k, ok in r["meets"].items() if not ok}
     for goal in ("seconds", "rerun_seconds", "speedup"):
         if goal in r["held_back_by"]:
