@@ -29,10 +29,23 @@ def add_ray_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def ray_options(args: argparse.Namespace):
-    """``RayOptions`` from the flags, or None without ``--ray``."""
+    """``RayOptions`` from the flags, or None without ``--ray``; ConfigError naming the flag
+    (never an internal field name) for a value out of range or an address of no known form."""
     if args.ray is None:
         return None
-    from nerfels.eval.ray_backend import RayOptions
+    from nerfels.errors import ConfigError
+    from nerfels.eval.ray_backend import RayOptions, address_problem
+
+    for flag, value, ok, want in (
+            ("--ray-cpus-per-task", args.ray_cpus_per_task, args.ray_cpus_per_task > 0, "a number > 0"),
+            ("--ray-gpus-per-task", args.ray_gpus_per_task, args.ray_gpus_per_task >= 0, "a number >= 0"),
+            ("--ray-retries", args.ray_retries, args.ray_retries >= 0, "an integer >= 0"),
+            ("--ray-local-cpus", args.ray_local_cpus, args.ray_local_cpus is None or args.ray_local_cpus >= 1,
+             "an integer >= 1")):
+        if not ok:
+            raise ConfigError(f"{flag} must be {want}, got {value}")
+    if args.ray != LOCAL and address_problem(args.ray):
+        raise ConfigError(f"--ray {args.ray}: {address_problem(args.ray)}")
 
     return RayOptions(address=None if args.ray == LOCAL else args.ray, cpus_per_task=args.ray_cpus_per_task,
                       gpus_per_task=args.ray_gpus_per_task, max_retries=args.ray_retries,

@@ -678,7 +678,7 @@ def run_evaluation(
     if not isinstance(workers, int) or workers < 1:
         raise ConfigError(f"workers must be an integer >= 1, found {workers!r}")
     if not isinstance(threads_per_worker, int) or threads_per_worker < 1:
-        raise ConfigError(f"threads_per_worker must be an integer >= 1, found {threads_per_worker!r}")
+        raise ConfigError(f"the threads per worker (--threads) must be an integer >= 1, found {threads_per_worker!r}")
     if max_pairs is not None and (not isinstance(max_pairs, int) or max_pairs < 1):
         raise ConfigError(f"max_pairs must be an integer >= 1, found {max_pairs!r}")
     open_kwargs = dict(open_kwargs or {})

@@ -102,8 +102,62 @@ class RayOptions:
              "None or an integer >= 1"),
         ])
         if self.address is not None and (not isinstance(self.address, str) or not self.address.strip()):
-            raise ConfigError(f"RayOptions.address must be None, 'auto', HOST:PORT or ray://HOST:PORT, "
+            raise ConfigError(f"the Ray address (--ray) must be None, 'auto', HOST:PORT or ray://HOST:PORT, "
                               f"found {self.address!r}")
+
+
+CONNECT_TIMEOUT_S = 5.0  # a head node that does not answer a TCP connect by then is not there
+
+
+def _host_port(address: str) -> tuple[str, int] | None:
+    """``(host, port)`` of ``HOST:PORT`` or ``ray://HOST:PORT`` (``[v6]:PORT`` too), else None."""
+    rest = address[len("ray://"):] if address.startswith("ray://") else address
+    host, sep, port = rest.rpartition(":")
+    if not sep or not port.isdigit() or not host or not 0 < int(port) < 65536:
+        return None
+    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
+    if not host or ("::" in host and not address.split("//")[-1].startswith("[")) or "/" in host:
+        return None
+    return host, int(port)
+
+
+def address_problem(address: str) -> str | None:
+    """Why ``address`` is no Ray address this project can use (``auto``, ``HOST:PORT``,
+    ``ray://HOST:PORT`` with Ray's client installed), or None."""
+    if address == "auto":
+        return None
+    if _host_port(address) is None:
+        return "expected auto, HOST:PORT of a Ray head node or ray://HOST:PORT of a Ray client server"
+    if address.startswith("ray://"):
+        try:
+            import grpc  # noqa: F401 - what ray[client] adds
+        except ImportError:
+            return "a ray:// address needs Ray's client (pip install 'ray[client]'); or give the head's HOST:PORT"
+    return None
+
+
+def _reachable(address: str) -> str | None:
+    """None when something accepts a TCP connection at ``address``'s host and port within
+    ``CONNECT_TIMEOUT_S``; else why not (Ray itself would retry for minutes)."""
+    import socket
+
+    host, port = _host_port(address)
+    try:
+        with socket.create_connection((host, port), timeout=CONNECT_TIMEOUT_S):
+            return None
+    except OSError as exc:
+        return f"nothing answers at {host}:{port} ({exc.strerror or type(exc).__name__}, {CONNECT_TIMEOUT_S:g} s)"
+
+
+def check_resources(resources: dict, options: "RayOptions") -> str | None:
+    """Why no task of ``options`` could ever start on a cluster of ``resources``
+    (``ray.cluster_resources()``), or None: Ray would wait for them for ever."""
+    for flag, kind, want in (("--ray-cpus-per-task", "CPU", options.cpus_per_task),
+                             ("--ray-gpus-per-task", "GPU", options.gpus_per_task)):
+        have = float(resources.get(kind, 0.0))
+        if want > have:
+            return f"{flag} {want:g}: the Ray cluster has {have:g} {kind}s in all, so no task could ever start"
+    return None
 
 
 def _import_ray():
@@ -218,6 +272,11 @@ def ray_session(options: RayOptions) -> Iterator[Any]:
             _init_local(ray, dict(kwargs, address="local", num_cpus=options.local_cpus,
                                   include_dashboard=options.dashboard))
         else:
+            problem = address_problem(options.address)
+            if problem is None and options.address != "auto":
+                problem = _reachable(options.address)
+            if problem:
+                raise NerfelsError(f"--ray {options.address}: {problem}")
             ray.init(**kwargs, address=options.address)
     except ConnectionError as exc:
         raise NerfelsError(f"--ray {options.address}: cannot connect to a Ray cluster there ({exc})") from None
@@ -227,6 +286,9 @@ def ray_session(options: RayOptions) -> Iterator[Any]:
                 signal.signal(signum, handler)
     with _session_signals(owns_instance=options.address is None):
         try:
+            problem = check_resources(ray.cluster_resources(), options)
+            if problem:
+                raise NerfelsError(problem)
             if options.address is None and not _token_auth_on():
                 print("nerfels: warning: the local Ray instance runs without token authentication "
                       "(RAY_AUTH_MODE)", file=sys.stderr)
