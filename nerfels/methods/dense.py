@@ -66,7 +66,7 @@ from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid, transform_points_np
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext
-from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage, split_stage_options
 from nerfels.methods.stages import PairFailed, PnPBasedMethod
 
 STAGE = "dense"
@@ -276,18 +276,7 @@ class DenseMethod(PnPBasedMethod):
 
 def split_options(options: dict[str, Any]) -> tuple[DenseConfig, dict[str, float], dict[str, Any]]:
     """``(DenseConfig, initial-pose perturbation, the rest for the pnp parser)``."""
-    kw: dict[str, Any] = {}
-    perturb: dict[str, float] = {}
-    rest: dict[str, Any] = {}
-    for key, value in options.items():
-        if key == "iterations":
-            kw[key] = parse_iterations(value)
-        elif key in _OWN:
-            kw[key] = coerce_option(key, value, _OWN[key], STAGE)
-        elif key in _PERTURB:
-            perturb[key] = coerce_option(key, value, _PERTURB[key], STAGE)
-        else:
-            rest[key] = value
+    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE, {"iterations": parse_iterations})
     return DenseConfig(**kw), perturb, rest
 
 

@@ -98,7 +98,7 @@ from nerfels._config import Config, check_fields
 from nerfels.data.frame import Frame
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext
-from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.pnp import PnPMethod, make_pnp_stage, split_stage_options
 from nerfels.methods.stages import PnPBasedMethod
 
 STAGE = "direct"
@@ -868,18 +868,7 @@ def split_options(options: dict[str, Any]) -> tuple[DirectConfig, dict[str, floa
     """``(DirectConfig, initial-pose perturbation, the rest for the pnp parser)``."""
     from nerfels.methods.refine import _parse_grid
 
-    kw: dict[str, Any] = {}
-    perturb: dict[str, float] = {}
-    rest: dict[str, Any] = {}
-    for key, value in options.items():
-        if key == "grid":
-            kw[key] = _parse_grid(value, STAGE)
-        elif key in _OWN:
-            kw[key] = coerce_option(key, value, _OWN[key], STAGE)
-        elif key in _PERTURB:
-            perturb[key] = coerce_option(key, value, _PERTURB[key], STAGE)
-        else:
-            rest[key] = value
+    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE, {"grid": lambda v: _parse_grid(v, STAGE)})
     return DirectConfig(**kw), perturb, rest
 
 

@@ -118,6 +118,29 @@ def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> A
     return out
 
 
+def split_stage_options(options: dict[str, Any], own: dict[str, Any], perturb: dict[str, Any], stage: str,
+                        parsers: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+    """``(own config fields, initial-pose perturbation, the rest for the pnp parser)`` of a
+    refining stage's ``options``: a key in ``parsers`` through its parser, one in ``own`` /
+    ``perturb`` coerced to its default's type (:func:`coerce_option`, errors naming
+    ``stage``), anything else left for :func:`make_pnp_stage`.  Shared by ``dense`` and
+    ``direct``."""
+    parsers = parsers or {}
+    kw: dict[str, Any] = {}
+    moved: dict[str, Any] = {}
+    rest: dict[str, Any] = {}
+    for key, value in options.items():
+        if key in parsers:
+            kw[key] = parsers[key](value)
+        elif key in own:
+            kw[key] = coerce_option(key, value, own[key], stage)
+        elif key in perturb:
+            moved[key] = coerce_option(key, value, perturb[key], stage)
+        else:
+            rest[key] = value
+    return kw, moved, rest
+
+
 def _option_fields() -> tuple[dict[str, Any], dict[str, Any]]:
     """({PnPConfig field: default} but the seed and the nested ``accept``, {LiftConfig field: default})."""
     return ({f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name not in ("seed", "accept")},
