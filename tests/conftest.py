@@ -56,3 +56,15 @@ def pnp_calls(monkeypatch) -> dict[str, int]:
     monkeypatch.setattr(GtPipeline, "match_pair", counting_match)
     monkeypatch.setattr(pnp_module, "estimate_pnp", counting_pnp)
     return counts
+
+
+@pytest.fixture
+def one_torch_thread():
+    """Tiny networks: one intra-op thread is faster than two fighting over shared cores
+    (``pytestmark = pytest.mark.usefixtures("one_torch_thread")`` in a module)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)

@@ -94,7 +94,7 @@ _FILE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPE
 def file_problem(exc: OSError) -> str | None:
     """The one-line message of an ``OSError`` about a path the user gave (a full or
     read-only disk, a file where a folder is needed, ...), or None for any other."""
-    if exc.errno not in _FILE_ERRNOS or BrokenPipeError in type(exc).__mro__:
+    if exc.errno not in _FILE_ERRNOS:  # EPIPE among the others: a closed stdout is handled apart
         return None
     # os.replace(tmp, target) names both: the target is the path the user gave
     where = exc.filename2 if exc.filename2 is not None else exc.filename if exc.filename is not None else "output"
@@ -126,9 +126,10 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{command}: error: {exc}", file=sys.stderr)
                 status = 1
             except OSError as exc:
-                if not file_problem(exc):
-                    raise  # not a file the user named: a bug to see
-                print(f"{command}: error: {file_problem(exc)}", file=sys.stderr)
+                problem = file_problem(exc)
+                if problem is None:
+                    raise  # not a file the user named (or a closed stdout, below): a bug to see
+                print(f"{command}: error: {problem}", file=sys.stderr)
                 status = 1
             sys.stdout.flush()  # a closed pipe raises here, where it is handled, not at exit
         except KeyboardInterrupt as exc:

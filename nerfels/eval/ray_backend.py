@@ -113,10 +113,11 @@ def _host_port(address: str) -> tuple[str, int] | None:
     """``(host, port)`` of ``HOST:PORT`` or ``ray://HOST:PORT`` (``[v6]:PORT`` too), else None."""
     rest = address[len("ray://"):] if address.startswith("ray://") else address
     host, sep, port = rest.rpartition(":")
-    if not sep or not port.isdigit() or not host or not 0 < int(port) < 65536:
+    if host.startswith("[") and host.endswith("]"):  # an IPv6 literal is bracketed
+        host = host[1:-1]
+    elif ":" in host:  # garbage::addr, or IPv6 without brackets
         return None
-    host = host[1:-1] if host.startswith("[") and host.endswith("]") else host
-    if not host or ("::" in host and not address.split("//")[-1].startswith("[")) or "/" in host:
+    if not sep or not host or "/" in host or not port.isdigit() or not 0 < int(port) < 65536:
         return None
     return host, int(port)
 

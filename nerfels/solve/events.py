@@ -293,6 +293,11 @@ class Emitter:
 # ---- the recorder ------------------------------------------------------------------
 
 
+def _dataset_name(dataset: str | Path) -> str:
+    """A dataset's folder name: what a history's pair is checked by (a moved copy keeps it)."""
+    return Path(dataset).resolve().name or str(dataset)
+
+
 class Recorder:
     """An observer that keeps every event in memory; ``save``/``load`` to one ``.npz``.
 
@@ -311,8 +316,7 @@ class Recorder:
     def set_pair(self, dataset: str | Path, ref: str, query: str) -> None:
         """Say which pair of which dataset these events solved; saved with them, and
         checked by :meth:`check_pair` where the history is replayed."""
-        root = Path(dataset)
-        self.pair = {"dataset": root.resolve().name or str(root), "dataset_path": str(root.resolve()),
+        self.pair = {"dataset": _dataset_name(dataset), "dataset_path": str(Path(dataset).resolve()),
                      "ref": str(ref), "query": str(query)}
 
     def check_pair(self, dataset: str | Path, ref: str, query: str, source: str | Path = "history") -> None:
@@ -323,7 +327,7 @@ class Recorder:
 
         if self.pair is None:
             return
-        here = {"dataset": Path(dataset).resolve().name or str(dataset), "ref": str(ref), "query": str(query)}
+        here = {"dataset": _dataset_name(dataset), "ref": str(ref), "query": str(query)}
         theirs = {k: self.pair.get(k) for k in here}
         if theirs != here:
             raise ConfigError(f"{source}: solved on {theirs['dataset']} {theirs['ref']} -> {theirs['query']}, "

@@ -18,12 +18,7 @@ from nerfels.methods.memo import InversionMemo, model_digest
 from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")
