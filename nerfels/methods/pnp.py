@@ -67,8 +67,7 @@ SIZE_BOUNDS: dict[str, tuple[int, str]] = {
     "render_fine": (512, "samples per ray [0-128]"),
     "patch_size": (128, "patch side in pixels [16]"),
     "iters": (10000, "refinement steps [200; paper synthetic 1000]"),
-    "batch_rays": (65536, "rays per step [512-1024]"),
-    "max_iterations": (10000, "solver steps"),
+    "batch_rays": (65536, "iNeRF rays per step [512-1024]"),
 }
 
 
