@@ -8,21 +8,17 @@ the keypoint's projection (``nerfels.solve.patches.ColourPatches``); the rest is
 
 from __future__ import annotations
 
-from nerfels.methods import register
-from nerfels.methods.base import MethodContext
-from nerfels.methods.refine import RefineMethod, SelectedKeypoints, make_refine_method
-
-PATCH_DEFAULTS = {"footprint_radius": 1}
+from nerfels.methods.refine import PatchSource, register_patch_method
 
 
-def build_colour_patches(ref, query, chosen: SelectedKeypoints, options: dict):
-    from nerfels.solve.patches import ColourPatches, image_tensor
+@register_patch_method("colour")
+class ColourSource(PatchSource):
+    """``ColourPatches``: each selected keypoint's reference footprint."""
 
-    return ColourPatches(image_tensor(ref.rgb), chosen.xy_ref, chosen.points_ref, chosen.camera_query,
-                         footprint_radius=options["footprint_radius"])
+    defaults = {"footprint_radius": 1}
 
+    def build(self, ref, query, chosen, stage=None):
+        from nerfels.solve.patches import ColourPatches, image_tensor
 
-@register("colour")
-def make_colour(context: MethodContext) -> RefineMethod:
-    """Factory for ``get_method("colour", context)``."""
-    return make_refine_method("colour", context, build_colour_patches, PATCH_DEFAULTS)
+        return ColourPatches(image_tensor(ref.rgb), chosen.xy_ref, chosen.points_ref, chosen.camera_query,
+                             footprint_radius=self.options["footprint_radius"])

@@ -19,7 +19,7 @@ camera, ``T_ref_nerfel_i = inv(T_world_ref) @ T_world_nerfel_i``.  Per pair:
    minus the reference-pixel distance from the Nerfel's centre to the nearest PnP-inlier
    keypoint: Nerfels were mined at keypoints, and the one a current match anchors is the
    one the ``nerfels`` method would have recovered there.
-3. ``bake``, ``refine``: the ``nerfels`` method's own (``NerfelsMethod.bake_and_refine``:
+3. ``bake``, ``refine``: the ``nerfels`` method's own (``NerfelSource.nerfel_patches``:
    baked grids, ``NerfelPatches``, Eq. 3) with the selected training codes and frames.
 
 Options: everything ``nerfels.methods.refine`` takes (``preset``, ``lambda_photo``,
@@ -36,20 +36,17 @@ frames), ``n_selected``, ``nerfel_index`` (training indices of the selected Nerf
 
 from __future__ import annotations
 
-import dataclasses
-import time
 from dataclasses import dataclass
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.methods import register
 from nerfels.methods.base import MethodContext
+from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelSource
+from nerfels.methods.refine import PatchStage, register_patch_method
 from nerfels.methods.stages import PairFailed
-from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelsMethod, load_nerfel_model
-from nerfels.methods.refine import refinement_stage, split_and_make_pnp
 
 KNOWN_DEFAULTS: dict[str, Any] = {
     **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine")},
@@ -131,33 +128,29 @@ def select_known_nerfels(vis: VisibleNerfels, T_query_ref_init: np.ndarray,  # [
     return rows, dist[rows]
 
 
-class KnownNerfelsMethod(NerfelsMethod):
-    """PnP -> visible training Nerfels -> grid selection -> bake -> Eq. 3 (module docstring).
+@register_patch_method("nerfels-known")
+class KnownNerfelSource(NerfelSource):
+    """The training Nerfels visible in the reference, chosen by the grid selection
+    anchored at PnP inliers (module docstring, step 2), baked and rendered as the
+    ``nerfels`` method's (``NerfelSource.nerfel_patches``).  ``options``: the
+    ``KNOWN_DEFAULTS`` keys, converted."""
 
-    Args: as ``NerfelsMethod`` without the inversion config; ``options`` are the
-    ``KNOWN_DEFAULTS`` keys, converted.
-    """
+    defaults = KNOWN_DEFAULTS
+    model_method = "nerfels-known"
 
-    name = "nerfels-known"
-
-    def __init__(self, model, pnp, refinement, selection, options: dict[str, Any]):
-        super().__init__(model, pnp, refinement, selection, None, options)
+    def __init__(self, options: dict[str, Any], context: MethodContext, model=None):
         tol = float(options["visible_depth_tol"])
         if not (np.isfinite(tol) and tol > 0):
             raise ConfigError(f"nerfels-known option 'visible_depth_tol': expected a number > 0 (metres), got {tol!r}")
+        super().__init__(options, context, model)
+        self.memo = None  # nothing is inverted; the training codes' bake is cheap
         self.depth_tol = tol
 
-    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
-                   extras: dict) -> np.ndarray:  # [4, 4]
-        """Refined ``T_query_ref`` from the PnP stage's output ``st`` with the training
-        Nerfels (``PnPBasedMethod.estimate``); ``observers`` see ``refine``."""
-        import torch
-
+    def select(self, st, ref: Frame, query: Frame, selection, stage: PatchStage) -> VisibleNerfels:
+        """The chosen rows of the reference's visible training Nerfels; ``PairFailed``
+        without the reference's pose and depth, or when none is visible."""
         if ref.T_world_cam is None or not np.isfinite(ref.T_world_cam).all() or ref.depth is None:
             raise PairFailed("nerfels-known needs the reference frame's pose and depth")
-        from nerfels.geometry.camera import PinholeCamera
-
-        t0 = time.perf_counter()
         model, r = self.model, float(self.model.radius)
         vis = visible_nerfels(model.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, r, self.depth_tol)
         if len(vis.index) == 0:
@@ -166,33 +159,23 @@ class KnownNerfelsMethod(NerfelsMethod):
                              f"{ref.name} (is the model trained on this sequence, in its world frame?)")
         anchors = st.matches.xy_ref[st.inliers]
         rows, anchor_px = select_known_nerfels(vis, st.pnp.T_query_ref, query.width, query.height, query.K, anchors,
-                                               ref.width, ref.height, r, self.selection)
+                                               ref.width, ref.height, r, selection)
         chosen = vis.subset(rows)
-        latents = model.latents  # codes with their textures, built once
+        stage.extras.update(n_visible=int(len(vis.index)), nerfel_index=chosen.index, anchor_px=anchor_px)
+        return chosen
+
+    def build(self, ref: Frame, query: Frame, chosen: VisibleNerfels, stage: PatchStage | None = None):
+        """``nerfel_patches`` of the chosen training codes (with their textures) and frames."""
+        import torch
+
+        from nerfels.geometry.camera import PinholeCamera
+
+        stage = stage or PatchStage.quiet()
+        latents = self.model.latents  # codes with their textures, built once
         codes = [latents[int(i)] for i in chosen.index]
         poses = [torch.from_numpy(T.copy()) for T in chosen.T_ref_nerfel]
         cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
-        t1 = time.perf_counter()
-        res, baked_seconds, refine_seconds = self.bake_and_refine(st, query, cam_query, codes, poses, observers)
-        seconds.update(select=t1 - t0, bake=baked_seconds, refine=refine_seconds)
-        extras.update(
-            n_visible=int(len(vis.index)), n_selected=int(len(rows)), nerfel_index=chosen.index,
-            selected=chosen.xy_ref, anchor_px=anchor_px, iterations=res.iterations,
-            loss_initial=res.loss_initial, loss_final=res.loss_final, refine=res.summary(),
-            renderer=self.options["renderer"], joint_config=self.joint.to_dict(),
-            selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
-            render_config=dataclasses.asdict(self.render), patch_options=self.options,
-        )
-        return res.T_query_ref
+        return self.nerfel_patches(stage.st, cam_query, codes, poses, stage)
 
 
-@register("nerfels-known")
-def make_known(context: MethodContext) -> KnownNerfelsMethod:
-    """Factory for ``get_method("nerfels-known", context)`` (module docstring for the options)."""
-    joint, selection, options, pnp = split_and_make_pnp("nerfels-known", context, KNOWN_DEFAULTS)
-    model = load_nerfel_model(context.model_path, "nerfels-known", context.device)
-    return KnownNerfelsMethod(model, pnp, refinement_stage(joint, context), selection, options)
-
-
-__all__ = ["KnownNerfelsMethod", "VisibleNerfels", "make_known", "select_known_nerfels", "visible_nerfels",
-           "KNOWN_DEFAULTS"]
+__all__ = ["KnownNerfelSource", "VisibleNerfels", "select_known_nerfels", "visible_nerfels", "KNOWN_DEFAULTS"]

@@ -59,19 +59,15 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import time
 from pathlib import Path
-from typing import Any, Sequence
+from typing import Any
 
 import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.methods import register
 from nerfels.methods.base import MethodContext, load_method_model
-from nerfels.methods.pnp import PnPMethod
-from nerfels.methods.refine import JointRefinement, refinement_stage, split_and_make_pnp
-from nerfels.methods.stages import PnPBasedMethod
+from nerfels.methods.refine import PatchSource, PatchStage, register_patch_method
 
 RENDERERS = ("baked", "mlp")
 
@@ -139,133 +135,98 @@ def load_nerfel_model(path: Path | None, method: str = "nerfels", device: str = 
                              "a trained model: pass --model model.pt (MethodContext.model_path)")
 
 
-class NerfelsMethod(PnPBasedMethod):
-    """PnP -> selection -> Nerfel inversion -> bake -> joint PnP + Nerfel photometric refinement.
+@register_patch_method("nerfels")
+class NerfelSource(PatchSource):
+    """Nerfels recovered per pair: the selected keypoints (in front of the reference by
+    more than the sphere radius) inverted (Eq. 2, stage ``inversion`` per Nerfel),
+    baked, and rendered in the query (``NerfelPatches``).
 
-    Args:
-        model: a ``NerfelModel`` (``nerfels.train.load_model``).
-        pnp: the ``PnPMethod`` giving matches, inliers and the initial pose.
-        refinement: the ``RefinementStage`` (``JointRefinement``); selection: ``SelectionConfig``.
-        inversion: ``InversionConfig``.
-        options: the Nerfel options (``PATCH_DEFAULTS`` keys, converted).
-        memo: an ``InversionMemo`` (``MethodContext.inversion_memo``), or None.
+    Attributes:
+        model: the ``NerfelModel`` (``MethodContext.model_path``).
+        inversion: the ``InversionConfig``; memo: an ``InversionMemo`` or None.
+        render: the refinement's ``RenderConfig``; bake_config: the ``BakeConfig``.
     """
 
-    name = "nerfels"
+    defaults = PATCH_DEFAULTS
+    blurred_levels = False  # the Nerfels are rendered, not cut from the reference image
+    model_method = "nerfels"  # the method named in a model-loading error
 
-    def __init__(self, model, pnp: PnPMethod, refinement: JointRefinement, selection, inversion,
-                 options: dict[str, Any], memo=None):
+    def __init__(self, options: dict[str, Any], context: MethodContext, model=None):
         from nerfels.render.baked import BakeConfig
 
         if options["renderer"] not in RENDERERS:
-            raise ConfigError(f"nerfels option 'renderer': expected one of {', '.join(RENDERERS)}, "
+            raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
                               f"got {options['renderer']!r}")
-        self.model, self.pnp, self.refinement = model, pnp, refinement
-        self.selection, self.inversion = selection, inversion
-        self.options = dict(options)
-        self.memo = memo
-        self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(model.radius))
-        render = model.render_config
+        super().__init__(options, context)
+        self.model = model if model is not None else load_nerfel_model(context.model_path, self.model_method,
+                                                                       context.device)
+        self.memo = context.inversion_memo
+        self.inversion = inversion_config(self.options, self.model) if "inversion_preset" in self.options else None
+        self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(self.model.radius))
+        render = self.model.render_config
         if int(options["render_coarse"]) >= 0:
             render = render.replace(n_coarse=int(options["render_coarse"]))
         if int(options["render_fine"]) >= 0:
             render = render.replace(n_fine=int(options["render_fine"]))
         self.render = render.replace(density_noise_std=0.0)
 
-    @property
-    def joint(self):
-        """The refinement stage's ``JointConfig``."""
-        return self.refinement.joint
+    def usable(self, st, ref: Frame) -> np.ndarray:  # [M] bool
+        """PnP inliers whose Nerfel sphere lies in front of the reference camera (inversion
+        needs the whole crop)."""
+        depth = st.lifted.depth
+        return st.inliers & np.isfinite(depth) & (depth > 1.05 * float(self.model.radius))
 
-    def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
-                   extras: dict) -> np.ndarray:  # [4, 4]
-        """Refined ``T_query_ref`` from the PnP stage's output ``st``
-        (``PnPBasedMethod.estimate``); ``observers`` see ``inversion`` (one stage per
-        Nerfel) and ``refine``."""
+    def build(self, ref: Frame, query: Frame, chosen, stage: PatchStage | None = None):
+        """Invert one Nerfel per selected keypoint in the reference camera frame (stage
+        ``invert``; observers see ``inversion``), then ``nerfel_patches``."""
         import torch
 
-        from nerfels.geometry.camera import PinholeCamera
-        from nerfels.methods.evidence import emit_selection
         from nerfels.solve.inversion import invert_keypoints
-        from nerfels.solve.selection import select_keypoints
 
-        model, r = self.model, float(self.model.radius)
-
-        # -- select: PnP inliers whose sphere is in front of the reference camera
-        t0 = time.perf_counter()
-        m = st.matches
-        xy_ref = m.xy_ref
-        depth = st.lifted.depth
-        usable = self.selection.usable_of(st.inliers & np.isfinite(depth) & (depth > 1.05 * r))
-        sel = select_keypoints(xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, self.selection)
-        emit_selection(observers, sel, usable, self.selection)
-        cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
-        cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
-        t1 = time.perf_counter()
-
-        # -- invert: one Nerfel per selected keypoint, in the reference camera frame
+        stage = stage or PatchStage.quiet()
         up = None
         if self.options["use_up"] and ref.T_world_cam is not None and np.isfinite(ref.T_world_cam).all():
             up = torch.as_tensor(np.asarray(ref.T_world_cam, np.float64)[:3, :3].T[:, 1].copy())  # R_cam_world[:, 1]
-        inv_cfg = self.inversion
         codes, poses, inv_report, kept, skipped = [], [], [], [], []
-        inverted = invert_keypoints(model, ref.rgb, ref.depth, cam_ref, xy_ref[sel], depth[sel], inv_cfg, up_cam=up,
-                                    observers=observers, skip_unusable=True,
-                                    memo=None if self.memo is None else self.memo.bind(model))
-        for k, res in zip(sel, inverted):
-            if isinstance(res, ValueError):  # a crop without usable pixels: that keypoint carries no Nerfel
-                skipped.append({"keypoint": xy_ref[k].tolist(), "reason": str(res)})
-                continue
-            kept.append(int(k))
-            codes.append(res.latent)  # the code, with its texture for a textured decoder
-            poses.append(res.T_cam_nerfel)
-            inv_report.append({k2: res.summary()[k2] for k2 in (
-                "loss_final", "photometric_error", "alpha_error", "nearest_code", "nearest_cosine", "nearest_l2",
-                "hypothesis", "seconds")})
-        t2 = time.perf_counter()
-
-        res, baked_seconds, refine_seconds = self.bake_and_refine(st, query, cam_query, codes, poses, observers,
-                                                                  extras)
-        seconds.update(select=t1 - t0, invert=t2 - t1, bake=baked_seconds, refine=refine_seconds)
+        with stage.timed("invert"):
+            inverted = invert_keypoints(self.model, ref.rgb, ref.depth, chosen.camera_ref, chosen.xy_ref,
+                                        chosen.depth_ref, self.inversion, up_cam=up, observers=stage.observers,
+                                        skip_unusable=True,
+                                        memo=None if self.memo is None else self.memo.bind(self.model))
+            for j, res in enumerate(inverted):
+                if isinstance(res, ValueError):  # a crop without usable pixels: that keypoint carries no Nerfel
+                    skipped.append({"keypoint": chosen.xy_ref[j].tolist(), "reason": str(res)})
+                    continue
+                kept.append(j)
+                codes.append(res.latent)  # the code, with its texture for a textured decoder
+                poses.append(res.T_cam_nerfel)
+                inv_report.append({k2: res.summary()[k2] for k2 in (
+                    "loss_final", "photometric_error", "alpha_error", "nearest_code", "nearest_cosine", "nearest_l2",
+                    "hypothesis", "seconds")})
         kept_idx = np.asarray(kept, np.int64)
-        extras.update(
+        stage.extras.update(
             inversion_reused=int(sum(not isinstance(r, ValueError) and r.reused for r in inverted)),
-            n_selected=int(len(kept_idx)),
-            selected=xy_ref[kept_idx],
-            skipped=skipped,
-            iterations=res.iterations,
-            loss_initial=res.loss_initial,
-            loss_final=res.loss_final,
-            refine=res.summary(),
-            inversion=inv_report,
-            renderer=self.options["renderer"],
-            joint_config=self.joint.to_dict(),
-            selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
-            inversion_config=inv_cfg.to_dict(),
-            render_config=dataclasses.asdict(self.render),
-            patch_options=self.options,
-            up_known=up is not None,
-        )
-        return res.T_query_ref
+            n_selected=int(len(kept_idx)), selected=chosen.xy_ref[kept_idx], skipped=skipped, inversion=inv_report,
+            up_known=up is not None)
+        return self.nerfel_patches(stage.st, chosen.camera_query, codes, poses, stage)
 
-    def bake_and_refine(self, st, query: Frame, cam_query, codes: list, poses: list, observers: Sequence[Any] = (),
-                        extras: dict | None = None):
-        """Bake the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their ``T_ref_nerfel
-        [4, 4]``) unless ``renderer=mlp`` (from ``self.memo`` when it holds that bake:
-        ``extras["bake_reused"]``), and run the refinement stage (Eq. 3) from the PnP
-        stage ``st``'s pose (reprojection only when there are no Nerfels).  Returns
-        ``(JointResult, bake seconds, refine seconds)``."""
+    def nerfel_patches(self, st, cam_query, codes: list, poses: list, stage: PatchStage):
+        """``NerfelPatches`` of the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their
+        ``T_ref_nerfel [4, 4]``) at the PnP stage ``st``'s pose, baked (stage ``bake``)
+        unless ``renderer=mlp`` (from ``self.memo`` when it holds that bake:
+        ``extras["bake_reused"]``); None when there are no Nerfels (reprojection only)."""
         import torch
 
         from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
 
         model = self.model
-        t2 = time.perf_counter()
-        patch_model, baked_seconds = None, 0.0
-        if codes:
-            C, T_rn = torch.stack(codes), torch.stack(poses)
-            baked = None
-            if self.options["renderer"] == "baked":
+        stage.seconds.setdefault("bake", 0.0)  # the MLP renderer bakes nothing: 0 s
+        if not codes:
+            return None
+        C, T_rn = torch.stack(codes), torch.stack(poses)
+        baked = None
+        if self.options["renderer"] == "baked":
+            with stage.timed("bake"):
                 if self.memo is None:
                     baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
                 else:
@@ -274,24 +235,15 @@ class NerfelsMethod(PnPBasedMethod):
                     key = bake_key(self.memo.digest(model), C, T_rn, self.bake_config)
                     baked, reused = self.memo.bake(key, lambda: bake_nerfels(model.decoder, C, T_rn,
                                                                              self.bake_config))
-                    if extras is not None:
-                        extras["bake_reused"] = bool(reused)
-                baked_seconds = time.perf_counter() - t2  # the MLP renderer bakes nothing: 0
-            patch_model = NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render,
-                                        baked=baked, patch_size=int(self.options["patch_size"]),
-                                        background=float(model.config.background))
-        t3 = time.perf_counter()
-        res = self.refinement.refine(st, query, patch_model, observers)
-        return res, baked_seconds, time.perf_counter() - t3
+                    stage.extras["bake_reused"] = bool(reused)
+        return NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render, baked=baked,
+                             patch_size=int(self.options["patch_size"]), background=float(model.config.background))
+
+    def report(self) -> dict[str, Any]:
+        out = {"renderer": self.options["renderer"], "render_config": dataclasses.asdict(self.render)}
+        if self.inversion is not None:
+            out["inversion_config"] = self.inversion.to_dict()
+        return out
 
 
-@register("nerfels")
-def make_nerfels(context: MethodContext) -> NerfelsMethod:
-    """Factory for ``get_method("nerfels", context)`` (module docstring for the options)."""
-    joint, selection, options, pnp = split_and_make_pnp("nerfels", context, PATCH_DEFAULTS)
-    model = load_nerfel_model(context.model_path, device=context.device)
-    return NerfelsMethod(model, pnp, refinement_stage(joint, context), selection, inversion_config(options, model),
-                         options, memo=context.inversion_memo)
-
-
-__all__ = ["NerfelsMethod", "make_nerfels", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]
+__all__ = ["NerfelSource", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]

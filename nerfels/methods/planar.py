@@ -8,21 +8,17 @@ the query by the plane-induced homography at the current pose
 
 from __future__ import annotations
 
-from nerfels.methods import register
-from nerfels.methods.base import MethodContext
-from nerfels.methods.refine import RefineMethod, SelectedKeypoints, make_refine_method
-
-PATCH_DEFAULTS = {"patch_size": 32}
+from nerfels.methods.refine import PatchSource, register_patch_method
 
 
-def build_planar_patches(ref, query, chosen: SelectedKeypoints, options: dict):
-    from nerfels.solve.patches import PlanarPatches, image_tensor
+@register_patch_method("planar")
+class PlanarSource(PatchSource):
+    """``PlanarPatches``: each selected keypoint's fronto-parallel reference patch."""
 
-    return PlanarPatches(image_tensor(ref.rgb), chosen.xy_ref, chosen.depth_ref, chosen.camera_ref,
-                         chosen.camera_query, size=options["patch_size"])
+    defaults = {"patch_size": 32}
 
+    def build(self, ref, query, chosen, stage=None):
+        from nerfels.solve.patches import PlanarPatches, image_tensor
 
-@register("planar")
-def make_planar(context: MethodContext) -> RefineMethod:
-    """Factory for ``get_method("planar", context)``."""
-    return make_refine_method("planar", context, build_planar_patches, PATCH_DEFAULTS)
+        return PlanarPatches(image_tensor(ref.rgb), chosen.xy_ref, chosen.depth_ref, chosen.camera_ref,
+                             chosen.camera_query, size=self.options["patch_size"])

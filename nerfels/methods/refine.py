@@ -1,13 +1,18 @@
-"""Shared plumbing of the methods that refine the PnP pose photometrically.
+"""The one refinement template of the methods that refine the PnP pose photometrically.
 
-``colour``, ``planar`` (and, with a trained model, ``nerfels``) all run, per pair:
+``colour``, ``planar``, ``simulated``, ``nerfels`` and ``nerfels-known`` are each a
+``RefineMethod`` with its own ``PatchSource`` (docs/architecture.md, "Adding a patch
+model"), and run, per pair:
 
 1. ``features`` and ``pnp``: exactly the ``pnp`` method (``PnPMethod.solve``: same
    matches, same per-pair seed, same RANSAC), whose pose is ``T_query_ref_init``;
-2. ``select``: ``nerfels.solve.select_keypoints`` over the PnP inliers (8 x 6 grid,
-   best 6 by the reference keypoint's detection score);
-3. ``refine``: the method's patch model is built on the selected keypoints and
-   ``nerfels.solve.refine_pose`` optimises Eq. 3 from the PnP pose.
+2. ``select``: ``nerfels.solve.select_keypoints`` over the PnP inliers the source
+   finds usable (8 x 6 grid, best 6 by the reference keypoint's detection score), or
+   the source's own selection;
+3. the source's patch model, built on the selected keypoints (with its own stages and
+   events: the ``nerfels`` method's inversion and bake);
+4. ``refine``: ``nerfels.solve.refine_pose`` optimises Eq. 3 from the PnP pose against
+   that patch model.
 
 A pair whose PnP fails is a failed pair (the PnP reason), never an exception.  A
 refinement that met a non-finite value returns its best finite iterate (status still
@@ -62,8 +67,9 @@ from __future__ import annotations
 import dataclasses
 import re
 import time
+from contextlib import contextmanager
 from dataclasses import dataclass
-from typing import Any, Callable, Sequence
+from typing import Any, ClassVar, Sequence
 
 import numpy as np
 
@@ -102,10 +108,6 @@ class SelectedKeypoints:
     xy_query: np.ndarray  # [K, 2]
     camera_ref: Any
     camera_query: Any
-
-
-# (reference frame, query frame, selected keypoints, the method's patch options) -> PatchModel
-PatchBuilder = Callable[[Frame, Frame, SelectedKeypoints, dict], Any]
 
 
 def _parse_grid(value: Any, method: str) -> tuple[int, int]:
@@ -240,32 +242,125 @@ class JointRefinement:
                                level_inputs)
 
 
+class PatchStage:
+    """What the template shares with a ``PatchSource``'s hooks for one pair: the PnP
+    stage's output ``st``, the ``observers``, and the pair's ``seconds`` and ``extras``
+    (``PnPBasedMethod.estimate``'s), to which a hook adds its own; ``timed(name)`` times
+    a stage of the hook's own (``invert``, ``bake``), which the template then does not
+    count in ``refine``.  ``PatchStage.quiet(st)``: no observers, throw-away records
+    (a rebuild on blurred frames, a test)."""
+
+    def __init__(self, st, observers: Sequence[Any] = (), seconds: dict | None = None, extras: dict | None = None):
+        self.st, self.observers = st, tuple(observers)
+        self.seconds = {} if seconds is None else seconds
+        self.extras = {} if extras is None else extras
+        self.own_seconds = 0.0  # what timed() measured
+
+    @classmethod
+    def quiet(cls, st=None) -> "PatchStage":
+        return cls(st)
+
+    @contextmanager
+    def timed(self, name: str):
+        t0 = time.perf_counter()
+        try:
+            yield
+        finally:
+            dt = time.perf_counter() - t0
+            self.seconds[name] = self.seconds.get(name, 0.0) + dt
+            self.own_seconds += dt
+
+
+class PatchSource:
+    """One patch model's part of the refinement template (``RefineMethod.refine_pnp``).
+
+    A patch model is one subclass, registered with ``@register_patch_method("name")``
+    (docs/architecture.md, "Adding a patch model").  It declares its options
+    (``defaults``: name -> default, converted like the given value's type; or
+    ``option_defaults()``) and writes ``build``; where the default does not fit it
+    overrides ``usable`` (which PnP inliers may carry a patch), ``select`` (a selection
+    other than the grid over those), ``report`` (facts about its settings for
+    ``extras``) and sets ``blurred_levels = False`` when it cannot be rebuilt on blurred
+    frames (``blur_sigmas``).  It is built once per method from its converted options and
+    the ``MethodContext`` (a model to load, a memo), so a bad option fails then, not on
+    the first pair.
+
+    Attributes:
+        options: the converted patch options (JSON-ready; ``extras["patch_options"]``).
+    """
+
+    defaults: ClassVar[dict[str, Any]] = {}
+    blurred_levels: ClassVar[bool] = True
+
+    def __init__(self, options: dict[str, Any], context: MethodContext):
+        self.options = dict(options)
+
+    @classmethod
+    def option_defaults(cls) -> dict[str, Any]:
+        """The patch options and their defaults (``defaults`` unless overridden)."""
+        return dict(cls.defaults)
+
+    def usable(self, st, ref: Frame) -> np.ndarray:  # [M] bool
+        """The matches that may carry a patch: the PnP inliers."""
+        return st.inliers
+
+    def select(self, st, ref: Frame, query: Frame, selection, stage: PatchStage):
+        """``SelectedKeypoints``: the grid selection (``selection``: a ``SelectionConfig``)
+        over ``usable`` less the dropped matches, told to the observers that want
+        ``matches``.  An override returns any object with ``xy_ref`` ``[K, 2]`` (what
+        ``extras["selected"]`` reports) that its ``build`` takes, or raises ``PairFailed``."""
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.methods.evidence import emit_selection
+        from nerfels.solve.selection import select_keypoints
+
+        m = st.matches
+        usable = selection.usable_of(self.usable(st, ref))
+        sel = select_keypoints(m.xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, selection)
+        emit_selection(stage.observers, sel, usable, selection)
+        return SelectedKeypoints(sel, m.xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], m.xy_query[sel],
+                                 PinholeCamera.from_K(ref.K, ref.width, ref.height),
+                                 PinholeCamera.from_K(query.K, query.width, query.height))
+
+    def build(self, ref: Frame, query: Frame, chosen, stage: PatchStage | None = None):
+        """The pair's ``PatchModel`` on ``chosen`` (None: reprojection only).  Per-pair
+        fitting reports to ``stage.observers`` and times itself with ``stage.timed``."""
+        raise NotImplementedError(f"{type(self).__name__}.build")
+
+    def report(self) -> dict[str, Any]:
+        """Facts about this source's settings for ``extras`` (beside ``patch_options``)."""
+        return {}
+
+
 class RefineMethod(PnPBasedMethod):
-    """PnP -> selection -> joint PnP + photometric refinement with one patch model.
+    """PnP -> selection -> the pair's patch model -> joint PnP + photometric refinement:
+    the one template of every photometric method (``colour``, ``planar``, ``simulated``,
+    ``nerfels``, ``nerfels-known``), which differ only in their ``PatchSource``.
 
     Args:
         name: the method's registered name.
-        pnp: the ``PnPMethod`` whose ``solve`` gives matches, inliers and the initial pose.
+        pnp: the initial-pose stage (``make_pnp_stage``) giving matches, inliers and the pose.
         refinement: the ``RefinementStage`` (``JointRefinement``); selection: ``SelectionConfig``.
-        build_patches: ``PatchBuilder`` making the method's patch model.
-        patch_options: the builder's options (JSON-ready, reported in extras).
+        patches: the ``PatchSource``.
     """
 
-    def __init__(self, name: str, pnp: PnPMethod, refinement: JointRefinement, selection,
-                 build_patches: PatchBuilder, patch_options: dict[str, Any]):
+    def __init__(self, name: str, pnp: PnPMethod, refinement: JointRefinement, selection, patches: PatchSource):
         self.name = name
         self.pnp = pnp
         self.refinement = refinement
         self.selection = selection
-        self.build_patches = build_patches
-        self.patch_options = dict(patch_options)
+        self.patches = patches
 
     @property
     def joint(self):
         """The refinement stage's ``JointConfig``."""
         return self.refinement.joint
 
-    def level_inputs(self, ref: Frame, query: Frame, chosen: SelectedKeypoints):
+    @property
+    def patch_options(self) -> dict[str, Any]:
+        """The patch source's converted options."""
+        return self.patches.options
+
+    def level_inputs(self, ref: Frame, query: Frame, chosen, st=None):
         """``sigma -> (query image [3, H, W], patch model)`` with both frames' colours blurred
         by ``sigma`` px through the one ``blur_rgb`` (``JointOptimizer``'s ``level_inputs``).
         The blurred frames carry float colours in [0, 1], which ``image_tensor`` (what every
@@ -276,45 +371,36 @@ class RefineMethod(PnPBasedMethod):
         def build(sigma: float):
             ref_b = dataclasses.replace(ref, rgb=blur_rgb(ref.rgb, sigma))
             query_b = dataclasses.replace(query, rgb=blur_rgb(query.rgb, sigma))
-            return image_tensor(query_b.rgb), self.build_patches(ref_b, query_b, chosen, self.patch_options)
+            return image_tensor(query_b.rgb), self.patches.build(ref_b, query_b, chosen, PatchStage.quiet(st))
 
         return build
 
     def refine_pnp(self, st, ref: Frame, query: Frame, observers: Sequence[Any], seconds: dict,
                    extras: dict) -> np.ndarray:  # [4, 4]
         """Refined ``T_query_ref`` from the PnP stage's output ``st``
-        (``PnPBasedMethod.estimate``); ``observers`` see the ``refine`` stage."""
-        from nerfels.geometry.camera import PinholeCamera
-        from nerfels.methods.evidence import emit_selection
-        from nerfels.solve.selection import select_keypoints
-
+        (``PnPBasedMethod.estimate``); ``observers`` see the patch source's own stages
+        (``inversion``) and ``refine``."""
+        stage = PatchStage(st, observers, seconds, extras)
         t0 = time.perf_counter()
-        m = st.matches
-        xy_ref, xy_query = m.xy_ref, m.xy_query
-        scores = m.kp_ref.scores[m.idx_ref]
-        usable = self.selection.usable_of(st.inliers)
-        sel = select_keypoints(xy_ref, scores, usable, ref.width, ref.height, self.selection)
-        emit_selection(observers, sel, usable, self.selection)
-        cam_ref = PinholeCamera.from_K(ref.K, ref.width, ref.height)
-        cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
-        chosen = SelectedKeypoints(sel, xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], xy_query[sel],
-                                   cam_ref, cam_query)
+        chosen = self.patches.select(st, ref, query, self.selection, stage)
         t1 = time.perf_counter()
-        model = self.build_patches(ref, query, chosen, self.patch_options)
-        levels = self.level_inputs(ref, query, chosen) if self.joint.blur_sigmas else None
+        seconds["select"] = t1 - t0
+        extras.update(n_selected=int(len(chosen.xy_ref)), selected=chosen.xy_ref)
+        own = stage.own_seconds
+        model = self.patches.build(ref, query, chosen, stage)
+        levels = (self.level_inputs(ref, query, chosen, st)
+                  if self.joint.blur_sigmas and model is not None and self.patches.blurred_levels else None)
         res = self.refinement.refine(st, query, model, observers, levels)
-        t2 = time.perf_counter()
-        seconds.update(select=t1 - t0, refine=t2 - t1)
+        seconds["refine"] = time.perf_counter() - t1 - (stage.own_seconds - own)
         extras.update(
-            n_selected=int(len(sel)),
-            selected=xy_ref[sel],
             iterations=res.iterations,
             loss_initial=res.loss_initial,
             loss_final=res.loss_final,
             refine=res.summary(),
             joint_config=self.joint.to_dict(),
             selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
-            patch_options=self.patch_options,
+            patch_options=self.patches.options,
+            **self.patches.report(),
         )
         return res.T_query_ref
 
@@ -330,8 +416,20 @@ def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[s
     return joint, selection, patch_options, pnp
 
 
-def make_refine_method(name: str, context: MethodContext, build_patches: PatchBuilder,
-                       patch_defaults: dict[str, Any]) -> RefineMethod:
-    """Factory body shared by the refining methods (module docstring for the options)."""
-    joint, selection, patch_options, pnp = split_and_make_pnp(name, context, patch_defaults)
-    return RefineMethod(name, pnp, refinement_stage(joint, context), selection, build_patches, patch_options)
+def make_refine_method(name: str, context: MethodContext, source: type[PatchSource]) -> RefineMethod:
+    """The method ``name`` for ``context``: the template with ``source`` built from its
+    converted options (module docstring for the options)."""
+    joint, selection, patch_options, pnp = split_and_make_pnp(name, context, source.option_defaults())
+    return RefineMethod(name, pnp, refinement_stage(joint, context), selection, source(patch_options, context))
+
+
+def register_patch_method(name: str):
+    """Class decorator over a ``PatchSource``: registers the method ``name``
+    (``get_method(name, context)``) as ``make_refine_method(name, context, source)``."""
+    from nerfels.methods import register
+
+    def deco(source: type[PatchSource]) -> type[PatchSource]:
+        register(name)(lambda context: make_refine_method(name, context, source))
+        return source
+
+    return deco

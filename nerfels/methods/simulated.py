@@ -22,34 +22,32 @@ from __future__ import annotations
 import dataclasses
 
 from nerfels.errors import DatasetError
-from nerfels.methods import register
-from nerfels.methods.base import MethodContext
-from nerfels.methods.refine import RefineMethod, SelectedKeypoints, make_refine_method
+from nerfels.methods.refine import PatchSource, register_patch_method
 
 
-def _patch_defaults() -> dict:
-    from nerfels.solve.splat import SplatConfig
+@register_patch_method("simulated")
+class SimulatedSource(PatchSource):
+    """``SplatPatches``: the reference's exact coloured points around each keypoint."""
 
-    return {f.name: f.default for f in dataclasses.fields(SplatConfig)}
+    def __init__(self, options, context):
+        from nerfels.solve.splat import SplatConfig
 
+        super().__init__(options, context)
+        self.config = SplatConfig(**self.options)  # bad splatting options fail here, not on the first pair
 
-def build_simulated_patches(ref, query, chosen: SelectedKeypoints, options: dict):
-    from nerfels.solve.patches import image_tensor
-    from nerfels.solve.splat import SplatConfig, SplatPatches
+    @classmethod
+    def option_defaults(cls) -> dict:
+        from nerfels.solve.splat import SplatConfig
 
-    if ref.depth is None or ref.depth.shape != ref.rgb.shape[:2]:
-        raise DatasetError(ref.name, f"the simulated method needs the reference frame's depth at the colour "
-                                     f"resolution {ref.rgb.shape[:2]}, got "
-                                     f"{None if ref.depth is None else ref.depth.shape}")
-    return SplatPatches(image_tensor(ref.rgb), ref.depth, chosen.points_ref, chosen.camera_ref, chosen.camera_query,
-                        SplatConfig(**options))
+        return {f.name: f.default for f in dataclasses.fields(SplatConfig)}
 
+    def build(self, ref, query, chosen, stage=None):
+        from nerfels.solve.patches import image_tensor
+        from nerfels.solve.splat import SplatPatches
 
-@register("simulated")
-def make_simulated(context: MethodContext) -> RefineMethod:
-    """Factory for ``get_method("simulated", context)``."""
-    method = make_refine_method("simulated", context, build_simulated_patches, _patch_defaults())
-    from nerfels.solve.splat import SplatConfig
-
-    SplatConfig(**method.patch_options)  # bad splatting options fail here, not on the first pair
-    return method
+        if ref.depth is None or ref.depth.shape != ref.rgb.shape[:2]:
+            raise DatasetError(ref.name, f"the simulated method needs the reference frame's depth at the colour "
+                                         f"resolution {ref.rgb.shape[:2]}, got "
+                                         f"{None if ref.depth is None else ref.depth.shape}")
+        return SplatPatches(image_tensor(ref.rgb), ref.depth, chosen.points_ref, chosen.camera_ref,
+                            chosen.camera_query, self.config)

@@ -13,7 +13,7 @@ from nerfels.data.readers import open_sequence
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import invert_pose
 from nerfels.methods import MethodContext, available_methods, get_method
-from nerfels.methods.known import KnownNerfelsMethod, select_known_nerfels, visible_nerfels
+from nerfels.methods.known import KnownNerfelSource, select_known_nerfels, visible_nerfels
 from nerfels.solve.selection import SelectionConfig, grid_cells
 from nerfels.train import load_model
 
@@ -93,15 +93,15 @@ def test_refines_with_exactly_the_checkpoint_codes_and_frames(nerfels_scene, mon
     ref, query = seq[0], seq[1]
     method = get_method("nerfels-known", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3,
                                                        model_path=nerfels_scene.model, options=FAST))
-    assert isinstance(method, KnownNerfelsMethod)
+    assert isinstance(method.patches, KnownNerfelSource)
     seen = {}
-    inner = KnownNerfelsMethod.bake_and_refine
+    inner = KnownNerfelSource.nerfel_patches
 
-    def spy(self, st, q, cam, codes, poses, observers=()):
+    def spy(self, st, cam, codes, poses, stage):
         seen.update(codes=[c.clone() for c in codes], poses=[p.clone() for p in poses])
-        return inner(self, st, q, cam, codes, poses, observers)
+        return inner(self, st, cam, codes, poses, stage)
 
-    monkeypatch.setattr(KnownNerfelsMethod, "bake_and_refine", spy)
+    monkeypatch.setattr(KnownNerfelSource, "nerfel_patches", spy)
     res = method.estimate(ref, query)
     assert res.status == "ok", res.reason
     assert set(res.seconds) == {"features", "pnp", "select", "bake", "refine"}
@@ -124,7 +124,7 @@ def test_options_are_checked(nerfels_scene):
     ctx = dict(features="gt", model_path=nerfels_scene.model)
     m = get_method("nerfels-known", MethodContext(**ctx, options={"visible_depth_tol": "0.2", "n_select": 3,
                                                                   "reprojection": "false"}))
-    assert m.depth_tol == 0.2 and m.selection.n_select == 3 and m.joint.reprojection is False
+    assert m.patches.depth_tol == 0.2 and m.selection.n_select == 3 and m.joint.reprojection is False
     with pytest.raises(ConfigError, match="visible_depth_tol"):
         get_method("nerfels-known", MethodContext(**ctx, options={"visible_depth_tol": 0}))
     with pytest.raises(ConfigError, match="nerfels-known method's own options"):
@@ -141,8 +141,8 @@ def test_a_model_of_another_scene_fails_the_pair_with_the_reason(nerfels_scene):
     seq = open_sequence(nerfels_scene.seq)
     method = get_method("nerfels-known", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3,
                                                        model_path=nerfels_scene.model, options=FAST))
-    T = method.model.T_world_nerfel.clone()
+    T = method.patches.model.T_world_nerfel.clone()
     T[:, :3, 3] += 100.0
-    method.model = replace(method.model, T_world_nerfel=T)
+    method.patches.model = replace(method.patches.model, T_world_nerfel=T)
     res = method.estimate(seq[0], seq[1])
     assert res.status == "failed" and "none of the model's" in res.reason and "visible in reference" in res.reason

@@ -51,14 +51,16 @@ def test_options_are_parsed_and_checked(nerfels_scene):
     m = get_method("nerfels", _context(nerfels_scene, renderer="mlp", inversion_preset="cpu", inversion_rays="256",
                                        inversion_coarse="6", render_coarse="10", lambda_photo="5", grid="4x3",
                                        use_up="false", ransac_px="6"))
-    assert m.options["renderer"] == "mlp" and m.options["use_up"] is False
-    assert (m.inversion.iters, m.inversion.n_hypotheses, m.inversion.ray_budget, m.inversion.n_coarse) == (8, 2, 256, 6)
-    assert m.inversion.crop_size == 12  # the model's mined crop size, read from its mined set
-    assert m.render.n_coarse == 10 and m.joint.lambda_photo == 5.0 and m.selection.grid == (4, 3)
+    assert m.patches.options["renderer"] == "mlp" and m.patches.options["use_up"] is False
+    inv = m.patches.inversion
+    assert (inv.iters, inv.n_hypotheses, inv.ray_budget, inv.n_coarse) == (8, 2, 256, 6)
+    assert inv.crop_size == 12  # the model's mined crop size, read from its mined set
+    assert m.patches.render.n_coarse == 10 and m.joint.lambda_photo == 5.0 and m.selection.grid == (4, 3)
     assert m.pnp.pnp_config.ransac_px == 6.0
     d = get_method("nerfels", MethodContext(features="gt", model_path=nerfels_scene.model))
-    assert (d.inversion.n_hypotheses, d.inversion.iters, d.inversion.ray_budget) == (4, 30, 512)  # the "pair" preset
-    assert d.joint.iters == 200 and d.options["renderer"] == "baked"
+    inv = d.patches.inversion
+    assert (inv.n_hypotheses, inv.iters, inv.ray_budget) == (4, 30, 512)  # the "pair" preset
+    assert d.joint.iters == 200 and d.patches.options["renderer"] == "baked"
     with pytest.raises(ConfigError, match="renderer"):
         get_method("nerfels", _context(nerfels_scene, renderer="gpu"))
     with pytest.raises(ConfigError, match="unknown inversion preset"):
@@ -95,7 +97,7 @@ def test_pair_end_to_end_with_observers(nerfels_scene):
     # selection over the same PnP stage, with the method's usable rule (a sphere in front)
     st = method.pnp.solve(ref, query)
     depth = st.lifted.depth
-    usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * float(method.model.radius))
+    usable = st.inliers & np.isfinite(depth) & (depth > 1.05 * float(method.patches.model.radius))
     assert ex["skipped"] == [] and n == 6
     assert_grid_selection(ex["selected"], st.matches.xy_ref, st.matches.kp_ref.scores[st.matches.idx_ref], usable,
                           ref.width, ref.height)

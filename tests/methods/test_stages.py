@@ -119,9 +119,9 @@ def test_the_refinement_stage_is_composed_at_build_and_is_the_joint_solve(seq):
     cam_query = PinholeCamera.from_K(query.K, query.width, query.height)
     chosen = SelectedKeypoints(sel, mt.xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], mt.xy_query[sel],
                                cam_ref, cam_query)
-    staged = m.refinement.refine(st, query, m.build_patches(ref, query, chosen, m.patch_options))
+    staged = m.refinement.refine(st, query, m.patches.build(ref, query, chosen))
     direct = refine_pose(st.pnp.T_query_ref, st.lifted.points[st.inliers], mt.xy_query[st.inliers], cam_query,
-                         image_tensor(query.rgb), m.build_patches(ref, query, chosen, m.patch_options), m.joint)
+                         image_tensor(query.rgb), m.patches.build(ref, query, chosen), m.joint)
     assert staged.iterations == direct.iterations == 3
     assert not np.array_equal(staged.T_query_ref, st.pnp.T_query_ref)  # it moved: three real steps
     np.testing.assert_array_equal(staged.T_query_ref, direct.T_query_ref)
