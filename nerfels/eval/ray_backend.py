@@ -53,6 +53,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import os
+import shutil
 import signal
 import sys
 import tempfile
@@ -329,8 +330,10 @@ _STATE: dict[str, Any] = {}
 
 
 class _ObjectStoreModels:
-    """``path -> local file``: a model's bytes fetched from the object store once, written
-    to a private temporary folder (the method loads a file)."""
+    """``path -> local file``: a model's bytes fetched from the object store and written to
+    a private temporary folder for the method to load (it loads a file).  The copies last
+    one task (:meth:`release`): a method built from one holds the model in memory, and a
+    failed build fetches it again at the next task."""
 
     def __init__(self, refs: dict[str, Any]):
         self.refs = refs
@@ -350,6 +353,25 @@ class _ObjectStoreModels:
             self.files[path] = str(local)
         return self.files[path]
 
+    def release(self, result: tuple[str, Any]) -> tuple[str, Any]:
+        """``result`` (``solve_in_worker``'s) naming the user's model path wherever it named
+        a local copy, and the copies deleted."""
+        def user(text: str) -> str:
+            for path, local in self.files.items():
+                text = text.replace(local, path)
+            return text
+
+        kind, payload = result
+        if kind == "error":
+            payload = (payload[0], user(payload[1]), user(payload[2]))
+        elif isinstance(payload, dict) and payload.get("reason"):
+            payload = {**payload, "reason": user(payload["reason"])}
+        if self.folder is not None:
+            shutil.rmtree(self.folder, ignore_errors=True)
+        self.folder = None
+        self.files.clear()
+        return kind, payload
+
 
 def _solve_task(run_id: str, boxed: list, key: PairKey) -> tuple[str, Any]:
     """One pair in a Ray worker: ``solve_in_worker``'s ``("ok", record)`` or ``("error",
@@ -362,8 +384,14 @@ def _solve_task(run_id: str, boxed: list, key: PairKey) -> tuple[str, Any]:
         spec: EvalSpec = ray.get(spec_ref)
         set_threads(spec.threads, opencv=True)  # this worker's entry into the run, before its method is built
         _STATE.clear()
-        _STATE.update(run_id=run_id, solver=PairSolver(spec, local_model=_ObjectStoreModels(model_refs)))
-    return solve_in_worker(_STATE["solver"], key)
+        models = _ObjectStoreModels(model_refs)
+        _STATE.update(run_id=run_id, models=models, solver=PairSolver(spec, local_model=models))
+    try:
+        result = solve_in_worker(_STATE["solver"], key)
+    except BaseException:
+        _STATE["models"].release(("ok", None))
+        raise
+    return _STATE["models"].release(result)
 
 
 # ---- in the driver ----------------------------------------------------------------------

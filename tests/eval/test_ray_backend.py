@@ -9,6 +9,7 @@ remembers it), or every time.
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -21,6 +22,7 @@ import numpy as np
 import pytest
 
 from nerfels.data.pairs import PairRecord, write_pairs_csv
+from nerfels.errors import ConfigError, NerfelsError
 from nerfels.eval.harness import run_evaluation
 from nerfels.eval.ray_backend import RayOptions
 from nerfels.methods import MethodContext, register
@@ -341,6 +343,54 @@ def test_ray_tasks_build_the_method_on_the_runs_device(ray_instance, collection,
     assert res["config"]["device"] == "cuda:0" and len(res["pairs"]) == len(keys)
     assert {rec["extras"]["device"] for rec in res["pairs"]} == {"cuda:0"}
     assert all(rec["status"] == "ok" and rec["extras"]["options"] == {"k": "v"} for rec in res["pairs"])
+
+
+class ReadsModel(PerturbedGroundTruth):
+    """``perturbed-gt`` that needs a model file: it reads ``context.model_path`` when built
+    (ConfigError naming that path unless it holds ``b"good model"``) and reports the
+    path it read in each record's extras."""
+
+    name = "reads-model"
+
+    def __init__(self, context: MethodContext):
+        super().__init__(context)
+        if Path(context.model_path).read_bytes() != b"good model":
+            raise ConfigError(f"reads-model: model {context.model_path}: not a model")
+        self.loaded_from = str(context.model_path)
+
+    def estimate(self, ref, query, observers=()):
+        res = super().estimate(ref, query, observers)
+        return dataclasses.replace(res, extras={**res.extras, "loaded_from": self.loaded_from})
+
+
+@register("reads-model")
+def make_reads_model(context: MethodContext) -> ReadsModel:
+    return ReadsModel(context)
+
+
+@pytest.mark.timeout(120)
+def test_ray_model_copies_are_removed_and_errors_name_the_users_model(ray_instance, collection, tmp_path):
+    """A worker loads ``--model`` from a copy of the object store's bytes: the copy is
+    gone once the task ends (nothing piles up under the temp folder run after run), and
+    a model the method refuses is named by the user's path, never the copy's."""
+    root, pairs, keys = collection
+    good = tmp_path / "good" / "model.pt"
+    good.parent.mkdir()
+    good.write_bytes(b"good model")
+    some = [k[1:] for k in keys if k[0] == "scene-a"][:4]
+    res = run_evaluation(root / "scene-a", some, "reads-model", MethodContext(features="gt", model_path=good),
+                         tmp_path / "ok", progress=False, ray=RayOptions())
+    loaded = {rec["extras"]["loaded_from"] for rec in res["pairs"]}
+    assert len(res["pairs"]) == len(some) and all(rec["status"] == "ok" for rec in res["pairs"])
+    assert str(good) not in loaded  # the workers read a copy ...
+    assert not any(Path(p).exists() or Path(p).parent.exists() for p in loaded)  # ... removed with its folder
+    bad = tmp_path / "bad" / "model.pt"
+    bad.parent.mkdir()
+    bad.write_bytes(b"not a model")
+    with pytest.raises(NerfelsError) as err:
+        run_evaluation(root / "scene-a", some, "reads-model", MethodContext(features="gt", model_path=bad),
+                       tmp_path / "bad-run", progress=False, ray=RayOptions())
+    assert f"model {bad}: not a model" in str(err.value) and "nerfels-ray-models" not in str(err.value)
 
 
 @pytest.mark.timeout(30)
