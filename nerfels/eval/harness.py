@@ -78,6 +78,15 @@ if TYPE_CHECKING:  # ray is imported only by the Ray backend, when a run asks fo
 _TRACEBACK_LINES = 12
 
 
+# What a record means, in every run's config (``results_schema``), so that a resume never
+# keeps records whose ``ok`` the code no longer means (``_resume_records`` refuses them):
+#   1 (no key): before the confidence test -- an ``ok`` PnP pose had passed RANSAC only;
+#   2: ``ok`` also passed ``nerfels.pose.confidence``, and records carry ``confidence``.
+# Bump it with a line here whenever a record's meaning changes.
+RESULTS_SCHEMA = 2
+RESULTS_SCHEMA_CHANGES = {1: "before the confidence test: its ok poses passed RANSAC only"}
+
+
 def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
     """The config a run is identified by (stored in ``results.json``, compared on resume):
     the method, the stored fields of its context (``MethodContext.to_dict``; the model's
@@ -86,7 +95,10 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
     accelerator's arithmetic differs in the last bits, so a run there is another run;
     files written before there was a device stay resumable), the start
     (``MethodContext.start``) only when it is not ``pnp``.  ``_context_from_config`` is
-    its inverse."""
+    its inverse.  ``results_schema`` (``RESULTS_SCHEMA``) is compared like the rest;
+    ``nerfels_version`` (the code that last wrote the file) is not."""
+    from nerfels._version import __version__
+
     ctx = context.to_dict()
     model = ctx.pop("model_path")
     device = ctx.pop("device")
@@ -102,6 +114,8 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
         **ctx,  # a field MethodContext gains is stored too
         **({} if device == "cpu" else {"device": str(device)}),
         **({} if start == "pnp" else {"start": str(start)}),
+        "results_schema": RESULTS_SCHEMA,
+        "nerfels_version": __version__,
     }
 
 
@@ -458,9 +472,12 @@ def _run_parallel(keys: list[PairKey], workers: int, spec: EvalSpec, on_record) 
     ctx = get_context("spawn")
     with _main_process_signals_blocked():  # the pool's queues start the resource tracker
         ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(spec,))
+    futures: set = set()
+    handled: set = set()  # futures whose record on_record has taken
     try:
         with _main_process_signals_blocked():  # spawn starts the workers inside submit
-            pending = {ex.submit(_worker_evaluate, k) for k in keys}
+            futures = {ex.submit(_worker_evaluate, k) for k in keys}
+        pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for fut in done:
@@ -474,14 +491,22 @@ def _run_parallel(keys: list[PairKey], workers: int, spec: EvalSpec, on_record) 
                 if kind == "error":
                     raise_worker_error(payload)
                 on_record(payload)
+                handled.add(fut)
     except BaseException:
-        # Interrupted or failed: drop queued pairs and stop workers mid-pair, since the
-        # main process has already saved every finished one.  SIGKILL: the workers
-        # ignore SIGTERM (``_MAIN_PROCESS_SIGNALS``) and have nothing to save.
+        # Interrupted or failed: stop workers mid-pair and drop queued pairs.  SIGKILL:
+        # the workers ignore SIGTERM (``_MAIN_PROCESS_SIGNALS``) and have nothing to save.
+        # Then every pair that finished is kept: those of ``done`` not yet taken, and
+        # those whose result was still in the pipe when the signal came (the pool's
+        # manager thread reads the pipe before it notices the killed workers, so joining
+        # it -- shutdown(wait=True) -- settles them).  The record on_record was taking
+        # when interrupted is handed over again: on_record keys its records.
         procs = list((getattr(ex, "_processes", None) or {}).values())  # no public terminate
-        ex.shutdown(wait=False, cancel_futures=True)
         for proc in procs:
             proc.kill()
+        ex.shutdown(wait=True, cancel_futures=True)
+        for fut in futures - handled:
+            if fut.done() and not fut.cancelled() and fut.exception() is None and fut.result()[0] == "ok":
+                on_record(fut.result()[1])
         raise
     ex.shutdown(wait=True)
 
@@ -588,7 +613,17 @@ def _resume_records(path: Path, dataset: str, config: dict, all_keys: list[PairK
     old = load_results(path)
     # Compare as JSON would store them (tuples vs lists, int vs float seeds, ...).
     stored, now = old.get("config"), json.loads(dumps(config))
-    differ = [k for k in sorted(set(now) | set(stored or {})) if (stored or {}).get(k) != now.get(k)]
+    schema = (stored or {}).get("results_schema", 1)
+    if schema != now["results_schema"]:
+        what = RESULTS_SCHEMA_CHANGES.get(schema, "by a newer nerfels" if isinstance(schema, int) and schema > 1
+                                          else "of no known schema")
+        raise ConfigError(
+            f"{path}: its records were written by other code (results schema {schema!r}, {what}; this "
+            f"nerfels writes schema {now['results_schema']}), so they are not resumed: pass --overwrite to "
+            "redo them or choose another --out"
+        )
+    differ = [k for k in sorted(set(now) | set(stored or {}))
+              if k != "nerfels_version" and (stored or {}).get(k) != now.get(k)]
     if old.get("dataset") != dataset:
         differ.insert(0, "dataset")
     if differ:

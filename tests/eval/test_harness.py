@@ -395,3 +395,84 @@ def test_pair_worker_holds_its_solver_or_its_start_error(scene):
     assert broken.solver is None
     kind, payload = broken.solve((None, *keys[0]))
     assert kind == "error" and payload[:2] == (True, "ConfigError: perturbed-gt: bad_option='x' is not valid")
+
+
+@pytest.mark.timeout(120)
+def test_an_interrupt_while_saving_keeps_every_pair_the_workers_finished(scene, tmp_path):
+    """A signal arrives while the main process takes a record (``on_record``: saving
+    results.json is slow under load), after the other worker has finished more pairs
+    (in ``wait``'s done set, or still in the pool's pipe): every finished pair still
+    reaches ``on_record``; only the pairs running when the workers are stopped (at most
+    one per worker) are lost.  The race behind test_signals' flaky group-signal test."""
+    from nerfels.eval.harness import EvalSpec, _registering_module, _run_parallel
+
+    seq, _, keys = scene
+    log = tmp_path / "calls.txt"
+    ctx = MethodContext(features="gt", seed=3, options={"sleep_s": 0.2, "log": str(log)})
+    spec = EvalSpec(scenes=((None, str(seq), None),), open_kwargs={}, method_name="perturbed-gt",
+                    method_module=_registering_module("perturbed-gt"), config=run_config("perturbed-gt", ctx, None),
+                    threads=1)
+    taken: list = []
+
+    def on_record(rec: dict) -> None:
+        taken.append((rec["ref"], rec["query"]))
+        if len(taken) == 1:  # hold on until the workers have started 4 pairs, so >= 1 more finished
+            deadline = time.monotonic() + 60
+            while len(log.read_text().splitlines()) < 4 and time.monotonic() < deadline:
+                time.sleep(0.02)
+            raise KeyboardInterrupt  # what the signal handler raises
+
+    with pytest.raises(KeyboardInterrupt):
+        _run_parallel([(None, *k) for k in keys], 2, spec, on_record)
+    started = [tuple(line.split(",")) for line in log.read_text().splitlines()]
+    # The record being taken when the signal came is handed over again (on_record keys
+    # its records, so twice is harmless); every other one once.
+    assert taken.count(taken[0]) <= 2 and len(set(taken)) >= len(taken) - 1
+    assert len(started) >= 4 and set(taken) <= set(started)
+    assert len(set(taken)) >= len(started) - 2
+
+
+def test_a_resume_refuses_records_of_another_results_schema_and_overwrite_redoes_them(scene, tmp_path):
+    """The run's config carries what its records mean (``results_schema``) and the code
+    that wrote them (``nerfels_version``).  A results.json written before the confidence
+    test (no schema: its ``ok`` poses passed RANSAC only) or by a newer nerfels is not
+    resumed: one line names the schemas and ``--overwrite``, which redoes every pair.
+    Another ``nerfels_version`` with the same schema resumes as before."""
+    from nerfels.eval.harness import RESULTS_SCHEMA
+
+    seq, pairs, keys = scene
+    log = tmp_path / "calls.txt"
+    ctx = MethodContext(features="gt", options={"log": str(log)})
+    out = tmp_path / "run"
+    first = run_evaluation(seq, pairs, "perturbed-gt", ctx, out, max_pairs=3, progress=False)
+    assert first["config"]["results_schema"] == RESULTS_SCHEMA >= 2
+    from nerfels import __version__
+
+    assert first["config"]["nerfels_version"] == __version__
+    results = out / "results.json"
+    doc = json.loads(results.read_text())
+
+    def write(config: dict) -> None:
+        results.write_text(json.dumps({**doc, "config": config}))
+
+    old = {k: v for k, v in doc["config"].items() if k not in ("results_schema", "nerfels_version")}
+    for config, shown in ((old, "results schema 1, before the confidence test"),
+                          ({**doc["config"], "results_schema": RESULTS_SCHEMA + 1},
+                           f"results schema {RESULTS_SCHEMA + 1}, by a newer nerfels")):
+        write(config)
+        with pytest.raises(ConfigError) as err:
+            run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False)
+        assert shown in str(err.value) and "--overwrite" in str(err.value) and "\n" not in str(err.value)
+        assert len(log.read_text().splitlines()) == 3  # nothing ran, and the file is untouched
+        assert json.loads(results.read_text())["config"] == config
+
+    # Another version of the code, same schema: resumed, the three records kept as they were.
+    write({**doc["config"], "nerfels_version": "0.0.1"})
+    full = run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False)
+    assert full["pairs"][:3] == first["pairs"] and len(log.read_text().splitlines()) == len(keys)
+    assert full["config"]["nerfels_version"] == __version__
+
+    # --overwrite on a stale file redoes every pair.
+    write(old)
+    again = run_evaluation(seq, pairs, "perturbed-gt", ctx, out, progress=False, overwrite=True)
+    assert len(log.read_text().splitlines()) == 2 * len(keys) and again["config"]["results_schema"] == RESULTS_SCHEMA
