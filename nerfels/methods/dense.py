@@ -66,7 +66,8 @@ from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid, transform_points_np
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext
-from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage, split_stage_options
+from nerfels.methods.options import config_options, parse_option
+from nerfels.methods.pnp import PnPMethod, make_pnp_stage, split_stage_options
 from nerfels.methods.stages import PairFailed, PnPBasedMethod
 
 STAGE = "dense"
@@ -107,8 +108,7 @@ class DenseConfig(Config):
 
 def parse_iterations(value: Any) -> tuple[int, ...]:
     """``"20,10,5"``, ``"20x10x5"`` or a sequence of integers -> ``(20, 10, 5)``."""
-    parts = value.replace("x", ",").split(",") if isinstance(value, str) else list(np.atleast_1d(value))
-    return tuple(coerce_option("iterations", p, 0, STAGE) for p in parts)
+    return parse_option(config_options(DenseConfig)["iterations"], value, STAGE)
 
 
 def _open3d():
@@ -242,7 +242,7 @@ def refine_dense(ref: Frame, query: Frame,
 
 # ------------------------------------------------------------------------ the method
 
-_OWN = {f.name: f.default for f in dataclasses.fields(DenseConfig)}
+_OWN = config_options(DenseConfig)
 _PERTURB = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}  # as nerfels.methods.refine's options
 
 
@@ -276,7 +276,7 @@ class DenseMethod(PnPBasedMethod):
 
 def split_options(options: dict[str, Any]) -> tuple[DenseConfig, dict[str, float], dict[str, Any]]:
     """``(DenseConfig, initial-pose perturbation, the rest for the pnp parser)``."""
-    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE, {"iterations": parse_iterations})
+    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE)
     return DenseConfig(**kw), perturb, rest
 
 

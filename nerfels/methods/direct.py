@@ -98,6 +98,7 @@ from nerfels._config import Config, check_fields
 from nerfels.data.frame import Frame
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext
+from nerfels.methods.options import config_options
 from nerfels.methods.pnp import PnPMethod, make_pnp_stage, split_stage_options
 from nerfels.methods.stages import PnPBasedMethod
 
@@ -808,7 +809,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
 
 # ------------------------------------------------------------------------ the method
 
-_OWN = {f.name: f.default for f in dataclasses.fields(DirectConfig)}
+_OWN = config_options(DirectConfig)
 _PERTURB = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}  # as nerfels.methods.refine's options
 
 
@@ -866,9 +867,7 @@ class DirectMethod(PnPBasedMethod):
 
 def split_options(options: dict[str, Any]) -> tuple[DirectConfig, dict[str, float], dict[str, Any]]:
     """``(DirectConfig, initial-pose perturbation, the rest for the pnp parser)``."""
-    from nerfels.methods.refine import _parse_grid
-
-    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE, {"grid": lambda v: _parse_grid(v, STAGE)})
+    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE)
     return DirectConfig(**kw), perturb, rest
 
 

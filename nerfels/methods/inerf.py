@@ -80,7 +80,8 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, load_method_model
-from nerfels.methods.pnp import PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.options import config_options, parse_option
+from nerfels.methods.pnp import PnPMethod, make_pnp_stage
 from nerfels.methods.stages import PairFailed, PnPBasedMethod
 
 STAGE = "inerf"
@@ -317,7 +318,7 @@ def refine_inerf(render: RenderFn,
 
 # ------------------------------------------------------------------------ the method
 
-_OWN = {f.name: f.default for f in dataclasses.fields(InerfConfig) if f.name != "seed"}
+_OWN = config_options(InerfConfig, exclude=("seed",))
 
 
 def split_options(options: dict[str, Any]) -> tuple[InerfConfig, str, dict[str, Any]]:
@@ -332,7 +333,7 @@ def split_options(options: dict[str, Any]) -> tuple[InerfConfig, str, dict[str, 
                 raise ConfigError(f"inerf option 'keypoints': expected one of {', '.join(KEYPOINT_SOURCES)}, "
                                   f"got {value!r}")
         elif key in _OWN:
-            kw[key] = coerce_option(key, value, _OWN[key], "inerf")
+            kw[key] = parse_option(_OWN[key], value, "inerf")
         else:
             rest[key] = value
     return InerfConfig.preset(preset, **kw), keypoints, rest

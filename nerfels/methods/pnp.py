@@ -34,13 +34,14 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from nerfels._config import float_problem
 from nerfels.data.frame import Frame
 from nerfels.data.pairs import pair_seed
 from nerfels.errors import ConfigError
 from nerfels.features.base import FeaturePipeline, PairMatches
 from nerfels.methods import register
 from nerfels.methods.base import START_POSES, MethodContext, PoseResult
+# the one option converter; SIZE_BOUNDS and coerce_option imported here for their users
+from nerfels.methods.options import SIZE_BOUNDS, coerce_option, config_options, parse_options, value_options  # noqa: F401
 from nerfels.pose.confidence import ConfidenceConfig
 from nerfels.pose.lift import LiftConfig, LiftedPoints, lift_keypoints
 from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
@@ -51,116 +52,32 @@ _FEATURES_PREFIX = "features_"
 _UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
 
 
-# Upper bounds on the size options, checked before anything is allocated: each far above
-# every preset (in brackets) and below what exhausts this project's 24 GiB machines
-# (100000 inversion hypotheses did; a bake grid's memory grows as resolution^3 per Nerfel,
-# a refinement's history by ~0.6 MB per step in the viewer).
-SIZE_BOUNDS: dict[str, tuple[int, str]] = {
-    "inversion_hypotheses": (64, "hypotheses per Nerfel [1-8]"),
-    "inversion_crop_size": (256, "reference crop side in pixels [32; paper 80]"),
-    "inversion_rays": (65536, "rays per inversion step [512-1536]"),
-    "inversion_coarse": (512, "samples per ray [12-64]"),
-    "inversion_fine": (512, "samples per ray [0-128]"),
-    "inversion_iters": (10000, "inversion steps [16-300]"),
-    "bake_resolution": (128, "bake grid vertices per axis [32]"),
-    "render_coarse": (512, "samples per ray [24-64]"),
-    "render_fine": (512, "samples per ray [0-128]"),
-    "patch_size": (128, "patch side in pixels [16]"),
-    "iters": (10000, "refinement steps [200; paper synthetic 1000]"),
-    "batch_rays": (65536, "iNeRF rays per step [512-1024]"),
-}
-
-
-def size_problem(name: str, value: Any) -> str | None:
-    """Why the size option ``name`` = ``value`` is refused (over :data:`SIZE_BOUNDS`), or None."""
-    bound = SIZE_BOUNDS.get(name)
-    if bound is None or not isinstance(value, (int, float)) or isinstance(value, bool) or value <= bound[0]:
-        return None
-    return f"at most {bound[0]} ({bound[1]}; larger sizes exhaust memory)"
-
-
-def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
-    """``value`` converted to the type of the field's ``default`` (strings from argv allowed);
-    ``method`` names the method in the error message.  Shared by the methods built on this
-    one (``refine``, ``inerf``).  A float is never NaN, and infinite only where the
-    default is (``nerfels._config.float_problem``)."""
-    try:
-        if isinstance(default, bool):
-            if isinstance(value, str):
-                low = value.strip().lower()
-                if low in ("1", "true", "yes", "on"):
-                    return True
-                if low in ("0", "false", "no", "off"):
-                    return False
-                raise ValueError(value)
-            return bool(value)
-        if isinstance(default, int):
-            f = float(value)
-            if f != int(f):
-                raise ValueError(value)
-            out = int(f)
-        elif isinstance(default, float):
-            out = float(value)
-        else:
-            return str(value)
-    except (TypeError, ValueError, OverflowError):
-        kind = {bool: "true or false", int: "an integer", float: "a number"}.get(type(default), "a string")
-        raise ConfigError(f"{method} option {name!r}: expected {kind}, got {value!r}") from None
-    problem = size_problem(name, out)
-    if problem:
-        raise ConfigError(f"{method} option {name!r}: must be {problem}, got {value!r}")
-    if isinstance(out, int):
-        return out
-    problem = float_problem(out, default)
-    if problem:
-        raise ConfigError(f"{method} option {name!r}: must be {problem}, got {value!r}")
-    return out
-
-
-def split_stage_options(options: dict[str, Any], own: dict[str, Any], perturb: dict[str, Any], stage: str,
-                        parsers: dict[str, Any] | None = None) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
+def split_stage_options(options: dict[str, Any], own: dict[str, Any], perturb: dict[str, Any], stage: str
+                        ) -> tuple[dict[str, Any], dict[str, Any], dict[str, Any]]:
     """``(own config fields, initial-pose perturbation, the rest for the pnp parser)`` of a
-    refining stage's ``options``: a key in ``parsers`` through its parser, one in ``own`` /
-    ``perturb`` coerced to its default's type (:func:`coerce_option`, errors naming
-    ``stage``), anything else left for :func:`make_pnp_stage`.  Shared by ``dense`` and
-    ``direct``."""
-    parsers = parsers or {}
-    kw: dict[str, Any] = {}
-    moved: dict[str, Any] = {}
-    rest: dict[str, Any] = {}
-    for key, value in options.items():
-        if key in parsers:
-            kw[key] = parsers[key](value)
-        elif key in own:
-            kw[key] = coerce_option(key, value, own[key], stage)
-        elif key in perturb:
-            moved[key] = coerce_option(key, value, perturb[key], stage)
-        else:
-            rest[key] = value
+    refining stage's ``options``: ``own`` is the stage config's option table
+    (``nerfels.methods.options.config_options``), ``perturb`` ``{name: default}``; errors
+    name ``stage``; anything else is left for :func:`make_pnp_stage`.  Shared by
+    ``dense`` and ``direct``."""
+    kw, rest = parse_options(options, own, stage)
+    moved, rest = parse_options(rest, value_options(perturb), stage)
     return kw, moved, rest
 
 
-def _option_fields() -> tuple[dict[str, Any], dict[str, Any]]:
-    """({PnPConfig field: default} but the seed and the nested ``accept``, {LiftConfig field: default})."""
-    return ({f.name: f.default for f in dataclasses.fields(PnPConfig) if f.name not in ("seed", "accept")},
-            {f.name: f.default for f in dataclasses.fields(LiftConfig)})
-
-
-def _accept_fields() -> dict[str, Any]:
-    """{ConfidenceConfig field: default} (the ``accept_*`` options)."""
-    return {f.name: f.default for f in dataclasses.fields(ConfidenceConfig)}
+def _option_tables() -> tuple[dict, dict, dict]:
+    """The ``pnp`` method's option tables (``nerfels.methods.options.config_options``):
+    ``PnPConfig`` but the seed and the nested ``accept``, ``LiftConfig`` as ``lift_*``,
+    ``ConfidenceConfig`` as ``accept_*``."""
+    return (config_options(PnPConfig, exclude=("seed",)), config_options(LiftConfig, _LIFT_PREFIX),
+            config_options(ConfidenceConfig, _ACCEPT_PREFIX))
 
 
 def _option_kind(key: str) -> str | None:
     """``"pnp"``, ``"lift"``, ``"accept"`` or ``"features"``: where the ``pnp`` option ``key``
     goes; None when the ``pnp`` method does not take it."""
-    pnp_fields, lift_fields = _option_fields()
-    if key in pnp_fields:
-        return "pnp"
-    if key.startswith(_LIFT_PREFIX) and key[len(_LIFT_PREFIX):] in lift_fields:
-        return "lift"
-    if key.startswith(_ACCEPT_PREFIX) and key[len(_ACCEPT_PREFIX):] in _accept_fields():
-        return "accept"
+    for kind, table in zip(("pnp", "lift", "accept"), _option_tables()):
+        if key in table:
+            return kind
     if key.startswith(_FEATURES_PREFIX) and len(key) > len(_FEATURES_PREFIX):
         return "features"
     return None
@@ -175,28 +92,18 @@ def pnp_options(options: dict[str, Any]) -> dict[str, Any]:
 
 def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:
     """(PnP config, lift config, feature options) from the method's options."""
-    pnp_fields, lift_fields = _option_fields()
-    pnp_kw: dict[str, Any] = {}
-    lift_kw: dict[str, Any] = {}
-    accept_kw: dict[str, Any] = {}
+    tables = _option_tables()
+    kw, rest = [], dict(options)
+    for table in tables:
+        got, rest = parse_options(rest, table, "pnp")
+        kw.append(got)
     feat_kw: dict[str, Any] = {}
-    for key, value in options.items():
-        kind = _option_kind(key)
-        if kind == "pnp":
-            pnp_kw[key] = coerce_option(key, value, pnp_fields[key])
-        elif kind == "lift":
-            field = key[len(_LIFT_PREFIX):]
-            lift_kw[field] = coerce_option(key, value, lift_fields[field])
-        elif kind == "accept":
-            field = key[len(_ACCEPT_PREFIX):]
-            accept_kw[field] = coerce_option(key, value, _accept_fields()[field])
-        elif kind == "features":
-            feat_kw[key[len(_FEATURES_PREFIX):]] = value
-        else:
-            valid = (sorted(pnp_fields) + sorted(_LIFT_PREFIX + k for k in lift_fields)
-                     + sorted(_ACCEPT_PREFIX + k for k in _accept_fields()) + [_FEATURES_PREFIX + "<name>"])
+    for key, value in rest.items():
+        if _option_kind(key) != "features":
+            valid = [name for table in tables for name in sorted(table)] + [_FEATURES_PREFIX + "<name>"]
             raise ConfigError(f"{_UNKNOWN_OPTION} {key!r}; valid options: {', '.join(valid)}")
-    return PnPConfig(**pnp_kw, accept=ConfidenceConfig(**accept_kw)), LiftConfig(**lift_kw), feat_kw
+        feat_kw[key[len(_FEATURES_PREFIX):]] = value
+    return PnPConfig(**kw[0], accept=ConfidenceConfig(**kw[2])), LiftConfig(**kw[1]), feat_kw
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

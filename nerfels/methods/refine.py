@@ -65,7 +65,6 @@ keypoint positions), ``iterations``, ``loss_initial``/``loss_final`` (each term)
 from __future__ import annotations
 
 import dataclasses
-import re
 import time
 from contextlib import contextmanager
 from dataclasses import dataclass
@@ -77,13 +76,10 @@ from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods.base import MethodContext
 # PerturbedPnP lives beside the PnP stage now (make_pnp_stage composes it); imported here for its users
-from nerfels.methods.pnp import PerturbedPnP, PnPMethod, coerce_option, make_pnp_stage
+from nerfels.methods.options import config_options, parse_options, value_options
+from nerfels.methods.pnp import PerturbedPnP, PnPMethod, make_pnp_stage
 from nerfels.methods.stages import PnPBasedMethod
 
-_JOINT_OPTIONS = ("lambda_photo", "iters", "lr", "lr_decay", "lr_decay_steps", "robust", "robust_scale_px",
-                  "reprojection", "returned", "solver", "weighting", "robust_photo", "robust_photo_scale",
-                  "sigma_px_min", "sigma_photo_min", "affine_brightness", "lm_damping", "lm_step_tol", "lm_cost_tol",
-                  "blur_sigmas")
 # Initial-pose perturbation (ablations; module docstring): option -> default (0 = off).
 _PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
 
@@ -110,79 +106,36 @@ class SelectedKeypoints:
     camera_query: Any
 
 
-def _parse_grid(value: Any, method: str) -> tuple[int, int]:
-    """``"8x6"``, ``"8,6"`` or a pair -> ``(8, 6)``."""
-    try:
-        if isinstance(value, str):
-            parts = value.lower().replace(",", "x").split("x")
-        else:
-            parts = list(value)
-        if len(parts) != 2:
-            raise ValueError(value)
-        out = tuple(int(coerce_option("grid", p, 0, method)) for p in parts)
-    except (ValueError, TypeError, ConfigError):
-        raise ConfigError(f"{method} option 'grid': expected columns x rows such as '8x6', got {value!r}") from None
-    return out  # type: ignore[return-value]
+def _option_tables(patch_defaults: dict[str, Any]) -> tuple[dict, dict, dict, dict]:
+    """The refining methods' own option tables (``nerfels.methods.options``): every
+    ``JointConfig`` field but ``emit_every``, every ``SelectionConfig`` field, the
+    initial-pose perturbation and the patch source's options."""
+    from nerfels.solve.joint import JointConfig
+    from nerfels.solve.selection import SelectionConfig
 
-
-def _parse_sigmas(value: Any, method: str) -> tuple[float, ...]:
-    """``"4,2,1,0"`` (or a sequence of numbers) -> ``(4.0, 2.0, 1.0, 0.0)``; ``""`` -> ``()``."""
-    parts = [p for p in value.split(",") if p.strip()] if isinstance(value, str) else list(value)
-    out = tuple(coerce_option("blur_sigmas", p, 0.0, method) for p in parts)  # numbers, never NaN
-    bad = [b for b in out if b < 0]
-    if bad:
-        raise ConfigError(f"{method} option 'blur_sigmas': Gaussian sigmas must be >= 0 pixels, got {bad[0]!r} "
-                          f"in {value!r}")
-    return out
-
-
-def _parse_drop(value: Any, method: str) -> tuple[int, ...]:
-    """``"17 42"`` (or ``17+42``, or a list) -> ``(17, 42)``: match indices never selected."""
-    if isinstance(value, (list, tuple)):
-        items = [str(v) for v in value]
-    else:
-        items = [t for t in re.split(r"[\s+/]+", str(value).strip()) if t]
-    if not all(re.fullmatch(r"\d+", t) for t in items):
-        raise ConfigError(f"{method} option 'drop_matches': expected match indices >= 0 separated by spaces or "
-                          f"'+', got {value!r}")
-    return tuple(int(t) for t in items)
+    return (config_options(JointConfig, exclude=("emit_every",)), config_options(SelectionConfig),
+            value_options(_PERTURB_OPTIONS), value_options(patch_defaults))
 
 
 def split_refine_options(
     method: str, options: dict[str, Any], patch_defaults: dict[str, Any]
 ) -> tuple[Any, Any, dict[str, Any], dict[str, Any]]:
-    """(JointConfig, SelectionConfig, patch options, the rest for the ``pnp`` parser)."""
+    """(JointConfig, SelectionConfig, patch options, the rest for the ``pnp`` parser:
+    the perturbation options among it)."""
     from nerfels.solve.joint import JointConfig
     from nerfels.solve.selection import SelectionConfig
 
-    defaults = {f.name: f.default for f in dataclasses.fields(JointConfig)}
-    joint_kw: dict[str, Any] = {}
-    sel_kw: dict[str, Any] = {}
-    patch_kw = dict(patch_defaults)
-    rest: dict[str, Any] = {}
-    preset = "paper-real"
-    for key, value in options.items():
-        if key == "preset":
-            preset = str(value)
-        elif key == "blur_sigmas":  # a list: before the scalar options' coercion
-            joint_kw[key] = _parse_sigmas(value, method)
-        elif key in _JOINT_OPTIONS:
-            joint_kw[key] = coerce_option(key, value, defaults[key], method)
-        elif key == "n_select":
-            sel_kw[key] = coerce_option(key, value, 0, method)
-        elif key == "grid":
-            sel_kw[key] = _parse_grid(value, method)
-        elif key == "drop_matches":
-            sel_kw[key] = _parse_drop(value, method)
-        elif key in patch_defaults:
-            patch_kw[key] = coerce_option(key, value, patch_defaults[key], method)
-        else:
-            rest[key] = value
-    return JointConfig.preset(preset, **joint_kw), SelectionConfig(**sel_kw), patch_kw, rest
+    joint_t, select_t, _, patch_t = _option_tables(patch_defaults)
+    rest = dict(options)
+    preset = str(rest.pop("preset", "paper-real"))
+    joint_kw, rest = parse_options(rest, joint_t, method)
+    sel_kw, rest = parse_options(rest, select_t, method)
+    patch_kw, rest = parse_options(rest, patch_t, method)
+    return JointConfig.preset(preset, **joint_kw), SelectionConfig(**sel_kw), {**patch_defaults, **patch_kw}, rest
 
 
 def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
-    return ["preset", *_JOINT_OPTIONS, *_PERTURB_OPTIONS, "n_select", "grid", "drop_matches", *patch_defaults]
+    return ["preset", *(name for table in _option_tables(patch_defaults) for name in table)]
 
 
 def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=(),
@@ -411,7 +364,7 @@ def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[s
     (a ``PerturbedPnP`` when ``init_perturb_m`` or ``init_perturb_deg`` is set).  An option neither knows is
     a ConfigError listing both sets."""
     joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
-    perturb = {k: coerce_option(k, rest.pop(k), d, name) for k, d in _PERTURB_OPTIONS.items() if k in rest}
+    perturb, rest = parse_options(rest, value_options(_PERTURB_OPTIONS), name)
     pnp = make_pnp_stage(name, context, rest, refine_option_names(patch_defaults), perturb)
     return joint, selection, patch_options, pnp
 

@@ -263,7 +263,7 @@ def test_registered_options_parsed_and_checked():
            ({"direct_pixels": "many"}, "direct option 'direct_pixels': expected an integer"),
            ({"robust": "cauchy"}, "DirectConfig.robust must be one of student-t, huber, none"),
            ({"levels": "0"}, r"DirectConfig.levels must be an integer in \[1, 8\]"),
-           ({"grid": "8"}, "direct option 'grid': expected columns x rows"),
+           ({"grid": "8"}, "direct option 'grid': expected 2 ints such as '3x3'"),
            ({"student_nu": "nan"}, "direct option 'student_nu': must be a number, not NaN"),
            ({"lambda_photo": "1"}, "or one of the direct method's own options: direct_pixels")]
     for options, match in bad:

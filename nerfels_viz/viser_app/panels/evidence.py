@@ -86,9 +86,11 @@ class EvidencePanel(Panel):
         if i not in chosen:
             raise ConfigError(f"Nerfel {i} is not in the shown run's selection")
         options = app.gui_options()
-        from nerfels.methods.refine import _parse_drop
+        from nerfels.methods.options import config_options, parse_option
+        from nerfels.solve.selection import SelectionConfig
 
-        dropped = set(_parse_drop(options.get("drop_matches", ""), "viewer"))
+        drop = config_options(SelectionConfig)["drop_matches"]
+        dropped = set(parse_option(drop, options.get("drop_matches", ""), "viewer"))
         dropped.add(chosen[i])
         options["drop_matches"] = " ".join(str(k) for k in sorted(dropped))
         items = parse_options(g["options"].value)  # kept in the Options text: later runs drop it too
