@@ -142,7 +142,7 @@ def timeline_scores(tl) -> tuple[list[NerfelScore], list[str]]:
     ``viser_app.state.Timeline``: losses and code distances from the inversions'
     StageEnds, PSNR and colour from their last images (the best hypothesis), coverage
     from the refinement's last patch masks (the inversion's crop mask before it)."""
-    from nerfels_viz.viser_app.state import INVERSION, REFINE
+    from nerfels_viz.stages import INVERSION, REFINE
 
     scores: list[NerfelScore] = []
     raw = []

@@ -32,3 +32,17 @@ def test_a_reversed_layer_breaks_the_contract(tmp_path):
     with swapped.open("w") as f:
         parser.write(f)
     assert lint_imports(config_filename=str(swapped), no_cache=True, no_logo=True) == 1
+
+
+def test_the_acyclic_contract_sees_a_circle(tmp_path):
+    # Without its ignored imports (annotations under TYPE_CHECKING, which form circles
+    # such as methods.base -> methods.stages -> methods.base) the contract must break:
+    # it checks the packages' modules, not an empty set.
+    parser = configparser.ConfigParser()
+    parser.read(CONFIG)
+    del parser["importlinter:contract:acyclic"]["ignored_imports"]
+    del parser["importlinter:contract:layers"], parser["importlinter:contract:no-viz"]
+    bare = tmp_path / "bare.ini"
+    with bare.open("w") as f:
+        parser.write(f)
+    assert lint_imports(config_filename=str(bare), no_cache=True, no_logo=True) == 1

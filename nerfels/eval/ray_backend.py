@@ -2,7 +2,7 @@
 
 Pairs run as Ray tasks on a local Ray instance (the default) or on an existing cluster
 (``address="auto"``, ``"HOST:PORT"``, ``"ray://HOST:10001"``).  A task solves one pair
-with the harness's own code path (``harness.PairSolver`` via ``solve_in_worker``, as a
+with the harness's own code path (``pair_solver.PairSolver`` via ``solve_in_worker``, as a
 worker process does), so poses are bit-identical to ``--workers 1`` at the same
 ``--threads``.  What travels:
 
@@ -65,8 +65,8 @@ from typing import Any, Callable, Iterator
 
 from nerfels._config import check_fields
 from nerfels.errors import ConfigError, NerfelsError
-from nerfels.eval.harness import (EvalSpec, PairKey, PairSolver, lost_record, raise_worker_error,
-                                  solve_in_worker)
+from nerfels.eval.pair_solver import (EvalSpec, PairKey, PairSolver, lost_record, raise_worker_error,
+                                      solve_in_worker)
 from nerfels.numerics import set_threads
 
 

@@ -103,12 +103,11 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-from nerfels.solve.lm import (ResidualBlock, bilinear_derivative, normal_equations, patch_jacobian,
-                              reprojection_jacobian, robust_sigma)
+from nerfels.solve.lm import (ROBUST_LOSSES, ResidualBlock, bilinear_derivative, normal_equations, patch_jacobian,
+                              reprojection_jacobian, robust_loss, robust_sigma)
 from nerfels.solve.optim import Adam, LevenbergMarquardt
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
-ROBUST_LOSSES = ("none", "huber", "cauchy")
 RETURNED = ("final", "best")  # JointConfig.returned
 SOLVERS = ("adam", "lm")  # JointConfig.solver
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
@@ -287,21 +286,6 @@ class JointResult:
             "loss_initial": self.loss_initial, "loss_final": self.loss_final, "seconds": self.seconds,
             **self.info,
         }
-
-
-def robust_loss(r2: Tensor,  # [...] squared residuals, px^2
-                kind: str, scale: float) -> Tensor:
-    """``rho(r^2)`` ``[...]`` (module docstring); ``rho(r^2) ~ r^2`` for small ``r``."""
-    if kind == "none":
-        return r2
-    s2 = scale * scale
-    if kind == "huber":
-        # sqrt only where used: its gradient at r2 = 0 would be inf * 0 = nan.
-        r = torch.sqrt(torch.where(r2 > s2, r2, torch.full_like(r2, s2)))
-        return torch.where(r2 <= s2, r2, 2 * scale * r - s2)
-    if kind == "cauchy":
-        return s2 * torch.log1p(r2 / s2)
-    raise ConfigError(f"robust loss must be one of {', '.join(ROBUST_LOSSES)}, got {kind!r}")
 
 
 @dataclass(frozen=True, eq=False)

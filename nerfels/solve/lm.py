@@ -42,6 +42,8 @@ from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.so3 import hat
 
+ROBUST_LOSSES = ("none", "huber", "cauchy")  # robust_loss's kernels (JointConfig.robust, robust_photo)
+
 # Damping bounds and factor (poselib's lm_impl: 1e-10 .. 1e10, x/÷ 10).
 MU_MIN, MU_MAX, MU_FACTOR = 1e-10, 1e10, 10.0
 
@@ -146,9 +148,25 @@ def patch_jacobian(model, T: Tensor,  # [4, 4]
     return d_uv.movedim(0, -1), d_colour.movedim(0, -1), how
 
 
+def robust_loss(r2: Tensor,  # [...] squared residuals, px^2
+                kind: str, scale: float) -> Tensor:
+    """``rho(r^2)`` ``[...]``: the robust kernels of the joint objective (``nerfels.solve.joint``'s
+    module docstring); ``rho(r^2) ~ r^2`` for small ``r``.  :func:`robust_weight` is its IRLS weight."""
+    if kind == "none":
+        return r2
+    s2 = scale * scale
+    if kind == "huber":
+        # sqrt only where used: its gradient at r2 = 0 would be inf * 0 = nan.
+        r = torch.sqrt(torch.where(r2 > s2, r2, torch.full_like(r2, s2)))
+        return torch.where(r2 <= s2, r2, 2 * scale * r - s2)
+    if kind == "cauchy":
+        return s2 * torch.log1p(r2 / s2)
+    raise ConfigError(f"robust loss must be one of {', '.join(ROBUST_LOSSES)}, got {kind!r}")
+
+
 def robust_weight(r2: Tensor,  # [...] squared residual norms
                   kind: str, scale: float) -> Tensor:
-    """IRLS weights ``rho'(r^2)`` ``[...]`` of ``joint.robust_loss``'s kernels (1 for small r)."""
+    """IRLS weights ``rho'(r^2)`` ``[...]`` of :func:`robust_loss`'s kernels (1 for small r)."""
     if kind == "none":
         return torch.ones_like(r2)
     if kind == "huber":
@@ -177,8 +195,6 @@ class ResidualBlock:
 
     def cost(self) -> Tensor:
         """The block's scalar cost."""
-        from nerfels.solve.joint import robust_loss
-
         r2 = (self.r**2).sum(-1)
         rho = torch.where(self.valid, robust_loss(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
         return self.weight * rho.sum()

@@ -27,6 +27,7 @@ from nerfels.methods.memo import InversionMemo, PnPMemo
 from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
 from nerfels.pose.confidence import describe_confidence
 from nerfels.solve.events import Recorder
+from nerfels_viz.viser_app.inputs import SolveBusy, check_keypoint_noise, parse_options  # noqa: F401 (their old home)
 from nerfels_viz.viser_app.panels import PANELS
 from nerfels_viz.viser_app.panels.options import gui_options
 from nerfels_viz.viser_app.scene import Scene
@@ -34,34 +35,6 @@ from nerfels_viz.viser_app.state import Timeline
 from nerfels_viz.viser_app.worker import SolveWorker
 
 POLL_S = 0.25  # seconds between looks at a running solve's events
-
-
-class SolveBusy(ConfigError):
-    """Refused because a solve is running (told to the asking client only)."""
-
-
-def parse_options(text: str) -> dict[str, str]:
-    """``"iters=100, n_select=4"`` -> ``{"iters": "100", "n_select": "4"}``; ConfigError on a bad item."""
-    out: dict[str, str] = {}
-    for item in (t.strip() for t in text.replace(";", ",").split(",")):
-        if not item:
-            continue
-        key, sep, value = item.partition("=")
-        if not sep or not key.strip():
-            raise ConfigError(f"option {item!r}: expected KEY=VALUE (e.g. iters=100)")
-        out[key.strip()] = value.strip()
-    return out
-
-
-def check_keypoint_noise(value: float) -> float:
-    """``value`` as a float; ConfigError unless it is a finite number >= 0."""
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        v = float("nan")
-    if not (np.isfinite(v) and v >= 0):
-        raise ConfigError(f"keypoint_noise_px must be a finite number >= 0, got {value!r}")
-    return v
 
 
 class Controller:

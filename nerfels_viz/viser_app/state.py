@@ -37,9 +37,7 @@ import numpy as np
 
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.solve.events import PnPMatches, Selection, StageEnd, StageStart, StepState
-
-INVERSION = "inversion"
-REFINE = "refine"
+from nerfels_viz.stages import INVERSION, REFINE  # noqa: F401 (re-exported: the viewer's stage names)
 
 
 @dataclass(frozen=True, eq=False)

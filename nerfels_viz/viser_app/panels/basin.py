@@ -108,7 +108,7 @@ class BasinPanel(Panel):
         from nerfels.errors import ConfigError
         from nerfels.eval.basin import check_basin_options
 
-        from nerfels_viz.viser_app.controller import SolveBusy
+        from nerfels_viz.viser_app.inputs import SolveBusy
 
         app = self.app
         if self.running.is_set():
@@ -262,7 +262,7 @@ class BasinPanel(Panel):
         """Show start ``k`` (default: **Start in cell**) of cell ``(i_t, i_r)`` in the 3D
         view and on the step slider; ConfigError when it has not run yet."""
         from nerfels.errors import ConfigError
-        from nerfels_viz.viser_app.controller import SolveBusy
+        from nerfels_viz.viser_app.inputs import SolveBusy
 
         app, job = self.app, self.job
         k = int(app.gui["basin_k"].value) if k is None else int(k)

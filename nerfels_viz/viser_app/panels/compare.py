@@ -55,7 +55,7 @@ _NODE = "/world/compare/"
 def parse_compare_options(text: str, methods: list[str]) -> tuple[dict[str, str], dict[str, dict[str, str]]]:
     """(shared options, ``{method: its own options}``) of ``"iters=50, planar.patch_size=8"``;
     ConfigError for a bad item or ``METHOD.`` naming a method not in ``methods``."""
-    from nerfels_viz.viser_app.controller import parse_options
+    from nerfels_viz.viser_app.inputs import parse_options
 
     shared: dict[str, str] = {}
     own: dict[str, dict[str, str]] = {}
@@ -155,7 +155,7 @@ class ComparePanel(Panel):
         """Start comparing ``methods`` (default: the ticked ones) on the shown pair with the
         options text ``options`` (default: the tab's) over the Pair panel's options, from
         ``T_query_ref_init`` (``[4, 4]``; default: PnP); returns the worker."""
-        from nerfels_viz.viser_app.controller import SolveBusy, check_keypoint_noise
+        from nerfels_viz.viser_app.inputs import SolveBusy, check_keypoint_noise
 
         app, g = self.app, self.app.gui
         with self._lock:
@@ -203,7 +203,7 @@ class ComparePanel(Panel):
     def inspect(self, method: str) -> None:
         """Load compared run ``method`` (finished) as the app's timeline, at its last step."""
         from nerfels.solve.events import Recorder
-        from nerfels_viz.viser_app.controller import SolveBusy
+        from nerfels_viz.viser_app.inputs import SolveBusy
 
         w = self.worker
         if w is None or method not in w.workers:

@@ -31,7 +31,7 @@ from nerfels_viz.viser_app.panels.base import Panel
 
 
 def parse_options(text: str) -> dict[str, str]:
-    from nerfels_viz.viser_app.controller import parse_options as parse
+    from nerfels_viz.viser_app.inputs import parse_options as parse
 
     return parse(text)
 
