@@ -35,14 +35,17 @@ Thread counts and the global RNGs are process state too, set here only:
 (a command's ``run``, the viewer's start, an evaluation worker's start), never from a
 library function or a worker thread (torch's count is process-wide: a call from any
 thread changes every thread's); :func:`seed_global_rngs` is the one reseeding of the
-global generators, by the evaluation harness at the start of each pair.
+global generators, by the evaluation harness at the start of each pair;
+:func:`seeded_torch` draws a network's initial weights from a seed without touching them
+(the trainers' constructors).
 """
 
 from __future__ import annotations
 
+import contextlib
 import os
 import sys
-from typing import Any
+from typing import Any, Iterator
 
 from nerfels.errors import ConfigError
 
@@ -117,6 +120,18 @@ def seed_global_rngs(seed: int) -> None:
         torch.manual_seed(seed)
     if cv2 is not None:
         cv2.setRNGSeed(seed & 0x7FFFFFFF)  # a C int
+
+
+@contextlib.contextmanager
+def seeded_torch(seed: int) -> Iterator[None]:
+    """Inside, torch's global CPU generator starts from ``seed`` (what ``nn.Module``
+    initialisers draw from); on leaving, it is restored to its state before: a library
+    function draws seeded weights without changing the process's global generator."""
+    import torch
+
+    with torch.random.fork_rng(devices=[]):
+        torch.manual_seed(seed)
+        yield
 
 
 def restore_threads(before: dict[str, Any]) -> None:

@@ -160,18 +160,30 @@ def box_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:  # image: [
     return out
 
 
-def bilinear(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear samples of ``image [H, W, C]`` at ``uv [..., 2]`` -> ``[..., C]``, ``inside [...]``.
+def bilinear(image: np.ndarray,  # [H, W, C]
+             uv: np.ndarray,  # [..., 2] pixel positions, centres at integers
+             edge: str = "half") -> tuple[np.ndarray, np.ndarray]:
+    """Bilinear samples ``[..., C]`` of ``image`` at ``uv`` and ``inside [...]``: the one
+    numpy bilinear sampler (crops, the viewer's planar prediction).
 
-    Pixel centres are at integers; positions in the outer half pixel (``[-0.5, 0]``,
-    ``[W - 1, W - 0.5]``) take the edge value, positions outside the image area give
-    0 and ``inside = False``.
+    The interpolation between the four pixel centres around ``uv`` is the same for both
+    edge rules; they differ in which positions count as inside:
+
+    - ``edge="half"``: the whole image area; positions in the outer half pixel
+      (``[-0.5, 0]``, ``[W - 1, W - 0.5]``) take the edge value;
+    - ``edge="centres"``: only where all four neighbouring centres exist (``0 <= u <=
+      W - 1``, ``0 <= v <= H - 1``), the rule of ``nerfels.solve.patches.sample_bilinear``.
+
+    Samples outside (and at non-finite positions) are 0 with ``inside = False``.
     """
+    if edge not in ("half", "centres"):
+        raise ValueError(f"bilinear: edge must be 'half' or 'centres', got {edge!r}")
     H, W = image.shape[:2]
     u, v = uv[..., 0], uv[..., 1]
-    inside = (u >= -0.5) & (u <= W - 0.5) & (v >= -0.5) & (v <= H - 0.5)
-    u = np.clip(u, 0.0, W - 1.0)
-    v = np.clip(v, 0.0, H - 1.0)
+    m = 0.5 if edge == "half" else 0.0
+    inside = np.isfinite(u) & np.isfinite(v) & (u >= -m) & (u <= W - 1 + m) & (v >= -m) & (v <= H - 1 + m)
+    u = np.clip(np.where(inside, u, 0.0), 0.0, W - 1.0)
+    v = np.clip(np.where(inside, v, 0.0), 0.0, H - 1.0)
     u0 = np.minimum(np.floor(u).astype(np.int64), max(W - 2, 0))
     v0 = np.minimum(np.floor(v).astype(np.int64), max(H - 2, 0))
     u1, v1 = np.minimum(u0 + 1, W - 1), np.minimum(v0 + 1, H - 1)

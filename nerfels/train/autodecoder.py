@@ -57,6 +57,7 @@ from torch import Tensor
 from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
+from nerfels.numerics import seeded_torch
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
 from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_surface_points
 from nerfels.render.decoder import init_codes
@@ -392,8 +393,9 @@ class AutoDecoder(ScheduledTrainer):
         self.config = config
         self.device = torch.device(device)
         self.max_seconds = max_seconds
-        torch.manual_seed(config.seed)  # decoder weight initialisation
-        self.decoder = NerfelDecoder(config.decoder).to(self.device)
+        with seeded_torch(config.seed):  # decoder weight initialisation, the global generator left as it was
+            self.decoder = NerfelDecoder(config.decoder)
+        self.decoder = self.decoder.to(self.device)
         g = torch.Generator().manual_seed(config.seed)
         self.codes = torch.nn.Parameter(init_codes(n_nerfels, config.decoder.code_dim, g).to(self.device))
         groups = [{"params": list(self.decoder.parameters()) + [self.codes]}]

@@ -44,6 +44,7 @@ from torch import Tensor
 
 from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError, DatasetError
+from nerfels.numerics import seeded_torch
 from nerfels.render.device import check_device
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
 from nerfels.train.autodecoder import ScheduledTrainer, coarse_fine_loss
@@ -286,8 +287,8 @@ class SceneTrainer(ScheduledTrainer):
         self.config = config
         self.max_seconds = max_seconds
         self.device = check_device(device)
-        torch.manual_seed(config.seed)  # weight initialisation (on the CPU: the same weights on any device)
-        self.model = SceneNerf(config.model, bounds)
+        with seeded_torch(config.seed):  # weight initialisation (on the CPU: the same weights on any device)
+            self.model = SceneNerf(config.model, bounds)
         self.model.decoder.to(self.device)
         self.optimizer = torch.optim.Adam(list(self.model.parameters()), lr=config.lr)
         self.generator = torch.Generator().manual_seed(config.seed + 1)  # ray draws (CPU)

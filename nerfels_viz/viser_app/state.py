@@ -250,19 +250,11 @@ def sample_bilinear_np(image: np.ndarray,  # [H, W, C] float
                        xy: np.ndarray,  # [..., 2] pixel coordinates (centres at integers)
                        ) -> tuple[np.ndarray, np.ndarray]:
     """(``[..., C]`` bilinear samples, ``[...]`` bool inside): ``xy`` is inside where all
-    four neighbouring pixel centres exist (``0 <= u <= W - 1``, ``0 <= v <= H - 1``), as
-    ``nerfels.solve.patches.sample_bilinear``; outside samples are 0."""
-    H, W = image.shape[:2]
-    u, v = xy[..., 0], xy[..., 1]
-    inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
-    uc, vc = np.where(inside, u, 0.0), np.where(inside, v, 0.0)
-    u0 = np.clip(np.floor(uc).astype(np.int64), 0, max(W - 2, 0))
-    v0 = np.clip(np.floor(vc).astype(np.int64), 0, max(H - 2, 0))
-    fu, fv = (uc - u0)[..., None], (vc - v0)[..., None]
-    u1, v1 = np.minimum(u0 + 1, W - 1), np.minimum(v0 + 1, H - 1)
-    out = ((1 - fu) * (1 - fv) * image[v0, u0] + fu * (1 - fv) * image[v0, u1]
-           + (1 - fu) * fv * image[v1, u0] + fu * fv * image[v1, u1])
-    return np.where(inside[..., None], out, 0.0), inside
+    four neighbouring pixel centres exist, as ``nerfels.solve.patches.sample_bilinear``;
+    outside samples are 0 (``nerfels.render.crops.bilinear(..., edge="centres")``)."""
+    from nerfels.render.crops import bilinear
+
+    return bilinear(image, xy, edge="centres")
 
 
 def planar_at_pixels(ref_rgb: np.ndarray,  # [H, W, 3] uint8 (or float in [0, 1]) reference image

@@ -174,3 +174,36 @@ def test_extract_crops_geometry_and_values(antialias):
                 assert not c.mask[i, a, b]
     assert c.mask[ok[0]].mean() > 0.3  # the plane through the centre fills much of the crop
     assert (c.depth[ok[2]] == 0).mean() > 0.2  # border crop: part of it lies outside the frame
+
+
+def test_bilinear_edge_rules_share_one_interpolation_and_match_the_torch_sampler():
+    """``edge="centres"`` (the viewer's planar prediction) is torch's ``grid_sample``
+    sampler of the refinement (``solve.patches.sample_bilinear``) inside, 0 outside;
+    ``edge="half"`` (crops) gives the same values where both are inside, the edge value
+    in the outer half pixel, and refuses non-finite positions."""
+    import torch
+
+    from nerfels.solve.patches import sample_bilinear
+    from nerfels_viz.viser_app.state import sample_bilinear_np
+
+    rng = np.random.default_rng(3)
+    H, W = 7, 11  # not square: a swapped u / v shows
+    img = rng.random((H, W, 3))
+    uv = np.concatenate([rng.uniform(-1.0, [W, H], (400, 2)),
+                         [[0, 0], [W - 1, H - 1], [-0.5, 3], [W - 0.5, 2], [3, -0.25], [np.nan, 2], [2, np.inf]]])
+    c, inside_c = bilinear(img, uv, edge="centres")
+    want, want_inside = sample_bilinear(torch.from_numpy(img).permute(2, 0, 1), torch.from_numpy(uv))
+    finite = np.isfinite(uv).all(-1)
+    np.testing.assert_array_equal(inside_c[finite], want_inside.numpy()[finite])
+    assert not inside_c[~finite].any()
+    np.testing.assert_allclose(c[inside_c], want.numpy()[inside_c], rtol=0, atol=1e-12)
+    assert (c[~inside_c] == 0).all()
+    got, inside_viewer = sample_bilinear_np(img, uv)
+    np.testing.assert_array_equal(got, c)  # the viewer's sampler is this one
+    h, inside_h = bilinear(img, uv)
+    assert (inside_h >= inside_c).all() and inside_h[-5:-2].all() and not inside_h[-2:].any()
+    np.testing.assert_array_equal(h[inside_c], c[inside_c])
+    np.testing.assert_array_equal(h[-5], img[3, 0])  # u = -0.5: the edge column
+    np.testing.assert_allclose(h[-4], img[2, W - 1], atol=1e-15)
+    with pytest.raises(ValueError, match="edge"):
+        bilinear(img, uv, edge="wrap")
