@@ -59,6 +59,58 @@ def log_model_codes(sink, model_path, method, result):
     return Path(model_path).with_suffix(".tsne.npy")
 
 
+class InformationSteps:
+    """An observer keeping the refine stage's step poses (``{step: T_query_ref}``, the last
+    refinement's), for ``log_information``."""
+
+    def __init__(self):
+        self.poses: dict[int, object] = {}
+
+    def on_event(self, event) -> None:
+        from nerfels.solve.events import StageStart, StepState
+
+        if isinstance(event, StageStart) and event.stage == "refine":
+            self.poses = {}
+        elif isinstance(event, StepState) and event.stage == "refine":
+            self.poses[int(event.step)] = event.T_query_ref
+
+
+def information_steps(steps: list[int], n: int) -> list[int]:
+    """``n`` of ``steps`` (sorted), evenly spread, the first and the last among them."""
+    steps = sorted(steps)
+    if n <= 0 or not steps:
+        return []
+    if n >= len(steps):
+        return steps
+    if n == 1:
+        return [steps[-1]]
+    import numpy as np
+
+    return sorted({steps[int(round(i))] for i in np.linspace(0, len(steps) - 1, n)})
+
+
+def log_information(sink, capture, steps: InformationSteps, n: int, pair, matches, result) -> list[int]:
+    """Log ``nerfels_viz.information.step_information`` at ``n`` of the run's refine steps
+    (``information_steps``) into ``sink`` (``RerunSink.log_information``); the steps
+    logged (none for a method without a joint refinement or a failed run)."""
+    import numpy as np
+
+    from nerfels_viz.information import step_information
+
+    if capture is None or capture.st is None or not steps.poses:
+        return []
+    problem, camera = capture.problem()
+    T_pnp = np.asarray(capture.st.pnp_pose, np.float64)
+    done = []
+    for k in information_steps(list(steps.poses), n):
+        T = np.asarray(steps.poses[k], np.float64).reshape(4, 4)
+        if not np.isfinite(T).all():
+            continue
+        sink.log_information(k, step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp))
+        done.append(k)
+    return done
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", nargs="?", default=None,
                         help="sequence folder (needed unless --history is given)")
@@ -72,6 +124,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", default="run.rrd", metavar="FILE.rrd", help="recording to write (default run.rrd)")
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
                         help="at most N reference depth points in the scene (default 20000)")
+    parser.add_argument("--information", type=int, default=3, metavar="N",
+                        help="log where the pose information is (each patch's pull, the camera centre's covariance "
+                             "ellipsoids, the cost slices, in words) at N refine steps, the first and last among "
+                             "them (default 3; 0: none; one run only)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -128,20 +184,31 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.pipeline import prepare_pair
 
+    import dataclasses
+
+    from nerfels.methods.stages import RefinementCapture
+
+    spec = method_spec(args)
+    capture = RefinementCapture() if args.information > 0 else None
+    spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, refinement_capture=capture))
     # matched once: the recording's keypoints are exactly those the method solves with
-    run = prepare_pair(pair, method_spec(args), match_once=True)
+    run = prepare_pair(pair, spec, match_once=True)
     with RerunSink(out, max_points=args.max_points) as sink:
         sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
                        nerfel_radius=run.nerfel_radius)
-        result = run.estimate(observers=[sink])
+        poses = InformationSteps()
+        result = run.estimate(observers=[sink, poses])
         tsne = log_model_codes(sink, args.model, run.method, result)
+        measured = log_information(sink, capture, poses, args.information, pair, run.matches, result)
     line = f"{args.method} on {pair.ref.name} -> {pair.query.name}: {result.status}" + (
         f" ({result.reason})" if result.reason else "")
     err = pair.errors(result.T_query_ref)
     if err is not None:
         line += f", t_err {err[0]:.4f} m, r_err {err[1]:.3f} deg"
     steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
-    print(f"{line}\n  steps: {steps}" + (f"\n  codes/tsne from {tsne}" if tsne else "") + f"\n  wrote {out}")
+    print(f"{line}\n  steps: {steps}" + (f"\n  codes/tsne from {tsne}" if tsne else "")
+          + (f"\n  information at refine steps {', '.join(map(str, measured))}" if measured else "")
+          + f"\n  wrote {out}")
     return 0 if result.status == "ok" else 1
 
 

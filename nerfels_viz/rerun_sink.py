@@ -74,6 +74,16 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
 - ``codes/tsne``: the model's t-SNE of its training codes (``log_codes``, static 2D
   points labelled by training index), ``codes/tsne/recovered``: each recovered Nerfel's
   nearest training code;
+- where the pose information is (``log_information``, at a few refine steps chosen by
+  the caller: ``nerfels record`` logs the first, middle and last), on ``refine_step``:
+  ``world/query_est/image/pull`` (each patch's pull, ``Arrows2D``: the image motion its
+  own shift would cause, lengthened by the gain in its label), ``world/information/<term>``
+  (``reprojection``, ``photometric``, ``joint``: the 3-sigma ellipsoid of the query
+  camera centre, ``Ellipsoids3D``), ``information/slices/<axis>`` (each term's cost
+  along the twist axis ``rx`` ... ``tz`` normalised to its range, drawn as lines on a
+  100 x 100 canvas with the truth, PnP and the step marked and the offsets' ends
+  labelled) and ``information/summary`` (the answer in words, also in ``log``); the
+  blueprint gives them a column of their own;
 - ``log``: one ``TextLog`` per stage start and end, on the stage's step timeline: the
   start at the stage's first emitted step, the end at its last (step 0 for a stage that
   emitted none), so the log view lists them beside the data of the current time;
@@ -136,7 +146,8 @@ ENTITY_TREE = (
     "plots/refine/cost/reprojection", "plots/refine/cost/photometric", "plots/refine/solver/log10_damping",
     "plots/refine/solver/accepted", "plots/refine/brightness/gain/<p>", "plots/refine/brightness/bias/<p>",
     "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "codes/tsne", "codes/tsne/recovered",
-    "log",
+    "log", "world/query_est/image/pull", "world/information/<term>", "information/slices/<axis>",
+    "information/summary",
 )
 """The documented entity paths (module docstring); ``<i>``/``<p>``/``<h>``/``<term>`` are filled in."""
 
@@ -301,6 +312,7 @@ class RerunSink(_Recording):
         self._stage_start: dict[tuple[str, int | None], str] = {}
         self._last_step: dict[tuple[str, int | None], int] = {}
         self.has_codes = False
+        self.information_steps: list[int] = []  # refine steps given to log_information
         # (recorded entity, timeline) -> (steps, values) of the series kept for close
         # (batch_scalars); None: each value is logged as it comes
         self._columns: dict[tuple[str, str], tuple[list[int], list[float]]] | None = {} if batch_scalars else None
@@ -659,6 +671,76 @@ class RerunSink(_Recording):
                                                                radii=rr.Radius.ui_points(6.0)))
         self.nerfels_seen.add(i)
 
+    def log_information(self, step: int, si, k_sigma: float = 3.0) -> None:
+        """Log where the pose information is at refine step ``step`` (a
+        ``nerfels_viz.information.StepInformation`` at that step's pose), on
+        ``refine_step``: each patch's pull (``world/query_est/image/pull``, ``Arrows2D``
+        from the anchor, lengthened by the gain ``pull_image`` picks, labelled), the
+        ``k_sigma`` ellipsoids of the query camera centre per term
+        (``world/information/<term>``, ``Ellipsoids3D``), the cost slices as line plots
+        (``information/slices/<axis>``: ``LineStrips2D`` per term and per mark on a
+        100 x 100 canvas, the offsets' ends labelled) and the answer in words
+        (``information/summary`` and the ``log``)."""
+        from scipy.spatial.transform import Rotation
+
+        from nerfels_viz.information import (PATCH_COLOURS, TERM_COLOURS, TERMS, normalised, pull_image, summary)
+
+        rr = self.rr
+        self.rec.reset_time()
+        self.rec.set_time(timeline("refine"), sequence=int(step))
+        if si.uv is not None and len(si.uv):
+            width = self.ref_size[0] if self.ref_size else 340
+            _, gain = pull_image(np.zeros((2, width, 3), np.uint8), si.uv, si.pull, width)
+            P = len(si.uv)
+            self._log("world/query_est/image/pull", rr.Arrows2D(
+                origins=np.asarray(si.uv) + 0.5, vectors=gain * np.nan_to_num(np.asarray(si.pull)),
+                colors=[PATCH_COLOURS[p % len(PATCH_COLOURS)] for p in range(P)],
+                labels=[f"{p}: {np.hypot(*np.nan_to_num(si.pull[p])):.2g} px (x{gain:.3g})" for p in range(P)],
+                radii=rr.Radius.ui_points(2.0)))
+        for term in TERMS:
+            e = si.ellipsoids.get(term)
+            if e is None:
+                self._log(f"world/information/{term}", rr.Clear(recursive=False))
+                continue
+            half, R = e
+            self._log(f"world/information/{term}", rr.Ellipsoids3D(
+                centers=[si.centre], half_sizes=[k_sigma * half], quaternions=[Rotation.from_matrix(R).as_quat()],
+                colors=TERM_COLOURS[term], labels=[f"{term} {k_sigma:g} sigma"],
+                fill_mode=rr.components.FillMode.MajorWireframe))
+        if si.slices:
+            marks = {"gt": (60, 200, 60), "pnp": (200, 60, 200), "current": (255, 140, 0)}
+            for j, axis in enumerate(("rx", "ry", "rz", "tx", "ty", "tz")):
+                x = np.asarray(si.offsets_r_deg if j < 3 else si.offsets_t_m, np.float64)
+                u = 100 * (x - x[0]) / (x[-1] - x[0])
+                strips, colours, labels = [], [], []
+                for term in ("reprojection", "photometric", "total"):
+                    if term in si.slices:
+                        y = normalised(si.slices[term][j])
+                        ok = np.isfinite(y)
+                        strips.append(np.stack([u[ok], 100 * (1 - y[ok])], -1))
+                        colours.append(TERM_COLOURS[term])
+                        labels.append(term)
+                for name, c in marks.items():
+                    if name in si.marks:
+                        um = 100 * (float(si.marks[name][j]) - x[0]) / (x[-1] - x[0])
+                        strips.append(np.array([[um, -4.0], [um, 104.0]]))
+                        colours.append(c)
+                        labels.append({"gt": "truth", "pnp": "PnP", "current": "this step"}[name])
+                unit = "deg" if j < 3 else "m"
+                # the legend as labelled points under the plot (a strip's own label sits on its middle)
+                key = [[0, 108], [100, 108]] + [[50 * (n % 3), 118 + 10 * (n // 3)] for n in range(len(labels))]
+                self._log(f"information/slices/{axis}", rr.LineStrips2D(strips, colors=colours, labels=labels,
+                                                                         show_labels=False,
+                                                                         radii=rr.Radius.ui_points(1.5)),
+                          rr.Points2D(key, labels=[f"{x[0]:.3g} {unit}", f"{x[-1]:.3g} {unit}"] + labels,
+                                      colors=[(200, 200, 200)] * 2 + colours, show_labels=True,
+                                      radii=rr.Radius.ui_points(3.0)))
+        words = summary(si)
+        self._log("information/summary", rr.TextLog(f"refine step {step}: {words}", level="INFO"))
+        self._log("log", rr.TextLog(f"information at refine step {step}: {words}", level="INFO"))
+        self.information_steps.append(int(step))
+        self.rec.reset_time()
+
     # -- blueprint and file -----------------------------------------------------------
 
     def _has_series(self, prefix: str) -> bool:
@@ -701,6 +783,20 @@ class RerunSink(_Recording):
                                  for kind, short in kinds.items()))
                 for p in names[: self.blueprint_patches]]
 
+    def _information_views(self):
+        """The "information" column (``log_information``): the query image with the pulls,
+        the six cost slices, the words; None when nothing was logged."""
+        import rerun.blueprint as rrb
+
+        if not self.information_steps:
+            return None
+        slices = [rrb.Spatial2DView(origin=self.entity(f"information/slices/{a}"), name=f"{a} ({u})")
+                  for a, u in zip(("rx", "ry", "rz", "tx", "ty", "tz"), ("deg",) * 3 + ("m",) * 3)]
+        return rrb.Vertical(rrb.Spatial2DView(origin=self.entity("world/query_est/image"), name="query: patch pulls"),
+                            rrb.Grid(*slices, grid_columns=3, name="cost slices"),
+                            rrb.TextLogView(origin=self.entity("information"), name="information"),
+                            row_shares=[3, 3, 1], name="information")
+
     def blueprint(self):
         """The view layout (module docstring): the 3D scene over the stage log; the refine
         plots in a grid over the inversion plots (a tab per Nerfel) and the t-SNE; the
@@ -729,6 +825,10 @@ class RerunSink(_Recording):
         if rows:
             columns.append(rrb.Vertical(*rows))
             shares.append(3.8)
+        info = self._information_views()
+        if info is not None:
+            columns.append(info)
+            shares.append(4.0)
         shares[0] = 4.2 if rows else shares[0]
         return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=False)
 

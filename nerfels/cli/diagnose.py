@@ -106,14 +106,11 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
     import numpy as np
 
     from nerfels.errors import ConfigError
-    from nerfels.geometry.camera import PinholeCamera
     from nerfels.geometry.numpy_ops import nearest_rigid
-    from nerfels.methods.refine import joint_problem
     from nerfels.methods.stages import RefinementCapture
     from nerfels.pipeline import open_pair, prepare_pair
     from nerfels.solve.information import (AXES, cost_slices, patch_anchors, patch_pulls, pose_information,
                                            twist_coordinates)
-    from nerfels.solve.patches import image_tensor
 
     pair = open_pair(args.dataset, args.ref, args.query, format=args.format)
     if pair.T_query_ref_gt is None:
@@ -135,11 +132,9 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
         raise ConfigError(f"method {args.method!r} has no photometric refinement to diagnose; use colour, planar, "
                           f"simulated, nerfels or nerfels-known")
     st, query = capture.st, capture.query
-    camera = PinholeCamera.from_K(query.K, query.width, query.height)
-    image = image_tensor(query.rgb) if capture.patch_model is not None else None
     # the finest level's objective (the images as given), its noise scales estimated at the start
     joint = dataclasses.replace(capture.joint, blur_sigmas=())
-    problem = joint_problem(st, st.pnp.T_query_ref, joint, camera, image, capture.patch_model)
+    problem, camera = capture.problem()
     poses = {"gt": nearest_rigid(pair.T_query_ref_gt), "pnp": np.asarray(st.pnp_pose, np.float64),
              "start": np.asarray(st.pnp.T_query_ref, np.float64), "final": np.asarray(result.T_query_ref, np.float64)}
     anchors = None if capture.patch_model is None else patch_anchors(capture.patch_model)

@@ -129,6 +129,27 @@ class RefinementCapture:
         self.joint = stage.joint
         return _CapturedRefinement(stage, self)
 
+    def problem(self):
+        """``(problem, camera)``: the objective the captured refinement ran, at its finest
+        level (the images as given, ``blur_sigmas=()``), its noise scales estimated at the
+        start (a ``nerfels.solve.joint.JointOptimizer``, not stepped, from
+        ``refine.joint_problem``) and the query's ``PinholeCamera``; None before the
+        first refinement.  ``nerfels diagnose`` and the viewer's "Pull" tab evaluate it
+        at other poses (``nerfels.solve.information``)."""
+        import dataclasses
+
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.methods.refine import joint_problem
+        from nerfels.solve.patches import image_tensor
+
+        if self.st is None:
+            return None
+        query = self.query
+        camera = PinholeCamera.from_K(query.K, query.width, query.height)
+        image = image_tensor(query.rgb) if self.patch_model is not None else None
+        joint = dataclasses.replace(self.joint, blur_sigmas=())
+        return joint_problem(self.st, self.st.pnp.T_query_ref, joint, camera, image, self.patch_model), camera
+
 
 class _CapturedRefinement:
     """The ``RefinementStage`` face of a ``RefinementCapture``."""

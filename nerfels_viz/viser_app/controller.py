@@ -24,6 +24,7 @@ from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.geometry.numpy_ops import invert_pose
 from nerfels.methods.memo import InversionMemo, PnPMemo
+from nerfels.methods.stages import RefinementCapture
 from nerfels.pipeline import MethodSpec, Pair, open_pair, prepare_pair
 from nerfels.pose.confidence import describe_confidence
 from nerfels.solve.events import Recorder
@@ -174,6 +175,9 @@ class Controller:
             if self.pair is None or ref != self.ref.name or query != self.query.name:
                 self.set_pair(ref, query)
             spec = self.run_spec(method, features, options, T_query_ref_init, keypoint_noise_px)
+            # the run's objective kept for the Pull tab (panels.information), measured after the run
+            spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context,
+                                                                         refinement_capture=RefinementCapture()))
             method, features = spec.name, spec.context.features
             run = prepare_pair(self.pair, spec)
             if self.scene.radius is None:

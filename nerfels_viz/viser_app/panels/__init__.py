@@ -16,6 +16,8 @@ order: a new panel is a new module here and one entry in that list.
 - ``strips.StripsPanel`` (tab "Nerfels"): per Nerfel observed | rendered | planar | residual;
 - ``plots.PlotsPanel`` (tab "Plots"): loss, pose error, inversion loss (uPlot);
 - ``solver.SolverPanel`` (tab "Solver"): the refinement's damping, accepted steps, weighted costs, brightness;
+- ``information.InformationPanel`` (tab "Pull"): at the selected step, each patch's pull, each term's
+  covariance (ellipsoids of the camera centre in 3D) and cost slices, and the answer in words;
 - ``codes.CodesPanel`` (tab "Codes"): the model's code t-SNE, the Nerfels' nearest codes marked;
 - ``basin.BasinPanel`` (tab "Basin"): the pair's convergence basin mapped live, a cell's start replayed;
 - ``compare.ComparePanel`` (tab "Compare"): several methods on one pair's matches and start, in lockstep.
@@ -30,6 +32,7 @@ from nerfels_viz.viser_app.panels.codes import CodesPanel
 from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.panels.controls import ControlsPanel
 from nerfels_viz.viser_app.panels.evidence import EvidencePanel
+from nerfels_viz.viser_app.panels.information import InformationPanel
 from nerfels_viz.viser_app.panels.pairs import PairsPanel
 from nerfels_viz.viser_app.panels.plots import PlotsPanel
 from nerfels_viz.viser_app.panels.solver import SolverPanel
@@ -38,8 +41,8 @@ from nerfels_viz.viser_app.panels.strips import StripsPanel
 from nerfels_viz.viser_app.panels.verdict import VerdictPanel
 
 PANELS: tuple[type[Panel], ...] = (VerdictPanel, PairsPanel, ControlsPanel, StepsPanel, EvidencePanel, StripsPanel,
-                                   PlotsPanel, SolverPanel, CodesPanel, BasinPanel, ComparePanel)
+                                   PlotsPanel, SolverPanel, InformationPanel, CodesPanel, BasinPanel, ComparePanel)
 """The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
 
 __all__ = ["Panel", "PANELS", "VerdictPanel", "EvidencePanel", "PairsPanel", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel",
-           "SolverPanel", "CodesPanel", "BasinPanel", "ComparePanel"]
+           "SolverPanel", "InformationPanel", "CodesPanel", "BasinPanel", "ComparePanel"]
