@@ -21,9 +21,10 @@ from nerfels.solve.events import StepState
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app.app import SolveBusy, viser_to_pose
 from nerfels_viz.viser_app.compare import RUN_COLOURS, css
-from nerfels_viz.viser_app.panels.compare import ComparePanel, parse_compare_options, run_options
+from nerfels_viz.rerun_sink import to_uint8
+from nerfels_viz.viser_app.panels.compare import ComparePanel, parse_compare_options, run_options, strip_window
 from nerfels_viz.viser_app.panels.markers import curve_data, marker_x, stage_marker, with_marker
-from nerfels_viz.viser_app.panels.strips import strip_image
+from nerfels_viz.viser_app.panels.strips import STRIP_HEIGHT
 from nerfels_viz.viser_app.scene import COLOURS
 from tests.viz.helpers import tiny_sequence, wait_shown
 
@@ -133,13 +134,27 @@ def test_strips_hold_a_row_per_run(app, compared):
     for key, h in strips.items():
         name = int(key.split("/")[1])
         img = h.image
-        # each row: the run's colour band, then observed | rendered | residual of its patch
+        # each row: the run's colour band, then observed | rendered | residual of its patch,
+        # every row on one window of the query image at one scale (equal fields of view)
+        views = [ls.patches_at(m, 2)[name] for m in METHODS]
+        box, scale, (h_row, cols) = strip_window(views)
+        uv_all = np.concatenate([v.uv.reshape(-1, 2) for v in views])
+        np.testing.assert_allclose(box, [*(uv_all.min(0) - 0.5), *(uv_all.max(0) + 0.5)])
+        assert h_row == STRIP_HEIGHT and cols == round((box[2] - box[0]) * scale)
         top = 0
-        for j, m in enumerate(METHODS):
-            row = strip_image(ls.patches_at(m, 2)[name])
-            h_row, w_row = row.shape[:2]
+        for j, (m, v) in enumerate(zip(METHODS, views)):
+            row = img[top: top + h_row, 10: 10 + 3 * cols + 4]
             assert (img[top: top + h_row, :8] == RUN_COLOURS[j]).all(), (key, m)
-            np.testing.assert_array_equal(img[top: top + h_row, 10: 10 + w_row], row)
+            # each sample's own pixel, looked up independently: the canvas pixel under it
+            # shows its observed colour (first panel) and its rendered colour (second)
+            uv, obs, ren = v.uv.reshape(-1, 2), to_uint8(v.observed).reshape(-1, 3), to_uint8(v.rendered).reshape(-1, 3)
+            for n in range(0, len(uv), 7):
+                c = int(np.floor((uv[n, 0] - box[0]) * scale))
+                r = int(np.floor((uv[n, 1] - box[1]) * scale))
+                u_c, v_c = box[0] + (c + 0.5) / scale, box[1] + (r + 0.5) / scale
+                nearest = int(np.argmin(np.hypot(uv[:, 0] - u_c, uv[:, 1] - v_c)))
+                np.testing.assert_array_equal(row[r, c], obs[nearest])
+                np.testing.assert_array_equal(row[r, cols + 2 + c], ren[nearest])
             top += h_row + 2
         assert img.shape[0] == top - 2
 
@@ -251,3 +266,44 @@ def test_lockstep_holds_each_run_at_its_latest_step():
     np.testing.assert_array_equal(ys[1], [np.nan, 3, 3])
     assert np.isnan(ys[2]).all()
     assert ls.final_errors() == {"a": None, "pnp": pytest.approx(pose_errors_np(T_pnp, T_gt)), "b": None}
+
+
+def test_compare_strip_rows_share_one_field_of_view():
+    """Two runs whose patches sample the query differently (16 samples 1 px apart, 8
+    samples 2 px apart, same centre): both rows cover the same window at one scale, so a
+    query pixel sits at the same column in each, and the coarse row's colours are its own
+    samples'."""
+    from nerfels_viz.viser_app.panels.compare import OUTSIDE, compare_strip
+    from nerfels_viz.viser_app.state import PatchView
+
+    def view(n, step, seed):
+        g = 40.0 + step * (np.arange(n) - (n - 1) / 2)
+        uu, vv = np.meshgrid(g, g)
+        uv = np.stack([uu, vv], -1)
+        obs = np.random.default_rng(seed).uniform(size=(n, n, 3))
+        return PatchView(obs, obs, np.zeros_like(obs), np.ones((n, n), bool), uv, "refine", 0)
+
+    fine, coarse = view(16, 1.0, 0), view(8, 2.0, 1)
+    img = compare_strip([((255, 0, 0), fine), ((0, 0, 255), coarse)])
+    box, scale, (rows, cols) = strip_window([fine, coarse])
+    np.testing.assert_allclose(box, [32.0, 32.0, 48.0, 48.0])  # fine: 32.5..47.5, coarse: 33..47, +-0.5
+    assert img.shape == (2 * rows + 2, 10 + 3 * cols + 4, 3)
+    top_row, bottom_row = img[:rows, 10:10 + cols], img[rows + 2:, 10:10 + cols]
+    for (u, v) in [(37.0, 39.0), (45.0, 35.0)]:  # a coarse sample's pixel: the same canvas pixel in both rows
+        c, r = int((u - box[0]) * scale), int((v - box[1]) * scale)
+        u_c, v_c = box[0] + (c + 0.5) / scale, box[1] + (r + 0.5) / scale
+        for row, pv in ((top_row, fine), (bottom_row, coarse)):
+            uv = pv.uv.reshape(-1, 2)
+            nearest = int(np.argmin(np.hypot(uv[:, 0] - u_c, uv[:, 1] - v_c)))
+            np.testing.assert_array_equal(row[r, c], to_uint8(pv.observed).reshape(-1, 3)[nearest])
+    # both grids cover the whole window (a coarse sample stands for 2 px); a patch off to
+    # one side leaves the rest of its row OUTSIDE
+    assert not (top_row == OUTSIDE).all(-1).any() and not (bottom_row == OUTSIDE).all(-1).any()
+    shifted = PatchView(coarse.observed, coarse.rendered, coarse.residual, coarse.mask, coarse.uv + [20.0, 0.0],
+                        "refine", 0)
+    img2 = compare_strip([((255, 0, 0), fine), ((0, 0, 255), shifted)])
+    box2, scale2, (rows2, cols2) = strip_window([fine, shifted])
+    assert box2[2] == pytest.approx(67.5) and cols2 > cols
+    right = img2[rows2 + 2:, 10:10 + cols2]
+    assert (right[:, : int(10 * scale2)] == OUTSIDE).all()  # 32..42: left of the shifted patch
+    assert (img2[:rows2, 10 + int(30 * scale2): 10 + cols2] == OUTSIDE).all()  # 62..: right of the fine one

@@ -9,7 +9,8 @@ slider walks every run at once (``compare.Lockstep``): each estimate's camera
 (``/world/compare/<method>``) in the run's own colour (``compare.RUN_COLOURS``), the
 total loss and the translation / rotation errors of all runs overlaid (step marked,
 ``markers``), per Nerfel / patch one strip with a row per run (a band in the run's
-colour, then observed | rendered | residual), and a table of each run's start and
+colour, then observed | rendered | residual, every row on one window of the query
+image at one scale: ``strip_window``, ``windowed``), and a table of each run's start and
 final errors.  **Show on the Step slider** loads one compared run as the app's own
 timeline (the Nerfels, Plots and Solver tabs then show it, the compare's cameras step
 aside).
@@ -42,7 +43,8 @@ from nerfels.pipeline import MethodSpec, prepare_compare
 from nerfels_viz.viser_app.compare import CompareWorker, Lockstep, RunState, css, run_colour
 from nerfels_viz.viser_app.panels.base import Panel
 from nerfels_viz.viser_app.panels.markers import MarkedPlot
-from nerfels_viz.viser_app.panels.strips import RESIDUAL_RANGE, strip_image
+from nerfels_viz.rerun_sink import residual_colours, to_uint8
+from nerfels_viz.viser_app.panels.strips import RESIDUAL_RANGE, STRIP_HEIGHT
 from nerfels_viz.viser_app.scene import pose_to_viser
 from nerfels_viz.viser_app.state import PatchView, Timeline
 
@@ -79,10 +81,55 @@ def run_options(shared: dict, own: dict[str, dict], methods: list[str]) -> dict[
     return {m: {**(pnp_options(shared) if m == "pnp" else shared), **own[m]} for m in methods if m in own}
 
 
+OUTSIDE = np.array([200, 200, 200], np.uint8)  # a window pixel no sample of the row covers
+
+
+def strip_window(views: list[PatchView], height: int = STRIP_HEIGHT) -> tuple[np.ndarray, float, tuple[int, int]]:
+    """``(box [4] = u0, v0, u1, v1 in query pixels, scale in canvas px per query px,
+    (rows, cols))``: the one window every row of a compare strip shows, the union of the
+    views' sample extents (each sample a pixel: +-0.5), ``height`` canvas rows tall."""
+    uv = np.concatenate([np.asarray(v.uv, np.float64).reshape(-1, 2) for v in views])
+    uv = uv[np.isfinite(uv).all(-1)]
+    lo, hi = uv.min(0) - 0.5, uv.max(0) + 0.5
+    scale = height / max(hi[1] - lo[1], 1e-9)
+    cols = max(1, int(round((hi[0] - lo[0]) * scale)))
+    return np.array([lo[0], lo[1], hi[0], hi[1]]), float(scale), (int(height), cols)
+
+
+def windowed(view: PatchView, box: np.ndarray, scale: float, size: tuple[int, int]) -> np.ndarray:
+    """``[rows, 3 cols + 4, 3]`` uint8: observed | rendered | residual of ``view`` in the
+    query window ``box`` at ``scale`` (``strip_window``): each canvas pixel shows the
+    view's sample nearest to the query pixel under its centre, ``OUTSIDE`` where none
+    lies within 0.75 of the samples' spacing -- so every run's row of a strip covers the
+    same field of view at the same scale, whatever its patch's sample grid."""
+    from scipy.spatial import cKDTree
+
+    rows, cols = size
+    uv = np.asarray(view.uv, np.float64).reshape(-1, 2)
+    ok = np.isfinite(uv).all(-1)
+    tree = cKDTree(uv[ok])
+    spacing = float(np.median(tree.query(uv[ok], k=2)[0][:, 1])) if ok.sum() > 1 else 1.0
+    jj, ii = np.meshgrid(np.arange(cols), np.arange(rows))
+    q = np.stack([box[0] + (jj + 0.5) / scale, box[1] + (ii + 0.5) / scale], -1).reshape(-1, 2)
+    d, idx = tree.query(q)
+    idx = np.flatnonzero(ok)[idx]
+    near = d <= 0.75 * max(spacing, 1e-9)
+    panels = []
+    for img in (to_uint8(view.observed), to_uint8(view.rendered),
+                residual_colours(view.residual, view.mask, RESIDUAL_RANGE)):
+        flat = np.asarray(img).reshape(-1, 3)[idx]
+        flat[~near] = OUTSIDE
+        panels.append(flat.reshape(rows, cols, 3))
+    gap = np.full((rows, 2, 3), 255, np.uint8)
+    return np.concatenate([panels[0], gap, panels[1], gap, panels[2]], 1)
+
+
 def compare_strip(rows: list[tuple[tuple[int, int, int], PatchView]]) -> np.ndarray:
     """``[H, W, 3]`` uint8: one row per (run colour, view): a band in the colour, then
-    observed | rendered | residual (``strip_image``), rows 2 px apart on white."""
-    imgs = [strip_image(v) for _, v in rows]
+    observed | rendered | residual on the window all rows share (``strip_window``,
+    ``windowed``: equal fields of view), rows 2 px apart on white."""
+    box, scale, size = strip_window([v for _, v in rows])
+    imgs = [windowed(v, box, scale, size) for _, v in rows]
     width = max(i.shape[1] for i in imgs)
     out = []
     for (colour, _), img in zip(rows, imgs):
