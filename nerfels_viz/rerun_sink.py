@@ -553,7 +553,9 @@ class RerunSink(_Recording):
                 self._series.add(entity)
                 below = entity.split("/", 2)[-1]  # below plots/<stage>/
                 label = (names or {}).get(name) or SERIES_NAMES.get(below, name)
-                self._log_static(entity, self.rr.SeriesLines(names=f"{self.label}: {label}" if self.label else label))
+                colour = {"colors": [self.camera_colour]} if self.parent is not None and below in OVERLAID else {}
+                self._log_static(entity, self.rr.SeriesLines(names=f"{self.label}: {label}" if self.label else label,
+                                                             **colour))
             if self._columns is None:
                 self._log(entity, self.rr.Scalars(float(value)))
             else:  # sent as one column at close (_send_columns), at this step
@@ -747,9 +749,10 @@ class RerunSink(_Recording):
         """Whether any series was logged below ``prefix`` (an entity path without ``/``)."""
         return any(e.startswith(prefix + "/") or e == prefix for e in self._series)
 
-    def _refine_plots(self, stage: str = "refine") -> list:
+    def _refine_plots(self, stage: str = "refine", prefix: str = "") -> list:
         """One ``TimeSeriesView`` per quantity of ``plots/<stage>`` that was logged (a
-        view's contents are one unit, so no series flattens another)."""
+        view's contents are one unit, so no series flattens another), each named
+        ``prefix`` + its title."""
         import rerun.blueprint as rrb
 
         base = "/" + self.entity(f"plots/{stage}")
@@ -768,7 +771,7 @@ class RerunSink(_Recording):
             ("brightness/gain", "brightness gain per patch", ["+ $origin/**"]),
             ("brightness/bias", "brightness bias per patch", ["+ $origin/**"]),
         ]
-        return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=name, plot_legend=legend)
+        return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=prefix + name, plot_legend=legend)
                 for sub, name, contents in specs if self._has_series(f"plots/{stage}/{sub}")]
 
     def _patch_rows(self) -> list:
@@ -892,8 +895,15 @@ class RerunSink(_Recording):
             self.tmp_path.unlink(missing_ok=True)
 
 
-RUN_COLOURS = ((255, 140, 0), (200, 60, 200), (0, 190, 190), (230, 50, 50), (120, 120, 255), (150, 110, 40))
-"""The estimated query camera's colour of each run of a ``CompareSink``, in order."""
+RUN_COLOURS = ((228, 26, 28), (0, 170, 190), (130, 70, 210), (150, 95, 40), (255, 110, 180), (20, 40, 150),
+               (110, 130, 0), (90, 90, 90), (0, 120, 80), (180, 0, 90))
+"""The colour of each run of a ``CompareSink``, in order: its estimated camera and its
+curves in the plots of all runs (the viewer's Compare palette,
+``viser_app.compare.RUN_COLOURS``: distinct from each other and from the cameras' key)."""
+OVERLAID = ("loss/total", "pose_error/t_err_m", "pose_error/r_err_deg")
+"""The series a ``CompareSink`` overlays for all runs (below ``plots/<stage>/``): drawn in
+the run's colour."""
+COMPARE_PATCH_ROWS = 3  # patch rows per run in a compare recording's blueprint
 
 
 class _MultiRunRecording(_Recording):
@@ -927,8 +937,10 @@ class CompareSink(_MultiRunRecording):
     the same ``refine_step`` / ``inversion_step`` timelines, its camera in its own colour
     (``RUN_COLOURS``) and its series' legends prefixed with its name.  ``close`` sends a
     blueprint with the 3D scene of all runs, their stage logs and the loss and pose error
-    of all runs overlaid in the first column, then one column per run (its refine plots
-    over its patch rows), and moves the file into place as ``RerunSink.close`` does::
+    of all runs overlaid in the first column (each run's curve in its colour), then one
+    column per run under a tab named by its method (its refine plots, each titled
+    ``<method>: ...``, over its first ``COMPARE_PATCH_ROWS`` patch rows, the plots
+    given most of the height), and moves the file into place as ``RerunSink.close`` does::
 
         with CompareSink("cmp.rrd", ["nerfels", "planar"]) as sink:
             sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches)
@@ -982,13 +994,18 @@ class CompareSink(_MultiRunRecording):
         log = rrb.TextLogView(origin="/", name="stages", contents=[f"+ /runs/{n}/log" for n in names])
         columns = [rrb.Vertical(scene, log, *overlays, row_shares=[4, 1] + [1.5] * len(overlays))]
         for n, sink in self.runs.items():
-            parts = []
-            plots = sink._refine_plots()
+            parts, shares = [], []
+            plots = sink._refine_plots(prefix=f"{n}: ")
             if plots:
+                # the plots get most of the column's height: with the patch rows at equal
+                # shares they were squeezed to their title bars
                 parts.append(rrb.Grid(*plots, grid_columns=2, name=f"{n} refine"))
-            parts += sink._patch_rows()
-            if parts:
-                columns.append(rrb.Vertical(*parts, name=n))
+                shares.append(2.0 * ((len(plots) + 1) // 2))
+            rows = sink._patch_rows()[:COMPARE_PATCH_ROWS]
+            parts += rows
+            shares += [1.0] * len(rows)
+            if parts:  # a one-tab Tabs container: its tab names the run's column
+                columns.append(rrb.Tabs(rrb.Vertical(*parts, row_shares=shares, name=n), name=n))
         return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=False)
 
 

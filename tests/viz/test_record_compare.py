@@ -99,6 +99,11 @@ def test_compare_sink_blueprint_columns(tmp_path):
         top = bp.root_container
         assert len(top.contents) == 1 + len(METHODS)
         assert [c.name for c in top.contents[1:]] == list(METHODS)  # a column per run, in order
+        for m, col in zip(METHODS, top.contents[1:]):
+            # labelled: a one-tab Tabs container named by the method, its plots titled with it
+            assert type(col).__name__ == "Tabs" and len(col.contents) == 1 and col.contents[0].name == m
+            grid = col.contents[0].contents[0]
+            assert all(v.name.startswith(f"{m}: ") for v in grid.contents)
     finally:
         sink.abort()
     assert not (tmp_path / "x.rrd").exists()
@@ -113,3 +118,40 @@ def test_repeated_method_is_a_one_line_error(compare, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "each method once" in err, err
     assert not out.exists()
+
+
+def test_compare_recording_columns_have_height_and_runs_distinct_colours(compare):
+    """Each run's column gives its plots most of the height (they were squeezed to
+    their title bars by the patch rows), and the curves overlaid for all runs are drawn
+    in each run's own colour, the viewer's Compare palette (distinct, none a camera's)."""
+    from nerfels_viz.rerun_sink import COMPARE_PATCH_ROWS, RUN_COLOURS, CompareSink
+    from nerfels_viz.viser_app.compare import RUN_COLOURS as VIEWER_COLOURS
+    from nerfels_viz.viser_app.scene import COLOURS
+
+    assert RUN_COLOURS == VIEWER_COLOURS and len(set(RUN_COLOURS)) == len(RUN_COLOURS)
+    assert not set(RUN_COLOURS) & {tuple(c) for c in COLOURS.values()}
+    _, out = compare
+    colours = {}
+    for chunk in rr.chunk.RrdReader(out).stream():
+        if chunk.is_static and chunk.entity_path.endswith(("/plots/refine/loss/total", "/plots/refine/pose_error/t_err_m",
+                                                            "/plots/refine/pose_error/r_err_deg")):
+            row = chunk.to_record_batch().to_pylist()[0]
+            packed = [v for k, v in row.items() if k.endswith("SeriesLines:colors")][0][0]
+            colours[chunk.entity_path] = ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)
+    for j, m in enumerate(METHODS):
+        for sub in ("loss/total", "pose_error/t_err_m", "pose_error/r_err_deg"):
+            assert colours[f"/runs/{m}/plots/refine/{sub}"] == RUN_COLOURS[j], (m, sub)
+    sink = CompareSink(Path(out).with_name("y.rrd"), list(METHODS))
+    try:
+        for m in METHODS:
+            run = sink.run(m)
+            run._scalars("plots/refine/pose_error", {"t_err_m": 0.1, "r_err_deg": 1.0})
+            run._scalars("plots/refine/loss", {"total": 1.0})
+            run.n_patches = 6
+        for col in sink.blueprint().root_container.contents[1:]:
+            column = col.contents[0]
+            shares = list(column.row_shares)
+            assert len(shares) == 1 + COMPARE_PATCH_ROWS
+            assert shares[0] / sum(shares) >= 0.5, shares  # the plots get at least half the height
+    finally:
+        sink.abort()
