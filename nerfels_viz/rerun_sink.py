@@ -317,6 +317,8 @@ class RerunSink(_Recording):
         # (batch_scalars); None: each value is logged as it comes
         self._columns: dict[tuple[str, str], tuple[list[int], list[float]]] | None = {} if batch_scalars else None
         self._time: tuple[str, int] | None = None  # (timeline, step) of the StepState being logged
+        self._series_names: dict[str, str] = {}  # batched series -> legend name, logged by _send_columns
+        self.series_colour: tuple[int, int, int] | None = None  # the batched series' colour (a basin start's verdict)
         self._closed = False
         self._log_static("world", rr.ViewCoordinates.RDF)
 
@@ -553,9 +555,12 @@ class RerunSink(_Recording):
                 self._series.add(entity)
                 below = entity.split("/", 2)[-1]  # below plots/<stage>/
                 label = (names or {}).get(name) or SERIES_NAMES.get(below, name)
-                colour = {"colors": [self.camera_colour]} if self.parent is not None and below in OVERLAID else {}
-                self._log_static(entity, self.rr.SeriesLines(names=f"{self.label}: {label}" if self.label else label,
-                                                             **colour))
+                name = f"{self.label}: {label}" if self.label else label
+                if self._columns is not None:  # batched: its legend goes with its column (a basin start's
+                    self._series_names[entity] = name  # colour is known when it has finished)
+                else:
+                    colour = {"colors": [self.camera_colour]} if self.parent is not None and below in OVERLAID else {}
+                    self._log_static(entity, self.rr.SeriesLines(names=name, **colour))
             if self._columns is None:
                 self._log(entity, self.rr.Scalars(float(value)))
             else:  # sent as one column at close (_send_columns), at this step
@@ -874,8 +879,13 @@ class RerunSink(_Recording):
                             + ("; the disk is full" if full else ""))
 
     def _send_columns(self) -> None:
-        """Send the series kept by ``batch_scalars``, one column each."""
+        """Send the series kept by ``batch_scalars``, one column each, with their legends
+        (in ``series_colour`` when it is set)."""
         rr = self.rr
+        colour = {} if self.series_colour is None else {"colors": [self.series_colour]}
+        for entity, name in self._series_names.items():
+            self._log_static(entity, rr.SeriesLines(names=name, **colour))
+        self._series_names = {}
         for (entity, tl), (steps, values) in (self._columns or {}).items():
             self.rec.send_columns(entity, indexes=[rr.TimeColumn(tl, sequence=steps)],
                                   columns=rr.Scalars.columns(scalars=values))
@@ -1111,6 +1121,7 @@ class BasinSink(_MultiRunRecording):
             sink._log_static("world/query_final/image", rr.Pinhole(
                 image_from_camera=K, resolution=[query.width, query.height], camera_xyz=rr.ViewCoordinates.RDF,
                 color=CONVERGED_COLOURS[bool(record["converged"])], image_plane_distance=0.15))
+        sink.series_colour = CONVERGED_COLOURS[bool(record.get("converged"))]  # its curves: green or red
         sink.close()
 
     def log_map(self, doc: dict) -> None:
@@ -1132,8 +1143,10 @@ class BasinSink(_MultiRunRecording):
                   for sub, title in (("pose_error/t_err_m", "t error (m)"), ("pose_error/r_err_deg", "R error (deg)"),
                                      ("loss/total", "total loss"))
                   if any(s._has_series(f"plots/refine/{sub}") for s in self.runs.values())]
+        # the map gets most of its column: at a third of it its labels were too small to read
         return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, log, row_shares=[4, 1]),
-                                            rrb.Vertical(*right, row_shares=[3] + [2] * (len(right) - 1))),
+                                            rrb.Vertical(*right, row_shares=[6] + [1.5] * (len(right) - 1)),
+                                            column_shares=[1, 1.2]),
                              collapse_panels=False)
 
 

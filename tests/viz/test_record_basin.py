@@ -190,3 +190,27 @@ def test_basin_recording_says_converged_or_diverged_in_words(basin):
         word = "converged" if record["converged"] else "diverged" if record["status"] == "ok" else "failed"
         line = next(x for x in logs[run] if "start cell" in x)
         assert f": {word} at {100 * record['t_err_m']:.2f} cm" in line and "solver status ok" in line, line
+
+
+def test_basin_curves_wear_their_verdict_and_the_map_is_large(basin):
+    """Each start's curves carry its legend and its verdict's colour (converged green,
+    otherwise red, as its final camera), and the map gets most of its column."""
+    from nerfels_viz.rerun_sink import CONVERGED_COLOURS, BasinSink
+
+    _, out, doc = basin
+    values = static_values(out / "basin.rrd")
+    assert any(r["converged"] for r in doc["runs"]) and not all(r["converged"] for r in doc["runs"])
+    for record in doc["runs"]:
+        root = "/basin/t{}_r{}/k{}".format(*record["cell"], record["k"])
+        for sub in ("pose_error/t_err_m", "pose_error/r_err_deg", "loss/total"):
+            line = values[f"{root}/plots/refine/{sub}"]
+            packed = line["SeriesLines:colors"]
+            rgb = ((packed >> 24) & 255, (packed >> 16) & 255, (packed >> 8) & 255)
+            assert rgb == CONVERGED_COLOURS[bool(record["converged"])], (root, sub)
+            assert line["SeriesLines:names"].startswith(f"t {100 * record['t_init_m']:.3g} cm")
+    sink = BasinSink(out / "unused.rrd")
+    try:
+        right = sink.blueprint().root_container.contents[1]
+        assert right.contents[0].name == "share converged" and right.row_shares[0] / sum(right.row_shares) >= 0.5
+    finally:
+        sink.abort()
