@@ -3,7 +3,7 @@ VENV   ?= .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed-stamp
 
-.PHONY: install test demo clean api-docs wheel wheel-demo
+.PHONY: install test demo clean api-docs wheel wheel-demo screenshots
 
 install: $(STAMP)
 
@@ -45,6 +45,10 @@ wheel: install
 # folder, so neither the checkout nor the editable install can answer an import.
 wheel-demo: wheel
 	bash scripts/wheel_demo.sh $(PY) dist
+
+# The README's screenshots of every viewer tab, from the demo, each checked (needs chromium, chromedriver).
+screenshots: install
+	bash scripts/readme_screenshots.sh $(PY) docs/figures
 
 # Figures of docs/results.md (need ../shared/data; long: tens of minutes on 2 cores).
 .PHONY: results-pnp

@@ -20,6 +20,14 @@ and ``--options`` of the controls over ``--basin-grid`` sizes per axis up to
 ``--basin-max-t`` metres and ``--basin-max-r`` degrees, ``--basin-per-cell`` starts
 each, then start 0 of cell ``--basin-cell I_T,I_R`` (default: the largest of both)
 replayed at its last step, into ``OUT/viser-basin.png``.
+
+``--tabs`` photographs every tab of the dock instead, each checked for what it must show
+(``tabshots``: the verdict, legends, curves in every chart, no clipped tick labels, the
+Pull tab's words): the pair's basin mapped in the Basin tab (``--basin-grid`` ...), the
+``--compare`` methods (default ``planar,colour``) compared, then the pair solved with
+``--method`` and its last step selected, into ``OUT/viser-tab-<tab>.png``; exit 1 when
+a check fails.  ``make screenshots`` (``scripts/readme_screenshots.sh``) regenerates the
+README's tab screenshots this way from the demo.
 """
 
 from __future__ import annotations
@@ -57,6 +65,7 @@ def main(argv=None) -> int:
     p.add_argument("--basin-max-r", type=float, default=10.0, help="its largest rotation (deg)")
     p.add_argument("--basin-per-cell", type=int, default=1, help="its starts per cell")
     p.add_argument("--basin-cell", default=None, metavar="I_T,I_R", help="the cell whose start 0 is replayed")
+    p.add_argument("--tabs", action="store_true", help="photograph and check every tab (basin, compare, then a run)")
     a = p.parse_args(argv)  # the app sets its threads (one: the default)
     out = Path(a.out)
     out.mkdir(parents=True, exist_ok=True)
@@ -67,6 +76,8 @@ def main(argv=None) -> int:
     app = ViewerApp(a.dataset, model=a.model, history=a.history, ref=a.ref, query=a.query, method=a.method,
                     features=a.features, options=parse_options(a.options), port=0)
     try:
+        if a.tabs:
+            return tabs_shot(app, a, out, w, h)
         if a.compare:
             return compare_shot(app, a.compare.split(","), a.compare_options, a.compare_iteration, out, w, h, a.wait)
         if a.basin:
@@ -169,6 +180,54 @@ def basin_shot(app, a: argparse.Namespace, out: Path, w: int, h: int) -> int:
         time.sleep(0.5)
         b.screenshot(out / "viser-basin.png")
     print(f"wrote {out / 'viser-basin.png'}")
+    return 0
+
+
+def tabs_shot(app, a: argparse.Namespace, out: Path, w: int, h: int) -> int:
+    """Map the basin, compare, solve, then photograph and check every tab (module
+    docstring); 0 when every check passed."""
+    from nerfels_viz.viser_app.panels.basin import BasinPanel
+    from nerfels_viz.viser_app.panels.compare import ComparePanel
+    from nerfels_viz.viser_app.panels.information import InformationPanel
+    from nerfels_viz.viser_app.tabshots import shoot_tabs
+
+    g = app.gui
+    basin = next(p for p in app.panels if isinstance(p, BasinPanel))
+    g["basin_grid"].value, g["basin_max_t"].value = a.basin_grid, a.basin_max_t
+    g["basin_max_r"].value, g["basin_per_cell"].value = a.basin_max_r, a.basin_per_cell
+    t0 = time.perf_counter()
+    basin.start()
+    basin.wait()
+    print(f"basin in {time.perf_counter() - t0:.1f} s: {g['basin_status'].content}")
+    compare = next(p for p in app.panels if isinstance(p, ComparePanel))
+    t0 = time.perf_counter()
+    compare.run((a.compare or "planar,colour").split(","), options=a.compare_options).join()
+    while compare._seen != -2:
+        time.sleep(0.1)
+    print(f"compared in {time.perf_counter() - t0:.1f} s")
+    t0 = time.perf_counter()
+    worker = app.run()
+    worker.join()
+    if worker.error:
+        raise SystemExit(f"solve failed:\n{worker.error}")
+    while app._seen != -2:
+        time.sleep(0.1)
+    print(f"solved in {time.perf_counter() - t0:.1f} s: {g['status'].content}")
+    pull = next(p for p in app.panels if isinstance(p, InformationPanel))
+    app.show_step(len(app.timeline) - 1)
+    t0 = time.perf_counter()
+    while pull.complete is None and time.perf_counter() - t0 < 600:
+        time.sleep(0.2)
+    print(f"measured in {time.perf_counter() - t0:.1f} s: {g['info_status'].content}")
+    must = {"Images": ["than PnP", "inliers"], "Plots": ["refine loss", "PnP (cm)"], "Pull": ["photometric sigma"],
+            "Basin": ["converged", "share converged"], "Compare": ["final cm / deg"]}
+    shots = shoot_tabs(app, out, must, size=(w, h), wait=a.wait, timeout=300)
+    problems = [p for s in shots for p in s.problems()]
+    for s in shots:
+        print(f"wrote {s.png}: {len(s.plots)} charts, {len(s.images)} images")
+    if problems:
+        print("problems:\n  " + "\n  ".join(problems))
+        return 1
     return 0
 
 
