@@ -91,11 +91,12 @@ def information_steps(steps: list[int], n: int) -> list[int]:
 
 def log_information(sink, capture, steps: InformationSteps, n: int, pair, matches, result) -> list[int]:
     """Log ``nerfels_viz.information.step_information`` at ``n`` of the run's refine steps
-    (``information_steps``) into ``sink`` (``RerunSink.log_information``); the steps
-    logged (none for a method without a joint refinement or a failed run)."""
+    (``information_steps``) into ``sink`` (``RerunSink.log_information``); ``[(step,
+    the answer in words)]`` of the steps logged (none for a method without a joint
+    refinement or a failed run)."""
     import numpy as np
 
-    from nerfels_viz.information import step_information
+    from nerfels_viz.information import step_information, summary
 
     if capture is None or capture.st is None or not steps.poses:
         return []
@@ -106,8 +107,9 @@ def log_information(sink, capture, steps: InformationSteps, n: int, pair, matche
         T = np.asarray(steps.poses[k], np.float64).reshape(4, 4)
         if not np.isfinite(T).all():
             continue
-        sink.log_information(k, step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp))
-        done.append(k)
+        si = step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp)
+        sink.log_information(k, si)
+        done.append((k, summary(si)))
     return done
 
 
@@ -207,7 +209,8 @@ def run(args: argparse.Namespace) -> int:
         line += f", t_err {err[0]:.4f} m, r_err {err[1]:.3f} deg"
     steps = ", ".join(f"{k} {v}" for k, v in sorted(sink.steps.items())) or "none"
     print(f"{line}\n  steps: {steps}" + (f"\n  codes/tsne from {tsne}" if tsne else "")
-          + (f"\n  information at refine steps {', '.join(map(str, measured))}" if measured else "")
+          + (f"\n  information at refine steps {', '.join(str(k) for k, _ in measured)}; at step "
+             f"{measured[-1][0]}: {measured[-1][1]}" if measured else "")
           + f"\n  wrote {out}")
     return 0 if result.status == "ok" else 1
 

@@ -226,7 +226,8 @@ def test_record_holds_the_information_at_first_middle_and_last_step(seq_path, tm
     out = tmp_path / "r.rrd"
     assert main(["record", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
                  "--option", "iters=6", "--out", str(out)]) == 0
-    assert "information at refine steps 0, 3, 6" in capsys.readouterr().out
+    printed = capsys.readouterr().out
+    assert "information at refine steps 0, 3, 6; at step 6: photometric sigma" in printed, printed
     verify(out)
     static, rows = read_rrd(out)
     for entity in ("/world/query_est/image/pull", "/world/information/reprojection",
