@@ -74,6 +74,16 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
 - ``codes/tsne``: the model's t-SNE of its training codes (``log_codes``, static 2D
   points labelled by training index), ``codes/tsne/recovered``: each recovered Nerfel's
   nearest training code;
+- where the pose information is (``log_information``, at a few refine steps chosen by
+  the caller: ``nerfels record`` logs the first, middle and last), on ``refine_step``:
+  ``world/query_est/image/pull`` (each patch's pull, ``Arrows2D``: the image motion its
+  own shift would cause, lengthened by the gain in its label), ``world/information/<term>``
+  (``reprojection``, ``photometric``, ``joint``: the 3-sigma ellipsoid of the query
+  camera centre, ``Ellipsoids3D``), ``information/slices/<axis>`` (each term's cost
+  along the twist axis ``rx`` ... ``tz`` normalised to its range, drawn as lines on a
+  100 x 100 canvas with the truth, PnP and the step marked and the offsets' ends
+  labelled) and ``information/summary`` (the answer in words, also in ``log``); the
+  blueprint gives them a column of their own;
 - ``log``: one ``TextLog`` per stage start and end, on the stage's step timeline: the
   start at the stage's first emitted step, the end at its last (step 0 for a stage that
   emitted none), so the log view lists them beside the data of the current time;
@@ -136,7 +146,8 @@ ENTITY_TREE = (
     "plots/refine/cost/reprojection", "plots/refine/cost/photometric", "plots/refine/solver/log10_damping",
     "plots/refine/solver/accepted", "plots/refine/brightness/gain/<p>", "plots/refine/brightness/bias/<p>",
     "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "codes/tsne", "codes/tsne/recovered",
-    "log",
+    "log", "world/query_est/image/pull", "world/information/<term>", "information/slices/<axis>",
+    "information/summary",
 )
 """The documented entity paths (module docstring); ``<i>``/``<p>``/``<h>``/``<term>`` are filled in."""
 
@@ -301,10 +312,13 @@ class RerunSink(_Recording):
         self._stage_start: dict[tuple[str, int | None], str] = {}
         self._last_step: dict[tuple[str, int | None], int] = {}
         self.has_codes = False
+        self.information_steps: list[int] = []  # refine steps given to log_information
         # (recorded entity, timeline) -> (steps, values) of the series kept for close
         # (batch_scalars); None: each value is logged as it comes
         self._columns: dict[tuple[str, str], tuple[list[int], list[float]]] | None = {} if batch_scalars else None
         self._time: tuple[str, int] | None = None  # (timeline, step) of the StepState being logged
+        self._series_names: dict[str, str] = {}  # batched series -> legend name, logged by _send_columns
+        self.series_colour: tuple[int, int, int] | None = None  # the batched series' colour (a basin start's verdict)
         self._closed = False
         self._log_static("world", rr.ViewCoordinates.RDF)
 
@@ -541,7 +555,12 @@ class RerunSink(_Recording):
                 self._series.add(entity)
                 below = entity.split("/", 2)[-1]  # below plots/<stage>/
                 label = (names or {}).get(name) or SERIES_NAMES.get(below, name)
-                self._log_static(entity, self.rr.SeriesLines(names=f"{self.label}: {label}" if self.label else label))
+                name = f"{self.label}: {label}" if self.label else label
+                if self._columns is not None:  # batched: its legend goes with its column (a basin start's
+                    self._series_names[entity] = name  # colour is known when it has finished)
+                else:
+                    colour = {"colors": [self.camera_colour]} if self.parent is not None and below in OVERLAID else {}
+                    self._log_static(entity, self.rr.SeriesLines(names=name, **colour))
             if self._columns is None:
                 self._log(entity, self.rr.Scalars(float(value)))
             else:  # sent as one column at close (_send_columns), at this step
@@ -659,15 +678,86 @@ class RerunSink(_Recording):
                                                                radii=rr.Radius.ui_points(6.0)))
         self.nerfels_seen.add(i)
 
+    def log_information(self, step: int, si, k_sigma: float = 3.0) -> None:
+        """Log where the pose information is at refine step ``step`` (a
+        ``nerfels_viz.information.StepInformation`` at that step's pose), on
+        ``refine_step``: each patch's pull (``world/query_est/image/pull``, ``Arrows2D``
+        from the anchor, lengthened by the gain ``pull_image`` picks, labelled), the
+        ``k_sigma`` ellipsoids of the query camera centre per term
+        (``world/information/<term>``, ``Ellipsoids3D``), the cost slices as line plots
+        (``information/slices/<axis>``: ``LineStrips2D`` per term and per mark on a
+        100 x 100 canvas, the offsets' ends labelled) and the answer in words
+        (``information/summary`` and the ``log``)."""
+        from scipy.spatial.transform import Rotation
+
+        from nerfels_viz.information import (PATCH_COLOURS, TERM_COLOURS, TERMS, normalised, pull_image, summary)
+
+        rr = self.rr
+        self.rec.reset_time()
+        self.rec.set_time(timeline("refine"), sequence=int(step))
+        if si.uv is not None and len(si.uv):
+            width = self.ref_size[0] if self.ref_size else 340
+            _, gain = pull_image(np.zeros((2, width, 3), np.uint8), si.uv, si.pull, width)
+            P = len(si.uv)
+            self._log("world/query_est/image/pull", rr.Arrows2D(
+                origins=np.asarray(si.uv) + 0.5, vectors=gain * np.nan_to_num(np.asarray(si.pull)),
+                colors=[PATCH_COLOURS[p % len(PATCH_COLOURS)] for p in range(P)],
+                labels=[f"{p}: {np.hypot(*np.nan_to_num(si.pull[p])):.2g} px (x{gain:.3g})" for p in range(P)],
+                radii=rr.Radius.ui_points(2.0)))
+        for term in TERMS:
+            e = si.ellipsoids.get(term)
+            if e is None:
+                self._log(f"world/information/{term}", rr.Clear(recursive=False))
+                continue
+            half, R = e
+            self._log(f"world/information/{term}", rr.Ellipsoids3D(
+                centers=[si.centre], half_sizes=[k_sigma * half], quaternions=[Rotation.from_matrix(R).as_quat()],
+                colors=TERM_COLOURS[term], labels=[f"{term} {k_sigma:g} sigma"],
+                fill_mode=rr.components.FillMode.MajorWireframe))
+        if si.slices:
+            marks = {"gt": (60, 200, 60), "pnp": (200, 60, 200), "current": (255, 140, 0)}
+            for j, axis in enumerate(("rx", "ry", "rz", "tx", "ty", "tz")):
+                x = np.asarray(si.offsets_r_deg if j < 3 else si.offsets_t_m, np.float64)
+                u = 100 * (x - x[0]) / (x[-1] - x[0])
+                strips, colours, labels = [], [], []
+                for term in ("reprojection", "photometric", "total"):
+                    if term in si.slices:
+                        y = normalised(si.slices[term][j])
+                        ok = np.isfinite(y)
+                        strips.append(np.stack([u[ok], 100 * (1 - y[ok])], -1))
+                        colours.append(TERM_COLOURS[term])
+                        labels.append(term)
+                for name, c in marks.items():
+                    if name in si.marks:
+                        um = 100 * (float(si.marks[name][j]) - x[0]) / (x[-1] - x[0])
+                        strips.append(np.array([[um, -4.0], [um, 104.0]]))
+                        colours.append(c)
+                        labels.append({"gt": "truth", "pnp": "PnP", "current": "this step"}[name])
+                unit = "deg" if j < 3 else "m"
+                # the legend as labelled points under the plot (a strip's own label sits on its middle)
+                key = [[0, 108], [100, 108]] + [[50 * (n % 3), 118 + 10 * (n // 3)] for n in range(len(labels))]
+                self._log(f"information/slices/{axis}", rr.LineStrips2D(strips, colors=colours, labels=labels,
+                                                                         show_labels=False,
+                                                                         radii=rr.Radius.ui_points(1.5)),
+                          rr.Points2D(key, labels=[f"{x[0]:.3g} {unit}", f"{x[-1]:.3g} {unit}"] + labels,
+                                      colors=[(200, 200, 200)] * 2 + colours, show_labels=True,
+                                      radii=rr.Radius.ui_points(3.0)))
+        words = summary(si)
+        self._log("information/summary", rr.TextLog(f"refine step {step}: {words}", level="INFO"))
+        self._log("log", rr.TextLog(f"information at refine step {step}: {words}", level="INFO"))
+        self.information_steps.append(int(step))
+        self.rec.reset_time()
+
     # -- blueprint and file -----------------------------------------------------------
 
     def _has_series(self, prefix: str) -> bool:
         """Whether any series was logged below ``prefix`` (an entity path without ``/``)."""
         return any(e.startswith(prefix + "/") or e == prefix for e in self._series)
 
-    def _refine_plots(self, stage: str = "refine") -> list:
+    def _refine_plots(self, stage: str = "refine", prefix: str = "") -> list:
         """One ``TimeSeriesView`` per quantity of ``plots/<stage>`` that was logged (a
-        view's contents are one unit, so no series flattens another)."""
+        view's contents are one unit, so no series flattens another), each named
+        ``prefix`` + its title."""
         import rerun.blueprint as rrb
 
         base = "/" + self.entity(f"plots/{stage}")
@@ -686,7 +776,7 @@ class RerunSink(_Recording):
             ("brightness/gain", "brightness gain per patch", ["+ $origin/**"]),
             ("brightness/bias", "brightness bias per patch", ["+ $origin/**"]),
         ]
-        return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=name, plot_legend=legend)
+        return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=prefix + name, plot_legend=legend)
                 for sub, name, contents in specs if self._has_series(f"plots/{stage}/{sub}")]
 
     def _patch_rows(self) -> list:
@@ -700,6 +790,20 @@ class RerunSink(_Recording):
         return [rrb.Horizontal(*(rrb.Spatial2DView(origin=self.entity(f"nerfels/{p}/{kind}"), name=f"{p} {short}")
                                  for kind, short in kinds.items()))
                 for p in names[: self.blueprint_patches]]
+
+    def _information_views(self):
+        """The "information" column (``log_information``): the query image with the pulls,
+        the six cost slices, the words; None when nothing was logged."""
+        import rerun.blueprint as rrb
+
+        if not self.information_steps:
+            return None
+        slices = [rrb.Spatial2DView(origin=self.entity(f"information/slices/{a}"), name=f"{a} ({u})")
+                  for a, u in zip(("rx", "ry", "rz", "tx", "ty", "tz"), ("deg",) * 3 + ("m",) * 3)]
+        return rrb.Vertical(rrb.Spatial2DView(origin=self.entity("world/query_est/image"), name="query: patch pulls"),
+                            rrb.Grid(*slices, grid_columns=3, name="cost slices"),
+                            rrb.TextLogView(origin=self.entity("information"), name="information"),
+                            row_shares=[3, 3, 1], name="information")
 
     def blueprint(self):
         """The view layout (module docstring): the 3D scene over the stage log; the refine
@@ -729,6 +833,10 @@ class RerunSink(_Recording):
         if rows:
             columns.append(rrb.Vertical(*rows))
             shares.append(3.8)
+        info = self._information_views()
+        if info is not None:
+            columns.append(info)
+            shares.append(4.0)
         shares[0] = 4.2 if rows else shares[0]
         return rrb.Blueprint(rrb.Horizontal(*columns, column_shares=shares), collapse_panels=False)
 
@@ -771,8 +879,13 @@ class RerunSink(_Recording):
                             + ("; the disk is full" if full else ""))
 
     def _send_columns(self) -> None:
-        """Send the series kept by ``batch_scalars``, one column each."""
+        """Send the series kept by ``batch_scalars``, one column each, with their legends
+        (in ``series_colour`` when it is set)."""
         rr = self.rr
+        colour = {} if self.series_colour is None else {"colors": [self.series_colour]}
+        for entity, name in self._series_names.items():
+            self._log_static(entity, rr.SeriesLines(names=name, **colour))
+        self._series_names = {}
         for (entity, tl), (steps, values) in (self._columns or {}).items():
             self.rec.send_columns(entity, indexes=[rr.TimeColumn(tl, sequence=steps)],
                                   columns=rr.Scalars.columns(scalars=values))
@@ -792,8 +905,15 @@ class RerunSink(_Recording):
             self.tmp_path.unlink(missing_ok=True)
 
 
-RUN_COLOURS = ((255, 140, 0), (200, 60, 200), (0, 190, 190), (230, 50, 50), (120, 120, 255), (150, 110, 40))
-"""The estimated query camera's colour of each run of a ``CompareSink``, in order."""
+RUN_COLOURS = ((228, 26, 28), (0, 170, 190), (130, 70, 210), (150, 95, 40), (255, 110, 180), (20, 40, 150),
+               (110, 130, 0), (90, 90, 90), (0, 120, 80), (180, 0, 90))
+"""The colour of each run of a ``CompareSink``, in order: its estimated camera and its
+curves in the plots of all runs (the viewer's Compare palette,
+``viser_app.compare.RUN_COLOURS``: distinct from each other and from the cameras' key)."""
+OVERLAID = ("loss/total", "pose_error/t_err_m", "pose_error/r_err_deg")
+"""The series a ``CompareSink`` overlays for all runs (below ``plots/<stage>/``): drawn in
+the run's colour."""
+COMPARE_PATCH_ROWS = 3  # patch rows per run in a compare recording's blueprint
 
 
 class _MultiRunRecording(_Recording):
@@ -827,8 +947,10 @@ class CompareSink(_MultiRunRecording):
     the same ``refine_step`` / ``inversion_step`` timelines, its camera in its own colour
     (``RUN_COLOURS``) and its series' legends prefixed with its name.  ``close`` sends a
     blueprint with the 3D scene of all runs, their stage logs and the loss and pose error
-    of all runs overlaid in the first column, then one column per run (its refine plots
-    over its patch rows), and moves the file into place as ``RerunSink.close`` does::
+    of all runs overlaid in the first column (each run's curve in its colour), then one
+    column per run under a tab named by its method (its refine plots, each titled
+    ``<method>: ...``, over its first ``COMPARE_PATCH_ROWS`` patch rows, the plots
+    given most of the height), and moves the file into place as ``RerunSink.close`` does::
 
         with CompareSink("cmp.rrd", ["nerfels", "planar"]) as sink:
             sink.log_scene(ref, query, T_query_ref_gt=T_gt, matches=matches)
@@ -882,13 +1004,18 @@ class CompareSink(_MultiRunRecording):
         log = rrb.TextLogView(origin="/", name="stages", contents=[f"+ /runs/{n}/log" for n in names])
         columns = [rrb.Vertical(scene, log, *overlays, row_shares=[4, 1] + [1.5] * len(overlays))]
         for n, sink in self.runs.items():
-            parts = []
-            plots = sink._refine_plots()
+            parts, shares = [], []
+            plots = sink._refine_plots(prefix=f"{n}: ")
             if plots:
+                # the plots get most of the column's height: with the patch rows at equal
+                # shares they were squeezed to their title bars
                 parts.append(rrb.Grid(*plots, grid_columns=2, name=f"{n} refine"))
-            parts += sink._patch_rows()
-            if parts:
-                columns.append(rrb.Vertical(*parts, name=n))
+                shares.append(2.0 * ((len(plots) + 1) // 2))
+            rows = sink._patch_rows()[:COMPARE_PATCH_ROWS]
+            parts += rows
+            shares += [1.0] * len(rows)
+            if parts:  # a one-tab Tabs container: its tab names the run's column
+                columns.append(rrb.Tabs(rrb.Vertical(*parts, row_shares=shares, name=n), name=n))
         return rrb.Blueprint(rrb.Horizontal(*columns), collapse_panels=False)
 
 
@@ -994,6 +1121,7 @@ class BasinSink(_MultiRunRecording):
             sink._log_static("world/query_final/image", rr.Pinhole(
                 image_from_camera=K, resolution=[query.width, query.height], camera_xyz=rr.ViewCoordinates.RDF,
                 color=CONVERGED_COLOURS[bool(record["converged"])], image_plane_distance=0.15))
+        sink.series_colour = CONVERGED_COLOURS[bool(record.get("converged"))]  # its curves: green or red
         sink.close()
 
     def log_map(self, doc: dict) -> None:
@@ -1015,8 +1143,10 @@ class BasinSink(_MultiRunRecording):
                   for sub, title in (("pose_error/t_err_m", "t error (m)"), ("pose_error/r_err_deg", "R error (deg)"),
                                      ("loss/total", "total loss"))
                   if any(s._has_series(f"plots/refine/{sub}") for s in self.runs.values())]
+        # the map gets most of its column: at a third of it its labels were too small to read
         return rrb.Blueprint(rrb.Horizontal(rrb.Vertical(scene, log, row_shares=[4, 1]),
-                                            rrb.Vertical(*right, row_shares=[3] + [2] * (len(right) - 1))),
+                                            rrb.Vertical(*right, row_shares=[6] + [1.5] * (len(right) - 1)),
+                                            column_shares=[1, 1.2]),
                              collapse_panels=False)
 
 
