@@ -7,9 +7,9 @@ Each entry: ``(where, file, old text, new text, test files)``.
 """
 
 D = "nerfels/methods/direct.py"
-DT = ["tests/methods/test_direct_method.py"]
+DT = ["tests/methods/test_direct_method.py", "tests/methods/test_direct_properties.py"]
 INF = "nerfels/solve/information.py"
-INFT = ["tests/solve/test_information.py"]
+INFT = ["tests/solve/test_information.py", "tests/solve/test_information_properties.py"]
 CONF = "nerfels/pose/confidence.py"
 CONFT = ["tests/pose/test_confidence.py"]
 MEMO = "nerfels/methods/memo.py"
@@ -23,7 +23,7 @@ STARTT = ["tests/methods/test_start.py"]
 MET = "nerfels/eval/metrics.py"
 METT = ["tests/eval/test_metrics.py", "tests/eval/test_metrics_properties.py"]
 REP = "nerfels/eval/report.py"
-REPT = ["tests/eval/test_report.py", "tests/eval/test_report_deltas.py"]
+REPT = ["tests/eval/test_report.py", "tests/eval/test_report_deltas.py", "tests/eval/test_report_properties.py"]
 PAIRS = "nerfels/data/pairs.py"
 PAIRST = ["tests/data/test_pairs.py"]
 PROG = "nerfels/progress.py"

@@ -93,6 +93,23 @@ def test_every_shift_is_minus_the_pseudo_inverse_step(diagnosis):
                                    np.add(pho["hessian"], at["terms"]["reprojection"]["hessian"]), rtol=1e-12)
 
 
+def test_the_ratios_are_photometric_over_reprojection_of_the_files_own_figures(diagnosis):
+    """``ratio``: photometric over reprojection of the fisher's rotation and translation
+    traces and of the per-axis deviations, recomputed from the terms in the same file
+    (neither ratio is near 1 here, so an inverted one shows; a block taken from the
+    wrong corner mixes radians and metres)."""
+    doc, _ = diagnosis
+    assert doc["ratio"]
+    for pose, ratio in doc["ratio"].items():
+        p, r = doc["at"][pose]["terms"]["photometric"], doc["at"][pose]["terms"]["reprojection"]
+        Fp, Fr = np.asarray(p["fisher"], float), np.asarray(r["fisher"], float)
+        want_r, want_t = np.trace(Fp[:3, :3]) / np.trace(Fr[:3, :3]), np.trace(Fp[3:, 3:]) / np.trace(Fr[3:, 3:])
+        assert ratio["trace_r"] == pytest.approx(want_r, rel=1e-12) and ratio["trace_t"] == pytest.approx(want_t, rel=1e-12)
+        assert abs(np.log(want_r)) > 0.1 and abs(np.log(want_t)) > 0.1, pose  # an inverted ratio shows
+        np.testing.assert_allclose(ratio["sigma_r"], np.divide(p["sigma_r_deg"], r["sigma_r_deg"]), rtol=1e-12)
+        np.testing.assert_allclose(ratio["sigma_t"], np.divide(p["sigma_t_m"], r["sigma_t_m"]), rtol=1e-12)
+
+
 def test_final_pose_is_the_solve_s(seq, diagnosis, capsys):
     doc, _ = diagnosis
     assert main(["solve", str(seq), *[a for a in ARGS if not a.startswith("--slice") and a != "5"], "--start", "gt",

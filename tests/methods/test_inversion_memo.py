@@ -167,6 +167,52 @@ def test_the_key_sees_the_model_the_config_and_the_reference(scene, pair):
     assert model_digest(other) != model_digest(model)
     assert not run(m=other).reused
     assert memo.misses == 5 and memo.hits == 1
+    # The up vector fixes each hypothesis's roll: another one is another inversion.
+    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    tilted = torch.tensor([0.3, -0.95, 0.0], dtype=torch.float64)
+    invert_keypoints(model, ref.rgb, ref.depth, cam, xy, z, cfg, up_cam=up, memo=memo.bind(model))
+    again = invert_keypoints(model, ref.rgb, ref.depth, cam, xy, z, cfg, up_cam=up, memo=memo.bind(model))[0]
+    other_up = invert_keypoints(model, ref.rgb, ref.depth, cam, xy, z, cfg, up_cam=tilted, memo=memo.bind(model))[0]
+    assert again.reused and not other_up.reused
+
+
+def test_model_digest_and_bake_key_see_every_input():
+    """Stale-key class: each input of ``model_digest`` (decoder, codes, textures, radius)
+    and of ``bake_key`` (model, latents, Nerfel poses, bake config) changes the key when
+    changed alone, and only then."""
+    from types import SimpleNamespace
+
+    from nerfels.methods.memo import bake_key
+
+    g = torch.Generator().manual_seed(0)
+    decoder = torch.nn.Linear(4, 3).double()
+    base = dict(decoder=decoder, codes=torch.randn(5, 4, generator=g, dtype=torch.float64),
+                textures=torch.randn(5, 2, 2, 3, generator=g, dtype=torch.float64), radius=0.1, config=None)
+
+    def digest(**changed):
+        return model_digest(SimpleNamespace(**{**base, **changed}))
+
+    d0 = digest()
+    assert digest() == d0
+    moved = torch.nn.Linear(4, 3).double()
+    moved.load_state_dict(decoder.state_dict())
+    with torch.no_grad():
+        moved.bias[0] += 1e-9
+    changes = {"decoder": moved, "codes": base["codes"] + 1e-12, "radius": 0.1000001,
+               "textures": base["textures"].clone().index_fill_(0, torch.tensor([2]), 0.5)}
+    for name, value in changes.items():
+        assert digest(**{name: value}) != d0, name
+    latents = torch.randn(3, 4, generator=g, dtype=torch.float64)
+    poses = torch.eye(4, dtype=torch.float64).repeat(3, 1, 1)
+    k0 = bake_key(d0, latents, poses, "bake-config-a")
+    assert bake_key(d0, latents.clone(), poses.clone(), "bake-config-a") == k0
+    shifted = poses.clone()
+    shifted[1, 0, 3] += 1e-6
+    for key in (bake_key(digest(radius=0.2), latents, poses, "bake-config-a"),
+                bake_key(d0, latents + 1e-9, poses, "bake-config-a"),
+                bake_key(d0, latents, shifted, "bake-config-a"),
+                bake_key(d0, latents, poses, "bake-config-b")):
+        assert key != k0
 
 
 def test_memo_size_is_checked():

@@ -87,6 +87,21 @@ def test_features_noise_and_pnp_options_miss_and_compute_afresh(seq, pnp_calls):
     assert memo.misses == 5 and memo.hits == 1
 
 
+def test_the_key_holds_every_input_of_the_pnp_stage(seq, pnp_calls):
+    """Stale-key class: the base seed (the pair's RANSAC and keypoint-noise draws derive
+    from it), a lift option and a confidence option each miss, and each answer equals a
+    fresh build's."""
+    memo = PnPMemo()
+    ref, query = seq[0], seq[1]
+    get_method("planar", _context(memo)).estimate(ref, query)
+    variants = [dataclasses.replace(_context(memo), seed=5), _context(memo, lift_interpolation="nearest"),
+                _context(memo, lift_max_relative_range=0.01), _context(memo, accept_min_cells=1)]
+    for i, ctx in enumerate(variants, start=2):
+        got = get_method("planar", ctx).estimate(ref, query)
+        assert memo.misses == i and memo.hits == 0, ctx
+        _same_result(got, get_method("planar", dataclasses.replace(ctx, pnp_memo=None)).estimate(ref, query))
+
+
 def test_a_given_start_moves_the_reused_pnp_pose(seq, pnp_calls):
     from nerfels.solve.joint import perturb_pose
 

@@ -207,6 +207,20 @@ def test_behind_fraction_is_the_share_with_non_positive_depth():
     assert behind_fraction(T, X[:2]) == 1.0 and behind_fraction(np.eye(4), np.zeros((0, 3))) == 0.0
 
 
+def test_behind_fraction_at_a_general_pose_is_the_transformed_depth_sign():
+    """A rotation that is not symmetric (``R != R^T``, unlike a half turn) and a
+    translation: the depth is the third row of ``T`` applied to the point, computed here
+    by ``transform_points_np``."""
+    from nerfels.geometry.numpy_ops import transform_points_np
+
+    T = _pose(70.0, [0.3, 1.0, -0.4], [0.4, -0.2, 1.1])
+    assert np.abs(T[:3, :3] - T[:3, :3].T).max() > 0.5
+    X = np.random.default_rng(7).normal(size=(400, 3)) * 3.0
+    z = transform_points_np(T, X)[:, 2]
+    assert 0.2 < np.mean(z <= 0) < 0.8
+    assert behind_fraction(T, X) == np.mean(z <= 1e-9)
+
+
 def test_measure_confidence_without_a_second_hypothesis():
     T_gt, X, xy, _ = sample_problem(np.random.default_rng(3), n=50, noise_px=0.0)
     c = measure_confidence(T_gt, X, xy, np.ones(50, bool), W, H)
