@@ -14,7 +14,10 @@ searched side gives no match.  Scores are ``1 - d1 / d2`` (the worse of the two
 directions for the mutual matcher): in ``[0, 1]``, higher is more distinctive.
 
 :mod:`nerfels.features.reference` holds slow, loop-based versions of the same rules,
-kept to test the vectorised ones against.
+kept to test the vectorised ones against.  The vectorised ones are kornia's
+``match_snn`` / ``match_smnn`` on float64 descriptors, with the ratio test made strict
+(``tests/features/test_kornia_matching.py``: the same matches as the numpy matcher this
+module held before, on real frames).
 """
 
 from __future__ import annotations
@@ -42,22 +45,6 @@ def pairwise_distances(desc_a: np.ndarray, desc_b: np.ndarray) -> np.ndarray:
     return np.sqrt(np.maximum(d2, 0.0))
 
 
-def _two_nearest(dist: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Per row of ``dist`` ``[N, M]`` (M >= 2): index of the nearest column, d1 and d2."""
-    nearest = np.argmin(dist, axis=1)  # [N]
-    rows = np.arange(dist.shape[0])
-    d1 = dist[rows, nearest]
-    d2 = np.partition(dist, 1, axis=1)[:, 1]  # second smallest (equal to d1 on a tie)
-    return nearest, d1, d2
-
-
-def _ratio(d1: np.ndarray, d2: np.ndarray) -> np.ndarray:
-    """``d1 / d2`` with the 0/0 of two identical duplicates counted as ambiguous (1)."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        r = d1 / d2
-    return np.where(d2 > 0, r, 1.0)
-
-
 def _empty() -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.float32)
 
@@ -67,25 +54,35 @@ def _check_ratio(ratio: float) -> None:
         raise ValueError(f"ratio must be in (0, 1], got {ratio}")
 
 
+def _kornia_matches(r, idx, ratio: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """kornia's ``(ratios [K, 1], indices [K, 2])`` as ``(idx_ref, idx_query, scores)``,
+    with Lowe's strict ``r < ratio`` (kornia keeps ``r <= ratio``; its 0/0 ratio of two
+    identical duplicates is NaN, never kept, as ours counts it ambiguous)."""
+    r = r[:, 0].numpy()
+    keep = r < ratio
+    idx = idx.numpy()[keep]
+    return idx[:, 0].astype(np.int64), idx[:, 1].astype(np.int64), (1.0 - r[keep]).astype(np.float32)
+
+
 def nn_ratio(
     desc_ref: np.ndarray,  # [N, D]
     desc_query: np.ndarray,  # [M, D]
     ratio: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Nearest query neighbour of each reference descriptor, kept if ``d1 < ratio * d2``.
+    """Nearest query neighbour of each reference descriptor, kept if ``d1 < ratio * d2``
+    (``kornia.feature.match_snn`` in float64).
 
     Returns ``(idx_ref [K] int64, idx_query [K] int64, scores [K] float32)``, ordered
     by reference index.
     """
+    import torch
+    from kornia.feature import match_snn
+
     _check_ratio(ratio)
     desc_ref, desc_query = _check_descriptors(desc_ref, desc_query)
     if len(desc_ref) == 0 or len(desc_query) < 2:
         return _empty()
-    nearest, d1, d2 = _two_nearest(pairwise_distances(desc_ref, desc_query))
-    r = _ratio(d1, d2)
-    keep = r < ratio
-    idx_ref = np.flatnonzero(keep).astype(np.int64)
-    return idx_ref, nearest[keep].astype(np.int64), (1.0 - r[keep]).astype(np.float32)
+    return _kornia_matches(*match_snn(torch.from_numpy(desc_ref), torch.from_numpy(desc_query), ratio), ratio)
 
 
 def mutual_nn_ratio(
@@ -93,25 +90,20 @@ def mutual_nn_ratio(
     desc_query: np.ndarray,  # [M, D]
     ratio: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Mutual nearest neighbours that pass the ratio test in both directions.
+    """Mutual nearest neighbours that pass the ratio test in both directions
+    (``kornia.feature.match_smnn`` in float64; the score from the worse direction).
 
     Returns ``(idx_ref [K] int64, idx_query [K] int64, scores [K] float32)``, ordered
     by reference index; each reference and each query index appears at most once.
     """
+    import torch
+    from kornia.feature import match_smnn
+
     _check_ratio(ratio)
     desc_ref, desc_query = _check_descriptors(desc_ref, desc_query)
     if len(desc_ref) < 2 or len(desc_query) < 2:
         return _empty()
-    dist = pairwise_distances(desc_ref, desc_query)  # [N, M]
-    nn_rq, d1_rq, d2_rq = _two_nearest(dist)
-    nn_qr, d1_qr, d2_qr = _two_nearest(dist.T)
-    r_rq = _ratio(d1_rq, d2_rq)  # [N]
-    r_qr = _ratio(d1_qr, d2_qr)  # [M]
-    mutual = nn_qr[nn_rq] == np.arange(len(desc_ref))
-    r_both = np.maximum(r_rq, r_qr[nn_rq])
-    keep = mutual & (r_both < ratio)
-    idx_ref = np.flatnonzero(keep).astype(np.int64)
-    return idx_ref, nn_rq[keep].astype(np.int64), (1.0 - r_both[keep]).astype(np.float32)
+    return _kornia_matches(*match_smnn(torch.from_numpy(desc_ref), torch.from_numpy(desc_query), ratio), ratio)
 
 
 class RatioTestMatching:

@@ -1,7 +1,10 @@
 """The contract between the evaluation harness and a pose-estimation method.
 
-A method is a registered name (``pnp``, ``nerfels``, ``colour``, ``planar``,
-``inerf``) whose factory builds an object with one entry point,
+A method is a registered name (``nerfels.methods.available_methods()``: ``pnp``; the
+photometric refinements ``colour``, ``planar``, ``simulated``, ``nerfels``,
+``nerfels-known``, one template with a patch source each, ``nerfels.methods.refine``;
+``inerf``, ``dense``, ``direct``; and any registered by other code) whose factory
+builds an object with one entry point,
 
     estimate(ref: Frame, query: Frame, observers=()) -> PoseResult
 

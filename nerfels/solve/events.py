@@ -1,8 +1,11 @@
 """Observer events: the only channel through which a solver's progress leaves the solver.
 
-Every iterative stage (the joint PnP + photometric refinement here, the Nerfel
-inversion later) takes a sequence of observers and calls ``observer.on_event(event)``
-with three kinds of typed, frozen, CPU-side (numpy, detached from autograd) events:
+Every iterative stage (the joint PnP + photometric refinement ``refine`` of
+``nerfels.solve.joint``, Adam or Levenberg-Marquardt; the Nerfel inversion ``inversion``,
+one stage per Nerfel; the ``inerf``, ``dense`` and ``direct`` methods' own loops; a patch
+source's own per-pair fitting) takes a sequence of observers and calls
+``observer.on_event(event)`` with three kinds of typed, frozen, CPU-side (numpy,
+detached from autograd) events:
 
 ``StageStart`` -- once, before the first step:
     ``stage`` (str, e.g. ``"refine"``), ``nerfel`` (int or None: which Nerfel a
