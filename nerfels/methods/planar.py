@@ -1,9 +1,11 @@
-"""The ``planar`` method: PnP refined with fronto-parallel planar patches (paper ablation).
+"""The ``planar`` method: PnP refined with planar patches (paper ablation).
 
 Each selected keypoint carries a ``patch_size x patch_size`` reference patch (default
-32) on the plane through its 3D point orthogonal to the reference camera, warped into
-the query by the plane-induced homography at the current pose
+32) on a plane through its 3D point, warped into the query at the current pose
 (``nerfels.solve.patches.PlanarPatches``); the rest is ``nerfels.methods.refine``.
+``plane``: ``fronto`` (default, the paper's: orthogonal to the reference camera, the
+plane-induced homography), ``fit`` (the normal fitted to the reference depth in the
+patch) or ``depth`` (each patch pixel at the reference depth map's own value).
 """
 
 from __future__ import annotations
@@ -13,12 +15,13 @@ from nerfels.methods.refine import PatchSource, register_patch_method
 
 @register_patch_method("planar")
 class PlanarSource(PatchSource):
-    """``PlanarPatches``: each selected keypoint's fronto-parallel reference patch."""
+    """``PlanarPatches``: each selected keypoint's planar reference patch."""
 
-    defaults = {"patch_size": 32}
+    defaults = {"patch_size": 32, "plane": "fronto"}
 
     def build(self, ref, query, chosen, stage=None):
         from nerfels.solve.patches import PlanarPatches, image_tensor
 
         return PlanarPatches(image_tensor(ref.rgb), chosen.xy_ref, chosen.depth_ref, chosen.camera_ref,
-                             chosen.camera_query, size=self.options["patch_size"])
+                             chosen.camera_query, size=self.options["patch_size"], plane=str(self.options["plane"]),
+                             ref_depth=ref.depth)

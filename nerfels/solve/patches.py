@@ -206,6 +206,23 @@ class ColourPatches:
         return {"model": self.name, "footprint_radius": self.radius}
 
 
+PLANES = ("fronto", "depth")  # PlanarPatches' geometry
+
+
+def _nearest_depth(depth: np.ndarray,  # [H, W] metres (0 / non-finite: none)
+                   uv: Tensor,  # [..., 2]
+                   ) -> tuple[Tensor, Tensor]:
+    """The depth map's value at the pixel nearest each ``uv`` and whether it is valid (``[...]``)."""
+    d = torch.from_numpy(np.asarray(depth, dtype=np.float64))
+    H, W = d.shape
+    u = torch.round(uv[..., 0]).long()
+    v = torch.round(uv[..., 1]).long()
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    z = d[v.clamp(0, H - 1), u.clamp(0, W - 1)]
+    ok = inside & torch.isfinite(z) & (z > 0)
+    return torch.where(ok, z, torch.ones_like(z)), ok
+
+
 class PlanarPatches:
     """Fronto-parallel planar patches around the reference keypoints (module docstring).
 
@@ -221,19 +238,29 @@ class PlanarPatches:
     name = "planar"
 
     def __init__(self, ref_image: Tensor, xy_ref: np.ndarray, depth_ref: np.ndarray,
-                 camera_ref: PinholeCamera, camera_query: PinholeCamera, size: int = 32):
+                 camera_ref: PinholeCamera, camera_query: PinholeCamera, size: int = 32,
+                 plane: str = "fronto", ref_depth: np.ndarray | None = None):
         if not (isinstance(size, (int, np.integer)) and 1 <= size <= 256):
             raise ConfigError(f"planar patches: size must be an integer in [1, 256], got {size!r}")
+        if plane not in PLANES:
+            raise ConfigError(f"planar patches: plane must be one of {', '.join(PLANES)}, got {plane!r}")
+        if plane != "fronto" and ref_depth is None:
+            raise ConfigError(f"planar patches: plane={plane} needs the reference frame's depth map")
         xy, z = _check_keypoints(xy_ref, 0, "depth_ref", depth_ref)
         if not (z > 0).all():
             raise ValueError(f"depth_ref must be > 0, got {z}")
         self.size = int(size)
+        self.plane = plane
         self.patch_shape = (self.size, self.size)
         self.n_patches = len(xy)
         self.camera = camera_query
         self.ref_uv = torch.from_numpy(xy)[:, None, :] + _offsets(self.size, centred_half=True)  # [P, S, 2]
         self.ref_colour, self.ref_inside = sample_bilinear(ref_image.to(torch.float64), self.ref_uv)
         zz = torch.from_numpy(z)[:, None].expand(-1, self.ref_uv.shape[1])  # [P, S]
+        if plane == "depth":
+            zz, ok = _nearest_depth(ref_depth, self.ref_uv)
+            self.ref_inside = self.ref_inside & ok
+            zz = torch.where(ok, zz, torch.from_numpy(z)[:, None].expand_as(zz))
         self.points_ref = camera_ref.unproject(self.ref_uv, zz)  # [P, S, 3] on the fronto-parallel planes
 
     def predict(self, T_query_ref: Tensor) -> PatchPrediction:
@@ -246,7 +273,7 @@ class PlanarPatches:
         return None
 
     def config(self) -> dict:
-        return {"model": self.name, "size": self.size}
+        return {"model": self.name, "size": self.size, "plane": self.plane}
 
 
 __all__ = [

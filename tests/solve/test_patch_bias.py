@@ -1,0 +1,80 @@
+"""The patch models' own bias at the exact truth (issue 20 item 5).
+
+On exact synthetic data -- an analytic textured plane *slanted* against the reference
+camera, both images rendered in closed form, the exact reference depth -- the
+photometric term started at the true pose must not want to move: its Gauss-Newton shift
+``-H^+ g`` at the truth (``nerfels.solve.information``) must be far below what the
+keypoints know.  A fronto-parallel planar patch (the paper's planar ablation) mis-models
+a slanted surface and shifts by an order of magnitude more; that is the bias these tests
+would have caught (docs/results.md §3.16)."""
+
+from __future__ import annotations
+
+import numpy as np
+import torch
+
+from nerfels.geometry.camera import PinholeCamera
+from nerfels.geometry.se3 import se3_exp
+from nerfels.solve.information import pose_information
+from nerfels.solve.joint import JointConfig, JointOptimizer
+from nerfels.solve.patches import PlanarPatches
+
+W, H = 160, 120
+CAM = PinholeCamera(fx=150.0, fy=140.0, cx=79.5, cy=60.5, width=W, height=H)
+# The plane n . X = D in the reference camera: tilted about 35 deg from fronto-parallel.
+N = np.array([0.45, -0.30, 1.0]) / np.linalg.norm([0.45, -0.30, 1.0])
+D = 2.0
+
+
+def _T_true() -> torch.Tensor:
+    return se3_exp(torch.tensor([0.03, -0.05, 0.02, 0.08, -0.03, 0.05], dtype=torch.float64))
+
+
+def _texture(P: np.ndarray) -> np.ndarray:  # [..., 3] -> [..., 3] smooth colours in [0, 1]
+    X, Y, Z = P[..., 0], P[..., 1], P[..., 2]
+    return np.stack([0.5 + 0.3 * np.sin(5.1 * X + 2.3 * Y - 1.1 * Z), 0.5 + 0.3 * np.cos(4.3 * Y - 2.7 * X + Z),
+                     0.5 + 0.2 * np.sin(3.0 * X + Z) * np.cos(3.9 * Y)], -1)
+
+
+def _ray_plane(o: np.ndarray, d: np.ndarray) -> np.ndarray:
+    lam = (D - o @ N) / (d @ N)
+    return o + lam[..., None] * d
+
+
+def _scene() -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
+    """Reference image, query image at the truth (``[3, H, W]``) and the reference depth ``[H, W]``."""
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - CAM.cx) / CAM.fx, (v - CAM.cy) / CAM.fy, np.ones_like(u)], -1)
+    p_ref = _ray_plane(np.zeros(3), rays)
+    T = _T_true().numpy()
+    R, t = T[:3, :3], T[:3, 3]
+    p_q = _ray_plane(-(R.T @ t), rays @ R)  # query rays expressed in the reference frame
+    to = lambda a: torch.from_numpy(np.ascontiguousarray(a.transpose(2, 0, 1)))  # noqa: E731
+    return to(_texture(p_ref)), to(_texture(p_q)), p_ref[..., 2]
+
+
+def _shift(plane: str) -> tuple[float, float]:
+    ref, query, depth = _scene()
+    xy = np.array([[40, 30], [80, 30], [120, 30], [40, 90], [80, 90], [120, 90]], np.float64)
+    z = depth[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+    patches = PlanarPatches(ref, xy, z, CAM, CAM, size=15, plane=plane, ref_depth=depth)
+    cfg = JointConfig.preset("noise", reprojection=False)
+    X = CAM.unproject(torch.from_numpy(xy), torch.from_numpy(z)).numpy()
+    T = _T_true()
+    xy_q = CAM.project(torch.from_numpy(X @ T.numpy()[:3, :3].T + T.numpy()[:3, 3]))[0].numpy()
+    problem = JointOptimizer(T, X, xy_q, CAM, query, patches, cfg, sigma_px=0.5)
+    pho = pose_information(problem, T, patches=False).terms["photometric"]
+    return pho.shift_r_deg, pho.shift_t_m
+
+
+def test_depth_patches_do_not_move_from_the_truth_of_a_slanted_plane():
+    r_deg, t_m = _shift("depth")
+    assert r_deg < 0.02 and t_m < 1e-3, (r_deg, t_m)
+
+
+def test_fronto_parallel_patches_are_biased_on_a_slanted_plane():
+    # the bias the depth geometry removes: 7x the depth patches' shift (0.085 deg / 3.5 mm
+    # against 0.011 deg / 0.48 mm when written)
+    r_deg, t_m = _shift("fronto")
+    r_depth, t_depth = _shift("depth")
+    assert r_deg > 0.05 and t_m > 2.5e-3 and r_deg > 4 * r_depth and t_m > 4 * t_depth, (r_deg, t_m)
