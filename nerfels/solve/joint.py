@@ -165,6 +165,10 @@ class JointConfig(Config):
             Gaussian blurs in pixels applied to the query image and to the images the
             patch model predicts from, one level each, in this order (e.g. ``(4.0,
             2.0, 1.0, 0.0)``); ``()`` (default): one level on the images as given.
+        query_blur_px: a Gaussian blur (pixels) of the query image alone, on every
+            level, so that a patch model whose predictions are smoother than a pixel
+            (a splat's footprints, a Nerfel's crop resolution) is compared with an
+            image of the same sharpness (issue 20 item 5; 0, the default: as given).
     """
 
     iters: int = 200
@@ -188,6 +192,7 @@ class JointConfig(Config):
     lm_step_tol: float = 1e-10
     lm_cost_tol: float = 1e-10
     blur_sigmas: tuple[float, ...] = ()
+    query_blur_px: float = 0.0
 
     def __post_init__(self) -> None:
         checks = [
@@ -217,6 +222,8 @@ class JointConfig(Config):
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.blur_sigmas),
              "a tuple of finite numbers >= 0 (Gaussian sigmas in pixels, coarse to fine)"),
+            ("query_blur_px", math.isfinite(self.query_blur_px) and self.query_blur_px >= 0,
+             "a finite number >= 0 (pixels)"),
         ]
         check_fields(self, checks)
         if not self.reprojection and self.lambda_photo == 0:
@@ -230,6 +237,17 @@ class JointConfig(Config):
     def lr_at(self, k: int) -> float:
         """Learning rate of update ``k`` (0-based)."""
         return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
+
+
+def _blur_query(image: Tensor,  # [3, H, W] float64
+                sigma: float) -> Tensor:
+    """``image`` blurred by a Gaussian of ``sigma`` px (``JointConfig.query_blur_px``; 0: as given)."""
+    if sigma <= 0:
+        return image
+    from nerfels.solve.blur import blur_rgb
+
+    out = blur_rgb(image.permute(1, 2, 0).numpy(), sigma)
+    return torch.from_numpy(np.ascontiguousarray(out.transpose(2, 0, 1)))
 
 
 @dataclass(frozen=True, eq=False)
@@ -370,7 +388,8 @@ class JointOptimizer:
         self.config = config
         self.camera = camera
         self.patch_model = patch_model
-        self.query_image = None if query_image is None else query_image.to(torch.float64)
+        self.query_image = None if query_image is None else _blur_query(query_image.to(torch.float64),
+                                                                          config.query_blur_px)
         self.stage = stage
         self.T_init = torch.from_numpy(T0)
         self.points = torch.from_numpy(X)
@@ -440,7 +459,7 @@ class JointOptimizer:
             if tuple(image.shape) != tuple(self._given[0].shape):
                 raise ValueError(f"refine_pose: level_inputs({sigma}) gave a query image of shape "
                                  f"{tuple(image.shape)}, expected {tuple(self._given[0].shape)}")
-            self.query_image, self.patch_model = image, model
+            self.query_image, self.patch_model = _blur_query(image, self.config.query_blur_px), model
 
     def _log_level(self, level: int) -> None:
         entry = {"sigma": self._levels[level], "start_step": self._level_start}

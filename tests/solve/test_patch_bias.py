@@ -78,3 +78,30 @@ def test_fronto_parallel_patches_are_biased_on_a_slanted_plane():
     r_deg, t_m = _shift("fronto")
     r_depth, t_depth = _shift("depth")
     assert r_deg > 0.05 and t_m > 2.5e-3 and r_deg > 4 * r_depth and t_m > 4 * t_depth, (r_deg, t_m)
+
+
+def _blurred_shift(query_blur_px: float, sigma: float = 1.5) -> tuple[float, float]:
+    """The shift at the truth of depth patches cut from a reference image blurred by
+    ``sigma`` px (a prediction smoother than the query, as a splat or a Nerfel renders),
+    against the sharp query blurred by ``query_blur_px``."""
+    from nerfels.solve.blur import blur_rgb
+
+    ref, query, depth = _scene()
+    ref = torch.from_numpy(blur_rgb(ref.permute(1, 2, 0).numpy(), sigma).transpose(2, 0, 1).copy())
+    xy = np.array([[40, 30], [80, 30], [120, 30], [40, 90], [80, 90], [120, 90]], np.float64)
+    z = depth[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+    patches = PlanarPatches(ref, xy, z, CAM, CAM, size=15, plane="depth", ref_depth=depth)
+    cfg = JointConfig.preset("noise", reprojection=False, query_blur_px=query_blur_px)
+    X = CAM.unproject(torch.from_numpy(xy), torch.from_numpy(z)).numpy()
+    T = _T_true()
+    xy_q = CAM.project(torch.from_numpy(X @ T.numpy()[:3, :3].T + T.numpy()[:3, 3]))[0].numpy()
+    problem = JointOptimizer(T, X, xy_q, CAM, query, patches, cfg, sigma_px=0.5)
+    pho = pose_information(problem, T, patches=False).terms["photometric"]
+    return pho.shift_r_deg, pho.shift_t_m
+
+
+def test_query_blur_matches_a_smooth_prediction():
+    r0, t0 = _blurred_shift(0.0)
+    r1, t1 = _blurred_shift(1.5)
+    print(r0, t0, r1, t1)
+    assert r1 < 0.5 * r0 and t1 < 0.5 * t0, (r0, t0, r1, t1)
