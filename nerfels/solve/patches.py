@@ -206,7 +206,48 @@ class ColourPatches:
         return {"model": self.name, "footprint_radius": self.radius}
 
 
-PLANES = ("fronto", "depth")  # PlanarPatches' geometry
+PLANES = ("fronto", "depth", "fit")  # PlanarPatches' geometry
+# plane="fit": depth samples farther than this fraction of the keypoint's depth from it do
+# not inform the normal (another surface behind or in front), and a normal needs this many.
+_FIT_REL_DEPTH = 0.1
+_FIT_MIN_POINTS = 12
+
+
+def _fitted_depths(depth: np.ndarray,  # [H, W]
+                   ref_uv: Tensor,  # [P, S, 2] the patch pixels
+                   centres: Tensor,  # [P, 3] the keypoints' 3D points
+                   camera: PinholeCamera) -> Tensor:
+    """``[P, S]`` z-depths of the patch pixels on the plane through each keypoint's 3D
+    point whose normal fits the reference depth in the patch (``plane="fit"``): the
+    smallest principal axis of the back-projected depth samples within
+    ``_FIT_REL_DEPTH`` of the keypoint's depth, iterated once without the samples more
+    than 3 robust sigmas off the plane.  Where too few samples are valid or the plane
+    is seen edge-on, the fronto-parallel plane (the keypoint's depth)."""
+    z_pix, ok = _nearest_depth(depth, ref_uv)  # [P, S]
+    X = camera.unproject(ref_uv, z_pix)  # [P, S, 3]
+    rays = camera.unproject(ref_uv, torch.ones_like(z_pix))  # [P, S, 3], z = 1
+    out = centres[:, 2:3].expand(-1, ref_uv.shape[1]).clone()
+    for p in range(len(centres)):
+        c = centres[p]
+        keep = ok[p] & ((z_pix[p] - c[2]).abs() <= _FIT_REL_DEPTH * c[2])
+        n = None
+        for _ in range(2):
+            if int(keep.sum()) < _FIT_MIN_POINTS:
+                n = None
+                break
+            Q = X[p][keep] - c
+            n = torch.linalg.svd(Q - Q.mean(0), full_matrices=False).Vh[-1]
+            dist = (X[p] - c) @ n  # [S] distance of every sample from the plane through c
+            mad = dist[keep].abs().median()
+            keep = keep & (dist.abs() <= max(3 * 1.4826 * float(mad), 1e-4 * float(c[2])))
+        if n is None:
+            continue
+        denom = rays[p] @ n  # [S]
+        z = (c @ n) / denom
+        # edge-on or behind the camera, or far off the keypoint's depth: keep the fronto plane
+        if bool((denom.abs() > 1e-3).all() & (z > 0.5 * c[2]).all() & (z < 2.0 * c[2]).all()):
+            out[p] = z
+    return out
 
 
 def _nearest_depth(depth: np.ndarray,  # [H, W] metres (0 / non-finite: none)
@@ -261,6 +302,9 @@ class PlanarPatches:
             zz, ok = _nearest_depth(ref_depth, self.ref_uv)
             self.ref_inside = self.ref_inside & ok
             zz = torch.where(ok, zz, torch.from_numpy(z)[:, None].expand_as(zz))
+        elif plane == "fit":
+            centres = camera_ref.unproject(torch.from_numpy(xy), torch.from_numpy(z))  # [P, 3]
+            zz = _fitted_depths(ref_depth, self.ref_uv, centres, camera_ref)
         self.points_ref = camera_ref.unproject(self.ref_uv, zz)  # [P, S, 3] on the fronto-parallel planes
 
     def predict(self, T_query_ref: Tensor) -> PatchPrediction:

@@ -103,5 +103,10 @@ def _blurred_shift(query_blur_px: float, sigma: float = 1.5) -> tuple[float, flo
 def test_query_blur_matches_a_smooth_prediction():
     r0, t0 = _blurred_shift(0.0)
     r1, t1 = _blurred_shift(1.5)
-    print(r0, t0, r1, t1)
     assert r1 < 0.5 * r0 and t1 < 0.5 * t0, (r0, t0, r1, t1)
+
+
+def test_fitted_plane_patches_do_not_move_from_the_truth_of_a_slanted_plane():
+    r_deg, t_m = _shift("fit")
+    r_fronto, t_fronto = _shift("fronto")
+    assert r_deg < 0.02 and t_m < 1e-3 and r_deg < 0.25 * r_fronto, (r_deg, t_m)
