@@ -37,7 +37,13 @@ Two models need no trained network:
     applied to the patch grid (tested against ``cv2.warpPerspective``), written point
     by point so that it stays differentiable and needs no matrix inverse.  Mask: the
     reference pixel lies in the reference image, the plane point lies in front of the
-    query camera, and ``uv`` lies inside the query image.
+    query camera, and ``uv`` lies inside the query image.  That is ``plane="fronto"``
+    (the default, the paper's); ``plane="fit"`` puts the patch on the plane through the
+    keypoint's 3D point whose normal fits the reference depth inside the patch (robust
+    principal axis; fronto-parallel where the depth cannot say), and ``plane="depth"``
+    puts every patch pixel at the reference depth map's own value (pixels without depth
+    at the keypoint's).  On a slanted surface the fronto-parallel patch mis-models the
+    warp and biases the pose even at the exact truth (docs/results.md §3.16).
 
 Bilinear sampling (``sample_bilinear``) uses ``grid_sample(align_corners=True)`` with
 ``x = 2 u / (W - 1) - 1``, which puts pixel centres at integers as
