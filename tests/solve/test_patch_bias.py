@@ -110,3 +110,31 @@ def test_fitted_plane_patches_do_not_move_from_the_truth_of_a_slanted_plane():
     r_deg, t_m = _shift("fit")
     r_fronto, t_fronto = _shift("fronto")
     assert r_deg < 0.02 and t_m < 1e-3 and r_deg < 0.25 * r_fronto, (r_deg, t_m)
+
+
+def _splat_shift(tau: float) -> tuple[float, float]:
+    """The simulated Nerfels' (``SplatPatches``, exact depth) shift at the truth of the slanted plane."""
+    from nerfels.solve.splat import SplatConfig, SplatPatches
+
+    ref, query, depth = _scene()
+    xy = np.array([[40, 30], [80, 30], [120, 30], [40, 90], [80, 90], [120, 90]], np.float64)
+    z = depth[xy[:, 1].astype(int), xy[:, 0].astype(int)]
+    X = CAM.unproject(torch.from_numpy(xy), torch.from_numpy(z)).numpy()
+    T = _T_true()
+    xy_q = CAM.project(torch.from_numpy(X @ T.numpy()[:3, :3].T + T.numpy()[:3, 3]))[0].numpy()
+    patches = SplatPatches(ref, depth, X, CAM, CAM, SplatConfig(radius=0.15, tau=tau), T_query_ref_init=T)
+    problem = JointOptimizer(T, X, xy_q, CAM, query, patches, JointConfig.preset("noise", reprojection=False),
+                             sigma_px=0.5)
+    pho = pose_information(problem, T, patches=False).terms["photometric"]
+    return pho.shift_r_deg, pho.shift_t_m
+
+
+def test_splat_soft_z_test_biases_a_slanted_surface():
+    # the soft z-test (weights exp(-z / tau)) favours the nearer points of one slanted
+    # surface within a pixel's footprint: with the default tau = 0.02 m the splat shifts
+    # 0.18 deg / 4.4 mm from the truth, with tau = 1 m (no z-test inside a 0.3 m sphere)
+    # 0.013 deg / 0.49 mm, as the depth patches (when written)
+    r_sharp, t_sharp = _splat_shift(0.02)
+    r_flat, t_flat = _splat_shift(1.0)
+    assert r_flat < 0.03 and t_flat < 1e-3, (r_flat, t_flat)
+    assert r_sharp > 4 * r_flat and t_sharp > 4 * t_flat, (r_sharp, t_sharp, r_flat, t_flat)
