@@ -37,7 +37,13 @@ Two models need no trained network:
     applied to the patch grid (tested against ``cv2.warpPerspective``), written point
     by point so that it stays differentiable and needs no matrix inverse.  Mask: the
     reference pixel lies in the reference image, the plane point lies in front of the
-    query camera, and ``uv`` lies inside the query image.
+    query camera, and ``uv`` lies inside the query image.  That is ``plane="fronto"``
+    (the default, the paper's); ``plane="fit"`` puts the patch on the plane through the
+    keypoint's 3D point whose normal fits the reference depth inside the patch (robust
+    principal axis; fronto-parallel where the depth cannot say), and ``plane="depth"``
+    puts every patch pixel at the reference depth map's own value (pixels without depth
+    at the keypoint's).  On a slanted surface the fronto-parallel patch mis-models the
+    warp and biases the pose even at the exact truth (docs/results.md §3.16).
 
 Bilinear sampling (``sample_bilinear``) uses ``grid_sample(align_corners=True)`` with
 ``x = 2 u / (W - 1) - 1``, which puts pixel centres at integers as
@@ -206,6 +212,64 @@ class ColourPatches:
         return {"model": self.name, "footprint_radius": self.radius}
 
 
+PLANES = ("fronto", "depth", "fit")  # PlanarPatches' geometry
+# plane="fit": depth samples farther than this fraction of the keypoint's depth from it do
+# not inform the normal (another surface behind or in front), and a normal needs this many.
+_FIT_REL_DEPTH = 0.1
+_FIT_MIN_POINTS = 12
+
+
+def _fitted_depths(depth: np.ndarray,  # [H, W]
+                   ref_uv: Tensor,  # [P, S, 2] the patch pixels
+                   centres: Tensor,  # [P, 3] the keypoints' 3D points
+                   camera: PinholeCamera) -> Tensor:
+    """``[P, S]`` z-depths of the patch pixels on the plane through each keypoint's 3D
+    point whose normal fits the reference depth in the patch (``plane="fit"``): the
+    smallest principal axis of the back-projected depth samples within
+    ``_FIT_REL_DEPTH`` of the keypoint's depth, iterated once without the samples more
+    than 3 robust sigmas off the plane.  Where too few samples are valid or the plane
+    is seen edge-on, the fronto-parallel plane (the keypoint's depth)."""
+    z_pix, ok = _nearest_depth(depth, ref_uv)  # [P, S]
+    X = camera.unproject(ref_uv, z_pix)  # [P, S, 3]
+    rays = camera.unproject(ref_uv, torch.ones_like(z_pix))  # [P, S, 3], z = 1
+    out = centres[:, 2:3].expand(-1, ref_uv.shape[1]).clone()
+    for p in range(len(centres)):
+        c = centres[p]
+        keep = ok[p] & ((z_pix[p] - c[2]).abs() <= _FIT_REL_DEPTH * c[2])
+        n = None
+        for _ in range(2):
+            if int(keep.sum()) < _FIT_MIN_POINTS:
+                n = None
+                break
+            Q = X[p][keep] - c
+            n = torch.linalg.svd(Q - Q.mean(0), full_matrices=False).Vh[-1]
+            dist = (X[p] - c) @ n  # [S] distance of every sample from the plane through c
+            mad = dist[keep].abs().median()
+            keep = keep & (dist.abs() <= max(3 * 1.4826 * float(mad), 1e-4 * float(c[2])))
+        if n is None:
+            continue
+        denom = rays[p] @ n  # [S]
+        z = (c @ n) / denom
+        # edge-on or behind the camera, or far off the keypoint's depth: keep the fronto plane
+        if bool((denom.abs() > 1e-3).all() & (z > 0.5 * c[2]).all() & (z < 2.0 * c[2]).all()):
+            out[p] = z
+    return out
+
+
+def _nearest_depth(depth: np.ndarray,  # [H, W] metres (0 / non-finite: none)
+                   uv: Tensor,  # [..., 2]
+                   ) -> tuple[Tensor, Tensor]:
+    """The depth map's value at the pixel nearest each ``uv`` and whether it is valid (``[...]``)."""
+    d = torch.from_numpy(np.asarray(depth, dtype=np.float64))
+    H, W = d.shape
+    u = torch.round(uv[..., 0]).long()
+    v = torch.round(uv[..., 1]).long()
+    inside = (u >= 0) & (u < W) & (v >= 0) & (v < H)
+    z = d[v.clamp(0, H - 1), u.clamp(0, W - 1)]
+    ok = inside & torch.isfinite(z) & (z > 0)
+    return torch.where(ok, z, torch.ones_like(z)), ok
+
+
 class PlanarPatches:
     """Fronto-parallel planar patches around the reference keypoints (module docstring).
 
@@ -221,19 +285,32 @@ class PlanarPatches:
     name = "planar"
 
     def __init__(self, ref_image: Tensor, xy_ref: np.ndarray, depth_ref: np.ndarray,
-                 camera_ref: PinholeCamera, camera_query: PinholeCamera, size: int = 32):
+                 camera_ref: PinholeCamera, camera_query: PinholeCamera, size: int = 32,
+                 plane: str = "fronto", ref_depth: np.ndarray | None = None):
         if not (isinstance(size, (int, np.integer)) and 1 <= size <= 256):
             raise ConfigError(f"planar patches: size must be an integer in [1, 256], got {size!r}")
+        if plane not in PLANES:
+            raise ConfigError(f"planar patches: plane must be one of {', '.join(PLANES)}, got {plane!r}")
+        if plane != "fronto" and ref_depth is None:
+            raise ConfigError(f"planar patches: plane={plane} needs the reference frame's depth map")
         xy, z = _check_keypoints(xy_ref, 0, "depth_ref", depth_ref)
         if not (z > 0).all():
             raise ValueError(f"depth_ref must be > 0, got {z}")
         self.size = int(size)
+        self.plane = plane
         self.patch_shape = (self.size, self.size)
         self.n_patches = len(xy)
         self.camera = camera_query
         self.ref_uv = torch.from_numpy(xy)[:, None, :] + _offsets(self.size, centred_half=True)  # [P, S, 2]
         self.ref_colour, self.ref_inside = sample_bilinear(ref_image.to(torch.float64), self.ref_uv)
         zz = torch.from_numpy(z)[:, None].expand(-1, self.ref_uv.shape[1])  # [P, S]
+        if plane == "depth":
+            zz, ok = _nearest_depth(ref_depth, self.ref_uv)
+            self.ref_inside = self.ref_inside & ok
+            zz = torch.where(ok, zz, torch.from_numpy(z)[:, None].expand_as(zz))
+        elif plane == "fit":
+            centres = camera_ref.unproject(torch.from_numpy(xy), torch.from_numpy(z))  # [P, 3]
+            zz = _fitted_depths(ref_depth, self.ref_uv, centres, camera_ref)
         self.points_ref = camera_ref.unproject(self.ref_uv, zz)  # [P, S, 3] on the fronto-parallel planes
 
     def predict(self, T_query_ref: Tensor) -> PatchPrediction:
@@ -246,7 +323,7 @@ class PlanarPatches:
         return None
 
     def config(self) -> dict:
-        return {"model": self.name, "size": self.size}
+        return {"model": self.name, "size": self.size, "plane": self.plane}
 
 
 __all__ = [
