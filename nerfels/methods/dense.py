@@ -73,6 +73,7 @@ from nerfels.methods.stages import PairFailed, PnPBasedMethod
 STAGE = "dense"
 # Open3D's weight of the depth term in the hybrid energy (RGBDOdometryJacobian.cpp).
 LAMBDA_HYBRID_DEPTH = 0.968
+TERMS = ("hybrid", "colour")  # DenseConfig.term
 
 
 @dataclass(frozen=True)
@@ -87,12 +88,17 @@ class DenseConfig(Config):
         iterations: Gauss-Newton iterations per pyramid level, coarsest level first
             (``len(iterations)`` levels, each half the previous resolution; Open3D:
             ``(20, 10, 5)``).
+        term: ``"hybrid"`` (Open3D's photometric + depth energy,
+            ``RGBDOdometryJacobianFromHybridTerm``) or ``"colour"`` (its photometric term
+            alone, ``RGBDOdometryJacobianFromColorTerm``: the query's depth then only decides
+            which pixels correspond, within ``depth_diff_max``).
     """
 
     depth_max: float = 4.0
     depth_min: float = 0.0
     depth_diff_max: float = 0.03
     iterations: tuple[int, ...] = (20, 10, 5)
+    term: str = "hybrid"
 
     def __post_init__(self) -> None:
         its = self.iterations
@@ -103,7 +109,11 @@ class DenseConfig(Config):
             ("iterations", isinstance(its, tuple) and len(its) >= 1
              and all(isinstance(k, (int, np.integer)) and k >= 0 for k in its) and sum(its) >= 1,
              "one or more integers >= 0 (per pyramid level, coarsest first) with a positive sum"),
+            ("term", self.term in TERMS, f"one of {', '.join(TERMS)}"),
         ])
+
+
+_JACOBIANS = {"hybrid": "RGBDOdometryJacobianFromHybridTerm", "colour": "RGBDOdometryJacobianFromColorTerm"}
 
 
 def parse_iterations(value: Any) -> tuple[int, ...]:
@@ -209,11 +219,11 @@ def refine_dense(ref: Frame, query: Frame,
             emitter.emit(StageStart(stage=STAGE, config=config.to_dict(), T_query_ref=T0.copy(), info={
                 "image_size": [ref.width, ref.height], "n_levels": len(config.iterations),
                 "n_valid_depth_ref": int(np.count_nonzero(np.asarray(src.depth) > 0)),
-                "jacobian": "RGBDOdometryJacobianFromHybridTerm"}))
+                "jacobian": _JACOBIANS[config.term]}))
             emitter.emit(StepState(stage=STAGE, step=0, T_query_ref=T0.copy(), losses=loss0, lr=float("nan")))
         t0 = time.perf_counter()
         success, T, info = o3d.pipelines.odometry.compute_rgbd_odometry(
-            src, tgt, intrinsic, T0, o3d.pipelines.odometry.RGBDOdometryJacobianFromHybridTerm(), option)
+            src, tgt, intrinsic, T0, getattr(o3d.pipelines.odometry, _JACOBIANS[config.term])(), option)
         seconds = time.perf_counter() - t0
         T, info = np.array(T, np.float64), np.array(info, np.float64)
         rigid, why = is_rigid(T, tol=1e-6)

@@ -121,6 +121,19 @@ def test_failures_are_failed_pairs(room_pair):
     assert res.status == "failed" and "different image sizes or intrinsics" in res.reason
 
 
+def test_colour_term_alone_recovers_the_pose_and_differs_from_the_hybrid(room_pair):
+    """``term=colour`` runs Open3D's photometric Jacobian alone: on exact data it still finds
+    the true pose from 2 cm / 1 degree off, by a different path than the hybrid term."""
+    ref, query, T_gt = room_pair
+    T0 = perturb_pose(T_gt, 0.02, 1.0, 0)
+    colour = refine_dense(ref, query, T0, dataclasses.replace(ROOM, term="colour"))
+    hybrid = refine_dense(ref, query, T0, ROOM)
+    assert colour.status == "ok", colour.message
+    t_err, r_err = pose_errors_np(colour.T_query_ref, T_gt)
+    assert t_err < 5e-3 and r_err < 0.1, (t_err, r_err)
+    assert not np.allclose(colour.T_query_ref, hybrid.T_query_ref, atol=1e-9)
+
+
 def test_options_are_parsed_and_checked():
     m = get_method("dense", MethodContext(features="gt", options={
         "depth_max": "3.5", "depth_diff_max": "0.05", "iterations": "10x5", "ransac_px": "6"}))
@@ -132,6 +145,9 @@ def test_options_are_parsed_and_checked():
         get_method("dense", MethodContext(features="gt", options={"depth_max": "0"}))
     with pytest.raises(ConfigError, match="DenseConfig.iterations"):
         DenseConfig(iterations=(0, 0))
+    assert get_method("dense", MethodContext(features="gt", options={"term": "colour"})).config.term == "colour"
+    with pytest.raises(ConfigError, match="DenseConfig.term must be one of hybrid, colour"):
+        get_method("dense", MethodContext(features="gt", options={"term": "depth"}))
     with pytest.raises(ConfigError, match="or one of the dense method's own options: depth_max"):
         get_method("dense", MethodContext(features="gt", options={"lambda_photo": 1}))
 
