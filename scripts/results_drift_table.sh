@@ -24,7 +24,9 @@
 #   photometric + depth term: neither has a keypoint term).
 # Every eval resumes (an interrupted run continues where it stopped; a complete one is skipped), so
 # after a fix elsewhere rerun with FORCE=1 (every eval again, with --overwrite) or delete the run
-# folders that should be redone.  Nerfels runs keep their inverted Nerfels in
+# folders that should be redone.  Copies of this script may run side by side (e.g. one per
+# sequence): each eval takes a lock folder <run>.lock while it runs (a stale one, left by a killed
+# run, must be removed by hand).  Nerfels runs keep their inverted Nerfels in
 # /work/cache/inv-<seq> ($INV_CACHE) so reruns with other refinement options skip inversion.
 set -euo pipefail
 DATA=${DATA:-../shared/data}
@@ -82,9 +84,15 @@ ev() {  # ev DATASET PAIRS OUTDIR ARGS...: one resumable nerfels eval
   if [ -f "$out/results.json" ] && grep -q '"complete": true' "$out/results.json" && [ -z "$FORCE" ]; then
     return 0
   fi
+  mkdir -p "$(dirname "$out")"
+  if ! mkdir "$out.lock" 2> /dev/null; then  # another copy of this script runs that eval now
+    echo "-- $out is locked ($out.lock): skipped" >&2
+    return 0
+  fi
   echo "== $(date +%T) $out" >&2
   $NICE $N eval "$ds" --pairs "$pairs" --out "$out" --workers "$WORKERS" --threads 1 --no-progress \
     ${FORCE:+--overwrite} "$@" > /dev/null || echo "!! $out failed (rc $?)" >&2
+  rmdir "$out.lock"
 }
 
 table_runs() {  # table_runs SEQ DATASET PAIRS FEATURE-ARGS...

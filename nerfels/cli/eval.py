@@ -56,6 +56,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed; each pair derives its own (default 0)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
+    parser.add_argument("--intrinsics", default=None, metavar="FILE",
+                        help="3x3 colour intrinsics (text) replacing the dataset's own")
+    parser.add_argument("--depth-intrinsics", default=None, metavar="FILE",
+                        help="3x3 depth-camera intrinsics (text): depth is resampled into the colour camera with "
+                             "them (a depth-to-colour registration, e.g. scripts/depth_registration.py's K_depth)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="method option (repeatable), e.g. --option ransac_px=8")
     add_no_reprojection(parser)
@@ -98,6 +103,13 @@ def run(args: argparse.Namespace) -> int:
         device=args.device,
         start=args.start,
     )
+    open_kwargs = {}
+    if args.intrinsics or args.depth_intrinsics:
+        from nerfels.data.io import read_intrinsics
+
+        for key, path in (("K", args.intrinsics), ("K_depth", args.depth_intrinsics)):
+            if path:
+                open_kwargs[key] = read_intrinsics(Path(path))
     results = run_evaluation(
         args.dataset,
         args.pairs,
@@ -113,6 +125,7 @@ def run(args: argparse.Namespace) -> int:
         match_cache=args.match_cache,
         ray=ray,
         inversion_cache=args.inversion_cache,
+        open_kwargs=open_kwargs or None,
     )
     print(format_table(scene_rows(results)))
     print(f"wrote {Path(args.out) / 'results.json'}, table.md and curves.png")

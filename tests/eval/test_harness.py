@@ -334,6 +334,32 @@ def test_cli_eval_writes_the_three_files(scene, tmp_path, capsys):
     assert "different run" in capsys.readouterr().err
 
 
+def test_cli_eval_intrinsics_reach_the_reader_and_the_config(scene, tmp_path, capsys):
+    """``--intrinsics`` / ``--depth-intrinsics`` open the sequence with those matrices (a
+    depth-to-colour registration) and are recorded in the run's config; a bad file is a clean error."""
+    seq, pairs, _ = scene
+    K = np.loadtxt(seq / "camera-intrinsics.txt")
+    Kd = K.copy()
+    Kd[0, 0] *= 1.02
+    Kd[1, 2] -= 1.5
+    np.savetxt(tmp_path / "K_depth.txt", Kd)
+    np.savetxt(tmp_path / "K.txt", K)
+    out = tmp_path / "reg"
+    rc = cli_main(["eval", str(seq), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
+                   "--out", str(out), "--max-pairs", "2", "--option", "sleep_s=0", "--no-progress",
+                   "--intrinsics", str(tmp_path / "K.txt"), "--depth-intrinsics", str(tmp_path / "K_depth.txt")])
+    assert rc == 0
+    cfg = _strict_load(out / "results.json")["config"]
+    np.testing.assert_allclose(cfg["open_kwargs"]["K_depth"], Kd)
+    np.testing.assert_allclose(cfg["open_kwargs"]["K"], K)
+    (tmp_path / "bad.txt").write_text("1 2\n3 4\n")
+    rc = cli_main(["eval", str(seq), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
+                   "--out", str(tmp_path / "bad"), "--no-progress", "--depth-intrinsics", str(tmp_path / "bad.txt")])
+    assert rc == 1
+    err = capsys.readouterr().err
+    assert "bad.txt" in err and "3x3" in err and "Traceback" not in err
+
+
 @pytest.mark.slow
 def test_pnp_with_gt_matches_end_to_end(tmp_path):
     """The real ``pnp`` method on exact ``gt`` matches of a synthetic scene: errors at

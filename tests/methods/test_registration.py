@@ -64,7 +64,7 @@ def test_the_estimate_recovers_a_planted_misregistration(room):
     fit = fit_depth_registration(pairs, K, shift_px=2.0, shift_step=0.5, scale_range=0.03, scale_step=0.01,
                                  fine_step=0.25, config=cfg)
     reg = fit.registration
-    # measured: scale 1.02, dx 1.5-1.75, dy -1.0 (the cost's minimum is a quarter pixel wide)
+    # measured: scale 1.02, dx 1.25, dy -1.25 (the cost is shallow: a quarter pixel either way)
     assert abs(reg.scale - PLANTED.scale) <= 0.01
     assert abs(reg.dx - PLANTED.dx) <= 0.5 and abs(reg.dy - PLANTED.dy) <= 0.5
     assert fit.cost < fit.cost_identity
