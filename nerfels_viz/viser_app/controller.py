@@ -5,17 +5,34 @@ running solve, over one global step index) and the selected step, and tells the
 ``scene.Scene`` and every panel (``panels.PANELS``) when either changes: a new
 timeline (``Panel.on_timeline``) or a new step (``Scene.show_step``,
 ``Panel.on_step``, in one ``server.atomic()`` batch).  A solve runs in a
-``worker.SolveWorker`` thread; a poll thread turns its events into the timeline every
-0.25 s, so the page keeps answering while the solver works.  One solve at a time:
-every client shares the controller, and a client pressing **Run** (or changing the
-pair) while a solve runs is told so in a notification of its own (``SolveBusy``), the
-status line keeps showing the running solve.
+``worker.SolveWorker`` thread; a poll thread adds its new events to the timeline
+(``Timeline.extend``: the cost of a look is the new events, not all of them), so the
+page keeps answering while the solver works.  One solve at a time: every client
+shares the controller, and a client pressing **Run** (or changing the pair) while a
+solve runs is told so in a notification of its own (``SolveBusy``), the status line
+keeps showing the running solve.
+
+**Live updates at the rate a person can see.**  The poll thread wakes at a solve's
+first event (``LiveRecorder.arrived``: the first inversion step is shown as soon as it
+is emitted) and then redraws the latest step at most every ``LIVE_MIN_S`` seconds and
+at most ``LIVE_SHARE`` of its own time: after a redraw that took ``c`` CPU seconds the
+next waits ``max(LIVE_MIN_S, c / LIVE_SHARE)`` (the images of every panel, their PNG
+and JPEG encoding and the websocket messages are the cost, and they hold Python's
+lock the solver needs too).  The steps in between are on the timeline and the slider
+all the same; the last step is always drawn when the solve ends.  The status line
+says the stage running, the iteration and the seconds of the stages done, and at
+the end every stage's seconds.
+
+**Stop** (``stop_solve``: the controls' Stop button) ends the solve at its next event
+and every panel's own long loop (``Panel.stop_work``: the basin's starts, a compare's
+runs), each within a step of its solver.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import threading
+import time
 from typing import Any
 
 import numpy as np
@@ -35,7 +52,31 @@ from nerfels_viz.viser_app.scene import Scene
 from nerfels_viz.viser_app.state import Timeline
 from nerfels_viz.viser_app.worker import SolveWorker
 
-POLL_S = 0.25  # seconds between looks at a running solve's events
+POLL_S = 0.25  # seconds between looks for a new solve or a solve's end when no event arrives
+LIVE_MIN_S = 0.1  # at most 10 live redraws a second (module docstring)
+LIVE_SHARE = 0.1  # and at most this share of the poll thread's time spent redrawing
+
+
+def stage_line(seconds: dict[str, float]) -> str:
+    """``features 0.25 s, pnp 0.01 s, ...``: a run's seconds per stage, in their order
+    (the non-finite left out)."""
+    return ", ".join(f"{k} {float(v):.2f} s" for k, v in seconds.items()
+                     if v is not None and np.isfinite(float(v)))
+
+
+def live_status(head: str, tl: Timeline, elapsed: float) -> str:
+    """The status line of a running solve: ``head``, the seconds since Run, the stage
+    running and its iteration, and the seconds of the stages done (``tl.stage_seconds``)."""
+    started = [k for k in tl.stage_starts if k not in tl.results]
+    if len(tl):
+        s = tl.steps[-1]
+        now = s.stage + (f" of Nerfel {s.nerfel}" if s.nerfel is not None else "") + f", iteration {s.step}"
+    elif started:
+        now = started[-1].replace("/", " of Nerfel ")
+    else:
+        now = "matching and PnP"
+    done = stage_line(tl.stage_seconds)
+    return f"{head}: {elapsed:.1f} s, {now}" + (f"; done: {done}" if done else "")
 
 
 class Controller:
@@ -73,6 +114,10 @@ class Controller:
         # crops and model (a new start, a changed refinement option, a basin cell)
         self.inversion_memo = InversionMemo()
         self._seen = 0  # events shown of the running solve; -1: a new solve, -2: finished and shown
+        self._fed = 0  # events of the running solve added to the timeline
+        self._wake = threading.Event()  # a new solve: the poll thread looks at once
+        self.live_redraws = 0  # live redraws of the latest solve (``nerfels bench view``)
+        self.first_shown: float | None = None  # perf_counter when its first step was shown
         self.scene = Scene(server, radius, on_drag=self._dragged)
         self.gui: dict[str, Any] = {}
         self.dock = server.gui.add_panel()  # strips, plots and codes: tabs docked left, beside the 3D view
@@ -116,7 +161,10 @@ class Controller:
     def stop(self) -> None:
         """Stop a running solve (at its next event) and the controller's threads."""
         self._closed.set()
+        self._wake.set()
         w = self.worker
+        for p in self.panels:
+            p.stop_work()
         if w is not None and w.running:
             w.stop()
             w.join(timeout=5.0)  # a solve between events (a long step) ends in its daemon thread
@@ -183,13 +231,24 @@ class Controller:
             if self.scene.radius is None:
                 self.scene.radius = run.nerfel_radius
             self.result = None
-            self._seen = -1
+            self._seen, self._fed, self.live_redraws, self.first_shown = -1, 0, 0, None
             self._set_timeline(Timeline([], self.T_gt))
-            self.worker = SolveWorker(run).start()
             start = ("the dragged pose" if T_query_ref_init is not None
                      else "the ground truth" if spec.context.start == "gt" else "PnP")
-            self._status(f"solving {self.ref.name} -> {self.query.name} with {method} ({features}) from {start} ...")
+            self._run_head = f"solving {self.ref.name} -> {self.query.name} with {method} ({features}) from {start}"
+            self._status(f"{self._run_head} ...")
+            self.worker = SolveWorker(run).start()
+            self._wake.set()
             return self.worker
+
+    def stop_solve(self) -> None:
+        """Stop the running solve at its next event, and every panel's own solves
+        (``Panel.stop_work``); returns at once (the poll thread shows the end)."""
+        w = self.worker
+        if w is not None and w.running:
+            w.stop()
+        for p in self.panels:
+            p.stop_work()
 
     def run_spec(self, method: str | None = None, features: str | None = None, options: dict | None = None,
                  T_query_ref_init: np.ndarray | None = None, keypoint_noise_px: float | None = None) -> MethodSpec:
@@ -294,30 +353,52 @@ class Controller:
                     self.scene.hide_steps()
 
     def _poll_loop(self) -> None:
-        """Turn a running solve's new events into the timeline, every ``POLL_S`` seconds."""
-        while not self._closed.wait(POLL_S):
+        """Add a running solve's new events to the timeline and redraw its latest step, at
+        the rate of the module docstring; show the end once."""
+        next_at = 0.0  # monotonic time before which no live redraw starts
+        while not self._closed.is_set():
             w = self.worker
-            if w is None:
+            if w is None or self._seen == -2:  # nothing running, or its end shown
+                self._wake.wait(POLL_S)
+                self._wake.clear()
                 continue
+            w.recorder.arrived.wait(POLL_S)
+            while w.running and not self._closed.is_set() and time.monotonic() < next_at:
+                self._closed.wait(min(0.02, max(0.0, next_at - time.monotonic())))
+            if self._closed.is_set():
+                break
+            w.recorder.arrived.clear()
+            c0 = time.thread_time()
             try:
-                n = len(w.recorder)
-                done = not w.running
-                if n == self._seen and not done:
-                    continue
-                if done and self._seen == -2:  # finished and shown
-                    continue
-                with self._lock:
-                    if w is not self.worker:
-                        continue
-                    self._set_timeline(Timeline(w.events(), self.T_gt), live=not done)
-                    if len(self.timeline) and self.gui["follow"].value:
-                        self.show_step(len(self.timeline) - 1)
-                    self._seen = n
-                    if done:
-                        self._finish(w)
-                        self._seen = -2
+                self._update(w)
             except Exception as exc:  # never let the poll thread die silently
                 self._status(f"**error while updating:** {type(exc).__name__}: {exc}")
+            next_at = time.monotonic() + max(LIVE_MIN_S, (time.thread_time() - c0) / LIVE_SHARE)
+
+    def _update(self, w: SolveWorker) -> None:
+        """One look at worker ``w``: its new events onto the timeline, the latest step
+        shown (with "Follow the solve"), the status line; its end once it has ended."""
+        done = not w.running  # before reading: every event of a finished solve is in
+        with self._lock:
+            if w is not self.worker or self._seen == -2:
+                return
+            new = w.recorder.since(self._fed)
+            if not new and not done:
+                return
+            self._fed += len(new)
+            tl = self.timeline.extend(new)
+            self._set_timeline(tl, live=not done)
+            if len(tl) and self.gui["follow"].value:
+                self.show_step(len(tl) - 1)
+            if len(tl) and self.first_shown is None:
+                self.first_shown = time.perf_counter()
+            self._seen = self._fed
+            if done:
+                self._finish(w)
+                self._seen = -2
+            else:
+                self.live_redraws += 1
+                self._status(live_status(self._run_head, tl, time.perf_counter() - w.started))
 
     def _finish(self, w: SolveWorker) -> None:
         self.result = w.result
@@ -325,8 +406,17 @@ class Controller:
         if w.error is not None:
             self._status(f"**solve failed:** `{w.error.strip().splitlines()[-1]}`")
             return
+        if w.stopped or w.result is None:
+            tl = self.timeline
+            at = f" at step {len(tl) - 1} ({tl.steps[-1].stage})" if len(tl) else " before its first step"
+            done = stage_line(tl.stage_seconds)
+            self._status(f"**stopped** after {w.seconds:.1f} s{at}" + (f"; stages done: {done}" if done else ""))
+            return
         r = w.result
         line = f"**{r.status}** after {w.seconds:.1f} s" + (f" ({r.reason})" if r.reason else "")
+        stages = stage_line(r.seconds)
+        if stages:
+            line += f"; stages: {stages}"
         if r.seconds.get("features") == 0.0 and r.seconds.get("pnp") == 0.0:  # PnPMemo's mark of a reuse
             line += " (matches and PnP reused)"
         if r.extras.get("inversion_reused"):  # InversionMemo's count
@@ -340,4 +430,5 @@ class Controller:
         self._status(line)
 
 
-__all__ = ["Controller", "SolveBusy", "parse_options", "check_keypoint_noise"]
+__all__ = ["Controller", "SolveBusy", "parse_options", "check_keypoint_noise", "live_status", "stage_line",
+           "LIVE_MIN_S", "LIVE_SHARE"]

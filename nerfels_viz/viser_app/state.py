@@ -108,6 +108,15 @@ class Timeline:
 
     # -- building ---------------------------------------------------------------------
 
+    def extend(self, events) -> "Timeline":
+        """Add the events emitted after those given so far (a running solve's new ones);
+        returns this timeline.  ``Timeline(a + b)`` and ``Timeline(a).extend(b)`` are the
+        same timeline: each event is added in order, so a live solve costs its new events
+        only, not a rebuild of all of them."""
+        for event in events:
+            self._add(event)
+        return self
+
     def _key(self, stage: str, nerfel: int | None) -> str:
         return stage if nerfel is None else f"{stage}/{nerfel}"
 

@@ -28,24 +28,39 @@ class SolveStopped(Exception):
 
 
 class LiveRecorder(Recorder):
-    """A ``Recorder`` whose events may be read (``snapshot``) from another thread;
-    once ``stop`` is set, the next event raises ``SolveStopped`` instead of being kept."""
+    """A ``Recorder`` whose events may be read (``snapshot``, ``since``) from another
+    thread; once ``stop`` is set, the next event raises ``SolveStopped`` instead of being
+    kept.  ``arrived`` is set at every event kept (a reader waits on it instead of
+    polling, and clears it before reading).
 
-    def __init__(self, wants=("patches", "matches")):
+    Args:
+        wants: the heavy fields to keep (``Recorder``).
+        stop: the event that stops the solve (default: a new one of its own; a basin
+            shares its Stop among the recorders of all its starts).
+    """
+
+    def __init__(self, wants=("patches", "matches"), stop: threading.Event | None = None):
         super().__init__(wants=wants)
         self._lock = threading.Lock()
-        self.stop = threading.Event()
+        self.stop = threading.Event() if stop is None else stop
+        self.arrived = threading.Event()
 
     def on_event(self, event) -> None:
         if self.stop.is_set():
             raise SolveStopped("the solve was stopped")
         with self._lock:
             self.events.append(event)
+        self.arrived.set()
 
     def snapshot(self) -> list:
         """A copy of the events so far."""
         with self._lock:
             return list(self.events)
+
+    def since(self, n: int) -> list:
+        """The events after the first ``n`` (a copy)."""
+        with self._lock:
+            return self.events[n:]
 
     def __len__(self) -> int:
         return len(self.events)
@@ -55,8 +70,9 @@ class SolveWorker:
     """Runs ``run.estimate`` (a ``nerfels.pipeline.PairRun``) in a daemon thread.
 
     Attributes (readable from any thread): ``recorder`` (``LiveRecorder``), ``result``
-    (``PoseResult`` once done), ``error`` (the traceback text if it raised), ``seconds``,
-    ``stopped`` (``stop()`` ended it before the solver returned).
+    (``PoseResult`` once done), ``error`` (the traceback text if it raised), ``seconds``
+    (wall), ``cpu_seconds`` (the solve thread's CPU time), ``stopped`` (``stop()`` ended
+    it before the solver returned).
     """
 
     def __init__(self, run: PairRun):
@@ -65,17 +81,20 @@ class SolveWorker:
         self.result: Any = None
         self.error: str | None = None
         self.seconds = 0.0
+        self.cpu_seconds = 0.0  # the solve thread's own CPU seconds
+        self.started = time.perf_counter()  # set again by start()
         self.stopped = False
         self._thread = threading.Thread(target=self._run, name="nerfels-solve", daemon=True)
 
     def start(self) -> "SolveWorker":
+        self.started = time.perf_counter()
         self._thread.start()
         return self
 
     def _run(self) -> None:
         # No thread count set here: it is process-wide, set once by the viewer's start
         # (``ViewerApp``), and this thread's first parallel op picks it up.
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.thread_time()
         try:
             self.result = self.run.estimate(observers=[self.recorder])
         except SolveStopped:
@@ -84,6 +103,8 @@ class SolveWorker:
             self.error = traceback.format_exc()
         finally:
             self.seconds = time.perf_counter() - t0
+            self.cpu_seconds = time.thread_time() - c0
+            self.recorder.arrived.set()  # a reader waiting for events sees the end at once
 
     @property
     def running(self) -> bool:

@@ -31,6 +31,10 @@ class Panel:
     def on_step(self, tl: "Timeline", k: int) -> None:
         """Global step ``k`` of ``tl`` is selected (inside ``server.atomic()``, under the lock)."""
 
+    def stop_work(self) -> None:
+        """Stop the panel's own long loop (its solves) within a step of their solver;
+        returns at once (the controls' Stop, and the app's close)."""
+
     def busy(self) -> str | None:
         """Why the controller must not start a solve or change the pair now (the panel's
         own solves are running), else None."""

@@ -8,7 +8,8 @@ same matches), in the panel's own thread (``loop``), so the page keeps answering
 meanwhile the app refuses other solves and pair changes (``busy``).  The
 app's ``PnPMemo`` gives every start the matches and PnP of the pair computed once (or
 by the last **Run**).  The heat map (share converged per cell, ``basin_image``) is
-redrawn as runs finish; **Stop** ends the map after the run in progress.
+redrawn as runs finish; **Stop** (here or the controls') ends the map within the run in progress, at
+its solver's next event.
 
 Below the map one row of buttons per rotation size (largest on top, as in the map),
 one button per translation size: clicking a cell replays start **Start in cell** of
@@ -88,7 +89,7 @@ class BasinPanel(Panel):
             g["basin_status"] = gui.add_markdown("no basin yet")
             g["basin_k"] = gui.add_dropdown("Start in cell", ("0",), initial_value="0")
         g["basin_run"].on_click(lambda e: app.guarded(self.start, e))
-        g["basin_stop"].on_click(lambda e: self._stop.set())
+        g["basin_stop"].on_click(lambda e: self.stop_work())
 
     # -- asking ---------------------------------------------------------------------
 
@@ -169,7 +170,7 @@ class BasinPanel(Panel):
     def _map(self, job: _Job, closed: threading.Event) -> None:
         from nerfels.eval.basin import basin_starts, solve_starts
         from nerfels.pipeline import build_method, start_pose
-        from nerfels.solve.events import Recorder
+        from nerfels_viz.viser_app.worker import LiveRecorder, SolveStopped
 
         g, pair, config = self.app.gui, job.pair, job.config
         g["basin_stop"].disabled = False
@@ -181,20 +182,29 @@ class BasinPanel(Panel):
         g["basin_k"].options = tuple(str(k) for k in range(config.per_cell))
 
         def solve(start):
-            rec = Recorder()  # poses and losses only: a replay needs no patches
+            # poses and losses only (a replay needs no patches); Stop ends the start at its next event
+            rec = LiveRecorder(wants=(), stop=self._stop)
             spec = dataclasses.replace(job.spec, T_query_ref_init=start.T_query_ref_init)
             result = build_method(spec).estimate(pair.ref, pair.query, observers=[rec])
             self.histories[(start.i_t, start.i_r, start.k)] = rec
             return result
 
         t0 = time.perf_counter()
-        for record in solve_starts(starts, solve, pair.T_query_ref_gt, config):
-            with self._lock:
-                self.runs.append(record)
-            self._show(len(starts), time.perf_counter() - t0)
-            if closed.is_set() or self._stop.is_set():
-                break
+        try:
+            for record in solve_starts(starts, solve, pair.T_query_ref_gt, config):
+                with self._lock:
+                    self.runs.append(record)
+                self._show(len(starts), time.perf_counter() - t0)
+                if closed.is_set() or self._stop.is_set():
+                    break
+        except SolveStopped:  # Stop within a start: the starts done are kept, the one stopped is not
+            pass
         self._show(len(starts), time.perf_counter() - t0, final=True)
+
+    def stop_work(self) -> None:
+        """Stop the map within the start in progress (at its solver's next event)."""
+        if self.running.is_set():
+            self._stop.set()
 
     # -- showing --------------------------------------------------------------------
 

@@ -267,6 +267,12 @@ class ComparePanel(Panel):
             w.stop()
             w.join(timeout=5.0)
 
+    def stop_work(self) -> None:
+        """Stop a running compare at its solver's next event (returns at once)."""
+        w = self.worker
+        if w is not None and w.running:
+            w.stop()
+
     # -- what is shown ------------------------------------------------------------------
 
     def _states(self) -> list[RunState]:

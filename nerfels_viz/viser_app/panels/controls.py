@@ -3,7 +3,7 @@
 GUI names (``app.gui``): ``ref``, ``query`` (the pair list is ``pairs.PairsPanel``'s),
 ``show_pair``, ``method``, ``features``, ``noise``, ``options`` (``KEY=VALUE, ...``), the refinement option fields of ``options.add_option_fields``
 (``solver``, ``weighting``, ``lambda``, ``iters``), ``start`` (``pnp`` / ``gt``), ``from_gizmo``, ``reset_gizmo``,
-``run``, ``status``.
+``run``, ``stop`` (the running solve, basin or compare), ``status``.
 """
 
 from __future__ import annotations
@@ -39,9 +39,12 @@ class ControlsPanel(Panel):
                                                hint="start the refinement at the dragged gizmo pose instead of PnP")
             g["reset_gizmo"] = gui.add_button("Reset gizmo")
             g["run"] = gui.add_button("Run", icon=viser.Icon.PLAYER_PLAY)
+            g["stop"] = gui.add_button("Stop", icon=viser.Icon.PLAYER_STOP,
+                                       hint="stop the running solve (and a basin or compare) at its next step")
             g["status"] = gui.add_markdown("pick a pair and press **Run**")
         g["show_pair"].on_click(lambda e: app.guarded(lambda: app.set_pair(g["ref"].value, g["query"].value), e))
         g["run"].on_click(lambda e: app.guarded(app._run_clicked, e))
+        g["stop"].on_click(lambda e: app.guarded(app.stop_solve, e))
         g["reset_gizmo"].on_click(lambda e: app.guarded(app.reset_gizmo, e))
 
 
