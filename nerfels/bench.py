@@ -35,6 +35,8 @@ class BenchContext:
         model: a trained ``model.pt`` for the benchmarks that solve with Nerfels on
             ``dataset`` (``pair``); None: the demo's.
         pairs: pairs of the sequence a per-pair benchmark solves (``pair``).
+        pair: ``(ref, query)`` frame names of the one pair a benchmark solves
+            (``view``'s Run), or None for its default.
     """
 
     dataset: Path | None
@@ -43,6 +45,7 @@ class BenchContext:
     tiny: bool = False
     model: Path | None = None
     pairs: int = 5
+    pair: tuple[str, str] | None = None
 
 
 def _best_of(fn: Callable[[], object], repeats: int) -> float:
@@ -581,9 +584,9 @@ def machine_info() -> dict:
 
 def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int = 3,
                    workdir: Path | None = None, progress: bool = True, tiny: bool = False,
-                   model: Path | None = None, pairs: int = 5) -> dict:
+                   model: Path | None = None, pairs: int = 5, pair: tuple[str, str] | None = None) -> dict:
     """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``
-    (``tiny``, ``model``, ``pairs``: ``BenchContext``'s)."""
+    (``tiny``, ``model``, ``pairs``, ``pair``: ``BenchContext``'s)."""
     from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
@@ -602,7 +605,8 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         raise ConfigError("bench pair: --dataset needs --model MODEL.pt (a model trained on that sequence)")
     with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
         ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny,
-                           model=None if model is None else Path(model), pairs=pairs)
+                           model=None if model is None else Path(model), pairs=pairs,
+                           pair=None if pair is None else (str(pair[0]), str(pair[1])))
         ctx.workdir.mkdir(parents=True, exist_ok=True)
         results = {}
         for name in progress_bar(names, desc="bench", unit="benchmark", disable=not progress):

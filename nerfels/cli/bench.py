@@ -11,6 +11,8 @@ EPILOG = """examples:
   nerfels bench synth pairs --out bench.json    # a subset, to a file
   nerfels bench features --dataset ../shared/data/hololens-000
   nerfels bench view --dataset ../shared/data/hololens-000 --out view.json   # the viewer's start and redraw
+  nerfels bench view --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \
+      --ref 00011 --query 00015 --repeats 2   # + its Run against solve on that pair, and under a flood
   nerfels bench pair --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \
       --pairs 5 --out pair.json     # whole nerfels pairs: defaults, a re-run, the paper preset
   nerfels bench --list
@@ -26,6 +28,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--model", metavar="MODEL.pt", help="a trained model of --dataset, for `pair` (default: the demo's; "
                                                        "needed with --dataset)")
     p.add_argument("--pairs", type=int, default=5, metavar="N", help="pairs of the sequence `pair` solves (default 5)")
+    p.add_argument("--ref", metavar="NAME", help="reference frame of the one pair `view` runs (with --query; "
+                                                 "default frames 0 and 4, or the demo's pair)")
+    p.add_argument("--query", metavar="NAME", help="query frame of that pair (with --ref)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -36,14 +41,19 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.bench import available_benchmarks, run_benchmarks
     from nerfels.jsonio import dumps
 
+    from nerfels.errors import ConfigError
+
     benchmarks = available_benchmarks()
+    if (args.ref is None) != (args.query is None):
+        raise ConfigError("--ref and --query go together")
     if args.list:
         for name, fn in benchmarks.items():
             print(f"{name:13s} {(fn.__doc__ or '').splitlines()[0]}")
         return 0
     result = run_benchmarks(args.names or list(benchmarks), dataset=Path(args.dataset) if args.dataset else None,
                             repeats=args.repeats, progress=not args.quiet,
-                            model=Path(args.model) if args.model else None, pairs=args.pairs)
+                            model=Path(args.model) if args.model else None, pairs=args.pairs,
+                            pair=None if args.ref is None else (args.ref, args.query))
     if args.out:
         from nerfels.jsonio import write_json
 

@@ -26,6 +26,7 @@ is refused and its button hidden.
 from __future__ import annotations
 
 import ipaddress
+import logging
 import socket
 import time
 from pathlib import Path
@@ -94,6 +95,33 @@ def exposure_warning(bind: list[str], port: int) -> str | None:
     where = ", ".join(_address_text(a, port) for a in bind)
     return (f"listening on {where}, not only on loopback: the app has no authentication, so anyone who can "
             "reach this port can see the sequence and start solves")
+
+
+class OneLineWebsocketErrors(logging.Filter):
+    """Makes the websocket server's "connection handler failed" record (a client sent a
+    frame viser cannot decode: not msgpack, no or an unknown message type, missing
+    fields) one line naming the client and the error, instead of viser's traceback; the
+    connection is dropped as before and every other client is served."""
+
+    def filter(self, record: logging.LogRecord) -> bool:
+        if record.exc_info and record.getMessage() in ("connection handler failed", "opening handshake failed"):
+            exc = record.exc_info[1]
+            ws = getattr(record, "websocket", None)
+            peer = getattr(ws, "remote_address", None)
+            who = f" from {_address_text(str(peer[0]), int(peer[1]))}" if peer else ""
+            what = "a bad message" if record.getMessage().startswith("connection") else "a bad handshake"
+            record.msg = (f"nerfels view: dropped a websocket connection{who} after {what}: "
+                          f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": "))
+            record.args = ()
+            record.exc_info = record.exc_text = None
+        return True
+
+
+def quiet_websocket_errors() -> None:
+    """Install ``OneLineWebsocketErrors`` on the websocket server's logger (once)."""
+    logger = logging.getLogger("websockets.server")
+    if not any(isinstance(f, OneLineWebsocketErrors) for f in logger.filters):
+        logger.addFilter(OneLineWebsocketErrors())
 
 
 class _LocalViserServer(viser.ViserServer):
@@ -200,6 +228,7 @@ class ViewerApp(Controller):
         # the GUI's defaults must make a method (options, model, features) before anything is served
         build_method(defaults)
         self.bind = check_bind(host, port)  # the bound addresses; the port is filled in below
+        quiet_websocket_errors()
 
         server = _LocalViserServer(host=host, port=port, label="nerfels", verbose=False)
         try:

@@ -57,6 +57,60 @@ LIVE_MIN_S = 0.1  # at most 10 live redraws a second (module docstring)
 LIVE_SHARE = 0.1  # and at most this share of the poll thread's time spent redrawing
 
 
+class Coalescer:
+    """Runs a client's GUI callbacks one at a time per GUI element, latest first, at a
+    bounded rate, so a client flooding one element (1000 slider moves a second) costs a
+    redraw now and then, not a queue of thousands, and another client's **Run** is not
+    starved.
+
+    ``submit(key, fn)`` keeps ``fn`` as the element's latest request; when no call of
+    that element is in flight, the calling thread runs it now, then, while requests
+    arrived meanwhile, the latest of them only, each after ``max(min_interval, c /
+    share)`` seconds where ``c`` is the CPU time the previous call took.  Requests in
+    between are dropped: GUI callbacks read their element's current value, so the
+    latest is what the person (or client) asked for last.  Returns whether ``fn`` ran in
+    this call (False: left to the call in flight).
+    """
+
+    def __init__(self, min_interval: float = 0.05, share: float = 0.25):
+        self.min_interval, self.share = float(min_interval), float(share)
+        self._lock = threading.Lock()
+        self._pending: dict[Any, Any] = {}
+        self._running: set = set()
+        self.calls = 0  # callbacks run (tests, the flood benchmark)
+        self.dropped = 0  # requests replaced by a later one before they ran
+
+    def submit(self, key, fn) -> bool:
+        with self._lock:
+            if key in self._pending:
+                self.dropped += 1
+            self._pending[key] = fn
+            if key in self._running:
+                return False
+            self._running.add(key)
+        next_at = 0.0
+        try:
+            while True:
+                wait = next_at - time.monotonic()
+                if wait > 0:
+                    time.sleep(wait)
+                with self._lock:
+                    fn = self._pending.pop(key, None)
+                    if fn is None:
+                        self._running.discard(key)
+                        return True
+                    self.calls += 1
+                c0 = time.thread_time()
+                try:
+                    fn()
+                finally:
+                    next_at = time.monotonic() + max(self.min_interval, (time.thread_time() - c0) / self.share)
+        except BaseException:
+            with self._lock:
+                self._running.discard(key)
+            raise
+
+
 def stage_line(seconds: dict[str, float]) -> str:
     """``features 0.25 s, pnp 0.01 s, ...``: a run's seconds per stage, in their order
     (the non-finite left out)."""
@@ -117,6 +171,7 @@ class Controller:
         self._fed = 0  # events of the running solve added to the timeline
         self._wake = threading.Event()  # a new solve: the poll thread looks at once
         self.live_redraws = 0  # live redraws of the latest solve (``nerfels bench view``)
+        self.coalescer = Coalescer()  # the clients' GUI callbacks (``guarded``)
         self.first_shown: float | None = None  # perf_counter when its first step was shown
         self.scene = Scene(server, radius, on_drag=self._dragged)
         self.gui: dict[str, Any] = {}
@@ -300,7 +355,18 @@ class Controller:
     def guarded(self, fn, event=None) -> None:
         """Run a GUI callback; an error becomes the status line instead of a dead callback,
         except ``SolveBusy``: a notification to the client of ``event`` only (the status line
-        keeps showing the running solve to every client)."""
+        keeps showing the running solve to every client).  A client's callbacks go through
+        the ``Coalescer`` (one at a time per GUI element, the latest first, at a bounded
+        rate); the server's own value changes (no client) run at once."""
+        client = getattr(event, "client", None)
+        target = getattr(event, "target", None)
+        if client is not None and target is not None:
+            key = getattr(getattr(target, "_impl", None), "uuid", None) or id(target)
+            self.coalescer.submit(key, lambda: self._guarded(fn, event))
+        else:
+            self._guarded(fn, event)
+
+    def _guarded(self, fn, event=None) -> None:
         try:
             fn()
         except SolveBusy as exc:
@@ -430,5 +496,5 @@ class Controller:
         self._status(line)
 
 
-__all__ = ["Controller", "SolveBusy", "parse_options", "check_keypoint_noise", "live_status", "stage_line",
+__all__ = ["Controller", "Coalescer", "SolveBusy", "parse_options", "check_keypoint_noise", "live_status", "stage_line",
            "LIVE_MIN_S", "LIVE_SHARE"]
