@@ -28,6 +28,9 @@ convergence basin (as nerfels basin does) and replays any start.  --history
 shows a saved event history (nerfels solve --save-history) without solving; it needs
 --ref/--query, the pair it was solved on.
 
+Ctrl-C, SIGTERM or SIGHUP stops a running solve at its next step, closes the server
+and ends the process at once with 128 + the signal (130, 143, 129).
+
 Everything is checked before anything is served: the method, features, --option
 values and --model (the default method is built once), the frames of --ref/--query
 and of every pair in --pairs, --history, --host and --port.  A port in use is an
@@ -88,4 +91,17 @@ def run(args: argparse.Namespace) -> int:
     if app.exposure_warning:
         print(f"nerfels view: warning: {app.exposure_warning}", file=sys.stderr, flush=True)
     app.wait()
+    if app.interrupted_by is not None:
+        # Closed (the solve stopped at its next event, the server down: ~0.1 s).  The viewer
+        # has no file to finish, and the interpreter's teardown of torch alone takes seconds
+        # on a loaded machine, so the process ends here with the shell's 128 + signal.
+        import os
+        import signal
+
+        from nerfels.cli._signals import signal_name
+
+        how = "interrupted" if app.interrupted_by == signal.SIGINT else f"interrupted by {signal_name(app.interrupted_by)}"
+        print(f"nerfels view: {how}", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        os._exit(128 + app.interrupted_by)
     return 0

@@ -270,12 +270,16 @@ class ViewerApp(Controller):
         return exposure_warning(self.bind, self.port)
 
     def wait(self) -> None:
-        """Serve until Ctrl-C (KeyboardInterrupt), then close."""
+        """Serve until Ctrl-C (KeyboardInterrupt; SIGTERM and SIGHUP raise one in the CLI),
+        then close; ``interrupted_by`` is then the signal's number."""
+        self.interrupted_by: int | None = None
         try:
             while not self._closed.is_set():
-                time.sleep(0.5)
-        except KeyboardInterrupt:
-            pass
+                time.sleep(0.1)
+        except KeyboardInterrupt as exc:
+            import signal
+
+            self.interrupted_by = int(getattr(exc, "signum", signal.SIGINT))
         finally:
             self.close()
 

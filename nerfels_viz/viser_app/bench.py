@@ -138,7 +138,18 @@ def _wire(port: int, *args: str) -> subprocess.Popen:
 
 def _wire_result(proc: subprocess.Popen, timeout: float = 60) -> dict:
     out, _ = proc.communicate("", timeout=timeout)
-    return json.loads(out.strip().splitlines()[-1])
+    lines = out.strip().splitlines()
+    if not lines:
+        raise RuntimeError(f"the wire client exited with {proc.returncode} and printed nothing")
+    return json.loads(lines[-1])
+
+
+def _part(fn, *args) -> dict:
+    """``fn(*args)``, or ``{"error": ...}``: one part failing keeps the others' figures."""
+    try:
+        return fn(*args)
+    except Exception as exc:
+        return {"error": f"{type(exc).__name__}: {exc}"}
 
 
 def _wait_shown(app, timeout: float) -> bool:
@@ -238,6 +249,7 @@ def measure_flood(dataset, ref: str, query: str, features: str, iters: int, repe
                     sent = _wire_result(flood) if flood is not None else None
                 turns.append({"flooded": flooded, "seconds": out["seconds"], "status": out["status"],
                               "flood_sent": None if sent is None else sent["sent"],
+                              "flood_dropped": None if sent is None else sent.get("dropped"),
                               "flood_rate": None if sent is None else sent["sent"] / max(sent["seconds"], 1e-9),
                               "callbacks_run": app.coalescer.calls - calls0})
     quiet = _median(t["seconds"] for t in turns if not t["flooded"])
@@ -285,9 +297,9 @@ def bench_view(ctx) -> dict:
     repeats = 1 if ctx.tiny else ctx.repeats
     return {"dataset": str(dataset), "start": measure_start(dataset, 1 if ctx.tiny else ctx.repeats),
             "redraw": measure_redraw(dataset, ctx.tiny),
-            "run": measure_run(run_dataset, model, ref, query, method, features, options, repeats),
-            "flood": measure_flood(run_dataset, ref, query, "gt" if ctx.tiny else features,
-                                   5 if ctx.tiny else FLOOD_ITERS, repeats)}
+            "run": _part(measure_run, run_dataset, model, ref, query, method, features, options, repeats),
+            "flood": _part(measure_flood, run_dataset, ref, query, "gt" if ctx.tiny else features,
+                           5 if ctx.tiny else FLOOD_ITERS, repeats)}
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -120,7 +120,8 @@ def stage_line(seconds: dict[str, float]) -> str:
 
 def live_status(head: str, tl: Timeline, elapsed: float) -> str:
     """The status line of a running solve: ``head``, the seconds since Run, the stage
-    running and its iteration, and the seconds of the stages done (``tl.stage_seconds``)."""
+    running and its iteration, and the seconds of the stages done (the PnP stage's from
+    its ``PnPMatches``, the others' ``tl.stage_seconds``)."""
     started = [k for k in tl.stage_starts if k not in tl.results]
     if len(tl):
         s = tl.steps[-1]
@@ -129,7 +130,10 @@ def live_status(head: str, tl: Timeline, elapsed: float) -> str:
         now = started[-1].replace("/", " of Nerfel ")
     else:
         now = "matching and PnP"
-    done = stage_line(tl.stage_seconds)
+    m = getattr(tl, "matches", None)  # the PnP stage's seconds (features, pnp) ride on its matches
+    seconds = dict((m.result.get("seconds") or {}) if m is not None else {})
+    seconds.update(tl.stage_seconds)
+    done = stage_line(seconds)
     return f"{head}: {elapsed:.1f} s, {now}" + (f"; done: {done}" if done else "")
 
 

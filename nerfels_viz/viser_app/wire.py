@@ -132,11 +132,15 @@ def main(argv: list[str] | None = None) -> int:
             wait = due - time.perf_counter()
             if wait > 0:
                 time.sleep(wait)
-            c.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": top if sent % 2 else 0}})
+            try:
+                c.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": top if sent % 2 else 0}})
+            except Exception:  # the server dropped the connection (e.g. a missed keepalive under load)
+                break
             sent += 1
         seconds = time.perf_counter() - t0
+        dropped = c.closed.is_set() and not stop.is_set()
         c.close()
-        print(json.dumps({"sent": sent, "seconds": seconds}), flush=True)
+        print(json.dumps({"sent": sent, "seconds": seconds, "dropped": dropped}), flush=True)
     else:
         print(f"unknown mode {mode!r}", file=sys.stderr)
         return 2
