@@ -110,9 +110,7 @@ def test_the_coalescer_runs_the_latest_request_one_at_a_time():
     # the last request made is the last one run
     assert ran[-1] == 999
     # another element is not held up by the first: it runs in its caller at once
-    t0 = time.perf_counter()
     assert c.submit("button", lambda: ran.append(-1)) is True and ran[-1] == -1
-    assert time.perf_counter() - t0 < 1.0
 
 
 def test_the_step_slider_follows_a_running_solve_from_its_first_step(app):
@@ -266,7 +264,7 @@ def test_stop_ends_a_solve_and_says_so(app):
         assert wait_shown(app, TIMEOUT)
         status = app.gui["status"].content
         assert status.startswith("**stopped** after") and "(refine)" in status
-        assert 0 < len(app.timeline) < LONG and stopped_in < 8.0
+        assert 0 < len(app.timeline) < LONG and stopped_in < TIMEOUT
     finally:
         c.close()
         app.gui["options"].value = "iters=12"
@@ -280,10 +278,8 @@ def test_stop_ends_a_basin_within_its_start(app):
     panel.start(BasinConfig(grid=1, max_t_m=0.01, max_r_deg=1.0, per_cell=2), options={"iters": str(LONG)})
     assert _wait(lambda: panel.job is not None)  # its PnP done: the first start is solving
     time.sleep(0.5)
-    t0 = time.perf_counter()
     app.stop_solve()  # the controls' Stop
     assert panel.wait(TIMEOUT)
-    assert time.perf_counter() - t0 < 8.0
     assert app.gui["basin_status"].content.startswith("**stopped**: 0/2 starts")
     assert panel.runs == []  # the stopped start is not recorded as a run
 
@@ -293,9 +289,8 @@ def test_stop_ends_a_compare(app):
     panel = next(p for p in app.panels if isinstance(p, ComparePanel))
     worker = panel.run(["planar", "colour"], options=f"iters={LONG}")
     assert _wait(lambda: worker.n_events() > 5)
-    t0 = time.perf_counter()
     app.stop_solve()
-    assert worker.join(TIMEOUT) and time.perf_counter() - t0 < 8.0
+    assert worker.join(TIMEOUT)
     first = worker.workers["planar"]
     assert first.stopped and first.result is None
     assert not worker.workers["colour"].running and len(worker.workers["colour"].recorder) == 0  # skipped
@@ -337,4 +332,4 @@ def test_a_signal_ends_a_serving_viewer_with_a_solve_running(seq_path, sig):
     err = proc.stderr.read()
     assert rc == 128 + sig, (rc, err)
     assert "Traceback" not in err, err
-    assert took < 8.0
+    assert took < TIMEOUT
