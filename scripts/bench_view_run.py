@@ -5,6 +5,9 @@ this is for a loaded machine where one part is all the time allows.
 
     python scripts/bench_view_run.py run DATASET --model MODEL.pt --ref A --query B --repeats 2 --out f.json
     python scripts/bench_view_run.py flood DATASET --ref A --query B --repeats 2 --out f.json
+    python scripts/bench_view_run.py run demo --repeats 1 --out f.json   # the demo's scene, model, pair
+
+DATASET ``demo``: the demo's scene (rendered under --workdir once), model and pair.
 """
 
 from __future__ import annotations
@@ -21,8 +24,9 @@ def main() -> int:
     p.add_argument("part", choices=["run", "flood"])
     p.add_argument("dataset")
     p.add_argument("--model")
-    p.add_argument("--ref", required=True)
-    p.add_argument("--query", required=True)
+    p.add_argument("--ref")
+    p.add_argument("--query")
+    p.add_argument("--workdir", default="demo-scene", help="where DATASET demo renders its scene")
     p.add_argument("--method", default=None, help="default: nerfels with --model, else planar")
     p.add_argument("--features", default="sift")
     p.add_argument("--iters", type=int, default=FLOOD_ITERS, help="flood: the planar solve's iterations")
@@ -30,6 +34,17 @@ def main() -> int:
     p.add_argument("--out", required=True)
     a = p.parse_args()
     set_threads(1)
+    if a.dataset == "demo":
+        from pathlib import Path
+
+        from nerfels.data.demo import ensure_scene, load_assets
+
+        assets = load_assets()
+        a.dataset, _ = ensure_scene(assets, Path(a.workdir), progress=False)
+        a.model = a.model or assets.model
+        a.ref, a.query = a.ref or str(assets.pair.ref), a.query or str(assets.pair.query)
+    if a.ref is None or a.query is None:
+        p.error("--ref and --query are needed (but for DATASET demo)")
     if a.part == "run":
         method = a.method or ("nerfels" if a.model else "planar")
         res = measure_run(a.dataset, a.model, a.ref, a.query, method, a.features, {}, a.repeats)
