@@ -197,11 +197,12 @@ def measure_run(dataset, model, ref: str, query: str, method: str, features: str
                     w = app.run()
                     shown = _wait_shown(app, 1800)
                     t1 = time.perf_counter()
+                    first = getattr(app, "first_shown", None)  # (getattr: an older app measured alike)
                     turn.update(view_seconds=t1 - t0 if shown else None, view_solver_seconds=w.seconds,
-                                view_solver_cpu_seconds=w.cpu_seconds,
+                                view_solver_cpu_seconds=getattr(w, "cpu_seconds", None),
                                 view_process_cpu_seconds=time.process_time() - p0,
-                                first_step_seconds=None if app.first_shown is None else app.first_shown - t0,
-                                live_redraws=app.live_redraws, steps=len(app.timeline),
+                                first_step_seconds=None if first is None else first - t0,
+                                live_redraws=getattr(app, "live_redraws", None), steps=len(app.timeline),
                                 view_status=None if w.result is None else w.result.status,
                                 status_line=app.gui["status"].content)
 
