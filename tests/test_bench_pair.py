@@ -81,3 +81,13 @@ def test_a_dataset_needs_a_model(tmp_path):
         run_benchmarks(["pair"], dataset=tmp_path, progress=False)
     with pytest.raises(ConfigError, match="pairs"):
         run_benchmarks(["pair"], pairs=0, progress=False)
+
+
+def test_medians_are_over_the_pairs_that_have_the_value():
+    """A stage a pair did not run, or an error of a configuration that failed it, is
+    absent (None), not a failure counted as infinite: the median is over the others."""
+    from nerfels.bench import _median
+
+    assert _median([None, 1.0, 3.0]) == 2.0 and _median([4.0, None]) == 4.0
+    assert _median([None, None]) is None and _median([]) is None
+    assert _median([3.0, 1.0, 2.0, 10.0]) == 2.5  # numpy's median: the average of the middle two

@@ -228,3 +228,21 @@ def test_lift_then_project_returns_the_pixels_and_depths():
     X = lift(xy, depth, K)
     np.testing.assert_allclose(X[:, 2], depth[xy[:, 1].astype(int), xy[:, 0].astype(int)], rtol=1e-12)
     np.testing.assert_allclose((X @ K.T)[:, :2] / X[:, 2:], xy, rtol=0, atol=1e-9)
+
+
+def test_patch_layouts_place_every_sample_at_its_pixel():
+    """Each sample's event-layout cell ``(row, col)`` and its patch's ``origin`` (x, y)
+    give back its reference pixel: ``xy = origin[group] + (col, row) * stride``, for
+    patches whose centres have u != v (a swapped origin shows), one cut by the border."""
+    from nerfels.data.frame import Frame
+    from nerfels.methods.direct import patch_samples, pixel_samples
+
+    depth = np.full((H, W), 2.0)
+    ref = Frame("r", np.zeros((H, W, 3), np.uint8), depth, K.copy(), np.eye(4))
+    centres = np.array([[30.0, 80.0], [120.0, 20.0], [2.0, 60.0]])  # the last one crosses the left border
+    s = patch_samples(ref, centres, DirectConfig(patch_size=5))
+    assert s.n_groups == 3 and s.layout == (5, 5) and len(s) == 25 + 25 + 20
+    np.testing.assert_array_equal(s.xy, s.origin[s.group] + s.cells[:, ::-1] * s.stride)
+    np.testing.assert_array_equal(s.origin, [[28.0, 78.0], [118.0, 18.0], [0.0, 58.0]])
+    p = pixel_samples(ref, DirectConfig(direct_pixels=0))  # every valid pixel, on a grid of cells
+    np.testing.assert_array_equal(p.xy // p.stride, p.cells[:, ::-1])
