@@ -135,6 +135,10 @@ class DirectConfig(Config):
         sigma_px_min: floor of the reprojection noise scale (pixels).
         lm_damping, lm_step_tol, lm_cost_tol: the LM layer's settings.
         seed: the seed of the draw that thins the gradient selection to ``direct_pixels``.
+        patch_selection: where the ``direct_patches`` patches sit: ``keypoints`` (the patch
+            methods' paper placement) or ``coverage`` (``nerfels.solve.selection.coverage_centres``
+            with ``patch_size`` windows inside the query's view at the start pose, as the
+            patch methods' ``strategy=coverage``).
     """
 
     direct_pixels: int = 2000
@@ -161,8 +165,15 @@ class DirectConfig(Config):
     lm_step_tol: float = 1e-8
     lm_cost_tol: float = 1e-6
     seed: int = 0
+    patch_selection: str = "keypoints"
 
     def __post_init__(self) -> None:
+        if self.patch_selection not in ("keypoints", "coverage"):
+            from nerfels.errors import ConfigError
+
+            raise ConfigError(f"direct option 'patch_selection': expected keypoints or coverage, "
+                              f"got {self.patch_selection!r}")
+
         def is_int(x, lo):
             return isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= lo
 
@@ -826,9 +837,16 @@ class DirectMethod(PnPBasedMethod):
     def __init__(self, pnp: PnPMethod, config: DirectConfig = DirectConfig()):
         self.pnp, self.config = pnp, config
 
-    def samples(self, st, ref: Frame) -> Samples:
+    def samples(self, st, ref: Frame, query: Frame | None = None) -> Samples:
         """The pair's photometric samples (module docstring, step 2)."""
         cfg = self.config
+        if cfg.direct_patches > 0 and cfg.patch_selection == "coverage":
+            from nerfels.methods.refine import choose_centres
+            from nerfels.solve.selection import SelectionConfig
+
+            sel = SelectionConfig(n_select=cfg.direct_patches, strategy="coverage", window=cfg.patch_size)
+            _, centres, _, _ = choose_centres(sel, st, ref, st.inliers, query=query)
+            return patch_samples(ref, centres, cfg)
         if cfg.direct_patches > 0:
             from nerfels.solve.selection import SelectionConfig, select_keypoints
 
@@ -847,7 +865,7 @@ class DirectMethod(PnPBasedMethod):
 
         cfg = self.config
         t0 = time.perf_counter()
-        samples = self.samples(st, ref)
+        samples = self.samples(st, ref, query)
         K_query = np.asarray(query.K, np.float64)
         X, xy = st.lifted.points[st.inliers], st.matches.xy_query[st.inliers]  # [N, 3], [N, 2]
         sigma_px = float("nan")

@@ -170,6 +170,10 @@ class NerfelSource(PatchSource):
             render = render.replace(n_fine=int(options["render_fine"]))
         self.render = render.replace(density_noise_std=0.0)
 
+    def centre_min_depth(self) -> float:
+        """Coverage centres deeper than the Nerfel sphere (inversion needs the whole crop)."""
+        return 1.05 * float(self.model.radius)
+
     def usable(self, st, ref: Frame) -> np.ndarray:  # [M] bool
         """PnP inliers whose Nerfel sphere lies in front of the reference camera (inversion
         needs the whole crop)."""

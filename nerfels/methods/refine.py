@@ -52,6 +52,12 @@ Options (``context.options``; strings from a command line are converted):
   patch model rebuilt from the blurred reference (``RefineMethod.level_inputs``);
 - ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection, and
   ``drop_matches`` (``"17 42"``: match indices never selected, ``SelectionConfig.drop_matches``);
+  ``strategy`` (``keypoints``, the paper, or ``coverage``: the patch centres at strong,
+  spread, depth-valid image gradient of the reference, not at keypoints) with
+  ``min_spacing`` (pixels, 0: automatic), ``window`` (default: the method's patch
+  footprint, ``patch_size`` or ``2 footprint_radius + 1``), ``min_valid``,
+  ``min_gradient``, ``depth_range``, ``depth_min``, ``depth_edge`` (the
+  ``SelectionConfig`` fields; :func:`choose_centres`);
 - the method's own patch options (``colour``: ``footprint_radius``; ``planar``:
   ``patch_size``);
 - everything else goes to the ``pnp`` method's option parser (``ransac_px``,
@@ -89,11 +95,13 @@ class SelectedKeypoints:
     """The keypoints chosen for patches, with what a patch model needs.
 
     Attributes:
-        index: ``[K]`` indices into the pair's matches.
+        index: ``[K]`` indices into the pair's matches (-1: a centre the coverage
+            strategy placed, no match).
         xy_ref: ``[K, 2]`` reference keypoints (pixels).
         points_ref: ``[K, 3]`` their 3D points in the reference camera (metres).
         depth_ref: ``[K]`` their z-depths (metres).
-        xy_query: ``[K, 2]`` the matched query keypoints.
+        xy_query: ``[K, 2]`` the matched query keypoints (a coverage centre: its point
+            projected at the PnP pose).
         camera_ref, camera_query: ``PinholeCamera``s of the two frames.
     """
 
@@ -131,11 +139,68 @@ def split_refine_options(
     joint_kw, rest = parse_options(rest, joint_t, method)
     sel_kw, rest = parse_options(rest, select_t, method)
     patch_kw, rest = parse_options(rest, patch_t, method)
-    return JointConfig.preset(preset, **joint_kw), SelectionConfig(**sel_kw), {**patch_defaults, **patch_kw}, rest
+    patch_kw = {**patch_defaults, **patch_kw}
+    if "window" not in sel_kw:  # the coverage window: the method's patch footprint in the reference
+        if "patch_size" in patch_kw:
+            sel_kw["window"] = int(patch_kw["patch_size"])
+        elif "footprint_radius" in patch_kw:
+            sel_kw["window"] = 2 * int(patch_kw["footprint_radius"]) + 1
+    return JointConfig.preset(preset, **joint_kw), SelectionConfig(**sel_kw), patch_kw, rest
 
 
 def refine_option_names(patch_defaults: dict[str, Any]) -> list[str]:
     return ["preset", *(name for table in _option_tables(patch_defaults) for name in table)]
+
+
+def in_view(T_query_ref: np.ndarray, ref: Frame, query: Frame, margin: float) -> np.ndarray:  # [H, W] bool
+    """The reference pixels whose depth puts them, at ``T_query_ref``, in front of the query
+    camera and at least ``margin`` pixels inside its image (the part of the reference a
+    patch there can be compared in; the keypoint placement gets this from the matches)."""
+    H, W = ref.depth.shape
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    z = np.asarray(ref.depth, np.float64)
+    rays = np.stack([u, v, np.ones_like(u)], -1) @ np.linalg.inv(np.asarray(ref.K, np.float64)).T
+    X = rays * z[..., None]
+    T = np.asarray(T_query_ref, np.float64)
+    p = X @ T[:3, :3].T + T[:3, 3]
+    q = p @ np.asarray(query.K, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        uq, vq = q[..., 0] / q[..., 2], q[..., 1] / q[..., 2]
+        return ((p[..., 2] > 1e-6) & (z > 0) & (uq >= margin) & (uq <= query.width - 1 - margin)
+                & (vq >= margin) & (vq <= query.height - 1 - margin))
+
+
+def choose_centres(selection, st, ref: Frame, usable: np.ndarray,  # [M] bool
+                   min_depth: float = 0.0, query: Frame | None = None
+                   ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The patch centres of ``selection`` (a ``SelectionConfig``) from a PnP stage's output
+    ``st`` on reference ``ref``: ``(index [K], xy_ref [K, 2], points_ref [K, 3], depth [K])``.
+    ``keypoints``: ``select_keypoints`` over the matches ``usable`` marks (their lifted
+    points); ``coverage``: ``coverage_centres`` of the reference's grey image and depth,
+    deeper than ``min_depth``, each lifted with its own pixel's depth, ``index`` -1."""
+    from nerfels.solve.selection import coverage_centres, grey_image, select_keypoints
+
+    m = st.matches
+    if selection.strategy == "keypoints":
+        sel = select_keypoints(m.xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, selection)
+        return sel, m.xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel]
+    if ref.depth is None or ref.depth.shape != ref.rgb.shape[:2]:
+        raise ConfigError(f"strategy=coverage needs the reference frame's depth at the colour resolution "
+                          f"{ref.rgb.shape[:2]}, got {None if ref.depth is None else ref.depth.shape}")
+    uv = coverage_centres(grey_image(ref.rgb), ref.depth, selection, min_depth,
+                          allowed=None if query is None else in_view(st.pnp.T_query_ref, ref, query,
+                                                                      selection.window / 2))
+    xy = uv.astype(np.float64)
+    z = np.asarray(ref.depth, np.float64)[uv[:, 1], uv[:, 0]]
+    rays = np.linalg.solve(np.asarray(ref.K, np.float64), np.stack([xy[:, 0], xy[:, 1], np.ones(len(xy))]))
+    return np.full(len(uv), -1, np.int64), xy, (rays * z).T.reshape(-1, 3), z
+
+
+def _project(T: np.ndarray, X: np.ndarray, K: np.ndarray) -> np.ndarray:  # [4, 4], [K, 3] -> [K, 2]
+    p = X @ np.asarray(T, np.float64)[:3, :3].T + np.asarray(T, np.float64)[:3, 3]
+    q = p @ np.asarray(K, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return q[:, :2] / q[:, 2:3]
 
 
 def refine_from_pnp(st, T_init: np.ndarray, joint, camera_query, query_image, patch_model, observers=(),
@@ -257,21 +322,27 @@ class PatchSource:
         """The matches that may carry a patch: the PnP inliers."""
         return st.inliers
 
+    def centre_min_depth(self) -> float:
+        """Coverage centres must lie deeper than this (metres; ``strategy=coverage``)."""
+        return 0.0
+
     def select(self, st, ref: Frame, query: Frame, selection, stage: PatchStage):
         """``SelectedKeypoints``: the grid selection (``selection``: a ``SelectionConfig``)
-        over ``usable`` less the dropped matches, told to the observers that want
-        ``matches``.  An override returns any object with ``xy_ref`` ``[K, 2]`` (what
-        ``extras["selected"]`` reports) that its ``build`` takes, or raises ``PairFailed``."""
+        over ``usable`` less the dropped matches, or with ``selection.strategy ==
+        "coverage"`` the coverage centres (:func:`choose_centres`, deeper than
+        ``centre_min_depth``), told to the observers that want ``matches`` (a coverage
+        centre is no match: none of them is in the event).  An override returns any object
+        with ``xy_ref`` ``[K, 2]`` (what ``extras["selected"]`` reports) that its ``build``
+        takes, or raises ``PairFailed``."""
         from nerfels.geometry.camera import PinholeCamera
         from nerfels.methods.evidence import emit_selection
-        from nerfels.solve.selection import select_keypoints
 
-        m = st.matches
         usable = selection.usable_of(self.usable(st, ref))
-        sel = select_keypoints(m.xy_ref, m.kp_ref.scores[m.idx_ref], usable, ref.width, ref.height, selection)
-        emit_selection(stage.observers, sel, usable, selection)
-        return SelectedKeypoints(sel, m.xy_ref[sel], st.lifted.points[sel], st.lifted.depth[sel], m.xy_query[sel],
-                                 PinholeCamera.from_K(ref.K, ref.width, ref.height),
+        sel, xy, points, depth = choose_centres(selection, st, ref, usable, self.centre_min_depth(), query)
+        emit_selection(stage.observers, sel[sel >= 0], usable, selection)
+        xy_q = _project(st.pnp.T_query_ref, points, query.K)
+        xy_q[sel >= 0] = st.matches.xy_query[sel[sel >= 0]]
+        return SelectedKeypoints(sel, xy, points, depth, xy_q, PinholeCamera.from_K(ref.K, ref.width, ref.height),
                                  PinholeCamera.from_K(query.K, query.width, query.height))
 
     def build(self, ref: Frame, query: Frame, chosen, stage: PatchStage | None = None):
@@ -351,11 +422,21 @@ class RefineMethod(PnPBasedMethod):
             loss_final=res.loss_final,
             refine=res.summary(),
             joint_config=self.joint.to_dict(),
-            selection_config={"n_select": self.selection.n_select, "grid": list(self.selection.grid)},
+            selection_config=selection_summary(self.selection),
             patch_options=self.patches.options,
             **self.patches.report(),
         )
         return res.T_query_ref
+
+
+def selection_summary(selection) -> dict:
+    """The ``selection_config`` extras of a ``SelectionConfig`` (the coverage fields only when used)."""
+    out = {"n_select": selection.n_select, "grid": list(selection.grid), "strategy": selection.strategy}
+    if selection.strategy == "coverage":
+        out.update(min_spacing=selection.min_spacing, window=selection.window, min_valid=selection.min_valid,
+                   min_gradient=selection.min_gradient, depth_range=selection.depth_range)
+    return out
+
 
 
 def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[str, Any]):
