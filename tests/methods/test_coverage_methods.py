@@ -119,7 +119,7 @@ def test_nerfels_coverage_centres_invert_and_refine(nerfels_scene):
     assert res.status == "ok", res.reason
     from nerfels.methods.refine import in_view
 
-    r = float(method.model.radius)
+    r = float(method.patches.model.radius)
     st = method.pnp.solve(ref, query)
     want = coverage_centres(grey_image(ref.rgb), ref.depth, method.selection, min_depth=1.05 * r,
                             allowed=in_view(st.pnp.T_query_ref, ref, query, method.selection.window / 2))
