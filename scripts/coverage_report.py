@@ -33,7 +33,7 @@ def table(folder: Path) -> str:
              "nerfels: inversion loss / alpha error, median |",
              "|---|---|---|---|---|---|---|---|---|---|"]
     for run in sorted(p.parent.name for p in folder.glob("*/results.json")):
-        if run == "pnp":
+        if run == "pnp" or run.startswith("pnp-"):
             continue
         recs, complete = load(folder / run / "results.json")
         keys = [k for k in solved if k in recs]
