@@ -107,7 +107,7 @@ def test_a_wrong_value_is_one_line_naming_the_option(method, name, opt, where):
 
 def test_patch_and_perturbation_options_and_the_unknown_one():
     m = get_method("planar", MethodContext(features="gt", options={"patch_size": "8", "init_perturb_m": "0.01"}))
-    assert m.patch_options == {"patch_size": 8} and m.pnp.translation_m == 0.01
+    assert m.patch_options == {"patch_size": 8, "plane": "fronto"} and m.pnp.translation_m == 0.01
     with pytest.raises(ConfigError, match="planar option 'patch_size': expected an integer, got '8.5'"):
         get_method("planar", MethodContext(features="gt", options={"patch_size": "8.5"}))
     with pytest.raises(ConfigError, match="bogus") as exc:

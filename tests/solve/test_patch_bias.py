@@ -138,3 +138,15 @@ def test_splat_soft_z_test_biases_a_slanted_surface():
     r_flat, t_flat = _splat_shift(1.0)
     assert r_flat < 0.03 and t_flat < 1e-3, (r_flat, t_flat)
     assert r_sharp > 4 * r_flat and t_sharp > 4 * t_flat, (r_sharp, t_sharp, r_flat, t_flat)
+
+
+def test_planar_method_plane_option():
+    import pytest
+
+    from nerfels.errors import ConfigError
+    from nerfels.methods import MethodContext, get_method
+
+    m = get_method("planar", MethodContext(features="gt", options={"plane": "depth"}))
+    assert m.patch_options["plane"] == "depth"
+    with pytest.raises(ConfigError, match="planar option 'plane': expected one of fronto, depth, fit, got 'tilted'"):
+        get_method("planar", MethodContext(features="gt", options={"plane": "tilted"}))
