@@ -194,6 +194,18 @@ class JointRefinement:
         return refine_from_pnp(st, st.pnp.T_query_ref, self.joint, camera_query, image, patch_model, observers,
                                level_inputs)
 
+    def problem(self, st, query: Frame, patch_model):
+        """``(problem, camera)``: the objective ``refine`` ran from ``st`` at its finest
+        level (``blur_sigmas=()``), not stepped (:func:`joint_problem`), and the query's
+        ``PinholeCamera`` (``stages.RefinementCapture.problem``)."""
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.solve.patches import image_tensor
+
+        camera = PinholeCamera.from_K(query.K, query.width, query.height)
+        image = image_tensor(query.rgb) if patch_model is not None else None
+        joint = dataclasses.replace(self.joint, blur_sigmas=())
+        return joint_problem(st, st.pnp.T_query_ref, joint, camera, image, patch_model), camera
+
 
 class PatchStage:
     """What the template shares with a ``PatchSource``'s hooks for one pair: the PnP

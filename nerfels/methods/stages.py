@@ -61,6 +61,8 @@ class RefinementStage(Protocol):
     def refine(self, st: "PnPStages", query: Frame, patch_model: Any, observers: Sequence[Any] = (),
                level_inputs: Any = None) -> Any: ...  # JointResult
 
+    def problem(self, st: "PnPStages", query: Frame, patch_model: Any) -> Any: ...  # (JointOptimizer, camera)
+
 
 class GivenMatcher:
     """A ``MatcherStage`` that matches with ``pipeline`` instead of the preset's (tests'
@@ -124,31 +126,22 @@ class RefinementCapture:
 
     def __init__(self):
         self.joint = self.st = self.query = self.patch_model = self.level_inputs = self.result = None
+        self.stage = None
 
     def wrap(self, stage: RefinementStage) -> RefinementStage:
-        self.joint = stage.joint
+        self.joint, self.stage = stage.joint, stage
         return _CapturedRefinement(stage, self)
 
     def problem(self):
         """``(problem, camera)``: the objective the captured refinement ran, at its finest
         level (the images as given, ``blur_sigmas=()``), its noise scales estimated at the
-        start (a ``nerfels.solve.joint.JointOptimizer``, not stepped, from
-        ``refine.joint_problem``) and the query's ``PinholeCamera``; None before the
-        first refinement.  ``nerfels diagnose`` and the viewer's "Pull" tab evaluate it
-        at other poses (``nerfels.solve.information``)."""
-        import dataclasses
-
-        from nerfels.geometry.camera import PinholeCamera
-        from nerfels.methods.refine import joint_problem
-        from nerfels.solve.patches import image_tensor
-
+        start (a ``nerfels.solve.joint.JointOptimizer``, not stepped: the wrapped stage's
+        ``problem``, ``refine.JointRefinement.problem``) and the query's
+        ``PinholeCamera``; None before the first refinement.  ``nerfels diagnose`` and the
+        viewer's "Pull" tab evaluate it at other poses (``nerfels.solve.information``)."""
         if self.st is None:
             return None
-        query = self.query
-        camera = PinholeCamera.from_K(query.K, query.width, query.height)
-        image = image_tensor(query.rgb) if self.patch_model is not None else None
-        joint = dataclasses.replace(self.joint, blur_sigmas=())
-        return joint_problem(self.st, self.st.pnp.T_query_ref, joint, camera, image, self.patch_model), camera
+        return self.stage.problem(self.st, self.query, self.patch_model)
 
 
 class _CapturedRefinement:
