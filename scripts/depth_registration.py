@@ -26,7 +26,7 @@ from nerfels.data.pairs import read_pairs_csv
 from nerfels.data.readers import open_sequence
 from nerfels.geometry.numpy_ops import relative_pose
 from nerfels.methods.registration import (DepthRegistration, RegistrationPair, fit_depth_registration,
-                                          pair_sigmas, registration_costs)
+                                          pair_sigmas, registration_costs, search_margin)
 
 
 def main() -> None:
@@ -69,7 +69,7 @@ def main() -> None:
         fit_half, test_half = pairs[0::2], pairs[1::2]
         fit = fit_depth_registration(fit_half, K)
         reg = fit.registration
-        test = registration_costs(test_half, K, [DepthRegistration(), reg])
+        test = registration_costs(test_half, K, [DepthRegistration(), reg], margin=search_margin(K))  # the fit's samples
         ok = np.isfinite(test).all(0)
         report["fit"] = {
             "registration": {"scale": reg.scale, "dx": float(reg.dx), "dy": float(reg.dy)},

@@ -159,7 +159,7 @@ diag_seq() {  # diag_seq SEQ DATASET FEATURE-ARGS...: nerfels diagnose on the fi
   pairs=$("$PY" -c "
 import json, sys
 d = json.load(open('$OUT/$seq/pnp/results.json'))
-print(' '.join(p['ref'] + ',' + p['query'] for p in d['pairs'] if p['status'] == 'ok'][:$DIAG_PAIRS]))")
+print(' '.join([p['ref'] + ',' + p['query'] for p in d['pairs'] if p['status'] == 'ok'][:$DIAG_PAIRS]))")
   for m in $DIAG_METHODS; do
     local opts
     opts=$(NO_INV=1 run_opts "$seq" "$m" photo)  # diagnose inverts afresh (no --inversion-cache)

@@ -76,6 +76,7 @@ class _Prepared:
     xy: np.ndarray  # [M, 2] colour pixels
     ref_values: np.ndarray  # [M]
     depth: np.ndarray  # [H, W] raw
+    valid: np.ndarray  # [H, W] float64, 1 where the raw depth is valid
     query: np.ndarray  # [H, W] grey
     T: np.ndarray
     sigma: float
@@ -112,16 +113,19 @@ def _prepare(pair: RegistrationPair, K: np.ndarray, config: DirectConfig, margin
         return None
     v, u = np.divmod(idx, W)
     xy = np.stack([u, v], -1).astype(np.float64)
-    prep = _Prepared(xy, image[v, u], d, grey(pair.query_rgb), np.asarray(pair.T_query_ref, np.float64), 1.0)
+    prep = _Prepared(xy, image[v, u], d, ok.astype(np.float64), grey(pair.query_rgb),
+                     np.asarray(pair.T_query_ref, np.float64), 1.0)
     if sigma is None:
         sigma = residual_scale(_residuals(prep, DepthRegistration(), K), config)
-    return _Prepared(prep.xy, prep.ref_values, d, prep.query, prep.T, float(sigma))
+    return _Prepared(prep.xy, prep.ref_values, d, prep.valid, prep.query, prep.T, float(sigma))
 
 
 def _residuals(p: _Prepared, reg: DepthRegistration, K: np.ndarray) -> np.ndarray:  # [M], NaN where unusable
     ud, vd = reg.depth_pixels(p.xy[:, 0], p.xy[:, 1], K)
     z, _, _, inside = bilinear(p.depth, ud, vd)
-    z = np.where(inside & (z > 0), z, np.nan)
+    # all four neighbours valid: a hole (0) must not be averaged into the depth
+    full = bilinear(p.valid, ud, vd)[0] > 1.0 - 1e-9
+    z = np.where(inside & full & (z > 0), z, np.nan)
     rays = np.linalg.solve(K, np.stack([p.xy[:, 0], p.xy[:, 1], np.ones(len(p.xy))]))
     pts = (rays * z).T
     good = np.isfinite(z)
@@ -158,6 +162,12 @@ def registration_costs(pairs: Sequence[RegistrationPair], K: np.ndarray, regs: S
     return np.array([[np.nan if p is None else _pair_cost(p, reg, K, config) for p in prepared] for reg in regs])
 
 
+def search_margin(K: np.ndarray, shift_px: float = 4.0, scale_range: float = 0.03) -> int:
+    """The sample margin (pixels of valid raw depth around each sample) that keeps every
+    candidate of a search within ``+-shift_px`` and ``1 +- scale_range`` on valid depth."""
+    return int(np.ceil(shift_px + scale_range * max(K[0, 2], K[1, 2]) + 2))
+
+
 def fit_depth_registration(pairs: Sequence[RegistrationPair], K: np.ndarray, *,
                            shift_px: float = 4.0, shift_step: float = 0.5, scale_range: float = 0.03,
                            scale_step: float = 0.0025, fine_step: float = 0.125, rounds: int = 4,
@@ -168,7 +178,7 @@ def fit_depth_registration(pairs: Sequence[RegistrationPair], K: np.ndarray, *,
     moves, then ``(dx, dy)`` by ``fine_step`` within one coarse step and ``scale`` by half a step
     around the best, jointly."""
     K = np.asarray(K, np.float64)
-    margin = int(np.ceil(shift_px + scale_range * max(K[0, 2], K[1, 2]) + 2))
+    margin = search_margin(K, shift_px, scale_range)
     prepared = [p for p in (_prepare(p, K, config, margin) for p in pairs) if p is not None]
     if not prepared:
         raise ValueError("no pair has enough samples with valid depth for the registration estimate")
@@ -207,4 +217,4 @@ def fit_depth_registration(pairs: Sequence[RegistrationPair], K: np.ndarray, *,
 
 
 __all__ = ["DepthRegistration", "RegistrationFit", "RegistrationPair", "fit_depth_registration", "pair_sigmas",
-           "registration_costs"]
+           "registration_costs", "search_margin"]
