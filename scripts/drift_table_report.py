@@ -96,10 +96,6 @@ def drift_table(folder: Path) -> list[str]:
     return lines
 
 
-def _block(at: dict, term: str, key: str) -> np.ndarray:
-    return np.asarray(at["terms"][term][key], np.float64)
-
-
 def info_table(diag: Path) -> list[str]:
     """Medians over the diagnosed pairs of each sequence and method."""
     lines = ["| sequence | method | pairs | trace ratio R | trace ratio t | sigma ratio R | sigma ratio t | "
@@ -109,19 +105,19 @@ def info_table(diag: Path) -> list[str]:
         for m in METHODS:
             rows = []
             for f in sorted((diag / seq / m).glob("*/diagnosis.json")):
-                at = json.loads(f.read_text())["at"]["gt"]
+                d = json.loads(f.read_text())
+                at, ratio = d["at"]["gt"], d["ratio"]["gt"]
                 try:
-                    Hp, Hr = _block(at, "photometric", "hessian"), _block(at, "reprojection", "hessian")
-                    sp_t, sr_t = _block(at, "photometric", "sigma_t_m"), _block(at, "reprojection", "sigma_t_m")
-                    sp_r, sr_r = _block(at, "photometric", "sigma_r_deg"), _block(at, "reprojection", "sigma_r_deg")
-                    # the twist is (omega, v): rotation first (docs/conventions.md)
-                    rows.append((np.trace(Hp[:3, :3]) / np.trace(Hr[:3, :3]), np.trace(Hp[3:6, 3:6]) / np.trace(Hr[3:6, 3:6]),
-                                 float(np.exp(np.mean(np.log(sp_r / sr_r)))), float(np.exp(np.mean(np.log(sp_t / sr_t)))),
+                    # nerfels.solve.information's ratio (photometric over reprojection): the Fisher
+                    # traces of the rotation and translation blocks, and the per-axis sigma ratios
+                    rows.append((float(ratio["trace_r"]), float(ratio["trace_t"]),
+                                 float(np.exp(np.mean(np.log(ratio["sigma_r"])))),
+                                 float(np.exp(np.mean(np.log(ratio["sigma_t"])))),
                                  float(at["terms"]["photometric"]["shift_r_deg"]),
                                  100 * float(at["terms"]["photometric"]["shift_t_m"]),
                                  float(at["terms"]["reprojection"]["shift_r_deg"]),
                                  100 * float(at["terms"]["reprojection"]["shift_t_m"])))
-                except (KeyError, ValueError) as exc:
+                except (KeyError, ValueError, TypeError) as exc:
                     print(f"warning: {f}: {exc}", file=sys.stderr)
             if rows:
                 a = np.median(np.array(rows), axis=0)
