@@ -15,8 +15,10 @@ keeps showing the running solve.
 **Live updates at the rate a person can see.**  The poll thread wakes at a solve's
 first event (``LiveRecorder.arrived``: the first inversion step is shown as soon as it
 is emitted) and then redraws the latest step at most every ``LIVE_MIN_S`` seconds and
-at most ``LIVE_SHARE`` of its own time: after a redraw that took ``c`` CPU seconds the
-next waits ``max(LIVE_MIN_S, c / LIVE_SHARE)`` (the images of every panel, their PNG
+at most ``LIVE_SHARE`` of the time: after a redraw that took ``c`` CPU seconds the
+next waits ``max(LIVE_MIN_S, c / LIVE_SHARE)`` seconds and until the solve thread has
+had ``c / LIVE_SOLVER_SHARE`` CPU seconds more (so on a loaded machine, where the solver
+gets a fraction of a core, the redraws still cost at most that share of its work) (the images of every panel, their PNG
 and JPEG encoding and the websocket messages are the cost, and they hold Python's
 lock the solver needs too).  The steps in between are on the timeline and the slider
 all the same; the last step is always drawn when the solve ends.  The status line
@@ -55,6 +57,7 @@ from nerfels_viz.viser_app.worker import SolveWorker
 POLL_S = 0.25  # seconds between looks for a new solve or a solve's end when no event arrives
 LIVE_MIN_S = 0.1  # at most 10 live redraws a second (module docstring)
 LIVE_SHARE = 0.1  # and at most this share of the poll thread's time spent redrawing
+LIVE_SOLVER_SHARE = 0.25  # and at most this share of the solve thread's CPU seconds since the last
 
 
 class Coalescer:
@@ -426,15 +429,19 @@ class Controller:
         """Add a running solve's new events to the timeline and redraw its latest step, at
         the rate of the module docstring; show the end once."""
         next_at = 0.0  # monotonic time before which no live redraw starts
+        solver_at: float | None = None  # the solve thread's CPU seconds before which none starts
+        last: SolveWorker | None = None
         while not self._closed.is_set():
             w = self.worker
             if w is None or self._seen == -2:  # nothing running, or its end shown
                 self._wake.wait(POLL_S)
                 self._wake.clear()
                 continue
+            if w is not last:  # a new solve: its first event is shown at once
+                last, next_at, solver_at = w, 0.0, None
             w.recorder.arrived.wait(POLL_S)
-            while w.running and not self._closed.is_set() and time.monotonic() < next_at:
-                self._closed.wait(min(0.02, max(0.0, next_at - time.monotonic())))
+            while w.running and not self._closed.is_set() and not self._due(w, next_at, solver_at):
+                self._closed.wait(0.02)
             if self._closed.is_set():
                 break
             w.recorder.arrived.clear()
@@ -443,7 +450,21 @@ class Controller:
                 self._update(w)
             except Exception as exc:  # never let the poll thread die silently
                 self._status(f"**error while updating:** {type(exc).__name__}: {exc}")
-            next_at = time.monotonic() + max(LIVE_MIN_S, (time.thread_time() - c0) / LIVE_SHARE)
+            c = time.thread_time() - c0
+            next_at = time.monotonic() + max(LIVE_MIN_S, c / LIVE_SHARE)
+            cpu = w.thread_cpu()
+            solver_at = None if cpu is None else cpu + c / LIVE_SOLVER_SHARE
+
+    @staticmethod
+    def _due(w: SolveWorker, next_at: float, solver_at: float | None) -> bool:
+        """Whether the next live redraw may start: ``LIVE_MIN_S`` and its share of the
+        wall time have passed, and the solve thread has had its share of CPU since (on a
+        loaded machine the solver gets a fraction of a core: the redraws keep to a share
+        of its progress, not of the clock)."""
+        if time.monotonic() < next_at:
+            return False
+        cpu = w.thread_cpu() if solver_at is not None else None
+        return cpu is None or cpu >= solver_at
 
     def _update(self, w: SolveWorker) -> None:
         """One look at worker ``w``: its new events onto the timeline, the latest step
@@ -501,4 +522,4 @@ class Controller:
 
 
 __all__ = ["Controller", "Coalescer", "SolveBusy", "parse_options", "check_keypoint_noise", "live_status", "stage_line",
-           "LIVE_MIN_S", "LIVE_SHARE"]
+           "LIVE_MIN_S", "LIVE_SHARE", "LIVE_SOLVER_SHARE"]

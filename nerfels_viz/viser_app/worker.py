@@ -106,6 +106,17 @@ class SolveWorker:
             self.cpu_seconds = time.thread_time() - c0
             self.recorder.arrived.set()  # a reader waiting for events sees the end at once
 
+    def thread_cpu(self) -> float | None:
+        """The solve thread's CPU seconds so far, read from another thread (None where the
+        platform cannot: no ``time.pthread_getcpuclockid``, or the thread has ended)."""
+        ident = self._thread.ident
+        if ident is None or not self._thread.is_alive() or not hasattr(time, "pthread_getcpuclockid"):
+            return None
+        try:
+            return time.clock_gettime(time.pthread_getcpuclockid(ident))
+        except OSError:
+            return None
+
     @property
     def running(self) -> bool:
         return self._thread.is_alive()
