@@ -29,3 +29,16 @@ def test_bench_view_is_listed_and_measures_start_and_redraw(tmp_path):
     assert redraw["steps"] == 6 and redraw["redraws"] == 12
     assert 0 < redraw["median_s"] <= redraw["p90_s"] <= redraw["max_s"] < 10 and math.isfinite(redraw["max_s"])
     assert redraw["met"] == (redraw["p90_s"] <= 0.1)
+    run = view["run"]  # the Run against solve, side by side (tiny: planar on gt matches, 5 iterations)
+    (turn,) = run["turns"]
+    assert turn["solve_status"] == turn["view_status"] == "ok" and turn["steps"] == 6
+    assert run["ratio"] == turn["view_seconds"] / turn["solve_seconds"] and run["met"] == (run["ratio"] <= 1.3)
+    assert 0 < turn["first_step_seconds"] <= turn["view_seconds"]
+    assert 0 < turn["view_solver_cpu_seconds"] <= turn["view_process_cpu_seconds"]
+    assert "**ok**" in turn["status_line"] and "stages: " in turn["status_line"] and run["client_messages"] > 0
+    flood = view["flood"]  # a client's Run with and without another's 1000 msg/s slider flood
+    assert [t["flooded"] for t in flood["turns"]] == [False, True]
+    quiet, loud = flood["turns"]
+    assert quiet["status"].startswith("**ok**") and loud["status"].startswith("**ok**")
+    assert loud["flood_sent"] > 0 and loud["callbacks_run"] < loud["flood_sent"]  # coalesced
+    assert flood["ratio"] == loud["seconds"] / quiet["seconds"]
