@@ -103,8 +103,8 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-from nerfels.solve.lm import (ROBUST_LOSSES, ResidualBlock, bilinear_derivative, normal_equations, patch_jacobian,
-                              reprojection_jacobian, robust_loss, robust_sigma)
+from nerfels.solve.lm import (JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative, normal_equations,
+                              patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
 from nerfels.solve.optim import Adam, LevenbergMarquardt
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
@@ -161,6 +161,11 @@ class JointConfig(Config):
         lm_step_tol: LM stops when the step's norm (rad / m) is below this.
         lm_cost_tol: LM stops when an accepted step lowers the cost by less than this
             fraction of it.
+        lm_jacobian: how LM differentiates the patch model's colours (``solve.lm.patch_jacobian``):
+            ``"auto"`` (default: reverse mode per ray for the Nerfels, forward mode for the
+            other patch models, central differences where neither applies), or one of
+            ``"reverse-per-ray"``, ``"forward-ad"``, ``"central-differences"`` (the 12-render
+            reference, the only one before issue 21).
         blur_sigmas: coarse-to-fine schedule (module docstring, "Coarse to fine"):
             Gaussian blurs in pixels applied to the query image and to the images the
             patch model predicts from, one level each, in this order (e.g. ``(4.0,
@@ -191,6 +196,7 @@ class JointConfig(Config):
     lm_damping: float = 1e-3
     lm_step_tol: float = 1e-10
     lm_cost_tol: float = 1e-10
+    lm_jacobian: str = "auto"
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
 
@@ -218,6 +224,8 @@ class JointConfig(Config):
             ("lm_damping", math.isfinite(self.lm_damping) and self.lm_damping > 0, "a finite number > 0"),
             ("lm_step_tol", math.isfinite(self.lm_step_tol) and self.lm_step_tol >= 0, "a finite number >= 0"),
             ("lm_cost_tol", math.isfinite(self.lm_cost_tol) and self.lm_cost_tol >= 0, "a finite number >= 0"),
+            ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS),
+             f"one of auto, {', '.join(JACOBIAN_METHODS)}"),
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.blur_sigmas),
@@ -421,6 +429,7 @@ class JointOptimizer:
         self._lm = LevenbergMarquardt(config.lm_damping, config.lm_step_tol, config.lm_cost_tol)
         self._lm_accepted: bool | None = None
         self._jacobian_how = ""
+        self._jacobian_asked = None if config.lm_jacobian == "auto" else config.lm_jacobian
         self.emitter = Emitter(observers, int(config.emit_every))
         self.step_index = 0  # the next step to evaluate
         lm_keys = ("damping", "accepted") if config.solver == "lm" else ()
@@ -575,7 +584,7 @@ class JointOptimizer:
         J_e = None
         if jacobian:
             J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(),  # [P, S, 2|3, 6]
-                                                           how=self._jacobian_how or None)
+                                                           how=self._jacobian_how or self._jacobian_asked)
             du, dv = bilinear_derivative(self.query_image, pred.uv.detach())  # [P, S, 3] each
             gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]

@@ -20,9 +20,11 @@ start's.  Run to a stationary point of ``C``, this is the fixed point of IRLS.
 
 Jacobians: the reprojection block analytically (``reprojection_jacobian``: for a
 query-frame point ``p = (x, y, z)``, ``d p / d xi = [-[p]_x, I]`` under the left
-update, times the pinhole's ``d uv / d p``), the photometric block by forward-mode
-autograd (``patch_jacobian``: the six pose tangents pushed through the patch model's
-``predict`` in one vectorised pass) chained with the exact derivative of the bilinear
+update, times the pinhole's ``d uv / d p``), the photometric block by reverse mode per
+ray for the Nerfels (``patch_jacobian``, ``"reverse-per-ray"``: each ray its own copy
+of the twist, three backward passes) or forward-mode autograd for the other patch
+models (the six pose tangents pushed through ``predict`` in one vectorised pass),
+chained with the exact derivative of the bilinear
 sampling of the query image (``bilinear_derivative``; PyTorch's ``grid_sample`` has
 no forward-mode rule, so it is applied by hand).  Tests
 check each Jacobian against the other and against central finite differences in
@@ -108,32 +110,55 @@ def pose_tangents(T: Tensor,  # [4, 4]
     return G @ T
 
 
+JACOBIAN_METHODS = ("reverse-per-ray", "forward-ad", "central-differences")
+
+
 def patch_jacobian(model, T: Tensor,  # [4, 4]
                    fd_step: float = 1e-6, how: str | None = None) -> tuple[Tensor, Tensor, str]:
     """``(J_uv [P, S, 2, 6], J_colour [P, S, 3, 6], how)``: derivatives of a patch model's
     query pixels and colours in the left twist at ``T``.
 
-    ``how = "forward-ad"``: the six pose tangents ``G_j T`` pushed through
-    ``model.predict`` by ``torch.func.jvp`` in one ``vmap``.  A model whose operations
-    have no forward-mode rule (``grid_sample``, used by the baked Nerfels) gets central
-    differences of step ``fd_step`` along ``exp(+-h e_j) T`` instead (``how = "central-
-    differences"``; float64, so the error is O(h^2) away from the bilinear kinks).
-    ``how="central-differences"`` (what an earlier call on the same model returned)
-    skips the forward-mode attempt that is bound to fail (about a tenth of a second per
-    call for baked Nerfels); the result is the same.
+    ``how`` (None: the first that applies, in this order):
+
+    - ``"reverse-per-ray"``: a model with fixed query pixels whose colours each depend
+      on the pose through their own ray only (``NerfelPatches``) offers
+      ``colour_jacobian(T)``: every ray gets its own copy of the twist, and one render
+      plus three backward passes (one per colour channel) give the exact Jacobian
+      (``NerfelPatches.colour_jacobian``); ``J_uv`` is 0.  The baked Nerfels' default:
+      their ``grid_sample`` has no forward-mode rule.
+    - ``"forward-ad"``: the six pose tangents ``G_j T`` pushed through ``model.predict``
+      by ``torch.func.jvp`` in one ``vmap``.
+    - ``"central-differences"``: ``exp(+-h e_j) T`` with ``h = fd_step``, 12 renders
+      (O(h^2) away from the bilinear kinks; the reference the others are tested
+      against, tests/solve/test_lm.py).  Where forward mode fails (an operation without
+      a forward-mode rule), this is the fallback.
+
+    Passing back the ``how`` an earlier call returned skips the attempts bound to fail;
+    the result is the same.
     """
+    if how is not None and how not in JACOBIAN_METHODS:
+        raise ConfigError(f"patch Jacobian: how must be one of {', '.join(JACOBIAN_METHODS)} or None, got {how!r}")
     tangents = pose_tangents(T)
 
     def f(Tx: Tensor) -> tuple[Tensor, Tensor]:
         p = model.predict(Tx)
         return p.uv, p.colour
 
+    if how in (None, "reverse-per-ray") and hasattr(model, "colour_jacobian"):
+        _, d_colour = model.colour_jacobian(T)  # [P, S, 3, 6]
+        uv = model.uv
+        d_uv = torch.zeros(*uv.shape, 6, dtype=torch.float64)
+        return d_uv, d_colour, "reverse-per-ray"
+    if how == "reverse-per-ray":
+        raise ConfigError(f"patch Jacobian: {type(model).__name__} has no colour_jacobian (reverse-per-ray)")
     try:
         if how == "central-differences":
             raise NotImplementedError("known: no forward-mode rule")
         d_uv, d_colour = torch.func.vmap(lambda t: torch.func.jvp(f, (T,), (t,))[1])(tangents)  # [6, P, S, .]
         how = "forward-ad"
     except (NotImplementedError, RuntimeError):
+        if how == "forward-ad":
+            raise
         from nerfels.geometry.se3 import se3_exp
 
         eye = torch.eye(6, dtype=T.dtype)
@@ -206,7 +231,7 @@ class ResidualBlock:
         r2 = (self.r**2).sum(-1)
         w = torch.where(self.valid, robust_weight(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
         w = self.weight * w  # [N]
-        J = self.J.reshape(len(w), -1, self.J.shape[-1])  # [N, d, 6]
+        J = self.J.reshape(len(w), self.r.shape[-1], self.J.shape[-1])  # [N, d, 6] (N = 0 allowed)
         H = torch.einsum("n,ndi,ndj->ij", w, J, J)
         g = torch.einsum("n,ndi,nd->i", w, J, self.r)
         return H, g
@@ -268,5 +293,5 @@ def robust_sigma(r: Tensor,  # [...] residual components
     return max(1.4826 * float(a.median()), float(floor))
 
 
-__all__ = ["bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
+__all__ = ["JACOBIAN_METHODS", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
            "damped_step", "Damping", "normal_equations", "robust_sigma"]

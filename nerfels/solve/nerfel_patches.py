@@ -165,6 +165,46 @@ class NerfelPatches:
         colour = (out.rgb + (1 - out.alpha[..., None]) * self.background).to(torch.float64).reshape(P, S, 3)
         return PatchPrediction(uv=self.uv, colour=colour, mask=out.mask.reshape(P, S) & self.inside)
 
+    def colour_jacobian(self, T_query_ref: Tensor,  # [4, 4]
+                        ) -> tuple[Tensor, Tensor]:
+        """``(colour [P, S, 3], J [P, S, 3, 6])``: the predicted colours at ``T_query_ref``
+        and their exact derivative in the left twist ``xi`` of ``exp(xi) T_query_ref``,
+        by reverse mode, one backward pass per colour channel.
+
+        Each query pixel's colour depends on the pose only through its own ray (the
+        pixels are fixed; the samples of every Nerfel the ray meets are composited along
+        that ray alone).  Moving the Nerfels by ``exp(xi)`` is moving the ray by
+        ``exp(-xi)``: origin ``o -> o + o x omega - v``, direction ``d -> d + d x omega``
+        to first order, which is all the derivative at ``xi = 0`` sees.  So every ray gets
+        its own copy ``xi_r [6]`` of the increment (zeros), the rays are rendered once
+        with the Nerfels at ``T_query_ref``, and ``d (sum_r colour_rc) / d xi_r`` is ray
+        ``r``'s row of the channel-``c`` Jacobian.  Works for the baked grids, which have
+        no forward-mode rule (``grid_sample``), and for the MLP alike; the discrete parts
+        (which rays meet which sphere, the mask) are held fixed, as any derivative does.
+        """
+        P, S = self.uv.shape[:2]
+        T = T_query_ref.detach().to(torch.float64)
+        T_nq = se3_inverse(T @ self.T_ref_nerfel).to(self.dtype)  # [P, 4, 4]
+        with torch.enable_grad():
+            xi = torch.zeros(P * S, 6, dtype=self.dtype, requires_grad=True)
+            omega, v = xi[:, :3], xi[:, 3:]
+            o = self.rays_o + torch.linalg.cross(self.rays_o, omega) - v
+            d = self.rays_d + torch.linalg.cross(self.rays_d, omega)
+            if self.baked is not None:
+                out = render_baked(self.baked, T_nq, o, d, self.render).final
+            else:
+                out = render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, o, d, self.render).final
+            colour = out.rgb + (1 - out.alpha[..., None]) * self.background  # [P * S, 3]
+            rows = []
+            for c in range(3):
+                if colour.requires_grad:
+                    (g,) = torch.autograd.grad(colour[:, c].sum(), xi, retain_graph=c < 2, allow_unused=True)
+                else:  # no ray meets any sphere: nothing depends on the pose
+                    g = None
+                rows.append(torch.zeros_like(xi) if g is None else g)
+        J = torch.stack(rows, 1).to(torch.float64).reshape(P, S, 3, 6)
+        return colour.detach().to(torch.float64).reshape(P, S, 3), J
+
     def codes(self) -> Tensor:
         """``[P, d_c]`` the recovered codes (fixed during the pose optimisation)."""
         return self._codes
