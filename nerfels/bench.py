@@ -584,9 +584,12 @@ def machine_info() -> dict:
 
 def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int = 3,
                    workdir: Path | None = None, progress: bool = True, tiny: bool = False,
-                   model: Path | None = None, pairs: int = 5, pair: tuple[str, str] | None = None) -> dict:
-    """Run the named benchmarks; returns ``{"machine": ..., "results": {name: dict}}``
-    (``tiny``, ``model``, ``pairs``, ``pair``: ``BenchContext``'s)."""
+                   model: Path | None = None, pairs: int = 5, pair: tuple[str, str] | None = None,
+                   threads: int | None = 1) -> dict:
+    """Run the named benchmarks; returns ``{"machine": ..., "threads": ..., "results": {name: dict}}``
+    (``tiny``, ``model``, ``pairs``, ``pair``: ``BenchContext``'s).  ``threads``: torch's intra-op
+    threads while the benchmarks run (``nerfels.numerics.set_threads``; restored after),
+    recorded in the JSON with ``machine.torch_threads``; None leaves torch's setting."""
     from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
@@ -603,6 +606,21 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         raise ConfigError(f"--model {model}: no such file")
     if "pair" in names and dataset is not None and model is None:  # before any benchmark runs
         raise ConfigError("bench pair: --dataset needs --model MODEL.pt (a model trained on that sequence)")
+    from nerfels.numerics import restore_threads, set_threads
+
+    before = None if threads is None else set_threads(threads, "--threads")
+    try:
+        return _run_benchmarks(benchmarks, names, dataset, repeats, workdir, progress, tiny, model, pairs, threads,
+                               pair)
+    finally:
+        if before is not None:
+            restore_threads(before)
+
+
+def _run_benchmarks(benchmarks, names, dataset, repeats, workdir, progress, tiny, model, pairs, threads,
+                    pair) -> dict:
+    from nerfels.progress import progress as progress_bar
+
     with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
         ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny,
                            model=None if model is None else Path(model), pairs=pairs,
@@ -613,5 +631,6 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
             t0 = time.perf_counter()
             results[name] = benchmarks[name](ctx)
             results[name]["wall_seconds"] = time.perf_counter() - t0
-    return {"machine": machine_info(), "dataset": str(dataset) if dataset else None, "repeats": repeats,
+    return {"machine": machine_info(), "threads": threads, "dataset": str(dataset) if dataset else None,
+            "repeats": repeats,
             "model": None if model is None else str(model), "results": results}

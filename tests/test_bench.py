@@ -32,3 +32,19 @@ def test_cli_writes_json_file(tmp_path, capsys):
     assert main(["bench", "--list"]) == 0
     listed = capsys.readouterr().out
     assert all(name in listed for name in BENCHMARKS)
+
+
+def test_threads_are_set_recorded_and_restored(tmp_path):
+    import torch
+
+    before = torch.get_num_threads()
+    want = 2 if before == 1 else 1
+    res = run_benchmarks(["se3"], repeats=1, workdir=tmp_path, progress=False, threads=want)
+    assert res["threads"] == want and res["machine"]["torch_threads"] == want
+    assert torch.get_num_threads() == before
+    with pytest.raises(ConfigError, match="--threads must be an integer >= 1"):
+        run_benchmarks(["se3"], progress=False, threads=0)
+    out = tmp_path / "b.json"
+    assert main(["bench", "se3", "--repeats", "1", "--quiet", "--threads", str(want), "--out", str(out)]) == 0
+    assert json.loads(out.read_text())["machine"]["torch_threads"] == want
+    assert torch.get_num_threads() == before

@@ -31,6 +31,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ref", metavar="NAME", help="reference frame of the one pair `view` runs (with --query; "
                                                  "default frames 0 and 4, or the demo's pair)")
     p.add_argument("--query", metavar="NAME", help="query frame of that pair (with --ref)")
+    p.add_argument("--threads", type=int, default=1, metavar="T",
+                   help="torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
@@ -53,7 +55,8 @@ def run(args: argparse.Namespace) -> int:
     result = run_benchmarks(args.names or list(benchmarks), dataset=Path(args.dataset) if args.dataset else None,
                             repeats=args.repeats, progress=not args.quiet,
                             model=Path(args.model) if args.model else None, pairs=args.pairs,
-                            pair=None if args.ref is None else (args.ref, args.query))
+                            pair=None if args.ref is None else (args.ref, args.query),
+                            threads=args.threads)
     if args.out:
         from nerfels.jsonio import write_json
 
