@@ -640,42 +640,70 @@ class NerfelInversion:
             return self.pixels
         return self.pixels[torch.randperm(self.pixels.numel(), generator=self.generator)[:n]]
 
-    def render_terms(self, which: Tensor,  # [A] hypothesis indices
-                     pix: Tensor,  # [n] crop pixels
-                     ) -> tuple[_Terms, Any]:
-        """Render hypotheses ``which`` at pixels ``pix`` in one call; per-hypothesis losses."""
+    def ray_batch(self, which: Tensor,  # [A] hypothesis indices
+                  pix: Tensor,  # [n] crop pixels
+                  ) -> tuple[Tensor, Tensor, Tensor]:
+        """``(o_n, d_n [A, n, 3], codes [A, n, d_c])``: the rays of hypotheses ``which`` at
+        crop pixels ``pix``, each in its hypothesis's Nerfel frame (differentiable in the
+        pose and code parameters)."""
         A, n = which.numel(), pix.numel()
         T_nc = se3_inverse(self.poses()[which]).to(self.dtype)  # [A, 4, 4]
         d = self.crop.rays_d[pix].to(self.dtype)  # [n, 3] camera frame
         d_n = d @ T_nc[:, :3, :3].transpose(-1, -2)  # [A, n, 3] in each hypothesis's frame
         o_n = T_nc[:, None, :3, 3].expand(A, n, 3)
         codes = self.code[which][:, None, :].expand(A, n, self.code.shape[-1])
-        out = render_rays(self.decoder, codes, o_n, d_n, self.render, train=False).final
+        return o_n, d_n, codes
+
+    def terms_of(self, rgb: Tensor,  # [A, n, 3] premultiplied
+                 alpha: Tensor,  # [A, n]
+                 t: Tensor,  # [A, n]
+                 pix: Tensor,  # [n]
+                 ) -> tuple[_Terms, Tensor]:
+        """Per-hypothesis loss terms of a rendering of ``ray_batch(which, pix)``, and the
+        composited colours ``[A, n, 3]``."""
         inside = self.inside_all[pix].to(self.dtype)  # [n]
-        pred = out.rgb + (1 - out.alpha[..., None]) * self.background  # [A, n, 3]
+        pred = rgb + (1 - alpha[..., None]) * self.background  # [A, n, 3]
         n_in = inside.sum().clamp_min(1.0)
         photo = (((pred - self.target_all[pix]) ** 2).mean(-1) * inside).sum(-1) / n_in
-        alpha = ((out.alpha - inside) ** 2).mean(-1)
-        depth = ((out.t - out.alpha * self.depth_all[pix]).abs() * inside).sum(-1) / n_in
+        alpha_err = ((alpha - inside) ** 2).mean(-1)
+        depth = ((t - alpha * self.depth_all[pix]).abs() * inside).sum(-1) / n_in
         c = self.config
-        total = c.rgb_weight * photo + c.alpha_weight * alpha + c.depth_weight * depth
-        return _Terms(total=total, photometric=photo, alpha=alpha, depth=depth), (out, pred, pix)
+        total = c.rgb_weight * photo + c.alpha_weight * alpha_err + c.depth_weight * depth
+        return _Terms(total=total, photometric=photo, alpha=alpha_err, depth=depth), pred
 
-    def step(self) -> _Terms:
-        """One Adam step of every live hypothesis on a fresh pixel draw; the terms before it."""
-        pix = self.draw()
+    def render_terms(self, which: Tensor,  # [A] hypothesis indices
+                     pix: Tensor,  # [n] crop pixels
+                     ) -> tuple[_Terms, Any]:
+        """Render hypotheses ``which`` at pixels ``pix`` in one call; per-hypothesis losses."""
+        o_n, d_n, codes = self.ray_batch(which, pix)
+        out = render_rays(self.decoder, codes, o_n, d_n, self.render, train=False).final
+        terms, pred = self.terms_of(out.rgb, out.alpha, out.t, pix)
+        return terms, (out, pred, pix)
+
+    def lrs(self) -> list[float]:
+        """This step's learning rates of ``(omega, v, code)``."""
         scale = self._lr_scale()
-        lrs = [lr * scale for lr in (self.config.lr_rot, self.config.lr_trans, self.config.lr_code)]
-        terms, render = self.render_terms(self.alive, pix)
-        # The sum, not the mean: each hypothesis's gradient is what it would be alone.
-        grads = torch.autograd.grad(terms.total.sum(), self.optim.params, allow_unused=True, materialize_grads=True)
+        return [lr * scale for lr in (self.config.lr_rot, self.config.lr_trans, self.config.lr_code)]
+
+    def apply(self, terms: _Terms, render: Any, grads: Sequence[Tensor]) -> None:
+        """The update half of :meth:`step`: Adam with ``grads`` of ``terms.total.sum()``, the
+        codes back on the unit sphere, the pruning window."""
+        scale = self._lr_scale()
         self.last = {"terms": terms, "render": render, "which": self.alive.clone(), "lr": self.config.lr_rot * scale}
-        self.optim.step(grads, lrs)
+        self.optim.step(grads, self.lrs())
         with torch.no_grad():
             self.code.div_(torch.linalg.vector_norm(self.code, dim=-1, keepdim=True).clamp_min(1e-12))
         self.window[self.alive] += terms.total.detach().double()
         self.window_steps += 1
         self.step_index += 1
+
+    def step(self) -> _Terms:
+        """One Adam step of every live hypothesis on a fresh pixel draw; the terms before it."""
+        pix = self.draw()
+        terms, render = self.render_terms(self.alive, pix)
+        # The sum, not the mean: each hypothesis's gradient is what it would be alone.
+        grads = torch.autograd.grad(terms.total.sum(), self.optim.params, allow_unused=True, materialize_grads=True)
+        self.apply(terms, render, grads)
         return terms
 
     def prune(self) -> Tensor:
@@ -776,6 +804,39 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
     """
     t_start = time.perf_counter()
     config = config or InversionConfig()
+    inv, T0, render = _prepare(decoder, crop, config, render, background, up_cam, T0, xi0, code0)
+    H = T0.shape[0]
+    emitter = Emitter(observers, int(config.emit_every))
+    if emitter.active:
+        info = {"n_hypotheses": H, "crop_size": crop.size, "n_inside": int(inv.inside_all.sum()),
+                "n_loss_pixels": int(inv.pixels.numel()), "center_cam": crop.center_cam.tolist(),
+                "code_dim": int(inv.code.shape[-1])}
+        emitter.emit(StageStart(stage=STAGE, nerfel=nerfel, config=config.to_dict(), T_query_ref=T0.double().numpy(),
+                                info=info))
+    history = np.zeros(config.iters)
+    for k in range(config.iters):
+        if config.prune_every and k > 0 and k % config.prune_every == 0:
+            inv.prune()
+        terms = inv.step()
+        history[k] = float(terms.total.detach().min())
+        if emitter.due(k):
+            _emit_step(emitter, inv, k, nerfel)
+    best, terms, _ = inv.finish()
+    if emitter.active:
+        _emit_step(emitter, inv, config.iters, nerfel)
+    res = _conclude(decoder, inv, best, terms, T0, config, render, history, train_codes, background,
+                    T_cam_nerfel_gt, t_start)
+    if emitter.active:
+        emitter.emit(StageEnd(stage=STAGE, nerfel=nerfel, result=res.summary(), T_query_ref=res.T_cam_nerfel.numpy().copy(),
+                              seconds=res.seconds))
+    return res
+
+
+def _prepare(decoder: RadianceField, crop: ReferenceCrop, config: InversionConfig, render: RenderConfig | None,
+             background: float, up_cam: Tensor | None, T0: Tensor | None, xi0: Tensor | None,
+             code0: Tensor | None) -> tuple[NerfelInversion, Tensor, RenderConfig]:
+    """``invert_nerfel``'s start: the initial poses, twists and codes from the config's
+    seed, and the ``NerfelInversion`` over them; ``(inversion, T0 [H, 4, 4], render)``."""
     render = config.render_config(render or RenderConfig(radius=crop.radius))
     gen = torch.Generator().manual_seed(config.seed)
     if T0 is None and config.init == "depth":
@@ -792,25 +853,16 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
             raise ValueError("code0 is required for a decoder without config.code_dim")
         code0 = init_codes(H, int(code_dim), gen)
     inv = NerfelInversion(decoder, crop, config, render, T0, xi0, code0, background=background, generator=gen)
-    emitter = Emitter(observers, int(config.emit_every))
-    if emitter.active:
-        info = {"n_hypotheses": H, "crop_size": crop.size, "n_inside": int(inv.inside_all.sum()),
-                "n_loss_pixels": int(inv.pixels.numel()), "center_cam": crop.center_cam.tolist(),
-                "code_dim": int(code0.shape[-1])}
-        emitter.emit(StageStart(stage=STAGE, nerfel=nerfel, config=config.to_dict(), T_query_ref=T0.double().numpy(),
-                                info=info))
-    history = np.zeros(config.iters)
-    for k in range(config.iters):
-        if config.prune_every and k > 0 and k % config.prune_every == 0:
-            inv.prune()
-        terms = inv.step()
-        history[k] = float(terms.total.detach().min())
-        if emitter.due(k):
-            _emit_step(emitter, inv, k, nerfel)
-    best, terms, _ = inv.finish()
+    return inv, T0, render
+
+
+def _conclude(decoder: RadianceField, inv: NerfelInversion, best: int, terms: _Terms, T0: Tensor,
+              config: InversionConfig, render: RenderConfig, history: np.ndarray, train_codes: Tensor | None,
+              background: float, T_cam_nerfel_gt: Tensor | None, t_start: float) -> InversionResult:
+    """``invert_nerfel``'s end: the best survivor, its texture (a textured decoder), the
+    nearest training code, the ``InversionResult``."""
+    crop = inv.crop
     j = int(torch.argmin(terms.total))
-    if emitter.active:
-        _emit_step(emitter, inv, config.iters, nerfel)
     with torch.no_grad():
         T_best = inv.poses()[best].detach().clone()
         code = inv.code[best].detach().float().clone()
@@ -824,7 +876,7 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
         train_codes = train_codes[:, :dec_cfg.code_dim]  # latents: the codes are their first d_c numbers
     near = nearest_code(code, train_codes) if train_codes is not None and len(train_codes) else (None, None, None)
     errs = pose_errors_to(T_best, T_cam_nerfel_gt) if T_cam_nerfel_gt is not None else (None, None, None)
-    res = InversionResult(
+    return InversionResult(
         code=code, T_cam_nerfel=T_best, loss_history=history, photometric_error=photo,
         texture=texture, photometric_error_base=photo_base,
         alpha_error=float(terms.alpha[j]), loss_final=float(terms.total[j]), hypothesis=best,
@@ -832,10 +884,70 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
         nearest_code=near[0], nearest_cosine=near[1], nearest_l2=near[2], normal_error_deg=errs[0],
         translation_error=errs[1], rotation_error_deg=errs[2], n_inside=int(inv.inside_all.sum()),
         n_free=int(inv.pixels.numel() - inv.inside_all.sum()), seconds=time.perf_counter() - t_start)
-    if emitter.active:
-        emitter.emit(StageEnd(stage=STAGE, nerfel=nerfel, result=res.summary(), T_query_ref=T_best.numpy().copy(),
-                              seconds=res.seconds))
-    return res
+
+
+def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], configs: Sequence[InversionConfig],
+                   render: RenderConfig | None = None, *, train_codes: Tensor | None = None,
+                   background: float = 0.0, up_cam: Tensor | None = None) -> list[InversionResult]:
+    """``[invert_nerfel(decoder, crops[i], configs[i], ...) for i]`` in one batched solve.
+
+    Every Nerfel keeps its own generator, initial state, pixel draws, Adam moments and
+    pruning (so each follows the path it would follow alone: the batched loss is the sum
+    of the Nerfels' losses and Adam is elementwise), but at every step the rays of all
+    Nerfels and all their live hypotheses go through *one* ``render_rays`` call (one
+    decoder evaluation for the batch) and one backward pass.  The results equal
+    ``invert_nerfel``'s up to the rounding of a larger matrix product (tested); the
+    texture fits and the final full-crop evaluations run per Nerfel.  No observers:
+    ``invert_keypoints`` drives ``invert_nerfel`` one Nerfel at a time when there are
+    (the events are per Nerfel).  ``configs`` may differ only in ``seed``.
+    """
+    if len(crops) != len(configs):
+        raise ValueError(f"invert_nerfels: {len(crops)} crops but {len(configs)} configs")
+    if not crops:
+        return []
+    base = configs[0].replace(seed=0)
+    if any(c.replace(seed=0) != base for c in configs):
+        raise ConfigError("invert_nerfels: the configs may differ only in seed (one schedule for the batch)")
+    t_start = time.perf_counter()
+    prepared = [_prepare(decoder, crop, cfg, render, background, up_cam, None, None, None)
+                for crop, cfg in zip(crops, configs)]
+    invs = [p[0] for p in prepared]
+    render_cfg = prepared[0][2]
+    cfg = configs[0]
+    histories = [np.zeros(cfg.iters) for _ in invs]
+    params = [p for inv in invs for p in inv.optim.params]
+    for k in range(cfg.iters):
+        if cfg.prune_every and k > 0 and k % cfg.prune_every == 0:
+            for inv in invs:
+                inv.prune()
+        draws = [inv.draw() for inv in invs]
+        batches = [inv.ray_batch(inv.alive, pix) for inv, pix in zip(invs, draws)]
+        sizes = [b[0].shape[0] * b[0].shape[1] for b in batches]
+        o = torch.cat([b[0].reshape(-1, 3) for b in batches])
+        d = torch.cat([b[1].reshape(-1, 3) for b in batches])
+        codes = torch.cat([b[2].reshape(-1, b[2].shape[-1]) for b in batches])
+        out = render_rays(decoder, codes, o, d, render_cfg, train=False).final
+        rgbs, alphas, ts = out.rgb.split(sizes), out.alpha.split(sizes), out.t.split(sizes)
+        terms_list, preds = [], []
+        for inv, b, pix, rgb, alpha, t in zip(invs, batches, draws, rgbs, alphas, ts):
+            A, n = b[0].shape[:2]
+            terms, pred = inv.terms_of(rgb.reshape(A, n, 3), alpha.reshape(A, n), t.reshape(A, n), pix)
+            terms_list.append(terms)
+            preds.append(pred)
+        loss = torch.stack([terms.total.sum() for terms in terms_list]).sum()
+        grads = torch.autograd.grad(loss, params, allow_unused=True, materialize_grads=True)
+        for i, (inv, terms, pred, pix) in enumerate(zip(invs, terms_list, preds, draws)):
+            inv.apply(terms, (None, pred, pix), grads[3 * i:3 * i + 3])
+            histories[i][k] = float(terms.total.detach().min())
+    out_list = []
+    for inv, (_, T0, render_i), cfg_i, hist in zip(invs, prepared, configs, histories):
+        t0 = time.perf_counter()
+        best, terms, _ = inv.finish()
+        res = _conclude(decoder, inv, best, terms, T0, cfg_i, render_i, hist, train_codes, background, None, t0)
+        out_list.append(res)
+    # each Nerfel's seconds: its share of the batched solve plus its own end
+    shared = (time.perf_counter() - t_start - sum(r.seconds for r in out_list)) / len(out_list)
+    return [r.copy(seconds=r.seconds + shared) for r in out_list]
 
 
 # Bump when what decides an inversion changes (the key's inputs or invert_nerfel's
@@ -896,7 +1008,8 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
                      config: InversionConfig | None = None, *,
                      up_cam: Tensor | None = None,  # [3]
                      observers: Sequence[Any] = (), progress: bool = False,
-                     skip_unusable: bool = False, memo: Any = None) -> list[InversionResult | ValueError]:
+                     skip_unusable: bool = False, memo: Any = None,
+                     batch: bool | None = None) -> list[InversionResult | ValueError]:
     """Invert one Nerfel per keypoint with a trained ``NerfelModel`` (``nerfels.train.load_model``).
 
     Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.  A
@@ -905,6 +1018,11 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     ``memo`` (``nerfels.methods.memo.InversionMemo.bind(model)``: ``model_digest``,
     ``get(key)``, ``put(key, result)``) answers a keypoint inverted before under the same
     ``inversion_key`` (module docstring, "Reuse") and keeps every new inversion.
+    ``batch``: invert the keypoints the memo does not answer in one batched solve
+    (``invert_nerfels``: one decoder call per step for all of them; the same results up
+    to rounding) rather than one after the other (``invert_nerfel``, the only way that
+    streams each Nerfel's steps to observers); None (default): batched unless an
+    observer listens.
     """
     from nerfels.progress import progress as progress_bar
 
@@ -913,7 +1031,10 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     z = np.asarray(keypoint_depths, np.float64).reshape(-1)
     if len(xy) != len(z):
         raise ValueError(f"keypoints_xy has {len(xy)} rows but keypoint_depths {len(z)} entries")
-    out = []
+    if batch is None:
+        batch = not Emitter(observers, 1).active
+    out: list = [None] * len(xy)
+    todo: list[tuple[int, ReferenceCrop, InversionConfig, str | None]] = []  # what the batch inverts
     for i in progress_bar(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):
         try:
             t0 = time.perf_counter()
@@ -924,21 +1045,33 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
             found = None if key is None else memo.get(key)
             if found is not None:
                 reused_events(observers, found, cfg, crop, i, time.perf_counter() - t0)
-                out.append(found)
+                out[i] = found
+                continue
+            if batch:
+                if crop.loss_pixels.numel() == 0:  # NerfelInversion's own check, before the batch
+                    raise ValueError("the reference crop has no pixel inside or behind the sphere: nothing to invert")
+                todo.append((i, crop, cfg, key))
                 continue
             res = invert_nerfel(model.decoder, crop, cfg, model.render_config, train_codes=model.codes,
                                 background=model.config.background, up_cam=up_cam, nerfel=i, observers=observers)
             if key is not None:
                 memo.put(key, res)
-            out.append(res)
+            out[i] = res
         except ValueError as exc:
             if not skip_unusable:
                 raise
-            out.append(exc)
+            out[i] = exc
+    if todo:
+        results = invert_nerfels(model.decoder, [t[1] for t in todo], [t[2] for t in todo], model.render_config,
+                                 train_codes=model.codes, background=model.config.background, up_cam=up_cam)
+        for (i, _, _, key), res in zip(todo, results):
+            if key is not None:
+                memo.put(key, res)
+            out[i] = res
     return out
 
 
 __all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
-           "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "depth_pose",
+           "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "invert_nerfels", "depth_pose",
            "fit_texture",
            "invert_keypoints", "inversion_key", "reused_events", "feed_digest", "MEMO_VERSION"]
