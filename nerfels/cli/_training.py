@@ -30,12 +30,15 @@ def run_limits(args: argparse.Namespace) -> float | None:
     return None if args.minutes is None else 60.0 * args.minutes
 
 
-DEFAULT_PRESET = "cpu"
+# The shipped models' decoder (issue 21 item 3): cross-view PSNR above the untextured `cpu`
+# decoder's in every HoloLens bin (docs/results.md section 2.1: 17.72 / 14.29 / 15.11 dB
+# against 13.89 / 13.02 / 13.12) and on the room below 10 degrees.
+DEFAULT_PRESET = "textured"
 DEFAULT_LR = 5e-4
 
 
 def preset_name(args: argparse.Namespace) -> str:
-    """``--preset`` of a new run (``cpu`` when not given)."""
+    """``--preset`` of a new run (``textured`` when not given)."""
     return args.preset if args.preset is not None else DEFAULT_PRESET
 
 

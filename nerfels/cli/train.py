@@ -35,8 +35,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--out", required=True, metavar="MODEL.pt", help="model file to write")
     parser.add_argument("--preset", choices=("cpu", "cpu-mlp", "textured", "paper"), default=None,
-                        help="decoder/sampling preset (default cpu = cpu-mlp, the 4 x 64 MLP; textured: the same "
-                        "MLP with a 16 x 16 colour residual per Nerfel; paper: NeRF's MLP)")
+                        help="decoder/sampling preset (default textured: the 4 x 64 MLP with a 16 x 16 colour "
+                        "residual per Nerfel, the shipped models' decoder; cpu = cpu-mlp: that MLP alone; "
+                        "paper: NeRF's MLP)")
     parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
                         "unless --minutes is given); also the length of the learning-rate schedule")
     parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "

@@ -79,8 +79,8 @@ def test_resume_with_the_same_flags_and_report_keeps_the_stored_preset(trained, 
     out, mined = trained
     copy = tmp_path / "model.pt"
     copy.write_bytes(out.read_bytes())
-    assert _train(copy, mined, "--resume", "--preset", "cpu", "--iters", "4") == 0
-    assert json.loads(copy.with_suffix(".json").read_text())["preset"] == "cpu"
+    assert _train(copy, mined, "--resume", "--preset", "textured", "--iters", "4") == 0
+    assert json.loads(copy.with_suffix(".json").read_text())["preset"] == "textured"  # the default's
 
 
 def test_quiet_draws_no_progress_bar(tiny_mined, tmp_path, capfd):
