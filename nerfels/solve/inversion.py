@@ -895,7 +895,8 @@ def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], confi
     pruning (so each follows the path it would follow alone: the batched loss is the sum
     of the Nerfels' losses and Adam is elementwise), but at every step the rays of all
     Nerfels and all their live hypotheses go through *one* ``render_rays`` call (one
-    decoder evaluation for the batch) and one backward pass.  The results equal
+    decoder evaluation for the batch) and one backward pass (``invert_keypoints(...,
+    batch=True)``; on the CPU no faster than one by one, docs/results.md section 3.19).  The results equal
     ``invert_nerfel``'s up to the rounding of a larger matrix product (tested); the
     texture fits and the final full-crop evaluations run per Nerfel.  No observers:
     ``invert_keypoints`` drives ``invert_nerfel`` one Nerfel at a time when there are
@@ -1009,7 +1010,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
                      up_cam: Tensor | None = None,  # [3]
                      observers: Sequence[Any] = (), progress: bool = False,
                      skip_unusable: bool = False, memo: Any = None,
-                     batch: bool | None = None) -> list[InversionResult | ValueError]:
+                     batch: bool = False) -> list[InversionResult | ValueError]:
     """Invert one Nerfel per keypoint with a trained ``NerfelModel`` (``nerfels.train.load_model``).
 
     Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.  A
@@ -1020,9 +1021,10 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     ``inversion_key`` (module docstring, "Reuse") and keeps every new inversion.
     ``batch``: invert the keypoints the memo does not answer in one batched solve
     (``invert_nerfels``: one decoder call per step for all of them; the same results up
-    to rounding) rather than one after the other (``invert_nerfel``, the only way that
-    streams each Nerfel's steps to observers); None (default): batched unless an
-    observer listens.
+    to rounding) rather than one after the other (``invert_nerfel``, the default, and
+    always when an observer listens: it streams each Nerfel's steps).  Off by default:
+    on the CPU the batch costs the same CPU seconds as the Nerfels one by one (the
+    decoder's arithmetic dominates, not the calls; docs/results.md section 3.19).
     """
     from nerfels.progress import progress as progress_bar
 
@@ -1031,8 +1033,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     z = np.asarray(keypoint_depths, np.float64).reshape(-1)
     if len(xy) != len(z):
         raise ValueError(f"keypoints_xy has {len(xy)} rows but keypoint_depths {len(z)} entries")
-    if batch is None:
-        batch = not Emitter(observers, 1).active
+    batch = bool(batch) and not Emitter(observers, 1).active  # observers get each Nerfel's steps: one by one
     out: list = [None] * len(xy)
     todo: list[tuple[int, ReferenceCrop, InversionConfig, str | None]] = []  # what the batch inverts
     for i in progress_bar(range(len(xy)), desc="inversion", unit="nerfel", disable=not progress):

@@ -1,8 +1,8 @@
 """The batched inversion (issue 21 item 2): ``invert_nerfels`` -- one decoder call per
 step for every Nerfel and hypothesis -- gives each Nerfel what ``invert_nerfel`` gives
 it alone (hypotheses, pruning, pixel draws and seeds included) up to the rounding of
-the larger batch; ``invert_keypoints`` batches by default without observers and goes
-one Nerfel at a time with them.  An untrained decoder (random weights) is a real
+the larger batch; ``invert_keypoints(batch=True)`` batches without observers and goes
+one Nerfel at a time with them (and by default).  An untrained decoder (random weights) is a real
 decoder for this: the equality does not depend on what it learned."""
 
 import numpy as np
@@ -63,21 +63,20 @@ def test_batched_equals_one_nerfel_at_a_time(setup):
     assert invert_nerfels(model.decoder, [], [], model.render_config) == []
 
 
-def test_invert_keypoints_batches_without_observers(setup):
+def test_invert_keypoints_batches_on_request_without_observers(setup):
     plane, model = setup
     cfg = _cfg(iters=4)
     xys = np.stack([plane.xy, plane.xy + [6.0, -4.0], plane.xy])
     zs = np.array([float(plane.keypoint[2]), float(plane.keypoint[2]), -1.0])  # the last: behind the camera
     fast = invert_keypoints(model, plane.rgb, plane.depth, plane.camera, xys, zs, cfg, up_cam=plane.up,
-                            skip_unusable=True)
+                            skip_unusable=True, batch=True)
     rec = Recorder()
     slow = invert_keypoints(model, plane.rgb, plane.depth, plane.camera, xys, zs, cfg, up_cam=plane.up,
-                            observers=[rec], skip_unusable=True)
+                            observers=[rec], skip_unusable=True, batch=True)
     assert isinstance(fast[2], ValueError) and isinstance(slow[2], ValueError)
     assert sorted(e.nerfel for e in rec.events if isinstance(e, StageStart)) == [0, 1]  # one by one, with events
     for a, b in zip(fast[:2], slow[:2]):
         torch.testing.assert_close(a.code, b.code, rtol=0, atol=1e-5)
         torch.testing.assert_close(a.T_cam_nerfel, b.T_cam_nerfel, rtol=0, atol=1e-6)
-    forced = invert_keypoints(model, plane.rgb, plane.depth, plane.camera, xys[:2], zs[:2], cfg, up_cam=plane.up,
-                              batch=False)
-    assert all(torch.equal(a.code, b.code) for a, b in zip(forced, slow[:2]))  # the same path as with observers
+    default = invert_keypoints(model, plane.rgb, plane.depth, plane.camera, xys[:2], zs[:2], cfg, up_cam=plane.up)
+    assert all(torch.equal(a.code, b.code) for a, b in zip(default, slow[:2]))  # one by one, as with observers
