@@ -10,6 +10,7 @@ shared machine measure the other jobs, not the code.
 
 from __future__ import annotations
 
+import dataclasses
 import os
 import platform
 import tempfile
@@ -37,6 +38,9 @@ class BenchContext:
         pairs: pairs of the sequence a per-pair benchmark solves (``pair``).
         pair: ``(ref, query)`` frame names of the one pair a benchmark solves
             (``view``'s Run), or None for its default.
+        options: ``nerfels`` method options of the configuration ``pair`` measures in
+            place of the defaults (a candidate for new defaults, beside the ``paper``
+            preset; ``{}``: the defaults).
     """
 
     dataset: Path | None
@@ -46,6 +50,7 @@ class BenchContext:
     model: Path | None = None
     pairs: int = 5
     pair: tuple[str, str] | None = None
+    options: dict = dataclasses.field(default_factory=dict)
 
 
 def _best_of(fn: Callable[[], object], repeats: int) -> float:
@@ -436,18 +441,18 @@ def bench_pair(ctx: BenchContext) -> dict:
         return {"t_err_m": float(t), "r_err_deg": float(r)}
 
     ref0, query0 = seq.find_frame(names[0][0]), seq.find_frame(names[0][1])
-    cold, _, _ = solve(ref0, query0, {})  # imports, first kernels, the model's first load
+    cold, _, _ = solve(ref0, query0, dict(ctx.options))  # imports, first kernels, the model's first load
     runs, failed = [], []
     for ref_name, query_name in names:
         if len(runs) >= ctx.pairs:
             break
         ref, query = seq.find_frame(ref_name), seq.find_frame(query_name)
         memo, pnp_memo = InversionMemo(), PnPMemo()
-        seconds, res, method = solve(ref, query, {}, memo, pnp_memo)
+        seconds, res, method = solve(ref, query, dict(ctx.options), memo, pnp_memo)
         if res.status != "ok":
             failed.append({"pair": [ref_name, query_name], "reason": res.reason})
             continue
-        changed = {"lambda_photo": 0.5 * float(method.joint.lambda_photo)}
+        changed = {**ctx.options, "lambda_photo": 0.5 * float(method.joint.lambda_photo)}
         cpu_seconds = cpu[-1]
         rerun, again, _ = solve(ref, query, changed, memo, pnp_memo)
         rerun_cpu = cpu[-1]
@@ -471,7 +476,7 @@ def bench_pair(ctx: BenchContext) -> dict:
     out: dict = {"dataset": str(ctx.dataset) if ctx.dataset else "demo", "model": str(model), "features": features,
                  "resolution": [int(ref0.width), int(ref0.height)], "pairs_asked": ctx.pairs, "pairs": len(runs),
                  "pairs_tried": len(runs) + len(failed), "pnp_failed": failed, "cold_seconds": cold,
-                 "build_seconds": _median(builds), "defaults_options": dict(tiny),
+                 "build_seconds": _median(builds), "defaults_options": {**tiny, **ctx.options},
                  "paper_options": {**tiny, **PAPER_OPTIONS}, "rerun_option": "lambda_photo halved",
                  "goals": dict(PAIR_GOALS, errors="median t and R errors no worse than the paper preset's")}
     if not runs:
@@ -585,9 +590,9 @@ def machine_info() -> dict:
 def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int = 3,
                    workdir: Path | None = None, progress: bool = True, tiny: bool = False,
                    model: Path | None = None, pairs: int = 5, pair: tuple[str, str] | None = None,
-                   threads: int | None = 1) -> dict:
+                   threads: int | None = 1, options: dict | None = None) -> dict:
     """Run the named benchmarks; returns ``{"machine": ..., "threads": ..., "results": {name: dict}}``
-    (``tiny``, ``model``, ``pairs``, ``pair``: ``BenchContext``'s).  ``threads``: torch's intra-op
+    (``tiny``, ``model``, ``pairs``, ``pair``, ``options``: ``BenchContext``'s).  ``threads``: torch's intra-op
     threads while the benchmarks run (``nerfels.numerics.set_threads``; restored after),
     recorded in the JSON with ``machine.torch_threads``; None leaves torch's setting."""
     from nerfels.progress import progress as progress_bar
@@ -611,20 +616,20 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
     before = None if threads is None else set_threads(threads, "--threads")
     try:
         return _run_benchmarks(benchmarks, names, dataset, repeats, workdir, progress, tiny, model, pairs, threads,
-                               pair)
+                               pair, dict(options or {}))
     finally:
         if before is not None:
             restore_threads(before)
 
 
 def _run_benchmarks(benchmarks, names, dataset, repeats, workdir, progress, tiny, model, pairs, threads,
-                    pair) -> dict:
+                    pair, options) -> dict:
     from nerfels.progress import progress as progress_bar
 
     with tempfile.TemporaryDirectory(prefix="nerfels-bench-") as tmp:
         ctx = BenchContext(dataset=dataset, repeats=repeats, workdir=Path(workdir or tmp), tiny=tiny,
                            model=None if model is None else Path(model), pairs=pairs,
-                           pair=None if pair is None else (str(pair[0]), str(pair[1])))
+                           pair=None if pair is None else (str(pair[0]), str(pair[1])), options=options)
         ctx.workdir.mkdir(parents=True, exist_ok=True)
         results = {}
         for name in progress_bar(names, desc="bench", unit="benchmark", disable=not progress):

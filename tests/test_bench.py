@@ -48,3 +48,8 @@ def test_threads_are_set_recorded_and_restored(tmp_path):
     assert main(["bench", "se3", "--repeats", "1", "--quiet", "--threads", str(want), "--out", str(out)]) == 0
     assert json.loads(out.read_text())["machine"]["torch_threads"] == want
     assert torch.get_num_threads() == before
+
+
+def test_bad_bench_option_is_a_one_line_error(capsys):
+    assert main(["bench", "pair", "--quiet", "--option", "solver"]) == 1
+    assert "--option 'solver': expected KEY=VALUE" in capsys.readouterr().err

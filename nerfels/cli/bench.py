@@ -31,10 +31,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--ref", metavar="NAME", help="reference frame of the one pair `view` runs (with --query; "
                                                  "default frames 0 and 4, or the demo's pair)")
     p.add_argument("--query", metavar="NAME", help="query frame of that pair (with --ref)")
+    p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
+                   help="`pair`: a nerfels method option of the configuration measured in place of the defaults "
+                        "(repeatable; a candidate for new defaults, beside the paper preset)")
     p.add_argument("--threads", type=int, default=1, metavar="T",
                    help="torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
+
+
+def _options(pairs: list[str]) -> dict:
+    from nerfels.errors import ConfigError
+
+    out = {}
+    for item in pairs:
+        key, sep, value = item.partition("=")
+        if not sep or not key:
+            raise ConfigError(f"--option {item!r}: expected KEY=VALUE")
+        out[key] = value
+    return out
 
 
 def run(args: argparse.Namespace) -> int:
@@ -56,7 +71,7 @@ def run(args: argparse.Namespace) -> int:
                             repeats=args.repeats, progress=not args.quiet,
                             model=Path(args.model) if args.model else None, pairs=args.pairs,
                             pair=None if args.ref is None else (args.ref, args.query),
-                            threads=args.threads)
+                            threads=args.threads, options=_options(args.option))
     if args.out:
         from nerfels.jsonio import write_json
 
