@@ -570,7 +570,14 @@ class JointOptimizer:
         if self.patch_model is None:
             return LossTerms(reproj_total, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None,
                              (reproj_total, zero)), blocks
-        pred = self.patch_model.predict(T)
+        how = self._jacobian_how or self._jacobian_asked
+        J_c = None
+        if jacobian and how in (None, "reverse-per-ray") and hasattr(self.patch_model, "predict_with_jacobian"):
+            # the Nerfels: one render gives the prediction and (reverse mode per ray) its Jacobian
+            pred, J_c = self.patch_model.predict_with_jacobian(T.detach())  # [P, S, 3, 6]
+            J_uv, self._jacobian_how = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64), "reverse-per-ray"
+        else:
+            pred = self.patch_model.predict(T)
         e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P, 2]
         e2 = torch.where(mask, (e**2).sum(-1), zero)  # [P, S]
         counts = mask.sum(-1)  # [P]
@@ -583,8 +590,8 @@ class JointOptimizer:
             w_p, scale_p = cfg.lambda_photo / float(n), cfg.robust_photo_scale
         J_e = None
         if jacobian:
-            J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(),  # [P, S, 2|3, 6]
-                                                           how=self._jacobian_how or self._jacobian_asked)
+            if J_c is None:
+                J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(), how=how)  # [P, S, 2|3, 6]
             du, dv = bilinear_derivative(self.query_image, pred.uv.detach())  # [P, S, 3] each
             gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]

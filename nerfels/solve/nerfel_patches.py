@@ -167,8 +167,14 @@ class NerfelPatches:
 
     def colour_jacobian(self, T_query_ref: Tensor,  # [4, 4]
                         ) -> tuple[Tensor, Tensor]:
-        """``(colour [P, S, 3], J [P, S, 3, 6])``: the predicted colours at ``T_query_ref``
-        and their exact derivative in the left twist ``xi`` of ``exp(xi) T_query_ref``,
+        """``(colour [P, S, 3], J [P, S, 3, 6])`` of ``predict_with_jacobian``."""
+        pred, J = self.predict_with_jacobian(T_query_ref)
+        return pred.colour, J
+
+    def predict_with_jacobian(self, T_query_ref: Tensor,  # [4, 4]
+                              ) -> tuple[PatchPrediction, Tensor]:
+        """``(predict(T_query_ref), J [P, S, 3, 6])``: the prediction (detached) and its
+        colours' exact derivative in the left twist ``xi`` of ``exp(xi) T_query_ref``,
         by reverse mode, one backward pass per colour channel.
 
         Each query pixel's colour depends on the pose only through its own ray (the
@@ -203,7 +209,9 @@ class NerfelPatches:
                     g = None
                 rows.append(torch.zeros_like(xi) if g is None else g)
         J = torch.stack(rows, 1).to(torch.float64).reshape(P, S, 3, 6)
-        return colour.detach().to(torch.float64).reshape(P, S, 3), J
+        pred = PatchPrediction(uv=self.uv, colour=colour.detach().to(torch.float64).reshape(P, S, 3),
+                               mask=out.mask.reshape(P, S) & self.inside)
+        return pred, J
 
     def codes(self) -> Tensor:
         """``[P, d_c]`` the recovered codes (fixed during the pose optimisation)."""

@@ -162,3 +162,31 @@ def test_default_jacobian_and_bad_choice():
     with pytest.raises(ConfigError, match="lm_jacobian"):
         JointConfig(lm_jacobian="backward")
     assert JointConfig().lm_jacobian == "auto" and JointConfig.preset("paper").lm_jacobian == "auto"
+
+
+def test_predict_with_jacobian_is_predict_and_the_lm_renders_once_per_jacobian():
+    """The LM takes the prediction and the Jacobian from one render: the same prediction
+    as ``predict`` (colour to the bit, mask), and one render fewer per Jacobian."""
+    pm, T, *_ = _model(baked=True)
+    pred, J = pm.predict_with_jacobian(T)
+    ref = pm.predict(T)
+    assert torch.equal(pred.colour, ref.colour) and torch.equal(pred.mask, ref.mask) and torch.equal(pred.uv, ref.uv)
+    torch.testing.assert_close(J, pm.colour_jacobian(T)[1], rtol=0, atol=0)
+
+    calls = {"predict": 0}
+    real = pm.predict
+
+    def counted(T_):
+        calls["predict"] += 1
+        return real(T_)
+
+    pm.predict = counted
+    from nerfels.solve.joint import JointOptimizer
+
+    opt = JointOptimizer(T, np.zeros((0, 3)), np.zeros((0, 2)), pm.camera, torch.rand(3, 120, 160, dtype=f64), pm,
+                         JointConfig(solver="lm", lambda_photo=1.0, iters=3))
+    calls["predict"] = 0
+    opt._terms(opt.T_init, jacobian=True)
+    assert calls["predict"] == 0  # the Jacobian's render served as the prediction
+    opt._terms(opt.T_init, jacobian=False)
+    assert calls["predict"] == 1
