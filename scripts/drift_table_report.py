@@ -85,7 +85,7 @@ def drift_table(folder: Path) -> list[str]:
             done = [k for k in keys if k in run["pairs"]]
             worse_r = sum(run["pairs"][k]["status"] != "ok" or run["pairs"][k]["r_err_deg"] > own[k][0] for k in done)
             worse_t = sum(run["pairs"][k]["status"] != "ok" or run["pairs"][k]["t_err_m"] * 100 > own[k][1] for k in done)
-            n = f"{len(r)}" + (f" (of {len(keys)}; running)" if missing else "")
+            n = f"{len(r)}" + (f" (of {len(keys)}; partial)" if missing else "")
             # the ratio against PnP's median over the same pairs when a run is partial
             sub = [i for i, k in enumerate(keys) if k in run["pairs"]]
             sr, st = np.median(pr[sub]), np.median(pt[sub])
