@@ -209,8 +209,9 @@ def summary(si: StepInformation) -> str:
             away = sum(d > 0 for d in dist)
             t1, r1 = si.errors["patches"][worst]
             direction = "farthest from the truth" if dist[worst] > 0 else "least toward the truth (none pulls away)"
+            px = "" if si.pull is None else f", its anchor moving {np.hypot(*np.nan_to_num(si.pull[worst])):.2g} px"
             out.append(f"patch {worst} pulls {direction}: {shifts[worst][0]:.3g} deg / {100 * shifts[worst][1]:.3g} cm"
-                       f" (error {r0:.3g} deg / {100 * t0:.3g} cm -> {r1:.3g} deg / {100 * t1:.3g} cm); "
+                       f" alone (error {r0:.3g} deg / {100 * t0:.3g} cm -> {r1:.3g} deg / {100 * t1:.3g} cm{px}); "
                        f"{away} of {P} patches pull away from the truth")
         else:
             big = int(np.nanargmax([r + 100 * t for r, t in shifts]))

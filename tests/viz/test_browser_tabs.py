@@ -77,7 +77,7 @@ def app(tmp_path_factory):
         a.close()
 
 
-@pytest.mark.timeout(900)  # a loaded machine renders the software-WebGL page slowly
+@pytest.mark.timeout(1800)  # a loaded machine renders the software-WebGL page slowly (load 45: about 25 min)
 def test_every_tab_shows_what_it_must(app, browser_tools, tmp_path):
     a, basin, compare, pull = app
     verdict_words = next(w for w in ("better than PnP", "worse than PnP", "than PnP") if w in a.gui["verdict"].content)
@@ -92,7 +92,7 @@ def test_every_tab_shows_what_it_must(app, browser_tools, tmp_path):
         "Basin": [f"4/4 starts, {ok} converged", "share converged"],
         "Compare": ["planar", "colour", "final cm / deg"],
     }
-    shots = {s.tab: s for s in shoot_tabs(a, tmp_path, must, timeout=240)}
+    shots = {s.tab: s for s in shoot_tabs(a, tmp_path, must, size=(1100, 720), timeout=240)}
     assert list(shots) == list(TABS)
     problems = [p for s in shots.values() for p in s.problems()]
     assert not problems, "\n".join(problems)

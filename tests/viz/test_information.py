@@ -150,6 +150,7 @@ def test_words_quote_the_figures(solved):
     m = re.search(r"patch (\d+) pulls", words)
     assert m and int(m.group(1)) == worst
     assert f"{sum(c > 0 for c in change)} of {len(change)} patches pull away" in words
+    assert f"its anchor moving {np.hypot(*si.pull[worst]):.2g} px" in words
 
 
 def test_app_pull_tab_at_the_selected_step(seq_path):
