@@ -113,3 +113,14 @@ def test_every_tab_shows_what_it_must(app, browser_tools, tmp_path):
     from nerfels_viz.information import summary
 
     assert summary(pull.complete) in a.gui["info_status"].content
+
+
+def test_axis_size_fits_the_widest_tick_label():
+    from nerfels_viz.viser_app.panels.markers import axis_size
+
+    assert axis_size([np.array([0.5, 3.0, 25.0])]) == 56
+    assert axis_size([np.array([100.0, 5068.0])], log=True) == 14 + 8 * len("10,000")  # the decade above
+    assert axis_size([np.array([2e6])]) == 14 + 8 * len("2,000,000")
+    assert axis_size([np.array([1e-7, 1.0])], log=True) == max(56, 14 + 8 * len("1e-07"))
+    assert axis_size([np.array([0.0012, 0.5])]) == max(56, 14 + 8 * len("0.0012"))
+    assert axis_size([np.array([np.nan])]) == 56

@@ -69,6 +69,22 @@ def curve_data(data: Sequence[np.ndarray]) -> tuple[np.ndarray, ...]:
     return tuple(np.asarray(d)[keep] for d in data[:-1])
 
 
+def axis_size(ys: Sequence[np.ndarray], log: bool = False) -> int:
+    """CSS pixels for a y axis wide enough for its widest tick label: uPlot prints
+    ``10,000`` (log axes: the decade above the largest value, and the one below the
+    smallest) about 8 px a character plus the tick, at least 56 (a ``10,000`` top tick
+    was cut at the chart's left edge at 56)."""
+    v = np.concatenate([np.abs(np.asarray(y, np.float64)).ravel() for y in ys]) if len(ys) else np.zeros(0)
+    v = v[np.isfinite(v) & (v > 0)]
+    if not len(v):
+        return 56
+    hi, lo = float(v.max()), float(v.min())
+    if log:
+        hi, lo = 10.0 ** np.ceil(np.log10(hi)), 10.0 ** np.floor(np.log10(lo))
+    chars = max(len(f"{hi:,.0f}"), len(f"{lo:.2g}") if log or hi < 1 else 0)
+    return int(max(56, 14 + 8 * chars))
+
+
 class MarkedPlot:
     """One uPlot chart in a GUI container with a step marker (module docstring).
 
@@ -105,7 +121,9 @@ class MarkedPlot:
         self.ys = [np.where(y > 0, y, np.nan) for y in ys] if self.log else ys
         data = with_marker(self.x, self.ys, self.at)
         h = self.handle
-        if h is not None and list(self.labels) == list(labels) and len(h.series) == len(data):
+        size = axis_size(self.ys, self.log)
+        if (h is not None and list(self.labels) == list(labels) and len(h.series) == len(data)
+                and getattr(self, "_size", None) == size):
             h.data = data
             h.visible = True
             return
@@ -119,7 +137,8 @@ class MarkedPlot:
         scales: dict[str, Any] = {"x": {"time": False, "auto": True}, "y": {"distr": 3 if self.log else 1},
                                   MARKER_SCALE: {"auto": False, "range": (0.0, 1.0)}}
         # a y axis wide enough for "1,000" (a log axis' top tick was cut at the left), its unit as its label
-        y_axis: dict[str, Any] = {"size": 56}
+        self._size = size
+        y_axis: dict[str, Any] = {"size": size}
         if self.unit is not None:
             y_axis.update(label=self.unit, labelSize=16)
         axes = ({}, y_axis)
@@ -154,4 +173,4 @@ def stage_marker(tl, k: int, stage: str, nerfel: int | None = None) -> float | N
     return float(own[0].step) if k < own[0].index else float(own[-1].step)
 
 
-__all__ = ["MarkedPlot", "with_marker", "marker_x", "curve_data", "stage_marker", "MARKER_SCALE"]
+__all__ = ["MarkedPlot", "axis_size", "with_marker", "marker_x", "curve_data", "stage_marker", "MARKER_SCALE"]
