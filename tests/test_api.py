@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -87,3 +88,21 @@ def test_context_and_shipped_models(tmp_path):
     assert model.codes.shape[0] == 256 and np.isfinite(model.codes.numpy()).all()
     with pytest.raises(ConfigError, match="no shipped model 'nope'; shipped: demo, "):
         nerfels.shipped_model("nope")
+
+
+def test_every_keyword_of_context_reaches_its_field(tmp_path):
+    """Each keyword of ``nerfels.context`` (and so of ``solve_pair``) at a non-default
+    value lands in the MethodContext field of that name, and changes nothing else."""
+    import inspect
+
+    default = nerfels.context()
+    values = {"model": tmp_path / "m.pt", "features": "disk", "options": {"iters": 5}, "seed": 7,
+              "device": "cuda:1", "keypoint_noise_px": 1.5}
+    assert set(values) == set(inspect.signature(nerfels.context).parameters)
+    field = {"model": "model_path"}
+    for name, value in values.items():
+        ctx = nerfels.context(**{name: value})
+        got = getattr(ctx, field.get(name, name))
+        assert got == (Path(value) if name == "model" else value), name
+        others = {f: getattr(ctx, f) for f in ctx.to_dict() if f != field.get(name, name)}
+        assert others == {f: getattr(default, f) for f in others}, name
