@@ -1,4 +1,4 @@
-"""``selection=coverage`` in the patch methods: the centres are the coverage selection of
+"""``strategy=coverage`` in the patch methods: the centres are the coverage selection of
 the reference (not keypoints), lifted with their own depth, the window follows the
 method's patch footprint, the options are parsed and checked, and started at the truth
 on the exact wall the photometric term alone stays there."""
