@@ -47,11 +47,16 @@ ROWS = {
 
 
 def load(path: Path) -> dict:
-    try:
-        d = json.loads(path.read_text())
-    except FileNotFoundError:
-        return {}
-    return {(x["ref"], x["query"]): x for x in d["pairs"] if x["status"] == "ok"}
+    """The ok records of ``path``, and of the runs beside it named ``<run>-<letter>`` (one
+    run's pairs split over processes: ``nerfels-qblur2-b``)."""
+    out = {}
+    for f in [path, *sorted(path.parent.parent.glob(path.parent.name + "-?/" + path.name))]:
+        try:
+            d = json.loads(f.read_text())
+        except FileNotFoundError:
+            continue
+        out.update({(x["ref"], x["query"]): x for x in d["pairs"] if x["status"] == "ok"})
+    return out
 
 
 def table(folder: Path) -> str:

@@ -7,6 +7,7 @@
 # pairs' PnP-solved ones; kitchen = the first 20 of its 60 redkitchen pairs.
 #
 # Usage: bash scripts/results_bias.sh [STAGE ...]   (stages: synth holo24 kitchen nerfels report)
+# (default: synth holo24 kitchen report; nerfels takes hours on 2 shared cores)
 set -euo pipefail
 DATA=${DATA:-../shared/data}
 OUT=${OUT:-runs/drift}
@@ -99,6 +100,14 @@ stage_nerfels() {  # the shipped textured HoloLens Nerfels (slow: hours on 2 sha
   runs "$DATA/hololens-000" "$OUT/pairs/holo-24.csv" holo24 "${f[@]}" -- nerfels-noise
   head -5 "$OUT/pairs/holo-24.csv" > "$OUT/pairs/holo-4.csv"
   runs "$DATA/hololens-000" "$OUT/pairs/holo-4.csv" holo4 "${f[@]}" -- nerfels-qblur2
+  # pairs 5-8, in two processes (bias_report.py merges nerfels-qblur2-b and -c into the run)
+  for x in b c; do
+    local from=$([ $x = b ] && echo 6 || echo 8)
+    { head -1 "$OUT/pairs/holo-24.csv"; sed -n "${from},$((from + 1))p" "$OUT/pairs/holo-24.csv"; } > "$OUT/pairs/holo-4$x.csv"
+    # shellcheck disable=SC2046
+    ev "$DATA/hololens-000" "$OUT/pairs/holo-4$x.csv" "$OUT/holo4/nerfels-qblur2-$x" $(run_opts nerfels-qblur2) \
+      --start gt --option reprojection=false "${f[@]}"
+  done
 }
 
 stage_report() {
