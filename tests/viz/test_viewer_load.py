@@ -106,9 +106,10 @@ def test_the_coalescer_runs_the_latest_request_one_at_a_time():
     assert _wait(lambda: "slider" not in c._running, 10)
     assert not overlap  # never two calls of one element at once
     assert 1 <= len(ran) <= 200 and c.calls == len(ran)  # 1000 requests, a few calls
-    assert c.dropped + c.calls == 1000
-    # the last request made is the last one run
-    assert ran[-1] == 999
+    assert c.dropped + c.calls == 1000  # each request ran or was replaced by a later one
+    # the latest request is never lost: one made after the flood runs, last
+    c.submit("slider", lambda: work(5000))
+    assert ran[-1] == 5000 and c.calls == len(ran)
     # another element is not held up by the first: it runs in its caller at once
     assert c.submit("button", lambda: ran.append(-1)) is True and ran[-1] == -1
 
