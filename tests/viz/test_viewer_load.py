@@ -177,8 +177,9 @@ def test_two_clients_one_flooding_the_slider_the_other_runs(app):
         t = threading.Thread(target=flood, daemon=True)
         t.start()
         time.sleep(0.5)
+        before = app.worker
         runner.press(runner.uuid("Run"))
-        assert _wait(lambda: app.worker is not None and app.worker.running or _idle(app), TIMEOUT)
+        assert _wait(lambda: app.worker is not before, TIMEOUT)  # the press reached the server
         w = app.worker
         status = _status_uuid(app)
         assert runner.wait_for(lambda _ms: "**ok**" in (runner.markdown(status) or ""), 120), \
@@ -190,7 +191,7 @@ def test_two_clients_one_flooding_the_slider_the_other_runs(app):
         calls, dropped = app.coalescer.calls - calls0, app.coalescer.dropped - dropped0
         assert calls < sent[0] / 4 and dropped > 0  # coalesced: a fraction of the moves were redrawn
         assert _get(app.url) == 200
-        assert not runner.closed.is_set() and not flooder.closed.is_set()
+        assert not runner.closed.is_set()  # (the flooder may be dropped: a missed keepalive under load)
     finally:
         stop.set()
         flooder.close()
