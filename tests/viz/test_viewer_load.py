@@ -182,7 +182,10 @@ def test_two_clients_one_flooding_the_slider_the_other_runs(app):
         assert _wait(lambda: app.worker is not before, TIMEOUT)  # the press reached the server
         w = app.worker
         status = _status_uuid(app)
-        assert runner.wait_for(lambda _ms: "**ok**" in (runner.markdown(status) or ""), 120), \
+        # the runner is told of its own solve (the status line held the last run's "**ok**" before)
+        assert runner.wait_for(lambda _ms: (runner.markdown(status) or "").startswith("solving"), TIMEOUT)
+        assert w.join(120)
+        assert runner.wait_for(lambda _ms: "**ok**" in (runner.markdown(status) or ""), TIMEOUT), \
             runner.markdown(status)
         stop.set()
         t.join(TIMEOUT)
