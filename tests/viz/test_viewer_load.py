@@ -258,8 +258,9 @@ def test_stop_ends_a_solve_and_says_so(app):
     try:
         assert c.synced() and _registered(app, 1)
         app.gui["options"].value = f"iters={LONG}"
-        c.press(c.uuid("Run"))
-        assert _wait(lambda: app.worker is not None and len(app.worker.recorder) > 5)
+        before = app.worker
+        c.press(c.uuid("Run"))  # (a press soon after another waits its turn in the Coalescer)
+        assert _wait(lambda: app.worker is not before and len(app.worker.recorder) > 5)
         w = app.worker
         t0 = time.perf_counter()
         c.press(app.gui["stop"]._impl.uuid)  # the controls' Stop (the Basin tab has its own)
