@@ -79,7 +79,9 @@ def test_configs_without_presets_store_the_same_dicts():
     from nerfels.render.scene_nerf import SceneBounds
 
     dense = DenseConfig(depth_max=3.5, iterations=(4, 2))
-    assert dense.to_dict() == {"depth_max": 3.5, "depth_min": 0.0, "depth_diff_max": 0.03, "iterations": [4, 2]}
+    old = {"depth_max": 3.5, "depth_min": 0.0, "depth_diff_max": 0.03, "iterations": [4, 2]}
+    assert dense.to_dict() == {**old, "term": "hybrid"}  # `term` came later (issue 20)
+    assert DenseConfig.from_dict(old) == dense  # a dict written before it still reads back
     assert DenseConfig.from_dict(dense.to_dict()) == dense and DenseConfig.from_dict({}).iterations == (20, 10, 5)
     T = np.eye(4)
     T[:3, 3] = (0.5, -1.0, 2.0)

@@ -37,9 +37,10 @@ DEFAULT_PRESET = "textured"
 DEFAULT_LR = 5e-4
 
 
-def preset_name(args: argparse.Namespace) -> str:
-    """``--preset`` of a new run (``textured`` when not given)."""
-    return args.preset if args.preset is not None else DEFAULT_PRESET
+def preset_name(args: argparse.Namespace, default: str = DEFAULT_PRESET) -> str:
+    """``--preset`` of a new run (``default`` when not given: ``textured`` for ``nerfels
+    train``; ``train-scene`` passes its own)."""
+    return args.preset if args.preset is not None else default
 
 
 def preset_overrides(args: argparse.Namespace, max_seconds: float | None) -> dict[str, Any]:
@@ -83,22 +84,23 @@ def check_resumed_flags(args: argparse.Namespace, out: Path, config: Any, preset
 
 
 def resume_from(args: argparse.Namespace, out: Path,
-                restore: Callable[[Path], tuple[Any, list, str | None]]) -> tuple[Any, list, str]:
+                restore: Callable[[Path], tuple[Any, list, str | None]],
+                default_preset: str = DEFAULT_PRESET) -> tuple[Any, list, str]:
     """``(trainer, history, preset)``: under ``--resume`` when ``out`` exists,
     ``restore(out)`` (read the checkpoint, check it, rebuild its trainer, its stored preset
     name; then :func:`check_resumed_flags` and :func:`resumed`), else ``(None, [],
-    preset_name(args))`` (saying so under ``--resume``).  Called before mining or loading
+    preset_name(args, default_preset))`` (saying so under ``--resume``).  Called before mining or loading
     frames, so a wrong or unsafe file or a refused flag fails before the expensive work."""
     check_output(args, out)
     if not args.resume:
-        return None, [], preset_name(args)
+        return None, [], preset_name(args, default_preset)
     if not out.is_file():
         print(f"--resume: {out} does not exist yet, starting a new run")
-        return None, [], preset_name(args)
+        return None, [], preset_name(args, default_preset)
     trainer, history, preset = restore(out)
     check_resumed_flags(args, out, trainer.config, preset)
     resumed(trainer, args, out)
-    return trainer, history, preset if preset is not None else preset_name(args)
+    return trainer, history, preset if preset is not None else preset_name(args, default_preset)
 
 
 def resumed(trainer: Any, args: argparse.Namespace, out: Path) -> None:

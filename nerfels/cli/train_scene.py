@@ -88,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
         ckpt = load_scene_checkpoint(path)
         return ckpt.trainer(max_seconds=max_seconds, device=args.device), list(ckpt.history), ckpt.meta.get("preset")
 
-    trainer, history, preset = resume_from(args, out, restore)
+    trainer, history, preset = resume_from(args, out, restore, default_preset="cpu")
     if trainer is not None:
         cfg = trainer.config
     else:

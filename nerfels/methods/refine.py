@@ -396,6 +396,11 @@ class RefineMethod(PnPBasedMethod):
         """The patch source's converted options."""
         return self.patches.options
 
+    @property
+    def model(self):
+        """The patch source's Nerfel model (``nerfels``, ``nerfels-known``), else None."""
+        return getattr(self.patches, "model", None)
+
     def level_inputs(self, ref: Frame, query: Frame, chosen, st=None):
         """``sigma -> (query image [3, H, W], patch model)`` with both frames' colours blurred
         by ``sigma`` px through the one ``blur_rgb`` (``JointOptimizer``'s ``level_inputs``).

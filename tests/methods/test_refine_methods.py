@@ -89,7 +89,7 @@ def test_options_are_parsed_and_checked():
         "patch_size": "16", "robust": "huber", "robust_scale_px": "2.5", "ransac_px": "6", "lift_interpolation": "nearest",
     }))
     assert (m.joint.lambda_photo, m.joint.iters, m.joint.robust, m.joint.robust_scale_px) == (50.0, 20, "huber", 2.5)
-    assert m.selection.grid == (4, 3) and m.selection.n_select == 3 and m.patch_options == {"patch_size": 16}
+    assert m.selection.grid == (4, 3) and m.selection.n_select == 3 and m.patch_options == {"patch_size": 16, "plane": "fronto"}
     assert m.pnp.pnp_config.ransac_px == 6.0 and m.pnp.lift_config.interpolation == "nearest"
     assert get_method("planar", MethodContext(features="gt", options={"preset": "paper-synthetic"})).joint.lambda_photo == 1e4
     assert get_method("colour", MethodContext(features="gt")).patch_options == {"footprint_radius": 1}

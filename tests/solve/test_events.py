@@ -67,7 +67,7 @@ def test_observers_receive_the_documented_states(problem):
         assert [e.step for e in steps] == [0, 3, 6, 9, 10]  # every 3rd and the final one
         start, end = ev[0], ev[-1]
         assert start.stage == end.stage == "refine" and start.nerfel is None
-        assert start.config["joint"]["iters"] == 10 and start.config["patch_model"] == {"model": "planar", "size": 8}
+        assert start.config["joint"]["iters"] == 10 and start.config["patch_model"] == {"model": "planar", "size": 8, "plane": "fronto"}
         assert start.info == {"n_points": 12, "n_patches": 3, "patch_shape": [8, 8], "image_size": [320, 240]}
         np.testing.assert_array_equal(start.T_query_ref, problem["T_init"])
         np.testing.assert_array_equal(end.T_query_ref, res.T_query_ref)
