@@ -13,6 +13,8 @@ DATASET ``demo``: the demo's scene (rendered under --workdir once), model and pa
 from __future__ import annotations
 
 import argparse
+import tempfile
+from pathlib import Path
 
 from nerfels.jsonio import write_json
 from nerfels.numerics import set_threads
@@ -26,7 +28,8 @@ def main() -> int:
     p.add_argument("--model")
     p.add_argument("--ref")
     p.add_argument("--query")
-    p.add_argument("--workdir", default="demo-scene", help="where DATASET demo renders its scene")
+    p.add_argument("--workdir", default=str(Path(tempfile.gettempdir()) / "nerfels-bench-view"),
+                   help="where DATASET demo renders its scene (default: under the temp folder, not the checkout)")
     p.add_argument("--method", default=None, help="default: nerfels with --model, else planar")
     p.add_argument("--features", default="sift")
     p.add_argument("--iters", type=int, default=FLOOD_ITERS, help="flood: the planar solve's iterations")
@@ -35,7 +38,6 @@ def main() -> int:
     a = p.parse_args()
     set_threads(1)
     if a.dataset == "demo":
-        from pathlib import Path
 
         from nerfels.data.demo import ensure_scene, load_assets
 
