@@ -38,7 +38,6 @@ def main() -> int:
     a = p.parse_args()
     set_threads(1)
     if a.dataset == "demo":
-
         from nerfels.data.demo import ensure_scene, load_assets
 
         assets = load_assets()
