@@ -12,13 +12,13 @@ import torch
 
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera, make_pose, se3_exp, se3_inverse
-from nerfels.render import RenderConfig, render_nerfels
+from nerfels.render import RenderConfig
 from nerfels.render.baked import BakeConfig
 from nerfels.solve.joint import JointConfig, refine_pose
 from nerfels.solve.lm import patch_jacobian
 from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
 
-from .test_nerfel_patches import R_S, BlobField, _scene
+from .test_nerfel_patches import R_S, BlobField, _query_and_start, _scene
 
 f64 = torch.float64
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -127,14 +127,7 @@ def test_float32_bake_reverse_mode_is_closer_to_the_float64_truth_than_central_d
 def test_lm_iterates_agree_between_reverse_mode_and_central_differences():
     """The same LM run (float64 bake: central differences are accurate there) with either
     Jacobian: the same accepted steps and poses within tolerance."""
-    cam, T_rn, codes, T_qr = _scene()
-    field = BlobField()
-    render = RenderConfig(radius=R_S, n_coarse=24, n_fine=0)
-    uv = cam.pixel_grid().reshape(-1, 2)
-    d = torch.stack([(uv[:, 0] - cam.cx) / cam.fx, (uv[:, 1] - cam.cy) / cam.fy, torch.ones(len(uv), dtype=f64)], -1)
-    out = render_nerfels(field, codes, se3_inverse(T_qr @ T_rn), torch.zeros_like(d), d, render).final
-    image = (out.rgb + (1 - out.alpha[:, None]) * 0.25).reshape(120, 160, 3).permute(2, 0, 1)
-    T0 = se3_exp(torch.tensor([0.01, -0.012, 0.008, 0.02, -0.015, 0.01], dtype=f64)) @ T_qr
+    cam, T_rn, codes, T_qr, field, render, image, T0 = _query_and_start()
     grid = bake_nerfels(field, codes, T_rn, BakeConfig(resolution=32, radius=R_S))
     runs = {}
     for how in ("reverse-per-ray", "central-differences"):

@@ -130,9 +130,10 @@ def test_colours_are_differentiable_in_the_pose(baked):
     torch.testing.assert_close(g, fd, rtol=2e-3 if baked else 1e-4, atol=1e-6)
 
 
-def test_refinement_with_nerfel_patches_recovers_a_perturbed_pose():
-    """Query image rendered by the same Nerfels at the true pose: from a pose 1 deg / 2 cm
-    off, the photometric term alone (no keypoints' pull) moves the pose most of the way back."""
+def _query_and_start():
+    """The scene of :func:`_scene` with its query image rendered by the Nerfels at the true
+    pose (background 0.25) and a start 1 deg / 2 cm off: ``(cam, T_rn, codes, T_qr, field,
+    render, image [3, H, W], T0)``."""
     cam, T_rn, codes, T_qr = _scene()
     field = BlobField()
     render = RenderConfig(radius=R_S, n_coarse=24, n_fine=0)
@@ -141,6 +142,13 @@ def test_refinement_with_nerfel_patches_recovers_a_perturbed_pose():
     out = render_nerfels(field, codes, se3_inverse(T_qr @ T_rn), torch.zeros_like(d), d, render).final
     image = (out.rgb + (1 - out.alpha[:, None]) * 0.25).reshape(120, 160, 3).permute(2, 0, 1)
     T0 = se3_exp(torch.tensor([0.01, -0.012, 0.008, 0.02, -0.015, 0.01], dtype=f64)) @ T_qr
+    return cam, T_rn, codes, T_qr, field, render, image, T0
+
+
+def test_refinement_with_nerfel_patches_recovers_a_perturbed_pose():
+    """Query image rendered by the same Nerfels at the true pose: from a pose 1 deg / 2 cm
+    off, the photometric term alone (no keypoints' pull) moves the pose most of the way back."""
+    cam, T_rn, codes, T_qr, field, render, image, T0 = _query_and_start()
     # float32 baking, as the method does with a trained decoder (about 4x faster than float64)
     grid = bake_nerfels(field, codes.float(), T_rn, BakeConfig(resolution=32, radius=R_S))
     pm = NerfelPatches(None, codes, T_rn, T0, cam, render, baked=grid, patch_size=12, background=0.25)

@@ -6,6 +6,7 @@ the global generator's state unchanged."""
 from __future__ import annotations
 
 import numpy as np
+import pytest
 import torch
 
 from nerfels.numerics import seeded_torch
@@ -35,12 +36,9 @@ def test_autodecoder_weights_are_the_seed_s_and_the_global_generator_is_left_alo
 def test_seeded_torch_restores_the_state_also_after_an_error():
     torch.manual_seed(1)
     before = torch.random.get_rng_state()
-    try:
-        with seeded_torch(5):
-            a = torch.rand(3)
-            raise RuntimeError("inside")
-    except RuntimeError:
-        pass
+    with pytest.raises(RuntimeError, match="inside"), seeded_torch(5):
+        a = torch.rand(3)
+        raise RuntimeError("inside")
     assert torch.equal(torch.random.get_rng_state(), before)
     with seeded_torch(5):
         np.testing.assert_array_equal(torch.rand(3).numpy(), a.numpy())
