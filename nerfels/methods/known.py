@@ -137,6 +137,7 @@ class KnownNerfelSource(NerfelSource):
 
     defaults = KNOWN_DEFAULTS
     model_method = "nerfels-known"
+    strategies = ("keypoints",)  # the patches are the training Nerfels, anchored at PnP inliers
 
     def __init__(self, options: dict[str, Any], context: MethodContext, model=None):
         tol = float(options["visible_depth_tol"])

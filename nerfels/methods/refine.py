@@ -311,7 +311,8 @@ class PatchSource:
     overrides ``usable`` (which PnP inliers may carry a patch), ``select`` (a selection
     other than the grid over those), ``report`` (facts about its settings for
     ``extras``) and sets ``blurred_levels = False`` when it cannot be rebuilt on blurred
-    frames (``blur_sigmas``).  It is built once per method from its converted options and
+    frames (``blur_sigmas``); ``strategies`` names the selection strategies its
+    ``select`` honours (another is refused when the method is built).  It is built once per method from its converted options and
     the ``MethodContext`` (a model to load, a memo), so a bad option fails then, not on
     the first pair.
 
@@ -321,6 +322,7 @@ class PatchSource:
 
     defaults: ClassVar[dict[str, Any]] = {}
     blurred_levels: ClassVar[bool] = True
+    strategies: ClassVar[tuple[str, ...]] = ("keypoints", "coverage")
 
     def __init__(self, options: dict[str, Any], context: MethodContext):
         self.options = dict(options)
@@ -471,6 +473,9 @@ def make_refine_method(name: str, context: MethodContext, source: type[PatchSour
     """The method ``name`` for ``context``: the template with ``source`` built from its
     converted options (module docstring for the options)."""
     joint, selection, patch_options, pnp = split_and_make_pnp(name, context, source.option_defaults())
+    if selection.strategy not in source.strategies:
+        raise ConfigError(f"{name} option 'strategy': {selection.strategy!r} is not one this method selects by "
+                          f"(it takes {', '.join(source.strategies)})")
     return RefineMethod(name, pnp, refinement_stage(joint, context), selection, source(patch_options, context))
 
 

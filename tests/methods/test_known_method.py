@@ -131,6 +131,8 @@ def test_options_are_checked(nerfels_scene):
         get_method("nerfels-known", MethodContext(**ctx, options={"inversion_iters": 5}))  # nothing is inverted
     with pytest.raises(ConfigError, match="needs a trained model"):
         get_method("nerfels-known", MethodContext(features="gt"))
+    with pytest.raises(ConfigError, match="option 'strategy': 'coverage' is not one"):
+        get_method("nerfels-known", MethodContext(**ctx, options={"strategy": "coverage"}))  # training Nerfels only
 
 
 def test_a_model_of_another_scene_fails_the_pair_with_the_reason(nerfels_scene):
