@@ -188,7 +188,7 @@ def _patch_blocks(block: ResidualBlock, n_patches: int) -> list[ResidualBlock]:
     """The photometric block's rows split per patch (``[P * S]`` rows, patch-major)."""
     S = len(block.r) // n_patches
     return [ResidualBlock(block.r[p * S:(p + 1) * S], block.valid[p * S:(p + 1) * S], block.weight, block.robust,
-                          block.scale, block.J[p * S:(p + 1) * S]) for p in range(n_patches)]
+                          block.scale, block.J[p * S:(p + 1) * S], block.norm) for p in range(n_patches)]
 
 
 @dataclass(frozen=True, eq=False)

@@ -78,6 +78,15 @@ the iterates of the level the run ended in; a run whose pose ends above the star
 cost on the finest level returns the start (with a message).  ``()`` is one level on
 the images as given, the run without this option, bit for bit.
 
+Solvers (``JointConfig.solver``): the objective is a ``nerfels.solve.problem.Problem``
+(``JointOptimizer``: the cost as two ``ResidualBlock``s, reprojection and photometric,
+with their Jacobians in the left twist) and the solver one of the registry's
+(``solve.problem.make_solver``): ``"adam"`` (the paper, on the twist by autograd) or
+``"lm"`` (Levenberg-Marquardt with IRLS on the blocks' normal equations,
+``nerfels.solve.lm``), or any solver registered with ``register_solver``
+(docs/architecture.md, "Adding a solver").  One loop (``solve.problem.Minimisation``)
+runs every solver: the same stopping rule, history, fallback and events.
+
 Steps and observers: ``JointOptimizer`` does one update per ``step()`` (drivers may
 stop, inspect or resume); ``refine_pose`` runs it to the end.  Step ``k`` evaluates the
 loss at the pose before update ``k``; the evaluation at step ``iters`` gives the final
@@ -103,13 +112,14 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-from nerfels.solve.lm import (JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative, normal_equations,
+from nerfels.solve.lm import (JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
                               patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
-from nerfels.solve.optim import Adam, LevenbergMarquardt
+from nerfels.solve.optim import Adam, StepInfo
+from nerfels.solve.problem import Evaluation, Minimisation, Problem, Stop, available_solvers, make_solver
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
 RETURNED = ("final", "best")  # JointConfig.returned
-SOLVERS = ("adam", "lm")  # JointConfig.solver
+SOLVERS = ("adam", "lm")  # JointConfig.solver's built-ins (solve.problem: registered ones are accepted too)
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
 LOSS_TERMS = ("reprojection", "photometric", "total")
 
@@ -128,7 +138,8 @@ class JointConfig(Config):
     """Settings of the joint optimisation (module docstring for the loss and units).
 
     Attributes:
-        iters: Adam updates (paper: 200 real, 1000 synthetic).
+        iters: updates (paper, Adam: 200 real, 1000 synthetic; a second-order solver:
+            at most this many iterations per coarse-to-fine level).
         lr: initial learning rate on the twist (radians / metres per unit; paper 1e-2).
         lr_decay: factor the rate decays by every ``lr_decay_steps`` updates (paper 0.8).
         lr_decay_steps: decay period in updates, applied smoothly (iNeRF: 100).
@@ -144,7 +155,8 @@ class JointConfig(Config):
             steps at the price of departing from the paper's procedure).
         solver: ``"adam"`` (the paper) or ``"lm"`` (Levenberg-Marquardt with IRLS,
             ``nerfels.solve.lm``; ``iters`` then caps the LM iterations, accepted or
-            rejected, and ``lr*`` are unused).
+            rejected, and ``lr*`` are unused), or a solver registered with
+            ``nerfels.solve.problem.register_solver``.
         weighting: ``"paper"`` (Eq. 3 as written: summed px^2 + lambda_photo x mean
             colour^2) or ``"noise"`` (module docstring: each term a mean of residuals
             whitened by its robustly estimated noise scale; ``lambda_photo`` then weighs
@@ -212,7 +224,7 @@ class JointConfig(Config):
             ("emit_every", isinstance(self.emit_every, (int, np.integer)) and self.emit_every >= 1, "an integer >= 1"),
             ("reprojection", isinstance(self.reprojection, (bool, np.bool_)), "True or False"),
             ("returned", self.returned in RETURNED, f"one of {', '.join(RETURNED)}"),
-            ("solver", self.solver in SOLVERS, f"one of {', '.join(SOLVERS)}"),
+            ("solver", self.solver in available_solvers(), f"one of {', '.join(available_solvers())}"),
             ("weighting", self.weighting in WEIGHTINGS, f"one of {', '.join(WEIGHTINGS)}"),
             ("robust_photo", self.robust_photo in ROBUST_LOSSES, f"one of {', '.join(ROBUST_LOSSES)}"),
             ("robust_photo_scale", math.isfinite(self.robust_photo_scale) and self.robust_photo_scale > 0,
@@ -268,7 +280,7 @@ class JointResult:
         status: ``"ok"``, or ``"fallback"`` when a non-finite value stopped the run and
             the best finite iterate was returned.
         message: why a fallback happened (empty when ok).
-        iterations: Adam updates performed.
+        iterations: solver updates performed (LM: iterations, accepted or rejected).
         returned_step: the step whose pose is returned (``iterations`` when ok).
         best_step: the step with the lowest total loss.
         history: ``{"reprojection", "photometric", "total": [n_steps] float64,
@@ -340,8 +352,11 @@ class LossTerms:
     brightness: Tensor | None = None  # [P, 2]
 
 
-class JointOptimizer:
-    """Adam on the left twist of ``T_init``, one update per ``step()``.
+class JointOptimizer(Problem):
+    """The joint objective of Eq. 3 as a ``solve.problem.Problem``, run by the solver
+    ``config.solver`` names (``solve.problem.make_solver``: Adam on the left twist of the
+    start pose, Levenberg-Marquardt on the residual blocks, or a registered one), one
+    update per ``step()``.
 
     Args:
         T_init: initial pose ``[4, 4]`` (numpy or torch), finite and rigid.
@@ -402,11 +417,10 @@ class JointOptimizer:
         self.T_init = torch.from_numpy(T0)
         self.points = torch.from_numpy(X)
         self.xy = torch.from_numpy(xy)
-        self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
-        self.adam = Adam(self.xi)
-        self._T_base = self.T_init  # Adam's twist is on this pose (the level's start pose)
-        # Eq. 3 as the paper writes it, evaluated by the original code (bit-identical Adam runs).
-        self._plain = config.weighting == "paper" and config.robust_photo == "none" and not config.affine_brightness
+        self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)  # a gradient solver's twist on _T
+        self._T = self.T_init  # the current pose (a gradient solver: the level's start pose)
+        self._solver = make_solver(config.solver, config)
+        self._second_order = self._solver.needs == "jacobian"
         self.sigma_px = self.sigma_photo = 1.0
         # Coarse-to-fine levels (module docstring): the images as given, the current level.
         self._levels = tuple(float(b) for b in config.blur_sigmas)
@@ -415,31 +429,25 @@ class JointOptimizer:
         self.level = 0
         self._level_start = 0  # the step the current level began at
         self._level_log: list[dict] = []
-        self._lm_rejected = 0  # LM steps rejected in the levels before the current one
         if self._levels:
             self._set_level_images(0)
         if config.weighting == "noise":
             self.sigma_px, self.sigma_photo = self._noise_scales(self.T_init)
         if self._levels:
             self._log_level(0)
-        # LM state: the current pose, its terms (with or without Jacobians), the damping.
-        self._lm_T = self.T_init.clone()
-        self._lm_terms: tuple[LossTerms, list[ResidualBlock]] | None = None
-        self._lm_has_J = False
-        self._lm = LevenbergMarquardt(config.lm_damping, config.lm_step_tol, config.lm_cost_tol)
-        self._lm_accepted: bool | None = None
+        self._accepted: bool | None = None  # a second-order solver: whether the last step was kept
         self._jacobian_how = ""
         self._jacobian_asked = None if config.lm_jacobian == "auto" else config.lm_jacobian
         self.emitter = Emitter(observers, int(config.emit_every))
-        self.step_index = 0  # the next step to evaluate
-        lm_keys = ("damping", "accepted") if config.solver == "lm" else ()
+        lm_keys = ("damping", "accepted") if self._second_order else ()
         level_keys = ("level",) if self._levels else ()
         self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys, *level_keys)}
         self._best = (math.inf, 0, T0.copy())  # (total, step, pose)
-        self._stopped = ""  # fallback reason once a non-finite value appeared
-        self._done = False
         self._result: JointResult | None = None
         self._t0 = time.perf_counter()
+        # A gradient solver runs iters updates over all levels (each level its share,
+        # ``_gradient_level``); a second-order one up to iters per level.
+        self._run = Minimisation(self, self._solver, Stop(int(config.iters)), self.emitter)
         if self.emitter.active:
             info = {"n_points": len(X), "n_patches": 0 if patch_model is None else int(patch_model.n_patches),
                     "patch_shape": None if patch_model is None else list(patch_model.patch_shape),
@@ -450,10 +458,15 @@ class JointOptimizer:
     # -- the loss -----------------------------------------------------------------------
 
     def pose(self) -> Tensor:
-        """Current ``T_query_ref [4, 4]`` (differentiable in ``xi`` for Adam)."""
-        if self.config.solver == "lm":
-            return self._lm_T
-        return se3_exp(self.xi) @ self._T_base
+        """Current ``T_query_ref [4, 4]`` (differentiable in ``xi`` under a gradient solver)."""
+        if self._second_order:
+            return self._T
+        return se3_exp(self.xi) @ self._T
+
+    @property
+    def step_index(self) -> int:
+        """The next step to evaluate."""
+        return self._run.k
 
     # -- coarse-to-fine levels (module docstring) -------------------------------------------
 
@@ -476,26 +489,28 @@ class JointOptimizer:
             entry.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo)
         self._level_log.append(entry)
 
-    def _enter_level(self, level: int) -> None:
-        """Begin level ``level`` at the current pose: its images, a fresh optimiser state,
-        the noise scales re-estimated there, the best iterate forgotten (other objective)."""
+    def _enter_level(self, level: int, run: Minimisation) -> None:
+        """Begin level ``level`` at the current pose: its images, a fresh solver state
+        (``run.restart``), the noise scales re-estimated there, the best iterate forgotten
+        (other objective)."""
         cfg = self.config
         T = self.pose().detach().clone()
-        self.level, self._level_start = level, self.step_index
+        k = run.k
+        self.level, self._level_start = level, k
         self._set_level_images(level)
-        self._T_base = T
+        self._T = T
         self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
-        self.adam = Adam(self.xi)
-        self._lm_T, self._lm_terms, self._lm_has_J, self._lm_accepted = T, None, False, None
-        self._lm_rejected += self._lm.rejected
-        self._lm = LevenbergMarquardt(cfg.lm_damping, cfg.lm_step_tol, cfg.lm_cost_tol)
+        self._accepted = None
         if cfg.weighting == "noise":
             self.sigma_px, self.sigma_photo = self._noise_scales(T)
-        self._best = (math.inf, self.step_index, T.numpy().copy())
+        self._best = (math.inf, k, T.numpy().copy())
         self._log_level(level)
+        # a gradient solver: the updates left of the run's iters; a second-order one: iters more
+        run.restart(None if self._second_order else Stop(int(cfg.iters) - k))
 
-    def _adam_level(self, k: int) -> int:
-        """The level of Adam's step ``k``: level ``l`` ends after update ``round(iters (l + 1) / L)``."""
+    def _gradient_level(self, k: int) -> int:
+        """The level of a gradient solver's step ``k``: level ``l`` ends after update
+        ``round(iters (l + 1) / L)``."""
         L, level = len(self._levels), self.level
         while level < L - 1 and k >= round(self.config.iters * (level + 1) / L):
             level += 1
@@ -585,9 +600,10 @@ class JointOptimizer:
         photo = e2.sum() / n
         patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
         if noise:  # the mean over the samples of rho(|e|^2 / sigma^2), kernel scale in sigma units
-            w_p, scale_p = cfg.lambda_photo / (float(n) * self.sigma_photo**2), cfg.robust_photo_scale * self.sigma_photo
-        else:
-            w_p, scale_p = cfg.lambda_photo / float(n), cfg.robust_photo_scale
+            w_p, norm_p = cfg.lambda_photo / (float(n) * self.sigma_photo**2), 1.0
+            scale_p = cfg.robust_photo_scale * self.sigma_photo
+        else:  # lambda_photo times the mean over the samples (Eq. 3)
+            w_p, norm_p, scale_p = cfg.lambda_photo, float(n), cfg.robust_photo_scale
         J_e = None
         if jacobian:
             if J_c is None:
@@ -596,7 +612,7 @@ class JointOptimizer:
             gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
             J_e = J_e.reshape(-1, 3, 6)
-        photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e)
+        photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e, norm_p)
         blocks.append(photo_block)
         photo_cost = photo_block.cost()
         total = reproj_total + photo_cost
@@ -605,36 +621,74 @@ class JointOptimizer:
 
     def evaluate(self, T: Tensor) -> LossTerms:
         """The loss terms at ``T [4, 4]``."""
-        cfg = self.config
-        if not self._plain:
-            return self._terms(T)[0]
-        uv, _ = self.camera.project(transform_points(T, self.points))  # [M, 2]
-        r2 = ((uv - self.xy) ** 2).sum(-1)  # [M] px^2
-        reproj = robust_loss(r2, cfg.robust, cfg.robust_scale_px).sum()
-        zero = torch.zeros((), dtype=torch.float64)
-        if self.patch_model is None:
-            return LossTerms(reproj, reproj, zero, torch.sqrt(r2.detach()), None, None, None, None, (reproj, zero))
-        pred = self.patch_model.predict(T)
-        observed, inside = sample_bilinear(self.query_image, pred.uv)  # [P, S, 3], [P, S]
-        mask = pred.mask & inside
-        # where() rather than a product: a NaN outside the mask must not leak into the sum.
-        e2 = torch.where(mask, ((pred.colour - observed) ** 2).sum(-1), zero)  # [P, S]
-        counts = mask.sum(-1)  # [P]
-        n = counts.sum()
-        photo = e2.sum() / n.clamp(min=1)
-        patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
-        if cfg.reprojection:
-            total = reproj + cfg.lambda_photo * photo
-        else:  # photometric only: the keypoints are reported, not optimised
-            total = cfg.lambda_photo * photo
-        costs = (reproj if cfg.reprojection else zero, cfg.lambda_photo * photo)
-        return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed, costs)
+        return self._terms(T)[0]
 
-    # -- steps ----------------------------------------------------------------------------
+    # -- the run (solve.problem) ------------------------------------------------------------
+
+    def objective(self, k: int, *, last: bool, jacobian: bool) -> Evaluation:
+        """The ``Evaluation`` at the current pose: the total, the residual blocks, as data
+        ``(terms, values, T [4, 4] numpy)`` and the reason to stop there, if any (a
+        non-finite value; photometric only: no photometric samples)."""
+        T = self.pose()
+        terms, blocks = self._terms(T, jacobian=jacobian)
+        values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
+        T_np = T.detach().numpy().copy()
+        stop = ""
+        if not (all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())):
+            stop = f"non-finite loss or pose at step {k}"
+        elif not self.config.reprojection and int(terms.patch_counts.sum()) == 0:
+            # Photometric only: no covered pixel means no loss at all (module docstring).
+            stop = (f"no photometric samples at step {k} (photometric only: the patches left the query image "
+                    f"or their masks)")
+        return Evaluation(terms.total, blocks, (terms, values, T_np), stop)
+
+    def parameters(self) -> list[Tensor]:
+        return [self.xi]
+
+    def state(self) -> Tensor:
+        return self._T
+
+    def restore(self, state: Tensor) -> None:
+        self._T = state
+
+    def retract(self, delta: Tensor) -> None:
+        self._T = se3_exp(delta) @ self._T
+
+    def begin(self, k: int, run: Minimisation) -> None:
+        """Coarse to fine: a gradient solver changes level on schedule, a second-order one
+        when a level's run is over (converged or capped) and a finer level is left."""
+        if not self._levels:
+            return
+        if not self._second_order:
+            level = self._gradient_level(k)
+            if level != self.level:
+                self._enter_level(level, run)
+        elif run.over(k) and self.level < len(self._levels) - 1:
+            self._enter_level(self.level + 1, run)
+
+    def record(self, k: int, ev: Evaluation, *, last: bool, reason: str) -> None:
+        """History and best iterate of step ``k``'s evaluation."""
+        _, values, T_np = ev.data
+        for name, v in values.items():
+            self.history[name].append(v)
+        if self._levels:
+            self.history["level"].append(float(self.level))
+        if not reason and values["total"] < self._best[0]:
+            self._best = (values["total"], k, T_np)
+
+    def stepped(self, k: int, info: StepInfo) -> None:
+        if info.failed and not self._second_order:
+            return
+        self.history["lr"].append(float(info.lr))
+        if self._second_order:
+            self.history["damping"].append(float(info.damping))
+            if not info.failed:
+                self._accepted = bool(info.accepted)
+                self.history["accepted"].append(float(self._accepted))
 
     @property
     def done(self) -> bool:
-        return self._done
+        return self._run.done
 
     def step(self) -> bool:
         """Evaluate the current pose, report it, and (unless finished) update once.
@@ -642,105 +696,15 @@ class JointOptimizer:
         Returns False once the run is over (after the final evaluation or a stop on a
         non-finite value); then call ``result()``.
         """
-        if self._done:
-            return False
-        if self.config.solver == "lm":
-            return self._lm_step()
-        k = self.step_index
-        if self._levels and self._adam_level(k) != self.level:
-            self._enter_level(self._adam_level(k))
-        last = k >= self.config.iters
-        T = self.pose()
-        terms = self.evaluate(T)
-        lr = self.config.lr_at(min(k, max(self.config.iters - 1, 0)))
-        values = self._record(k, T.detach(), terms, last, lr)
-        if values is None:
-            return False
-        (grad,) = torch.autograd.grad(terms.total, self.xi)
-        if not bool(torch.isfinite(grad).all()):
-            self._stop(f"non-finite gradient at step {k}")
-            return False
-        self.adam.step(grad, lr)
-        self.history["lr"].append(lr)
-        self.step_index = k + 1
-        return True
+        return self._run.step()
 
-    def _lm_step(self) -> bool:
-        """One Levenberg-Marquardt iteration (``nerfels.solve.lm``): report the current pose,
-        propose a damped Gauss-Newton step, keep it only if it lowers the cost."""
-        cfg = self.config
-        k = self.step_index
-        level_over = k - self._level_start >= cfg.iters or self._lm.done  # converged or capped
-        if level_over and self.level < len(self._levels) - 1:
-            self._enter_level(self.level + 1)
-            level_over = False
-        last = level_over
-        with torch.no_grad():
-            if self._lm_terms is None or (not last and not self._lm_has_J):
-                self._lm_terms = self._terms(self._lm_T, jacobian=not last)
-                self._lm_has_J = not last
-        terms, blocks = self._lm_terms
-        mu = self._lm.mu
-        values = self._record(k, self._lm_T, terms, last, 0.0, damping=mu, accepted=self._lm_accepted)
-        if values is None:
-            return False
-        with torch.no_grad():
-            H, g = normal_equations(blocks)
-            self.history["lr"].append(0.0)
-            self.history["damping"].append(mu)
-            self.step_index = k + 1
-            candidate: list = []
-
-            def trial(delta: Tensor) -> float:  # the cost at exp(delta) T, kept for the commit
-                T_new = se3_exp(delta) @ self._lm_T
-                candidate[:] = [T_new, self._terms(T_new)]
-                return float(candidate[1][0].total)
-
-            info = self._lm.step(H, g, values["total"], trial)
-            if info.failed:
-                self._stop(f"{info.failed} at step {k}")
-                return False
-            if info.accepted:
-                self._lm_T, self._lm_terms = candidate
-                self._lm_has_J = False
-            self._lm_accepted = bool(info.accepted)
-            self.history["accepted"].append(float(self._lm_accepted))
-        return True
-
-    def _record(self, k: int, T: Tensor, terms: LossTerms, last: bool, lr: float,
-                damping: float | None = None, accepted: bool | None = None) -> dict[str, float] | None:
-        """Log step ``k``'s evaluation at ``T [4, 4]`` (history, best iterate, event), and
-        end the run on a non-finite value, on no photometric samples or after the last
-        step: the loss values when the solver should go on updating, else None."""
-        values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
-        for name, v in values.items():
-            self.history[name].append(v)
-        if self._levels:
-            self.history["level"].append(float(self.level))
-        T_np = T.numpy().copy()
-        finite = all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())
-        # Photometric only: no covered pixel means no loss at all (module docstring).
-        empty = not self.config.reprojection and int(terms.patch_counts.sum()) == 0
-        if finite and not empty and values["total"] < self._best[0]:
-            self._best = (values["total"], k, T_np)
-        if self.emitter.due(k, last or not finite or empty):
-            self._emit(k, T_np, values, terms, lr, damping=damping, accepted=accepted)
-        if not finite:
-            self._stop(f"non-finite loss or pose at step {k}")
-        elif empty:
-            self._stop(f"no photometric samples at step {k} (photometric only: the patches left the query image "
-                       f"or their masks)")
-        elif last:
-            self._done = True
-        return None if self._done else values
-
-    def _stop(self, reason: str) -> None:
-        self._stopped = reason
-        self._done = True
-
-    def _emit(self, k: int, T_np: np.ndarray, values: dict, terms: LossTerms, lr: float,
-              damping: float | None = None, accepted: bool | None = None) -> None:
-        """Build the step's event from what the forward pass already computed."""
+    def event(self, k: int, ev: Evaluation, info: StepInfo | None) -> StepState:
+        """Step ``k``'s event, built from what the evaluation already computed (``info``:
+        update ``k``; None at the last evaluation: the rate of the last update, the damping
+        the next step would use)."""
+        terms, values, T_np = ev.data
+        if info is None:
+            info = self._solver.idle(min(k, max(self.config.iters - 1, 0)))
         patches = codes = None
         pm = self.patch_model
         if pm is not None and self.emitter.wants("patches"):
@@ -760,17 +724,18 @@ class JointOptimizer:
         if pm is not None and self.emitter.wants("codes"):
             c = pm.codes()
             codes = None if c is None else c.detach().cpu().numpy().copy()
-        self.emitter.emit(StepState(
-            stage=self.stage, step=k, T_query_ref=T_np, losses=dict(values), lr=float(lr),
+        return StepState(
+            stage=self.stage, step=k, T_query_ref=T_np, losses=dict(values), lr=float(info.lr),
             reprojection_px=terms.reprojection_px.numpy().copy(),
             patch_losses=None if terms.patch_mse is None else terms.patch_mse.numpy().copy(),
             patch_counts=None if terms.patch_counts is None else terms.patch_counts.numpy().astype(np.int64),
-            patches=patches, codes=codes, damping=damping, accepted=accepted,
+            patches=patches, codes=codes, damping=info.damping,
+            accepted=self._accepted if self._second_order else None,
             level=self.level if self._levels else None,
             costs=None if terms.costs is None else {"reprojection": float(terms.costs[0].detach()),
                                                     "photometric": float(terms.costs[1].detach())},
             brightness=None if terms.brightness is None else terms.brightness.detach().numpy().copy(),
-        ))
+        )
 
     def result(self) -> JointResult:
         """The outcome (runs the remaining steps first if needed; ends the stage)."""
@@ -778,6 +743,7 @@ class JointOptimizer:
             return self._result
         while self.step():
             pass
+        self._stopped = self._run.stopped
         best_total, best_step, best_T = self._best
         n_steps = len(self.history["total"])
         if self._stopped:
@@ -823,9 +789,9 @@ class JointOptimizer:
         if cfg.weighting == "noise":
             info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo,
                         sigma_px_source="start" if self._sigma_px_given is None else "given")
-        if cfg.solver == "lm":
-            info.update(rejected=self._lm_rejected + self._lm.rejected, converged=self._lm.converged,
-                        jacobian=self._jacobian_how)
+        info.update(self._solver.info())
+        if self._second_order:
+            info.update(jacobian=self._jacobian_how)
         if self._levels:
             info.update(levels=[dict(e) for e in self._level_log])
         return info

@@ -204,11 +204,12 @@ def robust_weight(r2: Tensor,  # [...] squared residual norms
 
 @dataclass(frozen=True, eq=False)
 class ResidualBlock:
-    """One group of residuals of the cost: ``weight * sum_i rho(|r_i|^2)``.
+    """One group of residuals of the cost: ``weight * sum_i rho(|r_i|^2) / norm``.
 
     ``r [N, d]`` residuals (rows with ``valid`` False contribute nothing), ``J [N, d, 6]``
     their Jacobian in the twist (None when only the cost is needed), ``robust`` and
-    ``scale`` the kernel (in the units of ``r``), ``weight`` the block's factor.
+    ``scale`` the kernel (in the units of ``r``), ``weight`` the block's factor and
+    ``norm`` what the sum is divided by (e.g. the number of samples of a mean; 1: a sum).
     """
 
     r: Tensor  # [N, d]
@@ -217,12 +218,14 @@ class ResidualBlock:
     robust: str = "none"
     scale: float = 1.0
     J: Tensor | None = None  # [N, d, 6]
+    norm: float = 1.0
 
     def cost(self) -> Tensor:
         """The block's scalar cost."""
         r2 = (self.r**2).sum(-1)
         rho = torch.where(self.valid, robust_loss(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
-        return self.weight * rho.sum()
+        total = rho.sum()
+        return self.weight * (total if self.norm == 1.0 else total / self.norm)
 
     def normal_equations(self) -> tuple[Tensor, Tensor]:
         """``(H [6, 6], g [6])`` of this block (module docstring)."""
@@ -230,7 +233,7 @@ class ResidualBlock:
             raise ValueError("ResidualBlock.normal_equations needs the Jacobian J")
         r2 = (self.r**2).sum(-1)
         w = torch.where(self.valid, robust_weight(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
-        w = self.weight * w  # [N]
+        w = (self.weight if self.norm == 1.0 else self.weight / self.norm) * w  # [N]
         J = self.J.reshape(len(w), self.r.shape[-1], self.J.shape[-1])  # [N, d, 6] (N = 0 allowed)
         H = torch.einsum("n,ndi,ndj->ij", w, J, J)
         g = torch.einsum("n,ndi,nd->i", w, J, self.r)
@@ -273,9 +276,10 @@ class Damping:
 
 
 def normal_equations(blocks: list[ResidualBlock]) -> tuple[Tensor, Tensor]:
-    """Sum of the blocks' ``(H, g)``."""
-    H = torch.zeros(6, 6, dtype=torch.float64)
-    g = torch.zeros(6, dtype=torch.float64)
+    """Sum of the blocks' ``(H [n, n], g [n])`` (``n`` the Jacobians' columns, 6 for a pose)."""
+    n = next((b.J.shape[-1] for b in blocks if b.J is not None), 6)
+    H = torch.zeros(n, n, dtype=torch.float64)
+    g = torch.zeros(n, dtype=torch.float64)
     for b in blocks:
         Hb, gb = b.normal_equations()
         H, g = H + Hb, g + gb

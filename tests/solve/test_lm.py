@@ -294,19 +294,32 @@ def test_affine_brightness_recovers_a_known_gain_and_bias(wall_pair):
     assert r_a < 0.1 and r_a < r_p, (r_a, r_p)
 
 
-def test_general_loss_path_equals_the_papers_on_the_paper_weighting(wall_pair):
-    """The Adam path keeps Eq. 3's original evaluation (bit-identical runs); the general
-    residual-block evaluation that LM and the noise model use gives the same numbers."""
+def test_the_one_loss_path_is_eq3_as_written_on_the_paper_weighting(wall_pair):
+    """There is one evaluation of the loss (residual blocks, for every solver); on the
+    paper's weighting it is Eq. 3 written out here independently: the robust sum of
+    squared pixel errors plus lambda_photo times the mean squared colour error over the
+    patch samples inside the query image, and the blocks' costs add up to it."""
     X, xq, cam, model = _planar(wall_pair, 0)
-    opt = JointOptimizer(wall_pair.T_gt, X, xq, cam, image_tensor(wall_pair.query.rgb), model,
-                         JointConfig(robust="huber"))
-    assert opt._plain
+    query = image_tensor(wall_pair.query.rgb)
+    cfg = JointConfig(robust="huber")
+    opt = JointOptimizer(wall_pair.T_gt, X, xq, cam, query, model, cfg)
     T = se3_exp(torch.tensor([0.01, 0.0, 0.02, 0.01, 0.0, 0.0], dtype=F64)) @ opt.T_init
-    plain = opt.evaluate(T)
-    general, blocks = opt._terms(T)
-    for name in ("total", "reprojection", "photometric"):
-        assert float(getattr(general, name)) == pytest.approx(float(getattr(plain, name)), rel=1e-13)
-    assert float(sum(b.cost() for b in blocks)) == pytest.approx(float(plain.total), rel=1e-13)
+    terms = opt.evaluate(T)
+    uv, _ = cam.project(transform_points(T, torch.from_numpy(X)))
+    r = (uv - torch.from_numpy(xq)).norm(dim=-1)
+    s = cfg.robust_scale_px
+    reproj = torch.where(r <= s, r**2, 2 * s * r - s**2).sum()
+    pred = model.predict(T)
+    observed, inside = sample_bilinear(query, pred.uv)
+    mask = pred.mask & inside
+    e2 = ((pred.colour.expand_as(observed) - observed) ** 2).sum(-1)[mask]
+    photo = e2.sum() / len(e2)
+    assert len(e2) > 100
+    assert float(terms.reprojection) == pytest.approx(float(reproj), rel=1e-13)
+    assert float(terms.photometric) == pytest.approx(float(photo), rel=1e-13)
+    assert float(terms.total) == pytest.approx(float(reproj + cfg.lambda_photo * photo), rel=1e-13)
+    blocks = opt.term_blocks(T, jacobian=False)
+    assert float(sum(b.cost() for b in blocks.values())) == pytest.approx(float(terms.total), rel=1e-13)
 
 
 def test_lm_configuration_errors():
