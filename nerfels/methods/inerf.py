@@ -83,6 +83,7 @@ from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.options import config_options, parse_option
 from nerfels.methods.pnp import PnPMethod, make_pnp_stage
 from nerfels.methods.stages import PairFailed, PnPBasedMethod
+from nerfels.solve.problem import AdamSolver, Evaluation, Minimisation, Problem, Schedule, Stop
 
 STAGE = "inerf"
 KEYPOINT_SOURCES = ("detected", "matched")
@@ -145,9 +146,13 @@ class InerfConfig(Config):
     PRESETS = _PRESETS
     PRESET_KIND = "inerf"
 
+    def schedule(self) -> Schedule:
+        """The learning rates: ``lr * lr_decay ** (k / lr_decay_steps)`` at update ``k``."""
+        return Schedule((self.lr,), self.lr_decay, self.lr_decay_steps)
+
     def lr_at(self, k: int) -> float:
         """Learning rate of update ``k`` (0-based)."""
-        return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
+        return self.schedule().rate(k)
 
 
 def interest_mask(xy: np.ndarray,  # [N, 2] keypoints (u, v)
@@ -201,68 +206,79 @@ class InerfResult:
                 "seconds": self.seconds, "it_per_s": self.it_per_s}
 
 
-def refine_inerf(render: RenderFn,
-                 T_world_ref: np.ndarray,  # [4, 4]
-                 T_query_ref_init: np.ndarray,  # [4, 4]
-                 K: np.ndarray,  # [3, 3] query intrinsics
-                 image: np.ndarray,  # [H, W, 3] uint8 query image
-                 interest: np.ndarray,  # [H, W] bool interest regions
-                 config: InerfConfig, observers: Sequence[Any] = (), *, seed: int = 0,
-                 info: dict | None = None) -> InerfResult:
-    """iNeRF's pose optimisation from ``T_query_ref_init`` (module docstring, step 3)."""
-    from nerfels.geometry.se3 import se3_exp, se3_inverse
-    from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-    from nerfels.solve.optim import Adam
-    from nerfels.train.scene import pixel_rays
+class InerfProblem(Problem):
+    """iNeRF's objective as a ``nerfels.solve.problem.Problem`` (module docstring, step 3):
+    the twist ``xi`` of ``exp(xi) @ T_query_ref_init``, each evaluation on a fresh batch
+    of rays.  Built by ``refine_inerf``; ``losses`` and ``T_last`` are the finite
+    evaluations' batch losses and the last finite pose."""
 
-    H, W = image.shape[:2]
-    if interest.shape != (H, W):
-        raise ValueError(f"interest mask must be [{H}, {W}] like the image, got {interest.shape}")
-    emitter = Emitter(observers, config.emit_every)
-    T_wr = torch.as_tensor(np.asarray(T_world_ref, np.float64))
-    T0 = torch.as_tensor(np.asarray(T_query_ref_init, np.float64))
-    K_t = torch.as_tensor(np.asarray(K, np.float64))
-    img = torch.as_tensor(np.asarray(image)).float() / 255.0  # [H, W, 3]
-    interest_idx = torch.as_tensor(np.flatnonzero(interest.reshape(-1)))
-    gen = torch.Generator().manual_seed(int(seed) + int(config.seed))
-    n_int = int(round(config.batch_rays * config.interest_fraction)) if interest_idx.numel() else 0
-    g = config.patch_grid
-    xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
-    adam = Adam(xi)
-    start = time.perf_counter()
-    if emitter.active:
-        emitter.emit(StageStart(stage=STAGE, config=config.to_dict(), T_query_ref=T0.numpy().copy(),
-                                info={"image_size": [W, H], "n_interest_pixels": int(interest_idx.numel()),
-                                      "n_rays": config.batch_rays, "n_interest_rays": n_int, **(info or {})}))
+    def __init__(self, render: RenderFn, T_world_ref: np.ndarray, T_query_ref_init: np.ndarray, K: np.ndarray,
+                 image: np.ndarray, interest: np.ndarray, config: InerfConfig, seed: int, emitter):
+        H, W = image.shape[:2]
+        if interest.shape != (H, W):
+            raise ValueError(f"interest mask must be [{H}, {W}] like the image, got {interest.shape}")
+        self.render, self.config, self.emitter, self.H, self.W = render, config, emitter, H, W
+        self.T_wr = torch.as_tensor(np.asarray(T_world_ref, np.float64))
+        self.T0 = torch.as_tensor(np.asarray(T_query_ref_init, np.float64))
+        self.K = torch.as_tensor(np.asarray(K, np.float64))
+        self.img = torch.as_tensor(np.asarray(image)).float() / 255.0  # [H, W, 3]
+        self.interest_idx = torch.as_tensor(np.flatnonzero(interest.reshape(-1)))
+        self.gen = torch.Generator().manual_seed(int(seed) + int(config.seed))
+        self.n_int = int(round(config.batch_rays * config.interest_fraction)) if self.interest_idx.numel() else 0
+        self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
+        self.losses: list[float] = []
+        self.T_last = self.T0.clone()
 
-    def draw() -> Tensor:  # [B] flat pixel indices, interest rays first
+    def parameters(self) -> list[Tensor]:
+        return [self.xi]
+
+    def draw(self) -> Tensor:
+        """``[B]`` flat pixel indices, interest rays first."""
+        config, idx, n_int = self.config, self.interest_idx, self.n_int
         parts = []
         if n_int:
-            if interest_idx.numel() >= n_int:  # without replacement, as iNeRF
-                parts.append(interest_idx[torch.randperm(interest_idx.numel(), generator=gen)[:n_int]])
+            if idx.numel() >= n_int:  # without replacement, as iNeRF
+                parts.append(idx[torch.randperm(idx.numel(), generator=self.gen)[:n_int]])
             else:
-                parts.append(interest_idx[torch.randint(0, interest_idx.numel(), (n_int,), generator=gen)])
+                parts.append(idx[torch.randint(0, idx.numel(), (n_int,), generator=self.gen)])
         if config.batch_rays - n_int:
-            parts.append(torch.randint(0, H * W, (config.batch_rays - n_int,), generator=gen))
+            parts.append(torch.randint(0, self.H * self.W, (config.batch_rays - n_int,), generator=self.gen))
         return torch.cat(parts)
 
-    def evaluate(xi_: Tensor):
-        T = se3_exp(xi_) @ T0  # T_query_ref
-        T_wq = T_wr @ se3_inverse(T)
-        pix = draw()
-        v, u = pix // W, pix % W
-        o, d = pixel_rays(K_t, T_wq, u, v)
-        pred = render(o.float(), d.float())  # [B, 3]
-        obs = img[v, u]
-        r2 = ((pred - obs) ** 2).sum(-1)  # [B]
-        return r2.mean(), T, pred, obs, r2, u, v
+    def objective(self, k: int, *, last: bool, jacobian: bool):
+        from nerfels.geometry.se3 import se3_exp, se3_inverse
+        from nerfels.train.scene import pixel_rays
 
-    def emit(k: int, loss: float, T: Tensor, lr: float, pred, obs, r2, u, v) -> None:
+        T = se3_exp(self.xi) @ self.T0  # T_query_ref
+        T_wq = self.T_wr @ se3_inverse(T)
+        pix = self.draw()
+        v, u = pix // self.W, pix % self.W
+        o, d = pixel_rays(self.K, T_wq, u, v)
+        pred = self.render(o.float(), d.float())  # [B, 3]
+        obs = self.img[v, u]
+        r2 = ((pred - obs) ** 2).sum(-1)  # [B]
+        loss = r2.mean()
+        value = float(loss.detach())
+        finite = np.isfinite(value) and bool(torch.isfinite(T).all())
+        return Evaluation(loss, data=(value, T, pred, obs, r2, u, v),
+                          stop="" if finite else f"non-finite loss or pose at step {k}")
+
+    def record(self, k: int, ev, *, last: bool, reason: str) -> None:
+        if not reason:
+            self.losses.append(ev.data[0])
+            self.T_last = ev.data[1].detach().clone()
+
+    def event(self, k: int, ev, info):
+        from nerfels.solve.events import PatchImages, StepState
+
+        config, g, n_int = self.config, self.config.patch_grid, self.n_int
+        loss, T, pred, obs, r2, u, v = ev.data
+        lr = info.lr if info is not None else config.lr_at(min(k, max(config.iters - 1, 0)))
         groups = [slice(0, n_int), slice(n_int, config.batch_rays)]
         losses = np.array([float(r2[s].detach().mean()) if s.stop > s.start else np.nan for s in groups])
         counts = np.array([s.stop - s.start for s in groups], np.int64)
         patches = None
-        if emitter.wants("patches"):
+        if self.emitter.wants("patches"):
             P, n = 2, g * g
             arr = {k2: np.zeros((P, n, c), np.float64) for k2, c in (("uv", 2), ("rendered", 3), ("observed", 3))}
             mask = np.zeros((P, n), bool)
@@ -277,38 +293,41 @@ def refine_inerf(render: RenderFn,
             patches = PatchImages(uv=arr["uv"].reshape(P, g, g, 2), rendered=arr["rendered"].reshape(P, g, g, 3),
                                   observed=arr["observed"].reshape(P, g, g, 3), residual=residual.reshape(P, g, g, 3),
                                   mask=mask.reshape(P, g, g))
-        emitter.emit(StepState(stage=STAGE, step=k, T_query_ref=T.detach().numpy().copy(),
-                               losses={"photometric": loss, "total": loss}, lr=float(lr), patch_losses=losses,
-                               patch_counts=counts, patches=patches))
+        shown = T if not ev.stop else self.T_last
+        return StepState(stage=STAGE, step=k, T_query_ref=shown.detach().numpy().copy(),
+                         losses={"photometric": loss, "total": loss}, lr=float(lr), patch_losses=losses,
+                         patch_counts=counts, patches=patches)
 
-    losses: list[float] = []
-    T_last = T0.clone()
-    status, message, done = "ok", "", 0
-    for k in range(config.iters + 1):
-        last = k == config.iters
-        with torch.set_grad_enabled(not last):
-            loss, T, pred, obs, r2, u, v = evaluate(xi)
-        value = float(loss.detach())
-        finite = np.isfinite(value) and bool(torch.isfinite(T).all())
-        lr = config.lr_at(min(k, max(config.iters - 1, 0)))
-        if emitter.due(k, last or not finite):
-            emit(k, value, T if finite else T_last, lr, pred, obs, r2, u, v)
-        if not finite:
-            status, message = "fallback", f"non-finite loss or pose at step {k}; returned step {k - 1}"
-            break
-        losses.append(value)
-        T_last = T.detach().clone()
-        if last:
-            break
-        (grad,) = torch.autograd.grad(loss, xi)
-        if not bool(torch.isfinite(grad).all()):
-            status, message = "fallback", f"non-finite gradient at step {k}; returned step {k}"
-            break
-        adam.step(grad, lr)
-        done = k + 1
+
+def refine_inerf(render: RenderFn,
+                 T_world_ref: np.ndarray,  # [4, 4]
+                 T_query_ref_init: np.ndarray,  # [4, 4]
+                 K: np.ndarray,  # [3, 3] query intrinsics
+                 image: np.ndarray,  # [H, W, 3] uint8 query image
+                 interest: np.ndarray,  # [H, W] bool interest regions
+                 config: InerfConfig, observers: Sequence[Any] = (), *, seed: int = 0,
+                 info: dict | None = None) -> InerfResult:
+    """iNeRF's pose optimisation from ``T_query_ref_init`` (module docstring, step 3): the
+    ``InerfProblem`` minimised by Adam with iNeRF's schedule (``nerfels.solve.problem``)."""
+    from nerfels.solve.events import Emitter, StageEnd, StageStart
+
+    emitter = Emitter(observers, config.emit_every)
+    problem = InerfProblem(render, T_world_ref, T_query_ref_init, K, image, interest, config, seed, emitter)
+    H, W = image.shape[:2]
+    start = time.perf_counter()
+    if emitter.active:
+        emitter.emit(StageStart(stage=STAGE, config=config.to_dict(), T_query_ref=problem.T0.numpy().copy(),
+                                info={"image_size": [W, H], "n_interest_pixels": int(problem.interest_idx.numel()),
+                                      "n_rays": config.batch_rays, "n_interest_rays": problem.n_int,
+                                      **(info or {})}))
+    run = Minimisation(problem, AdamSolver(config.schedule()), Stop(int(config.iters)), emitter).run()
+    status, message = "ok", ""
+    if run.stopped:
+        status, message = "fallback", f"{run.stopped}; returned step {len(problem.losses) - 1}"
+    done = run.k
     seconds = time.perf_counter() - start
-    result = InerfResult(T_query_ref=T_last.numpy().copy(), status=status, message=message, iterations=done,
-                         losses=np.asarray(losses if losses else [np.nan]), seconds=seconds,
+    result = InerfResult(T_query_ref=problem.T_last.numpy().copy(), status=status, message=message, iterations=done,
+                         losses=np.asarray(problem.losses if problem.losses else [np.nan]), seconds=seconds,
                          it_per_s=done / seconds if seconds > 0 else float("nan"))
     if emitter.active:
         emitter.emit(StageEnd(stage=STAGE, result=result.summary(), T_query_ref=result.T_query_ref.copy(),
@@ -402,5 +421,5 @@ def make_inerf(context: MethodContext) -> InerfMethod:
     return InerfMethod(_load(context.model_path, context.device), pnp, config, keypoints)
 
 
-__all__ = ["InerfConfig", "InerfMethod", "InerfResult", "interest_mask", "refine_inerf", "scene_render_fn",
+__all__ = ["InerfConfig", "InerfMethod", "InerfProblem", "InerfResult", "interest_mask", "refine_inerf", "scene_render_fn",
            "make_inerf", "split_options", "PRESETS", "STAGE"]

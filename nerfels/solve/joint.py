@@ -115,7 +115,7 @@ from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, Ste
 from nerfels.solve.lm import (JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
                               patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
 from nerfels.solve.optim import Adam, StepInfo
-from nerfels.solve.problem import Evaluation, Minimisation, Problem, Stop, available_solvers, make_solver
+from nerfels.solve.problem import Evaluation, Minimisation, Problem, Schedule, Stop, available_solvers, make_solver
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
 RETURNED = ("final", "best")  # JointConfig.returned
@@ -254,9 +254,13 @@ class JointConfig(Config):
     PRESETS = _PRESETS
     PRESET_KIND = "joint-optimisation"
 
+    def schedule(self) -> Schedule:
+        """Adam's learning rates: ``lr * lr_decay ** (k / lr_decay_steps)`` at update ``k``."""
+        return Schedule((self.lr,), self.lr_decay, self.lr_decay_steps)
+
     def lr_at(self, k: int) -> float:
         """Learning rate of update ``k`` (0-based)."""
-        return self.lr * self.lr_decay ** (k / self.lr_decay_steps)
+        return self.schedule().rate(k)
 
 
 def _blur_query(image: Tensor,  # [3, H, W] float64

@@ -330,7 +330,7 @@ def make_solver(name: str, config: Any) -> Solver:
 @register_solver("adam")
 def _adam(config: Any) -> AdamSolver:
     """The joint refinement's Adam (the paper): ``lr`` decayed by ``lr_decay`` every ``lr_decay_steps``."""
-    return AdamSolver(Schedule((config.lr,), config.lr_decay, config.lr_decay_steps))
+    return AdamSolver(config.schedule())
 
 
 @register_solver("lm")
