@@ -16,13 +16,14 @@ the solver's first event, the viewer runs ``estimate`` in a worker thread.
 ``MethodSpec.T_query_ref_init`` starts a refining method at a given pose instead of at
 PnP (``MethodContext.initial_pose``: a ``FixedInitialPose`` stage, the viewer's dragged
 gizmo; the pose is projected onto SE(3)), ``MethodContext.start = "gt"`` at the pair's
-ground truth (``GroundTruthStart``); ``prepare_pair(..., match_once=True)`` matches the pair once and has the method
-solve with exactly those matches (``MethodContext.matcher``: a ``MatchOnce`` stage), so a
+ground truth (``GroundTruthStart``); ``prepare_pair(..., match_once=True)`` matches the
+pair once and has the method solve with exactly those matches (``MethodContext.pnp_memo``:
+a ``nerfels.methods.memo.PnPMemo``, the one way matches and PnP are reused), so a
 recording's keypoints are the solver's.  Both are stages the method is built with
 (``nerfels.methods.stages``); nothing here touches a built method.
 
 ``prepare_compare(pair, spec, ["nerfels", "planar"])`` builds several methods for one
-pair on one set of matches (one ``MatchOnce``) from one start (a compare recording,
+pair on one set of matches and PnP (one ``PnPMemo``) from one start (a compare recording,
 the viewer's Compare tab).
 """
 
@@ -42,7 +43,7 @@ from nerfels.features.base import PairMatches
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.methods import Method, MethodContext, PoseResult, get_method
 from nerfels.methods.pnp import FixedInitialPose  # noqa: F401  (re-exported: what T_query_ref_init builds)
-from nerfels.methods.stages import MatchOnce
+from nerfels.methods.memo import PnPMemo
 
 
 @dataclass(frozen=True, eq=False)
@@ -103,28 +104,28 @@ class MethodSpec:
     T_query_ref_init: np.ndarray | None = None  # [4, 4]
 
 
-def build_method(spec: MethodSpec, matcher=None) -> Method:
+def build_method(spec: MethodSpec, memo: PnPMemo | None = None) -> Method:
     """The registered method of ``spec`` (``get_method``), built to start from
     ``spec.T_query_ref_init`` when given (``MethodContext.initial_pose``; ConfigError for
-    a method without a PnP stage to start from it) and to match with ``matcher`` (a
-    ``nerfels.methods.stages.MatcherStage``) when given."""
+    a method without a PnP stage to start from it) and to reuse matches and PnP through
+    ``memo`` when given (``MethodContext.pnp_memo``)."""
     context = spec.context
     if spec.T_query_ref_init is not None:
         context = dataclasses.replace(context, initial_pose=spec.T_query_ref_init)
-    if matcher is not None:
-        context = dataclasses.replace(context, matcher=matcher)
+    if memo is not None:
+        context = dataclasses.replace(context, pnp_memo=memo)
     return get_method(spec.name, context)
 
 
-def start_pose(pair: Pair, spec: MethodSpec, matcher=None) -> np.ndarray:  # [4, 4]
+def start_pose(pair: Pair, spec: MethodSpec, memo: PnPMemo | None = None) -> np.ndarray:  # [4, 4]
     """The ``T_query_ref`` ``spec``'s method starts refining from: its declared
-    initial-pose stage (``PnPBasedMethod.pnp``) run once on ``pair``, matching with
-    ``matcher`` when given (a ``MatchOnce`` then holds the matches for every later
-    build).  ConfigError for a method without such a stage or a failed PnP."""
+    initial-pose stage (``PnPBasedMethod.pnp``) run once on ``pair``, through ``memo``
+    when given (which then holds the matches and PnP for every later build).
+    ConfigError for a method without such a stage or a failed PnP."""
     from nerfels.errors import ConfigError
     from nerfels.methods.stages import PnPBasedMethod
 
-    method = build_method(spec, matcher=matcher)
+    method = build_method(spec, memo=memo)
     if not isinstance(method, PnPBasedMethod):
         raise ConfigError(f"method {spec.name!r} has no PnP stage to start from a given pose; "
                           f"use a refining method (planar, colour, nerfels, ...)")
@@ -162,17 +163,23 @@ class PairRun:
         return self.method.estimate(self.pair.ref, self.pair.query, observers=list(observers))
 
 
+def _memo_of(spec: MethodSpec) -> PnPMemo:
+    """``spec``'s own ``PnPMemo`` (``MethodContext.pnp_memo``), or a new one."""
+    return spec.context.pnp_memo if spec.context.pnp_memo is not None else PnPMemo()
+
+
 def prepare_pair(pair: Pair, spec: MethodSpec, match_once: bool = False) -> PairRun:
     """Build ``spec``'s method for ``pair``; with ``match_once`` build it with a
-    ``MatchOnce`` matcher stage and match the pair now (the seed its PnP stage matches
-    with, ``pair_seed(context.seed, ...)``), so its ``solve`` hands out these matches,
-    kept as ``PairRun.matches`` (None for a method without a PnP stage)."""
-    once = MatchOnce() if match_once else None
-    method = build_method(spec, matcher=once)
+    ``PnPMemo`` (``spec.context.pnp_memo``, or a new one) and match the pair now (the
+    seed its PnP stage matches with, ``pair_seed(context.seed, ...)``), so its ``solve``
+    hands out these matches, kept as ``PairRun.matches`` (None for a method without a
+    PnP stage)."""
+    memo = _memo_of(spec) if match_once else None
+    method = build_method(spec, memo=memo)
     matches = None
-    if once is not None and once.pipeline is not None:  # the method built a PnP stage on it
+    if memo is not None and memo.pipeline is not None:  # the method built a PnP stage on it
         rng = np.random.default_rng(pair_seed(spec.context.seed, pair.ref.name, pair.query.name))
-        matches = once.match_pair(pair.ref, pair.query, rng)
+        matches = memo.pipeline.match_pair(pair.ref, pair.query, rng)
     return PairRun(pair, spec, method, matches)
 
 
@@ -219,7 +226,8 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
     """``{method: PairRun}`` of each of ``methods`` (in order) on ``pair``, every one built
     from ``spec`` but its name (and its options where ``options`` names the method: that
     dict instead of ``spec.context.options``; methods take different options), all
-    solving with the same matches (one ``MatchOnce``, matched now) from the same start:
+    solving with the same matches and PnP (one ``PnPMemo``: ``spec.context.pnp_memo``, or
+    a new one; matched now) from the same start:
     ``spec.T_query_ref_init`` when given, else the first refining method's PnP pose
     (``start_pose``); a ``pnp`` run is PnP itself on those matches, by default with the
     PnP settings of the shared options (``nerfels.methods.pnp.pnp_options``: that pose
@@ -253,14 +261,14 @@ def prepare_compare(pair: Pair, spec: MethodSpec, methods: TypingSequence[str],
     if "pnp" in specs:  # PnP itself has no start (a ground-truth start is the refining methods')
         specs["pnp"] = dataclasses.replace(specs["pnp"], context=dataclasses.replace(specs["pnp"].context,
                                                                                      start="pnp"))
-    once = MatchOnce()
-    T_start = start_pose(pair, specs[refining[0]], matcher=once)  # matches the pair once, for every build
+    memo = _memo_of(spec)
+    T_start = start_pose(pair, specs[refining[0]], memo=memo)  # matches the pair once, for every build
     if spec.T_query_ref_init is not None:
         T_start = np.asarray(spec.T_query_ref_init, np.float64)
     runs = {}
     for m in methods:
         built = specs[m] if m == "pnp" else dataclasses.replace(specs[m], T_query_ref_init=T_start)
-        runs[m] = PairRun(pair, built, build_method(built, matcher=once), once.matches)
+        runs[m] = PairRun(pair, built, build_method(built, memo=memo), memo.matches)
     return runs
 
 

@@ -10,7 +10,7 @@ from nerfels.numerics import set_threads
 set_threads(1)
 from nerfels.methods import MethodContext
 from nerfels.methods.memo import InversionMemo
-from nerfels.methods.stages import MatchOnce
+from nerfels.methods.memo import PnPMemo
 from nerfels.pipeline import open_pair, MethodSpec, build_method, start_pose
 from nerfels.solve.joint import perturb_pose
 pair = open_pair(sys.argv[1], "frame-000010", "frame-000018")
@@ -18,12 +18,12 @@ solver = sys.argv[2] if len(sys.argv) > 2 else "lm"
 memo = InversionMemo()
 spec = MethodSpec("nerfels", MethodContext(features="sift-v1", model_path=Path("assets/demo/model.pt"),
                   options={"inversion_crop_size": 32, "solver": solver}, inversion_memo=memo))
-once = MatchOnce()
-T = start_pose(pair, spec, matcher=once)
+once = PnPMemo()
+T = start_pose(pair, spec, memo=once)
 def run(k):
     T0 = perturb_pose(T, 0.1, 5.0, (0, k))
     c0, w0 = time.process_time(), time.perf_counter()
-    m = build_method(dataclasses.replace(spec, T_query_ref_init=T0), matcher=once)
+    m = build_method(dataclasses.replace(spec, T_query_ref_init=T0), memo=once)
     c1, w1 = time.process_time(), time.perf_counter()
     r = m.estimate(pair.ref, pair.query)
     c2, w2 = time.process_time(), time.perf_counter()

@@ -24,7 +24,7 @@ from nerfels.api import demo_scene
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext
 from nerfels.methods.memo import InversionMemo
-from nerfels.methods.stages import MatchOnce
+from nerfels.methods.memo import PnPMemo
 from nerfels.pipeline import MethodSpec, build_method, open_pair
 
 args = [a for a in sys.argv[1:] if not a.startswith("--")]
@@ -40,7 +40,7 @@ else:
 if args and args[0].isdigit():
     repeats = int(args[0])
 pair = open_pair(scene, ref, query)
-once = MatchOnce()
+once = PnPMemo()
 original = inversion.invert_keypoints
 rows = {}
 for rep in range(repeats):
@@ -48,7 +48,7 @@ for rep in range(repeats):
         inversion.invert_keypoints = functools.partial(original, batch=(mode == "batched"))
         spec = MethodSpec("nerfels", MethodContext(features="sift-v1", model_path=model, options=dict(opts),
                                                    inversion_memo=InversionMemo()))
-        m = build_method(spec, matcher=once)
+        m = build_method(spec, memo=once)
         c0, w0 = time.process_time(), time.perf_counter()
         r = m.estimate(pair.ref, pair.query)
         rows.setdefault(mode, []).append((r.seconds["invert"], time.process_time() - c0, time.perf_counter() - w0,

@@ -18,7 +18,7 @@ from nerfels.api import demo_scene
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext
 from nerfels.methods.memo import InversionMemo
-from nerfels.methods.stages import MatchOnce
+from nerfels.methods.memo import PnPMemo
 from nerfels.pipeline import MethodSpec, build_method, open_pair, start_pose
 from nerfels.solve.joint import perturb_pose
 
@@ -26,11 +26,11 @@ scene = sys.argv[1] if len(sys.argv) > 1 and not sys.argv[1].startswith("--") el
 n = int(sys.argv[sys.argv.index("--starts") + 1]) if "--starts" in sys.argv else 4
 pair = open_pair(scene, "frame-000010", "frame-000018")
 memo = InversionMemo()
-once = MatchOnce()
+once = PnPMemo()
 base = MethodSpec("nerfels", MethodContext(features="sift-v1", model_path=Path("assets/demo/model.pt"),
                   options={"inversion_crop_size": 32, "solver": "lm"}, inversion_memo=memo))
-T = start_pose(pair, base, matcher=once)
-build_method(base, matcher=once).estimate(pair.ref, pair.query)  # invert and bake once (memo)
+T = start_pose(pair, base, memo=once)
+build_method(base, memo=once).estimate(pair.ref, pair.query)  # invert and bake once (memo)
 rows = {}
 for k in range(n):
     T0 = perturb_pose(T, 0.1, 5.0, (0, k))
@@ -38,7 +38,7 @@ for k in range(n):
         spec = dataclasses.replace(base, T_query_ref_init=T0,
                                    context=base.context.replace(options={**base.context.options, "lm_jacobian": how}))
         c0, w0 = time.process_time(), time.perf_counter()
-        r = build_method(spec, matcher=once).estimate(pair.ref, pair.query)
+        r = build_method(spec, memo=once).estimate(pair.ref, pair.query)
         c1, w1 = time.process_time(), time.perf_counter()
         rows.setdefault(how, []).append((c1 - c0, w1 - w0, r.extras["iterations"], r.T_query_ref,
                                          r.extras["refine"]["loss_final"]["total"], r.extras["refine"]["jacobian"]))

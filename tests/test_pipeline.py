@@ -132,7 +132,7 @@ def test_a_given_initial_pose_is_where_the_refinement_starts(seq_path):
 
 
 def test_compare_runs_share_the_matches_and_the_start(seq_path):
-    """``prepare_compare``: one ``MatchOnce`` for every run (the same matches object, the
+    """``prepare_compare``: one ``PnPMemo`` for every run (the same matches object, the
     noisy keypoints drawn once), every refining run starting at the first one's PnP pose
     (a ``pnp`` run is that pose), each run equal to its method run by hand from that
     start; a given start replaces PnP's; bad method lists are refused."""

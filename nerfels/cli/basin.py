@@ -96,8 +96,7 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, check_basin_options,
                                     plot_basin, solve_starts)
     from nerfels.jsonio import write_json
-    from nerfels.methods.memo import InversionMemo
-    from nerfels.methods.stages import MatchOnce
+    from nerfels.methods.memo import InversionMemo, PnPMemo
     from nerfels.numerics import set_threads
     from nerfels.pipeline import build_method, open_pair, start_pose
 
@@ -126,11 +125,11 @@ def run(args: argparse.Namespace) -> int:
     if pair.T_query_ref_gt is None:
         raise ConfigError(f"{args.dataset}: pair {pair.ref.name} -> {pair.query.name} has no ground-truth pose; "
                           f"a basin needs one to judge convergence")
-    # Matched once: every start's method is built on this MatchOnce, so all solve with
-    # the matches its first solve computes (with the pair's seed, as PnP would).
-    once = MatchOnce()
-    # PnP once, on the matches every start reuses; the grid's centre (PnP, or --start gt's truth)
-    T_pnp = start_pose(pair, spec, matcher=once)
+    # Matched and solved once: every start's method is built on this PnPMemo, so all
+    # start from the matches and PnP its first solve computes (with the pair's seed).
+    memo = PnPMemo()
+    # the grid's centre (PnP, or --start gt's truth)
+    T_pnp = start_pose(pair, spec, memo=memo)
     starts = basin_starts(T_pnp, config)
     about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features, "start": args.start,
              "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_pnp,
@@ -147,14 +146,14 @@ def run(args: argparse.Namespace) -> int:
         return doc
 
     def solve(start):  # one method per start, built at its pose, on the matches computed once
-        method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), matcher=once)
+        method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), memo=memo)
         return method.estimate(pair.ref, pair.query, observers=[sink.start(start)] if sink is not None else [])
 
     try:
         if sink_factory is not None:
             sink = sink_factory(args.record)
             sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_pnp=T_pnp,
-                           matches=once.matches)
+                           matches=memo.matches)
         bar = progress_bar(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
         for record in solve_starts(bar, solve, pair.T_query_ref_gt, config):
             runs.append(record)

@@ -118,13 +118,13 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
                           f"a diagnosis measures the objective at the truth")
     spec = method_spec(args)
     capture = RefinementCapture()
-    matcher = spec.context.matcher
+    memo = spec.context.pnp_memo
     if args.match_cache is not None:
-        from nerfels.eval.match_cache import MatchCache
+        from nerfels.methods.memo import PnPMemo
 
-        matcher = MatchCache(args.match_cache)
+        memo = PnPMemo(root=args.match_cache)
     spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, refinement_capture=capture,
-                                                                 matcher=matcher))
+                                                                 pnp_memo=memo))
     result = prepare_pair(pair, spec).estimate()
     if result.status != "ok":
         raise ConfigError(f"{args.method} failed on {pair.ref.name} -> {pair.query.name}: {result.reason}")

@@ -20,7 +20,7 @@ and keeps ``OUT/results.json`` up to date:
 - **robust**: a method that returns ``failed`` or raises gives a failed record (error
   ``null``, the exception as ``reason``), never a dead run;
 - **opt-in matches cache**: with ``match_cache=DIR`` the method's PnP stage reads and
-  writes each pair's feature matches in ``DIR`` (``nerfels.eval.match_cache``), so runs
+  writes each pair's feature matches in ``DIR`` (``nerfels.methods.memo.PnPMemo`` with a folder), so runs
   of several methods on the same matches compute them once; results are identical to
   an uncached run up to timings, and each record says ``"match_cache": "hit"`` or
   ``"miss"``.  The cache is not part of the run's config.  Likewise ``inversion_cache=DIR``
@@ -430,7 +430,7 @@ def run_evaluation(
             results do not depend on how many threads split a reduction.
         save_every_s: at most this long between saves of ``results.json``.
         match_cache: a folder caching each pair's feature matches across runs
-            (``nerfels.eval.match_cache``); None (default) computes them every time.
+            (``nerfels.methods.memo.PnPMemo`` with a folder); None (default) computes them every time.
             The method must have a PnP stage (ConfigError otherwise).
         inversion_cache: a folder keeping the ``nerfels`` method's inverted Nerfels
             across runs (``nerfels.eval.inversion_cache``); other methods ignore it.

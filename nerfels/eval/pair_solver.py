@@ -76,13 +76,14 @@ class PairEvaluator:
             from nerfels.methods.memo import InversionMemo
 
             context = replace(context, inversion_memo=InversionMemo(store=InversionCache(inversion_cache)))
-        if match_cache is not None:  # the method is built with the cache as its matcher stage
-            from nerfels.eval.match_cache import MatchCache
+        if match_cache is not None:  # the method's matches through a memo kept on disk only
+            from nerfels.methods.memo import PnPMemo
 
-            self.cache = MatchCache(match_cache)
-            context = replace(context, matcher=self.cache)
+            # size 0: nothing kept in memory, so every solve runs (and times) its own PnP
+            self.cache = PnPMemo(size=0, root=match_cache)
+            context = replace(context, pnp_memo=self.cache)
         self.method = get_method(method_name, context)
-        if self.cache is not None and not self.cache.pipelines:
+        if self.cache is not None and not self.cache.n_wrapped:
             raise ConfigError(f"--match-cache: method {method_name!r} has no PnP feature-matching stage whose "
                               "matches could be cached")
 

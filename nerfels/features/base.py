@@ -59,8 +59,18 @@ class PairMatches:
         return self.kp_query.xy[self.idx_query]
 
 
+# The frame fields a preset's matches may depend on (``FeaturePipeline.reads``).
+FRAME_FIELDS = ("rgb", "depth", "K", "T_world_cam")
+
+
 class FeaturePipeline(Protocol):
-    """A named feature preset (``sift``, ``disk``, ``aliked+lightglue``, ``gt``)."""
+    """A named feature preset (``sift``, ``disk``, ``aliked+lightglue``, ``gt``).
+
+    ``reads`` (optional): the ``FRAME_FIELDS`` its matches depend on, beside the frame's
+    name and size: ``("rgb",)`` for the detectors, all of them for ``gt``; the memo of
+    matches (``nerfels.methods.memo.PnPMemo``) keys on exactly those, and on all of them
+    for a pipeline that does not say.
+    """
 
     name: str
 

@@ -34,7 +34,7 @@ import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
+from nerfels.features.base import FRAME_FIELDS, FeaturePipeline, Keypoints, PairMatches
 from nerfels.geometry.numpy_ops import relative_pose, transform_points_np
 
 
@@ -135,6 +135,7 @@ class GtPipeline:
     """Ground-truth matcher: base-extractor keypoints projected with depth and pose."""
 
     name = "gt"
+    reads = FRAME_FIELDS  # colour (the base keypoints), depth, intrinsics and poses of both
 
     def __init__(self, config: GtConfig = GtConfig(), base: FeaturePipeline | None = None):
         """``base`` overrides the extractor built from ``config.base`` (e.g. a shared one)."""

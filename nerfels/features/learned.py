@@ -265,6 +265,8 @@ class LightGlueConfig:
 class LightGluePipeline:
     """kornia ALIKED (or DISK) keypoints matched by kornia LightGlue with its weights."""
 
+    reads = ("rgb",)  # the colour image alone (and its size)
+
     def __init__(self, config: LightGlueConfig = LightGlueConfig()):
         self.config = config
         self.name = f"{config.extractor}+lightglue"

@@ -110,8 +110,11 @@ class RatioTestMatching:
     """``match`` / ``match_pair`` for pipelines whose config has ``mutual`` and ``ratio``.
 
     Shared by the descriptor-based presets (SIFT, DISK): nearest-neighbour matching of
-    their descriptors with Lowe's ratio test, mutual or one-directional.
+    their descriptors with Lowe's ratio test, mutual or one-directional.  Their matches
+    depend on the colour image alone (``reads``).
     """
+
+    reads = ("rgb",)
 
     def match(self, kp_ref: Keypoints, kp_query: Keypoints) -> PairMatches:
         """Match two keypoint sets by their descriptors."""

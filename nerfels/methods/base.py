@@ -48,14 +48,17 @@ class MethodContext(Config):
             model ignore it.  Checked when such a method is built
             (``nerfels.render.device.check_device``).
         matcher: where a PnP-based method's matches come from
-            (``nerfels.methods.stages.MatcherStage``: a match cache, matches computed
-            once, a given matcher); None: the feature preset itself.
+            (``nerfels.methods.stages.MatcherStage``: a given matcher); None: the
+            feature preset itself.
         initial_pose: ``[4, 4]`` ``T_query_ref`` a refining method starts from instead of
             the PnP pose (``FixedInitialPose``); None: PnP.  ``pnp`` refuses one.
-        pnp_memo: a ``nerfels.methods.memo.PnPMemo``: a refining method's PnP stage
-            (matches, lifted points, PnP) is computed once per pair and settings and
-            reused by every method built with the same memo (the viewer changing a
-            refinement option); None: computed every run.  ``pnp`` itself ignores it.
+        pnp_memo: a ``nerfels.methods.memo.PnPMemo``, the one way matches and PnP are
+            reused: a method's matches, and a refining method's PnP stage (matches,
+            lifted points, PnP), are computed once per pair and settings (content
+            keys) and reused by every method built with the same memo (the viewer
+            changing a refinement option, a basin's starts, a compare's methods, a
+            recording's keypoints), on disk too with its ``root`` (``eval
+            --match-cache``); None: computed every run.  ``pnp`` reuses only matches.
         start: where a refining method starts (``START_POSES``): ``"pnp"`` (default,
             PnP's pose) or ``"gt"`` (the pair's ground truth ``inv(T_world_query) @
             T_world_ref`` projected onto SE(3), ``GroundTruthStart``: the errors are

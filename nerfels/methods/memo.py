@@ -1,34 +1,59 @@
-"""PnP and the Nerfels computed once: the stages an option change does not affect.
+"""Matches, PnP and the Nerfels computed once: the stages an option change does not affect.
 
 A refining method's run is matches -> PnP -> refinement (``nerfels.methods.stages``).
 While debugging a pair one changes the refinement's options (``solver``, ``weighting``,
 ``lambda_photo``, ``iters``) far more often than the features or PnP's own, and the
-matches cost the most (learned presets: 10-30 s a pair on a CPU).  A ``PnPMemo``
-handed to a method through ``MethodContext.pnp_memo`` keeps the initial-pose stage's
-output (``PnPStages``: matches, lifted points, PnP) and hands it back to every later
-method built with the same memo whose PnP stage would compute the same thing:
+matches cost the most (learned presets: 10-30 s a pair on a CPU).
+
+**Matches and PnP: one mechanism, the ``PnPMemo``.**  Handed to a method through
+``MethodContext.pnp_memo``, it answers both of the initial-pose stage's computations
+(``nerfels.methods.pnp.make_pnp_stage`` wraps the feature pipeline and the PnP stage in
+it) and hands the same answer to every later method built with it whose stage would
+compute the same thing:
 
     memo = PnPMemo()
     a = get_method("planar", MethodContext(features="gt", options={"solver": "adam"}, pnp_memo=memo))
     b = get_method("planar", MethodContext(features="gt", options={"solver": "lm"}, pnp_memo=memo))
     a.estimate(ref, query); b.estimate(ref, query)   # b matches nothing and runs no RANSAC
-    memo.hits, memo.misses                           # (1, 1)
+    memo.hits, memo.misses                           # PnP: (1, 1); matches: memo.match_hits, ...
 
-The key is everything that decides a ``PnPMethod.solve``: the pair's frame names, the
-feature pipeline's name and frozen config (``keypoint_noise_px`` of ``gt`` included),
-``PnPConfig``, ``LiftConfig`` and the base seed (the pair's RANSAC and noise seed
-derive from it).  Another feature preset, keypoint noise or PnP option misses and
-computes afresh; a pipeline without a config (a caller's own matcher) is keyed by
-its identity, so it is never shared between builds.  A hit also checks that the
-frames hold the same images, depth, intrinsics and poses as those it was computed on (the
-memo is meant for one sequence; a reopened one with other content recomputes).
+Its uses: the viewer's runs (another solver, lambda or start), a recording's keypoints
+being the solver's (``memo.matches``: the latest matches handed out, ``nerfels.pipeline
+.prepare_pair(..., match_once=True)``), one set of matches for every start of ``nerfels
+basin`` and every method of a compare, and, with ``root`` (a folder), matches kept on disk
+across runs and processes (``nerfels eval --match-cache DIR``, ``nerfels diagnose``).
 
-The memo wraps the plain PnP stage, innermost (``make_pnp_stage``), so a perturbed or
-given start (``PerturbedPnP``, ``FixedInitialPose``, the viewer's gizmo, ``nerfels
-basin``'s starts) moves the reused PnP pose exactly as it would a fresh one.  A reused
-run reports 0 seconds for the ``features`` and ``pnp`` stages (they did not run) and
-otherwise the same counts and extras; its pose equals a fresh run's bit for bit
-(``tests/methods/test_memo.py``).
+The keys are content digests, so a hit can never be another input's answer:
+
+- **matches** (``match_key``): the format version, the preset's name and full frozen
+  config (``dataclasses.asdict``: keypoint count, thresholds, ``keypoint_noise_px`` of
+  ``gt``, weights folder, ...), the state of the random generator handed to ``match_pair``
+  (the pair's seed), and per frame its name, image size and digests of the fields the
+  preset reads (``FeaturePipeline.reads``): the colour image for the detectors (so
+  ``--intrinsics`` or a resampled depth map reuse a pair's features), colour, depth,
+  intrinsics and pose for ``gt``; all four for a pipeline that does not say.  A pipeline
+  without a dataclass config (a caller's own matcher) is keyed by its identity in memory
+  and never written to disk.
+- **PnP** (``pnp_key``): the matches' key, the reference's depth and intrinsics (the
+  lift), the query's intrinsics and size, ``PnPConfig``, ``LiftConfig`` and the base
+  seed (the pair's RANSAC seed derives from it).
+
+Another feature preset, keypoint noise, PnP or lift option, or other pixels miss and
+compute afresh; a refinement option, a start or another method hit.  The memo wraps the
+plain PnP stage, innermost, so a perturbed or given start (``PerturbedPnP``,
+``FixedInitialPose``, the viewer's gizmo, a basin's starts) moves the reused PnP pose
+exactly as it would a fresh one.  A reused PnP reports 0 seconds for the ``features`` and
+``pnp`` stages (they did not run) and otherwise the same counts and extras; its pose
+equals a fresh run's bit for bit, and after a reused match the generator is where the
+real computation leaves it (``tests/methods/test_memo.py``).
+
+On disk (``root``) each pair's matches are ``<root>/<key>.npz`` (arrays and a JSON meta,
+read with ``allow_pickle=False``), written atomically (``nerfels.atomic``) so concurrent
+workers cannot leave a torn file; an unreadable or foreign file is a miss and is
+rewritten.  A file of the first layout, keyed on every frame field, still answers (it
+is re-stored under its new key).  ``size`` bounds the pairs kept in memory (least
+recently used dropped first); ``size=0`` keeps none (disk only: an evaluation, where a
+pair is solved once and every solve times its own PnP).
 
 **The Nerfels.**  An ``InversionMemo`` (``MethodContext.inversion_memo``) does the same
 for the ``nerfels`` method's inversion and bake, which a new start (the gizmo, a basin
@@ -51,97 +76,334 @@ import dataclasses
 import hashlib
 import json
 import threading
+import zipfile
 from collections import OrderedDict
+from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from nerfels.atomic import atomic_write
 from nerfels.data.frame import Frame
+from nerfels.errors import ConfigError
+from nerfels.features.base import FRAME_FIELDS, FeaturePipeline, Keypoints, PairMatches
+from nerfels.jsonio import dumps, jsonable
 
 if TYPE_CHECKING:
     from nerfels.methods.pnp import PnPMethod, PnPStages
 
+# The on-disk layout's version: bump when the key or the file layout changes (old files then miss).
+CACHE_VERSION = 1
 
-def _config_key(obj: Any) -> Any:
-    """A hashable stand-in for a frozen config: its repr (every field, floats exact)."""
-    return None if obj is None else (type(obj).__qualname__, repr(obj))
+_ARRAYS = ("ref_xy", "ref_scores", "ref_desc", "query_xy", "query_scores", "query_desc",
+           "idx_ref", "idx_query", "scores")
 
 
-def _pipeline_key(pipeline: Any) -> Any:
-    """The feature pipeline's name and config, or its identity when it has no config."""
+def array_digest(a: np.ndarray | None) -> str:
+    """Hex SHA-256 of an array's dtype, shape and bytes (``"none"`` for None)."""
+    if a is None:
+        return "none"
+    a = np.ascontiguousarray(a)
+    h = hashlib.sha256()
+    h.update(f"{a.dtype.str}{a.shape}".encode())
+    h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def _frame_value(frame: Frame, name: str) -> np.ndarray | None:
+    value = getattr(frame, name)
+    if name in ("K", "T_world_cam") and value is not None:
+        return np.asarray(value, np.float64)
+    return value
+
+
+def _frame_key(frame: Frame, reads: tuple[str, ...]) -> dict[str, Any]:
+    key: dict[str, Any] = {"name": frame.name, "size": [int(frame.rgb.shape[1]), int(frame.rgb.shape[0])]}
+    key.update({name: array_digest(_frame_value(frame, name)) for name in reads})
+    return key
+
+
+def _config_dict(pipeline: FeaturePipeline) -> Any:
+    """The pipeline's config as JSON-ready data; None when it has no dataclass config
+    (then its matches are keyed by the pipeline's identity)."""
     config = getattr(pipeline, "config", None)
     if config is None or not dataclasses.is_dataclass(config):
-        return ("id", id(pipeline))
-    return (getattr(pipeline, "name", type(pipeline).__qualname__), _config_key(config))
+        return None
+    return jsonable(dataclasses.asdict(config))
 
 
-def _same_frame(a: Frame, b: Frame) -> bool:
-    """Whether two frames hold the same colour, depth, intrinsics and pose (the ``gt``
-    preset matches with poses); identity is enough."""
-    if a is b:
-        return True
-    return (a.name == b.name and np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)
-            and np.array_equal(np.asarray(a.K), np.asarray(b.K))
-            and np.array_equal(np.asarray(a.T_world_cam), np.asarray(b.T_world_cam)))
+def _reads(pipeline: FeaturePipeline) -> tuple[str, ...]:
+    reads = tuple(getattr(pipeline, "reads", FRAME_FIELDS))
+    unknown = sorted(set(reads) - set(FRAME_FIELDS))
+    if unknown:
+        raise ConfigError(f"feature preset {getattr(pipeline, 'name', pipeline)!r}: reads unknown frame "
+                          f"field(s) {', '.join(unknown)}; known: {', '.join(FRAME_FIELDS)}")
+    return tuple(name for name in FRAME_FIELDS if name in reads)  # one order: one key
+
+
+def _rng_state(rng: np.random.Generator) -> Any:
+    # Big ints (PCG64's 128-bit state) as strings: JSON keeps them exactly either way,
+    # but strings also survive tools that read numbers as doubles.
+    def conv(v):
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        if isinstance(v, (int, np.integer)) and not isinstance(v, bool):
+            return str(int(v))
+        if isinstance(v, np.ndarray):
+            return [conv(x) for x in v.tolist()]
+        return v
+
+    return conv(rng.bit_generator.state)
+
+
+def _restore_rng(rng: np.random.Generator, state: Any) -> None:
+    def conv(v):
+        if isinstance(v, dict):
+            return {k: conv(x) for k, x in v.items()}
+        if isinstance(v, str) and v.lstrip("-").isdigit():
+            return int(v)
+        return v
+
+    rng.bit_generator.state = conv(state)
+
+
+def _sha(payload: Any) -> str:
+    return hashlib.sha256(dumps(payload, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+
+
+def match_key(pipeline: FeaturePipeline, ref: Frame, query: Frame, rng: np.random.Generator,
+              reads: tuple[str, ...] | None = None) -> str:
+    """The key (hex SHA-256) of ``pipeline.match_pair(ref, query, rng)`` (module
+    docstring); ``reads``: the frame fields digested (default the pipeline's ``reads``).
+    A pipeline without a dataclass config is keyed by its identity (not for disk)."""
+    config = _config_dict(pipeline)
+    reads = _reads(pipeline) if reads is None else reads
+    payload = {
+        "version": CACHE_VERSION,
+        "preset": getattr(pipeline, "name", type(pipeline).__qualname__),
+        "config": config if config is not None else {"identity": id(pipeline)},
+        "ref": _frame_key(ref, reads),
+        "query": _frame_key(query, reads),
+        "rng": _rng_state(rng),
+    }
+    return _sha(payload)
+
+
+def pnp_key(stage: "PnPMethod", ref: Frame, query: Frame, matches_key: str) -> str:
+    """The key of ``stage.solve(ref, query)`` given its matches' key (module docstring)."""
+    return _sha({
+        "matches": matches_key, "seed": int(stage.seed),
+        "pnp": repr(stage.pnp_config), "lift": repr(stage.lift_config),
+        "ref_depth": array_digest(ref.depth), "ref_K": array_digest(np.asarray(ref.K, np.float64)),
+        "query_K": array_digest(np.asarray(query.K, np.float64)),
+        "query_size": [int(query.width), int(query.height)],
+    })
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
-class _Entry:
-    ref: Frame
-    query: Frame
-    stages: "PnPStages"
+class _Matched:
+    matches: PairMatches
+    rng_after: Any
+    owner: Any  # the pipeline, for an identity-keyed one (its id may not be reused while held)
 
 
 class PnPMemo:
-    """PnP stage outputs by pair and settings (module docstring); thread-safe.
+    """Matches and PnP stage outputs by content key, in memory and optionally on disk
+    (module docstring); thread-safe.
 
     Args:
-        size: pairs-and-settings kept (least recently used dropped first).
+        size: pairs-and-settings kept in memory (least recently used dropped first); 0:
+            none (with ``root``: disk only).
+        root: a folder the matches are kept in across processes (created on first
+            write); None: memory only.
 
     Attributes:
-        hits, misses: solves answered from the memo / computed.
+        hits, misses: PnP solves answered from the memo / computed.
+        match_hits, match_misses: matches answered (from memory or disk) / computed.
+        disk_hits: of the match hits, those read from ``root``.
+        last_hit: whether the latest matches came from the memo (None before any, or
+            after the caller reset it).
+        matches: the latest matches handed out (None before any).
+        pipeline: the latest pipeline ``wrap`` made (None: no PnP stage was built on it);
+            ``n_wrapped``: how many it made.
     """
 
-    def __init__(self, size: int = 16):
-        if not isinstance(size, int) or size < 1:
-            raise ValueError(f"PnPMemo size must be an integer >= 1, got {size!r}")
+    def __init__(self, size: int = 16, root: str | Path | None = None):
+        if not isinstance(size, int) or isinstance(size, bool) or size < 0:
+            raise ValueError(f"PnPMemo size must be an integer >= 0, got {size!r}")
         self.size = size
-        self.hits = 0
-        self.misses = 0
-        self._entries: OrderedDict[tuple, _Entry] = OrderedDict()
+        self.root = None if root is None else Path(root)
+        if self.root is not None and self.root.exists() and not self.root.is_dir():
+            raise ConfigError(f"match cache {self.root}: exists and is not a folder")
+        self.hits = self.misses = 0
+        self.match_hits = self.match_misses = self.disk_hits = 0
+        self.last_hit: bool | None = None
+        self.matches: PairMatches | None = None
+        self.pipeline: MemoPipeline | None = None
+        self.n_wrapped = 0
+        self._matched: OrderedDict[str, _Matched] = OrderedDict()
+        self._stages: OrderedDict[str, "PnPStages"] = OrderedDict()
         self._lock = threading.Lock()
 
-    def wrap(self, stage: "PnPMethod") -> "MemoPnP":
+    # -- the two stages it answers --------------------------------------------------
+
+    def wrap(self, pipeline: FeaturePipeline) -> "MemoPipeline":
+        """The matcher stage (``nerfels.methods.stages.MatcherStage``): ``pipeline``'s
+        matches through this memo."""
+        wrapped = MemoPipeline(pipeline, self)
+        with self._lock:
+            self.pipeline = wrapped
+            self.n_wrapped += 1
+        return wrapped
+
+    def wrap_stage(self, stage: "PnPMethod") -> "MemoPnP":
         """The initial-pose stage that answers ``stage.solve`` from this memo."""
         return MemoPnP(self, stage)
 
-    def key(self, stage: "PnPMethod", ref: Frame, query: Frame) -> tuple:
-        """What decides ``stage.solve(ref, query)`` (module docstring)."""
-        return (ref.name, query.name, int(stage.seed), _pipeline_key(stage.pipeline),
-                _config_key(stage.pnp_config), _config_key(stage.lift_config))
+    def match(self, pipeline: FeaturePipeline, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
+        """``pipeline.match_pair(ref, query, rng)``, computed once per key; ``rng`` is
+        left where the computation leaves it."""
+        key = match_key(pipeline, ref, query, rng)
+        keyed = _config_dict(pipeline) is not None
+        legacy = None
+        if keyed and self.root is not None and _reads(pipeline) != FRAME_FIELDS:
+            legacy = match_key(pipeline, ref, query, rng, reads=FRAME_FIELDS)  # the first layout's key
+        found = self._recall(key, pipeline, keyed, legacy)
+        if found is None:
+            matches = pipeline.match_pair(ref, query, rng)
+            found = _Matched(matches, _rng_state(rng), None if keyed else pipeline)
+            if keyed and self.root is not None:
+                self.store(key, matches, found.rng_after)
+            with self._lock:
+                self.match_misses += 1
+                self.last_hit = False
+                self._remember(self._matched, key, found)
+        else:
+            _restore_rng(rng, found.rng_after)
+        with self._lock:
+            self.matches = found.matches
+        return found.matches
 
     def solve(self, stage: "PnPMethod", ref: Frame, query: Frame) -> "PnPStages":
-        """``stage.solve(ref, query)``, computed once per key; a reused output reports
-        0 seconds for its stages."""
-        key = self.key(stage, ref, query)
+        """``stage.solve(ref, query)``, computed once per key; a reused output reports 0
+        seconds for its stages."""
+        from nerfels.data.pairs import pair_seed
+
+        inner = stage.pipeline.pipeline if isinstance(stage.pipeline, MemoPipeline) else stage.pipeline
+        rng = np.random.default_rng(pair_seed(stage.seed, ref.name, query.name))  # what solve matches with
+        key = pnp_key(stage, ref, query, match_key(inner, ref, query, rng))
         with self._lock:
-            entry = self._entries.get(key)
-            if entry is not None and _same_frame(entry.ref, ref) and _same_frame(entry.query, query):
-                self._entries.move_to_end(key)
+            found = self._stages.get(key)
+            if found is not None:
+                self._stages.move_to_end(key)
                 self.hits += 1
-                return dataclasses.replace(entry.stages, seconds={k: 0.0 for k in entry.stages.seconds})
+                self.matches = found.matches
+        if found is not None:
+            return dataclasses.replace(found, seconds={k: 0.0 for k in found.seconds})
         # computed outside the lock: matching may take seconds, and other pairs may be asked meanwhile
         stages = stage.solve(ref, query)
         with self._lock:
             self.misses += 1
-            self._entries[key] = _Entry(ref, query, stages)
-            self._entries.move_to_end(key)
-            while len(self._entries) > self.size:
-                self._entries.popitem(last=False)
+            self._remember(self._stages, key, stages)
         return stages
 
+    # -- memory and disk ------------------------------------------------------------
+
+    def _recall(self, key: str, pipeline: FeaturePipeline, keyed: bool, legacy: str | None) -> _Matched | None:
+        with self._lock:
+            found = self._matched.get(key)
+            if found is not None and (keyed or found.owner is pipeline):
+                self._matched.move_to_end(key)
+                self.match_hits += 1
+                self.last_hit = True
+                return found
+        if not keyed or self.root is None:
+            return None
+        loaded = self.load(key)
+        if loaded is None and legacy is not None:
+            # a file of the first layout, keyed on every frame field: the same matches
+            loaded = self.load(legacy)
+            if loaded is not None:
+                self.store(key, *loaded)
+        if loaded is None:
+            return None
+        found = _Matched(*loaded, None)
+        with self._lock:
+            self.match_hits += 1
+            self.disk_hits += 1
+            self.last_hit = True
+            self._remember(self._matched, key, found)
+        return found
+
+    def _remember(self, table: OrderedDict, key: str, value: Any) -> None:  # under the lock
+        if self.size == 0:
+            return
+        table[key] = value
+        table.move_to_end(key)
+        while len(table) > self.size:
+            table.popitem(last=False)
+
+    def path(self, key: str) -> Path:
+        if self.root is None:
+            raise ConfigError("PnPMemo.path: this memo has no folder (root)")
+        return self.root / f"{key}.npz"
+
+    def load(self, key: str) -> tuple[PairMatches, Any] | None:
+        """``(matches, rng state after matching)`` stored under ``key`` in ``root``, or None."""
+        p = self.path(key)
+        if not p.is_file():
+            return None
+        try:
+            with np.load(p, allow_pickle=False) as z:
+                a = {k: z[k] for k in _ARRAYS}
+                meta = json.loads(str(z["meta"]))
+        except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile):  # torn or foreign: recompute
+            return None
+        if not isinstance(meta, dict) or meta.get("version") != CACHE_VERSION or meta.get("key") != key:
+            return None
+        m = PairMatches(
+            kp_ref=Keypoints(a["ref_xy"], a["ref_scores"], a["ref_desc"]),
+            kp_query=Keypoints(a["query_xy"], a["query_scores"], a["query_desc"]),
+            idx_ref=a["idx_ref"], idx_query=a["idx_query"], scores=a["scores"],
+        )
+        return m, meta["rng_after"]
+
+    def store(self, key: str, matches: PairMatches, rng_after: Any) -> Path:
+        """Write ``matches`` under ``key`` in ``root`` atomically; returns the file."""
+        self.root.mkdir(parents=True, exist_ok=True)
+        meta = dumps({"version": CACHE_VERSION, "key": key, "rng_after": rng_after})
+        arrays = {
+            "ref_xy": matches.kp_ref.xy, "ref_scores": matches.kp_ref.scores, "ref_desc": matches.kp_ref.descriptors,
+            "query_xy": matches.kp_query.xy, "query_scores": matches.kp_query.scores,
+            "query_desc": matches.kp_query.descriptors,
+            "idx_ref": matches.idx_ref, "idx_query": matches.idx_query, "scores": matches.scores,
+        }
+        with atomic_write(self.path(key), "wb") as f:
+            np.savez(f, meta=np.array(meta), **{k: np.asarray(v) for k, v in arrays.items()})
+        return self.path(key)
+
     def __len__(self) -> int:
-        return len(self._entries)
+        return len(self._stages)
+
+
+class MemoPipeline:
+    """A ``FeaturePipeline`` whose ``match_pair`` goes through a ``PnPMemo``
+    (``extract`` is not kept).  Made by ``PnPMemo.wrap``."""
+
+    def __init__(self, pipeline: FeaturePipeline, memo: PnPMemo):
+        self.pipeline, self.memo = pipeline, memo
+        self.name = getattr(pipeline, "name", "features")
+        self.reads = _reads(pipeline)
+
+    @property
+    def config(self):
+        return getattr(self.pipeline, "config", None)
+
+    def extract(self, frame: Frame) -> Keypoints:
+        return self.pipeline.extract(frame)
+
+    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
+        return self.memo.match(self.pipeline, ref, query, rng)
 
 
 class MemoPnP:
@@ -302,4 +564,5 @@ class BoundInversionMemo:
         self.memo.put(key, result)
 
 
-__all__ = ["PnPMemo", "MemoPnP", "InversionMemo", "BoundInversionMemo", "model_digest", "bake_key"]
+__all__ = ["PnPMemo", "MemoPipeline", "MemoPnP", "match_key", "pnp_key", "array_digest", "CACHE_VERSION",
+           "InversionMemo", "BoundInversionMemo", "model_digest", "bake_key"]

@@ -328,7 +328,8 @@ class GroundTruthStart(InitialPoseOverride):
 @register("pnp")
 def make_pnp(context: MethodContext) -> PnPMethod:
     """Factory for ``get_method("pnp", context)``: the stage alone, matching with
-    ``context.matcher``'s pipeline; ConfigError for ``context.initial_pose`` (PnP has no
+    ``context.matcher``'s pipeline (through ``context.pnp_memo``'s matches when given);
+    ConfigError for ``context.initial_pose`` (PnP has no
     initial pose to start from)."""
     if context.initial_pose is not None or context.start != "pnp":
         raise ConfigError("method 'pnp' has no PnP stage to start from a given initial pose; "
@@ -355,7 +356,8 @@ def _coerce_feature_option(preset: Any, name: str, value: Any) -> Any:
 
 
 def _pnp_method(context: MethodContext) -> PnPMethod:
-    """The ``PnPMethod`` of ``context``'s features, options, seed and matcher."""
+    """The ``PnPMethod`` of ``context``'s features, options, seed and matcher, matching
+    through ``context.pnp_memo`` when given."""
     from nerfels.features import get_config, get_features  # presets import heavy libraries lazily
 
     pnp_config, lift_config, feat_kw = _split_options(dict(context.options))
@@ -373,8 +375,10 @@ def _pnp_method(context: MethodContext) -> PnPMethod:
             f"keypoint noise (e.g. 'gt'); preset {context.features!r} detects real keypoints"
         )
     pipeline = get_features(context.features, **feat_kw)
-    if context.matcher is not None:  # a match cache, matches computed once, a given matcher
+    if context.matcher is not None:  # a given matcher
         pipeline = context.matcher.wrap(pipeline)
+    if context.pnp_memo is not None:  # matches computed once (in memory, or on disk)
+        pipeline = context.pnp_memo.wrap(pipeline)
     return PnPMethod(pipeline, pnp_config, lift_config, seed=context.seed)
 
 
@@ -382,8 +386,8 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
                    own_options: Sequence[str], perturb: dict[str, float] | None = None):
     """The initial-pose stage (``stages.InitialPoseStage``) of a method built on PnP,
     composed once: the ``PnPMethod`` of ``context`` (its matcher ``context.matcher``)
-    with the ``options`` the method did not take itself, answered from
-    ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``GroundTruthStart``
+    with the ``options`` the method did not take itself, its matches and its solve
+    answered from ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``GroundTruthStart``
     around it for ``context.start == "gt"``; a ``PerturbedPnP`` around that when
     ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero (so it moves the
     truth under ``start="gt"``); a ``FixedInitialPose`` outermost for
@@ -397,7 +401,7 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
                               f"{', '.join(own_options)}") from None
         raise
     if context.pnp_memo is not None:  # innermost: a moved start moves the reused PnP pose
-        stage = context.pnp_memo.wrap(stage)
+        stage = context.pnp_memo.wrap_stage(stage)
     if context.start not in START_POSES:
         raise ConfigError(f"start must be one of {', '.join(START_POSES)}, got {context.start!r}")
     if context.start == "gt":  # inside the perturbation: init_perturb_* then moves the truth

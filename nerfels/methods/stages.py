@@ -2,10 +2,12 @@
 
 Every method but ``pnp`` itself runs, per pair,
 
-1. a **matcher** stage: the feature preset's ``match_pair``, or what a ``MatcherStage``
-   makes of it (a match cache, matches computed once, a given matcher);
+1. a **matcher** stage: the feature preset's ``match_pair``, or a given matcher
+   (``MatcherStage``: ``GivenMatcher``), answered once per pair and settings by a
+   ``nerfels.methods.memo.PnPMemo`` when the method is built with one (in memory, or on
+   disk: the one way matches and PnP are reused);
 2. an **initial-pose** stage (``InitialPoseStage.solve(ref, query) -> PnPStages``): PnP
-   + RANSAC on those matches (``PnPMethod``), optionally moved (``PerturbedPnP``, the
+   + RANSAC on those matches (``PnPMethod``; ``MemoPnP`` through the memo), optionally moved (``PerturbedPnP``, the
    ablations) or replaced by a given pose (``FixedInitialPose``, the viewer's gizmo);
 3. its **refinement** from that pose (``PnPBasedMethod.refine_pnp``); the photometric
    methods (``colour``, ``planar``, ``simulated``, ``nerfels``, ``nerfels-known``) build a
@@ -14,9 +16,9 @@ Every method but ``pnp`` itself runs, per pair,
    and ``inerf`` run their own solvers (Open3D's odometry, the direct alignment, iNeRF's
    loop).
 
-Stages are chosen when the method is built: ``MethodContext.matcher`` and
-``MethodContext.initial_pose`` are consumed by ``nerfels.methods.pnp.make_pnp_stage``
-(the factory every such method calls), the refinement stage by the method's factory
+Stages are chosen when the method is built: ``MethodContext.matcher``,
+``MethodContext.pnp_memo`` and ``MethodContext.initial_pose`` are consumed by
+``nerfels.methods.pnp.make_pnp_stage`` (the factory every such method calls), the refinement stage by the method's factory
 from its options, so nobody rewires a built method afterwards.
 ``PnPBasedMethod.estimate`` is the opening and closing every such method shares.
 """
@@ -29,7 +31,7 @@ from typing import TYPE_CHECKING, Any, Protocol, Sequence
 import numpy as np
 
 from nerfels.data.frame import Frame
-from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
+from nerfels.features.base import FeaturePipeline
 from nerfels.methods.base import PoseResult
 
 if TYPE_CHECKING:  # the stage's output type; pnp.py imports this module's users
@@ -73,46 +75,6 @@ class GivenMatcher:
 
     def wrap(self, pipeline: FeaturePipeline) -> FeaturePipeline:
         return self.pipeline
-
-
-class MatchOnce:
-    """A ``MatcherStage`` that computes a pair's matches once and hands the same object
-    out again (``nerfels.pipeline.prepare_pair(..., match_once=True)``: a recording's
-    keypoints are the solver's).  ``matches`` is the latest pair's, None before the first.
-    """
-
-    def __init__(self):
-        self.pipeline: FeaturePipeline | None = None
-        self.matches: PairMatches | None = None
-        self._names: tuple[str, str] | None = None
-
-    def wrap(self, pipeline: FeaturePipeline) -> FeaturePipeline:
-        self.pipeline = pipeline
-        return _OnceMatcher(self)
-
-    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
-        """The pair's matches: computed by the wrapped pipeline the first time (with
-        ``rng``), the same object for the same pair (by names) afterwards."""
-        if self.pipeline is None:
-            raise RuntimeError("MatchOnce.match_pair before a PnP stage wrapped a pipeline")
-        if self._names != (ref.name, query.name):
-            self.matches = self.pipeline.match_pair(ref, query, rng)
-            self._names = (ref.name, query.name)
-        return self.matches
-
-
-class _OnceMatcher:
-    """The ``FeaturePipeline`` face of a ``MatchOnce`` (what the PnP stage holds)."""
-
-    def __init__(self, once: MatchOnce):
-        self.once = once
-        self.name = getattr(once.pipeline, "name", "features")
-
-    def extract(self, frame: Frame) -> Keypoints:
-        return self.once.pipeline.extract(frame)
-
-    def match_pair(self, ref: Frame, query: Frame, rng: np.random.Generator) -> PairMatches:
-        return self.once.match_pair(ref, query, rng)
 
 
 class RefinementCapture:
@@ -201,5 +163,5 @@ class PnPBasedMethod(ABC):
         return PoseResult(status="ok", T_query_ref=T, T_query_ref_init=st.pnp.T_query_ref, **common)
 
 
-__all__ = ["MatcherStage", "InitialPoseStage", "RefinementStage", "GivenMatcher", "MatchOnce", "RefinementCapture",
+__all__ = ["MatcherStage", "InitialPoseStage", "RefinementStage", "GivenMatcher", "RefinementCapture",
            "PairFailed", "PnPBasedMethod"]

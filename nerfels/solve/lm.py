@@ -34,6 +34,7 @@ float64 (tests/solve/test_lm.py).
 from __future__ import annotations
 
 import math
+import threading
 from dataclasses import dataclass
 from typing import Callable
 
@@ -113,6 +114,13 @@ def pose_tangents(T: Tensor,  # [4, 4]
 JACOBIAN_METHODS = ("reverse-per-ray", "forward-ad", "central-differences")
 
 
+# torch's forward-mode AD keeps its levels process-wide, not per thread: two threads in
+# ``torch.func.jvp`` at once (the viewer's Pull tab measuring while a solve runs) break
+# each other's levels ("forward AD level with an invalid index"), or send one to the
+# central-difference fallback.  ``patch_jacobian`` holds this lock around its jvp.
+_FORWARD_AD = threading.RLock()
+
+
 def patch_jacobian(model, T: Tensor,  # [4, 4]
                    fd_step: float = 1e-6, how: str | None = None) -> tuple[Tensor, Tensor, str]:
     """``(J_uv [P, S, 2, 6], J_colour [P, S, 3, 6], how)``: derivatives of a patch model's
@@ -154,7 +162,8 @@ def patch_jacobian(model, T: Tensor,  # [4, 4]
     try:
         if how == "central-differences":
             raise NotImplementedError("known: no forward-mode rule")
-        d_uv, d_colour = torch.func.vmap(lambda t: torch.func.jvp(f, (T,), (t,))[1])(tangents)  # [6, P, S, .]
+        with _FORWARD_AD:  # torch's forward-AD levels are process-wide: one thread at a time
+            d_uv, d_colour = torch.func.vmap(lambda t: torch.func.jvp(f, (T,), (t,))[1])(tangents)  # [6, P, S, .]
         how = "forward-ad"
     except (NotImplementedError, RuntimeError):
         if how == "forward-ad":

@@ -165,7 +165,7 @@ def test_npz_and_npy_readers_refuse_pickled_objects(tmp_path):
     import numpy as np
 
     from nerfels.errors import DatasetError
-    from nerfels.eval.match_cache import _ARRAYS, MatchCache
+    from nerfels.methods.memo import _ARRAYS, PnPMemo
     from nerfels.mining import MinedSet
     from nerfels.mining.mine import _CROP_ARRAYS, _NERFEL_ARRAYS
     from nerfels.solve.events import Recorder
@@ -191,7 +191,7 @@ def test_npz_and_npy_readers_refuse_pickled_objects(tmp_path):
         MinedSet.load(mined)
     assert str(info.value).startswith(str(mined))
 
-    cache = MatchCache(tmp_path / "cache")
+    cache = PnPMemo(root=tmp_path / "cache")
     cache.root.mkdir()
     np.savez(cache.path("k"), **{k: evil for k in _ARRAYS}, meta=evil)
     assert cache.load("k") is None  # recomputed, not unpickled

@@ -1,4 +1,5 @@
-"""The opt-in matches cache of the evaluation harness (``nerfels.eval.match_cache``).
+"""The opt-in matches cache of the evaluation harness (``eval --match-cache``: a
+``nerfels.methods.memo.PnPMemo`` kept on disk).
 
 Real runs of the ``pnp`` and ``colour`` methods with ``gt`` matches (keypoint noise
 drawn from the pair's seed) on a small synthetic sequence: a cached run must give the
@@ -17,7 +18,7 @@ from nerfels.cli import main as cli_main
 from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.errors import ConfigError
 from nerfels.eval.harness import run_evaluation
-from nerfels.eval.match_cache import CachedPipeline, MatchCache, match_key
+from nerfels.methods.memo import PnPMemo, match_key
 from nerfels.methods import MethodContext, PoseResult, register
 
 N_FRAMES = 4
@@ -120,12 +121,12 @@ def test_key_depends_on_frame_content_and_rng_is_restored(scene):
     rng_real = np.random.default_rng(5)
     real = pipe.match_pair(ref, query, rng_real)
     assert len(real) > 20
-    cache = MatchCache(Path(scene[0]).parent / "unit-cache")
-    cached = CachedPipeline(pipe, cache)
+    cache = PnPMemo(size=0, root=Path(scene[0]).parent / "unit-cache")  # disk only
+    cached = cache.wrap(pipe)
     rng_a, rng_b = np.random.default_rng(5), np.random.default_rng(5)
     m_miss = cached.match_pair(ref, query, rng_a)
     m_hit = cached.match_pair(ref, query, rng_b)
-    assert (cache.misses, cache.hits) == (1, 1) and cached.last_hit is True
+    assert (cache.match_misses, cache.match_hits, cache.disk_hits) == (1, 1, 1) and cache.last_hit is True
     for m in (m_miss, m_hit):
         np.testing.assert_array_equal(m.xy_ref, real.xy_ref)
         np.testing.assert_array_equal(m.xy_query, real.xy_query)
@@ -141,7 +142,7 @@ def test_key_depends_on_frame_content_and_rng_is_restored(scene):
     path = cache.path(k0)
     path.write_bytes(path.read_bytes()[:100])
     again = cached.match_pair(ref, query, np.random.default_rng(5))
-    assert cached.last_hit is False
+    assert cache.last_hit is False
     np.testing.assert_array_equal(again.xy_query, real.xy_query)
     assert cache.load(k0) is not None
 
@@ -184,23 +185,23 @@ def test_errors_and_cli(scene, tmp_path, capsys):
 
 def test_a_perturbed_pnp_stage_is_cached_too(scene, tmp_path):
     """``init_perturb_m`` wraps the PnP stage (``PerturbedPnP``): a method built with the
-    cache as its matcher stage (``MethodContext.matcher``) matches through it inside the
-    wrapper, so a second solve of the pair reads it and ends at the same pose."""
+    disk memo (``MethodContext.pnp_memo``) matches through it inside the wrapper, so a
+    second solve of the pair reads it and ends at the same pose."""
     from nerfels.data import open_sequence
     from nerfels.methods import get_method
     from nerfels.methods.pnp import PnPMethod
 
     seq = open_sequence(scene[0])
-    cache = MatchCache(tmp_path / "c")
+    cache = PnPMemo(size=0, root=tmp_path / "c")
     ctx = MethodContext(features="gt", keypoint_noise_px=1.0, options={"init_perturb_m": 0.1, "iters": 2},
-                        matcher=cache)
+                        pnp_memo=cache)
     m = get_method("planar", ctx)
     assert not isinstance(m.pnp, PnPMethod)
-    assert len(cache.pipelines) == 1 and m.pnp.pnp.pipeline is cache.pipelines[0]
+    assert cache.n_wrapped == 1 and m.pnp.pnp.stage.pipeline is cache.pipeline
     first = m.estimate(seq[0], seq[1])
-    assert (cache.misses, cache.hits, cache.last_hit) == (1, 0, False) and first.status == "ok"
+    assert (cache.match_misses, cache.match_hits, cache.last_hit) == (1, 0, False) and first.status == "ok"
     second = m.estimate(seq[0], seq[1])
-    assert (cache.misses, cache.hits, cache.last_hit) == (1, 1, True)
+    assert (cache.match_misses, cache.match_hits, cache.last_hit) == (1, 1, True)
     np.testing.assert_array_equal(second.T_query_ref, first.T_query_ref)
     np.testing.assert_array_equal(second.T_query_ref_init, first.T_query_ref_init)
     assert first.extras["init_perturbation"]["translation_m"] == 0.1

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from nerfels.methods import MethodContext, get_method
-from nerfels.methods.stages import GivenMatcher, MatchOnce
+from nerfels.methods.memo import PnPMemo
+from nerfels.methods.stages import GivenMatcher
 from nerfels.solve.events import PnPMatches, Recorder, Selection, StageStart
 
 
@@ -24,8 +25,8 @@ def seq(tmp_path_factory):
 
 
 def test_planar_emits_its_matches_and_selection_to_who_asked(seq, tmp_path):
-    once = MatchOnce()
-    m = get_method("planar", MethodContext(features="gt", keypoint_noise_px=1.0, matcher=once,
+    once = PnPMemo()
+    m = get_method("planar", MethodContext(features="gt", keypoint_noise_px=1.0, pnp_memo=once,
                                            options={"iters": 2, "n_select": 4}))
     asked, plain = Recorder(wants={"matches"}), Recorder()
     res = m.estimate(seq[0], seq[1], observers=[asked, plain])

@@ -1,5 +1,5 @@
 """``nerfels.methods.stages``: the matcher stages and the initial-pose stage a method is
-built with (``MethodContext.matcher`` / ``initial_pose``), on exact ``gt`` matches of a
+built with (``MethodContext.matcher`` / ``pnp_memo`` / ``initial_pose``), on exact ``gt`` matches of a
 small synthetic sequence."""
 
 from __future__ import annotations
@@ -10,7 +10,8 @@ import pytest
 from nerfels.errors import ConfigError
 from nerfels.methods import MethodContext, get_method
 from nerfels.methods.pnp import FixedInitialPose, PerturbedPnP, PnPMethod
-from nerfels.methods.stages import GivenMatcher, MatchOnce, PnPBasedMethod
+from nerfels.methods.memo import PnPMemo
+from nerfels.methods.stages import GivenMatcher, PnPBasedMethod
 
 
 @pytest.fixture(scope="module")
@@ -37,23 +38,27 @@ class Counting:
         return self.pipeline.match_pair(ref, query, rng)
 
 
-def test_match_once_matches_each_pair_once(seq):
+def test_a_memo_matches_each_pair_once(seq):
+    """``PnPMemo`` as the matcher stage (what ``MatchOnce`` was): the same pair and
+    generator state get the same object back; another pair or state computes."""
     from nerfels.features import get_features
 
-    counting = Counting(get_features("gt", keypoint_noise_px=1.0))
-    once = MatchOnce()
-    face = once.wrap(counting)
-    first = once.match_pair(seq[0], seq[1], np.random.default_rng(0))
-    assert face.match_pair(seq[0], seq[1], np.random.default_rng(9)) is first and counting.calls == 1
-    assert face.match_pair(seq[1], seq[2], np.random.default_rng(0)) is not first and counting.calls == 2
+    counting = Counting(get_features("gt", keypoint_noise_px=1.0))  # no config: keyed by its identity
+    memo = PnPMemo()
+    face = memo.wrap(counting)
+    first = face.match_pair(seq[0], seq[1], np.random.default_rng(0))
+    assert face.match_pair(seq[0], seq[1], np.random.default_rng(0)) is first and counting.calls == 1
+    assert face.match_pair(seq[0], seq[1], np.random.default_rng(9)) is not first and counting.calls == 2
+    assert face.match_pair(seq[1], seq[2], np.random.default_rng(0)) is not first and counting.calls == 3
+    assert memo.wrap(Counting(counting.pipeline)).match_pair(seq[0], seq[1], np.random.default_rng(0)) is not first
 
     # built into a method: its PnP stage solves with the matches computed once
-    once = MatchOnce()
-    method = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, matcher=once))
+    memo = PnPMemo()
+    method = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, pnp_memo=memo))
     a = method.estimate(seq[0], seq[1])
-    kept = once.matches
+    kept = memo.matches
     b = method.estimate(seq[0], seq[1])
-    assert once.matches is kept and a.n_matches == len(kept)
+    assert memo.matches is kept and a.n_matches == len(kept) and (memo.match_hits, memo.match_misses) == (1, 1)
     np.testing.assert_array_equal(a.T_query_ref, b.T_query_ref)
     plain = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0)).estimate(seq[0], seq[1])
     np.testing.assert_array_equal(a.T_query_ref, plain.T_query_ref)  # same seed, same matches, same pose
