@@ -182,6 +182,28 @@ def grid_points(resolution: int, radius: float, dtype=torch.float32,
     return torch.stack([x, y, z], -1)
 
 
+def ball_vertices(resolution: int, device: torch.device | str | None = None) -> Tensor:
+    """``[G, G, G]`` bool (``[z, y, x]``): the grid vertices that trilinear interpolation at a
+    point of the unit ball can read, i.e. the corners of the cells that meet the ball.
+
+    A cell meets the ball when its nearest point to the origin lies within it (a relative
+    1e-6 of slack for samples rounded onto the sphere); a vertex is read when one of the up to 8
+    cells around it does.  At ``G = 32`` that is 62% of the vertices: ``bake`` evaluates
+    the decoder there only and leaves the others 0, which no sample in the ball weighs.
+    """
+    G = int(resolution)
+    v = torch.linspace(-1.0, 1.0, G, dtype=torch.float64)
+    lo, hi = v[:-1], v[1:]
+    near = torch.where((lo <= 0) & (hi >= 0), torch.zeros_like(lo), torch.minimum(lo.abs(), hi.abs())) ** 2
+    cells = (near[:, None, None] + near[None, :, None] + near[None, None, :]) <= (1.0 + 1e-6) ** 2  # [G-1]^3
+    read = torch.zeros(G, G, G, dtype=torch.bool)
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                read[dz:dz + G - 1, dy:dy + G - 1, dx:dx + G - 1] |= cells
+    return read.to(device) if device is not None else read
+
+
 @torch.no_grad()
 def bake(decoder: RadianceField,
          code: Tensor,  # [d_c]
@@ -216,6 +238,9 @@ def bake(decoder: RadianceField,
         else:
             view_dir = torch.tensor([0.0, 0.0, -1.0], dtype=dtype, device=device)
         dirs = view_dir.expand_as(pts)
+    # Only the vertices a sample in the ball can read (``ball_vertices``); the rest stay 0.
+    read = ball_vertices(G, device).reshape(-1)
+    pts, dirs = pts[read], dirs[read]
     was_training = getattr(decoder, "training", False)
     if hasattr(decoder, "eval"):
         decoder.eval()
@@ -228,7 +253,8 @@ def bake(decoder: RadianceField,
     finally:
         if was_training:
             decoder.train()
-    values = torch.cat([torch.cat(sigma)[:, None], torch.cat(rgb)], -1)  # [G^3, 4]
+    values = torch.zeros(G ** 3, 4, dtype=dtype, device=device)
+    values[read] = torch.cat([torch.cat(sigma)[:, None], torch.cat(rgb)], -1).to(dtype)  # [G^3, 4]
     grid = values.T.reshape(4, G, G, G).contiguous()
     return BakedNerfel(grid=grid, radius=r, colour=config.colour, view_dir=view_dir)
 

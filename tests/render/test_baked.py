@@ -10,7 +10,8 @@ import torch
 from nerfels.errors import ConfigError
 from nerfels.geometry import make_pose, random_rotation, se3_exp, se3_inverse
 from nerfels.render import RenderConfig, render_nerfels
-from nerfels.render.baked import BakeConfig, BakedGrid, BakedNerfel, bake, grid_points, render_baked
+from nerfels.render.baked import (BakeConfig, BakedGrid, BakedNerfel, bake, ball_vertices, grid_points,
+                                  render_baked)
 
 f64 = torch.float64
 RADIUS = 0.3
@@ -91,6 +92,67 @@ def test_linear_field_is_baked_exactly_for_several_nerfels():
     # a prebuilt atlas gives the same result
     again = render_baked(BakedGrid.stack(baked), T, o, d, cfg).final
     assert torch.equal(again.rgb, out.final.rgb)
+
+
+@pytest.mark.parametrize("G", [2, 3, 5, 16, 32])
+def test_ball_vertices_are_the_corners_of_the_cells_the_ball_meets(G):
+    """Every corner of the cell of any point of the ball (random points inside, on the
+    sphere, on the axes' ends) is in the mask, and every masked vertex is a corner of a
+    cell that contains a point of the ball (checked by the cell's nearest point)."""
+    mask = ball_vertices(G)
+    gen = torch.Generator().manual_seed(0)
+    u = torch.randn(20000, 3, generator=gen, dtype=f64)
+    u = u / u.norm(dim=-1, keepdim=True)
+    r = torch.rand(20000, 1, generator=gen, dtype=f64) ** (1 / 3)
+    pts = torch.cat([u * r, u, torch.eye(3, dtype=f64), -torch.eye(3, dtype=f64)])  # [N, 3] (x, y, z)
+    cell = ((pts + 1) * 0.5 * (G - 1)).floor().clamp(0, G - 2).long()  # lower corner per axis
+    for dz in (0, 1):
+        for dy in (0, 1):
+            for dx in (0, 1):
+                assert bool(mask[cell[:, 2] + dz, cell[:, 1] + dy, cell[:, 0] + dx].all())
+    # each cell's distance to the origin (its nearest point, by brute force over a fine
+    # sampling of the cell's faces' coordinates), then each vertex's nearest cell
+    v = torch.linspace(-1, 1, G, dtype=f64)
+    t = torch.linspace(0, 1, 101, dtype=f64)
+    along = v[:-1, None] + (v[1:] - v[:-1])[:, None] * t  # [G - 1, 101] coordinates in each cell
+    near = (along ** 2).min(-1).values  # [G - 1] the squared nearest coordinate per axis
+    cell_d = near[:, None, None] + near[None, :, None] + near[None, None, :]  # [G-1]^3
+    pad = torch.full((G + 1, G + 1, G + 1), math.inf, dtype=f64)
+    pad[1:G, 1:G, 1:G] = cell_d
+    vertex_d = torch.stack([pad[dz:dz + G, dy:dy + G, dx:dx + G] for dz in (0, 1) for dy in (0, 1)
+                            for dx in (0, 1)]).min(0).values  # [G, G, G]
+    assert torch.equal(mask, vertex_d <= (1 + 1e-6) ** 2)
+    if G == 32:
+        assert 0.60 < float(mask.double().mean()) < 0.63  # what bake saves at the default resolution
+
+
+def test_bake_of_the_ball_renders_as_the_whole_grid():
+    """``bake`` evaluates only ``ball_vertices``; rendering it equals rendering the grid
+    with every vertex evaluated, bit for bit, and the pose gradient too."""
+    field, cfg = SmoothField(), RenderConfig(n_coarse=24, n_fine=16)
+    codes = torch.tensor([[0.3, -0.2, 0.1, 0.4], [-0.4, 0.3, -0.2, 1.0]], dtype=f64)
+    T = _poses([[0.05, 0.0, 1.0], [-0.4, 0.2, 1.3]], seed=1)
+    G = 12
+    pts = grid_points(G, RADIUS, f64).reshape(-1, 3)
+    full = []
+    for c in codes:
+        sigma, rgb = field(pts / RADIUS, torch.tensor([0.0, 0.0, -1.0], dtype=f64).expand_as(pts), c)
+        full.append(BakedNerfel(grid=torch.cat([sigma[:, None], rgb], -1).T.reshape(4, G, G, G).contiguous(),
+                                radius=RADIUS))
+    masked = [bake(field, c, BakeConfig(resolution=G)) for c in codes]
+    mask = ball_vertices(G)
+    assert not bool(mask.all()) and bool((masked[0].grid[:, ~mask] == 0).all())
+    assert torch.equal(masked[0].grid[:, mask], full[0].grid[:, mask])
+    o, d = _camera_rays(32)
+    xi = torch.zeros(6, dtype=f64, requires_grad=True)
+    outs = []
+    for baked in (full, masked):
+        out = render_baked(baked, se3_exp(xi) @ T, o, d, cfg).final
+        (g,) = torch.autograd.grad(out.rgb.sum() + out.alpha.sum(), [xi])
+        outs.append((out.rgb.detach(), out.alpha.detach(), g))
+    assert float(outs[0][1].max()) > 0.5  # the rays see the Nerfels
+    for a, b in zip(*outs):
+        assert torch.equal(a, b)
 
 
 @pytest.mark.parametrize("resolution, min_psnr, max_alpha", [(32, 56.0, 0.006), (48, 63.0, 0.003)])
