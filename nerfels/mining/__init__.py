@@ -14,10 +14,11 @@ canonical frames and crops it computes are ``nerfels.render.canonical`` and
 
 from nerfels.mining.mine import (MINING_VERSION, MinedSet, MiningConfig, config_hash, mine, mine_dataset, mined_paths,
                                  split_observations)
-from nerfels.mining.tracks import (AssociationConfig, Selection, SelectionConfig, Tracks, associate, select_tracks)
+from nerfels.mining.tracks import (AssociationConfig, TrackSelection, TrackSelectionConfig, Tracks, associate,
+                                   select_tracks)
 
 __all__ = [
     "MINING_VERSION", "MinedSet", "MiningConfig", "config_hash", "mine",
-    "mine_dataset", "mined_paths", "split_observations", "AssociationConfig", "Selection", "SelectionConfig",
+    "mine_dataset", "mined_paths", "split_observations", "AssociationConfig", "TrackSelection", "TrackSelectionConfig",
     "Tracks", "associate", "select_tracks",
 ]

@@ -43,7 +43,7 @@ from nerfels.geometry import PinholeCamera
 from nerfels.jsonio import dumps, write_json
 from nerfels.render.canonical import SpherePoints
 from nerfels.render.crops import crop_camera, extract_crops
-from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, associate, backproject,
+from nerfels.mining.tracks import (AssociationConfig, TrackSelectionConfig, associate, backproject,
                                    sample_keypoint_depth, select_tracks, view_directions)
 
 # Bump when a change of this package changes what is mined from the same inputs, so
@@ -143,8 +143,9 @@ class MiningConfig(Config):
         return AssociationConfig(self.merge_radius, self.max_reproj_px, self.max_depth_jump)
 
     @property
-    def selection(self) -> SelectionConfig:
-        return SelectionConfig(self.target_fraction, self.t_f, self.min_view_angle_deg, self.min_spacing, self.max_nerfels)
+    def selection(self) -> TrackSelectionConfig:
+        return TrackSelectionConfig(self.target_fraction, self.t_f, self.min_view_angle_deg, self.min_spacing,
+                                    self.max_nerfels)
 
     # preset(name, **overrides) (Config): ``"cpu"`` (the defaults: 32 px crops, at most
     # 256 Nerfels of at most 24 crops each) or ``"paper"`` (``r_s = 0.3``, ``N_c ~ 0.2

@@ -340,8 +340,9 @@ def space_out(
 
 
 @dataclass(frozen=True)
-class SelectionConfig:
-    """Which 3D keypoints become Nerfels (see the module docstring).
+class TrackSelectionConfig:
+    """Which 3D keypoints become Nerfels (see the module docstring).  Not to be confused
+    with ``nerfels.solve.selection.SelectionConfig``, which picks a pair's patches.
 
     Attributes:
         target_fraction: choose ``t_f`` so that about this fraction of the 3D keypoints
@@ -376,8 +377,8 @@ class SelectionConfig:
 
 
 @dataclass(frozen=True, eq=False)
-class Selection:
-    """Tracks chosen as Nerfels.
+class TrackSelection:
+    """Tracks chosen as Nerfels (``select_tracks``).
 
     Attributes:
         tracks: ``[N]`` indices into the :class:`Tracks`, in priority order.
@@ -396,7 +397,8 @@ class Selection:
     view_angle_deg: np.ndarray
 
 
-def select_tracks(tracks: Tracks, T_world_cam: np.ndarray, config: SelectionConfig = SelectionConfig()) -> Selection:
+def select_tracks(tracks: Tracks, T_world_cam: np.ndarray,
+                  config: TrackSelectionConfig = TrackSelectionConfig()) -> TrackSelection:
     """Choose the tracks that become Nerfels (see the module docstring)."""
     n = tracks.n_frames
     angle = max_view_angle(tracks, T_world_cam)
@@ -413,4 +415,4 @@ def select_tracks(tracks: Tracks, T_world_cam: np.ndarray, config: SelectionConf
     cand = cand[np.lexsort((cand, -mean_score[cand], -angle[cand], -n[cand]))]
     spaced = cand[space_out(tracks.xyz[cand], config.min_spacing)]
     chosen = spaced if config.max_nerfels is None else spaced[: config.max_nerfels]
-    return Selection(chosen, t_f, n_3d, len(cand), len(spaced), angle)
+    return TrackSelection(chosen, t_f, n_3d, len(cand), len(spaced), angle)

@@ -53,7 +53,10 @@ STRATEGIES = ("keypoints", "coverage")
 
 @dataclass(frozen=True)
 class SelectionConfig:
-    """Attributes:
+    """Which matches of a pair become patches (``select_keypoints``, ``coverage_centres``); the mining's choice of
+    Nerfels is another, ``nerfels.mining.tracks.TrackSelectionConfig``.
+
+    Attributes:
         n_select: patches kept per reference image (paper: 6).
         grid: ``(columns, rows)`` of the grid over the reference image (paper: 8 x 6).
         drop_matches: indices of matches never selected (the viewer's "drop this Nerfel

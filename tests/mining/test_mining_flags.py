@@ -10,7 +10,7 @@ from nerfels.cli import build_parser
 from nerfels.cli._mining import mining_config_from_args
 from nerfels.errors import ConfigError
 from nerfels.mining.mine import no_selection_message
-from nerfels.mining.tracks import Selection
+from nerfels.mining.tracks import TrackSelection
 
 
 @pytest.mark.parametrize("command", ["mine", "train"])
@@ -29,7 +29,8 @@ def test_mining_thresholds_from_the_command_line(command):
 def test_no_selection_message_names_the_widest_angle_and_the_flags():
     n_frames = np.array([1, 2, 3, 5, 5])
     angle = np.array([0.0, 9.0, 4.5, 2.25, 7.5])
-    sel = Selection(tracks=np.zeros(0, int), t_f=3, n_keypoints_3d=4, n_candidates=0, n_spaced=0, view_angle_deg=angle)
+    sel = TrackSelection(tracks=np.zeros(0, int), t_f=3, n_keypoints_3d=4, n_candidates=0, n_spaced=0,
+                         view_angle_deg=angle)
     msg = no_selection_message("seq", n_frames, sel, 10.0, 50)
     assert "\n" not in msg
     # tracks seen in more than t_f = 3 frames: angles 2.25 and 7.5 -> 7.5; over all 3D keypoints: 9.0

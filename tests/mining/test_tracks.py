@@ -7,7 +7,7 @@ import pytest
 
 from nerfels.errors import ConfigError
 from nerfels.mining.reference import associate_reference
-from nerfels.mining.tracks import (AssociationConfig, SelectionConfig, Tracks, _tracks_from_labels, associate,
+from nerfels.mining.tracks import (AssociationConfig, TrackSelectionConfig, Tracks, _tracks_from_labels, associate,
                                    backproject, choose_t_f, max_view_angle, sample_keypoint_depth, select_tracks,
                                    space_out)
 
@@ -187,7 +187,7 @@ def test_select_tracks_adaptive_fraction_spacing_and_cap():
                       for a in np.linspace(-0.6, 0.6, 12)])
     tracks = _tracks_from_labels(labels, frame, np.arange(len(labels)), np.zeros((len(labels), 2)), xyz,
                                  np.ones(len(labels), np.float32))
-    sel = select_tracks(tracks, poses, SelectionConfig(min_spacing=0.0, max_nerfels=None, min_view_angle_deg=5))
+    sel = select_tracks(tracks, poses, TrackSelectionConfig(min_spacing=0.0, max_nerfels=None, min_view_angle_deg=5))
     n3d = int((tracks.n_frames >= 2).sum())
     assert sel.n_keypoints_3d == n3d
     angle = max_view_angle(tracks, poses)
@@ -198,13 +198,14 @@ def test_select_tracks_adaptive_fraction_spacing_and_cap():
     assert np.all(tracks.n_frames[sel.tracks] > sel.t_f)
     assert np.all(np.diff(tracks.n_frames[sel.tracks]) <= 0)  # longest first
     # spacing and cap
-    sel2 = select_tracks(tracks, poses, SelectionConfig(min_spacing=0.8, max_nerfels=None, min_view_angle_deg=5))
+    sel2 = select_tracks(tracks, poses, TrackSelectionConfig(min_spacing=0.8, max_nerfels=None, min_view_angle_deg=5))
     p = tracks.xyz[sel2.tracks]
     d = np.linalg.norm(p[:, None] - p[None], axis=-1) + np.eye(len(p)) * 10
     assert d.min() >= 0.8 and sel2.n_spaced < sel2.n_candidates
-    sel3 = select_tracks(tracks, poses, SelectionConfig(min_spacing=0.8, max_nerfels=7, min_view_angle_deg=5))
+    sel3 = select_tracks(tracks, poses, TrackSelectionConfig(min_spacing=0.8, max_nerfels=7, min_view_angle_deg=5))
     np.testing.assert_array_equal(sel3.tracks, sel2.tracks[:7])
-    fixed = select_tracks(tracks, poses, SelectionConfig(target_fraction=None, t_f=9, min_spacing=0, max_nerfels=None))
+    fixed = select_tracks(tracks, poses,
+                          TrackSelectionConfig(target_fraction=None, t_f=9, min_spacing=0, max_nerfels=None))
     assert fixed.t_f == 9 and np.all(tracks.n_frames[fixed.tracks] >= 10)
 
 
@@ -224,12 +225,12 @@ def test_space_out_is_greedy_and_maximal():
 
 def test_config_errors():
     with pytest.raises(ConfigError, match="exactly one"):
-        SelectionConfig(target_fraction=0.2, t_f=3)
+        TrackSelectionConfig(target_fraction=0.2, t_f=3)
     with pytest.raises(ConfigError, match="t_f"):
-        SelectionConfig(target_fraction=None, t_f=0)
+        TrackSelectionConfig(target_fraction=None, t_f=0)
     with pytest.raises(ConfigError, match="merge_radius"):
         AssociationConfig(merge_radius=-1)
     with pytest.raises(ConfigError, match="max_nerfels"):
-        SelectionConfig(max_nerfels=0)
+        TrackSelectionConfig(max_nerfels=0)
     with pytest.raises(ValueError, match="frame indices"):
         associate(np.array([0, 5]), np.zeros((2, 2)), np.zeros((2, 3)), K, np.stack([np.eye(4)] * 2))
