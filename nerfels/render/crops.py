@@ -164,7 +164,7 @@ def bilinear(image: np.ndarray,  # [H, W, C]
              uv: np.ndarray,  # [..., 2] pixel positions, centres at integers
              edge: str = "half") -> tuple[np.ndarray, np.ndarray]:
     """Bilinear samples ``[..., C]`` of ``image`` at ``uv`` and ``inside [...]``: the one
-    numpy bilinear sampler (crops, the viewer's planar prediction).
+    numpy bilinear sampler (crops, the planar prediction ``planar_warp``).
 
     The interpolation between the four pixel centres around ``uv`` is the same for both
     edge rules; they differ in which positions count as inside:
@@ -191,6 +191,58 @@ def bilinear(image: np.ndarray,  # [H, W, C]
     out = ((1 - a) * (1 - b) * image[v0, u0] + a * (1 - b) * image[v0, u1]
            + (1 - a) * b * image[v1, u0] + a * b * image[v1, u1])
     return np.where(inside[..., None], out, 0.0), inside
+
+
+def planar_warp(image: np.ndarray,  # [H, W, C] the source view (uint8, or float)
+                K_src: np.ndarray,  # [3, 3]
+                K_dst: np.ndarray,  # [3, 3]
+                T_dst_src: np.ndarray,  # [4, 4] maps source-camera points into the destination camera
+                plane_z: float,  # metres: the plane z = plane_z in the source camera (fronto-parallel)
+                uv: np.ndarray,  # [..., 2] destination pixels (centres at integers)
+                fill: float | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """The planar-patch prediction (the paper's planar baseline): ``([..., C]`` colours,
+    ``[...]`` bool valid``) that the plane ``z = plane_z`` of the source camera, textured
+    with the source image, shows at destination pixels ``uv``.  The one numpy planar
+    prediction (training validation's planar baseline, the viewer's planar column); the
+    solver's ``nerfels.solve.patches.PlanarPatches`` is its forward, differentiable twin
+    (source pixels moved onto the plane and into the destination), and
+    ``tests/render/test_planar_warp.py`` checks the two agree.
+
+    The destination ray ``r = K_dst^-1 [u, v, 1]`` meets the plane, moved into the source
+    frame, at ``X = R^T (lambda r - t)`` with ``lambda = (z_p + (R^T t)_z) / (R^T r)_z``
+    (the z row of ``R^T (lambda r - t) = z_p``); the source image is sampled there,
+    at ``K_src X / z``, bilinearly (``bilinear(..., edge="centres")``).  Valid: the plane
+    point lies in front of both cameras and its source pixel between the source's pixel
+    centres; colours are 0 elsewhere.  With ``fill`` the source is surrounded by a
+    one-pixel border of that colour instead (OpenCV's ``BORDER_CONSTANT``): a sample
+    within a pixel of the source's edge blends with it, one farther out is ``fill``;
+    ``valid`` is unchanged.  A uint8 image is scaled to [0, 1].
+    """
+    if not plane_z > 0:
+        raise ValueError(f"plane_z must be > 0 metres (a plane in front of the source camera), got {plane_z}")
+    img = np.asarray(image, np.float64)
+    if np.asarray(image).dtype == np.uint8:
+        img = img / 255.0
+    T = np.asarray(T_dst_src, np.float64)
+    R, t = T[:3, :3], T[:3, 3]
+    uv = np.asarray(uv, np.float64)
+    rays = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], -1) @ np.linalg.inv(np.asarray(K_dst, np.float64)).T
+    rr = rays @ R  # [..., 3] R^T r (row form)
+    Rt_t = R.T @ t
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lam = (plane_z + Rt_t[2]) / rr[..., 2]
+    X = lam[..., None] * rr - Rt_t  # [..., 3] in the source camera
+    p = X @ np.asarray(K_src, np.float64).T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        xy = p[..., :2] / p[..., 2:]
+    colours, inside = bilinear(img, xy, edge="centres")
+    front = np.isfinite(lam) & (lam > 0) & (X[..., 2] > 0)
+    valid = inside & front
+    if fill is None:
+        return np.where(valid[..., None], colours, 0.0), valid
+    padded = np.pad(img, ((1, 1), (1, 1), (0, 0)), constant_values=float(fill))
+    colours, near = bilinear(padded, xy + 1.0, edge="centres")
+    return np.where((near & front)[..., None], colours, float(fill)), valid
 
 
 def nearest(image: np.ndarray, uv: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

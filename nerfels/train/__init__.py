@@ -21,12 +21,12 @@ from nerfels.train.autodecoder import (AutoDecoder, Batch, FitResult, NerfelMode
 from nerfels.train.checkpoint import (Checkpoint, load_checkpoint, load_model, model_on, resume_trainer,
                                       save_checkpoint)
 from nerfels.train.validate import (ValidationReport, mean_colour_psnr, nearest_train_crops, plane_homography,
-                                    planar_prediction, validate, validation_rows, warp_planar)
+                                    planar_prediction, validate, validation_rows)
 
 __all__ = [
     "AutoDecoder", "Batch", "FitResult", "NerfelModel", "RaySet", "StepStats", "StopTraining", "TrainConfig",
     "crop_rays", "draw_batch", "fit", "learning_rate", "pass_loss",
     "project_codes_", "render_crops", "Checkpoint", "load_checkpoint", "load_model", "model_on", "resume_trainer",
     "save_checkpoint", "ValidationReport", "mean_colour_psnr", "nearest_train_crops", "plane_homography",
-    "planar_prediction", "validate", "validation_rows", "warp_planar",
+    "planar_prediction", "validate", "validation_rows",
 ]

@@ -23,9 +23,12 @@ a point of the plane has ``n^T X_t / d = 1``, so
     X_v = (R + t n^T / d) X_t,     H_v_t = K_v (R + t n^T / d) K_t^-1.
 
 (Hartley & Zisserman write ``R - t n^T / d`` for the plane ``n^T X + d = 0``, the same
-plane with the sign of ``d`` flipped.)  The warp samples bilinearly at pixel centres
-(``cv2.warpPerspective`` with ``WARP_INVERSE_MAP``, whose integer coordinates are pixel
-centres, as in docs/conventions.md); pixels mapping outside ``t`` get ``b`` (blended with it within half a pixel of ``t``'s border).  Masked
+plane with the sign of ``d`` flipped.)  The warp is the one planar prediction,
+``nerfels.render.crops.planar_warp`` (the inverse map: each pixel centre of ``v``'s ray
+meets the plane and samples ``t`` bilinearly there, pixel centres at integers as in
+docs/conventions.md; ``plane_homography`` is that map's closed form, kept for the
+tests); pixels mapping outside ``t`` get ``b``, blended with it within a pixel of ``t``'s
+border (``fill=b``: OpenCV's constant border, which this baseline used before).  Masked
 PSNR warps ``t``'s raw colours (the most favourable planar prediction), full-crop PSNR
 warps ``t``'s training target (colour in its mask, ``b`` elsewhere).
 
@@ -45,6 +48,7 @@ import numpy as np
 import torch
 
 from nerfels.render import NerfelDecoder, RenderConfig
+from nerfels.render.crops import planar_warp
 
 
 # Edges (degrees) of the baseline bins of ValidationReport.by_baseline.
@@ -105,30 +109,6 @@ def plane_homography(K_src: np.ndarray,  # [3, 3]
     return K_dst @ (R + np.outer(t, normal) / distance) @ np.linalg.inv(K_src)
 
 
-def warp_planar(image: np.ndarray,  # [S, S, C] float32, the source crop
-                H_dst_src: np.ndarray,  # [3, 3]
-                size: int, fill: float) -> tuple[np.ndarray, np.ndarray]:
-    """The source crop warped into an ``S x S`` destination by ``H`` (bilinear, pixel centres
-    at integers), and the destination pixels covered by the source ``[S, S]`` bool."""
-    import cv2
-
-    src = np.ascontiguousarray(image, dtype=np.float32)
-    H_src_dst = np.linalg.inv(H_dst_src)
-    flags = cv2.INTER_LINEAR | cv2.WARP_INVERSE_MAP
-    out = cv2.warpPerspective(src, H_src_dst, (size, size), flags=flags, borderMode=cv2.BORDER_CONSTANT,
-                              borderValue=(fill,) * 4)
-    # coverage: the destination pixel centre maps between source pixel centres, where the
-    # bilinear sample uses source pixels only (no blend with the border value)
-    v, u = np.meshgrid(np.arange(size, dtype=np.float64), np.arange(size, dtype=np.float64), indexing="ij")
-    p = np.stack([u, v, np.ones_like(u)], -1) @ H_src_dst.T
-    w = p[..., 2]
-    ok = w > 1e-12
-    us, vs = p[..., 0] / np.where(ok, w, 1.0), p[..., 1] / np.where(ok, w, 1.0)
-    S_src = src.shape[0]
-    covered = ok & (us >= 0) & (us <= src.shape[1] - 1) & (vs >= 0) & (vs <= S_src - 1)
-    return out.reshape(size, size, -1), covered
-
-
 def planar_prediction(mined, val_row: int, train_row: int, background: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Planar-patch predictions of crop ``val_row`` from crop ``train_row`` (same Nerfel).
 
@@ -140,13 +120,14 @@ def planar_prediction(mined, val_row: int, train_row: int, background: float) ->
     T_v_t = np.linalg.inv(T_v) @ T_t
     T_t_n = np.linalg.inv(T_t)
     d = float(T_t_n[2, 3])  # depth of the Nerfel origin in the training camera
-    H = plane_homography(K_matrix(mined.K_crop[train_row]), K_matrix(mined.K_crop[val_row]), T_v_t,
-                         np.array([0.0, 0.0, 1.0]), d)
+    K_t, K_v = K_matrix(mined.K_crop[train_row]), K_matrix(mined.K_crop[val_row])
+    v, u = np.meshgrid(np.arange(S, dtype=np.float64), np.arange(S, dtype=np.float64), indexing="ij")
+    uv = np.stack([u, v], -1)  # [S, S, 2] the held-out crop's pixel centres
     rgb_t = mined.rgb[train_row].astype(np.float32) / 255.0
     target_t = np.where(mined.mask[train_row][..., None], rgb_t, np.float32(background))
-    raw, covered = warp_planar(rgb_t, H, S, background)
-    tgt, _ = warp_planar(target_t, H, S, background)
-    return raw, tgt, covered
+    raw, covered = planar_warp(rgb_t, K_t, K_v, T_v_t, d, uv, fill=background)
+    tgt, _ = planar_warp(target_t, K_t, K_v, T_v_t, d, uv, fill=background)
+    return raw.astype(np.float32), tgt.astype(np.float32), covered
 
 
 @dataclass(frozen=True)

@@ -24,9 +24,8 @@ Patch names follow ``nerfels_viz.rerun_sink``: the refine stage's patch ``p`` is
 ``p``-th inverted Nerfel when every patch is an inverted Nerfel (method ``nerfels``),
 else ``p`` itself (``planar``/``colour``: one patch per selected keypoint).
 
-``planar_at_pixels`` predicts, at given query pixels, the colours the planar-patch
-model (``nerfels.solve.patches.PlanarPatches``) gives for a fronto-parallel plane
-through a point: the app's "planar" column beside a Nerfel's rendering.
+The app's "planar" column beside a Nerfel's rendering is the library's planar
+prediction, ``nerfels.render.crops.planar_warp``, at the query pixels.
 """
 
 from __future__ import annotations
@@ -255,56 +254,5 @@ class Timeline:
         return line
 
 
-def sample_bilinear_np(image: np.ndarray,  # [H, W, C] float
-                       xy: np.ndarray,  # [..., 2] pixel coordinates (centres at integers)
-                       ) -> tuple[np.ndarray, np.ndarray]:
-    """(``[..., C]`` bilinear samples, ``[...]`` bool inside): ``xy`` is inside where all
-    four neighbouring pixel centres exist, as ``nerfels.solve.patches.sample_bilinear``;
-    outside samples are 0 (``nerfels.render.crops.bilinear(..., edge="centres")``)."""
-    from nerfels.render.crops import bilinear
-
-    return bilinear(image, xy, edge="centres")
-
-
-def planar_at_pixels(ref_rgb: np.ndarray,  # [H, W, 3] uint8 (or float in [0, 1]) reference image
-                     K_ref: np.ndarray,  # [3, 3]
-                     K_query: np.ndarray,  # [3, 3]
-                     T_query_ref: np.ndarray,  # [4, 4]
-                     plane_z: float,  # metres: the plane z = plane_z in the reference camera
-                     uv: np.ndarray,  # [..., 2] query pixels
-                     ) -> tuple[np.ndarray, np.ndarray]:
-    """(``[..., 3]`` colours in [0, 1], ``[...]`` bool valid): the planar-patch prediction
-    at query pixels ``uv``.
-
-    ``PlanarPatches`` maps reference pixels forward through the plane ``z = z_kp``
-    (fronto-parallel to the reference camera) into the query; this is the inverse map:
-    the query ray ``r = K_q^-1 [u, v, 1]`` meets the plane, moved into the reference
-    frame, at ``X_ref = R^T (lambda r - t)`` with ``lambda = (z_kp + (R^T t)_z) / (R^T r)_z``
-    (the z row of ``R^T (lambda r - t) = z_kp``), and the reference image is sampled
-    bilinearly at ``K_ref X_ref / z``.  Valid: the plane point lies in front of both
-    cameras and its reference pixel inside the reference image.
-    """
-    if not plane_z > 0:
-        raise ValueError(f"plane_z must be > 0 metres (a plane in front of the reference camera), got {plane_z}")
-    img = np.asarray(ref_rgb, np.float64)
-    if ref_rgb.dtype == np.uint8:
-        img = img / 255.0
-    T = np.asarray(T_query_ref, np.float64)
-    R, t = T[:3, :3], T[:3, 3]
-    uv = np.asarray(uv, np.float64)
-    rays = np.concatenate([uv, np.ones(uv.shape[:-1] + (1,))], -1) @ np.linalg.inv(np.asarray(K_query, np.float64)).T
-    rr = rays @ R  # [..., 3] R^T r (row form)
-    Rt_t = R.T @ t
-    with np.errstate(divide="ignore", invalid="ignore"):
-        lam = (plane_z + Rt_t[2]) / rr[..., 2]
-    X_ref = lam[..., None] * rr - Rt_t  # [..., 3]
-    p = X_ref @ np.asarray(K_ref, np.float64).T
-    with np.errstate(divide="ignore", invalid="ignore"):
-        xy = p[..., :2] / p[..., 2:]
-    colours, inside = sample_bilinear_np(img, xy)
-    valid = inside & np.isfinite(lam) & (lam > 0) & (X_ref[..., 2] > 0)
-    return np.where(valid[..., None], colours, 0.0), valid
-
-
-__all__ = ["Timeline", "TimelineStep", "PatchView", "planar_at_pixels", "sample_bilinear_np",
+__all__ = ["Timeline", "TimelineStep", "PatchView",
            "INVERSION", "REFINE"]

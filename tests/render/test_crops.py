@@ -177,14 +177,13 @@ def test_extract_crops_geometry_and_values(antialias):
 
 
 def test_bilinear_edge_rules_share_one_interpolation_and_match_the_torch_sampler():
-    """``edge="centres"`` (the viewer's planar prediction) is torch's ``grid_sample``
+    """``edge="centres"`` (the planar prediction, ``planar_warp``) is torch's ``grid_sample``
     sampler of the refinement (``solve.patches.sample_bilinear``) inside, 0 outside;
     ``edge="half"`` (crops) gives the same values where both are inside, the edge value
     in the outer half pixel, and refuses non-finite positions."""
     import torch
 
     from nerfels.solve.patches import sample_bilinear
-    from nerfels_viz.viser_app.state import sample_bilinear_np
 
     rng = np.random.default_rng(3)
     H, W = 7, 11  # not square: a swapped u / v shows
@@ -198,8 +197,6 @@ def test_bilinear_edge_rules_share_one_interpolation_and_match_the_torch_sampler
     assert not inside_c[~finite].any()
     np.testing.assert_allclose(c[inside_c], want.numpy()[inside_c], rtol=0, atol=1e-12)
     assert (c[~inside_c] == 0).all()
-    got, inside_viewer = sample_bilinear_np(img, uv)
-    np.testing.assert_array_equal(got, c)  # the viewer's sampler is this one
     h, inside_h = bilinear(img, uv)
     assert (inside_h >= inside_c).all() and inside_h[-5:-2].all() and not inside_h[-2:].any()
     np.testing.assert_array_equal(h[inside_c], c[inside_c])

@@ -23,7 +23,6 @@ from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, St
 from nerfels_viz.viser_app import SCENE_NODES, Timeline, ViewerApp
 from nerfels_viz.viser_app.app import parse_options, viser_to_pose
 from nerfels_viz.viser_app.panels.markers import curve_data
-from nerfels_viz.viser_app.state import planar_at_pixels
 
 W, H = 96, 72
 
@@ -110,44 +109,6 @@ def test_timeline_one_global_step_index_across_stages():
     # a refine-only history (planar/colour): patches keep their own index
     tl2 = Timeline(ev[-6:])
     assert len(tl2) == 4 and set(tl2.patches_at(0)) == {0, 1} and tl2.nerfel_poses_at(0) == {}
-
-
-def test_planar_at_pixels_inverts_planar_patches():
-    """At the query pixels where PlanarPatches puts its samples, the inverse map gives
-    back the reference colours those samples carry."""
-    import torch
-
-    from nerfels.geometry.camera import PinholeCamera
-    from nerfels.solve.patches import PlanarPatches, image_tensor
-
-    rng = np.random.default_rng(1)
-    ref = (rng.random((H, W, 3)) * 255).astype(np.uint8)
-    K = np.array([[80.0, 0, (W - 1) / 2], [0, 82.0, (H - 1) / 2], [0, 0, 1]])
-    Kq = K.copy()
-    Kq[0, 2] += 1.5
-    xy = np.array([[30.2, 40.7], [60.5, 20.1]])
-    z = np.array([2.0, 3.5])
-    T = _pose(rng, 0.03)
-    cam, camq = PinholeCamera.from_K(K, W, H), PinholeCamera.from_K(Kq, W, H)
-    planar = PlanarPatches(image_tensor(ref), xy, z, cam, camq, size=8)
-    pred = planar.predict(torch.as_tensor(T))
-    for p in range(2):
-        uv, colour = pred.uv[p].numpy(), pred.colour[p].numpy()
-        mask = pred.mask[p].numpy()
-        got, valid = planar_at_pixels(ref, K, Kq, T, float(z[p]), uv)
-        assert mask.sum() > 40 and valid[mask].all()
-        np.testing.assert_allclose(got[mask], colour[mask], atol=1e-9)
-    # a point behind the query camera is not valid
-    _, valid = planar_at_pixels(ref, K, Kq, np.diag([1.0, 1.0, 1.0, 1.0]) @ _flip(), 2.0, np.array([[40.0, 30.0]]))
-    assert not valid.any()
-    with pytest.raises(ValueError, match="plane_z"):
-        planar_at_pixels(ref, K, Kq, T, 0.0, uv)
-
-
-def _flip() -> np.ndarray:
-    """A query camera facing away from the reference's plane (rotated 180 deg about y)."""
-    T = np.diag([-1.0, 1.0, -1.0, 1.0])
-    return T
 
 
 def test_parse_options():

@@ -2,7 +2,7 @@
 
 GUI names (``app.gui``): ``strip_legend``, ``strip/<i>`` (one image per Nerfel or
 patch).  The planar column, for the ``nerfels`` method's refinement only, is
-``state.planar_at_pixels`` at the step's pose; residuals on the fixed colour range of
+``nerfels.render.crops.planar_warp`` at the step's pose; residuals on the fixed colour range of
 ``rerun_sink.residual_colours``.
 """
 
@@ -11,9 +11,10 @@ from __future__ import annotations
 import numpy as np
 import viser
 
+from nerfels.render.crops import planar_warp
 from nerfels_viz.rerun_sink import residual_colours, to_uint8
 from nerfels_viz.viser_app.panels.base import Panel
-from nerfels_viz.viser_app.state import REFINE, PatchView, planar_at_pixels
+from nerfels_viz.viser_app.state import REFINE, PatchView
 
 RESIDUAL_RANGE = 0.25  # colours in [0, 1]: the same as RerunSink's default
 STRIP_HEIGHT = 64  # pixels of each strip panel in the GUI
@@ -74,7 +75,7 @@ class StripsPanel(Panel):
                     # the planar-patch prediction through the Nerfel's centre at this pose
                     z = float(nerfel_poses[name][2, 3])
                     if z > 0:
-                        planar, mask = planar_at_pixels(pair.ref.rgb, pair.ref.K, pair.query.K, T, z, view.uv)
+                        planar, mask = planar_warp(pair.ref.rgb, pair.ref.K, pair.query.K, T, z, view.uv)
                 img = strip_image(view, planar, mask)
                 what = "observed | rendered | planar | residual" if planar is not None else \
                     "observed | rendered | residual"
