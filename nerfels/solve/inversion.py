@@ -117,7 +117,7 @@ _PRESETS: dict[str, dict[str, Any]] = {
     # ``depth`` cut to 4 steps of 256 rays with twice the code rate (issue 21, docs/results.md
     # section 3.21): on 5 HoloLens pairs 4.0x less CPU than ``depth`` for the same
     # cross-view PSNR within 0.1 dB.
-    "fast": dict(init="depth", n_hypotheses=1, iters=4, ray_budget=256, prune_every=0, depth_weight=0.5,
+    "depth-fast": dict(init="depth", n_hypotheses=1, iters=4, ray_budget=256, prune_every=0, depth_weight=0.5,
                  lr_trans=0.002, lr_rot=0.005, lr_code=0.1, texture_iters=10),
 }
 PRESETS = tuple(_PRESETS)

@@ -1,4 +1,4 @@
-"""The ``fast`` inversion preset (issue 21, docs/results.md section 3.21) against the
+"""The ``depth-fast`` inversion preset (issue 21, docs/results.md section 3.21) against the
 ``depth`` preset it shortens: the same start, a quarter of the steps on half the rays,
 a final loss and a pose close to the slow one's; the ``paper`` preset unchanged."""
 
@@ -18,7 +18,7 @@ def plane():
 
 
 def test_fast_preset_is_depth_shortened():
-    fast, depth = InversionConfig.preset("fast"), InversionConfig.preset("depth")
+    fast, depth = InversionConfig.preset("depth-fast"), InversionConfig.preset("depth")
     assert fast.init == "depth" and fast.n_hypotheses == 1 and fast.iters == 4 and fast.ray_budget == 256
     assert fast.iters * fast.ray_budget * 8 == depth.iters * depth.ray_budget  # an eighth of the ray-steps
     same = ("depth_weight", "lr_rot", "lr_trans", "texture_iters", "n_coarse", "crop_size", "alpha_weight")
@@ -39,13 +39,13 @@ def test_fast_reaches_the_depth_presets_loss_and_pose(plane, seed):
     crop = plane.crop()
     render = plane.render.replace(radius=0.3)
     runs = {}
-    for name in ("depth", "fast"):
+    for name in ("depth", "depth-fast"):
         cfg = InversionConfig.preset(name, seed=seed)
         runs[name] = invert_nerfel(plane.field, crop, cfg, render, up_cam=plane.up, T_cam_nerfel_gt=plane.T_gt,
                                    code0=_codes(1, seed + 1))
     start = invert_nerfel(plane.field, crop, InversionConfig.preset("depth", seed=seed, iters=0), render,
                           up_cam=plane.up, code0=_codes(1, seed + 1))
-    fast, slow = runs["fast"], runs["depth"]
+    fast, slow = runs["depth-fast"], runs["depth"]
     assert len(fast.loss_history) == 4 and len(slow.loss_history) == 16
     assert fast.loss_final <= 1.35 * slow.loss_final
     assert fast.loss_final < 0.6 * start.loss_final
