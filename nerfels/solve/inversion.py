@@ -98,6 +98,7 @@ from nerfels.render.decoder import RadianceField, init_codes
 from nerfels.render.texture import join_latents
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
 from nerfels.solve.optim import Adam
+from nerfels.solve.problem import AdamSolver, Evaluation, Problem, Schedule, Stop, minimise
 
 STAGE = "inversion"
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # golden-ratio fraction: low-discrepancy 1D sequence
@@ -410,7 +411,8 @@ def fit_texture(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d
     the observed colour and the colour the code alone renders at that pixel
     (``nerfels.render.texture.residual_texture``); then ``iters`` Adam steps on the
     texture alone over every loss pixel (code, pose and density fixed, so the MLP is
-    evaluated once: ``_FixedField``).
+    evaluated once: ``_FixedField``), minimised by ``solve.problem``'s loop (a non-finite
+    loss or gradient ends it early).
     """
     from nerfels.render.texture import residual_texture
 
@@ -439,15 +441,22 @@ def fit_texture(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d
         has = inside & (depth > 0) & (out.alpha > 1e-3)
         p_n = (d_cam[has] * depth[has, None]) @ T_nc[:3, :3].T + T_nc[:3, 3]
         tex = residual_texture((p_n[:, :2] / crop.radius).to(dtype), target[has], base[has], R)
-    tex = tex.clone().requires_grad_(True)
-    optim = Adam([tex], rule="torch")
-    for _ in range(int(iters)):
-        loss, _ = photometric(join_latents(code, tex))
-        (g,) = torch.autograd.grad(loss, [tex])
-        optim.step([g], [lr])
-    with torch.no_grad():
-        after, _ = photometric(join_latents(code, tex))
-    return tex.detach(), float(before), float(after)
+    fit = _TextureFit(tex.clone().requires_grad_(True), lambda t: photometric(join_latents(code, t))[0])
+    run = minimise(fit, AdamSolver(Schedule.constant(lr), rule="torch"), Stop(int(iters)))
+    return fit.texture.detach(), float(before), float(run.last.cost)
+
+
+class _TextureFit(Problem):
+    """``fit_texture``'s objective: the photometric error of the texture ``[R, R, 3]`` alone."""
+
+    def __init__(self, texture: Tensor, loss):
+        self.texture, self.loss = texture, loss
+
+    def parameters(self) -> list[Tensor]:
+        return [self.texture]
+
+    def objective(self, k: int, *, last: bool, jacobian: bool) -> Evaluation:
+        return Evaluation(self.loss(self.texture))
 
 
 # ------------------------------------------------------------------ results
