@@ -115,7 +115,8 @@ from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, Ste
 from nerfels.solve.lm import (JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
                               patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
 from nerfels.solve.optim import Adam, StepInfo
-from nerfels.solve.problem import Evaluation, Minimisation, Problem, Schedule, Stop, available_solvers, make_solver
+from nerfels.solve.problem import Evaluation, Minimisation, Problem, Schedule, Stop
+from nerfels.solve.solvers import available_solvers, make_solver
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
 RETURNED = ("final", "best")  # JointConfig.returned
@@ -685,9 +686,9 @@ class JointOptimizer(Problem):
             return
         self.history["lr"].append(float(info.lr))
         if self._second_order:
-            self.history["damping"].append(float(info.damping))
-            if not info.failed:
-                self._accepted = bool(info.accepted)
+            self.history["damping"].append(math.nan if info.damping is None else float(info.damping))
+            if not info.failed:  # a solver without acceptance keeps every step
+                self._accepted = True if info.accepted is None else bool(info.accepted)
                 self.history["accepted"].append(float(self._accepted))
 
     @property

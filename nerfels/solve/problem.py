@@ -19,8 +19,8 @@ from the iteration, the logging and the early stop.  Here:
   Hooks: ``begin(k, run)`` before each evaluation (coarse-to-fine levels, pruning:
   it may ``run.restart()`` the solver on new parameters), ``record`` after it (history,
   best iterate), ``stepped`` after each update.
-- **the solver** (:class:`Solver`; the registry: :func:`register_solver`,
-  :func:`make_solver`) turns an evaluation into an update and reports it as a
+- **the solver** (:class:`Solver`; the registry, ``nerfels.solve.solvers``:
+  ``register_solver``, ``make_solver``) turns an evaluation into an update and reports it as a
   ``solve.optim.StepInfo`` (learning rate / damping / accepted: the ``StepState``
   fields).  Built in: ``"adam"`` (:class:`AdamSolver`: Adam on the parameters with a
   learning-rate :class:`Schedule`) and ``"lm"`` (:class:`LMSolver`: Levenberg-Marquardt
@@ -42,7 +42,6 @@ observers.
 
 from __future__ import annotations
 
-import importlib
 import math
 from dataclasses import dataclass
 from typing import Any, Callable, Sequence
@@ -54,8 +53,7 @@ from nerfels.errors import ConfigError
 from nerfels.solve.events import Emitter
 from nerfels.solve.lm import ResidualBlock, normal_equations
 from nerfels.solve.optim import Adam, LevenbergMarquardt, StepInfo
-
-NEEDS = ("gradient", "jacobian")
+from nerfels.solve.solvers import NEEDS, available_solvers, make_solver, register_solver
 
 
 @dataclass(eq=False)
@@ -287,44 +285,7 @@ class LMSolver(Solver):
         return {"rejected": self.rejected + self.lm.rejected, "converged": self.lm.converged}
 
 
-# ------------------------------------------------------------------ the registry
-
-# Built-in solvers: name -> module that registers it (imported on first use).  A solver
-# of the project is one file and one line here; code elsewhere needs only the decorator.
-_BUILTIN_SOLVERS = {
-    "adam": "nerfels.solve.problem",
-    "lm": "nerfels.solve.problem",
-}
-_SOLVER_FACTORIES: dict[str, Callable[[Any], Solver]] = {}
-
-
-def register_solver(name: str) -> Callable:
-    """Decorator: ``factory(config) -> Solver`` (``config``: the ``JointConfig``, whose
-    fields the solver reads) registered under ``name``, so ``JointConfig(solver=name)``
-    (and ``--option solver=name``) selects it."""
-    def deco(factory: Callable[[Any], Solver]) -> Callable[[Any], Solver]:
-        _SOLVER_FACTORIES[name] = factory
-        return factory
-
-    return deco
-
-
-def available_solvers() -> tuple[str, ...]:
-    """The built-in solvers, then any registered since, in registration order."""
-    return tuple(dict.fromkeys([*_BUILTIN_SOLVERS, *_SOLVER_FACTORIES]))
-
-
-def make_solver(name: str, config: Any) -> Solver:
-    """The solver ``name`` built for ``config``; a ConfigError naming the known ones."""
-    if name not in _SOLVER_FACTORIES and name in _BUILTIN_SOLVERS:
-        importlib.import_module(_BUILTIN_SOLVERS[name])
-    factory = _SOLVER_FACTORIES.get(name)
-    if factory is None:
-        raise ConfigError(f"solver must be one of {', '.join(available_solvers())}, got {name!r}")
-    solver = factory(config)
-    if solver.needs not in NEEDS:
-        raise ConfigError(f"solver {name!r}: needs must be one of {', '.join(NEEDS)}, got {solver.needs!r}")
-    return solver
+# ------------------------------------------------------------------ the built-in solvers
 
 
 @register_solver("adam")

@@ -13,8 +13,8 @@ import torch
 from nerfels.errors import ConfigError
 from nerfels.solve.events import Emitter, Recorder, StepState
 from nerfels.solve.lm import ResidualBlock
-from nerfels.solve.problem import (AdamSolver, Evaluation, LMSolver, Minimisation, Problem, Schedule, Stop,
-                                   available_solvers, make_solver, minimise)
+from nerfels.solve.problem import AdamSolver, Evaluation, LMSolver, Minimisation, Problem, Schedule, Stop, minimise
+from nerfels.solve.solvers import available_solvers, make_solver
 
 F64 = torch.float64
 

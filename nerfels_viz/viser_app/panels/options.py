@@ -1,7 +1,7 @@
 """The refinement options a debugging session changes most, as fields of their own.
 
 ``add_option_fields`` puts four fields under the free-text **Options** of the controls
-(``controls.ControlsPanel``): **Solver** (``adam`` | ``lm``), **Weighting** (``paper`` |
+(``controls.ControlsPanel``): **Solver** (``adam`` | ``lm`` | a registered solver), **Weighting** (``paper`` |
 ``noise``), **Lambda** (``lambda_photo``) and **Iterations** (``iters``), each starting
 at "method default" (the first dropdown entry, an empty box), which passes nothing, so
 a method without these options (``pnp``, ``dense``) still runs.  ``gui_options`` reads
@@ -24,10 +24,14 @@ from typing import Any
 
 from nerfels.errors import ConfigError
 
+from nerfels.solve.solvers import available_solvers
+
 DEFAULT = "method default"
-# nerfels.solve.joint's SOLVERS and WEIGHTINGS, written out: importing joint loads torch,
-# seconds the first screen need not wait (tests/viz/test_viser_options.py checks they agree)
-SOLVERS = ("adam", "lm")
+# The registry's solvers (nerfels.solve.solvers loads no torch; the field lists those
+# registered when it is built) and nerfels.solve.joint's WEIGHTINGS, written out:
+# importing joint loads torch, seconds the first screen need not wait
+# (tests/viz/test_viser_options.py checks they agree)
+SOLVERS = available_solvers()
 WEIGHTINGS = ("paper", "noise")
 FIELDS = {"solver": "solver", "weighting": "weighting", "lambda": "lambda_photo", "iters": "iters"}
 """GUI name -> the method option it sets."""
@@ -38,7 +42,8 @@ def add_option_fields(gui, g: dict) -> None:
     (inside the caller's folder), named in ``g``.  The app's default options
     (``--option``) stay in the free text."""
     for name, label, values, hint in (
-            ("solver", "Solver", SOLVERS, "joint refinement solver: Adam (the paper) or Levenberg-Marquardt"),
+            ("solver", "Solver", available_solvers(), "joint refinement solver: Adam (the paper), "
+                                                        "Levenberg-Marquardt or a registered one"),
             ("weighting", "Weighting", WEIGHTINGS, "paper: Eq. 3 as written; noise: each term whitened by its "
                                                   "noise scale")):
         g[name] = gui.add_dropdown(label, (DEFAULT, *values), initial_value=DEFAULT, hint=hint)
