@@ -85,4 +85,4 @@ def test_the_fields_offer_the_joint_solvers_and_weightings():
     from nerfels.solve import joint
     from nerfels_viz.viser_app.panels import options
 
-    assert options.SOLVERS == tuple(joint.SOLVERS) and options.WEIGHTINGS == tuple(joint.WEIGHTINGS)
+    assert options.SOLVERS is joint.SOLVERS and options.WEIGHTINGS is joint.WEIGHTINGS  # derived, not copied

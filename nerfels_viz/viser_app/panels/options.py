@@ -23,12 +23,11 @@ from __future__ import annotations
 from typing import Any
 
 from nerfels.errors import ConfigError
+# the library's own tuples (JointConfig.solver / .weighting): a solver added there is offered here
+# (torch is loaded by the viewer's package before this module anyway; joint adds about 0.2 s)
+from nerfels.solve.joint import SOLVERS, WEIGHTINGS
 
 DEFAULT = "method default"
-# nerfels.solve.joint's SOLVERS and WEIGHTINGS, written out: importing joint loads torch,
-# seconds the first screen need not wait (tests/viz/test_viser_options.py checks they agree)
-SOLVERS = ("adam", "lm")
-WEIGHTINGS = ("paper", "noise")
 FIELDS = {"solver": "solver", "weighting": "weighting", "lambda": "lambda_photo", "iters": "iters"}
 """GUI name -> the method option it sets."""
 
