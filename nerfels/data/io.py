@@ -167,16 +167,22 @@ def check_complete(path: Path) -> None:
             raise DatasetError(path, f"truncated PNG: no IEND chunk at its end ({size} bytes in all)")
 
 
+def _decode_image(path: Path, what: str, flags: int) -> np.ndarray:
+    """``cv2.imread(path, flags)``; DatasetError naming ``what`` for a missing file, and
+    for a truncated (:func:`check_complete`) or undecodable one."""
+    if not path.is_file():
+        raise DatasetError(path, f"{what} is missing")
+    check_complete(path)
+    image = cv2.imread(str(path), flags)
+    if image is None:
+        raise DatasetError(path, "cannot be decoded as an image")
+    return image
+
+
 def read_color(path: Path) -> np.ndarray:
     """Decode a colour image as uint8 RGB ``[H, W, 3]`` (grey images are expanded);
     DatasetError for a missing, truncated (:func:`check_complete`) or undecodable file."""
-    path = Path(path)
-    if not path.is_file():
-        raise DatasetError(path, "colour image is missing")
-    check_complete(path)
-    bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-    if bgr is None:
-        raise DatasetError(path, "cannot be decoded as an image")
+    bgr = _decode_image(Path(path), "colour image", cv2.IMREAD_COLOR)
     # OpenCV decodes to BGR; everything in nerfels is RGB.
     return np.ascontiguousarray(bgr[..., ::-1])
 
@@ -185,12 +191,7 @@ def read_depth_raw(path: Path) -> np.ndarray:
     """Decode a depth PNG as its raw uint16 values ``[H, W]``, refusing anything else
     (a truncated file too: :func:`check_complete`)."""
     path = Path(path)
-    if not path.is_file():
-        raise DatasetError(path, "depth image is missing")
-    check_complete(path)
-    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
-    if raw is None:
-        raise DatasetError(path, "cannot be decoded as an image")
+    raw = _decode_image(path, "depth image", cv2.IMREAD_UNCHANGED)
     if raw.dtype != np.uint16 or raw.ndim != 2:
         channels = 1 if raw.ndim == 2 else raw.shape[2]
         raise DatasetError(

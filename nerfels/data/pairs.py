@@ -33,7 +33,7 @@ import math
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Iterable
+from typing import Any, Iterable
 
 import numpy as np
 
@@ -410,18 +410,11 @@ def search_pairs(
     )
 
 
-def find_pairs(
-    sequence: Sequence,
-    stride: int = 10,
-    min_overlap: float = 0.4,
-    max_overlap: float = 0.8,
-    max_pairs: int | None = None,
-    seed: int = 0,
-    config: OverlapConfig = OverlapConfig(),
-    progress: bool = True,
-) -> list[PairRecord]:
-    """The pairs of :func:`search_pairs` (see there), as a list."""
-    return list(search_pairs(sequence, stride, min_overlap, max_overlap, max_pairs, seed, config, progress).pairs)
+def find_pairs(sequence: Sequence, **options: Any) -> list[PairRecord]:
+    """The pairs of :func:`search_pairs` (the same keyword arguments: ``stride``,
+    ``min_overlap``, ``max_overlap``, ``max_pairs``, ``seed``, ``config``, ``progress``),
+    as a list."""
+    return list(search_pairs(sequence, **options).pairs)
 
 
 # ---------------------------------------------------------------------------- CSV I/O

@@ -67,7 +67,7 @@ from nerfels.geometry.numpy_ops import is_rigid, transform_points_np
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext
 from nerfels.methods.options import config_options, parse_option
-from nerfels.methods.pnp import PnPMethod, make_pnp_stage, split_stage_options
+from nerfels.methods.pnp import PnPMethod, config_and_stage, split_config_options
 from nerfels.methods.stages import PairFailed, PnPBasedMethod
 
 STAGE = "dense"
@@ -252,8 +252,6 @@ def refine_dense(ref: Frame, query: Frame,
 
 # ------------------------------------------------------------------------ the method
 
-_OWN = config_options(DenseConfig)
-_PERTURB = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}  # as nerfels.methods.refine's options
 
 
 class DenseMethod(PnPBasedMethod):
@@ -286,16 +284,15 @@ class DenseMethod(PnPBasedMethod):
 
 def split_options(options: dict[str, Any]) -> tuple[DenseConfig, dict[str, float], dict[str, Any]]:
     """``(DenseConfig, initial-pose perturbation, the rest for the pnp parser)``."""
-    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE)
-    return DenseConfig(**kw), perturb, rest
+    return split_config_options(options, DenseConfig, STAGE)
 
 
 @register("dense")
 def make_dense(context: MethodContext) -> DenseMethod:
     """Factory for ``get_method("dense", context)`` (module docstring for the options)."""
     _open3d()  # a missing Open3D fails when the method is built, not on the first pair
-    config, perturb, rest = split_options(dict(context.options))
-    return DenseMethod(make_pnp_stage(STAGE, context, rest, [*_OWN, *_PERTURB], perturb), config)
+    config, pnp = config_and_stage(STAGE, context, DenseConfig)
+    return DenseMethod(pnp, config)
 
 
 __all__ = ["DenseConfig", "DenseMethod", "DenseResult", "LAMBDA_HYBRID_DEPTH", "STAGE", "hybrid_energy",

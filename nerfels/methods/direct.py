@@ -98,8 +98,7 @@ from nerfels._config import Config, check_fields
 from nerfels.data.frame import Frame
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext
-from nerfels.methods.options import config_options
-from nerfels.methods.pnp import PnPMethod, make_pnp_stage, split_stage_options
+from nerfels.methods.pnp import PnPMethod, config_and_stage, split_config_options
 from nerfels.methods.stages import PnPBasedMethod
 
 STAGE = "direct"
@@ -820,8 +819,6 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
 
 # ------------------------------------------------------------------------ the method
 
-_OWN = config_options(DirectConfig)
-_PERTURB = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}  # as nerfels.methods.refine's options
 
 
 class DirectMethod(PnPBasedMethod):
@@ -885,15 +882,14 @@ class DirectMethod(PnPBasedMethod):
 
 def split_options(options: dict[str, Any]) -> tuple[DirectConfig, dict[str, float], dict[str, Any]]:
     """``(DirectConfig, initial-pose perturbation, the rest for the pnp parser)``."""
-    kw, perturb, rest = split_stage_options(options, _OWN, _PERTURB, STAGE)
-    return DirectConfig(**kw), perturb, rest
+    return split_config_options(options, DirectConfig, STAGE)
 
 
 @register("direct")
 def make_direct(context: MethodContext) -> DirectMethod:
     """Factory for ``get_method("direct", context)`` (module docstring for the options)."""
-    config, perturb, rest = split_options(dict(context.options))
-    return DirectMethod(make_pnp_stage(STAGE, context, rest, [*_OWN, *_PERTURB], perturb), config)
+    config, pnp = config_and_stage(STAGE, context, DirectConfig)
+    return DirectMethod(pnp, config)
 
 
 __all__ = ["DirectConfig", "DirectMethod", "DirectResult", "Level", "Problem", "Reprojection", "STAGE", "Samples",

@@ -64,6 +64,28 @@ def split_stage_options(options: dict[str, Any], own: dict[str, Any], perturb: d
     return kw, moved, rest
 
 
+# The initial-pose perturbation a refining stage takes (as ``nerfels.methods.refine``'s options).
+PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
+
+
+def split_config_options(options: dict[str, Any], config_cls: type, stage: str
+                         ) -> tuple[Any, dict[str, float], dict[str, Any]]:
+    """``(config_cls(**its fields), initial-pose perturbation, the rest for the pnp
+    parser)`` of ``options`` (:func:`split_stage_options` with every field of
+    ``config_cls`` and ``PERTURB_OPTIONS``)."""
+    kw, perturb, rest = split_stage_options(options, config_options(config_cls), PERTURB_OPTIONS, stage)
+    return config_cls(**kw), perturb, rest
+
+
+def config_and_stage(stage: str, context: MethodContext, config_cls: type) -> tuple[Any, Any]:
+    """``(the stage's config, its PnP stage)`` of a refining method whose options are a
+    config dataclass's fields and the perturbation (``dense``, ``direct``): the config from
+    ``context.options`` (:func:`split_config_options`), the rest to :func:`make_pnp_stage`."""
+    config, perturb, rest = split_config_options(dict(context.options), config_cls, stage)
+    own = [*config_options(config_cls), *PERTURB_OPTIONS]
+    return config, make_pnp_stage(stage, context, rest, own, perturb)
+
+
 def _option_tables() -> tuple[dict, dict, dict]:
     """The ``pnp`` method's option tables (``nerfels.methods.options.config_options``):
     ``PnPConfig`` but the seed and the nested ``accept``, ``LiftConfig`` as ``lift_*``,

@@ -106,18 +106,14 @@ def _valid_depth(d: np.ndarray, config: LiftConfig) -> np.ndarray:
         return np.isfinite(d) & (d > config.min_depth) & (d <= config.max_depth)
 
 
-def _sample_bilinear(
-    xy: np.ndarray,  # [M, 2]
-    depth: np.ndarray,  # [H, W]
-    config: LiftConfig,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Bilinear depth at ``xy`` and the status code per keypoint."""
+def _bilinear_depth(u: np.ndarray, v: np.ndarray,  # [M] pixel coordinates
+                    depth: np.ndarray,  # [H, W]
+                    config: LiftConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(inside, z, ok, range)`` ``[M]``: bilinear depth from the four centres around
+    ``(u, v)``, usable when all four are, and their depth range."""
     H, W = depth.shape
-    u, v = xy[:, 0], xy[:, 1]
-    status = np.full(len(xy), LIFT_OK, np.uint8)
     # The four centres around (u, v) exist iff 0 <= u <= W-1 and 0 <= v <= H-1.
     inside = np.isfinite(u) & np.isfinite(v) & (u >= 0) & (u <= W - 1) & (v >= 0) & (v <= H - 1)
-    status[~inside] = LIFT_OUTSIDE
     # Clamp the top-left corner so that u == W-1 uses the cell [W-2, W-1] with weight 1
     # on its right column; clip only keeps the outside rows' indices in range.
     u0 = np.clip(np.floor(np.where(inside, u, 0)), 0, max(W - 2, 0)).astype(np.int64)
@@ -128,32 +124,23 @@ def _sample_bilinear(
     av = np.where(inside, v - v0, 0.0)  # weight of the bottom row
     d4 = np.stack([depth[v0, u0], depth[v0, u1], depth[v1, u0], depth[v1, u1]], -1).astype(np.float64)  # [M, 4]
     w4 = np.stack([(1 - au) * (1 - av), au * (1 - av), (1 - au) * av, au * av], -1)  # [M, 4]
-    ok4 = _valid_depth(d4, config).all(-1)
-    status[inside & ~ok4] = LIFT_INVALID_DEPTH
+    ok = _valid_depth(d4, config).all(-1)
     d4 = np.where(np.isfinite(d4), d4, 0.0)
-    z = (w4 * d4).sum(-1)
-    rng = d4.max(-1) - d4.min(-1)
-    status[(status == LIFT_OK) & (rng > config.max_relative_range * z)] = LIFT_DISCONTINUOUS
-    return z, status
+    return inside, (w4 * d4).sum(-1), ok, d4.max(-1) - d4.min(-1)
 
 
-def _sample_nearest(
-    xy: np.ndarray,  # [M, 2]
-    depth: np.ndarray,  # [H, W]
-    config: LiftConfig,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Nearest-pixel depth at ``xy`` and the status code per keypoint (3x3 edge test)."""
+def _nearest_depth(u: np.ndarray, v: np.ndarray,  # [M] pixel coordinates
+                   depth: np.ndarray,  # [H, W]
+                   config: LiftConfig) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """``(inside, z, ok, range)`` ``[M]``: the nearest pixel's depth, and the depth range
+    of the valid pixels of its 3x3 window."""
     H, W = depth.shape
-    u, v = xy[:, 0], xy[:, 1]
-    status = np.full(len(xy), LIFT_OK, np.uint8)
     # The image covers [-0.5, W-0.5) x [-0.5, H-0.5) (pixel centres at integers).
     inside = np.isfinite(u) & np.isfinite(v) & (u >= -0.5) & (u < W - 0.5) & (v >= -0.5) & (v < H - 0.5)
-    status[~inside] = LIFT_OUTSIDE
     ui = np.clip(np.floor(np.where(inside, u, 0) + 0.5), 0, W - 1).astype(np.int64)
     vi = np.clip(np.floor(np.where(inside, v, 0) + 0.5), 0, H - 1).astype(np.int64)
     z = depth[vi, ui].astype(np.float64)
     ok = _valid_depth(z, config)
-    status[inside & ~ok] = LIFT_INVALID_DEPTH
     z = np.where(ok, z, 0.0)
     # 3x3 window clipped at the border: clipping repeats the centre row/column, which
     # leaves the range unchanged.  Invalid neighbours are ignored (holes are common
@@ -161,11 +148,24 @@ def _sample_nearest(
     offs = np.array([-1, 0, 1])
     uu = np.clip(ui[:, None, None] + offs[None, None, :], 0, W - 1)  # [M, 1, 3]
     vv = np.clip(vi[:, None, None] + offs[None, :, None], 0, H - 1)  # [M, 3, 1]
-    win = depth[vv, uu].reshape(len(xy), 9).astype(np.float64)  # [M, 9]
+    win = depth[vv, uu].reshape(len(u), 9).astype(np.float64)  # [M, 9]
     win_ok = _valid_depth(win, config)
     hi = np.where(win_ok, win, -np.inf).max(-1)
     lo = np.where(win_ok, win, np.inf).min(-1)
-    rng = np.where(ok, hi - lo, 0.0)
+    return inside, z, ok, np.where(ok, hi - lo, 0.0)
+
+
+def _depth_at(xy: np.ndarray,  # [M, 2]
+              depth: np.ndarray,  # [H, W]
+              config: LiftConfig) -> tuple[np.ndarray, np.ndarray]:
+    """Depth at ``xy`` (``config.interpolation``) and the status code per keypoint: outside
+    the image, invalid depth, or a depth range above ``max_relative_range`` of it
+    (a depth edge)."""
+    sample = _bilinear_depth if config.interpolation == "bilinear" else _nearest_depth
+    inside, z, ok, rng = sample(xy[:, 0], xy[:, 1], depth, config)
+    status = np.full(len(xy), LIFT_OK, np.uint8)
+    status[~inside] = LIFT_OUTSIDE
+    status[inside & ~ok] = LIFT_INVALID_DEPTH
     status[(status == LIFT_OK) & (rng > config.max_relative_range * z)] = LIFT_DISCONTINUOUS
     return z, status
 
@@ -191,10 +191,7 @@ def lift_keypoints(
         raise ValueError(f"lift_keypoints: depth must have shape [H, W] with H, W >= 2, got {depth.shape}")
     if K.shape != (3, 3) or not np.all(np.isfinite(K)) or K[0, 0] == 0 or K[1, 1] == 0:
         raise ValueError(f"lift_keypoints: K must be a finite 3x3 matrix with non-zero focal lengths, got {K}")
-    if config.interpolation == "bilinear":
-        z, status = _sample_bilinear(xy, depth, config)
-    else:
-        z, status = _sample_nearest(xy, depth, config)
+    z, status = _depth_at(xy, depth, config)
     valid = status == LIFT_OK
     z = np.where(valid, z, 0.0)
     # Invert K on the homogeneous pixel; skew (K[0, 1]) is handled by the general solve.
