@@ -23,7 +23,6 @@ from __future__ import annotations
 from typing import Any
 
 from nerfels.errors import ConfigError
-
 from nerfels.solve.solvers import available_solvers
 
 DEFAULT = "method default"
