@@ -34,6 +34,22 @@ def option_dict(args: argparse.Namespace) -> dict[str, str]:
     return options
 
 
+def add_training_arguments(parser: argparse.ArgumentParser, batch_rays_help: str, max_frames_help: str) -> None:
+    """The schedule and run flags ``nerfels train`` and ``nerfels train-scene`` share:
+    ``--iters``, ``--minutes``, ``--resume``, ``--overwrite``, ``--format``,
+    ``--max-frames``, ``--batch-rays``, ``--lr``."""
+    parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
+                        "unless --minutes is given); also the length of the learning-rate schedule")
+    parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
+                        "(with no --iters the learning rate decays over this time)")
+    parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
+    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out (refused without it)")
+    parser.add_argument("--format", default=None, help="dataset format (default: detect)")
+    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help=max_frames_help)
+    parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help=batch_rays_help)
+    parser.add_argument("--lr", type=float, default=None, help="initial learning rate (default 5e-4)")
+
+
 # What --device moves in the commands that solve pairs (solve, eval).
 METHOD_DEVICE = ("the trained model of nerfels, nerfels-known and inerf is evaluated there (inversion, baking, "
                  "rendering); features, PnP and the pose solver stay on the CPU")

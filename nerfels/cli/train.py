@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_device_argument, device_arg
+from nerfels.cli._args import add_device_argument, add_training_arguments, device_arg
 from nerfels.cli._mining import add_mining_arguments, mining_config_from_args
 
 NAME = "train"
@@ -38,21 +38,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="decoder/sampling preset (default textured: the 4 x 64 MLP with a 16 x 16 colour "
                         "residual per Nerfel, the shipped models' decoder; cpu = cpu-mlp: that MLP alone; "
                         "paper: NeRF's MLP)")
-    parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
-                        "unless --minutes is given); also the length of the learning-rate schedule")
-    parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
-                        "(with no --iters the learning rate decays over this time)")
-    parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out (refused without it)")
+    add_training_arguments(parser, "rays per step (default: the preset's, cpu 512, paper 1024)",
+                           "mine only the first N frames")
     parser.add_argument("--mined", default=None, metavar="MINED.npz", help="use this mined set instead of mining")
     parser.add_argument("--mined-out", default=None, metavar="PATH", help="where mining caches its result "
                         "(default: beside --out, <stem>.mined.npz)")
     parser.add_argument("--features", default="sift", help="feature preset used for mining (default sift)")
-    parser.add_argument("--format", default=None, help="dataset format (default: detect)")
-    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="mine only the first N frames")
-    parser.add_argument("--batch-rays", type=int, default=None, metavar="B",
-                        help="rays per step (default: the preset's, cpu 512, paper 1024)")
-    parser.add_argument("--lr", type=float, default=None, help="initial learning rate (default 5e-4)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of codes, weights and ray draws")
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N", help="checkpoint every N steps")
     parser.add_argument("--checkpoint-minutes", type=float, default=5.0, metavar="M", help="and every M minutes")

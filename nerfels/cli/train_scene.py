@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_device_argument, device_arg
+from nerfels.cli._args import add_device_argument, add_training_arguments, device_arg
 
 NAME = "train-scene"
 HELP = "Train a full-scene NeRF on a sequence's frames and poses, for --method inerf (writes scene_nerf.pt + .json)."
@@ -28,16 +28,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--out", required=True, metavar="SCENE_NERF.pt", help="model file to write")
     parser.add_argument("--preset", choices=("cpu", "paper"), default=None, help="network/sampling preset (default cpu)")
-    parser.add_argument("--iters", type=int, default=None, metavar="N",
-                        help="total steps (default 20000 unless --minutes is given)")
-    parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
-                        "(with no --iters the learning rate decays over this time)")
-    parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="use only the first N frames")
-    parser.add_argument("--format", default=None, help="dataset format (default: detect)")
-    parser.add_argument("--resume", action="store_true", help="continue from --out's optimiser state and iteration")
-    parser.add_argument("--overwrite", action="store_true", help="replace an existing --out (refused without it)")
-    parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help="rays per step (cpu 512, paper 1024)")
-    parser.add_argument("--lr", type=float, default=None, help="initial learning rate (default 5e-4)")
+    add_training_arguments(parser, "rays per step (cpu 512, paper 1024)", "use only the first N frames")
     parser.add_argument("--depth-weight", type=float, default=0.5, help="weight of the L1 depth loss (default 0.5)")
     parser.add_argument("--downsample", type=int, default=2, metavar="S", help="train on frames reduced S times (2)")
     parser.add_argument("--val-stride", type=int, default=10, metavar="K", help="hold out every K-th frame (10)")

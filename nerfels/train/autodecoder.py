@@ -65,22 +65,56 @@ from nerfels.render.texture import join_latents
 
 
 @dataclass(frozen=True)
-class TrainConfig(Config):
-    """How the decoder and codes are trained (module docstring for the loss).
+class ScheduleConfig(Config):
+    """The schedule and loss weights both trainers share (``ScheduledTrainer``): the base
+    of ``TrainConfig`` and ``nerfels.train.scene.SceneTrainConfig``.
+
+    Attributes:
+        batch_rays: rays per step (paper: 1024; cpu: 512); the Nerfel trainer draws
+            them across all Nerfels and crops.
+        lr: Adam's initial learning rate (paper: 5e-4).
+        lr_final_factor: the rate decays exponentially to ``lr * lr_final_factor`` at
+            the end of the run (paper: 0.1).
+        iters: run length in steps, which fixes the schedule (unless a time limit is
+            set; paper: 800k).
+        rgb_weight, depth_weight: weights of the colour MSE and the depth L1 (metres)
+            (module docstrings).
+        coarse_weight: weight of the coarse pass's loss relative to the fine one (NeRF: 1).
+    """
+
+    batch_rays: int = 512
+    lr: float = 5e-4
+    lr_final_factor: float = 0.1
+    iters: int = 20000
+    rgb_weight: float = 1.0
+    depth_weight: float = 0.5
+    coarse_weight: float = 1.0
+
+    def schedule_checks(self) -> list[tuple[str, bool, str]]:
+        """The ``check_fields`` rows of these fields (each trainer's config adds its own)."""
+        return [
+            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
+            ("lr", self.lr > 0, "> 0"),
+            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
+            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
+            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
+            ("depth_weight", self.depth_weight >= 0, ">= 0"),
+            ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
+        ]
+
+
+@dataclass(frozen=True)
+class TrainConfig(ScheduleConfig):
+    """How the decoder and codes are trained (module docstring for the loss); the
+    schedule and the shared loss weights are ``ScheduleConfig``'s.
 
     Attributes:
         decoder: decoder sizes (``DecoderConfig.preset``).
         render: sampling and density noise (``RenderConfig.preset``); its ``radius``
             must be the mined sphere radius.
-        batch_rays: rays per step, drawn across all Nerfels and crops (paper: 1024; cpu: 512).
-        lr: Adam's initial learning rate (paper: 5e-4).
-        lr_final_factor: the rate decays exponentially to ``lr * lr_final_factor`` at
-            the end of the run (paper: 0.1).
-        iters: run length in steps, which fixes the schedule (paper: 800k).
-        rgb_weight, alpha_weight, depth_weight: loss weights (module docstring).
+        alpha_weight: weight of the opacity loss (module docstring).
         background: grey level in ``[0, 1]`` behind a rendered Nerfel (RGB target of
             free pixels).
-        coarse_weight: weight of the coarse pass's loss relative to the fine one (NeRF: 1).
         texture_lr: Adam's initial rate on the textures of a textured decoder (logit
             units; decays with ``lr``'s schedule).
         seed: seeds code initialisation, weight initialisation and ray draws.
@@ -88,29 +122,16 @@ class TrainConfig(Config):
 
     decoder: DecoderConfig = field(default_factory=lambda: DecoderConfig.preset("cpu"))
     render: RenderConfig = field(default_factory=lambda: RenderConfig.preset("cpu"))
-    batch_rays: int = 512
-    lr: float = 5e-4
-    lr_final_factor: float = 0.1
-    iters: int = 20000
-    rgb_weight: float = 1.0
     alpha_weight: float = 0.5
-    depth_weight: float = 0.5
     background: float = 0.0
-    coarse_weight: float = 1.0
     texture_lr: float = 0.01
     seed: int = 0
 
     def __post_init__(self) -> None:
         check_fields(self, [
-            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
-            ("lr", self.lr > 0, "> 0"),
-            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
-            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
-            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
+            *self.schedule_checks(),
             ("alpha_weight", self.alpha_weight >= 0, ">= 0"),
-            ("depth_weight", self.depth_weight >= 0, ">= 0"),
             ("background", 0 <= self.background <= 1, "in [0, 1]"),
-            ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
             ("texture_lr", self.texture_lr > 0, "> 0"),
         ])
 

@@ -42,12 +42,12 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import Config, check_fields
+from nerfels._config import check_fields
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.numerics import seeded_torch
 from nerfels.render.device import check_device
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
-from nerfels.train.autodecoder import ScheduledTrainer, coarse_fine_loss
+from nerfels.train.autodecoder import ScheduleConfig, ScheduledTrainer, coarse_fine_loss
 from nerfels.train.checkpoint import TrainedCounters, read_checkpoint_file, write_checkpoint_file
 from nerfels.train.validate import psnr_from_mse
 
@@ -56,16 +56,13 @@ VERSION = 1
 
 
 @dataclass(frozen=True)
-class SceneTrainConfig(Config):
-    """How a scene NeRF is trained (module docstring for the loss).
+class SceneTrainConfig(ScheduleConfig):
+    """How a scene NeRF is trained (module docstring for the loss); the schedule and the
+    loss weights are ``ScheduleConfig``'s (the coarse weight counts when there is a fine
+    pass).
 
     Attributes:
         model: network and sampling (``SceneNerfConfig.preset``).
-        batch_rays: rays per step (cpu 512, as the Nerfel decoder's; paper 1024).
-        lr, lr_final_factor: Adam's rate, decayed exponentially to ``lr * lr_final_factor``.
-        iters: run length in steps (fixes the schedule unless a time limit is set).
-        rgb_weight, depth_weight: loss weights (colour MSE; depth L1 in metres).
-        coarse_weight: weight of the coarse pass's loss when there is a fine pass.
         downsample: integer factor the training frames are reduced by (block means).
         val_stride: every ``val_stride``-th frame is held out (0: none).
         val_downsample: factor the held-out frames are rendered at in validation.
@@ -73,13 +70,6 @@ class SceneTrainConfig(Config):
     """
 
     model: SceneNerfConfig = field(default_factory=SceneNerfConfig)
-    batch_rays: int = 512
-    lr: float = 5e-4
-    lr_final_factor: float = 0.1
-    iters: int = 20000
-    rgb_weight: float = 1.0
-    depth_weight: float = 0.5
-    coarse_weight: float = 1.0
     downsample: int = 2
     val_stride: int = 10
     val_downsample: int = 4
@@ -87,13 +77,7 @@ class SceneTrainConfig(Config):
 
     def __post_init__(self) -> None:
         check_fields(self, [
-            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
-            ("lr", self.lr > 0, "> 0"),
-            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
-            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
-            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
-            ("depth_weight", self.depth_weight >= 0, ">= 0"),
-            ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
+            *self.schedule_checks(),
             ("downsample", isinstance(self.downsample, int) and self.downsample >= 1, "an integer >= 1"),
             ("val_stride", isinstance(self.val_stride, int) and self.val_stride >= 0, "an integer >= 0"),
             ("val_downsample", isinstance(self.val_downsample, int) and self.val_downsample >= 1, "an integer >= 1"),

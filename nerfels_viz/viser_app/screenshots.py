@@ -123,9 +123,6 @@ def main(argv=None) -> int:
 def compare_shot(app, methods: list[str], options: str, iteration: int | None, out: Path, w: int, h: int,
                  wait: float) -> int:
     """Compare ``methods`` in ``app``'s Compare tab and photograph it (module docstring)."""
-    from selenium.webdriver.common.by import By
-
-    from nerfels_viz.viser_app.browser import DISMISS_TOASTS, Browser
     from nerfels_viz.viser_app.panels.compare import ComparePanel
 
     panel = next(p for p in app.panels if isinstance(p, ComparePanel))
@@ -137,24 +134,31 @@ def compare_shot(app, methods: list[str], options: str, iteration: int | None, o
     print(f"compared in {time.perf_counter() - t0:.1f} s:\n{app.gui['compare_table'].content}")
     ls = panel.lockstep
     app.gui["compare_step"].value = ls.last // 2 if iteration is None else iteration
+    return _shoot_tab(app, "Compare", out / "viser-compare.png", w, h, wait)
+
+
+def _shoot_tab(app, tab: str, png: Path, w: int, h: int, wait: float) -> int:
+    """Open ``app`` in a ``w x h`` browser, click its ``tab``, wait ``wait`` seconds and
+    photograph it into ``png``; 0."""
+    from selenium.webdriver.common.by import By
+
+    from nerfels_viz.viser_app.browser import DISMISS_TOASTS, Browser
+
     with Browser(w, h) as b:
         b.open(app.url)
-        b.wait_for_text(["Run", "Compare"], timeout=60)
-        b.driver.find_elements(By.XPATH, "//*[@role='tab'][normalize-space()='Compare']")[0].click()
+        b.wait_for_text(["Run", tab], timeout=60)
+        b.driver.find_elements(By.XPATH, f"//*[@role='tab'][normalize-space()='{tab}']")[0].click()
         time.sleep(wait)
         b.script(DISMISS_TOASTS)
         time.sleep(0.5)
-        b.screenshot(out / "viser-compare.png")
-    print(f"wrote {out / 'viser-compare.png'}")
+        b.screenshot(png)
+    print(f"wrote {png}")
     return 0
 
 
 def basin_shot(app, a: argparse.Namespace, out: Path, w: int, h: int) -> int:
     """Map the shown pair's basin in ``app``'s Basin tab, replay one start and photograph
     the tab (module docstring)."""
-    from selenium.webdriver.common.by import By
-
-    from nerfels_viz.viser_app.browser import DISMISS_TOASTS, Browser
     from nerfels_viz.viser_app.panels.basin import BasinPanel
 
     panel = next(p for p in app.panels if isinstance(p, BasinPanel))
@@ -171,16 +175,7 @@ def basin_shot(app, a: argparse.Namespace, out: Path, w: int, h: int) -> int:
     panel.replay(i_t, i_r, 0)
     app.show_step(len(app.timeline) - 1)
     print(g["status"].content)
-    with Browser(w, h) as b:
-        b.open(app.url)
-        b.wait_for_text(["Run", "Basin"], timeout=60)
-        b.driver.find_elements(By.XPATH, "//*[@role='tab'][normalize-space()='Basin']")[0].click()
-        time.sleep(a.wait)
-        b.script(DISMISS_TOASTS)
-        time.sleep(0.5)
-        b.screenshot(out / "viser-basin.png")
-    print(f"wrote {out / 'viser-basin.png'}")
-    return 0
+    return _shoot_tab(app, "Basin", out / "viser-basin.png", w, h, a.wait)
 
 
 def tabs_shot(app, a: argparse.Namespace, out: Path, w: int, h: int) -> int:

@@ -68,15 +68,21 @@ def default_intrinsics(root: Path) -> np.ndarray:  # [3, 3]
     return _K(*(FREIBURG_INTRINSICS[int(m.group(1))] if m else ROS_DEFAULT_INTRINSICS))
 
 
-def _read_list(path: Path) -> tuple[list[float], list[str], list[str]]:
-    """``timestamp filename`` lines -> timestamps, their text as written, file names."""
+def _rows(path: Path):
+    """``(line number, line, tokens)`` of each line of a TUM text file that is not blank or a
+    ``#`` comment; DatasetError for a missing file."""
     if not path.is_file():
         raise DatasetError(path, f"file is missing (expected {EXPECTS})")
-    times, stamps, files = [], [], []
     for lineno, line in enumerate(path.read_text().splitlines(), start=1):
         tokens = line.split()
-        if not tokens or tokens[0].startswith("#"):
-            continue
+        if tokens and not tokens[0].startswith("#"):
+            yield lineno, line, tokens
+
+
+def _read_list(path: Path) -> tuple[list[float], list[str], list[str]]:
+    """``timestamp filename`` lines -> timestamps, their text as written, file names."""
+    times, stamps, files = [], [], []
+    for lineno, line, tokens in _rows(path):
         if len(tokens) != 2:
             raise DatasetError(path, f"line {lineno}: expected 'timestamp filename', found {line.strip()!r}")
         try:
@@ -92,13 +98,8 @@ def _read_list(path: Path) -> tuple[list[float], list[str], list[str]]:
 
 def _read_groundtruth(path: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """-> sorted timestamps ``[M]``, translations ``[M, 3]``, unit quaternions xyzw ``[M, 4]``."""
-    if not path.is_file():
-        raise DatasetError(path, f"file is missing (expected {EXPECTS})")
     rows = []
-    for lineno, line in enumerate(path.read_text().splitlines(), start=1):
-        tokens = line.split()
-        if not tokens or tokens[0].startswith("#"):
-            continue
+    for lineno, _, tokens in _rows(path):
         if len(tokens) != 8:
             raise DatasetError(path, f"line {lineno}: expected 8 numbers 'timestamp tx ty tz qx qy qz qw', found {len(tokens)}")
         try:
