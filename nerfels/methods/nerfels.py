@@ -37,7 +37,8 @@ the refinement then start from), plus
 - ``inversion_preset``: ``pair`` (default, sized for the 20 s per pair CPU target:
   4 hypotheses on the cone, 30 steps of 512 rays with 12 coarse samples, halving every
   10 steps; for a textured model, ``depth``: one hypothesis from the reference depth,
-  then the texture), ``cpu``, ``depth`` or ``paper`` (``InversionConfig.preset``); ``inversion_iters``,
+  then the texture), ``cpu``, ``depth``, ``depth-fast`` (``depth`` in 4 steps of 256 rays) or ``paper``
+  (``InversionConfig.preset``); ``inversion_iters``,
   ``inversion_hypotheses``, ``inversion_rays``, ``inversion_coarse``,
   ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
   when its mined set's ``.json`` is readable, else 32) override it; ``use_up`` (true).
