@@ -253,8 +253,9 @@ def bake(decoder: RadianceField,
     finally:
         if was_training:
             decoder.train()
-    values = torch.zeros(G ** 3, 4, dtype=dtype, device=device)
-    values[read] = torch.cat([torch.cat(sigma)[:, None], torch.cat(rgb)], -1).to(dtype)  # [G^3, 4]
+    inside = torch.cat([torch.cat(sigma)[:, None], torch.cat(rgb)], -1)  # [n read, 4]
+    values = inside.new_zeros(G ** 3, 4)
+    values[read] = inside  # [G^3, 4]
     grid = values.T.reshape(4, G, G, G).contiguous()
     return BakedNerfel(grid=grid, radius=r, colour=config.colour, view_dir=view_dir)
 
