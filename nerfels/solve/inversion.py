@@ -49,7 +49,9 @@ it would follow alone (Adam is elementwise).  Every step draws ``ray_budget / li
 crop's loss pixels, the same for all hypotheses, so their losses are comparable; every
 ``prune_every`` steps the hypotheses are ranked by their mean loss since the last prune
 and the best ``prune_keep`` fraction survive.  At the end the survivors are evaluated
-on all loss pixels and the best is returned.
+on all loss pixels and the best is returned.  The loop is ``solve.problem``'s
+(``NerfelInversion`` is a ``Problem``: ``AdamSolver`` with a ``Schedule``, ``Stop(iters)``;
+``invert_nerfels`` runs its batch, ``_Batch``, the same way).
 
 **Observers** (``nerfels.solve.events``) get ``StageStart`` / ``StepState`` /
 ``StageEnd`` with ``stage = "inversion"`` and ``nerfel`` the caller's index.  In this
@@ -98,7 +100,8 @@ from nerfels.render.decoder import RadianceField, init_codes
 from nerfels.render.texture import join_latents
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
 from nerfels.solve.optim import Adam
-from nerfels.solve.problem import AdamSolver, Evaluation, Problem, Schedule, Stop, minimise
+from nerfels.solve.optim import StepInfo
+from nerfels.solve.problem import AdamSolver, Evaluation, Minimisation, Problem, Schedule, Stop, minimise
 
 STAGE = "inversion"
 _GOLDEN = (math.sqrt(5.0) - 1.0) / 2.0  # golden-ratio fraction: low-discrepancy 1D sequence
@@ -587,9 +590,13 @@ class _Terms:
     depth: Tensor
 
 
-class NerfelInversion:
-    """Batched inversion of one crop from given initial states; :meth:`step` is one Adam step
-    (``solve.optim.Adam``).
+class NerfelInversion(Problem):
+    """Batched inversion of one crop from given initial states, as a ``solve.problem.Problem``
+    run by ``run`` (a ``Minimisation``): Adam (``AdamSolver``, ``torch.optim.Adam``'s
+    arithmetic) on ``(omega, v, code)`` with the rates decayed to ``lr_final_factor``
+    over ``iters`` steps, the codes projected back onto the unit sphere after each,
+    pruning every ``prune_every`` steps (``begin``), and a last evaluation of the
+    survivors on every loss pixel (``finish``).  :meth:`step` is one step of that run.
 
     ``invert_nerfel`` drives it; tests and debuggers may drive it themselves.  All ``H``
     hypotheses start live; ``prune`` keeps the best; ``finish`` evaluates the survivors
@@ -600,7 +607,8 @@ class NerfelInversion:
                  T0: Tensor,  # [H, 4, 4] initial T_cam_nerfel
                  xi0: Tensor,  # [H, 6] initial twists
                  code0: Tensor,  # [H, d_c] initial codes (normalised here)
-                 *, background: float = 0.0, generator: torch.Generator | None = None):
+                 *, background: float = 0.0, generator: torch.Generator | None = None,
+                 emitter: Emitter | None = None, nerfel: int | None = None):
         H = T0.shape[0]
         if T0.shape != (H, 4, 4) or xi0.shape != (H, 6) or code0.dim() != 2 or code0.shape[0] != H:
             raise ValueError(f"T0 must be [H, 4, 4], xi0 [H, 6] and code0 [H, d_c]; got {tuple(T0.shape)}, "
@@ -617,8 +625,9 @@ class NerfelInversion:
         c = code0.to(self.dtype)
         self.code = (c / torch.linalg.vector_norm(c, dim=-1, keepdim=True).clamp_min(1e-12)).requires_grad_(True)
         # torch.optim.Adam's arithmetic (bit-identical to the results before solve.optim)
-        # without its torch._dynamo import (seconds of start-up).
-        self.optim = Adam([self.omega, self.v, self.code], rule="torch")
+        # without its torch._dynamo import (seconds of start-up); no finiteness checks.
+        self.solver = AdamSolver(Schedule((config.lr_rot, config.lr_trans, config.lr_code), config.lr_final_factor,
+                                          max(config.iters, 1)), rule="torch", check_finite=False)
         self.alive = torch.arange(H)
         self.step_index = 0
         self.pixels = crop.loss_pixels  # [N]
@@ -634,6 +643,16 @@ class NerfelInversion:
         self.frozen_loss = torch.full((H,), float("nan"), dtype=torch.float64)
         self.frozen_T = self.poses().detach().clone()
         self.last: dict[str, Any] = {}
+        self.nerfel = nerfel
+        self.history = np.zeros(config.iters)  # the best live hypothesis's loss at each step
+        self.best: int | None = None  # after the last evaluation: the returned hypothesis, its terms
+        self.final: _Terms | None = None
+        self.run = Minimisation(self, self.solver, Stop(int(config.iters), finite=False), emitter)
+
+    @property
+    def optim(self) -> Adam:
+        """The run's Adam (its parameters: ``omega``, ``v``, ``code``)."""
+        return self.solver.adam
 
     @property
     def n_hypotheses(self) -> int:
@@ -642,9 +661,6 @@ class NerfelInversion:
     def poses(self) -> Tensor:
         """``T_cam_nerfel [H, 4, 4]`` of every hypothesis at the current parameters."""
         return se3_exp(torch.cat([self.omega, self.v], -1)) @ self.T0
-
-    def _lr_scale(self) -> float:
-        return self.config.lr_final_factor ** (self.step_index / max(self.config.iters, 1))
 
     def draw(self) -> Tensor:
         """This step's loss pixels ``[n]`` (row-major crop indices), shared by all hypotheses."""
@@ -696,29 +712,60 @@ class NerfelInversion:
 
     def lrs(self) -> list[float]:
         """This step's learning rates of ``(omega, v, code)``."""
-        scale = self._lr_scale()
-        return [lr * scale for lr in (self.config.lr_rot, self.config.lr_trans, self.config.lr_code)]
+        return self.solver.schedule.rates(self.step_index)
 
-    def apply(self, terms: _Terms, render: Any, grads: Sequence[Tensor]) -> None:
-        """The update half of :meth:`step`: Adam with ``grads`` of ``terms.total.sum()``, the
-        codes back on the unit sphere, the pruning window."""
-        scale = self._lr_scale()
-        self.last = {"terms": terms, "render": render, "which": self.alive.clone(), "lr": self.config.lr_rot * scale}
-        self.optim.step(grads, self.lrs())
+    # -- the run (solve.problem) ------------------------------------------------------------
+
+    def parameters(self) -> list[Tensor]:
+        return [self.omega, self.v, self.code]
+
+    def project(self) -> None:
+        """The codes back on the unit sphere."""
         with torch.no_grad():
             self.code.div_(torch.linalg.vector_norm(self.code, dim=-1, keepdim=True).clamp_min(1e-12))
-        self.window[self.alive] += terms.total.detach().double()
+
+    def begin(self, k: int, run: Minimisation) -> None:
+        if self.config.prune_every and k > 0 and k % self.config.prune_every == 0 and not run.over(k):
+            self.prune()
+
+    def objective(self, k: int, *, last: bool, jacobian: bool) -> Evaluation:
+        """Step ``k``: every live hypothesis on a fresh pixel draw (the last: the survivors
+        on every loss pixel).  The cost is the *sum* of their losses, so each hypothesis's
+        gradient is what it would be alone."""
+        terms, render = self.render_terms(self.alive, self.pixels if last else self.draw())
+        return Evaluation(terms.total.sum(), data=(terms, render))
+
+    def record(self, k: int, ev: Evaluation, *, last: bool, reason: str) -> None:
+        terms, render = ev.data
+        if last:
+            self.last = {"terms": terms, "render": render, "which": self.alive.clone(),
+                         "lr": self.config.lr_rot * self.config.lr_final_factor}
+            self.frozen_loss[self.alive] = terms.total.double()
+            self.best, self.final = int(self.alive[int(torch.argmin(terms.total))]), terms
+        else:
+            self._note(k, terms, render)
+
+    def _note(self, k: int, terms: _Terms, render: Any) -> None:
+        """Step ``k``'s evaluation: what its event shows, the history."""
+        self.last = {"terms": terms, "render": render, "which": self.alive.clone(),
+                     "lr": self.solver.schedule.rate(k)}
+        self.history[k] = float(terms.total.detach().min())
+
+    def stepped(self, k: int, info: StepInfo) -> None:
+        """The pruning window after update ``k``."""
+        self.window[self.alive] += self.last["terms"].total.detach().double()
         self.window_steps += 1
         self.step_index += 1
 
+    def event(self, k: int, ev: Evaluation, info: StepInfo | None) -> StepState:
+        return _step_event(self, k)
+
     def step(self) -> _Terms:
-        """One Adam step of every live hypothesis on a fresh pixel draw; the terms before it."""
-        pix = self.draw()
-        terms, render = self.render_terms(self.alive, pix)
-        # The sum, not the mean: each hypothesis's gradient is what it would be alone.
-        grads = torch.autograd.grad(terms.total.sum(), self.optim.params, allow_unused=True, materialize_grads=True)
-        self.apply(terms, render, grads)
-        return terms
+        """One step of the run (an Adam step of every live hypothesis on a fresh pixel
+        draw, after a due pruning; at step ``iters`` the final evaluation); the terms
+        evaluated."""
+        self.run.step()
+        return self.last["terms"]
 
     def prune(self) -> Tensor:
         """Keep the best ``prune_keep`` of the live hypotheses by mean loss since the last
@@ -747,13 +794,11 @@ class NerfelInversion:
 
     @torch.no_grad()
     def finish(self) -> tuple[int, _Terms, Any]:
-        """Evaluate the survivors on every loss pixel; ``(best index, its terms [1], render)``."""
-        terms, render = self.render_terms(self.alive, self.pixels)
-        self.last = {"terms": terms, "render": render, "which": self.alive.clone(),
-                     "lr": self.config.lr_rot * self.config.lr_final_factor}
-        self.frozen_loss[self.alive] = terms.total.double()
-        j = int(torch.argmin(terms.total))
-        return int(self.alive[j]), terms, render
+        """Evaluate the survivors on every loss pixel (the run's last evaluation);
+        ``(best index, its terms [A], render)``."""
+        ev = self.objective(self.config.iters, last=True, jacobian=False)
+        self.record(self.config.iters, ev, last=True, reason="")
+        return self.best, *ev.data
 
 
 # ------------------------------------------------------------------ events
@@ -777,7 +822,9 @@ def _patch_images(inv: NerfelInversion) -> PatchImages:
                        residual=residual.reshape(H, S, S, 3).numpy(), mask=mask.reshape(H, S, S).numpy())
 
 
-def _emit_step(emitter: Emitter, inv: NerfelInversion, step: int, nerfel: int | None) -> None:
+def _step_event(inv: NerfelInversion, step: int) -> StepState:
+    """The ``StepState`` of ``inv``'s last evaluation (module docstring, "Observers")."""
+    emitter, nerfel = inv.run.emitter, inv.nerfel
     t = inv.last["terms"]
     terms = _Terms(t.total.detach(), t.photometric.detach(), t.alpha.detach(), t.depth.detach())
     which = inv.last["which"]
@@ -791,11 +838,11 @@ def _emit_step(emitter: Emitter, inv: NerfelInversion, step: int, nerfel: int | 
     losses = {"total": float(terms.total[j]), "photometric": float(terms.photometric[j]),
               "alpha": float(terms.alpha[j]), "depth": float(terms.depth[j]),
               "mean_total": float(terms.total.detach().mean()), "alive": float(which.numel())}
-    emitter.emit(StepState(
+    return StepState(
         stage=STAGE, step=step, nerfel=nerfel, T_query_ref=inv.current_poses().numpy(), losses=losses,
         lr=float(inv.last["lr"]), patch_losses=per, patch_counts=counts,
         patches=_patch_images(inv) if emitter.wants("patches") else None,
-        codes=inv.code.detach().double().numpy().copy() if emitter.wants("codes") else None))
+        codes=inv.code.detach().double().numpy().copy() if emitter.wants("codes") else None)
 
 
 # ------------------------------------------------------------------ entry points
@@ -818,27 +865,17 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
     """
     t_start = time.perf_counter()
     config = config or InversionConfig()
-    inv, T0, render = _prepare(decoder, crop, config, render, background, up_cam, T0, xi0, code0)
-    H = T0.shape[0]
     emitter = Emitter(observers, int(config.emit_every))
+    inv, T0, render = _prepare(decoder, crop, config, render, background, up_cam, T0, xi0, code0, emitter, nerfel)
+    H = T0.shape[0]
     if emitter.active:
         info = {"n_hypotheses": H, "crop_size": crop.size, "n_inside": int(inv.inside_all.sum()),
                 "n_loss_pixels": int(inv.pixels.numel()), "center_cam": crop.center_cam.tolist(),
                 "code_dim": int(inv.code.shape[-1])}
         emitter.emit(StageStart(stage=STAGE, nerfel=nerfel, config=config.to_dict(), T_query_ref=T0.double().numpy(),
                                 info=info))
-    history = np.zeros(config.iters)
-    for k in range(config.iters):
-        if config.prune_every and k > 0 and k % config.prune_every == 0:
-            inv.prune()
-        terms = inv.step()
-        history[k] = float(terms.total.detach().min())
-        if emitter.due(k):
-            _emit_step(emitter, inv, k, nerfel)
-    best, terms, _ = inv.finish()
-    if emitter.active:
-        _emit_step(emitter, inv, config.iters, nerfel)
-    res = _conclude(decoder, inv, best, terms, T0, config, render, history, train_codes, background,
+    inv.run.run()
+    res = _conclude(decoder, inv, inv.best, inv.final, T0, config, render, inv.history, train_codes, background,
                     T_cam_nerfel_gt, t_start)
     if emitter.active:
         emitter.emit(StageEnd(stage=STAGE, nerfel=nerfel, result=res.summary(), T_query_ref=res.T_cam_nerfel.numpy().copy(),
@@ -848,7 +885,8 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
 
 def _prepare(decoder: RadianceField, crop: ReferenceCrop, config: InversionConfig, render: RenderConfig | None,
              background: float, up_cam: Tensor | None, T0: Tensor | None, xi0: Tensor | None,
-             code0: Tensor | None) -> tuple[NerfelInversion, Tensor, RenderConfig]:
+             code0: Tensor | None, emitter: Emitter | None = None,
+             nerfel: int | None = None) -> tuple[NerfelInversion, Tensor, RenderConfig]:
     """``invert_nerfel``'s start: the initial poses, twists and codes from the config's
     seed, and the ``NerfelInversion`` over them; ``(inversion, T0 [H, 4, 4], render)``."""
     render = config.render_config(render or RenderConfig(radius=crop.radius))
@@ -866,7 +904,8 @@ def _prepare(decoder: RadianceField, crop: ReferenceCrop, config: InversionConfi
         if code_dim is None:
             raise ValueError("code0 is required for a decoder without config.code_dim")
         code0 = init_codes(H, int(code_dim), gen)
-    inv = NerfelInversion(decoder, crop, config, render, T0, xi0, code0, background=background, generator=gen)
+    inv = NerfelInversion(decoder, crop, config, render, T0, xi0, code0, background=background, generator=gen,
+                          emitter=emitter, nerfel=nerfel)
     return inv, T0, render
 
 
@@ -927,42 +966,72 @@ def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], confi
     prepared = [_prepare(decoder, crop, cfg, render, background, up_cam, None, None, None)
                 for crop, cfg in zip(crops, configs)]
     invs = [p[0] for p in prepared]
-    render_cfg = prepared[0][2]
-    cfg = configs[0]
-    histories = [np.zeros(cfg.iters) for _ in invs]
-    params = [p for inv in invs for p in inv.optim.params]
-    for k in range(cfg.iters):
-        if cfg.prune_every and k > 0 and k % cfg.prune_every == 0:
-            for inv in invs:
-                inv.prune()
-        draws = [inv.draw() for inv in invs]
-        batches = [inv.ray_batch(inv.alive, pix) for inv, pix in zip(invs, draws)]
+    batch = _Batch(decoder, invs, prepared[0][2])
+    base_rates = tuple(r for inv in invs for r in inv.solver.schedule.base)
+    solver = AdamSolver(Schedule(base_rates, configs[0].lr_final_factor, max(configs[0].iters, 1)), rule="torch",
+                        check_finite=False)
+    minimise(batch, solver, Stop(int(configs[0].iters), finite=False))
+    out_list = [_conclude(decoder, inv, inv.best, inv.final, T0, cfg_i, render_i, inv.history, train_codes,
+                          background, None, time.perf_counter() - own)
+                for inv, (_, T0, render_i), cfg_i, own in zip(invs, prepared, configs, batch.seconds)]
+    # each Nerfel's seconds: its share of the batched solve plus its own end
+    shared = (time.perf_counter() - t_start - sum(r.seconds for r in out_list)) / len(out_list)
+    return [r.copy(seconds=r.seconds + shared) for r in out_list]
+
+
+class _Batch(Problem):
+    """``invert_nerfels``' objective: the Nerfels' ``NerfelInversion``s side by side, their
+    parameters one list (Adam is elementwise, so each follows its own path), every step's
+    rays of all Nerfels and live hypotheses through one ``render_rays`` call; the last
+    evaluation is each Nerfel's own ``finish`` (``seconds``: how long each took)."""
+
+    def __init__(self, decoder: RadianceField, invs: list[NerfelInversion], render: RenderConfig):
+        self.decoder, self.invs, self.render = decoder, invs, render
+        self.seconds = [0.0] * len(invs)
+
+    def parameters(self) -> list[Tensor]:
+        return [p for inv in self.invs for p in inv.parameters()]
+
+    def project(self) -> None:
+        for inv in self.invs:
+            inv.project()
+
+    def begin(self, k: int, run: Minimisation) -> None:
+        for inv in self.invs:
+            inv.begin(k, run)
+
+    def objective(self, k: int, *, last: bool, jacobian: bool) -> Evaluation:
+        if last:
+            for i, inv in enumerate(self.invs):
+                t0 = time.perf_counter()
+                inv.finish()
+                self.seconds[i] = time.perf_counter() - t0
+            return Evaluation(torch.stack([inv.final.total.min() for inv in self.invs]).sum().double())
+        draws = [inv.draw() for inv in self.invs]
+        batches = [inv.ray_batch(inv.alive, pix) for inv, pix in zip(self.invs, draws)]
         sizes = [b[0].shape[0] * b[0].shape[1] for b in batches]
         o = torch.cat([b[0].reshape(-1, 3) for b in batches])
         d = torch.cat([b[1].reshape(-1, 3) for b in batches])
         codes = torch.cat([b[2].reshape(-1, b[2].shape[-1]) for b in batches])
-        out = render_rays(decoder, codes, o, d, render_cfg, train=False).final
+        out = render_rays(self.decoder, codes, o, d, self.render, train=False).final
         rgbs, alphas, ts = out.rgb.split(sizes), out.alpha.split(sizes), out.t.split(sizes)
         terms_list, preds = [], []
-        for inv, b, pix, rgb, alpha, t in zip(invs, batches, draws, rgbs, alphas, ts):
+        for inv, b, pix, rgb, alpha, t in zip(self.invs, batches, draws, rgbs, alphas, ts):
             A, n = b[0].shape[:2]
             terms, pred = inv.terms_of(rgb.reshape(A, n, 3), alpha.reshape(A, n), t.reshape(A, n), pix)
             terms_list.append(terms)
             preds.append(pred)
         loss = torch.stack([terms.total.sum() for terms in terms_list]).sum()
-        grads = torch.autograd.grad(loss, params, allow_unused=True, materialize_grads=True)
-        for i, (inv, terms, pred, pix) in enumerate(zip(invs, terms_list, preds, draws)):
-            inv.apply(terms, (None, pred, pix), grads[3 * i:3 * i + 3])
-            histories[i][k] = float(terms.total.detach().min())
-    out_list = []
-    for inv, (_, T0, render_i), cfg_i, hist in zip(invs, prepared, configs, histories):
-        t0 = time.perf_counter()
-        best, terms, _ = inv.finish()
-        res = _conclude(decoder, inv, best, terms, T0, cfg_i, render_i, hist, train_codes, background, None, t0)
-        out_list.append(res)
-    # each Nerfel's seconds: its share of the batched solve plus its own end
-    shared = (time.perf_counter() - t_start - sum(r.seconds for r in out_list)) / len(out_list)
-    return [r.copy(seconds=r.seconds + shared) for r in out_list]
+        return Evaluation(loss, data=(terms_list, preds, draws))
+
+    def record(self, k: int, ev: Evaluation, *, last: bool, reason: str) -> None:
+        if not last:
+            for inv, terms, pred, pix in zip(self.invs, *ev.data):
+                inv._note(k, terms, (None, pred, pix))
+
+    def stepped(self, k: int, info: StepInfo) -> None:
+        for inv in self.invs:
+            inv.stepped(k, info)
 
 
 # Bump when what decides an inversion changes (the key's inputs or invert_nerfel's

@@ -1,9 +1,10 @@
-"""The optimiser layer: Adam and Levenberg-Marquardt behind one small interface.
+"""The optimiser layer: the arithmetic of Adam and Levenberg-Marquardt updates.
 
 Every iterative solver of the project -- the joint refinement (``solve.joint``), the
-Nerfel inversion (``solve.inversion``) and the iNeRF baseline (``methods.inerf``) --
-owns its loop (the library gives steps, drivers own loops) and delegates the update to
-one of these, which returns a ``StepInfo``:
+Nerfel inversion and its texture fit (``solve.inversion``) and the iNeRF baseline
+(``methods.inerf``) -- is a ``solve.problem.Problem`` run by that module's one loop;
+its solvers (``AdamSolver``, ``LMSolver``) delegate the update to one of these, which
+returns a ``StepInfo``:
 
     info = optimiser.step(...)          # Adam: (grads, lr); LM: (H, g, cost, trial)
     StepState(..., **info.event_fields())   # lr / damping / accepted, as the viewer shows them
