@@ -19,6 +19,16 @@ into a verdict with the reason in words:
   matches that are *not* inliers of the first (a second, independent hypothesis), and
   ``n_inliers / max(second_inliers, 1)``.  A true pose stands far above what chance
   consensus among outliers reaches; a chance pose does not.
+- ``ambiguity``: how well the best pose at least ``ambiguity_deg`` (10 degrees) of
+  rotation away from the returned one explains the same usable matches, as a share of
+  the returned pose's own support (``far_pose_support``).  Support is the soft inlier
+  score ``sum max(0, 1 - (e / ransac_px)^2)`` over the reprojection errors ``e`` (MSAC's
+  truncated quadratic), so a pose that fits the matches at 1 px counts more than one
+  that fits them at 3 px.  The far poses are P3P solutions of random triples of the
+  matches, the best one refined on its own inliers while it stays far.  Near 0: every
+  pose that much off contradicts the matches; near or above 1: the matches do not tell
+  the returned pose from one 10 degrees or more away (a small planar patch seen in a
+  narrow field of view, repeated structure), so the returned pose may be that far off.
 
 The default thresholds were measured on real pairs (docs/results.md §7, "A pose is ok
 only when it deserves it"), not guessed; each field's docstring gives its measurement.
@@ -75,6 +85,15 @@ class ConfidenceConfig:
             1.5-6, accurate ones from 1.29, so no measured cut separates them).
         second_iterations: RANSAC iterations of the second hypothesis (0: not run, and
             the margin criterion is skipped).
+        max_ambiguity: a larger ``ambiguity`` (the best far pose's soft support over the
+            returned pose's) fails.  0.85, measured (docs/results.md §7.4) on the poses
+            that pass the other criteria: the four aliked+lightglue poses 14.9-87.4 deg
+            off on HoloLens have 0.88-0.94, and AMBIG_ACCURATE.  Disable the criterion
+            with ``ambiguity_trials=0``.
+        ambiguity_deg: how far (rotation angle, degrees) a pose must be from the returned
+            one to count as "far": 10, the accuracy the test guards.
+        ambiguity_trials: random triples of matches whose P3P solutions are the far
+            poses tried (0: not measured, and the ambiguity criterion is skipped).
     """
 
     enabled: bool = True
@@ -87,6 +106,9 @@ class ConfidenceConfig:
     max_behind_fraction: float = 0.5
     min_margin: float = 1.0
     second_iterations: int = 1000
+    max_ambiguity: float = 0.85
+    ambiguity_deg: float = 10.0
+    ambiguity_trials: int = 2000
 
     def __post_init__(self) -> None:
         check_fields(self, [
@@ -101,6 +123,11 @@ class ConfidenceConfig:
             ("min_margin", self.min_margin >= 0, ">= 0"),
             ("second_iterations", isinstance(self.second_iterations, int) and 0 <= self.second_iterations <= 10**6,
              "an integer in [0, 1000000]"),
+            ("max_ambiguity", self.max_ambiguity >= 0, ">= 0"),
+            ("ambiguity_deg", 0 < self.ambiguity_deg <= 180, "in (0, 180] degrees"),
+            # Each trial keeps up to 4 poses of [M, 3] work: 10^5 trials is minutes already.
+            ("ambiguity_trials", isinstance(self.ambiguity_trials, int) and 0 <= self.ambiguity_trials <= 10**5,
+             "an integer in [0, 100000]"),
         ])
 
     def check(self, c: "PoseConfidence") -> str:
@@ -124,6 +151,9 @@ class ConfidenceConfig:
                          f"(accept_max_behind_fraction)")
         if c.second_inliers is not None and c.margin < self.min_margin:
             needs.append(f"{self.min_margin:g}x the inliers of the second-best pose (accept_min_margin)")
+        if c.ambiguity is not None and c.ambiguity > self.max_ambiguity:
+            needs.append(f"no pose {self.ambiguity_deg:g} degrees or more away explaining the matches more than "
+                         f"{self.max_ambiguity:.0%} as well (accept_max_ambiguity)")
         if not needs:
             return ""
         return f"low confidence: {c.describe()}; needs {', '.join(needs)}"
@@ -133,7 +163,9 @@ class ConfidenceConfig:
 class PoseConfidence:
     """The criteria values of one pose (see the module docstring).
 
-    ``second_inliers`` is None when no second hypothesis was run (``margin`` is then inf).
+    ``second_inliers`` is None when no second hypothesis was run (``margin`` is then inf);
+    ``ambiguity`` None when it was not measured (``ambiguity_trials=0``, or a record
+    written before it existed).
     """
 
     n_inliers: int
@@ -146,6 +178,8 @@ class PoseConfidence:
     behind_fraction: float
     second_inliers: int | None
     margin: float
+    ambiguity: float | None = None
+    ambiguity_deg: float = 10.0
 
     def describe(self) -> str:
         """``"8 of 24 inliers (33%), spread over 4% of the image (3 of 48 grid cells), 0% of
@@ -157,6 +191,9 @@ class PoseConfidence:
                 f"{self.behind_fraction:.0%} of the matches behind the camera")
         if self.second_inliers is not None:
             text += f", {self.margin:.1f}x the second-best pose's {self.second_inliers}"
+        if self.ambiguity is not None:
+            text += (f", a pose {self.ambiguity_deg:g} degrees or more away explains the matches "
+                     f"{self.ambiguity:.0%} as well")
         return text
 
     def to_dict(self) -> dict[str, Any]:
@@ -164,7 +201,7 @@ class PoseConfidence:
                 "cells": self.cells, "grid_cells": self.grid_cells, "coverage": self.coverage,
                 "hull_fraction": self.hull_fraction,
                 "behind_fraction": self.behind_fraction, "second_inliers": self.second_inliers,
-                "margin": self.margin}
+                "margin": self.margin, "ambiguity": self.ambiguity, "ambiguity_deg": self.ambiguity_deg}
 
 
 def describe_confidence(values: dict[str, Any]) -> str:
@@ -231,9 +268,11 @@ def measure_confidence(
     height: int,
     config: ConfidenceConfig = ConfidenceConfig(),
     second_inliers: int | None = None,
+    ambiguity: float | None = None,
 ) -> PoseConfidence:
     """The criteria values of the pose ``T_query_ref`` with ``inliers`` among the usable
-    matches (``second_inliers``: the second hypothesis's inlier count, if one was run)."""
+    matches (``second_inliers``: the second hypothesis's inlier count, if one was run;
+    ``ambiguity``: ``far_pose_support``'s ratio, if measured)."""
     inliers = np.asarray(inliers, bool)
     n_inl, n = int(inliers.sum()), len(inliers)
     xy_in = np.asarray(xy_query, np.float64)[inliers]
@@ -251,8 +290,158 @@ def measure_confidence(
         behind_fraction=behind_fraction(np.asarray(T_query_ref, np.float64), np.asarray(points_ref, np.float64)),
         second_inliers=None if second_inliers is None else int(second_inliers),
         margin=margin,
+        ambiguity=None if ambiguity is None else float(ambiguity),
+        ambiguity_deg=float(config.ambiguity_deg),
     )
 
 
+def soft_support(errors: np.ndarray, threshold_px: float) -> float:  # errors [M]
+    """``sum max(0, 1 - (e / threshold_px)^2)`` over the reprojection errors (inf, behind
+    the camera, counts 0): MSAC's truncated quadratic as a score, 1 per exact match."""
+    e = np.asarray(errors, np.float64)
+    e = np.where(np.isfinite(e), e, np.inf)
+    return float(np.clip(1.0 - (e / threshold_px) ** 2, 0.0, None).sum())
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:  # [..., 3, 3], [3, 3] -> [...]
+    """Angle of ``R_a R_b^T`` in degrees."""
+    c = (np.einsum("...ij,ij->...", R_a, R_b) - 1.0) / 2.0  # trace(R_a R_b^T)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _errors(R: np.ndarray, t: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.ndarray) -> np.ndarray:
+    """Reprojection errors ``[P, M]`` of the poses ``R [P, 3, 3], t [P, 3]``; inf behind the camera."""
+    p = X @ np.swapaxes(R, 1, 2) + t[:, None, :]  # [P, M, 3]
+    z = p[..., 2]
+    front = z > 1e-9
+    zs = np.where(front, z, 1.0)
+    u = K[0, 0] * p[..., 0] / zs + K[0, 1] * p[..., 1] / zs + K[0, 2]
+    v = K[1, 1] * p[..., 1] / zs + K[1, 2]
+    err = np.hypot(u - xy[None, :, 0], v - xy[None, :, 1])
+    return np.where(front, err, np.inf)
+
+
+def _p3p(bearings: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.ndarray, solver: str) -> list:
+    """``[(R, t)]``: the P3P solutions of three matches (poselib's, or OpenCV's)."""
+    if solver == "poselib":
+        import poselib
+
+        return [(np.asarray(p.R, np.float64), np.asarray(p.t, np.float64)) for p in poselib.p3p(bearings, X)]
+    import cv2
+
+    try:
+        n, rvecs, tvecs = cv2.solveP3P(X.astype(np.float64), xy.astype(np.float64), K.astype(np.float64), None,
+                                       flags=cv2.SOLVEPNP_P3P)
+    except cv2.error:  # a degenerate triple
+        return []
+    return [(cv2.Rodrigues(r)[0], np.asarray(t, np.float64).ravel()) for r, t in zip(rvecs[:n], tvecs[:n])]
+
+
+def _refine(R: np.ndarray, t: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.ndarray, scale_px: float,
+            iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """Gauss-Newton with Cauchy weights (scale ``scale_px``) on the reprojection errors of
+    ``X -> xy`` from ``(R, t)``, the pose perturbed on the left (``exp(xi) T``)."""
+    from scipy.spatial.transform import Rotation
+
+    for _ in range(iterations):
+        p = X @ R.T + t
+        x, y, z = p.T
+        if not (z > 1e-9).all():
+            break
+        fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
+        u = (fx * x + s * y) / z + K[0, 2]
+        v = fy * y / z + K[1, 2]
+        r = np.stack([u - xy[:, 0], v - xy[:, 1]], -1)  # [N, 2]
+        Jp = np.zeros((len(p), 2, 3))
+        Jp[:, 0, 0], Jp[:, 0, 1], Jp[:, 0, 2] = fx / z, s / z, -(fx * x + s * y) / z**2
+        Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * y / z**2
+        dp = np.zeros((len(p), 3, 6))  # d(p) / d(omega, v) = [-[p]x, I]
+        dp[:, 0, 1], dp[:, 0, 2], dp[:, 1, 0], dp[:, 1, 2], dp[:, 2, 0], dp[:, 2, 1] = z, -y, -z, x, y, -x
+        dp[:, :, 3:] = np.eye(3)
+        J = np.einsum("nij,njk->nik", Jp, dp)  # [N, 2, 6]
+        w = 1.0 / (1.0 + (r**2).sum(-1) / scale_px**2)  # Cauchy IRLS weight
+        A = np.einsum("n,nij,nik->jk", w, J, J)
+        g = np.einsum("n,nij,ni->j", w, J, r)
+        try:
+            xi = -np.linalg.solve(A, g)
+        except np.linalg.LinAlgError:
+            break
+        dR = Rotation.from_rotvec(xi[:3]).as_matrix()
+        R, t = dR @ R, dR @ t + xi[3:]  # exp(xi) ~ (dR, v) for the small steps of the end game
+        if np.linalg.norm(xi) < 1e-10:
+            break
+    return R, t
+
+
+def far_pose_support(
+    T_query_ref: np.ndarray,  # [4, 4]
+    points_ref: np.ndarray,  # [M, 3]
+    xy_query: np.ndarray,  # [M, 2]
+    K: np.ndarray,  # [3, 3]
+    threshold_px: float,
+    far_deg: float = 10.0,
+    trials: int = 2000,
+    seed: int = 0,
+    solver: str = "poselib",
+) -> tuple[float, np.ndarray | None]:
+    """``(ambiguity, T_far)``: the soft support (``soft_support``) of the best pose at least
+    ``far_deg`` of rotation away from ``T_query_ref`` over that pose's own, and the far
+    pose (None when no far pose was found: ambiguity 0).
+
+    The far poses tried are the P3P solutions of ``trials`` random triples of the
+    matches (seeded); the best one is refined on its inliers (errors <= ``threshold_px``,
+    Cauchy Gauss-Newton) while it stays far and its support grows."""
+    X = np.asarray(points_ref, np.float64)
+    xy = np.asarray(xy_query, np.float64)
+    K = np.asarray(K, np.float64)
+    T = np.asarray(T_query_ref, np.float64)
+    own = soft_support(_errors(T[None, :3, :3], T[None, :3, 3], X, xy, K)[0], threshold_px)
+    M = len(X)
+    if M < 4 or trials <= 0 or own <= 0:
+        return 0.0, None
+    rng = np.random.default_rng(seed)
+    rays = np.concatenate([xy, np.ones((M, 1))], -1) @ np.linalg.inv(K).T
+    rays /= np.linalg.norm(rays, axis=-1, keepdims=True)
+    triples = rng.integers(0, M, (trials, 3))  # triples with a repeated match are skipped
+    triples = triples[(triples[:, 0] != triples[:, 1]) & (triples[:, 0] != triples[:, 2])
+                      & (triples[:, 1] != triples[:, 2])]
+    Rs, ts = [], []
+    for i in triples:
+        for R, t in _p3p(rays[i], X[i], xy[i], K, solver):
+            Rs.append(R)
+            ts.append(t)
+    if not Rs:
+        return 0.0, None
+    R_all, t_all = np.asarray(Rs), np.asarray(ts)
+    finite = np.isfinite(R_all).all((1, 2)) & np.isfinite(t_all).all(1)
+    R_all, t_all = R_all[finite], t_all[finite]
+    far = rotation_angle_deg(R_all, T[:3, :3]) >= far_deg
+    if not far.any():
+        return 0.0, None
+    R_far, t_far = R_all[far], t_all[far]
+    best, R_b, t_b = -1.0, None, None
+    for k in range(0, len(R_far), 256):  # [256, M] errors at a time
+        err = _errors(R_far[k:k + 256], t_far[k:k + 256], X, xy, K)
+        scores = np.clip(1.0 - (err / threshold_px) ** 2, 0.0, None).sum(-1)
+        j = int(np.argmax(scores))
+        if scores[j] > best:
+            best, R_b, t_b = float(scores[j]), R_far[k + j], t_far[k + j]
+    for _ in range(3):  # refine on its own inliers, re-selected, while it stays far and improves
+        inl = _errors(R_b[None], t_b[None], X, xy, K)[0] <= threshold_px
+        if inl.sum() < 4:
+            break
+        R_n, t_n = _refine(R_b, t_b, X[inl], xy[inl], K, threshold_px / 2)
+        if not (np.isfinite(R_n).all() and np.isfinite(t_n).all()) or rotation_angle_deg(R_n, T[:3, :3]) < far_deg:
+            break
+        score = soft_support(_errors(R_n[None], t_n[None], X, xy, K)[0], threshold_px)
+        if score <= best:
+            break
+        best, R_b, t_b = score, R_n, t_n
+    T_far = np.eye(4)
+    T_far[:3, :3], T_far[:3, 3] = R_b, t_b
+    return best / own, T_far
+
+
 __all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "describe_confidence", "convex_hull_area",
-           "grid_coverage", "occupied_cells", "behind_fraction"]
+           "grid_coverage", "occupied_cells", "behind_fraction", "far_pose_support", "soft_support",
+           "rotation_angle_deg"]

@@ -30,7 +30,8 @@ inliers, solver exceptions, non-finite or non-rigid output) return a ``PnPResult
 with ``status="failed"`` and a reason; nothing is raised for them.  A pose that passes
 them then goes through the confidence test (``nerfels.pose.confidence``, thresholds
 ``PnPConfig.accept``): the inliers' spread over the image, matches behind the camera, a
-second RANSAC hypothesis on the left-over matches; a pose that fails it is failed too,
+second RANSAC hypothesis on the left-over matches, how well a pose 10 degrees or more
+away explains the matches (ambiguity); a pose that fails it is failed too,
 the reason naming the criterion, and ``PnPResult.confidence`` holds the criteria values
 either way.
 
@@ -48,7 +49,7 @@ import numpy as np
 from nerfels._config import check_floats
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid
-from nerfels.pose.confidence import ConfidenceConfig, PoseConfidence, measure_confidence
+from nerfels.pose.confidence import ConfidenceConfig, PoseConfidence, far_pose_support, measure_confidence
 
 try:  # poselib is a declared dependency; the OpenCV path exists for installs without it.
     import poselib
@@ -346,7 +347,11 @@ def estimate_pnp(
     if reason:
         return failed(f"inlier set is {reason}", iterations)
     second = _second_hypothesis(xy, X, K, width, height, inl, config) if config.accept.second_iterations else None
-    confidence = measure_confidence(T, X, xy, inl, width, height, config.accept, second)
+    ambiguity = None
+    if config.accept.ambiguity_trials:
+        ambiguity = far_pose_support(T, X, xy, K, config.ransac_px, config.accept.ambiguity_deg,
+                                     config.accept.ambiguity_trials, config.seed, solver)[0]
+    confidence = measure_confidence(T, X, xy, inl, width, height, config.accept, second, ambiguity)
     reason = config.accept.check(confidence)
     if reason:
         return dataclasses.replace(failed(reason, iterations), confidence=confidence)

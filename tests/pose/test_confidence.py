@@ -16,7 +16,8 @@ from scipy.spatial.transform import Rotation
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.pose.confidence import (ConfidenceConfig, PoseConfidence, behind_fraction, convex_hull_area,
-                                     describe_confidence, grid_coverage, measure_confidence, occupied_cells)
+                                     describe_confidence, far_pose_support, grid_coverage, measure_confidence,
+                                     occupied_cells, rotation_angle_deg, soft_support)
 from nerfels.pose.pnp import PnPConfig, estimate_pnp
 
 from .test_pnp import H, K, W, project, sample_problem
@@ -146,10 +147,17 @@ def test_two_equally_supported_poses_fail_on_the_margin(solver):
     assert res.confidence.n_inliers == 80 and res.confidence.second_inliers == 80
     assert res.confidence.margin == pytest.approx(1.0)
     assert "1.0x the second-best pose's 80" in res.reason and "(accept_min_margin)" in res.reason
-    # second_iterations=0: no second hypothesis, no margin criterion.
+    # second_iterations=0: no second hypothesis, no margin criterion; the ambiguity alone
+    # still fails the pose (the other pose, 40 degrees away, explains as many matches).
     cfg0 = dataclasses.replace(cfg, accept=dataclasses.replace(cfg.accept, second_iterations=0))
     res0 = estimate_pnp(np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b]), K, W, H, cfg0)
-    assert res0.ok and res0.confidence.second_inliers is None and res0.confidence.margin == np.inf
+    assert res0.status == "failed" and res0.confidence.second_inliers is None and res0.confidence.margin == np.inf
+    assert res0.confidence.ambiguity == pytest.approx(1.0, abs=0.02)
+    assert "(accept_max_ambiguity)" in res0.reason and "accept_min_margin" not in res0.reason
+    # Neither criterion: ok.
+    cfg00 = dataclasses.replace(cfg0, accept=dataclasses.replace(cfg0.accept, ambiguity_trials=0))
+    res00 = estimate_pnp(np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b]), K, W, H, cfg00)
+    assert res00.ok and res00.confidence.ambiguity is None
 
 
 def test_each_threshold_names_itself():
@@ -273,3 +281,115 @@ def test_results_json_carries_the_confidence_and_options_reach_the_test(tmp_path
         get_method("pnp", MethodContext(options={"accept_min_inliers": "many"}))
     with pytest.raises(ConfigError, match="accept_min_margin"):  # listed among the valid options
         get_method("pnp", MethodContext(options={"accept_nonsense": 1}))
+
+
+# --- ambiguity: how well a pose 10 degrees or more away explains the same matches -------
+
+def _planar_patch(rng: np.random.Generator, T: np.ndarray, n: int) -> tuple[np.ndarray, np.ndarray]:
+    """``n`` reference points on a plane about 3.5 m in front of the camera ``T`` and the
+    pixels it sees them at, inside a 150 x 120 px box (a door's wall plate, a chair's
+    back): the narrow, planar support of a wide-baseline revisit's matches."""
+    uv = rng.uniform([250, 150], [400, 270], (n, 2))
+    rays = np.concatenate([uv, np.ones((n, 1))], -1) @ np.linalg.inv(K).T
+    z = 3.5 / (rays @ np.array([0.1, 0.0, 1.0]))
+    return _points_seen_at(T, uv, z), uv
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_planted_consistent_wrong_match_set_is_rejected_as_ambiguous(solver):
+    """Thirty matches that all agree (1.5 px) with a pose 25 degrees off the truth, on a
+    small planar patch (repeated structure matched to the wrong copy): RANSAC returns the
+    wrong pose with every match an inlier, over 4-7 grid cells and a hull of 4-5 % (the
+    spread criteria pass), and only the ambiguity says that a pose 10 degrees or more away
+    explains the same matches about as well.  Without the criterion the wrong pose is ok."""
+    rng = np.random.default_rng(21)
+    T_true = _pose(10.0, [0.0, 1.0, 0.3], [0.1, 0.0, 0.0])
+    T_wrong = _pose(25.0, [0.2, 1.0, 0.1], [0.4, 0.0, 0.2]) @ T_true
+    X, uv = _planar_patch(rng, T_wrong, 30)
+    xy = uv + rng.normal(0.0, 1.5, uv.shape)
+    res = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver))
+    c = res.confidence
+    assert res.status == "failed" and c.n_inliers >= 29 and c.cells >= DEFAULT.min_cells
+    assert c.hull_fraction >= DEFAULT.min_hull_fraction and c.margin >= DEFAULT.min_margin
+    assert c.ambiguity > DEFAULT.max_ambiguity
+    assert f"a pose 10 degrees or more away explains the matches {c.ambiguity:.0%} as well" in res.reason
+    assert res.reason.endswith(f"needs no pose 10 degrees or more away explaining the matches more than "
+                               f"{DEFAULT.max_ambiguity:.0%} as well (accept_max_ambiguity)")
+    # Without the criterion a wrong pose passes as ok: near the planted one (within the
+    # 10 degrees the matches cannot resolve), far from the truth.
+    cfg = PnPConfig(solver=solver, accept=dataclasses.replace(DEFAULT, ambiguity_trials=0))
+    off = estimate_pnp(X, xy, K, W, H, cfg)
+    assert off.ok and pose_errors_np(off.T_query_ref, T_wrong)[1] < 10.0
+    assert pose_errors_np(off.T_query_ref, T_true)[1] > 15.0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_a_correct_pose_of_as_few_matches_spread_in_depth_is_accepted(solver):
+    """The same number of matches and noise, spread over the image and 1.5-5 m of depth:
+    no far pose comes close, and the correct pose is ok."""
+    rng = np.random.default_rng(22)
+    T = _pose(25.0, [0.2, 1.0, 0.1], [0.4, 0.0, 0.2])
+    uv = rng.uniform([20, 20], [620, 460], (30, 2))
+    X = _points_seen_at(T, uv, rng.uniform(1.5, 5.0, 30))
+    res = estimate_pnp(X, uv + rng.normal(0.0, 1.5, uv.shape), K, W, H, PnPConfig(solver=solver))
+    assert res.ok, res.reason
+    assert res.confidence.ambiguity < 0.5 and pose_errors_np(res.T_query_ref, T)[1] < 1.0
+
+
+@pytest.mark.parametrize("solver", SOLVERS)
+def test_ambiguity_is_the_far_poses_soft_support_over_the_poses_own(solver):
+    """Exact matches of two poses 40 degrees apart, 60 and 36 of them: measured from the
+    first, the far pose found is the second (P3P of its exact triples), and the ambiguity
+    is the ratio of the two soft supports computed here from the projection written out."""
+    rng = np.random.default_rng(23)
+    T_a, X_a, xy_a, _ = sample_problem(rng, n=60, noise_px=0.0)
+    T_b = _pose(40.0, [0.3, 1.0, -0.2], [0.3, 0.1, 0.2]) @ T_a
+    uv_b = rng.uniform([0, 0], [W - 1, H - 1], (36, 2))
+    X_b = _points_seen_at(T_b, uv_b, rng.uniform(1.5, 5.0, 36))
+    X, xy = np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b])
+
+    def support(T):
+        uv, z = project(T, X)
+        e = np.where(z > 0, np.linalg.norm(uv - xy, axis=-1), np.inf)
+        return sum(max(0.0, 1.0 - (v / 4.0) ** 2) for v in e)
+
+    ratio, T_far = far_pose_support(T_a, X, xy, K, 4.0, far_deg=10.0, trials=400, seed=5, solver=solver)
+    assert pose_errors_np(T_far, T_b)[1] < 1e-6 and pose_errors_np(T_far, T_b)[0] < 1e-8
+    assert ratio == pytest.approx(support(T_b) / support(T_a), rel=1e-9)
+    assert 36 / 61 < ratio < 37 / 60  # each pose's own matches count 1, the others' nearly 0
+    # far_deg past the 40 degrees between them: no pose of the problem is that far.
+    ratio_far, _ = far_pose_support(T_a, X, xy, K, 4.0, far_deg=60.0, trials=400, seed=5, solver=solver)
+    assert ratio_far < 0.1
+    # Seeded: the same call, the same answer.
+    assert far_pose_support(T_a, X, xy, K, 4.0, trials=400, seed=5, solver=solver)[0] == ratio
+
+
+def test_soft_support_and_rotation_angle_closed_forms():
+    assert soft_support(np.array([0.0, 2.0, 4.0, 5.0, np.inf, np.nan]), 4.0) == pytest.approx(1.0 + 0.75)
+    R_b = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()  # oblique axes: R != R^T
+    R_a = Rotation.from_rotvec(np.radians(33.0) * np.array([2.0, 1.0, -2.0]) / 3.0).as_matrix() @ R_b
+    assert rotation_angle_deg(R_a, R_b) == pytest.approx(33.0, abs=1e-9)
+    assert rotation_angle_deg(np.stack([R_a, R_b]), R_b) == pytest.approx([33.0, 0.0], abs=1e-6)
+    # Left and right perturbations have the same angle; a transposed pair does not in general.
+    assert rotation_angle_deg(R_b @ R_a @ R_b.T, R_b @ R_b @ R_b.T) == pytest.approx(33.0, abs=1e-9)
+
+
+def test_the_ambiguity_threshold_names_itself_and_is_inclusive():
+    c = PoseConfidence(n_inliers=30, n_usable=30, inlier_ratio=1.0, cells=6, grid_cells=48, coverage=6 / 48,
+                       hull_fraction=0.05, behind_fraction=0.0, second_inliers=0, margin=30.0, ambiguity=0.9)
+    assert ConfidenceConfig(max_ambiguity=0.9).check(c) == ""
+    reason = ConfidenceConfig(max_ambiguity=0.85, ambiguity_deg=12.0).check(c)
+    assert reason.count("(accept_") == 1 and reason.endswith(
+        "needs no pose 12 degrees or more away explaining the matches more than 85% as well (accept_max_ambiguity)")
+    assert "a pose 10 degrees or more away explains the matches 90% as well" in reason  # c's own far angle
+    assert describe_confidence(c.to_dict()) == c.describe()
+    old = {k: v for k, v in c.to_dict().items() if k not in ("ambiguity", "ambiguity_deg")}  # a record from before
+    assert "explains" not in describe_confidence(old)
+    for bad in ({"max_ambiguity": -0.1}, {"ambiguity_deg": 0.0}, {"ambiguity_deg": 200.0}, {"ambiguity_trials": -1},
+                {"ambiguity_trials": 10**6}):
+        with pytest.raises(ConfigError, match="ConfidenceConfig." + next(iter(bad))):
+            ConfidenceConfig(**bad)
+    # ambiguity_trials=0: not measured, not checked.
+    T_gt, X, xy, _ = sample_problem(np.random.default_rng(4), n=50, noise_px=0.0)
+    res = estimate_pnp(X, xy, K, W, H, PnPConfig(accept=ConfidenceConfig(ambiguity_trials=0, max_ambiguity=0.0)))
+    assert res.ok and res.confidence.ambiguity is None
