@@ -599,11 +599,8 @@ class JointOptimizer(Problem):
         else:
             pred = self.patch_model.predict(T)
         e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P, 2]
-        e2 = torch.where(mask, (e**2).sum(-1), zero)  # [P, S]
         counts = mask.sum(-1)  # [P]
         n = counts.sum().clamp(min=1)
-        photo = e2.sum() / n
-        patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
         if noise:  # the mean over the samples of rho(|e|^2 / sigma^2), kernel scale in sigma units
             w_p, norm_p = cfg.lambda_photo / (float(n) * self.sigma_photo**2), 1.0
             scale_p = cfg.robust_photo_scale * self.sigma_photo
@@ -619,7 +616,13 @@ class JointOptimizer(Problem):
             J_e = J_e.reshape(-1, 3, 6)
         photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e, norm_p)
         blocks.append(photo_block)
-        photo_cost = photo_block.cost()
+        rho = photo_block.rho()  # [P * S]
+        photo_cost = photo_block.cost(rho)
+        # the mean squared colour error (without the kernel: with none, the kernel's values)
+        e2 = (rho if cfg.robust_photo == "none" else torch.where(mask.reshape(-1), (e**2).sum(-1).reshape(-1), zero))
+        e2 = e2.reshape(mask.shape)  # [P, S]
+        photo = e2.sum() / n
+        patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
         total = reproj_total + photo_cost
         return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed,
                          (reproj_total, photo_cost), brightness), blocks

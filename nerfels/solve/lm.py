@@ -229,11 +229,14 @@ class ResidualBlock:
     J: Tensor | None = None  # [N, d, 6]
     norm: float = 1.0
 
-    def cost(self) -> Tensor:
-        """The block's scalar cost."""
+    def rho(self) -> Tensor:
+        """``[N]`` each row's ``rho(|r_i|^2)`` (0 where not valid)."""
         r2 = (self.r**2).sum(-1)
-        rho = torch.where(self.valid, robust_loss(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
-        total = rho.sum()
+        return torch.where(self.valid, robust_loss(r2, self.robust, self.scale), torch.zeros((), dtype=r2.dtype))
+
+    def cost(self, rho: Tensor | None = None) -> Tensor:
+        """The block's scalar cost (``rho``: its ``rho()``, when already computed)."""
+        total = (self.rho() if rho is None else rho).sum()
         return self.weight * (total if self.norm == 1.0 else total / self.norm)
 
     def normal_equations(self) -> tuple[Tensor, Tensor]:
