@@ -1,6 +1,7 @@
-"""Before/after check of the optimiser layer (issue #11): the three users of Adam -- the
-joint refinement, the Nerfel inversion and the iNeRF baseline -- and the joint LM give
-bit-identical poses and histories.
+"""Before/after check of the solvers (issue #11's optimiser layer, issue #23's one solver
+interface, ``nerfels.solve.problem``): the users of Adam -- the joint refinement, the
+Nerfel inversion (one Nerfel and a batch) and the iNeRF baseline -- and the joint LM
+give bit-identical poses and histories.
 
     .venv/bin/python scripts/optim_bit_identity.py save /tmp/optim-before.npz   # on the old code
     .venv/bin/python scripts/optim_bit_identity.py check /tmp/optim-before.npz  # on the new code
@@ -9,7 +10,7 @@ bit-identical poses and histories.
 not a tolerance).  Problems: the analytic wall pair of tests/solve/conftest.py (planar
 patches, Adam under three configurations, LM under the noise preset), the closed-form
 plane Nerfel of tests/solve/test_inversion.py (cpu preset, and every pixel without
-pruning), the analytic room of tests/methods/test_inerf_method.py (two seeds).
+pruning), three crops of it inverted in one batch (tests/solve/test_inversion_batched.py), the analytic room of tests/methods/test_inerf_method.py (two seeds).
 """
 
 from __future__ import annotations
@@ -70,6 +71,23 @@ def runs() -> dict[str, np.ndarray]:
         out[f"{key}/hypothesis_losses"] = res.hypothesis_losses
         out[f"{key}/events/poses"] = rec.poses("inversion")
         out[f"{key}/events/codes"] = np.stack([s.codes for s in rec.steps("inversion")])
+    # the batched inversion (invert_nerfels: three Nerfels' hypotheses in one render a step)
+    from nerfels.solve.inversion import invert_nerfels, reference_crop
+    from tests.solve.test_inversion_batched import RADIUS, _cfg, setup
+
+    bplane, bmodel = setup.__wrapped__()
+    bcfg = _cfg()
+    crops = [reference_crop(bplane.rgb, bplane.depth, bplane.camera, bplane.xy + np.array(o),
+                            float(bplane.keypoint[2]), RADIUS, bcfg.crop_size)
+             for o in ((0.0, 0.0), (6.0, -4.0), (-5.0, 3.0))]
+    batched = invert_nerfels(bmodel.decoder, crops, [bcfg.replace(seed=3 + k) for k in range(3)],
+                             bmodel.render_config, train_codes=bmodel.codes, background=bmodel.config.background,
+                             up_cam=bplane.up)
+    for i, res in enumerate(batched):
+        out[f"inversion-batch/{i}/T"] = res.T_cam_nerfel.numpy()
+        out[f"inversion-batch/{i}/code"] = res.code.numpy()
+        out[f"inversion-batch/{i}/history"] = res.loss_history
+        out[f"inversion-batch/{i}/hypothesis_losses"] = res.hypothesis_losses
     K, W, H, T_wr, T_gt, image = _room_pair()
     xi0 = torch.tensor([0.02, -0.015, 0.01, 0.04, -0.03, 0.05], dtype=torch.float64)
     T_init = (se3_exp(xi0) @ torch.as_tensor(T_gt)).numpy()
