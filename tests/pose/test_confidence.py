@@ -393,3 +393,42 @@ def test_the_ambiguity_threshold_names_itself_and_is_inclusive():
     T_gt, X, xy, _ = sample_problem(np.random.default_rng(4), n=50, noise_px=0.0)
     res = estimate_pnp(X, xy, K, W, H, PnPConfig(accept=ConfidenceConfig(ambiguity_trials=0, max_ambiguity=0.0)))
     assert res.ok and res.confidence.ambiguity is None
+
+
+def test_the_far_poses_refinement_converges_quadratically_on_exact_matches():
+    """One Gauss-Newton step of ``_refine`` (the far pose's refinement, left perturbation
+    ``exp(xi) T``) from a start 1 degree and 3 cm off, on exact matches: the error falls by
+    orders of magnitude (a step whose update mismatches its Jacobian, e.g. the
+    translation not rotated with the increment, leaves errors of first order)."""
+    from nerfels.pose.confidence import _refine
+
+    T_gt, X, xy, _ = sample_problem(np.random.default_rng(24), n=80, noise_px=0.0)
+    T0 = _pose(1.0, [0.4, -1.0, 0.7], [0.03, -0.02, 0.01]) @ T_gt
+    t0, r0 = pose_errors_np(T0, T_gt)
+    R1, t1 = _refine(T0[:3, :3], T0[:3, 3], X, xy, K, 2.0, iterations=1)
+    T1 = np.eye(4)
+    T1[:3, :3], T1[:3, 3] = R1, t1
+    t_err, r_err = pose_errors_np(T1, T_gt)
+    assert r_err < 1e-2 * r0 and t_err < 1e-2 * t0
+    R9, t9 = _refine(T0[:3, :3], T0[:3, 3], X, xy, K, 2.0, iterations=10)
+    T9 = np.eye(4)
+    T9[:3, :3], T9[:3, 3] = R9, t9
+    assert pose_errors_np(T9, T_gt)[1] < 1e-7 and pose_errors_np(T9, T_gt)[0] < 1e-9
+
+
+@pytest.mark.parametrize("angle, far", [(10.5, True), (9.5, False)])
+def test_far_means_at_least_far_deg_of_rotation(angle, far):
+    """Exact matches of two poses ``angle`` degrees apart (60 and 40 of them): the second is
+    the far pose at ``far_deg`` = 10 when 10.5 degrees away, and is not one at 9.5."""
+    rng = np.random.default_rng(25)
+    T_a, X_a, xy_a, _ = sample_problem(rng, n=60, noise_px=0.0)
+    T_b = _pose(angle, [0.3, 1.0, -0.2], [0.0, 0.0, 0.0]) @ T_a
+    uv_b = rng.uniform([0, 0], [W - 1, H - 1], (40, 2))
+    X_b = _points_seen_at(T_b, uv_b, rng.uniform(1.5, 5.0, 40))
+    X, xy = np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b])
+    ratio, T_far = far_pose_support(T_a, X, xy, K, 4.0, far_deg=10.0, trials=400, seed=6)
+    if far:
+        assert pose_errors_np(T_far, T_b)[1] < 1e-6 and ratio > 39 / 61
+    else:
+        assert T_far is None or rotation_angle_deg(T_far[:3, :3], T_a[:3, :3]) >= 10.0
+        assert ratio < 0.5
