@@ -1,0 +1,51 @@
+"""``inversion_key`` holds every input of ``invert_nerfel``: each field of the
+``ReferenceCrop``, the config, the model digest and ``up_cam``, changed alone, gives
+another key (a key that misses one is a stale memo or cache hit that returns another
+crop's Nerfel bit for bit); the same inputs give the same key."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import torch
+
+from nerfels.solve.inversion import InversionConfig, crop_from_arrays, inversion_key
+
+
+def _crop(S: int = 8):
+    rng = np.random.default_rng(0)
+    rgb = rng.integers(0, 256, (S, S, 3)).astype(np.uint8)
+    depth = rng.uniform(1.9, 2.1, (S, S)).astype(np.float32)
+    mask = np.ones((S, S), bool)
+    return crop_from_arrays(rgb, depth, mask, np.array([20.0, 21.0, 3.5, 3.25]), np.array([0.1, -0.05, 2.0]), 0.1)
+
+
+def _changed(value):
+    """``value`` with one entry moved (a tensor, an array or a number)."""
+    if isinstance(value, torch.Tensor):
+        out = value.clone()
+        flat = out.reshape(-1)
+        flat[0] = (flat[0] == 0) if out.dtype == torch.bool else flat[0] + 1
+        return out
+    if isinstance(value, np.ndarray):
+        out = value.copy()
+        out.reshape(-1)[0] += 1
+        return out
+    return value * 1.5
+
+
+def test_each_input_changed_alone_changes_the_key():
+    crop, cfg = _crop(), InversionConfig()
+    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    key = inversion_key("model-a", crop, cfg, up)
+    assert key == inversion_key("model-a", _crop(), InversionConfig(), up.clone())  # equal inputs, equal keys
+    fields = [f.name for f in dataclasses.fields(crop)]
+    assert set(fields) == {"rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop", "radius"}
+    for name in fields:
+        moved = dataclasses.replace(crop, **{name: _changed(getattr(crop, name))})
+        assert inversion_key("model-a", moved, cfg, up) != key, name
+    assert inversion_key("model-b", crop, cfg, up) != key
+    assert inversion_key("model-a", crop, dataclasses.replace(cfg, seed=cfg.seed + 1), up) != key
+    assert inversion_key("model-a", crop, cfg, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)) != key
+    assert inversion_key("model-a", crop, cfg, None) != key
