@@ -20,8 +20,11 @@ refinement that met a non-finite value returns its best finite iterate (status s
 
 Options (``context.options``; strings from a command line are converted):
 
-- ``preset``: ``paper-real`` (default; also ``paper``), ``paper-synthetic`` or ``noise``
-  (Levenberg-Marquardt on the noise-model objective) (``JointConfig.preset``);
+- ``preset``: ``fast`` (default since issue 21: Levenberg-Marquardt on the noise-model
+  objective with a predicted-decrease stop and gain-ratio damping, docs/results.md
+  §3.22), ``paper-real`` (also ``paper``: the paper's Adam, 200 iterations, the default
+  before), ``paper-synthetic`` or ``noise`` (LM on the noise model, the older stopping
+  rule) (``JointConfig.preset``);
 - ``solver`` (``adam``, the paper, or ``lm``) and ``weighting`` (``paper`` or
   ``noise``), with ``robust_photo``, ``robust_photo_scale``, ``affine_brightness``,
   ``sigma_px_min``, ``sigma_photo_min``, ``lm_damping``, ``lm_step_tol``, ``lm_cost_tol``
@@ -86,6 +89,9 @@ from nerfels.methods.options import config_options, parse_options, value_options
 from nerfels.methods.pnp import PerturbedPnP, PnPMethod, make_pnp_stage
 from nerfels.methods.stages import PnPBasedMethod
 
+# The refining methods' refinement when no ``preset`` option is given (``JointConfig.preset``):
+# ``fast`` (LM on the noise model, docs/results.md §3.22); ``preset=paper`` is the paper's Adam-200.
+DEFAULT_PRESET = "fast"
 # Initial-pose perturbation (ablations; module docstring): option -> default (0 = off).
 _PERTURB_OPTIONS = {"init_perturb_m": 0.0, "init_perturb_deg": 0.0}
 
@@ -135,7 +141,7 @@ def split_refine_options(
 
     joint_t, select_t, _, patch_t = _option_tables(patch_defaults)
     rest = dict(options)
-    preset = str(rest.pop("preset", "paper-real"))
+    preset = str(rest.pop("preset", DEFAULT_PRESET))
     joint_kw, rest = parse_options(rest, joint_t, method)
     sel_kw, rest = parse_options(rest, select_t, method)
     patch_kw, rest = parse_options(rest, patch_t, method)

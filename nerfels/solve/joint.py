@@ -39,9 +39,13 @@ decay ``0.8``, 200 iterations.  The paper does not say what the decay is per; th
 method builds on iNeRF, whose published optimiser sets ``lr * 0.8 ** ((k + 1) / 100)``
 after step ``k``, i.e. a smooth decay by 0.8 every 100 steps, and that is what
 ``lr_decay=0.8, lr_decay_steps=100`` do: update ``k`` (0-based) uses
-``lr * lr_decay ** (k / lr_decay_steps)``.  Presets: ``paper-real`` (the default,
-``lambda_photo = 1000``, 200 iterations) and ``paper-synthetic`` (``lambda_photo =
-10000`` and the 1000 iterations of the paper's synthetic experiment).
+``lr * lr_decay ** (k / lr_decay_steps)``.  Presets: ``paper-real`` (``JointConfig()``'s
+settings, also ``paper``: ``lambda_photo = 1000``, 200 iterations), ``paper-synthetic``
+(``lambda_photo = 10000`` and the 1000 iterations of the paper's synthetic experiment),
+``noise`` and ``fast`` (Levenberg-Marquardt on the noise model below; ``fast`` stops when
+a step's predicted decrease is below ``lm_gain_tol = 1e-5`` of the cost and damps by the
+gain ratio, and is what the refining methods use when no preset is given,
+``nerfels.methods.refine.DEFAULT_PRESET``; docs/results.md §3.22).
 
 Noise model (``weighting="noise"``, issue 11): instead of a bare ``lambda_photo`` whose
 meaning changes with the number of inliers and pixels, each term is a *mean* of
@@ -112,7 +116,7 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-from nerfels.solve.lm import (JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
+from nerfels.solve.lm import (DAMPING_RULES, JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
                               patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
 from nerfels.solve.optim import Adam, StepInfo
 from nerfels.solve.problem import Evaluation, Minimisation, Problem, Schedule, Stop
@@ -130,6 +134,12 @@ _PRESETS: dict[str, dict[str, Any]] = {
     "paper-synthetic": {"lambda_photo": 10000.0, "iters": 1000},
     # Levenberg-Marquardt on the noise-model objective (module docstring, "Noise model").
     "noise": {"solver": "lm", "weighting": "noise", "lambda_photo": 1.0, "iters": 50},
+    # The refining methods' default since issue 21 (docs/results.md §3.22): ``noise`` with a
+    # stopping rule and damping update suited to a cost that is not smooth below ~1e-5 of
+    # itself (float32 bakes, bilinear kinks): stop when the step's predicted decrease is
+    # below 1e-5 of the cost, and damp by the gain ratio (``solve.lm.Damping``).
+    "fast": {"solver": "lm", "weighting": "noise", "lambda_photo": 1.0, "iters": 50,
+             "lm_damping_rule": "gain-ratio", "lm_gain_tol": 1e-5},
 }
 PRESETS = tuple(_PRESETS)
 
@@ -174,6 +184,12 @@ class JointConfig(Config):
         lm_step_tol: LM stops when the step's norm (rad / m) is below this.
         lm_cost_tol: LM stops when an accepted step lowers the cost by less than this
             fraction of it.
+        lm_gain_tol: LM stops, before trying a step, when the decrease the Gauss-Newton
+            model predicts for it is below this fraction of the cost (0: off;
+            ``solve.optim.LevenbergMarquardt``).
+        lm_damping_rule: ``"marquardt"`` (mu / 10 on an accepted step, x 10 on a rejected
+            one) or ``"gain-ratio"`` (the accepted step's actual / predicted decrease
+            decides: ``solve.lm.Damping``).
         lm_jacobian: how LM differentiates the patch model's colours (``solve.lm.patch_jacobian``):
             ``"auto"`` (default: reverse mode per ray for the Nerfels, forward mode for the
             other patch models, central differences where neither applies), or one of
@@ -209,6 +225,8 @@ class JointConfig(Config):
     lm_damping: float = 1e-3
     lm_step_tol: float = 1e-10
     lm_cost_tol: float = 1e-10
+    lm_gain_tol: float = 0.0
+    lm_damping_rule: str = "marquardt"
     lm_jacobian: str = "auto"
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
@@ -237,6 +255,8 @@ class JointConfig(Config):
             ("lm_damping", math.isfinite(self.lm_damping) and self.lm_damping > 0, "a finite number > 0"),
             ("lm_step_tol", math.isfinite(self.lm_step_tol) and self.lm_step_tol >= 0, "a finite number >= 0"),
             ("lm_cost_tol", math.isfinite(self.lm_cost_tol) and self.lm_cost_tol >= 0, "a finite number >= 0"),
+            ("lm_gain_tol", math.isfinite(self.lm_gain_tol) and self.lm_gain_tol >= 0, "a finite number >= 0"),
+            ("lm_damping_rule", self.lm_damping_rule in DAMPING_RULES, f"one of {', '.join(DAMPING_RULES)}"),
             ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS),
              f"one of auto, {', '.join(JACOBIAN_METHODS)}"),
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(

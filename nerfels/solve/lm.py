@@ -49,6 +49,10 @@ ROBUST_LOSSES = ("none", "huber", "cauchy")  # robust_loss's kernels (JointConfi
 
 # Damping bounds and factor (poselib's lm_impl: 1e-10 .. 1e10, x/÷ 10).
 MU_MIN, MU_MAX, MU_FACTOR = 1e-10, 1e10, 10.0
+# Damping(rule="gain-ratio"): a rejected step is retried with mu >= this.  With Marquardt's
+# scaling a damping below about 1e-3 leaves the step as it was (within 1% on the issue-21
+# pairs), so climbing back from 1e-8 one decade per rejection retried the same step 5 times.
+MU_RETRY = 1e-2
 
 
 def bilinear_derivative(image: Tensor,  # [C, H, W]
@@ -264,24 +268,61 @@ def damped_step(H: Tensor,  # [6, 6]
         return -g / (mu * d).clamp(min=1e-300)
 
 
-class Damping:
-    """The LM damping ``mu`` and its update rule (module docstring)."""
+DAMPING_RULES = ("marquardt", "gain-ratio")  # Damping.rule (JointConfig.lm_damping_rule)
 
-    def __init__(self, mu0: float):
+
+class Damping:
+    """The LM damping ``mu`` and its update rule.
+
+    ``rule="marquardt"`` (module docstring): an accepted step divides ``mu`` by 10, a
+    rejected one multiplies it by 10.  ``rule="gain-ratio"`` (the trust-region update of
+    Fletcher 1971 / Madsen, Nielsen & Tingleff 2004, sec. 2.4, on the gain ratio ``rho``
+    = actual decrease / decrease the quadratic model predicted): an accepted step divides
+    ``mu`` by 10 only where the model predicted well (``rho > 0.75``), keeps it for
+    ``0.25 <= rho <= 0.75`` and multiplies it by 2 below; a rejected step multiplies it
+    by 10 and raises it to at least ``MU_RETRY`` (1e-2).  So a run whose model is poor (a cost with kinks or float32 noise, issue 21)
+    does not decay ``mu`` to 1e-10 in a few steps and then spend a rejection per decade
+    climbing back.
+    """
+
+    def __init__(self, mu0: float, rule: str = "marquardt"):
         if not (math.isfinite(mu0) and mu0 > 0):
             raise ConfigError(f"LM damping must be a finite number > 0, got {mu0!r}")
+        if rule not in DAMPING_RULES:
+            raise ConfigError(f"LM damping rule must be one of {', '.join(DAMPING_RULES)}, got {rule!r}")
         self.mu = float(mu0)
+        self.rule = rule
 
-    def accepted(self) -> None:
+    def accepted(self, gain_ratio: float = 1.0) -> None:
+        """After an accepted step whose actual decrease was ``gain_ratio`` times the
+        predicted one (used by ``rule="gain-ratio"`` only)."""
+        if self.rule == "gain-ratio":
+            if gain_ratio > 0.75:
+                self.mu = max(MU_MIN, self.mu / MU_FACTOR)
+            elif gain_ratio < 0.25:
+                self.mu = min(MU_MAX, self.mu * 2.0)
+            return
         self.mu = max(MU_MIN, self.mu / MU_FACTOR)
 
     def rejected(self) -> None:
-        self.mu = min(MU_MAX, self.mu * MU_FACTOR)
+        mu = self.mu * MU_FACTOR
+        if self.rule == "gain-ratio":  # below MU_RETRY the retried step would be the rejected one again
+            mu = max(mu, MU_RETRY)
+        self.mu = min(MU_MAX, mu)
 
     @property
     def exhausted(self) -> bool:
         """Damping at its cap: no step along the gradient lowers the cost any more."""
         return self.mu >= MU_MAX
+
+
+def predicted_decrease(H: Tensor,  # [6, 6]
+                       g: Tensor,  # [6] (gradient / 2)
+                       delta: Tensor,  # [6]
+                       ) -> float:
+    """``C(0) - m(delta)``: the decrease of the cost the Gauss-Newton model
+    ``m(delta) = C + 2 g^T delta + delta^T H delta`` predicts for the step ``delta``."""
+    return float(-(2.0 * g @ delta + delta @ H @ delta))
 
 
 def normal_equations(blocks: list[ResidualBlock]) -> tuple[Tensor, Tensor]:
@@ -307,4 +348,4 @@ def robust_sigma(r: Tensor,  # [...] residual components
 
 
 __all__ = ["JACOBIAN_METHODS", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
-           "damped_step", "Damping", "normal_equations", "robust_sigma"]
+           "damped_step", "Damping", "DAMPING_RULES", "predicted_decrease", "normal_equations", "robust_sigma"]

@@ -30,8 +30,11 @@ normal equations ``(H, g)`` at the current point (``solve.lm`` for the derivatio
 solves ``(H + mu diag(H)) delta = -g``, asks the caller's ``trial(delta)`` for the
 cost there, accepts the step only if that cost is finite and lower (``mu /= 10``), else
 rejects it (``mu *= 10``), and stops (``converged``) when the step norm falls below
-``step_tol``, an accepted step lowers the cost by less than ``cost_tol`` of it, or the
-damping reaches its cap.  The caller keeps the candidate ``trial`` evaluated and
+``step_tol``, the decrease the Gauss-Newton model predicts for the step is below
+``gain_tol`` of the cost (checked before the trial, which it saves; off by default), an
+accepted step lowers the cost by less than ``cost_tol`` of it, or the damping reaches
+its cap.  ``rule="gain-ratio"`` updates ``mu`` from how well the model predicted the
+accepted step (``solve.lm.Damping``).  The caller keeps the candidate ``trial`` evaluated and
 commits it when ``info.accepted``.
 """
 
@@ -45,7 +48,7 @@ import torch
 from torch import Tensor
 
 from nerfels.errors import ConfigError
-from nerfels.solve.lm import Damping, damped_step
+from nerfels.solve.lm import Damping, damped_step, predicted_decrease
 
 ADAM_RULES = ("kingma", "torch")
 
@@ -134,11 +137,15 @@ class LevenbergMarquardt:
         damping: initial ``mu`` (relative to ``diag(H)``).
         step_tol: stop when the step's norm is below this.
         cost_tol: stop when an accepted step lowers the cost by less than this fraction.
+        gain_tol: stop, before trying it, when the decrease the Gauss-Newton model
+            predicts for the step is below this fraction of the cost (0: off).
+        rule: the damping update (``solve.lm.Damping``: ``marquardt`` or ``gain-ratio``).
     """
 
-    def __init__(self, damping: float = 1e-3, step_tol: float = 1e-10, cost_tol: float = 1e-10):
-        self.damping = Damping(damping)
-        self.step_tol, self.cost_tol = float(step_tol), float(cost_tol)
+    def __init__(self, damping: float = 1e-3, step_tol: float = 1e-10, cost_tol: float = 1e-10,
+                 gain_tol: float = 0.0, rule: str = "marquardt"):
+        self.damping = Damping(damping, rule)
+        self.step_tol, self.cost_tol, self.gain_tol = float(step_tol), float(cost_tol), float(gain_tol)
         self.converged = ""  # why it stopped ("" while it goes on)
         self.rejected = 0  # rejected steps so far
 
@@ -166,10 +173,14 @@ class LevenbergMarquardt:
         if norm < self.step_tol:
             self.converged = "step below lm_step_tol"
             return StepInfo(damping=mu, accepted=False, step_norm=norm, converged=self.converged)
+        predicted = predicted_decrease(H, g, delta)
+        if self.gain_tol > 0 and predicted < self.gain_tol * abs(cost):
+            self.converged = "predicted decrease below lm_gain_tol"
+            return StepInfo(damping=mu, accepted=False, step_norm=norm, converged=self.converged)
         new = trial(delta)
         accepted = math.isfinite(new) and new < cost
         if accepted:
-            self.damping.accepted()
+            self.damping.accepted((cost - new) / predicted if predicted > 0 else 0.0)
             if cost - new <= self.cost_tol * abs(cost):
                 self.converged = "cost decrease below lm_cost_tol"
         else:

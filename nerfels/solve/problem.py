@@ -231,8 +231,9 @@ class LMSolver(Solver):
     name = "lm"
     needs = "jacobian"
 
-    def __init__(self, damping: float = 1e-3, step_tol: float = 1e-10, cost_tol: float = 1e-10):
-        self.settings = (damping, step_tol, cost_tol)
+    def __init__(self, damping: float = 1e-3, step_tol: float = 1e-10, cost_tol: float = 1e-10,
+                 gain_tol: float = 0.0, rule: str = "marquardt"):
+        self.settings = (damping, step_tol, cost_tol, gain_tol, rule)
         self.lm = LevenbergMarquardt(*self.settings)
         self.rejected = 0  # in the states before the current one
         self._ev: Evaluation | None = None
@@ -296,7 +297,8 @@ def _adam(config: Any) -> AdamSolver:
 
 @register_solver("lm")
 def _lm(config: Any) -> LMSolver:
-    return LMSolver(config.lm_damping, config.lm_step_tol, config.lm_cost_tol)
+    return LMSolver(config.lm_damping, config.lm_step_tol, config.lm_cost_tol,
+                    getattr(config, "lm_gain_tol", 0.0), getattr(config, "lm_damping_rule", "marquardt"))
 
 
 # ------------------------------------------------------------------ stopping and the loop

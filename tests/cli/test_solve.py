@@ -14,7 +14,7 @@ from nerfels.solve.events import Recorder
 
 from ..methods.conftest import make_nerfels_scene
 
-FAST = ["--option", "iters=10", "--option", "inversion_iters=6", "--option", "inversion_hypotheses=2",
+FAST = ["--option", "preset=paper", "--option", "iters=10", "--option", "inversion_iters=6", "--option", "inversion_hypotheses=2",
         "--option", "patch_size=8"]
 
 
@@ -69,7 +69,7 @@ def test_json_report_and_history(scene, tmp_path, capsys):
 
 def test_text_report_and_other_methods(scene, capsys):
     assert main(["solve", str(scene.seq), "--ref", "0", "--query", "2", "--method", "colour", "--features", "gt",
-                 "--option", "iters=5"]) == 0
+                 "--option", "preset=paper", "--option", "iters=5"]) == 0
     out = capsys.readouterr().out
     assert "colour on frame-000000 -> frame-000002 (gt): ok" in out
     assert "initial (PnP)" in out and "final" in out and "loss total" in out and "refine" in out

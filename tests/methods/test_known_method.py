@@ -17,7 +17,7 @@ from nerfels.methods.known import KnownNerfelSource, select_known_nerfels, visib
 from nerfels.solve.selection import SelectionConfig, grid_cells
 from nerfels.train import load_model
 
-FAST = {"iters": 10, "patch_size": 8}
+FAST = {"preset": "paper", "iters": 10, "patch_size": 8}  # the paper's Adam: a fixed iteration count
 
 
 def _visible_reference(T_world_nerfel, T_world_ref, K, depth, radius, tol):

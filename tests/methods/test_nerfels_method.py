@@ -14,11 +14,14 @@ from nerfels.errors import ConfigError
 from nerfels.eval.harness import run_evaluation
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.methods import MethodContext, available_methods, get_method
+from nerfels.solve.joint import JointConfig
 from nerfels.solve.events import Recorder, StageEnd, StageStart
 
 from ._selection import assert_grid_selection
 
-FAST = {"iters": 20, "inversion_iters": 8, "inversion_hypotheses": 2, "patch_size": 8}
+# preset=paper: the paper's Adam, whose fixed iteration count these tests pin (the default,
+# ``fast``, is LM and stops when converged: tests/solve/test_lm_damping.py)
+FAST = {"preset": "paper", "iters": 20, "inversion_iters": 8, "inversion_hypotheses": 2, "patch_size": 8}
 
 
 @pytest.fixture(autouse=True)
@@ -60,7 +63,7 @@ def test_options_are_parsed_and_checked(nerfels_scene):
     d = get_method("nerfels", MethodContext(features="gt", model_path=nerfels_scene.model))
     inv = d.patches.inversion
     assert (inv.n_hypotheses, inv.iters, inv.ray_budget) == (4, 30, 512)  # the "pair" preset
-    assert d.joint.iters == 200 and d.patches.options["renderer"] == "baked"
+    assert d.joint == JointConfig.preset("fast") and d.patches.options["renderer"] == "baked"  # the default since #21
     with pytest.raises(ConfigError, match="renderer"):
         get_method("nerfels", _context(nerfels_scene, renderer="gpu"))
     with pytest.raises(ConfigError, match="unknown inversion preset"):

@@ -48,7 +48,7 @@ def test_the_documented_patch_model_is_a_method_with_events_and_the_joint_solve(
 
     assert "planar-gain" in available_methods()
     m = get_method("planar-gain", MethodContext(features="gt", keypoint_noise_px=1.0,
-                                                options={"iters": 4, "patch_size": "8", "n_select": 4}))
+                                                options={"preset": "paper", "iters": 4, "patch_size": "8", "n_select": 4}))
     assert isinstance(m, RefineMethod) and isinstance(m.patches, planar_gain)
     assert m.patch_options == {"patch_size": 8} and m.joint.iters == 4 and m.selection.n_select == 4
     ref, query = seq[0], seq[1]

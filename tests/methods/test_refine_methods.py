@@ -51,9 +51,24 @@ def test_registered():
 
 
 @pytest.mark.parametrize("name", ["colour", "planar"])
+def test_the_default_refinement_is_lm_fast_and_lowers_the_cost(wall, name):
+    """No ``preset`` option: the ``fast`` preset (issue 21, docs/results.md §3.22) -- LM on
+    the noise model that stops when converged, well under its 50-iteration cap, at a cost
+    below the start's."""
+    on_wall = GivenMatcher(WallMatches(wall))
+    method = get_method(name, MethodContext(features="gt", options={"ransac_px": 12}, matcher=on_wall))
+    res = method.estimate(wall.ref, wall.query)
+    assert res.status == "ok", res.reason
+    ex = res.extras
+    assert ex["joint_config"]["solver"] == "lm" and ex["joint_config"]["lm_gain_tol"] == 1e-5
+    assert ex["refine"]["converged"] and 1 <= ex["iterations"] < 50
+    assert ex["loss_final"]["total"] < ex["loss_initial"]["total"]
+
+
+@pytest.mark.parametrize("name", ["colour", "planar"])
 def test_method_refines_from_the_pnp_pose_and_reports_stages(wall, name):
     on_wall = GivenMatcher(WallMatches(wall))  # the same PnP stage, on the wall's matches
-    method = get_method(name, MethodContext(features="gt", options={"iters": 60, "ransac_px": 12}, matcher=on_wall))
+    method = get_method(name, MethodContext(features="gt", options={"preset": "paper", "iters": 60, "ransac_px": 12}, matcher=on_wall))
     rec = Recorder()
     res = method.estimate(wall.ref, wall.query, observers=[rec])
     assert res.status == "ok", res.reason
@@ -102,7 +117,7 @@ def test_options_are_parsed_and_checked():
     with pytest.raises(ConfigError, match="lambda_photo"):
         get_method("planar", MethodContext(features="gt", options={"lambda_photo": -1}))
     with pytest.raises(ConfigError, match="unknown joint-optimisation preset"):
-        get_method("colour", MethodContext(features="gt", options={"preset": "fast"}))
+        get_method("colour", MethodContext(features="gt", options={"preset": "quick"}))
 
 
 def test_colour_and_planar_through_the_harness(tmp_path):
@@ -117,7 +132,7 @@ def test_colour_and_planar_through_the_harness(tmp_path):
     ctx = dict(features="gt", keypoint_noise_px=1.0, seed=5)
     pnp = run_evaluation(seq, pairs, "pnp", MethodContext(**ctx), tmp_path / "pnp", progress=False)
     for name, extra in (("colour", {}), ("planar", {"patch_size": 16})):
-        out = run_evaluation(seq, pairs, name, MethodContext(**ctx, options={"iters": 40, **extra}), tmp_path / name,
+        out = run_evaluation(seq, pairs, name, MethodContext(**ctx, options={"preset": "paper", "iters": 40, **extra}), tmp_path / name,
                              progress=False)
         assert out["summary"]["n_failed"] == 0
         assert (tmp_path / name / "results.json").exists() and (tmp_path / name / "table.md").exists()

@@ -33,7 +33,7 @@ def test_registered_and_options():
 
 def test_refines_the_wall_from_the_pnp_pose():
     wall = make_wall_pair(160, 120)
-    method = get_method("simulated", MethodContext(features="gt", options={"iters": 20, "ransac_px": 12},
+    method = get_method("simulated", MethodContext(features="gt", options={"preset": "paper", "iters": 20, "ransac_px": 12},
                                                    matcher=GivenMatcher(WallMatches(wall))))
     res = method.estimate(wall.ref, wall.query)
     assert res.status == "ok", res.reason
@@ -52,7 +52,7 @@ def test_simulated_through_the_harness_beats_pnp_at_4px_noise(tmp_path):
     Measured (seed 5), rotation deg / translation m per pair, PnP -> simulated:
     3.55/0.324 -> 2.99/0.297, 8.61/0.423 -> 7.50/0.353, 57.4/3.75 -> 57.7/3.76 (a PnP
     failure the photometric term cannot rescue), 10.0/0.715 -> 8.53/0.641; medians
-    9.31 -> 8.02 deg and 0.569 -> 0.497 m.  (With the default lambda 1000 the pose
+    9.31 -> 8.02 deg and 0.569 -> 0.497 m.  (Under the paper preset, Adam; with its lambda 1000 the pose
     barely moves: medians 9.31 -> 9.36 deg, 0.569 -> 0.574 m.)  About 1.5 s per pair.  Asserted: every pair
     ok and finite, refined from the PnP pose (Adam at lr 1e-2 and this lambda need not end
     below its initial loss: one pair ends at 1094 from 970), both medians lower than PnP's, no pair
@@ -65,7 +65,7 @@ def test_simulated_through_the_harness_beats_pnp_at_4px_noise(tmp_path):
     write_pairs_csv(pairs, [PairRecord(names[i], names[i + 1], 0.5, 10.0, 0.3) for i in range(4)])
     ctx = dict(features="gt", keypoint_noise_px=4.0, seed=5)
     pnp = run_evaluation(seq, pairs, "pnp", MethodContext(**ctx), tmp_path / "pnp", progress=False)
-    sim = MethodContext(**ctx, options={"iters": 100, "lambda_photo": 1e4})
+    sim = MethodContext(**ctx, options={"preset": "paper", "iters": 100, "lambda_photo": 1e4})
     out = run_evaluation(seq, pairs, "simulated", sim, tmp_path / "sim", progress=False)
     assert out["summary"]["n_failed"] == 0
     r = np.array([[p["r_err_deg"], p["t_err_m"]] for p in out["pairs"]])

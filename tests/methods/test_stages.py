@@ -111,7 +111,7 @@ def test_the_refinement_stage_is_composed_at_build_and_is_the_joint_solve(seq):
     from nerfels.solve.patches import image_tensor
     from nerfels.solve.selection import select_keypoints
 
-    m = get_method("planar", MethodContext(features="gt", options={"iters": 3, "lambda_photo": 50}))
+    m = get_method("planar", MethodContext(features="gt", options={"preset": "paper", "iters": 3, "lambda_photo": 50}))
     assert isinstance(m.refinement, JointRefinement) and m.joint is m.refinement.joint
     assert (m.joint.iters, m.joint.lambda_photo) == (3, 50.0)
     with pytest.raises(AttributeError):

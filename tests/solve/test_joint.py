@@ -82,7 +82,7 @@ def test_presets_schedule_and_config_errors():
     assert JointConfig.preset("paper-real", lambda_photo=5.0).lambda_photo == 5.0
     assert real.lr_at(0) == 1e-2 and abs(real.lr_at(100) - 8e-3) < 1e-15 and abs(real.lr_at(200) - 6.4e-3) < 1e-15
     with pytest.raises(ConfigError, match="unknown joint-optimisation preset"):
-        JointConfig.preset("fast")
+        JointConfig.preset("quick")
     for bad in ({"lr": 0.0}, {"lambda_photo": -1.0}, {"iters": -1}, {"robust": "l1"}, {"lr_decay": 1.5},
                 {"emit_every": 0}, {"lambda_photo": float("nan")}):
         with pytest.raises(ConfigError, match=next(iter(bad))):

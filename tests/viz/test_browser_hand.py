@@ -34,7 +34,7 @@ def app(tmp_path_factory):
 
     root = tmp_path_factory.mktemp("browser-hand") / "seq"
     write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
-    a = ViewerApp(root, ref="0", query="1", method="planar", features="gt", options={"iters": ITERS}, port=0)
+    a = ViewerApp(root, ref="0", query="1", method="planar", features="gt", options={"preset": "paper", "iters": ITERS}, port=0)
     yield a
     a.close()
 

@@ -98,7 +98,7 @@ def solved(seq_path, tmp_path_factory):
     seq = open_sequence(seq_path)
     ref, query = seq[0], seq[1]
     T_gt = relative_pose(ref.T_world_cam, query.T_world_cam)
-    method = get_method("planar", MethodContext(features="gt", options={"iters": ITERS}))
+    method = get_method("planar", MethodContext(features="gt", options={"preset": "paper", "iters": ITERS}))
     rec = Recorder(wants={"patches"})
     out = tmp_path_factory.mktemp("rr_out") / "planar.rrd"
     matches = method.pnp.pipeline.match_pair(ref, query, np.random.default_rng(0))
@@ -242,7 +242,7 @@ def test_blueprint_gives_each_unit_its_own_plot(solved):
 def test_cli_record_and_history_replay(seq_path, solved, tmp_path, capsys):
     out = tmp_path / "cli.rrd"
     assert main(["record", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
-                 "--option", f"iters={ITERS}", "--out", str(out)]) == 0
+                 "--option", "preset=paper", "--option", f"iters={ITERS}", "--out", str(out)]) == 0
     assert f"refine {ITERS + 1}" in capsys.readouterr().out
     verify(out)
     static, rows = read_rrd(out)
@@ -384,7 +384,7 @@ def test_cli_record_nerfels_method(tmp_path_factory, capsys):
     before = torch.get_num_threads()
     try:
         assert main(["record", str(scene.seq), "--ref", "0", "--query", "1", "--model", str(model),
-                     "--features", "gt", "--keypoint-noise", "1", "--option", "iters=6",
+                     "--features", "gt", "--keypoint-noise", "1", "--option", "preset=paper", "--option", "iters=6",
                      "--option", "inversion_iters=4", "--option", "inversion_hypotheses=2", "--option", "patch_size=8", "--out", str(out)]) == 0
     finally:
         torch.set_num_threads(before)
@@ -420,7 +420,7 @@ def test_solve_record_writes_a_verified_recording(seq_path, tmp_path, capsys):
     """``nerfels solve --record`` attaches the sink beside the Recorder: both see every step."""
     rrd, hist = tmp_path / "solve.rrd", tmp_path / "solve.npz"
     assert main(["solve", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
-                 "--option", f"iters={ITERS}", "--record", str(rrd), "--save-history", str(hist), "--json"]) == 0
+                 "--option", "preset=paper", "--option", f"iters={ITERS}", "--record", str(rrd), "--save-history", str(hist), "--json"]) == 0
     capsys.readouterr()
     verify(rrd)
     static, rows = read_rrd(rrd)
@@ -439,8 +439,7 @@ def test_recording_holds_the_solvers_own_state(seq_path, tmp_path):
 
     seq = open_sequence(seq_path)
     ref, query = seq[0], seq[1]
-    opts = {"solver": "lm", "weighting": "noise", "affine_brightness": True, "lambda_photo": 1.0, "iters": 8,
-            "lm_damping": 1e-6}
+    opts = {"preset": "noise", "affine_brightness": True, "lambda_photo": 1.0, "iters": 8, "lm_damping": 1e-6}
     method = get_method("planar", MethodContext(features="gt", keypoint_noise_px=2.0, options=opts))
     rec = Recorder()
     out = tmp_path / "lm.rrd"

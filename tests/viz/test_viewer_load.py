@@ -48,7 +48,10 @@ def app(seq_path):
     import torch
 
     torch.set_num_threads(1)
-    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": 12}, port=0)
+    # preset=paper: the paper's Adam runs all its iterations (the default LM stops when converged),
+    # which the streaming and Stop tests below need
+    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"preset": "paper", "iters": 12},
+                  port=0)
     yield a
     a.close()
 
@@ -61,7 +64,7 @@ def test_an_extended_timeline_is_the_rebuilt_one(app):
     rec = Recorder(wants={"patches", "matches"})
     from nerfels.pipeline import prepare_pair
 
-    prepare_pair(app.pair, app.run_spec(options={"iters": "7"})).estimate(observers=[rec])
+    prepare_pair(app.pair, app.run_spec(options={"preset": "paper", "iters": "7"})).estimate(observers=[rec])
     events = rec.events
     whole = Timeline(events, app.T_gt)
     for cut in (0, 1, len(events) // 2, len(events) - 1):
@@ -117,7 +120,7 @@ def test_the_coalescer_runs_the_latest_request_one_at_a_time():
 def test_the_step_slider_follows_a_running_solve_from_its_first_step(app):
     assert _wait(lambda: _idle(app), TIMEOUT)
     seen: list[tuple[int, int]] = []  # (slider value, slider max) while the solve runs
-    w = app.run(options={"iters": "400"})
+    w = app.run(options={"preset": "paper", "iters": "400"})
     while w.running:
         with app._lock:  # between two looks of the poll thread
             seen.append((int(app.gui["step"].value), int(app.gui["step"].max)))
@@ -140,7 +143,7 @@ def test_the_step_slider_follows_a_running_solve_from_its_first_step(app):
 def test_the_status_line_names_the_running_stage_and_the_stages_done(app):
     assert _wait(lambda: _idle(app), TIMEOUT)
     lines: list[str] = []
-    w = app.run(options={"iters": "400"})
+    w = app.run(options={"preset": "paper", "iters": "400"})
     while w.running:
         lines.append(app.gui["status"].content)
         time.sleep(0.02)
@@ -156,7 +159,7 @@ def test_two_clients_one_flooding_the_slider_the_other_runs(app):
     """A client moving the step slider 1000 times a second; another presses Run: its solve
     ends ok and it is sent the end, the flood's callbacks are coalesced."""
     assert _wait(lambda: _idle(app), TIMEOUT)
-    app.gui["options"].value = "iters=300"
+    app.gui["options"].value = "preset=paper, iters=300"
     flooder, runner = Client(app.port), Client(app.port)
     stop = threading.Event()
     sent = [0]
@@ -199,7 +202,7 @@ def test_two_clients_one_flooding_the_slider_the_other_runs(app):
         stop.set()
         flooder.close()
         runner.close()
-        app.gui["options"].value = "iters=12"
+        app.gui["options"].value = "preset=paper, iters=12"
         assert _wait(lambda: _idle(app), TIMEOUT)
 
 
@@ -209,7 +212,7 @@ def test_the_misuse_checks_hold_while_a_solve_runs(app, caplog):
     client keeps getting updates, and bad values start nothing."""
     assert _wait(lambda: _idle(app), TIMEOUT)
     caplog.set_level(logging.ERROR, logger="websockets.server")
-    w = app.run(options={"iters": str(LONG)})
+    w = app.run(options={"preset": "paper", "iters": str(LONG)})
     watcher = Client(app.port)
     try:
         assert watcher.synced()
@@ -244,7 +247,7 @@ def test_the_misuse_checks_hold_while_a_solve_runs(app, caplog):
         app.stop_solve()
         assert w.join(TIMEOUT) and w.stopped
         assert wait_shown(app, TIMEOUT)
-        app.gui["noise"].value, app.gui["options"].value = 0.0, "iters=12"
+        app.gui["noise"].value, app.gui["options"].value = 0.0, "preset=paper, iters=12"
     records = [r for r in caplog.records if r.name == "websockets.server" and r.levelno >= logging.ERROR]
     assert len(records) >= 6  # the frames viser cannot decode
     for r in records:
@@ -257,7 +260,7 @@ def test_stop_ends_a_solve_and_says_so(app):
     c = Client(app.port)
     try:
         assert c.synced() and _registered(app, 1)
-        app.gui["options"].value = f"iters={LONG}"
+        app.gui["options"].value = f"preset=paper, iters={LONG}"
         before = app.worker
         c.press(c.uuid("Run"))  # (a press soon after another waits its turn in the Coalescer)
         assert _wait(lambda: app.worker is not before and len(app.worker.recorder) > 5)
@@ -273,7 +276,7 @@ def test_stop_ends_a_solve_and_says_so(app):
         assert 0 < len(app.timeline) < LONG and stopped_in < TIMEOUT
     finally:
         c.close()
-        app.gui["options"].value = "iters=12"
+        app.gui["options"].value = "preset=paper, iters=12"
 
 
 def test_stop_ends_a_basin_within_its_start(app):
@@ -281,7 +284,8 @@ def test_stop_ends_a_basin_within_its_start(app):
     from nerfels.eval.basin import BasinConfig
 
     panel = next(p for p in app.panels if isinstance(p, BasinPanel))
-    panel.start(BasinConfig(grid=1, max_t_m=0.01, max_r_deg=1.0, per_cell=2), options={"iters": str(LONG)})
+    panel.start(BasinConfig(grid=1, max_t_m=0.01, max_r_deg=1.0, per_cell=2),
+                options={"preset": "paper", "iters": str(LONG)})
     assert _wait(lambda: panel.job is not None)  # its PnP done: the first start is solving
     time.sleep(0.5)
     app.stop_solve()  # the controls' Stop
@@ -293,7 +297,7 @@ def test_stop_ends_a_basin_within_its_start(app):
 def test_stop_ends_a_compare(app):
     assert _wait(lambda: _idle(app), TIMEOUT)
     panel = next(p for p in app.panels if isinstance(p, ComparePanel))
-    worker = panel.run(["planar", "colour"], options=f"iters={LONG}")
+    worker = panel.run(["planar", "colour"], options=f"preset=paper, iters={LONG}")
     assert _wait(lambda: worker.n_events() > 5)
     app.stop_solve()
     assert worker.join(TIMEOUT)
@@ -308,8 +312,8 @@ def test_a_signal_ends_a_serving_viewer_with_a_solve_running(seq_path, sig):
                                                       [p for p in os.environ.get("PYTHONPATH", "").split(os.pathsep)
                                                        if p]))
     proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "view", str(seq_path), "--ref", "0", "--query",
-                             "1", "--method", "planar", "--features", "gt", "--option", f"iters={LONG}", "--port",
-                             "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                             "1", "--method", "planar", "--features", "gt", "--option", "preset=paper", "--option", f"iters={LONG}",
+                             "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
     try:
         line = ""
         for _ in range(50):  # viser's banner first

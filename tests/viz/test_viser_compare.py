@@ -41,7 +41,9 @@ def seq_path(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def app(seq_path):
-    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": ITERS},
+    # preset=paper: the paper's Adam runs exactly ITERS iterations (the default LM stops when converged)
+    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt",
+                  options={"preset": "paper", "iters": ITERS},
                   keypoint_noise_px=NOISE, port=0)
     yield a
     a.close()

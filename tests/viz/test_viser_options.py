@@ -38,13 +38,15 @@ def _run(app):
 
 
 def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pnp_calls):
+    # preset=paper in the app's options: the fields override the paper's Adam as before the
+    # default became ``fast`` (whose LM stops when converged, so it need not run all ``iters``)
     with ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", keypoint_noise_px=1.0,
-                   port=0) as app:
+                   options={"preset": "paper"}, port=0) as app:
         g = app.gui
         assert {g["solver"].value, g["weighting"].value, g["lambda"].value, g["iters"].value} == {"method default", ""}
-        assert app.gui_options() == {}  # nothing set: the method's defaults
+        assert app.gui_options() == {"preset": "paper"}  # no field set: the app's options alone
         g["solver"].value, g["iters"].value = "adam", "6"
-        assert app.gui_options() == {"solver": "adam", "iters": "6"}
+        assert app.gui_options() == {"preset": "paper", "solver": "adam", "iters": "6"}
         adam = _run(app)
         assert pnp_calls == {"match": 1, "pnp": 1}
         g["solver"].value, g["weighting"].value, g["lambda"].value = "lm", "noise", "10"
@@ -55,9 +57,11 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pn
         short = _run(app)
         assert pnp_calls == {"match": 1, "pnp": 1} and app.memo.hits == 2
         ref, query = app.pair.ref, app.pair.query
-        for result, options in ((adam, {"solver": "adam", "iters": "6"}),
-                                (lm, {"solver": "lm", "weighting": "noise", "lambda_photo": "10", "iters": "6"}),
-                                (short, {"solver": "lm", "weighting": "noise", "lambda_photo": "10", "iters": "3"})):
+        for result, options in ((adam, {"preset": "paper", "solver": "adam", "iters": "6"}),
+                                (lm, {"preset": "paper", "solver": "lm", "weighting": "noise", "lambda_photo": "10",
+                                      "iters": "6"}),
+                                (short, {"preset": "paper", "solver": "lm", "weighting": "noise", "lambda_photo": "10",
+                                         "iters": "3"})):
             direct = get_method("planar", MethodContext(features="gt", keypoint_noise_px=1.0,
                                                         options=options)).estimate(ref, query)
             assert result.status == direct.status == "ok"
