@@ -29,6 +29,7 @@ def runs() -> dict[str, np.ndarray]:
     from nerfels.geometry.camera import PinholeCamera
     from nerfels.geometry.se3 import se3_exp
     from nerfels.methods.inerf import InerfConfig, refine_inerf
+    from nerfels.pose.confidence import ConfidenceConfig
     from nerfels.pose.pnp import PnPConfig, estimate_pnp
     from nerfels.solve.events import Recorder
     from nerfels.solve.inversion import InversionConfig, invert_nerfel
@@ -44,7 +45,10 @@ def runs() -> dict[str, np.ndarray]:
     cam = PinholeCamera.from_K(pair.query.K, pair.query.width, pair.query.height)
     for seed in (0, 1):
         xy, X, xq, _ = pair.matches(12, 4.0, seed)
-        pnp = estimate_pnp(X, xq, pair.query.K, cam.width, cam.height, PnPConfig(ransac_px=12))
+        # the wall's 12 matches fail the confidence test's ambiguity criterion (nerfels.pose.confidence,
+        # after this script was written): the pose RANSAC returns, without that test
+        pnp = estimate_pnp(X, xq, pair.query.K, cam.width, cam.height,
+                           PnPConfig(ransac_px=12, accept=ConfidenceConfig(max_ambiguity=1e9)))
         model = PlanarPatches(image_tensor(pair.ref.rgb), xy[:6], X[:6, 2], cam, cam, 16)
         for name, cfg in {"adam": JointConfig(iters=60, lambda_photo=1e4),
                           "adam-huber": JointConfig(iters=40, robust="huber", returned="best"),
