@@ -75,8 +75,8 @@ seq_args() {  # seq_args SEQ: dataset, pairs, features
       echo "$DATA/7scenes-redkitchen $OUT/pairs/kitchen-$KITCHEN_N.csv --features sift --match-cache $KITCHEN_CACHE" ;;
     room)
       awk -F, 'NR == 1 || NR % 45 == 2' assets/demo/pairs.csv | head -$((ROOM_N + 1)) > "$OUT/pairs/room-$ROOM_N.csv"
-      "$PY" -c "import nerfels; nerfels.demo_scene('$OUT/room')" >&2
-      echo "$OUT/room $OUT/pairs/room-$ROOM_N.csv --features sift-v1 --match-cache $OUT/match-room" ;;
+      "$PY" -c "import nerfels; nerfels.demo_scene('$OUT/room-scene')" >&2  # not under $OUT/room: a re-render clears it
+      echo "$OUT/room-scene $OUT/pairs/room-$ROOM_N.csv --features sift-v1 --match-cache $OUT/match-room" ;;
   esac
 }
 
