@@ -173,6 +173,8 @@ def run(args: argparse.Namespace) -> int:
         recorder = Recorder.load(args.history)
         if pair is not None:
             recorder.check_pair(args.dataset, pair.ref.name, pair.query.name, args.history)
+        elif args.dataset is not None and recorder.pair is not None:  # DATASET alone: its name is checked
+            recorder.check_pair(args.dataset, recorder.pair["ref"], recorder.pair["query"], args.history)
         with RerunSink(out, max_points=args.max_points) as sink:
             if pair is not None:
                 sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt)

@@ -161,6 +161,12 @@ class KnownNerfelSource(NerfelSource):
         anchors = st.matches.xy_ref[st.inliers]
         rows, anchor_px = select_known_nerfels(vis, st.pnp.T_query_ref, query.width, query.height, query.K, anchors,
                                                ref.width, ref.height, r, selection)
+        if len(rows) == 0:
+            # nothing to render: an `ok` here would be PnP's pose under the method's name (a
+            # model of another scene whose few Nerfels pass the depth test by chance did so)
+            raise PairFailed(f"none of the {len(vis.index)} training Nerfels visible in reference {ref.name} "
+                             f"lies in front of query {query.name} inside its image at the PnP pose "
+                             f"(is the model trained on this sequence, in its world frame?)")
         chosen = vis.subset(rows)
         stage.extras.update(n_visible=int(len(vis.index)), nerfel_index=chosen.index, anchor_px=anchor_px)
         return chosen

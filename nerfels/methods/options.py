@@ -47,6 +47,9 @@ SIZE_BOUNDS: dict[str, tuple[int, str]] = {
     "patch_size": (128, "patch side in pixels [16]"),
     "iters": (10000, "refinement steps [200; paper synthetic 1000]"),
     "batch_rays": (65536, "iNeRF rays per step [512-1024]"),
+    # a Gaussian's kernel grows with sigma: query_blur_px=1e6 hung for over 10 minutes
+    "query_blur_px": (64, "query blur in pixels [0-2]"),
+    "blur_sigmas": (64, "coarse-to-fine blur in pixels [4, 2, 1, 0]"),
 }
 
 

@@ -148,3 +148,29 @@ def test_a_model_of_another_scene_fails_the_pair_with_the_reason(nerfels_scene):
     method.patches.model = replace(method.patches.model, T_world_nerfel=T)
     res = method.estimate(seq[0], seq[1])
     assert res.status == "failed" and "none of the model's" in res.reason and "visible in reference" in res.reason
+
+
+def test_no_selectable_nerfel_fails_the_pair_instead_of_a_pnp_ok(nerfels_scene):
+    """Issue 24's probe, tried again: a model of another scene whose few Nerfels pass the
+    reference's depth test by chance had none in front of the query, selected 0 Nerfels
+    and reported PnP's pose as `ok`.  Here the PnP pose turns the query 180 degrees, so
+    every visible Nerfel is behind it: the pair fails, saying so."""
+    from types import SimpleNamespace
+
+    from nerfels.methods.refine import PatchStage
+    from nerfels.methods.stages import PairFailed
+
+    seq = open_sequence(nerfels_scene.seq)
+    method = get_method("nerfels-known", MethodContext(features="gt", keypoint_noise_px=1.0, seed=3,
+                                                       model_path=nerfels_scene.model, options=FAST))
+    source, ref, query = method.patches, seq[0], seq[1]
+    model = source.model
+    vis = visible_nerfels(model.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, float(model.radius),
+                          source.depth_tol)
+    assert len(vis.index) > 0  # visible in the reference: the earlier check passes
+    flip = np.diag([-1.0, 1.0, -1.0, 1.0])  # 180 degrees about y: everything behind the query
+    st = SimpleNamespace(matches=SimpleNamespace(xy_ref=vis.xy_ref), inliers=np.arange(len(vis.index)),
+                         pnp=SimpleNamespace(T_query_ref=flip))
+    with pytest.raises(PairFailed, match=rf"none of the {len(vis.index)} training Nerfels visible in reference "
+                                         rf"{ref.name} lies in front of query {query.name}"):
+        source.select(st, ref, query, SelectionConfig(), PatchStage.quiet())

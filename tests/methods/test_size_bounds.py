@@ -48,3 +48,14 @@ def test_basin_grid_and_per_cell_are_bounded():
     for kw in ({"grid": 26}, {"grid": 100000}, {"per_cell": 21}):
         with pytest.raises(ConfigError):
             BasinConfig(**kw)
+
+
+@pytest.mark.parametrize("option", ["query_blur_px=1000000", "blur_sigmas=4,1000000"])
+def test_a_huge_blur_is_refused_before_the_kernel_is_built(option):
+    """Issue 24's probe, tried again: query_blur_px=1e6 hung for over ten minutes building
+    a Gaussian kernel of millions of taps."""
+    from nerfels.methods import MethodContext, get_method
+
+    name = option.split("=")[0]
+    with pytest.raises(ConfigError, match=rf"option '{name}': must be at most 64 \("):
+        get_method("planar", MethodContext(features="gt", options=dict([option.split("=")])))

@@ -83,3 +83,21 @@ def test_a_malformed_history_is_one_line_naming_the_file(tmp_path, break_it):
     with pytest.raises(DatasetError, match=r"h\.npz: ") as info:
         Recorder.load(path)
     assert "\n" not in str(info.value)
+
+
+def test_record_with_a_dataset_alone_refuses_a_history_of_another_dataset(tmp_path, capsys):
+    """Issue 24's probe, tried again: `record OTHER --history h.npz` (no --ref/--query)
+    replayed a history of another dataset without a word."""
+    pytest.importorskip("rerun")
+    from nerfels.cli import main
+    from nerfels.solve.events import Recorder
+
+    rec = Recorder()
+    rec.set_pair(tmp_path / "seq", "frame-000000", "frame-000010")
+    hist = rec.save(tmp_path / "h.npz")
+    other = tmp_path / "seq2"
+    other.mkdir()
+    assert main(["record", str(other), "--history", str(hist), "--out", str(tmp_path / "r.rrd")]) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "solved on seq frame-000000 -> frame-000010, not seq2" in err[0]
+    assert not (tmp_path / "r.rrd").exists()
