@@ -22,6 +22,7 @@ from __future__ import annotations
 import argparse
 import errno
 import importlib
+import os
 import pkgutil
 import signal
 import sys
@@ -91,6 +92,17 @@ _FILE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPE
                 errno.EEXIST, errno.ENOENT, errno.ENAMETOOLONG}
 
 
+def _atomic_target(path) -> str:
+    """The path the user gave for ``nerfels.atomic``'s temporary ``DIR/.NAME.XXXXXXXX.tmp``
+    (``DIR/NAME``: what an error should name); any other path as it is."""
+    p = os.fspath(path) if isinstance(path, (str, os.PathLike)) else str(path)
+    head, _, name = p.rpartition(os.sep)
+    if name.startswith(".") and name.endswith(".tmp") and name.count(".") >= 3:
+        target = name[1:-len(".tmp")].rsplit(".", 1)[0]
+        return f"{head}{os.sep}{target}" if head or p.startswith(os.sep) else target
+    return p
+
+
 def file_problem(exc: OSError) -> str | None:
     """The one-line message of an ``OSError`` about a path the user gave (a full or
     read-only disk, a file where a folder is needed, ...), or None for any other."""
@@ -98,6 +110,7 @@ def file_problem(exc: OSError) -> str | None:
         return None
     # os.replace(tmp, target) names both: the target is the path the user gave
     where = exc.filename2 if exc.filename2 is not None else exc.filename if exc.filename is not None else "output"
+    where = _atomic_target(where)
     hint = " (disk full)" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
     return f"{where}: {exc.strerror or type(exc).__name__}{hint}"
 
