@@ -1,0 +1,52 @@
+"""`nerfels record` stopped mid-solve by SIGTERM or SIGINT ends with 128 + the signal's
+number and leaves no half-written `.rrd` or `.tmp` (issue 24's probe, tried again: record
+ignored both signals and left a `.tmp`)."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+pytest.importorskip("rerun")
+
+WAIT_S = 60  # bounded waits: start-up and exit under a loaded 2-core machine
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory):
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("recsig") / "seq"
+    write_synthetic_sequence(root, SynthConfig(frames=30, width=160, height=120), progress=False)
+    return root
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig):
+    out = tmp_path / "r.rrd"
+    proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "record", str(seq), "--ref", "frame-000000",
+                             "--query", "frame-000010", "--method", "planar", "--features", "gt", "--threads", "1",
+                             "--option", "iters=10000", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + WAIT_S
+        while not any(p.name.endswith(".tmp") for p in tmp_path.iterdir()):  # the sink is open: solving
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "the recording never started"
+            time.sleep(0.05)
+        time.sleep(1.0)
+        proc.send_signal(sig)
+        rc = proc.wait(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    assert rc == 128 + sig, (rc, err[-1500:])
+    assert err.strip().splitlines()[-1].startswith("nerfels record: interrupted") and "Traceback" not in err
+    assert os.listdir(tmp_path) == []  # neither the .rrd nor its .tmp
