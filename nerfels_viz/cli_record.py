@@ -145,6 +145,8 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix != ".rrd":
         raise ConfigError(f"--out must name a .rrd file, got {args.out!r}")
+    if out.is_dir():  # refused before the solve, not when the recording is written
+        raise ConfigError(f"--out {args.out}: is a folder; name the .rrd file to write")
     if not out.parent.is_dir():
         raise ConfigError(f"--out {args.out}: folder {out.parent} does not exist")
     have_pair = args.ref is not None and args.query is not None

@@ -114,6 +114,8 @@ def run(args: argparse.Namespace) -> int:
         rrd = Path(args.record)
         if rrd.suffix != ".rrd":
             raise ConfigError(f"--record must name a .rrd file, got {args.record!r}")
+        if rrd.is_dir():  # refused before the map, not when it is written
+            raise ConfigError(f"--record {args.record}: is a folder; name the .rrd file to write")
         if not (rrd.parent.is_dir() or rrd.parent.resolve() == out.resolve()):
             raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")
         # The recording sink is a plugin (nerfels_viz registers it): the core never imports it.

@@ -50,3 +50,21 @@ def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig)
     assert rc == 128 + sig, (rc, err[-1500:])
     assert err.strip().splitlines()[-1].startswith("nerfels record: interrupted") and "Traceback" not in err
     assert os.listdir(tmp_path) == []  # neither the .rrd nor its .tmp
+
+
+@pytest.mark.parametrize("command", ["record", "basin"])
+def test_a_recording_path_that_is_a_folder_is_refused_before_solving(seq, tmp_path, capsys, command):
+    """Issue 24's probe, tried again: `basin --record d.rrd` with d.rrd a folder said so
+    only after the whole map was computed."""
+    from nerfels.cli import main
+
+    folder = tmp_path / "d.rrd"
+    folder.mkdir()
+    pair = ["--ref", "frame-000000", "--query", "frame-000010", "--method", "planar", "--features", "gt"]
+    argv = (["record", str(seq), *pair, "--out", str(folder)] if command == "record" else
+            ["basin", str(seq), *pair, "--grid", "1", "--per-cell", "1", "--out", str(tmp_path / "b"),
+             "--record", str(folder)])
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].endswith(f"{folder}: is a folder; name the .rrd file to write"), err
+    assert [p.name for p in tmp_path.iterdir()] == ["d.rrd"] and list(folder.iterdir()) == []
