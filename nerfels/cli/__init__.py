@@ -95,12 +95,13 @@ _FILE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EROFS, errno.EACCES, errno.EPE
 def _atomic_target(path) -> str:
     """The path the user gave for ``nerfels.atomic``'s temporary ``DIR/.NAME.XXXXXXXX.tmp``
     (``DIR/NAME``: what an error should name); any other path as it is."""
+    import re
+
     p = os.fspath(path) if isinstance(path, (str, os.PathLike)) else str(path)
-    head, _, name = p.rpartition(os.sep)
-    if name.startswith(".") and name.endswith(".tmp") and name.count(".") >= 3:
-        target = name[1:-len(".tmp")].rsplit(".", 1)[0]
-        return f"{head}{os.sep}{target}" if head or p.startswith(os.sep) else target
-    return p
+    head, sep, name = p.rpartition(os.sep)
+    # nerfels.atomic: .NAME.<8 of mkstemp>.tmp; the rerun sink: .NAME.<pid>.<8 hex>.tmp
+    m = re.fullmatch(r"\.(.+?)(?:\.\d+)?\.[A-Za-z0-9_]{8}\.tmp", name)
+    return f"{head}{sep}{m.group(1)}" if m else p
 
 
 def file_problem(exc: OSError) -> str | None:

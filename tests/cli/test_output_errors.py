@@ -77,3 +77,6 @@ def test_a_path_under_a_file_names_the_path_given_not_the_temporary(scene, tmp_p
     assert afile.read_text() == "keep"
     assert file_problem(OSError(errno.ENOTDIR, "Not a directory", "/d/f/.h.npz.ab12cd34.tmp")) == "/d/f/h.npz: Not a directory"
     assert file_problem(OSError(errno.EROFS, "Read-only file system", ".x.tmp")) == ".x.tmp: Read-only file system"
+    assert file_problem(OSError(errno.ENOSPC, "No space left on device", "/d/.r.rrd.1494.c7e8c250.tmp")) \
+        == "/d/r.rrd: No space left on device (disk full)"  # the rerun sink's temporary
+    assert file_problem(OSError(errno.ENOTDIR, "Not a directory", "rel/.h.npz.ab12cd34.tmp")) == "rel/h.npz: Not a directory"
