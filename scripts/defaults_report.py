@@ -53,13 +53,16 @@ def main():
                 continue
             r = np.median([recs[k]["r_err_deg"] for k in keys])
             t = np.median([recs[k]["t_err_m"] for k in keys]) * 100
+            r0k = np.median([pnp[k]["r_err_deg"] for k in keys])  # PnP on the same pairs
+            t0k = np.median([pnp[k]["t_err_m"] for k in keys]) * 100
             wr = sum(recs[k]["r_err_deg"] > pnp[k]["r_err_deg"] for k in keys)
             wt = sum(recs[k]["t_err_m"] > pnp[k]["t_err_m"] for k in keys)
             its = np.median([recs[k]["extras"].get("iterations", 0) for k in keys])
             c = cpu(run)
-            note = "" if complete and len(keys) == len(solved) else f" (partial: {len(keys)} of {len(solved)})"
-            print(f"| {method} | {config}{note} | {len(keys)} | {r:.4f} | {t:.3f} | {100 * (r / r0 - 1):+.1f}% / "
-                  f"{100 * (t / t0 - 1):+.1f}% | {wr} / {wt} | {its:.0f} | {'–' if c is None or not complete else f'{c:.0f}'} |")
+            note = "" if complete and len(keys) == len(solved) else \
+                f" (the first {len(keys)} of the {len(solved)}; PnP on them {r0k:.4f}° / {t0k:.3f} cm)"
+            print(f"| {method} | {config}{note} | {len(keys)} | {r:.4f} | {t:.3f} | {100 * (r / r0k - 1):+.1f}% / "
+                  f"{100 * (t / t0k - 1):+.1f}% | {wr} / {wt} | {its:.0f} | {'–' if c is None or not complete else f'{c:.0f}'} |")
 
 
 if __name__ == "__main__":
