@@ -22,8 +22,9 @@ into a verdict with the reason in words:
 - ``ambiguity``: how well the best pose at least ``ambiguity_deg`` (10 degrees) of
   rotation away from the returned one explains the same usable matches, as a share of
   the returned pose's own support (``far_pose_support``).  Support is the soft inlier
-  score ``sum max(0, 1 - (e / ransac_px)^2)`` over the reprojection errors ``e`` (MSAC's
-  truncated quadratic), so a pose that fits the matches at 1 px counts more than one
+  score ``sum max(0, 1 - (e / s)^2)`` over the reprojection errors ``e`` (MSAC's
+  truncated quadratic), ``s`` 3x the returned pose's RMS inlier error within [0.5 px,
+  ransac_px] (``support_scale``: on real matches ``ransac_px``), so a pose that fits the matches at 1 px counts more than one
   that fits them at 3 px.  The far poses are P3P solutions of random triples of the
   matches, the best one refined on its own inliers while it stays far.  Near 0: every
   pose that much off contradicts the matches; near or above 1: the matches do not tell
@@ -88,8 +89,8 @@ class ConfidenceConfig:
         max_ambiguity: a larger ``ambiguity`` (the best far pose's soft support over the
             returned pose's) fails.  0.85, measured (docs/results.md §7.4) on the poses
             that pass the other criteria: the four aliked+lightglue poses 14.9-87.4 deg
-            off on HoloLens have 0.88-0.94, and AMBIG_ACCURATE.  Disable the criterion
-            with ``ambiguity_trials=0``.
+            off on HoloLens have 0.88-0.94, and 8 of the 269 accurate poses (3.0%) more
+            than 0.85.  Disable the criterion with ``ambiguity_trials=0``.
         ambiguity_deg: how far (rotation angle, degrees) a pose must be from the returned
             one to count as "far": 10, the accuracy the test guards.
         ambiguity_trials: random triples of matches whose P3P solutions are the far
@@ -303,6 +304,20 @@ def soft_support(errors: np.ndarray, threshold_px: float) -> float:  # errors [M
     return float(np.clip(1.0 - (e / threshold_px) ** 2, 0.0, None).sum())
 
 
+def support_scale(errors: np.ndarray, threshold_px: float, floor_px: float = 0.5) -> float:  # errors [M]
+    """The soft support's scale for a pose whose reprojection errors are ``errors``: 3x
+    the RMS error of its inliers (errors <= ``threshold_px``), within ``[floor_px,
+    threshold_px]``.  "Explains the matches as well" is judged at the precision the pose
+    itself reaches: on exact matches a far pose 1 px off everywhere explains nothing, on
+    real matches (RMS 1.4-2.5 px) the scale is the RANSAC threshold."""
+    e = np.asarray(errors, np.float64)
+    inl = np.isfinite(e) & (e <= threshold_px)
+    if not inl.any():
+        return float(threshold_px)
+    rms = float(np.sqrt(np.mean(e[inl] ** 2)))
+    return float(min(max(3.0 * rms, floor_px), threshold_px))
+
+
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:  # [..., 3, 3], [3, 3] -> [...]
     """Angle of ``R_a R_b^T`` in degrees."""
     c = (np.einsum("...ij,ij->...", R_a, R_b) - 1.0) / 2.0  # trace(R_a R_b^T)
@@ -384,9 +399,10 @@ def far_pose_support(
     seed: int = 0,
     solver: str = "poselib",
 ) -> tuple[float, np.ndarray | None]:
-    """``(ambiguity, T_far)``: the soft support (``soft_support``) of the best pose at least
-    ``far_deg`` of rotation away from ``T_query_ref`` over that pose's own, and the far
-    pose (None when no far pose was found: ambiguity 0).
+    """``(ambiguity, T_far)``: the soft support (``soft_support`` at ``support_scale`` of
+    ``T_query_ref``'s errors) of the best pose at least ``far_deg`` of rotation away from
+    ``T_query_ref`` over that pose's own, and the far pose (None when no far pose was
+    found: ambiguity 0).
 
     The far poses tried are the P3P solutions of ``trials`` random triples of the
     matches (seeded); the best one is refined on its inliers (errors <= ``threshold_px``,
@@ -395,7 +411,9 @@ def far_pose_support(
     xy = np.asarray(xy_query, np.float64)
     K = np.asarray(K, np.float64)
     T = np.asarray(T_query_ref, np.float64)
-    own = soft_support(_errors(T[None, :3, :3], T[None, :3, 3], X, xy, K)[0], threshold_px)
+    own_err = _errors(T[None, :3, :3], T[None, :3, 3], X, xy, K)[0]
+    scale = support_scale(own_err, threshold_px)
+    own = soft_support(own_err, scale)
     M = len(X)
     if M < 4 or trials <= 0 or own <= 0:
         return 0.0, None
@@ -422,7 +440,7 @@ def far_pose_support(
     best, R_b, t_b = -1.0, None, None
     for k in range(0, len(R_far), 256):  # [256, M] errors at a time
         err = _errors(R_far[k:k + 256], t_far[k:k + 256], X, xy, K)
-        scores = np.clip(1.0 - (err / threshold_px) ** 2, 0.0, None).sum(-1)
+        scores = np.clip(1.0 - (err / scale) ** 2, 0.0, None).sum(-1)
         j = int(np.argmax(scores))
         if scores[j] > best:
             best, R_b, t_b = float(scores[j]), R_far[k + j], t_far[k + j]
@@ -433,7 +451,7 @@ def far_pose_support(
         R_n, t_n = _refine(R_b, t_b, X[inl], xy[inl], K, threshold_px / 2)
         if not (np.isfinite(R_n).all() and np.isfinite(t_n).all()) or rotation_angle_deg(R_n, T[:3, :3]) < far_deg:
             break
-        score = soft_support(_errors(R_n[None], t_n[None], X, xy, K)[0], threshold_px)
+        score = soft_support(_errors(R_n[None], t_n[None], X, xy, K)[0], scale)
         if score <= best:
             break
         best, R_b, t_b = score, R_n, t_n
@@ -443,5 +461,5 @@ def far_pose_support(
 
 
 __all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "describe_confidence", "convex_hull_area",
-           "grid_coverage", "occupied_cells", "behind_fraction", "far_pose_support", "soft_support",
+           "grid_coverage", "occupied_cells", "behind_fraction", "far_pose_support", "soft_support", "support_scale",
            "rotation_angle_deg"]

@@ -17,7 +17,7 @@ from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.pose.confidence import (ConfidenceConfig, PoseConfidence, behind_fraction, convex_hull_area,
                                      describe_confidence, far_pose_support, grid_coverage, measure_confidence,
-                                     occupied_cells, rotation_angle_deg, soft_support)
+                                     occupied_cells, rotation_angle_deg, soft_support, support_scale)
 from nerfels.pose.pnp import PnPConfig, estimate_pnp
 
 from .test_pnp import H, K, W, project, sample_problem
@@ -348,10 +348,16 @@ def test_ambiguity_is_the_far_poses_soft_support_over_the_poses_own(solver):
     X_b = _points_seen_at(T_b, uv_b, rng.uniform(1.5, 5.0, 36))
     X, xy = np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b])
 
-    def support(T):
+    def errors(T):
         uv, z = project(T, X)
-        e = np.where(z > 0, np.linalg.norm(uv - xy, axis=-1), np.inf)
-        return sum(max(0.0, 1.0 - (v / 4.0) ** 2) for v in e)
+        return np.where(z > 0, np.linalg.norm(uv - xy, axis=-1), np.inf)
+
+    # Exact matches: T_a's own RMS error is 0, so the support's scale is its floor, 0.5 px.
+    scale = support_scale(errors(T_a), 4.0)
+    assert scale == 0.5
+
+    def support(T):
+        return sum(max(0.0, 1.0 - (v / scale) ** 2) for v in errors(T))
 
     ratio, T_far = far_pose_support(T_a, X, xy, K, 4.0, far_deg=10.0, trials=400, seed=5, solver=solver)
     assert pose_errors_np(T_far, T_b)[1] < 1e-6 and pose_errors_np(T_far, T_b)[0] < 1e-8
@@ -366,6 +372,11 @@ def test_ambiguity_is_the_far_poses_soft_support_over_the_poses_own(solver):
 
 def test_soft_support_and_rotation_angle_closed_forms():
     assert soft_support(np.array([0.0, 2.0, 4.0, 5.0, np.inf, np.nan]), 4.0) == pytest.approx(1.0 + 0.75)
+    # The support's scale: 3x the inliers' RMS error, within [0.5 px, the threshold].
+    assert support_scale(np.array([1.0, -1.0, 1.0, 1.0, 10.0, np.inf]), 4.0) == pytest.approx(3.0)
+    assert support_scale(np.array([0.6, 0.8]), 4.0) == pytest.approx(3.0 * np.sqrt(0.5))
+    assert support_scale(np.full(5, 2.0), 4.0) == 4.0 and support_scale(np.zeros(5), 4.0) == 0.5
+    assert support_scale(np.array([9.0, np.inf]), 4.0) == 4.0  # no inlier: the threshold
     R_b = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()  # oblique axes: R != R^T
     R_a = Rotation.from_rotvec(np.radians(33.0) * np.array([2.0, 1.0, -2.0]) / 3.0).as_matrix() @ R_b
     assert rotation_angle_deg(R_a, R_b) == pytest.approx(33.0, abs=1e-9)
