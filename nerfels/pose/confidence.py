@@ -23,7 +23,7 @@ into a verdict with the reason in words:
   rotation away from the returned one explains the same usable matches, as a share of
   the returned pose's own support (``far_pose_support``).  Support is the soft inlier
   score ``sum max(0, 1 - (e / s)^2)`` over the reprojection errors ``e`` (MSAC's
-  truncated quadratic), ``s`` 3x the returned pose's RMS inlier error within [0.5 px,
+  truncated quadratic), ``s`` 2x the returned pose's RMS inlier error within [0.5 px,
   ransac_px] (``support_scale``: on real matches ``ransac_px``), so a pose that fits the matches at 1 px counts more than one
   that fits them at 3 px.  The far poses are P3P solutions of random triples of the
   matches, the best one refined on its own inliers while it stays far.  Near 0: every
@@ -305,17 +305,17 @@ def soft_support(errors: np.ndarray, threshold_px: float) -> float:  # errors [M
 
 
 def support_scale(errors: np.ndarray, threshold_px: float, floor_px: float = 0.5) -> float:  # errors [M]
-    """The soft support's scale for a pose whose reprojection errors are ``errors``: 3x
+    """The soft support's scale for a pose whose reprojection errors are ``errors``: 2x
     the RMS error of its inliers (errors <= ``threshold_px``), within ``[floor_px,
     threshold_px]``.  "Explains the matches as well" is judged at the precision the pose
     itself reaches: on exact matches a far pose 1 px off everywhere explains nothing, on
-    real matches (RMS 1.4-2.5 px) the scale is the RANSAC threshold."""
+    real matches (RMS 1.4-2.5 px) it is 2.8 px up to the RANSAC threshold."""
     e = np.asarray(errors, np.float64)
     inl = np.isfinite(e) & (e <= threshold_px)
     if not inl.any():
         return float(threshold_px)
     rms = float(np.sqrt(np.mean(e[inl] ** 2)))
-    return float(min(max(3.0 * rms, floor_px), threshold_px))
+    return float(min(max(2.0 * rms, floor_px), threshold_px))
 
 
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> np.ndarray:  # [..., 3, 3], [3, 3] -> [...]

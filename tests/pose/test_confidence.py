@@ -372,9 +372,9 @@ def test_ambiguity_is_the_far_poses_soft_support_over_the_poses_own(solver):
 
 def test_soft_support_and_rotation_angle_closed_forms():
     assert soft_support(np.array([0.0, 2.0, 4.0, 5.0, np.inf, np.nan]), 4.0) == pytest.approx(1.0 + 0.75)
-    # The support's scale: 3x the inliers' RMS error, within [0.5 px, the threshold].
-    assert support_scale(np.array([1.0, -1.0, 1.0, 1.0, 10.0, np.inf]), 4.0) == pytest.approx(3.0)
-    assert support_scale(np.array([0.6, 0.8]), 4.0) == pytest.approx(3.0 * np.sqrt(0.5))
+    # The support's scale: 2x the inliers' RMS error, within [0.5 px, the threshold].
+    assert support_scale(np.array([1.5, -1.5, 1.5, 1.5, 10.0, np.inf]), 4.0) == pytest.approx(3.0)
+    assert support_scale(np.array([0.6, 0.8]), 4.0) == pytest.approx(2.0 * np.sqrt(0.5))
     assert support_scale(np.full(5, 2.0), 4.0) == 4.0 and support_scale(np.zeros(5), 4.0) == 0.5
     assert support_scale(np.array([9.0, np.inf]), 4.0) == 4.0  # no inlier: the threshold
     R_b = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()  # oblique axes: R != R^T
