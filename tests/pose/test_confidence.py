@@ -24,6 +24,7 @@ from .test_pnp import H, K, W, project, sample_problem
 
 SOLVERS = ["poselib", "opencv"]
 DEFAULT = ConfidenceConfig()
+REAL = ConfidenceConfig(max_ambiguity=0.85)  # the threshold measured on real pairs (docs/results.md §7.4)
 
 
 def _pose(deg: float, axis, t) -> np.ndarray:
@@ -149,7 +150,7 @@ def test_two_equally_supported_poses_fail_on_the_margin(solver):
     assert "1.0x the second-best pose's 80" in res.reason and "(accept_min_margin)" in res.reason
     # second_iterations=0: no second hypothesis, no margin criterion; the ambiguity alone
     # still fails the pose (the other pose, 40 degrees away, explains as many matches).
-    cfg0 = dataclasses.replace(cfg, accept=dataclasses.replace(cfg.accept, second_iterations=0))
+    cfg0 = dataclasses.replace(cfg, accept=dataclasses.replace(cfg.accept, second_iterations=0, max_ambiguity=0.85))
     res0 = estimate_pnp(np.concatenate([X_a, X_b]), np.concatenate([xy_a, uv_b]), K, W, H, cfg0)
     assert res0.status == "failed" and res0.confidence.second_inliers is None and res0.confidence.margin == np.inf
     assert res0.confidence.ambiguity == pytest.approx(1.0, abs=0.02)
@@ -307,17 +308,17 @@ def test_a_planted_consistent_wrong_match_set_is_rejected_as_ambiguous(solver):
     T_wrong = _pose(25.0, [0.2, 1.0, 0.1], [0.4, 0.0, 0.2]) @ T_true
     X, uv = _planar_patch(rng, T_wrong, 30)
     xy = uv + rng.normal(0.0, 1.5, uv.shape)
-    res = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver))
+    res = estimate_pnp(X, xy, K, W, H, PnPConfig(solver=solver, accept=REAL))
     c = res.confidence
-    assert res.status == "failed" and c.n_inliers >= 29 and c.cells >= DEFAULT.min_cells
-    assert c.hull_fraction >= DEFAULT.min_hull_fraction and c.margin >= DEFAULT.min_margin
-    assert c.ambiguity > DEFAULT.max_ambiguity
+    assert res.status == "failed" and c.n_inliers >= 29 and c.cells >= REAL.min_cells
+    assert c.hull_fraction >= REAL.min_hull_fraction and c.margin >= REAL.min_margin
+    assert c.ambiguity > REAL.max_ambiguity
     assert f"a pose 10 degrees or more away explains the matches {c.ambiguity:.0%} as well" in res.reason
     assert res.reason.endswith(f"needs no pose 10 degrees or more away explaining the matches more than "
-                               f"{DEFAULT.max_ambiguity:.0%} as well (accept_max_ambiguity)")
+                               f"{REAL.max_ambiguity:.0%} as well (accept_max_ambiguity)")
     # Without the criterion a wrong pose passes as ok: near the planted one (within the
     # 10 degrees the matches cannot resolve), far from the truth.
-    cfg = PnPConfig(solver=solver, accept=dataclasses.replace(DEFAULT, ambiguity_trials=0))
+    cfg = PnPConfig(solver=solver, accept=dataclasses.replace(REAL, ambiguity_trials=0))
     off = estimate_pnp(X, xy, K, W, H, cfg)
     assert off.ok and pose_errors_np(off.T_query_ref, T_wrong)[1] < 10.0
     assert pose_errors_np(off.T_query_ref, T_true)[1] > 15.0
@@ -331,7 +332,7 @@ def test_a_correct_pose_of_as_few_matches_spread_in_depth_is_accepted(solver):
     T = _pose(25.0, [0.2, 1.0, 0.1], [0.4, 0.0, 0.2])
     uv = rng.uniform([20, 20], [620, 460], (30, 2))
     X = _points_seen_at(T, uv, rng.uniform(1.5, 5.0, 30))
-    res = estimate_pnp(X, uv + rng.normal(0.0, 1.5, uv.shape), K, W, H, PnPConfig(solver=solver))
+    res = estimate_pnp(X, uv + rng.normal(0.0, 1.5, uv.shape), K, W, H, PnPConfig(solver=solver, accept=REAL))
     assert res.ok, res.reason
     assert res.confidence.ambiguity < 0.5 and pose_errors_np(res.T_query_ref, T)[1] < 1.0
 
@@ -372,9 +373,9 @@ def test_ambiguity_is_the_far_poses_soft_support_over_the_poses_own(solver):
 
 def test_soft_support_and_rotation_angle_closed_forms():
     assert soft_support(np.array([0.0, 2.0, 4.0, 5.0, np.inf, np.nan]), 4.0) == pytest.approx(1.0 + 0.75)
-    # The support's scale: 2x the inliers' RMS error, within [0.5 px, the threshold].
-    assert support_scale(np.array([1.5, -1.5, 1.5, 1.5, 10.0, np.inf]), 4.0) == pytest.approx(3.0)
-    assert support_scale(np.array([0.6, 0.8]), 4.0) == pytest.approx(2.0 * np.sqrt(0.5))
+    # The support's scale: 3x the inliers' RMS error, within [0.5 px, the threshold].
+    assert support_scale(np.array([1.0, -1.0, 1.0, 1.0, 10.0, np.inf]), 4.0) == pytest.approx(3.0)
+    assert support_scale(np.array([0.6, 0.8]), 4.0) == pytest.approx(3.0 * np.sqrt(0.5))
     assert support_scale(np.full(5, 2.0), 4.0) == 4.0 and support_scale(np.zeros(5), 4.0) == 0.5
     assert support_scale(np.array([9.0, np.inf]), 4.0) == 4.0  # no inlier: the threshold
     R_b = Rotation.from_rotvec([0.3, -0.2, 0.5]).as_matrix()  # oblique axes: R != R^T
