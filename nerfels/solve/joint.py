@@ -203,6 +203,12 @@ class JointConfig(Config):
             level, so that a patch model whose predictions are smoother than a pixel
             (a splat's footprints, a Nerfel's crop resolution) is compared with an
             image of the same sharpness (issue 20 item 5; 0, the default: as given).
+        query_blur_match: a per-patch matched query blur (issue 20): candidate Gaussian
+            sigmas in pixels (e.g. ``(0, 0.5, 1, 1.5, 2, 3)``); each patch's query
+            samples then come from the query (after ``query_blur_px``) blurred by the
+            candidate that minimises that patch's own photometric cost at the start pose
+            of each level (``JointResult.info["query_blur_match"]`` lists the choices);
+            ``()`` (default): every patch sees the same query.
     """
 
     iters: int = 200
@@ -230,6 +236,7 @@ class JointConfig(Config):
     lm_jacobian: str = "auto"
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
+    query_blur_match: tuple[float, ...] = ()
 
     def __post_init__(self) -> None:
         checks = [
@@ -265,6 +272,10 @@ class JointConfig(Config):
              "a tuple of finite numbers >= 0 (Gaussian sigmas in pixels, coarse to fine)"),
             ("query_blur_px", math.isfinite(self.query_blur_px) and self.query_blur_px >= 0,
              "a finite number >= 0 (pixels)"),
+            ("query_blur_match", isinstance(self.query_blur_match, tuple) and all(
+                isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
+                and math.isfinite(b) and b >= 0 for b in self.query_blur_match),
+             "a tuple of finite numbers >= 0 (candidate Gaussian sigmas in pixels)"),
         ]
         check_fields(self, checks)
         if not self.reprojection and self.lambda_photo == 0:
@@ -446,6 +457,11 @@ class JointOptimizer(Problem):
         self._T = self.T_init  # the current pose (a gradient solver: the level's start pose)
         self._solver = make_solver(config.solver, config)
         self._second_order = self._solver.needs == "jacobian"
+        # Per-patch matched query blur (JointConfig.query_blur_match): the query blurred by
+        # each candidate, and each patch's choice (an index into them); None: off.
+        self._blur_stack: list[Tensor] | None = None
+        self._patch_blur: Tensor | None = None  # [P] long
+        self._blur_log: list[list[float]] = []
         self.sigma_px = self.sigma_photo = 1.0
         # Coarse-to-fine levels (module docstring): the images as given, the current level.
         self._levels = tuple(float(b) for b in config.blur_sigmas)
@@ -456,6 +472,7 @@ class JointOptimizer(Problem):
         self._level_log: list[dict] = []
         if self._levels:
             self._set_level_images(0)
+        self._match_query_blur(self.T_init)
         if config.weighting == "noise":
             self.sigma_px, self.sigma_photo = self._noise_scales(self.T_init)
         if self._levels:
@@ -526,6 +543,7 @@ class JointOptimizer(Problem):
         self._T = T
         self.xi = torch.zeros(6, dtype=torch.float64, requires_grad=True)
         self._accepted = None
+        self._match_query_blur(T)
         if cfg.weighting == "noise":
             self.sigma_px, self.sigma_photo = self._noise_scales(T)
         self._best = (math.inf, k, T.numpy().copy())
@@ -555,11 +573,57 @@ class JointOptimizer(Problem):
                 sigma_photo = robust_sigma(e[mask], cfg.sigma_photo_min)
         return sigma_px, sigma_photo
 
+    def _match_query_blur(self, T: Tensor) -> None:
+        """``JointConfig.query_blur_match``: blur the current query image by each candidate
+        and give each patch the candidate whose samples minimise its mean squared colour
+        residual (after the affine brightness when on) at ``T``; ties go to the smaller blur."""
+        sigmas = self.config.query_blur_match
+        self._blur_stack = self._patch_blur = None
+        if not sigmas or self.patch_model is None:
+            return
+        stack = [_blur_query(self.query_image, float(s)) for s in sigmas]
+        P = int(self.patch_model.n_patches)
+        with torch.no_grad():
+            pred = self.patch_model.predict(T)
+            mse = []
+            self._blur_stack = stack
+            for k in range(len(stack)):
+                self._patch_blur = torch.full((P,), k, dtype=torch.long)
+                e, mask, _, _ = self._colour_residuals(pred)
+                e2 = torch.where(mask, (e**2).sum(-1), torch.zeros((), dtype=e.dtype)).sum(-1)
+                mse.append(torch.where(mask.sum(-1) > 0, e2 / mask.sum(-1).clamp(min=1), torch.inf))
+            self._patch_blur = torch.stack(mse, 0).argmin(0)  # [P]; argmin keeps the first of ties
+        self._blur_log.append([float(sigmas[k]) for k in self._patch_blur.tolist()])
+
+    def _sample_query(self, uv: Tensor) -> tuple[Tensor, Tensor]:  # uv [P, S, 2]
+        """``sample_bilinear`` of the query at the patches' ``uv``, each patch from its own
+        matched blur (``query_blur_match``)."""
+        if self._blur_stack is None:
+            return sample_bilinear(self.query_image, uv)
+        rows, observed, inside = [], [], []
+        for k in self._patch_blur.unique().tolist():
+            sel = (self._patch_blur == k).nonzero()[:, 0]
+            o, i = sample_bilinear(self._blur_stack[k], uv[sel])
+            rows.append(sel), observed.append(o), inside.append(i)
+        back = torch.argsort(torch.cat(rows))  # the patches' own order again
+        return torch.cat(observed)[back], torch.cat(inside)[back]
+
+    def _query_derivative(self, uv: Tensor) -> tuple[Tensor, Tensor]:  # uv [P, S, 2]
+        """``bilinear_derivative`` of the query at ``uv``, per patch as ``_sample_query``."""
+        if self._blur_stack is None:
+            return bilinear_derivative(self.query_image, uv)
+        du = torch.zeros(*uv.shape[:-1], 3, dtype=torch.float64)
+        dv = torch.zeros_like(du)
+        for k in self._patch_blur.unique().tolist():
+            sel = self._patch_blur == k
+            du[sel], dv[sel] = bilinear_derivative(self._blur_stack[k], uv[sel])
+        return du, dv
+
     def _colour_residuals(self, pred: PatchPrediction) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
         """``(e [P, S, 3], mask [P, S], observed [P, S, 3], brightness [P, 2] or None)``:
         predicted minus observed colours, after the per-patch affine brightness (gain,
         bias) when it is on."""
-        observed, inside = sample_bilinear(self.query_image, pred.uv)  # [P, S, 3], [P, S]
+        observed, inside = self._sample_query(pred.uv)  # [P, S, 3], [P, S]
         mask = pred.mask & inside
         colour = pred.colour.expand_as(observed)
         if not self.config.affine_brightness:
@@ -630,7 +694,7 @@ class JointOptimizer(Problem):
         if jacobian:
             if J_c is None:
                 J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(), how=how)  # [P, S, 2|3, 6]
-            du, dv = bilinear_derivative(self.query_image, pred.uv.detach())  # [P, S, 3] each
+            du, dv = self._query_derivative(pred.uv.detach())  # [P, S, 3] each
             gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
             J_e = J_e.reshape(-1, 3, 6)
@@ -738,7 +802,7 @@ class JointOptimizer(Problem):
         if pm is not None and self.emitter.wants("patches"):
             pred = terms.prediction
             P, (h, w) = pm.n_patches, pm.patch_shape
-            mask = (pred.mask & sample_bilinear(self.query_image, pred.uv.detach())[1]).detach()
+            mask = (pred.mask & self._sample_query(pred.uv.detach())[1]).detach()
             rendered = pred.colour.detach().expand_as(terms.observed)
             observed = terms.observed.detach()
             residual = torch.where(mask[..., None], rendered - observed, torch.zeros((), dtype=rendered.dtype))
@@ -822,6 +886,8 @@ class JointOptimizer(Problem):
             info.update(jacobian=self._jacobian_how)
         if self._levels:
             info.update(levels=[dict(e) for e in self._level_log])
+        if self._blur_log:  # per level, each patch's matched query blur (px)
+            info.update(query_blur_match=[list(b) for b in self._blur_log])
         return info
 
 
