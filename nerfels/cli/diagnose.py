@@ -60,6 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="poses per slice, odd so that 0 is one of them (default 21)")
     parser.add_argument("--match-cache", default=None, metavar="DIR",
                         help="read and write the pair's matches in this cache (nerfels eval --match-cache)")
+    parser.add_argument("--inversion-cache", default=None, metavar="DIR",
+                        help="keep the nerfels method's inverted Nerfels in this folder (nerfels eval --inversion-cache)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for diagnosis.json and diagnosis.png")
@@ -123,8 +125,14 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
         from nerfels.methods.memo import PnPMemo
 
         memo = PnPMemo(root=args.match_cache)
+    inv = spec.context.inversion_memo
+    if getattr(args, "inversion_cache", None) is not None:
+        from nerfels.eval.inversion_cache import InversionCache
+        from nerfels.methods.memo import InversionMemo
+
+        inv = InversionMemo(store=InversionCache(args.inversion_cache))
     spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, refinement_capture=capture,
-                                                                 pnp_memo=memo))
+                                                                 pnp_memo=memo, inversion_memo=inv))
     result = prepare_pair(pair, spec).estimate()
     if result.status != "ok":
         raise ConfigError(f"{args.method} failed on {pair.ref.name} -> {pair.query.name}: {result.reason}")

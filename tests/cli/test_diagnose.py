@@ -139,8 +139,9 @@ def test_nerfels_method_is_diagnosed_too(tmp_path_factory, tmp_path):
                  str(scene.model), "--method", "nerfels", "--features", "gt", "--keypoint-noise", "1",
                  "--option", "preset=noise", "--option", "reprojection=false", "--option", "iters=6",
                  "--option", "inversion_iters=6", "--option", "inversion_hypotheses=2", "--option", "patch_size=8",
-                 "--slice-n", "3", "--out", str(out)]) == 0
+                 "--slice-n", "3", "--inversion-cache", str(tmp_path / "inv"), "--out", str(out)]) == 0
     doc = json.loads((out / "diagnosis.json").read_text())
+    assert len(list((tmp_path / "inv").glob("*.npz"))) >= 1  # --inversion-cache kept the inverted Nerfels
     assert doc["at"]["final"]["terms"]["joint"]["rank"] >= 1 and len(doc["at"]["gt"]["patches"]) >= 1
     assert doc["at"]["final"]["in_cost"] == ["photometric"]
     for k in ("gt", "start", "final"):
