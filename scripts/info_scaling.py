@@ -3,6 +3,7 @@
 usage: python scripts/info_scaling.py DATASET PAIRS.csv OUT.jsonl --method M [--n 6,12,24,48] [--grid 16x12]
            [--match-cache DIR] [--model MODEL.pt] [--inversion-cache DIR] [--option K=V ...] [--max-pairs N]
        python scripts/info_scaling.py --report OUT.jsonl [OUT2.jsonl ...]
+       python scripts/info_scaling.py --subsets OUT.jsonl [OUT2.jsonl ...]   (random subsets of each pair's patches)
 
 For each pair and patch count N: ``nerfels diagnose`` (one process, ``--start gt
 --option preset=noise --option reprojection=false --option n_select=N --option
@@ -66,7 +67,11 @@ def _one(dataset: str, ref: str, query: str, method: str, n: int, a: argparse.Na
             "rep_shift_r_deg": rep["shift_r_deg"], "rep_shift_t_m": rep["shift_t_m"],
             "pho_sigma_r_deg": pho["sigma_r_deg"], "pho_sigma_t_m": pho["sigma_t_m"],
             "rep_sigma_r_deg": rep["sigma_r_deg"], "rep_sigma_t_m": rep["sigma_t_m"],
-            "pho_samples": pho["n"], "ratio": doc["ratio"]["gt"], "n_patches": len(doc["at"]["gt"]["patches"])}
+            "pho_samples": pho["n"], "ratio": doc["ratio"]["gt"], "n_patches": len(doc["at"]["gt"]["patches"]),
+            "T_gt": doc["T_query_ref"]["gt"], "rep_fisher": rep["fisher"],
+            # each patch's own figures at the truth: the photometric term over any subset of
+            # the patches is their sum (the blocks' common weight cancels in -H^+ g)
+            "patches": [{k: q[k] for k in ("gradient", "hessian", "fisher")} for q in doc["at"]["gt"]["patches"]]}
 
 
 def run(a: argparse.Namespace) -> int:
@@ -151,9 +156,77 @@ def report(files: list[str]) -> int:
     return 0
 
 
+def subsets(files: list[str], counts=(6, 12, 24, 48), draws: int = 50) -> int:
+    """From each pair's per-patch figures (a run with the largest N): the photometric term
+    over random subsets of N of its patches (``draws`` seeded subsets a pair), its
+    first-order shift from the truth and implied sigma, against the reprojection term's."""
+    import numpy as np
+
+    from nerfels.solve.information import pseudo_inverse
+
+    rng = np.random.default_rng(0)
+    rows = [json.loads(line) for f in files for line in Path(f).read_text().splitlines()]
+    rows = [r for r in rows if "error" not in r and r.get("patches")]
+    med = statistics.median
+
+    def size(T, shift):  # rotation (deg) and translation (m) of the left twist shift at T (first order)
+        w, v = shift[:3], shift[3:]
+        return math.degrees(float(np.linalg.norm(w))), float(np.linalg.norm(np.cross(w, T[:3, 3]) + v))
+
+    def sigmas(T, F):  # sqrt(trace) of the implied rotation (deg) and translation (m) covariances
+        cov, null, _ = pseudo_inverse(F)
+        if null.shape[1]:
+            return math.inf, math.inf
+        t = T[:3, 3]
+        Ft = np.concatenate([-np.array([[0, -t[2], t[1]], [t[2], 0, -t[0]], [-t[1], t[0], 0]]), np.eye(3)], 1)
+        return math.degrees(math.sqrt(np.trace(cov[:3, :3]))), math.sqrt(np.trace(Ft @ cov @ Ft.T))
+
+    by_method: dict[str, list[dict]] = {}
+    for r in rows:
+        by_method.setdefault(r["method"], []).append(r)
+    print("| method | N patches (random subsets of each pair's patches) | pairs | photometric shift at the truth R (deg) / t (cm) |"
+          " photometric sigma R / t | reprojection sigma R / t | sigma ratio pho / rep R / t | shift / pho sigma R / t |"
+          " PnP error R / t | PnP error / rep sigma R / t |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
+    for method, rs in sorted(by_method.items()):
+        for n in counts:
+            per = []
+            for r in rs:
+                T = np.asarray(r["T_gt"], float)
+                ok = [q for q in r["patches"] if np.isfinite(np.asarray(q["hessian"], float)).all()
+                      and np.isfinite(np.asarray(q["gradient"], float)).all()]
+                if len(ok) < n and n != max(counts):
+                    continue
+                m = min(n, len(ok))  # the largest count: every patch with figures
+                G = np.array([q["gradient"] for q in ok], float)
+                Hs = np.array([q["hessian"] for q in ok], float)
+                Fs = np.array([q["fisher"] for q in ok], float)
+                rep_r, rep_t = sigmas(T, np.asarray(r["rep_fisher"], float))
+                vals = []
+                for _ in range(draws if m < len(ok) else 1):
+                    idx = rng.choice(len(ok), size=m, replace=False)
+                    Hp, _, _ = pseudo_inverse(Hs[idx].sum(0))
+                    hr, ht = size(T, -Hp @ G[idx].sum(0))
+                    sr, st = sigmas(T, Fs[idx].sum(0))
+                    vals.append((hr, ht, sr, st))
+                v = np.median(np.array(vals), 0)
+                per.append((*v, rep_r, rep_t, r["pnp_r_deg"], r["pnp_t_m"]))
+            if not per:
+                continue
+            a = np.array(per)
+            print(f"| {method} | {n} | {len(a)} | {med(a[:, 0]):.3f} / {100 * med(a[:, 1]):.2f} |"
+                  f" {med(a[:, 2]):.4f} / {100 * med(a[:, 3]):.3f} | {med(a[:, 4]):.4f} / {100 * med(a[:, 5]):.3f} |"
+                  f" {med(a[:, 2] / a[:, 4]):.2f} / {med(a[:, 3] / a[:, 5]):.2f} |"
+                  f" {med(a[:, 0] / a[:, 2]):.1f} / {med(a[:, 1] / a[:, 3]):.1f} |"
+                  f" {med(a[:, 6]):.3f} / {100 * med(a[:, 7]):.2f} | {med(a[:, 6] / a[:, 4]):.1f} / {med(a[:, 7] / a[:, 5]):.1f} |")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     if argv[:1] == ["--report"]:
         return report(argv[1:])
+    if argv[:1] == ["--subsets"]:
+        return subsets(argv[1:])
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("dataset")
     p.add_argument("pairs")
