@@ -156,7 +156,7 @@ def report(files: list[str]) -> int:
     return 0
 
 
-def subsets(files: list[str], counts=(6, 12, 24, 48), draws: int = 50) -> int:
+def subsets(files: list[str], counts=(6, 12, 24, 48), draws: int = 200) -> int:
     """From each pair's per-patch figures (a run with the largest N): the photometric term
     over random subsets of N of its patches (``draws`` seeded subsets a pair), its
     first-order shift from the truth and implied sigma, against the reprojection term's."""
@@ -184,20 +184,21 @@ def subsets(files: list[str], counts=(6, 12, 24, 48), draws: int = 50) -> int:
     by_method: dict[str, list[dict]] = {}
     for r in rows:
         by_method.setdefault(r["method"], []).append(r)
-    print("| method | N patches (random subsets of each pair's patches) | pairs | photometric shift at the truth R (deg) / t (cm) |"
+    print("| method | N patches (random subsets of each pair's patches; at most all of them) | pairs | photometric shift at the truth R (deg) / t (cm) |"
           " photometric sigma R / t | reprojection sigma R / t | sigma ratio pho / rep R / t | shift / pho sigma R / t |"
           " PnP error R / t | PnP error / rep sigma R / t |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for method, rs in sorted(by_method.items()):
+        rng = np.random.default_rng(0)  # each method's draws reproducible alone
         for n in counts:
             per = []
             for r in rs:
                 T = np.asarray(r["T_gt"], float)
                 ok = [q for q in r["patches"] if np.isfinite(np.asarray(q["hessian"], float)).all()
                       and np.isfinite(np.asarray(q["gradient"], float)).all()]
-                if len(ok) < n and n != max(counts):
+                if len(ok) < 12:  # the same pairs in every row: those with at least 12 patches
                     continue
-                m = min(n, len(ok))  # the largest count: every patch with figures
+                m = min(n, len(ok))  # a count above the pair's patches: all of them
                 G = np.array([q["gradient"] for q in ok], float)
                 Hs = np.array([q["hessian"] for q in ok], float)
                 Fs = np.array([q["fisher"] for q in ok], float)
@@ -219,6 +220,32 @@ def subsets(files: list[str], counts=(6, 12, 24, 48), draws: int = 50) -> int:
                   f" {med(a[:, 2] / a[:, 4]):.2f} / {med(a[:, 3] / a[:, 5]):.2f} |"
                   f" {med(a[:, 0] / a[:, 2]):.1f} / {med(a[:, 1] / a[:, 3]):.1f} |"
                   f" {med(a[:, 6]):.3f} / {100 * med(a[:, 7]):.2f} | {med(a[:, 6] / a[:, 4]):.1f} / {med(a[:, 7] / a[:, 5]):.1f} |")
+        # per pair: how the shift and the sigma scale from 6 patches to all of the pair's
+        # (an unbiased term with independent patches: both about N^-1/2; a common bias: the
+        # shift stays while the sigma shrinks)
+        ex = []
+        for r in rs:
+            T = np.asarray(r["T_gt"], float)
+            ok = [q for q in r["patches"] if np.isfinite(np.asarray(q["hessian"], float)).all()
+                  and np.isfinite(np.asarray(q["gradient"], float)).all()]
+            if len(ok) < 12:
+                continue
+            G = np.array([q["gradient"] for q in ok], float)
+            Hs = np.array([q["hessian"] for q in ok], float)
+            Fs = np.array([q["fisher"] for q in ok], float)
+            six = []
+            for _ in range(draws):
+                idx = rng.choice(len(ok), size=6, replace=False)
+                Hp, _, _ = pseudo_inverse(Hs[idx].sum(0))
+                six.append((*size(T, -Hp @ G[idx].sum(0)), *sigmas(T, Fs[idx].sum(0))))
+            six = np.median(np.array(six), 0)
+            Hp, _, _ = pseudo_inverse(Hs.sum(0))
+            full = np.array([*size(T, -Hp @ G.sum(0)), *sigmas(T, Fs.sum(0))])
+            ex.append(np.log(full / six) / math.log(len(ok) / 6))
+        if ex:
+            e = np.median(np.array(ex), 0)
+            print(f"\n{method}: {len(ex)} pairs with >= 12 patches; median exponent of N from 6 patches to all of a "
+                  f"pair's: shift R {e[0]:+.2f} / t {e[1]:+.2f}, sigma R {e[2]:+.2f} / t {e[3]:+.2f}\n")
     return 0
 
 
