@@ -357,10 +357,19 @@ def _pair_run(ctx: BenchContext, model: Path, ref, query) -> dict:
 
 
 # The `paper` configuration of `nerfels bench pair`: the refinement's paper preset (Adam,
-# 200 iterations, the paper's weighting), every table's "adam-paper" run.  The inversion
-# is the method's own in both configurations (the paper's 300 steps of 16 hypotheses on
-# every pixel is minutes a Nerfel on a CPU, and no table ran it).
+# 200 iterations, the paper's weighting), every table's "adam-paper" run.  Its inversion
+# is the one those tables ran: the method's own for an untextured model, and for a
+# textured one `depth` (the default until `depth-fast` replaced it, docs/results.md
+# §3.21; the paper's 300 steps of 16 hypotheses on every pixel is minutes a Nerfel on a
+# CPU, and no table ran it).
 PAPER_OPTIONS = {"preset": "paper"}
+PAPER_TEXTURED_INVERSION = {"inversion_preset": "depth"}
+
+
+def paper_options(model) -> dict:
+    """``PAPER_OPTIONS``, with ``PAPER_TEXTURED_INVERSION`` for a textured ``model``."""
+    textured = getattr(model.config.decoder, "texture_res", 0) > 0
+    return {**PAPER_OPTIONS, **(PAPER_TEXTURED_INVERSION if textured else {})}
 PAIR_GOALS = {"seconds": 2.0, "rerun_seconds": 0.3, "speedup": 8.0}
 ERRORS_RTOL = 1e-6  # the defaults' median errors may exceed the paper's by this fraction (float noise)
 """Issue 21's goals for ``bench_pair`` (HoloLens with its shipped model, 2 cores)."""
@@ -441,7 +450,8 @@ def bench_pair(ctx: BenchContext) -> dict:
         return {"t_err_m": float(t), "r_err_deg": float(r)}
 
     ref0, query0 = seq.find_frame(names[0][0]), seq.find_frame(names[0][1])
-    cold, _, _ = solve(ref0, query0, dict(ctx.options))  # imports, first kernels, the model's first load
+    cold, _, first = solve(ref0, query0, dict(ctx.options))  # imports, first kernels, the model's first load
+    paper_opts = paper_options(first.model)
     runs, failed = [], []
     for ref_name, query_name in names:
         if len(runs) >= ctx.pairs:
@@ -456,7 +466,7 @@ def bench_pair(ctx: BenchContext) -> dict:
         cpu_seconds = cpu[-1]
         rerun, again, _ = solve(ref, query, changed, memo, pnp_memo)
         rerun_cpu = cpu[-1]
-        paper_seconds, paper, _ = solve(ref, query, PAPER_OPTIONS)
+        paper_seconds, paper, _ = solve(ref, query, paper_opts)
         run = {"pair": [ref_name, query_name], "seconds": seconds, "stages": dict(res.seconds),
                "cpu_seconds": cpu_seconds, "rerun_cpu_seconds": rerun_cpu, "paper_cpu_seconds": cpu[-1],
                "n_nerfels": int(res.extras["n_selected"]), "iterations": int(res.extras["iterations"]),
@@ -477,7 +487,7 @@ def bench_pair(ctx: BenchContext) -> dict:
                  "resolution": [int(ref0.width), int(ref0.height)], "pairs_asked": ctx.pairs, "pairs": len(runs),
                  "pairs_tried": len(runs) + len(failed), "pnp_failed": failed, "cold_seconds": cold,
                  "build_seconds": _median(builds), "defaults_options": {**tiny, **ctx.options},
-                 "paper_options": {**tiny, **PAPER_OPTIONS}, "rerun_option": "lambda_photo halved",
+                 "paper_options": {**tiny, **paper_opts}, "rerun_option": "lambda_photo halved",
                  "goals": dict(PAIR_GOALS, errors="median t and R errors no worse than the paper preset's")}
     if not runs:
         return out
