@@ -25,9 +25,9 @@ N_FRAMES = 4
 # (run name, method, options, through a match cache)
 RUNS = (
     ("pnp", "pnp", {}, False),
-    ("planar", "planar", {"iters": 20}, False),
+    ("planar", "planar", {"preset": "paper", "iters": 20}, False),  # the Adam default when recorded
     ("pnp-cached", "pnp", {}, True),
-    ("planar-cached", "planar", {"iters": 20}, True),
+    ("planar-cached", "planar", {"preset": "paper", "iters": 20}, True),
 )
 
 
