@@ -415,6 +415,11 @@ class MemoPnP:
         self.memo, self.stage = memo, stage
         self.name = getattr(stage, "name", "pnp")
 
+    @property
+    def pnp_config(self):
+        """The wrapped stage's ``PnPConfig`` (as a bare ``PnPMethod`` has it)."""
+        return self.stage.pnp_config
+
     def solve(self, ref: Frame, query: Frame) -> "PnPStages":
         return self.memo.solve(self.stage, ref, query)
 

@@ -44,7 +44,7 @@ def test_defaults_are_unchanged(wall, name):
 
 
 def test_reprojection_option_reaches_the_optimiser(wall):
-    m = _method(wall, iters=10, reprojection="false", lambda_photo="100")
+    m = _method(wall, preset="paper-real", iters=10, reprojection="false", lambda_photo="100")  # the paper weighting
     assert m.joint.reprojection is False
     res = m.estimate(wall.ref, wall.query)
     assert res.status == "ok" and res.extras["joint_config"]["reprojection"] is False
@@ -132,7 +132,7 @@ def test_no_reprojection_flag_of_eval_and_solve(nerfels_scene):
     with pytest.raises(ConfigError, match="contradicts"):
         option_dict(parse(eval_cli, *ev, "--no-reprojection", "--option", "reprojection=true"))
     args = parse(solve_cli, str(nerfels_scene.seq), "--ref", "0", "--query", "1", "--method", "colour", "--features",
-                 "gt", "--no-reprojection", "--option", "iters=3", "--json")
+                 "gt", "--no-reprojection", "--option", "preset=paper-real", "--option", "iters=3", "--json")
     rep = solve_cli.solve_pair(args)
     assert rep["status"] == "ok" and rep["extras"]["joint_config"]["reprojection"] is False
     assert rep["loss_initial"]["total"] == pytest.approx(1000.0 * rep["loss_initial"]["photometric"], rel=1e-12)

@@ -63,9 +63,13 @@ def test_simulated_through_the_harness_beats_pnp_at_4px_noise(tmp_path):
     names = [f"frame-{i:06d}" for i in range(5)]
     pairs = tmp_path / "pairs.csv"
     write_pairs_csv(pairs, [PairRecord(names[i], names[i + 1], 0.5, 10.0, 0.3) for i in range(4)])
+    # the confidence test's ambiguity off: at 4 px noise a far pose explains one pair's 13 inliers as
+    # well as its RANSAC pose (108%), and this test is about the refinement of PnP's pose, not its verdict
     ctx = dict(features="gt", keypoint_noise_px=4.0, seed=5)
-    pnp = run_evaluation(seq, pairs, "pnp", MethodContext(**ctx), tmp_path / "pnp", progress=False)
-    sim = MethodContext(**ctx, options={"preset": "paper", "iters": 100, "lambda_photo": 1e4})
+    ctx_pnp = dict(ctx, options={"accept_ambiguity_trials": 0})
+    pnp = run_evaluation(seq, pairs, "pnp", MethodContext(**ctx_pnp), tmp_path / "pnp", progress=False)
+    sim = MethodContext(**ctx, options={"preset": "paper", "iters": 100, "lambda_photo": 1e4,
+                                        "accept_ambiguity_trials": 0})
     out = run_evaluation(seq, pairs, "simulated", sim, tmp_path / "sim", progress=False)
     assert out["summary"]["n_failed"] == 0
     r = np.array([[p["r_err_deg"], p["t_err_m"]] for p in out["pairs"]])

@@ -52,7 +52,7 @@ def basin(tmp_path_factory):
     seq = tiny_sequence(tmp_path_factory, "basinrec", width=160, height=120)
     out = seq.parent / "b"
     rc = main(["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
-               "--option", f"iters={ITERS}", "--grid", "2", "--per-cell", "1", "--max-t", "0.1", "--max-r", "4",
+               "--option", "preset=paper", "--option", f"iters={ITERS}", "--grid", "2", "--per-cell", "1", "--max-t", "0.1", "--max-r", "4",
                "--no-progress", "--out", str(out), "--record", str(out / "basin.rrd")])
     assert rc == 0
     return seq, out, json.loads((out / "basin.json").read_text())

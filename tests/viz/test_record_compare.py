@@ -41,7 +41,7 @@ def compare(tmp_path_factory):
     root = tmp_path_factory.mktemp("cmp")
     write_synthetic_sequence(root / "seq", SynthConfig(frames=3, width=160, height=120), progress=False)
     out = root / "cmp.rrd"
-    argv = ["record", str(root / "seq"), "--ref", "0", "--query", "1", "--features", "gt", "--option", "iters=8",
+    argv = ["record", str(root / "seq"), "--ref", "0", "--query", "1", "--features", "gt", "--option", "preset=paper", "--option", "iters=8",
             "--out", str(out)]
     for m in METHODS:
         argv += ["--method", m]

@@ -31,7 +31,7 @@ def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig)
     out = tmp_path / "r.rrd"
     proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "record", str(seq), "--ref", "frame-000000",
                              "--query", "frame-000010", "--method", "planar", "--features", "gt", "--threads", "1",
-                             "--option", "iters=10000", "--out", str(out)],
+                             "--option", "preset=paper", "--option", "iters=10000", "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         deadline = time.monotonic() + WAIT_S

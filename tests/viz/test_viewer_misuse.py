@@ -163,7 +163,7 @@ def app(seq_path):
     import torch
 
     torch.set_num_threads(1)
-    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": 12}, port=0)
+    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"preset": "paper", "iters": 12}, port=0)
     yield a
     a.close()
 
@@ -200,7 +200,7 @@ def test_several_clients_get_the_state_and_its_updates(app):
 
 def test_two_clients_pressing_run_together_start_one_solve(app):
     assert _wait(lambda: _finished(app))
-    app.gui["options"].value = "iters=100"  # long enough (seconds) that both presses land during the solve
+    app.gui["options"].value = "preset=paper, iters=100"  # long enough (seconds) that both presses land during the solve
     a, b = Client(app.port), Client(app.port)
     try:
         assert a.synced() and b.synced() and _registered(app, 2)
@@ -235,12 +235,12 @@ def test_two_clients_pressing_run_together_start_one_solve(app):
     finally:
         a.close()
         b.close()
-        app.gui["options"].value = "iters=12"
+        app.gui["options"].value = "preset=paper, iters=12"
 
 
 def test_a_client_closing_mid_run_leaves_the_server_up(app):
     assert _wait(lambda: _finished(app))
-    app.gui["options"].value = "iters=100"
+    app.gui["options"].value = "preset=paper, iters=100"
     c = Client(app.port)
     try:
         assert c.synced() and _registered(app, 1)
@@ -249,7 +249,7 @@ def test_a_client_closing_mid_run_leaves_the_server_up(app):
         worker = app.worker
     finally:
         c.close()
-        app.gui["options"].value = "iters=12"
+        app.gui["options"].value = "preset=paper, iters=12"
     assert worker.running, "the solve ended before the client left: not a mid-run close"
     assert _get(app.url) == 200  # answers while the orphaned solve runs
     assert worker.join(120) and worker.error is None and worker.result.status == "ok"
@@ -338,7 +338,7 @@ def test_bad_values_from_a_client_become_an_error_line_not_a_solve(app):
 
 
 def test_close_stops_a_running_solve(seq_path):
-    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"iters": 10000},
+    a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"preset": "paper", "iters": 10000},
                   port=0)  # the most steps a refinement takes (methods.pnp.SIZE_BOUNDS): far longer than the test
     try:
         w = a.run()

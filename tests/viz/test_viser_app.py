@@ -162,7 +162,7 @@ def planar_history(seq_path):
     seq = open_sequence(seq_path)
     ref, query = seq[0], seq[1]
     rec = Recorder(wants={"patches"})
-    res = get_method("planar", MethodContext(features="gt", options={"iters": 12})).estimate(ref, query, [rec])
+    res = get_method("planar", MethodContext(features="gt", options={"preset": "paper", "iters": 12})).estimate(ref, query, [rec])
     assert res.status == "ok", res.reason
     return rec, relative_pose(ref.T_world_cam, query.T_world_cam)
 
@@ -170,7 +170,7 @@ def planar_history(seq_path):
 @pytest.fixture(scope="module")
 def app(seq_path, planar_history):
     a = ViewerApp(seq_path, history=planar_history[0], ref="0", query="1", method="planar", features="gt",
-                  options={"iters": 12}, port=0)
+                  options={"preset": "paper", "iters": 12}, port=0)
     yield a
     a.close()
 
@@ -237,7 +237,7 @@ def test_worker_solve_fills_the_timeline_while_http_answers(app):
     th = threading.Thread(target=poll, daemon=True)
     th.start()
     try:
-        worker = app.run(method="planar", features="gt", options={"iters": 40})
+        worker = app.run(method="planar", features="gt", options={"preset": "paper", "iters": 40})
         with pytest.raises(ConfigError, match="already running"):
             app.run()
         assert worker.join(60), "solve did not finish"

@@ -69,7 +69,7 @@ def test_solver_tab_shows_what_lm_emitted_at_each_step(seq_path):
         np.testing.assert_array_equal(photo, [s.costs["photometric"] for s in steps])
         np.testing.assert_array_equal(total, [s.losses["total"] for s in steps])
         # an Adam run: a learning rate, no damping, no brightness
-        worker = _solve(app, {"iters": "4"})
+        worker = _solve(app, {"preset": "paper", "iters": "4"})
         app.show_step(2)
         st = solver_state(app.timeline, 2)
         assert st["solver"] == "adam" and st["damping"] is None and st["brightness"] is None
