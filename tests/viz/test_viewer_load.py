@@ -38,6 +38,17 @@ TIMEOUT = 60.0
 LONG = 10000  # refinement iterations (the bound of methods.pnp.SIZE_BOUNDS): far longer than any test
 
 
+def _default_signals() -> None:
+    """In the child before exec: SIGINT and SIGTERM at their defaults and unblocked, so
+    the command meets the signals as from a shell, whatever an earlier test in this
+    pytest process left in its signal dispositions or mask (inherited across exec)."""
+    import signal as _signal
+
+    for s in (_signal.SIGINT, _signal.SIGTERM):
+        _signal.signal(s, _signal.SIG_DFL)
+    _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGINT, _signal.SIGTERM})
+
+
 @pytest.fixture(scope="module")
 def seq_path(tmp_path_factory) -> Path:
     return tiny_sequence(tmp_path_factory, "viewer-load", 3, W, H)
@@ -313,7 +324,8 @@ def test_a_signal_ends_a_serving_viewer_with_a_solve_running(seq_path, sig):
                                                        if p]))
     proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "view", str(seq_path), "--ref", "0", "--query",
                              "1", "--method", "planar", "--features", "gt", "--option", "preset=paper", "--option", f"iters={LONG}",
-                             "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env)
+                             "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
+                            preexec_fn=_default_signals)
     try:
         line = ""
         for _ in range(50):  # viser's banner first
