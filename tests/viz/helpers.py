@@ -1,8 +1,10 @@
-"""What the viewer tests share: a tiny synthetic sequence with exact poses, and waiting
-until the app's poll thread has shown a finished solve."""
+"""What the viewer tests share: a tiny synthetic sequence with exact poses, waiting
+until the app's poll thread has shown a finished solve, and clean signals for a command
+run as a child process."""
 
 from __future__ import annotations
 
+import signal
 import time
 from pathlib import Path
 
@@ -22,3 +24,13 @@ def wait_shown(app, timeout: float = 10.0) -> bool:
     while app._seen != -2 and time.time() < deadline:
         time.sleep(0.05)
     return app._seen == -2
+
+
+def default_signals() -> None:
+    """``preexec_fn`` of a command a signal test runs: SIGINT and SIGTERM at their defaults
+    and unblocked, so the command meets the signals as from a shell, whatever an earlier
+    test in this pytest process left in its signal dispositions or mask (inherited across
+    exec)."""
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})

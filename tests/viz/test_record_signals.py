@@ -12,20 +12,11 @@ import time
 
 import pytest
 
+from tests.viz.helpers import default_signals
+
 pytest.importorskip("rerun")
 
 WAIT_S = 60  # bounded waits: start-up and exit under a loaded 2-core machine
-
-
-def _default_signals() -> None:
-    """In the child before exec: SIGINT and SIGTERM at their defaults and unblocked, so
-    the command meets the signals as from a shell, whatever an earlier test in this
-    pytest process left in its signal dispositions or mask (inherited across exec)."""
-    import signal as _signal
-
-    for s in (_signal.SIGINT, _signal.SIGTERM):
-        _signal.signal(s, _signal.SIG_DFL)
-    _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGINT, _signal.SIGTERM})
 
 
 @pytest.fixture(scope="module")
@@ -44,7 +35,7 @@ def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig)
                              "--query", "frame-000010", "--method", "planar", "--features", "gt", "--threads", "1",
                              "--option", "preset=paper", "--option", "iters=10000", "--out", str(out)],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_signals)
+                            preexec_fn=default_signals)
     try:
         deadline = time.monotonic() + WAIT_S
         while not any(p.name.endswith(".tmp") for p in tmp_path.iterdir()):  # the sink is open: solving

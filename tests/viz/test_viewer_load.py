@@ -30,23 +30,12 @@ from nerfels_viz.viser_app.controller import LIVE_MIN_S, Coalescer
 from nerfels_viz.viser_app.panels.basin import BasinPanel
 from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.state import Timeline
-from tests.viz.helpers import tiny_sequence, wait_shown
+from tests.viz.helpers import default_signals, tiny_sequence, wait_shown
 from tests.viz.test_viewer_misuse import GARBAGE, Client, _get, _registered, _status_uuid, _wait
 
 W, H = 96, 72
 TIMEOUT = 60.0
 LONG = 10000  # refinement iterations (the bound of methods.pnp.SIZE_BOUNDS): far longer than any test
-
-
-def _default_signals() -> None:
-    """In the child before exec: SIGINT and SIGTERM at their defaults and unblocked, so
-    the command meets the signals as from a shell, whatever an earlier test in this
-    pytest process left in its signal dispositions or mask (inherited across exec)."""
-    import signal as _signal
-
-    for s in (_signal.SIGINT, _signal.SIGTERM):
-        _signal.signal(s, _signal.SIG_DFL)
-    _signal.pthread_sigmask(_signal.SIG_UNBLOCK, {_signal.SIGINT, _signal.SIGTERM})
 
 
 @pytest.fixture(scope="module")
@@ -325,7 +314,7 @@ def test_a_signal_ends_a_serving_viewer_with_a_solve_running(seq_path, sig):
     proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "view", str(seq_path), "--ref", "0", "--query",
                              "1", "--method", "planar", "--features", "gt", "--option", "preset=paper", "--option", f"iters={LONG}",
                              "--port", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=env,
-                            preexec_fn=_default_signals)
+                            preexec_fn=default_signals)
     try:
         line = ""
         for _ in range(50):  # viser's banner first
