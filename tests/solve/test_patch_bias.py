@@ -53,12 +53,19 @@ def _scene() -> tuple[torch.Tensor, torch.Tensor, np.ndarray]:
     return to(_texture(p_ref)), to(_texture(p_q)), p_ref[..., 2]
 
 
-def _shift(plane: str) -> tuple[float, float]:
+def _shift(plane: str, query_blur_px: float = 0.0, ref_blur: float = 0.0) -> tuple[float, float]:
+    """The photometric term's first-order shift at the truth (deg, m) of six ``plane``
+    patches of the slanted plane, their reference image blurred by ``ref_blur`` px and the
+    query by ``query_blur_px`` (``JointConfig.query_blur_px``)."""
     ref, query, depth = _scene()
+    if ref_blur:
+        from nerfels.solve.blur import blur_rgb
+
+        ref = torch.from_numpy(blur_rgb(ref.permute(1, 2, 0).numpy(), ref_blur).transpose(2, 0, 1).copy())
     xy = np.array([[40, 30], [80, 30], [120, 30], [40, 90], [80, 90], [120, 90]], np.float64)
     z = depth[xy[:, 1].astype(int), xy[:, 0].astype(int)]
     patches = PlanarPatches(ref, xy, z, CAM, CAM, size=15, plane=plane, ref_depth=depth)
-    cfg = JointConfig.preset("noise", reprojection=False)
+    cfg = JointConfig.preset("noise", reprojection=False, query_blur_px=query_blur_px)
     X = CAM.unproject(torch.from_numpy(xy), torch.from_numpy(z)).numpy()
     T = _T_true()
     xy_q = CAM.project(torch.from_numpy(X @ T.numpy()[:3, :3].T + T.numpy()[:3, 3]))[0].numpy()
@@ -84,20 +91,7 @@ def _blurred_shift(query_blur_px: float, sigma: float = 1.5) -> tuple[float, flo
     """The shift at the truth of depth patches cut from a reference image blurred by
     ``sigma`` px (a prediction smoother than the query, as a splat or a Nerfel renders),
     against the sharp query blurred by ``query_blur_px``."""
-    from nerfels.solve.blur import blur_rgb
-
-    ref, query, depth = _scene()
-    ref = torch.from_numpy(blur_rgb(ref.permute(1, 2, 0).numpy(), sigma).transpose(2, 0, 1).copy())
-    xy = np.array([[40, 30], [80, 30], [120, 30], [40, 90], [80, 90], [120, 90]], np.float64)
-    z = depth[xy[:, 1].astype(int), xy[:, 0].astype(int)]
-    patches = PlanarPatches(ref, xy, z, CAM, CAM, size=15, plane="depth", ref_depth=depth)
-    cfg = JointConfig.preset("noise", reprojection=False, query_blur_px=query_blur_px)
-    X = CAM.unproject(torch.from_numpy(xy), torch.from_numpy(z)).numpy()
-    T = _T_true()
-    xy_q = CAM.project(torch.from_numpy(X @ T.numpy()[:3, :3].T + T.numpy()[:3, 3]))[0].numpy()
-    problem = JointOptimizer(T, X, xy_q, CAM, query, patches, cfg, sigma_px=0.5)
-    pho = pose_information(problem, T, patches=False).terms["photometric"]
-    return pho.shift_r_deg, pho.shift_t_m
+    return _shift("depth", query_blur_px=query_blur_px, ref_blur=sigma)
 
 
 def test_query_blur_matches_a_smooth_prediction():
