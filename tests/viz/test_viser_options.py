@@ -85,8 +85,26 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pn
         assert app.gui_options() == {"iters": "4", "solver": "lm", "weighting": "noise", "lambda_photo": "10"}
 
 
-def test_the_fields_offer_the_joint_solvers_and_weightings():
+def test_the_fields_offer_the_joint_solvers_presets_and_weightings():
     from nerfels.solve import joint
     from nerfels_viz.viser_app.panels import options
 
     assert options.SOLVERS == tuple(joint.SOLVERS) and options.WEIGHTINGS == tuple(joint.WEIGHTINGS)
+    assert options.PRESETS == tuple(joint.PRESETS)
+
+
+def test_the_preset_field_selects_the_papers_configuration(seq_path):
+    # Solver "adam" alone overrides one field of the default preset (fast: noise weighting);
+    # Preset "paper" is the paper's whole configuration
+    from nerfels.methods.refine import split_refine_options
+    from nerfels.solve.joint import JointConfig
+
+    with ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", port=0) as app:
+        g = app.gui
+        assert g["preset"].value == "method default" and app.gui_options() == {}
+        g["solver"].value = "adam"
+        adam_on_fast = split_refine_options("planar", app.gui_options(), {})[0]
+        assert (adam_on_fast.solver, adam_on_fast.weighting) == ("adam", "noise")
+        g["solver"].value, g["preset"].value = "method default", "paper"
+        assert app.gui_options() == {"preset": "paper"}
+        assert split_refine_options("planar", app.gui_options(), {})[0] == JointConfig()
