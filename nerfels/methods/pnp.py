@@ -10,7 +10,9 @@ method.  Per pair:
 
 Options (``context.options``, values may be strings as typed on a command line):
 every field of ``PnPConfig`` except ``seed`` and ``accept`` by its name (``ransac_px=8``,
-``solver=opencv``, ``refine=false``, ...), every field of ``LiftConfig`` with a
+``solver=opencv``, ``refine=false``, ...; the PnP solver also as ``pnp_solver``, the
+name a refining method takes it by, since there ``solver`` is the refinement's), every
+field of ``LiftConfig`` with a
 ``lift_`` prefix (``lift_interpolation=nearest``, ``lift_max_relative_range=0.1``),
 every field of the confidence test's ``ConfidenceConfig`` with an ``accept_`` prefix
 (``accept_min_inliers=20``, ``accept_enabled=false``), and ``features_<name>=value``,
@@ -50,6 +52,8 @@ _LIFT_PREFIX = "lift_"
 _ACCEPT_PREFIX = "accept_"
 _FEATURES_PREFIX = "features_"
 _UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
+# PnPConfig.solver by the name a refining method takes it by (its ``solver`` is JointConfig's)
+_SOLVER_ALIAS = "pnp_solver"
 
 
 def split_stage_options(options: dict[str, Any], own: dict[str, Any], perturb: dict[str, Any], stage: str
@@ -97,6 +101,8 @@ def _option_tables() -> tuple[dict, dict, dict]:
 def _option_kind(key: str) -> str | None:
     """``"pnp"``, ``"lift"``, ``"accept"`` or ``"features"``: where the ``pnp`` option ``key``
     goes; None when the ``pnp`` method does not take it."""
+    if key == _SOLVER_ALIAS:
+        return "pnp"
     for kind, table in zip(("pnp", "lift", "accept"), _option_tables()):
         if key in table:
             return kind
@@ -106,16 +112,22 @@ def _option_kind(key: str) -> str | None:
 
 
 def pnp_options(options: dict[str, Any]) -> dict[str, Any]:
-    """The entries of ``options`` the ``pnp`` method takes (PnP, ``lift_*``, ``accept_*``,
-    ``features_*``): what of a refining method's options reaches its PnP stage, so a
-    ``pnp`` run built with them solves PnP as that method's stage does."""
-    return {k: v for k, v in options.items() if _option_kind(k) is not None}
+    """The entries of a refining method's ``options`` that reach its PnP stage (PnP,
+    ``lift_*``, ``accept_*``, ``features_*``, ``pnp_solver``), so a ``pnp`` run built with
+    them solves PnP as that method's stage does.  ``solver`` is not among them: a refining
+    method takes it for its refinement (``JointConfig.solver``)."""
+    return {k: v for k, v in options.items() if k != "solver" and _option_kind(k) is not None}
 
 
 def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict[str, Any]]:
     """(PnP config, lift config, feature options) from the method's options."""
     tables = _option_tables()
     kw, rest = [], dict(options)
+    if _SOLVER_ALIAS in rest:
+        if "solver" in rest:
+            raise ConfigError(f"pnp options solver={rest['solver']} and {_SOLVER_ALIAS}={rest[_SOLVER_ALIAS]} "
+                              f"both set the PnP solver; give one")
+        rest["solver"] = rest.pop(_SOLVER_ALIAS)
     for table in tables:
         got, rest = parse_options(rest, table, "pnp")
         kw.append(got)

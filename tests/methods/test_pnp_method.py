@@ -274,3 +274,22 @@ def test_pnp_options_are_what_the_pnp_method_takes():
     for k in set(opts) - set(kept):
         with pytest.raises(ConfigError, match="unknown pnp option"):
             get_method("pnp", MethodContext(features="gt", options={k: opts[k]}))
+
+
+def test_a_refining_method_takes_the_pnp_solver_as_pnp_solver(pair):
+    """In a refining method ``solver`` is the refinement's (JointConfig.solver); its PnP
+    stage's solver is ``pnp_solver``, and ``pnp_options`` hands a ``pnp`` run exactly the
+    PnP side, so ``compare --option solver=lm`` no longer builds a PnP with solver 'lm'."""
+    from nerfels.methods.pnp import pnp_options
+
+    ref, query, T_gt = pair
+    opts = {"solver": "lm", "pnp_solver": "opencv", "iters": 2}
+    assert pnp_options(opts) == {"pnp_solver": "opencv"}
+    pnp = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0, options=pnp_options(opts)))
+    assert pnp.pnp_config.solver == "opencv"
+    planar = get_method("planar", MethodContext(features="gt", keypoint_noise_px=1.0, options=opts))
+    stages = planar.pnp.solve(ref, query)
+    assert stages.pnp.solver == "opencv"
+    np.testing.assert_array_equal(stages.pnp.T_query_ref, pnp.solve(ref, query).pnp.T_query_ref)
+    with pytest.raises(ConfigError, match="both set the PnP solver"):
+        get_method("pnp", MethodContext(features="gt", options={"solver": "opencv", "pnp_solver": "poselib"}))
