@@ -1,15 +1,19 @@
 """Helpers shared by the frozen config dataclasses: field checks and (de)serialisation.
 
-Every config checks its fields in ``__post_init__`` with one list of ``(field, ok,
-expected)`` rows, and the first failing row raises a ``ConfigError`` that names the
-class, the field, what was expected and what was found (float fields are checked
-first, by one rule: never NaN, infinite only where the default is)::
+A field's bounds are declared with the field, by :func:`setting`, and checked by
+:func:`check_fields` (``Config.__post_init__`` calls it); the first field out of its
+bounds raises a ``ConfigError`` that names the class, the field, what was expected (in
+words derived from the bounds) and what was found.  Float fields are checked first, by
+one rule: never NaN, infinite only where the default is::
+
+    iters: int = setting(60, integer=True, ge=1)   # "an integer >= 1"
+    lr: float = setting(0.05, gt=0)                 # "> 0"
+
+A rule that relates fields, or that bounds cannot say, is a ``(field, ok, expected)``
+row of the class's own ``__post_init__``, checked after the fields' bounds::
 
     def __post_init__(self) -> None:
-        check_fields(self, [
-            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
-            ("lr", self.lr > 0, "> 0"),
-        ])
+        check_fields(self, [("depth_max", self.depth_max > self.depth_min, "> depth_min")])
 
 A config dataclass derives from :class:`Config` for ``replace``, ``to_dict``,
 ``from_dict`` and ``preset`` (named presets from its class-level ``PRESETS``).
@@ -27,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import math
+import numbers
 import os
 import sys
 import types
@@ -46,6 +51,87 @@ STORED = "nerfels.stored"
 def stored_fields(cls_or_config: Any) -> list[dataclasses.Field]:
     """The fields of a config dataclass that :func:`config_to_dict` writes, in order."""
     return [f for f in dataclasses.fields(cls_or_config) if f.metadata.get(STORED, True)]
+
+
+BOUNDS = "nerfels.bounds"
+"""The ``dataclasses.field`` metadata key of a field's :class:`Bounds` (:func:`setting`)."""
+
+
+def _number(v: float) -> str:
+    return str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
+
+
+@dataclasses.dataclass(frozen=True)
+class Bounds:
+    """What a config field may hold, and the words that say it.
+
+    ``integer`` asks for an integer (a bool is none); ``ge``/``gt``/``le``/``lt`` bound
+    the value; ``choices`` lists the values allowed; ``none`` also allows ``None``.  The
+    words (:meth:`expected`) are ``"an integer in [1, 25]"``, ``">= 0 metres"``,
+    ``"in (0, 180] degrees"``, ``"None or an integer >= 2"``, ``"one of a, b"``: the
+    ``noun`` (default ``"an integer"`` for integers, none otherwise), the range, the
+    ``unit``; ``text`` replaces all of them where a config says it otherwise.
+    """
+
+    integer: bool = False
+    ge: float | None = None
+    gt: float | None = None
+    le: float | None = None
+    lt: float | None = None
+    choices: tuple | None = None
+    none: bool = False
+    noun: str | None = None
+    unit: str = ""
+    text: str | None = None
+
+    def ok(self, value: Any) -> bool:
+        """Whether ``value`` is within these bounds."""
+        if value is None:
+            return self.none
+        if self.choices is not None:
+            return value in self.choices
+        if self.integer and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
+            return False
+        try:
+            return ((self.ge is None or value >= self.ge) and (self.gt is None or value > self.gt)
+                    and (self.le is None or value <= self.le) and (self.lt is None or value < self.lt))
+        except TypeError:  # a string where a number belongs
+            return False
+
+    def expected(self) -> str:
+        """These bounds in words (the ``expected`` of the field's ``ConfigError``)."""
+        if self.text is not None:
+            words = self.text
+        elif self.choices is not None:
+            words = f"one of {', '.join(map(str, self.choices))}"
+        else:
+            low = ("[", self.ge) if self.ge is not None else ("(", self.gt) if self.gt is not None else None
+            high = ("]", self.le) if self.le is not None else (")", self.lt) if self.lt is not None else None
+            if low and high:
+                span = f"in {low[0]}{_number(low[1])}, {_number(high[1])}{high[0]}"
+            elif low:
+                span = f"{'>=' if low[0] == '[' else '>'} {_number(low[1])}"
+            elif high:
+                span = f"{'<=' if high[0] == ']' else '<'} {_number(high[1])}"
+            else:
+                span = ""
+            noun = self.noun if self.noun is not None else "an integer" if self.integer else ""
+            words = " ".join(w for w in (noun, span, self.unit) if w)
+        return f"None or {words}" if self.none else words
+
+
+def setting(default: Any = dataclasses.MISSING, *, default_factory: Any = dataclasses.MISSING,
+            metadata: Mapping[str, Any] | None = None, **bounds: Any) -> Any:
+    """A config field with its :class:`Bounds` (keyword arguments ``integer``, ``ge``,
+    ``gt``, ``le``, ``lt``, ``choices``, ``none``, ``noun``, ``unit``, ``text``), checked
+    by :func:`check_fields`::
+
+        grid: int = setting(5, integer=True, ge=1, le=25)
+    """
+    if "choices" in bounds:
+        bounds["choices"] = tuple(bounds["choices"])
+    return dataclasses.field(default=default, default_factory=default_factory,
+                             metadata={**(metadata or {}), BOUNDS: Bounds(**bounds)})
 
 
 def float_problem(value: float, default: Any) -> str | None:
@@ -75,11 +161,17 @@ def check_floats(config: Any) -> None:
                 raise ConfigError(f"{type(config).__name__}.{f.name} must be {problem}, got {value!r}")
 
 
-def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]]) -> None:
+def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]] = ()) -> None:
     """Raise ``ConfigError("Cls.field must be <expected>, got <value>")`` for the first
-    ``(field, ok, expected)`` row of ``checks`` whose ``ok`` is false, after the float
+    field out of its bounds (:func:`setting`, in field order), else for the first
+    ``(field, ok, expected)`` row of ``checks`` whose ``ok`` is false; all after the float
     fields' own check (:func:`check_floats`: never NaN, infinite only where the default is)."""
     check_floats(config)
+    for f in dataclasses.fields(config):
+        bounds = f.metadata.get(BOUNDS)
+        if bounds is not None and not bounds.ok(getattr(config, f.name)):
+            raise ConfigError(f"{type(config).__name__}.{f.name} must be {bounds.expected()}, "
+                              f"got {getattr(config, f.name)!r}")
     for name, ok, expected in checks:
         if not ok:
             raise ConfigError(f"{type(config).__name__}.{name} must be {expected}, got {getattr(config, name)!r}")
@@ -170,6 +262,9 @@ class Config:
     PRESETS: ClassVar[Mapping[str, Mapping[str, Any]]] = {}
     PRESET_KIND: ClassVar[str] = "config"
 
+    def __post_init__(self) -> None:
+        check_fields(self)  # a subclass with rules of its own calls check_fields with them
+
     @classmethod
     def preset(cls: type[C], name: str, **overrides: Any) -> C:
         """The preset ``name`` (``PRESETS``) with field ``overrides``; ConfigError naming
@@ -192,5 +287,5 @@ class Config:
         return config_from_dict(cls, d)
 
 
-__all__ = ["Config", "STORED", "stored_fields", "check_fields", "check_floats", "float_problem", "config_to_dict",
+__all__ = ["Config", "STORED", "BOUNDS", "Bounds", "setting", "stored_fields", "check_fields", "check_floats", "float_problem", "config_to_dict",
            "config_from_dict"]

@@ -3,11 +3,12 @@ dict round trips rebuild nested configs and tuples and refuse unknown keys."""
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 
 import pytest
 
-from nerfels._config import check_fields, config_from_dict, config_to_dict
+from nerfels._config import BOUNDS, Config, check_fields, config_from_dict, config_to_dict, setting
 from nerfels.errors import ConfigError
 
 
@@ -162,3 +163,68 @@ def test_presets_hold_the_documented_values():
     textured = TrainConfig.preset("textured")
     assert textured.decoder == DecoderConfig.preset("cpu", texture_res=16) and textured.render == RenderConfig.preset("cpu")
     assert TrainConfig.preset("paper", lr=1e-3).decoder == paper
+
+
+@dataclass(frozen=True)
+class _Bounded(Config):
+    grid: int = setting(5, integer=True, ge=1, le=25)
+    max_t_m: float = setting(0.2, ge=0, unit="metres")
+    cone_deg: float = setting(10.0, gt=0, le=180, unit="degrees")
+    fraction: float = setting(0.3, ge=0, lt=1)
+    crops: int | None = setting(24, integer=True, ge=2, none=True)
+    split: str = setting("cone", choices=("cone", "widest"))
+    tau: float = setting(0.02, gt=0, noun="a finite number", unit="(metres)")
+    points: int = setting(2048, integer=True, ge=1, le=1 << 20, text="an integer in [1, 2^20]")
+    free: float = 1.0
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"grid": 0}, "_Bounded.grid must be an integer in [1, 25], got 0"),
+    ({"grid": 26}, "_Bounded.grid must be an integer in [1, 25], got 26"),
+    ({"grid": 2.0}, "_Bounded.grid must be an integer in [1, 25], got 2.0"),
+    ({"grid": True}, "_Bounded.grid must be an integer in [1, 25], got True"),
+    ({"max_t_m": -0.1}, "_Bounded.max_t_m must be >= 0 metres, got -0.1"),
+    ({"max_t_m": "a"}, "_Bounded.max_t_m must be >= 0 metres, got 'a'"),
+    ({"cone_deg": 0.0}, "_Bounded.cone_deg must be in (0, 180] degrees, got 0.0"),
+    ({"cone_deg": 180.5}, "_Bounded.cone_deg must be in (0, 180] degrees, got 180.5"),
+    ({"fraction": 1.0}, "_Bounded.fraction must be in [0, 1), got 1.0"),
+    ({"crops": 1}, "_Bounded.crops must be None or an integer >= 2, got 1"),
+    ({"split": "x"}, "_Bounded.split must be one of cone, widest, got 'x'"),
+    ({"tau": 0.0}, "_Bounded.tau must be a finite number > 0 (metres), got 0.0"),
+    ({"points": 0}, "_Bounded.points must be an integer in [1, 2^20], got 0"),
+    ({"tau": float("nan")}, "_Bounded.tau must be a number, not NaN, got nan"),  # the float rule first
+])
+def test_setting_bounds_are_checked_with_words_derived_from_them(changes, message):
+    with pytest.raises(ConfigError) as info:
+        _Bounded(**changes)
+    assert str(info.value) == message
+
+
+def test_setting_bounds_admit_their_edges_numpy_integers_and_none():
+    import numpy as np
+
+    cfg = _Bounded(grid=np.int64(25), max_t_m=0, cone_deg=180.0, fraction=0.0, crops=None, split="widest",
+                   points=1 << 20)
+    assert cfg.grid == 25 and cfg.crops is None
+    assert _Bounded().replace(grid=1).grid == 1
+    with pytest.raises(ConfigError, match=r"_Bounded\.grid must be an integer in \[1, 25\], got 0"):
+        _Bounded().replace(grid=0)
+    # the bounds are field metadata: the field keeps its default, and the dict its values
+    assert _Bounded().to_dict()["grid"] == 5 and _Bounded.from_dict({"grid": 7}).grid == 7
+    assert [f.default for f in dataclasses.fields(_Bounded)][:3] == [5, 0.2, 10.0]
+    assert dataclasses.fields(_Bounded)[0].metadata[BOUNDS].expected() == "an integer in [1, 25]"
+
+
+def test_bounds_run_before_the_classes_own_rows():
+    @dataclass(frozen=True)
+    class _Both(Config):
+        depth_min: float = setting(0.1, ge=0)
+        depth_max: float = 10.0
+
+        def __post_init__(self) -> None:
+            check_fields(self, [("depth_max", self.depth_max > self.depth_min, "> depth_min")])
+
+    with pytest.raises(ConfigError, match=r"^_Both\.depth_min must be >= 0, got -1$"):
+        _Both(depth_min=-1, depth_max=-2)
+    with pytest.raises(ConfigError, match=r"^_Both\.depth_max must be > depth_min, got 0.05$"):
+        _Both(depth_max=0.05)
