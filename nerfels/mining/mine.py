@@ -36,7 +36,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from nerfels._config import Config, check_fields
+from nerfels._config import Config, check_fields, setting
 from nerfels.data.frame import Sequence
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
@@ -100,43 +100,32 @@ class MiningConfig(Config):
 
     features: str = "sift-v1"
     feature_options: Mapping[str, Any] = field(default_factory=dict)
-    merge_radius: float = 0.015
-    max_reproj_px: float = 2.0
-    max_depth_jump: float = 0.05
-    target_fraction: float | None = 0.2
-    t_f: int | None = None
-    min_view_angle_deg: float = 10.0
-    min_spacing: float = 0.15
-    max_nerfels: int | None = 256
-    radius: float = 0.3
-    crop_size: int = 32
-    max_crops_per_nerfel: int | None = 24
+    # The fields of AssociationConfig and TrackSelectionConfig, flat (the cache key and
+    # model.json store them so); their defaults and checks are those configs' own.
+    merge_radius: float = AssociationConfig.merge_radius
+    max_reproj_px: float = AssociationConfig.max_reproj_px
+    max_depth_jump: float = AssociationConfig.max_depth_jump
+    target_fraction: float | None = TrackSelectionConfig.target_fraction
+    t_f: int | None = TrackSelectionConfig.t_f
+    min_view_angle_deg: float = TrackSelectionConfig.min_view_angle_deg
+    min_spacing: float = TrackSelectionConfig.min_spacing
+    max_nerfels: int | None = TrackSelectionConfig.max_nerfels
+    radius: float = setting(0.3, gt=0, unit="metres")
+    crop_size: int = setting(32, integer=True, ge=2)
+    max_crops_per_nerfel: int | None = setting(24, integer=True, ge=2, none=True)
     antialias: bool = True
-    point_grid: int = 24
-    val_split: str = "cone"
-    val_fraction: float = 0.3
-    val_cone_deg: float = 20.0
-    val_widest: int = 1
-    min_train: int = 3
+    point_grid: int = setting(24, integer=True, ge=1)
+    val_split: str = setting("cone", choices=VAL_SPLITS, text=f"one of {', '.join(map(repr, VAL_SPLITS))}")
+    val_fraction: float = setting(0.3, ge=0, lt=1)
+    val_cone_deg: float = setting(20.0, ge=0, le=180, unit="degrees")
+    val_widest: int = setting(1, integer=True, ge=0)
+    min_train: int = setting(3, integer=True, ge=1)
     seed: int = 0
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "feature_options", dict(self.feature_options))
         _ = (self.association, self.selection)  # the sub-configs validate their fields
-        checks = [
-            ("radius", self.radius > 0, "> 0 metres"),
-            ("crop_size", isinstance(self.crop_size, (int, np.integer)) and self.crop_size >= 2, "an integer >= 2"),
-            ("max_crops_per_nerfel", self.max_crops_per_nerfel is None
-             or (isinstance(self.max_crops_per_nerfel, (int, np.integer)) and self.max_crops_per_nerfel >= 2),
-             "None or an integer >= 2"),
-            ("point_grid", isinstance(self.point_grid, (int, np.integer)) and self.point_grid >= 1, "an integer >= 1"),
-            ("val_split", self.val_split in VAL_SPLITS, f"one of {', '.join(map(repr, VAL_SPLITS))}"),
-            ("val_fraction", 0 <= self.val_fraction < 1, "in [0, 1)"),
-            ("val_cone_deg", 0 <= self.val_cone_deg <= 180, "in [0, 180] degrees"),
-            ("val_widest", isinstance(self.val_widest, (int, np.integer)) and self.val_widest >= 0, "an integer >= 0"),
-            ("min_train", isinstance(self.min_train, (int, np.integer)) and self.min_train >= 1, "an integer >= 1"),
-        ]
-        check_fields(self, checks)
+        check_fields(self)
 
     @property
     def association(self) -> AssociationConfig:
