@@ -46,7 +46,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from nerfels._config import check_floats
+from nerfels._config import check_fields, setting
 from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.pose.confidence import ConfidenceConfig, PoseConfidence, far_pose_support, measure_confidence
@@ -93,14 +93,14 @@ class PnPConfig:
             that fails it is a failed pair with the reason in words.
     """
 
-    solver: str = "poselib"
-    ransac_px: float = 4.0
+    solver: str = setting("poselib", choices=("poselib", "opencv"), text="'poselib' or 'opencv'")
+    ransac_px: float = setting(4.0, gt=0, unit="pixels")
     max_iterations: int = 10_000
     min_iterations: int = 100
-    confidence: float = 0.9999
-    seed: int = 0
+    confidence: float = setting(0.9999, gt=0, lt=1)
+    seed: int = setting(0, ge=0, lt=2**32, text="in [0, 2**32)")
     refine: bool = True
-    refine_iterations: int = 100
+    refine_iterations: int = setting(100, ge=0)
     min_matches: int = 6
     min_inliers: int = 6
     min_spread_px: float = 2.0
@@ -108,28 +108,18 @@ class PnPConfig:
     accept: ConfidenceConfig = ConfidenceConfig()
 
     def __post_init__(self) -> None:
-        check_floats(self)  # NaN and infinity first: `inf > 0` passes the checks below
-        if self.solver not in ("poselib", "opencv"):
-            raise ConfigError(f"PnPConfig.solver must be 'poselib' or 'opencv', got {self.solver!r}")
-        if not self.ransac_px > 0:
-            raise ConfigError(f"PnPConfig.ransac_px must be > 0 pixels, got {self.ransac_px!r}")
-        if not 0 < self.confidence < 1:
-            raise ConfigError(f"PnPConfig.confidence must be in (0, 1), got {self.confidence!r}")
+        check_fields(self)  # NaN and infinity first (`inf > 0` passes a bound), then the fields' bounds
         if self.max_iterations < 1 or self.min_iterations < 0 or self.min_iterations > self.max_iterations:
             raise ConfigError(
                 f"PnPConfig needs 0 <= min_iterations <= max_iterations, max_iterations >= 1; got "
                 f"min_iterations={self.min_iterations!r}, max_iterations={self.max_iterations!r}"
             )
-        if self.refine_iterations < 0:
-            raise ConfigError(f"PnPConfig.refine_iterations must be >= 0, got {self.refine_iterations!r}")
         # P3P needs 3 points plus one to disambiguate; below 4 no solver can run.
         if self.min_matches < 4 or self.min_inliers < 4:
             raise ConfigError(
                 f"PnPConfig.min_matches and min_inliers must be >= 4, got {self.min_matches!r}, "
                 f"{self.min_inliers!r}"
             )
-        if not 0 <= self.seed < 2**32:
-            raise ConfigError(f"PnPConfig.seed must be in [0, 2**32), got {self.seed!r}")
         if self.min_spread_px < 0 or self.min_relative_spread_3d < 0:
             raise ConfigError("PnPConfig.min_spread_px and min_relative_spread_3d must be >= 0")
         if not isinstance(self.accept, ConfidenceConfig):
