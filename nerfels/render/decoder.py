@@ -52,7 +52,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from nerfels._config import Config
+from nerfels._config import Config, check_fields, setting
 from nerfels.errors import ConfigError
 from nerfels.render.encoding import encoding_dim, positional_encoding
 from nerfels.render.texture import TextureLookup, split_latent
@@ -78,31 +78,24 @@ class DecoderConfig(Config):
             (module docstring; 0: none, the MLP alone renders colour).
     """
 
-    code_dim: int = 64
-    n_freqs_xyz: int = 10
-    n_freqs_dir: int = 4
+    code_dim: int = setting(64, ge=1)
+    n_freqs_xyz: int = setting(10, ge=0)
+    n_freqs_dir: int = setting(4, ge=0)
     include_input: bool = True
-    width: int = 64
-    depth: int = 4
+    width: int = setting(64, ge=1)
+    depth: int = setting(4, ge=1)
     skips: tuple[int, ...] = (2,)
-    view_width: int = 32
-    density_activation: Literal["relu", "softplus"] = "softplus"
+    view_width: int = setting(32, ge=1)
+    density_activation: Literal["relu", "softplus"] = setting("softplus", choices=("relu", "softplus"),
+                                                               text="'relu' or 'softplus'")
     separate_fine: bool = False
-    texture_res: int = 0
+    texture_res: int = setting(0, ge=0)
 
     def __post_init__(self) -> None:
-        for name in ("code_dim", "width", "depth", "view_width"):
-            if getattr(self, name) < 1:
-                raise ConfigError(f"DecoderConfig.{name} must be >= 1, got {getattr(self, name)}")
-        for name in ("n_freqs_xyz", "n_freqs_dir", "texture_res"):
-            if getattr(self, name) < 0:
-                raise ConfigError(f"DecoderConfig.{name} must be >= 0, got {getattr(self, name)}")
+        check_fields(self)
         if not isinstance(self.skips, tuple) or any(not 0 <= s < self.depth - 1 for s in self.skips):
             raise ConfigError(f"DecoderConfig.skips must be a tuple of layer indices in [0, depth - 1) = "
                               f"[0, {self.depth - 1}), got {self.skips!r}")
-        if self.density_activation not in ("relu", "softplus"):
-            raise ConfigError(f"DecoderConfig.density_activation must be 'relu' or 'softplus', "
-                              f"got {self.density_activation!r}")
         if self.texture_res == 1:
             raise ConfigError("DecoderConfig.texture_res must be 0 (no texture) or >= 2, got 1")
         if not (self.include_input or self.n_freqs_xyz > 0) or not (self.include_input or self.n_freqs_dir > 0):

@@ -42,8 +42,7 @@ from dataclasses import dataclass
 import torch
 from torch import Tensor
 
-from nerfels._config import Config
-from nerfels.errors import ConfigError
+from nerfels._config import Config, setting
 from nerfels.geometry.se3 import rotate_vectors, transform_points
 from nerfels.render.decoder import RadianceField
 from nerfels.render.texture import TextureLookup, split_table
@@ -66,24 +65,12 @@ class RenderConfig(Config):
             sees ``n_coarse + n_fine`` samples.
     """
 
-    radius: float = 0.3
-    n_coarse: int = 32
-    n_fine: int = 0
-    density_noise_std: float = 0.2
-    mask_alpha_threshold: float = 0.5
+    radius: float = setting(0.3, gt=0, unit="(metres)")
+    n_coarse: int = setting(32, ge=1)
+    n_fine: int = setting(0, ge=0)
+    density_noise_std: float = setting(0.2, ge=0)
+    mask_alpha_threshold: float = setting(0.5, ge=0, lt=1)
     fine_includes_coarse: bool = True
-
-    def __post_init__(self) -> None:
-        if not self.radius > 0:
-            raise ConfigError(f"RenderConfig.radius must be > 0 (metres), got {self.radius}")
-        if self.n_coarse < 1:
-            raise ConfigError(f"RenderConfig.n_coarse must be >= 1, got {self.n_coarse}")
-        if self.n_fine < 0:
-            raise ConfigError(f"RenderConfig.n_fine must be >= 0, got {self.n_fine}")
-        if self.density_noise_std < 0:
-            raise ConfigError(f"RenderConfig.density_noise_std must be >= 0, got {self.density_noise_std}")
-        if not 0 <= self.mask_alpha_threshold < 1:
-            raise ConfigError(f"RenderConfig.mask_alpha_threshold must be in [0, 1), got {self.mask_alpha_threshold}")
 
     @property
     def n_fine_pass_samples(self) -> int:
