@@ -60,14 +60,18 @@ def make_dies_once(context: MethodContext) -> DiesOnce:
 
 @pytest.fixture(scope="module")
 def ray_instance():
-    """One local Ray instance for the module; the test process's signal handlers (which
-    ``ray.init`` replaces) are put back."""
+    """One local Ray instance for the module, bound to the loopback interface as the CLI's
+    (``ray_backend._init_local``); the test process's signal handlers (which ``ray.init``
+    replaces) are put back."""
     import ray
+
+    from nerfels.eval.ray_backend import _init_local
 
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     handlers = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
     t0 = time.perf_counter()
-    ray.init(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False, configure_logging=False)
+    _init_local(ray, dict(address="local", num_cpus=2, include_dashboard=False, log_to_driver=False,
+                          configure_logging=False))
     started = time.perf_counter() - t0
     for s, h in handlers.items():
         signal.signal(s, h)
@@ -300,6 +304,11 @@ def test_the_local_instance_starts_no_dashboard_and_authenticates(ray_instance):
     assert 8265 not in listening  # the dashboard's web port
     assert get_authentication_mode() == AuthenticationMode.TOKEN
     assert 0 < started < 60
+    # The module's own instance is bound to loopback too: every socket its processes (this
+    # driver, the GCS, the raylet, workers, agents) listen on.
+    sockets, _ = _tree_listening(psutil.Process())
+    assert len({pid for _, _, pid in sockets}) >= 3, sockets
+    assert {ip for ip, _, _ in sockets} <= {"127.0.0.1", "::ffff:127.0.0.1", "::1"}, sockets
 
 
 @pytest.mark.timeout(240)
