@@ -57,16 +57,12 @@ BOUNDS = "nerfels.bounds"
 """The ``dataclasses.field`` metadata key of a field's :class:`Bounds` (:func:`setting`)."""
 
 
-def _number(v: float) -> str:
-    return str(int(v)) if isinstance(v, float) and v.is_integer() else str(v)
-
-
 @dataclasses.dataclass(frozen=True)
 class Bounds:
     """What a config field may hold, and the words that say it.
 
-    ``integer`` asks for an integer (a bool is none); ``ge``/``gt``/``le``/``lt`` bound
-    the value; ``choices`` lists the values allowed; ``none`` also allows ``None``.  The
+    ``integer`` asks for an integer; ``ge``/``gt``/``le``/``lt`` bound the value (a bool
+    is neither; a bound is written in the words as it is declared, ``0`` or ``0.0``); ``choices`` lists the values allowed; ``none`` also allows ``None``.  The
     words (:meth:`expected`) are ``"an integer in [1, 25]"``, ``">= 0 metres"``,
     ``"in (0, 180] degrees"``, ``"None or an integer >= 2"``, ``"one of a, b"``: the
     ``noun`` (default ``"an integer"`` for integers, none otherwise), the range, the
@@ -90,8 +86,8 @@ class Bounds:
             return self.none
         if self.choices is not None:
             return value in self.choices
-        if self.integer and (isinstance(value, bool) or not isinstance(value, numbers.Integral)):
-            return False
+        if isinstance(value, bool) or (self.integer and not isinstance(value, numbers.Integral)):
+            return False  # a bool is no number here
         try:
             return ((self.ge is None or value >= self.ge) and (self.gt is None or value > self.gt)
                     and (self.le is None or value <= self.le) and (self.lt is None or value < self.lt))
@@ -108,11 +104,11 @@ class Bounds:
             low = ("[", self.ge) if self.ge is not None else ("(", self.gt) if self.gt is not None else None
             high = ("]", self.le) if self.le is not None else (")", self.lt) if self.lt is not None else None
             if low and high:
-                span = f"in {low[0]}{_number(low[1])}, {_number(high[1])}{high[0]}"
+                span = f"in {low[0]}{low[1]}, {high[1]}{high[0]}"
             elif low:
-                span = f"{'>=' if low[0] == '[' else '>'} {_number(low[1])}"
+                span = f"{'>=' if low[0] == '[' else '>'} {low[1]}"
             elif high:
-                span = f"{'<=' if high[0] == ']' else '<'} {_number(high[1])}"
+                span = f"{'<=' if high[0] == ']' else '<'} {high[1]}"
             else:
                 span = ""
             noun = self.noun if self.noun is not None else "an integer" if self.integer else ""
@@ -155,7 +151,7 @@ def check_floats(config: Any) -> None:
     field of the dataclass ``config`` that :func:`float_problem` refuses."""
     for f in dataclasses.fields(config):
         value = getattr(config, f.name)
-        if isinstance(value, float):
+        if isinstance(value, numbers.Real) and not isinstance(value, numbers.Integral):  # numpy floats too
             problem = float_problem(value, f.default)
             if problem:
                 raise ConfigError(f"{type(config).__name__}.{f.name} must be {problem}, got {value!r}")

@@ -228,3 +228,13 @@ def test_bounds_run_before_the_classes_own_rows():
         _Both(depth_min=-1, depth_max=-2)
     with pytest.raises(ConfigError, match=r"^_Both\.depth_max must be > depth_min, got 0.05$"):
         _Both(depth_max=0.05)
+
+
+def test_numpy_floats_meet_the_float_rule_and_bools_no_bound():
+    import numpy as np
+
+    with pytest.raises(ConfigError, match=r"^_Bounded\.tau must be finite, got np\.float32\(inf\)$"):
+        _Bounded(tau=np.float32("inf"))
+    with pytest.raises(ConfigError, match=r"^_Bounded\.max_t_m must be >= 0 metres, got True$"):
+        _Bounded(max_t_m=True)
+    assert _Bounded(max_t_m=np.float32(0.5)).max_t_m == 0.5
