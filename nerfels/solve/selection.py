@@ -46,9 +46,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from nerfels._config import check_fields, setting
 from nerfels.errors import ConfigError
 
 STRATEGIES = ("keypoints", "coverage")
+_FINITE = "a finite number"
 
 
 @dataclass(frozen=True)
@@ -76,21 +78,20 @@ class SelectionConfig:
         depth_range: coverage: the window's valid depths lie within this fraction of the centre's.
     """
 
-    n_select: int = 6
+    n_select: int = setting(6, integer=True, ge=1)
     grid: tuple[int, int] = (8, 6)
     drop_matches: tuple[int, ...] = ()
-    strategy: str = "keypoints"
-    min_spacing: float = 0.0
-    window: int = 16
-    min_valid: float = 0.8
-    depth_min: float = 0.1
-    depth_edge: float = 0.05
-    min_gradient: float = 0.02
-    depth_range: float = 0.1
+    strategy: str = setting("keypoints", choices=STRATEGIES)
+    min_spacing: float = setting(0.0, ge=0.0, le=np.inf, noun=_FINITE)
+    window: int = setting(16, integer=True, ge=1, unit="(pixels)")
+    min_valid: float = setting(0.8, ge=0.0, le=1.0, noun=_FINITE)
+    depth_min: float = setting(0.1, ge=0.0, le=np.inf, noun=_FINITE)
+    depth_edge: float = setting(0.05, gt=0.0, le=np.inf, text=f"{_FINITE} in [0.0, inf] and > 0")
+    min_gradient: float = setting(0.02, ge=0.0, le=np.inf, noun=_FINITE)
+    depth_range: float = setting(0.1, ge=0.0, le=np.inf, noun=_FINITE)
 
     def __post_init__(self) -> None:
-        if not (isinstance(self.n_select, (int, np.integer)) and self.n_select >= 1):
-            raise ConfigError(f"SelectionConfig.n_select must be an integer >= 1, got {self.n_select!r}")
+        check_fields(self)  # NaN and infinity first, then the fields' bounds
         g = tuple(self.grid)
         if len(g) != 2 or not all(isinstance(x, (int, np.integer)) and x >= 1 for x in g):
             raise ConfigError(f"SelectionConfig.grid must be (columns, rows) of integers >= 1, got {self.grid!r}")
@@ -99,18 +100,8 @@ class SelectionConfig:
         if not all(isinstance(x, (int, np.integer)) and not isinstance(x, bool) and x >= 0 for x in d):
             raise ConfigError(f"SelectionConfig.drop_matches must be match indices >= 0, got {self.drop_matches!r}")
         object.__setattr__(self, "drop_matches", tuple(sorted({int(x) for x in d})))
-        if self.strategy not in STRATEGIES:
-            raise ConfigError(f"SelectionConfig.strategy must be one of {', '.join(STRATEGIES)}, got {self.strategy!r}")
-        if not (isinstance(self.window, (int, np.integer)) and not isinstance(self.window, bool) and self.window >= 1):
-            raise ConfigError(f"SelectionConfig.window must be an integer >= 1 (pixels), got {self.window!r}")
-        for name, lo, hi in (("min_spacing", 0.0, np.inf), ("min_valid", 0.0, 1.0), ("depth_min", 0.0, np.inf),
-                             ("depth_edge", 0.0, np.inf), ("min_gradient", 0.0, np.inf), ("depth_range", 0.0, np.inf)):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, float, np.integer, np.floating)) or not (
-                    np.isfinite(v) and lo <= v <= hi) or (name == "depth_edge" and v == 0):
-                raise ConfigError(f"SelectionConfig.{name} must be a finite number in [{lo}, {hi}]"
-                                  f"{' and > 0' if name == 'depth_edge' else ''}, got {v!r}")
-            object.__setattr__(self, name, float(v))
+        for name in ("min_spacing", "min_valid", "depth_min", "depth_edge", "min_gradient", "depth_range"):
+            object.__setattr__(self, name, float(getattr(self, name)))
 
     def spacing(self, area: float) -> float:
         """The coverage strategy's least distance between centres (pixels), for an image
