@@ -67,7 +67,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields
+from nerfels._config import check_fields, setting
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.se3 import transform_points
@@ -78,6 +78,7 @@ from nerfels.solve.patches import PatchPrediction, inside_bilinear
 _MIN_Z = 1e-6
 # Log-weight of padding / invalid points: exp() of it is 0, softmax stays finite.
 _NEG = -1e30
+_FINITE = "a finite number"
 
 
 @dataclass(frozen=True)
@@ -98,32 +99,18 @@ class SplatConfig:
             moved more than this (pixels) since the last choice (0: at every pose).
     """
 
-    radius: float = 0.3
-    patch_size: int = 16
-    max_points: int = 2048
-    sigma_scale: float = 0.5
-    sigma_min_px: float = 0.5
-    tau: float = 0.02
-    mask_alpha: float = 0.5
-    neighbours: int = 32
-    reselect_px: float = 0.25
+    radius: float = setting(0.3, gt=0, noun=_FINITE, unit="(metres)")
+    patch_size: int = setting(16, integer=True, ge=2, le=128)
+    max_points: int = setting(2048, integer=True, ge=1, le=1 << 20, text="an integer in [1, 2^20]")
+    sigma_scale: float = setting(0.5, ge=0, noun=_FINITE)
+    sigma_min_px: float = setting(0.5, ge=0, noun=_FINITE)
+    tau: float = setting(0.02, gt=0, noun=_FINITE, unit="(metres)")
+    mask_alpha: float = setting(0.5, ge=0, noun=_FINITE)
+    neighbours: int = setting(32, integer=True, ge=1, le=4096)
+    reselect_px: float = setting(0.25, ge=0, noun=_FINITE)
 
     def __post_init__(self) -> None:
-        def pos_int(v, lo, hi):
-            return isinstance(v, (int, np.integer)) and lo <= v <= hi
-
-        checks = [
-            ("radius", math.isfinite(self.radius) and self.radius > 0, "a finite number > 0 (metres)"),
-            ("patch_size", pos_int(self.patch_size, 2, 128), "an integer in [2, 128]"),
-            ("max_points", pos_int(self.max_points, 1, 1 << 20), "an integer in [1, 2^20]"),
-            ("sigma_scale", math.isfinite(self.sigma_scale) and self.sigma_scale >= 0, "a finite number >= 0"),
-            ("sigma_min_px", math.isfinite(self.sigma_min_px) and self.sigma_min_px >= 0, "a finite number >= 0"),
-            ("tau", math.isfinite(self.tau) and self.tau > 0, "a finite number > 0 (metres)"),
-            ("mask_alpha", math.isfinite(self.mask_alpha) and self.mask_alpha >= 0, "a finite number >= 0"),
-            ("neighbours", pos_int(self.neighbours, 1, 4096), "an integer in [1, 4096]"),
-            ("reselect_px", math.isfinite(self.reselect_px) and self.reselect_px >= 0, "a finite number >= 0"),
-        ]
-        check_fields(self, checks)
+        check_fields(self)
         if self.sigma_scale == 0 and self.sigma_min_px == 0:
             raise ConfigError("SplatConfig: sigma_scale and sigma_min_px cannot both be 0 (zero-width footprints)")
 
