@@ -1,16 +1,22 @@
 """Before/after check of the solvers (issue #11's optimiser layer, issue #23's one solver
 interface, ``nerfels.solve.problem``): the users of Adam -- the joint refinement, the
 Nerfel inversion (one Nerfel and a batch) and the iNeRF baseline -- and the joint LM
-give bit-identical poses and histories.
+give bit-identical poses and histories; so does the ``direct`` method's LM (ported onto
+the same interface in session 8).
 
     .venv/bin/python scripts/optim_bit_identity.py save /tmp/optim-before.npz   # on the old code
     .venv/bin/python scripts/optim_bit_identity.py check /tmp/optim-before.npz  # on the new code
+
+A third argument keeps the problems whose key starts with it (``... check FILE direct``).
 
 ``check`` prints one line per array and exits 1 on any difference (``np.array_equal``,
 not a tolerance).  Problems: the analytic wall pair of tests/solve/conftest.py (planar
 patches, Adam under three configurations, LM under the noise preset), the closed-form
 plane Nerfel of tests/solve/test_inversion.py (cpu preset, and every pixel without
-pruning), three crops of it inverted in one batch (tests/solve/test_inversion_batched.py), the analytic room of tests/methods/test_inerf_method.py (two seeds).
+pruning), three crops of it inverted in one batch (tests/solve/test_inversion_batched.py), the analytic room of tests/methods/test_inerf_method.py (two seeds),
+and ``methods.direct.align`` on the synthetic room pair of tests/methods/test_direct_method.py
+(its pixel, patch, Huber + reprojection, no-brightness and fallback configurations; every
+``StepState`` field and the result's summary).
 """
 
 from __future__ import annotations
@@ -25,7 +31,74 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 
-def runs() -> dict[str, np.ndarray]:
+def direct_runs() -> dict[str, np.ndarray]:
+    """``methods.direct.align`` on the room pair (tests/methods/test_direct_method.py's fixture)."""
+    from nerfels.data.frame import Frame
+    from nerfels.data.synth import SynthConfig, build_room, render_frame, room_trajectory
+    from nerfels.geometry.numpy_ops import relative_pose
+    from nerfels.methods.direct import DirectConfig, Reprojection, align, patch_samples, pixel_samples
+    from nerfels.solve.events import Recorder
+    from nerfels.solve.joint import perturb_pose
+
+    config = SynthConfig(frames=60, width=320, height=240)
+    scene = build_room(config)
+    poses, _ = room_trajectory(scene, config)
+    S = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
+    frames = []
+    for i in (0, 1):
+        _, depth, _ = render_frame(scene, config.K, poses[i], config.width, config.height)
+        fine, _, _ = render_frame(scene, S @ config.K, poses[i], 2 * config.width, 2 * config.height)
+        rgb = fine.astype(np.float64).reshape(config.height, 2, config.width, 2, 3).mean((1, 3))
+        frames.append(Frame(f"frame-{i:06d}", np.round(rgb).astype(np.uint8), depth, config.K.copy(), poses[i]))
+    ref, query = frames
+    T_gt = relative_pose(poses[0], poses[1])
+    T0 = perturb_pose(T_gt, 0.03, 2.0, 5)
+    X = pixel_samples(ref, DirectConfig(direct_pixels=60, seed=4)).points
+    p = X @ T_gt[:3, :3].T + T_gt[:3, 3]
+    xy = (p @ ref.K.T)[:, :2] / p[:, 2:] + np.random.default_rng(2).normal(0, 1.0, size=(len(X), 2))
+    out: dict[str, np.ndarray] = {}
+    centres = np.stack(np.meshgrid(np.linspace(40, 280, 6), np.linspace(40, 200, 4)), -1).reshape(-1, 2)
+    for name, cfg, patches, reproj in (
+            ("pixels", DirectConfig(), False, False),
+            ("huber-reproj", DirectConfig(robust="huber", reprojection=True, levels=3, direct_pixels=800), False, True),
+            ("patches", DirectConfig(direct_patches=24, patch_size=8, levels=2), True, False),
+            ("no-brightness", DirectConfig(affine_brightness=False, robust="none", direct_pixels=500, iters=5), False,
+             False),
+            ("fallback", DirectConfig(direct_pixels=300, min_samples=5000), False, False)):
+        samples = patch_samples(ref, centres, cfg) if patches else pixel_samples(ref, cfg)
+        rp = Reprojection(X, xy, ref.K.copy(), 1.0, reproj)
+        rec = Recorder(wants={"patches"})
+        res = align(ref, query.rgb, query.K, T0, samples, cfg, rp, [rec])
+        key = f"direct/{name}"
+        out[f"{key}/T"] = res.T_query_ref
+        out[f"{key}/brightness"] = res.brightness
+        out[f"{key}/summary"] = np.array([res.iterations, res.sigma, res.n_samples]
+                                         + [res.loss_initial.get(t, np.nan) for t in ("photometric", "reprojection", "total")]
+                                         + [res.loss_final.get(t, np.nan) for t in ("photometric", "reprojection", "total")])
+        out[f"{key}/status"] = np.array([res.status, res.message])
+        out[f"{key}/levels"] = np.array([[e["level"], e["iterations"], e["rejected"], e["sigma"]] for e in res.levels])
+        out[f"{key}/levels_converged"] = np.array([e["converged"] for e in res.levels])
+        steps = rec.steps("direct")
+        out[f"{key}/events/count"] = np.array([len(rec.events), len(steps)])
+        out[f"{key}/events/poses"] = np.stack([s.T_query_ref for s in steps])
+        out[f"{key}/events/step"] = np.array([s.step for s in steps])
+        out[f"{key}/events/losses"] = np.array([[s.losses[t] for t in ("photometric", "reprojection", "total")]
+                                                for s in steps])
+        out[f"{key}/events/costs"] = np.array([[s.costs["photometric"], s.costs["reprojection"]] for s in steps])
+        out[f"{key}/events/damping"] = np.array([np.nan if s.damping is None else s.damping for s in steps])
+        out[f"{key}/events/accepted"] = np.array([-1 if s.accepted is None else int(s.accepted) for s in steps])
+        out[f"{key}/events/level"] = np.array([s.level for s in steps])
+        out[f"{key}/events/brightness"] = np.stack([s.brightness for s in steps])
+        out[f"{key}/events/patch_losses"] = np.stack([s.patch_losses for s in steps])
+        out[f"{key}/events/patch_counts"] = np.stack([s.patch_counts for s in steps])
+        for f in ("uv", "rendered", "observed", "residual", "mask"):
+            out[f"{key}/events/patches/{f}"] = np.stack([getattr(s.patches, f) for s in steps])
+    return out
+
+
+def runs(only: str = "") -> dict[str, np.ndarray]:
+    if only == "direct":
+        return direct_runs()
     from nerfels.geometry.camera import PinholeCamera
     from nerfels.geometry.se3 import se3_exp
     from nerfels.methods.inerf import InerfConfig, refine_inerf
@@ -105,30 +178,33 @@ def runs() -> dict[str, np.ndarray]:
         out[f"inerf/{seed}/losses"] = res.losses
         out[f"inerf/{seed}/events/poses"] = rec.poses("inerf")
         out[f"inerf/{seed}/events/lr"] = np.array([s.lr for s in rec.steps("inerf")])
-    return out
+    out.update(direct_runs())
+    return {k: v for k, v in out.items() if k.startswith(only)}
 
 
 def main(argv: list[str]) -> int:
-    if len(argv) != 2 or argv[0] not in ("save", "check"):
+    if len(argv) not in (2, 3) or argv[0] not in ("save", "check"):
         print(__doc__)
         return 2
-    mode, path = argv
-    got = runs()
+    mode, path, only = (*argv, "")[:3]
+    got = runs(only)
     if mode == "save":
         np.savez(path, **got)
         print(f"saved {len(got)} arrays to {path}")
         return 0
     with np.load(path, allow_pickle=False) as before:
-        names = sorted(set(before.files) | set(got))
+        names = sorted({k for k in before.files if k.startswith(only)} | set(got))
         bad = 0
         for k in names:
             if k not in before.files or k not in got:
                 print(f"MISSING {k}")
                 bad += 1
                 continue
-            same = before[k].shape == got[k].shape and np.array_equal(before[k], got[k], equal_nan=True)
+            numeric = before[k].dtype.kind in "fc"
+            same = before[k].shape == got[k].shape and np.array_equal(before[k], got[k], equal_nan=numeric)
             bad += not same
-            diff = "" if same else f" max |diff| {np.nanmax(np.abs(before[k] - got[k])) if before[k].shape == got[k].shape else 'shape'}"
+            diff = "" if same else (f" max |diff| {np.nanmax(np.abs(before[k] - got[k]))}"
+                                    if numeric and before[k].shape == got[k].shape else f" {got[k]!r}"[:200])
             print(f"{'same' if same else 'DIFFERENT'} {k} {before[k].shape}{diff}")
     print(f"{len(names) - bad} of {len(names)} arrays bit-identical")
     return 1 if bad else 0

@@ -27,8 +27,8 @@ is a tripwire).  Per pair:
      picks from the PnP inliers (``grid``, as the patch methods choose theirs);
      ``direct_pixels`` is then unused.
 
-3. ``direct``: Levenberg-Marquardt (``nerfels.solve.optim.LevenbergMarquardt``, the joint
-   refinement's) on ``x = (xi, alpha, beta)``, the left twist of ``T = exp(xi) T_k``
+3. ``direct``: Levenberg-Marquardt (``solve.problem.LMSolver`` under the project's one
+   loop, ``Minimisation``, as the joint refinement runs it: ``methods.direct_problem``) on ``x = (xi, alpha, beta)``, the left twist of ``T = exp(xi) T_k``
    (docs/conventions.md) and the per-frame affine brightness (``alpha, beta``; absent
    with ``affine_brightness=false``), over an image pyramid coarse to fine (``levels``;
    level ``l`` halves the images ``l`` times by 2 x 2 box filtering, the cameras scaled by
@@ -521,7 +521,11 @@ class Reprojection:
 
 @dataclass(frozen=True, eq=False)
 class Evaluation:
-    """The cost and its pieces at one state (``Problem.evaluate``)."""
+    """The cost and its pieces at one state (``Problem.evaluate``): ``H``, ``g`` the whole
+    cost's normal equations, ``photo_H`` / ``photo_g`` and ``reproj_H`` / ``reproj_g``
+    ``[6, 6]`` / ``[6]`` each term's (the reprojection's only while it is in the cost), ``J``
+    the photometric Jacobian ``[M, n]`` and ``Je`` the reprojection one ``[N, 2, 6]`` when
+    asked for; ``sigma`` the grey-level scale it was evaluated with."""
 
     cost: float
     photo_cost: float
@@ -532,6 +536,13 @@ class Evaluation:
     e: np.ndarray | None  # [N, 2]
     H: np.ndarray | None  # [n, n]
     g: np.ndarray | None  # [n]
+    photo_H: np.ndarray | None = None  # [n, n]
+    photo_g: np.ndarray | None = None  # [n]
+    reproj_H: np.ndarray | None = None  # [6, 6]
+    reproj_g: np.ndarray | None = None  # [6]
+    J: np.ndarray | None = None  # [M, n]
+    Je: np.ndarray | None = None  # [N, 2, 6]
+    sigma: float = math.nan
 
 
 class Problem:
@@ -552,12 +563,13 @@ class Problem:
         s = np.where(valid, r * r / sigma**2, OUTSIDE_S)
         rho, w = kernel(s, cfg)
         photo = float(rho.sum() / M)
-        H = g = None
+        H = g = Hp = gp = He = ge = None
         if jacobian:
             wv = np.where(valid, w, 0.0) / (M * sigma**2)
             H = (J * wv[:, None]).T @ J
             g = J.T @ (wv * r)
-        e, reproj = None, 0.0
+            Hp, gp = H.copy(), g.copy()
+        e, Je, reproj = None, None, 0.0
         rp = self.reproj
         if rp is not None and len(rp.points):
             e, Je = reprojection_terms(rp.points, rp.xy, rp.K, T, jacobian and rp.active)
@@ -571,7 +583,8 @@ class Problem:
                     ge = np.einsum("n,ndi,nd->i", we, Je, e)
                     H[:6, :6] += He
                     g[:6] += ge
-        return Evaluation(photo + reproj, photo, reproj, r, valid, uv, e, H, g)
+        return Evaluation(photo + reproj, photo, reproj, r, valid, uv, e, H, g, Hp, gp, He, ge,
+                          J if jacobian else None, Je, float(sigma))
 
 
 def fit_brightness(level: Level, points: np.ndarray, T: np.ndarray) -> np.ndarray:  # [2]
@@ -683,11 +696,9 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
           T_init: np.ndarray,  # [4, 4]
           samples: Samples, config: DirectConfig = DirectConfig(), reproj: Reprojection | None = None,
           observers: Sequence[Any] = ()) -> DirectResult:
-    """The direct alignment from ``T_init`` (module docstring, step 3)."""
-    import torch
-
+    """The direct alignment from ``T_init`` (module docstring, step 3; the LM run:
+    ``methods.direct_problem``)."""
     from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
-    from nerfels.solve.optim import LevenbergMarquardt
 
     t0 = time.perf_counter()
     cfg = config
@@ -704,7 +715,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
     if emitter.active:
         emitter.emit(StageStart(stage=STAGE, config=cfg.to_dict(), T_query_ref=T0.copy(), info=info))
 
-    def event(k: int, T: np.ndarray, ab: np.ndarray, ev: Evaluation, lv: Level, damping, accepted) -> None:
+    def event(k: int, T: np.ndarray, ab: np.ndarray, ev: Evaluation, lv: Level, damping, accepted) -> StepState:
         grp = samples.group
         counts = np.bincount(grp[ev.valid], minlength=samples.n_groups).astype(np.int64)
         sums = np.bincount(grp[ev.valid], weights=ev.r[ev.valid] ** 2, minlength=samples.n_groups)
@@ -725,14 +736,14 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
             mask[grp, rows, cols] = ev.valid
             res = np.where(mask[..., None], rend - obs, 0.0)
             patches = PatchImages(uv=uvm, rendered=rend, observed=obs, residual=res, mask=mask)
-        emitter.emit(StepState(
+        return StepState(
             stage=STAGE, step=k, T_query_ref=T.copy(), losses=_losses(ev), lr=0.0,
             reprojection_px=None if ev.e is None else np.linalg.norm(ev.e, axis=-1),
             patch_losses=patch_losses, patch_counts=counts, patches=patches, damping=damping, accepted=accepted,
             level=count - 1 - lv.index,
             costs={"photometric": ev.photo_cost, "reprojection": ev.reproj_cost},
             brightness=np.array([[_gain(ab[0]) if cfg.affine_brightness else 1.0,
-                                  ab[1] if cfg.affine_brightness else 0.0]])))
+                                  ab[1] if cfg.affine_brightness else 0.0]]))
 
     finest = Problem(levels[0], samples, cfg, reproj)
     T, ab = T0.copy(), np.zeros(2)
@@ -740,55 +751,15 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
     if M == 0:
         status, message = "fallback", "no reference pixel with valid depth to align; returned the initial pose"
     else:
+        from nerfels.methods.direct_problem import solve
+
         if cfg.affine_brightness:
             ab = fit_brightness(levels[-1], samples.points, T)
-        ev = None
-        for lv in reversed(levels):  # coarse to fine
-            prob = Problem(lv, samples, cfg, reproj)
-            lm = LevenbergMarquardt(cfg.lm_damping, cfg.lm_step_tol, cfg.lm_cost_tol)
-            terms = prob.residuals(T, ab, jacobian=True)
-            sigma = residual_scale(terms[0][terms[1]], cfg)
-            it0, last_accepted = k, None
-            for _ in range(cfg.iters):
-                ev = prob.evaluate(T, ab, sigma, True, terms)
-                n_in = int(ev.valid.sum())
-                finite = math.isfinite(ev.cost) and np.isfinite(ev.H).all() and np.isfinite(ev.g).all()
-                if emitter.active:
-                    event(k, T, ab, ev, lv, lm.mu, last_accepted)
-                if not finite:
-                    status, message = "fallback", f"non-finite cost or Jacobian at step {k}"
-                    break
-                if n_in < cfg.min_samples:
-                    status, message = "fallback", (f"{n_in} samples in the query image at step {k}, fewer than "
-                                                   f"min_samples={cfg.min_samples}")
-                    break
-                cand: list = []
-
-                def trial(delta, T=T, ab=ab, prob=prob, sigma=sigma) -> float:
-                    d = delta.numpy()
-                    T_new = se3_exp_np(d[:6]) @ T
-                    ab_new = ab + d[6:8] if cfg.affine_brightness else ab
-                    new_terms = prob.residuals(T_new, ab_new, jacobian=True)
-                    e_new = prob.evaluate(T_new, ab_new, sigma, False, (new_terms[0], new_terms[1], None,
-                                                                        new_terms[3]))
-                    cand[:] = [T_new, ab_new, new_terms]
-                    return float(e_new.cost)
-
-                step = lm.step(torch.from_numpy(ev.H), torch.from_numpy(ev.g), ev.cost, trial)
-                k += 1
-                last_accepted = bool(step.accepted)
-                if step.failed:
-                    status, message = "fallback", f"{step.failed} at step {k - 1}"
-                    break
-                if step.accepted:  # re-linearise there, sigma re-estimated at the new pose
-                    T, ab, terms = cand
-                    sigma = residual_scale(terms[0][terms[1]], cfg)
-                if lm.done:
-                    break
-            log.append({"level": lv.index, "iterations": k - it0, "rejected": lm.rejected,
-                        "converged": lm.converged or "iterations", "sigma": float(sigma)})
-            if status != "ok":
-                break
+        run = solve([Problem(lv, samples, cfg, reproj) for lv in levels], T, ab, emitter, event,
+                    lambda r: residual_scale(r, cfg), se3_exp_np, OUTSIDE_S)
+        T, ab, k, log = run.T, run.ab, run.updates, run.log
+        if run.run.stopped:
+            status, message = "fallback", run.run.stopped
     # The finest level's cost at the start and at the end, with sigma at the end.
     if M:
         terms = finest.residuals(T, ab, jacobian=False)
@@ -812,7 +783,7 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
         seconds=time.perf_counter() - t0)
     if emitter.active:
         if end is not None:
-            event(k, T, ab, end, levels[0], None, None)
+            emitter.emit(event(k, T, ab, end, levels[0], None, None))
         emitter.emit(StageEnd(stage=STAGE, result=res.summary(), T_query_ref=T.copy(), seconds=res.seconds))
     return res
 

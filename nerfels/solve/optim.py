@@ -1,8 +1,8 @@
 """The optimiser layer: the arithmetic of Adam and Levenberg-Marquardt updates.
 
 Every iterative solver of the project -- the joint refinement (``solve.joint``), the
-Nerfel inversion and its texture fit (``solve.inversion``) and the iNeRF baseline
-(``methods.inerf``) -- is a ``solve.problem.Problem`` run by that module's one loop;
+Nerfel inversion and its texture fit (``solve.inversion``), the iNeRF baseline
+(``methods.inerf``) and the ``direct`` method (``methods.direct_problem``) -- is a ``solve.problem.Problem`` run by that module's one loop;
 its solvers (``AdamSolver``, ``LMSolver``) delegate the update to one of these, which
 returns a ``StepInfo``:
 

@@ -1,8 +1,8 @@
 """One solver interface: an objective (a ``Problem``), a solver, a stopping rule, one loop.
 
 Every iterative solve of the project -- the joint refinement (``solve.joint``), iNeRF
-(``methods.inerf``), the texture fit (``solve.inversion.fit_texture``) and the Nerfel
-inversion -- is a ``Problem`` driven by :class:`Minimisation` (``minimise`` runs it to
+(``methods.inerf``), the texture fit (``solve.inversion.fit_texture``), the Nerfel
+inversion and the ``direct`` method's alignment (``methods.direct_problem``) -- is a ``Problem`` driven by :class:`Minimisation` (``minimise`` runs it to
 the end), the way PixLoc's ``BaseOptimizer`` separates its cost (residuals, validity,
 Jacobians), its robust loss (IRLS weights) and its update (the damped normal equations)
 from the iteration, the logging and the early stop.  Here:
