@@ -289,7 +289,13 @@ class RerunSink(_Recording):
             self.tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
             self.recording_id = recording_id or str(uuid.uuid4())
             self.rec = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
-            self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
+            # Created here first, so that a folder the user cannot write (read-only, not a
+            # folder, full) is an OSError naming the path, not rerun's RuntimeError.
+            open(self.tmp_path, "xb").close()
+            try:
+                self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
+            except RuntimeError as exc:
+                raise self._write_failed(exc) from None
         else:  # one run of a CompareSink: its parent's stream and file
             self.tmp_path, self.recording_id, self.rec = parent.tmp_path, parent.recording_id, parent.rec
         self.T_query_ref_gt: np.ndarray | None = None

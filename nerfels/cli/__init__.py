@@ -99,8 +99,10 @@ def _atomic_target(path) -> str:
 
     p = os.fspath(path) if isinstance(path, (str, os.PathLike)) else str(path)
     head, sep, name = p.rpartition(os.sep)
-    # nerfels.atomic: .NAME.<8 of mkstemp>.tmp; the rerun sink: .NAME.<pid>.<8 hex>.tmp
-    m = re.fullmatch(r"\.(.+?)(?:\.\d+)?\.[A-Za-z0-9_]{8}\.tmp", name)
+    # nerfels.atomic: .NAME.<8 of mkstemp>.tmp; the rerun sink: .NAME.<pid>.<8 hex>.tmp;
+    # mining's .NAME.tmp-<pid>; synth's folder .NAME.partial-<8 of mkdtemp>
+    m = (re.fullmatch(r"\.(.+?)(?:\.\d+)?\.[A-Za-z0-9_]{8}\.tmp", name)
+         or re.fullmatch(r"\.(.+)\.(?:tmp-\d+|partial-[A-Za-z0-9_]{8})", name))
     return f"{head}{sep}{m.group(1)}" if m else p
 
 

@@ -118,6 +118,11 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
     if pair.T_query_ref_gt is None:
         raise ConfigError(f"{args.dataset}: pair {pair.ref.name} -> {pair.query.name} has no ground-truth pose; "
                           f"a diagnosis measures the objective at the truth")
+    from nerfels.eval.harness import check_writable_folder
+
+    for folder in (args.out, args.match_cache, getattr(args, "inversion_cache", None)):
+        if folder is not None:  # before the pair is solved, not after
+            check_writable_folder(folder)
     spec = method_spec(args)
     capture = RefinementCapture()
     memo = spec.context.pnp_memo
