@@ -126,6 +126,7 @@ from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 RETURNED = ("final", "best")  # JointConfig.returned
 SOLVERS = ("adam", "lm")  # JointConfig.solver's built-ins (solve.problem: registered ones are accepted too)
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
+PHOTO_WEIGHTS = ("mean", "chi2", "sandwich")  # JointConfig.photo_weight (solve.calibration)
 LOSS_TERMS = ("reprojection", "photometric", "total")
 
 _PRESETS: dict[str, dict[str, Any]] = {
@@ -209,6 +210,22 @@ class JointConfig(Config):
             candidate that minimises that patch's own photometric cost at the start pose
             of each level (``JointResult.info["query_blur_match"]`` lists the choices);
             ``()`` (default): every patch sees the same query.
+        photo_weight: under ``weighting=noise``, how the photometric term is weighed
+            against the keypoints' mean: ``"mean"`` (default: the whitened mean over the
+            samples, module docstring) or calibrated by what the term knows
+            (``nerfels.solve.calibration``; docs/results.md §3.28): ``"chi2"`` or
+            ``"sandwich"``, the whitened *sum* over the samples (the term's formal
+            information) divided by the variance inflation ``k >= 1`` its patches'
+            scatter measures at the start pose (``chi2``: the chi-square consistency
+            ratio; ``sandwich``: the clustered sandwich covariance's), on the scale of
+            the keypoints' mean: ``lambda_photo / (N_keypoints sigma_photo^2 k)`` per
+            sample.  ``JointResult.info["photo_calibration"]`` lists each estimate.
+        photo_weight_passes: with a calibrated ``photo_weight`` and a second-order
+            solver: 2 (default) estimates the noise scales and the inflation again where
+            the first solve ends (the start's own error enters the inflation only through
+            the nonlinearity, ``solve.calibration``, but it inflates the colour scale) and,
+            when the photometric weight changed by more than 10%, solves on from there
+            with them (on the finest level); 1: the start's only.
     """
 
     iters: int = 200
@@ -237,6 +254,8 @@ class JointConfig(Config):
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
     query_blur_match: tuple[float, ...] = ()
+    photo_weight: str = "mean"
+    photo_weight_passes: int = 2
 
     def __post_init__(self) -> None:
         checks = [
@@ -276,8 +295,15 @@ class JointConfig(Config):
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.query_blur_match),
              "a tuple of finite numbers >= 0 (candidate Gaussian sigmas in pixels)"),
+            ("photo_weight", self.photo_weight in PHOTO_WEIGHTS, f"one of {', '.join(PHOTO_WEIGHTS)}"),
+            ("photo_weight_passes", isinstance(self.photo_weight_passes, (int, np.integer))
+             and not isinstance(self.photo_weight_passes, (bool, np.bool_)) and self.photo_weight_passes in (1, 2),
+             "1 or 2"),
         ]
         check_fields(self, checks)
+        if self.photo_weight != "mean" and self.weighting != "noise":
+            raise ConfigError(f"JointConfig: photo_weight={self.photo_weight} calibrates the noise model's "
+                              f"photometric term and needs weighting=noise, got weighting={self.weighting}")
         if not self.reprojection and self.lambda_photo == 0:
             raise ConfigError("JointConfig: reprojection=False with lambda_photo=0 leaves no loss term to optimise")
 
@@ -463,6 +489,11 @@ class JointOptimizer(Problem):
         self._patch_blur: Tensor | None = None  # [P] long
         self._blur_log: list[list[float]] = []
         self.sigma_px = self.sigma_photo = 1.0
+        # photo_weight (solve.calibration): the variance inflation of the photometric term
+        self.photo_inflation = 1.0
+        self._calibration_log: list[dict] = []
+        self._calibrated = config.weighting == "noise" and config.photo_weight != "mean" and patch_model is not None
+        self._passes_left = 0
         # Coarse-to-fine levels (module docstring): the images as given, the current level.
         self._levels = tuple(float(b) for b in config.blur_sigmas)
         self._level_inputs = level_inputs
@@ -480,6 +511,8 @@ class JointOptimizer(Problem):
         self._accepted: bool | None = None  # a second-order solver: whether the last step was kept
         self._jacobian_how = ""
         self._jacobian_asked = None if config.lm_jacobian == "auto" else config.lm_jacobian
+        if self._calibrated:
+            self._calibrate(self.T_init, "start")
         self.emitter = Emitter(observers, int(config.emit_every))
         lm_keys = ("damping", "accepted") if self._second_order else ()
         level_keys = ("level",) if self._levels else ()
@@ -546,10 +579,48 @@ class JointOptimizer(Problem):
         self._match_query_blur(T)
         if cfg.weighting == "noise":
             self.sigma_px, self.sigma_photo = self._noise_scales(T)
+        if self._calibrated:
+            self._calibrate(T, f"level {level}")
         self._best = (math.inf, k, T.numpy().copy())
         self._log_level(level)
         # a gradient solver: the updates left of the run's iters; a second-order one: iters more
         run.restart(None if self._second_order else Stop(int(cfg.iters) - k))
+
+    def _calibrate(self, T: Tensor, where: str) -> float:
+        """Estimate the photometric term's variance inflation at ``T``
+        (``JointConfig.photo_weight``, ``solve.calibration``), use it, log it; the estimate."""
+        from nerfels.solve.calibration import photo_calibration
+
+        c = photo_calibration(self, T)
+        k = c.inflation(self.config.photo_weight)
+        self.photo_inflation = k
+        self._calibration_log.append({"at": where, "step": self._run.k if hasattr(self, "_run") else 0,
+                                      "inflation": k, "used": True, "sigma_photo": self.sigma_photo, **c.to_dict(),
+                                      # the calibrated per-sample weight over the mean's (lambda cancels)
+                                      "weight_vs_mean": c.n_samples / (max(c.n_keypoints, 1) * k)})
+        self._passes_left = int(self.config.photo_weight_passes) - 1
+        return k
+
+    def _recalibrate(self, run: Minimisation) -> None:
+        """The second pass (``photo_weight_passes``): the noise scales and the inflation
+        again at the pose the solve ended at (a start far off inflates the colour scale
+        and scatters the patches); when the photometric weight ``1 / (sigma_photo^2 k)``
+        changed by more than 10%, the run goes on from there with them (a fresh solver
+        state; another objective, so the best iterate is forgotten), else it ends as it was."""
+        T = self.pose().detach().clone()
+        before = (self.sigma_px, self.sigma_photo, self.photo_inflation)
+        self.sigma_px, self.sigma_photo = self._noise_scales(T)
+        k = self._calibrate(T, "first solve")
+        self._passes_left = 0
+        ratio = (before[1] ** 2 * before[2]) / (self.sigma_photo**2 * k)
+        self._calibration_log[-1]["used"] = used = abs(ratio - 1.0) > 0.1
+        if used:
+            self._T = T
+            self._accepted = None
+            self._best = (math.inf, run.k, T.numpy().copy())
+            run.restart()
+        else:  # the objective the run converged on stays
+            self.sigma_px, self.sigma_photo, self.photo_inflation = before
 
     def _gradient_level(self, k: int) -> int:
         """The level of a gradient solver's step ``k``: level ``l`` ends after update
@@ -685,7 +756,10 @@ class JointOptimizer(Problem):
         e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P, 2]
         counts = mask.sum(-1)  # [P]
         n = counts.sum().clamp(min=1)
-        if noise:  # the mean over the samples of rho(|e|^2 / sigma^2), kernel scale in sigma units
+        if noise and self._calibrated:  # the whitened sum / inflation, on the keypoints' mean's scale
+            w_p, norm_p = cfg.lambda_photo / (max(len(r), 1) * self.sigma_photo**2 * self.photo_inflation), 1.0
+            scale_p = cfg.robust_photo_scale * self.sigma_photo
+        elif noise:  # the mean over the samples of rho(|e|^2 / sigma^2), kernel scale in sigma units
             w_p, norm_p = cfg.lambda_photo / (float(n) * self.sigma_photo**2), 1.0
             scale_p = cfg.robust_photo_scale * self.sigma_photo
         else:  # lambda_photo times the mean over the samples (Eq. 3)
@@ -749,6 +823,9 @@ class JointOptimizer(Problem):
     def begin(self, k: int, run: Minimisation) -> None:
         """Coarse to fine: a gradient solver changes level on schedule, a second-order one
         when a level's run is over (converged or capped) and a finer level is left."""
+        if self._passes_left and self._second_order and run.over(k) and (
+                not self._levels or self.level == len(self._levels) - 1):
+            self._recalibrate(run)
         if not self._levels:
             return
         if not self._second_order:
@@ -886,6 +963,8 @@ class JointOptimizer(Problem):
             info.update(jacobian=self._jacobian_how)
         if self._levels:
             info.update(levels=[dict(e) for e in self._level_log])
+        if self._calibration_log:  # photo_weight: each inflation estimate
+            info.update(photo_calibration=[dict(e) for e in self._calibration_log])
         if self._blur_log:  # per level, each patch's matched query blur (px)
             info.update(query_blur_match=[list(b) for b in self._blur_log])
         return info
