@@ -30,6 +30,17 @@ pixel or more off), which ``JointConfig.photo_weight_passes = 2`` removes by est
 again at the pose the first solve ends at.  What neither can see: an error *common* to all
 patches (a shared misregistration) does not scatter them, so it is not in the inflation.
 
+- **against the keypoints** (rule ``chi2+terms``): what the patches share is measured
+  against the other term instead.  The photometric shift ``d`` and the reprojection
+  term's ``d_r`` (both from the same pose, so a start's error cancels in ``d - d_r`` to
+  first order) should differ by no more than their covariances allow, ``k F^+ + F_r^+``:
+  where ``chi2_terms(k) = (d - d_r)^T (k F^+ + F_r^+)^+ (d - d_r)`` exceeds its 6 degrees
+  of freedom, the photometric inflation is raised until it does not (``k_terms``, at most
+  ``K_MAX``).  The discrepancy is charged to the photometric term: the keypoints' noise
+  scale is measured on their own residuals (``sigma_px``), the patches' common error is
+  not (docs/results.md §3.23: the photometric shift at the truth shrinks slower with
+  the number of patches than independent errors would).
+
 ``inflation(rule)`` is floored at 1: the term is never trusted beyond its formal
 information.  With fewer than two patches or no degrees of freedom there is nothing to
 test and the inflation is 1 (``tested`` False).
@@ -48,7 +59,8 @@ import numpy as np
 
 from nerfels.solve.information import pseudo_inverse
 
-RULES = ("chi2", "sandwich")  # JointConfig.photo_weight's calibrated rules
+RULES = ("chi2", "sandwich", "chi2+terms")  # JointConfig.photo_weight's calibrated rules
+K_MAX = 1e12  # the largest inflation (numerical: the term is then as good as off)
 
 
 @dataclass(frozen=True, eq=False)
@@ -76,18 +88,23 @@ class PhotoCalibration:
     tested: bool
     n_samples: int = 0
     n_keypoints: int = 0
+    chi2_terms: float = np.nan
+    k_terms: float = np.nan
 
     def inflation(self, rule: str = "chi2") -> float:
-        """The variance inflation ``rule`` (``"chi2"`` or ``"sandwich"``) measures, at least 1."""
+        """The variance inflation ``rule`` (``RULES``) measures, at least 1."""
         if rule not in RULES:
             raise ValueError(f"inflation: rule must be one of {', '.join(RULES)}, got {rule!r}")
-        k = self.k_chi2 if rule == "chi2" else self.k_sandwich
-        return max(1.0, float(k)) if self.tested and np.isfinite(k) else 1.0
+        k = self.k_sandwich if rule == "sandwich" else self.k_chi2
+        k = max(1.0, float(k)) if self.tested and np.isfinite(k) else 1.0
+        if rule == "chi2+terms" and np.isfinite(self.k_terms):
+            k = max(k, float(self.k_terms))
+        return k
 
     def to_dict(self) -> dict:
         return {"n_patches": self.n_patches, "dof": self.dof, "chi2": self.chi2, "k_chi2": self.k_chi2,
                 "k_sandwich": self.k_sandwich, "tested": self.tested, "n_samples": self.n_samples,
-                "n_keypoints": self.n_keypoints}
+                "n_keypoints": self.n_keypoints, "chi2_terms": self.chi2_terms, "k_terms": self.k_terms}
 
 
 def patch_consistency(shifts: np.ndarray,  # [P, 6] each patch's own shift -F_p^+ s_p
@@ -124,6 +141,35 @@ def patch_consistency(shifts: np.ndarray,  # [P, 6] each patch's own shift -F_p^
     return PhotoCalibration(int(len(d)), dof, chi2, float(k_chi2), float(k_sw), shift, F_plus, sandwich, bool(tested))
 
 
+def terms_inflation(shift: np.ndarray, fisher: np.ndarray,  # [6], [6, 6] the photometric term's
+                    shift_r: np.ndarray, fisher_r: np.ndarray,  # [6], [6, 6] the reprojection term's
+                    k0: float) -> tuple[float, float]:
+    """``(chi2_terms(k0), k_terms)`` (module docstring, rule ``chi2+terms``): the smallest
+    inflation ``>= k0`` at which ``(d - d_r)^T (k F^+ + F_r^+)^+ (d - d_r) <= 6``, at most
+    ``K_MAX``; ``(nan, nan)`` where a term sees nothing."""
+    if not (np.isfinite(shift).all() and np.isfinite(shift_r).all()) or not np.abs(fisher_r).max(initial=0) > 0 \
+            or not np.abs(fisher).max(initial=0) > 0:
+        return np.nan, np.nan
+    delta = np.asarray(shift, np.float64) - np.asarray(shift_r, np.float64)
+    C, C_r = pseudo_inverse(fisher)[0], pseudo_inverse(fisher_r)[0]
+
+    def chi2(k: float) -> float:
+        return float(delta @ pseudo_inverse(k * C + C_r)[0] @ delta)
+
+    c0, m = chi2(k0), 6.0
+    if c0 <= m:
+        return c0, float(k0)
+    lo, hi = np.log(k0), np.log(k0)
+    while chi2(float(np.exp(hi))) > m:
+        lo, hi = hi, hi + np.log(10.0)
+        if hi >= np.log(K_MAX):
+            return c0, K_MAX
+    for _ in range(40):  # chi2 falls as k grows: bisect on log k
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if chi2(float(np.exp(mid))) > m else (lo, mid)
+    return c0, float(np.exp(hi))
+
+
 def photo_calibration(problem, T) -> PhotoCalibration:  # a JointOptimizer; [4, 4] T_query_ref
     """``patch_consistency`` of ``problem``'s photometric patches at ``T``, from
     ``nerfels.solve.information.pose_information``'s per-patch shifts and fishers (the
@@ -138,7 +184,12 @@ def photo_calibration(problem, T) -> PhotoCalibration:  # a JointOptimizer; [4, 
     else:
         c = patch_consistency(np.stack([p.shift for p in info.patches]), np.stack([p.fisher for p in info.patches]))
     count = lambda name: int(info.terms[name].n) if name in info.terms else 0  # noqa: E731
-    return replace(c, n_samples=count("photometric"), n_keypoints=count("reprojection"))
+    c = replace(c, n_samples=count("photometric"), n_keypoints=count("reprojection"))
+    if "photometric" in info.terms and "reprojection" in info.terms:
+        ph, rp = info.terms["photometric"], info.terms["reprojection"]
+        c2, kt = terms_inflation(ph.shift, ph.fisher, rp.shift, rp.fisher, c.inflation("chi2"))
+        c = replace(c, chi2_terms=c2, k_terms=kt)
+    return c
 
 
-__all__ = ["PhotoCalibration", "RULES", "patch_consistency", "photo_calibration"]
+__all__ = ["K_MAX", "PhotoCalibration", "RULES", "patch_consistency", "photo_calibration", "terms_inflation"]

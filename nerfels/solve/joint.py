@@ -126,7 +126,7 @@ from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 RETURNED = ("final", "best")  # JointConfig.returned
 SOLVERS = ("adam", "lm")  # JointConfig.solver's built-ins (solve.problem: registered ones are accepted too)
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
-PHOTO_WEIGHTS = ("mean", "chi2", "sandwich")  # JointConfig.photo_weight (solve.calibration)
+PHOTO_WEIGHTS = ("mean", "chi2", "sandwich", "chi2+terms")  # JointConfig.photo_weight (solve.calibration)
 LOSS_TERMS = ("reprojection", "photometric", "total")
 
 _PRESETS: dict[str, dict[str, Any]] = {
@@ -217,7 +217,9 @@ class JointConfig(Config):
             ``"sandwich"``, the whitened *sum* over the samples (the term's formal
             information) divided by the variance inflation ``k >= 1`` its patches'
             scatter measures at the start pose (``chi2``: the chi-square consistency
-            ratio; ``sandwich``: the clustered sandwich covariance's), on the scale of
+            ratio; ``sandwich``: the clustered sandwich covariance's; ``chi2+terms``:
+            ``chi2``'s, raised until the photometric and the keypoints' shifts agree within
+            their covariances), on the scale of
             the keypoints' mean: ``lambda_photo / (N_keypoints sigma_photo^2 k)`` per
             sample.  ``JointResult.info["photo_calibration"]`` lists each estimate.
         photo_weight_passes: with a calibrated ``photo_weight`` and a second-order

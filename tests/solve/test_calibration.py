@@ -20,7 +20,7 @@ from scipy import stats
 
 from nerfels.errors import ConfigError
 from nerfels.geometry.se3 import se3_exp
-from nerfels.solve.calibration import patch_consistency, photo_calibration
+from nerfels.solve.calibration import K_MAX, PhotoCalibration, patch_consistency, photo_calibration, terms_inflation
 from nerfels.solve.joint import JointConfig, JointOptimizer
 from nerfels.solve.patches import PlanarPatches
 
@@ -194,3 +194,31 @@ def test_config_checks():
     with pytest.raises(ConfigError, match="photo_weight_passes"):
         JointConfig.preset("fast", photo_weight="chi2", photo_weight_passes=3)
     assert JointConfig.preset("paper") == JointConfig()
+
+
+def test_against_the_keypoints():
+    """``chi2+terms``: two unbiased terms agree within their covariances (no raise
+    beyond the start value most of the time, the 6-dof law); a photometric bias the
+    covariances do not allow raises the inflation to exactly where they would."""
+    rng = np.random.default_rng(7)
+    A = rng.normal(size=(6, 6))
+    F, F_r = A @ A.T + 0.5 * np.eye(6), 4.0 * np.eye(6)
+    C, C_r = np.linalg.inv(F), np.linalg.inv(F_r)
+    L, L_r = np.linalg.cholesky(C), np.linalg.cholesky(C_r)
+    raised = 0
+    for _ in range(400):
+        c2, k = terms_inflation(L @ rng.normal(size=6), F, L_r @ rng.normal(size=6), F_r, 1.0)
+        raised += k > 1.0
+        assert (k > 1.0) == (c2 > 6.0)
+    assert abs(raised / 400 - stats.chi2.sf(6.0, 6)) < 0.06  # P(chi2_6 > 6) = 0.42
+    bias = np.array([0.0, 0.0, 0.0, 3.0, -2.0, 1.0])
+    c2, k = terms_inflation(bias, F, np.zeros(6), F_r, 2.0)
+    d = bias
+    assert c2 == pytest.approx(d @ np.linalg.inv(2.0 * C + C_r) @ d) and c2 > 6
+    assert d @ np.linalg.inv(k * C + C_r) @ d == pytest.approx(6.0, rel=1e-6)
+    # a pull of 4 keypoint sigmas per axis: charged to the photometric term, whose
+    # covariance then exceeds the keypoints' by far
+    k_big = terms_inflation(np.full(6, 2.0), F, np.zeros(6), F_r, 1.0)[1]
+    assert np.trace(k_big * C) > 10 * np.trace(C_r) and k_big < K_MAX
+    cal = PhotoCalibration(8, 42, 84.0, 2.0, 2.5, np.zeros(6), np.eye(6), np.eye(6), True, k_terms=30.0)
+    assert cal.inflation("chi2") == 2.0 and cal.inflation("chi2+terms") == 30.0
