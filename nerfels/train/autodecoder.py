@@ -54,7 +54,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import Config, check_fields
+from nerfels._config import Config, setting
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.numerics import seeded_torch
@@ -82,25 +82,13 @@ class ScheduleConfig(Config):
         coarse_weight: weight of the coarse pass's loss relative to the fine one (NeRF: 1).
     """
 
-    batch_rays: int = 512
-    lr: float = 5e-4
-    lr_final_factor: float = 0.1
-    iters: int = 20000
-    rgb_weight: float = 1.0
-    depth_weight: float = 0.5
-    coarse_weight: float = 1.0
-
-    def schedule_checks(self) -> list[tuple[str, bool, str]]:
-        """The ``check_fields`` rows of these fields (each trainer's config adds its own)."""
-        return [
-            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
-            ("lr", self.lr > 0, "> 0"),
-            ("lr_final_factor", 0 < self.lr_final_factor <= 1, "in (0, 1]"),
-            ("iters", isinstance(self.iters, int) and self.iters >= 1, "an integer >= 1"),
-            ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
-            ("depth_weight", self.depth_weight >= 0, ">= 0"),
-            ("coarse_weight", self.coarse_weight >= 0, ">= 0"),
-        ]
+    batch_rays: int = setting(512, integer=True, ge=1)
+    lr: float = setting(5e-4, gt=0)
+    lr_final_factor: float = setting(0.1, gt=0, le=1)
+    iters: int = setting(20000, integer=True, ge=1)
+    rgb_weight: float = setting(1.0, ge=0)
+    depth_weight: float = setting(0.5, ge=0)
+    coarse_weight: float = setting(1.0, ge=0)
 
 
 @dataclass(frozen=True)
@@ -122,18 +110,10 @@ class TrainConfig(ScheduleConfig):
 
     decoder: DecoderConfig = field(default_factory=lambda: DecoderConfig.preset("cpu"))
     render: RenderConfig = field(default_factory=lambda: RenderConfig.preset("cpu"))
-    alpha_weight: float = 0.5
-    background: float = 0.0
-    texture_lr: float = 0.01
+    alpha_weight: float = setting(0.5, ge=0)
+    background: float = setting(0.0, ge=0, le=1)
+    texture_lr: float = setting(0.01, gt=0)
     seed: int = 0
-
-    def __post_init__(self) -> None:
-        check_fields(self, [
-            *self.schedule_checks(),
-            ("alpha_weight", self.alpha_weight >= 0, ">= 0"),
-            ("background", 0 <= self.background <= 1, "in [0, 1]"),
-            ("texture_lr", self.texture_lr > 0, "> 0"),
-        ])
 
     # ``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
     # samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep

@@ -42,7 +42,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import check_fields
+from nerfels._config import setting
 from nerfels.errors import ConfigError, DatasetError
 from nerfels.numerics import seeded_torch
 from nerfels.render.device import check_device
@@ -70,18 +70,10 @@ class SceneTrainConfig(ScheduleConfig):
     """
 
     model: SceneNerfConfig = field(default_factory=SceneNerfConfig)
-    downsample: int = 2
-    val_stride: int = 10
-    val_downsample: int = 4
+    downsample: int = setting(2, integer=True, ge=1)
+    val_stride: int = setting(10, integer=True, ge=0)
+    val_downsample: int = setting(4, integer=True, ge=1)
     seed: int = 0
-
-    def __post_init__(self) -> None:
-        check_fields(self, [
-            *self.schedule_checks(),
-            ("downsample", isinstance(self.downsample, int) and self.downsample >= 1, "an integer >= 1"),
-            ("val_stride", isinstance(self.val_stride, int) and self.val_stride >= 0, "an integer >= 0"),
-            ("val_downsample", isinstance(self.val_downsample, int) and self.val_downsample >= 1, "an integer >= 1"),
-        ])
 
     # ``"cpu"``: the `cpu` scene NeRF, 512 rays per step, half-resolution frames;
     # ``"paper"``: the paper decoder (NeRF's MLP pair, 64 + 128 samples) on 1024 rays.
