@@ -75,7 +75,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from nerfels._config import Config, check_fields
+from nerfels._config import Config, check_fields, setting
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods import register
@@ -113,33 +113,21 @@ class InerfConfig(Config):
         seed: seeds the pixel draws (the method adds the pair's seed).
     """
 
-    iters: int = 300
-    lr: float = 0.01
-    lr_decay: float = 0.8
-    lr_decay_steps: int = 100
-    batch_rays: int = 2048
-    interest_fraction: float = 0.75
-    dilate_px: int = 3
+    iters: int = setting(300, integer=True, ge=0)
+    lr: float = setting(0.01, gt=0)
+    lr_decay: float = setting(0.8, gt=0, le=1)
+    lr_decay_steps: int = setting(100, integer=True, ge=1)
+    batch_rays: int = setting(2048, integer=True, ge=1)
+    interest_fraction: float = setting(0.75, ge=0, le=1)
+    dilate_px: int = setting(3, integer=True, ge=0)
     render_coarse: int = -1
-    render_fine: int = -1
-    patch_grid: int = 8
-    emit_every: int = 1
+    render_fine: int = setting(-1, ge=-1)
+    patch_grid: int = setting(8, integer=True, ge=1)
+    emit_every: int = setting(1, integer=True, ge=1)
     seed: int = 0
 
     def __post_init__(self) -> None:
-        check_fields(self, [
-            ("iters", isinstance(self.iters, int) and self.iters >= 0, "an integer >= 0"),
-            ("lr", self.lr > 0, "> 0"),
-            ("lr_decay", 0 < self.lr_decay <= 1, "in (0, 1]"),
-            ("lr_decay_steps", isinstance(self.lr_decay_steps, int) and self.lr_decay_steps >= 1, "an integer >= 1"),
-            ("batch_rays", isinstance(self.batch_rays, int) and self.batch_rays >= 1, "an integer >= 1"),
-            ("interest_fraction", 0 <= self.interest_fraction <= 1, "in [0, 1]"),
-            ("dilate_px", isinstance(self.dilate_px, int) and self.dilate_px >= 0, "an integer >= 0"),
-            ("render_coarse", self.render_coarse == -1 or self.render_coarse >= 1, "-1 or >= 1"),
-            ("render_fine", self.render_fine >= -1, ">= -1"),
-            ("patch_grid", isinstance(self.patch_grid, int) and self.patch_grid >= 1, "an integer >= 1"),
-            ("emit_every", isinstance(self.emit_every, int) and self.emit_every >= 1, "an integer >= 1"),
-        ])
+        check_fields(self, [("render_coarse", self.render_coarse == -1 or self.render_coarse >= 1, "-1 or >= 1")])
 
     # preset(name, **overrides) (Config): ``inerf`` (iNeRF's settings) or ``cpu`` (100 x
     # 512 coarse-only rays).
