@@ -125,6 +125,17 @@ def check_pose(T: np.ndarray, source: str | Path, where: str = "") -> np.ndarray
     return np.asarray(T, dtype=np.float64)
 
 
+@dataclass(frozen=True, eq=False)
+class OpenRequest:
+    """What ``open_sequence`` asks of a format's reader beside the folder (each reader's
+    ``open_*(root, request)``): ``K`` / ``K_depth`` replace the format's own colour /
+    depth intrinsics (``[3, 3]``, checked), ``max_frames`` keeps the first frames only."""
+
+    K: np.ndarray | None = None
+    K_depth: np.ndarray | None = None
+    max_frames: int | None = None
+
+
 def resolve_K(K: np.ndarray | None, what: str) -> np.ndarray | None:
     """Validate a user-supplied intrinsics argument (``what`` names it), passing None through."""
     if K is None:

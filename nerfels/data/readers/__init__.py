@@ -1,8 +1,9 @@
 """Readers for the RGB-D sequence formats nerfels understands, and format detection.
 
 Each reader module defines ``NAME``, ``EXPECTS`` (what a folder of that format holds,
-for error messages), ``detect(root) -> bool`` and an ``open_*`` function with the
-signature of :func:`open_sequence` minus ``format``.
+for error messages), ``detect(root) -> bool`` and an ``open_*(root, request)`` function
+that reads the folder as :func:`open_sequence` asks (``request``: an
+:class:`~nerfels.data.io.OpenRequest` of intrinsics and a frame limit).
 """
 
 from __future__ import annotations
@@ -15,7 +16,7 @@ from typing import Callable
 import numpy as np
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import resolve_K
+from nerfels.data.io import OpenRequest, resolve_K
 from nerfels.data.readers import hololens, scannet, sevenscenes, tum
 from nerfels.errors import ConfigError, DatasetError
 
@@ -93,7 +94,7 @@ def open_sequence(
     if format not in FORMATS:
         raise ConfigError(f"unknown dataset format {format!r}; expected one of {', '.join(FORMATS)}")
     return FORMATS[format].open(
-        root, K=resolve_K(K, "K argument"), K_depth=resolve_K(K_depth, "K_depth argument"), max_frames=max_frames
+        root, OpenRequest(resolve_K(K, "K argument"), resolve_K(K_depth, "K_depth argument"), max_frames)
     )
 
 

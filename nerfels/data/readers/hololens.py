@@ -17,7 +17,8 @@ from pathlib import Path
 import numpy as np
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import DepthFormat, build_sequence, check_pose, limit_frames, read_intrinsics, read_numbers
+from nerfels.data.io import (DepthFormat, OpenRequest, build_sequence, check_pose, limit_frames, read_intrinsics,
+                             read_numbers)
 from nerfels.errors import DatasetError
 
 NAME = "hololens"
@@ -30,16 +31,10 @@ def detect(root: Path) -> bool:
     return (root / "images").is_dir() and (root / "poses.txt").is_file()
 
 
-def open_hololens(
-    root: Path,
-    *,
-    K: np.ndarray | None = None,
-    K_depth: np.ndarray | None = None,
-    max_frames: int | None = None,
-) -> Sequence:
+def open_hololens(root: Path, request: OpenRequest = OpenRequest()) -> Sequence:
     """Open a DeepVideoMVS HoloLens folder; see the module docstring for the layout.
 
-    ``K`` replaces ``K.txt``; ``K_depth`` (default: the colour ``K``) resamples depth
+    ``request.K`` replaces ``K.txt``; ``request.K_depth`` (default: the colour ``K``) resamples depth
     if the depth images were taken with other intrinsics.
     """
     root = Path(root)
@@ -68,9 +63,9 @@ def open_hololens(
     for (lineno, _), T in zip(rows, poses):
         check_pose(T, pose_file, where=f"line {lineno}: ")
 
-    keep = len(limit_frames(images, max_frames))
+    keep = len(limit_frames(images, request.max_frames))
     images, poses = images[:keep], poses[:keep]
-    K_color = K if K is not None else read_intrinsics(root / "K.txt")
+    K_color = request.K if request.K is not None else read_intrinsics(root / "K.txt")
     return build_sequence(
         root,
         NAME,
@@ -79,6 +74,6 @@ def open_hololens(
         [root / "depth" / p.name for p in images],
         poses,
         K_color,
-        K_depth,
+        request.K_depth,
         DEPTH_FORMAT,
     )

@@ -23,7 +23,8 @@ from pathlib import Path
 import numpy as np
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import DepthFormat, build_sequence, check_pose, limit_frames, read_intrinsics, read_matrix
+from nerfels.data.io import (DepthFormat, OpenRequest, build_sequence, check_pose, limit_frames, read_intrinsics,
+                             read_matrix)
 from nerfels.errors import DatasetError
 
 NAME = "scannet"
@@ -44,16 +45,10 @@ def _numbered(folder: Path, suffix: str) -> dict[int, Path]:
     return {int(p.stem): p for p in folder.glob(f"*{suffix}") if p.stem.isdigit()}
 
 
-def open_scannet(
-    root: Path,
-    *,
-    K: np.ndarray | None = None,
-    K_depth: np.ndarray | None = None,
-    max_frames: int | None = None,
-) -> Sequence:
+def open_scannet(root: Path, request: OpenRequest = OpenRequest()) -> Sequence:
     """Open a ScanNet SensReader export; see the module docstring for the layout.
 
-    ``K`` / ``K_depth`` replace ``intrinsic_color.txt`` / ``intrinsic_depth.txt``.
+    ``request.K`` / ``request.K_depth`` replace ``intrinsic_color.txt`` / ``intrinsic_depth.txt``.
     """
     root = Path(root)
     for sub in ("color", "depth", "pose"):
@@ -82,18 +77,18 @@ def open_scannet(
         check_pose(T, poses_found[i])
         ids.append(i)
         poses.append(T)
-        if max_frames is not None and len(ids) >= max_frames:
+        if request.max_frames is not None and len(ids) >= request.max_frames:
             break
     if skipped:
         shown = ", ".join(map(str, skipped[:10])) + (", ..." if len(skipped) > 10 else "")
         warnings.warn(f"{root}: skipped {len(skipped)} frame(s) whose pose has inf/nan: {shown}", stacklevel=3)
     if not ids:
         raise DatasetError(root / "pose", "every pose contains inf/nan; no usable frames")
-    ids = limit_frames(ids, max_frames)
+    ids = limit_frames(ids, request.max_frames)
 
     intr = root / "intrinsic"
-    K_color = K if K is not None else read_intrinsics(intr / "intrinsic_color.txt")
-    K_dep = K_depth if K_depth is not None else read_intrinsics(intr / "intrinsic_depth.txt")
+    K_color = request.K if request.K is not None else read_intrinsics(intr / "intrinsic_color.txt")
+    K_dep = request.K_depth if request.K_depth is not None else read_intrinsics(intr / "intrinsic_depth.txt")
     return build_sequence(
         root,
         NAME,

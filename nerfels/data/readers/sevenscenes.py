@@ -25,7 +25,8 @@ from pathlib import Path
 import numpy as np
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import DepthFormat, build_sequence, check_pose, limit_frames, read_intrinsics, read_matrix
+from nerfels.data.io import (DepthFormat, OpenRequest, build_sequence, check_pose, limit_frames, read_intrinsics,
+                             read_matrix)
 from nerfels.errors import DatasetError
 
 NAME = "7scenes"
@@ -57,13 +58,7 @@ def _find_intrinsics(root: Path) -> Path | None:
     return None
 
 
-def open_sevenscenes(
-    root: Path,
-    *,
-    K: np.ndarray | None = None,
-    K_depth: np.ndarray | None = None,
-    max_frames: int | None = None,
-) -> Sequence:
+def open_sevenscenes(root: Path, request: OpenRequest = OpenRequest()) -> Sequence:
     """Open a 7-Scenes-style frame folder; see the module docstring for the layout."""
     root = Path(root)
     if not root.is_dir():
@@ -88,13 +83,13 @@ def open_sevenscenes(
             f"{len(poses_found)} pose files disagree (every frame needs all three)",
         )
 
-    names = limit_frames(sorted(colors, key=lambda n: int(_COLOR.match(colors[n].name).group(1))), max_frames)
+    names = limit_frames(sorted(colors, key=lambda n: int(_COLOR.match(colors[n].name).group(1))), request.max_frames)
     depth_paths = [root / f"{n}.depth.png" for n in names]
     pose_paths = [root / f"{n}.pose.txt" for n in names]
     poses = np.stack([check_pose(read_matrix(p, 4, 4), p) for p in pose_paths])
 
     K_file = None
-    if K is None or K_depth is None:
+    if request.K is None or request.K_depth is None:
         path = _find_intrinsics(root)
         if path is None:
             raise DatasetError(
@@ -103,8 +98,8 @@ def open_sevenscenes(
                 "(7-Scenes' depth camera: fx = fy = 585, cx = 320, cy = 240)",
             )
         K_file = read_intrinsics(path)
-    K_color = K if K is not None else K_file
-    K_dep = K_depth if K_depth is not None else K_file
+    K_color = request.K if request.K is not None else K_file
+    K_dep = request.K_depth if request.K_depth is not None else K_file
     return build_sequence(
         root, NAME, names, [colors[n] for n in names], depth_paths, poses, K_color, K_dep, DEPTH_FORMAT
     )

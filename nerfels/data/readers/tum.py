@@ -35,7 +35,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation
 
 from nerfels.data.frame import Sequence
-from nerfels.data.io import RIGID_TOL, DepthFormat, build_sequence, limit_frames, read_intrinsics
+from nerfels.data.io import RIGID_TOL, OpenRequest, DepthFormat, build_sequence, limit_frames, read_intrinsics
 from nerfels.errors import DatasetError
 
 NAME = "tum"
@@ -194,17 +194,10 @@ def interpolate_poses(
     return T, ok
 
 
-def open_tum(
-    root: Path,
-    *,
-    K: np.ndarray | None = None,
-    K_depth: np.ndarray | None = None,
-    max_frames: int | None = None,
-    tolerance: float = TOLERANCE_S,
-) -> Sequence:
+def open_tum(root: Path, request: OpenRequest = OpenRequest(), tolerance: float = TOLERANCE_S) -> Sequence:
     """Open a TUM RGB-D sequence; see the module docstring for association and intrinsics.
 
-    ``K_depth`` (default: the colour ``K``; TUM's depth is registered to colour)
+    ``request.K_depth`` (default: the colour ``request.K``; TUM's depth is registered to colour)
     resamples depth when given and different.
     """
     root = Path(root)
@@ -225,7 +218,7 @@ def open_tum(
             f"{dropped_gt} no ground truth within {tolerance} s",
             stacklevel=3,
         )
-    keep = limit_frames([k for k in range(len(pairs)) if has_pose[k]], max_frames)
+    keep = limit_frames([k for k in range(len(pairs)) if has_pose[k]], request.max_frames)
     if not keep:
         raise DatasetError(root / "groundtruth.txt", f"no ground-truth pose within {tolerance} s of any associated frame")
 
@@ -238,6 +231,7 @@ def open_tum(
         color_paths.append(root / rgb_files[i])
         depth_paths.append(root / depth_files[j])
 
+    K = request.K
     if K is None:
         K = read_intrinsics(root / INTRINSICS_FILE) if (root / INTRINSICS_FILE).is_file() else default_intrinsics(root)
     return build_sequence(
@@ -248,6 +242,6 @@ def open_tum(
         depth_paths,
         poses[keep],
         K,
-        K_depth,
+        request.K_depth,
         DEPTH_FORMAT,
     )
