@@ -83,7 +83,7 @@ from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.options import config_options, parse_option
 from nerfels.methods.pnp import PnPMethod, make_pnp_stage
 from nerfels.methods.stages import PairFailed, PnPBasedMethod
-from nerfels.solve.problem import AdamSolver, Evaluation, Minimisation, Problem, Schedule, Stop
+from nerfels.solve.problem import AdamSolver, DecayingRate, Evaluation, Minimisation, Problem, Stop
 
 STAGE = "inerf"
 KEYPOINT_SOURCES = ("detected", "matched")
@@ -96,7 +96,7 @@ PRESETS = tuple(_PRESETS)
 
 
 @dataclass(frozen=True)
-class InerfConfig(Config):
+class InerfConfig(DecayingRate, Config):
     """iNeRF's pose optimisation (module docstring).
 
     Attributes:
@@ -133,14 +133,6 @@ class InerfConfig(Config):
     # 512 coarse-only rays).
     PRESETS = _PRESETS
     PRESET_KIND = "inerf"
-
-    def schedule(self) -> Schedule:
-        """The learning rates: ``lr * lr_decay ** (k / lr_decay_steps)`` at update ``k``."""
-        return Schedule((self.lr,), self.lr_decay, self.lr_decay_steps)
-
-    def lr_at(self, k: int) -> float:
-        """Learning rate of update ``k`` (0-based)."""
-        return self.schedule().rate(k)
 
 
 def interest_mask(xy: np.ndarray,  # [N, 2] keypoints (u, v)

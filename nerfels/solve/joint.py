@@ -119,7 +119,7 @@ from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, Ste
 from nerfels.solve.lm import (DAMPING_RULES, JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
                               patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
 from nerfels.solve.optim import Adam, StepInfo
-from nerfels.solve.problem import Evaluation, Minimisation, Problem, Schedule, Stop
+from nerfels.solve.problem import DecayingRate, Evaluation, Minimisation, Problem, Stop
 from nerfels.solve.solvers import available_solvers, make_solver
 from nerfels.solve.patches import PatchModel, PatchPrediction, sample_bilinear
 
@@ -146,7 +146,7 @@ PRESETS = tuple(_PRESETS)
 
 
 @dataclass(frozen=True)
-class JointConfig(Config):
+class JointConfig(DecayingRate, Config):
     """Settings of the joint optimisation (module docstring for the loss and units).
 
     Attributes:
@@ -313,14 +313,6 @@ class JointConfig(Config):
     # ``paper``), ``paper-synthetic`` or ``noise`` (LM on the noise-model objective).
     PRESETS = _PRESETS
     PRESET_KIND = "joint-optimisation"
-
-    def schedule(self) -> Schedule:
-        """Adam's learning rates: ``lr * lr_decay ** (k / lr_decay_steps)`` at update ``k``."""
-        return Schedule((self.lr,), self.lr_decay, self.lr_decay_steps)
-
-    def lr_at(self, k: int) -> float:
-        """Learning rate of update ``k`` (0-based)."""
-        return self.schedule().rate(k)
 
 
 def _blur_query(image: Tensor,  # [3, H, W] float64

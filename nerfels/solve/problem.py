@@ -154,6 +154,19 @@ class Schedule:
         return self.rates(k)[0]
 
 
+class DecayingRate:
+    """What a config with fields ``lr``, ``lr_decay`` and ``lr_decay_steps`` offers (the
+    joint refinement's Adam, iNeRF): its :class:`Schedule` and the rate of one update."""
+
+    def schedule(self) -> Schedule:
+        """The learning rates: ``lr * lr_decay ** (k / lr_decay_steps)`` at update ``k``."""
+        return Schedule((self.lr,), self.lr_decay, self.lr_decay_steps)
+
+    def lr_at(self, k: int) -> float:
+        """Learning rate of update ``k`` (0-based)."""
+        return self.schedule().rate(k)
+
+
 # ------------------------------------------------------------------ solvers
 
 
@@ -407,5 +420,5 @@ def minimise(problem: Problem, solver: Solver, stop: Stop, emitter: Emitter | No
     return Minimisation(problem, solver, stop, emitter).run()
 
 
-__all__ = ["AdamSolver", "Evaluation", "LMSolver", "Minimisation", "NEEDS", "Problem", "Schedule", "Solver", "Stop",
+__all__ = ["AdamSolver", "DecayingRate", "Evaluation", "LMSolver", "Minimisation", "NEEDS", "Problem", "Schedule", "Solver", "Stop",
            "available_solvers", "make_solver", "minimise", "register_solver"]
