@@ -34,10 +34,18 @@ def option_dict(args: argparse.Namespace) -> dict[str, str]:
     return options
 
 
-def add_training_arguments(parser: argparse.ArgumentParser, batch_rays_help: str, max_frames_help: str) -> None:
+def add_threads_argument(parser: argparse.ArgumentParser, help: str = "torch threads (default 1)") -> None:
+    """``--threads`` (default 1; set by ``nerfels.numerics.set_threads(args.threads, "--threads")``)."""
+    parser.add_argument("--threads", type=int, default=1, metavar="T", help=help)
+
+
+def add_training_arguments(parser: argparse.ArgumentParser, batch_rays_help: str, max_frames_help: str, *,
+                           seeds: str, checkpoint_minutes: float) -> None:
     """The schedule and run flags ``nerfels train`` and ``nerfels train-scene`` share:
     ``--iters``, ``--minutes``, ``--resume``, ``--overwrite``, ``--format``,
-    ``--max-frames``, ``--batch-rays``, ``--lr``."""
+    ``--max-frames``, ``--batch-rays``, ``--lr``, ``--seed`` (of ``seeds``),
+    ``--checkpoint-minutes`` (default ``checkpoint_minutes``), ``--val-minutes``,
+    ``--threads``, ``--quiet``."""
     parser.add_argument("--iters", type=int, default=None, metavar="N", help="total training steps (default 20000 "
                         "unless --minutes is given); also the length of the learning-rate schedule")
     parser.add_argument("--minutes", type=float, default=None, metavar="M", help="stop after M minutes of training "
@@ -48,6 +56,12 @@ def add_training_arguments(parser: argparse.ArgumentParser, batch_rays_help: str
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help=max_frames_help)
     parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help=batch_rays_help)
     parser.add_argument("--lr", type=float, default=None, help="initial learning rate (default 5e-4)")
+    parser.add_argument("--seed", type=int, default=0, metavar="S", help=f"seed of {seeds}")
+    parser.add_argument("--checkpoint-minutes", type=float, default=checkpoint_minutes, metavar="M",
+                        help=f"checkpoint every M minutes (default {checkpoint_minutes:g})")
+    parser.add_argument("--val-minutes", type=float, default=2.0, metavar="M", help="validate every M minutes (default 2)")
+    add_threads_argument(parser)
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 # What --device moves in the commands that solve pairs (solve, eval).

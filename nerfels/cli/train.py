@@ -39,16 +39,13 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "residual per Nerfel, the shipped models' decoder; cpu = cpu-mlp: that MLP alone; "
                         "paper: NeRF's MLP)")
     add_training_arguments(parser, "rays per step (default: the preset's, cpu 512, paper 1024)",
-                           "mine only the first N frames")
+                           "mine only the first N frames", seeds="codes, weights and ray draws", checkpoint_minutes=5.0)
     parser.add_argument("--mined", default=None, metavar="MINED.npz", help="use this mined set instead of mining")
     parser.add_argument("--mined-out", default=None, metavar="PATH", help="where mining caches its result "
                         "(default: beside --out, <stem>.mined.npz)")
     parser.add_argument("--features", default="sift", help="feature preset used for mining (default sift)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of codes, weights and ray draws")
     parser.add_argument("--checkpoint-every", type=int, default=500, metavar="N", help="checkpoint every N steps")
-    parser.add_argument("--checkpoint-minutes", type=float, default=5.0, metavar="M", help="and every M minutes")
     parser.add_argument("--val-every", type=int, default=500, metavar="N", help="validate every N steps (default 500)")
-    parser.add_argument("--val-minutes", type=float, default=2.0, metavar="M", help="and every M minutes (default 2)")
     parser.add_argument("--val-crops", type=int, default=64, metavar="K", help="held-out crops in periodic validation")
     parser.add_argument("--final-val-crops", type=int, default=512, metavar="K", help="held-out crops in the final one")
     add_device_argument(parser, "decoder, codes, textures and batches train there, mining stays on the CPU "
@@ -59,11 +56,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="held-out crops in model.strip.png (default 12; 0: none)")
     parser.add_argument("--cross-view", type=int, default=12, metavar="K",
                         help="held-out pairs per baseline bin for the cross-view PSNR (default 12; 0: skip)")
-    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--report-minutes", type=float, default=None, metavar="M",
                         help="time for the end-of-training reports (default: 10%% of the training's time, at least "
                              "30 s); the held-out crops and cross-view pairs are cut to fit and the report says so")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_mining_arguments(parser)
 
 

@@ -28,7 +28,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
     parser.add_argument("--out", required=True, metavar="SCENE_NERF.pt", help="model file to write")
     parser.add_argument("--preset", choices=("cpu", "paper"), default=None, help="network/sampling preset (default cpu)")
-    add_training_arguments(parser, "rays per step (cpu 512, paper 1024)", "use only the first N frames")
+    add_training_arguments(parser, "rays per step (cpu 512, paper 1024)", "use only the first N frames",
+                           seeds="weights and ray draws", checkpoint_minutes=2.0)
     parser.add_argument("--depth-weight", type=float, default=0.5, help="weight of the L1 depth loss (default 0.5)")
     parser.add_argument("--downsample", type=int, default=2, metavar="S", help="train on frames reduced S times (2)")
     parser.add_argument("--val-stride", type=int, default=10, metavar="K", help="hold out every K-th frame (10)")
@@ -36,14 +37,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="render held-out frames at 1/S resolution (4)")
     parser.add_argument("--val-frames", type=int, default=4, metavar="N", help="held-out frames per periodic check")
     parser.add_argument("--final-val-frames", type=int, default=16, metavar="N", help="held-out frames at the end")
-    parser.add_argument("--val-minutes", type=float, default=2.0, metavar="M", help="validate every M minutes (2)")
-    parser.add_argument("--checkpoint-minutes", type=float, default=2.0, metavar="M", help="checkpoint every M minutes")
     parser.add_argument("--figure-frames", type=int, default=4, metavar="N", help="held-out frames in OUT.png (4)")
-    parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of weights and ray draws")
-    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     add_device_argument(parser, "the network, its rendering and the loss run there, frames and ray draws stay on "
                         "the CPU")
-    parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
 def _pick(n: int, k: int):
