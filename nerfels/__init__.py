@@ -22,6 +22,7 @@ _LAZY: dict[str, str] = {
     "open_pair": "nerfels.api",
     "solve_pair": "nerfels.api",
     "evaluate": "nerfels.api",
+    "basin": "nerfels.api",
     "load_model": "nerfels.api",
     "available_methods": "nerfels.api",
     "register": "nerfels.api",
@@ -40,8 +41,8 @@ __all__ = list(_LAZY)
 
 TYPE_CHECKING = False  # not typing's: importing typing would triple this package's import time
 if TYPE_CHECKING:  # what static checkers and IDEs see
-    from nerfels.api import (available_methods, context, demo_scene, evaluate, load_model, open_pair, register,
-                             shipped_model, solve_pair)
+    from nerfels.api import (available_methods, basin, context, demo_scene, evaluate, load_model, open_pair,
+                             register, shipped_model, solve_pair)
     from nerfels.errors import NerfelsError
     from nerfels.methods import MethodContext, PoseResult
     from nerfels.pipeline import Pair

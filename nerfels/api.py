@@ -13,7 +13,8 @@ repository's root, on the shipped demo (``assets/demo``)::
 Each function is a thin layer over the modules that every command uses, so a pair
 solved here is solved as ``nerfels solve`` solves it: :func:`solve_pair` builds a
 ``nerfels.pipeline.MethodSpec`` and runs ``nerfels.pipeline.prepare_pair``;
-:func:`evaluate` is ``nerfels.eval.run_evaluation`` (``nerfels eval``); :func:`load_model`
+:func:`evaluate` is ``nerfels.eval.run_evaluation`` (``nerfels eval``); :func:`basin` is
+``nerfels basin``'s map (``nerfels.eval.basin.map_starts``, ``workers`` processes); :func:`load_model`
 is ``nerfels.train.checkpoint.load_model``; :func:`available_methods` and :func:`register` are the
 method registry (``nerfels.methods``).  Errors are ``nerfels.errors.NerfelsError``
 subclasses with one-line messages naming the file, field or value at fault.
@@ -29,6 +30,7 @@ if TYPE_CHECKING:
 
     from nerfels.data.frame import Sequence as FrameSequence
     from nerfels.data.pairs import PairRecord
+    from nerfels.eval.basin import BasinConfig
     from nerfels.methods.base import Method, MethodContext, PoseResult
     from nerfels.pipeline import Pair
     from nerfels.solve.events import Observer
@@ -145,6 +147,67 @@ def evaluate(dataset: str | Path, pairs: "str | Path | Sequence[PairRecord | tup
                           progress=progress, overwrite=overwrite, match_cache=match_cache)
 
 
+def basin(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = None, features: str = "sift",
+          options: Mapping[str, Any] | None = None, config: "BasinConfig | None" = None, workers: int = 1,
+          threads: int = 1, seed: int = 0, device: str = "cpu", start: str = "pnp",
+          on_run: "Callable[[dict], Any] | None" = None) -> dict:
+    """The convergence basin of ``pair``, as ``nerfels basin`` maps it (without its files).
+
+    The pair is matched and solved by PnP once; ``method`` is then run to the end from
+    every start of ``config``'s grid around the PnP pose (``start="gt"``: around the
+    truth), on those matches; the ``nerfels`` method inverts and bakes its Nerfels once.
+
+    Args:
+        pair: from :func:`open_pair`, with a ground truth (convergence is judged on it).
+        method, model, features, options, seed, device: as for :func:`solve_pair`.
+        config: the grid (``nerfels.eval.basin.BasinConfig``; default 5 x 5, 3 starts a cell).
+        workers: processes to solve the starts in: the first here, the others in
+            ``workers`` spawned ones (``nerfels.eval.basin.solve_starts_in_workers``);
+            the runs do not depend on it.
+        threads: torch threads here and in each worker.
+        on_run: called with the document so far (``complete`` false) after every run.
+
+    Returns:
+        The ``basin.json`` document (``nerfels.eval.basin.basin_document``): ``runs`` in
+        start order, ``share_converged`` per cell, ``complete``.  Ctrl-C raises
+        KeyboardInterrupt after the workers are stopped (``on_run`` has had every
+        finished run).
+    """
+    import dataclasses
+
+    from nerfels.errors import ConfigError
+    from nerfels.eval.basin import (BasinConfig, StartSolver, basin_document, basin_starts, check_basin_options,
+                                    map_starts)
+    from nerfels.eval.pair_solver import _registering_module
+    from nerfels.methods.memo import InversionMemo, PnPMemo
+    from nerfels.numerics import restore_threads, set_threads
+    from nerfels.pipeline import MethodSpec, start_pose
+
+    config = BasinConfig() if config is None else config
+    if pair.T_query_ref_gt is None:
+        raise ConfigError(f"pair {pair.ref.name} -> {pair.query.name} has no ground-truth pose; a basin needs one")
+    ctx = dataclasses.replace(context(model=model, features=features, options=options, seed=seed, device=device),
+                              start=str(start), inversion_memo=InversionMemo())
+    check_basin_options(ctx.options, "basin", "its config's grid, max_t_m and max_r_deg")
+    before = set_threads(threads, "threads")
+    try:
+        spec = MethodSpec(method, ctx)
+        memo = PnPMemo()
+        T_centre = start_pose(pair, spec, memo=memo)
+        about = {"ref": pair.ref.name, "query": pair.query.name, "features": features, "start": str(start),
+                 "options": dict(ctx.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_centre,
+                 "pnp_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_centre)))}
+        solver = StartSolver(method, dataclasses.replace(ctx, pnp_memo=memo), pair.ref, pair.query,
+                             _registering_module(method) if workers != 1 else None)
+        report = None if on_run is None else (
+            lambda runs, record: on_run(basin_document(method, config, runs, False, **about)))
+        runs = map_starts(basin_starts(T_centre, config), solver, pair.T_query_ref_gt, config, workers=workers,
+                          threads=threads, on_run=report)
+    finally:
+        restore_threads(before)
+    return basin_document(method, config, runs, True, **about)
+
+
 def load_model(path: str | Path, device: str = "cpu") -> "NerfelModel":
     """The trained Nerfel model in ``path`` (``model.pt``, read without running any code
     in it), its decoder on ``device``: ``decoder``, ``codes [N, d_c]``,
@@ -189,5 +252,5 @@ def shipped_model(name: str = "demo") -> Path:
     return _shipped_model(name)
 
 
-__all__ = ["open_pair", "solve_pair", "evaluate", "load_model", "available_methods", "register", "context",
+__all__ = ["open_pair", "solve_pair", "evaluate", "basin", "load_model", "available_methods", "register", "context",
            "demo_scene", "shipped_model"]

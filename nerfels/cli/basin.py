@@ -60,7 +60,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--converged-r", type=float, metavar="DEG",
                         help="converged: final rotation error at most DEG degrees (default 1)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    parser.add_argument("--threads", type=int, default=1, metavar="T",
+                        help="torch threads (default 1), in each worker process")
+    parser.add_argument("--workers", type=int, default=None, metavar="N",
+                        help="processes to solve the starts in: the first start here (it inverts and bakes the "
+                             "Nerfels once), the others in N spawned workers given the matches, PnP and Nerfels "
+                             "(default 1; the runs do not depend on it; --record needs 1)")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for basin.json and basin.png")
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
                         help="also write a rerun recording of every start's run and the map (nerfels_viz)")
@@ -85,6 +90,21 @@ def _config(args: argparse.Namespace):
         raise ConfigError(text) from None
 
 
+def _workers(args: argparse.Namespace) -> int:
+    """``--workers`` (default 1); ConfigError for a count below 1 or above 64, or more
+    than 1 with --record (a recording observes every start in this process)."""
+    from nerfels.errors import ConfigError
+
+    if args.workers is None:
+        return 1
+    if not 1 <= args.workers <= 64:
+        raise ConfigError(f"--workers must be an integer in [1, 64], got {args.workers}")
+    if args.workers > 1 and args.record is not None:
+        raise ConfigError(f"--record observes every start in this process: it needs --workers 1, "
+                          f"got {args.workers}")
+    return args.workers
+
+
 def run(args: argparse.Namespace) -> int:
     import dataclasses
     from pathlib import Path
@@ -93,15 +113,17 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
-    from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, basin_document, basin_starts, check_basin_options,
-                                    plot_basin, solve_starts)
+    from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, StartSolver, basin_document, basin_starts,
+                                    check_basin_options, map_starts, plot_basin, preload_figure)
+    from nerfels.eval.pair_solver import _registering_module
     from nerfels.jsonio import write_json
     from nerfels.methods.memo import InversionMemo, PnPMemo
     from nerfels.numerics import set_threads
-    from nerfels.pipeline import build_method, open_pair, start_pose
+    from nerfels.pipeline import open_pair, start_pose
 
     config = _config(args)
     set_threads(args.threads, "--threads")
+    workers = _workers(args)
     spec = method_spec(args)
     check_basin_options(spec.context.options, "nerfels basin", "--grid, --max-t, --max-r")
     # the Nerfels of the reference do not depend on the start: inverted and baked once
@@ -147,24 +169,32 @@ def run(args: argparse.Namespace) -> int:
         write_json(out / BASIN_JSON, doc)
         return doc
 
-    def solve(start):  # one method per start, built at its pose, on the matches computed once
-        method = build_method(dataclasses.replace(spec, T_query_ref_init=start.T_query_ref_init), memo=memo)
-        return method.estimate(pair.ref, pair.query, observers=[sink.start(start)] if sink is not None else [])
+    # one method per start, built at its pose, on the matches computed once (a worker
+    # gets this solver with the matches, PnP and, after the first start, the Nerfels)
+    solver = StartSolver(args.method, dataclasses.replace(spec.context, pnp_memo=memo), pair.ref, pair.query,
+                         _registering_module(args.method) if workers > 1 else None)
+    bar = progress_bar(total=len(starts), desc=f"basin {args.method}", unit="run", disable=args.no_progress)
+
+    def on_run(done: list[dict], record: dict) -> None:
+        runs[:] = done
+        if sink is not None:
+            sink.finish(record)
+        bar.set_postfix(converged=f"{sum(r['converged'] for r in runs)}/{len(runs)}")
+        bar.update(1)
+        write()
 
     try:
         if sink_factory is not None:
             sink = sink_factory(args.record)
             sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_pnp=T_pnp,
                            matches=memo.matches)
-        bar = progress_bar(starts, desc=f"basin {args.method}", unit="run", disable=args.no_progress)
-        for record in solve_starts(bar, solve, pair.T_query_ref_gt, config):
-            runs.append(record)
-            if sink is not None:
-                sink.finish(record)
-            bar.set_postfix(converged=f"{sum(r['converged'] for r in runs)}/{len(runs)}")
-            write()
+        preload_figure()  # so that an interrupted map draws its finished runs at once
+        observe = None if sink is None else (lambda start: solver(start, [sink.start(start)]))
+        map_starts(starts, solver, pair.T_query_ref_gt, config, workers=workers, threads=args.threads,
+                   on_run=on_run, solve=observe)
         complete = True
     finally:
+        bar.close()
         # Ctrl-C (or an error) keeps the finished runs: basin.json says complete: false
         # (and so does the recording's map; a start cut short has no query_final).
         try:

@@ -166,6 +166,187 @@ def solve_starts(starts: Iterable[BasinStart], solve: Callable[[BasinStart], Any
                          T_query_ref_gt, config)
 
 
+def start_index(cell: Sequence[int], k: int, config: BasinConfig) -> int:
+    """The place in ``basin_starts``' order of start ``k`` of ``cell`` (``(i_t, i_r)``):
+    a run record sorts by it (``run_index``) into the order ``solve_starts`` yields."""
+    i_t, i_r = (int(c) for c in cell)
+    return (i_t * config.grid + i_r) * config.per_cell + int(k)
+
+
+def run_index(record: dict, config: BasinConfig) -> int:
+    """``start_index`` of a ``run_record``."""
+    return start_index(record["cell"], record["k"], config)
+
+
+@dataclass(frozen=True, eq=False)
+class StartSolver:
+    """Solves one basin start: the registered method ``method`` built on ``context`` at
+    the start's pose (``MethodContext.initial_pose``) and run on ``ref`` -> ``query``.
+
+    Picklable with what it holds, so that a worker process gets everything once: the
+    frames, the context with its ``pnp_memo`` (the pair's matches and PnP) and its
+    ``inversion_memo`` (the Nerfels and their bake, once the first start filled it).
+
+    Attributes:
+        method: the registered method's name.
+        context: the ``MethodContext`` (its ``pnp_memo`` holds the matches every start reuses).
+        ref, query: the pair's frames.
+        method_module: ``(module, file)`` a fresh process imports to register a method
+            defined outside nerfels (``pair_solver._registering_module``), or None.
+    """
+
+    method: str
+    context: Any  # MethodContext
+    ref: Any  # Frame
+    query: Any  # Frame
+    method_module: tuple[str, str | None] | None = None
+
+    def __call__(self, start: BasinStart, observers: Sequence[Any] = ()) -> Any:
+        """The method's ``PoseResult`` from ``start.T_query_ref_init``."""
+        import dataclasses
+
+        from nerfels.methods import get_method
+
+        context = dataclasses.replace(self.context, initial_pose=start.T_query_ref_init)
+        return get_method(self.method, context).estimate(self.ref, self.query, observers=list(observers))
+
+    def warm(self) -> None:
+        """Build the method once, solving nothing: a fresh process's imports (torch, the
+        method's modules) and a model's first load are then not timed as its first start's."""
+        from nerfels.methods import get_method
+
+        get_method(self.method, self.context)
+
+
+# This process's start solver when it is one of a basin's workers (``_init_start_worker``).
+_START_SOLVER: StartSolver | None = None
+
+
+def _init_start_worker(solver: StartSolver, threads: int) -> None:
+    """A basin worker's entry point: the thread limits, the main process's signals
+    ignored (it stops the workers; ``harness._ignore_main_process_signals``: a worker also
+    ends with its parent), the method's module, then the solver warmed (``StartSolver.warm``)
+    and held for the tasks."""
+    global _START_SOLVER
+    from nerfels.eval.harness import _ignore_main_process_signals
+    from nerfels.eval.pair_solver import _import_registering_module
+    from nerfels.numerics import set_threads
+
+    set_threads(threads, opencv=True)
+    _ignore_main_process_signals()
+    if solver.method_module is not None:
+        _import_registering_module(solver.method_module)
+    solver.warm()
+    _START_SOLVER = solver
+
+
+def _solve_start_in_worker(start: BasinStart) -> tuple[str, Any]:
+    """``("ok", (status, reason, T_query_ref, seconds))`` of one start, or ``("error",
+    payload)`` (``pair_solver._error_payload``: raised in the main process as in a serial run)."""
+    from nerfels.eval.pair_solver import _error_payload
+
+    try:
+        t0 = time.perf_counter()
+        result = _START_SOLVER(start)
+        return "ok", (result.status, result.reason, result.T_query_ref, time.perf_counter() - t0)
+    except BaseException as exc:  # noqa: BLE001 - handed back to the main process
+        return "error", _error_payload(exc)
+
+
+def solve_starts_in_workers(starts: Sequence[BasinStart], solver: StartSolver,
+                            T_query_ref_gt: np.ndarray,  # [4, 4]
+                            config: BasinConfig, workers: int, threads: int = 1) -> Iterator[dict[str, Any]]:
+    """``solve_starts`` on ``workers`` processes: the same records, yielded as they finish
+    (not in start order: each names its cell and ``k``; ``run_index`` sorts them).
+
+    The first start runs here, so that the ``nerfels`` method inverts and bakes its
+    Nerfels once into ``solver.context.inversion_memo`` (its ``pnp_memo`` already holds
+    the matches and PnP); then ``workers`` spawned processes (``threads`` torch threads
+    each) get the solver with both memos once, at their start, and solve the others.
+    Each start's answer is the serial run's pose for pose: every start is built from
+    the same context and memos, its randomness seeded by the pair and the start.
+
+    Closing the generator (a consumer's Ctrl-C or Stop, an error) kills the workers at
+    once (they hold nothing to save; they ignore SIGINT / SIGTERM, which are the main
+    process's) and waits for them: none is left behind."""
+    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
+    from concurrent.futures.process import BrokenProcessPool
+    from multiprocessing import get_context
+
+    from nerfels.errors import NerfelsError
+    from nerfels.eval.harness import _main_process_signals_blocked
+    from nerfels.eval.pair_solver import raise_worker_error
+
+    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
+        from nerfels.errors import ConfigError
+
+        raise ConfigError(f"workers must be an integer >= 1, got {workers!r}")
+    starts = list(starts)
+    if workers == 1 or len(starts) <= 1:
+        yield from solve_starts(starts, solver, T_query_ref_gt, config)
+        return
+    yield from solve_starts(starts[:1], solver, T_query_ref_gt, config)  # inverts and bakes, once
+    rest = starts[1:]
+    with _main_process_signals_blocked():  # the pool's queues start the resource tracker
+        ex = ProcessPoolExecutor(max_workers=min(workers, len(rest)), mp_context=get_context("spawn"),
+                                 initializer=_init_start_worker, initargs=(solver, threads))
+    try:
+        with _main_process_signals_blocked():  # spawn starts the workers inside submit
+            futures = {ex.submit(_solve_start_in_worker, st): st for st in rest}
+        pending = set(futures)
+        while pending:
+            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+            for fut in sorted(done, key=lambda f: start_index((futures[f].i_t, futures[f].i_r), futures[f].k,
+                                                                config)):
+                try:
+                    kind, payload = fut.result()
+                except BrokenProcessPool:
+                    raise NerfelsError("a basin worker process ended abruptly (killed, or out of memory?); "
+                                       "the runs finished before are kept") from None
+                if kind == "error":
+                    raise_worker_error(payload)
+                status, reason, T, seconds = payload
+                yield run_record(futures[fut], status, reason, T, seconds, T_query_ref_gt, config)
+    except BaseException:
+        # Interrupted, stopped or failed: kill the workers mid-start (no public terminate),
+        # drop the queued starts and wait for the processes to end.
+        for proc in list((getattr(ex, "_processes", None) or {}).values()):
+            proc.kill()
+        ex.shutdown(wait=True, cancel_futures=True)
+        raise
+    ex.shutdown(wait=True)
+
+
+def map_starts(starts: Sequence[BasinStart], solver: StartSolver, T_query_ref_gt: np.ndarray,  # [4, 4]
+               config: BasinConfig, workers: int = 1, threads: int = 1,
+               on_run: Callable[[list[dict], dict], Any] | None = None,
+               solve: Callable[[BasinStart], Any] | None = None) -> list[dict[str, Any]]:
+    """Every start solved (``solve_starts_in_workers``; ``solve`` instead of ``solver`` in
+    a serial run that observes each start, ``nerfels basin --record``): the records in
+    start order.  ``on_run(runs, record)`` after each, ``runs`` the finished ones in start
+    order (write them then: an interruption keeps them).  Ctrl-C ends it within the
+    start being solved here, or at once with workers (killed and waited for)."""
+    if solve is not None and workers != 1:
+        from nerfels.errors import ConfigError
+
+        raise ConfigError("a basin that observes every start runs them in this process: workers must be 1")
+    runs: list[dict] = []
+    records = (solve_starts(starts, solve, T_query_ref_gt, config) if solve is not None
+               else solve_starts_in_workers(starts, solver, T_query_ref_gt, config, workers, threads))
+    try:
+        for record in records:
+            at = run_index(record, config)
+            i = len(runs)
+            while i > 0 and run_index(runs[i - 1], config) > at:
+                i -= 1
+            runs.insert(i, record)
+            if on_run is not None:
+                on_run(runs, record)
+    finally:
+        records.close()  # the workers killed and waited for, also when on_run or the consumer is interrupted
+    return runs
+
+
 def cell_shares(runs: Sequence[dict], config: BasinConfig) -> tuple[np.ndarray, np.ndarray]:
     """(share converged ``[N_t, N_r]``, NaN where a cell has no run yet; runs per cell
     ``[N_t, N_r]`` int) of ``run_record`` entries."""
@@ -225,6 +406,19 @@ def basin_figure(doc: dict, size_px: tuple[int, int] = (640, 560), dpi: int = 10
     return fig
 
 
+def preload_figure() -> None:
+    """Import matplotlib's figure and Agg canvas in a background thread, now: a map
+    imports them to draw ``basin.png`` at its end anyway, and an interrupted one then
+    draws at once (the import alone is most of a second, several under load)."""
+    import threading
+
+    def load() -> None:
+        from matplotlib.backends.backend_agg import FigureCanvasAgg  # noqa: F401
+        from matplotlib.figure import Figure  # noqa: F401
+
+    threading.Thread(target=load, daemon=True, name="nerfels-basin-figure").start()
+
+
 def basin_image(doc: dict, size_px: tuple[int, int] = (640, 560), dpi: int = 100) -> np.ndarray:
     """``[H, W, 3]`` uint8: ``basin_figure`` rendered (``size_px`` = (W, H))."""
     fig = basin_figure(doc, size_px, dpi)
@@ -242,5 +436,6 @@ def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560
 
 
 __all__ = ["BASIN_JSON", "BASIN_PNG", "BasinConfig", "BasinStart", "grid_magnitudes", "start_seed", "basin_starts",
-           "run_record", "solve_starts", "check_basin_options", "cell_shares", "basin_document", "basin_figure",
+           "run_record", "solve_starts", "start_index", "run_index", "StartSolver", "solve_starts_in_workers",
+           "map_starts", "preload_figure", "check_basin_options", "cell_shares", "basin_document", "basin_figure",
            "basin_image", "plot_basin"]

@@ -385,6 +385,24 @@ class PnPMemo:
     def __len__(self) -> int:
         return len(self._stages)
 
+    # -- across processes (``nerfels basin --workers``: the parent's matches and PnP) --
+
+    def __getstate__(self) -> dict[str, Any]:
+        """What a pickled copy keeps: the content-keyed matches and PnP outputs and the
+        counters; not the lock, the latest wrapped pipeline (its detector may be a
+        network), nor matches keyed by a pipeline's identity (meaningless elsewhere)."""
+        with self._lock:
+            state = dict(self.__dict__)
+            state["_matched"] = OrderedDict((k, v) for k, v in self._matched.items() if v.owner is None)
+            state["_stages"] = OrderedDict(self._stages)
+        del state["_lock"]
+        state["pipeline"] = None
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
+
 
 class MemoPipeline:
     """A ``FeaturePipeline`` whose ``match_pair`` goes through a ``PnPMemo``
@@ -553,6 +571,23 @@ class InversionMemo:
 
     def __len__(self) -> int:
         return len(self._entries)
+
+    # -- across processes (``nerfels basin --workers``: the parent's Nerfels and bakes) --
+
+    def __getstate__(self) -> dict[str, Any]:
+        """What a pickled copy keeps: the Nerfels, the bakes, the store and the counters;
+        not the lock nor the model digests (they hold this process's model objects, and
+        a copy digests its own models once)."""
+        with self._lock:
+            state = dict(self.__dict__)
+            state["_entries"], state["_bakes"] = OrderedDict(self._entries), OrderedDict(self._bakes)
+        del state["_lock"]
+        state["_digests"] = {}
+        return state
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        self.__dict__.update(state)
+        self._lock = threading.Lock()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)

@@ -1,0 +1,207 @@
+"""``nerfels basin --workers N`` (``nerfels.eval.basin.solve_starts_in_workers``): the
+starts solved in spawned processes give the serial run's records pose for pose (the
+``nerfels`` method on a tiny trained model, so the Nerfels and their bake are handed to
+the workers in the pickled ``InversionMemo``); the memos survive pickling with every
+entry, so a method built on the copies inverts, bakes and matches nothing and returns
+the same pose bit for bit; SIGINT and SIGTERM stop a run on workers promptly, keep the
+finished runs and leave no worker behind; bad ``--workers`` values are one-line errors."""
+
+from __future__ import annotations
+
+import json
+import os
+import pickle
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from nerfels.cli import main
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+# Small but real: 2 hypotheses, 6 inversion steps, 8 refinement iterations.
+BASE = {"iters": 8, "inversion_iters": 6, "inversion_hypotheses": 2, "inversion_rays": 128}
+WAIT_S = 90  # bounded waits: start-up under a loaded 2-core machine
+
+
+@pytest.fixture(scope="module")
+def nerfels_scene(tmp_path_factory):
+    """A tiny synthetic sequence with a trained model (made once per session)."""
+    from tests.methods.conftest import make_nerfels_scene
+
+    return make_nerfels_scene(tmp_path_factory.getbasetemp())
+
+
+@pytest.fixture(scope="module")
+def seq_path(tmp_path_factory) -> Path:
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("basinw") / "seq"
+    write_synthetic_sequence(root, SynthConfig(frames=3, width=160, height=120), progress=False)
+    return root
+
+
+def _options(options: dict) -> list[str]:
+    return [a for k, v in options.items() for a in ("--option", f"{k}={v}")]
+
+
+def _basin(nerfels_scene, out: Path, workers: int) -> dict:
+    rc = main(["basin", str(nerfels_scene.seq), "--ref", "2", "--query", "4", "--method", "nerfels",
+               "--model", str(nerfels_scene.model), "--features", "gt", *_options(BASE), "--grid", "2",
+               "--per-cell", "1", "--max-t", "0.05", "--max-r", "3", "--workers", str(workers), "--no-progress",
+               "--out", str(out)])
+    assert rc == 0
+    return json.loads((out / "basin.json").read_text())
+
+
+def test_two_workers_write_the_serial_runs_pose_for_pose(nerfels_scene, tmp_path):
+    one = _basin(nerfels_scene, tmp_path / "w1", 1)
+    two = _basin(nerfels_scene, tmp_path / "w2", 2)
+    assert one["complete"] and two["complete"] and len(one["runs"]) == len(two["runs"]) == 4
+    assert [r["status"] for r in one["runs"]] == ["ok"] * 4, [r["reason"] for r in one["runs"]]
+    for a, b in zip(one["runs"], two["runs"]):
+        assert (a["cell"], a["k"]) == (b["cell"], b["k"])  # start order, whatever order they finished in
+        assert a["T_query_ref"] == b["T_query_ref"]  # bit for bit, not approximately
+        assert {k: v for k, v in a.items() if k != "seconds"} == {k: v for k, v in b.items() if k != "seconds"}
+    # a real test: the starts differ, and so do their final poses
+    assert len({json.dumps(r["T_query_ref"]) for r in one["runs"]}) > 1
+    assert {k: v for k, v in one.items() if k != "runs"} == {k: v for k, v in two.items() if k != "runs"}
+
+
+def test_the_python_api_maps_the_same_basin_on_workers(seq_path):
+    import nerfels
+    from nerfels.eval.basin import BasinConfig
+
+    pair = nerfels.open_pair(seq_path, 0, 1)
+    config = BasinConfig(grid=1, per_cell=3, max_t_m=0.05, max_r_deg=3.0)
+    seen = []
+    kw = dict(method="planar", features="gt", options={"iters": 12}, config=config)
+    serial = nerfels.basin(pair, workers=1, **kw)
+    parallel = nerfels.basin(pair, workers=2, on_run=lambda doc: seen.append(len(doc["runs"])), **kw)
+    assert seen == [1, 2, 3] and parallel["complete"]
+    assert [r["T_query_ref"] for r in serial["runs"]] == [r["T_query_ref"] for r in parallel["runs"]]
+    assert [(r["cell"], r["k"]) for r in parallel["runs"]] == [([0, 0], k) for k in range(3)]
+
+
+def test_the_memos_pickle_whole_and_a_method_on_the_copies_recomputes_nothing(nerfels_scene):
+    from nerfels.data import open_sequence
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods.memo import InversionMemo, PnPMemo
+
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[2], seq[4]
+    inv, pnp = InversionMemo(), PnPMemo()
+    ctx = MethodContext(features="gt", model_path=nerfels_scene.model, options=BASE, inversion_memo=inv,
+                        pnp_memo=pnp)
+    first = get_method("nerfels", ctx).estimate(ref, query)
+    n = first.extras["n_selected"]
+    assert first.status == "ok" and n >= 2 and (inv.misses, inv.bake_misses, pnp.misses) == (n, 1, 1)
+
+    inv2, pnp2 = pickle.loads(pickle.dumps(inv)), pickle.loads(pickle.dumps(pnp))
+    assert list(inv2._entries) == list(inv._entries) and list(inv2._bakes) == list(inv._bakes)
+    assert list(pnp2._stages) == list(pnp._stages) and list(pnp2._matched) == list(pnp._matched)
+    assert inv2._digests == {} and pnp2.pipeline is None  # this process's model objects and detector stay here
+    for key, res in inv._entries.items():
+        for name, value in vars(res).items():
+            copy = vars(inv2._entries[key])[name]
+            if hasattr(value, "numpy"):
+                assert np.array_equal(value.numpy(), copy.numpy()), name
+    again = get_method("nerfels", MethodContext(features="gt", model_path=nerfels_scene.model, options=BASE,
+                                                inversion_memo=inv2, pnp_memo=pnp2)).estimate(ref, query)
+    assert again.extras["inversion_reused"] == n and again.extras["bake_reused"] is True
+    assert (inv2.misses, inv2.bake_misses, pnp2.misses) == (n, 1, 1)  # nothing computed anew in the copy
+    assert pnp2.hits == pnp.hits + 1
+    assert np.array_equal(again.T_query_ref, first.T_query_ref)
+
+
+@pytest.mark.parametrize("argv,expected", [
+    (["--workers", "0"], "--workers must be an integer in [1, 64], got 0"),
+    (["--workers", "65"], "--workers must be an integer in [1, 64], got 65"),
+    (["--workers", "2", "--record", "x.rrd"], "--record observes every start in this process: it needs --workers 1"),
+])
+def test_bad_workers_are_one_line_errors_and_write_nothing(seq_path, tmp_path, capsys, argv, expected):
+    out = tmp_path / "b"
+    assert main(["basin", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+                 "--no-progress", "--out", str(out), *argv]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and err.startswith("nerfels basin: error:") and expected in err, err
+    assert not out.exists()
+
+
+def _default_signals() -> None:
+    for s in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(s, signal.SIG_DFL)
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+def _workers(pid: int) -> list[int]:
+    """The spawned worker processes whose parent is ``pid`` (from /proc; not
+    multiprocessing's resource tracker)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if entry.isdigit():
+            try:
+                stat = Path(f"/proc/{entry}/stat").read_text()
+                cmdline = Path(f"/proc/{entry}/cmdline").read_bytes()
+            except OSError:
+                continue
+            if int(stat.rsplit(")", 1)[1].split()[1]) == pid and b"spawn_main" in cmdline:
+                out.append(int(entry))
+    return out
+
+
+def _alive(pid: int) -> bool:
+    try:
+        state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+    except OSError:
+        return False
+    return state != "Z"
+
+
+@pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+def test_a_signal_stops_the_workers_keeps_the_finished_runs_and_leaves_no_worker(seq_path, tmp_path, sig):
+    out = tmp_path / "b"
+    # planar under the paper's Adam, long enough a start that the workers are mid-start when signalled
+    proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "basin", str(seq_path), "--ref", "0", "--query",
+                             "1", "--method", "planar", "--features", "gt", "--option", "preset=paper",
+                             "--option", "iters=600", "--grid", "2", "--per-cell", "2", "--workers", "2",
+                             "--no-progress", "--out", str(out)],
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                            preexec_fn=_default_signals, cwd=Path(__file__).resolve().parents[2],
+                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
+    workers: list[int] = []
+    try:
+        deadline = time.monotonic() + WAIT_S
+        # the first start ran here (basin.json holds it), then the two workers were spawned and are solving
+        while not ((out / "basin.json").exists() and len(workers := _workers(proc.pid)) >= 2):
+            assert proc.poll() is None, proc.stderr.read()
+            assert time.monotonic() < deadline, "the workers never started"
+            time.sleep(0.05)
+        time.sleep(2.0)  # warmed up and solving
+        t0 = time.monotonic()
+        proc.send_signal(sig)
+        while any(_alive(p) for p in workers) and time.monotonic() - t0 < WAIT_S:
+            time.sleep(0.01)
+        stopped_s = time.monotonic() - t0  # the workers killed and reaped
+        rc = proc.wait(timeout=WAIT_S)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    err = proc.stderr.read()
+    assert rc == 128 + sig, (rc, err[-1500:])
+    assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("nerfels basin: interrupted"), err
+    assert not any(_alive(p) for p in workers), "a worker outlived the basin"
+    doc = json.loads((out / "basin.json").read_text())
+    assert doc["complete"] is False and 1 <= len(doc["runs"]) < 4
+    assert (out / "basin.png").exists()
+    # The workers end at the signal: the issue's bound is a second on an idle machine; on
+    # the shared 2-core one (load 16, nice 10) the main process took 6 s to be scheduled
+    # and kill them, so the bound here is slack for that.  The process then draws the map
+    # and exits (torch's own teardown: 0.3-2 s).
+    assert stopped_s < 20, stopped_s
