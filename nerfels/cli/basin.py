@@ -25,6 +25,14 @@ DIR/basin.png (the share that converged per cell: final error within --converged
 metres and --converged-r degrees of the ground truth).  Ctrl-C keeps the finished
 runs (complete: false) and draws them.
 
+With --workers N the first start runs here (the nerfels method inverts and bakes its
+Nerfels for it) and the others on N spawned processes, each given the frames, the
+matches, the PnP pose and the Nerfels once, --threads torch threads each; the runs are
+those of --workers 1 pose for pose (runs stays in start order; each run names its cell
+and k), basin.json is written after every run, and Ctrl-C or SIGTERM kills the workers
+at once.  Each worker costs its start-up (imports, the model: about 2 CPU s), so it
+pays on a grid of more than a few starts per worker with a core free for each.
+
 With --record FILE.rrd a rerun recording is written too (nerfels_viz; open it with
 `rerun FILE.rrd`): the shared scene and the PnP centre (world/query_pnp), every start's
 run under basin/t<i_t>_r<i_r>/k<k>/ (its start camera world/query_init, its estimated
@@ -39,6 +47,8 @@ examples:
       --grid 5 --max-t 0.2 --max-r 10 --per-cell 3 --out runs/basin-lm
   nerfels basin out/room0 --ref 10 --query 14 --method planar --grid 3 --per-cell 1 --out runs/basin \\
       --record runs/basin/basin.rrd
+  nerfels basin room --ref frame-000010 --query frame-000018 --features sift-v1 --method nerfels \\
+      --model assets/demo/model.pt --option inversion_crop_size=32 --workers 2 --out runs/basin-nerfels
 """
 
 

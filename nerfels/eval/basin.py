@@ -13,6 +13,13 @@ PnP stage reused) and yields ``run_record``s, one ``basin.json`` entry each with
 errors against the ground truth; ``cell_shares`` gives the share that converged
 (within ``converged_t_m`` and ``converged_r_deg``) per cell, and ``basin_figure`` /
 ``plot_basin`` draw it as a heat map.
+
+``solve_starts_in_workers`` solves the same starts on worker processes (``nerfels basin
+--workers N``, ``nerfels.basin(workers=N)``): the first here, so that the ``nerfels``
+method inverts and bakes its Nerfels once, then the others in spawned processes that get
+a ``StartSolver`` (the method, its context with the pickled ``PnPMemo`` and
+``InversionMemo``, the frames) once; its records are the serial ones pose for pose, in
+the order they finish, and ``map_starts`` keeps them in start order (``run_index``).
 """
 
 from __future__ import annotations
@@ -218,8 +225,10 @@ class StartSolver:
         get_method(self.method, self.context)
 
 
-# This process's start solver when it is one of a basin's workers (``_init_start_worker``).
+# This process's start solver when it is one of a basin's workers (``_init_start_worker``),
+# or the error that kept it from being built (handed back for every start).
 _START_SOLVER: StartSolver | None = None
+_START_ERROR: list[Any] = [None]
 
 
 def _init_start_worker(solver: StartSolver, threads: int) -> None:
@@ -229,15 +238,18 @@ def _init_start_worker(solver: StartSolver, threads: int) -> None:
     and held for the tasks."""
     global _START_SOLVER
     from nerfels.eval.harness import _ignore_main_process_signals
-    from nerfels.eval.pair_solver import _import_registering_module
+    from nerfels.eval.pair_solver import _error_payload, _import_registering_module
     from nerfels.numerics import set_threads
 
     set_threads(threads, opencv=True)
     _ignore_main_process_signals()
-    if solver.method_module is not None:
-        _import_registering_module(solver.method_module)
-    solver.warm()
-    _START_SOLVER = solver
+    try:
+        if solver.method_module is not None:
+            _import_registering_module(solver.method_module)
+        solver.warm()
+        _START_SOLVER = solver
+    except BaseException as exc:  # noqa: BLE001 - a raising initializer breaks the pool with no message
+        _START_ERROR[0] = _error_payload(exc)
 
 
 def _solve_start_in_worker(start: BasinStart) -> tuple[str, Any]:
@@ -245,6 +257,8 @@ def _solve_start_in_worker(start: BasinStart) -> tuple[str, Any]:
     payload)`` (``pair_solver._error_payload``: raised in the main process as in a serial run)."""
     from nerfels.eval.pair_solver import _error_payload
 
+    if _START_ERROR[0] is not None:
+        return "error", _START_ERROR[0]
     try:
         t0 = time.perf_counter()
         result = _START_SOLVER(start)

@@ -21,8 +21,23 @@ import numpy as np
 import pytest
 
 from nerfels.cli import main
+from nerfels.methods import register
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
+
+
+@register("planar-not-in-workers")
+def _planar_not_in_workers(context):
+    """``planar``, but refusing to run in a spawned process: a worker's error must come
+    back as the serial run's one line (spawned workers import this module to find it)."""
+    import multiprocessing
+
+    from nerfels.errors import ConfigError
+    from nerfels.methods import get_method
+
+    if multiprocessing.parent_process() is not None:
+        raise ConfigError("planar-not-in-workers: refused in a worker process")
+    return get_method("planar", context)
 
 # Small but real: 2 hypotheses, 6 inversion steps, 8 refinement iterations.
 BASE = {"iters": 8, "inversion_iters": 6, "inversion_hypotheses": 2, "inversion_rays": 128}
@@ -131,6 +146,17 @@ def test_bad_workers_are_one_line_errors_and_write_nothing(seq_path, tmp_path, c
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and err.startswith("nerfels basin: error:") and expected in err, err
     assert not out.exists()
+
+
+def test_a_workers_error_is_the_one_line_of_a_serial_run_and_keeps_the_first_run(seq_path, tmp_path, capsys):
+    out = tmp_path / "b"
+    assert main(["basin", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar-not-in-workers",
+                 "--features", "gt", "--option", "iters=12", "--grid", "1", "--per-cell", "3", "--workers", "2",
+                 "--no-progress", "--out", str(out)]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "planar-not-in-workers: refused in a worker process" in err, err
+    doc = json.loads((out / "basin.json").read_text())
+    assert doc["complete"] is False and [r["k"] for r in doc["runs"]] == [0]  # the first start, solved here
 
 
 def _default_signals() -> None:
