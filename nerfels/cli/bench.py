@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import add_threads_argument
+
 NAME = "bench"
 HELP = "Run speed benchmarks (synthesis, pairs, features, PnP, rendering) and write JSON."
 EPILOG = """examples:
@@ -34,8 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="`pair`: a nerfels method option of the configuration measured in place of the defaults "
                         "(repeatable; a candidate for new defaults, beside the paper preset)")
-    p.add_argument("--threads", type=int, default=1, metavar="T",
-                   help="torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
+    add_threads_argument(p, "torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_method_arguments, method_spec
+from nerfels.cli._args import add_method_arguments, add_threads_argument, method_spec
 
 NAME = "diagnose"
 HELP = "Each term's and each patch's gradient, Hessian, bias and covariance at the truth, start and final pose."
@@ -63,7 +63,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--inversion-cache", default=None, metavar="DIR",
                         help="keep the nerfels method's inverted Nerfels in this folder (nerfels eval --inversion-cache)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
+    add_threads_argument(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for diagnosis.json and diagnosis.png")
 
 

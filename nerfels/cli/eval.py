@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_no_reprojection, add_start_argument,
+                               add_threads_argument,
                                device_arg, option_dict, parse_option)
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
@@ -66,9 +67,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_no_reprojection(parser)
     add_start_argument(parser)
     add_device_argument(parser, METHOD_DEVICE + " (in every worker)")
-    parser.add_argument("--threads", type=int, default=1, metavar="T",
-                        help="torch/OpenCV threads per worker (default 1; results are the same for any "
-                             "--workers at a fixed --threads)")
+    add_threads_argument(parser, "torch/OpenCV threads per worker (default 1; results are the same for any "
+                                 "--workers at a fixed --threads)")
     parser.add_argument("--match-cache", default=None, metavar="DIR",
                         help="cache each pair's feature matches in DIR (one npz per pair, keyed by a hash of the "
                              "preset, its options, both frames and the seed) and reuse them in later runs of any "

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_method_arguments, add_no_reprojection,
+                               add_threads_argument,
                                device_arg, method_spec)
 
 NAME = "solve"
@@ -40,8 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_method_arguments(parser)
     add_no_reprojection(parser)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    parser.add_argument("--threads", type=int, default=1, metavar="T",
-                        help="torch threads (default 1: on shared cores two threads measured 4x slower)")
+    add_threads_argument(parser, "torch threads (default 1: on shared cores two threads measured 4x slower)")
     add_device_argument(parser, METHOD_DEVICE)
     parser.add_argument("--save-history", default=None, metavar="FILE.npz",
                         help="record every solver step (inversion, refinement) to this file")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import device_arg
+from nerfels.cli._args import add_threads_argument, device_arg
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "train-many"
@@ -43,7 +43,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-frames", type=int, default=None, metavar="N", help="only the first N frames per scene")
     parser.add_argument("--batch-rays", type=int, default=None, metavar="B", help="rays per step")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="seed of every scene's training")
-    parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads per scene (default 1)")
+    add_threads_argument(parser, "torch threads per scene (default 1)")
     parser.add_argument("--device", default=None, help="torch device of each scene's training (train's and "
                         "train-scene's --device)")
     parser.add_argument("--train-args", default="", metavar="ARGS",
