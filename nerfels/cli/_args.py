@@ -39,6 +39,19 @@ def add_threads_argument(parser: argparse.ArgumentParser, help: str = "torch thr
     parser.add_argument("--threads", type=int, default=1, metavar="T", help=help)
 
 
+def add_cache_arguments(parser: argparse.ArgumentParser) -> None:
+    """``--match-cache DIR`` and ``--inversion-cache DIR`` (default: none), the stores
+    ``nerfels eval`` and ``nerfels diagnose`` reuse across runs."""
+    parser.add_argument("--match-cache", default=None, metavar="DIR",
+                        help="cache each pair's feature matches in DIR (one npz per pair, keyed by a hash of the "
+                             "preset, its options, both frames and the seed) and reuse them in later runs of any "
+                             "method; results are identical to uncached runs up to timings")
+    parser.add_argument("--inversion-cache", default=None, metavar="DIR",
+                        help="keep the nerfels method's inverted Nerfels in DIR (one npz per Nerfel, keyed by a hash "
+                             "of its reference crop, the inversion config and the model's state) and reuse them in "
+                             "later runs, e.g. with another refinement option; results are identical up to timings")
+
+
 def add_training_arguments(parser: argparse.ArgumentParser, batch_rays_help: str, max_frames_help: str, *,
                            seeds: str, checkpoint_minutes: float) -> None:
     """The schedule and run flags ``nerfels train`` and ``nerfels train-scene`` share:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_method_arguments, add_threads_argument, method_spec
+from nerfels.cli._args import add_cache_arguments, add_method_arguments, add_threads_argument, method_spec
 
 NAME = "diagnose"
 HELP = "Each term's and each patch's gradient, Hessian, bias and covariance at the truth, start and final pose."
@@ -58,10 +58,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cost slices reach +-DEG degrees about each rotation axis (default 2)")
     parser.add_argument("--slice-n", type=int, default=21, metavar="N",
                         help="poses per slice, odd so that 0 is one of them (default 21)")
-    parser.add_argument("--match-cache", default=None, metavar="DIR",
-                        help="read and write the pair's matches in this cache (nerfels eval --match-cache)")
-    parser.add_argument("--inversion-cache", default=None, metavar="DIR",
-                        help="keep the nerfels method's inverted Nerfels in this folder (nerfels eval --inversion-cache)")
+    add_cache_arguments(parser)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     add_threads_argument(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for diagnosis.json and diagnosis.png")

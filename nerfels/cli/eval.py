@@ -4,9 +4,8 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_no_reprojection, add_start_argument,
-                               add_threads_argument,
-                               device_arg, option_dict, parse_option)
+from nerfels.cli._args import (METHOD_DEVICE, add_cache_arguments, add_device_argument, add_no_reprojection,
+                               add_start_argument, add_threads_argument, device_arg, option_dict, parse_option)
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "eval"
@@ -69,14 +68,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_device_argument(parser, METHOD_DEVICE + " (in every worker)")
     add_threads_argument(parser, "torch/OpenCV threads per worker (default 1; results are the same for any "
                                  "--workers at a fixed --threads)")
-    parser.add_argument("--match-cache", default=None, metavar="DIR",
-                        help="cache each pair's feature matches in DIR (one npz per pair, keyed by a hash of the "
-                             "preset, its options, both frames and the seed) and reuse them in later runs of any "
-                             "method; results are identical to uncached runs up to timings")
-    parser.add_argument("--inversion-cache", default=None, metavar="DIR",
-                        help="keep the nerfels method's inverted Nerfels in DIR (one npz per Nerfel, keyed by a hash "
-                             "of its reference crop, the inversion config and the model's state) and reuse them in "
-                             "later runs, e.g. with another refinement option; results are identical up to timings")
+    add_cache_arguments(parser)
     parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_ray_arguments(parser)

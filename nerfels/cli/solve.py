@@ -5,8 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_method_arguments, add_no_reprojection,
-                               add_threads_argument,
-                               device_arg, method_spec)
+                               add_threads_argument, device_arg, method_spec)
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
