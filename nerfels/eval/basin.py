@@ -31,7 +31,7 @@ from typing import Any, Callable, Iterable, Iterator, Sequence
 
 import numpy as np
 
-from nerfels._config import Config, check_fields
+from nerfels._config import Config, setting
 from nerfels.geometry.numpy_ops import pose_errors_np
 
 BASIN_JSON = "basin.json"
@@ -52,28 +52,15 @@ class BasinConfig(Config):
             pose is within both of the ground truth (defaults 5 cm, 1 degree).
     """
 
-    grid: int = 5
-    max_t_m: float = 0.2
-    max_r_deg: float = 10.0
-    per_cell: int = 3
-    seed: int = 0
-    converged_t_m: float = 0.05
-    converged_r_deg: float = 1.0
-
-    def __post_init__(self) -> None:
-        def is_int(v: Any) -> bool:
-            return isinstance(v, int) and not isinstance(v, bool)
-
-        check_fields(self, [
-            # bounded before any start runs: 25 x 25 x 20 = 12500 solves is days of CPU already
-            ("grid", is_int(self.grid) and 1 <= self.grid <= 25, "an integer in [1, 25]"),
-            ("max_t_m", self.max_t_m >= 0, ">= 0 metres"),
-            ("max_r_deg", 0 <= self.max_r_deg <= 180, "in [0, 180] degrees"),
-            ("per_cell", is_int(self.per_cell) and 1 <= self.per_cell <= 20, "an integer in [1, 20]"),
-            ("seed", is_int(self.seed) and self.seed >= 0, "an integer >= 0"),
-            ("converged_t_m", self.converged_t_m > 0, "> 0 metres"),
-            ("converged_r_deg", self.converged_r_deg > 0, "> 0 degrees"),
-        ])
+    # grid and per_cell are bounded before any start runs: 25 x 25 x 20 = 12500 solves is
+    # days of CPU already.
+    grid: int = setting(5, integer=True, ge=1, le=25)
+    max_t_m: float = setting(0.2, ge=0, unit="metres")
+    max_r_deg: float = setting(10.0, ge=0, le=180, unit="degrees")
+    per_cell: int = setting(3, integer=True, ge=1, le=20)
+    seed: int = setting(0, integer=True, ge=0)
+    converged_t_m: float = setting(0.05, gt=0, unit="metres")
+    converged_r_deg: float = setting(1.0, gt=0, unit="degrees")
 
 
 def check_basin_options(options: dict[str, Any], who: str = "a basin",
