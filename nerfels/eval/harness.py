@@ -493,8 +493,10 @@ def run_evaluation(
                     match_cache=None if match_cache is None else str(Path(match_cache).resolve()),
                     inversion_cache=None if inversion_cache is None else str(Path(inversion_cache).resolve()))
 
-    for cache in (match_cache, inversion_cache):
+    for what, cache in (("match cache", match_cache), ("inversion cache", inversion_cache)):
         if cache is not None:
+            if Path(cache).exists() and not Path(cache).is_dir():  # the caches' own words (PnPMemo, InversionStore)
+                raise ConfigError(f"{what} {cache}: exists and is not a folder")
             check_writable_folder(cache)
     out_dir = Path(out_dir)
     created = _make_dirs(out_dir)
