@@ -188,7 +188,8 @@ class NerfelSource(PatchSource):
         ``invert``; observers see ``inversion``), then ``nerfel_patches``."""
         import torch
 
-        from nerfels.solve.inversion import invert_keypoints
+        from nerfels.methods.stages import PairFailed
+        from nerfels.solve.inversion import InversionError, invert_keypoints
 
         stage = stage or PatchStage.quiet()
         up = None
@@ -196,10 +197,13 @@ class NerfelSource(PatchSource):
             up = torch.as_tensor(np.asarray(ref.T_world_cam, np.float64)[:3, :3].T[:, 1].copy())  # R_cam_world[:, 1]
         codes, poses, inv_report, kept, skipped = [], [], [], [], []
         with stage.timed("invert"):
-            inverted = invert_keypoints(self.model, ref.rgb, ref.depth, chosen.camera_ref, chosen.xy_ref,
-                                        chosen.depth_ref, self.inversion, up_cam=up, observers=stage.observers,
-                                        skip_unusable=True,
-                                        memo=None if self.memo is None else self.memo.bind(self.model))
+            try:
+                inverted = invert_keypoints(self.model, ref.rgb, ref.depth, chosen.camera_ref, chosen.xy_ref,
+                                            chosen.depth_ref, self.inversion, up_cam=up, observers=stage.observers,
+                                            skip_unusable=True,
+                                            memo=None if self.memo is None else self.memo.bind(self.model))
+            except InversionError as exc:  # never a NaN Nerfel handed to the bake and the refinement
+                raise PairFailed(str(exc)) from None
             for j, res in enumerate(inverted):
                 if isinstance(res, ValueError):  # a crop without usable pixels: that keypoint carries no Nerfel
                     skipped.append({"keypoint": chosen.xy_ref[j].tolist(), "reason": str(res)})

@@ -74,6 +74,14 @@ inputs' content (the model by a digest of its state), never of object ids.  A re
 Nerfel is the stored ``InversionResult`` (``reused=True``, its tensors copied), and its
 observers get a ``StageStart`` and a ``StageEnd`` with ``info["reused"]`` /
 ``result["reused"]`` True and no ``StepState`` (``reused_events``).
+
+**Never a NaN Nerfel.**  The run itself checks nothing (torch's Adam arithmetic, bit for
+bit); its outcome is checked instead: a non-finite code, canonical pose or texture (a
+model whose weights are not finite, a crop with NaN colours or depths) raises
+:class:`InversionError` with one line naming the Nerfel and what was not finite
+(``check_finite``; a memo's stored result is checked likewise before it is reused), so
+nothing non-finite is handed to the bake or the refinement.  The ``nerfels`` method
+fails the pair with that reason.
 """
 
 from __future__ import annotations
@@ -90,7 +98,7 @@ import torch
 from torch import Tensor
 
 from nerfels._config import Config, check_fields
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, NerfelsError
 from nerfels.geometry import PinholeCamera
 from nerfels.geometry.se3 import make_pose, se3_exp, se3_inverse
 from nerfels.render import RenderConfig, render_rays
@@ -543,9 +551,36 @@ class InversionResult:
         def dup(v):
             return v.clone() if isinstance(v, Tensor) else v.copy() if isinstance(v, np.ndarray) else v
 
-        return replace(self, **{f: dup(getattr(self, f)) for f in ("code", "T_cam_nerfel", "loss_history",
-                                                                   "hypothesis_losses", "T_cam_nerfel_init",
-                                                                   "texture")}, **changes)
+        copied = {f: dup(getattr(self, f)) for f in ("code", "T_cam_nerfel", "loss_history", "hypothesis_losses",
+                                                     "T_cam_nerfel_init", "texture")}
+        return replace(self, **{**copied, **changes})  # a change of a copied field replaces its copy
+
+
+class InversionError(NerfelsError):
+    """An inversion's outcome is not finite (module docstring, "Never a NaN Nerfel")."""
+
+
+def check_finite(result: InversionResult, nerfel: int | None = None, where: str = "") -> InversionResult:
+    """``result`` when its code, canonical pose and texture are finite, else
+    ``InversionError`` naming ``nerfel`` (``where``: e.g. the keypoint) and the first
+    non-finite part."""
+    parts = [("code", result.code), ("canonical pose T_cam_nerfel", result.T_cam_nerfel)]
+    if result.texture is not None:
+        parts.append(("texture", result.texture))
+    _raise_non_finite(parts, nerfel, where)
+    return result
+
+
+def _raise_non_finite(parts: Sequence[tuple[str, Tensor]], nerfel: int | None, where: str) -> None:
+    """``InversionError`` for the first of ``(name, tensor)`` with a NaN or inf."""
+    for name, t in parts:
+        bad = ~torch.isfinite(torch.as_tensor(t).detach())
+        if bool(bad.any()):
+            who = "the Nerfel" if nerfel is None else f"Nerfel {nerfel}"
+            raise InversionError(
+                f"the inversion of {who}{' ' + where if where else ''} gave a non-finite {name} "
+                f"({int(bad.sum())} of {bad.numel()} values NaN or inf; a model with non-finite weights or a crop "
+                f"with non-finite colours or depths?)")
 
 
 def pose_errors_to(T_cam_nerfel: Tensor,  # [4, 4]
@@ -728,10 +763,18 @@ class NerfelInversion(Problem):
         if self.config.prune_every and k > 0 and k % self.config.prune_every == 0 and not run.over(k):
             self.prune()
 
+    def check_point(self, k: int) -> None:
+        """``InversionError`` when a live hypothesis's pose or code is not finite before step
+        ``k`` (an update on a NaN gradient: the run itself checks nothing)."""
+        with torch.no_grad():
+            _raise_non_finite([("canonical pose", self.poses()[self.alive]), ("code", self.code[self.alive])],
+                              self.nerfel, f"at step {k}")
+
     def objective(self, k: int, *, last: bool, jacobian: bool) -> Evaluation:
         """Step ``k``: every live hypothesis on a fresh pixel draw (the last: the survivors
         on every loss pixel).  The cost is the *sum* of their losses, so each hypothesis's
         gradient is what it would be alone."""
+        self.check_point(k)
         terms, render = self.render_terms(self.alive, self.pixels if last else self.draw())
         return Evaluation(terms.total.sum(), data=(terms, render))
 
@@ -929,19 +972,20 @@ def _conclude(decoder: RadianceField, inv: NerfelInversion, best: int, terms: _T
         train_codes = train_codes[:, :dec_cfg.code_dim]  # latents: the codes are their first d_c numbers
     near = nearest_code(code, train_codes) if train_codes is not None and len(train_codes) else (None, None, None)
     errs = pose_errors_to(T_best, T_cam_nerfel_gt) if T_cam_nerfel_gt is not None else (None, None, None)
-    return InversionResult(
+    return check_finite(InversionResult(
         code=code, T_cam_nerfel=T_best, loss_history=history, photometric_error=photo,
         texture=texture, photometric_error_base=photo_base,
         alpha_error=float(terms.alpha[j]), loss_final=float(terms.total[j]), hypothesis=best,
         hypothesis_losses=inv.frozen_loss.numpy().copy(), T_cam_nerfel_init=T0.double().clone(),
         nearest_code=near[0], nearest_cosine=near[1], nearest_l2=near[2], normal_error_deg=errs[0],
         translation_error=errs[1], rotation_error_deg=errs[2], n_inside=int(inv.inside_all.sum()),
-        n_free=int(inv.pixels.numel() - inv.inside_all.sum()), seconds=time.perf_counter() - t_start)
+        n_free=int(inv.pixels.numel() - inv.inside_all.sum()), seconds=time.perf_counter() - t_start), inv.nerfel)
 
 
 def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], configs: Sequence[InversionConfig],
                    render: RenderConfig | None = None, *, train_codes: Tensor | None = None,
-                   background: float = 0.0, up_cam: Tensor | None = None) -> list[InversionResult]:
+                   background: float = 0.0, up_cam: Tensor | None = None,
+                   nerfels: Sequence[int] | None = None) -> list[InversionResult]:
     """``[invert_nerfel(decoder, crops[i], configs[i], ...) for i]`` in one batched solve.
 
     Every Nerfel keeps its own generator, initial state, pixel draws, Adam moments and
@@ -953,7 +997,8 @@ def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], confi
     ``invert_nerfel``'s up to the rounding of a larger matrix product (tested); the
     texture fits and the final full-crop evaluations run per Nerfel.  No observers:
     ``invert_keypoints`` drives ``invert_nerfel`` one Nerfel at a time when there are
-    (the events are per Nerfel).  ``configs`` may differ only in ``seed``.
+    (the events are per Nerfel).  ``configs`` may differ only in ``seed``.  ``nerfels``:
+    each crop's Nerfel index (what an ``InversionError`` names).
     """
     if len(crops) != len(configs):
         raise ValueError(f"invert_nerfels: {len(crops)} crops but {len(configs)} configs")
@@ -963,8 +1008,9 @@ def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], confi
     if any(c.replace(seed=0) != base for c in configs):
         raise ConfigError("invert_nerfels: the configs may differ only in seed (one schedule for the batch)")
     t_start = time.perf_counter()
-    prepared = [_prepare(decoder, crop, cfg, render, background, up_cam, None, None, None)
-                for crop, cfg in zip(crops, configs)]
+    ids = list(nerfels) if nerfels is not None else [None] * len(crops)
+    prepared = [_prepare(decoder, crop, cfg, render, background, up_cam, None, None, None, nerfel=i)
+                for crop, cfg, i in zip(crops, configs, ids)]
     invs = [p[0] for p in prepared]
     batch = _Batch(decoder, invs, prepared[0][2])
     base_rates = tuple(r for inv in invs for r in inv.solver.schedule.base)
@@ -1007,6 +1053,8 @@ class _Batch(Problem):
                 inv.finish()
                 self.seconds[i] = time.perf_counter() - t0
             return Evaluation(torch.stack([inv.final.total.min() for inv in self.invs]).sum().double())
+        for inv in self.invs:
+            inv.check_point(k)
         draws = [inv.draw() for inv in self.invs]
         batches = [inv.ray_batch(inv.alive, pix) for inv, pix in zip(self.invs, draws)]
         sizes = [b[0].shape[0] * b[0].shape[1] for b in batches]
@@ -1099,6 +1147,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.  A
     keypoint whose crop has no usable pixel raises ValueError, or with ``skip_unusable``
     leaves that ValueError in its place in the list (the ``nerfels`` method skips it).
+    A non-finite outcome raises ``InversionError`` (module docstring), skipped or not.
     ``memo`` (``nerfels.methods.memo.InversionMemo.bind(model)``: ``model_digest``,
     ``get(key)``, ``put(key, result)``) answers a keypoint inverted before under the same
     ``inversion_key`` (module docstring, "Reuse") and keeps every new inversion.
@@ -1128,6 +1177,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
             key = None if memo is None else inversion_key(memo.model_digest, crop, cfg, up_cam)
             found = None if key is None else memo.get(key)
             if found is not None:
+                check_finite(found, i, "(reused from the inversion memo)")
                 reused_events(observers, found, cfg, crop, i, time.perf_counter() - t0)
                 out[i] = found
                 continue
@@ -1147,7 +1197,8 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
             out[i] = exc
     if todo:
         results = invert_nerfels(model.decoder, [t[1] for t in todo], [t[2] for t in todo], model.render_config,
-                                 train_codes=model.codes, background=model.config.background, up_cam=up_cam)
+                                 train_codes=model.codes, background=model.config.background, up_cam=up_cam,
+                                 nerfels=[t[0] for t in todo])
         for (i, _, _, key), res in zip(todo, results):
             if key is not None:
                 memo.put(key, res)
@@ -1158,4 +1209,4 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
 __all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
            "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "invert_nerfels", "depth_pose",
            "fit_texture",
-           "invert_keypoints", "inversion_key", "reused_events", "feed_digest", "MEMO_VERSION"]
+           "invert_keypoints", "inversion_key", "InversionError", "check_finite", "reused_events", "feed_digest", "MEMO_VERSION"]
