@@ -142,6 +142,78 @@ class BakedGrid:
         return BakedGrid(atlas=torch.cat([b.grid for b in baked], dim=-1)[None], n_nerfels=len(baked), radius=r)
 
 
+def trilinear_spatial_jacobian(atlas: Tensor,  # [1, C, D, H, W]
+                               coords: Tensor,  # [N, 3] normalised (x -> W, y -> H, z -> D), align_corners
+                               ) -> Tensor:
+    """``[N, C, 3]``: the derivative of ``F.grid_sample(atlas, coords, mode="bilinear",
+    padding_mode="border", align_corners=True)`` in the normalised coordinates, by hand.
+
+    Per sample: the 8 corner values of its cell (one row gather), their differences
+    along each axis interpolated over the other two axes, times ``(size - 1) / 2``; zero
+    along an axis where the coordinate is on or outside the border (``grid_sample``'s own
+    rule, ``clip_coordinates_set_grad``).  The same arithmetic as ``grid_sample``'s
+    backward in another order: equal to float rounding (tests/render/test_baked_jacobian.py).
+    """
+    C, D, H, W = atlas.shape[1:]
+    idx, frac, scale = [], [], []
+    for a, size in enumerate((W, H, D)):
+        i = ((coords[:, a] + 1) / 2) * (size - 1)  # grid_sample's unnormalisation (align_corners)
+        inside = (i > 0) & (i < size - 1)
+        i = i.clamp(0, size - 1)
+        i0 = i.floor().clamp(0, max(size - 2, 0))  # the cell; at the last vertex the one before it
+        idx.append(i0.long())
+        frac.append((i - i0)[:, None])  # [N, 1]
+        scale.append(inside.to(coords.dtype) * (0.5 * (size - 1)))
+    (x0, y0, z0), (fx, fy, fz) = idx, frac
+    step = [W * H if D > 1 else 0, W if H > 1 else 0, 1 if W > 1 else 0]  # z, y, x
+    offsets = torch.tensor([bz * step[0] + by * step[1] + bx * step[2] for bz in (0, 1) for by in (0, 1)
+                            for bx in (0, 1)], device=coords.device)
+    rows = ((z0 * H + y0) * W + x0)[:, None] + offsets  # [N, 8] corner rows, (z, y, x) bits
+    table = atlas[0].permute(1, 2, 3, 0).reshape(-1, C).contiguous()  # [D H W, C]
+    if table.dtype == torch.float32 and C == 4:  # a row is 16 bytes: gather it as one complex128
+        V = table.view(torch.complex128).reshape(-1).index_select(0, rows.reshape(-1)).view(torch.float32)
+    else:
+        V = table.index_select(0, rows.reshape(-1))
+    V = V.reshape(-1, 2, 2, 2, C)  # [N, z, y, x, C]
+
+    def lerp(a: Tensor, b: Tensor, t: Tensor) -> Tensor:
+        return (1 - t) * a + t * b
+
+    ex = V[:, :, :, 1] - V[:, :, :, 0]  # [N, z, y, C]
+    ey = V[:, :, 1] - V[:, :, 0]  # [N, z, x, C]
+    ez = V[:, 1] - V[:, 0]  # [N, y, x, C]
+    gx = lerp(lerp(ex[:, 0, 0], ex[:, 0, 1], fy), lerp(ex[:, 1, 0], ex[:, 1, 1], fy), fz)  # [N, C]
+    gy = lerp(lerp(ey[:, 0, 0], ey[:, 0, 1], fx), lerp(ey[:, 1, 0], ey[:, 1, 1], fx), fz)
+    gz = lerp(lerp(ez[:, 0, 0], ez[:, 0, 1], fx), lerp(ez[:, 1, 0], ez[:, 1, 1], fx), fy)
+    return torch.stack([gx * scale[0][:, None], gy * scale[1][:, None], gz * scale[2][:, None]], -1)  # [N, C, 3]
+
+
+class _ReusedBackwardLookup(torch.autograd.Function):
+    """``grid_sample`` of a constant atlas (the forward is ``grid_sample`` itself), whose
+    backward computes the per-sample spatial Jacobian ``[N, C, 3]`` once
+    (``trilinear_spatial_jacobian``) and answers every further backward pass through the
+    same graph with one product: the Nerfels' LM Jacobian runs one pass per colour
+    channel (``NerfelPatches.predict_with_jacobian``), three through one lookup."""
+
+    @staticmethod
+    def forward(ctx, atlas: Tensor, coords: Tensor) -> Tensor:  # atlas [1, C, D, H, W], coords [N, 3]
+        out = F.grid_sample(atlas, coords.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
+                            align_corners=True)  # [1, C, 1, 1, N]
+        ctx.save_for_backward(atlas, coords)
+        ctx.jacobian = None
+        return out
+
+    @staticmethod
+    @torch.autograd.function.once_differentiable
+    def backward(ctx, grad: Tensor):  # [1, C, 1, 1, N]
+        if ctx.jacobian is None:
+            atlas, coords = ctx.saved_tensors
+            ctx.jacobian = trilinear_spatial_jacobian(atlas, coords)  # [N, C, 3]
+        J = ctx.jacobian
+        g = grad.reshape(J.shape[1], -1).T.unsqueeze(1)  # [N, 1, C]
+        return None, torch.bmm(g, J)[:, 0]  # [N, 3]
+
+
 class BakedField:
     """The grid as a ``RadianceField``: ``code`` carries the Nerfel's block index.
 
@@ -151,8 +223,9 @@ class BakedField:
     The direction is ignored: colour was fixed at baking time.
     """
 
-    def __init__(self, grid: BakedGrid):
+    def __init__(self, grid: BakedGrid, reuse_backward: bool = False):
         self.grid = grid
+        self.reuse_backward = bool(reuse_backward)
 
     def __call__(self, x: Tensor,  # [P, S, 3] normalised canonical points (the unit ball)
                  d: Tensor,  # [P, 1, 3] unused
@@ -168,8 +241,11 @@ class BakedField:
         X = col * (2.0 / (K * G - 1)) - 1.0
         coords = torch.stack([X, xc[..., 1], xc[..., 2]], -1)  # [P, S, 3]
         shape = coords.shape[:-1]
-        out = F.grid_sample(atlas, coords.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
-                            align_corners=True)  # [1, 4, 1, 1, P * S]
+        if self.reuse_backward and not atlas.requires_grad and coords.requires_grad:
+            out = _ReusedBackwardLookup.apply(atlas, coords.reshape(-1, 3))  # [1, 4, 1, 1, P * S]
+        else:
+            out = F.grid_sample(atlas, coords.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
+                                align_corners=True)  # [1, 4, 1, 1, P * S]
         out = out.reshape(4, -1).T.reshape(*shape, 4)
         return out[..., 0].clamp_min(0.0), out[..., 1:]
 
@@ -264,13 +340,16 @@ def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
                  T_nerfel_cam: Tensor,  # [K, 4, 4] maps ray-frame points into each Nerfel's frame
                  rays_o: Tensor,  # [..., 3] in the camera (or any common) frame
                  rays_d: Tensor,  # [..., 3] same frame, any non-zero length
-                 config: RenderConfig) -> RenderResult:
+                 config: RenderConfig, *, reuse_backward: bool = False) -> RenderResult:
     """Render ``K`` baked Nerfels into the rays, as ``render_nerfels`` renders decoders.
 
     Same outputs (``RenderResult`` of ``RenderOutput``s, premultiplied colour, joint
     compositing by depth) and differentiable with respect to ``T_nerfel_cam`` and the
     rays; not with respect to the grid's contents' codes (they are baked).  Pass a
     ``BakedGrid`` (built once with ``BakedGrid.stack``) inside an optimisation loop.
+    ``reuse_backward``: the lookups' backward computes each sample's spatial Jacobian once
+    and answers every further backward pass through the same graph from it
+    (``_ReusedBackwardLookup``: the same forward values, the gradients equal to rounding).
     """
     grid = baked if isinstance(baked, BakedGrid) else BakedGrid.stack(baked)
     if T_nerfel_cam.shape != (grid.n_nerfels, 4, 4):
@@ -280,7 +359,8 @@ def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
         raise ConfigError(f"RenderConfig.radius is {config.radius} but the Nerfels were baked with radius "
                           f"{grid.radius}")
     index = torch.arange(grid.n_nerfels, dtype=rays_o.dtype, device=rays_o.device)[:, None]  # [K, 1]
-    return render_nerfels(BakedField(grid), index, T_nerfel_cam, rays_o, rays_d, config, train=False)
+    return render_nerfels(BakedField(grid, reuse_backward), index, T_nerfel_cam, rays_o, rays_d, config,
+                          train=False)
 
 
 __all__ = ["COLOUR_MODES", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField", "grid_points", "bake",

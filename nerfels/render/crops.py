@@ -25,6 +25,9 @@ lies inside the sphere.
 
 from __future__ import annotations
 
+import hashlib
+import threading
+from collections import OrderedDict
 from dataclasses import dataclass
 
 import numpy as np
@@ -158,6 +161,49 @@ def box_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:  # image: [
             break
         out.append(prev[: 2 * H, : 2 * W].reshape(H, 2, W, 2, -1).mean((1, 3)))
     return out
+
+
+# The last few images' box pyramids (``cached_box_pyramid``): digest of the image -> levels.
+_PYRAMID_CACHE: "OrderedDict[tuple, list[np.ndarray]]" = OrderedDict()
+PYRAMID_CACHE_SIZE = 4
+_PYRAMID_LOCK = threading.Lock()
+
+
+def _image_digest(image: np.ndarray) -> tuple:
+    """What a pyramid depends on: the image's shape, dtype and bytes (a content digest, so
+    an image changed in place, or a new one at the same address, is a different key)."""
+    a = np.ascontiguousarray(image)
+    return (a.shape, a.dtype.str, hashlib.blake2b(memoryview(a).cast("B"), digest_size=16).digest())
+
+
+def cached_box_pyramid(image: np.ndarray, levels: int) -> list[np.ndarray]:
+    """``box_pyramid(image, levels)``, equal to it bit for bit, from a small cache keyed on
+    the image's content (``_image_digest``; the ``PYRAMID_CACHE_SIZE`` latest images).
+
+    ``extract_crops`` cuts one crop per call for an inversion's keypoints and again for
+    every re-run of a pair (the memo's key is the crop), and the pyramid of the whole
+    frame was its cost (≈12 ms a call on a 540 x 360 frame, docs/results.md §3.26).  The
+    levels are read-only arrays shared between callers; a request for more levels than
+    cached extends the entry.
+    """
+    key = _image_digest(image)
+    with _PYRAMID_LOCK:
+        hit = _PYRAMID_CACHE.get(key)
+        # a cached pyramid serves a request for fewer levels, or one that stopped early (1 pixel)
+        if hit is not None and (len(hit) > levels or min(hit[-1].shape[:2]) < 2):
+            _PYRAMID_CACHE.move_to_end(key)
+            return hit[: levels + 1]
+    pyramid = box_pyramid(image, levels)
+    if np.shares_memory(pyramid[0], image):  # a float32 image is its own level 0: keep the caller's writable
+        pyramid[0] = pyramid[0].copy()
+    for level in pyramid:
+        level.setflags(write=False)
+    with _PYRAMID_LOCK:
+        _PYRAMID_CACHE[key] = pyramid
+        _PYRAMID_CACHE.move_to_end(key)
+        while len(_PYRAMID_CACHE) > PYRAMID_CACHE_SIZE:
+            _PYRAMID_CACHE.popitem(last=False)
+    return pyramid
 
 
 def bilinear(image: np.ndarray,  # [H, W, C]
@@ -325,7 +371,7 @@ def extract_crops(
         K_crop[idx] = crop_intrinsics(camera, uv_c[idx], half[idx], S)
         uv = crop_to_frame_pixels(K_crop[idx], camera, S)  # [m, S, S, 2] frame pixels
         level[idx] = mip_level(K_crop[idx], camera, max_level) if antialias else 0
-        pyramid = box_pyramid(rgb, int(level.max()))
+        pyramid = cached_box_pyramid(rgb, int(level.max()))
         colour = np.zeros((len(idx), S, S, 3), np.float32)
         for L in np.unique(level[idx]):
             sel = level[idx] == L

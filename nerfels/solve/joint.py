@@ -477,6 +477,8 @@ class JointOptimizer(Problem):
         self._T = self.T_init  # the current pose (a gradient solver: the level's start pose)
         self._solver = make_solver(config.solver, config)
         self._second_order = self._solver.needs == "jacobian"
+        self._jacobian_how = ""
+        self._jacobian_asked = None if config.lm_jacobian == "auto" else config.lm_jacobian
         # Per-patch matched query blur (JointConfig.query_blur_match): the query blurred by
         # each candidate, and each patch's choice (an index into them); None: off.
         self._blur_stack: list[Tensor] | None = None
@@ -503,8 +505,6 @@ class JointOptimizer(Problem):
         if self._levels:
             self._log_level(0)
         self._accepted: bool | None = None  # a second-order solver: whether the last step was kept
-        self._jacobian_how = ""
-        self._jacobian_asked = None if config.lm_jacobian == "auto" else config.lm_jacobian
         if self._calibrated:
             self._calibrate(self.T_init, "start")
         self.emitter = Emitter(observers, int(config.emit_every))
@@ -634,9 +634,22 @@ class JointOptimizer(Problem):
         with torch.no_grad():
             sigma_photo = cfg.sigma_photo_min
             if self.patch_model is not None:
-                e, mask, _, _ = self._colour_residuals(self.patch_model.predict(T))
+                e, mask, _, _ = self._colour_residuals(self._predict(T))
                 sigma_photo = robust_sigma(e[mask], cfg.sigma_photo_min)
         return sigma_px, sigma_photo
+
+    def _predict(self, T: Tensor) -> PatchPrediction:
+        """The patch model's prediction at ``T``; under a second-order solver whose
+        Jacobian comes from ``predict_with_jacobian`` (the Nerfels), rendered by
+        ``predict_retaining`` (the same values), so that the Jacobian asked next at the
+        same pose -- the first step's at the noise scales' pose, the next step's at an
+        accepted trial -- reuses the render (docs/results.md §3.26)."""
+        model = self.patch_model
+        how = self._jacobian_how or self._jacobian_asked
+        if (self._second_order and how in (None, "reverse-per-ray") and not T.requires_grad
+                and hasattr(model, "predict_retaining") and hasattr(model, "predict_with_jacobian")):
+            return model.predict_retaining(T)
+        return model.predict(T)
 
     def _match_query_blur(self, T: Tensor) -> None:
         """``JointConfig.query_blur_match``: blur the current query image by each candidate
@@ -746,7 +759,7 @@ class JointOptimizer(Problem):
             pred, J_c = self.patch_model.predict_with_jacobian(T.detach())  # [P, S, 3, 6]
             J_uv, self._jacobian_how = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64), "reverse-per-ray"
         else:
-            pred = self.patch_model.predict(T)
+            pred = self._predict(T)
         e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P, 2]
         counts = mask.sum(-1)  # [P]
         n = counts.sum().clamp(min=1)

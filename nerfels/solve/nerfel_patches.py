@@ -150,6 +150,7 @@ class NerfelPatches:
         self.rays_d = d.to(self.dtype)
         self.rays_o = torch.zeros_like(self.rays_d)
         self.inside = inside_bilinear(self.uv, camera_query.width, camera_query.height)  # [P, S]
+        self._retained: tuple | None = None  # predict_retaining's (T, prediction, colour, xi)
 
     def render_output(self, T_query_ref: Tensor) -> RenderOutput:
         """The final pass of the joint rendering at ``T_query_ref [4, 4]`` over all ``P * S`` rays."""
@@ -187,20 +188,18 @@ class NerfelPatches:
         ``r``'s row of the channel-``c`` Jacobian.  Works for the baked grids, which have
         no forward-mode rule (``grid_sample``), and for the MLP alike; the discrete parts
         (which rays meet which sphere, the mask) are held fixed, as any derivative does.
+
+        When ``predict_retaining`` rendered this very pose last, its render (and graph) is
+        used: only the backward passes are left.
         """
         P, S = self.uv.shape[:2]
+        kept, self._retained = self._retained, None
         T = T_query_ref.detach().to(torch.float64)
-        T_nq = se3_inverse(T @ self.T_ref_nerfel).to(self.dtype)  # [P, 4, 4]
+        if kept is not None and torch.equal(kept[0], T):
+            _, pred, colour, xi = kept
+        else:
+            pred, colour, xi = self._render_per_ray(T)
         with torch.enable_grad():
-            xi = torch.zeros(P * S, 6, dtype=self.dtype, requires_grad=True)
-            omega, v = xi[:, :3], xi[:, 3:]
-            o = self.rays_o + torch.linalg.cross(self.rays_o, omega) - v
-            d = self.rays_d + torch.linalg.cross(self.rays_d, omega)
-            if self.baked is not None:
-                out = render_baked(self.baked, T_nq, o, d, self.render).final
-            else:
-                out = render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, o, d, self.render).final
-            colour = out.rgb + (1 - out.alpha[..., None]) * self.background  # [P * S, 3]
             rows = []
             for c in range(3):
                 if colour.requires_grad:
@@ -209,9 +208,43 @@ class NerfelPatches:
                     g = None
                 rows.append(torch.zeros_like(xi) if g is None else g)
         J = torch.stack(rows, 1).to(torch.float64).reshape(P, S, 3, 6)
+        return pred, J
+
+    def predict_retaining(self, T_query_ref: Tensor,  # [4, 4]
+                          ) -> PatchPrediction:
+        """``predict(T_query_ref)`` (the same values, bit for bit) rendered the way
+        ``predict_with_jacobian`` renders, its graph kept for that one pose: a
+        Levenberg-Marquardt run that asks for the Jacobian where it last evaluated the
+        cost (the noise scales' pose, then every accepted trial) pays the backward passes
+        only, not a second render.  One pose is kept, the latest; a call at another pose,
+        or ``predict_with_jacobian``, drops it.  Not differentiable (a detached pose)."""
+        T = T_query_ref.detach().to(torch.float64)
+        self._retained = None
+        pred, colour, xi = self._render_per_ray(T)
+        self._retained = (T.clone(), pred, colour, xi)
+        return pred
+
+    def _render_per_ray(self, T: Tensor,  # [4, 4] float64, detached
+                        ) -> tuple[PatchPrediction, Tensor, Tensor]:
+        """``(prediction, colour [P * S, 3], xi [P * S, 6])``: the rays rendered with their
+        own zero twists ``xi`` (``predict_with_jacobian``), ``colour`` still attached to
+        ``xi``'s graph."""
+        P, S = self.uv.shape[:2]
+        T_nq = se3_inverse(T @ self.T_ref_nerfel).to(self.dtype)  # [P, 4, 4]
+        with torch.enable_grad():
+            xi = torch.zeros(P * S, 6, dtype=self.dtype, requires_grad=True)
+            omega, v = xi[:, :3], xi[:, 3:]
+            o = self.rays_o + torch.linalg.cross(self.rays_o, omega) - v
+            d = self.rays_d + torch.linalg.cross(self.rays_d, omega)
+            if self.baked is not None:
+                # three backward passes follow, one per channel: the lookups' spatial Jacobian once
+                out = render_baked(self.baked, T_nq, o, d, self.render, reuse_backward=True).final
+            else:
+                out = render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, o, d, self.render).final
+            colour = out.rgb + (1 - out.alpha[..., None]) * self.background  # [P * S, 3]
         pred = PatchPrediction(uv=self.uv, colour=colour.detach().to(torch.float64).reshape(P, S, 3),
                                mask=out.mask.reshape(P, S) & self.inside)
-        return pred, J
+        return pred, colour, xi
 
     def codes(self) -> Tensor:
         """``[P, d_c]`` the recovered codes (fixed during the pose optimisation)."""

@@ -166,14 +166,18 @@ def test_predict_with_jacobian_is_predict_and_the_lm_renders_once_per_jacobian()
     assert torch.equal(pred.colour, ref.colour) and torch.equal(pred.mask, ref.mask) and torch.equal(pred.uv, ref.uv)
     torch.testing.assert_close(J, pm.colour_jacobian(T)[1], rtol=0, atol=0)
 
-    calls = {"predict": 0}
-    real = pm.predict
+    calls = {"predict": 0}  # renders: predict, or predict_retaining (the LM's, the same values)
+    real, real_retaining = pm.predict, pm.predict_retaining
 
     def counted(T_):
         calls["predict"] += 1
         return real(T_)
 
-    pm.predict = counted
+    def counted_retaining(T_):
+        calls["predict"] += 1
+        return real_retaining(T_)
+
+    pm.predict, pm.predict_retaining = counted, counted_retaining
     from nerfels.solve.joint import JointOptimizer
 
     opt = JointOptimizer(T, np.zeros((0, 3)), np.zeros((0, 2)), pm.camera, torch.rand(3, 120, 160, dtype=f64), pm,
