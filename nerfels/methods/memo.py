@@ -483,6 +483,8 @@ class InversionMemo:
         self.bake_hits = self.bake_misses = 0
         self._entries: OrderedDict[str, Any] = OrderedDict()
         self._bakes: OrderedDict[str, Any] = OrderedDict()
+        self._frames: OrderedDict[str, list] = OrderedDict()  # keypoints_key -> invert_keypoints' list
+        self.frame_hits = 0
         self._digests: dict[int, tuple[Any, str]] = {}
         self._lock = threading.Lock()
 
@@ -544,6 +546,26 @@ class InversionMemo:
             self._remember(self._bakes, key, baked, max(1, self.size // 8))
         return baked, False
 
+    def keypoints(self, key: str, compute: Callable[[], list]) -> tuple[list, bool]:
+        """``(invert_keypoints' list, reused)`` for one reference frame's keypoints under
+        ``keypoints_key``: ``compute()`` (``invert_keypoints`` with this memo, which keeps
+        each Nerfel) once per key; a repeat returns copies of the same results flagged
+        ``reused`` (and the same ValueErrors of skipped keypoints) without cutting the crops
+        and hashing them again (≈0.1 s a pair of 6 Nerfels, docs/results.md §3.26).  In
+        memory only, ``size // 8`` frames; each hit counts its Nerfels in ``hits``."""
+        with self._lock:
+            found = self._frames.get(key)
+            if found is not None:
+                self._frames.move_to_end(key)
+                self.frame_hits += 1
+                self.hits += sum(not isinstance(r, ValueError) for r in found)
+                return [r if isinstance(r, ValueError) else r.copy(reused=True) for r in found], True
+        out = compute()
+        kept = [r if isinstance(r, ValueError) else r.copy(reused=False) for r in out]
+        with self._lock:
+            self._remember(self._frames, key, kept, max(1, self.size // 8))
+        return out, False
+
     @staticmethod
     def _remember(table: OrderedDict, key: str, value: Any, size: int) -> None:
         table[key] = value
@@ -553,6 +575,26 @@ class InversionMemo:
 
     def __len__(self) -> int:
         return len(self._entries)
+
+
+def keypoints_key(model_digest: str, rgb: np.ndarray, depth: np.ndarray, camera: Any, keypoints_xy: np.ndarray,
+                  keypoint_depths: np.ndarray, config: Any, up_cam: Any = None) -> str:
+    """The hex SHA-256 of everything ``invert_keypoints(model, rgb, depth, camera,
+    keypoints_xy, keypoint_depths, config, up_cam=up_cam, skip_unusable=True)`` depends
+    on (``InversionMemo.keypoints``): the model's digest, the whole reference image and
+    depth, the camera, the keypoints and their depths, the config and the up direction,
+    and the inversion's ``MEMO_VERSION``."""
+    from nerfels.solve.inversion import MEMO_VERSION, feed_digest
+
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": MEMO_VERSION, "what": "keypoints", "model": str(model_digest),
+                         "config": config.to_dict(), "camera": dataclasses.asdict(camera)}, sort_keys=True).encode())
+    feed_digest(h, "rgb", np.asarray(rgb))
+    feed_digest(h, "depth", np.asarray(depth))
+    feed_digest(h, "xy", np.asarray(keypoints_xy, np.float64))
+    feed_digest(h, "z", np.asarray(keypoint_depths, np.float64))
+    feed_digest(h, "up_cam", None if up_cam is None else np.asarray(up_cam, np.float64).reshape(3))
+    return h.hexdigest()
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -570,4 +612,4 @@ class BoundInversionMemo:
 
 
 __all__ = ["PnPMemo", "MemoPipeline", "MemoPnP", "match_key", "pnp_key", "array_digest", "CACHE_VERSION",
-           "InversionMemo", "BoundInversionMemo", "model_digest", "bake_key"]
+           "InversionMemo", "BoundInversionMemo", "model_digest", "bake_key", "keypoints_key"]

@@ -188,6 +188,7 @@ class NerfelSource(PatchSource):
         ``invert``; observers see ``inversion``), then ``nerfel_patches``."""
         import torch
 
+        from nerfels.solve.events import Emitter
         from nerfels.solve.inversion import invert_keypoints
 
         stage = stage or PatchStage.quiet()
@@ -196,10 +197,22 @@ class NerfelSource(PatchSource):
             up = torch.as_tensor(np.asarray(ref.T_world_cam, np.float64)[:3, :3].T[:, 1].copy())  # R_cam_world[:, 1]
         codes, poses, inv_report, kept, skipped = [], [], [], [], []
         with stage.timed("invert"):
-            inverted = invert_keypoints(self.model, ref.rgb, ref.depth, chosen.camera_ref, chosen.xy_ref,
+            def invert():
+                return invert_keypoints(self.model, ref.rgb, ref.depth, chosen.camera_ref, chosen.xy_ref,
                                         chosen.depth_ref, self.inversion, up_cam=up, observers=stage.observers,
                                         skip_unusable=True,
                                         memo=None if self.memo is None else self.memo.bind(self.model))
+
+            if self.memo is not None and not Emitter(stage.observers).active:
+                # a re-run of this reference and these keypoints: the list at once, not crop by crop
+                # (with observers, invert_keypoints streams each reused Nerfel's events)
+                from nerfels.methods.memo import keypoints_key
+
+                key = keypoints_key(self.memo.digest(self.model), ref.rgb, ref.depth, chosen.camera_ref,
+                                    chosen.xy_ref, chosen.depth_ref, self.inversion, up)
+                inverted, _ = self.memo.keypoints(key, invert)
+            else:
+                inverted = invert()
             for j, res in enumerate(inverted):
                 if isinstance(res, ValueError):  # a crop without usable pixels: that keypoint carries no Nerfel
                     skipped.append({"keypoint": chosen.xy_ref[j].tolist(), "reason": str(res)})

@@ -218,3 +218,56 @@ def test_model_digest_and_bake_key_see_every_input():
 def test_memo_size_is_checked():
     with pytest.raises(ValueError, match="size"):
         InversionMemo(size=0)
+
+
+def test_a_rerun_without_observers_takes_the_keypoints_list_at_once(scene, pair, inversions, monkeypatch):
+    """``InversionMemo.keypoints`` (docs/results.md §3.26): with no observer, a re-run of
+    the same reference and keypoints cuts no crop and hashes none, returns the same
+    Nerfels flagged reused and the pose a fresh run returns; any change of the reference's
+    content, the keypoints, the config or the up direction is another key."""
+    import nerfels.solve.inversion as inv
+    from nerfels.methods.memo import keypoints_key
+
+    ref, query = pair
+    memo = InversionMemo()
+    first = _method(scene, memo).estimate(ref, query)
+    n = first.extras["n_selected"]
+    assert inversions["n"] == n and memo.frame_hits == 0
+    crops = {"n": 0}
+    real = inv.reference_crop
+
+    def counted(*a, **kw):
+        crops["n"] += 1
+        return real(*a, **kw)
+
+    monkeypatch.setattr(inv, "reference_crop", counted)
+    again = _method(scene, memo, solver="lm", lambda_photo=300.0).estimate(ref, query)
+    assert crops["n"] == 0 and inversions["n"] == n and memo.frame_hits == 1 and memo.hits == n
+    assert again.extras["inversion_reused"] == n and again.extras["bake_reused"] is True
+    fresh = _method(scene, None, solver="lm", lambda_photo=300.0).estimate(ref, query)
+    np.testing.assert_array_equal(again.T_query_ref, fresh.T_query_ref)
+    for a, b in zip(again.extras["inversion"], fresh.extras["inversion"]):
+        assert {k: v for k, v in a.items() if k != "seconds"} == {k: v for k, v in b.items() if k != "seconds"}
+
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.solve.inversion import InversionConfig
+
+    cam = PinholeCamera.from_K(ref.K, ref.width, ref.height)
+    xy, z = np.array([[60.0, 50.0]]), np.array([2.0])
+    cfg = InversionConfig.preset("cpu")
+    up = torch.tensor([0.0, -1.0, 0.0], dtype=torch.float64)
+    base = keypoints_key("m", ref.rgb, ref.depth, cam, xy, z, cfg, up)
+    assert base == keypoints_key("m", ref.rgb.copy(), ref.depth.copy(), cam, xy.copy(), z.copy(), cfg, up.clone())
+    rgb = ref.rgb.copy()
+    rgb[0, 0, 0] ^= 1
+    depth = ref.depth.copy()
+    depth[5, 5] += 1e-3
+    others = [keypoints_key("m2", ref.rgb, ref.depth, cam, xy, z, cfg, up),
+              keypoints_key("m", rgb, ref.depth, cam, xy, z, cfg, up),
+              keypoints_key("m", ref.rgb, depth, cam, xy, z, cfg, up),
+              keypoints_key("m", ref.rgb, ref.depth, dataclasses.replace(cam, fx=cam.fx + 1), xy, z, cfg, up),
+              keypoints_key("m", ref.rgb, ref.depth, cam, xy + 0.5, z, cfg, up),
+              keypoints_key("m", ref.rgb, ref.depth, cam, xy, z + 0.1, cfg, up),
+              keypoints_key("m", ref.rgb, ref.depth, cam, xy, z, cfg.replace(iters=cfg.iters + 1), up),
+              keypoints_key("m", ref.rgb, ref.depth, cam, xy, z, cfg, None)]
+    assert len({base, *others}) == len(others) + 1
