@@ -93,15 +93,15 @@ def test_the_python_api_maps_the_same_basin_on_workers(seq_path):
     from nerfels.eval.basin import BasinConfig
 
     pair = nerfels.open_pair(seq_path, 0, 1)
-    config = BasinConfig(grid=1, per_cell=2, max_t_m=0.05, max_r_deg=3.0)  # one start here, one in a worker
+    config = BasinConfig(grid=2, per_cell=1, max_t_m=0.05, max_r_deg=3.0)  # one start here, three on workers
     seen = []
     kw = dict(method="planar", features="gt", options={"iters": 12}, config=config)
     serial = nerfels.basin(pair, workers=1, **kw)
     parallel = nerfels.basin(pair, workers=2, on_run=lambda doc: seen.append(len(doc["runs"])), **kw)
-    assert seen == [1, 2] and parallel["complete"]
+    assert seen == [1, 2, 3, 4] and parallel["complete"]
     assert [r["T_query_ref"] for r in serial["runs"]] == [r["T_query_ref"] for r in parallel["runs"]]
-    assert serial["runs"][0]["T_query_ref"] != serial["runs"][1]["T_query_ref"]
-    assert [(r["cell"], r["k"]) for r in parallel["runs"]] == [([0, 0], k) for k in range(2)]
+    assert len({json.dumps(r["T_query_ref"]) for r in serial["runs"]}) == 4  # four starts, four answers
+    assert [(r["cell"], r["k"]) for r in parallel["runs"]] == [([0, 0], 0), ([0, 1], 0), ([1, 0], 0), ([1, 1], 0)]
 
 
 def test_the_memos_pickle_whole_and_a_method_on_the_copies_recomputes_nothing(nerfels_scene):
