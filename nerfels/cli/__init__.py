@@ -20,6 +20,7 @@ group (a module with the same four names), and observers through ``nerfels.obser
 from __future__ import annotations
 
 import argparse
+import contextlib
 import errno
 import importlib
 import os
@@ -106,13 +107,16 @@ def _atomic_target(path) -> str:
     return f"{head}{sep}{m.group(1)}" if m else p
 
 
-def file_problem(exc: OSError) -> str | None:
+def file_problem(exc: OSError, output: str | os.PathLike | None = None) -> str | None:
     """The one-line message of an ``OSError`` about a path the user gave (a full or
-    read-only disk, a file where a folder is needed, ...), or None for any other."""
+    read-only disk, a file where a folder is needed, ...), or None for any other.
+    ``output``: what to name when the error names no file (a write that filled the
+    disk): the command's ``--out``."""
     if exc.errno not in _FILE_ERRNOS:  # EPIPE among the others: a closed stdout is handled apart
         return None
     # os.replace(tmp, target) names both: the target is the path the user gave
-    where = exc.filename2 if exc.filename2 is not None else exc.filename if exc.filename is not None else "output"
+    where = (exc.filename2 if exc.filename2 is not None else exc.filename if exc.filename is not None
+             else output if output is not None else "output")
     where = _atomic_target(where)
     hint = " (disk full)" if exc.errno in (errno.ENOSPC, errno.EDQUOT) else ""
     return f"{where}: {exc.strerror or type(exc).__name__}{hint}"
@@ -142,7 +146,8 @@ def main(argv: list[str] | None = None) -> int:
                 print(f"{command}: error: {exc}", file=sys.stderr)
                 status = 1
             except OSError as exc:
-                problem = file_problem(exc)
+                out = getattr(args, "out", None)
+                problem = file_problem(exc, out if isinstance(out, (str, os.PathLike)) else None)
                 if problem is None:
                     raise  # not a file the user named (or a closed stdout, below): a bug to see
                 print(f"{command}: error: {problem}", file=sys.stderr)
@@ -165,5 +170,29 @@ def main(argv: list[str] | None = None) -> int:
     return status
 
 
+def console() -> None:
+    """The ``nerfels`` console script (and ``python -m nerfels.cli``): exits with
+    ``main``'s status.  A run ended by a signal (128 + SIGINT, SIGTERM or SIGHUP) has
+    saved its work and said so by the time ``main`` returns; it then skips the
+    interpreter's finalisation, which costs about 0.6-1.0 CPU s with torch imported
+    (4-6 s wall under a load of 18 on 2 cores: issue 24's "stops within a second"),
+    after running the ``atexit`` handlers (logging, multiprocessing's child joins,
+    rerun's flush) and flushing stdout and stderr."""
+    status = main()
+    if status in {128 + s for s in _STOP_SIGNALS}:
+        import atexit
+
+        atexit._run_exitfuncs()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+        os._exit(status)
+    sys.exit(status)
+
+
+_STOP_SIGNALS = tuple(int(s) for s in (signal.SIGINT, getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None))
+                      if s is not None)
+
+
 if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())
+    console()

@@ -1,5 +1,4 @@
-import sys
+from nerfels.cli import console
 
-from nerfels.cli import main
-
-sys.exit(main())
+if __name__ == "__main__":
+    console()

@@ -282,6 +282,15 @@ def ray_session(options: RayOptions) -> Iterator[Any]:
             ray.init(**kwargs, address=options.address)
     except ConnectionError as exc:
         raise NerfelsError(f"--ray {options.address}: cannot connect to a Ray cluster there ({exc})") from None
+    except Exception as exc:
+        # Ray waits a fixed 30 s (not configurable) for a new raylet to register with its
+        # GCS; on an overloaded machine it gives up with a bare Exception (a traceback).
+        if options.address is None and "timed out during startup" in str(exc):
+            raise NerfelsError(f"--ray: the local Ray instance did not start within Ray's 30 s (its raylet never "
+                               f"registered; the machine may be overloaded, load average "
+                               f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs); try again, or --workers N "
+                               f"without Ray") from None
+        raise
     finally:
         for signum, handler in handlers.items():
             if handler is not None and signal.getsignal(signum) is not handler:

@@ -22,6 +22,7 @@ else is refused with a ``DatasetError`` naming the file and the global it asked 
 
 from __future__ import annotations
 
+import io
 import pickle
 import re
 import threading
@@ -104,8 +105,13 @@ def write_checkpoint_file(path: str | Path, blob: Mapping[str, Any]) -> Path:
     write leaves the previous file intact), creating the folder; returns the path."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
+    # Serialised in memory first: torch's zip writer turns a failed write (a full disk)
+    # into a RuntimeError ("unexpected pos ..."); a plain write raises the OSError
+    # (ENOSPC) that names the file.
+    buf = io.BytesIO()
+    torch.save(blob, buf)
     with atomic_write(path, "wb") as f:
-        torch.save(blob, f)
+        f.write(buf.getbuffer())
     return path
 
 

@@ -79,3 +79,31 @@ def test_eval_refuses_them_in_one_line_before_any_pair(tiny_seq, tmp_path, capsy
     errors = [line for line in err.splitlines() if "error" in line]  # beside the plain progress lines
     assert rc == 1 and len(errors) == 1 and expect in errors[0] and "Traceback" not in err, err
     assert time.perf_counter() - t0 < 30.0
+
+
+def test_a_local_instance_that_does_not_start_in_time_is_one_line(monkeypatch):
+    """Ray waits a fixed 30 s for a new raylet to register, then raises a bare Exception
+    (seen in the Ray suite at load 17 on 2 cores, session 8): one line naming --ray and
+    the load, not a traceback.  ``ray.init`` is replaced here because a real raylet cannot
+    be made to miss Ray's deadline on demand; its exact message is Ray 2.61's
+    (``ray/_private/node.py``)."""
+    import ray
+
+    from nerfels.errors import NerfelsError
+    from nerfels.eval.ray_backend import ray_session
+
+    def late(**kwargs):
+        raise Exception("The current node timed out during startup. This could happen because some of the raylet "
+                        "failed to startup or the GCS has become overloaded.")
+
+    monkeypatch.setattr(ray, "init", late)
+    with pytest.raises(NerfelsError) as err:
+        with ray_session(RayOptions()):
+            pass
+    msg = str(err.value)
+    assert msg.startswith("--ray: the local Ray instance did not start within Ray's 30 s") and "\n" not in msg
+    assert "load average" in msg and "--workers N" in msg
+    monkeypatch.setattr(ray, "init", lambda **kwargs: (_ for _ in ()).throw(Exception("something else")))
+    with pytest.raises(Exception, match="something else"):  # any other failure is not reworded
+        with ray_session(RayOptions()):
+            pass

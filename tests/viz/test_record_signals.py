@@ -5,11 +5,13 @@ ignored both signals and left a `.tmp`)."""
 from __future__ import annotations
 
 import os
+import resource
 import signal
 import subprocess
 import sys
 import time
 
+import psutil
 import pytest
 
 from tests.viz.helpers import default_signals
@@ -31,6 +33,7 @@ def seq(tmp_path_factory):
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig):
     out = tmp_path / "r.rrd"
+    waited = resource.getrusage(resource.RUSAGE_CHILDREN)  # CPU of the children this process waited for so far
     proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "record", str(seq), "--ref", "frame-000000",
                              "--query", "frame-000010", "--method", "planar", "--features", "gt", "--threads", "1",
                              "--option", "preset=paper", "--option", "iters=10000", "--out", str(out)],
@@ -43,8 +46,10 @@ def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig)
             assert time.monotonic() < deadline, "the recording never started"
             time.sleep(0.05)
         time.sleep(1.0)
+        before = psutil.Process(proc.pid).cpu_times()
         proc.send_signal(sig)
-        rc = proc.wait(timeout=WAIT_S)
+        proc.wait(timeout=WAIT_S)
+        rc, after = proc.returncode, resource.getrusage(resource.RUSAGE_CHILDREN)
     finally:
         if proc.poll() is None:
             proc.kill()
@@ -53,6 +58,11 @@ def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig)
     assert rc == 128 + sig, (rc, err[-1500:])
     assert err.strip().splitlines()[-1].startswith("nerfels record: interrupted") and "Traceback" not in err
     assert os.listdir(tmp_path) == []  # neither the .rrd nor its .tmp
+    # Stopped at once, in CPU terms (wall seconds depend on the load): the interpreter's
+    # finalisation (about 0.6-1.0 CPU s with torch, 4-6 s wall at load 18) is skipped
+    # once the work is saved (``nerfels.cli.console``); 0.07 CPU s measured.
+    spent = (after.ru_utime + after.ru_stime - waited.ru_utime - waited.ru_stime) - (before.user + before.system)
+    assert spent < 0.5, spent
 
 
 @pytest.mark.parametrize("command", ["record", "basin"])
