@@ -114,14 +114,25 @@ class OneLineWebsocketErrors(logging.Filter):
                           f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": "))
             record.args = ()
             record.exc_info = record.exc_text = None
+        elif record.exc_info and "_handle_incoming_message" in record.getMessage():
+            # asyncio's "Task exception was never retrieved" of viser's handler of one
+            # message: a value viser cannot cast (a number field sent infinity or NaN
+            # over the websocket); the message is not applied, the connection stays
+            exc = record.exc_info[1]
+            record.msg = (f"nerfels view: ignored a websocket message viser could not apply: "
+                          f"{type(exc).__name__}: {str(exc).splitlines()[0] if str(exc) else ''}".rstrip(": "))
+            record.args = ()
+            record.exc_info = record.exc_text = None
         return True
 
 
 def quiet_websocket_errors() -> None:
-    """Install ``OneLineWebsocketErrors`` on the websocket server's logger (once)."""
-    logger = logging.getLogger("websockets.server")
-    if not any(isinstance(f, OneLineWebsocketErrors) for f in logger.filters):
-        logger.addFilter(OneLineWebsocketErrors())
+    """Install ``OneLineWebsocketErrors`` on the websocket server's logger and on asyncio's
+    (where a failed message handler is reported), once each."""
+    for name in ("websockets.server", "asyncio"):
+        logger = logging.getLogger(name)
+        if not any(isinstance(f, OneLineWebsocketErrors) for f in logger.filters):
+            logger.addFilter(OneLineWebsocketErrors())
 
 
 class _LocalViserServer(viser.ViserServer):
