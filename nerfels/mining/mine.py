@@ -282,6 +282,10 @@ class MinedSet:
             with open(tmp, "wb") as f:
                 np.savez(f, **arrays)
             os.replace(tmp, npz)
+        except OSError as exc:
+            if exc.filename is None and exc.errno is not None:  # a write (a full disk): name the file
+                raise OSError(exc.errno, exc.strerror, str(npz)) from exc
+            raise
         finally:
             tmp.unlink(missing_ok=True)
         meta = {**self.meta, "npz": npz.name, "n_nerfels": self.n_nerfels, "n_crops": self.n_crops,
