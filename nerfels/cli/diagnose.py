@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from nerfels.cli._args import add_cache_arguments, add_method_arguments, add_threads_argument, method_spec
 
@@ -118,7 +119,8 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
     from nerfels.eval.harness import check_writable_folder
 
     for folder in (args.out, args.match_cache, getattr(args, "inversion_cache", None)):
-        if folder is not None:  # before the pair is solved, not after
+        # before the pair is solved, not after (a cache path that is a file: the caches' own words below)
+        if folder is not None and not (folder != args.out and Path(folder).is_file()):
             check_writable_folder(folder)
     spec = method_spec(args)
     capture = RefinementCapture()
