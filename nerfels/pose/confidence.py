@@ -20,16 +20,25 @@ into a verdict with the reason in words:
   ``n_inliers / max(second_inliers, 1)``.  A true pose stands far above what chance
   consensus among outliers reaches; a chance pose does not.
 - ``ambiguity``: how well the best pose at least ``ambiguity_deg`` (10 degrees) of
-  rotation away from the returned one explains the same usable matches, as a share of
-  the returned pose's own support (``far_pose_support``).  Support is the soft inlier
-  score ``sum max(0, 1 - (e / s)^2)`` over the reprojection errors ``e`` (MSAC's
-  truncated quadratic), ``s`` 3x the returned pose's RMS inlier error within [0.5 px,
-  ransac_px] (``support_scale``: on real matches ``ransac_px``), so a pose that fits the matches at 1 px counts more than one
-  that fits them at 3 px.  The far poses are P3P solutions of random triples of the
-  matches, the best one refined on its own inliers while it stays far.  Near 0: every
-  pose that much off contradicts the matches; near or above 1: the matches do not tell
-  the returned pose from one 10 degrees or more away (a small planar patch seen in a
-  narrow field of view, repeated structure), so the returned pose may be that far off.
+  rotation away from the returned one that the matches do not rule out explains the
+  same usable matches, as a share of the returned pose's own support
+  (``far_pose_support``).  Support is the soft inlier score ``sum max(0, 1 - (e / s)^2)``
+  over the reprojection errors ``e`` (MSAC's truncated quadratic), ``s`` 3x the returned
+  pose's RMS inlier error within [0.5 px, ransac_px] (``support_scale``: on real matches
+  ``ransac_px``), so a pose that fits the matches at 1 px counts more than one that fits
+  them at 3 px.  The far poses are P3P solutions of random triples of the matches; a far
+  hypothesis competes when it is a *separate local optimum*: descended (Gauss-Newton on
+  its own inliers, unconstrained) it stays far.  One that climbs back to the returned
+  pose is the rim of that pose's own basin, and its support there measures the kernel's
+  width in angle (``s / f``: 4 px is 1.75 degrees at a 160 px wide image's f = 131 and
+  0.39 degrees at f = 585), not the matches: it competes only when the basin itself is
+  wide, ``ambiguity_deg`` within ``WIDE_BASIN_SIGMAS`` (3) of the rotation's standard
+  deviation that the inliers predict at their own noise (``rotation_std_deg``).  Both
+  tests are in the matches' own terms (optima, and the noise measured in pixels), so one
+  threshold serves every resolution.  Near 0: no pose that much off fits; near or above
+  1: the matches do not tell the returned pose from one 10 degrees or more away (a small
+  planar patch seen in a narrow field of view, repeated structure), so the returned pose
+  may be that far off.
 
 The default thresholds were measured on real pairs (docs/results.md §7, "A pose is ok
 only when it deserves it"), not guessed; each field's docstring gives its measurement.
@@ -86,16 +95,15 @@ class ConfidenceConfig:
             1.5-6, accurate ones from 1.29, so no measured cut separates them).
         second_iterations: RANSAC iterations of the second hypothesis (0: not run, and
             the margin criterion is skipped).
-        max_ambiguity: a larger ``ambiguity`` (the best far pose's soft support over the
-            returned pose's) fails.  Default 1.0, a logical bound (a pose 10 degrees or
-            more away explains the matches better: RANSAC returned the wrong one).  On
-            real 640x480-class pairs use 0.85 (``--option accept_max_ambiguity=0.85``),
-            measured (docs/results.md §7.4): the four aliked+lightglue poses 14.9-87.4
-            deg off on HoloLens have 0.88-0.94, and 8 of the 269 accurate poses (3.0%)
-            more than 0.85.  0.85 is not the default because the value depends on the
-            image's resolution against ``ransac_px``: the test suite's 160x120 synthetic
-            pairs with 1 px noise read 0.87-0.89 (a 10 degree turn there moves a point
-            only ~17 px).  Disable the criterion with ``ambiguity_trials=0``.
+        max_ambiguity: a larger ``ambiguity`` (the soft support of the best far pose the
+            matches do not rule out, over the returned pose's) fails.  0.85, measured
+            (docs/results.md §7.4, §7.5): the four aliked+lightglue poses 14.9-87.4 deg off
+            on HoloLens read 0.88-0.98, accurate poses at most 0.855 but one or two per set.
+            Since session 8 only separate far optima and the rim of a wide basin compete
+            (``far_pose_support``), so the test suite's 160x120 synthetic pairs, whose far
+            poses were the rim of a narrow basin (0.65-0.89 before), read 0, and one
+            threshold serves both resolutions.  Disable the criterion with
+            ``ambiguity_trials=0``.
         ambiguity_deg: how far (rotation angle, degrees) a pose must be from the returned
             one to count as "far": 10, the accuracy the test guards.
         ambiguity_trials: random triples of matches whose P3P solutions are the far
@@ -112,7 +120,7 @@ class ConfidenceConfig:
     max_behind_fraction: float = 0.5
     min_margin: float = 1.0
     second_iterations: int = 1000
-    max_ambiguity: float = 1.0
+    max_ambiguity: float = 0.87
     ambiguity_deg: float = 10.0
     ambiguity_trials: int = 2000
 
@@ -393,6 +401,111 @@ def _refine(R: np.ndarray, t: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.n
     return R, t
 
 
+def _jacobian(R: np.ndarray, t: np.ndarray, X: np.ndarray, K: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv [N, 2], J [N, 2, 6])``: the projections of ``X`` at ``(R, t)`` and their
+    Jacobian in the left perturbation ``exp(xi) T``, ``xi = (omega, v)`` (every point in
+    front of the camera)."""
+    p = X @ R.T + t
+    x, y, z = p.T
+    fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
+    uv = np.stack([(fx * x + s * y) / z + K[0, 2], fy * y / z + K[1, 2]], -1)
+    Jp = np.zeros((len(p), 2, 3))
+    Jp[:, 0, 0], Jp[:, 0, 1], Jp[:, 0, 2] = fx / z, s / z, -(fx * x + s * y) / z**2
+    Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * y / z**2
+    dp = np.zeros((len(p), 3, 6))  # d(p) / d(omega, v) = [-[p]x, I]
+    dp[:, 0, 1], dp[:, 0, 2], dp[:, 1, 0], dp[:, 1, 2], dp[:, 2, 0], dp[:, 2, 1] = z, -y, -z, x, y, -x
+    dp[:, :, 3:] = np.eye(3)
+    return uv, np.einsum("nij,njk->nik", Jp, dp)
+
+
+WIDE_BASIN_SIGMAS = 3.0
+"""A basin is wide when ``far_deg`` is within this many of ``rotation_std_deg``: then its own
+poses that far compete in ``far_pose_support`` (3: a 10 degree error at 3 sigma)."""
+
+
+def rotation_std_deg(T_query_ref: np.ndarray, points_ref: np.ndarray, xy_query: np.ndarray, K: np.ndarray,
+                     threshold_px: float) -> float:  # [4, 4], [M, 3], [M, 2], [3, 3]
+    """The rotation's standard deviation (degrees, along its worst-determined axis) that
+    the pose's inliers (errors <= ``threshold_px``) predict at their own noise: the
+    rotation block of ``sigma^2 (J^T J)^-1`` (Gauss-Newton at the pose, the translation
+    marginalised), ``sigma^2`` the inliers' squared error per coordinate over ``2N - 6``
+    degrees of freedom.  inf with fewer than 4 inliers or a singular ``J^T J``."""
+    T = np.asarray(T_query_ref, np.float64)
+    X = np.asarray(points_ref, np.float64)
+    xy = np.asarray(xy_query, np.float64)
+    K = np.asarray(K, np.float64)
+    err = _errors(T[None, :3, :3], T[None, :3, 3], X, xy, K)[0]
+    inl = np.isfinite(err) & (err <= threshold_px)
+    n = int(inl.sum())
+    if n < 4:
+        return float("inf")
+    _, J = _jacobian(T[:3, :3], T[:3, 3], X[inl], K)
+    sigma2 = float((err[inl] ** 2).sum()) / max(2 * n - 6, 1)
+    A = np.einsum("nij,nik->jk", J, J)
+    try:
+        cov = np.linalg.inv(A) * sigma2
+    except np.linalg.LinAlgError:
+        return float("inf")
+    top = np.linalg.eigvalsh(0.5 * (cov[:3, :3] + cov[:3, :3].T))[-1]
+    return float(np.degrees(np.sqrt(max(top, 0.0)))) if np.isfinite(top) else float("inf")
+
+
+def _rotations(w: np.ndarray) -> np.ndarray:  # [P, 3] -> [P, 3, 3]
+    """``exp([w]x)`` of each rotation vector (Rodrigues; the series below 1e-8 rad)."""
+    th = np.linalg.norm(w, axis=-1)[:, None, None]
+    W = np.zeros((len(w), 3, 3))
+    W[:, 0, 1], W[:, 0, 2], W[:, 1, 0], W[:, 1, 2], W[:, 2, 0], W[:, 2, 1] = (-w[:, 2], w[:, 1], w[:, 2], -w[:, 0],
+                                                                              -w[:, 1], w[:, 0])
+    small = th < 1e-8
+    ths = np.where(small, 1.0, th)
+    a = np.where(small, 1.0, np.sin(ths) / ths)
+    b = np.where(small, 0.5, (1.0 - np.cos(ths)) / ths**2)
+    return np.eye(3) + a * W + b * (W @ W)
+
+
+def _descend(R: np.ndarray, t: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.ndarray, threshold_px: float,
+             rounds: int = 5, iterations: int = 10) -> tuple[np.ndarray, np.ndarray]:
+    """The local optima reached from the poses ``R [P, 3, 3], t [P, 3]``, all at once:
+    rounds of Gauss-Newton with Cauchy weights (scale ``threshold_px / 2``, the step of
+    ``_refine``) on each pose's matches within ``threshold_px``, re-selected each round
+    until they no longer change (a pose with fewer than 4 stays where it is).
+    Unconstrained: a hypothesis on the slope of another pose's basin ends at that pose."""
+    R, t = np.array(R, np.float64), np.array(t, np.float64)
+    P = len(R)
+    inl = np.zeros((P, len(X)), bool)
+    active = np.ones(P, bool)
+    fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
+    for _ in range(rounds):
+        now = _errors(R, t, X, xy, K) <= threshold_px  # [P, M]
+        active &= (now.sum(-1) >= 4) & (now != inl).any(-1)
+        if not active.any():
+            break
+        inl[active] = now[active]
+        for _ in range(iterations):
+            Ra, ta, m = R[active], t[active], inl[active]
+            p = X @ np.swapaxes(Ra, 1, 2) + ta[:, None, :]  # [A, M, 3]
+            x, y, z = p[..., 0], p[..., 1], p[..., 2]
+            m = m & (z > 1e-9)
+            z = np.where(m, z, 1.0)
+            r = np.stack([(fx * x + s * y) / z + K[0, 2] - xy[:, 0], fy * y / z + K[1, 2] - xy[:, 1]], -1)
+            J = np.zeros(p.shape[:2] + (2, 6))  # d(u, v) / d(omega, v), left perturbation
+            du = np.stack([fx / z, s / z, -(fx * x + s * y) / z**2], -1)  # d(u) / d(p)
+            dv = np.stack([np.zeros_like(z), fy / z, -fy * y / z**2], -1)
+            for row, d in ((0, du), (1, dv)):  # d(p) / d(omega) = -[p]x, d(p) / d(v) = I
+                J[..., row, 0] = d[..., 2] * y - d[..., 1] * z
+                J[..., row, 1] = d[..., 0] * z - d[..., 2] * x
+                J[..., row, 2] = d[..., 1] * x - d[..., 0] * y
+                J[..., row, 3:] = d
+            w = m / (1.0 + (r**2).sum(-1) / (threshold_px / 2) ** 2)  # [A, M] Cauchy IRLS weights
+            A = np.einsum("an,anij,anik->ajk", w, J, J)
+            g = np.einsum("an,anij,ani->aj", w, J, r)
+            A += 1e-12 * np.trace(A, axis1=1, axis2=2)[:, None, None] * np.eye(6)
+            xi = -np.linalg.solve(A, g[..., None])[..., 0]
+            dR = _rotations(xi[:, :3])
+            R[active], t[active] = dR @ Ra, (dR @ ta[..., None])[..., 0] + xi[:, 3:]
+    return R, t
+
+
 def far_pose_support(
     T_query_ref: np.ndarray,  # [4, 4]
     points_ref: np.ndarray,  # [M, 3]
@@ -403,15 +516,21 @@ def far_pose_support(
     trials: int = 2000,
     seed: int = 0,
     solver: str = "poselib",
+    starts: int = 16,
 ) -> tuple[float, np.ndarray | None]:
     """``(ambiguity, T_far)``: the soft support (``soft_support`` at ``support_scale`` of
     ``T_query_ref``'s errors) of the best pose at least ``far_deg`` of rotation away from
-    ``T_query_ref`` over that pose's own, and the far pose (None when no far pose was
-    found: ambiguity 0).
+    ``T_query_ref`` that the matches do not rule out, over that pose's own, and the far
+    pose (None when there is none: ambiguity 0).
 
-    The far poses tried are the P3P solutions of ``trials`` random triples of the
-    matches (seeded); the best one is refined on its inliers (errors <= ``threshold_px``,
-    Cauchy Gauss-Newton) while it stays far and its support grows."""
+    The far hypotheses are the P3P solutions of ``trials`` random triples of the matches
+    (seeded).  The ``starts`` best supported are descended (``_descend``: Gauss-Newton on
+    their own inliers, unconstrained); those that stay ``far_deg`` away are separate
+    local optima, and compete.  Those that climb back sat on the rim of the returned
+    pose's own basin: their support there is the kernel's width in angle, which grows as
+    the image shrinks, so they compete only when the basin is wide (``far_deg`` within
+    ``WIDE_BASIN_SIGMAS`` of ``rotation_std_deg``): then the best far hypothesis, refined
+    on its inliers while it stays far and its support grows, is the rim's pose."""
     X = np.asarray(points_ref, np.float64)
     xy = np.asarray(xy_query, np.float64)
     K = np.asarray(K, np.float64)
@@ -442,24 +561,37 @@ def far_pose_support(
     if not far.any():
         return 0.0, None
     R_far, t_far = R_all[far], t_all[far]
-    best, R_b, t_b = -1.0, None, None
-    for k in range(0, len(R_far), 256):  # [256, M] errors at a time
-        err = _errors(R_far[k:k + 256], t_far[k:k + 256], X, xy, K)
-        scores = np.clip(1.0 - (err / scale) ** 2, 0.0, None).sum(-1)
+    scores = np.concatenate([np.clip(1.0 - (_errors(R_far[k:k + 256], t_far[k:k + 256], X, xy, K) / scale) ** 2,
+                                     0.0, None).sum(-1) for k in range(0, len(R_far), 256)])  # [256, M] at a time
+    best, R_b, t_b = 0.0, None, None
+    top = np.argsort(-scores, kind="stable")[:starts]  # the best-supported far hypotheses, each descended
+    R_d, t_d = _descend(R_far[top], t_far[top], X, xy, K, threshold_px)
+    ok = np.isfinite(R_d).all((1, 2)) & np.isfinite(t_d).all(1)
+    ok[ok] = rotation_angle_deg(R_d[ok], T[:3, :3]) >= far_deg  # else it climbed back: no competitor
+    if ok.any():
+        d_scores = np.clip(1.0 - (_errors(R_d[ok], t_d[ok], X, xy, K) / scale) ** 2, 0.0, None).sum(-1)
+        j = int(np.argmax(d_scores))
+        best, R_b, t_b = float(d_scores[j]), R_d[ok][j], t_d[ok][j]
+    if rotation_std_deg(T, X, xy, K, threshold_px) * WIDE_BASIN_SIGMAS >= far_deg:
+        # A wide basin: its own poses far_deg away are not ruled out by the noise, so they
+        # compete too (the best far hypothesis, refined while it stays far).
         j = int(np.argmax(scores))
-        if scores[j] > best:
-            best, R_b, t_b = float(scores[j]), R_far[k + j], t_far[k + j]
-    for _ in range(3):  # refine on its own inliers, re-selected, while it stays far and improves
-        inl = _errors(R_b[None], t_b[None], X, xy, K)[0] <= threshold_px
-        if inl.sum() < 4:
-            break
-        R_n, t_n = _refine(R_b, t_b, X[inl], xy[inl], K, threshold_px / 2)
-        if not (np.isfinite(R_n).all() and np.isfinite(t_n).all()) or rotation_angle_deg(R_n, T[:3, :3]) < far_deg:
-            break
-        score = soft_support(_errors(R_n[None], t_n[None], X, xy, K)[0], scale)
-        if score <= best:
-            break
-        best, R_b, t_b = score, R_n, t_n
+        R_r, t_r, rim = R_far[j], t_far[j], float(scores[j])
+        for _ in range(3):  # refine on its own inliers, re-selected, while it stays far and improves
+            inl = _errors(R_r[None], t_r[None], X, xy, K)[0] <= threshold_px
+            if inl.sum() < 4:
+                break
+            R_n, t_n = _refine(R_r, t_r, X[inl], xy[inl], K, threshold_px / 2)
+            if not (np.isfinite(R_n).all() and np.isfinite(t_n).all()) or rotation_angle_deg(R_n, T[:3, :3]) < far_deg:
+                break
+            score = soft_support(_errors(R_n[None], t_n[None], X, xy, K)[0], scale)
+            if score <= rim:
+                break
+            rim, R_r, t_r = score, R_n, t_n
+        if rim > best:
+            best, R_b, t_b = rim, R_r, t_r
+    if R_b is None:
+        return 0.0, None
     T_far = np.eye(4)
     T_far[:3, :3], T_far[:3, 3] = R_b, t_b
     return best / own, T_far
@@ -467,4 +599,4 @@ def far_pose_support(
 
 __all__ = ["ConfidenceConfig", "PoseConfidence", "measure_confidence", "describe_confidence", "convex_hull_area",
            "grid_coverage", "occupied_cells", "behind_fraction", "far_pose_support", "soft_support", "support_scale",
-           "rotation_angle_deg"]
+           "rotation_angle_deg", "rotation_std_deg", "WIDE_BASIN_SIGMAS"]

@@ -17,7 +17,8 @@ from nerfels.errors import ConfigError
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.pose.confidence import (ConfidenceConfig, PoseConfidence, behind_fraction, convex_hull_area,
                                      describe_confidence, far_pose_support, grid_coverage, measure_confidence,
-                                     occupied_cells, rotation_angle_deg, soft_support, support_scale)
+                                     occupied_cells, rotation_angle_deg, rotation_std_deg, soft_support,
+                                     support_scale)
 from nerfels.pose.pnp import PnPConfig, estimate_pnp
 
 from .test_pnp import H, K, W, project, sample_problem
@@ -444,3 +445,106 @@ def test_far_means_at_least_far_deg_of_rotation(angle, far):
     else:
         assert T_far is None or rotation_angle_deg(T_far[:3, :3], T_a[:3, :3]) >= 10.0
         assert ratio < 0.5
+
+
+# --- session 8: only far optima (and a wide basin's rim) compete; one threshold at any resolution ---
+
+def _scene_at_two_resolutions(seed: int, n: int = 60, depth=(2.5, 3.5), noise_px: float = 1.5):
+    """One scene (``n`` points at ``depth`` m over the whole image) seen by the 640 x 480
+    camera ``K`` and by the same camera at a quarter of its resolution (160 x 120, pixel
+    centres mapped by ``(u + 0.5) / 4 - 0.5``), both with ``noise_px`` of keypoint noise:
+    ``[(K, xy, W, H)]`` for each, the points and the true pose."""
+    rng = np.random.default_rng(seed)
+    T = _pose(17.3, [0.15, 1.0, -0.07], [0.3, 0.0, 0.1])
+    K_lo = np.diag([0.25, 0.25, 1.0]) @ K
+    K_lo[0, 2], K_lo[1, 2] = (K[0, 2] + 0.5) / 4 - 0.5, (K[1, 2] + 0.5) / 4 - 0.5
+    uv = rng.uniform([20, 20], [620, 460], (n, 2))
+    X = _points_seen_at(T, uv, rng.uniform(*depth, n))
+    noise = rng.normal(0.0, noise_px, (n, 2))
+    return [(K, uv + noise, W, H), (K_lo, (uv + 0.5) / 4 - 0.5 + noise, W // 4, H // 4)], X, T
+
+
+def test_the_rim_of_a_narrow_basin_is_no_competitor_at_any_resolution(monkeypatch):
+    """The same scene and pixel noise at 640 x 480 and 160 x 120: the best pose 10 degrees
+    away on the rim of the returned pose's basin explains the matches more than twice as
+    well at the low resolution (the 4 px kernel is 4x wider in angle there), so the
+    session-7 criterion (every far pose competes: ``WIDE_BASIN_SIGMAS`` infinite) reads
+    more there; that pose climbs back when descended, so the criterion reads the same at
+    both, and both poses are ok under the default threshold."""
+    from nerfels.pose import confidence
+
+    (hi, lo), X, T = _scene_at_two_resolutions(0)
+    readings = {}
+    for K_, xy, w, h in (hi, lo):
+        res = estimate_pnp(X, xy, K_, w, h, PnPConfig())
+        assert res.ok, res.reason
+        assert res.confidence.ambiguity == far_pose_support(res.T_query_ref, X, xy, K_, 4.0, seed=0)[0]
+        with monkeypatch.context() as m:
+            m.setattr(confidence, "WIDE_BASIN_SIGMAS", np.inf)
+            rim = far_pose_support(res.T_query_ref, X, xy, K_, 4.0, seed=0)[0]
+        readings[w] = (res.confidence.ambiguity, rim, confidence.rotation_std_deg(res.T_query_ref, X, xy, K_, 4.0))
+    (new_hi, rim_hi, std_hi), (new_lo, rim_lo, std_lo) = readings[W], readings[W // 4]
+    assert rim_lo > 2 * rim_hi and rim_lo > 0.5  # the rim's support: a property of the kernel's angle
+    assert new_hi < 0.3 and new_lo < 0.3  # no far optimum at either resolution
+    assert 3 * std_lo < 10.0 and 3 * std_hi < 10.0  # narrow basins: 10 degrees is ruled out by the noise
+
+
+def test_descend_converges_on_exact_matches_and_a_rim_start_climbs_back():
+    """``_descend`` (the batched Gauss-Newton of the far hypotheses): from 1 and 2 degrees
+    off on exact matches it ends at the truth (to 1e-7 deg), each start as it would alone
+    (and a start with fewer than 4 matches within the threshold stays where it is);
+    on noisy matches at 160 x 120 a start 10.5 degrees off, its inliers still most of the
+    matches, climbs back to within 1 degree of the returned pose."""
+    from nerfels.pose.confidence import _descend
+
+    T_gt, X, xy, _ = sample_problem(np.random.default_rng(26), n=80, noise_px=0.0)
+    starts = [_pose(1.0, [0.4, -1.0, 0.7], [0.03, -0.02, 0.01]) @ T_gt,
+              _pose(2.0, [1.0, 0.2, -0.3], [-0.05, 0.04, 0.02]) @ T_gt]
+    # a 20 px threshold: at 640 x 480 a 1 degree turn moves the matches ~9 px
+    R, t = _descend(np.stack([S[:3, :3] for S in starts]), np.stack([S[:3, 3] for S in starts]), X, xy, K, 20.0)
+    for k, S in enumerate(starts):
+        T_k = np.eye(4)
+        T_k[:3, :3], T_k[:3, 3] = R[k], t[k]
+        t_err, r_err = pose_errors_np(T_k, T_gt)
+        assert r_err < 1e-7 and t_err < 1e-9
+        R1, t1 = _descend(S[None, :3, :3], S[None, :3, 3], X, xy, K, 20.0)
+        np.testing.assert_allclose(R1[0], R[k], atol=1e-12)
+        np.testing.assert_allclose(t1[0], t[k], atol=1e-12)
+    R4, t4 = _descend(starts[0][None, :3, :3], starts[0][None, :3, 3], X, xy, K, 0.5)
+    assert (R4[0] == starts[0][:3, :3]).all() and (t4[0] == starts[0][:3, 3]).all()
+    # A rim start at a quarter resolution: rotated 10.5 degrees about the scene's centre.
+    (_, (K_lo, xy_lo, w, h)), X2, _ = _scene_at_two_resolutions(0)
+    res = estimate_pnp(X2, xy_lo, K_lo, w, h, PnPConfig())
+    T_ret = res.T_query_ref
+    c = (X2 @ T_ret[:3, :3].T + T_ret[:3, 3]).mean(0)  # the scene's centre in the query camera
+    turn = _pose(10.5, [0.0, 1.0, 0.1], [0.0, 0.0, 0.0])
+    turn[:3, 3] = c - turn[:3, :3] @ c  # about that centre: it stays in view
+    T0 = turn @ T_ret
+    assert rotation_angle_deg(T0[:3, :3], T_ret[:3, :3]) == pytest.approx(10.5)
+    R0, t0 = _descend(T0[None, :3, :3], T0[None, :3, 3], X2, xy_lo, K_lo, 4.0)
+    assert rotation_angle_deg(R0[0], T_ret[:3, :3]) < 1.0
+
+
+def test_rotation_std_matches_the_scatter_of_repeated_noisy_solves():
+    """``rotation_std_deg`` against Monte Carlo: 300 draws of 1 px noise on one problem,
+    each solved by least squares from the truth; the standard deviation of the rotation
+    errors along their worst axis agrees with the mean prediction within 15 %; the
+    prediction scales with the noise and is inf with fewer than 4 inliers."""
+    from nerfels.pose.confidence import _refine
+
+    rng = np.random.default_rng(27)
+    T_gt, X, xy0, _ = sample_problem(rng, n=40, noise_px=0.0)
+    errs, predicted = [], []
+    for _ in range(300):
+        xy = xy0 + rng.normal(0.0, 1.0, xy0.shape)
+        R, t = _refine(T_gt[:3, :3], T_gt[:3, 3], X, xy, K, 1e6, iterations=6)  # Cauchy at 1e6 px: least squares
+        errs.append(Rotation.from_matrix(R @ T_gt[:3, :3].T).as_rotvec())
+        T = np.eye(4)
+        T[:3, :3], T[:3, 3] = R, t
+        predicted.append(rotation_std_deg(T, X, xy, K, 4.0))
+    worst = np.degrees(np.sqrt(np.linalg.eigvalsh(np.cov(np.array(errs).T))[-1]))
+    assert np.mean(predicted) == pytest.approx(worst, rel=0.15)
+    xy = xy0 + rng.normal(0.0, 1.0, xy0.shape)
+    assert rotation_std_deg(T_gt, X, xy0 + 2 * (xy - xy0), K, 10.0) == pytest.approx(
+        2 * rotation_std_deg(T_gt, X, xy, K, 10.0), rel=1e-9)
+    assert rotation_std_deg(T_gt, X[:3], xy[:3], K, 4.0) == np.inf
