@@ -160,6 +160,30 @@ def summary(args: argparse.Namespace) -> None:
               f"{np.mean(cpu_old) if cpu_old else float('nan'):.3f} mean ({len(cpu_new)} poses)")
 
 
+def timing(args: argparse.Namespace) -> None:
+    """CPU seconds of ``estimate_pnp`` per pair with the default test and with
+    ``ambiguity_trials=0``, on the dumped pairs, ``--repeat`` times each (the median of
+    the repeats; the whole-pair median and mean over the pairs printed)."""
+    import nerfels
+    from nerfels.pose.confidence import ConfidenceConfig
+    from nerfels.pose.pnp import PnPConfig, estimate_pnp
+
+    per = {"default": [], "trials=0": []}
+    for f in sorted(Path(args.folder).glob("*.npz")):
+        d = np.load(f)
+        base = PnPConfig(ransac_px=float(d["ransac_px"]), solver=str(d["solver"]), seed=int(d["seed"]))
+        for name, cfg in (("default", base),
+                          ("trials=0", dataclasses.replace(base, accept=ConfidenceConfig(ambiguity_trials=0)))):
+            times = []
+            for _ in range(args.repeat):
+                t0 = time.process_time()
+                estimate_pnp(d["X"], d["xy"], d["K"], int(d["width"]), int(d["height"]), cfg)
+                times.append(time.process_time() - t0)
+            per[name].append(float(np.median(times)))
+    print(f"{nerfels.__file__}: {len(per['default'])} pairs; CPU s per estimate_pnp: " + "; ".join(
+        f"{k} median {np.median(v):.4f} mean {np.mean(v):.4f}" for k, v in per.items()))
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -174,11 +198,14 @@ def main(argv=None) -> None:
     m.add_argument("folder")
     m.add_argument("--old", default=None, help="another checkout's nerfels/pose/confidence.py (main's test)")
     m.add_argument("--json", default=None)
+    t = sub.add_parser("timing")
+    t.add_argument("folder")
+    t.add_argument("--repeat", type=int, default=3)
     s = sub.add_parser("summary")
     s.add_argument("files", nargs="+")
     s.add_argument("--threshold", type=float, default=None)
     args = ap.parse_args(argv)
-    {"dump": dump, "measure": measure, "summary": summary}[args.cmd](args)
+    {"dump": dump, "measure": measure, "summary": summary, "timing": timing}[args.cmd](args)
 
 
 if __name__ == "__main__":

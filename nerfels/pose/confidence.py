@@ -497,12 +497,16 @@ def _descend(R: np.ndarray, t: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.
                 J[..., row, 2] = d[..., 1] * x - d[..., 0] * y
                 J[..., row, 3:] = d
             w = m / (1.0 + (r**2).sum(-1) / (threshold_px / 2) ** 2)  # [A, M] Cauchy IRLS weights
-            A = np.einsum("an,anij,anik->ajk", w, J, J)
-            g = np.einsum("an,anij,ani->aj", w, J, r)
+            Jf = J.reshape(len(J), -1, 6)  # [A, 2M, 6]: matrix products, not einsum's loops
+            JwT = np.swapaxes(Jf * np.repeat(w, 2, axis=1)[..., None], 1, 2)  # [A, 6, 2M]
+            A = JwT @ Jf
+            g = (JwT @ r.reshape(len(r), -1, 1))[..., 0]
             A += 1e-12 * np.trace(A, axis1=1, axis2=2)[:, None, None] * np.eye(6)
             xi = -np.linalg.solve(A, g[..., None])[..., 0]
             dR = _rotations(xi[:, :3])
             R[active], t[active] = dR @ Ra, (dR @ ta[..., None])[..., 0] + xi[:, 3:]
+            if np.abs(xi).max() < 1e-12:  # converged to rounding: further steps change nothing
+                break
     return R, t
 
 
