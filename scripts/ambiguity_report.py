@@ -10,6 +10,11 @@ Two steps, so criterion variants can be compared without reading frames again:
     #    test and (with --old FILE, e.g. main's nerfels/pose/confidence.py) of another's,
     #    and the verdicts with no test, the old test and this one
     python scripts/ambiguity_report.py measure OUT/holo-aliked [--old FILE] --json OUT/holo-aliked.json
+    # 3. the table of docs/results.md §7.5 over the sets; CPU per estimate_pnp; the
+    #    160 x 120 synthetic pairs
+    python scripts/ambiguity_report.py summary OUT/*.json
+    python scripts/ambiguity_report.py timing OUT/holo-aliked
+    python scripts/ambiguity_report.py synthetic OUT/synth --old FILE
 
 ``dump`` writes one ``.npz`` per pair (points, pixels, K, image size, the pair's PnP seed
 and settings, the ground-truth pose).  ``measure`` re-runs ``estimate_pnp`` on them with
@@ -150,8 +155,11 @@ def summary(args: argparse.Namespace) -> None:
           ", ".join(f"{n} {r['pair']} {r['r_err_deg']:.1f} deg: {v:.3f}" for v, n, r in sorted(grs, key=lambda x: x[0])))
     for thr in (0.80, 0.85, 0.86, 0.87, 0.9):
         print(f"threshold {thr:.2f}: gross kept {sum(v <= thr for v, *_ in grs)}, accurate lost {int((a > thr).sum())}")
-    lost = sorted((v, n, r["pair"], r["r_err_deg"]) for v, n, r in acc if v > (args.threshold or 0.85))
-    print("accurate lost:", "; ".join(f"{n} {p} {e:.2f} deg ({v:.3f})" for v, n, p, e in lost))
+    from nerfels.pose.confidence import ConfidenceConfig
+
+    thr = args.threshold if args.threshold is not None else ConfidenceConfig().max_ambiguity
+    lost = sorted((v, n, r["pair"], r["r_err_deg"]) for v, n, r in acc if v > thr)
+    print(f"accurate lost at {thr:g}:", "; ".join(f"{n} {p} {e:.2f} deg ({v:.3f})" for v, n, p, e in lost))
     cpu_new = [r["cpu_new"] for _, rows in sets for r in rows if "cpu_new" in r]
     cpu_old = [r["cpu_old"] for _, rows in sets for r in rows if "cpu_old" in r]
     if cpu_new:
@@ -184,6 +192,37 @@ def timing(args: argparse.Namespace) -> None:
         f"{k} median {np.median(v):.4f} mean {np.mean(v):.4f}" for k, v in per.items()))
 
 
+def synthetic(args: argparse.Namespace) -> None:
+    """The 160 x 120 synthetic pairs (``write_synthetic_sequence``, 4 frames, ``gt``
+    features with 1, 1.5 and 2 px of keypoint noise, seed 3): this checkout's ambiguity,
+    the old rule's (``--old``), the far pose's angle by each and the predicted rotation
+    std."""
+    from nerfels.data import open_sequence
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.methods import get_method
+    from nerfels.methods.base import MethodContext
+    from nerfels.pose import confidence as new
+
+    old = _load_module(args.old) if args.old else None
+    seq = open_sequence(write_synthetic_sequence(Path(args.out), SynthConfig(frames=4, width=160, height=120),
+                                                 progress=False))
+    for noise in (1.0, 1.5, 2.0):
+        for a, b in ((0, 1), (0, 2), (1, 2), (2, 3)):
+            m = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=noise, seed=3,
+                                                options={"accept_enabled": False}))
+            st = m.solve(seq[a], seq[b])
+            T = st.pnp.T_query_ref
+            X, xy, K = st.lifted.points[st.lifted.valid], st.matches.xy_query[st.lifted.valid], seq[b].K
+            line = f"noise {noise} px, frames {a}/{b}: {len(X)} matches, {st.pnp.n_inliers} inliers"
+            for name, mod in (("this", new), ("old", old)):
+                if mod is None:
+                    continue
+                amb, T_far = mod.far_pose_support(T, X, xy, K, 4.0, 10.0, 2000, st.seed)
+                far = "-" if T_far is None else f"{float(new.rotation_angle_deg(T_far[:3, :3], T[:3, :3])):.1f} deg"
+                line += f"; {name} {amb:.3f} (far pose {far})"
+            print(line + f"; rotation std {new.rotation_std_deg(T, X, xy, K, 4.0):.2f} deg", flush=True)
+
+
 def main(argv=None) -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     sub = ap.add_subparsers(dest="cmd", required=True)
@@ -201,11 +240,15 @@ def main(argv=None) -> None:
     t = sub.add_parser("timing")
     t.add_argument("folder")
     t.add_argument("--repeat", type=int, default=3)
+    y = sub.add_parser("synthetic")
+    y.add_argument("out", help="folder for the synthetic sequence")
+    y.add_argument("--old", default=None)
     s = sub.add_parser("summary")
     s.add_argument("files", nargs="+")
     s.add_argument("--threshold", type=float, default=None)
     args = ap.parse_args(argv)
-    {"dump": dump, "measure": measure, "summary": summary, "timing": timing}[args.cmd](args)
+    {"dump": dump, "measure": measure, "summary": summary, "timing": timing,
+     "synthetic": synthetic}[args.cmd](args)
 
 
 if __name__ == "__main__":

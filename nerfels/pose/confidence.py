@@ -48,7 +48,8 @@ the 18 gross poses are chance consensus of 6-44 inliers packed into a small part
 image (hull 0.4-3.9 % of the image, 2-5 of the 48 cells), and inlier count, inlier
 ratio, margin and cheirality do not separate them from accurate poses: only the spread
 does.  The other 4 (aliked+lightglue on HoloLens pairs 63-130 degrees apart: 19-81
-inliers over 6-12 cells) pass every criterion measured; the test does not catch them.
+inliers over 6-12 cells) pass every other criterion; the ambiguity (0.878-0.977, each a
+separate optimum 11-13 degrees away) fails them (§7.4, §7.5).
 """
 
 from __future__ import annotations
@@ -96,14 +97,15 @@ class ConfidenceConfig:
         second_iterations: RANSAC iterations of the second hypothesis (0: not run, and
             the margin criterion is skipped).
         max_ambiguity: a larger ``ambiguity`` (the soft support of the best far pose the
-            matches do not rule out, over the returned pose's) fails.  0.85, measured
-            (docs/results.md §7.4, §7.5): the four aliked+lightglue poses 14.9-87.4 deg off
-            on HoloLens read 0.88-0.98, accurate poses at most 0.855 but one or two per set.
-            Since session 8 only separate far optima and the rim of a wide basin compete
-            (``far_pose_support``), so the test suite's 160x120 synthetic pairs, whose far
-            poses were the rim of a narrow basin (0.65-0.89 before), read 0, and one
-            threshold serves both resolutions.  Disable the criterion with
-            ``ambiguity_trials=0``.
+            matches do not rule out, over the returned pose's) fails.  0.87, measured
+            (docs/results.md §7.5): the four aliked+lightglue poses 14.9-87.4 deg off on
+            HoloLens read 0.878-0.977 and the accurate poses of the seven sets at most
+            0.862 but 8 of 269 (0.887-0.995), so 0.87 sits in the gap (0.016 wide: a
+            measured cut, not a wide margin).  Since session 8 only separate far optima
+            and the rim of a wide basin compete (``far_pose_support``); the test suite's
+            160x120 synthetic pairs, whose far poses were the rim of a narrow basin (0.65-
+            0.89 by session 7's rule), read 0, so one threshold serves both resolutions.
+            Disable the criterion with ``ambiguity_trials=0``.
         ambiguity_deg: how far (rotation angle, degrees) a pose must be from the returned
             one to count as "far": 10, the accuracy the test guards.
         ambiguity_trials: random triples of matches whose P3P solutions are the far
