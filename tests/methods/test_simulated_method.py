@@ -33,7 +33,12 @@ def test_registered_and_options():
 
 def test_refines_the_wall_from_the_pnp_pose():
     wall = make_wall_pair(160, 120)
-    method = get_method("simulated", MethodContext(features="gt", options={"preset": "paper", "iters": 20, "ransac_px": 12},
+    # The confidence test's ambiguity off: the wall's 12 matches with 4 px noise at 160 x 120
+    # do not determine the rotation (predicted std 10.4 deg; PnP's pose is 8.5 deg off the
+    # truth), so a far pose explaining them 89% as well rightly fails the pose at the
+    # default 0.87 (docs/results.md §7.5).  This test is about refining from that pose.
+    method = get_method("simulated", MethodContext(features="gt", options={"preset": "paper", "iters": 20, "ransac_px": 12,
+                                                                           "accept_ambiguity_trials": 0},
                                                    matcher=GivenMatcher(WallMatches(wall))))
     res = method.estimate(wall.ref, wall.query)
     assert res.status == "ok", res.reason
