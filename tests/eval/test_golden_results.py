@@ -22,12 +22,17 @@ from nerfels.methods import MethodContext
 
 FIXTURE = Path(__file__).parent / "fixtures" / "golden_results.json"
 N_FRAMES = 4
-# (run name, method, options, through a match cache)
+# (run name, method, options, through a match cache).  accept_max_ambiguity=1.0: the
+# confidence test's ambiguity threshold before its default became 0.87 (docs/results.md
+# §7.5): at 64 x 48 the first pair's 13 matches with 1 px noise leave the rotation
+# undetermined (predicted std 4.8 deg, a pose 12.7 deg away explains them 89% as well), so
+# 0.87 rightly fails it; these runs guard the poses across refactors, not that test.
+KEEP = {"accept_max_ambiguity": 1.0}
 RUNS = (
-    ("pnp", "pnp", {}, False),
-    ("planar", "planar", {"preset": "paper", "iters": 20}, False),  # the Adam default when recorded
-    ("pnp-cached", "pnp", {}, True),
-    ("planar-cached", "planar", {"preset": "paper", "iters": 20}, True),
+    ("pnp", "pnp", dict(KEEP), False),
+    ("planar", "planar", {"preset": "paper", "iters": 20, **KEEP}, False),  # the Adam default when recorded
+    ("pnp-cached", "pnp", dict(KEEP), True),
+    ("planar-cached", "planar", {"preset": "paper", "iters": 20, **KEEP}, True),
 )
 
 
