@@ -283,7 +283,10 @@ def test_keypoint_noise_field_reaches_the_gt_features(app):
     starts = {}
     for noise in (0.0, 4.0):
         app.gui["noise"].value = noise
-        app.gui["options"].value = "iters=2"
+        # accept_max_ambiguity=1.0: at 96 x 72, 4 px of noise leaves 13 of 30 inliers and a
+        # second pose 28 deg away explaining them 94% as well, which the default 0.87
+        # rightly fails (docs/results.md §7.5); this test is about the noise field.
+        app.gui["options"].value = "iters=2, accept_max_ambiguity=1.0"
         app._run_clicked()
         assert app.worker.join(60) and app.worker.error is None
         starts[noise] = pose_errors_np(app.worker.result.T_query_ref_init, app.T_gt)
@@ -301,7 +304,9 @@ def test_the_start_choice_starts_at_the_truth(app):
     from nerfels.geometry.numpy_ops import nearest_rigid, pose_errors_np
 
     assert app.gui["start"].value == "pnp"
-    app.gui["start"].value, app.gui["noise"].value, app.gui["options"].value = "gt", 4.0, "iters=2"
+    # accept_max_ambiguity=1.0: as in test_keypoint_noise_field_reaches_the_gt_features
+    app.gui["start"].value, app.gui["noise"].value, app.gui["options"].value = ("gt", 4.0,
+                                                                                "iters=2, accept_max_ambiguity=1.0")
     try:
         app._run_clicked()
         assert app.worker.join(60) and app.worker.error is None
