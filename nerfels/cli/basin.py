@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_method_arguments, method_spec
+from nerfels.cli._args import add_method_arguments, add_threads_argument, method_spec
 
 NAME = "basin"
 HELP = "Map the convergence basin of one pair: starts perturbed over a grid of translation and rotation sizes."
@@ -70,8 +70,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--converged-r", type=float, metavar="DEG",
                         help="converged: final rotation error at most DEG degrees (default 1)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    parser.add_argument("--threads", type=int, default=1, metavar="T",
-                        help="torch threads (default 1), in each worker process")
+    add_threads_argument(parser, "torch threads (default 1), in each worker process")
     parser.add_argument("--workers", type=int, default=None, metavar="N",
                         help="processes to solve the starts in: the first start here (it inverts and bakes the "
                              "Nerfels once), the others in N spawned workers given the matches, PnP and Nerfels "
