@@ -597,12 +597,13 @@ class InversionMemo:
     # -- across processes (``nerfels basin --workers``: the parent's Nerfels and bakes) --
 
     def __getstate__(self) -> dict[str, Any]:
-        """What a pickled copy keeps: the Nerfels, the bakes, the store and the counters;
+        """What a pickled copy keeps: the Nerfels, the bakes, the keypoint lists, the store and the counters;
         not the lock nor the model digests (they hold this process's model objects, and
         a copy digests its own models once)."""
         with self._lock:
             state = dict(self.__dict__)
             state["_entries"], state["_bakes"] = OrderedDict(self._entries), OrderedDict(self._bakes)
+            state["_frames"] = OrderedDict(self._frames)
         del state["_lock"]
         state["_digests"] = {}
         return state

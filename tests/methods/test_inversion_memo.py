@@ -271,3 +271,8 @@ def test_a_rerun_without_observers_takes_the_keypoints_list_at_once(scene, pair,
               keypoints_key("m", ref.rgb, ref.depth, cam, xy, z, cfg.replace(iters=cfg.iters + 1), up),
               keypoints_key("m", ref.rgb, ref.depth, cam, xy, z, cfg, None)]
     assert len({base, *others}) == len(others) + 1
+    # a pickled memo (basin --workers) keeps the lists
+    import pickle
+
+    copy = pickle.loads(pickle.dumps(memo))
+    assert len(copy._frames) == len(memo._frames) >= 1 and copy.frame_hits == memo.frame_hits
