@@ -13,9 +13,9 @@ def add_ray_arguments(parser: argparse.ArgumentParser) -> None:
     ``--ray-retries``, ``--ray-local-cpus``, ``--ray-dashboard``."""
     group = parser.add_argument_group("Ray (a local instance, or a cluster)")
     group.add_argument("--ray", nargs="?", const=LOCAL, default=None, metavar="ADDRESS",
-                       help="run as Ray tasks: alone, on a new local Ray instance (no dashboard; ports as Ray binds "
-                            "them, token-authenticated); 'auto' for the cluster this node belongs to; HOST:PORT of a "
-                            "head node; ray://HOST:PORT for a Ray client server")
+                       help="run as Ray tasks: alone, on a new local Ray instance (no dashboard; on the loopback "
+                            "interface, token-authenticated); 'auto' for the cluster this node belongs to; "
+                            "HOST:PORT of a head node; ray://HOST:PORT for a Ray client server")
     group.add_argument("--ray-cpus-per-task", type=float, default=1.0, metavar="C",
                        help="CPUs Ray reserves per task (default 1)")
     group.add_argument("--ray-gpus-per-task", type=float, default=0.0, metavar="G",

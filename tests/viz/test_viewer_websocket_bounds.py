@@ -117,7 +117,8 @@ def test_a_grid_the_form_does_not_offer_is_mapped_and_stopped(app):
         c.press(c.uuid("Run basin"))
         assert _wait(lambda: _basin(app).running.is_set(), TIMEOUT)
         time.sleep(1.0)
-        stops = [m["uuid"] for m in c.snapshot() if m["type"] == "GuiButtonMessage" and m["props"].get("label") == "Stop"]
+        stops = [m["uuid"] for m in c.snapshot()
+                 if m["type"] == "GuiButtonMessage" and m["props"].get("label") == "Stop"]
         t0 = time.monotonic()
         for uuid in stops:  # the controls' Stop and the basin tab's: the basin's ends the map
             c.press(uuid)
