@@ -60,11 +60,11 @@ for i, a in enumerate(sys.argv):
         variants[name] = {k: parse_value(v) for k, v in (kv.split("=", 1) for kv in spec.split(",") if kv)}
 
 seq = open_sequence(dataset)
-matcher = None
+pnp_memo = None
 if arg("--match-cache"):
-    from nerfels.eval.match_cache import MatchCache
+    from nerfels.methods.memo import PnPMemo
 
-    matcher = MatchCache(arg("--match-cache"))
+    pnp_memo = PnPMemo(root=arg("--match-cache"))
 
 
 class Captured(Exception):
@@ -81,7 +81,7 @@ def capture(model, rgb, depth, camera, xy, z, config, *, up_cam=None, **kw):
     raise Captured
 
 
-method = get_method("nerfels", MethodContext(features="sift", model_path=model_path, matcher=matcher))
+method = get_method("nerfels", MethodContext(features="sift", model_path=model_path, pnp_memo=pnp_memo))
 model = method.model
 inversion.invert_keypoints = capture
 pairs = []

@@ -36,10 +36,12 @@ the refinement then start from), plus
   (default 24 and 0; -1: the model's own ``RenderConfig``);
 - ``inversion_preset``: ``pair`` (default, sized for the 20 s per pair CPU target:
   4 hypotheses on the cone, 30 steps of 512 rays with 12 coarse samples, halving every
-  10 steps; for a textured model, ``depth-fast``: one hypothesis from the reference
-  depth, 4 steps of 256 rays, then the texture; docs/results.md §3.21 measures it
-  against ``depth``, the default before), ``cpu``, ``depth`` (the same in 60 steps of
-  1536 rays), ``depth-fast`` or ``paper``
+  10 steps; for a textured model, ``depth-lean``: one hypothesis from the reference
+  depth, 4 steps of 256 rays, then the texture fitted on the final evaluation's
+  samples; docs/results.md §3.21 measures ``depth-fast`` (the same with a render per
+  texture step) against ``depth``, §3.25 ``depth-lean`` against ``depth-fast``),
+  ``cpu``, ``depth`` (the same in 60 steps of 1536 rays), ``depth-fast``,
+  ``depth-lean`` or ``paper``
   (``InversionConfig.preset``); ``inversion_iters``,
   ``inversion_hypotheses``, ``inversion_rays``, ``inversion_coarse``,
   ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
@@ -115,7 +117,7 @@ def inversion_config(options: dict[str, Any], model) -> Any:
     name = str(options["inversion_preset"])
     if name == "pair":
         textured = getattr(model.config.decoder, "texture_res", 0) > 0
-        cfg = InversionConfig.preset("depth-fast") if textured else InversionConfig.preset("cpu", **PAIR_INVERSION)
+        cfg = InversionConfig.preset("depth-lean") if textured else InversionConfig.preset("cpu", **PAIR_INVERSION)
     else:
         cfg = InversionConfig.preset(name)
     crop = _mined_crop_size(model)

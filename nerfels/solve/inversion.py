@@ -131,6 +131,11 @@ _PRESETS: dict[str, dict[str, Any]] = {
     # cross-view PSNR within 0.1 dB.
     "depth-fast": dict(init="depth", n_hypotheses=1, iters=4, ray_budget=256, prune_every=0, depth_weight=0.5,
                  lr_trans=0.002, lr_rot=0.005, lr_code=0.1, texture_iters=10),
+    # ``depth-fast`` with its texture fitted on the final evaluation's samples
+    # (``texture_solver="weights"``: the same fit up to rounding without a render per
+    # step; issue 21, docs/results.md section 3.25).
+    "depth-lean": dict(init="depth", n_hypotheses=1, iters=4, ray_budget=256, prune_every=0, depth_weight=0.5,
+                       lr_trans=0.002, lr_rot=0.005, lr_code=0.1, texture_iters=10, texture_solver="weights"),
 }
 PRESETS = tuple(_PRESETS)
 
@@ -166,6 +171,14 @@ class InversionConfig(Config):
             ``texture_res``; 0: none.  Ignored for an untextured decoder.
         texture_iters, lr_texture: Adam steps and rate (logit units) of the texture fit
             after its closed-form start.
+        texture_solver: how the texture fit renders: ``"render"`` (``fit_texture``: every
+            step through ``render_rays`` with the MLP's output cached) or ``"weights"``
+            (``fit_texture_weights``: the same objective and Adam steps on the final
+            evaluation's samples, compositing weights and colour logits, so neither the
+            MLP nor the ray sampling runs again; equal to ``"render"`` up to rounding).
+        code_init: the start code when none is given: ``"random"`` (``N(0, 1/d_c)``
+            normalised, from the seed) or ``"mean"`` (the normalised mean of the model's
+            training codes; the random code without them).
         seed: seeds the initial twists, codes and pixel draws.
     """
 
@@ -192,6 +205,8 @@ class InversionConfig(Config):
     texture_res: int | None = 32
     texture_iters: int = 15
     lr_texture: float = 0.1
+    texture_solver: str = "render"
+    code_init: str = "random"
     seed: int = 0
 
     def __post_init__(self) -> None:
@@ -222,6 +237,8 @@ class InversionConfig(Config):
              "None, 0 or an integer >= 2"),
             ("texture_iters", is_int(self.texture_iters, 0), "an integer >= 0"),
             ("lr_texture", self.lr_texture > 0, "> 0"),
+            ("texture_solver", self.texture_solver in ("render", "weights"), "'render' or 'weights'"),
+            ("code_init", self.code_init in ("random", "mean"), "'random' or 'mean'"),
         ]
         check_fields(self, checks)
 
@@ -470,6 +487,129 @@ class _TextureFit(Problem):
         return Evaluation(self.loss(self.texture))
 
 
+class _RecordingField:
+    """A decoder that keeps what it computed: ``decoder(...)``'s output, with the samples
+    ``x``, density and colour logits of its (last) call kept for a texture fit on them
+    (``fit_texture_weights``).  Bit-identical to calling the decoder."""
+
+    def __init__(self, decoder):
+        self.decoder, self.config = decoder, decoder.config
+        self.x: Tensor | None = None
+        self.logit: Tensor | None = None
+
+    def __call__(self, x: Tensor, d: Tensor, code: Tensor, *, fine: bool = False,
+                 density_noise: Tensor | None = None, texture=None) -> tuple[Tensor, Tensor]:
+        sigma, logit = self.decoder.field(x, d, code, fine=fine, density_noise=density_noise)
+        self.x, self.logit = x.detach(), logit.detach()
+        if texture is not None:
+            logit = logit + texture.sample(x)
+        return sigma, torch.sigmoid(logit)
+
+
+@dataclass(frozen=True, eq=False)
+class FrozenSamples:
+    """One Nerfel's final rendering of a crop's loss pixels (``ReferenceCrop.loss_pixels``,
+    ``n`` rays of which ``P`` meet the sphere), as a texture fit needs it: the code's own
+    premultiplied ``rgb [n, 3]`` and ``alpha [n]``, and per sample of the ``P`` rays that
+    meet the sphere its normalised canonical point ``x [P, S, 3]``, the MLP's colour
+    ``logit [P, S, 3]`` and its compositing ``weights [P, S]``; ``ray [P]`` the loss
+    pixel of each."""
+
+    rgb: Tensor
+    alpha: Tensor
+    x: Tensor
+    logit: Tensor
+    weights: Tensor
+    ray: Tensor
+
+
+def _bilinear(x: Tensor,  # [..., 3] normalised canonical points
+              R: int) -> tuple[Tensor, Tensor]:
+    """``(flat texel indices [..., 4], weights [..., 4])`` of ``TextureLookup.sample``'s
+    bilinear read of an ``R x R`` texture at ``(x_x, x_y)`` (clamped to the square)."""
+    scale = 0.5 * (R - 1)
+    u = (x[..., 0].clamp(-1.0, 1.0) + 1.0) * scale
+    v = (x[..., 1].clamp(-1.0, 1.0) + 1.0) * scale
+    j0, i0 = u.floor().clamp(0, R - 2), v.floor().clamp(0, R - 2)
+    fu, fv = u - j0, v - i0
+    base = i0.long() * R + j0.long()
+    idx = torch.stack([base, base + 1, base + R, base + R + 1], -1)
+    w = torch.stack([(1 - fu) * (1 - fv), fu * (1 - fv), (1 - fu) * fv, fu * fv], -1)
+    return idx, w
+
+
+def fit_texture_weights(crop: ReferenceCrop, samples: FrozenSamples, T_cam_nerfel: Tensor,  # [4, 4]
+                        resolution: int, *, iters: int = 15, lr: float = 0.1,
+                        background: float = 0.0) -> tuple[Tensor, float, float]:
+    """``fit_texture`` on precomputed samples: the same closed-form start, objective and
+    Adam steps, with the code's final rendering (``samples``: compositing weights and
+    colour logits, which a texture does not change) standing in for a render per step.
+
+    A texture changes only the colour of each sample, ``sigmoid(logit + tex(x))``; the
+    density, and so the compositing weights ``w``, stay.  Each step's rendering is then
+    ``sum_s w_s sigmoid(logit_s + tex(x_s))`` per ray with the texels and bilinear
+    weights of every sample gathered once: no sampling, no MLP, no compositing.
+    ``(texture [R, R, 3], photometric error before, after)`` as ``fit_texture``'s.
+    """
+    from nerfels.render.texture import residual_texture
+
+    dtype = samples.logit.dtype
+    R = int(resolution)
+    pix = crop.loss_pixels
+    n = int(pix.numel())
+    inside = (crop.classes.reshape(-1) == INSIDE)[pix]
+    target = crop.rgb.reshape(-1, 3)[pix].to(dtype)
+    n_in = max(int(inside.sum()), 1)
+    alpha = samples.alpha.to(dtype)
+    with torch.no_grad():
+        pred0 = samples.rgb.to(dtype) + (1 - alpha[..., None]) * background
+        before = (((pred0 - target) ** 2).mean(-1) * inside).sum() / n_in
+        T_nc = se3_inverse(T_cam_nerfel.double())
+        d_cam = crop.rays_d[pix]
+        base = samples.rgb / samples.alpha.clamp_min(1e-6)[..., None]
+        depth = crop.depth.reshape(-1)[pix].double()
+        has = inside & (depth > 0) & (samples.alpha > 1e-3)
+        p_n = (d_cam[has] * depth[has, None]) @ T_nc[:3, :3].T + T_nc[:3, 3]
+        tex = residual_texture((p_n[:, :2] / crop.radius).to(dtype), target[has], base[has].to(dtype), R)
+    P, S = samples.weights.shape
+    idx, bw = _bilinear(samples.x.reshape(P * S, 3), R)  # [P S, 4]
+    idx = idx.reshape(-1)
+    bw = bw.to(dtype)[..., None]  # [P S, 4, 1]
+    logit = samples.logit.reshape(P * S, 3)
+    w = samples.weights.to(dtype)[..., None]  # [P, S, 1]
+    ray = samples.ray
+    inside_f = inside.to(dtype)
+    back = alpha.new_zeros(n, 3) + (1 - alpha[..., None]) * background  # [n, 3] what the rays leave
+
+    def photometric(texture: Tensor) -> Tensor:
+        t = (texture.reshape(R * R, 3).index_select(0, idx).reshape(P * S, 4, 3) * bw).sum(1)  # [P S, 3]
+        rgb_p = (w * torch.sigmoid(logit + t).reshape(P, S, 3)).sum(1)  # [P, 3]
+        pred = back.index_add(0, ray, rgb_p) if P else back
+        return (((pred - target) ** 2).mean(-1) * inside_f).sum() / n_in
+
+    fit = _TextureFit(tex.clone().requires_grad_(True), photometric)
+    run = minimise(fit, AdamSolver(Schedule.constant(lr), rule="torch"), Stop(int(iters)))
+    return fit.texture.detach(), float(before), float(run.last.cost)
+
+
+def frozen_samples(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d_c]
+                   T_cam_nerfel: Tensor,  # [4, 4]
+                   render: RenderConfig) -> FrozenSamples:
+    """The ``FrozenSamples`` of ``code`` at ``T_cam_nerfel`` over the crop's loss pixels
+    (one decoder evaluation, no gradient): what ``fit_texture_weights`` fits on when the
+    inversion's own final evaluation did not keep them."""
+    dtype = _field_dtype(decoder, torch.float32)
+    pix = crop.loss_pixels
+    T_nc = se3_inverse(T_cam_nerfel.double())
+    d_n = (crop.rays_d[pix] @ T_nc[:3, :3].T).to(dtype)
+    o_n = T_nc[:3, 3].expand_as(d_n).to(dtype)
+    field = _RecordingField(decoder)
+    with torch.no_grad():
+        out = render_rays(field, code.detach().to(dtype), o_n, d_n, render, train=False).final
+    return FrozenSamples(rgb=out.rgb, alpha=out.alpha, x=field.x, logit=field.logit, weights=out.weights,
+                         ray=out.ray_index)
+
+
 # ------------------------------------------------------------------ results
 
 
@@ -594,6 +734,14 @@ def pose_errors_to(T_cam_nerfel: Tensor,  # [4, 4]
         math.degrees(math.acos(cos_r))
 
 
+def mean_code(train_codes: Tensor,  # [N, d_c] codes, or [N, d_c + 3 R^2] latents
+              code_dim: int) -> Tensor:
+    """``[d_c]`` float32: the normalised mean of the training codes (their first ``code_dim``
+    numbers: a textured model's latents carry the texture after the code)."""
+    m = train_codes[:, :code_dim].double().mean(0)
+    return (m / torch.linalg.vector_norm(m).clamp_min(1e-12)).float()
+
+
 def nearest_code(code: Tensor,  # [d_c] unit norm
                  train_codes: Tensor,  # [N, d_c] unit norm
                  ) -> tuple[int, float, float]:
@@ -682,6 +830,7 @@ class NerfelInversion(Problem):
         self.history = np.zeros(config.iters)  # the best live hypothesis's loss at each step
         self.best: int | None = None  # after the last evaluation: the returned hypothesis, its terms
         self.final: _Terms | None = None
+        self.kept: tuple | None = None  # the last evaluation's samples (render_terms(keep=True))
         self.run = Minimisation(self, self.solver, Stop(int(config.iters), finite=False), emitter)
 
     @property
@@ -738,12 +887,38 @@ class NerfelInversion(Problem):
 
     def render_terms(self, which: Tensor,  # [A] hypothesis indices
                      pix: Tensor,  # [n] crop pixels
-                     ) -> tuple[_Terms, Any]:
-        """Render hypotheses ``which`` at pixels ``pix`` in one call; per-hypothesis losses."""
+                     *, keep: bool = False) -> tuple[_Terms, Any]:
+        """Render hypotheses ``which`` at pixels ``pix`` in one call; per-hypothesis losses.
+        ``keep``: also keep the samples' points, colour logits and weights (``kept``, for
+        ``frozen_of``)."""
         o_n, d_n, codes = self.ray_batch(which, pix)
-        out = render_rays(self.decoder, codes, o_n, d_n, self.render, train=False).final
+        field = _RecordingField(self.decoder) if keep else self.decoder
+        out = render_rays(field, codes, o_n, d_n, self.render, train=False).final
+        if keep:
+            self.kept = (field.x, field.logit, out, pix.numel())
         terms, pred = self.terms_of(out.rgb, out.alpha, out.t, pix)
         return terms, (out, pred, pix)
+
+    @property
+    def keeps_samples(self) -> bool:
+        """Whether the last evaluation keeps its samples: a textured decoder whose texture
+        ``fit_texture_weights`` fits (``texture_solver="weights"``)."""
+        cfg = getattr(self.decoder, "config", None)
+        R = getattr(cfg, "texture_res", 0) if self.config.texture_res is None else self.config.texture_res
+        return self.config.texture_solver == "weights" and bool(getattr(cfg, "texture_res", 0)) and bool(R) \
+            and hasattr(self.decoder, "field")
+
+    def frozen_of(self, j: int) -> FrozenSamples:
+        """The ``FrozenSamples`` of the ``j``-th hypothesis of the last evaluation (kept by
+        ``render_terms(..., keep=True)``: the final one on every loss pixel)."""
+        x, logit, out, n = self.kept
+        A = out.alpha.shape[0]
+        mine = (out.ray_index // n) == j
+        P = int(mine.sum())
+        S = out.weights.shape[-1]
+        return FrozenSamples(rgb=out.rgb.reshape(A, n, 3)[j].detach(), alpha=out.alpha.reshape(A, n)[j].detach(),
+                             x=x[mine].reshape(P, S, 3), logit=logit[mine].reshape(P, S, 3),
+                             weights=out.weights[mine].detach(), ray=out.ray_index[mine] % n)
 
     def lrs(self) -> list[float]:
         """This step's learning rates of ``(omega, v, code)``."""
@@ -775,7 +950,8 @@ class NerfelInversion(Problem):
         on every loss pixel).  The cost is the *sum* of their losses, so each hypothesis's
         gradient is what it would be alone."""
         self.check_point(k)
-        terms, render = self.render_terms(self.alive, self.pixels if last else self.draw())
+        terms, render = self.render_terms(self.alive, self.pixels if last else self.draw(),
+                                          keep=last and self.keeps_samples)
         return Evaluation(terms.total.sum(), data=(terms, render))
 
     def record(self, k: int, ev: Evaluation, *, last: bool, reason: str) -> None:
@@ -909,7 +1085,8 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
     t_start = time.perf_counter()
     config = config or InversionConfig()
     emitter = Emitter(observers, int(config.emit_every))
-    inv, T0, render = _prepare(decoder, crop, config, render, background, up_cam, T0, xi0, code0, emitter, nerfel)
+    inv, T0, render = _prepare(decoder, crop, config, render, background, up_cam, T0, xi0, code0, emitter, nerfel,
+                               train_codes)
     H = T0.shape[0]
     if emitter.active:
         info = {"n_hypotheses": H, "crop_size": crop.size, "n_inside": int(inv.inside_all.sum()),
@@ -929,7 +1106,8 @@ def invert_nerfel(decoder: RadianceField, crop: ReferenceCrop, config: Inversion
 def _prepare(decoder: RadianceField, crop: ReferenceCrop, config: InversionConfig, render: RenderConfig | None,
              background: float, up_cam: Tensor | None, T0: Tensor | None, xi0: Tensor | None,
              code0: Tensor | None, emitter: Emitter | None = None,
-             nerfel: int | None = None) -> tuple[NerfelInversion, Tensor, RenderConfig]:
+             nerfel: int | None = None, train_codes: Tensor | None = None,
+             ) -> tuple[NerfelInversion, Tensor, RenderConfig]:
     """``invert_nerfel``'s start: the initial poses, twists and codes from the config's
     seed, and the ``NerfelInversion`` over them; ``(inversion, T0 [H, 4, 4], render)``."""
     render = config.render_config(render or RenderConfig(radius=crop.radius))
@@ -946,7 +1124,9 @@ def _prepare(decoder: RadianceField, crop: ReferenceCrop, config: InversionConfi
         code_dim = getattr(getattr(decoder, "config", None), "code_dim", None)
         if code_dim is None:
             raise ValueError("code0 is required for a decoder without config.code_dim")
-        code0 = init_codes(H, int(code_dim), gen)
+        code0 = init_codes(H, int(code_dim), gen)  # drawn in every case: the pixel draws after it stay the same
+        if config.code_init == "mean" and train_codes is not None and len(train_codes):
+            code0 = mean_code(train_codes, int(code_dim))[None].expand(H, -1).clone()
     inv = NerfelInversion(decoder, crop, config, render, T0, xi0, code0, background=background, generator=gen,
                           emitter=emitter, nerfel=nerfel)
     return inv, T0, render
@@ -965,7 +1145,12 @@ def _conclude(decoder: RadianceField, inv: NerfelInversion, best: int, terms: _T
     texture, photo_base, photo = None, None, float(terms.photometric[j])
     dec_cfg = getattr(decoder, "config", None)
     R = getattr(dec_cfg, "texture_res", 0) if config.texture_res is None else config.texture_res
-    if getattr(dec_cfg, "texture_res", 0) and R:
+    if getattr(dec_cfg, "texture_res", 0) and R and getattr(inv, "kept", None) is not None:
+        # the final evaluation's samples (texture_solver="weights"): the MLP is not run again
+        texture, photo_base, photo = fit_texture_weights(crop, inv.frozen_of(j), T_best, R,
+                                                         iters=config.texture_iters, lr=config.lr_texture,
+                                                         background=background)
+    elif getattr(dec_cfg, "texture_res", 0) and R:
         texture, photo_base, photo = fit_texture(decoder, crop, code, T_best, R, render, iters=config.texture_iters,
                                                  lr=config.lr_texture, background=background)
     if train_codes is not None and dec_cfg is not None and train_codes.shape[-1] > dec_cfg.code_dim:
@@ -1009,8 +1194,8 @@ def invert_nerfels(decoder: RadianceField, crops: Sequence[ReferenceCrop], confi
         raise ConfigError("invert_nerfels: the configs may differ only in seed (one schedule for the batch)")
     t_start = time.perf_counter()
     ids = list(nerfels) if nerfels is not None else [None] * len(crops)
-    prepared = [_prepare(decoder, crop, cfg, render, background, up_cam, None, None, None, nerfel=i)
-                for crop, cfg, i in zip(crops, configs, ids)]
+    prepared = [_prepare(decoder, crop, cfg, render, background, up_cam, None, None, None, nerfel=i,
+                         train_codes=train_codes) for crop, cfg, i in zip(crops, configs, ids)]
     invs = [p[0] for p in prepared]
     batch = _Batch(decoder, invs, prepared[0][2])
     base_rates = tuple(r for inv in invs for r in inv.solver.schedule.base)
@@ -1085,6 +1270,9 @@ class _Batch(Problem):
 # Bump when what decides an inversion changes (the key's inputs or invert_nerfel's
 # arithmetic): stored results under an older version then simply miss.
 MEMO_VERSION = 1
+# Config fields added after MEMO_VERSION 1's results were stored: a key names them only
+# when they differ from these defaults (which reproduce the inversion as it was).
+_LATER_FIELDS = {"texture_solver": "render", "code_init": "random"}
 
 
 def feed_digest(h, name: str, a: Any) -> None:
@@ -1107,7 +1295,11 @@ def inversion_key(model_digest: str, crop: ReferenceCrop, config: InversionConfi
     settings, background, training codes): the crop's content (colour, depth, mask, pixel
     classes, rays, centre, intrinsics, radius), the config's fields and ``MEMO_VERSION``."""
     h = hashlib.sha256()
-    h.update(json.dumps({"version": MEMO_VERSION, "model": str(model_digest), "config": config.to_dict(),
+    cfg = config.to_dict()
+    for name, default in _LATER_FIELDS.items():  # at their default: the key of the results stored before them
+        if cfg.get(name) == default:
+            del cfg[name]
+    h.update(json.dumps({"version": MEMO_VERSION, "model": str(model_digest), "config": cfg,
                          "radius": float(crop.radius)}, sort_keys=True).encode())
     for name in ("rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop"):
         feed_digest(h, name, getattr(crop, name))
@@ -1209,4 +1401,6 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
 __all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
            "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "invert_nerfels", "depth_pose",
            "fit_texture",
-           "invert_keypoints", "inversion_key", "InversionError", "check_finite", "reused_events", "feed_digest", "MEMO_VERSION"]
+           "fit_texture_weights", "frozen_samples", "FrozenSamples", "mean_code",
+           "invert_keypoints", "inversion_key", "InversionError", "check_finite", "reused_events", "feed_digest",
+           "MEMO_VERSION"]
