@@ -45,7 +45,8 @@ the refinement then start from), plus
   (``InversionConfig.preset``); ``inversion_iters``,
   ``inversion_hypotheses``, ``inversion_rays``, ``inversion_coarse``,
   ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
-  when its mined set's ``.json`` is readable, else 32) override it; ``use_up`` (true).
+  when its mined set's ``.json`` is readable, else 32), ``inversion_step_coarse``
+  (samples per ray of the optimisation steps only, ``InversionConfig.step_coarse``) override it; ``use_up`` (true).
 
 With ``MethodContext.inversion_memo`` (``nerfels.methods.memo.InversionMemo``) the
 inversion and the bake are answered from the memo where a method built with it already
@@ -89,7 +90,8 @@ PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_f
 PATCH_DEFAULTS: dict[str, Any] = {
     "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
-    "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "use_up": True,
+    "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
+    "use_up": True,
 }
 
 
@@ -124,7 +126,8 @@ def inversion_config(options: dict[str, Any], model) -> Any:
     if crop is not None:
         cfg = cfg.replace(crop_size=crop)
     fields = {"inversion_iters": "iters", "inversion_hypotheses": "n_hypotheses", "inversion_rays": "ray_budget",
-              "inversion_coarse": "n_coarse", "inversion_fine": "n_fine", "inversion_crop_size": "crop_size"}
+              "inversion_coarse": "n_coarse", "inversion_fine": "n_fine", "inversion_crop_size": "crop_size",
+              "inversion_step_coarse": "step_coarse"}
     changes = {f: int(options[k]) for k, f in fields.items() if int(options[k]) >= 0}
     return cfg.replace(**changes) if changes else cfg
 

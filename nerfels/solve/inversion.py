@@ -176,6 +176,9 @@ class InversionConfig(Config):
             (``fit_texture_weights``: the same objective and Adam steps on the final
             evaluation's samples, compositing weights and colour logits, so neither the
             MLP nor the ray sampling runs again; equal to ``"render"`` up to rounding).
+        step_coarse: coarse samples per ray of the optimisation steps only (None:
+            ``n_coarse``); the final evaluation, and so the texture fit, keeps
+            ``n_coarse``.
         code_init: the start code when none is given: ``"random"`` (``N(0, 1/d_c)``
             normalised, from the seed) or ``"mean"`` (the normalised mean of the model's
             training codes; the random code without them).
@@ -206,6 +209,7 @@ class InversionConfig(Config):
     texture_iters: int = 15
     lr_texture: float = 0.1
     texture_solver: str = "render"
+    step_coarse: int | None = None
     code_init: str = "random"
     seed: int = 0
 
@@ -238,6 +242,7 @@ class InversionConfig(Config):
             ("texture_iters", is_int(self.texture_iters, 0), "an integer >= 0"),
             ("lr_texture", self.lr_texture > 0, "> 0"),
             ("texture_solver", self.texture_solver in ("render", "weights"), "'render' or 'weights'"),
+            ("step_coarse", self.step_coarse is None or is_int(self.step_coarse, 1), "None or an integer >= 1"),
             ("code_init", self.code_init in ("random", "mean"), "'random' or 'mean'"),
         ]
         check_fields(self, checks)
@@ -799,6 +804,7 @@ class NerfelInversion(Problem):
         if abs(render.radius - crop.radius) > 1e-12:
             raise ConfigError(f"RenderConfig.radius is {render.radius} but the crop was cut for radius {crop.radius}")
         self.decoder, self.crop, self.config, self.render = decoder, crop, config, render
+        self.render_steps = render if config.step_coarse is None else render.replace(n_coarse=config.step_coarse)
         self.background = float(background)
         self.generator = generator or torch.Generator().manual_seed(config.seed)
         self.dtype = _field_dtype(decoder, code0.dtype)
@@ -887,13 +893,14 @@ class NerfelInversion(Problem):
 
     def render_terms(self, which: Tensor,  # [A] hypothesis indices
                      pix: Tensor,  # [n] crop pixels
-                     *, keep: bool = False) -> tuple[_Terms, Any]:
+                     *, keep: bool = False, final: bool = True) -> tuple[_Terms, Any]:
         """Render hypotheses ``which`` at pixels ``pix`` in one call; per-hypothesis losses.
         ``keep``: also keep the samples' points, colour logits and weights (``kept``, for
-        ``frozen_of``)."""
+        ``frozen_of``); ``final=False``: with an optimisation step's samples
+        (``step_coarse``)."""
         o_n, d_n, codes = self.ray_batch(which, pix)
         field = _RecordingField(self.decoder) if keep else self.decoder
-        out = render_rays(field, codes, o_n, d_n, self.render, train=False).final
+        out = render_rays(field, codes, o_n, d_n, self.render if final else self.render_steps, train=False).final
         if keep:
             self.kept = (field.x, field.logit, out, pix.numel())
         terms, pred = self.terms_of(out.rgb, out.alpha, out.t, pix)
@@ -951,7 +958,7 @@ class NerfelInversion(Problem):
         gradient is what it would be alone."""
         self.check_point(k)
         terms, render = self.render_terms(self.alive, self.pixels if last else self.draw(),
-                                          keep=last and self.keeps_samples)
+                                          keep=last and self.keeps_samples, final=last)
         return Evaluation(terms.total.sum(), data=(terms, render))
 
     def record(self, k: int, ev: Evaluation, *, last: bool, reason: str) -> None:
@@ -1246,7 +1253,7 @@ class _Batch(Problem):
         o = torch.cat([b[0].reshape(-1, 3) for b in batches])
         d = torch.cat([b[1].reshape(-1, 3) for b in batches])
         codes = torch.cat([b[2].reshape(-1, b[2].shape[-1]) for b in batches])
-        out = render_rays(self.decoder, codes, o, d, self.render, train=False).final
+        out = render_rays(self.decoder, codes, o, d, self.invs[0].render_steps, train=False).final
         rgbs, alphas, ts = out.rgb.split(sizes), out.alpha.split(sizes), out.t.split(sizes)
         terms_list, preds = [], []
         for inv, b, pix, rgb, alpha, t in zip(self.invs, batches, draws, rgbs, alphas, ts):
@@ -1272,7 +1279,7 @@ class _Batch(Problem):
 MEMO_VERSION = 1
 # Config fields added after MEMO_VERSION 1's results were stored: a key names them only
 # when they differ from these defaults (which reproduce the inversion as it was).
-_LATER_FIELDS = {"texture_solver": "render", "code_init": "random"}
+_LATER_FIELDS = {"texture_solver": "render", "step_coarse": None, "code_init": "random"}
 
 
 def feed_digest(h, name: str, a: Any) -> None:

@@ -148,3 +148,23 @@ def test_the_textured_default_is_depth_lean():
     cfg = inversion_config(dict(PATCH_DEFAULTS), model)
     assert dataclasses.replace(cfg, crop_size=32) == InversionConfig.preset("depth-lean").replace(crop_size=32)
     assert cfg.texture_solver == "weights"
+
+
+def test_step_coarse_changes_only_the_steps_samples(plane, decoder):
+    """``step_coarse`` renders the optimisation steps with fewer samples per ray; the
+    final evaluation, and the samples the texture is fitted on, keep ``n_coarse``;
+    ``step_coarse = n_coarse`` is the inversion without it, bit for bit."""
+    from nerfels.solve.inversion import _prepare
+
+    crop = plane.crop()
+    cfg = InversionConfig.preset("depth-lean")
+    same = invert_nerfel(decoder, crop, cfg.replace(step_coarse=cfg.n_coarse), _render(crop), up_cam=plane.up)
+    plain = invert_nerfel(decoder, crop, cfg, _render(crop), up_cam=plane.up)
+    assert torch.equal(same.code, plain.code) and torch.equal(same.texture, plain.texture)
+    inv, _, _ = _prepare(decoder, crop, cfg.replace(step_coarse=4), _render(crop), 0.0, plane.up, None, None, None)
+    assert inv.render_steps.n_coarse == 4 and inv.render.n_coarse == 16
+    inv.run.run()
+    assert inv.kept[2].weights.shape[-1] == 16  # the final evaluation's samples
+    assert not np.array_equal(inv.history, plain.loss_history)  # the steps saw other samples
+    fewer = invert_nerfel(decoder, crop, cfg.replace(step_coarse=4), _render(crop), up_cam=plane.up)
+    assert np.array_equal(fewer.loss_history, inv.history) and fewer.texture.shape == plain.texture.shape
