@@ -121,11 +121,11 @@ def test_mean_code_start(plane, decoder):
 
 
 def test_memo_keys_of_the_presets_before_are_kept(plane):
-    """The fields added for this (``texture_solver``, ``code_init``) enter a key only away
-    from their defaults: a ``depth-fast`` inversion stored before them is still found."""
+    """The fields added for this (``texture_solver``, ``step_coarse``, ``code_init``) enter
+    a key only away from their defaults: a ``depth-fast`` inversion stored before them is still found."""
     crop = plane.crop()
     cfg = InversionConfig.preset("depth-fast")
-    old = {k: v for k, v in cfg.to_dict().items() if k not in ("texture_solver", "code_init")}
+    old = {k: v for k, v in cfg.to_dict().items() if k not in ("texture_solver", "step_coarse", "code_init")}
     h = hashlib.sha256()
     h.update(json.dumps({"version": MEMO_VERSION, "model": "m", "config": old, "radius": float(crop.radius)},
                         sort_keys=True).encode())
@@ -135,6 +135,7 @@ def test_memo_keys_of_the_presets_before_are_kept(plane):
     assert inversion_key("m", crop, cfg) == h.hexdigest()
     assert inversion_key("m", crop, cfg.replace(texture_solver="weights")) != h.hexdigest()
     assert inversion_key("m", crop, cfg.replace(code_init="mean")) != h.hexdigest()
+    assert inversion_key("m", crop, cfg.replace(step_coarse=8)) != h.hexdigest()
 
 
 def test_the_textured_default_is_depth_lean():
