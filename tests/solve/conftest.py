@@ -110,3 +110,16 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+def wall_pnp(pair: WallPair, X: np.ndarray, xq: np.ndarray, **config):
+    """PnP on a wall pair's matches, as the start of a refinement test, with the
+    confidence test's ambiguity criterion off: 12 matches at 4 px noise on one plane
+    leave the rotation undetermined (PnP 4.5-17 deg off, a pose 10 deg away explains
+    them 90-97% as well), so the default ``accept_max_ambiguity`` (0.87) rightly refuses
+    them; these tests need a start, not a verdict."""
+    from nerfels.pose.confidence import ConfidenceConfig
+    from nerfels.pose.pnp import PnPConfig, estimate_pnp
+
+    return estimate_pnp(X, xq, pair.query.K, pair.query.width, pair.query.height,
+                        PnPConfig(**config, accept=ConfidenceConfig(max_ambiguity=1.0)))

@@ -13,12 +13,11 @@ from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.geometry.se3 import se3_exp
-from nerfels.pose.pnp import PnPConfig, estimate_pnp
 from nerfels.solve.joint import Adam, JointConfig, JointOptimizer, refine_pose, robust_loss
 from nerfels.solve.patches import PatchPrediction, PlanarPatches, image_tensor
 from nerfels.solve.selection import select_keypoints
 
-from .conftest import WallPair
+from .conftest import WallPair, wall_pnp
 
 
 def _camera(pair: WallPair) -> PinholeCamera:
@@ -139,7 +138,7 @@ def test_planar_patches_reduce_the_pose_error_on_a_planar_wall(wall_pair, seed):
     the joint optimisation beats PnP in rotation and translation."""
     xy, X, xq, scores = wall_pair.matches(12, 4.0, seed)
     cam = _camera(wall_pair)
-    pnp = estimate_pnp(X, xq, wall_pair.query.K, cam.width, cam.height, PnPConfig(ransac_px=12))
+    pnp = wall_pnp(wall_pair, X, xq, ransac_px=12)
     assert pnp.ok and pnp.n_inliers == 12
     sel = select_keypoints(xy, scores, pnp.inliers, cam.width, cam.height)
     assert len(sel) == 6
@@ -197,7 +196,7 @@ class _NaNAfter:
 def test_non_finite_values_fall_back_to_the_best_finite_iterate(wall_pair, nan_from):
     xy, X, xq, _ = wall_pair.matches(12, 4.0, 0)
     cam = _camera(wall_pair)
-    T0 = estimate_pnp(X, xq, wall_pair.query.K, cam.width, cam.height).T_query_ref
+    T0 = wall_pnp(wall_pair, X, xq).T_query_ref
     model = _NaNAfter(PlanarPatches(image_tensor(wall_pair.ref.rgb), xy[:4], X[:4, 2], cam, cam, 8), nan_from)
     res = refine_pose(T0, X, xq, cam, image_tensor(wall_pair.query.rgb), model, JointConfig(iters=50))
     assert res.status == "fallback" and "non-finite" in res.message
@@ -215,7 +214,7 @@ def test_non_finite_values_fall_back_to_the_best_finite_iterate(wall_pair, nan_f
 def test_huge_learning_rate_never_gives_a_nan_pose(wall_pair):
     xy, X, xq, _ = wall_pair.matches(12, 4.0, 1)
     cam = _camera(wall_pair)
-    T0 = estimate_pnp(X, xq, wall_pair.query.K, cam.width, cam.height).T_query_ref
+    T0 = wall_pnp(wall_pair, X, xq).T_query_ref
     model = PlanarPatches(image_tensor(wall_pair.ref.rgb), xy[:4], X[:4, 2], cam, cam, 8)
     res = refine_pose(T0, X, xq, cam, image_tensor(wall_pair.query.rgb), model, JointConfig(iters=30, lr=1e6))
     assert np.isfinite(res.T_query_ref).all()

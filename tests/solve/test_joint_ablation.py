@@ -12,11 +12,10 @@ import torch
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import pose_errors_np
-from nerfels.pose.pnp import estimate_pnp
 from nerfels.solve.joint import JointConfig, perturb_pose, refine_pose
 from nerfels.solve.patches import PatchPrediction, PlanarPatches, image_tensor
 
-from .conftest import WallPair
+from .conftest import WallPair, wall_pnp
 from .test_joint import _NaNAfter
 
 
@@ -30,7 +29,7 @@ def _setup(pair: WallPair, noise_px: float = 4.0, seed: int = 0):
 def test_default_keeps_the_reprojection_term(wall_pair):
     assert JointConfig().reprojection is True and JointConfig.preset("paper-synthetic").reprojection is True
     X, xq, cam, model = _setup(wall_pair)
-    T0 = estimate_pnp(X, xq, wall_pair.query.K, cam.width, cam.height).T_query_ref
+    T0 = wall_pnp(wall_pair, X, xq).T_query_ref
     res = refine_pose(T0, X, xq, cam, image_tensor(wall_pair.query.rgb), model, JointConfig(iters=5))
     h = res.history
     np.testing.assert_allclose(h["total"], h["reprojection"] + 1000.0 * h["photometric"], rtol=1e-12)

@@ -13,14 +13,13 @@ import torch
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.geometry.se3 import se3_exp, transform_points
-from nerfels.pose.pnp import PnPConfig, estimate_pnp
 from nerfels.solve.events import Recorder
 from nerfels.solve.joint import JointConfig, JointOptimizer, affine_brightness, refine_pose
 from nerfels.solve.lm import (bilinear_derivative, patch_jacobian, pose_tangents, reprojection_jacobian,
                               robust_sigma, robust_weight)
 from nerfels.solve.patches import PatchPrediction, PlanarPatches, image_tensor, sample_bilinear
 
-from .conftest import WallPair
+from .conftest import WallPair, wall_pnp
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 F64 = torch.float64
@@ -198,7 +197,7 @@ def test_a_step_that_raises_the_cost_is_rejected_and_the_damping_raised(wall_pai
     damping x10) and the run still ends below its start."""
     xy, X, xq, _ = wall_pair.matches(12, 4.0, 1)
     cam = _camera(wall_pair)
-    pnp = estimate_pnp(X, xq, wall_pair.query.K, cam.width, cam.height, PnPConfig(ransac_px=12))
+    pnp = wall_pnp(wall_pair, X, xq, ransac_px=12)
     model = PlanarPatches(image_tensor(wall_pair.ref.rgb), xy[:6], X[:6, 2], cam, cam, 32)
     rec = Recorder()
     res = refine_pose(pnp.T_query_ref, X, xq, cam, image_tensor(wall_pair.query.rgb), model,
@@ -220,7 +219,7 @@ def test_reprojection_only_returns_pnps_own_pose(wall_pair):
     cam = _camera(wall_pair)
     for seed in (0, 1, 2):
         X, xq = _points(wall_pair, 60, 1.5, seed, outliers=8)
-        pnp = estimate_pnp(X, xq, wall_pair.query.K, cam.width, cam.height, PnPConfig(ransac_px=4))
+        pnp = wall_pnp(wall_pair, X, xq, ransac_px=4)
         assert pnp.ok and pnp.refine_loss == "cauchy" and pnp.refine_scale_px == 2.0
         used = pnp.refine_inliers
         assert 45 <= used.sum() <= 52 and not used[:8].any()
