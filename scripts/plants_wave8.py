@@ -49,8 +49,9 @@ PLANTS = [
     ("support scale RMS over the outliers too", CONF, "inl = np.isfinite(e) & (e <= threshold_px)\n    if not inl.any():",
      "inl = np.isfinite(e)\n    if not inl.any():", CONFT),
     ("far candidates scored at the RANSAC threshold", CONF,
-     "scores = np.clip(1.0 - (err / scale) ** 2, 0.0, None).sum(-1)",
-     "scores = np.clip(1.0 - (err / threshold_px) ** 2, 0.0, None).sum(-1)", CONFT),
+     # (first run on the code of 2026-12-24 02:38, ``scores = np.clip(1.0 - (err / scale) ** 2, ...)``;
+     # main's ambiguity change of 03:00 scores the far candidates in one expression)
+     "t_far[k:k + 256], X, xy, K) / scale) ** 2,", "t_far[k:k + 256], X, xy, K) / threshold_px) ** 2,", CONFT),
     ("ball_vertices: a cell's farthest point", BAKED, "torch.minimum(lo.abs(), hi.abs())) ** 2",
      "torch.maximum(lo.abs(), hi.abs())) ** 2", BAKEDT),
     ("information: camera centre Jacobian R not R^T", INFO, "F_c = np.concatenate([np.zeros((3, 3)), -R.T], 1)",
