@@ -374,21 +374,10 @@ def _refine(R: np.ndarray, t: np.ndarray, X: np.ndarray, xy: np.ndarray, K: np.n
     from scipy.spatial.transform import Rotation
 
     for _ in range(iterations):
-        p = X @ R.T + t
-        x, y, z = p.T
-        if not (z > 1e-9).all():
+        if not ((X @ R.T + t)[:, 2] > 1e-9).all():
             break
-        fx, fy, s = K[0, 0], K[1, 1], K[0, 1]
-        u = (fx * x + s * y) / z + K[0, 2]
-        v = fy * y / z + K[1, 2]
-        r = np.stack([u - xy[:, 0], v - xy[:, 1]], -1)  # [N, 2]
-        Jp = np.zeros((len(p), 2, 3))
-        Jp[:, 0, 0], Jp[:, 0, 1], Jp[:, 0, 2] = fx / z, s / z, -(fx * x + s * y) / z**2
-        Jp[:, 1, 1], Jp[:, 1, 2] = fy / z, -fy * y / z**2
-        dp = np.zeros((len(p), 3, 6))  # d(p) / d(omega, v) = [-[p]x, I]
-        dp[:, 0, 1], dp[:, 0, 2], dp[:, 1, 0], dp[:, 1, 2], dp[:, 2, 0], dp[:, 2, 1] = z, -y, -z, x, y, -x
-        dp[:, :, 3:] = np.eye(3)
-        J = np.einsum("nij,njk->nik", Jp, dp)  # [N, 2, 6]
+        uv, J = _jacobian(R, t, X, K)  # [N, 2], [N, 2, 6]
+        r = uv - xy  # [N, 2]
         w = 1.0 / (1.0 + (r**2).sum(-1) / scale_px**2)  # Cauchy IRLS weight
         A = np.einsum("n,nij,nik->jk", w, J, J)
         g = np.einsum("n,nij,ni->j", w, J, r)
