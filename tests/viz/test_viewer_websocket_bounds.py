@@ -6,6 +6,7 @@ bound is 25) is mapped and stopped by Stop within its start."""
 
 from __future__ import annotations
 
+import gc
 import logging
 import time
 from pathlib import Path
@@ -94,7 +95,11 @@ def test_a_number_viser_cannot_cast_is_one_log_line_and_not_applied(app, caplog,
         assert c.synced() and _registered(app, 1)
         before = app.gui["basin_grid"].value
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Sizes per axis"), "updates": {"value": value}})
-        assert _wait(lambda: any(r.name == "asyncio" for r in caplog.records))
+        # asyncio reports the failed task when the task is collected; its exception's
+        # traceback holds the task's frame, a cycle only the cyclic collector frees, and in
+        # the whole suite's large heap the cycle sits in the oldest generation, collected
+        # rarely (the full suite failed here twice; this file alone and tests/viz pass)
+        assert _wait(lambda: gc.collect() >= 0 and any(r.name == "asyncio" for r in caplog.records))
         assert app.gui["basin_grid"].value == before and not c.closed.is_set()
         records = [r for r in caplog.records if r.name == "asyncio"]
         assert len(records) == 1 and records[0].exc_info is None and "\n" not in records[0].getMessage()
