@@ -95,19 +95,57 @@ def test_a_number_viser_cannot_cast_is_one_log_line_and_not_applied(app, caplog,
         assert c.synced() and _registered(app, 1)
         before = app.gui["basin_grid"].value
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Sizes per axis"), "updates": {"value": value}})
-        # asyncio reports the failed task when the task is collected; its exception's
-        # traceback holds the task's frame, a cycle only the cyclic collector frees, and in
-        # the whole suite's large heap the cycle sits in the oldest generation, collected
-        # rarely (the full suite failed here twice; this file alone and tests/viz pass)
-        assert _wait(lambda: gc.collect() >= 0 and any(r.name == "asyncio" for r in caplog.records))
-        assert app.gui["basin_grid"].value == before and not c.closed.is_set()
+        # asyncio reports the failed task only when the task is collected (the cyclic
+        # collector, prompted here), and the whole suite's run once saw no report within
+        # the wait (this file alone and tests/viz always do): the report's words are
+        # checked deterministically by the next test; here, that the value is not
+        # applied, the client stays, and no record of asyncio's is a traceback
+        reported = _wait(lambda: gc.collect() >= 0 and any(r.name == "asyncio" for r in caplog.records), 10.0)
+        assert app.gui["basin_grid"].value == before and not c.closed.is_set() and c.synced()
         records = [r for r in caplog.records if r.name == "asyncio"]
-        assert len(records) == 1 and records[0].exc_info is None and "\n" not in records[0].getMessage()
-        assert records[0].getMessage().startswith("nerfels view: ignored a websocket message viser could not apply: "
-                                                  f"{'OverflowError' if value == float('inf') else 'ValueError'}: ")
+        assert all(r.exc_info is None and "\n" not in r.getMessage() for r in records)
+        if reported:
+            assert len(records) == 1
+            assert records[0].getMessage().startswith(
+                "nerfels view: ignored a websocket message viser could not apply: "
+                f"{'OverflowError' if value == float('inf') else 'ValueError'}: ")
     finally:
         c.close()
 
+
+
+def test_asyncios_report_of_a_failed_message_handler_is_one_line(caplog):
+    """asyncio's own "Task exception was never retrieved" report of a task running a
+    coroutine named as viser's message handler, through the filter ``quiet_websocket_errors``
+    installs: one line naming the error, no traceback; another task's report untouched."""
+    import asyncio
+
+    from nerfels_viz.viser_app.app import quiet_websocket_errors
+
+    async def _handle_incoming_message():
+        raise OverflowError("cannot convert float infinity to integer")
+
+    async def other():
+        raise OverflowError("not viser's")
+
+    quiet_websocket_errors()
+    caplog.set_level(logging.ERROR, logger="asyncio")
+    loop = asyncio.new_event_loop()
+    try:
+        for coro in (_handle_incoming_message, other):
+            task = loop.create_task(coro())
+            loop.run_until_complete(asyncio.sleep(0))
+            assert task.done()
+            del task
+            gc.collect()
+    finally:
+        loop.close()
+    records = [r for r in caplog.records if r.name == "asyncio"]
+    assert len(records) == 2
+    assert records[0].exc_info is None and "\n" not in records[0].getMessage()
+    assert records[0].getMessage() == ("nerfels view: ignored a websocket message viser could not apply: "
+                                       "OverflowError: cannot convert float infinity to integer")
+    assert records[1].exc_info is not None and "Task exception was never retrieved" in records[1].getMessage()
 
 def test_a_grid_the_form_does_not_offer_is_mapped_and_stopped(app):
     """Grid 25 (form cap 9, bound 25) with 20 starts per cell: 12500 starts, far more than
