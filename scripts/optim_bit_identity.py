@@ -33,25 +33,12 @@ sys.path.insert(0, str(ROOT))
 
 def direct_runs() -> dict[str, np.ndarray]:
     """``methods.direct.align`` on the room pair (tests/methods/test_direct_method.py's fixture)."""
-    from nerfels.data.frame import Frame
-    from nerfels.data.synth import SynthConfig, build_room, render_frame, room_trajectory
-    from nerfels.geometry.numpy_ops import relative_pose
+    from nerfels.data.synth import antialiased_room_pair
     from nerfels.methods.direct import DirectConfig, Reprojection, align, patch_samples, pixel_samples
     from nerfels.solve.events import Recorder
     from nerfels.solve.joint import perturb_pose
 
-    config = SynthConfig(frames=60, width=320, height=240)
-    scene = build_room(config)
-    poses, _ = room_trajectory(scene, config)
-    S = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
-    frames = []
-    for i in (0, 1):
-        _, depth, _ = render_frame(scene, config.K, poses[i], config.width, config.height)
-        fine, _, _ = render_frame(scene, S @ config.K, poses[i], 2 * config.width, 2 * config.height)
-        rgb = fine.astype(np.float64).reshape(config.height, 2, config.width, 2, 3).mean((1, 3))
-        frames.append(Frame(f"frame-{i:06d}", np.round(rgb).astype(np.uint8), depth, config.K.copy(), poses[i]))
-    ref, query = frames
-    T_gt = relative_pose(poses[0], poses[1])
+    ref, query, T_gt = antialiased_room_pair(0, 1)
     T0 = perturb_pose(T_gt, 0.03, 2.0, 5)
     X = pixel_samples(ref, DirectConfig(direct_pixels=60, seed=4)).points
     p = X @ T_gt[:3, :3].T + T_gt[:3, 3]

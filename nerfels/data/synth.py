@@ -667,6 +667,29 @@ def orbit_trajectory(scene: Scene, config: SynthConfig) -> tuple[np.ndarray, dic
 # --------------------------------------------------------------------------- writing
 
 
+
+def antialiased_room_pair(ref: int = 0, query: int = 1, config: SynthConfig | None = None):
+    """Frames ``ref`` and ``query`` of the synthetic room (default: the 60-frame room at
+    320 x 240) as ``(ref_frame, query_frame, T_query_ref)``, with exact depth and colours
+    rendered at twice the size and averaged over each pixel's 2 x 2: an antialiased image,
+    where point-sampled textures alias and move a photometric optimum off the true pose.
+    The 2x camera puts pixel ``u`` over fine pixels ``2u, 2u + 1``: ``u_fine = 2 (u +
+    0.5) - 0.5`` (docs/conventions.md)."""
+    from nerfels.data.frame import Frame
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    config = config or SynthConfig(frames=60, width=320, height=240)
+    scene = build_room(config)
+    poses, _ = room_trajectory(scene, config)
+    S = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
+    frames = []
+    for i in (ref, query):
+        _, depth, _ = render_frame(scene, config.K, poses[i], config.width, config.height)
+        fine, _, _ = render_frame(scene, S @ config.K, poses[i], 2 * config.width, 2 * config.height)
+        rgb = fine.astype(np.float64).reshape(config.height, 2, config.width, 2, 3).mean((1, 3))
+        frames.append(Frame(f"frame-{i:06d}", np.round(rgb).astype(np.uint8), depth, config.K.copy(), poses[i]))
+    return frames[0], frames[1], relative_pose(poses[ref], poses[query])
+
 def _is_synth_output(path: Path) -> bool:
     try:
         return json.loads((path / SCENE_FILE).read_text()).get("generator") == GENERATOR

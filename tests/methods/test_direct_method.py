@@ -14,7 +14,7 @@ import torch
 
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
-from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.geometry.se3 import se3_exp
 from nerfels.methods import MethodContext, available_methods, get_method
 from nerfels.methods.direct import (DirectConfig, align, build_levels, grey, level_K, n_levels, photometric_terms,
@@ -35,20 +35,9 @@ def room_pair() -> tuple[Frame, Frame, np.ndarray]:
     point-sampled textures alias, which moves the photometric optimum off the true pose
     (measured with 2000 samples: 2.5 mm, 0.04 degrees point-sampled; 0.25-0.9 mm, 0.007-0.014
     degrees with 2 x 2, depending on the draw of the samples)."""
-    from nerfels.data.synth import SynthConfig, build_room, render_frame, room_trajectory
+    from nerfels.data.synth import antialiased_room_pair
 
-    config = SynthConfig(frames=60, width=320, height=240)
-    scene = build_room(config)
-    poses, _ = room_trajectory(scene, config)
-    # the 2x camera: u_fine = 2 (u + 0.5) - 0.5 (docs/conventions.md), so pixel u covers fine pixels 2u, 2u + 1
-    S = np.array([[2.0, 0.0, 0.5], [0.0, 2.0, 0.5], [0.0, 0.0, 1.0]])
-    frames = []
-    for i in (0, 1):
-        _, depth, _ = render_frame(scene, config.K, poses[i], config.width, config.height)
-        fine, _, _ = render_frame(scene, S @ config.K, poses[i], 2 * config.width, 2 * config.height)
-        rgb = fine.astype(np.float64).reshape(config.height, 2, config.width, 2, 3).mean((1, 3))
-        frames.append(Frame(f"frame-{i:06d}", np.round(rgb).astype(np.uint8), depth, config.K.copy(), poses[i]))
-    return frames[0], frames[1], relative_pose(poses[0], poses[1])
+    return antialiased_room_pair(0, 1)
 
 
 class Tripwire:
