@@ -8,16 +8,34 @@ the first one is not passing on a configuration that checks nothing.
 from __future__ import annotations
 
 import configparser
+import logging
 from pathlib import Path
 
-from importlinter.cli import lint_imports
+from importlinter.cli import lint_imports as _lint_imports
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIG = ROOT / ".importlinter"
 
 
+def lint_imports(**kwargs) -> int:
+    """import-linter's ``lint_imports``, with the process's logging as it found it: its
+    ``logging.config.dictConfig`` (``disable_existing_loggers`` left at True) disables every
+    logger that exists, asyncio's among them, for the rest of the test run (the viewer's
+    websocket tests then saw no asyncio record)."""
+    manager = logging.Logger.manager
+    before = {name: lg.disabled for name, lg in manager.loggerDict.items() if isinstance(lg, logging.Logger)}
+    try:
+        return _lint_imports(**kwargs)
+    finally:
+        for name, lg in manager.loggerDict.items():
+            if isinstance(lg, logging.Logger):
+                lg.disabled = before.get(name, lg.disabled)
+
+
 def test_import_contracts_are_kept():
+    logging.getLogger("asyncio")  # exists before the run, as in a whole test session
     assert lint_imports(config_filename=str(CONFIG), no_cache=True, no_logo=True) == 0
+    assert not logging.getLogger("asyncio").disabled  # the other tests' logging as it was
 
 
 def test_a_reversed_layer_breaks_the_contract(tmp_path):

@@ -95,20 +95,13 @@ def test_a_number_viser_cannot_cast_is_one_log_line_and_not_applied(app, caplog,
         assert c.synced() and _registered(app, 1)
         before = app.gui["basin_grid"].value
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Sizes per axis"), "updates": {"value": value}})
-        # asyncio reports the failed task only when the task is collected (the cyclic
-        # collector, prompted here), and the whole suite's run once saw no report within
-        # the wait (this file alone and tests/viz always do): the report's words are
-        # checked deterministically by the next test; here, that the value is not
-        # applied, the client stays, and no record of asyncio's is a traceback
-        reported = _wait(lambda: gc.collect() >= 0 and any(r.name == "asyncio" for r in caplog.records), 10.0)
-        assert app.gui["basin_grid"].value == before and not c.closed.is_set() and c.synced()
+        # asyncio reports the failed task when it is collected (the cyclic collector, prompted)
+        assert _wait(lambda: gc.collect() >= 0 and any(r.name == "asyncio" for r in caplog.records))
+        assert app.gui["basin_grid"].value == before and not c.closed.is_set()
         records = [r for r in caplog.records if r.name == "asyncio"]
-        assert all(r.exc_info is None and "\n" not in r.getMessage() for r in records)
-        if reported:
-            assert len(records) == 1
-            assert records[0].getMessage().startswith(
-                "nerfels view: ignored a websocket message viser could not apply: "
-                f"{'OverflowError' if value == float('inf') else 'ValueError'}: ")
+        assert len(records) == 1 and records[0].exc_info is None and "\n" not in records[0].getMessage()
+        assert records[0].getMessage().startswith("nerfels view: ignored a websocket message viser could not apply: "
+                                                  f"{'OverflowError' if value == float('inf') else 'ValueError'}: ")
     finally:
         c.close()
 
