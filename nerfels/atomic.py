@@ -51,3 +51,51 @@ def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[I
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def _temporary(path: Path, data: bytes) -> str:
+    """``data`` in a flushed temporary file beside ``path`` with a plain ``open``'s
+    permissions; returns its name (removed again, and the error naming ``path``, if
+    writing fails)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if exc.filename is None and exc.errno is not None:  # a write or fsync (a full disk): name the target
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return tmp
+
+
+def atomic_write_files(files: "list[tuple[str | Path, bytes]]") -> None:
+    """Write several files that belong together (a model and its report): every file's
+    bytes go to a temporary beside it first, and only when all of them are written are
+    they renamed over their targets, in the order given.  A write that fails (a full
+    disk) leaves every target as it was and no temporary behind.  The renames are not
+    one atomic step: a reader that must see the files agree checks a shared mark in them
+    (``nerfels.train.checkpoint`` puts one id in ``model.pt`` and ``model.json``) and
+    should be given the files in the order in which a half-renamed set reads as
+    mismatched."""
+    written: list[tuple[str, Path]] = []
+    try:
+        for path, data in files:
+            written.append((_temporary(Path(path), data), Path(path)))
+    except BaseException:
+        for tmp, _ in written:
+            Path(tmp).unlink(missing_ok=True)
+        raise
+    for i, (tmp, path) in enumerate(written):
+        try:
+            os.replace(tmp, path)
+        except BaseException:
+            for later, _ in written[i:]:
+                Path(later).unlink(missing_ok=True)
+            raise

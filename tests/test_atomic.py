@@ -56,3 +56,17 @@ def test_recorder_save_is_atomic(tmp_path, monkeypatch):
         rec.save(path)
     assert path.read_bytes() == good
     assert Recorder.load(path).events[0].stage == "refine"
+
+
+def test_files_written_together_replace_none_when_one_write_fails(tmp_path):
+    from nerfels.atomic import atomic_write_files
+
+    a, b = tmp_path / "model.pt", tmp_path / "model.json"
+    a.write_bytes(b"old model")
+    b.write_text("old report")
+    atomic_write_files([(a, b"new model"), (b, b"new report")])
+    assert (a.read_bytes(), b.read_text()) == (b"new model", "new report")
+    with pytest.raises(FileNotFoundError):  # the second file's folder is gone: its temporary cannot be made
+        atomic_write_files([(a, b"newer model"), (tmp_path / "gone" / "model.json", b"newer report")])
+    assert (a.read_bytes(), b.read_text()) == (b"new model", "new report")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["model.json", "model.pt"]  # the first temporary removed

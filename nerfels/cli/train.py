@@ -68,12 +68,12 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from nerfels.cli._training import (ReportBudget, fit_with_checkpoint, preset_overrides, resume_from, run_limits,
-                                       write_report)
+    from nerfels.cli._training import ReportBudget, fit_with_checkpoint, preset_overrides, resume_from, run_limits
     from nerfels.errors import ConfigError
     from nerfels.mining import MinedSet, mine_dataset
     from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, model_on,
                                resume_trainer, save_checkpoint, validate, validation_rows)
+    from nerfels.train.checkpoint import save_model_and_report
 
     args.device = device_arg(args)  # before the checkpoint, the mining and the frames
     out = Path(args.out)
@@ -225,8 +225,9 @@ def run(args: argparse.Namespace) -> int:
         cv2.imwrite(str(png), cross_view_strip(images)[..., ::-1])
         report["cross_view_psnr"]["png"] = png.name
     report["reports"] = budget.to_dict()
-    js = out.with_suffix(".json")
-    write_report(js, report)
+    # the model again with its report, as one pair (one id in both; neither replaced if a write fails)
+    _, js = save_model_and_report(out, trainer, mined.T_world_nerfel, mined.radius, report, mined_path=str(mined_path),
+                                  history=history, meta=meta)
     if budget.summary():
         print(budget.summary())
     print(rep.baseline_table())

@@ -109,6 +109,7 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.data.collection import find_collection
     from nerfels.errors import ConfigError
+    from nerfels.train.checkpoint import file_report_mismatch
 
     if args.device is not None:
         args.device = device_arg(args)  # once here, not as a failure of every scene
@@ -124,7 +125,7 @@ def run(args: argparse.Namespace) -> int:
     jobs, status = [], {}
     for scene in scenes:
         out = out_dir / scene.name / model_name
-        if out.with_suffix(".json").is_file() and out.is_file():
+        if out.with_suffix(".json").is_file() and out.is_file() and file_report_mismatch(out) is None:
             status[scene.name] = ("done", "report exists: skipped")
             continue
         out.parent.mkdir(parents=True, exist_ok=True)
@@ -181,6 +182,7 @@ def _write_summary(out_dir, scenes, model_name: str, command: str, status: dict)
     unreadable is marked failed in ``status`` too."""
     from nerfels.atomic import atomic_write
     from nerfels.jsonio import write_json
+    from nerfels.train.checkpoint import file_report_mismatch
 
     rows = []
     for scene in scenes:
@@ -190,6 +192,8 @@ def _write_summary(out_dir, scenes, model_name: str, command: str, status: dict)
             state, reason = "failed", f"{model_name} missing beside its report"
         elif state in ("done", "ok") and report is None:
             state, reason = "failed", f"{report_path.name} unreadable (not a JSON object)"
+        elif state in ("done", "ok") and (problem := file_report_mismatch(out_dir / scene.name / model_name)):
+            state, reason = "failed", f"{report_path.name} {problem}"
         if state == "failed":
             status[scene.name] = (state, reason)
         rows.append({"scene": scene.name, "status": state, "reason": reason,

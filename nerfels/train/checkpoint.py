@@ -206,6 +206,13 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
                     mined_path: str | None = None, history: list | None = None,
                     meta: Mapping[str, Any] | None = None) -> Path:
     """Write ``path`` atomically from the trainer's current state; returns the path."""
+    return write_checkpoint_file(path, _checkpoint_blob(trainer, T_world_nerfel, radius, mined_path=mined_path,
+                                                        history=history, meta=meta))
+
+
+def _checkpoint_blob(trainer: AutoDecoder, T_world_nerfel: np.ndarray, radius: float, *,
+                     mined_path: str | None = None, history: list | None = None,
+                     meta: Mapping[str, Any] | None = None) -> dict:
     state = trainer.state_dict()
     blob = {
         "format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
@@ -218,7 +225,85 @@ def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.n
         "history": [list(h) for h in (history or [])],
         "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds},
     }
-    return write_checkpoint_file(path, blob)
+    return blob
+
+
+REPORT_ID = "report_id"  # model.pt's meta key and model.json's field: the id the pair shares
+
+
+def report_path(path: str | Path) -> Path:
+    """The report beside a model file: ``model.pt`` -> ``model.json``."""
+    return Path(path).with_suffix(".json")
+
+
+def save_model_and_report(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.ndarray, radius: float,
+                          report: Mapping[str, Any], *, mined_path: str | None = None, history: list | None = None,
+                          meta: Mapping[str, Any] | None = None) -> tuple[Path, Path]:
+    """The end of a training: ``model.pt`` and its report ``model.json`` written as a pair
+    (``nerfels.atomic.atomic_write_files``: both written to temporaries, then renamed,
+    the model first), both holding one new id (``meta[REPORT_ID]``, ``report[REPORT_ID]``).
+    A write that fails (a full disk) leaves both files as they were; a run stopped
+    between the two renames leaves a pair whose ids differ, which :func:`load_model`
+    refuses (:func:`report_mismatch`).  Returns both paths."""
+    import uuid
+
+    from nerfels.atomic import atomic_write_files
+    from nerfels.jsonio import dumps
+
+    path, js = Path(path), report_path(path)
+    mark = uuid.uuid4().hex
+    blob = _checkpoint_blob(trainer, T_world_nerfel, radius, mined_path=mined_path, history=history,
+                            meta={**dict(meta or {}), REPORT_ID: mark})
+    text = dumps({**dict(report), REPORT_ID: mark}, indent=2) + "\n"  # made first: a value JSON refuses writes nothing
+    path.parent.mkdir(parents=True, exist_ok=True)
+    buf = io.BytesIO()
+    torch.save(blob, buf)
+    atomic_write_files([(path, bytes(buf.getbuffer())), (js, text.encode("utf-8"))])
+    return path, js
+
+
+def _report_id(path: str | Path) -> Any:
+    """The id in the report beside the model file ``path``; None when the report has none,
+    is missing or cannot be read (``train-many`` calls an unreadable report a failed
+    scene; the loader does not judge a report it cannot read)."""
+    import json
+
+    try:
+        report = json.loads(report_path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return report.get(REPORT_ID) if isinstance(report, dict) else None
+
+
+def report_mismatch(path: str | Path, meta: Mapping[str, Any]) -> str | None:
+    """Why the report beside the model file ``path`` (whose meta is ``meta``) is not that
+    model's (words to follow the report's path), or None when it is.  Only a report with
+    an id is checked: one from before the ids, or of ``train-scene`` (which writes none),
+    and a model copied without its report pass.  A checkpoint written during training
+    carries no id, so a report with one beside it is another run's: a training stopped
+    (or whose last write failed) before it wrote its pair."""
+    found, claimed = _report_id(path), meta.get(REPORT_ID)
+    if found is None or found == claimed:
+        return None
+    name = Path(path).name
+    which = (f"{name} is a checkpoint of a training that did not write its report" if claimed is None
+             else f"{name} holds report id {claimed}, the report {found}")
+    return (f"is not the report of {name} ({which}; the training stopped before, or between, writing "
+            f"the two: finish it with `nerfels train --resume`, or remove {report_path(path).name})")
+
+
+def file_report_mismatch(path: str | Path) -> str | None:
+    """:func:`report_mismatch` for the model file ``path`` of any checkpoint format with a
+    ``meta`` dict, read (safely) only when its report has an id to compare; a model that
+    cannot be read beside such a report is a mismatch too."""
+    if _report_id(path) is None:
+        return None
+    try:
+        blob = safe_torch_load(path)
+    except DatasetError as exc:
+        return f"is beside an unreadable {Path(path).name} ({exc.problem})"
+    meta = blob.get("meta") if isinstance(blob, dict) else None
+    return report_mismatch(path, meta if isinstance(meta, dict) else {})
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:
@@ -266,7 +351,11 @@ def load_model(path: str | Path, device: str | torch.device = "cpu") -> NerfelMo
     ``device`` its decoder is evaluated there (:func:`model_on`); the device is checked
     before the file is read."""
     check_device(device)
-    return model_on(load_checkpoint(path).model(), device)
+    ckpt = load_checkpoint(path)
+    problem = report_mismatch(path, ckpt.meta)
+    if problem is not None:
+        raise DatasetError(report_path(path), problem)
+    return model_on(ckpt.model(), device)
 
 
 def resume_trainer(checkpoint: Checkpoint, *, device: str | torch.device = "cpu",
