@@ -31,7 +31,9 @@ detached from autograd) events:
     refinement: ``{"reprojection", "photometric"}``, the two terms of ``total`` after
     the weighting, i.e. under ``weighting=noise`` divided by the noise scales; they sum
     to ``total``), ``brightness`` (``[P, 2]`` float64 per-patch gain and bias of the
-    affine brightness, ``affine_brightness=True`` only), and the heavy fields,
+    affine brightness, ``affine_brightness=True`` only), ``frame_brightness`` (``[C, 2]``
+    float64: the gain and bias shared by every patch under ``brightness=frame``, C = 1,
+    or per channel under ``frame-rgb``, C = 3), and the heavy fields,
     present only for observers that asked for them through their ``wants`` set (else
     None):
 
@@ -171,6 +173,9 @@ class StepState:
     # noise model's scales, lambda), and per-patch (gain, bias) under affine brightness.
     costs: dict | None = None
     brightness: np.ndarray | None = None  # [P, 2]
+    # brightness=frame|frame-rgb (JointConfig.brightness): the (gain, bias) shared by every
+    # patch, one row (frame) or one per channel (frame-rgb).
+    frame_brightness: np.ndarray | None = None  # [C, 2]
 
 
 @dataclass(frozen=True, eq=False)

@@ -143,6 +143,8 @@ _PRESETS: dict[str, dict[str, Any]] = {
              "lm_damping_rule": "gain-ratio", "lm_gain_tol": 1e-5},
 }
 PRESETS = tuple(_PRESETS)
+# JointConfig.brightness: none, per-patch affine, one shared gain + bias, one per channel
+BRIGHTNESS_MODELS = ("none", "patch", "frame", "frame-rgb")
 
 
 @dataclass(frozen=True)
@@ -180,7 +182,23 @@ class JointConfig(DecayingRate, Config):
         sigma_px_min: floor of the estimated reprojection noise (px, ``noise`` only).
         sigma_photo_min: floor of the estimated colour noise (``noise`` only).
         affine_brightness: per-patch gain and bias on the predicted colours (DSO's
-            affine brightness), solved in closed form at every evaluation.
+            affine brightness), solved in closed form at every evaluation; the same as
+            ``brightness="patch"`` (kept for the presets and old command lines).
+        brightness: the brightness model of the photometric term (issue 20 item 5):
+            ``"none"`` (default), ``"patch"`` (per-patch gain and bias, as
+            ``affine_brightness``), ``"frame"`` (one gain and bias shared by every
+            patch and channel: an exposure change of the query against the reference)
+            or ``"frame-rgb"`` (a gain and bias per channel shared by every patch: the
+            exposure and the white balance).  All are solved in closed form at every
+            evaluation (``affine_brightness`` / ``frame_brightness``: masked linear
+            least squares of the observed on the predicted colours).  The shared
+            models' Gauss-Newton Jacobian is projected off their 2 (``frame``) or 6
+            (``frame-rgb``) brightness directions (Kaufman's variable projection,
+            ``project_brightness``), so the pose Hessian is the Schur complement of the
+            brightness: what LM with the brightness as extra parameters would see; the
+            gradient is the exact one of the brightness-minimised cost (envelope
+            theorem), under Adam too (autograd with the fit held fixed).  ``patch``
+            keeps its fixed-gain Jacobian (bit for bit as before).
         lm_damping: initial Marquardt damping ``mu`` (relative to diag(H)).
         lm_step_tol: LM stops when the step's norm (rad / m) is below this.
         lm_cost_tol: LM stops when an accepted step lowers the cost by less than this
@@ -247,6 +265,7 @@ class JointConfig(DecayingRate, Config):
     sigma_px_min: float = 0.25
     sigma_photo_min: float = 0.005
     affine_brightness: bool = False
+    brightness: str = "none"
     lm_damping: float = 1e-3
     lm_step_tol: float = 1e-10
     lm_cost_tol: float = 1e-10
@@ -280,6 +299,7 @@ class JointConfig(DecayingRate, Config):
             ("sigma_photo_min", math.isfinite(self.sigma_photo_min) and self.sigma_photo_min > 0,
              "a finite number > 0"),
             ("affine_brightness", isinstance(self.affine_brightness, (bool, np.bool_)), "True or False"),
+            ("brightness", self.brightness in BRIGHTNESS_MODELS, f"one of {', '.join(BRIGHTNESS_MODELS)}"),
             ("lm_damping", math.isfinite(self.lm_damping) and self.lm_damping > 0, "a finite number > 0"),
             ("lm_step_tol", math.isfinite(self.lm_step_tol) and self.lm_step_tol >= 0, "a finite number >= 0"),
             ("lm_cost_tol", math.isfinite(self.lm_cost_tol) and self.lm_cost_tol >= 0, "a finite number >= 0"),
@@ -308,6 +328,14 @@ class JointConfig(DecayingRate, Config):
                               f"photometric term and needs weighting=noise, got weighting={self.weighting}")
         if not self.reprojection and self.lambda_photo == 0:
             raise ConfigError("JointConfig: reprojection=False with lambda_photo=0 leaves no loss term to optimise")
+        if self.affine_brightness and self.brightness not in ("none", "patch"):
+            raise ConfigError(f"JointConfig: affine_brightness=True is brightness=patch and contradicts "
+                              f"brightness={self.brightness}; set one of them")
+
+    @property
+    def brightness_model(self) -> str:
+        """The brightness model in effect: ``"patch"`` under ``affine_brightness``, else ``brightness``."""
+        return "patch" if self.affine_brightness else self.brightness
 
     # preset(name, **overrides) (Config): ``paper-real`` (default settings; also
     # ``paper``), ``paper-synthetic`` or ``noise`` (LM on the noise-model objective).
@@ -393,7 +421,9 @@ class LossTerms:
     without a patch model); ``costs`` the two terms of ``total`` after the weighting
     (``(reprojection, photometric)`` scalars summing to ``total``: under ``noise``
     divided by the noise scales, the photometric one times ``lambda_photo``);
-    ``brightness [P, 2]`` the per-patch (gain, bias) of ``affine_brightness`` (else None).
+    ``brightness [P, 2]`` the per-patch (gain, bias) of ``affine_brightness`` (else None);
+    ``frame_brightness [C, 2]`` the shared (gain, bias) of ``brightness=frame`` (C = 1) or
+    ``frame-rgb`` (C = 3, per channel) (else None).
     """
 
     total: Tensor
@@ -406,6 +436,7 @@ class LossTerms:
     observed: Tensor | None  # [P, S, 3]
     costs: tuple[Tensor, Tensor] | None = None
     brightness: Tensor | None = None  # [P, 2]
+    frame_brightness: Tensor | None = None  # [C, 2]
 
 
 class JointOptimizer(Problem):
@@ -512,6 +543,7 @@ class JointOptimizer(Problem):
         level_keys = ("level",) if self._levels else ()
         self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys, *level_keys)}
         self._best = (math.inf, 0, T0.copy())  # (total, step, pose)
+        self._frame_brightness: list | None = None  # brightness=frame|frame-rgb: the last evaluation's fit
         self._result: JointResult | None = None
         self._t0 = time.perf_counter()
         # A gradient solver runs iters updates over all levels (each level its share,
@@ -698,17 +730,23 @@ class JointOptimizer(Problem):
         return du, dv
 
     def _colour_residuals(self, pred: PatchPrediction) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
-        """``(e [P, S, 3], mask [P, S], observed [P, S, 3], brightness [P, 2] or None)``:
-        predicted minus observed colours, after the per-patch affine brightness (gain,
-        bias) when it is on."""
+        """``(e [P, S, 3], mask [P, S], observed [P, S, 3], brightness)``: predicted minus
+        observed colours after the brightness model (``JointConfig.brightness``), with its
+        (gain, bias): ``[P, 2]`` per patch, ``[1, 2]`` / ``[3, 2]`` (channels) shared by the
+        frame, None without one."""
         observed, inside = self._sample_query(pred.uv)  # [P, S, 3], [P, S]
         mask = pred.mask & inside
         colour = pred.colour.expand_as(observed)
-        if not self.config.affine_brightness:
+        model = self.config.brightness_model
+        if model == "none":
             return colour - observed, mask, observed, None
-        gain, bias = affine_brightness(colour.detach(), observed.detach(), mask)  # [P], [P]
-        colour = gain[:, None, None] * colour + bias[:, None, None]
-        return colour - observed, mask, observed, torch.stack([gain, bias], -1)
+        if model == "patch":
+            gain, bias = affine_brightness(colour.detach(), observed.detach(), mask)  # [P], [P]
+            colour = gain[:, None, None] * colour + bias[:, None, None]
+            return colour - observed, mask, observed, torch.stack([gain, bias], -1)
+        gain, bias = frame_brightness(colour.detach(), observed.detach(), mask, per_channel=model == "frame-rgb")
+        colour = gain * colour + bias  # [C] broadcast over the channels (C = 1 or 3)
+        return colour - observed, mask, observed, torch.stack([gain, bias], -1)  # [C, 2]
 
     def term_blocks(self, T: Tensor,  # [4, 4]
                     jacobian: bool = True) -> dict[str, ResidualBlock]:
@@ -760,7 +798,8 @@ class JointOptimizer(Problem):
             J_uv, self._jacobian_how = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64), "reverse-per-ray"
         else:
             pred = self._predict(T)
-        e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P, 2]
+        e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P|C, 2]
+        shared = cfg.brightness_model in ("frame", "frame-rgb")
         counts = mask.sum(-1)  # [P]
         n = counts.sum().clamp(min=1)
         if noise and self._calibrated:  # the whitened sum / inflation, on the keypoints' mean's scale
@@ -776,8 +815,16 @@ class JointOptimizer(Problem):
             if J_c is None:
                 J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(), how=how)  # [P, S, 2|3, 6]
             du, dv = self._query_derivative(pred.uv.detach())  # [P, S, 3] each
-            gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
+            if brightness is None:
+                gain = 1.0
+            elif shared:  # [C] per channel
+                gain = brightness[:, 0, None]
+            else:
+                gain = brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
+            if shared:  # Kaufman's variable projection: off the shared brightness' directions
+                J_e = project_brightness(J_e, pred.colour.detach().expand_as(e), mask,
+                                         per_channel=cfg.brightness_model == "frame-rgb")
             J_e = J_e.reshape(-1, 3, 6)
         photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e, norm_p)
         blocks.append(photo_block)
@@ -790,7 +837,8 @@ class JointOptimizer(Problem):
         patch_mse = torch.where(counts > 0, e2.detach().sum(-1) / counts.clamp(min=1), torch.nan)
         total = reproj_total + photo_cost
         return LossTerms(total, reproj, photo, torch.sqrt(r2.detach()), patch_mse, counts, pred, observed,
-                         (reproj_total, photo_cost), brightness), blocks
+                         (reproj_total, photo_cost), None if shared else brightness,
+                         brightness if shared else None), blocks
 
     def evaluate(self, T: Tensor) -> LossTerms:
         """The loss terms at ``T [4, 4]``."""
@@ -844,9 +892,11 @@ class JointOptimizer(Problem):
 
     def record(self, k: int, ev: Evaluation, *, last: bool, reason: str) -> None:
         """History and best iterate of step ``k``'s evaluation."""
-        _, values, T_np = ev.data
+        terms, values, T_np = ev.data
         for name, v in values.items():
             self.history[name].append(v)
+        if terms.frame_brightness is not None:  # JointResult.info["frame_brightness"]: the last one
+            self._frame_brightness = terms.frame_brightness.detach().numpy().tolist()
         if self._levels:
             self.history["level"].append(float(self.level))
         if not reason and values["total"] < self._best[0]:
@@ -911,6 +961,8 @@ class JointOptimizer(Problem):
             costs=None if terms.costs is None else {"reprojection": float(terms.costs[0].detach()),
                                                     "photometric": float(terms.costs[1].detach())},
             brightness=None if terms.brightness is None else terms.brightness.detach().numpy().copy(),
+            frame_brightness=(None if terms.frame_brightness is None
+                              else terms.frame_brightness.detach().numpy().copy()),
         )
 
     def result(self) -> JointResult:
@@ -972,6 +1024,8 @@ class JointOptimizer(Problem):
             info.update(levels=[dict(e) for e in self._level_log])
         if self._calibration_log:  # photo_weight: each inflation estimate
             info.update(photo_calibration=[dict(e) for e in self._calibration_log])
+        if self._frame_brightness is not None:  # the shared (gain, bias) per channel group, last evaluation
+            info.update(brightness=cfg.brightness_model, frame_brightness=[list(b) for b in self._frame_brightness])
         if self._blur_log:  # per level, each patch's matched query blur (px)
             info.update(query_blur_match=[list(b) for b in self._blur_log])
         return info
@@ -996,6 +1050,50 @@ def affine_brightness(colour: Tensor,  # [P, S, 3] predicted
     gain = torch.where(flat, torch.ones_like(var), cov / torch.where(flat, torch.ones_like(var), var))
     bias = mo - gain * mc
     return gain, bias
+
+
+def frame_brightness(colour: Tensor,  # [P, S, 3] predicted
+                     observed: Tensor,  # [P, S, 3]
+                     mask: Tensor,  # [P, S] bool
+                     per_channel: bool = False) -> tuple[Tensor, Tensor]:
+    """The frame's shared ``(gain [C], bias [C])`` minimising
+    ``sum_{p, s in mask, ch} |gain c + bias - o|^2`` over every patch: one pair over all
+    channels (``C = 1``, ``brightness=frame``: exposure) or one per channel (``C = 3``,
+    ``per_channel``, ``frame-rgb``: exposure and white balance); ``affine_brightness``'s
+    closed form on the patches pooled, with its conventions for flat and empty inputs."""
+    P, S, _ = colour.shape
+    if per_channel:  # each channel its own "patch" of P * S samples
+        return affine_brightness(colour.permute(2, 0, 1).reshape(3, P * S, 1),
+                                 observed.permute(2, 0, 1).reshape(3, P * S, 1), mask.reshape(1, P * S).expand(3, -1))
+    return affine_brightness(colour.reshape(1, P * S, 3), observed.reshape(1, P * S, 3), mask.reshape(1, P * S))
+
+
+def project_brightness(J: Tensor,  # [P, S, 3, 6] d e / d xi with the brightness held fixed
+                       colour: Tensor,  # [P, S, 3] predicted colours before the brightness
+                       mask: Tensor,  # [P, S] bool
+                       per_channel: bool = False) -> Tensor:
+    """``J`` projected off the shared brightness' directions ``(c, 1)`` over the masked
+    samples (per channel under ``per_channel``): Kaufman's variable-projection Jacobian of
+    the residual with the frame's (gain, bias) eliminated, ``(I - A (A^T A)^+ A^T) J``
+    with ``A = [c, 1]``.  Then ``J^T J`` is the Schur complement of the brightness in the
+    joint (pose, brightness) Gauss-Newton matrix, and ``J^T e = J_fixed^T e`` where the
+    residual ``e`` is the fit's (orthogonal to ``A``).  Entries outside the mask are
+    returned unchanged (they carry no weight).  A flat colour (no variance) leaves only the
+    constant direction to project off, as the fit keeps gain 1 there."""
+    m = mask[..., None, None].expand(*colour.shape, 1).to(J.dtype)  # [P, S, 3, 1]
+    c = colour[..., None]  # [P, S, 3, 1]
+    dims = (0, 1) if per_channel else (0, 1, 2)  # sum over the samples (and channels when pooled)
+    n = m.sum(dims, keepdim=True).clamp(min=1)
+    mc = (m * c).sum(dims, keepdim=True) / n
+    mJ = (m * J).sum(dims, keepdim=True) / n
+    dc = (c - mc) * m
+    dJ = (J - mJ) * m
+    var = (dc * dc).sum(dims, keepdim=True)  # [.., 1]
+    cov = (dc * dJ).sum(dims, keepdim=True)  # [.., 6]
+    flat = var <= 1e-12 * n
+    slope = torch.where(flat, torch.zeros_like(cov), cov / torch.where(flat, torch.ones_like(var), var))
+    out = dJ - dc * slope  # centred, then off the centred colour
+    return torch.where(m > 0, out, J)
 
 
 def perturb_pose(T: np.ndarray,  # [4, 4]
@@ -1064,5 +1162,5 @@ def reprojection_sigma(T,  # [4, 4] T_query_ref (numpy or torch)
         return robust_sigma(uv - f64(xy_query), floor)
 
 
-__all__ = ["Adam", "affine_brightness", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "refine_pose", "reprojection_sigma",
+__all__ = ["Adam", "affine_brightness", "BRIGHTNESS_MODELS", "frame_brightness", "JointConfig", "JointResult", "JointOptimizer", "LossTerms", "perturb_pose", "project_brightness", "refine_pose", "reprojection_sigma",
            "robust_loss", "PRESETS", "ROBUST_LOSSES", "SOLVERS", "WEIGHTINGS", "LOSS_TERMS"]
