@@ -66,6 +66,8 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
     (log10) and whether the step that led here was accepted (1 or 0; none at step 0);
   - ``plots/refine/brightness/{gain,bias}/<p>``: each patch's affine brightness gain
     and bias (``affine_brightness=true``);
+  - ``plots/refine/frame_brightness/{gain,bias}/<channel>``: the frame's shared gain and
+    bias (``brightness=frame``: ``all``; ``frame-rgb``: ``R``, ``G``, ``B``);
 
   each series carries a static ``SeriesLines`` with its legend name (logged once, with
   its first value).  Other iterative stages use ``plots/<stage>/`` the same way.
@@ -145,6 +147,7 @@ ENTITY_TREE = (
     "plots/refine/pose_error/t_err_m", "plots/refine/pose_error/r_err_deg", "plots/refine/lr",
     "plots/refine/cost/reprojection", "plots/refine/cost/photometric", "plots/refine/solver/log10_damping",
     "plots/refine/solver/accepted", "plots/refine/brightness/gain/<p>", "plots/refine/brightness/bias/<p>",
+    "plots/refine/frame_brightness/gain/<channel>", "plots/refine/frame_brightness/bias/<channel>",
     "plots/inversion/<i>/<term>", "plots/inversion/<i>/hypothesis/<h>", "codes/tsne", "codes/tsne/recovered",
     "log", "world/query_est/image/pull", "world/information/<term>", "information/slices/<axis>",
     "information/summary",
@@ -615,6 +618,11 @@ class RerunSink(_Recording):
             for j, kind in enumerate(("gain", "bias")):
                 self._scalars(f"{base}/brightness/{kind}", {str(self.patch_name(p, P)): float(s.brightness[p, j])
                                                             for p in range(P)})
+        fb = getattr(s, "frame_brightness", None)
+        if fb is not None:  # brightness=frame (one row, "all") or frame-rgb (R, G, B)
+            names = ("all",) if len(fb) == 1 else ("R", "G", "B")
+            for j, kind in enumerate(("gain", "bias")):
+                self._scalars(f"{base}/frame_brightness/{kind}", {n: float(fb[c, j]) for c, n in enumerate(names)})
         px = None if s.reprojection_px is None else np.asarray(s.reprojection_px, np.float64)
         if px is not None and np.isfinite(px).any():
             px = px[np.isfinite(px)]
@@ -781,6 +789,8 @@ class RerunSink(_Recording):
             ("solver/accepted", "LM step accepted", ["+ $origin"]),
             ("brightness/gain", "brightness gain per patch", ["+ $origin/**"]),
             ("brightness/bias", "brightness bias per patch", ["+ $origin/**"]),
+            ("frame_brightness/gain", "shared brightness gain", ["+ $origin/**"]),
+            ("frame_brightness/bias", "shared brightness bias", ["+ $origin/**"]),
         ]
         return [rrb.TimeSeriesView(origin=f"{base}/{sub}", contents=contents, name=prefix + name, plot_legend=legend)
                 for sub, name, contents in specs if self._has_series(f"plots/{stage}/{sub}")]

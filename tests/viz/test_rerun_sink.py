@@ -476,3 +476,32 @@ def test_recording_holds_the_solvers_own_state(seq_path, tmp_path):
         assert name in names, name
     for e in {e for e, tl in rows if tl == "refine_step" and e.startswith("/plots/refine/")}:
         assert len([v.name for v in views if in_view(v, e)]) == 1, e
+
+
+def test_recording_holds_the_shared_brightness(seq_path, tmp_path):
+    """``brightness=frame-rgb``: per refine step the frame's gain and bias of each channel,
+    equal to the emitted events, in the blueprint's two shared-brightness plots; no
+    per-patch series."""
+    from nerfels.data.readers import open_sequence
+
+    seq = open_sequence(seq_path)
+    opts = {"preset": "noise", "brightness": "frame-rgb", "lambda_photo": 1.0, "iters": 4, "lm_damping": 1e-6}
+    method = get_method("planar", MethodContext(features="gt", keypoint_noise_px=2.0, options=opts))
+    rec = Recorder()
+    out = tmp_path / "wb.rrd"
+    with RerunSink(out) as sink:
+        res = method.estimate(seq[0], seq[1], observers=[rec, sink])
+        views = sink._refine_plots()
+    assert res.status == "ok", res.reason
+    verify(out)
+    _, rows = read_rrd(out)
+    steps = rec.steps("refine")
+    assert steps and all(s.frame_brightness.shape == (3, 2) and s.brightness is None for s in steps)
+    for c, name in enumerate(("R", "G", "B")):
+        for j, kind in enumerate(("gain", "bias")):
+            got = rows[(f"/plots/refine/frame_brightness/{kind}/{name}", "refine_step")]
+            np.testing.assert_array_equal([row["Scalars:scalars"][0] for _, row in got],
+                                          [s.frame_brightness[c, j] for s in steps])
+    names = [v.name for v in views]
+    assert "shared brightness gain" in names and "brightness gain per patch" not in names
+    assert not any(e.startswith("/plots/refine/brightness/") for e, _ in rows)

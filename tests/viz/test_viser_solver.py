@@ -76,3 +76,12 @@ def test_solver_tab_shows_what_lm_emitted_at_each_step(seq_path):
         assert st["lr"] == worker.recorder.steps("refine")[2].lr
         assert "learning rate" in app.gui["solver_state"].content and "damping" not in app.gui["solver_state"].content
         assert not app.gui["solver_damping"].visible
+        # brightness=frame: the frame's shared gain and bias, no per-patch table
+        worker = _solve(app, {**LM, "affine_brightness": "false", "brightness": "frame", "iters": "3"})
+        app.show_step(1)
+        st, e = solver_state(app.timeline, 1), worker.recorder.steps("refine")[1]
+        assert st["brightness"] is None and e.frame_brightness.shape == (1, 2)
+        np.testing.assert_array_equal(st["frame_brightness"], e.frame_brightness)
+        gain, bias = e.frame_brightness[0]
+        assert f"| all channels | {gain:.4f} | {bias:+.4f} |" in app.gui["solver_state"].content
+        assert "| patch | gain | bias |" not in app.gui["solver_state"].content

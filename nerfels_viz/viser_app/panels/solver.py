@@ -8,7 +8,8 @@ led here was accepted, the accepted / rejected counts so far, the raw loss terms
 the per-term costs after the weighting (``StepState.costs``: what the solver
 minimises, divided by the noise scales under ``weighting=noise``), the coarse-to-fine
 level, and per patch the affine brightness gain and bias (``StepState.brightness``,
-``affine_brightness=true``).  Plots, the step marked (``markers``): the costs per term
+``affine_brightness=true``) or the frame's shared ones (``StepState.frame_brightness``,
+``brightness=frame|frame-rgb``).  Plots, the step marked (``markers``): the costs per term
 and log10 of the damping over the iterations (a linear axis: uPlot's log ticks print
 1e-10 as 0).
 
@@ -33,7 +34,9 @@ def solver_state(tl, k: int) -> dict:
     ``solver``, ``weighting``, ``lambda_photo``, ``sigma_px``, ``sigma_photo`` (None
     until the stage ends), ``lr``, ``damping``, ``accepted`` (of the step that led
     here; None at the start or under Adam), ``n_accepted`` / ``n_rejected`` (LM steps so
-    far), ``losses``, ``costs``, ``level``, ``brightness`` (``[P, 2]`` or None)."""
+    far), ``losses``, ``costs``, ``level``, ``brightness`` (``[P, 2]`` or None),
+    ``frame_brightness`` (``[C, 2]``: the shared gain and bias of ``brightness=frame`` or
+    per channel of ``frame-rgb``, or None)."""
     s = tl.steps[k]
     e = s.event
     start = tl.stage_starts.get(s.stage)
@@ -46,7 +49,7 @@ def solver_state(tl, k: int) -> dict:
         "sigma_photo": end.get("sigma_photo"), "lr": e.lr, "damping": e.damping, "accepted": e.accepted,
         "n_accepted": sum(a is True for a in seen), "n_rejected": sum(a is False for a in seen),
         "losses": dict(e.losses), "costs": None if e.costs is None else dict(e.costs), "level": e.level,
-        "brightness": e.brightness,
+        "brightness": e.brightness, "frame_brightness": getattr(e, "frame_brightness", None),
     }
 
 
@@ -78,6 +81,11 @@ def state_markdown(st: dict) -> str:
     if b is not None:
         out += ["", "| patch | gain | bias |", "|---|---|---|"] + [
             f"| {p} | {g:.4f} | {bias:+.4f} |" for p, (g, bias) in enumerate(np.asarray(b))]
+    fb = st.get("frame_brightness")
+    if fb is not None:
+        names = ["all channels"] if len(fb) == 1 else ["R", "G", "B"]
+        out += ["", "| shared brightness | gain | bias |", "|---|---|---|"] + [
+            f"| {n} | {g:.4f} | {bias:+.4f} |" for n, (g, bias) in zip(names, np.asarray(fb))]
     return "\n".join(out)
 
 
