@@ -26,7 +26,8 @@ Options (``context.options``; strings from a command line are converted):
   before), ``paper-synthetic`` or ``noise`` (LM on the noise model, the older stopping
   rule) (``JointConfig.preset``);
 - ``solver`` (``adam``, the paper's, or ``lm``: the refinement's; the PnP stage's
-  solver is ``pnp_solver``) and ``weighting`` (``paper`` or ``noise``), with ``robust_photo``, ``robust_photo_scale``, ``affine_brightness``,
+  solver is ``pnp_solver``) and ``weighting`` (``paper`` or ``noise``), with ``robust_photo``, ``robust_photo_scale``, ``affine_brightness``, ``brightness``
+  (``none``/``patch``/``frame``/``frame-rgb``: the photometric term's brightness model),
   ``sigma_px_min``, ``sigma_photo_min``, ``lm_damping``, ``lm_step_tol``, ``lm_cost_tol``
   (``JointConfig``).  Under ``weighting=noise`` the reprojection term is the PnP
   stage's own final objective (``refine_from_pnp``): its loss and scale (poselib: Cauchy

@@ -4,7 +4,7 @@ At a pose ``T`` (``T_query_ref``) the joint objective (``nerfels.solve.joint``) 
 of residual blocks (``nerfels.solve.lm``), ``C(xi) = sum_b a_b sum_i rho_b(|r_bi|^2)``
 over the left twist ``xi`` of ``exp(xi) T``.  For each term ``b`` (``reprojection``,
 ``photometric``, and every patch of the photometric term: the rows of one patch), as the
-solver weighs it (noise scales, ``lambda_photo``, robust kernels, affine brightness),
+solver weighs it (noise scales, ``lambda_photo``, robust kernels, the brightness model),
 with the solver's own residuals and Jacobians (``JointOptimizer.term_blocks``):
 
 - ``gradient`` ``[6]``: ``dC_b / dxi = 2 sum a_b w_i J_i^T r_i`` (``w_i = rho'``: IRLS);
