@@ -103,6 +103,9 @@ from nerfels.methods.stages import PnPBasedMethod
 
 STAGE = "direct"
 ROBUST = ("student-t", "huber", "none")
+SIGMA_UPDATES = ("linearisation", "start")  # DirectConfig.sigma_update
+PATCH_GRIDS = ("integer", "centred")  # DirectConfig.patch_grid
+CHANNELS = ("grey", "rgb")  # DirectConfig.channels
 OUTSIDE_S = 9.0  # whitened squared residual a sample outside the query image costs (three sigmas)
 _BLOCK = 32  # DSO's block for the gradient threshold's median
 
@@ -138,6 +141,16 @@ class DirectConfig(Config):
             methods' paper placement) or ``coverage`` (``nerfels.solve.selection.coverage_centres``
             with ``patch_size`` windows inside the query's view at the start pose, as the
             patch methods' ``strategy=coverage``).
+        sigma_update: when ``sigma`` is re-estimated: ``linearisation`` (default, at every
+            linearisation point) or ``start`` (once at each pyramid level's start and held
+            for the level, as the joint refinement's noise model does).
+        patch_grid: the ``direct_patches`` windows' pixels: ``integer`` (default, the
+            integer pixels around the rounded keypoint) or ``centred`` (the patch methods'
+            grid, offsets ``i - (patch_size - 1) / 2`` around the keypoint itself: their
+            grey value interpolated bilinearly, their depth and validity the nearest pixel's).
+        channels: ``grey`` (default, one luma residual a sample) or ``rgb`` (three colour
+            residuals a sample, as the joint refinement compares colours; one gain and bias
+            shared by the channels).
     """
 
     direct_pixels: int = 2000
@@ -165,8 +178,17 @@ class DirectConfig(Config):
     lm_cost_tol: float = 1e-6
     seed: int = 0
     patch_selection: str = "keypoints"
+    sigma_update: str = "linearisation"
+    patch_grid: str = "integer"
+    channels: str = "grey"
 
     def __post_init__(self) -> None:
+        for name, allowed in (("sigma_update", SIGMA_UPDATES), ("patch_grid", PATCH_GRIDS), ("channels", CHANNELS)):
+            if getattr(self, name) not in allowed:
+                from nerfels.errors import ConfigError
+
+                raise ConfigError(f"direct option {name!r}: expected one of {', '.join(allowed)}, "
+                                  f"got {getattr(self, name)!r}")
         if self.patch_selection not in ("keypoints", "coverage"):
             from nerfels.errors import ConfigError
 
@@ -216,6 +238,12 @@ def grey(rgb: np.ndarray) -> np.ndarray:  # [H, W] float64 in [0, 1]
     return f[..., 0] * 0.299 + f[..., 1] * 0.587 + f[..., 2] * 0.114
 
 
+def _unit_rgb(rgb: np.ndarray) -> np.ndarray:  # [H, W, 3] float64 in [0, 1]
+    """uint8 (or float [0, 1]) colours as float64 in [0, 1] (``channels=rgb``)."""
+    a = np.asarray(rgb)
+    return a.astype(np.float64) / 255.0 if a.dtype == np.uint8 else a.astype(np.float64)
+
+
 def half(image: np.ndarray) -> np.ndarray:  # [H // 2, W // 2]
     """2 x 2 box downsampling (an odd last row / column dropped)."""
     H2, W2 = image.shape[0] // 2, image.shape[1] // 2
@@ -231,13 +259,14 @@ def level_K(K: np.ndarray, level: int) -> np.ndarray:  # [3, 3]
     return S @ np.asarray(K, np.float64)
 
 
-def bilinear(image: np.ndarray,  # [H, W]
+def bilinear(image: np.ndarray,  # [H, W] (or [H, W, C] with ``channel``)
              u: np.ndarray, v: np.ndarray,  # [M]
+             channel: np.ndarray | None = None,  # [M] int: each sample's channel of a [H, W, C] image
              ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """``(value, d/du, d/dv, inside)`` ``[M]`` of the bilinear interpolation of ``image``
     (``lm.bilinear_derivative``'s cell convention); ``inside``: ``0 <= u <= W - 1`` and
     ``0 <= v <= H - 1`` (values outside are clamped and must not be used)."""
-    H, W = image.shape
+    H, W = image.shape[:2]
     finite = np.isfinite(u) & np.isfinite(v)
     u = np.where(finite, u, -1.0)
     v = np.where(finite, v, -1.0)
@@ -245,8 +274,9 @@ def bilinear(image: np.ndarray,  # [H, W]
     v0 = np.clip(np.floor(v), 0, H - 2)
     fu, fv = np.clip(u - u0, 0, 1), np.clip(v - v0, 0, 1)
     iu, iv = u0.astype(np.int64), v0.astype(np.int64)
-    I00, I01 = image[iv, iu], image[iv, iu + 1]
-    I10, I11 = image[iv + 1, iu], image[iv + 1, iu + 1]
+    at = (lambda r, c: image[r, c]) if channel is None else (lambda r, c: image[r, c, channel])
+    I00, I01 = at(iv, iu), at(iv, iu + 1)
+    I10, I11 = at(iv + 1, iu), at(iv + 1, iu + 1)
     top, bottom = I00 + fu * (I01 - I00), I10 + fu * (I11 - I10)
     value = top + fv * (bottom - top)
     du = (1 - fv) * (I01 - I00) + fv * (I11 - I10)
@@ -272,6 +302,8 @@ class Samples:
         layout: ``(h, w)`` of that layout (a patch window, or the image at a stride).
         origin: ``[n_groups, 2]`` the reference pixel of each group's layout cell (0, 0)
             and ``stride``: pixels per cell.
+        channel: ``[M]`` int64, each sample's colour channel (``channels=rgb``: every pixel
+            three times, ``with_channels``), or None for grey samples.
     """
 
     xy: np.ndarray  # [M, 2]
@@ -283,9 +315,16 @@ class Samples:
     layout: tuple[int, int]
     origin: np.ndarray  # [G, 2]
     stride: int
+    channel: np.ndarray | None = None  # [M]
 
     def __len__(self) -> int:
         return len(self.xy)
+
+    def with_channels(self, C: int = 3) -> "Samples":
+        """Each sample ``C`` times, one per colour channel (``channel``), pixel-major."""
+        rep = lambda a: np.repeat(a, C, axis=0)
+        return dataclasses.replace(self, xy=rep(self.xy), points=rep(self.points), group=rep(self.group),
+                                   cells=rep(self.cells), channel=np.tile(np.arange(C, dtype=np.int64), len(self.xy)))
 
 
 def valid_depth(depth: np.ndarray, config: DirectConfig) -> np.ndarray:  # [H, W] bool
@@ -351,8 +390,9 @@ def select_gradient_pixels(image: np.ndarray,  # [H, W] grey
 
 
 def lift(xy: np.ndarray, depth: np.ndarray, K: np.ndarray) -> np.ndarray:  # [M, 3]
-    """Reference-camera points of integer pixels ``xy [M, 2]`` with their depth."""
-    u, v = xy[:, 0].astype(np.int64), xy[:, 1].astype(np.int64)
+    """Reference-camera points of pixels ``xy [M, 2]`` with the depth of the nearest pixel
+    (integer pixels: their own)."""
+    u, v = np.rint(xy[:, 0]).astype(np.int64), np.rint(xy[:, 1]).astype(np.int64)
     z = np.asarray(depth, np.float64)[v, u]
     rays = np.linalg.solve(np.asarray(K, np.float64), np.stack([xy[:, 0], xy[:, 1], np.ones(len(xy))]))
     return (rays * z).T
@@ -377,15 +417,20 @@ def patch_samples(ref: Frame, centres: np.ndarray,  # [P, 2] reference keypoints
     """The valid-depth pixels of ``patch_size`` windows around ``centres``."""
     valid = valid_depth(ref.depth, config)
     s = config.patch_size
-    off = np.arange(s) - s // 2
+    centred = config.patch_grid == "centred"
+    off = np.arange(s) - ((s - 1) / 2 if centred else s // 2)
     du, dv = np.meshgrid(off, off)  # [s, s]
     xy, group, cells, origin = [], [], [], []
-    for p, (cu, cv) in enumerate(np.round(np.asarray(centres, np.float64)).astype(np.int64)):
+    c = np.asarray(centres, np.float64).reshape(-1, 2)
+    for p, (cu, cv) in enumerate(c if centred else np.round(c).astype(np.int64)):
         u, v = (cu + du).ravel(), (cv + dv).ravel()
         rows, cols = np.divmod(np.arange(s * s), s)
-        inside = (u >= 0) & (u < ref.width) & (v >= 0) & (v < ref.height)
+        iu, iv = np.rint(u).astype(np.int64), np.rint(v).astype(np.int64)  # the nearest pixel (itself: integer)
+        # inside: the nearest pixel exists and (centred) the bilinear read of the grey value too
+        inside = (iu >= 0) & (iu < ref.width) & (iv >= 0) & (iv < ref.height)
+        inside &= (u >= 0) & (u <= ref.width - 1) & (v >= 0) & (v <= ref.height - 1)
         keep = np.zeros(s * s, bool)
-        keep[inside] = valid[v[inside], u[inside]]
+        keep[inside] = valid[iv[inside], iu[inside]]
         xy.append(np.stack([u[keep], v[keep]], -1))
         group.append(np.full(int(keep.sum()), p))
         cells.append(np.stack([rows[keep], cols[keep]], -1))
@@ -440,9 +485,10 @@ class Level:
     values (``ref_values [M]``)."""
 
     index: int
-    query: np.ndarray  # [H_l, W_l]
+    query: np.ndarray  # [H_l, W_l] (or [H_l, W_l, C] with ``channel``)
     K_query: np.ndarray  # [3, 3]
     ref_values: np.ndarray  # [M]
+    channel: np.ndarray | None = None  # [M] each sample's channel (``Samples.channel``)
 
 
 MAX_LOG_GAIN = 50.0  # exp(50) ~ 5e21: far past any exposure, still finite in float64 squares
@@ -469,7 +515,7 @@ def photometric_terms(level: Level, points: np.ndarray,  # [M, 3]
     K = level.K_query
     u = (K[0, 0] * x + K[0, 1] * y) / zs + K[0, 2]
     v = K[1, 1] * y / zs + K[1, 2]
-    value, gu, gv, inside = bilinear(level.query, u, v)
+    value, gu, gv, inside = bilinear(level.query, u, v, level.channel)
     valid = front & inside
     gain = _gain(ab[0]) if affine else 1.0
     r = value - (gain * level.ref_values + (ab[1] if affine else 0.0))
@@ -680,8 +726,8 @@ def build_levels(ref_grey: np.ndarray, query_grey: np.ndarray, K_ref: np.ndarray
     for l in range(count):
         s = 0.5**l
         xy = s * (samples.xy + 0.5) - 0.5
-        ref_values = bilinear(refs[l], xy[:, 0], xy[:, 1])[0] if len(xy) else np.zeros(0)
-        out.append(Level(l, queries[l], level_K(K_query, l), ref_values))
+        ref_values = bilinear(refs[l], xy[:, 0], xy[:, 1], samples.channel)[0] if len(xy) else np.zeros(0)
+        out.append(Level(l, queries[l], level_K(K_query, l), ref_values, samples.channel))
     return out
 
 
@@ -703,12 +749,18 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
     t0 = time.perf_counter()
     cfg = config
     T0 = np.asarray(T_init, np.float64)
-    ref_grey, query_grey = grey(ref.rgb), grey(query_rgb)
-    count = n_levels(cfg, ref_grey.shape, query_grey.shape)
+    if cfg.channels == "rgb":  # three residuals a pixel: the colours in [0, 1], each pixel once per channel
+        ref_grey, query_grey = _unit_rgb(ref.rgb), _unit_rgb(query_rgb)
+        if samples.channel is None:
+            samples = samples.with_channels(3)
+    else:
+        ref_grey, query_grey = grey(ref.rgb), grey(query_rgb)
+    count = n_levels(cfg, ref_grey.shape[:2], query_grey.shape[:2])
     levels = build_levels(ref_grey, query_grey, ref.K, np.asarray(K_query, np.float64), samples, count)
     emitter = Emitter(observers)
     M = len(samples)
     info = {"image_size": [int(query_grey.shape[1]), int(query_grey.shape[0])], "n_samples": M,
+            "channels": cfg.channels,
             "samples": samples.kind, "n_patches": samples.n_groups, "patch_shape": list(samples.layout),
             "n_levels": count, "jacobian": "analytic",
             "n_points": 0 if reproj is None else int(len(reproj.points))}
@@ -731,8 +783,12 @@ def align(ref: Frame, query_rgb: np.ndarray,  # [H, W, 3] the query's colours (n
             uvm, rend, obs = np.zeros((G, h, w, 2)), np.zeros((G, h, w, 3)), np.zeros((G, h, w, 3))
             mask = np.zeros((G, h, w), bool)
             uvm[grp, rows, cols] = uv_full
-            rend[grp, rows, cols] = pred[:, None]
-            obs[grp, rows, cols] = (ev.r + pred)[:, None]
+            if samples.channel is None:
+                rend[grp, rows, cols] = pred[:, None]
+                obs[grp, rows, cols] = (ev.r + pred)[:, None]
+            else:
+                rend[grp, rows, cols, samples.channel] = pred
+                obs[grp, rows, cols, samples.channel] = ev.r + pred
             mask[grp, rows, cols] = ev.valid
             res = np.where(mask[..., None], rend - obs, 0.0)
             patches = PatchImages(uv=uvm, rendered=rend, observed=obs, residual=res, mask=mask)

@@ -10,8 +10,8 @@ method (its options, ``methods.registration``) loads no torch.  Here:
   the pyramid coarse to fine (``begin``: when a level's run is over -- ``iters`` updates
   or the LM layer converged -- and a finer level is left, that level's terms and
   ``sigma`` at the current point and ``run.restart()``), and ``sigma`` re-estimated at every
-  linearisation point (after each accepted step, ``stepped``) and held fixed while a step is
-  tried (``objective(jacobian=False)``).
+  linearisation point (after each accepted step, ``stepped``; ``sigma_update=start``: at each
+  level's start only) and held fixed while a step is tried (``objective(jacobian=False)``).
 - the ``Evaluation`` gives the cost as two residual blocks (:class:`ComputedBlock`): the
   photometric one (whitened residuals ``r / sigma``, a sample outside the query image at 3
   with a zero Jacobian row: ``rho(9)``; Student-t as ``solve.lm``'s Cauchy kernel of scale
@@ -247,7 +247,7 @@ class DirectAlignment(Problem):
         """After update ``k``: an accepted step re-linearises there, ``sigma`` re-estimated."""
         self.updates += 1
         self.accepted = bool(info.accepted)
-        if info.accepted:
+        if info.accepted and self.config.sigma_update == "linearisation":
             r, valid = self.point.terms[:2]
             self.sigma = self.scale(r[valid])
 
