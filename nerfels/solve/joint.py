@@ -117,7 +117,7 @@ from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
 from nerfels.solve.lm import (DAMPING_RULES, JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
-                              patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma)
+                              patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma, student_sigma)
 from nerfels.solve.optim import Adam, StepInfo
 from nerfels.solve.problem import DecayingRate, Evaluation, Minimisation, Problem, Stop
 from nerfels.solve.solvers import available_solvers, make_solver
@@ -128,6 +128,7 @@ SOLVERS = ("adam", "lm")  # JointConfig.solver's built-ins (solve.problem: regis
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
 PHOTO_WEIGHTS = ("mean", "chi2", "sandwich", "chi2+terms")  # JointConfig.photo_weight (solve.calibration)
 LOSS_TERMS = ("reprojection", "photometric", "total")
+PHOTO_ROBUST = (*ROBUST_LOSSES, "student-t")  # JointConfig.robust_photo
 
 _PRESETS: dict[str, dict[str, Any]] = {
     "paper-real": {},
@@ -174,9 +175,17 @@ class JointConfig(DecayingRate, Config):
             whitened by its robustly estimated noise scale; ``lambda_photo`` then weighs
             the photometric mean against the reprojection mean, 1 = equal trust).
         robust_photo: ``"none"``, ``"huber"`` or ``"cauchy"`` on the photometric term
-            (per sample, on the RGB difference's norm).
+            (per sample, on the RGB difference's norm), or ``"student-t"`` (``weighting=noise``
+            only; the ``direct`` method's kernel, docs/results.md §3.31): ``rho(s) = nu
+            log(1 + s / nu)`` of ``s = |e|^2 / sigma_photo^2`` (the Cauchy kernel of scale
+            ``sqrt(nu) sigma_photo``), with ``sigma_photo`` the Student-t scale of the colour
+            residuals (``solve.lm.student_sigma``, ``d = 3``) re-estimated at every
+            linearisation point of a second-order solver (after each accepted step; held
+            while a step is tried) instead of once per level.
         robust_photo_scale: its scale: colour units under ``paper``, multiples of the
-            estimated ``sigma_photo`` under ``noise``.
+            estimated ``sigma_photo`` under ``noise`` (unused by ``student-t``).
+        photo_student_nu: the Student-t degrees of freedom of ``robust_photo="student-t"``
+            (Kerl et al.: 5).
         sigma_px_min: floor of the estimated reprojection noise (px, ``noise`` only).
         sigma_photo_min: floor of the estimated colour noise (``noise`` only).
         affine_brightness: per-patch gain and bias on the predicted colours (DSO's
@@ -244,6 +253,7 @@ class JointConfig(DecayingRate, Config):
     weighting: str = "paper"
     robust_photo: str = "none"
     robust_photo_scale: float = 3.0
+    photo_student_nu: float = 5.0
     sigma_px_min: float = 0.25
     sigma_photo_min: float = 0.005
     affine_brightness: bool = False
@@ -273,7 +283,9 @@ class JointConfig(DecayingRate, Config):
             ("returned", self.returned in RETURNED, f"one of {', '.join(RETURNED)}"),
             ("solver", self.solver in available_solvers(), f"one of {', '.join(available_solvers())}"),
             ("weighting", self.weighting in WEIGHTINGS, f"one of {', '.join(WEIGHTINGS)}"),
-            ("robust_photo", self.robust_photo in ROBUST_LOSSES, f"one of {', '.join(ROBUST_LOSSES)}"),
+            ("robust_photo", self.robust_photo in PHOTO_ROBUST, f"one of {', '.join(PHOTO_ROBUST)}"),
+            ("photo_student_nu", math.isfinite(self.photo_student_nu) and self.photo_student_nu > 0,
+             "a finite number > 0"),
             ("robust_photo_scale", math.isfinite(self.robust_photo_scale) and self.robust_photo_scale > 0,
              "a finite number > 0"),
             ("sigma_px_min", math.isfinite(self.sigma_px_min) and self.sigma_px_min > 0, "a finite number > 0"),
@@ -303,6 +315,9 @@ class JointConfig(DecayingRate, Config):
              "1 or 2"),
         ]
         check_fields(self, checks)
+        if self.robust_photo == "student-t" and self.weighting != "noise":
+            raise ConfigError(f"JointConfig: robust_photo=student-t scales its kernel by the estimated colour noise "
+                              f"and needs weighting=noise, got weighting={self.weighting}")
         if self.photo_weight != "mean" and self.weighting != "noise":
             raise ConfigError(f"JointConfig: photo_weight={self.photo_weight} calibrates the noise model's "
                               f"photometric term and needs weighting=noise, got weighting={self.weighting}")
@@ -489,6 +504,10 @@ class JointOptimizer(Problem):
         self.photo_inflation = 1.0
         self._calibration_log: list[dict] = []
         self._calibrated = config.weighting == "noise" and config.photo_weight != "mean" and patch_model is not None
+        # robust_photo=student-t: sigma_photo re-estimated at every linearisation point
+        self._rescale_photo = config.robust_photo == "student-t" and patch_model is not None
+        self._photo_at: tuple | None = None  # (T, e [K, 3], valid [K]) of the last photometric evaluation
+        self._photo_sigma_updates = 0
         self._passes_left = 0
         # Coarse-to-fine levels (module docstring): the images as given, the current level.
         self._levels = tuple(float(b) for b in config.blur_sigmas)
@@ -635,8 +654,23 @@ class JointOptimizer(Problem):
             sigma_photo = cfg.sigma_photo_min
             if self.patch_model is not None:
                 e, mask, _, _ = self._colour_residuals(self._predict(T))
-                sigma_photo = robust_sigma(e[mask], cfg.sigma_photo_min)
+                sigma_photo = self._photo_sigma(e[mask])
         return sigma_px, sigma_photo
+
+    def _photo_sigma(self, e: Tensor) -> float:  # e [K, 3] the colour residuals of the samples
+        """``sigma_photo`` of colour residuals: 1.4826 MAD of the components, or under
+        ``robust_photo="student-t"`` the Student-t scale (``solve.lm.student_sigma``)."""
+        cfg = self.config
+        if cfg.robust_photo == "student-t":
+            return student_sigma(e, cfg.photo_student_nu, cfg.sigma_photo_min)
+        return robust_sigma(e, cfg.sigma_photo_min)
+
+    def _photo_kernel(self) -> tuple[str, float]:
+        """``(kind, scale)`` of the photometric block's kernel under ``weighting=noise``."""
+        cfg = self.config
+        if cfg.robust_photo == "student-t":
+            return "cauchy", math.sqrt(cfg.photo_student_nu) * self.sigma_photo
+        return cfg.robust_photo, cfg.robust_photo_scale * self.sigma_photo
 
     def _predict(self, T: Tensor) -> PatchPrediction:
         """The patch model's prediction at ``T``; under a second-order solver whose
@@ -765,12 +799,12 @@ class JointOptimizer(Problem):
         n = counts.sum().clamp(min=1)
         if noise and self._calibrated:  # the whitened sum / inflation, on the keypoints' mean's scale
             w_p, norm_p = cfg.lambda_photo / (max(len(r), 1) * self.sigma_photo**2 * self.photo_inflation), 1.0
-            scale_p = cfg.robust_photo_scale * self.sigma_photo
+            kind_p, scale_p = self._photo_kernel()
         elif noise:  # the mean over the samples of rho(|e|^2 / sigma^2), kernel scale in sigma units
             w_p, norm_p = cfg.lambda_photo / (float(n) * self.sigma_photo**2), 1.0
-            scale_p = cfg.robust_photo_scale * self.sigma_photo
+            kind_p, scale_p = self._photo_kernel()
         else:  # lambda_photo times the mean over the samples (Eq. 3)
-            w_p, norm_p, scale_p = cfg.lambda_photo, float(n), cfg.robust_photo_scale
+            w_p, norm_p, kind_p, scale_p = cfg.lambda_photo, float(n), cfg.robust_photo, cfg.robust_photo_scale
         J_e = None
         if jacobian:
             if J_c is None:
@@ -779,7 +813,8 @@ class JointOptimizer(Problem):
             gain = 1.0 if brightness is None else brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
             J_e = J_e.reshape(-1, 3, 6)
-        photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, cfg.robust_photo, scale_p, J_e, norm_p)
+        photo_block = ResidualBlock(e.reshape(-1, 3), mask.reshape(-1), w_p, kind_p, scale_p, J_e, norm_p)
+        self._photo_at = (T, photo_block.r.detach(), photo_block.valid)  # robust_photo=student-t: the scale's data
         blocks.append(photo_block)
         rho = photo_block.rho()  # [P * S]
         photo_cost = photo_block.cost(rho)
@@ -861,6 +896,19 @@ class JointOptimizer(Problem):
             if not info.failed:  # a solver without acceptance keeps every step
                 self._accepted = True if info.accepted is None else bool(info.accepted)
                 self.history["accepted"].append(float(self._accepted))
+                if self._accepted and self._rescale_photo:
+                    self._update_photo_sigma()
+
+    def _update_photo_sigma(self) -> None:
+        """``robust_photo="student-t"``: ``sigma_photo`` re-estimated at the new linearisation
+        point (the accepted trial's residuals, or a prediction there), before its Jacobian."""
+        at = self._photo_at
+        if at is None or at[0] is not self._T:
+            with torch.no_grad():
+                self._terms(self._T)
+            at = self._photo_at
+        self.sigma_photo = self._photo_sigma(at[1][at[2]])
+        self._photo_sigma_updates += 1
 
     @property
     def done(self) -> bool:
@@ -963,6 +1011,8 @@ class JointOptimizer(Problem):
         cfg = self.config
         info: dict[str, Any] = {"solver": cfg.solver, "weighting": cfg.weighting}
         if cfg.weighting == "noise":
+            if self._rescale_photo:
+                info.update(sigma_photo_updates=self._photo_sigma_updates)
             info.update(sigma_px=self.sigma_px, sigma_photo=self.sigma_photo,
                         sigma_px_source="start" if self._sigma_px_given is None else "given")
         info.update(self._solver.info())

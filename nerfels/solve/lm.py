@@ -350,5 +350,31 @@ def robust_sigma(r: Tensor,  # [...] residual components
     return max(1.4826 * float(a.median()), float(floor))
 
 
-__all__ = ["JACOBIAN_METHODS", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
+def student_sigma(r: Tensor,  # [N, d] residual vectors (d components each)
+                  nu: float, floor: float, iterations: int = 30) -> float:
+    """The scale ``sigma`` of a Student-t model of the residual vectors ``r`` with ``nu``
+    degrees of freedom: the fixed point of ``sigma^2 = (1 / (N d)) sum_i w_i |r_i|^2``,
+    ``w_i = (nu + d) / (nu + |r_i|^2 / sigma^2)`` (the maximum-likelihood scale of the
+    ``d``-variate t; for ``d = 1`` Kerl et al.'s estimate, ``methods.direct.residual_scale``),
+    started from :func:`robust_sigma`, iterated to a relative change of 1e-4 of ``sigma^2``
+    (``iterations`` at most), at least ``floor``."""
+    if r.numel() == 0:
+        return float(floor)
+    r = r.detach().reshape(r.shape[0], -1) if r.ndim > 1 else r.detach().reshape(-1, 1)
+    r = r[torch.isfinite(r).all(-1)]
+    if len(r) == 0:
+        return float(floor)
+    d = r.shape[-1]
+    r2 = (r.to(torch.float64) ** 2).sum(-1)  # [N]
+    s2 = robust_sigma(r, floor) ** 2
+    for _ in range(iterations):
+        new = float((r2 * (nu + d) / (nu + r2 / s2)).mean()) / d
+        done = abs(new - s2) <= 1e-4 * s2
+        s2 = max(new, floor**2)
+        if done:
+            break
+    return max(math.sqrt(s2), float(floor))
+
+
+__all__ = ["JACOBIAN_METHODS", "student_sigma", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
            "damped_step", "Damping", "DAMPING_RULES", "predicted_decrease", "normal_equations", "robust_sigma"]
