@@ -27,7 +27,9 @@ Trajectory: ``interpolate_poses`` evaluates a trajectory sampled at times ``t_k`
 time by SE(3) interpolation between neighbouring samples (``T_k exp(s log(T_k^-1
 T_{k+1}))``, the body-frame geodesic; extrapolated along the end segments), so
 ``shifted_trajectory(times, T, delta)`` is the trajectory re-read ``delta`` later: the
-pose each frame would carry if the tracker ran ``delta`` behind the camera.
+pose each frame would carry if the tracker ran ``delta`` behind the camera (by default
+from a quadratic through each sample and its two neighbours in the tangent space at the
+sample, second-order exact, so a scan of ``delta`` is not pulled towards the samples).
 
 Directions: ``error_vectors`` gives a pose's error against the truth as the rotation
 vector of ``R_est R_gt^T`` (degrees, the query frame: the left twist's rotation) and the
@@ -347,9 +349,35 @@ def interpolate_poses(times: np.ndarray, T_world_cam: np.ndarray,  # [F] increas
     return out
 
 
-def shifted_trajectory(times: np.ndarray, T_world_cam: np.ndarray, delta: float) -> np.ndarray:  # [F, 4, 4]
-    """Each sample re-read at ``t_k + delta`` (``interpolate_poses``)."""
-    return interpolate_poses(times, T_world_cam, np.asarray(times, np.float64) + float(delta))
+def shifted_trajectory(times: np.ndarray, T_world_cam: np.ndarray, delta: float,
+                       method: str = "quadratic") -> np.ndarray:  # [F, 4, 4]
+    """Each sample re-read at ``t_k + delta``.
+
+    ``geodesic``: ``interpolate_poses`` (piecewise: its error grows linearly in ``delta``
+    from each sample, ``~ delta h |acceleration| / 2`` for a gap ``h``, which biases a scan
+    of ``delta`` towards 0).  ``quadratic`` (default): in the tangent space at sample
+    ``k``, the quadratic ``xi(s) = A s + B s^2`` through ``log(T_k^-1 T_{k-1})`` at
+    ``-h_0``, 0 at 0 and ``log(T_k^-1 T_{k+1})`` at ``h_1``, so ``T_k exp(xi(delta))`` is
+    exact to second order at every ``delta`` (error ``O(delta h^2)`` in the third
+    derivative); the end samples use the geodesic of their one segment."""
+    times = np.asarray(times, np.float64)
+    T_world_cam = np.asarray(T_world_cam, np.float64)
+    if method == "geodesic":
+        return interpolate_poses(times, T_world_cam, times + float(delta))
+    if method != "quadratic":
+        raise ValueError(f"shifted_trajectory: method must be 'quadratic' or 'geodesic', got {method!r}")
+    out = interpolate_poses(times, T_world_cam, times + float(delta))
+    d = float(delta)
+    for k in range(1, len(times) - 1):
+        h0, h1 = times[k] - times[k - 1], times[k + 1] - times[k]
+        inv = invert_pose(T_world_cam[k])
+        xm = se3_log_np(inv @ T_world_cam[k - 1])
+        xp = se3_log_np(inv @ T_world_cam[k + 1])
+        # A (-h0) + B h0^2 = xm;  A h1 + B h1^2 = xp
+        B = (xp / h1 + xm / h0) / (h0 + h1)
+        A = xp / h1 - B * h1
+        out[k] = T_world_cam[k] @ se3_exp_np(A * d + B * d * d)
+    return out
 
 
 def scan_minimum(deltas: Sequence[float], cost: Callable[[float], float]) -> tuple[float, np.ndarray]:

@@ -145,6 +145,20 @@ def test_planted_time_offset_is_recovered():
     t_err, r_err = pose_errors_np(Ts[1:-1], T_cam[1:-1])
     t_off, r_off = pose_errors_np(T_file[1:-1], T_cam[1:-1])
     assert r_err.max() < 0.15 * r_off.min() and t_err.max() < 0.3 * t_off.min()
+    Tg = shifted_trajectory(times, T_file, delta0, method="geodesic")
+    t_g, r_g = pose_errors_np(Tg[1:-1], T_cam[1:-1])
+    assert r_err.max() < 0.5 * r_g.max()  # the quadratic re-reading beats the piecewise geodesic
+    with pytest.raises(ValueError, match="quadratic"):
+        shifted_trajectory(times, T_file, 0.1, method="cubic")
+
+
+def test_quadratic_rereading_exact_for_constant_screw_and_zero_shift():
+    xi = np.array([0.02, -0.05, 0.1, 0.3, 0.1, -0.2])
+    times = np.array([0.0, 2.0, 5.0, 7.0, 9.0])
+    T = np.stack([se3_exp_np(t * xi) for t in times])
+    assert np.allclose(shifted_trajectory(times, T, 0.0), T, atol=1e-12)
+    assert np.allclose(shifted_trajectory(times, T, 0.7), np.stack([se3_exp_np((t + 0.7) * xi) for t in times]),
+                       atol=1e-10)
 
 
 def test_scan_minimum_parabola_and_edges():
