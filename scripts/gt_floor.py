@@ -68,6 +68,9 @@ def collect(a: argparse.Namespace) -> int:
         pre = f"p{k}_"
         rows.update({pre + "xy_ref": m.xy_ref[inl], pre + "xy_query": m.xy_query[inl],
                      pre + "points": st.lifted.points[inl], pre + "K_ref": ref.K, pre + "K_query": query.K,
+                     # every match, for an inlier set not chosen by PnP (floor --inliers gt)
+                     pre + "all_xy_ref": m.xy_ref, pre + "all_xy_query": m.xy_query,
+                     pre + "all_points": st.lifted.points, pre + "all_valid": st.lifted.valid,
                      pre + "T_pnp": np.asarray(st.pnp.T_query_ref, np.float64), pre + "T_gt": T_gt,
                      pre + "names": np.array([p.ref, p.query])})
         print(f"{p.ref}->{p.query}: {int(inl.sum())} inliers", flush=True)
@@ -77,7 +80,12 @@ def collect(a: argparse.Namespace) -> int:
     return 0
 
 
-def _pairs(path: str, focal: float | None = None) -> list[dict]:
+def _pairs(path: str, focal: float | None = None, inliers: str = "pnp") -> list[dict]:
+    """The pairs of ``collect``'s file; ``inliers``: ``pnp`` (PnP's inliers) or ``gt:PX``
+    (the matches whose |Sampson| at the ground truth is under PX pixels and whose depth is
+    valid: a set PnP did not choose, biased towards the truth if anything)."""
+    from nerfels.eval.gt_check import sampson_residuals
+
     z = np.load(path)
     out = []
     for k in range(int(z["n"])):
@@ -90,6 +98,12 @@ def _pairs(path: str, focal: float | None = None) -> list[dict]:
             for key in ("K_ref", "K_query"):
                 d[key] = d[key].astype(np.float64).copy()
                 d[key][0, 0] = d[key][1, 1] = focal
+        if inliers.startswith("gt:"):
+            s = sampson_residuals(d["all_xy_ref"], d["all_xy_query"], d["K_ref"], d["K_query"], d["T_gt"])
+            keep = (np.abs(s) < float(inliers[3:])) & d["all_valid"].astype(bool)
+            d["xy_ref"], d["xy_query"], d["points"] = (d["all_" + k][keep] for k in ("xy_ref", "xy_query", "points"))
+        elif inliers != "pnp":
+            raise SystemExit(f"--inliers must be pnp or gt:PX, got {inliers!r}")
         out.append(d)
     return out
 
@@ -108,11 +122,14 @@ def floor(a: argparse.Namespace) -> int:
     from nerfels.eval.gt_check import epipolar_floor, reprojection_floor
     from nerfels.geometry.numpy_ops import pose_errors_np
 
-    pairs = _pairs(a.data, a.focal)
+    pairs = _pairs(a.data, a.focal, a.inliers)
     runs = _runs(a.run)
     out = []
     for d in pairs:
         key = (d["ref"], d["query"])
+        if len(d["xy_ref"]) < 12:
+            print(f"{key[0]}->{key[1]}: {len(d['xy_ref'])} matches under --inliers {a.inliers}; left out", flush=True)
+            continue
         poses = {"gt": d["T_gt"], "pnp": d["T_pnp"]}
         poses.update({name: r[key] for name, r in runs.items() if key in r})
         fit_e, fe = epipolar_floor(d["xy_ref"], d["xy_query"], d["K_ref"], d["K_query"], d["T_gt"], poses)
@@ -134,7 +151,8 @@ def floor(a: argparse.Namespace) -> int:
               f"from it; PnP err {rec['pnp_err'][1]:.3f}", flush=True)
     names = ["gt", "pnp"] + list(runs)
     med = lambda xs: float(np.median(xs)) if len(xs) else math.nan  # noqa: E731
-    print(f"\n{len(out)} pairs (" + (f"focal {a.focal}" if a.focal else "the file's K") + ")\n")
+    print(f"\n{len(out)} pairs (" + (f"focal {a.focal}" if a.focal else "the file's K") + f", inliers {a.inliers}, "
+          f"median {med([r['n'] for r in out]):.0f} a pair)\n")
     print("| pose | pairs | median \\|Sampson\\| (px) | at the epipolar optimum | rotation from the epipolar optimum "
           "(deg) | its sigma (deg) | excess (deg) | translation direction from it (deg) | chi2 (5 dof) | "
           "median reprojection (px) | at the reprojection optimum | rotation from the reprojection optimum (deg) "
@@ -271,6 +289,7 @@ def main(argv: list[str]) -> int:
         s.add_argument("--focal", type=float, default=None)
         if name == "floor":
             s.add_argument("--json", default=None)
+            s.add_argument("--inliers", default="pnp")
         if name == "offset":
             s.add_argument("--deltas", default="-1:1:0.1")
     a = p.parse_args(argv)
