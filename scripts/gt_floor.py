@@ -127,7 +127,7 @@ def floor(a: argparse.Namespace) -> int:
     out = []
     for d in pairs:
         key = (d["ref"], d["query"])
-        if len(d["xy_ref"]) < 12:
+        if len(d["xy_ref"]) < 8:
             print(f"{key[0]}->{key[1]}: {len(d['xy_ref'])} matches under --inliers {a.inliers}; left out", flush=True)
             continue
         poses = {"gt": d["T_gt"], "pnp": d["T_pnp"]}
@@ -142,7 +142,9 @@ def floor(a: argparse.Namespace) -> int:
                "epi_vs_rep_r_deg": float(pose_errors_np(fit_e.T, fit_r.T)[1]),
                "epi_opt_err_r_deg": float(pose_errors_np(fit_e.T, d["T_gt"])[1]),
                "rep_opt_err": [float(x) for x in pose_errors_np(fit_r.T, d["T_gt"])],
-               "pnp_err": [float(x) for x in pose_errors_np(d["T_pnp"], d["T_gt"])]}
+               "pnp_err": [float(x) for x in pose_errors_np(d["T_pnp"], d["T_gt"])],
+               "T_gt": d["T_gt"].tolist(), "T_epi": fit_e.T.tolist(), "T_rep": fit_r.T.tolist(),
+               "T_pnp": d["T_pnp"].tolist()}
         out.append(rec)
         g = rec["epipolar"]["gt"]
         print(f"{key[0]}->{key[1]} n={rec['n']}: Sampson at gt {g['median_px']:.3f} px vs best "
