@@ -19,6 +19,8 @@
         and PnP against the truth: cosines, and each method's share along the others'
         mean direction (nerfels.eval.gt_check.leave_one_out_share; 1/3 for independent
         directions)
+    python scripts/gt_floor.py focal OUT.npz [--focals 505:605:20]
+        the colour focal length the matches prefer at the ground truth (depth-free)
 """
 
 from __future__ import annotations
@@ -233,6 +235,31 @@ def offset(a: argparse.Namespace) -> int:
     return 0
 
 
+def focal(a: argparse.Namespace) -> int:
+    """The colour focal length the matches prefer at the ground truth, depth-free: the
+    median over pairs of the median |Sampson| at the truth for each fx = fy, and at each
+    pair's epipolar optimum (which absorbs a focal error into the pose)."""
+    from nerfels.eval.gt_check import fit_epipolar, sampson_residuals
+
+    lo, hi, step = (float(x) for x in a.focals.split(":"))
+    print("| focal (px) | median \\|Sampson\\| at the truth (px) | at the epipolar optimum (px) | optimum's rotation from the truth (deg) |")
+    print("|---|---|---|---|")
+    from nerfels.geometry.numpy_ops import pose_errors_np
+
+    for f in np.arange(lo, hi + step / 2, step):
+        pairs = _pairs(a.data, float(f))
+        at_gt, at_opt, dist = [], [], []
+        for d in pairs:
+            at_gt.append(float(np.nanmedian(np.abs(sampson_residuals(d["xy_ref"], d["xy_query"], d["K_ref"],
+                                                                     d["K_query"], d["T_gt"])))))
+            fit = fit_epipolar(d["xy_ref"], d["xy_query"], d["K_ref"], d["K_query"], d["T_gt"])
+            at_opt.append(float(np.nanmedian(np.abs(sampson_residuals(d["xy_ref"], d["xy_query"], d["K_ref"],
+                                                                      d["K_query"], fit.T)))))
+            dist.append(float(pose_errors_np(fit.T, d["T_gt"])[1]))
+        print(f"| {f:.1f} | {np.median(at_gt):.3f} | {np.median(at_opt):.3f} | {np.median(dist):.3f} |", flush=True)
+    return 0
+
+
 def directions(a: argparse.Namespace) -> int:
     from nerfels.eval.gt_check import direction_agreement, error_vectors, leave_one_out_share
 
@@ -284,7 +311,7 @@ def main(argv: list[str]) -> int:
     c.add_argument("--match-cache", default=None)
     c.add_argument("--features", default="sift")
     c.add_argument("--max-pairs", type=int, default=None)
-    for name in ("floor", "offset", "directions"):
+    for name in ("floor", "offset", "directions", "focal"):
         s = sub.add_parser(name)
         s.add_argument("data")
         s.add_argument("--run", action="append", default=[])
@@ -294,8 +321,10 @@ def main(argv: list[str]) -> int:
             s.add_argument("--inliers", default="pnp")
         if name == "offset":
             s.add_argument("--deltas", default="-1:1:0.1")
+        if name == "focal":
+            s.add_argument("--focals", default="505:605:20")
     a = p.parse_args(argv)
-    return {"collect": collect, "floor": floor, "offset": offset, "directions": directions}[a.cmd](a)
+    return {"collect": collect, "floor": floor, "offset": offset, "directions": directions, "focal": focal}[a.cmd](a)
 
 
 if __name__ == "__main__":
