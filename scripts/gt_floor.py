@@ -177,6 +177,21 @@ def floor(a: argparse.Namespace) -> int:
           f"{med([r['rep_opt_err'][1] for r in out]):.3f} deg / {100 * med([r['rep_opt_err'][0] for r in out]):.2f} cm; "
           f"epipolar vs reprojection optimum {med([r['epi_vs_rep_r_deg'] for r in out]):.3f} deg; "
           f"gt's chi2 > 11.07 (the 5-dof 95% point) on {sum(r['epipolar']['gt']['chi2'] > 11.07 for r in out)} of {len(out)}")
+    # the three estimates against each other: the truth, PnP (the reprojection optimum) and the
+    # depth-free epipolar optimum; per pair sigma_gt^2 ~ (d(gt,pnp)^2 + d(gt,epi)^2 - d(pnp,epi)^2) / 2
+    # (a three-cornered hat: exact for independent errors; PnP's and the epipolar optimum's share
+    # the matches, whose positive correlation inflates it by their covariance)
+    hat = []
+    for r in out:
+        gp = r["pnp_err"][1]
+        ge = r["epi_opt_err_r_deg"]
+        pe = r["epipolar"]["pnp"]["r_deg"]
+        hat.append((gp ** 2 + ge ** 2 - pe ** 2) / 2)
+    print(f"rotation distances (medians): gt-pnp {med([r['pnp_err'][1] for r in out]):.3f}, gt-epipolar optimum "
+          f"{med([r['epi_opt_err_r_deg'] for r in out]):.3f}, pnp-epipolar optimum "
+          f"{med([r['epipolar']['pnp']['r_deg'] for r in out]):.3f} deg; three-cornered hat: the truth's own "
+          f"rotation error sqrt(median) {math.sqrt(max(0.0, med(hat))):.3f} deg, PnP's "
+          f"{math.sqrt(max(0.0, med([(r['pnp_err'][1] ** 2 + r['epipolar']['pnp']['r_deg'] ** 2 - r['epi_opt_err_r_deg'] ** 2) / 2 for r in out]))):.3f} deg")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0
