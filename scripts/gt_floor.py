@@ -280,6 +280,9 @@ def directions(a: argparse.Namespace) -> int:
 
     pairs = _pairs(a.data)
     runs = _runs(a.run)
+    if a.floor:  # the depth-free epipolar optimum as one more "method": its offset is the truth's error as the matches see it
+        runs["epi-opt"] = {(r["ref"], r["query"]): np.asarray(r["T_epi"], np.float64)
+                           for r in json.loads(Path(a.floor).read_text())}
     names = ["pnp"] + list(runs)
     cos = {}
     share = {n: {"r": [], "t": []} for n in names}
@@ -336,6 +339,8 @@ def main(argv: list[str]) -> int:
             s.add_argument("--inliers", default="pnp")
         if name == "offset":
             s.add_argument("--deltas", default="-1:1:0.1")
+        if name == "directions":
+            s.add_argument("--floor", default=None, help="floor --json output: add the epipolar optimum as a method")
         if name == "focal":
             s.add_argument("--focals", default="505:605:20")
     a = p.parse_args(argv)
