@@ -99,3 +99,12 @@ def atomic_write_files(files: "list[tuple[str | Path, bytes]]") -> None:
             for later, _ in written[i:]:
                 Path(later).unlink(missing_ok=True)
             raise
+
+
+def check_room(path: str | Path, nbytes: int) -> None:
+    """OSError naming ``path`` (a file about to be written) when ``nbytes`` cannot be
+    written beside it: its folder is read-only, not writable by this user, or the disk
+    has less room (a full disk).  ``nbytes`` go to a temporary that is flushed to disk and
+    removed: a command whose output is written last (a recording streamed while a pair is
+    solved) checks it before the work, not after."""
+    os.unlink(_temporary(Path(path), bytes(nbytes)))

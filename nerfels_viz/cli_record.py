@@ -12,6 +12,11 @@ import argparse
 from nerfels.cli._args import add_method_arguments, method_spec
 
 NAME = "record"
+RECORDING_HEADROOM = 1 << 20
+"""Bytes ``record`` writes (and removes) beside ``--out`` before it solves: less room is
+refused then, in one line, not after the solve.  Rerun's header is a few bytes; the
+scene (reference points, images) is logged first; whole recordings measured: a 96x72
+synthetic pair's `pnp` run 0.25 MB, a 160x120 pair's `planar` run 1.6 MB."""
 HELP = "Solve one pair and write a rerun recording (.rrd) of every solver step, or convert a saved history."
 EPILOG = """\
 Writes a .rrd (open it with `rerun run.rrd`; no viewer is started here): the scene
@@ -135,6 +140,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from nerfels.atomic import check_room
     from nerfels.errors import ConfigError
     from nerfels.numerics import set_threads
     from nerfels_viz.rerun_sink import RerunSink, replay
@@ -149,6 +155,8 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {args.out}: is a folder; name the .rrd file to write")
     if not out.parent.is_dir():
         raise ConfigError(f"--out {args.out}: folder {out.parent} does not exist")
+    # a full or read-only disk fails here, in one line naming --out, not after the solve
+    check_room(out, RECORDING_HEADROOM)
     have_pair = args.ref is not None and args.query is not None
     if args.history is None and (args.dataset is None or not have_pair):
         raise ConfigError("nerfels record needs DATASET --ref A --query B (to solve), or --history FILE.npz")

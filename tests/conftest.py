@@ -6,10 +6,13 @@
 Tests that use the fixture are marked ``shared_data`` automatically, so
 ``pytest -m "not shared_data"`` deselects them.  ``pnp_calls`` counts the real ``gt``
 feature matching and PnP + RANSAC calls (what a reused PnP stage must not repeat).
+``full_disk`` is a real small disk to fill (``tests.helpers.fill_disk``).
 """
 
 from __future__ import annotations
 
+import subprocess
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -68,3 +71,20 @@ def one_torch_thread():
     torch.set_num_threads(1)
     yield
     torch.set_num_threads(before)
+
+
+@pytest.fixture
+def full_disk():
+    """A fresh 4 MiB tmpfs (a folder) to fill with ``tests.helpers.fill_disk``; skips,
+    saying why, where one cannot be mounted (not root, or no CAP_SYS_ADMIN)."""
+    where = Path(tempfile.mkdtemp(prefix="nerfels-full-"))
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(where)], capture_output=True,
+                             text=True)
+    if mounted.returncode != 0:
+        where.rmdir()
+        pytest.skip(f"cannot mount a tmpfs here to fill ({mounted.stderr.strip() or mounted.returncode})")
+    try:
+        yield where
+    finally:
+        subprocess.run(["umount", str(where)], check=False)
+        where.rmdir()

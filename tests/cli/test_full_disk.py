@@ -1,51 +1,26 @@
-"""A real full disk (a 2 MiB tmpfs, filled): one line naming the file or the --out the
+"""A real full disk (a 4 MiB tmpfs, filled): one line naming the file or the --out the
 user gave, no traceback, no temporary left (issue 24's probe: `train` on a full disk was
 torch's "unexpected pos" RuntimeError traceback, `eval` after results.json named
 "output"; tried again in session 8).  Skips, saying why, where a tmpfs cannot be
-mounted (not root, or no CAP_SYS_ADMIN)."""
+mounted (not root, or no CAP_SYS_ADMIN: ``full_disk``, tests/conftest.py)."""
 
 from __future__ import annotations
 
 import errno
-import os
-import subprocess
-import tempfile
-from pathlib import Path
 
 import pytest
 
 from nerfels.cli import file_problem, main
+from tests.helpers import fill_disk
 
 
-def _fill(folder: Path, leave_kib: int) -> None:
-    """Fill ``folder``'s file system up to ``leave_kib`` KiB free (a file named filler)."""
-    free = os.statvfs(folder).f_bavail * os.statvfs(folder).f_frsize
-    with open(folder / "filler", "wb") as f:
-        f.truncate(0)
-        os.posix_fallocate(f.fileno(), 0, free - leave_kib * 1024)
-
-
-@pytest.fixture
-def full(tmp_path):
-    where = Path(tempfile.mkdtemp(prefix="nerfels-full-"))
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=2m", "tmpfs", str(where)], capture_output=True,
-                             text=True)
-    if mounted.returncode != 0:
-        where.rmdir()
-        pytest.skip(f"cannot mount a tmpfs here to fill ({mounted.stderr.strip() or mounted.returncode})")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", str(where)], check=False)
-        where.rmdir()
-
-
-def test_a_checkpoint_on_a_full_disk_is_an_oserror_naming_it(full):
+def test_a_checkpoint_on_a_full_disk_is_an_oserror_naming_it(full_disk):
     import torch
 
     from nerfels.train.checkpoint import write_checkpoint_file
 
-    _fill(full, 200)
+    full = full_disk
+    fill_disk(full, 200 * 1024)
     path = full / "m.pt"
     with pytest.raises(OSError) as info:
         write_checkpoint_file(path, {"weights": torch.zeros(1_000_000)})  # 4 MB into 200 KiB
@@ -54,14 +29,15 @@ def test_a_checkpoint_on_a_full_disk_is_an_oserror_naming_it(full):
     assert sorted(p.name for p in full.iterdir()) == ["filler"]  # no .tmp, no m.pt
 
 
-def test_eval_after_results_on_a_full_disk_names_its_out(full, tmp_path, capsys):
+def test_eval_after_results_on_a_full_disk_names_its_out(full_disk, tmp_path, capsys):
     from nerfels.data.synth import SynthConfig, write_synthetic_sequence
 
     seq = tmp_path / "seq"
     write_synthetic_sequence(seq, SynthConfig(frames=30, width=96, height=72), progress=False)
     pairs = tmp_path / "pairs.csv"
     pairs.write_text("ref,query,overlap,rot_deg,trans_m\nframe-000000,frame-000010,0.74,14.5,0.8\n")
-    _fill(full, 24)  # results.json (about 2.5 KB) fits, curves.png (about 40 KB) does not
+    full = full_disk
+    fill_disk(full, 24 * 1024)  # results.json (about 2.5 KB) fits, curves.png (about 40 KB) does not
     out = full / "ev"
     assert main(["eval", str(seq), "--pairs", str(pairs), "--method", "pnp", "--features", "gt", "--out", str(out),
                  "--no-progress"]) == 1

@@ -8,14 +8,13 @@ from __future__ import annotations
 import os
 import re
 import shutil
-import subprocess
-import tempfile
 from pathlib import Path
 
 import pytest
 
 from nerfels.cli import main
 from nerfels.errors import DatasetError
+from tests.helpers import fill_disk
 
 
 def _train(mined_path: Path, out: Path, seed: int, *extra: str) -> int:
@@ -75,38 +74,24 @@ def test_the_loader_refuses_another_runs_report_in_one_line_naming_it(mined_path
     assert load_model(Path("assets/demo/model.pt")).codes.shape[0] > 0  # a pair from before the ids: neither has one
 
 
-# ---- a real full disk (a tmpfs; skips where one cannot be mounted)
-
-@pytest.fixture
-def full():
-    where = Path(tempfile.mkdtemp(prefix="nerfels-pair-"))
-    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", "size=4m", "tmpfs", str(where)], capture_output=True,
-                             text=True)
-    if mounted.returncode != 0:
-        where.rmdir()
-        pytest.skip(f"cannot mount a tmpfs here to fill ({mounted.stderr.strip() or mounted.returncode})")
-    try:
-        yield where
-    finally:
-        subprocess.run(["umount", str(where)], check=False)
-        where.rmdir()
+# ---- a real full disk (``full_disk``, tests/conftest.py; skips where a tmpfs cannot be mounted)
 
 
-def test_a_retraining_whose_report_does_not_fit_leaves_a_pair_the_loader_refuses(mined_path, full, capsys):
+def test_a_retraining_whose_report_does_not_fit_leaves_a_pair_the_loader_refuses(mined_path, full_disk, capsys):
     """The second training's checkpoint fits, its report does not: the model on disk is
-    then that checkpoint and the report the first run's.  Before the ids, ``load_model``
-    read that pair silently."""
+    then that checkpoint and the report the first run's, and the loader refuses them.
+    (Before the ids the same pair -- left when the strip or another writer filled the
+    disk after the checkpoint -- was read silently.)"""
     from nerfels.train import load_model
 
+    full = full_disk
     out = full / "model.pt"
     assert _train(mined_path, out, 0) == 0
     js = out.with_suffix(".json")
     old_report = js.read_bytes()
     stat = os.statvfs(full)
-    page, free = stat.f_frsize, stat.f_bavail * stat.f_frsize
-    room = -(-out.stat().st_size // page) * page  # the model's temporary fits, the report's not (a tmpfs counts pages)
-    with open(full / "filler", "wb") as f:
-        os.posix_fallocate(f.fileno(), 0, free - room)
+    room = -(-out.stat().st_size // stat.f_frsize) * stat.f_frsize  # the model's temporary fits (whole pages)
+    fill_disk(full, room)
     capsys.readouterr()
     assert _train(mined_path, out, 1, "--overwrite") == 1
     err = capsys.readouterr().err
