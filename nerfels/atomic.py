@@ -11,6 +11,7 @@ fails or is interrupted the target is untouched and the temporary file removed.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import tempfile
 from pathlib import Path
@@ -108,3 +109,21 @@ def check_room(path: str | Path, nbytes: int) -> None:
     removed: a command whose output is written last (a recording streamed while a pair is
     solved) checks it before the work, not after."""
     os.unlink(_temporary(Path(path), bytes(nbytes)))
+
+
+def check_writable_folder(path: str | Path) -> None:
+    """OSError naming ``path`` (as ``nerfels.cli.file_problem`` words it) when a folder
+    could not be created or written there: its nearest existing ancestor is not a
+    folder, is on a read-only file system or not writable by this user.  Checked before
+    any pair, so that a cache folder the user cannot write is one line, not every pair
+    failed with a PermissionError (issue 24's probe, session 8)."""
+    p = Path(path)
+    base = p
+    while not base.exists() and base.parent != base:
+        base = base.parent
+    if not base.is_dir():
+        raise OSError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path))
+    if os.statvfs(base).f_flag & os.ST_RDONLY:
+        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
+    if not os.access(base, os.W_OK | os.X_OK):
+        raise OSError(errno.EACCES, os.strerror(errno.EACCES), str(path))

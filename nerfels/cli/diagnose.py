@@ -116,12 +116,15 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
     if pair.T_query_ref_gt is None:
         raise ConfigError(f"{args.dataset}: pair {pair.ref.name} -> {pair.query.name} has no ground-truth pose; "
                           f"a diagnosis measures the objective at the truth")
-    from nerfels.eval.harness import check_writable_folder
+    from nerfels.atomic import check_writable_folder
+    from nerfels.eval.inversion_cache import InversionCache
+    from nerfels.methods.memo import PnPMemo
 
-    for folder in (args.out, args.match_cache, getattr(args, "inversion_cache", None)):
-        # before the pair is solved, not after (a cache path that is a file: the caches' own words below)
-        if folder is not None and not (folder != args.out and Path(folder).is_file()):
-            check_writable_folder(folder)
+    # before the pair is solved, not after
+    for folder, check in ((args.out, check_writable_folder), (args.match_cache, PnPMemo.check_root),
+                          (getattr(args, "inversion_cache", None), InversionCache.check_root)):
+        if folder is not None:
+            check(folder)
     spec = method_spec(args)
     capture = RefinementCapture()
     memo = spec.context.pnp_memo

@@ -41,7 +41,6 @@ At the end it also writes ``OUT/table.md`` and ``OUT/curves.png``.
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import multiprocessing
 import multiprocessing.process
@@ -344,24 +343,6 @@ def _make_dirs(path: Path) -> list[Path]:
     return missing
 
 
-def check_writable_folder(path: str | Path) -> None:
-    """OSError naming ``path`` (as ``nerfels.cli.file_problem`` words it) when a folder
-    could not be created or written there: its nearest existing ancestor is not a
-    folder, is on a read-only file system or not writable by this user.  Checked before
-    any pair, so that a cache folder the user cannot write is one line, not every pair
-    failed with a PermissionError (issue 24's probe, session 8)."""
-    p = Path(path)
-    base = p
-    while not base.exists() and base.parent != base:
-        base = base.parent
-    if not base.is_dir():
-        raise OSError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path))
-    if os.statvfs(base).f_flag & os.ST_RDONLY:
-        raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
-    if not os.access(base, os.W_OK | os.X_OK):
-        raise OSError(errno.EACCES, os.strerror(errno.EACCES), str(path))
-
-
 def _remove_empty_dirs(dirs: list[Path]) -> None:
     """Remove ``dirs`` (deepest first) while they are empty; never anything in them."""
     for d in dirs:
@@ -493,11 +474,15 @@ def run_evaluation(
                     match_cache=None if match_cache is None else str(Path(match_cache).resolve()),
                     inversion_cache=None if inversion_cache is None else str(Path(inversion_cache).resolve()))
 
-    for what, cache in (("match cache", match_cache), ("inversion cache", inversion_cache)):
-        if cache is not None:
-            if Path(cache).exists() and not Path(cache).is_dir():  # the caches' own words (PnPMemo, InversionStore)
-                raise ConfigError(f"{what} {cache}: exists and is not a folder")
-            check_writable_folder(cache)
+    # before any pair: a cache folder that is a file or cannot be written is one line
+    if match_cache is not None:
+        from nerfels.methods.memo import PnPMemo
+
+        PnPMemo.check_root(match_cache)
+    if inversion_cache is not None:
+        from nerfels.eval.inversion_cache import InversionCache
+
+        InversionCache.check_root(inversion_cache)
     out_dir = Path(out_dir)
     created = _make_dirs(out_dir)
     results_path = out_dir / RESULTS_NAME

@@ -34,8 +34,8 @@ import numpy as np
 import torch
 
 from nerfels.atomic import atomic_write
-from nerfels.errors import ConfigError
 from nerfels.jsonio import dumps
+from nerfels.methods.memo import check_cache_root
 from nerfels.solve.inversion import MEMO_VERSION, InversionResult
 
 FORMAT = "nerfels.inversion"
@@ -59,9 +59,13 @@ class InversionCache:
 
     def __init__(self, root: str | Path):
         self.root = Path(root)
-        if self.root.exists() and not self.root.is_dir():
-            raise ConfigError(f"inversion cache {self.root}: exists and is not a folder")
+        self.check_root(self.root, writable=False)
         self.hits = self.misses = self.refused = 0
+
+    @staticmethod
+    def check_root(root: str | Path, writable: bool = True) -> None:
+        """``methods.memo.check_cache_root`` of an inversion cache folder."""
+        check_cache_root("inversion cache", root, writable)
 
     def path(self, key: str) -> Path:
         return self.root / f"{key}.npz"

@@ -83,7 +83,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from nerfels.atomic import atomic_write
+from nerfels.atomic import atomic_write, check_writable_folder
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.features.base import FRAME_FIELDS, FeaturePipeline, Keypoints, PairMatches
@@ -207,6 +207,17 @@ class _Matched:
     owner: Any  # the pipeline, for an identity-keyed one (its id may not be reused while held)
 
 
+def check_cache_root(what: str, root: str | Path, writable: bool = True) -> None:
+    """ConfigError (``"<what> <root>: exists and is not a folder"``) when the cache folder
+    ``root`` exists and is not a folder; with ``writable``, OSError naming it when it could
+    not be created or written (``nerfels.atomic.check_writable_folder``): what a command
+    checks before any pair (``PnPMemo.check_root``, ``InversionCache.check_root``)."""
+    if Path(root).exists() and not Path(root).is_dir():
+        raise ConfigError(f"{what} {root}: exists and is not a folder")
+    if writable:
+        check_writable_folder(root)
+
+
 class PnPMemo:
     """Matches and PnP stage outputs by content key, in memory and optionally on disk
     (module docstring); thread-safe.
@@ -233,8 +244,8 @@ class PnPMemo:
             raise ValueError(f"PnPMemo size must be an integer >= 0, got {size!r}")
         self.size = size
         self.root = None if root is None else Path(root)
-        if self.root is not None and self.root.exists() and not self.root.is_dir():
-            raise ConfigError(f"match cache {self.root}: exists and is not a folder")
+        if self.root is not None:
+            self.check_root(self.root, writable=False)
         self.hits = self.misses = 0
         self.match_hits = self.match_misses = self.disk_hits = 0
         self.last_hit: bool | None = None
@@ -244,6 +255,11 @@ class PnPMemo:
         self._matched: OrderedDict[str, _Matched] = OrderedDict()
         self._stages: OrderedDict[str, "PnPStages"] = OrderedDict()
         self._lock = threading.Lock()
+
+    @staticmethod
+    def check_root(root: str | Path, writable: bool = True) -> None:
+        """:func:`check_cache_root` of a match cache folder."""
+        check_cache_root("match cache", root, writable)
 
     # -- the two stages it answers --------------------------------------------------
 
