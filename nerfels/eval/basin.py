@@ -270,13 +270,7 @@ def solve_starts_in_workers(starts: Sequence[BasinStart], solver: StartSolver,
     Closing the generator (a consumer's Ctrl-C or Stop, an error) kills the workers at
     once (they hold nothing to save; they ignore SIGINT / SIGTERM, which are the main
     process's) and waits for them: none is left behind."""
-    from concurrent.futures import FIRST_COMPLETED, ProcessPoolExecutor, wait
-    from concurrent.futures.process import BrokenProcessPool
-    from multiprocessing import get_context
-
-    from nerfels.errors import NerfelsError
-    from nerfels.eval.harness import _main_process_signals_blocked
-    from nerfels.eval.pair_solver import raise_worker_error
+    from nerfels.eval.harness import pool_results
 
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         from nerfels.errors import ConfigError
@@ -288,34 +282,15 @@ def solve_starts_in_workers(starts: Sequence[BasinStart], solver: StartSolver,
         return
     yield from solve_starts(starts[:1], solver, T_query_ref_gt, config)  # inverts and bakes, once
     rest = starts[1:]
-    with _main_process_signals_blocked():  # the pool's queues start the resource tracker
-        ex = ProcessPoolExecutor(max_workers=min(workers, len(rest)), mp_context=get_context("spawn"),
-                                 initializer=_init_start_worker, initargs=(solver, threads))
+    results = pool_results(rest, _solve_start_in_worker, min(workers, len(rest)), _init_start_worker, (solver, threads),
+                           broken="a basin worker process ended abruptly (killed, or out of memory?); the runs "
+                                  "finished before are kept",
+                           order=lambda st: start_index((st.i_t, st.i_r), st.k, config))
     try:
-        with _main_process_signals_blocked():  # spawn starts the workers inside submit
-            futures = {ex.submit(_solve_start_in_worker, st): st for st in rest}
-        pending = set(futures)
-        while pending:
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in sorted(done, key=lambda f: start_index((futures[f].i_t, futures[f].i_r), futures[f].k,
-                                                                config)):
-                try:
-                    kind, payload = fut.result()
-                except BrokenProcessPool:
-                    raise NerfelsError("a basin worker process ended abruptly (killed, or out of memory?); "
-                                       "the runs finished before are kept") from None
-                if kind == "error":
-                    raise_worker_error(payload)
-                status, reason, T, seconds = payload
-                yield run_record(futures[fut], status, reason, T, seconds, T_query_ref_gt, config)
-    except BaseException:
-        # Interrupted, stopped or failed: kill the workers mid-start (no public terminate),
-        # drop the queued starts and wait for the processes to end.
-        for proc in list((getattr(ex, "_processes", None) or {}).values()):
-            proc.kill()
-        ex.shutdown(wait=True, cancel_futures=True)
-        raise
-    ex.shutdown(wait=True)
+        for st, (status, reason, T, seconds) in results:
+            yield run_record(st, status, reason, T, seconds, T_query_ref_gt, config)
+    finally:
+        results.close()  # closed (Ctrl-C, Stop, an error): the workers killed and waited for
 
 
 def map_starts(starts: Sequence[BasinStart], solver: StartSolver, T_query_ref_gt: np.ndarray,  # [4, 4]

@@ -53,7 +53,7 @@ from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from multiprocessing import get_context
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Iterable, Iterator, Sequence
+from typing import TYPE_CHECKING, Any, Callable, Iterable, Iterator, Sequence
 
 from nerfels.data.pairs import PairRecord, pair_seed, read_pairs_csv
 from nerfels.errors import ConfigError, DatasetError, NerfelsError
@@ -212,47 +212,73 @@ def _worker_evaluate(key: PairKey) -> tuple[str, Any]:
     return _PROCESS_WORKER.solve(key)
 
 
-def _run_parallel(keys: list[PairKey], workers: int, spec: EvalSpec, on_record) -> None:
-    ctx = get_context("spawn")
+def pool_results(items: Sequence[Any], task: Callable[[Any], tuple[str, Any]], workers: int,
+                 initializer: Callable[..., None], initargs: tuple, broken: str,
+                 order: Callable[[Any], Any] | None = None,
+                 salvage: Callable[[Any, Any], None] | None = None) -> Iterator[tuple[Any, Any]]:
+    """``task(item)`` for every item on ``workers`` spawned processes, each started by
+    ``initializer(*initargs)`` (which calls ``_ignore_main_process_signals``): yields
+    ``(item, payload)`` of each ``("ok", payload)`` answer as it finishes (those that
+    finish together in ``order(item)`` order), raises a worker's ``("error", ...)``
+    answer (``raise_worker_error``) and NerfelsError(``broken``) when a worker ended
+    abruptly.  The pool of ``eval --workers`` and ``basin --workers``.
+
+    Interrupted (a signal while it waits, the consumer closing it -- close it in a
+    ``finally`` --, an error): the workers are killed at once (SIGKILL: they ignore the
+    main process's signals, ``_MAIN_PROCESS_SIGNALS``, and have nothing to save), the
+    queued items dropped and the processes waited for, none left behind.  Then every
+    answer that finished but was not taken is handed to ``salvage(item, payload)``:
+    those finished together and not yet yielded, the one the consumer was handling when
+    it was interrupted, and those still in the pipe when the signal came (the pool's
+    manager thread reads the pipe before it notices the killed workers, so joining it
+    -- shutdown(wait=True) -- settles them)."""
     with _main_process_signals_blocked():  # the pool's queues start the resource tracker
-        ex = ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_init_worker, initargs=(spec,))
-    futures: set = set()
-    handled: set = set()  # futures whose record on_record has taken
+        ex = ProcessPoolExecutor(max_workers=workers, mp_context=get_context("spawn"), initializer=initializer,
+                                 initargs=initargs)
+    futures: dict = {}
+    taken: set = set()  # futures whose answer the consumer has taken (asked for the next after it)
     try:
         with _main_process_signals_blocked():  # spawn starts the workers inside submit
-            futures = {ex.submit(_worker_evaluate, k) for k in keys}
+            futures = {ex.submit(task, item): item for item in items}
         pending = set(futures)
         while pending:
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
-            for fut in done:
+            for fut in (sorted(done, key=lambda f: order(futures[f])) if order is not None else done):
                 try:
                     kind, payload = fut.result()
                 except BrokenProcessPool:
-                    raise NerfelsError(
-                        "an evaluation worker process ended abruptly (killed, or out of memory?); the pairs "
-                        "finished before are kept in results.json: rerun the same command to resume"
-                    ) from None
+                    raise NerfelsError(broken) from None
                 if kind == "error":
                     raise_worker_error(payload)
-                on_record(payload)
-                handled.add(fut)
+                yield futures[fut], payload
+                taken.add(fut)
     except BaseException:
-        # Interrupted or failed: stop workers mid-pair and drop queued pairs.  SIGKILL:
-        # the workers ignore SIGTERM (``_MAIN_PROCESS_SIGNALS``) and have nothing to save.
-        # Then every pair that finished is kept: those of ``done`` not yet taken, and
-        # those whose result was still in the pipe when the signal came (the pool's
-        # manager thread reads the pipe before it notices the killed workers, so joining
-        # it -- shutdown(wait=True) -- settles them).  The record on_record was taking
-        # when interrupted is handed over again: on_record keys its records.
-        procs = list((getattr(ex, "_processes", None) or {}).values())  # no public terminate
-        for proc in procs:
+        for proc in list((getattr(ex, "_processes", None) or {}).values()):  # no public terminate
             proc.kill()
         ex.shutdown(wait=True, cancel_futures=True)
-        for fut in futures - handled:
-            if fut.done() and not fut.cancelled() and fut.exception() is None and fut.result()[0] == "ok":
-                on_record(fut.result()[1])
+        if salvage is not None:
+            for fut, item in futures.items():
+                if (fut not in taken and fut.done() and not fut.cancelled() and fut.exception() is None
+                        and fut.result()[0] == "ok"):
+                    salvage(item, fut.result()[1])
         raise
     ex.shutdown(wait=True)
+
+
+def _run_parallel(keys: list[PairKey], workers: int, spec: EvalSpec, on_record) -> None:
+    """Every pair on ``workers`` processes (``pool_results``), each record to
+    ``on_record`` as it finishes; interrupted, every pair that finished is kept too (the
+    record ``on_record`` was taking when interrupted is handed over again: it keys its
+    records)."""
+    results = pool_results(keys, _worker_evaluate, workers, _init_worker, (spec,),
+                           broken="an evaluation worker process ended abruptly (killed, or out of memory?); the "
+                                  "pairs finished before are kept in results.json: rerun the same command to resume",
+                           salvage=lambda key, record: on_record(record))
+    try:
+        for _, record in results:
+            on_record(record)
+    finally:
+        results.close()
 
 
 # ---- the run -----------------------------------------------------------------------
