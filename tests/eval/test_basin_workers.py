@@ -12,8 +12,6 @@ import json
 import os
 import pickle
 import signal
-import subprocess
-import sys
 import time
 from pathlib import Path
 
@@ -22,6 +20,7 @@ import pytest
 
 from nerfels.cli import main
 from nerfels.methods import register
+from tests.viz.helpers import signal_when_ready
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -160,12 +159,6 @@ def test_a_workers_error_is_the_one_line_of_a_serial_run_and_keeps_the_first_run
     assert doc["complete"] is False and [r["k"] for r in doc["runs"]] == [0]  # the first start, solved here
 
 
-def _default_signals() -> None:
-    for s in (signal.SIGINT, signal.SIGTERM):
-        signal.signal(s, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
-
-
 def _workers(pid: int) -> list[int]:
     """The spawned worker processes whose parent is ``pid`` (from /proc; not
     multiprocessing's resource tracker)."""
@@ -194,33 +187,24 @@ def _alive(pid: int) -> bool:
 def test_a_signal_stops_the_workers_keeps_the_finished_runs_and_leaves_no_worker(seq_path, tmp_path, sig):
     out = tmp_path / "b"
     # planar under the paper's Adam, long enough a start that the workers are mid-start when signalled
-    proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "basin", str(seq_path), "--ref", "0", "--query",
-                             "1", "--method", "planar", "--features", "gt", "--option", "preset=paper",
-                             "--option", "iters=600", "--grid", "2", "--per-cell", "2", "--workers", "2",
-                             "--no-progress", "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=_default_signals, cwd=Path(__file__).resolve().parents[2],
-                            env={**os.environ, "PYTHONPATH": str(Path(__file__).resolve().parents[2])})
     workers: list[int] = []
-    try:
-        deadline = time.monotonic() + WAIT_S
-        # the first start ran here (basin.json holds it), then the two workers were spawned and are solving
-        while not ((out / "basin.json").exists() and len(workers := _workers(proc.pid)) >= 2):
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "the workers never started"
-            time.sleep(0.05)
-        time.sleep(2.0)  # warmed up and solving
+
+    def ready(proc) -> bool:  # the first start ran here (basin.json holds it), then the two workers were spawned
+        workers[:] = _workers(proc.pid)
+        return (out / "basin.json").exists() and len(workers) >= 2
+
+    def stopped(proc) -> float:  # seconds until the workers were killed and reaped
         t0 = time.monotonic()
-        proc.send_signal(sig)
         while any(_alive(p) for p in workers) and time.monotonic() - t0 < WAIT_S:
             time.sleep(0.01)
-        stopped_s = time.monotonic() - t0  # the workers killed and reaped
-        rc = proc.wait(timeout=WAIT_S)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    err = proc.stderr.read()
+        return time.monotonic() - t0
+
+    run = signal_when_ready(
+        ["basin", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt", "--option",
+         "preset=paper", "--option", "iters=600", "--grid", "2", "--per-cell", "2", "--workers", "2", "--no-progress",
+         "--out", str(out)],
+        sig, ready, what="workers", timeout=WAIT_S, settle=2.0, after_signal=stopped)  # settle: warmed up, solving
+    rc, err, stopped_s = run.rc, run.err, run.after_signal
     assert rc == 128 + sig, (rc, err[-1500:])
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("nerfels basin: interrupted"), err
     assert not any(_alive(p) for p in workers), "a worker outlived the basin"

@@ -7,14 +7,11 @@ from __future__ import annotations
 import os
 import resource
 import signal
-import subprocess
-import sys
-import time
 
 import psutil
 import pytest
 
-from tests.viz.helpers import default_signals
+from tests.viz.helpers import signal_when_ready
 
 pytest.importorskip("rerun")
 
@@ -34,27 +31,13 @@ def seq(tmp_path_factory):
 def test_record_signalled_mid_solve_exits_and_leaves_nothing(seq, tmp_path, sig):
     out = tmp_path / "r.rrd"
     waited = resource.getrusage(resource.RUSAGE_CHILDREN)  # CPU of the children this process waited for so far
-    proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", "record", str(seq), "--ref", "frame-000000",
-                             "--query", "frame-000010", "--method", "planar", "--features", "gt", "--threads", "1",
-                             "--option", "preset=paper", "--option", "iters=10000", "--out", str(out)],
-                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
-                            preexec_fn=default_signals)
-    try:
-        deadline = time.monotonic() + WAIT_S
-        while not any(p.name.endswith(".tmp") for p in tmp_path.iterdir()):  # the sink is open: solving
-            assert proc.poll() is None, proc.stderr.read()
-            assert time.monotonic() < deadline, "the recording never started"
-            time.sleep(0.05)
-        time.sleep(1.0)
-        before = psutil.Process(proc.pid).cpu_times()
-        proc.send_signal(sig)
-        proc.wait(timeout=WAIT_S)
-        rc, after = proc.returncode, resource.getrusage(resource.RUSAGE_CHILDREN)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
-    err = proc.stderr.read()
+    run = signal_when_ready(
+        ["record", str(seq), "--ref", "frame-000000", "--query", "frame-000010", "--method", "planar", "--features",
+         "gt", "--threads", "1", "--option", "preset=paper", "--option", "iters=10000", "--out", str(out)],
+        sig, ready=lambda proc: any(p.name.endswith(".tmp") for p in tmp_path.iterdir()),  # the sink is open: solving
+        what="recording", timeout=WAIT_S, settle=1.0, at_signal=lambda proc: psutil.Process(proc.pid).cpu_times())
+    rc, err, before = run.rc, run.err, run.at_signal
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
     assert rc == 128 + sig, (rc, err[-1500:])
     assert err.strip().splitlines()[-1].startswith("nerfels record: interrupted") and "Traceback" not in err
     assert os.listdir(tmp_path) == []  # neither the .rrd nor its .tmp
