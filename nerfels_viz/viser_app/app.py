@@ -135,6 +135,36 @@ def quiet_websocket_errors() -> None:
             logger.addFilter(OneLineWebsocketErrors())
 
 
+def refuse_fractions_in_whole_number_fields(server: viser.ViserServer, report) -> None:
+    """viser casts the number a client sends to its field's type before applying it, so
+    ``int(2.5)`` made a whole-number field ("Sizes per axis", "Starts per cell") 2 without
+    a word.  This wraps viser's handler of a client's GUI updates: a value with a fraction
+    sent to a field that holds an int is not applied, ``report(text)`` says so (the status
+    line) and the clients are sent the field's value again; every other message goes on to
+    viser unchanged (infinity and NaN are refused by viser's own cast,
+    ``OneLineWebsocketErrors``)."""
+    import math
+
+    from viser import _messages
+
+    gui = server.gui
+    handler = gui._handle_gui_updates
+
+    async def checked(client_id, message) -> None:
+        handle = gui._gui_input_handle_from_uuid.get(message.uuid)
+        value = message.updates.get("value") if isinstance(message.updates, dict) else None
+        if (handle is not None and type(handle._impl.value) is int and isinstance(value, float)
+                and math.isfinite(value) and not value.is_integer()):
+            kept, label = handle._impl.value, getattr(handle._impl.props, "label", "a number field")
+            report(f"**error:** {label}: {value:g} is not a whole number; kept {kept}")
+            gui._websock_interface.queue_message(_messages.GuiUpdateMessage(message.uuid, {"value": kept}))
+            return
+        await handler(client_id, message)
+
+    gui._websock_interface.unregister_handler(_messages.GuiUpdateMessage, handler)
+    gui._websock_interface.register_handler(_messages.GuiUpdateMessage, checked)
+
+
 class _LocalViserServer(viser.ViserServer):
     """A ``ViserServer`` that refuses share-URL requests: any client may send one, and the
     tunnel it opens would put this unauthenticated app on a public URL."""
@@ -248,6 +278,7 @@ class ViewerApp(Controller):
                                   "pick another port, or port 0 for a free one")
             server.gui.configure_theme(show_share_button=False)
             super().__init__(server, seq, defaults, methods, feats, pairs=pairs, radius=radius, tsne=tsne)
+            refuse_fractions_in_whole_number_fields(server, self._status)
             if ref is None and self.pairs:
                 ref, query = self.pairs[0].ref, self.pairs[0].query
             if ref is not None:

@@ -83,6 +83,32 @@ def test_a_basin_grid_past_the_bound_over_the_websocket_maps_nothing(app, value)
         c.close()
 
 
+def test_a_fraction_in_a_whole_number_field_is_refused_on_the_status_line(app):
+    """viser cast 2.5 to int before applying it: "Sizes per axis" silently became 2.  Now
+    it is not applied, the status line says so, and the client is sent the kept value; a
+    whole number sent as a float (4.0) is applied."""
+    assert _wait(lambda: _idle(app), TIMEOUT)
+    app.gui["basin_grid"].value = 3
+    c = Client(app.port)
+    try:
+        assert c.synced() and _registered(app, 1)
+        grid, status = c.uuid("Sizes per axis"), _status_uuid(app)
+        app._status("reset")
+        sent = len(c.snapshot())
+        c.send({"type": "GuiUpdateMessage", "uuid": grid, "updates": {"value": 2.5}})
+        assert c.wait_for(lambda _ms: c.markdown(status) == "**error:** Sizes per axis: 2.5 is not a whole number; "
+                                                            "kept 3"), c.markdown(status)
+        assert app.gui["basin_grid"].value == 3 and type(app.gui["basin_grid"].value) is int
+        assert c.wait_for(lambda ms: any(m["type"] == "GuiUpdateMessage" and m.get("uuid") == grid
+                                         and m["updates"].get("value") == 3 for m in ms[sent:]))
+        c.send({"type": "GuiUpdateMessage", "uuid": grid, "updates": {"value": 4.0}})
+        assert _wait(lambda: app.gui["basin_grid"].value == 4)
+        assert type(app.gui["basin_grid"].value) is int and not c.closed.is_set()
+    finally:
+        app.gui["basin_grid"].value = 1
+        c.close()
+
+
 @pytest.mark.parametrize("value", [float("inf"), float("nan")])
 def test_a_number_viser_cannot_cast_is_one_log_line_and_not_applied(app, caplog, value):
     """viser casts a number field's value to its type (an int here) before applying it:
