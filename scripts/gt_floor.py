@@ -1,11 +1,11 @@
 """The error the patches share, and whether the ground truth is part of it (issue 20 items
 5-6, docs/results.md §3.32).  Four steps over one pairs file:
 
-    python scripts/gt_floor.py collect DATASET PAIRS.csv OUT.npz --match-cache DIR [--focal F]
+    python scripts/gt_floor.py collect DATASET PAIRS.csv OUT.npz --match-cache DIR [--features F --keypoint-noise PX]
         the PnP stage of every pair (its inlier matches, the reference points lifted with
-        the reference depth, PnP's pose, the ground truth, K) and the whole trajectory;
-        --focal: the colour fx = fy the epipolar floor reads the pixels with (the cached
-        matches and PnP are those of the file's K)
+        the reference depth, PnP's pose, the ground truth, K) and the whole trajectory
+        (floor / offset / focal --focal F: the colour fx = fy the epipolar geometry reads
+        the pixels with; the matches and PnP stay those of the file's K)
     python scripts/gt_floor.py floor OUT.npz [--run NAME=results.json ...] [--json F]
         per pair the Sampson (depth-free) and reprojection residuals of the matches at the
         ground truth, at PnP's pose and at each run's final pose, against the poses the
@@ -53,7 +53,8 @@ def collect(a: argparse.Namespace) -> int:
 
     set_threads(1, "--threads")
     seq = open_sequence(a.dataset)
-    ctx = MethodContext(features=a.features, pnp_memo=PnPMemo(size=0, root=a.match_cache))
+    ctx = MethodContext(features=a.features, keypoint_noise_px=a.keypoint_noise,
+                        pnp_memo=PnPMemo(size=0, root=a.match_cache))
     method = get_method("planar", ctx)  # its PnP stage is the pnp method's (same matches, seed, pose)
     rows = {}
     pairs = read_pairs_csv(a.pairs)[: a.max_pairs]
@@ -104,8 +105,11 @@ def _pairs(path: str, focal: float | None = None, inliers: str = "pnp") -> list[
             s = sampson_residuals(d["all_xy_ref"], d["all_xy_query"], d["K_ref"], d["K_query"], d["T_gt"])
             keep = (np.abs(s) < float(inliers[3:])) & d["all_valid"].astype(bool)
             d["xy_ref"], d["xy_query"], d["points"] = (d["all_" + k][keep] for k in ("xy_ref", "xy_query", "points"))
+        elif inliers == "all":  # every match with a valid depth, no selection (fit with a redescending loss)
+            keep = d["all_valid"].astype(bool)
+            d["xy_ref"], d["xy_query"], d["points"] = (d["all_" + k][keep] for k in ("xy_ref", "xy_query", "points"))
         elif inliers != "pnp":
-            raise SystemExit(f"--inliers must be pnp or gt:PX, got {inliers!r}")
+            raise SystemExit(f"--inliers must be pnp, all or gt:PX, got {inliers!r}")
         out.append(d)
     return out
 
@@ -134,8 +138,9 @@ def floor(a: argparse.Namespace) -> int:
             continue
         poses = {"gt": d["T_gt"], "pnp": d["T_pnp"]}
         poses.update({name: r[key] for name, r in runs.items() if key in r})
-        fit_e, fe = epipolar_floor(d["xy_ref"], d["xy_query"], d["K_ref"], d["K_query"], d["T_gt"], poses)
-        fit_r, fr = reprojection_floor(d["points"], d["xy_query"], d["K_query"], d["T_gt"], poses)
+        loss = "cauchy" if a.inliers == "all" else "soft_l1"
+        fit_e, fe = epipolar_floor(d["xy_ref"], d["xy_query"], d["K_ref"], d["K_query"], d["T_gt"], poses, loss=loss)
+        fit_r, fr = reprojection_floor(d["points"], d["xy_query"], d["K_query"], d["T_gt"], poses, loss=loss)
         rec = {"ref": d["ref"], "query": d["query"], "n": len(d["xy_ref"]),
                "epipolar": {k: v.to_dict() for k, v in fe.items()},
                "reprojection": {k: v.to_dict() for k, v in fr.items()},
@@ -329,6 +334,7 @@ def main(argv: list[str]) -> int:
     c.add_argument("--match-cache", default=None)
     c.add_argument("--features", default="sift")
     c.add_argument("--max-pairs", type=int, default=None)
+    c.add_argument("--keypoint-noise", type=float, default=0.0, help="the gt features' query keypoint noise (px)")
     for name in ("floor", "offset", "directions", "focal"):
         s = sub.add_parser(name)
         s.add_argument("data")

@@ -11,7 +11,8 @@ A relative pose ``T_query_ref`` (``docs/conventions.md``) is judged by the match
   with the reference depth and projected with ``T`` (6 dof, reads the depth).
 
 ``fit_epipolar`` / ``fit_reprojection`` find the pose the matches prefer (robust
-least squares from a start, ``soft_l1`` at ``scale_px``), with the formal covariance of
+least squares from a start, ``soft_l1`` (or ``cauchy``, redescending, for a match set with
+outliers) at ``scale_px``, re-solved at the residuals' own scale where that is far above it), with the formal covariance of
 that estimate from the residuals' own robust scale (``1.4826 MAD``) and the Gauss-Newton
 information at the solution.  ``PoseFloor`` compares a pose (the ground truth) with that
 optimum: the rotation angle between them, the angle between their translation directions
@@ -210,18 +211,24 @@ def pose_params(T: np.ndarray, T0: np.ndarray, kind: str) -> np.ndarray:
 
 
 def _fit(residual: Callable[[np.ndarray], np.ndarray], T0: np.ndarray, kind: str, scale_px: float,
-         n_params: int) -> PoseFit:
+         n_params: int, loss: str = "soft_l1") -> PoseFit:
     B = _tangent_basis(T0[:3, 3]) if kind == "epipolar" else None
 
     def fun(p):
         r = residual(_params_to_pose(p, T0, kind, B))
         return np.where(np.isfinite(r), r, 0.0)
 
-    res = least_squares(fun, np.zeros(n_params), loss="soft_l1", f_scale=scale_px, x_scale=1e-3,
-                        xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
-    p = res.x
-    r = fun(p)
-    s = robust_scale(r)
+    p = np.zeros(n_params)
+    f_scale = scale_px
+    for _ in range(3):  # the loss at the residuals' own scale where it is far above the given one
+        res = least_squares(fun, p, loss=loss, f_scale=f_scale, x_scale=1e-3,
+                            xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=200)
+        p = res.x
+        r = fun(p)
+        s = robust_scale(r)
+        if not s > 1.5 * f_scale:
+            break
+        f_scale = s
     # the Gauss-Newton information with Huber-like weights at the robust scale
     eps = 1e-7
     J = np.stack([(fun(p + eps * e) - fun(p - eps * e)) / (2 * eps) for e in np.eye(n_params)], 1)
@@ -233,20 +240,20 @@ def _fit(residual: Callable[[np.ndarray], np.ndarray], T0: np.ndarray, kind: str
 
 
 def fit_epipolar(xy_ref: np.ndarray, xy_query: np.ndarray, K_ref: np.ndarray, K_query: np.ndarray,
-                 T_start: np.ndarray, scale_px: float = 1.0) -> PoseFit:
+                 T_start: np.ndarray, scale_px: float = 1.0, loss: str = "soft_l1") -> PoseFit:
     """The rotation and translation direction minimising the robust Sampson cost of the
     matches, from ``T_start`` (whose translation length it keeps; module docstring)."""
     T0 = np.asarray(T_start, np.float64)
     if not np.linalg.norm(T0[:3, 3]) > 0:
         raise ValueError("fit_epipolar: the start's translation is zero; the epipolar geometry is undefined")
-    return _fit(lambda T: sampson_residuals(xy_ref, xy_query, K_ref, K_query, T), T0, "epipolar", scale_px, 5)
+    return _fit(lambda T: sampson_residuals(xy_ref, xy_query, K_ref, K_query, T), T0, "epipolar", scale_px, 5, loss)
 
 
 def fit_reprojection(points_ref: np.ndarray, xy_query: np.ndarray, K_query: np.ndarray,
-                     T_start: np.ndarray, scale_px: float = 1.0) -> PoseFit:
+                     T_start: np.ndarray, scale_px: float = 1.0, loss: str = "soft_l1") -> PoseFit:
     """The pose minimising the robust reprojection cost of the lifted points, from ``T_start``."""
     return _fit(lambda T: reprojection_residuals(points_ref, xy_query, K_query, T).ravel(),
-                np.asarray(T_start, np.float64), "reprojection", scale_px, 6)
+                np.asarray(T_start, np.float64), "reprojection", scale_px, 6, loss)
 
 
 @dataclass(frozen=True)
@@ -307,9 +314,9 @@ def pose_floor(fit: PoseFit, T: np.ndarray, residual: Callable[[np.ndarray], np.
 
 
 def epipolar_floor(xy_ref, xy_query, K_ref, K_query, T_start, poses: dict[str, np.ndarray],
-                   scale_px: float = 1.0) -> tuple[PoseFit, dict[str, PoseFloor]]:
+                   scale_px: float = 1.0, loss: str = "soft_l1") -> tuple[PoseFit, dict[str, PoseFloor]]:
     """``fit_epipolar`` from ``T_start`` and ``pose_floor`` of each of ``poses``."""
-    fit = fit_epipolar(xy_ref, xy_query, K_ref, K_query, T_start, scale_px)
+    fit = fit_epipolar(xy_ref, xy_query, K_ref, K_query, T_start, scale_px, loss)
 
     def res(T):
         return sampson_residuals(xy_ref, xy_query, K_ref, K_query, T)
@@ -318,10 +325,10 @@ def epipolar_floor(xy_ref, xy_query, K_ref, K_query, T_start, poses: dict[str, n
 
 
 def reprojection_floor(points_ref, xy_query, K_query, T_start, poses: dict[str, np.ndarray],
-                       scale_px: float = 1.0) -> tuple[PoseFit, dict[str, PoseFloor]]:
+                       scale_px: float = 1.0, loss: str = "soft_l1") -> tuple[PoseFit, dict[str, PoseFloor]]:
     """``fit_reprojection`` from ``T_start`` and ``pose_floor`` of each of ``poses`` (the
     residual: both pixel components)."""
-    fit = fit_reprojection(points_ref, xy_query, K_query, T_start, scale_px)
+    fit = fit_reprojection(points_ref, xy_query, K_query, T_start, scale_px, loss)
 
     def res(T):
         return reprojection_residuals(points_ref, xy_query, K_query, T).ravel()
