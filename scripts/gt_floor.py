@@ -197,6 +197,13 @@ def floor(a: argparse.Namespace) -> int:
           f"{med([r['epipolar']['pnp']['r_deg'] for r in out]):.3f} deg; three-cornered hat: the truth's own "
           f"rotation error sqrt(median) {math.sqrt(max(0.0, med(hat))):.3f} deg, PnP's "
           f"{math.sqrt(max(0.0, med([(r['pnp_err'][1] ** 2 + r['epipolar']['pnp']['r_deg'] ** 2 - r['epi_opt_err_r_deg'] ** 2) / 2 for r in out]))):.3f} deg")
+    from scipy.stats import spearmanr
+
+    gap = [abs(_frame_number(r["query"]) - _frame_number(r["ref"])) for r in out]
+    rho, pval = spearmanr(gap, [r["epipolar"]["gt"]["r_deg"] for r in out])
+    short = [r["epipolar"]["gt"]["r_deg"] for r, g in zip(out, gap) if g <= np.median(gap)]
+    print(f"the truth's rotation from the epipolar optimum against the pair's frame gap ({min(gap):.0f}-{max(gap):.0f}): "
+          f"Spearman {rho:+.2f} (p = {pval:.3f}); median over the pairs up to the median gap {med(short):.3f} deg")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0
