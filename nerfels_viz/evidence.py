@@ -11,7 +11,7 @@ both scaled to one width, and draws the layers asked for (``Layers``):
   depth (PnP never saw them) are ``no_depth`` (grey-blue), drawn with the outliers;
 - ``grid``: the selection grid over the reference image (``nerfels.solve.selection``:
   column ``floor((u + 0.5) cols / W)``, so the borders sit at ``u = c W / cols - 0.5``);
-- ``chosen``: the selected keypoints (the Nerfels / patches), a yellow ring with its index;
+- ``chosen``: the selected keypoints (the Nerfels / patches; the coverage strategy's centres, which are no matches, too), a yellow ring with its index;
 - ``residuals``: for every inlier, a line in the inlier colour from its observed query
   keypoint to where its lifted reference point projects at the step's pose
   (``inlier_residuals``), its length multiplied by ``residual_gain``, and the projected
@@ -164,6 +164,7 @@ def evidence_image(ref_rgb: np.ndarray,  # [H_r, W_r, 3] uint8 (or float in [0, 
                    kp_ref: np.ndarray | None = None,  # [N_r, 2] every detected keypoint
                    kp_query: np.ndarray | None = None,  # [N_q, 2]
                    selected: np.ndarray | None = None,  # [K] indices into the matches
+                   centres: np.ndarray | None = None,  # [C, 2] chosen reference pixels that are no match (coverage)
                    grid: tuple[int, int] | None = None,  # (columns, rows)
                    residuals: tuple[np.ndarray, np.ndarray] | None = None,  # ([N] match indices, [N, 2] projected)
                    layers: Layers = Layers(),
@@ -229,6 +230,9 @@ def evidence_image(ref_rgb: np.ndarray,  # [H_r, W_r, 3] uint8 (or float in [0, 
         for i in np.asarray(selected, np.int64):
             if 0 <= i < M:
                 cv.ring(pr[i], 5.0, COLOURS["chosen"], box_r)
+    if layers.chosen and centres is not None:
+        for c in to_r(np.asarray(centres, np.float64).reshape(-1, 2)):
+            cv.ring(c, 5.0, COLOURS["chosen"], box_r)
     return img
 
 

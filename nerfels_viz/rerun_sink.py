@@ -544,9 +544,11 @@ class RerunSink(_Recording):
             self._log_static("world/ref/image/evidence/grid", rr.LineStrips2D(strips, colors=COLOURS["grid"]))
         if m_xy is not None and "world/ref/image/evidence/chosen" not in self._static:
             idx = np.asarray(sel.selected, np.int64)
+            centres = np.zeros((0, 2)) if sel.centres_ref is None else np.asarray(sel.centres_ref, np.float64)
+            xy = np.concatenate([m_xy[idx].reshape(-1, 2), centres.reshape(-1, 2)])  # a coverage centre is no match
             self._log_static("world/ref/image/evidence/chosen", rr.Points2D(
-                m_xy[idx] + 0.5, colors=COLOURS["chosen"], radii=rr.Radius.ui_points(8.0),
-                labels=[str(i) for i in range(len(idx))]))
+                xy + 0.5, colors=COLOURS["chosen"], radii=rr.Radius.ui_points(8.0),
+                labels=[str(i) for i in range(len(xy))]))
 
     @staticmethod
     def _who(event) -> str:

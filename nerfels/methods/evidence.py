@@ -38,14 +38,18 @@ def emit_pnp_matches(observers: Sequence[Any], st, query) -> None:
         T_query_ref=_frozen_array(T, np.float64), result=result))
 
 
-def emit_selection(observers: Sequence[Any], selected: np.ndarray, usable: np.ndarray, selection) -> None:
+def emit_selection(observers: Sequence[Any], selected: np.ndarray, usable: np.ndarray, selection,
+                   centres: np.ndarray | None = None) -> None:
     """Send the ``Selection`` (``selected`` ``[K]`` indices into the matches, ``usable``
-    ``[M]`` bool, ``selection`` a ``SelectionConfig``) to the observers that want ``"matches"``."""
+    ``[M]`` bool, ``selection`` a ``SelectionConfig``, ``centres`` ``[C, 2]`` the reference
+    pixels of chosen centres that are no match: ``strategy=coverage``) to the observers
+    that want ``"matches"``."""
     emitter = _matching(observers)
     if emitter is None:
         return
     emitter.emit(Selection(selected=_frozen_array(selected, np.int64), usable=_frozen_array(usable, bool),
-                           grid=tuple(int(g) for g in selection.grid), n_select=int(selection.n_select)))
+                           grid=tuple(int(g) for g in selection.grid), n_select=int(selection.n_select),
+                           centres_ref=None if centres is None else _frozen_array(centres, np.float64)))
 
 
 __all__ = ["emit_pnp_matches", "emit_selection"]

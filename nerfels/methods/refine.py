@@ -352,7 +352,7 @@ class PatchSource:
         over ``usable`` less the dropped matches, or with ``selection.strategy ==
         "coverage"`` the coverage centres (:func:`choose_centres`, deeper than
         ``centre_min_depth``), told to the observers that want ``matches`` (a coverage
-        centre is no match: none of them is in the event).  An override returns any object
+        centre is no match: its reference pixel is in the event's ``centres_ref``).  An override returns any object
         with ``xy_ref`` ``[K, 2]`` (what ``extras["selected"]`` reports) that its ``build``
         takes, or raises ``PairFailed``."""
         from nerfels.geometry.camera import PinholeCamera
@@ -360,7 +360,8 @@ class PatchSource:
 
         usable = selection.usable_of(self.usable(st, ref))
         sel, xy, points, depth = choose_centres(selection, st, ref, usable, self.centre_min_depth(), query)
-        emit_selection(stage.observers, sel[sel >= 0], usable, selection)
+        emit_selection(stage.observers, sel[sel >= 0], usable, selection,
+                       centres=xy[sel < 0] if (sel < 0).any() else None)
         xy_q = _project(st.pnp.T_query_ref, points, query.K)
         xy_q[sel >= 0] = st.matches.xy_query[sel[sel >= 0]]
         return SelectedKeypoints(sel, xy, points, depth, xy_q, PinholeCamera.from_K(ref.K, ref.width, ref.height),

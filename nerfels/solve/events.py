@@ -224,6 +224,7 @@ class Selection:
     n_select: int
     stage: str = "select"
     nerfel: int | None = None
+    centres_ref: np.ndarray | None = None  # [C, 2] reference pixels of chosen centres that are no match (coverage)
 
 
 MATCH_EVENTS = (PnPMatches, Selection)

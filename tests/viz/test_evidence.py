@@ -91,3 +91,38 @@ def test_shape_mismatch_is_an_error():
     ref, query, xy_ref, xy_query, inliers, valid = _pair()
     with pytest.raises(ValueError, match="inliers"):
         evidence_image(ref, query, xy_ref, xy_query, inliers[:2], valid)
+
+
+def test_coverage_centres_are_drawn_as_chosen_rings():
+    """A coverage centre is no match (its index is -1): it is drawn from its own pixel
+    (``centres``), where before the evidence layer drew nothing for it."""
+    ref, query, xy_ref, xy_query, inliers, valid = _pair()
+    img = evidence_image(ref, query, xy_ref, xy_query, inliers, valid, selected=np.zeros(0, np.int64),
+                         centres=np.array([[40.0, 50.0]]), width=W)
+    px = lambda x, y: tuple(int(c) for c in img[y, x])  # noqa: E731
+    assert px(45, 50) == COLOURS["chosen"] and px(40, 45) == COLOURS["chosen"] and px(40, 50) == (0, 0, 0)
+    off = evidence_image(ref, query, xy_ref, xy_query, inliers, valid, centres=np.array([[40.0, 50.0]]), width=W,
+                         layers=Layers(chosen=False))
+    assert tuple(int(c) for c in off[50, 45]) == (0, 0, 0)
+
+
+def test_a_coverage_selection_tells_its_centres(tmp_path):
+    """``strategy=coverage``: the Selection event carries the centres' reference pixels,
+    which are the patches the method reports (``extras["selected"]``), and a saved
+    history keeps them."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.methods import MethodContext
+    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
+    from nerfels.solve.events import Recorder, Selection
+
+    write_synthetic_sequence(tmp_path / "seq", SynthConfig(frames=3, width=160, height=120), progress=False)
+    pair = open_pair(tmp_path / "seq", "0", "1")
+    spec = MethodSpec("planar", MethodContext(features="gt", options={"strategy": "coverage", "iters": 2}))
+    rec = Recorder(wants={"matches"})
+    result = prepare_pair(pair, spec).estimate(observers=[rec])
+    sel = next(e for e in rec.events if isinstance(e, Selection))
+    assert len(sel.selected) == 0 and sel.centres_ref is not None and len(sel.centres_ref) > 0
+    assert result.extras["n_selected"] == len(sel.centres_ref)
+    np.testing.assert_array_equal(sel.centres_ref, np.asarray(result.extras["selected"]))
+    back = next(e for e in Recorder.load(rec.save(tmp_path / "h.npz")).events if isinstance(e, Selection))
+    np.testing.assert_array_equal(back.centres_ref, sel.centres_ref)

@@ -120,6 +120,7 @@ class EvidencePanel(Panel):
                 selected = selected[[i for i in tl.inverted if i < len(selected)]]
         return evidence_image(pair.ref.rgb, pair.query.rgb, m.xy_ref, m.xy_query, m.inliers, m.valid,
                               kp_ref=m.kp_ref, kp_query=m.kp_query, selected=selected,
+                              centres=None if sel is None else sel.centres_ref,
                               grid=None if sel is None else tuple(sel.grid), residuals=(idx, proj),
                               layers=self.layers(), width=WIDTH,
                               residual_gain=float(self.app.gui["residual_gain"].value))
