@@ -25,6 +25,36 @@ def _umask() -> int:
 
 
 @contextlib.contextmanager
+def _temporary(path: Path, mode: str, **open_kwargs) -> Iterator[tuple[IO, str]]:
+    """``(file, name)`` of a new temporary file beside ``path``; when the block ends it is
+    flushed to disk and given a plain ``open``'s permissions.  If writing fails it is
+    removed again (an OSError of a write or fsync, a full disk, then names ``path``)."""
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, mode, **open_kwargs) as f:
+            yield f, tmp
+            f.flush()
+            os.fsync(f.fileno())
+        os.chmod(tmp, 0o666 & ~_umask())
+    except OSError as exc:
+        Path(tmp).unlink(missing_ok=True)
+        if exc.filename is None and exc.errno is not None:  # a write or fsync (a full disk): name the target
+            raise OSError(exc.errno, exc.strerror, str(path)) from exc
+        raise
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def _replace(tmp: str, path: Path) -> None:
+    try:
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+@contextlib.contextmanager
 def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[IO]:
     """``with atomic_write(path, "wb") as f: ...`` writes ``path`` atomically.
 
@@ -36,43 +66,15 @@ def atomic_write(path: str | Path, mode: str = "w", **open_kwargs) -> Iterator[I
     path = Path(path)
     if mode == "w":
         open_kwargs.setdefault("encoding", "utf-8")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, mode, **open_kwargs) as f:
-            yield f
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-        os.replace(tmp, path)
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if exc.filename is None and exc.errno is not None:  # a write or fsync (a full disk): name the target
-            raise OSError(exc.errno, exc.strerror, str(path)) from exc
-        raise
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with _temporary(path, mode, **open_kwargs) as (f, tmp):
+        yield f
+    _replace(tmp, path)
 
 
-def _temporary(path: Path, data: bytes) -> str:
-    """``data`` in a flushed temporary file beside ``path`` with a plain ``open``'s
-    permissions; returns its name (removed again, and the error naming ``path``, if
-    writing fails)."""
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.chmod(tmp, 0o666 & ~_umask())
-    except OSError as exc:
-        Path(tmp).unlink(missing_ok=True)
-        if exc.filename is None and exc.errno is not None:  # a write or fsync (a full disk): name the target
-            raise OSError(exc.errno, exc.strerror, str(path)) from exc
-        raise
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+def _temporary_bytes(path: Path, data: bytes) -> str:
+    """``data`` in a flushed temporary file beside ``path`` (``_temporary``); its name."""
+    with _temporary(path, "wb") as (f, tmp):
+        f.write(data)
     return tmp
 
 
@@ -88,7 +90,7 @@ def atomic_write_files(files: "list[tuple[str | Path, bytes]]") -> None:
     written: list[tuple[str, Path]] = []
     try:
         for path, data in files:
-            written.append((_temporary(Path(path), data), Path(path)))
+            written.append((_temporary_bytes(Path(path), data), Path(path)))
     except BaseException:
         for tmp, _ in written:
             Path(tmp).unlink(missing_ok=True)
@@ -108,7 +110,7 @@ def check_room(path: str | Path, nbytes: int) -> None:
     has less room (a full disk).  ``nbytes`` go to a temporary that is flushed to disk and
     removed: a command whose output is written last (a recording streamed while a pair is
     solved) checks it before the work, not after."""
-    os.unlink(_temporary(Path(path), bytes(nbytes)))
+    os.unlink(_temporary_bytes(Path(path), bytes(nbytes)))
 
 
 def check_writable_folder(path: str | Path) -> None:
