@@ -127,6 +127,7 @@ RETURNED = ("final", "best")  # JointConfig.returned
 SOLVERS = ("adam", "lm")  # JointConfig.solver's built-ins (solve.problem: registered ones are accepted too)
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
 PHOTO_WEIGHTS = ("mean", "chi2", "sandwich", "chi2+terms")  # JointConfig.photo_weight (solve.calibration)
+GUARDS = ("none", "terms")  # JointConfig.guard
 LOSS_TERMS = ("reprojection", "photometric", "total")
 PHOTO_ROBUST = (*ROBUST_LOSSES, "student-t")  # JointConfig.robust_photo
 
@@ -255,6 +256,19 @@ class JointConfig(DecayingRate, Config):
             the nonlinearity, ``solve.calibration``, but it inflates the colour scale) and,
             when the photometric weight changed by more than 10%, solves on from there
             with them (on the finest level); 1: the start's only.
+        guard: whether the refinement must be supported to be returned: ``"none"``
+            (default: the solve's pose) or ``"terms"`` (docs/results.md §3.35): at the
+            start, the photometric term's shift and the keypoints' must agree within
+            their covariances, the photometric one inflated by its patches' scatter
+            (``solve.calibration``'s ``chi2_terms``: ``(d - d_r)^T (k_chi2 F^+ + F_r^+)^+
+            (d - d_r)``, 6 degrees of freedom); where they do not (or there is nothing
+            to test: fewer than two patches, a term that sees nothing) the start pose is
+            returned unsolved, status ``ok`` with the reason in the message.  What it
+            catches is the error all patches share, which their scatter cannot show.
+            Needs ``weighting=noise`` and the reprojection term.
+            ``JointResult.info["guard"]`` holds the test.
+        guard_chi2: the largest ``chi2_terms`` the ``terms`` guard accepts (default
+            12.59, the 95% point of chi-square on 6 degrees of freedom).
     """
 
     iters: int = 200
@@ -287,6 +301,8 @@ class JointConfig(DecayingRate, Config):
     query_blur_match: tuple[float, ...] = ()
     photo_weight: str = "mean"
     photo_weight_passes: int = 2
+    guard: str = "none"
+    guard_chi2: float = 12.59
 
     def __post_init__(self) -> None:
         checks = [
@@ -333,11 +349,17 @@ class JointConfig(DecayingRate, Config):
             ("photo_weight_passes", isinstance(self.photo_weight_passes, (int, np.integer))
              and not isinstance(self.photo_weight_passes, (bool, np.bool_)) and self.photo_weight_passes in (1, 2),
              "1 or 2"),
+            ("guard", self.guard in GUARDS, f"one of {', '.join(GUARDS)}"),
+            ("guard_chi2", math.isfinite(self.guard_chi2) and self.guard_chi2 > 0, "a finite number > 0"),
         ]
         check_fields(self, checks)
         if self.robust_photo == "student-t" and self.weighting != "noise":
             raise ConfigError(f"JointConfig: robust_photo=student-t scales its kernel by the estimated colour noise "
                               f"and needs weighting=noise, got weighting={self.weighting}")
+        if self.guard != "none" and (self.weighting != "noise" or not self.reprojection):
+            raise ConfigError(f"JointConfig: guard={self.guard} tests the photometric term against the keypoints "
+                              f"under the noise model and needs weighting=noise and reprojection=true, got "
+                              f"weighting={self.weighting}, reprojection={self.reprojection}")
         if self.photo_weight != "mean" and self.weighting != "noise":
             raise ConfigError(f"JointConfig: photo_weight={self.photo_weight} calibrates the noise model's "
                               f"photometric term and needs weighting=noise, got weighting={self.weighting}")
@@ -557,6 +579,8 @@ class JointOptimizer(Problem):
         self._accepted: bool | None = None  # a second-order solver: whether the last step was kept
         if self._calibrated:
             self._calibrate(self.T_init, "start")
+        # JointConfig.guard: the test at the start; a refusal returns the start unsolved
+        self._guard = self._guard_test(self.T_init) if config.guard != "none" and patch_model is not None else None
         self.emitter = Emitter(observers, int(config.emit_every))
         lm_keys = ("damping", "accepted") if self._second_order else ()
         level_keys = ("level",) if self._levels else ()
@@ -567,7 +591,13 @@ class JointOptimizer(Problem):
         self._t0 = time.perf_counter()
         # A gradient solver runs iters updates over all levels (each level its share,
         # ``_gradient_level``); a second-order one up to iters per level.
-        self._run = Minimisation(self, self._solver, Stop(int(config.iters)), self.emitter)
+        refused = self._guard is not None and not self._guard["accepted"]
+        if refused:
+            self._passes_left = 0
+        # A refusal evaluates the start once and stops (on one level; coarse to fine runs,
+        # and result() returns the start)
+        self._run = Minimisation(self, self._solver, Stop(0 if refused and not self._levels else int(config.iters)),
+                                 self.emitter)
         if self.emitter.active:
             info = {"n_points": len(X), "n_patches": 0 if patch_model is None else int(patch_model.n_patches),
                     "patch_shape": None if patch_model is None else list(patch_model.patch_shape),
@@ -645,6 +675,31 @@ class JointOptimizer(Problem):
                                       "weight_vs_mean": c.n_samples / (max(c.n_keypoints, 1) * k)})
         self._passes_left = int(self.config.photo_weight_passes) - 1
         return k
+
+    def _guard_test(self, T: Tensor) -> dict[str, Any]:
+        """``JointConfig.guard="terms"`` at ``T`` (the start): the terms' disagreement
+        ``chi2_terms`` (``solve.calibration``; the start's calibration when
+        ``photo_weight`` made one) against ``guard_chi2``."""
+        if self._calibration_log:
+            c = self._calibration_log[0]
+            chi2_terms, k_chi2, tested = c["chi2_terms"], c["k_chi2"], c["tested"]
+        else:
+            from nerfels.solve.calibration import photo_calibration
+
+            cal = photo_calibration(self, T)
+            chi2_terms, k_chi2, tested = cal.chi2_terms, cal.k_chi2, cal.tested
+        chi2_terms = float(chi2_terms)
+        limit = float(self.config.guard_chi2)
+        ok = bool(tested) and math.isfinite(chi2_terms) and chi2_terms <= limit
+        if ok:
+            why = ""
+        elif not (tested and math.isfinite(chi2_terms)):
+            why = "the guard had nothing to test (fewer than two patches, or a term that sees nothing)"
+        else:
+            why = (f"the photometric and reprojection terms disagree at the start (chi2_terms {chi2_terms:.4g} > "
+                   f"guard_chi2 {limit:g})")
+        return {"rule": self.config.guard, "chi2_terms": chi2_terms, "k_chi2": float(k_chi2), "tested": bool(tested),
+                "threshold": limit, "accepted": ok, "reason": why}
 
     def _recalibrate(self, run: Minimisation) -> None:
         """The second pass (``photo_weight_passes``): the noise scales and the inflation
@@ -1046,6 +1101,9 @@ class JointOptimizer(Problem):
                 message = (f"coarse to fine ended at a finest-level cost of {c_end:.6g}, above the start's "
                            f"{c_start:.6g}; returned the initial pose")
                 T, returned = self.T_init.numpy().copy(), 0
+        if self._guard is not None and not self._guard["accepted"] and status == "ok":
+            message = f"kept the start: {self._guard['reason']}"
+            T, returned = self.T_init.numpy().copy(), 0
         history = {k: np.asarray(v, dtype=np.float64) for k, v in self.history.items()}
         res = JointResult(
             T_query_ref=T, T_query_ref_init=self.T_init.numpy().copy(), status=status, message=message,
@@ -1072,6 +1130,8 @@ class JointOptimizer(Problem):
             info.update(jacobian=self._jacobian_how)
         if self._levels:
             info.update(levels=[dict(e) for e in self._level_log])
+        if self._guard is not None:  # JointConfig.guard: the test at the start
+            info.update(guard=dict(self._guard))
         if self._calibration_log:  # photo_weight: each inflation estimate
             info.update(photo_calibration=[dict(e) for e in self._calibration_log])
         if self._frame_brightness is not None:  # the shared (gain, bias) per channel group, last evaluation
