@@ -87,7 +87,7 @@ def main() -> None:
         method = name[len(prefix) + 1:].rsplit("-", 1)[0]
         for stat, thr in guards:
             srun = root / f"{prefix}-{method}-{stat}"
-            if not (srun / "results.json").exists():
+            if not (srun / "results.json").exists() or "\"complete\": true" not in (srun / "results.json").read_text():
                 continue
             st = start_stats(load(srun))
             acc = {k: k in st and np.isfinite(st[k][0]) and st[k][0] <= thr for k in keys}
