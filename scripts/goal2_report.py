@@ -71,7 +71,7 @@ def main() -> None:
     print(f"| pnp | {len(solved)} | {r0:.4f} | {t0:.3f} | – | – | – | – | – |" + (" – |" if guards else ""))
     if not names:
         names = sorted(p.name for p in root.glob(f"{prefix}-*-*") if (p / "results.json").exists())
-    raised_total = 0
+    raised_total, raised_guarded = 0, {}
     for name in names:
         run = root / name
         if not (run / "results.json").exists() or '"complete": true' not in (run / "results.json").read_text():
@@ -92,12 +92,48 @@ def main() -> None:
             st = start_stats(load(srun))
             acc = {k: k in st and np.isfinite(st[k][0]) and st[k][0] <= thr for k in keys}
             n_acc = sum(acc.values())
-            row(f"{name}, guarded (chi2_terms <= {thr:g} at the start, from {srun.name})", keys,
+            raised_guarded[(stat, thr)] = raised_guarded.get((stat, thr), 0) + row(f"{name}, guarded (chi2_terms <= {thr:g} at the start, from {srun.name})", keys,
                 lambda k: res[k]["r_err_deg"] if acc[k] else pnp[k]["r_err_deg"],
                 lambda k: res[k]["t_err_m"] if acc[k] else pnp[k]["t_err_m"], pnp, r0, t0, None, len(res),
                 f" {n_acc} of {len(keys)} |")
     print(f"\nmedians raised over the unguarded runs listed: {raised_total}")
+    for (stat, thr), n in raised_guarded.items():
+        print(f"medians raised over their guarded rows (chi2_terms <= {thr:g}, from the {stat} runs): {n}")
 
 
-if __name__ == "__main__":
+if __name__ == "__main__" and sys.argv[1:2] != ["--compact"]:
     main()
+
+
+def compact(argv: list[str]) -> None:
+    """``python scripts/goal2_report.py --compact RUNS THRESHOLD PREFIX:METHOD ...``: one line per
+    method and sequence: the change of PnP's medians under ``mean`` (the default) and ``chi2``,
+    each unguarded and guarded (``chi2_terms <= THRESHOLD`` at the start, from the ``chi2``
+    run), with the pairs accepted and the medians raised."""
+    root, thr = Path(argv[0]), float(argv[1])
+    print("| sequence | method | `mean` | `mean`, guarded | `chi2` | `chi2`, guarded | accepted |")
+    print("|---|---|---|---|---|---|---|")
+    totals = [0, 0, 0, 0]
+    for item in argv[2:]:
+        prefix, method = item.split(":")
+        pnp = load(root / f"{prefix}-pnp")
+        solved = [k for k, p in pnp.items() if p["status"] == "ok"]
+        r0 = np.median([pnp[k]["r_err_deg"] for k in solved])
+        t0 = np.median([pnp[k]["t_err_m"] for k in solved])
+        st = start_stats(load(root / f"{prefix}-{method}-chi2"))
+        acc = {k: k in st and np.isfinite(st[k][0]) and st[k][0] <= thr for k in solved}
+        cells = []
+        for i, (cfg, guarded) in enumerate((("mean", False), ("mean", True), ("chi2", False), ("chi2", True))):
+            res = load(root / f"{prefix}-{method}-{cfg}")
+            pick = (lambda k: res[k] if (acc[k] or not guarded) else pnp[k])
+            r = np.median([pick(k)["r_err_deg"] for k in solved])
+            t = np.median([pick(k)["t_err_m"] for k in solved])
+            raised = int(r > r0 + 1e-12) + int(t > t0 + 1e-12)
+            totals[i] += raised
+            cells.append(f"{100 * (r / r0 - 1):+.1f}% / {100 * (t / t0 - 1):+.1f}%" + (" (raised)" * bool(raised)))
+        print(f"| {prefix} ({len(solved)}) | {method} | " + " | ".join(cells) + f" | {sum(acc.values())} of {len(solved)} |")
+    print(f"| medians raised | | {totals[0]} | {totals[1]} | {totals[2]} | {totals[3]} | |")
+
+
+if __name__ == "__main__" and sys.argv[1:2] == ["--compact"]:
+    compact(sys.argv[2:])
