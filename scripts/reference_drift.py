@@ -1,0 +1,92 @@
+"""Each run's final poses against the file's ground truth and against a re-estimated
+reference (docs/results.md §3.36):
+
+    python scripts/reference_drift.py REF.json --run NAME=results.json ... [--pnp NAME] [--json OUT]
+
+REF.json: ``scripts/reference_poses.py``'s output (its ``T_gt`` and ``T_query_ref`` per
+pair).  Over the pairs where the reference is ``ok`` and every run is ``ok`` (the same pairs
+for every row), per run the median translation (cm) and rotation (deg) distance of its
+final pose from the truth and from the reference, and on how many pairs the reference is
+the nearer; then issue 20's goal 1 restated against the reference: each photometric run's
+median distance from the reference against 0.75x the ``--pnp`` run's (default ``pnp``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def _load(path: str) -> dict:
+    try:
+        recs = json.loads(Path(path).read_text())["pairs"]
+    except (OSError, ValueError, KeyError) as e:
+        raise SystemExit(f"{path}: not a results file with 'pairs' ({e})") from None
+    return {(r["ref"], r["query"]): r for r in recs if r.get("status") == "ok" and r.get("T_query_ref") is not None}
+
+
+def main(argv: list[str]) -> int:
+    from nerfels.geometry.numpy_ops import pose_errors_np
+
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("reference")
+    p.add_argument("--run", action="append", default=[], required=True)
+    p.add_argument("--pnp", default="pnp")
+    p.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    ref = _load(a.reference)
+    runs = {}
+    for s in a.run:
+        name, sep, path = s.partition("=")
+        if not sep:
+            raise SystemExit(f"--run {s!r}: expected NAME=results.json")
+        runs[name] = _load(path)
+    keys = sorted(set(ref).intersection(*runs.values()))
+    if not keys:
+        raise SystemExit("no pair is ok in the reference and in every run")
+    out = {"n_pairs": len(keys), "n_reference_ok": len(ref), "runs": {}}
+    m = lambda xs: float(np.median(xs))  # noqa: E731
+    rows = []
+    for name, r in runs.items():
+        gt = np.array([pose_errors_np(np.asarray(r[k]["T_query_ref"]), np.asarray(ref[k]["T_gt"])) for k in keys])
+        rf = np.array([pose_errors_np(np.asarray(r[k]["T_query_ref"]), np.asarray(ref[k]["T_query_ref"])) for k in keys])
+        d = {"gt_t_cm": 100 * m(gt[:, 0]), "gt_r_deg": m(gt[:, 1]), "ref_t_cm": 100 * m(rf[:, 0]), "ref_r_deg": m(rf[:, 1]),
+             "nearer_ref_r": int((rf[:, 1] < gt[:, 1]).sum()), "nearer_ref_t": int((rf[:, 0] < gt[:, 0]).sum()),
+             "per_pair": {f"{k[0]}->{k[1]}": {"gt": gt[i].tolist(), "ref": rf[i].tolist()} for i, k in enumerate(keys)}}
+        out["runs"][name] = d
+        rows.append((name, d))
+    gr = np.array([pose_errors_np(np.asarray(ref[k]["T_query_ref"]), np.asarray(ref[k]["T_gt"])) for k in keys])
+    out["reference_vs_gt"] = {"t_cm": 100 * m(gr[:, 0]), "r_deg": m(gr[:, 1])}
+    print(f"{len(keys)} pairs (reference ok on {len(ref)}); the reference is {out['reference_vs_gt']['r_deg']:.3f} deg / "
+          f"{out['reference_vs_gt']['t_cm']:.2f} cm from the file's truth (medians)\n")
+    print("| run | median R from the truth (deg) | t (cm) | median R from the reference (deg) | t (cm) "
+          "| pairs nearer the reference R / t |")
+    print("|---|---|---|---|---|---|")
+    for name, d in rows:
+        print(f"| {name} | {d['gt_r_deg']:.3f} | {d['gt_t_cm']:.2f} | {d['ref_r_deg']:.3f} | {d['ref_t_cm']:.2f} "
+              f"| {d['nearer_ref_r']} / {d['nearer_ref_t']} of {len(keys)} |")
+    if a.pnp in out["runs"]:
+        P = out["runs"][a.pnp]
+        print(f"\ngoal 1 against the reference: 0.75x {a.pnp}'s median = {0.75 * P['ref_r_deg']:.3f} deg / "
+              f"{0.75 * P['ref_t_cm']:.2f} cm (against the truth: {0.75 * P['gt_r_deg']:.3f} deg / {0.75 * P['gt_t_cm']:.2f} cm)")
+        out["goal"] = {}
+        for name, d in rows:
+            if name == a.pnp:
+                continue
+            ok_r, ok_t = d["ref_r_deg"] < 0.75 * P["ref_r_deg"], d["ref_t_cm"] < 0.75 * P["ref_t_cm"]
+            out["goal"][name] = {"ratio_r": d["ref_r_deg"] / P["ref_r_deg"], "ratio_t": d["ref_t_cm"] / P["ref_t_cm"],
+                                 "met_r": bool(ok_r), "met_t": bool(ok_t)}
+            print(f"  {name}: {d['ref_r_deg'] / P['ref_r_deg']:.2f}x in R ({'met' if ok_r else 'missed'}), "
+                  f"{d['ref_t_cm'] / P['ref_t_cm']:.2f}x in t ({'met' if ok_t else 'missed'}); against the truth "
+                  f"{d['gt_r_deg'] / P['gt_r_deg']:.2f}x / {d['gt_t_cm'] / P['gt_t_cm']:.2f}x")
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
