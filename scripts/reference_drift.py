@@ -2,6 +2,7 @@
 reference (docs/results.md §3.36):
 
     python scripts/reference_drift.py REF.json --run NAME=results.json ... [--pnp NAME] [--json OUT]
+    python scripts/reference_drift.py REF.json --offset DATA.npz [--deltas -0.5:0.5:0.05]
 
 REF.json: ``scripts/reference_poses.py``'s output (its ``T_gt`` and ``T_query_ref`` per
 pair).  Over the pairs where the reference is ``ok`` and every run is ``ok`` (the same pairs
@@ -9,6 +10,12 @@ for every row), per run the median translation (cm) and rotation (deg) distance 
 final pose from the truth and from the reference, and on how many pairs the reference is
 the nearer; then issue 20's goal 1 restated against the reference: each photometric run's
 median distance from the reference against 0.75x the ``--pnp`` run's (default ``pnp``).
+
+``--offset``: is the reference the truth read at another time (a depth sensor whose frames
+are not taken with the colour images)?  ``scripts/gt_floor.py collect``'s trajectory re-read
+``delta`` frames later (``nerfels.eval.gt_check.shifted_trajectory``, both frames alike), the
+median over the pairs of its rotation / translation distance from the reference per
+``delta``, and each pair's own best ``delta`` (quartiles).
 """
 
 from __future__ import annotations
@@ -29,16 +36,53 @@ def _load(path: str) -> dict:
     return {(r["ref"], r["query"]): r for r in recs if r.get("status") == "ok" and r.get("T_query_ref") is not None}
 
 
+def offset(ref: dict, data: str, deltas: str) -> int:
+    from nerfels.eval.gt_check import scan_minimum, shifted_trajectory
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+
+    z = np.load(data)
+    index = {str(n): i for i, n in enumerate(z["names"])}
+    lo, hi, step = (float(x) for x in deltas.split(":"))
+    grid = np.arange(lo, hi + step / 2, step)
+    keys = [k for k in sorted(ref) if k[0] in index and k[1] in index]
+    cache = {}
+
+    def dist(delta: float) -> np.ndarray:  # [P, 2] (t m, r deg) per pair
+        if delta not in cache:
+            P = shifted_trajectory(z["times"], z["poses"], delta)
+            cache[delta] = np.array([pose_errors_np(relative_pose(P[index[a]], P[index[b]]),
+                                                    np.asarray(ref[(a, b)]["T_query_ref"])) for a, b in keys])
+        return cache[delta]
+
+    print(f"{len(keys)} pairs; the truth re-read delta frames later against the reference\n")
+    print("| delta (frames) | " + " | ".join(f"{d:+.2f}" for d in grid) + " |")
+    print("|---|" + "---|" * len(grid))
+    print("| median R from the reference (deg) | " + " | ".join(f"{np.median(dist(d)[:, 1]):.3f}" for d in grid) + " |")
+    print("| median t from the reference (cm) | " + " | ".join(f"{100 * np.median(dist(d)[:, 0]):.2f}" for d in grid) + " |")
+    best = [scan_minimum(grid, lambda d, i=i: float(dist(d)[i, 1]))[0] for i in range(len(keys))]
+    dm, _ = scan_minimum(grid, lambda d: float(np.median(dist(d)[:, 1])))
+    q = np.percentile(best, [25, 50, 75])
+    print(f"\nthe median rotation distance's minimum at delta = {dm:+.3f} frames; each pair's own minimum (R): "
+          f"quartiles {q[0]:+.3f} / {q[1]:+.3f} / {q[2]:+.3f}")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     from nerfels.geometry.numpy_ops import pose_errors_np
 
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("reference")
-    p.add_argument("--run", action="append", default=[], required=True)
+    p.add_argument("--run", action="append", default=[])
     p.add_argument("--pnp", default="pnp")
     p.add_argument("--json", default=None)
+    p.add_argument("--offset", default=None, metavar="DATA.npz")
+    p.add_argument("--deltas", default="-0.5:0.5:0.05")
     a = p.parse_args(argv)
     ref = _load(a.reference)
+    if a.offset:
+        return offset(ref, a.offset, a.deltas)
+    if not a.run:
+        raise SystemExit("give --run NAME=results.json (one or more) or --offset DATA.npz")
     runs = {}
     for s in a.run:
         name, sep, path = s.partition("=")
