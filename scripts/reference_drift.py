@@ -3,6 +3,7 @@ reference (docs/results.md §3.36):
 
     python scripts/reference_drift.py REF.json --run NAME=results.json ... [--pnp NAME] [--json OUT]
     python scripts/reference_drift.py REF.json --offset DATA.npz [--deltas -0.5:0.5:0.05]
+    python scripts/reference_drift.py REF.json --certify FLOOR.json [--name ref]
 
 REF.json: ``scripts/reference_poses.py``'s output (its ``T_gt`` and ``T_query_ref`` per
 pair).  Over the pairs where the reference is ``ok`` and every run is ``ok`` (the same pairs
@@ -16,6 +17,11 @@ are not taken with the colour images)?  ``scripts/gt_floor.py collect``'s trajec
 ``delta`` frames later (``nerfels.eval.gt_check.shifted_trajectory``, both frames alike), the
 median over the pairs of its rotation / translation distance from the reference per
 ``delta``, and each pair's own best ``delta`` (quartiles).
+
+``--certify``: ``scripts/gt_floor.py floor ... --run NAME=REF.json --json FLOOR.json``'s
+per-pair figures, the truth against the reference on the same pairs (those where the
+reference is ok): median |Sampson|, rotation from the epipolar optimum, chi2 (5 dof), the
+reprojection chi2 (6 dof), and on how many pairs the reference's chi2 is the lower.
 """
 
 from __future__ import annotations
@@ -67,6 +73,26 @@ def offset(ref: dict, data: str, deltas: str) -> int:
     return 0
 
 
+def certify(floor_json: str, name: str) -> int:
+    recs = [r for r in json.loads(Path(floor_json).read_text()) if name in r["epipolar"]]
+    if not recs:
+        raise SystemExit(f"{floor_json}: no pair has a pose named {name!r}")
+    m = lambda xs: float(np.median(xs))  # noqa: E731
+    print(f"{len(recs)} pairs where {name} is ok (the same pairs in every row)\n")
+    print("| pose | median \\|Sampson\\| (px) | at the epipolar optimum | rotation from the epipolar optimum (deg) "
+          "| chi2 (5 dof) | pairs chi2 > 11.07 | median reprojection (px) | chi2 (6 dof) |")
+    print("|---|---|---|---|---|---|---|---|")
+    for nm in ("gt", name, "pnp"):
+        E = [r["epipolar"][nm] for r in recs]
+        R = [r["reprojection"][nm] for r in recs]
+        print(f"| {nm} | {m([e['median_px'] for e in E]):.3f} | {m([e['median_px_best'] for e in E]):.3f} "
+              f"| {m([e['r_deg'] for e in E]):.3f} | {m([e['chi2'] for e in E]):.1f} | {sum(e['chi2'] > 11.07 for e in E)} "
+              f"| {m([x['median_px'] for x in R]):.3f} | {m([x['chi2'] for x in R]):.1f} |")
+    lower = sum(r["epipolar"][name]["chi2"] < r["epipolar"]["gt"]["chi2"] for r in recs)
+    print(f"\n{name}'s epipolar chi2 is lower than the truth's on {lower} of {len(recs)} pairs")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     from nerfels.geometry.numpy_ops import pose_errors_np
 
@@ -77,7 +103,11 @@ def main(argv: list[str]) -> int:
     p.add_argument("--json", default=None)
     p.add_argument("--offset", default=None, metavar="DATA.npz")
     p.add_argument("--deltas", default="-0.5:0.5:0.05")
+    p.add_argument("--certify", default=None, metavar="FLOOR.json")
+    p.add_argument("--name", default="ref")
     a = p.parse_args(argv)
+    if a.certify:
+        return certify(a.certify, a.name)
     ref = _load(a.reference)
     if a.offset:
         return offset(ref, a.offset, a.deltas)
