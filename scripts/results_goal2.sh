@@ -2,6 +2,7 @@
 # docs/results.md §3.35 (session 9): issue 20 goal 2 on the defaults, the calibration follow-ups and the guard.
 # As run: O=runs/d9 (the PnP baselines h-pnp, k-pnp, s-pnp are links to /work/runs9/base/{H,K,S}-pnp, main 481812a),
 # CODE=/work/frozen-defaults (git archive of main 481812a's nerfels/), /work/frozen-defaults-g (this branch, with JointConfig.guard);
+# $O/weak-solved.csv: a copy of /work/wt-covnerf/runs/cn/weak-solved.csv (23 pairs of holo-150-first60.csv). C1 was stopped, Dt not run (§3.35).
 # PHASES="A B G W Dsw S18 C1 Dt" bash scripts/results_goal2.sh; then python scripts/goal2_report.py runs/d9 h|k|s|s18|w [--guard chi2:12.59].
 set -u
 PY=/work/main/.venv/bin/python
