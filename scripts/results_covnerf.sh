@@ -49,6 +49,7 @@ EOF
     q weak/nerfels-cov-n24 $W $S $NM $COV --option n_select=24
     q weak/nerfels-cov-n12-chi2 $W $S $NM $COV --option n_select=12 --option photo_weight=chi2
     q weak/nerfels-kp-chi2 $W $S $NM --option photo_weight=chi2
+    q weak/nerfels-cov-n12 $W $S $NM $COV --option n_select=12
     q weak/nerfels-kp $W $S $NM
     q weak/simulated-kp $W $S --method simulated
   }
