@@ -152,11 +152,13 @@ def main(argv: list[str]) -> int:
             if name == a.pnp:
                 continue
             ok_r, ok_t = d["ref_r_deg"] < 0.75 * P["ref_r_deg"], d["ref_t_cm"] < 0.75 * P["ref_t_cm"]
-            out["goal"][name] = {"ratio_r": d["ref_r_deg"] / P["ref_r_deg"], "ratio_t": d["ref_t_cm"] / P["ref_t_cm"],
+            out["goal"][name] = {"ratio_r": d["ref_r_deg"] / P["ref_r_deg"] if P["ref_r_deg"] > 0 else float("nan"),
+                                 "ratio_t": d["ref_t_cm"] / P["ref_t_cm"] if P["ref_t_cm"] > 0 else float("nan"),
                                  "met_r": bool(ok_r), "met_t": bool(ok_t)}
-            print(f"  {name}: {d['ref_r_deg'] / P['ref_r_deg']:.2f}x in R ({'met' if ok_r else 'missed'}), "
-                  f"{d['ref_t_cm'] / P['ref_t_cm']:.2f}x in t ({'met' if ok_t else 'missed'}); against the truth "
-                  f"{d['gt_r_deg'] / P['gt_r_deg']:.2f}x / {d['gt_t_cm'] / P['gt_t_cm']:.2f}x")
+            q = lambda x, y: x / y if y > 0 else float("nan")  # noqa: E731
+            print(f"  {name}: {q(d['ref_r_deg'], P['ref_r_deg']):.2f}x in R ({'met' if ok_r else 'missed'}), "
+                  f"{q(d['ref_t_cm'], P['ref_t_cm']):.2f}x in t ({'met' if ok_t else 'missed'}); against the truth "
+                  f"{q(d['gt_r_deg'], P['gt_r_deg']):.2f}x / {q(d['gt_t_cm'], P['gt_t_cm']):.2f}x")
     if a.json:
         Path(a.json).write_text(json.dumps(out, indent=1))
     return 0
