@@ -46,7 +46,10 @@ the refinement then start from), plus
   ``inversion_hypotheses``, ``inversion_rays``, ``inversion_coarse``,
   ``inversion_fine``, ``inversion_crop_size`` (default: the model's mined crop size
   when its mined set's ``.json`` is readable, else 32), ``inversion_step_coarse``
-  (samples per ray of the optimisation steps only, ``InversionConfig.step_coarse``) override it; ``use_up`` (true).
+  (samples per ray of the optimisation steps only, ``InversionConfig.step_coarse``),
+  ``inversion_texture_res``, ``inversion_texture_iters`` (a textured model's test-time
+  texture side and its Adam steps, ``InversionConfig.texture_res`` / ``texture_iters``)
+  override it; ``use_up`` (true).
 
 With ``MethodContext.inversion_memo`` (``nerfels.methods.memo.InversionMemo``) the
 inversion and the bake are answered from the memo where a method built with it already
@@ -91,7 +94,7 @@ PATCH_DEFAULTS: dict[str, Any] = {
     "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
-    "use_up": True,
+    "inversion_texture_res": -1, "inversion_texture_iters": -1, "use_up": True,
 }
 
 
@@ -127,7 +130,8 @@ def inversion_config(options: dict[str, Any], model) -> Any:
         cfg = cfg.replace(crop_size=crop)
     fields = {"inversion_iters": "iters", "inversion_hypotheses": "n_hypotheses", "inversion_rays": "ray_budget",
               "inversion_coarse": "n_coarse", "inversion_fine": "n_fine", "inversion_crop_size": "crop_size",
-              "inversion_step_coarse": "step_coarse"}
+              "inversion_step_coarse": "step_coarse", "inversion_texture_res": "texture_res",
+              "inversion_texture_iters": "texture_iters"}
     changes = {f: int(options[k]) for k, f in fields.items() if int(options[k]) >= 0}
     return cfg.replace(**changes) if changes else cfg
 

@@ -238,6 +238,12 @@ class JointConfig(DecayingRate, Config):
             candidate that minimises that patch's own photometric cost at the start pose
             of each level (``JointResult.info["query_blur_match"]`` lists the choices);
             ``()`` (default): every patch sees the same query.
+        query_prefilter: an anti-aliasing prefilter of the query per patch (issue 20):
+            each patch's query samples come from the query (after ``query_blur_px``)
+            blurred by a Gaussian of ``query_prefilter`` times its own grid spacing in
+            pixels (``nerfels.solve.fidelity.prefilter_sigmas``; a ``16 x 16`` grid over a
+            sphere 300 px wide samples every 20 px), fixed at each level's start; 0
+            (default): the pixels as given.  Not with ``query_blur_match``.
         photo_weight: under ``weighting=noise``, how the photometric term is weighed
             against the keypoints' mean: ``"mean"`` (default: the whitened mean over the
             samples, module docstring) or calibrated by what the term knows
@@ -299,6 +305,7 @@ class JointConfig(DecayingRate, Config):
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
     query_blur_match: tuple[float, ...] = ()
+    query_prefilter: float = 0.0
     photo_weight: str = "mean"
     photo_weight_passes: int = 2
     guard: str = "none"
@@ -345,6 +352,9 @@ class JointConfig(DecayingRate, Config):
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.query_blur_match),
              "a tuple of finite numbers >= 0 (candidate Gaussian sigmas in pixels)"),
+            ("query_prefilter", isinstance(self.query_prefilter, (int, float, np.integer, np.floating))
+             and math.isfinite(self.query_prefilter) and self.query_prefilter >= 0,
+             "a finite number >= 0 (Gaussian sigma per grid spacing)"),
             ("photo_weight", self.photo_weight in PHOTO_WEIGHTS, f"one of {', '.join(PHOTO_WEIGHTS)}"),
             ("photo_weight_passes", isinstance(self.photo_weight_passes, (int, np.integer))
              and not isinstance(self.photo_weight_passes, (bool, np.bool_)) and self.photo_weight_passes in (1, 2),
@@ -360,6 +370,9 @@ class JointConfig(DecayingRate, Config):
             raise ConfigError(f"JointConfig: guard={self.guard} tests the photometric term against the keypoints "
                               f"under the noise model and needs weighting=noise and reprojection=true, got "
                               f"weighting={self.weighting}, reprojection={self.reprojection}")
+        if self.query_prefilter > 0 and self.query_blur_match:
+            raise ConfigError("JointConfig: query_prefilter and query_blur_match both choose each patch's query "
+                              "blur; set one of them")
         if self.photo_weight != "mean" and self.weighting != "noise":
             raise ConfigError(f"JointConfig: photo_weight={self.photo_weight} calibrates the noise model's "
                               f"photometric term and needs weighting=noise, got weighting={self.weighting}")
@@ -778,6 +791,20 @@ class JointOptimizer(Problem):
         residual (after the affine brightness when on) at ``T``; ties go to the smaller blur."""
         sigmas = self.config.query_blur_match
         self._blur_stack = self._patch_blur = None
+        if self.config.query_prefilter > 0 and self.patch_model is not None:
+            from nerfels.solve.fidelity import blurred_stack, prefilter_sigmas
+
+            uv = getattr(self.patch_model, "uv", None)
+            if uv is None:  # a model that chooses its pixels at its first prediction
+                with torch.no_grad():
+                    uv = self.patch_model.predict(T).uv
+            per_patch = prefilter_sigmas(uv, self.patch_model.patch_shape, float(self.config.query_prefilter))
+            stack = blurred_stack(self.query_image, per_patch)
+            keys = sorted(stack)
+            self._blur_stack = [stack[k] for k in keys]
+            self._patch_blur = torch.as_tensor([keys.index(float(s)) for s in per_patch], dtype=torch.long)
+            self._blur_log.append([float(s) for s in per_patch])
+            return
         if not sigmas or self.patch_model is None:
             return
         stack = [_blur_query(self.query_image, float(s)) for s in sigmas]
