@@ -169,3 +169,18 @@ def test_step_coarse_changes_only_the_steps_samples(plane, decoder):
     assert not np.array_equal(inv.history, plain.loss_history)  # the steps saw other samples
     fewer = invert_nerfel(decoder, crop, cfg.replace(step_coarse=4), _render(crop), up_cam=plane.up)
     assert np.array_equal(fewer.loss_history, inv.history) and fewer.texture.shape == plain.texture.shape
+
+
+def test_texture_options_reach_the_inversion_config():
+    """``inversion_texture_res`` / ``inversion_texture_iters`` set the test-time texture's
+    side and steps (-1, the defaults: the preset's); the memo key of the defaults is kept."""
+    from nerfels.methods.nerfels import PATCH_DEFAULTS, inversion_config
+    from nerfels.train import load_model
+
+    path = Path(__file__).resolve().parents[2] / "assets" / "models" / "hololens-000" / "model.pt"
+    model = load_model(path)
+    base = inversion_config(dict(PATCH_DEFAULTS), model)
+    cfg = inversion_config(dict(PATCH_DEFAULTS, inversion_texture_res=64, inversion_texture_iters=30), model)
+    assert (cfg.texture_res, cfg.texture_iters) == (64, 30)
+    assert dataclasses.replace(cfg, texture_res=base.texture_res, texture_iters=base.texture_iters) == base
+    assert (base.texture_res, base.texture_iters) == (32, 10)
