@@ -79,6 +79,8 @@ def _pair(a, ref: str, query: str, model) -> list[dict]:
         sp.uv, sp.inside = pm.uv.clone(), pm.inside.clone()
         ps = sp.predict(T)
     image = image_tensor(capture.query.rgb)
+    if a.shift:
+        _, J = pm.predict_with_jacobian(T)  # [P, S, 3, 6], left twist (omega, v)
     common = pn.mask & ps.mask & pm.inside
     spacing = grid_spacing(pm.uv, pm.patch_shape)
     out = []
@@ -88,12 +90,43 @@ def _pair(a, ref: str, query: str, model) -> list[dict]:
         m = common & inside
         fn = patch_fidelity(pn.colour, obs, m, pm.patch_shape)
         fs = patch_fidelity(ps.colour, obs, m, pm.patch_shape)
-        out.append({"ref": ref, "query": query, "label": a.label, "options": a.option, "prefilter": f,
+        extra = {}
+        if a.shift:
+            extra = first_order_shift(J, pn.colour - obs, pn.mask & pm.inside & inside, T)
+        out.append({"ref": ref, "query": query, "label": a.label, "options": a.option, "prefilter": f, **extra,
                     "sigma_px": sig.tolist(), "spacing_px": spacing.tolist(), "cpu_s": cpu,
                     "mask_nerfels": (pn.mask & pm.inside).sum(1).tolist(), "mask_simulated": (ps.mask & pm.inside).sum(1).tolist(),
                     "grid": list(pm.patch_shape),
                     "nerfels": fn.to_dict(), "simulated": fs.to_dict()})
     return out
+
+
+def first_order_shift(J, r, mask, T) -> dict:
+    """The photometric term's first-order shift at ``T`` (photometric only, one common
+    noise scale, no brightness: ``-H^+ g`` with ``H = sum J^T J``, ``g = sum J^T r`` over
+    the Nerfels' own mask) as rotation (deg) / translation (cm), and per patch the share of
+    its residual's norm inside the span of its own Jacobian's six columns."""
+    import numpy as np
+    import torch
+
+    from nerfels.geometry.numpy_ops import pose_errors_np
+    from nerfels.geometry.se3 import se3_exp
+
+    Jm = torch.where(mask[..., None, None], J.to(torch.float64), torch.zeros((), dtype=torch.float64))
+    rm = torch.where(mask[..., None], r.to(torch.float64), torch.zeros((), dtype=torch.float64))
+    Jp = Jm.reshape(J.shape[0], -1, 6)  # [P, S*3, 6]
+    rp = rm.reshape(J.shape[0], -1)  # [P, S*3]
+    H = torch.einsum("psi,psj->pij", Jp, Jp)
+    g = torch.einsum("psi,ps->pi", Jp, rp)
+    xi = -torch.linalg.pinv(H.sum(0)) @ g.sum(0)
+    t_err, r_err = pose_errors_np((se3_exp(xi) @ T).numpy(), T.numpy())
+    frac = []
+    for p in range(J.shape[0]):
+        nr = float(rp[p].norm())
+        proj = Jp[p] @ (torch.linalg.pinv(H[p]) @ g[p])
+        frac.append(float(proj.norm()) / nr if nr > 0 else None)
+    return {"shift_r_deg": float(r_err), "shift_t_cm": 100 * float(t_err), "proj_frac": frac,
+            "jac_rms": float(Jp.pow(2).sum().div(max(int(mask.sum()) * 3, 1)).sqrt())}
 
 
 def run(a) -> int:
@@ -135,6 +168,10 @@ def report(files: list[str]) -> int:
             d = rows.setdefault(key, {"pairs": set(), "sp": [], "N": {}, "S": {}})
             d["pairs"].add((r["ref"], r["query"]))
             d["sp"] += r["spacing_px"]
+            if "shift_r_deg" in r:
+                d.setdefault("shift", []).append((r["shift_r_deg"], r["shift_t_cm"]))
+                d.setdefault("proj", []).extend(x for x in r["proj_frac"] if x is not None)
+                d.setdefault("jac", []).append(r["jac_rms"])
             for side, src in (("N", "nerfels"), ("S", "simulated")):
                 for k in ("psnr", "ncc", "grad_corr"):
                     d[side].setdefault(k, []).extend(x for x in r[src][k] if x is not None)
@@ -145,7 +182,10 @@ def report(files: list[str]) -> int:
         n, s = d["N"], d["S"]
         print(f"| {label or stem} | {f:g} | {len(d['pairs'])} | {len(n['psnr'])} | {_med(d['sp']):.1f} | "
               f"{_med(n['psnr']):.2f} / {_med(n['ncc']):.3f} / {_med(n['grad_corr']):.3f} | "
-              f"{_med(s['psnr']):.2f} / {_med(s['ncc']):.3f} / {_med(s['grad_corr']):.3f} |")
+              f"{_med(s['psnr']):.2f} / {_med(s['ncc']):.3f} / {_med(s['grad_corr']):.3f} |" + (
+                  "" if "shift" not in d else
+                  f" shift {_med([x[0] for x in d['shift']]):.3f} deg / {_med([x[1] for x in d['shift']]):.2f} cm,"
+                  f" residual in the Jacobian's span {_med(d['proj']):.3f}, Jacobian rms {_med(d['jac']):.3f}"))
     return 0
 
 
@@ -167,6 +207,7 @@ def main(argv=None) -> int:
     p.add_argument("--option", action="append", default=[])
     p.add_argument("--prefilter", type=lambda s: [float(x) for x in s.split(",")], default=[0.0])
     p.add_argument("--label", default="")
+    p.add_argument("--shift", action="store_true", help="also the first-order shift at the truth (the Jacobian)")
     return run(p.parse_args(argv))
 
 
