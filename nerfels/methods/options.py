@@ -38,6 +38,7 @@ SIZE_BOUNDS: dict[str, tuple[int, str]] = {
     "inversion_hypotheses": (64, "hypotheses per Nerfel [1-8]"),
     "inversion_crop_size": (256, "reference crop side in pixels [32; paper 80]"),
     "inversion_texture_res": (256, "test-time texture side [32]"),
+    "inversion_texture_iters": (10000, "test-time texture fit steps [10]"),
     "inversion_rays": (65536, "rays per inversion step [512-1536]"),
     "inversion_coarse": (512, "samples per ray [12-64]"),
     "inversion_fine": (512, "samples per ray [0-128]"),
