@@ -24,6 +24,8 @@ from nerfels.methods.stages import GivenMatcher
 from nerfels.solve.events import Recorder, StageEnd, StageStart, StepState
 from nerfels.solve.joint import perturb_pose
 
+from ._direct_checks import assert_jacobians_match_central_differences
+
 from ._matches import TrueMatches  # exact 2D-3D matches for the PnP stage
 
 
@@ -81,23 +83,8 @@ def test_jacobians_match_central_differences(room_pair):
     levels = build_levels(grey(ref.rgb), grey(query.rgb), ref.K, query.K, samples, 3)
     T = perturb_pose(T_gt, 0.01, 0.5, 3)
     ab = np.array([0.1, -0.05])
+    assert_jacobians_match_central_differences(levels, samples.points, T, ab, min_smooth=300)
     h = 1e-6
-    for lv in levels:
-        r, valid, J, uv = photometric_terms(lv, samples.points, T, ab)
-        # away from the bilinear cells' edges, where the interpolation is smooth
-        frac = np.abs(uv - np.round(uv))
-        ok = valid & (frac > 1e-3).all(-1)
-        assert ok.sum() > 300
-        fd = np.zeros((len(r), 8))
-        for j in range(8):
-            d = np.zeros(8)
-            d[j] = h
-            plus = photometric_terms(lv, samples.points, se3_exp_np(d[:6]) @ T, ab + d[6:], jacobian=False)[0]
-            minus = photometric_terms(lv, samples.points, se3_exp_np(-d[:6]) @ T, ab - d[6:], jacobian=False)[0]
-            fd[:, j] = (plus - minus) / (2 * h)
-        scale = np.abs(fd[ok]).max(0)  # per column
-        assert (np.abs(J[ok] - fd[ok]).max(0) <= 1e-6 * scale + 1e-9).all()
-        assert (J[~valid] == 0).all()
     X = samples.points[:50]
     xy = np.random.default_rng(1).normal(size=(50, 2)) * 3 + (query.K @ (X @ T_gt[:3, :3].T + T_gt[:3, 3]).T).T[:, :2] \
         / (X @ T_gt[:3, :3].T + T_gt[:3, 3])[:, 2:]

@@ -18,6 +18,8 @@ from nerfels.methods.direct import (DirectConfig, OUTSIDE_S, Problem, _unit_rgb,
                                     patch_samples, photometric_terms, pixel_samples, residual_scale, se3_exp_np)
 from nerfels.solve.joint import perturb_pose
 
+from ._direct_checks import assert_jacobians_match_central_differences
+
 
 @pytest.fixture(scope="module")
 def room_pair():
@@ -33,21 +35,7 @@ def test_rgb_jacobian_matches_central_differences(room_pair):
     levels = build_levels(_unit_rgb(ref.rgb), _unit_rgb(query.rgb), ref.K, query.K, samples, 2)
     T = perturb_pose(T_gt, 0.01, 0.5, 3)
     ab = np.array([0.1, -0.05])
-    h = 1e-6
-    for lv in levels:
-        r, valid, J, uv = photometric_terms(lv, samples.points, T, ab)
-        frac = np.abs(uv - np.round(uv))
-        ok = valid & (frac > 1e-3).all(-1)
-        assert ok.sum() > 600
-        fd = np.zeros((len(r), 8))
-        for j in range(8):
-            d = np.zeros(8)
-            d[j] = h
-            plus = photometric_terms(lv, samples.points, se3_exp_np(d[:6]) @ T, ab + d[6:], jacobian=False)[0]
-            minus = photometric_terms(lv, samples.points, se3_exp_np(-d[:6]) @ T, ab - d[6:], jacobian=False)[0]
-            fd[:, j] = (plus - minus) / (2 * h)
-        scale = np.abs(fd[ok]).max(0)
-        assert (np.abs(J[ok] - fd[ok]).max(0) <= 1e-6 * scale + 1e-9).all()
+    for lv, r, valid, uv in assert_jacobians_match_central_differences(levels, samples.points, T, ab, min_smooth=600):
         # each channel's residual is that channel's bilinear read minus the reference's
         ch = samples.channel
         want = np.where(valid, bilinear(lv.query, uv[:, 0], uv[:, 1], ch)[0]
