@@ -251,7 +251,10 @@ def test_eval_workers_signalled_as_a_group_stop_quietly_and_keep_pairs(scene, tm
     signum = signal.SIGHUP
     out, log = tmp_path / "run", tmp_path / "calls.txt"
     argv = ["eval", str(seq), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
-            "--out", str(out), "--no-progress", "--option", "sleep_s=0.25", "--option", f"log={log}"]
+            "--out", str(out), "--no-progress", "--option", "sleep_s=0.5", "--option", f"log={log}"]
+    # 15 pairs of 0.5 s on 2 workers: ~3.5 s between the first save and the last pair for
+    # the signal to land in (with 0.25 s the whole run once finished first, rc 0, in a full
+    # run on the loaded 2 cores)
     script = ("import sys; sys.path.insert(0, sys.argv[1]); import test_harness\n"  # registers perturbed-gt
               "from nerfels.cli import main\n"
               "sys.exit(main(sys.argv[2:]))\n")
