@@ -27,6 +27,7 @@ from nerfels.cli import main
 from nerfels.cli._signals import Terminated, interrupt_on_signals, stdout_closed
 from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.methods import register
+from tests.viz.helpers import default_signals
 
 from ..eval.test_harness import PerturbedGroundTruth
 from ..methods.conftest import make_nerfels_scene
@@ -259,7 +260,8 @@ def test_eval_workers_signalled_as_a_group_stop_quietly_and_keep_pairs(scene, tm
               "from nerfels.cli import main\n"
               "sys.exit(main(sys.argv[2:]))\n")
     proc = subprocess.Popen([sys.executable, "-c", script, str(EVAL_TESTS), *argv, "--workers", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            preexec_fn=default_signals)  # SIGHUP not ignored, whatever pytest inherited
     try:
         _wait_for(lambda: (out / "results.json").exists(), proc, "results.json")
         os.killpg(proc.pid, signum)

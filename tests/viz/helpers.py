@@ -33,13 +33,14 @@ def wait_shown(app, timeout: float = 10.0) -> bool:
 
 
 def default_signals() -> None:
-    """``preexec_fn`` of a command a signal test runs: SIGINT and SIGTERM at their defaults
-    and unblocked, so the command meets the signals as from a shell, whatever an earlier
-    test in this pytest process left in its signal dispositions or mask (inherited across
-    exec)."""
-    for s in (signal.SIGINT, signal.SIGTERM):
+    """``preexec_fn`` of a command a signal test runs: SIGINT, SIGTERM and SIGHUP at their
+    defaults and unblocked, so the command meets the signals as from a shell, whatever an
+    earlier test in this pytest process, or the way pytest itself was started (``nohup``
+    ignores SIGHUP), left in its signal dispositions or mask (inherited across exec)."""
+    signals = {signal.SIGINT, signal.SIGTERM} | ({signal.SIGHUP} if hasattr(signal, "SIGHUP") else set())
+    for s in signals:
         signal.signal(s, signal.SIG_DFL)
-    signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+    signal.pthread_sigmask(signal.SIG_UNBLOCK, signals)
 
 
 REPO = Path(__file__).resolve().parents[2]
