@@ -15,6 +15,8 @@ from nerfels.methods.direct import (OUTSIDE_S, DirectConfig, Level, Problem, Rep
                                     fit_brightness, kernel, lift, photometric_terms, residual_scale, se3_exp_np,
                                     valid_depth)
 
+from ._direct_checks import assert_jacobians_match_central_differences
+
 W, H = 160, 120
 K = np.array([[150.0, 0.7, 83.3], [0.0, 131.0, 55.9], [0.0, 0.0, 1.0]])  # fx != fy, skew, cx != cy
 
@@ -73,20 +75,8 @@ def test_photometric_jacobian_with_distinct_focal_lengths_matches_central_differ
     interpolation is piecewise linear, so compare away from the cells' edges."""
     rng = np.random.default_rng(1)
     level, points = _level(rng)
-    T, ab, h = _pose(), np.array([0.2, -0.07]), 1e-6
-    r, valid, J, uv = photometric_terms(level, points, T, ab)
-    frac = np.abs(uv - np.round(uv))
-    ok = valid & (frac > 1e-3).all(-1)
-    assert ok.sum() > 250
-    fd = np.zeros((len(r), 8))
-    for j in range(8):
-        d = np.zeros(8)
-        d[j] = h
-        plus = photometric_terms(level, points, se3_exp_np(d[:6]) @ T, ab + d[6:], jacobian=False)[0]
-        minus = photometric_terms(level, points, se3_exp_np(-d[:6]) @ T, ab - d[6:], jacobian=False)[0]
-        fd[:, j] = (plus - minus) / (2 * h)
-    scale = np.abs(fd[ok]).max(0)
-    assert (np.abs(J[ok] - fd[ok]).max(0) <= 1e-6 * scale + 1e-9).all(), np.abs(J[ok] - fd[ok]).max(0) / scale
+    T, ab = _pose(), np.array([0.2, -0.07])
+    assert_jacobians_match_central_differences([level], points, T, ab, min_smooth=250)
 
 
 @pytest.mark.parametrize("robust", ["huber", "student-t", "none"])
