@@ -469,13 +469,9 @@ def residual_scale(r: np.ndarray, config: DirectConfig) -> float:
         return max(float(np.sqrt(np.mean(r * r))), floor)
     s2 = max(1.4826 * float(np.median(np.abs(r))), floor) ** 2
     if config.robust == "student-t":
-        nu, r2 = config.student_nu, r * r
-        for _ in range(30):
-            new = float(np.mean(r2 * (nu + 1) / (nu + r2 / s2)))
-            done = abs(new - s2) <= 1e-4 * s2
-            s2 = max(new, floor**2)
-            if done:
-                break
+        from nerfels.solve.lm import student_fixed_point  # the joint term's scale too (torch loads lazily)
+
+        return student_fixed_point(r * r, 1, config.student_nu, s2, floor)
     return max(math.sqrt(s2), floor)
 
 

@@ -366,7 +366,19 @@ def student_sigma(r: Tensor,  # [N, d] residual vectors (d components each)
         return float(floor)
     d = r.shape[-1]
     r2 = (r.to(torch.float64) ** 2).sum(-1)  # [N]
-    s2 = robust_sigma(r, floor) ** 2
+    return student_fixed_point(r2, d, nu, robust_sigma(r, floor) ** 2, floor, iterations)
+
+
+def student_fixed_point(r2,  # [N] squared norms |r_i|^2: a numpy array or a tensor, finite
+                        d: int, nu: float, s2: float, floor: float, iterations: int = 30) -> float:
+    """The one Student-t scale iteration, behind :func:`student_sigma` and
+    ``methods.direct.residual_scale``: from the start ``s2`` (``sigma^2``), the fixed point of
+    ``sigma^2 = (1 / (N d)) sum_i w_i r2_i``, ``w_i = (nu + d) / (nu + r2_i / sigma^2)``, to a
+    relative change of 1e-4 of ``sigma^2`` (``iterations`` at most), ``sigma^2`` kept at least
+    ``floor^2``; returns ``max(sigma, floor)``.  The arithmetic is the array's own (numpy's or
+    torch's ``mean``), so each caller keeps the bits it had; the callers differ only in their
+    start (``direct``: numpy's median, the mean of the two middle values of an even count;
+    ``student_sigma``: :func:`robust_sigma`, torch's median, the lower one)."""
     for _ in range(iterations):
         new = float((r2 * (nu + d) / (nu + r2 / s2)).mean()) / d
         done = abs(new - s2) <= 1e-4 * s2
@@ -376,5 +388,5 @@ def student_sigma(r: Tensor,  # [N, d] residual vectors (d components each)
     return max(math.sqrt(s2), float(floor))
 
 
-__all__ = ["JACOBIAN_METHODS", "student_sigma", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
+__all__ = ["JACOBIAN_METHODS", "student_sigma", "student_fixed_point", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
            "damped_step", "Damping", "DAMPING_RULES", "predicted_decrease", "normal_equations", "robust_sigma"]
