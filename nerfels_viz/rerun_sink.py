@@ -65,7 +65,7 @@ reference camera sits at the origin and a query camera at ``inv(T_query_ref)``:
   - ``plots/refine/solver/{log10_damping,accepted}``: Levenberg-Marquardt's damping
     (log10) and whether the step that led here was accepted (1 or 0; none at step 0);
   - ``plots/refine/brightness/{gain,bias}/<p>``: each patch's affine brightness gain
-    and bias (``affine_brightness=true``);
+    and bias (``affine_brightness=true`` or ``brightness=patch``);
   - ``plots/refine/frame_brightness/{gain,bias}/<channel>``: the frame's shared gain and
     bias (``brightness=frame``: ``all``; ``frame-rgb``: ``R``, ``G``, ``B``);
 

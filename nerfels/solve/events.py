@@ -31,7 +31,7 @@ detached from autograd) events:
     refinement: ``{"reprojection", "photometric"}``, the two terms of ``total`` after
     the weighting, i.e. under ``weighting=noise`` divided by the noise scales; they sum
     to ``total``), ``brightness`` (``[P, 2]`` float64 per-patch gain and bias of the
-    affine brightness, ``affine_brightness=True`` only), ``frame_brightness`` (``[C, 2]``
+    affine brightness, ``affine_brightness=True`` or ``brightness=patch`` only), ``frame_brightness`` (``[C, 2]``
     float64: the gain and bias shared by every patch under ``brightness=frame``, C = 1,
     or per channel under ``frame-rgb``, C = 3), and the heavy fields,
     present only for observers that asked for them through their ``wants`` set (else

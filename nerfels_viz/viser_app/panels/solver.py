@@ -8,7 +8,7 @@ led here was accepted, the accepted / rejected counts so far, the raw loss terms
 the per-term costs after the weighting (``StepState.costs``: what the solver
 minimises, divided by the noise scales under ``weighting=noise``), the coarse-to-fine
 level, and per patch the affine brightness gain and bias (``StepState.brightness``,
-``affine_brightness=true``) or the frame's shared ones (``StepState.frame_brightness``,
+``affine_brightness=true`` or ``brightness=patch``) or the frame's shared ones (``StepState.frame_brightness``,
 ``brightness=frame|frame-rgb``).  Plots, the step marked (``markers``): the costs per term
 and log10 of the damping over the iterations (a linear axis: uPlot's log ticks print
 1e-10 as 0).
