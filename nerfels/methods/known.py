@@ -13,7 +13,13 @@ camera, ``T_ref_nerfel_i = inv(T_world_ref) @ T_world_nerfel_i``.  Per pair:
    front, as the ``nerfels`` method asks of keypoints), centre projecting inside the
    image, and depth-consistent: the reference depth at the centre's nearest pixel is
    valid and within ``visible_depth_tol`` (0.1 m) of the centre's z (an occluded Nerfel
-   fails it) -- whose sphere is also in front of the query camera at the PnP pose (the
+   fails it), and so is most of its footprint: of the sphere's cross-section facing the
+   reference camera (``footprint_points``: a 7 x 7 grid over the disc of radius ``r_s``
+   through the centre, perpendicular to its viewing ray, 29 points), at least
+   ``visible_share`` (0.5) of the samples inside the image with valid depth see no
+   surface in front of the sphere (depth ``>= z - r_s - visible_depth_tol``; a Nerfel
+   whose centre is seen but whose patch is mostly hidden behind a nearer surface fails
+   it) -- whose sphere is also in front of the query camera at the PnP pose (the
    query pixels are chosen there).  Of these, the 8 x 6 grid selection of
    ``nerfels.solve.select_keypoints`` keeps ``n_select`` (6), one per cell, scored by
    minus the reference-pixel distance from the Nerfel's centre to the nearest PnP-inlier
@@ -26,7 +32,7 @@ Options: everything ``nerfels.methods.refine`` takes (``preset``, ``lambda_photo
 ``iters``, ..., ``reprojection``, ``init_perturb_m``, ``init_perturb_deg``,
 ``n_select``, ``grid`` and the ``pnp`` method's options), the ``nerfels`` method's
 rendering options ``renderer``, ``bake_resolution``, ``patch_size``,
-``render_coarse``, ``render_fine``, and ``visible_depth_tol`` (metres).
+``render_coarse``, ``render_fine``, ``visible_depth_tol`` (metres) and ``visible_share``.
 
 ``extras``: the ``pnp`` extras plus ``n_visible`` (Nerfels passing step 2 in both
 frames), ``n_selected``, ``nerfel_index`` (training indices of the selected Nerfels),
@@ -51,7 +57,9 @@ from nerfels.methods.stages import PairFailed
 KNOWN_DEFAULTS: dict[str, Any] = {
     **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine")},
     "visible_depth_tol": 0.1,
+    "visible_share": 0.5,
 }
+FOOTPRINT_GRID = 7  # footprint_points: a 7 x 7 grid over the square around the disc, 29 points in it
 
 
 @dataclass(frozen=True, eq=False)
@@ -75,13 +83,54 @@ class VisibleNerfels:
         return VisibleNerfels(self.index[keep], self.xy_ref[keep], self.depth[keep], self.T_ref_nerfel[keep])
 
 
+def footprint_points(centres: np.ndarray,  # [N, 3] sphere centres in the camera frame, z > 0
+                     radius: float, grid: int = FOOTPRINT_GRID) -> np.ndarray:
+    """``[N, S, 3]`` points of each sphere's cross-section facing the camera: the disc of
+    ``radius`` through the centre, perpendicular to the ray to it, sampled by the points of
+    a ``grid x grid`` grid over its bounding square that lie in it (``S = 29`` for 7).
+    Every point is inside the sphere, so its pixel's ray meets the sphere: the pixels are
+    the patch's footprint in that camera."""
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    view = c / np.linalg.norm(c, axis=1, keepdims=True)  # [N, 3]
+    e1 = np.cross(np.array([0.0, 1.0, 0.0]), view)  # (v_z, 0, -v_x): non-zero for v_z > 0
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(view, e1)
+    s = np.linspace(-1.0, 1.0, grid)
+    ss, tt = np.meshgrid(s, s, indexing="ij")
+    disc = (ss * ss + tt * tt) <= 1.0 + 1e-12
+    ss, tt = ss[disc], tt[disc]  # [S]
+    return c[:, None, :] + radius * (ss[None, :, None] * e1[:, None, :] + tt[None, :, None] * e2[:, None, :])
+
+
+def footprint_share(centres: np.ndarray,  # [N, 3] in the reference camera, z > radius
+                    K: np.ndarray, depth_ref: np.ndarray,  # [3, 3], [H, W] metres, 0 = invalid
+                    radius: float, depth_tol: float) -> np.ndarray:
+    """``[N]`` the share of each footprint's samples (``footprint_points``, at their nearest
+    pixels inside the image with valid depth) whose surface is not in front of the sphere:
+    depth ``>= z - radius - depth_tol`` (no point of the sphere is nearer than ``z - radius``).
+    1 where no sample has a valid depth (the centre's own test decides)."""
+    H, W = depth_ref.shape
+    P = footprint_points(centres, radius)  # [N, S, 3]
+    uv = P[..., :2] / P[..., 2:3] * np.diag(K)[:2] + K[:2, 2]  # [N, S, 2]
+    inside = (uv[..., 0] >= -0.5) & (uv[..., 0] < W - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < H - 0.5)
+    ui = np.clip(np.round(uv[..., 0]), 0, W - 1).astype(np.int64)
+    vi = np.clip(np.round(uv[..., 1]), 0, H - 1).astype(np.int64)
+    d = depth_ref[vi, ui].astype(np.float64)  # [N, S]
+    known = inside & (d > 0)
+    seen = known & (d >= np.asarray(centres, np.float64)[:, 2:3] - radius - depth_tol)
+    n = known.sum(1)
+    return np.where(n > 0, seen.sum(1) / np.maximum(n, 1), 1.0)
+
+
 def visible_nerfels(T_world_nerfel: np.ndarray,  # [N, 4, 4]
                     T_world_ref: np.ndarray,  # [4, 4]
                     K: np.ndarray,  # [3, 3] reference intrinsics
                     depth_ref: np.ndarray,  # [H, W] metres, 0 = invalid
-                    radius: float, depth_tol: float) -> VisibleNerfels:
+                    radius: float, depth_tol: float, share: float = KNOWN_DEFAULTS["visible_share"]) -> VisibleNerfels:
     """The Nerfels whose centre is in front (``z > 1.05 radius``), inside the reference
-    image and within ``depth_tol`` of the reference depth at its nearest pixel."""
+    image and within ``depth_tol`` of the reference depth at its nearest pixel, and at
+    least ``share`` of whose footprint is not behind a nearer surface (``footprint_share``;
+    ``share=0``: the centre alone, the test before session 10)."""
     from nerfels.geometry.numpy_ops import invert_pose
 
     T_wn = np.asarray(T_world_nerfel, np.float64)
@@ -101,6 +150,8 @@ def visible_nerfels(T_world_nerfel: np.ndarray,  # [N, 4, 4]
     vi = np.clip(np.round(uv[:, 1]), 0, H - 1).astype(np.int64)
     d = depth_ref[vi, ui].astype(np.float64)  # [N] the surface seen at the centre's pixel
     keep = inside & (d > 0) & (np.abs(d - z) <= depth_tol)
+    if share > 0 and keep.any():
+        keep[keep] = footprint_share(c[keep], K, depth_ref, radius, depth_tol) >= share
     idx = np.flatnonzero(keep)
     return VisibleNerfels(idx.astype(np.int64), uv[idx], z[idx], T_rn[idx])
 
@@ -143,9 +194,12 @@ class KnownNerfelSource(NerfelSource):
         tol = float(options["visible_depth_tol"])
         if not (np.isfinite(tol) and tol > 0):
             raise ConfigError(f"nerfels-known option 'visible_depth_tol': expected a number > 0 (metres), got {tol!r}")
+        share = float(options["visible_share"])
+        if not 0 <= share <= 1:  # NaN fails too
+            raise ConfigError(f"nerfels-known option 'visible_share': expected a number in [0, 1], got {share!r}")
         super().__init__(options, context, model)
         self.memo = None  # nothing is inverted; the training codes' bake is cheap
-        self.depth_tol = tol
+        self.depth_tol, self.visible_share = tol, share
 
     def select(self, st, ref: Frame, query: Frame, selection, stage: PatchStage) -> VisibleNerfels:
         """The chosen rows of the reference's visible training Nerfels; ``PairFailed``
@@ -153,7 +207,8 @@ class KnownNerfelSource(NerfelSource):
         if ref.T_world_cam is None or not np.isfinite(ref.T_world_cam).all() or ref.depth is None:
             raise PairFailed("nerfels-known needs the reference frame's pose and depth")
         model, r = self.model, float(self.model.radius)
-        vis = visible_nerfels(model.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, r, self.depth_tol)
+        vis = visible_nerfels(model.T_world_nerfel.numpy(), ref.T_world_cam, ref.K, ref.depth, r, self.depth_tol,
+                              self.visible_share)
         if len(vis.index) == 0:
             # not a pair without texture: a model of another scene (or another world frame)
             raise PairFailed(f"none of the model's {model.n_nerfels} training Nerfels is visible in reference "
@@ -185,4 +240,5 @@ class KnownNerfelSource(NerfelSource):
         return self.nerfel_patches(stage.st, cam_query, codes, poses, stage)
 
 
-__all__ = ["KnownNerfelSource", "VisibleNerfels", "select_known_nerfels", "visible_nerfels", "KNOWN_DEFAULTS"]
+__all__ = ["KnownNerfelSource", "VisibleNerfels", "footprint_points", "footprint_share", "select_known_nerfels",
+           "visible_nerfels", "KNOWN_DEFAULTS"]

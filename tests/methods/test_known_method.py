@@ -32,9 +32,32 @@ def _visible_reference(T_world_nerfel, T_world_ref, K, depth, radius, tol):
         if not (-0.5 <= u < W - 0.5 and -0.5 <= v < H - 0.5):
             continue
         d = float(depth[int(min(max(round(v), 0), H - 1)), int(min(max(round(u), 0), W - 1))])
-        if d > 0 and abs(d - c[2]) <= tol:
+        if d > 0 and abs(d - c[2]) <= tol and _footprint_share_reference(c, K, depth, radius, tol) >= 0.5:
             out.append(i)
     return out
+
+
+def _footprint_share_reference(c, K, depth, radius, tol):
+    """One sample at a time: the disc of ``radius`` through ``c`` facing the camera, 7 x 7
+    grid points in it, the share of those at a valid in-image depth not in front of the sphere."""
+    H, W = depth.shape
+    view = c / np.linalg.norm(c)
+    e1 = np.array([view[2], 0.0, -view[0]]) / np.hypot(view[2], view[0])
+    e2 = np.cross(view, e1)
+    known = seen = 0
+    for a in np.linspace(-1, 1, 7):
+        for b in np.linspace(-1, 1, 7):
+            if a * a + b * b > 1 + 1e-12:
+                continue
+            p = c + radius * (a * e1 + b * e2)
+            u, v = K[0, 0] * p[0] / p[2] + K[0, 2], K[1, 1] * p[1] / p[2] + K[1, 2]
+            if not (-0.5 <= u < W - 0.5 and -0.5 <= v < H - 0.5):
+                continue
+            d = float(depth[int(min(max(round(v), 0), H - 1)), int(min(max(round(u), 0), W - 1))])
+            if d > 0:
+                known += 1
+                seen += d >= c[2] - radius - tol
+    return seen / known if known else 1.0
 
 
 def test_visible_nerfels_match_the_reference(nerfels_scene):
@@ -66,6 +89,61 @@ def test_depth_decides_visibility(nerfels_scene):
     # A looser tolerance keeps every one the strict one keeps.
     loose = visible_nerfels(T_wn, f.T_world_cam, f.K, f.depth, model.radius, 0.6)
     assert set(vis.index) <= set(loose.index)
+
+
+K_SYN = np.array([[200.0, 0, 80], [0, 200.0, 60], [0, 0, 1]])
+
+
+def _nerfels_at(centres):
+    T = np.tile(np.eye(4), (len(centres), 1, 1))
+    T[:, :3, 3] = centres
+    return T
+
+
+def test_a_nerfel_seen_only_at_its_centre_is_refused():
+    """A wall at 2 m; Nerfels of radius 0.1 m on it.  A: nothing in front (kept).  B: a
+    nearer surface (1.2 m) over its whole footprint but a 3 x 3 hole at the centre pixel, so
+    the centre-only test passes it (refused now).  C: the wall gives way to a far background
+    (4 m) over its footprint except at the centre (kept: the ray passes through the empty
+    part of the sphere, nothing hides it).  D: the occluder over a third of its footprint
+    (kept at the default share 0.5, refused at 0.8)."""
+    H, W, r = 120, 160, 0.1
+    depth = np.full((H, W), 2.0)
+    centres = np.array([[0.0, 0.0, 2.0], [0.5, 0.0, 2.0], [-0.5, 0.0, 2.0], [0.0, 0.35, 2.0]])
+    uv = centres[:, :2] / centres[:, 2:] * 200.0 + [80, 60]  # (80, 60), (130, 60), (30, 60), (80, 95)
+    half = 200.0 * r / 2.0  # the footprint's radius in pixels: 10
+    (ub, vb), (uc, vc), (ud, vd) = np.round(uv[1:]).astype(int)
+    box = lambda u, v, h: (slice(max(int(v - h), 0), int(v + h) + 1), slice(max(int(u - h), 0), int(u + h) + 1))
+    depth[box(ub, vb, half + 1)] = 1.2
+    depth[box(ub, vb, 1)] = 2.0
+    depth[box(uc, vc, half + 1)] = 4.0
+    depth[box(uc, vc, 1)] = 2.0
+    depth[vd + 4:, :] = 1.2  # below D's centre: the lower third of its disc
+    T_wn = _nerfels_at(centres)
+    np.testing.assert_array_equal(visible_nerfels(T_wn, np.eye(4), K_SYN, depth, r, 0.1, share=0).index, [0, 1, 2, 3])
+    vis = visible_nerfels(T_wn, np.eye(4), K_SYN, depth, r, 0.1)  # the default share
+    np.testing.assert_array_equal(vis.index, [0, 2, 3])
+    np.testing.assert_array_equal(visible_nerfels(T_wn, np.eye(4), K_SYN, depth, r, 0.1, share=0.8).index, [0, 2])
+    from nerfels.methods.known import footprint_share
+
+    got = footprint_share(centres, K_SYN, depth, r, 0.1)
+    want = [_footprint_share_reference(c, K_SYN, depth, r, 0.1) for c in centres]
+    np.testing.assert_allclose(got, want, rtol=0, atol=0)
+    assert got[0] == got[2] == 1.0 and got[1] < 0.1 and 0.5 <= got[3] < 0.8
+
+
+def test_footprint_points_lie_on_the_disc_facing_the_camera():
+    from nerfels.methods.known import footprint_points
+
+    c = np.array([[0.3, -0.2, 1.5], [0.0, 0.0, 3.0], [-1.0, 0.4, 0.8]])
+    P = footprint_points(c, 0.07)
+    assert P.shape == (3, 29, 3)
+    rel = P - c[:, None]
+    view = c / np.linalg.norm(c, axis=1, keepdims=True)
+    np.testing.assert_allclose(np.einsum("nsk,nk->ns", rel, view), 0, atol=1e-15)  # perpendicular to the ray
+    dist = np.linalg.norm(rel, axis=-1)
+    assert dist.max() <= 0.07 * (1 + 1e-12) and dist.max() == pytest.approx(0.07)  # to the disc's rim
+    np.testing.assert_allclose(rel.mean(1), 0, atol=1e-15)  # centred on the centre
 
 
 def test_selection_is_one_per_cell_nearest_anchor_first(nerfels_scene):
@@ -125,8 +203,15 @@ def test_options_are_checked(nerfels_scene):
     m = get_method("nerfels-known", MethodContext(**ctx, options={"visible_depth_tol": "0.2", "n_select": 3,
                                                                   "reprojection": "false"}))
     assert m.patches.depth_tol == 0.2 and m.selection.n_select == 3 and m.joint.reprojection is False
+    assert m.patches.visible_share == 0.5
+    assert get_method("nerfels-known", MethodContext(**ctx, options={"visible_share": "0"})).patches.visible_share == 0
     with pytest.raises(ConfigError, match="visible_depth_tol"):
         get_method("nerfels-known", MethodContext(**ctx, options={"visible_depth_tol": 0}))
+    for bad in ("1.5", "-0.1"):
+        with pytest.raises(ConfigError, match="'visible_share': expected a number in \\[0, 1\\], got"):
+            get_method("nerfels-known", MethodContext(**ctx, options={"visible_share": bad}))
+    with pytest.raises(ConfigError, match="'visible_share': must be a number, not NaN"):
+        get_method("nerfels-known", MethodContext(**ctx, options={"visible_share": "nan"}))
     with pytest.raises(ConfigError, match="nerfels-known method's own options"):
         get_method("nerfels-known", MethodContext(**ctx, options={"inversion_iters": 5}))  # nothing is inverted
     with pytest.raises(ConfigError, match="needs a trained model"):
