@@ -56,12 +56,12 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.progress import progress as progress_bar
 
-    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits, write_report
+    from nerfels.cli._training import fit_with_checkpoint, preset_overrides, resume_from, run_limits
     from nerfels.data import open_sequence
     from nerfels.errors import ConfigError
     from nerfels.train.scene import (FrameSet, SceneTrainConfig, SceneTrainer, comparison_image,
-                                     load_scene_checkpoint, save_scene_checkpoint, scene_bounds, split_frames,
-                                     validate_scene)
+                                     load_scene_checkpoint, save_scene_checkpoint, save_scene_nerf_and_report,
+                                     scene_bounds, split_frames, validate_scene)
 
     args.device = device_arg(args)  # before the checkpoint and the frames
     out = Path(args.out)
@@ -146,10 +146,8 @@ def run(args: argparse.Namespace) -> int:
             fig = comparison_image(model, subset(args.figure_frames))
             cv2.imwrite(str(out.with_suffix(".png")), fig[..., ::-1])
             report["figure"] = out.with_suffix(".png").name
-    checkpoint()
     report["history"] = [list(h) for h in history]
-    js = out.with_suffix(".json")
-    write_report(js, report)
+    _, js = save_scene_nerf_and_report(out, trainer, report, history=history, meta=meta)  # one pair, one id
     summary = rep.summary() if val_all is not None else "no held-out frames"
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {summary} -> {out}, {js.name}")
     return 0

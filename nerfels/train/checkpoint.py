@@ -245,6 +245,16 @@ def save_model_and_report(path: str | Path, trainer: AutoDecoder, T_world_nerfel
     A write that fails (a full disk) leaves both files as they were; a run stopped
     between the two renames leaves a pair whose ids differ, which :func:`load_model`
     refuses (:func:`report_mismatch`).  Returns both paths."""
+    blob = _checkpoint_blob(trainer, T_world_nerfel, radius, mined_path=mined_path, history=history, meta=meta)
+    return write_blob_and_report(path, blob, report)
+
+
+def write_blob_and_report(path: str | Path, blob: Mapping[str, Any], report: Mapping[str, Any]) -> tuple[Path, Path]:
+    """A checkpoint ``blob`` at ``path`` and its report beside it (:func:`report_path`) as
+    one pair, both holding one new id (``blob["meta"][REPORT_ID]``, ``report[REPORT_ID]``),
+    written by ``nerfels.atomic.atomic_write_files``, the checkpoint first: ``model.pt`` /
+    ``model.json`` (:func:`save_model_and_report`) and ``scene_nerf.pt`` / ``scene_nerf.json``
+    (``train.scene.save_scene_nerf_and_report``).  Returns both paths."""
     import uuid
 
     from nerfels.atomic import atomic_write_files
@@ -252,8 +262,7 @@ def save_model_and_report(path: str | Path, trainer: AutoDecoder, T_world_nerfel
 
     path, js = Path(path), report_path(path)
     mark = uuid.uuid4().hex
-    blob = _checkpoint_blob(trainer, T_world_nerfel, radius, mined_path=mined_path, history=history,
-                            meta={**dict(meta or {}), REPORT_ID: mark})
+    blob = {**dict(blob), "meta": {**dict(blob.get("meta") or {}), REPORT_ID: mark}}
     text = dumps({**dict(report), REPORT_ID: mark}, indent=2) + "\n"  # made first: a value JSON refuses writes nothing
     path.parent.mkdir(parents=True, exist_ok=True)
     buf = io.BytesIO()
@@ -275,13 +284,17 @@ def _report_id(path: str | Path) -> Any:
     return report.get(REPORT_ID) if isinstance(report, dict) else None
 
 
-def report_mismatch(path: str | Path, meta: Mapping[str, Any]) -> str | None:
+RESUME_COMMANDS = {FORMAT: "nerfels train", "nerfels-scene-nerf": "nerfels train-scene"}  # by checkpoint format
+
+
+def report_mismatch(path: str | Path, meta: Mapping[str, Any], command: str = "nerfels train") -> str | None:
     """Why the report beside the model file ``path`` (whose meta is ``meta``) is not that
     model's (words to follow the report's path), or None when it is.  Only a report with
-    an id is checked: one from before the ids, or of ``train-scene`` (which writes none),
-    and a model copied without its report pass.  A checkpoint written during training
-    carries no id, so a report with one beside it is another run's: a training stopped
-    (or whose last write failed) before it wrote its pair."""
+    an id is checked: one from before the ids (``model.json`` before session 9,
+    ``scene_nerf.json`` before session 10) and a model copied without its report pass.
+    A checkpoint written during training carries no id, so a report with one beside it is
+    another run's: a training stopped (or whose last write failed) before it wrote its
+    pair; ``command`` (``nerfels train`` or ``train-scene``) is the one to finish it with."""
     found, claimed = _report_id(path), meta.get(REPORT_ID)
     if found is None or found == claimed:
         return None
@@ -289,7 +302,7 @@ def report_mismatch(path: str | Path, meta: Mapping[str, Any]) -> str | None:
     which = (f"{name} is a checkpoint of a training that did not write its report" if claimed is None
              else f"{name} holds report id {claimed}, the report {found}")
     return (f"is not the report of {name} ({which}; the training stopped before, or between, writing "
-            f"the two: finish it with `nerfels train --resume`, or remove {report_path(path).name})")
+            f"the two: finish it with `{command} --resume`, or remove {report_path(path).name})")
 
 
 def file_report_mismatch(path: str | Path) -> str | None:
@@ -303,7 +316,8 @@ def file_report_mismatch(path: str | Path) -> str | None:
     except DatasetError as exc:
         return f"is beside an unreadable {Path(path).name} ({exc.problem})"
     meta = blob.get("meta") if isinstance(blob, dict) else None
-    return report_mismatch(path, meta if isinstance(meta, dict) else {})
+    command = RESUME_COMMANDS.get(blob.get("format") if isinstance(blob, dict) else None, "nerfels train")
+    return report_mismatch(path, meta if isinstance(meta, dict) else {}, command)
 
 
 def load_checkpoint(path: str | Path) -> Checkpoint:

@@ -48,7 +48,8 @@ from nerfels.numerics import seeded_torch
 from nerfels.render.device import check_device
 from nerfels.render.scene_nerf import SceneBounds, SceneNerf, SceneNerfConfig
 from nerfels.train.autodecoder import ScheduleConfig, ScheduledTrainer, coarse_fine_loss
-from nerfels.train.checkpoint import TrainedCounters, read_checkpoint_file, write_checkpoint_file
+from nerfels.train.checkpoint import (TrainedCounters, read_checkpoint_file, report_mismatch, report_path,
+                                     write_blob_and_report, write_checkpoint_file)
 from nerfels.train.validate import psnr_from_mse
 
 FORMAT = "nerfels-scene-nerf"
@@ -397,15 +398,28 @@ class SceneCheckpoint(TrainedCounters):
         return self.restore(tr, "scene_nerf.pt")
 
 
-def save_scene_checkpoint(path: str | Path, trainer: SceneTrainer, *, history: list | None = None,
-                          meta: Mapping[str, Any] | None = None) -> Path:
-    """Write ``path`` atomically (``nerfels.train.checkpoint.write_checkpoint_file``)."""
+def _scene_blob(trainer: SceneTrainer, history: list | None, meta: Mapping[str, Any] | None) -> dict:
     state = trainer.state_dict()
-    blob = {"format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
+    return {"format": FORMAT, "version": VERSION, "config": trainer.config.to_dict(),
             "bounds": trainer.model.bounds.to_dict(), "decoder": state["decoder"], "trainer": state,
             "history": [list(h) for h in (history or [])],
             "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds}}
-    return write_checkpoint_file(path, blob)
+
+
+def save_scene_checkpoint(path: str | Path, trainer: SceneTrainer, *, history: list | None = None,
+                          meta: Mapping[str, Any] | None = None) -> Path:
+    """Write ``path`` atomically (``nerfels.train.checkpoint.write_checkpoint_file``): a
+    checkpoint during training, with no report id."""
+    return write_checkpoint_file(path, _scene_blob(trainer, history, meta))
+
+
+def save_scene_nerf_and_report(path: str | Path, trainer: SceneTrainer, report: Mapping[str, Any], *,
+                               history: list | None = None, meta: Mapping[str, Any] | None = None) -> tuple[Path, Path]:
+    """The end of ``train-scene``: ``scene_nerf.pt`` and its report ``scene_nerf.json`` as one
+    pair with one id (``train.checkpoint.write_blob_and_report``, as ``model.pt`` /
+    ``model.json``): a failed write replaces neither; :func:`load_scene_nerf` refuses a pair
+    whose ids differ."""
+    return write_blob_and_report(path, _scene_blob(trainer, history, meta), report)
 
 
 def load_scene_checkpoint(path: str | Path) -> SceneCheckpoint:
@@ -430,6 +444,9 @@ def load_scene_nerf(path: str | Path, device: str | torch.device = "cpu") -> Sce
     rays there, ``render_image`` returns numpy)."""
     dev = check_device(device)
     ckpt = load_scene_checkpoint(path)
+    problem = report_mismatch(path, ckpt.meta, "nerfels train-scene")  # a scene_nerf.json that is not its model's
+    if problem is not None:
+        raise DatasetError(report_path(path), problem)
     try:
         model = ckpt.model()
     except RuntimeError as exc:  # state dict does not fit the config

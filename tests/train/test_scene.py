@@ -143,3 +143,46 @@ def test_bad_model_files_raise_clear_errors(tmp_path):
     torch.save({"format": "nerfels-scene-nerf", "version": 1, "config": {}}, broken)
     with pytest.raises(DatasetError, match="malformed"):
         load_scene_nerf(broken)
+
+
+def test_scene_nerf_and_its_report_are_one_pair_with_one_id(tiny_seq, tmp_path):
+    """``train-scene`` writes ``scene_nerf.pt`` and ``scene_nerf.json`` as ``train`` writes
+    ``model.pt`` / ``model.json``: one id in both; the loader refuses another run's report in
+    one line naming it; a pair from before the ids, and a model without its report, load."""
+    import re
+    import shutil
+
+    from nerfels.cli import main
+    from nerfels.train.checkpoint import REPORT_ID, file_report_mismatch
+
+    a, b = tmp_path / "a" / "scene_nerf.pt", tmp_path / "b" / "scene_nerf.pt"
+    for out, seed in ((a, "0"), (b, "1")):
+        assert main(["train-scene", str(tiny_seq), "--out", str(out), "--iters", "2", "--batch-rays", "64",
+                     "--val-stride", "6", "--final-val-frames", "1", "--figure-frames", "0", "--quiet",
+                     "--seed", seed]) == 0
+    mark_a, mark_b = (load_scene_checkpoint(p).meta[REPORT_ID] for p in (a, b))
+    assert re.fullmatch(r"[0-9a-f]{32}", mark_a) and mark_a != mark_b
+    assert json.loads(a.with_suffix(".json").read_text())[REPORT_ID] == mark_a
+    assert sorted(p.name for p in a.parent.iterdir()) == ["scene_nerf.json", "scene_nerf.pt"]  # no temporaries
+    assert load_scene_nerf(a).bounds.to_dict() == load_scene_checkpoint(a).bounds.to_dict()
+    shutil.copy(a.with_suffix(".json"), b.with_suffix(".json"))  # a pair half-renamed, or mixed by hand
+    with pytest.raises(DatasetError) as info:
+        load_scene_nerf(b)
+    want = (f"is not the report of scene_nerf.pt (scene_nerf.pt holds report id {mark_b}, the report {mark_a}; the "
+            f"training stopped before, or between, writing the two: finish it with `nerfels train-scene --resume`, "
+            f"or remove scene_nerf.json)")
+    assert str(info.value) == f"{b.with_suffix('.json')}: {want}"
+    assert file_report_mismatch(b) == want  # train-many's check of a finished scene
+    # a checkpoint written during training (no id) beside a finished run's report
+    ckpt = load_scene_checkpoint(b)
+    trainer = ckpt.trainer()
+    save_scene_checkpoint(b, trainer, history=list(ckpt.history), meta={})
+    with pytest.raises(DatasetError, match="scene_nerf.pt is a checkpoint of a training that did not write its report"):
+        load_scene_nerf(b)
+    # before the ids: a report without one (and a model without its report) is not judged
+    old = json.loads(a.with_suffix(".json").read_text())
+    del old[REPORT_ID]
+    b.with_suffix(".json").write_text(json.dumps(old))
+    assert load_scene_nerf(b).bounds.to_dict() == ckpt.bounds.to_dict()
+    b.with_suffix(".json").unlink()
+    assert load_scene_nerf(b).bounds.to_dict() == ckpt.bounds.to_dict()
