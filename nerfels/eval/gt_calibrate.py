@@ -1,0 +1,368 @@
+"""Can one global camera calibration make the ground truth agree with the matches?  (issue
+20 item 5, docs/results.md §3.38)
+
+§3.32 found the matches contradicting the ground truth depth-free on every real pair when
+the pixels are read through the file's pinhole ``K``.  This module fits global camera
+parameters with the ground-truth poses FIXED, minimising the robust Sampson residuals of
+the matches over a set of pairs, so that a held-out set can say whether the corrected
+camera makes the truth consistent with the matches.
+
+The camera (:class:`CameraModel`; the same camera images the reference and the query):
+
+- intrinsics ``fx, fy, cx, cy`` (pixels) of the ideal pinhole;
+- Brown radial distortion ``k1, k2`` on normalised coordinates: a point whose ideal
+  normalised coordinates are ``x_n`` is *observed* at ``K (x_n (1 + k1 r^2 + k2 r^4))``,
+  ``r = |x_n|`` (``distort``); the residuals read the keypoints *undistorted*
+  (``undistort``: the radius inverted by Newton's method, a fixed number of steps so the
+  residual is a smooth function of ``k1, k2``), as pixels of the ideal pinhole ``K``;
+- a hand-eye extrinsic ``X = T_cam_traj`` (``[4, 4]``, the trajectory's body frame into
+  the camera frame): a trajectory's relative pose ``T_query_ref(traj)`` is the camera's
+  ``X T_query_ref(traj) X^-1`` (``camera_relative_pose``).  For redkitchen ``X`` is the
+  depth-to-colour extrinsic (7-Scenes' poses are the depth camera's); for HoloLens the
+  error of the head-tracker-to-camera calibration the dataset applied.
+
+``pair_residuals(pair, camera) -> [N]`` (pixels, signed Sampson distances of the pair's
+matches at the camera's reading of the truth) is a plain function of the pair data and the
+camera, so another model (a rolling shutter) can compose with ``undistort`` /
+``camera_relative_pose`` / ``gt_check.sampson_residuals``.
+
+``fit_camera(pairs, base, groups)`` frees the named parameter groups (:data:`GROUPS`:
+``f`` = fx, fy; ``c`` = cx, cy; ``k`` = k1, k2; ``xr`` = X's rotation (a rotation vector,
+radians); ``xt`` = X's translation (metres)), starting at ``base``, with ``soft_l1`` at
+``scale_px`` (1 px, as ``gt_check``), and returns a :class:`CameraFit`: the camera, the
+formal covariance ``s^2 (J^T W J)^-1`` (``s`` the residuals' ``1.4826 MAD``), a
+pair-clustered sandwich covariance (``H^-1 (sum_p g_p g_p^T) H^-1`` with ``g_p`` the pair's
+weighted score: honest where the errors within a pair are correlated, as a per-pair pose
+error makes them), and the condition number of the information matrix in correlation form
+(scale-free; large = a degenerate combination of parameters).
+
+Identifiability (first order): a principal-point shift ``dc`` moves every ray as a camera
+rotation of ``dc / f`` about the perpendicular axis does, up to the ray's squared field
+angle, so ``c`` and ``xr``'s x/y components are nearly degenerate; ``xt`` enters a pair's
+translation as ``(I - R) t_X``, i.e. scaled by the pair's rotation angle, and a Sampson
+residual only sees its component across the translation direction.
+
+``evaluate_camera(pairs, camera)`` reads each (held-out) pair through the camera: the
+median |Sampson| at the corrected truth, the matches' epipolar optimum refit under the same
+camera model (``gt_check.fit_epipolar`` on the undistorted keypoints with the camera's
+``K``), the corrected truth's rotation distance from it and its chi2 on 5 dof.
+
+Units: pixels (intrinsics, residuals), dimensionless (``k1``, ``k2``), radians (rotation
+parameters; reports in degrees), metres (translations).
+
+Tests: tests/eval/test_gt_calibrate.py (synthetic pairs imaged through a camera with
+planted focal length, principal point, distortion and extrinsic, 0.3 px noise, poses known:
+each is recovered; the distortion's inverse round-trips; nothing planted reads the identity).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Iterable, Sequence
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+
+from nerfels.eval.gt_check import fit_epipolar, pose_floor, robust_scale, sampson_residuals
+from nerfels.geometry.numpy_ops import invert_pose
+
+GROUPS: dict[str, tuple[str, ...]] = {
+    "f": ("fx", "fy"),
+    "c": ("cx", "cy"),
+    "k": ("k1", "k2"),
+    "xr": ("xr_x", "xr_y", "xr_z"),
+    "xt": ("xt_x", "xt_y", "xt_z"),
+}
+"""The parameter groups ``fit_camera`` can free, and their parameters' names."""
+
+# each parameter's typical size, for the solver's scaling (px, px, 1, rad, m)
+_X_SCALE = {"fx": 1.0, "fy": 1.0, "cx": 1.0, "cy": 1.0, "k1": 0.01, "k2": 0.01,
+            "xr_x": 1e-3, "xr_y": 1e-3, "xr_z": 1e-3, "xt_x": 1e-3, "xt_y": 1e-3, "xt_z": 1e-3}
+
+CHI2_5DOF_95 = 11.0705
+"""The 95% point of chi2 on 5 degrees of freedom."""
+
+
+@dataclass(frozen=True, eq=False)
+class CameraModel:
+    """A pinhole camera with Brown radial distortion and a hand-eye extrinsic (module docstring).
+
+    Attributes:
+        fx, fy, cx, cy: the ideal pinhole's intrinsics (pixels).
+        k1, k2: radial distortion (observed = distort(ideal); dimensionless).
+        X: ``[4, 4]`` ``T_cam_traj``, identity when the trajectory is the camera's.
+    """
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    k1: float = 0.0
+    k2: float = 0.0
+    X: np.ndarray = field(default_factory=lambda: np.eye(4))
+
+    @classmethod
+    def from_K(cls, K: np.ndarray) -> "CameraModel":
+        """The camera of a pinhole ``K`` (skew must be zero), no distortion, identity extrinsic."""
+        K = np.asarray(K, np.float64)
+        if K.shape != (3, 3) or abs(K[0, 1]) > 1e-9:
+            raise ValueError(f"CameraModel.from_K: expected a zero-skew [3, 3] K, got {K.tolist()}")
+        return cls(float(K[0, 0]), float(K[1, 1]), float(K[0, 2]), float(K[1, 2]))
+
+    @property
+    def K(self) -> np.ndarray:  # [3, 3]
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    def values(self) -> dict[str, float]:
+        """Every parameter of :data:`GROUPS` by name (X as rotation vector and translation)."""
+        w = Rotation.from_matrix(self.X[:3, :3]).as_rotvec()
+        t = self.X[:3, 3]
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "k1": self.k1, "k2": self.k2,
+                "xr_x": w[0], "xr_y": w[1], "xr_z": w[2], "xt_x": t[0], "xt_y": t[1], "xt_z": t[2]}
+
+    def with_values(self, **v: float) -> "CameraModel":
+        """A copy with the named parameters (names of :meth:`values`) replaced."""
+        cur = self.values()
+        unknown = set(v) - set(cur)
+        if unknown:
+            raise ValueError(f"CameraModel.with_values: unknown parameters {sorted(unknown)}")
+        cur.update({k: float(x) for k, x in v.items()})
+        X = np.eye(4)
+        X[:3, :3] = Rotation.from_rotvec([cur["xr_x"], cur["xr_y"], cur["xr_z"]]).as_matrix()
+        X[:3, 3] = [cur["xt_x"], cur["xt_y"], cur["xt_z"]]
+        return replace(self, fx=cur["fx"], fy=cur["fy"], cx=cur["cx"], cy=cur["cy"], k1=cur["k1"], k2=cur["k2"], X=X)
+
+    def to_dict(self) -> dict:
+        return {"fx": self.fx, "fy": self.fy, "cx": self.cx, "cy": self.cy, "k1": self.k1, "k2": self.k2,
+                "X": np.asarray(self.X, np.float64).tolist()}
+
+
+# ---------------------------------------------------------------- distortion
+def distort(xy_ideal: np.ndarray, camera: CameraModel) -> np.ndarray:  # [N, 2] px -> [N, 2] px
+    """Where a point seen at ideal-pinhole pixel ``xy_ideal`` is observed through the lens."""
+    xy = np.asarray(xy_ideal, np.float64)
+    x = (xy[:, 0] - camera.cx) / camera.fx
+    y = (xy[:, 1] - camera.cy) / camera.fy
+    r2 = x * x + y * y
+    s = 1.0 + camera.k1 * r2 + camera.k2 * r2 * r2
+    return np.stack([camera.fx * x * s + camera.cx, camera.fy * y * s + camera.cy], 1)
+
+
+def undistort(xy_observed: np.ndarray, camera: CameraModel, steps: int = 8) -> np.ndarray:  # [N, 2] -> [N, 2] px
+    """The ideal-pinhole pixel of an observed (distorted) pixel: the inverse of :func:`distort`.
+
+    The observed normalised radius ``r_d = r (1 + k1 r^2 + k2 r^4)`` is inverted for ``r`` by
+    ``steps`` Newton steps from ``r = r_d`` (a fixed count, so the result is smooth in
+    ``k1, k2``; quadratic convergence reaches float64 in 4-5 steps for ``|k1 r^2| < 0.3``).
+    """
+    xy = np.asarray(xy_observed, np.float64)
+    xd = (xy[:, 0] - camera.cx) / camera.fx
+    yd = (xy[:, 1] - camera.cy) / camera.fy
+    if camera.k1 == 0.0 and camera.k2 == 0.0:
+        return xy.copy()
+    rd = np.sqrt(xd * xd + yd * yd)
+    r = rd.copy()
+    k1, k2 = camera.k1, camera.k2
+    for _ in range(steps):
+        r2 = r * r
+        f = r * (1.0 + k1 * r2 + k2 * r2 * r2) - rd
+        df = 1.0 + 3.0 * k1 * r2 + 5.0 * k2 * r2 * r2
+        r = r - f / df
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.where(rd > 0, r / np.where(rd > 0, rd, 1.0), 1.0)
+    return np.stack([camera.fx * xd * ratio + camera.cx, camera.fy * yd * ratio + camera.cy], 1)
+
+
+# ---------------------------------------------------------------- the pair as the camera reads it
+def camera_relative_pose(T_query_ref_traj: np.ndarray, X: np.ndarray) -> np.ndarray:  # [4, 4]
+    """The camera's relative pose ``X T X^-1`` of a trajectory's relative pose ``T``."""
+    X = np.asarray(X, np.float64)
+    return X @ np.asarray(T_query_ref_traj, np.float64) @ invert_pose(X)
+
+
+@dataclass(frozen=True, eq=False)
+class CalibPair:
+    """One pair's matches and its trajectory relative pose.
+
+    Attributes:
+        xy_ref, xy_query: ``[N, 2]`` observed keypoints (pixels, as the feature detector saw them).
+        T_traj: ``[4, 4]`` the ground truth's ``T_query_ref`` as the file gives it.
+        ref, query: frame names.
+    """
+
+    xy_ref: np.ndarray
+    xy_query: np.ndarray
+    T_traj: np.ndarray
+    ref: str = ""
+    query: str = ""
+
+
+def pair_residuals(pair: CalibPair, camera: CameraModel) -> np.ndarray:  # -> [N] px
+    """Signed Sampson distances (ideal-pinhole pixels) of the pair's undistorted matches from
+    the epipolar geometry of the camera's reading of the truth, ``X T_traj X^-1``."""
+    K = camera.K
+    return sampson_residuals(undistort(pair.xy_ref, camera), undistort(pair.xy_query, camera), K, K,
+                             camera_relative_pose(pair.T_traj, camera.X))
+
+
+# ---------------------------------------------------------------- the global fit
+def free_parameters(groups: Iterable[str]) -> list[str]:
+    """The parameter names of ``groups`` (keys of :data:`GROUPS`), in order."""
+    names: list[str] = []
+    for g in groups:
+        if g not in GROUPS:
+            raise ValueError(f"unknown parameter group {g!r}; expected some of {', '.join(GROUPS)}")
+        names += [n for n in GROUPS[g] if n not in names]
+    return names
+
+
+@dataclass(frozen=True, eq=False)
+class CameraFit:
+    """The result of :func:`fit_camera`.
+
+    Attributes:
+        camera: the fitted camera.
+        names: the free parameters, in the covariances' order.
+        covariance: ``[k, k]`` formal ``s^2 (J^T W J)^-1`` (matches independent).
+        covariance_clustered: ``[k, k]`` pair-clustered sandwich (module docstring).
+        scale_px: ``1.4826 MAD`` of the residuals at the fit.
+        condition: condition number of ``J^T W J`` in correlation form.
+        correlation: ``[k, k]`` the formal covariance's correlation matrix.
+        n, n_pairs: residuals and pairs used; cost: the robust cost at the fit.
+    """
+
+    camera: CameraModel
+    names: list[str]
+    covariance: np.ndarray
+    covariance_clustered: np.ndarray
+    scale_px: float
+    condition: float
+    correlation: np.ndarray
+    n: int
+    n_pairs: int
+    cost: float
+
+    def sigmas(self, clustered: bool = False) -> dict[str, float]:
+        C = self.covariance_clustered if clustered else self.covariance
+        return {n: math.sqrt(max(float(C[i, i]), 0.0)) for i, n in enumerate(self.names)}
+
+    def to_dict(self) -> dict:
+        v = self.camera.values()
+        return {"camera": self.camera.to_dict(), "free": {n: v[n] for n in self.names},
+                "sigma": self.sigmas(), "sigma_clustered": self.sigmas(True), "scale_px": self.scale_px,
+                "condition": self.condition, "correlation": self.correlation.tolist(), "n": self.n,
+                "n_pairs": self.n_pairs, "cost": self.cost}
+
+
+def _stack(pairs: Sequence[CalibPair], camera: CameraModel) -> tuple[np.ndarray, np.ndarray]:
+    rs = [pair_residuals(p, camera) for p in pairs]
+    idx = np.concatenate([np.full(len(r), i) for i, r in enumerate(rs)]) if rs else np.zeros(0, int)
+    r = np.concatenate(rs) if rs else np.zeros(0)
+    return np.where(np.isfinite(r), r, 0.0), idx
+
+
+def fit_camera(pairs: Sequence[CalibPair], base: CameraModel, groups: Iterable[str],
+               scale_px: float = 1.0, loss: str = "soft_l1") -> CameraFit:
+    """The camera parameters of ``groups`` minimising the robust Sampson cost of every pair's
+    matches at the fixed truth, from ``base`` (whose other parameters stay fixed).  With no
+    group, the base camera's own figures (an empty covariance)."""
+    names = free_parameters(groups)
+    v0 = base.values()
+    x0 = np.array([v0[n] for n in names], np.float64)
+
+    def cam(x):
+        return base.with_values(**dict(zip(names, x))) if names else base
+
+    def fun(x):
+        return _stack(pairs, cam(x))[0]
+
+    if names:
+        res = least_squares(fun, x0, loss=loss, f_scale=scale_px, x_scale=np.array([_X_SCALE[n] for n in names]),
+                            xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=400)
+        x = res.x
+    else:
+        x = x0
+    r, idx = _stack(pairs, cam(x))
+    s = robust_scale(r)
+    cost = float(np.sum(2.0 * (np.sqrt(1.0 + (r / scale_px) ** 2) - 1.0))) * scale_px ** 2 / 2
+    k = len(names)
+    if k == 0:
+        z = np.zeros((0, 0))
+        return CameraFit(cam(x), names, z, z, s, 1.0, z, len(r), len(pairs), cost)
+    # central-difference Jacobian, each parameter stepped by a small fraction of its scale
+    J = np.empty((len(r), k))
+    for i, n in enumerate(names):
+        h = 1e-4 * _X_SCALE[n]
+        e = np.zeros(k)
+        e[i] = h
+        J[:, i] = (fun(x + e) - fun(x - e)) / (2 * h)
+    # Huber-like weights at the robust scale, as gt_check._fit
+    kk = 1.345 * s
+    w = np.where(np.abs(r) <= kk, 1.0, kk / np.abs(r).clip(min=1e-300))
+    H = (J * w[:, None]).T @ J
+    Hinv = np.linalg.pinv(H)
+    cov = s ** 2 * Hinv
+    G = np.zeros((len(pairs), k))
+    np.add.at(G, idx, (w * r)[:, None] * J)
+    cov_cl = Hinv @ (G.T @ G) @ Hinv
+    d = np.sqrt(np.clip(np.diag(H), 1e-300, None))
+    Hc = H / np.outer(d, d)
+    ev = np.linalg.eigvalsh(Hc)
+    cond = float(ev[-1] / max(ev[0], 1e-300))
+    sd = np.sqrt(np.clip(np.diag(cov), 1e-300, None))
+    corr = cov / np.outer(sd, sd)
+    return CameraFit(cam(x), names, cov, cov_cl, s, cond, corr, len(r), len(pairs), cost)
+
+
+# ---------------------------------------------------------------- held-out evaluation
+@dataclass(frozen=True)
+class PairFigures:
+    """One pair read through a camera (module docstring): ``median_px`` the median
+    |Sampson| at the corrected truth, ``median_px_best`` at the matches' epipolar optimum
+    under the same camera, ``r_deg`` the corrected truth's rotation from that optimum,
+    ``sigma_r_deg`` the optimum's formal sigma, ``chi2`` (5 dof)."""
+
+    ref: str
+    query: str
+    n: int
+    median_px: float
+    median_px_best: float
+    r_deg: float
+    sigma_r_deg: float
+    chi2: float
+
+
+def evaluate_pair(pair: CalibPair, camera: CameraModel) -> PairFigures:
+    """``pair`` read through ``camera``: the corrected truth against the matches' epipolar
+    optimum refit under the same camera (``gt_check.fit_epipolar``, soft_l1 at 1 px, from
+    the corrected truth)."""
+    K = camera.K
+    xr, xq = undistort(pair.xy_ref, camera), undistort(pair.xy_query, camera)
+    T = camera_relative_pose(pair.T_traj, camera.X)
+    fit = fit_epipolar(xr, xq, K, K, T)
+    fl = pose_floor(fit, T, lambda TT: sampson_residuals(xr, xq, K, K, TT))
+    return PairFigures(pair.ref, pair.query, len(xr), fl.median_px, fl.median_px_best, fl.r_deg,
+                       fl.sigma_r_deg, fl.chi2)
+
+
+def summarise(figures: Sequence[PairFigures]) -> dict:
+    """Medians over the pairs and the pairs whose chi2 exceeds the 5-dof 95% point."""
+    med = lambda xs: float(np.median(xs)) if len(xs) else math.nan  # noqa: E731
+    return {"pairs": len(figures), "median_px": med([f.median_px for f in figures]),
+            "median_px_best": med([f.median_px_best for f in figures]),
+            "r_deg": med([f.r_deg for f in figures]), "sigma_r_deg": med([f.sigma_r_deg for f in figures]),
+            "chi2": med([f.chi2 for f in figures]),
+            "over_95": int(sum(f.chi2 > CHI2_5DOF_95 for f in figures))}
+
+
+def evaluate_camera(pairs: Sequence[CalibPair], camera: CameraModel) -> tuple[list[PairFigures], dict]:
+    """Every pair read through ``camera`` (:func:`evaluate_pair`) and their summary."""
+    figs = [evaluate_pair(p, camera) for p in pairs]
+    return figs, summarise(figs)
+
+
+__all__ = ["CHI2_5DOF_95", "GROUPS", "CalibPair", "CameraFit", "CameraModel", "PairFigures", "camera_relative_pose",
+           "distort", "evaluate_camera", "evaluate_pair", "fit_camera", "free_parameters", "pair_residuals",
+           "summarise", "undistort"]

@@ -1,0 +1,165 @@
+"""Calibrate the camera against the ground truth (issue 20 item 5, docs/results.md §3.38):
+global camera parameters fitted with the truth's poses fixed on one set of pairs, judged on
+held-out pairs (nerfels.eval.gt_calibrate).
+
+    python scripts/gt_calibrate.py ablation CALIB.npz HELDOUT.npz [--variants none,f,c,k,xr,X,all]
+        [--exclude pairs|frames|none] [--reverse] [--inliers pnp|all] [--json OUT.json]
+
+CALIB / HELDOUT: ``scripts/gt_floor.py collect`` files.  ``--exclude`` drops from the
+calibration set the pairs of HELDOUT (``pairs``) or every pair sharing a frame with HELDOUT
+(``frames``, the default); ``--reverse`` swaps the roles (calibrate on HELDOUT, judge on
+what is left of CALIB).  A variant is ``none`` (the file's camera) or groups joined by
+``+`` (``f`` fx, fy; ``c`` cx, cy; ``k`` k1, k2; ``xr`` / ``xt`` the hand-eye extrinsic's
+rotation / translation; ``X`` = ``xr+xt``; ``all`` = every group).  Per variant: the
+fitted parameters with their formal and pair-clustered sigmas and the condition number,
+and on the held-out pairs the median |Sampson| at the corrected truth, at the matches'
+epipolar optimum refit under the same camera, the corrected truth's rotation from it,
+its chi2 (5 dof) and the pairs over the 95% point.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+ALIASES = {"X": ("xr", "xt"), "all": ("f", "c", "k", "xr", "xt")}
+
+
+def load_pairs(path: str, inliers: str = "pnp"):
+    """The pairs of a ``gt_floor.py collect`` file as CalibPair, and the file's K."""
+    from nerfels.eval.gt_calibrate import CalibPair
+
+    z = np.load(path)
+    out, K = [], None
+    for k in range(int(z["n"])):
+        pre = f"p{k}_"
+        if pre + "T_gt" not in z:
+            continue
+        ref, query = (str(x) for x in z[pre + "names"])
+        if inliers == "pnp":
+            xr, xq = z[pre + "xy_ref"], z[pre + "xy_query"]
+        elif inliers == "all":
+            xr, xq = z[pre + "all_xy_ref"], z[pre + "all_xy_query"]
+        else:
+            raise SystemExit(f"--inliers must be pnp or all, got {inliers!r}")
+        Kp = np.asarray(z[pre + "K_ref"], np.float64)
+        if not np.allclose(Kp, z[pre + "K_query"]):
+            raise SystemExit(f"{path}: pair {ref}->{query}: K_ref != K_query (one camera expected)")
+        if K is None:
+            K = Kp
+        elif not np.allclose(K, Kp):
+            raise SystemExit(f"{path}: pair {ref}->{query}: K differs from the first pair's")
+        out.append(CalibPair(np.asarray(xr, np.float64), np.asarray(xq, np.float64),
+                             np.asarray(z[pre + "T_gt"], np.float64), ref, query))
+    if K is None:
+        raise SystemExit(f"{path}: no pair with a ground truth")
+    return out, K
+
+
+def groups_of(variant: str) -> list[str]:
+    if variant == "none":
+        return []
+    gs: list[str] = []
+    for g in variant.split("+"):
+        for x in ALIASES.get(g, (g,)):
+            if x not in gs:
+                gs.append(x)
+    return gs
+
+
+def _fmt_params(fit, base) -> str:
+    v, s, sc = fit.camera.values(), fit.sigmas(), fit.sigmas(True)
+    b = base.values()
+    parts = []
+    for n in fit.names:
+        if n.startswith("xr"):
+            parts.append(f"{n} {math.degrees(v[n]):+.3f}° ± {math.degrees(s[n]):.3f} ({math.degrees(sc[n]):.3f})")
+        elif n.startswith("xt"):
+            parts.append(f"{n} {100 * v[n]:+.2f} cm ± {100 * s[n]:.2f} ({100 * sc[n]:.2f})")
+        elif n.startswith("k"):
+            parts.append(f"{n} {v[n]:+.4f} ± {s[n]:.4f} ({sc[n]:.4f})")
+        else:
+            parts.append(f"{n} {v[n]:.2f} ({v[n] - b[n]:+.2f}) ± {s[n]:.2f} ({sc[n]:.2f})")
+    return "; ".join(parts) if parts else "–"
+
+
+def ablation(a: argparse.Namespace) -> int:
+    from nerfels.eval.gt_calibrate import CameraModel, evaluate_camera, fit_camera
+
+    calib, K = load_pairs(a.calib, a.inliers)
+    held, K2 = load_pairs(a.heldout, a.inliers)
+    if not np.allclose(K, K2):
+        raise SystemExit(f"{a.calib} and {a.heldout}: different K")
+    if a.exclude == "frames":
+        frames = {x for p in held for x in (p.ref, p.query)}
+        calib = [p for p in calib if p.ref not in frames and p.query not in frames]
+    elif a.exclude == "pairs":
+        keys = {(p.ref, p.query) for p in held}
+        calib = [p for p in calib if (p.ref, p.query) not in keys]
+    elif a.exclude != "none":
+        raise SystemExit(f"--exclude must be pairs, frames or none, got {a.exclude!r}")
+    if not calib:
+        raise SystemExit("no calibration pair left after --exclude")
+    if a.reverse:  # the split reversed: calibrate on HELDOUT, judge on what --exclude left of CALIB
+        calib, held = held, calib
+        a.calib, a.heldout = a.heldout, f"{a.calib} (less the pairs --exclude {a.exclude} drops)"
+    base = CameraModel.from_K(K)
+    print(f"calibration: {len(calib)} pairs of {a.calib} (--exclude {a.exclude}, {sum(len(p.xy_ref) for p in calib)} "
+          f"matches); held out: {len(held)} pairs of {a.heldout}; inliers {a.inliers}; the file's K "
+          f"fx {K[0, 0]:.2f} fy {K[1, 1]:.2f} cx {K[0, 2]:.2f} cy {K[1, 2]:.2f}\n", flush=True)
+    rows, out = [], []
+    for variant in a.variants.split(","):
+        gs = groups_of(variant)
+        fit = fit_camera(calib, base, gs)
+        _, s_cal = evaluate_camera(calib, fit.camera) if a.calib_figures else (None, None)
+        figs, s = evaluate_camera(held, fit.camera)
+        rows.append((variant, fit, s, s_cal))
+        out.append({"variant": variant, "groups": gs, "fit": fit.to_dict(), "heldout": s,
+                    "heldout_pairs": [f.__dict__ for f in figs], "calibration": s_cal})
+        print(f"{variant}: {_fmt_params(fit, base)}; cond {fit.condition:.3g}; calib scale {fit.scale_px:.3f} px | "
+              f"held out: |Sampson| {s['median_px']:.3f} (opt {s['median_px_best']:.3f}), R {s['r_deg']:.3f}°, "
+              f"chi2 {s['chi2']:.1f}, {s['over_95']}/{s['pairs']} over 95%", flush=True)
+    print("\n| variant | held-out median \\|Sampson\\| at the corrected truth (px) | at the optimum, same camera (px) | "
+          "rotation from the optimum (deg) | chi2 (5 dof) | pairs over the 95% point | fitted (± formal (pair-clustered)) "
+          "| condition |")
+    print("|---|---|---|---|---|---|---|---|")
+    for variant, fit, s, _ in rows:
+        print(f"| {variant} | {s['median_px']:.3f} | {s['median_px_best']:.3f} | {s['r_deg']:.3f} | {s['chi2']:.1f} | "
+              f"{s['over_95']} of {s['pairs']} | {_fmt_params(fit, base)} | {fit.condition:.3g} |")
+    if a.calib_figures:
+        print("\ncalibration set's own figures (in-sample):")
+        for variant, fit, _, sc in rows:
+            print(f"  {variant}: |Sampson| {sc['median_px']:.3f} (opt {sc['median_px_best']:.3f}), R {sc['r_deg']:.3f}°, "
+                  f"chi2 {sc['chi2']:.1f}, {sc['over_95']}/{sc['pairs']} over 95%")
+    if a.json:
+        from nerfels.jsonio import write_json
+
+        write_json(Path(a.json), {"calib": a.calib, "heldout": a.heldout, "exclude": a.exclude,
+                                  "inliers": a.inliers, "n_calib": len(calib), "variants": out})
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    s = sub.add_parser("ablation")
+    s.add_argument("calib")
+    s.add_argument("heldout")
+    s.add_argument("--variants", default="none,f,c,k,xr,X,all")
+    s.add_argument("--exclude", default="frames")
+    s.add_argument("--inliers", default="pnp")
+    s.add_argument("--reverse", action="store_true",
+                   help="calibrate on HELDOUT and judge on CALIB less the pairs --exclude drops")
+    s.add_argument("--calib-figures", action="store_true", help="also the calibration set's own (in-sample) figures")
+    s.add_argument("--json", default=None)
+    a = p.parse_args(argv)
+    return {"ablation": ablation}[a.cmd](a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))

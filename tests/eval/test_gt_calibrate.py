@@ -1,0 +1,141 @@
+"""Calibrating the camera against the truth (nerfels.eval.gt_calibrate): synthetic pairs
+imaged through a camera with a planted focal length, principal point, radial distortion
+and hand-eye extrinsic, 0.3 px noise on every keypoint, the trajectory's poses known; the
+fit recovers what was planted, the distortion's inverse round-trips, and a camera with
+nothing planted reads the file's."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from nerfels.eval.gt_calibrate import (CalibPair, CameraModel, camera_relative_pose, distort, evaluate_camera,
+                                       fit_camera, pair_residuals, undistort)
+from nerfels.geometry.numpy_ops import invert_pose
+
+W, H = 540, 360
+K_FILE = np.array([[495.0, 0.0, 270.0], [0.0, 495.0, 170.0], [0.0, 0.0, 1.0]])
+
+
+def _pose(rotvec_deg, t) -> np.ndarray:
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix()
+    T[:3, 3] = t
+    return T
+
+
+def _pairs(cam: CameraModel, seed: int, n_pairs: int = 14, n: int = 200, noise: float = 0.3) -> list[CalibPair]:
+    """Pairs imaged through ``cam``: observed keypoints uniform over the reference image,
+    lifted at 1.5-5 m, moved by the *camera's* relative pose ``X T_traj X^-1``, projected
+    and distorted; the pair keeps the trajectory's ``T_traj`` (what a dataset's file holds)."""
+    rng = np.random.default_rng(seed)
+    out = []
+    K = cam.K
+    for i in range(n_pairs):
+        T_traj = _pose(rng.normal(0, 6.0, 3), rng.normal(0, 0.15, 3))
+        T_cam = camera_relative_pose(T_traj, cam.X)
+        obs = rng.uniform([2, 2], [W - 2, H - 2], (3 * n, 2))
+        ideal = undistort(obs, cam)
+        z = rng.uniform(1.5, 5.0, len(obs))
+        P = np.stack([(ideal[:, 0] - K[0, 2]) / K[0, 0], (ideal[:, 1] - K[1, 2]) / K[1, 1], np.ones(len(obs))], 1) * z[:, None]
+        Q = P @ T_cam[:3, :3].T + T_cam[:3, 3]
+        ok = Q[:, 2] > 0.2
+        q = np.stack([K[0, 0] * Q[:, 0] / Q[:, 2] + K[0, 2], K[1, 1] * Q[:, 1] / Q[:, 2] + K[1, 2]], 1)
+        qo = distort(q, cam)
+        ok &= (qo[:, 0] > 0) & (qo[:, 0] < W) & (qo[:, 1] > 0) & (qo[:, 1] < H)
+        sel = np.flatnonzero(ok)[:n]
+        assert len(sel) > 80
+        xr = obs[sel] + rng.normal(0, noise, (len(sel), 2))
+        xq = qo[sel] + rng.normal(0, noise, (len(sel), 2))
+        out.append(CalibPair(xr, xq, T_traj, f"r{i}", f"q{i}"))
+    return out
+
+
+def test_distortion_round_trips_and_matches_closed_form():
+    cam = CameraModel(495.0, 493.0, 271.0, 168.0, k1=-0.12, k2=0.05)
+    rng = np.random.default_rng(0)
+    xy = rng.uniform([0, 0], [W, H], (2000, 2))
+    back = distort(undistort(xy, cam), cam)
+    assert np.abs(back - xy).max() < 1e-9
+    assert np.abs(undistort(distort(xy, cam), cam) - xy).max() < 1e-9
+    # the closed form at one point: normalised (0.4, -0.2), r^2 = 0.2
+    ideal = np.array([[495.0 * 0.4 + 271.0, 493.0 * -0.2 + 168.0]])
+    s = 1 - 0.12 * 0.2 + 0.05 * 0.04
+    assert np.allclose(distort(ideal, cam), [[495.0 * 0.4 * s + 271.0, 493.0 * -0.2 * s + 168.0]], atol=1e-12)
+    # no distortion: the identity, and the image centre is fixed under any distortion
+    assert np.array_equal(undistort(xy, CameraModel.from_K(K_FILE)), xy)
+    assert np.allclose(undistort(np.array([[271.0, 168.0]]), cam), [[271.0, 168.0]], atol=1e-12)
+
+
+def test_camera_relative_pose_conjugates_and_identity_extrinsic_is_neutral():
+    X = _pose([0.5, -1.0, 2.0], [0.02, -0.01, 0.03])
+    T = _pose([3.0, 10.0, -4.0], [0.2, 0.05, -0.1])
+    Tc = camera_relative_pose(T, X)
+    # a camera at X from the body: the camera's motion between two body poses
+    Tw_r, Tw_q = _pose([1, 2, 3], [0.1, 0.2, 0.3]), None
+    Tw_q = Tw_r @ invert_pose(T)  # T = T_q^-1 T_r  (T_query_ref)
+    Cw_r, Cw_q = Tw_r @ invert_pose(X), Tw_q @ invert_pose(X)
+    assert np.allclose(Tc, invert_pose(Cw_q) @ Cw_r, atol=1e-12)
+    assert np.allclose(camera_relative_pose(T, np.eye(4)), T, atol=1e-15)
+
+
+def test_nothing_planted_reads_the_file_camera():
+    cam = CameraModel.from_K(K_FILE)
+    pairs = _pairs(cam, seed=1)
+    r = np.concatenate([pair_residuals(p, cam) for p in pairs])
+    assert np.median(np.abs(r)) < 0.3  # noise only (0.3 px on every coordinate)
+    fit = fit_camera(pairs, cam, ["f", "c", "k", "xr"])
+    s = fit.sigmas()
+    v, v0 = fit.camera.values(), cam.values()
+    for n in fit.names:
+        assert abs(v[n] - v0[n]) < 3.5 * s[n], (n, v[n], v0[n], s[n])
+    assert abs(v["fx"] - 495.0) < 0.5 and abs(v["cx"] - 270.0) < 0.5 and abs(v["k1"]) < 0.01
+    # the principal point and X's rotation about x / y are nearly degenerate (module docstring),
+    # so together each is loose: 0.15 deg of rotation, and the two strongly anti-correlated
+    assert math.degrees(np.linalg.norm([v["xr_x"], v["xr_y"], v["xr_z"]])) < 0.15
+    i, j = fit.names.index("cx"), fit.names.index("xr_y")
+    assert abs(fit.correlation[i, j]) > 0.8
+    _, summ = evaluate_camera(pairs, fit.camera)
+    assert summ["chi2"] < 12 and summ["over_95"] <= 3
+
+
+@pytest.mark.parametrize("groups,planted,tol", [
+    (["f"], dict(fx=488.0, fy=491.0), dict(fx=0.6, fy=0.6)),
+    (["c"], dict(cx=276.0, cy=163.0), dict(cx=0.6, cy=0.6)),
+    (["k"], dict(k1=-0.08, k2=0.06), dict(k1=0.004, k2=0.012)),
+    (["xr"], dict(xr_x=math.radians(0.4), xr_y=math.radians(-0.3), xr_z=math.radians(0.5)),
+     dict(xr_x=math.radians(0.05), xr_y=math.radians(0.05), xr_z=math.radians(0.05))),
+    (["xr", "xt"], dict(xr_x=math.radians(0.4), xr_z=math.radians(0.5), xt_x=0.03, xt_y=-0.02, xt_z=0.05),
+     dict(xr_x=math.radians(0.08), xr_y=math.radians(0.08), xr_z=math.radians(0.08), xt_x=0.01, xt_y=0.01, xt_z=0.01)),
+    (["f", "c", "k"], dict(fx=488.0, fy=491.0, cx=276.0, cy=163.0, k1=-0.08, k2=0.06),
+     dict(fx=1.0, fy=1.0, cx=1.0, cy=1.0, k1=0.006, k2=0.02)),
+])
+def test_planted_camera_is_recovered(groups, planted, tol):
+    file_cam = CameraModel.from_K(K_FILE)
+    true_cam = file_cam.with_values(**planted)
+    pairs = _pairs(true_cam, seed=7)
+    before = np.median(np.abs(np.concatenate([pair_residuals(p, file_cam) for p in pairs])))
+    fit = fit_camera(pairs, file_cam, groups)
+    v, s, t = fit.camera.values(), fit.sigmas(), true_cam.values()
+    for n in fit.names:
+        assert abs(v[n] - t[n]) < tol[n], (n, v[n], t[n], s[n])
+        assert abs(v[n] - t[n]) < 4.0 * s[n] + 1e-12, (n, v[n], t[n], s[n])  # the formal sigma is honest
+    after = np.median(np.abs(np.concatenate([pair_residuals(p, fit.camera) for p in pairs])))
+    assert after < 0.3 < before
+    # a held-out set through the fitted camera: the truth consistent with the matches again
+    held = _pairs(true_cam, seed=8, n_pairs=8)
+    _, s_file = evaluate_camera(held, file_cam)
+    _, s_fit = evaluate_camera(held, fit.camera)
+    assert s_fit["chi2"] < 12 and s_fit["chi2"] < 0.5 * s_file["chi2"]
+
+
+def test_fit_with_no_group_reports_the_base_camera():
+    cam = CameraModel.from_K(K_FILE)
+    pairs = _pairs(cam, seed=3, n_pairs=3)
+    fit = fit_camera(pairs, cam, [])
+    assert fit.names == [] and fit.camera is cam and fit.n == sum(len(p.xy_ref) for p in pairs)
+    with pytest.raises(ValueError, match="unknown parameter group"):
+        fit_camera(pairs, cam, ["zoom"])
