@@ -5,6 +5,11 @@ held-out pairs (nerfels.eval.gt_calibrate).
     python scripts/gt_calibrate.py ablation CALIB.npz HELDOUT.npz [--variants none,f,c,k,xr,X,all]
         [--exclude pairs|frames|none] [--reverse] [--inliers pnp|all] [--json OUT.json]
 
+    python scripts/gt_calibrate.py frames DATA.npz [--folds 5] [--prior-r-deg 1 --prior-t-m 0.02] [--fx F --fy F]
+        a pose correction per frame (nerfels.eval.gt_calibrate.fit_frame_corrections), rotation
+        only and rotation + translation, cross-validated over the pairs: the truth of each
+        fold's pairs corrected by the other folds' fit, against the matches
+
 CALIB / HELDOUT: ``scripts/gt_floor.py collect`` files.  ``--exclude`` drops from the
 calibration set the pairs of HELDOUT (``pairs``) or every pair sharing a frame with HELDOUT
 (``frames``, the default); ``--reverse`` swaps the roles (calibrate on HELDOUT, judge on
@@ -144,6 +149,54 @@ def ablation(a: argparse.Namespace) -> int:
     return 0
 
 
+def frames(a: argparse.Namespace) -> int:
+    """Per-frame pose corrections of the truth, cross-validated over the pairs: each fold's
+    pairs are judged with the corrections fitted on the other folds' pairs (a held-out pair
+    counts only where both its frames appear in the fitting pairs)."""
+    from nerfels.eval.gt_calibrate import CameraModel, evaluate_pair, fit_frame_corrections, summarise
+
+    pairs, K = load_pairs(a.data, a.inliers)
+    cam = CameraModel.from_K(K)
+    if a.fx is not None:
+        cam = cam.with_values(fx=a.fx, fy=a.fy if a.fy is not None else a.fx)
+    print(f"{len(pairs)} pairs of {a.data} over {len({x for p in pairs for x in (p.ref, p.query)})} frames; "
+          f"{a.folds} folds (pair i in fold i mod {a.folds}); camera fx {cam.fx:.2f} fy {cam.fy:.2f}; prior "
+          f"{a.prior_r_deg} deg / {a.prior_t_m} m\n", flush=True)
+    rows = {"none": [], "rotation": [], "rotation+translation": []}
+    in_sample = {"rotation": [], "rotation+translation": []}
+    for k in range(a.folds):
+        fit_set = [p for i, p in enumerate(pairs) if i % a.folds != k]
+        seen = {x for p in fit_set for x in (p.ref, p.query)}
+        held = [p for i, p in enumerate(pairs) if i % a.folds == k and p.ref in seen and p.query in seen]
+        rows["none"] += [evaluate_pair(p, cam) for p in held]
+        for name, tr in (("rotation", False), ("rotation+translation", True)):
+            ff = fit_frame_corrections(fit_set, cam, a.prior_r_deg, a.prior_t_m, translation=tr)
+            rows[name] += [evaluate_pair(ff.corrected(p), cam) for p in held]
+            if k == 0:
+                in_sample[name] = [evaluate_pair(ff.corrected(p), cam) for p in fit_set]
+                mag = np.median([np.degrees(np.linalg.norm(v[:3])) for v in ff.xi.values()])
+                tmag = np.median([np.linalg.norm(v[3:]) for v in ff.xi.values()])
+                print(f"fold 0, {name}: median correction {mag:.3f} deg / {100 * tmag:.2f} cm over {len(ff.xi)} frames",
+                      flush=True)
+        print(f"fold {k}: {len(fit_set)} fitting pairs, {len(held)} held out", flush=True)
+    print("\n| truth | held-out pairs | median \\|Sampson\\| at the truth (px) | at the optimum (px) | rotation from the "
+          "optimum (deg) | chi2 (5 dof) | pairs over the 95% point |")
+    print("|---|---|---|---|---|---|---|")
+    for name, figs in rows.items():
+        s = summarise(figs)
+        print(f"| {name} | {s['pairs']} | {s['median_px']:.3f} | {s['median_px_best']:.3f} | {s['r_deg']:.3f} | "
+              f"{s['chi2']:.1f} | {s['over_95']} of {s['pairs']} |")
+    for name, figs in in_sample.items():
+        s = summarise(figs)
+        print(f"(fold 0 in-sample, {name}: {s['pairs']} pairs, |Sampson| {s['median_px']:.3f}, rotation {s['r_deg']:.3f}, "
+              f"chi2 {s['chi2']:.1f}, {s['over_95']} over)")
+    if a.json:
+        from nerfels.jsonio import write_json
+
+        write_json(Path(a.json), {name: [f.__dict__ for f in figs] for name, figs in rows.items()})
+    return 0
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -157,8 +210,17 @@ def main(argv: list[str]) -> int:
                    help="calibrate on HELDOUT and judge on CALIB less the pairs --exclude drops")
     s.add_argument("--calib-figures", action="store_true", help="also the calibration set's own (in-sample) figures")
     s.add_argument("--json", default=None)
+    f = sub.add_parser("frames")
+    f.add_argument("data")
+    f.add_argument("--folds", type=int, default=5)
+    f.add_argument("--prior-r-deg", type=float, default=1.0)
+    f.add_argument("--prior-t-m", type=float, default=0.02)
+    f.add_argument("--fx", type=float, default=None, help="the camera's fx (default: the file's)")
+    f.add_argument("--fy", type=float, default=None, help="the camera's fy (default: --fx)")
+    f.add_argument("--inliers", default="pnp")
+    f.add_argument("--json", default=None)
     a = p.parse_args(argv)
-    return {"ablation": ablation}[a.cmd](a)
+    return {"ablation": ablation, "frames": frames}[a.cmd](a)
 
 
 if __name__ == "__main__":

@@ -139,3 +139,56 @@ def test_fit_with_no_group_reports_the_base_camera():
     assert fit.names == [] and fit.camera is cam and fit.n == sum(len(p.xy_ref) for p in pairs)
     with pytest.raises(ValueError, match="unknown parameter group"):
         fit_camera(pairs, cam, ["zoom"])
+
+
+def test_per_frame_errors_of_the_truth_are_found_and_predict_held_out_pairs():
+    """A trajectory whose every pose carries its own error (0.4 deg, 4 mm): the matches are made
+    with the true poses, the file holds the erroneous ones.  Corrections fitted on some pairs
+    bring the other pairs' truth back within the matches' noise; a global camera cannot."""
+    from nerfels.eval.gt_calibrate import corrected_relative_pose, evaluate_pair, fit_frame_corrections
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    rng = np.random.default_rng(4)
+    cam = CameraModel.from_K(K_FILE)
+    n_frames = 10
+    true = [_pose(rng.normal(0, 3.0, 3) + [0, 4.0 * i, 0], [0.04 * i, 0.01 * rng.normal(), 0.02 * i])
+            for i in range(n_frames)]  # T_world_cam, moving along x and turning about y
+    err = [_pose(rng.normal(0, 0.4, 3), rng.normal(0, 0.004, 3)) for _ in range(n_frames)]
+    filed = [T @ E for T, E in zip(true, err)]
+    pairs = []
+    for i in range(n_frames):
+        for j in range(i + 1, min(n_frames, i + 4)):
+            T_true = relative_pose(true[i], true[j])
+            # image the pair with the true relative pose (the construction of _pairs, no distortion)
+            rr = np.random.default_rng(i * 31 + j)
+            obs = rr.uniform([2, 2], [W - 2, H - 2], (400, 2))
+            z = rr.uniform(1.5, 5.0, len(obs))
+            P = np.stack([(obs[:, 0] - 270.0) / 495.0, (obs[:, 1] - 170.0) / 495.0, np.ones(len(obs))], 1) * z[:, None]
+            Q = P @ T_true[:3, :3].T + T_true[:3, 3]
+            q = np.stack([495.0 * Q[:, 0] / Q[:, 2] + 270.0, 495.0 * Q[:, 1] / Q[:, 2] + 170.0], 1)
+            ok = (Q[:, 2] > 0.2) & (q[:, 0] > 0) & (q[:, 0] < W) & (q[:, 1] > 0) & (q[:, 1] < H)
+            sel = np.flatnonzero(ok)[:80]
+            assert len(sel) > 60
+            pairs.append(CalibPair(obs[sel] + rr.normal(0, 0.3, (len(sel), 2)), q[sel] + rr.normal(0, 0.3, (len(sel), 2)),
+                                   relative_pose(filed[i], filed[j]), f"f{i}", f"f{j}"))
+    before = [evaluate_pair(p, cam) for p in pairs]
+    assert np.median([f.chi2 for f in before]) > 50
+    held = [p for k, p in enumerate(pairs) if k % 4 == 1]
+    fit_set = [p for k, p in enumerate(pairs) if k % 4 != 1]
+    ff = fit_frame_corrections(fit_set, cam, prior_r_deg=1.0, prior_t_m=0.02)
+    after = [evaluate_pair(ff.corrected(p), cam) for p in held]
+    # (a held-out pair's chi2 also carries the fitted corrections' own noise: above 5, far under before)
+    assert np.median([f.chi2 for f in after]) < 25
+    # the corrected relative poses are the true ones (the gauge cancels in a relative pose)
+    for p in held:
+        i, j = int(p.ref[1:]), int(p.query[1:])
+        T = ff.corrected(p).T_traj
+        assert pose_errors_deg(T, relative_pose(true[i], true[j])) < 0.1
+    # a global camera (focal, principal point, extrinsic rotation) does not absorb per-frame errors
+    g = fit_camera(fit_set, cam, ["f", "c", "xr"])
+    assert np.median([evaluate_pair(p, g.camera).chi2 for p in held]) > 30
+    assert np.allclose(corrected_relative_pose(np.eye(4), np.zeros(6), np.zeros(6)), np.eye(4))
+
+
+def pose_errors_deg(A, B) -> float:
+    return math.degrees(np.linalg.norm(Rotation.from_matrix(A[:3, :3] @ B[:3, :3].T).as_rotvec()))
