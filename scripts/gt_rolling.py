@@ -23,6 +23,11 @@ docs/results.md §3.37; the model: nerfels.eval.rolling_shutter.)  Over the file
         modelled, the query's motion taken from the trajectory (what no method has at test
         time: the bound) or estimated with the pose (6-dof velocity, 12 parameters) with
         its formal sigma against the trajectory's velocity
+    python scripts/gt_rolling.py jitter CALIB.npz HELD.npz [--prior 0.1]
+        a timing error per frame instead (the truth of each frame re-read at its own t_f +
+        delta_f, fit_frame_offsets) fitted on CALIB's pairs (those not also in HELD) and tested
+        on HELD's pairs whose two frames CALIB's pairs saw: a per-frame lag, unlike a global
+        one or a rolling shutter, is a free error of each frame's pose along its own motion
     python scripts/gt_rolling.py scan DATA.npz [DATA2.npz ...] [--taus -0.5:0.5:0.02] [--png F]
         the median over the pairs of the median |Sampson| at the truth, and the robust cost
         per match, for each tau (centre row; --axis cols: a column readout)
@@ -93,17 +98,19 @@ def _robust_cost(r: np.ndarray) -> float:  # soft_l1 at 1 px, per residual
     return float(np.mean(2 * (np.sqrt(1 + r ** 2) - 1)))
 
 
-def evaluate(pairs, tau: float, mode: str, offset: float = 0.0, axis: str = "rows") -> dict:
-    """The truth under the model at ``tau`` against each pair's optimum under it."""
-    from nerfels.eval.rolling_shutter import _v0_for, rs_floor, stacked_residuals
+def evaluate(pairs, tau: float, mode: str, offset: float = 0.0, axis: str = "rows",
+             frame_offsets: dict[str, float] | None = None) -> dict:
+    """The truth under the model at ``tau`` against each pair's optimum under it
+    (``frame_offsets``: a time offset per frame instead of the common ``offset``)."""
+    from nerfels.eval.rolling_shutter import _v0_for, rs_floor, rs_sampson_residuals
 
-    from nerfels.eval.rolling_shutter import rs_sampson_residuals
-
-    recs, r_best = [], []
+    recs, r_best, r_gt = [], [], []
     for p in pairs:
         v0 = _v0_for(mode, p.size, axis)
-        fit, fl = rs_floor(p, tau, v0, offset, axis)
-        r_best.append(rs_sampson_residuals(p, tau, v0, offset, fit.T, axis))
+        o_r, o_q = (frame_offsets[p.ref], frame_offsets[p.query]) if frame_offsets else (offset, offset)
+        fit, fl = rs_floor(p, tau, v0, o_r, axis, offset_query=o_q)
+        r_best.append(rs_sampson_residuals(p, tau, v0, o_r, fit.T, axis, o_q))
+        r_gt.append(rs_sampson_residuals(p, tau, v0, o_r, None, axis, o_q))
         recs.append({"ref": p.ref, "query": p.query, "n": len(p.xy_ref), **fl.to_dict()})
     med = lambda k: float(np.median([r[k] for r in recs]))  # noqa: E731
     return {"tau": tau, "mode": mode, "offset": offset, "axis": axis, "pairs": len(recs),
@@ -111,7 +118,7 @@ def evaluate(pairs, tau: float, mode: str, offset: float = 0.0, axis: str = "row
             "over_95": int(sum(r["chi2"] > CHI2_95_5DOF for r in recs)), "r_deg": med("r_deg"),
             "sigma_r_deg": med("sigma_r_deg"), "excess_r_deg": med("excess_r_deg"),
             "delta_cost": med("delta_cost"),
-            "robust_cost": _robust_cost(stacked_residuals(pairs, tau, mode, offset, axis)),
+            "robust_cost": _robust_cost(np.concatenate(r_gt)),
             "robust_cost_best": _robust_cost(np.concatenate(r_best)), "per_pair": recs}
 
 
@@ -343,6 +350,73 @@ def pnp(a: argparse.Namespace) -> int:
     return 0
 
 
+def jitter(a: argparse.Namespace) -> int:
+    from nerfels.eval.rolling_shutter import fit_frame_offsets
+
+    held_all = load_pairs(a.held, a.size, focal=a.focal)
+    keys = {(p.ref, p.query) for p in held_all}
+    calib = [p for p in load_pairs(a.calib, a.size, focal=a.focal) if (p.ref, p.query) not in keys]
+    offs = fit_frame_offsets(calib, prior_frames=a.prior)
+    held = [p for p in held_all if p.ref in offs and p.query in offs]
+    d = np.array(list(offs.values()))
+    seen = {}
+    for p in calib:
+        for f in (p.ref, p.query):
+            seen[f] = seen.get(f, 0) + 1
+    multi = np.array([offs[f] for f, n in seen.items() if n >= 3])
+    q = np.percentile(d, [25, 50, 75])
+    print(f"calibration: {len(calib)} pairs of {a.calib} (those not in {a.held}), {len(offs)} frames; prior sigma "
+          f"{a.prior} frames; the offsets' quartiles {q[0]:+.4f} / {q[1]:+.4f} / {q[2]:+.4f} frames, median |delta| "
+          f"{np.median(np.abs(d)):.4f}; over the {len(multi)} frames seen by 3+ pairs: median |delta| "
+          f"{np.median(np.abs(multi)) if len(multi) else math.nan:.4f}\nheld out: {len(held)} of {len(held_all)} pairs "
+          f"of {a.held} (both frames seen by the calibration)\n", flush=True)
+    from nerfels.eval.rolling_shutter import rs_sampson_residuals
+
+    def cost(ps, o):
+        return _robust_cost(np.concatenate([rs_sampson_residuals(p, 0.0, p.size[1] / 2, o.get(p.ref, 0.0), None, "rows",
+                                                                 o.get(p.query, 0.0)) for p in ps]))
+
+    print(f"(in sample, the calibration pairs' robust cost at the truth: {cost(calib, {}):.4f} at the file's times, "
+          f"{cost(calib, offs):.4f} at the fitted offsets)\n")
+    # the same frame's offset read by different pairs, one pair at a time: a timing error of the frame reads alike
+    est: dict[str, list[float]] = {}
+    for p in calib:
+        o = fit_frame_offsets([p], prior_frames=a.prior)
+        for f in (p.ref, p.query):
+            est.setdefault(f, []).append(o[f])
+    a_, b_ = [], []
+    for f, v in est.items():
+        for i in range(0, len(v) - 1, 2):
+            a_.append(v[i])
+            b_.append(v[i + 1])
+    if len(a_) > 2:
+        from scipy.stats import pearsonr, spearmanr
+
+        pr, pp = pearsonr(a_, b_)
+        sr, _ = spearmanr(a_, b_)
+        print(f"one pair at a time: {len(a_)} couples of estimates of the same frame by two pairs; Pearson {pr:+.2f} "
+              f"(p = {pp:.3f}), Spearman {sr:+.2f}; median |delta| {np.median(np.abs(a_ + b_)):.4f} frames\n")
+    rows = [("the file's times", evaluate(held, 0.0, "centre")),
+            ("each frame re-read at its fitted offset", evaluate(held, 0.0, "centre", frame_offsets=offs))]
+    print("| held-out pairs, the truth at | median \\|Sampson\\| at the truth / at the optima (px) | robust cost at the truth "
+          "/ at the optima | rotation from the optimum (deg) | excess (deg) | chi2 (5 dof) | pairs over the 95% point |")
+    print("|---|---|---|---|---|---|---|")
+    for name, e in rows:
+        print(f"| {name} | {e['median_px']:.3f} / {e['median_px_best']:.3f} | {e['robust_cost']:.4f} / "
+              f"{e['robust_cost_best']:.4f} | {e['r_deg']:.3f} | {e['excess_r_deg']:.3f} | {e['chi2']:.1f} | "
+              f"{e['over_95']} of {e['pairs']} |", flush=True)
+    g0, g1 = rows[0][1], rows[1][1]
+    gap = g0["robust_cost"] - g0["robust_cost_best"]
+    print(f"\ngap closed: {(g0['robust_cost'] - g1['robust_cost']) / gap:.0%} of the robust cost's")
+    if a.json:
+        from nerfels.atomic import atomic_write
+
+        with atomic_write(a.json) as fh:
+            json.dump({"offsets": offs, "n_calib": len(calib), "held_out": [{"name": n, **e} for n, e in rows]}, fh,
+                      indent=1)
+    return 0
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -370,11 +444,16 @@ def main(argv: list[str]) -> int:
     q.add_argument("--tau", type=float, required=True)
     q.add_argument("--mode", default="centre", choices=["centre", "first"])
     q.add_argument("--json", default=None)
-    for x in (s, c, r, q):
+    j = sub.add_parser("jitter")
+    j.add_argument("calib")
+    j.add_argument("held")
+    j.add_argument("--prior", type=float, default=0.1, help="the offsets' prior sigma (frames)")
+    j.add_argument("--json", default=None)
+    for x in (s, c, r, q, j):
         x.add_argument("--size", default=None, help="W,H of the images (default: the dataset's first frame)")
         x.add_argument("--focal", type=float, default=None, help="the colour fx = fy (default: the file's K)")
     a = p.parse_args(argv)
-    return {"split": split, "scan": scan, "profile": profile, "pnp": pnp}[a.cmd](a)
+    return {"split": split, "scan": scan, "profile": profile, "pnp": pnp, "jitter": jitter}[a.cmd](a)
 
 
 if __name__ == "__main__":

@@ -179,12 +179,14 @@ def row_times(xy: np.ndarray, tau: float, v0: float, size: tuple[int, int], offs
 
 
 def rs_relative_poses(pair: RSPair, tau: float, v0: float, offset: float = 0.0, T_qr: np.ndarray | None = None,
-                      axis: str = "rows") -> np.ndarray:  # -> [N, 4, 4]
+                      axis: str = "rows", offset_query: float | None = None) -> np.ndarray:  # -> [N, 4, 4]
     """Each match's ``T_query_ref`` between its two rows' poses (module docstring);
-    ``T_qr``: the frames' relative pose at row ``v0`` (default the truth)."""
+    ``T_qr``: the frames' relative pose at row ``v0`` (default the truth); ``offset_query``:
+    the query frame's own time offset where it differs from the reference's ``offset``
+    (a per-frame timing error, ``fit_frame_offsets``)."""
     T_qr = pair.T_gt if T_qr is None else np.asarray(T_qr, np.float64)
     dr = row_times(pair.xy_ref, tau, v0, pair.size, offset, axis)
-    dq = row_times(pair.xy_query, tau, v0, pair.size, offset, axis)
+    dq = row_times(pair.xy_query, tau, v0, pair.size, offset if offset_query is None else offset_query, axis)
     E_r = se3_exp_batch(pair.motion_ref.twist(dr))  # T_r0^-1 T_r(row)
     E_q_inv = se3_exp_batch(-pair.motion_query.twist(dq))  # T_q(row)^-1 T_q0
     return E_q_inv @ T_qr[None] @ E_r
@@ -209,10 +211,10 @@ def sampson_per_match(xy_ref: np.ndarray, xy_query: np.ndarray, K_ref: np.ndarra
 
 
 def rs_sampson_residuals(pair: RSPair, tau: float, v0: float, offset: float = 0.0, T_qr: np.ndarray | None = None,
-                         axis: str = "rows") -> np.ndarray:  # -> [N] px (signed)
+                         axis: str = "rows", offset_query: float | None = None) -> np.ndarray:  # -> [N] px (signed)
     """The matches' Sampson distances under the rolling-shutter model (module docstring)."""
     return sampson_per_match(pair.xy_ref, pair.xy_query, pair.K_ref, pair.K_query,
-                             rs_relative_poses(pair, tau, v0, offset, T_qr, axis))
+                             rs_relative_poses(pair, tau, v0, offset, T_qr, axis, offset_query))
 
 
 # ---------------------------------------------------------------- one tau for many pairs
@@ -305,16 +307,53 @@ def median_abs_at_truth(pairs: Sequence[RSPair], tau: float, mode: str = "centre
 
 # ---------------------------------------------------------------- the matches' optimum under the model
 def rs_floor(pair: RSPair, tau: float, v0: float, offset: float = 0.0, axis: str = "rows",
-             scale_px: float = 1.0) -> tuple[PoseFit, PoseFloor]:
+             scale_px: float = 1.0, offset_query: float | None = None) -> tuple[PoseFit, PoseFloor]:
     """The relative pose at row ``v0`` the matches prefer under the model (``gt_check``'s
     5-dof epipolar chart and robust fit, from the truth) and the truth against it
     (``gt_check.pose_floor``).  At ``tau = offset = 0``: ``gt_check.epipolar_floor``."""
 
     def res(T):
-        return rs_sampson_residuals(pair, tau, v0, offset, T, axis)
+        return rs_sampson_residuals(pair, tau, v0, offset, T, axis, offset_query)
 
     T0 = pair.T_gt
     if not np.linalg.norm(T0[:3, 3]) > 0:
         raise ValueError("rs_floor: the truth's translation is zero; the epipolar geometry is undefined")
     fit = _fit(res, T0, "epipolar", scale_px, 5, "soft_l1")
     return fit, pose_floor(fit, T0, res)
+
+
+# ---------------------------------------------------------------- a timing error per frame
+def fit_frame_offsets(pairs: Sequence[RSPair], prior_frames: float = 0.1, scale_px: float = 1.0,
+                      tau: float = 0.0) -> dict[str, float]:
+    """A time offset per frame (frames; the truth of frame ``f`` re-read at ``t_f + delta_f``,
+    a timing error of each frame's pose that a global lag cannot show) fitted over the pairs
+    with the truth fixed (robust ``soft_l1`` at ``scale_px``), each ``delta_f`` held towards 0
+    by a prior of ``prior_frames`` (a Gaussian of that sigma, one residual row of ``scale_px
+    delta_f / prior_frames`` per frame) so a frame seen by one pair is not free; readout
+    ``tau`` at the centre row.  Returns ``{frame name: delta}``."""
+    if not pairs:
+        raise ValueError("fit_frame_offsets: no pairs")
+    from scipy.sparse import lil_matrix
+
+    frames = sorted({p.ref for p in pairs} | {p.query for p in pairs})
+    col = {f: i for i, f in enumerate(frames)}
+    sizes = [len(p.xy_ref) for p in pairs]
+    n_res = sum(sizes) + len(frames)
+    S = lil_matrix((n_res, len(frames)), dtype=int)
+    row = 0
+    for p, n in zip(pairs, sizes):
+        S[row:row + n, col[p.ref]] = 1
+        S[row:row + n, col[p.query]] = 1
+        row += n
+    for i in range(len(frames)):
+        S[row + i, i] = 1
+
+    def fun(x):
+        r = np.concatenate([rs_sampson_residuals(p, tau, p.size[1] / 2.0, x[col[p.ref]], None, "rows", x[col[p.query]])
+                            for p in pairs])
+        r = np.where(np.isfinite(r), r, 0.0)
+        return np.concatenate([r, scale_px * x / prior_frames])
+
+    res = least_squares(fun, np.zeros(len(frames)), jac_sparsity=S, loss="soft_l1", f_scale=scale_px,
+                        x_scale=0.01, xtol=1e-10, ftol=1e-10, max_nfev=100)
+    return {f: float(res.x[col[f]]) for f in frames}

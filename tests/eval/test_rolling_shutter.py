@@ -213,3 +213,33 @@ def test_gt_rolling_pnp_rows_model_recovers_the_truth(tmp_path, capsys):
         assert r["both_known"][1] < 0.01 and r["both_known"][0] < 1e-3  # the model: the truth (local-quadratic error)
         assert r["both_known"][1] < 0.2 * r["gs"][1]
         assert r["both_estimated"][1] < 0.05  # exact data: the velocity is identifiable too
+
+
+def test_frame_offsets_recover_planted_timing_errors():
+    """Each frame's truth read at t_f + delta_f: matches imaged at the true times, the file's
+    poses the trajectory's samples; the per-frame fit over pairs sharing frames finds delta_f."""
+    from nerfels.eval.rolling_shutter import fit_frame_offsets
+
+    rng = np.random.default_rng(7)
+    delta = {t: d for t, d in zip(TIMES, rng.normal(0, 0.08, len(TIMES)))}
+    poses = np.stack([_true_pose(t) for t in TIMES])
+    names = [f"{int(t):05d}" for t in TIMES]
+    pairs = []
+    for tr, tq in ((2.0, 6.0), (4.0, 8.0), (6.0, 10.0), (2.0, 10.0), (4.0, 6.0), (8.0, 2.0)):
+        uv = rng.uniform([20, 20], [520, 340], (100, 2))
+        z = rng.uniform(1.5, 5.0, 100)
+        pc = np.stack([(uv[:, 0] - K[0, 2]) / K[0, 0] * z, (uv[:, 1] - K[1, 2]) / K[1, 1] * z, z], 1)
+        Tr, Tq = _true_pose(tr + delta[tr]), _true_pose(tq + delta[tq])  # the cameras' true times
+        X = pc @ Tr[:3, :3].T + Tr[:3, 3]
+        xr = uv + rng.normal(0, 0.3, uv.shape)
+        Pq = (X - Tq[:3, 3]) @ Tq[:3, :3]
+        xq = np.stack([K[0, 0] * Pq[:, 0] / Pq[:, 2] + K[0, 2], K[1, 1] * Pq[:, 1] / Pq[:, 2] + K[1, 2]], 1)
+        xq = xq + rng.normal(0, 0.3, xq.shape)
+        pairs.append(make_pair(xr, xq, K, K, TIMES, poses, names, f"{int(tr):05d}", f"{int(tq):05d}", SIZE))
+    offs = fit_frame_offsets(pairs, prior_frames=0.2)
+    for name, d in offs.items():
+        assert abs(d - delta[float(name)]) < 0.01, (name, d, delta[float(name)])
+    # and at the fitted offsets the truth agrees with the matches
+    r0 = np.concatenate([rs_sampson_residuals(p, 0.0, 180.0) for p in pairs])
+    r1 = np.concatenate([rs_sampson_residuals(p, 0.0, 180.0, offs[p.ref], None, "rows", offs[p.query]) for p in pairs])
+    assert np.median(np.abs(r1)) < 0.25 and np.median(np.abs(r0)) > 2 * np.median(np.abs(r1))  # seed 7: 0.19 and 0.52
