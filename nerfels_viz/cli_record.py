@@ -148,6 +148,8 @@ def run(args: argparse.Namespace) -> int:
     set_threads(args.threads, "--threads")
     if args.max_points < 1:
         raise ConfigError(f"--max-points must be >= 1, got {args.max_points}")
+    if args.information < 0:  # a silent "none" before
+        raise ConfigError(f"--information must be an integer >= 0 (refine steps; 0: none), got {args.information}")
     out = Path(args.out)
     if out.suffix != ".rrd":
         raise ConfigError(f"--out must name a .rrd file, got {args.out!r}")

@@ -66,14 +66,37 @@ def plugin_observer(kind: str):
                        f"pip install -e . in the nerfels repository)")
 
 
+class OneLineParser(argparse.ArgumentParser):
+    """argparse with a usage error in one line naming the command (``nerfels eval: error:
+    argument --workers: invalid int value: 'abc' (see `nerfels eval --help`)``), exit 2,
+    instead of the usage block and the error under it."""
+
+    def error(self, message: str):
+        self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
+
+
+class CommandParser(OneLineParser):
+    """The ``nerfels`` parser: an argument no command takes is the command's usage error
+    (argparse's own parser would report it as ``nerfels: error: unrecognized arguments``)."""
+
+    commands: dict[str, argparse.ArgumentParser]
+
+    def parse_args(self, args=None, namespace=None):
+        ns, extra = self.parse_known_args(args, namespace)
+        if extra:
+            self.commands.get(getattr(ns, "command", None), self).error(f"unrecognized arguments: {' '.join(extra)}")
+        return ns
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = CommandParser(
         prog="nerfels",
         description="Camera pose estimation with Nerfels, and tools to see why a pose moved.",
         epilog="Run `nerfels COMMAND --help` for a command's options and examples.",
     )
     parser.add_argument("--version", action="version", version=f"nerfels {__version__}")
-    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=OneLineParser)
+    parser.commands = {}
     for mod in _command_modules():
         p = sub.add_parser(
             mod.NAME,
@@ -84,6 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
         )
         mod.add_arguments(p)
         p.set_defaults(_run=mod.run)
+        parser.commands[mod.NAME] = p
     return parser
 
 

@@ -66,6 +66,12 @@ def check_output(args: argparse.Namespace, out: Path) -> None:
         raise ConfigError(f"--out {out} exists; pass --resume to continue training it or --overwrite to replace it")
     if not out.parent.is_dir() and out.parent.exists():
         raise ConfigError(f"--out {out}: {out.parent} is not a folder")
+    from nerfels.atomic import check_writable_folder
+
+    try:  # a folder to create under a file, or one not writable: said before the mining, not after it
+        check_writable_folder(out.parent)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(out)) from None
 
 
 def check_resumed_flags(args: argparse.Namespace, out: Path, config: Any, preset: str | None) -> None:

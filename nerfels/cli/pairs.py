@@ -45,9 +45,10 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from nerfels.data.collection import find_collection, scene_seed, search_collection_pairs
-    from nerfels.data.pairs import OverlapConfig, search_pairs, write_pairs_csv
+    from nerfels.data.pairs import OverlapConfig, check_pairs_output, search_pairs, write_pairs_csv
 
     start = time.perf_counter()
+    check_pairs_output(args.out)  # before the search
     config = OverlapConfig(
         pixel_stride=args.pixel_stride, depth_check=not args.no_depth_check, combine=args.combine
     )

@@ -87,6 +87,8 @@ def run(args: argparse.Namespace) -> int:
                 ckpt.meta.get("preset"))
 
     trainer, history, preset = resume_from(args, out, restore)
+    # the new trainer's config before the data: a bad flag (--lr nan) fails before minutes of mining
+    config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds)) if trainer is None else None
 
     # ---- data
     if args.mined:
@@ -101,7 +103,6 @@ def run(args: argparse.Namespace) -> int:
 
     # ---- a new trainer (its sphere radius comes from the mined set)
     if trainer is None:
-        config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds))
         config = config.replace(render=config.render.replace(radius=float(mined.radius)))
         trainer = AutoDecoder(config, mined.n_nerfels, device=args.device, max_seconds=max_seconds)
         if config.decoder.textured:

@@ -28,8 +28,10 @@ metres with 0 meaning invalid, ``T_query_ref = inv(T_world_query) @ T_world_ref`
 from __future__ import annotations
 
 import csv
+import errno
 import io
 import math
+import os
 import zlib
 from dataclasses import dataclass
 from pathlib import Path
@@ -420,6 +422,17 @@ def find_pairs(sequence: Sequence, **options: Any) -> list[PairRecord]:
 # ---------------------------------------------------------------------------- CSV I/O
 
 
+def check_pairs_output(path: str | Path) -> None:
+    """A pairs file can be written at ``path``: its folder exists (DatasetError naming the
+    file) and ``path`` is no folder (IsADirectoryError naming it).  ``nerfels pairs`` asks
+    before its search, so a bad ``--out`` is not found only after the overlaps are computed."""
+    path = Path(path)
+    if not path.parent.is_dir():
+        raise DatasetError(path, f"cannot write the pairs file: folder {path.parent} does not exist")
+    if path.is_dir():
+        raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(path))
+
+
 def write_pairs_csv(path: str | Path, pairs: Iterable[PairRecord]) -> None:
     """Write pairs as CSV (header ``ref,query,overlap,rot_deg,trans_m``, 4 decimals), with a
     leading ``scene`` column when the pairs have scenes (all of them must, or none).
@@ -429,8 +442,7 @@ def write_pairs_csv(path: str | Path, pairs: Iterable[PairRecord]) -> None:
     """
     path = Path(path)
     pairs = list(pairs)
-    if not path.parent.is_dir():
-        raise DatasetError(path, f"cannot write the pairs file: folder {path.parent} does not exist")
+    check_pairs_output(path)
     with_scene = [p.scene is not None for p in pairs]
     if any(with_scene) and not all(with_scene):
         raise ConfigError(f"{path}: pairs with and without a scene cannot share one pairs file")
@@ -472,7 +484,7 @@ def read_pairs_csv(path: str | Path) -> list[PairRecord]:
     """
     path = Path(path)
     if not path.is_file():
-        raise DatasetError(path, "pairs file not found")
+        raise DatasetError(path, "is a folder, not a pairs file" if path.is_dir() else "pairs file not found")
     rows = _csv_rows(path, path.read_bytes())
     expected = ",".join(PAIRS_HEADER)
     if not rows:

@@ -543,10 +543,7 @@ def run_evaluation(
         last_save[0] = time.monotonic()
         unsaved[0] = 0
 
-    bar = progress_bar(
-        total=len(keys), initial=len(keys) - len(todo), disable=not progress,
-        desc=f"{method_name} / {context.features}", unit="pair", dynamic_ncols=True,
-    )
+    bar = None  # started once the method is built: a bad option is then one line, no progress before it
     n_failed = [sum(r["status"] != "ok" for r in records.values())]
 
     def on_record(rec: dict) -> None:
@@ -559,13 +556,18 @@ def run_evaluation(
             save()
 
     try:
+        if todo and ray is None and workers == 1:
+            solver = PairSolver(spec, sequences)
+            solver.evaluator(todo[0][0])  # built before the limit, so that its imports are restored too
+        bar = progress_bar(
+            total=len(keys), initial=len(keys) - len(todo), disable=not progress,
+            desc=f"{method_name} / {context.features}", unit="pair", dynamic_ncols=True,
+        )
         if todo and ray is not None:
             from nerfels.eval.ray_backend import run_ray
 
             run_ray(todo, spec, ray, on_record)
         elif todo and workers == 1:
-            solver = PairSolver(spec, sequences)
-            solver.evaluator(todo[0][0])  # built before the limit, so that its imports are restored too
             before = set_threads(threads_per_worker, opencv=True)
             try:
                 for k in todo:
@@ -581,7 +583,8 @@ def run_evaluation(
             _remove_empty_dirs(created)
         raise
     finally:
-        bar.close()
+        if bar is not None:
+            bar.close()
         # Whatever happened, the file on disk holds every finished pair.  Only if there
         # is one: a run that failed to start must not leave a file that then blocks a
         # corrected config.

@@ -32,7 +32,7 @@ CASES = {
     "synth": (["synth", "{ro}/s", "--frames", "3", "--width", "40", "--height", "30", "--quiet"], "{ro}/s"),
     "pairs": (["pairs", "seq", "--out", "{ro}/p.csv", "--max-pairs", "2"], "{ro}/p.csv"),
     "mine": (["mine", "seq", "--out", "{ro}/mined"], "{ro}/mined.npz"),
-    "train": (["train", "seq", "--out", "{ro}/m.pt", "--iters", "1", "--quiet"], "{ro}/m.mined.npz"),
+    "train": (["train", "seq", "--out", "{ro}/m.pt", "--iters", "1", "--quiet"], "{ro}/m.pt"),  # before mining
     "eval": (["eval", "seq", "--pairs", "pairs.csv", "--method", "pnp", "--features", "gt", "--out", "{ro}/ev",
               "--no-progress"], "{ro}/ev"),
     "eval --match-cache": (["eval", "seq", "--pairs", "pairs.csv", "--method", "pnp", "--features", "gt", "--out",
