@@ -24,7 +24,7 @@ RUNS = {
     "direct-p6": "`direct`, `direct_patches=6` (the six keypoint patches' pixels)",
     "direct-p12": "`direct`, `direct_patches=12` (`grid=16x12`)",
     "direct-p48": "`direct`, `direct_patches=48` (`grid=16x12`)",
-    "planar-noise": "`planar`, `preset=noise` (six 16x16 patches, LM)",
+    "planar-noise": "`planar`, `preset=noise` (six 32x32 patches, LM)",
 }
 
 

@@ -24,7 +24,7 @@ SEQS = {"holo40": "HoloLens, the 40 pairs (SIFT)", "kitchen": "redkitchen, the 6
         "synth": "the demo room (320 x 240), 20 pairs, `gt` matches with 8 px noise"}
 METHODS = {
     "colour": "`colour` (3 x 3 footprints)",
-    "planar": "`planar` (six 16x16 patches)",
+    "planar": "`planar` (six 32x32 patches)",
     "simulated": "`simulated` (the reference RGB-D splatted)",
     "nerfels": "`nerfels`, the shipped textured model",
     "nerfels-mlp": "`nerfels`, the `cpu-mlp` model",
