@@ -113,10 +113,11 @@ def check_room(path: str | Path, nbytes: int) -> None:
     os.unlink(_temporary_bytes(Path(path), bytes(nbytes)))
 
 
-def check_writable_folder(path: str | Path) -> None:
+def check_writable_folder(path: str | Path, *, writable: bool = True) -> None:
     """OSError naming ``path`` (as ``nerfels.cli.file_problem`` words it) when a folder
     could not be created or written there: its nearest existing ancestor is not a
-    folder, is on a read-only file system or not writable by this user.  Checked before
+    folder, is on a read-only file system or not writable by this user (``writable=False``:
+    the first only, for an output that may be reused instead of written).  Checked before
     any pair, so that a cache folder the user cannot write is one line, not every pair
     failed with a PermissionError (issue 24's probe, session 8)."""
     p = Path(path)
@@ -125,6 +126,8 @@ def check_writable_folder(path: str | Path) -> None:
         base = base.parent
     if not base.is_dir():
         raise OSError(errno.ENOTDIR, os.strerror(errno.ENOTDIR), str(path))
+    if not writable:
+        return
     if os.statvfs(base).f_flag & os.ST_RDONLY:
         raise OSError(errno.EROFS, os.strerror(errno.EROFS), str(path))
     if not os.access(base, os.W_OK | os.X_OK):

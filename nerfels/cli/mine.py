@@ -47,11 +47,17 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.mining import mine_dataset, mined_paths
 
+    from nerfels.atomic import check_writable_folder
+
     start = time.perf_counter()
     config = config_from_args(args)
+    npz, js = mined_paths(args.out)
+    try:  # a folder to create under a file: said before the mining, not after it (an existing set may be reused)
+        check_writable_folder(npz.parent, writable=False)
+    except OSError as exc:
+        raise OSError(exc.errno, exc.strerror, str(npz)) from None
     mined, reused = mine_dataset(args.dataset, args.out, config, format=args.format, max_frames=args.max_frames,
                                  force=args.force, progress=not args.quiet)
-    npz, js = mined_paths(args.out)
     counts = mined.meta.get("counts", {})
     detail = ""
     if counts:

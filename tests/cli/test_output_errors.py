@@ -99,6 +99,7 @@ def _commands(scene, out):
         "basin": ["basin", seq, *one, "--method", "planar", "--grid", "1", "--out", str(out / "basin.json")],
         "pairs": ["pairs", seq, "--max-pairs", "3", "--out", str(out / "p.csv")],
         "train": ["train", seq, "--iters", "1", "--out", str(out / "t" / "model.pt")],
+        "mine": ["mine", seq, "--out", str(out / "m" / "mined")],
     }
 
 
@@ -190,7 +191,7 @@ def test_a_folder_for_the_pairs_file_says_so(scene, tmp_path, capsys):
     assert _only_line(capsys, "") == f"nerfels eval: error: {scene / 'seq'}: is a folder, not a pairs file"
 
 
-@pytest.mark.parametrize("command", ["eval", "diagnose", "record", "basin", "pairs", "train"])
+@pytest.mark.parametrize("command", ["eval", "diagnose", "record", "basin", "pairs", "train", "mine"])
 def test_an_output_under_a_file_is_one_line_naming_it(scene, tmp_path, capsys, command):
     afile = tmp_path / "afile"
     afile.write_text("keep")
