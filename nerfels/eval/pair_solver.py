@@ -233,7 +233,10 @@ def solve_in_worker(solver: PairSolver, key: PairKey) -> tuple[str, Any]:
 
 
 def _error_payload(exc: BaseException) -> tuple[bool, str, str]:
-    return (isinstance(exc, NerfelsError), f"{type(exc).__name__}: {exc}", traceback.format_exc())
+    """``(is a user error, message, traceback)``: a ``NerfelsError``'s own words (the line a
+    serial run prints), any other error with its type."""
+    user = isinstance(exc, NerfelsError)
+    return (user, str(exc) if user else f"{type(exc).__name__}: {exc}", traceback.format_exc())
 
 
 def raise_worker_error(payload: tuple[bool, str, str]) -> None:

@@ -215,3 +215,15 @@ def test_record_refuses_a_negative_information_count(scene, tmp_path, capsys):
     assert _only_line(capsys, "") == ("nerfels record: error: --information must be an integer >= 0 (refine steps; "
                                       "0: none), got -1")
     _nothing_in(out)
+
+
+def test_a_bad_option_reads_the_same_with_workers(scene, tmp_path, capsys):
+    """A worker's ConfigError came back as "ConfigError: planar option ..."; the serial run's line."""
+    out = _out(tmp_path)
+    argv = [a if a != "pnp" else "planar" for a in _commands(scene, out)["eval"]]
+    argv[argv.index("--workers") + 1] = "2"
+    assert main([*argv, "--option", "lambda_photo=nan"]) == 1
+    err = capsys.readouterr().err
+    assert "Traceback" not in err and err.strip().splitlines()[-1] == (
+        "nerfels eval: error: planar option 'lambda_photo': must be a number, not NaN, got 'nan'")
+    _nothing_in(out)

@@ -420,7 +420,7 @@ def test_pair_worker_holds_its_solver_or_its_start_error(scene):
     broken = PairWorker.start(spec({"bad_option": "x"}))
     assert broken.solver is None
     kind, payload = broken.solve((None, *keys[0]))
-    assert kind == "error" and payload[:2] == (True, "ConfigError: perturbed-gt: bad_option='x' is not valid")
+    assert kind == "error" and payload[:2] == (True, "perturbed-gt: bad_option='x' is not valid")  # a serial run's words
 
 
 @pytest.mark.timeout(120)
