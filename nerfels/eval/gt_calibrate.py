@@ -47,12 +47,18 @@ median |Sampson| at the corrected truth, the matches' epipolar optimum refit und
 camera model (``gt_check.fit_epipolar`` on the undistorted keypoints with the camera's
 ``K``), the corrected truth's rotation distance from it and its chi2 on 5 dof.
 
+``fit_frame_corrections(pairs, camera)`` asks the other question: a pose correction per
+*frame* (``T_world_cam Exp(xi)``, so a pair's truth becomes ``Exp(-xi_q) T Exp(xi_r)``), with a
+weak prior fixing what the matches cannot see (a common rigid motion and scale of the whole
+trajectory); ``FrameFit.corrected(pair)`` applies it to a pair the fit did not see.
+
 Units: pixels (intrinsics, residuals), dimensionless (``k1``, ``k2``), radians (rotation
 parameters; reports in degrees), metres (translations).
 
 Tests: tests/eval/test_gt_calibrate.py (synthetic pairs imaged through a camera with
 planted focal length, principal point, distortion and extrinsic, 0.3 px noise, poses known:
-each is recovered; the distortion's inverse round-trips; nothing planted reads the identity).
+each is recovered; the distortion's inverse round-trips; nothing planted reads the identity;
+a trajectory with planted per-frame errors: corrections fitted on some pairs predict the others).
 """
 
 from __future__ import annotations
