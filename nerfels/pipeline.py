@@ -80,12 +80,19 @@ class Pair:
 
 def open_pair(dataset: Sequence | str | Path, ref: str, query: str, format: str | None = None) -> Pair:
     """The pair named ``ref`` -> ``query`` (frame names or indices, ``Sequence.find_frame``)
-    of ``dataset``, a sequence or its folder (``format``: the reader, default detected)."""
+    of ``dataset``, a sequence or its folder (``format``: the reader, default detected).
+    ConfigError when both name one frame (as a pairs file's row may not)."""
     if not isinstance(dataset, Sequence):
         from nerfels.data.readers import open_sequence
 
         dataset = open_sequence(dataset, format=format)
-    return Pair.of(dataset.find_frame(str(ref)), dataset.find_frame(str(query)))
+    a, b = dataset.find_frame(str(ref)), dataset.find_frame(str(query))
+    if a.name == b.name:
+        from nerfels.errors import ConfigError
+
+        raise ConfigError(f"ref {str(ref)!r} and query {str(query)!r} are the same frame {a.name!r} of {dataset.root}; "
+                          f"a pair needs two frames")
+    return Pair.of(a, b)
 
 
 @dataclass(frozen=True, eq=False)

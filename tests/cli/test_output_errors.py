@@ -227,3 +227,15 @@ def test_a_bad_option_reads_the_same_with_workers(scene, tmp_path, capsys):
     assert "Traceback" not in err and err.strip().splitlines()[-1] == (
         "nerfels eval: error: planar option 'lambda_photo': must be a number, not NaN, got 'nan'")
     _nothing_in(out)
+
+
+@pytest.mark.parametrize("command", ["solve", "diagnose", "record", "basin"])
+def test_a_pair_of_one_frame_is_refused(scene, tmp_path, capsys, command):
+    """``--ref 0 --query frame-000000`` solved the frame against itself (a pairs file's row is refused)."""
+    out = _out(tmp_path)
+    argv = _commands(scene, out)[command]
+    argv[argv.index("--ref") + 1], argv[argv.index("--query") + 1] = "0", "frame-000000"
+    assert main(argv) == 1
+    assert _only_line(capsys, "") == (f"nerfels {command}: error: ref '0' and query 'frame-000000' are the same "
+                                      f"frame 'frame-000000' of {scene / 'seq'}; a pair needs two frames")
+    _nothing_in(out)
