@@ -19,6 +19,9 @@ truth, PnP's inliers) with its formal covariance, all in one chart (the rotation
   independent errors);
 - the same cosine of the whitened 5-vectors (``whitened_cosine``: the plain one reads
   ``|cos|`` near 1 under independent noise where the covariance has one weak axis);
+- the consensus of the detectors (``consensus``): their scatter about it gives a Birge
+  ratio (how much the formal variances understate their disagreement), and the truth's
+  chi2 against the consensus with the covariance inflated by it;
 - a three-cornered hat per pair over the estimates (detectors and truth): the variances
   ``s_i^2`` that best explain the squared rotation distances ``|v_i - v_j|^2 = s_i^2 + s_j^2``
   (least squares; exact for independent errors, and an error the detectors share is given
@@ -98,11 +101,13 @@ def versus(a: Optimum, b: Optimum | None) -> dict:
     d = a.p - (0 if b is None else b.p)
     C = a.C + (0 if b is None else b.C)
     chi2 = float(d @ np.linalg.pinv(C) @ d)
+    chi2_r = float(d[:3] @ np.linalg.pinv(C[:3, :3]) @ d[:3])  # the rotation's marginal (3 dof)
+    chi2_t = float(d[3:] @ np.linalg.pinv(C[3:, 3:]) @ d[3:])  # the translation direction's (2 dof)
     r = math.degrees(float(np.linalg.norm(d[:3]))) if b is None else rotation_deg(a.T, b.T)
     sig = math.degrees(math.sqrt(max(float(np.trace(C[:3, :3])), 0.0)))
-    out = {"chi2": chi2, "r_deg": r, "sigma_r_deg": sig, "r_over_sigma": r / sig if sig > 0 else math.nan}
-    if b is not None:
-        out["t_dir_deg"] = _angle_deg(a.T[:3, 3], b.T[:3, 3])
+    out = {"chi2": chi2, "chi2_r": chi2_r, "chi2_t": chi2_t, "r_deg": r, "sigma_r_deg": sig,
+           "r_over_sigma": r / sig if sig > 0 else math.nan,
+           "t_dir_deg": math.degrees(float(np.linalg.norm(d[3:])))}  # tangent coordinates: radians, to first order
     return out
 
 
@@ -140,6 +145,27 @@ def hat_variances(vectors: dict[str, np.ndarray]) -> dict[str, float]:
     return dict(zip(names, (float(x) for x in s2)))
 
 
+def consensus(opts: list[Optimum]) -> dict:
+    """The detectors' inverse-covariance-weighted mean ``p_bar`` (covariance ``(sum C_i^-1)^-1``),
+    their scatter about it (``chi2_scatter = sum (p_i - p_bar)^T C_i^-1 (p_i - p_bar)`` on
+    ``5 (k - 1)`` dof; ``birge`` = chi2_scatter / dof, the factor by which the formal
+    variances understate the detectors' disagreement), and the truth against the consensus:
+    ``chi2_gt`` with the formal covariance and ``chi2_gt_birge`` with it inflated by the
+    Birge ratio (where it exceeds 1): what is left once the matches' own disagreement is
+    allowed for."""
+    infos = [np.linalg.pinv(o.C) for o in opts]
+    C_bar = np.linalg.pinv(sum(infos))
+    p_bar = C_bar @ sum(I @ o.p for I, o in zip(infos, opts))
+    scatter = float(sum((o.p - p_bar) @ I @ (o.p - p_bar) for I, o in zip(infos, opts)))
+    dof = 5 * (len(opts) - 1)
+    birge = scatter / dof
+    chi2_gt = float(p_bar @ sum(infos) @ p_bar)
+    return {"p": p_bar.tolist(), "r_deg": math.degrees(float(np.linalg.norm(p_bar[:3]))),
+            "sigma_r_deg": math.degrees(math.sqrt(max(float(np.trace(C_bar[:3, :3])), 0.0))),
+            "chi2_scatter": scatter, "dof": dof, "birge": birge, "chi2_gt": chi2_gt,
+            "chi2_gt_birge": chi2_gt / max(1.0, birge)}
+
+
 def compare_pair(opt: dict[str, Optimum]) -> dict:
     """Every couple of detectors and each detector against the truth (module docstring)."""
     rec = {"n": {k: o.n for k, o in opt.items()}, "scale_px": {k: o.scale_px for k, o in opt.items()},
@@ -150,6 +176,7 @@ def compare_pair(opt: dict[str, Optimum]) -> dict:
         v["cos_rot"] = cosine(opt[a].p[:3], opt[b].p[:3])
         v["cos_white"] = whitened_cosine(opt[a], opt[b])
         rec["couples"][f"{a}-{b}"] = v
+    rec["consensus"] = consensus(list(opt.values()))
     vecs = {k: np.degrees(o.p[:3]) for k, o in opt.items()}
     vecs["gt"] = np.zeros(3)
     rec["hat_deg2"] = hat_variances(vecs)
@@ -168,21 +195,33 @@ def summarise(recs: list[dict], names: list[str], pnp: list[dict] | None = None)
     n = len(recs)
     lines = [f"{n} pairs; matches a pair (median): " + ", ".join(f"{k} {_med([r['n'][k] for r in recs]):.0f}" for k in names), ""]
     lines.append("| couple | rotation apart (deg) | formal sigma of it (deg) | rotation / sigma | translation direction apart (deg) "
-                 "| chi2 (5 dof) | pairs over the 95% point | cos of the rotation vectors (optimum - truth) "
-                 "| cos whitened (5 dof) |")
-    lines.append("|---|---|---|---|---|---|---|---|---|")
+                 "| chi2 (5 dof) | its rotation / translation parts (3 / 2 dof) | pairs over the 95% point "
+                 "| cos of the rotation vectors (optimum - truth) | cos whitened (5 dof) |")
+    lines.append("|---|---|---|---|---|---|---|---|---|---|")
     for c in recs[0]["couples"]:
         V = [r["couples"][c] for r in recs]
         lines.append(f"| {c} | {_med([v['r_deg'] for v in V]):.3f} | {_med([v['sigma_r_deg'] for v in V]):.3f} "
                      f"| {_med([v['r_over_sigma'] for v in V]):.2f} | {_med([v['t_dir_deg'] for v in V]):.2f} "
-                     f"| {_med([v['chi2'] for v in V]):.1f} | {sum(v['chi2'] > CHI2_5_95 for v in V)} of {n} "
+                     f"| {_med([v['chi2'] for v in V]):.1f} | {_med([v['chi2_r'] for v in V]):.1f} / {_med([v['chi2_t'] for v in V]):.1f} "
+                     f"| {sum(v['chi2'] > CHI2_5_95 for v in V)} of {n} "
                      f"| {_med([v['cos_rot'] for v in V]):+.2f} (mean {np.nanmean([v['cos_rot'] for v in V]):+.2f}) "
                      f"| {_med([v['cos_white'] for v in V]):+.2f} (mean {np.nanmean([v['cos_white'] for v in V]):+.2f}) |")
     for k in names:
         V = [r["vs_gt"][k] for r in recs]
         lines.append(f"| {k}-truth | {_med([v['r_deg'] for v in V]):.3f} | {_med([v['sigma_r_deg'] for v in V]):.3f} "
-                     f"| {_med([v['r_over_sigma'] for v in V]):.2f} | – | {_med([v['chi2'] for v in V]):.1f} "
+                     f"| {_med([v['r_over_sigma'] for v in V]):.2f} | {_med([v['t_dir_deg'] for v in V]):.2f} "
+                     f"| {_med([v['chi2'] for v in V]):.1f} | {_med([v['chi2_r'] for v in V]):.1f} / {_med([v['chi2_t'] for v in V]):.1f} "
                      f"| {sum(v['chi2'] > CHI2_5_95 for v in V)} of {n} | – | – |")
+    C = [r["consensus"] for r in recs]
+    lines.append("")
+    lines.append("| the detectors' consensus (inverse-covariance mean) | rotation from the truth (deg) | its formal sigma (deg) "
+                 f"| detectors' scatter about it: chi2 ({C[0]['dof']} dof) | Birge ratio (chi2 / dof) | the truth's chi2 (5 dof) "
+                 "| with the Birge ratio | pairs over the 95% point, with it |")
+    lines.append("|---|---|---|---|---|---|---|---|")
+    lines.append(f"| medians over {n} pairs | {_med([c['r_deg'] for c in C]):.3f} | {_med([c['sigma_r_deg'] for c in C]):.3f} "
+                 f"| {_med([c['chi2_scatter'] for c in C]):.1f} | {_med([c['birge'] for c in C]):.2f} "
+                 f"| {_med([c['chi2_gt'] for c in C]):.1f} | {_med([c['chi2_gt_birge'] for c in C]):.1f} "
+                 f"| {sum(c['chi2_gt_birge'] > CHI2_5_95 for c in C)} of {n} |")
     lines.append("")
     hat_names = list(recs[0]["hat_deg2"])
     lines.append("| hat over | " + " | ".join(f"{k}: sqrt(median s^2) (deg)" for k in hat_names) + " |")

@@ -89,6 +89,10 @@ def test_independent_detectors_agree_within_formal_sigma_and_find_the_planted_tr
     # the hat gives the truth the planted offset and the detectors about their formal sigma
     s_gt = math.sqrt(np.median([r["hat_deg2"]["gt"] for r in recs]))
     assert s_gt == pytest.approx(np.linalg.norm(OFFSET_DEG), abs=0.08)
+    # the consensus: the detectors scatter about it as their formal covariances say (Birge ~1)
+    # and the truth stays far off it with the covariance inflated by that ratio
+    assert 0.5 < np.median([r["consensus"]["birge"] for r in recs]) < 1.6
+    assert np.median([r["consensus"]["chi2_gt_birge"] for r in recs]) > 80
     sig = np.median([r["sigma_r_deg"]["A"] for r in recs])
     assert math.sqrt(max(0.0, np.median([r["hat_deg2"]["A"] for r in recs]))) < 2.0 * sig
 
@@ -101,6 +105,19 @@ def test_without_an_offset_the_truth_reads_chi2_about_5_and_cosines_scatter():
     # the whitened cosine is about 0 (spread 1/sqrt(5) a pair); the plain one need not be,
     # the rotation errors lying along the covariance's weak axis
     assert abs(np.mean([r["couples"]["A-B"]["cos_white"] for r in recs])) < 0.25
+    assert 3.0 < np.mean([r["consensus"]["chi2_gt"] for r in recs]) < 7.5
+
+
+def test_consensus_birge_ratio_reads_understated_sigmas():
+    """Match sets whose real noise is twice what their covariance says (covariances divided
+    by 4): the Birge ratio reads about 4, and inflating by it brings the truth's chi2 back to ~5."""
+    recs = []
+    for T, T_gt, (ar, aq), (br, bq) in _pairs(seed=5, offset=False):
+        oa, ob = gd.optimum(ar, aq, K, K, T_gt), gd.optimum(br, bq, K, K, T_gt)
+        small = {k: gd.Optimum(p=o.p, C=o.C / 4, T=o.T, scale_px=o.scale_px, n=o.n) for k, o in (("A", oa), ("B", ob))}
+        recs.append(gd.consensus(list(small.values())))
+    assert 2.5 < np.median([c["birge"] for c in recs]) < 6.5
+    assert 2.5 < np.median([c["chi2_gt_birge"] for c in recs]) < 8.0
 
 
 def _collect_file(path, pairs, which):
