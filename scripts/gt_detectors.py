@@ -27,7 +27,7 @@ truth, PnP's inliers) with its formal covariance, all in one chart (the rotation
   (least squares; exact for independent errors, and an error the detectors share is given
   to the truth, since it cancels between detectors).
 
-    python scripts/gt_detectors.py compare --data sift=H22-data.npz --data disk=H22-disk.npz ... [--json F]
+    python scripts/gt_detectors.py compare --data sift=H22-data.npz --data disk=H22-disk.npz ... [--inliers gt:3] [--json F]
         (the files are ``scripts/gt_floor.py collect`` outputs, one per detector; the pairs
         all of them solved)
     python scripts/gt_detectors.py control DATA.npz [--noise 0.5 --seeds 1 2] [--json F]
@@ -250,7 +250,7 @@ def compare(a: argparse.Namespace) -> int:
         name, _, path = s.partition("=")
         if not path:
             raise SystemExit(f"--data must be NAME=FILE.npz, got {s!r}")
-        files[name] = {(d["ref"], d["query"]): d for d in _pairs(path)}
+        files[name] = {(d["ref"], d["query"]): d for d in _pairs(path, inliers=a.inliers)}
     names = list(files)
     if len(names) < 2:
         raise SystemExit("compare: give two or more --data NAME=FILE.npz")
@@ -330,6 +330,7 @@ def main(argv: list[str]) -> int:
     sub = ap.add_subparsers(dest="cmd", required=True)
     c = sub.add_parser("compare")
     c.add_argument("--data", action="append", default=[], help="NAME=FILE.npz (gt_floor.py collect), two or more")
+    c.add_argument("--inliers", default="pnp", help="pnp (PnP's inliers) or gt:PX (|Sampson| at the truth under PX; gt_floor.py)")
     c.add_argument("--json", default=None)
     k = sub.add_parser("control")
     k.add_argument("data")
