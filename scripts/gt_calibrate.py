@@ -5,7 +5,7 @@ held-out pairs (nerfels.eval.gt_calibrate).
     python scripts/gt_calibrate.py ablation CALIB.npz HELDOUT.npz [--variants none,f,c,k,xr,X,all]
         [--exclude pairs|frames|none] [--reverse] [--inliers pnp|all] [--json OUT.json]
 
-    python scripts/gt_calibrate.py frames DATA.npz [--folds 5] [--prior-r-deg 1 --prior-t-m 0.02] [--fx F --fy F]
+    python scripts/gt_calibrate.py frames DATA.npz [--folds 5 --max-folds N] [--no-rotation-only] [--prior-r-deg 1 --prior-t-m 0.02] [--fx F --fy F]
         a pose correction per frame (nerfels.eval.gt_calibrate.fit_frame_corrections), rotation
         only and rotation + translation, cross-validated over the pairs: the truth of each
         fold's pairs corrected by the other folds' fit, against the matches
@@ -162,14 +162,15 @@ def frames(a: argparse.Namespace) -> int:
     print(f"{len(pairs)} pairs of {a.data} over {len({x for p in pairs for x in (p.ref, p.query)})} frames; "
           f"{a.folds} folds (pair i in fold i mod {a.folds}); camera fx {cam.fx:.2f} fy {cam.fy:.2f}; prior "
           f"{a.prior_r_deg} deg / {a.prior_t_m} m\n", flush=True)
-    rows = {"none": [], "rotation": [], "rotation+translation": []}
-    in_sample = {"rotation": [], "rotation+translation": []}
-    for k in range(a.folds):
+    models = (("rotation+translation", True),) if a.no_rotation_only else (("rotation", False), ("rotation+translation", True))
+    rows = {"none": [], **{name: [] for name, _ in models}}
+    in_sample = {name: [] for name, _ in models}
+    for k in range(min(a.folds, a.max_folds or a.folds)):
         fit_set = [p for i, p in enumerate(pairs) if i % a.folds != k]
         seen = {x for p in fit_set for x in (p.ref, p.query)}
         held = [p for i, p in enumerate(pairs) if i % a.folds == k and p.ref in seen and p.query in seen]
         rows["none"] += [evaluate_pair(p, cam) for p in held]
-        for name, tr in (("rotation", False), ("rotation+translation", True)):
+        for name, tr in models:
             ff = fit_frame_corrections(fit_set, cam, a.prior_r_deg, a.prior_t_m, translation=tr)
             rows[name] += [evaluate_pair(ff.corrected(p), cam) for p in held]
             if k == 0:
@@ -217,6 +218,8 @@ def main(argv: list[str]) -> int:
     f.add_argument("--prior-t-m", type=float, default=0.02)
     f.add_argument("--fx", type=float, default=None, help="the camera's fx (default: the file's)")
     f.add_argument("--fy", type=float, default=None, help="the camera's fy (default: --fx)")
+    f.add_argument("--max-folds", type=int, default=None, help="judge only the first N folds (a cheaper estimate)")
+    f.add_argument("--no-rotation-only", action="store_true", help="fit rotation + translation corrections only")
     f.add_argument("--inliers", default="pnp")
     f.add_argument("--json", default=None)
     a = p.parse_args(argv)
