@@ -25,7 +25,6 @@ its chi2 (5 dof) and the pairs over the 95% point.
 from __future__ import annotations
 
 import argparse
-import json
 import math
 import sys
 from pathlib import Path
@@ -39,9 +38,15 @@ def load_pairs(path: str, inliers: str = "pnp"):
     """The pairs of a ``gt_floor.py collect`` file as CalibPair, and the file's K."""
     from nerfels.eval.gt_calibrate import CalibPair
 
-    z = np.load(path)
+    if not Path(path).is_file():
+        raise SystemExit(f"{path}: file not found (a scripts/gt_floor.py collect output expected)")
+    try:
+        z = np.load(path, allow_pickle=False)
+        n = int(z["n"])
+    except (OSError, ValueError, KeyError) as e:
+        raise SystemExit(f"{path}: not a scripts/gt_floor.py collect file ({e})") from None
     out, K = [], None
-    for k in range(int(z["n"])):
+    for k in range(n):
         pre = f"p{k}_"
         if pre + "T_gt" not in z:
             continue
@@ -120,7 +125,10 @@ def ablation(a: argparse.Namespace) -> int:
     rows, out = [], []
     for variant in a.variants.split(","):
         gs = groups_of(variant)
-        fit = fit_camera(calib, base, gs)
+        try:
+            fit = fit_camera(calib, base, gs)
+        except ValueError as e:
+            raise SystemExit(f"--variants {variant!r}: {e}") from None
         _, s_cal = evaluate_camera(calib, fit.camera) if a.calib_figures else (None, None)
         figs, s = evaluate_camera(held, fit.camera)
         rows.append((variant, fit, s, s_cal))
