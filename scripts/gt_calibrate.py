@@ -162,6 +162,7 @@ def frames(a: argparse.Namespace) -> int:
     pairs are judged with the corrections fitted on the other folds' pairs (a held-out pair
     counts only where both its frames appear in the fitting pairs)."""
     from nerfels.eval.gt_calibrate import CameraModel, evaluate_pair, fit_frame_corrections, summarise
+    from nerfels.geometry.numpy_ops import pose_errors_np
 
     pairs, K = load_pairs(a.data, a.inliers)
     cam = CameraModel.from_K(K)
@@ -173,14 +174,21 @@ def frames(a: argparse.Namespace) -> int:
     models = (("rotation+translation", True),) if a.no_rotation_only else (("rotation", False), ("rotation+translation", True))
     rows = {"none": [], **{name: [] for name, _ in models}}
     in_sample = {name: [] for name, _ in models}
+    # PnP's pose of each pair (the collect file's), against the file's truth and the corrected one
+    z = np.load(a.data, allow_pickle=False)
+    T_pnp = {tuple(str(x) for x in z[k.replace("T_pnp", "names")]): np.asarray(z[k], np.float64)
+             for k in z.files if k.endswith("_T_pnp")}
+    pnp_err = {"none": [], **{name: [] for name, _ in models}}
     for k in range(min(a.folds, a.max_folds or a.folds)):
         fit_set = [p for i, p in enumerate(pairs) if i % a.folds != k]
         seen = {x for p in fit_set for x in (p.ref, p.query)}
         held = [p for i, p in enumerate(pairs) if i % a.folds == k and p.ref in seen and p.query in seen]
         rows["none"] += [evaluate_pair(p, cam) for p in held]
+        pnp_err["none"] += [pose_errors_np(T_pnp[(p.ref, p.query)], p.T_traj) for p in held]
         for name, tr in models:
             ff = fit_frame_corrections(fit_set, cam, a.prior_r_deg, a.prior_t_m, translation=tr)
             rows[name] += [evaluate_pair(ff.corrected(p), cam) for p in held]
+            pnp_err[name] += [pose_errors_np(T_pnp[(p.ref, p.query)], ff.corrected(p).T_traj) for p in held]
             if k == 0:
                 in_sample[name] = [evaluate_pair(ff.corrected(p), cam) for p in fit_set]
                 mag = np.median([np.degrees(np.linalg.norm(v[:3])) for v in ff.xi.values()])
@@ -195,6 +203,11 @@ def frames(a: argparse.Namespace) -> int:
         s = summarise(figs)
         print(f"| {name} | {s['pairs']} | {s['median_px']:.3f} | {s['median_px_best']:.3f} | {s['r_deg']:.3f} | "
               f"{s['chi2']:.1f} | {s['over_95']} of {s['pairs']} |")
+    print()
+    for name, errs in pnp_err.items():
+        e = np.array(errs)
+        print(f"PnP's error against the {'file' if name == 'none' else name + '-corrected'} truth (held out): median "
+              f"{np.median(e[:, 1]):.3f} deg / {100 * np.median(e[:, 0]):.2f} cm over {len(e)} pairs")
     for name, figs in in_sample.items():
         s = summarise(figs)
         print(f"(fold 0 in-sample, {name}: {s['pairs']} pairs, |Sampson| {s['median_px']:.3f}, rotation {s['r_deg']:.3f}, "
