@@ -1,0 +1,297 @@
+"""A reference pose the matches cannot reject: per-frame corrections of a trajectory from the
+depth-free epipolar (Sampson) residuals of other pairs' matches (issue 20, docs/results.md §3.39).
+
+Model.  Frame ``i`` of the trajectory carries the file's pose ``T_world_cam_i`` and an unknown
+correction ``xi_i = [omega_i, v_i]`` (rotation vector in radians, translation in metres),
+**right-multiplied, in the camera frame**::
+
+    T'_world_cam_i = T_world_cam_i exp(xi_i)      (se3_exp_np: [omega, v])
+
+so ``T'_query_ref = T'_q^-1 T'_r = exp(-xi_q) T_query_ref exp(xi_r)`` (``docs/conventions.md``):
+``omega_i`` turns the camera about its own centre and ``v_i`` moves the centre along the
+camera's axes (a world-frame left correction would couple a rotation with a translation of
+the camera's distance from the world origin, metres here, and the prior with it).  Each edge ``(r, q)`` of a frame
+graph holds the matches ``(x_r, x_q)`` of an independent detector; its residuals are the
+signed Sampson distances (``gt_check.sampson_residuals``, pixels, depth-free) of its matches
+under the corrected relative pose.  ``solve_corrections`` minimises
+
+    sum_edges sum_matches rho(s_e,m / 1 px) + sum_i |xi_i / sigma|^2      (rho = soft_l1 at 1 px)
+
+with a weak Gaussian prior on each correction (``sigma_r_deg``, ``sigma_t_m``): epipolar
+constraints see rotations and translation directions only, so the prior fixes the gauge
+(a common rigid motion of every frame) and the scale.  Gauss-Newton / Levenberg-Marquardt
+with the loss as iteratively reweighted least squares: an edge's residuals read only its
+two frames' 12 parameters (``edge_jacobian``: central differences of the closed-form
+residual), so the normal equations are assembled edge by edge (scipy's ``least_squares``
+with ``jac_sparsity`` was tried first: its finite-difference Jacobian over the whole
+problem and its trust region on the near-gauge directions (the prior's information is
+1e-5 of the data's) needed > 100 evaluations for 10 frames and had not converged).
+
+Inliers: each edge's matches whose |Sampson| at the *uncorrected* trajectory is under
+``inlier_px`` (fixed once; the truth's own error is about 0.5 px so 3 px keeps every
+consistent match), capped at ``max_matches`` per edge (evenly spaced, deterministic).
+
+``neighbour_graph`` builds the frame graph for a set of evaluated pairs without the pairs
+themselves.  Tests: tests/eval/test_pseudo_gt.py.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from nerfels.eval.gt_check import sampson_residuals, se3_exp_np
+from nerfels.geometry.numpy_ops import invert_pose
+
+
+# ---------------------------------------------------------------- the graph
+def neighbour_graph(names: list[str], evaluated: list[tuple[str, str]], ring: int = 1,
+                    seq_hops: int = 2, cross: bool = True) -> list[tuple[str, str]]:
+    """Edges ``(ref, query)`` (ref earlier in ``names``) for per-frame corrections of the
+    frames of ``evaluated`` pairs, **without any evaluated pair**:
+
+    - nodes: every frame of an evaluated pair and its ``ring`` neighbours on each side in
+      ``names`` (the sampled sequence);
+    - sequential edges: every two nodes at most ``seq_hops`` samples apart;
+    - cross edges (``cross``): for each evaluated pair ``(r, q)``, ``r`` with each of ``q``'s
+      ring neighbours and ``q`` with each of ``r``'s (triangles that tie the pair's two frames
+      without its own matches).
+    """
+    index = {n: i for i, n in enumerate(names)}
+    for r, q in evaluated:
+        for f in (r, q):
+            if f not in index:
+                raise ValueError(f"neighbour_graph: frame {f!r} of pair {r}->{q} is not in the sequence")
+    nodes: set[int] = set()
+    for r, q in evaluated:
+        for f in (index[r], index[q]):
+            nodes.update(j for j in range(f - ring, f + ring + 1) if 0 <= j < len(names))
+    drop = {tuple(sorted((index[r], index[q]))) for r, q in evaluated}
+    edges: set[tuple[int, int]] = set()
+    ns = sorted(nodes)
+    for a in ns:
+        for h in range(1, seq_hops + 1):
+            if a + h in nodes:
+                edges.add((a, a + h))
+    if cross:
+        for r, q in evaluated:
+            ir, iq = index[r], index[q]
+            for d in range(-ring, ring + 1):
+                if d == 0:
+                    continue
+                for a, b in ((ir, iq + d), (ir + d, iq)):
+                    if 0 <= a < len(names) and 0 <= b < len(names) and a != b:
+                        edges.add(tuple(sorted((a, b))))
+    edges -= drop
+    return [(names[a], names[b]) for a, b in sorted(edges)]
+
+
+# ---------------------------------------------------------------- the solve
+LOSSES = ("soft_l1", "cauchy", "linear")
+
+
+def rho(z: np.ndarray, loss: str = "soft_l1") -> np.ndarray:
+    """The robust cost of residuals ``z`` (in units of the scale), scipy's forms:
+    ``soft_l1``: ``sqrt(1 + z^2) - 1``; ``cauchy``: ``log(1 + z^2) / 2`` (redescending);
+    ``linear``: ``z^2 / 2``."""
+    z = np.asarray(z, np.float64)
+    if loss == "soft_l1":
+        return np.sqrt(1.0 + z * z) - 1.0
+    if loss == "cauchy":
+        return 0.5 * np.log1p(z * z)
+    return 0.5 * z * z
+
+
+def irls_weight(z: np.ndarray, loss: str = "soft_l1") -> np.ndarray:
+    """``rho'(z) / z``: the weight of a residual in the reweighted normal equations."""
+    z = np.asarray(z, np.float64)
+    if loss == "soft_l1":
+        return 1.0 / np.sqrt(1.0 + z * z)
+    if loss == "cauchy":
+        return 1.0 / (1.0 + z * z)
+    return np.ones_like(z)
+
+
+@dataclass(frozen=True)
+class Edge:
+    """One pair's matches: frame indices into the trajectory, pixels, intrinsics."""
+
+    i_ref: int
+    i_query: int
+    xy_ref: np.ndarray  # [N, 2]
+    xy_query: np.ndarray  # [N, 2]
+    K_ref: np.ndarray  # [3, 3]
+    K_query: np.ndarray  # [3, 3]
+
+
+def corrected_poses(T_world_cam: np.ndarray, xi: np.ndarray) -> np.ndarray:  # [F,4,4], [F,6] -> [F,4,4]
+    """``T_world_cam_i exp(xi_i)`` (the right, camera-frame correction of the module docstring)."""
+    return np.stack([T @ se3_exp_np(x) for x, T in zip(np.asarray(xi, np.float64), T_world_cam)])
+
+
+def relative(T_world_cam: np.ndarray, i_ref: int, i_query: int) -> np.ndarray:
+    """``T_query_ref = T_q^-1 T_r``."""
+    return invert_pose(T_world_cam[i_query]) @ T_world_cam[i_ref]
+
+
+def edge_residuals(edge: Edge, T_ref: np.ndarray, T_query: np.ndarray) -> np.ndarray:
+    """Signed Sampson distances (px) of ``edge``'s matches under world poses ``T_ref``, ``T_query``."""
+    T = invert_pose(T_query) @ T_ref
+    r = sampson_residuals(edge.xy_ref, edge.xy_query, edge.K_ref, edge.K_query, T)
+    return np.where(np.isfinite(r), r, 0.0)
+
+
+def select_inliers(edge: Edge, T_world_cam: np.ndarray, inlier_px: float, max_matches: int | None) -> Edge:
+    """``edge`` with the matches under ``inlier_px`` |Sampson| at ``T_world_cam``, at most
+    ``max_matches`` of them (evenly spaced over the kept ones)."""
+    s = edge_residuals(edge, T_world_cam[edge.i_ref], T_world_cam[edge.i_query])
+    keep = np.flatnonzero(np.abs(s) < inlier_px)
+    if max_matches is not None and len(keep) > max_matches:
+        keep = keep[np.linspace(0, len(keep) - 1, max_matches).round().astype(int)]
+    return Edge(edge.i_ref, edge.i_query, edge.xy_ref[keep], edge.xy_query[keep], edge.K_ref, edge.K_query)
+
+
+@dataclass(frozen=True)
+class Solution:
+    """Per-frame corrections and the solve's figures.
+
+    Attributes:
+        xi: ``[F, 6]`` the corrections (rotation vector in radians, translation in metres;
+            left, world frame); zero rows for frames no edge reads.
+        T_world_cam: ``[F, 4, 4]`` the corrected trajectory.
+        constrained: ``[F]`` bool, frames read by at least one edge.
+        cost_start / cost_end: the robust cost (data + prior) at zero and at the solution.
+        median_px_start / median_px_end: median |Sampson| over every edge's kept matches.
+        n_matches, n_edges: residuals and edges used.
+        status: how the iteration ended.
+    """
+
+    xi: np.ndarray
+    T_world_cam: np.ndarray
+    constrained: np.ndarray
+    cost_start: float
+    cost_end: float
+    median_px_start: float
+    median_px_end: float
+    n_matches: int
+    n_edges: int
+    status: str
+
+
+def edge_jacobian(edge: Edge, T_ref: np.ndarray, T_query: np.ndarray, xi_ref: np.ndarray,
+                  xi_query: np.ndarray, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """``(r [N], J [N, 12])``: the edge's Sampson residuals at the corrections ``xi_ref``,
+    ``xi_query`` of the file's poses ``T_ref``, ``T_query`` and their derivatives with
+    respect to ``[xi_ref, xi_query]`` (central differences, step ``h``: the residual is a
+    smooth closed form of 12 numbers, so its derivative is exact to ``O(h^2)``)."""
+    x0 = np.concatenate([xi_ref, xi_query]).astype(np.float64)
+
+    def f(x):
+        return edge_residuals(edge, T_ref @ se3_exp_np(x[:6]), T_query @ se3_exp_np(x[6:]))
+
+    r = f(x0)
+    J = np.empty((len(r), 12))
+    for k in range(12):
+        e = np.zeros(12)
+        e[k] = h
+        J[:, k] = (f(x0 + e) - f(x0 - e)) / (2 * h)
+    return r, J
+
+
+def solve_corrections(T_world_cam: np.ndarray, edges: list[Edge], sigma_r_deg: float = 1.0,
+                      sigma_t_m: float = 0.05, scale_px: float = 1.0, loss: str = "soft_l1",
+                      max_iter: int = 100, tol: float = 1e-10) -> Solution:
+    """The per-frame corrections minimising the robust Sampson cost of ``edges`` plus the
+    prior (module docstring): Gauss-Newton with Levenberg-Marquardt damping and the robust
+    loss as iteratively reweighted least squares (soft_l1 weights ``1 / sqrt(1 + z^2)``,
+    ``z = r / scale_px``), the per-edge Jacobians of ``edge_jacobian`` assembled into the
+    normal equations of the frames the edges read (6 a frame, dense: a few hundred
+    unknowns).  ``T_world_cam`` is ``[F, 4, 4]``; the edges' matches are used as given (see
+    ``select_inliers``)."""
+    T0 = np.asarray(T_world_cam, np.float64)
+    F = len(T0)
+    if not edges:
+        raise ValueError("solve_corrections: no edges")
+    if loss not in LOSSES:
+        raise ValueError(f"solve_corrections: loss must be one of {', '.join(LOSSES)}, got {loss!r}")
+    used = sorted({e.i_ref for e in edges} | {e.i_query for e in edges})
+    col = {f: k for k, f in enumerate(used)}  # frame -> parameter block
+    n_par = 6 * len(used)
+    w_prior = np.array([1.0 / math.radians(sigma_r_deg)] * 3 + [1.0 / sigma_t_m] * 3)
+    P = np.tile(w_prior ** 2, len(used))  # the prior's information (diagonal)
+
+    def unpack(p):
+        xi = np.zeros((F, 6))
+        xi[used] = p.reshape(-1, 6)
+        return xi
+
+    def data_res(p):
+        xi = unpack(p)
+        return np.concatenate([edge_residuals(e, T0[e.i_ref] @ se3_exp_np(xi[e.i_ref]),
+                                              T0[e.i_query] @ se3_exp_np(xi[e.i_query])) for e in edges]) / scale_px
+
+    def cost(p):
+        z = data_res(p)
+        return float(np.sum(rho(z, loss)) + 0.5 * np.sum(P * p * p))
+
+    p = np.zeros(n_par)
+    c = cost_start = cost(p)
+    lam = 1e-6
+    status = f"the iteration limit ({max_iter})"
+    for it in range(max_iter):
+        xi = unpack(p)
+        A = np.diag(P).astype(np.float64)
+        g = P * p
+        for e in edges:
+            r, J = edge_jacobian(e, T0[e.i_ref], T0[e.i_query], xi[e.i_ref], xi[e.i_query])
+            z, J = r / scale_px, J / scale_px
+            w = irls_weight(z, loss)
+            idx = np.r_[6 * col[e.i_ref]:6 * col[e.i_ref] + 6, 6 * col[e.i_query]:6 * col[e.i_query] + 6]
+            A[np.ix_(idx, idx)] += (J * w[:, None]).T @ J
+            g[idx] += J.T @ (w * z)
+        while True:
+            step = np.linalg.solve(A + lam * np.diag(np.diag(A)), -g)
+            c_new = cost(p + step)
+            if c_new <= c:
+                break
+            lam *= 10.0
+            if lam > 1e8:
+                step = np.zeros_like(p)
+                c_new = c
+                break
+        p = p + step
+        lam = max(lam / 10.0, 1e-9)
+        done = abs(c - c_new) <= tol * max(c, 1.0) or np.max(np.abs(step)) < 1e-12
+        c = c_new
+        if done:
+            status = f"converged after {it + 1} iterations"
+            break
+    xi = unpack(p)
+    constrained = np.zeros(F, bool)
+    constrained[used] = True
+    r0 = np.abs(data_res(np.zeros(n_par))) * scale_px
+    r1 = np.abs(data_res(p)) * scale_px
+    return Solution(xi=xi, T_world_cam=corrected_poses(T0, xi), constrained=constrained,
+                    cost_start=cost_start, cost_end=c,
+                    median_px_start=float(np.median(r0)), median_px_end=float(np.median(r1)),
+                    n_matches=int(len(r0)), n_edges=len(edges), status=status)
+
+
+def solve_reselecting(T_world_cam: np.ndarray, edges: list[Edge], inlier_px: float = 3.0,
+                      max_matches: int | None = 300, rounds: int = 2, min_matches: int = 8,
+                      **kwargs) -> tuple[Solution, list[Edge]]:
+    """``solve_corrections`` over ``rounds`` rounds, each on the matches of ``edges`` (all of
+    an edge's matches) under ``inlier_px`` |Sampson| at the previous round's trajectory
+    (the first round: ``T_world_cam``), so the inlier set is not the one the uncorrected
+    trajectory chose; edges left with fewer than ``min_matches`` are dropped.  Returns the
+    last solution and the edges (inliers) it used."""
+    T = np.asarray(T_world_cam, np.float64)
+    sol, kept = None, []
+    for _ in range(max(1, rounds)):
+        T_sel = T if sol is None else sol.T_world_cam
+        kept = [k for k in (select_inliers(e, T_sel, inlier_px, max_matches) for e in edges)
+                if len(k.xy_ref) >= min_matches]
+        sol = solve_corrections(T, kept, **kwargs)
+    return sol, kept

@@ -1,0 +1,224 @@
+"""A reference pose the matches cannot reject (issue 20, docs/results.md §3.39;
+nerfels.eval.pseudo_gt).  Steps:
+
+    python scripts/pseudo_gt.py graph DATA.npz EVALUATED.csv EDGES.csv [--ring 1 --hops 2]
+        the frame graph around the evaluated pairs, without them (neighbour_graph); DATA.npz
+        is a gt_floor.py collect file (its names and trajectory)
+    python scripts/gt_floor.py collect DATASET EDGES.csv EDGES.npz --features aliked+lightglue --match-cache DIR
+        the edges' matches (an independent detector)
+    python scripts/pseudo_gt.py solve EDGES.npz OUT.npz [--also EDGES2.npz ...--sigma-r-deg 1 --sigma-t-m 0.05 --inlier-px 3 --max-matches 300
+                                                         --rounds 2 --matches pnp|all --loss soft_l1]
+        per-frame corrections (right, camera frame) and the corrected trajectory
+    python scripts/pseudo_gt.py certify DATA.npz OUT.npz [--json F]
+        the depth-free test of §3.32 on DATA.npz's pairs (their own matches, which the
+        reference never saw) for the file's truth, PnP and the corrected reference
+    python scripts/pseudo_gt.py poses DATA.npz OUT.npz POSES.json
+        the reference's relative pose per pair of DATA.npz, shaped like an eval run's
+        results.json (for gt_floor.py --run, compare_runs.py, and eval --start FILE)
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+
+
+def graph(a: argparse.Namespace) -> int:
+    from nerfels.data.pairs import read_pairs_csv
+    from nerfels.eval.pseudo_gt import neighbour_graph
+    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+
+    z = np.load(a.data)
+    names = [str(x) for x in z["names"]]
+    poses = z["poses"]
+    index = {n: i for i, n in enumerate(names)}
+    ev = [(p.ref, p.query) for p in read_pairs_csv(a.evaluated)]
+    edges = neighbour_graph(names, ev, ring=a.ring, seq_hops=a.hops)
+    lines = ["ref,query,overlap,rot_deg,trans_m"]
+    for r, q in edges:
+        t, rd = pose_errors_np(relative_pose(poses[index[r]], poses[index[q]]), np.eye(4))
+        lines.append(f"{r},{q},0.0000,{min(rd, 180.0):.4f},{t:.4f}")
+    from nerfels.atomic import atomic_write
+
+    with atomic_write(a.out) as fh:
+        fh.write("\n".join(lines) + "\n")
+    print(f"{len(edges)} edges over {len({f for e in edges for f in e})} frames, none of the {len(ev)} evaluated pairs")
+    return 0
+
+
+def _edges(path: str, matches: str = "pnp"):
+    """The edges of a collect file: each edge's PnP (RANSAC) inliers (``pnp``: gross outliers
+    out, the depth only choosing them) or every match (``all``)."""
+    from nerfels.eval.pseudo_gt import Edge
+
+    z = np.load(path)
+    names = [str(x) for x in z["names"]]
+    index = {n: i for i, n in enumerate(names)}
+    poses = z["poses"].astype(np.float64)
+    edges = []
+    for k in range(int(z["n"])):
+        pre = f"p{k}_"
+        if pre + "names" not in z:
+            continue
+        r, q = (str(x) for x in z[pre + "names"])
+        key = "" if matches == "pnp" else "all_"
+        edges.append(Edge(index[r], index[q], z[pre + key + "xy_ref"].astype(np.float64),
+                          z[pre + key + "xy_query"].astype(np.float64),
+                          z[pre + "K_ref"].astype(np.float64), z[pre + "K_query"].astype(np.float64)))
+    return names, poses, edges
+
+
+def solve(a: argparse.Namespace) -> int:
+    import time
+
+    from nerfels.atomic import atomic_write
+    from nerfels.eval.pseudo_gt import solve_reselecting
+    import io
+
+    names, poses, raw = _edges(a.edges, a.matches)
+    for more in a.also:  # further collect files of the same sequence (the graph collected in parts)
+        names2, _, raw2 = _edges(more, a.matches)
+        if names2 != names:
+            raise SystemExit(f"{more}: another sequence's frames than {a.edges}'s")
+        raw += raw2
+    t0 = time.process_time()
+    sol, edges = solve_reselecting(poses, raw, inlier_px=a.inlier_px, max_matches=a.max_matches, rounds=a.rounds,
+                                   sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, loss=a.loss)
+    cpu = time.process_time() - t0
+    c = sol.constrained
+    rot = np.degrees(np.linalg.norm(sol.xi[c, :3], axis=1))
+    tr = 100 * np.linalg.norm(sol.xi[c, 3:], axis=1)
+    print(f"{sol.n_edges} of {len(raw)} edges, {sol.n_matches} matches ({a.matches}, |Sampson| < {a.inlier_px} px, "
+          f"at most {a.max_matches} an edge), {int(c.sum())} frames; sigma {a.sigma_r_deg} deg / "
+          f"{a.sigma_t_m} m; {sol.status}; {cpu:.0f} CPU s")
+    print(f"median |Sampson| over the edges {sol.median_px_start:.3f} -> {sol.median_px_end:.3f} px; cost "
+          f"{sol.cost_start:.1f} -> {sol.cost_end:.1f}")
+    print(f"corrections: rotation median {np.median(rot):.3f} deg (max {rot.max():.3f}), translation median "
+          f"{np.median(tr):.2f} cm (max {tr.max():.2f})")
+    buf = io.BytesIO()
+    np.savez(buf, names=np.array(names), poses=sol.T_world_cam, median_px_start=sol.median_px_start,
+             median_px_end=sol.median_px_end, poses_file=poses, xi=sol.xi, constrained=c,
+             sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, edges=np.array([[names[e.i_ref], names[e.i_query]] for e in edges]))
+    with atomic_write(a.out, "wb") as fh:
+        fh.write(buf.getvalue())
+    return 0
+
+
+def _reference_relative(ref_npz: str, d: dict) -> np.ndarray | None:
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    z = np.load(ref_npz)
+    names = [str(x) for x in z["names"]]
+    index = {n: i for i, n in enumerate(names)}
+    i, j = index[d["ref"]], index[d["query"]]
+    if not (z["constrained"][i] and z["constrained"][j]):
+        return None
+    return relative_pose(z["poses"][i], z["poses"][j])
+
+
+def certify(a: argparse.Namespace) -> int:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from gt_floor import _pairs
+
+    from nerfels.eval.gt_check import epipolar_floor
+    from nerfels.geometry.numpy_ops import pose_errors_np
+
+    out = []
+    for d in _pairs(a.data, None, a.inliers):
+        T_ref = _reference_relative(a.ref, d)
+        if T_ref is None:
+            print(f"{d['ref']}->{d['query']}: a frame the reference did not constrain; left out")
+            continue
+        poses = {"gt": d["T_gt"], "pnp": d["T_pnp"], "ref": T_ref}
+        loss = "cauchy" if a.inliers == "all" else "soft_l1"
+        fit, fl = epipolar_floor(d["xy_ref"], d["xy_query"], d["K_ref"], d["K_query"], d["T_gt"], poses, loss=loss)
+        rec = {"ref": d["ref"], "query": d["query"], "n": len(d["xy_ref"]), "floor": {k: v.to_dict() for k, v in fl.items()},
+               "ref_vs_gt": [float(x) for x in pose_errors_np(T_ref, d["T_gt"])],
+               "pnp_vs_gt": [float(x) for x in pose_errors_np(d["T_pnp"], d["T_gt"])],
+               "pnp_vs_ref": [float(x) for x in pose_errors_np(d["T_pnp"], T_ref)],
+               "opt_vs_gt_r": float(pose_errors_np(fit.T, d["T_gt"])[1]),
+               "opt_vs_ref_r": float(pose_errors_np(fit.T, T_ref)[1])}
+        out.append(rec)
+        f = rec["floor"]
+        print(f"{d['ref']}->{d['query']} n={rec['n']}: chi2 gt {f['gt']['chi2']:.1f} pnp {f['pnp']['chi2']:.1f} "
+              f"ref {f['ref']['chi2']:.1f}; ref-gt {rec['ref_vs_gt'][1]:.3f} deg / {100 * rec['ref_vs_gt'][0]:.2f} cm", flush=True)
+    med = lambda xs: float(np.median(xs)) if len(xs) else math.nan  # noqa: E731
+    print(f"\n{len(out)} pairs, inliers {a.inliers} (median {med([r['n'] for r in out]):.0f} a pair)\n")
+    print("| pose | median \\|Sampson\\| (px) | at the epipolar optimum | rotation from the epipolar optimum (deg) | "
+          "its sigma (deg) | excess (deg) | translation direction from it (deg) | chi2 (5 dof), median | pairs chi2 > 11.07 |")
+    print("|---|---|---|---|---|---|---|---|---|")
+    for nm, label in (("gt", "the file's truth"), ("pnp", "PnP"), ("ref", "the corrected reference")):
+        E = [r["floor"][nm] for r in out]
+        print(f"| {label} | {med([e['median_px'] for e in E]):.3f} | {med([e['median_px_best'] for e in E]):.3f} | "
+              f"{med([e['r_deg'] for e in E]):.3f} | {med([e['sigma_r_deg'] for e in E]):.3f} | "
+              f"{med([e['excess_r_deg'] for e in E]):.3f} | {med([e['t_dir_deg'] for e in E]):.2f} | "
+              f"{med([e['chi2'] for e in E]):.1f} | {sum(e['chi2'] > 11.07 for e in E)} of {len(E)} |")
+    print(f"\ndistances (medians, R deg / t cm): reference-truth {med([r['ref_vs_gt'][1] for r in out]):.3f} / "
+          f"{100 * med([r['ref_vs_gt'][0] for r in out]):.2f}; PnP-truth {med([r['pnp_vs_gt'][1] for r in out]):.3f} / "
+          f"{100 * med([r['pnp_vs_gt'][0] for r in out]):.2f}; PnP-reference {med([r['pnp_vs_ref'][1] for r in out]):.3f} / "
+          f"{100 * med([r['pnp_vs_ref'][0] for r in out]):.2f}; epipolar optimum-truth {med([r['opt_vs_gt_r'] for r in out]):.3f}, "
+          f"-reference {med([r['opt_vs_ref_r'] for r in out]):.3f} deg; reference nearer PnP than the truth is (R) on "
+          f"{sum(r['pnp_vs_ref'][1] < r['pnp_vs_gt'][1] for r in out)} of {len(out)}")
+    if a.json:
+        Path(a.json).write_text(json.dumps(out, indent=1))
+    return 0
+
+
+def poses(a: argparse.Namespace) -> int:
+    sys.path.insert(0, str(Path(__file__).parent))
+    from gt_floor import _pairs
+
+    recs = []
+    for d in _pairs(a.data):
+        T = _reference_relative(a.ref, d)
+        recs.append({"ref": d["ref"], "query": d["query"], "status": "ok" if T is not None else "failed",
+                     "T_query_ref": None if T is None else T.tolist(), "T_gt": d["T_gt"].tolist()})
+    from nerfels.atomic import atomic_write
+
+    with atomic_write(a.out) as fh:
+        fh.write(json.dumps({"pairs": recs}, indent=1))
+    print(f"{sum(r['status'] == 'ok' for r in recs)} of {len(recs)} pairs")
+    return 0
+
+
+def main(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    sub = p.add_subparsers(dest="cmd", required=True)
+    g = sub.add_parser("graph")
+    g.add_argument("data")
+    g.add_argument("evaluated")
+    g.add_argument("out")
+    g.add_argument("--ring", type=int, default=1)
+    g.add_argument("--hops", type=int, default=2)
+    s = sub.add_parser("solve")
+    s.add_argument("edges")
+    s.add_argument("out")
+    s.add_argument("--sigma-r-deg", type=float, default=1.0)
+    s.add_argument("--sigma-t-m", type=float, default=0.05)
+    s.add_argument("--inlier-px", type=float, default=3.0)
+    s.add_argument("--max-matches", type=int, default=300)
+    s.add_argument("--also", action="append", default=[], metavar="EDGES.npz",
+                   help="more edges (collect files of the same sequence), repeatable")
+    s.add_argument("--rounds", type=int, default=2, help="inlier re-selections at the corrected trajectory")
+    s.add_argument("--matches", choices=["pnp", "all"], default="pnp")
+    s.add_argument("--loss", choices=["soft_l1", "cauchy", "linear"], default="soft_l1")
+    c = sub.add_parser("certify")
+    c.add_argument("data")
+    c.add_argument("ref")
+    c.add_argument("--json", default=None)
+    c.add_argument("--inliers", default="pnp")
+    q = sub.add_parser("poses")
+    q.add_argument("data")
+    q.add_argument("ref")
+    q.add_argument("out")
+    a = p.parse_args(argv)
+    return {"graph": graph, "solve": solve, "certify": certify, "poses": poses}[a.cmd](a)
+
+
+if __name__ == "__main__":
+    raise SystemExit(main(sys.argv[1:]))
