@@ -88,7 +88,8 @@ def solve(a: argparse.Namespace) -> int:
         raw += raw2
     t0 = time.process_time()
     sol, edges = solve_reselecting(poses, raw, inlier_px=a.inlier_px, max_matches=a.max_matches, rounds=a.rounds,
-                                   sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, loss=a.loss)
+                                   sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, loss=a.loss,
+                                   max_iter=a.max_iter)
     cpu = time.process_time() - t0
     c = sol.constrained
     rot = np.degrees(np.linalg.norm(sol.xi[c, :3], axis=1))
@@ -98,6 +99,20 @@ def solve(a: argparse.Namespace) -> int:
           f"{a.sigma_t_m} m; {sol.status}; {cpu:.0f} CPU s")
     print(f"median |Sampson| over the edges {sol.median_px_start:.3f} -> {sol.median_px_end:.3f} px; cost "
           f"{sol.cost_start:.1f} -> {sol.cost_end:.1f}")
+    if a.edge_floor:  # each edge's own epipolar optimum: the level a per-frame model could reach at best
+        from nerfels.eval.gt_check import fit_epipolar, sampson_residuals
+        from nerfels.geometry.numpy_ops import invert_pose
+
+        own, joint, file_ = [], [], []
+        for e in edges:
+            T = invert_pose(poses[e.i_query]) @ poses[e.i_ref]
+            fit = fit_epipolar(e.xy_ref, e.xy_query, e.K_ref, e.K_query, T)
+            own.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, e.K_ref, e.K_query, fit.T))))
+            Tc = invert_pose(sol.T_world_cam[e.i_query]) @ sol.T_world_cam[e.i_ref]
+            joint.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, e.K_ref, e.K_query, Tc))))
+            file_.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, e.K_ref, e.K_query, T))))
+        print(f"per edge, median |Sampson| (median over the edges): the file's trajectory {np.median(file_):.3f}, "
+              f"the corrected {np.median(joint):.3f}, each edge's own epipolar optimum {np.median(own):.3f} px")
     print(f"corrections: rotation median {np.median(rot):.3f} deg (max {rot.max():.3f}), translation median "
           f"{np.median(tr):.2f} cm (max {tr.max():.2f})")
     buf = io.BytesIO()
@@ -204,6 +219,8 @@ def main(argv: list[str]) -> int:
     s.add_argument("--max-matches", type=int, default=300)
     s.add_argument("--also", action="append", default=[], metavar="EDGES.npz",
                    help="more edges (collect files of the same sequence), repeatable")
+    s.add_argument("--edge-floor", action="store_true", help="also each edge's own epipolar optimum (the floor)")
+    s.add_argument("--max-iter", type=int, default=100)
     s.add_argument("--rounds", type=int, default=2, help="inlier re-selections at the corrected trajectory")
     s.add_argument("--matches", choices=["pnp", "all"], default="pnp")
     s.add_argument("--loss", choices=["soft_l1", "cauchy", "linear"], default="soft_l1")
