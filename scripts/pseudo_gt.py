@@ -14,7 +14,9 @@ nerfels.eval.pseudo_gt).  Steps:
         reference never saw) for the file's truth, PnP and the corrected reference
     python scripts/pseudo_gt.py poses DATA.npz OUT.npz POSES.json
         the reference's relative pose per pair of DATA.npz, shaped like an eval run's
-        results.json (for gt_floor.py --run, compare_runs.py, and eval --start FILE)
+        results.json (for gt_floor.py --run and reference_drift.py)
+    python scripts/pseudo_gt.py refine DATASET POSES.json OUT.json --method M [--option k=v ...] --match-cache DIR
+        each pair refined by M started at the reference's pose (MethodContext.initial_pose)
 """
 
 from __future__ import annotations
@@ -201,6 +203,53 @@ def poses(a: argparse.Namespace) -> int:
     return 0
 
 
+def refine(a: argparse.Namespace) -> int:
+    """Each pair of ``POSES.json`` (``poses``' output) refined by a method started at the
+    reference's pose (``MethodContext.initial_pose``, projected onto SE(3) by the method as a
+    ``--start gt`` start is), through the harness's per-pair seeding; a results-shaped JSON."""
+    import time
+
+    from nerfels.data.pairs import pair_seed
+    from nerfels.data.readers import open_sequence
+    from nerfels.geometry.numpy_ops import nearest_rigid
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods.memo import PnPMemo
+    from nerfels.numerics import seed_global_rngs, set_threads
+
+    set_threads(1, "--threads")
+    opts = dict(o.split("=", 1) for o in a.option)
+    seq = open_sequence(a.dataset)
+    extra = {}
+    if a.model:
+        extra["model_path"] = Path(a.model)
+    if a.inversion_cache:
+        from nerfels.eval.inversion_cache import InversionCache
+        from nerfels.methods.memo import InversionMemo
+
+        extra["inversion_memo"] = InversionMemo(store=InversionCache(a.inversion_cache))
+    recs = json.loads(Path(a.poses).read_text())["pairs"][: a.max_pairs]
+    out = []
+    for r in recs:
+        if r["status"] != "ok":
+            continue
+        ctx = MethodContext(features=a.features, options=opts, pnp_memo=PnPMemo(size=0, root=a.match_cache), **extra,
+                            initial_pose=nearest_rigid(np.asarray(r["T_query_ref"], np.float64)))
+        seed_global_rngs(pair_seed(ctx.seed, r["ref"], r["query"]))
+        t0 = time.process_time()
+        res = get_method(a.method, ctx).estimate(seq[r["ref"]], seq[r["query"]])
+        T = getattr(res, "T_query_ref", None)
+        ok = T is not None and bool(np.all(np.isfinite(T)))
+        out.append({"ref": r["ref"], "query": r["query"], "status": "ok" if ok else "failed",
+                    "T_query_ref": np.asarray(T, np.float64).tolist() if ok else None,
+                    "cpu_s": time.process_time() - t0})
+        print(f"{r['ref']}->{r['query']}: {out[-1]['status']} ({out[-1]['cpu_s']:.1f} CPU s)", flush=True)
+    from nerfels.atomic import atomic_write
+
+    with atomic_write(a.out) as fh:
+        fh.write(json.dumps({"config": {"method": a.method, "options": opts, "start": a.poses}, "pairs": out}, indent=1))
+    return 0
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -233,8 +282,19 @@ def main(argv: list[str]) -> int:
     q.add_argument("data")
     q.add_argument("ref")
     q.add_argument("out")
+    f = sub.add_parser("refine")
+    f.add_argument("dataset")
+    f.add_argument("poses")
+    f.add_argument("out")
+    f.add_argument("--method", required=True)
+    f.add_argument("--option", action="append", default=[])
+    f.add_argument("--features", default="sift")
+    f.add_argument("--match-cache", default=None)
+    f.add_argument("--model", default=None)
+    f.add_argument("--inversion-cache", default=None)
+    f.add_argument("--max-pairs", type=int, default=None)
     a = p.parse_args(argv)
-    return {"graph": graph, "solve": solve, "certify": certify, "poses": poses}[a.cmd](a)
+    return {"graph": graph, "solve": solve, "certify": certify, "poses": poses, "refine": refine}[a.cmd](a)
 
 
 if __name__ == "__main__":
