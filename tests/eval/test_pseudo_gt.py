@@ -100,8 +100,8 @@ def test_corrections_recover_planted_per_frame_errors(seed):
     assert sol.status.startswith("converged")
     before_r, before_t = _relative_errors(T_file, T_true, EVALUATED + GRAPH)
     after_r, after_t = _relative_errors(sol.T_world_cam, T_true, EVALUATED + GRAPH)
-    # the relative rotations: median 0.46-0.53 deg off before, measured 0.04-0.07 / max 0.14 after
-    # (a single pair's formal sigma here is 0.07-0.11 deg); translation directions 3.6-4 deg -> ~1.5
+    # the relative rotations: median 0.46-0.53 deg off before, measured 0.04 / max 0.14 after
+    # (a single pair's formal sigma here is 0.07-0.11 deg); translation directions 3.9-4.0 deg -> 0.6-0.8
     assert np.median(before_r) > 0.35 and np.median(before_t) > 3.0
     assert np.median(after_r) < 0.1 and after_r.max() < 0.3, after_r
     assert np.median(after_t) < 2.0, after_t
@@ -110,7 +110,7 @@ def test_corrections_recover_planted_per_frame_errors(seed):
     chi_file = _held_out_chi2(T_file, T_true, EVALUATED, 5)
     chi_ref = _held_out_chi2(sol.T_world_cam, T_true, EVALUATED, 5)
     assert chi_file.min() > 300, chi_file
-    assert chi_ref.max() < 40, chi_ref  # measured 5-15 (the truth itself reads 1-9 on these matches)
+    assert chi_ref.max() < 40, chi_ref  # measured 1.6-7.6 (the file's truth: 870-3500)
     assert sol.median_px_end < 0.3 < sol.median_px_start
 
 
