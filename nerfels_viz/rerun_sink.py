@@ -116,6 +116,7 @@ once at the top.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import uuid
 from pathlib import Path
@@ -124,6 +125,11 @@ from typing import Any
 import numpy as np
 
 from nerfels.data.frame import Frame
+
+# rerun reports a dying file writer (a full disk) in its own log lines on stderr, with
+# colour codes; the sink says it in one line naming the file (``_check_room``,
+# ``_write_failed``).  Read when rerun is first imported; a RUST_LOG the user set wins.
+os.environ.setdefault("RUST_LOG", "warn,re_log_encoding::rrd=off,re_sdk::recording_stream=off")
 from nerfels.geometry.numpy_ops import invert_pose, pose_errors_np, transform_points_np
 from nerfels.solve.events import PatchImages, PnPMatches, Selection, StageEnd, StageStart, StepState
 
@@ -155,6 +161,13 @@ ENTITY_TREE = (
 """The documented entity paths (module docstring); ``<i>``/``<p>``/``<h>``/``<term>`` are filled in."""
 
 _MASKED_GREY = np.array([96, 96, 96], np.uint8)
+ROOM_RESERVE = 64 << 10
+"""Bytes that must stay free beside the temporary file while recording: below that the
+disk filled during the recording, and the sink stops with a one-line ``NerfelsError``
+(``RerunSink._check_room``) instead of letting rerun's writer run into it."""
+FLUSH_TIMEOUT = 60.0
+"""Seconds ``close`` waits for rerun to write what it holds (a RuntimeError past that:
+a write failure, one line, the temporary removed)."""
 
 SERIES_NAMES = {
     "loss/total": "total", "loss/reprojection": "reprojection (px^2)",
@@ -338,6 +351,7 @@ class RerunSink(_Recording):
 
     def _log(self, entity: str, *archetypes) -> None:
         """Log ``entity`` (a path of the entity tree) at the stream's current time."""
+        self._check_room()
         self.rec.log(self.entity(entity), *archetypes)
 
     def _log_static(self, entity: str, *archetypes) -> None:
@@ -346,7 +360,34 @@ class RerunSink(_Recording):
         if entity in self._static:
             raise RuntimeError(f"RerunSink: static entity {entity!r} logged twice")
         self._static.add(entity)
+        self._check_room()
         self.rec.log(self.entity(entity), *archetypes, static=True)
+
+    def _check_room(self) -> None:
+        """``NerfelsError`` naming ``path`` (the temporary file removed) once the disk of
+        the temporary file has less than ``ROOM_RESERVE`` bytes free: the disk filled
+        while recording.  Checked before every row (a ``statvfs``, about a microsecond),
+        so that the solve stops at the next row instead of running on into a stream
+        whose file writer has died (or is about to), and ``close`` has room for rerun's
+        footer.  Rows rerun has buffered may still hit the full disk first: then the
+        writer dies, free space is ~0 and the next row raises here all the same."""
+        try:
+            free = os.statvfs(self.tmp_path.parent)
+        except OSError:  # the folder vanished: close's flush says so
+            return
+        free = free.f_bavail * free.f_frsize
+        if free < ROOM_RESERVE:
+            raise self._no_room(free)
+
+    def _no_room(self, free: int) -> Exception:
+        from nerfels.errors import NerfelsError
+
+        self._closed = True  # no more rows; abort() now only discards the file
+        top = self.parent or self
+        top._closed = True
+        top._discard()
+        return NerfelsError(f"{self.path}: no room left on the disk for the recording ({free} bytes free in "
+                            f"{self.tmp_path.parent}, {ROOM_RESERVE} needed to go on); stopped, nothing written")
 
     # -- scene context ----------------------------------------------------------------
 
@@ -870,13 +911,18 @@ class RerunSink(_Recording):
             return self.path
         try:
             self._send_columns()
+            self._check_room()  # room for the blueprint and rerun's footer
             self.rec.send_blueprint((layout or self.blueprint)(), make_active=True, make_default=True)
-            self.rec.flush()
+            self.rec.flush(timeout_sec=FLUSH_TIMEOUT)
             self.rec.disconnect()  # closes the file (writes rerun's footer)
-        except RuntimeError as exc:  # rerun's file writer died: a full or vanished disk
+            # rerun's writer can meet the full disk inside flush / disconnect and say so
+            # only in its log: the file is then cut where the disk filled (free ~0), and
+            # must not replace a good one
+            self._check_room()
+        except RuntimeError as exc:  # rerun's file writer died (a full or vanished disk), or timed out
             raise self._write_failed(exc) from None
         except BaseException:
-            self.tmp_path.unlink(missing_ok=True)
+            self._discard()
             raise
         os.replace(self.tmp_path, self.path)
         return self.path
@@ -917,7 +963,14 @@ class RerunSink(_Recording):
         self._columns = None if self._columns is None else {}  # dropped, never sent
         if self.parent is not None:
             return
+        self._discard()
+
+    def _discard(self) -> None:
+        """Stop the stream (waiting at most ``FLUSH_TIMEOUT`` for rerun's writer) and
+        delete the temporary file."""
         try:
+            with contextlib.suppress(RuntimeError):  # a dead or stuck writer: the file goes anyway
+                self.rec.flush(timeout_sec=0.0)
             self.rec.disconnect()
         finally:
             self.tmp_path.unlink(missing_ok=True)

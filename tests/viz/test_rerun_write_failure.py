@@ -52,3 +52,42 @@ def test_record_on_a_full_disk_stops_before_the_solve_in_one_line(full_disk, tmp
     assert captured.err == f"nerfels record: error: {out}: No space left on device (disk full)\n"
     assert solves == [1] and captured.out == ""  # nothing solved, nothing printed
     assert sorted(p.name for p in full_disk.iterdir()) == ["filler"]  # no temporary left
+
+
+def test_record_stops_in_one_line_when_the_disk_fills_during_the_recording(full_disk, tmp_path_factory):
+    """Session 9's "rerun can still hang if the disk fills during a recording": the real
+    command, with room for the start check but not for the recording, ends within
+    seconds, exit 1, one line naming --out and the cause on stderr (rerun's own log
+    lines silenced), no temporary left and the good recording at --out untouched."""
+    import os
+    import subprocess
+    import sys
+    import time
+    from pathlib import Path
+
+    from nerfels_viz.cli_record import RECORDING_HEADROOM
+    from nerfels_viz.rerun_sink import ROOM_RESERVE
+    from tests.helpers import fill_disk
+    from tests.viz.helpers import tiny_sequence
+
+    seq = tiny_sequence(tmp_path_factory, "fills-record", frames=2, width=160, height=120)  # planar: ~1.4 MB
+    out = full_disk / "run.rrd"
+    good = os.urandom(100_000)
+    out.write_bytes(good)
+    fill_disk(full_disk, RECORDING_HEADROOM + ROOM_RESERVE)  # passes the start check, not the recording
+    root = Path(__file__).resolve().parents[2]
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"} | {
+        "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    start = time.monotonic()
+    done = subprocess.run(
+        [sys.executable, "-m", "nerfels.cli", "record", str(seq), "--ref", "0", "--query", "1", "--method", "planar",
+         "--features", "gt", "--option", "iters=20", "--out", str(out)],
+        capture_output=True, text=True, timeout=120, env=env, cwd=root)
+    took = time.monotonic() - start
+    assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)
+    assert done.stderr.startswith(f"nerfels record: error: {out}: no room left on the disk for the recording (")
+    assert done.stderr.endswith("; stopped, nothing written\n") and done.stderr.count("\n") == 1, done.stderr
+    assert "wrote" not in done.stdout and "Traceback" not in done.stderr
+    assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "run.rrd"]  # no .tmp left
+    assert out.read_bytes() == good
+    assert took < 60, took  # about 6 s alone on 2 cores (imports and the pair), never a hang
