@@ -106,6 +106,9 @@ Nerfel, with the codes' t-SNE; the first ``blueprint_patches`` patches as rows o
 observed / rendered / residual / mask) is built in code and sent with the recording when
 it is closed.  Static entities are logged once each (one static row per entity).  A sink dropped without ``close`` or
 ``abort`` leaves only its temporary ``.<name>.<pid>.<id>.tmp`` file, never ``path``.
+A disk that fills during the recording stops it at the next row, or in ``close``, with
+a one-line ``NerfelsError`` naming ``path`` (under ``ROOM_RESERVE`` free: the temporary
+removed, ``path`` as it was; ``_check_room``).
 
 Several runs of one pair in one recording: ``CompareSink`` (``nerfels record --method A
 --method B``: run ``A``'s part of the tree under ``runs/A/``) and ``BasinSink``
