@@ -108,7 +108,8 @@ it is closed.  Static entities are logged once each (one static row per entity).
 ``abort`` leaves only its temporary ``.<name>.<pid>.<id>.tmp`` file, never ``path``.
 A disk that fills during the recording stops it at the next row, or in ``close``, with
 a one-line ``NerfelsError`` naming ``path`` (under ``ROOM_RESERVE`` free: the temporary
-removed, ``path`` as it was; ``_check_room``).
+removed, ``path`` as it was; ``_check_room``); a row that overfills the disk at once
+can wedge rerun's writer: ``close`` then gives up after ``FLUSH_TIMEOUT`` (``_give_up``).
 
 Several runs of one pair in one recording: ``CompareSink`` (``nerfels record --method A
 --method B``: run ``A``'s part of the tree under ``runs/A/``) and ``BasinSink``
@@ -168,7 +169,7 @@ ROOM_RESERVE = 64 << 10
 """Bytes that must stay free beside the temporary file while recording: below that the
 disk filled during the recording, and the sink stops with a one-line ``NerfelsError``
 (``RerunSink._check_room``) instead of letting rerun's writer run into it."""
-FLUSH_TIMEOUT = 60.0
+FLUSH_TIMEOUT = 15.0
 """Seconds ``close`` waits for rerun to write what it holds (a RuntimeError past that:
 a write failure, one line, the temporary removed)."""
 
@@ -388,7 +389,7 @@ class RerunSink(_Recording):
         self._closed = True  # no more rows; abort() now only discards the file
         top = self.parent or self
         top._closed = True
-        top._discard()
+        top._give_up()
         return NerfelsError(f"{self.path}: no room left on the disk for the recording ({free} bytes free in "
                             f"{self.tmp_path.parent}, {ROOM_RESERVE} needed to go on); stopped, nothing written")
 
@@ -912,6 +913,8 @@ class RerunSink(_Recording):
         if self.parent is not None:
             self._send_columns()
             return self.path
+        from nerfels.errors import NerfelsError
+
         try:
             self._send_columns()
             self._check_room()  # room for the blueprint and rerun's footer
@@ -924,6 +927,8 @@ class RerunSink(_Recording):
             self._check_room()
         except RuntimeError as exc:  # rerun's file writer died (a full or vanished disk), or timed out
             raise self._write_failed(exc) from None
+        except NerfelsError:  # _check_room: no room, already given up (never disconnected)
+            raise
         except BaseException:
             self._discard()
             raise
@@ -941,7 +946,7 @@ class RerunSink(_Recording):
             full = shutil.disk_usage(self.tmp_path.parent).free < (4 << 20)  # measured before the unlink frees it
         except OSError:
             full = False
-        self.tmp_path.unlink(missing_ok=True)
+        self._give_up()
         return NerfelsError(f"{self.path}: the recording could not be written ({exc})"
                             + ("; the disk is full" if full else ""))
 
@@ -969,14 +974,25 @@ class RerunSink(_Recording):
         self._discard()
 
     def _discard(self) -> None:
-        """Stop the stream (waiting at most ``FLUSH_TIMEOUT`` for rerun's writer) and
-        delete the temporary file."""
+        """Stop the stream and delete the temporary file."""
         try:
-            with contextlib.suppress(RuntimeError):  # a dead or stuck writer: the file goes anyway
-                self.rec.flush(timeout_sec=0.0)
             self.rec.disconnect()
         finally:
             self.tmp_path.unlink(missing_ok=True)
+
+    def _give_up(self) -> None:
+        """After a write failure (a full disk): delete the temporary file and leave the
+        stream as it is.  rerun's file writer that meets a full disk can wedge (rerun
+        0.41, reproduced on a tmpfs: ``flush`` times out, and ``disconnect`` and the
+        interpreter's exit then wait for it forever), so the stream is never flushed or
+        disconnected again, rerun's at-exit flush is unregistered and ``nerfels``' console
+        script ends without the interpreter's finalisation (``skip_finalisation``)."""
+        from nerfels.cli import skip_finalisation
+
+        self._closed = True
+        self.tmp_path.unlink(missing_ok=True)
+        self.rr.unregister_shutdown()
+        skip_finalisation()
 
 
 RUN_COLOURS = ((228, 26, 28), (0, 170, 190), (130, 70, 210), (150, 95, 40), (255, 110, 180), (20, 40, 150),

@@ -203,7 +203,7 @@ def console() -> None:
     after running the ``atexit`` handlers (logging, multiprocessing's child joins,
     rerun's flush) and flushing stdout and stderr."""
     status = main()
-    if status in {128 + s for s in _STOP_SIGNALS}:
+    if status in {128 + s for s in _STOP_SIGNALS} or _SKIP_FINALISATION:
         import atexit
 
         atexit._run_exitfuncs()
@@ -212,6 +212,17 @@ def console() -> None:
                 stream.flush()
         os._exit(status)
     sys.exit(status)
+
+
+_SKIP_FINALISATION = False
+
+
+def skip_finalisation() -> None:
+    """Ask ``console`` to end without the interpreter's finalisation (as after a stop
+    signal): a library thread that cannot be joined (rerun's file writer wedged by a
+    full disk) would otherwise hang the exit."""
+    global _SKIP_FINALISATION
+    _SKIP_FINALISATION = True
 
 
 _STOP_SIGNALS = tuple(int(s) for s in (signal.SIGINT, getattr(signal, "SIGTERM", None), getattr(signal, "SIGHUP", None))

@@ -91,3 +91,43 @@ def test_record_stops_in_one_line_when_the_disk_fills_during_the_recording(full_
     assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "run.rrd"]  # no .tmp left
     assert out.read_bytes() == good
     assert took < 60, took  # about 6 s alone on 2 cores (imports and the pair), never a hang
+
+
+def test_a_row_bigger_than_the_disk_ends_in_one_line_not_a_hang(full_disk):
+    """A row that overfills the disk at once wedges rerun 0.41's file writer (its
+    ``flush`` never returned, nor the interpreter's exit; found on this tmpfs): the
+    sink gives up after ``FLUSH_TIMEOUT`` in one line, never disconnects the wedged
+    stream, asks the console script to skip the finalisation, and the process ends."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from nerfels_viz.rerun_sink import FLUSH_TIMEOUT
+    from tests.helpers import fill_disk
+
+    out = full_disk / "run.rrd"
+    out.write_bytes(b"the good recording")
+    fill_disk(full_disk, 256 << 10)
+    root = Path(__file__).resolve().parents[2]
+    script = (
+        "import os, numpy as np\n"
+        "import nerfels.cli\n"
+        "from nerfels.errors import NerfelsError\n"
+        "from nerfels_viz.rerun_sink import RerunSink\n"
+        "try:\n"
+        f"    with RerunSink({str(out)!r}) as sink:\n"
+        "        sink._log('big', sink.rr.Points3D(np.random.default_rng(0).random((100000, 3))))\n"
+        "except NerfelsError as exc:\n"
+        "    print(exc, flush=True)\n"
+        "os._exit(3 if nerfels.cli._SKIP_FINALISATION else 4)  # as console() ends after a write failure\n")
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"} | {
+        "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, cwd=root,
+                          timeout=FLUSH_TIMEOUT + 45)
+    assert done.returncode == 3, (done.returncode, done.stdout, done.stderr)
+    assert done.stdout.startswith(f"{out}: ") and done.stdout.count("\n") == 1, done.stdout
+    assert "could not be written" in done.stdout or "no room" in done.stdout
+    assert done.stderr == ""  # rerun's own log lines on it are silenced
+    assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "run.rrd"]
+    assert out.read_bytes() == b"the good recording"
