@@ -64,7 +64,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="the GUI's default std (px) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--option", action="append", type=parse_option, default=[], metavar="KEY=VALUE",
                         help="default method option (repeatable), e.g. --option iters=100")
-    add_start_argument(parser)
+    add_start_argument(parser, files=False)
     parser.add_argument("--host", default="127.0.0.1", help="address to serve on (default 127.0.0.1; 0.0.0.0 for "
                                                            "every interface, which exposes the app: no "
                                                            "authentication)")

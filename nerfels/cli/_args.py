@@ -124,11 +124,39 @@ def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool 
     add_start_argument(parser)
 
 
-def add_start_argument(parser: argparse.ArgumentParser) -> None:
-    """``--start pnp|gt`` (``MethodContext.start``)."""
-    parser.add_argument("--start", default="pnp", choices=("pnp", "gt"),
-                        help="where a refining method starts: pnp (default, the PnP pose) or gt (the ground truth, "
-                             "projected onto SE(3); the errors are then the drift from the truth)")
+def add_start_argument(parser: argparse.ArgumentParser, files: bool = True) -> None:
+    """``--start pnp|gt|FILE`` (``MethodContext.start``; with ``files=False`` pnp or gt only:
+    the viewer's start dropdown)."""
+    if not files:
+        parser.add_argument("--start", default="pnp", choices=("pnp", "gt"),
+                            help="where a refining method starts: pnp (default, the PnP pose) or gt (the ground "
+                                 "truth, projected onto SE(3)); a pose file is for solve/record/eval")
+        return
+    parser.add_argument("--start", default="pnp", metavar="pnp|gt|FILE",
+                        help="where a refining method starts: pnp (default, the PnP pose), gt (the ground truth) or "
+                             "a pose file: a results.json as nerfels eval writes it (each pair's T_query_ref; a pair "
+                             "missing or failed there fails with that reason) or, for one pair, a 4x4 matrix (16 "
+                             "numbers of text or JSON); projected onto SE(3); the errors stay the drift from the truth")
+
+
+def start_arg(args: argparse.Namespace, several_pairs: bool = False) -> str:
+    """``--start``'s value: pnp, gt, or a pose file's path, read and checked now
+    (``read_start_file``: a one-line ConfigError naming the file and the pair) and
+    returned resolved (worker processes and a resumed run find it from anywhere).  With
+    ``several_pairs`` (``eval``) a file of one 4x4 matrix is refused: it is one pair's start."""
+    from pathlib import Path
+
+    from nerfels.errors import ConfigError
+    from nerfels.methods.pnp import read_start_file
+
+    value = getattr(args, "start", "pnp")
+    if value in ("pnp", "gt"):
+        return value
+    start = read_start_file(value)
+    if several_pairs and start.matrix is not None:
+        raise ConfigError(f"--start {value}: one 4x4 matrix is one pair's start (solve, record, basin, diagnose); "
+                          f"an evaluation starts from a results.json's poses")
+    return str(Path(value).expanduser().resolve())
 
 
 def method_spec(args: argparse.Namespace):
@@ -142,5 +170,5 @@ def method_spec(args: argparse.Namespace):
     context = MethodContext(features=args.features, keypoint_noise_px=args.keypoint_noise,
                             model_path=Path(args.model) if args.model else None, seed=args.seed,
                             options=option_dict(args), device=getattr(args, "device", "cpu"),
-                            start=getattr(args, "start", "pnp"))
+                            start=start_arg(args))
     return MethodSpec(args.method, context)

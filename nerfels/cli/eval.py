@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import (METHOD_DEVICE, add_cache_arguments, add_device_argument, add_no_reprojection,
-                               add_start_argument, add_threads_argument, device_arg, option_dict, parse_option)
+                               add_start_argument, add_threads_argument, device_arg, option_dict, parse_option,
+                               start_arg)
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "eval"
@@ -93,7 +94,7 @@ def run(args: argparse.Namespace) -> int:
         seed=args.seed,
         options=option_dict(args),
         device=args.device,
-        start=args.start,
+        start=start_arg(args, several_pairs=True),
     )
     open_kwargs = {}
     if args.intrinsics or args.depth_intrinsics:

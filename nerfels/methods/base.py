@@ -28,7 +28,7 @@ if TYPE_CHECKING:  # stages.py and memo.py build on this module
     from nerfels.methods.stages import MatcherStage, RefinementCapture
 
 
-# MethodContext.start: the refining methods' starting poses.
+# MethodContext.start: the refining methods' starting poses (any other value: a pose file's path).
 START_POSES = ("pnp", "gt")
 
 
@@ -62,7 +62,9 @@ class MethodContext(Config):
         start: where a refining method starts (``START_POSES``): ``"pnp"`` (default,
             PnP's pose) or ``"gt"`` (the pair's ground truth ``inv(T_world_query) @
             T_world_ref`` projected onto SE(3), ``GroundTruthStart``: the errors are
-            then the drift from the truth); part of the run's config.  An
+            then the drift from the truth); any other value is a pose file's path
+            (``FileStart``: a results.json's pose for the pair, or one 4x4 matrix, projected
+            onto SE(3); ``nerfels.methods.pnp.read_start_file``); part of the run's config.  An
             ``initial_pose`` overrides it; ``pnp`` refuses ``"gt"``.
         refinement_capture: a ``nerfels.methods.stages.RefinementCapture`` the
             photometric methods wrap their refinement stage in (what the refinement was

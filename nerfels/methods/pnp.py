@@ -359,6 +359,119 @@ class GroundTruthStart(InitialPoseOverride):
                                    extras={**st.extras, "start": "gt"}, T_query_ref_pnp=st.pnp_pose)
 
 
+class StartFile:
+    """The starts a pose file gives (``MethodContext.start`` = its path: ``--start FILE``),
+    read by :func:`read_start_file`: a results.json-shaped file (``{"pairs": [{"ref",
+    "query", "status", "T_query_ref"}, ...]}``, as ``nerfels eval`` writes it) gives one
+    start per pair, each ``ok`` pose projected onto SE(3) (``start_on_se3``); a plain
+    4x4 matrix (16 numbers of text, a JSON ``[[...], ...]``, or a JSON object with a
+    ``T_query_ref``: ``nerfels solve --json``'s output) is one start for any pair.
+
+    Attributes:
+        path: the file.
+        poses: ``(ref, query) -> [4, 4]`` the file's ``ok`` poses, projected.
+        failed: ``(ref, query) -> reason`` its pairs that were not ``ok`` there.
+        matrix: ``[4, 4]`` the file's one matrix, projected; None for a results file.
+    """
+
+    def __init__(self, path, poses, failed, matrix):
+        self.path, self.poses, self.failed, self.matrix = path, poses, failed, matrix
+
+    def pose_for(self, ref: str, query: str) -> tuple[np.ndarray | None, str]:
+        """``(T_query_ref, "")`` the start of ``ref -> query``, or ``(None, reason)``."""
+        if self.matrix is not None:
+            return self.matrix.copy(), ""
+        key = (ref, query)
+        if key in self.poses:
+            return self.poses[key].copy(), ""
+        if key in self.failed:
+            return None, f"--start {self.path}: pair {ref} -> {query} is not ok there ({self.failed[key]})"
+        return None, f"--start {self.path}: pair {ref} -> {query} is not in the file"
+
+
+def _start_matrix(value: Any, what: str) -> np.ndarray:  # [4, 4]
+    """``value`` as a finite 4x4 matrix projected onto SE(3); ConfigError naming ``what``."""
+    try:
+        T = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"{what} is not a 4x4 matrix of numbers") from None
+    if T.shape != (4, 4):
+        raise ConfigError(f"{what} is not a 4x4 matrix (shape {T.shape})")
+    if not np.isfinite(T).all():
+        raise ConfigError(f"{what} is not finite")
+    return start_on_se3(T, what)
+
+
+def read_start_file(path) -> StartFile:
+    """The :class:`StartFile` at ``path``, every pose checked now: a one-line ConfigError
+    naming the file (and the pair) for a missing file, a directory, unreadable content, a
+    non-finite matrix or one that is no rigid transform within ``nearest_rigid``'s
+    tolerance.  Parsed as JSON or as plain numbers only (no code runs)."""
+    import json
+    from pathlib import Path
+
+    p = Path(path).expanduser()
+    if p.is_dir():
+        raise ConfigError(f"--start {path}: is a directory, not a pose file (a start is pnp, gt or a pose file)")
+    if not p.is_file():
+        raise ConfigError(f"--start {path}: no such file (a start is pnp, gt or a pose file)")
+    try:
+        text = p.read_text(encoding="utf-8")
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"--start {path}: cannot read it ({exc})") from None
+    try:
+        doc = json.loads(text)
+    except ValueError:
+        doc = None
+    if doc is None:  # plain text: 16 numbers
+        try:
+            values = [float(v) for v in text.replace(",", " ").split()]
+        except ValueError:
+            raise ConfigError(f"--start {path}: neither JSON nor a 4x4 matrix of numbers") from None
+        if len(values) != 16:
+            raise ConfigError(f"--start {path}: a text start is 16 numbers (a 4x4 matrix), got {len(values)}")
+        return StartFile(str(path), {}, {}, _start_matrix(np.reshape(values, (4, 4)), f"--start {path}: the matrix"))
+    if isinstance(doc, dict) and "pairs" in doc:
+        if not isinstance(doc["pairs"], list):
+            raise ConfigError(f"--start {path}: 'pairs' is not a list")
+        poses, failed = {}, {}
+        for i, rec in enumerate(doc["pairs"]):
+            if not isinstance(rec, dict) or not isinstance(rec.get("ref"), str) or not isinstance(rec.get("query"), str):
+                raise ConfigError(f"--start {path}: pairs[{i}] has no 'ref' and 'query' names")
+            key = (rec["ref"], rec["query"])
+            if rec.get("status") != "ok":
+                failed[key] = str(rec.get("reason") or f"status {rec.get('status')!r}")
+                continue
+            poses[key] = _start_matrix(rec.get("T_query_ref"),
+                                       f"--start {path}: pair {key[0]} -> {key[1]}: T_query_ref")
+            failed.pop(key, None)
+        return StartFile(str(path), poses, failed, None)
+    if isinstance(doc, dict) and "T_query_ref" in doc:
+        doc = doc["T_query_ref"]
+    return StartFile(str(path), {}, {}, _start_matrix(doc, f"--start {path}: the matrix"))
+
+
+class FileStart(InitialPoseOverride):
+    """A ``pnp`` stage whose ``solve`` reports the pair's pose in a :class:`StartFile` as
+    its pose (``MethodContext.start`` = the file's path): the refining method starts there
+    with PnP's matches and inliers.  A pair the file lacks, or has as failed, fails with
+    that reason (as a failed PnP would)."""
+
+    def __init__(self, pnp, start: StartFile):
+        super().__init__(pnp)
+        self.start = start
+
+    def solve(self, ref: Frame, query: Frame) -> PnPStages:
+        st = self.pnp.solve(ref, query)
+        if not st.pnp.ok:
+            return st
+        T, reason = self.start.pose_for(ref.name, query.name)
+        if T is None:
+            return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, status="failed", reason=reason))
+        return dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T),
+                                   extras={**st.extras, "start": self.start.path}, T_query_ref_pnp=st.pnp_pose)
+
+
 @register("pnp")
 def make_pnp(context: MethodContext) -> PnPMethod:
     """Factory for ``get_method("pnp", context)``: the stage alone, matching with
@@ -422,7 +535,7 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
     composed once: the ``PnPMethod`` of ``context`` (its matcher ``context.matcher``)
     with the ``options`` the method did not take itself, its matches and its solve
     answered from ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``GroundTruthStart``
-    around it for ``context.start == "gt"``; a ``PerturbedPnP`` around that when
+    around it for ``context.start == "gt"`` (a ``FileStart`` for a pose file's path); a ``PerturbedPnP`` around that when
     ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero (so it moves the
     truth under ``start="gt"``); a ``FixedInitialPose`` outermost for
     ``context.initial_pose``.  An option PnP does not
@@ -436,10 +549,10 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
         raise
     if context.pnp_memo is not None:  # innermost: a moved start moves the reused PnP pose
         stage = context.pnp_memo.wrap_stage(stage)
-    if context.start not in START_POSES:
-        raise ConfigError(f"start must be one of {', '.join(START_POSES)}, got {context.start!r}")
-    if context.start == "gt":  # inside the perturbation: init_perturb_* then moves the truth
+    if context.start == "gt":  # inside the perturbation: init_perturb_* then moves the truth (or the file's start)
         stage = GroundTruthStart(stage)
+    elif context.start not in START_POSES:  # a pose file's path
+        stage = FileStart(stage, read_start_file(context.start))
     perturb = perturb or {}
     if any(perturb.values()):  # off by default: the plain PnP stage, untouched
         stage = PerturbedPnP(stage, perturb.get("init_perturb_m", 0.0), perturb.get("init_perturb_deg", 0.0))

@@ -122,7 +122,7 @@ def test_perturbation_moves_the_truth_and_bad_starts_are_refused(frames):
     assert t == pytest.approx(0.02, abs=1e-12) and r == pytest.approx(1.5, abs=1e-9)
     with pytest.raises(ConfigError, match="method 'pnp' has no PnP stage"):
         get_method("pnp", MethodContext(features="gt", start="gt"))
-    with pytest.raises(ConfigError, match="start must be one of pnp, gt, got 'truth'"):
+    with pytest.raises(ConfigError, match=r"--start truth: no such file \(a start is pnp, gt or a pose file\)"):
         get_method("planar", MethodContext(features="gt", start="truth"))
     # a query without a pose (the gt features need one: they match on the posed frame)
     pnp = get_method("pnp", MethodContext(features="gt"))

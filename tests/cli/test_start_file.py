@@ -1,0 +1,192 @@
+"""``--start FILE`` (issue 20, item 1): a refinement started from a pose file, on exact
+``gt`` matches of a small synthetic sequence with noisy query keypoints.
+
+Checked: ``eval --start FILE`` with the truth written to a results.json-shaped file
+reproduces the ``--start gt`` run's poses to 1e-9, and a zero-iteration run seeded with a
+run's own results.json returns that run's poses; the config records the file's resolved
+path and the errors stay measured against the dataset's truth; a pair missing from the
+file, or failed there, is that pair's failure with the reason; a non-rigid matrix, a NaN,
+a missing file, a directory and (for ``eval``) a single matrix are one-line errors naming
+the file (and the pair); ``solve --start FILE.txt`` (a float32-precision 4x4 matrix)
+starts at the projected matrix, and so does ``solve --json``'s own output as a start."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from nerfels.geometry.numpy_ops import is_rigid, nearest_rigid, relative_pose
+
+W, H = 120, 90
+NAMES = ("frame-000000", "frame-000001", "frame-000002")
+PAIRS = [(NAMES[0], NAMES[1]), (NAMES[1], NAMES[2])]
+EVAL = ["--method", "planar", "--features", "gt", "--keypoint-noise", "2", "--option", "iters=3",
+        "--option", "patch_size=8", "--no-progress"]
+
+
+@pytest.fixture(scope="module")
+def room(tmp_path_factory):
+    """A 3-frame synthetic sequence, its pairs file and the truth of each pair."""
+    from nerfels.data import open_sequence
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    root = tmp_path_factory.mktemp("startfile")
+    seq = write_synthetic_sequence(root / "seq", SynthConfig(frames=3, width=W, height=H), progress=False)
+    pairs = root / "pairs.csv"
+    pairs.write_text("ref,query,overlap,rot_deg,trans_m\n" + "".join(f"{r},{q},0.5,1,0.1\n" for r, q in PAIRS))
+    s = open_sequence(seq)
+    frames = {f.name: f for f in (s[0], s[1], s[2])}
+    truth = {(r, q): relative_pose(frames[r].T_world_cam, frames[q].T_world_cam) for r, q in PAIRS}
+    return seq, pairs, truth
+
+
+def _eval(room, out, *extra):
+    from nerfels.cli import main
+
+    seq, pairs, _ = room
+    status = main(["eval", str(seq), "--pairs", str(pairs), *EVAL, "--out", str(out), *extra])
+    doc = json.loads((out / "results.json").read_text()) if status == 0 else None
+    return status, doc
+
+
+def _poses(doc):
+    return {(r["ref"], r["query"]): r for r in doc["pairs"]}
+
+
+def _results_file(path, records):
+    path.write_text(json.dumps({"pairs": records}))
+    return path
+
+
+def test_eval_from_a_file_of_the_truth_is_the_gt_start(room, tmp_path):
+    _, _, truth = room
+    status, gt = _eval(room, tmp_path / "gt", "--start", "gt")
+    assert status == 0
+    start = _results_file(tmp_path / "truth.json", [{"ref": r, "query": q, "status": "ok",
+                                                      "T_query_ref": truth[r, q].tolist()} for r, q in PAIRS])
+    status, doc = _eval(room, tmp_path / "file", "--start", str(start))
+    assert status == 0
+    assert doc["config"]["start"] == str(start.resolve())
+    a, b = _poses(gt), _poses(doc)
+    assert set(a) == set(b) == set(PAIRS)
+    for key in PAIRS:
+        assert a[key]["status"] == b[key]["status"] == "ok"
+        np.testing.assert_allclose(b[key]["T_query_ref"], a[key]["T_query_ref"], atol=1e-9, rtol=0)
+        # the errors are the drift from the dataset's truth, as the gt run's
+        assert b[key]["t_err_m"] == pytest.approx(a[key]["t_err_m"], abs=1e-9)
+        assert b[key]["r_err_deg"] == pytest.approx(a[key]["r_err_deg"], abs=1e-7)
+    # three iterations from the truth on noisy keypoints drift: the file's start was refined
+    assert max(r["t_err_m"] for r in doc["pairs"]) > 1e-7
+
+
+def test_eval_seeded_with_a_runs_results_starts_at_its_poses(room, tmp_path):
+    status, pnp = _eval(room, tmp_path / "pnp")  # PnP's start, refined: poses off the truth
+    assert status == 0
+    status, doc = _eval(room, tmp_path / "seeded", "--start", str(tmp_path / "pnp" / "results.json"),
+                        "--option", "iters=0")  # the last --option wins: no iteration, the start itself
+    assert status == 0
+    a, b = _poses(pnp), _poses(doc)
+    for key in PAIRS:
+        T = np.array(a[key]["T_query_ref"])
+        assert not np.allclose(T, room[2][key], atol=1e-6)  # not the truth
+        np.testing.assert_allclose(b[key]["T_query_ref"], nearest_rigid(T), atol=1e-12, rtol=0)
+        assert b[key]["t_err_m"] == pytest.approx(a[key]["t_err_m"], abs=1e-9)  # against the dataset's truth
+
+
+def test_a_pair_missing_or_failed_in_the_file_fails_with_the_reason(room, tmp_path):
+    _, _, truth = room
+    (r0, q0), (r1, q1) = PAIRS
+    start = _results_file(tmp_path / "part.json", [
+        {"ref": r0, "query": q0, "status": "ok", "T_query_ref": truth[r0, q0].tolist()}])
+    status, doc = _eval(room, tmp_path / "part", "--start", str(start))
+    assert status == 0
+    recs = _poses(doc)
+    assert recs[r0, q0]["status"] == "ok"
+    assert recs[r1, q1]["status"] == "failed" and recs[r1, q1]["T_query_ref"] is None
+    assert recs[r1, q1]["reason"] == f"--start {start.resolve()}: pair {r1} -> {q1} is not in the file"
+    failed = _results_file(tmp_path / "failed.json", [
+        {"ref": r0, "query": q0, "status": "ok", "T_query_ref": truth[r0, q0].tolist()},
+        {"ref": r1, "query": q1, "status": "failed", "reason": "too few inliers", "T_query_ref": None}])
+    status, doc = _eval(room, tmp_path / "failed", "--start", str(failed))
+    assert status == 0
+    rec = _poses(doc)[r1, q1]
+    assert rec["status"] == "failed"
+    assert rec["reason"] == f"--start {failed.resolve()}: pair {r1} -> {q1} is not ok there (too few inliers)"
+
+
+def _one_line_error(capsys, argv):
+    from nerfels.cli import main
+
+    assert main(argv) == 1
+    err = capsys.readouterr().err.strip()
+    assert "\n" not in err and "Traceback" not in err
+    return err
+
+
+def test_bad_start_files_are_one_line_errors(room, tmp_path, capsys):
+    seq, pairs, truth = room
+    (r0, q0), (r1, q1) = PAIRS
+    argv = ["eval", str(seq), "--pairs", str(pairs), *EVAL, "--out", str(tmp_path / "run"), "--start"]
+    skew = truth[r1, q1].copy()
+    skew[:3, :3] *= 1.01  # a scale: no rigid transform
+    nan = truth[r1, q1].copy()
+    nan[0, 3] = np.nan
+    for name, T, why in (("skew.json", skew, "T_query_ref is not a rigid transform: rotation part is not orthonormal"),
+                         ("nan.json", nan, "T_query_ref is not finite")):
+        bad = tmp_path / name
+        text = json.dumps({"pairs": [{"ref": r0, "query": q0, "status": "ok", "T_query_ref": truth[r0, q0].tolist()},
+                                     {"ref": r1, "query": q1, "status": "ok", "T_query_ref": T.tolist()}]})
+        bad.write_text(text)  # json writes a NaN as NaN, and reads it back
+        err = _one_line_error(capsys, argv + [str(bad)])
+        assert err.startswith(f"nerfels eval: error: --start {bad}: pair {r1} -> {q1}: {why}"), err
+    missing = tmp_path / "nowhere.json"
+    assert _one_line_error(capsys, argv + [str(missing)]) == (
+        f"nerfels eval: error: --start {missing}: no such file (a start is pnp, gt or a pose file)")
+    assert _one_line_error(capsys, argv + [str(tmp_path)]) == (
+        f"nerfels eval: error: --start {tmp_path}: is a directory, not a pose file (a start is pnp, gt or a pose file)")
+    matrix = tmp_path / "one.txt"
+    matrix.write_text("\n".join(" ".join(repr(float(v)) for v in row) for row in truth[r0, q0]))
+    assert "one 4x4 matrix is one pair's start" in _one_line_error(capsys, argv + [str(matrix)])
+    assert not (tmp_path / "run" / "results.json").exists()  # refused before any pair
+    # solve: a text file of other than 16 numbers, and a bad matrix
+    solve = ["solve", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt", "--start"]
+    short = tmp_path / "short.txt"
+    short.write_text("1 0 0 0\n0 1 0 0\n0 0 1 0\n")
+    assert _one_line_error(capsys, solve + [str(short)]) == (
+        f"nerfels solve: error: --start {short}: a text start is 16 numbers (a 4x4 matrix), got 12")
+    scaled = tmp_path / "scaled.txt"
+    scaled.write_text("2 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    assert _one_line_error(capsys, solve + [str(scaled)]).startswith(
+        f"nerfels solve: error: --start {scaled}: the matrix is not a rigid transform")
+
+
+def test_solve_starts_at_a_matrix_file(room, tmp_path, capsys):
+    from scipy.spatial.transform import Rotation
+
+    from nerfels.cli import main
+
+    seq, _, truth = room
+    T = truth[PAIRS[0]].copy()
+    T[:3, :3] = Rotation.from_rotvec([0.01, -0.02, 0.005]).as_matrix() @ T[:3, :3]  # 1.3 deg off the truth
+    T[:3, 3] += [0.01, 0.0, -0.005]
+    T32 = T.astype(np.float32).astype(np.float64)  # as a float32 file stores it: rigid to ~1e-7 only
+    path = tmp_path / "start.txt"
+    path.write_text("\n".join(" ".join(f"{v:.9g}" for v in row) for row in T32) + "\n")
+    written = np.loadtxt(path)
+    assert not is_rigid(written, tol=1e-9)[0]
+    args = ["solve", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+            "--keypoint-noise", "2", "--option", "iters=0", "--json"]
+    assert main(args + ["--start", str(path)]) == 0
+    rep = json.loads(capsys.readouterr().out)
+    assert rep["start"] == str(path) and rep["extras"]["start"] == str(path.resolve())
+    init = np.array(rep["T_query_ref_init"])
+    np.testing.assert_array_equal(init, nearest_rigid(written))
+    assert is_rigid(init, tol=1e-12)[0]
+    np.testing.assert_array_equal(rep["T_query_ref"], init)  # no iteration: the start itself
+    # solve --json's own output is a start too (its T_query_ref)
+    out = tmp_path / "solve.json"
+    out.write_text(json.dumps(rep))
+    assert main(args + ["--start", str(out)]) == 0
+    np.testing.assert_array_equal(json.loads(capsys.readouterr().out)["T_query_ref_init"], init)
