@@ -37,6 +37,8 @@ examples:
   nerfels eval DATASET --pairs pairs.csv --method colour --option init_perturb_m=0.6 --out runs/far
   nerfels eval DATASET --pairs pairs.csv --method planar --start gt --option preset=noise \
       --option reprojection=false --out runs/drift    # the photometric term's drift from the truth
+  nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --start runs/direct/results.json \
+      --out runs/from-direct    # each pair started at another run's pose (missing or failed there: failed)
   nerfels eval DATASET --pairs pairs.csv --features sift --ray --out runs/ray-local
   nerfels eval scans_test/ --pairs scan-pairs.csv --method nerfels --model runs/many/{scene}/model.pt --ray auto --out runs/scannet
   nerfels compare runs/holo-sift runs/quick --out runs/compare

@@ -14,7 +14,8 @@ Prints the initial (PnP) and final errors against the ground truth
 inv(T_world_query) @ T_world_ref, seconds per stage and the loss terms of the joint
 optimisation before and after; --start gt starts the refinement at the ground truth
 (projected onto SE(3)) instead of PnP, so the final errors are the drift from the
-truth; --json prints one JSON object instead (keys: ref, query, method, start,
+truth, --start FILE at a 4x4 matrix (text or JSON) or a results.json's pose for the
+pair; --json prints one JSON object instead (keys: ref, query, method, start,
 status, reason, n_matches, n_inliers, errors {initial, final: {t_err_m,
 r_err_deg}}, seconds, loss_initial, loss_final, T_query_ref,
 T_query_ref_init, extras).  --save-history attaches a Recorder to every iterative
