@@ -136,7 +136,8 @@ def add_start_argument(parser: argparse.ArgumentParser, files: bool = True) -> N
                         help="where a refining method starts: pnp (default, the PnP pose), gt (the ground truth) or "
                              "a pose file: a results.json as nerfels eval writes it (each pair's T_query_ref; a pair "
                              "missing or failed there fails with that reason) or, for one pair, a 4x4 matrix (16 "
-                             "numbers of text or JSON); projected onto SE(3); the errors stay against the dataset's truth")
+                             "numbers of text or JSON); projected onto SE(3); the errors stay against the dataset's "
+                             "truth")
 
 
 def start_arg(args: argparse.Namespace, several_pairs: bool = False) -> str:

@@ -436,7 +436,7 @@ def read_start_file(path) -> StartFile:
             raise ConfigError(f"--start {path}: 'pairs' is not a list")
         poses, failed = {}, {}
         for i, rec in enumerate(doc["pairs"]):
-            if not isinstance(rec, dict) or not isinstance(rec.get("ref"), str) or not isinstance(rec.get("query"), str):
+            if not (isinstance(rec, dict) and isinstance(rec.get("ref"), str) and isinstance(rec.get("query"), str)):
                 raise ConfigError(f"--start {path}: pairs[{i}] has no 'ref' and 'query' names")
             key = (rec["ref"], rec["query"])
             if rec.get("status") != "ok":
@@ -535,7 +535,8 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
     composed once: the ``PnPMethod`` of ``context`` (its matcher ``context.matcher``)
     with the ``options`` the method did not take itself, its matches and its solve
     answered from ``context.pnp_memo`` when given (``nerfels.methods.memo``); a ``GroundTruthStart``
-    around it for ``context.start == "gt"`` (a ``FileStart`` for a pose file's path); a ``PerturbedPnP`` around that when
+    around it for ``context.start == "gt"`` (a ``FileStart`` for a pose file's path); a
+    ``PerturbedPnP`` around that when
     ``perturb`` (``init_perturb_m``, ``init_perturb_deg``) is non-zero (so it moves the
     truth under ``start="gt"``); a ``FixedInitialPose`` outermost for
     ``context.initial_pose``.  An option PnP does not
