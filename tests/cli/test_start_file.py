@@ -8,7 +8,8 @@ path and the errors stay measured against the dataset's truth; a pair missing fr
 file, or failed there, is that pair's failure with the reason; a non-rigid matrix, a NaN,
 a missing file, a directory and (for ``eval``) a single matrix are one-line errors naming
 the file (and the pair); ``solve --start FILE.txt`` (a float32-precision 4x4 matrix)
-starts at the projected matrix, and so does ``solve --json``'s own output as a start."""
+starts at the projected matrix, and so does ``solve --json``'s own output as a start;
+``basin --start FILE`` centres its grid on the file's pose."""
 
 from __future__ import annotations
 
@@ -190,3 +191,24 @@ def test_solve_starts_at_a_matrix_file(room, tmp_path, capsys):
     out.write_text(json.dumps(rep))
     assert main(args + ["--start", str(out)]) == 0
     np.testing.assert_array_equal(json.loads(capsys.readouterr().out)["T_query_ref_init"], init)
+
+
+def test_basin_centres_its_grid_on_a_file_start(room, tmp_path):
+    """``nerfels basin --start FILE``: the grid's centre and its zero-size cell are the
+    file's (projected) pose, and basin.json records the file."""
+    from nerfels.cli import main
+
+    seq, _, truth = room
+    T = truth[PAIRS[0]].copy()
+    T[:3, 3] += [0.02, -0.01, 0.0]
+    path = tmp_path / "start.json"
+    path.write_text(json.dumps(T.tolist()))
+    out = tmp_path / "basin"
+    assert main(["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+                 "--keypoint-noise", "2", "--option", "iters=1", "--grid", "2", "--per-cell", "1", "--max-t", "0.05",
+                 "--max-r", "2", "--start", str(path), "--no-progress", "--out", str(out)]) == 0
+    doc = json.loads((out / "basin.json").read_text())
+    assert doc["start"] == str(path)
+    np.testing.assert_allclose(doc["T_query_ref_pnp"], nearest_rigid(T), atol=1e-12)
+    (zero,) = [r for r in doc["runs"] if r["t_init_m"] == 0 and r["r_init_deg"] == 0]
+    np.testing.assert_allclose(zero["T_query_ref_init"], nearest_rigid(T), atol=1e-12)
