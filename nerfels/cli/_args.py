@@ -130,7 +130,8 @@ def add_start_argument(parser: argparse.ArgumentParser, files: bool = True) -> N
     if not files:
         parser.add_argument("--start", default="pnp", choices=("pnp", "gt"),
                             help="where a refining method starts: pnp (default, the PnP pose) or gt (the ground "
-                                 "truth, projected onto SE(3)); a pose file is for solve/record/eval")
+                                 "truth, projected onto SE(3)); a pose file is for solve, record, eval, basin, "
+                                 "diagnose")
         return
     parser.add_argument("--start", default="pnp", metavar="pnp|gt|FILE",
                         help="where a refining method starts: pnp (default, the PnP pose), gt (the ground truth) or "
