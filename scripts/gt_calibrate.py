@@ -9,6 +9,9 @@ held-out pairs (nerfels.eval.gt_calibrate).
         a pose correction per frame (nerfels.eval.gt_calibrate.fit_frame_corrections), rotation
         only and rotation + translation, cross-validated over the pairs: the truth of each
         fold's pairs corrected by the other folds' fit, against the matches
+        --focal-per-frame [--prior-s 0.02] [--no-pose-baseline]: a focal scale per frame instead or
+        beside (nerfels.eval.gt_calibrate.fit_frame_focal; autofocus), and the scales fitted on the
+        even- and odd-numbered pairs compared per frame (Pearson)
 
 CALIB / HELDOUT: ``scripts/gt_floor.py collect`` files.  ``--exclude`` drops from the
 calibration set the pairs of HELDOUT (``pairs``) or every pair sharing a frame with HELDOUT
@@ -161,7 +164,7 @@ def frames(a: argparse.Namespace) -> int:
     """Per-frame pose corrections of the truth, cross-validated over the pairs: each fold's
     pairs are judged with the corrections fitted on the other folds' pairs (a held-out pair
     counts only where both its frames appear in the fitting pairs)."""
-    from nerfels.eval.gt_calibrate import CameraModel, evaluate_pair, fit_frame_corrections, summarise
+    from nerfels.eval.gt_calibrate import CameraModel, evaluate_pair, fit_frame_corrections, fit_frame_focal, summarise
     from nerfels.geometry.numpy_ops import pose_errors_np
 
     pairs, K = load_pairs(a.data, a.inliers)
@@ -171,7 +174,17 @@ def frames(a: argparse.Namespace) -> int:
     print(f"{len(pairs)} pairs of {a.data} over {len({x for p in pairs for x in (p.ref, p.query)})} frames; "
           f"{a.folds} folds (pair i in fold i mod {a.folds}); camera fx {cam.fx:.2f} fy {cam.fy:.2f}; prior "
           f"{a.prior_r_deg} deg / {a.prior_t_m} m\n", flush=True)
-    models = (("rotation+translation", True),) if a.no_rotation_only else (("rotation", False), ("rotation+translation", True))
+    pose_fit = lambda tr: (lambda ps: fit_frame_corrections(ps, cam, a.prior_r_deg, a.prior_t_m, translation=tr))  # noqa: E731
+    if a.focal_per_frame:  # a focal scale per frame (autofocus), alone, with a global fx/fy, with the 6-dof correction
+        focal_fit = lambda g, po: (lambda ps: fit_frame_focal(ps, cam, a.prior_s, global_focal=g, pose=po,  # noqa: E731
+                                                              prior_r_deg=a.prior_r_deg, prior_t_m=a.prior_t_m))
+        models = (("focal", focal_fit(False, False)), ("focal+global f", focal_fit(True, False)),
+                  ("rotation+translation", pose_fit(True)), ("focal+rotation+translation", focal_fit(False, True)))
+        if a.no_pose_baseline:
+            models = tuple(m for m in models if m[0] != "rotation+translation")
+    else:
+        models = (("rotation+translation", pose_fit(True)),) if a.no_rotation_only else (
+            ("rotation", pose_fit(False)), ("rotation+translation", pose_fit(True)))
     rows = {"none": [], **{name: [] for name, _ in models}}
     in_sample = {name: [] for name, _ in models}
     # PnP's pose of each pair (the collect file's), against the file's truth and the corrected one
@@ -185,16 +198,19 @@ def frames(a: argparse.Namespace) -> int:
         held = [p for i, p in enumerate(pairs) if i % a.folds == k and p.ref in seen and p.query in seen]
         rows["none"] += [evaluate_pair(p, cam) for p in held]
         pnp_err["none"] += [pose_errors_np(T_pnp[(p.ref, p.query)], p.T_traj) for p in held]
-        for name, tr in models:
-            ff = fit_frame_corrections(fit_set, cam, a.prior_r_deg, a.prior_t_m, translation=tr)
-            rows[name] += [evaluate_pair(ff.corrected(p), cam) for p in held]
+        for name, fitter in models:
+            ff = fitter(fit_set)
+            read = getattr(ff, "camera", cam)  # a focal fit reads its pairs through its own (global) camera
+            rows[name] += [evaluate_pair(ff.corrected(p), read) for p in held]
             pnp_err[name] += [pose_errors_np(T_pnp[(p.ref, p.query)], ff.corrected(p).T_traj) for p in held]
             if k == 0:
-                in_sample[name] = [evaluate_pair(ff.corrected(p), cam) for p in fit_set]
+                in_sample[name] = [evaluate_pair(ff.corrected(p), read) for p in fit_set]
                 mag = np.median([np.degrees(np.linalg.norm(v[:3])) for v in ff.xi.values()])
                 tmag = np.median([np.linalg.norm(v[3:]) for v in ff.xi.values()])
                 print(f"fold 0, {name}: median correction {mag:.3f} deg / {100 * tmag:.2f} cm over {len(ff.xi)} frames",
                       flush=True)
+                if hasattr(ff, "scale"):
+                    print(f"fold 0, {name}: {_fmt_scales(ff, cam.fx)}", flush=True)
         print(f"fold {k}: {len(fit_set)} fitting pairs, {len(held)} held out", flush=True)
     print("\n| truth | held-out pairs | median \\|Sampson\\| at the truth (px) | at the optimum (px) | rotation from the "
           "optimum (deg) | chi2 (5 dof) | pairs over the 95% point |")
@@ -212,11 +228,46 @@ def frames(a: argparse.Namespace) -> int:
         s = summarise(figs)
         print(f"(fold 0 in-sample, {name}: {s['pairs']} pairs, |Sampson| {s['median_px']:.3f}, rotation {s['r_deg']:.3f}, "
               f"chi2 {s['chi2']:.1f}, {s['over_95']} over)")
+    halves = None
+    if a.focal_per_frame:
+        halves = _focal_halves(pairs, cam, a.prior_s)
     if a.json:
         from nerfels.jsonio import write_json
 
-        write_json(Path(a.json), {name: [f.__dict__ for f in figs] for name, figs in rows.items()})
+        out = {name: [f.__dict__ for f in figs] for name, figs in rows.items()}
+        if halves is not None:
+            out["focal_halves"] = halves
+        write_json(Path(a.json), out)
     return 0
+
+
+def _fmt_scales(ff, base_fx: float) -> str:
+    """A focal fit's per-frame focal lengths as scales of the file's fx (``s_f`` times the global fx
+    when one was fitted): their spread in %."""
+    s = np.array(list(ff.scale.values())) * ff.camera.fx / base_fx
+    dev = 100 * (s - 1.0)
+    return (f"focal scales over {len(s)} frames: mean {np.mean(dev):+.3f}%, sd {np.std(dev):.3f}%, median |s - 1| "
+            f"{np.median(np.abs(dev)):.3f}%, range {dev.min():+.3f}..{dev.max():+.3f}%; global fx {ff.camera.fx:.2f} "
+            f"fy {ff.camera.fy:.2f}")
+
+
+def _focal_halves(pairs, cam, prior_s: float) -> dict:
+    """The per-frame focal scales fitted on the even-numbered pairs and on the odd-numbered ones
+    (disjoint pairs): does a frame's scale from one set of pairs agree with the other's?"""
+    from scipy.stats import pearsonr
+
+    from nerfels.eval.gt_calibrate import fit_frame_focal
+
+    fa = fit_frame_focal(pairs[0::2], cam, prior_s)
+    fb = fit_frame_focal(pairs[1::2], cam, prior_s)
+    common = sorted(set(fa.scale) & set(fb.scale))
+    a_ = np.array([fa.scale[n] for n in common]) - 1.0
+    b_ = np.array([fb.scale[n] for n in common]) - 1.0
+    r, pv = pearsonr(a_, b_) if len(common) > 2 else (math.nan, math.nan)
+    print(f"\nfocal scales, even pairs against odd pairs ({len(pairs[0::2])} / {len(pairs[1::2])} pairs, {len(common)} "
+          f"frames in both): Pearson {r:+.2f} (p = {pv:.2g}); sd {100 * np.std(a_):.3f}% / {100 * np.std(b_):.3f}%, "
+          f"sd of the difference {100 * np.std(a_ - b_):.3f}% (noise of one half's scale ~ that / sqrt 2)", flush=True)
+    return {"frames": common, "even": a_.tolist(), "odd": b_.tolist(), "pearson": float(r), "p": float(pv)}
 
 
 def main(argv: list[str]) -> int:
@@ -242,6 +293,11 @@ def main(argv: list[str]) -> int:
     f.add_argument("--max-folds", type=int, default=None, help="judge only the first N folds (a cheaper estimate)")
     f.add_argument("--no-rotation-only", action="store_true", help="fit rotation + translation corrections only")
     f.add_argument("--inliers", default="pnp")
+    f.add_argument("--focal-per-frame", action="store_true",
+                   help="a focal scale per frame (autofocus): alone, with a global fx/fy, with the 6-dof correction; "
+                        "and the scales of disjoint halves of the pairs compared")
+    f.add_argument("--prior-s", type=float, default=0.02, help="the focal scales' prior sigma (--focal-per-frame)")
+    f.add_argument("--no-pose-baseline", action="store_true", help="with --focal-per-frame, skip the pose-only fit")
     f.add_argument("--json", default=None)
     a = p.parse_args(argv)
     return {"ablation": ablation, "frames": frames}[a.cmd](a)

@@ -448,6 +448,107 @@ def fit_frame_corrections(pairs: Sequence[CalibPair], camera: CameraModel, prior
     return FrameFit({n: xi_of(res.x, n) for n in names}, robust_scale(r), len(r), len(pairs))
 
 
+# ---------------------------------------------------------------- per-frame focal length (autofocus)
+def rescale_keypoints(xy: np.ndarray, s: float, camera: CameraModel) -> np.ndarray:  # [N, 2] -> [N, 2] px
+    """The pixels ``xy`` of a frame imaged with ``K_f = diag(s, s, 1) K`` (a focal length ``s``
+    times the camera's, the same principal point) as the camera's own ``K`` would have seen them:
+    ``c + (xy - c) / s`` (the lens model, if any, applies after, as to any observed pixel)."""
+    c = np.array([camera.cx, camera.cy])
+    return c + (np.asarray(xy, np.float64) - c) / s
+
+
+@dataclass(frozen=True, eq=False)
+class FrameFocalFit:
+    """The result of :func:`fit_frame_focal`: ``scale`` (frame name -> the frame's focal scale
+    ``s_f``, ``K_f = diag(s_f, s_f, 1) K``), ``xi`` (frame name -> ``[6]`` pose correction as
+    :class:`FrameFit`'s; zeros when the poses were not fitted), ``camera`` (the base camera with
+    the global fx, fy when they were fitted), ``scale_px`` (``1.4826 MAD`` of the residuals at
+    the fit), ``n`` residuals over ``n_pairs`` pairs."""
+
+    scale: dict[str, float]
+    xi: dict[str, np.ndarray]
+    camera: CameraModel
+    scale_px: float
+    n: int
+    n_pairs: int
+
+    def corrected(self, pair: CalibPair) -> CalibPair:
+        """``pair`` with each frame's keypoints read through its own focal length
+        (:func:`rescale_keypoints`) and its truth corrected by the frames' pose corrections (scale 1
+        and no correction for a frame the fit did not see); read it through :attr:`camera`."""
+        z = np.zeros(6)
+        s_r, s_q = self.scale.get(pair.ref, 1.0), self.scale.get(pair.query, 1.0)
+        T = corrected_relative_pose(pair.T_traj, self.xi.get(pair.ref, z), self.xi.get(pair.query, z))
+        return replace(pair, xy_ref=rescale_keypoints(pair.xy_ref, s_r, self.camera),
+                       xy_query=rescale_keypoints(pair.xy_query, s_q, self.camera), T_traj=T)
+
+
+def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: float = 0.02,
+                    global_focal: bool = False, pose: bool = False, prior_r_deg: float = 1.0,
+                    prior_t_m: float = 0.02, scale_px: float = 1.0) -> FrameFocalFit:
+    """A focal scale per frame (``K_f = diag(s_f, s_f, 1) K`` about the principal point), the
+    truth fixed, minimising the robust Sampson cost of every pair's matches (soft_l1 at
+    ``scale_px``), with a weak Gaussian prior ``s_f ~ 1 +- prior_s`` (a deviation of ``prior_s``
+    costs as much as one residual of ``scale_px``).  ``global_focal`` also frees one global fx,
+    fy (the common part of the scales is then the prior's to fix: it goes to fx, fy);
+    ``pose`` also frees :func:`fit_frame_corrections`' 6-dof correction per frame with its prior
+    (``prior_r_deg``, ``prior_t_m``).  The camera's distortion and extrinsic are kept."""
+    from scipy.sparse import lil_matrix
+
+    names = sorted({x for p in pairs for x in (p.ref, p.query)})
+    col = {n: i for i, n in enumerate(names)}
+    d = 7 if pose else 1  # per frame: s - 1, then [omega, v]
+    g0 = len(names) * d  # the global fx, fy columns
+    ng = 2 if global_focal else 0
+    prior = np.array([prior_s] + [math.radians(prior_r_deg)] * 3 + [prior_t_m] * 3)[:d]
+    sizes = [len(p.xy_ref) for p in pairs]
+    X, X_inv = np.asarray(camera.X, np.float64), invert_pose(camera.X)
+
+    def cam_of(x):
+        return camera.with_values(fx=x[g0], fy=x[g0 + 1]) if global_focal else camera
+
+    def fun(x):
+        cam = cam_of(x)
+        K = cam.K
+        P = x[:g0].reshape(-1, d)
+        E = {n: se3_exp_np(P[col[n], 1:]) for n in names} if pose else None
+        out = []
+        for p in pairs:
+            s_r, s_q = 1.0 + P[col[p.ref], 0], 1.0 + P[col[p.query], 0]
+            xr = undistort(rescale_keypoints(p.xy_ref, s_r, cam), cam)
+            xq = undistort(rescale_keypoints(p.xy_query, s_q, cam), cam)
+            T = p.T_traj if E is None else invert_pose(E[p.query]) @ p.T_traj @ E[p.ref]
+            r = sampson_residuals(xr, xq, K, K, X @ T @ X_inv)
+            out.append(np.where(np.isfinite(r), r, 0.0))
+        out.append(scale_px * (P / prior).ravel())
+        if global_focal:  # the gauge: the scales' mean is 1, their common part the global fx, fy's
+            out.append([scale_px * float(np.mean(P[:, 0])) / 1e-5])
+        return np.concatenate(out)
+
+    m = sum(sizes) + g0 + (1 if global_focal else 0)
+    S = lil_matrix((m, g0 + ng), dtype=int)
+    row = 0
+    for p, n in zip(pairs, sizes):
+        for f in (p.ref, p.query):
+            S[row:row + n, col[f] * d:(col[f] + 1) * d] = 1
+        if ng:
+            S[row:row + n, g0:g0 + ng] = 1
+        row += n
+    for i in range(g0):
+        S[row + i, i] = 1
+    if global_focal:
+        S[row + g0, 0:g0:d] = 1
+    x0 = np.concatenate([np.zeros(g0), [camera.fx, camera.fy][:ng]])
+    xs = np.concatenate([np.tile(prior, len(names)), [1.0, 1.0][:ng]])
+    res = least_squares(fun, x0, jac_sparsity=S, loss="soft_l1", f_scale=scale_px, x_scale=xs,
+                        xtol=1e-8, ftol=1e-8, max_nfev=200)
+    P = res.x[:g0].reshape(-1, d)
+    r = fun(res.x)[: sum(sizes)]
+    xi = {n: (P[col[n], 1:].copy() if pose else np.zeros(6)) for n in names}
+    return FrameFocalFit({n: float(1.0 + P[col[n], 0]) for n in names}, xi, cam_of(res.x), robust_scale(r),
+                         len(r), len(pairs))
+
+
 __all__ = ["CHI2_5DOF_95", "GROUPS", "CalibPair", "CameraFit", "CameraModel", "PairFigures", "camera_relative_pose",
-           "FrameFit", "corrected_relative_pose", "distort", "evaluate_camera", "evaluate_pair", "fit_camera", "fit_frame_corrections", "free_parameters", "pair_residuals",
-           "summarise", "undistort"]
+           "FrameFit", "FrameFocalFit", "corrected_relative_pose", "distort", "evaluate_camera", "evaluate_pair", "fit_camera", "fit_frame_corrections", "free_parameters", "pair_residuals",
+           "fit_frame_focal", "rescale_keypoints", "summarise", "undistort"]

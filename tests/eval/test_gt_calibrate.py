@@ -192,3 +192,75 @@ def test_per_frame_errors_of_the_truth_are_found_and_predict_held_out_pairs():
 
 def pose_errors_deg(A, B) -> float:
     return math.degrees(np.linalg.norm(Rotation.from_matrix(A[:3, :3] @ B[:3, :3].T).as_rotvec()))
+
+
+def _focal_frames(scales, seed: int = 7, n: int = 300, noise: float = 0.3):
+    """Frames along a path, each imaged with its own focal ``scales[i] * 495`` (the principal point
+    fixed), poses exact, ``noise`` px on every keypoint; each frame paired with the next three."""
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    rng = np.random.default_rng(seed)
+    nf = len(scales)
+    true = [_pose(rng.normal(0, 3.0, 3) + [0, 4.0 * i, 0], [0.04 * i, 0.01 * rng.normal(), 0.02 * i]) for i in range(nf)]
+    pairs = []
+    for i in range(nf):
+        for j in range(i + 1, min(nf, i + 4)):
+            T = relative_pose(true[i], true[j])
+            fi, fj = 495.0 * scales[i], 495.0 * scales[j]
+            rr = np.random.default_rng(seed * 1000 + i * 31 + j)
+            obs = rr.uniform([2, 2], [W - 2, H - 2], (3 * n, 2))
+            z = rr.uniform(1.5, 5.0, len(obs))
+            P = np.stack([(obs[:, 0] - 270.0) / fi, (obs[:, 1] - 170.0) / fi, np.ones(len(obs))], 1) * z[:, None]
+            Q = P @ T[:3, :3].T + T[:3, 3]
+            q = np.stack([fj * Q[:, 0] / Q[:, 2] + 270.0, fj * Q[:, 1] / Q[:, 2] + 170.0], 1)
+            ok = (Q[:, 2] > 0.2) & (q[:, 0] > 0) & (q[:, 0] < W) & (q[:, 1] > 0) & (q[:, 1] < H)
+            sel = np.flatnonzero(ok)[:n]
+            assert len(sel) > 80
+            pairs.append(CalibPair(obs[sel] + rr.normal(0, noise, (len(sel), 2)),
+                                   q[sel] + rr.normal(0, noise, (len(sel), 2)), T, f"f{i}", f"f{j}"))
+    return pairs
+
+
+def test_per_frame_focal_scales_are_recovered_and_predict_held_out_pairs():
+    """Each frame imaged with its own focal length (+-0.5%, autofocus), the truth exact: per-frame
+    scales fitted on three quarters of the pairs are the planted ones, and bring the other pairs'
+    chi2 from far over the matches' noise to about 5; with nothing planted every scale reads 1."""
+    from nerfels.eval.gt_calibrate import evaluate_pair, fit_frame_focal, rescale_keypoints
+
+    rng = np.random.default_rng(11)
+    planted = 1.0 + rng.choice([-1.0, 1.0], 12) * rng.uniform(0.003, 0.006, 12)
+    pairs = _focal_frames(planted)
+    cam = CameraModel.from_K(K_FILE)
+    held = [p for k, p in enumerate(pairs) if k % 4 == 1]
+    fit_set = [p for k, p in enumerate(pairs) if k % 4 != 1]
+    before = np.median([evaluate_pair(p, cam).chi2 for p in held])
+    assert before > 40
+    ff = fit_frame_focal(fit_set, cam, prior_s=0.02)
+    err = np.array([ff.scale[f"f{i}"] - planted[i] for i in range(len(planted))])
+    assert np.max(np.abs(err)) < 7e-4  # 0.07%, against planted deviations of 0.3-0.6%
+    fitted = np.array([ff.scale[f"f{i}"] for i in range(len(planted))])
+    assert np.corrcoef(fitted - 1.0, planted - 1.0)[0, 1] > 0.97
+    # without noise the scales are exact (what is left above is the matches' noise)
+    fz = fit_frame_focal(_focal_frames(planted, noise=0.0), cam, prior_s=0.02)
+    assert np.max(np.abs([fz.scale[f"f{i}"] - planted[i] for i in range(len(planted))])) < 5e-5
+    after = np.median([evaluate_pair(ff.corrected(p), ff.camera).chi2 for p in held])
+    assert after < 8.0
+    # a pose correction beside it predicts the held-out pairs too (its 84 more parameters' noise
+    # raises their chi2); its scales are not read: with the poses free they drift along the chain
+    # (0.5-2% here), a scale and a frame's translation being nearly one mode at these baselines
+    fp = fit_frame_focal(fit_set, cam, prior_s=0.02, pose=True)
+    assert np.median([evaluate_pair(fp.corrected(p), fp.camera).chi2 for p in held]) < 15.0
+    # with a global focal length too, the common part goes to it: the relative scales are the planted ones
+    fg = fit_frame_focal(fit_set, cam, prior_s=0.02, global_focal=True)
+    rel = np.array([fg.scale[f"f{i}"] for i in range(len(planted))]) * fg.camera.fx / 495.0
+    assert abs(np.mean([fg.scale[f"f{i}"] for i in range(len(planted))]) - 1.0) < 1e-6  # the gauge
+    assert np.max(np.abs(rel - planted)) < 1e-3
+    # nothing planted: every scale is 1 within the noise, and the held-out pairs stay as they were
+    flat = _focal_frames(np.ones(12))
+    f0 = fit_frame_focal([p for k, p in enumerate(flat) if k % 4 != 1], cam)
+    assert np.max(np.abs(np.array(list(f0.scale.values())) - 1.0)) < 7e-4
+    h0 = [p for k, p in enumerate(flat) if k % 4 == 1]
+    assert np.median([evaluate_pair(f0.corrected(p), cam).chi2 for p in h0]) < 8.0
+    # the rescaling is the pinhole's: a pixel of K_f = diag(s, s, 1) K read through K
+    xy = np.array([[270.0 + 49.5, 170.0 - 99.0]])
+    assert np.allclose(rescale_keypoints(xy, 1.1, cam), [[270.0 + 45.0, 170.0 - 90.0]])
