@@ -51,6 +51,11 @@ camera model (``gt_check.fit_epipolar`` on the undistorted keypoints with the ca
 *frame* (``T_world_cam Exp(xi)``, so a pair's truth becomes ``Exp(-xi_q) T Exp(xi_r)``), with a
 weak prior fixing what the matches cannot see (a common rigid motion and scale of the whole
 trajectory); ``FrameFit.corrected(pair)`` applies it to a pair the fit did not see.
+``fit_frame_focal(pairs, camera)`` gives each frame its own focal length instead (an
+autofocusing camera: ``K_f = diag(s_f, s_f, 1) K`` about the principal point, a weak prior
+``s_f ~ 1 +- 0.02``), alone, with a global fx, fy, or beside the 6-dof correction;
+``FrameFocalFit.corrected(pair)`` reads each frame's keypoints as ``K`` would have seen them
+(``rescale_keypoints``).
 
 Units: pixels (intrinsics, residuals), dimensionless (``k1``, ``k2``), radians (rotation
 parameters; reports in degrees), metres (translations).
@@ -58,7 +63,8 @@ parameters; reports in degrees), metres (translations).
 Tests: tests/eval/test_gt_calibrate.py (synthetic pairs imaged through a camera with
 planted focal length, principal point, distortion and extrinsic, 0.3 px noise, poses known:
 each is recovered; the distortion's inverse round-trips; nothing planted reads the identity;
-a trajectory with planted per-frame errors: corrections fitted on some pairs predict the others).
+a trajectory with planted per-frame errors: corrections fitted on some pairs predict the others;
+frames each imaged with a planted focal scale: the scales are recovered, held-out pairs predicted).
 """
 
 from __future__ import annotations
