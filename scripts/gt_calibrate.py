@@ -9,7 +9,7 @@ held-out pairs (nerfels.eval.gt_calibrate).
         a pose correction per frame (nerfels.eval.gt_calibrate.fit_frame_corrections), rotation
         only and rotation + translation, cross-validated over the pairs: the truth of each
         fold's pairs corrected by the other folds' fit, against the matches
-        --focal-per-frame [--prior-s 0.02] [--no-pose-baseline]: a focal scale per frame instead or
+        --focal-per-frame [--prior-s 0.02] [--no-pose-baseline] [--no-focal-pose]: a focal scale per frame instead or
         beside (nerfels.eval.gt_calibrate.fit_frame_focal; autofocus), and the scales fitted on the
         even- and odd-numbered pairs compared per frame (Pearson)
 
@@ -182,6 +182,8 @@ def frames(a: argparse.Namespace) -> int:
                   ("rotation+translation", pose_fit(True)), ("focal+rotation+translation", focal_fit(False, True)))
         if a.no_pose_baseline:
             models = tuple(m for m in models if m[0] != "rotation+translation")
+        if a.no_focal_pose:
+            models = tuple(m for m in models if m[0] != "focal+rotation+translation")
     else:
         models = (("rotation+translation", pose_fit(True)),) if a.no_rotation_only else (
             ("rotation", pose_fit(False)), ("rotation+translation", pose_fit(True)))
@@ -298,6 +300,7 @@ def main(argv: list[str]) -> int:
                         "and the scales of disjoint halves of the pairs compared")
     f.add_argument("--prior-s", type=float, default=0.02, help="the focal scales' prior sigma (--focal-per-frame)")
     f.add_argument("--no-pose-baseline", action="store_true", help="with --focal-per-frame, skip the pose-only fit")
+    f.add_argument("--no-focal-pose", action="store_true", help="with --focal-per-frame, skip the focal + pose fit")
     f.add_argument("--json", default=None)
     a = p.parse_args(argv)
     return {"ablation": ablation, "frames": frames}[a.cmd](a)

@@ -509,6 +509,7 @@ def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: fl
     prior = np.array([prior_s] + [math.radians(prior_r_deg)] * 3 + [prior_t_m] * 3)[:d]
     sizes = [len(p.xy_ref) for p in pairs]
     X, X_inv = np.asarray(camera.X, np.float64), invert_pose(camera.X)
+    und = [(undistort(p.xy_ref, camera), undistort(p.xy_query, camera)) for p in pairs]  # the lens, as K reads it
 
     def cam_of(x):
         return camera.with_values(fx=x[g0], fy=x[g0 + 1]) if global_focal else camera
@@ -519,12 +520,15 @@ def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: fl
         P = x[:g0].reshape(-1, d)
         E = {n: se3_exp_np(P[col[n], 1:]) for n in names} if pose else None
         out = []
-        for p in pairs:
-            s_r, s_q = 1.0 + P[col[p.ref], 0], 1.0 + P[col[p.query], 0]
-            xr = undistort(rescale_keypoints(p.xy_ref, s_r, cam), cam)
-            xq = undistort(rescale_keypoints(p.xy_query, s_q, cam), cam)
+        for p, (xr, xq) in zip(pairs, und):
+            # each frame's own K_f (focal s_f fx, s_f fy; the principal point kept): the residuals stay
+            # in the observed pixels (rescaling the keypoints instead would shrink them by 1 / s and
+            # bias every scale upwards)
+            K_r, K_q = K.copy(), K.copy()
+            K_r[:2, :2] *= 1.0 + P[col[p.ref], 0]
+            K_q[:2, :2] *= 1.0 + P[col[p.query], 0]
             T = p.T_traj if E is None else invert_pose(E[p.query]) @ p.T_traj @ E[p.ref]
-            r = sampson_residuals(xr, xq, K, K, X @ T @ X_inv)
+            r = sampson_residuals(xr, xq, K_r, K_q, X @ T @ X_inv)
             out.append(np.where(np.isfinite(r), r, 0.0))
         out.append(scale_px * (P / prior).ravel())
         if global_focal:  # the gauge: the scales' mean is 1, their common part the global fx, fy's
