@@ -111,10 +111,20 @@ def sampson_residuals(xy_ref: np.ndarray, xy_query: np.ndarray,  # [N, 2], [N, 2
     """Signed Sampson distances (pixels) of the matches from ``T_query_ref``'s epipolar
     geometry: ``x_q^T F x_r / sqrt((F x_r)_1^2 + (F x_r)_2^2 + (F^T x_q)_1^2 + (F^T x_q)_2^2)``.
     The length of the translation does not enter; a zero translation gives NaN rows."""
-    F = fundamental(K_ref, K_query, T_query_ref)
+    return sampson_from_fundamental(fundamental(K_ref, K_query, T_query_ref), xy_ref, xy_query)
+
+
+def sampson_from_fundamental(F: np.ndarray,  # [3, 3], or [N, 3, 3]: one per match
+                             xy_ref: np.ndarray, xy_query: np.ndarray) -> np.ndarray:  # [N, 2], [N, 2] -> [N] px
+    """The signed Sampson distances of :func:`sampson_residuals` for a fundamental matrix,
+    or for one per match (a rolling shutter's per-row relative poses)."""
     xr, xq = _homogeneous(xy_ref), _homogeneous(xy_query)
-    Fx = xr @ F.T  # [N, 3]: F x_r
-    Ftx = xq @ F  # [N, 3]: F^T x_q
+    if F.ndim == 2:
+        Fx = xr @ F.T  # [N, 3]: F x_r
+        Ftx = xq @ F  # [N, 3]: F^T x_q
+    else:
+        Fx = np.einsum("nij,nj->ni", F, xr)
+        Ftx = np.einsum("nji,nj->ni", F, xq)
     num = np.einsum("ni,ni->n", xq, Fx)
     den = np.sqrt(Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2)
     with np.errstate(invalid="ignore", divide="ignore"):

@@ -52,7 +52,8 @@ from typing import Sequence
 import numpy as np
 from scipy.optimize import least_squares
 
-from nerfels.eval.gt_check import PoseFloor, PoseFit, _fit, pose_floor, robust_scale, se3_log_np
+from nerfels.eval.gt_check import (PoseFloor, PoseFit, _fit, pose_floor, robust_scale, sampson_from_fundamental,
+                                   se3_log_np)
 from nerfels.geometry.numpy_ops import invert_pose
 
 
@@ -199,15 +200,7 @@ def sampson_per_match(xy_ref: np.ndarray, xy_query: np.ndarray, K_ref: np.ndarra
     t, R = T[:, :3, 3], T[:, :3, :3]
     E = _hat_batch(t) @ R
     Kr_inv, Kq_inv = np.linalg.inv(K_ref), np.linalg.inv(K_query)
-    F = Kq_inv.T[None] @ E @ Kr_inv[None]  # [N, 3, 3]
-    xr = np.concatenate([xy_ref, np.ones((len(xy_ref), 1))], 1)
-    xq = np.concatenate([xy_query, np.ones((len(xy_query), 1))], 1)
-    Fx = np.einsum("nij,nj->ni", F, xr)
-    Ftx = np.einsum("nji,nj->ni", F, xq)
-    num = np.einsum("ni,ni->n", xq, Fx)
-    den = np.sqrt(Fx[:, 0] ** 2 + Fx[:, 1] ** 2 + Ftx[:, 0] ** 2 + Ftx[:, 1] ** 2)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return num / den
+    return sampson_from_fundamental(Kq_inv.T[None] @ E @ Kr_inv[None], xy_ref, xy_query)  # F: [N, 3, 3]
 
 
 def rs_sampson_residuals(pair: RSPair, tau: float, v0: float, offset: float = 0.0, T_qr: np.ndarray | None = None,

@@ -359,6 +359,7 @@ class GroundTruthStart(InitialPoseOverride):
                                    extras={**st.extras, "start": "gt"}, T_query_ref_pnp=st.pnp_pose)
 
 
+@dataclasses.dataclass(frozen=True, eq=False)
 class StartFile:
     """The starts a pose file gives (``MethodContext.start`` = its path: ``--start FILE``),
     read by :func:`read_start_file`: a results.json-shaped file (``{"pairs": [{"ref",
@@ -374,8 +375,10 @@ class StartFile:
         matrix: ``[4, 4]`` the file's one matrix, projected; None for a results file.
     """
 
-    def __init__(self, path, poses, failed, matrix):
-        self.path, self.poses, self.failed, self.matrix = path, poses, failed, matrix
+    path: str
+    poses: dict[tuple[str, str], np.ndarray]
+    failed: dict[tuple[str, str], str]
+    matrix: np.ndarray | None
 
     def pose_for(self, ref: str, query: str) -> tuple[np.ndarray | None, str]:
         """``(T_query_ref, "")`` the start of ``ref -> query``, or ``(None, reason)``."""
