@@ -10,22 +10,78 @@ EPILOG = """\
 Each DIR is the --out folder of a `nerfels eval` run.  When the runs evaluated
 different pairs, the table adds a section over the pairs common to all of them.
 
+With --baseline DIR every other run is judged against that run pair by pair, on the
+pairs both hold (the baseline's failed pairs left out and counted, a run's failure an
+infinite error): nearer on k of n with the exact sign test, the Wilcoxon signed-rank
+test, and seeded paired-bootstrap intervals of the ratio and the change of the
+medians (a section of table.md, "paired" in compare.json, paired.png).  With
+--reference POSES.json every error is measured against that file's pose per pair
+(results.json-shaped: pairs with ref, query, status, T_query_ref) instead of the
+dataset's truth.
+
 examples:
   nerfels compare runs/holo-sift runs/holo-disk runs/holo-gt --out runs/holo-compare
+  nerfels compare runs/H-pnp runs/H-planar runs/H-nerfels --baseline runs/H-pnp --line 0.75 \\
+      --reference runs/pgt/H-ref-poses.json --out runs/H-paired
 """
+
+
+def _fraction(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
+    if not 0.0 < x < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
+    return x
+
+
+def _positive_int(text: str) -> int:
+    try:
+        x = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}") from None
+    if x < 1:
+        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
+    return x
+
+
+def _positive_float(text: str) -> float:
+    try:
+        x = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
+    if not x > 0.0 or x == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return x
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("runs", nargs="+", metavar="DIR", help="run folders holding results.json")
     parser.add_argument("--out", required=True, metavar="DIR", help="output folder for table.md, curves.png, compare.json")
+    parser.add_argument("--baseline", metavar="DIR", default=None,
+                        help="judge every other run against this run pair by pair (added first if not among DIR)")
+    parser.add_argument("--reference", metavar="POSES.json", default=None,
+                        help="measure every error against this file's pose per pair instead of the dataset's truth")
+    parser.add_argument("--confidence", type=_fraction, default=0.9, help="level of every interval (default 0.9)")
+    parser.add_argument("--bootstrap", type=_positive_int, default=2000, metavar="N",
+                        help="paired bootstrap draws (default 2000)")
+    parser.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default 0)")
+    parser.add_argument("--line", type=_positive_float, default=None, metavar="RATIO",
+                        help="with --baseline: say whether RATIO (e.g. 0.75) lies below, inside or above each ratio's interval")
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
+    from nerfels.errors import ConfigError
     from nerfels.eval.report import compare_runs
 
-    compare_runs(args.runs, args.out)
+    if args.baseline is None and args.line is not None:
+        raise ConfigError("--line needs --baseline (it is read against the paired ratios' intervals)")
+    compare_runs(args.runs, args.out, baseline=args.baseline, reference=args.reference, draws=args.bootstrap,
+                 seed=args.seed, confidence=args.confidence, line=args.line)
     print((Path(args.out) / "table.md").read_text(encoding="utf-8"))
-    print(f"wrote {Path(args.out) / 'table.md'}, curves.png and compare.json")
+    extra = ", paired.png" if args.baseline is not None else ""
+    print(f"wrote {Path(args.out) / 'table.md'}, curves.png{extra} and compare.json")
     return 0

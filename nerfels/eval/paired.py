@@ -503,7 +503,8 @@ def format_paired(doc: dict, line: float | None = None) -> str:
 
 def plot_paired(doc: dict, path: str | Path) -> None:
     """``path`` (PNG): each run's per-pair changes against the baseline, rotation (deg) and
-    translation (cm), sorted, one row of dots per run (a failure drawn at the axis' end)."""
+    translation (cm), one row of dots per run (a failure drawn at the axis' end), on a
+    symmetric-log axis linear within the median size of a change."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -523,6 +524,9 @@ def plot_paired(doc: dict, path: str | Path) -> None:
             ax.scatter(c, np.full(c.shape, i, dtype=float), s=14, c=list(colour), zorder=3)
             ax.plot([run[q]["median_change"] * scale] * 2, [i - 0.35, i + 0.35], color="black", lw=1.5)
         ax.axvline(0.0, color="grey", lw=0.8)
+        if finite and max(finite) > 0:
+            # symmetric log beyond the median change's size, so one far pair does not squash the rest
+            ax.set_xscale("symlog", linthresh=max(float(np.median(finite)), 1e-6 * max(finite)))
         ax.set_yticks(range(len(runs)))
         ax.set_yticklabels([run["label"] for run in runs] if col == 0 else [""] * len(runs), fontsize=8)
         ax.set_xlim(-edge, edge)

@@ -302,7 +302,9 @@ def _dataset_id(results: dict) -> str:
     return os.path.normpath(os.path.abspath(d)) if Path(d).exists() else os.path.normpath(d)
 
 
-def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
+def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baseline: str | Path | None = None,
+                 reference: str | Path | None = None, draws: int = 2000, seed: int = 0, confidence: float = 0.9,
+                 line: float | None = None) -> dict:
     """Overlay several runs: ``table.md``, ``curves.png`` and ``compare.json`` in ``out_dir``.
 
     Each run's numbers are over its own pairs.  When the runs did not evaluate the same
@@ -310,12 +312,43 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
     ``compare.json`` a ``summary_common`` per run), since numbers over different pairs
     do not compare.
 
+    With ``baseline`` (a run folder, added first when it is not among ``run_dirs``) every
+    other run is judged against it pair by pair (``nerfels.eval.paired``: sign test,
+    Wilcoxon, seeded bootstrap of the ratio and change of the medians, ``draws`` /
+    ``seed`` / ``confidence``; ``line``: where e.g. 0.75 lies against each ratio's
+    interval), on the pairs both hold, the baseline's failures left out and counted: a
+    section of table.md, ``compare.json["paired"]`` and ``paired.png``.  With
+    ``reference`` (a JSON of a pose per pair, ``paired.read_reference``) every error,
+    in every table and curve, is the pose's distance from that reference instead of the
+    dataset's truth (``compare.json["reference"]``).
+
     Returns the ``compare.json`` dict.
     """
     dirs = [Path(d) for d in run_dirs]
     if not dirs:
         raise DatasetError(Path(out_dir), "compare needs at least one run directory")
+    base_index = None
+    if baseline is not None:
+        import os
+
+        same = [i for i, d in enumerate(dirs) if os.path.samefile(d, baseline)] if Path(baseline).is_dir() else []
+        if not same:
+            load_results(baseline)  # a bad baseline is one line naming it, before anything else
+            dirs = [Path(baseline)] + dirs
+        base_index = same[0] if same else 0
+    ref = None
+    if reference is not None:
+        from nerfels.eval.paired import read_reference
+
+        ref = read_reference(reference)
     loaded = [load_results(d) for d in dirs]
+    n_ref_failed = 0
+    if ref is not None:
+        from nerfels.eval.paired import rescore
+
+        for i, d in enumerate(dirs):
+            loaded[i], left = rescore(loaded[i], ref, str(d))
+            n_ref_failed = max(n_ref_failed, left)
     for res in loaded:
         # Summaries are recomputed from the pairs: older or partial files compare too.
         res["summary"] = summarize(*errors_of(res))
@@ -361,6 +394,27 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
         text += (f"\n## Per pair against {labels[pnp]}\n\n{len(deltas)} pairs that every run solved or failed; each run's change "
                  "of the translation (cm) and rotation (deg) error against PnP's (negative: nearer the ground "
                  "truth).\n\n" + format_pair_deltas(deltas, labels[pnp]))
+    paired_doc = None
+    if base_index is not None and len(loaded) > 1:
+        from nerfels.eval.paired import compare_paired, format_paired, plot_paired
+
+        others = [(lab, res) for i, (lab, res) in enumerate(zip(labels, loaded)) if i != base_index]
+        paired_doc = compare_paired(loaded[base_index], others, baseline_label=labels[base_index], common=True,
+                                    draws=draws, seed=seed, confidence=confidence)
+        paired_doc["reference"] = None if ref is None else ref.path
+        paired_doc["n_reference_failed"] = n_ref_failed
+        text += (f"\n## Paired against {labels[base_index]}\n\n"
+                 "Each run against the baseline on the pairs both hold that the baseline solved (a failure of the run "
+                 "counted as an infinite error).  Ratio: the run's median over the baseline's; change of the median: "
+                 "the run's median minus the baseline's; both with percentile intervals of a seeded paired bootstrap "
+                 f"({draws} draws, seed {seed}).  Nearer: pairs where the run's error is below the baseline's, with the "
+                 "exact two-sided sign test's p; Wilcoxon: the signed-rank test's two-sided p.\n\n"
+                 + format_paired(paired_doc, line=line))
+        plot_paired(paired_doc, out_dir / "paired.png")
+    if ref is not None:
+        note = (f"Errors against the reference poses of {ref.path}, not the dataset's truth"
+                + (f" ({n_ref_failed} pairs it failed left out)" if n_ref_failed else "") + ".\n\n")
+        text = text.replace("# Comparison\n\n", "# Comparison\n\n" + note, 1)
     (out_dir / "table.md").write_text(text, encoding="utf-8")
     curves = [(lab, *errors_of(res)) for lab, res in zip(labels, loaded)]
     # zoomed to the data: the axes end a little past where 95% of every run's finite errors lie
@@ -369,5 +423,9 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path) -> dict:
     compare = {"runs": runs_json, "same_pairs": same_pairs, "n_common_pairs": len(common_ds)}
     if deltas is not None:
         compare["pairs_against_pnp"] = deltas
+    if ref is not None:
+        compare["reference"] = {"path": ref.path, "n_reference_failed": n_ref_failed}
+    if paired_doc is not None:
+        compare["paired"] = paired_doc
     write_json(out_dir / "compare.json", compare)
     return compare

@@ -222,3 +222,66 @@ def test_plot_writes_a_png(tmp_path):
                                 draws=50)
     paired.plot_paired(doc, tmp_path / "paired.png")
     assert (tmp_path / "paired.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+# ----------------------------------------------------------------------------------- nerfels compare
+
+def _cli(*argv):
+    from nerfels.cli import main
+
+    return main(["compare", *map(str, argv)])
+
+
+def test_compare_baseline_and_reference_through_the_cli(tmp_path, capsys):
+    from tests.eval.test_report import _write_run, fake_run
+
+    pnp = fake_run("pnp", "sift", [(0.02, 0.3), (0.01, 0.2), (0.03, 0.5), (None, None), (0.02, 0.4)])
+    other = fake_run("planar", "sift", [(0.01, 0.2), (0.02, 0.1), (0.02, 0.4), (0.01, 0.1), (0.01, 0.35)])
+    ident = [_pose(0, [0, 0, 0])]
+    for run, poses in ((pnp, [_pose(0.3, [0.02, 0, 0]), _pose(0.2, [0, 0.01, 0]), _pose(0.5, [0, 0, 0.03]), None,
+                              _pose(0.4, [0.02, 0, 0])]),
+                       (other, [_pose(0.2, [0.01, 0, 0]), _pose(0.1, [0, 0.02, 0]), _pose(0.4, [0, 0, 0.02]),
+                                _pose(0.1, [0.01, 0, 0]), _pose(0.35, [0.01, 0, 0])])):
+        for rec, T in zip(run["pairs"], poses):
+            rec["T_query_ref"] = None if T is None else T.tolist()
+    a, b = _write_run(tmp_path / "pnp", pnp), _write_run(tmp_path / "planar", other)
+    # without the new flags: the old output, no paired section, no paired.png
+    from nerfels.eval.report import compare_runs
+
+    compare_runs_plain = compare_runs([a, b], tmp_path / "plain")
+    assert "paired" not in compare_runs_plain and "reference" not in compare_runs_plain
+    assert not (tmp_path / "plain" / "paired.png").exists()
+    before = (tmp_path / "plain" / "table.md").read_text()
+    assert "Paired" not in before
+
+    assert _cli(b, "--baseline", a, "--line", "0.75", "--bootstrap", "300", "--out", tmp_path / "cmp") == 0
+    doc = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    run = doc["paired"]["runs"][0]
+    assert doc["paired"]["baseline"] == "pnp / sift" and run["label"] == "planar / sift"
+    assert run["n_pairs"] == 4 and run["n_baseline_failed"] == 1 and run["bootstrap_draws"] == 300
+    assert (run["r"]["nearer"], run["r"]["farther"]) == (4, 0)
+    assert run["r"]["sign_p"] == pytest.approx(stats.binomtest(4, 4).pvalue)
+    assert run["r"]["ratio"] == pytest.approx(np.median([0.2, 0.1, 0.4, 0.35]) / np.median([0.3, 0.2, 0.5, 0.4]))
+    table = (tmp_path / "cmp" / "table.md").read_text()
+    assert table.startswith(before.split("\n## Per pair")[0])  # the old sections first, unchanged
+    assert "## Paired against pnp / sift" in table and "1 pairs the baseline failed left out" in table
+    assert (tmp_path / "cmp" / "paired.png").read_bytes()[:4] == b"\x89PNG"
+
+    # against a reference equal to the identity, the errors are the poses' own sizes
+    ref = tmp_path / "ref.json"
+    ref.write_text(json.dumps({"pairs": [{"ref": p["ref"], "query": p["query"], "status": "ok",
+                                          "T_query_ref": ident[0].tolist()} for p in pnp["pairs"]]}))
+    assert _cli(a, b, "--baseline", a, "--reference", ref, "--bootstrap", "300", "--out", tmp_path / "ref") == 0
+    doc = json.loads((tmp_path / "ref" / "compare.json").read_text())
+    assert doc["reference"]["path"] == str(ref)
+    assert doc["paired"]["runs"][0]["t"]["changes"] == pytest.approx([-0.01, 0.01, -0.01, -0.01])
+    assert "Errors against the reference poses of" in (tmp_path / "ref" / "table.md").read_text()
+    capsys.readouterr()
+    # bad input: one line each
+    assert _cli(a, "--line", "0.75", "--out", tmp_path / "x") != 0
+    assert "--line needs --baseline" in capsys.readouterr().err
+    assert _cli(a, "--baseline", tmp_path / "nowhere", "--out", tmp_path / "y") != 0
+    err = capsys.readouterr().err
+    assert "nowhere" in err and len(err.strip().splitlines()) == 1
+    assert _cli(a, b, "--baseline", a, "--reference", tmp_path / "ref-missing.json", "--out", tmp_path / "z") != 0
+    assert "no such reference file" in capsys.readouterr().err
