@@ -331,10 +331,15 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baselin
     if baseline is not None:
         import os
 
-        same = [i for i, d in enumerate(dirs) if os.path.samefile(d, baseline)] if Path(baseline).is_dir() else []
+        def folder(p: Path) -> Path:  # a run given as its results.json: its folder
+            return p.parent if p.name == RESULTS_NAME and p.is_file() else p
+
+        bdir = folder(Path(baseline))
+        same = [i for i, d in enumerate(dirs)
+                if bdir.is_dir() and folder(d).is_dir() and os.path.samefile(folder(d), bdir)]
         if not same:
-            load_results(baseline)  # a bad baseline is one line naming it, before anything else
-            dirs = [Path(baseline)] + dirs
+            load_results(bdir)  # a bad baseline is one line naming it, before anything else
+            dirs = [bdir] + dirs
         base_index = same[0] if same else 0
     ref = None
     if reference is not None:
@@ -356,6 +361,11 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baselin
     # A pair is its frames *in its dataset*: runs of two sequences whose frame names match
     # share no pair.
     datasets = [_dataset_id(res) for res in loaded]
+    if base_index is not None:
+        for i, ds in enumerate(datasets):
+            if ds != datasets[base_index]:
+                raise DatasetError(dirs[i], f"evaluated {ds}, the baseline ({dirs[base_index]}) {datasets[base_index]}: "
+                                   "no pair to judge against it")
     key_sets = [{(ds, *pair_key(p)) for p in res["pairs"]} for ds, res in zip(datasets, loaded)]
     common_ds = set.intersection(*key_sets)
     common = {k[1:] for k in common_ds}

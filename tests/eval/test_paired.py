@@ -285,3 +285,22 @@ def test_compare_baseline_and_reference_through_the_cli(tmp_path, capsys):
     assert "nowhere" in err and len(err.strip().splitlines()) == 1
     assert _cli(a, b, "--baseline", a, "--reference", tmp_path / "ref-missing.json", "--out", tmp_path / "z") != 0
     assert "no such reference file" in capsys.readouterr().err
+
+
+def test_compare_baseline_outside_the_runs_and_of_another_dataset(tmp_path):
+    from nerfels.eval.report import compare_runs
+    from tests.eval.test_report import _write_run, fake_run
+
+    a = _write_run(tmp_path / "pnp", fake_run("pnp", "sift", [(0.02, 0.3), (0.01, 0.2), (0.03, 0.5)]))
+    b = _write_run(tmp_path / "nf", fake_run("nerfels", "sift", [(0.01, 0.2), (0.02, 0.1), (0.02, 0.4)]))
+    doc = compare_runs([b], tmp_path / "c1", baseline=a / "results.json", draws=100)  # added first, by its file
+    assert [r["dir"] for r in doc["runs"]] == [str(a), str(b)]
+    assert doc["paired"]["baseline"] == "pnp / sift" and doc["paired"]["runs"][0]["n_pairs"] == 3
+    doc = compare_runs([a, b], tmp_path / "c2", baseline=a, draws=100)  # among the runs: not added twice
+    assert len(doc["runs"]) == 2
+    other = fake_run("nerfels", "sift", [(0.01, 0.2), (0.02, 0.1), (0.02, 0.4)])
+    other["dataset"] = "/data/another"
+    c = _write_run(tmp_path / "elsewhere", other)
+    with pytest.raises(DatasetError, match="evaluated /data/another, the baseline") as exc:
+        compare_runs([a, c], tmp_path / "c3", baseline=a)
+    assert "\n" not in str(exc.value) and not (tmp_path / "c3").exists()
