@@ -39,3 +39,10 @@ $C $B/H-pnp $B/H-{planar,simulated,nerfels}-gt $OUT/H-direct-gt --baseline $B/H-
 $C $B/H-pnp $OUT/H-{planar,simulated,nerfels,direct}-fromref --baseline $B/H-pnp --line 0.75 --reference $REF --out $OUT/cmp-H-g1-fromref > /dev/null
 $C $B/H-pnp $OUT/H-{nerfels,direct,planar,simulated,colour}-def --baseline $B/H-pnp --line 0.85 --reference $REF --out $OUT/cmp-H-g2-ref > /dev/null
 echo "tables in $OUT/cmp-*/table.md" >&2
+# goal 3: the raised medians, Holm over the 30 tests of the three tables
+${PYTHON:-python} scripts/paired_family.py HoloLens=$OUT/cmp-H-g2/compare.json redkitchen=$OUT/cmp-K-g2/compare.json \
+  room=$OUT/cmp-S-g2/compare.json --raised
+# goal 1, §1b: the photometric minima against the shipped nerfels' on the same pairs
+$C $B/H-nerfels-gt $B/H-{planar,simulated}-gt $OUT/H-direct-gt --baseline $B/H-nerfels-gt --out $OUT/cmp-H-g1-nerfels > /dev/null
+$C $OUT/H-nerfels-fromref $OUT/H-{planar,simulated,direct}-fromref --baseline $OUT/H-nerfels-fromref --reference $REF \
+  --out $OUT/cmp-H-g1-nerfels-fromref > /dev/null

@@ -32,7 +32,8 @@ file, ``{"pairs": [{"ref", "query", "status", "T_query_ref"}, ...]}``, as ``nerf
 ``r_err_deg`` by its pose's distance from that reference (``pose_errors_np``); the
 reference's own failed pairs are left out and counted.
 
-``compare_paired`` ties it together; ``nerfels compare --baseline DIR [--reference FILE]``
+``holm`` adjusts a family of p-values (every run and quantity of one comparison, in
+``compare_paired``'s ``*_p_holm``).  ``compare_paired`` ties it together; ``nerfels compare --baseline DIR [--reference FILE]``
 writes it into compare.json and table.md (``format_paired``) and draws ``paired.png``
 (``plot_paired``).  Slow references: tests compare ``sign_test`` with
 ``scipy.stats.binomtest`` and ``wilcoxon`` with ``scipy.stats.wilcoxon``.
@@ -241,6 +242,24 @@ def paired_bootstrap(base: Sequence[float], other: Sequence[float], draws: int =
                      _order_interval(changes, confidence), int(draws), int(seed), float(confidence))
 
 
+def holm(p_values: Sequence[float]) -> list[float]:
+    """Holm's step-down adjustment of ``p_values`` (one family of tests): the ``k``-th
+    smallest times ``m - k`` (``k`` from 0), made monotone and capped at 1, in the input's
+    order.  A test whose adjusted p is below ``alpha`` is significant at a family-wise
+    error rate ``alpha``."""
+    p = np.asarray(p_values, dtype=np.float64).reshape(-1)
+    if np.isnan(p).any() or (p < 0).any() or (p > 1).any():
+        raise ValueError("holm: p-values must lie in [0, 1]")
+    m = p.size
+    order = np.argsort(p, kind="stable")
+    adjusted = np.empty(m)
+    running = 0.0
+    for k, i in enumerate(order):
+        running = max(running, min(1.0, (m - k) * float(p[i])))
+        adjusted[i] = running
+    return [float(x) for x in adjusted]
+
+
 # ---------------------------------------------------------------------------------------------
 # Runs: pairing, failures, an alternative reference
 
@@ -431,6 +450,11 @@ def compare_paired(baseline: dict, others: Sequence[tuple[str, dict]], *, baseli
             res, _ = rescore(res, reference, label)
         paired = pair_runs(baseline, res, common=common, base_name=baseline_label, other_name=label)
         runs.append({"label": label, **judge(paired, draws=draws, seed=seed, confidence=confidence)})
+    # Holm over this comparison's family: every run, R and t, each test
+    for test in ("sign_p", "wilcoxon_p"):
+        cells = [(run, q) for run in runs for q, _, _ in QUANTITIES]
+        for (run, q), adj in zip(cells, holm([run[q][test] for run, q in cells])):
+            run[q][test + "_holm"] = adj
     return {"baseline": baseline_label, "reference": None if reference is None else reference.path,
             "n_reference_failed": left, "runs": runs}
 
@@ -495,6 +519,11 @@ def format_paired(doc: dict, line: float | None = None) -> str:
             parts.append(f"{run['n_not_common']} pairs not held by both left out")
         if parts:
             notes.append(f"- {run['label']}: " + "; ".join(parts) + ".")
+    cells = [run[q] for run in doc["runs"] for q in ("r", "t")]
+    if cells and "wilcoxon_p_holm" in cells[0]:
+        notes.append(f"- Holm-adjusted over the {len(cells)} rows of this table: smallest sign p "
+                     f"{_p(min(c['sign_p_holm'] for c in cells))}, smallest Wilcoxon p "
+                     f"{_p(min(c['wilcoxon_p_holm'] for c in cells))} (compare.json: `sign_p_holm`, `wilcoxon_p_holm`).")
     text = "\n".join(lines) + "\n"
     if notes:
         text += "\n" + "\n".join(notes) + "\n"

@@ -304,3 +304,37 @@ def test_compare_baseline_outside_the_runs_and_of_another_dataset(tmp_path):
     with pytest.raises(DatasetError, match="evaluated /data/another, the baseline") as exc:
         compare_runs([a, c], tmp_path / "c3", baseline=a)
     assert "\n" not in str(exc.value) and not (tmp_path / "c3").exists()
+
+
+def test_holm_by_hand():
+    """p = (0.01, 0.04, 0.03, 0.2): sorted 0.01 x 4 = 0.04, 0.03 x 3 = 0.09, 0.04 x 2 = 0.08 -> 0.09
+    (monotone), 0.2 x 1 = 0.2."""
+    assert paired.holm([0.01, 0.04, 0.03, 0.2]) == pytest.approx([0.04, 0.09, 0.09, 0.2])
+    assert paired.holm([0.5, 0.6]) == pytest.approx([1.0, 1.0])
+    assert paired.holm([]) == []
+    with pytest.raises(ValueError):
+        paired.holm([1.5])
+    doc = paired.compare_paired(_run([1.0, 2.0, 3.0, 4.0, 5.0], [0.01] * 5),
+                                [("m", _run([0.9, 2.2, 2.7, 3.6, 4.5], [0.02] * 5))], draws=50)
+    r, t = doc["runs"][0]["r"], doc["runs"][0]["t"]
+    assert [r["wilcoxon_p_holm"], t["wilcoxon_p_holm"]] == pytest.approx(paired.holm([r["wilcoxon_p"], t["wilcoxon_p"]]))
+
+
+def test_paired_family_script(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    from nerfels.eval.report import compare_runs
+    from tests.eval.test_report import _write_run, fake_run
+
+    a = _write_run(tmp_path / "pnp", fake_run("pnp", "sift", [(0.02, 0.3), (0.01, 0.2), (0.03, 0.5)]))
+    b = _write_run(tmp_path / "nf", fake_run("nerfels", "sift", [(0.03, 0.2), (0.02, 0.1), (0.04, 0.4)]))
+    compare_runs([a, b], tmp_path / "c", baseline=a, draws=100)
+    spec = importlib.util.spec_from_file_location("paired_family", Path(__file__).parents[2] / "scripts" / "paired_family.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    assert mod.main([f"X={tmp_path / 'c' / 'compare.json'}", "--raised"]) == 0
+    out = capsys.readouterr().out
+    # t rose by 1 cm on every pair (3 of 3 farther), R fell: only the t row is printed
+    assert "2 tests" in out and "| X `nerfels` t | +50.0% |" in out and "`nerfels` R" not in out
+    assert "0 of 3 (0.250)" in out
