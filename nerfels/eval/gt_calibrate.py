@@ -49,8 +49,9 @@ camera model (``gt_check.fit_epipolar`` on the undistorted keypoints with the ca
 
 ``fit_frame_corrections(pairs, camera)`` asks the other question: a pose correction per
 *frame* (``T_world_cam Exp(xi)``, so a pair's truth becomes ``Exp(-xi_q) T Exp(xi_r)``), with a
-weak prior fixing what the matches cannot see (a common rigid motion and scale of the whole
-trajectory); ``FrameFit.corrected(pair)`` applies it to a pair the fit did not see.
+weak Gaussian prior fixing what the matches cannot see (a common rigid motion and scale of the
+whole trajectory), solved by ``nerfels.eval.frame_corrections`` (the solve ``pseudo_gt`` uses too);
+``FrameFit.corrected(pair)`` applies it to a pair the fit did not see.
 ``fit_frame_focal(pairs, camera)`` gives each frame its own focal length instead (an
 autofocusing camera: ``K_f = diag(s_f, s_f, 1) K`` about the principal point, a weak prior
 ``s_f ~ 1 +- 0.02``), alone, with a global fx, fy, or beside the 6-dof correction;
@@ -77,6 +78,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
+from nerfels.eval.frame_corrections import PairTerm, corrected_relative_pose, prior_sigma, solve_frame_corrections
 from nerfels.eval.gt_check import fit_epipolar, pose_floor, robust_scale, sampson_residuals, se3_exp_np
 from nerfels.geometry.numpy_ops import invert_pose
 
@@ -376,24 +378,18 @@ def evaluate_camera(pairs: Sequence[CalibPair], camera: CameraModel) -> tuple[li
 
 
 # ---------------------------------------------------------------- per-frame pose corrections
-def corrected_relative_pose(T_query_ref: np.ndarray, xi_ref: np.ndarray, xi_query: np.ndarray) -> np.ndarray:
-    """``Exp(-xi_q) T Exp(xi_r)``: the relative pose after each frame's pose is corrected on the
-    right, ``T_world_cam' = T_world_cam Exp(xi)`` (``xi = [omega, v]``, radians and metres in the
-    camera frame; ``gt_check.se3_exp_np``)."""
-    return se3_exp_np(-np.asarray(xi_query, np.float64)) @ np.asarray(T_query_ref, np.float64) @ se3_exp_np(
-        np.asarray(xi_ref, np.float64))
-
-
 @dataclass(frozen=True, eq=False)
 class FrameFit:
     """The result of :func:`fit_frame_corrections`: ``xi`` (frame name -> ``[6]`` correction,
     rotation vector in radians then translation in metres, camera frame), ``scale_px`` (the
-    residuals' ``1.4826 MAD`` at the fit), ``n`` residuals over ``n_pairs`` pairs."""
+    residuals' ``1.4826 MAD`` at the fit), ``n`` residuals over ``n_pairs`` pairs, ``status``
+    (how the solve ended: ``converged after N iterations`` or the iteration limit)."""
 
     xi: dict[str, np.ndarray]
     scale_px: float
     n: int
     n_pairs: int
+    status: str = ""
 
     def corrected(self, pair: CalibPair) -> CalibPair:
         """``pair`` with its truth corrected by its frames' corrections (zero for a frame the fit
@@ -404,54 +400,28 @@ class FrameFit:
 
 
 def fit_frame_corrections(pairs: Sequence[CalibPair], camera: CameraModel, prior_r_deg: float = 1.0,
-                          prior_t_m: float = 0.02, translation: bool = True, scale_px: float = 1.0) -> FrameFit:
-    """A pose correction per frame (``corrected_relative_pose``) minimising the robust Sampson
-    cost of every pair's matches read through ``camera``, with a weak Gaussian prior towards no
-    correction (a deviation of ``prior_r_deg`` / ``prior_t_m`` costs as much as one residual of
-    ``scale_px``) that fixes what the matches cannot see (a common rigid motion and scale of the
-    whole trajectory).  ``translation=False`` corrects the rotations only.  The pairs' frames are
-    named by ``CalibPair.ref`` / ``query``."""
-    from scipy.sparse import lil_matrix
-
+                          prior_t_m: float = 0.02, translation: bool = True, scale_px: float = 1.0,
+                          max_iter: int = 200) -> FrameFit:
+    """A pose correction per frame (``corrected_relative_pose``) minimising the robust (soft_l1)
+    Sampson cost of every pair's matches read through ``camera``, with a weak Gaussian prior
+    towards no correction (quadratic: in the quadratic regime a deviation of ``prior_r_deg`` /
+    ``prior_t_m`` costs as much as one residual of ``scale_px``) that fixes what the matches
+    cannot see (a common rigid motion and scale of the whole trajectory).  ``translation=False``
+    corrects the rotations only.  The pairs' frames are named by ``CalibPair.ref`` / ``query``.
+    The solve is ``frame_corrections.solve_frame_corrections`` (shared with
+    ``pseudo_gt.solve_corrections``), each pair a term read through the camera's extrinsic."""
     names = sorted({x for p in pairs for x in (p.ref, p.query)})
+    if not names:
+        raise ValueError("fit_frame_corrections: no pairs")
     col = {n: i for i, n in enumerate(names)}
-    d = 6 if translation else 3
     K = camera.K
-    und = [(undistort(p.xy_ref, camera), undistort(p.xy_query, camera)) for p in pairs]
-    sizes = [len(p.xy_ref) for p in pairs]
-    prior = np.array([math.radians(prior_r_deg)] * 3 + [prior_t_m] * 3)[:d]
-
-    def xi_of(x, n):
-        v = np.zeros(6)
-        v[:d] = x[col[n] * d:(col[n] + 1) * d]
-        return v
-
-    X, X_inv = np.asarray(camera.X, np.float64), invert_pose(camera.X)
-
-    def fun(x):
-        E = {n: se3_exp_np(xi_of(x, n)) for n in names}  # each frame's correction once per evaluation
-        E_inv = {n: invert_pose(T) for n, T in E.items()}
-        out = []
-        for p, (xr, xq) in zip(pairs, und):
-            T = X @ E_inv[p.query] @ p.T_traj @ E[p.ref] @ X_inv
-            r = sampson_residuals(xr, xq, K, K, T)
-            out.append(np.where(np.isfinite(r), r, 0.0))
-        out.append(scale_px * (x.reshape(-1, d) / prior).ravel())
-        return np.concatenate(out)
-
-    m = sum(sizes) + len(names) * d
-    S = lil_matrix((m, len(names) * d), dtype=int)
-    row = 0
-    for p, n in zip(pairs, sizes):
-        for f in (p.ref, p.query):
-            S[row:row + n, col[f] * d:(col[f] + 1) * d] = 1
-        row += n
-    for i in range(len(names) * d):
-        S[row + i, i] = 1
-    res = least_squares(fun, np.zeros(len(names) * d), jac_sparsity=S, loss="soft_l1", f_scale=scale_px,
-                        x_scale=np.tile(prior, len(names)), xtol=1e-8, ftol=1e-8, max_nfev=200)
-    r = fun(res.x)[: sum(sizes)]
-    return FrameFit({n: xi_of(res.x, n) for n in names}, robust_scale(r), len(r), len(pairs))
+    X = None if np.array_equal(camera.X, np.eye(4)) else np.asarray(camera.X, np.float64)
+    terms = [PairTerm(col[p.ref], col[p.query], undistort(p.xy_ref, camera), undistort(p.xy_query, camera), K, K,
+                      np.asarray(p.T_traj, np.float64), X) for p in pairs]
+    fs = solve_frame_corrections(len(names), terms, prior_sigma(prior_r_deg, prior_t_m), scale_px=scale_px,
+                                 dof=6 if translation else 3, max_iter=max_iter)
+    return FrameFit({n: fs.xi[col[n]].copy() for n in names}, robust_scale(fs.residuals_end), len(fs.residuals_end),
+                    len(pairs), fs.status)
 
 
 # ---------------------------------------------------------------- per-frame focal length (autofocus)
@@ -498,7 +468,9 @@ def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: fl
     costs as much as one residual of ``scale_px``).  ``global_focal`` also frees one global fx,
     fy (the common part of the scales is then the prior's to fix: it goes to fx, fy);
     ``pose`` also frees :func:`fit_frame_corrections`' 6-dof correction per frame with its prior
-    (``prior_r_deg``, ``prior_t_m``).  The camera's distortion and extrinsic are kept."""
+    (``prior_r_deg``, ``prior_t_m``).  The camera's distortion and extrinsic are kept.  (scipy's
+    sparse ``least_squares``, the prior rows through ``soft_l1`` as every row; not the shared
+    ``frame_corrections`` solve, which has no per-frame focal scale.)"""
     from scipy.sparse import lil_matrix
 
     names = sorted({x for p in pairs for x in (p.ref, p.query)})

@@ -15,17 +15,18 @@ graph holds the matches ``(x_r, x_q)`` of an independent detector; its residuals
 signed Sampson distances (``gt_check.sampson_residuals``, pixels, depth-free) of its matches
 under the corrected relative pose.  ``solve_corrections`` minimises
 
-    sum_edges sum_matches rho(s_e,m / 1 px) + sum_i |xi_i / sigma|^2      (rho = soft_l1 at 1 px)
+    sum_edges sum_matches rho(s_e,m / 1 px) + 1/2 sum_i |xi_i / sigma|^2      (rho = soft_l1 at 1 px)
 
 with a weak Gaussian prior on each correction (``sigma_r_deg``, ``sigma_t_m``): epipolar
 constraints see rotations and translation directions only, so the prior fixes the gauge
-(a common rigid motion of every frame) and the scale.  Gauss-Newton / Levenberg-Marquardt
-with the loss as iteratively reweighted least squares: an edge's residuals read only its
-two frames' 12 parameters (``edge_jacobian``: central differences of the closed-form
-residual), so the normal equations are assembled edge by edge (scipy's ``least_squares``
-with ``jac_sparsity`` was tried first: its finite-difference Jacobian over the whole
-problem and its trust region on the near-gauge directions (the prior's information is
-1e-5 of the data's) needed > 100 evaluations for 10 frames and had not converged).
+(a common rigid motion of every frame) and the scale.  The solve is
+``nerfels.eval.frame_corrections.solve_frame_corrections``, shared with
+``gt_calibrate.fit_frame_corrections``: Gauss-Newton / Levenberg-Marquardt with the loss as
+iteratively reweighted least squares, an edge's residuals reading only its two frames' 12
+parameters (``edge_jacobian``: central differences of the closed-form residual), so the normal
+equations are assembled edge by edge (scipy's ``least_squares`` with ``jac_sparsity`` stops
+short of it on the near-gauge directions, where the prior's information is about 1e-5 of the
+data's: that module's docstring).
 
 Inliers: each edge's matches whose |Sampson| at the *uncorrected* trajectory is under
 ``inlier_px`` (fixed once; the truth's own error is about 0.5 px so 3 px keeps every
@@ -37,11 +38,12 @@ themselves.  Tests: tests/eval/test_pseudo_gt.py.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
 import numpy as np
 
+from nerfels.eval.frame_corrections import (LOSSES, PairTerm, irls_weight, prior_sigma, rho,  # noqa: F401
+                                            solve_frame_corrections, term_jacobian)  # (rho, irls_weight: re-exported)
 from nerfels.eval.gt_check import sampson_residuals, se3_exp_np
 from nerfels.geometry.numpy_ops import invert_pose
 
@@ -89,29 +91,8 @@ def neighbour_graph(names: list[str], evaluated: list[tuple[str, str]], ring: in
 
 
 # ---------------------------------------------------------------- the solve
-LOSSES = ("soft_l1", "cauchy", "linear")
-
-
-def rho(z: np.ndarray, loss: str = "soft_l1") -> np.ndarray:
-    """The robust cost of residuals ``z`` (in units of the scale), scipy's forms:
-    ``soft_l1``: ``sqrt(1 + z^2) - 1``; ``cauchy``: ``log(1 + z^2) / 2`` (redescending);
-    ``linear``: ``z^2 / 2``."""
-    z = np.asarray(z, np.float64)
-    if loss == "soft_l1":
-        return np.sqrt(1.0 + z * z) - 1.0
-    if loss == "cauchy":
-        return 0.5 * np.log1p(z * z)
-    return 0.5 * z * z
-
-
-def irls_weight(z: np.ndarray, loss: str = "soft_l1") -> np.ndarray:
-    """``rho'(z) / z``: the weight of a residual in the reweighted normal equations."""
-    z = np.asarray(z, np.float64)
-    if loss == "soft_l1":
-        return 1.0 / np.sqrt(1.0 + z * z)
-    if loss == "cauchy":
-        return 1.0 / (1.0 + z * z)
-    return np.ones_like(z)
+# (the solver, its losses and weights live in nerfels.eval.frame_corrections, shared with
+# gt_calibrate.fit_frame_corrections; re-exported here)
 
 
 @dataclass(frozen=True)
@@ -159,7 +140,7 @@ class Solution:
 
     Attributes:
         xi: ``[F, 6]`` the corrections (rotation vector in radians, translation in metres;
-            left, world frame); zero rows for frames no edge reads.
+            right, camera frame); zero rows for frames no edge reads.
         T_world_cam: ``[F, 4, 4]`` the corrected trajectory.
         constrained: ``[F]`` bool, frames read by at least one edge.
         cost_start / cost_end: the robust cost (data + prior) at zero and at the solution.
@@ -180,103 +161,46 @@ class Solution:
     status: str
 
 
+def _term(edge: Edge, T_world_cam: np.ndarray) -> PairTerm:
+    """``edge`` as the shared solver's pair term, its uncorrected pose read off the trajectory."""
+    return PairTerm(edge.i_ref, edge.i_query, edge.xy_ref, edge.xy_query, edge.K_ref, edge.K_query,
+                    relative(T_world_cam, edge.i_ref, edge.i_query))
+
+
 def edge_jacobian(edge: Edge, T_ref: np.ndarray, T_query: np.ndarray, xi_ref: np.ndarray,
                   xi_query: np.ndarray, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
     """``(r [N], J [N, 12])``: the edge's Sampson residuals at the corrections ``xi_ref``,
     ``xi_query`` of the file's poses ``T_ref``, ``T_query`` and their derivatives with
-    respect to ``[xi_ref, xi_query]`` (central differences, step ``h``: the residual is a
-    smooth closed form of 12 numbers, so its derivative is exact to ``O(h^2)``)."""
-    x0 = np.concatenate([xi_ref, xi_query]).astype(np.float64)
-
-    def f(x):
-        return edge_residuals(edge, T_ref @ se3_exp_np(x[:6]), T_query @ se3_exp_np(x[6:]))
-
-    r = f(x0)
-    J = np.empty((len(r), 12))
-    for k in range(12):
-        e = np.zeros(12)
-        e[k] = h
-        J[:, k] = (f(x0 + e) - f(x0 - e)) / (2 * h)
-    return r, J
+    respect to ``[xi_ref, xi_query]`` (``frame_corrections.term_jacobian``: central
+    differences, step ``h``)."""
+    term = PairTerm(edge.i_ref, edge.i_query, edge.xy_ref, edge.xy_query, edge.K_ref, edge.K_query,
+                    invert_pose(T_query) @ T_ref)
+    return term_jacobian(term, xi_ref, xi_query, h=h)
 
 
 def solve_corrections(T_world_cam: np.ndarray, edges: list[Edge], sigma_r_deg: float = 1.0,
                       sigma_t_m: float = 0.05, scale_px: float = 1.0, loss: str = "soft_l1",
                       max_iter: int = 100, tol: float = 1e-10) -> Solution:
     """The per-frame corrections minimising the robust Sampson cost of ``edges`` plus the
-    prior (module docstring): Gauss-Newton with Levenberg-Marquardt damping and the robust
-    loss as iteratively reweighted least squares (soft_l1 weights ``1 / sqrt(1 + z^2)``,
-    ``z = r / scale_px``), the per-edge Jacobians of ``edge_jacobian`` assembled into the
-    normal equations of the frames the edges read (6 a frame, dense: a few hundred
-    unknowns).  ``T_world_cam`` is ``[F, 4, 4]``; the edges' matches are used as given (see
+    prior (module docstring), solved by ``frame_corrections.solve_frame_corrections``
+    (Gauss-Newton / Levenberg-Marquardt, the loss as iteratively reweighted least squares,
+    the per-edge Jacobians assembled into the normal equations of the frames the edges read).
+    ``T_world_cam`` is ``[F, 4, 4]``; the edges' matches are used as given (see
     ``select_inliers``)."""
     T0 = np.asarray(T_world_cam, np.float64)
-    F = len(T0)
     if not edges:
         raise ValueError("solve_corrections: no edges")
     if loss not in LOSSES:
         raise ValueError(f"solve_corrections: loss must be one of {', '.join(LOSSES)}, got {loss!r}")
-    used = sorted({e.i_ref for e in edges} | {e.i_query for e in edges})
-    col = {f: k for k, f in enumerate(used)}  # frame -> parameter block
-    n_par = 6 * len(used)
-    w_prior = np.array([1.0 / math.radians(sigma_r_deg)] * 3 + [1.0 / sigma_t_m] * 3)
-    P = np.tile(w_prior ** 2, len(used))  # the prior's information (diagonal)
-
-    def unpack(p):
-        xi = np.zeros((F, 6))
-        xi[used] = p.reshape(-1, 6)
-        return xi
-
-    def data_res(p):
-        xi = unpack(p)
-        return np.concatenate([edge_residuals(e, T0[e.i_ref] @ se3_exp_np(xi[e.i_ref]),
-                                              T0[e.i_query] @ se3_exp_np(xi[e.i_query])) for e in edges]) / scale_px
-
-    def cost(p):
-        z = data_res(p)
-        return float(np.sum(rho(z, loss)) + 0.5 * np.sum(P * p * p))
-
-    p = np.zeros(n_par)
-    c = cost_start = cost(p)
-    lam = 1e-6
-    status = f"the iteration limit ({max_iter})"
-    for it in range(max_iter):
-        xi = unpack(p)
-        A = np.diag(P).astype(np.float64)
-        g = P * p
-        for e in edges:
-            r, J = edge_jacobian(e, T0[e.i_ref], T0[e.i_query], xi[e.i_ref], xi[e.i_query])
-            z, J = r / scale_px, J / scale_px
-            w = irls_weight(z, loss)
-            idx = np.r_[6 * col[e.i_ref]:6 * col[e.i_ref] + 6, 6 * col[e.i_query]:6 * col[e.i_query] + 6]
-            A[np.ix_(idx, idx)] += (J * w[:, None]).T @ J
-            g[idx] += J.T @ (w * z)
-        while True:
-            step = np.linalg.solve(A + lam * np.diag(np.diag(A)), -g)
-            c_new = cost(p + step)
-            if c_new <= c:
-                break
-            lam *= 10.0
-            if lam > 1e8:
-                step = np.zeros_like(p)
-                c_new = c
-                break
-        p = p + step
-        lam = max(lam / 10.0, 1e-9)
-        done = abs(c - c_new) <= tol * max(c, 1.0) or np.max(np.abs(step)) < 1e-12
-        c = c_new
-        if done:
-            status = f"converged after {it + 1} iterations"
-            break
-    xi = unpack(p)
-    constrained = np.zeros(F, bool)
-    constrained[used] = True
-    r0 = np.abs(data_res(np.zeros(n_par))) * scale_px
-    r1 = np.abs(data_res(p)) * scale_px
-    return Solution(xi=xi, T_world_cam=corrected_poses(T0, xi), constrained=constrained,
-                    cost_start=cost_start, cost_end=c,
-                    median_px_start=float(np.median(r0)), median_px_end=float(np.median(r1)),
-                    n_matches=int(len(r0)), n_edges=len(edges), status=status)
+    fs = solve_frame_corrections(len(T0), [_term(e, T0) for e in edges], prior_sigma(sigma_r_deg, sigma_t_m),
+                                 scale_px=scale_px, loss=loss, max_iter=max_iter, tol=tol)
+    constrained = np.zeros(len(T0), bool)
+    constrained[fs.used] = True
+    return Solution(xi=fs.xi, T_world_cam=corrected_poses(T0, fs.xi), constrained=constrained,
+                    cost_start=fs.cost_start, cost_end=fs.cost_end,
+                    median_px_start=float(np.median(np.abs(fs.residuals_start))),
+                    median_px_end=float(np.median(np.abs(fs.residuals_end))),
+                    n_matches=int(len(fs.residuals_start)), n_edges=len(edges), status=fs.status)
 
 
 def solve_reselecting(T_world_cam: np.ndarray, edges: list[Edge], inlier_px: float = 3.0,
