@@ -195,8 +195,8 @@ def basin(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = N
         memo = PnPMemo()
         T_centre = start_pose(pair, spec, memo=memo)
         about = {"ref": pair.ref.name, "query": pair.query.name, "features": features, "start": str(start),
-                 "options": dict(ctx.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_centre,
-                 "pnp_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_centre)))}
+                 "options": dict(ctx.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_start": T_centre,
+                 "start_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_centre)))}
         solver = StartSolver(method, dataclasses.replace(ctx, pnp_memo=memo), pair.ref, pair.query,
                              _registering_module(method) if workers != 1 else None)
         report = None if on_run is None else (

@@ -14,10 +14,12 @@ cell's translation (0 .. --max-t metres) and rotation (0 .. --max-r degrees), --
 sizes per axis, in --per-cell seeded directions (seed (--seed, i_t, i_r, k)), and the
 method is run to the end from each start on those same matches (--start gt: the
 ground truth, projected onto SE(3), is moved instead of the PnP pose, so the map is
-the basin around the truth; T_query_ref_pnp and pnp_errors then hold that centre and
-start says which it is; the nerfels method inverts and bakes its
+the basin around the truth; --start FILE: that file's pose).  T_query_ref_start and
+start_errors hold the centre whichever it is, and start says which (files written before
+session 11 hold it under T_query_ref_pnp / pnp_errors; nerfels.eval.basin.basin_centre
+reads either).  The nerfels method inverts and bakes its
 Nerfels once, for the first start: nerfels.methods.memo's InversionMemo; the others
-reuse them, bit for bit).  Writes
+reuse them, bit for bit.  Writes
 DIR/basin.json (strict JSON: method, pair, config, grid, share_converged [t][r],
 complete, runs: t_init_m, r_init_deg, cell, k, seed, t_err_m, r_err_deg, converged,
 status, reason, seconds, T_query_ref_init, T_query_ref) after every run, and
@@ -165,8 +167,8 @@ def run(args: argparse.Namespace) -> int:
     T_pnp = start_pose(pair, spec, memo=memo)
     starts = basin_starts(T_pnp, config)
     about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features, "start": args.start,
-             "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_pnp": T_pnp,
-             "pnp_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_pnp)))}
+             "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_start": T_pnp,
+             "start_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_pnp)))}
 
     out.mkdir(parents=True, exist_ok=True)
     runs: list[dict] = []

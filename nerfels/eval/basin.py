@@ -349,6 +349,27 @@ def basin_document(method: str, config: BasinConfig, runs: Sequence[dict], compl
             "share_converged": share, "runs_per_cell": n, "complete": bool(complete), "runs": list(runs)}
 
 
+CENTRE_KEY = "T_query_ref_start"
+"""The ``basin.json`` key of the grid's centre (PnP's pose, ``--start gt``'s truth or a start
+file's pose: the document's ``start`` says which), its errors under ``start_errors``."""
+
+
+def basin_centre(doc: dict) -> tuple[np.ndarray, dict[str, float]]:
+    """``(T [4, 4], errors)``: the grid's centre of a ``basin.json`` document and its
+    ``t_err_m`` / ``r_err_deg`` against the truth.  Reads :data:`CENTRE_KEY` /
+    ``start_errors``, or, in a file written before they were named so, ``T_query_ref_pnp`` /
+    ``pnp_errors`` (which held the centre whatever the start)."""
+    from nerfels.errors import ConfigError
+
+    for key, err in ((CENTRE_KEY, "start_errors"), ("T_query_ref_pnp", "pnp_errors")):
+        if key in doc:
+            T = np.asarray(doc[key], np.float64)
+            if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+                raise ConfigError(f"basin.json: {key} must be a finite 4 x 4 pose, got shape {T.shape}")
+            return T, dict(doc.get(err, {}))
+    raise ConfigError(f"basin.json: no grid centre ({CENTRE_KEY}, or T_query_ref_pnp in an older file)")
+
+
 def basin_figure(doc: dict, size_px: tuple[int, int] = (640, 560), dpi: int = 100):
     """The heat map of ``doc["share_converged"]`` (a ``basin_document``, complete or
     not) as a matplotlib ``Figure`` on an Agg canvas: translation magnitude across,
@@ -411,7 +432,7 @@ def plot_basin(doc: dict, path: str | Path, size_px: tuple[int, int] = (640, 560
         fig.savefig(f, dpi=dpi, format="png")
 
 
-__all__ = ["BASIN_JSON", "BASIN_PNG", "BasinConfig", "BasinStart", "grid_magnitudes", "start_seed", "basin_starts",
+__all__ = ["BASIN_JSON", "BASIN_PNG", "CENTRE_KEY", "basin_centre", "BasinConfig", "BasinStart", "grid_magnitudes", "start_seed", "basin_starts",
            "run_record", "solve_starts", "start_index", "run_index", "StartSolver", "solve_starts_in_workers",
            "map_starts", "preload_figure", "check_basin_options", "cell_shares", "basin_document", "basin_figure",
            "basin_image", "plot_basin"]

@@ -209,6 +209,6 @@ def test_basin_centres_its_grid_on_a_file_start(room, tmp_path):
                  "--max-r", "2", "--start", str(path), "--no-progress", "--out", str(out)]) == 0
     doc = json.loads((out / "basin.json").read_text())
     assert doc["start"] == str(path)
-    np.testing.assert_allclose(doc["T_query_ref_pnp"], nearest_rigid(T), atol=1e-12)
+    np.testing.assert_allclose(doc["T_query_ref_start"], nearest_rigid(T), atol=1e-12)  # the grid's centre
     (zero,) = [r for r in doc["runs"] if r["t_init_m"] == 0 and r["r_init_deg"] == 0]
     np.testing.assert_allclose(zero["T_query_ref_init"], nearest_rigid(T), atol=1e-12)

@@ -75,6 +75,32 @@ def test_cell_shares_count_converged_runs_per_cell():
     assert share[0, 0] == 0.5 and share[1, 0] == 1.0 and np.isnan(share[0, 1]) and np.isnan(share[1, 1])
 
 
+def test_basin_centre_reads_the_new_key_and_an_older_files():
+    """The grid's centre is ``T_query_ref_start`` / ``start_errors``; a basin.json written before
+    they were named so holds it under ``T_query_ref_pnp`` / ``pnp_errors`` (whatever the start),
+    and ``basin_centre`` reads both; a file with neither, or a malformed centre, is a one-line
+    error naming the key."""
+    from nerfels.errors import ConfigError
+    from nerfels.eval.basin import CENTRE_KEY, basin_centre
+
+    T = np.eye(4)
+    T[:3, 3] = [0.1, -0.2, 0.3]
+    err = {"t_err_m": 0.01, "r_err_deg": 0.5}
+    new_doc = {"start": "gt", CENTRE_KEY: T.tolist(), "start_errors": err}
+    old_doc = {"start": "gt", "T_query_ref_pnp": T.tolist(), "pnp_errors": err}
+    for doc in (new_doc, old_doc):
+        T_c, e = basin_centre(json.loads(json.dumps(doc)))
+        np.testing.assert_array_equal(T_c, T)
+        assert e == err
+    # a document with both (none is written so) reads the new key
+    both = {**old_doc, CENTRE_KEY: np.eye(4).tolist(), "start_errors": {"t_err_m": 0.0, "r_err_deg": 0.0}}
+    np.testing.assert_array_equal(basin_centre(both)[0], np.eye(4))
+    with pytest.raises(ConfigError, match="no grid centre"):
+        basin_centre({"start": "pnp"})
+    with pytest.raises(ConfigError, match="T_query_ref_pnp must be a finite 4 x 4"):
+        basin_centre({"T_query_ref_pnp": [[1.0, 0.0], [0.0, 1.0]]})
+
+
 @pytest.mark.parametrize("field,value", [("grid", 0), ("max_t_m", -0.1), ("max_r_deg", -1.0), ("max_r_deg", 200.0),
                                          ("per_cell", 0), ("max_t_m", float("nan"))])
 def test_config_refuses_bad_values(field, value):
@@ -113,7 +139,7 @@ def test_small_basin_run_writes_the_grid_its_errors_and_the_map(seq_path, tmp_pa
     seq = open_sequence(seq_path)
     T_gt = relative_pose(seq[0].T_world_cam, seq[1].T_world_cam)
     np.testing.assert_allclose(doc["T_query_ref_gt"], T_gt, atol=1e-12)
-    T_pnp = np.array(doc["T_query_ref_pnp"])
+    T_pnp = np.array(doc["T_query_ref_start"])  # the centre: PnP's pose here
     cells = set()
     for run in doc["runs"]:
         i_t, i_r = run["cell"]

@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from nerfels.errors import ConfigError
+from nerfels.eval.basin import basin_centre
 from nerfels.geometry.numpy_ops import is_rigid, nearest_rigid, pose_errors_np, relative_pose
 from nerfels.methods import MethodContext, get_method
 from nerfels.methods.pnp import GroundTruthStart
@@ -187,7 +188,12 @@ def test_cli_basin_maps_the_basin_around_the_truth(tmp_path, capsys):
     s = open_sequence(seq)
     T_gt = nearest_rigid(relative_pose(s[0].T_world_cam, s[1].T_world_cam))
     assert doc["start"] == "gt"
-    np.testing.assert_allclose(doc["T_query_ref_pnp"], T_gt, atol=1e-12)  # the grid's centre
+    # the grid's centre, under the key that names it for what it is (not PnP's pose)
+    np.testing.assert_allclose(doc["T_query_ref_start"], T_gt, atol=1e-12)
+    assert "T_query_ref_pnp" not in doc and "pnp_errors" not in doc
+    T_c, err = basin_centre(doc)
+    np.testing.assert_allclose(T_c, T_gt, atol=1e-12)
+    assert err["t_err_m"] < 1e-9 and err["r_err_deg"] < 1e-4
     (zero,) = [r for r in doc["runs"] if r["t_init_m"] == 0 and r["r_init_deg"] == 0]
     np.testing.assert_allclose(zero["T_query_ref_init"], T_gt, atol=1e-12)
     far = [r for r in doc["runs"] if r["t_init_m"] > 0]

@@ -97,7 +97,7 @@ def test_basin_recording_holds_basin_json_starts_finals_and_errors(basin):
     values = static_values(rrd)
     _, rows = read_rrd(rrd)
     assert len(doc["runs"]) == len(CELLS)
-    np.testing.assert_allclose(pose_of(values["/world/query_pnp"]), invert_pose(np.array(doc["T_query_ref_pnp"])),
+    np.testing.assert_allclose(pose_of(values["/world/query_pnp"]), invert_pose(np.array(doc["T_query_ref_start"])),
                                atol=1e-6)  # float32 in the file
     for record in doc["runs"]:
         run = "/basin/t{}_r{}/k{}".format(*record["cell"], record["k"])
