@@ -16,7 +16,9 @@ For each pair the estimated T_query_ref is compared with the ground truth
 inv(T_world_query) @ T_world_ref (translation error in metres, rotation error in
 degrees).  A failed pair counts as infinite error.  Rerunning with the same --out
 resumes: pairs already in results.json are not rerun; a different configuration is
-refused unless --overwrite.  Results do not depend on --workers or --ray.
+refused unless --overwrite (with --start FILE, a file whose content has changed since
+the run began, by the sha256 its config records).  Results do not depend on --workers
+or --ray.
 
 DATASET may be a collection (a folder of sequences) with a pairs file made on it
 (`nerfels pairs COLLECTION`, a scene column): table.md gives the totals over all

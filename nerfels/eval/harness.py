@@ -85,10 +85,13 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
     do not change any pair's result.  The device only when it is not the CPU (an
     accelerator's arithmetic differs in the last bits, so a run there is another run;
     files written before there was a device stay resumable), the start
-    (``MethodContext.start``) only when it is not ``pnp``.  ``_context_from_config`` is
+    (``MethodContext.start``) only when it is not ``pnp``, and for a start file the sha256
+    of its bytes (``start_sha256``: a resume whose start file has changed is refused; a file
+    written before the hash was recorded resumes unchecked, as before).  ``_context_from_config`` is
     its inverse.  ``results_schema`` (``RESULTS_SCHEMA``) is compared like the rest;
     ``nerfels_version`` (the code that last wrote the file) is not."""
     from nerfels._version import __version__
+    from nerfels.methods.pnp import start_file_sha256
 
     ctx = context.to_dict()
     model = ctx.pop("model_path")
@@ -105,6 +108,7 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
         **ctx,  # a field MethodContext gains is stored too
         **({} if device == "cpu" else {"device": str(device)}),
         **({} if start == "pnp" else {"start": str(start)}),
+        **({} if start in ("pnp", "gt") else {"start_sha256": start_file_sha256(start)}),
         "results_schema": RESULTS_SCHEMA,
         "nerfels_version": __version__,
     }
@@ -392,8 +396,17 @@ def _resume_records(path: Path, dataset: str, config: dict, all_keys: list[PairK
             f"nerfels writes schema {now['results_schema']}), so they are not resumed: pass --overwrite to "
             "redo them or choose another --out"
         )
-    differ = [k for k in sorted(set(now) | set(stored or {}))
-              if k != "nerfels_version" and (stored or {}).get(k) != now.get(k)]
+    stored = stored or {}
+    if "start_sha256" in stored and stored.get("start") == now.get("start") \
+            and stored["start_sha256"] != now.get("start_sha256"):
+        raise ConfigError(
+            f"{path}: its run started from {now.get('start')}, which has changed since (sha256 "
+            f"{stored['start_sha256'][:12]}... then, {str(now.get('start_sha256'))[:12]}... now), so its records are not "
+            "resumed: restore the file, pass --overwrite to redo the run from it, or choose another --out"
+        )
+    # a file written before start files were hashed has no start_sha256: resumed unchecked, as before
+    ignore = {"nerfels_version"} | ({"start_sha256"} if "start_sha256" not in stored else set())
+    differ = [k for k in sorted(set(now) | set(stored)) if k not in ignore and stored.get(k) != now.get(k)]
     if old.get("dataset") != dataset:
         differ.insert(0, "dataset")
     if differ:

@@ -405,6 +405,23 @@ def _start_matrix(value: Any, what: str) -> np.ndarray:  # [4, 4]
     return start_on_se3(T, what)
 
 
+def start_file_sha256(path) -> str:
+    """The sha256 (hex) of the start file's bytes: a run's config records it (``nerfels eval``'s
+    ``start_sha256``), so a resume whose start file has changed is refused.  A one-line
+    ConfigError naming the file when it cannot be read."""
+    import hashlib
+    from pathlib import Path
+
+    h = hashlib.sha256()
+    try:
+        with open(Path(path).expanduser(), "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    except OSError as exc:
+        raise ConfigError(f"--start {path}: cannot read it ({exc.strerror or exc})") from None
+    return h.hexdigest()
+
+
 def read_start_file(path) -> StartFile:
     """The :class:`StartFile` at ``path``, every pose checked now: a one-line ConfigError
     naming the file (and the pair) for a missing file, a directory, unreadable content, a

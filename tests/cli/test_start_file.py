@@ -9,7 +9,9 @@ file, or failed there, is that pair's failure with the reason; a non-rigid matri
 a missing file, a directory and (for ``eval``) a single matrix are one-line errors naming
 the file (and the pair); ``solve --start FILE.txt`` (a float32-precision 4x4 matrix)
 starts at the projected matrix, and so does ``solve --json``'s own output as a start;
-``basin --start FILE`` centres its grid on the file's pose."""
+``basin --start FILE`` centres its grid on the file's pose; the config records the file's
+sha256, so a resume after its content changed is refused in one line (an unchanged one, or a
+results.json of before the hash, resumes)."""
 
 from __future__ import annotations
 
@@ -212,3 +214,38 @@ def test_basin_centres_its_grid_on_a_file_start(room, tmp_path):
     np.testing.assert_allclose(doc["T_query_ref_start"], nearest_rigid(T), atol=1e-12)  # the grid's centre
     (zero,) = [r for r in doc["runs"] if r["t_init_m"] == 0 and r["r_init_deg"] == 0]
     np.testing.assert_allclose(zero["T_query_ref_init"], nearest_rigid(T), atol=1e-12)
+
+
+def test_a_resume_whose_start_file_changed_is_refused(room, tmp_path, capsys):
+    """The run's config records the start file's sha256: rerun unchanged, the finished pair is
+    kept and the other run; after the file's content changes (its path the same), the resume is
+    a one-line error; a results.json written before the hash was recorded resumes unchecked."""
+    import hashlib
+
+    _, _, truth = room
+    (r0, q0), (r1, q1) = PAIRS
+    records = [{"ref": r, "query": q, "status": "ok", "T_query_ref": truth[r, q].tolist()} for r, q in PAIRS]
+    start = _results_file(tmp_path / "start.json", records)
+    out = tmp_path / "run"
+    status, first = _eval(room, out, "--start", str(start), "--max-pairs", "1")
+    assert status == 0 and list(_poses(first)) == [(r0, q0)]
+    assert first["config"]["start_sha256"] == hashlib.sha256(start.read_bytes()).hexdigest()
+    status, doc = _eval(room, out, "--start", str(start))  # unchanged: resumed
+    assert status == 0 and set(_poses(doc)) == set(PAIRS)
+    assert _poses(doc)[r0, q0] == _poses(first)[r0, q0]  # kept, not rerun
+    before = (out / "results.json").read_bytes()
+    moved = truth[r1, q1].copy()
+    moved[0, 3] += 0.01
+    _results_file(start, [records[0], {**records[1], "T_query_ref": moved.tolist()}])
+    seq, pairs, _ = room
+    err = _one_line_error(capsys, ["eval", str(seq), "--pairs", str(pairs), *EVAL, "--out", str(out),
+                                   "--start", str(start)])
+    assert f"its run started from {start.resolve()}, which has changed since" in err, err
+    assert "--overwrite" in err
+    assert (out / "results.json").read_bytes() == before  # nothing written over the good run
+    # a file of before (no start_sha256 in its config) resumes as it did
+    old = json.loads(before)
+    del old["config"]["start_sha256"]
+    (out / "results.json").write_text(json.dumps(old))
+    status, doc = _eval(room, out, "--start", str(start))
+    assert status == 0 and _poses(doc)[r0, q0] == _poses(first)[r0, q0]
