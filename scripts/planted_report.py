@@ -25,7 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
-VARIANTS = ["clean", "depth-noise", "depth-edges", "registration", "exposure", "blur", "rolling-shutter", "all"]
+VARIANTS = ["clean", "depth-noise", "depth-noise-kinect", "depth-edges", "registration", "registration-holo", "exposure",
+            "blur", "blur-long", "rolling-shutter", "all"]
 METHODS = ["pnp", "direct", "direct-p6", "planar", "simulated", "nerfels", "direct-pnp", "nerfels-pnp"]
 LABEL = {"pnp": "PnP (sift)", "direct": "`direct` (2000 px)", "direct-p6": "`direct`, `direct_patches=6`",
          "planar": "`planar`", "simulated": "`simulated`", "nerfels": "`nerfels` (demo model)",
@@ -76,8 +77,9 @@ def main() -> None:
     ap.add_argument("ev", type=Path)
     ap.add_argument("--dataset", type=Path, default=Path("/work/runs9/demo-room"), help="the clean room (poses)")
     ap.add_argument("--jitter-seeds", type=int, default=10)
-    ap.add_argument("--jitter-r-deg", type=float, default=0.40)
-    ap.add_argument("--jitter-t-cm", type=float, default=1.0)
+    ap.add_argument("--jitter", action="append", default=None, metavar="R_DEG,T_CM",
+                    help="median per-frame correction (repeatable; default 0.40,1.0: §3.38's, and 0.21,0.53: "
+                         "§3.40's 0.30 deg a pair)")
     ap.add_argument("--jitter-variants", default="clean,all")
     args = ap.parse_args()
     runs = load(args.ev)
@@ -111,9 +113,16 @@ def main() -> None:
             fb = int((er < 1e-9).sum()) if m != "pnp" else "–"
             print(f"| {v} | {LABEL[m]} | {np.median(er):.3f} | {np.median(et):.2f} | "
                   f"{np.median(er) / PR:.2f} / {np.median(et) / PT:.2f} | {near} | {fb} |")
-    # ---- jitter
-    sr, st = math.radians(args.jitter_r_deg) / 1.538, args.jitter_t_cm / 100 / 1.538
-    print(f"\nTruth jittered per frame (median correction {args.jitter_r_deg} deg / {args.jitter_t_cm} cm; "
+    for level in args.jitter or ["0.40,1.0", "0.21,0.53"]:
+        jitter_table(args, level, keys, gt, est, pr, pt)
+
+
+def jitter_table(args, level, keys, gt, est, pr, pt):
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    r_deg, t_cm = (float(x) for x in level.split(","))
+    sr, st = math.radians(r_deg) / 1.538, t_cm / 100 / 1.538
+    print(f"\nTruth jittered per frame (median correction {r_deg} deg / {t_cm} cm; "
           f"{args.jitter_seeds} seeds): medians over the {len(keys)} pairs, mean over seeds [min-max]\n")
     print("| variant | method | exact: R / t | ratio | jittered: R (deg) | t (cm) | ratio R | ratio t | > PnP R / t (mean) |")
     print("|---|---|---|---|---|---|---|---|---|")

@@ -16,7 +16,13 @@ VARIANTS=${VARIANTS:-"clean depth-noise registration exposure depth-edges blur r
 METHODS=${METHODS:-"pnp direct direct-p6 planar nerfels simulated"}
 mkdir -p $B/rooms $B/ev
 for v in $VARIANTS; do
-  [ $v = clean ] || [ -f $B/rooms/$v/degrade.json ] || $N degrade $ROOM $B/rooms/$v --preset $v --quiet
+  case $v in  # the extra variants: other measured magnitudes
+    depth-noise-kinect) how="--preset depth-noise --set depth_noise_a=0.0002 --set depth_noise_b=0.0008";;  # redkitchen's
+    registration-holo) how="--set depth_shift_px=0.6,0.6";;  # HoloLens' (+1, +1) px at 540 px wide
+    blur-long) how="--set blur_exposure=0.5";;
+    *) how="--preset $v";;
+  esac
+  [ $v = clean ] || [ -f $B/rooms/$v/degrade.json ] || $N degrade $ROOM $B/rooms/$v $how --quiet
 done
 for v in $VARIANTS; do
   if [ $v = clean ]; then D=$ROOM; else D=$B/rooms/$v; fi
