@@ -45,6 +45,12 @@ def _exp(xi):
     return T
 
 
+def sign_p(k: int, n: int) -> float:
+    """Two-sided sign-test p-value of k successes in n paired trials (ties dropped by the caller)."""
+    tail = sum(math.comb(n, i) for i in range(0, min(k, n - k) + 1)) / 2**n
+    return min(1.0, 2 * tail)
+
+
 def errors(T_est, T_gt):
     from nerfels.geometry.numpy_ops import pose_errors_np
 
@@ -99,20 +105,23 @@ def main() -> None:
     pr, pt = est["clean", "pnp"][1:]
     PR, PT = np.median(pr), np.median(pt)
     print(f"{len(keys)} pairs every run solved (of {len(runs['clean', 'pnp'])}); clean PnP median {PR:.3f} deg / {PT:.2f} cm\n")
-    print("| variant | method | median drift R (deg) | t (cm) | ratio to clean PnP R / t | nearer than clean R / t | fallbacks |")
-    print("|---|---|---|---|---|---|---|")
+    print("| variant | method | median drift R (deg) | t (cm) | ratio to clean PnP R / t | nearer than clean R / t "
+          "| sign-test p R / t | fallbacks |")
+    print("|---|---|---|---|---|---|---|---|")
     for v in VARIANTS:
         for m in METHODS:
             if (v, m) not in est:
                 continue
             _, er, et = est[v, m]
-            near = "–"
+            near = p = "–"
             if v != "clean" and ("clean", m) in est:
                 cr, ct = est["clean", m][1:]
                 near = f"{int((er < cr).sum())} / {int((et < ct).sum())}"
+                p = (f"{sign_p(int((er < cr).sum()), int((er != cr).sum())):.2f} / "
+                     f"{sign_p(int((et < ct).sum()), int((et != ct).sum())):.2f}")
             fb = int((er < 1e-9).sum()) if m != "pnp" else "–"
             print(f"| {v} | {LABEL[m]} | {np.median(er):.3f} | {np.median(et):.2f} | "
-                  f"{np.median(er) / PR:.2f} / {np.median(et) / PT:.2f} | {near} | {fb} |")
+                  f"{np.median(er) / PR:.2f} / {np.median(et) / PT:.2f} | {near} | {p} | {fb} |")
     for level in args.jitter or ["0.40,1.0", "0.21,0.53"]:
         jitter_table(args, level, keys, gt, est, pr, pt)
 
