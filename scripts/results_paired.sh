@@ -46,3 +46,15 @@ ${PYTHON:-python} scripts/paired_family.py HoloLens=$OUT/cmp-H-g2/compare.json r
 $C $B/H-nerfels-gt $B/H-{planar,simulated}-gt $OUT/H-direct-gt --baseline $B/H-nerfels-gt --out $OUT/cmp-H-g1-nerfels > /dev/null
 $C $OUT/H-nerfels-fromref $OUT/H-{planar,simulated,direct}-fromref --baseline $OUT/H-nerfels-fromref --reference $REF \
   --out $OUT/cmp-H-g1-nerfels-fromref > /dev/null
+# §3: more pairs, holo-150.csv (PnP solves 102 of 150): goal 2 from PnP, goal 1 from the truth
+H150="../shared/data/hololens-000 --pairs $P/holo-150.csv --features sift --match-cache /work/cache/hololens-000-sift --workers 1 --threads 1 --no-progress"
+NM="--model assets/models/hololens-000/model.pt --inversion-cache /work/cache/inv-hololens"
+ev $OUT/H150-pnp $H150 --method pnp
+for m in direct planar simulated; do ev $OUT/H150-$m-def $H150 --method $m; done
+ev $OUT/H150-nerfels-def $H150 --method nerfels $NM
+G="--start gt --option reprojection=false"
+ev $OUT/H150-direct-gt $H150 --method direct $G
+ev $OUT/H150-nerfels-gt $H150 --method nerfels $G --option preset=noise $NM
+for m in planar simulated; do ev $OUT/H150-$m-gt $H150 --method $m $G --option preset=noise; done
+$C $OUT/H150-pnp $OUT/H150-{nerfels,direct,planar,simulated}-def --baseline $OUT/H150-pnp --line 0.85 --out $OUT/cmp-H150-g2 > /dev/null
+$C $OUT/H150-pnp $OUT/H150-{planar,simulated,nerfels,direct}-gt --baseline $OUT/H150-pnp --line 0.75 --out $OUT/cmp-H150-g1 > /dev/null
