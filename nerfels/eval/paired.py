@@ -533,7 +533,7 @@ def format_paired(doc: dict, line: float | None = None) -> str:
 def plot_paired(doc: dict, path: str | Path) -> None:
     """``path`` (PNG): each run's per-pair changes against the baseline, rotation (deg) and
     translation (cm), one row of dots per run (a failure drawn at the axis' end), on a
-    symmetric-log axis linear within the median size of a change."""
+    symmetric-log axis linear up to the decade above the 75th percentile of a change's size."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
@@ -555,7 +555,8 @@ def plot_paired(doc: dict, path: str | Path) -> None:
         ax.axvline(0.0, color="grey", lw=0.8)
         if finite and max(finite) > 0:
             # symmetric log beyond the median change's size, so one far pair does not squash the rest
-            ax.set_xscale("symlog", linthresh=max(float(np.median(finite)), 1e-6 * max(finite)))
+            size = max(float(np.percentile(finite, 75)), 1e-6 * max(finite))
+            ax.set_xscale("symlog", linthresh=10.0 ** math.ceil(math.log10(size)), linscale=1.5)  # no tick inside
         ax.set_yticks(range(len(runs)))
         ax.set_yticklabels([run["label"] for run in runs] if col == 0 else [""] * len(runs), fontsize=8)
         ax.set_xlim(-edge, edge)
