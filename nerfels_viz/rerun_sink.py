@@ -985,14 +985,39 @@ class RerunSink(_Recording):
         stream as it is.  rerun's file writer that meets a full disk can wedge (rerun
         0.41, reproduced on a tmpfs: ``flush`` times out, and ``disconnect`` and the
         interpreter's exit then wait for it forever), so the stream is never flushed or
-        disconnected again, rerun's at-exit flush is unregistered and ``nerfels``' console
-        script ends without the interpreter's finalisation (``skip_finalisation``)."""
+        disconnected again, rerun's at-exit flush is unregistered, the stream is kept
+        alive for the rest of the process (``_abandon``: its ``__del__`` would disconnect
+        it, at the interpreter's exit or whenever it is collected, and wait forever) and
+        ``nerfels``' console script ends without the interpreter's finalisation
+        (``skip_finalisation``).  A library caller's process then exits as it would have,
+        its own exit status kept."""
         from nerfels.cli import skip_finalisation
 
         self._closed = True
         self.tmp_path.unlink(missing_ok=True)
         self.rr.unregister_shutdown()
+        _abandon(self.rec)
         skip_finalisation()
+
+
+_ABANDONED: set[int] = set()  # ids of the recording streams _abandon has kept alive
+
+
+def _abandon(rec: Any) -> None:
+    """Keep a wedged ``rr.RecordingStream`` alive until the process ends, never collected.
+
+    Its ``__del__`` (a collection of the last reference, or the interpreter's finalisation
+    clearing the modules) disconnects it, which waits on the wedged writer forever; once
+    it is collected its native stream is an orphan that the next ``RecordingStream`` to be
+    collected disconnects, with the same wait.  So one reference is taken that nothing
+    drops (``Py_IncRef``): neither runs, and the writer's thread ends with the process.
+    Once per stream (a compare or basin recording's runs share their owner's)."""
+    import ctypes
+
+    if id(rec) in _ABANDONED:
+        return
+    _ABANDONED.add(id(rec))
+    ctypes.pythonapi.Py_IncRef(ctypes.py_object(rec))
 
 
 RUN_COLOURS = ((228, 26, 28), (0, 170, 190), (130, 70, 210), (150, 95, 40), (255, 110, 180), (20, 40, 150),

@@ -131,3 +131,86 @@ def test_a_row_bigger_than_the_disk_ends_in_one_line_not_a_hang(full_disk):
     assert done.stderr == ""  # rerun's own log lines on it are silenced
     assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "run.rrd"]
     assert out.read_bytes() == b"the good recording"
+
+
+_LIBRARY_CALLER = """\
+import gc, sys, numpy as np
+import nerfels_viz.rerun_sink as rs
+from nerfels.errors import NerfelsError
+if sys.argv[3] == "unguarded":  # the control: the sink without its exit guard
+    rs._abandon = lambda rec: None
+rs.FLUSH_TIMEOUT = 2.0  # a wedged writer never finishes: 2 s of waiting tells it as 15 do
+try:
+    with rs.RerunSink(sys.argv[1]) as sink:
+        sink._log('big', sink.rr.Points3D(np.random.default_rng(0).random((100000, 3))))
+except NerfelsError as exc:
+    print(exc, flush=True)
+del sink
+gc.collect()
+with rs.RerunSink(sys.argv[2]) as good:  # the process records on: another sink, on a roomy disk
+    good._log('small', good.rr.Points3D(np.zeros((3, 3))))
+del good
+gc.collect()  # its collection sweeps rerun's orphaned streams: the wedged one is none of them
+print('exiting', flush=True)
+sys.exit(5)
+"""
+
+
+def _library_caller(full_disk, folder, guard):
+    """The script above on a fresh full disk, its output into files under ``folder``."""
+    import os
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    from tests.helpers import fill_disk
+
+    for p in full_disk.iterdir():  # a fresh disk for each call
+        p.unlink()
+    out = full_disk / "run.rrd"
+    out.write_bytes(b"the good recording")
+    fill_disk(full_disk, 256 << 10)
+    root = Path(__file__).resolve().parents[2]
+    env = {k: v for k, v in os.environ.items() if k != "RUST_LOG"} | {
+        "PYTHONPATH": str(root) + os.pathsep + os.environ.get("PYTHONPATH", "")}
+    with open(folder / f"{guard}.out", "w") as so, open(folder / f"{guard}.err", "w") as se:
+        proc = subprocess.Popen([sys.executable, "-c", _LIBRARY_CALLER, str(out), str(folder / "good.rrd"), guard],
+                                stdout=so, stderr=se, text=True, env=env, cwd=root)
+    return out, proc
+
+
+def test_a_library_caller_exits_promptly_after_a_wedged_writer(full_disk, tmp_path):
+    """Not the console script (no ``skip_finalisation``, no ``os._exit``): a plain script whose
+    sink's writer wedged on a full disk catches the one-line error, records on with another
+    sink, and exits with its own status at once, its interpreter finalised as usual.  The
+    control, the same script with the sink's exit guard (``_abandon``) disabled, is still
+    waiting on the wedged writer 10 s after its error line (collecting the sink hangs)."""
+    import subprocess
+    import time
+
+    start = time.monotonic()
+    out, proc = _library_caller(full_disk, tmp_path, "guarded")
+    try:
+        proc.wait(timeout=60)
+    finally:
+        proc.kill()
+        proc.wait()
+    took = time.monotonic() - start
+    assert took < 40, took  # measured 6-7 s at load 4 on 2 cores: the imports, the 2 s flush timeout
+    stdout, stderr = (tmp_path / "guarded.out").read_text(), (tmp_path / "guarded.err").read_text()
+    assert proc.returncode == 5, (proc.returncode, stdout, stderr)
+    lines = stdout.splitlines()
+    assert lines[0].startswith(f"{out}: ") and "could not be written" in lines[0] and lines[1:] == ["exiting"], stdout
+    assert stderr == "" and out.read_bytes() == b"the good recording"
+    assert (tmp_path / "good.rrd").stat().st_size > 0  # the later sink wrote its recording
+    _, proc = _library_caller(full_disk, tmp_path, "unguarded")
+    try:
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline and proc.poll() is None and not (tmp_path / "unguarded.out").read_text():
+            time.sleep(0.2)
+        assert "could not be written" in (tmp_path / "unguarded.out").read_text()
+        with pytest.raises(subprocess.TimeoutExpired):
+            proc.wait(timeout=10)  # the hang the guard prevents
+    finally:
+        proc.kill()
+        proc.wait()
