@@ -102,6 +102,24 @@ def footprint_points(centres: np.ndarray,  # [N, 3] sphere centres in the camera
     return c[:, None, :] + radius * (ss[None, :, None] * e1[:, None, :] + tt[None, :, None] * e2[:, None, :])
 
 
+def _pixels_in_image(P: np.ndarray,  # [..., 3] in the camera, z > 0 where it matters
+                     K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv [..., 2], inside [...])``: the pinhole pixels of camera points ``P`` and whether
+    each one's nearest pixel is in a ``width`` x ``height`` image (``-0.5 <= u < W - 0.5``)."""
+    uv = P[..., :2] / P[..., 2:3] * np.diag(K)[:2] + K[:2, 2]
+    inside = (uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5)
+    return uv, inside
+
+
+def _depth_at_nearest(uv: np.ndarray, depth: np.ndarray) -> np.ndarray:  # [..., 2], [H, W] -> [...]
+    """The depth map's value (float64) at each ``uv``'s nearest pixel, clipped into the image
+    (read it only where ``_pixels_in_image`` says inside)."""
+    H, W = depth.shape
+    ui = np.clip(np.round(uv[..., 0]), 0, W - 1).astype(np.int64)
+    vi = np.clip(np.round(uv[..., 1]), 0, H - 1).astype(np.int64)
+    return depth[vi, ui].astype(np.float64)
+
+
 def footprint_share(centres: np.ndarray,  # [N, 3] in the reference camera, z > radius
                     K: np.ndarray, depth_ref: np.ndarray,  # [3, 3], [H, W] metres, 0 = invalid
                     radius: float, depth_tol: float) -> np.ndarray:
@@ -110,12 +128,8 @@ def footprint_share(centres: np.ndarray,  # [N, 3] in the reference camera, z > 
     depth ``>= z - radius - depth_tol`` (no point of the sphere is nearer than ``z - radius``).
     1 where no sample has a valid depth (the centre's own test decides)."""
     H, W = depth_ref.shape
-    P = footprint_points(centres, radius)  # [N, S, 3]
-    uv = P[..., :2] / P[..., 2:3] * np.diag(K)[:2] + K[:2, 2]  # [N, S, 2]
-    inside = (uv[..., 0] >= -0.5) & (uv[..., 0] < W - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < H - 0.5)
-    ui = np.clip(np.round(uv[..., 0]), 0, W - 1).astype(np.int64)
-    vi = np.clip(np.round(uv[..., 1]), 0, H - 1).astype(np.int64)
-    d = depth_ref[vi, ui].astype(np.float64)  # [N, S]
+    uv, inside = _pixels_in_image(footprint_points(centres, radius), K, W, H)  # [N, S, 2], [N, S]
+    d = _depth_at_nearest(uv, depth_ref)  # [N, S]
     known = inside & (d > 0)
     seen = known & (d >= np.asarray(centres, np.float64)[:, 2:3] - radius - depth_tol)
     n = known.sum(1)
@@ -144,11 +158,9 @@ def visible_nerfels(T_world_nerfel: np.ndarray,  # [N, 4, 4]
     z = c[:, 2]
     front = z > 1.05 * radius
     zs = np.where(front, z, 1.0)  # no division by ~0 behind the camera
-    uv = (c[:, :2] / zs[:, None]) * np.diag(K)[:2] + K[:2, 2]  # [N, 2]
-    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] < W - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < H - 0.5)
-    ui = np.clip(np.round(uv[:, 0]), 0, W - 1).astype(np.int64)
-    vi = np.clip(np.round(uv[:, 1]), 0, H - 1).astype(np.int64)
-    d = depth_ref[vi, ui].astype(np.float64)  # [N] the surface seen at the centre's pixel
+    uv, inside = _pixels_in_image(np.column_stack([c[:, :2], zs]), K, W, H)  # [N, 2], [N]
+    inside &= front
+    d = _depth_at_nearest(uv, depth_ref)  # [N] the surface seen at the centre's pixel
     keep = inside & (d > 0) & (np.abs(d - z) <= depth_tol)
     if share > 0 and keep.any():
         keep[keep] = footprint_share(c[keep], K, depth_ref, radius, depth_tol) >= share
@@ -168,9 +180,8 @@ def select_known_nerfels(vis: VisibleNerfels, T_query_ref_init: np.ndarray,  # [
     cq = (np.asarray(T_query_ref_init, np.float64) @ vis.T_ref_nerfel)[:, :3, 3]  # [K, 3] centres in the query
     front = cq[:, 2] > 1.05 * radius
     zs = np.where(front, cq[:, 2], 1.0)
-    uv = (cq[:, :2] / zs[:, None]) * np.diag(K_query)[:2] + K_query[:2, 2]
-    usable = front & (uv[:, 0] >= -0.5) & (uv[:, 0] < width_query - 0.5) & (uv[:, 1] >= -0.5) \
-        & (uv[:, 1] < height_query - 0.5)
+    _, inside = _pixels_in_image(np.column_stack([cq[:, :2], zs]), K_query, width_query, height_query)
+    usable = front & inside
     anchors = np.asarray(anchors_ref, np.float64).reshape(-1, 2)
     if len(anchors) == 0 or len(vis.index) == 0:
         return np.zeros(0, np.int64), np.zeros(0)
