@@ -16,7 +16,11 @@ nerfels.eval.pseudo_gt).  Steps:
         the reference's relative pose per pair of DATA.npz, shaped like an eval run's
         results.json (for gt_floor.py --run and reference_drift.py)
     python scripts/pseudo_gt.py refine DATASET POSES.json OUT.json --method M [--option k=v ...] --match-cache DIR
-        each pair refined by M started at the reference's pose (MethodContext.initial_pose)
+        each pair refined by M started at the reference's pose (MethodContext.initial_pose).
+        The same as `nerfels eval DATASET --pairs PAIRS.csv --start POSES.json --method M ...`
+        (POSES.json is results.json-shaped), which came later and is the way to run it: it
+        resumes, runs on workers, records the start file's sha256 and writes a run's
+        results.json / table.md (docs/results.md §3.39 measures the two agreeing)
 """
 
 from __future__ import annotations
@@ -206,7 +210,9 @@ def poses(a: argparse.Namespace) -> int:
 def refine(a: argparse.Namespace) -> int:
     """Each pair of ``POSES.json`` (``poses``' output) refined by a method started at the
     reference's pose (``MethodContext.initial_pose``, projected onto SE(3) by the method as a
-    ``--start gt`` start is), through the harness's per-pair seeding; a results-shaped JSON."""
+    ``--start gt`` start is), through the harness's per-pair seeding; a results-shaped JSON.
+    ``nerfels eval --start POSES.json`` does the same (module docstring) and is to be
+    preferred; this stays so that §3.39's first runs can be repeated as they were made."""
     import time
 
     from nerfels.data.pairs import pair_seed
@@ -216,6 +222,8 @@ def refine(a: argparse.Namespace) -> int:
     from nerfels.methods.memo import PnPMemo
     from nerfels.numerics import seed_global_rngs, set_threads
 
+    print("pseudo_gt.py refine: `nerfels eval DATASET --pairs PAIRS.csv --start POSES.json --method M ...` "
+          "does the same, and resumes and runs on workers", file=sys.stderr, flush=True)
     set_threads(1, "--threads")
     opts = dict(o.split("=", 1) for o in a.option)
     seq = open_sequence(a.dataset)
