@@ -26,7 +26,7 @@ from pathlib import Path
 import numpy as np
 
 VARIANTS = ["clean", "depth-noise", "depth-noise-kinect", "depth-edges", "registration", "registration-holo", "exposure",
-            "blur", "blur-long", "rolling-shutter", "all"]
+            "blur", "blur-long", "rolling-shutter", "rs-half", "rs-blur", "all"]
 METHODS = ["pnp", "direct", "direct-p6", "planar", "simulated", "nerfels", "direct-pnp", "nerfels-pnp"]
 LABEL = {"pnp": "PnP (sift)", "direct": "`direct` (2000 px)", "direct-p6": "`direct`, `direct_patches=6`",
          "planar": "`planar`", "simulated": "`simulated`", "nerfels": "`nerfels` (demo model)",

@@ -20,6 +20,8 @@ for v in $VARIANTS; do
     depth-noise-kinect) how="--preset depth-noise --set depth_noise_a=0.0002 --set depth_noise_b=0.0008";;  # redkitchen's
     registration-holo) how="--set depth_shift_px=0.6,0.6";;  # HoloLens' (+1, +1) px at 540 px wide
     blur-long) how="--set blur_exposure=0.5";;
+    rs-half) how="--set rs_tau=0.05";;
+    rs-blur) how="--preset rolling-shutter --preset blur";;
     *) how="--preset $v";;
   esac
   [ $v = clean ] || [ -f $B/rooms/$v/degrade.json ] || $N degrade $ROOM $B/rooms/$v $how --quiet
