@@ -122,8 +122,36 @@ def main() -> None:
             fb = int((er < 1e-9).sum()) if m != "pnp" else "–"
             print(f"| {v} | {LABEL[m]} | {np.median(er):.3f} | {np.median(et):.2f} | "
                   f"{np.median(er) / PR:.2f} / {np.median(et) / PT:.2f} | {near} | {p} | {fb} |")
+    wide_table(est, PR, PT)
     for level in args.jitter or ["0.40,1.0", "0.21,0.53"]:
         jitter_table(args, level, keys, gt, est, pr, pt)
+
+
+def wide_table(est, PR, PT):
+    """One row a variant, one column a method: drift R / t, its ratio to the clean PnP in R, and
+    a mark where the sign test over the pairs says the variant moved it (p < 0.05): + farther
+    from the truth than on the clean room, - nearer."""
+    methods = [m for m in METHODS if any((v, m) in est for v in VARIANTS)]
+    print("\n| variant | " + " | ".join(LABEL[m] for m in methods) + " |")
+    print("|---|" + "---|" * len(methods))
+    for v in VARIANTS:
+        if not any((v, m) in est for m in methods):
+            continue
+        cells = []
+        for m in methods:
+            if (v, m) not in est:
+                cells.append("–")
+                continue
+            _, er, et = est[v, m]
+            mark = ""
+            if v != "clean" and ("clean", m) in est:
+                cr, ct = est["clean", m][1:]
+                for e, c, axis in ((er, cr, "R"), (et, ct, "t")):
+                    k, n = int((e < c).sum()), int((e != c).sum())
+                    if n and sign_p(k, n) < 0.05:
+                        mark += f" {'-' if k > n / 2 else '+'}{axis}"
+            cells.append(f"{np.median(er):.3f} / {np.median(et):.2f} ({np.median(er) / PR:.2f}x){mark}")
+        print(f"| {v} | " + " | ".join(cells) + " |")
 
 
 def jitter_table(args, level, keys, gt, est, pr, pt):
