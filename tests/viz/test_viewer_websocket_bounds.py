@@ -120,6 +120,11 @@ def test_a_number_viser_cannot_cast_is_one_log_line_and_not_applied(app, caplog,
     try:
         assert c.synced() and _registered(app, 1)
         before = app.gui["basin_grid"].value
+        # asyncio reports a task when it is collected: whatever cyclic garbage earlier tests left
+        # (a closed app's pending task: "Task was destroyed but it is pending!") is reported by the
+        # collection below too, and counted as this message's; so collect it first, then count
+        gc.collect()
+        caplog.clear()
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Sizes per axis"), "updates": {"value": value}})
         # asyncio reports the failed task when it is collected (the cyclic collector, prompted)
         assert _wait(lambda: gc.collect() >= 0 and any(r.name == "asyncio" for r in caplog.records))
