@@ -58,3 +58,4 @@ ev $OUT/H150-nerfels-gt $H150 --method nerfels $G --option preset=noise $NM
 for m in planar simulated; do ev $OUT/H150-$m-gt $H150 --method $m $G --option preset=noise; done
 $C $OUT/H150-pnp $OUT/H150-{nerfels,direct,planar,simulated}-def --baseline $OUT/H150-pnp --line 0.85 --out $OUT/cmp-H150-g2 > /dev/null
 $C $OUT/H150-pnp $OUT/H150-{planar,simulated,nerfels,direct}-gt --baseline $OUT/H150-pnp --line 0.75 --out $OUT/cmp-H150-g1 > /dev/null
+$C $OUT/H150-nerfels-gt $OUT/H150-{planar,simulated,direct}-gt --baseline $OUT/H150-nerfels-gt --out $OUT/cmp-H150-g1-nerfels > /dev/null
