@@ -30,7 +30,15 @@ Options (``context.options``, strings from a command line are converted): everyt
 ``init_perturb_deg``, a seeded move of the PnP pose that the Nerfels' query pixels and
 the refinement then start from), plus
 
-- ``renderer``: ``baked`` (default) or ``mlp``; ``bake_resolution`` (32);
+- ``renderer``: ``baked`` (default) or ``mlp``; ``bake_resolution`` (32); the hybrids of
+  docs/results.md §3.42: ``baked-density`` (the grid's density, the MLP's colour) and
+  ``baked-colour`` (the MLP's density, the grid's colour);
+- ``mlp_view``: the MLP colour (``mlp``, ``baked-density``) shaded along each query ray
+  (``query``, default) or along one direction per Nerfel (``fixed``: the bake's);
+- ``bake_colour``: ``fixed`` (default) or ``per_voxel`` (``BakeConfig.colour``);
+- ``view_from``: the camera the bake's colour and ``mlp_view=fixed`` are shaded for:
+  ``reference`` (default) or ``start`` (the query camera at the refinement's start pose,
+  baked once per pair there; not memoised across starts);
 - ``patch_size``: at most ``patch_size^2`` query pixels per Nerfel (16);
 - ``render_coarse``, ``render_fine``: samples per ray and Nerfel in the refinement
   (default 24 and 0; -1: the model's own ``RenderConfig``);
@@ -78,7 +86,12 @@ from nerfels.errors import ConfigError
 from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.refine import PatchSource, PatchStage, register_patch_method
 
-RENDERERS = ("baked", "mlp")
+# renderer -> (density, colour), each from the baked grid or the MLP
+RENDERER_PARTS = {"baked": ("baked", "baked"), "mlp": ("mlp", "mlp"), "baked-density": ("baked", "mlp"),
+                  "baked-colour": ("mlp", "baked")}
+RENDERERS = tuple(RENDERER_PARTS)
+MLP_VIEWS = ("query", "fixed")
+VIEWS_FROM = ("reference", "start")
 
 # The method's own inversion preset: overrides of InversionConfig's "cpu" preset sized
 # for the 20 s per pair target.  Measured on one 640x480 synthetic pair (SIFT, the `cpu`
@@ -92,6 +105,7 @@ PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_f
 
 PATCH_DEFAULTS: dict[str, Any] = {
     "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
+    "mlp_view": "query", "bake_colour": "fixed", "view_from": "reference",
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
     "inversion_texture_res": -1, "inversion_texture_iters": -1, "use_up": True,
@@ -169,12 +183,21 @@ class NerfelSource(PatchSource):
         if options["renderer"] not in RENDERERS:
             raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
                               f"got {options['renderer']!r}")
+        for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM)):
+            if str(options.get(key, PATCH_DEFAULTS[key])) not in allowed:
+                raise ConfigError(f"{self.model_method} option {key!r}: expected one of {', '.join(allowed)}, "
+                                  f"got {options[key]!r}")
         super().__init__(options, context)
         self.model = model if model is not None else load_nerfel_model(context.model_path, self.model_method,
                                                                        context.device)
         self.memo = context.inversion_memo
         self.inversion = inversion_config(self.options, self.model) if "inversion_preset" in self.options else None
-        self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(self.model.radius))
+        bake_colour = str(options.get("bake_colour", PATCH_DEFAULTS["bake_colour"]))
+        if bake_colour not in ("fixed", "per_voxel"):
+            raise ConfigError(f"{self.model_method} option 'bake_colour': expected one of fixed, per_voxel, "
+                              f"got {bake_colour!r}")
+        self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(self.model.radius),
+                                      colour=bake_colour)
         render = self.model.render_config
         if int(options["render_coarse"]) >= 0:
             render = render.replace(n_coarse=int(options["render_coarse"]))
@@ -252,31 +275,48 @@ class NerfelSource(PatchSource):
 
         from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
 
+        from nerfels.solve.nerfel_patches import view_directions
+
         model = self.model
         stage.seconds.setdefault("bake", 0.0)  # the MLP renderer bakes nothing: 0 s
         if not codes:
             return None
         C, T_rn = torch.stack(codes), torch.stack(poses)
+        density, colour = RENDERER_PARTS[self.options["renderer"]]
+        # the camera the colour is shaded for: the reference's, or the query's at the start pose
+        opt = self.options.get
+        T_view = T_rn
+        if opt("view_from", "reference") == "start":
+            T_view = torch.as_tensor(np.asarray(st.pnp.T_query_ref, np.float64)) @ T_rn.to(torch.float64)
         baked = None
-        if self.options["renderer"] == "baked":
+        if "baked" in (density, colour):
             with stage.timed("bake"):
                 if self.memo is None:
-                    baked = bake_nerfels(model.decoder, C, T_rn, self.bake_config)
+                    baked = bake_nerfels(model.decoder, C, T_view, self.bake_config)
                 else:
                     from nerfels.methods.memo import bake_key
 
-                    key = bake_key(self.memo.digest(model), C, T_rn, self.bake_config)
-                    baked, reused = self.memo.bake(key, lambda: bake_nerfels(model.decoder, C, T_rn,
+                    # the bake reads T_view only for its view origin: the key is the view's
+                    key = bake_key(self.memo.digest(model), C, T_view, self.bake_config)
+                    baked, reused = self.memo.bake(key, lambda: bake_nerfels(model.decoder, C, T_view,
                                                                              self.bake_config))
                     stage.extras["bake_reused"] = bool(reused)
+        view_dirs = None
+        if colour == "mlp" and opt("mlp_view", "query") == "fixed":
+            view_dirs = view_directions(T_view).to(C.dtype)
         return NerfelPatches(model.decoder, C, T_rn, st.pnp.T_query_ref, cam_query, self.render, baked=baked,
-                             patch_size=int(self.options["patch_size"]), background=float(model.config.background))
+                             patch_size=int(self.options["patch_size"]), background=float(model.config.background),
+                             density=density, colour=colour, view_dirs=view_dirs)
 
     def report(self) -> dict[str, Any]:
         out = {"renderer": self.options["renderer"], "render_config": dataclasses.asdict(self.render)}
+        for key in ("mlp_view", "bake_colour", "view_from"):
+            if key in self.options and self.options[key] != PATCH_DEFAULTS[key]:
+                out[key] = self.options[key]
         if self.inversion is not None:
             out["inversion_config"] = self.inversion.to_dict()
         return out
 
 
-__all__ = ["NerfelSource", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS"]
+__all__ = ["NerfelSource", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS",
+           "RENDERER_PARTS"]

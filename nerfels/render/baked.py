@@ -38,6 +38,15 @@ in the unit ball (coordinates are clamped to ``[-1, 1]`` against rounding).  One
 
 The MLP renderer stays the reference: ``tests/render/test_baked.py`` compares baked
 and MLP renders (PSNR) and baked pose gradients with finite differences.
+
+Hybrids (docs/results.md §3.42: which part of the bake loses the pose derivative).
+``HybridField`` takes the density from one source and the colour from the other, each
+``"baked"`` (the grid's trilinear lookup) or ``"mlp"`` (the decoder at the sample);
+the MLP's colour is shaded along each ray's own direction, or with ``view_dirs`` along
+one fixed direction per Nerfel (what the bake's ``"fixed"`` mode stores at its
+vertices).  ``render_hybrid`` renders with it through ``render_nerfels``; both parts
+baked is ``render_baked``, both MLP along the rays is ``render_nerfels`` with the
+decoder (``tests/render/test_hybrid.py``).
 """
 
 from __future__ import annotations
@@ -250,6 +259,87 @@ class BakedField:
         return out[..., 0].clamp_min(0.0), out[..., 1:]
 
 
+PARTS = ("baked", "mlp")  # where HybridField takes a quantity from
+
+
+class HybridField:
+    """Density from ``density`` and colour from ``colour`` (each ``"baked"`` or ``"mlp"``;
+    module docstring), as a ``RadianceField`` whose ``code`` is the Nerfel's block index
+    (as ``BakedField``'s): the decoder is given row ``k`` of ``latents`` (a textured
+    decoder's latents: the code, and its texture by lookup, never copied per sample).
+
+    ``view_dirs [K, 3]``: unit directions in each Nerfel's canonical frame along which
+    the MLP colour is shaded (one per Nerfel); None: each ray's own direction.
+    """
+
+    def __init__(self, decoder: RadianceField | None, grid: BakedGrid | None,
+                 latents: Tensor,  # [K, d] the codes (or latents) the decoder takes, Nerfel k in row k
+                 *, density: str = "baked", colour: str = "mlp", view_dirs: Tensor | None = None,
+                 reuse_backward: bool = False):
+        for name, v in (("density", density), ("colour", colour)):
+            if v not in PARTS:
+                raise ConfigError(f"HybridField {name} must be one of {PARTS}, got {v!r}")
+        if "baked" in (density, colour) and grid is None:
+            raise ValueError("HybridField: a baked part needs the baked grid")
+        if "mlp" in (density, colour) and decoder is None:
+            raise ValueError("HybridField: an MLP part needs the decoder")
+        if grid is not None and grid.n_nerfels != latents.shape[0]:
+            raise ValueError(f"HybridField: the grid holds {grid.n_nerfels} Nerfels, latents {latents.shape[0]}")
+        if view_dirs is not None and tuple(view_dirs.shape) != (latents.shape[0], 3):
+            raise ValueError(f"view_dirs must be [K, 3] = [{latents.shape[0]}, 3], got {tuple(view_dirs.shape)}")
+        self.decoder, self.density, self.colour = decoder, density, colour
+        self.baked = None if grid is None else BakedField(grid, reuse_backward)
+        self.view_dirs = view_dirs
+        cfg = getattr(decoder, "config", None)
+        code_dim = getattr(cfg, "code_dim", None)
+        self.textures = None
+        self.codes = latents
+        if getattr(cfg, "texture_res", 0) and latents.shape[-1] > code_dim:
+            from nerfels.render.texture import split_table
+
+            self.codes, self.textures = split_table(latents, code_dim)
+
+    def __call__(self, x: Tensor,  # [P, S, 3] normalised canonical points
+                 d: Tensor,  # [P, 1, 3] unit ray directions in the canonical frame
+                 code: Tensor,  # [P, 1, 1] float block index
+                 *, fine: bool = False, density_noise: Tensor | None = None) -> tuple[Tensor, Tensor]:
+        if density_noise is not None:
+            raise ValueError("a hybrid field is rendered with train=False")
+        sigma = rgb = None
+        if "baked" in (self.density, self.colour):
+            sigma, rgb = self.baked(x, d, code)
+            sigma = sigma if self.density == "baked" else None
+            rgb = rgb if self.colour == "baked" else None
+        if sigma is None or rgb is None:
+            idx = code[..., 0].round().long()  # [P, 1]
+            dirs = d if self.view_dirs is None else self.view_dirs[idx].to(x.dtype)  # [P, 1, 3]
+            extra = {}
+            if self.textures is not None:
+                from nerfels.render.texture import TextureLookup
+
+                extra["texture"] = TextureLookup(table=self.textures, index=idx)
+            sm, cm = self.decoder(x, dirs, self.codes[idx].to(x.dtype), fine=fine, **extra)
+            sigma = sm if sigma is None else sigma
+            rgb = cm if rgb is None else rgb
+        return sigma, rgb
+
+
+def render_hybrid(decoder: RadianceField | None, baked: BakedGrid | None,
+                  latents: Tensor,  # [K, d]
+                  T_nerfel_cam: Tensor,  # [K, 4, 4]
+                  rays_o: Tensor, rays_d: Tensor,  # [..., 3]
+                  config: RenderConfig, *, density: str = "baked", colour: str = "mlp",
+                  view_dirs: Tensor | None = None, reuse_backward: bool = False) -> RenderResult:
+    """Render ``K`` Nerfels with a ``HybridField`` (module docstring), as ``render_baked``."""
+    if baked is not None and abs(config.radius - baked.radius) > 1e-12:
+        raise ConfigError(f"RenderConfig.radius is {config.radius} but the Nerfels were baked with radius "
+                          f"{baked.radius}")
+    field = HybridField(decoder, baked, latents, density=density, colour=colour, view_dirs=view_dirs,
+                        reuse_backward=reuse_backward)
+    index = torch.arange(latents.shape[0], dtype=rays_o.dtype, device=rays_o.device)[:, None]  # [K, 1]
+    return render_nerfels(field, index, T_nerfel_cam, rays_o, rays_d, config, train=False)
+
+
 def grid_points(resolution: int, radius: float, dtype=torch.float32,
                 device: torch.device | str | None = None) -> Tensor:
     """Canonical-frame vertices ``[G, G, G, 3]`` indexed ``[z, y, x]`` (``BakedNerfel``'s layout)."""
@@ -363,5 +453,5 @@ def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
                           train=False)
 
 
-__all__ = ["COLOUR_MODES", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField", "grid_points", "bake",
-           "render_baked"]
+__all__ = ["COLOUR_MODES", "PARTS", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField", "HybridField",
+           "grid_points", "bake", "render_baked", "render_hybrid"]

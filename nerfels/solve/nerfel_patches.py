@@ -26,7 +26,10 @@ composited by depth) into fixed query pixels:
 
 The field is either the decoder (the MLP, the reference) or the Nerfels baked to voxel
 grids (``nerfels.render.baked``, the fast path); both go through the same renderer,
-and the test compares this model with ``render_nerfels`` called directly.
+and the test compares this model with ``render_nerfels`` called directly.  Or a hybrid
+(``density`` / ``colour``: each ``"baked"`` or ``"mlp"``, ``nerfels.render.baked.HybridField``;
+``view_dirs``: the MLP colour shaded along one fixed direction per Nerfel instead of
+each query ray's own, ``view_directions``), docs/results.md §3.42.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from torch import Tensor
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.se3 import se3_inverse
-from nerfels.render.baked import BakeConfig, BakedGrid, bake, render_baked
+from nerfels.render.baked import PARTS, BakeConfig, BakedGrid, bake, render_baked, render_hybrid
 from nerfels.render.decoder import RadianceField
 from nerfels.render.volume import RenderConfig, RenderOutput, render_nerfels
 from nerfels.solve.patches import PatchPrediction, inside_bilinear
@@ -93,10 +96,23 @@ def patch_pixels(center: np.ndarray,  # [P, 3] sphere centres in the query camer
 def bake_nerfels(decoder: RadianceField, codes: Tensor,  # [P, d_c]
                  T_ref_nerfel: Tensor,  # [P, 4, 4]
                  config: BakeConfig) -> BakedGrid:
-    """Bake every Nerfel, its colour shaded for the reference view (``view_origin`` = the
-    reference camera centre in the Nerfel frame), into one atlas."""
+    """Bake every Nerfel, its colour shaded for the view of the camera ``T_ref_nerfel``
+    places it in (``view_origin`` = that camera's centre in the Nerfel frame: the
+    reference's, or for ``view_from=start`` the query's start, ``T_query_ref @
+    T_ref_nerfel``), into one atlas."""
     T_nr = se3_inverse(T_ref_nerfel.double()).to(codes.dtype)  # [P, 4, 4]
     return BakedGrid.stack([bake(decoder, codes[p], config, view_origin=T_nr[p, :3, 3]) for p in range(len(codes))])
+
+
+def view_directions(T_cam_nerfel: Tensor,  # [P, 4, 4] the Nerfels in a camera's frame
+                    ) -> Tensor:
+    """``[P, 3]`` float64: each Nerfel's canonical-frame unit direction of the camera's ray
+    toward its origin, the direction ``BakeConfig.colour = "fixed"`` shades its grid for."""
+    o = se3_inverse(torch.as_tensor(T_cam_nerfel, dtype=torch.float64))[:, :3, 3]  # camera centres
+    n = torch.linalg.vector_norm(o, dim=-1, keepdim=True)
+    if bool((n <= 1e-9).any()):
+        raise ValueError("a camera centre is a Nerfel origin: no direction toward it")
+    return -o / n
 
 
 class NerfelPatches:
@@ -112,13 +128,18 @@ class NerfelPatches:
         baked: the Nerfels baked with ``bake_nerfels`` (same order), or None for the MLP.
         patch_size: ``size``: at most ``size^2`` query pixels per Nerfel.
         background: grey level the model was trained over.
+        density, colour: where each comes from, ``"baked"`` or ``"mlp"`` (default: the
+            grid when ``baked`` is given, else the MLP); a hybrid needs both.
+        view_dirs: ``[P, 3]`` canonical-frame directions the MLP colour is shaded along
+            (``view_directions``), or None: each query ray's own.
     """
 
     name = "nerfels"
 
     def __init__(self, decoder: RadianceField | None, codes: Tensor, T_ref_nerfel: Tensor, T_query_ref_init,
                  camera_query: PinholeCamera, render: RenderConfig, *, baked: BakedGrid | None = None,
-                 patch_size: int = 16, background: float = 0.0):
+                 patch_size: int = 16, background: float = 0.0, density: str | None = None,
+                 colour: str | None = None, view_dirs: Tensor | None = None):
         if not (isinstance(patch_size, (int, np.integer)) and 2 <= patch_size <= 128):
             raise ConfigError(f"nerfel patches: patch_size must be an integer in [2, 128], got {patch_size!r}")
         P = int(codes.shape[0])
@@ -129,6 +150,22 @@ class NerfelPatches:
             raise ValueError("NerfelPatches needs a decoder or baked Nerfels")
         if baked is not None and baked.n_nerfels != P:
             raise ValueError(f"baked holds {baked.n_nerfels} Nerfels but {P} codes were given")
+        default = "baked" if baked is not None else "mlp"
+        self.density, self.colour = density or default, colour or default
+        for name, v in (("density", self.density), ("colour", self.colour)):
+            if v not in PARTS:
+                raise ConfigError(f"nerfel patches: {name} must be one of {PARTS}, got {v!r}")
+        if "baked" in (self.density, self.colour) and baked is None:
+            raise ValueError("NerfelPatches: a baked density or colour needs the baked Nerfels")
+        if "mlp" in (self.density, self.colour) and decoder is None:
+            raise ValueError("NerfelPatches: an MLP density or colour needs the decoder")
+        if view_dirs is not None and tuple(view_dirs.shape) != (P, 3):
+            raise ValueError(f"view_dirs must be [P, 3] = [{P}, 3], got {tuple(view_dirs.shape)}")
+        self.view_dirs = None if view_dirs is None else torch.as_tensor(view_dirs).detach()
+        # the pure renderers where no hybrid is asked for (bit for bit what they were)
+        self.pure = None
+        if self.density == self.colour and (self.colour == "baked" or self.view_dirs is None):
+            self.pure = self.colour
         self.decoder, self.baked = decoder, baked
         self._codes = codes.detach()
         self.T_ref_nerfel = torch.as_tensor(T_ref_nerfel, dtype=torch.float64).detach()
@@ -138,7 +175,7 @@ class NerfelPatches:
         self.size = int(patch_size)
         self.patch_shape = (self.size, self.size)
         self.n_patches = P
-        if baked is not None:
+        if baked is not None and self.pure == "baked":
             self.dtype = baked.atlas.dtype
         else:
             first = next(iter(decoder.parameters()), None) if hasattr(decoder, "parameters") else None
@@ -155,10 +192,18 @@ class NerfelPatches:
     def render_output(self, T_query_ref: Tensor) -> RenderOutput:
         """The final pass of the joint rendering at ``T_query_ref [4, 4]`` over all ``P * S`` rays."""
         T_nq = se3_inverse(T_query_ref.to(torch.float64) @ self.T_ref_nerfel).to(self.dtype)  # [P, 4, 4]
-        if self.baked is not None:
-            return render_baked(self.baked, T_nq, self.rays_o, self.rays_d, self.render).final
-        return render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, self.rays_o, self.rays_d,
-                              self.render).final
+        return self._render(T_nq, self.rays_o, self.rays_d, reuse_backward=False)
+
+    def _render(self, T_nq: Tensor, o: Tensor, d: Tensor, *, reuse_backward: bool) -> RenderOutput:
+        """The final pass over rays ``(o, d)`` with the Nerfels at ``T_nq`` (their frames
+        from the query camera's), by the pure renderer or the hybrid asked for."""
+        if self.pure == "baked":
+            return render_baked(self.baked, T_nq, o, d, self.render, reuse_backward=reuse_backward).final
+        if self.pure == "mlp":
+            return render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, o, d, self.render).final
+        vd = None if self.view_dirs is None else self.view_dirs.to(self.dtype)
+        return render_hybrid(self.decoder, self.baked, self._codes, T_nq, o, d, self.render, density=self.density,
+                             colour=self.colour, view_dirs=vd, reuse_backward=reuse_backward).final
 
     def predict(self, T_query_ref: Tensor) -> PatchPrediction:
         out = self.render_output(T_query_ref)
@@ -236,11 +281,8 @@ class NerfelPatches:
             omega, v = xi[:, :3], xi[:, 3:]
             o = self.rays_o + torch.linalg.cross(self.rays_o, omega) - v
             d = self.rays_d + torch.linalg.cross(self.rays_d, omega)
-            if self.baked is not None:
-                # three backward passes follow, one per channel: the lookups' spatial Jacobian once
-                out = render_baked(self.baked, T_nq, o, d, self.render, reuse_backward=True).final
-            else:
-                out = render_nerfels(self.decoder, self._codes.to(self.dtype), T_nq, o, d, self.render).final
+            # three backward passes follow, one per channel: the lookups' spatial Jacobian once
+            out = self._render(T_nq, o, d, reuse_backward=True)
             colour = out.rgb + (1 - out.alpha[..., None]) * self.background  # [P * S, 3]
         pred = PatchPrediction(uv=self.uv, colour=colour.detach().to(torch.float64).reshape(P, S, 3),
                                mask=out.mask.reshape(P, S) & self.inside)
@@ -251,10 +293,14 @@ class NerfelPatches:
         return self._codes
 
     def config(self) -> dict:
-        return {"model": self.name, "patch_size": self.size, "renderer": "baked" if self.baked is not None else "mlp",
+        renderer = self.pure or {("baked", "mlp"): "baked-density", ("mlp", "baked"): "baked-colour",
+                                 ("mlp", "mlp"): "mlp"}[(self.density, self.colour)]
+        return {"model": self.name, "patch_size": self.size, "renderer": renderer,
+                "density": self.density, "colour": self.colour, "mlp_view": "fixed" if self.view_dirs is not None
+                else ("query" if "mlp" == self.colour else None),
                 "bake_resolution": None if self.baked is None else self.baked.resolution,
                 "n_coarse": self.render.n_coarse, "n_fine": self.render.n_fine,
                 "mask_alpha_threshold": self.render.mask_alpha_threshold, "background": self.background}
 
 
-__all__ = ["NerfelPatches", "bake_nerfels", "patch_pixels", "sphere_bbox"]
+__all__ = ["NerfelPatches", "bake_nerfels", "patch_pixels", "sphere_bbox", "view_directions"]

@@ -4,6 +4,8 @@ errors, and ``run_evaluation`` end to end with a failed PnP as a failed pair."""
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -166,3 +168,54 @@ def test_through_the_harness_and_failed_pnp(nerfels_scene, tmp_path):
     for rec in out["pairs"]:
         assert rec["status"] == "failed" and "traceback" not in rec and rec["reason"]
         assert "refine" not in rec["seconds"] and rec["T_query_ref"] is None
+
+
+def test_hybrid_renderers_and_bake_views(nerfels_scene):
+    """docs/results.md §3.42's variants run through the method: each renderer's patches take
+    density and colour where it says; ``mlp_view=fixed`` shades along the reference view;
+    ``bake_colour=per_voxel`` and ``view_from=start`` change the bake (a start at the truth
+    shades it for the true query camera); a wrong value is one line naming the option."""
+    from nerfels.methods.stages import RefinementCapture
+    from nerfels.solve.nerfel_patches import view_directions
+
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[4], seq[5]
+
+    def run(start="pnp", **options):
+        cap = RefinementCapture()
+        ctx = dataclasses.replace(_context(nerfels_scene, iters=2, **options), start=start)
+        res = get_method("nerfels", dataclasses.replace(ctx, refinement_capture=cap)).estimate(ref, query)
+        assert res.status == "ok", res.reason
+        return res, cap.patch_model
+
+    base, pm0 = run()
+    loss = {"baked": base.extras["loss_initial"]["photometric"]}
+    for r, parts in (("mlp", ("mlp", "mlp")), ("baked-density", ("baked", "mlp")), ("baked-colour", ("mlp", "baked"))):
+        res, pm = run(renderer=r)
+        assert res.extras["renderer"] == r and (pm.density, pm.colour) == parts and pm.config()["renderer"] == r
+        assert (res.seconds["bake"] == 0.0) == (r == "mlp")
+        loss[r] = res.extras["loss_initial"]["photometric"]
+    # every variant renders the same Nerfels: their starting costs agree to the bake's error
+    assert max(loss.values()) < 1.3 * min(loss.values()), loss
+    _, pf = run(renderer="mlp", mlp_view="fixed")
+    torch.testing.assert_close(pf.view_dirs, view_directions(pf.T_ref_nerfel).to(pf.view_dirs.dtype))
+    _, pv = run(bake_colour="per_voxel")
+    assert not torch.equal(pv.baked.atlas, pm0.baked.atlas)
+    torch.testing.assert_close(pv.baked.atlas[:, 0], pm0.baked.atlas[:, 0], rtol=0, atol=0)  # same density
+    # view_from=start at the truth: the colour shaded for the true query camera, the density as before
+    from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
+    from nerfels.render.baked import BakeConfig
+    from nerfels.solve.nerfel_patches import bake_nerfels
+    from nerfels.train import load_model
+
+    _, ps = run(view_from="start", start="gt")
+    T_gt = torch.from_numpy(nearest_rigid(relative_pose(ref.T_world_cam, query.T_world_cam)))
+    model = load_model(nerfels_scene.model)
+    want = bake_nerfels(model.decoder, ps.codes(), T_gt @ ps.T_ref_nerfel,
+                        BakeConfig(resolution=32, radius=float(model.radius)))
+    torch.testing.assert_close(ps.baked.atlas, want.atlas, rtol=0, atol=1e-6)
+    assert not torch.equal(ps.baked.atlas[:, 1:], pm0.baked.atlas[:, 1:])
+    for key, bad in (("mlp_view", "ray"), ("view_from", "query"), ("bake_colour", "voxel"),
+                     ("renderer", "hybrid")):
+        with pytest.raises(ConfigError, match=key):
+            get_method("nerfels", _context(nerfels_scene, **{key: bad}))
