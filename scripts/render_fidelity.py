@@ -13,7 +13,7 @@ prefilter; ``--report`` prints the medians over all patches.
     python scripts/render_fidelity.py ../shared/data/hololens-000 /work/runs9/pairs/holo-22.csv OUT.jsonl \
       --model assets/models/hololens-000/model.pt --max-pairs 8 --features sift \
       --match-cache /work/cache/hololens-000-sift --inversion-cache /work/cache/inv-hololens \
-      --prefilter 0,0.25,0.5,1 [--option patch_size=32 ...] [--label NAME]
+      --prefilter 0,0.25,0.5,1 [--option patch_size=32 ...] [--label NAME] [--shift [--fd-step 0.005,0.2]]
     python scripts/render_fidelity.py --report OUT.jsonl [MORE.jsonl ...]
 """
 
@@ -79,7 +79,9 @@ def _pair(a, ref: str, query: str, model) -> list[dict]:
         sp.uv, sp.inside = pm.uv.clone(), pm.inside.clone()
         ps = sp.predict(T)
     image = image_tensor(capture.query.rgb)
-    if a.shift:
+    if a.shift and a.fd_step:
+        J = secant_jacobian(pm, T, *a.fd_step)  # [P, S, 3, 6], the slope over a finite step
+    elif a.shift:
         _, J = pm.predict_with_jacobian(T)  # [P, S, 3, 6], left twist (omega, v)
     common = pn.mask & ps.mask & pm.inside
     spacing = grid_spacing(pm.uv, pm.patch_shape)
@@ -99,6 +101,29 @@ def _pair(a, ref: str, query: str, model) -> list[dict]:
                     "grid": list(pm.patch_shape),
                     "nerfels": fn.to_dict(), "simulated": fs.to_dict()})
     return out
+
+
+def secant_jacobian(pm, T, step_m: float, step_deg: float):
+    """``[P, S, 3, 6]``: the colours' central differences in the left twist over a finite
+    step (``step_deg`` for the rotation axes, ``step_m`` for the translation axes): the
+    slope a solver sees over that distance, beside the exact derivative at the point
+    (docs/results.md §3.42: a rough cost's derivative is not its slope)."""
+    import math
+
+    import torch
+
+    from nerfels.geometry.se3 import se3_exp
+
+    cols = []
+    for i in range(6):
+        h = math.radians(step_deg) if i < 3 else step_m
+        e = torch.zeros(6, dtype=torch.float64)
+        e[i] = h
+        with torch.no_grad():
+            up = pm.predict(se3_exp(e) @ T).colour
+            dn = pm.predict(se3_exp(-e) @ T).colour
+        cols.append((up - dn) / (2 * h))
+    return torch.stack(cols, -1)
 
 
 def first_order_shift(J, r, mask, T) -> dict:
@@ -208,6 +233,9 @@ def main(argv=None) -> int:
     p.add_argument("--prefilter", type=lambda s: [float(x) for x in s.split(",")], default=[0.0])
     p.add_argument("--label", default="")
     p.add_argument("--shift", action="store_true", help="also the first-order shift at the truth (the Jacobian)")
+    p.add_argument("--fd-step", type=lambda s: tuple(float(x) for x in s.split(",")), default=None,
+                   help="M,DEG: the shift's Jacobian from central differences over this step (metres, degrees) "
+                        "instead of the exact derivative")
     return run(p.parse_args(argv))
 
 
