@@ -27,7 +27,7 @@ drift_run() {  # start, name, options...
   local opts=()
   for o in "$@"; do opts+=(--option "$o"); done
   local out=runs/bb/${TAG:-H11}-$start-$name
-  [ -f $out/results.json ] && return 0
+  [ -f $out/table.md ] && return 0  # a finished run (an unfinished one resumes)
   /usr/bin/time -f "%U user %S sys %e wall" -o $out.time nice -n 10 $PY -m nerfels.cli eval ${DATASET:-../shared/data/hololens-000} \
     --pairs ${PAIRS:-/work/runs9/pairs/holo-22-first11.csv} --features ${FEATURES:-sift} \
     --match-cache ${MATCH_CACHE:-/work/cache/hololens-000-sift} --workers 1 --threads 1 --no-progress --method nerfels \
