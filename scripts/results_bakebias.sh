@@ -44,6 +44,7 @@ variant_opts() {  # name -> its options
     bd-fixed) echo renderer=baked-density mlp_view=fixed ;;
     pervoxel) echo bake_colour=per_voxel ;;
     start) echo view_from=start ;;
+    b64) echo bake_resolution=64 ;;
   esac
 }
 # Step 1b, the same shift with the Jacobian replaced by central differences over a finite
@@ -81,6 +82,7 @@ case ${1:-shift} in
         start) shift_run start view_from=start ;;
         mlp-s*) shift_run $v renderer=mlp render_coarse=${v#mlp-s} ;;  # samples per ray
         baked-s*) shift_run $v render_coarse=${v#baked-s} ;;
+        b64) shift_run b64 bake_resolution=64 ;;
         b64-s*) shift_run $v bake_resolution=64 render_coarse=${v#b64-s} ;;
       esac
     done ;;
