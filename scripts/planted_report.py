@@ -87,8 +87,13 @@ def main() -> None:
                     help="median per-frame correction (repeatable; default 0.40,1.0: §3.38's, and 0.21,0.53: "
                          "§3.40's 0.30 deg a pair)")
     ap.add_argument("--jitter-variants", default="clean,all")
+    ap.add_argument("--variants", default=None, help="comma-separated (default: every one found); the pairs "
+                                                       "are those every run of these variants solved")
     args = ap.parse_args()
     runs = load(args.ev)
+    if args.variants:
+        keep = set(args.variants.split(",")) | {"clean"}
+        runs = {k: r for k, r in runs.items() if k[0] in keep}
     if ("clean", "pnp") not in runs:
         raise SystemExit("no clean-pnp run")
     keys = [k for k in runs["clean", "pnp"] if all(r.get(k, {}).get("status") == "ok" for r in runs.values())]
