@@ -59,3 +59,9 @@ for m in planar simulated; do ev $OUT/H150-$m-gt $H150 --method $m $G --option p
 $C $OUT/H150-pnp $OUT/H150-{nerfels,direct,planar,simulated}-def --baseline $OUT/H150-pnp --line 0.85 --out $OUT/cmp-H150-g2 > /dev/null
 $C $OUT/H150-pnp $OUT/H150-{planar,simulated,nerfels,direct}-gt --baseline $OUT/H150-pnp --line 0.75 --out $OUT/cmp-H150-g1 > /dev/null
 $C $OUT/H150-nerfels-gt $OUT/H150-{planar,simulated,direct}-gt --baseline $OUT/H150-nerfels-gt --out $OUT/cmp-H150-g1-nerfels > /dev/null
+# §3: more redkitchen pairs, kitchen-250.csv (60 pairs, the 20 of kitchen-20 among them; PnP solves 52): goal 3
+K60="../shared/data/7scenes-redkitchen --pairs $P/kitchen-250.csv --features sift --match-cache /work/cache/7scenes-redkitchen-sift --workers 1 --threads 1 --no-progress"
+ev $OUT/K60-pnp $K60 --method pnp
+for m in simulated direct planar; do ev $OUT/K60-$m-def $K60 --method $m; done
+ev $OUT/K60-nerfels-def $K60 --method nerfels --model assets/models/7scenes-redkitchen/model.pt --inversion-cache $OUT/inv-kitchen
+$C $OUT/K60-pnp $OUT/K60-{nerfels,direct,planar,simulated}-def --baseline $OUT/K60-pnp --line 0.85 --out $OUT/cmp-K60-g2 > /dev/null
