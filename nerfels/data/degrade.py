@@ -451,7 +451,7 @@ def write_degraded_sequence(src: str | Path, out: str | Path, config: DegradeCon
         bar = progress_bar(total=n, desc=f"degrade {out.name}", unit="frame", disable=not progress)
         for i in range(n):
             rgb, depth, rec = degrade_frame(src, info, config, i, room)
-            normals = np.load(src / f"frame-{i:06d}.normal.npy")
+            normals = np.load(src / f"frame-{i:06d}.normal.npy", allow_pickle=False)
             write_frame(tmp, i, rgb, depth, normals, np.eye(4))
             shutil.copyfile(src / f"frame-{i:06d}.pose.txt", tmp / f"frame-{i:06d}.pose.txt")
             if rec:
