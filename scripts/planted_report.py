@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from nerfels.eval.paired import sign_test
+
 VARIANTS = ["clean", "depth-noise", "depth-noise-kinect", "depth-edges", "registration", "registration-holo", "exposure",
             "blur", "blur-long", "rolling-shutter", "rs-half", "rs-blur", "all"]
 METHODS = ["pnp", "direct", "direct-p6", "planar", "simulated", "nerfels", "direct-pnp", "nerfels-pnp"]
@@ -43,12 +45,6 @@ def _exp(xi):
     T = np.eye(4)
     T[:3, :3], T[:3, 3] = Rotation.from_rotvec(w).as_matrix(), V @ v
     return T
-
-
-def sign_p(k: int, n: int) -> float:
-    """Two-sided sign-test p-value of k successes in n paired trials (ties dropped by the caller)."""
-    tail = sum(math.comb(n, i) for i in range(0, min(k, n - k) + 1)) / 2**n
-    return min(1.0, 2 * tail)
 
 
 def errors(T_est, T_gt):
@@ -122,8 +118,7 @@ def main() -> None:
             if v != "clean" and ("clean", m) in est:
                 cr, ct = est["clean", m][1:]
                 near = f"{int((er < cr).sum())} / {int((et < ct).sum())}"
-                p = (f"{sign_p(int((er < cr).sum()), int((er != cr).sum())):.2f} / "
-                     f"{sign_p(int((et < ct).sum()), int((et != ct).sum())):.2f}")
+                p = f"{sign_test(er - cr).p:.2f} / {sign_test(et - ct).p:.2f}"
             fb = int((er < 1e-9).sum()) if m != "pnp" else "–"
             print(f"| {v} | {LABEL[m]} | {np.median(er):.3f} | {np.median(et):.2f} | "
                   f"{np.median(er) / PR:.2f} / {np.median(et) / PT:.2f} | {near} | {p} | {fb} |")
@@ -152,9 +147,9 @@ def wide_table(est, PR, PT):
             if v != "clean" and ("clean", m) in est:
                 cr, ct = est["clean", m][1:]
                 for e, c, axis in ((er, cr, "R"), (et, ct, "t")):
-                    k, n = int((e < c).sum()), int((e != c).sum())
-                    if n and sign_p(k, n) < 0.05:
-                        mark += f" {'-' if k > n / 2 else '+'}{axis}"
+                    st = sign_test(e - c)
+                    if st.nearer + st.farther and st.p < 0.05:
+                        mark += f" {'-' if st.nearer > st.farther else '+'}{axis}"
             cells.append(f"{np.median(er):.3f} / {np.median(et):.2f} ({np.median(er) / PR:.2f}x){mark}")
         print(f"| {v} | " + " | ".join(cells) + " |")
 
