@@ -14,6 +14,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.eval.metrics import AUC_THRESHOLDS_DEG, CUTOFFS_M, as_errors, cumulative_curve, summarize
 from nerfels.jsonio import write_json
@@ -139,11 +140,13 @@ def format_table(runs: Sequence[tuple[str, dict]]) -> str:
 
 
 def write_table(runs: Sequence[tuple[str, dict]], path: str | Path, title: str | None = None) -> None:
-    """Write ``format_table(runs)`` to ``path`` (Markdown), under ``# title`` when given."""
+    """Write ``format_table(runs)`` to ``path`` (Markdown), under ``# title`` when given,
+    atomically (``nerfels.atomic``: a failed write leaves an earlier file as it was)."""
     text = format_table(runs)
     if title:
         text = f"# {title}\n\n{text}"
-    Path(path).write_text(text, encoding="utf-8")
+    with atomic_write(path) as f:
+        f.write(text)
 
 
 def plot_curves(
@@ -195,7 +198,8 @@ def plot_curves(
     ax_r.legend(loc="lower right", fontsize="small")
     fig.tight_layout()
     # No bbox_inches="tight": it would change the pixel size the caller asked for.
-    fig.savefig(path, dpi=dpi, format="png")
+    with atomic_write(path, "wb") as f:  # a failed write leaves an earlier PNG as it was
+        fig.savefig(f, dpi=dpi, format="png")
 
 
 def zoomed_range(errs: Sequence[np.ndarray], cap: float, floor: float, q: float = 95.0,
@@ -425,7 +429,8 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baselin
         note = (f"Errors against the reference poses of {ref.path}, not the dataset's truth"
                 + (f" ({n_ref_failed} pairs it failed left out)" if n_ref_failed else "") + ".\n\n")
         text = text.replace("# Comparison\n\n", "# Comparison\n\n" + note, 1)
-    (out_dir / "table.md").write_text(text, encoding="utf-8")
+    with atomic_write(out_dir / "table.md") as f:  # every output atomic: a failure leaves the old one
+        f.write(text)
     curves = [(lab, *errors_of(res)) for lab, res in zip(labels, loaded)]
     # zoomed to the data: the axes end a little past where 95% of every run's finite errors lie
     plot_curves(curves, out_dir / "curves.png", t_max_m=zoomed_range([c[1] for c in curves], 1.0, 1e-3),

@@ -43,5 +43,6 @@ def test_eval_after_results_on_a_full_disk_names_its_out(full_disk, tmp_path, ca
                  "--no-progress"]) == 1
     err = capsys.readouterr().err
     assert "Traceback" not in err
-    assert err.strip().splitlines()[-1] == f"nerfels eval: error: {out}: No space left on device (disk full)"
+    # curves.png is written atomically (nerfels.atomic), so the line names that file under --out
+    assert err.strip().splitlines()[-1] == f"nerfels eval: error: {out / 'curves.png'}: No space left on device (disk full)"
     assert not [p.name for p in out.iterdir() if p.name.endswith(".tmp")]
