@@ -1147,7 +1147,8 @@ class BasinSink(_MultiRunRecording):
     """One recording of a convergence-basin grid (``nerfels basin --record``).
 
     The shared scene (``world/points``, ``world/ref``, ``world/query_gt``, the reference
-    keypoints) and the grid's centre, the PnP pose (``world/query_pnp``, static), are
+    keypoints) and the grid's centre, the start every perturbation moves (``world/query_start``,
+    static: PnP's pose, the truth or a start file's, as ``nerfels basin --start`` chose), are
     logged once by an owning ``RerunSink``.  Start ``k`` of cell ``(i_t, i_r)`` is a run
     under ``basin/t<i_t>_r<i_r>/k<k>/`` (``basin_root``; ``start`` gives its observer):
     its start camera ``world/query_init`` (the perturbed pose, logged before it solves),
@@ -1166,7 +1167,7 @@ class BasinSink(_MultiRunRecording):
     the translation error, rotation error and total loss of every start overlaid::
 
         with BasinSink("basin.rrd") as sink:
-            sink.log_scene(ref, query, T_query_ref_gt=T_gt, T_query_ref_pnp=T_pnp)
+            sink.log_scene(ref, query, T_query_ref_gt=T_gt, T_query_ref_start=T_start)
             for record in solve_starts(starts, lambda s: method_at(s).estimate(
                     ref, query, observers=[sink.start(s)]), T_gt, config):
                 sink.finish(record)
@@ -1180,15 +1181,16 @@ class BasinSink(_MultiRunRecording):
         self._scene: tuple | None = None  # (ref, query, T_query_ref_gt, nerfel_radius) for every start
 
     def log_scene(self, ref: Frame, query: Frame, T_query_ref_gt: np.ndarray | None = None,  # [4, 4]
-                  T_query_ref_pnp: np.ndarray | None = None,  # [4, 4] the grid's centre
+                  T_query_ref_start: np.ndarray | None = None,  # [4, 4] the grid's centre
                   matches: Any = None, nerfel_radius: float | None = None) -> None:
         """The shared scene once (``RerunSink.log_shared_scene``) and the grid's centre
-        ``world/query_pnp``; every start's run gets ``T_query_ref_gt`` (its pose error
+        ``world/query_start`` (recordings before session 11 named it ``world/query_pnp``,
+        whatever the start); every start's run gets ``T_query_ref_gt`` (its pose error
         curves) and ``nerfel_radius``."""
         self.main.log_shared_scene(ref, query, T_query_ref_gt, matches)
-        if T_query_ref_pnp is not None:
-            T_ref_query = invert_pose(np.asarray(T_query_ref_pnp, np.float64))
-            self.main._camera("world/query_pnp", query, T_ref_query, False, (240, 240, 240))
+        if T_query_ref_start is not None:
+            T_ref_query = invert_pose(np.asarray(T_query_ref_start, np.float64))
+            self.main._camera("world/query_start", query, T_ref_query, False, (240, 240, 240))
         self._scene = (ref, query, T_query_ref_gt, nerfel_radius)
 
     def start(self, start) -> RerunSink:

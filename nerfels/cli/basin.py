@@ -36,7 +36,8 @@ at once.  Each worker costs its start-up (imports, the model: about 2 CPU s), so
 pays on a grid of more than a few starts per worker with a core free for each.
 
 With --record FILE.rrd a rerun recording is written too (nerfels_viz; open it with
-`rerun FILE.rrd`): the shared scene and the PnP centre (world/query_pnp), every start's
+`rerun FILE.rrd`): the shared scene and the grid's centre (world/query_start: PnP's pose,
+the truth or the --start file's; world/query_pnp before session 11), every start's
 run under basin/t<i_t>_r<i_r>/k<k>/ (its start camera world/query_init, its estimated
 camera and curves plots/refine/... on the refine_step timeline, its stage log, and
 world/query_final: the final pose with its basin.json errors, green when it converged,
@@ -164,11 +165,11 @@ def run(args: argparse.Namespace) -> int:
     # start from the matches and PnP its first solve computes (with the pair's seed).
     memo = PnPMemo()
     # the grid's centre (PnP, or --start gt's truth)
-    T_pnp = start_pose(pair, spec, memo=memo)
-    starts = basin_starts(T_pnp, config)
+    T_start = start_pose(pair, spec, memo=memo)
+    starts = basin_starts(T_start, config)
     about = {"ref": pair.ref.name, "query": pair.query.name, "features": args.features, "start": args.start,
-             "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_start": T_pnp,
-             "start_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_pnp)))}
+             "options": dict(spec.context.options), "T_query_ref_gt": pair.T_query_ref_gt, "T_query_ref_start": T_start,
+             "start_errors": dict(zip(("t_err_m", "r_err_deg"), pair.errors(T_start)))}
 
     out.mkdir(parents=True, exist_ok=True)
     runs: list[dict] = []
@@ -197,7 +198,7 @@ def run(args: argparse.Namespace) -> int:
     try:
         if sink_factory is not None:
             sink = sink_factory(args.record)
-            sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_pnp=T_pnp,
+            sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_start=T_start,
                            matches=memo.matches)
         preload_figure()  # so that an interrupted map draws its finished runs at once
         observe = None if sink is None else (lambda start: solver(start, [sink.start(start)]))

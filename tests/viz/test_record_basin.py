@@ -26,8 +26,8 @@ from .test_rerun_sink import _inversion_events, read_rrd, verify
 ITERS = 12
 CELLS = ("t0_r0", "t0_r1", "t1_r0", "t1_r1")
 SHARED = {"/__properties", "/world", "/world/points", "/world/ref", "/world/ref/image", "/world/ref/image/keypoints",
-          "/world/query_gt", "/world/query_gt/image", "/world/query_gt/image/keypoints", "/world/query_pnp",
-          "/world/query_pnp/image", "/basin/map"}
+          "/world/query_gt", "/world/query_gt/image", "/world/query_gt/image/keypoints", "/world/query_start",
+          "/world/query_start/image", "/basin/map"}
 
 
 def static_values(path: Path) -> dict[str, dict]:
@@ -97,7 +97,7 @@ def test_basin_recording_holds_basin_json_starts_finals_and_errors(basin):
     values = static_values(rrd)
     _, rows = read_rrd(rrd)
     assert len(doc["runs"]) == len(CELLS)
-    np.testing.assert_allclose(pose_of(values["/world/query_pnp"]), invert_pose(np.array(doc["T_query_ref_start"])),
+    np.testing.assert_allclose(pose_of(values["/world/query_start"]), invert_pose(np.array(doc["T_query_ref_start"])),
                                atol=1e-6)  # float32 in the file
     for record in doc["runs"]:
         run = "/basin/t{}_r{}/k{}".format(*record["cell"], record["k"])
@@ -214,3 +214,22 @@ def test_basin_curves_wear_their_verdict_and_the_map_is_large(basin):
         assert right.contents[0].name == "share converged" and right.row_shares[0] / sum(right.row_shares) >= 0.5
     finally:
         sink.abort()
+
+
+def test_a_basin_around_the_truth_records_its_centre_as_the_start_not_pnp(basin, tmp_path):
+    """``--start gt``: the grid's centre ``world/query_start`` is the truth (``basin.json``'s
+    ``T_query_ref_start``, within float32 of ``T_query_ref_gt``), and no ``world/query_pnp``
+    names it for PnP."""
+    seq, _, _ = basin
+    out = tmp_path / "g"
+    rc = main(["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+               "--option", "preset=paper", "--option", "iters=2", "--grid", "1", "--per-cell", "1", "--max-t", "0.1",
+               "--max-r", "4", "--start", "gt", "--no-progress", "--out", str(out), "--record", str(out / "basin.rrd")])
+    assert rc == 0
+    doc = json.loads((out / "basin.json").read_text())
+    assert doc["start"] == "gt"
+    np.testing.assert_allclose(doc["T_query_ref_start"], doc["T_query_ref_gt"], atol=1e-9)
+    values = static_values(out / "basin.rrd")
+    assert "/world/query_pnp" not in values
+    np.testing.assert_allclose(pose_of(values["/world/query_start"]), invert_pose(np.array(doc["T_query_ref_gt"])),
+                               atol=1e-6)
