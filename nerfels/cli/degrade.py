@@ -15,7 +15,8 @@ examples:
 Presets (merged in order, then each --set overrides):
   exposure         gain_sigma=0.07 wb_sigma=0.04 bias_sigma=0.03 (per frame, log-gains)
   depth-noise      depth_noise_a=0.0014 depth_noise_b=0.00022 depth_quant_m=0.001 (sd = a + b z^2, m)
-  depth-edges      edge_px=1 edge_hole_prob=0.5 edge_flying_prob=0.3
+  depth-edges      edge_px=1 edge_hole_prob=0.5 edge_flying_prob=0.3 (assumed, not measured:
+                   HoloLens' holes are no more frequent near depth steps, 26%, than elsewhere, 33%)
   registration     depth_shift_px=0.5,2
   rolling-shutter  rs_tau=0.10 (frames; row v exposed at tau (v - H/2) / H)
   blur             blur_exposure=0.25 (frames; mean of blur_samples=8 renders)

@@ -133,7 +133,10 @@ PRESETS: dict[str, dict] = {
     "exposure": {"gain_sigma": 0.07, "wb_sigma": 0.04, "bias_sigma": 0.03},
     # HoloLens depth: plane residuals in 5x5 windows, sd = 1.4 mm + 0.22 mm/m^2 z^2 (1 mm steps).
     "depth-noise": {"depth_noise_a": 0.0014, "depth_noise_b": 0.00022, "depth_quant_m": 0.001},
-    # Depth edges: not measured; holes or mixed (flying) depths within 1 px of a step.
+    # Depth edges: an assumption, not a measurement.  HoloLens' depth holes are no more frequent
+    # within 2 px of a depth step (26% of pixels) than elsewhere (33%, its regular hole pattern;
+    # docs/results.md §3.41), so these sizes (holes or mixed, flying depths within 1 px of a
+    # step) stand for a sensor's edge artefacts in general, not HoloLens'.
     "depth-edges": {"edge_px": 1, "edge_hole_prob": 0.5, "edge_flying_prob": 0.3},
     # redkitchen's registration (§3.18: dx +1, dy +4.1 px at 640 px wide), at 320 px.
     "registration": {"depth_shift_px": (0.5, 2.0)},

@@ -204,3 +204,24 @@ def test_cli_writes_and_rejects(clean, tmp_path, capsys):
     assert main(["degrade", str(clean), str(tmp_path / "bad"), "--set", "rs_tau=fast"]) == 1
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["nerfels degrade: error: degrade: rs_tau='fast' is not a number"]
+
+
+def test_the_help_lists_every_preset_as_defined_and_the_edges_as_assumed():
+    """``nerfels degrade --help``'s preset lines hold each preset's keys and values exactly
+    (``PRESETS``), and the depth-edge preset is said to be assumed (HoloLens' holes are no
+    more frequent near depth steps than elsewhere, docs/results.md §3.41)."""
+    import re
+
+    from nerfels.cli.degrade import EPILOG
+    from nerfels.data.degrade import PRESETS
+
+    block = EPILOG.split("Presets")[1].split("\n\n")[0]
+    lines = {m.group(1): m.group(0) for m in re.finditer(r"^  ([a-z-]+) +(.*(?:\n {10,}.*)*)", block, re.M)}
+    assert set(lines) == set(PRESETS)
+    for name, preset in PRESETS.items():
+        if name == "all":
+            continue
+        given = {k: tuple(float(x) for x in v.split(",")) for k, v in re.findall(r"(\w+)=(\d[\d.,]*\d|\d)", lines[name])}
+        want = {k: tuple(float(x) for x in (v if isinstance(v, tuple) else (v,))) for k, v in preset.items()}
+        assert {k: given[k] for k in want} == want, name
+    assert "assumed, not measured" in lines["depth-edges"] and "26%" in lines["depth-edges"]
