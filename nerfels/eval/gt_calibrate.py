@@ -447,6 +447,7 @@ class FrameFocalFit:
     scale_px: float
     n: int
     n_pairs: int
+    cost: float = math.nan  # the objective at the fit: data through soft_l1, prior quadratic
 
     def corrected(self, pair: CalibPair) -> CalibPair:
         """``pair`` with each frame's keypoints read through its own focal length
@@ -459,6 +460,23 @@ class FrameFocalFit:
                        xy_query=rescale_keypoints(pair.xy_query, s_q, self.camera), T_traj=T)
 
 
+def data_only_soft_l1(n_data: int):
+    """A ``least_squares`` loss (``loss=``; it is given ``z = (f / f_scale)^2``, returns
+    ``rho, rho', rho''``): ``soft_l1``'s ``2 (sqrt(1 + z) - 1)`` on the first ``n_data`` rows
+    (the data), ``z`` on the rest (a prior's rows: quadratic, as ``frame_corrections``' prior;
+    through soft_l1 a prior deviation of ``k`` sigmas would cost ``2 (sqrt(1 + k^2) - 1)``, about
+    ``2 k``, not ``k^2``)."""
+    def loss(z: np.ndarray) -> np.ndarray:
+        out = np.empty((3, z.size))
+        d, p = z[:n_data], z[n_data:]
+        s = np.sqrt(1.0 + d)
+        out[0, :n_data], out[1, :n_data], out[2, :n_data] = 2.0 * (s - 1.0), 1.0 / s, -0.5 / s ** 3
+        out[0, n_data:], out[1, n_data:], out[2, n_data:] = p, 1.0, 0.0
+        return out
+
+    return loss
+
+
 def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: float = 0.02,
                     global_focal: bool = False, pose: bool = False, prior_r_deg: float = 1.0,
                     prior_t_m: float = 0.02, scale_px: float = 1.0) -> FrameFocalFit:
@@ -468,9 +486,12 @@ def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: fl
     costs as much as one residual of ``scale_px``).  ``global_focal`` also frees one global fx,
     fy (the common part of the scales is then the prior's to fix: it goes to fx, fy);
     ``pose`` also frees :func:`fit_frame_corrections`' 6-dof correction per frame with its prior
-    (``prior_r_deg``, ``prior_t_m``).  The camera's distortion and extrinsic are kept.  (scipy's
-    sparse ``least_squares``, the prior rows through ``soft_l1`` as every row; not the shared
-    ``frame_corrections`` solve, which has no per-frame focal scale.)"""
+    (``prior_r_deg``, ``prior_t_m``).  The camera's distortion and extrinsic are kept.  The
+    objective is ``frame_corrections``': ``scale_px^2 (sum rho(r / scale_px) + 1/2 sum (x /
+    prior)^2)``, soft_l1 on the data rows only, the prior (and the ``global_focal`` gauge)
+    quadratic however far a parameter goes (:func:`data_only_soft_l1`).  (scipy's sparse
+    ``least_squares``; not the shared ``frame_corrections`` solve, which has no per-frame focal
+    scale.)"""
     from scipy.sparse import lil_matrix
 
     names = sorted({x for p in pairs for x in (p.ref, p.query)})
@@ -522,15 +543,15 @@ def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: fl
         S[row + g0, 0:g0:d] = 1
     x0 = np.concatenate([np.zeros(g0), [camera.fx, camera.fy][:ng]])
     xs = np.concatenate([np.tile(prior, len(names)), [1.0, 1.0][:ng]])
-    res = least_squares(fun, x0, jac_sparsity=S, loss="soft_l1", f_scale=scale_px, x_scale=xs,
+    res = least_squares(fun, x0, jac_sparsity=S, loss=data_only_soft_l1(sum(sizes)), f_scale=scale_px, x_scale=xs,
                         xtol=1e-8, ftol=1e-8, max_nfev=200)
     P = res.x[:g0].reshape(-1, d)
     r = fun(res.x)[: sum(sizes)]
     xi = {n: (P[col[n], 1:].copy() if pose else np.zeros(6)) for n in names}
     return FrameFocalFit({n: float(1.0 + P[col[n], 0]) for n in names}, xi, cam_of(res.x), robust_scale(r),
-                         len(r), len(pairs))
+                         len(r), len(pairs), float(res.cost))
 
 
 __all__ = ["CHI2_5DOF_95", "GROUPS", "CalibPair", "CameraFit", "CameraModel", "PairFigures", "camera_relative_pose",
            "FrameFit", "FrameFocalFit", "corrected_relative_pose", "distort", "evaluate_camera", "evaluate_pair", "fit_camera", "fit_frame_corrections", "free_parameters", "pair_residuals",
-           "fit_frame_focal", "rescale_keypoints", "summarise", "undistort"]
+           "data_only_soft_l1", "fit_frame_focal", "rescale_keypoints", "summarise", "undistort"]

@@ -264,3 +264,61 @@ def test_per_frame_focal_scales_are_recovered_and_predict_held_out_pairs():
     # the rescaling is the pinhole's: a pixel of K_f = diag(s, s, 1) K read through K
     xy = np.array([[270.0 + 49.5, 170.0 - 99.0]])
     assert np.allclose(rescale_keypoints(xy, 1.1, cam), [[270.0 + 45.0, 170.0 - 90.0]])
+
+
+def test_the_focal_fits_prior_is_quadratic_at_18_sigma():
+    """``fit_frame_focal``'s prior is a Gaussian, as ``frame_corrections``': its rows are outside
+    the soft_l1 of the data (``data_only_soft_l1``), so a prior deviation of 18 sigmas costs
+    18^2 / 2 = 162 (through soft_l1 it would cost sqrt(1 + 18^2) - 1 = 17.0).  The loss's values
+    and derivatives by hand and by finite differences; then a frame's truth rotated 2 deg about
+    the optical axis against a 0.07 deg prior: the fit's correction sits about 18 sigmas out, its
+    cost is the objective (data soft_l1, prior quadratic) evaluated independently here at the
+    fitted scales and corrections, and that objective's own minimiser (BFGS from the fit) lowers it
+    by no more than its tolerance."""
+    from dataclasses import replace
+
+    from scipy.optimize import minimize
+
+    from nerfels.eval.gt_calibrate import corrected_relative_pose, data_only_soft_l1, fit_frame_focal
+    from nerfels.eval.gt_check import sampson_residuals, se3_exp_np
+
+    loss = data_only_soft_l1(2)
+    z = np.array([18.0 ** 2, 0.3, 18.0 ** 2, 0.3])  # two data rows, two prior rows
+    rho = loss(z)
+    np.testing.assert_allclose(0.5 * rho[0], [math.sqrt(325.0) - 1.0, math.sqrt(1.3) - 1.0, 162.0, 0.15], rtol=1e-12)
+    h = 1e-6
+    np.testing.assert_allclose(rho[1], (loss(z + h)[0] - loss(z - h)[0]) / (2 * h), rtol=1e-6)
+    np.testing.assert_allclose(rho[2], (loss(z + h)[1] - loss(z - h)[1]) / (2 * h), rtol=1e-5, atol=1e-12)
+
+    cam = CameraModel.from_K(K_FILE)
+    names = [f"f{i}" for i in range(4)]
+    zero, planted = np.zeros(6), np.array([0.0, 0.0, math.radians(2.0), 0.0, 0.0, 0.0])
+    pairs = [replace(p, T_traj=corrected_relative_pose(p.T_traj, planted if p.ref == "f1" else zero,
+                                                        planted if p.query == "f1" else zero))
+             for p in _focal_frames([1.0] * 4, n=150)]
+    prior_s, prior_r_deg, prior_t_m = 0.02, 0.07, 0.02
+    fit = fit_frame_focal(pairs, cam, prior_s=prior_s, pose=True, prior_r_deg=prior_r_deg, prior_t_m=prior_t_m)
+    sigma = np.array([prior_s] + [math.radians(prior_r_deg)] * 3 + [prior_t_m] * 3)
+    x_fit = np.concatenate([[fit.scale[n] - 1.0, *fit.xi[n]] for n in names])
+    k = x_fit.reshape(4, 7)[1, 3] / sigma[3]
+    assert 16.0 < abs(k) < 20.0, k  # the regime where quadratic and soft_l1 part: 128-200 against 16-19
+
+    def objective(x, prior_loss=lambda u: 0.5 * u ** 2):
+        P = x.reshape(4, 7)
+        data = 0.0
+        for p in pairs:
+            i, j = names.index(p.ref), names.index(p.query)
+            K_r, K_q = cam.K.copy(), cam.K.copy()
+            K_r[:2, :2] *= 1.0 + P[i, 0]
+            K_q[:2, :2] *= 1.0 + P[j, 0]
+            T = invert_pose(se3_exp_np(P[j, 1:])) @ p.T_traj @ se3_exp_np(P[i, 1:])
+            r = sampson_residuals(p.xy_ref, p.xy_query, K_r, K_q, T)
+            data += float(np.sum(np.sqrt(1.0 + r ** 2) - 1.0))
+        return data + float(np.sum(prior_loss(P / sigma)))
+
+    assert fit.cost == pytest.approx(objective(x_fit), rel=1e-9)
+    # with the prior through soft_l1 the same parameters would cost 140 less
+    assert objective(x_fit) - objective(x_fit, lambda u: np.sqrt(1.0 + u ** 2) - 1.0) > 120.0
+    best = minimize(objective, x_fit, method="BFGS", options={"gtol": 1e-6, "maxiter": 200})
+    assert objective(x_fit) - best.fun < 1e-4 * objective(x_fit)
+    assert np.max(np.abs((best.x - x_fit).reshape(4, 7) / sigma)) < 0.05  # the same minimum, within 0.05 sigma
