@@ -1,5 +1,6 @@
 """Helpers shared by test packages (import as ``from tests.helpers import ...``): a real
-full disk.  The fixture that mounts one is ``full_disk`` in ``tests/conftest.py``."""
+full disk (the fixture that mounts one is ``full_disk`` in ``tests/conftest.py``), and a
+script of ``scripts/`` imported as a module (``load_script``)."""
 
 from __future__ import annotations
 
@@ -12,3 +13,13 @@ def fill_disk(folder: Path, leave_bytes: int) -> None:
     stat = os.statvfs(folder)
     with open(Path(folder) / "filler", "wb") as f:
         os.posix_fallocate(f.fileno(), 0, stat.f_bavail * stat.f_frsize - leave_bytes)
+
+
+def load_script(name: str):
+    """``scripts/<name>.py`` imported as a module (the scripts are not a package)."""
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
