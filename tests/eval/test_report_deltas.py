@@ -41,39 +41,31 @@ def test_the_per_pair_table_against_pnp(tmp_path):
     assert format_pair_deltas([], "pnp") == "" and pair_deltas(["x"], [fake_run("pnp", "sift", [])], 0) == []
 
 
-@pytest.mark.parametrize("fail_at", [0, 1, 2])
-def test_a_failed_write_leaves_the_earlier_outputs_whole(tmp_path, monkeypatch, fail_at):
+
+@pytest.mark.parametrize("leave_kib, fails", [(0, "table.md"), (24, "curves.png")])
+def test_a_full_disk_leaves_the_earlier_outputs_whole(full_disk, tmp_path, leave_kib, fails):
     """``nerfels compare`` writes table.md, curves.png and compare.json in that order, each
-    atomically: a write failing (a full disk, seen at the flush to disk) at the ``fail_at``-th
-    file leaves that file and the later ones byte for byte as the earlier run wrote them, and
-    no temporary beside them."""
+    atomically: on a real full disk (a filled tmpfs; no room at all, or room for table.md's
+    2 KB but not curves.png's 40 KB) the file that does not fit and the later ones stay byte
+    for byte as the earlier run wrote them, with no temporary beside them."""
     import errno
-    import os
+
+    from tests.helpers import fill_disk
 
     a = _write_run(tmp_path / "pnp", fake_run("pnp", "sift", [(0.04, 1.0), (0.02, 0.5)]))
     b = _write_run(tmp_path / "nf", fake_run("nerfels", "sift", [(0.01, 0.4), (0.03, 0.25)]))
     c = _write_run(tmp_path / "pl", fake_run("planar", "sift", [(0.02, 0.3), (0.01, 0.2)]))
-    out = tmp_path / "cmp"
+    out = full_disk / "cmp"
     names = ["table.md", "curves.png", "compare.json"]
     compare_runs([a, b], out)
     good = {n: (out / n).read_bytes() for n in names}
-    calls = []
-    real_fsync = os.fsync
-
-    def fsync(fd):
-        calls.append(fd)
-        if len(calls) > fail_at:
-            raise OSError(errno.ENOSPC, "No space left on device")
-        real_fsync(fd)
-
-    monkeypatch.setattr(os, "fsync", fsync)
-    with pytest.raises(OSError, match=names[fail_at]):
+    fill_disk(full_disk, leave_kib * 1024)
+    with pytest.raises(OSError) as info:
         compare_runs([a, b, c], out)  # three runs: every file would differ
-    monkeypatch.undo()
+    assert info.value.errno == errno.ENOSPC and info.value.filename == str(out / fails)
     for i, n in enumerate(names):
-        now = (out / n).read_bytes()
-        assert (now == good[n]) == (i >= fail_at), n
+        assert ((out / n).read_bytes() == good[n]) == (i >= names.index(fails)), n
     assert sorted(p.name for p in out.iterdir()) == sorted(names)
-    # the run that fails nowhere writes all three anew
-    compare_runs([a, b, c], out)
+    (full_disk / "filler").unlink()
+    compare_runs([a, b, c], out)  # with room again, all three anew
     assert all((out / n).read_bytes() != good[n] for n in names)
