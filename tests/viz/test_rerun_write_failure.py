@@ -85,8 +85,13 @@ def test_record_stops_in_one_line_when_the_disk_fills_during_the_recording(full_
         capture_output=True, text=True, timeout=120, env=env, cwd=root)
     took = time.monotonic() - start
     assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)
-    assert done.stderr.startswith(f"nerfels record: error: {out}: no room left on the disk for the recording (")
-    assert done.stderr.endswith("; stopped, nothing written\n") and done.stderr.count("\n") == 1, done.stderr
+    # Two one-line endings, by timing: the room check before a row sees the disk full (alone, ~6 s),
+    # or, on a loaded machine, rerun's writer fills it first and its flush times out (the path of
+    # the next test).  Either names --out and says the disk is full, and nothing is published.
+    room = (f"nerfels record: error: {out}: no room left on the disk for the recording (", "; stopped, nothing written\n")
+    wedge = (f"nerfels record: error: {out}: the recording could not be written (", "; the disk is full\n")
+    assert any(done.stderr.startswith(a) and done.stderr.endswith(b) for a, b in (room, wedge)), done.stderr
+    assert done.stderr.count("\n") == 1, done.stderr
     assert "wrote" not in done.stdout and "Traceback" not in done.stderr
     assert sorted(p.name for p in full_disk.iterdir()) == ["filler", "run.rrd"]  # no .tmp left
     assert out.read_bytes() == good
