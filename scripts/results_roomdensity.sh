@@ -1,0 +1,37 @@
+#!/usr/bin/env bash
+# docs/results.md §3.44: the Nerfels' density on exact data. Photometric-only runs of `nerfels`
+# (bake, renderer=baked-colour, renderer=mlp) on the clean demo room from the truth and from PnP.
+# Usage: bash scripts/results_roomdensity.sh [VARIANT ...]   (default: every one, in order)
+set -euo pipefail
+PY=${PY:-/work/main/.venv/bin/python}
+ROOM=/work/runs9/demo-room
+PAIRS=/work/runs9/pairs/synth-20.csv
+OUT=${OUT:-runs/rd}
+INV=$OUT/inv        # seeded by: cp -r /work/cache/inv-demo-room-clean runs/rd/inv
+mkdir -p "$OUT"
+[ -d "$INV" ] || cp -r /work/cache/inv-demo-room-clean "$INV"
+common=(--pairs "$PAIRS" --features sift --match-cache /work/cache/demo-room-sift
+        --inversion-cache "$INV" --workers 1 --threads 1)
+photo=(--option preset=noise --option reprojection=false)
+run() {  # name, then eval arguments
+  local name=$1; shift
+  [ -f "$OUT/$name/results.json" ] && { echo "skip $name"; return; }
+  echo "$(date -u +%T) $name"
+  nice -n 10 /usr/bin/time -v -o "$OUT/$name.time" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+    PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$ROOM" "${common[@]}" "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
+}
+variants=${*:-"bake-gt bake-pnp bc-gt bc-pnp mlp-gt mlp-pnp d6-pnp bcdef-pnp"}
+for v in $variants; do
+  case $v in
+    bake-gt)   run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" --start gt ;;
+    bake-pnp)  run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" ;;
+    bc-gt)     run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" --option renderer=baked-colour --start gt ;;
+    bc-pnp)    run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" --option renderer=baked-colour ;;
+    mlp-gt)    run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" --option renderer=mlp --start gt ;;
+    mlp-pnp)   run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" --option renderer=mlp ;;
+    d6-gt)     run $v --method direct --option reprojection=false --option direct_patches=6 --start gt ;;
+    d6-pnp)    run $v --method direct --option reprojection=false --option direct_patches=6 ;;
+    bcdef-pnp) run $v --method nerfels --model assets/demo/model.pt --option renderer=baked-colour ;;
+    *) echo "unknown variant $v" >&2; exit 2 ;;
+  esac
+done
