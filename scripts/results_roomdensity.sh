@@ -20,7 +20,7 @@ run() {  # name, then eval arguments
   nice -n 10 /usr/bin/time -v -o "$OUT/$name.time" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
     PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$ROOM" "${common[@]}" "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
 }
-variants=${*:-"bake-gt bake-pnp bc-gt bc-pnp mlp-gt mlp-pnp d6-pnp bcdef-pnp"}
+variants=${*:-"bake-gt bake-pnp bc-gt bc-pnp mlp-gt mlp-pnp d6-pnp bcdef-pnp d6-gt bdef-pnp"}
 for v in $variants; do
   case $v in
     bake-gt)   run $v --method nerfels --model assets/demo/model.pt "${photo[@]}" --start gt ;;
@@ -32,6 +32,7 @@ for v in $variants; do
     d6-gt)     run $v --method direct --option reprojection=false --option direct_patches=6 --start gt ;;
     d6-pnp)    run $v --method direct --option reprojection=false --option direct_patches=6 ;;
     bcdef-pnp) run $v --method nerfels --model assets/demo/model.pt --option renderer=baked-colour ;;
+    bdef-pnp)  run $v --method nerfels --model assets/demo/model.pt ;;
     *) echo "unknown variant $v" >&2; exit 2 ;;
   esac
 done
