@@ -39,6 +39,20 @@ the refinement then start from), plus
 - ``view_from``: the camera the bake's colour and ``mlp_view=fixed`` are shaded for:
   ``reference`` (default) or ``start`` (the query camera at the refinement's start pose,
   baked once per pair there; not memoised across starts);
+- ``pe_anneal``: coarse-to-fine positional encoding (BARF, Lin et al. ICCV 2021;
+  docs/results.md §3.45), ``""`` (default: off) or increasing window positions
+  ``"a1,a2,..."`` with ``0 <= a_i < L_x`` (the decoder's ``n_freqs_xyz``, 10): before the
+  refinement against the trained field, one refinement per ``a_i`` against the MLP with
+  its point encoding windowed at ``alpha = a_i`` (band ``k`` weighted by ``(1 - cos(pi
+  clamp(alpha - k, 0, 1))) / 2``, ``nerfels.render.encoding``), each started where the
+  last ended, the first at the start pose; the last refinement, at ``alpha = L_x`` (the
+  trained field, unchanged), starts where ``a_n``'s ended.  Each is the refinement the
+  other options ask for (LM to convergence or ``iters``), with its noise scales
+  re-estimated at its start.  Only the MLP's parts are windowed: under
+  ``renderer=baked-colour`` the MLP density, the grid's colour staying the trained
+  field's bake (a grid is sampled from the field once; a windowed bake per stage is not
+  built); ``renderer=baked`` refuses the option.  ``extras["warm_starts"]`` gives each
+  stage's alpha, iterations and losses; ``iterations`` counts every stage's;
 - ``patch_size``: at most ``patch_size^2`` query pixels per Nerfel (16);
 - ``render_coarse``, ``render_fine``: samples per ray and Nerfel in the refinement
   (default 24 and 0; -1: the model's own ``RenderConfig``);
@@ -105,7 +119,7 @@ PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_f
 
 PATCH_DEFAULTS: dict[str, Any] = {
     "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
-    "mlp_view": "query", "bake_colour": "fixed", "view_from": "reference",
+    "mlp_view": "query", "bake_colour": "fixed", "view_from": "reference", "pe_anneal": "",
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
     "inversion_texture_res": -1, "inversion_texture_iters": -1, "use_up": True,
@@ -204,6 +218,34 @@ class NerfelSource(PatchSource):
         if int(options["render_fine"]) >= 0:
             render = render.replace(n_fine=int(options["render_fine"]))
         self.render = render.replace(density_noise_std=0.0)
+        self.pe_alphas = self._pe_alphas(options)
+
+    def _pe_alphas(self, options: dict[str, Any]) -> tuple[float, ...]:
+        """The ``pe_anneal`` option's window positions (module docstring); ConfigError naming it."""
+        import math
+
+        text = str(options.get("pe_anneal", "")).strip()
+        if not text:
+            return ()
+        L = int(self.model.config.decoder.n_freqs_xyz)
+        where = f"{self.model_method} option 'pe_anneal'"
+        try:
+            alphas = tuple(float(a) for a in text.replace(" ", ",").split(",") if a)
+        except ValueError:
+            raise ConfigError(f"{where}: expected comma-separated numbers, got {text!r}") from None
+        if not alphas or any(not math.isfinite(a) or not 0 <= a < L for a in alphas):
+            raise ConfigError(f"{where}: each window position must be in [0, {L}) (the decoder's n_freqs_xyz), "
+                              f"got {text!r}")
+        if any(b <= a for a, b in zip(alphas, alphas[1:])):
+            raise ConfigError(f"{where}: window positions must increase, got {text!r}")
+        if RENDERER_PARTS[options["renderer"]] == ("baked", "baked"):
+            raise ConfigError(f"{where} windows the MLP: it needs renderer=mlp, baked-colour or baked-density, "
+                              f"got renderer={options['renderer']}")
+        return alphas
+
+    def warm_starts(self, model) -> list[tuple[dict[str, Any], Any]]:
+        """One refinement per ``pe_anneal`` position, coarse to fine (module docstring)."""
+        return [({"pe_alpha": a}, model.windowed(a)) for a in self.pe_alphas]
 
     def centre_min_depth(self) -> float:
         """Coverage centres deeper than the Nerfel sphere (inversion needs the whole crop)."""
@@ -310,7 +352,7 @@ class NerfelSource(PatchSource):
 
     def report(self) -> dict[str, Any]:
         out = {"renderer": self.options["renderer"], "render_config": dataclasses.asdict(self.render)}
-        for key in ("mlp_view", "bake_colour", "view_from"):
+        for key in ("mlp_view", "bake_colour", "view_from", "pe_anneal"):
             if key in self.options and self.options[key] != PATCH_DEFAULTS[key]:
                 out[key] = self.options[key]
         if self.inversion is not None:

@@ -376,6 +376,13 @@ class PatchSource:
         """Facts about this source's settings for ``extras`` (beside ``patch_options``)."""
         return {}
 
+    def warm_starts(self, model) -> list[tuple[dict[str, Any], Any]]:
+        """``[(label, patch model)]``: refinements run before the one against ``model``
+        (the pair's ``build``), each started where the last ended, the first at the stage's
+        start (coarse to fine: the ``nerfels`` method's ``pe_anneal``); ``label`` is
+        JSON-ready (``extras["warm_starts"]``).  Default: none."""
+        return []
+
 
 class RefineMethod(PnPBasedMethod):
     """PnP -> selection -> the pair's patch model -> joint PnP + photometric refinement:
@@ -441,10 +448,20 @@ class RefineMethod(PnPBasedMethod):
         model = self.patches.build(ref, query, chosen, stage)
         levels = (self.level_inputs(ref, query, chosen, st)
                   if self.joint.blur_sigmas and model is not None and self.patches.blurred_levels else None)
-        res = self.refinement.refine(st, query, model, observers, levels)
+        warm, st_k, iters = [], st, 0
+        for label, m in (self.patches.warm_starts(model) if model is not None else []):
+            r = self.refinement.refine(st_k, query, m, observers)
+            warm.append({**label, "iterations": r.iterations, "status": r.status, "loss_initial": r.loss_initial,
+                         "loss_final": r.loss_final})
+            iters += r.iterations
+            st_k = dataclasses.replace(st_k, pnp=dataclasses.replace(st_k.pnp, T_query_ref=r.T_query_ref),
+                                       T_query_ref_pnp=st_k.pnp_pose)
+        if warm:
+            extras["warm_starts"] = warm
+        res = self.refinement.refine(st_k, query, model, observers, levels)
         seconds["refine"] = time.perf_counter() - t1 - (stage.own_seconds - own)
         extras.update(
-            iterations=res.iterations,
+            iterations=iters + res.iterations,
             loss_initial=res.loss_initial,
             loss_final=res.loss_final,
             refine=res.summary(),

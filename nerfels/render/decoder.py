@@ -229,6 +229,7 @@ class NerfelDecoder(nn.Module):
                 *, fine: bool = False,
                 density_noise: Tensor | None = None,  # [...] added to the raw density (training)
                 texture: TextureLookup | None = None,
+                pe_alpha: float | None = None,
                 ) -> tuple[Tensor, Tensor]:
         """Density ``sigma [...] >= 0`` (per metre) and colour ``rgb [..., 3]``.
 
@@ -237,7 +238,8 @@ class NerfelDecoder(nn.Module):
         (std 0.2 in the paper's training).  A textured decoder takes latents as ``code``
         (module docstring), or codes with the textures given as ``texture`` (a table and
         one row per leading index of ``x``: what the renderer passes, so that a texture is
-        never copied per ray).
+        never copied per ray).  ``pe_alpha``: the points' encoding window
+        (``nerfels.render.encoding``; None: none, the trained field).
         """
         c = self.config
         if x.shape[-1] != 3 or d.shape[-1] != 3:
@@ -251,24 +253,50 @@ class NerfelDecoder(nn.Module):
             raise ValueError(f"code must be {what}, got {tuple(code.shape)}")
         if texture is not None and not c.textured:
             raise ValueError("this decoder has no texture (DecoderConfig.texture_res = 0)")
-        sigma, logit = self.field(x, d, code, fine=fine, density_noise=density_noise)
+        sigma, logit = self.field(x, d, code, fine=fine, density_noise=density_noise, pe_alpha=pe_alpha)
         if texture is not None:
             logit = logit + texture.sample(x)
         return sigma, torch.sigmoid(logit)
 
     def field(self, x: Tensor, d: Tensor, code: Tensor,  # [..., 3], [..., 3], [..., d_c]
-              *, fine: bool = False, density_noise: Tensor | None = None) -> tuple[Tensor, Tensor]:
+              *, fine: bool = False, density_noise: Tensor | None = None,
+              pe_alpha: float | None = None) -> tuple[Tensor, Tensor]:
         """Density ``sigma [...]`` and the MLP's colour *logits* ``[..., 3]`` (before any
         texture and the sigmoid): what ``forward`` composes, for callers that keep the MLP
         fixed while a texture changes (``nerfels.solve.inversion.fit_texture``)."""
         c = self.config
         mlp = self.fine if fine and self.fine is not None else self.coarse
-        raw_sigma, logit = mlp(positional_encoding(x, c.n_freqs_xyz, c.include_input),
+        raw_sigma, logit = mlp(positional_encoding(x, c.n_freqs_xyz, c.include_input, pe_alpha),
                                positional_encoding(d, c.n_freqs_dir, c.include_input), code)
         if density_noise is not None:
             raw_sigma = raw_sigma + density_noise
         sigma = torch.relu(raw_sigma) if c.density_activation == "relu" else F.softplus(raw_sigma)
         return sigma, logit
+
+
+class WindowedDecoder(nn.Module):
+    """``decoder`` with its point encoding windowed at ``alpha`` (BARF's coarse-to-fine
+    weights, ``nerfels.render.encoding``): the same parameters (a submodule, not a copy),
+    the same ``config``; ``alpha >= n_freqs_xyz`` renders exactly as ``decoder``.  Only
+    the point encoding is windowed (the view direction's 4 bands are smooth already).
+    What the ``nerfels`` method's ``pe_anneal`` stages render with (docs/results.md §3.45)."""
+
+    def __init__(self, decoder: NerfelDecoder, alpha: float):
+        super().__init__()
+        if not (isinstance(alpha, (int, float)) and math.isfinite(alpha) and alpha >= 0):
+            raise ConfigError(f"WindowedDecoder: alpha must be a finite number >= 0, got {alpha!r}")
+        self.base = decoder
+        self.alpha = float(alpha)
+
+    @property
+    def config(self) -> DecoderConfig:
+        return self.base.config
+
+    def forward(self, x: Tensor, d: Tensor, code: Tensor, **kw) -> tuple[Tensor, Tensor]:
+        return self.base(x, d, code, pe_alpha=self.alpha, **kw)
+
+    def field(self, x: Tensor, d: Tensor, code: Tensor, **kw) -> tuple[Tensor, Tensor]:
+        return self.base.field(x, d, code, pe_alpha=self.alpha, **kw)
 
 
 def init_codes(n: int, dim: int, generator: torch.Generator | None = None) -> Tensor:

@@ -91,21 +91,25 @@ class DeviceField(nn.Module):
                 d: Tensor,  # [..., 3]
                 code: Tensor,  # [..., d_c] (or latents)
                 *, fine: bool = False, density_noise: Tensor | None = None,  # [...]
-                texture: TextureLookup | None = None) -> tuple[Tensor, Tensor]:
+                texture: TextureLookup | None = None, pe_alpha: float | None = None) -> tuple[Tensor, Tensor]:
         """``sigma [...]``, ``rgb [..., 3]`` of the wrapped decoder, on ``x``'s device."""
         dev, home = self.device, x.device
         extra = {} if texture is None else {"texture": TextureLookup(table=texture.table.to(dev),
                                                                       index=texture.index.to(dev))}
+        if pe_alpha is not None:
+            extra["pe_alpha"] = pe_alpha
         sigma, rgb = self.decoder(x.to(dev), d.to(dev), code.to(dev), fine=fine,
                                   density_noise=_to(density_noise, dev), **extra)
         return sigma.to(home), rgb.to(home)
 
     def field(self, x: Tensor, d: Tensor, code: Tensor,  # [..., 3], [..., 3], [..., d_c]
-              *, fine: bool = False, density_noise: Tensor | None = None) -> tuple[Tensor, Tensor]:
+              *, fine: bool = False, density_noise: Tensor | None = None,
+              pe_alpha: float | None = None) -> tuple[Tensor, Tensor]:
         """The wrapped decoder's ``field``: ``sigma [...]``, colour logits ``[..., 3]``, on ``x``'s device."""
         dev, home = self.device, x.device
+        extra = {} if pe_alpha is None else {"pe_alpha": pe_alpha}
         sigma, logit = self.decoder.field(x.to(dev), d.to(dev), code.to(dev), fine=fine,
-                                          density_noise=_to(density_noise, dev))
+                                          density_noise=_to(density_noise, dev), **extra)
         return sigma.to(home), logit.to(home)
 
 

@@ -292,6 +292,24 @@ class NerfelPatches:
         """``[P, d_c]`` the recovered codes (fixed during the pose optimisation)."""
         return self._codes
 
+    def windowed(self, alpha: float) -> "NerfelPatches":
+        """The same patches (pixels, codes, poses, bake) with the MLP's point encoding
+        windowed at ``alpha`` (``nerfels.render.decoder.WindowedDecoder``, BARF's
+        coarse-to-fine weights); the grid of a baked part is the trained field's, unchanged.
+        ConfigError when no part comes from the MLP."""
+        import copy
+
+        from nerfels.render.decoder import WindowedDecoder
+
+        if "mlp" not in (self.density, self.colour):
+            raise ConfigError("nerfel patches: the encoding window needs an MLP density or colour "
+                              f"(this renderer is density={self.density}, colour={self.colour})")
+        out = copy.copy(self)
+        out.decoder = WindowedDecoder(self.decoder, alpha)
+        out._retained = None
+        out.pe_alpha = float(alpha)
+        return out
+
     def config(self) -> dict:
         renderer = self.pure or {("baked", "mlp"): "baked-density", ("mlp", "baked"): "baked-colour",
                                  ("mlp", "mlp"): "mlp"}[(self.density, self.colour)]
@@ -300,7 +318,8 @@ class NerfelPatches:
                 else ("query" if "mlp" == self.colour else None),
                 "bake_resolution": None if self.baked is None else self.baked.resolution,
                 "n_coarse": self.render.n_coarse, "n_fine": self.render.n_fine,
-                "mask_alpha_threshold": self.render.mask_alpha_threshold, "background": self.background}
+                "mask_alpha_threshold": self.render.mask_alpha_threshold, "background": self.background,
+                **({} if getattr(self, "pe_alpha", None) is None else {"pe_alpha": self.pe_alpha})}
 
 
 __all__ = ["NerfelPatches", "bake_nerfels", "patch_pixels", "sphere_bbox", "view_directions"]

@@ -219,3 +219,38 @@ def test_hybrid_renderers_and_bake_views(nerfels_scene):
                      ("renderer", "hybrid")):
         with pytest.raises(ConfigError, match=key):
             get_method("nerfels", _context(nerfels_scene, **{key: bad}))
+
+
+def test_pe_anneal_runs_warm_started_stages(nerfels_scene):
+    """``pe_anneal`` (docs/results.md §3.45): one refinement per window position against the
+    windowed MLP, each started where the last ended, then the trained field's; the last one
+    starts at the last stage's end; bad values are one line naming the option."""
+    from nerfels.methods.stages import RefinementCapture
+
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[4], seq[5]
+    cap = RefinementCapture()
+    ctx = _context(nerfels_scene, iters=3, renderer="mlp", pe_anneal="1,2.5")
+    res = get_method("nerfels", dataclasses.replace(ctx, refinement_capture=cap)).estimate(ref, query)
+    assert res.status == "ok", res.reason
+    warm = res.extras["warm_starts"]
+    assert [w["pe_alpha"] for w in warm] == [1.0, 2.5] and res.extras["pe_anneal"] == "1,2.5"
+    assert res.extras["iterations"] == sum(w["iterations"] for w in warm) + res.extras["refine"]["iterations"]
+    assert all(w["iterations"] >= 1 for w in warm)
+    # the final refinement is against the trained field (no window), from where the stages ended
+    assert cap.patch_model.decoder is not None and "pe_alpha" not in cap.patch_model.config()
+    assert not np.allclose(cap.st.pnp.T_query_ref, res.T_query_ref_init)
+    np.testing.assert_allclose(cap.st.pnp_pose, res.T_query_ref_init)  # sigma_px still measured at PnP's pose
+    # baked-colour windows the MLP density
+    res_bc = get_method("nerfels", _context(nerfels_scene, iters=2, renderer="baked-colour",
+                                            pe_anneal="2")).estimate(ref, query)
+    assert res_bc.status == "ok" and [w["pe_alpha"] for w in res_bc.extras["warm_starts"]] == [2.0]
+    # off: no stages
+    plain = get_method("nerfels", _context(nerfels_scene, iters=2, renderer="mlp")).estimate(ref, query)
+    assert "warm_starts" not in plain.extras
+    for bad, why in (("a,b", "numbers"), ("4", r"\[0, 4\)"), ("-1", r"\[0, 4\)"), ("2,1", "increase"),
+                     ("nan", r"\[0, 4\)")):
+        with pytest.raises(ConfigError, match=f"pe_anneal.*{why}"):
+            get_method("nerfels", _context(nerfels_scene, renderer="mlp", pe_anneal=bad))
+    with pytest.raises(ConfigError, match="pe_anneal.*renderer=baked"):
+        get_method("nerfels", _context(nerfels_scene, pe_anneal="2"))
