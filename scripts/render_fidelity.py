@@ -13,7 +13,8 @@ prefilter; ``--report`` prints the medians over all patches.
     python scripts/render_fidelity.py ../shared/data/hololens-000 /work/runs9/pairs/holo-22.csv OUT.jsonl \
       --model assets/models/hololens-000/model.pt --max-pairs 8 --features sift \
       --match-cache /work/cache/hololens-000-sift --inversion-cache /work/cache/inv-hololens \
-      --prefilter 0,0.25,0.5,1 [--option patch_size=32 ...] [--label NAME] [--shift [--fd-step 0.005,0.2]]
+      --prefilter 0,0.25,0.5,1 [--option patch_size=32 ...] [--label NAME] [--shift [--fd-step 0.005,0.2]] \
+      [--pe-alpha 6 --option renderer=mlp]
     python scripts/render_fidelity.py --report OUT.jsonl [MORE.jsonl ...]
 """
 
@@ -69,6 +70,8 @@ def _pair(a, ref: str, query: str, model) -> list[dict]:
     if capture.patch_model is None:
         return [{"ref": ref, "query": query, "error": f"no patches ({result.status}: {result.reason})"}]
     pm = capture.patch_model
+    if a.pe_alpha is not None:  # the MLP's point encoding windowed (docs/results.md §3.45)
+        pm = pm.windowed(a.pe_alpha)
     T = torch.from_numpy(nearest_rigid(pair.T_query_ref_gt))
     cq = PinholeCamera.from_K(pair.query.K, pair.query.width, pair.query.height)
     cr = PinholeCamera.from_K(pair.ref.K, pair.ref.width, pair.ref.height)
@@ -233,6 +236,8 @@ def main(argv=None) -> int:
     p.add_argument("--prefilter", type=lambda s: [float(x) for x in s.split(",")], default=[0.0])
     p.add_argument("--label", default="")
     p.add_argument("--shift", action="store_true", help="also the first-order shift at the truth (the Jacobian)")
+    p.add_argument("--pe-alpha", type=float, default=None,
+                   help="render the Nerfels with the MLP's point encoding windowed at this alpha (BARF, §3.45)")
     p.add_argument("--fd-step", type=lambda s: tuple(float(x) for x in s.split(",")), default=None,
                    help="M,DEG: the shift's Jacobian from central differences over this step (metres, degrees) "
                         "instead of the exact derivative")
