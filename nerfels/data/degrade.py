@@ -56,6 +56,7 @@ import numpy as np
 
 from nerfels._config import check_fields
 from nerfels.errors import ConfigError, DatasetError
+from nerfels.geometry.numpy_ops import se3_exp_np, se3_log_np
 
 DEGRADE_FILE = "degrade.json"
 _CAUSE_SEEDS = {"exposure": 1, "depth_noise": 2, "edges": 3}
@@ -185,39 +186,6 @@ def parse_degrade_options(items: list[str] | tuple[str, ...], presets: list[str]
 
 
 # ---------------------------------------------------------------- SE(3) interpolation
-def _hat(v: np.ndarray) -> np.ndarray:
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def _se3_exp(xi: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    w, v = xi[:3], xi[3:]
-    th = float(np.linalg.norm(w))
-    W = _hat(w)
-    if th < 1e-8:
-        R, V = np.eye(3) + W + 0.5 * W @ W, np.eye(3) + 0.5 * W + W @ W / 6.0
-    else:
-        R = Rotation.from_rotvec(w).as_matrix()
-        V = np.eye(3) + (1 - math.cos(th)) / th**2 * W + (th - math.sin(th)) / th**3 * W @ W
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, V @ v
-    return T
-
-
-def _se3_log(T: np.ndarray) -> np.ndarray:
-    from scipy.spatial.transform import Rotation
-
-    w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
-    th = float(np.linalg.norm(w))
-    W = _hat(w)
-    if th < 1e-8:
-        V_inv = np.eye(3) - 0.5 * W + W @ W / 12.0
-    else:
-        V_inv = np.eye(3) - 0.5 * W + (1 - th * math.sin(th) / (2 * (1 - math.cos(th)))) / th**2 * W @ W
-    return np.concatenate([w, V_inv @ T[:3, 3]])
-
-
 def pose_at(poses: np.ndarray, t: float) -> np.ndarray:
     """The pose at time ``t`` (frames) of a closed trajectory ``poses [N, 4, 4]``: the SE(3)
     geodesic between frames ``floor(t)`` and ``floor(t) + 1`` (indices mod N).  At an
@@ -230,7 +198,7 @@ def pose_at(poses: np.ndarray, t: float) -> np.ndarray:
         return T0.copy()
     T1 = poses[(i + 1) % N]
     rel = np.linalg.solve(T0, T1)
-    return T0 @ _se3_exp(a * _se3_log(rel))
+    return T0 @ se3_exp_np(a * se3_log_np(rel))
 
 
 # ---------------------------------------------------------------- colour

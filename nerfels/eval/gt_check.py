@@ -54,42 +54,7 @@ import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 
-from nerfels.geometry.numpy_ops import invert_pose
-
-
-# ---------------------------------------------------------------- SE(3) in numpy
-def _hat(v: np.ndarray) -> np.ndarray:  # [3] -> [3, 3]
-    return np.array([[0.0, -v[2], v[1]], [v[2], 0.0, -v[0]], [-v[1], v[0], 0.0]])
-
-
-def se3_exp_np(xi: np.ndarray) -> np.ndarray:  # [6] [omega, v] -> [4, 4]
-    """The SE(3) exponential of ``xi = [omega, v]`` (float64)."""
-    xi = np.asarray(xi, np.float64)
-    w, v = xi[:3], xi[3:]
-    th = float(np.linalg.norm(w))
-    W = _hat(w)
-    if th < 1e-8:
-        R = np.eye(3) + W + 0.5 * W @ W
-        V = np.eye(3) + 0.5 * W + W @ W / 6.0
-    else:
-        R = Rotation.from_rotvec(w).as_matrix()
-        V = np.eye(3) + (1 - math.cos(th)) / th ** 2 * W + (th - math.sin(th)) / th ** 3 * W @ W
-    T = np.eye(4)
-    T[:3, :3], T[:3, 3] = R, V @ v
-    return T
-
-
-def se3_log_np(T: np.ndarray) -> np.ndarray:  # [4, 4] -> [6]
-    """The SE(3) logarithm ``[omega, v]`` of a rigid ``T`` (rotation below pi)."""
-    T = np.asarray(T, np.float64)
-    w = Rotation.from_matrix(T[:3, :3]).as_rotvec()
-    th = float(np.linalg.norm(w))
-    W = _hat(w)
-    if th < 1e-8:
-        V_inv = np.eye(3) - 0.5 * W + W @ W / 12.0
-    else:
-        V_inv = np.eye(3) - 0.5 * W + (1 - th * math.sin(th) / (2 * (1 - math.cos(th)))) / th ** 2 * W @ W
-    return np.concatenate([w, V_inv @ T[:3, 3]])
+from nerfels.geometry.numpy_ops import hat_np as _hat, invert_pose, se3_exp_np, se3_log_np  # noqa: F401 (se3_* re-exported)
 
 
 # ---------------------------------------------------------------- residuals
