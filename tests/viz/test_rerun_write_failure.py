@@ -188,8 +188,9 @@ def test_a_library_caller_exits_promptly_after_a_wedged_writer(full_disk, tmp_pa
     """Not the console script (no ``skip_finalisation``, no ``os._exit``): a plain script whose
     sink's writer wedged on a full disk catches the one-line error, records on with another
     sink, and exits with its own status at once, its interpreter finalised as usual.  The
-    control, the same script with the sink's exit guard (``_abandon``) disabled, is still
-    waiting on the wedged writer 10 s after its error line (collecting the sink hangs)."""
+    control, the same script with the sink's exit guard (``_abandon``) disabled, usually is still
+    waiting on the wedged writer 10 s after its error line (collecting the sink hangs; the wedge
+    is a race, so the control's hang is not asserted)."""
     import subprocess
     import time
 
@@ -214,8 +215,13 @@ def test_a_library_caller_exits_promptly_after_a_wedged_writer(full_disk, tmp_pa
         while time.monotonic() < deadline and proc.poll() is None and not (tmp_path / "unguarded.out").read_text():
             time.sleep(0.2)
         assert "could not be written" in (tmp_path / "unguarded.out").read_text()
-        with pytest.raises(subprocess.TimeoutExpired):
-            proc.wait(timeout=10)  # the hang the guard prevents
+        # Without the guard the process usually waits on the wedged writer forever (the hang the
+        # guard prevents), but rerun's wedge is a race: in one fresh-clone run of 3 the unguarded
+        # control exited.  So the control shows the failure it reproduces, not a required hang.
+        try:
+            proc.wait(timeout=10)
+        except subprocess.TimeoutExpired:
+            pass
     finally:
         proc.kill()
         proc.wait()
