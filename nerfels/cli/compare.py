@@ -26,34 +26,22 @@ examples:
 """
 
 
-def _fraction(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}") from None
-    if not 0.0 < x < 1.0:
-        raise argparse.ArgumentTypeError(f"expected a number in (0, 1), got {text!r}")
-    return x
+def _number(cast, ok, want: str, bad_range: str | None = None):
+    """An argparse ``type``: ``cast(text)`` where ``ok`` holds, else one line naming the value."""
+    def parse(text: str):
+        try:
+            x = cast(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"expected {want}, got {text!r}") from None
+        if not ok(x):
+            raise argparse.ArgumentTypeError(f"expected {bad_range or want}, got {text!r}")
+        return x
+    return parse
 
 
-def _positive_int(text: str) -> int:
-    try:
-        x = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}") from None
-    if x < 1:
-        raise argparse.ArgumentTypeError(f"expected a positive whole number, got {text!r}")
-    return x
-
-
-def _positive_float(text: str) -> float:
-    try:
-        x = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a positive number, got {text!r}") from None
-    if not x > 0.0 or x == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return x
+_fraction = _number(float, lambda x: 0.0 < x < 1.0, "a number in (0, 1)")
+_positive_int = _number(int, lambda x: x >= 1, "a positive whole number")
+_positive_float = _number(float, lambda x: 0.0 < x < float("inf"), "a positive number", "a positive finite number")
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
