@@ -418,6 +418,24 @@ class RefineMethod(PnPBasedMethod):
         """The patch source's Nerfel model (``nerfels``, ``nerfels-known``), else None."""
         return getattr(self.patches, "model", None)
 
+    def _warm_starts(self, model) -> list[tuple[dict[str, Any], Any, Any]]:
+        """``[(label, patch model, refinement stage)]`` run before the solve: the patch
+        source's own (``PatchSource.warm_starts``, on this stage), then one secant stage
+        per ``JointConfig.lm_fd_schedule`` step on the pair's model (central differences
+        over that step on the images as given, no further schedule) under a second-order
+        solver (a gradient solver has no Jacobian to take)."""
+        if model is None:
+            return []
+        from nerfels.solve.solvers import make_solver
+
+        out = [(label, m, self.refinement) for label, m in self.patches.warm_starts(model)]
+        secant = self.joint.lm_fd_schedule and make_solver(self.joint.solver, self.joint).needs == "jacobian"
+        for h in self.joint.lm_fd_schedule if secant else ():
+            joint = dataclasses.replace(self.joint, lm_jacobian="central-differences", lm_fd_step=float(h),
+                                        lm_fd_schedule=(), blur_sigmas=())
+            out.append(({"lm_fd_step": float(h)}, model, JointRefinement(joint)))
+        return out
+
     def level_inputs(self, ref: Frame, query: Frame, chosen, st=None):
         """``sigma -> (query image [3, H, W], patch model)`` with both frames' colours blurred
         by ``sigma`` px through the one ``blur_rgb`` (``JointOptimizer``'s ``level_inputs``).
@@ -449,8 +467,8 @@ class RefineMethod(PnPBasedMethod):
         levels = (self.level_inputs(ref, query, chosen, st)
                   if self.joint.blur_sigmas and model is not None and self.patches.blurred_levels else None)
         warm, st_k, iters = [], st, 0
-        for label, m in (self.patches.warm_starts(model) if model is not None else []):
-            r = self.refinement.refine(st_k, query, m, observers)
+        for label, m, stage_k in self._warm_starts(model):
+            r = stage_k.refine(st_k, query, m, observers)
             warm.append({**label, "iterations": r.iterations, "status": r.status, "loss_initial": r.loss_initial,
                          "loss_final": r.loss_final})
             iters += r.iterations

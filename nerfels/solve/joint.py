@@ -224,6 +224,17 @@ class JointConfig(DecayingRate, Config):
             other patch models, central differences where neither applies), or one of
             ``"reverse-per-ray"``, ``"forward-ad"``, ``"central-differences"`` (the 12-render
             reference, the only one before issue 21).
+        lm_fd_step: the step (rad and m of the left twist) of the ``central-differences``
+            Jacobian (default 1e-6: the derivative).  A step of millimetres makes it a
+            secant: the slope the cost has over that distance, smoothing structure finer
+            than the step (docs/results.md §3.42's ``--fd-step``; §3.46).
+        lm_fd_schedule: secant stages run before the solve (docs/results.md §3.46): for each
+            step ``h`` in order (e.g. ``(0.004, 0.001)``, coarse to fine) a refinement with
+            ``lm_jacobian="central-differences"`` and ``lm_fd_step=h``, each started where
+            the last ended; the solve itself then runs with the config's own
+            ``lm_jacobian`` / ``lm_fd_step``.  The photometric methods apply it
+            (``methods.refine.RefineMethod``) under a second-order solver; a gradient
+            solver ignores it, as it does every ``lm_`` option.  ``()`` (default): none.
         blur_sigmas: coarse-to-fine schedule (module docstring, "Coarse to fine"):
             Gaussian blurs in pixels applied to the query image and to the images the
             patch model predicts from, one level each, in this order (e.g. ``(4.0,
@@ -302,6 +313,8 @@ class JointConfig(DecayingRate, Config):
     lm_gain_tol: float = 0.0
     lm_damping_rule: str = "marquardt"
     lm_jacobian: str = "auto"
+    lm_fd_step: float = 1e-6
+    lm_fd_schedule: tuple[float, ...] = ()
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
     query_blur_match: tuple[float, ...] = ()
@@ -342,6 +355,11 @@ class JointConfig(DecayingRate, Config):
             ("lm_damping_rule", self.lm_damping_rule in DAMPING_RULES, f"one of {', '.join(DAMPING_RULES)}"),
             ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS),
              f"one of auto, {', '.join(JACOBIAN_METHODS)}"),
+            ("lm_fd_step", _positive_float(self.lm_fd_step) and self.lm_fd_step <= 0.1,
+             "a finite number in (0, 0.1] (rad / m of the twist)"),
+            ("lm_fd_schedule", isinstance(self.lm_fd_schedule, tuple) and all(
+                _positive_float(h) and h <= 0.1 for h in self.lm_fd_schedule),
+             "a tuple of finite numbers in (0, 0.1] (rad / m of the twist, coarse to fine)"),
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.blur_sigmas),
@@ -391,6 +409,12 @@ class JointConfig(DecayingRate, Config):
     # ``paper``), ``paper-synthetic`` or ``noise`` (LM on the noise-model objective).
     PRESETS = _PRESETS
     PRESET_KIND = "joint-optimisation"
+
+
+def _positive_float(x) -> bool:
+    """``x`` is a finite real number > 0 (no bool)."""
+    return (isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
+            and math.isfinite(x) and x > 0)
 
 
 def _blur_query(image: Tensor,  # [3, H, W] float64
@@ -929,7 +953,8 @@ class JointOptimizer(Problem):
         J_e = None
         if jacobian:
             if J_c is None:
-                J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(), how=how)  # [P, S, 2|3, 6]
+                J_uv, J_c, self._jacobian_how = patch_jacobian(self.patch_model, T.detach(), cfg.lm_fd_step,
+                                                               how=how)  # [P, S, 2|3, 6]
             du, dv = self._query_derivative(pred.uv.detach())  # [P, S, 3] each
             if brightness is None:
                 gain = 1.0

@@ -71,7 +71,8 @@ def _other_values(opt):
     if typing.get_origin(kind) is tuple:
         n = len(d) if d else 2
         item = typing.get_args(kind)[0]
-        return [tuple(item(v) + 1 for v in d) if d else tuple(item(k + 1) for k in range(n)), (item(2),) * n]
+        return [tuple(item(v) + 1 for v in d) if d else tuple(item(k + 1) for k in range(n)), (item(2),) * n,
+                tuple(item(0.01 * (k + 1)) if item is float else item(k + 1) for k in range(n))]
     return []  # strings: the choices are each config's own (checked by its __post_init__)
 
 

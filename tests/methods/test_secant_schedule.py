@@ -1,0 +1,102 @@
+"""``JointConfig.lm_fd_step`` / ``lm_fd_schedule`` (docs/results.md §3.46): LM's central-
+difference Jacobian over a finite step (a secant), and secant stages run coarse to fine
+before the solve by every photometric method."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from nerfels.errors import ConfigError
+from nerfels.geometry.camera import PinholeCamera
+from nerfels.geometry.numpy_ops import pose_errors_np
+from nerfels.geometry.se3 import se3_log
+from nerfels.methods import MethodContext, get_method
+from nerfels.methods.stages import GivenMatcher
+from nerfels.solve.joint import JointConfig, refine_pose
+from nerfels.solve.patches import PlanarPatches, image_tensor
+
+from ..solve.conftest import make_wall_pair
+from .test_refine_methods import WallMatches
+
+F64 = torch.float64
+
+
+@pytest.fixture(scope="module")
+def wall():
+    return make_wall_pair()
+
+
+def test_the_options_parse_and_bad_values_name_the_field():
+    m = get_method("planar", MethodContext(features="gt", options={
+        "preset": "noise", "lm_fd_schedule": "0.004,0.001", "lm_fd_step": "0.002"}))
+    assert m.joint.lm_fd_schedule == (0.004, 0.001) and m.joint.lm_fd_step == 0.002
+    assert JointConfig().lm_fd_step == 1e-6 and JointConfig().lm_fd_schedule == ()
+    for bad in ({"lm_fd_step": 0.0}, {"lm_fd_step": -1e-3}, {"lm_fd_step": float("nan")}, {"lm_fd_step": 0.5},
+                {"lm_fd_schedule": (0.004, 0.0)}, {"lm_fd_schedule": (float("inf"),)}, {"lm_fd_schedule": (True,)}):
+        name = next(iter(bad))
+        with pytest.raises(ConfigError, match=name):
+            JointConfig.preset("noise", **bad)
+
+
+class _Recorded:
+    """A patch model that records every pose it is asked to predict at."""
+
+    def __init__(self, model):
+        self.model, self.poses = model, []
+
+    def __getattr__(self, name):
+        return getattr(self.model, name)
+
+    def predict(self, T):
+        self.poses.append(T.detach().clone())
+        return self.model.predict(T)
+
+
+def _wall_planar(wall):
+    """Six 16 x 16 planar patches at exact wall keypoints, their points and projections."""
+    xy, X, xq, _ = wall.matches(6, 0.0, 0)
+    cam = PinholeCamera.from_K(wall.ref.K, wall.ref.width, wall.ref.height)
+    return cam, PlanarPatches(image_tensor(wall.ref.rgb), xy, X[:, 2], cam, cam, 16), X, xq
+
+
+@pytest.mark.parametrize("h", [1e-6, 3e-3])
+def test_central_differences_are_taken_over_lm_fd_step(wall, h):
+    """With ``lm_jacobian=central-differences`` the Jacobian's renders lie exactly
+    ``exp(+-h e_j) T`` from the linearisation pose: the step the config names."""
+    cam, planar, X, xq = _wall_planar(wall)
+    model = _Recorded(planar)
+    cfg = JointConfig.preset("noise", iters=1, lm_jacobian="central-differences", lm_fd_step=h)
+    refine_pose(wall.T_gt, X, xq, cam, image_tensor(wall.query.rgb), model, cfg)
+    T0 = torch.from_numpy(wall.T_gt)
+    steps = [se3_log(T @ torch.linalg.inv(T0)) for T in model.poses]
+    hits = {(int(s.abs().argmax()), float(torch.sign(s[s.abs().argmax()]))) for s in steps
+            if abs(float(s.abs().max()) - h) < 1e-6 * h and int((s.abs() > 1e-9 * h).sum()) == 1}
+    assert hits == {(j, sign) for j in range(6) for sign in (-1.0, 1.0)}, hits
+
+def test_a_schedule_runs_secant_stages_warm_started_and_reaches_the_truth(wall):
+    """``planar`` on the exact wall, photometric only, from PnP's noisy start: a secant
+    stage per step (in order, each with its own iterations) and then the solve; every
+    schedule ends at the plain solve's minimum."""
+    matcher = GivenMatcher(WallMatches(wall, n=30, noise_px=3.0))
+    opts = {"preset": "noise", "reprojection": "false", "ransac_px": 12, "accept_max_ambiguity": 1.0}
+    plain = get_method("planar", MethodContext(features="gt", options=opts, matcher=matcher)).estimate(
+        wall.ref, wall.query)
+    sched = get_method("planar", MethodContext(features="gt", options={**opts, "lm_fd_schedule": "0.004,0.001"},
+                                               matcher=matcher)).estimate(wall.ref, wall.query)
+    assert plain.status == sched.status == "ok" and "warm_starts" not in plain.extras
+    adam_opts = {"ransac_px": 12, "accept_max_ambiguity": 1.0, "iters": 3, "solver": "adam", "lm_fd_schedule": "0.004"}
+    adam = get_method("planar", MethodContext(features="gt", options=adam_opts, matcher=matcher)).estimate(
+        wall.ref, wall.query)
+    assert adam.status == "ok" and "warm_starts" not in adam.extras  # a gradient solver: no Jacobian to take
+    warm = sched.extras["warm_starts"]
+    assert [w["lm_fd_step"] for w in warm] == [0.004, 0.001] and all(w["iterations"] > 0 for w in warm)
+    assert sched.extras["iterations"] == sum(w["iterations"] for w in warm) + sched.extras["refine"]["iterations"]
+    start = pose_errors_np(sched.T_query_ref_init, wall.T_gt)
+    t_p, r_p = pose_errors_np(plain.T_query_ref, wall.T_gt)
+    t_s, r_s = pose_errors_np(sched.T_query_ref, wall.T_gt)
+    assert start[0] > 5e-3, start  # PnP starts centimetres off
+    assert t_p < start[0] / 3 and r_p < start[1] / 3, (start, t_p, r_p)
+    # the same minimum: the secant stages end in the basin the exact derivative then settles
+    assert abs(t_s - t_p) < 1e-5 and abs(r_s - r_p) < 1e-3, (t_p, t_s, r_p, r_s)
