@@ -33,6 +33,16 @@ with the solver's own residuals and Jacobians (``JointOptimizer.term_blocks``):
 ``reprojection=False``): its gradient, Hessian and shift (the undamped LM step from
 ``T``); its fisher the sum of the included terms' (information adds).
 
+**Secants** (``pose_information(..., fd_step=h)``): the same figures with every Jacobian
+taken as a central difference over ``exp(+-h e_j) T`` (``h`` in rad and m of the twist;
+``JointOptimizer.term_blocks``' ``fd_step``: LM's own secant, ``lm_jacobian=
+"central-differences"``, ``lm_fd_step=h``), the residuals, weights and noise scales
+unchanged.  A cost that is rough at a scale finer than ``h`` (the Nerfels' MLP density,
+docs/results.md §3.42, §3.49) has an exact derivative much larger than its slope over
+``h``: its exact Hessian counts the roughness as information, its secant one does not.
+At a tiny ``h`` the secant figures are the exact ones (tests/solve/test_information_secant.py:
+a quadratic plus a fine sinusoid, whose secant over whole periods is the quadratic's).
+
 ``cost_slices``: each term's cost along the six twist axes through a pose, ``C_b(exp(s
 e_j) T)``, rotation axes in degrees and translation axes in metres.
 
@@ -203,6 +213,8 @@ class PoseInformation:
         in_cost: the terms the objective contains (``reprojection`` is left out under
             ``reprojection=False``).
         sigmas: ``{"reprojection": px, "photometric": colour}`` residual scales used.
+        fd_step: the secant's step (module docstring, "Secants"), None: the problem's own
+            Jacobians (then ``to_dict`` has no ``fd_step`` key).
     """
 
     T_query_ref: np.ndarray
@@ -210,15 +222,20 @@ class PoseInformation:
     patches: list[TermInformation]
     in_cost: tuple[str, ...]
     sigmas: dict[str, float]
+    fd_step: float | None = None
 
     def to_dict(self) -> dict:
-        return {"T_query_ref": self.T_query_ref, "in_cost": list(self.in_cost), "sigmas": dict(self.sigmas),
-                "terms": {k: v.to_dict() for k, v in self.terms.items()},
-                "patches": [p.to_dict() for p in self.patches]}
+        out = {"T_query_ref": self.T_query_ref, "in_cost": list(self.in_cost), "sigmas": dict(self.sigmas),
+               "terms": {k: v.to_dict() for k, v in self.terms.items()},
+               "patches": [p.to_dict() for p in self.patches]}
+        if self.fd_step is not None:
+            out["fd_step"] = self.fd_step
+        return out
 
 
 def pose_information(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
-                     sigmas: tuple[float, float] | None = None, patches: bool = True) -> PoseInformation:
+                     sigmas: tuple[float, float] | None = None, patches: bool = True,
+                     fd_step: float | None = None) -> PoseInformation:
     """Each term's gradient, Hessian, shift and covariance at ``T`` (module docstring).
 
     Args:
@@ -228,13 +245,16 @@ def pose_information(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
         sigmas: ``(sigma_px, sigma_photo)`` residual scales of the fisher; None: the
             problem's (``JointOptimizer.noise_scales``).
         patches: also each patch's figures.
+        fd_step: every Jacobian a secant over ``exp(+-fd_step e_j) T`` (rad and m of the
+            twist; module docstring, "Secants"); None: the problem's own Jacobians.
     """
     T = _f64(T)
     if T.shape != (4, 4):
         raise ValueError(f"pose_information: T must be [4, 4], got {tuple(T.shape)}")
     sigma_px, sigma_photo = problem.noise_scales() if sigmas is None else sigmas
     scale = {"reprojection": float(sigma_px), "photometric": float(sigma_photo)}
-    blocks = problem.term_blocks(T, jacobian=True)
+    blocks = problem.term_blocks(T, jacobian=True) if fd_step is None else problem.term_blocks(
+        T, jacobian=True, fd_step=fd_step)
     in_cost = tuple(k for k in blocks if k != "reprojection" or problem.config.reprojection)
     terms: dict[str, TermInformation] = {}
     joint_g, joint_H, joint_F, joint_c, joint_n = np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)), 0.0, 0
@@ -250,7 +270,8 @@ def pose_information(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
         for b in _patch_blocks(blocks["photometric"], int(problem.patch_model.n_patches)):
             g, H, H1, c, n = _block_figures(b)
             per_patch.append(term_information(T, g, H, H1 / scale["photometric"] ** 2, scale["photometric"], c, n))
-    return PoseInformation(T.numpy().copy(), terms, per_patch, in_cost, scale)
+    return PoseInformation(T.numpy().copy(), terms, per_patch, in_cost, scale,
+                           None if fd_step is None else float(fd_step))
 
 
 def term_costs(problem, T) -> dict[str, float]:  # [4, 4]

@@ -889,14 +889,25 @@ class JointOptimizer(Problem):
         return colour - observed, mask, observed, torch.stack([gain, bias], -1)  # [C, 2]
 
     def term_blocks(self, T: Tensor,  # [4, 4]
-                    jacobian: bool = True) -> dict[str, ResidualBlock]:
+                    jacobian: bool = True, fd_step: float | None = None) -> dict[str, ResidualBlock]:
         """``{"reprojection": block, "photometric": block}`` (the latter with a patch model):
         each term's ``ResidualBlock`` at ``T`` as the cost weighs it (noise scales,
         ``lambda_photo``, kernels, affine brightness), Jacobians in the left twist when
         ``jacobian``.  The reprojection block is there under ``reprojection=False`` too
-        (no part of the cost then; ``nerfels.solve.information`` compares the terms)."""
+        (no part of the cost then; ``nerfels.solve.information`` compares the terms).
+
+        ``fd_step=h`` (rad and m of the twist): the Jacobians as secants over ``+-h``
+        instead of the configured ones: the keypoints' projections and the patch model's
+        pixels and colours differenced at ``exp(+-h e_j) T`` (``solve.lm.patch_jacobian``'s
+        ``central-differences``, what LM uses under ``lm_jacobian="central-differences"``
+        and ``lm_fd_step=h``; the query image's own derivative at each predicted pixel
+        stays the local one, as there).  None: the configured Jacobian."""
+        if fd_step is not None and not (isinstance(fd_step, (int, float)) and math.isfinite(fd_step)
+                                        and 0 < fd_step <= 0.1):
+            raise ConfigError(f"term_blocks: fd_step must be a number in (0, 0.1] (rad / m of the twist), "
+                              f"got {fd_step!r}")
         with torch.no_grad():
-            blocks = self._terms(T, jacobian=jacobian, keep_reprojection=True)[1]
+            blocks = self._terms(T, jacobian=jacobian, keep_reprojection=True, fd_step=fd_step)[1]
         return dict(zip(("reprojection", "photometric"), blocks))
 
     def noise_scales(self) -> tuple[float, float]:
@@ -906,14 +917,22 @@ class JointOptimizer(Problem):
             return self.sigma_px, self.sigma_photo
         return self._noise_scales(self.T_init)
 
-    def _terms(self, T: Tensor, jacobian: bool = False,
-               keep_reprojection: bool = False) -> tuple[LossTerms, list[ResidualBlock]]:
+    def _terms(self, T: Tensor, jacobian: bool = False, keep_reprojection: bool = False,
+               fd_step: float | None = None) -> tuple[LossTerms, list[ResidualBlock]]:
         """The loss terms at ``T [4, 4]`` under any weighting, and the residual blocks of the
         cost (``ResidualBlock``, with Jacobians in the left twist when ``jacobian``; the
-        reprojection block first, kept under ``reprojection=False`` with ``keep_reprojection``)."""
+        reprojection block first, kept under ``reprojection=False`` with ``keep_reprojection``;
+        ``fd_step``: the Jacobians as secants over that step, ``term_blocks``)."""
         cfg = self.config
         noise = cfg.weighting == "noise"
-        if jacobian:
+        if jacobian and fd_step is not None:
+            uv = self.camera.project(transform_points(T, self.points))[0]
+            eye = torch.eye(6, dtype=torch.float64)
+            J_r = torch.stack([(self.camera.project(transform_points(se3_exp(fd_step * eye[j]) @ T, self.points))[0]
+                                - self.camera.project(transform_points(se3_exp(-fd_step * eye[j]) @ T,
+                                                                       self.points))[0]) / (2 * fd_step)
+                               for j in range(6)], -1)  # [M, 2, 6]
+        elif jacobian:
             uv, J_r = reprojection_jacobian(T, self.points, self.camera)  # [M, 2], [M, 2, 6]
         else:
             uv, J_r = self.camera.project(transform_points(T, self.points))[0], None
@@ -932,7 +951,10 @@ class JointOptimizer(Problem):
                              (reproj_total, zero)), blocks
         how = self._jacobian_how or self._jacobian_asked
         J_c = None
-        if jacobian and how in (None, "reverse-per-ray") and hasattr(self.patch_model, "predict_with_jacobian"):
+        if jacobian and fd_step is not None:  # a secant (term_blocks): the solver's own choice untouched
+            pred = self.patch_model.predict(T)
+            J_uv, J_c, _ = patch_jacobian(self.patch_model, T.detach(), fd_step, how="central-differences")
+        elif jacobian and how in (None, "reverse-per-ray") and hasattr(self.patch_model, "predict_with_jacobian"):
             # the Nerfels: one render gives the prediction and (reverse mode per ray) its Jacobian
             pred, J_c = self.patch_model.predict_with_jacobian(T.detach())  # [P, S, 3, 6]
             J_uv, self._jacobian_how = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64), "reverse-per-ray"
