@@ -30,18 +30,28 @@ lambda_photo, kernels) at the ground truth, the start and the final pose
     {gt, pnp, start, final} (each pose's twist coordinates about the centre, degrees
     and metres), terms.<reprojection|photometric|total> [6][n]: each term's cost along
     each axis;
-  errors {pnp, start, final} against the truth, poses, method, options, config.
+  errors {pnp, start, final} against the truth, poses, method, options, config;
+  with --fd-step H, at.<...>.secant: {fd_step, terms, patches (with centre_px and
+    pull_px), in_cost, sigmas, ratio}: the same figures with every Jacobian a secant
+    over +-H (rad / m of the twist: the slope of the cost over that step, LM's own
+    lm_jacobian=central-differences with lm_fd_step=H), beside the exact ones: a cost
+    rough at a scale finer than H has an exact Hessian that counts the roughness as
+    information (docs/results.md §3.49); without --fd-step there is no secant key.
 
 and DIR/diagnosis.png: the six cost slices (each term relative to its minimum over the
 slice, truth, PnP, start and final marked) and the query image with each patch's pull
 at the truth and at the final pose drawn as arrows (scaled up when short; the legend
-says by how much).  Axes are the left twist's (query camera frame, docs/conventions.md).
+says by how much); with --fd-step the secant pulls are drawn beside them (dashed) and
+each term's sigmas and shift at the truth, exact against secant, written under the
+image.  Axes are the left twist's (query camera frame, docs/conventions.md).
 
 examples:
   nerfels diagnose out/room0 --ref 10 --query 14 --method planar --start gt --out runs/diag
   nerfels diagnose ../shared/data/hololens-000 --ref 0 --query 2 --method simulated --start gt \\
       --option preset=noise --option reprojection=false --out runs/diag-holo
   nerfels diagnose out/room0 --ref 10 --query 14 --method nerfels --model model.pt --out runs/diag-nerfels
+  nerfels diagnose out/room0 --ref 10 --query 14 --method nerfels --model model.pt --fd-step 0.001 \
+      --out runs/diag-secant      # beside the exact figures, the secant's over 1 mm / 1 mrad
 """
 
 DIAGNOSIS_JSON, DIAGNOSIS_PNG = "diagnosis.json", "diagnosis.png"
@@ -59,6 +69,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="cost slices reach +-DEG degrees about each rotation axis (default 2)")
     parser.add_argument("--slice-n", type=int, default=21, metavar="N",
                         help="poses per slice, odd so that 0 is one of them (default 21)")
+    parser.add_argument("--fd-step", type=float, default=None, metavar="H",
+                        help="also each figure with the Jacobians as secants over +-H (rad and m of the twist, "
+                             "(0, 0.1]; e.g. 0.001: 1 mm / 1 mrad), under at.<pose>.secant (default: off)")
     add_cache_arguments(parser)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     add_threads_argument(parser)
@@ -76,6 +89,9 @@ def _check(args: argparse.Namespace) -> None:
         raise ConfigError(f"--slice-r must be in (0, 90] degrees, got {args.slice_r!r}")
     if not (3 <= args.slice_n <= 201 and args.slice_n % 2 == 1):
         raise ConfigError(f"--slice-n must be an odd integer in [3, 201], got {args.slice_n}")
+    h = getattr(args, "fd_step", None)
+    if h is not None and not (math.isfinite(h) and 0 < h <= 0.1):
+        raise ConfigError(f"--fd-step must be in (0, 0.1] (rad / m of the twist), got {h!r}")
 
 
 def information_ratio(terms: dict) -> dict:
@@ -154,13 +170,22 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
              "start": np.asarray(st.pnp.T_query_ref, np.float64), "final": np.asarray(result.T_query_ref, np.float64)}
     anchors = None if capture.patch_model is None else patch_anchors(capture.patch_model)
     at, ratio = {}, {}
-    for name in POSES:
-        info = pose_information(problem, poses[name])
+    fd_step = getattr(args, "fd_step", None)
+
+    def measured(T, h=None):
+        info = pose_information(problem, T) if h is None else pose_information(problem, T, fd_step=h)
         doc = info.to_dict()
         if anchors is not None and info.patches:
-            uv, pull = patch_pulls(anchors, camera, poses[name], np.stack([p.shift for p in info.patches]))
+            uv, pull = patch_pulls(anchors, camera, T, np.stack([p.shift for p in info.patches]))
             for p, c, d in zip(doc["patches"], uv, pull):
                 p.update(centre_px=c, pull_px=d)
+        return info, doc
+
+    for name in POSES:
+        info, doc = measured(poses[name])
+        if fd_step is not None:
+            sec, doc["secant"] = measured(poses[name], fd_step)
+            doc["secant"]["ratio"] = information_ratio(sec.terms)
         at[name] = doc
         ratio[name] = information_ratio(info.terms)
     n = args.slice_n
@@ -212,22 +237,56 @@ def diagnosis_figure(doc: dict, rgb, dpi: int = 100):
     lengths = [np.hypot(*p["pull_px"]) for k in ("gt", "final") for p in doc["at"][k]["patches"] if "pull_px" in p]
     longest = max([v for v in lengths if np.isfinite(v)], default=0.0)
     scale = 1.0 if longest >= 10 or longest == 0 else 10.0 / longest
-    for k, c in (("gt", "lime"), ("final", "cyan")):
-        for i, p in enumerate(doc["at"][k]["patches"]):
+    secant = "secant" in doc["at"]["gt"]
+    sets = [(doc["at"][k]["patches"], c, "-") for k, c in (("gt", "lime"), ("final", "cyan"))]
+    if secant:  # the secant pulls beside the exact ones (same scale), dashed
+        sets += [(doc["at"][k]["secant"]["patches"], c, "--") for k, c in (("gt", "magenta"), ("final", "orange"))]
+    for n, (patches, c, ls) in enumerate(sets):
+        for i, p in enumerate(patches):
             if "pull_px" not in p:
                 continue
             (u, v), (du, dv) = p["centre_px"], np.nan_to_num(np.asarray(p["pull_px"], float))
             ax.annotate("", xy=(u + scale * du, v + scale * dv), xytext=(u, v),
-                        arrowprops=dict(arrowstyle="->", color=c, lw=1.8))
-            if k == "gt":
+                        arrowprops=dict(arrowstyle="->", color=c, lw=1.8, ls=ls))
+            if n == 0:
                 ax.text(u, v, str(i), color="w", fontsize=8, ha="right", va="bottom")
     e = doc["errors"]
     ax.set_title(f"{doc['method']} {doc['ref']} -> {doc['query']} (start {doc['start']}): each patch's pull, at the "
                  f"truth (green) and the final pose (cyan), x{scale:.3g}\nfinal error {100 * e['final']['t_err_m']:.2f}"
                  f" cm / {e['final']['r_err_deg']:.3f} deg; PnP {100 * e['pnp']['t_err_m']:.2f} cm / "
                  f"{e['pnp']['r_err_deg']:.3f} deg", fontsize=9)
-    fig.tight_layout()
+    if secant:  # the words under the image, in a strip kept free of the axes
+        fig.tight_layout(rect=(0, 0.08, 1, 1))
+        fig.text(0.2, 0.07, secant_caption(doc), fontsize=8, va="top", ha="left", family="monospace")
+    else:
+        fig.tight_layout()
     return fig
+
+
+def secant_caption(doc: dict) -> str:
+    """Each term's sigmas (root sum over the axes) and shift at the truth, exact against
+    the secant over ``fd_step`` (``diagnosis.png``'s words under the image)."""
+    import math
+
+    import numpy as np
+
+    def rss(v):
+        a = np.asarray([math.inf if x is None else x for x in v], float)
+        return float(np.sqrt((a ** 2).sum()))
+
+    at = doc["at"]["gt"]
+    h = at["secant"]["fd_step"]
+    lines = [f"at the truth, exact derivative -> secant over {1000 * h:.3g} mm / mrad (dashed arrows: "
+             f"magenta at the truth, orange at the final pose):"]
+    for t in ("reprojection", "photometric"):
+        if t not in at["terms"]:
+            continue
+        a, b = at["terms"][t], at["secant"]["terms"][t]
+        lines.append(f"  {t:<12} sigma {rss(a['sigma_r_deg']):.3g} -> {rss(b['sigma_r_deg']):.3g} deg, "
+                     f"{100 * rss(a['sigma_t_m']):.3g} -> {100 * rss(b['sigma_t_m']):.3g} cm; shift "
+                     f"{a['shift_r_deg']:.3g} -> {b['shift_r_deg']:.3g} deg, {100 * a['shift_t_m']:.3g} -> "
+                     f"{100 * b['shift_t_m']:.3g} cm")
+    return "\n".join(lines)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -256,6 +315,11 @@ def run(args: argparse.Namespace) -> int:
         parts = [f"{t} shift {100 * terms[t]['shift_t_m']:.2f} cm / {terms[t]['shift_r_deg']:.3f} deg"
                  for t in ("reprojection", "photometric") if t in terms]
         lines.append(f"  at {k:<5}: " + "; ".join(parts))
+        sec = doc["at"][k].get("secant")
+        if sec is not None:
+            parts = [f"{t} shift {100 * sec['terms'][t]['shift_t_m']:.2f} cm / {sec['terms'][t]['shift_r_deg']:.3f} deg"
+                     for t in ("reprojection", "photometric") if t in sec["terms"]]
+            lines.append(f"    secant over {sec['fd_step']:g}: " + "; ".join(parts))
     r = doc["ratio"].get("gt") or {}
     if r:
         lines.append(f"  information at the truth, photometric / reprojection: trace R {r['trace_r']:.3g}, "
