@@ -94,11 +94,13 @@ def information_steps(steps: list[int], n: int) -> list[int]:
     return sorted({steps[int(round(i))] for i in np.linspace(0, len(steps) - 1, n)})
 
 
-def log_information(sink, capture, steps: InformationSteps, n: int, pair, matches, result) -> list[int]:
+def log_information(sink, capture, steps: InformationSteps, n: int, pair, matches, result,
+                    fd_step: float | None = None) -> list[int]:
     """Log ``nerfels_viz.information.step_information`` at ``n`` of the run's refine steps
     (``information_steps``) into ``sink`` (``RerunSink.log_information``); ``[(step,
     the answer in words)]`` of the steps logged (none for a method without a joint
-    refinement or a failed run)."""
+    refinement or a failed run).  ``fd_step``: the figures with the Jacobians as secants
+    over that step (``step_information``)."""
     import numpy as np
 
     from nerfels_viz.information import step_information, summary
@@ -112,7 +114,8 @@ def log_information(sink, capture, steps: InformationSteps, n: int, pair, matche
         T = np.asarray(steps.poses[k], np.float64).reshape(4, 4)
         if not np.isfinite(T).all():
             continue
-        si = step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp)
+        si = step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp,
+                              **({} if fd_step is None else {"fd_step": fd_step}))
         sink.log_information(k, si)
         done.append((k, summary(si)))
     return done
@@ -135,9 +138,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="log where the pose information is (each patch's pull, the camera centre's covariance "
                              "ellipsoids, the cost slices, in words) at N refine steps, the first and last among "
                              "them (default 3; 0: none; one run only)")
+    parser.add_argument("--information-fd-step", type=float, default=None, metavar="H",
+                        help="those figures with the Jacobians as secants over +-H (rad and m of the twist, "
+                             "(0, 0.1]; e.g. 0.001: 1 mm), so that roughness finer than H is not counted as "
+                             "information (default: off, the exact derivative)")
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     from pathlib import Path
 
     from nerfels.atomic import check_room
@@ -150,6 +158,9 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--max-points must be >= 1, got {args.max_points}")
     if args.information < 0:  # a silent "none" before
         raise ConfigError(f"--information must be an integer >= 0 (refine steps; 0: none), got {args.information}")
+    h = getattr(args, "information_fd_step", None)
+    if h is not None and not (math.isfinite(h) and 0 < h <= 0.1):
+        raise ConfigError(f"--information-fd-step must be in (0, 0.1] (rad / m of the twist), got {h!r}")
     out = Path(args.out)
     if out.suffix != ".rrd":
         raise ConfigError(f"--out must name a .rrd file, got {args.out!r}")
@@ -215,7 +226,8 @@ def run(args: argparse.Namespace) -> int:
         poses = InformationSteps()
         result = run.estimate(observers=[sink, poses])
         tsne = log_model_codes(sink, args.model, run.method, result)
-        measured = log_information(sink, capture, poses, args.information, pair, run.matches, result)
+        measured = log_information(sink, capture, poses, args.information, pair, run.matches, result,
+                                   getattr(args, "information_fd_step", None))
     line = f"{args.method} on {pair.ref.name} -> {pair.query.name}: {result.status}" + (
         f" ({result.reason})" if result.reason else "")
     err = pair.errors(result.T_query_ref)

@@ -21,6 +21,12 @@ viewer's "Pull" tab and the rerun recording show (``StepInformation``):
   and which patch pulls the pose farthest from the truth (its shift applied alone:
   the pose error before and after, measured as deg + cm).
 
+With ``fd_step=h`` (the Pull tab's "secant step" field, ``nerfels record
+--information-fd-step``) every figure is taken with the Jacobians as secants over
+``+-h`` (``pose_information``'s ``fd_step``: the slope of the cost over that step, so
+that roughness finer than ``h`` does not count as information; docs/results.md §3.49),
+and the words say so.
+
 Computed at human rate: for the step a person selects, cached by the caller, never per
 solver step.  Tests: tests/viz/test_information.py (the pulls against an independent
 projection, the ellipsoids' axes against the covariance's eigenvalues).
@@ -136,13 +142,14 @@ def slice_ranges(marks: dict) -> tuple[float, float]:
 
 def step_information(problem, camera, T: np.ndarray,  # a JointOptimizer, its PinholeCamera; [4, 4]
                      T_gt: np.ndarray | None = None, T_pnp: np.ndarray | None = None,
-                     n_slice: int = 11, slices: bool = True) -> StepInformation:
+                     n_slice: int = 11, slices: bool = True, fd_step: float | None = None) -> StepInformation:
     """The figures of the module docstring at ``T_query_ref = T`` (``n_slice`` poses per
-    axis, odd; ``slices=False`` skips the slices, the slow part)."""
+    axis, odd; ``slices=False`` skips the slices, the slow part; ``fd_step``: the
+    Jacobians as secants over that step, rad and m of the twist; None: exact)."""
     from nerfels.solve.information import cost_slices, patch_anchors, patch_pulls, pose_information, twist_coordinates
 
     T = np.asarray(T, np.float64)
-    info = pose_information(problem, T)
+    info = pose_information(problem, T) if fd_step is None else pose_information(problem, T, fd_step=fd_step)
     uv = pull = None
     anchors = patch_anchors(problem.patch_model) if problem.patch_model is not None else None
     if anchors is not None and info.patches:
@@ -186,6 +193,8 @@ def summary(si: StepInformation) -> str:
     deg / 1.2 cm -> 0.93 deg / 2.0 cm); 2 of 6 patches pull away"."""
     terms = si.info.terms
     out = []
+    h = getattr(si.info, "fd_step", None)
+    lead = "" if h is None else f"secant over {1000 * h:.3g} mm / mrad: "
     if "photometric" in terms and "reprojection" in terms:
         pr, pt = si.sigmas("photometric")
         kr, kt = si.sigmas("reprojection")
@@ -217,7 +226,7 @@ def summary(si: StepInformation) -> str:
             big = int(np.nanargmax([r + 100 * t for r, t in shifts]))
             out.append(f"patch {big} pulls farthest: {shifts[big][0]:.3g} deg / {100 * shifts[big][1]:.3g} cm "
                        "(no ground truth to say which way)")
-    return "; ".join(out)
+    return lead + "; ".join(out)
 
 
 def pull_image(query_rgb: np.ndarray,  # [H, W, 3]

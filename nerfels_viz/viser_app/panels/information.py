@@ -14,6 +14,10 @@ per solver step; a live run is measured once it has finished):
 - in the 3D scene, ``/world/information/<term>``: the k-sigma ellipsoids of the query
   camera centre's covariance (reprojection blue, photometric red, joint grey; k the
   "ellipsoid sigma x" field) at the step's camera centre;
+- a "secant step (mm)" field (``info_fd_step``; 0, the default: the exact derivative):
+  every figure above (words, pulls, tables, ellipsoids) recomputed with the Jacobians
+  as secants over that step (1 mm = 1 mrad of the twist), so that roughness of the cost
+  finer than the step does not count as information (docs/results.md §3.49);
 - the six cost slices through the pose (uPlot, one per twist axis, rotation in degrees
   and translation in metres; each term relative to its minimum over the slice), with
   the truth (green), PnP (magenta) and the current pose (orange) marked; computed
@@ -24,12 +28,13 @@ A loaded history or a method without a joint refinement (``pnp``, ``dense``, ``d
 
 GUI names (``app.gui``): ``info_status`` (markdown: the words), ``info_pull`` (image),
 ``info_patches``, ``info_terms`` (markdown), ``info_ellipsoids`` (checkbox),
-``info_sigma_k`` (number), ``info_slice/<axis>`` (uPlot per axis of ``AXES``).
+``info_sigma_k`` (number), ``info_fd_step`` (number, mm), ``info_slice/<axis>`` (uPlot per axis of ``AXES``).
 ``shown`` is the ``StepInformation`` on screen, ``complete`` the same once its slices are drawn.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 from typing import Any
 
@@ -104,9 +109,24 @@ class InformationPanel(Panel):
                                                     hint="the query camera centre's covariance per term")
             g["info_sigma_k"] = gui.add_number("ellipsoid sigma x", initial_value=3.0, min=0.5, max=100.0, step=0.5,
                                                hint="draw the k-sigma ellipsoids")
+            g["info_fd_step"] = gui.add_number("secant step (mm)", initial_value=0.0, min=0.0, max=100.0, step=0.5,
+                                               hint="0: the exact derivative; h: every figure with the Jacobians "
+                                                    "as secants over +-h mm / mrad (roughness finer than h is "
+                                                    "not information)")
             self.slices = gui.add_folder("cost slices through this step", expand_by_default=True)
         for key in ("info_ellipsoids", "info_sigma_k"):
             g[key].on_update(lambda e: app.guarded(self._redraw_ellipsoids, e))
+        g["info_fd_step"].on_update(lambda e: app.guarded(self._remeasure, e))
+
+    def fd_step(self) -> float | None:
+        """The secant step in rad / m of the twist (the field's mm / 1000), None at 0."""
+        mm = float(self.app.gui["info_fd_step"].value)
+        return None if not (mm > 0) else min(mm, 100.0) / 1000.0
+
+    def _remeasure(self, _event=None) -> None:
+        """The secant step changed: measure the step on screen again."""
+        if self._asked is not None:
+            self._wake.set()
 
     # -- what to measure ----------------------------------------------------------------
 
@@ -150,11 +170,19 @@ class InformationPanel(Panel):
         T = None if T is None else np.array(T, np.float64)  # a copy: the events' arrays are read-only
         if T is None or not np.isfinite(T).all():
             return None
-        key = (id(capture), np.asarray(T, np.float64).tobytes())
+        h = self.fd_step()
+        key = (id(capture), np.asarray(T, np.float64).tobytes(), h)
         si = self._cache.get(key)
         if si is None or (slices and not si.slices):
             T_pnp = tl.matches.T_query_ref if tl.matches is not None else tl.T_query_ref_init
-            si = step_information(problem, camera, T, self.app.T_gt, T_pnp, n_slice=N_SLICE, slices=slices)
+            # the slices do not depend on the secant step: another step's at this pose are reused
+            other = next((v for (c, t, _), v in self._cache.items() if c == key[0] and t == key[1] and v.slices),
+                         None)
+            si = step_information(problem, camera, T, self.app.T_gt, T_pnp, n_slice=N_SLICE,
+                                  slices=slices and other is None, **({} if h is None else {"fd_step": h}))
+            if slices and other is not None:
+                si = dataclasses.replace(si, slices=other.slices, offsets_t_m=other.offsets_t_m,
+                                         offsets_r_deg=other.offsets_r_deg)
             if len(self._cache) >= CACHE:
                 self._cache.pop(next(iter(self._cache)))
             self._cache[key] = si
