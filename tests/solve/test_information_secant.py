@@ -160,3 +160,31 @@ def test_the_step_is_checked_and_the_solver_keeps_its_own_jacobian():
     J_exact = (model.A + model.amp * K * math.cos(PHASE) * model.Wr).numpy()
     np.testing.assert_allclose(again.terms["photometric"].hessian, _closed_form(problem, model, J_exact)["hessian"],
                                rtol=1e-9)
+
+
+def test_the_nerfels_secant_at_a_tiny_step_is_their_reverse_mode_derivative():
+    """The Nerfels (a float64 bake of the smooth blob field of tests/solve/test_nerfel_patches.py,
+    where central differences are accurate): the exact figures come from reverse mode per
+    ray, the secant ones from renders at exp(+-h e_j) T; at h = 1e-6 they agree, and the
+    solver's own method is still reverse mode afterwards."""
+    from nerfels.render.baked import BakeConfig
+    from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
+
+    from tests.solve.test_nerfel_patches import R_S, _query_and_start
+
+    cam, T_rn, codes, T_qr, field, render, image, T0 = _query_and_start()
+    grid = bake_nerfels(field, codes, T_rn, BakeConfig(resolution=32, radius=R_S))
+    pm = NerfelPatches(None, codes, T_rn, T0, cam, render, baked=grid, patch_size=12, background=0.25)
+    problem = JointOptimizer(T0, np.zeros((0, 3)), np.zeros((0, 2)), cam, image, pm,
+                             JointConfig(solver="lm", lambda_photo=1.0, iters=8))
+    exact = pose_information(problem, T0).terms["photometric"]
+    assert problem._jacobian_how == "reverse-per-ray"
+    sec = pose_information(problem, T0, fd_step=1e-6).terms["photometric"]
+    assert problem._jacobian_how == "reverse-per-ray"
+    assert exact.rank == 6 and np.abs(exact.gradient).max() > 0
+    # trilinear lookups: a difference straddling a voxel face is off, rarely (1e-3 of the
+    # largest entry); the shift, a solve, carries it a little further (5e-3)
+    for name, tol in (("gradient", 1e-3), ("hessian", 1e-3), ("shift", 5e-3)):
+        x, y = getattr(sec, name), getattr(exact, name)
+        np.testing.assert_allclose(x, y, rtol=0, atol=tol * np.abs(y).max(), err_msg=name)
+    np.testing.assert_allclose(sec.sigma_r_deg, exact.sigma_r_deg, rtol=1e-3)
