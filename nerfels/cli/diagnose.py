@@ -33,8 +33,9 @@ lambda_photo, kernels) at the ground truth, the start and the final pose
   errors {pnp, start, final} against the truth, poses, method, options, config;
   with --fd-step H, at.<...>.secant: {fd_step, terms, patches (with centre_px and
     pull_px), in_cost, sigmas, ratio}: the same figures with every Jacobian a secant
-    over +-H (rad / m of the twist: the slope of the cost over that step, LM's own
-    lm_jacobian=central-differences with lm_fd_step=H), beside the exact ones: a cost
+    over +-H (rad / m of the twist: the slope of the residuals over that step, the
+    query image sampled at the moved pixels included; for the Nerfels and the splat,
+    LM's own lm_jacobian=central-differences with lm_fd_step=H), beside the exact ones: a cost
     rough at a scale finer than H has an exact Hessian that counts the roughness as
     information (docs/results.md §3.49); without --fd-step there is no secant key.
 

@@ -34,10 +34,11 @@ with the solver's own residuals and Jacobians (``JointOptimizer.term_blocks``):
 ``T``); its fisher the sum of the included terms' (information adds).
 
 **Secants** (``pose_information(..., fd_step=h)``): the same figures with every Jacobian
-taken as a central difference over ``exp(+-h e_j) T`` (``h`` in rad and m of the twist;
-``JointOptimizer.term_blocks``' ``fd_step``: LM's own secant, ``lm_jacobian=
-"central-differences"``, ``lm_fd_step=h``), the residuals, weights and noise scales
-unchanged.  A cost that is rough at a scale finer than ``h`` (the Nerfels' MLP density,
+taken as a central difference of the residuals over ``exp(+-h e_j) T`` (``h`` in rad
+and m of the twist; ``JointOptimizer.term_blocks``' ``fd_step``: the patch model's colours
+and the query sampled at its pixels, the brightness held at ``T``'s; for the Nerfels and
+the splat, whose pixels are fixed, LM's own secant, ``lm_jacobian="central-differences"``,
+``lm_fd_step=h``), the residuals, weights and noise scales unchanged.  A cost that is rough at a scale finer than ``h`` (the Nerfels' MLP density,
 docs/results.md §3.42, §3.49) has an exact derivative much larger than its slope over
 ``h``: its exact Hessian counts the roughness as information, its secant one does not.
 At a tiny ``h`` the secant figures are the exact ones (tests/solve/test_information_secant.py:

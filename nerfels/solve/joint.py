@@ -897,11 +897,15 @@ class JointOptimizer(Problem):
         (no part of the cost then; ``nerfels.solve.information`` compares the terms).
 
         ``fd_step=h`` (rad and m of the twist): the Jacobians as secants over ``+-h``
-        instead of the configured ones: the keypoints' projections and the patch model's
-        pixels and colours differenced at ``exp(+-h e_j) T`` (``solve.lm.patch_jacobian``'s
-        ``central-differences``, what LM uses under ``lm_jacobian="central-differences"``
-        and ``lm_fd_step=h``; the query image's own derivative at each predicted pixel
-        stays the local one, as there).  None: the configured Jacobian."""
+        instead of the configured ones, the slope of each residual over that step: the
+        keypoints' projections, and the patch model's colours and the query image sampled
+        at its pixels, differenced at ``exp(+-h e_j) T`` (the brightness model's gain and
+        bias held at ``T``'s, as in the exact Jacobian).  For a model with fixed query
+        pixels (the Nerfels, the splat) this is LM's own secant (``lm_jacobian=
+        "central-differences"``, ``lm_fd_step=h``); for one whose pixels move with the
+        pose (``planar``, ``colour``) LM's secant differences the pixels only and keeps
+        the query's local gradient there, so it does not smooth the image's roughness,
+        and this one does (docs/results.md §3.49).  None: the configured Jacobian."""
         if fd_step is not None and not (isinstance(fd_step, (int, float)) and math.isfinite(fd_step)
                                         and 0 < fd_step <= 0.1):
             raise ConfigError(f"term_blocks: fd_step must be a number in (0, 0.1] (rad / m of the twist), "
@@ -951,9 +955,17 @@ class JointOptimizer(Problem):
                              (reproj_total, zero)), blocks
         how = self._jacobian_how or self._jacobian_asked
         J_c = None
+        J_obs = None  # a secant's d observed / d xi [P, S, 3, 6] (term_blocks)
         if jacobian and fd_step is not None:  # a secant (term_blocks): the solver's own choice untouched
             pred = self.patch_model.predict(T)
-            J_uv, J_c, _ = patch_jacobian(self.patch_model, T.detach(), fd_step, how="central-differences")
+            eye, cols_c, cols_o = torch.eye(6, dtype=torch.float64), [], []
+            for j in range(6):
+                plus = self.patch_model.predict(se3_exp(fd_step * eye[j]) @ T.detach())
+                minus = self.patch_model.predict(se3_exp(-fd_step * eye[j]) @ T.detach())
+                cols_c.append((plus.colour - minus.colour) / (2 * fd_step))
+                cols_o.append((self._sample_query(plus.uv)[0] - self._sample_query(minus.uv)[0]) / (2 * fd_step))
+            J_c, J_obs = torch.stack(cols_c, -1), torch.stack(cols_o, -1)
+            J_uv = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64)  # the pixels' motion is in J_obs
         elif jacobian and how in (None, "reverse-per-ray") and hasattr(self.patch_model, "predict_with_jacobian"):
             # the Nerfels: one render gives the prediction and (reverse mode per ray) its Jacobian
             pred, J_c = self.patch_model.predict_with_jacobian(T.detach())  # [P, S, 3, 6]
@@ -985,6 +997,8 @@ class JointOptimizer(Problem):
             else:
                 gain = brightness[:, 0, None, None, None]  # d e / d colour
             J_e = gain * J_c.expand(*e.shape, 6) - du[..., None] * J_uv[..., 0:1, :] - dv[..., None] * J_uv[..., 1:2, :]
+            if J_obs is not None:
+                J_e = J_e - J_obs
             if shared:  # Kaufman's variable projection: off the shared brightness' directions
                 J_e = project_brightness(J_e, pred.colour.detach().expand_as(e), mask,
                                          per_channel=cfg.brightness_model == "frame-rgb")

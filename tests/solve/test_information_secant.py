@@ -11,7 +11,11 @@ shift, fisher and sigmas are the smooth part's closed forms.  At a tiny step the
 figures are the exact ones (float64; tolerance: the central difference's truncation
 ``(k h)^2 / 6`` and rounding ``eps / h``).  The same on the exact textured plane of
 tests/solve/test_information.py with planar patches, and for the keypoint term, which is
-smooth: its secant over 1 mm is its derivative to ``O(h^2)``."""
+smooth: its secant over 1 mm is its derivative to ``O(h^2)``; the Nerfels' secant at a
+tiny step is their reverse-mode derivative.  Where the pixels move with the pose
+(planar), the secant is the central difference of the block's own residuals, the query
+image's samples included, which LM's secant (the pixels differenced, the query's local
+gradient) is not."""
 
 from __future__ import annotations
 
@@ -188,3 +192,30 @@ def test_the_nerfels_secant_at_a_tiny_step_is_their_reverse_mode_derivative():
         x, y = getattr(sec, name), getattr(exact, name)
         np.testing.assert_allclose(x, y, rtol=0, atol=tol * np.abs(y).max(), err_msg=name)
     np.testing.assert_allclose(sec.sigma_r_deg, exact.sigma_r_deg, rtol=1e-3)
+
+
+def test_moving_pixels_the_secant_is_the_slope_of_the_residuals_query_included():
+    """Planar patches (pixels that move with the pose, the query sampled there): the secant
+    Jacobian of the photometric block is the central difference of its own residuals,
+    computed here from the cost's blocks at exp(+-h e_j) T (no brightness model, so the
+    residuals are the colour differences), query image included; LM's secant
+    (``patch_jacobian``'s central differences of the pixels times the query's local
+    gradient) is a different matrix over a step of several pixels."""
+    from nerfels.solve.lm import bilinear_derivative, patch_jacobian
+
+    plane, T_true = _planar_problem()
+    T = se3_exp(torch.tensor([0.004, -0.003, 0.002, 0.01, 0.008, -0.006], dtype=torch.float64)) @ T_true
+    h = 0.004
+    blk = plane.term_blocks(T, fd_step=h)["photometric"]
+    eye = torch.eye(6, dtype=torch.float64)
+    cols = [(plane.term_blocks(se3_exp(h * eye[j]) @ T, jacobian=False)["photometric"].r
+             - plane.term_blocks(se3_exp(-h * eye[j]) @ T, jacobian=False)["photometric"].r) / (2 * h) for j in range(6)]
+    J = torch.stack(cols, -1)  # [N, 3, 6]
+    ok = blk.valid
+    torch.testing.assert_close(blk.J[ok], J[ok], rtol=1e-10, atol=1e-10)
+    # LM's secant: the pixels differenced, the query's gradient local
+    J_uv, _, _ = patch_jacobian(plane.patch_model, T, h, how="central-differences")
+    du, dv = bilinear_derivative(plane.query_image, plane.patch_model.predict(T).uv)
+    J_lm = -(du[..., None] * J_uv[..., 0:1, :] + dv[..., None] * J_uv[..., 1:2, :]).reshape(-1, 3, 6)
+    gap = float((J_lm[ok] - J[ok]).abs().max() / J[ok].abs().max())
+    assert gap > 1e-3, gap
