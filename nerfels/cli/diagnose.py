@@ -51,7 +51,7 @@ examples:
   nerfels diagnose ../shared/data/hololens-000 --ref 0 --query 2 --method simulated --start gt \\
       --option preset=noise --option reprojection=false --out runs/diag-holo
   nerfels diagnose out/room0 --ref 10 --query 14 --method nerfels --model model.pt --out runs/diag-nerfels
-  nerfels diagnose out/room0 --ref 10 --query 14 --method nerfels --model model.pt --fd-step 0.001 \
+  nerfels diagnose out/room0 --ref 10 --query 14 --method nerfels --model model.pt --fd-step 0.001 \\
       --out runs/diag-secant      # beside the exact figures, the secant's over 1 mm / 1 mrad
 """
 
