@@ -35,7 +35,8 @@ lambda_photo, kernels) at the ground truth, the start and the final pose
     pull_px), in_cost, sigmas, ratio}: the same figures with every Jacobian a secant
     over +-H (rad / m of the twist: the slope of the residuals over that step, the
     query image sampled at the moved pixels included; for the Nerfels and the splat,
-    LM's own lm_jacobian=central-differences with lm_fd_step=H), beside the exact ones: a cost
+    lm_jacobian=central-differences at lm_fd_step=H; LM's own under
+    lm_jacobian=secant), beside the exact ones: a cost
     rough at a scale finer than H has an exact Hessian that counts the roughness as
     information (docs/results.md §3.49); without --fd-step there is no secant key.
 

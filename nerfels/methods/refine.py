@@ -421,7 +421,7 @@ class RefineMethod(PnPBasedMethod):
     def _warm_starts(self, model) -> list[tuple[dict[str, Any], Any, Any]]:
         """``[(label, patch model, refinement stage)]`` run before the solve: the patch
         source's own (``PatchSource.warm_starts``, on this stage), then one secant stage
-        per ``JointConfig.lm_fd_schedule`` step on the pair's model (central differences
+        per ``JointConfig.lm_fd_schedule`` step on the pair's model (``lm_jacobian=secant``
         over that step on the images as given, no further schedule) under a second-order
         solver (a gradient solver has no Jacobian to take)."""
         if model is None:
@@ -431,7 +431,7 @@ class RefineMethod(PnPBasedMethod):
         out = [(label, m, self.refinement) for label, m in self.patches.warm_starts(model)]
         secant = self.joint.lm_fd_schedule and make_solver(self.joint.solver, self.joint).needs == "jacobian"
         for h in self.joint.lm_fd_schedule if secant else ():
-            joint = dataclasses.replace(self.joint, lm_jacobian="central-differences", lm_fd_step=float(h),
+            joint = dataclasses.replace(self.joint, lm_jacobian="secant", lm_fd_step=float(h),
                                         lm_fd_schedule=(), blur_sigmas=())
             out.append(({"lm_fd_step": float(h)}, model, JointRefinement(joint)))
         return out

@@ -37,8 +37,8 @@ with the solver's own residuals and Jacobians (``JointOptimizer.term_blocks``):
 taken as a central difference of the residuals over ``exp(+-h e_j) T`` (``h`` in rad
 and m of the twist; ``JointOptimizer.term_blocks``' ``fd_step``: the patch model's colours
 and the query sampled at its pixels, the brightness held at ``T``'s; for the Nerfels and
-the splat, whose pixels are fixed, LM's own secant, ``lm_jacobian="central-differences"``,
-``lm_fd_step=h``), the residuals, weights and noise scales unchanged.  A cost that is rough at a scale finer than ``h`` (the Nerfels' MLP density,
+the splat, whose pixels are fixed, ``lm_jacobian="central-differences"`` at ``lm_fd_step=h``;
+LM's own Jacobian under ``lm_jacobian="secant"``), the residuals, weights and noise scales unchanged.  A cost that is rough at a scale finer than ``h`` (the Nerfels' MLP density,
 docs/results.md §3.42, §3.49) has an exact derivative much larger than its slope over
 ``h``: its exact Hessian counts the roughness as information, its secant one does not.
 At a tiny ``h`` the secant figures are the exact ones (tests/solve/test_information_secant.py:

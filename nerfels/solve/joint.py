@@ -223,14 +223,20 @@ class JointConfig(DecayingRate, Config):
             ``"auto"`` (default: reverse mode per ray for the Nerfels, forward mode for the
             other patch models, central differences where neither applies), or one of
             ``"reverse-per-ray"``, ``"forward-ad"``, ``"central-differences"`` (the 12-render
-            reference, the only one before issue 21).
+            reference, the only one before issue 21), or ``"secant"``: every residual
+            differenced over ``+-lm_fd_step`` (``term_blocks``' ``fd_step``: the keypoints'
+            projections, and the patch colours with the query image sampled at their moved
+            pixels), the slope of the cost over that step.  For the Nerfels and the splat,
+            whose query pixels are fixed, ``"secant"`` is ``"central-differences"`` at the
+            same step; for ``planar`` and ``colour`` only ``"secant"`` smooths the query
+            image (``"central-differences"`` keeps its local gradient at each pixel).
         lm_fd_step: the step (rad and m of the left twist) of the ``central-differences``
-            Jacobian (default 1e-6: the derivative).  A step of millimetres makes it a
+            and ``secant`` Jacobians (default 1e-6: the derivative).  A step of millimetres makes it a
             secant: the slope the cost has over that distance, smoothing structure finer
             than the step (docs/results.md §3.42's ``--fd-step``; §3.46).
         lm_fd_schedule: secant stages run before the solve (docs/results.md §3.46): for each
             step ``h`` in order (e.g. ``(0.004, 0.001)``, coarse to fine) a refinement with
-            ``lm_jacobian="central-differences"`` and ``lm_fd_step=h``, each started where
+            ``lm_jacobian="secant"`` and ``lm_fd_step=h``, each started where
             the last ended; the solve itself then runs with the config's own
             ``lm_jacobian`` / ``lm_fd_step``.  The photometric methods apply it
             (``methods.refine.RefineMethod``) under a second-order solver; a gradient
@@ -353,8 +359,8 @@ class JointConfig(DecayingRate, Config):
             ("lm_cost_tol", math.isfinite(self.lm_cost_tol) and self.lm_cost_tol >= 0, "a finite number >= 0"),
             ("lm_gain_tol", math.isfinite(self.lm_gain_tol) and self.lm_gain_tol >= 0, "a finite number >= 0"),
             ("lm_damping_rule", self.lm_damping_rule in DAMPING_RULES, f"one of {', '.join(DAMPING_RULES)}"),
-            ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS),
-             f"one of auto, {', '.join(JACOBIAN_METHODS)}"),
+            ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS, "secant"),
+             f"one of auto, {', '.join(JACOBIAN_METHODS)}, secant"),
             ("lm_fd_step", _positive_float(self.lm_fd_step) and self.lm_fd_step <= 0.1,
              "a finite number in (0, 0.1] (rad / m of the twist)"),
             ("lm_fd_schedule", isinstance(self.lm_fd_schedule, tuple) and all(
@@ -583,7 +589,8 @@ class JointOptimizer(Problem):
         self._solver = make_solver(config.solver, config)
         self._second_order = self._solver.needs == "jacobian"
         self._jacobian_how = ""
-        self._jacobian_asked = None if config.lm_jacobian == "auto" else config.lm_jacobian
+        self._jacobian_asked = None if config.lm_jacobian in ("auto", "secant") else config.lm_jacobian
+        self._secant = float(config.lm_fd_step) if config.lm_jacobian == "secant" else None
         # Per-patch matched query blur (JointConfig.query_blur_match): the query blurred by
         # each candidate, and each patch's choice (an index into them); None: off.
         self._blur_stack: list[Tensor] | None = None
@@ -804,7 +811,7 @@ class JointOptimizer(Problem):
         accepted trial -- reuses the render (docs/results.md §3.26)."""
         model = self.patch_model
         how = self._jacobian_how or self._jacobian_asked
-        if (self._second_order and how in (None, "reverse-per-ray") and not T.requires_grad
+        if (self._second_order and self._secant is None and how in (None, "reverse-per-ray") and not T.requires_grad
                 and hasattr(model, "predict_retaining") and hasattr(model, "predict_with_jacobian")):
             return model.predict_retaining(T)
         return model.predict(T)
@@ -901,11 +908,12 @@ class JointOptimizer(Problem):
         keypoints' projections, and the patch model's colours and the query image sampled
         at its pixels, differenced at ``exp(+-h e_j) T`` (the brightness model's gain and
         bias held at ``T``'s, as in the exact Jacobian).  For a model with fixed query
-        pixels (the Nerfels, the splat) this is LM's own secant (``lm_jacobian=
-        "central-differences"``, ``lm_fd_step=h``); for one whose pixels move with the
-        pose (``planar``, ``colour``) LM's secant differences the pixels only and keeps
-        the query's local gradient there, so it does not smooth the image's roughness,
-        and this one does (docs/results.md §3.49).  None: the configured Jacobian."""
+        pixels (the Nerfels, the splat) it equals ``lm_jacobian="central-differences"`` at
+        ``lm_fd_step=h``; for one whose pixels move with the pose (``planar``, ``colour``)
+        that one differences the pixels only and keeps the query's local gradient there,
+        so it does not smooth the image's roughness, and this one does (docs/results.md
+        §3.49).  It is what LM takes under ``lm_jacobian="secant"``.  None: the
+        configured Jacobian."""
         if fd_step is not None and not (isinstance(fd_step, (int, float)) and math.isfinite(fd_step)
                                         and 0 < fd_step <= 0.1):
             raise ConfigError(f"term_blocks: fd_step must be a number in (0, 0.1] (rad / m of the twist), "
@@ -929,6 +937,8 @@ class JointOptimizer(Problem):
         ``fd_step``: the Jacobians as secants over that step, ``term_blocks``)."""
         cfg = self.config
         noise = cfg.weighting == "noise"
+        if fd_step is None:  # lm_jacobian=secant: the solver's own Jacobian is the secant
+            fd_step = self._secant
         if jacobian and fd_step is not None:
             uv = self.camera.project(transform_points(T, self.points))[0]
             eye = torch.eye(6, dtype=torch.float64)

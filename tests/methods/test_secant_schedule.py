@@ -10,8 +10,8 @@ import torch
 
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
-from nerfels.geometry.numpy_ops import pose_errors_np
-from nerfels.geometry.se3 import se3_log
+from nerfels.geometry.numpy_ops import pose_errors_np, se3_exp_np
+from nerfels.geometry.se3 import se3_exp, se3_log
 from nerfels.methods import MethodContext, get_method
 from nerfels.methods.stages import GivenMatcher
 from nerfels.solve.joint import JointConfig, refine_pose
@@ -100,3 +100,32 @@ def test_a_schedule_runs_secant_stages_warm_started_and_reaches_the_truth(wall):
     assert t_p < start[0] / 3 and r_p < start[1] / 3, (start, t_p, r_p)
     # the same minimum: the secant stages end in the basin the exact derivative then settles
     assert abs(t_s - t_p) < 1e-5 and abs(r_s - r_p) < 1e-3, (t_p, t_s, r_p, r_s)
+
+
+def test_lm_jacobian_secant_differences_the_residuals_the_query_samples_included(wall):
+    """``lm_jacobian=secant``: the solver's photometric Jacobian is the central difference
+    of its own residuals over ``+-lm_fd_step`` (``term_blocks(fd_step=)``, the query image
+    sampled at the moved pixels); ``central-differences`` differences the planar patches'
+    pixels only and keeps the query's local gradient, so over 4 mm the two differ."""
+    from nerfels.solve.joint import JointOptimizer
+
+    cam, planar, X, xq = _wall_planar(wall)
+    T = wall.T_gt @ np.asarray(se3_exp_np(np.array([0.002, -0.001, 0.001, 0.003, 0.002, -0.004])))
+    image = image_tensor(wall.query.rgb)
+    h = 4e-3
+
+    def problem(**kw):
+        cfg = JointConfig.preset("noise", reprojection=False, **kw)
+        return JointOptimizer(T, X, xq, cam, image, planar, cfg, sigma_px=0.5)
+
+    Tt = torch.from_numpy(T)
+    secant = problem(lm_jacobian="secant", lm_fd_step=h).term_blocks(Tt)["photometric"]
+    p = problem()
+    eye = torch.eye(6, dtype=F64)
+    cols = [(p.term_blocks(se3_exp(h * eye[j]) @ Tt, jacobian=False)["photometric"].r
+             - p.term_blocks(se3_exp(-h * eye[j]) @ Tt, jacobian=False)["photometric"].r) / (2 * h) for j in range(6)]
+    ref = torch.stack(cols, -1)  # [N, 3, 6]
+    ok = secant.valid
+    torch.testing.assert_close(secant.J[ok], ref[ok], rtol=1e-6, atol=1e-8)
+    pixels = problem(lm_jacobian="central-differences", lm_fd_step=h).term_blocks(Tt)["photometric"]
+    assert float((pixels.J[ok] - secant.J[ok]).abs().max()) > 0.05 * float(secant.J[ok].abs().max())
