@@ -207,14 +207,16 @@ class Bootstrap:
 
 
 def _order_interval(values: np.ndarray, confidence: float) -> tuple[float, float]:
-    """The percentile interval as order statistics of ``values`` (sorted copy): the
-    ``floor(a B)``-th and the ``ceil((1 - a) B)``-th smallest, ``a = (1 - confidence) / 2``."""
+    """The percentile interval as order statistics of ``values`` (sorted copy), as many draws
+    cut off at each end: the ``(k + 1)``-th smallest and the ``(k + 1)``-th largest, ``k =
+    floor(a B)``, ``a = (1 - confidence) / 2``.  ``a B`` is counted with a 1e-9 allowance for
+    rounding: in floating point ``(1 - 0.9) / 2 * 2000`` is 99.99999999999997, whose floor
+    would cut 99 draws below and 100 above (the interval of ``-x`` would not be the negated
+    interval of ``x``)."""
     s = np.sort(values)
     b = s.size
-    a = (1.0 - confidence) / 2.0
-    lo = s[min(b - 1, int(math.floor(a * b)))]
-    hi = s[max(0, int(math.ceil((1.0 - a) * b)) - 1)]
-    return float(lo), float(hi)
+    k = min(b - 1, int(math.floor((1.0 - confidence) / 2.0 * b + 1e-9)))
+    return float(s[k]), float(s[b - 1 - k])
 
 
 def paired_bootstrap(base: Sequence[float], other: Sequence[float], draws: int = 2000, seed: int = 0,

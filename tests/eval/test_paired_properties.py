@@ -1,0 +1,76 @@
+"""nerfels.eval.paired, session 12's planted-bug campaign (docs/testing.md, "Session 12"):
+the bootstrap's percentile interval as order statistics counted by hand and symmetric under
+negation, and the bootstrap *paired* (a run that is an exact multiple or shift of the
+baseline pair by pair has a ratio or change of the medians that no resample can move)."""
+
+from __future__ import annotations
+
+import math
+from fractions import Fraction
+
+import numpy as np
+import pytest
+
+from nerfels.eval import paired
+
+
+@pytest.mark.parametrize("b,confidence", [(20, "0.9"), (40, "0.9"), (2000, "0.9"), (1999, "0.8"), (25, "0.5"),
+                                          (2000, "0.95"), (300, "0.8")])
+def test_percentile_interval_is_the_order_statistics_counted_by_hand(b, confidence):
+    """Values 1..B shuffled: ``k = floor(a B)`` draws are cut off at each end, ``a = (1 -
+    confidence) / 2`` counted in exact arithmetic (``fractions``), so the interval is the
+    (k + 1)-th smallest and the (k + 1)-th largest: with B = 20 at 90% the 2nd and the 19th;
+    with the default 2000 draws at 90%, the 101st and the 1900th."""
+    values = np.random.default_rng(b).permutation(np.arange(1.0, b + 1))
+    k = math.floor((1 - Fraction(confidence)) / 2 * b)
+    assert paired._order_interval(values, float(confidence)) == (float(k + 1), float(b - k))
+    if (b, confidence) == (20, "0.9"):
+        assert (k + 1, b - k) == (2, 19)
+    if (b, confidence) == (2000, "0.9"):
+        assert (k + 1, b - k) == (101, 1900)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_percentile_interval_is_symmetric_under_negation(seed):
+    """The interval of ``-x`` is the negated interval of ``x`` (as many draws cut off at each
+    end), for draw counts whose tails are and are not whole numbers."""
+    rng = np.random.default_rng(seed)
+    for b in (20, 40, 333, 2000):
+        x = rng.normal(size=b)
+        for conf in (0.9, 0.8, 0.95):
+            lo, hi = paired._order_interval(x, conf)
+            nlo, nhi = paired._order_interval(-x, conf)
+            assert (nlo, nhi) == (-hi, -lo), (b, conf)
+
+
+def test_an_exact_multiple_of_the_baseline_has_that_ratio_in_every_resample():
+    """``other = c base`` pair by pair: every paired resample's median ratio is ``c`` exactly (a
+    median commutes with a positive scale), so the interval is ``(c, c)``; ``other = base + d``:
+    every change is ``d``.  An unpaired resample of the other run spreads both."""
+    base = np.random.default_rng(3).exponential(0.3, 22) + 0.05
+    c, d = 0.7, -0.04
+    bs = paired.paired_bootstrap(base, c * base, draws=500, seed=1)
+    assert bs.ratio == pytest.approx(c, rel=1e-12)
+    assert bs.ratio_ci == pytest.approx((c, c), rel=1e-12)
+    bs = paired.paired_bootstrap(base, base + d, draws=500, seed=1)
+    assert bs.change == pytest.approx(d, abs=1e-12)
+    assert bs.change_ci == pytest.approx((d, d), abs=1e-12)
+
+
+def test_the_bootstrap_draws_pairs_together_by_hand():
+    """The paired bootstrap with its seed replayed here: resample indices drawn once, both
+    runs' medians over the same indices, intervals as order statistics."""
+    rng = np.random.default_rng(9)
+    base, other = rng.exponential(1.0, 15), rng.exponential(0.8, 15)
+    draws, seed, conf = 300, 4, 0.9
+    bs = paired.paired_bootstrap(base, other, draws=draws, seed=seed, confidence=conf)
+    idx = np.random.default_rng(seed).integers(0, 15, size=(draws, 15))
+    ratios, changes = [], []
+    for row in idx:
+        mb, mo = float(np.median(base[row])), float(np.median(other[row]))
+        ratios.append(mo / mb)
+        changes.append(mo - mb)
+    k_lo, k_hi = math.floor(0.05 * draws), math.ceil(0.95 * draws) - 1  # 0-based
+    assert bs.ratio_ci == pytest.approx((sorted(ratios)[k_lo], sorted(ratios)[k_hi]), rel=1e-12)
+    assert bs.change_ci == pytest.approx((sorted(changes)[k_lo], sorted(changes)[k_hi]), rel=1e-12)
+    assert bs.ratio == pytest.approx(np.median(other) / np.median(base), rel=1e-12)
