@@ -75,7 +75,7 @@ def test_central_differences_are_taken_over_lm_fd_step(wall, h):
             if abs(float(s.abs().max()) - h) < 1e-6 * h and int((s.abs() > 1e-9 * h).sum()) == 1}
     assert hits == {(j, sign) for j in range(6) for sign in (-1.0, 1.0)}, hits
 
-def test_a_schedule_runs_secant_stages_warm_started_and_reaches_the_truth(wall):
+def test_a_schedule_runs_secant_stages_warm_started_and_reaches_the_truth(wall, scheduled):
     """``planar`` on the exact wall, photometric only, from PnP's noisy start: a secant
     stage per step (in order, each with its own iterations) and then the solve; every
     schedule ends at the plain solve's minimum."""
@@ -83,8 +83,7 @@ def test_a_schedule_runs_secant_stages_warm_started_and_reaches_the_truth(wall):
     opts = {"preset": "noise", "reprojection": "false", "ransac_px": 12, "accept_max_ambiguity": 1.0}
     plain = get_method("planar", MethodContext(features="gt", options=opts, matcher=matcher)).estimate(
         wall.ref, wall.query)
-    sched = get_method("planar", MethodContext(features="gt", options={**opts, "lm_fd_schedule": "0.004,0.001"},
-                                               matcher=matcher)).estimate(wall.ref, wall.query)
+    sched = scheduled[0]  # the same options with lm_fd_schedule=0.004,0.001 (the spies only record)
     assert plain.status == sched.status == "ok" and "warm_starts" not in plain.extras
     adam_opts = {"ransac_px": 12, "accept_max_ambiguity": 1.0, "iters": 3, "solver": "adam", "lm_fd_schedule": "0.004"}
     adam = get_method("planar", MethodContext(features="gt", options=adam_opts, matcher=matcher)).estimate(
@@ -129,3 +128,76 @@ def test_lm_jacobian_secant_differences_the_residuals_the_query_samples_included
     torch.testing.assert_close(secant.J[ok], ref[ok], rtol=1e-6, atol=1e-8)
     pixels = problem(lm_jacobian="central-differences", lm_fd_step=h).term_blocks(Tt)["photometric"]
     assert float((pixels.J[ok] - secant.J[ok]).abs().max()) > 0.05 * float(secant.J[ok].abs().max())
+
+
+def _offsets(poses: list[torch.Tensor], h: float, window: int = 16) -> set[tuple[int, float]]:
+    """The ``(j, sign)`` of every recorded pose that lies exactly ``exp(+-h e_j)`` (left) from
+    one of the ``window`` poses recorded before it (a render of a central difference over ``h``)."""
+    P = np.stack([p.numpy() for p in poses])  # [N, 4, 4]
+    if len(P) < 2:
+        return set()
+    inv = np.linalg.inv(P)
+    steps = {(j, sign): se3_exp_np(sign * h * np.eye(6)[j]) for j in range(6) for sign in (-1.0, 1.0)}
+    hits = set()
+    for lag in range(1, min(window, len(P) - 1) + 1):
+        D = P[lag:] @ inv[:-lag]  # [N - lag, 4, 4]: each pose against the one lag before it
+        for key, E in steps.items():
+            if key not in hits and (np.abs(D - E).max(axis=(1, 2)) < 1e-9).any():
+                hits.add(key)
+    return hits
+
+
+@pytest.fixture(scope="module")
+def scheduled(wall):
+    """``planar`` with ``lm_fd_schedule=0.004,0.001`` on the wall, with two spies that call
+    through: every pose the planar patches are rendered at, and every refinement stage's
+    step, start and returned pose and the renders it made, in order."""
+    import nerfels.methods.refine as refine_mod
+
+    renders, stages = [], []
+    real_predict, real_refine = PlanarPatches.predict, refine_mod.JointRefinement.refine
+
+    def spy_predict(self, T):
+        renders.append(T.detach().clone())
+        return real_predict(self, T)
+
+    def spy_refine(self, st, *args, **kw):
+        first = len(renders)
+        r = real_refine(self, st, *args, **kw)
+        stages.append((self.joint.lm_fd_step, st.pnp.T_query_ref.copy(), r.T_query_ref.copy(), renders[first:]))
+        return r
+
+    matcher = GivenMatcher(WallMatches(wall, n=30, noise_px=3.0))
+    opts = {"preset": "noise", "reprojection": "false", "ransac_px": 12, "accept_max_ambiguity": 1.0,
+            "lm_fd_schedule": "0.004,0.001"}
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(PlanarPatches, "predict", spy_predict)
+        mp.setattr(refine_mod.JointRefinement, "refine", spy_refine)
+        res = get_method("planar", MethodContext(features="gt", options=opts, matcher=matcher)).estimate(
+            wall.ref, wall.query)
+    assert res.status == "ok"
+    return res, stages
+
+
+def test_each_schedule_stage_differences_over_its_step_and_the_solve_takes_its_own(scheduled):
+    """Each secant stage renders the patches at ``exp(+-h e_j) T`` for every ``j`` and sign at
+    its own step ``h`` (its Jacobian a difference over ``h``) and at no other stage's; the
+    solve after them takes the config's own Jacobian (``auto``: no difference at either)."""
+    _, stages = scheduled
+    assert [s[0] for s in stages] == [0.004, 0.001, 1e-6]
+    every = {(j, sign) for j in range(6) for sign in (-1.0, 1.0)}
+    for k, h in enumerate((0.004, 0.001)):
+        assert _offsets(stages[k][3], h) == every, (h, _offsets(stages[k][3], h))
+        assert not _offsets(stages[k][3], 0.005 - h)  # the other stage's step
+    assert stages[2][3] and not _offsets(stages[2][3], 0.004) and not _offsets(stages[2][3], 0.001)
+
+
+def test_each_stage_starts_where_the_last_ended(scheduled):
+    """Warm starts chain: stage k + 1 (and then the solve) starts at stage k's returned pose,
+    bit for bit; the first at PnP's pose; the method returns the solve's pose."""
+    res, stages = scheduled
+    np.testing.assert_array_equal(stages[0][1], res.T_query_ref_init)
+    for (_, _, end, _), (_, start, _, _) in zip(stages, stages[1:]):
+        np.testing.assert_array_equal(start, end)
+    assert all(np.abs(s[2] - s[1]).max() > 0 for s in stages[:2])  # each secant stage moved the pose
+    np.testing.assert_array_equal(res.T_query_ref, stages[-1][2])
