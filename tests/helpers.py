@@ -16,10 +16,14 @@ def fill_disk(folder: Path, leave_bytes: int) -> None:
 
 
 def load_script(name: str):
-    """``scripts/<name>.py`` imported as a module (the scripts are not a package)."""
+    """``scripts/<name>.py`` imported as a module (the scripts are not a package), entered in
+    ``sys.modules`` under ``name`` before it runs (a dataclass of the script looks its module
+    up there)."""
     import importlib.util
+    import sys
 
     spec = importlib.util.spec_from_file_location(name, Path(__file__).resolve().parents[1] / "scripts" / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
+    sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod

@@ -5,21 +5,17 @@ pairs, the pairs worse than PnP, the patch counts and the CPU seconds a pair fro
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
 import pytest
 
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import load_script
 
 
 @pytest.fixture(scope="module")
 def report():
-    spec = importlib.util.spec_from_file_location("covnerf_report", ROOT / "scripts" / "covnerf_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("covnerf_report")
 
 
 def _rec(i: int, r, t_cm, status="ok", n_selected=None) -> dict:

@@ -4,7 +4,6 @@ and the distance between the poses from two starts, each checked against numbers
 
 from __future__ import annotations
 
-import importlib.util
 import json
 from pathlib import Path
 
@@ -12,16 +11,12 @@ import numpy as np
 import pytest
 
 from nerfels.geometry.numpy_ops import pose_errors_np
-
-ROOT = Path(__file__).resolve().parents[1]
+from tests.helpers import load_script
 
 
 @pytest.fixture(scope="module")
 def report():
-    spec = importlib.util.spec_from_file_location("drift_report", ROOT / "scripts" / "drift_report.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("drift_report")
 
 
 def _rot_z(deg: float, t=(0.0, 0.0, 0.0)) -> list:

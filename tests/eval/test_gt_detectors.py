@@ -4,21 +4,16 @@ planted pose agree within their formal sigmas (chi2 ~5), and a planted offset of
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-ROOT = Path(__file__).resolve().parents[2]
-spec = importlib.util.spec_from_file_location("gt_detectors", ROOT / "scripts" / "gt_detectors.py")
-gd = importlib.util.module_from_spec(spec)
-sys.modules["gt_detectors"] = gd  # dataclasses read their module
-spec.loader.exec_module(gd)
+from tests.helpers import load_script
+
+gd = load_script("gt_detectors")  # entered in sys.modules: its dataclasses read their module
 
 K = np.array([[495.0, 0.0, 270.0], [0.0, 495.0, 170.0], [0.0, 0.0, 1.0]])
 OFFSET_DEG = np.array([0.25, -0.15, 0.1])  # the truth's planted error (|.| = 0.31 deg)

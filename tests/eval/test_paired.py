@@ -321,18 +321,14 @@ def test_holm_by_hand():
 
 
 def test_paired_family_script(tmp_path, capsys):
-    import importlib.util
-    from pathlib import Path
-
     from nerfels.eval.report import compare_runs
     from tests.eval.test_report import _write_run, fake_run
+    from tests.helpers import load_script
 
     a = _write_run(tmp_path / "pnp", fake_run("pnp", "sift", [(0.02, 0.3), (0.01, 0.2), (0.03, 0.5)]))
     b = _write_run(tmp_path / "nf", fake_run("nerfels", "sift", [(0.03, 0.2), (0.02, 0.1), (0.04, 0.4)]))
     compare_runs([a, b], tmp_path / "c", baseline=a, draws=100)
-    spec = importlib.util.spec_from_file_location("paired_family", Path(__file__).parents[2] / "scripts" / "paired_family.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
+    mod = load_script("paired_family")
     assert mod.main([f"X={tmp_path / 'c' / 'compare.json'}", "--raised"]) == 0
     out = capsys.readouterr().out
     # t rose by 1 cm on every pair (3 of 3 farther), R fell: only the t row is printed
