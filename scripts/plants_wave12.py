@@ -131,4 +131,22 @@ PLANTS = [
     ("warm starts: every stage started at PnP, not where the last ended", REF,
      "r = stage_k.refine(st_k, query, m, observers)", "r = stage_k.refine(st, query, m, observers)", SECT),
 ]
+# A second round (docs/testing.md, "Session 12": run after the tests above were added, so its
+# "before" is this campaign's tests): five more slips in the same code.
+PLANTS += [
+    ("round 2 paired: rescore swaps the two errors", PAIRED,
+     'new["t_err_m"], new["r_err_deg"] = pose_errors_np(', 'new["r_err_deg"], new["t_err_m"] = pose_errors_np(',
+     PAIREDT),
+    ("round 2 paired: a reference pair without a status read as failed", PAIRED,
+     'status = rec.get("status", "ok")', 'status = rec.get("status", "failed")', PAIREDT),
+    ("round 2 paired: a NaN error let through as an error", PAIRED,
+     "if not (v >= 0.0):  # NaN or negative", "if v < 0.0:  # NaN or negative", PAIREDT),
+    ("round 2 degrade: a step between rows marks the lower row only", DEG,
+     "            step[1:] |= j\n            step[:-1] |= j\n        else:",
+     "            step[1:] |= j\n        else:", DEGT),
+    ("round 2 degrade: exposure bias added after the clip", DEG,
+     "np.round(np.clip(c * gains + bias, 0.0, 1.0) * 255.0)", "np.round((np.clip(c * gains, 0.0, 1.0) + bias) * 255.0)",
+     DEGT),
+]
+
 PLANTS = [(where, path, old, new, _existing(tests)) for where, path, old, new, tests in PLANTS]

@@ -28,18 +28,22 @@ def test_depth_is_quantised_to_the_nearest_step():
 
 
 @pytest.mark.parametrize("unit", [1.0, 100.0])
-@pytest.mark.parametrize("near_left", [True, False])
-def test_a_depth_step_is_relative_to_the_nearer_depth(unit, near_left):
+@pytest.mark.parametrize("near_first", [True, False])
+@pytest.mark.parametrize("across", ["columns", "rows"])
+def test_a_depth_step_is_relative_to_the_nearer_depth(unit, near_first, across):
     """Depths 1.0 and 1.052 (rel 0.05): the difference 0.052 exceeds 5% of the nearer (0.050)
-    but not of the farther (0.0526), so it is a step: the two columns beside the boundary and
-    nothing else.  1.0 and 1.049 is no step.  The same in centimetres."""
+    but not of the farther (0.0526), so it is a step: the two columns (rows) beside the
+    boundary, both of them, and nothing else.  1.0 and 1.049 is no step.  The same in
+    centimetres, the nearer side first or second, the boundary between columns or rows."""
     for far, is_step in ((1.052, True), (1.049, False)):
-        d = np.full((6, 8), 1.0 if near_left else far) * unit
-        d[:, 4:] = (far if near_left else 1.0) * unit
-        step = D.depth_steps(d, 0.05)
-        want = np.zeros_like(step)
+        d = np.full((6, 8), 1.0 if near_first else far) * unit
+        d[:, 4:] = (far if near_first else 1.0) * unit
+        want = np.zeros(d.shape, bool)
         if is_step:
             want[:, 3:5] = True
+        if across == "rows":
+            d, want = d.T.copy(), want.T.copy()
+        step = D.depth_steps(d, 0.05)
         assert np.array_equal(step, want), (far, step.astype(int))
 
 

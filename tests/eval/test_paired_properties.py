@@ -14,6 +14,11 @@ import pytest
 from nerfels.eval import paired
 
 
+def _run(errs, status=None):
+    return {"pairs": [{"ref": f"{i:03d}", "query": f"q{i:03d}", "status": "ok" if status is None else status[i],
+                       "r_err_deg": r, "t_err_m": t} for i, (r, t) in enumerate(errs)]}
+
+
 @pytest.mark.parametrize("b,confidence", [(20, "0.9"), (40, "0.9"), (2000, "0.9"), (1999, "0.8"), (25, "0.5"),
                                           (2000, "0.95"), (300, "0.8")])
 def test_percentile_interval_is_the_order_statistics_counted_by_hand(b, confidence):
@@ -74,3 +79,21 @@ def test_the_bootstrap_draws_pairs_together_by_hand():
     assert bs.ratio_ci == pytest.approx((sorted(ratios)[k_lo], sorted(ratios)[k_hi]), rel=1e-12)
     assert bs.change_ci == pytest.approx((sorted(changes)[k_lo], sorted(changes)[k_hi]), rel=1e-12)
     assert bs.ratio == pytest.approx(np.median(other) / np.median(base), rel=1e-12)
+
+
+@pytest.mark.parametrize("side", ["baseline", "other"])
+@pytest.mark.parametrize("field,bad", [("r_err_deg", math.nan), ("t_err_m", math.nan), ("r_err_deg", -0.1)])
+def test_a_nan_or_negative_error_is_refused_naming_the_pair_not_counted_as_a_failure(side, field, bad):
+    """An ``ok`` pair whose error is NaN or negative is a bug upstream: a ValueError naming the
+    pair and the field, never a silent failure (a failed pair's error is None, ``inf`` here)."""
+    good = [(0.5, 0.01), (0.7, 0.02), (0.2, 0.03)]
+    broken = [dict(zip(("r_err_deg", "t_err_m"), e)) for e in good]
+    broken[1][field] = bad
+    broken = [(e["r_err_deg"], e["t_err_m"]) for e in broken]
+    base, other = (_run(broken), _run(good)) if side == "baseline" else (_run(good), _run(broken))
+    with pytest.raises(ValueError, match=f"pair 001 -> q001: {field} is {bad}"):
+        paired.pair_runs(base, other)
+    # a failed pair (status failed, no error) is counted, not refused
+    failed = _run([(0.5, 0.01), (None, None), (0.2, 0.03)], status=["ok", "failed", "ok"])
+    p = paired.pair_runs(_run(good), failed)
+    assert p.n_other_failed == 1 and p.other["r"][1] == math.inf
