@@ -149,4 +149,17 @@ PLANTS += [
      DEGT),
 ]
 
+# A third round: the paired table's cells (``format_paired``) and negative rolling-shutter times.
+PLANTS += [
+    ("round 3 paired table: a line at the interval's lower end reads below", PAIRED,
+     'return "below" if line < ci[0] else', 'return "below" if line <= ci[0] else', PAIREDT),
+    ("round 3 paired table: below and above swapped", PAIRED,
+     'return "below" if line < ci[0] else ("above" if line > ci[1] else "inside")',
+     'return "above" if line < ci[0] else ("below" if line > ci[1] else "inside")', PAIREDT),
+    ("round 3 paired table: translation in metres under a cm heading", PAIRED,
+     '("t", "t (cm)", 100.0, 2)', '("t", "t (cm)", 1.0, 2)', PAIREDT),
+    ("round 3 degrade: a negative readout does not re-render", DEG,
+     "return self.blur_exposure > 0 or self.rs_tau != 0", "return self.blur_exposure > 0 or self.rs_tau > 0", DEGT),
+]
+
 PLANTS = [(where, path, old, new, _existing(tests)) for where, path, old, new, tests in PLANTS]

@@ -1,7 +1,8 @@
 """``nerfels.data.degrade``, session 12's planted-bug campaign (docs/testing.md, "Session 12"):
 depth quantised to the *nearest* step, a depth step judged relative to the *nearer* depth
 (at the threshold, from either side, in any unit), and the closed trajectory's sub-frame
-poses past its last frame (blur and rolling shutter at the last frame read them)."""
+poses past its last frame (blur and rolling shutter at the last frame read them), and a
+negative rolling-shutter readout rendered like a positive one."""
 
 from __future__ import annotations
 
@@ -75,3 +76,27 @@ def test_sub_frame_poses_past_the_last_frame_wrap_to_frame_zero(a):
 
     np.testing.assert_allclose(se3_log_np(rest), (1 - a) / a * se3_log_np(step), rtol=0, atol=1e-12)
     assert np.abs(T - poses[2]).max() > 1e-3  # it moved
+
+
+def test_a_negative_readout_is_rendered_bottom_row_first(tmp_path):
+    """``rs_tau < 0`` (bottom row first) is a rolling shutter as much as a positive one: the
+    written frame is the render with that readout (row 0 exposed ``|tau| / 2`` frames late),
+    not the clean image."""
+    import cv2
+
+    from nerfels.data.synth import SynthConfig, build_room, room_trajectory, write_synthetic_sequence
+
+    sc = SynthConfig(seed=3, frames=4, width=40, height=30)
+    clean = write_synthetic_sequence(tmp_path / "room", sc, progress=False, workers=1)
+    tau = -0.3
+    assert D.DegradeConfig(rs_tau=tau).renders
+    out = D.write_degraded_sequence(clean, tmp_path / "rs", D.DegradeConfig(rs_tau=tau), progress=False)
+    scene = build_room(sc)
+    poses, _ = room_trajectory(scene, sc)
+    want = D.render_colour(scene, sc.K, poses, 2, sc.width, sc.height, rs_tau=tau)
+    late = D.render_colour(scene, sc.K, np.stack([D.pose_at(poses, 2 - tau / 2)] * 2), 0, sc.width, sc.height)
+    assert np.abs(want[0] - late[0]).max() < 1e-12  # row 0 at time 2 + |tau| / 2
+    got = cv2.cvtColor(cv2.imread(str(out / "frame-000002.color.png"), cv2.IMREAD_COLOR), cv2.COLOR_BGR2RGB)
+    assert np.array_equal(got, np.round(want * 255).astype(np.uint8))
+    sharp = cv2.imread(str(clean / "frame-000002.color.png"), cv2.IMREAD_COLOR)
+    assert not np.array_equal(cv2.cvtColor(sharp, cv2.COLOR_BGR2RGB), got)

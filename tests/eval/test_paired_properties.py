@@ -1,7 +1,8 @@
 """nerfels.eval.paired, session 12's planted-bug campaign (docs/testing.md, "Session 12"):
 the bootstrap's percentile interval as order statistics counted by hand and symmetric under
 negation, and the bootstrap *paired* (a run that is an exact multiple or shift of the
-baseline pair by pair has a ratio or change of the medians that no resample can move)."""
+baseline pair by pair has a ratio or change of the medians that no resample can move), a
+NaN or negative error refused naming its pair, and the paired table's cells by hand."""
 
 from __future__ import annotations
 
@@ -97,3 +98,35 @@ def test_a_nan_or_negative_error_is_refused_naming_the_pair_not_counted_as_a_fai
     failed = _run([(0.5, 0.01), (None, None), (0.2, 0.03)], status=["ok", "failed", "ok"])
     p = paired.pair_runs(_run(good), failed)
     assert p.n_other_failed == 1 and p.other["r"][1] == math.inf
+
+
+def _row(label, q, ratio_ci, **over):
+    base = {"median_baseline": 0.01234, "median_other": 0.01111, "ratio": 0.9, "ratio_ci": list(ratio_ci),
+            "median_change": -0.00123, "median_change_ci": [-0.004, 0.0015], "nearer": 7, "farther": 3, "ties": 1,
+            "sign_p": 0.34375, "wilcoxon_p": 0.0004}
+    return {**base, **over}
+
+
+def test_the_paired_table_cells_by_hand():
+    """``format_paired``'s rows written out: rotation in degrees (3 digits), translation in cm
+    (2 digits), the ratio and change with their intervals, nearer on k of n with the tie count
+    and the sign p, the Wilcoxon p (``1e-3`` and below in exponent form), and where the line
+    lies against each ratio interval: below its lower end, above its upper end, inside
+    otherwise (the ends themselves inside)."""
+    runs = []
+    for label, r_ci, t_ci in (("a", (0.8, 0.95), (0.5, 0.7)), ("b", (0.75, 0.9), (0.6, 0.75))):
+        runs.append({"label": label, "confidence": 0.9, "n_pairs": 11, "n_baseline_failed": 0, "n_other_failed": 0,
+                     "n_not_common": 0, "r": _row(label, "r", r_ci, median_baseline=0.5, median_other=0.45,
+                                                   median_change=-0.05, median_change_ci=[-0.1, 0.02]),
+                     "t": _row(label, "t", t_ci, ratio=t_ci[0] + 0.1)})
+    text = paired.format_paired({"baseline": "pnp", "reference": None, "runs": runs}, line=0.75)
+    lines = [ln for ln in text.splitlines() if ln.startswith("| a ") or ln.startswith("| b ")]
+    cells = [[c.strip() for c in ln.strip("|").split("|")] for ln in lines]
+    assert cells[0] == ["a", "R (deg)", "11", "0.500", "0.450", "0.90 (0.80 – 0.95)", "-0.050 (-0.100 – 0.020)",
+                        "7 of 10, 1 tied (0.344)", "4.0e-04", "below"]
+    assert cells[1] == ["a", "t (cm)", "11", "1.23", "1.11", "0.60 (0.50 – 0.70)", "-0.12 (-0.40 – 0.15)",
+                        "7 of 10, 1 tied (0.344)", "4.0e-04", "above"]
+    assert cells[2][-1] == "inside" and cells[3][-1] == "inside"  # 0.75 at an interval's lower / upper end
+    head = [c.strip() for c in text.splitlines()[0].strip("|").split("|")]
+    assert head[-1] == "0.75x" and head[5] == "ratio (90% interval)"
+    assert "0.75x" not in paired.format_paired({"baseline": "pnp", "reference": None, "runs": runs})
