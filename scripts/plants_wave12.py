@@ -123,8 +123,10 @@ PLANTS = [
     ("secant: lm_fd_step not passed to the patch Jacobian", JOINT,
      "patch_jacobian(self.patch_model, T.detach(), cfg.lm_fd_step,\n",
      "patch_jacobian(self.patch_model, T.detach(),\n", SECT),
+    # (first run on 73525d5's ``lm_jacobian="central-differences"``; main 89ee67e's stages take
+    # ``lm_jacobian="secant"``, and the plant with it)
     ("secant: a schedule stage keeps the config's own Jacobian", REF,
-     "lm_jacobian=\"central-differences\", lm_fd_step=float(h),", "lm_fd_step=float(h),", SECT),
+     "lm_jacobian=\"secant\", lm_fd_step=float(h),", "lm_fd_step=float(h),", SECT),
     ("secant: stages run fine to coarse", REF,
      "for h in self.joint.lm_fd_schedule if secant else ()", "for h in sorted(self.joint.lm_fd_schedule) if secant else ()",
      SECT),
