@@ -52,7 +52,8 @@ the refinement then start from), plus
   ``renderer=baked-colour`` the MLP density, the grid's colour staying the trained
   field's bake (a grid is sampled from the field once; a windowed bake per stage is not
   built); ``renderer=baked`` refuses the option.  ``extras["warm_starts"]`` gives each
-  stage's alpha, iterations and losses; ``iterations`` counts every stage's;
+  stage's alpha, iterations, losses, stop reason (``converged``), rejected steps and end
+  pose (``T_query_ref``); ``iterations`` counts every stage's;
 - ``patch_size``: at most ``patch_size^2`` query pixels per Nerfel (16);
 - ``render_coarse``, ``render_fine``: samples per ray and Nerfel in the refinement
   (default 24 and 0; -1: the model's own ``RenderConfig``);

@@ -470,7 +470,8 @@ class RefineMethod(PnPBasedMethod):
         for label, m, stage_k in self._warm_starts(model):
             r = stage_k.refine(st_k, query, m, observers)
             warm.append({**label, "iterations": r.iterations, "status": r.status, "loss_initial": r.loss_initial,
-                         "loss_final": r.loss_final})
+                         "loss_final": r.loss_final, "converged": r.info.get("converged"),
+                         "rejected": r.info.get("rejected"), "T_query_ref": np.asarray(r.T_query_ref).tolist()})
             iters += r.iterations
             st_k = dataclasses.replace(st_k, pnp=dataclasses.replace(st_k.pnp, T_query_ref=r.T_query_ref),
                                        T_query_ref_pnp=st_k.pnp_pose)

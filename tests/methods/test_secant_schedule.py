@@ -13,7 +13,7 @@ from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.numpy_ops import pose_errors_np, se3_exp_np
 from nerfels.geometry.se3 import se3_exp, se3_log
 from nerfels.methods import MethodContext, get_method
-from nerfels.methods.stages import GivenMatcher
+from nerfels.methods.stages import GivenMatcher, RefinementCapture
 from nerfels.solve.joint import JointConfig, refine_pose
 from nerfels.solve.patches import PlanarPatches, image_tensor
 
@@ -91,6 +91,15 @@ def test_a_schedule_runs_secant_stages_warm_started_and_reaches_the_truth(wall, 
     assert adam.status == "ok" and "warm_starts" not in adam.extras  # a gradient solver: no Jacobian to take
     warm = sched.extras["warm_starts"]
     assert [w["lm_fd_step"] for w in warm] == [0.004, 0.001] and all(w["iterations"] > 0 for w in warm)
+    # each stage says how it stopped and where it ended; the solve starts at the last stage's end
+    assert all(isinstance(w["converged"], str) and w["rejected"] >= 0 for w in warm), warm
+    assert not np.allclose(warm[0]["T_query_ref"], sched.T_query_ref_init)
+    cap = RefinementCapture()
+    again = get_method("planar", MethodContext(features="gt", options={**opts, "lm_fd_schedule": "0.004,0.001"},
+                                               matcher=matcher, refinement_capture=cap)).estimate(wall.ref, wall.query)
+    np.testing.assert_array_equal(cap.st.pnp.T_query_ref, np.asarray(warm[-1]["T_query_ref"]))
+    np.testing.assert_array_equal(again.T_query_ref, sched.T_query_ref)
+    np.testing.assert_allclose(cap.st.pnp_pose, sched.T_query_ref_init)  # sigma_px still measured at PnP's pose
     assert sched.extras["iterations"] == sum(w["iterations"] for w in warm) + sched.extras["refine"]["iterations"]
     start = pose_errors_np(sched.T_query_ref_init, wall.T_gt)
     t_p, r_p = pose_errors_np(plain.T_query_ref, wall.T_gt)

@@ -1,0 +1,135 @@
+"""Is the truth the photometric term's minimum?  (docs/results.md §3.46.)
+
+Per pair of a pairs file: the ``nerfels`` method's photometric-only objective is built once
+from the truth (``--start gt``, ``preset=noise``, ``reprojection=false``, one LM step: only
+the objective is wanted; its noise scale estimated at the truth, the images as given), and
+evaluated, with that one noise scale, at the truth and at each run's final pose (and at PnP's
+pose when ``--pnp`` is given).  A run that ends at a lower cost than the truth's found a pose
+the term prefers to the truth: the term's own minimum is off the truth there (a bias of the
+minimum, which no solver removes).  A run that ends above the truth's cost stopped short of a
+pose the term prefers (roughness, a basin, an early stop).
+
+    python scripts/secant_costs.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv OUT.jsonl \
+      --model assets/demo/model.pt --features sift --match-cache /work/cache/demo-room-sift \
+      --inversion-cache runs/sec/inv --pnp /work/runs10/room-clean-sift-pnp/results.json \
+      --run bake-gt=RUN/results.json [--run NAME=RUN/results.json ...] [--option renderer=baked-colour]
+    python scripts/secant_costs.py --report OUT.jsonl
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import statistics
+import sys
+from pathlib import Path
+
+
+def _poses(path: str) -> dict:
+    import numpy as np
+
+    return {(p["ref"], p["query"]): np.asarray(p["T_query_ref"], np.float64)
+            for p in json.loads(Path(path).read_text())["pairs"] if p["status"] == "ok" and p.get("T_query_ref")}
+
+
+def _pair(a, ref: str, query: str, poses: dict) -> dict:
+    import dataclasses
+
+    import torch
+
+    from nerfels.geometry.numpy_ops import nearest_rigid
+    from nerfels.methods import MethodContext
+    from nerfels.methods.stages import RefinementCapture
+    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
+
+    pair = open_pair(a.dataset, ref, query)
+    opts = {"preset": "noise", "reprojection": "false", "iters": "1"}
+    for o in a.option:
+        k, v = o.split("=", 1)
+        opts[k] = v
+    context = MethodContext(features=a.features, model_path=Path(a.model), seed=0, options=opts, start="gt")
+    capture = RefinementCapture()
+    pnp_memo = inv = None
+    if a.match_cache:
+        from nerfels.methods.memo import PnPMemo
+
+        pnp_memo = PnPMemo(root=a.match_cache)
+    if a.inversion_cache:
+        from nerfels.eval.inversion_cache import InversionCache
+        from nerfels.methods.memo import InversionMemo
+
+        inv = InversionMemo(store=InversionCache(a.inversion_cache))
+    context = dataclasses.replace(context, refinement_capture=capture, pnp_memo=pnp_memo, inversion_memo=inv)
+    result = prepare_pair(pair, MethodSpec("nerfels", context)).estimate()
+    if capture.patch_model is None:
+        return {"ref": ref, "query": query, "error": f"no patches ({result.status}: {result.reason})"}
+    problem, _ = capture.problem()
+    gt = nearest_rigid(pair.T_query_ref_gt)
+
+    def cost(T) -> float:
+        with torch.no_grad():
+            return float(problem.evaluate(torch.from_numpy(nearest_rigid(T))).total)
+
+    out = {"ref": ref, "query": query, "options": a.option, "cost": {"gt": cost(gt)}}
+    for name, table in poses.items():
+        if (ref, query) in table:
+            out["cost"][name] = cost(table[(ref, query)])
+    return out
+
+
+def report(paths: list[str]) -> None:
+    rows = [json.loads(line) for p in paths for line in Path(p).read_text().splitlines() if line.strip()]
+    rows = [r for r in rows if "cost" in r]
+    names = [n for n in rows[0]["cost"] if n != "gt"] if rows else []
+    print(f"{len(rows)} pairs; the cost at each run's end over the cost at the truth (one objective a pair, "
+          "its noise scale measured at the truth)")
+    print("| run | pairs | median cost / truth's | pairs ending below the truth's cost |")
+    print("|---|---|---|---|")
+    for n in names:
+        ratio = [r["cost"][n] / r["cost"]["gt"] for r in rows if n in r["cost"] and r["cost"]["gt"] > 0]
+        below = sum(x < 1.0 for x in ratio)
+        print(f"| {n} | {len(ratio)} | {statistics.median(ratio):.4f} | {below} of {len(ratio)} |")
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("dataset", nargs="?")
+    ap.add_argument("pairs", nargs="?")
+    ap.add_argument("out", nargs="?")
+    ap.add_argument("--report", nargs="+")
+    ap.add_argument("--model", default="assets/demo/model.pt")
+    ap.add_argument("--features", default="sift")
+    ap.add_argument("--match-cache")
+    ap.add_argument("--inversion-cache")
+    ap.add_argument("--pnp", help="PnP's results.json: its pose is scored too, as `pnp`")
+    ap.add_argument("--run", action="append", default=[], help="NAME=RUN/results.json")
+    ap.add_argument("--option", action="append", default=[])
+    a = ap.parse_args()
+    if a.report:
+        return report(a.report)
+    if not (a.dataset and a.pairs and a.out):
+        ap.error("give DATASET PAIRS OUT, or --report")
+    poses = {}
+    if a.pnp:
+        poses["pnp"] = _poses(a.pnp)
+    for spec in a.run:
+        name, _, path = spec.partition("=")
+        if not path:
+            ap.error(f"--run wants NAME=PATH, got {spec!r}")
+        poses[name] = _poses(path)
+    with open(a.pairs) as f:
+        pairs = [(r["ref"], r["query"]) for r in csv.DictReader(f)]
+    with open(a.out, "w") as out:
+        for ref, query in pairs:
+            row = _pair(a, ref, query, poses)
+            out.write(json.dumps(row) + "\n")
+            out.flush()
+            c = row.get("cost", {})
+            print(ref, query, " ".join(f"{k}={v:.4g}" for k, v in c.items()) if c else row.get("error"),
+                  file=sys.stderr)
+    report([a.out])
+
+
+if __name__ == "__main__":
+    main()
