@@ -37,7 +37,9 @@ def _poses(path: str) -> dict:
             for p in json.loads(Path(path).read_text())["pairs"] if p["status"] == "ok" and p.get("T_query_ref")}
 
 
-def _pair(a, ref: str, query: str, poses: dict) -> dict:
+def objective(a, ref: str, query: str):
+    """``(cost, T_gt)``: the pair's photometric-only objective built from the truth (``cost(T
+    [4, 4] numpy) -> float``, its noise scale measured at the truth), or a dict with ``error``."""
     import dataclasses
 
     import torch
@@ -69,11 +71,23 @@ def _pair(a, ref: str, query: str, poses: dict) -> dict:
     if capture.patch_model is None:
         return {"ref": ref, "query": query, "error": f"no patches ({result.status}: {result.reason})"}
     problem, _ = capture.problem()
-    gt = nearest_rigid(pair.T_query_ref_gt)
 
     def cost(T) -> float:
         with torch.no_grad():
             return float(problem.evaluate(torch.from_numpy(nearest_rigid(T))).total)
+
+    return cost, nearest_rigid(pair.T_query_ref_gt)
+
+
+def _pair(a, ref: str, query: str, poses: dict) -> dict:
+    import torch
+
+    from nerfels.geometry.numpy_ops import nearest_rigid
+
+    got = objective(a, ref, query)
+    if isinstance(got, dict):
+        return got
+    cost, gt = got
 
     def smoothed(T, h: float) -> float:
         """The mean cost over the 12 poses ``exp(+-h e_j) T``: the secant's own stencil."""
@@ -86,7 +100,7 @@ def _pair(a, ref: str, query: str, poses: dict) -> dict:
                 for sign in (1.0, -1.0):
                     e = torch.zeros(6, dtype=torch.float64)
                     e[j] = sign * h
-                    vals.append(float(problem.evaluate(se3_exp(e) @ T).total))
+                    vals.append(cost((se3_exp(e) @ T).numpy()))
         return sum(vals) / len(vals)
 
     named = {"gt": gt, **{name: table[(ref, query)][0] for name, table in poses.items() if (ref, query) in table}}
