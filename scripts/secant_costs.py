@@ -108,6 +108,17 @@ def _pair(a, ref: str, query: str, poses: dict) -> dict:
            "errors": {name: table[(ref, query)][1:] for name, table in poses.items() if (ref, query) in table}}
     for h in a.smooth:
         out[f"smooth_{h:g}"] = {n: smoothed(T, h) for n, T in named.items()}
+        if a.stencil_spread:  # the same average at the truth over rotated stencils: its own noise
+            import numpy as np
+
+            from nerfels.geometry.se3 import se3_exp
+
+            rng, Tg, vals = np.random.default_rng(0), torch.from_numpy(gt), []
+            for _ in range(a.stencil_spread):
+                Q = np.linalg.qr(rng.standard_normal((6, 6)))[0]  # an orthonormal basis of the twist
+                vals.append(sum(cost((se3_exp(torch.from_numpy(s * h * Q[:, j])) @ Tg).numpy())
+                                for j in range(6) for s in (1.0, -1.0)) / 12)
+            out[f"spread_{h:g}"] = vals
     return out
 
 
@@ -128,6 +139,10 @@ def report(paths: list[str]) -> None:
             cells.append(f"{statistics.median(ratio):.4f}, {sum(x < 1.0 for x in ratio)} of {len(ratio)}"
                          if ratio else "–")
         print(f"| {n} | {count} | " + " | ".join(cells) + " |")
+    for k in sorted({k for r in rows for k in r if k.startswith("spread_")}):
+        sd = [statistics.pstdev(r[k]) / r["smooth_" + k[7:]]["gt"] for r in rows if k in r]
+        print(f"{k}: the truth's smoothed cost over {len(rows[0][k])} rotated stencils varies by a median "
+              f"{100 * statistics.median(sd):.3f}% (sd over the stencils / the cost)")
     # the lowest cost known a pair (over every run's end), and how far from the truth it lies
     for k in kinds:
         best = []
@@ -156,6 +171,8 @@ def main() -> None:
     ap.add_argument("--pnp", help="PnP's results.json: its pose is scored too, as `pnp`")
     ap.add_argument("--run", action="append", default=[], help="NAME=RUN/results.json")
     ap.add_argument("--option", action="append", default=[])
+    ap.add_argument("--stencil-spread", type=int, default=0,
+                    help="N: also the smoothed cost at the truth over N randomly rotated stencils (its noise)")
     ap.add_argument("--smooth", type=lambda v: [float(x) for x in v.split(",")], default=[],
                     help="H1,H2: also the mean cost over the secant's 12-pose stencil at each step H (rad / m)")
     a = ap.parse_args()
