@@ -11,7 +11,7 @@ set -euo pipefail
 OUT=${OUT:-runs/s12}; B=${B:-/work/runs9/base}; P=${P:-/work/runs9/pairs}
 PLAIN=${PLAIN:-/work/runs11-saved/paired/s11}; INV=${INV:-$OUT/inv-hololens-weak}
 N=${NERFELS:-nerfels}
-mkdir -p "$OUT/weak" "$OUT/room" "$OUT/h"
+mkdir -p "$OUT/weak" "$OUT/weak150" "$OUT/room" "$OUT/h"
 [ -d "$INV" ] || cp -r /work/cache/inv-hololens-weak "$INV"
 ev() { local out=$1; shift; if grep -q '"complete": true' "$out/results.json" 2>/dev/null; then return; fi
   echo "== $(date +%T) $out" >&2
@@ -43,6 +43,8 @@ ev $OUT/room/S-simulated-gt-plain $S7 --method simulated $G
 ev $OUT/room/S-simulated-gt-sec $S7 --method simulated $G $SEC
 compare $OUT/room/S-pnp $OUT/room/S-simulated-gt-{plain,sec} --baseline $OUT/room/S-pnp --line 0.75 --out $OUT/cmp-S-g1
 compare $OUT/room/S-simulated-gt-plain $OUT/room/S-simulated-gt-sec --baseline $OUT/room/S-simulated-gt-plain --out $OUT/cmp-S-sec-vs-plain
+ev $OUT/room/S-simulated-gt-it200 $S7 --method simulated $G --option iters=200     # is the 50-iteration cap what places the plain solve?
+compare $OUT/room/S-simulated-gt-{plain,it200} --baseline $OUT/room/S-simulated-gt-plain --out $OUT/cmp-S-it200-vs-plain
 
 # part 2: goal 4, the weak-keypoint regime (§3.7, §3.23, §3.33), pair by pair
 W="../shared/data/hololens-000 --features sift --option features_resize_max=135 --option features_max_keypoints=64 --match-cache /work/cache/hololens-000-sift-weak --workers 1 --threads 1 --no-progress"
@@ -64,4 +66,19 @@ Wk=$OUT/weak
 compare $Wk/pnp-solved $Wk/simulated-kp $Wk/nerfels-cov-n12-chi2{,-sec} --baseline $Wk/pnp-solved --out $OUT/cmp-weak-pnp
 compare $Wk/simulated-kp $Wk/nerfels-cov-n12-chi2{,-sec} --baseline $Wk/simulated-kp --line 1 --out $OUT/cmp-weak-sim
 compare $Wk/nerfels-cov-n12-chi2{,-sec} --baseline $Wk/nerfels-cov-n12-chi2 --out $OUT/cmp-weak-sec-vs-plain
+# part 2b: the same on all 150 pairs of the file whose first 60 are holo-150-first60 (PnP's solves; no secant run)
+ev $OUT/weak150/pnp $W --pairs $P/holo-150.csv --method pnp
+python - "$OUT/weak150/pnp/results.json" "$P/holo-150.csv" "$OUT/weak150-solved.csv" <<'PY'
+import csv, json, sys
+ok = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[1]))["pairs"] if p["status"] == "ok"}
+rows = list(csv.DictReader(open(sys.argv[2])))
+with open(sys.argv[3], "w", newline="") as f:
+    w = csv.DictWriter(f, fieldnames=list(rows[0])); w.writeheader(); w.writerows(r for r in rows if (r["ref"], r["query"]) in ok)
+PY
+S="--pairs $OUT/weak150-solved.csv"; Wk=$OUT/weak150
+ev $Wk/pnp-solved $W $S --method pnp
+ev $Wk/simulated-kp $W $S --method simulated
+ev $Wk/nerfels-cov-n12-chi2 $W $S $NM
+compare $Wk/pnp-solved $Wk/simulated-kp $Wk/nerfels-cov-n12-chi2 --baseline $Wk/pnp-solved --out $OUT/cmp-weak150-pnp
+compare $Wk/simulated-kp $Wk/nerfels-cov-n12-chi2 --baseline $Wk/simulated-kp --line 1 --out $OUT/cmp-weak150-sim
 echo "done: $OUT/cmp-*/table.md" >&2
