@@ -1,6 +1,8 @@
 #!/usr/bin/env bash
 # Reproduces docs/results.md §3.48 (session 12): the raw-pixel patches (`planar`, `simulated`)
-# photometric only from the truth under a secant LM schedule (`--option lm_fd_schedule=0.004,0.001`),
+# photometric only from the truth under a secant LM schedule (`--option lm_fd_schedule=0.004,0.001`;
+# its stages differenced the patch model's pixels and colours up to main 5e4ec64, the cost's residuals
+# (`lm_jacobian=secant`) since 89ee67e: part 1's planar-secant run is the former, part 1b's the latter),
 # beside the plain runs, and issue 20's goal 4 (the weak-keypoint regime) judged pair by pair.
 #   OUT (runs/s12): where the runs and the comparisons go;  B (/work/runs9/base): the shared PnP runs;
 #   PLAIN (/work/runs11-saved/paired/s11): §3.43's plain photometric-only runs from the truth;
@@ -28,6 +30,19 @@ ln -sfn "$B/H-pnp" $OUT/h/pnp
 for m in planar simulated; do ln -sfn "$PLAIN/H-$m-gt-here" $OUT/h/$m-plain; ln -sfn "../H-$m-gt-sec" $OUT/h/$m-secant; done
 compare $OUT/h/pnp $OUT/h/{planar,simulated}-{plain,secant} --baseline $OUT/h/pnp --line 0.75 --out $OUT/cmp-H-g1
 for m in planar simulated; do compare $OUT/h/$m-plain $OUT/h/$m-secant --baseline $OUT/h/$m-plain --out $OUT/cmp-H-$m-sec-vs-plain; done
+# part 1b: planar under the residuals' secant (main 89ee67e's lm_jacobian=secant: the query sampled at the moved
+# pixels differenced too; the schedule's stages use it since then, so on main today part 1's H-planar-gt-sec is this too)
+ev $OUT/H-planar-gt-rsec $H --method planar $G $SEC
+RS="--option lm_jacobian=secant --option lm_fd_step=0.001"
+ev $OUT/H-planar-gt-rsec-only $H --method planar $G $RS                   # the whole solve a 1 mm secant of the residuals
+ev $OUT/H-planar-gt-rsec-only-it200 $H --method planar $G $RS --option iters=200
+ln -sfn ../H-planar-gt-rsec $OUT/h/planar-rsecant; ln -sfn ../H-planar-gt-rsec-only $OUT/h/planar-rsecant-only
+ln -sfn ../H-planar-gt-rsec-only-it200 $OUT/h/planar-rsecant-only-it200
+compare $OUT/h/pnp $OUT/h/planar-{plain,rsecant,rsecant-only} --baseline $OUT/h/pnp --line 0.75 --out $OUT/cmp-H-planar-rsec
+compare $OUT/h/planar-plain $OUT/h/planar-{rsecant,rsecant-only} --baseline $OUT/h/planar-plain --out $OUT/cmp-H-planar-rsec-vs-plain
+compare $OUT/h/pnp $OUT/h/planar-rsecant-only-it200 --baseline $OUT/h/pnp --line 0.75 --out $OUT/cmp-H-planar-rsec-it200
+compare $OUT/h/planar-plain $OUT/h/planar-rsecant-only-it200 --baseline $OUT/h/planar-plain --out $OUT/cmp-H-planar-rsec-it200-vs-plain
+compare $OUT/h/planar-rsecant-only $OUT/h/planar-rsecant-only-it200 --baseline $OUT/h/planar-rsecant-only --out $OUT/cmp-H-planar-rsec-it200-vs-it50
 
 # part 1b: the demo room, `gt` matches, on the 7 pairs of synth-20 that PnP solves ($B/S-pnp)
 python - "$B/S-pnp/results.json" "$P/synth-20.csv" "$OUT/synth-7.csv" <<'PY'
