@@ -1,30 +1,35 @@
 #!/bin/bash
 # docs/results.md §3.47: a secant LM (lm_fd_schedule / lm_fd_step) on HoloLens, goals 1 and 2 of issue 20.
 # Runs from the worktree root; every run under runs/sh/, one at a time, nice -n 10, one worker, one thread.
-#   bash scripts/results_secantholo.sh            # holo-22: goal 1 (photometric only, from the truth and from PnP), goal 2 (defaults)
-#   PART=h150 bash scripts/results_secantholo.sh  # holo-150's 102 PnP solves (goal 1 and 2 with the better schedule)
-#   PART=k20 bash scripts/results_secantholo.sh   # kitchen-20 defaults (goal 3)
-# SCHED (default "s41") picks the schedule of parts h150 / k20 / the holo-22 defaults:
-#   s41 = lm_fd_schedule=0.004,0.001 (then the exact derivative); s4c = lm_fd_schedule=0.004 + a secant solve over 0.001
+#   bash scripts/results_secantholo.sh                  # holo-22: goal 1 (photometric only, from the truth and from PnP), goal 2 (defaults)
+#   PARTS="h150 k20" bash scripts/results_secantholo.sh # holo-150's 102 PnP solves (goal 1, goal 2), kitchen-20's defaults (goal 3)
+#   PARTS=repro bash scripts/results_secantholo.sh      # main's plain path from the truth beside the saved run
+#   PARTS=report bash scripts/results_secantholo.sh     # the tables of §3.47 (compare, start_pull, refine_stops)
+# SCHED (default s4c) picks the schedule of the defaults and of parts h150 / k20:
+#   s41 = lm_fd_schedule=0.004,0.001 (then the exact derivative); s4c = lm_fd_schedule=0.004, then a secant solve over 0.001
 set -u
 cd "$(dirname "$0")/.."
 export PYTHONPATH=$PWD OMP_NUM_THREADS=1 MKL_NUM_THREADS=1
 N="nice -n 10 ${PYTHON:-/work/main/.venv/bin/python} -m nerfels.cli"
-P=/work/runs9/pairs; O=runs/sh
+P=/work/runs9/pairs; O=runs/sh; S11=/work/runs11-saved/paired/s11; B=/work/runs9/base
+REF=/work/runs10-saved/pgt/pgt/H-ref-poses.json
 mkdir -p $O
 [ -d $O/inv ] || cp -r /work/cache/inv-hololens $O/inv    # the CLI adds its misses to the cache: a copy
 MODEL="--model assets/models/hololens-000/model.pt --inversion-cache $O/inv"
-H="../shared/data/hololens-000 --pairs $P/holo-22.csv --features sift --match-cache /work/cache/hololens-000-sift --workers 1 --threads 1 --no-progress --method nerfels $MODEL"
-H150="../shared/data/hololens-000 --pairs $P/holo-150.csv --features sift --match-cache /work/cache/hololens-000-sift --workers 1 --threads 1 --no-progress --method nerfels $MODEL"
-K="../shared/data/7scenes-redkitchen --pairs $P/kitchen-20.csv --features sift --match-cache /work/cache/7scenes-redkitchen-sift --workers 1 --threads 1 --no-progress --method nerfels --model assets/models/7scenes-redkitchen/model.pt --inversion-cache $O/inv-kitchen"
+COMMON="--features sift --workers 1 --threads 1 --no-progress --method nerfels"
+H="../shared/data/hololens-000 --pairs $P/holo-22.csv --match-cache /work/cache/hololens-000-sift $COMMON $MODEL"
+# holo-150: only the 102 pairs PnP solved there (the medians are over those; the other 48 cost time and say nothing)
+H150="../shared/data/hololens-000 --pairs $O/holo-150-pnp102.csv --match-cache /work/cache/hololens-000-sift $COMMON $MODEL"
+K="../shared/data/7scenes-redkitchen --pairs $P/kitchen-20.csv --match-cache /work/cache/7scenes-redkitchen-sift $COMMON --model assets/models/7scenes-redkitchen/model.pt --inversion-cache $O/inv-kitchen"
 PHOTO="--option preset=noise --option reprojection=false"
 s41="--option lm_fd_schedule=0.004,0.001"
 s4c="--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.001"
-SCHED=${SCHED:-s41}; eval "S=\$$SCHED"
+SCHED=${SCHED:-s4c}; eval "S=\$$SCHED"
 ev() { local out=$1; shift; if grep -q '"complete": true' "$out/results.json" 2>/dev/null; then echo "have $out"; return; fi
   echo "== $(date +%T) $out"; /usr/bin/time -v -o "$out.time" $N eval "$@" --out "$out" > "$out.log" 2>&1
   grep -E "User time|System time|Elapsed" "$out.time" | tr '\n' ' '; echo; }
-case "${PART:-h22}" in
+cmp() { $N compare "$@" > /dev/null && sed -n '/^## Paired/,$p' "${@: -1}/table.md" | grep -E '^\| |Holm'; }
+for part in ${PARTS:-h22}; do case $part in
 h22)
   ev $O/H-s41-gt  $H $PHOTO $s41 --start gt
   ev $O/H-s41-pnp $H $PHOTO $s41
@@ -37,12 +42,43 @@ repro)
   ev $O/H-plain-gt $H $PHOTO --start gt        # main's plain path against the saved H-nerfels-gt-here
   ;;
 h150)
+  [ -f $O/holo-150-pnp102.csv ] || python3 -c "
+import json; ok = {(p['ref'], p['query']) for p in json.load(open('$S11/H150-pnp/results.json'))['pairs'] if p['status'] == 'ok'}
+lines = open('$P/holo-150.csv').read().splitlines()
+open('$O/holo-150-pnp102.csv', 'w').write('\n'.join([lines[0]] + [l for l in lines[1:] if tuple(l.split(',')[:2]) in ok]) + '\n')"
   ev $O/H150-$SCHED-gt  $H150 $PHOTO $S --start gt
   ev $O/H150-def-$SCHED $H150 $S
   ;;
 k20)
-  [ -d $O/inv-kitchen ] || cp -r /work/runs11-saved/paired/s11/inv-kitchen $O/inv-kitchen
+  [ -d $O/inv-kitchen ] || cp -r $S11/inv-kitchen $O/inv-kitchen
   ev $O/K-def-$SCHED $K $S
   ;;
-esac
-echo "done ${PART:-h22} $(date +%T)"
+report)
+  echo "## goal 1, holo-22, against the truth"
+  cmp $B/H-pnp $S11/H-nerfels-gt-here $O/H-s41-gt $O/H-s4c-gt $O/H-plain-pnp $O/H-s41-pnp $O/H-s4c-pnp --baseline $B/H-pnp --line 0.75 --out $O/cmp-H-g1
+  echo "## goal 1, holo-22, against §3.39's reference"
+  cmp $B/H-pnp $S11/H-nerfels-gt-here $O/H-s41-gt $O/H-s4c-gt $O/H-plain-pnp $O/H-s41-pnp $O/H-s4c-pnp --baseline $B/H-pnp --line 0.75 --reference $REF --out $O/cmp-H-g1-ref
+  echo "## secant against plain, from the truth / from PnP"
+  cmp $O/H-s41-gt $O/H-s4c-gt --baseline $S11/H-nerfels-gt-here --out $O/cmp-H-gt-plain
+  cmp $O/H-s41-pnp $O/H-s4c-pnp --baseline $O/H-plain-pnp --out $O/cmp-H-pnp-plain
+  echo "## the two starts"
+  python scripts/start_pull.py $B/H-pnp/results.json $S11/H-nerfels-gt-here/results.json $O/H-plain-pnp/results.json \
+    $O/H-s41-gt/results.json $O/H-s41-pnp/results.json $O/H-s4c-gt/results.json $O/H-s4c-pnp/results.json
+  python scripts/refine_stops.py $S11/H-nerfels-gt-here/results.json $O/H-plain-pnp/results.json $O/H-s41-gt/results.json \
+    $O/H-s41-pnp/results.json $O/H-s4c-gt/results.json $O/H-s4c-pnp/results.json $O/H-def-s*/results.json $S11/H-nerfels-def/results.json
+  echo "## goal 2, holo-22"
+  cmp $B/H-pnp $S11/H-nerfels-def $(ls -d $O/H-def-s*/ | sed "s:/$::") --baseline $B/H-pnp --line 0.85 --out $O/cmp-H-g2
+  cmp $B/H-pnp $S11/H-nerfels-def $(ls -d $O/H-def-s*/ | sed "s:/$::") --baseline $B/H-pnp --line 0.85 --reference $REF --out $O/cmp-H-g2-ref
+  cmp $(ls -d $O/H-def-s*/ | sed "s:/$::") --baseline $S11/H-nerfels-def --out $O/cmp-H-g2-plain
+  for r in $O/H150-s*-gt; do [ -d $r ] || continue; echo "## goal 1, holo-150 ($r)"
+    cmp $S11/H150-pnp $S11/H150-nerfels-gt $r --baseline $S11/H150-pnp --line 0.75 --out $O/cmp-H150-g1
+    cmp $r --baseline $S11/H150-nerfels-gt --out $O/cmp-H150-g1-plain; done
+  for r in $O/H150-def-s??; do [ -d $r ] || continue; echo "## goal 2, holo-150 ($r)"
+    cmp $S11/H150-pnp $S11/H150-nerfels-def $r --baseline $S11/H150-pnp --line 0.85 --out $O/cmp-H150-g2
+    cmp $r --baseline $S11/H150-nerfels-def --out $O/cmp-H150-g2-plain; done
+  for r in $O/K-def-s??; do [ -d $r ] || continue; echo "## goal 3, kitchen-20 ($r)"
+    cmp $B/K-pnp $S11/K-nerfels-def $r --baseline $B/K-pnp --out $O/cmp-K-g3
+    cmp $r --baseline $S11/K-nerfels-def --out $O/cmp-K-g3-plain; done
+  ;;
+esac; done
+echo "done ${PARTS:-h22} $(date +%T)"
