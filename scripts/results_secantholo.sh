@@ -48,6 +48,7 @@ lines = open('$P/holo-150.csv').read().splitlines()
 open('$O/holo-150-pnp102.csv', 'w').write('\n'.join([lines[0]] + [l for l in lines[1:] if tuple(l.split(',')[:2]) in ok]) + '\n')"
   ev $O/H150-$SCHED-gt  $H150 $PHOTO $S --start gt
   ev $O/H150-def-$SCHED $H150 $S
+  ev $O/H150-$SCHED-pnp $H150 $PHOTO $S         # from PnP (no plain 102-pair run from PnP to set beside it)
   ;;
 k20)
   [ -d $O/inv-kitchen ] || cp -r $S11/inv-kitchen $O/inv-kitchen
@@ -58,9 +59,11 @@ report)
   cmp $B/H-pnp $S11/H-nerfels-gt-here $O/H-s41-gt $O/H-s4c-gt $O/H-plain-pnp $O/H-s41-pnp $O/H-s4c-pnp --baseline $B/H-pnp --line 0.75 --out $O/cmp-H-g1
   echo "## goal 1, holo-22, against §3.39's reference"
   cmp $B/H-pnp $S11/H-nerfels-gt-here $O/H-s41-gt $O/H-s4c-gt $O/H-plain-pnp $O/H-s41-pnp $O/H-s4c-pnp --baseline $B/H-pnp --line 0.75 --reference $REF --out $O/cmp-H-g1-ref
-  echo "## secant against plain, from the truth / from PnP"
+  echo "## secant against plain, from the truth / from PnP; s41 against s4c"
   cmp $O/H-s41-gt $O/H-s4c-gt --baseline $S11/H-nerfels-gt-here --out $O/cmp-H-gt-plain
   cmp $O/H-s41-pnp $O/H-s4c-pnp --baseline $O/H-plain-pnp --out $O/cmp-H-pnp-plain
+  cmp $O/H-s41-gt --baseline $O/H-s4c-gt --out $O/cmp-s41-s4c-gt
+  cmp $O/H-s41-pnp --baseline $O/H-s4c-pnp --out $O/cmp-s41-s4c-pnp
   echo "## the two starts"
   python scripts/start_pull.py $B/H-pnp/results.json $S11/H-nerfels-gt-here/results.json $O/H-plain-pnp/results.json \
     $O/H-s41-gt/results.json $O/H-s41-pnp/results.json $O/H-s4c-gt/results.json $O/H-s4c-pnp/results.json
@@ -72,7 +75,12 @@ report)
   cmp $(ls -d $O/H-def-s*/ | sed "s:/$::") --baseline $S11/H-nerfels-def --out $O/cmp-H-g2-plain
   for r in $O/H150-s*-gt; do [ -d $r ] || continue; echo "## goal 1, holo-150 ($r)"
     cmp $S11/H150-pnp $S11/H150-nerfels-gt $r --baseline $S11/H150-pnp --line 0.75 --out $O/cmp-H150-g1
-    cmp $r --baseline $S11/H150-nerfels-gt --out $O/cmp-H150-g1-plain; done
+    cmp $r --baseline $S11/H150-nerfels-gt --out $O/cmp-H150-g1-plain
+    cmp $r $S11/H150-direct-gt --baseline $S11/H150-simulated-gt --out $O/cmp-H150-g1-sim
+    cmp $r --baseline $S11/H150-direct-gt --out $O/cmp-H150-g1-direct; done
+  for r in $O/H150-s*-pnp; do [ -d $r ] || continue; echo "## goal 1 from PnP, holo-150 ($r)"
+    cmp $S11/H150-pnp $r --baseline $S11/H150-pnp --line 0.75 --out $O/cmp-H150-g1-pnp
+    python scripts/start_pull.py $S11/H150-pnp/results.json ${r%-pnp}-gt/results.json $r/results.json; done
   for r in $O/H150-def-s??; do [ -d $r ] || continue; echo "## goal 2, holo-150 ($r)"
     cmp $S11/H150-pnp $S11/H150-nerfels-def $r --baseline $S11/H150-pnp --line 0.85 --out $O/cmp-H150-g2
     cmp $r --baseline $S11/H150-nerfels-def --out $O/cmp-H150-g2-plain; done
