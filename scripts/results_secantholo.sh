@@ -48,7 +48,7 @@ lines = open('$P/holo-150.csv').read().splitlines()
 open('$O/holo-150-pnp102.csv', 'w').write('\n'.join([lines[0]] + [l for l in lines[1:] if tuple(l.split(',')[:2]) in ok]) + '\n')"
   ev $O/H150-$SCHED-gt  $H150 $PHOTO $S --start gt
   ev $O/H150-def-$SCHED $H150 $S
-  ev $O/H150-$SCHED-pnp $H150 $PHOTO $S         # from PnP (no plain 102-pair run from PnP to set beside it)
+  [ -n "${FROM_PNP:-}" ] && ev $O/H150-$SCHED-pnp $H150 $PHOTO $S   # from PnP: FROM_PNP=1 (~40 min at load 5; not run in session 12)
   ;;
 k20)
   [ -d $O/inv-kitchen ] || cp -r $S11/inv-kitchen $O/inv-kitchen
