@@ -24,6 +24,7 @@ K="../shared/data/7scenes-redkitchen --pairs $P/kitchen-20.csv --match-cache /wo
 PHOTO="--option preset=noise --option reprojection=false"
 s41="--option lm_fd_schedule=0.004,0.001"
 s4c="--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.001"
+s842="--option lm_fd_schedule=0.008,0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.002"
 SCHED=${SCHED:-s4c}; eval "S=\$$SCHED"
 ev() { local out=$1; shift; if grep -q '"complete": true' "$out/results.json" 2>/dev/null; then echo "have $out"; return; fi
   echo "== $(date +%T) $out"; /usr/bin/time -v -o "$out.time" $N eval "$@" --out "$out" > "$out.log" 2>&1
@@ -37,6 +38,10 @@ h22)
   ev $O/H-s4c-pnp $H $PHOTO $s4c
   ev $O/H-plain-pnp $H $PHOTO                  # the plain LM from PnP, photometric only (no saved holo-22 run)
   ev $O/H-def-$SCHED $H $S                     # goal 2: the defaults (joint) from PnP with the schedule
+  ;;
+coarse)  # a coarser schedule on holo-22: 8 mm, 4 mm, then a secant solve over 2 mm
+  ev $O/H-s842-gt  $H $PHOTO $s842 --start gt
+  ev $O/H-s842-pnp $H $PHOTO $s842
   ;;
 repro)
   ev $O/H-plain-gt $H $PHOTO --start gt        # main's plain path against the saved H-nerfels-gt-here
