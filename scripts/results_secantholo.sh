@@ -74,6 +74,13 @@ report)
     $O/H-s41-gt/results.json $O/H-s41-pnp/results.json $O/H-s4c-gt/results.json $O/H-s4c-pnp/results.json
   python scripts/refine_stops.py $S11/H-nerfels-gt-here/results.json $O/H-plain-pnp/results.json $O/H-s41-gt/results.json \
     $O/H-s41-pnp/results.json $O/H-s4c-gt/results.json $O/H-s4c-pnp/results.json $O/H-def-s*/results.json $S11/H-nerfels-def/results.json
+  if [ -d $O/H-s842-pnp ]; then echo "## the coarser schedule s842"
+    cmp $B/H-pnp $O/H-s842-gt $O/H-s842-pnp --baseline $B/H-pnp --line 0.75 --out $O/cmp-s842-g1
+    for s in gt pnp; do cmp $O/H-s842-$s --baseline $O/H-s4c-$s --out $O/cmp-s842-s4c-$s; done
+    cmp $O/H-s842-gt --baseline $S11/H-nerfels-gt-here --out $O/cmp-s842-plain-gt
+    cmp $O/H-s842-pnp --baseline $O/H-plain-pnp --out $O/cmp-s842-plain-pnp
+    python scripts/start_pull.py $B/H-pnp/results.json $O/H-s842-gt/results.json $O/H-s842-pnp/results.json
+    python scripts/refine_stops.py $O/H-s842-gt/results.json $O/H-s842-pnp/results.json; fi
   echo "## goal 2, holo-22"
   cmp $B/H-pnp $S11/H-nerfels-def $(ls -d $O/H-def-s*/ | sed "s:/$::") --baseline $B/H-pnp --line 0.85 --out $O/cmp-H-g2
   cmp $B/H-pnp $S11/H-nerfels-def $(ls -d $O/H-def-s*/ | sed "s:/$::") --baseline $B/H-pnp --line 0.85 --reference $REF --out $O/cmp-H-g2-ref
