@@ -30,28 +30,23 @@ import time
 from pathlib import Path
 
 
-def _pair(a, ref: str, query: str, model) -> list[dict]:
+def captured_nerfels(a, pair):
+    """``(result, capture, cpu s)``: the ``nerfels`` method on ``pair`` from the truth with one
+    LM step, photometric only (``a.option`` on top), its refinement captured
+    (``RefinementCapture``: the patch model and the objective), through the memos of
+    ``a.match_cache`` / ``a.inversion_cache`` when given (also ``scripts/secant_costs.py``'s)."""
     import dataclasses
 
-    import numpy as np
-    import torch
-
-    from nerfels.geometry.camera import PinholeCamera
-    from nerfels.geometry.numpy_ops import nearest_rigid
     from nerfels.methods import MethodContext
     from nerfels.methods.stages import RefinementCapture
-    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
-    from nerfels.solve.fidelity import grid_spacing, patch_fidelity, prefilter_sigmas, prefiltered_samples
-    from nerfels.solve.patches import image_tensor
-    from nerfels.solve.splat import SplatConfig, SplatPatches
+    from nerfels.pipeline import MethodSpec, prepare_pair
 
-    pair = open_pair(a.dataset, ref, query)
     opts = {"preset": "noise", "reprojection": "false", "iters": "1"}
     for o in a.option:
         k, v = o.split("=", 1)
         opts[k] = v
-    context = MethodContext(features=a.features, keypoint_noise_px=a.keypoint_noise, model_path=Path(a.model),
-                            seed=0, options=opts, start="gt")
+    context = MethodContext(features=a.features, keypoint_noise_px=getattr(a, "keypoint_noise", 0.0),
+                            model_path=Path(a.model), seed=0, options=opts, start="gt")
     capture = RefinementCapture()
     pnp_memo = inv = None
     if a.match_cache:
@@ -66,7 +61,22 @@ def _pair(a, ref: str, query: str, model) -> list[dict]:
     context = dataclasses.replace(context, refinement_capture=capture, pnp_memo=pnp_memo, inversion_memo=inv)
     t0 = time.process_time()
     result = prepare_pair(pair, MethodSpec("nerfels", context)).estimate()
-    cpu = time.process_time() - t0
+    return result, capture, time.process_time() - t0
+
+
+def _pair(a, ref: str, query: str, model) -> list[dict]:
+    import numpy as np
+    import torch
+
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.geometry.numpy_ops import nearest_rigid
+    from nerfels.pipeline import open_pair
+    from nerfels.solve.fidelity import grid_spacing, patch_fidelity, prefilter_sigmas, prefiltered_samples
+    from nerfels.solve.patches import image_tensor
+    from nerfels.solve.splat import SplatConfig, SplatPatches
+
+    pair = open_pair(a.dataset, ref, query)
+    result, capture, cpu = captured_nerfels(a, pair)
     if capture.patch_model is None:
         return [{"ref": ref, "query": query, "error": f"no patches ({result.status}: {result.reason})"}]
     pm = capture.patch_model

@@ -40,34 +40,14 @@ def _poses(path: str) -> dict:
 def objective(a, ref: str, query: str):
     """``(cost, T_gt)``: the pair's photometric-only objective built from the truth (``cost(T
     [4, 4] numpy) -> float``, its noise scale measured at the truth), or a dict with ``error``."""
-    import dataclasses
-
     import torch
 
     from nerfels.geometry.numpy_ops import nearest_rigid
-    from nerfels.methods import MethodContext
-    from nerfels.methods.stages import RefinementCapture
-    from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
+    from nerfels.pipeline import open_pair
+    from render_fidelity import captured_nerfels
 
     pair = open_pair(a.dataset, ref, query)
-    opts = {"preset": "noise", "reprojection": "false", "iters": "1"}
-    for o in a.option:
-        k, v = o.split("=", 1)
-        opts[k] = v
-    context = MethodContext(features=a.features, model_path=Path(a.model), seed=0, options=opts, start="gt")
-    capture = RefinementCapture()
-    pnp_memo = inv = None
-    if a.match_cache:
-        from nerfels.methods.memo import PnPMemo
-
-        pnp_memo = PnPMemo(root=a.match_cache)
-    if a.inversion_cache:
-        from nerfels.eval.inversion_cache import InversionCache
-        from nerfels.methods.memo import InversionMemo
-
-        inv = InversionMemo(store=InversionCache(a.inversion_cache))
-    context = dataclasses.replace(context, refinement_capture=capture, pnp_memo=pnp_memo, inversion_memo=inv)
-    result = prepare_pair(pair, MethodSpec("nerfels", context)).estimate()
+    result, capture, _ = captured_nerfels(a, pair)
     if capture.patch_model is None:
         return {"ref": ref, "query": query, "error": f"no patches ({result.status}: {result.reason})"}
     problem, _ = capture.problem()
