@@ -114,8 +114,7 @@ def log_information(sink, capture, steps: InformationSteps, n: int, pair, matche
         T = np.asarray(steps.poses[k], np.float64).reshape(4, 4)
         if not np.isfinite(T).all():
             continue
-        si = step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp,
-                              **({} if fd_step is None else {"fd_step": fd_step}))
+        si = step_information(problem, camera, T, pair.T_query_ref_gt, T_pnp, fd_step=fd_step)
         sink.log_information(k, si)
         done.append((k, summary(si)))
     return done
@@ -145,11 +144,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
     from pathlib import Path
 
     from nerfels.atomic import check_room
     from nerfels.errors import ConfigError
+    from nerfels.solve.joint import valid_fd_step
     from nerfels.numerics import set_threads
     from nerfels_viz.rerun_sink import RerunSink, replay
 
@@ -159,7 +158,7 @@ def run(args: argparse.Namespace) -> int:
     if args.information < 0:  # a silent "none" before
         raise ConfigError(f"--information must be an integer >= 0 (refine steps; 0: none), got {args.information}")
     h = getattr(args, "information_fd_step", None)
-    if h is not None and not (math.isfinite(h) and 0 < h <= 0.1):
+    if h is not None and not valid_fd_step(h):
         raise ConfigError(f"--information-fd-step must be in (0, 0.1] (rad / m of the twist), got {h!r}")
     out = Path(args.out)
     if out.suffix != ".rrd":

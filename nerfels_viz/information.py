@@ -149,7 +149,7 @@ def step_information(problem, camera, T: np.ndarray,  # a JointOptimizer, its Pi
     from nerfels.solve.information import cost_slices, patch_anchors, patch_pulls, pose_information, twist_coordinates
 
     T = np.asarray(T, np.float64)
-    info = pose_information(problem, T) if fd_step is None else pose_information(problem, T, fd_step=fd_step)
+    info = pose_information(problem, T, fd_step=fd_step)
     uv = pull = None
     anchors = patch_anchors(problem.patch_model) if problem.patch_model is not None else None
     if anchors is not None and info.patches:

@@ -84,6 +84,7 @@ def _check(args: argparse.Namespace) -> None:
     import math
 
     from nerfels.errors import ConfigError
+    from nerfels.solve.joint import valid_fd_step
 
     if not (math.isfinite(args.slice_t) and args.slice_t > 0):
         raise ConfigError(f"--slice-t must be a finite number > 0 (metres), got {args.slice_t!r}")
@@ -92,7 +93,7 @@ def _check(args: argparse.Namespace) -> None:
     if not (3 <= args.slice_n <= 201 and args.slice_n % 2 == 1):
         raise ConfigError(f"--slice-n must be an odd integer in [3, 201], got {args.slice_n}")
     h = getattr(args, "fd_step", None)
-    if h is not None and not (math.isfinite(h) and 0 < h <= 0.1):
+    if h is not None and not valid_fd_step(h):
         raise ConfigError(f"--fd-step must be in (0, 0.1] (rad / m of the twist), got {h!r}")
 
 
@@ -175,7 +176,7 @@ def diagnose(args: argparse.Namespace) -> tuple[dict, object]:
     fd_step = getattr(args, "fd_step", None)
 
     def measured(T, h=None):
-        info = pose_information(problem, T) if h is None else pose_information(problem, T, fd_step=h)
+        info = pose_information(problem, T, fd_step=h)
         doc = info.to_dict()
         if anchors is not None and info.patches:
             uv, pull = patch_pulls(anchors, camera, T, np.stack([p.shift for p in info.patches]))

@@ -254,8 +254,7 @@ def pose_information(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
         raise ValueError(f"pose_information: T must be [4, 4], got {tuple(T.shape)}")
     sigma_px, sigma_photo = problem.noise_scales() if sigmas is None else sigmas
     scale = {"reprojection": float(sigma_px), "photometric": float(sigma_photo)}
-    blocks = problem.term_blocks(T, jacobian=True) if fd_step is None else problem.term_blocks(
-        T, jacobian=True, fd_step=fd_step)
+    blocks = problem.term_blocks(T, jacobian=True, fd_step=fd_step)
     in_cost = tuple(k for k in blocks if k != "reprojection" or problem.config.reprojection)
     terms: dict[str, TermInformation] = {}
     joint_g, joint_H, joint_F, joint_c, joint_n = np.zeros(6), np.zeros((6, 6)), np.zeros((6, 6)), 0.0, 0

@@ -117,7 +117,7 @@ from nerfels.geometry.numpy_ops import is_rigid
 from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import Emitter, PatchImages, StageEnd, StageStart, StepState
 from nerfels.solve.lm import (DAMPING_RULES, JACOBIAN_METHODS, ROBUST_LOSSES, ResidualBlock, bilinear_derivative,
-                              patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma, student_sigma)
+                              central_differences, patch_jacobian, reprojection_jacobian, robust_loss, robust_sigma, student_sigma)
 from nerfels.solve.optim import Adam, StepInfo
 from nerfels.solve.problem import DecayingRate, Evaluation, Minimisation, Problem, Stop
 from nerfels.solve.solvers import available_solvers, make_solver
@@ -361,10 +361,9 @@ class JointConfig(DecayingRate, Config):
             ("lm_damping_rule", self.lm_damping_rule in DAMPING_RULES, f"one of {', '.join(DAMPING_RULES)}"),
             ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS, "secant"),
              f"one of auto, {', '.join(JACOBIAN_METHODS)}, secant"),
-            ("lm_fd_step", _positive_float(self.lm_fd_step) and self.lm_fd_step <= 0.1,
-             "a finite number in (0, 0.1] (rad / m of the twist)"),
+            ("lm_fd_step", valid_fd_step(self.lm_fd_step), "a finite number in (0, 0.1] (rad / m of the twist)"),
             ("lm_fd_schedule", isinstance(self.lm_fd_schedule, tuple) and all(
-                _positive_float(h) and h <= 0.1 for h in self.lm_fd_schedule),
+                valid_fd_step(h) for h in self.lm_fd_schedule),
              "a tuple of finite numbers in (0, 0.1] (rad / m of the twist, coarse to fine)"),
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
@@ -417,10 +416,15 @@ class JointConfig(DecayingRate, Config):
     PRESET_KIND = "joint-optimisation"
 
 
-def _positive_float(x) -> bool:
-    """``x`` is a finite real number > 0 (no bool)."""
-    return (isinstance(x, (int, float, np.integer, np.floating)) and not isinstance(x, (bool, np.bool_))
-            and math.isfinite(x) and x > 0)
+FD_STEP_MAX = 0.1  # rad / m of the twist: the largest secant step (a Nerfel's sphere is 0.3 m)
+
+
+def valid_fd_step(h) -> bool:
+    """``h`` is a secant step: a finite real number in ``(0, FD_STEP_MAX]`` (no bool), as
+    ``JointConfig.lm_fd_step`` / ``lm_fd_schedule``, ``term_blocks``' ``fd_step`` and the
+    commands' ``--fd-step`` options take it."""
+    return (isinstance(h, (int, float, np.integer, np.floating)) and not isinstance(h, (bool, np.bool_))
+            and math.isfinite(h) and 0 < h <= FD_STEP_MAX)
 
 
 def _blur_query(image: Tensor,  # [3, H, W] float64
@@ -914,8 +918,7 @@ class JointOptimizer(Problem):
         so it does not smooth the image's roughness, and this one does (docs/results.md
         §3.49).  It is what LM takes under ``lm_jacobian="secant"``.  None: the
         configured Jacobian."""
-        if fd_step is not None and not (isinstance(fd_step, (int, float)) and math.isfinite(fd_step)
-                                        and 0 < fd_step <= 0.1):
+        if fd_step is not None and not valid_fd_step(fd_step):
             raise ConfigError(f"term_blocks: fd_step must be a number in (0, 0.1] (rad / m of the twist), "
                               f"got {fd_step!r}")
         with torch.no_grad():
@@ -941,11 +944,8 @@ class JointOptimizer(Problem):
             fd_step = self._secant
         if jacobian and fd_step is not None:
             uv = self.camera.project(transform_points(T, self.points))[0]
-            eye = torch.eye(6, dtype=torch.float64)
-            J_r = torch.stack([(self.camera.project(transform_points(se3_exp(fd_step * eye[j]) @ T, self.points))[0]
-                                - self.camera.project(transform_points(se3_exp(-fd_step * eye[j]) @ T,
-                                                                       self.points))[0]) / (2 * fd_step)
-                               for j in range(6)], -1)  # [M, 2, 6]
+            J_r, = central_differences(lambda Tx: (self.camera.project(transform_points(Tx, self.points))[0],),
+                                       T, fd_step)  # [M, 2, 6]
         elif jacobian:
             uv, J_r = reprojection_jacobian(T, self.points, self.camera)  # [M, 2], [M, 2, 6]
         else:
@@ -968,13 +968,12 @@ class JointOptimizer(Problem):
         J_obs = None  # a secant's d observed / d xi [P, S, 3, 6] (term_blocks)
         if jacobian and fd_step is not None:  # a secant (term_blocks): the solver's own choice untouched
             pred = self.patch_model.predict(T)
-            eye, cols_c, cols_o = torch.eye(6, dtype=torch.float64), [], []
-            for j in range(6):
-                plus = self.patch_model.predict(se3_exp(fd_step * eye[j]) @ T.detach())
-                minus = self.patch_model.predict(se3_exp(-fd_step * eye[j]) @ T.detach())
-                cols_c.append((plus.colour - minus.colour) / (2 * fd_step))
-                cols_o.append((self._sample_query(plus.uv)[0] - self._sample_query(minus.uv)[0]) / (2 * fd_step))
-            J_c, J_obs = torch.stack(cols_c, -1), torch.stack(cols_o, -1)
+
+            def colour_and_observed(Tx: Tensor) -> tuple[Tensor, Tensor]:
+                p = self.patch_model.predict(Tx)
+                return p.colour, self._sample_query(p.uv)[0]
+
+            J_c, J_obs = central_differences(colour_and_observed, T, fd_step)  # [P, S, 3, 6] each
             J_uv = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64)  # the pixels' motion is in J_obs
         elif jacobian and how in (None, "reverse-per-ray") and hasattr(self.patch_model, "predict_with_jacobian"):
             # the Nerfels: one render gives the prediction and (reverse mode per ray) its Jacobian

@@ -172,18 +172,27 @@ def patch_jacobian(model, T: Tensor,  # [4, 4]
     except (NotImplementedError, RuntimeError):
         if how == "forward-ad":
             raise
-        from nerfels.geometry.se3 import se3_exp
-
-        eye = torch.eye(6, dtype=T.dtype)
-        cols = []
-        with torch.no_grad():
-            for j in range(6):
-                plus, minus = f(se3_exp(fd_step * eye[j]) @ T), f(se3_exp(-fd_step * eye[j]) @ T)
-                cols.append([(a - b) / (2 * fd_step) for a, b in zip(plus, minus)])
-        d_uv = torch.stack([c[0] for c in cols])
-        d_colour = torch.stack([c[1] for c in cols])
-        how = "central-differences"
+        d_uv, d_colour = central_differences(f, T, fd_step)
+        return d_uv, d_colour, "central-differences"
     return d_uv.movedim(0, -1), d_colour.movedim(0, -1), how
+
+
+def central_differences(f: Callable[[Tensor], tuple[Tensor, ...]], T: Tensor,  # [4, 4]
+                        h: float) -> tuple[Tensor, ...]:
+    """``(d out / d xi [..., 6], ...)``: the central differences ``(f(exp(+h e_j) T) -
+    f(exp(-h e_j) T)) / 2h`` of each tensor ``f`` returns, in the left twist, without
+    gradients: the derivative at a tiny ``h``, a secant over a finite one (``patch_jacobian``'s
+    reference, ``JointOptimizer``'s ``lm_jacobian="secant"``)."""
+    from nerfels.geometry.se3 import se3_exp
+
+    T = T.detach()
+    eye = torch.eye(6, dtype=T.dtype)
+    cols = []
+    with torch.no_grad():
+        for j in range(6):
+            plus, minus = f(se3_exp(h * eye[j]) @ T), f(se3_exp(-h * eye[j]) @ T)
+            cols.append([(a - b) / (2 * h) for a, b in zip(plus, minus)])
+    return tuple(torch.stack([c[i] for c in cols], -1) for i in range(len(cols[0])))
 
 
 def robust_loss(r2: Tensor,  # [...] squared residuals, px^2
@@ -388,5 +397,5 @@ def student_fixed_point(r2,  # [N] squared norms |r_i|^2: a numpy array or a ten
     return max(math.sqrt(s2), float(floor))
 
 
-__all__ = ["JACOBIAN_METHODS", "student_sigma", "student_fixed_point", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
+__all__ = ["JACOBIAN_METHODS", "central_differences", "student_sigma", "student_fixed_point", "bilinear_derivative", "pose_tangents", "patch_jacobian", "reprojection_jacobian", "robust_weight", "ResidualBlock",
            "damped_step", "Damping", "DAMPING_RULES", "predicted_decrease", "normal_equations", "robust_sigma"]
