@@ -193,12 +193,12 @@ class NerfelSource(PatchSource):
     model_method = "nerfels"  # the method named in a model-loading error
 
     def __init__(self, options: dict[str, Any], context: MethodContext, model=None):
-        from nerfels.render.baked import BakeConfig
+        from nerfels.render.baked import COLOUR_MODES, BakeConfig
 
         if options["renderer"] not in RENDERERS:
             raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
                               f"got {options['renderer']!r}")
-        for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM)):
+        for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM), ("bake_colour", COLOUR_MODES)):
             if str(options.get(key, PATCH_DEFAULTS[key])) not in allowed:
                 raise ConfigError(f"{self.model_method} option {key!r}: expected one of {', '.join(allowed)}, "
                                   f"got {options[key]!r}")
@@ -207,12 +207,8 @@ class NerfelSource(PatchSource):
                                                                        context.device)
         self.memo = context.inversion_memo
         self.inversion = inversion_config(self.options, self.model) if "inversion_preset" in self.options else None
-        bake_colour = str(options.get("bake_colour", PATCH_DEFAULTS["bake_colour"]))
-        if bake_colour not in ("fixed", "per_voxel"):
-            raise ConfigError(f"{self.model_method} option 'bake_colour': expected one of fixed, per_voxel, "
-                              f"got {bake_colour!r}")
         self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(self.model.radius),
-                                      colour=bake_colour)
+                                      colour=str(options.get("bake_colour", PATCH_DEFAULTS["bake_colour"])))
         render = self.model.render_config
         if int(options["render_coarse"]) >= 0:
             render = render.replace(n_coarse=int(options["render_coarse"]))
@@ -316,9 +312,7 @@ class NerfelSource(PatchSource):
         ``extras["bake_reused"]``); None when there are no Nerfels (reprojection only)."""
         import torch
 
-        from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
-
-        from nerfels.solve.nerfel_patches import view_directions
+        from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels, view_directions
 
         model = self.model
         stage.seconds.setdefault("bake", 0.0)  # the MLP renderer bakes nothing: 0 s
