@@ -262,6 +262,22 @@ class BakedField:
 PARTS = ("baked", "mlp")  # where HybridField takes a quantity from
 
 
+def check_parts(who: str, density: str, colour: str, *, has_grid: bool, has_decoder: bool, grid_name: str,
+                n: int, view_dirs: Tensor | None) -> None:
+    """A hybrid's choice, checked once for ``HybridField`` and ``NerfelPatches``: each part
+    one of :data:`PARTS`, the grid (``grid_name``) there for a baked part, the decoder for
+    an MLP part, ``view_dirs`` ``[n, 3]`` or None; one line naming ``who``."""
+    for name, v in (("density", density), ("colour", colour)):
+        if v not in PARTS:
+            raise ConfigError(f"{who}: {name} must be one of {', '.join(PARTS)}, got {v!r}")
+    if "baked" in (density, colour) and not has_grid:
+        raise ValueError(f"{who}: a baked density or colour needs the {grid_name}")
+    if "mlp" in (density, colour) and not has_decoder:
+        raise ValueError(f"{who}: an MLP density or colour needs the decoder")
+    if view_dirs is not None and tuple(view_dirs.shape) != (n, 3):
+        raise ValueError(f"{who}: view_dirs must be [{n}, 3], got {tuple(view_dirs.shape)}")
+
+
 class HybridField:
     """Density from ``density`` and colour from ``colour`` (each ``"baked"`` or ``"mlp"``;
     module docstring), as a ``RadianceField`` whose ``code`` is the Nerfel's block index
@@ -276,17 +292,10 @@ class HybridField:
                  latents: Tensor,  # [K, d] the codes (or latents) the decoder takes, Nerfel k in row k
                  *, density: str = "baked", colour: str = "mlp", view_dirs: Tensor | None = None,
                  reuse_backward: bool = False):
-        for name, v in (("density", density), ("colour", colour)):
-            if v not in PARTS:
-                raise ConfigError(f"HybridField {name} must be one of {PARTS}, got {v!r}")
-        if "baked" in (density, colour) and grid is None:
-            raise ValueError("HybridField: a baked part needs the baked grid")
-        if "mlp" in (density, colour) and decoder is None:
-            raise ValueError("HybridField: an MLP part needs the decoder")
+        check_parts("HybridField", density, colour, has_grid=grid is not None, has_decoder=decoder is not None,
+                    grid_name="baked grid", n=latents.shape[0], view_dirs=view_dirs)
         if grid is not None and grid.n_nerfels != latents.shape[0]:
             raise ValueError(f"HybridField: the grid holds {grid.n_nerfels} Nerfels, latents {latents.shape[0]}")
-        if view_dirs is not None and tuple(view_dirs.shape) != (latents.shape[0], 3):
-            raise ValueError(f"view_dirs must be [K, 3] = [{latents.shape[0]}, 3], got {tuple(view_dirs.shape)}")
         self.decoder, self.density, self.colour = decoder, density, colour
         self.baked = None if grid is None else BakedField(grid, reuse_backward)
         self.view_dirs = view_dirs
@@ -453,5 +462,5 @@ def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
                           train=False)
 
 
-__all__ = ["COLOUR_MODES", "PARTS", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField", "HybridField",
-           "grid_points", "bake", "render_baked", "render_hybrid"]
+__all__ = ["COLOUR_MODES", "PARTS", "check_parts", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField",
+           "HybridField", "grid_points", "bake", "render_baked", "render_hybrid"]

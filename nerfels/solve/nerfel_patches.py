@@ -43,7 +43,7 @@ from torch import Tensor
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.se3 import se3_inverse
-from nerfels.render.baked import PARTS, BakeConfig, BakedGrid, bake, render_baked, render_hybrid
+from nerfels.render.baked import BakeConfig, BakedGrid, bake, check_parts, render_baked, render_hybrid
 from nerfels.render.decoder import RadianceField
 from nerfels.render.volume import RenderConfig, RenderOutput, render_nerfels
 from nerfels.solve.patches import PatchPrediction, inside_bilinear
@@ -152,15 +152,8 @@ class NerfelPatches:
             raise ValueError(f"baked holds {baked.n_nerfels} Nerfels but {P} codes were given")
         default = "baked" if baked is not None else "mlp"
         self.density, self.colour = density or default, colour or default
-        for name, v in (("density", self.density), ("colour", self.colour)):
-            if v not in PARTS:
-                raise ConfigError(f"nerfel patches: {name} must be one of {PARTS}, got {v!r}")
-        if "baked" in (self.density, self.colour) and baked is None:
-            raise ValueError("NerfelPatches: a baked density or colour needs the baked Nerfels")
-        if "mlp" in (self.density, self.colour) and decoder is None:
-            raise ValueError("NerfelPatches: an MLP density or colour needs the decoder")
-        if view_dirs is not None and tuple(view_dirs.shape) != (P, 3):
-            raise ValueError(f"view_dirs must be [P, 3] = [{P}, 3], got {tuple(view_dirs.shape)}")
+        check_parts("NerfelPatches", self.density, self.colour, has_grid=baked is not None,
+                    has_decoder=decoder is not None, grid_name="baked Nerfels", n=P, view_dirs=view_dirs)
         self.view_dirs = None if view_dirs is None else torch.as_tensor(view_dirs).detach()
         # the pure renderers where no hybrid is asked for (bit for bit what they were)
         self.pure = None
