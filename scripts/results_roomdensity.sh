@@ -3,7 +3,6 @@
 # (bake, renderer=baked-colour, renderer=mlp) on the clean demo room from the truth and from PnP.
 # Usage: bash scripts/results_roomdensity.sh [VARIANT ...]   (default: every one, in order)
 set -euo pipefail
-PY=${PY:-/work/main/.venv/bin/python}
 ROOM=/work/runs9/demo-room
 PAIRS=/work/runs9/pairs/synth-20.csv
 OUT=${OUT:-runs/rd}
@@ -13,13 +12,8 @@ mkdir -p "$OUT"
 common=(--pairs "$PAIRS" --features sift --match-cache /work/cache/demo-room-sift
         --inversion-cache "$INV" --workers 1 --threads 1)
 photo=(--option preset=noise --option reprojection=false)
-run() {  # name, then eval arguments
-  local name=$1; shift
-  [ -f "$OUT/$name/results.json" ] && { echo "skip $name"; return; }
-  echo "$(date -u +%T) $name"
-  nice -n 10 /usr/bin/time -v -o "$OUT/$name.time" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
-    PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$ROOM" "${common[@]}" "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
-}
+source "$(dirname "$0")/runs.sh"
+run() { local name=$1; shift; ev "$OUT/$name" "$ROOM" "${common[@]}" "$@"; }  # name, then eval arguments
 variants=${*:-"bake-gt bake-pnp bc-gt bc-pnp mlp-gt mlp-pnp d6-pnp bcdef-pnp d6-gt bdef-pnp"}
 for v in $variants; do
   case $v in

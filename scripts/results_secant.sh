@@ -6,7 +6,6 @@
 # Usage: bash scripts/results_secant.sh [VARIANT ...]   (default: the first five runs, in order)
 #   e.g. bash scripts/results_secant.sh s842-gt s842-pnp bc-s4c1-gt bc-s4c1-pnp costs costs-bc
 set -euo pipefail
-PY=${PY:-/work/main/.venv/bin/python}
 ROOM=/work/runs9/demo-room
 PAIRS=${PAIRS:-/work/runs9/pairs/synth-20.csv}
 OUT=${OUT:-runs/sec}
@@ -20,13 +19,8 @@ s41=(--option lm_fd_schedule=0.004,0.001)                     # secant stages, t
 s4c1=(--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.001)  # final solve secant too
 s842=(--option lm_fd_schedule=0.008,0.004,0.002)               # coarser
 s842c1=(--option lm_fd_schedule=0.008,0.004,0.002 --option lm_jacobian=central-differences --option lm_fd_step=0.001)
-run() {  # name, then eval arguments
-  local name=$1; shift
-  [ -f "$OUT/$name/results.json" ] && { echo "skip $name"; return; }
-  echo "$(date -u +%T) $name"
-  nice -n 10 /usr/bin/time -v -o "$OUT/$name.time" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
-    PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$ROOM" "${common[@]}" "$@" --out "$OUT/$name" > "$OUT/$name.log" 2>&1
-}
+source "$(dirname "$0")/runs.sh"
+run() { local name=$1; shift; ev "$OUT/$name" "$ROOM" "${common[@]}" "$@"; }  # name, then eval arguments
 variants=${*:-"bake-gt s41-gt s41-pnp s4c1-gt s4c1-pnp"}
 for v in $variants; do
   case $v in
