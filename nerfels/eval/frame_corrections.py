@@ -152,7 +152,9 @@ class FrameSolve:
         cost_start, cost_end: the objective (data + prior) at zero and at the solution.
         residuals_start, residuals_end: every term's residuals (px, concatenated in the terms'
             order) at zero and at the solution.
-        iterations: Gauss-Newton iterations taken; status: how the iteration ended.
+        iterations: Gauss-Newton iterations taken; status: how the iteration ended
+            (``converged after N iterations``; ``the iteration limit (N)``; or ``stopped after N
+            iterations: no step lowers the cost ...`` when even the most damped step raises it).
     """
 
     xi: np.ndarray
@@ -185,9 +187,14 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
     sigma = np.asarray(sigma, np.float64).ravel()[:dof]
     if len(sigma) != dof or not np.all(sigma > 0):
         raise ValueError(f"solve_frame_corrections: sigma must hold {dof} positive values, got {sigma.tolist()}")
-    for t in terms:
+    for k, t in enumerate(terms):
         if not (0 <= t.i_ref < n_frames and 0 <= t.i_query < n_frames):
             raise ValueError(f"solve_frame_corrections: a term reads frames {t.i_ref}, {t.i_query} of {n_frames}")
+        for field in ("xy_ref", "xy_query", "K_ref", "K_query", "T_query_ref", "X"):
+            a = getattr(t, field)
+            if a is not None and not np.all(np.isfinite(np.asarray(a, np.float64))):
+                raise ValueError(f"solve_frame_corrections: term {k} (frames {t.i_ref}, {t.i_query}) holds a "
+                                 f"non-finite {field}")
     used = sorted({t.i_ref for t in terms} | {t.i_query for t in terms})
     col = {f: k for k, f in enumerate(used)}
     n_par = dof * len(used)
@@ -225,6 +232,7 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
             idx = np.r_[block(t.i_ref), block(t.i_query)]
             A[np.ix_(idx, idx)] += (J * w[:, None]).T @ J
             g[idx] += J.T @ (w * z)
+        stuck = False
         while True:
             step = np.linalg.solve(A + lam * np.diag(np.diag(A)), -g)
             c_new = cost(p + step)
@@ -232,9 +240,16 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
                 break
             lam *= 10.0
             if lam > 1e8:
-                step = np.zeros_like(p)
-                c_new = c
+                stuck = True
                 break
+        if stuck:  # no damped step lowers the cost: a minimum to rounding only if the model agrees
+            predicted = 0.5 * float(g @ np.linalg.solve(A, g))  # the undamped Gauss-Newton step's decrease
+            if predicted <= tol * max(c, 1.0):
+                status = f"converged after {it} iterations"
+            else:
+                status = (f"stopped after {it} iterations: no step lowers the cost (damping above 1e8) although "
+                          f"the model predicts a decrease of {predicted:.3g}")
+            break
         p = p + step
         lam = max(lam / 10.0, 1e-9)
         done = abs(c - c_new) <= tol * max(c, 1.0) or np.max(np.abs(step)) < 1e-12

@@ -5,6 +5,7 @@ differences; rotation-only; the extrinsic; bad arguments."""
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import numpy as np
@@ -156,3 +157,16 @@ def test_bad_arguments_are_one_line_errors():
         solve_frame_corrections(4, terms, np.array([1.0, 1.0, 0.0, 1.0, 1.0, 1.0]))
     with pytest.raises(ValueError, match="reads frames 1, 3 of 3"):
         solve_frame_corrections(3, terms, s)
+
+
+@pytest.mark.parametrize("field", ["xy_query", "T_query_ref"])
+def test_a_non_finite_term_is_refused_by_name(field):
+    """A NaN in a term would make every cost NaN, so no step is ever accepted: the solve used to
+    end there and call it converged at zero corrections.  It is refused up front instead."""
+    terms = _problem()
+    bad = np.array(getattr(terms[1], field), np.float64)
+    bad.flat[3] = np.nan
+    terms[1] = dataclasses.replace(terms[1], **{field: bad})
+    with pytest.raises(ValueError, match=rf"term 1 \(frames {terms[1].i_ref}, {terms[1].i_query}\) holds a "
+                                         rf"non-finite {field}"):
+        solve_frame_corrections(4, terms, prior_sigma(1.0, 0.05))
