@@ -23,7 +23,7 @@ off never changes another's draws):
 * **depth-to-colour registration** (depth): the depth map moved by ``(dx, dy)`` colour
   pixels, ``depth'(u, v) = depth(u - dx, v - dy)``: the integer part exactly, a
   fractional part bilinearly where the four samples are valid and within
-  ``edge_step_rel`` of each other, else from the nearest sample; 0 where it falls off
+  ``edge_step_rel`` of each other, else from the nearest sample (halves rounded up); 0 where it falls off
   the image;
 * **motion blur** (colour, rendered): the mean of ``blur_samples`` renders at times
   ``s`` spread evenly over ``[-exposure / 2, exposure / 2]`` frames about the frame,
@@ -286,7 +286,9 @@ def shift_depth(depth: np.ndarray, dx: float, dy: float, rel: float = 0.05) -> n
     lo, hi = stack.min(0), stack.max(0)
     smooth = (lo > 0) & (hi - lo <= rel * lo)
     bil = (d00 * (1 - fu) * (1 - fv) + d10 * fu * (1 - fv) + d01 * (1 - fu) * fv + d11 * fu * fv)
-    nearest = get(np.rint(su).astype(np.int64), np.rint(sv).astype(np.int64))
+    # the nearest sample, halves rounded up (np.rint's halves-to-even would move a step at an exact
+    # half-pixel shift on every other column only)
+    nearest = get(np.floor(su + 0.5).astype(np.int64), np.floor(sv + 0.5).astype(np.int64))
     out[:] = np.where(smooth, bil, nearest)
     return out
 

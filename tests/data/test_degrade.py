@@ -225,3 +225,22 @@ def test_the_help_lists_every_preset_as_defined_and_the_edges_as_assumed():
         want = {k: tuple(float(x) for x in (v if isinstance(v, tuple) else (v,))) for k, v in preset.items()}
         assert {k: given[k] for k in want} == want, name
     assert "assumed, not measured" in lines["depth-edges"] and "26%" in lines["depth-edges"]
+
+
+@pytest.mark.parametrize("axis", [0, 1])
+def test_depth_shift_moves_a_step_the_same_at_an_exact_half_pixel_whatever_its_parity(axis):
+    """At a shift of exactly 0.5 px a depth step takes its nearest sample: a step at an even and
+    at an odd column (row) moves the same way (halves-to-even rounding moved only one of them)."""
+    starts = []
+    for c in (12, 13):
+        d = np.full((30, 40), 3.0)
+        if axis == 1:
+            d[:, c:] = 1.0
+        else:
+            d[c:, :] = 1.0
+        s = D.shift_depth(d, 0.5 if axis == 1 else 0.0, 0.5 if axis == 0 else 0.0)
+        line = s[5, 1:] if axis == 1 else s[1:, 5]
+        first = 1 + int(np.argmax(line == 1.0))
+        assert set(np.unique(line)) <= {1.0, 3.0}  # no mixed depth across the step
+        starts.append(first - c)
+    assert starts[0] == starts[1], starts
