@@ -32,7 +32,8 @@ Options: everything ``nerfels.methods.refine`` takes (``preset``, ``lambda_photo
 ``iters``, ..., ``reprojection``, ``init_perturb_m``, ``init_perturb_deg``,
 ``n_select``, ``grid`` and the ``pnp`` method's options), the ``nerfels`` method's
 rendering options ``renderer``, ``bake_resolution``, ``patch_size``,
-``render_coarse``, ``render_fine``, ``mlp_view``, ``bake_colour``, ``view_from``, ``visible_depth_tol`` (metres) and ``visible_share``.
+``render_coarse``, ``render_fine``, ``mlp_view``, ``bake_colour``, ``bake_density``, ``view_from``, ``visible_depth_tol``
+(metres) and ``visible_share``.
 
 ``extras``: the ``pnp`` extras plus ``n_visible`` (Nerfels passing step 2 in both
 frames), ``n_selected``, ``nerfel_index`` (training indices of the selected Nerfels),
@@ -56,7 +57,7 @@ from nerfels.methods.stages import PairFailed
 
 KNOWN_DEFAULTS: dict[str, Any] = {
     **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine",
-                                      "mlp_view", "bake_colour", "view_from")},
+                                      "mlp_view", "bake_colour", "bake_density", "view_from")},
     "visible_depth_tol": 0.1,
     "visible_share": 0.5,
 }

@@ -36,6 +36,9 @@ the refinement then start from), plus
 - ``mlp_view``: the MLP colour (``mlp``, ``baked-density``) shaded along each query ray
   (``query``, default) or along one direction per Nerfel (``fixed``: the bake's);
 - ``bake_colour``: ``fixed`` (default) or ``per_voxel`` (``BakeConfig.colour``);
+- ``bake_density``: ``activated`` (default: the grid interpolates the density) or ``raw``
+  (it interpolates the pre-activation density, then ``softplus``; ``BakeConfig.density``,
+  docs/results.md §3.51);
 - ``view_from``: the camera the bake's colour and ``mlp_view=fixed`` are shaded for:
   ``reference`` (default) or ``start`` (the query camera at the refinement's start pose,
   baked once per pair there; not memoised across starts);
@@ -120,7 +123,8 @@ PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_f
 
 PATCH_DEFAULTS: dict[str, Any] = {
     "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
-    "mlp_view": "query", "bake_colour": "fixed", "view_from": "reference", "pe_anneal": "",
+    "mlp_view": "query", "bake_colour": "fixed", "bake_density": "activated", "view_from": "reference",
+    "pe_anneal": "",
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
     "inversion_texture_res": -1, "inversion_texture_iters": -1, "use_up": True,
@@ -193,12 +197,13 @@ class NerfelSource(PatchSource):
     model_method = "nerfels"  # the method named in a model-loading error
 
     def __init__(self, options: dict[str, Any], context: MethodContext, model=None):
-        from nerfels.render.baked import COLOUR_MODES, BakeConfig
+        from nerfels.render.baked import COLOUR_MODES, DENSITY_MODES, BakeConfig
 
         if options["renderer"] not in RENDERERS:
             raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
                               f"got {options['renderer']!r}")
-        for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM), ("bake_colour", COLOUR_MODES)):
+        for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM), ("bake_colour", COLOUR_MODES),
+                             ("bake_density", DENSITY_MODES)):
             if str(options.get(key, PATCH_DEFAULTS[key])) not in allowed:
                 raise ConfigError(f"{self.model_method} option {key!r}: expected one of {', '.join(allowed)}, "
                                   f"got {options[key]!r}")
@@ -208,7 +213,8 @@ class NerfelSource(PatchSource):
         self.memo = context.inversion_memo
         self.inversion = inversion_config(self.options, self.model) if "inversion_preset" in self.options else None
         self.bake_config = BakeConfig(resolution=int(options["bake_resolution"]), radius=float(self.model.radius),
-                                      colour=str(options.get("bake_colour", PATCH_DEFAULTS["bake_colour"])))
+                                      colour=str(options.get("bake_colour", PATCH_DEFAULTS["bake_colour"])),
+                                      density=str(options.get("bake_density", PATCH_DEFAULTS["bake_density"])))
         render = self.model.render_config
         if int(options["render_coarse"]) >= 0:
             render = render.replace(n_coarse=int(options["render_coarse"]))
@@ -347,7 +353,7 @@ class NerfelSource(PatchSource):
 
     def report(self) -> dict[str, Any]:
         out = {"renderer": self.options["renderer"], "render_config": dataclasses.asdict(self.render)}
-        for key in ("mlp_view", "bake_colour", "view_from", "pe_anneal"):
+        for key in ("mlp_view", "bake_colour", "bake_density", "view_from", "pe_anneal"):
             if key in self.options and self.options[key] != PATCH_DEFAULTS[key]:
                 out[key] = self.options[key]
         if self.inversion is not None:

@@ -17,6 +17,16 @@ differentiable with respect to the sample positions, so gradients reach the Nerf
 poses and the rays.  The interpolated quantity is the *activated* density (per metre)
 and the colour in ``[0, 1]`` (both stay in range under convex combinations).
 
+Density before or after the activation (``BakeConfig.density``, docs/results.md §3.51).
+``"activated"`` (default) stores ``sigma = softplus(s)`` at the vertices and interpolates
+it.  Across a surface that rises inside a cell the interpolated ``sigma`` ramps up from
+the empty vertex in front, so the ray's opacity builds up nearer the camera than the
+MLP's surface: the surface moves toward every camera that looks at it.  ``"raw"`` stores
+the decoder's pre-activation ``s`` (recovered exactly from the softplus output,
+``s = sigma + log(-expm1(-sigma))`` in float64) and renders ``softplus`` of its
+interpolation, which keeps a surface inside a cell where the MLP's raw density crosses
+it (DVGO's "post-activation").  It needs a softplus decoder.
+
 View dependence (``BakeConfig.colour``).  A grid stores one colour per vertex, so the
 viewing direction is fixed at baking time:
 
@@ -64,6 +74,7 @@ from nerfels.render.decoder import RadianceField
 from nerfels.render.volume import RenderConfig, RenderResult, render_nerfels
 
 COLOUR_MODES = ("fixed", "per_voxel")
+DENSITY_MODES = ("activated", "raw")
 
 
 @dataclass(frozen=True)
@@ -76,6 +87,8 @@ class BakeConfig(Config):
         radius: sphere radius ``r_s`` in metres; must equal the ``RenderConfig.radius``
             used to render.
         colour: ``"fixed"`` or ``"per_voxel"`` view direction (module docstring).
+        density: ``"activated"`` (interpolate ``sigma``) or ``"raw"`` (interpolate the
+            pre-activation density, then ``softplus``; module docstring).
         fine: shade with the decoder's fine network (the one whose output is the final
             render) when it has two.
         chunk: vertices per decoder call (bounds memory, not the result).
@@ -86,6 +99,7 @@ class BakeConfig(Config):
     colour: Literal["fixed", "per_voxel"] = "fixed"
     fine: bool = True
     chunk: int = 65536
+    density: Literal["activated", "raw"] = "activated"
 
     def __post_init__(self) -> None:
         if not (isinstance(self.resolution, int) and self.resolution >= 2):
@@ -94,6 +108,8 @@ class BakeConfig(Config):
             raise ConfigError(f"BakeConfig.radius must be > 0 (metres), got {self.radius!r}")
         if self.colour not in COLOUR_MODES:
             raise ConfigError(f"BakeConfig.colour must be one of {COLOUR_MODES}, got {self.colour!r}")
+        if self.density not in DENSITY_MODES:
+            raise ConfigError(f"BakeConfig.density must be one of {DENSITY_MODES}, got {self.density!r}")
         if not (isinstance(self.chunk, int) and self.chunk >= 1):
             raise ConfigError(f"BakeConfig.chunk must be an integer >= 1, got {self.chunk!r}")
 
@@ -104,7 +120,8 @@ class BakeConfig(Config):
 
 @dataclass(frozen=True, eq=False)
 class BakedNerfel:
-    """One baked Nerfel: ``grid [4, G, G, G]`` = (sigma per metre, r, g, b), indexed ``[c, z, y, x]``.
+    """One baked Nerfel: ``grid [4, G, G, G]`` = (sigma per metre, r, g, b), indexed ``[c, z, y, x]``;
+    with ``density = "raw"`` channel 0 is the pre-activation density (``BakeConfig.density``).
 
     Vertex ``(i, j, k)`` of the last three axes sits at canonical-frame point
     ``-r + 2 r (k, j, i) / (G - 1)`` (x from the last axis, as ``grid_sample`` reads it).
@@ -114,8 +131,11 @@ class BakedNerfel:
     radius: float
     colour: str = "fixed"
     view_dir: Tensor | None = None  # [3] the fixed direction ("fixed" mode), canonical frame
+    density: str = "activated"  # what channel 0 holds: "activated" sigma or the "raw" pre-activation
 
     def __post_init__(self) -> None:
+        if self.density not in DENSITY_MODES:
+            raise ValueError(f"BakedNerfel.density must be one of {DENSITY_MODES}, got {self.density!r}")
         g = self.grid
         if g.dim() != 4 or g.shape[0] != 4 or not (g.shape[1] == g.shape[2] == g.shape[3] >= 2):
             raise ValueError(f"BakedNerfel.grid must be [4, G, G, G] with G >= 2, got {tuple(g.shape)}")
@@ -132,6 +152,7 @@ class BakedGrid:
     atlas: Tensor  # [1, 4, G, G, K * G]
     n_nerfels: int
     radius: float
+    density: str = "activated"  # BakedNerfel.density of every block
 
     @property
     def resolution(self) -> int:
@@ -143,12 +164,13 @@ class BakedGrid:
         baked = list(baked)
         if not baked:
             raise ValueError("BakedGrid.stack needs at least one BakedNerfel")
-        G, r = baked[0].resolution, baked[0].radius
+        G, r, dm = baked[0].resolution, baked[0].radius, baked[0].density
         for i, b in enumerate(baked):
-            if b.resolution != G or b.radius != r:
-                raise ValueError(f"baked Nerfel {i} has resolution {b.resolution} and radius {b.radius}; "
-                                 f"Nerfel 0 has {G} and {r}: bake them with one BakeConfig")
-        return BakedGrid(atlas=torch.cat([b.grid for b in baked], dim=-1)[None], n_nerfels=len(baked), radius=r)
+            if b.resolution != G or b.radius != r or b.density != dm:
+                raise ValueError(f"baked Nerfel {i} has resolution {b.resolution}, radius {b.radius} and density "
+                                 f"{b.density!r}; Nerfel 0 has {G}, {r} and {dm!r}: bake them with one BakeConfig")
+        return BakedGrid(atlas=torch.cat([b.grid for b in baked], dim=-1)[None], n_nerfels=len(baked), radius=r,
+                         density=dm)
 
 
 def trilinear_spatial_jacobian(atlas: Tensor,  # [1, C, D, H, W]
@@ -229,7 +251,8 @@ class BakedField:
     ``render_nerfels`` hands each (ray, Nerfel) pair the row of ``codes`` of its Nerfel;
     ``render_baked`` passes ``codes = [[0], [1], ..., [K - 1]]``, so the "code" a sample
     receives is the index of its block in the atlas (exact in float for K < 2^24).
-    The direction is ignored: colour was fixed at baking time.
+    The direction is ignored: colour was fixed at baking time.  The density is the
+    lookup clamped at 0 (``"activated"`` grids) or ``softplus`` of it (``"raw"``).
     """
 
     def __init__(self, grid: BakedGrid, reuse_backward: bool = False):
@@ -256,6 +279,8 @@ class BakedField:
             out = F.grid_sample(atlas, coords.reshape(1, 1, 1, -1, 3), mode="bilinear", padding_mode="border",
                                 align_corners=True)  # [1, 4, 1, 1, P * S]
         out = out.reshape(4, -1).T.reshape(*shape, 4)
+        if self.grid.density == "raw":
+            return F.softplus(out[..., 0]), out[..., 1:]
         return out[..., 0].clamp_min(0.0), out[..., 1:]
 
 
@@ -394,6 +419,11 @@ def bake(decoder: RadianceField,
     config = config or BakeConfig()
     if code.dim() != 1:
         raise ValueError(f"code must be [d_c] (one Nerfel), got {tuple(code.shape)}")
+    if config.density == "raw":
+        act = getattr(getattr(decoder, "config", None), "density_activation", None)
+        if act != "softplus":
+            raise ConfigError(f"BakeConfig.density = 'raw' recovers the pre-activation density from a softplus "
+                              f"decoder; this decoder's density_activation is {act!r}")
     G, r = config.resolution, config.radius
     dtype, device = code.dtype, code.device
     pts = grid_points(G, r, dtype, device).reshape(-1, 3)  # [G^3, 3]
@@ -428,11 +458,15 @@ def bake(decoder: RadianceField,
     finally:
         if was_training:
             decoder.train()
-    inside = torch.cat([torch.cat(sigma)[:, None], torch.cat(rgb)], -1)  # [n read, 4]
+    sigma = torch.cat(sigma)
+    if config.density == "raw":  # softplus^-1, exact in float64 (sigma >= 1e-30: s >= -69, softplus(s) ~ 0)
+        s64 = sigma.double().clamp_min(1e-30)
+        sigma = (s64 + torch.log(-torch.expm1(-s64))).to(sigma.dtype)
+    inside = torch.cat([sigma[:, None], torch.cat(rgb)], -1)  # [n read, 4]
     values = inside.new_zeros(G ** 3, 4)
     values[read] = inside  # [G^3, 4]
     grid = values.T.reshape(4, G, G, G).contiguous()
-    return BakedNerfel(grid=grid, radius=r, colour=config.colour, view_dir=view_dir)
+    return BakedNerfel(grid=grid, radius=r, colour=config.colour, view_dir=view_dir, density=config.density)
 
 
 def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
@@ -462,5 +496,5 @@ def render_baked(baked: BakedGrid | Sequence[BakedNerfel],
                           train=False)
 
 
-__all__ = ["COLOUR_MODES", "PARTS", "check_parts", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField",
+__all__ = ["COLOUR_MODES", "DENSITY_MODES", "PARTS", "check_parts", "BakeConfig", "BakedNerfel", "BakedGrid", "BakedField",
            "HybridField", "grid_points", "bake", "render_baked", "render_hybrid"]
