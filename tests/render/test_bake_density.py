@@ -166,3 +166,20 @@ def test_bad_density_modes_give_one_line():
     b = bake(field, code, BakeConfig(resolution=4, radius=R_S, density="raw"))
     with pytest.raises(ValueError, match="bake them with one BakeConfig"):
         BakedGrid.stack([a, b])
+
+
+def test_method_option_bake_density():
+    """``--option bake_density=raw`` reaches the method's ``BakeConfig`` and is reported; the
+    default stays ``activated``; a wrong value is one line naming the option."""
+    from pathlib import Path
+
+    from nerfels.methods import MethodContext, get_method
+
+    model = Path(__file__).resolve().parents[2] / "assets" / "demo" / "model.pt"
+    default = get_method("nerfels", MethodContext(features="gt", model_path=model))
+    assert default.patches.bake_config.density == "activated" and "bake_density" not in default.patches.report()
+    raw = get_method("nerfels", MethodContext(features="gt", model_path=model, options={"bake_density": "raw"}))
+    assert raw.patches.bake_config.density == "raw" and raw.patches.report()["bake_density"] == "raw"
+    assert dataclasses.replace(raw.patches.bake_config, density="activated") == default.patches.bake_config
+    with pytest.raises(ConfigError, match="option 'bake_density': expected one of activated, raw, got 'pre'"):
+        get_method("nerfels", MethodContext(features="gt", model_path=model, options={"bake_density": "pre"}))
