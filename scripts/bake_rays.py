@@ -108,6 +108,43 @@ def _pair(a, ref: str, query: str) -> dict:
         outs = {n: f.render_output(T) for n, f in fields.items()}
     row = {"ref": ref, "query": query, "n_samples": int(pm.render.n_coarse), "resolution": pm.baked.resolution,
            "fields": {n: _stats(o, outs["mlp"], pm.background) for n, o in outs.items() if n != "mlp"}}
+    if pair.query.depth is not None:  # each field's depth against the query's own depth map (exact on the room)
+        import numpy as np
+
+        D = np.asarray(pair.query.depth, np.float64)
+        uv = pm.uv.reshape(-1, 2).round().long().numpy()
+        ok = (uv[:, 0] >= 0) & (uv[:, 0] < D.shape[1]) & (uv[:, 1] >= 0) & (uv[:, 1] < D.shape[0])
+        z = np.full(len(uv), np.nan)
+        z[ok] = D[uv[ok, 1], uv[ok, 0]]
+        z = torch.from_numpy(z)  # [P * S], as the render's rays
+        row["vs_depth"] = {}
+        # the same Nerfels in the reference camera, on the pixels their spheres cover there
+        # (where they were inverted), against the reference's own depth map
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.solve.nerfel_patches import NerfelPatches
+
+        cam_r = PinholeCamera.from_K(pair.ref.K, pair.ref.width, pair.ref.height)
+        I4 = torch.eye(4, dtype=torch.float64)
+        Dr = np.asarray(pair.ref.depth, np.float64)
+        for n, dens, col in (("ref:mlp", "mlp", "mlp"), ("ref:bake", "baked", "baked")):
+            m = NerfelPatches(pm.decoder, pm._codes, pm.T_ref_nerfel, I4.numpy(), cam_r, pm.render, baked=pm.baked,
+                              patch_size=pm.size, background=pm.background, density=dens, colour=col)
+            with torch.no_grad():
+                o = m.render_output(I4)
+            uvr = m.uv.reshape(-1, 2).round().long().numpy()
+            okr = (uvr[:, 0] >= 0) & (uvr[:, 0] < Dr.shape[1]) & (uvr[:, 1] >= 0) & (uvr[:, 1] < Dr.shape[0])
+            zr = np.full(len(uvr), np.nan)
+            zr[okr] = Dr[uvr[okr, 1], uvr[okr, 0]]
+            zr = torch.from_numpy(zr)
+            sel = (o.alpha > 0.95) & torch.isfinite(zr) & (zr > 0)
+            d = (o.expected_t().double() - zr)[sel] * 1000
+            row["vs_depth"][n] = {"n": int(sel.sum()), "med_mm": float(d.median()), "absmed_mm": float(d.abs().median()),
+                                  "within_5mm": float((d.abs() < 5).double().mean())}
+        for n, o in outs.items():
+            sel = (o.alpha > 0.95) & torch.isfinite(z) & (z > 0)
+            d = (o.expected_t().double() - z)[sel] * 1000
+            row["vs_depth"][n] = {"n": int(sel.sum()), "med_mm": float(d.median()), "absmed_mm": float(d.abs().median()),
+                                  "within_5mm": float((d.abs() < 5).double().mean())}
     if a.shift:
         image = image_tensor(capture.query.rgb)
         from nerfels.solve.fidelity import prefiltered_samples, prefilter_sigmas
@@ -149,6 +186,15 @@ def report(paths: list[str]) -> None:
             cells.append(f"{med([x['r_deg'] for x in s]):.3f} / {med([x['t_cm'] for x in s]):.2f} "
                          f"({med([x['jac_rms'] for x in s]):.1f})")
         print(f"| {n} | " + " | ".join(cells) + " |")
+    if any("vs_depth" in r for r in rows):
+        print("each field's termination depth minus the query's depth map, rays with alpha > 0.95 (medians over the "
+              "pairs): signed median mm, median |.| mm, share within 5 mm")
+        for n in names + ["mlp", "ref:mlp", "ref:bake"]:
+            v = [r["vs_depth"][n] for r in rows if n in r.get("vs_depth", {})]
+            if not v:
+                continue
+            print(f"| {n} | {med([x['med_mm'] for x in v]):.2f} | {med([x['absmed_mm'] for x in v]):.2f} | "
+                  f"{med([x['within_5mm'] for x in v]):.2f} |")
 
 
 def main() -> None:

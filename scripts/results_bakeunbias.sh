@@ -1,8 +1,10 @@
 #!/usr/bin/env bash
 # docs/results.md §3.51 "Where the bake's minimum goes (session 13)": every run and table.
 #   bash scripts/results_bakeunbias.sh rays              # table 1: each field against the MLP, per ray at the truth
+#   bash scripts/results_bakeunbias.sh rays-depth        # table 1b: each field's depth against the query's depth map
+#   bash scripts/results_bakeunbias.sh rays-ref          # table 1b's MLP and bake rows, and the same in the reference
 #   bash scripts/results_bakeunbias.sh prof prof2        # table 2: each field's cost on the line truth -> the bake's end
-#   bash scripts/results_bakeunbias.sh bake-gt raw-gt raw-pnp b64-gt   # table 3: the room, photometric only
+#   bash scripts/results_bakeunbias.sh bake-gt raw-gt raw-pnp b64-gt b64-pnp   # table 3: the room, photometric only
 #   bash scripts/results_bakeunbias.sh report            # the tables from the files above
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -17,15 +19,20 @@ PHOTO="--option preset=noise --option reprojection=false"
 R=/work/runs11-saved/roomdensity/rd     # §3.44's runs: bake-{gt,pnp}, bc-{gt,pnp}
 PNP=/work/runs10/room-clean-sift-pnp
 CACHE="--match-cache /work/cache/demo-room-sift --inversion-cache $OUT/inv"
+source scripts/runs.sh  # ev OUT ARGS (skipped when complete; nice, one thread, OUT.time), cpu OUT
 room() {  # NAME START OPTIONS...
   local name=$1 start=$2; shift 2
   local s=""; [ "$start" = gt ] && s="--start gt"
-  /usr/bin/time -v -o "$OUT/$name.time" nice -n 10 $PY -m nerfels.cli eval $ROOM $PHOTO $s "$@" --out "$OUT/$name"
+  ev "$OUT/$name" $ROOM $PHOTO $s "$@"
 }
 for step in "$@"; do
   case $step in
     rays) nice -n 10 $PY scripts/bake_rays.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv "$OUT/rays.jsonl" \
             $CACHE --max-pairs ${RAYS_PAIRS:-8} --bake raw=density=raw --bake r64=resolution=64 --shift 0.001,0.004,0.01 ;;
+    rays-depth) nice -n 10 $PY scripts/bake_rays.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv \
+                  "$OUT/rays-depth.jsonl" $CACHE --bake raw=density=raw --bake r64=resolution=64 ;;
+    rays-ref) nice -n 10 $PY scripts/bake_rays.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv \
+                "$OUT/rays-ref.jsonl" $CACHE ;;   # rays-depth's depth table with the reference view added
     prof) nice -n 10 $PY scripts/bake_profile.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv \
             "$OUT/prof-bake-gt.jsonl" --to $R/bake-gt/results.json --field bake= --field bc=renderer=baked-colour \
             --s=-1,-0.5,-0.25,0,0.25,0.5,0.75,1,1.25,1.5,2 $CACHE ;;
@@ -37,16 +44,20 @@ for step in "$@"; do
     raw-gt) room raw-gt gt --option bake_density=raw ;;
     raw-pnp) room raw-pnp pnp --option bake_density=raw ;;
     b64-gt) room b64-gt gt --option bake_resolution=64 ;;
+    b64-pnp) room b64-pnp pnp --option bake_resolution=64 ;;
     report)
       $PY scripts/bake_rays.py --report "$OUT/rays.jsonl"
+      $PY scripts/bake_rays.py --report "$OUT/rays-depth.jsonl"
+      $PY scripts/bake_rays.py --report "$OUT/rays-ref.jsonl"
       $PY scripts/bake_profile.py --report "$OUT/prof-bake-gt.jsonl"
       $PY scripts/bake_profile.py --report "$OUT/prof2-bake-gt.jsonl"
       $PY scripts/start_pull.py $PNP/results.json $R/bake-gt/results.json $R/bake-pnp/results.json \
-        "$OUT/raw-gt/results.json" "$OUT/raw-pnp/results.json" $R/bc-gt/results.json $R/bc-pnp/results.json
-      $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/raw-pnp" "$OUT/b64-gt" --baseline $PNP --out "$OUT/cmp-pnp"
+        "$OUT/raw-gt/results.json" "$OUT/raw-pnp/results.json" "$OUT/b64-gt/results.json" "$OUT/b64-pnp/results.json" \
+        $R/bc-gt/results.json $R/bc-pnp/results.json
+      $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/raw-pnp" "$OUT/b64-gt" "$OUT/b64-pnp" --baseline $PNP --out "$OUT/cmp-pnp"
       $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/b64-gt" "$OUT/bake-gt" --baseline $R/bake-gt --out "$OUT/cmp-bake-gt"
-      $PY -m nerfels.cli compare "$OUT/raw-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp"
-      grep -H -E "User time|System time" "$OUT"/*.time ;;
+      $PY -m nerfels.cli compare "$OUT/raw-pnp" "$OUT/b64-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp"
+      for r in bake-gt raw-gt raw-pnp b64-gt b64-pnp; do echo "$r: $(cpu "$OUT/$r") CPU s (user + system) over the 20 pairs"; done ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac
 done
