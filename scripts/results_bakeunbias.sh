@@ -3,6 +3,7 @@
 #   bash scripts/results_bakeunbias.sh rays              # table 1: each field against the MLP, per ray at the truth
 #   bash scripts/results_bakeunbias.sh rays-depth        # table 1b: each field's depth against the query's depth map
 #   bash scripts/results_bakeunbias.sh rays-ref          # table 1b's MLP and bake rows, and the same in the reference
+#   bash scripts/results_bakeunbias.sh rays-invdepth invd-gt invd-pnp  # table 4: the Nerfels inverted by the `depth` preset
 #   bash scripts/results_bakeunbias.sh prof prof2        # table 2: each field's cost on the line truth -> the bake's end
 #   bash scripts/results_bakeunbias.sh bake-gt raw-gt raw-pnp b64-gt b64-pnp   # table 3: the room, photometric only
 #   bash scripts/results_bakeunbias.sh report            # the tables from the files above
@@ -33,6 +34,8 @@ for step in "$@"; do
                   "$OUT/rays-depth.jsonl" $CACHE --bake raw=density=raw --bake r64=resolution=64 ;;
     rays-ref) nice -n 10 $PY scripts/bake_rays.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv \
                 "$OUT/rays-ref.jsonl" $CACHE ;;   # rays-depth's depth table with the reference view added
+    rays-invdepth) nice -n 10 $PY scripts/bake_rays.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv \
+                     "$OUT/rays-invdepth.jsonl" $CACHE --max-pairs 8 --option inversion_preset=depth ;;
     prof) nice -n 10 $PY scripts/bake_profile.py /work/runs9/demo-room /work/runs9/pairs/synth-20.csv \
             "$OUT/prof-bake-gt.jsonl" --to $R/bake-gt/results.json --field bake= --field bc=renderer=baked-colour \
             --s=-1,-0.5,-0.25,0,0.25,0.5,0.75,1,1.25,1.5,2 $CACHE ;;
@@ -45,19 +48,25 @@ for step in "$@"; do
     raw-pnp) room raw-pnp pnp --option bake_density=raw ;;
     b64-gt) room b64-gt gt --option bake_resolution=64 ;;
     b64-pnp) room b64-pnp pnp --option bake_resolution=64 ;;
+    invd-gt) room invd-gt gt --option inversion_preset=depth ;;  # the Nerfels inverted by the `depth` preset
+    invd-pnp) room invd-pnp pnp --option inversion_preset=depth ;;
     report)
       $PY scripts/bake_rays.py --report "$OUT/rays.jsonl"
       $PY scripts/bake_rays.py --report "$OUT/rays-depth.jsonl"
       $PY scripts/bake_rays.py --report "$OUT/rays-ref.jsonl"
+      $PY scripts/bake_rays.py --report "$OUT/rays-invdepth.jsonl"
       $PY scripts/bake_profile.py --report "$OUT/prof-bake-gt.jsonl"
       $PY scripts/bake_profile.py --report "$OUT/prof2-bake-gt.jsonl"
       $PY scripts/start_pull.py $PNP/results.json $R/bake-gt/results.json $R/bake-pnp/results.json \
         "$OUT/raw-gt/results.json" "$OUT/raw-pnp/results.json" "$OUT/b64-gt/results.json" "$OUT/b64-pnp/results.json" \
         $R/bc-gt/results.json $R/bc-pnp/results.json
       $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/raw-pnp" "$OUT/b64-gt" "$OUT/b64-pnp" --baseline $PNP --out "$OUT/cmp-pnp"
-      $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/b64-gt" "$OUT/bake-gt" --baseline $R/bake-gt --out "$OUT/cmp-bake-gt"
+      $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/b64-gt" "$OUT/bake-gt" "$OUT/invd-gt" --baseline $R/bake-gt --out "$OUT/cmp-bake-gt"
+      $PY -m nerfels.cli compare "$OUT/invd-gt" "$OUT/invd-pnp" --baseline $PNP --out "$OUT/cmp-pnp-invd"
+      $PY -m nerfels.cli compare "$OUT/invd-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp-invd"
+      $PY scripts/start_pull.py $PNP/results.json "$OUT/invd-gt/results.json" "$OUT/invd-pnp/results.json"
       $PY -m nerfels.cli compare "$OUT/raw-pnp" "$OUT/b64-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp"
-      for r in bake-gt raw-gt raw-pnp b64-gt b64-pnp; do echo "$r: $(cpu "$OUT/$r") CPU s (user + system) over the 20 pairs"; done ;;
+      for r in bake-gt raw-gt raw-pnp b64-gt b64-pnp invd-gt invd-pnp; do echo "$r: $(cpu "$OUT/$r") CPU s (user + system) over the 20 pairs"; done ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac
 done
