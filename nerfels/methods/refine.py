@@ -471,7 +471,9 @@ class RefineMethod(PnPBasedMethod):
             r = stage_k.refine(st_k, query, m, observers)
             warm.append({**label, "iterations": r.iterations, "status": r.status, "loss_initial": r.loss_initial,
                          "loss_final": r.loss_final, "converged": r.info.get("converged"),
-                         "rejected": r.info.get("rejected"), "T_query_ref": np.asarray(r.T_query_ref).tolist()})
+                         "rejected": r.info.get("rejected"), "T_query_ref": np.asarray(r.T_query_ref).tolist(),
+                         # JointConfig.lm_accept: the cost the stage accepted on, the stencil's mean at its ends
+                         **{k: r.info[k] for k in ("lm_accept", "smoothed_initial", "smoothed_final") if k in r.info}})
             iters += r.iterations
             st_k = dataclasses.replace(st_k, pnp=dataclasses.replace(st_k.pnp, T_query_ref=r.T_query_ref),
                                        T_query_ref_pnp=st_k.pnp_pose)

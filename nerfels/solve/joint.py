@@ -128,6 +128,7 @@ SOLVERS = ("adam", "lm")  # JointConfig.solver's built-ins (solve.problem: regis
 WEIGHTINGS = ("paper", "noise")  # JointConfig.weighting
 PHOTO_WEIGHTS = ("mean", "chi2", "sandwich", "chi2+terms")  # JointConfig.photo_weight (solve.calibration)
 GUARDS = ("none", "terms")  # JointConfig.guard
+LM_ACCEPT = ("exact", "smoothed")  # JointConfig.lm_accept
 LOSS_TERMS = ("reprojection", "photometric", "total")
 PHOTO_ROBUST = (*ROBUST_LOSSES, "student-t")  # JointConfig.robust_photo
 
@@ -241,6 +242,20 @@ class JointConfig(DecayingRate, Config):
             ``lm_jacobian`` / ``lm_fd_step``.  The photometric methods apply it
             (``methods.refine.RefineMethod``) under a second-order solver; a gradient
             solver ignores it, as it does every ``lm_`` option.  ``()`` (default): none.
+        lm_accept: the cost a secant LM (``lm_jacobian="secant"`` and every
+            ``lm_fd_schedule`` stage) accepts its steps on (docs/results.md §3.50):
+            ``"exact"`` (default) the cost at the pose, or ``"smoothed"`` the cost averaged
+            over the secant's own stencil, the 12 poses ``exp(+-h e_j) T`` whose renders
+            the secant Jacobian makes (``scripts/secant_costs.py --smooth``'s average; the
+            centre is left out, so a dip narrower than ``h`` at the pose does not hold
+            it).  Under ``"smoothed"`` LM's cost, its gain ratio and its acceptance use
+            that average, the step is still solved from the secant Jacobian and the
+            centre's residuals, and each trial renders its stencil, which is the next
+            step's Jacobian when the trial is accepted (a trial costs 13 renders, a
+            step no more).  The result's info records ``lm_accept`` under a secant and,
+            smoothed, ``smoothed_initial`` / ``smoothed_final``; the history
+            ``smoothed``.  Needs a secant (``lm_jacobian="secant"`` or a schedule); a
+            solve without one keeps the exact cost.
         blur_sigmas: coarse-to-fine schedule (module docstring, "Coarse to fine"):
             Gaussian blurs in pixels applied to the query image and to the images the
             patch model predicts from, one level each, in this order (e.g. ``(4.0,
@@ -321,6 +336,7 @@ class JointConfig(DecayingRate, Config):
     lm_jacobian: str = "auto"
     lm_fd_step: float = 1e-6
     lm_fd_schedule: tuple[float, ...] = ()
+    lm_accept: str = "exact"
     blur_sigmas: tuple[float, ...] = ()
     query_blur_px: float = 0.0
     query_blur_match: tuple[float, ...] = ()
@@ -365,6 +381,7 @@ class JointConfig(DecayingRate, Config):
             ("lm_fd_schedule", isinstance(self.lm_fd_schedule, tuple) and all(
                 valid_fd_step(h) for h in self.lm_fd_schedule),
              "a tuple of finite numbers in (0, 0.1] (rad / m of the twist, coarse to fine)"),
+            ("lm_accept", self.lm_accept in LM_ACCEPT, f"one of {', '.join(LM_ACCEPT)}"),
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.blur_sigmas),
@@ -401,6 +418,10 @@ class JointConfig(DecayingRate, Config):
                               f"photometric term and needs weighting=noise, got weighting={self.weighting}")
         if not self.reprojection and self.lambda_photo == 0:
             raise ConfigError("JointConfig: reprojection=False with lambda_photo=0 leaves no loss term to optimise")
+        if self.lm_accept == "smoothed" and self.lm_jacobian != "secant" and not self.lm_fd_schedule:
+            raise ConfigError(f"JointConfig: lm_accept=smoothed averages the cost over a secant's stencil and needs "
+                              f"lm_jacobian=secant or lm_fd_schedule, got lm_jacobian={self.lm_jacobian} and no "
+                              f"schedule")
         if self.affine_brightness and self.brightness not in ("none", "patch"):
             raise ConfigError(f"JointConfig: affine_brightness=True is brightness=patch and contradicts "
                               f"brightness={self.brightness}; set one of them")
@@ -595,6 +616,8 @@ class JointOptimizer(Problem):
         self._jacobian_how = ""
         self._jacobian_asked = None if config.lm_jacobian in ("auto", "secant") else config.lm_jacobian
         self._secant = float(config.lm_fd_step) if config.lm_jacobian == "secant" else None
+        # lm_accept=smoothed: LM's cost is the mean over the secant's stencil (_smoothed_terms)
+        self._smoothed = self._secant is not None and self._second_order and config.lm_accept == "smoothed"
         # Per-patch matched query blur (JointConfig.query_blur_match): the query blurred by
         # each candidate, and each patch's choice (an index into them); None: off.
         self._blur_stack: list[Tensor] | None = None
@@ -632,7 +655,9 @@ class JointOptimizer(Problem):
         self.emitter = Emitter(observers, int(config.emit_every))
         lm_keys = ("damping", "accepted") if self._second_order else ()
         level_keys = ("level",) if self._levels else ()
-        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys, *level_keys)}
+        smooth_keys = ("smoothed",) if self._smoothed else ()
+        self.history: dict[str, list[float]] = {k: [] for k in (*LOSS_TERMS, "lr", *lm_keys, *level_keys,
+                                                                *smooth_keys)}
         self._best = (math.inf, 0, T0.copy())  # (total, step, pose)
         self._frame_brightness: list | None = None  # brightness=frame|frame-rgb: the last evaluation's fit
         self._result: JointResult | None = None
@@ -933,19 +958,27 @@ class JointOptimizer(Problem):
         return self._noise_scales(self.T_init)
 
     def _terms(self, T: Tensor, jacobian: bool = False, keep_reprojection: bool = False,
-               fd_step: float | None = None) -> tuple[LossTerms, list[ResidualBlock]]:
+               fd_step: float | None = None, pred: PatchPrediction | None = None,
+               secant: tuple[Tensor, Tensor | None, Tensor | None] | None = None,
+               ) -> tuple[LossTerms, list[ResidualBlock]]:
         """The loss terms at ``T [4, 4]`` under any weighting, and the residual blocks of the
         cost (``ResidualBlock``, with Jacobians in the left twist when ``jacobian``; the
         reprojection block first, kept under ``reprojection=False`` with ``keep_reprojection``;
-        ``fd_step``: the Jacobians as secants over that step, ``term_blocks``)."""
+        ``fd_step``: the Jacobians as secants over that step, ``term_blocks``).
+        ``pred``: the patch model's prediction at ``T``, already rendered (without a
+        Jacobian); ``secant``: the secant's ``(J_reprojection, J_colour, J_observed)``,
+        already differenced over its stencil (``_smoothed_terms``)."""
         cfg = self.config
         noise = cfg.weighting == "noise"
         if fd_step is None:  # lm_jacobian=secant: the solver's own Jacobian is the secant
             fd_step = self._secant
         if jacobian and fd_step is not None:
             uv = self.camera.project(transform_points(T, self.points))[0]
-            J_r, = central_differences(lambda Tx: (self.camera.project(transform_points(Tx, self.points))[0],),
-                                       T, fd_step)  # [M, 2, 6]
+            if secant is not None:
+                J_r = secant[0]
+            else:
+                J_r, = central_differences(lambda Tx: (self.camera.project(transform_points(Tx, self.points))[0],),
+                                           T, fd_step)  # [M, 2, 6]
         elif jacobian:
             uv, J_r = reprojection_jacobian(T, self.points, self.camera)  # [M, 2], [M, 2, 6]
         else:
@@ -973,13 +1006,16 @@ class JointOptimizer(Problem):
                 p = self.patch_model.predict(Tx)
                 return p.colour, self._sample_query(p.uv)[0]
 
-            J_c, J_obs = central_differences(colour_and_observed, T, fd_step)  # [P, S, 3, 6] each
+            if secant is not None:
+                J_c, J_obs = secant[1], secant[2]
+            else:
+                J_c, J_obs = central_differences(colour_and_observed, T, fd_step)  # [P, S, 3, 6] each
             J_uv = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64)  # the pixels' motion is in J_obs
         elif jacobian and how in (None, "reverse-per-ray") and hasattr(self.patch_model, "predict_with_jacobian"):
             # the Nerfels: one render gives the prediction and (reverse mode per ray) its Jacobian
             pred, J_c = self.patch_model.predict_with_jacobian(T.detach())  # [P, S, 3, 6]
             J_uv, self._jacobian_how = torch.zeros(*pred.uv.shape, 6, dtype=torch.float64), "reverse-per-ray"
-        else:
+        elif pred is None:
             pred = self._predict(T)
         e, mask, observed, brightness = self._colour_residuals(pred)  # [P, S, 3], [P, S], [P|C, 2]
         shared = cfg.brightness_model in ("frame", "frame-rgb")
@@ -1031,6 +1067,34 @@ class JointOptimizer(Problem):
         """The loss terms at ``T [4, 4]``."""
         return self._terms(T)[0]
 
+    def _smoothed_terms(self, T: Tensor) -> tuple[LossTerms, list[ResidualBlock], float]:
+        """``lm_accept="smoothed"`` (``JointConfig.lm_accept``): the loss terms at ``T`` and
+        its residual blocks with the secant Jacobian over ``h = lm_fd_step``, and the cost
+        averaged over the secant's stencil, the 12 poses ``exp(+h e_j) T``, ``exp(-h e_j) T``
+        (``j = 0..5``, in that order; each pose's cost as ``evaluate`` gives it, with its own
+        brightness fit).  The stencil is rendered once: its renders give both the average
+        and the Jacobian, whose arithmetic is ``solve.lm.central_differences``' (so the
+        blocks are those of ``lm_accept="exact"`` at ``T``, bit for bit)."""
+        h = float(self._secant)
+        T = T.detach()
+        eye = torch.eye(6, dtype=T.dtype)
+        pm = self.patch_model
+        costs: list[float] = []
+        cols: list[list[Tensor]] = []
+        with torch.no_grad():
+            for j in range(6):
+                outs = []
+                for Tx in (se3_exp(h * eye[j]) @ T, se3_exp(-h * eye[j]) @ T):
+                    pred = None if pm is None else pm.predict(Tx)
+                    costs.append(float(self._terms(Tx, pred=pred)[0].total))
+                    uv = self.camera.project(transform_points(Tx, self.points))[0]
+                    outs.append((uv,) if pred is None else (uv, pred.colour, self._sample_query(pred.uv)[0]))
+                cols.append([(a - b) / (2 * h) for a, b in zip(*outs)])
+            J = [torch.stack([c[i] for c in cols], -1) for i in range(len(cols[0]))]
+            secant = (J[0], None, None) if pm is None else (J[0], J[1], J[2])
+            terms, blocks = self._terms(T, jacobian=True, secant=secant)
+        return terms, blocks, sum(costs) / len(costs)
+
     # -- the run (solve.problem) ------------------------------------------------------------
 
     def objective(self, k: int, *, last: bool, jacobian: bool) -> Evaluation:
@@ -1038,16 +1102,25 @@ class JointOptimizer(Problem):
         ``(terms, values, T [4, 4] numpy)`` and the reason to stop there, if any (a
         non-finite value; photometric only: no photometric samples)."""
         T = self.pose()
-        terms, blocks = self._terms(T, jacobian=jacobian)
+        smoothed = None
+        if self._smoothed:  # the cost LM accepts on: the stencil's mean (its renders give the Jacobian too)
+            terms, blocks, smoothed = self._smoothed_terms(T)
+        else:
+            terms, blocks = self._terms(T, jacobian=jacobian)
         values = {name: float(getattr(terms, name).detach()) for name in LOSS_TERMS}
         T_np = T.detach().numpy().copy()
         stop = ""
         if not (all(math.isfinite(v) for v in values.values()) and bool(np.isfinite(T_np).all())):
             stop = f"non-finite loss or pose at step {k}"
+        elif smoothed is not None and not math.isfinite(smoothed):
+            stop = f"non-finite smoothed cost at step {k}"
         elif not self.config.reprojection and int(terms.patch_counts.sum()) == 0:
             # Photometric only: no covered pixel means no loss at all (module docstring).
             stop = (f"no photometric samples at step {k} (photometric only: the patches left the query image "
                     f"or their masks)")
+        if smoothed is not None:
+            return Evaluation(torch.tensor(smoothed, dtype=torch.float64), blocks, (terms, values, T_np), stop,
+                              has_jacobian=True)
         return Evaluation(terms.total, blocks, (terms, values, T_np), stop)
 
     def parameters(self) -> list[Tensor]:
@@ -1086,8 +1159,12 @@ class JointOptimizer(Problem):
             self._frame_brightness = terms.frame_brightness.detach().numpy().tolist()
         if self._levels:
             self.history["level"].append(float(self.level))
-        if not reason and values["total"] < self._best[0]:
-            self._best = (values["total"], k, T_np)
+        total = values["total"]
+        if self._smoothed:  # the best iterate on the cost LM minimises
+            total = float(ev.cost)
+            self.history["smoothed"].append(total)
+        if not reason and total < self._best[0]:
+            self._best = (total, k, T_np)
 
     def stepped(self, k: int, info: StepInfo) -> None:
         if info.failed and not self._second_order:
@@ -1202,10 +1279,14 @@ class JointOptimizer(Problem):
             message = f"kept the start: {self._guard['reason']}"
             T, returned = self.T_init.numpy().copy(), 0
         history = {k: np.asarray(v, dtype=np.float64) for k, v in self.history.items()}
+        info = self._info()
+        if self._smoothed and len(self.history["smoothed"]):  # the stencil's mean cost at the start and the end
+            info.update(smoothed_initial=self.history["smoothed"][0],
+                        smoothed_final=self.history["smoothed"][min(returned, len(self.history["smoothed"]) - 1)])
         res = JointResult(
             T_query_ref=T, T_query_ref_init=self.T_init.numpy().copy(), status=status, message=message,
             iterations=len(history["lr"]), returned_step=returned, best_step=best_step, history=history,
-            seconds=time.perf_counter() - self._t0, info=self._info(),
+            seconds=time.perf_counter() - self._t0, info=info,
         )
         if self.emitter.active:
             self.emitter.emit(StageEnd(stage=self.stage, result=res.summary(), T_query_ref=T.copy(),
@@ -1225,6 +1306,8 @@ class JointOptimizer(Problem):
         info.update(self._solver.info())
         if self._second_order:
             info.update(jacobian=self._jacobian_how)
+            if self._secant is not None:  # a secant LM: the cost its steps were accepted on
+                info.update(lm_accept="smoothed" if self._smoothed else "exact")
         if self._levels:
             info.update(levels=[dict(e) for e in self._level_log])
         if self._guard is not None:  # JointConfig.guard: the test at the start

@@ -67,12 +67,18 @@ class Evaluation:
             with Jacobians when ``objective`` was asked for them.
         data: the problem's own record of the evaluation (what its ``event`` reports).
         stop: a reason the run must end at this evaluation ("" when it may go on).
+        has_jacobian: the blocks carry their Jacobians although ``objective`` was not
+            asked for them (a cost that renders the secant's stencil anyway,
+            ``JointConfig.lm_accept="smoothed"``): a second-order solver that accepts
+            this evaluation as a trial takes its next step from them, with no new
+            evaluation.
     """
 
     cost: Tensor
     blocks: Sequence[ResidualBlock] = ()
     data: Any = None
     stop: str = ""
+    has_jacobian: bool = False
 
 
 class Problem:
@@ -239,7 +245,8 @@ class LMSolver(Solver):
     the evaluation's blocks (``solve.lm``): a trial step is evaluated at
     ``retract(delta)`` and kept when it lowers the cost, else undone.  The evaluation at
     an accepted point (without Jacobians) is reused; the Jacobians are computed there
-    when the next step needs them."""
+    when the next step needs them, unless that evaluation has them already
+    (``Evaluation.has_jacobian``)."""
 
     name = "lm"
     needs = "jacobian"
@@ -290,7 +297,7 @@ class LMSolver(Solver):
             info = self.lm.step(H, g, float(ev.cost), trial)
             if info.accepted:
                 problem.restore(candidate[0])
-                self._ev, self._has_J = candidate[1], False
+                self._ev, self._has_J = candidate[1], bool(candidate[1].has_jacobian)
         if not info.failed:
             self.accepted = bool(info.accepted)
         return info
