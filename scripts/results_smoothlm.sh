@@ -35,6 +35,22 @@ for v in $variants; do
     bake-gt)   run $v "${photo[@]}" "${s4c_sm[@]}" --start gt ;;
     bcex-pnp)  run $v "${photo[@]}" "${s4c_ex[@]}" --option renderer=baked-colour ;;  # exact acceptance, lm_jacobian=secant
     def-pnp)   run $v "${s4c_sm[@]}" ;;                                               # the defaults (joint, from PnP)
+    costs-bc)  # the MLP density's cost (baked-colour) at the truth, PnP and each end, as it is and over the 1 mm stencil
+      S=/work/runs12-saved/secantroom/sec
+      nice -n 10 env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" scripts/secant_costs.py "$ROOM" "$PAIRS" \
+        $OUT/cost-bc.jsonl --match-cache /work/cache/demo-room-sift --inversion-cache "$INV" \
+        --pnp /work/runs10/room-clean-sift-pnp/results.json --option renderer=baked-colour \
+        --run bc-s4c1-gt=$S/bc-s4c1-gt/results.json --run bc-s4c1-pnp=$S/bc-s4c1-pnp/results.json \
+        --run bc-sm-pnp=$OUT/bc-pnp/results.json --smooth 0.001 > $OUT/cost-bc.md ;;
+    report)    # the tables of §3.50 (the runs present)
+      S=/work/runs12-saved/secantroom/sec; P=/work/runs10/room-clean-sift-pnp
+      nerfels() { PYTHONPATH=$PWD "$PY" -m nerfels.cli "$@"; }
+      [ -f $OUT/bc-pnp/results.json ] && {
+        nerfels compare $OUT/bc-pnp $S/bc-s4c1-pnp --baseline $P --out $OUT/cmp-pnp
+        nerfels compare $OUT/bc-pnp --baseline $S/bc-s4c1-pnp --out $OUT/cmp-exact
+        PYTHONPATH=$PWD "$PY" scripts/refine_stops.py $S/bc-s4c1-pnp/results.json $OUT/bc-pnp/results.json
+        PYTHONPATH=$PWD "$PY" scripts/start_pull.py $P/results.json $S/bc-s4c1-gt/results.json $OUT/bc-pnp/results.json \
+          $S/bc-s4c1-gt/results.json $S/bc-s4c1-pnp/results.json; } ;;
     *) echo "unknown variant $v" >&2; exit 2 ;;
   esac
 done
