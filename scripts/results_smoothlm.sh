@@ -42,15 +42,27 @@ for v in $variants; do
         --pnp /work/runs10/room-clean-sift-pnp/results.json --option renderer=baked-colour \
         --run bc-s4c1-gt=$S/bc-s4c1-gt/results.json --run bc-s4c1-pnp=$S/bc-s4c1-pnp/results.json \
         --run bc-sm-pnp=$OUT/bc-pnp/results.json --smooth 0.001 > $OUT/cost-bc.md ;;
-    report)    # the tables of §3.50 (the runs present)
-      S=/work/runs12-saved/secantroom/sec; P=/work/runs10/room-clean-sift-pnp
+    subset)    # the baselines on $PAIRS only: $OUT/base-{pnp,bcex-pnp,bcex-gt} (PnP, §3.46's exact-acceptance s4c)
+      PAIRS=$PAIRS OUT=$OUT "$PY" - <<'PYEOF'
+import csv, json, os
+keep = {(r["ref"], r["query"]) for r in csv.DictReader(open(os.environ["PAIRS"]))}
+S = "/work/runs12-saved/secantroom/sec/"
+for name, src in [("pnp", "/work/runs10/room-clean-sift-pnp"), ("bcex-pnp", S + "bc-s4c1-pnp"), ("bcex-gt", S + "bc-s4c1-gt")]:
+    d = json.load(open(src + "/results.json"))
+    d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
+    d.pop("summary", None)
+    os.makedirs(f"{os.environ['OUT']}/base-{name}", exist_ok=True)
+    json.dump(d, open(f"{os.environ['OUT']}/base-{name}/results.json", "w"))
+PYEOF
+      ;;
+    report)    # the tables of §3.50 (after `subset`)
+      B=$OUT/base
       nerfels() { PYTHONPATH=$PWD "$PY" -m nerfels.cli "$@"; }
-      [ -f $OUT/bc-pnp/results.json ] && {
-        nerfels compare $OUT/bc-pnp $S/bc-s4c1-pnp --baseline $P --out $OUT/cmp-pnp
-        nerfels compare $OUT/bc-pnp --baseline $S/bc-s4c1-pnp --out $OUT/cmp-exact
-        PYTHONPATH=$PWD "$PY" scripts/refine_stops.py $S/bc-s4c1-pnp/results.json $OUT/bc-pnp/results.json
-        PYTHONPATH=$PWD "$PY" scripts/start_pull.py $P/results.json $S/bc-s4c1-gt/results.json $OUT/bc-pnp/results.json \
-          $S/bc-s4c1-gt/results.json $S/bc-s4c1-pnp/results.json; } ;;
+      nerfels compare $OUT/bc-pnp $B-bcex-pnp --baseline $B-pnp --out $OUT/cmp-pnp
+      nerfels compare $OUT/bc-pnp --baseline $B-bcex-pnp --out $OUT/cmp-exact
+      PYTHONPATH=$PWD "$PY" scripts/refine_stops.py $B-bcex-pnp/results.json $OUT/bc-pnp/results.json
+      PYTHONPATH=$PWD "$PY" scripts/start_pull.py $B-pnp/results.json $B-bcex-gt/results.json $OUT/bc-pnp/results.json \
+        $B-bcex-gt/results.json $B-bcex-pnp/results.json ;;
     *) echo "unknown variant $v" >&2; exit 2 ;;
   esac
 done
