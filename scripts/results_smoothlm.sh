@@ -63,6 +63,20 @@ PYEOF
       PYTHONPATH=$PWD "$PY" scripts/refine_stops.py $B-bcex-pnp/results.json $OUT/bc-pnp/results.json
       PYTHONPATH=$PWD "$PY" scripts/start_pull.py $B-pnp/results.json $B-bcex-gt/results.json $OUT/bc-pnp/results.json \
         $B-bcex-gt/results.json $B-bcex-pnp/results.json ;;
+    report-gt) # table 4: from both starts on $PAIRS (after `subset`; the run from PnP cut from BCPNP to $PAIRS)
+      B=$OUT/base; BCPNP=${BCPNP:-runs/sm8/bc-pnp/results.json}
+      PAIRS=$PAIRS BCPNP=$BCPNP OUT=$OUT "$PY" - <<'PYEOF'
+import csv, json, os
+keep = {(r["ref"], r["query"]) for r in csv.DictReader(open(os.environ["PAIRS"]))}
+d = json.load(open(os.environ["BCPNP"]))
+d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
+d.pop("summary", None)
+os.makedirs(f"{os.environ['OUT']}/sub-bc-pnp", exist_ok=True)
+json.dump(d, open(f"{os.environ['OUT']}/sub-bc-pnp/results.json", "w"))
+PYEOF
+      PYTHONPATH=$PWD "$PY" scripts/start_pull.py $B-pnp/results.json $OUT/bc-gt/results.json $OUT/sub-bc-pnp/results.json \
+        $B-bcex-gt/results.json $B-bcex-pnp/results.json
+      PYTHONPATH=$PWD "$PY" scripts/refine_stops.py $B-bcex-gt/results.json $OUT/bc-gt/results.json ;;
     *) echo "unknown variant $v" >&2; exit 2 ;;
   esac
 done
