@@ -7,7 +7,7 @@
 #     nerfels-cov-n12-chi2}, weak150-solved.csv (the 51 solves), weak/ (the 23 of holo-150-first60);
 #   INV: a private copy of §3.48's inversion cache (that of /work/cache/inv-hololens-weak plus the
 #     28 pairs §3.48 inverted; an inversion cache is written to).
-#   PARTS ("1 2a 3 2b"): which parts to run (2b, the costly variant, last).
+#   PARTS ("1 2a 3 2b"): which parts to run.
 # Every eval: scripts/runs.sh's ev (one thread, nice -n 10, /usr/bin/time -v; a complete run is kept).
 # Usage: bash scripts/results_weak51.sh            (from the repository root)
 set -euo pipefail
@@ -40,9 +40,12 @@ fi
 #     order), so a photometric minimum that disagrees with the keypoints is weighed down, pair by pair.
 #     Estimated at the start only (photo_weight_passes=1): §3.28 found that its second estimate, where
 #     the first solve ends, charges any move away from PnP.
-#   2b baked-colour: the MLP's density with the grid's colour, whose (smoothed) minimum lay nearer the
-#     truth on the exact room (§3.46); timed first on one pair beside the plain run (also a check that
-#     main reproduces the saved plain run on that pair).
+#   baked-colour (the MLP's density with the grid's colour, whose smoothed minimum lay nearer the truth
+#     on the exact room, §3.46) is timed on one pair beside the plain run (also a check that main
+#     reproduces the saved plain run on that pair); at its cost it could not run on the 51 pairs here.
+#   2b guard=terms: the same test as chi2+terms made a decision (docs/results.md §3.35): where the
+#     photometric shift at the start disagrees with the keypoints' beyond their covariances, PnP's pose
+#     is kept unsolved; where they agree, the chi2 solve.
 TERMS="${NM/photo_weight=chi2/photo_weight=chi2+terms} --option photo_weight_passes=1"
 if [[ " $PARTS " == *" 2a "* ]]; then
 head -2 "$SAVED/weak150-solved.csv" > $OUT/weak150-first1.csv
@@ -52,10 +55,10 @@ ev $OUT/time1/nerfels-cov-n12-chi2-bc $W --pairs $OUT/weak150-first1.csv $NM --o
 ev $Wk/nerfels-cov-n12-chi2terms $W $S $TERMS
 fi
 if [[ " $PARTS " == *" 2b "* ]]; then
-ev $Wk/nerfels-cov-n12-chi2-bc $W $S $NM --option renderer=baked-colour
+ev $Wk/nerfels-cov-n12-chi2-guard $W $S $NM --option guard=terms
 fi
 if [[ " $PARTS " == *" 2a "* || " $PARTS " == *" 2b "* ]]; then
-V=""; for r in nerfels-cov-n12-chi2terms nerfels-cov-n12-chi2-bc; do
+V=""; for r in nerfels-cov-n12-chi2terms nerfels-cov-n12-chi2-guard; do
   grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && V="$V $Wk/$r"; done
 compare $Wk/pnp-solved $V --baseline $Wk/pnp-solved --out $OUT/cmp-weak150-var-pnp
 compare $Wk/simulated-kp $V --baseline $Wk/simulated-kp --line 1 --out $OUT/cmp-weak150-var-sim     # Holm over the variants' rows
@@ -71,7 +74,7 @@ fi
 
 # the cause, pair by pair: each run's pairs nearer than PnP, split by whether PnP's own error exceeds
 # the Nerfels' photometric minimum's distance from the truth (§3.33 part 3: 0.806 deg / 3.98 cm)
-R=""; for r in simulated-kp simulated-kp-sec nerfels-cov-n12-chi2 nerfels-cov-n12-chi2-sec nerfels-cov-n12-chi2terms nerfels-cov-n12-chi2-bc; do
+R=""; for r in simulated-kp simulated-kp-sec nerfels-cov-n12-chi2 nerfels-cov-n12-chi2-sec nerfels-cov-n12-chi2terms nerfels-cov-n12-chi2-guard; do
   grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && R="$R $Wk/$r"; done
 "$PY" - $Wk/pnp-solved $R > $OUT/split.txt <<'SPLIT'
 # Per run: nearer than PnP, split by whether PnP's own error exceeds the Nerfels' photometric minimum's
