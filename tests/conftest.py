@@ -6,7 +6,8 @@
 Tests that use the fixture are marked ``shared_data`` automatically, so
 ``pytest -m "not shared_data"`` deselects them.  ``pnp_calls`` counts the real ``gt``
 feature matching and PnP + RANSAC calls (what a reused PnP stage must not repeat).
-``full_disk`` is a real small disk to fill (``tests.helpers.fill_disk``).
+``full_disk`` is a real small disk to fill (``tests.helpers.fill_disk``).  ``demo_scene_copy``
+copies the demo scene, rendered once a session, into a folder.
 """
 
 from __future__ import annotations
@@ -36,6 +37,26 @@ def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
     for item in items:
         if "shared_data" in getattr(item, "fixturenames", ()):
             item.add_marker(pytest.mark.shared_data)
+
+
+@pytest.fixture(scope="session")
+def demo_scene_copy(tmp_path_factory):
+    """``copy(folder) -> folder``: the demo scene (``nerfels.data.demo``, 60 frames of
+    320 x 240, ~9 CPU s to render) rendered once for the session with ``ensure_scene``,
+    copied into ``folder``, where ``ensure_scene`` finds it (digest checked) and reuses it.
+    Each test gets its own copy: nothing one writes there reaches another."""
+    import shutil
+
+    from nerfels.data.demo import ensure_scene, load_assets
+
+    master, _ = ensure_scene(load_assets(), tmp_path_factory.mktemp("demo-scene") / "scene", progress=False)
+
+    def copy(folder: Path) -> Path:
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        shutil.copytree(master, folder)
+        return folder
+
+    return copy
 
 
 @pytest.fixture

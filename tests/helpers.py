@@ -1,6 +1,7 @@
 """Helpers shared by test packages (import as ``from tests.helpers import ...``): a real
-full disk (the fixture that mounts one is ``full_disk`` in ``tests/conftest.py``), and a
-script of ``scripts/`` imported as a module (``load_script``)."""
+full disk (the fixture that mounts one is ``full_disk`` in ``tests/conftest.py``), a
+script of ``scripts/`` imported as a module (``load_script``), and the tiny mined room that
+the training, inversion and ``nerfels``-method tests share (``tiny_room``)."""
 
 from __future__ import annotations
 
@@ -27,3 +28,22 @@ def load_script(name: str):
     sys.modules[name] = mod
     spec.loader.exec_module(mod)
     return mod
+
+
+def tiny_room(base: Path):
+    """``(sequence folder, MinedSet)``: the 12-frame 160 x 120 synthetic room and its mined
+    set (12 x 12 crops, at most 16 Nerfels 0.3 m apart), made once under ``base / "tiny_room"``
+    (~2.5 CPU s) and reused by every later call with the same ``base`` (``mine_dataset``
+    finds its own result).  ``tests/methods/conftest.py``'s model, ``tests/train``'s
+    ``tiny_mined`` and ``tests/solve/test_inversion.py`` made the same room three times."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.mining import MiningConfig, mine_dataset
+
+    root = Path(base) / "tiny_room"
+    seq, done = root / "seq", root / "seq.done"
+    if not done.exists():
+        write_synthetic_sequence(seq, SynthConfig(frames=12, width=160, height=120), progress=False)
+        done.touch()
+    mined, _ = mine_dataset(seq, root / "mined", MiningConfig(crop_size=12, max_nerfels=16, min_spacing=0.3),
+                            progress=False)
+    return seq, mined

@@ -11,9 +11,10 @@ from nerfels.bench import run_benchmarks
 
 
 @pytest.fixture(scope="module")
-def results(tmp_path_factory):
-    res = run_benchmarks(["solver", "textured"], repeats=1, workdir=tmp_path_factory.mktemp("bench"), progress=False,
-                         tiny=True)
+def results(tmp_path_factory, demo_scene_copy):
+    workdir = tmp_path_factory.mktemp("bench")
+    demo_scene_copy(workdir / "demo-scene")  # where the textured bench renders it (reused: the digest matches)
+    res = run_benchmarks(["solver", "textured"], repeats=1, workdir=workdir, progress=False, tiny=True)
     json.dumps(res, allow_nan=False)  # strict JSON
     return res["results"]
 

@@ -2,7 +2,8 @@
 
 The block is taken from the README itself and run in a fresh process whose working
 folder looks like the repository's root (``assets`` there is a link to the shipped
-folder, so ``runs/demo/scene`` is rendered in the test's own folder), beside
+folder; ``runs/demo/scene`` there is a copy of the session's rendered demo scene, which
+``nerfels.demo_scene()`` checks by its digest and reuses, as it would a user's), beside
 ``nerfels solve`` with the same method, model, features and options; both on one torch
 thread (``nerfels solve``'s default ``--threads 1``; the README's process through
 ``OMP_NUM_THREADS``), in parallel.  The printed errors must be finite and the same,
@@ -43,11 +44,9 @@ def test_the_example_is_short_and_uses_the_public_api():
 
 @pytest.mark.slow
 @pytest.mark.timeout(900)
-def test_the_readme_example_runs_and_prints_what_solve_prints(tmp_path):
-    from nerfels.data.demo import ensure_scene, load_assets
-
+def test_the_readme_example_runs_and_prints_what_solve_prints(tmp_path, demo_scene_copy):
     (tmp_path / "assets").symlink_to(ROOT / "assets")
-    ensure_scene(load_assets(), tmp_path / "runs" / "demo" / "scene", progress=False)  # once, before both runs
+    demo_scene_copy(tmp_path / "runs" / "demo" / "scene")  # rendered once a session; before both runs
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "OMP_NUM_THREADS")}
     env.update(PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
     (tmp_path / "example.py").write_text(readme_example())

@@ -20,21 +20,19 @@ def make_nerfels_scene(base: Path) -> NerfelsScene:
     """Make (or reuse, when a previous call in this session made it) the scene under ``base``."""
     import torch
 
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-    from nerfels.mining import MiningConfig, mine_dataset
     from nerfels.render import DecoderConfig, RenderConfig
     from nerfels.train import AutoDecoder, RaySet, TrainConfig, fit, save_checkpoint
+    from tests.helpers import tiny_room
 
-    root = base / "nerfels_scene"
-    scene = NerfelsScene(root / "seq", root / "model.pt", root / "mined.npz")
+    scene = NerfelsScene(base / "tiny_room" / "seq", base / "nerfels_scene" / "model.pt",
+                         base / "tiny_room" / "mined.npz")
     if scene.model.exists():
         return scene
     before = torch.get_num_threads()
     torch.set_num_threads(1)  # tiny networks: one thread beats two fighting over shared cores
     try:
-        write_synthetic_sequence(scene.seq, SynthConfig(frames=12, width=160, height=120), progress=False)
-        mined, _ = mine_dataset(scene.seq, root / "mined", MiningConfig(crop_size=12, max_nerfels=16, min_spacing=0.3),
-                                progress=False)
+        _, mined = tiny_room(base)  # the room tests/train's tiny_mined uses too (made once)
+        scene.model.parent.mkdir(parents=True, exist_ok=True)
         cfg = TrainConfig(decoder=DecoderConfig(width=64, depth=3, skips=(0,), view_width=32, n_freqs_xyz=4,
                                                 n_freqs_dir=2, code_dim=16),
                           render=RenderConfig(n_coarse=8, n_fine=0), batch_rays=256, lr=1e-2, iters=400)

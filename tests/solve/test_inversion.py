@@ -231,23 +231,17 @@ def test_nearest_code_and_bad_config():
 @pytest.fixture(scope="module")
 def tiny_model(tmp_path_factory):
     """8 Nerfels of a 12-frame synthetic room, 12 x 12 crops, a 3 x 64 decoder trained 400
-    steps (~4 s mining + ~9 s training on a loaded 2-core machine)."""
+    steps: the session's ``nerfels_scene`` model (``tests/methods/conftest.py``, the same
+    room, mining and training this fixture repeated; ~2.5 CPU s mining + ~5 s training,
+    made once a session)."""
     from nerfels.data.readers import open_sequence
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-    from nerfels.mining import MiningConfig, mine_dataset
-    from nerfels.render import DecoderConfig
-    from nerfels.train import AutoDecoder, NerfelModel, RaySet, TrainConfig, fit
+    from nerfels.train.checkpoint import load_model
+    from tests.helpers import tiny_room
+    from tests.methods.conftest import make_nerfels_scene
 
-    root = tmp_path_factory.mktemp("inversion_synth")
-    write_synthetic_sequence(root / "seq", SynthConfig(frames=12, width=160, height=120), progress=False)
-    mined, _ = mine_dataset(root / "seq", root / "mined", MiningConfig(crop_size=12, max_nerfels=16, min_spacing=0.3),
-                            progress=False)
-    cfg = TrainConfig(decoder=DecoderConfig(width=64, depth=3, skips=(0,), view_width=32, n_freqs_xyz=4,
-                                            n_freqs_dir=2, code_dim=16),
-                      render=RenderConfig(n_coarse=8, n_fine=0), batch_rays=256, lr=1e-2, iters=400)
-    trainer = AutoDecoder(cfg, mined.n_nerfels)
-    fit(trainer, RaySet.from_mined(mined), progress=False)
-    return mined, NerfelModel.from_trainer(trainer, mined.T_world_nerfel, mined.radius), open_sequence(root / "seq")
+    scene = make_nerfels_scene(tmp_path_factory.getbasetemp())
+    _, mined = tiny_room(tmp_path_factory.getbasetemp())
+    return mined, load_model(scene.model), open_sequence(scene.seq)
 
 
 def _training_view(mined, seq, n):

@@ -1,4 +1,5 @@
-"""A tiny mined synthetic scene shared by the training tests (about 5 s to make)."""
+"""A tiny mined synthetic scene shared by the training tests (about 3 s to make, once a session:
+``tests.helpers.tiny_room``, which the ``nerfels``-method tests' model is trained on too)."""
 
 from __future__ import annotations
 
@@ -19,13 +20,9 @@ def _one_thread():
 @pytest.fixture(scope="session")
 def tiny_mined(tmp_path_factory):
     """8 or so Nerfels with ~40 crops of 12x12 from a 160x120, 12-frame synthetic room."""
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
-    from nerfels.mining import MiningConfig, mine_dataset
+    from tests.helpers import tiny_room
 
-    root = tmp_path_factory.mktemp("train_synth")
-    write_synthetic_sequence(root / "seq", SynthConfig(frames=12, width=160, height=120), progress=False)
-    mined, _ = mine_dataset(root / "seq", root / "mined", MiningConfig(crop_size=12, max_nerfels=16, min_spacing=0.3),
-                            progress=False)
+    _, mined = tiny_room(tmp_path_factory.getbasetemp())  # shared with tests/methods' nerfels_scene
     assert mined.n_nerfels >= 3 and mined.is_val.any()
     return mined
 
