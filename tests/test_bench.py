@@ -27,8 +27,10 @@ def test_unknown_benchmark_is_a_clear_error():
 
 def test_cli_writes_json_file(tmp_path, capsys):
     out = tmp_path / "bench.json"
-    assert main(["bench", "pnp", "--repeats", "1", "--quiet", "--out", str(out)]) == 0
-    assert set(json.loads(out.read_text())["results"]) == {"pnp"}
+    # se3 (a fraction of a second), not pnp: the CLI writes the named benchmarks' JSON either
+    # way, and pnp's numbers are test_fast_benchmarks_report_numbers' (one pnp run, not two)
+    assert main(["bench", "se3", "--repeats", "1", "--quiet", "--out", str(out)]) == 0
+    assert set(json.loads(out.read_text())["results"]) == {"se3"}
     assert main(["bench", "--list"]) == 0
     listed = capsys.readouterr().out
     assert all(name in listed for name in BENCHMARKS)

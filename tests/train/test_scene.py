@@ -22,7 +22,7 @@ def tiny_scene_config(**overrides) -> SceneTrainConfig:
     model = SceneNerfConfig(decoder=DecoderConfig(code_dim=1, width=64, depth=3, skips=(0,), view_width=32,
                                                   n_freqs_xyz=6, n_freqs_dir=2),
                             render=RenderConfig(n_coarse=16, n_fine=0))
-    base = dict(model=model, batch_rays=256, lr=5e-3, iters=800, downsample=1, val_stride=6, val_downsample=1)
+    base = dict(model=model, batch_rays=256, lr=5e-3, iters=600, downsample=1, val_stride=6, val_downsample=1)
     base.update(overrides)
     return SceneTrainConfig(**base)
 
@@ -92,7 +92,8 @@ def test_short_training_beats_mean_colour_and_checkpoints_resume(tiny_seq, tmp_p
     trainer = SceneTrainer(cfg, scene_bounds(train))
     fit(trainer, frames, max_iters=cfg.iters, progress=False)
     rep = validate_scene(trainer.model, val, frames.mean_colour())
-    # measured: 19.5 dB against 17.8 dB for the mean colour (800 steps, ~20 s on a loaded core)
+    # measured: 19.43 dB against 17.78 dB for the mean colour at 600 steps (~13 CPU s; 19.55 dB
+    # at 800, 19.32 at 500, 18.72 at 300: session 13, docs/testing.md), depth L1 0.044 m
     assert rep.psnr > rep.mean_colour_psnr + 1.0, rep.summary()
     assert rep.depth_l1 < 0.15  # metres, in a room ~5 m across
     # checkpoint round trip: the loaded model renders the same image
