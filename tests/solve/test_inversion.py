@@ -261,10 +261,11 @@ def test_trained_model_inverts_to_its_own_code(tiny_model):
     """Measured on this fixture (8 Nerfels, cpu preset, up known): the nearest training code
     is the right Nerfel for 6 of 8 and for the 4 inverted here, translation errors 0.011-0.115
     (session 13's shared model; 7 of 8 on the model this file trained before), ~2.5 s per
-    Nerfel (16 hypotheses, 1 thread, loaded machine).  The tiny model's normals are poor (8-70 deg: 12 x 12 crops, 400 steps), so
-    the pose is only checked through the photometric error: at the recovered pose the
-    recovered code explains the crop better than the ground-truth Nerfel's own code does
-    on average.  Four Nerfels keep the test short; at least three must be right."""
+    Nerfel (16 hypotheses, 1 thread, loaded machine).  The tiny model's normals are poor
+    (8-70 deg: 12 x 12 crops, 400 steps), so the pose is only checked through the
+    photometric error: at the recovered pose the recovered code explains the crop better
+    than the ground-truth Nerfel's own code does on average.  Four Nerfels keep the test
+    short; at least three must be right."""
     mined, model, seq = tiny_model
     cfg = InversionConfig.preset("cpu", crop_size=mined.crop_size)
     right = 0
