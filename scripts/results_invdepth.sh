@@ -3,8 +3,8 @@
 #   bash scripts/results_invdepth.sh floor        # table 1: planar / simulated from the truth (reuses §3.41's runs)
 #   bash scripts/results_invdepth.sh planar-check # planar and simulated re-run here on the first 4 pairs (are §3.41's runs still main's?)
 #   bash scripts/results_invdepth.sh perpair      # table 2: per-pair depth error against drift (Spearman)
-#   bash scripts/results_invdepth.sh rays-tight tight-gt  # table 3: a tighter inversion on the first 8 pairs
-#   bash scripts/results_invdepth.sh report       # the tables from the files above
+#   bash scripts/results_invdepth.sh rays-tight tight-gt rays-tight2 tight2-gt  # table 3: tighter inversions, first 8 pairs
+#   bash scripts/results_invdepth.sh sub8 report        # the tables from the files above
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-/work/main/.venv/bin/python}
@@ -38,21 +38,37 @@ for step in "$@"; do
                   --match-cache /work/cache/demo-room-sift --inversion-cache $OUT/inv --max-pairs 8 \
                   --option inversion_preset=depth --option inversion_iters=64 --option inversion_rays=1024 ;;
     tight-gt) ev "$OUT/tight-gt" $ROOMD --pairs $P8 $NERF $PHOTO $TIGHT ;;
+    rays-tight2) nice -n 10 $PY scripts/bake_rays.py /work/runs9/demo-room $P20 "$OUT/rays-tight2.jsonl" \
+                   --match-cache /work/cache/demo-room-sift --inversion-cache $OUT/inv --max-pairs 8 \
+                   --option inversion_preset=depth --option inversion_iters=128 --option inversion_rays=1024 ;;
+    tight2-gt) ev "$OUT/tight2-gt" $ROOMD --pairs $P8 $NERF $PHOTO --option inversion_preset=depth \
+                 --option inversion_iters=128 --option inversion_rays=1024 ;;
     floor)
       $PY -m nerfels.cli compare $PL/clean-planar $PL/clean-simulated $R/bake-gt $R/bc-gt --baseline $PNP --out "$OUT/cmp-floor-pnp"
       $PY -m nerfels.cli compare $PL/clean-planar $PL/clean-simulated $R/bc-gt --baseline $R/bake-gt --out "$OUT/cmp-floor-bake" ;;
     perpair) $PY scripts/invdepth_perpair.py $BU/rays-depth.jsonl $BU/rays-ref.jsonl \
                --run bake-gt=$R/bake-gt/results.json --run bc-gt=$R/bc-gt/results.json \
                --run planar-gt=$PL/clean-planar/results.json --run simulated-gt=$PL/clean-simulated/results.json \
-               --run pnp=$PNP/results.json --table ;;
+               --run pnp=$PNP/results.json --table --cross \
+               --fall bake=$BU/prof-bake-gt.jsonl:bake --fall bc=$BU/prof-bake-gt.jsonl:bc --fall mlp=$BU/prof2-bake-gt.jsonl:mlp ;;
+    sub8)  # the first 8 pairs of the 20-pair runs, for the compare tables over the same 8
+      for r in $R/bake-gt $R/bc-gt $BU/invd-gt $PNP; do
+        $PY scripts/invdepth_perpair.py --subset $r/results.json $P8 "$OUT/sub8/$(basename $r)/results.json"
+      done ;;
     report)
       $PY scripts/bake_rays.py --report "$OUT/rays-tight.jsonl"
+      $PY scripts/bake_rays.py --report "$OUT/rays-tight2.jsonl"
       head -8 $BU/rays-ref.jsonl > "$OUT/rays-ref-first8.jsonl"
       $PY scripts/bake_rays.py --report "$OUT/rays-ref-first8.jsonl"
       $PY scripts/bake_rays.py --report $BU/rays-invdepth.jsonl
-      $PY -m nerfels.cli compare "$OUT/tight-gt" $BU/invd-gt $R/bake-gt --baseline $PNP --out "$OUT/cmp-tight-pnp"
-      $PY -m nerfels.cli compare "$OUT/tight-gt" $BU/invd-gt --baseline $R/bake-gt --out "$OUT/cmp-tight-bake"
-      echo "tight-gt: $(cpu "$OUT/tight-gt") CPU s (user + system) over 8 pairs" ;;
+      S8=$OUT/sub8
+      $PY -m nerfels.cli compare "$OUT/tight-gt" "$OUT/tight2-gt" $S8/invd-gt $S8/bake-gt $S8/bc-gt --baseline $S8/room-clean-sift-pnp --out "$OUT/cmp-tight-pnp"
+      $PY -m nerfels.cli compare "$OUT/tight-gt" "$OUT/tight2-gt" $S8/invd-gt --baseline $S8/bake-gt --out "$OUT/cmp-tight-bake"
+      $PY -m nerfels.cli compare "$OUT/tight-gt" "$OUT/tight2-gt" --baseline $S8/invd-gt --out "$OUT/cmp-tight-invd"
+      $PY scripts/invdepth_perpair.py "$OUT/rays-tight.jsonl" --run tight-gt="$OUT/tight-gt/results.json" --table
+      $PY scripts/invdepth_perpair.py "$OUT/rays-tight2.jsonl" --run tight2-gt="$OUT/tight2-gt/results.json" --table
+      $PY scripts/invdepth_perpair.py $BU/rays-invdepth.jsonl --run invd-gt=$S8/invd-gt/results.json --table
+      for r in tight-gt tight2-gt planar-gt-4 simulated-gt-4; do echo "$r: $(cpu "$OUT/$r") CPU s (user + system)"; done ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac
 done
