@@ -4,7 +4,7 @@
 #   bash scripts/results_invdepth.sh planar-check # planar and simulated re-run here on the first 4 pairs (are §3.41's runs still main's?)
 #   bash scripts/results_invdepth.sh perpair      # table 2: per-pair depth error against drift (Spearman)
 #   bash scripts/results_invdepth.sh rays-tight tight-gt rays-tight2 tight2-gt  # table 3: tighter inversions, first 8 pairs
-#   bash scripts/results_invdepth.sh sub8 report        # the tables from the files above
+#   bash scripts/results_invdepth.sh sub8 perpair8 report      # the tables from the files above
 set -euo pipefail
 cd "$(dirname "$0")/.."
 PY=${PY:-/work/main/.venv/bin/python}
@@ -55,6 +55,25 @@ for step in "$@"; do
       for r in $R/bake-gt $R/bc-gt $BU/invd-gt $PNP; do
         $PY scripts/invdepth_perpair.py --subset $r/results.json $P8 "$OUT/sub8/$(basename $r)/results.json"
       done ;;
+    perpair8)  # table 3b: each of the 8 pairs' MLP depth error and drift under the three inversions
+      $PY - "$BU" "$OUT" <<'PYEOF'
+import sys
+sys.path.insert(0, "scripts")
+from invdepth_perpair import load_rays, load_run
+bu, out = sys.argv[1:3]
+inv = [("depth-lean", f"{bu}/rays-depth.jsonl", f"{out}/sub8/bake-gt/results.json"),
+       ("depth", f"{bu}/rays-invdepth.jsonl", f"{out}/sub8/invd-gt/results.json"),
+       ("tight", f"{out}/rays-tight.jsonl", f"{out}/tight-gt/results.json"),
+       ("tight2", f"{out}/rays-tight2.jsonl", f"{out}/tight2-gt/results.json")]
+rays = {n: load_rays([r]) for n, r, _ in inv}
+runs = {n: load_run(j) for n, _, j in inv}
+print("| pair | " + " | ".join(f"{n}: MLP \\|depth error\\| mm, drift R / t" for n, _, _ in inv) + " |")
+print("|---" * (1 + len(inv)) + "|")
+for k in rays["tight"]:
+    cells = [f"{rays[n][k]['mlp']['absmed_mm']:.1f}, {runs[n][k][0]:.3f} / {runs[n][k][1]:.2f}" for n, _, _ in inv]
+    print(f"| {k[0][-3:]}->{k[1][-3:]} | " + " | ".join(cells) + " |")
+PYEOF
+      ;;
     report)
       $PY scripts/bake_rays.py --report "$OUT/rays-tight.jsonl"
       $PY scripts/bake_rays.py --report "$OUT/rays-tight2.jsonl"
