@@ -4,6 +4,7 @@
 #   bash scripts/results_invdepth.sh planar-check # planar and simulated re-run here on the first 4 pairs (are §3.41's runs still main's?)
 #   bash scripts/results_invdepth.sh perpair      # table 2: per-pair depth error against drift (Spearman)
 #   bash scripts/results_invdepth.sh rays-tight tight-gt rays-tight2 tight2-gt  # table 3: tighter inversions, first 8 pairs
+#   bash scripts/results_invdepth.sh prof-tight   # table 3c: the tight Nerfels' cost toward the bake's end
 #   bash scripts/results_invdepth.sh sub8 perpair8 report      # the tables from the files above
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -51,6 +52,20 @@ for step in "$@"; do
                --run planar-gt=$PL/clean-planar/results.json --run simulated-gt=$PL/clean-simulated/results.json \
                --run pnp=$PNP/results.json --table --cross \
                --fall bake=$BU/prof-bake-gt.jsonl:bake --fall bc=$BU/prof-bake-gt.jsonl:bc --fall mlp=$BU/prof2-bake-gt.jsonl:mlp ;;
+    prof-tight)  # the tight Nerfels' cost on §3.51's line from the truth to the (default) bake's end
+      T=inversion_preset=depth,inversion_iters=64,inversion_rays=1024
+      nice -n 10 $PY scripts/bake_profile.py /work/runs9/demo-room $P20 "$OUT/prof-tight.jsonl" --max-pairs 8 \
+        --to $R/bake-gt/results.json --field tight=$T --field tight-bc=$T,renderer=baked-colour \
+        --s=-1,-0.5,0,0.5,1,1.5,2 --match-cache /work/cache/demo-room-sift --inversion-cache $OUT/inv
+      # the tight Nerfels toward their own run's end, and the default Nerfels toward that end
+      nice -n 10 $PY scripts/bake_profile.py /work/runs9/demo-room $P20 "$OUT/prof-tight-own.jsonl" --max-pairs 8 \
+        --to "$OUT/tight-gt/results.json" --field tight=$T --field tight-bc=$T,renderer=baked-colour \
+        --field bake= --field bc=renderer=baked-colour \
+        --s=-1,-0.5,0,0.5,1,1.5,2 --match-cache /work/cache/demo-room-sift --inversion-cache $OUT/inv
+      $PY scripts/bake_profile.py --report "$OUT/prof-tight-own.jsonl"
+      head -8 $BU/prof-bake-gt.jsonl > "$OUT/prof-default-first8.jsonl"
+      $PY scripts/bake_profile.py --report "$OUT/prof-tight.jsonl"
+      $PY scripts/bake_profile.py --report "$OUT/prof-default-first8.jsonl" ;;
     sub8)  # the first 8 pairs of the 20-pair runs, for the compare tables over the same 8
       for r in $R/bake-gt $R/bc-gt $BU/invd-gt $PNP; do
         $PY scripts/invdepth_perpair.py --subset $r/results.json $P8 "$OUT/sub8/$(basename $r)/results.json"
