@@ -21,7 +21,6 @@ minimum, and the ripple: the RMS of the profile about a quadratic fit.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import sys
@@ -106,21 +105,14 @@ def report(paths) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("dataset", nargs="?")
-    ap.add_argument("pairs", nargs="?")
-    ap.add_argument("out", nargs="?")
-    ap.add_argument("--report", nargs="+")
+    from render_fidelity import captured_parser, read_pairs
+
+    ap = captured_parser(__doc__)
     ap.add_argument("--to", help="RUN/results.json: the run whose end poses the lines lead to")
     ap.add_argument("--field", action="append", default=[], help="NAME=OPTION,OPTION (method options)")
     ap.add_argument("--s", type=lambda v: [float(x) for x in v.split(",")],
                     default=[round(-1 + 0.05 * i, 4) for i in range(61)])
     ap.add_argument("--max-pairs", type=int, default=0)
-    ap.add_argument("--model", default="assets/demo/model.pt")
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--match-cache")
-    ap.add_argument("--inversion-cache")
-    ap.add_argument("--option", action="append", default=[])
     a = ap.parse_args()
     if a.report:
         return report(a.report)
@@ -130,8 +122,7 @@ def main() -> None:
     from secant_costs import _poses
 
     ends = _poses(a.to)
-    with open(a.pairs) as f:
-        pairs = [(r["ref"], r["query"]) for r in csv.DictReader(f)]
+    pairs = read_pairs(a.pairs)
     pairs = [p for p in pairs if p in ends][: a.max_pairs or None]
     with open(a.out, "w") as out:
         for ref, query in pairs:

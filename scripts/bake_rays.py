@@ -23,7 +23,6 @@ prints the medians.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import statistics
@@ -198,17 +197,10 @@ def report(paths: list[str]) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("dataset", nargs="?")
-    ap.add_argument("pairs", nargs="?")
-    ap.add_argument("out", nargs="?")
-    ap.add_argument("--report", nargs="+")
-    ap.add_argument("--model", default="assets/demo/model.pt")
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--match-cache")
-    ap.add_argument("--inversion-cache")
+    from render_fidelity import captured_parser, read_pairs
+
+    ap = captured_parser(__doc__)
     ap.add_argument("--max-pairs", type=int, default=0)
-    ap.add_argument("--option", action="append", default=[])
     ap.add_argument("--bake", action="append", default=[], help="NAME=FIELD=VALUE: a bake with a BakeConfig field set")
     ap.add_argument("--shift", type=lambda v: [float(x) for x in v.split(",")], default=[],
                     help="H1,H2: each field's first-order shift over central differences of step H (m and rad)")
@@ -224,8 +216,7 @@ def main() -> None:
             ap.error(f"--bake wants NAME=FIELD=VALUE, got {spec!r}")
         bakes[parts[0]] = (parts[1], parts[2])
     a.bake = bakes
-    with open(a.pairs) as f:
-        pairs = [(r["ref"], r["query"]) for r in csv.DictReader(f)]
+    pairs = read_pairs(a.pairs)
     if a.max_pairs:
         pairs = pairs[:a.max_pairs]
     with open(a.out, "w") as out:

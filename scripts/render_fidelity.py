@@ -30,6 +30,29 @@ import time
 from pathlib import Path
 
 
+def captured_parser(doc: str) -> argparse.ArgumentParser:
+    """The arguments of the scripts built on ``captured_nerfels`` (``secant_costs``,
+    ``bake_rays``, ``bake_profile``): ``DATASET PAIRS OUT`` or ``--report FILE...``, ``--model``,
+    ``--features``, ``--match-cache``, ``--inversion-cache`` and ``--option KEY=VALUE``."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("dataset", nargs="?")
+    ap.add_argument("pairs", nargs="?")
+    ap.add_argument("out", nargs="?")
+    ap.add_argument("--report", nargs="+")
+    ap.add_argument("--model", default="assets/demo/model.pt")
+    ap.add_argument("--features", default="sift")
+    ap.add_argument("--match-cache")
+    ap.add_argument("--inversion-cache")
+    ap.add_argument("--option", action="append", default=[])
+    return ap
+
+
+def read_pairs(path) -> list[tuple[str, str]]:
+    """``[(ref, query)]`` of a pairs CSV (``nerfels pairs``), in its order."""
+    with open(path) as f:
+        return [(r["ref"], r["query"]) for r in csv.DictReader(f)]
+
+
 def captured_nerfels(a, pair):
     """``(result, capture, cpu s)``: the ``nerfels`` method on ``pair`` from the truth with one
     LM step, photometric only (``a.option`` on top), its refinement captured

@@ -23,7 +23,6 @@ descend if it were the roughness that stopped it.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import statistics
 import sys
@@ -139,18 +138,11 @@ def report(paths: list[str]) -> None:
 
 
 def main() -> None:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("dataset", nargs="?")
-    ap.add_argument("pairs", nargs="?")
-    ap.add_argument("out", nargs="?")
-    ap.add_argument("--report", nargs="+")
-    ap.add_argument("--model", default="assets/demo/model.pt")
-    ap.add_argument("--features", default="sift")
-    ap.add_argument("--match-cache")
-    ap.add_argument("--inversion-cache")
+    from render_fidelity import captured_parser, read_pairs
+
+    ap = captured_parser(__doc__)
     ap.add_argument("--pnp", help="PnP's results.json: its pose is scored too, as `pnp`")
     ap.add_argument("--run", action="append", default=[], help="NAME=RUN/results.json")
-    ap.add_argument("--option", action="append", default=[])
     ap.add_argument("--stencil-spread", type=int, default=0,
                     help="N: also the smoothed cost at the truth over N randomly rotated stencils (its noise)")
     ap.add_argument("--smooth", type=lambda v: [float(x) for x in v.split(",")], default=[],
@@ -168,8 +160,7 @@ def main() -> None:
         if not path:
             ap.error(f"--run wants NAME=PATH, got {spec!r}")
         poses[name] = _poses(path)
-    with open(a.pairs) as f:
-        pairs = [(r["ref"], r["query"]) for r in csv.DictReader(f)]
+    pairs = read_pairs(a.pairs)
     with open(a.out, "w") as out:
         for ref, query in pairs:
             row = _pair(a, ref, query, poses)
