@@ -201,7 +201,11 @@ def console() -> None:
     interpreter's finalisation, which costs about 0.6-1.0 CPU s with torch imported
     (4-6 s wall under a load of 18 on 2 cores: issue 24's "stops within a second"),
     after running the ``atexit`` handlers (logging, multiprocessing's child joins,
-    rerun's flush) and flushing stdout and stderr."""
+    rerun's flush) and flushing stdout and stderr.  glibc's allocator keeps up to 256 MiB of
+    freed heap instead of returning it to the kernel after every render (``_allocator``)."""
+    from nerfels.cli._allocator import tune_allocator
+
+    tune_allocator()
     status = main()
     if status in {128 + s for s in _STOP_SIGNALS} or _SKIP_FINALISATION:
         import atexit
