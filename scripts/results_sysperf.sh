@@ -6,6 +6,7 @@
 #   bash scripts/results_sysperf.sh              # the demo room's first synth-20 pair, HoloLens holo-22's first,
 #                                                # the weak regime's first (weak150-solved.csv): bake and baked-colour
 #   PARTS=env bash scripts/results_sysperf.sh    # the demo pair under each glibc variable alone and together
+#   PARTS=s4c bash scripts/results_sysperf.sh    # the demo pair with baked-colour and s4c (the secant LM)
 set -u
 cd "${ROOT:-$(dirname "$0")/..}"
 PY=${PY:-/work/main/.venv/bin/python}; O=runs/sp; P=/work/runs9/pairs; mkdir -p $O
@@ -40,3 +41,9 @@ env)
   done
   ;;
 esac; done
+# PARTS=s4c: the demo pair with baked-colour and the secant LM of §3.46 (s4c), before / after
+if [[ " ${PARTS:-main} " == *" s4c "* ]]; then
+  S4C="--option lm_fd_schedule=0.004 --option lm_jacobian=secant --option lm_fd_step=0.001"
+  one R-s4c-sys /work/cache/inv-demo-room-clean $SYS $ROOM $BC $S4C;  one R-s4c-fix /work/cache/inv-demo-room-clean "" $ROOM $BC $S4C
+  same R-s4c-sys R-s4c-fix
+fi
