@@ -155,6 +155,11 @@ def cmd_residuals(a) -> int:
             pred = pm.predict(T)
             obs, inside = sample_bilinear(image_tensor(pair.query.rgb), pm.uv)
         r = ((pred.colour - obs) * 255.0).numpy()  # [P, S, 3] grey levels
+        from nerfels.solve.fidelity import grid_spacing, prefilter_sigmas, prefiltered_samples
+
+        spacing = grid_spacing(pm.uv, pm.patch_shape)
+        obs_pf, _ = prefiltered_samples(image_tensor(pair.query.rgb), pm.uv, prefilter_sigmas(pm.uv, pm.patch_shape, 0.5))
+        r_pf = ((pred.colour - obs_pf) * 255.0).numpy()  # against the query anti-aliased at 0.5x the spacing
         mask = (pred.mask & inside).numpy()
         # the true surface at each query pixel, from the query's exact depth, in the reference
         uv = pm.uv.numpy()
@@ -186,6 +191,8 @@ def cmd_residuals(a) -> int:
             zc = P3[:, 2]
             row = {"ref": ref_name, "query": query_name, "patch": p, "n_mask": int(k.sum()),
                    "rms": float(np.sqrt((r[p][k] ** 2).mean())) if k.any() else math.nan,
+                   "rms_prefilter05": float(np.sqrt((r_pf[p][k] ** 2).mean())) if k.any() else math.nan,
+                   "spacing_px": float(spacing[p]),
                    "rms_seen": float(np.sqrt((r[p][k & seen[p]] ** 2).mean())) if (k & seen[p]).any() else math.nan,
                    "rms_unseen": float(np.sqrt((r[p][k & ~seen[p]] ** 2).mean())) if (k & ~seen[p]).any() else math.nan,
                    "unseen_share": float((k & ~seen[p]).sum() / max(k.sum(), 1)),
@@ -217,6 +224,12 @@ def report(rows) -> int:
           f"depth span {_med([r['depth_span'] for r in rows]):.3f} of the centre's depth; "
           f"stride {_med([r['stride'] for r in rows]):.0f}")
     ok = [r for r in rows if not math.isnan(r["rms"])]
+    print(f"  grid spacing {_med([r.get('spacing_px', math.nan) for r in ok]):.2f} px; RMS against the query "
+          f"prefiltered at 0.5x the spacing {_med([r.get('rms_prefilter05', math.nan) for r in ok]):.2f}")
+    tot = sum(r["n_mask"] * r["rms"] ** 2 for r in ok)
+    un = sum(r["n_mask"] * r["unseen_share"] * r["rms_unseen"] ** 2 for r in ok if not math.isnan(r["rms_unseen"]))
+    print(f"  share of the squared residual at the truth on pixels the cloud does not hold: {un / tot:.3f}; "
+          f"masked pixels a patch: median {_med([r['n_mask'] for r in ok]):.0f}")
     for key in ("unseen_share", "edge_share", "depth_span"):
         rho, p = spearmanr([r[key] for r in ok], [r["rms"] for r in ok])
         print(f"  Spearman rho(RMS, {key}) = {rho:+.2f} (p {p:.2g})")
