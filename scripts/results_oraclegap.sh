@@ -16,7 +16,7 @@ ROOMD="/work/runs9/demo-room --features sift --match-cache /work/cache/demo-room
 PHOTO="--start gt --option preset=noise --option reprojection=false"
 SIM="--pairs $P20 --method simulated $PHOTO"
 PNP=/work/runs10/room-clean-sift-pnp
-VARIANTS="plain maxpts r015 ps32 ps8 bright pf05 blur2 sel12"
+VARIANTS="plain maxpts r015 ps32 ps8 bright pf05 blur2 sel12 sel24"
 opts() {  # the one option each variant changes
   case $1 in
     plain) ;;
@@ -28,6 +28,7 @@ opts() {  # the one option each variant changes
     pf05) echo "--option query_prefilter=0.5" ;;    # the query anti-aliased per patch: a Gaussian of 0.5x its grid spacing
     blur2) echo "--option blur_sigmas=2" ;;        # both images blurred by 2 px (one level)
     sel12) echo "--option n_select=12" ;;          # twice the patches a pair (the same 8 x 6 grid)
+    sel24) echo "--option n_select=24" ;;          # four times
   esac
 }
 for step in "$@"; do
