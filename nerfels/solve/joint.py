@@ -1075,24 +1075,19 @@ class JointOptimizer(Problem):
         brightness fit).  The stencil is rendered once: its renders give both the average
         and the Jacobian, whose arithmetic is ``solve.lm.central_differences``' (so the
         blocks are those of ``lm_accept="exact"`` at ``T``, bit for bit)."""
-        h = float(self._secant)
-        T = T.detach()
-        eye = torch.eye(6, dtype=T.dtype)
         pm = self.patch_model
         costs: list[float] = []
-        cols: list[list[Tensor]] = []
+
+        def at(Tx: Tensor) -> tuple[Tensor, ...]:  # one stencil pose: its cost kept, its outputs differenced
+            pred = None if pm is None else pm.predict(Tx)
+            costs.append(float(self._terms(Tx, pred=pred)[0].total))
+            uv = self.camera.project(transform_points(Tx, self.points))[0]
+            return (uv,) if pred is None else (uv, pred.colour, self._sample_query(pred.uv)[0])
+
+        J = central_differences(at, T, float(self._secant))
+        secant = (J[0], None, None) if pm is None else J
         with torch.no_grad():
-            for j in range(6):
-                outs = []
-                for Tx in (se3_exp(h * eye[j]) @ T, se3_exp(-h * eye[j]) @ T):
-                    pred = None if pm is None else pm.predict(Tx)
-                    costs.append(float(self._terms(Tx, pred=pred)[0].total))
-                    uv = self.camera.project(transform_points(Tx, self.points))[0]
-                    outs.append((uv,) if pred is None else (uv, pred.colour, self._sample_query(pred.uv)[0]))
-                cols.append([(a - b) / (2 * h) for a, b in zip(*outs)])
-            J = [torch.stack([c[i] for c in cols], -1) for i in range(len(cols[0]))]
-            secant = (J[0], None, None) if pm is None else (J[0], J[1], J[2])
-            terms, blocks = self._terms(T, jacobian=True, secant=secant)
+            terms, blocks = self._terms(T.detach(), jacobian=True, secant=secant)
         return terms, blocks, sum(costs) / len(costs)
 
     # -- the run (solve.problem) ------------------------------------------------------------
