@@ -3,7 +3,8 @@ mistakes in the code of the recent waves, each with the test files that should c
 
     python scripts/plant_bug.py --batch scripts/plants_wave.py [--only SUBSTRING]
 
-Each entry: ``(where, file, old text, new text, test files)``.
+Each entry: ``(where, file, old text, new text, test files)``; old and new may be tuples
+(one mistake made in several places of the file).
 """
 
 D = "nerfels/methods/direct.py"
@@ -72,8 +73,13 @@ PLANTS = [
     ("confidence hull of all matches", CONF, "hull_fraction=convex_hull_area(xy_in)", "hull_fraction=convex_hull_area(np.asarray(xy_query, np.float64))", CONFT),
     ("confidence margin <=", CONF, "c.margin < self.min_margin:", "c.margin <= self.min_margin:", CONFT),
     # ---- methods/memo.py, eval/inversion_cache.py, inversion key
-    ("memo key drops the seed", MEMO, "return (ref.name, query.name, int(stage.seed), _pipeline_key", "return (ref.name, query.name, _pipeline_key", MEMOT),
-    ("memo key drops lift config", MEMO, "_config_key(stage.pnp_config), _config_key(stage.lift_config))", "_config_key(stage.pnp_config))", MEMOT),
+    # The seed reaches the PnP key twice: as "seed" and through the matches key's RNG state
+    # (solve's rng is seeded from it); dropping one alone changes no key (an equivalent
+    # mutant, MISSED in session 14), so the plant drops both.
+    ("memo key drops the seed", MEMO, ("\"matches\": matches_key, \"seed\": int(stage.seed),",
+                                       "rng = np.random.default_rng(pair_seed(stage.seed, ref.name, query.name))"),
+     ("\"matches\": matches_key,", "rng = np.random.default_rng(pair_seed(0, ref.name, query.name))"), MEMOT),
+    ("memo key drops lift config", MEMO, "\"pnp\": repr(stage.pnp_config), \"lift\": repr(stage.lift_config),", "\"pnp\": repr(stage.pnp_config),", MEMOT),
     ("model digest drops textures", MEMO, "    feed_digest(h, \"textures\", getattr(model, \"textures\", None))\n    return h.hexdigest()", "    return h.hexdigest()", MEMOT),
     ("bake key drops the poses", MEMO, "    feed_digest(h, \"T_ref_nerfel\", T_ref_nerfel)\n", "", MEMOT),
     ("inversion key drops K_crop", "nerfels/solve/inversion.py", "\"rays_d\", \"center_cam\", \"K_crop\")", "\"rays_d\", \"center_cam\")", MEMOT + ICT),

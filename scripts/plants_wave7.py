@@ -47,8 +47,9 @@ PLANTS = [
      "o = self.rays_o + torch.linalg.cross(self.rays_o, omega) + v", NPT),
     ("reverse Jacobian rotation sign", NP, "d = self.rays_d + torch.linalg.cross(self.rays_d, omega)",
      "d = self.rays_d + torch.linalg.cross(omega, self.rays_d)", NPT),
-    ("memo frame equality ignores depth", MEMO, "np.array_equal(a.rgb, b.rgb) and np.array_equal(a.depth, b.depth)",
-     "np.array_equal(a.rgb, b.rgb)", MEMOT),
+    ("memo frame key ignores depth", MEMO, "{name: array_digest(_frame_value(frame, name)) for name in reads}",
+     "{name: array_digest(_frame_value(frame, name)) for name in reads if name != \"depth\"}", MEMOT),
+    ("pnp key ignores the reference depth", MEMO, "\"ref_depth\": array_digest(ref.depth), ", "", MEMOT),
     ("diagnose sigma ratio inverted", DIAG, '"sigma_r": ratio(p.sigma_r_deg, r.sigma_r_deg)',
      '"sigma_r": ratio(r.sigma_r_deg, p.sigma_r_deg)', DIAGT),
 ]
