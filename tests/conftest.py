@@ -8,6 +8,12 @@ Tests that use the fixture are marked ``shared_data`` automatically, so
 feature matching and PnP + RANSAC calls (what a reused PnP stage must not repeat).
 ``full_disk`` is a real small disk to fill (``tests.helpers.fill_disk``).  ``demo_scene_copy``
 copies the demo scene, rendered once a session, into a folder.
+
+Threads: every test and fixture runs at one intra-op torch thread with ``OMP_NUM_THREADS``,
+``MKL_NUM_THREADS`` and ``OPENBLAS_NUM_THREADS`` at 1 (what child processes inherit), set
+before any other fixture (``_one_thread_session``) and put back after each test
+(``_threads_as_found``): no test's threads depend on the files that ran before it.  A test
+that wants another count sets it (``tests.helpers.torch_threads``).
 """
 
 from __future__ import annotations
@@ -82,16 +88,50 @@ def pnp_calls(monkeypatch) -> dict[str, int]:
     return counts
 
 
+@pytest.fixture(scope="session", autouse=True)
+def _one_thread_session():
+    """One thread for the session, from before the first fixture (the root conftest's
+    autouse session fixtures are set up before every other fixture) to its end.
+
+    The suite runs one test at a time on 2 cores, its networks and renders are tiny, and one
+    thread is faster than two fighting over the cores that the test's own child processes
+    use.  Set here once, a module's or the session's fixtures (trainings, renders, solves)
+    run at the count their tests run at.  Before, the count depended on order: a module
+    fixture ran before its file's ``one_torch_thread``, at torch's default (all cores) when
+    the file ran alone, and in the suite at whatever an earlier test had left -- one thread
+    and ``OMP_NUM_THREADS=1`` from the first in-process ``nerfels`` command (``--threads``
+    defaults to 1 and is not restored) or from a module fixture that set it and never put
+    it back."""
+    from nerfels.numerics import restore_threads, set_threads
+
+    before = set_threads(1)  # torch (loaded: the test modules import it) and the variables
+    try:
+        yield
+    finally:
+        restore_threads(before)
+
+
+@pytest.fixture(autouse=True)
+def _threads_as_found():
+    """After each test, torch's thread count and the thread variables are the session's
+    again (one), whatever the test, a fixture of its module or an in-process ``nerfels``
+    command set."""
+    from nerfels.numerics import set_threads
+
+    yield
+    set_threads(1)
+
+
 @pytest.fixture
 def one_torch_thread():
-    """Tiny networks: one intra-op thread is faster than two fighting over shared cores
-    (``pytestmark = pytest.mark.usefixtures("one_torch_thread")`` in a module)."""
-    import torch
+    """One intra-op torch thread for the test (restored after): the session's count
+    already (``_one_thread_session``); a module marked with it
+    (``pytestmark = pytest.mark.usefixtures("one_torch_thread")``) had its figures measured
+    at one thread."""
+    from tests.helpers import torch_threads
 
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+    with torch_threads(1):
+        yield
 
 
 @pytest.fixture

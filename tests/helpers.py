@@ -1,12 +1,29 @@
 """Helpers shared by test packages (import as ``from tests.helpers import ...``): a real
 full disk (the fixture that mounts one is ``full_disk`` in ``tests/conftest.py``), a
-script of ``scripts/`` imported as a module (``load_script``), and the tiny mined room that
-the training, inversion and ``nerfels``-method tests share (``tiny_room``)."""
+script of ``scripts/`` imported as a module (``load_script``), the tiny mined room that
+the training, inversion and ``nerfels``-method tests share (``tiny_room``), and torch's
+intra-op thread count set for a block and restored after it (``torch_threads``)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
+from collections.abc import Iterator
 from pathlib import Path
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """torch's intra-op thread count is ``n`` inside the block and what it was before
+    after it (also when the block raises)."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
 
 
 def fill_disk(folder: Path, leave_bytes: int) -> None:

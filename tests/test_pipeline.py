@@ -24,11 +24,8 @@ W, H = 96, 72
 
 @pytest.fixture(scope="module")
 def seq_path(tmp_path_factory) -> Path:
-    import torch
-
     from nerfels.data.synth import SynthConfig, write_synthetic_sequence
 
-    torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("pipeline") / "seq"
     write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
     return root

@@ -109,7 +109,6 @@ def test_checkpoint_of_a_textured_decoder_without_textures_is_refused(tiny_mined
 def trained_textured(tiny_mined):
     from nerfels.train import NerfelModel
 
-    torch.set_num_threads(1)
     tr = AutoDecoder(_textured(iters=200), tiny_mined.n_nerfels)
     tr.init_textures(textures_from_crops(tiny_mined, R))
     fit(tr, RaySet.from_mined(tiny_mined), progress=False)

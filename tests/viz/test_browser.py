@@ -24,14 +24,11 @@ WINDOW = (1280, 800)
 
 @pytest.fixture(scope="module")
 def app(tmp_path_factory):
-    import torch
-
     from nerfels.data.readers import open_sequence
     from nerfels.data.synth import SynthConfig, write_synthetic_sequence
     from nerfels.methods import MethodContext, get_method
     from nerfels.solve.events import Recorder
 
-    torch.set_num_threads(1)
     root = tmp_path_factory.mktemp("browser") / "seq"
     write_synthetic_sequence(root, SynthConfig(frames=3, width=W, height=H), progress=False)
     seq = open_sequence(root)

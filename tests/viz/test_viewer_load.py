@@ -45,9 +45,6 @@ def seq_path(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def app(seq_path):
-    import torch
-
-    torch.set_num_threads(1)
     # preset=paper: the paper's Adam runs all its iterations (the default LM stops when converged),
     # which the streaming and Stop tests below need
     a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"preset": "paper", "iters": 12},

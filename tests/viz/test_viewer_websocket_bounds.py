@@ -29,9 +29,6 @@ def seq_path(tmp_path_factory) -> Path:
 
 @pytest.fixture(scope="module")
 def app(seq_path):
-    import torch
-
-    torch.set_num_threads(1)
     a = ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", options={"preset": "paper"}, port=0)
     yield a
     a.close()

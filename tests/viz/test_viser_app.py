@@ -153,12 +153,9 @@ def tiny_model(tmp_path_factory) -> Path:
 @pytest.fixture(scope="module")
 def planar_history(seq_path):
     """(recorder, T_gt) of a 12-iteration planar solve of frames 0 -> 1 with patches."""
-    import torch
-
     from nerfels.data.readers import open_sequence
     from nerfels.methods import MethodContext, get_method
 
-    torch.set_num_threads(1)
     seq = open_sequence(seq_path)
     ref, query = seq[0], seq[1]
     rec = Recorder(wants={"patches"})
