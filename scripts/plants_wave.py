@@ -82,7 +82,8 @@ PLANTS = [
     ("memo key drops lift config", MEMO, "\"pnp\": repr(stage.pnp_config), \"lift\": repr(stage.lift_config),", "\"pnp\": repr(stage.pnp_config),", MEMOT),
     ("model digest drops textures", MEMO, "    feed_digest(h, \"textures\", getattr(model, \"textures\", None))\n    return h.hexdigest()", "    return h.hexdigest()", MEMOT),
     ("bake key drops the poses", MEMO, "    feed_digest(h, \"T_ref_nerfel\", T_ref_nerfel)\n", "", MEMOT),
-    ("inversion key drops K_crop", "nerfels/solve/inversion.py", "\"rays_d\", \"center_cam\", \"K_crop\")", "\"rays_d\", \"center_cam\")", MEMOT + ICT),
+    # MISSED by the memo and cache files alone (sessions 7 and 13); the key's own test catches it.
+    ("inversion key drops K_crop", "nerfels/solve/inversion.py", "\"rays_d\", \"center_cam\", \"K_crop\")", "\"rays_d\", \"center_cam\")", MEMOT + ICT + ["tests/solve/test_inversion_key.py"]),
     ("inversion key drops up", "nerfels/solve/inversion.py", "    feed_digest(h, \"up_cam\", None if up_cam is None", "    0 and feed_digest(h, \"up_cam\", None if up_cam is None", MEMOT + ICT),
     ("inversion cache key not checked", IC, "meta.get(\"version\") != MEMO_VERSION or meta.get(\"key\") != key", "meta.get(\"version\") != MEMO_VERSION", ICT),
     # ---- geometry/numpy_ops.py

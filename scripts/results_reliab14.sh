@@ -23,6 +23,8 @@ PYTHONPATH=$PWD nice -n 10 "$PY" scripts/plant_bug.py --batch scripts/plants_wav
   | tee "$OUT/plants-wave.md"
 PYTHONPATH=$PWD nice -n 10 "$PY" scripts/plant_bug.py --batch scripts/plants_wave7.py --only "key ignores" \
   | tee "$OUT/plants-wave7.md"
+PYTHONPATH=$PWD nice -n 10 "$PY" scripts/plant_bug.py --batch scripts/plants_wave.py --only "K_crop" \
+  | tee "$OUT/plants-kcrop.md"
 
 # 3. The before tree, and the thread state at each test's and fixture's setup in the first
 #    three files of the suite's order (a pytest plugin written here: torch's count, OMP_NUM_THREADS).
