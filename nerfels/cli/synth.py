@@ -9,6 +9,7 @@ examples:
   nerfels synth out/room0                       # procedural room, seed 0, 60 frames 640x480
   nerfels synth out/room3 --seed 3 --frames 120
   nerfels synth out/small --width 160 --height 120 --frames 10
+  nerfels synth out/room-aa --width 320 --height 240 --supersample 4   # antialiased colour (16 rays a pixel)
   nerfels synth out/bunny --mesh bunny.ply --up y   # orbit round a coloured/textured mesh
 
 The folder reads like 7-Scenes data (`nerfels.data.open_sequence(OUT)`), plus exact
@@ -25,6 +26,9 @@ def add_arguments(parser) -> None:
     parser.add_argument("--width", type=int, default=640, help="image width in pixels (default 640)")
     parser.add_argument("--height", type=int, default=480, help="image height in pixels (default 480)")
     parser.add_argument("--hfov", type=float, default=62.71, help="horizontal field of view in degrees (default 62.71: fx = 525 at 640 px)")
+    parser.add_argument("--supersample", type=int, default=1, metavar="N",
+                        help="antialias the colour: each pixel the mean of N x N rays on a regular sub-pixel grid "
+                             "(box filter); depth and normals stay the pixel centre's ray (default 1: point-sampled)")
     parser.add_argument("--mesh", metavar="FILE", help="render this mesh (.ply/.obj/...) on an orbit instead of a room")
     parser.add_argument("--up", choices=("x", "y", "z"), default="z", help="the mesh's up axis for the orbit (default z)")
     parser.add_argument("--workers", type=int, default=None, help="frames rendered at once (default: one per CPU, at most 4)")
@@ -38,7 +42,7 @@ def run(args) -> int:
     from nerfels.data.synth import SynthConfig, write_synthetic_sequence
 
     config = SynthConfig(seed=args.seed, frames=args.frames, width=args.width, height=args.height,
-                         hfov_deg=args.hfov, mesh_up=args.up)
+                         hfov_deg=args.hfov, mesh_up=args.up, supersample=args.supersample)
     start = time.perf_counter()
     out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.force,
                                    progress=not args.quiet, workers=args.workers)

@@ -203,21 +203,24 @@ def pose_at(poses: np.ndarray, t: float) -> np.ndarray:
 
 # ---------------------------------------------------------------- colour
 def render_colour(scene, K: np.ndarray, poses: np.ndarray, index: int, width: int, height: int,
-                  blur_exposure: float = 0.0, blur_samples: int = 8, rs_tau: float = 0.0) -> np.ndarray:
+                  blur_exposure: float = 0.0, blur_samples: int = 8, rs_tau: float = 0.0,
+                  supersample: int = 1) -> np.ndarray:
     """Frame ``index``'s colour, float ``[H, W, 3]`` in [0, 1], with motion blur and / or a
-    rolling shutter (see the module docstring).  With both off it is ``render_frame``'s
-    colour before rounding (``round(255 c)`` is its uint8 image exactly)."""
-    from nerfels.data.synth import _camera_directions, _cast_from_point
+    rolling shutter (see the module docstring), each pixel the mean over its ``supersample^2``
+    sub-pixel rays (the sequence's own filter, ``SynthConfig.supersample``).  With blur and
+    rolling shutter off it is ``render_frame``'s colour before rounding (``round(255 c)`` is its
+    uint8 image exactly)."""
+    from nerfels.data.synth import _cast_from_point, subpixel_directions
 
-    K = np.asarray(K, np.float64)
-    dirs_cam = _camera_directions(K.tobytes(), int(width), int(height))  # [3, H W]
+    sub = subpixel_directions(K, width, height, supersample)  # each [3, H W], camera frame
     offsets = [0.0] if blur_exposure <= 0 else list(
         (np.arange(blur_samples) + 0.5) / blur_samples * blur_exposure - blur_exposure / 2)
     out = np.zeros((3, height * width))
     if rs_tau == 0:
         for s in offsets:
             T = pose_at(poses, index + s)
-            out += _cast_from_point(scene, T[:3, 3].copy(), T[:3, :3] @ dirs_cam)[3]
+            for dirs_cam in sub:
+                out += _cast_from_point(scene, T[:3, 3].copy(), T[:3, :3] @ dirs_cam)[3]
     else:
         v0 = height / 2
         for v in range(height):
@@ -225,7 +228,10 @@ def render_colour(scene, K: np.ndarray, poses: np.ndarray, index: int, width: in
             row_t = index + rs_tau * (v - v0) / height
             for s in offsets:
                 T = pose_at(poses, row_t + s)
-                out[:, cols] += _cast_from_point(scene, T[:3, 3].copy(), T[:3, :3] @ dirs_cam[:, cols])[3]
+                for dirs_cam in sub:
+                    out[:, cols] += _cast_from_point(scene, T[:3, 3].copy(), T[:3, :3] @ dirs_cam[:, cols])[3]
+    if len(sub) > 1:  # the same order of operations as render_frame's: the sub-pixel mean first
+        out /= len(sub)
     return (out / len(offsets)).T.reshape(height, width, 3)
 
 
@@ -378,7 +384,7 @@ def degrade_frame(src: Path, info: dict, config: DegradeConfig, index: int, room
     if config.renders:
         scene, sc, poses = room
         colour = render_colour(scene, sc.K, poses, index, sc.width, sc.height,
-                               config.blur_exposure, config.blur_samples, config.rs_tau)
+                               config.blur_exposure, config.blur_samples, config.rs_tau, sc.supersample)
     else:
         bgr = cv2.imread(f"{stem}.color.png", cv2.IMREAD_COLOR)
         if bgr is None:

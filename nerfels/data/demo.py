@@ -222,7 +222,9 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True) 
             cached = json.loads((folder / SCENE_FILE).read_text())
         except (OSError, ValueError):
             cached = {}
-        if (cached.get("config") == asdict(assets.synth) and cached.get("generator_version") == GENERATOR_VERSION
+        # A scene.json written before SynthConfig.supersample existed was point-sampled (1).
+        cached_config = {"supersample": 1, **cached["config"]} if isinstance(cached.get("config"), dict) else None
+        if (cached_config == asdict(assets.synth) and cached.get("generator_version") == GENERATOR_VERSION
                 and scene_digest(folder) == assets.content_sha256):
             return folder, True
     write_synthetic_sequence(folder, assets.synth, progress=progress)

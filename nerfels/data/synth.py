@@ -13,7 +13,14 @@ its position. It is rendered by ray casting with Embree (one call per frame), ex
   interpolated corner colours) times ``ambient + (1 - ambient) |n . l|`` with ``l`` the
   direction to a point light: view-independent, two-sided Lambertian, no shadows;
 * normals are the triangles' geometric normals, in the camera frame, turned to face the
-  camera.
+  camera;
+* ``supersample = N`` (default 1) antialiases the colour only: each pixel's colour is the
+  mean of ``N x N`` rays on a regular grid inside the pixel, at offsets
+  ``(k + 0.5) / N - 0.5`` (``k = 0 .. N - 1``) from its centre in u and in v (a box filter over
+  the pixel's square, :func:`subpixel_offsets`), rounded to uint8 once; depth and normals
+  stay those of the pixel centre's ray, exact. ``N = 1`` is one ray through the centre
+  (point-sampled colour: textures finer than a pixel alias), the same images bit for bit
+  as before the option existed.
 
 Default scene (:func:`build_room`): a procedural room from ``nerfels.data.synth_room``
 (world ``+z`` up, floor ``z = 0``), textured with images bundled in scikit-image, seen
@@ -68,6 +75,10 @@ class SynthConfig:
             swings by about this much either side of the room's view axis per loop.
         pitch_deg: mean pitch (negative looks down).
         mesh_up: the up axis of a ``--mesh`` model ("x", "y" or "z") the orbit turns about.
+        supersample: colour rays per pixel along each axis (1-16): the colour is the mean of
+            ``supersample^2`` rays on a regular sub-pixel grid (box filter, see the module
+            docstring); depth and normals are always the pixel centre's ray. 1 (default):
+            point-sampled colour. The cost grows as ``supersample^2``.
     """
 
     seed: int = 0
@@ -81,6 +92,7 @@ class SynthConfig:
     yaw_amplitude_deg: float = 30.0
     pitch_deg: float = -12.0
     mesh_up: str = "z"
+    supersample: int = 1
 
     def __post_init__(self) -> None:
         checks = [
@@ -95,6 +107,7 @@ class SynthConfig:
             ("pitch_deg", -80.0 <= self.pitch_deg <= 80.0, "in [-80, 80]"),
             ("mesh_up", self.mesh_up in ("x", "y", "z"), "one of x, y, z"),
             ("seed", 0 <= self.seed < 2**63, "in [0, 2^63)"),
+            ("supersample", isinstance(self.supersample, int) and 1 <= self.supersample <= 16, "an integer in [1, 16]"),
         ]
         check_fields(self, checks)
 
@@ -453,13 +466,42 @@ def pixel_grid(width: int, height: int) -> np.ndarray:
     return np.stack([u.ravel(), v.ravel()], axis=1).astype(np.float64)
 
 
+def subpixel_offsets(supersample: int) -> np.ndarray:
+    """Offsets ``[N * N, 2]`` (du, dv) from a pixel's centre of a regular ``N x N`` grid inside
+    the pixel's square ``[-0.5, 0.5)^2``: ``(k + 0.5) / N - 0.5`` for ``k = 0 .. N - 1``, v outer.
+    Their mean is 0, so the grid is centred on the pixel centre (integer coordinates);
+    ``N = 1`` is the centre alone."""
+    n = int(supersample)
+    if n < 1:
+        raise ValueError(f"supersample must be at least 1, got {supersample}")
+    k = (np.arange(n) + 0.5) / n - 0.5
+    dv, du = np.meshgrid(k, k, indexing="ij")
+    return np.stack([du.ravel(), dv.ravel()], axis=1)
+
+
+def subpixel_directions(K: np.ndarray, width: int, height: int, supersample: int) -> list[np.ndarray]:
+    """Camera-frame directions ``[3, H * W]`` of every pixel, one array per sub-pixel offset of
+    :func:`subpixel_offsets`: ``K^-1 [u + du, v + dv, 1]`` (camera z stays 1). With
+    ``supersample = 1`` the one array is the pixel centres' ``K^-1 [u, v, 1]`` itself."""
+    K = np.asarray(K, np.float64)
+    centre = _camera_directions(K.tobytes(), int(width), int(height))
+    if supersample == 1:
+        return [centre]
+    K_inv = np.linalg.inv(K)
+    # K^-1 [u + du, v + dv, 1] = K^-1 [u, v, 1] + K^-1 [du, dv, 0]: one shift per offset.
+    return [centre + (K_inv @ np.array([du, dv, 0.0]))[:, None] for du, dv in subpixel_offsets(supersample)]
+
+
 def render_frame(
-    scene: Scene, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int
+    scene: Scene, K: np.ndarray, T_world_cam: np.ndarray, width: int, height: int, supersample: int = 1,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Render one view.
 
     Args:
         K: intrinsics ``[3, 3]``; T_world_cam: camera-to-world pose ``[4, 4]``.
+        supersample: N: the colour is the mean of N x N rays on a regular grid inside each
+            pixel (box filter, :func:`subpixel_offsets`), rounded once; 1 (default) is the
+            centre ray alone. Depth and normals are the centre ray's whatever N.
 
     Returns:
         rgb ``[H, W, 3]`` uint8, depth ``[H, W]`` float32 z-depth in metres (0 = no hit),
@@ -470,9 +512,16 @@ def render_frame(
     T_world_cam = np.asarray(T_world_cam, np.float64)
     if K.shape != (3, 3) or T_world_cam.shape != (4, 4):
         raise ValueError(f"K must be [3, 3] and T_world_cam [4, 4], got {K.shape} and {T_world_cam.shape}")
+    if not (isinstance(supersample, (int, np.integer)) and supersample >= 1):
+        raise ValueError(f"supersample must be an integer >= 1, got {supersample!r}")
     R, origin = T_world_cam[:3, :3], T_world_cam[:3, 3].copy()
     dirs = R @ _camera_directions(K.tobytes(), int(width), int(height))  # [3, H * W] world
     face, t, normals, colors = _cast_from_point(scene, origin, dirs)
+    if supersample > 1:  # the colour alone from the sub-pixel rays; a miss adds black, as at N = 1
+        colors = np.zeros_like(colors)
+        for d_cam in subpixel_directions(K, width, height, int(supersample)):
+            colors += _cast_from_point(scene, origin, R @ d_cam)[3]
+        colors /= int(supersample) ** 2
     rgb = np.round(colors.T * 255.0).astype(np.uint8).reshape(height, width, 3)
     depth = t.astype(np.float32).reshape(height, width)
     normals_cam = (R.T @ normals).T.astype(np.float32).reshape(height, width, 3)
@@ -758,7 +807,7 @@ def write_synthetic_sequence(
     n_workers = min(workers or min(4, os.cpu_count() or 1), config.frames)
 
     def render_and_write(i: int) -> None:
-        rgb, depth, normals = render_frame(scene, K, poses[i], config.width, config.height)
+        rgb, depth, normals = render_frame(scene, K, poses[i], config.width, config.height, config.supersample)
         write_frame(tmp, i, rgb, depth, normals, poses[i])
 
     # Build the lazily cached per-scene data now, not concurrently inside the threads.
@@ -789,6 +838,11 @@ def write_synthetic_sequence(
                           "facing the camera (n . ray < 0); 0 where there is no surface",
             },
             "pixel_convention": "pixel centres at integer (u, v); the ray through (u, v) is K^-1 [u, v, 1]",
+            "supersample": config.supersample,
+            "colour_filter": ("point-sampled: the colour of the pixel centre's ray" if config.supersample == 1 else
+                              f"box filter: the mean colour of {config.supersample}x{config.supersample} rays through "
+                              "(u + du, v + dv), du, dv = (k + 0.5) / N - 0.5, k = 0..N-1; depth and normals are "
+                              "the pixel centre's ray"),
             "shading": "albedo * (ambient + (1 - ambient) * |n . l|), point light, no shadows, view-independent",
             "scene": scene.description, "trajectory": traj, "config": asdict(config),
         }

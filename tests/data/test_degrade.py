@@ -159,6 +159,21 @@ def test_blur_with_zero_exposure_or_zero_motion_is_the_sharp_render(room, config
     assert np.abs(cb - mean).max() < 1e-12 and np.abs(cb - c0).mean() > 1e-3
 
 
+def test_render_causes_keep_the_sequences_supersampling(room, config):
+    """A supersampled room's blur re-render filters each sub-frame as the room was: with no
+    blur its colour is ``render_frame(..., supersample=2)``'s exactly, and blur averages
+    the supersampled sub-frames."""
+    scene, poses = room
+    rgb2, _, _ = render_frame(scene, config.K, poses[2], W, H, supersample=2)
+    c2 = D.render_colour(scene, config.K, poses, 2, W, H, supersample=2)
+    assert np.array_equal(np.round(c2 * 255).astype(np.uint8), rgb2)
+    assert np.abs(c2 - D.render_colour(scene, config.K, poses, 2, W, H)).mean() > 1e-3
+    cb = D.render_colour(scene, config.K, poses, 2, W, H, blur_exposure=0.5, blur_samples=2, supersample=2)
+    mean = np.mean([D.render_colour(scene, config.K, np.stack([D.pose_at(poses, 2 + s)] * 3), 0, W, H, supersample=2)
+                    for s in (-0.125, 0.125)], axis=0)
+    assert np.abs(cb - mean).max() < 1e-12
+
+
 def test_rolling_shutter_with_zero_tau_is_the_global_render(room, config):
     scene, poses = room
     c0 = D.render_colour(scene, config.K, poses, 3, W, H)

@@ -361,3 +361,107 @@ def test_photo_aspects_match_the_images():
     for name, aspect in PHOTO_ASPECT.items():
         img, found = load_texture(name)
         assert img.shape == (512, 512, 3) and abs(found - aspect) < 1e-9, name
+
+
+# --------------------------------------------------------------------------- supersampling
+
+
+def _down_view(scene_K=None):
+    """Straight down from 1.5 m at the random-texture floor: 1.5 texels a pixel (f = 100), so
+    a point-sampled pixel aliases the texture and its box mean differs from its centre."""
+    K = np.array([[100.0, 0, 23.5], [0, 100.0, 17.5], [0, 0, 1]]) if scene_K is None else scene_K
+    T = look_at(np.array([0.013, -0.021, 1.5]), np.array([0.013, -0.021, 0.0]), np.array([0.0, 1.0, 0.0]))
+    return K, T
+
+
+def test_subpixel_offsets_are_a_centred_regular_grid():
+    np.testing.assert_array_equal(synth.subpixel_offsets(1), [[0.0, 0.0]])
+    o = synth.subpixel_offsets(4)
+    assert o.shape == (16, 2)
+    np.testing.assert_allclose(np.unique(o[:, 0]), [-0.375, -0.125, 0.125, 0.375])
+    np.testing.assert_allclose(o.mean(0), 0.0, atol=1e-15)  # centred on the integer pixel centre
+    assert len({tuple(x) for x in o}) == 16 and (np.abs(o) < 0.5).all()
+    with pytest.raises(ValueError, match="supersample"):
+        synth.subpixel_offsets(0)
+
+
+def test_supersample_one_is_the_centre_ray_bit_for_bit(room, poses, config):
+    """N = 1 is today's render: the colour is round(255 c) of the centre rays' colours of
+    ``_cast_from_point``, the same arrays as without the argument."""
+    T = poses[2]
+    plain = render_frame(room, config.K, T, W, H)
+    one = render_frame(room, config.K, T, W, H, supersample=1)
+    for a, b in zip(plain, one):
+        np.testing.assert_array_equal(a, b)
+    dirs = T[:3, :3] @ synth._camera_directions(config.K.tobytes(), W, H)
+    colours = synth._cast_from_point(room, T[:3, 3].copy(), dirs)[3]
+    np.testing.assert_array_equal(one[0].reshape(-1, 3), np.round(colours.T * 255.0).astype(np.uint8))
+
+
+def test_supersampled_colour_is_the_mean_of_its_subpixel_rays():
+    """On the textured floor, render_frame's N = 4 colour equals the mean of the colours that
+    the slow reference (every ray against every triangle) gives at the 16 sub-pixel points
+    ``(u + (k + 0.5) / 4 - 0.5, v + ...)``: a grid shifted or scaled by a quarter pixel
+    would move each sample by 0.375 texels of a random texture and fail. Depth and normals
+    stay the centre ray's, bit for bit."""
+    scene, _ = _plane_scene()
+    K, T = _down_view()
+    rgb4, depth4, normals4 = render_frame(scene, K, T, 48, 36, supersample=4)
+    rgb1, depth1, normals1 = render_frame(scene, K, T, 48, 36)
+    np.testing.assert_array_equal(depth4, depth1)
+    np.testing.assert_array_equal(normals4, normals1)
+    rng = np.random.default_rng(1)
+    pix = np.stack([rng.integers(0, 48, 60), rng.integers(0, 36, 60)], 1).astype(np.float64)  # [P, 2]
+    k = (np.arange(4) + 0.5) / 4 - 0.5
+    sub = (pix[:, None, None, :] + np.stack(np.meshgrid(k, k), -1)[None]).reshape(-1, 2)  # [P * 16, 2]
+    hits = cast_rays_brute_force(scene, *camera_rays(K, T, sub))
+    want = hits.colors.reshape(len(pix), 16, 3).mean(1) * 255.0  # [P, 3]
+    got = rgb4[pix[:, 1].astype(int), pix[:, 0].astype(int)].astype(np.float64)
+    assert np.abs(got - want).max() <= 0.5 + 1e-6
+    assert np.abs(rgb1.astype(float) - rgb4).mean() > 5.0, "the texture should alias at 1.5 texels a pixel"
+
+
+def test_supersampling_converges_to_the_pixel_box_integral():
+    """The pixel's box integral of the floor's colour, by brute force (64 x 64 slow-reference
+    rays a pixel): the 4 x 4 mean is within 2 grey levels RMS of it (measured 1.06), a tenth of
+    the point sample's error (the aliasing: 19.9 grey levels on this texture), and 8 x 8
+    nearer still (0.42)."""
+    scene, _ = _plane_scene()
+    K, T = _down_view()
+    w, h = 48, 36
+    renders = {n: render_frame(scene, K, T, w, h, supersample=n)[0].astype(np.float64) for n in (1, 4, 8)}
+    rng = np.random.default_rng(2)
+    pix = np.stack([rng.integers(0, w, 12), rng.integers(0, h, 12)], 1).astype(np.float64)
+    k = (np.arange(64) + 0.5) / 64 - 0.5
+    grid = np.stack(np.meshgrid(k, k), -1).reshape(-1, 2)
+    box = np.stack([cast_rays_brute_force(scene, *camera_rays(K, T, p + grid), chunk=1024).colors.mean(0) * 255
+                    for p in pix])  # [P, 3]
+    at = lambda img: img[pix[:, 1].astype(int), pix[:, 0].astype(int)]  # noqa: E731
+    err = {n: float(np.sqrt(((at(r) - box) ** 2).mean())) for n, r in renders.items()}
+    assert err[1] > 15.0, err
+    assert err[4] < 2.0 and err[4] < err[1] / 10, err
+    assert err[8] < err[4], err
+
+
+def test_supersample_in_config_scene_json_and_cli(tmp_path, capsys):
+    """``supersample`` round-trips through scene.json's config, is recorded beside it, changes
+    the colour files only (depth and normals are the centre ray's), and is range-checked."""
+    from nerfels.cli import main
+
+    cfg = SynthConfig(seed=4, frames=2, width=40, height=30, supersample=3)
+    aa = write_synthetic_sequence(tmp_path / "aa", cfg, progress=False)
+    info = json.loads((aa / "scene.json").read_text())
+    assert info["supersample"] == 3 and "box filter" in info["colour_filter"]
+    assert SynthConfig(**info["config"]) == cfg
+    assert main(["synth", str(tmp_path / "pt"), "--frames", "2", "--width", "40", "--height", "30", "--seed", "4",
+                 "--quiet"]) == 0
+    point = tmp_path / "pt"
+    assert json.loads((point / "scene.json").read_text())["config"]["supersample"] == 1
+    for name in ("frame-000001.depth.png", "frame-000001.normal.npy", "frame-000001.pose.txt"):
+        assert (aa / name).read_bytes() == (point / name).read_bytes(), name
+    assert (aa / "frame-000001.color.png").read_bytes() != (point / "frame-000001.color.png").read_bytes()
+    assert main(["synth", str(tmp_path / "cli"), "--frames", "2", "--width", "40", "--height", "30", "--seed", "4",
+                 "--supersample", "3", "--quiet"]) == 0
+    assert (tmp_path / "cli" / "frame-000000.color.png").read_bytes() == (aa / "frame-000000.color.png").read_bytes()
+    assert main(["synth", str(tmp_path / "bad"), "--supersample", "0"]) == 1
+    assert "SynthConfig.supersample" in capsys.readouterr().err
