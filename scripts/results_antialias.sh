@@ -78,7 +78,7 @@ for step in "$@"; do
         echo "pt-nerfels-$n $(cpu "$OUT/pt-nerfels-$n") CPU s"
       done
       # the AA room's images with the point-sampled room's matches (the same Nerfels selected)
-      for n in ${PTM_NERFELS:-6}; do
+      for n in ${PTM_NERFELS:-6 24}; do
         ev "$OUT/ptm-nerfels-$n" "${ROOM_ptm[@]}" --method nerfels --model assets/demo/model.pt --inversion-cache "$OUT/inv" \
           "${PHOTO[@]}" $(sel $n)
         echo "ptm-nerfels-$n $(cpu "$OUT/ptm-nerfels-$n") CPU s"
