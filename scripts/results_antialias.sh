@@ -12,6 +12,7 @@
 #   bash scripts/results_antialias.sh residuals  # simulated's per-patch residual at the truth: pt, aa, aa with pt's matches
 #   bash scripts/results_antialias.sh nerfels    # the shipped demo model (trained on the point-sampled room): pt, aa, ptm
 #   bash scripts/results_antialias.sh diag       # nerfels diagnose at the truth, simulated, pt and aa with pt's matches
+#   bash scripts/results_antialias.sh timing     # render_frame CPU ms a frame: main's N=1, this branch's N=1 and N=4
 #   bash scripts/results_antialias.sh report     # the comparison tables
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -111,6 +112,19 @@ for step in "$@"; do
       done
       "${R[@]}" pt="$OUT/res-pt.json:$OUT/pt-simulated-6" ptm="$OUT/res-ptm.json:$OUT/ptm-simulated-6" aa="$OUT/res-aa.json:$OUT/aa-simulated-6"
       for f in "$OUT"/*.time; do echo "$(basename "$f" .time) $(cpu "${f%.time}") CPU s"; done ;;
+    timing)  # 20 frames of the 320 x 240 room each; MAIN is main's checkout (default /work/main)
+      t='import sys, time
+from nerfels.data.synth import SynthConfig, build_room, render_frame, room_trajectory
+cfg = SynthConfig(frames=60, width=320, height=240); scene = build_room(cfg); poses, _ = room_trajectory(scene, cfg)
+render_frame(scene, cfg.K, poses[0], 320, 240); kw = {"supersample": int(sys.argv[1])} if len(sys.argv) > 1 else {}
+t0 = time.process_time()
+for i in range(0, 60, 3): render_frame(scene, cfg.K, poses[i], 320, 240, **kw)
+print(f"{(time.process_time() - t0) / 20 * 1000:.1f} ms CPU a frame")'
+      for k in 1 2 3; do
+        echo "main N=1: $(PYTHONPATH=${MAIN:-/work/main} nice -n 10 "$PY" -c "$t")"
+        echo "branch N=1: $(nice -n 10 "$PY" -c "$t" 1)"
+      done
+      echo "branch N=4: $(nice -n 10 "$PY" -c "$t" 4)" ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac
 done
