@@ -56,6 +56,22 @@ if done_ $OUT/gt24; then
   done
 fi
 
+# 24 against 6, binned by how many Nerfels the 24-run selected (one per 8x6 grid cell holding a PnP inlier)
+BY=(--by-selected 0,12,20)
+done_ $OUT/def24 && "${SPLIT[@]}" --row "def24-vs-def6=$OUT/def24@$OUT/def6" "${BY[@]}"
+done_ $OUT/gt24  && "${SPLIT[@]}" --row "gt24-vs-gt6=$OUT/gt24@$OUT/gt6" "${BY[@]}"
+done_ $OUT/pnp24 && "${SPLIT[@]}" --row "pnp24-vs-pnp=$OUT/pnp24" "${BY[@]}"
+# n_select=48 selects every occupied cell: where def24 already did (fewer than 24), the same Nerfels
+done_ $OUT/def48 && "$PY" - $OUT/def24 $OUT/def48 <<'SAME'
+import json, sys
+import numpy as np
+a, b = ({(p["ref"], p["query"]): p for p in json.load(open(r + "/results.json"))["pairs"]} for r in sys.argv[1:])
+under = [k for k in a if a[k]["extras"].get("n_selected", 0) < 24]
+same = sum(np.array_equal(a[k]["T_query_ref"], b[k]["T_query_ref"]) for k in under)
+print(f"def48 against def24 on the {len(under)} pairs where def24 selected fewer than 24: {same} poses bit for bit; "
+      f"def48 selected more than 24 on {sum(b[k]['extras'].get('n_selected', 0) > 24 for k in b)} of {len(b)} pairs")
+SAME
+
 # how far each run moved from PnP, and how far apart the two starts' ends lie
 for pr in "gt6 def6" "gt24 def24" "gt24 pnp24" "gt24 def48"; do set -- $pr
   done_ $OUT/$1 && done_ $OUT/$2 && "$PY" scripts/start_pull.py $P/results.json $OUT/$1/results.json $OUT/$2/results.json | tail -1
@@ -75,7 +91,9 @@ line = f"{run}: {len(ok)} of {len(pairs)} ok; CPU {cpu:.1f} s, {cpu / len(pairs)
 if ex and "refine" in ex[0]:
     sel = [e.get("n_selected", 0) for e in ex]
     it = [e["refine"].get("iterations", 0) for e in ex]; rej = [e["refine"].get("rejected", 0) for e in ex]
-    stops = collections.Counter(e["refine"].get("converged") or e["refine"].get("message") or "?" for e in ex)
+    cap = ex[0].get("joint_config", {}).get("iters", "?")
+    stops = collections.Counter(e["refine"].get("converged") or e["refine"].get("message")
+                                or f"the {cap}-iteration cap" for e in ex)
     line += (f"; Nerfels selected median {np.median(sel):g} (min {min(sel)}); LM iterations median {np.median(it):g}"
              f" ({np.median(rej):g} rejected); stops: " + ", ".join(f"{k} {v}" for k, v in stops.most_common()))
 print(line)
