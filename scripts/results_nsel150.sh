@@ -47,6 +47,8 @@ done_ $OUT/def48 && cmp_ cmp-def48-24 $OUT/def48 --baseline $OUT/def24
 # minimum's distance from the truth (gt6 / gt24: the median, and each pair's own drift)
 SPLIT=(env PYTHONPATH=$PWD "$PY" scripts/nsel150_split.py "$P")
 ROWS=(--row "def6=$OUT/def6" --row "def24=$OUT/def24" --row "def24-vs-def6=$OUT/def24@$OUT/def6")
+done_ $OUT/pnp24 && ROWS+=(--row "pnp24=$OUT/pnp24")
+done_ $OUT/def48 && ROWS+=(--row "def48=$OUT/def48" --row "def48-vs-def24=$OUT/def48@$OUT/def24")
 med() { "$PY" -c "import json,sys,numpy as np; p=[q for q in json.load(open('$1/results.json'))['pairs'] if q['status']=='ok']
 print(f\"{np.median([q['r_err_deg'] for q in p]):.4f},{100*np.median([q['t_err_m'] for q in p]):.4f}\")"; }
 if done_ $OUT/gt24; then
