@@ -1,0 +1,93 @@
+"""Per run: the pairs nearer the truth than PnP, split by PnP's own error (docs/results.md §3.59).
+
+§3.48 / §3.53's cause of the Nerfels' loss in the weak regime: they pull each pose towards their own
+photometric minimum, ~0.806 deg / 3.98 cm from the truth (§3.33 part 3). So a start farther than
+that gains and a nearer one loses. This prints, for each run against PnP, the pairs nearer than PnP
+on each side of that cut (the exact two-sided sign test of ``nerfels.eval.paired.sign_test``, ties
+dropped) and the median per-pair change, and how many Nerfels (or patches) each pair really got
+(``extras.n_selected``: the weak regime keeps at most 64 keypoints, so a request may be capped).
+
+    python scripts/nselweak_split.py PNP_RUN RUN [RUN ...] [--cut-r 0.806] [--cut-t 0.0398]
+
+A run is a directory holding ``results.json``; pairs are joined on ``(ref, query)`` over PnP's
+solved pairs that the run holds (a run on a subset of the pairs is split over that subset); a pair
+the run failed counts as farther.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from nerfels.eval.paired import sign_test
+
+KEYS = (("r_err_deg", "deg", 1.0), ("t_err_m", "cm", 100.0))
+
+
+def load(run: str) -> dict[tuple[str, str], dict]:
+    """``(ref, query) -> pair record`` of a run's ``results.json``."""
+    res = json.loads((Path(run) / "results.json").read_text())
+    return {(p["ref"], p["query"]): p for p in res["pairs"]}
+
+
+def split(pnp: dict, run: dict, key: str, cut: float, scale: float = 1.0) -> dict[str, dict]:
+    """For PnP's solved pairs that ``run`` holds with error above / at most ``cut`` (in ``key``'s own unit): the run's
+    nearer count, the pair count, the sign p and the median change (times ``scale``; failed pairs,
+    which count as farther, left out of the median)."""
+    out = {}
+    for side, sel in (("above", lambda e: e > cut), ("below", lambda e: e <= cut)):
+        ks = [k for k, p in pnp.items() if k in run and p["status"] == "ok" and sel(p[key])]
+        changes = [run[k][key] - pnp[k][key] if run[k]["status"] == "ok" else float("inf") for k in ks]
+        st = sign_test(changes)
+        finite = [c * scale for c in changes if np.isfinite(c)]
+        out[side] = {"nearer": st.nearer, "n": len(ks), "p": st.p,
+                     "median_change": float(np.median(finite)) if finite else float("nan")}
+    return out
+
+
+def n_selected(run: dict) -> tuple[int, float, int]:
+    """``(min, median, max)`` of ``extras.n_selected`` over the run's solved pairs (``-1`` if none holds it)."""
+    v = [int(p["extras"]["n_selected"]) for p in run.values() if p["status"] == "ok" and "n_selected" in (p.get("extras") or {})]
+    return (min(v), float(np.median(v)), max(v)) if v else (-1, float("nan"), -1)
+
+
+def medians(pnp: dict, run: dict) -> tuple[int, float, float, float, float]:
+    """Over PnP's solved pairs that ``run`` holds: ``(n, PnP R deg, PnP t cm, run R deg, run t cm)``
+    medians, a failed pair of the run counting as infinite error (as ``nerfels eval``'s tables)."""
+    ks = [k for k, p in pnp.items() if k in run and p["status"] == "ok"]
+    def med(src, key, scale):
+        return float(np.median([src[k][key] * scale if src[k]["status"] == "ok" else np.inf for k in ks]))
+    return len(ks), med(pnp, "r_err_deg", 1), med(pnp, "t_err_m", 100), med(run, "r_err_deg", 1), med(run, "t_err_m", 100)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("pnp")
+    ap.add_argument("runs", nargs="+")
+    ap.add_argument("--cut-r", type=float, default=0.806, help="deg (§3.33 part 3)")
+    ap.add_argument("--cut-t", type=float, default=0.0398, help="m (§3.33 part 3)")
+    a = ap.parse_args(argv)
+    pnp = {k: p for k, p in load(a.pnp).items() if p["status"] == "ok"}
+    cuts = {"r_err_deg": a.cut_r, "t_err_m": a.cut_t}
+    for r in a.runs:
+        run = load(r)
+        lo, med, hi = n_selected(run)
+        n, pr, pt, rr, rt = medians(pnp, run)
+        cells = [Path(r).name, f"n_selected {lo}/{med:g}/{hi} (min/median/max)",
+                 f"{n} pairs: PnP {pr:.3f} deg / {pt:.2f} cm, run {rr:.3f} / {rt:.2f} ({rr / pr - 1:+.1%} / {rt / pt - 1:+.1%})"]
+        for key, unit, scale in KEYS:
+            s = split(pnp, run, key, cuts[key], scale)
+            for side in ("above", "below"):
+                c = s[side]
+                cells.append(f"{unit} PnP {side}: nearer {c['nearer']} of {c['n']} (sign p {c['p']:.2g}), "
+                             f"median change {c['median_change']:+.3f}")
+        print(" | ".join(cells))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,78 @@
+#!/usr/bin/env bash
+# Reproduces docs/results.md §3.59 (session 14): issue 20's goal 4 (the weak-keypoint regime,
+# `--option features_resize_max=135 --option features_max_keypoints=64`) with more Nerfels and more
+# oracle patches (`--option n_select=N`, the paper's 6 by default) on the 51 pairs weak PnP solves of
+# holo-150 (/work/runs9/pairs/weak150-solved.csv), beside §3.53's runs, re-run here (its saved runs
+# are gone with the old machine).
+#   OUT (runs/s14): the runs and the comparisons; INV: the shared weak-regime inversion cache.
+#   PARTS ("1 2 3 4 5"): 1 PnP and `simulated` (defaults); 2 `nerfels` 24 with and without the
+#     secant; 3 §3.53's `-sec` run (12) re-run; 4 `simulated` with 24 patches (the default `keypoints`
+#     selection, which the weak regime's ~11 inliers cap at a median 7, and `strategy=coverage`, the
+#     Nerfels' selection, which places all 24); 5 `nerfels` 48 secant.
+#   COMPARE=1: only the comparisons and the split (on the runs that are complete).
+# The Nerfels' runs (parts 2, 3, 5) run on a subset of the 51 pairs, in stages: STAGES (default: the
+# quarter, every fourth row of the file from the first, 13 pairs; then the half, every other row,
+# 26 pairs; both spread over the sequence, as §3.53 found its first 23 pairs flatter the Nerfels).
+# A later stage resumes the same --out (`nerfels eval` keeps the pairs it holds and runs the others),
+# so a run's pairs are those of the last stage it finished: the CPU of the shared 2 cores did not
+# allow the 51 (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on the pairs both hold.
+# Every eval: scripts/runs.sh's ev (one thread, nice -n 10, /usr/bin/time -v; a complete run is kept).
+# Usage: bash scripts/results_nselweak.sh            (from the repository root)
+set -euo pipefail
+source "$(dirname "$0")/runs.sh"
+OUT=${OUT:-runs/s14}; INV=${INV:-/work/cache/inv-hololens-weak}
+PARTS=${PARTS:-"1 2 3 4 5"}; COMPARE=${COMPARE:-0}
+Wk=$OUT/weak150; mkdir -p "$Wk"
+W="../shared/data/hololens-000 --features sift --option features_resize_max=135 --option features_max_keypoints=64 --match-cache /work/cache/hololens-000-sift-weak --workers 1 --threads 1 --no-progress"
+S="--pairs /work/runs9/pairs/weak150-solved.csv"
+awk -F, 'NR == 1 || NR % 4 == 2' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-q.csv      # header + rows 1, 5, 9, ...
+awk -F, 'NR == 1 || NR % 2 == 0' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-half.csv   # header + rows 1, 3, 5, ...
+STAGES=${STAGES:-"$OUT/weak150-q.csv $OUT/weak150-half.csv"}
+# evp PAIRS OUT ARGS: ev on PAIRS, resuming OUT when it is complete on another pairs file (a stage
+# before); each stage's /usr/bin/time in OUT.time.STAGE, the log appended to OUT.log.
+evp() {
+  local pairs=$1 out=$2; shift 2
+  if grep -q '"complete": true' "$out/results.json" 2>/dev/null && grep -q "\"pairs_file\": \"[^\"]*$(basename "$pairs")\"" "$out/results.json"; then
+    echo "have $out ($(basename "$pairs"))"; return; fi
+  mkdir -p "$(dirname "$out")"
+  echo "$(date -u +%T) $out ($(basename "$pairs"))"
+  nice -n 10 /usr/bin/time -v -o "$out.time.$(basename "$pairs" .csv)" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+    PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$@" --pairs "$pairs" --out "$out" >> "$out.log" 2>&1
+}
+cpus() { cat "$1".time* | awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f\n", s}'; }
+NM="--method nerfels --model assets/models/hololens-000/model.pt --inversion-cache $INV --option strategy=coverage --option photo_weight=chi2"
+SEC="--option lm_fd_schedule=0.004,0.001"   # §3.48's -sec: two secant LM stages over 4 then 1 mm, then the exact solve
+has() { [[ " $PARTS " == *" $1 "* && $COMPARE == 0 ]]; }
+if has 1; then
+ev $Wk/pnp-solved $W $S --method pnp                       # must give §3.53's 1.065 deg / 4.49 cm
+ev $Wk/simulated-kp $W $S --method simulated               # must give §3.53's -21.5% / -9.7%
+fi
+has 4 && ev $Wk/simulated-kp-n24 $W $S --method simulated --option n_select=24
+first=1
+for P in $STAGES; do
+  has 2 && evp $P $Wk/nerfels-cov-n24-chi2-sec $W $NM --option n_select=24 $SEC
+  has 2 && evp $P $Wk/nerfels-cov-n24-chi2 $W $NM --option n_select=24
+  has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC   # §3.53's run
+  if [ $first = 1 ]; then   # the oracle with the Nerfels' selection, on all 51, after the first stage
+    has 4 && ev $Wk/simulated-cov-n24 $W $S --method simulated --option strategy=coverage --option n_select=24
+    first=0; fi
+done
+has 5 && evp $OUT/weak150-q.csv $Wk/nerfels-cov-n48-chi2-sec $W $NM --option n_select=48 $SEC
+
+# the comparisons, over the runs that are complete
+done_() { local v=""; for r in "$@"; do grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && v="$v $Wk/$r"; done; echo $v; }
+compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
+RUNS="simulated-kp simulated-kp-n24 simulated-cov-n24 nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
+NER="nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
+compare $(done_ pnp-solved $RUNS) --baseline $Wk/pnp-solved --out $OUT/cmp-pnp
+compare $(done_ simulated-kp $NER) --baseline $Wk/simulated-kp --line 1 --out $OUT/cmp-sim6
+[ -n "$(done_ simulated-kp-n24)" ] && compare $(done_ simulated-kp-n24 $NER) --baseline $Wk/simulated-kp-n24 --line 1 --out $OUT/cmp-sim24
+[ -n "$(done_ simulated-cov-n24)" ] && compare $(done_ simulated-cov-n24 $NER) --baseline $Wk/simulated-cov-n24 --line 1 --out $OUT/cmp-simcov24
+compare $(done_ simulated-kp simulated-kp-n24 simulated-cov-n24) --baseline $Wk/simulated-kp --out $OUT/cmp-sim24-vs-sim6
+[ -n "$(done_ nerfels-cov-n12-chi2-sec)" ] && compare $(done_ nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec) \
+  --baseline $Wk/nerfels-cov-n12-chi2-sec --out $OUT/cmp-vs-n12sec
+[ -n "$(done_ nerfels-cov-n24-chi2)" ] && compare $(done_ nerfels-cov-n24-chi2 nerfels-cov-n24-chi2-sec) --baseline $Wk/nerfels-cov-n24-chi2 --out $OUT/cmp-n24-sec-vs-plain
+"$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) > $OUT/split.txt
+for r in pnp-solved $RUNS; do ls $Wk/$r.time* > /dev/null 2>&1 && \
+  echo "$r: $(cpus $Wk/$r) CPU s over $(grep -o '"ref"' $Wk/$r/results.json | wc -l) pairs"; done > $OUT/cpu.txt
+echo "done: $OUT/cmp-*/table.md, $OUT/split.txt, $OUT/cpu.txt" >&2
