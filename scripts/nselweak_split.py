@@ -9,6 +9,11 @@ dropped) and the median per-pair change, and how many Nerfels (or patches) each 
 
     python scripts/nselweak_split.py PNP_RUN RUN [RUN ...] [--cut-r 0.806] [--cut-t 0.0398]
 
+Each line also gives, for a run whose refinement recorded ``chi2``'s calibration at the start
+(``extras.refine.photo_calibration[0]``), the medians over its pairs of the photometric samples, the
+inflation ``k`` and ``chi2_terms`` (the photometric shift at the start against the keypoints' within
+their covariances, chi-square on 6 degrees of freedom: how far the two terms disagree, §3.53 part 2).
+
 A run is a directory holding ``results.json``; pairs are joined on ``(ref, query)`` over PnP's
 solved pairs that the run holds (a run on a subset of the pairs is split over that subset); a pair
 the run failed counts as farther.
@@ -64,6 +69,20 @@ def medians(pnp: dict, run: dict) -> tuple[int, float, float, float, float]:
     return len(ks), med(pnp, "r_err_deg", 1), med(pnp, "t_err_m", 100), med(run, "r_err_deg", 1), med(run, "t_err_m", 100)
 
 
+CALIB = ("n_samples", "inflation", "chi2_terms")
+
+
+def calibration(run: dict) -> dict[str, float]:
+    """Medians over the run's solved pairs of ``CALIB`` from the start's ``chi2`` calibration (empty
+    when no pair recorded one)."""
+    rows = []
+    for p in run.values():
+        cal = ((p.get("extras") or {}).get("refine") or {}).get("photo_calibration") or []
+        if p["status"] == "ok" and cal and cal[0].get("at") == "start":
+            rows.append(cal[0])
+    return {k: float(np.median([r[k] for r in rows if k in r])) for k in CALIB if any(k in r for r in rows)}
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("pnp")
@@ -79,6 +98,9 @@ def main(argv: list[str] | None = None) -> int:
         n, pr, pt, rr, rt = medians(pnp, run)
         cells = [Path(r).name, f"n_selected {lo}/{med:g}/{hi} (min/median/max)",
                  f"{n} pairs: PnP {pr:.3f} deg / {pt:.2f} cm, run {rr:.3f} / {rt:.2f} ({rr / pr - 1:+.1%} / {rt / pt - 1:+.1%})"]
+        cal = calibration(run)
+        if cal:
+            cells.append("at the start (medians): " + ", ".join(f"{k} {v:.4g}" for k, v in cal.items()))
         for key, unit, scale in KEYS:
             s = split(pnp, run, key, cuts[key], scale)
             for side in ("above", "below"):

@@ -51,11 +51,11 @@ has 4 && ev $Wk/simulated-kp-n24 $W $S --method simulated --option n_select=24
 first=1
 for P in $STAGES; do
   has 2 && evp $P $Wk/nerfels-cov-n24-chi2-sec $W $NM --option n_select=24 $SEC
-  has 2 && evp $P $Wk/nerfels-cov-n24-chi2 $W $NM --option n_select=24
-  has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC   # §3.53's run
-  if [ $first = 1 ]; then   # the oracle with the Nerfels' selection, on all 51, after the first stage
+  if [ $first = 1 ]; then   # the oracle with the Nerfels' selection, on all 51, after the first Nerfels run
     has 4 && ev $Wk/simulated-cov-n24 $W $S --method simulated --option strategy=coverage --option n_select=24
     first=0; fi
+  has 2 && evp $P $Wk/nerfels-cov-n24-chi2 $W $NM --option n_select=24
+  has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC   # §3.53's run
 done
 has 5 && evp $OUT/weak150-q.csv $Wk/nerfels-cov-n48-chi2-sec $W $NM --option n_select=48 $SEC
 

@@ -76,3 +76,16 @@ def test_medians_over_the_runs_pairs_and_a_failure_is_infinite(sp, tmp_path):
     assert n == 3
     assert (pr, pt) == (pytest.approx(2.0), pytest.approx(2.0))        # PnP over q0..q2: 0.1, 2, 3 (cm: the same)
     assert (rr, rt) == (pytest.approx(1.0), pytest.approx(1.0))        # the run: 1.0, inf, 0.3
+
+
+def test_calibration_medians_at_the_start_only(sp, tmp_path):
+    run = _run(tmp_path / "run", {"q0": 1.0, "q1": 1.0, "q2": 1.0}, status={"q2": "failed"})
+    res = json.loads((run / "results.json").read_text())
+    cal = [[{"at": "start", "n_samples": 100, "inflation": 2.0, "chi2_terms": 3.0}, {"at": "first solve", "chi2_terms": 99.0}],
+           [{"at": "start", "n_samples": 300, "inflation": 4.0, "chi2_terms": 5.0}],
+           [{"at": "start", "n_samples": 1e6, "inflation": 1e6, "chi2_terms": 1e6}]]   # q2 failed: left out
+    for p, c in zip(res["pairs"], cal):
+        p["extras"]["refine"] = {"photo_calibration": c}
+    (run / "results.json").write_text(json.dumps(res))
+    assert sp.calibration(sp.load(str(run))) == {"n_samples": 200.0, "inflation": 3.0, "chi2_terms": 4.0}
+    assert sp.calibration(sp.load(str(_run(tmp_path / "pnp", {"q0": 1.0})))) == {}
