@@ -7,7 +7,10 @@ on each side of that cut (the exact two-sided sign test of ``nerfels.eval.paired
 dropped) and the median per-pair change, and how many Nerfels (or patches) each pair really got
 (``extras.n_selected``: the weak regime keeps at most 64 keypoints, so a request may be capped).
 
-    python scripts/nselweak_split.py PNP_RUN RUN [RUN ...] [--cut-r 0.806] [--cut-t 0.0398]
+    python scripts/nselweak_split.py PNP_RUN RUN [RUN ...] [--cut-r 0.806] [--cut-t 0.0398] [--pairs CSV]
+
+``--pairs CSV`` (a pairs file: ``ref,query,...`` with a header) restricts every run to its pairs, so
+runs over all the pairs are read on a subset that another run holds.
 
 Each line also gives, for a run whose refinement recorded ``chi2``'s calibration at the start
 (``extras.refine.photo_calibration[0]``), the medians over its pairs of the photometric samples, the
@@ -22,6 +25,7 @@ the run failed counts as farther.
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import sys
 from pathlib import Path
@@ -69,6 +73,12 @@ def medians(pnp: dict, run: dict) -> tuple[int, float, float, float, float]:
     return len(ks), med(pnp, "r_err_deg", 1), med(pnp, "t_err_m", 100), med(run, "r_err_deg", 1), med(run, "t_err_m", 100)
 
 
+def pairs_of(path: str) -> set[tuple[str, str]]:
+    """The ``(ref, query)`` keys of a pairs file (``nerfels pairs``' CSV, header first)."""
+    with open(path, newline="") as f:
+        return {(r["ref"], r["query"]) for r in csv.DictReader(f)}
+
+
 CALIB = ("n_samples", "inflation", "chi2_terms")
 
 
@@ -89,8 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--cut-r", type=float, default=0.806, help="deg (§3.33 part 3)")
     ap.add_argument("--cut-t", type=float, default=0.0398, help="m (§3.33 part 3)")
+    ap.add_argument("--pairs", help="only the pairs of this pairs file (ref,query header)")
     a = ap.parse_args(argv)
     pnp = {k: p for k, p in load(a.pnp).items() if p["status"] == "ok"}
+    if a.pairs:
+        keep = pairs_of(a.pairs)
+        pnp = {k: p for k, p in pnp.items() if k in keep}
     cuts = {"r_err_deg": a.cut_r, "t_err_m": a.cut_t}
     for r in a.runs:
         run = load(r)
