@@ -10,12 +10,14 @@
 #     selection, which the weak regime's ~11 inliers cap at a median 7, and `strategy=coverage`, the
 #     Nerfels' selection, which places all 24); 5 `nerfels` 48 secant.
 #   COMPARE=1: only the comparisons and the split (on the runs that are complete).
-# The Nerfels' runs (parts 2, 3, 5) run on a subset of the 51 pairs, in stages: STAGES (default: the
-# quarter, every fourth row of the file from the first, 13 pairs; then the half, every other row,
-# 26 pairs; both spread over the sequence, as §3.53 found its first 23 pairs flatter the Nerfels).
-# A later stage resumes the same --out (`nerfels eval` keeps the pairs it holds and runs the others),
-# so a run's pairs are those of the last stage it finished: the CPU of the shared 2 cores did not
-# allow the 51 (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on the pairs both hold.
+# The Nerfels' runs (parts 2, 3, 5) run on subsets of the 51 pairs, in stages: the quarter (every
+# fourth row of the file from the first, 13 pairs), then the half (every other row, 26 pairs), both
+# spread over the sequence (§3.53 found its first 23 pairs flatter the Nerfels). A later stage resumes
+# the same --out (`nerfels eval` keeps the pairs it holds and runs the others), so a run's pairs are
+# those of the last stage it finished. The secant runs with 24 and 48 Nerfels stop at the quarter
+# (SEC24_STAGES), the plain 24 at the half (STAGES); the secant 12, the cheapest, goes on to all 51
+# (N12_STAGES), where §3.53's medians check it. The CPU of the shared 2 cores allowed no more (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on
+# the pairs both hold, and the split is also read on the quarter (`--pairs`).
 # Every eval: scripts/runs.sh's ev (one thread, nice -n 10, /usr/bin/time -v; a complete run is kept).
 # Usage: bash scripts/results_nselweak.sh            (from the repository root)
 set -euo pipefail
@@ -27,7 +29,8 @@ W="../shared/data/hololens-000 --features sift --option features_resize_max=135 
 S="--pairs /work/runs9/pairs/weak150-solved.csv"
 awk -F, 'NR == 1 || NR % 4 == 2' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-q.csv      # header + rows 1, 5, 9, ...
 awk -F, 'NR == 1 || NR % 2 == 0' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-half.csv   # header + rows 1, 3, 5, ...
-STAGES=${STAGES:-"$OUT/weak150-q.csv $OUT/weak150-half.csv"}
+STAGES=${STAGES:-"$OUT/weak150-q.csv $OUT/weak150-half.csv"}; SEC24_STAGES=${SEC24_STAGES:-"$OUT/weak150-q.csv"}
+N12_STAGES=${N12_STAGES:-"$STAGES /work/runs9/pairs/weak150-solved.csv"}
 # evp PAIRS OUT ARGS: ev on PAIRS, resuming OUT when it is complete on another pairs file (a stage
 # before); each stage's /usr/bin/time in OUT.time.STAGE, the log appended to OUT.log.
 evp() {
@@ -48,16 +51,15 @@ ev $Wk/pnp-solved $W $S --method pnp                       # must give §3.53's 
 ev $Wk/simulated-kp $W $S --method simulated               # must give §3.53's -21.5% / -9.7%
 fi
 has 4 && ev $Wk/simulated-kp-n24 $W $S --method simulated --option n_select=24
-first=1
+for P in $SEC24_STAGES; do has 2 && evp $P $Wk/nerfels-cov-n24-chi2-sec $W $NM --option n_select=24 $SEC; done
+# the oracle with the Nerfels' selection (coverage), on all 51
+has 4 && ev $Wk/simulated-cov-n24 $W $S --method simulated --option strategy=coverage --option n_select=24
 for P in $STAGES; do
-  has 2 && evp $P $Wk/nerfels-cov-n24-chi2-sec $W $NM --option n_select=24 $SEC
-  if [ $first = 1 ]; then   # the oracle with the Nerfels' selection, on all 51, after the first Nerfels run
-    has 4 && ev $Wk/simulated-cov-n24 $W $S --method simulated --option strategy=coverage --option n_select=24
-    first=0; fi
   has 2 && evp $P $Wk/nerfels-cov-n24-chi2 $W $NM --option n_select=24
   has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC   # §3.53's run
 done
-has 5 && evp $OUT/weak150-q.csv $Wk/nerfels-cov-n48-chi2-sec $W $NM --option n_select=48 $SEC
+for P in $N12_STAGES; do has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC; done   # on all 51: §3.53's 0.871 / 3.77
+for P in $SEC24_STAGES; do has 5 && evp $P $Wk/nerfels-cov-n48-chi2-sec $W $NM --option n_select=48 $SEC; done
 
 # the comparisons, over the runs that are complete
 done_() { local v=""; for r in "$@"; do grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && v="$v $Wk/$r"; done; echo $v; }
@@ -73,6 +75,7 @@ compare $(done_ simulated-kp simulated-kp-n24 simulated-cov-n24) --baseline $Wk/
   --baseline $Wk/nerfels-cov-n12-chi2-sec --out $OUT/cmp-vs-n12sec
 [ -n "$(done_ nerfels-cov-n24-chi2)" ] && compare $(done_ nerfels-cov-n24-chi2 nerfels-cov-n24-chi2-sec) --baseline $Wk/nerfels-cov-n24-chi2 --out $OUT/cmp-n24-sec-vs-plain
 "$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) > $OUT/split.txt
+"$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) --pairs $OUT/weak150-q.csv > $OUT/split-q.txt
 for r in pnp-solved $RUNS; do ls $Wk/$r.time* > /dev/null 2>&1 && \
   echo "$r: $(cpus $Wk/$r) CPU s over $(grep -o '"ref"' $Wk/$r/results.json | wc -l) pairs"; done > $OUT/cpu.txt
 echo "done: $OUT/cmp-*/table.md, $OUT/split.txt, $OUT/cpu.txt" >&2
