@@ -8,7 +8,7 @@
 #   PARTS ("1 2 3 4 5"): 1 PnP and `simulated` (defaults); 2 `nerfels` 24 with and without the
 #     secant; 3 §3.53's `-sec` run (12) re-run; 4 `simulated` with 24 patches (the default `keypoints`
 #     selection, which the weak regime's ~11 inliers cap at a median 7, and `strategy=coverage`, the
-#     Nerfels' selection, which places all 24); 5 `nerfels` 48 secant.
+#     Nerfels' selection, which places up to 24; and with it 6 and 12); 5 `nerfels` 48 secant.
 #   COMPARE=1: only the comparisons and the split (on the runs that are complete).
 # The Nerfels' runs (parts 2, 3, 5) run on subsets of the 51 pairs, in stages: the quarter (every
 # fourth row of the file from the first, 13 pairs), then the half (every other row, 26 pairs), both
@@ -58,22 +58,33 @@ for P in $STAGES; do
   has 2 && evp $P $Wk/nerfels-cov-n24-chi2 $W $NM --option n_select=24
   has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC   # §3.53's run
 done
+# the oracle with the coverage selection and 6 / 12 patches: is its gain with 24 the selection or the count?
+has 4 && ev $Wk/simulated-cov-n6 $W $S --method simulated --option strategy=coverage
+has 4 && ev $Wk/simulated-cov-n12 $W $S --method simulated --option strategy=coverage --option n_select=12
 for P in $N12_STAGES; do has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC; done   # on all 51: §3.53's 0.871 / 3.77
 for P in $SEC24_STAGES; do has 5 && evp $P $Wk/nerfels-cov-n48-chi2-sec $W $NM --option n_select=48 $SEC; done
 
 # the comparisons, over the runs that are complete
 done_() { local v=""; for r in "$@"; do grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && v="$v $Wk/$r"; done; echo $v; }
 compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
-RUNS="simulated-kp simulated-kp-n24 simulated-cov-n24 nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
+RUNS="simulated-kp simulated-kp-n24 simulated-cov-n6 simulated-cov-n12 simulated-cov-n24 nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
 NER="nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
 compare $(done_ pnp-solved $RUNS) --baseline $Wk/pnp-solved --out $OUT/cmp-pnp
 compare $(done_ simulated-kp $NER) --baseline $Wk/simulated-kp --line 1 --out $OUT/cmp-sim6
 [ -n "$(done_ simulated-kp-n24)" ] && compare $(done_ simulated-kp-n24 $NER) --baseline $Wk/simulated-kp-n24 --line 1 --out $OUT/cmp-sim24
 [ -n "$(done_ simulated-cov-n24)" ] && compare $(done_ simulated-cov-n24 $NER) --baseline $Wk/simulated-cov-n24 --line 1 --out $OUT/cmp-simcov24
-compare $(done_ simulated-kp simulated-kp-n24 simulated-cov-n24) --baseline $Wk/simulated-kp --out $OUT/cmp-sim24-vs-sim6
+compare $(done_ simulated-kp simulated-kp-n24 simulated-cov-n6 simulated-cov-n12 simulated-cov-n24) --baseline $Wk/simulated-kp --out $OUT/cmp-sim24-vs-sim6
+[ -n "$(done_ simulated-cov-n6)" ] && compare $(done_ simulated-cov-n6 simulated-cov-n12 simulated-cov-n24) --baseline $Wk/simulated-cov-n6 --out $OUT/cmp-simcov-vs-cov6
 [ -n "$(done_ nerfels-cov-n12-chi2-sec)" ] && compare $(done_ nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec) \
   --baseline $Wk/nerfels-cov-n12-chi2-sec --out $OUT/cmp-vs-n12sec
 [ -n "$(done_ nerfels-cov-n24-chi2)" ] && compare $(done_ nerfels-cov-n24-chi2 nerfels-cov-n24-chi2-sec) --baseline $Wk/nerfels-cov-n24-chi2 --out $OUT/cmp-n24-sec-vs-plain
+# every run read on the quarter's 13 pairs (the pairs every run holds), and compared there
+Qd=$OUT/q; for r in pnp-solved $RUNS; do grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && \
+  PYTHONPATH=$PWD "$PY" scripts/invdepth_perpair.py --subset $Wk/$r/results.json $OUT/weak150-q.csv $Qd/$r/results.json > /dev/null; done
+doneq() { local v=""; for r in "$@"; do [ -f $Qd/$r/results.json ] && v="$v $Qd/$r"; done; echo $v; }
+compare $(doneq pnp-solved $RUNS) --baseline $Qd/pnp-solved --out $OUT/cmp-q-pnp
+compare $(doneq simulated-kp $NER) --baseline $Qd/simulated-kp --line 1 --out $OUT/cmp-q-sim6
+compare $(doneq simulated-cov-n24 $NER) --baseline $Qd/simulated-cov-n24 --line 1 --out $OUT/cmp-q-simcov24
 "$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) > $OUT/split.txt
 "$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) --pairs $OUT/weak150-q.csv > $OUT/split-q.txt
 for r in pnp-solved $RUNS; do ls $Wk/$r.time* > /dev/null 2>&1 && \
