@@ -108,6 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     cuts = {"r_err_deg": a.cut_r, "t_err_m": a.cut_t}
     for r in a.runs:
         run = load(r)
+        if a.pairs:  # the patches and the calibration too, not only the split, over the file's pairs
+            run = {k: p for k, p in run.items() if k in keep}
         lo, med, hi = n_selected(run)
         n, pr, pt, rr, rt = medians(pnp, run)
         cells = [Path(r).name, f"n_selected {lo}/{med:g}/{hi} (min/median/max)",

@@ -93,9 +93,10 @@ def test_calibration_medians_at_the_start_only(sp, tmp_path):
 
 def test_pairs_file_restricts_every_run(sp, tmp_path, capsys):
     pnp = _run(tmp_path / "pnp", {"q0": 2.0, "q1": 3.0, "q2": 0.1})
-    run = _run(tmp_path / "run", {"q0": 1.0, "q1": 4.0, "q2": 0.05})
+    run = _run(tmp_path / "run", {"q0": 1.0, "q1": 4.0, "q2": 0.05}, n_sel={"q0": 3, "q1": 24, "q2": 20})
     (tmp_path / "p.csv").write_text("ref,query,overlap\na,q1,0.5\na,q2,0.5\n")
     assert sp.pairs_of(str(tmp_path / "p.csv")) == {("a", "q1"), ("a", "q2")}
     sp.main([str(pnp), str(run), "--cut-r", "1.0", "--pairs", str(tmp_path / "p.csv")])
     out = capsys.readouterr().out
+    assert "n_selected 20/22/24" in out     # q0's 3 patches lie outside the file
     assert "2 pairs: PnP" in out and "deg PnP above: nearer 0 of 1" in out and "deg PnP below: nearer 1 of 1" in out
