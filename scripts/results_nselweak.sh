@@ -15,8 +15,8 @@
 # spread over the sequence (§3.53 found its first 23 pairs flatter the Nerfels). A later stage resumes
 # the same --out (`nerfels eval` keeps the pairs it holds and runs the others), so a run's pairs are
 # those of the last stage it finished. The secant runs with 24 and 48 Nerfels stop at the quarter
-# (SEC24_STAGES), the plain 24 at the half (STAGES); the secant 12, the cheapest, goes on to all 51
-# (N12_STAGES), where §3.53's medians check it. The CPU of the shared 2 cores allowed no more (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on
+# (SEC24_STAGES), the plain 24 and the secant 12 at the half (STAGES; N12_STAGES could take the secant
+# 12 on to all 51, where §3.53's medians would check it). The CPU of the shared 2 cores allowed no more (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on
 # the pairs both hold, and the split is also read on the quarter (`--pairs`).
 # Every eval: scripts/runs.sh's ev (one thread, nice -n 10, /usr/bin/time -v; a complete run is kept).
 # Usage: bash scripts/results_nselweak.sh            (from the repository root)
@@ -30,12 +30,16 @@ S="--pairs /work/runs9/pairs/weak150-solved.csv"
 awk -F, 'NR == 1 || NR % 4 == 2' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-q.csv      # header + rows 1, 5, 9, ...
 awk -F, 'NR == 1 || NR % 2 == 0' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-half.csv   # header + rows 1, 3, 5, ...
 STAGES=${STAGES:-"$OUT/weak150-q.csv $OUT/weak150-half.csv"}; SEC24_STAGES=${SEC24_STAGES:-"$OUT/weak150-q.csv"}
-N12_STAGES=${N12_STAGES:-"$STAGES /work/runs9/pairs/weak150-solved.csv"}
+N12_STAGES=${N12_STAGES:-"$STAGES"}   # + /work/runs9/pairs/weak150-solved.csv: all 51 (not run, §3.59)
 # evp PAIRS OUT ARGS: ev on PAIRS, resuming OUT when it is complete on another pairs file (a stage
 # before); each stage's /usr/bin/time in OUT.time.STAGE, the log appended to OUT.log.
 evp() {
   local pairs=$1 out=$2; shift 2
-  if grep -q '"complete": true' "$out/results.json" 2>/dev/null && grep -q "\"pairs_file\": \"[^\"]*$(basename "$pairs")\"" "$out/results.json"; then
+  # done when OUT is complete and holds every pair of PAIRS (a later stage's superset included)
+  if grep -q '"complete": true' "$out/results.json" 2>/dev/null && "$PY" -c '
+import csv, json, sys
+have = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[1]))["pairs"]}
+sys.exit(0 if all((r["ref"], r["query"]) in have for r in csv.DictReader(open(sys.argv[2]))) else 1)' "$out/results.json" "$pairs"; then
     echo "have $out ($(basename "$pairs"))"; return; fi
   mkdir -p "$(dirname "$out")"
   echo "$(date -u +%T) $out ($(basename "$pairs"))"
@@ -61,7 +65,7 @@ done
 # the oracle with the coverage selection and 6 / 12 patches: is its gain with 24 the selection or the count?
 has 4 && ev $Wk/simulated-cov-n6 $W $S --method simulated --option strategy=coverage
 has 4 && ev $Wk/simulated-cov-n12 $W $S --method simulated --option strategy=coverage --option n_select=12
-for P in $N12_STAGES; do has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC; done   # on all 51: §3.53's 0.871 / 3.77
+for P in $N12_STAGES; do has 3 && evp $P $Wk/nerfels-cov-n12-chi2-sec $W $NM --option n_select=12 $SEC; done   # all 51: §3.53's 0.871 / 3.77
 for P in $SEC24_STAGES; do has 5 && evp $P $Wk/nerfels-cov-n48-chi2-sec $W $NM --option n_select=48 $SEC; done
 
 # the comparisons, over the runs that are complete
@@ -84,7 +88,9 @@ Qd=$OUT/q; for r in pnp-solved $RUNS; do grep -q '"complete": true' $Wk/$r/resul
 doneq() { local v=""; for r in "$@"; do [ -f $Qd/$r/results.json ] && v="$v $Qd/$r"; done; echo $v; }
 compare $(doneq pnp-solved $RUNS) --baseline $Qd/pnp-solved --out $OUT/cmp-q-pnp
 compare $(doneq simulated-kp $NER) --baseline $Qd/simulated-kp --line 1 --out $OUT/cmp-q-sim6
+compare $(doneq simulated-kp-n24 $NER) --baseline $Qd/simulated-kp-n24 --line 1 --out $OUT/cmp-q-sim24
 compare $(doneq simulated-cov-n24 $NER) --baseline $Qd/simulated-cov-n24 --line 1 --out $OUT/cmp-q-simcov24
+compare $(doneq nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2) --baseline $Qd/nerfels-cov-n12-chi2-sec --out $OUT/cmp-q-vs-n12sec
 "$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) > $OUT/split.txt
 "$PY" scripts/nselweak_split.py $Wk/pnp-solved $(done_ $RUNS) --pairs $OUT/weak150-q.csv > $OUT/split-q.txt
 for r in pnp-solved $RUNS; do ls $Wk/$r.time* > /dev/null 2>&1 && \
