@@ -5,10 +5,11 @@
 # holo-150 (/work/runs9/pairs/weak150-solved.csv), beside §3.53's runs, re-run here (its saved runs
 # are gone with the old machine).
 #   OUT (runs/s14): the runs and the comparisons; INV: the shared weak-regime inversion cache.
-#   PARTS ("1 2 3 4 5"): 1 PnP and `simulated` (defaults); 2 `nerfels` 24 with and without the
+#   PARTS ("1 2 3 4"): 1 PnP and `simulated` (defaults); 2 `nerfels` 24 with and without the
 #     secant; 3 §3.53's `-sec` run (12) re-run; 4 `simulated` with 24 patches (the default `keypoints`
 #     selection, which the weak regime's ~11 inliers cap at a median 7, and `strategy=coverage`, the
-#     Nerfels' selection, which places up to 24; and with it 6 and 12); 5 `nerfels` 48 secant.
+#     Nerfels' selection, which places up to 24; and with it 6 and 12); 5 `nerfels` 48 secant
+#     (not run in §3.59: PARTS="5" runs it).
 #   COMPARE=1: only the comparisons and the split (on the runs that are complete).
 # The Nerfels' runs (parts 2, 3, 5) run on subsets of the 51 pairs, in stages: the quarter (every
 # fourth row of the file from the first, 13 pairs), then the half (every other row, 26 pairs), both
@@ -16,14 +17,15 @@
 # the same --out (`nerfels eval` keeps the pairs it holds and runs the others), so a run's pairs are
 # those of the last stage it finished. The secant runs with 24 and 48 Nerfels stop at the quarter
 # (SEC24_STAGES), the plain 24 and the secant 12 at the half (STAGES; N12_STAGES could take the secant
-# 12 on to all 51, where §3.53's medians would check it). The CPU of the shared 2 cores allowed no more (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on
-# the pairs both hold, and the split is also read on the quarter (`--pairs`).
+# 12 on to all 51, where §3.53's medians would check it). The CPU of the shared 2 cores allowed no
+# more (§3.59). PnP and `simulated` run on all 51; `nerfels compare` joins on the pairs both hold, and
+# every run is also cut to the quarter and compared there; the split is read on both.
 # Every eval: scripts/runs.sh's ev (one thread, nice -n 10, /usr/bin/time -v; a complete run is kept).
 # Usage: bash scripts/results_nselweak.sh            (from the repository root)
 set -euo pipefail
 source "$(dirname "$0")/runs.sh"
 OUT=${OUT:-runs/s14}; INV=${INV:-/work/cache/inv-hololens-weak}
-PARTS=${PARTS:-"1 2 3 4 5"}; COMPARE=${COMPARE:-0}
+PARTS=${PARTS:-"1 2 3 4"}; COMPARE=${COMPARE:-0}
 Wk=$OUT/weak150; mkdir -p "$Wk"
 W="../shared/data/hololens-000 --features sift --option features_resize_max=135 --option features_max_keypoints=64 --match-cache /work/cache/hololens-000-sift-weak --workers 1 --threads 1 --no-progress"
 S="--pairs /work/runs9/pairs/weak150-solved.csv"
