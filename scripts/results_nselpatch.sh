@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # docs/results.md §3.60: more patches (n_select=24, 48; the paper's and the default's 6) for the oracle
-# (`simulated`), `planar` and `nerfels` on HoloLens holo-22, redkitchen kitchen-20 and the demo room,
+# (`simulated`), `planar` and `nerfels` on HoloLens holo-22, redkitchen kitchen-20 and the demo room
+# (and the 16 x 12 grid, `grid=16x12`, where the 8 x 6 grid's cells cap the count),
 # photometric only from the truth (the drift), and the defaults from PnP against PnP
 # (/work/runs9/base/{H,K,R}-pnp).  SIFT, the shared match and inversion caches.
 #   bash scripts/results_nselpatch.sh [runs] [report]      (both when no argument; runs resume)
@@ -55,6 +56,8 @@ if [[ " $WHAT " == *" runs "* ]]; then
   # 48 on the 8 x 6 grid holds at most one patch a cell (48 cells): 48 on a 16 x 12 grid
   ! has room    || ev "$OUT/R-nrf48g-gt" "${ROOM[@]}" "${RNRF[@]}" "${GT[@]}" --option n_select=48 --option grid=16x12
   ! has extra   || ev "$OUT/H-sim48g-gt" "${HOLO[@]}" --method simulated "${GT[@]}" --option n_select=48 --option grid=16x12
+  # is it the finer grid or the count: 24 on the 16 x 12 grid
+  ! has room    || ev "$OUT/R-nrf24g-gt" "${ROOM[@]}" "${RNRF[@]}" "${GT[@]}" --option n_select=24 --option grid=16x12
 fi
 
 if [[ " $WHAT " == *" report "* ]]; then
@@ -79,9 +82,9 @@ if [[ " $WHAT " == *" report "* ]]; then
   cmp cmp-H-def "$B/H-pnp" "$OUT"/H-{sim6,sim24,pl6,pl24}-def
   cmp cmp-H-simdef "$OUT/H-sim6-def" "$OUT/H-sim24-def"
   cmp cmp-H-pldef "$OUT/H-pl6-def" "$OUT/H-pl24-def"
-  cmp cmp-R-pnp "$B/R-pnp" "$OUT"/R-{nrf6,nrf24,nrf48,nrf48g}-gt "$OUT"/R-{nrf6,nrf24,sim6,sim24}-def
-  cmp cmp-R-nrf "$OUT/R-nrf6-gt" "$OUT"/R-{nrf24,nrf48,nrf48g}-gt
-  cmp cmp-R-nrf48 "$OUT/R-nrf24-gt" "$OUT"/R-{nrf48,nrf48g}-gt
+  cmp cmp-R-pnp "$B/R-pnp" "$OUT"/R-{nrf6,nrf24,nrf48,nrf24g,nrf48g}-gt "$OUT"/R-{nrf6,nrf24,sim6,sim24}-def
+  cmp cmp-R-nrf "$OUT/R-nrf6-gt" "$OUT"/R-{nrf24,nrf48,nrf24g,nrf48g}-gt
+  cmp cmp-R-nrf48 "$OUT/R-nrf24-gt" "$OUT"/R-{nrf48,nrf24g,nrf48g}-gt
   cmp cmp-R-nrfdef "$OUT/R-nrf6-def" "$OUT/R-nrf24-def"
   cmp cmp-R-simdef "$OUT/R-sim6-def" "$OUT/R-sim24-def"
   # per run: CPU s a pair, and the patches a pair got (median, range): the grid caps n_select
