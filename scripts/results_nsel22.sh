@@ -1,0 +1,45 @@
+#!/usr/bin/env bash
+# docs/results.md §3.57: more Nerfels (n_select=N; the paper's 6 by default) on HoloLens holo-22, the
+# HoloLens twin of scripts/results_nselect.sh (§3.56's exact room).  Goal 1 (photometric only, from
+# the truth), from PnP, goal 2 (the defaults), and the secant s4c of §3.47 with the best N.
+#   bash scripts/results_nsel22.sh                 # PARTS="gt pnp def" (in that order of priority)
+#   PARTS=s4c BEST=24 bash scripts/results_nsel22.sh
+#   PARTS=report bash scripts/results_nsel22.sh    # the comparisons and the per-pair table
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/runs.sh
+OUT=${OUT:-runs/n22}
+mkdir -p "$OUT"
+B=/work/runs9/base; REF=${REF:-/work/runs14/ref/H-ref-poses.json}
+H=(../shared/data/hololens-000 --pairs /work/runs9/pairs/holo-22.csv --features sift --match-cache /work/cache/hololens-000-sift
+   --workers 1 --threads 1 --method nerfels --model assets/models/hololens-000/model.pt
+   --inversion-cache /work/cache/inv-hololens --no-progress)
+PHOTO=(--option preset=noise --option reprojection=false)
+S4C=(--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.001)
+NS=${NS:-"6 24 12 48"}; BEST=${BEST:-24}
+sel() { if [ "$1" -gt 48 ] || [ -n "${G:-}" ]; then echo "--option n_select=$1 --option grid=${G:-12x8}"; else echo "--option n_select=$1"; fi; }
+tag() { if [ "$1" -gt 48 ] || [ -n "${G:-}" ]; then echo "n$1g${G:-12x8}"; else echo "n$1"; fi; }
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+cmpt() { local o=${*: -1}; "${N[@]}" "$@" > /dev/null; echo "== $o"; sed -n '/^| run |  | pairs/,$p' "$o/table.md" | grep -E '^\| |Holm'; }
+for part in ${PARTS:-gt pnp def}; do case $part in
+gt)  for n in $NS; do ev "$OUT/$(tag $n)-gt"  "${H[@]}" "${PHOTO[@]}" --start gt $(sel $n); done ;;
+pnp) for n in $NS; do ev "$OUT/$(tag $n)-pnp" "${H[@]}" "${PHOTO[@]}" $(sel $n); done ;;
+def) for n in ${NSDEF:-6 24 48}; do ev "$OUT/$(tag $n)-def" "${H[@]}" $(sel $n); done ;;
+s4c) t=$(tag $BEST)
+     ev "$OUT/$t-s4c-gt"  "${H[@]}" "${PHOTO[@]}" "${S4C[@]}" --start gt $(sel $BEST)
+     ev "$OUT/$t-s4c-pnp" "${H[@]}" "${PHOTO[@]}" "${S4C[@]}" $(sel $BEST)
+     ev "$OUT/$t-s4c-def" "${H[@]}" "${S4C[@]}" $(sel $BEST) ;;
+report)
+  have() { for r in "$@"; do [ -f "$OUT/$r/results.json" ] && echo "$OUT/$r"; done; }
+  G1=$(have n6-gt n12-gt n24-gt n48-gt n48g12x8-gt n96g12x8-gt $(tag $BEST)-s4c-gt)
+  P1=$(have n6-pnp n12-pnp n24-pnp n48-pnp n48g12x8-pnp n96g12x8-pnp $(tag $BEST)-s4c-pnp)
+  D1=$(have n6-def n24-def n48-def n48g12x8-def $(tag $BEST)-s4c-def)
+  cmpt $B/H-pnp $G1 $P1 --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-g1"
+  cmpt $B/H-pnp $D1 --baseline $B/H-pnp --line 0.85 --out "$OUT/cmp-g2"
+  cmpt $(echo $G1 | cut -d' ' -f2-) --baseline "$OUT/n6-gt" --out "$OUT/cmp-gt-n6"
+  cmpt $(echo $P1 | cut -d' ' -f2-) --baseline "$OUT/n6-pnp" --out "$OUT/cmp-pnp-n6"
+  cmpt $(echo $D1 | cut -d' ' -f2-) --baseline "$OUT/n6-def" --out "$OUT/cmp-def-n6"
+  if [ -f "$REF" ]; then cmpt $B/H-pnp $G1 --baseline $B/H-pnp --line 0.75 --reference "$REF" --out "$OUT/cmp-g1-ref"; fi
+  "$PY" scripts/nsel22_pairs.py $B/H-pnp $G1 $P1
+  for r in $G1 $P1 $D1; do echo "$r: $(cpu "$r") CPU s over 22 pairs"; done ;;
+esac; done
