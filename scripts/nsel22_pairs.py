@@ -7,7 +7,9 @@ pairs PnP solved and every run solved:
 2. one row per pair: PnP's error, its inliers, each run's error R (deg) / t (cm) and ``n_selected``;
    a pair whose error rises from the first run to the second is marked ``*`` (R) / ``+`` (t);
 3. the pairs split by whether the second run is nearer the truth than the first (in R): how many, and
-   their median PnP error, inliers and ``n_selected`` in the second run.
+   their median PnP error, inliers and ``n_selected`` in the second run; and Spearman's rho (with its
+   p) of the change log(second / first) of the R and t errors against the second run's ``n_selected``,
+   PnP's inliers, PnP's R error and the first run's own R error.
 
     python scripts/nsel22_pairs.py PNP RUN [RUN ...]
 """
@@ -19,6 +21,7 @@ import json
 from pathlib import Path
 
 import numpy as np
+from scipy.stats import spearmanr
 
 
 def load(run: str) -> tuple[dict, dict]:
@@ -60,6 +63,22 @@ def split(pnp: dict, first: dict, second: dict, keys: list) -> dict:
     return out
 
 
+def change_rho(pnp: dict, first: dict, second: dict, keys: list) -> dict:
+    """Spearman's (rho, p) of log(second / first) of the R and of the t error, pair by pair, against
+    second's ``n_selected``, PnP's inliers, PnP's R error and first's own R error (a change that is
+    noise falls where first erred most): {"R": {"n_selected": (rho, p), ...}, "t": ...}."""
+    eps = 1e-9  # a pair that ends at the truth exactly would give log(0)
+    against = {"n_selected": [second[k]["extras"].get("n_selected", 0) for k in keys],
+               "inliers": [pnp[k]["n_inliers"] for k in keys],
+               "pnp_r_deg": [pnp[k]["r_err_deg"] for k in keys],
+               "first_r_deg": [first[k]["r_err_deg"] for k in keys]}
+    out = {}
+    for axis, f in (("R", "r_err_deg"), ("t", "t_err_m")):
+        d = [np.log((second[k][f] + eps) / (first[k][f] + eps)) for k in keys]
+        out[axis] = {name: tuple(float(x) for x in spearmanr(d, v)) for name, v in against.items()}
+    return out
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("pnp")
@@ -93,6 +112,9 @@ def main() -> None:
             print(f"- {name}: {len(s['pairs'])} pairs; median PnP error {s['pnp_r_deg']:.3f} deg / {s['pnp_t_cm']:.2f} cm, "
                   f"inliers {s['inliers']:g}, n_selected {s['n_selected']:g}: "
                   + ", ".join(f"{r}-{q}" for r, q in s["pairs"]))
+        for axis, rows in change_rho(pnp, runs[0][2], runs[1][2], keys).items():
+            print(f"- Spearman rho of log({runs[1][0]} / {runs[0][0]}) in {axis} against "
+                  + ", ".join(f"{name} {r:+.2f} (p {p:.2g})" for name, (r, p) in rows.items()))
 
 
 if __name__ == "__main__":

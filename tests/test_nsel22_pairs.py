@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 
+import numpy as np
 import pytest
 
 from tests.helpers import load_script
@@ -48,3 +49,21 @@ def test_counts_and_split(np22, tmp_path):
     assert s["nearer"]["inliers"] == pytest.approx(65.0)
     assert s["nearer"]["n_selected"] == pytest.approx(44.0)
     assert s["not"]["pnp_t_cm"] == pytest.approx(2.0)
+
+
+def test_change_rho(np22, tmp_path):
+    # the error ratio second / first falls as n_selected rises, exactly monotone: rho = -1 in R and t;
+    # inliers rise with n_selected: rho -1 too; PnP's error falls with it: rho +1
+    n = [6, 10, 14, 20, 24]
+    pnp = {("a", str(i)): {"status": "ok", "r_err_deg": 1.0 - 0.1 * i, "t_err_m": 0.01, "n_inliers": 10 * m}
+           for i, m in enumerate(n)}
+    first = {k: {"r_err_deg": 0.5, "t_err_m": 0.02} for k in pnp}
+    second = {("a", str(i)): {"r_err_deg": 0.5 / m, "t_err_m": 0.02 / m, "extras": {"n_selected": m}}
+              for i, m in enumerate(n)}
+    with pytest.warns(RuntimeWarning):  # scipy's ConstantInputWarning for first's constant error
+        rho = np22.change_rho(pnp, first, second, list(pnp))
+    for axis in ("R", "t"):
+        assert rho[axis]["n_selected"][0] == pytest.approx(-1.0)
+        assert rho[axis]["inliers"][0] == pytest.approx(-1.0)
+        assert rho[axis]["pnp_r_deg"][0] == pytest.approx(1.0)
+        assert np.isnan(rho[axis]["first_r_deg"][0])  # first's error is constant: no rank order
