@@ -3,7 +3,9 @@
 For a PnP run and any number of refining runs (each a directory holding ``results.json``), over the
 pairs PnP solved and every run solved:
 1. one line per run: the ``n_select`` (and ``grid``) it asked for and the ``extras.n_selected`` that
-   the pairs really got (min / median / max, and how many pairs got fewer than asked);
+   the pairs really got (min / median / max, and how many pairs got fewer than asked), and how well
+   the inversions fit: the median of each pair's median inversion photometric error over its first
+   6 Nerfels and over the rest;
 2. one row per pair: PnP's error, its inliers, each run's error R (deg) / t (cm) and ``n_selected``;
    a pair whose error rises from the first run to the second is marked ``*`` (R) / ``+`` (t);
 3. the pairs split by whether the second run is nearer the truth than the first (in R): how many, and
@@ -48,6 +50,20 @@ def selected_counts(pairs: dict, keys: list, want: int) -> dict:
     return {"min": int(n.min()), "median": float(np.median(n)), "max": int(n.max()), "fewer": int(np.sum(n < want))}
 
 
+def inversion_fit(pairs: dict, keys: list, first: int = 6) -> tuple[float, float]:
+    """The median over pairs of each pair's median ``photometric_error`` of its inversions
+    (``extras.inversion``, in selection order): over its first ``first`` Nerfels, and over the rest
+    (NaN where no pair has more than ``first``)."""
+    head, rest = [], []
+    for k in keys:
+        e = [float(x["photometric_error"]) for x in pairs[k]["extras"].get("inversion", [])]
+        if e[:first]:
+            head.append(np.median(e[:first]))
+        if e[first:]:
+            rest.append(np.median(e[first:]))
+    return (float(np.median(head)) if head else float("nan"), float(np.median(rest)) if rest else float("nan"))
+
+
 def split(pnp: dict, first: dict, second: dict, keys: list) -> dict:
     """The pairs where ``second`` ends nearer the truth in R than ``first`` ("nearer"), the others
     ("not": farther or tied), each with the median PnP error R / t, inliers and second's n_selected."""
@@ -87,12 +103,15 @@ def main() -> None:
     _, pnp = load(a.pnp)
     runs = [(Path(r).name, *load(r)) for r in a.runs]
     keys = common_keys(pnp, [p for _, _, p in runs])
-    print("| run | asked (grid) | pairs | n_selected min / median / max | pairs with fewer than asked |")
-    print("|---|---|---|---|---|")
+    print("| run | asked (grid) | pairs | n_selected min / median / max | pairs with fewer than asked "
+          "| inversions' photometric error: first 6 / the rest |")
+    print("|---|---|---|---|---|---|")
     for name, cfg, pairs in runs:
         want, grid = asked(cfg)
         c = selected_counts(pairs, keys, want)
-        print(f"| {name} | {want} ({grid}) | {len(keys)} | {c['min']} / {c['median']:g} / {c['max']} | {c['fewer']} |")
+        f6, fr = inversion_fit(pairs, keys)
+        print(f"| {name} | {want} ({grid}) | {len(keys)} | {c['min']} / {c['median']:g} / {c['max']} | {c['fewer']} "
+              f"| {f6:.4f} / {fr:.4f} |")
     print()
     print("| pair | PnP R / t | inliers | " + " | ".join(f"{name} R / t (n)" for name, _, _ in runs) + " |")
     print("|" + "---|" * (3 + len(runs)))

@@ -67,3 +67,12 @@ def test_change_rho(np22, tmp_path):
         assert rho[axis]["inliers"][0] == pytest.approx(-1.0)
         assert rho[axis]["pnp_r_deg"][0] == pytest.approx(1.0)
         assert np.isnan(rho[axis]["first_r_deg"][0])  # first's error is constant: no rank order
+
+
+def test_inversion_fit(np22):
+    inv = lambda *e: {"extras": {"inversion": [{"photometric_error": x} for x in e]}}
+    pairs = {"p": inv(1, 2, 3, 4, 5, 6, 10, 30), "q": inv(3, 3, 3, 3, 3, 3), "r": inv(0, 0, 0, 0, 0, 0, 50)}
+    # first 6: pair medians 3.5, 3, 0 -> 3; the rest: 20 (p), 50 (r) -> 35; q has no rest
+    assert np22.inversion_fit(pairs, ["p", "q", "r"]) == (3.0, 35.0)
+    head, rest = np22.inversion_fit(pairs, ["q"])
+    assert head == 3.0 and np.isnan(rest)
