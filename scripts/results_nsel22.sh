@@ -31,7 +31,7 @@ s4c) for n in ${S4CN:-$BEST}; do t=$(tag $n); for st in ${S4CSTARTS:-gt pnp def}
        def) ev "$OUT/$t-s4c-def" "${H[@]}" "${S4C[@]}" $(sel $n) ;;
      esac; done; done ;;
 report)
-  have() { for r in "$@"; do [ -f "$OUT/$r/results.json" ] && echo "$OUT/$r"; done; return 0; }
+  have() { for r in "$@"; do grep -q '"complete": true' "$OUT/$r/results.json" 2>/dev/null && echo "$OUT/$r"; done; return 0; }  # complete runs only
   G1=$(have n6-gt n12-gt n24-gt n48g12x8-gt n96g12x8-gt n6-s4c-gt n24-s4c-gt)
   P1=$(have n6-pnp n12-pnp n24-pnp n48g12x8-pnp n6-s4c-pnp n24-s4c-pnp)
   D1=$(have n6-def n24-def n48g12x8-def n24-s4c-def)
@@ -43,6 +43,11 @@ report)
   if [ -f "$OUT/n24-s4c-gt/results.json" ] && [ -f "$OUT/n6-s4c-gt/results.json" ]; then
     cmpt "$OUT/n24-s4c-gt" --baseline "$OUT/n6-s4c-gt" --out "$OUT/cmp-s4c-gt-n6"
     cmpt "$OUT/n6-s4c-gt" "$OUT/n24-s4c-gt" --baseline "$OUT/n6-gt" --out "$OUT/cmp-s4c-plain-gt"; fi
+  if [ -n "$(have n24-s4c-def)" ]; then cmpt "$OUT/n24-s4c-def" --baseline "$OUT/n24-def" --out "$OUT/cmp-s4c-def"; fi
+  # s4c from PnP: compared on the pairs it has (§3.57 stopped it after the first pairs of the file)
+  if [ -f "$OUT/n24-s4c-pnp/results.json" ]; then
+    cmpt $B/H-pnp "$OUT/n24-s4c-pnp" --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-s4c-pnp"
+    cmpt "$OUT/n24-s4c-pnp" --baseline "$OUT/n24-pnp" --out "$OUT/cmp-s4c-pnp-plain"; fi
   if [ -f "$REF" ]; then cmpt $B/H-pnp $G1 --baseline $B/H-pnp --line 0.75 --reference "$REF" --out "$OUT/cmp-g1-ref"; fi
   echo "== the two starts"
   "$PY" scripts/start_pull.py $B/H-pnp/results.json $(for n in 6 12 24; do have n$n-gt n$n-pnp; done | sed 's|$|/results.json|')
