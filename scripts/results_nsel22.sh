@@ -42,7 +42,8 @@ report)
   cmpt $(have n24-def n48g12x8-def) --baseline "$OUT/n6-def" --out "$OUT/cmp-def-n6"
   if [ -f "$OUT/n24-s4c-gt/results.json" ] && [ -f "$OUT/n6-s4c-gt/results.json" ]; then
     cmpt "$OUT/n24-s4c-gt" --baseline "$OUT/n6-s4c-gt" --out "$OUT/cmp-s4c-gt-n6"
-    cmpt "$OUT/n6-s4c-gt" "$OUT/n24-s4c-gt" --baseline "$OUT/n6-gt" --out "$OUT/cmp-s4c-plain-gt"; fi
+    cmpt "$OUT/n6-s4c-gt" "$OUT/n24-s4c-gt" --baseline "$OUT/n6-gt" --out "$OUT/cmp-s4c-plain-gt"
+    cmpt "$OUT/n24-s4c-gt" --baseline "$OUT/n24-gt" --out "$OUT/cmp-s4c-gt-plain24"; fi
   if [ -n "$(have n24-s4c-def)" ]; then cmpt "$OUT/n24-s4c-def" --baseline "$OUT/n24-def" --out "$OUT/cmp-s4c-def"; fi
   # s4c from PnP: compared on the pairs it has (§3.57 stopped it after the first pairs of the file)
   if [ -f "$OUT/n24-s4c-pnp/results.json" ]; then
