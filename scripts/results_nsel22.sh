@@ -2,7 +2,8 @@
 # docs/results.md §3.57: more Nerfels (n_select=N; the paper's 6 by default) on HoloLens holo-22, the
 # HoloLens twin of scripts/results_nselect.sh (§3.56's exact room).  Goal 1 (photometric only, from
 # the truth), from PnP, goal 2 (the defaults), and the secant s4c of §3.47 with the best N.
-#   bash scripts/results_nsel22.sh                 # PARTS="gt pnp def" (in that order of priority)
+#   bash scripts/results_nsel22.sh                 # PARTS="gt pnp def" (n 6, 24, 12; the defaults 6, 24)
+#   G=12x8 NS=48 PARTS=gt bash scripts/results_nsel22.sh   # 48 on a 12x8 grid, from the truth
 #   PARTS=s4c S4CN="6 24" S4CSTARTS="gt pnp def" bash scripts/results_nsel22.sh   # s4c (§3.47) with each n (default BEST=24)
 #   PARTS=report bash scripts/results_nsel22.sh    # the comparisons and the per-pair table
 set -euo pipefail
@@ -16,7 +17,7 @@ H=(../shared/data/hololens-000 --pairs /work/runs9/pairs/holo-22.csv --features 
    --inversion-cache /work/cache/inv-hololens --no-progress)
 PHOTO=(--option preset=noise --option reprojection=false)
 S4C=(--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.001)
-NS=${NS:-"6 24 12 48"}; BEST=${BEST:-24}
+NS=${NS:-"6 24 12"}; BEST=${BEST:-24}
 sel() { if [ "$1" -gt 48 ] || [ -n "${G:-}" ]; then echo "--option n_select=$1 --option grid=${G:-12x8}"; else echo "--option n_select=$1"; fi; }
 tag() { if [ "$1" -gt 48 ] || [ -n "${G:-}" ]; then echo "n$1g${G:-12x8}"; else echo "n$1"; fi; }
 N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
@@ -24,7 +25,7 @@ cmpt() { local o=${*: -1}; "${N[@]}" "$@" > /dev/null; echo "== $o"; sed -n '/^|
 for part in ${PARTS:-gt pnp def}; do case $part in
 gt)  for n in $NS; do ev "$OUT/$(tag $n)-gt"  "${H[@]}" "${PHOTO[@]}" --start gt $(sel $n); done ;;
 pnp) for n in $NS; do ev "$OUT/$(tag $n)-pnp" "${H[@]}" "${PHOTO[@]}" $(sel $n); done ;;
-def) for n in ${NSDEF:-6 24 48}; do ev "$OUT/$(tag $n)-def" "${H[@]}" $(sel $n); done ;;
+def) for n in ${NSDEF:-6 24}; do ev "$OUT/$(tag $n)-def" "${H[@]}" $(sel $n); done ;;
 s4c) for n in ${S4CN:-$BEST}; do t=$(tag $n); for st in ${S4CSTARTS:-gt pnp def}; do case $st in
        gt)  ev "$OUT/$t-s4c-gt"  "${H[@]}" "${PHOTO[@]}" "${S4C[@]}" --start gt $(sel $n) ;;
        pnp) ev "$OUT/$t-s4c-pnp" "${H[@]}" "${PHOTO[@]}" "${S4C[@]}" $(sel $n) ;;
