@@ -122,19 +122,22 @@ def test_drag_the_gizmo_run_play_and_pick_a_step_like_a_hand(app, browser_tools)
         n = len(app.timeline)
         assert n == ITERS + 1 and g["step"].value == n - 1  # followed to the end
 
-        _button(b, "Play").click()  # from the end: plays again from step 0
-        seen = set()
-
-        def walked() -> bool:
-            seen.add(int(g["step"].value))
-            return len(seen) > n // 2 and g["step"].value == n - 1
+        # every value the slider takes, recorded as it is set (viser calls a server-side set's
+        # callbacks synchronously): polling it missed the first steps on a loaded machine
+        shown: list[int] = []
+        record = g["step"].on_update(lambda _e: shown.append(int(g["step"].value)))
         steps_panel = next(p for p in app.panels if type(p).__name__ == "StepsPanel")
         try:
-            _until(walked, 30, "Play to walk the slider to the end")
+            _button(b, "Play").click()  # from the end: plays again from step 0
+            _until(lambda: len(shown) >= n and not steps_panel.playing, 30, "Play to walk the slider to the end")
         except AssertionError as exc:
-            raise AssertionError(f"{exc}; seen {sorted(seen)}, playing {steps_panel.playing}, "
+            raise AssertionError(f"{exc}; shown {shown}, playing {steps_panel.playing}, "
                                  f"label {g['play'].label}") from None
-        assert 0 in seen or 1 in seen
+        finally:
+            g["step"].remove_update_callback(record)
+        # from step 0, one step at a time, to the last
+        assert shown[0] == 0 and shown[-1] == n - 1, shown
+        assert all(b - a in (0, 1) for a, b in zip(shown, shown[1:])), shown
 
         # a click on the step slider's track (the first slider: Steps) at a quarter of its width
         track = b.script("""
