@@ -100,21 +100,27 @@ def solve_pair(args: argparse.Namespace) -> dict:
     })
 
 
+def _num(value, spec: str) -> str:
+    """``value`` formatted by ``spec``, or ``n/a`` where the report holds none (a JSON null:
+    a figure that was not finite)."""
+    return "n/a" if value is None else format(value, spec)
+
+
 def format_report(rep: dict) -> str:
     """The text report of ``solve_pair``'s result."""
     lines = [f"{rep['method']} on {rep['ref']} -> {rep['query']} ({rep['features']}): {rep['status']}"
              + (f" ({rep['reason']})" if rep["reason"] else ""),
              f"  matches {rep['n_matches']}, inliers {rep['n_inliers']}"]
-    for label, key in ((f"initial ({'PnP' if rep.get('start', 'pnp') == 'pnp' else 'truth'})", "initial"),
-                       ("final", "final")):
+    start = {"pnp": "PnP", "gt": "truth"}.get(rep.get("start", "pnp"), "file")  # else a pose file's path
+    for label, key in ((f"initial ({start})", "initial"), ("final", "final")):
         e = rep["errors"][key]
         if e is not None:
-            lines.append(f"  {label:<14} t_err {e['t_err_m']:.4f} m   r_err {e['r_err_deg']:.3f} deg")
+            lines.append(f"  {label:<14} t_err {_num(e['t_err_m'], '.4f')} m   r_err {_num(e['r_err_deg'], '.3f')} deg")
     lines.append("  seconds        " + "  ".join(f"{k} {v:.2f}" for k, v in rep["seconds"].items()))
     li, lf = rep["loss_initial"], rep["loss_final"]
     if li and lf:
         for term in li:
-            lines.append(f"  loss {term:<13} {li[term]:.6g} -> {lf[term]:.6g}")
+            lines.append(f"  loss {term:<13} {_num(li[term], '.6g')} -> {_num(lf.get(term), '.6g')}")
     ex = rep["extras"]
     for i, inv in enumerate(ex.get("inversion") or []):
         lines.append(f"  nerfel {i}: inversion loss {inv['loss_final']:.4f}, nearest training code "

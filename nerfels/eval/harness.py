@@ -357,6 +357,25 @@ def _check_names(seq, keys: list[PairKey], source: str | None) -> None:
             )
 
 
+def _check_start_file_pairs(start: str, keys: Sequence[PairKey]) -> None:
+    """A pose file's start (``MethodContext.start``) that holds none of the pairs to
+    evaluate is one ConfigError before any pair (else every pair failed "not in the file"
+    and the run exited 0): most likely the results of another pairs file or dataset.  A
+    file holding some of them is used; its missing pairs fail with that reason."""
+    from nerfels.methods.base import START_POSES
+    from nerfels.methods.pnp import read_start_file
+
+    if start in START_POSES:
+        return
+    sf = read_start_file(start)
+    held = sf.poses.keys() | sf.failed.keys()
+    if sf.matrix is not None or any((r, q) in held for _, r, q in keys):
+        return
+    e = f", e.g. {' -> '.join(next(iter(held)))}" if held else ""
+    raise ConfigError(f"--start {start}: none of the {len(keys)} pairs to evaluate is in it (it holds "
+                      f"{len(held)} pairs{e}): the results of another pairs file or dataset?")
+
+
 def record_key(rec: dict) -> PairKey:
     """The ``(scene, ref, query)`` key of a ``results.json`` record."""
     return rec.get("scene"), rec["ref"], rec["query"]
@@ -502,6 +521,7 @@ def run_evaluation(
     open_kwargs = dict(open_kwargs or {})
     all_keys, pairs_file = _as_pairs(pairs)
     keys = all_keys[:max_pairs] if max_pairs is not None else all_keys
+    _check_start_file_pairs(context.start, keys)
     sequences, scenes, run_format = _open_scenes(dataset_path, all_keys, format, open_kwargs, pairs_file)
     is_collection = None not in sequences
     dataset = str(Path(dataset_path).resolve())

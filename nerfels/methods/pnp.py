@@ -331,7 +331,8 @@ def start_on_se3(T: np.ndarray, what: str) -> np.ndarray:  # [4, 4]
     from nerfels.geometry.numpy_ops import nearest_rigid
 
     try:
-        return nearest_rigid(T)
+        with np.errstate(over="ignore", invalid="ignore"):  # an entry of 1e308 is refused below, not warned of
+            return nearest_rigid(T)
     except ValueError as exc:
         raise ConfigError(f"{what} is not a rigid transform: {exc}") from None
 
@@ -392,8 +393,13 @@ class StartFile:
         return None, f"--start {self.path}: pair {ref} -> {query} is not in the file"
 
 
+# A start file's largest translation component (metres): far beyond any scene the datasets hold.
+START_MAX_TRANSLATION_M = 1e6
+
+
 def _start_matrix(value: Any, what: str) -> np.ndarray:  # [4, 4]
-    """``value`` as a finite 4x4 matrix projected onto SE(3); ConfigError naming ``what``."""
+    """``value`` as a finite 4x4 matrix with translations of at most
+    ``START_MAX_TRANSLATION_M``, projected onto SE(3); ConfigError naming ``what``."""
     try:
         T = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):
@@ -402,6 +408,12 @@ def _start_matrix(value: Any, what: str) -> np.ndarray:  # [4, 4]
         raise ConfigError(f"{what} is not a 4x4 matrix (shape {T.shape})")
     if not np.isfinite(T).all():
         raise ConfigError(f"{what} is not finite")
+    t = float(np.abs(T[:3, 3]).max())
+    if t > START_MAX_TRANSLATION_M:
+        # finite but no pose of a scene: 1e300 m overflowed the errors and the
+        # reprojection cost to inf, and `nerfels solve`'s report to a traceback
+        raise ConfigError(f"{what} has a translation of {t:.3g} m (at most {START_MAX_TRANSLATION_M:g} m: "
+                          f"poses are in metres)")
     return start_on_se3(T, what)
 
 

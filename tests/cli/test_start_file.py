@@ -249,3 +249,74 @@ def test_a_resume_whose_start_file_changed_is_refused(room, tmp_path, capsys):
     (out / "results.json").write_text(json.dumps(old))
     status, doc = _eval(room, out, "--start", str(start))
     assert status == 0 and _poses(doc)[r0, q0] == _poses(first)[r0, q0]
+
+
+def test_a_start_file_holding_none_of_the_pairs_is_refused_before_any_pair(room, tmp_path, capsys):
+    """Session 15's probe: a results.json of another pairs file (no pair in common) made every
+    pair fail "not in the file" and the run exit 0; now one line, and no --out folder."""
+    seq, pairs, truth = room
+    other = _results_file(tmp_path / "other.json", [
+        {"ref": NAMES[0], "query": NAMES[2], "status": "ok", "T_query_ref": np.eye(4).tolist()},
+        {"ref": NAMES[2], "query": NAMES[0], "status": "failed", "reason": "x", "T_query_ref": None}])
+    out = tmp_path / "run"
+    err = _one_line_error(capsys, ["eval", str(seq), "--pairs", str(pairs), *EVAL, "--out", str(out),
+                                   "--start", str(other)])
+    assert err == (f"nerfels eval: error: --start {other.resolve()}: none of the 2 pairs to evaluate is in it "
+                   f"(it holds 2 pairs, e.g. {NAMES[0]} -> {NAMES[2]}): the results of another pairs file or "
+                   f"dataset?"), err
+    assert not out.exists()
+    # one pair in common (as a failure there) is enough: the run goes on, that pair fails with its reason
+    (r0, q0), _ = PAIRS
+    one = _results_file(tmp_path / "one.json", [{"ref": r0, "query": q0, "status": "failed", "reason": "y"}])
+    status, doc = _eval(room, tmp_path / "one", "--start", str(one), "--max-pairs", "1")
+    assert status == 0 and _poses(doc)[r0, q0]["reason"].endswith("is not ok there (y)")
+
+
+@pytest.mark.parametrize("t, ok", [(1e6, True), (1e6 * (1 + 1e-9), False), (-1e300, False)])
+def test_a_start_translation_past_a_million_metres_is_refused(tmp_path, t, ok):
+    """Session 15's probe: ``solve --start`` with a translation of 1e300 m ran, overflowed
+    the errors and the reprojection cost to inf (JSON null) and ended in a traceback in
+    the text report; the bound is ``START_MAX_TRANSLATION_M`` = 1e6 m, on each component."""
+    from nerfels.errors import ConfigError
+    from nerfels.methods.pnp import START_MAX_TRANSLATION_M, read_start_file
+
+    assert START_MAX_TRANSLATION_M == 1e6
+    path = tmp_path / "t.txt"
+    path.write_text(f"1 0 0 0\n0 1 0 {t!r}\n0 0 1 0\n0 0 0 1\n")
+    if ok:
+        assert read_start_file(path).matrix[1, 3] == t
+    else:
+        with pytest.raises(ConfigError, match=r"the matrix has a translation of [0-9.e+]+ m \(at most 1e\+06 m"):
+            read_start_file(path)
+
+
+def test_an_overflowing_rotation_is_refused_without_a_warning(tmp_path):
+    import warnings
+
+    from nerfels.errors import ConfigError
+    from nerfels.methods.pnp import read_start_file
+
+    path = tmp_path / "big.txt"
+    path.write_text("1e308 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # numpy's "overflow encountered in matmul" was printed beside the error
+        with pytest.raises(ConfigError, match="the matrix is not a rigid transform: rotation part is not orthonormal"):
+            read_start_file(path)
+
+
+def test_the_text_report_names_a_file_start_and_prints_a_missing_figure_as_n_a():
+    """``solve``'s text report called every start but PnP's "truth" (a pose file's too), and a
+    figure that was not finite (JSON null) ended the command in a TypeError traceback."""
+    from nerfels.cli.solve import format_report
+
+    rep = {"method": "planar", "ref": "a", "query": "b", "features": "gt", "status": "ok", "reason": "",
+           "n_matches": 9, "n_inliers": 8, "start": "/x/start.txt",
+           "errors": {"initial": {"t_err_m": None, "r_err_deg": 25.1294}, "final": {"t_err_m": 0.5, "r_err_deg": None}},
+           "seconds": {"pnp": 0.1}, "loss_initial": {"reprojection": None, "total": 2.0},
+           "loss_final": {"reprojection": 1.5, "total": None}, "extras": {}, "history": None}
+    lines = format_report(rep).splitlines()
+    assert lines[2] == "  initial (file) t_err n/a m   r_err 25.129 deg"
+    assert lines[3] == "  final          t_err 0.5000 m   r_err n/a deg"
+    assert lines[5:] == ["  loss reprojection  n/a -> 1.5", "  loss total         2 -> n/a"]
+    assert format_report({**rep, "start": "gt"}).splitlines()[2].startswith("  initial (truth)")
+    assert format_report({**rep, "start": "pnp"}).splitlines()[2].startswith("  initial (PnP)")
