@@ -378,9 +378,11 @@ class JointConfig(DecayingRate, Config):
             ("lm_jacobian", self.lm_jacobian in ("auto", *JACOBIAN_METHODS, "secant"),
              f"one of auto, {', '.join(JACOBIAN_METHODS)}, secant"),
             ("lm_fd_step", valid_fd_step(self.lm_fd_step), "a finite number in (0, 0.1] (rad / m of the twist)"),
-            ("lm_fd_schedule", isinstance(self.lm_fd_schedule, tuple) and all(
-                valid_fd_step(h) for h in self.lm_fd_schedule),
-             "a tuple of finite numbers in (0, 0.1] (rad / m of the twist, coarse to fine)"),
+            # each stage is a whole LM solve: 10000 of them ran for minutes (session 15's probe)
+            ("lm_fd_schedule", isinstance(self.lm_fd_schedule, tuple) and len(self.lm_fd_schedule) <= FD_SCHEDULE_MAX
+             and all(valid_fd_step(h) for h in self.lm_fd_schedule),
+             f"a tuple of at most {FD_SCHEDULE_MAX} finite numbers in (0, 0.1] (rad / m of the twist, coarse to "
+             f"fine; the studies used up to 3)"),
             ("lm_accept", self.lm_accept in LM_ACCEPT, f"one of {', '.join(LM_ACCEPT)}"),
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
@@ -438,6 +440,7 @@ class JointConfig(DecayingRate, Config):
 
 
 FD_STEP_MAX = 0.1  # rad / m of the twist: the largest secant step (a Nerfel's sphere is 0.3 m)
+FD_SCHEDULE_MAX = 8  # secant stages before the solve (JointConfig.lm_fd_schedule): docs/results.md used 1-3
 
 
 def valid_fd_step(h) -> bool:

@@ -40,6 +40,20 @@ def test_the_options_parse_and_bad_values_name_the_field():
             JointConfig.preset("noise", **bad)
 
 
+def test_a_schedule_has_at_most_eight_stages():
+    """Each stage is a whole LM solve: session 15's probe of 10000 stages ran past 3 minutes;
+    8 (``FD_SCHEDULE_MAX``) is far above the 1-3 of docs/results.md, and refused at 9 before
+    anything runs, through the option as typed too."""
+    from nerfels.solve.joint import FD_SCHEDULE_MAX
+
+    assert FD_SCHEDULE_MAX == 8
+    assert len(JointConfig.preset("noise", lm_fd_schedule=(0.01,) * 8).lm_fd_schedule) == 8
+    with pytest.raises(ConfigError, match=r"lm_fd_schedule must be a tuple of at most 8 finite numbers"):
+        JointConfig.preset("noise", lm_fd_schedule=(0.01,) * 9)
+    with pytest.raises(ConfigError, match=r"lm_fd_schedule must be a tuple of at most 8"):
+        get_method("planar", MethodContext(features="gt", options={"lm_fd_schedule": ",".join(["0.01"] * 10000)}))
+
+
 class _Recorded:
     """A patch model that records every pose it is asked to predict at."""
 
