@@ -48,6 +48,9 @@ SIZE_BOUNDS: dict[str, tuple[int, str]] = {
     "render_fine": (512, "samples per ray [0-128]"),
     "patch_size": (128, "patch side in pixels [16]"),
     "iters": (10000, "refinement steps [200; paper synthetic 1000]"),
+    # each patch is rendered and differenced every step: strategy=coverage with 100000 (a
+    # centre every half pixel) ran past 3 minutes at iters=2 (session 15's probe)
+    "n_select": (128, "patches per reference image [6; up to 48 in the studies]"),
     "batch_rays": (65536, "iNeRF rays per step [512-1024]"),
     # a Gaussian's kernel grows with sigma: query_blur_px=1e6 hung for over 10 minutes
     "query_blur_px": (64, "query blur in pixels [0-2]"),

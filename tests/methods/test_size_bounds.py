@@ -27,6 +27,7 @@ def test_unbounded_names_and_floats_are_untouched():
 
 
 @pytest.mark.parametrize("method, option", [("planar", "iters=100000000"), ("planar", "patch_size=100000"),
+                                            ("planar", "n_select=100000"), ("simulated", "n_select=129"),
                                             ("nerfels", "inversion_hypotheses=100000"),
                                             ("nerfels", "bake_resolution=4000"), ("nerfels", "render_coarse=100000"),
                                             ("nerfels", "inversion_crop_size=100000")])
