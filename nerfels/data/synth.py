@@ -107,7 +107,9 @@ class SynthConfig:
             ("pitch_deg", -80.0 <= self.pitch_deg <= 80.0, "in [-80, 80]"),
             ("mesh_up", self.mesh_up in ("x", "y", "z"), "one of x, y, z"),
             ("seed", 0 <= self.seed < 2**63, "in [0, 2^63)"),
-            ("supersample", isinstance(self.supersample, int) and 1 <= self.supersample <= 16, "an integer in [1, 16]"),
+            # bool is an int to Python: True was taken (and written to scene.json as true)
+            ("supersample", isinstance(self.supersample, int) and not isinstance(self.supersample, bool)
+             and 1 <= self.supersample <= 16, "an integer in [1, 16]"),
         ]
         check_fields(self, checks)
 

@@ -465,3 +465,15 @@ def test_supersample_in_config_scene_json_and_cli(tmp_path, capsys):
     assert (tmp_path / "cli" / "frame-000000.color.png").read_bytes() == (aa / "frame-000000.color.png").read_bytes()
     assert main(["synth", str(tmp_path / "bad"), "--supersample", "0"]) == 1
     assert "SynthConfig.supersample" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("value", [True, False, 2.0, 0, 17, None])
+def test_supersample_takes_integers_only_not_booleans(value):
+    """Session 15's probe: ``SynthConfig(supersample=True)`` was taken (bool is an int to
+    Python) and written to scene.json as ``true``; every non-integer and out-of-range value
+    is one ConfigError naming the field, 1 and 16 are taken."""
+    from nerfels.errors import ConfigError
+
+    with pytest.raises(ConfigError, match=r"SynthConfig.supersample must be an integer in \[1, 16\]"):
+        SynthConfig(supersample=value)
+    assert SynthConfig(supersample=1).supersample == 1 and SynthConfig(supersample=16).supersample == 16
