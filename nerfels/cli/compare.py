@@ -67,9 +67,13 @@ def run(args: argparse.Namespace) -> int:
 
     if args.baseline is None and args.line is not None:
         raise ConfigError("--line needs --baseline (it is read against the paired ratios' intervals)")
-    compare_runs(args.runs, args.out, baseline=args.baseline, reference=args.reference, draws=args.bootstrap,
-                 seed=args.seed, confidence=args.confidence, line=args.line)
+    import sys
+
+    doc = compare_runs(args.runs, args.out, baseline=args.baseline, reference=args.reference, draws=args.bootstrap,
+                       seed=args.seed, confidence=args.confidence, line=args.line)
     print((Path(args.out) / "table.md").read_text(encoding="utf-8"))
     extra = ", paired.png" if args.baseline is not None else ""
     print(f"wrote {Path(args.out) / 'table.md'}, curves.png{extra} and compare.json")
+    if len(doc["runs"]) > 1 and doc["n_common_pairs"] == 0:  # said after the long table too, where it is seen
+        print("nerfels compare: note: the runs share no pair; their tables are not comparable", file=sys.stderr)
     return 0

@@ -396,14 +396,22 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baselin
         common_runs = [(lab, {**res, "summary": e["summary_common"]}) for lab, res, e in zip(labels, loaded, runs_json)]
         differ = (f" on {len(set(datasets))} different datasets ({', '.join(sorted(set(datasets)))})"
                   if len(set(datasets)) > 1 else "")
-        text += (
-            f"\n## Over the {len(common_ds)} pairs common to all runs\n\n"
-            f"The runs evaluated different pairs{differ} ({', '.join(str(len(k)) for k in key_sets)}); "
-            "only these numbers compare like with like.\n\n" + format_table(common_runs)
-        )
+        counts = ", ".join(str(len(k)) for k in key_sets)
+        if common_ds:
+            text += (
+                f"\n## Over the {len(common_ds)} pairs common to all runs\n\n"
+                f"The runs evaluated different pairs{differ} ({counts}); "
+                "only these numbers compare like with like.\n\n" + format_table(common_runs)
+            )
+        else:  # tables of nothing, all dashes, read as if the runs had been compared (session 15's probe)
+            text += (f"\n## No pair common to all runs\n\nThe runs evaluated different pairs{differ} ({counts}) "
+                     "and share none: each table above is over its run's own pairs, and nothing here compares "
+                     "like with like.\n")
     pnp = next((i for i, res in enumerate(loaded) if res["method"] == "pnp"), None)
     deltas = None
-    if pnp is not None and len(loaded) > 1:
+    if pnp is not None and len(loaded) > 1 and not common_ds:
+        deltas = []  # no pair to put side by side: said once above, no empty per-pair table
+    elif pnp is not None and len(loaded) > 1:
         deltas = pair_deltas(labels, loaded, pnp, keys=common if len(common_ds) else set())
         text += (f"\n## Per pair against {labels[pnp]}\n\n{len(deltas)} pairs that every run solved or failed; each run's change "
                  "of the translation (cm) and rotation (deg) error against PnP's (negative: nearer the ground "

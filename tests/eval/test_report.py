@@ -154,6 +154,35 @@ def test_compare_runs_different_pairs_adds_common_section(tmp_path):
     assert "## Over the 1 pairs common to all runs" in (tmp_path / "cmp" / "table.md").read_text()
 
 
+def test_compare_of_runs_sharing_no_pair_says_so_and_prints_no_empty_tables(tmp_path, capsys):
+    """Session 15's probe: two runs of one dataset on disjoint pairs gave a "common to all runs"
+    section of tables full of dashes and an empty per-pair table, exit 0 and no word; now one
+    sentence in table.md and a note on stderr."""
+    from nerfels.cli import main
+
+    a = _write_run(tmp_path / "a", fake_run("pnp", "sift", [(0.1, 2.0)]))
+    shifted = fake_run("planar", "sift", [(0.2, 1.0), (0.3, 1.5)])
+    for p in shifted["pairs"]:  # frames 5 -> 6 and 6 -> 7: none of a's
+        p["ref"], p["query"] = (f"frame-{int(p[k][-6:]) + 5:06d}" for k in ("ref", "query"))
+    b = _write_run(tmp_path / "b", shifted)
+    assert main(["compare", str(a), str(b), "--out", str(tmp_path / "cmp")]) == 0
+    err = capsys.readouterr().err.strip()
+    assert err == "nerfels compare: note: the runs share no pair; their tables are not comparable"
+    doc = json.loads((tmp_path / "cmp" / "compare.json").read_text())
+    assert doc["n_common_pairs"] == 0 and doc["pairs_against_pnp"] == []
+    table = (tmp_path / "cmp" / "table.md").read_text()
+    assert ("## No pair common to all runs\n\nThe runs evaluated different pairs (1, 2) and share none: "
+            "each table above is over its run's own pairs") in table
+    assert "common to all runs\n\nThe runs evaluated" in table and "Over the 0 pairs" not in table
+    assert "Per pair against" not in table and table.count("| pnp / sift |") == 2  # its two own tables
+    # one pair in common: the common section and the per-pair table as before, no note
+    c = _write_run(tmp_path / "c", fake_run("planar", "sift", [(0.2, 1.0), (0.3, 1.5)]))
+    assert main(["compare", str(a), str(c), "--out", str(tmp_path / "cmp2")]) == 0
+    assert capsys.readouterr().err == ""
+    table = (tmp_path / "cmp2" / "table.md").read_text()
+    assert "## Over the 1 pairs common to all runs" in table and "## Per pair against pnp / sift" in table
+
+
 def test_load_results_errors_name_the_file(tmp_path):
     with pytest.raises(DatasetError, match="no results file"):
         load_results(tmp_path)
