@@ -207,6 +207,13 @@ class NerfelSource(PatchSource):
             if str(options.get(key, PATCH_DEFAULTS[key])) not in allowed:
                 raise ConfigError(f"{self.model_method} option {key!r}: expected one of {', '.join(allowed)}, "
                                   f"got {options[key]!r}")
+        # a bake option under a renderer that takes that part from the MLP changed nothing, silently
+        for key, part, what in (("bake_density", 0, "density"), ("bake_colour", 1, "colour")):
+            value = str(options.get(key, PATCH_DEFAULTS[key]))
+            if value != PATCH_DEFAULTS[key] and RENDERER_PARTS[options["renderer"]][part] != "baked":
+                raise ConfigError(f"{self.model_method} option '{key}={value}' shapes the baked grid's {what}, which "
+                                  f"renderer={options['renderer']} does not use (its {what} is the MLP's); use "
+                                  f"renderer=baked or baked-{what}")
         super().__init__(options, context)
         self.model = model if model is not None else load_nerfel_model(context.model_path, self.model_method,
                                                                        context.device)

@@ -183,3 +183,29 @@ def test_method_option_bake_density():
     assert dataclasses.replace(raw.patches.bake_config, density="activated") == default.patches.bake_config
     with pytest.raises(ConfigError, match="option 'bake_density': expected one of activated, raw, got 'pre'"):
         get_method("nerfels", MethodContext(features="gt", model_path=model, options={"bake_density": "pre"}))
+
+
+@pytest.mark.parametrize("renderer, option, refused", [
+    ("mlp", "bake_density=raw", True), ("baked-colour", "bake_density=raw", True),
+    ("baked-density", "bake_density=raw", False), ("baked", "bake_density=raw", False),
+    ("mlp", "bake_colour=per_voxel", True), ("baked-density", "bake_colour=per_voxel", True),
+    ("baked-colour", "bake_colour=per_voxel", False), ("mlp", "bake_density=activated", False)])
+def test_a_bake_option_the_renderer_does_not_use_is_refused(renderer, option, refused):
+    """Session 15's probe: ``renderer=mlp --option bake_density=raw`` ran and changed nothing
+    (the MLP gives that renderer's density).  A bake option away from its default under a
+    renderer that takes that part from the MLP is one line naming both; the default value
+    and a renderer that bakes the part are taken."""
+    from pathlib import Path
+
+    from nerfels.methods import MethodContext, get_method
+
+    model = Path(__file__).resolve().parents[2] / "assets" / "demo" / "model.pt"
+    key, value = option.split("=")
+    ctx = MethodContext(features="gt", model_path=model, options={"renderer": renderer, key: value})
+    if not refused:
+        assert getattr(get_method("nerfels", ctx).patches.bake_config, key.removeprefix("bake_")) == value
+        return
+    what = key.removeprefix("bake_")
+    with pytest.raises(ConfigError, match=rf"nerfels option '{key}={value}' shapes the baked grid's {what}, which "
+                                          rf"renderer={renderer} does not use \(its {what} is the MLP's\)"):
+        get_method("nerfels", ctx)
