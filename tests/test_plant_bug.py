@@ -50,18 +50,33 @@ def _stub_pytest(returncodes: list[int], seen: list[str]):
     return run
 
 
-def test_a_stale_plant_is_reported_and_the_batch_fails(plant_bug, tmp_path, monkeypatch, capsys):
+@pytest.fixture
+def plant_folder(plant_bug, tmp_path, monkeypatch):
+    """``make(target, plants, returncodes)``: a working folder of ``target.py`` (the text
+    ``target``), an empty ``test_target.py`` and ``plants.py`` (``plants``), with
+    ``plant_bug``'s test runs answered by ``returncodes`` in turn (``_stub_pytest``);
+    returns the list the stand-in records ``target.py``'s text in at each run."""
     monkeypatch.chdir(tmp_path)
-    Path("target.py").write_text("x = a + b\n")
-    Path("test_target.py").write_text("")
-    Path("plants.py").write_text(
-        "PLANTS = [\n"
-        "    ('sign', 'target.py', 'a + b', 'a - b', ['test_target.py']),\n"
-        "    ('moved on', 'target.py', 'a * b', 'a / b', ['test_target.py']),\n"
-        "    ('file gone', 'gone.py', 'a', 'b', ['test_target.py']),\n"
-        "]\n")
-    seen: list[str] = []
-    monkeypatch.setattr(plant_bug, "_pytest", _stub_pytest([0, 1], seen))  # clean passes, planted fails
+
+    def make(target: str, plants: str, returncodes: list[int]) -> list[str]:
+        Path("target.py").write_text(target)
+        Path("test_target.py").write_text("")
+        Path("plants.py").write_text(plants)
+        seen: list[str] = []
+        monkeypatch.setattr(plant_bug, "_pytest", _stub_pytest(list(returncodes), seen))
+        return seen
+
+    return make
+
+
+def test_a_stale_plant_is_reported_and_the_batch_fails(plant_bug, plant_folder, capsys):
+    seen = plant_folder("x = a + b\n",
+                        "PLANTS = [\n"
+                        "    ('sign', 'target.py', 'a + b', 'a - b', ['test_target.py']),\n"
+                        "    ('moved on', 'target.py', 'a * b', 'a / b', ['test_target.py']),\n"
+                        "    ('file gone', 'gone.py', 'a', 'b', ['test_target.py']),\n"
+                        "]\n",
+                        [0, 1])  # clean passes, planted fails
     assert plant_bug.batch("plants.py", None) == 1
     out = capsys.readouterr().out
     rows = {line.split(" | ")[0].strip("| "): line for line in out.splitlines() if line.startswith("| ")}
@@ -76,13 +91,11 @@ def test_a_stale_plant_is_reported_and_the_batch_fails(plant_bug, tmp_path, monk
     assert "NOT PLANTED 'moved on': 0 matches in target.py" in capsys.readouterr().out
 
 
-def test_a_batch_whose_plants_all_apply_exits_0(plant_bug, tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
-    Path("target.py").write_text("x = a + b\ny = a + b\n")
-    Path("test_target.py").write_text("")
+def test_a_batch_whose_plants_all_apply_exits_0(plant_bug, plant_folder, capsys):
     # 'a + b' occurs twice: ambiguous, so NOT PLANTED; 'x = a + b' once.
-    Path("plants.py").write_text("PLANTS = [('sign', 'target.py', 'x = a + b', 'x = a - b', ['test_target.py'])]\n")
-    monkeypatch.setattr(plant_bug, "_pytest", _stub_pytest([0, 0], []))  # planted run passes: MISSED
+    plant_folder("x = a + b\ny = a + b\n",
+                 "PLANTS = [('sign', 'target.py', 'x = a + b', 'x = a - b', ['test_target.py'])]\n",
+                 [0, 0])  # planted run passes: MISSED
     assert plant_bug.batch("plants.py", None) == 0
     out = capsys.readouterr().out
     assert "MISSED" in out and "caught 0 of 1" in out and "NOT PLANTED" not in out
@@ -92,19 +105,15 @@ def test_a_batch_whose_plants_all_apply_exits_0(plant_bug, tmp_path, monkeypatch
     assert "NOT PLANTED 'twice': 2 matches in target.py" in capsys.readouterr().out
 
 
-def test_a_plant_in_several_places_applies_all_or_is_not_planted(plant_bug, tmp_path, monkeypatch, capsys):
-    monkeypatch.chdir(tmp_path)
-    Path("target.py").write_text("key = (seed, x)\nrng = make(seed)\n")
-    Path("test_target.py").write_text("")
-    Path("plants.py").write_text(
-        "PLANTS = [\n"
-        "    ('seed dropped', 'target.py', ('key = (seed, x)', 'make(seed)'), ('key = (x,)', 'make(0)'),"
-        " ['test_target.py']),\n"
-        "    ('one place moved on', 'target.py', ('key = (seed, x)', 'make(seed, 1)'), ('a', 'b'),"
-        " ['test_target.py']),\n"
-        "]\n")
-    seen: list[str] = []
-    monkeypatch.setattr(plant_bug, "_pytest", _stub_pytest([0, 1], seen))
+def test_a_plant_in_several_places_applies_all_or_is_not_planted(plant_bug, plant_folder, capsys):
+    seen = plant_folder("key = (seed, x)\nrng = make(seed)\n",
+                        "PLANTS = [\n"
+                        "    ('seed dropped', 'target.py', ('key = (seed, x)', 'make(seed)'), ('key = (x,)', 'make(0)'),"
+                        " ['test_target.py']),\n"
+                        "    ('one place moved on', 'target.py', ('key = (seed, x)', 'make(seed, 1)'), ('a', 'b'),"
+                        " ['test_target.py']),\n"
+                        "]\n",
+                        [0, 1])
     assert plant_bug.batch("plants.py", None) == 1
     out = capsys.readouterr().out
     assert seen == ["key = (seed, x)\nrng = make(seed)\n", "key = (x,)\nrng = make(0)\n"]  # both edits at once
