@@ -466,11 +466,17 @@ def read_start_file(path) -> StartFile:
     if isinstance(doc, dict) and "pairs" in doc:
         if not isinstance(doc["pairs"], list):
             raise ConfigError(f"--start {path}: 'pairs' is not a list")
-        poses, failed = {}, {}
+        poses, failed, scenes = {}, {}, {}
         for i, rec in enumerate(doc["pairs"]):
             if not (isinstance(rec, dict) and isinstance(rec.get("ref"), str) and isinstance(rec.get("query"), str)):
                 raise ConfigError(f"--start {path}: pairs[{i}] has no 'ref' and 'query' names")
             key = (rec["ref"], rec["query"])
+            # starts are found by frame names: a collection's results with one pair in two
+            # scenes would give one scene the other's pose, silently
+            if scenes.setdefault(key, rec.get("scene")) != rec.get("scene"):
+                raise ConfigError(f"--start {path}: pair {key[0]} -> {key[1]} is in two scenes "
+                                  f"({scenes[key]}, {rec.get('scene')}); a start is found by its frame names, so a "
+                                  f"file must hold each pair once (a collection's results: one scene's pairs)")
             if rec.get("status") != "ok":
                 failed[key] = str(rec.get("reason") or f"status {rec.get('status')!r}")
                 continue

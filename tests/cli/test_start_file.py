@@ -320,3 +320,40 @@ def test_the_text_report_names_a_file_start_and_prints_a_missing_figure_as_n_a()
     assert lines[5:] == ["  loss reprojection  n/a -> 1.5", "  loss total         2 -> n/a"]
     assert format_report({**rep, "start": "gt"}).splitlines()[2].startswith("  initial (truth)")
     assert format_report({**rep, "start": "pnp"}).splitlines()[2].startswith("  initial (PnP)")
+
+
+def test_a_collections_results_with_one_pair_in_two_scenes_is_refused(tmp_path):
+    """A start is found by its frame names (a frame does not know its scene): a collection's
+    results.json whose two scenes share frame names gave both scenes the last one's pose,
+    silently; now one line naming the pair and the scenes.  A collection's file whose names
+    do not repeat is read as before."""
+    from nerfels.errors import ConfigError
+    from nerfels.methods.pnp import read_start_file
+
+    moved = np.eye(4)
+    moved[0, 3] = 0.5
+    recs = [{"scene": "kitchen", "ref": NAMES[0], "query": NAMES[1], "status": "ok", "T_query_ref": np.eye(4).tolist()},
+            {"scene": "office", "ref": NAMES[0], "query": NAMES[1], "status": "ok", "T_query_ref": moved.tolist()}]
+    both = _results_file(tmp_path / "both.json", recs)
+    with pytest.raises(ConfigError, match=rf"pair {NAMES[0]} -> {NAMES[1]} is in two scenes \(kitchen, office\)"):
+        read_start_file(both)
+    apart = _results_file(tmp_path / "apart.json", [recs[0], {**recs[1], "query": NAMES[2]}])
+    sf = read_start_file(apart)
+    np.testing.assert_array_equal(sf.pose_for(NAMES[0], NAMES[2])[0], moved)
+    np.testing.assert_array_equal(sf.pose_for(NAMES[0], NAMES[1])[0], np.eye(4))
+
+
+@pytest.mark.parametrize("status", [None, "failed", "fallback", "OK"])
+def test_only_an_ok_pair_is_a_start_whatever_else_its_status_says(tmp_path, status):
+    """Session 15's plant: every status but "failed" taken as ok passed every test (theirs
+    are "ok" and "failed"): a pair whose status is missing or anything but "ok" is not a
+    start, even with a matrix, and says its status; its reason is the file's when it has one."""
+    from nerfels.methods.pnp import read_start_file
+
+    rec = {"ref": NAMES[0], "query": NAMES[1], "T_query_ref": np.eye(4).tolist()}
+    if status is not None:
+        rec["status"] = status
+    sf = read_start_file(_results_file(tmp_path / "s.json", [rec]))
+    T, reason = sf.pose_for(NAMES[0], NAMES[1])
+    assert T is None and not sf.poses
+    assert reason.endswith(f"is not ok there (status {status!r})"), reason

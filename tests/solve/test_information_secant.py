@@ -219,3 +219,22 @@ def test_moving_pixels_the_secant_is_the_slope_of_the_residuals_query_included()
     J_lm = -(du[..., None] * J_uv[..., 0:1, :] + dv[..., None] * J_uv[..., 1:2, :]).reshape(-1, 3, 6)
     gap = float((J_lm[ok] - J[ok]).abs().max() / J[ok].abs().max())
     assert gap > 1e-3, gap
+
+
+def test_the_keypoints_secant_is_the_slope_of_their_residuals_not_their_derivative():
+    """Session 15's plant: the keypoints' secant replaced by their exact Jacobian passed every
+    test, whose steps (1e-8 to 1 mm) make the two agree to O(h^2).  Over 0.05 rad / m the
+    reprojection block's secant is the central difference of its own residuals, computed here
+    from the cost's blocks at exp(+-h e_j) T, and it differs from the derivative measurably."""
+    plane, T_true = _planar_problem()
+    T = se3_exp(torch.tensor([0.004, -0.003, 0.002, 0.01, 0.008, -0.006], dtype=torch.float64)) @ T_true
+    h = 0.05
+    blk = plane.term_blocks(T, fd_step=h)["reprojection"]
+    eye = torch.eye(6, dtype=torch.float64)
+    cols = [(plane.term_blocks(se3_exp(h * eye[j]) @ T, jacobian=False)["reprojection"].r
+             - plane.term_blocks(se3_exp(-h * eye[j]) @ T, jacobian=False)["reprojection"].r) / (2 * h) for j in range(6)]
+    J = torch.stack(cols, -1)  # [M, 2, 6]
+    torch.testing.assert_close(blk.J, J, rtol=1e-10, atol=1e-10)
+    exact = plane.term_blocks(T)["reprojection"].J
+    gap = float((exact - J).abs().max() / J.abs().max())
+    assert gap > 1e-4, gap

@@ -229,3 +229,43 @@ def test_a_real_patch_model_on_the_exact_wall_records_the_smoothed_cost_of_each_
     t0, r0 = pose_errors_np(sm.T_query_ref_init, wall.T_gt)
     t1, r1 = pose_errors_np(sm.T_query_ref, wall.T_gt)
     assert t0 > 5e-3 and t1 < t0 / 3 and r1 < r0 / 3, (t0, t1, r0, r1)
+
+
+def test_the_best_iterate_is_the_lowest_smoothed_cost_not_the_lowest_exact_one():
+    """Session 15's plant: the best iterate chosen on the exact cost under ``lm_accept=smoothed``
+    passed every test (each returned the final pose).  With ``returned=best`` the pose returned
+    is the one of least stencil-mean cost; on the ripple the exact cost's least is elsewhere
+    along the same path (checked, so the test can tell the two apart)."""
+    told_apart = 0
+    for ph in PHASES:
+        r = _problem(_start(), BowlRipple(phase=ph), lm_accept="smoothed", returned="best").result()
+        s, exact = np.asarray(r.history["smoothed"]), np.asarray(r.history["total"])
+        assert r.status == "ok" and r.best_step == int(np.argmin(s)), (ph, r.best_step, s)
+        assert r.returned_step == r.best_step
+        told_apart += int(np.argmin(exact)) != int(np.argmin(s))
+    assert told_apart >= 2, told_apart
+
+
+def test_an_accepted_trial_gives_the_next_step_its_jacobian_with_no_new_evaluation():
+    """Session 15's plant: an accepted trial's stencil Jacobian thrown away (so each accepted
+    step rendered the 12-pose stencil twice) changed no pose and passed every test.  Counted:
+    under ``smoothed`` only the first evaluation asks for a Jacobian, every later one is a
+    trial whose renders give it; under ``exact`` each accepted step asks for one anew."""
+    asked = {}
+    for accept in ("smoothed", "exact"):
+        p = _problem(_start(), BowlRipple(phase=PHASES[1]), lm_accept=accept)
+        calls, objective = [], p.objective
+
+        def spy(k, *, last, jacobian, _calls=calls, _objective=objective):
+            _calls.append(jacobian)
+            return _objective(k, last=last, jacobian=jacobian)
+
+        p.objective = spy
+        r = p.result()
+        accepted = r.iterations - r.info["rejected"]
+        assert accepted >= 2, (accept, r.iterations, r.info["rejected"])
+        asked[accept] = (sum(calls), accepted)
+    assert asked["smoothed"][0] == 1, asked
+    # exact: the first, and one after each accepted step but the last (the run's last
+    # evaluation needs none): the spy sees a Jacobian asked anew
+    assert asked["exact"][0] >= 2, asked
