@@ -371,7 +371,7 @@ def _check_start_file_pairs(start: str, keys: Sequence[PairKey]) -> None:
     held = sf.poses.keys() | sf.failed.keys()
     if sf.matrix is not None or any((r, q) in held for _, r, q in keys):
         return
-    e = f", e.g. {' -> '.join(next(iter(held)))}" if held else ""
+    e = f", e.g. {' -> '.join(min(held))}" if held else ""  # min: one example whatever the hash seed
     raise ConfigError(f"--start {start}: none of the {len(keys)} pairs to evaluate is in it (it holds "
                       f"{len(held)} pairs{e}): the results of another pairs file or dataset?")
 
