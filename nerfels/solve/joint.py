@@ -404,6 +404,11 @@ class JointConfig(DecayingRate, Config):
             ("guard", self.guard in GUARDS, f"one of {', '.join(GUARDS)}"),
             ("guard_chi2", math.isfinite(self.guard_chi2) and self.guard_chi2 > 0, "a finite number > 0"),
         ]
+        if isinstance(self.lm_fd_schedule, tuple) and len(self.lm_fd_schedule) > FD_SCHEDULE_MAX:
+            # said by its length: check_fields would print all 10000 of them on the one line
+            raise ConfigError(f"JointConfig.lm_fd_schedule must be a tuple of at most {FD_SCHEDULE_MAX} finite numbers "
+                              f"(secant stages, each a whole solve; the studies used up to 3), got "
+                              f"{len(self.lm_fd_schedule)}")
         check_fields(self, checks)
         if self.robust_photo == "student-t" and self.weighting != "noise":
             raise ConfigError(f"JointConfig: robust_photo=student-t scales its kernel by the estimated colour noise "

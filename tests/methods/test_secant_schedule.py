@@ -50,8 +50,9 @@ def test_a_schedule_has_at_most_eight_stages():
     assert len(JointConfig.preset("noise", lm_fd_schedule=(0.01,) * 8).lm_fd_schedule) == 8
     with pytest.raises(ConfigError, match=r"lm_fd_schedule must be a tuple of at most 8 finite numbers"):
         JointConfig.preset("noise", lm_fd_schedule=(0.01,) * 9)
-    with pytest.raises(ConfigError, match=r"lm_fd_schedule must be a tuple of at most 8"):
+    with pytest.raises(ConfigError, match=r"lm_fd_schedule must be a tuple of at most 8") as e:
         get_method("planar", MethodContext(features="gt", options={"lm_fd_schedule": ",".join(["0.01"] * 10000)}))
+    assert str(e.value).endswith("got 10000") and len(str(e.value)) < 200  # not the 10000 values on one line
 
 
 class _Recorded:
