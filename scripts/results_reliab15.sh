@@ -24,8 +24,8 @@ NEW="tests/cli/test_start_file.py tests/methods/test_secant_schedule.py tests/me
      tests/data/test_synth.py tests/eval/test_report.py tests/render/test_bake_density.py
      tests/solve/test_information_secant.py tests/solve/test_smoothed_acceptance.py"
 K="none_of_the_pairs or past_a_million or overflowing_rotation or names_a_file_start or two_scenes
-   or at_most_eight or huge_size_is_refused or not_booleans or sharing_no_pair or renderer_does_not_use
-   or keypoints_secant or best_iterate or accepted_trial"
+   or at_most_eight or (huge_size_is_refused and n_select) or not_booleans or sharing_no_pair
+   or renderer_does_not_use"
 rm -rf "$OUT/before" && mkdir -p "$OUT/before" && git archive "$BEFORE" | tar -x -C "$OUT/before"
 for f in $NEW; do cp "$f" "$OUT/before/$f"; done
 (cd "$OUT/before" && nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider \
