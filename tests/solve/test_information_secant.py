@@ -194,6 +194,21 @@ def test_the_nerfels_secant_at_a_tiny_step_is_their_reverse_mode_derivative():
     np.testing.assert_allclose(sec.sigma_r_deg, exact.sigma_r_deg, rtol=1e-3)
 
 
+def _moved_plane():
+    """The exact textured plane's problem and a pose a little off its truth."""
+    plane, T_true = _planar_problem()
+    return plane, se3_exp(torch.tensor([0.004, -0.003, 0.002, 0.01, 0.008, -0.006], dtype=torch.float64)) @ T_true
+
+
+def _slope_of_residuals(problem, T, h: float, term: str) -> torch.Tensor:  # [N, C, 6]
+    """The central difference over ``+-h`` of ``term``'s residuals, from the cost's own blocks
+    at ``exp(+-h e_j) T`` (written out here, sharing no code with the secant)."""
+    eye = torch.eye(6, dtype=torch.float64)
+    cols = [(problem.term_blocks(se3_exp(h * eye[j]) @ T, jacobian=False)[term].r
+             - problem.term_blocks(se3_exp(-h * eye[j]) @ T, jacobian=False)[term].r) / (2 * h) for j in range(6)]
+    return torch.stack(cols, -1)
+
+
 def test_moving_pixels_the_secant_is_the_slope_of_the_residuals_query_included():
     """Planar patches (pixels that move with the pose, the query sampled there): the secant
     Jacobian of the photometric block is the central difference of its own residuals,
@@ -203,14 +218,9 @@ def test_moving_pixels_the_secant_is_the_slope_of_the_residuals_query_included()
     gradient) is a different matrix over a step of several pixels."""
     from nerfels.solve.lm import bilinear_derivative, patch_jacobian
 
-    plane, T_true = _planar_problem()
-    T = se3_exp(torch.tensor([0.004, -0.003, 0.002, 0.01, 0.008, -0.006], dtype=torch.float64)) @ T_true
-    h = 0.004
+    plane, T, h = *_moved_plane(), 0.004
     blk = plane.term_blocks(T, fd_step=h)["photometric"]
-    eye = torch.eye(6, dtype=torch.float64)
-    cols = [(plane.term_blocks(se3_exp(h * eye[j]) @ T, jacobian=False)["photometric"].r
-             - plane.term_blocks(se3_exp(-h * eye[j]) @ T, jacobian=False)["photometric"].r) / (2 * h) for j in range(6)]
-    J = torch.stack(cols, -1)  # [N, 3, 6]
+    J = _slope_of_residuals(plane, T, h, "photometric")  # [N, 3, 6]
     ok = blk.valid
     torch.testing.assert_close(blk.J[ok], J[ok], rtol=1e-10, atol=1e-10)
     # LM's secant: the pixels differenced, the query's gradient local
@@ -226,14 +236,9 @@ def test_the_keypoints_secant_is_the_slope_of_their_residuals_not_their_derivati
     test, whose steps (1e-8 to 1 mm) make the two agree to O(h^2).  Over 0.05 rad / m the
     reprojection block's secant is the central difference of its own residuals, computed here
     from the cost's blocks at exp(+-h e_j) T, and it differs from the derivative measurably."""
-    plane, T_true = _planar_problem()
-    T = se3_exp(torch.tensor([0.004, -0.003, 0.002, 0.01, 0.008, -0.006], dtype=torch.float64)) @ T_true
-    h = 0.05
+    plane, T, h = *_moved_plane(), 0.05
     blk = plane.term_blocks(T, fd_step=h)["reprojection"]
-    eye = torch.eye(6, dtype=torch.float64)
-    cols = [(plane.term_blocks(se3_exp(h * eye[j]) @ T, jacobian=False)["reprojection"].r
-             - plane.term_blocks(se3_exp(-h * eye[j]) @ T, jacobian=False)["reprojection"].r) / (2 * h) for j in range(6)]
-    J = torch.stack(cols, -1)  # [M, 2, 6]
+    J = _slope_of_residuals(plane, T, h, "reprojection")  # [M, 2, 6]
     torch.testing.assert_close(blk.J, J, rtol=1e-10, atol=1e-10)
     exact = plane.term_blocks(T)["reprojection"].J
     gap = float((exact - J).abs().max() / J.abs().max())
