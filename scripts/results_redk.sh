@@ -1,0 +1,63 @@
+#!/usr/bin/env bash
+# docs/results.md §3.67 (session 15, helper redk): why redkitchen's Nerfels do not follow redkitchen's
+# oracle.  Per patch at the truth, 24 patches, the same keypoints for both renderers
+# (scripts/redk_patches.py): kitchen-20 (19 PnP solves) and, as the control where the Nerfels do
+# follow the oracle, holo-22's first 10 pairs; then LM to convergence from the truth with the rows
+# outside the oracle's coverage dropped (`refine ... masked`) and the oracle on the Nerfels' centres
+# and pixels (`oracle-on-N`); then the option runs from the truth on kitchen-20 (`ev`), compared
+# with session 14's saved runs (/work/runs14-saved/nselpatch/np14/K-{nrf,sim}24-gt; their first 3
+# pairs reproduced bit for bit by `refine ... plain`).
+#   bash scripts/results_redk.sh [collect] [refine] [options] [report]     (all when no argument; resumable)
+set -euo pipefail
+source "$(dirname "$0")/runs.sh"
+OUT=${OUT:-runs/redk}
+WHAT=${*:-collect refine options report}
+mkdir -p "$OUT"
+D=../shared/data; P=/work/runs9/pairs; S14=/work/runs14-saved/nselpatch/np14; N22=/work/runs14-saved/nsel22/n22
+KM=(--model assets/models/7scenes-redkitchen/model.pt --match-cache /work/cache/7scenes-redkitchen-sift
+    --inversion-cache /work/cache/inv-kitchen --n 24)
+HM=(--model assets/models/hololens-000/model.pt --match-cache /work/cache/hololens-000-sift
+    --inversion-cache /work/cache/inv-hololens --n 24)
+RP=(nice -n 10 env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" scripts/redk_patches.py)
+KIT=("$D/7scenes-redkitchen" --pairs "$P/kitchen-20.csv" --match-cache /work/cache/7scenes-redkitchen-sift
+     --workers 1 --threads 1 --no-progress --features sift)
+KNRF=(--method nerfels --model assets/models/7scenes-redkitchen/model.pt --inversion-cache /work/cache/inv-kitchen)
+GT=(--start gt --option preset=noise --option reprojection=false --option n_select=24)
+head -11 "$P/holo-22.csv" > "$OUT/holo-10.csv"
+head -4 "$P/kitchen-20.csv" > "$OUT/k3.csv"
+has() { [[ " $WHAT " == *" $1 "* ]]; }
+
+if has collect; then
+  "${RP[@]}" "$D/7scenes-redkitchen" "$P/kitchen-20.csv" "$OUT/K24.jsonl" "${KM[@]}"
+  "${RP[@]}" "$D/hololens-000" "$OUT/holo-10.csv" "$OUT/H24.jsonl" "${HM[@]}"
+fi
+if has refine; then
+  [[ -f "$OUT/Kref3/plain/results.json" ]] || "${RP[@]}" refine "$D/7scenes-redkitchen" "$OUT/k3.csv" "$OUT/Kref3" "${KM[@]}"
+  [[ -f "$OUT/Kref/masked/results.json" ]] || "${RP[@]}" refine "$D/7scenes-redkitchen" "$P/kitchen-20.csv" "$OUT/Kref" \
+    "${KM[@]}" --variants masked,oracle-on-N
+  [[ -f "$OUT/Href/masked/results.json" ]] || "${RP[@]}" refine "$D/hololens-000" "$OUT/holo-10.csv" "$OUT/Href" \
+    "${HM[@]}" --variants masked,oracle-on-N
+fi
+if has options; then
+  # the inversion's alpha: the `depth` preset (16 steps of 512 rays against depth-lean's 4 of 256)
+  ev "$OUT/K-nrf24-depth-gt" "${KIT[@]}" "${KNRF[@]}" "${GT[@]}" --option inversion_preset=depth
+fi
+if has report; then
+  "${RP[@]}" --report "$OUT/K24.jsonl" --drift "N24=$S14/K-nrf24-gt" --drift "S24=$S14/K-sim24-gt" \
+    --drift "N6=$S14/K-nrf6-gt" --drift "S6=$S14/K-sim6-gt" --drift "Nmasked=$OUT/Kref/masked" \
+    --drift "Soracle-on-N=$OUT/Kref/oracle-on-N"
+  "${RP[@]}" --report "$OUT/H24.jsonl" --drift "N24=$N22/n24-gt" --drift "S24=$S14/H-sim24-gt" \
+    --drift "N6=$N22/n6-gt" --drift "S6=$S14/H-sim6-gt" --drift "Nmasked=$OUT/Href/masked" \
+    --drift "Soracle-on-N=$OUT/Href/oracle-on-N"
+  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+  "${N[@]}" "$OUT/Kref/masked" "$OUT/Kref/oracle-on-N" "$S14/K-sim24-gt" --baseline "$S14/K-nrf24-gt" \
+    --out "$OUT/cmp-K-nrf24" > /dev/null
+  [[ ! -f "$OUT/K-nrf24-depth-gt/results.json" ]] || "${N[@]}" "$OUT/K-nrf24-depth-gt" "$OUT/Kref/masked" \
+    --baseline "$S14/K-nrf24-gt" --out "$OUT/cmp-K-opt" > /dev/null
+  [[ ! -f "$OUT/Href/masked/results.json" ]] || "${N[@]}" "$OUT/Href/masked" "$OUT/Href/oracle-on-N" \
+    --baseline "$N22/n24-gt" --out "$OUT/cmp-H-nrf24" > /dev/null
+  for c in cmp-K-nrf24 cmp-K-opt cmp-H-nrf24; do
+    [[ -f "$OUT/$c/table.md" ]] || continue
+    echo "== $c"; sed -n '/^| run |  | pairs/,$p' "$OUT/$c/table.md" | grep -E '^\| |Holm'
+  done
+fi
