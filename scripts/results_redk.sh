@@ -47,6 +47,7 @@ if has options; then
   head -11 "$P/kitchen-20.csv" > "$OUT/kitchen-10.csv"
   ev "$OUT/K10-nrf24-depth-gt" "$D/7scenes-redkitchen" --pairs "$OUT/kitchen-10.csv" "${KIT[@]:3}" "${KNRF[@]}" \
     "${GT[@]}" --option inversion_preset=depth
+  "${RP[@]}" "$D/7scenes-redkitchen" "$OUT/kitchen-10.csv" "$OUT/K10depth.jsonl" "${KM[@]}" --option inversion_preset=depth
 fi
 if has report; then
   "${RP[@]}" --report "$OUT/K24.jsonl" --drift "N24=$S14/K-nrf24-gt" --drift "S24=$S14/K-sim24-gt" \
@@ -57,6 +58,11 @@ if has report; then
     --drift "N6=$N22/n6-gt" --drift "S6=$S14/H-sim6-gt" \
     --pnp /work/runs9/base/H-pnp
   N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+  # the first 10 pairs, the default inversion against the `depth` preset's
+  head -10 "$OUT/K24.jsonl" > "$OUT/K24-first10.jsonl"   # the same 10 pairs, the default inversion
+  "${RP[@]}" --report "$OUT/K24-first10.jsonl" --drift "N24=$S14/K-nrf24-gt" --drift "S24=$S14/K-sim24-gt"
+  "${RP[@]}" --report "$OUT/K10depth.jsonl" --drift "N24=$OUT/K10-nrf24-depth-gt" --drift "S24=$S14/K-sim24-gt" \
+    --drift "N24default=$S14/K-nrf24-gt"
   "${N[@]}" "$OUT/Kref/masked" "$OUT/Kref/oracle-on-N" "$S14/K-sim24-gt" --baseline "$S14/K-nrf24-gt" \
     --out "$OUT/cmp-K-nrf24" > /dev/null
   "${N[@]}" "$OUT/Kref/oracle-on-N" --baseline "$S14/K-sim24-gt" --out "$OUT/cmp-K-foot" > /dev/null
