@@ -12,6 +12,10 @@ held-out pairs (nerfels.eval.gt_calibrate).
         --focal-per-frame [--prior-s 0.02] [--no-pose-baseline] [--no-focal-pose]: a focal scale per frame instead or
         beside (nerfels.eval.gt_calibrate.fit_frame_focal; autofocus), and the scales fitted on the
         even- and odd-numbered pairs compared per frame (Pearson)
+        --frame-focal scale[,xy] [--prior-focal 0.01] [--no-pose-baseline]: the rigid correction and beside it
+        the same solve with each frame's focal length freed (fit_frame_corrections(focal=...):
+        one scale on fx and fy, or fx and fy apart; the shared Gauss-Newton solve); every fold's
+        corrections and scales, and the scales of the even / odd halves of the pairs, in --json
 
 CALIB / HELDOUT: ``scripts/gt_floor.py collect`` files.  ``--exclude`` drops from the
 calibration set the pairs of HELDOUT (``pairs``) or every pair sharing a frame with HELDOUT
@@ -184,9 +188,19 @@ def frames(a: argparse.Namespace) -> int:
             models = tuple(m for m in models if m[0] != "rotation+translation")
         if a.no_focal_pose:
             models = tuple(m for m in models if m[0] != "focal+rotation+translation")
+    elif a.frame_focal:  # the rigid correction and, beside it, the same solve with each frame's focal length
+        focal_models = [m.strip() for m in a.frame_focal.split(",")]
+        bad = [m for m in focal_models if m not in ("scale", "xy")]
+        if bad:
+            raise SystemExit(f"--frame-focal: each model must be scale or xy, got {bad[0]!r}")
+        pf = lambda m: (lambda ps: fit_frame_corrections(ps, cam, a.prior_r_deg, a.prior_t_m, focal=m,  # noqa: E731
+                                                         prior_focal=a.prior_focal))
+        models = (() if a.no_pose_baseline else (("rotation+translation", pose_fit(True)),)) + tuple(
+            (f"rotation+translation+focal {m}", pf(m)) for m in focal_models)
     else:
         models = (("rotation+translation", pose_fit(True)),) if a.no_rotation_only else (
             ("rotation", pose_fit(False)), ("rotation+translation", pose_fit(True)))
+    fold_scales: dict[str, list] = {name: [] for name, _ in models}
     rows = {"none": [], **{name: [] for name, _ in models}}
     in_sample = {name: [] for name, _ in models}
     # PnP's pose of each pair (the collect file's), against the file's truth and the corrected one
@@ -202,7 +216,11 @@ def frames(a: argparse.Namespace) -> int:
         pnp_err["none"] += [pose_errors_np(T_pnp[(p.ref, p.query)], p.T_traj) for p in held]
         for name, fitter in models:
             ff = fitter(fit_set)
-            read = getattr(ff, "camera", cam)  # a focal fit reads its pairs through its own (global) camera
+            read = getattr(ff, "camera", None) or cam  # a focal fit reads its pairs through its own (global) camera
+            if a.frame_focal:  # every fold's fit, for the analyses of §3.66 (scripts/pframe_analysis.py)
+                fold_scales[name].append({n: {"xi": ff.xi[n].tolist(),
+                                              "focal": None if ff.focal is None else ff.focal[n].tolist()}
+                                          for n in ff.xi})
             rows[name] += [evaluate_pair(ff.corrected(p), read) for p in held]
             pnp_err[name] += [pose_errors_np(T_pnp[(p.ref, p.query)], ff.corrected(p).T_traj) for p in held]
             if k == 0:
@@ -213,6 +231,8 @@ def frames(a: argparse.Namespace) -> int:
                       flush=True)
                 if hasattr(ff, "scale"):
                     print(f"fold 0, {name}: {_fmt_scales(ff, cam.fx)}", flush=True)
+                if getattr(ff, "focal", None) is not None:
+                    print(f"fold 0, {name}: {_fmt_focal(ff.focal)}; {ff.status}", flush=True)
         print(f"fold {k}: {len(fit_set)} fitting pairs, {len(held)} held out", flush=True)
     print("\n| truth | held-out pairs | median \\|Sampson\\| at the truth (px) | at the optimum (px) | rotation from the "
           "optimum (deg) | chi2 (5 dof) | pairs over the 95% point |")
@@ -233,12 +253,22 @@ def frames(a: argparse.Namespace) -> int:
     halves = None
     if a.focal_per_frame:
         halves = _focal_halves(pairs, cam, a.prior_s)
+    joint_halves = {}
+    if a.frame_focal and not a.no_halves:
+        for name, fitter in models:
+            if "focal" in name:
+                joint_halves[name] = _joint_focal_halves(name, fitter, pairs)
     if a.json:
         from nerfels.jsonio import write_json
 
         out = {name: [f.__dict__ for f in figs] for name, figs in rows.items()}
         if halves is not None:
             out["focal_halves"] = halves
+        if a.frame_focal:
+            out["fold_fits"] = fold_scales  # name -> per fold: frame -> {"xi": [6], "focal": [2] or None}
+            out["focal_halves_joint"] = joint_halves
+            out["config"] = {"frame_focal": a.frame_focal, "prior_focal": a.prior_focal, "prior_r_deg": a.prior_r_deg,
+                             "prior_t_m": a.prior_t_m, "fx": cam.fx, "fy": cam.fy, "folds": a.folds}
         write_json(Path(a.json), out)
     return 0
 
@@ -251,6 +281,36 @@ def _fmt_scales(ff, base_fx: float) -> str:
     return (f"focal scales over {len(s)} frames: mean {np.mean(dev):+.3f}%, sd {np.std(dev):.3f}%, median |s - 1| "
             f"{np.median(np.abs(dev)):.3f}%, range {dev.min():+.3f}..{dev.max():+.3f}%; global fx {ff.camera.fx:.2f} "
             f"fy {ff.camera.fy:.2f}")
+
+
+def _fmt_focal(focal: dict) -> str:
+    """A joint fit's per-frame focal scales ``[a_x, a_y]``: their spread in %."""
+    a = 100 * np.array(list(focal.values()))
+    parts = []
+    for k, axis in enumerate(("fx", "fy")):
+        parts.append(f"{axis} mean {np.mean(a[:, k]):+.3f}%, sd {np.std(a[:, k]):.3f}%, range "
+                     f"{a[:, k].min():+.3f}..{a[:, k].max():+.3f}%")
+    return f"focal scales over {len(a)} frames: " + "; ".join(parts)
+
+
+def _joint_focal_halves(name: str, fitter, pairs) -> dict:
+    """The joint (pose + focal) fit's per-frame scales on the even- and on the odd-numbered pairs:
+    does a frame's focal scale reproduce from disjoint pairs when the poses are free too?"""
+    from scipy.stats import pearsonr
+
+    fa, fb = fitter(pairs[0::2]), fitter(pairs[1::2])
+    common = sorted(set(fa.focal) & set(fb.focal))
+    out = {"frames": common, "even": [fa.focal[n].tolist() for n in common],
+           "odd": [fb.focal[n].tolist() for n in common]}
+    for k, axis in enumerate(("fx", "fy")):
+        x = np.array([fa.focal[n][k] for n in common])
+        y = np.array([fb.focal[n][k] for n in common])
+        r, pv = pearsonr(x, y) if len(common) > 2 and np.std(x) > 0 and np.std(y) > 0 else (math.nan, math.nan)
+        out[f"pearson_{axis}"], out[f"p_{axis}"] = float(r), float(pv)
+        print(f"{name}, even pairs against odd pairs ({len(common)} frames), {axis}: Pearson {r:+.2f} (p = {pv:.2g}); "
+              f"sd {100 * np.std(x):.3f}% / {100 * np.std(y):.3f}%, sd of the difference {100 * np.std(x - y):.3f}%",
+              flush=True)
+    return out
 
 
 def _focal_halves(pairs, cam, prior_s: float) -> dict:
@@ -301,8 +361,17 @@ def main(argv: list[str]) -> int:
     f.add_argument("--prior-s", type=float, default=0.02, help="the focal scales' prior sigma (--focal-per-frame)")
     f.add_argument("--no-pose-baseline", action="store_true", help="with --focal-per-frame, skip the pose-only fit")
     f.add_argument("--no-focal-pose", action="store_true", help="with --focal-per-frame, skip the focal + pose fit")
+    f.add_argument("--frame-focal", default=None,
+                   help="scale and/or xy (comma-separated): the rigid correction with each frame's focal length freed "
+                        "(one scale on fx and fy, or fx and fy apart), beside the rigid one")
+    f.add_argument("--prior-focal", type=float, default=0.01, help="the per-frame focal scales' prior sigma (--frame-focal)")
+    f.add_argument("--no-halves", action="store_true", help="with --frame-focal, skip the even / odd halves' fits")
     f.add_argument("--json", default=None)
     a = p.parse_args(argv)
+    if a.frame_focal and a.focal_per_frame:
+        raise SystemExit("--frame-focal and --focal-per-frame are two different fits: give one")
+    if not (math.isfinite(a.prior_focal) and a.prior_focal > 0):
+        raise SystemExit(f"--prior-focal must be a positive number, got {a.prior_focal}")
     return {"ablation": ablation, "frames": frames}[a.cmd](a)
 
 

@@ -7,11 +7,15 @@ nerfels.eval.pseudo_gt).  Steps:
     python scripts/gt_floor.py collect DATASET EDGES.csv EDGES.npz --features aliked+lightglue --match-cache DIR
         the edges' matches (an independent detector)
     python scripts/pseudo_gt.py solve EDGES.npz OUT.npz [--also EDGES2.npz ...--sigma-r-deg 1 --sigma-t-m 0.05 --inlier-px 3 --max-matches 300
-                                                         --rounds 2 --matches pnp|all --loss soft_l1]
-        per-frame corrections (right, camera frame) and the corrected trajectory
+                                                         --rounds 2 --matches pnp|all --loss soft_l1
+                                                         --focal none|scale|xy --sigma-focal 0.01]
+        per-frame corrections (right, camera frame) and the corrected trajectory; --focal also
+        frees each frame's focal length (one scale, or fx and fy apart; docs/results.md §3.66)
     python scripts/pseudo_gt.py certify DATA.npz OUT.npz [--json F]
         the depth-free test of §3.32 on DATA.npz's pairs (their own matches, which the
-        reference never saw) for the file's truth, PnP and the corrected reference
+        reference never saw) for the file's truth, PnP and the corrected reference (and, for a
+        reference solved with --focal, the reference with each frame's keypoints read through
+        its focal scales: a row of its own, against the optimum of the rescaled matches)
     python scripts/pseudo_gt.py poses DATA.npz OUT.npz POSES.json
         the reference's relative pose per pair of DATA.npz, shaped like an eval run's
         results.json (for gt_floor.py --run and reference_drift.py)
@@ -95,7 +99,8 @@ def solve(a: argparse.Namespace) -> int:
     t0 = time.process_time()
     sol, edges = solve_reselecting(poses, raw, inlier_px=a.inlier_px, max_matches=a.max_matches, rounds=a.rounds,
                                    sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, loss=a.loss,
-                                   max_iter=a.max_iter)
+                                   max_iter=a.max_iter, **({} if a.focal == "none" else
+                                                           {"focal": a.focal, "sigma_focal": a.sigma_focal}))
     cpu = time.process_time() - t0
     c = sol.constrained
     rot = np.degrees(np.linalg.norm(sol.xi[c, :3], axis=1))
@@ -106,6 +111,7 @@ def solve(a: argparse.Namespace) -> int:
     print(f"median |Sampson| over the edges {sol.median_px_start:.3f} -> {sol.median_px_end:.3f} px; cost "
           f"{sol.cost_start:.1f} -> {sol.cost_end:.1f}")
     if a.edge_floor:  # each edge's own epipolar optimum: the level a per-frame model could reach at best
+        from nerfels.eval.frame_corrections import focal_K
         from nerfels.eval.gt_check import fit_epipolar, sampson_residuals
         from nerfels.geometry.numpy_ops import invert_pose
 
@@ -115,16 +121,26 @@ def solve(a: argparse.Namespace) -> int:
             fit = fit_epipolar(e.xy_ref, e.xy_query, e.K_ref, e.K_query, T)
             own.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, e.K_ref, e.K_query, fit.T))))
             Tc = invert_pose(sol.T_world_cam[e.i_query]) @ sol.T_world_cam[e.i_ref]
-            joint.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, e.K_ref, e.K_query, Tc))))
+            Kr, Kq = e.K_ref, e.K_query
+            if sol.focal is not None:  # the corrected trajectory with its frames' own focal lengths
+                Kr, Kq = focal_K(e.K_ref, sol.focal[e.i_ref]), focal_K(e.K_query, sol.focal[e.i_query])
+            joint.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, Kr, Kq, Tc))))
             file_.append(np.median(np.abs(sampson_residuals(e.xy_ref, e.xy_query, e.K_ref, e.K_query, T))))
         print(f"per edge, median |Sampson| (median over the edges): the file's trajectory {np.median(file_):.3f}, "
               f"the corrected {np.median(joint):.3f}, each edge's own epipolar optimum {np.median(own):.3f} px")
     print(f"corrections: rotation median {np.median(rot):.3f} deg (max {rot.max():.3f}), translation median "
           f"{np.median(tr):.2f} cm (max {tr.max():.2f})")
+    extra = {}
+    if sol.focal is not None:
+        fa = 100 * sol.focal[c]
+        print(f"focal scales ({a.focal}, prior {a.sigma_focal}): fx mean {fa[:, 0].mean():+.3f}% sd {fa[:, 0].std():.3f}%, "
+              f"fy mean {fa[:, 1].mean():+.3f}% sd {fa[:, 1].std():.3f}%")
+        extra = {"focal": sol.focal, "focal_model": a.focal, "sigma_focal": a.sigma_focal}
     buf = io.BytesIO()
     np.savez(buf, names=np.array(names), poses=sol.T_world_cam, median_px_start=sol.median_px_start,
              median_px_end=sol.median_px_end, poses_file=poses, xi=sol.xi, constrained=c,
-             sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, edges=np.array([[names[e.i_ref], names[e.i_query]] for e in edges]))
+             sigma_r_deg=a.sigma_r_deg, sigma_t_m=a.sigma_t_m, edges=np.array([[names[e.i_ref], names[e.i_query]] for e in edges]),
+             **extra)
     with atomic_write(a.out, "wb") as fh:
         fh.write(buf.getvalue())
     return 0
@@ -149,6 +165,10 @@ def certify(a: argparse.Namespace) -> int:
     from nerfels.eval.gt_check import epipolar_floor
     from nerfels.geometry.numpy_ops import pose_errors_np
 
+    zr = np.load(a.ref)
+    focal = None
+    if "focal" in zr.files:  # a reference solved with --focal: each frame's [a_x, a_y]
+        focal = {str(n): zr["focal"][i] for i, n in enumerate(zr["names"])}
     out = []
     for d in _pairs(a.data, None, a.inliers):
         T_ref = _reference_relative(a.ref, d)
@@ -164,6 +184,13 @@ def certify(a: argparse.Namespace) -> int:
                "pnp_vs_ref": [float(x) for x in pose_errors_np(d["T_pnp"], T_ref)],
                "opt_vs_gt_r": float(pose_errors_np(fit.T, d["T_gt"])[1]),
                "opt_vs_ref_r": float(pose_errors_np(fit.T, T_ref)[1])}
+        if focal is not None:  # the reference's own reading of the pixels: each frame's focal scales
+            K = d["K_ref"]
+            c = K[:2, 2]
+            xr = c + (d["xy_ref"] - c) / (1.0 + focal[d["ref"]])
+            xq = c + (d["xy_query"] - c) / (1.0 + focal[d["query"]])
+            _, flf = epipolar_floor(xr, xq, K, d["K_query"], d["T_gt"], {"ref_f": T_ref}, loss=loss)
+            rec["floor"]["ref_f"] = flf["ref_f"].to_dict()
         out.append(rec)
         f = rec["floor"]
         print(f"{d['ref']}->{d['query']} n={rec['n']}: chi2 gt {f['gt']['chi2']:.1f} pnp {f['pnp']['chi2']:.1f} "
@@ -173,7 +200,10 @@ def certify(a: argparse.Namespace) -> int:
     print("| pose | median \\|Sampson\\| (px) | at the epipolar optimum | rotation from the epipolar optimum (deg) | "
           "its sigma (deg) | excess (deg) | translation direction from it (deg) | chi2 (5 dof), median | pairs chi2 > 11.07 |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for nm, label in (("gt", "the file's truth"), ("pnp", "PnP"), ("ref", "the corrected reference")):
+    rows = (("gt", "the file's truth"), ("pnp", "PnP"), ("ref", "the corrected reference"))
+    if focal is not None:
+        rows += (("ref_f", "the corrected reference, read through its focal scales"),)
+    for nm, label in rows:
         E = [r["floor"][nm] for r in out]
         print(f"| {label} | {med([e['median_px'] for e in E]):.3f} | {med([e['median_px_best'] for e in E]):.3f} | "
               f"{med([e['r_deg'] for e in E]):.3f} | {med([e['sigma_r_deg'] for e in E]):.3f} | "
@@ -281,6 +311,9 @@ def main(argv: list[str]) -> int:
     s.add_argument("--rounds", type=int, default=2, help="inlier re-selections at the corrected trajectory")
     s.add_argument("--matches", choices=["pnp", "all"], default="pnp")
     s.add_argument("--loss", choices=["soft_l1", "cauchy", "linear"], default="soft_l1")
+    s.add_argument("--focal", choices=["none", "scale", "xy"], default="none",
+                   help="also each frame's focal length: one scale on fx and fy, or fx and fy apart (§3.66)")
+    s.add_argument("--sigma-focal", type=float, default=0.01, help="the focal scales' prior sigma (--focal)")
     c = sub.add_parser("certify")
     c.add_argument("data")
     c.add_argument("ref")

@@ -33,6 +33,14 @@ as large as the corrections themselves; on §3.38's HoloLens fold 0 (118 pairs, 
 former ``gt_calibrate`` fit (that solver, the prior through soft_l1) ended 0.12 above
 (1015.79 against 1015.68) in 33 CPU s against this one's 24.
 
+Per-frame focal length (optional, ``focal="scale"`` or ``"xy"``; docs/results.md §3.66).  Frame
+``i`` may also carry a focal scale, one ``a_i`` on fx and fy (``"scale"``) or ``a_i = [a_x, a_y]``
+apart (``"xy"``): the frame was imaged with ``K_i' = K_i`` whose fx is multiplied by ``1 + a_x``
+and fy by ``1 + a_y``, the principal point kept (an autofocusing camera: focus breathing changes
+the focal length).  The residuals stay in the observed pixels (each frame's ``K_i'`` read into
+``gt_check.sampson_residuals``), the prior on ``a`` is Gaussian, ``sigma_focal``.  With
+``focal="none"`` (the default) the solve is the rigid one above, bit for bit.
+
 Tests: tests/eval/test_frame_corrections.py (the solve against planted corrections and
 against an independent minimiser of the same objective, the prior quadratic, the Jacobian
 against finite differences, rotation-only), and through its two callers
@@ -51,6 +59,9 @@ from nerfels.geometry.numpy_ops import invert_pose
 
 LOSSES = ("soft_l1", "cauchy", "linear")
 """The robust losses of the data terms."""
+
+FOCAL_MODELS = {"none": 0, "scale": 1, "xy": 2}
+"""The per-frame focal models and their parameters a frame: none; one scale on fx and fy; fx and fy apart."""
 
 
 def rho(z: np.ndarray, loss: str = "soft_l1") -> np.ndarray:
@@ -116,11 +127,62 @@ def _residuals(term: PairTerm, T: np.ndarray) -> np.ndarray:
     return np.where(np.isfinite(r), r, 0.0)
 
 
-def term_residuals(term: PairTerm, xi_ref: np.ndarray, xi_query: np.ndarray) -> np.ndarray:  # -> [N] px
+def focal_K(K: np.ndarray, a: np.ndarray | None) -> np.ndarray:  # [3, 3], [2] -> [3, 3]
+    """``K`` with its fx times ``1 + a[0]`` and its fy times ``1 + a[1]`` (the principal point
+    kept); ``K`` itself when ``a`` is None."""
+    if a is None:
+        return K
+    Kf = np.array(K, np.float64)
+    Kf[0, :2] *= 1.0 + a[0]
+    Kf[1, 1] *= 1.0 + a[1]
+    return Kf
+
+
+def _residuals_focal(term: PairTerm, T: np.ndarray, a_ref: np.ndarray | None, a_query: np.ndarray | None) -> np.ndarray:
+    if a_ref is None and a_query is None:
+        return _residuals(term, T)
+    r = sampson_residuals(term.xy_ref, term.xy_query, focal_K(term.K_ref, a_ref), focal_K(term.K_query, a_query), T)
+    return np.where(np.isfinite(r), r, 0.0)
+
+
+def term_residuals(term: PairTerm, xi_ref: np.ndarray, xi_query: np.ndarray, a_ref: np.ndarray | None = None,
+                   a_query: np.ndarray | None = None) -> np.ndarray:  # -> [N] px
     """Signed Sampson distances of the term's matches under ``corrected_relative_pose`` (read
-    through ``X``); a non-finite distance (a match at an epipole) reads 0."""
+    through ``X``), each frame's intrinsics read through its focal scales ``a`` (``[2]``: fx, fy
+    times ``1 + a``; :func:`focal_K`) where given; a non-finite distance (a match at an epipole)
+    reads 0."""
     E_r, E_q = se3_exp_np(xi_ref), se3_exp_np(xi_query)
-    return _residuals(term, _camera_pose(term, E_r, invert_pose(E_q)))
+    return _residuals_focal(term, _camera_pose(term, E_r, invert_pose(E_q)), a_ref, a_query)
+
+
+def _expand_focal(a: np.ndarray, nf: int) -> np.ndarray:
+    """A frame's ``nf`` focal parameters as ``[a_x, a_y]`` (one scale: both the same)."""
+    return np.array([a[0], a[0]]) if nf == 1 else np.asarray(a[:2], np.float64)
+
+
+def term_jacobian_focal(term: PairTerm, xi_ref: np.ndarray, xi_query: np.ndarray, a_ref: np.ndarray,
+                        a_query: np.ndarray, dof: int = 6, nf: int = 1, h: float = 1e-6) -> tuple[np.ndarray, np.ndarray]:
+    """``(r [N], J [N, 2 (dof + nf)])``: as :func:`term_jacobian` with each frame's ``nf`` focal
+    parameters (``a_ref``, ``a_query``: ``[nf]``, ``FOCAL_MODELS``) after its ``dof`` pose columns:
+    the columns are ``[xi_ref[:dof], a_ref, xi_query[:dof], a_query]`` (central differences, step
+    ``h``)."""
+    d = dof + nf
+    x0 = np.concatenate([np.asarray(xi_ref, np.float64)[:dof], a_ref, np.asarray(xi_query, np.float64)[:dof],
+                         a_query]).astype(np.float64)
+    base_r, base_q = np.array(xi_ref, np.float64), np.array(xi_query, np.float64)
+
+    def res(x):
+        xr, xq = base_r.copy(), base_q.copy()
+        xr[:dof], xq[:dof] = x[:dof], x[d:d + dof]
+        return term_residuals(term, xr, xq, _expand_focal(x[dof:d], nf), _expand_focal(x[d + dof:], nf))
+
+    r = res(x0)
+    J = np.empty((len(r), 2 * d))
+    for k in range(2 * d):
+        e = np.zeros(2 * d)
+        e[k] = h
+        J[:, k] = (res(x0 + e) - res(x0 - e)) / (2 * h)
+    return r, J
 
 
 def term_jacobian(term: PairTerm, xi_ref: np.ndarray, xi_query: np.ndarray, dof: int = 6,
@@ -155,6 +217,9 @@ class FrameSolve:
         iterations: Gauss-Newton iterations taken; status: how the iteration ended
             (``converged after N iterations``; ``the iteration limit (N)``; or ``stopped after N
             iterations: no step lowers the cost ...`` when even the most damped step raises it).
+        focal: ``[F, 2]`` each frame's focal scales ``[a_x, a_y]`` (fx, fy times ``1 + a``; the two
+            equal with ``focal="scale"``; zero rows for frames no term reads), or None when the
+            solve had no focal term.
     """
 
     xi: np.ndarray
@@ -165,6 +230,7 @@ class FrameSolve:
     residuals_end: np.ndarray
     iterations: int
     status: str
+    focal: np.ndarray | None = None
 
     @property
     def converged(self) -> bool:
@@ -173,11 +239,13 @@ class FrameSolve:
 
 def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndarray, scale_px: float = 1.0,
                             loss: str = "soft_l1", dof: int = 6, max_iter: int = 100,
-                            tol: float = 1e-10) -> FrameSolve:
+                            tol: float = 1e-10, focal: str = "none", sigma_focal: float = 0.01) -> FrameSolve:
     """The corrections ``xi [n_frames, 6]`` minimising the robust Sampson cost of ``terms``
     plus the Gaussian prior ``sigma`` (``[6]``: radians then metres, or ``[3]`` with
-    ``dof=3``), module docstring.  ``dof=3`` corrects rotations only.  Stops when an iteration
-    lowers the cost by at most ``tol`` of it, or after ``max_iter`` iterations."""
+    ``dof=3``), module docstring.  ``dof=3`` corrects rotations only.  ``focal`` (``"none"``,
+    ``"scale"``, ``"xy"``; :data:`FOCAL_MODELS`) adds each frame's focal scale(s), prior
+    ``sigma_focal`` (dimensionless; 0.01 = 1%).  Stops when an iteration lowers the cost by at
+    most ``tol`` of it, or after ``max_iter`` iterations."""
     if not terms:
         raise ValueError("solve_frame_corrections: no pair terms")
     if loss not in LOSSES:
@@ -187,6 +255,12 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
     sigma = np.asarray(sigma, np.float64).ravel()[:dof]
     if len(sigma) != dof or not np.all(sigma > 0):
         raise ValueError(f"solve_frame_corrections: sigma must hold {dof} positive values, got {sigma.tolist()}")
+    if focal not in FOCAL_MODELS:
+        raise ValueError(f"solve_frame_corrections: focal must be one of {', '.join(FOCAL_MODELS)}, got {focal!r}")
+    nf = FOCAL_MODELS[focal]
+    if nf and not (math.isfinite(sigma_focal) and sigma_focal > 0):
+        raise ValueError(f"solve_frame_corrections: sigma_focal must be a positive number, got {sigma_focal!r}")
+
     for k, t in enumerate(terms):
         if not (0 <= t.i_ref < n_frames and 0 <= t.i_query < n_frames):
             raise ValueError(f"solve_frame_corrections: a term reads frames {t.i_ref}, {t.i_query} of {n_frames}")
@@ -197,25 +271,37 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
                                  f"non-finite {field}")
     used = sorted({t.i_ref for t in terms} | {t.i_query for t in terms})
     col = {f: k for k, f in enumerate(used)}
-    n_par = dof * len(used)
-    P = np.tile(1.0 / sigma ** 2, len(used))  # the prior's information (diagonal)
+    d = dof + nf  # a frame's parameters: its pose correction, then its focal scale(s)
+    n_par = d * len(used)
+    prior = np.r_[1.0 / sigma ** 2, [1.0 / sigma_focal ** 2] * nf] if nf else 1.0 / sigma ** 2
+    P = np.tile(prior, len(used))  # the prior's information (diagonal)
 
     def unpack(p):
         xi = np.zeros((n_frames, 6))
-        xi[used, :dof] = p.reshape(-1, dof)
+        xi[used, :dof] = p.reshape(-1, d)[:, :dof]
         return xi
+
+    def unpack_focal(p):  # [F, 2]: each frame's [a_x, a_y]
+        a = np.zeros((n_frames, 2))
+        q = p.reshape(-1, d)[:, dof:]
+        a[used] = q if nf == 2 else np.repeat(q, 2, axis=1)
+        return a
 
     def data_res(p):
         xi = unpack(p)
         E = {f: se3_exp_np(xi[f]) for f in used}  # each frame's correction once an evaluation
         E_inv = {f: invert_pose(T) for f, T in E.items()}
-        return np.concatenate([_residuals(t, _camera_pose(t, E[t.i_ref], E_inv[t.i_query])) for t in terms])
+        if not nf:
+            return np.concatenate([_residuals(t, _camera_pose(t, E[t.i_ref], E_inv[t.i_query])) for t in terms])
+        a = unpack_focal(p)
+        return np.concatenate([_residuals_focal(t, _camera_pose(t, E[t.i_ref], E_inv[t.i_query]), a[t.i_ref],
+                                                a[t.i_query]) for t in terms])
 
     def cost(p):
         return float(np.sum(rho(data_res(p) / scale_px, loss)) + 0.5 * np.sum(P * p * p))
 
     def block(f):
-        return np.arange(dof * col[f], dof * col[f] + dof)
+        return np.arange(d * col[f], d * col[f] + d)
 
     p = np.zeros(n_par)
     c = cost_start = cost(p)
@@ -223,10 +309,16 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
     status, it = f"the iteration limit ({max_iter})", 0
     for it in range(1, max_iter + 1):
         xi = unpack(p)
+        if nf:
+            q = p.reshape(-1, d)
         A = np.diag(P)
         g = P * p
         for t in terms:
-            r, J = term_jacobian(t, xi[t.i_ref], xi[t.i_query], dof)
+            if nf:
+                r, J = term_jacobian_focal(t, xi[t.i_ref], xi[t.i_query], q[col[t.i_ref], dof:],
+                                           q[col[t.i_query], dof:], dof, nf)
+            else:
+                r, J = term_jacobian(t, xi[t.i_ref], xi[t.i_query], dof)
             z, J = r / scale_px, J / scale_px
             w = irls_weight(z, loss)
             idx = np.r_[block(t.i_ref), block(t.i_query)]
@@ -259,7 +351,7 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
             break
     return FrameSolve(xi=unpack(p), used=used, cost_start=cost_start, cost_end=c,
                       residuals_start=data_res(np.zeros(n_par)), residuals_end=data_res(p), iterations=it,
-                      status=status)
+                      status=status, focal=unpack_focal(p) if nf else None)
 
 
 def prior_sigma(sigma_r_deg: float, sigma_t_m: float) -> np.ndarray:
@@ -267,5 +359,5 @@ def prior_sigma(sigma_r_deg: float, sigma_t_m: float) -> np.ndarray:
     return np.array([math.radians(sigma_r_deg)] * 3 + [sigma_t_m] * 3)
 
 
-__all__ = ["FrameSolve", "LOSSES", "PairTerm", "corrected_relative_pose", "irls_weight", "prior_sigma", "rho",
-           "solve_frame_corrections", "term_jacobian", "term_residuals"]
+__all__ = ["FOCAL_MODELS", "FrameSolve", "LOSSES", "PairTerm", "corrected_relative_pose", "focal_K", "irls_weight",
+           "prior_sigma", "rho", "solve_frame_corrections", "term_jacobian", "term_jacobian_focal", "term_residuals"]

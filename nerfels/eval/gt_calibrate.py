@@ -390,18 +390,27 @@ class FrameFit:
     n: int
     n_pairs: int
     status: str = ""
+    focal: dict[str, np.ndarray] | None = None  # frame name -> [a_x, a_y] (fx, fy times 1 + a), or None
+    camera: CameraModel | None = None  # the camera the fit read its pairs through (with focal)
 
     def corrected(self, pair: CalibPair) -> CalibPair:
         """``pair`` with its truth corrected by its frames' corrections (zero for a frame the fit
-        did not see)."""
+        did not see) and, where the fit had a focal term, each frame's keypoints read as the
+        camera's own ``K`` would have seen them (:func:`rescale_keypoints_xy`; read the pair
+        through :attr:`camera`)."""
         z = np.zeros(6)
         T = corrected_relative_pose(pair.T_traj, self.xi.get(pair.ref, z), self.xi.get(pair.query, z))
-        return replace(pair, T_traj=T)
+        if self.focal is None:
+            return replace(pair, T_traj=T)
+        z2 = np.zeros(2)
+        return replace(pair, T_traj=T,
+                       xy_ref=rescale_keypoints_xy(pair.xy_ref, self.focal.get(pair.ref, z2), self.camera),
+                       xy_query=rescale_keypoints_xy(pair.xy_query, self.focal.get(pair.query, z2), self.camera))
 
 
 def fit_frame_corrections(pairs: Sequence[CalibPair], camera: CameraModel, prior_r_deg: float = 1.0,
                           prior_t_m: float = 0.02, translation: bool = True, scale_px: float = 1.0,
-                          max_iter: int = 200) -> FrameFit:
+                          max_iter: int = 200, focal: str = "none", prior_focal: float = 0.01) -> FrameFit:
     """A pose correction per frame (``corrected_relative_pose``) minimising the robust (soft_l1)
     Sampson cost of every pair's matches read through ``camera``, with a weak Gaussian prior
     towards no correction (quadratic: in the quadratic regime a deviation of ``prior_r_deg`` /
@@ -409,7 +418,10 @@ def fit_frame_corrections(pairs: Sequence[CalibPair], camera: CameraModel, prior
     cannot see (a common rigid motion and scale of the whole trajectory).  ``translation=False``
     corrects the rotations only.  The pairs' frames are named by ``CalibPair.ref`` / ``query``.
     The solve is ``frame_corrections.solve_frame_corrections`` (shared with
-    ``pseudo_gt.solve_corrections``), each pair a term read through the camera's extrinsic."""
+    ``pseudo_gt.solve_corrections``), each pair a term read through the camera's extrinsic.
+    ``focal`` (``"scale"``: one scale on fx and fy a frame; ``"xy"``: fx and fy apart) adds each
+    frame's focal length to the solve (``frame_corrections.FOCAL_MODELS``, prior ``prior_focal``);
+    ``"none"`` (the default) is the rigid fit, bit for bit."""
     names = sorted({x for p in pairs for x in (p.ref, p.query)})
     if not names:
         raise ValueError("fit_frame_corrections: no pairs")
@@ -418,10 +430,17 @@ def fit_frame_corrections(pairs: Sequence[CalibPair], camera: CameraModel, prior
     X = None if np.array_equal(camera.X, np.eye(4)) else np.asarray(camera.X, np.float64)
     terms = [PairTerm(col[p.ref], col[p.query], undistort(p.xy_ref, camera), undistort(p.xy_query, camera), K, K,
                       np.asarray(p.T_traj, np.float64), X) for p in pairs]
-    fs = solve_frame_corrections(len(names), terms, prior_sigma(prior_r_deg, prior_t_m), scale_px=scale_px,
-                                 dof=6 if translation else 3, max_iter=max_iter)
+    if focal == "none":
+        fs = solve_frame_corrections(len(names), terms, prior_sigma(prior_r_deg, prior_t_m), scale_px=scale_px,
+                                     dof=6 if translation else 3, max_iter=max_iter)
+    else:
+        fs = solve_frame_corrections(len(names), terms, prior_sigma(prior_r_deg, prior_t_m), scale_px=scale_px,
+                                     dof=6 if translation else 3, max_iter=max_iter, focal=focal,
+                                     sigma_focal=prior_focal)
     return FrameFit({n: fs.xi[col[n]].copy() for n in names}, robust_scale(fs.residuals_end), len(fs.residuals_end),
-                    len(pairs), fs.status)
+                    len(pairs), fs.status,
+                    None if fs.focal is None else {n: fs.focal[col[n]].copy() for n in names},
+                    None if fs.focal is None else camera)
 
 
 # ---------------------------------------------------------------- per-frame focal length (autofocus)
@@ -431,6 +450,14 @@ def rescale_keypoints(xy: np.ndarray, s: float, camera: CameraModel) -> np.ndarr
     ``c + (xy - c) / s`` (the lens model, if any, applies after, as to any observed pixel)."""
     c = np.array([camera.cx, camera.cy])
     return c + (np.asarray(xy, np.float64) - c) / s
+
+
+def rescale_keypoints_xy(xy: np.ndarray, a: np.ndarray, camera: CameraModel) -> np.ndarray:  # [N, 2] -> [N, 2] px
+    """As :func:`rescale_keypoints` with fx and fy scaled apart: the pixels of a frame imaged with
+    fx times ``1 + a[0]`` and fy times ``1 + a[1]`` as the camera's ``K`` would have seen them,
+    ``c + (xy - c) / (1 + a)``."""
+    c = np.array([camera.cx, camera.cy])
+    return c + (np.asarray(xy, np.float64) - c) / (1.0 + np.asarray(a, np.float64)[:2])
 
 
 @dataclass(frozen=True, eq=False)
@@ -554,4 +581,4 @@ def fit_frame_focal(pairs: Sequence[CalibPair], camera: CameraModel, prior_s: fl
 
 __all__ = ["CHI2_5DOF_95", "GROUPS", "CalibPair", "CameraFit", "CameraModel", "PairFigures", "camera_relative_pose",
            "FrameFit", "FrameFocalFit", "corrected_relative_pose", "distort", "evaluate_camera", "evaluate_pair", "fit_camera", "fit_frame_corrections", "free_parameters", "pair_residuals",
-           "data_only_soft_l1", "fit_frame_focal", "rescale_keypoints", "summarise", "undistort"]
+           "data_only_soft_l1", "fit_frame_focal", "rescale_keypoints", "rescale_keypoints_xy", "summarise", "undistort"]

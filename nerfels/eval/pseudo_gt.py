@@ -147,6 +147,8 @@ class Solution:
         median_px_start / median_px_end: median |Sampson| over every edge's kept matches.
         n_matches, n_edges: residuals and edges used.
         status: how the iteration ended.
+        focal: ``[F, 2]`` each frame's focal scales ``[a_x, a_y]`` (fx, fy times ``1 + a``;
+            ``frame_corrections.FOCAL_MODELS``), or None without a focal term.
     """
 
     xi: np.ndarray
@@ -159,6 +161,7 @@ class Solution:
     n_matches: int
     n_edges: int
     status: str
+    focal: np.ndarray | None = None
 
 
 def _term(edge: Edge, T_world_cam: np.ndarray) -> PairTerm:
@@ -180,27 +183,34 @@ def edge_jacobian(edge: Edge, T_ref: np.ndarray, T_query: np.ndarray, xi_ref: np
 
 def solve_corrections(T_world_cam: np.ndarray, edges: list[Edge], sigma_r_deg: float = 1.0,
                       sigma_t_m: float = 0.05, scale_px: float = 1.0, loss: str = "soft_l1",
-                      max_iter: int = 100, tol: float = 1e-10) -> Solution:
+                      max_iter: int = 100, tol: float = 1e-10, focal: str = "none",
+                      sigma_focal: float = 0.01) -> Solution:
     """The per-frame corrections minimising the robust Sampson cost of ``edges`` plus the
     prior (module docstring), solved by ``frame_corrections.solve_frame_corrections``
     (Gauss-Newton / Levenberg-Marquardt, the loss as iteratively reweighted least squares,
     the per-edge Jacobians assembled into the normal equations of the frames the edges read).
     ``T_world_cam`` is ``[F, 4, 4]``; the edges' matches are used as given (see
-    ``select_inliers``)."""
+    ``select_inliers``).  ``focal`` (``"scale"``, ``"xy"``) frees each frame's focal length
+    beside its pose (prior ``sigma_focal``; docs/results.md §3.66); ``"none"`` is the rigid solve."""
     T0 = np.asarray(T_world_cam, np.float64)
     if not edges:
         raise ValueError("solve_corrections: no edges")
     if loss not in LOSSES:
         raise ValueError(f"solve_corrections: loss must be one of {', '.join(LOSSES)}, got {loss!r}")
-    fs = solve_frame_corrections(len(T0), [_term(e, T0) for e in edges], prior_sigma(sigma_r_deg, sigma_t_m),
-                                 scale_px=scale_px, loss=loss, max_iter=max_iter, tol=tol)
+    if focal == "none":
+        fs = solve_frame_corrections(len(T0), [_term(e, T0) for e in edges], prior_sigma(sigma_r_deg, sigma_t_m),
+                                     scale_px=scale_px, loss=loss, max_iter=max_iter, tol=tol)
+    else:
+        fs = solve_frame_corrections(len(T0), [_term(e, T0) for e in edges], prior_sigma(sigma_r_deg, sigma_t_m),
+                                     scale_px=scale_px, loss=loss, max_iter=max_iter, tol=tol, focal=focal,
+                                     sigma_focal=sigma_focal)
     constrained = np.zeros(len(T0), bool)
     constrained[fs.used] = True
     return Solution(xi=fs.xi, T_world_cam=corrected_poses(T0, fs.xi), constrained=constrained,
                     cost_start=fs.cost_start, cost_end=fs.cost_end,
                     median_px_start=float(np.median(np.abs(fs.residuals_start))),
                     median_px_end=float(np.median(np.abs(fs.residuals_end))),
-                    n_matches=int(len(fs.residuals_start)), n_edges=len(edges), status=fs.status)
+                    n_matches=int(len(fs.residuals_start)), n_edges=len(edges), status=fs.status, focal=fs.focal)
 
 
 def solve_reselecting(T_world_cam: np.ndarray, edges: list[Edge], inlier_px: float = 3.0,

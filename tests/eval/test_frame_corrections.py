@@ -170,3 +170,111 @@ def test_a_non_finite_term_is_refused_by_name(field):
     with pytest.raises(ValueError, match=rf"term 1 \(frames {terms[1].i_ref}, {terms[1].i_query}\) holds a "
                                          rf"non-finite {field}"):
         solve_frame_corrections(4, terms, prior_sigma(1.0, 0.05))
+
+
+# ---------------------------------------------------------------- per-frame focal length (§3.66)
+def _objective_focal(terms, xi, a, sigma, sigma_focal, nf, dof=6):
+    """The focal solve's objective written out here: each frame's K with fx, fy times ``1 + a``
+    (the principal point kept), soft_l1 on the Sampson residuals, the prior quadratic on the
+    pose corrections and on the ``nf`` focal parameters of every frame the terms read."""
+    c = 0.0
+    for t in terms:
+        Tc = corrected_relative_pose(t.T_query_ref, xi[t.i_ref], xi[t.i_query])
+        Kr, Kq = np.array(t.K_ref, float), np.array(t.K_query, float)
+        Kr[0, 0] *= 1 + a[t.i_ref, 0]
+        Kr[1, 1] *= 1 + a[t.i_ref, 1]
+        Kq[0, 0] *= 1 + a[t.i_query, 0]
+        Kq[1, 1] *= 1 + a[t.i_query, 1]
+        r = sampson_residuals(t.xy_ref, t.xy_query, Kr, Kq, Tc)
+        c += float(np.sum(np.sqrt(1.0 + r * r) - 1.0))
+    used = sorted({t.i_ref for t in terms} | {t.i_query for t in terms})
+    return (c + 0.5 * float(np.sum((xi[used, :dof] / sigma[:dof]) ** 2))
+            + 0.5 * float(np.sum((a[used, :nf] / sigma_focal) ** 2)))
+
+
+def test_focal_none_is_the_rigid_solve_bit_for_bit():
+    """``focal="none"`` (the default) is the rigid solve: every output identical, no focal field;
+    and a focal term held by a prior a million times tighter than the data can move it gives the
+    rigid corrections back (the focal path's pose part is the rigid one)."""
+    terms = _problem()
+    s = prior_sigma(1.0, 0.05)
+    a, b = solve_frame_corrections(4, terms, s), solve_frame_corrections(4, terms, s, focal="none", sigma_focal=0.5)
+    assert a.focal is None and b.focal is None
+    for f in ("xi", "residuals_start", "residuals_end"):
+        assert np.array_equal(getattr(a, f), getattr(b, f))
+    assert (a.cost_start, a.cost_end, a.iterations, a.status) == (b.cost_start, b.cost_end, b.iterations, b.status)
+    held = solve_frame_corrections(4, terms, s, focal="xy", sigma_focal=1e-9)
+    assert held.converged and np.abs(held.focal).max() < 1e-8
+    assert np.degrees(np.abs(held.xi[:, :3] - a.xi[:, :3]).max()) < 1e-6
+    assert np.abs(held.xi[:, 3:] - a.xi[:, 3:]).max() < 1e-8
+
+
+@pytest.mark.parametrize("nf,dof", [(1, 6), (2, 6), (2, 3)])
+def test_focal_jacobian_matches_finite_differences(nf, dof):
+    """The focal Jacobian's columns ``[xi_ref, a_ref, xi_query, a_query]`` against central
+    differences of the residual at another step; its pose columns are :func:`term_jacobian`'s at
+    zero focal scales; and a focal scale really moves the residuals (px per unit scale: ~ the
+    keypoints' distance from the principal point)."""
+    from nerfels.eval.frame_corrections import term_jacobian_focal
+
+    t = _problem()[1]
+    rng = np.random.default_rng(5)
+    xi_r, xi_q = 1e-3 * rng.standard_normal(6), 1e-3 * rng.standard_normal(6)
+    a_r, a_q = 4e-3 * rng.standard_normal(nf), 4e-3 * rng.standard_normal(nf)
+    r, J = term_jacobian_focal(t, xi_r, xi_q, a_r, a_q, dof, nf)
+    d = dof + nf
+    assert J.shape == (len(r), 2 * d)
+    ex = (lambda v: np.r_[v[0], v[0]]) if nf == 1 else (lambda v: v)
+
+    def res(x):
+        xr, xq = xi_r.copy(), xi_q.copy()
+        xr[:dof], xq[:dof] = x[:dof], x[d:d + dof]
+        return term_residuals(t, xr, xq, ex(x[dof:d]), ex(x[d + dof:]))
+
+    x0 = np.r_[xi_r[:dof], a_r, xi_q[:dof], a_q]
+    np.testing.assert_allclose(r, res(x0), rtol=0, atol=1e-12)
+    for k in range(2 * d):
+        e = np.zeros(2 * d)
+        e[k] = 3e-5
+        fd = (res(x0 + e) - res(x0 - e)) / 6e-5
+        np.testing.assert_allclose(J[:, k], fd, rtol=1e-4, atol=1e-4 * np.abs(J[:, k]).max())
+    for k in (dof, 2 * d - 1):  # a focal column of each frame: tens of px per unit scale
+        assert np.abs(J[:, k]).max() > 10
+    _, J0 = term_jacobian_focal(t, xi_r, xi_q, np.zeros(nf), np.zeros(nf), dof, nf)
+    _, Jp = term_jacobian(t, xi_r, xi_q, dof)
+    np.testing.assert_allclose(np.c_[J0[:, :dof], J0[:, d:d + dof]], Jp, rtol=0, atol=1e-9 * np.abs(Jp).max())
+
+
+@pytest.mark.parametrize("focal,nf", [("scale", 1), ("xy", 2)])
+def test_the_focal_solve_reaches_the_minimum_of_its_stated_objective(focal, nf):
+    """The focal solve's reported costs are its objective written out independently, and BFGS on
+    that objective (pose and focal parameters in prior units) finds no lower point."""
+    terms = _problem()
+    sigma, sf = prior_sigma(1.0, 0.05), 0.01
+    fs = solve_frame_corrections(4, terms, sigma, focal=focal, sigma_focal=sf)
+    assert fs.converged and fs.focal.shape == (4, 2)
+    if nf == 1:
+        assert np.array_equal(fs.focal[:, 0], fs.focal[:, 1])
+    assert fs.cost_start == pytest.approx(_objective_focal(terms, np.zeros((4, 6)), np.zeros((4, 2)), sigma, sf, nf),
+                                          rel=1e-12)
+    assert fs.cost_end == pytest.approx(_objective_focal(terms, fs.xi, fs.focal, sigma, sf, nf), rel=1e-12)
+
+    def f(u):
+        u = u.reshape(4, 6 + nf)
+        a = u[:, 6:] * sf
+        return _objective_focal(terms, u[:, :6] * sigma, a if nf == 2 else np.repeat(a, 2, 1), sigma, sf, nf)
+
+    res = minimize(f, np.zeros(4 * (6 + nf)), method="BFGS", options={"gtol": 1e-7, "maxiter": 3000})
+    u = res.x.reshape(4, 6 + nf)
+    assert fs.cost_end <= res.fun + 1e-9 * res.fun
+    assert np.degrees(np.abs(fs.xi[:, :3] - u[:, :3] * sigma[:3]).max()) < 1e-4
+    assert np.abs(fs.focal[:, :nf] - u[:, 6:] * sf).max() < 1e-5  # 0.001% (the scales here: ~0.1%)
+
+
+def test_bad_focal_arguments_are_one_line_errors():
+    terms = _problem()
+    s = prior_sigma(1.0, 0.05)
+    with pytest.raises(ValueError, match="focal must be one of none, scale, xy, got 'zoom'"):
+        solve_frame_corrections(4, terms, s, focal="zoom")
+    with pytest.raises(ValueError, match="sigma_focal must be a positive number"):
+        solve_frame_corrections(4, terms, s, focal="scale", sigma_focal=0.0)

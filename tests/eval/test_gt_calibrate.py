@@ -322,3 +322,83 @@ def test_the_focal_fits_prior_is_quadratic_at_18_sigma():
     best = minimize(objective, x_fit, method="BFGS", options={"gtol": 1e-6, "maxiter": 200})
     assert objective(x_fit) - best.fun < 1e-4 * objective(x_fit)
     assert np.max(np.abs((best.x - x_fit).reshape(4, 7) / sigma)) < 0.05  # the same minimum, within 0.05 sigma
+
+
+def _focal_pose_frames(a, seed: int = 7, n: int = 300, noise: float = 0.3, err_deg: float = 0.4, err_m: float = 0.004):
+    """As :func:`_focal_frames` with fx and fy of frame ``i`` times ``1 + a[i]`` (``a [F, 2]``)
+    apart, and the filed trajectory carrying a pose error per frame (``err_deg``, ``err_m``, the
+    size of §3.38's HoloLens corrections): the matches are made with the true poses and focal
+    lengths, the pairs hold the filed relative poses."""
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    rng = np.random.default_rng(seed)
+    nf = len(a)
+    true = [_pose(rng.normal(0, 3.0, 3) + [0, 4.0 * i, 0], [0.04 * i, 0.01 * rng.normal(), 0.02 * i]) for i in range(nf)]
+    filed = [T @ _pose(rng.normal(0, err_deg / math.sqrt(3), 3), rng.normal(0, err_m / math.sqrt(3), 3)) for T in true]
+    pairs = []
+    for i in range(nf):
+        for j in range(i + 1, min(nf, i + 4)):
+            T = relative_pose(true[i], true[j])
+            (fxi, fyi), (fxj, fyj) = 495.0 * (1.0 + a[i]), 495.0 * (1.0 + a[j])
+            rr = np.random.default_rng(seed * 1000 + i * 31 + j)
+            obs = rr.uniform([2, 2], [W - 2, H - 2], (3 * n, 2))
+            z = rr.uniform(1.5, 5.0, len(obs))
+            P = np.stack([(obs[:, 0] - 270.0) / fxi, (obs[:, 1] - 170.0) / fyi, np.ones(len(obs))], 1) * z[:, None]
+            Q = P @ T[:3, :3].T + T[:3, 3]
+            q = np.stack([fxj * Q[:, 0] / Q[:, 2] + 270.0, fyj * Q[:, 1] / Q[:, 2] + 170.0], 1)
+            ok = (Q[:, 2] > 0.2) & (q[:, 0] > 0) & (q[:, 0] < W) & (q[:, 1] > 0) & (q[:, 1] < H)
+            sel = np.flatnonzero(ok)[:n]
+            assert len(sel) > 80
+            pairs.append(CalibPair(obs[sel] + rr.normal(0, noise, (len(sel), 2)),
+                                   q[sel] + rr.normal(0, noise, (len(sel), 2)), relative_pose(filed[i], filed[j]),
+                                   f"f{i}", f"f{j}"))
+    return pairs
+
+
+@pytest.mark.parametrize("focal", ["scale", "xy"])
+def test_per_frame_focal_beside_the_pose_correction_is_recovered_and_predicts_held_out_pairs(focal):
+    """§3.66: twelve frames each imaged with its own focal length (fx, fy +-0.3-0.7%: one scale,
+    or fx and fy apart) AND carrying its own pose error (0.4 deg, 4 mm); 0.3 px noise.  The rigid
+    correction with each frame's focal freed (``fit_frame_corrections(focal=...)``, the shared
+    Gauss-Newton solve, a 1% prior), fitted on three quarters of the pairs, reads the planted
+    scales (measured: within 0.31% / 0.51% (xy's fx), Pearson 0.99 / 0.96) and brings the other
+    pairs' median chi2 to about the matches' noise (measured 9.6 / 13.1), where the rigid
+    correction alone, absorbing the focal changes as pose, leaves 23 / 227.  With nothing planted
+    but the pose errors every scale reads 1 within 0.13% and the held-out chi2 stays the rigid
+    fit's (8.4 / 8.8 against 7.5)."""
+    from nerfels.eval.gt_calibrate import evaluate_pair, fit_frame_corrections
+
+    rng = np.random.default_rng(11)
+    planted = rng.choice([-1.0, 1.0], (12, 2)) * rng.uniform(0.003, 0.007, (12, 2))
+    if focal == "scale":
+        planted[:, 1] = planted[:, 0]
+    cam = CameraModel.from_K(K_FILE)
+    names = [f"f{i}" for i in range(12)]
+    for a, nothing in ((planted, False), (np.zeros((12, 2)), True)):
+        pairs = _focal_pose_frames(a)
+        held = [p for k, p in enumerate(pairs) if k % 4 == 1]
+        fit_set = [p for k, p in enumerate(pairs) if k % 4 != 1]
+        assert np.median([evaluate_pair(p, cam).chi2 for p in held]) > 1000
+        rigid = fit_frame_corrections(fit_set, cam)
+        assert rigid.focal is None and rigid.camera is None
+        ff = fit_frame_corrections(fit_set, cam, focal=focal, prior_focal=0.01)
+        assert ff.status.startswith("converged") and ff.camera is cam
+        fitted = np.array([ff.focal[n] for n in names])
+        chi_rigid = np.median([evaluate_pair(rigid.corrected(p), cam).chi2 for p in held])
+        chi_focal = np.median([evaluate_pair(ff.corrected(p), ff.camera).chi2 for p in held])
+        if nothing:
+            assert np.abs(fitted).max() < 2e-3  # measured 0.13%: 1 within the noise
+            assert chi_focal < 12.0 and chi_rigid < 10.0  # measured 8.4 / 8.8 and 7.5
+            continue
+        if focal == "scale":
+            assert np.array_equal(fitted[:, 0], fitted[:, 1])
+        for k in range(2 if focal == "xy" else 1):
+            assert np.abs(fitted[:, k] - a[:, k]).max() < (6e-3 if focal == "xy" else 4e-3)
+            assert np.corrcoef(fitted[:, k], a[:, k])[0, 1] > 0.93
+        assert chi_focal < 16.0  # measured 9.6 (scale), 13.1 (xy)
+        assert chi_rigid > 1.7 * chi_focal  # measured 23 against 9.6; 227 against 13.1
+    # the rescaling of a held-out pair's keypoints is the pinhole's, fx and fy apart
+    from nerfels.eval.gt_calibrate import rescale_keypoints_xy
+
+    xy = np.array([[270.0 + 49.5, 170.0 - 99.0]])
+    assert np.allclose(rescale_keypoints_xy(xy, np.array([0.1, 0.0]), cam), [[270.0 + 45.0, 170.0 - 99.0]])
