@@ -14,6 +14,10 @@ frame's focus could follow, and the held-out residual that a per-frame correctio
         (a rolling shutter), the radius from the principal point (distortion, focal) and the
         reference depth (the lifted point's z)
 
+    python scripts/pframe_analysis.py compare FRAMES.json [--baseline rotation+translation]
+        each model's held-out chi2 against the baseline's pair by pair: lower on how many, the sign
+        test, the median ratio; the rotation from the optimum and the optimum's own residual alike
+
 DATA.npz: ``scripts/gt_floor.py collect``'s file (the one FRAMES.json was fitted on: its pairs in
 the same order, pair i in fold i mod FOLDS).
 """
@@ -185,6 +189,34 @@ def residuals(a: argparse.Namespace) -> int:
     return 0
 
 
+def compare(a: argparse.Namespace) -> int:
+    """Each model's held-out chi2 against the baseline model's, pair by pair (FRAMES.json's
+    per-pair figures): on how many pairs lower, the two-sided sign test, the median ratio."""
+    import json
+
+    from scipy.stats import binomtest
+
+    js = json.loads(Path(a.frames).read_text())
+    base = {(f["ref"], f["query"]): f for f in js[a.baseline]}
+    print(f"| model, against {a.baseline} | pairs | chi2 lower on | sign p | median chi2 ratio | rotation from the optimum "
+          f"lower on | optimum's \\|Sampson\\| lower on (median ratio) |")
+    print("|---|---|---|---|---|---|---|")
+    for name, figs in js.items():
+        if name == a.baseline or not isinstance(figs, list) or not figs or "chi2" not in figs[0]:
+            continue
+        both = [(f, base[(f["ref"], f["query"])]) for f in figs if (f["ref"], f["query"]) in base]
+        lo = sum(f["chi2"] < b["chi2"] for f, b in both)
+        ties = sum(f["chi2"] == b["chi2"] for f, b in both)
+        n = len(both) - ties
+        pv = binomtest(lo, n).pvalue if n else math.nan
+        ratio = np.median([f["chi2"] / b["chi2"] for f, b in both])
+        rl = sum(f["r_deg"] < b["r_deg"] for f, b in both)
+        ol = sum(f["median_px_best"] < b["median_px_best"] for f, b in both)
+        orat = np.median([f["median_px_best"] / b["median_px_best"] for f, b in both])
+        print(f"| {name} | {len(both)} | {lo} | {pv:.2g} | {ratio:.2f} | {rl} | {ol} ({orat:.3f}) |")
+    return 0
+
+
 def main(argv: list[str]) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     sub = p.add_subparsers(dest="cmd", required=True)
@@ -199,10 +231,13 @@ def main(argv: list[str]) -> int:
     r.add_argument("--model", action="append", default=[], help="a model of FRAMES.json, or none (default: all)")
     r.add_argument("--bins", type=int, default=4)
     r.add_argument("--json", default=None)
+    c = sub.add_parser("compare")
+    c.add_argument("frames")
+    c.add_argument("--baseline", default="rotation+translation")
     a = p.parse_args(argv)
     if a.cmd == "residuals" and not 2 <= a.bins <= 20:
         raise SystemExit(f"--bins must be 2..20, got {a.bins}")
-    return {"scales": scales, "residuals": residuals}[a.cmd](a)
+    return {"scales": scales, "residuals": residuals, "compare": compare}[a.cmd](a)
 
 
 if __name__ == "__main__":
