@@ -9,6 +9,7 @@
 #   bash scripts/results_bstH.sh                      # PARTS="nrf sim pl" (holo-22)
 #   PARTS=h150 BEST=bp bash scripts/results_bstH.sh   # holo-150-ok: 24 Nerfels, BEST from the truth and in the defaults
 #   PARTS=s4c BEST=bp bash scripts/results_bstH.sh    # the secant s4c with 24 and BEST (S4CSTARTS="gt pnp def")
+#   PARTS=i200 BEST=bp bash scripts/results_bstH.sh   # simulated, 24, BEST from the truth with iters=200 (the cap)
 #   PARTS=alone bash scripts/results_bstH.sh          # brightness=patch alone, student-t alone, 24, from the truth
 #   PARTS=report bash scripts/results_bstH.sh         # every table of §3.63 (complete runs only)
 set -euo pipefail
@@ -50,6 +51,10 @@ nrf) for n in ${NRFN:-24 6}; do for st in ${NRFSTARTS:-gt def pnp}; do for b in 
 sim) for n in ${SIMN:-24 6}; do for st in gt def; do for b in bp bf; do run sim $n $b $st; done; done; done ;;
 pl)  for st in gt def; do for b in bp bf; do run pl 24 $b $st; done; done ;;
 alone) for b in bpa bst; do run nrf 24 $b gt; done ;;
+i200) # the oracle's bp / bf rows from the truth ran into the 50-iteration cap on 18-19 of 22 pairs: 200
+  # shellcheck disable=SC2046
+  for b in ${I200B:-$BEST}; do ev "$OUT/sim24-$b-gt-i200" "${D[@]}" "${H22[@]}" --method simulated $(start gt) $(opts "$b") \
+    --option n_select=24 --option iters=200; done ;;
 s4c) for st in ${S4CSTARTS:-gt def pnp}; do run nrf 24 "$BEST" "$st" s4c; done ;;
 h150)
   for st in ${H150STARTS:-gt def}; do
@@ -90,6 +95,10 @@ report)
       ok "$b150" && cmpt "$h" --baseline "$b150" --out "$h-cmp-b0"
     done
   done
+  for h in $(have "$OUT"/sim24-b?-gt-i200); do
+    cmpt $B/H-pnp "${h%-i200}" "$h" --baseline $B/H-pnp --line 0.75 --out "$h-cmp-pnp"
+    cmpt "$h" --baseline "${h%-i200}" --out "$h-cmp-50"
+  done
   echo "== the two starts (from the truth, from PnP) and how far each moved"
   for r in nrf; do for n in 6 24; do for b in bp bf; do
     ok "$OUT/$r$n-$b-gt" && ok "$OUT/$r$n-$b-pnp" && "$PY" /work/notes/agree.py "$OUT/$r$n-$b-gt" "$OUT/$r$n-$b-pnp"
@@ -97,6 +106,12 @@ report)
   done; "$PY" /work/notes/agree.py "$S22/n$n-gt" "$S22/n$n-pnp"; done; done
   echo "== how they stopped"
   "$PY" scripts/refine_stops.py $(for r in "$OUT"/*/results.json; do case $r in */cmp-*) ;; *) echo "$r" ;; esac; done)
+  if [ -f "$REF" ]; then
+    echo "== goal 1 against helper pframe's per-frame reference ($REF)"
+    "$PY" scripts/reference_drift.py "$REF" --run pnp=$B/H-pnp/results.json --pnp pnp \
+      $(for r in $(have $S22/n6-gt $S22/n24-gt $S22/n24-s4c-gt "$OUT"/nrf{6,24}-b{p,f}-gt "$OUT"/nrf24-b{p,f}-gt-s4c); do
+          echo "--run $(basename "$r")=$r/results.json"; done)
+  fi
   echo "== the drift of the pairs at the 50-iteration cap and of the others"
   "$PY" scripts/stop_split.py $B/H-pnp $(for r in "$OUT"/{nrf,sim,pl}*; do ok "$r" && echo "$r"; done) \
     $(have $S22/n6-gt $S22/n24-gt $S22/n6-pnp $S22/n24-pnp $S22/n24-s4c-gt $S22/n24-s4c-pnp)
