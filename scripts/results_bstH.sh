@@ -10,6 +10,7 @@
 #   PARTS=h150 BEST=bp bash scripts/results_bstH.sh   # holo-150-ok: 24 Nerfels, BEST from the truth and in the defaults
 #   PARTS=s4c BEST=bp bash scripts/results_bstH.sh    # the secant s4c with 24 and BEST (S4CSTARTS="gt pnp def")
 #   PARTS=i200 BEST=bp bash scripts/results_bstH.sh   # simulated, 24, BEST from the truth with iters=200 (the cap)
+#   PARTS=capi200 BEST=bp bash scripts/results_bstH.sh   # the Nerfels' capped pairs (24, BEST, from the truth) with iters=200
 #   PARTS=alone bash scripts/results_bstH.sh          # brightness=patch alone, student-t alone, 24, from the truth
 #   PARTS=report bash scripts/results_bstH.sh         # every table of §3.63 (complete runs only)
 set -euo pipefail
@@ -55,6 +56,17 @@ i200) # the oracle's bp / bf rows from the truth ran into the 50-iteration cap o
   # shellcheck disable=SC2046
   for b in ${I200B:-$BEST}; do ev "$OUT/sim24-$b-gt-i200" "${D[@]}" "${H22[@]}" --method simulated $(start gt) $(opts "$b") \
     --option n_select=24 --option iters=200; done ;;
+capi200) # the Nerfels' pairs that ran into the 50-iteration cap (24, BEST, from the truth), again with 200
+  cap="$OUT/cap/holo-22-$BEST-24cap.csv"; mkdir -p "$OUT/cap"
+  "$PY" -c 'import csv, json, sys
+p = json.load(open(sys.argv[1]))["pairs"]
+cap = {(x["ref"], x["query"]) for x in p if x["status"] == "ok" and not x["extras"]["refine"].get("converged")}
+rows = list(csv.DictReader(open(sys.argv[2])))
+w = csv.DictWriter(open(sys.argv[3], "w", newline=""), fieldnames=list(rows[0])); w.writeheader()
+w.writerows(r for r in rows if (r["ref"], r["query"]) in cap)' "$OUT/nrf24-$BEST-gt/results.json" /work/runs9/pairs/holo-22.csv "$cap"
+  # shellcheck disable=SC2046
+  ev "$OUT/cap/nrf24-$BEST-gt-i200" "${D[@]}" --pairs "$cap" "${NRF[@]}" $(start gt) $(opts "$BEST") --option n_select=24 \
+    --option iters=200 ;;
 s4c) for st in ${S4CSTARTS:-gt def pnp}; do run nrf 24 "$BEST" "$st" s4c; done ;;
 h150)
   for st in ${H150STARTS:-gt def}; do
@@ -98,6 +110,11 @@ report)
   for h in $(have "$OUT"/sim24-b?-gt-i200); do
     cmpt $B/H-pnp "${h%-i200}" "$h" --baseline $B/H-pnp --line 0.75 --out "$h-cmp-pnp"
     cmpt "$h" --baseline "${h%-i200}" --out "$h-cmp-50"
+  done
+  for c in $(have "$OUT"/cap/nrf24-b?-gt-i200); do
+    b=$(basename "$c"); b=${b%-gt-i200}
+    "$PY" scripts/stop_split.py "$c" "$c"
+    "$PY" /work/notes/agree.py "$OUT/$b-gt" "$c"
   done
   echo "== the two starts (from the truth, from PnP) and how far each moved"
   for r in nrf; do for n in 6 24; do for b in bp bf; do
