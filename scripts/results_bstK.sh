@@ -14,7 +14,8 @@
 #   bash scripts/results_bstK.sh                           # PARTS="check nrf sim pl" then report
 #   PARTS=sim NS=24 STARTS="gt def" bash scripts/results_bstK.sh   # a part of the grid (BRI="b0 bp bf" too)
 #   PARTS=s4c S4CCFG="nrf24-bp" bash scripts/results_bstK.sh   # s4c for one configuration, three starts
-#   PARTS=k60 K60CFG="nrf24-bf" bash scripts/results_bstK.sh   # 40 more pairs of kitchen-250 (+ its b0 twin, PnP)
+#   PARTS=more MORE=20 MORECFG="nrf24-bp" bash scripts/results_bstK.sh   # 20 more pairs of kitchen-250 (+ PnP, the b0 twin)
+#   PARTS=long LONGN=5 bash scripts/results_bstK.sh       # 150 iterations on pairs the 50-iteration walk capped
 #   PARTS=report bash scripts/results_bstK.sh             # the comparisons, stops, start agreement, CPU s
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -62,16 +63,49 @@ nrf|sim)  # goal 1 first (from the truth), then the defaults, then photometric o
   for s in ${STARTS:-gt def pnp}; do for n in ${NS:-24 6}; do for b in ${BRI:-b0 bp bf}; do
     [ "$s" != pnp ] || [ "$part" != sim ] || [ "$n" = 24 ] || continue  # the oracle from PnP: 24 only
     run "$part" "$n" "$b" "$s"; done; done; done ;;
-pl)  for s in gt def; do for b in ${BRI:-b0 bp bf}; do run pl 24 "$b" "$s"; done; done ;;
+pl)  for s in ${STARTS:-gt def}; do for b in ${BRI:-b0 bp bf}; do run pl 24 "$b" "$s"; done; done ;;
 s4c) for c in ${S4CCFG:-nrf24-bp}; do r=${c%%[0-9]*}; rest=${c#"$r"}; n=${rest%%-*}; b=${rest#*-}
        for s in ${S4CSTARTS:-gt def pnp}; do run "$r" "$n" "$b" "$s" s4c; done; done ;;
-k60)  # 40 more pairs (kitchen-250's rows 21-60): PnP first, then the configuration and its b0 twin
-  K60=("$D/7scenes-redkitchen" --pairs "$P/kitchen-250.csv" "${C[@]}")
-  ev "$OUT/K60-pnp" "${K60[@]}" --method pnp
-  for c in ${K60CFG:-nrf24-bf}; do r=${c%%[0-9]*}; rest=${c#"$r"}; n=${rest%%-*}; b=${rest#*-}
-    for bb in "$b" b0; do for s in ${K60STARTS:-gt}; do
+long)  # do the capped walks go on?  LONGN pairs (default 5) that both LONGCFG (default nrf24-bp) and its
+  # b0 twin from the truth ended at the 50-iteration cap (the cheapest by their refine seconds), rerun
+  # with --option iters=150 (K-<cfg>-i150-gt, and the b0 twin's)
+  c=${LONGCFG:-nrf24-bp}; r=${c%%[0-9]*}; rest=${c#"$r"}; n=${rest%%-*}; b=${rest#*-}
+  "$PY" - "$OUT/K-$r$n-$b-gt/results.json" "$OUT/K-$r$n-b0-gt/results.json" "${LONGN:-5}" "$P/kitchen-20.csv" \
+      > "$OUT/kitchen-cap-$c.csv" <<'PYEOF'
+import json, sys
+runs = [{(p["ref"], p["query"]): p for p in json.load(open(f))["pairs"] if p["status"] == "ok"} for f in sys.argv[1:3]]
+both = [k for k in runs[0] if k in runs[1] and not any(r[k]["extras"]["refine"]["converged"] for r in runs)]
+both.sort(key=lambda k: sum(r[k]["seconds"]["refine"] for r in runs))
+keep, rows = set(both[:int(sys.argv[3])]), open(sys.argv[4]).read().splitlines()
+print(rows[0])
+for row in rows[1:]:
+    if tuple(row.split(",")[:2]) in keep: print(row)
+PYEOF
+  KC=("$D/7scenes-redkitchen" --pairs "$OUT/kitchen-cap-$c.csv" "${C[@]}")
+  for bb in "$b" b0; do
+    # shellcheck disable=SC2046
+    ev "$OUT/K-$r$n-$bb-i150-gt" "${KC[@]}" $(ren "$r") $(nsel "$n") $(bri "$bb") $(st gt) --option iters=150; done ;;
+more)  # MORE more pairs of kitchen-250 (its first 20 rows are kitchen-20; default 40): PnP, then each
+  # configuration of MORECFG and its b0 twin from MORESTARTS.  A folder starts as a copy of the kitchen-20
+  # run's records (eval resumes them: the same config; the saved b0 runs' model_path, the same file under
+  # session 14's worktree, rewritten to this one's), so only the new pairs run.
+  M=$((20 + ${MORE:-40})); head -n $((M + 1)) "$P/kitchen-250.csv" > "$OUT/kitchen-$M.csv"
+  KM=("$D/7scenes-redkitchen" --pairs "$OUT/kitchen-$M.csv" "${C[@]}")
+  seed() {  # seed NEW OLD: NEW/results.json from OLD's records, marked incomplete
+    [ -e "$1/results.json" ] || [ ! -f "$2/results.json" ] && return 0
+    mkdir -p "$1"; "$PY" - "$2/results.json" "$1/results.json" "$PWD/assets/models/7scenes-redkitchen/model.pt" <<'PYEOF'
+import json, sys
+d = json.load(open(sys.argv[1])); d["complete"] = False
+if d["config"].get("model_path"): d["config"]["model_path"] = sys.argv[3]
+json.dump(d, open(sys.argv[2], "w"), indent=1)
+PYEOF
+  }
+  seed "$OUT/K$M-pnp" "$PNP"; ev "$OUT/K$M-pnp" "${KM[@]}" --method pnp
+  for c in ${MORECFG:-nrf24-bp}; do r=${c%%[0-9]*}; rest=${c#"$r"}; n=${rest%%-*}; b=${rest#*-}
+    for s in ${MORESTARTS:-gt}; do for bb in "$b" b0; do
+      seed "$OUT/K$M-$r$n-$bb-$s" "$OUT/K-$r$n-$bb-$s"
       # shellcheck disable=SC2046
-      ev "$OUT/K60-$r$n-$bb-$s" "${K60[@]}" $(ren "$r") $(nsel "$n") $(bri "$bb") $(st "$s"); done; done; done ;;
+      ev "$OUT/K$M-$r$n-$bb-$s" "${KM[@]}" $(ren "$r") $(nsel "$n") $(bri "$bb") $(st "$s"); done; done; done ;;
 report)
   for r in nrf sim pl; do for s in gt pnp def; do
     line=0.75; [ "$s" = def ] && line=0.85
@@ -90,14 +124,18 @@ report)
   for r in nrf sim pl; do for n in 6 24; do for b in b0 bp bf; do for x in "" "-s4c"; do
     A=$(have "K-$r$n-$b$x-gt"); Z=$(have "K-$r$n-$b$x-pnp")
     [ -n "$A" ] && [ -n "$Z" ] && { echo "-- K-$r$n-$b$x"; "$PY" /work/notes/agree.py "$A" "$Z"; }; done; done; done; done
+  echo "== how far the defaults moved PnP's pose (agree.py against PnP)"
+  for d in $(have K-{nrf,sim,pl}{6,24}-{b0,bp,bf}-def K-{nrf,sim,pl}{6,24}-{b0,bp,bf}-s4c-def); do
+    echo "-- $d"; "$PY" /work/notes/agree.py $PNP "$d" | tail -1; done
   echo "== how they stopped"
   "$PY" scripts/refine_stops.py $(for d in "$OUT"/K-*; do [ -f "$d/results.json" ] && echo "$d/results.json"; done)
-  if [ -n "$(have K60-pnp)" ]; then
-    K=$(have K60-{nrf,sim,pl}{6,24}-{b0,bp,bf}-{gt,pnp,def})
-    [ -n "$K" ] && cmpt "$OUT/K60-pnp" $K --baseline "$OUT/K60-pnp" --line 0.75 --out "$OUT/cmp-k60-pnp"
+  for M in $(cd "$OUT" && ls -d K[0-9]*-pnp 2>/dev/null | sed 's/^K\([0-9]*\)-pnp$/\1/'); do
+    K=$(have K"$M"-{nrf,sim,pl}{6,24}-{b0,bp,bf}-{gt,pnp,def})
+    [ -n "$K" ] || continue
+    cmpt "$OUT/K$M-pnp" $K --baseline "$OUT/K$M-pnp" --line 0.75 --out "$OUT/cmp-k$M-pnp"
     for d in $K; do case $d in *-b0-*) ;; *) t=${d/-bp-/-b0-}; t=${t/-bf-/-b0-}
-      [ -n "$(have "${t#"$OUT"/}")" ] && cmpt "$d" --baseline "$t" --out "$OUT/cmp-k60-$(basename "$d")-b0";; esac; done
-  fi
+      [ -n "$(have "${t#"$OUT"/}")" ] && cmpt "$d" --baseline "$t" --out "$OUT/cmp-k$M-$(basename "$d")-b0";; esac; done
+  done
   echo "== CPU s (user + sys, whole run)"
   for t in "$OUT"/*.time; do r=${t%.time}; [ -f "$r/results.json" ] && echo "$(basename "$r"): $(cpu "$r")"; done
   for t in "$SAVED"/K-*.time; do echo "(saved) $(basename "${t%.time}"): $(cpu "${t%.time}")"; done ;;
