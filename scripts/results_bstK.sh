@@ -12,6 +12,8 @@
 # (§3.60, /work/runs14-saved/nselpatch/np14/K-{nrf,sim}{6,24}-{gt,def}), linked when present (their first
 # 3 pairs were rerun on today's main: PARTS=check) and rerun into runs/bK otherwise.
 #   bash scripts/results_bstK.sh                           # PARTS="check nrf sim pl" then report
+# §3.64 ran: PARTS="check nrf"; PARTS=sim NS=24 STARTS="gt def"; PARTS=pl (STARTS gt def pnp);
+#   PARTS=long (LONGCFG nrf24-bp, pl24-bp with LONGN=10, sim24-bp); PARTS=report
 #   PARTS=sim NS=24 STARTS="gt def" bash scripts/results_bstK.sh   # a part of the grid (BRI="b0 bp bf" too)
 #   PARTS=s4c S4CCFG="nrf24-bp" bash scripts/results_bstK.sh   # s4c for one configuration, three starts
 #   PARTS=more MORE=20 MORECFG="nrf24-bp" bash scripts/results_bstK.sh   # 20 more pairs of kitchen-250 (+ PnP, the b0 twin)
@@ -124,9 +126,14 @@ report)
   for r in nrf sim pl; do for n in 6 24; do for b in b0 bp bf; do for x in "" "-s4c"; do
     A=$(have "K-$r$n-$b$x-gt"); Z=$(have "K-$r$n-$b$x-pnp")
     [ -n "$A" ] && [ -n "$Z" ] && { echo "-- K-$r$n-$b$x"; "$PY" /work/notes/agree.py "$A" "$Z"; }; done; done; done; done
-  echo "== how far the defaults moved PnP's pose (agree.py against PnP)"
-  for d in $(have K-{nrf,sim,pl}{6,24}-{b0,bp,bf}-def K-{nrf,sim,pl}{6,24}-{b0,bp,bf}-s4c-def); do
+  echo "== how far the runs from PnP moved PnP's pose (agree.py against PnP)"
+  for d in $(have K-{nrf,sim,pl}{6,24}-{b0,bp,bf}{,-s4c}-{pnp,def}); do
     echo "-- $d"; "$PY" /work/notes/agree.py $PNP "$d" | tail -1; done
+  echo "== 150 iterations against 50, on the pairs the 50-iteration walks capped (long)"
+  for d in $(have K-{nrf,sim,pl}{6,24}-{b0,bp,bf}-i150-gt); do f=${d%-i150-gt}-gt
+    cmpt "$d" --baseline "$f" --out "$OUT/cmp-$(basename "$d")-i50"
+    cmpt $PNP "$d" --baseline $PNP --line 0.75 --out "$OUT/cmp-$(basename "$d")-pnp"
+    "$PY" /work/notes/agree.py "$f" "$d"; done
   echo "== how they stopped"
   "$PY" scripts/refine_stops.py $(for d in "$OUT"/K-*; do [ -f "$d/results.json" ] && echo "$d/results.json"; done)
   for M in $(cd "$OUT" && ls -d K[0-9]*-pnp 2>/dev/null | sed 's/^K\([0-9]*\)-pnp$/\1/'); do
