@@ -83,6 +83,13 @@ pl)   # planar with 24 only
     if [ "$st" != gt ]; then run pl 24 b0 $st; fi; done ;;
 extra)  # is the pair still needed together with 24? brightness alone, Student-t alone
   for c in bpo bto; do run nrf 24 $c gt; done ;;
+stop)  # the defaults without fast's stopping rule (lm_gain_tol=0, the other settings fast's): do they
+       # then follow the photometric term, which holds 30-60x the keypoints' information at PnP?
+  for c in ${STOPCONFIGS:-bp b0}; do
+    # shellcheck disable=SC2046
+    ev "$OUT/R-nrf24-$c-def-g0" "${ROOM[@]}" "${NRF[@]}" --option n_select=24 $(opts "$c") --option lm_gain_tol=0
+    echo "R-nrf24-$c-def-g0 $(cpu "$OUT/R-nrf24-$c-def-g0") CPU s"
+  done ;;
 s4c)  # BEST="N CONFIG" (and its b0 twin), from the truth and the defaults
   read -r n c <<< "${BEST:?BEST=\"N CONFIG\"}"
   for st in ${S4CSTARTS:-gt def}; do run nrf "$n" "$c" "$st" s4c; run nrf "$n" b0 "$st" s4c; done ;;
@@ -142,15 +149,25 @@ for d in sys.argv[1:]:
           f" reprojection shift R {med([t['shift_r_deg'] for t in rp]):.3f} / t {100 * med([t['shift_t_m'] for t in rp]):.2f},"
           f" sd R {med([np.linalg.norm(t['sigma_r_deg']) for t in rp]):.3f} / t {100 * med([np.linalg.norm(t['sigma_t_m']) for t in rp]):.2f};"
           f" end error R {med([x['errors']['final']['r_err_deg'] for x in docs]):.3f} (start {med([x['errors']['start']['r_err_deg'] for x in docs]):.3f})")
+    # the photometric shift in units of its own implied sd, per pair (pair order: the files' names)
+    zr = [t["shift_r_deg"] / np.linalg.norm(t["sigma_r_deg"]) for t in ph]
+    zt = [t["shift_t_m"] / np.linalg.norm(t["sigma_t_m"]) for t in ph]
+    print(f"  photometric shift / sd per pair: median R {med(zr):.2f} t {med(zt):.2f}; R {' '.join(f'{z:.2f}' for z in zr)}")
+    st = [x["at"]["start"]["terms"] for x in docs]
+    print(f"  at PnP's start, first-order shift R: photometric {med([t['photometric']['shift_r_deg'] for t in st]):.3f},"
+          f" joint {med([t['joint']['shift_r_deg'] for t in st]):.3f}, reprojection {med([t['reprojection']['shift_r_deg'] for t in st]):.3f}")
 PYEOF
   ;;
 report)
-  have() { for r in "$@"; do done_run "$OUT/$r" && echo "$OUT/$r"; done; return 0; }
-  cmpt() { local o=${*: -1}; [ $# -gt 4 ] || return 0; "${N[@]}" "$@" > /dev/null
+  have() { local r; for r in "$@"; do done_run "$OUT/$r" && echo "$OUT/$r"; done; return 0; }
+  # cmpt RUN... --baseline B [--line L] --out O: nothing when there is no run or B is not complete
+  cmpt() { local o=${*: -1} a b=""; [[ $# -gt 4 && $1 != --* ]] || return 0
+    for a in "$@"; do [ "$b" = next ] && { b=$a; break; }; [ "$a" = --baseline ] && b=next; done
+    done_run "$b" || return 0; "${N[@]}" "$@" > /dev/null
     echo "== $o"; sed -n '/^| run |  | pairs/,$p' "$o/table.md" | grep -E '^\| |Holm'; }
   for r in nrf sim pl; do
-    G=$(have R-$r{24,6}-{b0,bp,bf,bpo,bto}{,-s4c}-gt); P=$(have R-$r{24,6}-{b0,bp,bf}{,-s4c}-pnp)
-    D=$(have R-$r{24,6}-{b0,bp,bf}{,-s4c}-def)
+    G=$(have R-${r}{24,6}-{b0,bp,bf,bpo,bto}{,-s4c}-gt); P=$(have R-${r}{24,6}-{b0,bp,bf}{,-s4c}-pnp)
+    D=$(have R-${r}{24,6}-{b0,bp,bf}{,-s4c}-def)
     cmpt $G $P --baseline $PNP --line 0.75 --out "$OUT/cmp-$r-g1"
     cmpt $D --baseline $PNP --line 0.85 --out "$OUT/cmp-$r-g2"
     # against the b0 run of the same renderer / n / start / solver
@@ -162,14 +179,19 @@ report)
       cmpt $(have R-${r}24-$c-$st) --baseline "$OUT/R-${r}6-$c-$st" --out "$OUT/cmp-$r-$c-$st-n6"
     done; done
   done
+  # the defaults without lm_gain_tol against PnP and against the same configuration with it
+  cmpt $(have R-nrf24-{b0,bp,bf}-def-g0) --baseline $PNP --line 0.85 --out "$OUT/cmp-nrf-g0-pnp"
+  for c in b0 bp bf; do cmpt $(have R-nrf24-$c-def-g0) --baseline "$OUT/R-nrf24-$c-def" --out "$OUT/cmp-nrf24-$c-g0"; done
+  cmpt $(have R-nrf24-{bp,bf}-def-g0) --baseline "$OUT/R-nrf24-b0-def-g0" --out "$OUT/cmp-nrf24-g0-b0"
   # s4c against the plain LM, same configuration
   for f in "$OUT"/R-*-s4c-*; do [[ $f == *.time || $f == *.log ]] && continue; done_run "$f" || continue
     p=${f/-s4c/}; cmpt "$f" --baseline "$p" --out "$OUT/cmp-$(basename "$f")-plain"; done
   echo "== one row a run (scripts/bstR_rows.py)"
   for r in nrf sim pl; do
-    b0s=(); for f in "$OUT"/cmp-$r{24,6}{,-s4c}-{gt,pnp,def}-b0; do [ -f "$f/compare.json" ] && b0s+=(--b0 "$f"); done
+    b0s=(); for f in "$OUT"/cmp-${r}{24,6}{,-s4c}-{gt,pnp,def}-b0; do [ -f "$f/compare.json" ] && b0s+=(--b0 "$f"); done
     pn=(); for f in "$OUT"/cmp-$r-g1 "$OUT"/cmp-$r-g2; do [ -f "$f/compare.json" ] && pn+=(--pnp "$f"); done
-    rs=$(have R-$r{24,6}-{b0,bp,bf,bpo,bto}{,-s4c}-{gt,pnp,def})
+    rs=$(have R-${r}{24,6}-{b0,bp,bf,bpo,bto}{,-s4c}-{gt,pnp,def} R-${r}24-{b0,bp,bf}-def-g0)
+    for f in "$OUT"/cmp-nrf-g0-pnp "$OUT"/cmp-nrf24-g0-b0; do [ "$r" = nrf ] && [ -f "$f/compare.json" ] && { [[ $f == *pnp ]] && pn+=(--pnp "$f") || b0s+=(--b0 "$f"); }; done
     [ -n "$rs" ] && "$PY" scripts/bstR_rows.py "${pn[@]}" "${b0s[@]}" $rs
   done
   echo "== the two ends (from the truth, from PnP): one minimum?"
