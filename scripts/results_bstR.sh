@@ -212,6 +212,6 @@ report)
       done_run "$b" && cmpt "$r" --baseline "$b" --out "$A/cmp-$(basename "$r")-b0"; done
     for r in "$A"/nrf*-*; do [[ $r == *.time || $r == *.log ]] || { done_run "$r" && echo "$(basename "$r") $(cpu "$r") CPU s"; }; done
   fi
-  for t in "$OUT"/R-*.time; do r=${t%.time}; done_run "$r" && echo "$(basename "$r") $(cpu "$r") CPU s"; done ;;
+  for t in "$OUT"/R-*.time; do r=${t%.time}; if done_run "$r"; then echo "$(basename "$r") $(cpu "$r") CPU s"; fi; done ;;
 *) echo "unknown part $part" >&2; exit 2 ;;
 esac; done
