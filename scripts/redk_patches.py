@@ -646,17 +646,22 @@ def report(files: list[str], drift: list[str], pnp: str | None = None) -> int:
     return 0
 
 
+def _pair_args(p: argparse.ArgumentParser) -> None:
+    """The arguments ``collect`` and ``refine`` share: the dataset, pairs, output and model."""
+    p.add_argument("dataset")
+    p.add_argument("pairs")
+    p.add_argument("out")
+    p.add_argument("--model", required=True)
+    p.add_argument("--match-cache")
+    p.add_argument("--inversion-cache")
+    p.add_argument("--n", type=int, default=24)
+
+
 def main(argv=None) -> int:
     argv = sys.argv[1:] if argv is None else argv
     if argv[:1] == ["refine"]:
         p = argparse.ArgumentParser(description=refine_variants.__doc__.splitlines()[0])
-        p.add_argument("dataset")
-        p.add_argument("pairs")
-        p.add_argument("out")
-        p.add_argument("--model", required=True)
-        p.add_argument("--match-cache")
-        p.add_argument("--inversion-cache")
-        p.add_argument("--n", type=int, default=24)
+        _pair_args(p)
         p.add_argument("--iters", type=int, default=50)
         p.add_argument("--max-pairs", type=int, default=None)
         p.add_argument("--variants", default="plain,masked,oracle-on-N")
@@ -670,13 +675,7 @@ def main(argv=None) -> int:
         a = p.parse_args(argv)
         return report(a.report, a.drift, a.pnp)
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    p.add_argument("dataset")
-    p.add_argument("pairs")
-    p.add_argument("out")
-    p.add_argument("--model", required=True)
-    p.add_argument("--match-cache")
-    p.add_argument("--inversion-cache")
-    p.add_argument("--n", type=int, default=24)
+    _pair_args(p)
     p.add_argument("--max-pairs", type=int, default=None)
     p.add_argument("--option", action="append", default=[])
     return collect(p.parse_args(argv))
