@@ -4,6 +4,7 @@
 # does §3.63's holo-22 oracle figure (0.76x / 1.07x PnP) hold on 102 pairs?
 #   bash scripts/results_oracle150.sh          # the two runs, then the comparison
 #   PARTS=def bash scripts/results_oracle150.sh   # the same two in the defaults (the joint `fast` LM from PnP)
+#   PARTS=pnp bash scripts/results_oracle150.sh   # bp photometric only, started at PnP
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
@@ -23,5 +24,7 @@ gt)  ev "$OUT/sim24-bp-gt" "${D[@]}" "${GT[@]}" "${BP[@]}"
 def) ev "$OUT/sim24-bp-def" "${D[@]}" "${BP[@]}"
      ev "$OUT/sim24-b0-def" "${D[@]}"
      cmp "$OUT/sim24-bp-def" "$OUT/sim24-b0-def" --baseline $B/H150-pnp --line 0.85 --out "$OUT/cmp-def" ;;
+pnp) ev "$OUT/sim24-bp-pnp" "${D[@]}" --option preset=noise --option reprojection=false "${BP[@]}"
+     cmp "$OUT/sim24-bp-pnp" --baseline $B/H150-pnp --line 0.75 --out "$OUT/cmp-bp-pnp" ;;
 *) echo "unknown part $part" >&2; exit 2 ;;
 esac; done
