@@ -122,8 +122,11 @@ def _camera_pose(term: PairTerm, E_ref: np.ndarray, E_query_inv: np.ndarray) -> 
     return T if term.X is None else term.X @ T @ invert_pose(term.X)
 
 
-def _residuals(term: PairTerm, T: np.ndarray) -> np.ndarray:
-    r = sampson_residuals(term.xy_ref, term.xy_query, term.K_ref, term.K_query, T)
+def _residuals(term: PairTerm, T: np.ndarray, a_ref: np.ndarray | None = None,
+               a_query: np.ndarray | None = None) -> np.ndarray:
+    """Sampson distances at ``T``, each frame's intrinsics through its focal scales where given
+    (:func:`focal_K`); a non-finite distance (a match at an epipole) reads 0."""
+    r = sampson_residuals(term.xy_ref, term.xy_query, focal_K(term.K_ref, a_ref), focal_K(term.K_query, a_query), T)
     return np.where(np.isfinite(r), r, 0.0)
 
 
@@ -138,13 +141,6 @@ def focal_K(K: np.ndarray, a: np.ndarray | None) -> np.ndarray:  # [3, 3], [2] -
     return Kf
 
 
-def _residuals_focal(term: PairTerm, T: np.ndarray, a_ref: np.ndarray | None, a_query: np.ndarray | None) -> np.ndarray:
-    if a_ref is None and a_query is None:
-        return _residuals(term, T)
-    r = sampson_residuals(term.xy_ref, term.xy_query, focal_K(term.K_ref, a_ref), focal_K(term.K_query, a_query), T)
-    return np.where(np.isfinite(r), r, 0.0)
-
-
 def term_residuals(term: PairTerm, xi_ref: np.ndarray, xi_query: np.ndarray, a_ref: np.ndarray | None = None,
                    a_query: np.ndarray | None = None) -> np.ndarray:  # -> [N] px
     """Signed Sampson distances of the term's matches under ``corrected_relative_pose`` (read
@@ -152,7 +148,7 @@ def term_residuals(term: PairTerm, xi_ref: np.ndarray, xi_query: np.ndarray, a_r
     times ``1 + a``; :func:`focal_K`) where given; a non-finite distance (a match at an epipole)
     reads 0."""
     E_r, E_q = se3_exp_np(xi_ref), se3_exp_np(xi_query)
-    return _residuals_focal(term, _camera_pose(term, E_r, invert_pose(E_q)), a_ref, a_query)
+    return _residuals(term, _camera_pose(term, E_r, invert_pose(E_q)), a_ref, a_query)
 
 
 def _expand_focal(a: np.ndarray, nf: int) -> np.ndarray:
@@ -294,7 +290,7 @@ def solve_frame_corrections(n_frames: int, terms: list[PairTerm], sigma: np.ndar
         if not nf:
             return np.concatenate([_residuals(t, _camera_pose(t, E[t.i_ref], E_inv[t.i_query])) for t in terms])
         a = unpack_focal(p)
-        return np.concatenate([_residuals_focal(t, _camera_pose(t, E[t.i_ref], E_inv[t.i_query]), a[t.i_ref],
+        return np.concatenate([_residuals(t, _camera_pose(t, E[t.i_ref], E_inv[t.i_query]), a[t.i_ref],
                                                 a[t.i_query]) for t in terms])
 
     def cost(p):
