@@ -33,6 +33,7 @@ from nerfels.solve.events import StageStart
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app import app as app_module
 from nerfels_viz.viser_app.app import check_bind, exposure_warning
+from nerfels_viz.viser_app.worker import LiveRecorder
 
 W, H = 96, 72
 TIMEOUT = 20.0  # seconds: the bound on every wait below
@@ -165,6 +166,24 @@ def app(seq_path):
     a.close()
 
 
+@pytest.fixture
+def held(monkeypatch):
+    """A solve's length set by the test, not by the machine's speed: the solve thread waits at
+    its first event until the test sets the returned event (or TIMEOUT passes), then runs on.
+    (A 100-iteration solve took 0.3 s on a fast CI machine: both presses landed after it.)"""
+    release = threading.Event()
+    on_event = LiveRecorder.on_event
+
+    def waiting(self, event) -> None:
+        if threading.current_thread().name == "nerfels-solve":
+            release.wait(TIMEOUT)
+        on_event(self, event)
+
+    monkeypatch.setattr(LiveRecorder, "on_event", waiting)
+    yield release
+    release.set()
+
+
 def _finished(app: ViewerApp) -> bool:
     """The poll thread has shown the last run (``_seen == -2``) or there was none."""
     return app.worker is None or (not app.worker.running and app._seen == -2)
@@ -195,9 +214,9 @@ def test_several_clients_get_the_state_and_its_updates(app):
     assert _get(app.url) == 200
 
 
-def test_two_clients_pressing_run_together_start_one_solve(app):
+def test_two_clients_pressing_run_together_start_one_solve(app, held):
     assert _wait(lambda: _finished(app))
-    app.gui["options"].value = "preset=paper, iters=100"  # long enough (seconds) that both presses land during the solve
+    app.gui["options"].value = "preset=paper, iters=100"  # held at its first event until both presses landed
     a, b = Client(app.port), Client(app.port)
     try:
         assert a.synced() and b.synced() and _registered(app, 2)
@@ -223,7 +242,8 @@ def test_two_clients_pressing_run_together_start_one_solve(app):
         worker = app.worker
         assert worker is not None
         status = _status_uuid(app)
-        assert "solving" in app.gui["status"].content  # the shared status still shows the solve
+        assert worker.running and "solving" in app.gui["status"].content  # the shared status still shows the solve
+        held.set()
         assert worker.join(120) and worker.error is None and worker.result.status == "ok"
         starts = [e for e in worker.recorder.events if isinstance(e, StageStart) and e.stage == "refine"]
         assert len(starts) == 1 and app.worker is worker  # one solve, not two in a row
@@ -235,7 +255,7 @@ def test_two_clients_pressing_run_together_start_one_solve(app):
         app.gui["options"].value = "preset=paper, iters=12"
 
 
-def test_a_client_closing_mid_run_leaves_the_server_up(app):
+def test_a_client_closing_mid_run_leaves_the_server_up(app, held):
     assert _wait(lambda: _finished(app))
     app.gui["options"].value = "preset=paper, iters=100"
     c = Client(app.port)
@@ -249,6 +269,8 @@ def test_a_client_closing_mid_run_leaves_the_server_up(app):
         app.gui["options"].value = "preset=paper, iters=12"
     assert worker.running, "the solve ended before the client left: not a mid-run close"
     assert _get(app.url) == 200  # answers while the orphaned solve runs
+    assert worker.running
+    held.set()
     assert worker.join(120) and worker.error is None and worker.result.status == "ok"
     assert _wait(lambda: _finished(app))
     late = Client(app.port)  # a new client gets the finished run's state
