@@ -284,6 +284,87 @@ def term_costs(problem, T) -> dict[str, float]:  # [4, 4]
     return out
 
 
+@dataclass(frozen=True, eq=False)
+class PoseCost:
+    """The objective at one pose, as the solver weighs it at a given colour scale
+    (``pose_cost``).
+
+    Attributes:
+        total: the objective (the terms in the cost; photometric only under
+            ``reprojection=False``): the value a solver's history records at that pose
+            when it holds the scale ``sigma_photo``.
+        terms: ``{"reprojection", "photometric"}``: each term's weighted cost.
+        sigma_photo: the colour scale used.
+        n_samples: the photometric samples counted (inside the masks and the image).
+        brightness: ``[P, 2]`` each patch's ``(gain, bias)`` (``brightness=patch``),
+            ``[C, 2]`` the frame's (``frame``, ``frame-rgb``), None without a model: the
+            least-squares fit at this pose, as the solver refits it at every evaluation.
+        profiled: under ``robust_photo=student-t``, the Student-t negative log-likelihood
+            per sample with the scale at its maximum at this pose (``student_nll``), a
+            figure that does not depend on ``sigma_photo``; else None.
+        sigma_profiled: that maximum-likelihood scale (``solve.lm.student_sigma``).
+    """
+
+    total: float
+    terms: dict[str, float]
+    sigma_photo: float
+    n_samples: int
+    brightness: np.ndarray | None
+    profiled: float | None
+    sigma_profiled: float | None
+
+    def to_dict(self) -> dict:
+        return {"total": self.total, "terms": dict(self.terms), "sigma_photo": self.sigma_photo,
+                "n_samples": self.n_samples, "brightness": self.brightness, "profiled": self.profiled,
+                "sigma_profiled": self.sigma_profiled}
+
+
+def student_nll(r: Tensor,  # [K, d] residual vectors (the valid ones)
+                nu: float, sigma: float) -> float:
+    """The ``d``-variate Student-t negative log-likelihood per vector, up to a constant:
+    ``d log sigma + (nu + d) / 2 mean log(1 + |r|^2 / (nu sigma^2))``.  At a fixed
+    ``sigma`` it orders poses as the solver's Student-t cost ``nu mean log(1 + |r|^2 /
+    (nu sigma^2))`` does; minimised over ``sigma`` (its minimum is ``student_sigma``'s
+    fixed point) it scores a pose with the scale that pose's own residuals give, which is
+    what a solve that re-estimates the scale at every step settles on."""
+    r = r.detach().to(torch.float64).reshape(len(r), -1)
+    d = r.shape[-1]
+    if len(r) == 0:
+        return math.nan
+    r2 = (r**2).sum(-1)
+    return float(d * math.log(sigma) + 0.5 * (nu + d) * torch.log1p(r2 / (nu * sigma**2)).mean())
+
+
+def pose_cost(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
+              sigma_photo: float | None = None) -> PoseCost:
+    """The objective of ``problem`` at ``T`` with the colour scale ``sigma_photo`` (None:
+    the problem's own, estimated at its start): the same patches (a patch model's query
+    pixels stay where its start put them), the brightness model refitted at ``T`` as the
+    solver refits it, the same kernel and weights (``JointOptimizer.terms_at``).  A splat's
+    neighbour choice is made afresh at ``T`` (``SplatPatches.forget_neighbours``; the
+    solver reuses one made within ``reselect_px``)."""
+    from nerfels.solve.lm import student_sigma
+
+    forget = getattr(problem.patch_model, "forget_neighbours", None)
+    if forget is not None:
+        forget()
+    terms, blocks = problem.terms_at(_f64(T), sigma_photo)
+    cfg = problem.config
+    costs = {k: float(b.cost()) for k, b in blocks.items()}
+    sigma = float(problem.sigma_photo if sigma_photo is None else sigma_photo)
+    n, brightness, profiled, sigma_star = 0, None, None, None
+    photo = blocks.get("photometric")
+    if photo is not None:
+        n = int(photo.valid.sum())
+        b = terms.brightness if terms.brightness is not None else terms.frame_brightness
+        brightness = None if b is None else b.detach().numpy().copy()
+        if cfg.robust_photo == "student-t" and n:
+            e = photo.r[photo.valid]
+            sigma_star = float(student_sigma(e, cfg.photo_student_nu, cfg.sigma_photo_min))
+            profiled = student_nll(e, cfg.photo_student_nu, sigma_star)
+    return PoseCost(float(terms.total), costs, sigma, n, brightness, profiled, sigma_star)
+
+
 def cost_slices(problem, T,  # [4, 4] the centre of the slices
                 offsets_t_m: Sequence[float], offsets_r_deg: Sequence[float]) -> dict[str, np.ndarray]:
     """``{term: [6, n]}``: the costs (``term_costs``) at ``exp(s e_j) T`` for each axis
@@ -345,5 +426,6 @@ def patch_pulls(anchors: np.ndarray,  # [P, 3] reference camera
     return uv.numpy(), (torch.stack(moved) - uv).numpy()
 
 
-__all__ = ["AXES", "patch_anchors", "patch_pulls", "PoseInformation", "TermInformation", "cost_slices", "pose_information", "pseudo_inverse",
-           "term_costs", "term_information", "twist_coordinates"]
+__all__ = ["AXES", "patch_anchors", "patch_pulls", "PoseCost", "PoseInformation", "TermInformation", "cost_slices",
+           "pose_cost", "pose_information", "pseudo_inverse", "student_nll", "term_costs", "term_information",
+           "twist_coordinates"]

@@ -958,6 +958,28 @@ class JointOptimizer(Problem):
             blocks = self._terms(T, jacobian=jacobian, keep_reprojection=True, fd_step=fd_step)[1]
         return dict(zip(("reprojection", "photometric"), blocks))
 
+    def terms_at(self, T: Tensor,  # [4, 4]
+                 sigma_photo: float | None = None) -> tuple[LossTerms, dict[str, ResidualBlock]]:
+        """``(loss terms, {"reprojection", "photometric": block})`` at ``T``, without Jacobians,
+        the colour residuals whitened by ``sigma_photo`` instead of the problem's own scale
+        (None: the problem's): the objective a second-order solver held at that scale, evaluated
+        at any pose (``nerfels.solve.information.pose_cost``).  Under ``robust_photo=student-t``
+        the solver re-estimates its scale at every accepted step, so its final cost is this at
+        its final pose and ``JointResult.info["sigma_photo"]``.  The problem's state (its
+        scales, its last photometric evaluation) is left as it was."""
+        held = (self.sigma_photo, self._photo_at)
+        if sigma_photo is not None:
+            if not (math.isfinite(sigma_photo) and sigma_photo > 0):
+                raise ValueError(f"terms_at: sigma_photo must be a finite number > 0, got {sigma_photo!r}")
+            self.sigma_photo = float(sigma_photo)
+        try:
+            with torch.no_grad():
+                T = T.detach().to(torch.float64) if isinstance(T, Tensor) else torch.as_tensor(np.asarray(T, np.float64))
+                terms, blocks = self._terms(T, keep_reprojection=True)
+        finally:
+            self.sigma_photo, self._photo_at = held
+        return terms, dict(zip(("reprojection", "photometric"), blocks))
+
     def noise_scales(self) -> tuple[float, float]:
         """``(sigma_px, sigma_photo)``: under ``weighting=noise`` the scales the cost is
         whitened by; else those the noise model would estimate at ``T_init``."""

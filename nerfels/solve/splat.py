@@ -304,6 +304,12 @@ class SplatPatches:
         self._index = self._index_uv = None
         self.inside = inside_bilinear(self.uv, self.camera.width, self.camera.height)
 
+    def forget_neighbours(self) -> None:
+        """Drop the kept neighbour choice (module docstring), so that the next ``predict``
+        chooses at its own pose: a cost evaluated at scattered poses
+        (``nerfels.solve.information.pose_cost``) then does not depend on their order."""
+        self._index = self._index_uv = None
+
     def _points_box_pixels(self, T: Tensor, p: int) -> np.ndarray:
         pts = transform_points(T, self.clouds.points[p][self.clouds.valid[p]])
         front = pts[:, 2] > _MIN_Z

@@ -1,0 +1,163 @@
+"""``nerfels.solve.information.pose_cost``: the objective a solve minimised, evaluated anywhere.
+
+On the analytic textured plane of ``test_information`` (float64), with a brightness change
+and pixel noise of the query (so the per-patch affine fit matters) and the Student-t kernel whose scale the
+solver re-estimates at every accepted step:
+- the cost ``pose_cost`` reports at each step's pose, at the scale the solver held there,
+  is the solver's own recorded cost (its history, the final one included), for planar
+  patches and for the splat (the splat with ``reselect_px=0``, so the solver too chooses
+  the neighbours at every pose), on a fresh problem built like the solved one;
+- the brightness ``pose_cost`` reports is the least-squares optimum at that pose: central
+  differences of the fit's squared error in each gain and bias vanish, and the error rises
+  on both sides;
+- the profiled Student-t score is minimal at the scale it reports (differences in sigma)
+  and, at a fixed scale, an affine function of the solver's cost (the ordering of poses is
+  the solver's);
+- the problem's own state (scales) is left as it was.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+import torch
+
+from nerfels.geometry.se3 import se3_exp
+from nerfels.solve.events import StepState
+from nerfels.solve.information import pose_cost, student_nll
+from nerfels.solve.joint import JointConfig, JointOptimizer
+from nerfels.solve.patches import PlanarPatches, sample_bilinear
+from nerfels.solve.splat import SplatConfig, SplatPatches
+
+W, H = 160, 120
+Z0 = 2.0
+
+
+def _scene():
+    from tests.solve.test_information import CAM, _plane_images, _T_true
+
+    T_true = _T_true()
+    ref, query = _plane_images(T_true.numpy())
+    noise = torch.from_numpy(np.random.default_rng(3).normal(0.0, 0.02, tuple(query.shape)))
+    # an exposure change (the affine fit has work to do) and pixel noise (the scale is above its floor)
+    query = (0.8 * query + 0.05 + noise).clamp(0, 1)
+    return CAM, T_true, ref, query
+
+
+XY_REF = np.array([[40, 30], [80, 30], [120, 30], [40, 90], [80, 90], [120, 90]], np.float64)
+CFG = JointConfig.preset("noise", reprojection=False, brightness="patch", robust_photo="student-t", iters=30)
+
+
+def _start(T_true):
+    return se3_exp(torch.tensor([0.004, -0.003, 0.002, 0.01, -0.008, 0.006], dtype=torch.float64)) @ T_true
+
+
+def _planar(cam, ref):
+    return PlanarPatches(ref, XY_REF, np.full(len(XY_REF), Z0), cam, cam, size=9)
+
+
+def _splat(cam, ref, T0):
+    depth = np.full((H, W), Z0)
+    points = cam.unproject(torch.from_numpy(XY_REF), torch.full((len(XY_REF),), Z0, dtype=torch.float64)).numpy()
+    return SplatPatches(ref, depth, points, cam, cam, SplatConfig(radius=0.15, patch_size=8, reselect_px=0.0),
+                        T_query_ref_init=T0)
+
+
+def _problem(kind: str, T0, observers=()):
+    cam, T_true, ref, query = _scene()
+    model = _planar(cam, ref) if kind == "planar" else _splat(cam, ref, T0)
+    X = np.zeros((0, 3))
+    return JointOptimizer(T0, X, np.zeros((0, 2)), cam, query, model, CFG, observers, sigma_px=0.5), T_true
+
+
+class _Poses:
+    """An observer keeping each step's pose."""
+
+    def __init__(self):
+        self.T = []
+
+    def on_event(self, event):
+        if isinstance(event, StepState):
+            self.T.append(np.asarray(event.T_query_ref, np.float64))
+
+
+@pytest.mark.parametrize("kind", ["planar", "splat"])
+def test_cost_at_each_step_is_the_solvers_own(kind):
+    """Stepped by hand, the scale recorded before each step: every evaluation the solver
+    recorded (its history) is ``pose_cost`` at that step's pose and the scale it held there
+    -- at the last step, an accepted trial's evaluation reused, the scale held while that
+    trial was tried (the update after it comes later) -- on a fresh problem built like it."""
+    cam, T_true, _, _ = _scene()
+    T0 = _start(T_true)
+    poses = _Poses()
+    problem, _ = _problem(kind, T0, [poses])
+    sigma0, held = problem.sigma_photo, []
+    while not problem.done:
+        held.append(problem.sigma_photo)
+        problem.step()
+    res = problem.result()
+    assert res.info["sigma_photo_updates"] >= 3 and len(set(held)) >= 3  # the scale did move
+    hist = res.history["total"]
+    assert len(hist) == len(poses.T) == len(held) and hist[-1] < hist[0]
+    np.testing.assert_allclose(poses.T[-1], res.T_query_ref, rtol=0, atol=0)
+    fresh, _ = _problem(kind, T0)
+    assert fresh.sigma_photo == sigma0
+    accepted = res.history["accepted"]
+    for k, T in enumerate(poses.T):
+        last = k == len(poses.T) - 1
+        sigma = held[k - 1] if last and accepted[k - 1] else held[k]
+        assert pose_cost(fresh, T, sigma).total == pytest.approx(hist[k], rel=1e-12, abs=0), k
+    assert pose_cost(fresh, T0).total == pytest.approx(hist[0], rel=1e-12, abs=0)  # the start's own scale
+    assert fresh.sigma_photo == sigma0  # the problem's state untouched
+    # on the solved problem itself too, and another scale is another objective
+    assert pose_cost(problem, res.T_query_ref, sigma).total == pytest.approx(hist[-1], rel=1e-12, abs=0)
+    assert problem.sigma_photo == res.info["sigma_photo"]
+    assert abs(pose_cost(fresh, res.T_query_ref, 2 * sigma).total - hist[-1]) > 1e-6 * hist[-1]
+
+
+def _ls_error(colour, observed, mask, gain, bias, p):
+    e = gain * colour[p] + bias - observed[p]
+    return float(((e**2).sum(-1) * mask[p]).sum())
+
+
+def test_brightness_is_the_least_squares_optimum_at_the_pose():
+    cam, T_true, _, _ = _scene()
+    problem, _ = _problem("planar", _start(T_true))
+    T = se3_exp(torch.tensor([0.002, 0.001, -0.003, -0.004, 0.003, 0.002], dtype=torch.float64)) @ T_true
+    c = pose_cost(problem, T)
+    assert c.brightness.shape == (len(XY_REF), 2)
+    assert np.all(np.abs(c.brightness[:, 0] - 0.8) < 0.2)  # near the planted gain of 0.8
+    pred = problem.patch_model.predict(T)
+    observed, inside = sample_bilinear(problem.query_image, pred.uv)
+    mask = (pred.mask & inside).to(torch.float64)
+    colour = pred.colour.expand_as(observed)
+    h = 1e-6
+    for p, (g, b) in enumerate(c.brightness):
+        e0 = _ls_error(colour, observed, mask, g, b, p)
+        dg = (_ls_error(colour, observed, mask, g + h, b, p) - _ls_error(colour, observed, mask, g - h, b, p)) / (2 * h)
+        db = (_ls_error(colour, observed, mask, g, b + h, p) - _ls_error(colour, observed, mask, g, b - h, p)) / (2 * h)
+        n = float(mask[p].sum())
+        assert abs(dg) < 1e-7 * n and abs(db) < 1e-7 * n  # stationary (the curvature is ~n)
+        for dgb in ((1e-3, 0), (-1e-3, 0), (0, 1e-3), (0, -1e-3)):
+            assert _ls_error(colour, observed, mask, g + dgb[0], b + dgb[1], p) > e0
+
+
+def test_profiled_student_score():
+    cam, T_true, _, _ = _scene()
+    problem, _ = _problem("planar", _start(T_true))
+    nu = CFG.photo_student_nu
+    for T in (T_true, _start(T_true)):
+        c = pose_cost(problem, T)
+        _, blocks = problem.terms_at(T)
+        e = blocks["photometric"].r[blocks["photometric"].valid]
+        s = c.sigma_profiled
+        # the reported scale is the minimum of the score over the scale
+        for f in (0.99, 1.01):
+            assert student_nll(e, nu, s * f) > c.profiled
+        assert c.profiled == pytest.approx(student_nll(e, nu, s), rel=1e-14)
+        # at a fixed scale the score is d log s + (nu + d) / (2 nu) x the solver's cost (lambda 1)
+        for sig in (0.01, 0.03):
+            cost = pose_cost(problem, T, sig).terms["photometric"]
+            assert student_nll(e, nu, sig) == pytest.approx(3 * math.log(sig) + (nu + 3) / (2 * nu) * cost, rel=1e-12)
