@@ -28,6 +28,7 @@ before the final update, so it agrees to about that update's size).
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import statistics as st
@@ -66,7 +67,7 @@ def evaluate(args) -> dict:
 
     from nerfels.data.readers import open_sequence
     from nerfels.eval.pose_costs import StartObjective, costs_at
-    from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
+    from nerfels.geometry.numpy_ops import nearest_rigid, pose_errors_np, relative_pose
     from nerfels.methods import MethodContext
     from nerfels.numerics import set_threads
 
@@ -76,8 +77,12 @@ def evaluate(args) -> dict:
     seq = open_sequence(args.dataset)
     ctx = MethodContext(features=args.features, model_path=Path(args.model) if args.model else None,
                         seed=args.seed, options=dict(o.split("=", 1) for o in args.option))
-    objectives = {a: StartObjective(seq, args.method, ctx, a, match_cache=args.match_cache,
-                                    inversion_cache=args.inversion_cache) for a in args.anchor}
+    if args.inversion_cache is not None:  # one memo for both objectives: a pair's bake is made once
+        from nerfels.eval.inversion_cache import InversionCache
+        from nerfels.methods.memo import InversionMemo
+
+        ctx = dataclasses.replace(ctx, inversion_memo=InversionMemo(store=InversionCache(args.inversion_cache)))
+    objectives = {a: StartObjective(seq, args.method, ctx, a, match_cache=args.match_cache) for a in args.anchor}
     keys = [k for k in pair_keys(args.pairs) if all(k in r for r in runs.values()) and (pnp is None or k in pnp)]
     keys = keys[::args.every]
     out = {"dataset": args.dataset, "method": args.method, "options": ctx.options, "anchors": args.anchor,
@@ -93,6 +98,19 @@ def evaluate(args) -> dict:
             poses.update({f"end:{n}": np.asarray(r[(ref, query)]["T_query_ref"], np.float64) for n, r in runs.items()})
             sigmas = {"start": None, **{f"end:{n}": float(r[(ref, query)]["extras"]["refine"]["sigma_photo"])
                                         for n, r in runs.items()}}
+            own_start = {"gt": "truth", "pnp": "pnp"}[a]
+            for name in args.restart if a in runs else ():  # this objective solved again from another pose
+                if name in (own_start, f"end:{a}"):  # its own start and end: nothing to learn
+                    continue
+                iters = int(runs[a][(ref, query)]["extras"]["joint_config"]["iters"])
+                res = obj.solve_from(poses[name], iters)
+                poses[f"restart:{name}"] = np.asarray(res.T_query_ref, np.float64)
+                rec.setdefault("restart", {}).setdefault(a, {})[name] = {
+                    "iterations": res.iterations, "converged": res.info.get("converged", ""),
+                    "sigma_photo": res.info.get("sigma_photo"), "loss_final": res.loss_final["total"]}
+                sigmas[f"end:restart:{name}"] = float(res.info["sigma_photo"])
+            rec.setdefault("errors", {})[a] = {k: dict(zip(("t_err_m", "r_err_deg"), pose_errors_np(T, T_gt)))
+                                               for k, T in poses.items()}
             with torch.no_grad():
                 rec["anchors"][a] = costs_at(problem, poses, sigmas)
         # each run's recorded final cost, beside this evaluation at its own anchor and end scale
@@ -114,17 +132,21 @@ def compare(doc: dict, a: str, b: str) -> list[dict]:
     (profiled: the difference of the per-sample scores)."""
     rows = []
     anchors = doc["anchors"]
-    scales = list(doc["pairs"][0]["anchors"][anchors[0]]["cost"]) + ["profiled"]
     for anc in anchors:
+        a_, b_ = a.replace("{anchor}", anc), b.replace("{anchor}", anc)
+        if not all(a_ in p["anchors"][anc]["profiled"] and b_ in p["anchors"][anc]["profiled"] for p in doc["pairs"]):
+            continue
+        scales = [s for s in doc["pairs"][0]["anchors"][anc]["cost"]
+                  if all(s in p["anchors"][anc]["cost"] for p in doc["pairs"])] + ["profiled"]
         for s in scales:
             d = []
             for p in doc["pairs"]:
                 c = p["anchors"][anc]
                 if s == "profiled":
-                    va, vb = c["profiled"][a], c["profiled"][b]
+                    va, vb = c["profiled"][a_], c["profiled"][b_]
                     d.append(va - vb)
                 else:
-                    va, vb = c["cost"][s][a], c["cost"][s][b]
+                    va, vb = c["cost"][s][a_], c["cost"][s][b_]
                     d.append((va - vb) / abs(vb))
             lower, higher = sum(x < 0 for x in d), sum(x > 0 for x in d)
             rows.append({"anchor": anc, "scale": s, "n": len(d), "lower": lower, "higher": higher,
@@ -145,6 +167,39 @@ def recorded_check(doc: dict) -> dict[str, dict]:
     return out
 
 
+def restart_report(doc: dict) -> list[str]:
+    """Each objective solved again from other poses (``--restart``): its cost there against
+    the objective's own end, and where it lands (errors against the truth)."""
+    from nerfels.eval.paired import sign_test
+
+    starts = sorted({n for p in doc["pairs"] for r in p.get("restart", {}).values() for n in r})
+    lines = []
+    for name in starts:
+        lines += [f"**restart from `{name}`: each objective solved from there, against that objective's own end**", "",
+                  "| objective (anchor) | scale | pairs | restart lower | restart higher | sign p | median (restart - own) / own |",
+                  "|---|---|---|---|---|---|---|"]
+        for r in compare(doc, f"restart:{name}", "end:{anchor}"):
+            med = f"{r['median']:+.3g}" + (" (score)" if r["scale"] == "profiled" else "")
+            lines.append(f"| {r['anchor']} | {r['scale']} | {r['n']} | {r['lower']} | {r['higher']} | {r['p']:.2g} | {med} |")
+        lines += ["", "| objective (anchor) | pairs | its own end R / t (median) | the restart's end R / t | restart nearer "
+                  "the truth R / t (sign p) | restarts at the cap |", "|---|---|---|---|---|---|"]
+        for anc in doc["anchors"]:
+            ps = [p for p in doc["pairs"] if name in p.get("restart", {}).get(anc, {})]
+            if not ps:
+                continue
+            own = [p["errors"][anc][f"end:{anc}"] for p in ps]
+            rs = [p["errors"][anc][f"restart:{name}"] for p in ps]
+            sr = sign_test([b["r_err_deg"] - a["r_err_deg"] for a, b in zip(own, rs)])
+            stt = sign_test([b["t_err_m"] - a["t_err_m"] for a, b in zip(own, rs)])
+            cap = sum(not p["restart"][anc][name]["converged"] for p in ps)
+            lines.append(f"| {anc} | {len(ps)} | {st.median(x['r_err_deg'] for x in own):.3f} / "
+                         f"{100 * st.median(x['t_err_m'] for x in own):.2f} | "
+                         f"{st.median(x['r_err_deg'] for x in rs):.3f} / {100 * st.median(x['t_err_m'] for x in rs):.2f} | "
+                         f"{sr.nearer} ({sr.p:.2g}) / {stt.nearer} ({stt.p:.2g}) | {cap} |")
+        lines.append("")
+    return lines
+
+
 def report(doc: dict, a: str, b: str) -> str:
     lines = [f"{len(doc['pairs'])} pairs; method {doc['method']}; anchors {', '.join(doc['anchors'])}", ""]
     for first, second, title in ((f"end:{a}", f"end:{b}", f"end of `{a}` against end of `{b}`"),
@@ -158,6 +213,8 @@ def report(doc: dict, a: str, b: str) -> str:
             med = f"{r['median']:+.3g}" + (" (score)" if r["scale"] == "profiled" else "")
             lines.append(f"| {r['anchor']} | {r['scale']} | {r['n']} | {r['lower']} | {r['higher']} | {r['p']:.2g} | {med} |")
         lines.append("")
+    if any("restart" in p for p in doc["pairs"]):
+        lines += restart_report(doc)
     chk = recorded_check(doc)
     if chk:
         lines.append("check, each run's recorded final cost against this evaluation (own anchor, own end scale): " +
@@ -181,6 +238,9 @@ def main(argv=None) -> int:
     ap.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (results.json), repeatable")
     ap.add_argument("--pnp", help="the PnP run (its pairs and poses, checked against the rebuilt PnP)")
     ap.add_argument("--anchor", action="append", choices=("gt", "pnp"), help="objective(s): the start (repeatable)")
+    ap.add_argument("--restart", action="append", default=[], metavar="POSE",
+                    help="also solve each anchor's objective (its run's iterations) from POSE: truth, pnp or "
+                         "end:NAME (repeatable; an anchor's own start is skipped)")
     ap.add_argument("--every", type=int, default=1, help="every k-th pair (default all)")
     ap.add_argument("--match-cache")
     ap.add_argument("--inversion-cache")

@@ -4,6 +4,7 @@
 #   PARTS=check3 bash scripts/results_basin16.sh   # the saved baselines' first 3 pairs on today's main
 #   PARTS=cost   bash scripts/results_basin16.sh   # the cost at truth / PnP / both ends, oracle, holo-150
 #   PARTS=nrf22  bash scripts/results_basin16.sh   # the same for the Nerfels' two ends, holo-22
+#   PARTS=restart bash scripts/results_basin16.sh  # the oracle's objectives solved again from the other start / end
 #   PARTS=nrf150 bash scripts/results_basin16.sh   # the Nerfels from PnP on holo-150, then the same
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -53,6 +54,10 @@ cost)   # the oracle's objectives on holo-150's 102 PnP solves, at the truth, Pn
 nrf22)  # the Nerfels' objectives on holo-22, at the truth, PnP and both saved ends
   costs "$OUT/cost-nrf22" "${HC[@]}" --pairs $P22 "${NRF[@]}" "${PH[@]}" "${BP[@]}" \
     --run gt=$BH/nrf24-bp-gt --run pnp=$BH/nrf24-bp-pnp --pnp $B/H-pnp ;;
+restart) # every third pair: each objective solved again from the other start and the other end
+  costs "$OUT/cost-sim150-r3" "${HC[@]}" --pairs $P150 "${SIM[@]}" "${PH[@]}" "${BP[@]}" \
+    --run gt=$O150/sim24-bp-gt --run pnp=$O150/sim24-bp-pnp --pnp $B/H150-pnp --every 3 \
+    --restart truth --restart pnp --restart end:gt --restart end:pnp ;;
 nrf150) # the Nerfels from PnP on holo-150 (no saved run), then both objectives at the four poses
   ev "$OUT/h150-nrf24-bp-pnp" "${H[@]}" --pairs $P150 "${NRF[@]}" "${PH[@]}" "${BP[@]}"
   agree "$BH/h150-nrf24-bp-gt" "$OUT/h150-nrf24-bp-pnp"

@@ -59,3 +59,24 @@ def test_recorded_check_and_report(cp):
     assert chk["pnp"]["n"] == 3 and chk["pnp"]["median"] == 0.0 and chk["pnp"]["max"] == pytest.approx(0.2 / 2.2)
     text = cp.report(_doc(), "gt", "pnp")
     assert "| gt | start | 3 | 1 | 2 | 1 | +0.5 |" in text and "3 pairs; method simulated" in text
+
+
+def test_restart_report(cp):
+    """A restart's cost against the objective's own end, and its errors against the truth's."""
+    doc = _doc()
+    for i, p in enumerate(doc["pairs"]):
+        for anc in ("gt", "pnp"):
+            c = p["anchors"][anc]
+            own = c["cost"]["start"]["end:" + anc]
+            for s in c["cost"].values():
+                s["restart:truth"] = own * (0.5 if i == 0 else 2.0)  # lower on pair 1 only
+            c["profiled"]["restart:truth"] = c["profiled"]["end:" + anc] + (-1.0 if i == 0 else 1.0)
+        p["restart"] = {"pnp": {"truth": {"converged": "step" if i else "", "iterations": 50}}}
+        p["errors"] = {"pnp": {"end:pnp": {"r_err_deg": 0.4, "t_err_m": 0.02},
+                               "restart:truth": {"r_err_deg": 0.3, "t_err_m": 0.03}}}
+    rows = {(r["anchor"], r["scale"]): r for r in cp.compare(doc, "restart:truth", "end:{anchor}")}
+    assert (rows[("pnp", "start")]["lower"], rows[("pnp", "start")]["higher"]) == (1, 2)
+    assert rows[("pnp", "start")]["median"] == pytest.approx(1.0)
+    text = "\n".join(cp.restart_report(doc))
+    # nearer the truth in R on 3 of 3, in t on 0 of 3; one restart at the cap
+    assert "| pnp | 3 | 0.400 / 2.00 | 0.300 / 3.00 | 3 (0.25) / 0 (0.25) | 1 |" in text

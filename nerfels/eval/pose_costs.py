@@ -51,6 +51,22 @@ class StartObjective:
         problem, _ = self.capture.problem()
         return problem, self.capture.st
 
+    def solve_from(self, T_start: np.ndarray,  # [4, 4]
+                   iters: int):
+        """The ``JointResult`` of the last :meth:`problem`'s objective -- its patch model, with
+        the query pixels its own start fixed, its matches and kernels -- solved for ``iters``
+        iterations from another pose ``T_start``: a restart (the noise scales estimated at
+        ``T_start``, as any solve's are at its start; ``refine.joint_problem``)."""
+        from nerfels.geometry.camera import PinholeCamera
+        from nerfels.methods.refine import joint_problem
+        from nerfels.solve.patches import image_tensor
+
+        c = self.capture
+        joint = dataclasses.replace(c.joint, iters=int(iters), blur_sigmas=())
+        camera = PinholeCamera.from_K(c.query.K, c.query.width, c.query.height)
+        return joint_problem(c.st, np.asarray(T_start, np.float64), joint, camera, image_tensor(c.query.rgb),
+                             c.patch_model).result()
+
 
 def costs_at(problem, poses: Mapping[str, np.ndarray],  # name -> [4, 4] T_query_ref
              sigmas: Mapping[str, float | None]) -> dict:
@@ -58,18 +74,16 @@ def costs_at(problem, poses: Mapping[str, np.ndarray],  # name -> [4, 4] T_query
     "sigma_profiled": {pose_name: sigma}, "n_samples": {pose_name: n}, "sigmas": {sigma_name:
     value}}``: the objective at each pose under each colour scale (None: the problem's own,
     estimated at its start), and the profiled Student-t score (``PoseCost.profiled``)."""
-    from nerfels.solve.information import pose_cost
+    from nerfels.solve.information import pose_costs
 
-    out: dict = {"cost": {}, "profiled": {}, "sigma_profiled": {}, "n_samples": {}, "sigmas": {}}
-    for s_name, s in sigmas.items():
-        row = {}
-        for p_name, T in poses.items():
-            c = pose_cost(problem, np.asarray(T, np.float64), s)
-            row[p_name] = c.total
-            out["profiled"][p_name], out["sigma_profiled"][p_name] = c.profiled, c.sigma_profiled
-            out["n_samples"][p_name] = c.n_samples
-        out["cost"][s_name] = row
-        out["sigmas"][s_name] = float(problem.sigma_photo if s is None else s)
+    out: dict = {"cost": {n: {} for n in sigmas}, "profiled": {}, "sigma_profiled": {}, "n_samples": {},
+                 "sigmas": {}}
+    for p_name, T in poses.items():
+        for s_name, c in zip(sigmas, pose_costs(problem, np.asarray(T, np.float64), list(sigmas.values()))):
+            out["cost"][s_name][p_name] = c.total
+            out["sigmas"][s_name] = c.sigma_photo
+        out["profiled"][p_name], out["sigma_profiled"][p_name] = c.profiled, c.sigma_profiled
+        out["n_samples"][p_name] = c.n_samples
     return out
 
 

@@ -57,6 +57,7 @@ the Monte-Carlo covariance of the least-squares pose under known pixel noise
 from __future__ import annotations
 
 import math
+import dataclasses
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -343,6 +344,11 @@ def pose_cost(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
     solver refits it, the same kernel and weights (``JointOptimizer.terms_at``).  A splat's
     neighbour choice is made afresh at ``T`` (``SplatPatches.forget_neighbours``; the
     solver reuses one made within ``reselect_px``)."""
+    return _pose_cost(problem, T, sigma_photo)[0]
+
+
+def _pose_cost(problem, T, sigma_photo: float | None):
+    """``(pose_cost's answer, the residual blocks at T)``."""
     from nerfels.solve.lm import student_sigma
 
     forget = getattr(problem.patch_model, "forget_neighbours", None)
@@ -362,7 +368,35 @@ def pose_cost(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
             e = photo.r[photo.valid]
             sigma_star = float(student_sigma(e, cfg.photo_student_nu, cfg.sigma_photo_min))
             profiled = student_nll(e, cfg.photo_student_nu, sigma_star)
-    return PoseCost(float(terms.total), costs, sigma, n, brightness, profiled, sigma_star)
+    return PoseCost(float(terms.total), costs, sigma, n, brightness, profiled, sigma_star), blocks
+
+
+def pose_costs(problem, T,  # a JointOptimizer; [4, 4] T_query_ref
+               sigmas: Sequence[float | None]) -> list[PoseCost]:
+    """``pose_cost(problem, T, s)`` for each ``s`` of ``sigmas`` from one evaluation at ``T``:
+    under ``weighting=noise`` the colour scale enters the photometric block only as its
+    weight (``1 / sigma^2``) and its kernel's scale (``sigma`` times a constant), so the
+    residuals, the brightness fit and the mask are the same for every scale."""
+    from nerfels.solve.lm import ResidualBlock
+
+    if not sigmas:
+        return []
+    first, blocks = _pose_cost(problem, T, sigmas[0])
+    if problem.config.weighting != "noise":  # the scale is no part of the cost
+        return [dataclasses.replace(first, sigma_photo=float(problem.sigma_photo if s is None else s)) for s in sigmas]
+    photo = blocks.get("photometric")
+    s0 = first.sigma_photo
+    out = [first]
+    for s in sigmas[1:]:
+        s = float(problem.sigma_photo if s is None else s)
+        terms = dict(first.terms)
+        if photo is not None:
+            f = s / s0
+            b = ResidualBlock(photo.r, photo.valid, photo.weight / f**2, photo.robust, photo.scale * f, None, photo.norm)
+            terms["photometric"] = float(b.cost())
+        total = sum(v for k, v in terms.items() if k != "reprojection" or problem.config.reprojection)
+        out.append(dataclasses.replace(first, total=float(total), terms=terms, sigma_photo=s))
+    return out
 
 
 def cost_slices(problem, T,  # [4, 4] the centre of the slices
@@ -427,5 +461,5 @@ def patch_pulls(anchors: np.ndarray,  # [P, 3] reference camera
 
 
 __all__ = ["AXES", "patch_anchors", "patch_pulls", "PoseCost", "PoseInformation", "TermInformation", "cost_slices",
-           "pose_cost", "pose_information", "pseudo_inverse", "student_nll", "term_costs", "term_information",
+           "pose_cost", "pose_costs", "pose_information", "pseudo_inverse", "student_nll", "term_costs", "term_information",
            "twist_coordinates"]

@@ -161,3 +161,22 @@ def test_profiled_student_score():
         for sig in (0.01, 0.03):
             cost = pose_cost(problem, T, sig).terms["photometric"]
             assert student_nll(e, nu, sig) == pytest.approx(3 * math.log(sig) + (nu + 3) / (2 * nu) * cost, rel=1e-12)
+
+
+@pytest.mark.parametrize("robust", ["student-t", "huber", "none"])
+def test_many_scales_from_one_evaluation(robust):
+    """``pose_costs`` (one render, the scale applied to the weight and the kernel) equals
+    ``pose_cost`` evaluated at each scale, for each kernel."""
+    import dataclasses
+
+    from nerfels.solve.information import pose_costs
+
+    cam, T_true, _, _ = _scene()
+    problem, _ = _problem("planar", _start(T_true))
+    problem.config = dataclasses.replace(CFG, robust_photo=robust)
+    sigmas = [None, 0.01, 0.02, 0.05]
+    many = pose_costs(problem, T_true, sigmas)
+    for s, c in zip(sigmas, many):
+        one = pose_cost(problem, T_true, s)
+        assert c.total == pytest.approx(one.total, rel=1e-12) and c.sigma_photo == one.sigma_photo
+    assert len({c.total for c in many}) == len(sigmas)  # each scale its own value
