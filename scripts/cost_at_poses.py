@@ -183,6 +183,8 @@ def restart_report(doc: dict) -> list[str]:
             lines.append(f"| {r['anchor']} | {r['scale']} | {r['n']} | {r['lower']} | {r['higher']} | {r['p']:.2g} | {med} |")
         lines += ["", "| objective (anchor) | pairs | its own end R / t (median) | the restart's end R / t | restart nearer "
                   "the truth R / t (sign p) | restarts at the cap |", "|---|---|---|---|---|---|"]
+        best = ["", "| objective (anchor) | pairs | the restart's end the lower | the lower end's R / t | against PnP's "
+                "error R / t |", "|---|---|---|---|---|"]
         for anc in doc["anchors"]:
             ps = [p for p in doc["pairs"] if name in p.get("restart", {}).get(anc, {})]
             if not ps:
@@ -192,11 +194,22 @@ def restart_report(doc: dict) -> list[str]:
             sr = sign_test([b["r_err_deg"] - a["r_err_deg"] for a, b in zip(own, rs)])
             stt = sign_test([b["t_err_m"] - a["t_err_m"] for a, b in zip(own, rs)])
             cap = sum(not p["restart"][anc][name]["converged"] for p in ps)
+            # the two starts' lower-cost end (at the scale the objective's own run ended with): a 2-start search
+            pick = [p["errors"][anc][f"restart:{name}"]
+                    if p["anchors"][anc]["cost"][f"end:{anc}"][f"restart:{name}"]
+                    < p["anchors"][anc]["cost"][f"end:{anc}"][f"end:{anc}"] else p["errors"][anc][f"end:{anc}"]
+                    for p in ps]
+            base = [p["errors"][anc]["pnp"] for p in ps]
+            picked = sum(a is not b for a, b in zip(pick, own))
+            best.append(f"| {anc} | {len(ps)} | {picked} | {st.median(x['r_err_deg'] for x in pick):.3f} / "
+                        f"{100 * st.median(x['t_err_m'] for x in pick):.2f} | "
+                        f"{st.median(x['r_err_deg'] for x in pick) / st.median(x['r_err_deg'] for x in base):.2f}x / "
+                        f"{st.median(x['t_err_m'] for x in pick) / st.median(x['t_err_m'] for x in base):.2f}x |")
             lines.append(f"| {anc} | {len(ps)} | {st.median(x['r_err_deg'] for x in own):.3f} / "
                          f"{100 * st.median(x['t_err_m'] for x in own):.2f} | "
                          f"{st.median(x['r_err_deg'] for x in rs):.3f} / {100 * st.median(x['t_err_m'] for x in rs):.2f} | "
                          f"{sr.nearer} ({sr.p:.2g}) / {stt.nearer} ({stt.p:.2g}) | {cap} |")
-        lines.append("")
+        lines += best + [""]
     return lines
 
 
@@ -226,6 +239,25 @@ def report(doc: dict, a: str, b: str) -> str:
     return "\n".join(lines)
 
 
+def summary(docs: dict[str, dict]) -> str:
+    """The compact table of docs/results.md §3.69: per document (label -> JSON) and objective,
+    at the scale that objective's own run ended with, the four comparisons of :func:`report`;
+    the spread of each count over the scales is given after the table."""
+    lines = ["| run set | objective (start) | from-truth end lower than from-PnP end | truth lower than PnP | "
+             "from-truth end below the truth | from-PnP end below PnP |", "|---|---|---|---|---|---|"]
+    spread = 0
+    for label, d in docs.items():
+        for anc in d["anchors"]:
+            cells = []
+            for a, b in (("end:gt", "end:pnp"), ("truth", "pnp"), ("end:gt", "truth"), ("end:pnp", "pnp")):
+                rows = [r for r in compare(d, a, b) if r["anchor"] == anc]
+                own = [r for r in rows if r["scale"] == f"end:{anc}"][0]
+                spread = max(spread, max(r["lower"] for r in rows) - min(r["lower"] for r in rows))
+                cells.append(f"{own['lower']} of {own['n']} ({own['p']:.2g}), {100 * own['median']:+.1f}%")
+            lines.append(f"| {label} | {'the truth' if anc == 'gt' else 'PnP'} | " + " | ".join(cells) + " |")
+    return "\n".join(lines + ["", f"largest spread of a count over the scales (start, each run's end, profiled): {spread}"])
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dataset", nargs="?")
@@ -249,7 +281,12 @@ def main(argv=None) -> int:
     ap.add_argument("--report", help="print the report of a JSON written before")
     ap.add_argument("--a", default="gt", help="run compared first (default gt)")
     ap.add_argument("--b", default="pnp", help="run compared second (default pnp)")
+    ap.add_argument("--summary", action="append", default=[], metavar="LABEL=FILE",
+                    help="print the compact table over JSONs written before (repeatable)")
     args = ap.parse_args(argv)
+    if args.summary:
+        print(summary({k: json.loads(Path(v).read_text()) for k, v in parse_named(args.summary, "--summary").items()}))
+        return 0
     if args.report:
         doc = json.loads(Path(args.report).read_text())
     else:

@@ -5,6 +5,7 @@
 #   PARTS=cost   bash scripts/results_basin16.sh   # the cost at truth / PnP / both ends, oracle, holo-150
 #   PARTS=nrf22  bash scripts/results_basin16.sh   # the same for the Nerfels' two ends, holo-22
 #   PARTS=restart bash scripts/results_basin16.sh  # the oracle's objectives solved again from the other start / end
+#   PARTS=report bash scripts/results_basin16.sh   # the tables of §3.69
 #   PARTS=nrf150 bash scripts/results_basin16.sh   # the Nerfels from PnP on holo-150, then the same
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -63,5 +64,11 @@ nrf150) # the Nerfels from PnP on holo-150 (no saved run), then both objectives 
   agree "$BH/h150-nrf24-bp-gt" "$OUT/h150-nrf24-bp-pnp"
   costs "$OUT/cost-nrf150" "${HC[@]}" --pairs $P150 "${NRF[@]}" "${PH[@]}" "${BP[@]}" \
     --run gt=$BH/h150-nrf24-bp-gt --run pnp=$OUT/h150-nrf24-bp-pnp --pnp $B/H150-pnp ;;
+report)  # §3.69's tables from the JSONs above
+  "$PY" scripts/cost_at_poses.py --summary "oracle, holo-150=$OUT/cost-sim150.json" \
+    --summary "Nerfels, holo-150=$OUT/cost-nrf150.json" --summary "Nerfels, holo-22=$OUT/cost-nrf22.json"
+  "$PY" scripts/cost_at_poses.py --report "$OUT/cost-sim150-r3.json" | sed -n '/restart from/,$p'
+  PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$OUT/h150-nrf24-bp-pnp" "$BH/h150-nrf24-bp-gt" --baseline $B/H150-pnp \
+    --line 0.75 --out "$OUT/cmp-nrf150-pnp" | tail -12 ;;
 *) echo "unknown part $part" >&2; exit 2 ;;
 esac; done

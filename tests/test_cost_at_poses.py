@@ -72,7 +72,7 @@ def test_restart_report(cp):
                 s["restart:truth"] = own * (0.5 if i == 0 else 2.0)  # lower on pair 1 only
             c["profiled"]["restart:truth"] = c["profiled"]["end:" + anc] + (-1.0 if i == 0 else 1.0)
         p["restart"] = {"pnp": {"truth": {"converged": "step" if i else "", "iterations": 50}}}
-        p["errors"] = {"pnp": {"end:pnp": {"r_err_deg": 0.4, "t_err_m": 0.02},
+        p["errors"] = {"pnp": {"end:pnp": {"r_err_deg": 0.4, "t_err_m": 0.02}, "pnp": {"r_err_deg": 0.5, "t_err_m": 0.02},
                                "restart:truth": {"r_err_deg": 0.3, "t_err_m": 0.03}}}
     rows = {(r["anchor"], r["scale"]): r for r in cp.compare(doc, "restart:truth", "end:{anchor}")}
     assert (rows[("pnp", "start")]["lower"], rows[("pnp", "start")]["higher"]) == (1, 2)
@@ -80,3 +80,5 @@ def test_restart_report(cp):
     text = "\n".join(cp.restart_report(doc))
     # nearer the truth in R on 3 of 3, in t on 0 of 3; one restart at the cap
     assert "| pnp | 3 | 0.400 / 2.00 | 0.300 / 3.00 | 3 (0.25) / 0 (0.25) | 1 |" in text
+    # the lower-cost of the two ends: the restart on pair 1 only -> errors 0.3 / 3, 0.4 / 2, 0.4 / 2
+    assert "| pnp | 3 | 1 | 0.400 / 2.00 | 0.80x / 1.00x |" in text
