@@ -5,6 +5,7 @@
 #   PARTS=cost   bash scripts/results_basin16.sh   # the cost at truth / PnP / both ends, oracle, holo-150
 #   PARTS=nrf22  bash scripts/results_basin16.sh   # the same for the Nerfels' two ends, holo-22
 #   PARTS=restart bash scripts/results_basin16.sh  # the oracle's objectives solved again from the other start / end
+#   PARTS=nrf22r bash scripts/results_basin16.sh   # the Nerfels, holo-22: the from-PnP objective from the near-truth end / truth
 #   PARTS=report bash scripts/results_basin16.sh   # the tables of §3.69
 #   PARTS=nrf150 bash scripts/results_basin16.sh   # the Nerfels from PnP on holo-150, then the same
 set -euo pipefail
@@ -59,6 +60,9 @@ restart) # every third pair: each objective solved again from the other start an
   costs "$OUT/cost-sim150-r3" "${HC[@]}" --pairs $P150 "${SIM[@]}" "${PH[@]}" "${BP[@]}" \
     --run gt=$O150/sim24-bp-gt --run pnp=$O150/sim24-bp-pnp --pnp $B/H150-pnp --every 3 \
     --restart truth --restart pnp --restart end:gt --restart end:pnp ;;
+nrf22r) # the Nerfels on holo-22: the from-PnP objective solved again from the near-truth end and the truth
+  costs "$OUT/cost-nrf22-r" "${HC[@]}" --pairs $P22 "${NRF[@]}" "${PH[@]}" "${BP[@]}" \
+    --run gt=$BH/nrf24-bp-gt --run pnp=$BH/nrf24-bp-pnp --pnp $B/H-pnp --restart end:gt --restart truth ;;
 nrf150) # the Nerfels from PnP on holo-150 (no saved run), then both objectives at the four poses
   ev "$OUT/h150-nrf24-bp-pnp" "${H[@]}" --pairs $P150 "${NRF[@]}" "${PH[@]}" "${BP[@]}"
   agree "$BH/h150-nrf24-bp-gt" "$OUT/h150-nrf24-bp-pnp"
@@ -67,7 +71,7 @@ nrf150) # the Nerfels from PnP on holo-150 (no saved run), then both objectives 
 report)  # §3.69's tables from the JSONs above
   "$PY" scripts/cost_at_poses.py --summary "oracle, holo-150=$OUT/cost-sim150.json" \
     --summary "Nerfels, holo-150=$OUT/cost-nrf150.json" --summary "Nerfels, holo-22=$OUT/cost-nrf22.json"
-  "$PY" scripts/cost_at_poses.py --report "$OUT/cost-sim150-r3.json" | sed -n '/restart from/,$p'
+  for f in cost-sim150-r3 cost-nrf22-r; do "$PY" scripts/cost_at_poses.py --report "$OUT/$f.json" | sed -n '/restart from/,$p'; done
   PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$OUT/h150-nrf24-bp-pnp" "$BH/h150-nrf24-bp-gt" --baseline $B/H150-pnp \
     --line 0.75 --out "$OUT/cmp-nrf150-pnp" | tail -12 ;;
 *) echo "unknown part $part" >&2; exit 2 ;;
