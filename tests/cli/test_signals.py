@@ -29,7 +29,7 @@ from nerfels.data.pairs import PairRecord, write_pairs_csv
 from nerfels.methods import register
 from tests.viz.helpers import default_signals
 
-from ..eval.test_harness import PerturbedGroundTruth
+from ..eval.test_harness import HOLD_ENV, PerturbedGroundTruth
 from ..methods.conftest import make_nerfels_scene
 
 EVAL_TESTS = Path(__file__).resolve().parents[1] / "eval"
@@ -253,17 +253,24 @@ def test_eval_workers_signalled_as_a_group_stop_quietly_and_keep_pairs(scene, tm
     out, log = tmp_path / "run", tmp_path / "calls.txt"
     argv = ["eval", str(seq), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt",
             "--out", str(out), "--no-progress", "--option", "sleep_s=0.5", "--option", f"log={log}"]
-    # 15 pairs of 0.5 s on 2 workers: ~3.5 s between the first save and the last pair for
-    # the signal to land in (with 0.25 s the whole run once finished first, rc 0, in a full
-    # run on the loaded 2 cores)
+    # Once results.json lists 3 pairs, every pair that starts is held until the workers are
+    # killed (test_harness.HOLD_ENV, in the command's environment only: not the run's config),
+    # so the signal, sent once the 3 are saved, always lands in an unfinished run.  (Before,
+    # 15 pairs of 0.5 s on 2 workers left a window of ~3.5 s for the signal: with 0.25 s the
+    # whole run once finished first, rc 0, on the loaded 2 cores.)  The 0.5 s pairs keep the
+    # run from finishing before the 3 are saved (saves are at most a second apart).
+    results = out / "results.json"
+    hold = {HOLD_ENV: f"{results}:3"}
     script = ("import sys; sys.path.insert(0, sys.argv[1]); import test_harness\n"  # registers perturbed-gt
               "from nerfels.cli import main\n"
               "sys.exit(main(sys.argv[2:]))\n")
     proc = subprocess.Popen([sys.executable, "-c", script, str(EVAL_TESTS), *argv, "--workers", "2"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+                            env={**os.environ, **hold},
                             preexec_fn=default_signals)  # SIGHUP not ignored, whatever pytest inherited
     try:
-        _wait_for(lambda: (out / "results.json").exists(), proc, "results.json")
+        _wait_for(lambda: results.exists() and len(json.loads(results.read_text())["pairs"]) >= 3, proc,
+                  "3 pairs in results.json")
         os.killpg(proc.pid, signum)
         _, err = proc.communicate(timeout=WAIT_S)
     finally:
@@ -274,7 +281,7 @@ def test_eval_workers_signalled_as_a_group_stop_quietly_and_keep_pairs(scene, tm
     assert _group_gone(proc.pid)
     first = _results(out)
     started = _calls(log)  # logged when a pair starts
-    assert first["complete"] is False and 1 <= len(first["pairs"]) < len(keys)
+    assert first["complete"] is False and 3 <= len(first["pairs"]) < len(keys)
     assert set(_keys(first)) <= set(started)
     assert len(first["pairs"]) >= len(started) - 2  # only the two running pairs are lost
 

@@ -38,6 +38,46 @@ def _planar_not_in_workers(context):
         raise ConfigError("planar-not-in-workers: refused in a worker process")
     return get_method("planar", context)
 
+class _HeldAfterFirst:
+    """A method whose first start in a process runs as usual and whose later ones wait
+    (no CPU) until the process is killed or orphaned (``HELD_S`` at most, then raise)."""
+
+    def __init__(self, method):
+        self.method = method
+
+    def __getattr__(self, name):
+        return getattr(self.method, name)
+
+    def estimate(self, ref, query, observers=()):
+        _STARTS_HERE[0] += 1
+        if _STARTS_HERE[0] > 1:
+            parent, deadline = os.getppid(), time.monotonic() + HELD_S
+            while os.getppid() == parent and time.monotonic() < deadline:
+                time.sleep(0.05)
+            raise RuntimeError("a held basin start was never killed")
+        return self.method.estimate(ref, query, observers)
+
+
+HELD_S = 300.0
+_STARTS_HERE = [0]  # the starts this process has begun (a worker's count: each worker is a process)
+
+
+@register("planar-held-in-workers")
+def _planar_held_in_workers(context):
+    """``planar``; in a spawned basin worker, every start after the worker's first is held
+    until the worker is killed.  A signal then finds the run in one known state on any
+    machine: the first start (solved in the main process) and one start per worker
+    finished, each worker mid-start.  (With real 600-iteration starts and a 2 s settle, a
+    machine a few times faster than this one finished more starts, or all, before the
+    signal.)"""
+    import multiprocessing
+
+    from nerfels.methods import get_method
+
+    planar = get_method("planar", context)
+    return planar if multiprocessing.parent_process() is None else _HeldAfterFirst(planar)
+
+
 # Small but real: 2 hypotheses, 6 inversion steps, 8 refinement iterations.
 BASE = {"iters": 8, "inversion_iters": 6, "inversion_hypotheses": 2, "inversion_rays": 128}
 WAIT_S = 90  # bounded waits: start-up under a loaded 2-core machine
@@ -186,12 +226,19 @@ def _alive(pid: int) -> bool:
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
 def test_a_signal_stops_the_workers_keeps_the_finished_runs_and_leaves_no_worker(seq_path, tmp_path, sig):
     out = tmp_path / "b"
-    # planar under the paper's Adam, long enough a start that the workers are mid-start when signalled
+    # each worker held mid-start after its first (``planar-held-in-workers``): the state at the
+    # signal is set by the test, not by how many starts the machine solved meanwhile
     workers: list[int] = []
 
-    def ready(proc) -> bool:  # the first start ran here (basin.json holds it), then the two workers were spawned
+    def runs() -> int:
+        try:
+            return len(json.loads((out / "basin.json").read_text())["runs"])
+        except (OSError, ValueError):  # not written yet
+            return 0
+
+    def ready(proc) -> bool:  # the first start ran here, then one on each of the two spawned workers
         workers[:] = _workers(proc.pid)
-        return (out / "basin.json").exists() and len(workers) >= 2
+        return len(workers) >= 2 and runs() >= 3
 
     def stopped(proc) -> float:  # seconds until the workers were killed and reaped
         t0 = time.monotonic()
@@ -200,16 +247,18 @@ def test_a_signal_stops_the_workers_keeps_the_finished_runs_and_leaves_no_worker
         return time.monotonic() - t0
 
     run = signal_when_ready(
-        ["basin", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt", "--option",
-         "preset=paper", "--option", "iters=600", "--grid", "2", "--per-cell", "2", "--workers", "2", "--no-progress",
-         "--out", str(out)],
-        sig, ready, what="workers", timeout=WAIT_S, settle=2.0, after_signal=stopped)  # settle: warmed up, solving
+        ["basin", str(seq_path), "--ref", "0", "--query", "1", "--method", "planar-held-in-workers", "--features",
+         "gt", "--option", "preset=paper", "--option", "iters=12", "--grid", "2", "--per-cell", "2", "--workers", "2",
+         "--no-progress", "--out", str(out)],
+        sig, ready, what="workers", timeout=WAIT_S, after_signal=stopped, imports=("tests.eval.test_basin_workers",))
     rc, err, stopped_s = run.rc, run.err, run.after_signal
     assert rc == 128 + sig, (rc, err[-1500:])
     assert "Traceback" not in err and err.strip().splitlines()[-1].startswith("nerfels basin: interrupted"), err
     assert not any(_alive(p) for p in workers), "a worker outlived the basin"
     doc = json.loads((out / "basin.json").read_text())
-    assert doc["complete"] is False and 1 <= len(doc["runs"]) < 4
+    # the three finished starts kept (the main process's and each worker's), none of the 8 - 3 others
+    assert doc["complete"] is False and len(doc["runs"]) == 3, doc["runs"]
+    assert all(r["status"] == "ok" for r in doc["runs"])
     assert (out / "basin.png").exists()
     # The workers end at the signal: the issue's bound is a second on an idle machine; on
     # the shared 2-core one (load 16, nice 10) the main process took 6 s to be scheduled

@@ -4,14 +4,17 @@
 ``T_query_ref`` right-multiplied by a rotation of a known angle and a translation of a
 known length, both drawn from the pair's seed, so the harness must report exactly
 those errors.  Options make it fail, raise, log its calls or get interrupted on chosen
-pairs.  It is registered at import; spawned workers find it because the harness
-imports the module that registered it.
+pairs; the environment variable ``HOLD_ENV`` (set only for a command a test starts, so
+not part of the run's config) holds its later pairs until the process is killed.  It is
+registered at import; spawned workers find it because the harness imports the module
+that registered it.
 """
 
 from __future__ import annotations
 
 import json
 import math
+import os
 import signal
 import struct
 import subprocess
@@ -66,6 +69,31 @@ def pose_file(seq: Path, name: str) -> np.ndarray:
     return np.loadtxt(seq / f"{name}.pose.txt")
 
 
+HOLD_ENV = "PERTURBED_GT_HOLD"  # "RESULTS:N": once RESULTS (a results.json) lists N pairs, new pairs are held
+HELD_S = 300.0  # a held pair's wait at most (it is killed long before), then it raises
+
+
+def held_once_saved(hold: str) -> None:
+    """Hold this pair (``HOLD_ENV``'s value ``RESULTS:N``) when the run's results.json
+    already lists at least N pairs: wait, using no CPU, until the process is killed or
+    orphaned (a worker whose parent ended).  A signal test that waits for N saved pairs
+    then finds the run unfinished however fast or loaded the machine (the pairs finish at
+    ``sleep_s`` each until the N are saved; none starts after), where a window of pairs of
+    a fixed length was missed on a loaded machine (the test process was not scheduled in
+    time and the run finished, rc 0)."""
+    path, n = hold.rsplit(":", 1)
+    try:
+        saved = len(json.loads(Path(path).read_text())["pairs"])
+    except (FileNotFoundError, ValueError, KeyError):  # not written yet (it is replaced atomically)
+        saved = 0
+    if saved < int(n):
+        return
+    parent, deadline = os.getppid(), time.monotonic() + HELD_S
+    while os.getppid() == parent and time.monotonic() < deadline:
+        time.sleep(0.05)
+    raise RuntimeError(f"{HOLD_ENV}: a held pair was never killed")
+
+
 class PerturbedGroundTruth:
     """T_est = T_gt @ [R_d, t_d]: rotation error = angle(R_d), translation error = |t_d|
     (t_est - t_gt = R_gt t_d), both exact."""
@@ -87,6 +115,8 @@ class PerturbedGroundTruth:
                 f.write(f"{ref.name},{query.name}\n")
         if self.opts.get("interrupt_after") and self.calls > self.opts["interrupt_after"]:
             raise KeyboardInterrupt
+        if os.environ.get(HOLD_ENV):
+            held_once_saved(os.environ[HOLD_ENV])
         time.sleep(float(self.opts.get("sleep_s", 0.0)))  # a string from --option
         if key in self.opts.get("fail", []):
             return PoseResult.failed("chosen to fail", n_matches=3)

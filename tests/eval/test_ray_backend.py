@@ -27,7 +27,7 @@ from nerfels.eval.harness import run_evaluation
 from nerfels.eval.ray_backend import RayOptions
 from nerfels.methods import MethodContext, register
 
-from .test_harness import PerturbedGroundTruth, perturbation_matrix, pose_file
+from .test_harness import HOLD_ENV, PerturbedGroundTruth, perturbation_matrix, pose_file
 
 HERE = Path(__file__).resolve().parent
 N_FRAMES = 6
@@ -171,13 +171,18 @@ def test_killed_tasks_are_retried_then_recorded_as_failed(ray_instance, collecti
 
 def _eval_ray_then_sigterm(root: Path, pairs: Path, out: Path, log: Path) -> tuple[int, str]:
     """``nerfels eval --ray`` in a subprocess (its own local Ray instance), sent SIGTERM
-    once results.json holds 3 pairs; its exit status and stderr."""
+    once results.json holds 3 pairs; its exit status and stderr.  From then on every pair
+    that starts is held until its worker is killed (``test_harness.HOLD_ENV``, in the
+    command's environment only): the signal always finds the run unfinished, however slow
+    the test process is to send it (the 0.4 s pairs keep the run from finishing before the 3
+    are saved)."""
     argv = ["eval", str(root), "--pairs", str(pairs), "--method", "perturbed-gt", "--features", "gt", "--out",
             str(out), "--option", "sleep_s=0.4", "--option", f"log={log}", "--no-progress"]
     script = ("import sys; sys.path.insert(0, sys.argv[1]); import test_harness\n"  # registers perturbed-gt
               "from nerfels.cli import main; sys.exit(main(sys.argv[2:]))")
+    hold = {HOLD_ENV: f"{out / 'results.json'}:3"}
     proc = subprocess.Popen([sys.executable, "-c", script, str(HERE), *argv, "--ray", "--ray-local-cpus", "2"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env={**os.environ, **hold})
     results = out / "results.json"
     deadline = time.monotonic() + 120
     try:

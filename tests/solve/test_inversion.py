@@ -123,10 +123,10 @@ def test_inversion_recovers_the_plane_pose_code_and_normal(plane):
     code cosine 1.00 with up known.  The normal error comes from the alpha term's mask,
     cut around the keypoint 2 cm off the origin (it pulls the rim), so tolerate 12 deg."""
     crop = plane.crop()
-    t0 = time.perf_counter()
+    t0 = time.thread_time()  # CPU seconds of this thread (one torch thread): the load does not count, as wall did
     res = invert_nerfel(plane.field, crop, InversionConfig.preset("cpu"), plane.render, up_cam=plane.up,
                         code0=_codes(16), T_cam_nerfel_gt=plane.T_gt, train_codes=torch.stack([plane.code, -plane.code]))
-    seconds = time.perf_counter() - t0
+    seconds = time.thread_time() - t0
     assert res.normal_error_deg < 12.0 and res.rotation_error_deg < 12.0
     assert res.translation_error < 0.03
     assert res.nearest_code == 0 and res.nearest_cosine > 0.95
@@ -135,7 +135,7 @@ def test_inversion_recovers_the_plane_pose_code_and_normal(plane):
     assert res.loss_history[-1] < 0.5 * res.loss_history[0]
     assert torch.allclose(res.code.norm(), torch.tensor(1.0), atol=1e-6)
     assert torch.allclose(res.T_nerfel_cam @ res.T_cam_nerfel, torch.eye(4, dtype=f64), atol=1e-12)
-    assert seconds < 20  # ~1.2 s on one quiet core
+    assert seconds < 20  # ~1.2 CPU s on one core
 
 
 def test_batched_hypotheses_equal_one_by_one(plane):

@@ -1,14 +1,17 @@
 """What the viewer tests share: a tiny synthetic sequence with exact poses, waiting
-until the app's poll thread has shown a finished solve, clean signals for a command
-run as a child process, and a command signalled once it is at work
+until the app's poll thread has shown a finished solve, solves whose length the test
+sets rather than the machine's speed (``held_solves``, ``paced_solves``), clean signals
+for a command run as a child process, and a command signalled once it is at work
 (``signal_when_ready``; the basin's worker tests use it too)."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import signal
 import subprocess
 import sys
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -24,12 +27,79 @@ def tiny_sequence(tmp_path_factory, name: str, frames: int = 3, width: int = 96,
     return root
 
 
-def wait_shown(app, timeout: float = 10.0) -> bool:
-    """Whether the app's poll thread showed its finished solve within ``timeout`` s."""
+SHOWN_S = 60.0  # the bound on the poll thread showing a finished solve (10 s was tight: module docstring)
+HOLD_S = 120.0  # the bound on a held solve's wait, should a test never release it
+
+
+def wait_shown(app, timeout: float = SHOWN_S) -> bool:
+    """Whether the app's poll thread showed its finished solve within ``timeout`` s.
+
+    A bound, not a time the test expects: after a redraw that cost ``c`` CPU seconds the
+    poll thread waits ``c / LIVE_SHARE`` before the next (``controller``), so on a slow or
+    loaded machine the end of a solve is shown seconds after it ended (10 s was too few)."""
     deadline = time.time() + timeout
     while app._seen != -2 and time.time() < deadline:
         time.sleep(0.05)
     return app._seen == -2
+
+
+SOLVE_THREAD = "nerfels-solve"  # ``SolveWorker``'s thread: the app's solve and each run of a compare
+
+
+@contextlib.contextmanager
+def gated_solves(gate: Callable[[Any, Any], None]):
+    """Within the block, every viewer solve thread (``SOLVE_THREAD``) calls ``gate(recorder,
+    event)`` before its ``LiveRecorder`` keeps ``event`` (the app's and a compare's solves; a
+    basin's starts run in the Basin panel's thread and are not gated).  The solve itself is
+    the real one: only when its events are kept is up to the test.  Usable in a module fixture
+    (its own ``MonkeyPatch``)."""
+    import pytest
+
+    from nerfels_viz.viser_app.worker import LiveRecorder
+
+    on_event = LiveRecorder.on_event
+
+    def gated(self, event) -> None:
+        if threading.current_thread().name == SOLVE_THREAD:
+            gate(self, event)
+        on_event(self, event)
+
+    with pytest.MonkeyPatch.context() as mp:
+        mp.setattr(LiveRecorder, "on_event", gated)
+        yield
+
+
+@contextlib.contextmanager
+def held_solves(timeout: float = HOLD_S):
+    """Solves held at their first event until the test sets the yielded ``threading.Event``
+    (then they run on at full speed); set again on leaving the block.  For a check that
+    needs a solve still running (a second Run refused, a client leaving mid-run): a solve
+    of any number of iterations may end before the check on a fast machine (100 took 0.3 s
+    on CI), a held one cannot."""
+    release = threading.Event()
+    try:
+        with gated_solves(lambda _rec, _event: release.wait(timeout)):
+            yield release
+    finally:
+        release.set()
+
+
+@contextlib.contextmanager
+def paced_solves(step_s: float = 0.005):
+    """Solves that take at least ``step_s`` wall seconds per refinement step (``StepState``),
+    however fast the machine: a solve of N steps lasts at least ``N * step_s``.  For checks
+    of what a person sees during a solve (the slider following it, the live status line),
+    which need the solve to outlast a few of the viewer's ``LIVE_MIN_S`` redraws.  The pause
+    is a sleep: it uses no CPU, so the viewer's CPU-share rule (``LIVE_SOLVER_SHARE``) is
+    not loosened by it."""
+    from nerfels.solve.events import StepState
+
+    def pace(_rec, event) -> None:
+        if isinstance(event, StepState):
+            time.sleep(step_s)
+
+    with gated_solves(pace):
+        yield
 
 
 def default_signals() -> None:
@@ -60,14 +130,19 @@ class Signalled:
 def signal_when_ready(argv: list[str], sig: int, ready: Callable[[subprocess.Popen], bool], what: str,
                       timeout: float, settle: float = 0.0,
                       at_signal: Callable[[subprocess.Popen], Any] | None = None,
-                      after_signal: Callable[[subprocess.Popen], Any] | None = None) -> Signalled:
+                      after_signal: Callable[[subprocess.Popen], Any] | None = None,
+                      imports: tuple[str, ...] = ()) -> Signalled:
     """Run ``python -m nerfels.cli ARGV`` (this checkout's code; stdout dropped, signals
     at their defaults: ``default_signals``), wait until ``ready(proc)`` (the test fails,
     with its stderr, if the command ends first, and with "the {what} never started" after
     ``timeout`` s), sleep ``settle`` s, call ``at_signal(proc)``, send ``sig``, call
     ``after_signal(proc)`` and wait for the exit (``timeout`` s); the process is killed
-    and reaped whatever happens."""
-    proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", *argv], stdout=subprocess.DEVNULL,
+    and reaped whatever happens.  ``imports``: modules the command imports first (the
+    console script then runs as ``-m nerfels.cli`` does), e.g. a test's module that
+    registers a method of its own."""
+    head = (["-c", "".join(f"import {m}\n" for m in imports) + "from nerfels.cli import console\nconsole()\n"]
+            if imports else ["-m", "nerfels.cli"])
+    proc = subprocess.Popen([sys.executable, *head, *argv], stdout=subprocess.DEVNULL,
                             stderr=subprocess.PIPE, text=True, preexec_fn=default_signals, cwd=REPO,
                             env={**os.environ, "PYTHONPATH": str(REPO)})
     try:

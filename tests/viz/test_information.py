@@ -210,7 +210,7 @@ def test_app_pull_tab_at_the_selected_step(seq_path):
         # a loaded history has no objective to measure
         app.load_history(w.recorder)
         app.show_step(1)
-        deadline = time.time() + 10
+        deadline = time.time() + 60  # a bound (the panel's thread, under load), as the wait above
         while app.gui["info_status"].content != NO_OBJECTIVE and time.time() < deadline:
             time.sleep(0.05)
         assert app.gui["info_status"].content == NO_OBJECTIVE and not panel._nodes

@@ -30,12 +30,14 @@ from nerfels_viz.viser_app.controller import LIVE_MIN_S, Coalescer
 from nerfels_viz.viser_app.panels.basin import BasinPanel
 from nerfels_viz.viser_app.panels.compare import ComparePanel
 from nerfels_viz.viser_app.state import Timeline
-from tests.viz.helpers import default_signals, tiny_sequence, wait_shown
+from tests.viz.helpers import default_signals, paced_solves, tiny_sequence, wait_shown
 from tests.viz.test_viewer_misuse import GARBAGE, Client, _get, _registered, _status_uuid, _wait
 
 W, H = 96, 72
 TIMEOUT = 60.0
 LONG = 10000  # refinement iterations (the bound of methods.pnp.SIZE_BOUNDS): far longer than any test
+# (40 CPU s here, 96 x 72; each such test stops it explicitly, within seconds of its start)
+PACE_S = 0.005  # seconds per refinement step at least (paced_solves): 400 steps last 2 s or more
 
 
 @pytest.fixture(scope="module")
@@ -51,6 +53,17 @@ def app(seq_path):
                   port=0)
     yield a
     a.close()
+
+
+def _markdowns(messages: list[dict], uuid: str) -> list[str]:
+    """Every content ``messages`` set markdown element ``uuid`` to, in order."""
+    out = []
+    for m in messages:
+        if m.get("uuid") == uuid and m["type"] == "GuiMarkdownMessage":
+            out.append(m["props"]["_markdown"])
+        elif m.get("uuid") == uuid and m["type"] == "GuiUpdateMessage" and "_markdown" in m["updates"]:
+            out.append(m["updates"]["_markdown"])
+    return out
 
 
 def _idle(app) -> bool:
@@ -117,11 +130,12 @@ def test_the_coalescer_runs_the_latest_request_one_at_a_time():
 def test_the_step_slider_follows_a_running_solve_from_its_first_step(app):
     assert _wait(lambda: _idle(app), TIMEOUT)
     seen: list[tuple[int, int]] = []  # (slider value, slider max) while the solve runs
-    w = app.run(options={"preset": "paper", "iters": "400"})
-    while w.running:
-        with app._lock:  # between two looks of the poll thread
-            seen.append((int(app.gui["step"].value), int(app.gui["step"].max)))
-        time.sleep(0.01)
+    with paced_solves(PACE_S):  # at least 2 s, on any machine: 400 steps took 1.6 CPU s here, less on CI
+        w = app.run(options={"preset": "paper", "iters": "400"})
+        while w.running:
+            with app._lock:  # between two looks of the poll thread
+                seen.append((int(app.gui["step"].value), int(app.gui["step"].max)))
+            time.sleep(0.01)
     assert wait_shown(app, TIMEOUT)
     assert w.error is None and w.result.status == "ok"
     n = len(app.timeline)
@@ -140,10 +154,11 @@ def test_the_step_slider_follows_a_running_solve_from_its_first_step(app):
 def test_the_status_line_names_the_running_stage_and_the_stages_done(app):
     assert _wait(lambda: _idle(app), TIMEOUT)
     lines: list[str] = []
-    w = app.run(options={"preset": "paper", "iters": "400"})
-    while w.running:
-        lines.append(app.gui["status"].content)
-        time.sleep(0.02)
+    with paced_solves(PACE_S):  # a few live status lines on any machine, as above
+        w = app.run(options={"preset": "paper", "iters": "400"})
+        while w.running:
+            lines.append(app.gui["status"].content)
+            time.sleep(0.02)
     assert wait_shown(app, TIMEOUT)
     live = [s for s in lines if "iteration" in s]
     assert live, lines[:3]
@@ -178,12 +193,16 @@ def test_two_clients_one_flooding_the_slider_the_other_runs(app):
         t.start()
         time.sleep(0.5)
         before = app.worker
+        pressed = len(runner.snapshot())
         runner.press(runner.uuid("Run"))
         assert _wait(lambda: app.worker is not before, TIMEOUT)  # the press reached the server
         w = app.worker
         status = _status_uuid(app)
-        # the runner is told of its own solve (the status line held the last run's "**ok**" before)
-        assert runner.wait_for(lambda _ms: (runner.markdown(status) or "").startswith("solving"), TIMEOUT)
+        # the runner is told of its own solve (the status line held the last run's "**ok**" before):
+        # among the contents it was sent after its press, not only the latest (a fast machine may
+        # have ended the solve, and sent its "**ok**", before the runner looks)
+        assert runner.wait_for(lambda ms: any(text.startswith("solving")
+                                              for text in _markdowns(ms[pressed:], status)), TIMEOUT)
         assert w.join(120)
         assert runner.wait_for(lambda _ms: "**ok**" in (runner.markdown(status) or ""), TIMEOUT), \
             runner.markdown(status)

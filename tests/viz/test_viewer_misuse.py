@@ -33,7 +33,7 @@ from nerfels.solve.events import StageStart
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app import app as app_module
 from nerfels_viz.viser_app.app import check_bind, exposure_warning
-from nerfels_viz.viser_app.worker import LiveRecorder
+from tests.viz.helpers import held_solves
 
 W, H = 96, 72
 TIMEOUT = 20.0  # seconds: the bound on every wait below
@@ -167,21 +167,38 @@ def app(seq_path):
 
 
 @pytest.fixture
-def held(monkeypatch):
+def held():
     """A solve's length set by the test, not by the machine's speed: the solve thread waits at
-    its first event until the test sets the returned event (or TIMEOUT passes), then runs on.
+    its first event until the test sets the returned event, then runs on (``held_solves``).
     (A 100-iteration solve took 0.3 s on a fast CI machine: both presses landed after it.)"""
-    release = threading.Event()
-    on_event = LiveRecorder.on_event
+    with held_solves() as release:
+        yield release
 
-    def waiting(self, event) -> None:
-        if threading.current_thread().name == "nerfels-solve":
-            release.wait(TIMEOUT)
-        on_event(self, event)
 
-    monkeypatch.setattr(LiveRecorder, "on_event", waiting)
-    yield release
-    release.set()
+_RESETS = [0]
+
+
+def reset_status(app: ViewerApp, *clients: Client) -> None:
+    """Set the status line to a fresh text and wait until every client in ``clients`` shows it.
+    A client's messages arrive in order, so whatever status it shows after this came after
+    the reset: without the wait, a client still showing the last error (the reset not yet
+    received) passed the next check at once, and the next press ran after the test had
+    moved on (a full solve's "**ok**" then overwrote the next test's status line)."""
+    _RESETS[0] += 1
+    text = f"reset {_RESETS[0]}"
+    app._status(text)
+    status = _status_uuid(app)
+    for c in clients:
+        assert c.wait_for(lambda _ms, c=c: c.markdown(status) == text), c.markdown(status)
+
+
+def applied(have, want) -> bool:
+    """Whether a GUI element holds the value a client sent (NaN included): the server has
+    applied it, so a press sent after it is handled with it.  (A fixed sleep between the two
+    was a guess at the server's speed: on a slow machine the press can be handled first.)"""
+    if isinstance(want, float) and np.isnan(want):
+        return isinstance(have, float) and bool(np.isnan(have))
+    return have == want
 
 
 def _finished(app: ViewerApp) -> bool:
@@ -235,7 +252,6 @@ def test_two_clients_pressing_run_together_start_one_solve(app, held):
             t.join(5)
         # exactly one of the two is told a solve is running, in a notification of its own
         assert _wait(lambda: len(a.notifications()) + len(b.notifications()) >= 1)
-        time.sleep(0.3)  # a second, wrong notification would have arrived by now
         told = [c for c in (a, b) if c.notifications()]
         assert len(told) == 1 and len(told[0].notifications()) == 1
         assert "already running" in told[0].notifications()[0]
@@ -249,6 +265,9 @@ def test_two_clients_pressing_run_together_start_one_solve(app, held):
         assert len(starts) == 1 and app.worker is worker  # one solve, not two in a row
         assert _wait(lambda: _finished(app))
         assert all(c.wait_for(lambda _ms, c=c: "**ok**" in (c.markdown(status) or "")) for c in (a, b))
+        # a client's messages arrive in order, and the refused press's notification was sent
+        # before the held solve was released: a second, wrong one would have arrived by now
+        assert [len(c.notifications()) for c in (a, b)] in ([1, 0], [0, 1])
     finally:
         a.close()
         b.close()
@@ -338,19 +357,19 @@ def test_bad_values_from_a_client_become_an_error_line_not_a_solve(app):
     try:
         assert c.synced() and _registered(app, 1)
         status, worker = _status_uuid(app), app.worker
-        for label, value, expect in (("Keypoint noise (px)", -3.0, "keypoint_noise_px"),
-                                     ("Keypoint noise (px)", float("nan"), "keypoint_noise_px"),
-                                     ("Options", "iters=abc", "iters"),
-                                     ("Options", "nope=1", "nope"),
-                                     ("Reference", "no-such-frame", "no-such-frame")):
+        for label, key, value, expect in (("Keypoint noise (px)", "noise", -3.0, "keypoint_noise_px"),
+                                          ("Keypoint noise (px)", "noise", float("nan"), "keypoint_noise_px"),
+                                          ("Options", "options", "iters=abc", "iters"),
+                                          ("Options", "options", "nope=1", "nope"),
+                                          ("Reference", "ref", "no-such-frame", "no-such-frame")):
             c.send({"type": "GuiUpdateMessage", "uuid": c.uuid(label), "updates": {"value": value}})
-            time.sleep(0.2)  # applied in order: the press below comes after
+            assert _wait(lambda: applied(app.gui[key].value, value)), (label, value)  # then the press
             c.press(c.uuid("Run"))
             assert c.wait_for(lambda _ms: expect in (c.markdown(status) or "") and "error" in c.markdown(status)), \
                 (label, value, c.markdown(status))
             assert app.worker is worker, (label, value)  # nothing was started
             app.gui["noise"].value, app.gui["options"].value, app.gui["ref"].value = 0.0, "iters=12", "frame-000000"
-            app._status("reset")
+            reset_status(app, c)
         assert _get(app.url) == 200
     finally:
         c.close()

@@ -16,7 +16,7 @@ import pytest
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app.panels.basin import BasinPanel
 from tests.viz.helpers import tiny_sequence
-from tests.viz.test_viewer_misuse import Client, _registered, _status_uuid, _wait
+from tests.viz.test_viewer_misuse import Client, _registered, _status_uuid, _wait, reset_status
 
 W, H = 96, 72
 TIMEOUT = 60.0
@@ -50,12 +50,12 @@ def test_iterations_past_the_bound_over_the_websocket_start_nothing(app):
         status, worker = _status_uuid(app), app.worker
         for value in ("100000000", "1e8", "10001"):
             c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Iterations"), "updates": {"value": value}})
-            time.sleep(0.2)  # applied in order: the press below comes after
+            assert _wait(lambda: app.gui["iters"].value == value), value  # applied: the press comes after
             c.press(c.uuid("Run"))
             assert c.wait_for(lambda _ms: "error" in (c.markdown(status) or "") and "iters" in c.markdown(status)
                               and "10000" in c.markdown(status)), (value, c.markdown(status))
             assert app.worker is worker, value  # nothing was started
-            app._status("reset")
+            reset_status(app, c)
     finally:
         app.gui["iters"].value = ""
         c.close()
@@ -69,7 +69,7 @@ def test_a_basin_grid_past_the_bound_over_the_websocket_maps_nothing(app, value)
         assert c.synced() and _registered(app, 1)
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Sizes per axis"), "updates": {"value": value}})
         assert _wait(lambda: app.gui["basin_grid"].value == value)  # viser keeps what a client sends
-        app._status("reset")
+        reset_status(app, c)
         c.press(c.uuid("Run basin"))
         status = _status_uuid(app)
         assert c.wait_for(lambda _ms: "error" in (c.markdown(status) or "") and "grid" in c.markdown(status)
@@ -177,7 +177,7 @@ def test_a_grid_the_form_does_not_offer_is_mapped_and_stopped(app):
         assert c.synced() and _registered(app, 1)
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Sizes per axis"), "updates": {"value": 25}})
         c.send({"type": "GuiUpdateMessage", "uuid": c.uuid("Starts per cell"), "updates": {"value": 20}})
-        time.sleep(0.2)
+        assert _wait(lambda: (app.gui["basin_grid"].value, app.gui["basin_per_cell"].value) == (25, 20))
         c.press(c.uuid("Run basin"))
         assert _wait(lambda: _basin(app).running.is_set(), TIMEOUT)
         time.sleep(1.0)

@@ -23,6 +23,7 @@ from nerfels.solve.events import PatchImages, Recorder, StageEnd, StageStart, St
 from nerfels_viz.viser_app import SCENE_NODES, Timeline, ViewerApp
 from nerfels_viz.viser_app.app import parse_options, viser_to_pose
 from nerfels_viz.viser_app.panels.markers import curve_data
+from tests.viz.helpers import held_solves, wait_shown
 
 W, H = 96, 72
 
@@ -234,13 +235,13 @@ def test_worker_solve_fills_the_timeline_while_http_answers(app):
     th = threading.Thread(target=poll, daemon=True)
     th.start()
     try:
-        worker = app.run(method="planar", features="gt", options={"preset": "paper", "iters": 40})
-        with pytest.raises(ConfigError, match="already running"):
-            app.run()
-        assert worker.join(60), "solve did not finish"
-        deadline = time.time() + 10
-        while app._seen != -2 and time.time() < deadline:  # the poll thread shows the finished run
-            time.sleep(0.05)
+        with held_solves() as release:  # still running at the second Run, on any machine
+            worker = app.run(method="planar", features="gt", options={"preset": "paper", "iters": 40})
+            with pytest.raises(ConfigError, match="already running"):
+                app.run()
+            release.set()
+            assert worker.join(60), "solve did not finish"
+        assert wait_shown(app)  # the poll thread shows the finished run
     finally:
         stop.set()
         th.join(10)
@@ -338,9 +339,7 @@ def test_nerfels_method_puts_spheres_at_the_recovered_poses(seq_path, tiny_model
         assert a.radius == pytest.approx(0.15)
         w = a.run()
         assert w.join(120) and w.error is None, w.error
-        deadline = time.time() + 10
-        while a._seen != -2 and time.time() < deadline:
-            time.sleep(0.05)
+        assert wait_shown(a)
         tl = a.timeline
         assert tl.inverted, "no Nerfel was inverted"
         n_inv = sum(1 for s in tl.steps if s.stage == "inversion")

@@ -26,7 +26,7 @@ from nerfels_viz.viser_app.panels.compare import ComparePanel, parse_compare_opt
 from nerfels_viz.viser_app.panels.markers import curve_data, marker_x, stage_marker, with_marker
 from nerfels_viz.viser_app.panels.strips import STRIP_HEIGHT
 from nerfels_viz.viser_app.scene import COLOURS
-from tests.viz.helpers import tiny_sequence, wait_shown
+from tests.viz.helpers import held_solves, tiny_sequence, wait_shown
 
 W, H = 96, 72
 METHODS = ["planar", "colour"]
@@ -61,12 +61,14 @@ def _wait_shown(panel, timeout=60.0) -> None:
 @pytest.fixture(scope="module")
 def compared(app):
     panel = _panel(app)
-    worker = panel.run(METHODS, options="")
-    with pytest.raises(SolveBusy, match="a compare is running"):
-        app.run()
-    with pytest.raises(SolveBusy, match="a compare is running"):
-        panel.run(METHODS, options="")
-    _wait_shown(panel)
+    with held_solves() as release:  # the compare still runs at both asks, on any machine
+        worker = panel.run(METHODS, options="")
+        with pytest.raises(SolveBusy, match="a compare is running"):
+            app.run()
+        with pytest.raises(SolveBusy, match="a compare is running"):
+            panel.run(METHODS, options="")
+        release.set()
+        _wait_shown(panel)
     return panel, worker
 
 

@@ -5,13 +5,13 @@ a direct run of the method with that option."""
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
 
 from nerfels.methods import MethodContext, get_method
 from nerfels_viz.viser_app import ViewerApp
+from tests.viz.helpers import wait_shown
 
 OPTIONS = {"iters": "5", "inversion_iters": "4", "inversion_hypotheses": "2", "inversion_rays": "64"}
 
@@ -27,9 +27,7 @@ def _run(app):
     app._run_clicked()
     w = app.worker
     assert w.join(120) and w.error is None, w.error
-    deadline = time.time() + 10
-    while app._seen != -2 and time.time() < deadline:
-        time.sleep(0.02)
+    assert wait_shown(app)
     return w.result
 
 

@@ -7,7 +7,6 @@ the free text and its field is refused with both named."""
 
 from __future__ import annotations
 
-import time
 
 import numpy as np
 import pytest
@@ -16,7 +15,7 @@ from nerfels.errors import ConfigError
 from nerfels.methods import MethodContext, get_method
 from nerfels_viz.viser_app import ViewerApp
 
-from tests.viz.helpers import tiny_sequence
+from tests.viz.helpers import tiny_sequence, wait_shown
 
 W, H = 96, 72
 
@@ -31,9 +30,7 @@ def _run(app):
     app._run_clicked()
     w = app.worker
     assert w.join(60) and w.error is None, w.error
-    deadline = time.time() + 10
-    while app._seen != -2 and time.time() < deadline:
-        time.sleep(0.02)
+    assert wait_shown(app)
     return w.result
 
 

@@ -6,7 +6,6 @@ line, and a failed PnP says why."""
 
 from __future__ import annotations
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,6 +15,7 @@ from nerfels.geometry.numpy_ops import pose_errors_np
 from nerfels.solve.events import PnPMatches, Selection
 from nerfels_viz.viser_app import ViewerApp
 from nerfels_viz.viser_app.panels.markers import curve_data
+from tests.viz.helpers import wait_shown
 
 W, H = 96, 72
 
@@ -39,10 +39,7 @@ def app(seq_path):
 
 def _settle(app, timeout=60.0):
     assert app.worker.join(timeout) and app.worker.error is None
-    t0 = time.monotonic()
-    while app._seen != -2 and time.monotonic() - t0 < 10:  # the poll thread shows the end
-        time.sleep(0.05)
-    assert app._seen == -2
+    assert wait_shown(app)  # the poll thread shows the end
 
 
 def test_the_verdict_and_the_evidence_of_a_run(app):
