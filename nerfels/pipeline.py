@@ -128,8 +128,10 @@ def start_pose(pair: Pair, spec: MethodSpec, memo: PnPMemo | None = None) -> np.
     """The ``T_query_ref`` ``spec``'s method starts refining from: its declared
     initial-pose stage (``PnPBasedMethod.pnp``) run once on ``pair``, through ``memo``
     when given (which then holds the matches and PnP for every later build).
-    ConfigError for a method without such a stage or a failed PnP."""
+    ConfigError for a method without such a stage, a failed PnP, or a start file that
+    lacks the pair or has it failed (its own reason, naming the file)."""
     from nerfels.errors import ConfigError
+    from nerfels.methods.base import START_POSES
     from nerfels.methods.stages import PnPBasedMethod
 
     method = build_method(spec, memo=memo)
@@ -138,6 +140,10 @@ def start_pose(pair: Pair, spec: MethodSpec, memo: PnPMemo | None = None) -> np.
                           f"use a refining method (planar, colour, nerfels, ...)")
     st = method.pnp.solve(pair.ref, pair.query)
     if not st.pnp.ok:
+        start = spec.context.start
+        if start not in START_POSES and st.pnp.reason.startswith(f"--start {start}: "):
+            # PnP solved; the start file lacks the pair or has it failed (pnp.FileStart): say so
+            raise ConfigError(f"{st.pnp.reason}: no start for {pair.ref.name} -> {pair.query.name}")
         raise ConfigError(f"PnP failed on {pair.ref.name} -> {pair.query.name} ({st.pnp.reason}): no start")
     return np.asarray(st.pnp.T_query_ref, np.float64)
 

@@ -55,6 +55,9 @@ SCENE_FILE = "scene.json"
 MAX_DEPTH_MM = 65534  # 65535 means "invalid" to 7-Scenes readers
 
 
+INT_FIELDS = ("seed", "frames", "width", "height", "n_objects", "n_photos", "supersample")  # SynthConfig's integers
+
+
 @dataclass(frozen=True)
 class SynthConfig:
     """How to make a synthetic sequence.
@@ -95,6 +98,17 @@ class SynthConfig:
     supersample: int = 1
 
     def __post_init__(self) -> None:
+        # The integer fields take Python and numpy integers (np.int64 from an array, as
+        # render_frame does) and keep them as Python ints, so that scene.json holds plain
+        # numbers; never a bool (an int to Python: True was taken and written as true) nor
+        # a float (frames=2.5 was taken).
+        for name in INT_FIELDS:
+            value = getattr(self, name)
+            if not isinstance(value, (int, np.integer)) or isinstance(value, bool):  # (np.bool_ is no np.integer)
+                raise ConfigError(f"SynthConfig.{name} must be "
+                                  f"{'an integer in [1, 16]' if name == 'supersample' else 'an integer'}, "
+                                  f"got {value!r}")
+            object.__setattr__(self, name, int(value))
         checks = [
             ("frames", self.frames >= 1, "at least 1"),
             ("width", self.width >= 8, "at least 8"),
@@ -107,9 +121,7 @@ class SynthConfig:
             ("pitch_deg", -80.0 <= self.pitch_deg <= 80.0, "in [-80, 80]"),
             ("mesh_up", self.mesh_up in ("x", "y", "z"), "one of x, y, z"),
             ("seed", 0 <= self.seed < 2**63, "in [0, 2^63)"),
-            # bool is an int to Python: True was taken (and written to scene.json as true)
-            ("supersample", isinstance(self.supersample, int) and not isinstance(self.supersample, bool)
-             and 1 <= self.supersample <= 16, "an integer in [1, 16]"),
+            ("supersample", 1 <= self.supersample <= 16, "an integer in [1, 16]"),
         ]
         check_fields(self, checks)
 

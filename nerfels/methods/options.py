@@ -58,12 +58,22 @@ SIZE_BOUNDS: dict[str, tuple[int, str]] = {
 }
 
 
+# What a value past its bound costs, where it is time rather than memory (the measured cases
+# above: the cost of a patch count or a blur is minutes of solving, not an allocation).
+SIZE_COSTS: dict[str, str] = {
+    "n_select": "more patches take minutes a solve: each is rendered and differenced every step",
+    "query_blur_px": "larger blurs take minutes: the Gaussian kernel grows with sigma",
+    "blur_sigmas": "larger blurs take minutes: the Gaussian kernel grows with sigma",
+}
+
+
 def size_problem(name: str, value: Any) -> str | None:
-    """Why the size option ``name`` = ``value`` is refused (over :data:`SIZE_BOUNDS`), or None."""
+    """Why the size option ``name`` = ``value`` is refused (over :data:`SIZE_BOUNDS`), or None:
+    the bound, what the option sizes, and what more would cost (:data:`SIZE_COSTS`, else memory)."""
     bound = SIZE_BOUNDS.get(name)
     if bound is None or not isinstance(value, (int, float)) or isinstance(value, bool) or value <= bound[0]:
         return None
-    return f"at most {bound[0]} ({bound[1]}; larger sizes exhaust memory)"
+    return f"at most {bound[0]} ({bound[1]}; {SIZE_COSTS.get(name, 'larger sizes exhaust memory')})"
 
 
 @dataclass(frozen=True)
@@ -181,5 +191,5 @@ def parse_options(options: dict[str, Any], table: dict[str, ConfigOption], metho
     return kw, rest
 
 
-__all__ = ["ConfigOption", "SIZE_BOUNDS", "coerce_option", "config_options", "parse_option", "parse_options",
-           "size_problem", "value_options"]
+__all__ = ["ConfigOption", "SIZE_BOUNDS", "SIZE_COSTS", "coerce_option", "config_options", "parse_option",
+           "parse_options", "size_problem", "value_options"]

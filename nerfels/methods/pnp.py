@@ -397,9 +397,19 @@ class StartFile:
 START_MAX_TRANSLATION_M = 1e6
 
 
+def _holds_a_boolean(value: Any) -> bool:
+    """Whether a (nested) list or tuple holds a bool anywhere (JSON's true / false)."""
+    if isinstance(value, (list, tuple)):
+        return any(_holds_a_boolean(v) for v in value)
+    return isinstance(value, (bool, np.bool_))
+
+
 def _start_matrix(value: Any, what: str) -> np.ndarray:  # [4, 4]
     """``value`` as a finite 4x4 matrix with translations of at most
     ``START_MAX_TRANSLATION_M``, projected onto SE(3); ConfigError naming ``what``."""
+    if _holds_a_boolean(value):
+        # numpy reads true / false as 1 / 0: a matrix of them was taken (the identity, say)
+        raise ConfigError(f"{what} holds true / false (JSON booleans) where numbers belong: a matrix is 16 numbers")
     try:
         T = np.asarray(value, dtype=np.float64)
     except (TypeError, ValueError):

@@ -384,10 +384,12 @@ class JointConfig(DecayingRate, Config):
              f"a tuple of at most {FD_SCHEDULE_MAX} finite numbers in (0, 0.1] (rad / m of the twist, coarse to "
              f"fine; the studies used up to 3)"),
             ("lm_accept", self.lm_accept in LM_ACCEPT, f"one of {', '.join(LM_ACCEPT)}"),
+            # (its length is checked before these rows: BLUR_LEVELS_MAX, below)
             ("blur_sigmas", isinstance(self.blur_sigmas, tuple) and all(
                 isinstance(b, (int, float, np.integer, np.floating)) and not isinstance(b, (bool, np.bool_))
                 and math.isfinite(b) and b >= 0 for b in self.blur_sigmas),
-             "a tuple of finite numbers >= 0 (Gaussian sigmas in pixels, coarse to fine)"),
+             f"a tuple of at most {BLUR_LEVELS_MAX} finite numbers >= 0 (Gaussian sigmas in pixels, coarse to fine; "
+             f"the studies used up to 4)"),
             ("query_blur_px", math.isfinite(self.query_blur_px) and self.query_blur_px >= 0,
              "a finite number >= 0 (pixels)"),
             ("query_blur_match", isinstance(self.query_blur_match, tuple) and all(
@@ -409,6 +411,11 @@ class JointConfig(DecayingRate, Config):
             raise ConfigError(f"JointConfig.lm_fd_schedule must be a tuple of at most {FD_SCHEDULE_MAX} finite numbers "
                               f"(secant stages, each a whole solve; the studies used up to 3), got "
                               f"{len(self.lm_fd_schedule)}")
+        if isinstance(self.blur_sigmas, tuple) and len(self.blur_sigmas) > BLUR_LEVELS_MAX:
+            # each level is a whole solve, as each secant stage is; said by its length, as lm_fd_schedule's
+            raise ConfigError(f"JointConfig.blur_sigmas must be a tuple of at most {BLUR_LEVELS_MAX} finite numbers "
+                              f"(coarse-to-fine levels, each a whole solve; the studies used up to 4), got "
+                              f"{len(self.blur_sigmas)}")
         check_fields(self, checks)
         if self.robust_photo == "student-t" and self.weighting != "noise":
             raise ConfigError(f"JointConfig: robust_photo=student-t scales its kernel by the estimated colour noise "
@@ -446,6 +453,7 @@ class JointConfig(DecayingRate, Config):
 
 FD_STEP_MAX = 0.1  # rad / m of the twist: the largest secant step (a Nerfel's sphere is 0.3 m)
 FD_SCHEDULE_MAX = 8  # secant stages before the solve (JointConfig.lm_fd_schedule): docs/results.md used 1-3
+BLUR_LEVELS_MAX = 8  # coarse-to-fine levels (JointConfig.blur_sigmas), each a whole solve: the studies used 1-4
 
 
 def valid_fd_step(h) -> bool:

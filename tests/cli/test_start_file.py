@@ -165,6 +165,33 @@ def test_bad_start_files_are_one_line_errors(room, tmp_path, capsys):
         f"nerfels solve: error: --start {scaled}: the matrix is not a rigid transform")
 
 
+def test_json_booleans_in_a_start_matrix_are_refused_not_read_as_0_and_1(room, tmp_path, capsys):
+    """Session 15's probe 6: ``[[true, false, false, 0], ...]`` (the identity, as numpy reads
+    true / false as 1 / 0) was taken as a start.  Booleans anywhere in a matrix (a bare
+    matrix, a results file's pair, ``{"T_query_ref": ...}``; one of 16 is enough) are one
+    line naming the file and the place; the same matrix of numbers is taken."""
+    from nerfels.methods.pnp import read_start_file
+
+    seq, _, truth = room
+    (r0, q0), _ = PAIRS
+    eye = [[i == j for j in range(4)] for i in range(4)]
+    one = [row[:] for row in truth[r0, q0].tolist()]
+    one[3][3] = True  # a single true among numbers
+    why = "holds true / false (JSON booleans) where numbers belong: a matrix is 16 numbers"
+    solve = ["solve", str(seq), "--ref", "0", "--query", "1", "--method", "planar", "--features", "gt",
+             "--option", "iters=0", "--start"]
+    for name, doc, what in (("eye.json", eye, "the matrix"), ("one.json", one, "the matrix"),
+                            ("wrapped.json", {"T_query_ref": eye}, "the matrix"),
+                            ("pairs.json", {"pairs": [{"ref": r0, "query": q0, "status": "ok", "T_query_ref": one}]},
+                             f"pair {r0} -> {q0}: T_query_ref")):
+        path = tmp_path / name
+        path.write_text(json.dumps(doc))
+        assert _one_line_error(capsys, solve + [str(path)]) == f"nerfels solve: error: --start {path}: {what} {why}"
+    numbers = tmp_path / "numbers.json"
+    numbers.write_text(json.dumps([[float(v) for v in row] for row in eye]))
+    np.testing.assert_array_equal(read_start_file(numbers).matrix, np.eye(4))
+
+
 def test_solve_starts_at_a_matrix_file(room, tmp_path, capsys):
     from scipy.spatial.transform import Rotation
 
@@ -214,6 +241,27 @@ def test_basin_centres_its_grid_on_a_file_start(room, tmp_path):
     np.testing.assert_allclose(doc["T_query_ref_start"], nearest_rigid(T), atol=1e-12)  # the grid's centre
     (zero,) = [r for r in doc["runs"] if r["t_init_m"] == 0 and r["r_init_deg"] == 0]
     np.testing.assert_allclose(zero["T_query_ref_init"], nearest_rigid(T), atol=1e-12)
+
+
+def test_basin_from_a_file_lacking_the_pair_names_the_file_not_pnp(room, tmp_path, capsys):
+    """Session 15's probe 24: ``basin --start F`` for a pair F lacks (or has as failed) said
+    "PnP failed on ... (--start F: ... is not in the file): no start", blaming PnP, which had
+    solved.  Now the one line is the file's reason; nothing is written."""
+    _, _, truth = room
+    seq = room[0]
+    (r0, q0), (r1, q1) = PAIRS
+    other = _results_file(tmp_path / "other.json", [
+        {"ref": r1, "query": q1, "status": "ok", "T_query_ref": truth[r1, q1].tolist()}])
+    failed = _results_file(tmp_path / "failed.json", [
+        {"ref": r0, "query": q0, "status": "failed", "reason": "too few inliers", "T_query_ref": None}])
+    for path, why in ((other, "is not in the file"), (failed, "is not ok there (too few inliers)")):
+        out = tmp_path / f"basin-{path.stem}"
+        err = _one_line_error(capsys, ["basin", str(seq), "--ref", "0", "--query", "1", "--method", "planar",
+                                       "--features", "gt", "--option", "iters=1", "--grid", "1", "--per-cell", "1",
+                                       "--start", str(path), "--no-progress", "--out", str(out)])
+        assert err == (f"nerfels basin: error: --start {path.resolve()}: pair {r0} -> {q0} {why}: "
+                       f"no start for {r0} -> {q0}"), err
+        assert "PnP failed" not in err and not out.exists()
 
 
 def test_a_resume_whose_start_file_changed_is_refused(room, tmp_path, capsys):

@@ -477,3 +477,29 @@ def test_supersample_takes_integers_only_not_booleans(value):
     with pytest.raises(ConfigError, match=r"SynthConfig.supersample must be an integer in \[1, 16\]"):
         SynthConfig(supersample=value)
     assert SynthConfig(supersample=1).supersample == 1 and SynthConfig(supersample=16).supersample == 16
+
+
+INTEGER_FIELDS = {"seed": 3, "frames": 2, "width": 40, "height": 30, "n_objects": 2, "n_photos": 1, "supersample": 2}
+
+
+@pytest.mark.parametrize("name", sorted(INTEGER_FIELDS))
+def test_integer_fields_take_numpy_integers_as_plain_ints_and_refuse_booleans(name, tmp_path):
+    """Session 15's leftover: ``SynthConfig(supersample=np.int64(2))`` was refused although
+    ``render_frame`` takes it (an integer read from an array).  Every integer field takes
+    numpy integers of any width and keeps them as Python ints (scene.json then holds a plain
+    number, which json could not write from an np.int64); booleans (Python's and numpy's, ints
+    to Python) and floats, even whole ones, stay refused, naming the field."""
+    value = INTEGER_FIELDS[name]
+    for kind in (np.int64, np.int32, np.uint16):
+        cfg = SynthConfig(**{name: kind(value)})
+        assert getattr(cfg, name) == value and type(getattr(cfg, name)) is int, (name, kind)
+        assert cfg == SynthConfig(**{name: value})
+    for bad in (True, np.True_, float(value), value + 0.5, str(value), None):
+        with pytest.raises(ConfigError, match=rf"SynthConfig\.{name} must be an integer"):
+            SynthConfig(**{name: bad})
+    if name in ("frames", "width", "height", "seed"):  # the sequence written from numpy integers
+        small = {"frames": np.int64(2), "width": np.int64(40), "height": np.int64(30)}
+        cfg = SynthConfig(**{**small, name: np.int64(value)})
+        write_synthetic_sequence(tmp_path / "seq", cfg, progress=False)
+        written = json.loads((tmp_path / "seq" / "scene.json").read_text())["config"]
+        assert written[name] == value and SynthConfig(**written) == cfg

@@ -21,6 +21,27 @@ def test_each_bound_admits_its_value_and_refuses_one_more(name):
     assert coerce_option(name, "-1", 0, "m") == -1  # "the default" sentinels stay allowed
 
 
+def test_each_refusal_says_what_more_would_cost_time_or_memory():
+    """Session 15's leftover: ``n_select=129`` was refused because "larger sizes exhaust memory",
+    but a patch count costs time (100000 coverage patches ran past 3 minutes at ``iters=2``), as
+    a blur's kernel does; the sizes that allocate still say memory."""
+    from nerfels.methods.options import SIZE_COSTS
+
+    assert set(SIZE_COSTS) == {"n_select", "query_blur_px", "blur_sigmas"} and set(SIZE_COSTS) <= set(SIZE_BOUNDS)
+    with pytest.raises(ConfigError) as info:
+        coerce_option("n_select", "129", 0, "planar")
+    assert str(info.value) == ("planar option 'n_select': must be at most 128 (patches per reference image [6; up "
+                               "to 48 in the studies]; more patches take minutes a solve: each is rendered and "
+                               "differenced every step), got '129'")
+    for name in ("query_blur_px", "blur_sigmas"):
+        with pytest.raises(ConfigError, match=r"larger blurs take minutes") as info:
+            coerce_option(name, "65", 0, "m")
+        assert "memory" not in str(info.value)
+    for name in sorted(set(SIZE_BOUNDS) - set(SIZE_COSTS)):
+        with pytest.raises(ConfigError, match=r"; larger sizes exhaust memory\), got"):
+            coerce_option(name, str(SIZE_BOUNDS[name][0] + 1), 0, "m")
+
+
 def test_unbounded_names_and_floats_are_untouched():
     assert coerce_option("seed", "123456789", 0) == 123456789
     assert coerce_option("lambda_photo", "1e9", 1.0) == 1e9

@@ -145,6 +145,21 @@ def test_bad_schedules_are_config_errors_naming_the_option(wall):
                     JointConfig(blur_sigmas=(2.0, 0.0)))
 
 
+def test_a_schedule_has_at_most_eight_levels():
+    """Each level is a whole solve (as each secant stage, ``lm_fd_schedule``, whose 10000 ran
+    past 3 minutes): 8 (``BLUR_LEVELS_MAX``) is far above the studies' 4 and refused at 9
+    before anything runs, through the option as typed too, said by its count."""
+    from nerfels.solve.joint import BLUR_LEVELS_MAX
+
+    assert BLUR_LEVELS_MAX == 8
+    assert len(JointConfig(blur_sigmas=(1.0,) * 8).blur_sigmas) == 8
+    with pytest.raises(ConfigError, match=r"blur_sigmas must be a tuple of at most 8 finite numbers"):
+        JointConfig(blur_sigmas=(1.0,) * 9)
+    with pytest.raises(ConfigError, match=r"blur_sigmas must be a tuple of at most 8") as e:
+        get_method("planar", MethodContext(features="gt", options={"blur_sigmas": ",".join(["1"] * 10000)}))
+    assert str(e.value).endswith("got 10000") and len(str(e.value)) < 200  # not the 10000 values on one line
+
+
 def test_method_option_blurs_both_frames_through_one_function(wall):
     m = get_method("planar", MethodContext(features="gt", options={"blur_sigmas": "4, 2,1,0", "patch_size": 8}))
     assert m.joint.blur_sigmas == (4.0, 2.0, 1.0, 0.0)
