@@ -8,6 +8,11 @@ dropped) and the median per-pair change, and how many Nerfels (or patches) each 
 (``extras.n_selected``: the weak regime keeps at most 64 keypoints, so a request may be capped).
 
     python scripts/nselweak_split.py PNP_RUN RUN [RUN ...] [--cut-r 0.806] [--cut-t 0.0398] [--pairs CSV]
+                                     [--cut-run RUN]
+
+``--cut-run RUN`` cuts each pair at that run's own error on it instead of one number (§3.72: the
+photometric term's drift from the truth, so "PnP errs more" is a start farther from the truth than
+the pair's own photometric minimum).
 
 ``--pairs CSV`` (a pairs file: ``ref,query,...`` with a header) restricts every run to its pairs, so
 runs over all the pairs are read on a subset that another run holds.
@@ -43,13 +48,23 @@ def load(run: str) -> dict[tuple[str, str], dict]:
     return {(p["ref"], p["query"]): p for p in res["pairs"]}
 
 
-def split(pnp: dict, run: dict, key: str, cut: float, scale: float = 1.0) -> dict[str, dict]:
+def split(pnp: dict, run: dict, key: str, cut: float | dict, scale: float = 1.0) -> dict[str, dict]:
     """For PnP's solved pairs that ``run`` holds with error above / at most ``cut`` (in ``key``'s own unit): the run's
     nearer count, the pair count, the sign p and the median change (times ``scale``; failed pairs,
-    which count as farther, left out of the median)."""
+    which count as farther, left out of the median).
+
+    ``cut`` is one number for every pair, or a run (``load``'s ``(ref, query) -> record``) whose own error
+    on each pair is that pair's cut (``--cut-run``: e.g. the drift from the truth of the photometric
+    term alone, the pair's own minimum); a pair that run failed or lacks is on neither side."""
+    def cut_of(k):
+        if not isinstance(cut, dict):
+            return cut
+        c = cut.get(k)
+        return c[key] if c is not None and c["status"] == "ok" else None
     out = {}
-    for side, sel in (("above", lambda e: e > cut), ("below", lambda e: e <= cut)):
-        ks = [k for k, p in pnp.items() if k in run and p["status"] == "ok" and sel(p[key])]
+    for side, sel in (("above", lambda e, c: e > c), ("below", lambda e, c: e <= c)):
+        ks = [k for k, p in pnp.items() if k in run and p["status"] == "ok" and cut_of(k) is not None
+              and sel(p[key], cut_of(k))]
         changes = [run[k][key] - pnp[k][key] if run[k]["status"] == "ok" else float("inf") for k in ks]
         st = sign_test(changes)
         finite = [c * scale for c in changes if np.isfinite(c)]
@@ -100,12 +115,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cut-r", type=float, default=0.806, help="deg (§3.33 part 3)")
     ap.add_argument("--cut-t", type=float, default=0.0398, help="m (§3.33 part 3)")
     ap.add_argument("--pairs", help="only the pairs of this pairs file (ref,query header)")
+    ap.add_argument("--cut-run", help="a run whose own error on each pair is that pair's cut (replaces "
+                    "--cut-r / --cut-t; its failed or missing pairs are on neither side)")
     a = ap.parse_args(argv)
     pnp = {k: p for k, p in load(a.pnp).items() if p["status"] == "ok"}
     if a.pairs:
         keep = pairs_of(a.pairs)
         pnp = {k: p for k, p in pnp.items() if k in keep}
     cuts = {"r_err_deg": a.cut_r, "t_err_m": a.cut_t}
+    if a.cut_run:
+        per_pair = load(a.cut_run)
+        cuts = {"r_err_deg": per_pair, "t_err_m": per_pair}
     for r in a.runs:
         run = load(r)
         if a.pairs:  # the patches and the calibration too, not only the split, over the file's pairs

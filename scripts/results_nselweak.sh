@@ -33,22 +33,7 @@ awk -F, 'NR == 1 || NR % 4 == 2' /work/runs9/pairs/weak150-solved.csv > $OUT/wea
 awk -F, 'NR == 1 || NR % 2 == 0' /work/runs9/pairs/weak150-solved.csv > $OUT/weak150-half.csv   # header + rows 1, 3, 5, ...
 STAGES=${STAGES:-"$OUT/weak150-q.csv $OUT/weak150-half.csv"}; SEC24_STAGES=${SEC24_STAGES:-"$OUT/weak150-q.csv"}
 N12_STAGES=${N12_STAGES:-"$STAGES"}   # + /work/runs9/pairs/weak150-solved.csv: all 51 (not run, §3.59)
-# evp PAIRS OUT ARGS: ev on PAIRS, resuming OUT when it is complete on another pairs file (a stage
-# before); each stage's /usr/bin/time in OUT.time.STAGE, the log appended to OUT.log.
-evp() {
-  local pairs=$1 out=$2; shift 2
-  # done when OUT is complete and holds every pair of PAIRS (a later stage's superset included)
-  if grep -q '"complete": true' "$out/results.json" 2>/dev/null && "$PY" -c '
-import csv, json, sys
-have = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[1]))["pairs"]}
-sys.exit(0 if all((r["ref"], r["query"]) in have for r in csv.DictReader(open(sys.argv[2]))) else 1)' "$out/results.json" "$pairs"; then
-    echo "have $out ($(basename "$pairs"))"; return; fi
-  mkdir -p "$(dirname "$out")"
-  echo "$(date -u +%T) $out ($(basename "$pairs"))"
-  nice -n 10 /usr/bin/time -v -o "$out.time.$(basename "$pairs" .csv)" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
-    PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$@" --pairs "$pairs" --out "$out" >> "$out.log" 2>&1
-}
-cpus() { cat "$1".time* | awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f\n", s}'; }
+# evp (a stage of the pairs) and cpus (its CPU over every stage) come from scripts/runs.sh
 NM="--method nerfels --model assets/models/hololens-000/model.pt --inversion-cache $INV --option strategy=coverage --option photo_weight=chi2"
 SEC="--option lm_fd_schedule=0.004,0.001"   # §3.48's -sec: two secant LM stages over 4 then 1 mm, then the exact solve
 has() { [[ " $PARTS " == *" $1 "* && $COMPARE == 0 ]]; }

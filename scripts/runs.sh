@@ -5,6 +5,11 @@
 #                    complete; one thread, `nice -n 10`, the log in OUT.log and `/usr/bin/time -v`
 #                    (CPU seconds: user + system) in OUT.time.
 #   cpu OUT          the CPU seconds of OUT's run, from OUT.time.
+#   evp PAIRS OUT ARGS...  `ev` on one stage's pairs file PAIRS (a subset of the run's pairs), resuming
+#                    OUT (which must hold only pairs of PAIRS: `nerfels eval` refuses others), skipped
+#                    when OUT is complete and holds every pair of PAIRS; each stage's `/usr/bin/time`
+#                    in OUT.time.STAGE, the log appended to OUT.log.
+#   cpus OUT         the CPU seconds of OUT's run summed over its stages (every OUT.time*).
 #
 # PY is the interpreter (default /work/main/.venv/bin/python, this repo's development venv); the
 # CLI runs from the current directory's checkout (PYTHONPATH=$PWD).
@@ -22,3 +27,20 @@ ev() {
 cpu() {
   awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f\n", s}' "$1.time"
 }
+
+# evp PAIRS OUT ARGS: ev on PAIRS, resuming OUT when it is complete on another pairs file (a stage
+# before); each stage's /usr/bin/time in OUT.time.STAGE, the log appended to OUT.log.
+evp() {
+  local pairs=$1 out=$2; shift 2
+  # done when OUT is complete and holds every pair of PAIRS (a later stage's superset included)
+  if grep -q '"complete": true' "$out/results.json" 2>/dev/null && "$PY" -c '
+import csv, json, sys
+have = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[1]))["pairs"]}
+sys.exit(0 if all((r["ref"], r["query"]) in have for r in csv.DictReader(open(sys.argv[2]))) else 1)' "$out/results.json" "$pairs"; then
+    echo "have $out ($(basename "$pairs"))"; return; fi
+  mkdir -p "$(dirname "$out")"
+  echo "$(date -u +%T) $out ($(basename "$pairs"))"
+  nice -n 10 /usr/bin/time -v -o "$out.time.$(basename "$pairs" .csv)" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
+    PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$@" --pairs "$pairs" --out "$out" >> "$out.log" 2>&1
+}
+cpus() { cat "$1".time* | awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f\n", s}'; }

@@ -100,3 +100,23 @@ def test_pairs_file_restricts_every_run(sp, tmp_path, capsys):
     out = capsys.readouterr().out
     assert "n_selected 20/22/24" in out     # q0's 3 patches lie outside the file
     assert "2 pairs: PnP" in out and "deg PnP above: nearer 0 of 1" in out and "deg PnP below: nearer 1 of 1" in out
+
+
+def test_a_per_pair_cut_from_another_run(sp, tmp_path, capsys):
+    # each pair's cut is the cut run's own error there: q0 (PnP 2.0, cut 1.5) and q1 (3.0, 1.0) lie above,
+    # q2 (0.1, cut 0.5) and q3 (0.2, cut 0.2: at the cut) below; q4's cut run failed and q5 it lacks, so
+    # neither is on any side although one number (0.15) would put both above
+    pnp = _run(tmp_path / "pnp", {"q0": 2.0, "q1": 3.0, "q2": 0.1, "q3": 0.2, "q4": 5.0, "q5": 6.0})
+    cut = _run(tmp_path / "gt", {"q0": 1.5, "q1": 1.0, "q2": 0.5, "q3": 0.2, "q4": 0.01}, status={"q4": "failed"})
+    run = _run(tmp_path / "run", {"q0": 1.6, "q1": 3.5, "q2": 0.3, "q3": 0.1, "q4": 0.1, "q5": 0.1})
+    P, R, C = sp.load(str(pnp)), sp.load(str(run)), sp.load(str(cut))
+    s = sp.split(P, R, "r_err_deg", C)
+    assert (s["above"]["nearer"], s["above"]["n"]) == (1, 2)      # q0 nearer, q1 farther
+    assert (s["below"]["nearer"], s["below"]["n"]) == (1, 2)      # q2 farther, q3 nearer
+    assert s["above"]["median_change"] == pytest.approx(0.05)     # -0.4, +0.5
+    assert s["below"]["median_change"] == pytest.approx(0.05)     # +0.2, -0.1
+    one = sp.split(P, R, "r_err_deg", 0.15)                       # one number: q0, q1, q3, q4, q5 above
+    assert one["above"]["n"] == 5 and one["below"]["n"] == 1
+    sp.main([str(pnp), str(run), "--cut-run", str(cut)])
+    out = capsys.readouterr().out
+    assert "deg PnP above: nearer 1 of 2" in out and "cm PnP below: nearer 1 of 2" in out
