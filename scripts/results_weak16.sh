@@ -17,16 +17,17 @@
 #       reprojection=false --start gt`), all 51 (GT6=1 adds the 6);
 #     4 the plain twin of the 24 (coverage, 24, no bp, the defaults' `photo_weight=mean`), all 51;
 #     5 the 24 + bp with `photo_weight=chi2` (the weighting §3.48-§3.59 ran the weak regime's Nerfels
-#       with: the twin of session 14's plain `nerfels-cov-n24-chi2`, 26 pairs), all 51;
+#       with: the twin of session 14's plain `nerfels-cov-n24-chi2`, 26 pairs), the GT run's 29 pairs;
 #     6 the oracle's own minimum on the same centres: `simulated` 24 + bp coverage GT, and `simulated`
-#       + bp (`keypoints`) GT, all 51.
+#       + bp (`keypoints`) GT, all 51;
+#     7 the oracle 24 + bp GT continued from where its walks stopped (150 iterations more), 13 pairs.
 #   COMPARE=1: only the comparisons (over the runs that are complete).
 # Every eval: scripts/runs.sh's ev (one thread, nice -n 10, /usr/bin/time -v; a complete run is kept).
 # Usage: bash scripts/results_weak16.sh            (from the repository root)
 set -euo pipefail
 source "$(dirname "$0")/runs.sh"
 OUT=${OUT:-runs/s16}; INV=${INV:-/work/cache/inv-hololens-weak}; S14=${S14:-/work/runs14-saved/nselweak/s14/weak150}
-PARTS=${PARTS:-"0 1 2 3 4 5 6"}; COMPARE=${COMPARE:-0}; GT6=${GT6:-0}
+PARTS=${PARTS:-"0 1 2 3 4 5 6 7"}; COMPARE=${COMPARE:-0}; GT6=${GT6:-0}
 Wk=$OUT/weak150; mkdir -p "$Wk"
 PAIRS=/work/runs9/pairs/weak150-solved.csv
 W="../shared/data/hololens-000 --features sift --option features_resize_max=135 --option features_max_keypoints=64 --match-cache /work/cache/hololens-000-sift-weak --workers 1 --threads 1 --no-progress"
@@ -50,14 +51,21 @@ has 2 && ev $Wk/simulated-cov24-bp $W $S --method simulated $COV24 $BP
 # the GT run (~28 CPU s a pair) in two stages, so that a cut leaves pairs spread over the sequence
 # (§3.53: the file's first pairs flatter the Nerfels): the first 6 rows (an earlier start, stopped
 # there; its CPU in nerfels-cov24-bp-gt.time.first6) and every other row (29 pairs), then all 51,
-# with parts 6, 4 and 5 between the stages
+# with parts 6 and 5 between the stages
 awk -F, 'NR <= 7 || NR % 2 == 0' $PAIRS > $OUT/weak150-half6.csv   # header + rows 1-6 + rows 7, 9, 11, ...
 has 3 && evp $OUT/weak150-half6.csv $Wk/nerfels-cov24-bp-gt $W $NM $COV24 $BP $GT
 has 6 && ev $Wk/simulated-cov24-bp-gt $W $S --method simulated $COV24 $BP $GT
 has 6 && ev $Wk/simulated-bp-gt $W $S --method simulated $BP $GT
-has 4 && ev $Wk/nerfels-cov24 $W $S $NM $COV24
-has 5 && ev $Wk/nerfels-cov24-bp-chi2 $W $S $NM $COV24 $BP --option photo_weight=chi2
+# chi2's refinement costs ~5x the defaults' (a second calibrated solve where the first ends): on the
+# GT run's first stage's 29 pairs only (its first start, on the whole file, stopped after 3 pairs)
+has 5 && evp $OUT/weak150-half6.csv $Wk/nerfels-cov24-bp-chi2 $W $NM $COV24 $BP --option photo_weight=chi2
 has 3 && evp $PAIRS $Wk/nerfels-cov24-bp-gt $W $NM $COV24 $BP $GT
+# the oracle's GT walks mostly stop at the 50-iteration cap (40 of 51 with 24 patches): continued from
+# where they stopped, 150 iterations more, on the quarter (every fourth row, 13 pairs)
+awk -F, 'NR == 1 || NR % 4 == 2' $PAIRS > $OUT/weak150-q.csv   # header + rows 1, 5, 9, ...
+has 7 && ev $Wk/simulated-cov24-bp-gt-more --pairs $OUT/weak150-q.csv $W --method simulated $COV24 $BP \
+  --option preset=noise --option reprojection=false --option iters=150 --start $Wk/simulated-cov24-bp-gt/results.json
+has 4 && ev $Wk/nerfels-cov24 $W $S $NM $COV24
 has 3 && [ "$GT6" = 1 ] && ev $Wk/nerfels-bp-gt $W $S $NM $BP $GT
 
 # the comparisons, over the runs that are complete
@@ -78,6 +86,7 @@ compare $(done_ s14-simulated-kp $NER) --baseline $Wk/s14-simulated-kp --line 1 
 [ -n "$(done_ nerfels-cov24)" ] && compare $(done_ nerfels-cov24 nerfels-cov24-bp) --baseline $Wk/nerfels-cov24 --out $OUT/cmp-nrf24bp-vs-plain
 [ -n "$(done_ nerfels-cov24-bp-chi2)" ] && compare $(done_ s14-nerfels-cov-n24-chi2 nerfels-cov24-bp-chi2) --baseline $Wk/s14-nerfels-cov-n24-chi2 --out $OUT/cmp-nrf24bpchi2-vs-s14chi2
 [ -n "$(done_ nerfels-cov24-bp-chi2)" ] && compare $(done_ nerfels-cov24-bp nerfels-cov24-bp-chi2) --baseline $Wk/nerfels-cov24-bp --out $OUT/cmp-nrf24bpchi2-vs-mean
+[ -n "$(done_ simulated-cov24-bp-gt-more)" ] && compare $(done_ s14-pnp-solved simulated-cov24-bp-gt simulated-cov24-bp-gt-more) --baseline $Wk/s14-pnp-solved --out $OUT/cmp-gt-more
 # the two minima on the same centres, from the truth: the Nerfels' against the oracle's
 [ -n "$(done_ nerfels-cov24-bp-gt)" ] && [ -n "$(done_ simulated-cov24-bp-gt)" ] && compare $(done_ simulated-cov24-bp-gt nerfels-cov24-bp-gt) --baseline $Wk/simulated-cov24-bp-gt --out $OUT/cmp-gt-nrf-vs-sim
 [ -n "$(done_ nerfels-bp nerfels-cov24-bp)" ] && compare $(done_ nerfels-bp nerfels-cov24-bp) --baseline $Wk/nerfels-bp --out $OUT/cmp-nrf24bp-vs-nrf6bp
@@ -96,7 +105,7 @@ EOF
   "$PY" scripts/nselweak_split.py $Wk/s14-pnp-solved $(done_ s14-simulated-kp simulated-bp simulated-cov24-bp $NER) --cut-run $Wk/$r > $OUT/split-perpair-$r.txt
 done
 # how far each default end lies from the photometric minimum reached from the truth (one minimum?)
-for pr in "nerfels-cov24-bp nerfels-cov24-bp-gt" "nerfels-cov24-bp-chi2 nerfels-cov24-bp-gt" "simulated-cov24-bp simulated-cov24-bp-gt" "simulated-bp simulated-bp-gt"; do
+for pr in "nerfels-cov24-bp nerfels-cov24-bp-gt" "nerfels-cov24-bp-chi2 nerfels-cov24-bp-gt" "simulated-cov24-bp simulated-cov24-bp-gt" "simulated-bp simulated-bp-gt" "simulated-cov24-bp-gt simulated-cov24-bp-gt-more"; do
   set -- $pr; [ -n "$(done_ $1)" ] && [ -n "$(done_ $2)" ] && "$PY" /work/notes/agree.py $Wk/s14-pnp-solved $Wk/$1 $Wk/$2
 done > $OUT/agree.txt
 for r in $(ls $Wk | grep -v '\.' | grep -v '^s14-'); do ls $Wk/$r.time* > /dev/null 2>&1 && \
