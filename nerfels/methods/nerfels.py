@@ -57,6 +57,14 @@ the refinement then start from), plus
   built); ``renderer=baked`` refuses the option.  ``extras["warm_starts"]`` gives each
   stage's alpha, iterations, losses, stop reason (``converged``), rejected steps and end
   pose (``T_query_ref``); ``iterations`` counts every stage's;
+- ``geometry`` / ``appearance`` (docs/results.md §3.71; ``nerfels.solve.hybrid_patches``): where
+  the rendered surface and its colour come from.  ``geometry``: ``field`` (default: the
+  Nerfels' density) or ``depth`` (the reference depth's points within ``r_s`` of each
+  Nerfel's centre, splatted as the ``simulated`` oracle splats them, on the Nerfels' query
+  pixels); ``appearance``: ``field`` (default: the Nerfels' colour; under ``geometry=depth``
+  each point takes its Nerfel's own render in the reference camera) or ``reference`` (the
+  reference image at each sample's reference projection; under ``geometry=depth`` the
+  oracle on the Nerfels' centres and pixels).  Diagnostics: only the defaults are the method;
 - ``patch_size``: at most ``patch_size^2`` query pixels per Nerfel (16);
 - ``render_coarse``, ``render_fine``: samples per ray and Nerfel in the refinement
   (default 24 and 0; -1: the model's own ``RenderConfig``);
@@ -109,6 +117,8 @@ RENDERER_PARTS = {"baked": ("baked", "baked"), "mlp": ("mlp", "mlp"), "baked-den
                   "baked-colour": ("mlp", "baked")}
 RENDERERS = tuple(RENDERER_PARTS)
 MLP_VIEWS = ("query", "fixed")
+GEOMETRIES = ("field", "depth")  # nerfels.solve.hybrid_patches
+APPEARANCES = ("field", "reference")
 VIEWS_FROM = ("reference", "start")
 
 # The method's own inversion preset: overrides of InversionConfig's "cpu" preset sized
@@ -124,7 +134,7 @@ PAIR_INVERSION = dict(n_hypotheses=4, iters=30, ray_budget=512, n_coarse=12, n_f
 PATCH_DEFAULTS: dict[str, Any] = {
     "renderer": "baked", "bake_resolution": 32, "patch_size": 16, "render_coarse": 24, "render_fine": 0,
     "mlp_view": "query", "bake_colour": "fixed", "bake_density": "activated", "view_from": "reference",
-    "pe_anneal": "",
+    "pe_anneal": "", "geometry": "field", "appearance": "field",
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
     "inversion_texture_res": -1, "inversion_texture_iters": -1, "use_up": True,
@@ -203,7 +213,7 @@ class NerfelSource(PatchSource):
             raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
                               f"got {options['renderer']!r}")
         for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM), ("bake_colour", COLOUR_MODES),
-                             ("bake_density", DENSITY_MODES)):
+                             ("bake_density", DENSITY_MODES), ("geometry", GEOMETRIES), ("appearance", APPEARANCES)):
             if str(options.get(key, PATCH_DEFAULTS[key])) not in allowed:
                 raise ConfigError(f"{self.model_method} option {key!r}: expected one of {', '.join(allowed)}, "
                                   f"got {options[key]!r}")
@@ -248,6 +258,8 @@ class NerfelSource(PatchSource):
                               f"got {text!r}")
         if any(b <= a for a, b in zip(alphas, alphas[1:])):
             raise ConfigError(f"{where}: window positions must increase, got {text!r}")
+        if (str(options.get("geometry", "field")), str(options.get("appearance", "field"))) != ("field", "field"):
+            raise ConfigError(f"{where} windows the Nerfels' own render; it does not take geometry= / appearance=")
         if RENDERER_PARTS[options["renderer"]] == ("baked", "baked"):
             raise ConfigError(f"{where} windows the MLP: it needs renderer=mlp, baked-colour or baked-density, "
                               f"got renderer={options['renderer']}")
@@ -316,7 +328,18 @@ class NerfelSource(PatchSource):
             inversion_reused=int(sum(not isinstance(r, ValueError) and r.reused for r in inverted)),
             n_selected=int(len(kept_idx)), selected=chosen.xy_ref[kept_idx], skipped=skipped, inversion=inv_report,
             up_known=up is not None)
-        return self.nerfel_patches(stage.st, chosen.camera_query, codes, poses, stage)
+        patches = self.nerfel_patches(stage.st, chosen.camera_query, codes, poses, stage)
+        geometry, appearance = str(self.options.get("geometry", "field")), str(self.options.get("appearance", "field"))
+        if patches is None or (geometry, appearance) == ("field", "field"):
+            return patches
+        from nerfels.errors import DatasetError
+        from nerfels.solve.hybrid_patches import hybrid_patches
+        from nerfels.solve.patches import image_tensor
+
+        if geometry == "depth" and (ref.depth is None or ref.depth.shape != ref.rgb.shape[:2]):
+            raise DatasetError(ref.name, f"nerfels option geometry=depth needs the reference frame's depth at the "
+                                         f"colour resolution {ref.rgb.shape[:2]}")
+        return hybrid_patches(patches, geometry, appearance, image_tensor(ref.rgb), ref.depth, chosen.camera_ref)
 
     def nerfel_patches(self, st, cam_query, codes: list, poses: list, stage: PatchStage):
         """``NerfelPatches`` of the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their
@@ -360,7 +383,7 @@ class NerfelSource(PatchSource):
 
     def report(self) -> dict[str, Any]:
         out = {"renderer": self.options["renderer"], "render_config": dataclasses.asdict(self.render)}
-        for key in ("mlp_view", "bake_colour", "bake_density", "view_from", "pe_anneal"):
+        for key in ("mlp_view", "bake_colour", "bake_density", "view_from", "pe_anneal", "geometry", "appearance"):
             if key in self.options and self.options[key] != PATCH_DEFAULTS[key]:
                 out[key] = self.options[key]
         if self.inversion is not None:

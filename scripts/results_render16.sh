@@ -1,0 +1,62 @@
+#!/usr/bin/env bash
+# docs/results.md §3.71 (session 16, helper render16): what in the Nerfels' render holds them at
+# 1.3x PnP on HoloLens.  24 Nerfels + bp (brightness=patch + robust_photo=student-t), photometric only
+# from the truth (GT), holo-22 (22 PnP solves), SIFT through the shared match cache, the shipped model
+# with the shared inversion cache.  The 2 x 2 of geometry (the Nerfels' density / the reference depth's
+# splatted points) x colour (the Nerfels' / the reference image's), all on the Nerfels' own centres and
+# query pixels (`--option geometry=field|depth --option appearance=field|reference`, nerfels.solve.hybrid_patches);
+# §3.67's step 2 on HoloLens (the Nerfels on the rows the oracle's coverage keeps, scripts/redk_patches.py
+# refine ... masked); then levers on the half that carries the gap, one at a time.
+# Baselines (session 15, saved; their first 3 pairs reproduced bit for bit on today's main):
+#   /work/runs15-saved/bstH/bH/nrf24-bp-gt (the Nerfels), sim24-bp-gt (the oracle), h150-nrf24-bp-gt.
+#   bash scripts/results_render16.sh [check] [hyb] [masked] [lev] [h150] [report]   (default: all; resumable)
+set -euo pipefail
+cd "$(dirname "$0")/.."
+source scripts/runs.sh
+OUT=${OUT:-runs/r16}
+WHAT=${*:-check hyb masked lev report}
+mkdir -p "$OUT"
+has() { [[ " $WHAT " == *" $1 "* ]]; }
+B=/work/runs9/base; S15=/work/runs15-saved/bstH/bH; P=/work/runs9/pairs
+D=(../shared/data/hololens-000 --features sift --match-cache /work/cache/hololens-000-sift --workers 1 --threads 1 --no-progress)
+NRF=(--method nerfels --model assets/models/hololens-000/model.pt --inversion-cache /work/cache/inv-hololens)
+BP=(--option brightness=patch --option robust_photo=student-t)
+GT=(--option preset=noise --option reprojection=false --start gt --option n_select=24 "${BP[@]}")
+H22=(--pairs "$P/holo-22.csv")
+RP=(nice -n 10 env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" scripts/redk_patches.py)
+HM=(--model assets/models/hololens-000/model.pt --match-cache /work/cache/hololens-000-sift
+    --inversion-cache /work/cache/inv-hololens --n 24 --option brightness=patch --option robust_photo=student-t)
+head -4 "$P/holo-22.csv" > "$OUT/h3.csv"
+CMP=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+
+if has check; then  # the saved baselines on today's tree: first 3 pairs
+  ev "$OUT/chk-nrf24-bp-gt" "${D[@]}" --pairs "$OUT/h3.csv" "${NRF[@]}" "${GT[@]}"
+  ev "$OUT/chk-sim24-bp-gt" "${D[@]}" --pairs "$OUT/h3.csv" --method simulated "${GT[@]}"
+  [[ -f "$OUT/ref3/oracle-on-N/results.json" ]] || "${RP[@]}" refine ../shared/data/hololens-000 "$OUT/h3.csv" "$OUT/ref3" \
+    "${HM[@]}" --variants plain,oracle-on-N > "$OUT/ref3.log" 2>&1
+fi
+if has hyb; then  # geometry x appearance on the Nerfels' centres and pixels (field/field = the saved Nerfels run)
+  for ga in "field reference" "depth field" "depth reference"; do
+    set -- $ga
+    ev "$OUT/g$1-a$2" "${D[@]}" "${H22[@]}" "${NRF[@]}" "${GT[@]}" --option geometry=$1 --option appearance=$2
+  done
+fi
+if has masked; then  # §3.67 step 2: the Nerfels on the rows the oracle's coverage keeps at the truth
+  [[ -f "$OUT/ref22/masked/results.json" ]] && grep -q '"complete": true' "$OUT/ref22/masked/results.json" || \
+    "${RP[@]}" refine ../shared/data/hololens-000 "$P/holo-22.csv" "$OUT/ref22" "${HM[@]}" --variants masked \
+      > "$OUT/ref22.log" 2>&1
+fi
+if has lev; then  # levers, one at a time (LEVERS: names below)
+  for l in ${LEVERS:-c48 b48 raw mlp depth}; do
+    case $l in
+      c48)   o=(--option render_coarse=48) ;;
+      b48)   o=(--option bake_resolution=48) ;;
+      raw)   o=(--option bake_density=raw) ;;
+      mlp)   o=(--option renderer=mlp) ;;
+      depth) o=(--option inversion_preset=depth) ;;
+      it16)  o=(--option inversion_iters=16) ;;
+      *) echo "unknown lever $l"; exit 2 ;;
+    esac
+    ev "$OUT/lev-$l" "${D[@]}" "${H22[@]}" "${NRF[@]}" "${GT[@]}" "${o[@]}"
+  done
+fi
