@@ -60,3 +60,33 @@ if has lev; then  # levers, one at a time (LEVERS: names below)
     ev "$OUT/lev-$l" "${D[@]}" "${H22[@]}" "${NRF[@]}" "${GT[@]}" "${o[@]}"
   done
 fi
+if has h150; then  # the best lever (H150LEVER: its options) on holo-150's 102 PnP solves, from the truth
+  # shellcheck disable=SC2206
+  o=(${H150OPTS:?set H150OPTS to the lever\'s options, e.g. "--option render_coarse=48"})
+  ev "$OUT/h150-${H150TAG:-lev}" "${D[@]}" --pairs "$P/holo-150-ok.csv" "${NRF[@]}" "${GT[@]}" "${o[@]}"
+fi
+if has report; then
+  N=$S15/nrf24-bp-gt; S=$S15/sim24-bp-gt
+  HY=("$OUT/gfield-areference" "$OUT/gdepth-afield" "$OUT/gdepth-areference")
+  [[ -f "$OUT/ref22/masked/results.json" ]] && HY+=("$OUT/ref22/masked")
+  LV=(); for r in "$OUT"/lev-*; do [[ -f "$r/results.json" ]] && LV+=("$r"); done
+  "${CMP[@]}" "$N" "$S" "${HY[@]}" "${LV[@]}" --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-pnp" > /dev/null
+  "${CMP[@]}" "$S" "${HY[@]}" "${LV[@]}" --baseline "$N" --out "$OUT/cmp-n" > /dev/null
+  "${CMP[@]}" "$N" "${HY[@]}" "${LV[@]}" --baseline "$S" --out "$OUT/cmp-s" > /dev/null
+  "${CMP[@]}" "$OUT/gdepth-afield" "$N" "$OUT/gfield-areference" --baseline "$OUT/gdepth-areference" --out "$OUT/cmp-son" > /dev/null
+  T=(env PYTHONPATH=$PWD "$PY" scripts/render16_table.py)
+  echo "== the 2 x 2 and the oracle (holo-22, 24 + bp, from the truth)"
+  "${T[@]}" --run "$N" --run "$S" "${HY[@]/#/--run=}" --against PnP="$OUT/cmp-pnp" --against N="$OUT/cmp-n" \
+    --against S@N="$OUT/cmp-son" --cpu
+  [[ ${#LV[@]} -gt 0 ]] && { echo "== levers"; "${T[@]}" "${LV[@]/#/--run=}" --against PnP="$OUT/cmp-pnp" \
+    --against N="$OUT/cmp-n" --against S="$OUT/cmp-s" --cpu; }
+  for c in cmp-pnp cmp-n cmp-s cmp-son; do echo "== $c"; grep -E 'Holm' "$OUT/$c/table.md" || true; done
+  for r in "${HY[@]}" "${LV[@]}"; do echo "agree $r N: $("$PY" /work/notes/agree.py "$r" "$N" 2>&1 | tail -1)"; done
+  if [[ -f "$OUT/h150-${H150TAG:-lev}/results.json" ]]; then
+    H150N=$S15/h150-nrf24-bp-gt
+    "${CMP[@]}" "$H150N" "$OUT/h150-${H150TAG:-lev}" --baseline $B/H150-pnp --line 0.75 --out "$OUT/cmp-h150-pnp" > /dev/null
+    "${CMP[@]}" "$OUT/h150-${H150TAG:-lev}" --baseline "$H150N" --out "$OUT/cmp-h150-n" > /dev/null
+    "${T[@]}" --run "$H150N" --run "$OUT/h150-${H150TAG:-lev}" --against PnP="$OUT/cmp-h150-pnp" \
+      --against N="$OUT/cmp-h150-n" --cpu
+  fi
+fi

@@ -254,3 +254,45 @@ def test_pe_anneal_runs_warm_started_stages(nerfels_scene):
             get_method("nerfels", _context(nerfels_scene, renderer="mlp", pe_anneal=bad))
     with pytest.raises(ConfigError, match="pe_anneal.*renderer=baked"):
         get_method("nerfels", _context(nerfels_scene, pe_anneal="2"))
+
+
+def test_geometry_and_appearance_hybrids(nerfels_scene):
+    """docs/results.md §3.71's 2 x 2 through the method: ``appearance=reference`` keeps the
+    Nerfels' pixels and mask and colours them by the reference; ``geometry=depth`` splats the
+    reference depth around the Nerfels' centres on their pixels (``appearance=reference``:
+    the oracle there, ``field``: the Nerfels' reference-view colour); the defaults are the
+    Nerfels bit for bit; a wrong value is one line naming the option."""
+    from nerfels.methods.stages import RefinementCapture
+    from nerfels.solve.hybrid_patches import ReferenceColourPatches
+    from nerfels.solve.splat import SplatPatches
+
+    seq = open_sequence(nerfels_scene.seq)
+    ref, query = seq[4], seq[5]
+
+    def run(**options):
+        cap = RefinementCapture()
+        ctx = _context(nerfels_scene, iters=2, **options)
+        res = get_method("nerfels", dataclasses.replace(ctx, refinement_capture=cap)).estimate(ref, query)
+        assert res.status == "ok", res.reason
+        return res, cap.patch_model
+
+    base, pm0 = run()
+    same, _ = run(geometry="field", appearance="field")
+    assert np.array_equal(same.T_query_ref, base.T_query_ref)
+    rc, prc = run(appearance="reference")
+    assert isinstance(prc, ReferenceColourPatches) and torch.equal(prc.uv, pm0.uv)
+    assert rc.extras["appearance"] == "reference"
+    dr, pdr = run(geometry="depth", appearance="reference")
+    df, pdf = run(geometry="depth")
+    for pm in (pdr, pdf):
+        assert isinstance(pm, SplatPatches) and torch.equal(pm.uv, pm0.uv)
+        np.testing.assert_allclose(pm.centres, pm0.T_ref_nerfel[:, :3, 3].numpy(), rtol=0, atol=0)
+    assert torch.equal(pdr.clouds.points, pdf.clouds.points) and not torch.equal(pdr.clouds.colour, pdf.clouds.colour)
+    # all four render the same scene at the same pose: their starting costs are alike
+    loss = [r.extras["loss_initial"]["photometric"] for r in (base, rc, dr, df)]
+    assert max(loss) < 3 * min(loss), loss
+    for key, bad in (("geometry", "plane"), ("appearance", "query")):
+        with pytest.raises(ConfigError, match=key):
+            get_method("nerfels", _context(nerfels_scene, **{key: bad}))
+    with pytest.raises(ConfigError, match="pe_anneal"):
+        get_method("nerfels", _context(nerfels_scene, renderer="mlp", pe_anneal="4", appearance="reference"))
