@@ -19,14 +19,25 @@ import sys
 from pathlib import Path
 
 
-def find_row(compare: dict, name: str) -> dict | None:
-    """The ``paired`` entry of ``compare`` (a compare.json) whose label ends ``[name]``, or
-    whose label is the run's own (no bracket: a compare of one run per method)."""
-    for r in compare["paired"]["runs"]:
+def find_row(compare: dict, name: str, plain: str | None = None) -> dict | None:
+    """The ``paired`` entry of ``compare`` (a compare.json) whose label ends ``[name]``, else
+    the one labelled ``plain`` (``"method / features"``: compare adds no ``[name]`` to a run
+    that is the only one of its method)."""
+    rows = compare["paired"]["runs"]
+    for r in rows:
         m = re.search(r"\[([^\]]+)\]$", r["label"])
         if m and m.group(1) == name:
             return r
-    return None
+    return next((r for r in rows if plain is not None and r["label"] == plain), None)
+
+
+def plain_label(run: Path) -> str | None:
+    """``"method / features"`` of a run's results.json (None when it cannot be read)."""
+    try:
+        d = json.loads((run / "results.json").read_text())
+        return f"{d['method']} / {d['features']}"
+    except (OSError, ValueError, KeyError):
+        return None
 
 
 def cell(axis: dict, scale: float) -> str:
@@ -55,7 +66,7 @@ def table(runs: list[str], against: list[tuple[str, str]], cpu: bool) -> str:
     out = ["| " + " | ".join(head) + " |", "|" + "---|" * len(head)]
     for run in runs:
         name = Path(run).name
-        rows = [(n, find_row(c, name)) for n, c in docs]
+        rows = [(n, find_row(c, name, plain_label(Path(run)))) for n, c in docs]
         first = next((r for _, r in rows if r is not None), None)
         med = "–" if first is None else f"{first['r']['median_other']:.3f} / {100 * first['t']['median_other']:.2f}"
         cells = [name, med]

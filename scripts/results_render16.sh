@@ -55,15 +55,27 @@ if has lev; then  # levers, one at a time (LEVERS: names below)
       mlp)   o=(--option renderer=mlp) ;;
       depth) o=(--option inversion_preset=depth) ;;
       it16)  o=(--option inversion_iters=16) ;;
+      pv)    o=(--option bake_colour=per_voxel) ;;
+      vs)    o=(--option view_from=start) ;;
       *) echo "unknown lever $l"; exit 2 ;;
     esac
     ev "$OUT/lev-$l" "${D[@]}" "${H22[@]}" "${NRF[@]}" "${GT[@]}" "${o[@]}"
   done
 fi
+if has i200; then  # the splat-based hybrids stop at the 50-iteration cap on 14-15 of 22 pairs: the same with 200
+  for ga in ${I200:-depth-field depth-reference}; do  # geometry-appearance
+    set -- ${ga/-/ }
+    ev "$OUT/g$1-a$2-i200" "${D[@]}" "${H22[@]}" "${NRF[@]}" "${GT[@]}" --option geometry=$1 --option appearance=$2 \
+      --option iters=200
+  done
+fi
 if has h150; then  # the best lever (H150LEVER: its options) on holo-150's 102 PnP solves, from the truth
   # shellcheck disable=SC2206
   o=(${H150OPTS:?set H150OPTS to the lever\'s options, e.g. "--option render_coarse=48"})
-  ev "$OUT/h150-${H150TAG:-lev}" "${D[@]}" --pairs "$P/holo-150-ok.csv" "${NRF[@]}" "${GT[@]}" "${o[@]}"
+  # H150N: the first H150N of the 102 pairs only (cut for the session's time)
+  h150=$P/holo-150-ok.csv
+  if [[ -n "${H150N:-}" ]]; then head -n $((H150N + 1)) "$P/holo-150-ok.csv" > "$OUT/holo-150-ok-$H150N.csv"; h150=$OUT/holo-150-ok-$H150N.csv; fi
+  ev "$OUT/h150-${H150TAG:-lev}" "${D[@]}" --pairs "$h150" "${NRF[@]}" "${GT[@]}" "${o[@]}"
 fi
 if has report; then
   N=$S15/nrf24-bp-gt; S=$S15/sim24-bp-gt

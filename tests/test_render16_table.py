@@ -39,3 +39,13 @@ def test_rows_by_folder_name_and_cpu(tmp_path):
     assert out[2].endswith("| – | 160 |")  # run-a is not in cmp-n; 150.5 + 9.5 CPU s
     assert "| run-b | 0.200 / 3.10 | 0.50 (0.40–0.60); 3 of 22 (0.001)" in out[3] and "0.90 (0.80–1.00); 14 of 22" in out[3]
     assert out[3].endswith("| – |")  # no .time file
+
+
+def test_a_run_alone_of_its_method_is_found_by_its_plain_label(tmp_path):
+    a = _compare(tmp_path, "cmp", [{"label": "simulated / sift", "r": _axis(0.76, 0.5, 1.1, 13, 9, 0.52, 0.247),
+                                    "t": _axis(1.07, 0.6, 1.3, 9, 13, 0.52, 0.0166)}])
+    run = tmp_path / "sim24"
+    run.mkdir()
+    (run / "results.json").write_text(json.dumps({"method": "simulated", "features": "sift"}))
+    out = rt.table([str(run)], [("PnP", str(a))], cpu=False).splitlines()
+    assert out[2].startswith("| sim24 | 0.247 / 1.66 | 0.76 (0.50–1.10); 13 of 22")
