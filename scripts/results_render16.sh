@@ -4,7 +4,7 @@
 # from the truth (GT), holo-22 (22 PnP solves), SIFT through the shared match cache, the shipped model
 # with the shared inversion cache.  The 2 x 2 of geometry (the Nerfels' density / the reference depth's
 # splatted points) x colour (the Nerfels' / the reference image's), all on the Nerfels' own centres and
-# query pixels (`--option geometry=field|depth --option appearance=field|reference`, nerfels.solve.hybrid_patches);
+# query pixels (`--option geometry=field|depth --option appearance=field|reference`, nerfels.solve.nerfel_patches, nerfels.solve.splat.depth_patches);
 # §3.67's step 2 on HoloLens (the Nerfels on the rows the oracle's coverage keeps, scripts/redk_patches.py
 # refine ... masked); then levers on the half that carries the gap, one at a time.
 # Baselines (session 15, saved; their first 3 pairs reproduced bit for bit on today's main):

@@ -57,7 +57,8 @@ the refinement then start from), plus
   built); ``renderer=baked`` refuses the option.  ``extras["warm_starts"]`` gives each
   stage's alpha, iterations, losses, stop reason (``converged``), rejected steps and end
   pose (``T_query_ref``); ``iterations`` counts every stage's;
-- ``geometry`` / ``appearance`` (docs/results.md §3.71; ``nerfels.solve.hybrid_patches``): where
+- ``geometry`` / ``appearance`` (docs/results.md §3.71; ``nerfels.solve.nerfel_patches.ReferenceColourPatches``,
+  ``nerfels.solve.splat.depth_patches``): where
   the rendered surface and its colour come from.  ``geometry``: ``field`` (default: the
   Nerfels' density) or ``depth`` (the reference depth's points within ``r_s`` of each
   Nerfel's centre, splatted as the ``simulated`` oracle splats them, on the Nerfels' query
@@ -117,8 +118,6 @@ RENDERER_PARTS = {"baked": ("baked", "baked"), "mlp": ("mlp", "mlp"), "baked-den
                   "baked-colour": ("mlp", "baked")}
 RENDERERS = tuple(RENDERER_PARTS)
 MLP_VIEWS = ("query", "fixed")
-GEOMETRIES = ("field", "depth")  # nerfels.solve.hybrid_patches
-APPEARANCES = ("field", "reference")
 VIEWS_FROM = ("reference", "start")
 
 # The method's own inversion preset: overrides of InversionConfig's "cpu" preset sized
@@ -208,6 +207,7 @@ class NerfelSource(PatchSource):
 
     def __init__(self, options: dict[str, Any], context: MethodContext, model=None):
         from nerfels.render.baked import COLOUR_MODES, DENSITY_MODES, BakeConfig
+        from nerfels.solve.nerfel_patches import APPEARANCES, GEOMETRIES
 
         if options["renderer"] not in RENDERERS:
             raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
@@ -333,13 +333,16 @@ class NerfelSource(PatchSource):
         if patches is None or (geometry, appearance) == ("field", "field"):
             return patches
         from nerfels.errors import DatasetError
-        from nerfels.solve.hybrid_patches import hybrid_patches
+        from nerfels.solve.nerfel_patches import ReferenceColourPatches
         from nerfels.solve.patches import image_tensor
+        from nerfels.solve.splat import depth_patches
 
-        if geometry == "depth" and (ref.depth is None or ref.depth.shape != ref.rgb.shape[:2]):
+        if geometry == "field":  # the Nerfels' density, the reference's colour
+            return ReferenceColourPatches(patches, image_tensor(ref.rgb), chosen.camera_ref)
+        if ref.depth is None or ref.depth.shape != ref.rgb.shape[:2]:
             raise DatasetError(ref.name, f"nerfels option geometry=depth needs the reference frame's depth at the "
                                          f"colour resolution {ref.rgb.shape[:2]}")
-        return hybrid_patches(patches, geometry, appearance, image_tensor(ref.rgb), ref.depth, chosen.camera_ref)
+        return depth_patches(patches, image_tensor(ref.rgb), ref.depth, chosen.camera_ref, appearance)
 
     def nerfel_patches(self, st, cam_query, codes: list, poses: list, stage: PatchStage):
         """``NerfelPatches`` of the Nerfels (``codes``: ``[d_c]`` tensors, ``poses``: their

@@ -56,10 +56,15 @@ the disc's area, ``d / sigma >~ 3.2`` (``g < 0.006``); the tests bound the diffe
 from ``splat_reference``, the dense slow path over all points.  The choice is discrete,
 so the gradient is that of the rendering with the chosen neighbours (exact: it is
 constant near any pose).
+
+``depth_patches``: this splat on a Nerfel model's centres and query pixels, coloured by the
+reference or by the Nerfels' own reference-view render (docs/results.md §3.71; the ``nerfels``
+method's ``geometry=depth``; ``nerfels.solve.nerfel_patches``' hybrids).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import asdict, dataclass
 
@@ -71,7 +76,7 @@ from nerfels._config import check_fields, setting
 from nerfels.errors import ConfigError
 from nerfels.geometry.camera import PinholeCamera
 from nerfels.geometry.se3 import transform_points
-from nerfels.solve.nerfel_patches import _axis_pixels, patch_pixels
+from nerfels.solve.nerfel_patches import APPEARANCES, NerfelPatches, _axis_pixels, nerfel_reference_colours, patch_pixels
 from nerfels.solve.patches import PatchPrediction, inside_bilinear
 
 # Points closer than this to the query camera's plane (metres) are not splatted.
@@ -359,4 +364,25 @@ class SplatPatches:
         return {"model": self.name, **asdict(self.settings), "n_points": self.clouds.n_points.tolist()}
 
 
-__all__ = ["SplatConfig", "SplatPatches", "PointClouds", "extract_clouds", "nearest_points", "splat", "splat_reference"]
+def depth_patches(base: NerfelPatches, ref_image: Tensor,  # [3, H, W] in [0, 1]
+                  depth_ref: np.ndarray,  # [H, W] metres, 0 = invalid
+                  camera_ref: PinholeCamera, appearance: str, config: SplatConfig | None = None) -> SplatPatches:
+    """The oracle's splat of the reference depth around the Nerfels' centres, on their query
+    pixels, coloured by the reference (``appearance="reference"``) or by each Nerfel's own
+    reference render (``"field"``; module docstring)."""
+    if appearance not in APPEARANCES:
+        raise ConfigError(f"depth_patches: appearance must be one of {', '.join(APPEARANCES)}, got {appearance!r}")
+    cfg = config or SplatConfig(radius=float(base.render.radius), patch_size=base.size)
+    if abs(cfg.radius - float(base.render.radius)) > 1e-12 or cfg.patch_size != base.size:
+        raise ValueError("depth_patches: the splat's radius and patch size must be the Nerfels'")
+    centres = base.T_ref_nerfel[:, :3, 3].numpy()
+    sp = SplatPatches(ref_image, depth_ref, centres, camera_ref, base.camera, cfg)
+    sp.uv, sp.inside = base.uv.clone(), base.inside.clone()  # the Nerfels' own query pixels
+    if appearance == "field":
+        col = nerfel_reference_colours(base, sp.clouds.points, sp.clouds.valid)
+        sp.clouds = dataclasses.replace(sp.clouds, colour=col)
+    return sp
+
+
+__all__ = ["SplatConfig", "SplatPatches", "PointClouds", "depth_patches", "extract_clouds", "nearest_points", "splat",
+           "splat_reference"]

@@ -263,7 +263,7 @@ def test_geometry_and_appearance_hybrids(nerfels_scene):
     the oracle there, ``field``: the Nerfels' reference-view colour); the defaults are the
     Nerfels bit for bit; a wrong value is one line naming the option."""
     from nerfels.methods.stages import RefinementCapture
-    from nerfels.solve.hybrid_patches import ReferenceColourPatches
+    from nerfels.solve.nerfel_patches import ReferenceColourPatches
     from nerfels.solve.splat import SplatPatches
 
     seq = open_sequence(nerfels_scene.seq)

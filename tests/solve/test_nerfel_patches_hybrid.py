@@ -1,4 +1,5 @@
-"""nerfels.solve.hybrid_patches: the Nerfels' geometry with the reference's colour, and the
+"""The Nerfel/oracle hybrids (``nerfels.solve.nerfel_patches.ReferenceColourPatches``,
+``nerfels.solve.splat.depth_patches``): the Nerfels' geometry with the reference's colour, and the
 reference depth's surface with the Nerfels' colour (docs/results.md §3.71).
 
 - In the reference camera itself the reference colour projected onto *any* density is the
@@ -22,10 +23,8 @@ from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera, make_pose, se3_exp, se3_inverse
 from nerfels.render import RenderConfig, render_nerfels
 from nerfels.render.baked import BakeConfig
-from nerfels.solve.hybrid_patches import (ReferenceColourPatches, depth_patches, hybrid_patches,
-                                          nerfel_reference_colours)
-from nerfels.solve.nerfel_patches import NerfelPatches, bake_nerfels
-from nerfels.solve.splat import SplatConfig, SplatPatches
+from nerfels.solve.nerfel_patches import NerfelPatches, ReferenceColourPatches, bake_nerfels, nerfel_reference_colours
+from nerfels.solve.splat import SplatConfig, SplatPatches, depth_patches
 
 f64 = torch.float64
 R_S = 0.3
@@ -175,16 +174,13 @@ def test_depth_splat_with_the_nerfels_colour_is_the_oracle_when_the_image_is_the
     assert torch.equal(col, hyb.clouds.colour)
 
 
-def test_hybrid_choices():
+def test_depth_patches_choices():
     cam = _cam()
     T_rn, codes = _two_nerfels()
     base = NerfelPatches(BlobField(), codes, T_rn, torch.eye(4, dtype=f64), cam, RenderConfig(radius=R_S),
                          patch_size=8)
     img, depth = _image(cam), np.full((120, 160), 1.85)
-    assert hybrid_patches(base, "field", "field", img, depth, cam) is base
-    assert isinstance(hybrid_patches(base, "field", "reference", img, depth, cam), ReferenceColourPatches)
-    assert isinstance(hybrid_patches(base, "depth", "field", img, depth, cam), SplatPatches)
-    with pytest.raises(ConfigError, match="geometry must be one of field, depth"):
-        hybrid_patches(base, "plane", "field", img, depth, cam)
-    with pytest.raises(ConfigError, match="appearance"):
-        hybrid_patches(base, "field", "query", img, depth, cam)
+    with pytest.raises(ConfigError, match="appearance must be one of field, reference"):
+        depth_patches(base, img, depth, cam, "query")
+    with pytest.raises(ValueError, match="radius and patch size"):
+        depth_patches(base, img, depth, cam, "field", SplatConfig(radius=R_S, patch_size=12))
