@@ -4,17 +4,20 @@
 # from the truth (GT), holo-22 (22 PnP solves), SIFT through the shared match cache, the shipped model
 # with the shared inversion cache.  The 2 x 2 of geometry (the Nerfels' density / the reference depth's
 # splatted points) x colour (the Nerfels' / the reference image's), all on the Nerfels' own centres and
-# query pixels (`--option geometry=field|depth --option appearance=field|reference`, nerfels.solve.nerfel_patches, nerfels.solve.splat.depth_patches);
+# query pixels (`--option geometry=field|depth --option appearance=field|reference`;
+# nerfels.solve.nerfel_patches.ReferenceColourPatches, nerfels.solve.splat.depth_patches);
 # §3.67's step 2 on HoloLens (the Nerfels on the rows the oracle's coverage keeps, scripts/redk_patches.py
 # refine ... masked); then levers on the half that carries the gap, one at a time.
 # Baselines (session 15, saved; their first 3 pairs reproduced bit for bit on today's main):
 #   /work/runs15-saved/bstH/bH/nrf24-bp-gt (the Nerfels), sim24-bp-gt (the oracle), h150-nrf24-bp-gt.
-#   bash scripts/results_render16.sh [check] [hyb] [masked] [lev] [h150] [report]   (default: all; resumable)
+#   bash scripts/results_render16.sh [check] [hyb] [masked] [lev] [report]   (default: these; resumable)
+#   H150N=25 H150TAG=depth25 H150OPTS="--option inversion_preset=depth" bash scripts/results_render16.sh h150
+#   (docs/results.md §3.71 table 3: the first 25 of holo-150's 102, cut for time; `report` then adds it)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/r16}
-WHAT=${*:-check hyb masked lev report}
+WHAT=${*:-check hyb masked lev report}   # also: i200 (not run in session 16), h150 (H150N, H150OPTS, H150TAG)
 mkdir -p "$OUT"
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 B=/work/runs9/base; S15=/work/runs15-saved/bstH/bH; P=/work/runs9/pairs
@@ -47,7 +50,7 @@ if has masked; then  # §3.67 step 2: the Nerfels on the rows the oracle's cover
       > "$OUT/ref22.log" 2>&1
 fi
 if has lev; then  # levers, one at a time (LEVERS: names below)
-  for l in ${LEVERS:-c48 b48 raw mlp depth}; do
+  for l in ${LEVERS:-c48 raw pv b48 depth}; do
     case $l in
       c48)   o=(--option render_coarse=48) ;;
       b48)   o=(--option bake_resolution=48) ;;
@@ -78,27 +81,44 @@ if has h150; then  # the best lever (H150LEVER: its options) on holo-150's 102 P
   ev "$OUT/h150-${H150TAG:-lev}" "${D[@]}" --pairs "$h150" "${NRF[@]}" "${GT[@]}" "${o[@]}"
 fi
 if has report; then
-  N=$S15/nrf24-bp-gt; S=$S15/sim24-bp-gt
-  HY=("$OUT/gfield-areference" "$OUT/gdepth-afield" "$OUT/gdepth-areference")
-  [[ -f "$OUT/ref22/masked/results.json" ]] && HY+=("$OUT/ref22/masked")
-  LV=(); for r in "$OUT"/lev-*; do [[ -f "$r/results.json" ]] && LV+=("$r"); done
-  "${CMP[@]}" "$N" "$S" "${HY[@]}" "${LV[@]}" --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-pnp" > /dev/null
-  "${CMP[@]}" "$S" "${HY[@]}" "${LV[@]}" --baseline "$N" --out "$OUT/cmp-n" > /dev/null
-  "${CMP[@]}" "$N" "${HY[@]}" "${LV[@]}" --baseline "$S" --out "$OUT/cmp-s" > /dev/null
-  "${CMP[@]}" "$OUT/gdepth-afield" "$N" "$OUT/gfield-areference" --baseline "$OUT/gdepth-areference" --out "$OUT/cmp-son" > /dev/null
+  N=$S15/nrf24-bp-gt; S=$S15/sim24-bp-gt; SON=$OUT/gdepth-areference
+  HY=("$OUT/gfield-areference" "$OUT/gdepth-afield" "$SON" "$OUT/ref22/masked")
+  LV=(); for l in c48 raw pv b48 depth; do [[ -f "$OUT/lev-$l/results.json" ]] && LV+=("$OUT/lev-$l"); done
+  # table 1: the 2 x 2 and the oracle against PnP, the Nerfels (N) and the oracle on their footprint (S@N)
+  "${CMP[@]}" "$N" "$S" "${HY[@]}" --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-pnp" > /dev/null
+  "${CMP[@]}" "$S" "${HY[@]}" --baseline "$N" --out "$OUT/cmp-n" > /dev/null
+  "${CMP[@]}" "$OUT/gdepth-afield" "$N" "$OUT/gfield-areference" "$S" "$OUT/ref22/masked" --baseline "$SON" \
+    --out "$OUT/cmp-son" > /dev/null
+  "${CMP[@]}" "$OUT/gdepth-afield" --baseline "$OUT/gfield-areference" --out "$OUT/cmp-hyb" > /dev/null
   T=(env PYTHONPATH=$PWD "$PY" scripts/render16_table.py)
-  echo "== the 2 x 2 and the oracle (holo-22, 24 + bp, from the truth)"
+  echo "== table 1 (holo-22, 24 + bp, from the truth)"
   "${T[@]}" --run "$N" --run "$S" "${HY[@]/#/--run=}" --against PnP="$OUT/cmp-pnp" --against N="$OUT/cmp-n" \
     --against S@N="$OUT/cmp-son" --cpu
-  [[ ${#LV[@]} -gt 0 ]] && { echo "== levers"; "${T[@]}" "${LV[@]/#/--run=}" --against PnP="$OUT/cmp-pnp" \
-    --against N="$OUT/cmp-n" --against S="$OUT/cmp-s" --cpu; }
-  for c in cmp-pnp cmp-n cmp-s cmp-son; do echo "== $c"; grep -E 'Holm' "$OUT/$c/table.md" || true; done
-  for r in "${HY[@]}" "${LV[@]}"; do echo "agree $r N: $("$PY" /work/notes/agree.py "$r" "$N" 2>&1 | tail -1)"; done
-  if [[ -f "$OUT/h150-${H150TAG:-lev}/results.json" ]]; then
-    H150N=$S15/h150-nrf24-bp-gt
-    "${CMP[@]}" "$H150N" "$OUT/h150-${H150TAG:-lev}" --baseline $B/H150-pnp --line 0.75 --out "$OUT/cmp-h150-pnp" > /dev/null
-    "${CMP[@]}" "$OUT/h150-${H150TAG:-lev}" --baseline "$H150N" --out "$OUT/cmp-h150-n" > /dev/null
-    "${T[@]}" --run "$H150N" --run "$OUT/h150-${H150TAG:-lev}" --against PnP="$OUT/cmp-h150-pnp" \
-      --against N="$OUT/cmp-h150-n" --cpu
+  "${T[@]}" --run "$OUT/gdepth-afield" --against "the other hybrid=$OUT/cmp-hyb"
+  for r in "$S" "$OUT/gdepth-afield" "$N" "$OUT/gfield-areference"; do "$PY" /work/notes/agree.py "$SON" "$r" | tail -1; done
+  "$PY" /work/notes/agree.py "$N" "$OUT/gfield-areference" | tail -1
+  # table 2: the levers
+  if [[ ${#LV[@]} -gt 0 ]]; then
+    "${CMP[@]}" "${LV[@]}" --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-lev-pnp" > /dev/null
+    "${CMP[@]}" "${LV[@]}" --baseline "$N" --out "$OUT/cmp-lev-n" > /dev/null
+    "${CMP[@]}" "${LV[@]}" --baseline "$SON" --out "$OUT/cmp-lev-son" > /dev/null
+    echo "== table 2 (levers)"
+    "${T[@]}" "${LV[@]/#/--run=}" --against PnP="$OUT/cmp-lev-pnp" --against N="$OUT/cmp-lev-n" \
+      --against S@N="$OUT/cmp-lev-son" --cpu
+    for r in "${LV[@]}"; do "$PY" /work/notes/agree.py "$r" "$N" | tail -1; done
   fi
+  "$PY" scripts/stop_split.py $B/H-pnp "$N" "$S" "${HY[@]:0:3}" "${LV[@]}" | grep '^|'
+  for c in cmp-pnp cmp-n cmp-son cmp-lev-pnp cmp-lev-n cmp-lev-son; do
+    [[ -f "$OUT/$c/table.md" ]] && echo "$c: $(grep Holm "$OUT/$c/table.md")"
+  done
+  # table 3: holo-150 (the cut H150N run against the saved Nerfels on the same pairs)
+  for h in "$OUT"/h150-*/; do
+    h=${h%/}; [[ -f "$h/results.json" ]] || continue
+    H150N=$S15/h150-nrf24-bp-gt
+    "${CMP[@]}" "$H150N" "$h" --baseline $B/H150-pnp --line 0.75 --out "$h-cmp-pnp" > /dev/null
+    "${CMP[@]}" "$h" --baseline "$H150N" --out "$h-cmp-n" > /dev/null
+    echo "== table 3: $h"
+    "${T[@]}" --run "$H150N" --run "$h" --against PnP="$h-cmp-pnp" --against N="$h-cmp-n" --cpu
+    "$PY" /work/notes/agree.py "$h" "$H150N" | tail -1
+  done
 fi
