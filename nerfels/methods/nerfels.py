@@ -57,9 +57,9 @@ the refinement then start from), plus
   built); ``renderer=baked`` refuses the option.  ``extras["warm_starts"]`` gives each
   stage's alpha, iterations, losses, stop reason (``converged``), rejected steps and end
   pose (``T_query_ref``); ``iterations`` counts every stage's;
-- ``geometry`` / ``appearance`` (docs/results.md §3.71; ``nerfels.solve.nerfel_patches.ReferenceColourPatches``,
-  ``nerfels.solve.splat.depth_patches``): where
-  the rendered surface and its colour come from.  ``geometry``: ``field`` (default: the
+- ``geometry`` / ``appearance`` (docs/results.md §3.71;
+  ``nerfels.solve.nerfel_patches.ReferenceColourPatches``, ``nerfels.solve.splat.depth_patches``):
+  where the rendered surface and its colour come from.  ``geometry``: ``field`` (default: the
   Nerfels' density) or ``depth`` (the reference depth's points within ``r_s`` of each
   Nerfel's centre, splatted as the ``simulated`` oracle splats them, on the Nerfels' query
   pixels); ``appearance``: ``field`` (default: the Nerfels' colour; under ``geometry=depth``
