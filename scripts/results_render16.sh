@@ -113,12 +113,21 @@ if has report; then
   done
   # table 3: holo-150 (the cut H150N run against the saved Nerfels on the same pairs)
   for h in "$OUT"/h150-*/; do
-    h=${h%/}; [[ -f "$h/results.json" ]] || continue
-    H150N=$S15/h150-nrf24-bp-gt
-    "${CMP[@]}" "$H150N" "$h" --baseline $B/H150-pnp --line 0.75 --out "$h-cmp-pnp" > /dev/null
-    "${CMP[@]}" "$h" --baseline "$H150N" --out "$h-cmp-n" > /dev/null
+    h=${h%/}; [[ -f "$h/results.json" && $h != *-N ]] || continue
+    # the saved Nerfels on the run's own pairs (a cut run holds the first H150N of the 102)
+    "$PY" - "$S15/h150-nrf24-bp-gt/results.json" "$h/results.json" "$h-N/results.json" <<'PYEOF'
+import json, os, sys
+d = json.load(open(sys.argv[1]))
+keep = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[2]))["pairs"]}
+d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
+os.makedirs(os.path.dirname(sys.argv[3]), exist_ok=True)
+json.dump(d, open(sys.argv[3], "w"))
+PYEOF
+    "${CMP[@]}" "$h-N" "$h" --baseline $B/H150-pnp --line 0.75 --out "$h-cmp-pnp" > /dev/null
+    "${CMP[@]}" "$h" --baseline "$h-N" --out "$h-cmp-n" > /dev/null
     echo "== table 3: $h"
-    "${T[@]}" --run "$H150N" --run "$h" --against PnP="$h-cmp-pnp" --against N="$h-cmp-n" --cpu
-    "$PY" /work/notes/agree.py "$h" "$H150N" | tail -1
+    "${T[@]}" --run "$h-N" --run "$h" --against PnP="$h-cmp-pnp" --against N="$h-cmp-n" --cpu
+    "$PY" /work/notes/agree.py "$h" "$h-N" | tail -1
+    "$PY" scripts/stop_split.py $B/H150-pnp "$h-N" "$h" | grep '^|'
   done
 fi
