@@ -10,14 +10,14 @@
 # refine ... masked); then levers on the half that carries the gap, one at a time.
 # Baselines (session 15, saved; their first 3 pairs reproduced bit for bit on today's main):
 #   /work/runs15-saved/bstH/bH/nrf24-bp-gt (the Nerfels), sim24-bp-gt (the oracle), h150-nrf24-bp-gt.
-#   bash scripts/results_render16.sh [check] [hyb] [masked] [lev] [report]   (default: these; resumable)
+#   bash scripts/results_render16.sh [check] [hyb] [masked] [lev] [i200] [report]   (default: these; resumable)
 #   H150N=25 H150TAG=depth25 H150OPTS="--option inversion_preset=depth" bash scripts/results_render16.sh h150
 #   (docs/results.md §3.71 table 3: the first 25 of holo-150's 102, cut for time; `report` then adds it)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/r16}
-WHAT=${*:-check hyb masked lev report}   # also: i200 (not run in session 16), h150 (H150N, H150OPTS, H150TAG)
+WHAT=${*:-check hyb masked lev i200 report}   # also: h150 (H150N, H150OPTS, H150TAG)
 mkdir -p "$OUT"
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 B=/work/runs9/base; S15=/work/runs15-saved/bstH/bH; P=/work/runs9/pairs
@@ -108,6 +108,11 @@ if has report; then
     for r in "${LV[@]}"; do "$PY" /work/notes/agree.py "$r" "$N" | tail -1; done
   fi
   "$PY" scripts/stop_split.py $B/H-pnp "$N" "$S" "${HY[@]:0:3}" "${LV[@]}" | grep '^|'
+  for g in gdepth-afield gdepth-areference; do  # 200 iterations against 50
+    [[ -f "$OUT/$g-i200/results.json" ]] || continue
+    "$PY" /work/notes/agree.py "$OUT/$g-i200" "$OUT/$g" | tail -1
+    "$PY" scripts/stop_split.py $B/H-pnp "$OUT/$g-i200" | tail -1
+  done
   for c in cmp-pnp cmp-n cmp-son cmp-lev-pnp cmp-lev-n cmp-lev-son; do
     [[ -f "$OUT/$c/table.md" ]] && echo "$c: $(grep Holm "$OUT/$c/table.md")"
   done
