@@ -69,8 +69,12 @@ def _med(xs):
     return statistics.median(xs) if xs else float("nan")
 
 
-def row(pnp: dict, gt0: dict, run: dict, own_gt: dict | None, keys: list) -> dict:
-    """One configuration's figures over ``keys`` (module docstring)."""
+def row(pnp: dict, gt0: dict, run: dict, own_gt: dict | None, keys: list, twin: dict | None = None) -> dict:
+    """One configuration's figures over ``keys`` (module docstring); with ``twin`` (the unsmoothed
+    from-PnP run) also the pairs whose end lies nearer ``gt0``'s than the twin's does, in rotation
+    (``nearer_r``: nearer, farther, exact sign p; ties dropped)."""
+    from nerfels.eval.paired import sign_test
+
     d0 = [distance(run[k]["T_query_ref"], gt0[k]["T_query_ref"]) for k in keys]
     out = {
         "n": len(keys),
@@ -82,6 +86,10 @@ def row(pnp: dict, gt0: dict, run: dict, own_gt: dict | None, keys: list) -> dic
         "cap_solve": sum(caps(run[k])["solve"] for k in keys),
         "cap_any": sum(1 for k in keys if any(caps(run[k]).values())),
     }
+    if twin is not None:
+        dt = [distance(twin[k]["T_query_ref"], gt0[k]["T_query_ref"]) for k in keys]
+        st = sign_test([a[0] - b[0] for a, b in zip(d0, dt)])
+        out["nearer_r"] = (st.nearer, st.farther, st.p)
     if own_gt is not None:
         d1 = [distance(run[k]["T_query_ref"], own_gt[k]["T_query_ref"]) for k in keys]
         dm = [distance(own_gt[k]["T_query_ref"], gt0[k]["T_query_ref"]) for k in keys]
@@ -94,12 +102,13 @@ def row(pnp: dict, gt0: dict, run: dict, own_gt: dict | None, keys: list) -> dic
 
 def rows(a) -> None:
     pnp, gt0 = load(a.pnp), load(a.gt0)
+    twin = load(a.twin) if a.twin else None
     specs = []
     for spec in a.rows:
         label, _, runs = spec.partition("=")
         paths = runs.split(",")
         specs.append((label, load(paths[0]), load(paths[1]) if len(paths) > 1 and paths[1] else None))
-    keys = set(pnp) & set(gt0)
+    keys = set(pnp) & set(gt0) & (set(twin) if twin is not None else set(pnp))
     for _, run, own in specs:
         keys &= set(run)
         if own is not None:
@@ -112,14 +121,16 @@ def rows(a) -> None:
           f"{f(_med([100 * pnp[k]['t_err_m'] for k in keys]), 2)} cm")
     print("| config | from PnP R / t | ratio to PnP R / t | from-PnP end to the unsmoothed from-truth end R / t "
           "| to its own from-truth end R / t | its from-truth end R / t | that end moved from the unsmoothed one R / t "
-          "| final solve at the cap | any stage at the cap |")
-    print("|---|---|---|---|---|---|---|---|---|")
+          "| final solve at the cap | any stage at the cap | nearer that end than the twin, R (sign p) |")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     for label, run, own in specs:
-        r = row(pnp, gt0, run, own, keys)
+        r = row(pnp, gt0, run, own, keys, twin)
+        nr = r.get("nearer_r")
+        nr = "–" if nr is None else f"{nr[0]} of {nr[0] + nr[1]} ({nr[2]:.2g})"
         g = lambda a_, b_: f"{f(r.get(a_))} / {f(r.get(b_), 2)}"  # noqa: E731
         print(f"| {label} | {g('r', 't')} | {f(r['ratio_r'], 2)} / {f(r['ratio_t'], 2)} | {g('to_gt0_r', 'to_gt0_t')} "
               f"| {g('to_own_r', 'to_own_t')} | {g('gt_r', 'gt_t')} | {g('gt_moved_r', 'gt_moved_t')} "
-              f"| {r['cap_solve']} | {r['cap_any']} |")
+              f"| {r['cap_solve']} | {r['cap_any']} | {nr} |")
 
 
 def subset(a) -> None:
@@ -143,6 +154,7 @@ def main() -> None:
     r.add_argument("--pnp", required=True)
     r.add_argument("--gt0", required=True, help="the unsmoothed term's from-truth run")
     r.add_argument("--pairs", help="restrict to the pairs of this CSV")
+    r.add_argument("--twin", help="the unsmoothed from-PnP run: count the pairs whose end is nearer --gt0's")
     r.add_argument("rows", nargs="+", metavar="LABEL=FROM_PNP[,FROM_TRUTH]")
     s = sub.add_parser("subset")
     s.add_argument("run")

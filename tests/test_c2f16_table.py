@@ -77,6 +77,10 @@ def test_row_medians_ratios_and_distances(ct, tmp_path):
     assert r["gt_moved_r"] == pytest.approx(0.5) and r["gt_moved_t"] == pytest.approx(2.0)
     assert r["cap_solve"] == 1 and r["cap_any"] == 1
     assert "to_own_r" not in ct.row(pnp, gt0, run, None, ["1", "2", "3"])
+    # the twin ends 1.5 deg from gt0's on every pair: the run is nearer on pair 1 (1 deg), farther on 2, 3
+    twin = {k: _pair(k, 0.1, 1.0, _pose(1.5, z)) for k in "123"}
+    near, far, p = ct.row(pnp, gt0, run, None, ["1", "2", "3"], twin)["nearer_r"]
+    assert (near, far) == (1, 2) and p == pytest.approx(1.0)
 
 
 def test_subset_keeps_the_listed_pairs_and_refuses_missing_ones(ct, tmp_path):
