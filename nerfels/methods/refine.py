@@ -318,7 +318,7 @@ class PatchSource:
     overrides ``usable`` (which PnP inliers may carry a patch), ``select`` (a selection
     other than the grid over those), ``report`` (facts about its settings for
     ``extras``) and sets ``blurred_levels = False`` when it cannot be rebuilt on blurred
-    frames (``blur_sigmas``); ``strategies`` names the selection strategies its
+    frames (``blur_sigmas``: a blurred level is then refused when the method is built); ``strategies`` names the selection strategies its
     ``select`` honours (another is refused when the method is built).  It is built once per method from its converted options and
     the ``MethodContext`` (a model to load, a memo), so a bad option fails then, not on
     the first pair.
@@ -522,6 +522,10 @@ def make_refine_method(name: str, context: MethodContext, source: type[PatchSour
     if selection.strategy not in source.strategies:
         raise ConfigError(f"{name} option 'strategy': {selection.strategy!r} is not one this method selects by "
                           f"(it takes {', '.join(source.strategies)})")
+    if not source.blurred_levels and any(b > 0 for b in joint.blur_sigmas):
+        raise ConfigError(f"{name} option 'blur_sigmas': {','.join(f'{b:g}' for b in joint.blur_sigmas)} needs "
+                          f"patches rebuilt on blurred frames, which {name} cannot (its patches are rendered, not "
+                          f"cut from the reference image); query_blur_px blurs the query alone")
     return RefineMethod(name, pnp, refinement_stage(joint, context), selection, source(patch_options, context))
 
 
