@@ -18,6 +18,9 @@ import re
 import sys
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bstK_table import _cpu as cpu_seconds  # noqa: E402  (user + system seconds of RUN.time)
+
 
 def find_row(compare: dict, name: str, plain: str | None = None) -> dict | None:
     """The ``paired`` entry of ``compare`` (a compare.json) whose label ends ``[name]``, else
@@ -45,17 +48,6 @@ def cell(axis: dict, scale: float) -> str:
     lo, hi = axis["ratio_ci"]
     n = axis["nearer"] + axis["farther"] + axis["ties"]
     return f"{axis['ratio']:.2f} ({lo:.2f}–{hi:.2f}); {axis['nearer']} of {n} ({axis['sign_p']:.2g})"
-
-
-def cpu_seconds(run: Path) -> float | None:
-    t = Path(str(run) + ".time")
-    if not t.exists():
-        return None
-    s = 0.0
-    for line in t.read_text().splitlines():
-        if "User time" in line or "System time" in line:
-            s += float(line.split(": ")[1])
-    return s
 
 
 def table(runs: list[str], against: list[tuple[str, str]], cpu: bool) -> str:
