@@ -3,6 +3,7 @@ iteration cap and the subset of a run, on hand-built results whose figures are k
 
 from __future__ import annotations
 
+import argparse
 import json
 
 import numpy as np
@@ -88,11 +89,7 @@ def test_subset_keeps_the_listed_pairs_and_refuses_missing_ones(ct, tmp_path):
     csv = tmp_path / "p.csv"
     csv.write_text("ref,query,overlap\na,00001,0.5\na,00003,0.4\n")
 
-    class A:
-        pass
-
-    a = A()
-    a.run, a.pairs, a.out = run, str(csv), str(tmp_path / "out")
+    a = argparse.Namespace(run=run, pairs=str(csv), out=str(tmp_path / "out"))
     ct.subset(a)
     res = json.loads((tmp_path / "out" / "results.json").read_text())
     assert [p["query"] for p in res["pairs"]] == ["00001", "00003"] and res["complete"] and "summary" not in res
