@@ -8,6 +8,7 @@
 #   PARTS=nrf22r bash scripts/results_basin16.sh   # the Nerfels, holo-22: the from-PnP objective from the near-truth end / truth
 #   PARTS=report bash scripts/results_basin16.sh   # the tables of §3.69
 #   PARTS=nrf150 bash scripts/results_basin16.sh   # the Nerfels from PnP on holo-150, then the same
+#   PARTS=room   bash scripts/results_basin16.sh   # the control on exact data: the oracle's objectives on the room
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
@@ -68,6 +69,12 @@ nrf150) # the Nerfels from PnP on holo-150 (no saved run), then both objectives 
   agree "$BH/h150-nrf24-bp-gt" "$OUT/h150-nrf24-bp-pnp"
   costs "$OUT/cost-nrf150" "${HC[@]}" --pairs $P150 "${NRF[@]}" "${PH[@]}" "${BP[@]}" \
     --run gt=$BH/h150-nrf24-bp-gt --run pnp=$OUT/h150-nrf24-bp-pnp --pnp $B/H150-pnp ;;
+room)   # the control (coordinator): the same on the exact room's 20 pairs, where the truth is exact
+  R=/work/runs15-saved/bstR/bstR
+  costs "$OUT/cost-room" /work/runs9/demo-room --features sift --match-cache /work/cache/demo-room-sift \
+    --pairs /work/runs9/pairs/synth-20.csv "${SIM[@]}" "${PH[@]}" "${BP[@]}" \
+    --run gt=$R/R-sim24-bp-gt --run pnp=$R/R-sim24-bp-pnp --pnp $B/R-pnp
+  "$PY" scripts/cost_at_poses.py --summary "oracle, the room=$OUT/cost-room.json" ;;
 report)  # §3.69's tables from the JSONs above
   "$PY" scripts/cost_at_poses.py --summary "oracle, holo-150=$OUT/cost-sim150.json" \
     --summary "Nerfels, holo-150=$OUT/cost-nrf150.json" --summary "Nerfels, holo-22=$OUT/cost-nrf22.json"
