@@ -96,8 +96,9 @@ def evaluate(args) -> dict:
             if pnp is not None:  # the PnP run's pose is the one the stage solved (same matches, same seed)
                 rec["pnp_pose_diff"] = float(np.abs(np.asarray(pnp[(ref, query)]["T_query_ref"]) - poses["pnp"]).max())
             poses.update({f"end:{n}": np.asarray(r[(ref, query)]["T_query_ref"], np.float64) for n, r in runs.items()})
+            # each refined run's end scale (a run of poses alone, e.g. PnP's or a reference's, has none)
             sigmas = {"start": None, **{f"end:{n}": float(r[(ref, query)]["extras"]["refine"]["sigma_photo"])
-                                        for n, r in runs.items()}}
+                                        for n, r in runs.items() if _refined(r[(ref, query)])}}
             own_start = {"gt": "truth", "pnp": "pnp"}[a]
             for name in args.restart if a in runs else ():  # this objective solved again from another pose
                 if name in (own_start, f"end:{a}"):  # its own start and end: nothing to learn
@@ -114,10 +115,16 @@ def evaluate(args) -> dict:
             with torch.no_grad():
                 rec["anchors"][a] = costs_at(problem, poses, sigmas)
         # each run's recorded final cost, beside this evaluation at its own anchor and end scale
-        rec["recorded"] = {n: float(r[(ref, query)]["extras"]["refine"]["loss_final"]["total"]) for n, r in runs.items()}
+        rec["recorded"] = {n: float(r[(ref, query)]["extras"]["refine"]["loss_final"]["total"])
+                           for n, r in runs.items() if _refined(r[(ref, query)])}
         out["pairs"].append(rec)
         print(f"{i + 1}/{len(keys)} {ref}-{query}", file=sys.stderr, flush=True)
     return out
+
+
+def _refined(pair: dict) -> bool:
+    """Whether a run's pair record comes from a refinement (holds its end's colour scale)."""
+    return "sigma_photo" in pair.get("extras", {}).get("refine", {})
 
 
 def sign_p(lower: int, higher: int) -> float:

@@ -9,6 +9,7 @@
 #   PARTS=report bash scripts/results_basin16.sh   # the tables of §3.69
 #   PARTS=nrf150 bash scripts/results_basin16.sh   # the Nerfels from PnP on holo-150, then the same
 #   PARTS=room   bash scripts/results_basin16.sh   # the control on exact data: the oracle's objectives on the room
+#   PARTS=ref22  bash scripts/results_basin16.sh   # holo-22: the truth, PnP and §3.66's per-frame reference scored
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
@@ -75,6 +76,10 @@ room)   # the control (coordinator): the same on the exact room's 20 pairs, wher
     --pairs /work/runs9/pairs/synth-20.csv "${SIM[@]}" "${PH[@]}" "${BP[@]}" \
     --run gt=$R/R-sim24-bp-gt --run pnp=$R/R-sim24-bp-pnp --pnp $B/R-pnp
   "$PY" scripts/cost_at_poses.py --summary "oracle, the room=$OUT/cost-room.json" ;;
+ref22)  # the oracle's objectives on holo-22 at the truth, PnP and §3.66's per-frame reference (not certified)
+  costs "$OUT/cost-h22-ref" "${HC[@]}" --pairs $P22 "${SIM[@]}" "${PH[@]}" "${BP[@]}" --pnp $B/H-pnp \
+    --run gt=$BH/sim24-bp-gt --run ref=/work/runs15/ref/H22-ref-poses.json --run pnpp=$B/H-pnp --a ref --b pnpp
+  "$PY" scripts/cost_at_poses.py --report "$OUT/cost-h22-ref.json" --a ref --b pnpp ;;
 report)  # §3.69's tables from the JSONs above
   "$PY" scripts/cost_at_poses.py --summary "oracle, holo-150=$OUT/cost-sim150.json" \
     --summary "Nerfels, holo-150=$OUT/cost-nrf150.json" --summary "Nerfels, holo-22=$OUT/cost-nrf22.json"
