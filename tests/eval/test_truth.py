@@ -1,0 +1,190 @@
+"""``nerfels.eval.truth``: the truth of an exact synthetic room reads ``consistent`` (its
+Sampson residual the optimum's), a 0.5 deg rotation planted in one frame's pose file
+reads ``disputed`` on the pairs using that frame with 0.5 deg measured, too few matches
+read ``unknown``, the summary counts and the viewer's words; on HoloLens (skipped without
+the shared data) holo-22's first three pairs read ``disputed`` as docs/results.md §3.32
+measured."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from nerfels.data.pairs import pair_seed
+from nerfels.data.readers import open_sequence
+from nerfels.eval.truth import TruthConfig, check_matches, check_pairs, chi2_point, summarise, verdict_text
+from nerfels.geometry.numpy_ops import relative_pose
+from nerfels.methods import MethodContext, get_method
+
+# A 48-frame room (7.5 deg of orbit a frame) and pairs 3 frames apart.  Pairs of frame 6
+# are left out: there the exact truth reads chi2 ~250 (its likelihood ratio ~28), the
+# linearised covariance in the curved rotation-translation valley of a narrow view
+# (nerfels.eval.truth, TermCheck.lr; docs/results.md §3.75), a limit of the test itself.
+PAIRS = [("frame-000000", "frame-000003"), ("frame-000003", "frame-000006"), ("frame-000009", "frame-000012"),
+         ("frame-000012", "frame-000015"), ("frame-000015", "frame-000018")]
+PLANTED = "frame-000012"  # its pose file carries the planted rotation
+PLANT_DEG = 0.5
+NOISE_PX = 0.1  # the gt matches' query noise (independent, Gaussian: the chi2 test's model); small, so
+# that the optimum's formal rotation sigma (~0.05 deg) makes a tolerance on the 0.5 deg meaningful
+
+
+@pytest.fixture(scope="module")
+def rooms(tmp_path_factory):
+    """(the exact room, a copy whose PLANTED pose file is rotated by PLANT_DEG about an
+    oblique axis of its camera)."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    base = tmp_path_factory.mktemp("truth")
+    exact = base / "exact"
+    write_synthetic_sequence(exact, SynthConfig(frames=48, width=160, height=120), progress=False)
+    planted = base / "planted"
+    shutil.copytree(exact, planted)
+    f = planted / f"{PLANTED}.pose.txt"
+    T = np.loadtxt(f)
+    dR = Rotation.from_rotvec(np.radians(PLANT_DEG) * np.array([1.0, 2.0, 0.5]) / np.linalg.norm([1.0, 2.0, 0.5]))
+    T[:3, :3] = T[:3, :3] @ dR.as_matrix()  # the camera turned in its own frame
+    np.savetxt(f, T, fmt="%.9f")
+    return exact, planted
+
+
+def _gt_matches(seq, ref: str, query: str):
+    """The exact room's ``gt`` matches (NOISE_PX query noise) and the PnP stage's outputs."""
+    stage = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=NOISE_PX))
+    return stage.solve(seq[ref], seq[query])
+
+
+def _check(st, seq_truth, ref, query, config=TruthConfig()):
+    a, b = seq_truth[ref], seq_truth[query]
+    T = relative_pose(a.T_world_cam, b.T_world_cam)
+    m = st.matches
+    points = np.where(st.lifted.valid[:, None], st.lifted.points, np.nan)
+    return check_matches(m.xy_ref, m.xy_query, a.K, b.K, T, points_ref=points,
+                         inliers=st.inliers if st.pnp.ok else None, config=config,
+                         seed=pair_seed(0, ref, query), ref=ref, query=query)
+
+
+def test_the_exact_room_reads_consistent_with_the_optimum_s_residual(rooms):
+    exact, _ = rooms
+    seq = open_sequence(exact)
+    recs = [_check(_gt_matches(seq, r, q), seq, r, q) for r, q in PAIRS]
+    for rec in recs:
+        e = rec.epipolar
+        assert rec.n_inliers >= 80, rec
+        assert e.verdict == "consistent", (rec.ref, rec.query, e)
+        assert e.dof == 5 and e.chi2 < chi2_point(5, 0.95)
+        # the truth's residual is the optimum's within noise: the cost the fit lowers by moving off
+        # the truth, in units of the noise variance, is chi2-distributed on 5 dof (the likelihood
+        # ratio, under its 99% point); the medians, which the fit does not minimise, agree within
+        # 1.5x (its redescending kernel tightens the core of the residuals more than their sum of
+        # squares: 1.37x on one of these pairs at an LR of 5; the planted 0.5 deg reads over 4x)
+        assert e.lr < chi2_point(5, 0.99)
+        assert 0.8 < e.median_px_truth / e.median_px_optimum < 1.5
+        # the residuals' robust scale reads the planted noise (0.1 px per axis; the Sampson
+        # distance sees the component across the epipolar line, plus the reference's snap to pixel
+        # centres projected)
+        assert 0.05 < e.scale_px < 0.3
+        assert rec.reprojection is not None and rec.reprojection.dof == 6
+    # an exact truth: the mean chi2 near its dof (5), not the hundreds of a wrong one; the
+    # likelihood ratio alike
+    assert np.mean([r.epipolar.chi2 for r in recs]) < 12
+    assert np.mean([r.epipolar.lr for r in recs]) < 12
+
+
+def test_a_planted_half_degree_is_disputed_and_measured(rooms):
+    exact, planted = rooms
+    seq, seq_p = open_sequence(exact), open_sequence(planted)
+    for r, q in PAIRS:
+        st = _gt_matches(seq, r, q)  # the matches see the exact room
+        rec = _check(st, seq_p, r, q)
+        e = rec.epipolar
+        if PLANTED not in (r, q):
+            assert e.verdict == "consistent", (r, q, e)
+            continue
+        assert e.verdict == "disputed", (r, q, e)
+        assert e.chi2 > 5 * chi2_point(5, 0.95)
+        assert e.p < 1e-6
+        assert e.median_px_truth > 4 * e.median_px_optimum
+        # the optimum lies within its own estimation error of the exact pose (the exact room's
+        # chi2 ~ dof says its formal sigma is right), so its rotation from the planted truth is
+        # 0.5 deg up to that error: 3 formal sigmas (sqrt(trace) of the rotation block)
+        assert abs(e.r_deg - PLANT_DEG) < 3 * e.sigma_r_deg + 0.01, e
+        assert e.sigma_r_deg < 0.1  # so the tolerance is under 0.31 deg
+        assert e.lr > 5 * chi2_point(5, 0.95)
+        assert rec.reprojection.verdict == "disputed"
+
+
+def test_too_few_matches_read_unknown_and_a_truth_without_translation_too(rooms):
+    exact, _ = rooms
+    seq = open_sequence(exact)
+    st = _gt_matches(seq, *PAIRS[0])
+    a, b = seq[PAIRS[0][0]], seq[PAIRS[0][1]]
+    T = relative_pose(a.T_world_cam, b.T_world_cam)
+    m = st.matches
+    rec = check_matches(m.xy_ref[:10], m.xy_query[:10], a.K, b.K, T)
+    assert rec.verdict == "unknown" and "15 needed" in rec.epipolar.reason
+    assert rec.reprojection is None  # no depth given
+    assert verdict_text(rec.to_dict()).startswith("truth unknown: 10 inliers of 10 matches")
+    T0 = T.copy()
+    T0[:3, 3] = 0
+    rec = check_matches(m.xy_ref, m.xy_query, a.K, b.K, T0)
+    assert rec.verdict == "unknown" and "no translation" in rec.epipolar.reason
+
+
+def test_the_depth_free_selection_judges_without_pnp(rooms):
+    exact, planted = rooms
+    seq, seq_p = open_sequence(exact), open_sequence(planted)
+    cfg = TruthConfig(inliers="truth")
+    r, q = PAIRS[2]
+    assert PLANTED in (r, q)
+    rec = _check(_gt_matches(seq, r, q), seq, r, q, cfg)
+    assert rec.verdict == "consistent"
+    rec_p = _check(_gt_matches(seq, r, q), seq_p, r, q, cfg)
+    # the set the planted truth chooses (3 px) still holds most matches, and they reject it
+    assert rec_p.verdict == "disputed" and rec_p.n_inliers > 0.8 * rec.n_inliers
+    assert abs(rec_p.epipolar.r_deg - PLANT_DEG) < 3 * rec_p.epipolar.sigma_r_deg + 0.01
+
+
+def test_summary_counts_medians_and_words():
+    def rec(verdict, chi2, r):
+        e = {"verdict": verdict, "reason": None if verdict != "unknown" else "3 inliers of 4 matches (15 needed)",
+             "n": 40, "median_px_truth": 0.5, "median_px_optimum": 0.25, "scale_px": 0.3,
+             "chi2": None if verdict == "unknown" else chi2, "dof": 5, "p": 0.01, "r_deg": r, "sigma_r_deg": 0.1,
+             "t_dir_deg": 1.0, "t_cm": None, "lr": None if verdict == "unknown" else chi2}
+        return {"ref": "a", "query": "b", "verdict": verdict, "epipolar": e, "reprojection": None}
+
+    recs = [rec("consistent", 3.14, 0.1), rec("disputed", 184.0, 0.432), rec("disputed", 50.0, 0.3),
+            rec("unknown", None, None)]
+    s = summarise(recs)
+    assert s["pairs"] == 4
+    assert s["counts"] == {"consistent": 1, "disputed": 2, "unknown": 1}
+    assert s["epipolar"]["median_chi2"] == pytest.approx(50.0)  # over the 3 decided pairs
+    assert s["epipolar"]["median_r_deg"] == pytest.approx(0.3)
+    assert s["reprojection"] is None
+    assert verdict_text(recs[0]) == "truth consistent with the matches (chi2 3.1 on 5 dof)"
+    assert verdict_text(recs[1]) == "truth disputed by the matches (chi2 184, 0.43° from their optimum)"
+    assert verdict_text(recs[3]) == "truth unknown: 3 inliers of 4 matches (15 needed)"
+
+
+def test_config_ranges():
+    from nerfels.errors import ConfigError
+
+    for bad in (dict(inliers="ransac"), dict(inlier_px=0.0), dict(inlier_px=float("nan")), dict(min_matches=7),
+                dict(level=1.0), dict(level=0.4)):
+        with pytest.raises(ConfigError):
+            TruthConfig(**bad)
+
+
+def test_holo22_first_three_pairs_are_disputed(shared_data):
+    """§3.32: the SIFT matches reject the HoloLens truth depth-free on every holo-22 pair."""
+    cache = Path("/work/cache/hololens-000-sift")
+    seq = open_sequence(shared_data / "hololens-000")
+    pairs = [("00003", "00011"), ("00007", "00011"), ("00007", "00015")]  # holo-22's first three
+    recs = list(check_pairs(seq, pairs, match_cache=cache if cache.is_dir() else None))
+    for rec in recs:
+        assert rec.verdict == "disputed", rec
+        assert rec.epipolar.chi2 > 50  # the exact room with SIFT reads ~11
+        assert 0.02 < rec.epipolar.r_deg < 1.0
