@@ -31,8 +31,12 @@ shows a saved event history (nerfels solve --save-history) without solving; it n
 Ctrl-C, SIGTERM or SIGHUP stops a running solve at its next step, closes the server
 and ends the process at once with 128 + the signal (130, 143, 129).
 
+Under the pair list, the shown pair's ground truth against its matches, as nerfels truth
+judges it ("truth disputed by the matches (chi2 184, 0.43° from their optimum)"): read
+from --truth's truth.json where it holds the pair, else checked on demand.
+
 Everything is checked before anything is served: the method, features, --option
-values and --model (the default method is built once), the frames of --ref/--query
+values, --truth and --model (the default method is built once), the frames of --ref/--query
 and of every pair in --pairs, --history, --host and --port.  A port in use is an
 error (--port 0 picks a free one).  The app has no authentication: anyone who can
 reach the port can see the sequence and start solves, so the default --host is
@@ -46,6 +50,8 @@ examples:
   nerfels solve out/room0 --ref 10 --query 14 --model model.pt --save-history run.npz
   nerfels view out/room0 --model model.pt --ref 10 --query 14 --history run.npz
   nerfels view out/room0 --model model.pt --host 0.0.0.0 --port 0
+  nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --out runs/truth
+  nerfels view ../shared/data/hololens-000 --pairs pairs.csv --truth runs/truth/truth.json --method pnp
 """
 
 
@@ -56,6 +62,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                                                                           "dropdown")
     parser.add_argument("--ref", default=None, metavar="NAME", help="reference frame of the initial pair")
     parser.add_argument("--query", default=None, metavar="NAME", help="query frame of the initial pair")
+    parser.add_argument("--truth", default=None, metavar="TRUTH.json",
+                        help="a truth.json of nerfels truth: the pair panel shows each pair's verdict from it (pairs "
+                             "it lacks are checked on demand from their matches)")
     parser.add_argument("--history", default=None, metavar="FILE.npz",
                         help="show this saved event history at start (needs --ref/--query)")
     parser.add_argument("--method", default="nerfels", help="the GUI's default method (default nerfels)")
@@ -86,7 +95,7 @@ def run(args: argparse.Namespace) -> int:
     app = ViewerApp(args.dataset, model=args.model, pairs_csv=args.pairs, history=args.history, ref=args.ref,
                     query=args.query, method=args.method, features=args.features, options=dict(args.option),
                     host=args.host, port=args.port, threads=args.threads, keypoint_noise_px=args.keypoint_noise,
-                    start=args.start)
+                    start=args.start, truth=args.truth)
     print(f"nerfels view: serving {app.url} (listening on {app.bind_text}; Ctrl-C to stop)", flush=True)
     if app.exposure_warning:
         print(f"nerfels view: warning: {app.exposure_warning}", file=sys.stderr, flush=True)

@@ -308,12 +308,13 @@ def frame_problem(seq, name: str) -> str | None:
 
 def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift", match_cache=None,
                 seed: int = 0, options: dict | None = None, keypoint_noise_px: float = 0.0,
-                config: TruthConfig = TruthConfig(),
+                config: TruthConfig = TruthConfig(), pnp_memo=None,
                 on_pair: Callable[[PairTruth], None] | None = None) -> Iterator[PairTruth]:
     """``check_matches`` of each ``(ref, query)`` of ``seq`` (names or indices) on the
     PnP stage's matches (``features``' preset, ``options`` as ``nerfels eval`` takes
     them, ``keypoint_noise_px`` for the ``gt`` preset, the pair's seed, read from
-    ``match_cache`` where it holds them); the truth is
+    ``match_cache`` where it holds them, or through ``pnp_memo``, a
+    ``nerfels.methods.memo.PnPMemo`` a caller shares: the viewer's); the truth is
     ``inv(T_world_query) T_world_ref`` projected onto SE(3) (float32 pose files)."""
     from nerfels.data.pairs import pair_seed
     from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
@@ -322,7 +323,8 @@ def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift"
     from nerfels.numerics import seed_global_rngs
 
     ctx = MethodContext(features=features, seed=seed, options=dict(options or {}), keypoint_noise_px=keypoint_noise_px,
-                        pnp_memo=PnPMemo(size=0, root=match_cache) if match_cache else None)
+                        pnp_memo=pnp_memo if pnp_memo is not None
+                        else PnPMemo(size=0, root=match_cache) if match_cache else None)
     stage = get_method("pnp", ctx)  # its matches, seed and inliers are every PnP-based method's
     for ref_name, query_name in pairs:
         ref, query = seq.find_frame(str(ref_name)), seq.find_frame(str(query_name))

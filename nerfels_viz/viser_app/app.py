@@ -215,6 +215,8 @@ class ViewerApp(Controller):
             reaches it use the app, which has no authentication (``exposure_warning``).
         threads: torch threads of a solve (1: the cores are shared).
         start: where a refining method starts, ``"pnp"`` or ``"gt"`` (``MethodContext.start``).
+        truth: a ``truth.json`` of ``nerfels truth``: the pair panel's truth line reads a pair's
+            verdict there (``panels.truth``); pairs it lacks are checked on demand.
 
     Every argument is checked before the server starts (ConfigError or DatasetError,
     nothing served): the default method is built once with the options, the model and
@@ -225,8 +227,9 @@ class ViewerApp(Controller):
                  history: str | Path | Recorder | None = None, ref: str | None = None, query: str | None = None,
                  method: str = "nerfels", features: str = "sift", options: dict | None = None,
                  host: str = "127.0.0.1", port: int = 8080, threads: int = 1, keypoint_noise_px: float = 0.0,
-                 start: str = "pnp"):
+                 start: str = "pnp", truth: str | Path | None = None):
         from nerfels.data.readers import open_sequence
+        from nerfels_viz.viser_app.panels.truth import read_truth_file
 
         seq = open_sequence(dataset)
         model_path = Path(model) if model is not None else None
@@ -261,6 +264,8 @@ class ViewerApp(Controller):
         # it is set once here, and each solve's worker thread picks it up (shared cores:
         # one thread is faster, as for nerfels solve --threads).
         set_threads(threads)
+        self.truth_file = None if truth is None else str(truth)
+        self.truth_records = None if truth is None else read_truth_file(truth)
         if ref is not None:
             seq.find_frame(str(ref)), seq.find_frame(str(query))
         defaults = MethodSpec(method, MethodContext(features=features, model_path=model_path,

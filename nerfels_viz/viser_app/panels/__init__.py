@@ -10,6 +10,8 @@ order: a new panel is a new module here and one entry in that list.
 - ``verdict.VerdictPanel``: the verdict on the shown run and the cameras' colour key, at the top;
 - ``pairs.PairsPanel``: the pair list (the pairs CSV, or pairs searched in the background)
   and the trajectory, whose cameras a click makes a pair of;
+- ``truth.TruthPanel``: the shown pair's ground truth against its matches (``nerfels truth``'s
+  verdict, from ``--truth FILE`` or computed on demand);
 - ``controls.ControlsPanel``: pair, method, features, options, gizmo start, Run, status;
 - ``steps.StepsPanel``: the step slider, Play / Pause, speed, follow, the step's label;
 - ``evidence.EvidencePanel`` (tab "Images"): the pair's images with keypoints, matches, inliers, grid, Nerfels, residuals; the Nerfels' scores;
@@ -38,11 +40,12 @@ from nerfels_viz.viser_app.panels.plots import PlotsPanel
 from nerfels_viz.viser_app.panels.solver import SolverPanel
 from nerfels_viz.viser_app.panels.steps import StepsPanel
 from nerfels_viz.viser_app.panels.strips import StripsPanel
+from nerfels_viz.viser_app.panels.truth import TruthPanel
 from nerfels_viz.viser_app.panels.verdict import VerdictPanel
 
-PANELS: tuple[type[Panel], ...] = (VerdictPanel, PairsPanel, ControlsPanel, StepsPanel, EvidencePanel, StripsPanel,
+PANELS: tuple[type[Panel], ...] = (VerdictPanel, PairsPanel, TruthPanel, ControlsPanel, StepsPanel, EvidencePanel, StripsPanel,
                                    PlotsPanel, SolverPanel, InformationPanel, CodesPanel, BasinPanel, ComparePanel)
 """The app's panels in page order (the right-hand controls, then the left dock's tabs)."""
 
 __all__ = ["Panel", "PANELS", "VerdictPanel", "EvidencePanel", "PairsPanel", "ControlsPanel", "StepsPanel", "StripsPanel", "PlotsPanel",
-           "SolverPanel", "InformationPanel", "CodesPanel", "BasinPanel", "ComparePanel"]
+           "SolverPanel", "InformationPanel", "CodesPanel", "BasinPanel", "ComparePanel", "TruthPanel"]
