@@ -45,29 +45,24 @@ def _frame_number(name: str) -> float:
 def collect(a: argparse.Namespace) -> int:
     from nerfels.data.pairs import read_pairs_csv
     from nerfels.data.readers import open_sequence
-    from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
-    from nerfels.methods import MethodContext, get_method
-    from nerfels.methods.memo import PnPMemo
-    from nerfels.numerics import seed_global_rngs, set_threads
-    from nerfels.data.pairs import pair_seed
+    from nerfels.eval.truth import pnp_stage, solve_with_truth
+    from nerfels.geometry.numpy_ops import nearest_rigid
+    from nerfels.numerics import set_threads
 
     set_threads(1, "--threads")
     seq = open_sequence(a.dataset)
-    ctx = MethodContext(features=a.features, keypoint_noise_px=a.keypoint_noise,
-                        pnp_memo=PnPMemo(size=0, root=a.match_cache))
-    method = get_method("planar", ctx)  # its PnP stage is the pnp method's (same matches, seed, pose)
+    # the PnP stage every PnP-based method shares (same matches, seed, pose), as nerfels truth reads it
+    stage = pnp_stage(features=a.features, keypoint_noise_px=a.keypoint_noise, match_cache=a.match_cache)
     rows = {}
     pairs = read_pairs_csv(a.pairs)[: a.max_pairs]
     for k, p in enumerate(pairs):
-        seed_global_rngs(pair_seed(ctx.seed, p.ref, p.query))
         ref, query = seq[p.ref], seq[p.query]
-        st = method.pnp.solve(ref, query)
+        st, T_gt, _ = solve_with_truth(stage, ref, query)
         if not st.pnp.ok:
             print(f"{p.ref}->{p.query}: PnP failed ({st.pnp.reason})", flush=True)
             continue
         inl = np.asarray(st.inliers, bool)
         m = st.matches
-        T_gt = relative_pose(nearest_rigid(ref.T_world_cam), nearest_rigid(query.T_world_cam))
         pre = f"p{k}_"
         rows.update({pre + "xy_ref": m.xy_ref[inl], pre + "xy_query": m.xy_query[inl],
                      pre + "points": st.lifted.points[inl], pre + "K_ref": ref.K, pre + "K_query": query.K,

@@ -306,6 +306,36 @@ def frame_problem(seq, name: str) -> str | None:
     return None
 
 
+def pnp_stage(features: str = "sift", match_cache=None, seed: int = 0, options: dict | None = None,
+              keypoint_noise_px: float = 0.0, pnp_memo=None):
+    """The PnP stage (``get_method("pnp", ...)``: the matches, seed and inliers of every
+    method built on PnP) of ``features``' preset and ``options``, matching through
+    ``pnp_memo`` or a disk-only ``PnPMemo`` on ``match_cache`` (the cache ``nerfels eval``
+    writes) where given."""
+    from nerfels.methods import MethodContext, get_method
+    from nerfels.methods.memo import PnPMemo
+
+    memo = pnp_memo if pnp_memo is not None else PnPMemo(size=0, root=match_cache) if match_cache else None
+    ctx = MethodContext(features=features, seed=seed, options=dict(options or {}),
+                        keypoint_noise_px=keypoint_noise_px, pnp_memo=memo)
+    return get_method("pnp", ctx)
+
+
+def solve_with_truth(stage, ref, query, seed: int = 0):
+    """``(stage.solve(ref, query), the file's T_query_ref [4, 4], the pair's seed)``: the
+    global generators seeded with the pair's seed first (as ``nerfels eval`` does), the
+    truth ``inv(T_world_query) T_world_ref`` projected onto SE(3) (float32 pose files);
+    ``scripts/gt_floor.py collect`` and ``check_pairs`` share it."""
+    from nerfels.data.pairs import pair_seed
+    from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
+    from nerfels.numerics import seed_global_rngs
+
+    s = pair_seed(seed, ref.name, query.name)
+    seed_global_rngs(s)
+    T = relative_pose(nearest_rigid(ref.T_world_cam), nearest_rigid(query.T_world_cam))
+    return stage.solve(ref, query), T, s
+
+
 def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift", match_cache=None,
                 seed: int = 0, options: dict | None = None, keypoint_noise_px: float = 0.0,
                 config: TruthConfig = TruthConfig(), pnp_memo=None,
@@ -316,23 +346,12 @@ def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift"
     ``match_cache`` where it holds them, or through ``pnp_memo``, a
     ``nerfels.methods.memo.PnPMemo`` a caller shares: the viewer's); the truth is
     ``inv(T_world_query) T_world_ref`` projected onto SE(3) (float32 pose files)."""
-    from nerfels.data.pairs import pair_seed
-    from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
-    from nerfels.methods import MethodContext, get_method
-    from nerfels.methods.memo import PnPMemo
-    from nerfels.numerics import seed_global_rngs
-
-    ctx = MethodContext(features=features, seed=seed, options=dict(options or {}), keypoint_noise_px=keypoint_noise_px,
-                        pnp_memo=pnp_memo if pnp_memo is not None
-                        else PnPMemo(size=0, root=match_cache) if match_cache else None)
-    stage = get_method("pnp", ctx)  # its matches, seed and inliers are every PnP-based method's
+    stage = pnp_stage(features=features, match_cache=match_cache, seed=seed, options=options,
+                      keypoint_noise_px=keypoint_noise_px, pnp_memo=pnp_memo)
     for ref_name, query_name in pairs:
         ref, query = seq.find_frame(str(ref_name)), seq.find_frame(str(query_name))
-        s = pair_seed(seed, ref.name, query.name)
-        seed_global_rngs(s)
-        st = stage.solve(ref, query)
+        st, T, s = solve_with_truth(stage, ref, query, seed)
         m = st.matches
-        T = relative_pose(nearest_rigid(ref.T_world_cam), nearest_rigid(query.T_world_cam))
         points = np.where(st.lifted.valid[:, None], st.lifted.points, np.nan) if len(m) else None
         given = st.inliers if st.pnp.ok else None  # auto: PnP's inliers where PnP solved the pair
         if config.inliers == "pnp" and given is None:
@@ -442,4 +461,4 @@ def truth_figure(doc: dict):
 
 
 __all__ = ["TruthConfig", "TermCheck", "PairTruth", "check_matches", "check_pairs",
-           "frame_problem", "summarise", "verdict_text", "truth_figure", "chi2_point", "VERDICTS"]
+           "frame_problem", "pnp_stage", "solve_with_truth", "summarise", "verdict_text", "truth_figure", "chi2_point", "VERDICTS"]
