@@ -267,7 +267,8 @@ def check_matches(xy_ref: np.ndarray, xy_query: np.ndarray,  # [N, 2], [N, 2] pi
         keep = np.abs(np.nan_to_num(sampson(T_truth), nan=np.inf)) < px
     k = int(keep.sum())
     if k < config.min_matches:
-        why = f"{k} inliers of {n} matches ({config.min_matches} needed)"
+        why = (f"{k} PnP inliers of {n} matches ({config.min_matches} needed)" if mode == "pnp" else
+               f"{k} of {n} matches within {px:g} px of the truth's epipolar lines ({config.min_matches} needed)")
         return result(unknown(why, k), unknown(why, k) if has_depth else None, k)
 
     a, b = xy_ref[keep], xy_query[keep]
@@ -399,7 +400,7 @@ def summarise(records: Sequence[dict]) -> dict[str, Any]:
 def verdict_text(rec: dict) -> str:
     """One line on a ``PairTruth.to_dict`` record's depth-free verdict: ``truth
     consistent with the matches (chi2 3.1 on 5 dof)``, ``truth disputed by the matches
-    (chi2 184, 0.43° from their optimum)``, ``truth unknown: 7 inliers of 9 matches (15
+    (chi2 184, 0.43° from their optimum)``, ``truth unknown: 7 PnP inliers of 9 matches (15
     needed)``."""
     e = rec["epipolar"]
     if e["verdict"] == "unknown":

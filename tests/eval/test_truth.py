@@ -127,7 +127,8 @@ def test_too_few_matches_read_unknown_and_a_truth_without_translation_too(rooms)
     rec = check_matches(m.xy_ref[:10], m.xy_query[:10], a.K, b.K, T)
     assert rec.verdict == "unknown" and "15 needed" in rec.epipolar.reason
     assert rec.reprojection is None  # no depth given
-    assert verdict_text(rec.to_dict()).startswith("truth unknown: 10 inliers of 10 matches")
+    assert verdict_text(rec.to_dict()) == ("truth unknown: 10 of 10 matches within 3 px of the truth's epipolar "
+                                           "lines (15 needed)")
     T0 = T.copy()
     T0[:3, 3] = 0
     rec = check_matches(m.xy_ref, m.xy_query, a.K, b.K, T0)
