@@ -25,12 +25,13 @@ with the images.  For each pair, from its feature matches (nerfels.eval.truth):
     optimum (PnP's, 6 dof), which reads the reference depth.
 
 The chi2 counts every match as independent evidence.  Real detectors' errors are
-not: on an exact synthetic room SIFT reads a median chi2 of about 11 and half its
-pairs "disputed" (docs/results.md §3.75), so read a chi2 in the tens as weak evidence
-and one in the hundreds (HoloLens: median ~500, 22 of 22) as a truth the matches
-reject.  Inliers (--inliers): pnp (PnP's RANSAC inliers), truth (depth-free: the
-matches within --inlier-px of the truth's epipolar lines), auto (default: pnp where
-PnP solves the pair, else truth).
+not: on an exact synthetic room SIFT reads a median chi2 of 11 and half its pairs
+"disputed" (gt matches with independent noise: 5.7, 2 of 20; docs/results.md §3.75),
+so read a chi2 in the tens as weak evidence and one in the hundreds (HoloLens holo-22:
+median 148, 19 of 19 decided pairs) as a truth the matches reject.  Inliers
+(--inliers): pnp (PnP's RANSAC inliers), truth (depth-free: the matches within
+--inlier-px of the truth's epipolar lines), auto (default: pnp where PnP solves the
+pair, else truth).
 
 Writes DIR/truth.json (per pair: verdict, n_matches, n_inliers, epipolar {verdict,
 reason, n, median_px_truth, median_px_optimum, scale_px, chi2, dof, p, r_deg,

@@ -30,8 +30,9 @@ misregistered to its colour image cannot enter it.
    ``1 - level`` of the pairs by chance *when the matches' errors are independent*: the
    formal covariance counts every match as independent evidence, so correlated errors
    (a real detector's localisation on the same texture) inflate chi2; on the exact room
-   with SIFT the truth reads a median chi2 of about 8-10 (docs/results.md §3.75), so a
-   ``disputed`` with a chi2 in the tens is weak evidence, one in the hundreds is not.
+   with SIFT the truth reads a median chi2 of 11.0, half its pairs ``disputed``
+   (docs/results.md §3.75), so a ``disputed`` with a chi2 in the tens is weak evidence,
+   one in the hundreds is not.
 
 The depth check (where the reference has depth): the same inliers' reference keypoints
 lifted with the reference depth, the reprojection optimum (``fit_reprojection``:
