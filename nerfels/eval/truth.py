@@ -227,12 +227,10 @@ def check_matches(xy_ref: np.ndarray, xy_query: np.ndarray,  # [N, 2], [N, 2] pi
                   T_truth: np.ndarray,  # [4, 4] the file's T_query_ref
                   points_ref: np.ndarray | None = None,  # [N, 3] reference camera (NaN: no depth)
                   inliers: np.ndarray | None = None,  # [N] bool: given (PnP's), else chosen here
-                  config: TruthConfig = TruthConfig(), seed: int = 0,
-                  ref: str = "ref", query: str = "query") -> PairTruth:
+                  config: TruthConfig = TruthConfig(), ref: str = "ref", query: str = "query") -> PairTruth:
     """One pair's checks from its matches (module docstring).  ``inliers``: PnP's, used
     under ``pnp`` (and ``auto`` with depth); None: the depth-free ``truth`` selection.
-    ``points_ref`` None (or no finite row): no depth check.  ``seed`` is unused (the
-    checks draw nothing) and kept for a selection that will."""
+    ``points_ref`` None (or no finite row): no depth check.  Deterministic: nothing is drawn."""
     xy_ref = np.asarray(xy_ref, np.float64).reshape(-1, 2)
     xy_query = np.asarray(xy_query, np.float64).reshape(-1, 2)
     if xy_ref.shape != xy_query.shape:
@@ -352,7 +350,7 @@ def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift"
                       keypoint_noise_px=keypoint_noise_px, pnp_memo=pnp_memo)
     for ref_name, query_name in pairs:
         ref, query = seq.find_frame(str(ref_name)), seq.find_frame(str(query_name))
-        st, T, s = solve_with_truth(stage, ref, query, seed)
+        st, T, _ = solve_with_truth(stage, ref, query, seed)
         m = st.matches
         points = np.where(st.lifted.valid[:, None], st.lifted.points, np.nan) if len(m) else None
         given = st.inliers if st.pnp.ok else None  # auto: PnP's inliers where PnP solved the pair
@@ -365,7 +363,7 @@ def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift"
             yield rec
             continue
         rec = check_matches(m.xy_ref, m.xy_query, ref.K, query.K, T, points_ref=points, inliers=given,
-                            config=config, seed=s, ref=ref.name, query=query.name)
+                            config=config, ref=ref.name, query=query.name)
         if on_pair is not None:
             on_pair(rec)
         yield rec

@@ -14,7 +14,6 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from nerfels.data.pairs import pair_seed
 from nerfels.data.readers import open_sequence
 from nerfels.eval.truth import TruthConfig, check_matches, check_pairs, chi2_point, summarise, verdict_text
 from nerfels.geometry.numpy_ops import relative_pose
@@ -63,8 +62,7 @@ def _check(st, seq_truth, ref, query, config=TruthConfig()):
     m = st.matches
     points = np.where(st.lifted.valid[:, None], st.lifted.points, np.nan)
     return check_matches(m.xy_ref, m.xy_query, a.K, b.K, T, points_ref=points,
-                         inliers=st.inliers if st.pnp.ok else None, config=config,
-                         seed=pair_seed(0, ref, query), ref=ref, query=query)
+                         inliers=st.inliers if st.pnp.ok else None, config=config, ref=ref, query=query)
 
 
 def test_the_exact_room_reads_consistent_with_the_optimum_s_residual(rooms):

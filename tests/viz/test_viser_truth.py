@@ -2,7 +2,7 @@
 file holds shows that file's verdict in ``nerfels truth``'s words at once; a pair it lacks
 is checked on demand from its matches (the exact room: consistent, with the chi2 the
 library computes for the same matches), once per pair and preset (showing it again
-recomputes nothing); a bad file is refused before anything is served.  No sleeps: the
+recomputes nothing; another preset checks again); a bad file is refused before anything is served.  No sleeps: the
 panel's ``wait_shown`` event is awaited, with a bound."""
 
 from __future__ import annotations
@@ -79,6 +79,14 @@ def test_a_pair_the_file_lacks_is_checked_on_demand_once(seq_path, truth_file):
         app.set_pair("frame-000000", "frame-000003")  # from the file
         app.set_pair(ref, query)  # back: from the panel's cache, at once
         assert app.gui["truth"].content == text and panel.computed == 1
+        # another preset is another check (its own matches), cached beside the first
+        app.gui["features"].value = "sift"
+        panel._event(ref, query).clear()
+        app.set_pair("frame-000000", "frame-000003")
+        app.set_pair(ref, query)
+        assert panel.wait_shown(ref, query, SHOWN_S)
+        assert app.gui["truth"].content.startswith("**truth** (sift matches): truth ")
+        assert panel.computed == 2
 
 
 def test_a_bad_truth_file_is_refused_before_serving(seq_path, tmp_path):

@@ -6,9 +6,9 @@ list ("Pick a pair"), as ``nerfels truth`` judges it (``nerfels.eval.truth``):
 
 read from ``nerfels view --truth FILE`` (a ``truth.json`` of ``nerfels truth``) when the
 file holds the pair, else computed on demand in the panel's thread (``loop``) from the
-pair's matches with the GUI's feature preset, through the app's ``PnPMemo`` (so a Run
-after it reuses the matches), and kept per pair and preset: showing a pair again costs
-nothing.  The page keeps answering meanwhile ("checking the truth ...").
+pair's matches with the GUI's feature preset and the PnP stage's share of its options,
+through the app's ``PnPMemo`` (so a Run after it reuses the matches), and kept per pair
+and settings: showing a pair again costs nothing.  The page keeps answering meanwhile ("checking the truth ...").
 
 GUI names (``app.gui``): ``truth`` (markdown).  ``TruthPanel.computed``: the checks run
 so far (tests); ``TruthPanel.wait_shown(ref, query, timeout)``: whether that pair's line
@@ -60,8 +60,8 @@ class TruthPanel(Panel):
         self.file = dict(getattr(app, "truth_records", None) or {})
         self.file_name = getattr(app, "truth_file", None)
         self.computed = 0
-        self._cache: dict[tuple[str, str, str], str] = {}
-        self._wanted: tuple[str, str, str] | None = None
+        self._cache: dict[tuple, str] = {}
+        self._wanted: tuple | None = None
         self._shown_events: dict[tuple[str, str], threading.Event] = {}
         self._cv = threading.Condition()
         app.gui["truth"] = app.server.gui.add_markdown(NONE_SHOWN)
@@ -90,7 +90,7 @@ class TruthPanel(Panel):
         if rec is not None:
             self._show(ref, query, f"**truth** (from {Path(self.file_name).name}): {verdict_text(rec)}")
             return
-        key = (ref, query, self._features())
+        key = self._key(ref, query)
         text = self._cache.get(key)
         if text is not None:
             self._show(ref, query, text)
@@ -106,12 +106,28 @@ class TruthPanel(Panel):
         h = self.app.gui.get("features")
         return str(h.value) if h is not None else self.app.defaults.context.features
 
-    def _check(self, ref: str, query: str, features: str) -> str:
+    def _key(self, ref: str, query: str) -> tuple:
+        """What a check depends on: the pair, the preset and the PnP stage's options."""
+        return ref, query, self._features(), tuple(sorted((str(k), str(v)) for k, v in self._options().items()))
+
+    def _options(self) -> dict:
+        """The PnP stage's share of the GUI's options (features_*, PnP's, lift_*), as a Run
+        would match with them; the defaults' where the fields do not parse now."""
+        from nerfels.methods.pnp import pnp_options
+
+        try:
+            options = self.app.gui_options()
+        except Exception:  # a field being typed: its Run would refuse it; the defaults match alike
+            options = dict(self.app.defaults.context.options)
+        return pnp_options(options)
+
+    def _check(self, ref: str, query: str, features: str, options: tuple) -> str:
         from nerfels.eval.truth import check_pairs, verdict_text
 
         ctx = self.app.defaults.context
         try:
             rec = next(iter(check_pairs(self.app.seq, [(ref, query)], features=features, seed=ctx.seed,
+                                        options=dict(options),
                                         keypoint_noise_px=ctx.keypoint_noise_px if features == "gt" else 0.0,
                                         pnp_memo=self.app.memo)))
         except Exception as exc:  # shown, never a dead thread
@@ -136,7 +152,7 @@ class TruthPanel(Panel):
                 if self._wanted == key:
                     self._wanted = None
             pair = self.app.pair
-            if pair is not None and (pair.ref.name, pair.query.name, self._features()) == key:
+            if pair is not None and self._key(pair.ref.name, pair.query.name) == key:
                 self._show(key[0], key[1], text)
 
     def stop_work(self) -> None:
