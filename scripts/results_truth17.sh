@@ -23,6 +23,7 @@ tr() {
 H=../shared/data/hololens-000; K=../shared/data/7scenes-redkitchen; R=/work/runs9/demo-room
 tr holo22     $H --pairs $P/holo-22.csv     --match-cache $C/hololens-000-sift
 tr holo150ok  $H --pairs $P/holo-150-ok.csv --match-cache $C/hololens-000-sift
+tr holo40     $H --pairs $P/holo-40.csv     --match-cache $C/hololens-000-sift   # every pair, PnP's failures too
 tr kitchen20  $K --pairs $P/kitchen-20.csv  --match-cache $C/7scenes-redkitchen-sift
 tr room20     $R --pairs $P/synth-20.csv    --match-cache $C/demo-room-sift
 # the controls on the exact room: gt matches with 0.5 px of independent query noise (the chi2
@@ -40,7 +41,7 @@ out = Path(sys.argv[1])
 f = lambda x, p=3: "–" if x is None else f"{x:.{p}f}"
 print("| run | pairs | consistent / disputed / unknown | median chi2 (5 dof) | median LR | truth from the optimum R (deg) | its sigma (deg) | t direction (deg) | median \\|Sampson\\| truth / optimum (px) | with depth: disputed, median chi2 (6 dof), R (deg) / t (cm) | CPU s |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
-for name in ("holo22", "holo150ok", "kitchen20", "room20", "room20-gt05", "holo22-tsel", "room20-tsel"):
+for name in ("holo22", "holo150ok", "holo40", "kitchen20", "room20", "room20-gt05", "holo22-tsel", "room20-tsel"):
     p = out / name / "truth.json"
     if not p.exists():
         continue

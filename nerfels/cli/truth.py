@@ -41,7 +41,8 @@ config; dataset; pairs_file) and DIR/truth.png (per pair the median |Sampson| at
 truth against at the optimum, coloured by verdict, and the rotation histogram), both
 written atomically at the end.  A non-empty DIR is refused unless --force.  Input
 errors (a dataset without poses, a frame not in it, a bad pairs row, no matches)
-exit 2 with one line and write nothing.  Matches come from --match-cache where it
+exit 2 with one line and write nothing (a pair without matches among others reads
+unknown; none in any pair is the error).  Matches come from --match-cache where it
 holds them (the cache nerfels eval writes).
 
 examples:

@@ -143,3 +143,12 @@ def test_help_has_an_example(capsys):
         main(["truth", "--help"])
     text = capsys.readouterr().out
     assert "examples:" in text and "nerfels truth ../shared/data/hololens-000 --pairs" in text
+
+
+def test_workers_give_the_same_records(room, run, tmp_path):
+    # two processes, each opening the sequence; the records in the pairs' order, equal to one process's
+    doc, _ = run
+    pairs = _pairs(tmp_path / "pairs.csv", [(p["ref"], p["query"]) for p in doc["pairs"]])
+    out = tmp_path / "w2"
+    assert main(["truth", str(room), "--pairs", str(pairs), *GT, "--workers", "2", "--quiet", "--out", str(out)]) == 0
+    assert json.loads((out / "truth.json").read_text())["pairs"] == doc["pairs"]
