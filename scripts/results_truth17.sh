@@ -31,6 +31,13 @@ tr room20     $R --pairs $P/synth-20.csv    --match-cache $C/demo-room-sift
 tr room20-gt05 $R --pairs $P/synth-20.csv --features gt --keypoint-noise 0.5
 tr holo22-tsel $H --pairs $P/holo-22.csv  --match-cache $C/hololens-000-sift --inliers truth
 tr room20-tsel $R --pairs $P/synth-20.csv --match-cache $C/demo-room-sift --inliers truth
+# the verdict calibrated for SIFT on the exact room: --chi2-scale from room20's own summary (the scale that
+# brings its median chi2 to chi2_5's median), applied to the real sequences
+S=$("$PY" -c "import json; print('%.4f' % json.load(open('$OUT/room20/truth.json'))['summary']['epipolar']['chi2_scale_to_median'])")
+tr holo22-cal    $H --pairs $P/holo-22.csv     --match-cache $C/hololens-000-sift --chi2-scale $S
+tr holo150ok-cal $H --pairs $P/holo-150-ok.csv --match-cache $C/hololens-000-sift --chi2-scale $S
+tr kitchen20-cal $K --pairs $P/kitchen-20.csv  --match-cache $C/7scenes-redkitchen-sift --chi2-scale $S
+tr room20-cal    $R --pairs $P/synth-20.csv    --match-cache $C/demo-room-sift --chi2-scale $S   # in-sample: the check of the scale
 
 # the table of §3.75: one row per run (counts, medians over the decided pairs; CPU seconds)
 table() {
@@ -41,7 +48,8 @@ out = Path(sys.argv[1])
 f = lambda x, p=3: "–" if x is None else f"{x:.{p}f}"
 print("| run | pairs | consistent / disputed / unknown | median chi2 (5 dof) | median LR | truth from the optimum R (deg) | its sigma (deg) | t direction (deg) | median \\|Sampson\\| truth / optimum (px) | with depth: disputed, median chi2 (6 dof), R (deg) / t (cm) | CPU s |")
 print("|---|---|---|---|---|---|---|---|---|---|---|")
-for name in ("holo22", "holo150ok", "holo40", "kitchen20", "room20", "room20-gt05", "holo22-tsel", "room20-tsel"):
+for name in ("holo22", "holo150ok", "holo40", "kitchen20", "room20", "room20-gt05", "holo22-tsel", "room20-tsel",
+             "holo22-cal", "holo150ok-cal", "kitchen20-cal", "room20-cal"):
     p = out / name / "truth.json"
     if not p.exists():
         continue

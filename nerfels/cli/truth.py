@@ -28,15 +28,19 @@ The chi2 counts every match as independent evidence.  Real detectors' errors are
 not: on an exact synthetic room SIFT reads a median chi2 of 11 and half its pairs
 "disputed" (gt matches with independent noise: 5.7, 2 of 20; docs/results.md §3.75),
 so read a chi2 in the tens as weak evidence and one in the hundreds (HoloLens holo-22:
-median 148, 19 of 19 decided pairs) as a truth the matches reject.  Inliers
+median 148, 19 of 19 decided pairs) as a truth the matches reject.  To calibrate your
+detector, run nerfels truth on an exact synthetic scene (nerfels synth) with the same
+features and pass its summary's epipolar.chi2_scale_to_median as --chi2-scale (SIFT on
+the demo room: 2.53, which leaves HoloLens 18 of 19 disputed).  Inliers
 (--inliers): pnp (PnP's RANSAC inliers), truth (depth-free: the matches within
 --inlier-px of the truth's epipolar lines), auto (default: pnp where PnP solves the
 pair, else truth).
 
 Writes DIR/truth.json (per pair: verdict, n_matches, n_inliers, epipolar {verdict,
-reason, n, median_px_truth, median_px_optimum, scale_px, chi2, dof, p, r_deg,
-sigma_r_deg, t_dir_deg}, reprojection {the same, t_cm} or null, T_truth, T_epipolar,
-T_reprojection; summary {pairs, counts, epipolar {counts, median_*}, reprojection};
+reason, n, median_px_truth, median_px_optimum, scale_px, chi2, dof, p, lr, chi2_scale,
+r_deg, sigma_r_deg, t_dir_deg}, reprojection {the same, t_cm} or null, T_truth, T_epipolar,
+T_reprojection; summary {pairs, counts, epipolar {counts, median_*,
+chi2_scale_to_median}, reprojection};
 config; dataset; pairs_file) and DIR/truth.png (per pair the median |Sampson| at the
 truth against at the optimum, coloured by verdict, and the rotation histogram), both
 written atomically at the end.  A non-empty DIR is refused unless --force.  Input
@@ -49,6 +53,7 @@ examples:
   nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --match-cache cache/holo-sift --out runs/truth-holo
   nerfels truth out/room0 --ref 10 --query 14 --out runs/truth-room --force
   nerfels truth out/room0 --pairs pairs.csv --features gt --keypoint-noise 0.5 --inliers truth --out runs/t
+  nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --chi2-scale 2.53 --out runs/truth-cal   # SIFT calibrated
 """
 
 TRUTH_JSON, TRUTH_PNG = "truth.json", "truth.png"
@@ -77,6 +82,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="fewer inliers read 'unknown' (default 15, at least 8)")
     parser.add_argument("--level", type=float, default=0.95, metavar="P",
                         help="the chi2 test's level, [0.5, 1) (default 0.95: disputed above the 95%% point)")
+    parser.add_argument("--chi2-scale", type=float, default=1.0, metavar="S",
+                        help="divide each chi2 by S before the test, [1, 1e6] (default 1): your detector's "
+                             "over-dispersion, the summary's chi2_scale_to_median of a run on an exact synthetic "
+                             "scene (nerfels synth) with the same features; SIFT on the demo room: 2.53")
     parser.add_argument("--workers", type=int, default=1, metavar="N", help="pairs checked at once (processes, "
                                                                             "default 1)")
     add_threads_argument(parser)
@@ -188,7 +197,7 @@ def _run(args: argparse.Namespace) -> int:
     if not (math.isfinite(args.keypoint_noise) and 0 <= args.keypoint_noise <= 50):
         raise ConfigError(f"--keypoint-noise must be in [0, 50] pixels, got {args.keypoint_noise!r}")
     config = TruthConfig(inliers=args.inliers, inlier_px=float(args.inlier_px), min_matches=int(args.min_matches),
-                         level=float(args.level))
+                         level=float(args.level), chi2_scale=float(args.chi2_scale))
     set_threads(args.threads, "--threads")
     out = Path(args.out)
     seq = open_sequence(args.dataset, format=args.format)

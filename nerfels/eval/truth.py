@@ -26,7 +26,8 @@ misregistered to its colour image cannot enter it.
    median |Sampson| at the truth and at the optimum.  **Verdict**: ``unknown`` under
    ``min_matches`` inliers (or a truth without translation: no epipolar geometry),
    ``disputed`` when ``chi2`` exceeds the 5-dof ``level`` point (11.07 at 95%), else
-   ``consistent``.  An error-free truth reads ``chi2 ~ 5`` and is called disputed on
+   ``consistent`` (``chi2`` divided by ``TruthConfig.chi2_scale`` first: a detector's
+   over-dispersion measured on an exact scene).  An error-free truth reads ``chi2 ~ 5`` and is called disputed on
    ``1 - level`` of the pairs by chance *when the matches' errors are independent*: the
    formal covariance counts every match as independent evidence, so correlated errors
    (a real detector's localisation on the same texture) inflate chi2; on the exact room
@@ -76,12 +77,18 @@ class TruthConfig:
         min_matches: fewer inliers than this read ``unknown`` (5 parameters and a noise
             scale from the residuals need a margin); at least 8.
         level: the chi2 test's level (0.95: ``disputed`` above the 95% point).
+        chi2_scale: the chi2 (and the likelihood ratio) are divided by it before the test
+            and the p-value: a detector's over-dispersion, measured on an exact scene
+            (``summarise``'s ``chi2_scale_to_median`` of a control run; SIFT on the demo
+            room: 2.53, docs/results.md §3.75); 1 (default): the formal covariance as it is;
+            in [1, 1e6].
     """
 
     inliers: str = "auto"
     inlier_px: float = 3.0
     min_matches: int = 15
     level: float = 0.95
+    chi2_scale: float = 1.0
 
     def __post_init__(self) -> None:
         from nerfels.errors import ConfigError
@@ -94,6 +101,9 @@ class TruthConfig:
             raise ConfigError(f"min_matches must be an integer in [8, 100000], got {self.min_matches!r}")
         if not (isinstance(self.level, float) and 0.5 <= self.level < 1.0):
             raise ConfigError(f"level must be in [0.5, 1), got {self.level!r}")
+        if not (isinstance(self.chi2_scale, (int, float)) and math.isfinite(self.chi2_scale)
+                and 1.0 <= self.chi2_scale <= 1e6):
+            raise ConfigError(f"chi2_scale must be in [1, 1e6], got {self.chi2_scale!r}")
 
     def to_dict(self) -> dict[str, Any]:
         return dataclasses.asdict(self)
@@ -110,8 +120,10 @@ class TermCheck:
         median_px_truth, median_px_optimum: median |residual| (pixels) at the truth and
             at the optimum.
         scale_px: the residuals' robust scale at the optimum (``1.4826 MAD``).
-        chi2, dof, p: the truth's Mahalanobis distance squared from the optimum, its
-            degrees of freedom and ``P(chi2_dof > chi2)``.
+        chi2, dof, p: the truth's Mahalanobis distance squared from the optimum (the
+            formal one, before ``chi2_scale``), its degrees of freedom and
+            ``P(chi2_dof > chi2 / chi2_scale)``.
+        chi2_scale: the ``TruthConfig.chi2_scale`` the verdict and ``p`` used.
         lr: ``2 (C(truth) - C(optimum)) / s^2`` over the residuals under 3 s at the
             optimum: the likelihood-ratio form of the same test (about chi2 where the
             cost is quadratic; far below it where the optimum lies in a curved valley,
@@ -132,6 +144,7 @@ class TermCheck:
     dof: int | None = None
     p: float | None = None
     lr: float | None = None
+    chi2_scale: float = 1.0
     r_deg: float | None = None
     sigma_r_deg: float | None = None
     t_dir_deg: float | None = None
@@ -186,14 +199,15 @@ def chi2_point(dof: int, level: float) -> float:
     return float(chi2.ppf(level, dof))
 
 
-def _decide(floor, fit: PoseFit, level: float, t_cm: bool) -> TermCheck:
+def _decide(floor, fit: PoseFit, config: TruthConfig, t_cm: bool) -> TermCheck:
     from scipy.stats import chi2 as chi2_dist
 
-    return TermCheck(verdict="disputed" if floor.chi2 > chi2_point(floor.dof, level) else "consistent",
+    x = floor.chi2 / config.chi2_scale
+    return TermCheck(verdict="disputed" if x > chi2_point(floor.dof, config.level) else "consistent",
                      n=fit.n if fit.kind == "epipolar" else fit.n // 2, median_px_truth=floor.median_px,
                      median_px_optimum=floor.median_px_best, scale_px=fit.scale_px, chi2=floor.chi2,
-                     dof=floor.dof, p=float(chi2_dist.sf(floor.chi2, floor.dof)), lr=2.0 * floor.delta_cost,
-                     r_deg=floor.r_deg,
+                     dof=floor.dof, p=float(chi2_dist.sf(x, floor.dof)), lr=2.0 * floor.delta_cost,
+                     chi2_scale=float(config.chi2_scale), r_deg=floor.r_deg,
                      sigma_r_deg=floor.sigma_r_deg, t_dir_deg=floor.t_dir_deg,
                      t_cm=100.0 * floor.t_m if t_cm and floor.t_m is not None else None)
 
@@ -274,7 +288,7 @@ def check_matches(xy_ref: np.ndarray, xy_query: np.ndarray,  # [N, 2], [N, 2] pi
     fit = _fit_at_own_scale(lambda T0, s, loss: fit_epipolar(a, b, K_ref, K_query, T0, s, loss), T_truth,
                             lambda T: sampson(T, a, b))
     floor = pose_floor(fit, T_truth, lambda T: sampson(T, a, b))
-    epi = _decide(floor, fit, config.level, t_cm=False)
+    epi = _decide(floor, fit, config, t_cm=False)
 
     rep, T_rep = None, None
     if has_depth:
@@ -287,7 +301,7 @@ def check_matches(xy_ref: np.ndarray, xy_query: np.ndarray,  # [N, 2], [N, 2] pi
             fit_r = _fit_at_own_scale(lambda T0, s, L: fit_reprojection(P, q, K_query, T0, s, L), T_truth,
                                       lambda T: reprojection_residuals(P, q, K_query, T).ravel())
             floor_r = pose_floor(fit_r, T_truth, lambda T: reprojection_residuals(P, q, K_query, T).ravel())
-            rep, T_rep = _decide(floor_r, fit_r, config.level, t_cm=True), fit_r.T
+            rep, T_rep = _decide(floor_r, fit_r, config, t_cm=True), fit_r.T
     return result(epi, rep, k, fit.T, T_rep)
 
 
@@ -391,6 +405,11 @@ def summarise(records: Sequence[dict]) -> dict[str, Any]:
             s[f"median_{key}"] = _median(c[key] for c in decided)
         if term == "reprojection":
             s["median_t_cm"] = _median(c["t_cm"] for c in decided)
+        # on an exact scene: the --chi2-scale that brings this run's median (formal) chi2 to
+        # the median of chi2 on its dof (4.35 on 5): a detector's over-dispersion
+        dof = next((c["dof"] for c in decided if c.get("dof")), None)
+        s["chi2_scale_to_median"] = (None if s["median_chi2"] is None or dof is None
+                                     else s["median_chi2"] / chi2_point(dof, 0.5))
         out[term] = s
     out["counts"] = out["epipolar"]["counts"] if out["epipolar"] else {v: 0 for v in VERDICTS}
     return out
@@ -404,7 +423,10 @@ def verdict_text(rec: dict) -> str:
     e = rec["epipolar"]
     if e["verdict"] == "unknown":
         return f"truth unknown: {e['reason']}"
-    chi2 = f"{e['chi2']:.1f}" if e["chi2"] < 100 else f"{e['chi2']:.0f}"
+    x = e["chi2"] / (e.get("chi2_scale") or 1.0)
+    chi2 = f"{x:.1f}" if x < 100 else f"{x:.0f}"
+    if (e.get("chi2_scale") or 1.0) != 1.0:
+        chi2 += f" after /{e['chi2_scale']:g}"
     if e["verdict"] == "consistent":
         return f"truth consistent with the matches (chi2 {chi2} on {e['dof']} dof)"
     return f"truth disputed by the matches (chi2 {chi2}, {e['r_deg']:.2f}° from their optimum)"

@@ -49,7 +49,7 @@ def test_truth_json_keys_png_and_summary(run):
     assert doc["config"]["level"] == 0.95 and doc["config"]["keypoint_noise_px"] == 0.5
     assert len(doc["pairs"]) == 3
     keys = {"verdict", "reason", "n", "median_px_truth", "median_px_optimum", "scale_px", "chi2", "dof", "p", "lr",
-            "r_deg", "sigma_r_deg", "t_dir_deg", "t_cm"}
+            "chi2_scale", "r_deg", "sigma_r_deg", "t_dir_deg", "t_cm"}
     for p in doc["pairs"]:
         assert set(p) >= {"ref", "query", "verdict", "n_matches", "n_inliers", "epipolar", "reprojection", "T_truth",
                           "T_epipolar", "T_reprojection"}
@@ -64,6 +64,8 @@ def test_truth_json_keys_png_and_summary(run):
     assert s["epipolar"]["counts"] == s["counts"]
     assert s["epipolar"]["median_chi2"] == pytest.approx(np.median([p["epipolar"]["chi2"] for p in doc["pairs"]]))
     assert s["reprojection"]["counts"]["unknown"] == 0
+    assert s["epipolar"]["chi2_scale_to_median"] == pytest.approx(s["epipolar"]["median_chi2"] / 4.3515, rel=1e-4)
+    assert doc["config"]["chi2_scale"] == 1.0
 
 
 def test_one_pair_prints_its_verdict(room, tmp_path, capsys):

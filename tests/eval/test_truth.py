@@ -112,6 +112,14 @@ def test_a_planted_half_degree_is_disputed_and_measured(rooms):
         assert abs(e.r_deg - PLANT_DEG) < 3 * e.sigma_r_deg + 0.01, e
         assert e.sigma_r_deg < 0.1  # so the tolerance is under 0.31 deg
         assert e.lr > 5 * chi2_point(5, 0.95)
+        # a detector's over-dispersion divides the chi2 before the test: at a scale of the pair's own
+        # chi2 / 5 the same figures read consistent, p and the words follow
+        scale = e.chi2 / 5.0
+        rec_s = _check(st, seq_p, r, q, TruthConfig(chi2_scale=scale))
+        es = rec_s.epipolar
+        assert es.verdict == "consistent" and es.chi2 == pytest.approx(e.chi2) and es.chi2_scale == scale
+        assert es.p == pytest.approx(0.4159, abs=1e-3)  # P(chi2_5 > 5)
+        assert verdict_text(rec_s.to_dict()) == f"truth consistent with the matches (chi2 5.0 after /{scale:g} on 5 dof)"
         assert rec.reprojection.verdict == "disputed"
 
 
@@ -152,7 +160,7 @@ def test_summary_counts_medians_and_words():
         e = {"verdict": verdict, "reason": None if verdict != "unknown" else "3 inliers of 4 matches (15 needed)",
              "n": 40, "median_px_truth": 0.5, "median_px_optimum": 0.25, "scale_px": 0.3,
              "chi2": None if verdict == "unknown" else chi2, "dof": 5, "p": 0.01, "r_deg": r, "sigma_r_deg": 0.1,
-             "t_dir_deg": 1.0, "t_cm": None, "lr": None if verdict == "unknown" else chi2}
+             "t_dir_deg": 1.0, "t_cm": None, "lr": None if verdict == "unknown" else chi2, "chi2_scale": 1.0}
         return {"ref": "a", "query": "b", "verdict": verdict, "epipolar": e, "reprojection": None}
 
     recs = [rec("consistent", 3.14, 0.1), rec("disputed", 184.0, 0.432), rec("disputed", 50.0, 0.3),
@@ -162,6 +170,7 @@ def test_summary_counts_medians_and_words():
     assert s["counts"] == {"consistent": 1, "disputed": 2, "unknown": 1}
     assert s["epipolar"]["median_chi2"] == pytest.approx(50.0)  # over the 3 decided pairs
     assert s["epipolar"]["median_r_deg"] == pytest.approx(0.3)
+    assert s["epipolar"]["chi2_scale_to_median"] == pytest.approx(50.0 / 4.3515, rel=1e-4)  # chi2_5's median
     assert s["reprojection"] is None
     assert verdict_text(recs[0]) == "truth consistent with the matches (chi2 3.1 on 5 dof)"
     assert verdict_text(recs[1]) == "truth disputed by the matches (chi2 184, 0.43° from their optimum)"
@@ -172,7 +181,7 @@ def test_config_ranges():
     from nerfels.errors import ConfigError
 
     for bad in (dict(inliers="ransac"), dict(inlier_px=0.0), dict(inlier_px=float("nan")), dict(min_matches=7),
-                dict(level=1.0), dict(level=0.4)):
+                dict(level=1.0), dict(level=0.4), dict(chi2_scale=0.5), dict(chi2_scale=float("inf"))):
         with pytest.raises(ConfigError):
             TruthConfig(**bad)
 

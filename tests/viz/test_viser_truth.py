@@ -29,7 +29,7 @@ def seq_path(tmp_path_factory):
 
 def _record(ref, query, verdict, chi2, r_deg):
     e = {"verdict": verdict, "reason": None, "n": 120, "median_px_truth": 0.5, "median_px_optimum": 0.23,
-         "scale_px": 0.3, "chi2": chi2, "dof": 5, "p": 0.01, "lr": chi2, "r_deg": r_deg, "sigma_r_deg": 0.1,
+         "scale_px": 0.3, "chi2": chi2, "dof": 5, "p": 0.01, "lr": chi2, "chi2_scale": 1.0, "r_deg": r_deg, "sigma_r_deg": 0.1,
          "t_dir_deg": 1.0, "t_cm": None}
     return {"ref": ref, "query": query, "verdict": verdict, "n_matches": 150, "n_inliers": 120, "epipolar": e,
             "reprojection": None}
