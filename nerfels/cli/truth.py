@@ -31,7 +31,7 @@ so read a chi2 in the tens as weak evidence and one in the hundreds (HoloLens ho
 median 148, 19 of 19 decided pairs) as a truth the matches reject.  To calibrate your
 detector, run nerfels truth on an exact synthetic scene (nerfels synth) with the same
 features and pass its summary's epipolar.chi2_scale_to_median as --chi2-scale (SIFT on
-the demo room: 2.53, which leaves HoloLens 18 of 19 disputed).  Inliers
+the demo room: 2.52, which leaves HoloLens holo-22 18 of 19 disputed).  Inliers
 (--inliers): pnp (PnP's RANSAC inliers), truth (depth-free: the matches within
 --inlier-px of the truth's epipolar lines), auto (default: pnp where PnP solves the
 pair, else truth).
@@ -53,7 +53,7 @@ examples:
   nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --match-cache cache/holo-sift --out runs/truth-holo
   nerfels truth out/room0 --ref 10 --query 14 --out runs/truth-room --force
   nerfels truth out/room0 --pairs pairs.csv --features gt --keypoint-noise 0.5 --inliers truth --out runs/t
-  nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --chi2-scale 2.53 --out runs/truth-cal   # SIFT calibrated
+  nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --chi2-scale 2.52 --out runs/truth-cal   # SIFT calibrated
 """
 
 TRUTH_JSON, TRUTH_PNG = "truth.json", "truth.png"
@@ -85,7 +85,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--chi2-scale", type=float, default=1.0, metavar="S",
                         help="divide each chi2 by S before the test, [1, 1e6] (default 1): your detector's "
                              "over-dispersion, the summary's chi2_scale_to_median of a run on an exact synthetic "
-                             "scene (nerfels synth) with the same features; SIFT on the demo room: 2.53")
+                             "scene (nerfels synth) with the same features; SIFT on the demo room: 2.52")
     parser.add_argument("--workers", type=int, default=1, metavar="N", help="pairs checked at once (processes, "
                                                                             "default 1)")
     add_threads_argument(parser)

@@ -80,7 +80,7 @@ class TruthConfig:
         chi2_scale: the chi2 (and the likelihood ratio) are divided by it before the test
             and the p-value: a detector's over-dispersion, measured on an exact scene
             (``summarise``'s ``chi2_scale_to_median`` of a control run; SIFT on the demo
-            room: 2.53, docs/results.md §3.75); 1 (default): the formal covariance as it is;
+            room: 2.52, docs/results.md §3.75); 1 (default): the formal covariance as it is;
             in [1, 1e6].
     """
 
