@@ -16,10 +16,12 @@ misregistered to its colour image cannot enter it.
    else ``truth``.  (A depth-free essential-matrix RANSAC was tried and dropped: on the
    exact room's SIFT matches its model lands in a second minimum 1-12 deg away on half
    the pairs, and its inliers pull the fit there.)
-2. **The optimum**: ``fit_epipolar`` from the truth, first with ``soft_l1`` at 1 px, then
-   from its end with a redescending Cauchy kernel at ``1.5`` times the residuals' own
-   robust scale (``_fit_at_own_scale``); its formal covariance ``s^2 (J^T W J)^-1`` with
-   ``s`` the residuals' ``1.4826 MAD``.
+2. **The optimum**: ``fit_epipolar`` from the truth with a redescending Cauchy kernel at
+   ``KERNEL_SCALES`` (2.385, Cauchy's 95%-efficiency constant) times the residuals'
+   robust scale at the truth, then again from its end at the scale there
+   (``_fit_at_own_scale``; §3.32's ``soft_l1`` at 1 px is a plain least-squares fit of
+   SIFT's 0.1-0.2 px residuals, which a few 1-8 px inliers swing by degrees); its formal
+   covariance ``s^2 (J^T W J)^-1`` with ``s`` the residuals' ``1.4826 MAD``.
 3. **The truth against it** (``gt_check.pose_floor``): the Mahalanobis ``chi2`` of the
    truth's 5 parameters about the optimum, its p-value ``P(chi2_5 > x)``, the rotation
    angle between the two poses and the angle between their translation directions; the
@@ -27,13 +29,13 @@ misregistered to its colour image cannot enter it.
    ``min_matches`` inliers (or a truth without translation: no epipolar geometry),
    ``disputed`` when ``chi2`` exceeds the 5-dof ``level`` point (11.07 at 95%), else
    ``consistent`` (``chi2`` divided by ``TruthConfig.chi2_scale`` first: a detector's
-   over-dispersion measured on an exact scene).  An error-free truth reads ``chi2 ~ 5`` and is called disputed on
-   ``1 - level`` of the pairs by chance *when the matches' errors are independent*: the
-   formal covariance counts every match as independent evidence, so correlated errors
-   (a real detector's localisation on the same texture) inflate chi2; on the exact room
-   with SIFT the truth reads a median chi2 of 11.0, half its pairs ``disputed``
-   (docs/results.md §3.75), so a ``disputed`` with a chi2 in the tens is weak evidence,
-   one in the hundreds is not.
+   over-dispersion measured on an exact scene).  An error-free truth reads ``chi2 ~ 5``
+   and is called disputed on ``1 - level`` of the pairs by chance *when the matches'
+   errors are independent*: the formal covariance counts every match as independent
+   evidence, so correlated errors (a real detector's localisation on the same texture)
+   inflate chi2; on the exact room with SIFT the truth reads a median chi2 of 11.0, half
+   its pairs ``disputed`` (docs/results.md §3.75; ``chi2_scale`` 2.52 calibrates it), so
+   a ``disputed`` with a chi2 in the tens is weak evidence, one in the hundreds is not.
 
 The depth check (where the reference has depth): the same inliers' reference keypoints
 lifted with the reference depth, the reprojection optimum (``fit_reprojection``:
@@ -44,9 +46,10 @@ separate the two.
 ``check_matches`` is the numeric core (arrays in, a ``PairTruth`` out);
 ``check_pairs`` drives it over a sequence's pairs through the PnP stage's matches (a
 match cache reused); ``summarise`` gives the counts and medians; ``verdict_text`` the
-one line the viewer shows.  Tests: tests/eval/test_truth.py (the exact room reads
-consistent, a planted 0.5 deg rotation in one frame's pose reads disputed with 0.5 deg
-measured, the residuals against the optimum's).
+one line the viewer shows (the chi2 after ``chi2_scale``, which it names when not 1).
+Tests: tests/eval/test_truth.py (the exact room reads consistent, a planted 0.5 deg
+rotation in one frame's pose file reads disputed with 0.5 deg measured, the residuals
+against the optimum's).
 """
 
 from __future__ import annotations
