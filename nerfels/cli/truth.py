@@ -238,20 +238,22 @@ def _run(args: argparse.Namespace) -> int:
         for r in records:
             if r["verdict"] != "consistent":
                 print(f"{r['ref']} -> {r['query']}: {verdict_text(r)}")
-    print(summary_line(summary))
+    print(summary_line(summary, config.chi2_scale))
     print(f"wrote {out / TRUTH_JSON} and {out / TRUTH_PNG}")
     return 0
 
 
-def summary_line(summary: dict) -> str:
-    """The command's last line: the counts and the medians over the decided pairs."""
+def summary_line(summary: dict, chi2_scale: float = 1.0) -> str:
+    """The command's last line: the counts and the medians over the decided pairs (the
+    formal chi2; the test's divisor named when ``chi2_scale`` is not 1)."""
     c, e = summary["counts"], summary["epipolar"]
 
     def f(x, fmt):
         return "–" if x is None else format(x, fmt)
 
     line = (f"{summary['pairs']} pairs: consistent {c['consistent']}, disputed {c['disputed']}, unknown "
-            f"{c['unknown']}; median chi2 {f(e['median_chi2'], '.1f')} on 5 dof, the truth "
+            f"{c['unknown']}; median chi2 {f(e['median_chi2'], '.1f')} on 5 dof"
+            + (f" (tested after /{chi2_scale:g})" if chi2_scale != 1.0 else "") + ", the truth "
             f"{f(e['median_r_deg'], '.3f')} deg from the matches' optimum, median |Sampson| "
             f"{f(e['median_median_px_truth'], '.3f')} px at the truth against {f(e['median_median_px_optimum'], '.3f')} "
             f"at the optimum")
