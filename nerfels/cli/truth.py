@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import argparse
 import math
-import sys
 from pathlib import Path
 
 from nerfels.cli._args import add_threads_argument, parse_option
@@ -45,7 +44,7 @@ config; dataset; pairs_file) and DIR/truth.png (per pair the median |Sampson| at
 truth against at the optimum, coloured by verdict, and the rotation histogram), both
 written atomically at the end.  A non-empty DIR is refused unless --force.  Input
 errors (a dataset without poses, a frame not in it, a bad pairs row, no matches)
-exit 2 with one line and write nothing (a pair without matches among others reads
+exit 1 with one line and write nothing (a pair without matches among others reads
 unknown; none in any pair is the error).  Matches come from --match-cache where it
 holds them (the cache nerfels eval writes).
 
@@ -57,7 +56,6 @@ examples:
 """
 
 TRUTH_JSON, TRUTH_PNG = "truth.json", "truth.png"
-EXIT_INPUT = 2
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -93,11 +91,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for truth.json and truth.png")
     parser.add_argument("--force", action="store_true", help="write into a non-empty DIR (replacing truth.*)")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
-
-
-def _fail(message: str) -> int:
-    print(f"nerfels {NAME}: error: {message}", file=sys.stderr)
-    return EXIT_INPUT
 
 
 def _pairs_of(args, seq) -> list[tuple[str, str]]:
@@ -175,15 +168,8 @@ def _checked(args, seq, pairs: list[tuple[str, str]], kwargs: dict):
 
 
 def run(args: argparse.Namespace) -> int:
-    from nerfels.errors import NerfelsError
-
-    try:
-        return _run(args)
-    except NerfelsError as exc:  # an input the user fixes: one line, exit 2, nothing written
-        return _fail(str(exc))
-
-
-def _run(args: argparse.Namespace) -> int:
+    """An input the user fixes raises ``NerfelsError``: ``nerfels.cli.main`` prints it as one
+    line and exits 1, as for every command; nothing is written before the end."""
     from nerfels.atomic import atomic_write
     from nerfels.data.readers import open_sequence
     from nerfels.errors import ConfigError

@@ -2,7 +2,7 @@
 documented keys of truth.json, the PNG, the summary's counts, the printed verdict; a pose
 file with a planted rotation reads disputed through the command; and every input error
 (a dataset without poses, a frame not in it, a bad pairs row, no matches, an existing
---out) is one line naming the file, field or value, exit 2, nothing written."""
+--out) is one line naming the file, field or value, exit 1 (as every command), nothing written."""
 
 from __future__ import annotations
 
@@ -83,14 +83,14 @@ def test_one_pair_prints_its_verdict(room, tmp_path, capsys):
 def _fails(capsys, argv, *words):
     status = main(argv)
     err = capsys.readouterr().err.strip()
-    assert status == 2, err
+    assert status == 1, err
     assert len(err.splitlines()) == 1 and err.startswith("nerfels truth: error: "), err
     for w in words:
         assert w in err, (w, err)
     return err
 
 
-def test_input_errors_are_one_line_exit_2_and_write_nothing(room, tmp_path, capsys):
+def test_input_errors_are_one_line_exit_1_and_write_nothing(room, tmp_path, capsys):
     out = tmp_path / "out"
     # a frame the dataset lacks, in a pairs file: the file, the pair and the frame named
     pairs = _pairs(tmp_path / "p.csv", [("frame-000000", "frame-000003"), ("frame-000001", "frame-000999")])
