@@ -1,0 +1,54 @@
+"""scripts/cornered_hat.py (docs/results.md §3.73): the depth-free estimator recovers a
+planted relative pose from noisy matches with outliers, and its charts give the truth
+zero."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from scipy.spatial.transform import Rotation
+
+from tests.helpers import load_script
+
+
+@pytest.fixture(scope="module")
+def hat():
+    pytest.importorskip("poselib")
+    return load_script("cornered_hat")
+
+
+def _pair(seed=0, noise_px=0.3, outliers=0.1, n=400):
+    rng = np.random.default_rng(seed)
+    K = np.array([[500.0, 0, 319.5], [0, 500.0, 239.5], [0, 0, 1]])
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec(np.radians([2.0, -6.0, 1.0])).as_matrix()
+    T[:3, 3] = [0.3, -0.05, 0.08]
+    X = np.c_[rng.uniform(-2, 2, n), rng.uniform(-1.5, 1.5, n), rng.uniform(2.5, 6, n)]  # ref camera
+
+    def project(P):
+        p = P @ K.T
+        return p[:, :2] / p[:, 2:]
+
+    xr = project(X) + rng.normal(0, noise_px, (n, 2))
+    xq = project(X @ T[:3, :3].T + T[:3, 3]) + rng.normal(0, noise_px, (n, 2))
+    bad = rng.random(n) < outliers
+    xq[bad] = rng.uniform([0, 0], [640, 480], (bad.sum(), 2))
+    return {"all_xy_ref": xr, "all_xy_query": xq, "K_ref": K, "K_query": K}, T
+
+
+def test_depth_free_recovers_the_planted_rotation_and_direction(hat):
+    d, T = _pair()
+    est, info = hat.depth_free(d)
+    r_err = np.degrees(np.linalg.norm(Rotation.from_matrix(est[:3, :3] @ T[:3, :3].T).as_rotvec()))
+    u, u0 = est[:3, 3] / np.linalg.norm(est[:3, 3]), T[:3, 3] / np.linalg.norm(T[:3, 3])
+    t_err = np.degrees(np.arccos(np.clip(u @ u0, -1, 1)))
+    # 0.3 px on 360 inliers: the formal sigma is a few hundredths of a degree
+    assert r_err < 4 * info["sigma_r_deg"] + 0.01 and r_err < 0.1, (r_err, info)
+    assert t_err < 1.0, t_err
+    assert 0.8 * 360 < info["n_inliers"] <= 400
+
+
+def test_too_few_matches_is_a_reason_not_a_pose(hat):
+    d, _ = _pair(n=6, outliers=0.0)
+    est, info = hat.depth_free(d)
+    assert est is None and "matches" in info["reason"]
