@@ -5,6 +5,7 @@ docs/results.md §3.73; the fit is nerfels.eval.cornered_hat).
         [--depth-free NAME=COLLECT.npz ...] [--pnp-of NAME=COLLECT.npz ...] \\
         [--base T,P,E_aliked,...] [--shared X~Y ...] [--extra NAME,...] [--combine P,E_aliked,...] \\
         [--metric T,P,P_aliked] [--draws 1000] --out OUT.json [--png OUT.png]
+    python scripts/cornered_hat.py --table OUT.json ...     # the markdown tables of §3.73
 
 Estimators of each pair's relative pose ``T_query_ref``:
 - ``T``: the file's truth (``nearest_rigid`` of the two frames' poses, as `nerfels eval`);
@@ -13,6 +14,8 @@ Estimators of each pair's relative pose ``T_query_ref``:
   the pair, no depth used) -> ``E_NAME``: poselib's 5-point relative pose in LO-RANSAC
   (1 px epipolar threshold) with its refinement, then `gt_check.fit_epipolar` (soft_l1 at
   1 px) on its inliers; the rotation and the translation direction only;
+  (``NAME=COLLECT.npz@F``: both cameras read with fx = fy = F, for a camera error common to
+  every image-based estimator, which the hat would give to the truth);
 - ``--pnp-of NAME=COLLECT.npz`` -> ``P_NAME``: that file's PnP pose (its matches and the
   reference depth).
 
@@ -29,7 +32,7 @@ upper bound only if that shared term is positive (said in the output).
 The floor: ``median |e_T|`` from the fitted ``S_T`` (Gaussian, zero mean) over PnP's median
 rotation error against the truth (``--pnp``, default P), with its bootstrap CI; and the
 attained route, ``--combine``: the minimum-variance combination of the named estimators,
-its weights fitted without the pair it is applied to (leave one pair out), and its median
+its weights from the trimmed fit without the pair it is applied to (leave one pair out), and its median
 distance to the truth.
 """
 
@@ -116,7 +119,8 @@ def _coords(poses: dict, names: list[str], pairs: list, kind: str) -> dict:
     return out
 
 
-def _summary(coords: dict, shared: list, draws: int, seed: int, robust: bool, floor_of: str | None) -> dict:
+def _summary(coords: dict, shared: list, draws: int, seed: int, robust: bool, floor_of: str | None,
+             ratio_to: str | None = None) -> dict:
     from nerfels.eval import cornered_hat as ch
 
     fit = ch.fit_hat(coords, shared, robust)
@@ -125,6 +129,9 @@ def _summary(coords: dict, shared: list, draws: int, seed: int, robust: bool, fl
     out["ci_total"] = {k: ch.interval([b.total(k) for b in boots]) for k in fit.names}
     out["ci_sd"] = {k: [ch.interval([b.sd(k)[i] for b in boots]) for i in range(len(fit.sd(k)))] for k in fit.names}
     out["ci_cross_total"] = {"~".join(s): ch.interval([b.cross_total(s) for b in boots]) for s in fit.shared}
+    if ratio_to is not None:  # each estimator's own error over PnP's in the same fit, with its CI
+        out["own_over"] = {k: fit.total(k) / fit.total(ratio_to) for k in fit.names}
+        out["ci_own_over"] = {k: ch.interval([b.total(k) / b.total(ratio_to) for b in boots]) for k in fit.names}
     loo = ch.leave_one_out(coords, shared, robust)
     out["leave_one_out_total"] = {drop: ({k: f.total(k) for k in f.names} if f is not None else None) for drop, f in loo.items()}
     # each estimator's median error: against the file truth (observed), and its own (Gaussian from S_X)
@@ -135,26 +142,53 @@ def _summary(coords: dict, shared: list, draws: int, seed: int, robust: bool, fl
         fr = ch.floor_ratio(fit.covariances["T"], d)
         rng = np.random.default_rng(seed)
         n = len(d)
-        ratios = []
+        ratios, model = [], []
+        key = tuple(sorted(("T", floor_of), key=list(fit.names).index))
         for b in boots[: min(draws, 1000)]:
             idx = rng.integers(0, n, n)  # an independent resample for the denominator
-            ratios.append(ch.median_norm(b.covariances["T"], samples=20_000) /
-                          float(np.median(np.linalg.norm(d[idx], axis=1))))
+            m_T = ch.median_norm(b.covariances["T"], samples=20_000)
+            ratios.append(m_T / float(np.median(np.linalg.norm(d[idx], axis=1))))
+            model.append(m_T / ch.median_norm(b.observed[key], samples=20_000))
         fr["ci_ratio"] = ch.interval(ratios)
+        # the same ratio with both medians Gaussian, the denominator from the observed Cov(d_PT): tails
+        # that inflate a covariance then inflate both sides alike
+        fr["ratio_gaussian"] = fr["median_truth_error"] / ch.median_norm(fit.observed[key])
+        fr["ci_ratio_gaussian"] = ch.interval(model)
+        # the factor on PnP's own error an estimator needs to reach each goal against this truth
+        fr["required_scale"], fr["ci_required_scale"] = {}, {}
+        for name, g in GOALS.items():
+            fr["required_scale"][name] = ch.required_scale(fit.covariances["T"], fit.covariances[floor_of], g)
+            fr["ci_required_scale"][name] = ch.interval([
+                ch.required_scale(b.covariances["T"], b.covariances[floor_of], g, samples=10_000) for b in boots[:200]])
         fr["pnp_own_median"] = out["median_own"][floor_of]
         fr["pnp_own_over_vs_truth"] = fr["pnp_own_median"] / fr["median_pnp_vs_truth"]
         out["floor"] = fr
     return out
 
 
+def _variants(coords: dict, shared: list, draws: int, seed: int, floor_of: str | None, pairs: list,
+              ratio_to: str | None = None) -> dict:
+    """The plain, robust (MAD) and trimmed (plain on the pairs no difference flags) fits."""
+    from nerfels.eval import cornered_hat as ch
+
+    bad = ch.outlier_pairs(coords)
+    out = {"plain": _summary(coords, shared, draws, seed, False, floor_of, ratio_to),
+           "robust": _summary(coords, shared, draws, seed, True, floor_of, ratio_to),
+           "trimmed": _summary({k: v[~bad] for k, v in coords.items()}, shared, draws, seed, False, floor_of, ratio_to)}
+    out["trimmed"]["dropped"] = ["->".join(p) for p, b in zip(pairs, bad) if b]
+    return out
+
+
 def _combined(coords: dict, shared: list, use: list[str], against: str, seed: int, draws: int) -> dict:
-    """The leave-one-pair-out minimum-variance combination of ``use`` and its distance to T."""
+    """The leave-one-pair-out minimum-variance combination of ``use`` (weights from the trimmed
+    fit without the pair) and its distance to T."""
     from nerfels.eval import cornered_hat as ch
 
     n = len(coords["T"])
     x = np.empty_like(coords[use[0]])
+    good = ~ch.outlier_pairs(coords)  # the weights from the trimmed fit
     for i in range(n):
-        keep = np.arange(n) != i
+        keep = good & (np.arange(n) != i)
         fit = ch.fit_hat({k: v[keep] for k, v in coords.items()}, shared)
         xi, _ = ch.combine({k: v[i:i + 1] for k, v in coords.items()}, fit, use)
         x[i] = xi[0]
@@ -165,7 +199,7 @@ def _combined(coords: dict, shared: list, use: list[str], against: str, seed: in
     for _ in range(draws):
         idx = rng.integers(0, n, n)
         r.append(float(np.median(dist[idx]) / np.median(den[idx])))
-    _, w = ch.combine(coords, ch.fit_hat(coords, shared), use)
+    _, w = ch.combine(coords, ch.fit_hat({k: v[good] for k, v in coords.items()}, shared), use)
     return {"use": use, "median_vs_truth": float(np.median(dist)), "median_pnp_vs_truth": float(np.median(den)),
             "ratio": float(np.median(dist) / np.median(den)), "ci_ratio": ch.interval(r),
             "nearer_than_pnp": int(np.sum(dist < den)), "n": int(n),
@@ -180,20 +214,20 @@ def _png(path: str, res: dict) -> None:
 
     rot = res["rotation"]["base"]
     fig, ax = plt.subplots(1, 2, figsize=(11, 4))
-    for j, (label, key) in enumerate((("plain", "plain"), ("robust (1.4826 MAD)", "robust"))):
+    for j, (label, key) in enumerate((("plain", "plain"), ("robust (1.4826 MAD)", "robust"), ("trimmed", "trimmed"))):
         s = rot[key]
         names = s["names"]
-        x = np.arange(len(names)) + (j - 0.5) * 0.35
+        x = np.arange(len(names)) + (j - 1) * 0.27
         v = [s["total"][k] for k in names]
         lo = [v[i] - s["ci_total"][k][0] for i, k in enumerate(names)]
         hi = [s["ci_total"][k][1] - v[i] for i, k in enumerate(names)]
-        ax[0].bar(x, v, 0.35, yerr=[lo, hi], capsize=3, label=label)
+        ax[0].bar(x, v, 0.27, yerr=[lo, hi], capsize=3, label=label)
     ax[0].set_xticks(np.arange(len(names)), names, rotation=30)
     ax[0].axhline(0, color="k", lw=0.5)
     ax[0].set_ylabel("own rotation error sqrt(trace S), deg (95% CI)")
     ax[0].legend()
     ax[0].set_title(f"{res['label']}: each estimator's own error ({rot['plain']['n_pairs']} pairs)")
-    fl = [(k, rot[k]["floor"]) for k in ("plain", "robust") if "floor" in rot[k]]
+    fl = [(k, rot[k]["floor"]) for k in ("plain", "robust", "trimmed") if "floor" in rot[k]]
     ys = [f["ratio"] for _, f in fl]
     err = [[f["ratio"] - f["ci_ratio"][0] for _, f in fl], [f["ci_ratio"][1] - f["ratio"] for _, f in fl]]
     ax[1].errorbar(range(len(fl)), ys, yerr=err, fmt="o", capsize=4, label="floor: median|e_T| / median|PnP - T|")
@@ -211,7 +245,85 @@ def _png(path: str, res: dict) -> None:
     fig.savefig(path, dpi=110)
 
 
+def _ci(s: dict, k: str, key: str = "ci_total") -> str:
+    lo, hi = s[key][k]
+    return f"({lo:+.3f} to {hi:+.3f})"
+
+
+def table(path: str) -> str:
+    """The markdown tables of one output (docs/results.md §3.73)."""
+    r = json.loads(Path(path).read_text())
+    L = [f"**{r['label']}** ({r['n_pairs']} pairs with every estimator; {r['draws']} bootstrap draws)", ""]
+    for kind, unit in (("rotation", "deg"), ("direction", "deg")):
+        b = r[kind]["base"]
+        pl, rb, tr = b["plain"], b["robust"], b["trimmed"]
+        L += [f"{kind}: each estimator's own error, sqrt(trace S) ({unit}; 95% CI), the base fit "
+              f"(dof {pl['dof']} a matrix entry; misfit rms {pl['residual_rms']:.3f} plain, {rb['residual_rms']:.3f} robust, "
+              f"{tr['residual_rms']:.3f} trimmed; trimmed drops {len(tr['dropped'])} pairs: {', '.join(tr['dropped'])})", "",
+              "| estimator | plain | robust (MAD) | trimmed | per-axis sd, trimmed | median vs the file truth | median own error (Gaussian, trimmed) | T without it (robust; trimmed) |",
+              "|---|---|---|---|---|---|---|---|"]
+        for k in pl["names"]:
+            lr, lt = rb["leave_one_out_total"].get(k), tr["leave_one_out_total"].get(k)
+            L.append(f"| {k} | {pl['total'][k]:+.3f} {_ci(pl, k)} | {rb['total'][k]:+.3f} {_ci(rb, k)} | "
+                     f"{tr['total'][k]:+.3f} {_ci(tr, k)} | "
+                     + " / ".join(f"{v:+.3f}" for v in tr["sd"][k]) + " | "
+                     + (f"{pl['median_vs_truth'][k]:.3f}" if k in pl["median_vs_truth"] else "–") + " | "
+                     + f"{tr['median_own'][k]:.3f} | " + (f"{lr['T']:+.3f}; {lt['T']:+.3f}" if lr and lt and "T" in lr else "–") + " |")
+        L.append("")
+        L.append("shared terms, signed sqrt(trace S_XY): " + "; ".join(
+            f"{k} {v:+.3f} {_ci(tr, k, 'ci_cross_total')} trimmed (robust {rb['cross_total'][k]:+.3f}, plain {pl['cross_total'][k]:+.3f})"
+            for k, v in tr["cross_total"].items()))
+        L.append("")
+        if "floor" in pl:
+            L += ["| the floor (rotation) | median \\|e_T\\| (deg, Gaussian) | PnP's median vs the truth (deg) | ratio (95% CI) | both Gaussian (95% CI) | PnP's own median (deg, Gaussian) | own error needed for goal 1, x PnP's own | for goal 2 |",
+                  "|---|---|---|---|---|---|---|---|"]
+            for name, s in (("plain", pl), ("robust", rb), ("trimmed", tr)):
+                f = s["floor"]
+                L.append(f"| {name} | {f['median_truth_error']:.3f} | {f['median_pnp_vs_truth']:.3f} | **{f['ratio']:.2f}x** "
+                         f"({f['ci_ratio'][0]:.2f}–{f['ci_ratio'][1]:.2f}) | {f['ratio_gaussian']:.2f}x "
+                         f"({f['ci_ratio_gaussian'][0]:.2f}–{f['ci_ratio_gaussian'][1]:.2f}) | {f['pnp_own_median']:.3f} | "
+                         + " | ".join(f"{f['required_scale'][g]:.2f} ({f['ci_required_scale'][g][0]:.2f}–{f['ci_required_scale'][g][1]:.2f})"
+                                      for g in GOALS) + " |")
+            L.append("")
+        if "combined" in r[kind]:
+            c = r[kind]["combined"]
+            L += [f"attained ({kind}): the combination {'+'.join(c['use'])} (weights fitted without the pair; mean weight "
+                  + ", ".join(f"{u} {w:.2f}" for u, w in c["weights_trace_over_d"].items())
+                  + f"): median {c['median_vs_truth']:.3f} {unit} from the truth against PnP's {c['median_pnp_vs_truth']:.3f}, "
+                  f"**{c['ratio']:.2f}x** ({c['ci_ratio'][0]:.2f}–{c['ci_ratio'][1]:.2f}), nearer on {c['nearer_than_pnp']} of {c['n']}", ""]
+        ends = [k for k in r[kind] if k.startswith("with_")]
+        if ends:
+            L += [f"{kind}: each photometric end added to the base alone, with its shared terms (trimmed (95% CI); robust)", "",
+                  "| end | its own error | PnP's own error in that fit | own / PnP's own (95% CI; robust) | T in that fit | its median vs the file truth | shared terms (trimmed) | misfit rms (trimmed) |",
+                  "|---|---|---|---|---|---|---|---|"]
+            for e in ends:
+                tr2, rb2 = r[kind][e]["trimmed"], r[kind][e]["robust"]
+                x = e[len("with_"):]
+                P = r.get("pnp_name", "P")
+                L.append(f"| {x} | {tr2['total'][x]:+.3f} {_ci(tr2, x)}; {rb2['total'][x]:+.3f} | "
+                         f"{tr2['total'][P]:+.3f} {_ci(tr2, P)}; {rb2['total'][P]:+.3f} | "
+                         f"**{tr2['own_over'][x]:.2f}x** ({tr2['ci_own_over'][x][0]:.2f}–{tr2['ci_own_over'][x][1]:.2f}); {rb2['own_over'][x]:.2f}x | "
+                         f"{tr2['total']['T']:+.3f}; {rb2['total']['T']:+.3f} | "
+                         f"{r[kind][e]['plain']['median_vs_truth'][x]:.3f} | "
+                         + ", ".join(f"{k} {v:+.3f}" for k, v in tr2["cross_total"].items() if x in k.split("~")) +
+                         f" | {tr2['residual_rms']:.3f} (drops {len(tr2['dropped'])}) |")
+            L.append("")
+    if "metric" in r:
+        pl, rb, tr = r["metric"]["plain"], r["metric"]["robust"], r["metric"]["trimmed"]
+        L += ["metric translation (cm), no cross terms (" + r["metric"]["note"] + f"; trimmed drops {len(tr['dropped'])})", "",
+              "| estimator | plain | robust | trimmed | median vs the file truth |", "|---|---|---|---|---|"]
+        for k in pl["names"]:
+            L.append(f"| {k} | {pl['total'][k]:+.3f} {_ci(pl, k)} | {rb['total'][k]:+.3f} {_ci(rb, k)} | {tr['total'][k]:+.3f} {_ci(tr, k)} | "
+                     + (f"{pl['median_vs_truth'][k]:.3f}" if k in pl["median_vs_truth"] else "–") + " |")
+        L.append("")
+    return "\n".join(L)
+
+
 def main(argv: list[str]) -> int:
+    if argv[:1] == ["--table"]:
+        for path in argv[1:]:
+            print(table(path))
+        return 0
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("dataset")
     p.add_argument("pairs")
@@ -247,10 +359,16 @@ def main(argv: list[str]) -> int:
         poses["P_" + name] = {k: np.asarray(d["T_pnp"], np.float64) for k, d in _collect_pairs(path).items()}
     for spec in a.depth_free:
         name, _, path = spec.partition("=")
+        path, _, focal = path.partition("@")  # NAME=COLLECT.npz@F: both cameras read with fx = fy = F
         est, inf = {}, {}
         for k, d in _collect_pairs(path).items():
             if k not in set(pairs_all):
                 continue
+            if focal:
+                d = dict(d)
+                for key in ("K_ref", "K_query"):
+                    d[key] = d[key].astype(np.float64).copy()
+                    d[key][0, 0] = d[key][1, 1] = float(focal)
             T, inf[k] = depth_free(d)
             if T is not None:
                 est[k] = T
@@ -269,7 +387,7 @@ def main(argv: list[str]) -> int:
     dropped = {n: sum(q not in poses[n] for q in pairs_all) for n in names}
     print(f"{len(pairs)} of {len(pairs_all)} pairs have every estimator; missing per estimator: {dropped}", flush=True)
 
-    res: dict = {"label": a.label or Path(a.out).stem, "dataset": a.dataset, "pairs_file": a.pairs,
+    res: dict = {"label": a.label or Path(a.out).stem, "pnp_name": a.pnp, "dataset": a.dataset, "pairs_file": a.pairs,
                  "n_pairs": len(pairs), "missing": dropped, "base": base, "extra": extras,
                  "shared": ["~".join(s) for s in shared], "draws": a.draws,
                  "depth_free_info": {k: {f"{r}->{q}": v for (r, q), v in inf.items()} for k, inf in info.items()}}
@@ -277,12 +395,11 @@ def main(argv: list[str]) -> int:
         block = {}
         sh_base = [s for s in shared if all(x in base for x in s)]
         c = _coords(poses, base, pairs, kind)
-        block["base"] = {rb: _summary(c, sh_base, a.draws, a.seed, rb == "robust", a.pnp if kind == "rotation" else None)
-                         for rb in ("plain", "robust")}
+        block["base"] = _variants(c, sh_base, a.draws, a.seed, a.pnp if kind == "rotation" else None, pairs)
         for x in extras:
             sh = sh_base + [s for s in shared if x in s and all(y in base + [x] for y in s)]
             cx = _coords(poses, base + [x], pairs, kind)
-            block["with_" + x] = {rb: _summary(cx, sh, a.draws, a.seed, rb == "robust", None) for rb in ("plain", "robust")}
+            block["with_" + x] = _variants(cx, sh, a.draws, a.seed, None, pairs, a.pnp)
         use = [u for u in a.combine.split(",") if u]
         if use:
             block["combined"] = _combined(c, sh_base, use, a.pnp, a.seed, a.draws)
@@ -290,7 +407,7 @@ def main(argv: list[str]) -> int:
     metric = [m for m in a.metric.split(",") if m]
     if metric:
         c = _coords(poses, metric, pairs, "metric")
-        res["metric"] = {rb: _summary(c, [], a.draws, a.seed, rb == "robust", None) for rb in ("plain", "robust")}
+        res["metric"] = _variants(c, [], a.draws, a.seed, None, pairs)
         res["metric"]["note"] = ("no cross terms: where two of these share the depth the truth's figure is "
                                  "S_T + S_shared, an upper bound on S_T only if the shared term is positive")
     Path(a.out).parent.mkdir(parents=True, exist_ok=True)
@@ -298,7 +415,7 @@ def main(argv: list[str]) -> int:
     if a.png:
         _png(a.png, res)
     r = res["rotation"]["base"]
-    for rb in ("plain", "robust"):
+    for rb in ("plain", "robust", "trimmed"):
         s = r[rb]
         print(f"rotation {rb}: " + ", ".join(f"{k} {s['total'][k]:.3f} ({s['ci_total'][k][0]:.3f}-{s['ci_total'][k][1]:.3f})"
                                               for k in s["names"]) + f"; residual {s['residual_rms']:.3f} deg")

@@ -32,6 +32,10 @@ A fitted variance may come out negative (the hat's sampling noise, or an indepen
 that does not hold); the standard deviations are reported signed (``sign(v) sqrt|v|``)
 so such a result stays visible instead of being clipped.
 
+``outlier_pairs`` flags the pairs any difference calls a gross outlier (its robust
+Mahalanobis distance beyond the chi2 0.999 point); a plain fit on the rest is the
+*trimmed* variant, a Gaussian core with one common set of pairs.
+
 ``bootstrap`` resamples the pairs (with replacement) and refits; ``leave_one_out`` refits
 without each estimator in turn (skipping fits the remaining equations no longer identify).
 
@@ -39,6 +43,10 @@ The floor (``median_norm``, ``floor_ratio``): a perfect estimator's error agains
 truth is ``-e_T``, so the smallest median error against the truth any estimator can have
 is ``median |e_T|`` (a zero-mean Gaussian with ``S_T``, by Monte Carlo), and the smallest
 ratio to PnP's error against the truth ``median |e_T| / median |d_PT|``.
+
+``required_scale``: the factor on PnP's own error an estimator needs for its error against
+the truth to be a goal's fraction of PnP's (a goal of 0.75 against an exact truth asks for
+0.75; against an erring truth for less, and for 0 where the truth's error alone exceeds it).
 
 ``combine`` is the empirical route: the minimum-variance linear combination of estimators
 (generalised least squares with the fitted covariances and cross terms), whose distance to
@@ -137,6 +145,26 @@ def difference_covariances(coords: Mapping[str, np.ndarray], robust: bool = Fals
             means[(x, y)] = d.mean(0)
             covs[(x, y)] = np.atleast_2d(np.cov(d, rowvar=False))
     return means, covs
+
+
+def outlier_pairs(coords: Mapping[str, np.ndarray], level: float = 0.999) -> np.ndarray:  # -> [P] bool
+    """The pairs any difference flags as a gross outlier: ``c_X - c_Y``'s squared Mahalanobis
+    distance under its robust median and covariance above the chi2 ``level`` point (``d``
+    dof).  A pair is dropped for every estimator at once, so a trimmed fit is a plain fit on
+    one common set of pairs (the ``trimmed`` variant: tails cut, the Gaussian core kept; at
+    0.999 and ten differences about 1% of Gaussian pairs are dropped)."""
+    from scipy.stats import chi2
+
+    names = list(coords)
+    n, d = np.shape(coords[names[0]])
+    bad = np.zeros(n, bool)
+    for x, y in itertools.combinations(names, 2):
+        diff = np.asarray(coords[x], np.float64) - np.asarray(coords[y], np.float64)
+        med, C = robust_covariance(diff)
+        r = diff - med
+        m2 = np.einsum("pi,ij,pj->p", r, np.linalg.pinv(psd(C)), r)
+        bad |= m2 > chi2.ppf(level, d)
+    return bad
 
 
 # ---------------------------------------------------------------- the fit
@@ -323,6 +351,33 @@ def floor_ratio(S_truth: np.ndarray, d_pnp_truth: np.ndarray, samples: int = 200
     num = median_norm(S_truth, samples=samples, seed=seed)
     den = float(np.median(np.linalg.norm(np.asarray(d_pnp_truth, np.float64), axis=1)))
     return {"median_truth_error": num, "median_pnp_vs_truth": den, "ratio": num / den if den > 0 else math.nan}
+
+
+def required_scale(S_truth: np.ndarray, S_pnp: np.ndarray, goal: float, samples: int = 200_000, seed: int = 0) -> float:
+    """The factor ``k`` on PnP's own error (the same shape, ``k^2 S_pnp``) that an estimator
+    independent of the truth needs for its median error *against the truth* to be ``goal``
+    times PnP's: ``median|N(0, S_T + k^2 S_P)| = goal median|N(0, S_T + S_P)|`` (bisection,
+    common random numbers).  ``0`` where even ``k = 0`` misses (the truth's own error is the
+    floor), ``nan`` for a degenerate PnP covariance."""
+    S_T, S_P = psd(np.atleast_2d(S_truth)), psd(np.atleast_2d(S_pnp))
+    if not np.trace(S_P) > 0:
+        return math.nan
+    z = np.random.default_rng(seed).standard_normal((samples, len(S_T)))
+
+    def med(S):
+        w, V = np.linalg.eigh(S)
+        return float(np.median(np.linalg.norm(z @ (V * np.sqrt(w.clip(min=0.0))).T, axis=1)))
+
+    target = goal * med(S_T + S_P)
+    if med(S_T) >= target:
+        return 0.0
+    lo, hi = 0.0, 1.0
+    while med(S_T + hi ** 2 * S_P) < target:  # goal > 1: the factor may exceed 1
+        hi *= 2
+    for _ in range(40):
+        mid = (lo + hi) / 2
+        lo, hi = (mid, hi) if med(S_T + mid ** 2 * S_P) < target else (lo, mid)
+    return (lo + hi) / 2
 
 
 def combine(coords: Mapping[str, np.ndarray], fit: HatFit, use: Sequence[str]) -> tuple[np.ndarray, np.ndarray]:

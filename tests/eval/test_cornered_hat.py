@@ -114,6 +114,13 @@ def test_robust_variant_cuts_planted_tails():
     assert plain.total("E") > 3 * math.sqrt(2) * sd["E"]
     for k, s in sd.items():
         assert abs(robust.total(k) / (math.sqrt(2) * s) - 1) < 0.2, (k, robust.total(k))
+    # trimmed: the pairs any difference flags, dropped for every estimator, then a plain fit
+    bad = ch.outlier_pairs(coords)
+    assert (bad & ~(np.abs(coords["E"]).max(1) > 3.0)).sum() < 0.02 * n  # few clean pairs dropped
+    assert (~bad & (np.abs(coords["E"]).max(1) > 5.0)).sum() == 0  # no gross failure kept
+    trimmed = ch.fit_hat({k: v[~bad] for k, v in coords.items()})
+    for k, s in sd.items():
+        assert abs(trimmed.total(k) / (math.sqrt(2) * s) - 1) < 0.1, (k, trimmed.total(k))
     # the robust covariance of a Gaussian is its covariance, off-diagonal entries included
     S = np.array([[1.0, 0.6], [0.6, 2.0]])
     x = rng.multivariate_normal([0, 0], S, 20000)
@@ -133,6 +140,17 @@ def test_median_norm_against_closed_form():
     assert abs(ch.median_norm(np.diag([0.0, 4.0, 0.0]), samples=400_000) / (2 * 0.6745) - 1) < 0.01
     fr = ch.floor_ratio(s ** 2 * np.eye(3), np.tile([0.0, 0.0, 2.0], (9, 1)))
     assert abs(fr["ratio"] - m / 2.0) < 0.01 * m
+
+
+def test_required_scale_closed_form():
+    # isotropic: median|N(0, s^2 I)| is proportional to s, so k solves t^2 + k^2 p^2 = g^2 (t^2 + p^2)
+    t, p, g = 0.2, 0.4, 0.75
+    k = ch.required_scale(t ** 2 * np.eye(3), p ** 2 * np.eye(3), g)
+    assert abs(k - math.sqrt(g ** 2 * (t ** 2 + p ** 2) - t ** 2) / p) < 2e-3
+    # an exact truth asks for the goal itself; a truth erring more than the goal allows, for nothing
+    assert abs(ch.required_scale(np.zeros((3, 3)), p ** 2 * np.eye(3), g) - g) < 2e-3
+    assert ch.required_scale(np.eye(3), 0.01 * np.eye(3), g) == 0.0
+    assert math.isnan(ch.required_scale(np.eye(3), np.zeros((3, 3)), g))
 
 
 def test_combine_inverse_variance_weights():
