@@ -275,7 +275,7 @@ def table(path: str) -> str:
             for k, v in tr["cross_total"].items()))
         L.append("")
         if "floor" in pl:
-            L += ["| the floor (rotation) | median \\|e_T\\| (deg, Gaussian) | PnP's median vs the truth (deg) | ratio (95% CI) | both Gaussian (95% CI) | PnP's own median (deg, Gaussian) | own error needed for goal 1, x PnP's own | for goal 2 |",
+            L += [f"| the floor ({kind}) | median \\|e_T\\| (deg, Gaussian) | PnP's median vs the truth (deg) | ratio (95% CI) | both Gaussian (95% CI) | PnP's own median (deg, Gaussian) | own error needed for goal 1, x PnP's own | for goal 2 |",
                   "|---|---|---|---|---|---|---|---|"]
             for name, s in (("plain", pl), ("robust", rb), ("trimmed", tr)):
                 f = s["floor"]
@@ -395,7 +395,7 @@ def main(argv: list[str]) -> int:
         block = {}
         sh_base = [s for s in shared if all(x in base for x in s)]
         c = _coords(poses, base, pairs, kind)
-        block["base"] = _variants(c, sh_base, a.draws, a.seed, a.pnp if kind == "rotation" else None, pairs)
+        block["base"] = _variants(c, sh_base, a.draws, a.seed, a.pnp, pairs)
         for x in extras:
             sh = sh_base + [s for s in shared if x in s and all(y in base + [x] for y in s)]
             cx = _coords(poses, base + [x], pairs, kind)

@@ -82,7 +82,11 @@ import numpy as np
 out = sys.argv[1]
 for npz, run in (("R-sift", "/work/runs9/base/R-pnp"), ("R100-sift", "/work/runs9/base/R-pnp"),
                  ("H-sift", "/work/runs9/base/H150-pnp"), ("K-sift", "/work/runs9/base/K-pnp")):
-    z = np.load(f"{out}/{npz}-data.npz")
+    try:
+        z = np.load(f"{out}/{npz}-data.npz")
+    except FileNotFoundError:
+        print(f"{npz}: not collected yet (PARTS=collect)")
+        continue
     pnp = {(p["ref"], p["query"]): np.asarray(p["T_query_ref"]) for p in json.load(open(f"{run}/results.json"))["pairs"]
            if p["status"] == "ok"}
     d = [np.abs(z[f"p{k}_T_pnp"] - pnp[tuple(str(x) for x in z[f"p{k}_names"])]).max()

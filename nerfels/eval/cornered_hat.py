@@ -309,8 +309,9 @@ def bootstrap(coords: Mapping[str, np.ndarray], shared: Sequence[Pair] = (), rob
 
 
 def interval(values: Sequence[float], level: float = 0.95) -> tuple[float, float]:
-    """The central percentile interval of bootstrap values."""
-    lo, hi = np.percentile(np.asarray(values, np.float64), [50 * (1 - level), 50 * (1 + level)])
+    """The central percentile interval of bootstrap values (NaN draws, e.g. a degenerate
+    covariance's ``required_scale``, left out)."""
+    lo, hi = np.nanpercentile(np.asarray(values, np.float64), [50 * (1 - level), 50 * (1 + level)])
     return float(lo), float(hi)
 
 
