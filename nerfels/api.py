@@ -59,11 +59,32 @@ def open_pair(dataset: "FrameSequence | str | Path", ref: str | int, query: str 
 
 def context(*, model: str | Path | None = None, features: str = "sift", options: Mapping[str, Any] | None = None,
             seed: int = 0, device: str = "cpu", keypoint_noise_px: float = 0.0) -> "MethodContext":
-    """The ``MethodContext`` a method is built from (the keywords of :func:`solve_pair`)."""
-    from nerfels.methods import MethodContext
+    """The ``MethodContext`` a method is built from (the keywords of :func:`solve_pair`).
 
+    A keyword of the wrong type is a one-line ``ConfigError`` naming it (``options`` a
+    list, ``seed`` a string, a misspelt ``device``), never Python's own error from deep
+    inside; ``model`` may name a shipped model (:func:`shipped_model`)."""
+    import numbers
+
+    from nerfels.errors import ConfigError
+    from nerfels.methods import MethodContext
+    from nerfels.render.device import check_device
+    from nerfels.resources import model_file
+
+    if options is not None and not isinstance(options, Mapping):
+        raise ConfigError(f"options must be a mapping of option names to values, such as {{'iters': 100}}, "
+                          f"got a {type(options).__name__}: {options!r:.80}")
+    if options is not None and not all(isinstance(k, str) for k in options):
+        raise ConfigError(f"options must be keyed by option names (strings), got keys {list(options)!r:.80}")
+    if isinstance(seed, bool) or not isinstance(seed, numbers.Integral):
+        raise ConfigError(f"seed must be an integer, got {seed!r:.80}")
+    if not isinstance(features, str):
+        raise ConfigError(f"features must be a preset name (a string such as 'sift'), got {features!r:.80}")
+    if isinstance(keypoint_noise_px, bool) or not isinstance(keypoint_noise_px, numbers.Real):
+        raise ConfigError(f"keypoint_noise_px must be a number of pixels, got {keypoint_noise_px!r:.80}")
+    check_device(str(device), "device", here=False)  # the name; a method with a model checks it can be used
     return MethodContext(features=features, keypoint_noise_px=float(keypoint_noise_px),
-                         model_path=None if model is None else Path(model), seed=int(seed),
+                         model_path=None if model is None else model_file(model), seed=int(seed),
                          options=dict(options or {}), device=str(device))
 
 
@@ -110,9 +131,15 @@ def _pose(T: Any) -> "np.ndarray":
 
     from nerfels.errors import ConfigError
 
-    T = np.asarray(T, dtype=np.float64)
-    if T.shape != (4, 4) or not np.isfinite(T).all():
-        raise ConfigError(f"initial_pose must be a finite [4, 4] T_query_ref, got shape {T.shape}")
+    try:
+        T = np.asarray(T, dtype=np.float64)
+    except (TypeError, ValueError):
+        raise ConfigError(f"initial_pose must be a [4, 4] array of numbers (T_query_ref), got {T!r:.80}") from None
+    if T.shape != (4, 4):
+        raise ConfigError(f"initial_pose must be a [4, 4] T_query_ref, got shape {T.shape}")
+    if not np.isfinite(T).all():
+        raise ConfigError(f"initial_pose must be finite, got {int((~np.isfinite(T)).sum())} NaN or infinite "
+                          f"entries of 16")
     return T
 
 

@@ -62,4 +62,28 @@ def shipped_model(name: str) -> Path:
     return models[name]
 
 
-__all__ = ["assets_dir", "demo_assets_dir", "shipped_models", "shipped_model"]
+def model_file(value: str | Path) -> Path:
+    """``value`` as a model file's path; when nothing exists at that path and ``value``
+    is a bare name (no folder) of a shipped model (``demo``, ``hololens-000``,
+    ``7scenes-redkitchen``: :func:`shipped_models`), that model's file.  So ``--model
+    demo`` works from a wheel installed anywhere, and a file of that name in the
+    working folder still wins."""
+    path = Path(value)
+    if path.exists() or path.name != str(value):
+        return path
+    try:
+        return shipped_models().get(str(value), path)
+    except DatasetError:  # an installation without assets: the path, whose absence the loader reports
+        return path
+
+
+def shipped_names() -> str:
+    """The shipped models' names for a message (``"demo, 7scenes-redkitchen, hololens-000"``),
+    or ``"none"`` (an installation without assets)."""
+    try:
+        return ", ".join(shipped_models()) or "none"
+    except DatasetError:
+        return "none"
+
+
+__all__ = ["assets_dir", "demo_assets_dir", "shipped_models", "shipped_model", "model_file", "shipped_names"]

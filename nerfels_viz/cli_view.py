@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_start_argument, parse_option
+from nerfels.cli._args import MODEL_HELP, add_start_argument, model_arg, parse_option
 
 NAME = "view"
 HELP = "Serve a browser app to pick a pair, run a method and step through its inversion and refinement."
@@ -57,7 +57,8 @@ examples:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
-    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
+    parser.add_argument("--model", default=None, type=model_arg, metavar="MODEL.pt",
+                        help=f"{MODEL_HELP} (needed by --method nerfels)")
     parser.add_argument("--pairs", default=None, metavar="PAIRS.csv", help="pairs CSV (nerfels pairs) for the pair "
                                                                           "dropdown")
     parser.add_argument("--ref", default=None, metavar="NAME", help="reference frame of the initial pair")

@@ -63,7 +63,7 @@ def test_solve_pair_is_the_pipelines_solve(scene):
     assert [type(e).__name__ for e in rec.events][0] == "StageStart" and len(steps) == 4  # iterations 0..3
     with pytest.raises(ConfigError, match="unknown method 'nope'"):
         nerfels.solve_pair(pair, method="nope")
-    with pytest.raises(ConfigError, match=r"initial_pose must be a finite \[4, 4\]"):
+    with pytest.raises(ConfigError, match=r"^initial_pose must be a \[4, 4\] T_query_ref, got shape \(3, 3\)$"):
         nerfels.solve_pair(pair, method="planar", features="gt", initial_pose=np.eye(3))
 
 
@@ -106,3 +106,64 @@ def test_every_keyword_of_context_reaches_its_field(tmp_path):
         assert got == (Path(value) if name == "model" else value), name
         others = {f: getattr(ctx, f) for f in ctx.to_dict() if f != field.get(name, name)}
         assert others == {f: getattr(default, f) for f in others}, name
+
+
+@pytest.mark.parametrize("keywords, message", [
+    ({"options": ["iters=3"]}, r"^options must be a mapping of option names to values, such as \{'iters': 100\}, "
+                               r"got a list: \['iters=3'\]$"),
+    ({"options": {3: 1}}, r"^options must be keyed by option names \(strings\), got keys \[3\]$"),
+    ({"seed": "a"}, r"^seed must be an integer, got 'a'$"),
+    ({"seed": True}, r"^seed must be an integer, got True$"),
+    ({"seed": 2.5}, r"^seed must be an integer, got 2\.5$"),
+    ({"features": 3}, r"^features must be a preset name \(a string such as 'sift'\), got 3$"),
+    ({"keypoint_noise_px": "1"}, r"^keypoint_noise_px must be a number of pixels, got '1'$"),
+    ({"device": "gpu"}, r"^device 'gpu': not a device name \(expected cpu, cuda, cuda:N or mps\)$"),
+])
+def test_a_keyword_of_the_wrong_type_is_one_line_naming_it(scene, keywords, message):
+    """Each was Python's own error from inside (``dict(['iters=3'])``: "dictionary update
+    sequence element #0 has length 7"; ``int('a')``), or was taken (``device="gpu"`` for
+    a method without a model, ``seed=2.5``), before session 17."""
+    pair = nerfels.open_pair(scene, 0, 1)
+    with pytest.raises(ConfigError, match=message):
+        nerfels.solve_pair(pair, method="pnp", **{"features": "gt", **keywords})
+    with pytest.raises(ConfigError, match=message):
+        nerfels.context(**keywords)
+    assert nerfels.context(seed=np.int64(3)).seed == 3  # a numpy integer is an integer
+
+
+@pytest.mark.parametrize("pose, message", [
+    (np.full((4, 4), np.nan), r"^initial_pose must be finite, got 16 NaN or infinite entries of 16$"),
+    (np.where(np.eye(4) == 1, np.inf, 0.0), r"^initial_pose must be finite, got 4 NaN or infinite entries of 16$"),
+    ("gt", r"^initial_pose must be a \[4, 4\] array of numbers \(T_query_ref\), got 'gt'$"),
+    ([[1, 0], [0]], r"^initial_pose must be a \[4, 4\] array of numbers \(T_query_ref\), got \[\[1, 0\], \[0\]\]$"),
+])
+def test_a_bad_initial_pose_says_what_is_wrong_with_it(scene, pose, message):
+    """A NaN start said "must be a finite [4, 4] T_query_ref, got shape (4, 4)" (its shape
+    was right), and a string was numpy's ValueError, before session 17."""
+    pair = nerfels.open_pair(scene, 0, 1)
+    with pytest.raises(ConfigError, match=message):
+        nerfels.solve_pair(pair, method="planar", features="gt", initial_pose=pose)
+
+
+def test_a_model_is_a_path_or_a_shipped_models_name(tmp_path, monkeypatch):
+    """``model="demo"`` (and ``--model demo``) is the shipped demo model where no file of that
+    name exists: a wheel's user has no ``assets/`` to point at.  A file of that name in the
+    working folder wins; a path with a folder, or an unknown name, stays the path."""
+    from nerfels.cli._args import model_arg
+    from nerfels.errors import DatasetError
+    from nerfels.resources import model_file, shipped_models
+
+    monkeypatch.chdir(tmp_path)
+    shipped = shipped_models()
+    assert model_file("demo") == shipped["demo"] and model_file("hololens-000") == shipped["hololens-000"]
+    assert nerfels.context(model="demo").model_path == shipped["demo"]
+    assert model_arg("7scenes-redkitchen") == str(shipped["7scenes-redkitchen"])
+    assert model_file("runs/demo") == Path("runs/demo") and model_file("nope") == Path("nope")
+    (tmp_path / "demo").write_bytes(b"")
+    assert model_file("demo") == Path("demo")  # the user's own file first
+    assert nerfels.load_model("hololens-000").codes.shape == nerfels.load_model(shipped["hololens-000"]).codes.shape
+    with pytest.raises(DatasetError, match=r"^nope.pt: nerfels model file is missing \(train one with `nerfels "
+                                           r"train`, or name a shipped model: demo, 7scenes-redkitchen, hololens-000\)$"):
+        nerfels.load_model("nope.pt")
+    with pytest.raises(DatasetError, match=rf"^{tmp_path}: is a folder, expected a nerfels model file$"):
+        nerfels.load_model(tmp_path)  # was "nerfels model file is missing"

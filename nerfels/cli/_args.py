@@ -102,11 +102,24 @@ def device_arg(args: argparse.Namespace) -> str:
     return "cpu" if dev.type == "cpu" else str(dev)
 
 
+def model_arg(text: str) -> str:
+    """``--model``'s value: a path, or the name of a shipped model (``demo``,
+    ``hololens-000``, ``7scenes-redkitchen``) where no such path exists, as its file
+    (``nerfels.resources.model_file``)."""
+    from nerfels.resources import model_file
+
+    return str(model_file(text))
+
+
+MODEL_HELP = "trained model file, or a shipped model's name: demo, hololens-000, 7scenes-redkitchen"
+
+
 def add_method_arguments(parser: argparse.ArgumentParser, several_methods: bool = False) -> None:
     """What one pair's method is built from (read back by :func:`method_spec`): ``--model``,
     ``--method``, ``--features``, ``--option``, ``--keypoint-noise``, ``--seed``, ``--start``.  With
     ``several_methods``, ``--method`` repeats (a list, None when not given)."""
-    parser.add_argument("--model", default=None, metavar="MODEL.pt", help="trained model (needed by --method nerfels)")
+    parser.add_argument("--model", default=None, type=model_arg, metavar="MODEL.pt",
+                        help=f"{MODEL_HELP} (needed by --method nerfels)")
     if several_methods:
         parser.add_argument("--method", action="append", default=None,
                             help="registered method (repeatable: the runs are compared side by side): nerfels, "

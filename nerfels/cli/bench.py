@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_threads_argument
+from nerfels.cli._args import add_threads_argument, model_arg
 
 NAME = "bench"
 HELP = "Run speed benchmarks (synthesis, pairs, features, PnP, rendering) and write JSON."
@@ -13,9 +13,9 @@ EPILOG = """examples:
   nerfels bench synth pairs --out bench.json    # a subset, to a file
   nerfels bench features --dataset ../shared/data/hololens-000
   nerfels bench view --dataset ../shared/data/hololens-000 --out view.json   # the viewer's start and redraw
-  nerfels bench view --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \
+  nerfels bench view --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \\
       --ref 00011 --query 00015 --repeats 2   # + its Run against solve on that pair, and under a flood
-  nerfels bench pair --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \
+  nerfels bench pair --dataset ../shared/data/hololens-000 --model assets/models/hololens-000/model.pt \\
       --pairs 5 --out pair.json     # whole nerfels pairs: defaults, a re-run, the paper preset
   nerfels bench --list
 """
@@ -27,8 +27,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dataset", help="an RGB-D sequence for the benchmarks that use frames "
                                      "(default: a small synthetic scene rendered on the fly)")
     p.add_argument("--repeats", type=int, default=3, help="timed runs per measurement; the best is kept (default 3)")
-    p.add_argument("--model", metavar="MODEL.pt", help="a trained model of --dataset, for `pair` (default: the demo's; "
-                                                       "needed with --dataset)")
+    p.add_argument("--model", type=model_arg, metavar="MODEL.pt",
+                   help="a trained model of --dataset (or a shipped model's name), for `pair` (default: the demo's; "
+                        "needed with --dataset)")
     p.add_argument("--pairs", type=int, default=5, metavar="N", help="pairs of the sequence `pair` solves (default 5)")
     p.add_argument("--ref", metavar="NAME", help="reference frame of the one pair `view` runs (with --query; "
                                                  "default frames 0 and 4, or the demo's pair)")

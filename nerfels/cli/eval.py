@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import (METHOD_DEVICE, add_cache_arguments, add_device_argument, add_no_reprojection,
-                               add_start_argument, add_threads_argument, device_arg, option_dict, parse_option,
-                               start_arg)
+from nerfels.cli._args import (METHOD_DEVICE, MODEL_HELP, add_cache_arguments, add_device_argument,
+                               add_no_reprojection, add_start_argument, add_threads_argument, device_arg, model_arg,
+                               option_dict, parse_option, start_arg)
 from nerfels.cli._ray import add_ray_arguments, ray_options
 
 NAME = "eval"
@@ -37,9 +37,9 @@ examples:
   nerfels eval DATASET --pairs pairs.csv --features disk --match-cache runs/matches --method planar --out runs/disk-planar
   nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --no-reprojection --out runs/photo-only
   nerfels eval DATASET --pairs pairs.csv --method colour --option init_perturb_m=0.6 --out runs/far
-  nerfels eval DATASET --pairs pairs.csv --method planar --start gt --option preset=noise \
+  nerfels eval DATASET --pairs pairs.csv --method planar --start gt --option preset=noise \\
       --option reprojection=false --out runs/drift    # the photometric term's drift from the truth
-  nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --start runs/direct/results.json \
+  nerfels eval DATASET --pairs pairs.csv --method nerfels --model model.pt --start runs/direct/results.json \\
       --out runs/from-direct    # each pair started at another run's pose (missing or failed there: failed)
   nerfels eval DATASET --pairs pairs.csv --features sift --ray --out runs/ray-local
   nerfels eval scans_test/ --pairs scan-pairs.csv --method nerfels --model runs/many/{scene}/model.pt --ray auto --out runs/scannet
@@ -60,7 +60,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="std (pixels) of noise on query keypoints, gt features only (default 0)")
     parser.add_argument("--seed", type=int, default=0, metavar="S", help="base seed; each pair derives its own (default 0)")
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    parser.add_argument("--model", default=None, metavar="PATH", help="trained model file, for methods that need one")
+    parser.add_argument("--model", default=None, type=model_arg, metavar="PATH",
+                        help=f"{MODEL_HELP}, for methods that need one ({{scene}} in it: each scene's own)")
     parser.add_argument("--intrinsics", default=None, metavar="FILE",
                         help="3x3 colour intrinsics (text) replacing the dataset's own")
     parser.add_argument("--depth-intrinsics", default=None, metavar="FILE",

@@ -109,6 +109,11 @@ def value_options(defaults: dict[str, Any]) -> dict[str, ConfigOption]:
             for k, d in defaults.items()}
 
 
+def _is_boolean(value: Any) -> bool:
+    """``value`` is a Python or numpy boolean (numpy not imported for it)."""
+    return isinstance(value, bool) or (type(value).__module__ == "numpy" and type(value).__name__ in ("bool", "bool_"))
+
+
 def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> Any:
     """``value`` converted to the type of the field's ``default`` (strings from argv allowed);
     ``method`` names the method in the error message.  A float is never NaN, and infinite
@@ -122,7 +127,12 @@ def coerce_option(name: str, value: Any, default: Any, method: str = "pnp") -> A
                 if low in ("0", "false", "no", "off"):
                     return False
                 raise ValueError(value)
+            # a number is a boolean only as 0 or 1 (Python's bool(2.5) is True)
+            if not _is_boolean(value) and value not in (0, 1):
+                raise ValueError(value)
             return bool(value)
+        if _is_boolean(value):  # not a number, though Python counts True as 1
+            raise ValueError(value)
         if isinstance(default, int):
             f = float(value)
             if f != int(f):

@@ -38,6 +38,7 @@ from nerfels.atomic import atomic_write
 from nerfels.errors import DatasetError
 from nerfels.render import NerfelDecoder
 from nerfels.render.device import check_device, field_on
+from nerfels.resources import model_file, shipped_names
 from nerfels.train.autodecoder import AutoDecoder, NerfelModel, TrainConfig
 
 FORMAT = "nerfels-model"
@@ -125,6 +126,8 @@ def read_checkpoint_file(path: str | Path, format: str, version: int, kind: str,
     method reads it) or another version; ``kind`` names the file in the messages.
     """
     path = Path(path)
+    if path.is_dir():
+        raise DatasetError(path, f"is a folder, expected a {kind} file")
     if not path.is_file():
         raise DatasetError(path, f"{kind} file is missing ({missing_hint})")
     blob = safe_torch_load(path)
@@ -320,11 +323,11 @@ def file_report_mismatch(path: str | Path) -> str | None:
     return report_mismatch(path, meta if isinstance(meta, dict) else {}, command)
 
 
-def load_checkpoint(path: str | Path) -> Checkpoint:
+def load_checkpoint(path: str | Path, missing_hint: str = "train one with `nerfels train`") -> Checkpoint:
     """Read a ``model.pt`` written by :func:`save_checkpoint` (or before it stored
     ``T_world_nerfel`` as a tensor); DatasetError naming the file if it is missing, unsafe
     or malformed."""
-    blob = read_checkpoint_file(path, FORMAT, VERSION, "nerfels model", "train one with `nerfels train`")
+    blob = read_checkpoint_file(path, FORMAT, VERSION, "nerfels model", missing_hint)
     try:
         codes, T = blob["codes"], np.asarray(blob["T_world_nerfel"], np.float64)
         if not (isinstance(codes, torch.Tensor) and codes.ndim == 2 and T.shape == (codes.shape[0], 4, 4)):
@@ -361,11 +364,13 @@ def model_on(model: NerfelModel, device: str | torch.device) -> NerfelModel:
 
 
 def load_model(path: str | Path, device: str | torch.device = "cpu") -> NerfelModel:
-    """The trained model in ``path`` (``model.pt``), ready to render: one call.  With
+    """The trained model in ``path`` (``model.pt``, or a shipped model's name:
+    ``nerfels.resources.model_file``), ready to render: one call.  With
     ``device`` its decoder is evaluated there (:func:`model_on`); the device is checked
     before the file is read."""
     check_device(device)
-    ckpt = load_checkpoint(path)
+    path = model_file(path)  # a shipped model's name: its file
+    ckpt = load_checkpoint(path, f"train one with `nerfels train`, or name a shipped model: {shipped_names()}")
     problem = report_mismatch(path, ckpt.meta)
     if problem is not None:
         raise DatasetError(report_path(path), problem)

@@ -41,3 +41,27 @@ def test_float_and_string_fields_keep_their_type():
     out = coerce_option("ransac_px", "4", 4.0)
     assert out == 4.0 and type(out) is float
     assert coerce_option("features", 12, "sift") == "12"
+
+
+@pytest.mark.parametrize("value", [True, False, "np.True_"])
+@pytest.mark.parametrize("name, default, kind", [("iters", 10, "an integer"), ("ransac_px", 4.0, "a number")])
+def test_a_boolean_is_not_a_number(value, name, default, kind):
+    """``options={"iters": True}`` from Python: Python counts True as 1, so it was taken as
+    one iteration (session 17); a boolean, numpy's too, is refused for a number."""
+    import numpy as np
+
+    value = np.True_ if value == "np.True_" else value
+    with pytest.raises(ConfigError, match=rf"^pnp option '{name}': expected {kind}, got (np\.)?(True|False)_?$"):
+        coerce_option(name, value, default)
+
+
+@pytest.mark.parametrize("value", [2.5, 2, -1, [1]])
+def test_a_bool_field_takes_a_number_only_as_0_or_1(value):
+    """``bool(2.5)`` is True: a bool field took any number (session 17); 0 and 1 (and
+    booleans) are its only numbers."""
+    with pytest.raises(ConfigError, match=r"^pnp option 'accept_enabled': expected true or false, got "):
+        coerce_option("accept_enabled", value, True)
+    assert coerce_option("accept_enabled", 0, True) is False and coerce_option("accept_enabled", 1.0, False) is True
+    import numpy as np
+
+    assert coerce_option("accept_enabled", np.False_, True) is False
