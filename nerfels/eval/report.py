@@ -9,6 +9,7 @@ private ``Figure`` (never pyplot), so it touches no global backend state.
 from __future__ import annotations
 
 import json
+import math
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -55,6 +56,13 @@ def load_results(path: str | Path) -> dict:
     for i, rec in enumerate(results["pairs"]):
         if not isinstance(rec, dict) or not {"ref", "query", "status", "t_err_m", "r_err_deg"} <= set(rec):
             raise DatasetError(path, f"pairs[{i}] lacks ref/query/status/t_err_m/r_err_deg")
+        for key in ("t_err_m", "r_err_deg"):
+            value = rec[key]  # null (a failed pair, or no ground truth) or an error: a finite number >= 0
+            if value is not None and (isinstance(value, bool) or not isinstance(value, (int, float))
+                                      or not math.isfinite(value) or value < 0):
+                raise DatasetError(path, f"pairs[{i}] ({rec['ref']} -> {rec['query']}): {key} must be null or a "
+                                         f"finite number >= 0, found {value!r} (edited by hand, or not written by "
+                                         f"`nerfels eval`, which writes strict JSON)")
     return results
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import re
 import struct
 from pathlib import Path
 
@@ -197,6 +198,33 @@ def test_load_results_errors_name_the_file(tmp_path):
     )
     with pytest.raises(DatasetError, match=r"pairs\[0\] lacks"):
         load_results(tmp_path)
+
+
+@pytest.mark.parametrize("text, shown", [("NaN", "nan"), ("Infinity", "inf"), ("-Infinity", "-inf"), ("-0.5", "-0.5"),
+                                         ('"0.1"', "'0.1'"), ("true", "True"), ("[0.1]", "[0.1]")])
+def test_an_error_that_is_no_error_names_the_file_pair_and_field_in_one_line(tmp_path, capsys, text, shown):
+    """``"t_err_m": NaN`` (Python's json reads it) made ``nerfels compare`` end in a
+    traceback from ``as_errors`` ("ValueError: t_err_m: NaN error at positions [0]"), and
+    ``eval`` resuming the run read it too (session 17).  Null stays a missing error."""
+    good = fake_run("pnp", "sift", [(0.1, 2.0), (0.2, 3.0)])
+    text_run = json.dumps(good).replace('"t_err_m": 0.2', f'"t_err_m": {text}')
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "results.json").write_text(text_run)
+    message = (rf"^{bad / 'results.json'}: pairs\[1\] \(frame-000001 -> frame-000002\): t_err_m must be null or a "
+               rf"finite number >= 0, found {re.escape(shown)} \(edited by hand, or not written by `nerfels eval`, "
+               r"which writes strict JSON\)$")
+    with pytest.raises(DatasetError, match=message):
+        load_results(bad)
+    other = _write_run(tmp_path / "good", good)
+    assert cli_main(["compare", str(bad), str(other), "--out", str(tmp_path / "cmp")]) == 1
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "Traceback" not in err and "t_err_m must be null" in err
+    assert not (tmp_path / "cmp").exists()
+    null = json.loads(json.dumps(good))
+    null["pairs"][1].update(status="failed", t_err_m=None, r_err_deg=None)
+    (bad / "results.json").write_text(json.dumps(null))
+    assert math.isinf(errors_of(load_results(bad))[0][1])
 
 
 def test_cli_compare(tmp_path, capsys):
