@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import zipfile
+import zlib
 from pathlib import Path
 
 
@@ -24,3 +26,12 @@ class DatasetError(NerfelsError, ValueError):
 
 class ConfigError(NerfelsError, ValueError):
     """A configuration value or command-line argument is out of its valid range."""
+
+
+NUMPY_FILE_ERRORS: tuple[type[BaseException], ...] = (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile,
+                                                       zlib.error)
+"""What ``np.load`` and reading an ``.npz``'s members raise for a file that is not one:
+unreadable (OSError), empty (EOFError), truncated or corrupt (``zipfile.BadZipFile``,
+``zlib.error``), foreign (ValueError, KeyError).  A reader turns them into one
+DatasetError naming the file."""
+

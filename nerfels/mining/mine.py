@@ -38,7 +38,7 @@ import numpy as np
 
 from nerfels._config import Config, check_fields, setting
 from nerfels.data.frame import Sequence
-from nerfels.errors import ConfigError, DatasetError, NerfelsError
+from nerfels.errors import NUMPY_FILE_ERRORS, ConfigError, DatasetError, NerfelsError
 from nerfels.geometry import PinholeCamera
 from nerfels.jsonio import dumps, write_json
 from nerfels.render.canonical import SpherePoints
@@ -312,8 +312,10 @@ class MinedSet:
                     raise DatasetError(npz, f"is not a mined Nerfels file: arrays {', '.join(missing)} are missing")
                 arrays = {k: data[k] for k in _CROP_ARRAYS + _NERFEL_ARRAYS}
                 radius, names = float(data["radius"]), tuple(str(n) for n in data["frame_names"])
-        except (OSError, ValueError) as exc:
-            raise DatasetError(npz, f"could not be read as .npz ({exc})") from None
+        except DatasetError:
+            raise
+        except NUMPY_FILE_ERRORS as exc:  # empty, truncated, corrupt
+            raise DatasetError(npz, f"could not be read as .npz ({type(exc).__name__}: {exc})") from None
         meta.pop("frame_names", None)
         try:
             return MinedSet(**arrays, radius=radius, frame_names=names, meta=meta)

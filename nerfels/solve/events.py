@@ -102,7 +102,7 @@ from typing import Any, Iterable, Protocol, Sequence, runtime_checkable
 import numpy as np
 
 from nerfels.atomic import atomic_write
-from nerfels.errors import DatasetError
+from nerfels.errors import NUMPY_FILE_ERRORS, DatasetError
 from nerfels.jsonio import dumps, jsonable, unjson_nonfinite
 
 HEAVY_FIELDS = frozenset({"patches", "codes", "matches"})
@@ -395,11 +395,18 @@ class Recorder:
     def load(path: str | Path) -> "Recorder":
         """Read a file written by ``save`` (no pickle); DatasetError if it is not one."""
         path = Path(path)
+        if path.is_dir():
+            raise DatasetError(path, "is a folder, expected an event history file (.npz)")
+        if not path.is_file():
+            raise DatasetError(path, "event history file is missing (write one with `nerfels solve ... "
+                                     "--save-history FILE.npz`)")
+        if path.stat().st_size == 0:
+            raise DatasetError(path, "is empty, not a nerfels event recording")
         try:
             with np.load(path, allow_pickle=False) as data:
                 header = json.loads(str(data["__meta__"]))
                 arrays = {k: data[k] for k in data.files if k != "__meta__"}
-        except (OSError, ValueError, KeyError) as exc:
+        except NUMPY_FILE_ERRORS as exc:  # truncated, corrupt or foreign
             raise DatasetError(path, f"not a nerfels event recording ({type(exc).__name__}: {exc})") from None
         if not isinstance(header, dict):
             raise DatasetError(path, f"the header must be a JSON object, found {type(header).__name__}")

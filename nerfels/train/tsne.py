@@ -35,15 +35,15 @@ def read_tsne(model_path: str | Path, n_codes: int) -> np.ndarray | None:
     """The ``[n_codes, 2]`` t-SNE that ``nerfels train`` writes beside a model
     (``MODEL.tsne.npy``), or None when there is none; DatasetError when it is not a
     ``.npy`` of one 2D point per training code."""
-    from nerfels.errors import DatasetError
+    from nerfels.errors import NUMPY_FILE_ERRORS, DatasetError
 
     path = Path(model_path).with_suffix(".tsne.npy")
     if not path.exists():
         return None
     try:
         xy = np.load(path, allow_pickle=False)
-    except (OSError, ValueError) as exc:
-        raise DatasetError(path, f"not a t-SNE .npy ({exc})") from None
+    except NUMPY_FILE_ERRORS as exc:  # a folder, empty, truncated
+        raise DatasetError(path, f"not a t-SNE .npy ({type(exc).__name__}: {exc})") from None
     if xy.shape != (n_codes, 2):
         raise DatasetError(path, f"expected [{n_codes}, 2] t-SNE coordinates (one per training code), "
                                  f"found shape {xy.shape}")

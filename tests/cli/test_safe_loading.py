@@ -6,6 +6,7 @@ before mining or loading frames."""
 from __future__ import annotations
 
 import pickle
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -202,6 +203,75 @@ def test_npz_and_npy_readers_refuse_pickled_objects(tmp_path):
         read_tsne(model, 1)
     assert str(info.value).startswith(str(model.with_suffix(".tsne.npy")))
     assert not marker.exists(), "a payload ran"
+
+
+def _broken_files(tmp_path: Path, good: Path) -> dict[str, Path]:
+    """``good`` empty, cut short, with bytes flipped inside its compressed members, and a folder."""
+    data = good.read_bytes()
+    flipped = bytearray(data)
+    for i in range(len(data) // 4, len(data) - len(data) // 4, 97):
+        flipped[i] ^= 0x55
+    out = {"empty": b"", "truncated": data[: len(data) // 2], "corrupt": bytes(flipped)}
+    files = {}
+    for name, content in out.items():
+        files[name] = tmp_path / f"{name}{good.suffix}"
+        files[name].write_bytes(content)
+    files["folder"] = tmp_path / f"folder{good.suffix}"
+    files["folder"].mkdir()
+    return files
+
+
+@pytest.mark.parametrize("case", ["empty", "truncated", "corrupt", "folder"])
+def test_a_broken_history_mined_set_or_tsne_is_one_line_naming_the_file(tmp_path, capsys, case):
+    """An empty ``.npz`` raised numpy's EOFError, a truncated one zipfile's BadZipFile, from
+    ``Recorder.load`` (``record --history``, ``view --history``: a traceback), ``MinedSet.load``
+    (``train --mined``) and ``read_tsne`` alike (session 17); a folder for a history was
+    "not a nerfels event recording (IsADirectoryError ...)"."""
+    import numpy as np
+
+    from nerfels.errors import DatasetError
+    from nerfels.mining import MinedSet
+    from nerfels.solve.events import Recorder, StageStart
+    from nerfels.train.tsne import read_tsne
+
+    rec = Recorder()
+    rec.on_event(StageStart(stage="refine", config={}, T_query_ref=np.eye(4)))
+    rng = np.random.default_rng(0)
+    history = rec.save(tmp_path / "good.npz")
+    np.savez_compressed(history, **dict(np.load(history)), noise=rng.random((64, 64)))  # members worth corrupting
+    assert len(Recorder.load(history).events) == 1
+    (tmp_path / "h").mkdir()
+    broken = _broken_files(tmp_path / "h", history)
+    expected = {"empty": "is empty, not a nerfels event recording",
+                "folder": "is a folder, expected an event history file (.npz)"}.get(case, "not a nerfels event recording (")
+    with pytest.raises(DatasetError) as info:
+        Recorder.load(broken[case])
+    assert str(info.value).startswith(f"{broken[case]}: {expected}")
+    assert main(["record", "--history", str(broken[case]), "--out", str(tmp_path / "out.rrd")]) == 1
+    err = capsys.readouterr().err
+    assert err == f"nerfels record: error: {info.value}\n" and not (tmp_path / "out.rrd").exists()
+
+    mined = tmp_path / "mined.npz"
+    np.savez_compressed(mined, crops=rng.random((8, 32, 32, 3)))
+    (tmp_path / "m").mkdir()
+    broken = _broken_files(tmp_path / "m", mined)
+    if case != "folder":  # MinedSet.load names the file NAME.npz beside NAME.json; a folder is "missing" there
+        # (flipped bytes may spare the zip directory: then its one array is read and the others are missing)
+        said = "could not be read as .npz \\(" + ("|is not a mined Nerfels file: arrays" if case == "corrupt" else "")
+        with pytest.raises(DatasetError, match=rf"^{re.escape(str(broken[case]))}: ({said})"):
+            MinedSet.load(broken[case])
+
+    tsne = tmp_path / "t" / "model.tsne.npy"
+    tsne.parent.mkdir()
+    np.save(tsne, rng.random((300, 2)))
+    data = tsne.read_bytes()
+    if case == "folder":
+        tsne.unlink()
+        tsne.mkdir()
+    else:
+        tsne.write_bytes({"empty": b"", "truncated": data[:100], "corrupt": data[:64] + b"x" * 10}[case])
+    with pytest.raises(DatasetError, match=rf"^{re.escape(str(tsne))}: (not a t-SNE .npy \(|expected \[300, 2\])"):
+        read_tsne(tsne.parent / "model.pt", 300)
 
 
 def _calls(tree):
