@@ -1,11 +1,12 @@
 """nerfels: camera pose estimation with Nerfels (Avraham et al., CVPR 2022 workshops).
 
-Solve a pair in a few lines (from the repository's root, on the shipped demo)::
+Solve a pair in a few lines (from any folder, on the shipped demo; ``model="demo"`` is its
+shipped model)::
 
     import nerfels
 
     pair = nerfels.open_pair(nerfels.demo_scene(), "frame-000010", "frame-000018")
-    result = nerfels.solve_pair(pair, method="nerfels", model="assets/demo/model.pt")
+    result = nerfels.solve_pair(pair, method="nerfels", model="demo")
     print(result.status, pair.errors(result.T_query_ref_init), pair.errors(result.T_query_ref))
 
 The names below (``nerfels.api``, and the types they hand out) load on first use:

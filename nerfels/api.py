@@ -1,13 +1,13 @@
 """The Python face of nerfels: open a pair, solve it, evaluate a method, load a model.
 
 Everything here is also importable from ``nerfels`` itself (``nerfels.solve_pair``,
-...), loaded on first use, so ``import nerfels`` stays cheap.  Run from the
-repository's root, on the shipped demo (``assets/demo``)::
+...), loaded on first use, so ``import nerfels`` stays cheap.  Run from any folder, on
+the shipped demo (``assets/demo``; ``model="demo"`` names its model)::
 
     import nerfels
 
     pair = nerfels.open_pair(nerfels.demo_scene(), "frame-000010", "frame-000018")
-    result = nerfels.solve_pair(pair, method="nerfels", model="assets/demo/model.pt")
+    result = nerfels.solve_pair(pair, method="nerfels", model="demo")
     print(result.status, pair.errors(result.T_query_ref_init), pair.errors(result.T_query_ref))
 
 Each function is a thin layer over the modules that every command uses, so a pair
@@ -98,7 +98,8 @@ def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | Non
         pair: from :func:`open_pair`.
         method: a registered method (:func:`available_methods`): ``nerfels`` (needs ``model``),
             ``planar``, ``colour``, ``pnp``, ``inerf``, ...
-        model: the trained model file (``model.pt``) of a method that renders one.
+        model: the trained model file (``model.pt``) of a method that renders one, or a
+            shipped model's name (``demo``, ``hololens-000``, ``7scenes-redkitchen``).
         features: the feature preset of the PnP stage (``sift``, ``disk``,
             ``aliked+lightglue``, ``gt``).
         options: method options, as ``nerfels solve --option KEY=VALUE`` takes them

@@ -43,6 +43,7 @@ def wheel(tmp_path_factory) -> Path:
     proc = subprocess.run([sys.executable, "-m", "pip", "wheel", "-q", "--no-deps", "--no-build-isolation",
                            "-w", str(tmp / "dist"), str(src)], capture_output=True, text=True, timeout=180)
     assert proc.returncode == 0, proc.stdout + proc.stderr
+    (tmp / "build-output.txt").write_text(proc.stdout + proc.stderr)
     (found,) = (tmp / "dist").glob("nerfels-*.whl")
     return found
 
@@ -76,6 +77,17 @@ def test_the_wheel_carries_the_demo_and_the_models_and_no_tests(wheel):
     assert sum(sizes.values()) < 16 * 2**20
 
 
+def test_the_build_warns_of_nothing_and_the_licence_is_an_spdx_expression(wheel):
+    """``license = { text = "MIT" }`` made every build (``make install``'s editable one three
+    times) print setuptools' 12-line "`project.license` as a TOML table is deprecated"
+    (session 17): a new user's first screen of warnings."""
+    output = (wheel.parent.parent / "build-output.txt").read_text()
+    assert "Warning" not in output and "deprecated" not in output, output
+    with zipfile.ZipFile(wheel) as z:
+        metadata = z.read(next(n for n in z.namelist() if n.endswith(".dist-info/METADATA"))).decode()
+    assert "License-Expression: MIT" in metadata.splitlines()
+
+
 def test_an_install_outside_the_checkout_finds_its_assets_and_runs(installed, tmp_path):
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
@@ -93,7 +105,8 @@ def test_an_install_outside_the_checkout_finds_its_assets_and_runs(installed, tm
                           "pair": [assets.pair.ref, assets.pair.query],
                           "demo": [m.__file__ for m in _command_modules() if m.NAME == "demo"],
                           "models": {k: str(v) for k, v in shipped_models().items()},
-                          "n_nerfels": int(model.codes.shape[0])}))
+                          "n_nerfels": int(model.codes.shape[0]),
+                          "named": str(nerfels.context(model="hololens-000").model_path)}))
     """
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, cwd=elsewhere, env=env,
                           timeout=120)
@@ -105,6 +118,7 @@ def test_an_install_outside_the_checkout_finds_its_assets_and_runs(installed, tm
     assert got["demo"] and got["demo"][0].startswith(inside)
     assert set(got["models"]) == {"demo", "hololens-000", "7scenes-redkitchen"}
     assert all(p.startswith(inside) for p in got["models"].values())
+    assert got["named"] == got["models"]["hololens-000"]  # `--model hololens-000` outside a checkout
     assert got["pair"] == ["frame-000010", "frame-000018"] and got["n_nerfels"] == 256
     # the console entry: the demo command of the installed copy, its help naming the shipped assets
     proc = subprocess.run([sys.executable, "-m", "nerfels.cli", "demo", "--help"], capture_output=True, text=True,
