@@ -111,6 +111,23 @@ def model_arg(text: str) -> str:
     return str(model_file(text))
 
 
+def check_output_file(value: str, flag: str, suffix: str | None = None) -> None:
+    """One-line ConfigError naming ``flag`` when the file it names cannot be written: the
+    wrong ``suffix``, a folder, or a folder that does not exist; before any solving, so a
+    long solve does not end in the error (``record --out``, ``basin --record`` check the same)."""
+    from pathlib import Path
+
+    from nerfels.errors import ConfigError
+
+    path = Path(value)
+    if suffix is not None and path.suffix != suffix:
+        raise ConfigError(f"{flag} must name a {suffix} file, got {value!r}")
+    if path.is_dir():
+        raise ConfigError(f"{flag} {value}: is a folder; name the {suffix + ' ' if suffix else ''}file to write")
+    if not path.parent.is_dir():
+        raise ConfigError(f"{flag} {value}: folder {path.parent} does not exist")
+
+
 MODEL_HELP = "trained model file, or a shipped model's name: demo, hololens-000, 7scenes-redkitchen"
 
 

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_method_arguments, add_no_reprojection,
-                               add_threads_argument, device_arg, method_spec)
+                               add_threads_argument, check_output_file, device_arg, method_spec)
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
@@ -136,6 +136,10 @@ def run(args: argparse.Namespace) -> int:
 
     args.device = device_arg(args)  # before the frames and the model
     set_threads(args.threads, "--threads")
+    if args.record is not None:  # refused before the solve, not when the file is written after it
+        check_output_file(args.record, "--record", ".rrd")
+    if args.save_history is not None:
+        check_output_file(args.save_history, "--save-history")
     rep = solve_pair(args)
     print(dumps(rep) if args.json else format_report(rep))
     return 0 if rep["status"] == "ok" else 1

@@ -88,3 +88,30 @@ def test_errors_name_the_problem(scene, tmp_path, capsys):
     assert "missing.pt" in capsys.readouterr().err
     assert main(["solve", str(scene.seq), "--ref", "0", "--query", "1", "--features", "gt"]) == 1
     assert "--model" in capsys.readouterr().err
+
+
+@pytest.mark.parametrize("flag, value, problem", [
+    ("--save-history", "{folder}", "--save-history {folder}: is a folder; name the file to write"),
+    ("--save-history", "{folder}/no/h.npz", "--save-history {folder}/no/h.npz: folder {folder}/no does not exist"),
+    ("--record", "{folder}", "--record must name a .rrd file, got '{folder}'"),
+    ("--record", "{folder}/r.txt", "--record must name a .rrd file, got '{folder}/r.txt'"),
+    ("--record", "{folder}/d.rrd", "--record {folder}/d.rrd: is a folder; name the .rrd file to write"),
+    ("--record", "{folder}/no/r.rrd", "--record {folder}/no/r.rrd: folder {folder}/no does not exist"),
+])
+def test_an_output_that_cannot_be_written_is_refused_before_the_solve(scene, tmp_path, capsys, monkeypatch, flag,
+                                                                      value, problem):
+    """``solve --save-history FOLDER`` (or a missing folder, ``--record FOLDER``) solved the
+    pair, then ended in "FOLDER: Is a directory" (session 17): minutes of a nerfels solve
+    lost to a typo, where ``record --out`` and ``basin --record`` refuse first."""
+    import nerfels.pipeline
+
+    (tmp_path / "d.rrd").mkdir()
+
+    def no_solve(*args, **kwargs):
+        raise AssertionError("the pair was opened before the outputs were checked")
+
+    monkeypatch.setattr(nerfels.pipeline, "open_pair", no_solve)
+    argv = ["solve", str(scene.seq), "--ref", "0", "--query", "1", "--method", "pnp", "--features", "gt",
+            flag, value.format(folder=tmp_path)]
+    assert main(argv) == 1
+    assert capsys.readouterr().err == f"nerfels solve: error: {problem.format(folder=tmp_path)}\n"
