@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 NAME = "degrade"
-HELP = "copy a `nerfels synth` sequence with exposure, depth noise/edges/shift, blur or rolling shutter planted"
+HELP = "Copy a `nerfels synth` sequence with exposure, depth noise/edges/shift, blur or rolling shutter planted."
 EPILOG = """\
 examples:
   nerfels degrade room/ room-exp/ --preset exposure          # HoloLens-sized exposure + white balance

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 NAME = "synth"
-HELP = "render a synthetic RGB-D sequence (7-Scenes layout) with exact ground truth"
+HELP = "Render a synthetic RGB-D sequence (7-Scenes layout) with exact ground truth."
 EPILOG = """\
 examples:
   nerfels synth out/room0                       # procedural room, seed 0, 60 frames 640x480
