@@ -124,6 +124,8 @@ def check_output_file(value: str, flag: str, suffix: str | None = None) -> None:
         raise ConfigError(f"{flag} must name a {suffix} file, got {value!r}")
     if path.is_dir():
         raise ConfigError(f"{flag} {value}: is a folder; name the {suffix + ' ' if suffix else ''}file to write")
+    if path.parent.exists() and not path.parent.is_dir():
+        raise ConfigError(f"{flag} {value}: {path.parent} is a file, not a folder")
     if not path.parent.is_dir():
         raise ConfigError(f"{flag} {value}: folder {path.parent} does not exist")
 

@@ -68,12 +68,15 @@ def test_file_problem_only_for_path_errors():
 
 def test_a_path_under_a_file_names_the_path_given_not_the_temporary(scene, tmp_path, capsys):
     """Issue 24's probe, tried again: `solve --save-history afile/h.npz` named the atomic
-    writer's `afile/.h.npz.XXXXXXXX.tmp`, a name the user never gave."""
+    writer's `afile/.h.npz.XXXXXXXX.tmp`, a name the user never gave.  (Since session 17
+    `solve` refuses it before solving, naming the flag; `file_problem` still names the path
+    given for the writes that fail later.)"""
     afile = tmp_path / "afile"
     afile.write_text("keep")
     assert main(["solve", str(scene / "seq"), "--ref", "frame-000000", "--query", "frame-000010", "--method", "pnp",
                  "--features", "gt", "--save-history", str(afile / "h.npz")]) == 1
-    assert _one_line(capsys).endswith(f"nerfels solve: error: {afile / 'h.npz'}: Not a directory")
+    assert _one_line(capsys).endswith(f"nerfels solve: error: --save-history {afile / 'h.npz'}: {afile} is a file, "
+                                      f"not a folder")
     assert afile.read_text() == "keep"
     assert file_problem(OSError(errno.ENOTDIR, "Not a directory", "/d/f/.h.npz.ab12cd34.tmp")) == "/d/f/h.npz: Not a directory"
     assert file_problem(OSError(errno.EROFS, "Read-only file system", ".x.tmp")) == ".x.tmp: Read-only file system"

@@ -97,6 +97,7 @@ def test_errors_name_the_problem(scene, tmp_path, capsys):
     ("--record", "{folder}/r.txt", "--record must name a .rrd file, got '{folder}/r.txt'"),
     ("--record", "{folder}/d.rrd", "--record {folder}/d.rrd: is a folder; name the .rrd file to write"),
     ("--record", "{folder}/no/r.rrd", "--record {folder}/no/r.rrd: folder {folder}/no does not exist"),
+    ("--save-history", "{folder}/f/h.npz", "--save-history {folder}/f/h.npz: {folder}/f is a file, not a folder"),
 ])
 def test_an_output_that_cannot_be_written_is_refused_before_the_solve(scene, tmp_path, capsys, monkeypatch, flag,
                                                                       value, problem):
@@ -106,6 +107,7 @@ def test_an_output_that_cannot_be_written_is_refused_before_the_solve(scene, tmp
     import nerfels.pipeline
 
     (tmp_path / "d.rrd").mkdir()
+    (tmp_path / "f").write_text("keep")
 
     def no_solve(*args, **kwargs):
         raise AssertionError("the pair was opened before the outputs were checked")
