@@ -29,9 +29,11 @@ def main() -> int:
     p.add_argument("--lines", type=int, default=3, help="stderr lines to print (default 3)")
     p.add_argument("--pythonpath", default=str(Path(__file__).resolve().parents[1]),
                    help="the tree to run (default: this checkout)")
-    p.add_argument("command", nargs=argparse.REMAINDER)
-    args = p.parse_args()
-    command = args.command[1:] if args.command[:1] == ["--"] else args.command
+    argv = sys.argv[1:]
+    if "--" not in argv:
+        p.error("give the command after --")
+    cut = argv.index("--")  # split by hand: argparse's REMAINDER after a positional swallows the options
+    args, command = p.parse_args(argv[:cut]), argv[cut + 1:]
     env = dict(os.environ, PYTHONPATH=args.pythonpath)
 
     def child_setup() -> None:  # Ctrl-C as at a terminal, whatever this process inherited
