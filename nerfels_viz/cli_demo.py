@@ -81,7 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--threads", type=int, default=1, metavar="T", help="torch threads (default 1)")
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
                         help="at most N reference depth points in the recording (default 20000)")
-    parser.add_argument("--quiet", action="store_true", help="no progress bar")
+    parser.add_argument("--quiet", action="store_true", help="no progress (the scene's rendering, the solve's stages)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -100,7 +100,7 @@ def run(args: argparse.Namespace) -> int:
     from nerfels.methods import MethodContext
     from nerfels.numerics import set_threads
     from nerfels.pipeline import MethodSpec, open_pair, prepare_pair
-    from nerfels.solve.events import Recorder
+    from nerfels.solve.events import Recorder, StageProgress
     from nerfels_viz.rerun_sink import RerunSink
 
     set_threads(args.threads, "--threads")
@@ -141,7 +141,11 @@ def run(args: argparse.Namespace) -> int:
     with RerunSink(rrd, max_points=args.max_points) as sink:
         sink.log_scene(ref, query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
                        nerfel_radius=run.nerfel_radius)
-        result = run.estimate(observers=[recorder, sink])
+        shown = StageProgress(disable=args.quiet)  # tens of seconds: say how far it is
+        try:
+            result = run.estimate(observers=[recorder, sink, shown])
+        finally:
+            shown.close()
         log_model_codes(sink, assets.model, run.method, result)
     seconds["solve_and_record"] = time.perf_counter() - t1
     recorder.set_pair(scene, ref.name, query.name)

@@ -455,8 +455,58 @@ class Recorder:
         return rec
 
 
+class StageProgress:
+    """An observer showing a solve's progress on stderr (``nerfels.progress``: a redrawn bar
+    on a terminal, a few whole lines in a log): the ``inversion`` stages counted in Nerfels
+    (one per ``StageEnd``; how many is not known when the first starts), every other stage
+    in steps out of its iteration budget when its config states one (``iters``, at the top or
+    under ``joint``; a solver that stops early ends its bar short).  For commands whose one
+    solve takes tens of seconds (``nerfels demo``); call :meth:`close` after the solve."""
+
+    wants: frozenset[str] = frozenset()
+
+    def __init__(self, *, disable: bool = False, file: Any = None) -> None:
+        self.disable, self.file = disable, file
+        self._bar: Any = None
+        self._stage: str | None = None
+
+    def on_event(self, event: Event) -> None:
+        from nerfels.progress import progress
+
+        if isinstance(event, StageStart) and event.stage != self._stage:
+            self.close()
+            per_nerfel = event.nerfel is not None
+            iters = None if per_nerfel else _stage_iters(event.config)
+            self._stage = event.stage
+            self._bar = progress(total=None if iters is None else iters + 1, desc=event.stage,
+                                 unit="nerfel" if per_nerfel else "step", disable=self.disable, file=self.file)
+        elif self._bar is not None and getattr(event, "stage", None) == self._stage:
+            if isinstance(event, StepState) and event.nerfel is None:
+                self._bar.update(1)
+            elif isinstance(event, StageEnd):
+                if event.nerfel is not None:
+                    self._bar.update(1)
+                else:
+                    self.close()
+
+    def close(self) -> None:
+        """End the bar of the stage shown (its last line)."""
+        if self._bar is not None:
+            self._bar.close()
+        self._bar, self._stage = None, None
+
+
+def _stage_iters(config: Any) -> int | None:
+    """A stage's iteration budget from its config (``iters``, or ``joint.iters``), or None."""
+    for holder in (config, config.get("joint") if isinstance(config, dict) else None):
+        value = holder.get("iters") if isinstance(holder, dict) else None
+        if isinstance(value, int) and not isinstance(value, bool) and value >= 0:
+            return value
+    return None
+
+
 __all__ = [
     "HEAVY_FIELDS", "PatchImages", "StageStart", "StepState", "StageEnd", "PnPMatches", "Selection",
     "MATCH_EVENTS", "Event", "Observer", "Emitter",
-    "Recorder", "observer_wants",
+    "Recorder", "StageProgress", "observer_wants",
 ]

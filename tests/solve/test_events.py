@@ -153,3 +153,39 @@ def test_recorder_round_trip(problem, tmp_path):
     np.savez(tmp_path / "other.npz", x=np.zeros(2))
     with pytest.raises(DatasetError, match="other.npz"):
         Recorder.load(tmp_path / "other.npz")
+
+
+def test_stage_progress_counts_nerfels_then_steps_out_of_the_budget(monkeypatch):
+    """``nerfels demo`` printed "solving ... ..." and then nothing for the 16-45 s of its
+    inversion and refinement (session 17).  ``StageProgress`` counts the inversion in Nerfels
+    (one per ``StageEnd``), the refinement in steps out of ``joint.iters + 1``, ends a bar short
+    when the solver stops early, and ignores events of no stage (matches, selection)."""
+    import io
+    import re
+
+    from nerfels.solve.events import StageProgress
+
+    monkeypatch.setenv("NERFELS_PROGRESS", "lines")
+    out, T = io.StringIO(), np.eye(4)
+    shown = StageProgress(file=out)
+    for k in range(3):
+        shown.on_event(StageStart("inversion", {"iters": 16}, T, nerfel=k))
+        for i in range(17):
+            shown.on_event(StepState("inversion", i, T, {}, 0.1, nerfel=k))
+        shown.on_event(StageEnd("inversion", {}, T, 0.1, nerfel=k))
+    shown.on_event(object())  # as a PnPMatches or Selection event: no stage, no line
+    shown.on_event(StageStart("refine", {"joint": {"iters": 200}, "patch_model": {}}, T))
+    for i in range(120):
+        shown.on_event(StepState("refine", i, T, {}, 0.1))
+    shown.on_event(StageEnd("refine", {}, T, 0.1))
+    shown.close()
+    lines = [re.sub(r", \d+\.\d s$| in \d+\.\d s$", "", ln) for ln in out.getvalue().splitlines()]
+    assert lines == ["inversion: start (nerfel)", "inversion: 1 nerfel", "inversion: 2 nerfel",
+                     "inversion: done, 3 nerfel",
+                     "refine: 0/201 step", *[f"refine: {20 * k + 1}/201 step ({10 * k}%)" for k in range(1, 6)],
+                     "refine: done, 120/201 step"]
+    quiet = io.StringIO()
+    hidden = StageProgress(disable=True, file=quiet)
+    hidden.on_event(StageStart("refine", {"iters": 5}, T))
+    hidden.close()
+    assert quiet.getvalue() == ""
