@@ -58,6 +58,7 @@ POLL_S = 0.25  # seconds between looks for a new solve or a solve's end when no 
 LIVE_MIN_S = 0.1  # at most 10 live redraws a second (module docstring)
 LIVE_SHARE = 0.1  # and at most this share of the poll thread's time spent redrawing
 LIVE_SOLVER_SHARE = 0.25  # and at most this share of the solve thread's CPU seconds since the last
+CLOSE_WAIT_S = 120.0  # the bound on waiting for the app's own threads at a close (see ``stop``)
 
 
 class Coalescer:
@@ -227,12 +228,19 @@ class Controller:
         w = self.worker
         for p in self.panels:
             p.stop_work()
+        # Each thread stops at its next event or evaluation; wait until it has.  A daemon
+        # thread still inside torch when the interpreter exits ends the process in "terminate
+        # called without an active exception" (exit 134: finalisation ends it by
+        # pthread_exit, whose unwinding cannot pass torch's C++ frames), and one evaluation can
+        # take seconds: the process's first torch.func transform (the Pull tab's first
+        # Jacobian, a solve's first LM step) imports torch._dynamo, sympy and all.  The 5 s and
+        # 2 s this waited before returned with such a thread at work (session 17).
         if w is not None and w.running:
             w.stop()
-            w.join(timeout=5.0)  # a solve between events (a long step) ends in its daemon thread
+            w.join(timeout=CLOSE_WAIT_S)
         for t in self._threads:
             if t.is_alive():
-                t.join(timeout=2.0)
+                t.join(timeout=CLOSE_WAIT_S)
 
     # -- actions ------------------------------------------------------------------------
 

@@ -57,6 +57,31 @@ NO_OBJECTIVE = ("no objective to measure: run the pair in the app with a refinin
 NODE = "/world/information/"
 
 
+class Closed(Exception):
+    """The app closed while the panel measured: the measurement is dropped."""
+
+
+class _UntilClosed:
+    """The objective as a measurement in the panel's thread sees it: every evaluation
+    (``term_blocks``, all that ``step_information`` evaluates) first checks that the app is
+    still open and raises :class:`Closed` once it is not, so the thread ends within one
+    evaluation of the app's close, which waits for it (``Controller.stop``: a daemon thread
+    left inside torch at the interpreter's exit ends the process with "terminate called
+    without an active exception", exit 134).  Without it the close would wait for the whole
+    measurement: the cost slices are 66 evaluations, seconds on a loaded machine."""
+
+    def __init__(self, problem, closed: threading.Event):
+        self._problem, self._closed = problem, closed
+
+    def term_blocks(self, *args, **kwargs):
+        if self._closed.is_set():
+            raise Closed
+        return self._problem.term_blocks(*args, **kwargs)
+
+    def __getattr__(self, name: str):
+        return getattr(self._problem, name)
+
+
 def _hex(rgb) -> str:
     return "#%02x%02x%02x" % tuple(int(c) for c in rgb)
 
@@ -98,6 +123,7 @@ class InformationPanel(Panel):
         self._problems: dict[int, Any] = {}  # id(capture) -> (capture, (problem, camera)) of the last runs
         self._asked: tuple | None = None  # (timeline, global step)
         self._wake = threading.Event()
+        self._closed: threading.Event | None = None  # the app's, once ``loop`` runs
         self._nodes: dict[str, Any] = {}
         with self.tab:
             g["info_status"] = gui.add_markdown(NO_OBJECTIVE)
@@ -166,6 +192,8 @@ class InformationPanel(Panel):
         if obj is None:
             return None
         capture, problem, camera = obj
+        if self._closed is not None:  # once the loop runs: stop at the next evaluation when the app closes
+            problem = _UntilClosed(problem, self._closed)
         T = self.pose(tl, k)
         T = None if T is None else np.array(T, np.float64)  # a copy: the events' arrays are read-only
         if T is None or not np.isfinite(T).all():
@@ -201,7 +229,9 @@ class InformationPanel(Panel):
         self._wake.set()
 
     def loop(self, closed: threading.Event) -> None:
-        """Measure each asked step until the app closes (module docstring)."""
+        """Measure each asked step until the app closes (module docstring); a measurement
+        in progress then stops at its next evaluation (``_UntilClosed``)."""
+        self._closed = closed
         while not closed.is_set():
             if not self._wake.wait(0.25):
                 continue
@@ -211,6 +241,8 @@ class InformationPanel(Panel):
                 continue
             try:
                 self._measure_and_show(*job)
+            except Closed:
+                return
             except Exception as exc:  # shown, never a dead thread
                 self.app.gui["info_status"].content = f"**measuring failed:** {type(exc).__name__}: {exc}"
 
