@@ -76,7 +76,8 @@ def evaluate(args) -> dict:
     pnp = load_run(args.pnp) if args.pnp else None
     seq = open_sequence(args.dataset)
     ctx = MethodContext(features=args.features, model_path=Path(args.model) if args.model else None,
-                        seed=args.seed, options=dict(o.split("=", 1) for o in args.option))
+                        seed=args.seed, keypoint_noise_px=args.keypoint_noise_px,
+                        options=dict(o.split("=", 1) for o in args.option))
     if args.inversion_cache is not None:  # one memo for both objectives: a pair's bake is made once
         from nerfels.eval.inversion_cache import InversionCache
         from nerfels.methods.memo import InversionMemo
@@ -274,6 +275,8 @@ def main(argv=None) -> int:
     ap.add_argument("--features", default="sift")
     ap.add_argument("--option", action="append", default=[])
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--keypoint-noise-px", type=float, default=0.0,
+                    help="--features gt: the runs' keypoint noise (as nerfels eval's; default 0)")
     ap.add_argument("--run", action="append", default=[], help="NAME=RUN_DIR (results.json), repeatable")
     ap.add_argument("--pnp", help="the PnP run (its pairs and poses, checked against the rebuilt PnP)")
     ap.add_argument("--anchor", action="append", choices=("gt", "pnp"), help="objective(s): the start (repeatable)")

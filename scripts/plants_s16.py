@@ -48,7 +48,7 @@ PLANTS = [
      "proc.kill()", "proc.terminate()", ["tests/eval/test_basin_workers.py", "-ksignal_stops and 15"]),
     ("workers: an eval worker keeps the default handlers of the main process's signals", HARNESS,
      "signal.signal(signum, signal.SIG_IGN)", "signal.signal(signum, signal.SIG_DFL)",
-     ["tests/cli/test_signals.py", "-kgroup"]),
+     ["tests/cli/test_signals.py", "tests/eval/test_harness.py", "-kgroup or ignores_the_main"]),
     ("workers: the pool (and its resource tracker) started with the main process's signals unblocked", HARNESS,
      "    with _main_process_signals_blocked():  # the pool's queues start the resource tracker",
      "    if True:  # the pool's queues start the resource tracker", ["tests/cli/test_signals.py", "-kgroup"]),

@@ -94,6 +94,22 @@ def held_once_saved(hold: str) -> None:
     raise RuntimeError(f"{HOLD_ENV}: a held pair was never killed")
 
 
+MAIN_SIGNALS = ("SIGINT", "SIGTERM", "SIGHUP")  # the main process's to handle (harness._MAIN_PROCESS_SIGNALS)
+
+
+def signal_state() -> dict:
+    """This process's pid, and for each of ``MAIN_SIGNALS`` its disposition (``SIG_IGN``,
+    ``SIG_DFL`` or ``handler``) and whether it is blocked in this thread."""
+    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, [])
+    out = {"pid": os.getpid()}
+    for name in MAIN_SIGNALS:
+        num = getattr(signal, name)
+        h = signal.getsignal(num)
+        out[name] = {"handler": "SIG_IGN" if h == signal.SIG_IGN else ("SIG_DFL" if h == signal.SIG_DFL else "handler"),
+                     "blocked": num in blocked}
+    return out
+
+
 class PerturbedGroundTruth:
     """T_est = T_gt @ [R_d, t_d]: rotation error = angle(R_d), translation error = |t_d|
     (t_est - t_gt = R_gt t_d), both exact."""
@@ -115,6 +131,9 @@ class PerturbedGroundTruth:
                 f.write(f"{ref.name},{query.name}\n")
         if self.opts.get("interrupt_after") and self.calls > self.opts["interrupt_after"]:
             raise KeyboardInterrupt
+        if "signals_log" in self.opts:  # where this runs (a worker), what its signals do there
+            with open(self.opts["signals_log"], "a") as f:
+                f.write(json.dumps(signal_state()) + "\n")
         if os.environ.get(HOLD_ENV):
             held_once_saved(os.environ[HOLD_ENV])
         time.sleep(float(self.opts.get("sleep_s", 0.0)))  # a string from --option
@@ -162,6 +181,44 @@ def _strict_load(path: Path) -> dict:
         raise ValueError(f"non-strict JSON token {token}")
 
     return json.loads(path.read_text(), parse_constant=no_constants)
+
+
+def test_each_eval_worker_ignores_the_main_process_signals_and_does_not_block_them(scene, tmp_path):
+    """Every pair solved by a worker reports, from that worker, SIGINT, SIGTERM and SIGHUP
+    ignored and unblocked (``harness._ignore_main_process_signals``: the main process saves
+    the results and stops the pool); the main process's own handlers are its own.  The
+    group-signal test could not see a worker left at the defaults: killed by the group's
+    SIGHUP or by the main process, it leaves the same results (session 16's miss)."""
+    seq, pairs, keys = scene
+    log = tmp_path / "signals.jsonl"
+    ctx = MethodContext(features="gt", seed=7, options={"signals_log": str(log)})
+    run_evaluation(seq, pairs, "perturbed-gt", ctx, tmp_path / "w2", workers=2, progress=False)
+    seen = [json.loads(line) for line in log.read_text().splitlines()]
+    assert len(seen) == len(keys)
+    assert os.getpid() not in {s["pid"] for s in seen}  # each in a worker
+    for s in seen:
+        for name in MAIN_SIGNALS:
+            assert s[name] == {"handler": "SIG_IGN", "blocked": False}, (name, s)
+    here = signal_state()  # and the test process, which ran none of them, keeps its own
+    assert here["SIGINT"]["handler"] != "SIG_IGN"
+
+
+def test_the_hold_begins_once_n_pairs_are_saved(tmp_path, monkeypatch):
+    """``held_once_saved`` (``HOLD_ENV``): with N - 1 pairs in results.json a pair goes on at
+    once, with N it is held (here until a short bound runs out: it raises), not one pair
+    later; a results.json not written yet holds nothing."""
+    import tests.eval.test_harness as me
+
+    results = tmp_path / "results.json"
+    monkeypatch.setattr(me, "HELD_S", 0.2)
+    assert me.held_once_saved(f"{results}:3") is None  # not written yet
+    for n, held in ((2, False), (3, True), (4, True)):
+        results.write_text(json.dumps({"pairs": [{}] * n}))
+        if held:
+            with pytest.raises(RuntimeError, match="never killed"):
+                me.held_once_saved(f"{results}:3")
+        else:
+            assert me.held_once_saved(f"{results}:3") is None
 
 
 def test_errors_are_exact_and_workers_give_identical_results(scene, tmp_path):

@@ -282,6 +282,18 @@ def test_geometry_and_appearance_hybrids(nerfels_scene):
     rc, prc = run(appearance="reference")
     assert isinstance(prc, ReferenceColourPatches) and torch.equal(prc.uv, pm0.uv)
     assert rc.extras["appearance"] == "reference"
+    # coloured by the reference frame (not the query's): the same Nerfels coloured by each frame's
+    # image here, at the solve's end pose, against the method's patches
+    from nerfels.geometry.camera import PinholeCamera
+    from nerfels.solve.patches import image_tensor
+
+    T = torch.as_tensor(np.asarray(rc.T_query_ref, np.float64))
+    got = prc.predict(T)
+    assert int(got.mask.sum()) > 100
+    for frame, same in ((ref, True), (query, False)):
+        want = ReferenceColourPatches(pm0, image_tensor(frame.rgb), PinholeCamera.from_K(ref.K, ref.width, ref.height))
+        close = torch.allclose(got.colour[got.mask], want.predict(T).colour[got.mask], rtol=0, atol=1e-9)
+        assert close == same, frame.name
     dr, pdr = run(geometry="depth", appearance="reference")
     df, pdf = run(geometry="depth")
     for pm in (pdr, pdf):

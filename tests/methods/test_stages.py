@@ -131,3 +131,31 @@ def test_the_refinement_stage_is_composed_at_build_and_is_the_joint_solve(seq):
     assert not np.array_equal(staged.T_query_ref, st.pnp.T_query_ref)  # it moved: three real steps
     np.testing.assert_array_equal(staged.T_query_ref, direct.T_query_ref)
     np.testing.assert_array_equal(m.estimate(ref, query).T_query_ref, staged.T_query_ref)
+
+
+def test_a_capture_holds_no_result_of_an_earlier_pair_when_a_refinement_raises():
+    """``RefinementCapture`` records each refinement's inputs and result; when one raises,
+    its ``result`` is None, not the earlier pair's (a caller that studies the objective
+    afterwards would read another pair's answer; session 7's plant, left unclosed until
+    session 17)."""
+    from nerfels.methods.stages import RefinementCapture
+
+    class Stage:
+        joint = "joint"
+
+        def __init__(self):
+            self.calls = 0
+
+        def refine(self, st, query, patch_model, observers=(), level_inputs=None):
+            self.calls += 1
+            if self.calls == 2:
+                raise RuntimeError("the second pair's refinement fails")
+            return f"result of {query}"
+
+    cap = RefinementCapture()
+    stage = cap.wrap(Stage())
+    assert stage.refine("st-a", "a", "patches-a") == "result of a"
+    assert (cap.st, cap.query, cap.patch_model, cap.result) == ("st-a", "a", "patches-a", "result of a")
+    with pytest.raises(RuntimeError, match="second pair"):
+        stage.refine("st-b", "b", "patches-b")
+    assert (cap.st, cap.query, cap.patch_model, cap.result) == ("st-b", "b", "patches-b", None)

@@ -184,3 +184,45 @@ def test_depth_patches_choices():
         depth_patches(base, img, depth, cam, "query")
     with pytest.raises(ValueError, match="radius and patch size"):
         depth_patches(base, img, depth, cam, "field", SplatConfig(radius=R_S, patch_size=12))
+
+
+def test_reference_colour_of_oblique_nerfels_in_a_camera_with_distinct_focal_lengths():
+    """The reference-view identity again with what the first test's inputs could not tell
+    apart: Nerfels turned about oblique axes (a frame read transposed moves every sample;
+    the first test's rotations are symmetric matrices) and ``fx != fy``, ``cx != cy`` (a
+    projection with one focal length for both axes)."""
+    cam = PinholeCamera(150.0, 128.0, 82.0, 57.0, 160, 120)
+    origins = torch.tensor([[-0.35, 0.05, 1.8], [0.45, -0.1, 2.0]], dtype=f64)
+    R = torch.stack([se3_exp(torch.tensor([0.5, -0.7, 0.3, 0, 0, 0], dtype=f64))[:3, :3],
+                     se3_exp(torch.tensor([-0.2, 0.9, 0.6, 0, 0, 0], dtype=f64))[:3, :3]])
+    assert float((R - R.transpose(-1, -2)).abs().max()) > 0.3
+    T_rn = make_pose(R, origins)
+    codes = torch.tensor([[0.9, 0.5, 0.3], [0.2, 0.8, 0.6]], dtype=f64)
+    render = RenderConfig(radius=R_S, n_coarse=24, n_fine=0)
+    I4 = torch.eye(4, dtype=f64)
+    base = NerfelPatches(BlobField(), codes, T_rn, I4, cam, render, patch_size=12, background=0.25)
+    img = _image(cam, seed=2)
+    pm = ReferenceColourPatches(base, img, cam)
+    pred = pm.predict(I4)
+    alpha = pm.render_output(I4).alpha.reshape(2, 144)
+    u, v = pred.uv[..., 0].long(), pred.uv[..., 1].long()
+    expect = alpha[..., None] * img[:, v, u].permute(1, 2, 0) + (1 - alpha[..., None]) * 0.25
+    assert float(alpha.max()) > 0.9
+    torch.testing.assert_close(pred.colour, expect, rtol=0, atol=1e-12)
+
+
+def test_depth_patches_keep_the_nerfels_pixels_whatever_pose_is_evaluated_first():
+    """The splat takes the Nerfels' query pixels (chosen at their start pose), also when its
+    first evaluation is at another pose (``pose_cost`` at the truth, a restart): a splat that
+    chose its own would choose them there."""
+    cam = _cam()
+    T_rn, codes = _two_nerfels()
+    T_qr = se3_exp(torch.tensor([0.0, math.radians(2.0), 0.0, -0.08, 0.0, 0.0], dtype=f64))
+    base = NerfelPatches(BlobField(), codes, T_rn, T_qr, cam, RenderConfig(radius=R_S), patch_size=10)
+    other = se3_exp(torch.tensor([0.02, -0.03, 0.01, 0.06, 0.04, -0.05], dtype=f64))
+    for appearance in ("reference", "field"):
+        sp = depth_patches(base, _image(cam), np.full((120, 160), 1.85), cam, appearance)
+        pred = sp.predict(other)
+        assert torch.equal(pred.uv, base.uv) and torch.equal(sp.inside, base.inside)
+    assert not torch.equal(NerfelPatches(BlobField(), codes, T_rn, other, cam, RenderConfig(radius=R_S),
+                                         patch_size=10).uv, base.uv)  # the pose does choose other pixels

@@ -24,7 +24,7 @@ import numpy as np
 import pytest
 import torch
 
-from nerfels.geometry.se3 import se3_exp
+from nerfels.geometry.se3 import se3_exp, transform_points
 from nerfels.solve.events import StepState
 from nerfels.solve.information import pose_cost, student_nll
 from nerfels.solve.joint import JointConfig, JointOptimizer
@@ -180,3 +180,83 @@ def test_many_scales_from_one_evaluation(robust):
         one = pose_cost(problem, T_true, s)
         assert c.total == pytest.approx(one.total, rel=1e-12) and c.sigma_photo == one.sigma_photo
     assert len({c.total for c in many}) == len(sigmas)  # each scale its own value
+
+
+def test_a_splat_cost_does_not_depend_on_the_poses_evaluated_before():
+    """With the solver's reuse of a neighbour choice (``reselect_px`` 0.25 px) and few
+    neighbours (the choice matters), the cost at a pose is the same after an evaluation at a
+    pose 0.1 px away as on a fresh problem: ``pose_cost`` chooses afresh at every pose."""
+    cam, T_true, ref, query = _scene()
+    T0 = _start(T_true)
+    depth = np.full((H, W), Z0)
+    points = cam.unproject(torch.from_numpy(XY_REF), torch.full((len(XY_REF),), Z0, dtype=torch.float64)).numpy()
+
+    def problem():
+        sp = SplatPatches(ref, depth, points, cam, cam, SplatConfig(radius=0.15, patch_size=8, neighbours=3),
+                          T_query_ref_init=T0)
+        return JointOptimizer(T0, np.zeros((0, 3)), np.zeros((0, 2)), cam, query, sp, CFG, (), sigma_px=0.5)
+
+    near = se3_exp(torch.tensor([0.0, 0.0, 0.0, 2e-3, -1e-3, 0.0], dtype=torch.float64)) @ T_true
+    a, b = problem(), problem()
+    pose_cost(a, T_true)
+    pts = a.patch_model.clouds.points[a.patch_model.clouds.valid].to(torch.float64)  # [N, 3]
+    moved = float((cam.project(transform_points(near, pts))[0] - cam.project(transform_points(T_true, pts))[0]).abs().max())
+    assert moved < 0.25  # within reselect_px: a kept choice would be reused
+    after, fresh = pose_cost(a, near), pose_cost(b, near)
+    assert after.total == fresh.total and after.n_samples == fresh.n_samples
+    # the kept choice differs here: a solver's own render at ``near`` after ``T_true`` is another number
+    b.patch_model.forget_neighbours()
+    b.patch_model.predict(T_true)
+    kept = b.patch_model.predict(near).colour
+    b.patch_model.forget_neighbours()
+    assert not torch.equal(kept, b.patch_model.predict(near).colour)
+
+
+def test_the_profiled_scale_is_the_solvers_own_estimate_with_its_floor():
+    """Under a floor above the noise (0.05 against 0.02) the profiled scale is the floor,
+    as the solver's re-estimate at that pose is (``JointOptimizer._photo_sigma``)."""
+    import dataclasses
+
+    cam, T_true, _, _ = _scene()
+    problem, _ = _problem("planar", _start(T_true))
+    for floor in (CFG.sigma_photo_min, 0.05):
+        problem.config = dataclasses.replace(CFG, sigma_photo_min=floor)
+        for T in (T_true, _start(T_true)):
+            c = pose_cost(problem, T)
+            _, blocks = problem.terms_at(T)
+            e = blocks["photometric"].r[blocks["photometric"].valid]
+            assert c.sigma_profiled == pytest.approx(problem._photo_sigma(e), rel=1e-12)
+            assert c.profiled == pytest.approx(student_nll(e, CFG.photo_student_nu, c.sigma_profiled), rel=1e-14)
+    assert c.sigma_profiled == 0.05  # the floor binds (the noise is 0.02)
+
+
+def test_terms_at_refuses_a_scale_that_is_not_a_positive_number():
+    cam, T_true, _, _ = _scene()
+    problem, _ = _problem("planar", _start(T_true))
+    for bad in (0.0, -0.01, math.nan, math.inf):
+        with pytest.raises(ValueError, match="sigma_photo must be a finite number > 0"):
+            problem.terms_at(T_true, bad)
+    assert problem.terms_at(T_true, 1e-6)[0].total > 0  # a small positive scale is one
+
+
+def test_many_scales_with_keypoints_under_reprojection_false():
+    """With matches in the problem and ``reprojection=False``, every scale's total is the
+    photometric term alone (the reprojection block is evaluated, not counted), as
+    ``pose_cost``'s; with ``reprojection=True`` both count."""
+    import dataclasses
+
+    from nerfels.solve.information import pose_costs
+
+    cam, T_true, ref, query = _scene()
+    T0 = _start(T_true)
+    X = cam.unproject(torch.from_numpy(XY_REF + 3.0), torch.full((len(XY_REF),), Z0, dtype=torch.float64)).numpy()
+    uv = cam.project(torch.from_numpy(X) @ T_true[:3, :3].T + T_true[:3, 3])[0].numpy() + 0.7  # 0.7 px off
+    for reprojection in (False, True):
+        cfg = dataclasses.replace(CFG, reprojection=reprojection)
+        problem = JointOptimizer(T0, X, uv, cam, query, _planar(cam, ref), cfg, (), sigma_px=0.5)
+        sigmas = [None, 0.01, 0.05]
+        for s, c in zip(sigmas, pose_costs(problem, T_true, sigmas)):
+            one = pose_cost(problem, T_true, s)
+            assert c.terms["reprojection"] > 0 and c.total == pytest.approx(one.total, rel=1e-12)
+            want = c.terms["photometric"] + (c.terms["reprojection"] if reprojection else 0.0)
+            assert c.total == pytest.approx(want, rel=1e-12)

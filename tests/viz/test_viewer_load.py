@@ -93,6 +93,43 @@ def test_an_extended_timeline_is_the_rebuilt_one(app):
             np.testing.assert_array_equal(grown.series("refine", term)[1], whole.series("refine", term)[1])
 
 
+def test_a_run_press_during_another_elements_call_is_neither_queued_behind_it_nor_replaced():
+    """Through ``Controller.guarded`` (its key per GUI element) and a real ``Coalescer``: while
+    one client's slider call is held in flight, another client's Run press runs at once, and
+    the flood's next move (pending behind the held call) replaces nothing of Run's.  Under one
+    key for every element the press waited behind the slider and the next move replaced it:
+    Run never ran (session 16's plant, missed while the flood test only timed presses).
+    Events, no timing: the slider call is held until the test releases it."""
+    import types
+
+    from nerfels_viz.viser_app.controller import Controller
+
+    host = types.SimpleNamespace(coalescer=Coalescer(min_interval=0.0), _guarded=lambda fn, event=None: fn())
+
+    def event(uuid: str, client: str):
+        return types.SimpleNamespace(client=client, target=types.SimpleNamespace(_impl=types.SimpleNamespace(uuid=uuid)))
+
+    entered, release, calls = threading.Event(), threading.Event(), []
+
+    def slider(v: int):
+        calls.append(("slider", v))
+        if v == 0:
+            entered.set()
+            release.wait(TIMEOUT)
+
+    flood = threading.Thread(target=Controller.guarded, args=(host, lambda: slider(0), event("slider", "A")),
+                             daemon=True)
+    flood.start()
+    assert entered.wait(TIMEOUT)
+    Controller.guarded(host, lambda: calls.append(("run", 0)), event("run", "B"))
+    assert ("run", 0) in calls  # ran in the press's own call, the slider's still held
+    Controller.guarded(host, lambda: slider(1), event("slider", "A"))  # the flood goes on: pending
+    release.set()
+    flood.join(TIMEOUT)
+    assert not flood.is_alive()
+    assert calls == [("slider", 0), ("run", 0), ("slider", 1)]  # each element's latest, Run once
+
+
 def test_the_coalescer_runs_the_latest_request_one_at_a_time():
     c = Coalescer(min_interval=0.02, share=0.5)
     ran: list[int] = []
