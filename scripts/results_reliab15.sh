@@ -13,11 +13,10 @@ source "$(dirname "$0")/runs.sh"
 BEFORE=${1:-decf4db}
 OUT=${2:-runs/reliab15}
 mkdir -p "$OUT"
-T() { nice -n 10 /usr/bin/time -v -o "$OUT/$1.time" env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "${@:2}"; }
+T() { timed "$OUT" "$@"; }
 
 # 1. Every plant of every plant file applies; the session's plants, each against its tests.
-"$PY" scripts/plant_bug.py --check scripts/plants_*.py | tee "$OUT/check.txt"
-T plants "$PY" scripts/plant_bug.py --batch scripts/plants_s15.py | tee "$OUT/plants-s15.md"
+plants_run "$OUT" scripts/plants_s15.py
 
 # 2. The probes' tests against main before this session: each must FAIL there.
 NEW="tests/cli/test_start_file.py tests/methods/test_secant_schedule.py tests/methods/test_size_bounds.py
@@ -26,10 +25,7 @@ NEW="tests/cli/test_start_file.py tests/methods/test_secant_schedule.py tests/me
 K="none_of_the_pairs or past_a_million or overflowing_rotation or names_a_file_start or two_scenes
    or at_most_eight or (huge_size_is_refused and n_select) or not_booleans or sharing_no_pair
    or renderer_does_not_use"
-rm -rf "$OUT/before" && mkdir -p "$OUT/before" && git archive "$BEFORE" | tar -x -C "$OUT/before"
-for f in $NEW; do cp "$f" "$OUT/before/$f"; done
-(cd "$OUT/before" && nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider \
-   $NEW -k "$(echo $K)" -rf 2>&1 | tail -40) | tee "$OUT/before.txt" || true
+fail_before "$BEFORE" "$OUT" "$(echo $K)" $NEW
 T after "$PY" -m pytest -q -p no:cacheprovider $NEW 2>&1 | tail -3 | tee "$OUT/after.txt"
 
 # 3. The probes by hand (section "Session 15", table of probes): a 12-frame 160x120 room.

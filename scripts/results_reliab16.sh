@@ -15,21 +15,17 @@ source "$(dirname "$0")/runs.sh"
 BEFORE=${1:-679b64c}
 OUT=${2:-runs/reliab16}
 mkdir -p "$OUT"
-T() { nice -n 10 /usr/bin/time -v -o "$OUT/$1.time" env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "${@:2}"; }
+T() { timed "$OUT" "$@"; }
 
 # 1. Every plant of every plant file applies; the session's plants, each against its tests.
-"$PY" scripts/plant_bug.py --check scripts/plants_*.py | tee "$OUT/check.txt"
-T plants "$PY" scripts/plant_bug.py --batch scripts/plants_s16.py | tee "$OUT/plants-s16.md"
+plants_run "$OUT" scripts/plants_s16.py
 
 # 2. The leftovers' tests against main before this session: each must FAIL there.
 NEW="tests/solve/test_coarse_to_fine.py tests/data/test_synth.py tests/cli/test_start_file.py
      tests/methods/test_size_bounds.py"
 K="at_most_eight_levels or integer_fields_take_numpy or lacking_the_pair_names_the_file or json_booleans
    or what_more_would_cost"
-rm -rf "$OUT/before" && mkdir -p "$OUT/before" && git archive "$BEFORE" | tar -x -C "$OUT/before"
-for f in $NEW; do cp "$f" "$OUT/before/$f"; done
-(cd "$OUT/before" && nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider \
-   $NEW -k "$(echo $K)" -rf 2>&1 | tail -40) | tee "$OUT/before.txt" || true
+fail_before "$BEFORE" "$OUT" "$(echo $K)" $NEW
 T after "$PY" -m pytest -q -p no:cacheprovider $NEW -k "$(echo $K)" 2>&1 | tail -3 | tee "$OUT/after.txt"
 
 # 3. The test files made machine-speed independent: three times in a row, then once with a

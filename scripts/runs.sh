@@ -11,6 +11,15 @@
 #                    in OUT.time.STAGE, the log appended to OUT.log.
 #   cpus OUT         the CPU seconds of OUT's run summed over its stages (every OUT.time*).
 #
+# The reliability scripts (results_reliab1*.sh, docs/testing.md) share three more:
+#   timed DIR NAME CMD...  CMD at `nice -n 10`, one thread, PYTHONPATH=$PWD, `/usr/bin/time -v` in
+#                    DIR/NAME.time (`cpu DIR/NAME`).
+#   plants_run DIR FILE  every plant of every plant file applies (DIR/check.txt), then FILE's plants,
+#                    each against its tests (DIR/plants-sNN.md for plants_sNN.py; the time in DIR/plants.time).
+#   fail_before REV DIR K FILES...  this checkout's test FILES copied over `git archive REV` (DIR/before)
+#                    and the tests `-k K` run there: tests written for a fix must fail there
+#                    (DIR/before.txt, its last 40 lines).
+#
 # PY is the interpreter (default /work/main/.venv/bin/python, this repo's development venv); the
 # CLI runs from the current directory's checkout (PYTHONPATH=$PWD).
 PY=${PY:-/work/main/.venv/bin/python}
@@ -44,3 +53,23 @@ sys.exit(0 if all((r["ref"], r["query"]) in have for r in csv.DictReader(open(sy
     PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$@" --pairs "$pairs" --out "$out" >> "$out.log" 2>&1
 }
 cpus() { cat "$1".time* | awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f\n", s}'; }
+
+timed() {
+  local dir=$1 name=$2; shift 2
+  nice -n 10 /usr/bin/time -v -o "$dir/$name.time" env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$@"
+}
+
+plants_run() {
+  local dir=$1 file=$2 base
+  base=$(basename "$file" .py)
+  "$PY" scripts/plant_bug.py --check scripts/plants_*.py | tee "$dir/check.txt"
+  timed "$dir" plants "$PY" scripts/plant_bug.py --batch "$file" | tee "$dir/plants-${base#plants_}.md"
+}
+
+fail_before() {
+  local rev=$1 dir=$2 k=$3; shift 3
+  rm -rf "$dir/before" && mkdir -p "$dir/before" && git archive "$rev" | tar -x -C "$dir/before"
+  for f in "$@"; do mkdir -p "$dir/before/$(dirname "$f")" && cp "$f" "$dir/before/$f"; done
+  (cd "$dir/before" && nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider \
+     "$@" -k "$k" -rf 2>&1 | tail -40) | tee "$dir/before.txt" || true
+}
