@@ -37,10 +37,12 @@ for tree in before after; do
   done
 done | tee "$OUT/alone.txt"
 
-# 4. The test files this session touched, once.
+# 4. The test files this session touched, and the viewer files whose apps close (Controller.stop), once.
 TOUCHED="tests/solve/test_pose_cost.py tests/eval/test_pose_costs.py tests/test_cost_at_poses.py
          tests/solve/test_nerfel_patches_hybrid.py tests/methods/test_nerfels_method.py tests/methods/test_stages.py
          tests/eval/test_harness.py tests/viz/test_helpers.py tests/viz/test_viewer_exit.py tests/viz/test_viewer_load.py
-         tests/viz/test_information.py tests/test_plant_bug.py"
+         tests/viz/test_information.py tests/test_plant_bug.py tests/test_layers.py
+         tests/viz/test_viewer_misuse.py tests/viz/test_viser_app.py tests/viz/test_viser_compare.py
+         tests/viz/test_viewer_websocket_bounds.py"
 timed "$OUT" touched "$PY" -m pytest -q -p no:cacheprovider $TOUCHED 2>&1 | tail -3 | tee "$OUT/touched.txt"
 echo "touched: $(cpu "$OUT/touched") CPU s" | tee "$OUT/cpu.txt"

@@ -186,7 +186,8 @@ def _strict_load(path: Path) -> dict:
 def test_each_eval_worker_ignores_the_main_process_signals_and_does_not_block_them(scene, tmp_path):
     """Every pair solved by a worker reports, from that worker, SIGINT, SIGTERM and SIGHUP
     ignored and unblocked (``harness._ignore_main_process_signals``: the main process saves
-    the results and stops the pool); the main process's own handlers are its own.  The
+    the results and stops the pool).  (Not compared with the test process's own: a shell's
+    background job starts with SIGINT ignored, so that is not the code's doing.)  The
     group-signal test could not see a worker left at the defaults: killed by the group's
     SIGHUP or by the main process, it leaves the same results (session 16's miss)."""
     seq, pairs, keys = scene
@@ -199,8 +200,6 @@ def test_each_eval_worker_ignores_the_main_process_signals_and_does_not_block_th
     for s in seen:
         for name in MAIN_SIGNALS:
             assert s[name] == {"handler": "SIG_IGN", "blocked": False}, (name, s)
-    here = signal_state()  # and the test process, which ran none of them, keeps its own
-    assert here["SIGINT"]["handler"] != "SIG_IGN"
 
 
 def test_the_hold_begins_once_n_pairs_are_saved(tmp_path, monkeypatch):
