@@ -107,7 +107,7 @@ PLANTS = [
     ("progress tenth off by one", PROG, "return (int(n / self.total / STEP + 1e-9) + 1) * STEP * self.total", "return (int(n / self.total / STEP + 1e-9) + 2) * STEP * self.total", PROGT),
     ("progress initial ignored", PROG, "        self.n = initial\n", "        self.n = 0\n", PROGT),
     ("api keypoint noise dropped", API, "return MethodContext(features=features, keypoint_noise_px=float(keypoint_noise_px),", "return MethodContext(features=features, keypoint_noise_px=0.0,", APIT),
-    ("api seed dropped", API, "model_path=None if model is None else Path(model), seed=int(seed),", "model_path=None if model is None else Path(model), seed=0,", APIT),
+    ("api seed dropped", API, "model_path=None if model is None else model_file(model), seed=int(seed),", "model_path=None if model is None else model_file(model), seed=0,", APIT),
     ("diagnose ratio inverted", DIAG, "\"trace_r\": float(ratio(np.trace(p.fisher[:3, :3]), np.trace(r.fisher[:3, :3])))", "\"trace_r\": float(ratio(np.trace(r.fisher[:3, :3]), np.trace(p.fisher[:3, :3])))", DIAGT),
     ("diagnose trace_t block", DIAG, "\"trace_t\": float(ratio(np.trace(p.fisher[3:, 3:]), np.trace(r.fisher[3:, 3:])))", "\"trace_t\": float(ratio(np.trace(p.fisher[:3, :3]), np.trace(r.fisher[3:, 3:])))", DIAGT),
     ("capture keeps a stale result", ST, "c.st, c.query, c.patch_model, c.level_inputs, c.result = st, query, patch_model, level_inputs, None", "c.st, c.query, c.patch_model, c.level_inputs = st, query, patch_model, level_inputs", STT),
