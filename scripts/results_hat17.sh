@@ -8,6 +8,7 @@
 #   PARTS=holo    bash scripts/results_hat17.sh   # HoloLens holo-150's 102 PnP solves, with the oracle and Nerfels ends
 #   PARTS=holo490 bash scripts/results_hat17.sh   # the same base with the depth-free poses read through fx = fy = 490 px
 #   PARTS=kitchen bash scripts/results_hat17.sh   # redkitchen kitchen-20 (19 PnP solves)
+#   PARTS=holorev bash scripts/results_hat17.sh   # holo with a second depth source: PnP on the reversed pairs (the query's depth), inverted
 #   PARTS=table   bash scripts/results_hat17.sh   # the tables of §3.73 from the JSON files
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -125,6 +126,28 @@ kitchen)
   hat kitchen $KIT /work/runs9/pairs/kitchen-20.csv --run P=$B/K-pnp/results.json \
     --depth-free aliked=$OUT/K-al-data.npz --depth-free sift=$OUT/K-sift-data.npz --pnp-of aliked=$OUT/K-al-data.npz \
     "${BASE[@]}" ;;
+holorev)
+  # P_rev: PnP on each pair reversed (the query frame's depth lifts its keypoints), its pose inverted to the
+  # forward pair's T_query_ref; it shares the SIFT matches with P and E_sift, no depth with P or P_aliked
+  awk -F, 'NR == 1 {print; next} {print $2 "," $1 "," $3 "," $4 "," $5}' $P150 > "$OUT/pairs/holo-150-ok-rev.csv"
+  ev "$OUT/H150-pnp-rev" $HOLO --pairs "$OUT/pairs/holo-150-ok-rev.csv" --method pnp --features sift \
+    --match-cache /work/cache/hololens-000-sift --workers 1 --threads 1 --no-progress
+  $NP "$PY" - "$OUT/H150-pnp-rev/results.json" "$OUT/H150-pnp-revinv/results.json" <<'EOF'
+import json, sys
+from pathlib import Path
+import numpy as np
+doc = json.loads(Path(sys.argv[1]).read_text())
+for p in doc["pairs"]:
+    p["ref"], p["query"] = p["query"], p["ref"]
+    if p.get("T_query_ref") is not None:
+        p["T_query_ref"] = np.linalg.inv(np.asarray(p["T_query_ref"], float)).tolist()
+Path(sys.argv[2]).parent.mkdir(parents=True, exist_ok=True)
+Path(sys.argv[2]).write_text(json.dumps(doc))
+EOF
+  hat holorev $HOLO $P150 --run P=$B/H150-pnp/results.json --run P_rev=$OUT/H150-pnp-revinv/results.json \
+    --depth-free aliked=$OUT/H-al-data.npz --depth-free sift=$OUT/H-sift-data.npz --pnp-of aliked=$OUT/H-al-data.npz \
+    --base T,P,E_aliked,E_sift,P_aliked,P_rev --shared P~E_sift --shared P~P_aliked --shared E_aliked~P_aliked \
+    --shared P~P_rev --shared P_rev~E_sift --combine P,E_aliked,E_sift --metric T,P,P_aliked ;;
 table)
   for n in room room100 holo kitchen; do [ -f "$OUT/$n.json" ] && $NP "$PY" scripts/cornered_hat.py --table "$OUT/$n.json"; done ;;
 *) echo "unknown part $part"; exit 2 ;;
