@@ -21,14 +21,16 @@ train``):
    ``renderer=mlp`` renders with the decoder instead (the reference; no bake stage).
 5. ``refine``: Eq. 3 (``nerfels.solve.refine_pose``) with ``NerfelPatches``: the
    Nerfels rendered at ``T_query_ref @ T_ref_nerfel`` into the query pixels their spheres
-   cover at the PnP pose, masked by rendered alpha (M_R).
+   cover at the PnP pose, masked by rendered alpha (M_R); with ``regrid=K`` the pixels are
+   chosen again where each solve ends and the solve run again (``nerfels.solve.regrid``;
+   the bake, shaded for its view, is kept).
 
 Options (``context.options``, strings from a command line are converted): everything
 ``nerfels.methods.refine`` takes (``preset``, ``lambda_photo``, ``iters``, ``lr``, ...,
 ``n_select``, ``grid``, and the ``pnp`` method's options; for the paper's ablations
 ``reprojection=false``, photometric term only, and ``init_perturb_m`` /
 ``init_perturb_deg``, a seeded move of the PnP pose that the Nerfels' query pixels and
-the refinement then start from), plus
+the refinement then start from; ``regrid``, ``regrid_tol_deg``, ``regrid_tol_m``), plus
 
 - ``renderer``: ``baked`` (default) or ``mlp``; ``bake_resolution`` (32); the hybrids of
   docs/results.md §3.42: ``baked-density`` (the grid's density, the MLP's colour) and

@@ -55,6 +55,8 @@ SIZE_BOUNDS: dict[str, tuple[int, str]] = {
     # a Gaussian's kernel grows with sigma: query_blur_px=1e6 hung for over 10 minutes
     "query_blur_px": (64, "query blur in pixels [0-2]"),
     "blur_sigmas": (64, "coarse-to-fine blur in pixels [4, 2, 1, 0]"),
+    # each regrid round is a whole solve (nerfels.solve.regrid.REGRID_MAX)
+    "regrid": (20, "outer rounds re-choosing the patches' pixels [0; 3-5 in the studies]"),
 }
 
 
@@ -64,6 +66,7 @@ SIZE_COSTS: dict[str, str] = {
     "n_select": "more patches take minutes a solve: each is rendered and differenced every step",
     "query_blur_px": "larger blurs take minutes: the Gaussian kernel grows with sigma",
     "blur_sigmas": "larger blurs take minutes: the Gaussian kernel grows with sigma",
+    "regrid": "each round is a whole solve",
 }
 
 

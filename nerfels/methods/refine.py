@@ -54,6 +54,17 @@ Options (``context.options``; strings from a command line are converted):
   pixels, coarse to fine; default none): the refinement runs once per level on the
   query and reference images blurred alike by ``nerfels.solve.blur.blur_rgb``, the
   patch model rebuilt from the blurred reference (``RefineMethod.level_inputs``);
+- ``regrid`` (default 0, off; at most 20), ``regrid_tol_deg`` (0.005) and ``regrid_tol_m``
+  (5e-5): after the solve, up to ``regrid`` rounds each re-choosing the patch model's query
+  pixels where the last solve ended (the splat's and the Nerfels' 16 x 16 grid over each
+  sphere's box, fixed at the start otherwise; planar and colour patches follow the pose and
+  have none), re-estimating the noise scales there as at a start and solving again with the
+  same solver and options, until a round moves the pose by less than the tolerances
+  (``nerfels.solve.regrid``, docs/results.md §3.74); ``extras["regrid"]`` records the
+  first solve and each round (iterations, its own cost at its start and end, how far it
+  moved, the stop reason), ``iterations`` counts every round's, observers see each round as
+  a further ``refine`` stage whose ``StageStart.info`` / ``StageEnd.result`` carry
+  ``regrid_round``;
 - ``n_select`` and ``grid`` (``"8x6"``: columns x rows) for the selection, and
   ``drop_matches`` (``"17 42"``: match indices never selected, ``SelectionConfig.drop_matches``);
   ``strategy`` (``keypoints``, the paper, or ``coverage``: the patch centres at strong,
@@ -121,15 +132,17 @@ class SelectedKeypoints:
     camera_query: Any
 
 
-def _option_tables(patch_defaults: dict[str, Any]) -> tuple[dict, dict, dict, dict]:
+def _option_tables(patch_defaults: dict[str, Any]) -> tuple[dict, dict, dict, dict, dict]:
     """The refining methods' own option tables (``nerfels.methods.options``): every
     ``JointConfig`` field but ``emit_every``, every ``SelectionConfig`` field, the
-    initial-pose perturbation and the patch source's options."""
+    initial-pose perturbation, the patch source's options and the regrid loop's
+    (``RegridConfig``: ``regrid``, ``regrid_tol_deg``, ``regrid_tol_m``)."""
     from nerfels.solve.joint import JointConfig
+    from nerfels.solve.regrid import RegridConfig
     from nerfels.solve.selection import SelectionConfig
 
     return (config_options(JointConfig, exclude=("emit_every",)), config_options(SelectionConfig),
-            value_options(_PERTURB_OPTIONS), value_options(patch_defaults))
+            value_options(_PERTURB_OPTIONS), value_options(patch_defaults), config_options(RegridConfig))
 
 
 def split_refine_options(
@@ -140,7 +153,7 @@ def split_refine_options(
     from nerfels.solve.joint import JointConfig
     from nerfels.solve.selection import SelectionConfig
 
-    joint_t, select_t, _, patch_t = _option_tables(patch_defaults)
+    joint_t, select_t, _, patch_t, _ = _option_tables(patch_defaults)
     rest = dict(options)
     preset = str(rest.pop("preset", DEFAULT_PRESET))
     joint_kw, rest = parse_options(rest, joint_t, method)
@@ -258,13 +271,20 @@ class JointRefinement:
     def refine(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
         """``JointResult`` of Eq. 3 from ``st.pnp.T_query_ref`` against ``patch_model``
         (None: reprojection only, no image needed)."""
+        return self.solve(st, query, patch_model, observers, level_inputs)[0]
+
+    def solve(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+        """``(JointResult, problem)``: ``refine``'s result and the ``JointOptimizer`` that ran
+        it (:func:`joint_problem`; the regrid loop evaluates its objective at the round's
+        two ends, ``nerfels.solve.regrid``)."""
         from nerfels.geometry.camera import PinholeCamera
         from nerfels.solve.patches import image_tensor
 
         camera_query = PinholeCamera.from_K(query.K, query.width, query.height)
         image = image_tensor(query.rgb) if patch_model is not None else None
-        return refine_from_pnp(st, st.pnp.T_query_ref, self.joint, camera_query, image, patch_model, observers,
-                               level_inputs)
+        problem = joint_problem(st, st.pnp.T_query_ref, self.joint, camera_query, image, patch_model, observers,
+                                level_inputs)
+        return problem.result(), problem
 
     def problem(self, st, query: Frame, patch_model):
         """``(problem, camera)``: the objective ``refine`` ran from ``st`` at its finest
@@ -394,14 +414,19 @@ class RefineMethod(PnPBasedMethod):
         pnp: the initial-pose stage (``make_pnp_stage``) giving matches, inliers and the pose.
         refinement: the ``RefinementStage`` (``JointRefinement``); selection: ``SelectionConfig``.
         patches: the ``PatchSource``.
+        regrid: the ``nerfels.solve.regrid.RegridConfig`` (default: no rounds).
     """
 
-    def __init__(self, name: str, pnp: PnPMethod, refinement: JointRefinement, selection, patches: PatchSource):
+    def __init__(self, name: str, pnp: PnPMethod, refinement: JointRefinement, selection, patches: PatchSource,
+                 regrid=None):
+        from nerfels.solve.regrid import RegridConfig
+
         self.name = name
         self.pnp = pnp
         self.refinement = refinement
         self.selection = selection
         self.patches = patches
+        self.regrid = RegridConfig() if regrid is None else regrid
 
     @property
     def joint(self):
@@ -480,10 +505,17 @@ class RefineMethod(PnPBasedMethod):
         if warm:
             extras["warm_starts"] = warm
         res = self.refinement.refine(st_k, query, model, observers, levels)
+        first, T = res, res.T_query_ref
+        if self.regrid.regrid and model is not None:
+            out = self._regrid(res, st_k, query, model, observers)
+            extras["regrid"] = {"first": {"iterations": res.iterations, "T_query_ref": np.asarray(T).tolist()},
+                                **out.to_dict(self.regrid)}
+            iters += out.iterations
+            res, T = out.result, out.T_query_ref
         seconds["refine"] = time.perf_counter() - t1 - (stage.own_seconds - own)
         extras.update(
-            iterations=iters + res.iterations,
-            loss_initial=res.loss_initial,
+            iterations=iters + first.iterations,
+            loss_initial=first.loss_initial,
             loss_final=res.loss_final,
             refine=res.summary(),
             joint_config=self.joint.to_dict(),
@@ -491,7 +523,48 @@ class RefineMethod(PnPBasedMethod):
             patch_options=self.patches.options,
             **self.patches.report(),
         )
-        return res.T_query_ref
+        return T
+
+    def _regrid(self, first, st, query: Frame, model, observers: Sequence[Any]):
+        """The regrid rounds after the solve ``first`` (``nerfels.solve.regrid.regrid_solve``):
+        each re-chooses ``model``'s query pixels where the last solve ended and runs the
+        refinement stage's solve from there (its noise scales estimated there, ``sigma_px`` at
+        PnP's own pose as always), on the images as given (a coarse-to-fine solve's rounds
+        solve its finest level); observers see each round as another ``refine`` stage whose
+        ``StageStart.info`` and ``StageEnd.result`` carry ``regrid_round``."""
+        from nerfels.solve.regrid import regrid_solve
+
+        stage = self.refinement
+        if self.joint.blur_sigmas:
+            stage = JointRefinement(dataclasses.replace(self.joint, blur_sigmas=()))
+
+        def solve(T_start: np.ndarray, r: int):
+            st_r = dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T_start),
+                                       T_query_ref_pnp=st.pnp_pose)
+            return stage.solve(st_r, query, model, [RoundObserver(o, r) for o in observers])
+
+        return regrid_solve(first, model, solve, self.regrid)
+
+
+class RoundObserver:
+    """An observer of one regrid round's solve (``RefineMethod._regrid``): forwards every
+    event, with ``regrid_round`` added to a ``StageStart``'s ``info`` and a ``StageEnd``'s
+    ``result``; asks for what the observer asks for."""
+
+    def __init__(self, observer, round_: int):
+        from nerfels.solve.events import observer_wants
+
+        self.observer, self.round = observer, int(round_)
+        self.wants = observer_wants(observer)
+
+    def on_event(self, event) -> None:
+        from nerfels.solve.events import StageEnd, StageStart
+
+        if isinstance(event, StageStart):
+            event = dataclasses.replace(event, info={**event.info, "regrid_round": self.round})
+        elif isinstance(event, StageEnd):
+            event = dataclasses.replace(event, result={**event.result, "regrid_round": self.round})
+        self.observer.on_event(event)
 
 
 def selection_summary(selection) -> dict:
@@ -506,19 +579,35 @@ def selection_summary(selection) -> dict:
 
 def split_and_make_pnp(name: str, context: MethodContext, patch_defaults: dict[str, Any]):
     """Split ``context.options`` into the refining method's own and the PnP stage's, and
-    build that PnP stage (``make_pnp_stage``): ``(joint, selection, patch_options, pnp)``
-    (a ``PerturbedPnP`` when ``init_perturb_m`` or ``init_perturb_deg`` is set).  An option neither knows is
+    build that PnP stage (``make_pnp_stage``): ``(joint, selection, patch_options, pnp, regrid)``
+    (a ``PerturbedPnP`` when ``init_perturb_m`` or ``init_perturb_deg`` is set; ``regrid``
+    the ``RegridConfig``).  An option neither knows is
     a ConfigError listing both sets."""
     joint, selection, patch_options, rest = split_refine_options(name, dict(context.options), patch_defaults)
     perturb, rest = parse_options(rest, value_options(_PERTURB_OPTIONS), name)
+    regrid, rest = split_regrid_options(name, rest)
     pnp = make_pnp_stage(name, context, rest, refine_option_names(patch_defaults), perturb)
-    return joint, selection, patch_options, pnp
+    return joint, selection, patch_options, pnp, regrid
+
+
+def split_regrid_options(name: str, options: dict[str, Any]):
+    """``(RegridConfig, the rest)`` of ``options`` (``regrid``, ``regrid_tol_deg``,
+    ``regrid_tol_m``); a value out of its range is one ConfigError line naming the method,
+    the option and the value."""
+    from nerfels.solve.regrid import RegridConfig
+
+    kw, rest = parse_options(options, config_options(RegridConfig), name)
+    try:
+        return RegridConfig(**kw), rest
+    except ConfigError as exc:
+        field = str(exc).split(" ", 1)[0].split(".")[-1]
+        raise ConfigError(f"{name} option {field!r}: {exc}") from None
 
 
 def make_refine_method(name: str, context: MethodContext, source: type[PatchSource]) -> RefineMethod:
     """The method ``name`` for ``context``: the template with ``source`` built from its
     converted options (module docstring for the options)."""
-    joint, selection, patch_options, pnp = split_and_make_pnp(name, context, source.option_defaults())
+    joint, selection, patch_options, pnp, regrid = split_and_make_pnp(name, context, source.option_defaults())
     if selection.strategy not in source.strategies:
         raise ConfigError(f"{name} option 'strategy': {selection.strategy!r} is not one this method selects by "
                           f"(it takes {', '.join(source.strategies)})")
@@ -526,7 +615,8 @@ def make_refine_method(name: str, context: MethodContext, source: type[PatchSour
         raise ConfigError(f"{name} option 'blur_sigmas': {','.join(f'{b:g}' for b in joint.blur_sigmas)} needs "
                           f"patches rebuilt on blurred frames, which {name} cannot (its patches are rendered, not "
                           f"cut from the reference image); query_blur_px blurs the query alone")
-    return RefineMethod(name, pnp, refinement_stage(joint, context), selection, source(patch_options, context))
+    return RefineMethod(name, pnp, refinement_stage(joint, context), selection, source(patch_options, context),
+                        regrid)
 
 
 def register_patch_method(name: str):

@@ -8,7 +8,8 @@ decoder.  It needs the reference depth only (every RGB-D reference has it), no m
 
 Per pair: ``features`` and ``pnp`` exactly as the ``pnp`` method, ``select`` (8 x 6
 grid, best 6), and ``refine``: Eq. 3 with ``SplatPatches``, whose query pixels are
-fixed at the PnP pose (the first pose the optimiser evaluates).  The rest is
+fixed at the PnP pose (the first pose the optimiser evaluates; with ``regrid=K`` chosen again
+where each solve ends, ``nerfels.methods.refine``).  The rest is
 ``nerfels.methods.refine`` (options ``preset``, ``lambda_photo``, ``iters``, ...,
 ``n_select``, ``grid`` and the ``pnp`` method's options); the splatting options are
 the ``SplatConfig`` fields: ``radius`` (0.3 m), ``patch_size`` (16), ``max_points``

@@ -63,6 +63,9 @@ class RefinementStage(Protocol):
     def refine(self, st: "PnPStages", query: Frame, patch_model: Any, observers: Sequence[Any] = (),
                level_inputs: Any = None) -> Any: ...  # JointResult
 
+    def solve(self, st: "PnPStages", query: Frame, patch_model: Any, observers: Sequence[Any] = (),
+              level_inputs: Any = None) -> tuple[Any, Any]: ...  # (JointResult, the JointOptimizer run)
+
     def problem(self, st: "PnPStages", query: Frame, patch_model: Any) -> Any: ...  # (JointOptimizer, camera)
 
 
@@ -113,10 +116,13 @@ class _CapturedRefinement:
         self.stage, self.capture, self.joint = stage, capture, stage.joint
 
     def refine(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+        return self.solve(st, query, patch_model, observers, level_inputs)[0]
+
+    def solve(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
         c = self.capture
         c.st, c.query, c.patch_model, c.level_inputs, c.result = st, query, patch_model, level_inputs, None
-        c.result = self.stage.refine(st, query, patch_model, observers, level_inputs)
-        return c.result
+        c.result, problem = self.stage.solve(st, query, patch_model, observers, level_inputs)
+        return c.result, problem
 
 
 class PairFailed(Exception):

@@ -10,7 +10,8 @@ in the query camera, and ``predict`` renders all of them *jointly* (one
 ``render_nerfels`` / ``render_baked`` call, samples of every sphere a ray meets
 composited by depth) into fixed query pixels:
 
-- **pixels** (chosen once, at the initial PnP pose ``T_query_ref_init``): for Nerfel
+- **pixels** (chosen at the initial PnP pose ``T_query_ref_init``, again only by
+  ``choose_pixels``: the ``regrid`` option, ``nerfels.solve.regrid``): for Nerfel
   ``p``, the axis-aligned bounding box of its sphere's projection into the query image
   (exact: the tangent planes through the camera's x and y axes), sampled by a
   ``size x size`` grid of *integer* query pixels -- every pixel when the box is
@@ -202,14 +203,24 @@ class NerfelPatches:
         else:
             first = next(iter(decoder.parameters()), None) if hasattr(decoder, "parameters") else None
             self.dtype = first.dtype if first is not None else codes.dtype
-        T0 = torch.as_tensor(np.asarray(T_query_ref_init, np.float64))
+        self._retained: tuple | None = None  # predict_retaining's (T, prediction, colour, xi)
+        self.choose_pixels(T_query_ref_init)
+
+    def choose_pixels(self, T_query_ref) -> None:
+        """Fix the query pixels ``uv [P, S, 2]`` (and their rays) at ``T_query_ref [4, 4]``
+        (module docstring): at construction the start pose; ``nerfels.solve.regrid`` chooses
+        them again where a solve ended.  A render kept by ``predict_retaining`` is dropped
+        (it was rendered on the old pixels)."""
+        T = T_query_ref.detach() if isinstance(T_query_ref, Tensor) else T_query_ref
+        T0 = torch.as_tensor(np.asarray(T, np.float64))
         centres = (T0 @ self.T_ref_nerfel)[:, :3, 3].numpy()  # [P, 3] in the query camera
-        self.uv = torch.from_numpy(patch_pixels(centres, render.radius, camera_query, self.size))  # [P, S, 2]
-        _, d = camera_query.rays(self.uv.reshape(-1, 2), normalize=False)  # [P*S, 3], z = 1
+        cam = self.camera
+        self.uv = torch.from_numpy(patch_pixels(centres, self.render.radius, cam, self.size))  # [P, S, 2]
+        _, d = cam.rays(self.uv.reshape(-1, 2), normalize=False)  # [P*S, 3], z = 1
         self.rays_d = d.to(self.dtype)
         self.rays_o = torch.zeros_like(self.rays_d)
-        self.inside = inside_bilinear(self.uv, camera_query.width, camera_query.height)  # [P, S]
-        self._retained: tuple | None = None  # predict_retaining's (T, prediction, colour, xi)
+        self.inside = inside_bilinear(self.uv, cam.width, cam.height)  # [P, S]
+        self._retained = None
 
     def render_output(self, T_query_ref: Tensor) -> RenderOutput:
         """The final pass of the joint rendering at ``T_query_ref [4, 4]`` over all ``P * S`` rays."""

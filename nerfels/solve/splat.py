@@ -13,8 +13,9 @@ than ``max_points`` keeps the pixels on a grid of stride ``s = ceil(sqrt(n /
 max_points))`` (``u % s == 0 and v % s == 0``), each then standing for ``s x s``
 reference pixels.
 
-**Query pixels** (once, at the first pose: ``T_query_ref_init`` when given, else the
-first ``predict`` call, which ``refine_pose`` makes at the PnP pose): as
+**Query pixels** (at the first pose: ``T_query_ref_init`` when given, else the first
+``predict`` call, which ``refine_pose`` makes at the PnP pose; again only by
+``choose_pixels``, the ``regrid`` option's rounds, ``nerfels.solve.regrid``): as
 ``NerfelPatches`` -- the bounding box of the sphere's projection, sampled by a
 ``patch_size x patch_size`` grid of integer pixels (``nerfel_patches.patch_pixels``).
 A sphere not entirely in front of the query camera has no finite box; its pixels then
