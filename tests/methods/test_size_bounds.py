@@ -27,7 +27,7 @@ def test_each_refusal_says_what_more_would_cost_time_or_memory():
     a blur's kernel does; the sizes that allocate still say memory."""
     from nerfels.methods.options import SIZE_COSTS
 
-    assert set(SIZE_COSTS) == {"n_select", "query_blur_px", "blur_sigmas"} and set(SIZE_COSTS) <= set(SIZE_BOUNDS)
+    assert set(SIZE_COSTS) == {"n_select", "query_blur_px", "blur_sigmas", "regrid"} and set(SIZE_COSTS) <= set(SIZE_BOUNDS)
     with pytest.raises(ConfigError) as info:
         coerce_option("n_select", "129", 0, "planar")
     assert str(info.value) == ("planar option 'n_select': must be at most 128 (patches per reference image [6; up "
@@ -37,6 +37,9 @@ def test_each_refusal_says_what_more_would_cost_time_or_memory():
         with pytest.raises(ConfigError, match=r"larger blurs take minutes") as info:
             coerce_option(name, "65", 0, "m")
         assert "memory" not in str(info.value)
+    with pytest.raises(ConfigError, match=r"each round is a whole solve\), got '21'") as info:  # regrid's rounds
+        coerce_option("regrid", "21", 0, "m")
+    assert "memory" not in str(info.value)
     for name in sorted(set(SIZE_BOUNDS) - set(SIZE_COSTS)):
         with pytest.raises(ConfigError, match=r"; larger sizes exhaust memory\), got"):
             coerce_option(name, str(SIZE_BOUNDS[name][0] + 1), 0, "m")
