@@ -6,8 +6,11 @@
 # (pnp), and in the defaults (def).  Tags: bp = --option brightness=patch --option robust_photo=student-t;
 # -rgK = --option regrid=K.  The regrid=0 twins are session 15's saved runs (checked by `check`).
 #   bash scripts/results_regrid17.sh                 # PARTS="check room h22sim h22nrf h150sim def22"
-#   PARTS=room bash scripts/results_regrid17.sh      # the demo room synth-20, the oracle, gt and pnp, regrid=5
-#   PARTS=h22sim / h22nrf [MAX=N]                    # holo-22: the oracle / the Nerfels (the first N pairs), gt and pnp, regrid=5
+#   PARTS=room [MAX=N] bash scripts/results_regrid17.sh  # the demo room synth-20 (the first N), the oracle, gt and pnp, regrid=5
+#   PARTS=wall                                       # the exact wall of the tests, b0 and bp, regrid 0 and 3
+#   PARTS=roomb0 [MAX=N]                             # the same without bp (least squares), regrid=0 and 5: the control
+#   PARTS=h22sim / h22nrf / def22 [MAX=N]            # holo-22: the oracle / the Nerfels (the first N pairs), gt and pnp, regrid=5
+#   PARTS=h22all                                     # h22sim's runs (MAX=11) carried on to all 22 pairs
 #   PARTS=h150sim MAX=N                              # holo-150's 102 PnP solves (the first N), the oracle, regrid=5
 #   PARTS=def22                                      # holo-22, the defaults with regrid=3, the oracle and the Nerfels
 #   PARTS=report bash scripts/results_regrid17.sh    # every table of §3.74 (complete runs only)
@@ -55,14 +58,30 @@ check)  # today's branch, regrid unset, on the first 3 pairs of each saved basel
   done ;;
 room)  # the demo room synth-20 (PnP R-pnp 0.165 deg / 0.98 cm), the oracle 24 + bp, regrid=5
   for st in gt pnp; do
-    ev "$OUT/R-sim24-bp-$st-rg5" "${ROOM[@]}" "${SIM[@]}" "${BP[@]}" $(start $st) --option regrid=5
+    ev "$OUT/R-sim24-bp-$st-rg5" "${ROOM[@]}" "${SIM[@]}" "${BP[@]}" $(start $st) --option regrid=5 "${MAXA[@]}"
     echo "R-sim24-bp-$st-rg5 $(cpu "$OUT/R-sim24-bp-$st-rg5") CPU s"
   done ;;
+wall)  # the exact-data control: the oracle on the tests' exact wall, b0 and bp, regrid 0 and 3
+  nice -n 10 /usr/bin/time -v -o "$OUT/wall.time" env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" scripts/regrid17_wall.py \
+    | tee "$OUT/wall.md"
+  echo "wall $(cpu "$OUT/wall") CPU s" ;;
+roomb0)  # the control: the same on the room without brightness or Student-t (least squares), regrid=0 and 5
+  for st in gt pnp; do for k in 0 5; do
+    ev "$OUT/R-sim24-b0-$st-rg$k" "${ROOM[@]}" "${SIM[@]}" $(start $st) --option regrid=$k "${MAXA[@]}"
+    echo "R-sim24-b0-$st-rg$k $(cpu "$OUT/R-sim24-b0-$st-rg$k") CPU s"
+  done; done ;;
 h22sim)  # holo-22, the oracle 24 + bp; its regrid=0 run from PnP was not saved: run here
-  ev "$OUT/sim24-bp-pnp" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" $(start pnp)
+  ev "$OUT/sim24-bp-pnp" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" $(start pnp) "${MAXA[@]}"
   for st in gt pnp; do
-    ev "$OUT/sim24-bp-$st-rg5" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" $(start $st) --option regrid=5
+    ev "$OUT/sim24-bp-$st-rg5" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" $(start $st) --option regrid=5 "${MAXA[@]}"
     echo "sim24-bp-$st-rg5 $(cpu "$OUT/sim24-bp-$st-rg5") CPU s"
+  done ;;
+h22all)  # the oracle's holo-22 runs of h22sim (made with MAX=11) carried on to all 22 pairs (evp resumes)
+  evp /work/runs9/pairs/holo-22.csv "$OUT/sim24-bp-pnp" "${HOLO[@]}" "${SIM[@]}" "${BP[@]}" $(start pnp)
+  for st in gt pnp; do
+    evp /work/runs9/pairs/holo-22.csv "$OUT/sim24-bp-$st-rg5" "${HOLO[@]}" "${SIM[@]}" "${BP[@]}" $(start $st) \
+      --option regrid=5
+    echo "sim24-bp-$st-rg5 $(cpus "$OUT/sim24-bp-$st-rg5") CPU s (every stage)"
   done ;;
 h22nrf)  # holo-22, the Nerfels 24 + bp (shipped model, warm inversion cache)
   for st in gt pnp; do
@@ -77,14 +96,15 @@ h150sim)  # holo-150's 102 PnP solves (MAX: the first N), the oracle 24 + bp, re
     echo "o150-sim24-bp-$st-rg5 $(cpu "$OUT/o150-sim24-bp-$st-rg5") CPU s"
   done ;;
 def22)  # holo-22, the defaults (the joint fast LM from PnP) with 24 + bp and regrid=3 (goal 2)
-  ev "$OUT/sim24-bp-def-rg3" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" --option regrid=3
-  ev "$OUT/nrf24-bp-def-rg3" "${HOLO[@]}" "${P22[@]}" "${NRF[@]}" "${BP[@]}" --option regrid=3
+  ev "$OUT/sim24-bp-def-rg3" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" --option regrid=3 "${MAXA[@]}"
+  ev "$OUT/nrf24-bp-def-rg3" "${HOLO[@]}" "${P22[@]}" "${NRF[@]}" "${BP[@]}" --option regrid=3 "${MAXA[@]}"
   for r in sim24-bp-def-rg3 nrf24-bp-def-rg3; do echo "$r $(cpu "$OUT/$r") CPU s"; done ;;
 report)  # the tables: scripts/regrid17_table.py rows (distances, medians, rounds) and nerfels compare
   T=(env PYTHONPATH=$PWD "$PY" scripts/regrid17_table.py)
   rows=()
   add() { done_run "$2" && done_run "$3" && done_run "$4" && done_run "$5" && rows+=("$1=$2,$3,$4,$5") || true; }
   # label=GT0,PNP0,GTK,PNPK (the regrid=0 twins, the regrid runs)
+  add room-sim-b0 "$OUT/R-sim24-b0-gt-rg0" "$OUT/R-sim24-b0-pnp-rg0" "$OUT/R-sim24-b0-gt-rg5" "$OUT/R-sim24-b0-pnp-rg5"
   add room-sim "$BR/R-sim24-bp-gt" "$BR/R-sim24-bp-pnp" "$OUT/R-sim24-bp-gt-rg5" "$OUT/R-sim24-bp-pnp-rg5"
   add h22-sim "$BH/sim24-bp-gt" "$OUT/sim24-bp-pnp" "$OUT/sim24-bp-gt-rg5" "$OUT/sim24-bp-pnp-rg5"
   add h22-nrf "$BH/nrf24-bp-gt" "$BH/nrf24-bp-pnp" "$OUT/nrf24-bp-gt-rg5" "$OUT/nrf24-bp-pnp-rg5"
