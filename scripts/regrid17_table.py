@@ -6,7 +6,7 @@
       PNPK) (rotation angle of A B^-1 in degrees / camera-centre distance in cm, as
       /work/notes/agree.py), each run's median error (deg / cm, results.json), the regrid
       runs' median rounds, their stop reasons and the CPU seconds of each regrid run
-      (RUN.time, user + system);
+      (RUN.time and RUN.time.STAGE, user + system);
   python scripts/regrid17_table.py ratio NAME CMP_PNP CMP_TWIN
       one row from two `nerfels compare --baseline` folders: the ratio to PnP and to the
       regrid=0 twin (90% interval), nearer / farther with the sign p.
@@ -40,14 +40,17 @@ def distance(A, B) -> tuple[float, float]:  # [4, 4] T_query_ref each -> (deg, c
 
 
 def cpu_seconds(run: str) -> float | None:
-    """User + system seconds of ``RUN.time`` (``/usr/bin/time -v``), None without one."""
-    path = Path(str(run).rstrip("/") + ".time")
-    if not path.exists():
+    """User + system seconds of ``RUN.time`` and every ``RUN.time.STAGE`` (``/usr/bin/time -v``;
+    ``runs.sh``'s ``evp`` writes one per stage), None without any."""
+    base = Path(str(run).rstrip("/"))
+    paths = sorted(base.parent.glob(base.name + ".time*"))
+    if not paths:
         return None
     total = 0.0
-    for line in path.read_text().splitlines():
-        if "User time" in line or "System time" in line:
-            total += float(line.split(":")[-1])
+    for path in paths:
+        for line in path.read_text().splitlines():
+            if "User time" in line or "System time" in line:
+                total += float(line.split(":")[-1])
     return total
 
 

@@ -10,6 +10,7 @@
 #   PARTS=wall                                       # the exact wall of the tests, b0 and bp, regrid 0 and 3
 #   PARTS=roomb0 [MAX=N]                             # the same without bp (least squares), regrid=0 and 5: the control
 #   PARTS=h22sim / h22nrf / def22 [MAX=N]            # holo-22: the oracle / the Nerfels (the first N pairs), gt and pnp, regrid=5
+#   PARTS=h22b0 [MAX=N]                              # holo-22, the oracle without bp, regrid 0 and 5: the control
 #   PARTS=h22all                                     # h22sim's runs (MAX=11) carried on to all 22 pairs
 #   PARTS=h150sim MAX=N                              # holo-150's 102 PnP solves (the first N), the oracle, regrid=5
 #   PARTS=def22                                      # holo-22, the defaults with regrid=3, the oracle and the Nerfels
@@ -70,6 +71,11 @@ roomb0)  # the control: the same on the room without brightness or Student-t (le
     ev "$OUT/R-sim24-b0-$st-rg$k" "${ROOM[@]}" "${SIM[@]}" $(start $st) --option regrid=$k "${MAXA[@]}"
     echo "R-sim24-b0-$st-rg$k $(cpu "$OUT/R-sim24-b0-$st-rg$k") CPU s"
   done; done ;;
+h22b0)  # the control on holo-22: the oracle without bp (least squares), regrid=0 and 5
+  for st in gt pnp; do for k in 0 5; do
+    ev "$OUT/sim24-b0-$st-rg$k" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" $(start $st) --option regrid=$k "${MAXA[@]}"
+    echo "sim24-b0-$st-rg$k $(cpu "$OUT/sim24-b0-$st-rg$k") CPU s"
+  done; done ;;
 h22sim)  # holo-22, the oracle 24 + bp; its regrid=0 run from PnP was not saved: run here
   ev "$OUT/sim24-bp-pnp" "${HOLO[@]}" "${P22[@]}" "${SIM[@]}" "${BP[@]}" $(start pnp) "${MAXA[@]}"
   for st in gt pnp; do
@@ -106,6 +112,7 @@ report)  # the tables: scripts/regrid17_table.py rows (distances, medians, round
   # label=GT0,PNP0,GTK,PNPK (the regrid=0 twins, the regrid runs)
   add room-sim-b0 "$OUT/R-sim24-b0-gt-rg0" "$OUT/R-sim24-b0-pnp-rg0" "$OUT/R-sim24-b0-gt-rg5" "$OUT/R-sim24-b0-pnp-rg5"
   add room-sim "$BR/R-sim24-bp-gt" "$BR/R-sim24-bp-pnp" "$OUT/R-sim24-bp-gt-rg5" "$OUT/R-sim24-bp-pnp-rg5"
+  add h22-sim-b0 "$OUT/sim24-b0-gt-rg0" "$OUT/sim24-b0-pnp-rg0" "$OUT/sim24-b0-gt-rg5" "$OUT/sim24-b0-pnp-rg5"
   add h22-sim "$BH/sim24-bp-gt" "$OUT/sim24-bp-pnp" "$OUT/sim24-bp-gt-rg5" "$OUT/sim24-bp-pnp-rg5"
   add h22-nrf "$BH/nrf24-bp-gt" "$BH/nrf24-bp-pnp" "$OUT/nrf24-bp-gt-rg5" "$OUT/nrf24-bp-pnp-rg5"
   add h150-sim "$O150/sim24-bp-gt" "$O150/sim24-bp-pnp" "$OUT/o150-sim24-bp-gt-rg5" "$OUT/o150-sim24-bp-pnp-rg5"

@@ -71,6 +71,8 @@ def test_ends_row_medians(tmp_path):
     assert row["err"][0] == pytest.approx((0.2, 2.0))
     assert row["rounds"] == 2 and row["max_rounds"] == 5 and row["stops"] == {"converged": 4, "rounds": 2}
     assert row["cpu"] == [pytest.approx(12.0), None]
+    Path(runs[2] + ".time.stage2").write_text("\tUser time (seconds): 3.0\n")  # evp's later stage adds
+    assert t.cpu_seconds(runs[2]) == pytest.approx(15.0)
     assert row["moved_pnp"] == pytest.approx((0.2 - 0.02, 1.0), abs=1e-9)  # medians of 0.09 / 0.28 / 0.18, 0 / 1 / 2 cm
     assert "**0.020 / 0.00**" in t.fmt_ends([row])
 
