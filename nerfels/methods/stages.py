@@ -115,12 +115,19 @@ class _CapturedRefinement:
     def __init__(self, stage: RefinementStage, capture: RefinementCapture):
         self.stage, self.capture, self.joint = stage, capture, stage.joint
 
-    def refine(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
-        return self.solve(st, query, patch_model, observers, level_inputs)[0]
-
-    def solve(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+    def _record(self, st, query: Frame, patch_model, level_inputs) -> RefinementCapture:
         c = self.capture
         c.st, c.query, c.patch_model, c.level_inputs, c.result = st, query, patch_model, level_inputs, None
+        return c
+
+    def refine(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+        c = self._record(st, query, patch_model, level_inputs)
+        c.result = self.stage.refine(st, query, patch_model, observers, level_inputs)
+        return c.result
+
+    def solve(self, st, query: Frame, patch_model, observers: Sequence[Any] = (), level_inputs=None):
+        """The wrapped stage's ``solve`` (``(result, problem)``: the regrid rounds), recorded as ``refine``."""
+        c = self._record(st, query, patch_model, level_inputs)
         c.result, problem = self.stage.solve(st, query, patch_model, observers, level_inputs)
         return c.result, problem
 
