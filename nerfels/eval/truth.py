@@ -328,14 +328,16 @@ def pnp_stage(features: str = "sift", match_cache=None, seed: int = 0, options: 
     """The PnP stage (``get_method("pnp", ...)``: the matches, seed and inliers of every
     method built on PnP) of ``features``' preset and ``options``, matching through
     ``pnp_memo`` or a disk-only ``PnPMemo`` on ``match_cache`` (the cache ``nerfels eval``
-    writes) where given."""
+    writes) where given; a caller's ``pnp_memo`` answers the PnP solve too (the viewer's
+    truth line and a Run on the pair then compute PnP once between them)."""
     from nerfels.methods import MethodContext, get_method
     from nerfels.methods.memo import PnPMemo
 
     memo = pnp_memo if pnp_memo is not None else PnPMemo(size=0, root=match_cache) if match_cache else None
     ctx = MethodContext(features=features, seed=seed, options=dict(options or {}),
                         keypoint_noise_px=keypoint_noise_px, pnp_memo=memo)
-    return get_method("pnp", ctx)
+    stage = get_method("pnp", ctx)
+    return pnp_memo.wrap_stage(stage) if pnp_memo is not None else stage
 
 
 def solve_with_truth(stage, ref, query, seed: int = 0):

@@ -254,6 +254,7 @@ class PnPMemo:
         self.n_wrapped = 0
         self._matched: OrderedDict[str, _Matched] = OrderedDict()
         self._stages: OrderedDict[str, "PnPStages"] = OrderedDict()
+        self._pending: dict[str, threading.Event] = {}  # PnP keys being computed now (``solve``)
         self._lock = threading.Lock()
 
     @staticmethod
@@ -302,25 +303,39 @@ class PnPMemo:
 
     def solve(self, stage: "PnPMethod", ref: Frame, query: Frame) -> "PnPStages":
         """``stage.solve(ref, query)``, computed once per key; a reused output reports 0
-        seconds for its stages."""
+        seconds for its stages.  A caller asking for a key another thread is computing waits
+        for that result instead of computing it again (the viewer's truth line and a Run
+        on one pair); if that computation raises, the waiter computes it itself."""
         from nerfels.data.pairs import pair_seed
 
         inner = stage.pipeline.pipeline if isinstance(stage.pipeline, MemoPipeline) else stage.pipeline
         rng = np.random.default_rng(pair_seed(stage.seed, ref.name, query.name))  # what solve matches with
         key = pnp_key(stage, ref, query, match_key(inner, ref, query, rng))
-        with self._lock:
-            found = self._stages.get(key)
-            if found is not None:
-                self._stages.move_to_end(key)
-                self.hits += 1
-                self.matches = found.matches
+        while True:
+            with self._lock:
+                found = self._stages.get(key)
+                if found is not None:
+                    self._stages.move_to_end(key)
+                    self.hits += 1
+                    self.matches = found.matches
+                    break
+                pending = self._pending.get(key)
+                if pending is None:  # this thread computes it
+                    pending = self._pending[key] = threading.Event()
+                    break
+            pending.wait()  # another thread's: then recalled above (or computed here if it failed)
         if found is not None:
             return dataclasses.replace(found, seconds={k: 0.0 for k in found.seconds})
         # computed outside the lock: matching may take seconds, and other pairs may be asked meanwhile
-        stages = stage.solve(ref, query)
-        with self._lock:
-            self.misses += 1
-            self._remember(self._stages, key, stages)
+        try:
+            stages = stage.solve(ref, query)
+            with self._lock:
+                self.misses += 1
+                self._remember(self._stages, key, stages)
+        finally:
+            with self._lock:
+                del self._pending[key]
+            pending.set()
         return stages
 
     # -- memory and disk ------------------------------------------------------------
@@ -412,6 +427,7 @@ class PnPMemo:
             state["_matched"] = OrderedDict((k, v) for k, v in self._matched.items() if v.owner is None)
             state["_stages"] = OrderedDict(self._stages)
         del state["_lock"]
+        state["_pending"] = {}
         state["pipeline"] = None
         return state
 

@@ -252,3 +252,65 @@ def test_real_pair_sift_reused_equals_fresh(shared_data):
         np.testing.assert_array_equal(got.pnp.T_query_ref, fresh.pnp.T_query_ref)
         np.testing.assert_array_equal(got.inliers, fresh.inliers)
     assert b.seconds == {"features": 0.0, "pnp": 0.0}
+
+
+class _HeldStage:
+    """A PnP stage whose ``solve`` waits at an event the test releases (no timing): the
+    first caller is inside the computation while a second asks for the same key."""
+
+    def __init__(self, stage, fail_first: bool = False):
+        import threading
+
+        self.stage, self.fail_first = stage, fail_first
+        self.pipeline, self.seed, self.pnp_config = stage.pipeline, stage.seed, stage.pnp_config
+        self.name = getattr(stage, "name", "pnp")
+        self.entered, self.release = threading.Event(), threading.Event()
+        self.calls = 0
+
+    def solve(self, ref, query):
+        self.calls += 1
+        first = self.calls == 1
+        if first:
+            self.entered.set()
+            assert self.release.wait(60)
+            if self.fail_first:
+                raise RuntimeError("planted failure of the first computation")
+        return self.stage.solve(ref, query)
+
+    def __getattr__(self, name):  # the key reads the wrapped stage's settings
+        return getattr(self.stage, name)
+
+
+@pytest.mark.parametrize("fail_first", [False, True])
+def test_a_key_being_computed_is_waited_for_not_computed_twice(seq, pnp_calls, fail_first):
+    import threading
+
+    memo = PnPMemo()
+    ref, query = seq[0], seq[1]
+    held = _HeldStage(get_method("pnp", MethodContext(features="gt", keypoint_noise_px=1.0)), fail_first=fail_first)
+    out, errors = {}, []
+
+    def ask(name):
+        try:
+            out[name] = memo.solve(held, ref, query)
+        except RuntimeError as exc:
+            errors.append((name, str(exc)))
+
+    first = threading.Thread(target=ask, args=("first",))
+    first.start()
+    assert held.entered.wait(60)  # the first caller is computing the key now
+    second = threading.Thread(target=ask, args=("second",))
+    second.start()
+    second.join(0.5)
+    assert second.is_alive()  # it waits for the first's result (it would have computed and ended otherwise)
+    held.release.set()
+    first.join(60), second.join(60)
+    if not fail_first:
+        assert held.calls == 1 and pnp_calls["pnp"] == 1 and (memo.misses, memo.hits) == (1, 1)
+        np.testing.assert_array_equal(out["first"].pnp.T_query_ref, out["second"].pnp.T_query_ref)
+        assert out["second"].seconds["pnp"] == 0.0
+    else:  # the first raised: the waiter computed it itself, once
+        assert errors == [("first", "planted failure of the first computation")]
+        assert held.calls == 2 and pnp_calls["pnp"] == 1 and (memo.misses, memo.hits) == (1, 0)
+        assert out["second"].pnp.ok
+    assert memo._pending == {}

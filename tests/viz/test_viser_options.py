@@ -2,7 +2,8 @@
 option re-runs: on a tiny synthetic pair, switching the Solver field from adam to lm
 (or changing Lambda / Iterations) runs no feature matching and no PnP again (the
 app's ``PnPMemo``), and the new result equals a direct run of the method with that
-option; a changed keypoint noise matches and solves PnP afresh; an option set in both
+option; the truth line's check shares the memo (PnP computed once for both); a changed
+keypoint noise matches and solves PnP afresh; an option set in both
 the free text and its field is refused with both named."""
 
 from __future__ import annotations
@@ -14,6 +15,7 @@ import pytest
 from nerfels.errors import ConfigError
 from nerfels.methods import MethodContext, get_method
 from nerfels_viz.viser_app import ViewerApp
+from nerfels_viz.viser_app.panels.truth import TruthPanel
 
 from tests.viz.helpers import tiny_sequence, wait_shown
 
@@ -40,6 +42,10 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pn
     with ViewerApp(seq_path, ref="0", query="1", method="planar", features="gt", keypoint_noise_px=1.0,
                    options={"preset": "paper"}, port=0) as app:
         g = app.gui
+        # the truth line checks the shown pair through the app's memo: PnP computed once, there
+        truth = next(p for p in app.panels if isinstance(p, TruthPanel))
+        assert truth.wait_shown(app.pair.ref.name, app.pair.query.name, 60)
+        assert pnp_calls == {"match": 1, "pnp": 1} and (app.memo.misses, app.memo.hits) == (1, 0)
         assert {g["solver"].value, g["weighting"].value, g["lambda"].value, g["iters"].value} == {"method default", ""}
         assert app.gui_options() == {"preset": "paper"}  # no field set: the app's options alone
         g["solver"].value, g["iters"].value = "adam", "6"
@@ -52,7 +58,7 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pn
         assert "matches and PnP reused" in g["status"].content
         g["iters"].value = "3"
         short = _run(app)
-        assert pnp_calls == {"match": 1, "pnp": 1} and app.memo.hits == 2
+        assert pnp_calls == {"match": 1, "pnp": 1} and (app.memo.misses, app.memo.hits) == (1, 3)
         ref, query = app.pair.ref, app.pair.query
         for result, options in ((adam, {"preset": "paper", "solver": "adam", "iters": "6"}),
                                 (lm, {"preset": "paper", "solver": "lm", "weighting": "noise", "lambda_photo": "10",
