@@ -12,7 +12,9 @@
 #     plain51 the same resumed to all 51 (run after khyb, so that a cut for time falls on it);
 #     khyb   §3.71's hybrids (geometry=depth, appearance=reference, both) on redkitchen kitchen-20, 24 + bp,
 #            photometric only from the truth (GT), against session 15's K-nrf24-bp-gt / K-sim24-bp-gt;
-#     mlp    renderer=mlp on holo-22 GT (24 + bp) against the baked default (session 15's nrf24-bp-gt);
+#     mlp    renderer=mlp on holo-22 GT (24 + bp) against the baked default (session 15's nrf24-bp-gt); ~190 s
+#            a pair at this load (~9x the bake's), so session 17 cut it at the deadline (SIGINT: the pairs
+#            done are kept; rerun to resume);
 #     report every comparison over the runs that are complete (runs/l17/cmp-*), the medians, the ends apart.
 # Every eval through scripts/runs.sh's ev (one worker, one thread, nice -n 10, /usr/bin/time -v).
 #   bash scripts/results_left17.sh [PART ...]
@@ -113,7 +115,21 @@ if has report; then
   fi
   # 2. the plain twin: bp against no bp, both 24 coverage in the defaults
   if [[ -n "$(done_ $Wk/nerfels-cov24)" ]]; then
-    cmp_ $Wk/s16-nerfels-cov24-bp --baseline $Wk/nerfels-cov24 --out "$OUT/cmp-w-bp-vs-plain"
+    # the bp run (and PnP, simulated) on the plain run's own pairs (29, or 51 once plain51 ran)
+    for r in s16-nerfels-cov24-bp s14-pnp-solved s14-simulated-kp; do
+      "$PY" - "$Wk/$r/results.json" "$Wk/nerfels-cov24/results.json" "$Wk/plainpairs-$r/results.json" <<'PYEOF'
+import json, os, sys
+d = json.load(open(sys.argv[1]))
+keep = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[2]))["pairs"]}
+d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
+os.makedirs(os.path.dirname(sys.argv[3]), exist_ok=True)
+json.dump(d, open(sys.argv[3], "w"))
+PYEOF
+    done
+    cmp_ $Wk/plainpairs-s16-nerfels-cov24-bp --baseline $Wk/nerfels-cov24 --out "$OUT/cmp-w-bp-vs-plain"
+    cmp_ $Wk/nerfels-cov24 $Wk/plainpairs-s16-nerfels-cov24-bp --baseline $Wk/plainpairs-s14-pnp-solved --out "$OUT/cmp-w-plain-pnp"
+    cmp_ $Wk/nerfels-cov24 $Wk/plainpairs-s16-nerfels-cov24-bp --baseline $Wk/plainpairs-s14-simulated-kp --line 1 \
+      --out "$OUT/cmp-w-plain-sim"
     "$PY" /work/notes/agree.py $Wk/s14-pnp-solved $Wk/nerfels-cov24 $Wk/s16-nerfels-cov24-bp > "$OUT/agree-plain.txt"
   fi
   # 3. redkitchen's hybrids: against PnP, the Nerfels (N) and the oracle on their footprint (S@N)
@@ -132,7 +148,7 @@ if has report; then
     for r in $KH $S15K/K-sim24-bp-gt $S15K/K-nrf24-bp-gt; do "$PY" /work/notes/agree.py $SON $r | tail -1; done > "$OUT/agree-k.txt" || true
   fi
   # 4. renderer=mlp on holo-22
-  if [[ -n "$(done_ $H/mlp)" ]]; then
+  if [[ -f $H/mlp/results.json ]]; then   # a cut run too (compare keeps the pairs both runs hold)
     cmp_ $S15H/nrf24-bp-gt $H/mlp --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-h-pnp"
     cmp_ $H/mlp --baseline $S15H/nrf24-bp-gt --out "$OUT/cmp-h-n"
     "$PY" /work/notes/agree.py $H/mlp $S15H/nrf24-bp-gt > "$OUT/agree-mlp.txt"
