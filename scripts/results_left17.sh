@@ -1,6 +1,6 @@
 #!/usr/bin/env bash
 # docs/results.md §3.76 (session 17, helper left17): the rows sessions 16's §3.71 and §3.72 left "not run".
-#   PARTS (default "check chi2 plain khyb plain51 mlp report"; resumable: a complete run is kept):
+#   PARTS (default "check chi2 plain khyb plain51 mlp mlppnp report"; resumable: a complete run is kept):
 #     check  the saved runs used as baselines on today's tree, first 3 pairs: §3.72's `chi2` run (weak),
 #            session 14's `simulated-kp` (weak), session 15's redkitchen K-nrf24-bp-gt and K-sim24-bp-gt,
 #            and (for mlp) holo-22's nrf24-bp-gt; `samepose` prints the largest |dT| to the saved poses;
@@ -15,6 +15,7 @@
 #     mlp    renderer=mlp on holo-22 GT (24 + bp) against the baked default (session 15's nrf24-bp-gt); ~190 s
 #            a pair at this load (~9x the bake's), so session 17 cut it at the deadline (SIGINT: the pairs
 #            done are kept; rerun to resume);
+#     mlppnp the same from PnP (photometric only, no --start) on holo-22's rows 2-4 (cut for time);
 #     report every comparison over the runs that are complete (runs/l17/cmp-*), the medians, the ends apart.
 # Every eval through scripts/runs.sh's ev (one worker, one thread, nice -n 10, /usr/bin/time -v).
 #   bash scripts/results_left17.sh [PART ...]
@@ -22,7 +23,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/l17}
-WHAT=${*:-check chi2 plain khyb plain51 mlp report}
+WHAT=${*:-check chi2 plain khyb plain51 mlp mlppnp report}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 P=/work/runs9/pairs; B=/work/runs9/base
 S16=/work/runs16-saved/weak16/s16; S14=/work/runs14-saved/nselweak/s14/weak150
@@ -93,6 +94,10 @@ if has khyb; then
   done
 fi
 has mlp && ev "$H/check-nrf24-bp-gt-3" $HD --pairs "$OUT/holo22-first3.csv" $HN
+# the same from PnP's pose (PNP: photometric only, no --start) on holo-22's rows 2-4, to read whether the
+# MLP's small drift from the truth is a walk stopping by its start (§3.52)
+sed -n '1p;3,5p' $P/holo-22.csv > "$OUT/holo22-rows2-4.csv"
+has mlppnp && ev "$H/mlp-pnp" $HD --pairs "$OUT/holo22-rows2-4.csv" ${HN/--start gt/} --option renderer=mlp
 has mlp && ev "$H/mlp" $HD --pairs $P/holo-22.csv $HN --option renderer=mlp
 
 if has report; then
