@@ -145,6 +145,7 @@ PYEOF
     SON=$K/gdepth-areference
     [[ -n "$(done_ $SON)" ]] && cmp_ $S15K/K-nrf24-bp-gt $S15K/K-sim24-bp-gt $(done_ $K/gfield-areference $K/gdepth-afield) \
       --baseline $SON --out "$OUT/cmp-k-son"
+    [[ -n "$(done_ $K/gdepth-afield $K/gfield-areference)" ]] && cmp_ $K/gdepth-afield --baseline $K/gfield-areference --out "$OUT/cmp-k-hyb"
     T=(env PYTHONPATH=$PWD "$PY" scripts/render16_table.py)
     runs=(--run $S15K/K-nrf24-bp-gt --run $S15K/K-sim24-bp-gt); for r in $KH; do runs+=(--run "$r"); done
     ag=(--against PnP="$OUT/cmp-k-pnp" --against N="$OUT/cmp-k-n")
@@ -156,7 +157,24 @@ PYEOF
   if [[ -f $H/mlp/results.json ]]; then   # a cut run too (compare keeps the pairs both runs hold)
     cmp_ $S15H/nrf24-bp-gt $H/mlp --baseline $B/H-pnp --line 0.75 --out "$OUT/cmp-h-pnp"
     cmp_ $H/mlp --baseline $S15H/nrf24-bp-gt --out "$OUT/cmp-h-n"
+    cmp_ $H/mlp --baseline $S15H/sim24-bp-gt --out "$OUT/cmp-h-sim"
     "$PY" /work/notes/agree.py $H/mlp $S15H/nrf24-bp-gt > "$OUT/agree-mlp.txt"
+  fi
+  if [[ -n "$(done_ $H/mlp-pnp)" && -f $H/mlp/results.json ]]; then   # per pair: error, moved from PnP, from its GT end
+    "$PY" - $H/mlp-pnp $H/mlp $B/H-pnp $S15H/nrf24-bp-pnp $S15H/nrf24-bp-gt > "$OUT/mlp-pnp-pairs.txt" <<'EOF'
+import json, sys
+import numpy as np
+def load(f): return {(p["ref"], p["query"]): p for p in json.load(open(f + "/results.json"))["pairs"]}
+def dist(A, B):  # rotation angle (deg) and camera-centre distance (cm) between two T_query_ref
+    A, B = np.asarray(A), np.asarray(B); D = A @ np.linalg.inv(B)
+    c = np.clip((np.trace(D[:3, :3]) - 1) / 2, -1, 1)
+    return np.degrees(np.arccos(c)), 100 * np.linalg.norm(-A[:3, :3].T @ A[:3, 3] + B[:3, :3].T @ B[:3, 3])
+mp, mg, pn, bp, bg = (load(f) for f in sys.argv[1:6])
+f = lambda p: f"{p['r_err_deg']:.3f} / {100 * p['t_err_m']:.2f}"
+g = lambda a, b: "%.3f / %.2f" % dist(a["T_query_ref"], b["T_query_ref"])
+for k, a in mp.items():
+    print(f"| {k[0]}->{k[1]} | {f(pn[k])} | {f(a)}; {g(a, pn[k])}; {g(a, mg[k])} | {f(mg[k])} | {f(bp[k])}; {g(bp[k], pn[k])}; {g(bp[k], bg[k])} |")
+EOF
   fi
   for r in $Wk/*.time* $K/*.time* $H/*.time*; do [[ -f $r ]] && echo "$r: $(awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f", s}' $r)"; done \
     > "$OUT/cpu.txt" 2>/dev/null || true
