@@ -122,14 +122,7 @@ if has report; then
   if [[ -n "$(done_ $Wk/nerfels-cov24)" ]]; then
     # the bp run (and PnP, simulated) on the plain run's own pairs (29, or 51 once plain51 ran)
     for r in s16-nerfels-cov24-bp s14-pnp-solved s14-simulated-kp; do
-      "$PY" - "$Wk/$r/results.json" "$Wk/nerfels-cov24/results.json" "$Wk/plainpairs-$r/results.json" <<'PYEOF'
-import json, os, sys
-d = json.load(open(sys.argv[1]))
-keep = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[2]))["pairs"]}
-d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
-os.makedirs(os.path.dirname(sys.argv[3]), exist_ok=True)
-json.dump(d, open(sys.argv[3], "w"))
-PYEOF
+      on_pairs_of "$Wk/$r/results.json" "$Wk/nerfels-cov24/results.json" "$Wk/plainpairs-$r/results.json"
     done
     cmp_ $Wk/plainpairs-s16-nerfels-cov24-bp --baseline $Wk/nerfels-cov24 --out "$OUT/cmp-w-bp-vs-plain"
     cmp_ $Wk/nerfels-cov24 $Wk/plainpairs-s16-nerfels-cov24-bp --baseline $Wk/plainpairs-s14-pnp-solved --out "$OUT/cmp-w-plain-pnp"

@@ -120,14 +120,7 @@ if has report; then
   for h in "$OUT"/h150-*/; do
     h=${h%/}; [[ -f "$h/results.json" && $h != *-N ]] || continue
     # the saved Nerfels on the run's own pairs (a cut run holds the first H150N of the 102)
-    "$PY" - "$S15/h150-nrf24-bp-gt/results.json" "$h/results.json" "$h-N/results.json" <<'PYEOF'
-import json, os, sys
-d = json.load(open(sys.argv[1]))
-keep = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[2]))["pairs"]}
-d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
-os.makedirs(os.path.dirname(sys.argv[3]), exist_ok=True)
-json.dump(d, open(sys.argv[3], "w"))
-PYEOF
+    on_pairs_of "$S15/h150-nrf24-bp-gt/results.json" "$h/results.json" "$h-N/results.json"
     "${CMP[@]}" "$h-N" "$h" --baseline $B/H150-pnp --line 0.75 --out "$h-cmp-pnp" > /dev/null
     "${CMP[@]}" "$h" --baseline "$h-N" --out "$h-cmp-n" > /dev/null
     echo "== table 3: $h"

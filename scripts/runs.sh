@@ -73,3 +73,16 @@ fail_before() {
   (cd "$dir/before" && nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider \
      "$@" -k "$k" -rf 2>&1 | tail -40) | tee "$dir/before.txt" || true
 }
+
+# on_pairs_of SRC.json KEEP.json OUT.json: run SRC's results.json cut to the pairs KEEP's holds (a saved
+# run compared on a cut run's own pairs), written to OUT.json (its folder created)
+on_pairs_of() {
+  "$PY" - "$1" "$2" "$3" <<'PYEOF'
+import json, os, sys
+d = json.load(open(sys.argv[1]))
+keep = {(p["ref"], p["query"]) for p in json.load(open(sys.argv[2]))["pairs"]}
+d["pairs"] = [p for p in d["pairs"] if (p["ref"], p["query"]) in keep]
+os.makedirs(os.path.dirname(sys.argv[3]) or ".", exist_ok=True)
+json.dump(d, open(sys.argv[3], "w"))
+PYEOF
+}
