@@ -1,8 +1,8 @@
 """The viewer's truth line (``panels.truth``) on a synthetic room: a pair a ``--truth``
 file holds shows that file's verdict in ``nerfels truth``'s words at once; a pair it lacks
 is checked on demand from its matches (the exact room: consistent, with the chi2 the
-library computes for the same matches), once per pair and preset (showing it again
-recomputes nothing; another preset checks again); a bad file is refused before anything is served.  No sleeps: the
+library computes for the same matches), once per pair, preset and keypoint noise (the
+controls' field: showing it again recomputes nothing; another preset or noise checks again); a bad file is refused before anything is served.  No sleeps: the
 panel's ``wait_shown`` event is awaited, with a bound."""
 
 from __future__ import annotations
@@ -87,6 +87,25 @@ def test_a_pair_the_file_lacks_is_checked_on_demand_once(seq_path, truth_file):
         assert panel.wait_shown(ref, query, SHOWN_S)
         assert app.gui["truth"].content.startswith("**truth** (sift matches): truth ")
         assert panel.computed == 2
+
+
+def test_the_keypoint_noise_field_is_the_check_s_noise(seq_path, truth_file):
+    from nerfels.data.readers import open_sequence
+    from nerfels.eval.truth import check_pairs, verdict_text
+
+    ref, query = "frame-000009", "frame-000012"
+    with ViewerApp(seq_path, method="pnp", features="gt", keypoint_noise_px=0.5, port=0, truth=truth_file) as app:
+        panel = _panel(app)
+        app.gui["noise"].value = 2.0  # what a Run would match with now
+        app.set_pair(ref, query)
+        assert panel.wait_shown(ref, query, SHOWN_S)
+        rec = next(iter(check_pairs(open_sequence(seq_path), [(ref, query)], features="gt",
+                                    keypoint_noise_px=2.0))).to_dict()
+        assert app.gui["truth"].content == f"**truth** (gt matches): {verdict_text(rec)}"
+        at_half = next(iter(check_pairs(open_sequence(seq_path), [(ref, query)], features="gt",
+                                        keypoint_noise_px=0.5))).to_dict()
+        assert verdict_text(at_half) != verdict_text(rec)  # the noise changes the matches, so the figures
+        assert panel.computed == 1
 
 
 def test_a_bad_truth_file_is_refused_before_serving(seq_path, tmp_path):

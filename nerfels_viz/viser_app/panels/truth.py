@@ -106,9 +106,25 @@ class TruthPanel(Panel):
         h = self.app.gui.get("features")
         return str(h.value) if h is not None else self.app.defaults.context.features
 
+    def _noise(self, features: str) -> float:
+        """The keypoint noise a Run would match with (the controls' field; the ``gt`` preset
+        only: the detectors take none); the app's default where the field does not parse."""
+        if features != "gt":
+            return 0.0
+        from nerfels_viz.viser_app.inputs import check_keypoint_noise
+
+        h = self.app.gui.get("noise")
+        try:
+            return float(check_keypoint_noise(h.value)) if h is not None else self.app.defaults.context.keypoint_noise_px
+        except Exception:  # a value being typed: its Run would refuse it
+            return float(self.app.defaults.context.keypoint_noise_px)
+
     def _key(self, ref: str, query: str) -> tuple:
-        """What a check depends on: the pair, the preset and the PnP stage's options."""
-        return ref, query, self._features(), tuple(sorted((str(k), str(v)) for k, v in self._options().items()))
+        """What a check depends on: the pair, the preset, its keypoint noise and the PnP
+        stage's options."""
+        features = self._features()
+        return (ref, query, features, self._noise(features),
+                tuple(sorted((str(k), str(v)) for k, v in self._options().items())))
 
     def _options(self) -> dict:
         """The PnP stage's share of the GUI's options (features_*, PnP's, lift_*), as a Run
@@ -121,14 +137,13 @@ class TruthPanel(Panel):
             options = dict(self.app.defaults.context.options)
         return pnp_options(options)
 
-    def _check(self, ref: str, query: str, features: str, options: tuple) -> str:
+    def _check(self, ref: str, query: str, features: str, noise: float, options: tuple) -> str:
         from nerfels.eval.truth import check_pairs, verdict_text
 
         ctx = self.app.defaults.context
         try:
             rec = next(iter(check_pairs(self.app.seq, [(ref, query)], features=features, seed=ctx.seed,
-                                        options=dict(options),
-                                        keypoint_noise_px=ctx.keypoint_noise_px if features == "gt" else 0.0,
+                                        options=dict(options), keypoint_noise_px=noise,
                                         pnp_memo=self.app.memo)))
         except Exception as exc:  # shown, never a dead thread
             return f"**truth:** could not check ({type(exc).__name__}: {exc})"
