@@ -54,6 +54,10 @@ pair of assets/demo/pair.json with the nerfels method and the model of assets/de
 and writes into DIR: demo.rrd (the rerun recording: open it with `rerun demo.rrd`),
 demo.npz (the Recorder history, for replay without re-solving) and demo.json (errors,
 timings, steps).  Each is written to a temporary name and renamed when complete.
+A rerun replaces the files of the previous demo that DIR/demo.json names (the demo is
+rerun as it is: its outputs come from the shipped recipe and model with pinned numerics,
+the same bits each time); any other existing file at those paths, and a --scene folder
+that is not the demo scene, is kept (exit 1, before the solve) unless --overwrite.
 Then it serves the viser app with that run loaded and prints its URL (Ctrl-C stops
 it); --headless stops after writing the files.
 
@@ -82,6 +86,25 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
                         help="at most N reference depth points in the recording (default 20000)")
     parser.add_argument("--quiet", action="store_true", help="no progress (the scene's rendering, the solve's stages)")
+    parser.add_argument("--overwrite", action="store_true",
+                        help="replace existing files at the outputs' paths and a --scene folder that is not the demo "
+                             "scene (a previous demo's own files, which DIR/demo.json names, are replaced either way)")
+
+
+def previous_demo(out: Path) -> set[Path]:
+    """The files a previous ``nerfels demo`` wrote for DIR ``out`` (resolved): its
+    ``demo.json`` and the recording and history it names; empty when ``out`` holds no
+    readable demo summary."""
+    import json
+
+    summary = out / "demo.json"
+    try:
+        doc = json.loads(summary.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    if not isinstance(doc, dict) or not all(isinstance(doc.get(k), str) for k in ("recording", "history", "scene")):
+        return set()
+    return {summary.resolve(), Path(doc["recording"]).resolve(), Path(doc["history"]).resolve()}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -95,7 +118,7 @@ def run(args: argparse.Namespace) -> int:
     import time
 
     from nerfels.data.demo import ensure_scene, load_assets
-    from nerfels.errors import ConfigError
+    from nerfels.errors import ConfigError, keep_existing
     from nerfels.jsonio import jsonable, write_json
     from nerfels.methods import MethodContext
     from nerfels.numerics import set_threads
@@ -119,10 +142,16 @@ def run(args: argparse.Namespace) -> int:
     if not rrd.parent.is_dir():
         raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")
     history = rrd.with_suffix(".npz")
+    own = previous_demo(out)  # a rerun replaces these (EPILOG says why)
+    for flag, path in (("--record", rrd), ("--record", history), ("--out", out / "demo.json")):
+        if path.resolve() not in own:
+            keep_existing(flag, path, overwrite=args.overwrite)
     demo = assets.pair
 
     t0 = time.perf_counter()
-    scene, reused = ensure_scene(assets, Path(args.scene) if args.scene else out / "scene", progress=not args.quiet)
+    # DIR/scene is the demo's own cache; a --scene folder of the user's is kept without --overwrite
+    scene, reused = ensure_scene(assets, Path(args.scene) if args.scene else out / "scene", progress=not args.quiet,
+                                 keep="--scene" if args.scene and not args.overwrite else None)
     seconds = {"scene": time.perf_counter() - t0}
     print(("reused" if reused else "rendered") + f" the demo scene in {scene} ({seconds['scene']:.1f} s)")
     pair = open_pair(scene, demo.ref, demo.query)

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_method_arguments, method_spec
+from nerfels.cli._args import add_method_arguments, add_overwrite_argument, method_spec
 
 NAME = "record"
 RECORDING_HEADROOM = 1 << 20
@@ -25,7 +25,8 @@ Nerfel spheres), per-patch observed, rendered, residual and mask images, and eve
 loss term and the pose error per step, on the timelines refine_step and
 inversion_step (nerfels_viz.rerun_sink documents the entity tree).  The file is
 written to a temporary name and renamed when complete, so a failed run leaves any
-earlier recording in place.  With --history FILE.npz the recorded events are replayed
+earlier recording in place; an existing --out is kept (exit 1, before the
+solve) unless --overwrite.  With --history FILE.npz the recorded events are replayed
 instead of solving; DATASET with --ref/--query then adds the scene.
 
 examples:
@@ -131,6 +132,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--history", default=None, metavar="FILE.npz",
                         help="replay this saved event history instead of solving")
     parser.add_argument("--out", default="run.rrd", metavar="FILE.rrd", help="recording to write (default run.rrd)")
+    add_overwrite_argument(parser, "the --out recording")
     parser.add_argument("--max-points", type=int, default=20000, metavar="N",
                         help="at most N reference depth points in the scene (default 20000)")
     parser.add_argument("--information", type=int, default=3, metavar="N",
@@ -147,7 +149,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from nerfels.atomic import check_room
-    from nerfels.errors import ConfigError
+    from nerfels.errors import ConfigError, keep_existing
     from nerfels.solve.joint import valid_fd_step
     from nerfels.numerics import set_threads
     from nerfels_viz.rerun_sink import RerunSink, replay
@@ -167,6 +169,7 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--out {args.out}: is a folder; name the .rrd file to write")
     if not out.parent.is_dir():
         raise ConfigError(f"--out {args.out}: folder {out.parent} does not exist")
+    keep_existing("--out", args.out, overwrite=args.overwrite)
     # a full or read-only disk fails here, in one line naming --out, not after the solve
     check_room(out, RECORDING_HEADROOM)
     have_pair = args.ref is not None and args.query is not None

@@ -14,6 +14,14 @@ def parse_option(text: str) -> tuple[str, str]:
     return key.strip(), value.strip()
 
 
+def add_overwrite_argument(parser: argparse.ArgumentParser, what: str, *aliases: str) -> None:
+    """``--overwrite`` (``args.overwrite``; ``aliases``, e.g. an older ``--force``, set the same
+    flag): replace ``what`` where it exists, which is kept without it
+    (``nerfels.errors.keep_existing``, STYLE principle 20)."""
+    parser.add_argument("--overwrite", *aliases, action="store_true", dest="overwrite",
+                        help=f"replace {what} where it exists (without it an existing one is kept: exit 1)")
+
+
 def add_no_reprojection(parser: argparse.ArgumentParser) -> None:
     """``--no-reprojection`` (read back by :func:`option_dict`)."""
     parser.add_argument("--no-reprojection", action="store_true",

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_method_arguments, add_threads_argument, method_spec
+from nerfels.cli._args import add_method_arguments, add_overwrite_argument, add_threads_argument, method_spec
 
 NAME = "basin"
 HELP = "Map the convergence basin of one pair: starts perturbed over a grid of translation and rotation sizes."
@@ -25,7 +25,8 @@ complete, runs: t_init_m, r_init_deg, cell, k, seed, t_err_m, r_err_deg, converg
 status, reason, seconds, T_query_ref_init, T_query_ref) after every run, and
 DIR/basin.png (the share that converged per cell: final error within --converged-t
 metres and --converged-r degrees of the ground truth).  Ctrl-C keeps the finished
-runs (complete: false) and draws them.
+runs (complete: false) and draws them.  An existing DIR/basin.json or basin.png, or
+--record file, is kept (exit 1, before the first start) unless --overwrite.
 
 With --workers N the first start runs here (the nerfels method inverts and bakes its
 Nerfels for it) and the others on N spawned processes, each given the frames, the
@@ -82,6 +83,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
                         help="also write a rerun recording of every start's run and the map (nerfels_viz)")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
+    add_overwrite_argument(parser, "DIR's basin.json and basin.png and the --record file")
 
 
 def _config(args: argparse.Namespace):
@@ -124,7 +126,7 @@ def run(args: argparse.Namespace) -> int:
     import numpy as np
     from nerfels.progress import progress as progress_bar
 
-    from nerfels.errors import ConfigError
+    from nerfels.errors import ConfigError, keep_existing
     from nerfels.eval.basin import (BASIN_JSON, BASIN_PNG, StartSolver, basin_document, basin_starts,
                                     check_basin_options, map_starts, plot_basin, preload_figure)
     from nerfels.eval.pair_solver import _registering_module
@@ -143,6 +145,9 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: not a folder")
+    keep_existing("--out", args.out, overwrite=args.overwrite, inside=(BASIN_JSON, BASIN_PNG))
+    if args.record is not None:
+        keep_existing("--record", args.record, overwrite=args.overwrite)
     sink_factory = None
     if args.record is not None:
         rrd = Path(args.record)

@@ -39,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeatable; a candidate for new defaults, beside the paper preset)")
     add_threads_argument(p, "torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
+    p.add_argument("--overwrite", action="store_true",
+                   help="replace --out where it exists (without it an existing one is kept: exit 1)")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -65,6 +67,10 @@ def run(args: argparse.Namespace) -> int:
     benchmarks = available_benchmarks()
     if (args.ref is None) != (args.query is None):
         raise ConfigError("--ref and --query go together")
+    if args.out and not args.list:
+        from nerfels.errors import keep_existing
+
+        keep_existing("--out", args.out, overwrite=args.overwrite)  # before minutes of benchmarks
     if args.list:
         for name, fn in benchmarks.items():
             print(f"{name:13s} {(fn.__doc__ or '').splitlines()[0]}")

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import add_overwrite_argument
+
 NAME = "compare"
 HELP = "Overlay evaluation runs: one table row and one curve per run (table.md, curves.png, compare.json)."
 EPILOG = """\
@@ -17,7 +19,8 @@ test, and seeded paired-bootstrap intervals of the ratio and the change of the
 medians (a section of table.md, "paired" in compare.json, paired.png).  With
 --reference POSES.json every error is measured against that file's pose per pair
 (results.json-shaped: pairs with ref, query, status, T_query_ref) instead of the
-dataset's truth.
+dataset's truth.  An existing table.md, curves.png, compare.json or paired.png in
+--out is kept (exit 1, before any run is read) unless --overwrite.
 
 examples:
   nerfels compare runs/holo-sift runs/holo-disk runs/holo-gt --out runs/holo-compare
@@ -57,16 +60,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0, help="the bootstrap's seed (default 0)")
     parser.add_argument("--line", type=_positive_float, default=None, metavar="RATIO",
                         help="with --baseline: say whether RATIO (e.g. 0.75) lies below, inside or above each ratio's interval")
+    add_overwrite_argument(parser, "--out's table.md, curves.png, compare.json and paired.png")
 
 
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
-    from nerfels.errors import ConfigError
-    from nerfels.eval.report import compare_runs
+    from nerfels.errors import ConfigError, keep_existing
+    from nerfels.eval.report import COMPARE_FILES, compare_runs
 
     if args.baseline is None and args.line is not None:
         raise ConfigError("--line needs --baseline (it is read against the paired ratios' intervals)")
+    keep_existing("--out", args.out, overwrite=args.overwrite, inside=COMPARE_FILES)
     import sys
 
     doc = compare_runs(args.runs, args.out, baseline=args.baseline, reference=args.reference, draws=args.bootstrap,

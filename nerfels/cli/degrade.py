@@ -27,7 +27,8 @@ edge_px, edge_step_rel, edge_hole_prob, edge_flying_prob, depth_shift_px, blur_e
 blur_samples, rs_tau (nerfels.data.degrade.DegradeConfig).  Poses, intrinsics, normals and
 scene.json are copied unchanged (the exact truth); OUT/degrade.json records the config and
 each frame's draws.  Blur and rolling shutter re-render the room rebuilt from scene.json.
-OUT is replaced only when complete; a non-empty OUT that is not a degraded copy needs --force.
+An existing non-empty OUT is kept (exit 1, before any frame) unless --overwrite (or
+--force, its older name); with it OUT is replaced only when complete.
 """
 
 
@@ -38,18 +39,25 @@ def add_arguments(parser) -> None:
                         help="a named set of causes (repeatable; see below)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="items",
                         help="one DegradeConfig field (repeatable; overrides the presets)")
-    parser.add_argument("--force", action="store_true", help="replace a non-empty OUT that is not a degraded copy")
+    parser.add_argument("--overwrite", "--force", action="store_true", dest="overwrite",
+                        help="replace a non-empty OUT (without it an existing one is kept: exit 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
     import time
 
+    from pathlib import Path
+
     from nerfels.data.degrade import describe, parse_degrade_options, write_degraded_sequence
+    from nerfels.errors import keep_existing
 
     config = parse_degrade_options(args.items, args.preset)
+    out = Path(args.out)
+    if out.is_dir() and not (Path(args.src).is_dir() and out.resolve() == Path(args.src).resolve()):
+        keep_existing("OUT", args.out, overwrite=args.overwrite)  # SRC as OUT, or a file: the writer's own error
     start = time.perf_counter()
-    out = write_degraded_sequence(args.src, args.out, config, force=args.force, progress=not args.quiet)
+    out = write_degraded_sequence(args.src, args.out, config, force=args.overwrite, progress=not args.quiet)
     if not args.quiet:
         causes = "; ".join(describe(config)) or "nothing planted (an identical copy)"
         print(f"wrote {out} in {time.perf_counter() - start:.1f} s: {causes}")

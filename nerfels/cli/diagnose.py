@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from nerfels.cli._args import add_cache_arguments, add_method_arguments, add_threads_argument, method_spec
+from nerfels.cli._args import (add_cache_arguments, add_method_arguments, add_overwrite_argument, add_threads_argument,
+                               method_spec)
 
 NAME = "diagnose"
 HELP = "Each term's and each patch's gradient, Hessian, bias and covariance at the truth, start and final pose."
@@ -45,7 +46,9 @@ slice, truth, PnP, start and final marked) and the query image with each patch's
 at the truth and at the final pose drawn as arrows (scaled up when short; the legend
 says by how much); with --fd-step the secant pulls are drawn beside them (dashed) and
 each term's sigmas and shift at the truth, exact against secant, written under the
-image.  Axes are the left twist's (query camera frame, docs/conventions.md).
+image.  Axes are the left twist's (query camera frame, docs/conventions.md).  An existing
+DIR/diagnosis.json or diagnosis.png is kept (exit 1, before the solve) unless --overwrite;
+DIR's other files are never touched.
 
 examples:
   nerfels diagnose out/room0 --ref 10 --query 14 --method planar --start gt --out runs/diag
@@ -78,6 +81,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     add_threads_argument(parser)
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for diagnosis.json and diagnosis.png")
+    add_overwrite_argument(parser, "DIR's diagnosis.json and diagnosis.png")
 
 
 def _check(args: argparse.Namespace) -> None:
@@ -296,7 +300,7 @@ def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 
     from nerfels.atomic import atomic_write
-    from nerfels.errors import ConfigError
+    from nerfels.errors import ConfigError, keep_existing
     from nerfels.jsonio import jsonable, write_json
     from nerfels.numerics import set_threads
 
@@ -305,6 +309,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {args.out}: not a folder")
+    keep_existing("--out", args.out, overwrite=args.overwrite, inside=(DIAGNOSIS_JSON, DIAGNOSIS_PNG))
     doc, query = diagnose(args)
     doc = jsonable(doc)
     fig = diagnosis_figure(doc, query.rgb)

@@ -14,7 +14,7 @@ and poses; those seen in more than t_f frames from a wide spread of directions b
 Nerfels (t_f chosen so that about --target-fraction of the 3D keypoints pass, as in the
 paper), each with a canonical frame and one crop per observing frame.  Running again
 with the same settings reuses MINED.npz (the settings' hash is in MINED.json);
-different settings recompute it.
+a set mined with other settings is kept (exit 1, before mining) unless --overwrite.
 
 examples:
   nerfels mine ../shared/data/hololens-000 --out mined/hololens --max-frames 60
@@ -32,7 +32,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--paper", action="store_true",
                         help="start from the paper's settings (80 px crops, every observation, no cap) instead of the CPU default")
     parser.add_argument("--seed", type=int, default=None, help="seed of the validation split (default 0)")
-    parser.add_argument("--force", action="store_true", help="recompute even when a matching result exists")
+    parser.add_argument("--overwrite", "--force", action="store_true", dest="overwrite",
+                        help="recompute and replace MINED, even one with the same settings (without it a set with "
+                             "the same settings is reused and one with other settings kept: exit 1, before mining)")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_mining_arguments(parser)
 
@@ -57,7 +59,8 @@ def run(args: argparse.Namespace) -> int:
     except OSError as exc:
         raise OSError(exc.errno, exc.strerror, str(npz)) from None
     mined, reused = mine_dataset(args.dataset, args.out, config, format=args.format, max_frames=args.max_frames,
-                                 force=args.force, progress=not args.quiet)
+                                 force=args.overwrite, progress=not args.quiet, overwrite=args.overwrite,
+                                 flag="--out")
     counts = mined.meta.get("counts", {})
     detail = ""
     if counts:

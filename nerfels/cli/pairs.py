@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import add_overwrite_argument
+
 NAME = "pairs"
 HELP = "Select frame pairs whose symmetric depth overlap lies in a range; write them as CSV."
 EPILOG = """\
@@ -15,6 +17,7 @@ DATASET may be a collection, a folder of sequences (a ScanNet scans_test/ export
 folder of 7-Scenes scenes, several `nerfels synth` outputs): every scene is searched,
 the CSV gets a leading scene column, and --max-pairs is per scene, each scene's draw
 seeded from --seed and the scene's name (a line per scene says its count and seed).
+An existing --out is kept (exit 1, before the search) unless --overwrite.
 
 examples:
   nerfels pairs ../shared/data/7scenes-redkitchen --stride 5 --out pairs.csv
@@ -38,6 +41,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--combine", choices=("mean", "min"), default="mean",
                         help="join the two directions by their mean (the paper, default) or the stricter min")
     parser.add_argument("--pixel-stride", type=int, default=8, metavar="P", help="use every P-th pixel in each direction (default 8)")
+    add_overwrite_argument(parser, "the --out CSV")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -46,9 +50,11 @@ def run(args: argparse.Namespace) -> int:
 
     from nerfels.data.collection import find_collection, scene_seed, search_collection_pairs
     from nerfels.data.pairs import OverlapConfig, check_pairs_output, search_pairs, write_pairs_csv
+    from nerfels.errors import keep_existing
 
     start = time.perf_counter()
     check_pairs_output(args.out)  # before the search
+    keep_existing("--out", args.out, overwrite=args.overwrite)
     config = OverlapConfig(
         pixel_stride=args.pixel_stride, depth_check=not args.no_depth_check, combine=args.combine
     )

@@ -5,7 +5,8 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import (METHOD_DEVICE, add_device_argument, add_method_arguments, add_no_reprojection,
-                               add_threads_argument, check_output_file, device_arg, method_spec)
+                               add_overwrite_argument, add_threads_argument, check_output_file, device_arg,
+                               method_spec)
 
 NAME = "solve"
 HELP = "Estimate the pose of one pair (default method nerfels) and report errors, stage timings and losses."
@@ -20,7 +21,9 @@ status, reason, n_matches, n_inliers, errors {initial, final: {t_err_m,
 r_err_deg}}, seconds, loss_initial, loss_final, T_query_ref,
 T_query_ref_init, extras).  --save-history attaches a Recorder to every iterative
 stage (Nerfel inversion, refinement), with patch images and codes, and saves it as
-.npz for replay (nerfels view --history, nerfels record --history).
+.npz for replay (nerfels view --history, nerfels record --history).  An existing
+--record or --save-history file is kept (exit 1, before the pair is opened) unless
+--overwrite.
 
 examples:
   nerfels train out/room0 --out model.pt --minutes 30
@@ -48,6 +51,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--record", default=None, metavar="FILE.rrd",
                         help="also write a rerun recording of every solver step (nerfels_viz); open with `rerun FILE.rrd`")
     parser.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    add_overwrite_argument(parser, "the --record and --save-history files")
 
 
 def solve_pair(args: argparse.Namespace) -> dict:
@@ -131,15 +135,17 @@ def format_report(rep: dict) -> str:
 
 
 def run(args: argparse.Namespace) -> int:
+    from nerfels.errors import keep_existing
     from nerfels.jsonio import dumps
     from nerfels.numerics import set_threads
 
     args.device = device_arg(args)  # before the frames and the model
     set_threads(args.threads, "--threads")
-    if args.record is not None:  # refused before the solve, not when the file is written after it
-        check_output_file(args.record, "--record", ".rrd")
-    if args.save_history is not None:
-        check_output_file(args.save_history, "--save-history")
+    # refused before the solve, not when the file is written after it
+    for flag, value, suffix in (("--record", args.record, ".rrd"), ("--save-history", args.save_history, None)):
+        if value is not None:
+            check_output_file(value, flag, suffix)
+            keep_existing(flag, value, overwrite=args.overwrite)
     rep = solve_pair(args)
     print(dumps(rep) if args.json else format_report(rep))
     return 0 if rep["status"] == "ok" else 1

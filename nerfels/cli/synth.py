@@ -14,8 +14,9 @@ examples:
 
 The folder reads like 7-Scenes data (`nerfels.data.open_sequence(OUT)`), plus exact
 per-frame normals (frame-XXXXXX.normal.npy, camera frame) and scene.json describing how
-it was made. OUT is replaced only when the new sequence is complete; a non-empty OUT
-that is not a previous synth output needs --force.
+it was made. An existing non-empty OUT is kept (exit 1, before any rendering) unless
+--overwrite (or --force, its older name); with it OUT is replaced only when the new
+sequence is complete.
 """
 
 
@@ -32,19 +33,25 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mesh", metavar="FILE", help="render this mesh (.ply/.obj/...) on an orbit instead of a room")
     parser.add_argument("--up", choices=("x", "y", "z"), default="z", help="the mesh's up axis for the orbit (default z)")
     parser.add_argument("--workers", type=int, default=None, help="frames rendered at once (default: one per CPU, at most 4)")
-    parser.add_argument("--force", action="store_true", help="replace a non-empty OUT that is not a synth output")
+    parser.add_argument("--overwrite", "--force", action="store_true", dest="overwrite",
+                        help="replace a non-empty OUT (without it an existing one is kept: exit 1)")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def run(args) -> int:
     import time
 
-    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from pathlib import Path
 
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+    from nerfels.errors import keep_existing
+
+    if Path(args.out).is_dir():  # a file as OUT is the writer's own error (--overwrite does not replace it)
+        keep_existing("OUT", args.out, overwrite=args.overwrite)
     config = SynthConfig(seed=args.seed, frames=args.frames, width=args.width, height=args.height,
                          hfov_deg=args.hfov, mesh_up=args.up, supersample=args.supersample)
     start = time.perf_counter()
-    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.force,
+    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.overwrite,
                                    progress=not args.quiet, workers=args.workers)
     seconds = time.perf_counter() - start
     if not args.quiet:

@@ -96,8 +96,10 @@ def run(args: argparse.Namespace) -> int:
         mined = MinedSet.load(mined_path)
     else:
         mined_path = Path(args.mined_out) if args.mined_out else out.with_name(out.stem + ".mined.npz")
+        # a set of other settings is replaced only under --overwrite (STYLE principle 20)
         mined, reused = mine_dataset(args.dataset, mined_path, mining_config_from_args(args),
-                                     format=args.format, max_frames=args.max_frames, progress=progress)
+                                     format=args.format, max_frames=args.max_frames, progress=progress,
+                                     overwrite=args.overwrite, flag="--mined-out")
         print(("reused " if reused else "mined ") + f"{mined_path}: {mined.summary()}")
     rays = RaySet.from_mined(mined)
 

@@ -6,7 +6,7 @@ import argparse
 import math
 from pathlib import Path
 
-from nerfels.cli._args import add_threads_argument, parse_option
+from nerfels.cli._args import add_overwrite_argument, add_threads_argument, parse_option
 
 NAME = "truth"
 HELP = "Check each pair's ground-truth pose against its feature matches, depth-free (and with depth)."
@@ -42,15 +42,15 @@ T_reprojection; summary {pairs, counts, epipolar {counts, median_*,
 chi2_scale_to_median}, reprojection};
 config; dataset; pairs_file) and DIR/truth.png (per pair the median |Sampson| at the
 truth against at the optimum, coloured by verdict, and the rotation histogram), both
-written atomically at the end.  A non-empty DIR is refused unless --force.  Input
-errors (a dataset without poses, a frame not in it, a bad pairs row, no matches)
+written atomically at the end.  A non-empty DIR is refused unless --overwrite (or
+--force, its older name).  Input errors (a dataset without poses, a frame not in it, a bad pairs row, no matches)
 exit 1 with one line and write nothing (a pair without matches among others reads
 unknown; none in any pair is the error).  Matches come from --match-cache where it
 holds them (the cache nerfels eval writes).
 
 examples:
   nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --match-cache cache/holo-sift --out runs/truth-holo
-  nerfels truth out/room0 --ref 10 --query 14 --out runs/truth-room --force
+  nerfels truth out/room0 --ref 10 --query 14 --out runs/truth-room --overwrite
   nerfels truth out/room0 --pairs pairs.csv --features gt --keypoint-noise 0.5 --inliers truth --out runs/t
   nerfels truth ../shared/data/hololens-000 --pairs pairs.csv --chi2-scale 2.52 --out runs/truth-cal   # SIFT calibrated
 """
@@ -89,7 +89,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_threads_argument(parser)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
     parser.add_argument("--out", required=True, metavar="DIR", help="folder for truth.json and truth.png")
-    parser.add_argument("--force", action="store_true", help="write into a non-empty DIR (replacing truth.*)")
+    add_overwrite_argument(parser, "a non-empty DIR's truth.json and truth.png (--force: the same, its older name)",
+                           "--force")
     parser.add_argument("--quiet", action="store_true", help="no progress on stderr")
 
 
@@ -121,14 +122,13 @@ def _pairs_of(args, seq) -> list[tuple[str, str]]:
     return [(str(args.ref), str(args.query))]
 
 
-def _check_out(out: Path, force: bool) -> None:
+def _check_out(out: Path, overwrite: bool) -> None:
     from nerfels.atomic import check_writable_folder
-    from nerfels.errors import ConfigError
+    from nerfels.errors import ConfigError, keep_existing
 
     if out.exists() and not out.is_dir():
         raise ConfigError(f"--out {out} is a file, not a folder")
-    if out.is_dir() and any(out.iterdir()) and not force:
-        raise ConfigError(f"--out {out} exists and is not empty; pass --force to write truth.json and truth.png there")
+    keep_existing("--out", out, overwrite=overwrite, how="pass --overwrite to write truth.json and truth.png there")
     check_writable_folder(out)
 
 
@@ -188,7 +188,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     seq = open_sequence(args.dataset, format=args.format)
     pairs = _pairs_of(args, seq)
-    _check_out(out, args.force)
+    _check_out(out, args.overwrite)
     options = dict(args.option)
     kwargs = dict(features=args.features, match_cache=args.match_cache, seed=args.seed, options=options,
                   keypoint_noise_px=float(args.keypoint_noise), config=config)

@@ -201,11 +201,15 @@ def write_recipe(scene: str | Path, out: str | Path) -> dict:
     return recipe
 
 
-def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True) -> tuple[Path, bool]:
+def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True, *,
+                 keep: str | None = None) -> tuple[Path, bool]:
     """The demo scene in ``folder``: (path, reused).  Reused when ``folder`` already
     holds a scene of the recipe's config whose digest matches; otherwise rendered from
     the recipe (replacing an earlier synthetic scene there).  NerfelsError when this
-    code's renderer does not reproduce the recipe's content."""
+    code's renderer does not reproduce the recipe's content.  ``keep``: the flag that
+    named ``folder`` (``"--scene"``) when a non-empty folder that is not the demo scene
+    must be kept, not replaced (``nerfels.errors.OutputExistsError``; ``nerfels demo
+    --scene DIR`` without ``--overwrite``)."""
     from dataclasses import asdict
 
     from nerfels.data.synth import GENERATOR_VERSION, SCENE_FILE, write_synthetic_sequence
@@ -227,6 +231,10 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True) 
         if (cached_config == asdict(assets.synth) and cached.get("generator_version") == GENERATOR_VERSION
                 and scene_digest(folder) == assets.content_sha256):
             return folder, True
+    if keep is not None:
+        from nerfels.errors import keep_existing
+
+        keep_existing(keep, folder, overwrite=False, how="it is not the demo scene; pass --overwrite to replace it")
     write_synthetic_sequence(folder, assets.synth, progress=progress)
     digest = scene_digest(folder)
     if digest != assets.content_sha256:

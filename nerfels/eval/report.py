@@ -314,6 +314,10 @@ def _dataset_id(results: dict) -> str:
     return os.path.normpath(os.path.abspath(d)) if Path(d).exists() else os.path.normpath(d)
 
 
+COMPARE_FILES = ("table.md", "curves.png", "compare.json", "paired.png")
+"""What :func:`compare_runs` writes into its folder (``paired.png`` with a baseline only)."""
+
+
 def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baseline: str | Path | None = None,
                  reference: str | Path | None = None, draws: int = 2000, seed: int = 0, confidence: float = 0.9,
                  line: float | None = None) -> dict:

@@ -652,6 +652,8 @@ def mine_dataset(
     max_frames: int | None = None,
     force: bool = False,
     progress: bool = True,
+    overwrite: bool = True,
+    flag: str = "out",
 ) -> tuple[MinedSet, bool]:
     """Mine ``dataset`` into ``out`` (``.npz`` + ``.json``), reusing a matching earlier result.
 
@@ -661,6 +663,10 @@ def mine_dataset(
         out: output path, with or without the ``.npz`` suffix.
         max_frames: use only the first ``max_frames`` frames.
         force: recompute even when a result with the same ``config_hash`` exists.
+        overwrite: replace an existing set mined with other settings (or any, with
+            ``force``); False keeps it: ``nerfels.errors.OutputExistsError`` naming ``flag``
+            and ``out``, before any mining (``nerfels mine`` and ``nerfels train`` without
+            ``--overwrite``, STYLE principle 20).
     Returns:
         the set and whether it was reused from disk.
     """
@@ -682,6 +688,12 @@ def mine_dataset(
             old = None
         if old == key:
             return MinedSet.load(npz), True
+    if npz.exists() or js.exists():
+        from nerfels.errors import keep_existing
+
+        keep_existing(flag, npz if npz.exists() else js, overwrite=overwrite,
+                      how="pass --overwrite to recompute and replace it" if force
+                      else "it was mined with other settings; pass --overwrite to replace it")
     mined = mine(sequence, config, frames=frames, progress=progress)
     mined = dataclasses.replace(mined, meta={**mined.meta, "config_hash": key,
                                              "frames_used": [sequence.names[int(f)] for f in frames]})
