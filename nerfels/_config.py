@@ -39,7 +39,7 @@ import typing
 from pathlib import Path
 from typing import Any, ClassVar, Iterable, Mapping, TypeVar
 
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, did_you_mean
 
 C = TypeVar("C")
 
@@ -165,12 +165,17 @@ def check_fields(config: Any, checks: Iterable[tuple[str, bool, str]] = ()) -> N
     check_floats(config)
     for f in dataclasses.fields(config):
         bounds = f.metadata.get(BOUNDS)
-        if bounds is not None and not bounds.ok(getattr(config, f.name)):
-            raise ConfigError(f"{type(config).__name__}.{f.name} must be {bounds.expected()}, "
-                              f"got {getattr(config, f.name)!r}")
+        value = getattr(config, f.name)
+        if bounds is not None and not bounds.ok(value):
+            near = did_you_mean(value, bounds.choices) if bounds.choices is not None and isinstance(value, str) else ""
+            raise ConfigError(f"{type(config).__name__}.{f.name} must be {bounds.expected()}, got {value!r}{near}")
     for name, ok, expected in checks:
         if not ok:
-            raise ConfigError(f"{type(config).__name__}.{name} must be {expected}, got {getattr(config, name)!r}")
+            value = getattr(config, name)
+            # a row's closed set, "one of a, b, c": its near miss too
+            near = (did_you_mean(value, expected[len("one of "):].split(", "))
+                    if isinstance(value, str) and expected.startswith("one of ") else "")
+            raise ConfigError(f"{type(config).__name__}.{name} must be {expected}, got {value!r}{near}")
 
 
 def config_to_dict(config: Any) -> dict:
@@ -266,7 +271,8 @@ class Config:
         """The preset ``name`` (``PRESETS``) with field ``overrides``; ConfigError naming
         the presets if ``name`` is none of them."""
         if name not in cls.PRESETS:
-            raise ConfigError(f"unknown {cls.PRESET_KIND} preset {name!r}; expected one of {', '.join(cls.PRESETS)}")
+            raise ConfigError(f"unknown {cls.PRESET_KIND} preset {name!r}{did_you_mean(name, cls.PRESETS)}; "
+                              f"expected one of {', '.join(cls.PRESETS)}")
         return cls(**{**cls.PRESETS[name], **overrides})
 
     def replace(self: C, **changes: Any) -> C:

@@ -17,11 +17,23 @@ solved here is solved as ``nerfels solve`` solves it: :func:`solve_pair` builds 
 ``nerfels basin``'s map (``nerfels.eval.basin.map_starts``, ``workers`` processes); :func:`load_model`
 is ``nerfels.train.checkpoint.load_model``; :func:`available_methods` and :func:`register` are the
 method registry (``nerfels.methods``).  Errors are ``nerfels.errors.NerfelsError``
-subclasses with one-line messages naming the file, field or value at fault.
+subclasses with one-line messages naming the file, field or value at fault; a keyword a
+function does not take names its near miss (``solve_pair(modle=...)``: "did you mean
+'model'?").
+
+Threads: :func:`solve_pair`, :func:`evaluate` and :func:`basin` run on ``threads=1``
+torch thread by default, as every command does (``--threads``, default 1), so a pair
+solved here gives ``nerfels solve``'s figures digit for digit on any machine, and the
+process's own thread count is put back when the call returns.  ``threads=None`` leaves
+torch's setting as it is (its default: every core), which on this project's 2 shared
+cores cost 5.6x the CPU seconds for the demo pair and moved its final pose (README,
+"Python").
 """
 
 from __future__ import annotations
 
+import functools
+import inspect
 from pathlib import Path
 from typing import TYPE_CHECKING, Any, Callable, Mapping, Sequence
 
@@ -37,6 +49,26 @@ if TYPE_CHECKING:
     from nerfels.train.autodecoder import NerfelModel
 
 
+def _keywords(fn: Callable) -> Callable:
+    """``fn`` refusing a keyword it does not take with its near miss: a
+    ``nerfels.errors.KeywordError`` (a ``TypeError`` and a ``NerfelsError``) worded as
+    Python's own, plus ``(did you mean 'model'?)``."""
+    names = list(inspect.signature(fn).parameters)
+
+    @functools.wraps(fn)
+    def checked(*args: Any, **kwargs: Any) -> Any:
+        unknown = [k for k in kwargs if k not in names]
+        if unknown:
+            from nerfels.errors import KeywordError, did_you_mean
+
+            raise KeywordError(f"{fn.__name__}() got an unexpected keyword argument {unknown[0]!r}"
+                               f"{did_you_mean(unknown[0], names)}")
+        return fn(*args, **kwargs)
+
+    return checked
+
+
+@_keywords
 def open_pair(dataset: "FrameSequence | str | Path", ref: str | int, query: str | int,
               format: str | None = None) -> "Pair":
     """The pair ``ref`` -> ``query`` of ``dataset``.
@@ -57,6 +89,7 @@ def open_pair(dataset: "FrameSequence | str | Path", ref: str | int, query: str 
     return _open_pair(dataset, str(ref), str(query), format=format)
 
 
+@_keywords
 def context(*, model: str | Path | None = None, features: str = "sift", options: Mapping[str, Any] | None = None,
             seed: int = 0, device: str = "cpu", keypoint_noise_px: float = 0.0) -> "MethodContext":
     """The ``MethodContext`` a method is built from (the keywords of :func:`solve_pair`).
@@ -88,10 +121,11 @@ def context(*, model: str | Path | None = None, features: str = "sift", options:
                          options=dict(options or {}), device=str(device))
 
 
+@_keywords
 def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = None, features: str = "sift",
                options: Mapping[str, Any] | None = None, observers: "Sequence[Observer]" = (),
                seed: int = 0, device: str = "cpu", keypoint_noise_px: float = 0.0,
-               initial_pose: "np.ndarray | None" = None) -> "PoseResult":
+               initial_pose: "np.ndarray | None" = None, threads: int | None = 1) -> "PoseResult":
     """Estimate ``T_query_ref`` of ``pair`` with a registered method.
 
     Args:
@@ -113,6 +147,10 @@ def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | Non
         keypoint_noise_px: noise added to query keypoints (``gt`` features only).
         initial_pose: ``[4, 4]`` ``T_query_ref`` to start a refining method from
             instead of its PnP pose.
+        threads: torch threads for the call (default 1, as ``nerfels solve --threads``:
+            the same figures on every machine), the process's count put back after;
+            None: torch's own setting, left as it is (every core by default; the final
+            pose then depends on the machine's core count).
 
     Returns:
         A ``PoseResult``: ``status`` (``ok`` / ``failed`` with a ``reason``; never a NaN
@@ -124,7 +162,19 @@ def solve_pair(pair: "Pair", method: str = "nerfels", *, model: str | Path | Non
     spec = MethodSpec(method, context(model=model, features=features, options=options, seed=seed, device=device,
                                       keypoint_noise_px=keypoint_noise_px),
                       None if initial_pose is None else _pose(initial_pose))
-    return prepare_pair(pair, spec).estimate(observers=observers)
+    if threads is None:
+        return prepare_pair(pair, spec).estimate(observers=observers)
+    from nerfels.numerics import restore_threads, set_threads
+
+    # torch loaded first (PnP alone never loads it): a torch that loaded during the call
+    # would keep the call's count, and the process's could not be put back
+    import torch  # noqa: F401
+
+    before = set_threads(threads, "threads")
+    try:
+        return prepare_pair(pair, spec).estimate(observers=observers)
+    finally:
+        restore_threads(before)
 
 
 def _pose(T: Any) -> "np.ndarray":
@@ -144,11 +194,12 @@ def _pose(T: Any) -> "np.ndarray":
     return T
 
 
+@_keywords
 def evaluate(dataset: str | Path, pairs: "str | Path | Sequence[PairRecord | tuple[str, str]]",
              method: str = "nerfels", out: str | Path = "runs/eval", *, model: str | Path | None = None,
              features: str = "sift", options: Mapping[str, Any] | None = None, seed: int = 0, device: str = "cpu",
              workers: int = 1, max_pairs: int | None = None, progress: bool = True, overwrite: bool = False,
-             match_cache: str | Path | None = None) -> dict:
+             match_cache: str | Path | None = None, threads: int = 1) -> dict:
     """Run ``method`` over the pairs of a sequence or a collection, as ``nerfels eval``
     does, writing ``OUT/results.json`` (resumable), ``table.md`` and ``curves.png``.
 
@@ -162,6 +213,8 @@ def evaluate(dataset: str | Path, pairs: "str | Path | Sequence[PairRecord | tup
         progress: show progress on stderr (``nerfels.progress``).
         overwrite: discard an existing ``results.json`` of a different run.
         match_cache: a folder caching each pair's matches across runs.
+        threads: torch / OpenCV threads in each process solving pairs (default 1, as
+            ``nerfels eval --threads``); this process's are put back after.
 
     Returns:
         The results dict (``nerfels.eval.harness.run_evaluation``): ``pairs`` (one
@@ -172,9 +225,11 @@ def evaluate(dataset: str | Path, pairs: "str | Path | Sequence[PairRecord | tup
 
     return run_evaluation(dataset, pairs, method, context(model=model, features=features, options=options, seed=seed,
                                                           device=device), out, workers=workers, max_pairs=max_pairs,
-                          progress=progress, overwrite=overwrite, match_cache=match_cache)
+                          progress=progress, overwrite=overwrite, match_cache=match_cache,
+                          threads_per_worker=threads)
 
 
+@_keywords
 def basin(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = None, features: str = "sift",
           options: Mapping[str, Any] | None = None, config: "BasinConfig | None" = None, workers: int = 1,
           threads: int = 1, seed: int = 0, device: str = "cpu", start: str = "pnp",
@@ -192,7 +247,8 @@ def basin(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = N
         workers: processes to solve the starts in: the first here, the others in
             ``workers`` spawned ones (``nerfels.eval.basin.solve_starts_in_workers``);
             the runs do not depend on it.
-        threads: torch threads here and in each worker.
+        threads: torch threads here and in each worker (default 1, as ``nerfels basin
+            --threads``); this process's are put back after.
         on_run: called with the document so far (``complete`` false) after every run.
 
     Returns:
@@ -236,6 +292,7 @@ def basin(pair: "Pair", method: str = "nerfels", *, model: str | Path | None = N
     return basin_document(method, config, runs, True, **about)
 
 
+@_keywords
 def load_model(path: str | Path, device: str = "cpu") -> "NerfelModel":
     """The trained Nerfel model in ``path`` (``model.pt``, read without running any code
     in it), its decoder on ``device``: ``decoder``, ``codes [N, d_c]``,
@@ -262,6 +319,7 @@ def register(name: str) -> Callable[[Callable[["MethodContext"], "Method"]], Cal
     return _register(name)
 
 
+@_keywords
 def demo_scene(folder: str | Path = "runs/demo/scene") -> Path:
     """The folder of the demo scene: rendered from the shipped recipe
     (``assets/demo/recipe.json``) into ``folder`` the first time (a few seconds; its
@@ -272,6 +330,7 @@ def demo_scene(folder: str | Path = "runs/demo/scene") -> Path:
     return _demo_scene(folder)
 
 
+@_keywords
 def shipped_model(name: str = "demo") -> Path:
     """The file of a model shipped with the package: ``demo`` (the demo scene's),
     ``hololens-000``, ``7scenes-redkitchen`` (``nerfels.resources.shipped_models``)."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import zipfile
 import zlib
 from pathlib import Path
+from typing import Iterable
 
 
 class NerfelsError(Exception):
@@ -35,6 +36,11 @@ unreadable (OSError), empty (EOFError), truncated or corrupt (``zipfile.BadZipFi
 ``zlib.error``), foreign (ValueError, KeyError).  A reader turns them into one
 DatasetError naming the file."""
 
+
+
+class KeywordError(NerfelsError, TypeError):
+    """A keyword argument a public function of ``nerfels.api`` does not take (a
+    ``TypeError``, as Python's own, that names the near miss)."""
 
 
 class OutputExistsError(ConfigError):
@@ -74,3 +80,30 @@ def keep_existing(flag: str, path: str | Path, *, overwrite: bool, inside: tuple
             raise OutputExistsError(f"{flag} {path} exists and is not empty; {how}, or choose another {flag}")
     elif p.exists() or p.is_symlink():
         raise OutputExistsError(f"{flag} {path} exists; {how}, or choose another {flag}")
+
+
+def near_misses(word: object, names: Iterable[object], n: int = 3) -> list[str]:
+    """The names closest to ``word`` (``difflib.get_close_matches``, cutoff 0.6; a
+    case-insensitive match first), best first, at most ``n``: a mistyped option, value,
+    method or preset is one of these far more often than it is new."""
+    import difflib
+
+    text = str(word)
+    pool = list(dict.fromkeys(str(x) for x in names))
+    same_case = [x for x in pool if x.lower() == text.lower() and x != text]
+    close = difflib.get_close_matches(text, pool, n=n, cutoff=0.6)
+    if not close:  # a long option name mistyped near its end: compare lowercase, so case is no penalty
+        lowered = {x.lower(): x for x in pool}
+        close = [lowered[x] for x in difflib.get_close_matches(text.lower(), list(lowered), n=n, cutoff=0.6)]
+    return list(dict.fromkeys(same_case + close))[:n]
+
+
+def did_you_mean(word: object, names: Iterable[object], n: int = 3) -> str:
+    """``" (did you mean 'n_select'?)"`` (or ``'a' or 'b'``, ``'a', 'b' or 'c'``) of
+    :func:`near_misses`, to end the name's part of a one-line error; ``""`` when no name is
+    close."""
+    close = [repr(x) for x in near_misses(word, names, n)]
+    if not close:
+        return ""
+    said = close[0] if len(close) == 1 else f"{', '.join(close[:-1])} or {close[-1]}"
+    return f" (did you mean {said}?)"

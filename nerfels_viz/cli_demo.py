@@ -137,15 +137,15 @@ def run(args: argparse.Namespace) -> int:
     rrd = Path(args.record) if args.record else out / "demo.rrd"
     if rrd.suffix != ".rrd":
         raise ConfigError(f"--record must name a .rrd file, got {args.record!r}")
-    assets = load_assets(args.assets)
-    out.mkdir(parents=True, exist_ok=True)
-    if not rrd.parent.is_dir():
-        raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")
     history = rrd.with_suffix(".npz")
     own = previous_demo(out)  # a rerun replaces these (EPILOG says why)
     for flag, path in (("--record", rrd), ("--record", history), ("--out", out / "demo.json")):
         if path.resolve() not in own:
             keep_existing(flag, path, overwrite=args.overwrite)
+    assets = load_assets(args.assets)
+    out.mkdir(parents=True, exist_ok=True)
+    if not rrd.parent.is_dir():
+        raise ConfigError(f"--record {args.record}: folder {rrd.parent} does not exist")
     demo = assets.pair
 
     t0 = time.perf_counter()

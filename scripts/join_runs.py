@@ -10,7 +10,9 @@ compare` reads the joined run as one.
 
 Refused (exit 1, naming the part and the field): a part that is not complete, parts whose dataset or
 config differ in any key but ``nerfels_version`` and the ``--ignore`` ones (say why in the report: e.g.
-``model_path`` when the same tracked model file lies in another worktree), a pair two parts hold, a
+``model_path`` when the same tracked model file lies in another worktree, for parts written before
+session 18: since then a config holds ``model_sha256`` and two parts with the same hash may differ in
+``model_path``, as ``nerfels eval`` resumes them), a pair two parts hold, a
 pair of PAIRS no part holds, or a pair a part holds that PAIRS lacks.  An existing OUT/results.json is
 kept unless ``--overwrite``.
 """
@@ -39,7 +41,9 @@ def join(parts: list[dict], names: list[str], pair_keys: list[tuple], ignore: se
         if part.get("dataset") != first.get("dataset"):
             raise ValueError(f"{name}: dataset {part.get('dataset')!r}, the first part's {first.get('dataset')!r}")
         a, b = first.get("config", {}), part.get("config", {})
-        differ = [k for k in sorted(set(a) | set(b)) if k not in skip and a.get(k) != b.get(k)]
+        same_model = a.get("model_sha256") is not None and a.get("model_sha256") == b.get("model_sha256")
+        differ = [k for k in sorted(set(a) | set(b))
+                  if k not in skip and a.get(k) != b.get(k) and not (same_model and k == "model_path")]
         if differ:
             raise ValueError(f"{name}: config differs from {names[0]}'s in " +
                              "; ".join(f"{k}: {b.get(k)!r} against {a.get(k)!r}" for k in differ))

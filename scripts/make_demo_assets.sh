@@ -28,7 +28,7 @@ mkdir -p "$WORK/candidates" "$ASSETS"
 uptime
 
 # 1. scene (the same command scripts/results_train.sh runs for runs/train/synth-s0)
-"$NERFELS" synth "$WORK/scene" --seed 0 --frames 60 --width 320 --height 240 --workers 1 --quiet
+"$NERFELS" synth "$WORK/scene" --seed 0 --frames 60 --width 320 --height 240 --workers 1 --quiet --overwrite
 
 # 2. model
 if [ "${RETRAIN:-0}" = 1 ] || [ ! -f "$MODEL_DIR/model.pt" ]; then
@@ -64,7 +64,7 @@ PYEOF
 # 4. recipe and pairs
 "$PY" -c "import sys; from nerfels_viz.cli_demo import write_recipe; write_recipe(sys.argv[1], sys.argv[2])" \
   "$WORK/scene" "$ASSETS/recipe.json"
-"$NERFELS" pairs "$WORK/scene" --stride 1 --min-overlap 0.4 --max-overlap 0.8 --out "$ASSETS/pairs.csv"
+"$NERFELS" pairs "$WORK/scene" --stride 1 --min-overlap 0.4 --max-overlap 0.8 --overwrite --out "$ASSETS/pairs.csv"
 chmod 644 "$ASSETS"/*
 
 # 5. candidates: frames 8 apart from every 10th reference (55-75% overlap, 8-35 deg),

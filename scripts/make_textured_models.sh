@@ -21,7 +21,7 @@ mkdir -p "$WORK"
 "$N" mine "$DATA/hololens-000" --out "$WORK/holo.mined" --quiet
 "$N" mine "$DATA/7scenes-redkitchen" --max-frames 250 --out "$WORK/kitchen.mined" --quiet
 # the demo room: the scene `nerfels demo` renders from assets/demo/recipe.json
-"$N" synth "$WORK/demo-scene" --seed 0 --frames 60 --width 320 --height 240 --workers 1 --quiet
+"$N" synth "$WORK/demo-scene" --seed 0 --frames 60 --width 320 --height 240 --workers 1 --quiet --overwrite
 "$N" mine "$WORK/demo-scene" --out "$WORK/demo.mined" --quiet
 
 "$N" train "$DATA/hololens-000" --overwrite --mined "$WORK/holo.mined.npz" --out "$WORK/holo/model.pt" \

@@ -71,7 +71,7 @@ run3() {  # scene dataset model
   "$NERFELS" eval "$ds" --pairs "$p" --method pnp "${EVAL[@]}" --out "$OUT/abl3/$s-pnp"
   "$NERFELS" eval "$ds" --pairs "$p" --method planar "${EVAL[@]}" --out "$OUT/abl3/$s-planar"
   "$NERFELS" eval "$ds" --pairs "$p" --method nerfels-known --model "$model" "${EVAL[@]}" --out "$OUT/abl3/$s-known"
-  "$NERFELS" compare "$OUT/abl3/$s-pnp" "$OUT/abl3/$s-planar" "$OUT/abl3/$s-known" --out "$OUT/abl3/$s-compare"
+  "$NERFELS" compare --overwrite "$OUT/abl3/$s-pnp" "$OUT/abl3/$s-planar" "$OUT/abl3/$s-known" --out "$OUT/abl3/$s-compare"
   cp "$OUT/abl3/$s-compare/curves.png" "$FIG/ablation-known-vs-planar-$s.png"
 }
 run3 kitchen "$DATA/7scenes-redkitchen" "$KITCHEN_MODEL"
@@ -96,7 +96,7 @@ K3=(--pairs "$OUT/pairs/kitchen-40-60.csv" "${EVAL[@]}" --no-reprojection)
 "$NERFELS" eval "$DATA/7scenes-redkitchen" --method planar "${K3[@]}" --out "$OUT/abl3/kitchen-planar-photo"
 "$NERFELS" eval "$DATA/7scenes-redkitchen" --method nerfels-known --model "$KITCHEN_MODEL" "${K3[@]}" \
   --out "$OUT/abl3/kitchen-known-photo"
-"$NERFELS" compare "$OUT/abl3/kitchen-pnp" "$OUT/abl3/kitchen-planar-photo" "$OUT/abl3/kitchen-known-photo" \
+"$NERFELS" compare --overwrite "$OUT/abl3/kitchen-pnp" "$OUT/abl3/kitchen-planar-photo" "$OUT/abl3/kitchen-known-photo" \
   --out "$OUT/abl3/kitchen-photo-compare"
 cp "$OUT/abl3/kitchen-photo-compare/curves.png" "$FIG/ablation-known-vs-planar-kitchen-photo.png"
 

@@ -29,7 +29,7 @@ ROOM_aa=("$AA" --pairs "$P20" --features sift --match-cache "$OUT/sift" --worker
 ROOM_ptm=("$AA" --pairs "$P20" --features sift --match-cache "$OUT/sift-ptm" --workers 1 --threads 1 --no-progress)
 PHOTO=(--start gt --option preset=noise --option reprojection=false)
 sel() { [ "$1" = 6 ] || echo "--option n_select=$1"; }  # 6 is the default: the plain runs of §3.55
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 for step in "$@"; do
   case $step in
     room)

@@ -60,12 +60,12 @@ for step in "$@"; do
       $PY scripts/start_pull.py $PNP/results.json $R/bake-gt/results.json $R/bake-pnp/results.json \
         "$OUT/raw-gt/results.json" "$OUT/raw-pnp/results.json" "$OUT/b64-gt/results.json" "$OUT/b64-pnp/results.json" \
         $R/bc-gt/results.json $R/bc-pnp/results.json
-      $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/raw-pnp" "$OUT/b64-gt" "$OUT/b64-pnp" --baseline $PNP --out "$OUT/cmp-pnp"
-      $PY -m nerfels.cli compare "$OUT/raw-gt" "$OUT/b64-gt" "$OUT/bake-gt" "$OUT/invd-gt" --baseline $R/bake-gt --out "$OUT/cmp-bake-gt"
-      $PY -m nerfels.cli compare "$OUT/invd-gt" "$OUT/invd-pnp" --baseline $PNP --out "$OUT/cmp-pnp-invd"
-      $PY -m nerfels.cli compare "$OUT/invd-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp-invd"
+      $PY -m nerfels.cli compare --overwrite "$OUT/raw-gt" "$OUT/raw-pnp" "$OUT/b64-gt" "$OUT/b64-pnp" --baseline $PNP --out "$OUT/cmp-pnp"
+      $PY -m nerfels.cli compare --overwrite "$OUT/raw-gt" "$OUT/b64-gt" "$OUT/bake-gt" "$OUT/invd-gt" --baseline $R/bake-gt --out "$OUT/cmp-bake-gt"
+      $PY -m nerfels.cli compare --overwrite "$OUT/invd-gt" "$OUT/invd-pnp" --baseline $PNP --out "$OUT/cmp-pnp-invd"
+      $PY -m nerfels.cli compare --overwrite "$OUT/invd-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp-invd"
       $PY scripts/start_pull.py $PNP/results.json "$OUT/invd-gt/results.json" "$OUT/invd-pnp/results.json"
-      $PY -m nerfels.cli compare "$OUT/raw-pnp" "$OUT/b64-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp"
+      $PY -m nerfels.cli compare --overwrite "$OUT/raw-pnp" "$OUT/b64-pnp" --baseline $R/bake-pnp --out "$OUT/cmp-bake-pnp"
       for r in bake-gt raw-gt raw-pnp b64-gt b64-pnp invd-gt invd-pnp; do echo "$r: $(cpu "$OUT/$r") CPU s (user + system) over the 20 pairs"; done ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac

@@ -84,7 +84,7 @@ report)  # §3.69's tables from the JSONs above
   "$PY" scripts/cost_at_poses.py --summary "oracle, holo-150=$OUT/cost-sim150.json" \
     --summary "Nerfels, holo-150=$OUT/cost-nrf150.json" --summary "Nerfels, holo-22=$OUT/cost-nrf22.json"
   for f in cost-sim150-r3 cost-nrf22-r; do "$PY" scripts/cost_at_poses.py --report "$OUT/$f.json" | sed -n '/restart from/,$p'; done
-  PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$OUT/h150-nrf24-bp-pnp" "$BH/h150-nrf24-bp-gt" --baseline $B/H150-pnp \
+  PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$OUT/h150-nrf24-bp-pnp" "$BH/h150-nrf24-bp-gt" --baseline $B/H150-pnp \
     --line 0.75 --out "$OUT/cmp-nrf150-pnp" | tail -12 ;;
 *) echo "unknown part $part" >&2; exit 2 ;;
 esac; done

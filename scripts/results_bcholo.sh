@@ -24,7 +24,7 @@ HD="../shared/data/hololens-000 --match-cache /work/cache/hololens-000-sift $COM
 H="$HD --pairs $P/holo-22.csv"
 PHOTO="--option preset=noise --option reprojection=false"
 s4c="--option lm_fd_schedule=0.004 --option lm_jacobian=secant --option lm_fd_step=0.001"
-cmp() { $N compare "$@" > /dev/null && sed -n '/^## Paired/,$p' "${@: -1}/table.md" | grep -E '^\| |Holm'; }
+cmp() { $N compare --overwrite "$@" > /dev/null && sed -n '/^## Paired/,$p' "${@: -1}/table.md" | grep -E '^\| |Holm'; }
 for part in ${PARTS:-g1gt}; do case $part in
 time1)
   [ -f $O/holo-1.csv ] || head -2 $P/holo-22.csv > $O/holo-1.csv

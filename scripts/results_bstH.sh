@@ -74,7 +74,7 @@ h150)
     ev "$OUT/h150-nrf24-$BEST-$st" "${D[@]}" "${H150[@]}" "${NRF[@]}" $(start "$st") $(opts "$BEST") --option n_select=24
   done ;;
 report)
-  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
   cmpt() { local o=${*: -1}; "${N[@]}" "$@" > /dev/null; echo "== $o"; sed -n '/^| run |  | pairs/,$p' "$o/table.md" | grep -E '^\| |Holm'; }
   ok() { grep -q '"complete": true' "$1/results.json" 2>/dev/null; }
   have() { for r in "$@"; do ok "$r" && echo "$r"; done; return 0; }

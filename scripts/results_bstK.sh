@@ -30,7 +30,7 @@ C=(--match-cache /work/cache/7scenes-redkitchen-sift --workers 1 --threads 1 --n
 KIT=("$D/7scenes-redkitchen" --pairs "$P/kitchen-20.csv" "${C[@]}")
 PHOTO=(--option preset=noise --option reprojection=false)
 S4C=(--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --option lm_fd_step=0.001)
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 
 ren() { case $1 in
   nrf) echo "--method nerfels --model assets/models/7scenes-redkitchen/model.pt --inversion-cache /work/cache/inv-kitchen" ;;

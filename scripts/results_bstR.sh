@@ -46,7 +46,7 @@ run() {
     $([ -n "$s" ] && echo "${S4C[*]}")
   echo "R-$1$2-$3$s-$4 $(cpu "$OUT/R-$1$2-$3$s-$4") CPU s"
 }
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 done_run() { grep -q '"complete": true' "$1/results.json" 2>/dev/null; }
 # the b0 runs session 14 saved (read-only): linked under this grid's names, after `check`
 link_b0() {

@@ -53,7 +53,7 @@ run() {  # run OUT_NAME METHOD(sim|nrf) PAIRS START(pnp|gt|def) CONFIG
   esac
 }
 tab() { PYTHONPATH=$PWD "$PY" scripts/c2f16_table.py "$@"; }
-cmp() { PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" > /dev/null; }
+cmp() { PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$@" > /dev/null; }
 npairs() { "$PY" -c 'import json, sys; print(len(json.load(open(sys.argv[1] + "/results.json"))["pairs"]))' "$1"; }
 done_() { grep -q '"complete": true' "$1/results.json" 2>/dev/null; }
 sec() { sed -n '/^## Paired/,$p' "$1/table.md"; }   # the paired section of a compare table

@@ -26,7 +26,7 @@ ev $O/h-nerfels-terms $H $HN --option photo_weight=chi2+terms
 # redkitchen: the first 20 of §3.18's kitchen-250.csv
 mkdir -p $O/pairs
 if [ ! -f $O/pairs/kitchen-250.csv ]; then
-  $PY -m nerfels.cli pairs $D/7scenes-redkitchen --stride 5 --seed 0 --out $O/pairs/kitchen-all.csv
+  $PY -m nerfels.cli pairs $D/7scenes-redkitchen --stride 5 --seed 0 --overwrite --out $O/pairs/kitchen-all.csv
   $PY - $D/7scenes-redkitchen $O/pairs/kitchen-all.csv $O/pairs/kitchen-250.csv 60 <<'PYEOF'
 import sys
 import numpy as np

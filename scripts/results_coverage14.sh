@@ -15,7 +15,7 @@ ev "$OUT/c24-gt" "${H[@]}" "${PHOTO[@]}" --start gt --option n_select=24
 ev "$OUT/c6-gt" "${H[@]}" "${PHOTO[@]}" --start gt
 ev "$OUT/c24-def" "${H[@]}" --option n_select=24
 ev "$OUT/c24-pnp" "${H[@]}" "${PHOTO[@]}" --option n_select=24
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 "${N[@]}" "$OUT"/{c6-gt,c24-gt,c24-pnp,c24-def} --baseline "$PNP" --line 0.75 --out "$OUT/cmp-pnp" > /dev/null
 "${N[@]}" "$OUT"/{c6-gt,c24-gt} --baseline "$KP/n6-gt" --out "$OUT/cmp-kp6" > /dev/null
 "${N[@]}" "$OUT/c24-gt" --baseline "$KP/n24-gt" --out "$OUT/cmp-kp24" > /dev/null

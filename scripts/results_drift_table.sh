@@ -119,7 +119,7 @@ holo_pairs() {
 kitchen_pairs() {
   mkdir -p "$OUT/pairs"
   if [ ! -f "$OUT/pairs/kitchen-250.csv" ]; then  # as scripts/results_drift.sh's stage kitchen
-    $N pairs "$DATA/7scenes-redkitchen" --stride 5 --seed 0 --out "$OUT/pairs/kitchen-all.csv"
+    $N pairs "$DATA/7scenes-redkitchen" --stride 5 --seed 0 --overwrite --out "$OUT/pairs/kitchen-all.csv"
     "$PY" - "$DATA/7scenes-redkitchen" "$OUT/pairs/kitchen-all.csv" "$OUT/pairs/kitchen-250.csv" 60 <<'PYEOF'
 import sys
 import numpy as np

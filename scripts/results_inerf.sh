@@ -97,7 +97,7 @@ EOF
         --threads 1 --workers 1 --out "$OUT/$ds-sift-pnp"
       runs=("$OUT/$ds-sift-pnp" "$OUT/$ds-sift")
       [ -f "$RES/refine/$ds-sift-nerfels/results.json" ] && runs+=("$RES/refine/$ds-sift-nerfels")
-      $NERFELS compare "${runs[@]}" --out "$OUT/$ds-compare"
+      $NERFELS compare --overwrite "${runs[@]}" --out "$OUT/$ds-compare"
       cp "$OUT/$ds-compare/curves.png" "docs/figures/inerf-curves-$ds.png"
     done ;;
   *) echo "unknown stage $stage" >&2; exit 2 ;;

@@ -45,8 +45,8 @@ for step in "$@"; do
     tight2-gt) ev "$OUT/tight2-gt" $ROOMD --pairs $P8 $NERF $PHOTO --option inversion_preset=depth \
                  --option inversion_iters=128 --option inversion_rays=1024 ;;
     floor)
-      $PY -m nerfels.cli compare $PL/clean-planar $PL/clean-simulated $R/bake-gt $R/bc-gt --baseline $PNP --out "$OUT/cmp-floor-pnp"
-      $PY -m nerfels.cli compare $PL/clean-planar $PL/clean-simulated $R/bc-gt --baseline $R/bake-gt --out "$OUT/cmp-floor-bake" ;;
+      $PY -m nerfels.cli compare --overwrite $PL/clean-planar $PL/clean-simulated $R/bake-gt $R/bc-gt --baseline $PNP --out "$OUT/cmp-floor-pnp"
+      $PY -m nerfels.cli compare --overwrite $PL/clean-planar $PL/clean-simulated $R/bc-gt --baseline $R/bake-gt --out "$OUT/cmp-floor-bake" ;;
     perpair) $PY scripts/invdepth_perpair.py $BU/rays-depth.jsonl $BU/rays-ref.jsonl \
                --run bake-gt=$R/bake-gt/results.json --run bc-gt=$R/bc-gt/results.json \
                --run planar-gt=$PL/clean-planar/results.json --run simulated-gt=$PL/clean-simulated/results.json \
@@ -96,9 +96,9 @@ PYEOF
       $PY scripts/bake_rays.py --report "$OUT/rays-ref-first8.jsonl"
       $PY scripts/bake_rays.py --report $BU/rays-invdepth.jsonl
       S8=$OUT/sub8
-      $PY -m nerfels.cli compare "$OUT/tight-gt" "$OUT/tight2-gt" $S8/invd-gt $S8/bake-gt $S8/bc-gt --baseline $S8/room-clean-sift-pnp --out "$OUT/cmp-tight-pnp"
-      $PY -m nerfels.cli compare "$OUT/tight-gt" "$OUT/tight2-gt" $S8/invd-gt --baseline $S8/bake-gt --out "$OUT/cmp-tight-bake"
-      $PY -m nerfels.cli compare "$OUT/tight-gt" "$OUT/tight2-gt" --baseline $S8/invd-gt --out "$OUT/cmp-tight-invd"
+      $PY -m nerfels.cli compare --overwrite "$OUT/tight-gt" "$OUT/tight2-gt" $S8/invd-gt $S8/bake-gt $S8/bc-gt --baseline $S8/room-clean-sift-pnp --out "$OUT/cmp-tight-pnp"
+      $PY -m nerfels.cli compare --overwrite "$OUT/tight-gt" "$OUT/tight2-gt" $S8/invd-gt --baseline $S8/bake-gt --out "$OUT/cmp-tight-bake"
+      $PY -m nerfels.cli compare --overwrite "$OUT/tight-gt" "$OUT/tight2-gt" --baseline $S8/invd-gt --out "$OUT/cmp-tight-invd"
       $PY scripts/invdepth_perpair.py "$OUT/rays-tight.jsonl" --run tight-gt="$OUT/tight-gt/results.json" --table
       $PY scripts/invdepth_perpair.py "$OUT/rays-tight2.jsonl" --run tight2-gt="$OUT/tight2-gt/results.json" --table
       $PY scripts/invdepth_perpair.py $BU/rays-invdepth.jsonl --run invd-gt=$S8/invd-gt/results.json --table

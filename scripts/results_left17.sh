@@ -102,7 +102,7 @@ has mlp && ev "$H/mlp" $HD --pairs $P/holo-22.csv $HN --option renderer=mlp
 
 if has report; then
   done_() { local v=""; for r in "$@"; do grep -q '"complete": true' "$r/results.json" 2>/dev/null && v="$v $r"; done; echo $v; }
-  cmp_() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
+  cmp_() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$@" --bootstrap 2000 > /dev/null; }
   # 1. chi2 on the 51: against PnP, against `simulated` (the goal's reference, --line 1), against the twin
   C=$Wk/nerfels-cov24-bp-chi2
   if [[ -n "$(done_ $C)" ]]; then

@@ -30,7 +30,7 @@ if has extra; then
 fi
 
 # the comparisons (each writes OUT/cmp-*/table.md; the paired section is printed)
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 done_() { grep -q '"complete": true' "$1/results.json" 2>/dev/null; }
 cmp_() { local out=$1; shift; "${N[@]}" "$@" --out "$OUT/$out" > /dev/null
          echo "== $out"; sed -n '/^| run |  | pairs/,$p' "$OUT/$out/table.md" | grep -E '^\| |Holm'; }

@@ -20,7 +20,7 @@ S4C=(--option lm_fd_schedule=0.004 --option lm_jacobian=central-differences --op
 NS=${NS:-"6 24 12"}; BEST=${BEST:-24}
 sel() { if [ "$1" -gt 48 ] || [ -n "${G:-}" ]; then echo "--option n_select=$1 --option grid=${G:-12x8}"; else echo "--option n_select=$1"; fi; }
 tag() { if [ "$1" -gt 48 ] || [ -n "${G:-}" ]; then echo "n$1g${G:-12x8}"; else echo "n$1"; fi; }
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 cmpt() { local o=${*: -1}; "${N[@]}" "$@" > /dev/null; echo "== $o"; sed -n '/^| run |  | pairs/,$p' "$o/table.md" | grep -E '^\| |Holm'; }
 for part in ${PARTS:-gt pnp def}; do case $part in
 gt)  for n in $NS; do ev "$OUT/$(tag $n)-gt"  "${H[@]}" "${PHOTO[@]}" --start gt $(sel $n); done ;;

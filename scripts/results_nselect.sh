@@ -17,7 +17,7 @@ ev "$OUT/n12-pnp" "${ROOM[@]}" "${PHOTO[@]}" --option n_select=12
 ev "$OUT/n24-pnp" "${ROOM[@]}" "${PHOTO[@]}" --option n_select=24
 ev "$OUT/n12-def" "${ROOM[@]}" --option n_select=12
 R=/work/runs11-saved/roomdensity/rd; P=/work/runs10/room-clean-sift-pnp
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 "${N[@]}" "$R/bake-gt" "$OUT/n12-gt" "$OUT/n24-gt" "$R/bake-pnp" "$OUT/n12-pnp" "$R/bdef-pnp" "$OUT/n12-def" \
   --baseline "$P" --out "$OUT/cmp-pnp" > /dev/null
 "${N[@]}" "$OUT/n24-pnp" --baseline "$P" --out "$OUT/cmp-n24pnp" > /dev/null

@@ -61,7 +61,7 @@ if [[ " $WHAT " == *" runs "* ]]; then
 fi
 
 if [[ " $WHAT " == *" report "* ]]; then
-  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
   done_run() { grep -q '"complete": true' "$1/results.json" 2>/dev/null; }
   # cmp NAME BASELINE RUN...: the runs that exist, judged pair by pair against BASELINE
   cmp() {

@@ -57,7 +57,7 @@ for P in $SEC24_STAGES; do has 5 && evp $P $Wk/nerfels-cov-n48-chi2-sec $W $NM -
 
 # the comparisons, over the runs that are complete
 done_() { local v=""; for r in "$@"; do grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && v="$v $Wk/$r"; done; echo $v; }
-compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
+compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$@" --bootstrap 2000 > /dev/null; }
 RUNS="simulated-kp simulated-kp-n24 simulated-cov-n6 simulated-cov-n12 simulated-cov-n24 nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
 NER="nerfels-cov-n12-chi2-sec nerfels-cov-n24-chi2-sec nerfels-cov-n24-chi2 nerfels-cov-n48-chi2-sec"
 compare $(done_ pnp-solved $RUNS) --baseline $Wk/pnp-solved --out $OUT/cmp-pnp

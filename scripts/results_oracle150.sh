@@ -15,7 +15,7 @@ D=(../shared/data/hololens-000 --pairs /work/runs9/pairs/holo-150-ok.csv --featu
    --option n_select=24)
 BP=(--option brightness=patch --option robust_photo=student-t)
 GT=(--option preset=noise --option reprojection=false --start gt)
-cmp() { PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@"; }
+cmp() { PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$@"; }
 for part in ${PARTS:-gt}; do case $part in
 gt)  ev "$OUT/sim24-bp-gt" "${D[@]}" "${GT[@]}" "${BP[@]}"
      ev "$OUT/sim24-b0-gt" "${D[@]}" "${GT[@]}"

@@ -38,9 +38,9 @@ for step in "$@"; do
                  --match-cache /work/cache/demo-room-sift --out "$OUT/residuals.json" ;;
     runs) for v in $VARIANTS; do ev "$OUT/sim-$v" $ROOMD $SIM $(opts $v); echo "$v $(cpu "$OUT/sim-$v") CPU s"; done ;;
     report) args=(); for v in $VARIANTS; do [ -f "$OUT/sim-$v/results.json" ] && args+=("$OUT/sim-$v"); done
-            PYTHONPATH=$PWD $PY -m nerfels.cli compare "${args[@]}" --baseline "$OUT/sim-plain" --out "$OUT/cmp-plain"
-            PYTHONPATH=$PWD $PY -m nerfels.cli compare "${args[@]}" --baseline $PNP --out "$OUT/cmp-pnp"
-            [ -f "$OUT/sim-sel24/results.json" ] && PYTHONPATH=$PWD $PY -m nerfels.cli compare "$OUT/sim-sel24" --baseline "$OUT/sim-sel12" --out "$OUT/cmp-sel"
+            PYTHONPATH=$PWD $PY -m nerfels.cli compare --overwrite "${args[@]}" --baseline "$OUT/sim-plain" --out "$OUT/cmp-plain"
+            PYTHONPATH=$PWD $PY -m nerfels.cli compare --overwrite "${args[@]}" --baseline $PNP --out "$OUT/cmp-pnp"
+            [ -f "$OUT/sim-sel24/results.json" ] && PYTHONPATH=$PWD $PY -m nerfels.cli compare --overwrite "$OUT/sim-sel24" --baseline "$OUT/sim-sel12" --out "$OUT/cmp-sel"
             for v in $VARIANTS; do [ -f "$OUT/sim-$v.time" ] && echo "$v $(cpu "$OUT/sim-$v") CPU s (20 pairs)"; done ;;
     *) echo "unknown step $step" >&2; exit 2 ;;
   esac

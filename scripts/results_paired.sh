@@ -30,7 +30,7 @@ ev $OUT/H-nerfels-def $H --method nerfels --model assets/models/hololens-000/mod
 ev $OUT/K-nerfels-def $K --method nerfels --model assets/models/7scenes-redkitchen/model.pt --inversion-cache $OUT/inv-kitchen
 ev $OUT/S-nerfels-def $S --method nerfels --model assets/demo/model.pt --inversion-cache $OUT/inv-room
 # the comparisons (2000 bootstrap draws, seed 0, 90% intervals: the defaults)
-C="$N compare"
+C="$N compare --overwrite"
 for s in H K S; do
   $C $B/$s-pnp $B/$s-{planar,simulated,nerfels}-gt $OUT/$s-direct-gt --baseline $B/$s-pnp --line 0.75 --out $OUT/cmp-$s-g1 > /dev/null
   $C $B/$s-pnp $OUT/$s-{nerfels,direct,planar,simulated,colour}-def --baseline $B/$s-pnp --line 0.85 --out $OUT/cmp-$s-g2 > /dev/null

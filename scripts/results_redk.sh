@@ -57,7 +57,7 @@ if has report; then
   "${RP[@]}" --report "$OUT/H24.jsonl" --drift "N24=$N22/n24-gt" --drift "S24=$S14/H-sim24-gt" \
     --drift "N6=$N22/n6-gt" --drift "S6=$S14/H-sim6-gt" \
     --pnp /work/runs9/base/H-pnp
-  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+  N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
   # the first 10 pairs, the default inversion against the `depth` preset's
   head -10 "$OUT/K24.jsonl" > "$OUT/K24-first10.jsonl"   # the same 10 pairs, the default inversion
   "${RP[@]}" --report "$OUT/K24-first10.jsonl" --drift "N24=$S14/K-nrf24-gt" --drift "S24=$S14/K-sim24-gt"

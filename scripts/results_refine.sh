@@ -136,13 +136,13 @@ stage_mlp() {
 stage_report() {
   local runs=()
   for n in 0 1 2 4 8; do runs+=("$OUT/synth/pnp-noise$n" "$OUT/synth/nerfels-noise$n" "$OUT/synth/simulated-noise$n"); done
-  "$N" compare "${runs[@]}" --out "$OUT/synth/compare"
+  "$N" compare --overwrite "${runs[@]}" --out "$OUT/synth/compare"
   for ds in hololens-000 7scenes-redkitchen; do
-    "$N" compare "$RES/pnp/$ds-sift" "$OUT/$ds-sift-nerfels" "$OUT/$ds-sift-colour" "$OUT/$ds-sift-planar" \
+    "$N" compare --overwrite "$RES/pnp/$ds-sift" "$OUT/$ds-sift-nerfels" "$OUT/$ds-sift-colour" "$OUT/$ds-sift-planar" \
       --out "$OUT/$ds-sift-compare"
     for f in $LEARNED; do
       [ -f "$OUT/$ds-$f-nerfels/results.json" ] || continue
-      "$N" compare "$OUT/$ds-$f-pnp" "$OUT/$ds-$f-nerfels" "$OUT/$ds-$f-colour" "$OUT/$ds-$f-planar" \
+      "$N" compare --overwrite "$OUT/$ds-$f-pnp" "$OUT/$ds-$f-nerfels" "$OUT/$ds-$f-colour" "$OUT/$ds-$f-planar" \
         --out "$OUT/$ds-$f-compare"
     done
   done

@@ -35,7 +35,7 @@ NRF=(--method nerfels --model assets/models/hololens-000/model.pt --inversion-ca
 BP=(--option brightness=patch --option robust_photo=student-t)
 PH=(--option preset=noise --option reprojection=false)
 MAXA=(); [ -n "${MAX:-}" ] && MAXA=(--max-pairs "$MAX")
-N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+N=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 AG=("$PY" /work/notes/agree.py)
 done_run() { grep -q '"complete": true' "$1/results.json" 2>/dev/null; }
 start() { case $1 in gt) echo "${PH[*]} --start gt" ;; pnp) echo "${PH[*]}" ;; def) echo "" ;; esac; }

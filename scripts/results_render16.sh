@@ -30,7 +30,7 @@ RP=(nice -n 10 env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" scr
 HM=(--model assets/models/hololens-000/model.pt --match-cache /work/cache/hololens-000-sift
     --inversion-cache /work/cache/inv-hololens --n 24 --option brightness=patch --option robust_photo=student-t)
 head -4 "$P/holo-22.csv" > "$OUT/h3.csv"
-CMP=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare)
+CMP=(env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite)
 
 if has check; then  # the saved baselines on today's tree: first 3 pairs
   ev "$OUT/chk-nrf24-bp-gt" "${D[@]}" --pairs "$OUT/h3.csv" "${NRF[@]}" "${GT[@]}"

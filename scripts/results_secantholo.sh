@@ -29,7 +29,7 @@ SCHED=${SCHED:-s4c}; eval "S=\$$SCHED"
 ev() { local out=$1; shift; if grep -q '"complete": true' "$out/results.json" 2>/dev/null; then echo "have $out"; return; fi
   echo "== $(date +%T) $out"; /usr/bin/time -v -o "$out.time" $N eval "$@" --out "$out" > "$out.log" 2>&1
   grep -E "User time|System time|Elapsed" "$out.time" | tr '\n' ' '; echo; }
-cmp() { $N compare "$@" > /dev/null && sed -n '/^## Paired/,$p' "${@: -1}/table.md" | grep -E '^\| |Holm'; }
+cmp() { $N compare --overwrite "$@" > /dev/null && sed -n '/^## Paired/,$p' "${@: -1}/table.md" | grep -E '^\| |Holm'; }
 for part in ${PARTS:-h22}; do case $part in
 h22)
   ev $O/H-s41-gt  $H $PHOTO $s41 --start gt

@@ -18,7 +18,7 @@ mkdir -p "$OUT/weak" "$OUT/weak150" "$OUT/room" "$OUT/h"
 ev() { local out=$1; shift; if grep -q '"complete": true' "$out/results.json" 2>/dev/null; then return; fi
   echo "== $(date +%T) $out" >&2
   /usr/bin/time -f "%U user %S sys %e wall" -o "$out.time" nice -n 10 $N eval "$@" --out "$out" > "$out.log" 2>&1; }
-compare() { nice -n 10 $N compare "$@" --bootstrap 2000 > /dev/null; }
+compare() { nice -n 10 $N compare --overwrite "$@" --bootstrap 2000 > /dev/null; }
 SEC="--option lm_fd_schedule=0.004,0.001"
 G="--start gt --option preset=noise --option reprojection=false"
 

@@ -13,5 +13,5 @@ for n in 4 8; do
   "$N" eval "$OUT/synth-s0" --pairs "$OUT/pairs/synth-s0-20.csv" --method simulated --features gt --keypoint-noise $n \
     --option preset=paper-synthetic --out "$OUT/sim/simulated-noise$n" --workers 2 --no-progress
 done
-"$N" compare "$OUT/sim/pnp-noise4" "$OUT/sim/simulated-noise4" "$OUT/sim/pnp-noise8" "$OUT/sim/simulated-noise8" \
+"$N" compare --overwrite "$OUT/sim/pnp-noise4" "$OUT/sim/simulated-noise4" "$OUT/sim/pnp-noise8" "$OUT/sim/simulated-noise8" \
   --out "$OUT/sim/compare"

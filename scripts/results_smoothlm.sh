@@ -58,8 +58,8 @@ PYEOF
     report)    # the tables of §3.50 (after `subset`)
       B=$OUT/base
       nerfels() { PYTHONPATH=$PWD "$PY" -m nerfels.cli "$@"; }
-      nerfels compare $OUT/bc-pnp $B-bcex-pnp --baseline $B-pnp --out $OUT/cmp-pnp
-      nerfels compare $OUT/bc-pnp --baseline $B-bcex-pnp --out $OUT/cmp-exact
+      nerfels compare --overwrite $OUT/bc-pnp $B-bcex-pnp --baseline $B-pnp --out $OUT/cmp-pnp
+      nerfels compare --overwrite $OUT/bc-pnp --baseline $B-bcex-pnp --out $OUT/cmp-exact
       PYTHONPATH=$PWD "$PY" scripts/refine_stops.py $B-bcex-pnp/results.json $OUT/bc-pnp/results.json
       PYTHONPATH=$PWD "$PY" scripts/start_pull.py $B-pnp/results.json $B-bcex-gt/results.json $OUT/bc-pnp/results.json \
         $B-bcex-gt/results.json $B-bcex-pnp/results.json ;;

@@ -117,7 +117,7 @@ stage_holo150() {
 stage_kitchen() {
   mkdir -p "$OUT/pairs"
   if [ ! -f "$OUT/pairs/kitchen-250.csv" ]; then
-    "$N" pairs "$DATA/7scenes-redkitchen" --stride 5 --seed 0 --out "$OUT/pairs/kitchen-all.csv"
+    "$N" pairs "$DATA/7scenes-redkitchen" --stride 5 --seed 0 --overwrite --out "$OUT/pairs/kitchen-all.csv"
     # the first 250 frames (the redkitchen model's training frames, docs/results.md §2)
     "$PY" - "$DATA/7scenes-redkitchen" "$OUT/pairs/kitchen-all.csv" "$OUT/pairs/kitchen-250.csv" "${KITCHEN_PAIRS:-60}" <<'PYEOF'
 import sys

@@ -70,7 +70,7 @@ has 3 && [ "$GT6" = 1 ] && ev $Wk/nerfels-bp-gt $W $S $NM $BP $GT
 
 # the comparisons, over the runs that are complete
 done_() { local v=""; for r in "$@"; do grep -q '"complete": true' $Wk/$r/results.json 2>/dev/null && v="$v $Wk/$r"; done; echo $v; }
-compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
+compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$@" --bootstrap 2000 > /dev/null; }
 NER="nerfels-bp nerfels-cov24-bp nerfels-cov24 nerfels-cov24-bp-chi2"
 # against PnP: the goal's −19% / −12% (and the reference's −21.5% / −9.7% on these 51)
 compare $(done_ s14-pnp-solved s14-simulated-kp simulated-bp simulated-cov24-bp s14-simulated-cov-n24 $NER nerfels-cov24-bp-gt nerfels-bp-gt simulated-cov24-bp-gt simulated-bp-gt) \

@@ -16,7 +16,7 @@ OUT=${OUT:-runs/s13}; SAVED=${SAVED:-/work/runs12-saved/secantpatch/s12}; INV=${
 PARTS=${PARTS:-"1 2a 3 2b"}
 mkdir -p "$OUT/weak150"
 [ -d "$INV" ] || cp -r "$SAVED/inv-hololens-weak" "$INV"
-compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
+compare() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare --overwrite "$@" --bootstrap 2000 > /dev/null; }
 W="../shared/data/hololens-000 --features sift --option features_resize_max=135 --option features_max_keypoints=64 --match-cache /work/cache/hololens-000-sift-weak --workers 1 --threads 1 --no-progress"
 NM="--method nerfels --model assets/models/hololens-000/model.pt --inversion-cache $INV --option strategy=coverage --option n_select=12 --option photo_weight=chi2"
 S="--pairs $SAVED/weak150-solved.csv"; Wk=$OUT/weak150

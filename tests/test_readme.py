@@ -4,9 +4,10 @@ The block is taken from the README itself and run in a fresh process whose worki
 folder looks like the repository's root (``assets`` there is a link to the shipped
 folder; ``runs/demo/scene`` there is a copy of the session's rendered demo scene, which
 ``nerfels.demo_scene()`` checks by its digest and reuses, as it would a user's), beside
-``nerfels solve`` with the same method, model, features and options; both on one torch
-thread (``nerfels solve``'s default ``--threads 1``; the README's process through
-``OMP_NUM_THREADS``), in parallel.  The printed errors must be finite and the same,
+``nerfels solve`` with the same method, model, features and options, in parallel, neither
+told a thread count: both run on one torch thread by their defaults (``nerfels solve
+--threads 1``, ``solve_pair(threads=1)``, session 18's decision; before it the README's
+process needed ``OMP_NUM_THREADS=1`` to print what the command prints).  The printed errors must be finite and the same,
 digit for digit.  (The refined figures the README quotes were measured on one machine
 without the demo's pinned CPU numerics, so only the PnP start is compared with them.)
 """
@@ -47,8 +48,9 @@ def test_the_example_is_short_and_uses_the_public_api():
 def test_the_readme_example_runs_and_prints_what_solve_prints(tmp_path, demo_scene_copy):
     (tmp_path / "assets").symlink_to(ROOT / "assets")
     demo_scene_copy(tmp_path / "runs" / "demo" / "scene")  # rendered once a session; before both runs
-    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "OMP_NUM_THREADS")}
-    env.update(PYTHONPATH=str(ROOT), OMP_NUM_THREADS="1")
+    # no thread variable: the API's default must give the command's figures by itself
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONPATH", "OMP_NUM_THREADS", "MKL_NUM_THREADS")}
+    env.update(PYTHONPATH=str(ROOT))
     (tmp_path / "example.py").write_text(readme_example())
     example = subprocess.Popen([sys.executable, "example.py"], cwd=tmp_path, env=env, text=True,
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE)

@@ -69,9 +69,17 @@ def plugin_observer(kind: str):
 class OneLineParser(argparse.ArgumentParser):
     """argparse with a usage error in one line naming the command (``nerfels eval: error:
     argument --workers: invalid int value: 'abc' (see `nerfels eval --help`)``), exit 2,
-    instead of the usage block and the error under it."""
+    instead of the usage block and the error under it; an invalid choice (a command, a
+    ``--preset``) names its near miss (``nerfels.errors.did_you_mean``)."""
 
     def error(self, message: str):
+        import re
+
+        from nerfels.errors import did_you_mean
+
+        m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
+        if m is not None:
+            message += did_you_mean(m.group(1), re.findall(r"'([^']*)'", m.group(2)))
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
 

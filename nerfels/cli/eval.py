@@ -17,7 +17,10 @@ inv(T_world_query) @ T_world_ref (translation error in metres, rotation error in
 degrees).  A failed pair counts as infinite error.  Rerunning with the same --out
 resumes: pairs already in results.json are not rerun; a different configuration is
 refused unless --overwrite (with --start FILE, a file whose content has changed since
-the run began, by the sha256 its config records).  Results do not depend on --workers
+the run began, by the sha256 its config records).  The model is identified by its
+content too (model_sha256; its path is kept for information), so a saved run resumes
+with the same model file from another checkout or folder, and another file under the
+same path is refused.  Results do not depend on --workers
 or --ray.
 
 DATASET may be a collection (a folder of sequences) with a pairs file made on it

@@ -44,7 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_method_arguments(parser)
     add_no_reprojection(parser)
     parser.add_argument("--format", default=None, metavar="F", help="dataset format (default: detect)")
-    add_threads_argument(parser, "torch threads (default 1: on shared cores two threads measured 4x slower)")
+    add_threads_argument(parser, "torch threads (default 1: on shared cores two threads measured 4x slower; the "
+                                 "Python API's nerfels.solve_pair(threads=1) default too, so both give the same "
+                                 "figures)")
     add_device_argument(parser, METHOD_DEVICE)
     parser.add_argument("--save-history", default=None, metavar="FILE.npz",
                         help="record every solver step (inversion, refinement) to this file")

@@ -28,7 +28,7 @@ from typing import Any
 from nerfels.data.frame import Sequence
 from nerfels.data.pairs import PairSearch, search_pairs
 from nerfels.data.readers import FORMATS, detect_format, open_sequence
-from nerfels.errors import ConfigError, DatasetError
+from nerfels.errors import ConfigError, DatasetError, did_you_mean
 
 # How far below the collection root sequences are looked for: ScanNet's scans_test/
 # holds scenes directly, a folder of 7-Scenes scenes holds them one level deeper.
@@ -86,7 +86,8 @@ def _sequence_format(path: Path, format: str | None) -> str | None:
     layout matches), else None; DatasetError when it matches several formats."""
     if format is not None:
         if format not in FORMATS:
-            raise ConfigError(f"unknown dataset format {format!r}; expected one of {', '.join(FORMATS)}")
+            raise ConfigError(f"unknown dataset format {format!r}{did_you_mean(format, FORMATS)}; "
+                              f"expected one of {', '.join(FORMATS)}")
         return format if FORMATS[format].detect(path) else None
     found = [name for name, reader in FORMATS.items() if reader.detect(path)]
     if len(found) > 1:

@@ -55,7 +55,7 @@ from pathlib import Path
 import numpy as np
 
 from nerfels._config import check_fields
-from nerfels.errors import ConfigError, DatasetError
+from nerfels.errors import ConfigError, DatasetError, did_you_mean
 from nerfels.geometry.numpy_ops import se3_exp_np, se3_log_np
 
 DEGRADE_FILE = "degrade.json"
@@ -159,7 +159,7 @@ def parse_degrade_options(items: list[str] | tuple[str, ...], presets: list[str]
     kwargs: dict = {}
     for name in presets:
         if name not in PRESETS:
-            raise ConfigError(f"degrade: unknown preset {name!r} (known: {', '.join(PRESETS)})")
+            raise ConfigError(f"degrade: unknown preset {name!r}{did_you_mean(name, PRESETS)} (known: {', '.join(PRESETS)})")
         kwargs.update(PRESETS[name])
     for item in items:
         key, sep, value = item.partition("=")
@@ -167,7 +167,7 @@ def parse_degrade_options(items: list[str] | tuple[str, ...], presets: list[str]
         if not sep:
             raise ConfigError(f"degrade: expected KEY=VALUE, got {item!r}")
         if key not in names:
-            raise ConfigError(f"degrade: unknown key {key!r} (known: {', '.join(names)})")
+            raise ConfigError(f"degrade: unknown key {key!r}{did_you_mean(key, names)} (known: {', '.join(names)})")
         try:
             if key == "depth_shift_px":
                 parts = value.split(",")
@@ -419,7 +419,7 @@ def write_degraded_sequence(src: str | Path, out: str | Path, config: DegradeCon
     if out.exists() and not out.is_dir():
         raise DatasetError(out, "exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / DEGRADE_FILE).exists() and not force:
-        raise DatasetError(out, f"folder is not empty and holds no {DEGRADE_FILE}; pass --force to replace it")
+        raise DatasetError(out, f"folder is not empty and holds no {DEGRADE_FILE}; pass force=True (the CLI's --overwrite) to replace it")
     n = int(info["frames"])
     room = _room(info, src) if config.renders else None
     out.parent.mkdir(parents=True, exist_ok=True)

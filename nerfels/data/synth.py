@@ -765,7 +765,7 @@ def _check_target(out: Path, force: bool) -> None:
         raise DatasetError(out, "exists and is not a folder; choose another output path")
     if out.is_dir() and any(out.iterdir()) and not _is_synth_output(out) and not force:
         raise DatasetError(out, f"folder is not empty and holds no {SCENE_FILE} from {GENERATOR}; "
-                                "pass --force (force=True) to replace it")
+                                "pass force=True (the CLI's --overwrite) to replace it")
 
 
 def write_frame(folder: Path, index: int, rgb: np.ndarray, depth: np.ndarray, normals: np.ndarray, T_world_cam: np.ndarray) -> None:

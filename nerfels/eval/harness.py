@@ -87,7 +87,13 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
     files written before there was a device stay resumable), the start
     (``MethodContext.start``) only when it is not ``pnp``, and for a start file the sha256
     of its bytes (``start_sha256``: a resume whose start file has changed is refused; a file
-    written before the hash was recorded resumes unchecked, as before).  ``_context_from_config`` is
+    written before the hash was recorded resumes unchecked, as before).  The model is
+    identified by its content: ``model_sha256``, the sha256 of the model file's bytes
+    (``model_path``, resolved, is kept for information), so a run resumes with the same
+    model from another checkout or folder and is refused with another file under the same
+    path (``_resume_records``); a ``{scene}`` template (a model per scene) is identified by
+    its path alone, as are files written before the hash was recorded (schema 2 with
+    ``model_path`` only: they resume where they did).  ``_context_from_config`` is
     its inverse.  ``results_schema`` (``RESULTS_SCHEMA``) is compared like the rest;
     ``nerfels_version`` (the code that last wrote the file) is not."""
     from nerfels._version import __version__
@@ -95,6 +101,7 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
 
     ctx = context.to_dict()
     model = ctx.pop("model_path")
+    model_sha = model_sha256(model)
     device = ctx.pop("device")
     start = ctx.pop("start")  # likewise only when not PnP's (a ground-truth start is another run)
     return {
@@ -103,6 +110,7 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
         "keypoint_noise_px": float(ctx.pop("keypoint_noise_px")),
         "seed": int(ctx.pop("seed")),
         "model_path": str(Path(model).expanduser().resolve()) if model is not None else None,
+        **({} if model_sha is None else {"model_sha256": model_sha}),
         "options": jsonable(ctx.pop("options")),
         "format": format,
         **ctx,  # a field MethodContext gains is stored too
@@ -112,6 +120,26 @@ def run_config(method_name: str, context: MethodContext, format: str | None) -> 
         "results_schema": RESULTS_SCHEMA,
         "nerfels_version": __version__,
     }
+
+
+def model_sha256(path: str | Path | None) -> str | None:
+    """The sha256 (hex) of the model file ``path`` (``run_config``'s ``model_sha256``), or
+    None without a model, for a ``{scene}`` template or a path that is no readable file
+    (the method's own load reports that one, naming the file)."""
+    import hashlib
+
+    from nerfels.eval.pair_solver import SCENE_PLACEHOLDER
+
+    if path is None or SCENE_PLACEHOLDER in str(path):
+        return None
+    h = hashlib.sha256()
+    try:
+        with open(Path(path).expanduser(), "rb") as fh:
+            for block in iter(lambda: fh.read(1 << 20), b""):
+                h.update(block)
+    except OSError:
+        return None
+    return h.hexdigest()
 
 
 # ---- worker processes ------------------------------------------------------------
@@ -423,8 +451,20 @@ def _resume_records(path: Path, dataset: str, config: dict, all_keys: list[PairK
             f"{stored['start_sha256'][:12]}... then, {str(now.get('start_sha256'))[:12]}... now), so its records are not "
             "resumed: restore the file, pass --overwrite to redo the run from it, or choose another --out"
         )
+    if stored.get("model_sha256") is not None and now.get("model_sha256") is not None \
+            and stored["model_sha256"] != now["model_sha256"]:
+        raise ConfigError(
+            f"{path}: its run used the model {stored.get('model_path')} (sha256 {stored['model_sha256'][:12]}...); "
+            f"the model now given, {now.get('model_path')}, is another file (sha256 {now['model_sha256'][:12]}...), "
+            "so its records are not resumed: give that model, pass --overwrite to redo the run with this one, or "
+            "choose another --out"
+        )
     # a file written before start files were hashed has no start_sha256: resumed unchecked, as before
     ignore = {"nerfels_version"} | ({"start_sha256"} if "start_sha256" not in stored else set())
+    if "model_sha256" in stored and "model_sha256" in now:
+        ignore.add("model_path")  # the same bytes (checked above) from another checkout or folder
+    elif "model_sha256" not in stored:
+        ignore.add("model_sha256")  # written before models were hashed: the path decides, as it did
     differ = [k for k in sorted(set(now) | set(stored)) if k not in ignore and stored.get(k) != now.get(k)]
     if old.get("dataset") != dataset:
         differ.insert(0, "dataset")

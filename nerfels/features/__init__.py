@@ -34,7 +34,7 @@ from __future__ import annotations
 import dataclasses
 from typing import Any
 
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, did_you_mean
 from nerfels.features.base import FeaturePipeline, Keypoints, PairMatches
 
 PRESETS: dict[str, str] = {
@@ -71,7 +71,7 @@ def _default_config(name: str):
         from nerfels.features.gt import GtConfig
 
         return GtConfig()
-    raise ConfigError(f"unknown feature preset {name!r}; choose one of {', '.join(PRESETS)}")
+    raise ConfigError(f"unknown feature preset {name!r}{did_you_mean(name, PRESETS)}; choose one of {', '.join(PRESETS)}")
 
 
 def get_config(name: str, **options: Any):
@@ -85,7 +85,8 @@ def get_config(name: str, **options: Any):
     unknown = sorted(set(options) - set(valid))
     if unknown:
         raise ConfigError(
-            f"feature preset {name!r} has no option {', '.join(unknown)}; its options are {', '.join(valid)}"
+            f"feature preset {name!r} has no option {', '.join(unknown)}"
+            f"{''.join(did_you_mean(u, valid) for u in unknown[:1])}; its options are {', '.join(valid)}"
         )
     return dataclasses.replace(config, **options)
 

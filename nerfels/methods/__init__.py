@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import importlib
 
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, did_you_mean
 from nerfels.methods.base import Method, MethodContext, MethodFactory, PoseResult
 
 # name -> module that registers it.  Add a line here when a method module is added.
@@ -55,7 +55,8 @@ def get_factory(name: str) -> MethodFactory:
     if name not in _FACTORIES and name in _BUILTIN_MODULES:
         importlib.import_module(_BUILTIN_MODULES[name])
     if name not in _FACTORIES:
-        raise ConfigError(f"unknown method {name!r}; available: {', '.join(available_methods())}")
+        raise ConfigError(f"unknown method {name!r}{did_you_mean(name, available_methods())}; "
+                          f"available: {', '.join(available_methods())}")
     return _FACTORIES[name]
 
 

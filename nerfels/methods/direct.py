@@ -185,10 +185,10 @@ class DirectConfig(Config):
     def __post_init__(self) -> None:
         for name, allowed in (("sigma_update", SIGMA_UPDATES), ("patch_grid", PATCH_GRIDS), ("channels", CHANNELS)):
             if getattr(self, name) not in allowed:
-                from nerfels.errors import ConfigError
+                from nerfels.errors import ConfigError, did_you_mean
 
                 raise ConfigError(f"direct option {name!r}: expected one of {', '.join(allowed)}, "
-                                  f"got {getattr(self, name)!r}")
+                                  f"got {getattr(self, name)!r}{did_you_mean(getattr(self, name), allowed)}")
         if self.patch_selection not in ("keypoints", "coverage"):
             from nerfels.errors import ConfigError
 

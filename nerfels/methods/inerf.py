@@ -77,7 +77,7 @@ from torch import Tensor
 
 from nerfels._config import Config, check_fields, setting
 from nerfels.data.frame import Frame
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, did_you_mean
 from nerfels.methods import register
 from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.options import config_options, parse_option
@@ -330,7 +330,7 @@ def split_options(options: dict[str, Any]) -> tuple[InerfConfig, str, dict[str, 
             keypoints = str(value)
             if keypoints not in KEYPOINT_SOURCES:
                 raise ConfigError(f"inerf option 'keypoints': expected one of {', '.join(KEYPOINT_SOURCES)}, "
-                                  f"got {value!r}")
+                                  f"got {value!r}{did_you_mean(value, KEYPOINT_SOURCES)}")
         elif key in _OWN:
             kw[key] = parse_option(_OWN[key], value, "inerf")
         else:

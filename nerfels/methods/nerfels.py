@@ -111,7 +111,7 @@ from typing import Any
 import numpy as np
 
 from nerfels.data.frame import Frame
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, did_you_mean
 from nerfels.methods.base import MethodContext, load_method_model
 from nerfels.methods.refine import PatchSource, PatchStage, register_patch_method
 
@@ -213,12 +213,12 @@ class NerfelSource(PatchSource):
 
         if options["renderer"] not in RENDERERS:
             raise ConfigError(f"{self.model_method} option 'renderer': expected one of {', '.join(RENDERERS)}, "
-                              f"got {options['renderer']!r}")
+                              f"got {options['renderer']!r}{did_you_mean(options['renderer'], RENDERERS)}")
         for key, allowed in (("mlp_view", MLP_VIEWS), ("view_from", VIEWS_FROM), ("bake_colour", COLOUR_MODES),
                              ("bake_density", DENSITY_MODES), ("geometry", GEOMETRIES), ("appearance", APPEARANCES)):
             if str(options.get(key, PATCH_DEFAULTS[key])) not in allowed:
                 raise ConfigError(f"{self.model_method} option {key!r}: expected one of {', '.join(allowed)}, "
-                                  f"got {options[key]!r}")
+                                  f"got {options[key]!r}{did_you_mean(options[key], allowed)}")
         # a bake option under a renderer that takes that part from the MLP changed nothing, silently
         for key, part, what in (("bake_density", 0, "density"), ("bake_colour", 1, "colour")):
             value = str(options.get(key, PATCH_DEFAULTS[key]))

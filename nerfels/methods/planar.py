@@ -20,13 +20,13 @@ class PlanarSource(PatchSource):
     defaults = {"patch_size": 32, "plane": "fronto"}
 
     def __init__(self, options, context):
-        from nerfels.errors import ConfigError
+        from nerfels.errors import ConfigError, did_you_mean
         from nerfels.solve.patches import PLANES
 
         super().__init__(options, context)
         if self.options["plane"] not in PLANES:  # fails here, not on the first pair
             raise ConfigError(f"planar option 'plane': expected one of {', '.join(PLANES)}, "
-                              f"got {self.options['plane']!r}")
+                              f"got {self.options['plane']!r}{did_you_mean(self.options['plane'], PLANES)}")
 
     def build(self, ref, query, chosen, stage=None):
         from nerfels.solve.patches import PlanarPatches, image_tensor

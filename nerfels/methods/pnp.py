@@ -38,7 +38,7 @@ import numpy as np
 
 from nerfels.data.frame import Frame
 from nerfels.data.pairs import pair_seed
-from nerfels.errors import ConfigError
+from nerfels.errors import ConfigError, did_you_mean
 from nerfels.features.base import FeaturePipeline, PairMatches
 from nerfels.methods import register
 from nerfels.methods.base import START_POSES, MethodContext, PoseResult
@@ -51,7 +51,21 @@ from nerfels.pose.pnp import PnPConfig, PnPResult, estimate_pnp
 _LIFT_PREFIX = "lift_"
 _ACCEPT_PREFIX = "accept_"
 _FEATURES_PREFIX = "features_"
-_UNKNOWN_OPTION = "unknown pnp option"  # make_pnp_stage recognises the error by it
+_UNKNOWN_OPTION = "unknown pnp option"  # nerfels.pipeline.options_taken recognises the error by it
+
+
+class UnknownPnPOption(ConfigError):
+    """An option neither PnP nor (where ``make_pnp_stage`` re-raises it) the method takes:
+    ``key`` and the ``valid`` names, so that a method adding its own names can suggest the
+    nearest of all of them."""
+
+    def __init__(self, key: str, valid: list[str], prefix: str = "", own: Sequence[str] = (), method: str = ""):
+        self.key, self.valid, self.own = key, list(valid), list(own)
+        near = did_you_mean(key, [*valid, *own])
+        text = f"{prefix}{_UNKNOWN_OPTION} {key!r}{near}; valid options: {', '.join(valid)}"
+        if own:
+            text += f"; or one of the {method} method's own options: {', '.join(own)}"
+        super().__init__(text)
 # PnPConfig.solver by the name a refining method takes it by (its ``solver`` is JointConfig's)
 _SOLVER_ALIAS = "pnp_solver"
 
@@ -135,7 +149,7 @@ def _split_options(options: dict[str, Any]) -> tuple[PnPConfig, LiftConfig, dict
     for key, value in rest.items():
         if _option_kind(key) != "features":
             valid = [name for table in tables for name in sorted(table)] + [_FEATURES_PREFIX + "<name>"]
-            raise ConfigError(f"{_UNKNOWN_OPTION} {key!r}; valid options: {', '.join(valid)}")
+            raise UnknownPnPOption(key, valid)
         feat_kw[key[len(_FEATURES_PREFIX):]] = value
     return PnPConfig(**kw[0], accept=ConfidenceConfig(**kw[2])), LiftConfig(**kw[1]), feat_kw
 
@@ -591,11 +605,8 @@ def make_pnp_stage(method: str, context: MethodContext, options: dict[str, Any],
     know either is a ConfigError that lists the method's ``own_options`` too."""
     try:
         stage = _pnp_method(dataclasses.replace(context, options=options))
-    except ConfigError as exc:
-        if str(exc).startswith(_UNKNOWN_OPTION):
-            raise ConfigError(f"{method}: {exc}; or one of the {method} method's own options: "
-                              f"{', '.join(own_options)}") from None
-        raise
+    except UnknownPnPOption as exc:  # the nearest of PnP's names and the method's own
+        raise UnknownPnPOption(exc.key, exc.valid, f"{method}: ", own_options, method) from None
     if context.pnp_memo is not None:  # innermost: a moved start moves the reused PnP pose
         stage = context.pnp_memo.wrap_stage(stage)
     if context.start == "gt":  # inside the perturbation: init_perturb_* then moves the truth (or the file's start)

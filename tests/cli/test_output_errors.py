@@ -54,7 +54,8 @@ def test_full_disk_is_one_line_and_leaves_the_old_file(scene, tmp_path, capsys, 
         raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
 
     monkeypatch.setattr(os, "fsync", full)
-    assert main(["pairs", str(scene / "seq"), "--out", str(out), "--max-pairs", "3"]) == 1
+    # --overwrite: the user asked for the file to be replaced; the full disk keeps it
+    assert main(["pairs", str(scene / "seq"), "--out", str(out), "--max-pairs", "3", "--overwrite"]) == 1
     _one_line(capsys, "No space left on device", "(disk full)")
     assert out.read_text() == "old\n" and [p.name for p in tmp_path.iterdir()] == ["pairs.csv"]
 

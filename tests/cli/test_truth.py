@@ -128,14 +128,15 @@ def test_input_errors_are_one_line_exit_1_and_write_nothing(room, tmp_path, caps
     assert not out.exists()
 
 
-def test_a_non_empty_out_needs_force(room, tmp_path, capsys):
+def test_a_non_empty_out_needs_overwrite_or_its_older_name_force(room, tmp_path, capsys):
     out = tmp_path / "out"
     out.mkdir()
     (out / "keep.txt").write_text("mine")
     argv = ["truth", str(room), "--ref", "0", "--query", "3", *GT, "--out", str(out)]
-    _fails(capsys, argv, str(out), "--force")
+    _fails(capsys, argv, str(out), "--overwrite")
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt"]
-    assert main([*argv, "--force"]) == 0
+    assert main([*argv, "--overwrite"]) == 0
+    assert main([*argv, "--force"]) == 0  # the flag's older name, as every command's --force
     assert sorted(p.name for p in out.iterdir()) == ["keep.txt", "truth.json", "truth.png"]
     assert (out / "keep.txt").read_text() == "mine"
 

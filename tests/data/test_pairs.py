@@ -453,9 +453,12 @@ def test_cli_writes_pairs_and_prints_a_summary(tmp_path, monkeypatch, capsys):
     assert summary.startswith("8 frames scanned, 27 pairs tested (1 of 28 skipped") and "11 found in [0.42, 0.8]" in summary
     assert "median overlap 0.70" in summary and str(out) in summary
 
-    assert main(argv + ["--max-pairs", "3", "--seed", "4", "--no-depth-check", "--combine", "min"]) == 0
+    # the same --out again: kept without --overwrite (STYLE principle 20), replaced with it
+    assert main(argv + ["--max-pairs", "3"]) == 1
+    assert "--overwrite" in capsys.readouterr().err and len(read_pairs_csv(out)) == 11
+    assert main(argv + ["--max-pairs", "3", "--seed", "4", "--no-depth-check", "--combine", "min", "--overwrite"]) == 0
     assert len(read_pairs_csv(out)) == 3
     assert "3 kept" in capsys.readouterr().out
     # Bad values are reported without a traceback.
-    assert main(argv + ["--pixel-stride", "0"]) == 1
+    assert main(argv + ["--pixel-stride", "0", "--overwrite"]) == 1
     assert "pixel_stride" in capsys.readouterr().err

@@ -81,7 +81,7 @@ def test_record_stops_in_one_line_when_the_disk_fills_during_the_recording(full_
     start = time.monotonic()
     done = subprocess.run(
         [sys.executable, "-m", "nerfels.cli", "record", str(seq), "--ref", "0", "--query", "1", "--method", "planar",
-         "--features", "gt", "--option", "iters=20", "--out", str(out)],
+         "--features", "gt", "--option", "iters=20", "--out", str(out), "--overwrite"],  # replacing it, as asked
         capture_output=True, text=True, timeout=120, env=env, cwd=root)
     took = time.monotonic() - start
     assert done.returncode == 1, (done.returncode, done.stdout, done.stderr)

@@ -18,7 +18,7 @@ import numpy as np
 from nerfels.data.frame import Sequence
 from nerfels.data.io import OpenRequest, resolve_K
 from nerfels.data.readers import hololens, scannet, sevenscenes, tum
-from nerfels.errors import ConfigError, DatasetError
+from nerfels.errors import ConfigError, DatasetError, did_you_mean
 
 
 @dataclass(frozen=True)
@@ -92,7 +92,8 @@ def open_sequence(
     if format is None:
         format = detect_format(root)
     if format not in FORMATS:
-        raise ConfigError(f"unknown dataset format {format!r}; expected one of {', '.join(FORMATS)}")
+        raise ConfigError(f"unknown dataset format {format!r}{did_you_mean(format, FORMATS)}; "
+                          f"expected one of {', '.join(FORMATS)}")
     return FORMATS[format].open(
         root, OpenRequest(resolve_K(K, "K argument"), resolve_K(K_depth, "K_depth argument"), max_frames)
     )
