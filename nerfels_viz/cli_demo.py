@@ -55,9 +55,10 @@ and writes into DIR: demo.rrd (the rerun recording: open it with `rerun demo.rrd
 demo.npz (the Recorder history, for replay without re-solving) and demo.json (errors,
 timings, steps).  Each is written to a temporary name and renamed when complete.
 A rerun replaces the files of the previous demo that DIR/demo.json names (the demo is
-rerun as it is: its outputs come from the shipped recipe and model with pinned numerics,
-the same bits each time); any other existing file at those paths, and a --scene folder
-that is not the demo scene, is kept (exit 1, before the solve) unless --overwrite.
+rerun as it is, `make demo`: its outputs come from the shipped recipe and model with
+pinned numerics, the same poses and errors each time, only the recording's ids and the
+timings new); any other existing file at those paths, and a --scene folder that is not
+the demo scene, is kept (exit 1, before the solve) unless --overwrite.
 Then it serves the viser app with that run loaded and prints its URL (Ctrl-C stops
 it); --headless stops after writing the files.
 
