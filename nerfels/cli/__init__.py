@@ -79,7 +79,9 @@ class OneLineParser(argparse.ArgumentParser):
 
         m = re.search(r"invalid choice: '([^']*)' \(choose from (.*)\)$", message)
         if m is not None:
-            message += did_you_mean(m.group(1), re.findall(r"'([^']*)'", m.group(2)))
+            # 'a', 'b' (Python 3.11); newer versions drop the quotes: a, b
+            names = re.findall(r"'([^']*)'", m.group(2)) or m.group(2).split(", ")
+            message += did_you_mean(m.group(1), names)
         self.exit(2, f"{self.prog}: error: {message} (see `{self.prog} --help`)\n")
 
 

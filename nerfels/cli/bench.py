@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from nerfels.cli._args import add_threads_argument, model_arg
+from nerfels.cli._args import add_overwrite_argument, add_threads_argument, model_arg
 
 NAME = "bench"
 HELP = "Run speed benchmarks (synthesis, pairs, features, PnP, rendering) and write JSON."
@@ -39,8 +39,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "(repeatable; a candidate for new defaults, beside the paper preset)")
     add_threads_argument(p, "torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
-    p.add_argument("--overwrite", action="store_true",
-                   help="replace --out where it exists (without it an existing one is kept: exit 1)")
+    add_overwrite_argument(p, "the --out JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from nerfels.cli._args import add_overwrite_argument
+
 NAME = "degrade"
 HELP = "Copy a `nerfels synth` sequence with exposure, depth noise/edges/shift, blur or rolling shutter planted."
 EPILOG = """\
@@ -39,8 +41,7 @@ def add_arguments(parser) -> None:
                         help="a named set of causes (repeatable; see below)")
     parser.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="items",
                         help="one DegradeConfig field (repeatable; overrides the presets)")
-    parser.add_argument("--overwrite", "--force", action="store_true", dest="overwrite",
-                        help="replace a non-empty OUT (without it an existing one is kept: exit 1)")
+    add_overwrite_argument(parser, "a non-empty OUT (--force: the same, its older name)", "--force")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 
+from nerfels.cli._args import add_overwrite_argument
 from nerfels.cli._mining import add_mining_arguments, mining_config_from_args
 
 NAME = "mine"
@@ -32,9 +33,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--paper", action="store_true",
                         help="start from the paper's settings (80 px crops, every observation, no cap) instead of the CPU default")
     parser.add_argument("--seed", type=int, default=None, help="seed of the validation split (default 0)")
-    parser.add_argument("--overwrite", "--force", action="store_true", dest="overwrite",
-                        help="recompute and replace MINED, even one with the same settings (without it a set with "
-                             "the same settings is reused and one with other settings kept: exit 1, before mining)")
+    add_overwrite_argument(parser, "MINED, recomputed even with the same settings (which are otherwise reused; "
+                                   "--force: the same, its older name)", "--force")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     add_mining_arguments(parser)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from nerfels.cli._args import add_overwrite_argument
+
 NAME = "synth"
 HELP = "Render a synthetic RGB-D sequence (7-Scenes layout) with exact ground truth."
 EPILOG = """\
@@ -33,8 +35,7 @@ def add_arguments(parser) -> None:
     parser.add_argument("--mesh", metavar="FILE", help="render this mesh (.ply/.obj/...) on an orbit instead of a room")
     parser.add_argument("--up", choices=("x", "y", "z"), default="z", help="the mesh's up axis for the orbit (default z)")
     parser.add_argument("--workers", type=int, default=None, help="frames rendered at once (default: one per CPU, at most 4)")
-    parser.add_argument("--overwrite", "--force", action="store_true", dest="overwrite",
-                        help="replace a non-empty OUT (without it an existing one is kept: exit 1)")
+    add_overwrite_argument(parser, "a non-empty OUT (--force: the same, its older name)", "--force")
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
