@@ -10,7 +10,7 @@
 #   demo    `make demo`'s command, `nerfels demo`, twice from a fresh folder (--headless), then once
 #           serving and stopped by SIGINT after the viewer line: each must exit 0 (130 for the
 #           served one) and the second replace the first's files (OUT/demo.txt)
-#   sigint  scripts/sigint_abort.py: SIGINT at a uniform 2..20 s (TREE=main: the tree of 6f9e930,
+#   sigint  scripts/sigint_abort.py: SIGINT at a uniform LO..HI s (default 2..20) (TREE=main: the tree of 6f9e930,
 #           else this one) into `solve S 0 -> 4 --method planar --option iters=10000 --record
 #           --save-history`, N=50 tries (OUT/sig-TREE.jsonl); an abort is rc -6 / "terminate called"
 set -u
@@ -38,12 +38,16 @@ if has before; then
   fail_before "$REV" "$OUT/new" "test_" $NEW_RUN
   # shellcheck disable=SC2086
   fail_before "$REV" "$OUT/changed" "$KC" $CHANGED
+  # the README's Python block with no thread variable against `nerfels solve` (slow: two solves, ~5 min there)
+  fail_before "$REV" "$OUT/readme" "prints_what_solve_prints" tests/test_readme.py
 fi
 if has after; then
   # shellcheck disable=SC2086
   (nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider $NEW 2>&1 | tail -2
    nice -n 10 env OMP_NUM_THREADS=1 PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider $CHANGED -k "$KC" 2>&1 \
-     | tail -2) | tee "$OUT/after.txt"
+     | tail -2
+   nice -n 10 env PYTHONPATH=$PWD "$PY" -m pytest -q -p no:cacheprovider tests/test_readme.py 2>&1 | tail -1) \
+    | tee "$OUT/after.txt"
 fi
 if has demo; then
   D="$OUT/demo-cwd"
@@ -80,14 +84,17 @@ if has sigint; then
   if [ "$TREE" = main ]; then
     rm -rf "$OUT/main" && mkdir -p "$OUT/main" && git archive "$REV" | tar -x -C "$OUT/main"
     (cd "$OUT" && OVERWRITE=0 PYTHONPATH="$PWD/main" "$PY" "$OLDPWD/scripts/sigint_abort.py" S sig-main "${N:-50}" \
-       > sig-main.jsonl)
+       ${LO:-2} ${HI:-20} > sig-main.jsonl)
   else
-    (cd "$OUT" && PYTHONPATH="$OLDPWD" "$PY" "$OLDPWD/scripts/sigint_abort.py" S sig-here "${N:-50}" > sig-here.jsonl)
+    (cd "$OUT" && PYTHONPATH="$OLDPWD" "$PY" "$OLDPWD/scripts/sigint_abort.py" S sig-here "${N:-50}" ${LO:-2} ${HI:-20} \
+       > sig-here.jsonl)
   fi
   "$PY" -c '
 import json, sys
 rows = [json.loads(l) for l in open(sys.argv[1])]
-print(f"{len(rows)} tries: {sum(r[\"abort\"] for r in rows)} aborts, {sum(r[\"rc\"] == 130 for r in rows)} exit 130, "
-      f"{sum(r[\"unchanged\"] for r in rows)} left the outputs unchanged, {sum(bool(r[\"tmp_left\"]) for r in rows)} left a temporary")
+n = {k: sum(bool(r[k]) for r in rows) for k in ("abort", "unchanged", "tmp_left")}
+n["exit130"] = sum(r["rc"] == 130 for r in rows)
+print("%d tries: %d aborts, %d exit 130, %d left the outputs unchanged, %d left a temporary"
+      % (len(rows), n["abort"], n["exit130"], n["unchanged"], n["tmp_left"]))
 ' "$OUT/sig-$TREE.jsonl" | tee "$OUT/sig-$TREE.txt"
 fi
