@@ -5,13 +5,14 @@
 #   PARTS=sigint bash scripts/results_user18.sh        # item 5: 50 Ctrl-Cs of solve --record --save-history
 #
 #   before  the session's new and changed tests copied over `git archive` of main 6f9e930 and run
-#           there (fail_before): every one must fail there (OUT/{imports,new,changed}/before.txt)
+#           there (fail_before): all but one must fail there, the guard that a far name gets no guess
+#           (OUT/{imports,new,changed,readme}/before.txt; readme: ~5 min)
 #   after   the same tests here: every one must pass (OUT/after.txt)
 #   demo    `make demo`'s command, `nerfels demo`, twice from a fresh folder (--headless), then once
-#           serving and stopped by SIGINT after the viewer line: each must exit 0 (130 for the
-#           served one) and the second replace the first's files (OUT/demo.txt)
-#   sigint  scripts/sigint_abort.py: SIGINT at a uniform LO..HI s (default 2..20) (TREE=main: the tree of 6f9e930,
-#           else this one) into `solve S 0 -> 4 --method planar --option iters=10000 --record
+#           serving and stopped by SIGINT after the viewer line: each exits 0 (the served demo
+#           returns 0 on Ctrl-C, as on main) and the second replaces the first's files (OUT/demo.txt)
+#   sigint  scripts/sigint_abort.py: SIGINT at a uniform LO..HI s (default 2..20) (TREE=main: the
+#           tree of 6f9e930, else this one) into `solve S 0 -> 4 --method planar --option iters=10000 --record
 #           --save-history`, N=50 tries (OUT/sig-TREE.jsonl); an abort is rc -6 / "terminate called"
 set -u
 cd "$(dirname "$0")/.."
