@@ -32,7 +32,8 @@ rrd, npz = os.path.join(outdir, "r.rrd"), os.path.join(outdir, "h.npz")
 def cmd(iters: int, overwrite: bool) -> list[str]:
     return ["nice", "-n", "10", sys.executable, "-m", "nerfels.cli", "solve", seq, "--ref", "0", "--query", "4",
             "--features", "gt", "--method", "planar", "--option", f"iters={iters}", "--option", "solver=adam",
-            "--threads", "1", "--record", rrd, "--save-history", npz] + (["--overwrite"] if overwrite and OVERWRITE else [])
+            "--threads", "1", "--record", rrd, "--save-history", npz] + (
+                ["--overwrite"] if overwrite and OVERWRITE else [])
 
 
 def md5(path: str) -> str | None:
@@ -58,5 +59,6 @@ for i in range(n):
     rc = p.returncode
     left = sorted(f for f in os.listdir(outdir) if f.endswith(".tmp"))
     print(json.dumps({"try": i, "after_s": round(after, 2), "rc": rc, "exit_s": round(time.monotonic() - t1, 2),
-                      "abort": "terminate called" in err or rc in (-6, 134), "unchanged": (md5(rrd), md5(npz)) == before,
+                      "abort": "terminate called" in err or rc in (-6, 134),
+                      "unchanged": (md5(rrd), md5(npz)) == before,
                       "tmp_left": left, "tail": err.strip().splitlines()[-12:]}), flush=True)

@@ -159,7 +159,8 @@ def parse_degrade_options(items: list[str] | tuple[str, ...], presets: list[str]
     kwargs: dict = {}
     for name in presets:
         if name not in PRESETS:
-            raise ConfigError(f"degrade: unknown preset {name!r}{did_you_mean(name, PRESETS)} (known: {', '.join(PRESETS)})")
+            raise ConfigError(f"degrade: unknown preset {name!r}{did_you_mean(name, PRESETS)} "
+                              f"(known: {', '.join(PRESETS)})")
         kwargs.update(PRESETS[name])
     for item in items:
         key, sep, value = item.partition("=")
@@ -419,7 +420,8 @@ def write_degraded_sequence(src: str | Path, out: str | Path, config: DegradeCon
     if out.exists() and not out.is_dir():
         raise DatasetError(out, "exists and is not a folder")
     if out.is_dir() and any(out.iterdir()) and not (out / DEGRADE_FILE).exists() and not force:
-        raise DatasetError(out, f"folder is not empty and holds no {DEGRADE_FILE}; pass force=True (the CLI's --overwrite) to replace it")
+        raise DatasetError(out, f"folder is not empty and holds no {DEGRADE_FILE}; pass force=True (the CLI's "
+                                f"--overwrite) to replace it")
     n = int(info["frames"])
     room = _room(info, src) if config.renders else None
     out.parent.mkdir(parents=True, exist_ok=True)

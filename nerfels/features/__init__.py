@@ -71,7 +71,8 @@ def _default_config(name: str):
         from nerfels.features.gt import GtConfig
 
         return GtConfig()
-    raise ConfigError(f"unknown feature preset {name!r}{did_you_mean(name, PRESETS)}; choose one of {', '.join(PRESETS)}")
+    raise ConfigError(f"unknown feature preset {name!r}{did_you_mean(name, PRESETS)}; "
+                      f"choose one of {', '.join(PRESETS)}")
 
 
 def get_config(name: str, **options: Any):

@@ -52,22 +52,25 @@ _LIFT_PREFIX = "lift_"
 _ACCEPT_PREFIX = "accept_"
 _FEATURES_PREFIX = "features_"
 _UNKNOWN_OPTION = "unknown pnp option"  # nerfels.pipeline.options_taken recognises the error by it
+# PnPConfig.solver by the name a refining method takes it by (its ``solver`` is JointConfig's)
+_SOLVER_ALIAS = "pnp_solver"
 
 
 class UnknownPnPOption(ConfigError):
     """An option neither PnP nor (where ``make_pnp_stage`` re-raises it) the method takes:
     ``key`` and the ``valid`` names, so that a method adding its own names can suggest the
-    nearest of all of them."""
+    nearest of all of them.  Pickles with its fields (an eval worker hands it back)."""
 
-    def __init__(self, key: str, valid: list[str], prefix: str = "", own: Sequence[str] = (), method: str = ""):
-        self.key, self.valid, self.own = key, list(valid), list(own)
+    def __init__(self, key: str, valid: Sequence[str], prefix: str = "", own: Sequence[str] = (), method: str = ""):
+        self.key, self.valid, self.own, self.prefix, self.method = key, list(valid), list(own), prefix, method
         near = did_you_mean(key, [*valid, *own])
         text = f"{prefix}{_UNKNOWN_OPTION} {key!r}{near}; valid options: {', '.join(valid)}"
         if own:
             text += f"; or one of the {method} method's own options: {', '.join(own)}"
         super().__init__(text)
-# PnPConfig.solver by the name a refining method takes it by (its ``solver`` is JointConfig's)
-_SOLVER_ALIAS = "pnp_solver"
+
+    def __reduce__(self):
+        return type(self), (self.key, self.valid, self.prefix, self.own, self.method)
 
 
 def split_stage_options(options: dict[str, Any], own: dict[str, Any], perturb: dict[str, Any], stage: str

@@ -92,3 +92,17 @@ def test_the_api_names_the_near_miss_of_a_keyword():
         from nerfels.methods import get_method
 
         get_method("planar", nerfels.context(features="gt", options={"n_selct": 24}))
+
+
+def test_the_unknown_option_error_survives_a_worker_s_pickle():
+    # an eval worker that cannot build its method hands the error back to the main process
+    import pickle
+
+    from nerfels.methods import get_method
+    from nerfels.methods.base import MethodContext
+
+    with pytest.raises(NerfelsError) as exc:
+        get_method("planar", MethodContext(features="gt", options={"n_selct": 24}))
+    again = pickle.loads(pickle.dumps(exc.value))
+    assert type(again) is type(exc.value) and str(again) == str(exc.value)
+    assert "(did you mean 'n_select'?)" in str(again)
