@@ -52,3 +52,42 @@ def test_too_few_matches_is_a_reason_not_a_pose(hat):
     d, _ = _pair(n=6, outliers=0.0)
     est, info = hat.depth_free(d)
     assert est is None and "matches" in info["reason"]
+
+
+def _rigid(seed):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.random(random_state=seed).as_matrix()
+    T[:3, 3] = np.random.default_rng(seed).normal(size=3)
+    return T
+
+
+def test_a_runs_estimates_are_its_solved_pairs_only(hat, tmp_path):
+    """A failed pair's recorded pose (PnP's fallback, a start) is no estimate of the pair: only
+    ``status == ok`` records enter the hat (session 18)."""
+    import json
+
+    pairs = [{"ref": "a", "query": "b", "status": "ok", "T_query_ref": _rigid(1).tolist()},
+             {"ref": "a", "query": "c", "status": "failed", "T_query_ref": _rigid(2).tolist()},
+             {"ref": "b", "query": "c", "status": "ok", "T_query_ref": None}]
+    (tmp_path / "results.json").write_text(json.dumps({"pairs": pairs}))
+    got = hat._run(str(tmp_path / "results.json"))
+    assert list(got) == [("a", "b")]
+    np.testing.assert_array_equal(got["a", "b"], _rigid(1))
+
+
+def test_the_truth_is_t_query_ref(hat, monkeypatch):
+    """``T``'s pose of a pair (ref, query) maps the reference camera into the query's:
+    ``inv(T_world_query) @ T_world_ref`` (a point of the reference camera lands where the query
+    camera sees it), computed here with ``np.linalg.inv``."""
+    import nerfels.data.readers as readers
+
+    class Frame:
+        def __init__(self, T):
+            self.T_world_cam = T
+
+    seq = {"r": Frame(_rigid(3)), "q": Frame(_rigid(4))}
+    monkeypatch.setattr(readers, "open_sequence", lambda dataset: seq)
+    T = hat._truth("any", [("r", "q")])["r", "q"]
+    np.testing.assert_allclose(T, np.linalg.inv(_rigid(4)) @ _rigid(3), atol=1e-12)
+    X_ref = np.array([0.3, -0.2, 2.0, 1.0])
+    np.testing.assert_allclose(T @ X_ref, np.linalg.inv(_rigid(4)) @ (_rigid(3) @ X_ref), atol=1e-12)

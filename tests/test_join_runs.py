@@ -56,3 +56,17 @@ def test_join_refuses_what_would_make_another_run(jr, tmp_path, case, match):
         jr.join([json.loads((tmp_path / n / "results.json").read_text()) for n in "ab"], ["a", "b"],
                  [(None, "r", q) for q in ["q0", "q1", "q2", "q3"]], set())
     assert jr.main([str(tmp_path / "j"), a, b, "--pairs", csv]) == 1
+
+
+def test_join_refuses_parts_of_another_dataset(jr, tmp_path):
+    """Two runs of one config on different sequences are not one run (session 18)."""
+    a = _part(tmp_path / "a", ["q0", "q1"])
+    b = _part(tmp_path / "b", ["q2", "q3"])
+    doc = json.loads((tmp_path / "b" / "results.json").read_text())
+    (tmp_path / "b" / "results.json").write_text(json.dumps({**doc, "dataset": "other"}))
+    csv = _pairs(tmp_path / "p.csv", ["q0", "q1", "q2", "q3"])
+    with pytest.raises(ValueError, match=r"^b: dataset 'other', the first part's 'd'$"):
+        jr.join([json.loads((tmp_path / n / "results.json").read_text()) for n in "ab"], ["a", "b"],
+                [(None, "r", q) for q in ["q0", "q1", "q2", "q3"]], set())
+    assert jr.main([str(tmp_path / "j"), a, b, "--pairs", csv]) == 1
+    assert not (tmp_path / "j").exists()

@@ -45,3 +45,31 @@ def test_sign_test_and_summary(ts):
     s = ts.summarise([0.9, 1.0, 1.2], [0.95, 1.05, 1.1], [1.0, 2.0, 3.0])
     assert (s["n"], s["projection_above_1"], s["median_ratio"], s["median_angle_deg"]) == (3, 2, 1.0, 2.0)
     assert s["sign_p"] == pytest.approx(1.0)
+
+
+def test_run_figures_read_each_solved_pair_against_its_truth(ts):
+    """A run whose solved poses are the truth with the translation 1.05 times as long reads a
+    ratio and a projection of 1.05 and a direction angle of 0, whatever the frames' poses; a
+    failed pair (its pose a fallback 3 times as long) is not counted (session 18)."""
+    from scipy.spatial.transform import Rotation
+
+    class Frame:
+        def __init__(self, seed):
+            self.T_world_cam = _pose(Rotation.random(random_state=seed).as_matrix(),
+                                     np.random.default_rng(seed).normal(size=3))
+
+    seq = {f"f{k}": Frame(k) for k in range(4)}
+
+    def rec(ref, query, scale, status="ok"):
+        T = np.linalg.inv(seq[query].T_world_cam) @ seq[ref].T_world_cam  # T_query_ref
+        T[:3, 3] *= scale
+        return {"ref": ref, "query": query, "status": status, "T_query_ref": T.tolist()}
+
+    results = {"pairs": [rec("f0", "f1", 1.05), rec("f1", "f2", 1.05), rec("f0", "f3", 3.0, "failed"),
+                         rec("f2", "f3", 1.05)]}
+    s = ts.run_figures(seq, results)
+    assert s["n"] == 3
+    assert s["median_ratio"] == pytest.approx(1.05, abs=1e-12)
+    assert s["median_projection"] == pytest.approx(1.05, abs=1e-12)
+    assert s["median_angle_deg"] == pytest.approx(0.0, abs=1e-5)
+    assert s["projection_above_1"] == 3

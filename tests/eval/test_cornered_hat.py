@@ -197,3 +197,110 @@ def test_input_errors():
         ch.fit_hat(c, shared=[("A", "Z")])
     with pytest.raises(ValueError, match="too few"):
         ch.fit_hat({k: v[:3] for k, v in c.items()})
+
+
+# -- session 18: what its plants found untested (docs/testing.md "Session 18") ------------------------
+
+
+def test_outlier_pairs_flag_exactly_the_rows_beyond_the_chi2_point_on_d_dof():
+    """The flag is ``m2 > chi2.ppf(level, d)`` with ``m2`` the squared Mahalanobis distance under
+    the difference's robust median and covariance, ``d`` the coordinates' dimension (2 here, not
+    3): rows planted at m2 between the 2- and 3-dof points (13.8 and 16.3) must be flagged; P and
+    E identical, so only T's two differences can flag (their own difference is 0)."""
+    rng = np.random.default_rng(11)
+    n, level = 20000, 0.999
+    S = np.array([[1.0, 0.4], [0.4, 0.5]])
+    g = rng.multivariate_normal([0.0, 0.0], S, n)
+    q2, q3 = chi2.ppf(level, 2), chi2.ppf(level, 3)
+    L = np.linalg.cholesky(S)
+    for k, m2 in enumerate(np.linspace(q2 + 0.4, q3 - 0.4, 8)):  # planted between the two points
+        u = np.array([math.cos(k), math.sin(k)])
+        g[k] = L @ (math.sqrt(m2) * u)
+    coords = {"T": g, "P": np.zeros((n, 2)), "E": np.zeros((n, 2))}
+    bad = ch.outlier_pairs(coords, level)
+    med, C = ch.robust_covariance(g)  # the documented statistic, inverted here by np.linalg.inv
+    r = g - med
+    m2 = np.einsum("pi,ij,pj->p", r, np.linalg.inv(C), r)
+    np.testing.assert_array_equal(bad, m2 > q2)
+    assert bad[:8].all()  # the planted rows, each beyond 2 dof's point and within 3 dof's
+    assert 0.0005 < bad[8:].mean() < 0.002  # the Gaussian rest: about 1 - level of them
+
+
+def test_a_negative_fitted_variance_is_reported_signed():
+    """B = A + u and C = A - u: C_AB = C_AC = Cov(u), C_BC = 4 Cov(u), so the closed form gives
+    S_A = -Cov(u), S_B = S_C = 2 Cov(u).  ``sd`` and ``total`` keep the sign (a negative variance
+    says an independence does not hold; a positive figure would hide it)."""
+    rng = np.random.default_rng(3)
+    x = rng.standard_normal((200, 3))
+    u = rng.standard_normal((200, 3)) * [0.5, 1.0, 2.0]
+    fit = ch.fit_hat({"A": x, "B": x + u, "C": x - u})
+    Cu = np.cov(u, rowvar=False)
+    np.testing.assert_allclose(fit.covariances["A"], -Cu, atol=1e-12)
+    np.testing.assert_allclose(fit.sd("A"), -np.sqrt(np.diag(Cu)), rtol=1e-12)
+    np.testing.assert_allclose(fit.sd("B"), np.sqrt(2 * np.diag(Cu)), rtol=1e-12)
+    assert fit.total("A") == pytest.approx(-math.sqrt(np.trace(Cu)), rel=1e-12)
+    assert fit.total("C") == pytest.approx(math.sqrt(2 * np.trace(Cu)), rel=1e-12)
+    assert fit.to_dict()["total"]["A"] < 0
+
+
+def test_interval_is_the_central_percentile_interval():
+    # 0..1000: the 2.5th and 97.5th percentiles are 25 and 975 exactly; NaN draws left out
+    # (numpy's percentile interpolates: 2.5% of 1000 is 25 up to rounding, 1e-12)
+    assert ch.interval(range(1001)) == pytest.approx((25.0, 975.0), abs=1e-12)
+    assert ch.interval([math.nan, *range(1001), math.nan]) == pytest.approx((25.0, 975.0), abs=1e-12)
+    assert ch.interval(range(1001), level=0.5) == pytest.approx((250.0, 750.0), abs=1e-12)
+
+
+def test_median_norm_clips_a_negative_eigenvalue_to_zero():
+    """diag(4, -9, 0) is psd'd to diag(4, 0, 0): |e| is 2 |z|, median 2 * 0.67449 (a -9 taken as
+    +9 reads 3x more on its axis)."""
+    m = ch.median_norm(np.diag([4.0, -9.0, 0.0]), samples=400_000)
+    assert m == pytest.approx(ch.median_norm(np.diag([4.0, 0.0, 0.0]), samples=400_000), rel=1e-12)
+    assert abs(m / (2 * 0.6744897501960817) - 1) < 0.01
+
+
+def test_floor_ratio_divides_by_the_median_of_pnps_errors():
+    # errors of norms 1, 2, 3, 4, 100: median 3 (a mean reads 22)
+    d = np.array([[1.0, 0, 0], [0, 2.0, 0], [0, 0, 3.0], [4.0, 0, 0], [0, 100.0, 0]])
+    S = 0.3 ** 2 * np.eye(3)
+    fr = ch.floor_ratio(S, d)
+    assert fr["median_pnp_vs_truth"] == 3.0
+    assert fr["ratio"] == pytest.approx(ch.median_norm(S) / 3.0, rel=1e-12)
+
+
+def test_required_scale_above_one_for_a_goal_above_one():
+    # the closed form of test_required_scale_closed_form with goal 1.5: k = 1.60 (> 1, the bracket widens)
+    t, p, g = 0.2, 0.4, 1.5
+    k = ch.required_scale(t ** 2 * np.eye(3), p ** 2 * np.eye(3), g)
+    assert abs(k - math.sqrt(g ** 2 * (t ** 2 + p ** 2) - t ** 2) / p) < 2e-3 and k > 1.5
+
+
+def test_combine_weights_with_a_declared_cross_term_closed_form():
+    """Two 1-d estimators with variances a^2, b^2 and a declared covariance c: the GLS weight of
+    A is (b^2 - c) / (a^2 + b^2 - 2c) (0.7 / 0.65 here, above 1: B's error is mostly A's), not
+    the independent 1/a^2 / (1/a^2 + 1/b^2) = 0.8."""
+    a2, b2, c = 0.25, 1.0, 0.3
+    fit = ch.HatFit(names=("T", "A", "B"), shared=(("A", "B"),),
+                    covariances={"T": np.array([[0.01]]), "A": np.array([[a2]]), "B": np.array([[b2]])},
+                    cross={("A", "B"): np.array([[c]])}, observed={}, fitted={}, means={}, robust=False,
+                    n_pairs=0, dof=0)
+    coords = {"T": np.zeros((2, 1)), "A": np.array([[1.0], [2.0]]), "B": np.array([[3.0], [-1.0]])}
+    x, w = ch.combine(coords, fit, ["A", "B"])
+    wa = (b2 - c) / (a2 + b2 - 2 * c)
+    np.testing.assert_allclose(w[:, 0, 0], [wa, 1 - wa], atol=1e-12)
+    np.testing.assert_allclose(x[:, 0], wa * coords["A"][:, 0] + (1 - wa) * coords["B"][:, 0], atol=1e-12)
+
+
+def test_direction_coordinates_at_a_centre_along_an_axis():
+    """The tangent basis is built from the axis least aligned with the centre: a centre along x,
+    y or z (a camera moving straight ahead) gives a finite chart whose length is the angle."""
+    rng = np.random.default_rng(8)
+    for axis in range(3):
+        t0 = np.tile(np.eye(3)[axis] * 0.3, (10, 1))
+        B = ch.tangent_basis(t0 / 0.3)
+        np.testing.assert_allclose(np.einsum("pij,pik->pjk", B, B), np.tile(np.eye(2), (10, 1, 1)), atol=1e-12)
+        np.testing.assert_allclose(np.einsum("pij,pi->pj", B, t0), 0.0, atol=1e-12)
+        t = t0 + rng.standard_normal((10, 3)) * 0.02
+        c = ch.direction_coordinates(t, t0)
+        cosang = (t @ np.eye(3)[axis]) / np.linalg.norm(t, axis=1)
+        np.testing.assert_allclose(np.linalg.norm(c, axis=1), np.degrees(np.arccos(cosang)), atol=1e-7)

@@ -196,3 +196,90 @@ def test_holo22_first_three_pairs_are_disputed(shared_data):
         assert rec.verdict == "disputed", rec
         assert rec.epipolar.chi2 > 50  # the exact room with SIFT reads ~11
         assert 0.02 < rec.epipolar.r_deg < 1.0
+
+
+# -- session 18: what its plants found untested (docs/testing.md "Session 18") ------------------------
+
+
+def test_each_check_is_tested_at_the_chi2_point_of_its_own_dof(rooms):
+    """The depth-free check has 5 dof (its point 11.07 at 95%), the depth check 6 (12.59).  With
+    ``chi2_scale`` set so the planted pair's divided chi2 lands between the two points, the
+    epipolar verdict must be ``disputed`` (a 6-dof point would call it consistent) and the
+    reprojection one ``consistent`` (a 5-dof point would dispute it); the p-values are the
+    chi2 survival function at the divided value on each dof."""
+    from scipy.stats import chi2
+
+    exact, planted = rooms
+    seq, seq_p = open_sequence(exact), open_sequence(planted)
+    r, q = PAIRS[2]
+    st = _gt_matches(seq, r, q)
+    rec = _check(st, seq_p, r, q)
+    c_epi, c_rep = rec.epipolar.chi2, rec.reprojection.chi2
+    assert chi2_point(5, 0.95) < 11.6 < 12.0 < chi2_point(6, 0.95)
+    assert c_epi > 11.6 and c_rep > 12.0  # the scales below are at least 1
+    e = _check(st, seq_p, r, q, TruthConfig(chi2_scale=c_epi / 11.6)).epipolar
+    assert e.verdict == "disputed" and e.dof == 5 and e.p == pytest.approx(chi2.sf(11.6, 5), rel=1e-9)
+    e = _check(st, seq_p, r, q, TruthConfig(chi2_scale=c_epi / 10.5)).epipolar
+    assert e.verdict == "consistent"
+    d = _check(st, seq_p, r, q, TruthConfig(chi2_scale=c_rep / 12.0)).reprojection
+    assert d.verdict == "consistent" and d.dof == 6 and d.p == pytest.approx(chi2.sf(12.0, 6), rel=1e-9)
+    d = _check(st, seq_p, r, q, TruthConfig(chi2_scale=c_rep / 13.0)).reprojection
+    assert d.verdict == "disputed"
+
+
+def test_the_depth_check_counts_matches_and_measures_centimetres(rooms):
+    """``reprojection.n`` is the inliers with depth (a match gives two residuals, counted once);
+    ``t_cm`` is the distance between the truth's and the optimum's translations in cm."""
+    exact, planted = rooms
+    seq, seq_p = open_sequence(exact), open_sequence(planted)
+    r, q = PAIRS[3]
+    st = _gt_matches(seq, r, q)
+    rec = _check(st, seq_p, r, q)
+    P = np.where(st.lifted.valid[:, None], st.lifted.points, np.nan)[st.inliers]
+    with_depth = int((np.isfinite(P).all(1) & (P[:, 2] > 0)).sum())
+    assert rec.reprojection.n == with_depth and with_depth >= 80
+    assert rec.epipolar.n == rec.n_inliers == int(st.inliers.sum())
+    t_cm = 100.0 * np.linalg.norm(rec.T_reprojection[:3, 3] - rec.T_truth[:3, 3])
+    assert rec.reprojection.t_cm == pytest.approx(t_cm, rel=1e-9) and t_cm > 0.01
+
+
+def test_auto_without_depth_selects_by_the_truth_and_min_matches_is_enough(rooms):
+    """``auto`` takes PnP's inliers only where the reference has depth: given inliers but no
+    depth, the depth-free selection (matches within 3 px of the truth's lines) is used; ``pnp``
+    takes them as given.  ``min_matches`` inliers (15) decide, one fewer reads unknown."""
+    exact, _ = rooms
+    seq = open_sequence(exact)
+    r, q = PAIRS[0]
+    st = _gt_matches(seq, r, q)
+    a, b = seq[r], seq[q]
+    T = relative_pose(a.T_world_cam, b.T_world_cam)
+    m = st.matches
+    given = np.zeros(len(m.xy_ref), bool)
+    given[:20] = True
+    free = check_matches(m.xy_ref, m.xy_query, a.K, b.K, T)
+    auto = check_matches(m.xy_ref, m.xy_query, a.K, b.K, T, inliers=given)
+    assert auto.n_inliers == free.n_inliers > 80 and auto.reprojection is None
+    assert check_matches(m.xy_ref, m.xy_query, a.K, b.K, T, inliers=given,
+                         config=TruthConfig(inliers="pnp")).n_inliers == 20
+    n_min = TruthConfig().min_matches
+    at = check_matches(m.xy_ref[:n_min], m.xy_query[:n_min], a.K, b.K, T)
+    assert at.n_inliers == n_min and at.verdict != "unknown"
+    below = check_matches(m.xy_ref[:n_min - 1], m.xy_query[:n_min - 1], a.K, b.K, T)
+    assert below.verdict == "unknown"
+
+
+def test_summary_medians_are_over_the_decided_pairs_only():
+    """An ``unknown`` record carries its inlier count (and nothing else): the medians of the
+    decided pairs' figures must not take it in (decided n 40, 50, 60: median 50; with the
+    unknown's 3 it would read 45)."""
+    def rec(verdict, n, chi2):
+        e = {"verdict": verdict, "reason": "3 PnP inliers of 9 matches (15 needed)" if verdict == "unknown" else None,
+             "n": n, "median_px_truth": None, "median_px_optimum": None, "scale_px": None, "chi2": chi2,
+             "dof": None if chi2 is None else 5, "p": None, "lr": None, "chi2_scale": 1.0, "r_deg": None,
+             "sigma_r_deg": None, "t_dir_deg": None, "t_cm": None}
+        return {"ref": "a", "query": "b", "verdict": verdict, "epipolar": e, "reprojection": None}
+
+    s = summarise([rec("consistent", 40, 3.0), rec("disputed", 50, 40.0), rec("disputed", 60, 90.0),
+                   rec("unknown", 3, None)])
+    assert s["epipolar"]["median_n"] == 50.0 and s["epipolar"]["median_chi2"] == 40.0
+    assert s["counts"] == {"consistent": 1, "disputed": 2, "unknown": 1}

@@ -95,6 +95,11 @@ def test_regridding_removes_the_start_dependence_on_exact_data(runs):
                                                                                      for r in rg["rounds"])
         np.testing.assert_array_equal(out[3, name].T_query_ref, np.asarray(last["T_query_ref"]))
         assert out[3, name].extras["refine"]["iterations"] == last["iterations"]  # the kept round's summary
+        # the first solve is the regrid=0 solve from the same start: its iterations and its
+        # starting loss are the run's, bit for bit; the final loss is the kept round's (session 18)
+        assert rg["first"]["iterations"] == out[0, name].extras["iterations"]
+        assert out[3, name].extras["loss_initial"] == out[0, name].extras["loss_initial"]
+        assert out[3, name].extras["loss_final"] == out[3, name].extras["refine"]["loss_final"]
 
 
 def test_the_end_is_a_fixed_point(wall, runs):
