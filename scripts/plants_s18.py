@@ -88,6 +88,13 @@ PLANTS = [
      "loss_initial=first.loss_initial,", "loss_initial=res.loss_initial,", REGRID_METHOD_T),
     ("regrid: the method's iterations without the rounds'", REFINE,
      "            iters += out.iterations\n", "", REGRID_METHOD_T),
+    ("regrid: a round run coarse to fine without its blurred level inputs", REFINE,
+     "        if self.joint.blur_sigmas:\n            stage = JointRefinement(",
+     "        if False:\n            stage = JointRefinement(", REGRID_METHOD_T),
+    ("regrid: a round's keypoint scale measured at its start, not at PnP's own pose", REFINE,
+     "st_r = dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T_start),\n"
+     "                                       T_query_ref_pnp=st.pnp_pose)",
+     "st_r = dataclasses.replace(st, pnp=dataclasses.replace(st.pnp, T_query_ref=T_start))", REGRID_METHOD_T),
     ("regrid: the splat's neighbour choice kept across choose_pixels", "nerfels/solve/splat.py",
      "        self._index = self._index_uv = None\n        self.inside = inside_bilinear(",
      "        self.inside = inside_bilinear(", REGRID_T),

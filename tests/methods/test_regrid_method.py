@@ -163,3 +163,26 @@ def test_bad_values_are_refused_when_the_method_is_built(value, words):
         get_method("simulated", MethodContext(features="gt", options={"regrid_tol_deg": 0}))
     with pytest.raises(ConfigError, match="regrid"):
         get_method("direct", MethodContext(features="gt", options={"regrid": 2}))
+
+
+def test_rounds_from_pnp_solve_the_finest_level_with_the_keypoint_scale_of_pnps_pose(wall):
+    """Under ``blur_sigmas`` the first solve runs coarse to fine and each round the finest level
+    alone (a round has no blurred level inputs: a blurred one would be refused); with the
+    keypoints on, every solve's ``sigma_px`` is measured at PnP's own pose, as at any start, not
+    at the round's start (a run from PnP, where nothing else keeps PnP's pose; session 18)."""
+    from nerfels.solve.events import Recorder, StageEnd, StageStart
+
+    rec = Recorder()
+    res, _ = _estimate(wall, None, observers=[rec], regrid=2, reprojection=True, blur_sigmas="2,0")
+    rg = res.extras["regrid"]
+    assert rg["n_rounds"] >= 1 and rg["rounds"][0]["moved_deg"] > 0
+    starts = [e for e in rec.events if isinstance(e, StageStart) and e.stage == "refine"]
+    ends = [e for e in rec.events if isinstance(e, StageEnd) and e.stage == "refine"]
+    rounds = [e for e in ends if "regrid_round" in e.result]
+    assert len(rounds) == rg["n_rounds"] and len(ends) > len(rounds)
+    round_starts = [s for s in starts if "regrid_round" in s.info]
+    assert len(round_starts) == rg["n_rounds"] and len(starts) > len(round_starts)
+    assert all(s.config["joint"]["blur_sigmas"] == [] for s in round_starts)
+    assert starts[0].config["joint"]["blur_sigmas"] == [2.0, 0.0]
+    first = ends[0].result["sigma_px"]
+    assert first > 0 and all(e.result["sigma_px"] == first for e in rounds)
