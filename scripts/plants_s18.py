@@ -75,6 +75,11 @@ PLANTS = [
     ("cornered_hat.py: the truth as the inverse relative pose", HAT_SCRIPT,
      "relative_pose(nearest_rigid(seq[p[0]].T_world_cam), nearest_rigid(seq[p[1]].T_world_cam))",
      "relative_pose(nearest_rigid(seq[p[1]].T_world_cam), nearest_rigid(seq[p[0]].T_world_cam))", HAT_SCRIPT_T),
+    ("cornered_hat.py: the combination at a pair weighted with that pair's own error", HAT_SCRIPT,
+     "        keep = good & (np.arange(n) != i)", "        keep = good", HAT_SCRIPT_T),
+    ("cornered_hat.py: the combination's weights from the untrimmed fit", HAT_SCRIPT,
+     "    good = ~ch.outlier_pairs(coords)  # the weights from the trimmed fit",
+     "    good = np.ones(n, bool)  # the weights from the trimmed fit", HAT_SCRIPT_T),
     # ------------------------------------------------------------------ regrid
     ("regrid: converged when either the rotation or the translation is within its tolerance", REGRID,
      "elif dr < tol_r and dt < tol_t:", "elif dr < tol_r or dt < tol_t:", REGRID_T),

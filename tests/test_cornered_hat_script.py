@@ -91,3 +91,29 @@ def test_the_truth_is_t_query_ref(hat, monkeypatch):
     np.testing.assert_allclose(T, np.linalg.inv(_rigid(4)) @ _rigid(3), atol=1e-12)
     X_ref = np.array([0.3, -0.2, 2.0, 1.0])
     np.testing.assert_allclose(T @ X_ref, np.linalg.inv(_rigid(4)) @ (_rigid(3) @ X_ref), atol=1e-12)
+
+
+def test_the_combination_at_each_pair_is_weighted_without_that_pair(hat):
+    """``_combined``'s leave-one-pair-out: pair i is combined with the weights of the trimmed fit
+    on the other pairs (its own error never sets its weights).  Against the loop written out
+    here with the library's pieces, to rounding (session 18)."""
+    from nerfels.eval import cornered_hat as ch
+
+    rng = np.random.default_rng(5)
+    n = 40
+    truth = rng.standard_normal((n, 3))
+    coords = {k: truth + rng.standard_normal((n, 3)) * s for k, s in zip("TPEQ", (0.2, 0.4, 0.6, 0.5))}
+    coords["Q"][3] += 30.0  # one gross failure, trimmed from every fit
+    good = ~ch.outlier_pairs(coords)
+    assert not good[3] and good.sum() > n // 2  # (a robust scale from 40 pairs flags a few clean ones too)
+    x = np.empty((n, 3))
+    for i in range(n):
+        keep = good & (np.arange(n) != i)
+        fit = ch.fit_hat({k: v[keep] for k, v in coords.items()})
+        x[i] = ch.combine({k: v[i:i + 1] for k, v in coords.items()}, fit, ["P", "E"])[0][0]
+    dist = np.linalg.norm(x - coords["T"], axis=1)
+    got = hat._combined(coords, [], ["P", "E"], "P", seed=0, draws=20)
+    assert got["median_vs_truth"] == pytest.approx(float(np.median(dist)), rel=1e-12)
+    den = np.linalg.norm(coords["P"] - coords["T"], axis=1)
+    assert got["ratio"] == pytest.approx(float(np.median(dist) / np.median(den)), rel=1e-12)
+    assert got["nearer_than_pnp"] == int(np.sum(dist < den)) and got["n"] == n
