@@ -40,6 +40,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "paper: NeRF's MLP)")
     add_training_arguments(parser, "rays per step (default: the preset's, cpu 512, paper 1024)",
                            "mine only the first N frames", seeds="codes, weights and ray draws", checkpoint_minutes=5.0)
+    parser.add_argument("--texture-res", type=int, default=None, metavar="R",
+                        help="texture side R of a textured decoder (default: the preset's 16, or the checkpoint's); "
+                        "with --resume the stored textures are resampled to R (bilinear: the render is unchanged where "
+                        "R - 1 is a multiple of the old R - 1, e.g. 16 -> 31, 61) and training goes on at R")
+    parser.add_argument("--texture-smooth", type=float, default=None, metavar="W",
+                        help="weight of the textures' roughness (their mean squared gradient on the canonical square, "
+                        "nerfels.render.texture.texture_roughness) in the loss (default 0: off); also on --resume, "
+                        "where it replaces the checkpoint's")
     parser.add_argument("--mined", default=None, metavar="MINED.npz", help="use this mined set instead of mining")
     parser.add_argument("--mined-out", default=None, metavar="PATH", help="where mining caches its result "
                         "(default: beside --out, <stem>.mined.npz)")
@@ -63,6 +71,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    import math
     import time
     from pathlib import Path
 
@@ -86,9 +95,22 @@ def run(args: argparse.Namespace) -> int:
         return (resume_trainer(ckpt, device=args.device, max_seconds=max_seconds), [tuple(h) for h in ckpt.history],
                 ckpt.meta.get("preset"))
 
+    if args.texture_res is not None and args.texture_res < 2:
+        raise ConfigError(f"--texture-res must be >= 2, got {args.texture_res}")
+    if args.texture_smooth is not None and not (math.isfinite(args.texture_smooth) and args.texture_smooth >= 0):
+        raise ConfigError(f"--texture-smooth must be a finite number >= 0, got {args.texture_smooth}")
     trainer, history, preset = resume_from(args, out, restore)
     # the new trainer's config before the data: a bad flag (--lr nan) fails before minutes of mining
     config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds)) if trainer is None else None
+    if args.texture_res is not None:
+        _retexture(trainer, config, args.texture_res, out)
+        if config is not None:
+            config = config.replace(decoder=config.decoder.replace(texture_res=args.texture_res))
+    if args.texture_smooth is not None:  # a loss weight: a new run's, or a resumed one's from here on
+        if trainer is not None:
+            trainer.config = trainer.config.replace(texture_smooth=args.texture_smooth)
+        else:
+            config = config.replace(texture_smooth=args.texture_smooth)
 
     # ---- data
     if args.mined:
@@ -239,6 +261,25 @@ def run(args: argparse.Namespace) -> int:
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
           f"-> {out}, {js.name}")
     return 0
+
+
+def _retexture(trainer, config, R: int, out) -> None:
+    """``--texture-res R``: a resumed trainer's textures resampled to ``R`` (saying whether
+    the render is kept exactly); a new run's decoder must be a textured one."""
+    from nerfels.errors import ConfigError
+
+    decoder = (trainer.config if trainer is not None else config).decoder
+    if not decoder.textured:
+        raise ConfigError(f"--texture-res {R}: {'the model in ' + str(out) if trainer is not None else 'this preset'} "
+                          "has no texture (use --preset textured)")
+    if trainer is None or R == decoder.texture_res:
+        return
+    old = decoder.texture_res
+    trainer.resample_textures(R)
+    exact = (R - 1) % (old - 1) == 0
+    print(f"textures resampled {old} x {old} -> {R} x {R} ("
+          + ("the render unchanged" if exact else f"bilinear; the render is kept exactly only where R - 1 is a "
+             f"multiple of {old - 1}") + ")")
 
 
 def _train_psnr(model, mined, val_rows, cfg) -> float:

@@ -485,8 +485,15 @@ def model_digest(model: Any) -> str:
     h = hashlib.sha256()
     config = getattr(model, "config", None)
     to_dict = getattr(config, "to_dict", None)
-    h.update(json.dumps({"radius": float(model.radius), "config": to_dict() if callable(to_dict) else repr(config)},
-                        sort_keys=True, default=repr).encode())
+    stored = to_dict() if callable(to_dict) else repr(config)
+    if isinstance(stored, dict):
+        # a field added after the shipped models (``DIGEST_OMITS_AT_DEFAULT``), at its
+        # default, is left out: the digest of a model trained without it is unchanged
+        defaults = {f.name: f.default for f in dataclasses.fields(config)}
+        for name in getattr(type(config), "DIGEST_OMITS_AT_DEFAULT", ()):
+            if name in stored and stored[name] == defaults.get(name, dataclasses.MISSING):
+                del stored[name]
+    h.update(json.dumps({"radius": float(model.radius), "config": stored}, sort_keys=True, default=repr).encode())
     decoder = getattr(model.decoder, "decoder", model.decoder)  # a DeviceField's own decoder
     for name, value in sorted(decoder.state_dict().items()):
         feed_digest(h, f"decoder.{name}", value)

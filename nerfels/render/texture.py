@@ -123,6 +123,56 @@ def splat_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y)
     return acc.reshape(R, R, C), tot.reshape(R, R)
 
 
+def resample_texture(texture: Tensor,  # [..., R, R, 3]
+                     resolution: int) -> Tensor:  # [..., R', R', 3]
+    """``texture`` at side ``R' = resolution``: each new texel holds the bilinear reading
+    of the old texture at its position (``TextureLookup.sample``, in float64, returned in
+    ``texture``'s dtype).
+
+    When ``R' - 1`` is a multiple of ``R - 1`` (``R' = 31, 46, 61`` from 16) every old
+    texel is a new one and every new cell lies inside one old cell, on which the old
+    reading is bilinear; so the new texture reads what the old one read *everywhere* (to
+    float rounding) and a model retextured so renders exactly as before.  At any other
+    side (32 from 16) it reads the old values only at its own texels; between them it
+    differs by the bilinear interpolation error of the old (piecewise bilinear) reading,
+    up to an eighth of its second difference across an old texel.
+    """
+    R_new = int(resolution)
+    if R_new < 2:
+        raise ValueError(f"a texture has side R >= 2; got {R_new}")
+    *lead, R, R2, C = texture.shape
+    if R != R2 or R < 2 or C != 3:
+        raise ValueError(f"texture of shape {tuple(texture.shape)} is not [..., R, R, 3] with R >= 2")
+    table = texture.reshape(-1, R, R, C).double()
+    g = torch.linspace(-1.0, 1.0, R_new, dtype=torch.float64)
+    gy, gx = torch.meshgrid(g, g, indexing="ij")  # row i along y, column j along x
+    x = torch.stack([gx, gy, torch.zeros_like(gx)], -1)  # [R', R', 3]
+    K = table.shape[0]
+    idx = torch.arange(K).reshape(K, 1, 1)
+    out = TextureLookup(table=table, index=idx).sample(x.expand(K, R_new, R_new, 3))
+    return out.reshape(*lead, R_new, R_new, 3).to(texture.dtype)
+
+
+def texture_roughness(textures: Tensor,  # [..., R, R, C]
+                      ) -> Tensor:  # [] scalar
+    """The textures' mean squared gradient on the canonical square, per texel and channel:
+
+        rough(T) = mean_{i,j,c} (D_x T)^2 + mean_{i,j,c} (D_y T)^2,
+        D_x T[i, j] = (T[i, j+1] - T[i, j]) / h,   h = 2 / (R - 1)  (the texel spacing)
+
+    (each mean over its own ``R (R - 1)`` differences and every leading index): a
+    Riemann sum of ``(1/4) int |grad T|^2 dx dy`` over ``[-1, 1]^2``, so a texture of one
+    function scores (nearly) the same at any side ``R``; a linear ``T = a x + b y`` scores
+    exactly ``a^2 + b^2``.  ``TrainConfig.texture_smooth`` weighs it in the loss."""
+    R = int(textures.shape[-2])
+    if R < 2 or textures.shape[-3] != R:
+        raise ValueError(f"textures of shape {tuple(textures.shape)} are not [..., R, R, C] with R >= 2")
+    inv_h = 0.5 * (R - 1)
+    dx = (textures[..., :, 1:, :] - textures[..., :, :-1, :]) * inv_h
+    dy = (textures[..., 1:, :, :] - textures[..., :-1, :, :]) * inv_h
+    return dx.square().mean() + dy.square().mean()
+
+
 def logit(p: Tensor, eps: float = 0.02) -> Tensor:
     """``log(p / (1 - p))`` with ``p`` clamped to ``[eps, 1 - eps]`` (a finite residual)."""
     p = p.clamp(eps, 1 - eps)
@@ -140,4 +190,4 @@ def residual_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y) of observ
     return torch.where(tot[..., None] > min_weight, acc / tot.clamp_min(min_weight)[..., None], torch.zeros_like(acc))
 
 
-__all__ = ["TextureLookup", "texture_side", "split_table", "join_latents", "split_latent", "splat_texture", "logit", "residual_texture"]
+__all__ = ["TextureLookup", "texture_side", "split_table", "join_latents", "split_latent", "splat_texture", "resample_texture", "texture_roughness", "logit", "residual_texture"]

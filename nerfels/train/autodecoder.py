@@ -105,6 +105,10 @@ class TrainConfig(ScheduleConfig):
             free pixels).
         texture_lr: Adam's initial rate on the textures of a textured decoder (logit
             units; decays with ``lr``'s schedule).
+        texture_smooth: weight of the textures' roughness in the loss, ``w mean_n
+            rough(T_n)`` (``render.texture.texture_roughness``: the mean squared
+            gradient on the canonical square, logit units; 0, the default: off, the
+            loss as before bit for bit).
         seed: seeds code initialisation, weight initialisation and ray draws.
     """
 
@@ -114,6 +118,12 @@ class TrainConfig(ScheduleConfig):
     background: float = setting(0.0, ge=0, le=1)
     texture_lr: float = setting(0.01, gt=0)
     seed: int = 0
+    texture_smooth: float = setting(0.0, ge=0)
+
+    # Fields added after the shipped models were trained: a model's state digest
+    # (``nerfels.methods.memo.model_digest``, the inversion caches' key) leaves each out
+    # while it holds its default, so the caches of every model trained without it stay valid.
+    DIGEST_OMITS_AT_DEFAULT = ("texture_smooth",)
 
     # ``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
     # samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep
@@ -427,6 +437,33 @@ class AutoDecoder(ScheduledTrainer):
         with torch.no_grad():
             self.textures.copy_(textures.to(self.textures))
 
+    def resample_textures(self, resolution: int) -> None:
+        """Go on at texture side ``resolution``: every Nerfel's texture resampled
+        (``render.texture.resample_texture``: bilinear, and where ``R' - 1`` is a multiple
+        of ``R - 1`` a render identical to the old one), the config's ``texture_res`` with
+        it, and the textures' Adam moments restarted (the old ones belong to other texels;
+        the decoder's and codes' moments, the step count and the schedule go on)."""
+        from nerfels.render.texture import resample_texture
+
+        if self.textures is None:
+            raise ConfigError("this model has no texture to resample (DecoderConfig.texture_res = 0)")
+        R = int(resolution)
+        if R < 2:
+            raise ConfigError(f"a texture side must be >= 2, got {R}")
+        if R == self.config.decoder.texture_res:
+            return
+        old = self.textures
+        new = torch.nn.Parameter(resample_texture(old.detach(), R))
+        for group in self.optimizer.param_groups:
+            group["params"] = [new if p is old else p for p in group["params"]]
+        self.optimizer.state.pop(old, None)
+        self.textures = new
+        decoder = self.config.decoder.replace(texture_res=R)
+        self.config = self.config.replace(decoder=decoder)
+        for mlp in (self.decoder, *self.decoder.children()):  # the decoder's own copy (it never reads R)
+            if isinstance(getattr(mlp, "config", None), DecoderConfig):
+                mlp.config = decoder
+
     def step(self, rays: RaySet) -> StepStats:
         """One Adam step on ``batch_rays`` rays drawn from ``rays``; codes re-projected after."""
         start = time.perf_counter()
@@ -440,6 +477,10 @@ class AutoDecoder(ScheduledTrainer):
         result = render_rays(self.decoder, codes, batch.o, batch.d, cfg.render, train=True,
                              generator=self.render_generator, code_index=index)
         final, loss = coarse_fine_loss(result, lambda out: pass_loss(out, batch, cfg), cfg.coarse_weight)
+        if cfg.texture_smooth > 0 and self.textures is not None:  # at 0 the loss is as before, bit for bit
+            from nerfels.render.texture import texture_roughness
+
+            loss = loss + cfg.texture_smooth * texture_roughness(self.textures)
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         self.optimizer.step()

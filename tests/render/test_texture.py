@@ -133,3 +133,106 @@ def test_renderer_lookup_equals_per_nerfel_latent_renders():
     by_copy = render_rays(tex, latents[idx], o_n, d_n, cfg).final
     torch.testing.assert_close(by_index.rgb, by_copy.rgb, rtol=0, atol=1e-12)
     torch.testing.assert_close(by_index.alpha, by_copy.alpha, rtol=0, atol=1e-12)
+
+
+# ------------------------------------------------------------------ resampling and roughness
+
+
+def _read(table, x):  # table [K, R, R, 3], x [K, n, 3] -> [K, n, 3]
+    return TextureLookup(table, torch.arange(table.shape[0])[:, None]).sample(x)
+
+
+@pytest.mark.parametrize("R_new", [11, 16, 21])
+def test_resampled_texture_reads_the_old_one_everywhere_when_its_grid_nests(R_new):
+    """R' - 1 a multiple of R - 1 (6 -> 11, 16, 21): every new cell lies in one old cell,
+    where the old reading is bilinear, so the new texture reads the same at any point."""
+    from nerfels.render.texture import resample_texture
+
+    old = _table(3, 6)
+    new = resample_texture(old, R_new)
+    assert new.shape == (3, R_new, R_new, 3) and new.dtype == old.dtype
+    x = _points((3, 400))  # some beyond the square: both clamp
+    torch.testing.assert_close(_read(new, x), _read(old, x), rtol=0, atol=1e-12)
+
+
+def test_resampled_float32_texture_renders_the_old_one_to_float_rounding():
+    from nerfels.render.texture import resample_texture
+
+    old = _table(2, 16, dtype=torch.float32)
+    new = resample_texture(old, 31)
+    x = _points((2, 300))
+    d = (_read(new.double(), x) - _read(old.double(), x)).abs().max()
+    assert float(d) < 4 * float(old.abs().max()) * 2.0 ** -23
+
+
+def test_resampling_at_an_unnested_side_reads_the_old_at_its_own_texels_and_keeps_a_linear_texture():
+    """6 -> 8: exact at the new texels; between them only a texture that is linear in
+    (x, y) (which bilinear reproduces on any grid) is kept everywhere."""
+    from nerfels.render.texture import resample_texture
+
+    old = _table(1, 6)
+    new = resample_texture(old, 8)
+    s = torch.linspace(-1, 1, 8, dtype=torch.float64)
+    yy, xx = torch.meshgrid(s, s, indexing="ij")
+    at_texels = torch.stack([xx, yy, torch.zeros_like(xx)], -1).reshape(1, -1, 3)
+    torch.testing.assert_close(_read(old, at_texels).reshape(8, 8, 3), new[0], rtol=0, atol=1e-12)
+    x = _points((1, 300))
+    assert float((_read(new, x) - _read(old, x)).abs().max()) > 1e-3  # a random texture is not kept between
+    g = torch.linspace(-1, 1, 6, dtype=torch.float64)
+    gy, gx = torch.meshgrid(g, g, indexing="ij")
+    lin = torch.stack([0.7 * gx - 0.2 * gy + 0.1, -1.3 * gy, 2.0 * gx], -1)[None]  # [1, 6, 6, 3]
+    torch.testing.assert_close(_read(resample_texture(lin, 8), x), _read(lin, x), rtol=0, atol=1e-12)
+
+
+def test_resample_texture_refuses_bad_shapes_and_sides():
+    from nerfels.render.texture import resample_texture
+
+    with pytest.raises(ValueError, match="R >= 2"):
+        resample_texture(_table(1, 4), 1)
+    with pytest.raises(ValueError, match=r"\[..., R, R, 3\]"):
+        resample_texture(torch.zeros(1, 4, 5, 3), 8)
+
+
+@pytest.mark.parametrize("R", [2, 5, 40])
+def test_roughness_of_a_linear_texture_is_its_squared_gradient(R):
+    """T_c = a_c x + b_c y + e_c: every difference quotient is a_c (or b_c), so the
+    roughness is mean_c (a_c^2 + b_c^2) exactly, at any side."""
+    from nerfels.render.texture import texture_roughness
+
+    a, b = torch.tensor([0.5, -2.0, 3.0], dtype=torch.float64), torch.tensor([1.5, 0.0, -0.25], dtype=torch.float64)
+    g = torch.linspace(-1, 1, R, dtype=torch.float64)
+    gy, gx = torch.meshgrid(g, g, indexing="ij")
+    T = gx[..., None] * a + gy[..., None] * b + torch.tensor([0.3, 0.1, -4.0], dtype=torch.float64)
+    want = float((a ** 2 + b ** 2).mean())
+    assert float(texture_roughness(T)) == pytest.approx(want, rel=1e-12)
+    assert float(texture_roughness(torch.stack([T, T]))) == pytest.approx(want, rel=1e-12)  # a mean over Nerfels
+
+
+def test_roughness_converges_to_the_integral_of_a_smooth_texture():
+    """T = sin(pi x) cos(pi y / 2): (1/4) int_{[-1,1]^2} |grad T|^2 = (1/4) (pi^2 int cos^2(pi x)
+    int cos^2(pi y / 2) + (pi / 2)^2 int sin^2(pi x) int sin^2(pi y / 2)) = (pi^2 + pi^2 / 4) / 4,
+    each of the four integrals over [-1, 1] being 1."""
+    from nerfels.render.texture import texture_roughness
+
+    R = 401
+    g = torch.linspace(-1, 1, R, dtype=torch.float64)
+    gy, gx = torch.meshgrid(g, g, indexing="ij")
+    T = (torch.sin(math.pi * gx) * torch.cos(0.5 * math.pi * gy))[..., None]
+    assert float(texture_roughness(T)) == pytest.approx((math.pi ** 2 + math.pi ** 2 / 4) / 4, rel=2e-2)
+
+
+def test_roughness_gradient_against_finite_differences_and_its_closed_form():
+    """gradcheck, and the closed form d rough / d T = 2 inv_h^2 (-Lap_x T / n_x - Lap_y T / n_y)
+    at an interior texel (n_x = n_y = the number of differences times channels)."""
+    from nerfels.render.texture import texture_roughness
+
+    T = _table(2, 5).requires_grad_(True)
+    assert torch.autograd.gradcheck(texture_roughness, (T,))
+    (g,) = torch.autograd.grad(texture_roughness(T), T)
+    R, inv_h = 5, 2.0
+    n = 2 * R * (R - 1) * 3
+    t = T.detach()
+    i, j = 2, 3
+    lap_x = 2 * t[0, i, j] - t[0, i, j - 1] - t[0, i, j + 1]
+    lap_y = 2 * t[0, i, j] - t[0, i - 1, j] - t[0, i + 1, j]
+    torch.testing.assert_close(g[0, i, j], 2 * inv_h ** 2 * (lap_x + lap_y) / n, rtol=1e-12, atol=1e-14)
