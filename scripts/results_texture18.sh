@@ -12,15 +12,17 @@
 #             must agree: the default path and the inversion cache's key unchanged);
 #     pose    goal 1's configuration on holo-22 (24 Nerfels + bp, photometric only from the truth; a cold
 #             inversion cache of its own) and the defaults with bp, for the treatment; CUT=N: the first N pairs;
+#     fit     table 2: scripts/texture_fit.py on the control (decoder and codes frozen, its textures resampled to
+#             16, 31, 61 and fitted alone: 200 steps of 2048 rays at a constant 0.01), scored as in render;
 #     report  medians and the pairwise comparisons: against PnP (H-pnp, --line 0.75 / 0.85) and the treatment
 #             against the control (--baseline control).
 # Every eval through scripts/runs.sh's ev (one worker, one thread, nice -n 10, /usr/bin/time -v).
-#   bash scripts/results_texture18.sh [PART ...]
+#   bash scripts/results_texture18.sh [PART ...]   (fit last: its run started after the pose runs)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/t18}
-WHAT=${*:-train render check pose report}
+WHAT=${*:-train render check pose report fit}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 mkdir -p "$OUT"
 MINED=/work/runs18/tex/holo.mined.npz
@@ -97,6 +99,18 @@ if has report; then
   cmp gt-pnp $PNP 0.75 $S15/nrf24-bp-gt $CR/holo22-nrf24-bp-gt $OUT/tex31-gt
   cmp def-pnp $PNP 0.85 $S15/nrf24-bp-def $CR/holo22-nrf24-bp-def $OUT/tex31-def
   cmp gt-ctrl $CR/holo22-nrf24-bp-gt 0.75 $OUT/tex31-gt
+  cmp gt-ship $S15/nrf24-bp-gt 0.75 $CR/holo22-nrf24-bp-gt $OUT/tex31-gt
   cmp def-ctrl $CR/holo22-nrf24-bp-def 0.85 $OUT/tex31-def
-  "$PY" /work/notes/agree.py $CR/holo22-nrf24-bp-gt $OUT/tex31-gt || true
+  # how far apart the ends are (the same minimum?): the control and the treatment, each from the shipped model
+  for a in "$S15/nrf24-bp-gt $CR/holo22-nrf24-bp-gt" "$S15/nrf24-bp-gt $OUT/tex31-gt" "$CR/holo22-nrf24-bp-gt $OUT/tex31-gt" \
+           "$S15/nrf24-bp-def $CR/holo22-nrf24-bp-def" "$CR/holo22-nrf24-bp-def $OUT/tex31-def"; do
+    "$PY" /work/notes/agree.py $a | tail -1
+  done
+fi
+
+if has fit; then
+  [[ -s $OUT/fit.json ]] && grep -q '"texture_res": 61' $OUT/fit.json && echo "have $OUT/fit.json" || \
+    timed $OUT fit "$PY" scripts/texture_fit.py $CTRL $MINED $OUT/fit.json --res 16,31,61 --steps 200 --rays 2048 \
+      --lr 0.01 > $OUT/fit.md
+  cat $OUT/fit.md
 fi

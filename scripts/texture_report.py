@@ -50,13 +50,13 @@ def texel_coverage(mined, R: int) -> dict:
             "share_under_one_pixel": float((t < 1).double().mean()), "share_empty": float((t < 1e-3).double().mean())}
 
 
-def report(path: str, mined, val_crops: int) -> dict:
-    from nerfels.render.texture import texture_roughness
-    from nerfels.train import load_model, validate, validation_rows
+def score(model, mined, val_crops: int) -> dict:
+    """Held-out and training PSNR (masked) of a loaded model, ``nerfels train``'s rows:
+    ``val_crops`` held-out crops (seed 0), as many training crops (seed 1)."""
+    from nerfels.train import validate, validation_rows
     from nerfels.train.autodecoder import render_crops
     from nerfels.train.validate import psnr_from_mse
 
-    model = load_model(path)
     cfg = model.config
     rows = validation_rows(mined, val_crops, seed=0)
     rep = validate(model.decoder, model.latents, mined, cfg.render, background=cfg.background, rows=rows)
@@ -68,14 +68,22 @@ def report(path: str, mined, val_crops: int) -> dict:
     pred = (rgb + (1 - alpha[..., None]) * cfg.background).numpy()
     m = mined.mask[train_rows]
     train = psnr_from_mse(float(((pred - mined.rgb[train_rows] / 255.0) ** 2)[m].mean()))
-    R = int(cfg.decoder.texture_res)
-    return {"model": str(path), "iteration": int(model.iteration), "texture_res": R,
-            "texture_smooth": float(getattr(cfg, "texture_smooth", 0.0)),
-            "val_psnr": float(rep.val_psnr), "planar_psnr": float(rep.planar.psnr_masked), "train_psnr": float(train),
+    return {"val_psnr": float(rep.val_psnr), "planar_psnr": float(rep.planar.psnr_masked), "train_psnr": float(train),
             "gap_db": float(train - rep.val_psnr), "n_val": int(len(rows)), "n_train": int(len(train_rows)),
             "by_baseline": [{"lo_deg": b["lo_deg"], "hi_deg": b["hi_deg"], "n": b["n_crops"],
                              "nerfel": b["nerfel_psnr_masked"], "planar": b["planar_psnr_masked"]}
-                            for b in rep.by_baseline],
+                            for b in rep.by_baseline]}
+
+
+def report(path: str, mined, val_crops: int) -> dict:
+    from nerfels.render.texture import texture_roughness
+    from nerfels.train import load_model
+
+    model = load_model(path)
+    cfg = model.config
+    R = int(cfg.decoder.texture_res)
+    return {"model": str(path), "iteration": int(model.iteration), "texture_res": R,
+            "texture_smooth": float(getattr(cfg, "texture_smooth", 0.0)), **score(model, mined, val_crops),
             "roughness": float(texture_roughness(model.textures)) if model.textures is not None else None,
             "coverage": texel_coverage(mined, R) if R else None}
 

@@ -134,8 +134,8 @@ def resample_texture(texture: Tensor,  # [..., R, R, 3]
     reading is bilinear; so the new texture reads what the old one read *everywhere* (to
     float rounding) and a model retextured so renders exactly as before.  At any other
     side (32 from 16) it reads the old values only at its own texels; between them it
-    differs by the bilinear interpolation error of the old (piecewise bilinear) reading,
-    up to an eighth of its second difference across an old texel.
+    differs by the interpolation error of the old reading (the shipped HoloLens textures
+    at 32: up to 0.97 logit, RMS 0.042, docs/results.md §3.79).
     """
     R_new = int(resolution)
     if R_new < 2:
