@@ -190,4 +190,5 @@ def residual_texture(xy: Tensor,  # [n, 2] normalised canonical (x, y) of observ
     return torch.where(tot[..., None] > min_weight, acc / tot.clamp_min(min_weight)[..., None], torch.zeros_like(acc))
 
 
-__all__ = ["TextureLookup", "texture_side", "split_table", "join_latents", "split_latent", "splat_texture", "resample_texture", "texture_roughness", "logit", "residual_texture"]
+__all__ = ["TextureLookup", "texture_side", "split_table", "join_latents", "split_latent", "splat_texture",
+           "resample_texture", "texture_roughness", "logit", "residual_texture"]
