@@ -64,6 +64,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="held-out crops in model.strip.png (default 12; 0: none)")
     parser.add_argument("--cross-view", type=int, default=12, metavar="K",
                         help="held-out pairs per baseline bin for the cross-view PSNR (default 12; 0: skip)")
+    parser.add_argument("--frame-pose-lr", type=float, default=None, metavar="LR",
+                        help="also learn a pose correction per training frame at this Adam rate (radians and "
+                             "metres per step; default 0: none; allowed with --resume; nerfels.train.frame_poses)")
+    parser.add_argument("--frame-pose-warmup", type=int, default=None, metavar="N",
+                        help="the corrections' rate ramps up over their first N steps (default 100)")
+    parser.add_argument("--frame-pose-prior", type=float, default=None, metavar="W",
+                        help="weight of the corrections' mean squared twist in the loss (default 0; the gauge is "
+                             "their mean removed)")
     parser.add_argument("--report-minutes", type=float, default=None, metavar="M",
                         help="time for the end-of-training reports (default: 10%% of the training's time, at least "
                              "30 s); the held-out crops and cross-view pairs are cut to fit and the report says so")
@@ -101,7 +109,10 @@ def run(args: argparse.Namespace) -> int:
         raise ConfigError(f"--texture-smooth must be a finite number >= 0, got {args.texture_smooth}")
     trainer, history, preset = resume_from(args, out, restore)
     # the new trainer's config before the data: a bad flag (--lr nan) fails before minutes of mining
-    config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds)) if trainer is None else None
+    poses_over = _frame_pose_overrides(args)
+    config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds), **poses_over) if trainer is None else None
+    if trainer is not None and poses_over:  # the corrections may start (or change) on a resumed run
+        trainer.config = trainer.config.replace(**poses_over)
     if args.texture_res is not None:
         _retexture(trainer, config, args.texture_res, out)
         if config is not None:
@@ -136,6 +147,10 @@ def run(args: argparse.Namespace) -> int:
     if trainer.n_nerfels != mined.n_nerfels:
         raise ConfigError(f"{out} has {trainer.n_nerfels} codes but {mined_path} has {mined.n_nerfels} Nerfels")
     # what the model needs at test time travels inside it, never through the mined set's path
+    if trainer.config.frame_pose_lr > 0 or trainer._frame_pose_state is not None:
+        from nerfels.train.frame_poses import for_mined
+
+        trainer.attach_frame_poses(for_mined(mined, rays, trainer.config))
     meta = {"dataset": str(args.dataset), "preset": preset, "crop_size": int(mined.crop_size)}
     val_rows = validation_rows(mined, args.val_crops, seed=0)
     cfg = trainer.config
@@ -195,6 +210,8 @@ def run(args: argparse.Namespace) -> int:
                    "nerfels_better": bool(rep.nerfel.psnr_masked > rep.planar.psnr_masked),
                    "nerfels_better_wide": bool(rep.nerfel_wide.psnr_masked > rep.planar_wide.psnr_masked)},
     }
+    if trainer.frame_poses is not None:
+        report.update(_frame_pose_report(trainer, mined, final_rows, cfg))
     from nerfels.train.footprint import count_valid_depth, footprint
 
     dense = 0
@@ -280,6 +297,36 @@ def _retexture(trainer, config, R: int, out) -> None:
     print(f"textures resampled {old} x {old} -> {R} x {R} ("
           + ("the render unchanged" if exact else f"bilinear; the render is kept exactly only where R - 1 is a "
              f"multiple of {old - 1}") + ")")
+
+
+def _frame_pose_overrides(args) -> dict:
+    """The ``frame_pose_*`` config fields given on the command line."""
+    given = {"frame_pose_lr": args.frame_pose_lr, "frame_pose_warmup": args.frame_pose_warmup,
+             "frame_pose_prior": args.frame_pose_prior}
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def _frame_pose_report(trainer, mined, val_rows, cfg) -> dict:
+    """model.json's ``frame_poses`` (per frame, degrees and cm) and the held-out PSNR with
+    every crop placed at its frame's corrected pose (``val_psnr_corrected``; the corrections
+    of a held-out crop's frame come from that frame's other, training crops)."""
+    import dataclasses
+
+    import numpy as np
+
+    from nerfels.train import validate
+    from nerfels.train.frame_poses import correct_poses, report
+
+    poses = trainer.frame_poses
+    train = ~np.asarray(mined.is_val)
+    counts = np.bincount(np.asarray(mined.frame_index)[train], minlength=poses.n_frames)
+    corrected = dataclasses.replace(mined, T_nerfel_cam=correct_poses(mined.T_nerfel_cam, mined.frame_index,
+                                                                      poses.twist.detach()).astype(
+                                                                          np.asarray(mined.T_nerfel_cam).dtype))
+    rep = validate(trainer.decoder, trainer.latents().detach(), corrected, cfg.render, background=cfg.background,
+                   rows=val_rows)
+    return {"frame_poses": report(poses, counts), "val_psnr_corrected": rep.val_psnr,
+            "val_psnr_corrected_full": rep.nerfel.psnr_full}
 
 
 def _train_psnr(model, mined, val_rows, cfg) -> float:

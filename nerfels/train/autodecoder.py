@@ -110,6 +110,11 @@ class TrainConfig(ScheduleConfig):
             gradient on the canonical square, logit units; 0, the default: off, the
             loss as before bit for bit).
         seed: seeds code initialisation, weight initialisation and ray draws.
+        frame_pose_lr: Adam's rate on a pose correction per training frame
+            (``nerfels.train.frame_poses``; 0, the default: none, training as before bit for bit).
+        frame_pose_warmup: the corrections' rate ramps linearly from 0 over this many steps.
+        frame_pose_prior: weight of ``mean_f |xi_f|^2`` (radians, metres) in the loss (the gauge
+            is the corrections' mean removed; this is an extra, soft one).
     """
 
     decoder: DecoderConfig = field(default_factory=lambda: DecoderConfig.preset("cpu"))
@@ -119,11 +124,14 @@ class TrainConfig(ScheduleConfig):
     texture_lr: float = setting(0.01, gt=0)
     seed: int = 0
     texture_smooth: float = setting(0.0, ge=0)
+    frame_pose_lr: float = setting(0.0, ge=0)
+    frame_pose_warmup: int = setting(100, integer=True, ge=0)
+    frame_pose_prior: float = setting(0.0, ge=0)
 
     # Fields added after the shipped models were trained: a model's state digest
     # (``nerfels.methods.memo.model_digest``, the inversion caches' key) leaves each out
     # while it holds its default, so the caches of every model trained without it stay valid.
-    DIGEST_OMITS_AT_DEFAULT = ("texture_smooth",)
+    DIGEST_OMITS_AT_DEFAULT = ("texture_smooth", "frame_pose_lr", "frame_pose_warmup", "frame_pose_prior")
 
     # ``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
     # samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep
@@ -282,9 +290,18 @@ class Batch:
 
 def draw_batch(rays: RaySet, n: int, generator: torch.Generator) -> Batch:
     """``n`` rays drawn uniformly (with replacement) from all drawn pixels of all crops."""
+    return batch_at(rays, draw_indices(rays, n, generator))
+
+
+def draw_indices(rays: RaySet, n: int, generator: torch.Generator) -> Tensor:  # [n] long
+    """The rows of ``n`` rays drawn uniformly (with replacement): :func:`draw_batch`'s draw."""
     if rays.n_rays == 0:
         raise ConfigError("no training ray: no crop pixel sees a surface inside or behind its Nerfel's sphere")
-    i = torch.randint(0, rays.n_rays, (n,), generator=generator)
+    return torch.randint(0, rays.n_rays, (n,), generator=generator)
+
+
+def batch_at(rays: RaySet, i: Tensor) -> Batch:
+    """The batch of the rays ``i [n]`` of ``rays``."""
     return Batch(o=rays.o[rays.crop[i]], d=rays.d[i], nerfel=rays.nerfel[i], rgb=rays.rgb[i].float() / 255.0,
                  depth=rays.depth[i], inside=rays.inside[i])
 
@@ -420,10 +437,20 @@ class AutoDecoder(ScheduledTrainer):
         self.render_generator = torch.Generator(device=self.device).manual_seed(config.seed + 2)
         self.iteration = 0
         self.seconds = 0.0
+        self.frame_poses = None  # nerfels.train.frame_poses.FramePoses, attached by attach_frame_poses
+        self._frame_pose_state = None  # a checkpoint's corrections, until they are attached
 
     @property
     def n_nerfels(self) -> int:
         return int(self.codes.shape[0])
+
+    def attach_frame_poses(self, poses) -> None:
+        """Train a pose correction per frame beside the decoder (``FramePoses``, bound to the
+        ``RaySet`` that :meth:`step` gets); a checkpoint's stored corrections are loaded into it."""
+        if self._frame_pose_state is not None:
+            poses.load_state_dict(self._frame_pose_state)
+            self._frame_pose_state = None
+        self.frame_poses = poses
 
     def latents(self) -> Tensor:
         """``[N, d_c]`` codes, or ``[N, d_c + 3 R^2]`` codes and textures (the renderer's "codes")."""
@@ -468,8 +495,11 @@ class AutoDecoder(ScheduledTrainer):
         """One Adam step on ``batch_rays`` rays drawn from ``rays``; codes re-projected after."""
         start = time.perf_counter()
         cfg = self.config
+        lr_progress = self.progress()  # the schedule's, before this step (the corrections decay with it)
         lr = self._update_lr()
-        batch = draw_batch(rays, cfg.batch_rays, self.generator).to(self.device)
+        i = draw_indices(rays, cfg.batch_rays, self.generator)
+        fp = self.frame_poses
+        batch = (batch_at(rays, i) if fp is None else fp.batch(rays, i, batch_at)).to(self.device)
         self.decoder.train()
         # textured: the latents table and a row per ray, so no texture is copied per ray;
         # untextured: one code per ray, as before textures (bit for bit)
@@ -482,9 +512,14 @@ class AutoDecoder(ScheduledTrainer):
 
             loss = loss + cfg.texture_smooth * texture_roughness(self.textures)
         self.optimizer.zero_grad(set_to_none=True)
+        if fp is not None:
+            fp.zero_grad()
+            loss = loss + fp.prior_loss().to(loss)
         loss.backward()
         self.optimizer.step()
         project_codes_(self.codes)
+        if fp is not None:
+            fp.step(lr_progress, cfg.lr_final_factor)
         self.iteration += 1
         self.seconds += time.perf_counter() - start
         return StepStats(iteration=self.iteration, loss=float(loss.detach()), rgb_mse=float(final.rgb),
@@ -496,6 +531,10 @@ class AutoDecoder(ScheduledTrainer):
         state = {"decoder": self.decoder.state_dict(), "codes": self.codes.detach().cpu().clone(), **self.loop_state()}
         if self.textures is not None:
             state["textures"] = self.textures.detach().cpu().clone()
+        if self.frame_poses is not None:
+            state["frame_poses"] = self.frame_poses.state_dict()
+        elif self._frame_pose_state is not None:
+            state["frame_poses"] = self._frame_pose_state
         return state
 
     def load_state_dict(self, state: Mapping[str, Any]) -> None:
@@ -509,6 +548,10 @@ class AutoDecoder(ScheduledTrainer):
             if self.textures is not None:
                 self.textures.copy_(state["textures"].to(self.device))
         self.load_loop_state(state)
+        if state.get("frame_poses") is not None:
+            self._frame_pose_state = state["frame_poses"]
+            if self.frame_poses is not None:
+                self.attach_frame_poses(self.frame_poses)
 
 
 # ------------------------------------------------------------------------ the loop

@@ -7,7 +7,10 @@ One ``torch.save`` dict (format ``FORMAT``, version ``VERSION``) with
   (a float64 tensor; files written before it was one hold a numpy array); ``radius``;
 * ``trainer``: ``AutoDecoder.state_dict()`` (Adam moments, iteration, seconds, RNG
   states) so ``--resume`` continues the iteration count and the learning-rate schedule;
-* ``mined_path``, ``history`` (``[(iter, seconds, val_psnr)]``) and ``meta``.
+* ``mined_path``, ``history`` (``[(iter, seconds, val_psnr)]``) and ``meta``;
+* ``frame_poses`` (trained with ``--frame-pose-lr`` only): the per-frame pose corrections,
+  ``twist [F, 6]``, ``observed [F]``, ``frame_names`` and their ``convention``
+  (``nerfels.train.frame_poses``; ``read_frame_poses`` reads them).
 
 Writes are atomic (a temporary file in the same folder, then ``os.replace``), so an
 interrupted run leaves the previous checkpoint intact.
@@ -186,6 +189,7 @@ class Checkpoint(TrainedCounters):
     meta: Mapping[str, Any] = field(default_factory=dict)
     path: str | None = None
     textures: torch.Tensor | None = None  # [N, R, R, 3] of a textured decoder
+    frame_poses: Mapping[str, Any] | None = None  # the per-frame pose corrections (nerfels.train.frame_poses)
 
     def model(self) -> NerfelModel:
         """The frozen model (decoder in eval mode, no gradients); DatasetError naming the
@@ -228,6 +232,8 @@ def _checkpoint_blob(trainer: AutoDecoder, T_world_nerfel: np.ndarray, radius: f
         "history": [list(h) for h in (history or [])],
         "meta": {**dict(meta or {}), "iteration": trainer.iteration, "seconds": trainer.seconds},
     }
+    if getattr(trainer, "frame_poses", None) is not None:
+        blob["frame_poses"] = trainer.frame_poses.to_data()
     return blob
 
 
@@ -345,7 +351,7 @@ def load_checkpoint(path: str | Path, missing_hint: str = "train one with `nerfe
         return Checkpoint(config=config, decoder_state=blob["decoder"], codes=codes, textures=textures if R else None,
                           T_world_nerfel=T, radius=float(blob["radius"]), trainer_state=trainer,
                           mined_path=blob.get("mined_path"), history=[tuple(h) for h in blob.get("history", [])],
-                          meta=blob.get("meta", {}), path=str(path))
+                          meta=blob.get("meta", {}), path=str(path), frame_poses=blob.get("frame_poses"))
     except (KeyError, TypeError, ValueError) as exc:  # ConfigError (a config field) is a ValueError
         raise DatasetError(path, f"nerfels model file is incomplete or malformed ({_one_line(exc)})") from None
 
