@@ -1,21 +1,26 @@
 """The per-frame corrections a Nerfel training learnt (``nerfels train --frame-pose-lr``) as a
 check on the file truth (docs/results.md §3.77).
 
-    python scripts/frame_pose_truth.py MODEL.pt TRUTH.json [--pnp RESULTS.json] [--json OUT.json]
+    python scripts/frame_pose_truth.py MODEL.pt TRUTH.json [--pnp RESULTS.json] [--matches DATA.npz] [--json OUT.json]
 
 For every pair of ``TRUTH.json`` (``nerfels truth``: the file truth ``T_truth`` and the
 matches' depth-free optimum ``T_epipolar`` and depth optimum ``T_reprojection`` per pair)
 whose two frames both have a learnt correction (the frame had training crops):
 
 * the pair's correction ``D = T' T_truth^-1`` with ``T' = Exp(xi_q)^-1 T_truth Exp(xi_r)``
-  (``nerfels.train.frame_poses.corrected_relative``), and the truth's disagreement with
+  (``nerfels.eval.frame_corrections.corrected_relative_pose``, §3.38's convention), and the truth's disagreement with
   the matches ``D_m = T_m T_truth^-1`` (``m`` = epipolar, reprojection): their rotation
   vectors (deg), the angle between them, the component-wise correlation over the pairs, and
   how much of the disagreement the correction removes (``|log(R_m R'^T)|`` against
   ``|log(R_m R_truth^T)|``); the translation direction's angle to the epipolar optimum's
   before and after;
 * with ``--pnp``: PnP's rotation / translation error against the truth and against the
-  corrected truth ``T'``.
+  corrected truth ``T'``;
+* with ``--matches`` (a ``scripts/gt_floor.py collect`` file of the same pairs): §3.38's
+  per-frame correction from the matches (``nerfels.eval.gt_calibrate.fit_frame_corrections``,
+  the file's K, its default prior, fitted on all the file's pairs) against the learnt one, per
+  frame seen by both (each with its mean over those frames removed: the two gauges differ):
+  the component-wise correlation and the angle between the rotation vectors.
 """
 
 from __future__ import annotations
@@ -50,8 +55,9 @@ def pose_error(T_est: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(rotvec_deg(R))), float(100 * np.linalg.norm(T_est[:3, 3] - T_ref[:3, 3]))
 
 
-def analyse(model: str, truth: str, pnp: str | None = None) -> dict:
-    from nerfels.train.frame_poses import corrected_relative, read_frame_poses
+def analyse(model: str, truth: str, pnp: str | None = None, matches: str | None = None) -> dict:
+    from nerfels.eval.frame_corrections import corrected_relative_pose
+    from nerfels.train.frame_poses import read_frame_poses
 
     fc = read_frame_poses(model)
     if fc is None:
@@ -68,7 +74,7 @@ def analyse(model: str, truth: str, pnp: str | None = None) -> dict:
         if p.get("T_truth") is None or not (p["ref"] in seen and p["query"] in seen):
             continue
         T = np.asarray(p["T_truth"], np.float64)
-        Tc = corrected_relative(T, fc.T(p["ref"]), fc.T(p["query"]))
+        Tc = corrected_relative_pose(T, fc.of(p["ref"]), fc.of(p["query"]))
         corr = rotvec_deg(Tc[:3, :3] @ T[:3, :3].T)
         row = {"ref": p["ref"], "query": p["query"], "correction_rotvec_deg": corr.tolist(),
                "correction_deg": float(np.linalg.norm(corr)),
@@ -118,7 +124,34 @@ def analyse(model: str, truth: str, pnp: str | None = None) -> dict:
         out["pnp"] = {"n": len(have), "vs_truth_deg_cm": np.median(a, 0).tolist(),
                       "vs_corrected_deg_cm": np.median(b, 0).tolist(),
                       "nearer_corrected_r": int((b[:, 0] < a[:, 0]).sum()), "nearer_corrected_t": int((b[:, 1] < a[:, 1]).sum())}
+    if matches:
+        out["matches_fit"] = matches_fit(fc, matches)
     return out
+
+
+def matches_fit(fc, data: str) -> dict:
+    """The learnt corrections against §3.38's per-frame fit from the matches (module docstring)."""
+    sys.path.insert(0, str(__import__("pathlib").Path(__file__).resolve().parent))
+    from gt_calibrate import load_pairs
+
+    from nerfels.eval.gt_calibrate import CameraModel, fit_frame_corrections
+
+    pairs, K = load_pairs(data)
+    fit = fit_frame_corrections(pairs, CameraModel.from_K(K))
+    seen = {n for n, o in zip(fc.frame_names, fc.observed) if o}
+    names = sorted(n for n in fit.xi if n in seen)
+    A = np.array([fc.of(n) for n in names])
+    M = np.array([fit.xi[n] for n in names])
+    A0, M0 = A - A.mean(0), M - M.mean(0)
+    ang = [angle_deg(a[:3], m[:3]) for a, m in zip(A0, M0)]
+    return {"n_frames": len(names), "status": fit.status,
+            "matches_rot_median_deg": float(np.degrees(np.median(np.linalg.norm(M0[:, :3], axis=1)))),
+            "matches_t_median_cm": float(100 * np.median(np.linalg.norm(M0[:, 3:], axis=1))),
+            "learnt_rot_median_deg": float(np.degrees(np.median(np.linalg.norm(A0[:, :3], axis=1)))),
+            "learnt_t_median_cm": float(100 * np.median(np.linalg.norm(A0[:, 3:], axis=1))),
+            "corr": [float(np.corrcoef(A0[:, k], M0[:, k])[0, 1]) for k in range(6)],
+            "corr_rot_all": float(np.corrcoef(A0[:, :3].ravel(), M0[:, :3].ravel())[0, 1]),
+            "median_angle_rot_deg": float(np.nanmedian(ang)), "within_90deg": int(sum(x < 90 for x in ang))}
 
 
 def summary(out: dict) -> str:
@@ -139,6 +172,12 @@ def summary(out: dict) -> str:
         lines.append(f"PnP ({p['n']} pairs): against the truth {p['vs_truth_deg_cm'][0]:.3f} deg / {p['vs_truth_deg_cm'][1]:.2f} cm, "
                      f"against the corrected truth {p['vs_corrected_deg_cm'][0]:.3f} deg / {p['vs_corrected_deg_cm'][1]:.2f} cm "
                      f"(nearer on {p['nearer_corrected_r']} / {p['nearer_corrected_t']} of {p['n']})")
+    if "matches_fit" in out:
+        f = out["matches_fit"]
+        lines.append(f"§3.38's per-frame fit from the matches, {f['n_frames']} frames: sizes {f['matches_rot_median_deg']:.3f} deg / "
+                     f"{f['matches_t_median_cm']:.2f} cm (learnt {f['learnt_rot_median_deg']:.3f} / {f['learnt_t_median_cm']:.2f}); "
+                     "correlation wx/wy/wz/tx/ty/tz " + "/".join(f"{c:+.2f}" for c in f["corr"])
+                     + f"; rotation vectors {f['median_angle_rot_deg']:.0f} deg apart (median), {f['within_90deg']} within 90")
     return "\n".join(lines)
 
 
@@ -147,9 +186,10 @@ def main(argv: list[str]) -> int:
     ap.add_argument("model")
     ap.add_argument("truth")
     ap.add_argument("--pnp", default=None)
+    ap.add_argument("--matches", default=None, help="a scripts/gt_floor.py collect file of the pairs")
     ap.add_argument("--json", default=None)
     a = ap.parse_args(argv)
-    out = analyse(a.model, a.truth, a.pnp)
+    out = analyse(a.model, a.truth, a.pnp, a.matches)
     print(summary(out))
     if a.json:
         from nerfels.jsonio import write_json

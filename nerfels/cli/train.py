@@ -20,6 +20,11 @@ rendered at another, against the planar warp and the depth splat of the same cro
 per baseline bin; nerfels.eval.crossview), model.crossview.png (those pairs:
 observed | Nerfel | planar | splat), model.tsne.png and model.tsne.npy (t-SNE of the codes), model.strip.png
 (held-out crops spread over the baseline angles: observed | Nerfel | planar patch).
+--frame-pose-lr LR also learns a pose correction per training frame (its crops' cameras
+moved by T_world_cam Exp(xi_f), the rays regenerated each batch; the corrections' mean is
+held at zero), stored in model.pt and reported per frame in model.json with the held-out
+PSNR at the corrected poses (val_psnr_corrected); with --resume it fine-tunes a model
+trained without them.
 Training runs on --threads torch threads (default 1: on 2 shared cores one thread
 was 2-3x faster per step than two, measured with the cpu preset).
 
@@ -28,6 +33,7 @@ examples:
   nerfels train synth/ --out model.pt --iters 2000 --max-frames 40
   nerfels train synth/ --out model.pt --mined mined/synth.npz --preset paper --minutes 10
   nerfels train synth/ --out model.pt --iters 4000 --resume
+  nerfels train synth/ --out model.pt --iters 6000 --resume --frame-pose-lr 3e-4
 """
 
 

@@ -307,11 +307,3 @@ def read_frame_poses(path) -> FrameCorrections | None:
     return FrameCorrections(frame_names=tuple(names) if names else tuple(str(f) for f in range(len(twist))),
                             twist=twist, observed=np.asarray(data["observed"], bool))
 
-
-def corrected_relative(T_query_ref: np.ndarray,  # [4, 4] inv(T_world_query) T_world_ref (the file truth)
-                       E_ref: np.ndarray,  # [4, 4] Exp(xi_ref)
-                       E_query: np.ndarray,  # [4, 4] Exp(xi_query)
-                       ) -> np.ndarray:
-    """The pair's relative pose with both frames corrected, ``Exp(xi_q)^-1 T_query_ref Exp(xi_r)``
-    ``[4, 4]`` (from ``T_world_f <- T_world_f Exp(xi_f)``)."""
-    return np.linalg.inv(np.asarray(E_query, np.float64)) @ np.asarray(T_query_ref, np.float64) @ np.asarray(E_ref, np.float64)

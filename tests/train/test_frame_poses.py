@@ -274,13 +274,15 @@ def test_planted_frame_errors_of_the_demo_room_are_recovered(demo_scene_copy, tm
     assert rot.max() < 0.2 and trans.max() < 0.8
 
 
-def test_corrected_relative_pose_is_the_corrected_frames_relative_pose():
-    from nerfels.geometry.se3 import random_se3
-    from nerfels.train.frame_poses import corrected_relative
 
-    torch.manual_seed(0)
-    T_wr, T_wq = (random_se3(max_angle_deg=60.0).double().numpy() for _ in range(2))
-    xi = _twists(2, 4, rot_deg=1.0, trans_m=0.02)
-    E_r, E_q = (se3_exp(torch.as_tensor(x)).numpy() for x in xi)
-    T = corrected_relative(np.linalg.inv(T_wq) @ T_wr, E_r, E_q)
-    assert np.allclose(T, np.linalg.inv(T_wq @ E_q) @ (T_wr @ E_r), atol=1e-12)
+@pytest.mark.parametrize("flag,value,field", [("--frame-pose-lr", "-1", "frame_pose_lr"),
+                                              ("--frame-pose-lr", "nan", "frame_pose_lr"),
+                                              ("--frame-pose-warmup", "-3", "frame_pose_warmup"),
+                                              ("--frame-pose-prior", "-0.5", "frame_pose_prior")])
+def test_a_bad_frame_pose_setting_is_one_line_before_any_work(tmp_path, capsys, flag, value, field):
+    from nerfels.cli import main
+
+    out = tmp_path / "model.pt"
+    assert main(["train", str(tmp_path / "no-such-dataset"), "--out", str(out), flag, value]) == 1
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and field in err and not out.exists()
