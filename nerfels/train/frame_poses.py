@@ -29,11 +29,11 @@ the loss (default 0: the mean removal alone fixes the gauge).
 
 The corrections have their own Adam, so the decoder's optimiser state and schedule are
 untouched and a model trained without them resumes with them.  Its rate is
-``frame_pose_lr``, ramped linearly from 0 over ``frame_pose_warmup`` of their steps and
-decayed exponentially to ``lr_final_factor`` of it over the rest of the run from the
-step they started at (``frame_pose_lr * f^((p - p0) / (1 - p0))``, ``p`` the trainer's
-progress, ``p0`` where the corrections began: a resumed run decays them over its own
-remaining steps, as BARF decays its pose rate).
+``frame_pose_lr``, ramped linearly from 0 over ``frame_pose_warmup`` of their steps, times
+the decoder's decay factor ``lr_final_factor ** p`` (``p`` the trainer's progress): the
+corrections follow the decoder's schedule, as BARF decays its pose rate with the network's.
+A run resumed after its schedule ended (``p = 1``: the shipped models, whose time limit is
+spent) trains both at ``lr_final_factor`` of their rates.
 With ``frame_pose_lr = 0`` none of this is built and training is bit for bit as before.
 """
 
@@ -111,7 +111,6 @@ class FramePoses:
         self.observed = torch.zeros(n_frames, dtype=torch.bool)
         self.optimizer = torch.optim.Adam([self.twist], lr=self.lr)
         self.steps = 0  # optimiser steps taken (all sessions), for the warm-up
-        self.start_progress: float | None = None  # the trainer's progress at the first step (the decay's start)
         self._bound: tuple[int, FrameRays] | None = None
 
     @property
@@ -162,15 +161,11 @@ class FramePoses:
         return self.prior * (self.twist[self.observed] ** 2).sum(-1).mean()
 
     def current_lr(self, progress: float | None = None, final_factor: float = 1.0) -> float:
-        """The next step's rate: ``lr`` ramped linearly over the first ``warmup`` steps, and
-        decayed to ``final_factor`` of it between the progress it started at and the end
-        (module docstring; no decay without ``progress``)."""
+        """The next step's rate: ``lr`` ramped linearly over the first ``warmup`` steps, times
+        ``final_factor ** progress`` (the decoder's decay; none without ``progress``)."""
         ramp = 1.0 if self.warmup == 0 else min(1.0, (self.steps + 1) / self.warmup)
-        if progress is None:
-            return self.lr * ramp
-        p0 = progress if self.start_progress is None else self.start_progress
-        frac = 1.0 if p0 >= 1.0 else min(max((progress - p0) / (1.0 - p0), 0.0), 1.0)
-        return self.lr * ramp * final_factor ** frac
+        decay = 1.0 if progress is None else final_factor ** min(max(float(progress), 0.0), 1.0)
+        return self.lr * ramp * decay
 
     def zero_grad(self) -> None:
         self.optimizer.zero_grad(set_to_none=True)
@@ -179,8 +174,6 @@ class FramePoses:
         """One Adam step on the twists at :meth:`current_lr`, then the gauge: unobserved
         frames back at 0, the observed frames' mean twist removed."""
         lr = self.current_lr(progress, final_factor)
-        if progress is not None and self.start_progress is None:
-            self.start_progress = float(progress)
         for group in self.optimizer.param_groups:
             group["lr"] = lr
         self.optimizer.step()
@@ -199,7 +192,7 @@ class FramePoses:
         """Tensors, numbers and strings only (``model.pt`` is read without running code)."""
         return {"twist": self.twist.detach().clone(), "observed": self.observed.clone(),
                 "optimizer": self.optimizer.state_dict(), "steps": self.steps, "lr": self.lr,
-                "start_progress": self.start_progress,
+
                 "warmup": self.warmup, "prior": self.prior, "convention": CONVENTION,
                 "frame_names": list(self.frame_names) if self.frame_names is not None else None}
 
@@ -218,8 +211,6 @@ class FramePoses:
         if "optimizer" in state:
             self.optimizer.load_state_dict(state["optimizer"])
         self.steps = int(state.get("steps", 0))
-        sp = state.get("start_progress")
-        self.start_progress = None if sp is None else float(sp)
 
     def to_data(self) -> dict:
         """What ``model.pt`` keeps for readers (:func:`read_frame_poses`): the twists, which
@@ -261,7 +252,7 @@ def report(poses: FramePoses, crops_per_frame: np.ndarray | None = None) -> dict
                           "omega_deg": [round(float(x), 5) for x in np.degrees(twist[f, :3])],
                           "t_cm": [round(float(x), 4) for x in 100.0 * E[:3, 3]]})
     return {"lr": poses.lr, "warmup": poses.warmup, "prior": poses.prior, "steps": poses.steps,
-            "start_progress": poses.start_progress,
+
             "convention": CONVENTION,
             "gauge": "mean twist over the observed frames removed after every step; unobserved frames held at 0",
             "n_frames": poses.n_frames, "n_observed": int(obs.sum()),

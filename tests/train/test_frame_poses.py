@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 
 import numpy as np
 import pytest
@@ -156,13 +157,13 @@ def test_the_gauge_removes_the_mean_and_holds_unobserved_frames(tiny_mined):
     assert fp.steps == 5
 
 
-def test_rate_ramps_then_decays_over_the_rest_of_the_run():
+def test_rate_ramps_then_follows_the_decoders_decay():
     fp = FramePoses(3, lr=1e-3, warmup=4)
     assert fp.current_lr() == pytest.approx(2.5e-4)  # step 1 of 4
-    fp.steps, fp.start_progress = 10, 0.5
-    assert fp.current_lr(0.5, 0.1) == pytest.approx(1e-3)
-    assert fp.current_lr(0.75, 0.1) == pytest.approx(1e-3 * 0.1 ** 0.5)
-    assert fp.current_lr(1.0, 0.1) == pytest.approx(1e-4)
+    fp.steps = 10
+    assert fp.current_lr(0.0, 0.1) == pytest.approx(1e-3)
+    assert fp.current_lr(0.5, 0.1) == pytest.approx(1e-3 * 0.1 ** 0.5)
+    assert fp.current_lr(1.0, 0.1) == pytest.approx(1e-4)  # a schedule already spent (the shipped models)
     with pytest.raises(ConfigError, match="lr"):
         FramePoses(3, lr=-1.0)
 
@@ -234,10 +235,16 @@ def test_resume_starts_and_continues_the_corrections(tiny_mined, tmp_path):
 
 @pytest.mark.slow
 def test_planted_frame_errors_of_the_demo_room_are_recovered(demo_scene_copy, tmp_path):
-    """The demo room (exact poses), mined as the demo model was; 0.6 deg rotations and 2 cm
-    translations along the optical axis planted into four of twelve frames' crops (zero mean,
-    the gauge's); a fine-tune of ``assets/demo/model.pt`` with the corrections recovers each
-    planted twist's sign and most of its size, and leaves the unplanted frames near zero."""
+    """The demo room (exact poses), mined as the demo model was; rotations of 0.55-0.64 deg and
+    2 cm translations along the optical axis planted into four of twelve frames' crops (zero
+    mean, the gauge's); a 400-step fine-tune of ``assets/demo/model.pt`` with the corrections
+    (``lr`` 1e-3; the demo model's schedule is spent, so they train at a tenth of it, 1e-4, and
+    the decoder at 5e-5) recovers each planted rotation's direction (within 25 deg) and
+    most of its size (the experiment: 68-77%), each planted z translation within 6 mm (1.66 and
+    1.76 of 2 cm), and leaves the unplanted frames under 0.2 deg and 3 mm (0.12 deg, 1.3 mm).
+    A lateral translation is not asserted: at the room's 2-3 m a centimetre sideways moves a
+    32-pixel crop about as a 0.2 deg rotation does, and the fine-tune trades one for the other
+    (up to 7 mm beside the planted rotations)."""
     from nerfels.mining import MiningConfig, mine_dataset
     from nerfels.resources import model_file
     from nerfels.train import load_checkpoint, resume_trainer
@@ -260,19 +267,22 @@ def test_planted_frame_errors_of_the_demo_room_are_recovered(demo_scene_copy, tm
                              m.radius)
     trainer = resume_trainer(ckpt)
     steps = 400
-    trainer.config = trainer.config.replace(iters=trainer.iteration + steps)
+    assert trainer.progress() == 1.0  # its 25-minute limit spent: every rate at its final tenth
     fp = FramePoses(len(m.frame_names), lr=1e-3, warmup=20).bind(rays, m.frame_index[rows], T_file)
     trainer.attach_frame_poses(fp)
     for _ in range(steps):
         trainer.step(rays)
     tw = fp.twist.detach().numpy()
     for f in keys:
-        size = np.linalg.norm(eps[f])
-        assert float(tw[f] @ eps[f]) > 0.6 * size ** 2, (f, tw[f], eps[f])  # the planted direction, most of its size
-        assert np.linalg.norm(tw[f] - eps[f]) < 0.6 * size, (f, tw[f], eps[f])
+        w, w0 = tw[f, :3], eps[f, :3]
+        if np.degrees(np.linalg.norm(w0)) > 0.2:
+            cos = float(w @ w0) / (np.linalg.norm(w) * np.linalg.norm(w0))
+            ratio = np.linalg.norm(w) / np.linalg.norm(w0)
+            assert cos > math.cos(math.radians(25)) and 0.5 < ratio < 1.3, (f, np.degrees(w), np.degrees(w0))
+        if abs(eps[f, 5]) > 0.01:
+            assert abs(tw[f, 5] - eps[f, 5]) < 0.006, (f, tw[f, 5], eps[f, 5])
     rot, trans = sizes(tw[[f for f in frames if f not in planted]])
-    assert rot.max() < 0.2 and trans.max() < 0.8
-
+    assert rot.max() < 0.2 and trans.max() < 0.3, (rot, trans)
 
 
 @pytest.mark.parametrize("flag,value,field", [("--frame-pose-lr", "-1", "frame_pose_lr"),
