@@ -55,15 +55,17 @@ def pose_error(T_est: np.ndarray, T_ref: np.ndarray) -> tuple[float, float]:
     return float(np.linalg.norm(rotvec_deg(R))), float(100 * np.linalg.norm(T_est[:3, 3] - T_ref[:3, 3]))
 
 
-def analyse(model: str, truth: str, pnp: str | None = None, matches: str | None = None) -> dict:
+def analyse(model, truth, pnp: str | None = None, matches: str | None = None) -> dict:
+    """The module docstring's figures; ``model`` a model file (or a ``FrameCorrections``), ``truth``
+    a ``truth.json`` path (or its loaded dict)."""
     from nerfels.eval.frame_corrections import corrected_relative_pose
     from nerfels.train.frame_poses import read_frame_poses
 
-    fc = read_frame_poses(model)
+    fc = read_frame_poses(model) if isinstance(model, (str, bytes)) or hasattr(model, "__fspath__") else model
     if fc is None:
         raise SystemExit(f"{model}: trained without frame corrections (--frame-pose-lr)")
     seen = {n for n, o in zip(fc.frame_names, fc.observed) if o}
-    tj = json.load(open(truth))
+    tj = json.load(open(truth)) if isinstance(truth, str) else truth
     pnp_T = {}
     if pnp:
         for p in json.load(open(pnp))["pairs"]:
@@ -96,7 +98,8 @@ def analyse(model: str, truth: str, pnp: str | None = None, matches: str | None 
             row["pnp_vs_truth"] = pose_error(pnp_T[key], T)
             row["pnp_vs_corrected"] = pose_error(pnp_T[key], Tc)
         rows.append(row)
-    out = {"model": model, "truth": truth, "pnp": pnp, "n_pairs": len(rows), "pairs": rows,
+    out = {"model": str(model) if isinstance(model, str) else None, "truth": truth if isinstance(truth, str) else None,
+           "pnp": pnp, "n_pairs": len(rows), "pairs": rows,
            "median_correction_deg": float(np.median([r["correction_deg"] for r in rows])) if rows else None,
            "median_correction_cm": float(np.median([r["correction_cm"] for r in rows])) if rows else None}
     for m in ("epipolar", "reprojection"):
