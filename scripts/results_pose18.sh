@@ -2,7 +2,7 @@
 # docs/results.md §3.77: frame poses refined while the Nerfels train (session 18, helper pose18).
 #   PARTS=check3 bash scripts/results_pose18.sh  # session 15's saved Nerfels runs, first 3 pairs, on this tree
 #   PARTS=lr     bash scripts/results_pose18.sh  # the rate: 300 steps from the shipped model per rate
-#   PARTS=plant  bash scripts/results_pose18.sh  # planted per-frame errors on the demo room, recovered?
+#   PARTS=plant  bash scripts/results_pose18.sh  # planted per-frame errors on the demo room, recovered? (the slow test, and table 5)
 #   PARTS=train  bash scripts/results_pose18.sh  # the treatment: the shipped model resumed to 7000 with the corrections
 #   PARTS=eval   bash scripts/results_pose18.sh  # goal 1 / goal 2 configurations on holo-22 with the treatment
 #   PARTS=cmp    bash scripts/results_pose18.sh  # against PnP and pairwise against the control (--line 0.75 / 0.85)
@@ -41,7 +41,9 @@ check3)
 lr)
   timed "$OUT" lrpick "$PY" scripts/pose18_lrpick.py 300 "$OUT/lrpick" 0 1e-4 3e-4 1e-3 ;;
 plant)
-  timed "$OUT" plant "$PY" -m pytest -q -p no:cacheprovider tests/train/test_frame_poses.py -k planted -s ;;
+  [ -s "$OUT/demo.mined.npz" ] || "$PY" -m nerfels.cli mine /work/runs9/demo-room --out "$OUT/demo.mined" --quiet
+  timed "$OUT" plant "$PY" scripts/pose18_plant.py 1e-3 400 12 "$OUT/demo.mined.npz"
+  timed "$OUT" plant-test "$PY" -m pytest -q -p no:cacheprovider tests/train/test_frame_poses.py -k planted ;;
 train)
   mkdir -p "$OUT/pose"
   if [ ! -s "$OUT/pose/model.json" ] || ! grep -q frame_poses "$OUT/pose/model.json"; then

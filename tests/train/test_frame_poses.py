@@ -245,12 +245,15 @@ def test_planted_frame_errors_of_the_demo_room_are_recovered(demo_scene_copy, tm
     A lateral translation is not asserted: at the room's 2-3 m a centimetre sideways moves a
     32-pixel crop about as a 0.2 deg rotation does, and the fine-tune trades one for the other
     (up to 7 mm beside the planted rotations)."""
-    from nerfels.mining import MiningConfig, mine_dataset
+    from nerfels.cli import main
+    from nerfels.mining import MinedSet
     from nerfels.resources import model_file
     from nerfels.train import load_checkpoint, resume_trainer
 
     scene = demo_scene_copy(tmp_path / "scene")
-    m, _ = mine_dataset(scene, tmp_path / "mined", MiningConfig(), progress=False)
+    # mined as scripts/make_textured_models.sh mined the demo model's set: `nerfels mine` with its defaults
+    assert main(["mine", str(scene), "--out", str(tmp_path / "demo.mined"), "--quiet"]) == 0
+    m = MinedSet.load(tmp_path / "demo.mined.npz")
     ckpt = load_checkpoint(model_file("demo"))
     assert np.abs(m.T_world_nerfel - ckpt.T_world_nerfel).max() < 1e-9  # the demo model's own Nerfels
     frames = np.arange(0, 60, 5)
