@@ -299,3 +299,22 @@ def test_a_bad_frame_pose_setting_is_one_line_before_any_work(tmp_path, capsys, 
     assert main(["train", str(tmp_path / "no-such-dataset"), "--out", str(out), flag, value]) == 1
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and field in err and not out.exists()
+
+
+def test_the_options_at_their_defaults_leave_a_models_digest_as_before(tiny_mined):
+    """The inversion caches' key (``model_digest``) of a model trained without the corrections is
+    the digest of the code before the fields; a rate, once set, changes it."""
+    from dataclasses import replace
+
+    from nerfels.methods.memo import model_digest
+    from nerfels.train import NerfelModel, TrainConfig
+
+    trainer = AutoDecoder(tiny_config(), tiny_mined.n_nerfels)
+    m0 = NerfelModel.from_trainer(trainer, tiny_mined.T_world_nerfel, tiny_mined.radius)
+    now = model_digest(m0)
+    added = ("frame_pose_lr", "frame_pose_warmup", "frame_pose_prior")
+    assert set(added) <= set(TrainConfig.DIGEST_OMITS_AT_DEFAULT)
+    stored = m0.config.to_dict()
+    assert all(k in stored for k in added)
+    for k, v in (("frame_pose_lr", 3e-4), ("frame_pose_warmup", 50), ("frame_pose_prior", 0.1)):
+        assert model_digest(replace(m0, config=m0.config.replace(**{k: v}))) != now

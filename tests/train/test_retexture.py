@@ -153,9 +153,9 @@ def test_a_smoothed_fine_tune_is_smoother_and_the_weight_at_0_changes_nothing(tr
 
     m0 = NerfelModel.from_trainer(out[0.0], tiny_mined.T_world_nerfel, tiny_mined.radius)
     now = model_digest(m0)
-    to_dict = TrainConfig.to_dict
+    to_dict, added = TrainConfig.to_dict, TrainConfig.DIGEST_OMITS_AT_DEFAULT  # texture_smooth, frame_pose_*
     monkeypatch.setattr(TrainConfig, "to_dict", lambda self: {k: v for k, v in to_dict(self).items()
-                                                               if k != "texture_smooth"})
+                                                               if k not in added})
     monkeypatch.setattr(TrainConfig, "DIGEST_OMITS_AT_DEFAULT", ())
     assert model_digest(m0) == now
     monkeypatch.undo()
