@@ -54,6 +54,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="weight of the textures' roughness (their mean squared gradient on the canonical square, "
                         "nerfels.render.texture.texture_roughness) in the loss (default 0: off); also on --resume, "
                         "where it replaces the checkpoint's")
+    parser.add_argument("--depth-spread-weight", type=float, default=None, metavar="W",
+                        help="weight of the depth-spread term, mean over inside rays of sum_i w_i |t_i - z*| (metres: "
+                        "the ray's weights concentrated at the measured depth, not only their mean; "
+                        "nerfels.train.autodecoder; default 0, off); also on --resume, where it replaces the "
+                        "checkpoint's")
     parser.add_argument("--mined", default=None, metavar="MINED.npz", help="use this mined set instead of mining")
     parser.add_argument("--mined-out", default=None, metavar="PATH", help="where mining caches its result "
                         "(default: beside --out, <stem>.mined.npz)")
@@ -102,6 +107,11 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     progress = not args.quiet
     max_seconds = run_limits(args)
+    loss_over = {}  # loss weights from the flags, checked before any file is read
+    if args.depth_spread_weight is not None:
+        if not (math.isfinite(args.depth_spread_weight) and args.depth_spread_weight >= 0):
+            raise ConfigError(f"--depth-spread-weight must be a finite number >= 0, got {args.depth_spread_weight}")
+        loss_over["depth_spread_weight"] = args.depth_spread_weight
 
     # ---- the checkpoint of --resume first: a wrong or unsafe file fails before mining
     def restore(path: Path):
@@ -128,6 +138,11 @@ def run(args: argparse.Namespace) -> int:
             trainer.config = trainer.config.replace(texture_smooth=args.texture_smooth)
         else:
             config = config.replace(texture_smooth=args.texture_smooth)
+    if loss_over:  # a loss weight: a new run's, or a resumed one's from here on (fine-tuning with the term)
+        if trainer is not None:
+            trainer.config = trainer.config.replace(**loss_over)
+        else:
+            config = config.replace(**loss_over)
 
     # ---- data
     if args.mined:
@@ -197,6 +212,10 @@ def run(args: argparse.Namespace) -> int:
     final_rows = validation_rows(mined, n, seed=0) if n < len(final_rows) else final_rows
     rep = validate(trainer.decoder, trainer.latents().detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
     history.append((trainer.iteration, round(trainer.seconds, 2), rep.val_psnr))
+    from nerfels.train.validate import density_report
+
+    # where along the rays the weight sits, on the same held-out crops (about one more render of them)
+    dens = density_report(trainer.decoder, trainer.latents().detach(), mined, cfg.render, final_rows)
     checkpoint()
     # The reports build their tensors on the CPU: the codes come here, the decoder stays
     # on its device behind a DeviceField (model_on; on the CPU the model itself).
@@ -209,7 +228,7 @@ def run(args: argparse.Namespace) -> int:
         "n_nerfels": mined.n_nerfels, "iters": trainer.iteration, "seconds": round(trainer.seconds, 2),
         "stopped": result.stopped, "params": sum(p.numel() for p in model.decoder.parameters()),
         "bytes": None, "preset": preset, "config": cfg.to_dict(), "mined": str(mined_path),
-        "validation": rep.to_dict(), "history": [list(h) for h in history],
+        "validation": rep.to_dict(), "history": [list(h) for h in history], "density": dens.to_dict(),
         "planar": {"psnr_masked": rep.planar.psnr_masked, "psnr_full": rep.planar.psnr_full,
                    "nerfel_wide_psnr_masked": rep.nerfel_wide.psnr_masked,
                    "planar_wide_psnr_masked": rep.planar_wide.psnr_masked, "n_wide": rep.nerfel_wide.n_crops,
@@ -281,6 +300,7 @@ def run(args: argparse.Namespace) -> int:
     print(rep.baseline_table())
     if cross is not None:
         print(cross.table())
+    print(dens.summary())
     print(f"{trainer.iteration} iterations in {trainer.seconds:.0f} s: {rep.summary()}; train PSNR {train_psnr:.2f} dB "
           f"-> {out}, {js.name}")
     return 0

@@ -28,6 +28,7 @@ Loss per rendering pass (coarse and fine both, as NeRF's coarse-to-fine training
     L = w_rgb   mean_{inside, free} |rgb + (1 - alpha) b - rgb*|^2      rgb* = crop colour inside, b on free
       + w_alpha mean_{inside, free} (alpha - [inside])^2
       + w_depth mean_{inside} |t_pm - alpha z*|                       (L1 in metres)
+      + w_spread mean_{inside} sum_i w_i |t_i - z*|                   (metres; off at w_spread = 0)
 
 with ``rgb`` and ``t_pm`` the renderer's premultiplied outputs, ``b`` a fixed background
 colour and ``z*`` the crop's depth.  So a rendered Nerfel is opaque with the scene's
@@ -35,8 +36,32 @@ colour and depth where the scene surface passes through its sphere, and transpar
 elsewhere: composited into a query image over its mask ``M_R = {alpha > 0.5}`` it shows
 only the keypoint's 3D neighbourhood.  The depth term is ``alpha |E[t] - z*|``, which is
 the L1 depth error once the pixel is opaque and stays bounded while ``alpha`` is small
-(``E[t] = t_pm / alpha`` is not).  Density noise (``RenderConfig.density_noise_std``,
-0.2) perturbs the raw densities in training.
+(``E[t] = t_pm / alpha`` is not).
+
+The depth term supervises only the weights' first moment: a ray whose weights sit in two
+humps at ``z* - a`` and ``z* + a`` (or spread evenly about ``z*``) pays nothing for it.
+The spread term (``TrainConfig.depth_spread_weight``, default 0: the loss as before, bit
+for bit) is the first absolute moment of the weights about the measured depth, with
+``p_i = w_i / alpha`` the ray's termination distribution:
+
+    sum_i w_i |t_i - z*| = alpha E_p|t - z*| = alpha W_1(p, delta_{z*})
+
+(the 1-Wasserstein distance from ``p`` to a point mass at ``z*``).  By the triangle
+inequality it bounds the depth term from above, ``sum_i w_i |t_i - z*| >= |sum_i w_i (t_i
+- z*)| = |t_pm - alpha z*|``, with equality exactly when no weight lies on both sides of
+``z*``; the two humps above pay ``alpha a`` for it.  It is zero only for all the weight
+at ``z*``: a surface.  It is DS-NeRF's aim (Deng et al. 2022, the ray-termination loss
+``-sum_i log(w_i) exp(-(t_i - z*)^2 / 2 s^2) delta_i``) without that loss's two extras: no
+sensor-noise scale ``s`` (whose optimum is a Gaussian of width ``s``, not a surface) and
+no ``log w_i`` (unbounded where a weight vanishes); in metres like the depth term, so
+its weight reads against ``depth_weight``.  Sampling sets it a floor: with ``S`` jittered
+samples per chord of length ``L`` (bins ``Delta = L / S``, up to 1.9 cm for the ``cpu``
+preset's 32 across a 0.3 m sphere) even an opaque step puts its weight on the first
+sample past the step, e.g. ``U Delta`` past a step at a bin edge (``U`` uniform), which
+costs ``alpha Delta / 4`` at best (the step half a bin before ``z*``).
+
+Density noise (``RenderConfig.density_noise_std``, 0.2) perturbs the raw densities in
+training.
 
 The library gives the step (:meth:`AutoDecoder.step`); :func:`fit` is a loop with
 observers (progress bar, validation, checkpoints) that the CLI drives.
@@ -109,6 +134,8 @@ class TrainConfig(ScheduleConfig):
             rough(T_n)`` (``render.texture.texture_roughness``: the mean squared
             gradient on the canonical square, logit units; 0, the default: off, the
             loss as before bit for bit).
+        depth_spread_weight: weight of the spread term ``mean_inside sum_i w_i |t_i - z*|``
+            (metres; module docstring); 0 (default) leaves it out of the loss.
         seed: seeds code initialisation, weight initialisation and ray draws.
         frame_pose_lr: Adam's rate on a pose correction per training frame
             (``nerfels.train.frame_poses``; 0, the default: none, training as before bit for bit).
@@ -122,6 +149,7 @@ class TrainConfig(ScheduleConfig):
     alpha_weight: float = setting(0.5, ge=0)
     background: float = setting(0.0, ge=0, le=1)
     texture_lr: float = setting(0.01, gt=0)
+    depth_spread_weight: float = setting(0.0, ge=0)
     seed: int = 0
     texture_smooth: float = setting(0.0, ge=0)
     frame_pose_lr: float = setting(0.0, ge=0)
@@ -131,7 +159,8 @@ class TrainConfig(ScheduleConfig):
     # Fields added after the shipped models were trained: a model's state digest
     # (``nerfels.methods.memo.model_digest``, the inversion caches' key) leaves each out
     # while it holds its default, so the caches of every model trained without it stay valid.
-    DIGEST_OMITS_AT_DEFAULT = ("texture_smooth", "frame_pose_lr", "frame_pose_warmup", "frame_pose_prior")
+    DIGEST_OMITS_AT_DEFAULT = ("texture_smooth", "frame_pose_lr", "frame_pose_warmup", "frame_pose_prior",
+                               "depth_spread_weight")
 
     # ``"cpu"`` (default): the ``cpu`` decoder and render presets (4 x 64 MLP, 32
     # samples, no fine pass) and 512-ray batches, the winner of an equal-wall-time sweep
@@ -318,6 +347,19 @@ class LossTerms:
     alpha: Tensor
     depth: Tensor
     psnr: float  # of the composited colour over the batch's rays
+    spread: Tensor | None = None  # the spread term, where its weight is > 0
+
+
+def weight_spread(out,  # RenderOutput of a batch of ``B`` rays
+                  depth: Tensor,  # [B] measured z-depth z* (the rays' t: z = 1 directions)
+                  ) -> Tensor:  # [B]
+    """``sum_i w_i |t_i - z*|`` per ray (module docstring): the weights' first absolute
+    moment about the measured depth, premultiplied (``alpha E_p|t - z*|``); 0 for a ray
+    that meets no sphere.  Summed over every (ray, Nerfel) pair of the ray, with the joint
+    compositing's weights."""
+    z = depth.reshape(-1)[out.ray_index]  # [P]
+    per_pair = (out.weights * (out.t_samples - z[:, None]).abs()).sum(-1)  # [P]
+    return per_pair.new_zeros(depth.numel()).index_add(0, out.ray_index, per_pair).reshape(depth.shape)
 
 
 def pass_loss(out, batch: Batch, config: TrainConfig) -> LossTerms:
@@ -331,8 +373,14 @@ def pass_loss(out, batch: Batch, config: TrainConfig) -> LossTerms:
     n_in = inside.sum().clamp_min(1.0)
     depth = ((out.t - out.alpha * batch.depth).abs() * inside).sum() / n_in
     total = config.rgb_weight * mse + config.alpha_weight * alpha + config.depth_weight * depth
+    spread = None
+    if config.depth_spread_weight > 0:  # at 0 the loss is today's, bit for bit
+        spread = (weight_spread(out, batch.depth) * inside).sum() / n_in
+        total = total + config.depth_spread_weight * spread
+        spread = spread.detach()
     psnr = -10.0 * math.log10(max(float(mse.detach()), 1e-10))
-    return LossTerms(total=total, rgb=mse.detach(), alpha=alpha.detach(), depth=depth.detach(), psnr=psnr)
+    return LossTerms(total=total, rgb=mse.detach(), alpha=alpha.detach(), depth=depth.detach(), psnr=psnr,
+                     spread=spread)
 
 
 def coarse_fine_loss(result, loss_of: Callable[[Any], Any], coarse_weight: float) -> tuple[Any, Tensor]:
@@ -361,6 +409,7 @@ class StepStats:
     psnr: float  # training-batch PSNR of the final pass (composited colour)
     lr: float
     seconds: float  # training time so far (all sessions of a resumed run)
+    depth_spread: float = math.nan  # metres, the spread term (final pass), NaN while its weight is 0
 
 
 class ScheduledTrainer:
@@ -524,7 +573,8 @@ class AutoDecoder(ScheduledTrainer):
         self.seconds += time.perf_counter() - start
         return StepStats(iteration=self.iteration, loss=float(loss.detach()), rgb_mse=float(final.rgb),
                          alpha_mse=float(final.alpha), depth_l1=float(final.depth), psnr=final.psnr, lr=lr,
-                         seconds=self.seconds)
+                         seconds=self.seconds,
+                         depth_spread=math.nan if final.spread is None else float(final.spread))
 
     # state for checkpoints (nerfels.train.checkpoint)
     def state_dict(self) -> dict:

@@ -37,6 +37,23 @@ between the held-out and the nearest training viewing direction exceeds ``wide_d
 (20 degrees), the distribution of those baseline angles (percentiles) and both
 methods' PSNR per baseline bin (``BASELINE_BINS_DEG``).  The mining's ``"cone"`` split
 (``MiningConfig.val_split``) is what gives held-out views wide baselines at all.
+
+Density (:func:`density_report`): where along each ray the weight sits.  The training
+loss's depth term (``nerfels.train.autodecoder``) supervises a ray's expected depth only;
+this measure reads the whole weight distribution on held-out crops, with the deterministic
+render (bin-centre samples, no density noise).  For an **inside** ray (the crop's measured
+surface ``z*`` lies in the sphere) with weights ``w_i`` at samples ``t_i``, ``alpha = sum_i
+w_i`` and the termination distribution ``p_i = w_i / alpha``:
+
+    depth error    |E_p t - z*|                                  (the depth term's quantity)
+    spread (sd)    sqrt(E_p t^2 - (E_p t)^2)                     (width of the weights)
+    W1 to z*       E_p |t - z*|  >=  the depth error (Jensen)    (0 only for a surface at z*)
+    spread term    sum_i w_i |t_i - z*| = alpha E_p|t - z*|      (the training term, premultiplied)
+
+and for a **free** ray (the surface lies beyond the sphere) its ``alpha``, which should be 0.
+The normalised figures are taken over the inside rays that render opaque
+(``alpha > RenderConfig.mask_alpha_threshold``: the pixels a pose solve's mask keeps), the
+premultiplied ones over every inside ray.  Pooled over rays (medians and means), not per crop.
 """
 
 from __future__ import annotations
@@ -296,3 +313,124 @@ def comparison_strip(decoder: NerfelDecoder, codes: torch.Tensor,  # [N, d_c]
             big = np.repeat(np.repeat(np.clip(img * dim, 0, 1), scale, 0), scale, 1)
             out[i * cell + 1:i * cell + 1 + S * scale, j * cell + 1:j * cell + 1 + S * scale] = (255 * big + 0.5).astype(np.uint8)
     return out
+
+
+# ------------------------------------------------------------------------ density
+
+
+@dataclass(frozen=True)
+class RayMoments:
+    """Per-ray sums of one render (``R`` rays): ``alpha = sum w``, ``t1 = sum w t``,
+    ``t2 = sum w t^2``, ``abs_dev = sum w |t - z*|`` (float64)."""
+
+    alpha: torch.Tensor  # [R]
+    t1: torch.Tensor  # [R]
+    t2: torch.Tensor  # [R]
+    abs_dev: torch.Tensor  # [R]
+
+
+def ray_moments(out, depth: torch.Tensor,  # [R] measured z-depth (the rays' t)
+                ) -> RayMoments:
+    """The weights' moments of a ``RenderOutput`` of ``R`` rays (all pairs of a ray summed)."""
+    from nerfels.train.autodecoder import weight_spread
+
+    w, t = out.weights.double(), out.t_samples.double()  # [P, S]
+    R = depth.numel()
+
+    def per_ray(v: torch.Tensor) -> torch.Tensor:  # [P] -> [R]
+        return v.new_zeros(R).index_add(0, out.ray_index, v)
+
+    return RayMoments(alpha=per_ray(w.sum(-1)), t1=per_ray((w * t).sum(-1)), t2=per_ray((w * t * t).sum(-1)),
+                      abs_dev=weight_spread(out, depth.double()).double())
+
+
+@dataclass(frozen=True)
+class DensityReport:
+    """The density's concentration on a set of crops (module docstring); lengths in metres.
+
+    ``*_median`` / ``*_mean`` pool the opaque inside rays (``n_opaque``) for the normalised
+    figures; ``spread_term_mean`` and ``alpha_inside_mean`` every inside ray, ``alpha_free_mean``
+    every free ray; ``weight_within`` is the mean fraction of an opaque ray's weight within
+    ``within_m`` of ``z*``.
+    """
+
+    n_crops: int
+    n_inside: int
+    n_free: int
+    n_opaque: int
+    alpha_inside_mean: float
+    alpha_free_mean: float
+    depth_error_median: float
+    depth_error_mean: float
+    sd_median: float
+    sd_mean: float
+    w1_median: float
+    w1_mean: float
+    spread_term_mean: float
+    within_m: float
+    weight_within: float
+
+    def to_dict(self) -> dict:
+        return asdict(self)
+
+    def summary(self) -> str:
+        return (f"density on {self.n_crops} held-out crops ({self.n_opaque} of {self.n_inside} inside rays opaque): "
+                f"sd of t {100 * self.sd_median:.2f} cm (median), |E t - z*| {100 * self.depth_error_median:.2f} cm, "
+                f"E|t - z*| {100 * self.w1_median:.2f} cm, {100 * self.weight_within:.0f}% of the weight within "
+                f"{100 * self.within_m:g} cm; alpha inside {self.alpha_inside_mean:.3f}, free {self.alpha_free_mean:.3f}")
+
+
+@torch.no_grad()
+def density_report(decoder, latents: torch.Tensor,  # [N, d] codes, or textured latents
+                   mined, render_config: RenderConfig, rows: np.ndarray, *, within_m: float = 0.01,
+                   chunk: int = 8192) -> DensityReport:
+    """:class:`DensityReport` of the crops ``rows`` of ``mined`` (their inside and free pixels,
+    ``RaySet``), rendered deterministically in chunks of ``chunk`` rays.  Each opaque ray's
+    weight within ``within_m`` of ``z*`` is counted sample by sample."""
+    from nerfels.render import render_rays
+    from nerfels.train.autodecoder import RaySet
+
+    rays = RaySet.from_mined(mined, np.asarray(rows, np.int64))
+    device = latents.device
+    was_training = decoder.training
+    decoder.eval()
+    parts: dict[str, list] = {k: [] for k in ("alpha", "t1", "t2", "abs_dev", "near")}
+    try:
+        for s in range(0, rays.n_rays, chunk):
+            sl = slice(s, s + chunk)
+            o, d, z = rays.o[rays.crop[sl]], rays.d[sl], rays.depth[sl]
+            out = render_rays(decoder, latents, o.to(device), d.to(device), render_config, train=False,
+                              code_index=rays.nerfel[sl].to(device)).final
+            m = ray_moments(out, z.to(device))
+            near = (out.weights.double() * ((out.t_samples.double() - z.to(device).double()[out.ray_index][:, None]).abs()
+                                            <= within_m)).sum(-1)
+            parts["near"].append(near.new_zeros(z.numel()).index_add(0, out.ray_index, near).cpu())
+            for k in ("alpha", "t1", "t2", "abs_dev"):
+                parts[k].append(getattr(m, k).cpu())
+    finally:
+        decoder.train(was_training)
+    cat = {k: torch.cat(v) if v else torch.zeros(0, dtype=torch.float64) for k, v in parts.items()}
+    inside = rays.inside
+    a = cat["alpha"]
+    opaque = inside & (a > render_config.mask_alpha_threshold)
+    ao = a[opaque]
+    mean_t = cat["t1"][opaque] / ao
+    var = (cat["t2"][opaque] / ao - mean_t ** 2).clamp_min(0.0)
+    err = (mean_t - rays.depth[opaque].double()).abs()
+    w1 = cat["abs_dev"][opaque] / ao
+    within = cat["near"][opaque] / ao
+
+    def stat(v: torch.Tensor, f) -> float:
+        return float(f(v)) if v.numel() else math.nan
+
+    n_in = int(inside.sum())
+    return DensityReport(
+        n_crops=int(len(rows)), n_inside=n_in, n_free=int((~inside).sum()), n_opaque=int(opaque.sum()),
+        alpha_inside_mean=stat(a[inside], torch.mean), alpha_free_mean=stat(a[~inside], torch.mean),
+        depth_error_median=stat(err, torch.median), depth_error_mean=stat(err, torch.mean),
+        sd_median=stat(var.sqrt(), torch.median), sd_mean=stat(var.sqrt(), torch.mean),
+        w1_median=stat(w1, torch.median), w1_mean=stat(w1, torch.mean),
+        spread_term_mean=stat(cat["abs_dev"][inside], torch.mean), within_m=float(within_m),
+        weight_within=stat(within, torch.mean))
+
+
