@@ -10,6 +10,10 @@ the weight within 1 cm, alpha on inside and free rays).  The cross-view PSNR
 (``nerfels.eval.crossview``: each Nerfel inverted from one held-out view, rendered at
 another) is computed here on the same ``--cross-view`` pairs per bin for every model (a
 training's own model.json cuts the pairs when its reports run short of time).
+With ``--inverted K --inversion-from RESULTS.json`` also the density of the Nerfels the pose
+solve uses: each of K held-out crops (a fixed subset) inverted from itself alone with the
+inversion config a ``nerfels`` run recorded (``extras.inversion_config`` of its first pair),
+measured on that crop's rays with the inverted code and pose.
 Prints one markdown table; ``--out`` keeps the figures as JSON.
 """
 
@@ -27,6 +31,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("models", nargs="+", metavar="NAME=MODEL.pt")
     p.add_argument("--crops", type=int, default=None, help="a fixed subset of K held-out crops (default: all)")
     p.add_argument("--cross-view", type=int, default=12, metavar="K", help="pairs per baseline bin (0: skip)")
+    p.add_argument("--inverted", type=int, default=0, metavar="K", help="held-out crops to invert (0: skip)")
+    p.add_argument("--inversion-from", default=None, metavar="RESULTS.json")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
 
@@ -51,7 +57,10 @@ def main(argv: list[str] | None = None) -> int:
             from nerfels.eval.crossview import cross_view_psnr
 
             cross = list(cross_view_psnr(model, mined, per_bin=args.cross_view)[0].nerfel)[:3]
-        res[name] = {"model": path, "iteration": model.iteration, "depth_spread_weight": cfg.depth_spread_weight,
+        inv = None
+        if args.inverted > 0:
+            inv = inverted_density(model, mined, validation_rows(mined, args.inverted, seed=1), args.inversion_from)
+        res[name] = {"model": path, "inverted": None if inv is None else inv.to_dict(), "iteration": model.iteration, "depth_spread_weight": cfg.depth_spread_weight,
                      "val_psnr": rep.val_psnr, "val_psnr_full": rep.nerfel.psnr_full, "cross_view": cross,
                      "density": dens.to_dict()}
         print(f"{name}: {dens.summary()}", file=sys.stderr)
@@ -65,9 +74,47 @@ def main(argv: list[str] | None = None) -> int:
         print(f"| {name} | {r['iteration']} | {r['depth_spread_weight']:g} | {r['val_psnr']:.2f} | {cv} | "
               f"{100 * d['sd_median']:.2f} | {100 * d['depth_error_median']:.2f} | {100 * d['w1_median']:.2f} | "
               f"{100 * d['weight_within']:.0f}% | {d['alpha_inside_mean']:.3f} / {d['alpha_free_mean']:.3f} |")
+    if args.inverted > 0:
+        print(f"\nthe same {args.inverted} held-out crops, each Nerfel inverted from its crop alone (the pose solve's inversion):")
+        print("| model | sd of t (cm) | abs(E t − z*) (cm) | E abs(t − z*) (cm) | weight within 1 cm | alpha inside / free |")
+        print("|---|---|---|---|---|---|")
+        for name, r in res.items():
+            d = r["inverted"]
+            print(f"| {name} | {100 * d['sd_median']:.2f} | {100 * d['depth_error_median']:.2f} | "
+                  f"{100 * d['w1_median']:.2f} | {100 * d['weight_within']:.0f}% | "
+                  f"{d['alpha_inside_mean']:.3f} / {d['alpha_free_mean']:.3f} |")
     if args.out:
         Path(args.out).write_text(json.dumps(res, indent=1))
     return 0
+
+
+def inverted_density(model, mined, rows, results_json):
+    """``DensityReport`` of the crops ``rows``, each rendered with the Nerfel inverted from it."""
+    import numpy as np
+    import torch
+
+    from nerfels.eval.crossview import crop_of
+    from nerfels.solve.inversion import InversionConfig, invert_nerfel
+    from nerfels.train.autodecoder import RaySet
+    from nerfels.train.validate import ray_set_density
+
+    first = json.loads(Path(results_json).read_text())["pairs"][0]
+    cfg = InversionConfig(**first["extras"]["inversion_config"])
+    latents, T, keep = [], [], []
+    for r in rows:
+        up = torch.as_tensor(np.asarray(mined.T_world_cam[r], np.float64)[:3, :3].T[:, 1].copy())
+        try:
+            res = invert_nerfel(model.decoder, crop_of(mined, int(r)), cfg.replace(seed=int(r)), model.render_config,
+                                background=float(model.config.background), up_cam=up)
+        except ValueError:
+            continue
+        latents.append(res.latent)
+        T.append(np.linalg.inv(res.T_cam_nerfel.numpy()))
+        keep.append(int(r))
+    keep = np.asarray(keep, np.int64)
+    rays = RaySet.from_crops(mined.rgb[keep], mined.depth[keep], mined.mask[keep], mined.K_crop[keep], np.stack(T),
+                             np.arange(len(keep)), mined.radius)
+    return ray_set_density(model.decoder, torch.stack(latents), rays, model.config.render, n_crops=len(keep))
 
 
 if __name__ == "__main__":

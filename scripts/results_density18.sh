@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # docs/results.md §3.78 (session 18, helper density18): depth-supervised density for the Nerfels
 # (`nerfels train --depth-spread-weight W`: the ray's weights concentrated at the measured depth).
-#   PARTS (default "short train check gt def render ktrain kgt report"; resumable: a finished step is kept):
+#   PARTS (default "short train check gt def render inv ktrain kgt report"; resumable: a finished step is kept):
 #     short  pick W: the shipped HoloLens model resumed 300 steps (to 5046) at W = 0, 0.5, 2, 5, and
 #            scripts/density18.py on 128 fixed held-out crops (runs/d18/short/table128.txt);
 #     train  the treatment: the shipped model resumed to 7000 steps with W (the coordinator's control
@@ -11,6 +11,8 @@
 #     gt     holo-22, 24 + bp, photometric only from the truth (goal 1), the treatment (a new inversion cache);
 #     def    the same in the defaults from PnP (goal 2);
 #     render scripts/density18.py on all 633 held-out crops: shipped, control, treatment;
+#     inv    the density of the Nerfels the pose solve uses: 64 held-out crops, each inverted from itself with
+#            the gt run's inversion config (depth-lean), shipped, control, treatment;
 #     ktrain redkitchen's treatment (the shipped model resumed to 7100 with W; control /work/runs18/tex/kctrl);
 #     kgt    kitchen-20, 24 + bp from the truth, the treatment;
 #     report the comparisons (runs/d18/cmp-*).
@@ -22,7 +24,8 @@ source scripts/runs.sh
 OUT=${OUT:-runs/d18}
 W=${W:-2}
 H22N=${H22N:-22}   # holo-22 pairs (cut to the first H22N if the cold inversions do not fit)
-WHAT=${*:-short train check gt def render ktrain kgt report}
+K20N=${K20N:-10}   # kitchen-20 pairs: session 18 ran the first 10 (time); K20N=20 for all
+WHAT=${*:-short train check gt def render inv ktrain kgt report}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 P=/work/runs9/pairs; B=/work/runs9/base; S15H=/work/runs15-saved/bstH/bH; S15K=/work/runs15-saved/bstK/bK
 C18=/work/runs18/ctrl; T18=/work/runs18/tex
@@ -33,6 +36,7 @@ KD="../shared/data/7scenes-redkitchen --features sift --match-cache /work/cache/
 mkdir -p "$OUT/pairs"
 head -4 $P/holo-22.csv > "$OUT/pairs/holo22-first3.csv"
 head -$((H22N + 1)) $P/holo-22.csv > "$OUT/pairs/holo22-n.csv"
+head -$((K20N + 1)) $P/kitchen-20.csv > "$OUT/pairs/kitchen20-n.csv"
 HP=$OUT/pairs/holo22-n.csv
 
 # train NAME DATASET MINED BASE_MODEL ITERS W [EXTRA...]: BASE_MODEL (+ .json) copied to OUT/NAME, resumed to ITERS
@@ -84,10 +88,16 @@ if has render; then
     control=$T18/ctrl/model.pt treatment=$TM --out $OUT/render633.json > $OUT/render633.txt
   cat $OUT/render633.txt
 fi
+if has inv; then
+  [[ -f $OUT/inverted64.txt ]] || density $T18/holo.mined.npz shipped=assets/models/hololens-000/model.pt \
+    control=$T18/ctrl/model.pt treatment=$TM --crops 16 --cross-view 0 --inverted 64 \
+    --inversion-from $OUT/holo22-nrf24-bp-gt/results.json --out $OUT/inverted64.json > $OUT/inverted64.txt
+  cat $OUT/inverted64.txt
+fi
 has ktrain && train kitchen ../shared/data/7scenes-redkitchen $T18/kitchen.mined.npz \
   assets/models/7scenes-redkitchen/model.pt 7100 $W --report-minutes 4
 KN="--method nerfels --option n_select=24 $BP $GT"
-has kgt && ev "$OUT/K-nrf24-bp-gt" $KD --pairs $P/kitchen-20.csv $KN --model $OUT/kitchen/model.pt \
+has kgt && ev "$OUT/K-nrf24-bp-gt" $KD --pairs $OUT/pairs/kitchen20-n.csv $KN --model $OUT/kitchen/model.pt \
   --inversion-cache "$OUT/inv-kitchen"
 
 if has report; then
@@ -112,9 +122,11 @@ if has report; then
     cat $OUT/med.txt
   fi
   if [[ -n "$(done_ $OUT/K-nrf24-bp-gt)" ]]; then
-    KC=$(done_ $C18/K-nrf24-bp-gt)
-    cmp_ $S15K/K-nrf24-bp-gt $KC $OUT/K-nrf24-bp-gt --baseline $B/K-pnp --line 0.75 --out $OUT/cmp-k-pnp
-    cmp_ $OUT/K-nrf24-bp-gt --baseline ${KC:-$S15K/K-nrf24-bp-gt} --out $OUT/cmp-k-ctrl
-    "$PY" /work/notes/med.py $B/K-pnp $S15K/K-nrf24-bp-gt $KC $OUT/K-nrf24-bp-gt > $OUT/kmed.txt; cat $OUT/kmed.txt
+    kcut() { on_pairs_of "$1/results.json" "$OUT/K-nrf24-bp-gt/results.json" "$OUT/kon/$2/results.json"; }
+    kcut $B/K-pnp pnp; kcut $S15K/K-nrf24-bp-gt shipped
+    KC=""; if [[ -n "$(done_ $C18/K-nrf24-bp-gt)" ]]; then kcut $C18/K-nrf24-bp-gt control; KC=$OUT/kon/control; fi
+    cmp_ $OUT/kon/shipped $KC $OUT/K-nrf24-bp-gt --baseline $OUT/kon/pnp --line 0.75 --out $OUT/cmp-k-pnp
+    cmp_ $OUT/K-nrf24-bp-gt --baseline ${KC:-$OUT/kon/shipped} --out $OUT/cmp-k-ctrl
+    "$PY" /work/notes/med.py $OUT/kon/pnp $OUT/kon/shipped $KC $OUT/K-nrf24-bp-gt > $OUT/kmed.txt; cat $OUT/kmed.txt
   fi
 fi

@@ -387,10 +387,20 @@ def density_report(decoder, latents: torch.Tensor,  # [N, d] codes, or textured 
     """:class:`DensityReport` of the crops ``rows`` of ``mined`` (their inside and free pixels,
     ``RaySet``), rendered deterministically in chunks of ``chunk`` rays.  Each opaque ray's
     weight within ``within_m`` of ``z*`` is counted sample by sample."""
-    from nerfels.render import render_rays
     from nerfels.train.autodecoder import RaySet
 
     rays = RaySet.from_mined(mined, np.asarray(rows, np.int64))
+    return ray_set_density(decoder, latents, rays, render_config, n_crops=len(rows), within_m=within_m, chunk=chunk)
+
+
+@torch.no_grad()
+def ray_set_density(decoder, latents: torch.Tensor,  # [N, d] rows indexed by ``rays.nerfel``
+                    rays, render_config: RenderConfig, *, n_crops: int, within_m: float = 0.01,
+                    chunk: int = 8192) -> DensityReport:
+    """:func:`density_report` of any ``RaySet`` (e.g. crops with the Nerfels an inversion
+    fitted, their codes in ``latents`` and poses in the ray set)."""
+    from nerfels.render import render_rays
+
     device = latents.device
     was_training = decoder.training
     decoder.eval()
@@ -425,7 +435,7 @@ def density_report(decoder, latents: torch.Tensor,  # [N, d] codes, or textured 
 
     n_in = int(inside.sum())
     return DensityReport(
-        n_crops=int(len(rows)), n_inside=n_in, n_free=int((~inside).sum()), n_opaque=int(opaque.sum()),
+        n_crops=int(n_crops), n_inside=n_in, n_free=int((~inside).sum()), n_opaque=int(opaque.sum()),
         alpha_inside_mean=stat(a[inside], torch.mean), alpha_free_mean=stat(a[~inside], torch.mean),
         depth_error_median=stat(err, torch.median), depth_error_mean=stat(err, torch.mean),
         sd_median=stat(var.sqrt(), torch.median), sd_mean=stat(var.sqrt(), torch.mean),
