@@ -33,6 +33,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--cross-view", type=int, default=12, metavar="K", help="pairs per baseline bin (0: skip)")
     p.add_argument("--inverted", type=int, default=0, metavar="K", help="held-out crops to invert (0: skip)")
     p.add_argument("--inversion-from", default=None, metavar="RESULTS.json")
+    p.add_argument("--inversion-preset", default=None, metavar="NAME",
+                   help="invert with this InversionConfig preset instead (e.g. depth: 16 steps of 512 rays)")
     p.add_argument("--out", default=None)
     args = p.parse_args(argv)
 
@@ -59,7 +61,8 @@ def main(argv: list[str] | None = None) -> int:
             cross = list(cross_view_psnr(model, mined, per_bin=args.cross_view)[0].nerfel)[:3]
         inv = None
         if args.inverted > 0:
-            inv = inverted_density(model, mined, validation_rows(mined, args.inverted, seed=1), args.inversion_from)
+            inv = inverted_density(model, mined, validation_rows(mined, args.inverted, seed=1), args.inversion_from,
+                                   args.inversion_preset)
         res[name] = {"model": path, "inverted": None if inv is None else inv.to_dict(), "iteration": model.iteration, "depth_spread_weight": cfg.depth_spread_weight,
                      "val_psnr": rep.val_psnr, "val_psnr_full": rep.nerfel.psnr_full, "cross_view": cross,
                      "density": dens.to_dict()}
@@ -88,7 +91,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
-def inverted_density(model, mined, rows, results_json):
+def inverted_density(model, mined, rows, results_json, preset=None):
     """``DensityReport`` of the crops ``rows``, each rendered with the Nerfel inverted from it."""
     import numpy as np
     import torch
@@ -98,8 +101,11 @@ def inverted_density(model, mined, rows, results_json):
     from nerfels.train.autodecoder import RaySet
     from nerfels.train.validate import ray_set_density
 
-    first = json.loads(Path(results_json).read_text())["pairs"][0]
-    cfg = InversionConfig(**first["extras"]["inversion_config"])
+    if preset is not None:
+        cfg = InversionConfig.preset(preset, crop_size=mined.crop_size)
+    else:
+        first = json.loads(Path(results_json).read_text())["pairs"][0]
+        cfg = InversionConfig(**first["extras"]["inversion_config"])
     latents, T, keep = [], [], []
     for r in rows:
         up = torch.as_tensor(np.asarray(mined.T_world_cam[r], np.float64)[:3, :3].T[:, 1].copy())

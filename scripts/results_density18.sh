@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # docs/results.md §3.78 (session 18, helper density18): depth-supervised density for the Nerfels
 # (`nerfels train --depth-spread-weight W`: the ray's weights concentrated at the measured depth).
-#   PARTS (default "short train check gt def render inv ktrain kgt report"; resumable: a finished step is kept):
+#   PARTS (default "short train check gt def render inv invd ktrain krender kgt report"; resumable: a finished step is kept):
 #     short  pick W: the shipped HoloLens model resumed 300 steps (to 5046) at W = 0, 0.5, 2, 5, and
 #            scripts/density18.py on 128 fixed held-out crops (runs/d18/short/table128.txt);
 #     train  the treatment: the shipped model resumed to 7000 steps with W (the coordinator's control
@@ -13,8 +13,10 @@
 #     render scripts/density18.py on all 633 held-out crops: shipped, control, treatment;
 #     inv    the density of the Nerfels the pose solve uses: 64 held-out crops, each inverted from itself with
 #            the gt run's inversion config (depth-lean), shipped, control, treatment;
+#     invd   the same with the fuller `depth` inversion (16 steps of 512 rays, §3.71's best lever);
 #     ktrain redkitchen's treatment (the shipped model resumed to 7100 with W; control /work/runs18/tex/kctrl);
-#     kgt    kitchen-20, 24 + bp from the truth, the treatment;
+#     krender scripts/density18.py on 128 fixed held-out kitchen crops (no cross-view: time): shipped, control, treatment;
+#     kgt    kitchen-20 (the first K20N), 24 + bp from the truth, the treatment;
 #     report the comparisons (runs/d18/cmp-*).
 # Every eval through scripts/runs.sh's ev (one worker, one thread, nice -n 10, /usr/bin/time -v).
 #   W=2 bash scripts/results_density18.sh [PART ...]
@@ -25,7 +27,7 @@ OUT=${OUT:-runs/d18}
 W=${W:-2}
 H22N=${H22N:-22}   # holo-22 pairs (cut to the first H22N if the cold inversions do not fit)
 K20N=${K20N:-10}   # kitchen-20 pairs: session 18 ran the first 10 (time); K20N=20 for all
-WHAT=${*:-short train check gt def render inv ktrain kgt report}
+WHAT=${*:-short train check gt def render inv invd ktrain krender kgt report}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 P=/work/runs9/pairs; B=/work/runs9/base; S15H=/work/runs15-saved/bstH/bH; S15K=/work/runs15-saved/bstK/bK
 C18=/work/runs18/ctrl; T18=/work/runs18/tex
@@ -94,8 +96,20 @@ if has inv; then
     --inversion-from $OUT/holo22-nrf24-bp-gt/results.json --out $OUT/inverted64.json > $OUT/inverted64.txt
   cat $OUT/inverted64.txt
 fi
+if has invd; then
+  [[ -f $OUT/inverted64-depth.txt ]] || density $T18/holo.mined.npz shipped=assets/models/hololens-000/model.pt \
+    control=$T18/ctrl/model.pt treatment=$TM --crops 16 --cross-view 0 --inverted 64 --inversion-preset depth \
+    --out $OUT/inverted64-depth.json > $OUT/inverted64-depth.txt
+  cat $OUT/inverted64-depth.txt
+fi
 has ktrain && train kitchen ../shared/data/7scenes-redkitchen $T18/kitchen.mined.npz \
   assets/models/7scenes-redkitchen/model.pt 7100 $W --report-minutes 4
+if has krender; then
+  [[ -f $OUT/krender128.txt ]] || density $T18/kitchen.mined.npz shipped=assets/models/7scenes-redkitchen/model.pt \
+    control=$T18/kctrl/model.pt treatment=$OUT/kitchen/model.pt --crops 128 --cross-view 0 \
+    --out $OUT/krender128.json > $OUT/krender128.txt
+  cat $OUT/krender128.txt
+fi
 KN="--method nerfels --option n_select=24 $BP $GT"
 has kgt && ev "$OUT/K-nrf24-bp-gt" $KD --pairs $OUT/pairs/kitchen20-n.csv $KN --model $OUT/kitchen/model.pt \
   --inversion-cache "$OUT/inv-kitchen"
