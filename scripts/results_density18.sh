@@ -132,7 +132,8 @@ if has report; then
     fi
     "$PY" /work/notes/med.py $O/pnp $O/shipped-gt $O/control-gt $OUT/holo22-nrf24-bp-gt $(done_ $O/shipped-def \
       $O/control-def $OUT/holo22-nrf24-bp-def) > $OUT/med.txt
-    "$PY" /work/notes/agree.py $O/control-gt $OUT/holo22-nrf24-bp-gt > $OUT/agree-gt.txt || true
+    { "$PY" /work/notes/agree.py $O/control-gt $OUT/holo22-nrf24-bp-gt; "$PY" /work/notes/agree.py $O/shipped-gt $O/control-gt
+      "$PY" /work/notes/agree.py $O/shipped-gt $OUT/holo22-nrf24-bp-gt; } > $OUT/agree-gt.txt || true
     cat $OUT/med.txt
   fi
   if [[ -n "$(done_ $OUT/K-nrf24-bp-gt)" ]]; then
