@@ -1,7 +1,7 @@
 #!/usr/bin/env bash
 # docs/results.md §3.78 (session 18, helper density18): depth-supervised density for the Nerfels
 # (`nerfels train --depth-spread-weight W`: the ray's weights concentrated at the measured depth).
-#   PARTS (default "short train check gt def render inv invd ktrain krender kgt report"; resumable: a finished step is kept):
+#   PARTS (default "short train check gt def render inv invd ktrain krender kgt depth6 report"; resumable: a finished step is kept):
 #     short  pick W: the shipped HoloLens model resumed 300 steps (to 5046) at W = 0, 0.5, 2, 5, and
 #            scripts/density18.py on 128 fixed held-out crops (runs/d18/short/table128.txt);
 #     train  the treatment: the shipped model resumed to 7000 steps with W (the coordinator's control
@@ -17,6 +17,8 @@
 #     ktrain redkitchen's treatment (the shipped model resumed to 7100 with W; control /work/runs18/tex/kctrl);
 #     krender scripts/density18.py on 128 fixed held-out kitchen crops (no cross-view: time): shipped, control, treatment;
 #     kgt    kitchen-20 (the first K20N), 24 + bp from the truth, the treatment;
+#     depth6 the first D6N (6) holo-22 pairs from the truth with --option inversion_preset=depth (table 3's lever),
+#            the treatment and the control (cut for time: session 18's last 13 minutes);
 #     report the comparisons (runs/d18/cmp-*).
 # Every eval through scripts/runs.sh's ev (one worker, one thread, nice -n 10, /usr/bin/time -v).
 #   W=2 bash scripts/results_density18.sh [PART ...]
@@ -26,8 +28,9 @@ source scripts/runs.sh
 OUT=${OUT:-runs/d18}
 W=${W:-2}
 H22N=${H22N:-22}   # holo-22 pairs (cut to the first H22N if the cold inversions do not fit)
+D6N=${D6N:-6}      # holo-22 pairs of the depth6 part
 K20N=${K20N:-10}   # kitchen-20 pairs: session 18 ran the first 10 (time); K20N=20 for all
-WHAT=${*:-short train check gt def render inv invd ktrain krender kgt report}
+WHAT=${*:-short train check gt def render inv invd ktrain krender kgt depth6 report}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 P=/work/runs9/pairs; B=/work/runs9/base; S15H=/work/runs15-saved/bstH/bH; S15K=/work/runs15-saved/bstK/bK
 C18=/work/runs18/ctrl; T18=/work/runs18/tex
@@ -39,6 +42,7 @@ mkdir -p "$OUT/pairs"
 head -4 $P/holo-22.csv > "$OUT/pairs/holo22-first3.csv"
 head -$((H22N + 1)) $P/holo-22.csv > "$OUT/pairs/holo22-n.csv"
 head -$((K20N + 1)) $P/kitchen-20.csv > "$OUT/pairs/kitchen20-n.csv"
+head -$((D6N + 1)) $P/holo-22.csv > "$OUT/pairs/holo22-d6.csv"
 HP=$OUT/pairs/holo22-n.csv
 
 # train NAME DATASET MINED BASE_MODEL ITERS W [EXTRA...]: BASE_MODEL (+ .json) copied to OUT/NAME, resumed to ITERS
@@ -114,6 +118,13 @@ KN="--method nerfels --option n_select=24 $BP $GT"
 has kgt && ev "$OUT/K-nrf24-bp-gt" $KD --pairs $OUT/pairs/kitchen20-n.csv $KN --model $OUT/kitchen/model.pt \
   --inversion-cache "$OUT/inv-kitchen"
 
+if has depth6; then
+  DI="--option inversion_preset=depth"
+  ev "$OUT/holo22-d6-depth-treatment" $HD --pairs $OUT/pairs/holo22-d6.csv $HN $GT $DI --model $TM \
+    --inversion-cache "$OUT/inv-holo-depth"
+  ev "$OUT/holo22-d6-depth-control" $HD --pairs $OUT/pairs/holo22-d6.csv $HN $GT $DI --model $T18/ctrl/model.pt \
+    --inversion-cache "$OUT/inv-ctrl-depth"
+fi
 if has report; then
   done_() { local v=""; for r in "$@"; do grep -q '"complete": true' "$r/results.json" 2>/dev/null && v="$v $r"; done; echo $v; }
   cmp_() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
@@ -135,6 +146,17 @@ if has report; then
     { "$PY" /work/notes/agree.py $O/control-gt $OUT/holo22-nrf24-bp-gt; "$PY" /work/notes/agree.py $O/shipped-gt $O/control-gt
       "$PY" /work/notes/agree.py $O/shipped-gt $OUT/holo22-nrf24-bp-gt; } > $OUT/agree-gt.txt || true
     cat $OUT/med.txt
+  fi
+  DT=$OUT/holo22-d6-depth-treatment; DC=$OUT/holo22-d6-depth-control
+  if [[ -n "$(done_ $DT)" && -n "$(done_ $DC)" ]]; then
+    dcut() { on_pairs_of "$1/results.json" "$DT/results.json" "$OUT/d6on/$2/results.json"; }
+    dcut $B/H-pnp pnp; dcut /work/runs16-saved/render16/r16/lev-depth shipped-depth   # §3.71's lever row
+    dcut $OUT/holo22-nrf24-bp-gt treatment-lean; dcut $C18/holo22-nrf24-bp-gt control-lean
+    D=$OUT/d6on
+    cmp_ $D/shipped-depth $DC $DT $D/control-lean $D/treatment-lean --baseline $D/pnp --line 0.75 --out $OUT/cmp-d6-pnp
+    cmp_ $DT --baseline $DC --out $OUT/cmp-d6-ctrl
+    cmp_ $DT --baseline $D/treatment-lean --out $OUT/cmp-d6-lean
+    "$PY" /work/notes/med.py $D/pnp $D/shipped-depth $DC $DT $D/control-lean $D/treatment-lean > $OUT/d6med.txt; cat $OUT/d6med.txt
   fi
   if [[ -n "$(done_ $OUT/K-nrf24-bp-gt)" ]]; then
     kcut() { on_pairs_of "$1/results.json" "$OUT/K-nrf24-bp-gt/results.json" "$OUT/kon/$2/results.json"; }
