@@ -127,7 +127,7 @@ if has depth6; then
 fi
 if has report; then
   done_() { local v=""; for r in "$@"; do grep -q '"complete": true' "$r/results.json" 2>/dev/null && v="$v $r"; done; echo $v; }
-  cmp_() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 > /dev/null; }
+  cmp_() { nice -n 10 env PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --bootstrap 2000 --overwrite > /dev/null; }
   cut() {  # cut SRC NAME: SRC's results.json on the treatment's holo-22 pairs, as OUT/on/NAME
     on_pairs_of "$1/results.json" "$OUT/holo22-nrf24-bp-gt/results.json" "$OUT/on/$2/results.json"; }
   if [[ -n "$(done_ $OUT/holo22-nrf24-bp-gt)" ]]; then
