@@ -79,7 +79,10 @@ def test_a_changed_solver_refines_again_on_the_same_matches_and_pnp(seq_path, pn
         g["noise"].value = 2.0
         _run(app)
         assert pnp_calls["match"] == 1 + 4 and pnp_calls["pnp"] == 1 + 4  # + the three direct runs above
-        assert "reused" not in g["status"].content
+        # computed once for the new noise: by the Run, or by the truth line the Run's first timeline
+        # event re-checks at the controls' noise (then the Run waits for it and says "reused"), so the
+        # memo's misses, not the status text, say that it was solved afresh
+        assert app.memo.misses == 2
 
         g["options"].value = "iters=4"  # both in the text and in its field
         with pytest.raises(ConfigError, match=r"'iters' given twice: in Options \(iters=4\) and in the Iterations"):
