@@ -58,16 +58,19 @@ def pin_cpu_numerics() -> dict[str, str | bool]:
     """Set ``PINNED``'s variables unless the caller's environment already sets them (a
     user's choice wins).
 
-    Returns the values in effect and ``"effective"``: False when torch or numpy was
-    already imported, so that the variables came too late for this process (an
-    in-process caller such as a test; the ``nerfels`` console script imports neither
-    before a command runs).
+    Returns the values in effect (None for one left unset) and ``"effective"``: False
+    when torch or numpy was already imported, so that the variables would come too late
+    for this process (an in-process caller such as a test; the ``nerfels`` console
+    script imports neither before a command runs).  A late call sets nothing: this
+    process keeps the kernels it loaded with, and a process it spawns later (a basin or
+    evaluation worker) would read the variables and pick others, so that its poses would
+    differ from this process's in the last bits.
     """
-    wanted = dict(PINNED)
     effective = not ({"torch", "numpy"} & set(sys.modules))
-    for key, value in wanted.items():
-        os.environ.setdefault(key, value)
-    return {**{k: os.environ[k] for k in wanted}, "effective": effective}
+    if effective:
+        for key, value in PINNED.items():
+            os.environ.setdefault(key, value)
+    return {**{k: os.environ.get(k) for k in PINNED}, "effective": effective}
 
 
 THREAD_VARIABLES = ("OMP_NUM_THREADS", "MKL_NUM_THREADS", "OPENBLAS_NUM_THREADS")

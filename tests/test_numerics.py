@@ -12,15 +12,16 @@ import torch  # noqa: F401  (loaded: the in-process call must say it came too la
 from nerfels import numerics
 
 
-def test_pins_with_user_settings_winning_and_reports_lateness(monkeypatch):
+def test_a_late_call_reports_lateness_and_sets_nothing(monkeypatch):
+    # torch is loaded in this process: the variables would come too late for it, and a
+    # worker it spawns would read them and compute other bits than this process
     for key in numerics.PINNED:
         monkeypatch.delenv(key, raising=False)
     monkeypatch.setenv("ATEN_CPU_CAPABILITY", "default")  # a user's choice
     got = numerics.pin_cpu_numerics()
-    assert got["effective"] is False  # torch is loaded in this process
-    assert got["MKL_CBWR"] == "COMPATIBLE" and got["OPENBLAS_NUM_THREADS"] == "1" and got["MKL_DYNAMIC"] == "FALSE"
-    assert got["ATEN_CPU_CAPABILITY"] == "default"
-    assert "OPENBLAS_CORETYPE" not in got  # the machine's choice (some hosts set it on purpose)
+    assert got["effective"] is False
+    assert got["ATEN_CPU_CAPABILITY"] == "default" and got["MKL_CBWR"] is None
+    assert all(key not in os.environ for key in numerics.PINNED if key != "ATEN_CPU_CAPABILITY")
 
 
 def _fresh_python(code: str, unset) -> list[str]:
@@ -31,11 +32,16 @@ def _fresh_python(code: str, unset) -> list[str]:
     return out.stdout.split()
 
 
-def test_a_fresh_process_is_pinned_before_torch_loads():
-    code = ("from nerfels.numerics import pin_cpu_numerics; p = pin_cpu_numerics(); import torch; "
-            "print(p['effective'], torch.backends.cpu.get_cpu_capability())")
-    effective, capability = _fresh_python(code, numerics.PINNED)
+def test_a_fresh_process_is_pinned_before_torch_loads_with_user_settings_winning():
+    code = ("import os; os.environ['OMP_DYNAMIC'] = 'TRUE'; from nerfels.numerics import pin_cpu_numerics; "
+            "p = pin_cpu_numerics(); import torch; "
+            "print(p['effective'], torch.backends.cpu.get_cpu_capability(), p['MKL_CBWR'], p['OPENBLAS_NUM_THREADS'], "
+            "p['MKL_DYNAMIC'], p['OMP_DYNAMIC'], 'OPENBLAS_CORETYPE' in p)")
+    effective, capability, cbwr, blas, mkl_dynamic, omp_dynamic, coretype = _fresh_python(code, numerics.PINNED)
     assert effective == "True" and capability in ("AVX2", "DEFAULT")  # never AVX512 once pinned
+    assert (cbwr, blas, mkl_dynamic) == ("COMPATIBLE", "1", "FALSE")
+    assert omp_dynamic == "TRUE"  # the user's choice wins
+    assert coretype == "False"  # the machine's choice (some hosts set it on purpose)
 
 
 def test_set_threads_sets_loaded_libraries_and_the_variables_and_restores_them(monkeypatch):
