@@ -37,3 +37,12 @@ FIVE="$SHIPPED $OUT/ens/it6000-nrf24-bp-gt $OUT/ctrl/holo22-nrf24-bp-gt $OUT/ens
 PYTHONPATH=$PWD "$PY" scripts/mean_ends.py ../shared/data/hololens-000 $FIVE --json $OUT/ens/mean5.json
 PYTHONPATH=$PWD "$PY" scripts/mean_ends.py ../shared/data/hololens-000 $FIVE $OTHERS --json $OUT/ens/mean8.json
 PYTHONPATH=$PWD "$PY" -m nerfels.cli compare $OUT/ctrl/holo22-nrf24-bp-gt --baseline $SHIPPED --overwrite --out $OUT/ens/cmp-ctrl-shipped
+# the same five models with the fuller inversion (--option inversion_preset=depth; the shipped model's run is §3.71's)
+SHIPPED_D=${SHIPPED_D:-/work/runs16-saved/render16/r16/lev-depth}
+DEP="--option inversion_preset=depth"
+ev $OUT/ensd/ctrl-nrf24-bp-gt-depth $H $NM --model $OUT/tex/ctrl/model.pt --inversion-cache /work/cache/inv-ctrl18 $GT $DEP
+for it in 6000 8000 9000; do
+  ev $OUT/ensd/it$it-nrf24-bp-gt-depth $H $NM --model $OUT/tex/it$it/model.pt --inversion-cache /work/cache/inv-it$it-18 $GT $DEP
+done
+PYTHONPATH=$PWD "$PY" scripts/mean_ends.py ../shared/data/hololens-000 $SHIPPED_D $OUT/ensd/it6000-nrf24-bp-gt-depth \
+  $OUT/ensd/ctrl-nrf24-bp-gt-depth $OUT/ensd/it8000-nrf24-bp-gt-depth $OUT/ensd/it9000-nrf24-bp-gt-depth --json $OUT/ensd/mean5d.json
