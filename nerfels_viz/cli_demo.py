@@ -118,6 +118,7 @@ def run(args: argparse.Namespace) -> int:
               "the errors may differ from the documented ones")
     import time
 
+    from nerfels.cli._signals import note_written
     from nerfels.data.demo import ensure_scene, load_assets
     from nerfels.errors import ConfigError, keep_existing
     from nerfels.jsonio import jsonable, write_json
@@ -154,6 +155,7 @@ def run(args: argparse.Namespace) -> int:
     scene, reused = ensure_scene(assets, Path(args.scene) if args.scene else out / "scene", progress=not args.quiet,
                                  keep="--scene" if args.scene and not args.overwrite else None)
     seconds = {"scene": time.perf_counter() - t0}
+    note_written(args, f"the demo scene {scene}")  # a cache: kept (and reused) whatever happens next
     print(("reused" if reused else "rendered") + f" the demo scene in {scene} ({seconds['scene']:.1f} s)")
     pair = open_pair(scene, demo.ref, demo.query)
     ref, query = pair.ref, pair.query
@@ -177,9 +179,11 @@ def run(args: argparse.Namespace) -> int:
         finally:
             shown.close()
         log_model_codes(sink, assets.model, run.method, result)
+    note_written(args, rrd)
     seconds["solve_and_record"] = time.perf_counter() - t1
     recorder.set_pair(scene, ref.name, query.name)
     recorder.save(history)  # atomic (nerfels.atomic)
+    note_written(args, history)
 
     errors = {}
     for key, T in (("initial", result.T_query_ref_init), ("final", result.T_query_ref)):
@@ -197,6 +201,7 @@ def run(args: argparse.Namespace) -> int:
         "recording": str(rrd), "history": str(history), "scene": str(scene),
     })
     write_json(out / "demo.json", summary)
+    note_written(args, out / "demo.json")
 
     reason = f" ({result.reason})" if result.reason else ""
     print(f"{demo.method} on {ref.name} -> {query.name}: {result.status}{reason}; {result.n_matches} matches, "

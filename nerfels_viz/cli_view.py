@@ -111,7 +111,7 @@ def run(args: argparse.Namespace) -> int:
         from nerfels.cli._signals import signal_name
 
         how = "interrupted" if app.interrupted_by == signal.SIGINT else f"interrupted by {signal_name(app.interrupted_by)}"
-        print(f"nerfels view: {how}", file=sys.stderr, flush=True)
+        print(f"nerfels view: {how}; nothing written", file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(128 + app.interrupted_by)
     return 0

@@ -116,7 +116,8 @@ def build_parser() -> argparse.ArgumentParser:
             formatter_class=argparse.RawDescriptionHelpFormatter,
         )
         mod.add_arguments(p)
-        p.set_defaults(_run=mod.run)
+        # kept(args) -> str, optional: what an interrupted run of the command kept (``main``)
+        p.set_defaults(_run=mod.run, _kept=getattr(mod, "kept", None))
         parser.commands[mod.NAME] = p
     return parser
 
@@ -163,12 +164,17 @@ def main(argv: list[str] | None = None) -> int:
     ended by Ctrl-C, SIGTERM or SIGHUP returns 128 + the signal number (130, 143, 129)
     after the same cleanup (checkpoint, saved results: ``_signals``), and a closed
     stdout (``nerfels solve ... | head -1``) ends quietly with 141, as SIGPIPE would.
+    An interrupted run says so in one line on stderr that also says what it kept
+    (:func:`kept_text`), also when the command caught the interrupt and returned (the
+    viewer's server, which Ctrl-C closes): its status is then 128 + the signal too.
     """
     command = "nerfels"
-    with interrupt_on_signals() as received:
+    args = None
+    with interrupt_on_signals(ctrl_c=True) as received:
         try:
             parser = build_parser()
             args = parser.parse_args(argv)
+            args._written = []  # what the command has written whole so far (kept_text)
             if not getattr(args, "_run", None):
                 parser.print_help()
                 return 2
@@ -190,7 +196,7 @@ def main(argv: list[str] | None = None) -> int:
         except KeyboardInterrupt as exc:
             signum = getattr(exc, "signum", signal.SIGINT)  # Terminated says which signal
             how = "interrupted" if signum == signal.SIGINT else f"interrupted by {signal_name(signum)}"
-            print(f"{command}: {how}", file=sys.stderr)
+            print(f"{command}: {how}; {kept_text(args)}", file=sys.stderr)
             return 128 + signum
         except BrokenPipeError:
             if not stdout_closed():
@@ -199,9 +205,31 @@ def main(argv: list[str] | None = None) -> int:
             return 128 + signal.SIGPIPE
     if received:
         # A command that stops early on an interrupt and returns (the viewer's server).
-        print(f"{command}: interrupted by {signal_name(received[0])}", file=sys.stderr)
+        how = "interrupted" if received[0] == signal.SIGINT else f"interrupted by {signal_name(received[0])}"
+        print(f"{command}: {how}; {kept_text(args)}", file=sys.stderr)
         return 128 + received[0]
     return status
+
+
+def kept_text(args: argparse.Namespace | None) -> str:
+    """What an interrupted command kept, for the one line ``main`` prints: the command
+    module's ``kept(args)`` where it has one (a run that saves its work as it goes:
+    ``eval``'s finished pairs, ``train``'s checkpoint), else the files it had written
+    whole (``args._written``, which a command appends to after each write), else "nothing
+    written" (every output is written whole or not at all, ``nerfels.atomic``: an existing
+    one is untouched)."""
+    if args is None:
+        return "nothing written"
+    kept = getattr(args, "_kept", None)
+    if kept is not None:
+        try:
+            text = kept(args)
+        except Exception as exc:  # the line must be printed whatever state the run was left in
+            text = f"(what was kept could not be read: {exc})"
+        if text:
+            return text
+    written = [str(p) for p in getattr(args, "_written", None) or ()]
+    return f"kept {', '.join(written)}" if written else "nothing written"
 
 
 def console() -> None:

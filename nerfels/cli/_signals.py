@@ -10,6 +10,12 @@ a batch scheduler) or a closed terminal's SIGHUP must save the same work, so
 ``KeyboardInterrupt`` that remembers its signal: every existing Ctrl-C handler catches
 it unchanged, and ``main`` exits with the shell's convention, 128 + the signal number.
 
+Ctrl-C is watched too (``ctrl_c=True``, as ``main`` asks): SIGINT still raises a
+``KeyboardInterrupt`` every time it arrives, as Python's own handler does, but it is also
+recorded, so that a command that catches it and returns normally (the viewer's server,
+which closes on Ctrl-C) still ends with 130 and not 0 (issue: ``nerfels demo`` interrupted
+while serving exited 0, and a script or ``make`` went on as if it had finished).
+
 A reader that goes away (``nerfels solve ... | head -1``) makes the next write to
 stdout raise ``BrokenPipeError``; :func:`stdout_closed` tells that case from a broken
 pipe elsewhere and :func:`silence_stdout` points the stream at ``/dev/null`` so that
@@ -34,7 +40,8 @@ TERMINATING: tuple[int, ...] = tuple(
 
 
 class Terminated(KeyboardInterrupt):
-    """Raised in the main thread when a :data:`TERMINATING` signal arrives.
+    """Raised in the main thread when a :data:`TERMINATING` signal (or a watched SIGINT)
+    arrives.
 
     A ``KeyboardInterrupt``, so that code saving its work on Ctrl-C does so here too;
     ``signum`` says which signal ended the run.
@@ -54,7 +61,7 @@ def signal_name(signum: int) -> str:
 
 
 @contextlib.contextmanager
-def interrupt_on_signals(signals: tuple[int, ...] = TERMINATING) -> Iterator[list[int]]:
+def interrupt_on_signals(signals: tuple[int, ...] = TERMINATING, *, ctrl_c: bool = False) -> Iterator[list[int]]:
     """``with interrupt_on_signals() as received: ...`` raises :class:`Terminated` in the
     main thread when one of ``signals`` arrives inside the block.
 
@@ -64,8 +71,11 @@ def interrupt_on_signals(signals: tuple[int, ...] = TERMINATING) -> Iterator[lis
     handler.  A signal ignored on entry stays ignored (``nohup`` ignores SIGHUP so that
     the run survives the terminal).  ``received`` lists the signals that arrived, in
     order, so a caller can report one that some code caught and handled by stopping
-    early.  The previous handlers are restored on exit.  Outside the main thread, where
-    Python cannot set handlers, nothing is installed.
+    early.  ``ctrl_c``: SIGINT is recorded as well, and raises a :class:`Terminated` (a
+    ``KeyboardInterrupt``) each time it arrives inside the block, as Python's own handler
+    does (a second Ctrl-C still breaks a slow cleanup).  The previous handlers are
+    restored on exit.  Outside the main thread, where Python cannot set handlers, nothing
+    is installed.
     """
     received: list[int] = []
     if threading.current_thread() is not threading.main_thread():
@@ -75,12 +85,12 @@ def interrupt_on_signals(signals: tuple[int, ...] = TERMINATING) -> Iterator[lis
 
     def handler(signum: int, frame) -> None:
         received.append(signum)
-        if raising[0] and len(received) == 1:
+        if raising[0] and (len(received) == 1 or signum == signal.SIGINT):
             raise Terminated(signum)
 
     previous: dict[int, object] = {}
     try:
-        for signum in signals:
+        for signum in (*signals, signal.SIGINT) if ctrl_c and signal.SIGINT not in signals else signals:
             old = signal.getsignal(signum)
             if old == signal.SIG_IGN:
                 continue
@@ -117,3 +127,27 @@ def silence_stdout() -> None:
         os.dup2(devnull, sys.stdout.fileno())
     finally:
         os.close(devnull)
+
+
+def note_written(args: object, what: object) -> None:
+    """Add ``what`` (a path, or a phrase such as "the checkpoint at iteration 12 in r.pt")
+    to what the running command has written whole (``args._written``, which ``main``
+    creates): the one line of an interrupted run names it (``nerfels.cli.kept_text``).  A
+    namespace without the list (a test calling a command's parts directly) is left as it is."""
+    written = getattr(args, "_written", None)
+    if isinstance(written, list):
+        written.append(what)
+
+
+def kept_records(path: object, key: str, what: str, then: str = "") -> str | None:
+    """``"kept 7 finished pairs in OUT/results.json; rerun ..."`` for the JSON file ``path``
+    whose list ``key`` holds a run's finished ``what`` (saved as it goes), None when there is
+    no such readable file (nothing was saved)."""
+    import json
+    from pathlib import Path
+
+    try:
+        n = len(json.loads(Path(path).read_text(encoding="utf-8"))[key])
+    except (OSError, ValueError, KeyError, TypeError):
+        return None
+    return f"kept {n} finished {what} in {path}{then}"

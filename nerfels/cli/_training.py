@@ -9,6 +9,7 @@ steps, with ``--minutes`` alone the learning rate decays over the time.
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 from typing import Any, Callable
 
@@ -16,7 +17,7 @@ DEFAULT_ITERS = 20000
 
 
 def run_limits(args: argparse.Namespace) -> float | None:
-    """Check ``--iters``, ``--minutes``, ``--threads`` (ConfigError naming the flag), set
+    """Check ``--iters``, ``--minutes``, ``--report-minutes``, ``--threads`` (ConfigError naming the flag), set
     the thread count (``numerics.set_threads``); returns the time limit in seconds (None
     without ``--minutes``)."""
     from nerfels.errors import ConfigError
@@ -26,6 +27,10 @@ def run_limits(args: argparse.Namespace) -> float | None:
         raise ConfigError(f"--iters must be >= 1, got {args.iters}")
     if args.minutes is not None and not args.minutes > 0:
         raise ConfigError(f"--minutes must be > 0, got {args.minutes}")
+    report = getattr(args, "report_minutes", None)  # nerfels train's only
+    if report is not None and not 0 < report < math.inf:
+        raise ConfigError(f"--report-minutes must be a number of minutes > 0, got {report} (leave it out to score "
+                          f"every held-out crop and cross-view pair asked for)")
     set_threads(args.threads, "--threads")
     return None if args.minutes is None else 60.0 * args.minutes
 
@@ -119,7 +124,9 @@ def resumed(trainer: Any, args: argparse.Namespace, out: Path) -> None:
 def fit_with_checkpoint(trainer: Any, data: Any, args: argparse.Namespace, max_seconds: float | None,
                         observer: Callable, checkpoint: Callable[[], None], out: Path, progress: bool):
     """``nerfels.train.fit`` to ``--iters`` / ``--minutes`` (else the config's ``iters``);
-    Ctrl-C writes a checkpoint before it ends the run.  Returns the ``FitResult``."""
+    Ctrl-C writes a checkpoint before it ends the run (the run's one interrupted line names
+    it: ``nerfels.cli.kept_text``).  Returns the ``FitResult``."""
+    from nerfels.cli._signals import note_written
     from nerfels.train.autodecoder import fit
 
     max_iters = args.iters if args.iters is not None else (None if max_seconds else trainer.config.iters)
@@ -128,49 +135,68 @@ def fit_with_checkpoint(trainer: Any, data: Any, args: argparse.Namespace, max_s
                    progress=progress)
     except KeyboardInterrupt:
         checkpoint()
-        print(f"interrupted: checkpoint at iteration {trainer.iteration} in {out}; continue with --resume")
+        note_written(args, f"the checkpoint at iteration {trainer.iteration} in {out} (continue with --resume)")
         raise
 
 
-REPORT_SHARE = 0.10  # of the training's own seconds, for the end-of-run reports
-REPORT_MIN_SECONDS = 30.0  # however short the training (`--iters 1`)
-
-
 class ReportBudget:
-    """The time the end-of-training reports may take (issue 21: reports in proportion).
+    """What the end-of-training reports score: every unit the flags ask for
+    (``--final-val-crops`` held-out crops, ``--strip`` crops, ``--cross-view`` pairs per
+    baseline bin) unless ``--report-minutes`` gives them a wall-clock budget.
 
-    ``--report-minutes`` when given, else 10% of the training's seconds but at least 30 s.
-    Each report asks :meth:`count` how many of its units (held-out crops, cross-view pairs
-    per bin) fit its ``share`` of what is left, from the seconds one probe unit took.
+    Counts, not the clock, decide by default, so two trainings of the same model report the
+    same figures however loaded the machine was (session 18: a budget of 10% of the
+    training's seconds scored 184 of 512 held-out crops under load, and arms could be
+    compared only with the same ``--report-minutes``).  With a budget, each report asks
+    :meth:`count` how many of its units fit its ``share`` of what is left, from the seconds
+    one probe unit took, and scores that many *first* units of a fixed order
+    (``nerfels.train.validate.first_rows``, ``held_out_pairs(take=)``): a cut scores a
+    subset of the full report, and two budgets that both fit everything score the same.
+    ``scored`` records what every report scored (model.json ``reports.scored``).
     """
 
-    def __init__(self, args: argparse.Namespace, training_seconds: float):
+    def __init__(self, args: argparse.Namespace, training_seconds: float | None = None):
         import time
 
         minutes = getattr(args, "report_minutes", None)
-        self.seconds = 60.0 * minutes if minutes is not None else max(REPORT_MIN_SECONDS,
-                                                                      REPORT_SHARE * float(training_seconds))
+        self.seconds: float | None = None if minutes is None else 60.0 * float(minutes)
         self.start = time.monotonic()
         self.capped: dict[str, tuple[int, int]] = {}
+        self.scored: dict[str, tuple[int, int]] = {}
 
-    def left(self) -> float:
+    @property
+    def limited(self) -> bool:
+        """True when ``--report-minutes`` set a wall-clock budget."""
+        return self.seconds is not None
+
+    def elapsed(self) -> float:
         import time
 
-        return max(0.0, self.seconds - (time.monotonic() - self.start))
+        return time.monotonic() - self.start
+
+    def left(self) -> float:
+        return math.inf if self.seconds is None else max(0.0, self.seconds - self.elapsed())
 
     def count(self, name: str, wanted: int, unit_seconds: float, share: float, least: int = 1) -> int:
-        """How many of ``wanted`` units of ``unit_seconds`` each fit ``share`` of the time
-        left (at least ``least``); a cut is remembered for :meth:`summary`."""
-        fit = int(share * self.left() / max(unit_seconds, 1e-6))
-        n = int(min(wanted, max(least, fit)))
+        """How many of ``wanted`` units to score: all of them without a budget, else as many
+        of ``unit_seconds`` each as fit ``share`` of the time left (at least ``least``);
+        remembered in ``scored`` (and a cut in ``capped``, for :meth:`summary`)."""
+        if self.seconds is None:
+            n = int(wanted)
+        else:
+            fit = int(share * self.left() / max(unit_seconds, 1e-6))
+            n = int(min(wanted, max(least, fit)))
+        self.scored[name] = (n, int(wanted))
         if n < wanted:
-            self.capped[name] = (n, wanted)
+            self.capped[name] = (n, int(wanted))
         else:
             self.capped.pop(name, None)
         return n
 
     def to_dict(self) -> dict:
-        return {"budget_s": round(self.seconds, 1), "seconds": round(self.seconds - self.left(), 1),
+        return {"budget_s": None if self.seconds is None else round(self.seconds, 1),
+                "seconds": round(self.elapsed(), 1),
+                "scored": {k: {"used": n, "asked": w} for k, (n, w) in self.scored.items()},
                 "capped": {k: {"used": n, "asked": w} for k, (n, w) in self.capped.items()}}
 
     def summary(self) -> str | None:
@@ -179,6 +205,23 @@ class ReportBudget:
             return None
         cuts = ", ".join(f"{n} of {w} {name}" for name, (n, w) in self.capped.items())
         return f"reports cut to fit {self.seconds:.0f} s: {cuts} (--report-minutes to change)"
+
+
+def scored_counts(report: dict) -> dict[str, int | None]:
+    """How many units a model.json's reports scored, read from the reports themselves so
+    that a file of any age answers: ``held-out crops`` (the val PSNR's:
+    ``validation.nerfel.n_crops``), ``cross-view pairs`` (over every bin: the sum of
+    ``cross_view_psnr.n``; 0 when it was skipped) and ``strip crops`` (``strip.rows``; 0
+    when none).  A file from before session 19 may hold fewer than its flags asked
+    (a budget of wall-clock seconds cut them); since then ``reports.scored`` also says
+    how many were asked."""
+    val = ((report.get("validation") or {}).get("nerfel") or {}).get("n_crops")
+    cross = report.get("cross_view_psnr")
+    strip = report.get("strip")
+    return {"held-out crops": None if val is None else int(val),
+            "cross-view pairs": int(sum(cross["n"])) if isinstance(cross, dict) and isinstance(cross.get("n"), list)
+            else 0,
+            "strip crops": len(strip["rows"]) if isinstance(strip, dict) and isinstance(strip.get("rows"), list) else 0}
 
 
 def write_report(path: Path, report: dict) -> None:

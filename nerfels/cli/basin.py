@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 
 from nerfels.cli._args import add_method_arguments, add_overwrite_argument, add_threads_argument, method_spec
+from nerfels.cli._signals import note_written
 
 NAME = "basin"
 HELP = "Map the convergence basin of one pair: starts perturbed over a grid of translation and rotation sizes."
@@ -217,10 +218,14 @@ def run(args: argparse.Namespace) -> int:
         try:
             if runs:
                 doc = write()
+                note_written(args, f"{out / BASIN_JSON} ({len(runs)} finished runs"
+                             + ("" if complete else ", complete: false") + ")")
                 plot_basin(doc, out / BASIN_PNG)
+                note_written(args, out / BASIN_PNG)
                 if sink is not None:
                     sink.log_map(doc)
                     sink.close()
+                    note_written(args, args.record)
         finally:
             if sink is not None:
                 sink.abort()  # after close a no-op; else no run finished or writing failed: an earlier file stays

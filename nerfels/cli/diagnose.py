@@ -315,6 +315,9 @@ def run(args: argparse.Namespace) -> int:
     fig = diagnosis_figure(doc, query.rgb)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / DIAGNOSIS_JSON, doc)
+    from nerfels.cli._signals import note_written
+
+    note_written(args, out / DIAGNOSIS_JSON)  # (an interrupt now keeps it, and the PNG is not written)
     with atomic_write(out / DIAGNOSIS_PNG, "wb") as f:
         fig.savefig(f, format="png")
     lines = [f"{args.method} on {doc['ref']} -> {doc['query']} (start {args.start}):"]

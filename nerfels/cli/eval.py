@@ -8,6 +8,7 @@ from nerfels.cli._args import (METHOD_DEVICE, MODEL_HELP, add_cache_arguments, a
                                add_no_reprojection, add_start_argument, add_threads_argument, device_arg, model_arg,
                                option_dict, parse_option, start_arg)
 from nerfels.cli._ray import add_ray_arguments, ray_options
+from nerfels.cli._signals import kept_records
 
 NAME = "eval"
 HELP = "Evaluate a method on the pairs of a sequence: results.json, table.md, curves.png."
@@ -81,6 +82,15 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--overwrite", action="store_true", help="discard results.json of a different configuration")
     parser.add_argument("--no-progress", action="store_true", help="no progress bar")
     add_ray_arguments(parser)
+
+
+def kept(args: argparse.Namespace) -> str:
+    """What an interrupted run kept: results.json holds every finished pair (the harness
+    saves it after each), and the same command resumes from there."""
+    from pathlib import Path
+
+    return kept_records(Path(args.out) / "results.json", "pairs", "pairs",
+                        "; rerun the same command to resume") or "nothing written"
 
 
 def run(args: argparse.Namespace) -> int:

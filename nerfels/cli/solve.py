@@ -82,11 +82,15 @@ def solve_pair(args: argparse.Namespace) -> dict:
         if sink is not None:
             sink.abort()  # never leave a half-written recording over a good one
         raise
+    from nerfels.cli._signals import note_written
+
     if sink is not None:
         sink.close()
+        note_written(args, args.record)
     if recorder is not None:
         recorder.set_pair(args.dataset, pair.ref.name, pair.query.name)  # a replay elsewhere is refused
         recorder.save(args.save_history)
+        note_written(args, args.save_history)
 
     def errors(T):
         e = pair.errors(T)

@@ -84,8 +84,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="weight of the corrections' mean squared twist in the loss (default 0; the gauge is "
                              "their mean removed)")
     parser.add_argument("--report-minutes", type=float, default=None, metavar="M",
-                        help="time for the end-of-training reports (default: 10%% of the training's time, at least "
-                             "30 s); the held-out crops and cross-view pairs are cut to fit and the report says so")
+                        help="a wall-clock budget for the end-of-training reports (default: none, every unit that "
+                             "--final-val-crops, --cross-view and --strip ask for is scored, so the figures do not "
+                             "depend on the machine's load); with it, the held-out crops and cross-view pairs are "
+                             "cut to fit, the first of a fixed order (a subset of the full report), and model.json's "
+                             "reports say how many were scored")
     add_mining_arguments(parser)
 
 
@@ -96,11 +99,13 @@ def run(args: argparse.Namespace) -> int:
 
     import numpy as np
 
+    from nerfels.cli._signals import note_written
     from nerfels.cli._training import ReportBudget, fit_with_checkpoint, preset_overrides, resume_from, run_limits
     from nerfels.errors import ConfigError
     from nerfels.mining import MinedSet, mine_dataset
     from nerfels.train import (AutoDecoder, NerfelModel, RaySet, TrainConfig, load_checkpoint, model_on,
                                resume_trainer, save_checkpoint, validate, validation_rows)
+    from nerfels.train.validate import first_rows
     from nerfels.train.checkpoint import save_model_and_report
 
     args.device = device_arg(args)  # before the checkpoint, the mining and the frames
@@ -155,6 +160,8 @@ def run(args: argparse.Namespace) -> int:
                                      format=args.format, max_frames=args.max_frames, progress=progress,
                                      overwrite=args.overwrite, flag="--mined-out")
         print(("reused " if reused else "mined ") + f"{mined_path}: {mined.summary()}")
+        if not reused:
+            note_written(args, f"the mined set {mined_path}")
     rays = RaySet.from_mined(mined)
 
     # ---- a new trainer (its sphere radius comes from the mined set)
@@ -200,16 +207,18 @@ def run(args: argparse.Namespace) -> int:
     started = {"iteration": trainer.iteration, "seconds": trainer.seconds}
     result = fit_with_checkpoint(trainer, rays, args, max_seconds, observer, checkpoint, out, progress)
 
-    # ---- final validation, reports: in proportion to the training (ReportBudget)
-    budget = ReportBudget(args, trainer.seconds - started["seconds"])
+    # ---- final validation, reports: every unit asked, unless --report-minutes (ReportBudget)
+    budget = ReportBudget(args)
     # A crop costs a forward pass of crop_size^2 rays: a third of a training step's
-    # seconds (forward and backward) per batch_rays rays, as this run measured them.
+    # seconds (forward and backward) per batch_rays rays, as this run measured them
+    # (used only to fit a --report-minutes budget).
     step_s = (trainer.seconds - started["seconds"]) / max(trainer.iteration - started["iteration"], 1)
     per_crop = step_s * mined.crop_size ** 2 / cfg.batch_rays / 3
     final_rows = validation_rows(mined, args.final_val_crops, seed=0)
-    # rendered twice: the held-out crops, then as many training crops for the train PSNR
+    # rendered twice: the held-out crops, then as many training crops for the train PSNR;
+    # a cut scores the first n of a fixed order of the full set (first_rows)
     n = budget.count("held-out crops", len(final_rows), 2 * per_crop, share=0.5, least=1)
-    final_rows = validation_rows(mined, n, seed=0) if n < len(final_rows) else final_rows
+    final_rows = first_rows(final_rows, n, seed=0)
     rep = validate(trainer.decoder, trainer.latents().detach(), mined, cfg.render, background=cfg.background, rows=final_rows)
     history.append((trainer.iteration, round(trainer.seconds, 2), rep.val_psnr))
     from nerfels.train.validate import density_report
@@ -272,8 +281,8 @@ def run(args: argparse.Namespace) -> int:
     # A cross-view pair inverts a crop (16 steps of up to crop_size^2 rays) and renders three:
     # skipped when even one pair per baseline bin does not fit what is left.
     per_pair = 16 * 3 * per_crop + 3 * per_crop
-    if args.cross_view > 0 and budget.count("cross-view pairs per bin", args.cross_view, 5 * per_pair, share=0.9,
-                                            least=0) == 0:
+    if args.cross_view > 0 and budget.limited and budget.count("cross-view pairs per bin", args.cross_view,
+                                                               5 * per_pair, share=0.9, least=0) == 0:
         print(f"cross-view PSNR skipped: one pair per bin would take ~{5 * per_pair:.0f} s of the reports' "
               f"{budget.seconds:.0f} s (--report-minutes to give it time)")
     elif args.cross_view > 0:
@@ -281,12 +290,17 @@ def run(args: argparse.Namespace) -> int:
 
         from nerfels.eval.crossview import cross_view_psnr, cross_view_strip
 
-        # one pair per bin first: its seconds say how many per bin fit what is left
-        t_probe = time.perf_counter()
-        cross, images = cross_view_psnr(model, mined, per_bin=1, progress=False, keep_images=True)
-        per_bin = budget.count("cross-view pairs per bin", args.cross_view, time.perf_counter() - t_probe, share=0.9)
-        if per_bin > 1:
-            cross, images = cross_view_psnr(model, mined, per_bin=per_bin, progress=progress, keep_images=True)
+        take = budget.count("cross-view pairs per bin", args.cross_view, 0.0, share=0.9)  # all of them, unless:
+        if budget.limited:
+            # one pair per bin first (the first of each bin's fixed order): its seconds say
+            # how many per bin fit what is left
+            t_probe = time.perf_counter()
+            cross, images = cross_view_psnr(model, mined, per_bin=args.cross_view, take=1, progress=False,
+                                            keep_images=True)
+            take = budget.count("cross-view pairs per bin", args.cross_view, time.perf_counter() - t_probe, share=0.9)
+        if not budget.limited or take > 1:
+            cross, images = cross_view_psnr(model, mined, per_bin=args.cross_view, take=take, progress=progress,
+                                            keep_images=True)
         report["cross_view_psnr"] = cross.to_dict()
         png = out.with_suffix(".crossview.png")
         cv2.imwrite(str(png), cross_view_strip(images)[..., ::-1])

@@ -104,6 +104,18 @@ def train_scene(argv: list[str], log: str) -> tuple[str, str]:
             return "failed", f"{type(exc).__name__}: {exc}"
 
 
+def kept(args: argparse.Namespace) -> str:
+    """What an interrupted run kept: each finished scene's model and report, each
+    interrupted scene's checkpoint (its ``nerfels train`` got the signal too), and the
+    summaries, written in ``run``'s ``finally``."""
+    from pathlib import Path
+
+    out = Path(args.out)
+    done = sorted(p.parent.name for p in out.glob("*/*.json") if p.name in ("model.json", "scene_nerf.json"))
+    return (f"kept {len(done)} finished scenes under {out} and {out / 'summary.md'}; rerun the same command to "
+            f"continue (every scene resumes from its checkpoint)")
+
+
 def run(args: argparse.Namespace) -> int:
     from pathlib import Path
 

@@ -216,6 +216,9 @@ def run(args: argparse.Namespace) -> int:
     fig = truth_figure(doc)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / TRUTH_JSON, doc)
+    from nerfels.cli._signals import note_written
+
+    note_written(args, out / TRUTH_JSON)
     with atomic_write(out / TRUTH_PNG, "wb") as f:
         fig.savefig(f, format="png")
     if len(records) == 1:

@@ -48,12 +48,17 @@ def bin_of(angle_deg: float) -> int:
     return len(BINS) - 1
 
 
-def held_out_pairs(mined, per_bin: int, seed: int = 0, targets: str = "held-out") -> list[tuple[int, int, float]]:
+def held_out_pairs(mined, per_bin: int, seed: int = 0, targets: str = "held-out",
+                   take: int | None = None) -> list[tuple[int, int, float]]:
     """Ordered pairs ``(A, B, angle)`` of distinct crops of one Nerfel, ``A`` held out and
     ``B`` held out too (``targets="held-out"``, the metric) or any crop of that Nerfel
     (``"any"``: training views as targets too, which the cone split needs for baselines
     past 20 degrees; the decoder has seen those pixels in training), at most ``per_bin``
-    per baseline bin (a seeded draw), sorted by angle."""
+    per baseline bin (a seeded draw), sorted by angle.
+
+    ``take``: only the first ``take`` of each bin's ``per_bin`` in a fixed order (a report
+    cut to fit a budget, ``nerfels train --report-minutes``): nested in ``take``, and the
+    full draw for ``take >= per_bin``, so a cut scores a subset of the full report."""
     if targets not in ("held-out", "any"):
         raise ValueError(f"targets must be 'held-out' or 'any', got {targets!r}")
     val = np.flatnonzero(np.asarray(mined.is_val))
@@ -71,9 +76,13 @@ def held_out_pairs(mined, per_bin: int, seed: int = 0, targets: str = "held-out"
                     by_bin[bin_of(ang)].append((int(a), int(b), ang))
     rng = np.random.default_rng(seed)
     out = []
-    for pairs in by_bin:
+    for k, pairs in enumerate(by_bin):
         if len(pairs) > per_bin:
             pairs = [pairs[i] for i in np.sort(rng.choice(len(pairs), size=per_bin, replace=False))]
+        if take is not None and take < len(pairs):
+            # a separate generator: the per-bin draws above stay those of the full report
+            keep = np.random.default_rng([seed, k]).permutation(len(pairs))[:max(int(take), 0)]
+            pairs = [pairs[i] for i in np.sort(keep)]
         out.extend(pairs)
     return sorted(out, key=lambda p: p[2])
 
@@ -149,9 +158,9 @@ class CrossViewReport:
 
 def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, seed: int = 0,
                     progress: bool = False, keep_images: bool = False,
-                    targets: str = "held-out") -> tuple[CrossViewReport, list]:
+                    targets: str = "held-out", take: int | None = None) -> tuple[CrossViewReport, list]:
     """The module docstring's metric for ``model`` (a ``NerfelModel``) on ``mined``'s held-out
-    crops (``targets``: see ``held_out_pairs``).  Returns the report and, with
+    crops (``targets``, ``take``: see ``held_out_pairs``).  Returns the report and, with
     ``keep_images``, per pair ``(observed, nerfel, planar, splat, mask)`` images for
     strips (else an empty list)."""
     import time
@@ -165,7 +174,7 @@ def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, s
     inv_cfg = inversion or InversionConfig.preset("depth", crop_size=mined.crop_size)
     b = float(model.config.background)
     S = mined.crop_size
-    pairs = held_out_pairs(mined, per_bin, seed, targets)
+    pairs = held_out_pairs(mined, per_bin, seed, targets, take=take)
     sq = {k: np.zeros(len(BINS)) for k in ("nerfel", "planar", "splat")}
     npx = np.zeros(len(BINS))
     n = [0] * len(BINS)

@@ -220,6 +220,21 @@ def validation_rows(mined, max_crops: int | None = None, seed: int = 0) -> np.nd
     return rows
 
 
+def first_rows(rows: np.ndarray,  # [V] crop rows (those a full report scores)
+               n: int, seed: int = 0) -> np.ndarray:  # -> [min(n, V)], sorted
+    """The first ``n`` of ``rows`` in a fixed order (a seeded permutation), sorted: what a
+    report cut to ``n`` units scores.  The orders are nested (``first_rows(rows, m)`` holds
+    ``first_rows(rows, n)`` for ``m >= n``) and ``n >= len(rows)`` gives ``rows`` itself, so
+    a cut scores a subset of the full report and every budget that fits it scores the same
+    (a fresh draw of ``n`` from the held-out crops, as before session 19, shares no
+    guaranteed crop with the draw of ``m``)."""
+    rows = np.asarray(rows, np.int64)
+    if n >= len(rows):
+        return rows
+    order = np.random.default_rng(seed).permutation(len(rows))
+    return np.sort(rows[order[:max(int(n), 0)]])
+
+
 def validate(decoder: NerfelDecoder, codes: torch.Tensor,  # [N, d_c]
              mined, render_config: RenderConfig, *, background: float = 0.0, rows: np.ndarray | None = None,
              wide_deg: float = 20.0, chunk: int = 8192) -> ValidationReport:

@@ -12,6 +12,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -154,7 +155,7 @@ def test_main_reports_a_signal_a_command_handled_and_reraises_other_broken_pipes
 
     monkeypatch.setattr(info, "run", stops_early)  # build_parser reads it from the module
     assert main(["info", "."]) == 128 + signal.SIGTERM
-    assert capsys.readouterr().err == "nerfels info: interrupted by SIGTERM\n"
+    assert capsys.readouterr().err == "nerfels info: interrupted by SIGTERM; nothing written\n"
 
     def other_pipe(args):
         raise BrokenPipeError("a worker's pipe")
@@ -167,10 +168,11 @@ def test_main_reports_a_signal_a_command_handled_and_reraises_other_broken_pipes
 # ---- eval in this process: the exit status, the saved pairs, resuming -----------------------
 
 
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
 def test_eval_signalled_saves_finished_pairs_and_resumes(scene, tmp_path, capsys, sigterm_guard, signum):
     seq, pairs, keys = scene
     log = tmp_path / "calls.txt"
+    previous = signal.getsignal(signum)  # sigterm_guard's, or the test process's own for SIGINT
 
     def argv(out: Path, signal_after: int) -> list[str]:
         return ["eval", str(seq), "--pairs", str(pairs), "--method", "signal-after", "--features", "gt",
@@ -179,8 +181,10 @@ def test_eval_signalled_saves_finished_pairs_and_resumes(scene, tmp_path, capsys
 
     out = tmp_path / "run"
     assert main(argv(out, 3)) == 128 + signum
-    assert capsys.readouterr().err == f"nerfels eval: interrupted by {signal.Signals(signum).name}\n"
-    assert signal.getsignal(signum) is sigterm_guard  # main put the previous handler back
+    how = "interrupted" if signum == signal.SIGINT else f"interrupted by {signal.Signals(signum).name}"
+    assert capsys.readouterr().err == (f"nerfels eval: {how}; kept 3 finished pairs in {out / 'results.json'}; "
+                                       "rerun the same command to resume\n")
+    assert signal.getsignal(signum) is previous  # main put the previous handler back
     first = _results(out)
     assert _keys(first) == keys[:3] and first["complete"] is False and first["summary"]["n_pairs"] == 3
     # The same command resumes: a fresh method signals before its 4th pair again.
@@ -189,8 +193,10 @@ def test_eval_signalled_saves_finished_pairs_and_resumes(scene, tmp_path, capsys
     assert _keys(second) == keys[:6] and second["pairs"][:3] == first["pairs"]
     assert _calls(log) == keys[:6]  # no finished pair was ever rerun
     # A signal before the first pair: the folders the run created are removed again.
+    capsys.readouterr()
     assert main(argv(tmp_path / "new" / "run", 0)) == 128 + signum
     assert not (tmp_path / "new").exists()
+    assert capsys.readouterr().err == f"nerfels eval: {how}; nothing written\n"
 
 
 def test_eval_that_fails_before_writing_leaves_no_out_folder(scene, tmp_path, capsys):
@@ -277,9 +283,10 @@ def test_eval_workers_signalled_as_a_group_stop_quietly_and_keep_pairs(scene, tm
         if proc.poll() is None:
             os.killpg(proc.pid, signal.SIGKILL)
     assert proc.returncode == 128 + signum, err
-    assert err == f"nerfels eval: interrupted by {signal.Signals(signum).name}\n"  # workers printed nothing
     assert _group_gone(proc.pid)
     first = _results(out)
+    assert err == (f"nerfels eval: interrupted by {signal.Signals(signum).name}; kept {len(first['pairs'])} finished "
+                   f"pairs in {results}; rerun the same command to resume\n")  # workers printed nothing
     started = _calls(log)  # logged when a pair starts
     assert first["complete"] is False and 3 <= len(first["pairs"]) < len(keys)
     assert set(_keys(first)) <= set(started)
@@ -299,9 +306,11 @@ def nerfels_scene(tmp_path_factory):
     return make_nerfels_scene(tmp_path_factory.getbasetemp())  # shared with tests/methods when run together
 
 
-def test_train_sigterm_leaves_a_resumable_checkpoint(nerfels_scene, tmp_path, capsys):
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGINT])
+def test_train_signalled_leaves_a_resumable_checkpoint(nerfels_scene, tmp_path, capsys, signum):
     """No periodic checkpoint is due, so the checkpoint holds exactly the iterations the
-    SIGTERM interrupted; ``--resume`` continues from there."""
+    signal interrupted; ``--resume`` continues from there.  The one interrupted line (the
+    last of stderr) names the checkpoint and its iteration."""
     from nerfels.train import load_checkpoint
 
     out = tmp_path / "model.pt"
@@ -318,18 +327,19 @@ def test_train_sigterm_leaves_a_resumable_checkpoint(nerfels_scene, tmp_path, ca
     try:
         _wait_for(lambda: any(line.startswith("iter 5:") for line in lines), proc, "the validation line at iter 5")
         assert not out.exists()  # no periodic checkpoint yet
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
         err = proc.stderr.read()
         proc.wait(timeout=WAIT_S)
         reader.join(timeout=WAIT_S)
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 128 + signal.SIGTERM, err[-2000:]
-    assert "Traceback" not in err and err.endswith("\nnerfels train: interrupted by SIGTERM\n")
-    said = [line for line in lines if line.startswith("interrupted: checkpoint at iteration ")]
-    assert len(said) == 1
-    done = int(said[0].split()[4])
+    assert proc.returncode == 128 + signum, err[-2000:]
+    how = "interrupted" if signum == signal.SIGINT else "interrupted by SIGTERM"
+    said = re.fullmatch(rf"nerfels train: {how}; kept the checkpoint at iteration (\d+) in {re.escape(str(out))} "
+                        r"\(continue with --resume\)", err.strip().splitlines()[-1])
+    assert "Traceback" not in err and said is not None, err[-2000:]
+    done = int(said.group(1))
     assert done >= 5 and load_checkpoint(out).iteration == done
 
     assert main([*argv, "--resume", "--iters", str(done + 3), "--quiet"]) == 0

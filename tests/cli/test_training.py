@@ -45,10 +45,10 @@ def test_write_report(tmp_path):
 def test_report_budget_counts_what_fits_and_says_what_it_cut(monkeypatch):
     from nerfels.cli._training import ReportBudget
 
-    b = ReportBudget(argparse.Namespace(report_minutes=None), training_seconds=10.0)
-    assert b.seconds == 30.0  # at least 30 s however short the training
-    assert ReportBudget(argparse.Namespace(report_minutes=None), 1500.0).seconds == 150.0  # 10% of 25 minutes
+    # no --report-minutes: no budget at all (every unit scored: tests/train/test_report_counts.py)
+    assert ReportBudget(argparse.Namespace(report_minutes=None), 1500.0).seconds is None
     assert ReportBudget(argparse.Namespace(report_minutes=2.0), 1500.0).seconds == 120.0
+    b = ReportBudget(argparse.Namespace(report_minutes=0.5))
     monkeypatch.setattr(b, "left", lambda: 20.0)
     assert b.count("crops", 512, 0.5, share=0.5) == 20 and b.capped["crops"] == (20, 512)  # 10 s / 0.5 s
     assert b.count("crops", 8, 0.5, share=0.5) == 8 and "crops" not in b.capped  # all fit: no cut recorded
