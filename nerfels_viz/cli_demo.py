@@ -53,7 +53,9 @@ is already there and its content digest matches; a few seconds otherwise), solve
 pair of assets/demo/pair.json with the nerfels method and the model of assets/demo,
 and writes into DIR: demo.rrd (the rerun recording: open it with `rerun demo.rrd`),
 demo.npz (the Recorder history, for replay without re-solving) and demo.json (errors,
-timings, steps).  Each is written to a temporary name and renamed when complete.
+timings, steps; the recording, history, scene and model it names are relative to DIR,
+the file's own folder, so DIR can be moved or copied: `nerfels view DIR` replays the run
+from there).  Each is written to a temporary name and renamed when complete.
 A rerun replaces the files of the previous demo that DIR/demo.json names (the demo is
 rerun as it is, `make demo`: its outputs come from the shipped recipe and model with
 pinned numerics, the same poses and errors each time, only the recording's ids and the
@@ -67,6 +69,7 @@ examples:
   nerfels demo --headless --out /tmp/demo
   nerfels demo --record /tmp/run.rrd --port 8081 --host 0.0.0.0
   rerun runs/demo/demo.rrd              # review the recording later
+  nerfels view runs/demo                # replay the run in the viewer, without solving again
 """
 
 
@@ -92,20 +95,57 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                              "scene (a previous demo's own files, which DIR/demo.json names, are replaced either way)")
 
 
-def previous_demo(out: Path) -> set[Path]:
-    """The files a previous ``nerfels demo`` wrote for DIR ``out`` (resolved): its
-    ``demo.json`` and the recording and history it names; empty when ``out`` holds no
-    readable demo summary."""
+DEMO_JSON = "demo.json"
+PATHS = ("recording", "history", "scene")
+"""The keys of ``demo.json`` that name files (and the scene folder)."""
+PATHS_RULE = "relative to this file's folder"
+"""``demo.json``'s ``paths`` (since session 19): its ``recording``, ``history``, ``scene``
+and a ``model`` path are relative to the folder that holds the file, so a demo folder
+moved or copied elsewhere still names its own files (before, they were relative to the
+working folder of the run, and meant nothing from anywhere else).  A file without the
+key is read as it was written: relative to the working folder."""
+
+
+def demo_paths(out: Path, **paths: Path) -> dict:
+    """The ``demo.json`` entries for ``paths`` (``recording=...``), each relative to
+    ``out``, the file's folder (``..`` where it lies outside it), and ``paths``: the rule."""
+    import os
+
+    base = out.resolve()
+    return {**{k: os.path.relpath(Path(p).resolve(), base) for k, p in paths.items()}, "paths": PATHS_RULE}
+
+
+def read_demo(out: Path) -> dict | None:
+    """``out/demo.json`` with its :data:`PATHS` (and a ``model`` path) as resolved
+    ``Path`` objects, by the rule the file says it follows (:data:`PATHS_RULE`; an older
+    file's, relative to the working folder); None when ``out`` holds no readable demo
+    summary.  What every reader of a demo folder uses (the demo's own rerun check,
+    ``nerfels view DIR``)."""
     import json
 
-    summary = out / "demo.json"
+    summary = Path(out) / DEMO_JSON
     try:
         doc = json.loads(summary.read_text(encoding="utf-8"))
     except (OSError, ValueError):
+        return None
+    if not isinstance(doc, dict) or not all(isinstance(doc.get(k), str) for k in PATHS):
+        return None
+    base = summary.parent if doc.get("paths") == PATHS_RULE else Path.cwd()
+    resolved = {k: (base / doc[k]).resolve() for k in PATHS}
+    model = doc.get("model")
+    if isinstance(model, str) and doc.get("paths") == PATHS_RULE and model != "demo":
+        resolved["model"] = (base / model).resolve()
+    return {**doc, **resolved}
+
+
+def previous_demo(out: Path) -> set[Path]:
+    """The files a previous ``nerfels demo`` wrote for DIR ``out`` (resolved): its
+    ``demo.json`` and the recording and history it names (:func:`read_demo`); empty when
+    ``out`` holds no readable demo summary."""
+    doc = read_demo(out)
+    if doc is None:
         return set()
-    if not isinstance(doc, dict) or not all(isinstance(doc.get(k), str) for k in ("recording", "history", "scene")):
-        return set()
-    return {summary.resolve(), Path(doc["recording"]).resolve(), Path(doc["history"]).resolve()}
+    return {(Path(out) / DEMO_JSON).resolve(), doc["recording"], doc["history"]}
 
 
 def run(args: argparse.Namespace) -> int:
@@ -198,7 +238,8 @@ def run(args: argparse.Namespace) -> int:
         "errors": errors, "stage_seconds": result.seconds, "seconds": seconds, "steps": dict(sink.steps),
         "T_query_ref": result.T_query_ref, "T_query_ref_init": result.T_query_ref_init,
         "T_query_ref_gt": pair.T_query_ref_gt,
-        "recording": str(rrd), "history": str(history), "scene": str(scene),
+        **demo_paths(out, recording=rrd, history=history, scene=scene),
+        "model": "demo" if args.assets is None else demo_paths(out, model=assets.model)["model"],
     })
     write_json(out / "demo.json", summary)
     note_written(args, out / "demo.json")

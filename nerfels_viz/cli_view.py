@@ -56,7 +56,9 @@ examples:
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, synthetic)")
+    parser.add_argument("dataset", metavar="DATASET", help="sequence folder (7-Scenes, HoloLens, ScanNet, TUM, "
+                                                          "synthetic), or a folder of nerfels demo (its demo.json: the "
+                                                          "demo's scene, pair, method and history)")
     parser.add_argument("--model", default=None, type=model_arg, metavar="MODEL.pt",
                         help=f"{MODEL_HELP} (needed by --method nerfels)")
     parser.add_argument("--pairs", default=None, metavar="PAIRS.csv", help="pairs CSV (nerfels pairs) for the pair "
@@ -91,9 +93,10 @@ def run(args: argparse.Namespace) -> int:
 
     if not 0 <= args.port <= 65535:
         raise ConfigError(f"--port must be in 0..65535, got {args.port}")
+    pairs = demo_arguments(args)
     if args.history is not None and (args.ref is None or args.query is None):
         raise ConfigError("--history needs --ref and --query (the pair it was solved on)")
-    app = ViewerApp(args.dataset, model=args.model, pairs_csv=args.pairs, history=args.history, ref=args.ref,
+    app = ViewerApp(args.dataset, model=args.model, pairs_csv=pairs, history=args.history, ref=args.ref,
                     query=args.query, method=args.method, features=args.features, options=dict(args.option),
                     host=args.host, port=args.port, threads=args.threads, keypoint_noise_px=args.keypoint_noise,
                     start=args.start, truth=args.truth)
@@ -115,3 +118,40 @@ def run(args: argparse.Namespace) -> int:
         sys.stdout.flush()
         os._exit(128 + app.interrupted_by)
     return 0
+
+
+def demo_arguments(args: argparse.Namespace):
+    """``nerfels view DIR`` of a ``nerfels demo`` folder (DIR/demo.json): the dataset, pair,
+    history, method, features, options and keypoint noise become the demo's, read with
+    ``nerfels_viz.cli_demo.read_demo`` (its paths relative to DIR, so a moved folder
+    replays), and the model and pairs the demo's unless given; returns the pairs CSV to
+    use.  Any other DATASET: ``args`` as they are and ``--pairs``."""
+    from pathlib import Path
+
+    from nerfels.errors import ConfigError
+    from nerfels_viz.cli_demo import DEMO_JSON, read_demo
+
+    folder = Path(args.dataset)
+    if not (folder / DEMO_JSON).is_file() or (folder / "camera-intrinsics.txt").exists():
+        return args.pairs
+    doc = read_demo(folder)
+    if doc is None:
+        raise ConfigError(f"{folder / DEMO_JSON}: not a demo summary (it must name its recording, history and scene)")
+    for key in ("history", "scene"):
+        if not doc[key].exists():
+            raise ConfigError(f"{folder / DEMO_JSON}: its {key} {doc[key]} does not exist")
+    args.dataset, args.history = str(doc["scene"]), str(doc["history"])
+    args.ref, args.query = args.ref or doc["ref"], args.query or doc["query"]
+    args.method, args.features = doc.get("method", args.method), doc.get("features", args.features)
+    args.option = [*dict(doc.get("options") or {}).items(), *args.option]
+    args.keypoint_noise = float(doc.get("keypoint_noise_px") or 0.0)
+    pairs = args.pairs
+    if args.model is None:
+        if doc.get("model", "demo") == "demo":
+            from nerfels.data.demo import load_assets
+
+            assets = load_assets(None)
+            args.model, pairs = assets.model, pairs if pairs is not None else assets.pairs_csv
+        else:
+            args.model = doc["model"]
+    return pairs

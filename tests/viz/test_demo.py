@@ -13,6 +13,7 @@ from __future__ import annotations
 import json
 import re
 import shutil
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -205,3 +206,55 @@ def test_bad_assets_name_the_file_and_field(tmp_path, capsys):
     assert "recipe.json" in capsys.readouterr().err
     assert main(["demo", "--headless", "--record", str(tmp_path / "x.txt"), "--out", str(tmp_path / "o")]) == 1
     assert ".rrd" in capsys.readouterr().err
+
+
+def test_a_moved_demo_folder_names_its_own_files(demo, tmp_path):
+    """demo.json's recording, history and scene are relative to its own folder: a copy
+    elsewhere names the copy's files (before, the run's paths as typed: absolute here, so
+    the copy named the original's; relative ones meant nothing from another folder), for
+    the demo's rerun check and for ``nerfels view DIR``."""
+    import argparse
+
+    from nerfels_viz.cli_view import demo_arguments
+
+    out, _, doc = demo
+    assert doc["paths"] == cli_demo.PATHS_RULE
+    assert (doc["recording"], doc["history"], doc["scene"], doc["model"]) == ("demo.rrd", "demo.npz", "scene", "demo")
+    moved = tmp_path / "elsewhere" / "d"
+    shutil.copytree(out, moved)
+    assert cli_demo.previous_demo(moved) == {moved / "demo.json", moved / "demo.rrd", moved / "demo.npz"}
+    read = cli_demo.read_demo(moved)
+    assert (read["recording"], read["history"], read["scene"]) == (moved / "demo.rrd", moved / "demo.npz",
+                                                                  moved / "scene")
+    args = argparse.Namespace(dataset=str(moved), model=None, pairs=None, history=None, ref=None, query=None,
+                              method="nerfels", features="sift", option=[], keypoint_noise=0.0)
+    pairs = demo_arguments(args)
+    assert (args.dataset, args.history, args.ref, args.query) == (str(moved / "scene"), str(moved / "demo.npz"),
+                                                                   doc["ref"], doc["query"])
+    assert (args.method, args.features, dict(args.option)) == (doc["method"], doc["features"], doc["options"])
+    assets = cli_demo.load_assets()
+    assert args.model == assets.model and pairs == assets.pairs_csv
+    # the history replays on the moved scene (its pair is checked by the scene folder's name)
+    Recorder.load(args.history).check_pair(args.dataset, args.ref, args.query)
+
+
+def test_demo_paths_are_read_relative_to_the_file_from_any_working_folder(tmp_path, monkeypatch):
+    from nerfels.jsonio import write_json
+
+    (tmp_path / "run" / "demo").mkdir(parents=True)
+    (tmp_path / "other").mkdir()
+    monkeypatch.chdir(tmp_path / "run")
+    out = Path("demo")  # a relative --out, as `nerfels demo` defaults to (runs/demo)
+    paths = cli_demo.demo_paths(out, recording=out / "demo.rrd", history=Path("elsewhere.npz"), scene=out / "scene")
+    assert paths == {"recording": "demo.rrd", "history": "../elsewhere.npz", "scene": "scene",
+                     "paths": cli_demo.PATHS_RULE}
+    write_json(out / "demo.json", paths)
+    monkeypatch.chdir(tmp_path / "other")
+    read = cli_demo.read_demo(tmp_path / "run" / "demo")
+    assert (read["recording"], read["history"], read["scene"]) == (
+        tmp_path / "run" / "demo" / "demo.rrd", tmp_path / "run" / "elsewhere.npz", tmp_path / "run" / "demo" / "scene")
+    # a file from before (no "paths"): read as it was written, relative to the working folder
+    write_json(tmp_path / "run" / "demo" / "demo.json", {"recording": "demo/demo.rrd", "history": "demo/demo.npz",
+                                                         "scene": "demo/scene"})
+    assert cli_demo.read_demo(tmp_path / "run" / "demo")["recording"] == tmp_path / "other" / "demo" / "demo.rrd"
+    assert cli_demo.read_demo(tmp_path / "other") is None  # no demo.json
