@@ -77,6 +77,19 @@ if TYPE_CHECKING:  # ray is imported only by the Ray backend, when a run asks fo
 RESULTS_SCHEMA = 2
 RESULTS_SCHEMA_CHANGES = {1: "before the confidence test: its ok poses passed RANSAC only"}
 
+OPTIONAL_CONFIG_KEYS = frozenset({"model_sha256", "device", "start", "start_sha256"})
+"""Keys ``run_config`` writes only in some runs: known to this code even when absent from
+its own config (with ``run_config``'s other keys, they are what it knows)."""
+
+INFORMATIONAL_CONFIG_KEYS = ("nerfels_version",)
+"""Config keys that never change a pair's result, listed in results.json beside the config
+(``config_informational``, a top-level key: code before session 19 ignores it, so its
+files still resume there).  A config key this code does not know (written by a newer
+nerfels) is ignored on resume when the file lists it here, and refuses the resume,
+naming it and the version that wrote it, when it does not: this code cannot tell whether
+it changes the result (``_resume_records``).  A newer nerfels that adds a key only for
+information lists it, and older code resumes its files."""
+
 
 def run_config(method_name: str, context: MethodContext, format: str | None) -> dict:
     """The config a run is identified by (stored in ``results.json``, compared on resume):
@@ -444,6 +457,22 @@ def _resume_records(path: Path, dataset: str, config: dict, all_keys: list[PairK
             "redo them or choose another --out"
         )
     stored = stored or {}
+    declared = old.get("config_informational")
+    declared = set(declared) if isinstance(declared, list) and all(isinstance(k, str) for k in declared) else set()
+    # declared informational: ignored only where this code does not know the key (a key it
+    # knows is compared by its own rules, whatever a newer file says of it)
+    declared -= set(now) | OPTIONAL_CONFIG_KEYS
+    unknown = sorted(set(stored) - set(now) - OPTIONAL_CONFIG_KEYS - declared)
+    if unknown:
+        from nerfels._version import __version__
+
+        said = ", ".join(f"{k!r} = {stored[k]!r:.60}" for k in unknown)
+        raise ConfigError(
+            f"{path}: its run was written by nerfels {stored.get('nerfels_version', '(unknown version)')} (this is "
+            f"{__version__}) with config keys this nerfels does not know ({said}), which may change its result, so "
+            "its records are not resumed: resume it with the nerfels that wrote it, pass --overwrite to redo the "
+            "run with this one, or choose another --out"
+        )
     if "start_sha256" in stored and stored.get("start") == now.get("start") \
             and stored["start_sha256"] != now.get("start_sha256"):
         raise ConfigError(
@@ -460,7 +489,7 @@ def _resume_records(path: Path, dataset: str, config: dict, all_keys: list[PairK
             "choose another --out"
         )
     # a file written before start files were hashed has no start_sha256: resumed unchecked, as before
-    ignore = {"nerfels_version"} | ({"start_sha256"} if "start_sha256" not in stored else set())
+    ignore = set(INFORMATIONAL_CONFIG_KEYS) | declared | ({"start_sha256"} if "start_sha256" not in stored else set())
     if "model_sha256" in stored and "model_sha256" in now:
         ignore.add("model_path")  # the same bytes (checked above) from another checkout or folder
     elif "model_sha256" not in stored:
@@ -599,6 +628,7 @@ def run_evaluation(
             "method": method_name,
             "features": context.features,
             "config": config,
+            "config_informational": list(INFORMATIONAL_CONFIG_KEYS),
             "complete": all(k in records for k in keys),
             "pairs": recs,
         }
