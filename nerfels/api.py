@@ -320,14 +320,15 @@ def register(name: str) -> Callable[[Callable[["MethodContext"], "Method"]], Cal
 
 
 @_keywords
-def demo_scene(folder: str | Path = "runs/demo/scene") -> Path:
+def demo_scene(folder: str | Path = "runs/demo/scene", *, overwrite: bool = False) -> Path:
     """The folder of the demo scene: rendered from the shipped recipe
     (``assets/demo/recipe.json``) into ``folder`` the first time (a few seconds; its
     content digest checked), reused afterwards.  ``nerfels demo`` uses the same folder
-    by default."""
+    by default.  A non-empty ``folder`` that is not the demo scene is kept (an
+    ``OutputExistsError``) unless ``overwrite=True``."""
     from nerfels.data.demo import demo_scene as _demo_scene
 
-    return _demo_scene(folder)
+    return _demo_scene(folder, overwrite=overwrite)
 
 
 @_keywords

@@ -210,7 +210,7 @@ def run(args: argparse.Namespace) -> int:
 
     recorder = Recorder(wants={"patches", "codes", "matches"})  # matches: the viewer's Images tab
     t1 = time.perf_counter()
-    with RerunSink(rrd, max_points=args.max_points) as sink:
+    with RerunSink(rrd, max_points=args.max_points, overwrite=True) as sink:  # checked above
         sink.log_scene(ref, query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
                        nerfel_radius=run.nerfel_radius)
         shown = StageProgress(disable=args.quiet)  # tens of seconds: say how far it is
@@ -222,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     note_written(args, rrd)
     seconds["solve_and_record"] = time.perf_counter() - t1
     recorder.set_pair(scene, ref.name, query.name)
-    recorder.save(history)  # atomic (nerfels.atomic)
+    recorder.save(history, overwrite=True)  # atomic (nerfels.atomic); checked above
     note_written(args, history)
 
     errors = {}

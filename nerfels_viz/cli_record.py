@@ -200,7 +200,7 @@ def run(args: argparse.Namespace) -> int:
             recorder.check_pair(args.dataset, pair.ref.name, pair.query.name, args.history)
         elif args.dataset is not None and recorder.pair is not None:  # DATASET alone: its name is checked
             recorder.check_pair(args.dataset, recorder.pair["ref"], recorder.pair["query"], args.history)
-        with RerunSink(out, max_points=args.max_points) as sink:
+        with RerunSink(out, max_points=args.max_points, overwrite=True) as sink:
             if pair is not None:
                 sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt)
             n = replay(recorder.events, sink)
@@ -222,7 +222,7 @@ def run(args: argparse.Namespace) -> int:
     spec = dataclasses.replace(spec, context=dataclasses.replace(spec.context, refinement_capture=capture))
     # matched once: the recording's keypoints are exactly those the method solves with
     run = prepare_pair(pair, spec, match_once=True)
-    with RerunSink(out, max_points=args.max_points) as sink:
+    with RerunSink(out, max_points=args.max_points, overwrite=True) as sink:
         sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=run.matches,
                        nerfel_radius=run.nerfel_radius)
         poses = InformationSteps()
@@ -253,7 +253,7 @@ def record_compare(args: argparse.Namespace, pair, methods: list[str], out) -> i
     runs = prepare_compare(pair, method_spec(args), methods)
     matches = next(iter(runs.values())).matches
     lines, status = [], 0
-    with CompareSink(out, methods, max_points=args.max_points) as sink:
+    with CompareSink(out, methods, max_points=args.max_points, overwrite=True) as sink:
         sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, matches=matches,
                        nerfel_radius={m: r.nerfel_radius for m, r in runs.items()})
         for m, run in runs.items():

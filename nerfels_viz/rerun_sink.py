@@ -285,14 +285,22 @@ class RerunSink(_Recording):
             column when the sink closes (``send_columns``): the same rows at a fraction
             of the per-step cost (a basin's many runs in one file, ``BasinSink``); the
             file is only published at ``close`` anyway.
+        overwrite: replace an existing ``path`` at ``close``; without it an existing
+            file is kept (``nerfels.errors.OutputExistsError`` here, before anything is
+            recorded), as every command keeps its outputs without ``--overwrite``.
     """
 
     def __init__(self, path: str | Path, *, application_id: str = APPLICATION_ID, recording_id: str | None = None,
                  max_points: int = 20000, residual_range: float = 0.25, patches: bool = True,
                  blueprint_patches: int = 6, parent: "RerunSink | None" = None, root: str = "",
                  label: str | None = None, camera_colour: tuple[int, int, int] = (255, 140, 0),
-                 batch_scalars: bool = False, matches: bool = True):
+                 batch_scalars: bool = False, matches: bool = True, overwrite: bool = False):
         import rerun as rr
+
+        from nerfels.errors import keep_existing
+
+        if parent is None:  # a CompareSink's runs share their parent's file, checked once
+            keep_existing("path", path, overwrite=overwrite, how="pass overwrite=True to replace it")
 
         if not residual_range > 0:
             raise ValueError(f"residual_range must be > 0, got {residual_range}")

@@ -53,7 +53,7 @@ def test_recorder_save_is_atomic(tmp_path, monkeypatch):
 
     monkeypatch.setattr(np, "savez_compressed", boom)
     with pytest.raises(OSError):
-        rec.save(path)
+        rec.save(path, overwrite=True)  # a replacement asked for, failing: the old file stays
     assert path.read_bytes() == good
     assert Recorder.load(path).events[0].stage == "refine"
 

@@ -203,7 +203,7 @@ def run(args: argparse.Namespace) -> int:
 
     try:
         if sink_factory is not None:
-            sink = sink_factory(args.record)
+            sink = sink_factory(args.record, overwrite=True)  # kept or not: checked before the map
             sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, T_query_ref_start=T_start,
                            matches=memo.matches)
         preload_figure()  # so that an interrupted map draws its finished runs at once

@@ -75,7 +75,8 @@ def run(args: argparse.Namespace) -> int:
     import sys
 
     doc = compare_runs(args.runs, args.out, baseline=args.baseline, reference=args.reference, draws=args.bootstrap,
-                       seed=args.seed, confidence=args.confidence, line=args.line)
+                       seed=args.seed, confidence=args.confidence, line=args.line,
+                       overwrite=True)  # kept or not: checked above, before any run was read
     print((Path(args.out) / "table.md").read_text(encoding="utf-8"))
     extra = ", paired.png" if args.baseline is not None else ""
     print(f"wrote {Path(args.out) / 'table.md'}, curves.png{extra} and compare.json")

@@ -74,7 +74,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
         # The recording sink is a plugin (nerfels_viz registers it): the core never imports it.
         from nerfels.cli import plugin_observer
 
-        sink = plugin_observer("rerun")(args.record)
+        sink = plugin_observer("rerun")(args.record, overwrite=True)  # kept or not: checked before
         sink.log_scene(pair.ref, pair.query, T_query_ref_gt=pair.T_query_ref_gt, nerfel_radius=run.nerfel_radius)
     try:
         result = run.estimate(observers=[o for o in (recorder, sink) if o is not None])
@@ -89,7 +89,7 @@ def solve_pair(args: argparse.Namespace) -> dict:
         note_written(args, args.record)
     if recorder is not None:
         recorder.set_pair(args.dataset, pair.ref.name, pair.query.name)  # a replay elsewhere is refused
-        recorder.save(args.save_history)
+        recorder.save(args.save_history, overwrite=True)  # checked before the pair was opened
         note_written(args, args.save_history)
 
     def errors(T):

@@ -234,7 +234,8 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True, 
     if keep is not None:
         from nerfels.errors import keep_existing
 
-        keep_existing(keep, folder, overwrite=False, how="it is not the demo scene; pass --overwrite to replace it")
+        flag = "--overwrite" if keep.startswith("--") else "overwrite=True"  # a command's flag, or the API's keyword
+        keep_existing(keep, folder, overwrite=False, how=f"it is not the demo scene; pass {flag} to replace it")
     write_synthetic_sequence(folder, assets.synth, progress=progress)
     digest = scene_digest(folder)
     if digest != assets.content_sha256:
@@ -245,11 +246,14 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True, 
     return folder, False
 
 
-def demo_scene(folder: str | Path = DEFAULT_SCENE, progress: bool = False) -> Path:
+def demo_scene(folder: str | Path = DEFAULT_SCENE, progress: bool = False, *, overwrite: bool = False) -> Path:
     """The folder of the demo scene, rendered from the shipped recipe into ``folder``
     (default ``runs/demo/scene`` under the working folder, where ``nerfels demo`` puts it)
-    unless it is already there with the recipe's digest (``ensure_scene``)."""
-    return ensure_scene(load_assets(), folder, progress=progress)[0]
+    unless it is already there with the recipe's digest (``ensure_scene``).  A non-empty
+    ``folder`` that is not the demo scene (another synthetic scene, a user's files) is
+    kept (``nerfels.errors.OutputExistsError``) unless ``overwrite``, as ``nerfels demo
+    --scene`` keeps it without ``--overwrite``."""
+    return ensure_scene(load_assets(), folder, progress=progress, keep=None if overwrite else "folder")[0]
 
 
 __all__ = ["RECIPE_FILE", "PAIR_FILE", "MODEL_FILE", "PAIRS_FILE", "RECIPE_FORMAT", "RECIPE_VERSION", "DIGEST_RULE",

@@ -320,8 +320,12 @@ COMPARE_FILES = ("table.md", "curves.png", "compare.json", "paired.png")
 
 def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baseline: str | Path | None = None,
                  reference: str | Path | None = None, draws: int = 2000, seed: int = 0, confidence: float = 0.9,
-                 line: float | None = None) -> dict:
+                 line: float | None = None, overwrite: bool = False) -> dict:
     """Overlay several runs: ``table.md``, ``curves.png`` and ``compare.json`` in ``out_dir``.
+
+    An ``out_dir`` that already holds one of ``COMPARE_FILES`` is kept
+    (``nerfels.errors.OutputExistsError``, before any run is read) unless ``overwrite``, as
+    ``nerfels compare`` keeps them without ``--overwrite``; the folder's other files never count.
 
     Each run's numbers are over its own pairs.  When the runs did not evaluate the same
     pairs, the table adds a second section over the pairs common to all of them (and
@@ -340,6 +344,10 @@ def compare_runs(run_dirs: Sequence[str | Path], out_dir: str | Path, *, baselin
 
     Returns the ``compare.json`` dict.
     """
+    from nerfels.errors import keep_existing
+
+    keep_existing("out_dir", out_dir, overwrite=overwrite, inside=COMPARE_FILES,
+                  how="pass overwrite=True to replace it")
     dirs = [Path(d) for d in run_dirs]
     if not dirs:
         raise DatasetError(Path(out_dir), "compare needs at least one run directory")

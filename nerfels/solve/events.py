@@ -362,9 +362,16 @@ class Recorder:
 
     # -- persistence ------------------------------------------------------------------
 
-    def save(self, path: str | Path) -> Path:
-        """Write all events to ``path`` (``.npz``, atomically); returns the path written."""
+    def save(self, path: str | Path, *, overwrite: bool = False) -> Path:
+        """Write all events to ``path`` (``.npz``, atomically); returns the path written.
+
+        An existing ``path`` is kept (``nerfels.errors.OutputExistsError``, before anything is
+        written) unless ``overwrite``, as every command keeps its outputs without
+        ``--overwrite`` (STYLE principle 20)."""
+        from nerfels.errors import keep_existing
+
         path = Path(path)
+        keep_existing("path", path, overwrite=overwrite, how="pass overwrite=True to replace it")
         arrays: dict[str, np.ndarray] = {}
         meta: list[dict] = []
         for i, event in enumerate(self.events):

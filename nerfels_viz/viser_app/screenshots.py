@@ -94,7 +94,7 @@ def main(argv=None) -> int:
             if a.save_history:
                 rec = Recorder(wants=worker.recorder.wants)
                 rec.events = worker.events()
-                rec.save(a.save_history)
+                rec.save(a.save_history, overwrite=True)  # a developer tool regenerating its outputs
         tl = app.timeline
         with Browser(w, h) as b:
             b.open(app.url)

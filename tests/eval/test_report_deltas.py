@@ -61,11 +61,11 @@ def test_a_full_disk_leaves_the_earlier_outputs_whole(full_disk, tmp_path, leave
     good = {n: (out / n).read_bytes() for n in names}
     fill_disk(full_disk, leave_kib * 1024)
     with pytest.raises(OSError) as info:
-        compare_runs([a, b, c], out)  # three runs: every file would differ
+        compare_runs([a, b, c], out, overwrite=True)  # three runs: every file would differ
     assert info.value.errno == errno.ENOSPC and info.value.filename == str(out / fails)
     for i, n in enumerate(names):
         assert ((out / n).read_bytes() == good[n]) == (i >= names.index(fails)), n
     assert sorted(p.name for p in out.iterdir()) == sorted(names)
     (full_disk / "filler").unlink()
-    compare_runs([a, b, c], out)  # with room again, all three anew
+    compare_runs([a, b, c], out, overwrite=True)  # with room again, all three anew
     assert all((out / n).read_bytes() != good[n] for n in names)

@@ -336,12 +336,12 @@ def test_failed_run_leaves_the_old_recording(tmp_path):
     out = tmp_path / "keep.rrd"
     out.write_bytes(b"a good recording")
     with pytest.raises(RuntimeError, match="boom"):
-        with RerunSink(out) as sink:
+        with RerunSink(out, overwrite=True) as sink:  # a replacement asked for (without: kept, test_library_outputs)
             sink.on_event(next(_inversion_events(0)))
             raise RuntimeError("boom")
     assert out.read_bytes() == b"a good recording"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["keep.rrd"]  # no temporary file left behind
-    with RerunSink(out):  # a run that logs nothing still completes
+    with RerunSink(out, overwrite=True):  # a run that logs nothing still completes
         pass
     assert out.read_bytes() != b"a good recording"
     verify(out)  # a complete run replaces it

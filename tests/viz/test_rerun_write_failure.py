@@ -15,7 +15,7 @@ from nerfels_viz.rerun_sink import RerunSink  # noqa: E402
 def test_a_dead_writer_is_one_line_and_keeps_the_old_file(tmp_path, monkeypatch):
     out = tmp_path / "run.rrd"
     out.write_bytes(b"the good recording")
-    sink = RerunSink(out)
+    sink = RerunSink(out, overwrite=True)  # a replacement asked for: a failed one keeps the old file
 
     def dead(*args, **kwargs):
         raise RuntimeError("File-writer thread shut down prematurely")
@@ -121,7 +121,7 @@ def test_a_row_bigger_than_the_disk_ends_in_one_line_not_a_hang(full_disk):
         "from nerfels.errors import NerfelsError\n"
         "from nerfels_viz.rerun_sink import RerunSink\n"
         "try:\n"
-        f"    with RerunSink({str(out)!r}) as sink:\n"
+        f"    with RerunSink({str(out)!r}, overwrite=True) as sink:\n"
         "        sink._log('big', sink.rr.Points3D(np.random.default_rng(0).random((100000, 3))))\n"
         "except NerfelsError as exc:\n"
         "    print(exc, flush=True)\n"
@@ -146,13 +146,13 @@ if sys.argv[3] == "unguarded":  # the control: the sink without its exit guard
     rs._abandon = lambda rec: None
 rs.FLUSH_TIMEOUT = 2.0  # a wedged writer never finishes: 2 s of waiting tells it as 15 do
 try:
-    with rs.RerunSink(sys.argv[1]) as sink:
+    with rs.RerunSink(sys.argv[1], overwrite=True) as sink:
         sink._log('big', sink.rr.Points3D(np.random.default_rng(0).random((100000, 3))))
 except NerfelsError as exc:
     print(exc, flush=True)
 del sink
 gc.collect()
-with rs.RerunSink(sys.argv[2]) as good:  # the process records on: another sink, on a roomy disk
+with rs.RerunSink(sys.argv[2], overwrite=True) as good:  # the process records on: another sink, on a roomy disk
     good._log('small', good.rr.Points3D(np.zeros((3, 3))))
 del good
 gc.collect()  # its collection sweeps rerun's orphaned streams: the wedged one is none of them
