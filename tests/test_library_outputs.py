@@ -81,13 +81,16 @@ def test_compare_runs_keeps_its_files(tmp_path):
 
 
 def test_demo_scene_keeps_a_folder_that_is_not_the_demo_scene(tmp_path, monkeypatch):
-    folder = tmp_path / "mine"
-    folder.mkdir()
-    (folder / "frame-000000.color.png").write_bytes(b"a user's scene")
+    """Another synthetic scene (a folder that is no synth output was already refused, by
+    ``write_synthetic_sequence``'s own check) was rendered over."""
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    folder = write_synthetic_sequence(tmp_path / "mine", SynthConfig(frames=2, width=32, height=24), progress=False)
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
     with pytest.raises(OutputExistsError, match=r"folder .*mine exists and is not empty; it is not the demo scene; "
                                                 r"pass overwrite=True to replace it"):
         nerfels.demo_scene(folder)
-    assert (folder / "frame-000000.color.png").read_bytes() == b"a user's scene"
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
 
     # overwrite=True goes on to render (stopped here: the render takes seconds)
     class Rendered(Exception):

@@ -66,6 +66,15 @@ register("signal-after")(SignalAfter)
 
 
 @pytest.fixture
+def sigint_at_default():
+    """Python's own Ctrl-C handler in this process, as at a terminal (a job started with
+    ``&`` inherits SIGINT ignored, and ``main`` leaves an ignored signal ignored)."""
+    before = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, before)
+
+
+@pytest.fixture
 def sigterm_guard():
     """A SIGTERM / SIGHUP handler that fails the test instead of killing pytest when
     ``main`` does not install its own; yields it to check that ``main`` restores it."""
@@ -169,10 +178,11 @@ def test_main_reports_a_signal_a_command_handled_and_reraises_other_broken_pipes
 
 
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP, signal.SIGINT])
-def test_eval_signalled_saves_finished_pairs_and_resumes(scene, tmp_path, capsys, sigterm_guard, signum):
+def test_eval_signalled_saves_finished_pairs_and_resumes(scene, tmp_path, capsys, sigterm_guard, sigint_at_default,
+                                                         signum):
     seq, pairs, keys = scene
     log = tmp_path / "calls.txt"
-    previous = signal.getsignal(signum)  # sigterm_guard's, or the test process's own for SIGINT
+    previous = signal.getsignal(signum)  # sigterm_guard's, or Python's own for SIGINT (sigint_at_default)
 
     def argv(out: Path, signal_after: int) -> list[str]:
         return ["eval", str(seq), "--pairs", str(pairs), "--method", "signal-after", "--features", "gt",
@@ -320,7 +330,8 @@ def test_train_signalled_leaves_a_resumable_checkpoint(nerfels_scene, tmp_path, 
             "--strip", "0"]
     proc = subprocess.Popen([sys.executable, "-m", "nerfels.cli", *argv, "--iters", "1000000"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
-                            env={**os.environ, "PYTHONUNBUFFERED": "1"})
+                            env={**os.environ, "PYTHONUNBUFFERED": "1"},
+                            preexec_fn=default_signals)  # SIGINT not ignored, whatever pytest inherited (a `&` job)
     lines: list[str] = []
     reader = threading.Thread(target=lambda: lines.extend(proc.stdout), daemon=True)  # stdout, line by line
     reader.start()

@@ -17,7 +17,7 @@ import pytest
 
 from nerfels import __version__
 from nerfels.errors import ConfigError
-from nerfels.eval.harness import INFORMATIONAL_CONFIG_KEYS, run_evaluation
+from nerfels.eval.harness import run_evaluation
 from nerfels.methods import MethodContext
 
 from .test_harness import scene  # noqa: F401  (the fixture: 6 small synthetic frames, 10 pairs)
@@ -40,6 +40,8 @@ def _calls(log) -> int:
 
 
 def test_a_run_lists_the_config_keys_that_never_change_a_result(three_done):
+    from nerfels.eval.harness import INFORMATIONAL_CONFIG_KEYS
+
     *_, doc = three_done
     assert doc["config_informational"] == list(INFORMATIONAL_CONFIG_KEYS) == ["nerfels_version"]
     assert set(doc["config_informational"]) <= set(doc["config"])

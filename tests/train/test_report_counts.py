@@ -17,9 +17,21 @@ import numpy as np
 import pytest
 
 from nerfels.cli import main
-from nerfels.cli._training import ReportBudget, scored_counts
+from nerfels.cli._training import ReportBudget
 from nerfels.eval.crossview import held_out_pairs
-from nerfels.train.validate import first_rows, validation_rows
+from nerfels.train.validate import validation_rows
+
+
+def scored_counts(report: dict) -> dict:  # imported here: a test of main's code fails on its numbers, not at import
+    from nerfels.cli._training import scored_counts as counts
+
+    return counts(report)
+
+
+def first_rows(rows, n: int):
+    from nerfels.train.validate import first_rows as first
+
+    return first(rows, n)
 
 
 def test_without_a_budget_every_unit_is_scored_however_slow():

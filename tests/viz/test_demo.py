@@ -215,14 +215,15 @@ def test_a_moved_demo_folder_names_its_own_files(demo, tmp_path):
     the demo's rerun check and for ``nerfels view DIR``."""
     import argparse
 
-    from nerfels_viz.cli_view import demo_arguments
-
     out, _, doc = demo
-    assert doc["paths"] == cli_demo.PATHS_RULE
-    assert (doc["recording"], doc["history"], doc["scene"], doc["model"]) == ("demo.rrd", "demo.npz", "scene", "demo")
     moved = tmp_path / "elsewhere" / "d"
     shutil.copytree(out, moved)
+    # the rerun check of the copy: its own files (before: the original's)
     assert cli_demo.previous_demo(moved) == {moved / "demo.json", moved / "demo.rrd", moved / "demo.npz"}
+    assert doc["paths"] == cli_demo.PATHS_RULE
+    assert (doc["recording"], doc["history"], doc["scene"], doc["model"]) == ("demo.rrd", "demo.npz", "scene", "demo")
+    from nerfels_viz.cli_view import demo_arguments
+
     read = cli_demo.read_demo(moved)
     assert (read["recording"], read["history"], read["scene"]) == (moved / "demo.rrd", moved / "demo.npz",
                                                                   moved / "scene")
