@@ -70,7 +70,9 @@ def write_json(path: str | Path, obj: Any, *, indent: int | None = 1, sort_keys:
     """Write ``obj`` as strict JSON (and a final newline) to ``path``, atomically.
 
     The text is made before the file is opened, so a value :func:`dumps` refuses
-    leaves ``path`` as it was (old or new, never half).
+    leaves ``path`` as it was (old or new, never half).  An existing ``path`` is
+    replaced: this is the low-level writer (as ``open(path, "w")``); what a user asked for
+    is checked by its caller first (``nerfels.errors.keep_existing``).
     """
     text = dumps(obj, convert=convert, indent=indent, sort_keys=sort_keys)
     with atomic_write(path) as f:

@@ -436,6 +436,8 @@ def check_pairs_output(path: str | Path) -> None:
 def write_pairs_csv(path: str | Path, pairs: Iterable[PairRecord]) -> None:
     """Write pairs as CSV (header ``ref,query,overlap,rot_deg,trans_m``, 4 decimals), with a
     leading ``scene`` column when the pairs have scenes (all of them must, or none).
+    An existing ``path`` is replaced (a low-level writer: ``nerfels pairs`` keeps its
+    ``--out`` without ``--overwrite`` before it calls this).
 
     Atomic: the rows go to a temporary file next to ``path`` that then replaces it, so a
     reader never sees half a file and an interrupted run leaves the old file intact.

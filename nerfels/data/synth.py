@@ -793,7 +793,10 @@ def write_synthetic_sequence(
     ``room_trajectory``; otherwise the mesh file along ``orbit_trajectory``. Everything
     is written into a temporary sibling folder that replaces ``out`` only when complete,
     so an interrupted run never leaves half a scene over a good one. ``out`` may be
-    missing, empty or a previous output of this generator; anything else needs ``force``.
+    missing, empty or a previous output of this generator, which is replaced (its purpose:
+    the demo's scene cache is rendered again over a stale one, ``nerfels.data.demo``);
+    anything else needs ``force``.  ``nerfels synth`` keeps any non-empty ``out`` without
+    ``--overwrite`` before it calls this.
     Same config and mesh -> byte-identical files, whatever ``workers``.
 
     ``workers`` frames are rendered at once in threads (Embree, NumPy's large-array

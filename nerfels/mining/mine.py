@@ -271,6 +271,8 @@ class MinedSet:
         """Write ``PATH.npz`` and ``PATH.json`` atomically (each via a temporary file + ``os.replace``).
 
         The JSON is written last: it marks the pair complete.  Returns both paths.
+        Replaces an existing pair (a cache's writer; ``mine_dataset(overwrite=False)``, which
+        ``nerfels mine`` and ``train`` call, keeps a set of other settings).
         """
         npz, js = mined_paths(path)
         npz.parent.mkdir(parents=True, exist_ok=True)

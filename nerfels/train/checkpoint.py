@@ -212,7 +212,11 @@ class Checkpoint(TrainedCounters):
 def save_checkpoint(path: str | Path, trainer: AutoDecoder, T_world_nerfel: np.ndarray, radius: float, *,
                     mined_path: str | None = None, history: list | None = None,
                     meta: Mapping[str, Any] | None = None) -> Path:
-    """Write ``path`` atomically from the trainer's current state; returns the path."""
+    """Write ``path`` atomically from the trainer's current state; returns the path.
+
+    Replaces ``path``: its purpose is the run's own checkpoint, written again every
+    ``--checkpoint-every`` steps (``nerfels train`` refuses an existing ``--out`` without
+    ``--resume`` or ``--overwrite`` before the first)."""
     return write_checkpoint_file(path, _checkpoint_blob(trainer, T_world_nerfel, radius, mined_path=mined_path,
                                                         history=history, meta=meta))
 
