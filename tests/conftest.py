@@ -13,7 +13,10 @@ Threads: every test and fixture runs at one intra-op torch thread with ``OMP_NUM
 ``MKL_NUM_THREADS`` and ``OPENBLAS_NUM_THREADS`` at 1 (what child processes inherit), set
 before any other fixture (``_one_thread_session``) and put back after each test
 (``_threads_as_found``): no test's threads depend on the files that ran before it.  A test
-that wants another count sets it (``tests.helpers.torch_threads``).
+that wants another count sets it (``tests.helpers.torch_threads``).  Any other process state
+the numerics read that a test leaves changed (``tests.helpers.process_state``: numeric
+libraries' environment variables, OpenCV's threads, torch's global flags) fails that test
+(``_process_state_kept``).
 """
 
 from __future__ import annotations
@@ -112,14 +115,35 @@ def _one_thread_session():
 
 
 @pytest.fixture(autouse=True)
-def _threads_as_found():
+def _threads_as_found(_process_state_kept):
     """After each test, torch's thread count and the thread variables are the session's
     again (one), whatever the test, a fixture of its module or an in-process ``nerfels``
-    command set."""
+    command set (``--threads`` is set for the command's process and not put back: the one
+    state a test may leave).  Torn down before ``_process_state_kept`` checks the rest."""
     from nerfels.numerics import set_threads
 
     yield
     set_threads(1)
+
+
+@pytest.fixture(autouse=True)
+def _process_state_kept(request):
+    """The test fails (at its teardown, one line naming it and what changed) when it left
+    the process state the numerics read other than it found it (``tests.helpers.process_state``:
+    the environment variables numeric libraries read, torch's and OpenCV's thread counts,
+    torch's global flags, numpy's error handling), after ``_threads_as_found`` has put the
+    thread counts back.  Such a leak reaches the tests after it and the workers they spawn
+    (session 18: an in-process ``nerfels demo`` set ``MKL_CBWR`` for the basin's workers,
+    whose poses then differed from the main process's in the last bits).  What changed is
+    put back, so one leak fails one test."""
+    from tests.helpers import process_state, restore_process_state, state_changes
+
+    before = process_state()
+    yield
+    changes = state_changes(before, process_state())
+    if changes:
+        restore_process_state(before)
+        pytest.fail(f"{request.node.nodeid} left process state changed: {changes}", pytrace=False)
 
 
 @pytest.fixture

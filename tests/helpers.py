@@ -1,8 +1,10 @@
 """Helpers shared by test packages (import as ``from tests.helpers import ...``): a real
 full disk (the fixture that mounts one is ``full_disk`` in ``tests/conftest.py``), a
 script of ``scripts/`` imported as a module (``load_script``), the tiny mined room that
-the training, inversion and ``nerfels``-method tests share (``tiny_room``), and torch's
-intra-op thread count set for a block and restored after it (``torch_threads``)."""
+the training, inversion and ``nerfels``-method tests share (``tiny_room``), torch's
+intra-op thread count set for a block and restored after it (``torch_threads``), and the
+process state a test must leave as it found it (``process_state``, checked after every test
+by ``tests/conftest.py``'s ``_process_state_kept``)."""
 
 from __future__ import annotations
 
@@ -24,6 +26,85 @@ def torch_threads(n: int) -> Iterator[None]:
         yield
     finally:
         torch.set_num_threads(before)
+
+
+STATE_ENV_PREFIXES = ("MKL_", "OMP_", "KMP_", "GOMP_", "OPENBLAS_", "BLIS_", "ATEN_", "ONEDNN_", "DNNL_", "TORCH_",
+                      "PYTORCH_", "OPENCV_", "NUMEXPR_", "MALLOC_", "NERFELS_")
+"""Environment variables a numeric library (or nerfels itself) reads: any whose name starts
+with one of these, ``nerfels.numerics.PINNED`` and ``THREAD_VARIABLES`` among them."""
+
+
+def process_state() -> dict[str, object]:
+    """What a test must leave as it found it (``tests/conftest.py``, ``_process_state_kept``),
+    read in a few microseconds: ``env:NAME`` for every variable of ``STATE_ENV_PREFIXES`` that
+    is set, torch's intra- and inter-op thread counts and global flags (default dtype, grad
+    mode, deterministic algorithms, anomaly detection, float32 matmul precision), numpy's
+    floating-point error handling, and OpenCV's thread count and optimisation switch where
+    OpenCV is loaded.  The global RNGs are not in it: the evaluation harness reseeds them at
+    every pair on purpose (``nerfels.numerics.seed_global_rngs``), and tests seed them."""
+    import sys
+
+    import numpy as np
+
+    state: dict[str, object] = {f"env:{k}": v for k, v in os.environ.items() if k.startswith(STATE_ENV_PREFIXES)}
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        state.update({
+            "torch.get_num_threads": torch.get_num_threads(),
+            "torch.get_num_interop_threads": torch.get_num_interop_threads(),
+            "torch.get_default_dtype": torch.get_default_dtype(),
+            "torch.is_grad_enabled": torch.is_grad_enabled(),
+            "torch.are_deterministic_algorithms_enabled": torch.are_deterministic_algorithms_enabled(),
+            "torch.is_deterministic_algorithms_warn_only_enabled":
+                torch.is_deterministic_algorithms_warn_only_enabled(),
+            "torch.is_anomaly_enabled": torch.is_anomaly_enabled(),
+            "torch.get_float32_matmul_precision": torch.get_float32_matmul_precision(),
+        })
+    state["numpy.geterr"] = tuple(sorted(np.geterr().items()))
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None:
+        state["cv2.getNumThreads"] = cv2.getNumThreads()
+        state["cv2.useOptimized"] = cv2.useOptimized()
+    return state
+
+
+def state_changes(before: dict[str, object], after: dict[str, object]) -> str:
+    """What differs between two :func:`process_state` readings, one ``name: was -> now``
+    each (``unset`` for a variable not set), joined with ``; ``; ``""`` when nothing did.  A
+    library first loaded between them (its readings only in ``after``) is no change."""
+    keys = [k for k in dict.fromkeys([*before, *after]) if (k in before or k.startswith("env:"))
+            and before.get(k, "unset") != after.get(k, "unset")]
+    return "; ".join(f"{k}: {before.get(k, 'unset')!r} -> {after.get(k, 'unset')!r}".replace("'unset'", "unset")
+                     for k in keys)
+
+
+def restore_process_state(state: dict[str, object]) -> None:
+    """Put back the :func:`process_state` reading ``state`` (after a test that changed it:
+    one leak fails one test, not every test after it).  A library loaded since is left as it
+    loaded."""
+    import sys
+
+    import numpy as np
+
+    for k in [k for k in os.environ if k.startswith(STATE_ENV_PREFIXES) and f"env:{k}" not in state]:
+        del os.environ[k]
+    for k, v in state.items():
+        if k.startswith("env:"):
+            os.environ[k[4:]] = str(v)
+    torch = sys.modules.get("torch")
+    if torch is not None and "torch.get_num_threads" in state:
+        torch.set_num_threads(state["torch.get_num_threads"])
+        torch.set_default_dtype(state["torch.get_default_dtype"])
+        torch.set_grad_enabled(state["torch.is_grad_enabled"])
+        torch.use_deterministic_algorithms(state["torch.are_deterministic_algorithms_enabled"],
+                                           warn_only=state["torch.is_deterministic_algorithms_warn_only_enabled"])
+        torch.autograd.set_detect_anomaly(state["torch.is_anomaly_enabled"])
+        torch.set_float32_matmul_precision(state["torch.get_float32_matmul_precision"])
+    np.seterr(**dict(state["numpy.geterr"]))
+    cv2 = sys.modules.get("cv2")
+    if cv2 is not None and "cv2.getNumThreads" in state:
+        cv2.setNumThreads(state["cv2.getNumThreads"])
+        cv2.setUseOptimized(state["cv2.useOptimized"])
 
 
 def fill_disk(folder: Path, leave_bytes: int) -> None:

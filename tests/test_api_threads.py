@@ -15,12 +15,16 @@ from tests.helpers import torch_threads
 
 
 @pytest.fixture(scope="module")
-def pair(tmp_path_factory):
+def room(tmp_path_factory):
     from nerfels.data.synth import SynthConfig, write_synthetic_sequence
 
-    seq = write_synthetic_sequence(tmp_path_factory.mktemp("thr") / "S", SynthConfig(frames=6, width=64, height=48),
-                                   progress=False)
-    return nerfels.open_pair(seq, 0, 2)
+    return write_synthetic_sequence(tmp_path_factory.mktemp("thr") / "S", SynthConfig(frames=6, width=64, height=48),
+                                    progress=False)
+
+
+@pytest.fixture(scope="module")
+def pair(room):
+    return nerfels.open_pair(room, 0, 2)
 
 
 class ThreadsSeen:
@@ -61,3 +65,45 @@ def test_the_api_and_the_commands_default_to_the_same_thread_count():
         assert api == cli == 1, (fn.__name__, api, command, cli)
         assert "threads" in (fn.__doc__ or "")  # the docstring says what it does
     assert "solve_pair" in commands["solve"].format_help()  # and solve --help says the API agrees
+
+
+def test_evaluate_solves_on_its_threads_and_puts_the_process_count_back(room, tmp_path, monkeypatch):
+    # the pairs are solved at the call's count (torch's and OpenCV's, as ``eval --threads``),
+    # read inside the solve; this process's counts are back after the call
+    import cv2
+    import torch
+
+    import nerfels.methods.pnp as pnp_module
+
+    seen: list[tuple[int, int]] = []
+    estimate = pnp_module.estimate_pnp
+
+    def noting(*a, **kw):
+        seen.append((torch.get_num_threads(), cv2.getNumThreads()))
+        return estimate(*a, **kw)
+
+    monkeypatch.setattr(pnp_module, "estimate_pnp", noting)
+    cv_before = cv2.getNumThreads()
+    with torch_threads(3):
+        for threads, want in ((2, (2, 2)), (1, (1, 1))):
+            seen.clear()
+            kw = {} if threads == 1 else {"threads": threads}
+            doc = nerfels.evaluate(room, [("frame-000000", "frame-000002")], "pnp", tmp_path / f"t{threads}",
+                                   features="gt", progress=False, **kw)
+            assert doc["pairs"][0]["status"] == "ok"
+            assert seen and set(seen) == {want}, (threads, seen)
+            assert torch.get_num_threads() == 3 and cv2.getNumThreads() == cv_before
+
+
+def test_basin_maps_on_its_threads_and_puts_the_process_count_back(pair):
+    import torch
+
+    from nerfels.eval.basin import BasinConfig
+
+    seen = ThreadsSeen()
+    with torch_threads(3):
+        doc = nerfels.basin(pair, method="planar", features="gt", options={"iters": 2}, threads=2,
+                            config=BasinConfig(grid=1, per_cell=1),
+                            on_run=lambda d: seen.on_event(None))
+        assert len(doc["runs"]) == 1 and seen.seen == {2}
+        assert torch.get_num_threads() == 3

@@ -69,3 +69,22 @@ def test_did_you_mean_words_one_two_or_three_names():
     three = did_you_mean("ab", ["abc", "abd", "abe", "abf"])  # at most three, the last after "or"
     assert three.startswith(" (did you mean '") and three.count("'") == 6 and ", " in three and " or " in three
     assert did_you_mean("qqqq", ["adam", "lm"]) == ""
+
+
+def test_the_same_name_in_another_case_comes_before_difflibs_nearer_one():
+    # difflib alone ranks 'Adams' first (0.89 against 0.75 for 'adam', case counted); the
+    # user meant the name that differs in case only, so it is named first
+    import difflib
+
+    assert difflib.get_close_matches("Adam", ["adam", "Adams"], cutoff=0.6) == ["Adams", "adam"]
+    assert near_misses("Adam", ["adam", "Adams"]) == ["adam", "Adams"]
+    assert did_you_mean("Adam", ["adam", "Adams"]) == " (did you mean 'adam' or 'Adams'?)"
+
+
+def test_a_misspelt_name_in_capitals_is_found_by_its_lowercase():
+    # case-sensitive, 'N_SELCT' shares only '_' with 'n_select' (ratio 0.13): nothing near;
+    # lowercased it is one letter short (0.93)
+    import difflib
+
+    assert difflib.get_close_matches("N_SELCT", ["n_select", "iters", "solver"], cutoff=0.6) == []
+    assert near_misses("N_SELCT", ["n_select", "iters", "solver"]) == ["n_select"]

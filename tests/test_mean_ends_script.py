@@ -60,3 +60,58 @@ def test_distance_reads_a_known_offset():
     assert r == 0.0 and t == 0.0
     r, t = m.distance(A, B)
     assert np.isclose(r, 0.7, atol=1e-9) and np.isclose(t, 3.0, atol=1e-9)
+
+
+def test_the_chordal_mean_is_a_rotation_when_the_sum_is_nearest_a_reflection():
+    # three half-turns about x, y and z (slightly unequal) sum to about -I, whose nearest
+    # orthogonal matrix is a reflection: the mean must be the best *rotation*, det +1,
+    # with tr(R^T S) no smaller than that of any sampled rotation
+    m = _script()
+    Rs = np.stack([Rotation.from_rotvec(a * np.eye(3)[i]).as_matrix()
+                   for i, a in enumerate(np.radians([178.0, 179.0, 180.0]))])
+    S = Rs.sum(0)
+    assert np.linalg.det(S) < 0
+    R = m.rotation_mean(Rs)
+    assert np.allclose(R.T @ R, np.eye(3), atol=1e-12) and np.isclose(np.linalg.det(R), 1.0, atol=1e-12)
+    best = np.trace(R.T @ S)
+    samples = Rotation.random(20000, random_state=0).as_matrix()
+    assert best >= np.einsum("kji,ji->k", samples, S).max() - 1e-12
+
+
+def test_report_reads_each_run_against_t_query_ref_on_the_pairs_every_run_solved(tmp_path, monkeypatch):
+    # two runs whose poses are the truth turned by +1 and -1 degree about z on the query
+    # side (T = Rz G): each errs 1 degree and 2 |t_xy| sin(0.5 deg) in translation, their
+    # centres are the truth's, so their mean is the truth (0 / 0) and they lie 2 degrees and
+    # 0 cm apart; a pair one run failed (its fallback pose stored) is left out
+    import json
+    import types
+
+    import nerfels.data
+
+    m = _script()
+    A = _pose(Rotation.from_rotvec([0.2, -0.4, 0.1]).as_matrix(), np.array([1.0, -0.5, 2.0]))
+    G = _pose(Rotation.from_rotvec([0.05, 0.3, -0.2]).as_matrix(), np.array([0.3, 0.1, -0.2]))
+    frames = {"r": A, "q": A @ np.linalg.inv(G), "x": A @ np.linalg.inv(G) @ np.linalg.inv(G)}
+    assert np.allclose(np.linalg.inv(frames["q"]) @ frames["r"], G)
+    seq = types.SimpleNamespace(find_frame=lambda name: types.SimpleNamespace(T_world_cam=frames[name]))
+    monkeypatch.setattr(nerfels.data, "open_sequence", lambda path: seq)
+    theta = np.radians(1.0)
+    runs = []
+    for sign, other in ((1, "failed"), (-1, "ok")):
+        Rz = np.eye(4)
+        Rz[:3, :3] = Rotation.from_rotvec([0.0, 0.0, sign * theta]).as_matrix()
+        pairs = [{"ref": "r", "query": "q", "status": "ok", "T_query_ref": (Rz @ G).tolist()},
+                 {"ref": "q", "query": "x", "status": other, "T_query_ref": np.eye(4).tolist()}]
+        run = tmp_path / f"run{sign}"
+        run.mkdir()
+        (run / "results.json").write_text(json.dumps({"pairs": pairs}))
+        runs.append(run)
+    doc = m.report("unused", runs)
+    assert doc["pairs"] == 1
+    t_err_cm = 100.0 * 2.0 * np.linalg.norm(G[:2, 3]) * np.sin(theta / 2)
+    for run in runs:
+        r, t = doc["median_error"][str(run)]
+        assert np.isclose(r, 1.0, atol=1e-9) and np.isclose(t, t_err_cm, atol=1e-9)
+    assert np.allclose(doc["median_error"]["mean"], [0.0, 0.0], atol=1e-6)
+    (between,) = doc["median_between"].values()
+    assert np.isclose(between[0], 2.0, atol=1e-9) and np.isclose(between[1], 0.0, atol=1e-9)

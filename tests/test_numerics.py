@@ -102,3 +102,11 @@ def test_seed_global_rngs_repeats_every_global_draw():
     numerics.seed_global_rngs(12345)
     assert draws() == first
     assert all(a != b for a, b in zip(first, other))
+
+
+def test_a_call_after_numpy_alone_loaded_is_late_too():
+    # numpy reads OPENBLAS_NUM_THREADS when it loads, as torch reads MKL's: a call after
+    # either sets nothing (a process that loaded numpy only, such as a PnP evaluation)
+    code = ("import sys, os, numpy; from nerfels.numerics import pin_cpu_numerics; p = pin_cpu_numerics(); "
+            "print(p['effective'], 'torch' in sys.modules, os.environ.get('MKL_CBWR'))")
+    assert _fresh_python(code, numerics.PINNED) == ["False", "False", "None"]

@@ -57,6 +57,20 @@ def test_the_config_holds_the_model_s_sha256_beside_its_path(tmp_path):
     assert "model_sha256" not in templ
 
 
+def test_the_sha256_is_of_every_byte_of_the_file(tmp_path):
+    # read in 1 MiB blocks: two files alike but for their last byte, 2.5 MiB in, differ, and
+    # each is hashlib's digest of the whole file (the shipped models are 1-4 MiB)
+    import hashlib
+
+    data = bytes(range(256)) * (10 * 1024)  # 2.5 MiB
+    a, b = tmp_path / "a.pt", tmp_path / "b.pt"
+    a.write_bytes(data)
+    b.write_bytes(data[:-1] + bytes([data[-1] ^ 1]))
+    assert model_sha256(a) == hashlib.sha256(data).hexdigest()
+    assert model_sha256(b) == hashlib.sha256(b.read_bytes()).hexdigest() != model_sha256(a)
+    assert model_sha256(tmp_path / "gone.pt") is None
+
+
 def test_a_saved_run_resumes_with_the_same_model_from_another_checkout(room, tmp_path, pnp_calls):
     a, b = _two_checkouts(tmp_path)
     out = tmp_path / "run"

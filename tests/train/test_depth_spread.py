@@ -264,3 +264,52 @@ def test_cli_flag_new_run_resume_and_refusal(tiny_mined, tmp_path, capsys):
         assert main(common + ["--iters", "5", "--resume", "--depth-spread-weight", bad]) != 0
         assert "--depth-spread-weight must be a finite number >= 0" in capsys.readouterr().err
     assert out.read_bytes() == before  # refused before anything was read or written
+
+
+def test_pass_loss_adds_the_weighted_mean_spread_of_the_inside_rays():
+    # three rays: two inside (spreads 0.1 and 0.09), one free with weight away from its depth
+    # (it would pay 0.2): the term is w (0.1 + 0.09) / 2, on top of the old loss
+    out = _output([[0.5, 0.0, 0.5], [0.3, 0.6, 0.0], [0.5, 0.0, 0.5]],
+                  [[1.0, 1.1, 1.2], [1.0, 1.05, 1.2], [0.8, 1.0, 1.2]], [0, 1, 2], 3)
+    batch = Batch(o=torch.zeros(3, 3, dtype=torch.float64), d=torch.zeros(3, 3, dtype=torch.float64),
+                  nerfel=torch.zeros(3, dtype=torch.long), rgb=torch.full((3, 3), 0.25, dtype=torch.float64),
+                  depth=torch.tensor([1.1, 1.2, 1.0], dtype=torch.float64), inside=torch.tensor([True, True, False]))
+    assert weight_spread(out, batch.depth).tolist() == pytest.approx([0.1, 0.06 + 0.09, 0.2], abs=1e-15)
+    config = tiny_config(depth_spread_weight=0.7)
+    got = pass_loss(out, batch, config)
+    want_spread = (0.1 + 0.15) / 2
+    assert float(got.spread) == pytest.approx(want_spread, abs=1e-15)
+    assert float(got.total) == pytest.approx(float(_old_pass_loss(out, batch, config)) + 0.7 * want_spread, abs=1e-14)
+
+
+def test_ray_set_density_of_hand_made_weights_in_closed_form(monkeypatch):
+    # the render replaced by hand-made weights: an opaque inside ray (alpha 0.875, two pairs),
+    # a transparent inside one (alpha 0.3: not opaque) and a free one; every figure written out,
+    # two samples exactly on the 0.25 m band's edges (counted), and the decoder's mode kept
+    import types
+
+    import nerfels.render
+    from nerfels.train.validate import ray_set_density
+
+    out = _output([[0.25, 0.5], [0.125, 0.0], [0.2, 0.1], [0.05, 0.0]],
+                  [[0.75, 1.0], [1.25, 1.5], [2.0, 2.5], [3.0, 3.5]], [0, 0, 1, 2], 3)
+    monkeypatch.setattr(nerfels.render, "render_rays", lambda *a, **kw: types.SimpleNamespace(final=out))
+    rays = types.SimpleNamespace(n_rays=3, o=torch.zeros(1, 3), crop=torch.zeros(3, dtype=torch.long),
+                                 d=torch.zeros(3, 3), depth=torch.tensor([1.0, 2.0, 3.0], dtype=torch.float64),
+                                 nerfel=torch.zeros(3, dtype=torch.long), inside=torch.tensor([True, True, False]))
+    decoder = torch.nn.Linear(1, 1).train()
+    rep = ray_set_density(decoder, torch.zeros(1, 4), rays, types.SimpleNamespace(mask_alpha_threshold=0.5),
+                          n_crops=1, within_m=0.25)
+    assert decoder.training
+    w, t, z = np.array([0.25, 0.5, 0.125, 0.0]), np.array([0.75, 1.0, 1.25, 1.5]), 1.0  # ray 0's samples
+    a = w.sum()
+    mean = (w * t).sum() / a
+    sd = math.sqrt((w * t * t).sum() / a - mean ** 2)
+    assert (rep.n_inside, rep.n_free, rep.n_opaque) == (2, 1, 1)
+    assert rep.alpha_inside_mean == pytest.approx((0.875 + 0.3) / 2, abs=1e-15)
+    assert rep.alpha_free_mean == pytest.approx(0.05, abs=1e-15)
+    assert rep.depth_error_median == pytest.approx(abs(mean - z), abs=1e-15)
+    assert rep.sd_median == pytest.approx(sd, abs=1e-15)
+    assert rep.w1_median == pytest.approx((w * np.abs(t - z)).sum() / a, abs=1e-15)
+    assert rep.spread_term_mean == pytest.approx(((w * np.abs(t - z)).sum() + 0.2 * 0 + 0.1 * 0.5) / 2, abs=1e-15)
+    assert rep.weight_within == pytest.approx(1.0, abs=1e-15)  # 0.75 and 1.25 lie on the band's edges

@@ -318,3 +318,67 @@ def test_the_options_at_their_defaults_leave_a_models_digest_as_before(tiny_mine
     assert all(k in stored for k in added)
     for k, v in (("frame_pose_lr", 3e-4), ("frame_pose_warmup", 50), ("frame_pose_prior", 0.1)):
         assert model_digest(replace(m0, config=m0.config.replace(**{k: v}))) != now
+
+
+def test_rate_clamps_the_progress_to_the_schedule():
+    # a trainer's progress past its end (a resumed run beyond its --iters) or before its start
+    # reads as the schedule's end or start
+    fp = FramePoses(3, lr=1e-3, warmup=0)
+    assert fp.current_lr(1.5, 0.1) == pytest.approx(1e-4)
+    assert fp.current_lr(-0.5, 0.1) == pytest.approx(1e-3)
+
+
+def test_the_prior_is_its_weight_times_the_mean_over_the_observed_frames_of_the_squared_twist():
+    fp = FramePoses(4, lr=1e-3, prior=0.3)
+    fp.observed = torch.tensor([True, True, False, True])
+    xi = np.array([[0.01, 0, 0, 0.02, 0, 0], [0, -0.03, 0, 0, 0, 0.04], [0] * 6, [0.0, 0, 0.005, 0, -0.01, 0]])
+    with torch.no_grad():
+        fp.twist.copy_(torch.as_tensor(xi))
+    want = 0.3 * np.mean([(xi[f] ** 2).sum() for f in (0, 1, 3)])
+    assert float(fp.prior_loss()) == pytest.approx(want, rel=1e-12)
+
+
+def test_the_reports_statistics_are_over_the_observed_frames():
+    from nerfels.train.frame_poses import report
+
+    fp = FramePoses(5, lr=1e-3)
+    fp.observed = torch.tensor([True, True, False, True, False])
+    xi = np.zeros((5, 6))
+    xi[[0, 1, 3], 2] = np.radians([0.5, 1.0, 2.0])  # rotations about z; frames 2 and 4 held at 0
+    with torch.no_grad():
+        fp.twist.copy_(torch.as_tensor(xi))
+    rep = report(fp)
+    assert rep["n_observed"] == 3
+    assert rep["rotation_deg"]["median"] == pytest.approx(1.0)
+    assert rep["rotation_deg"]["p90"] == pytest.approx(float(np.percentile([0.5, 1.0, 2.0], 90)))
+
+
+def test_the_bound_rays_camera_directions_are_exactly_z_1(tiny_mined):
+    # the float32 directions are mapped back into the camera in float64 and renormalised:
+    # the ray parameter stays the camera z-depth, the depth targets' unit
+    rays = RaySet.from_mined(tiny_mined)
+    fr = _bound(tiny_mined, rays)._rays_of(rays)
+    assert fr.d_cam.dtype == torch.float64 and bool((fr.d_cam[:, 2] == 1.0).all())
+
+
+def test_the_gauge_with_an_unobserved_frame_in_closed_form():
+    # frames 0, 1, 3 have crops, frame 2 none: after the projection frame 2 is 0, the observed
+    # frames' mean is 0 and their differences are kept (xi_f - mean of the observed three)
+    fp = FramePoses(4, lr=1e-3)
+    fp.observed = torch.tensor([True, True, False, True])
+    xi = _twists(4, 5)
+    with torch.no_grad():
+        fp.twist.copy_(torch.as_tensor(xi))
+    fp.project_()
+    tw = fp.twist.detach().numpy()
+    want = xi[[0, 1, 3]] - xi[[0, 1, 3]].mean(0)
+    assert np.allclose(tw[[0, 1, 3]], want, rtol=0, atol=1e-15) and (tw[2] == 0).all()
+
+
+def test_the_warm_up_ramps_by_a_quarter_each_of_its_four_steps():
+    fp = FramePoses(3, lr=1e-3, warmup=4)
+    got = []
+    for steps in range(6):
+        fp.steps = steps
+        got.append(fp.current_lr())
+    assert got == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3], rel=1e-12)
