@@ -113,7 +113,7 @@ PLANTS = [
     ("frame poses: the prior's mean over every frame, unobserved too", FP,
      "self.prior * (self.twist[self.observed] ** 2).sum(-1).mean()", "self.prior * (self.twist ** 2).sum(-1).mean()",
      FP_T),
-    ("frame poses: sizes' translation |v|, not Exp's t", FP,
+    ("frame poses: sizes' translation the length of v, not of Exp's t", FP,
      "return rot, 100.0 * np.linalg.norm(E[:, :3, 3], axis=-1)",
      "return rot, 100.0 * np.linalg.norm(xi[:, 3:].numpy(), axis=-1)", FP_T),
     ("frame poses: the report's statistics over unobserved frames too", FP,

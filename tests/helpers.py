@@ -33,6 +33,11 @@ STATE_ENV_PREFIXES = ("MKL_", "OMP_", "KMP_", "GOMP_", "OPENBLAS_", "BLIS_", "AT
 """Environment variables a numeric library (or nerfels itself) reads: any whose name starts
 with one of these, ``nerfels.numerics.PINNED`` and ``THREAD_VARIABLES`` among them."""
 
+SET_ON_IMPORT = {"KMP_INIT_AT_FORK": "FALSE", "KMP_DUPLICATE_LIB_OK": "True"}
+"""What a library sets when it first loads (scikit-learn, imported by ``nerfels.train.tsne`` inside
+a test that trains with a t-SNE): the first test to load it is not at fault, so these appearing
+with these values is no change."""
+
 
 def process_state() -> dict[str, object]:
     """What a test must leave as it found it (``tests/conftest.py``, ``_process_state_kept``),
@@ -73,7 +78,8 @@ def state_changes(before: dict[str, object], after: dict[str, object]) -> str:
     each (``unset`` for a variable not set), joined with ``; ``; ``""`` when nothing did.  A
     library first loaded between them (its readings only in ``after``) is no change."""
     keys = [k for k in dict.fromkeys([*before, *after]) if (k in before or k.startswith("env:"))
-            and before.get(k, "unset") != after.get(k, "unset")]
+            and before.get(k, "unset") != after.get(k, "unset")
+            and not (k not in before and SET_ON_IMPORT.get(k[4:], "unset") == after[k])]
     return "; ".join(f"{k}: {before.get(k, 'unset')!r} -> {after.get(k, 'unset')!r}".replace("'unset'", "unset")
                      for k in keys)
 

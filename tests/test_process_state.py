@@ -88,3 +88,17 @@ def test_numpy_error_handling_is_state_too():
     finally:
         np.seterr(**old)
     assert state_changes(before, process_state()) == ""
+
+
+def test_what_scikit_learn_sets_when_it_loads_is_no_change(monkeypatch):
+    # its OpenMP guard (KMP_*) appears with the first t-SNE of a session, in whichever test
+    # trains first: that test is not at fault; the same variable changed later is a change
+    for k in ("KMP_INIT_AT_FORK", "KMP_DUPLICATE_LIB_OK"):
+        monkeypatch.delenv(k, raising=False)
+    before = process_state()
+    monkeypatch.setenv("KMP_INIT_AT_FORK", "FALSE")
+    monkeypatch.setenv("KMP_DUPLICATE_LIB_OK", "True")
+    loaded = process_state()
+    assert state_changes(before, loaded) == ""
+    monkeypatch.setenv("KMP_DUPLICATE_LIB_OK", "False")
+    assert state_changes(loaded, process_state()) == "env:KMP_DUPLICATE_LIB_OK: 'True' -> 'False'"

@@ -382,3 +382,21 @@ def test_the_warm_up_ramps_by_a_quarter_each_of_its_four_steps():
         fp.steps = steps
         got.append(fp.current_lr())
     assert got == pytest.approx([2.5e-4, 5e-4, 7.5e-4, 1e-3, 1e-3, 1e-3], rel=1e-12)
+
+
+def test_sizes_of_a_screw_motion_are_its_angle_and_the_exponentials_shift():
+    # with a rotation the camera centre moves by Exp's t = V v, not by v: the matrix
+    # exponential of the twist's 4 x 4 generator, computed independently (scipy's expm)
+    from scipy.linalg import expm
+
+    xi = np.array([[0.0, 0.0, 0.6, 0.05, 0.0, 0.02], [0.1, -0.2, 0.05, 0.0, 0.03, -0.01]])
+    rot, trans = sizes(xi)
+    for k in range(2):
+        w, v = xi[k, :3], xi[k, 3:]
+        A = np.zeros((4, 4))
+        A[:3, :3] = [[0, -w[2], w[1]], [w[2], 0, -w[0]], [-w[1], w[0], 0]]
+        A[:3, 3] = v
+        E = expm(A)
+        assert rot[k] == pytest.approx(np.degrees(np.linalg.norm(w)), rel=1e-12)
+        assert trans[k] == pytest.approx(100.0 * np.linalg.norm(E[:3, 3]), rel=1e-9)
+        assert abs(trans[k] - 100.0 * np.linalg.norm(v)) > 1e-3  # the two readings differ here
