@@ -132,7 +132,7 @@ PLANTS = [
      "spread = weight_spread(out, batch.depth).sum() / n_in", SPREAD_T),
     ("density: every inside ray taken as opaque", VAL,
      "opaque = inside & (a > render_config.mask_alpha_threshold)", "opaque = inside", SPREAD_T),
-    ("density: E|t - z*| not normalised by the ray's alpha", VAL,
+    ("density: the mean absolute deviation not normalised by the ray's alpha", VAL,
      'w1 = cat["abs_dev"][opaque] / ao', 'w1 = cat["abs_dev"][opaque]', SPREAD_T),
     ("density: the variance without the alpha normalisation of E t^2", VAL,
      'var = (cat["t2"][opaque] / ao - mean_t ** 2).clamp_min(0.0)', 'var = (cat["t2"][opaque] - mean_t ** 2).clamp_min(0.0)',
