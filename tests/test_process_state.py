@@ -50,7 +50,7 @@ def test_session_18s_leak_fails_the_test_that_left_it_in_one_line_and_a_reset_th
     ("dtype", "torch.get_default_dtype: torch.float32 -> torch.float64"),
     ("grad", "torch.is_grad_enabled: True -> False"),
     ("deterministic", "torch.are_deterministic_algorithms_enabled: False -> True"),
-    ("cv2-threads", "cv2.getNumThreads: 1 -> 5"),
+    ("cv2-threads", "cv2.getNumThreads: {cv2} -> 5"),
 ])
 def test_each_kind_of_leak_is_named_and_put_back(leak, named, monkeypatch):
     # in this process: the reading, the wording and the restore (the probe above runs them in pytest)
@@ -58,8 +58,8 @@ def test_each_kind_of_leak_is_named_and_put_back(leak, named, monkeypatch):
     import torch
 
     monkeypatch.delenv("MKL_CBWR", raising=False)
-    cv2.setNumThreads(1)
     before = process_state()
+    named = named.format(cv2=cv2.getNumThreads())
     try:
         if leak == "env":
             os.environ["MKL_CBWR"] = "AVX2"
