@@ -85,8 +85,13 @@ the refinement then start from; ``regrid``, ``regrid_tol_deg``, ``regrid_tol_m``
   when its mined set's ``.json`` is readable, else 32), ``inversion_step_coarse``
   (samples per ray of the optimisation steps only, ``InversionConfig.step_coarse``),
   ``inversion_texture_res``, ``inversion_texture_iters`` (a textured model's test-time
-  texture side and its Adam steps, ``InversionConfig.texture_res`` / ``texture_iters``)
-  override it; ``use_up`` (true).
+  texture side and its Adam steps, ``InversionConfig.texture_res`` / ``texture_iters``),
+  ``inversion_depth_weight`` (the depth term's weight, ``depth_weight``: 0.5 in the
+  ``depth*`` presets), ``inversion_depth_spread`` (the spread term's, ``depth_spread_weight``:
+  ``sum_i w_i |t_i - z*|`` per inside ray, 0 in every preset), ``inversion_lr_code`` (the
+  code's Adam rate, ``lr_code``; each of the three a number >= 0, negative: the preset's) and
+  ``inversion_code_init`` (``random`` or ``mean``, ``code_init``; empty: the preset's)
+  override it (docs/results.md §3.81); ``use_up`` (true).
 
 With ``MethodContext.inversion_memo`` (``nerfels.methods.memo.InversionMemo``) the
 inversion and the bake are answered from the memo where a method built with it already
@@ -138,7 +143,8 @@ PATCH_DEFAULTS: dict[str, Any] = {
     "pe_anneal": "", "geometry": "field", "appearance": "field",
     "inversion_preset": "pair", "inversion_iters": -1, "inversion_hypotheses": -1, "inversion_rays": -1,
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
-    "inversion_texture_res": -1, "inversion_texture_iters": -1, "use_up": True,
+    "inversion_texture_res": -1, "inversion_texture_iters": -1, "inversion_depth_weight": -1.0,
+    "inversion_depth_spread": -1.0, "inversion_lr_code": -1.0, "inversion_code_init": "", "use_up": True,
 }
 
 
@@ -176,7 +182,13 @@ def inversion_config(options: dict[str, Any], model) -> Any:
               "inversion_coarse": "n_coarse", "inversion_fine": "n_fine", "inversion_crop_size": "crop_size",
               "inversion_step_coarse": "step_coarse", "inversion_texture_res": "texture_res",
               "inversion_texture_iters": "texture_iters"}
-    changes = {f: int(options[k]) for k, f in fields.items() if int(options[k]) >= 0}
+    changes: dict[str, Any] = {f: int(options[k]) for k, f in fields.items() if int(options[k]) >= 0}
+    # the loss and the code's rate (docs/results.md §3.81): a negative number keeps the preset's
+    floats = {"inversion_depth_weight": "depth_weight", "inversion_depth_spread": "depth_spread_weight",
+              "inversion_lr_code": "lr_code"}
+    changes.update({f: float(options.get(k, -1.0)) for k, f in floats.items() if float(options.get(k, -1.0)) >= 0})
+    if str(options.get("inversion_code_init", "")):
+        changes["code_init"] = str(options["inversion_code_init"])
     return cfg.replace(**changes) if changes else cfg
 
 

@@ -16,10 +16,10 @@ around the origin of its canonical frame.  Typical use::
 from nerfels.render.decoder import DecoderConfig, NerfelDecoder, NerfelMLP, RadianceField
 from nerfels.render.encoding import encoding_dim, positional_encoding
 from nerfels.render.sampling import bin_edges, intersect_sphere, sample_intervals, sample_pdf, stratified_samples
-from nerfels.render.volume import RenderConfig, RenderOutput, RenderResult, render_nerfels, render_rays
+from nerfels.render.volume import RenderConfig, RenderOutput, RenderResult, render_nerfels, render_rays, weight_spread
 
 __all__ = [
     "DecoderConfig", "NerfelDecoder", "NerfelMLP", "RadianceField", "encoding_dim", "positional_encoding",
     "bin_edges", "intersect_sphere", "sample_intervals", "sample_pdf", "stratified_samples", "RenderConfig",
-    "RenderOutput", "RenderResult", "render_nerfels", "render_rays",
+    "RenderOutput", "RenderResult", "render_nerfels", "render_rays", "weight_spread",
 ]

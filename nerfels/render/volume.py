@@ -131,6 +131,21 @@ class RenderResult:
         return self.fine if self.fine is not None else self.coarse
 
 
+def weight_spread(out: RenderOutput,  # a render of a batch of rays of shape ``[...]``
+                  depth: Tensor,  # [...] measured z-depth z* (the rays' t: z = 1 directions)
+                  ) -> Tensor:  # [...]
+    """``sum_i w_i |t_i - z*|`` per ray: the weights' first absolute moment about the
+    measured depth, premultiplied (``alpha E_p|t - z*|`` with ``p = w / alpha``); 0 for a
+    ray that meets no sphere.  Summed over every (ray, Nerfel) pair of the ray, with the
+    joint compositing's weights.  By the triangle inequality it bounds the expected-depth
+    error ``|sum_i w_i t_i - alpha z*|`` from above, with equality when no weight lies on
+    both sides of ``z*`` (docs/results.md §3.78).  The training loss's spread term
+    (``nerfels.train.autodecoder``) and the inversion's (``nerfels.solve.inversion``)."""
+    z = depth.reshape(-1)[out.ray_index]  # [P]
+    per_pair = (out.weights * (out.t_samples - z[:, None]).abs()).sum(-1)  # [P]
+    return per_pair.new_zeros(depth.numel()).index_add(0, out.ray_index, per_pair).reshape(depth.shape)
+
+
 @dataclass(frozen=True)
 class RayPairs:
     """(ray, field) pairs whose ray meets the field's bounds, ordered by ray, in the

@@ -22,11 +22,17 @@ premultiplied outputs over the background ``b`` the model was trained with:
     L = w_rgb   mean_inside |rgb + (1 - alpha) b - I_k|^2          (Eq. 2 over the mask M)
       + w_alpha mean_{inside, free} (alpha - [inside])^2            (alpha agrees with M)
       + w_depth mean_inside |t - alpha z|                           (optional, off in `paper`)
+      + w_spread mean_inside sum_i w_i |t_i - z|                    (optional, off in every preset)
 
 the first term is the paper's photometric error restricted to the pixels the Nerfel
 should explain, the second keeps the Nerfel transparent where the scene leaves its
 sphere empty, which the photometric term alone cannot see; ``t`` is the camera z-depth
-(rays have camera ``z = 1`` directions) and ``z`` the crop's depth.
+(rays have camera ``z = 1`` directions) and ``z`` the crop's depth.  The depth term holds
+only the *expected* depth, which weight spread over both sides of ``z`` satisfies as well
+as a surface at ``z``; the spread term (``depth_spread_weight``, the training loss's
+``nerfels.render.weight_spread`` over the ray's samples ``t_i`` and compositing weights
+``w_i``) is zero only for all the weight at ``z`` and bounds the depth term from above
+(docs/results.md §3.78, §3.81).
 
 **Poses** are ``T_cam_nerfel = exp(xi) P0`` (left-multiplied twists ``[omega, v]`` in
 the camera frame, ``docs/conventions.md``) with ``xi ~ N(0, 1e-5)`` per component (the
@@ -57,8 +63,9 @@ on all loss pixels and the best is returned.  The loop is ``solve.problem``'s
 ``StageEnd`` with ``stage = "inversion"`` and ``nerfel`` the caller's index.  In this
 stage the pose fields (``T_query_ref``) hold the hypotheses' ``T_cam_nerfel [H, 4, 4]``
 (pruned ones frozen at their last pose; ``StageEnd``: the returned ``[4, 4]``).
-``StepState.losses``: ``total``, ``photometric``, ``alpha``, ``depth`` of the best live
-hypothesis on this step's pixels, ``mean_total`` over live ones and ``alive``;
+``StepState.losses``: ``total``, ``photometric``, ``alpha``, ``depth`` (and ``spread``
+while ``depth_spread_weight > 0``) of the best live hypothesis on this step's pixels,
+``mean_total`` over live ones and ``alive``;
 ``patch_losses [H]`` each hypothesis's total (NaN once pruned), ``patch_counts [H]``
 the inside pixels drawn.  Heavy fields: ``patches`` (``S x S`` crop images per
 hypothesis: ``uv`` crop pixel centres, ``rendered`` composited colour, ``observed``
@@ -101,7 +108,7 @@ from nerfels._config import Config, check_fields
 from nerfels.errors import ConfigError, NerfelsError
 from nerfels.geometry import PinholeCamera
 from nerfels.geometry.se3 import make_pose, se3_exp, se3_inverse
-from nerfels.render import RenderConfig, render_rays
+from nerfels.render import RenderConfig, render_rays, weight_spread
 from nerfels.render.canonical import canonical_rotation
 from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_camera, extract_crops
 from nerfels.render.decoder import RadianceField, init_codes
@@ -160,6 +167,8 @@ class InversionConfig(Config):
         prune_keep: fraction of the live hypotheses a pruning keeps (rounded up).
         n_coarse, n_fine: samples per ray (None: the model's ``RenderConfig``).
         rgb_weight, alpha_weight, depth_weight: loss weights.
+        depth_spread_weight: weight of the spread term (module docstring, "The loss";
+            0: not computed, the loss as before it existed, bit for bit).
         crop_size: side ``S`` of the reference crop (the model's mined crop size).
         antialias: mip-mapped crop resampling, as mining does by default.
         emit_every: observers get a ``StepState`` every this many steps (and the last).
@@ -201,6 +210,7 @@ class InversionConfig(Config):
     rgb_weight: float = 1.0
     alpha_weight: float = 0.5
     depth_weight: float = 0.0
+    depth_spread_weight: float = 0.0
     crop_size: int = 32
     antialias: bool = True
     emit_every: int = 1
@@ -234,6 +244,7 @@ class InversionConfig(Config):
             ("rgb_weight", self.rgb_weight >= 0, ">= 0"),
             ("alpha_weight", self.alpha_weight >= 0, ">= 0"),
             ("depth_weight", self.depth_weight >= 0, ">= 0"),
+            ("depth_spread_weight", self.depth_spread_weight >= 0, ">= 0"),
             ("crop_size", is_int(self.crop_size, 2), "an integer >= 2"),
             ("emit_every", is_int(self.emit_every, 1), "an integer >= 1"),
             ("init", self.init in ("cone", "depth"), "'cone' or 'depth'"),
@@ -770,12 +781,13 @@ def _field_dtype(decoder: RadianceField, default: torch.dtype) -> torch.dtype:
 
 @dataclass(frozen=True)
 class _Terms:
-    """Per-hypothesis loss terms ``[A]`` of one rendering."""
+    """Per-hypothesis loss terms ``[A]`` of one rendering (``spread`` None while its weight is 0)."""
 
     total: Tensor
     photometric: Tensor
     alpha: Tensor
     depth: Tensor
+    spread: Tensor | None = None
 
 
 class NerfelInversion(Problem):
@@ -878,6 +890,7 @@ class NerfelInversion(Problem):
                  alpha: Tensor,  # [A, n]
                  t: Tensor,  # [A, n]
                  pix: Tensor,  # [n]
+                 spread: Tensor | None = None,  # [A, n] weight_spread per ray (depth_spread_weight > 0)
                  ) -> tuple[_Terms, Tensor]:
         """Per-hypothesis loss terms of a rendering of ``ray_batch(which, pix)``, and the
         composited colours ``[A, n, 3]``."""
@@ -889,7 +902,19 @@ class NerfelInversion(Problem):
         depth = ((t - alpha * self.depth_all[pix]).abs() * inside).sum(-1) / n_in
         c = self.config
         total = c.rgb_weight * photo + c.alpha_weight * alpha_err + c.depth_weight * depth
-        return _Terms(total=total, photometric=photo, alpha=alpha_err, depth=depth), pred
+        spread_mean = None
+        if c.depth_spread_weight > 0:  # at 0 not computed: the loss as before the term, bit for bit
+            spread_mean = (spread * inside).sum(-1) / n_in
+            total = total + c.depth_spread_weight * spread_mean
+        return _Terms(total=total, photometric=photo, alpha=alpha_err, depth=depth, spread=spread_mean), pred
+
+    def spread_of(self, out: Any, A: int, pix: Tensor,  # [n]
+                  ) -> Tensor | None:
+        """``weight_spread [A, n]`` of a rendering ``out`` of ``A`` hypotheses' rays at crop
+        pixels ``pix`` about the crop's depth; None while ``depth_spread_weight`` is 0."""
+        if self.config.depth_spread_weight <= 0:
+            return None
+        return weight_spread(out, self.depth_all[pix].expand(A, pix.numel()))
 
     def render_terms(self, which: Tensor,  # [A] hypothesis indices
                      pix: Tensor,  # [n] crop pixels
@@ -903,7 +928,7 @@ class NerfelInversion(Problem):
         out = render_rays(field, codes, o_n, d_n, self.render if final else self.render_steps, train=False).final
         if keep:
             self.kept = (field.x, field.logit, out, pix.numel())
-        terms, pred = self.terms_of(out.rgb, out.alpha, out.t, pix)
+        terms, pred = self.terms_of(out.rgb, out.alpha, out.t, pix, self.spread_of(out, which.numel(), pix))
         return terms, (out, pred, pix)
 
     @property
@@ -1052,7 +1077,8 @@ def _step_event(inv: NerfelInversion, step: int) -> StepState:
     """The ``StepState`` of ``inv``'s last evaluation (module docstring, "Observers")."""
     emitter, nerfel = inv.run.emitter, inv.nerfel
     t = inv.last["terms"]
-    terms = _Terms(t.total.detach(), t.photometric.detach(), t.alpha.detach(), t.depth.detach())
+    terms = _Terms(t.total.detach(), t.photometric.detach(), t.alpha.detach(), t.depth.detach(),
+                   None if t.spread is None else t.spread.detach())
     which = inv.last["which"]
     j = int(torch.argmin(terms.total.detach()))
     H = inv.n_hypotheses
@@ -1064,6 +1090,8 @@ def _step_event(inv: NerfelInversion, step: int) -> StepState:
     losses = {"total": float(terms.total[j]), "photometric": float(terms.photometric[j]),
               "alpha": float(terms.alpha[j]), "depth": float(terms.depth[j]),
               "mean_total": float(terms.total.detach().mean()), "alive": float(which.numel())}
+    if terms.spread is not None:  # the spread term on (depth_spread_weight > 0)
+        losses["spread"] = float(terms.spread[j])
     return StepState(
         stage=STAGE, step=step, nerfel=nerfel, T_query_ref=inv.current_poses().numpy(), losses=losses,
         lr=float(inv.last["lr"]), patch_losses=per, patch_counts=counts,
@@ -1255,10 +1283,16 @@ class _Batch(Problem):
         codes = torch.cat([b[2].reshape(-1, b[2].shape[-1]) for b in batches])
         out = render_rays(self.decoder, codes, o, d, self.invs[0].render_steps, train=False).final
         rgbs, alphas, ts = out.rgb.split(sizes), out.alpha.split(sizes), out.t.split(sizes)
+        spreads: Sequence[Tensor | None] = [None] * len(self.invs)
+        if self.invs[0].config.depth_spread_weight > 0:  # one schedule for the batch: all or none
+            z = torch.cat([inv.depth_all[pix].expand(b[0].shape[0], pix.numel()).reshape(-1)
+                           for inv, b, pix in zip(self.invs, batches, draws)])
+            spreads = weight_spread(out, z).split(sizes)
         terms_list, preds = [], []
-        for inv, b, pix, rgb, alpha, t in zip(self.invs, batches, draws, rgbs, alphas, ts):
+        for inv, b, pix, rgb, alpha, t, sp in zip(self.invs, batches, draws, rgbs, alphas, ts, spreads):
             A, n = b[0].shape[:2]
-            terms, pred = inv.terms_of(rgb.reshape(A, n, 3), alpha.reshape(A, n), t.reshape(A, n), pix)
+            terms, pred = inv.terms_of(rgb.reshape(A, n, 3), alpha.reshape(A, n), t.reshape(A, n), pix,
+                                       None if sp is None else sp.reshape(A, n))
             terms_list.append(terms)
             preds.append(pred)
         loss = torch.stack([terms.total.sum() for terms in terms_list]).sum()
@@ -1279,7 +1313,7 @@ class _Batch(Problem):
 MEMO_VERSION = 1
 # Config fields added after MEMO_VERSION 1's results were stored: a key names them only
 # when they differ from these defaults (which reproduce the inversion as it was).
-_LATER_FIELDS = {"texture_solver": "render", "step_coarse": None, "code_init": "random"}
+_LATER_FIELDS = {"texture_solver": "render", "step_coarse": None, "code_init": "random", "depth_spread_weight": 0.0}
 
 
 def feed_digest(h, name: str, a: Any) -> None:

@@ -84,6 +84,7 @@ from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.numerics import seeded_torch
 from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
+from nerfels.render.volume import weight_spread  # the spread term: also the inversion's (solve.inversion)
 from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_surface_points
 from nerfels.render.decoder import init_codes
 from nerfels.render.texture import join_latents
@@ -348,18 +349,6 @@ class LossTerms:
     depth: Tensor
     psnr: float  # of the composited colour over the batch's rays
     spread: Tensor | None = None  # the spread term, where its weight is > 0
-
-
-def weight_spread(out,  # RenderOutput of a batch of ``B`` rays
-                  depth: Tensor,  # [B] measured z-depth z* (the rays' t: z = 1 directions)
-                  ) -> Tensor:  # [B]
-    """``sum_i w_i |t_i - z*|`` per ray (module docstring): the weights' first absolute
-    moment about the measured depth, premultiplied (``alpha E_p|t - z*|``); 0 for a ray
-    that meets no sphere.  Summed over every (ray, Nerfel) pair of the ray, with the joint
-    compositing's weights."""
-    z = depth.reshape(-1)[out.ray_index]  # [P]
-    per_pair = (out.weights * (out.t_samples - z[:, None]).abs()).sum(-1)  # [P]
-    return per_pair.new_zeros(depth.numel()).index_add(0, out.ray_index, per_pair).reshape(depth.shape)
 
 
 def pass_loss(out, batch: Batch, config: TrainConfig) -> LossTerms:

@@ -125,7 +125,9 @@ def test_memo_keys_of_the_presets_before_are_kept(plane):
     a key only away from their defaults: a ``depth-fast`` inversion stored before them is still found."""
     crop = plane.crop()
     cfg = InversionConfig.preset("depth-fast")
-    old = {k: v for k, v in cfg.to_dict().items() if k not in ("texture_solver", "step_coarse", "code_init")}
+    # the config as stored then: none of the later fields (depth_spread_weight: §3.81's, likewise)
+    old = {k: v for k, v in cfg.to_dict().items()
+           if k not in ("texture_solver", "step_coarse", "code_init", "depth_spread_weight")}
     h = hashlib.sha256()
     h.update(json.dumps({"version": MEMO_VERSION, "model": "m", "config": old, "radius": float(crop.radius)},
                         sort_keys=True).encode())
