@@ -5,6 +5,7 @@
 # (`--option inversion_depth_weight=W`, the spread term `--option inversion_depth_spread=S`), more steps
 # (`inversion_iters`), the code's rate (`inversion_lr_code`), the mean-code start (`inversion_code_init`).
 #   PARTS (default "grid check gt def h150 report"; resumable: a finished step is kept):
+#     cgrid  table 1's variants CGRID on the control only (cut for time);
 #     grid   table 1: scripts/invloss19.py on 64 fixed held-out crops (density18's subset) of the HoloLens mined
 #            set, the shipped model and the control (/work/runs18/tex/ctrl), every variant below (the offset
 #            |E t - z*|, E|t - z*|, sd, alpha, the reference-view PSNR, the cross-view PSNR 12 pairs a bin);
@@ -14,20 +15,27 @@
 #     gt     holo-22, 24 + bp from the truth (goal 1), each VARIANTS entry on the shipped model and the control,
 #            a fresh inversion cache per variant (runs/i19/inv-VARIANT, both models in it: the key names the model);
 #     def    the defaults from PnP (goal 2) with DEFVAR on the shipped model;
+#     more   MOREVAR on §3.80's other fine-tunes (MORE, e.g. "it9000 it8000": /work/runs18/tex/NAME/model.pt),
+#            each after a check of its saved default run's first 3 pairs (/work/runs18/ens/NAME-nrf24-bp-gt with
+#            /work/cache/inv-NAME-18): a treatment judged on more than two models;
 #     h150   holo-150's PnP solves (the first H150N of holo-150-ok.csv), 24 + bp from the truth, H150VAR on the
 #            shipped model (the default's run: session 15's h150-nrf24-bp-gt, cut to the same pairs);
 #     report the comparisons (runs/i19/cmp-*), medians, where the ends lie.
 # Every eval through scripts/runs.sh's ev (one worker, one thread, nice -n 10, /usr/bin/time -v).
-#   VARIANTS="w2 w2s1" DEFVAR=w2 H150VAR=w2 H150N=51 bash scripts/results_invloss19.sh [PART ...]
+#   bash scripts/results_invloss19.sh [PART ...]     (session 19: VARIANTS=w2s1 DEFVAR=w2s1 MORE="it9000 it8000";
+#   cgrid and more were run; h150 was not: no gain on both models)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/i19}
-VARIANTS=${VARIANTS:-w2 w2s1}
-DEFVAR=${DEFVAR:-w2}
-H150VAR=${H150VAR:-w2}
+VARIANTS=${VARIANTS:-w2s1}
+DEFVAR=${DEFVAR:-w2s1}
+H150VAR=${H150VAR:-w2s1}
 H150N=${H150N:-51}
-WHAT=${*:-grid check gt def h150 report}
+MORE=${MORE:-it9000 it8000}
+MOREVAR=${MOREVAR:-w2s1}
+CGRID=${CGRID:-lean depth w2 s1 w2s1 w2it16}
+WHAT=${*:-grid check gt def more report}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 P=/work/runs9/pairs; B=/work/runs9/base; S15H=/work/runs15-saved/bstH/bH
 C18=/work/runs18/ctrl; CTRL=/work/runs18/tex/ctrl/model.pt; SHIPPED=assets/models/hololens-000/model.pt
@@ -52,7 +60,9 @@ GRID="lean=depth-lean depth=depth w2=depth-lean:depth_weight=2 w8=depth-lean:dep
   w8s1=depth-lean:depth_weight=8,depth_spread_weight=1 s4=depth-lean:depth_spread_weight=4
   it16=depth-lean:iters=16 w2it16=depth-lean:depth_weight=2,iters=16 w8it16=depth-lean:depth_weight=8,iters=16
   s1it16=depth-lean:depth_spread_weight=1,iters=16 w2s1it16=depth-lean:depth_weight=2,depth_spread_weight=1,iters=16
-  s1lc2=depth-lean:depth_spread_weight=1,lr_code=0.2 s1mean=depth-lean:depth_spread_weight=1,code_init=mean"
+  s1lc2=depth-lean:depth_spread_weight=1,lr_code=0.2 s1mean=depth-lean:depth_spread_weight=1,code_init=mean
+  w2s1lc2=depth-lean:depth_weight=2,depth_spread_weight=1,lr_code=0.2
+  w2s1mean=depth-lean:depth_weight=2,depth_spread_weight=1,code_init=mean"
 
 if has grid; then
   V=""; for spec in $GRID; do V="$V --variant $spec"; done
@@ -60,6 +70,13 @@ if has grid; then
   timed "$OUT" grid "$PY" scripts/invloss19.py /work/runs18/tex/holo.mined.npz shipped=$SHIPPED control=$CTRL $V \
     --inverted 64 --cross-view 12 --out "$OUT/grid.json" > "$OUT/grid.md"
   cat "$OUT/grid.md"
+fi
+
+if has cgrid; then
+  V=""; for spec in $GRID; do [[ " $CGRID " == *" ${spec%%=*} "* ]] && V="$V --variant $spec"; done
+  timed "$OUT" cgrid "$PY" scripts/invloss19.py /work/runs18/tex/holo.mined.npz control=$CTRL $V \
+    --inverted 64 --cross-view 12 --out "$OUT/grid.json" > "$OUT/cgrid.md"
+  cat "$OUT/cgrid.md"
 fi
 
 # maxdT NEW OLD: the largest |dT| between two runs' poses on NEW's pairs, and the inversions NEW reused
@@ -93,6 +110,15 @@ if has gt; then
 fi
 has def && ev "$OUT/shipped-$DEFVAR-def" $HD --pairs $P/holo-22.csv $HN ${VOPT[$DEFVAR]} --model $SHIPPED \
   --inversion-cache "$OUT/inv-$DEFVAR"
+if has more; then
+  for m in $MORE; do
+    ev "$OUT/check-$m-3" $HD --pairs "$OUT/pairs/holo22-first3.csv" $HN $GT --model /work/runs18/tex/$m/model.pt \
+      --inversion-cache /work/cache/inv-$m-18
+    maxdT "$OUT/check-$m-3" /work/runs18/ens/$m-nrf24-bp-gt > "$OUT/check-$m.txt"; cat "$OUT/check-$m.txt"
+    ev "$OUT/$m-$MOREVAR-gt" $HD --pairs $P/holo-22.csv $HN $GT ${VOPT[$MOREVAR]} --model /work/runs18/tex/$m/model.pt \
+      --inversion-cache "$OUT/inv-$MOREVAR"
+  done
+fi
 has h150 && ev "$OUT/h150-$H150VAR-gt" $HD --pairs "$OUT/pairs/h150-n.csv" $HN $GT ${VOPT[$H150VAR]} --model $SHIPPED \
   --inversion-cache "$OUT/inv-$H150VAR"
 
@@ -109,6 +135,11 @@ if has report; then
       [[ -n "$s" && -n "$c" ]] && { "$PY" /work/notes/agree.py $SG $s; "$PY" /work/notes/agree.py $CG $c
         "$PY" /work/notes/agree.py $s $c; "$PY" /work/notes/agree.py $SG $CG; }
     done
+    for m in $MORE; do
+      x=$(done_ $OUT/$m-$MOREVAR-gt)
+      [[ -n "$x" ]] && { cmp_ $x --baseline /work/runs18/ens/$m-nrf24-bp-gt --line 0.75 --out $OUT/cmp-$m-$MOREVAR-gt
+        "$PY" /work/notes/agree.py /work/runs18/ens/$m-nrf24-bp-gt $x; }
+    done
     d=$(done_ $OUT/shipped-$DEFVAR-def)
     if [[ -n "$d" ]]; then
       cmp_ $d --baseline $SD --line 0.85 --out $OUT/cmp-shipped-$DEFVAR-def
@@ -124,8 +155,19 @@ if has report; then
       "$PY" /work/notes/agree.py $OUT/on150/default-gt $h
     fi
   } > "$OUT/agree.txt" 2>&1 || true
-  "$PY" /work/notes/med.py $B/H-pnp $SG $CG $(for v in $VARIANTS; do done_ $OUT/shipped-$v-gt $OUT/control-$v-gt; done) \
-    $SD $(done_ $OUT/shipped-$DEFVAR-def) > "$OUT/med.txt"
+  E18=/work/runs18/ens
+  "$PY" /work/notes/med.py $B/H-pnp $SG $CG $(for m in $MORE; do echo $E18/$m-nrf24-bp-gt; done) \
+    $(for v in $VARIANTS; do done_ $OUT/shipped-$v-gt $OUT/control-$v-gt; done) \
+    $(for m in $MORE; do done_ $OUT/$m-$MOREVAR-gt; done) $SD $(done_ $OUT/shipped-$DEFVAR-def) > "$OUT/med.txt"
+  # the treatment against PnP on every model, and the mean of the models' ends (scripts/mean_ends.py, §3.80)
+  V1=${VARIANTS%% *}
+  ALLV=$(done_ $OUT/shipped-$V1-gt $OUT/control-$V1-gt $(for m in $MORE; do echo $OUT/$m-$MOREVAR-gt; done))
+  ALLD="$SG $CG $(for m in $MORE; do echo $E18/$m-nrf24-bp-gt; done)"
+  cmp_ $ALLD $ALLV --baseline $B/H-pnp --line 0.75 --out $OUT/cmp-all-gt-pnp
+  nice -n 10 "$PY" scripts/mean_ends.py ../shared/data/hololens-000 $ALLD --json $OUT/mean-default.json > $OUT/mean-default.txt
+  nice -n 10 "$PY" scripts/mean_ends.py ../shared/data/hololens-000 $ALLV --json $OUT/mean-$V1.json > $OUT/mean-$V1.txt
+  PYTHONPATH=$PWD "$PY" scripts/invloss19.py /work/runs18/tex/holo.mined.npz shipped=- control=- --report --out "$OUT/grid.json" \
+    $(for spec in $GRID; do echo --variant $spec; done) > "$OUT/grid.md"
   cat "$OUT/med.txt" "$OUT/agree.txt"
   for f in $OUT/cmp-*/; do echo "== $f"; cat "$f"/*.md 2>/dev/null | head -30; done > "$OUT/cmp.txt" || true
 fi

@@ -184,8 +184,9 @@ def cross_view_psnr(model, mined, *, per_bin: int = 12, inversion: Any = None, s
         crop = crop_of(mined, a)
         up = torch.as_tensor(np.asarray(T_world_cam[a], np.float64)[:3, :3].T[:, 1].copy())
         try:
+            # the training codes: a config's mean-code start (code_init="mean") needs them
             res = invert_nerfel(model.decoder, crop, inv_cfg.replace(seed=seed + a), model.render_config,
-                                background=b, up_cam=up)
+                                train_codes=model.codes, background=b, up_cam=up)
         except ValueError:  # a crop without usable pixels
             continue
         T_b_a = np.linalg.inv(np.asarray(mined.T_nerfel_cam[bb], np.float64)) @ np.asarray(mined.T_nerfel_cam[a], np.float64)

@@ -306,3 +306,28 @@ def test_heavier_depth_terms_bring_the_inverted_surface_to_the_exact_depth(tiny_
     assert heavy.depth_error_median < 0.9 * plain.depth_error_median
     assert spread.w1_median < 0.9 * plain.w1_median
     assert spread.sd_median < 0.9 * plain.sd_median
+
+
+def test_the_cross_view_metric_gives_the_inversion_the_training_codes(tiny_model, monkeypatch):
+    """``cross_view_psnr`` hands the model's training codes to the inversion, so a config's
+    mean-code start (``code_init="mean"``, table 1's ``*mean`` rows) is the mean code there
+    too (before: no codes, and the start fell back to the random code); the random start's
+    figures are unchanged by it (the codes only feed the nearest-code report)."""
+    from nerfels.eval.crossview import cross_view_psnr
+
+    mined, model = tiny_model
+    cfg = InversionConfig.preset("depth-lean", crop_size=mined.crop_size, iters=0)
+    rand = cross_view_psnr(model, mined, per_bin=1, inversion=cfg)[0]
+    seen = []
+    original = inversion_module.invert_nerfel
+
+    def spy(*args, **kw):
+        seen.append(kw.get("train_codes"))
+        return original(*args, **kw)
+
+    monkeypatch.setattr(inversion_module, "invert_nerfel", spy)
+    mean = cross_view_psnr(model, mined, per_bin=1, inversion=cfg.replace(code_init="mean"))[0]
+    assert seen and all(c is model.codes for c in seen)
+    again = cross_view_psnr(model, mined, per_bin=1, inversion=cfg)[0]
+    assert again.nerfel == rand.nerfel and again.pairs == rand.pairs
+    assert mean.nerfel != rand.nerfel  # the mean code renders otherwise than the random one
