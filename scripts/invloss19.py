@@ -70,21 +70,31 @@ def inverted(model, mined, rows, cfg):
     return results, keep, time.process_time() - t0
 
 
-def measure(model, mined, rows, cfg, per_bin: int) -> dict:
-    """The module docstring's figures of one model under one variant."""
+def inverted_density(model, mined, results, keep):
+    """``DensityReport`` of the crops ``keep``, each rendered on its own rays with the Nerfel
+    inverted from it (``results``, as ``inverted`` returns them; the model's render config)."""
     import numpy as np
     import torch
 
     from nerfels.train.autodecoder import RaySet
-    from nerfels.train.validate import psnr_from_mse, ray_set_density
+    from nerfels.train.validate import ray_set_density
 
-    results, keep, cpu = inverted(model, mined, rows, cfg)
     k = np.asarray(keep, np.int64)
     T = np.stack([np.linalg.inv(r.T_cam_nerfel.numpy()) for r in results])
     rays = RaySet.from_crops(mined.rgb[k], mined.depth[k], mined.mask[k], mined.K_crop[k], T, np.arange(len(k)),
                              mined.radius)
-    dens = ray_set_density(model.decoder, torch.stack([r.latent for r in results]), rays, model.config.render,
+    return ray_set_density(model.decoder, torch.stack([r.latent for r in results]), rays, model.config.render,
                            n_crops=len(k))
+
+
+def measure(model, mined, rows, cfg, per_bin: int) -> dict:
+    """The module docstring's figures of one model under one variant."""
+    import numpy as np
+
+    from nerfels.train.validate import psnr_from_mse
+
+    results, keep, cpu = inverted(model, mined, rows, cfg)
+    dens = inverted_density(model, mined, results, keep)
     n_in = np.array([r.n_inside for r in results], np.float64)
     mse = np.array([r.photometric_error for r in results], np.float64)
     ref_psnr = psnr_from_mse(float((mse * n_in).sum() / max(n_in.sum(), 1.0)))

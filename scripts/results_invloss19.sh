@@ -34,7 +34,7 @@ H150VAR=${H150VAR:-w2s1}
 H150N=${H150N:-51}
 MORE=${MORE:-it9000 it8000}
 MOREVAR=${MOREVAR:-w2s1}
-CGRID=${CGRID:-lean depth w2 s1 w2s1 w2it16}
+CGRID=${CGRID:-lean depth w2 s1 w2s1 w2it16 w8 s4 it16 w2s1lc2 w2s1mean}
 WHAT=${*:-grid check gt def more report}
 has() { [[ " $WHAT " == *" $1 "* ]]; }
 P=/work/runs9/pairs; B=/work/runs9/base; S15H=/work/runs15-saved/bstH/bH

@@ -273,22 +273,14 @@ def tiny_model(tmp_path_factory):
 
 
 def _inverted_density(model, mined, rows, cfg):
-    """The density (``ray_set_density``) of each crop of ``rows`` rendered with the Nerfel
-    inverted from it alone (scripts/invloss19.py's measure)."""
-    from nerfels.eval.crossview import crop_of
-    from nerfels.train.autodecoder import RaySet
-    from nerfels.train.validate import ray_set_density
+    """The density of each crop of ``rows`` rendered with the Nerfel inverted from it alone:
+    ``scripts/invloss19.py``'s measure (table 1 of docs/results.md §3.81)."""
+    from tests.helpers import load_script
 
-    lat, T = [], []
-    for r in rows:
-        up = torch.as_tensor(np.asarray(mined.T_world_cam[r], np.float64)[:3, :3].T[:, 1].copy())
-        res = invert_nerfel(model.decoder, crop_of(mined, int(r)), cfg.replace(seed=int(r)), model.render_config,
-                            background=float(model.config.background), up_cam=up)
-        lat.append(res.latent)
-        T.append(np.linalg.inv(res.T_cam_nerfel.numpy()))
-    rays = RaySet.from_crops(mined.rgb[rows], mined.depth[rows], mined.mask[rows], mined.K_crop[rows], np.stack(T),
-                             np.arange(len(rows)), mined.radius)
-    return ray_set_density(model.decoder, torch.stack(lat), rays, model.config.render, n_crops=len(rows))
+    script = load_script("invloss19")
+    results, keep, _ = script.inverted(model, mined, rows, cfg)
+    assert keep == [int(r) for r in rows]  # every crop inverted
+    return script.inverted_density(model, mined, results, keep)
 
 
 def test_heavier_depth_terms_bring_the_inverted_surface_to_the_exact_depth(tiny_model):
