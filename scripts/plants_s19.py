@@ -5,7 +5,7 @@ What session 18 added and no plant had tried: the kept outputs and near misses
 (``nerfels.errors.keep_existing``, ``near_misses``, ``did_you_mean``, ``cli._args.add_overwrite_argument``,
 ``KeywordError``); the API's ``threads=1`` with ``restore_threads``; ``run_config``'s ``model_sha256`` and
 ``_resume_records``' checks; the frame poses (``nerfels.train.frame_poses``); the depth-spread term
-(``autodecoder.weight_spread``, ``pass_loss``) and ``validate.ray_moments`` / ``ray_set_density``; the
+(``weight_spread``, since §3.81 in ``render.volume``; ``pass_loss``) and ``validate.ray_moments`` / ``ray_set_density``; the
 textures' resampling and roughness (``render.texture``, ``AutoDecoder.resample_textures``, the CLI's
 ``--texture-res`` / ``--texture-smooth``); ``memo.model_digest``'s ``DIGEST_OMITS_AT_DEFAULT``;
 ``scripts/mean_ends.py``; ``numerics.pin_cpu_numerics``' late call.  An entry is ``(where, file, old
@@ -18,6 +18,7 @@ API = "nerfels/api.py"
 HARNESS = "nerfels/eval/harness.py"
 FP = "nerfels/train/frame_poses.py"
 AD = "nerfels/train/autodecoder.py"
+VOL = "nerfels/render/volume.py"
 VAL = "nerfels/train/validate.py"
 TEX = "nerfels/render/texture.py"
 TRAIN_CLI = "nerfels/cli/train.py"
@@ -121,7 +122,8 @@ PLANTS = [
     ("frame poses: a resume's step count restarted (the warm-up again)", FP,
      'self.steps = int(state.get("steps", 0))', "self.steps = 0", FP_T),
     # ------------------------------------------------------------------ depth spread, density
-    ("weight_spread: signed, not absolute, deviations", AD,
+    # weight_spread lives in nerfels.render.volume since §3.81 (the inversion's loss shares it)
+    ("weight_spread: signed, not absolute, deviations", VOL,
      "per_pair = (out.weights * (out.t_samples - z[:, None]).abs()).sum(-1)",
      "per_pair = (out.weights * (out.t_samples - z[:, None])).sum(-1)", SPREAD_T),
     ("pass_loss: the spread averaged over every ray, not the inside ones", AD,
