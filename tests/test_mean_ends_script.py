@@ -115,3 +115,67 @@ def test_report_reads_each_run_against_t_query_ref_on_the_pairs_every_run_solved
     assert np.allclose(doc["median_error"]["mean"], [0.0, 0.0], atol=1e-6)
     (between,) = doc["median_between"].values()
     assert np.isclose(between[0], 2.0, atol=1e-9) and np.isclose(between[1], 0.0, atol=1e-9)
+
+
+def test_error_vectors_read_a_known_rotation_and_centre_offset():
+    m = _script()
+    R = Rotation.from_rotvec([0.2, 0.1, -0.3]).as_matrix()
+    G = _pose(R, np.array([0.5, 0.0, 1.0]))
+    axis = np.array([2.0, -1.0, 2.0]) / 3.0
+    T = _pose(Rotation.from_rotvec(np.radians(0.4) * axis).as_matrix() @ R, np.array([0.5, -0.02, 1.01]))
+    r, c = m.error_vectors(T, G)
+    assert np.allclose(r, 0.4 * axis, atol=1e-9)  # log(R_T R_G^T): the truth's chart, in degrees
+    assert np.allclose(c, [0.0, -2.0, 1.0], atol=1e-9)
+    assert np.isclose(np.linalg.norm(r), m.distance(T, G)[0], atol=1e-9)
+    assert m.cosine(np.array([1.0, 0, 0]), np.array([0, 2.0, 0])) == 0.0
+    assert np.isclose(m.cosine(np.array([1.0, 1, 0]), np.array([-2.0, -2, 0])), -1.0)
+    assert m.cosine(np.zeros(3), np.ones(3)) == 0.0
+
+
+def _drifted(G: np.ndarray, rotvec_deg: np.ndarray, dc_m: np.ndarray) -> np.ndarray:
+    """G moved by a rotation ``rotvec_deg`` in the truth's chart and its centre by ``dc_m``."""
+    R = Rotation.from_rotvec(np.radians(rotvec_deg)).as_matrix() @ G[:3, :3]
+    return _pose(R, -G[:3, :3].T @ G[:3, 3] + dc_m)
+
+
+def test_two_groups_sharing_a_drift_err_the_same_way_and_opposite_drifts_do_not(tmp_path, monkeypatch):
+    """Group A: every run the truth moved by +d (their mean is that pose); group B: two runs +d +/- n
+    (their chordal mean is +d exactly, by symmetry), then a group C at -d: the means' distance and the
+    cosine between their error vectors against closed forms (0 and 1; 2|d| and -1)."""
+    import json
+    import types
+
+    m = _script()
+    frames = {f"{i:05d}": _pose(Rotation.from_rotvec([0.1 * i, -0.05, 0.2]).as_matrix(), np.array([0.1 * i, 0.0, 0.3]))
+              for i in range(4)}
+    T_world_cam = {k: np.linalg.inv(v) for k, v in frames.items()}
+    fake = types.SimpleNamespace(find_frame=lambda name: types.SimpleNamespace(T_world_cam=T_world_cam[name]))
+    import nerfels.data
+
+    monkeypatch.setattr(nerfels.data, "open_sequence", lambda dataset: fake)
+    pairs = [("00000", "00001"), ("00002", "00003")]
+    d_r, d_c = np.array([0.3, 0.0, -0.4]), np.array([0.01, 0.0, 0.0])  # |d_r| = 0.5 deg
+    n_r = np.array([0.0, 0.2, 0.0])
+
+    def run(name, rot, dc):
+        rows = []
+        for ref, query in pairs:
+            G = frames[query] @ np.linalg.inv(frames[ref])  # T_query_ref
+            rows.append({"ref": ref, "query": query, "status": "ok", "T_query_ref": _drifted(G, rot, dc).tolist()})
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps({"pairs": rows}))
+        return tmp_path / name
+
+    A = [run("a1", d_r, d_c), run("a2", d_r, d_c)]
+    B = [run("b1", d_r + n_r, d_c), run("b2", d_r - n_r, d_c)]
+    C = [run("c1", -d_r, -d_c), run("c2", -d_r, -d_c)]
+    same = m.compare_groups("x", A, B)
+    assert same["pairs"] == 2
+    # B's two rotations are symmetric about +d only to first order (n and d do not commute)
+    assert same["median"]["between_r_deg"] < 0.01 and same["median"]["cos_r"] > 0.9999
+    assert np.isclose(same["median"]["a_r_deg"], 0.5, atol=1e-9)
+    assert np.isclose(same["median"]["between_c_cm"], 0.0, atol=1e-9) and np.isclose(same["median"]["cos_c"], 1.0)
+    opposite = m.compare_groups("x", A, C)
+    assert np.isclose(opposite["median"]["between_r_deg"], 1.0, atol=1e-9)
+    assert np.isclose(opposite["median"]["cos_r"], -1.0) and opposite["cos_r_positive"] == 0
+    assert np.isclose(opposite["median"]["between_c_cm"], 2.0, atol=1e-9)
