@@ -44,6 +44,19 @@ def _code(seed=0, d=16):
     return torch.nn.functional.normalize(torch.randn(d, generator=torch.Generator().manual_seed(seed)), dim=0)
 
 
+
+def key_as_stored_then(model: str, crop, config: dict) -> str:
+    """``inversion_key``'s digest written out by hand for a stored ``config`` dict (the fields
+    of an older ``InversionConfig``), so that a key computed today can be checked against
+    the one an older inversion cache holds."""
+    h = hashlib.sha256()
+    h.update(json.dumps({"version": MEMO_VERSION, "model": model, "config": config, "radius": float(crop.radius)},
+                        sort_keys=True).encode())
+    for name in ("rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop"):
+        feed_digest(h, name, getattr(crop, name))
+    feed_digest(h, "up_cam", None)
+    return h.hexdigest()
+
 def test_weights_fit_equals_the_render_fit(plane, decoder):
     """Same closed-form start, objective and Adam steps: the two fits agree to float32
     rounding, and both lower the crop's error by more than a third."""
@@ -128,16 +141,11 @@ def test_memo_keys_of_the_presets_before_are_kept(plane):
     # the config as stored then: none of the later fields (depth_spread_weight: §3.81's, likewise)
     old = {k: v for k, v in cfg.to_dict().items()
            if k not in ("texture_solver", "step_coarse", "code_init", "depth_spread_weight")}
-    h = hashlib.sha256()
-    h.update(json.dumps({"version": MEMO_VERSION, "model": "m", "config": old, "radius": float(crop.radius)},
-                        sort_keys=True).encode())
-    for name in ("rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop"):
-        feed_digest(h, name, getattr(crop, name))
-    feed_digest(h, "up_cam", None)
-    assert inversion_key("m", crop, cfg) == h.hexdigest()
-    assert inversion_key("m", crop, cfg.replace(texture_solver="weights")) != h.hexdigest()
-    assert inversion_key("m", crop, cfg.replace(code_init="mean")) != h.hexdigest()
-    assert inversion_key("m", crop, cfg.replace(step_coarse=8)) != h.hexdigest()
+    stored = key_as_stored_then("m", crop, old)
+    assert inversion_key("m", crop, cfg) == stored
+    assert inversion_key("m", crop, cfg.replace(texture_solver="weights")) != stored
+    assert inversion_key("m", crop, cfg.replace(code_init="mean")) != stored
+    assert inversion_key("m", crop, cfg.replace(step_coarse=8)) != stored
 
 
 def test_the_textured_default_is_depth_lean():

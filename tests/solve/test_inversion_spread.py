@@ -6,8 +6,6 @@ results kept), the batched solve equal to one Nerfel at a time with it on, the `
 method's options reaching the config, and on the exact synthetic room that the heavier
 depth and spread terms bring the inverted surface nearer the exact depth."""
 
-import hashlib
-import json
 from pathlib import Path
 
 import numpy as np
@@ -18,10 +16,11 @@ from nerfels.render import RenderConfig, RenderOutput
 from nerfels.render.crops import INSIDE
 from nerfels.render.decoder import DecoderConfig, NerfelDecoder
 from nerfels.solve import inversion as inversion_module
-from nerfels.solve.inversion import (MEMO_VERSION, InversionConfig, NerfelInversion, crop_from_arrays, feed_digest,
-                                     inversion_key, invert_nerfel, invert_nerfels)
+from nerfels.solve.inversion import (InversionConfig, NerfelInversion, crop_from_arrays, inversion_key, invert_nerfel,
+                                     invert_nerfels)
 
 from .test_inversion import PlaneField, PlaneScene
+from .test_inversion_lean import key_as_stored_then
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 f64 = torch.float64
@@ -203,16 +202,11 @@ def test_the_memo_key_names_the_term_only_when_on(plane):
     # the config as stored before the term (and before the other later fields at their defaults;
     # depth-lean's texture_solver is not its default, so it is in the key)
     old = {k: v for k, v in cfg.to_dict().items() if k not in ("step_coarse", "code_init", "depth_spread_weight")}
-    h = hashlib.sha256()
-    h.update(json.dumps({"version": MEMO_VERSION, "model": "m", "config": old, "radius": float(crop.radius)},
-                        sort_keys=True).encode())
-    for name in ("rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop"):
-        feed_digest(h, name, getattr(crop, name))
-    feed_digest(h, "up_cam", None)
-    assert inversion_key("m", crop, cfg) == h.hexdigest()
-    assert inversion_key("m", crop, cfg.replace(depth_spread_weight=0.0)) == h.hexdigest()
-    assert inversion_key("m", crop, cfg.replace(depth_spread_weight=1.0)) != h.hexdigest()
-    assert inversion_key("m", crop, cfg.replace(depth_weight=2.0)) != h.hexdigest()
+    stored = key_as_stored_then("m", crop, old)
+    assert inversion_key("m", crop, cfg) == stored
+    assert inversion_key("m", crop, cfg.replace(depth_spread_weight=0.0)) == stored
+    assert inversion_key("m", crop, cfg.replace(depth_spread_weight=1.0)) != stored
+    assert inversion_key("m", crop, cfg.replace(depth_weight=2.0)) != stored
 
 
 def test_the_batch_equals_one_by_one_with_the_term(plane, decoder):
