@@ -317,13 +317,6 @@ class RerunSink(_Recording):
             self.tmp_path = self.path.with_name(f".{self.path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
             self.recording_id = recording_id or str(uuid.uuid4())
             self.rec = rr.RecordingStream(application_id=application_id, recording_id=self.recording_id)
-            # Created here first, so that a folder the user cannot write (read-only, not a
-            # folder, full) is an OSError naming the path, not rerun's RuntimeError.
-            open(self.tmp_path, "xb").close()
-            try:
-                self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
-            except RuntimeError as exc:
-                raise self._write_failed(exc) from None
         else:  # one run of a CompareSink: its parent's stream and file
             self.tmp_path, self.recording_id, self.rec = parent.tmp_path, parent.recording_id, parent.rec
         self.T_query_ref_gt: np.ndarray | None = None
@@ -354,7 +347,28 @@ class RerunSink(_Recording):
         self._series_names: dict[str, str] = {}  # batched series -> legend name, logged by _send_columns
         self.series_colour: tuple[int, int, int] | None = None  # the batched series' colour (a basin start's verdict)
         self._closed = False
-        self._log_static("world", rr.ViewCoordinates.RDF)
+        # The file last, and removed again if anything stops the constructor after it exists
+        # (a Ctrl-C while rerun starts its writer: the sink is never returned, so no ``with``
+        # block would abort it; measured: `nerfels demo` interrupted then kept its temporary).
+        created = True
+        try:
+            if parent is None:
+                # Created here first, so that a folder the user cannot write (read-only, not a
+                # folder, full) is an OSError naming the path, not rerun's RuntimeError.
+                try:
+                    open(self.tmp_path, "xb").close()
+                except OSError:
+                    created = False  # its name is new: never another's file to remove
+                    raise
+                try:
+                    self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
+                except RuntimeError as exc:
+                    raise self._write_failed(exc) from None
+            self._log_static("world", rr.ViewCoordinates.RDF)
+        except BaseException:
+            if parent is None and created:
+                self.tmp_path.unlink(missing_ok=True)
+            raise
 
     def entity(self, path: str) -> str:
         """The recorded entity path of ``path`` of the entity tree: ``<root>/<path>``
