@@ -29,6 +29,13 @@ from pathlib import Path
 import numpy as np
 
 
+def truth(seq, key) -> np.ndarray:
+    """The pair ``key`` = (ref, query)'s ground-truth ``T_query_ref`` from ``seq``'s poses."""
+    from nerfels.geometry.numpy_ops import relative_pose
+
+    return relative_pose(seq.find_frame(key[0]).T_world_cam, seq.find_frame(key[1]).T_world_cam)
+
+
 def rotation_mean(Rs: np.ndarray) -> np.ndarray:
     """The chordal L2 mean of rotations ``Rs [K, 3, 3]``: the nearest rotation to their sum."""
     U, _, Vt = np.linalg.svd(np.sum(np.asarray(Rs, np.float64), axis=0))
@@ -81,7 +88,7 @@ def _ok_pairs(run: Path) -> dict[tuple[str, str], dict]:
 
 def report(dataset: str, runs: list[Path]) -> dict:
     from nerfels.data import open_sequence
-    from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
+    from nerfels.geometry.numpy_ops import pose_errors_np
 
     seq = open_sequence(dataset)
     solved = [_ok_pairs(r) for r in runs]
@@ -91,7 +98,7 @@ def report(dataset: str, runs: list[Path]) -> dict:
     errors = {str(r): {"r_deg": [], "t_cm": []} for r in runs}
     errors["mean"] = {"r_deg": [], "t_cm": []}
     for key in keys:
-        G = relative_pose(seq.find_frame(key[0]).T_world_cam, seq.find_frame(key[1]).T_world_cam)
+        G = truth(seq, key)
         Ts = np.array([s[key]["T_query_ref"] for s in solved], np.float64)
         for name, T in [*zip(map(str, runs), Ts), ("mean", pose_mean(Ts))]:
             t, r = pose_errors_np(T, G)
@@ -109,7 +116,6 @@ def report(dataset: str, runs: list[Path]) -> dict:
 def compare_groups(dataset: str, group_a: list[Path], group_b: list[Path]) -> dict:
     """Group A's mean pose against group B's on the pairs every run of both solved (``--vs``)."""
     from nerfels.data import open_sequence
-    from nerfels.geometry.numpy_ops import relative_pose
 
     seq = open_sequence(dataset)
     solved_a = [_ok_pairs(r) for r in group_a]
@@ -119,7 +125,7 @@ def compare_groups(dataset: str, group_a: list[Path], group_b: list[Path]) -> di
         raise SystemExit("mean_ends.py: the two groups share no solved pair")
     rows = []
     for key in keys:
-        G = relative_pose(seq.find_frame(key[0]).T_world_cam, seq.find_frame(key[1]).T_world_cam)
+        G = truth(seq, key)
         A = pose_mean(np.array([s[key]["T_query_ref"] for s in solved_a], np.float64))
         B = pose_mean(np.array([s[key]["T_query_ref"] for s in solved_b], np.float64))
         (ra, ca), (rb, cb) = error_vectors(A, G), error_vectors(B, G)
