@@ -109,12 +109,10 @@ def run(args: argparse.Namespace) -> int:
         # has no file to finish, and the interpreter's teardown of torch alone takes seconds
         # on a loaded machine, so the process ends here with the shell's 128 + signal.
         import os
-        import signal
 
-        from nerfels.cli._signals import signal_name
+        from nerfels.cli._signals import interrupted
 
-        how = "interrupted" if app.interrupted_by == signal.SIGINT else f"interrupted by {signal_name(app.interrupted_by)}"
-        print(f"nerfels view: {how}; nothing written", file=sys.stderr, flush=True)
+        print(f"nerfels view: {interrupted(app.interrupted_by)}; nothing written", file=sys.stderr, flush=True)
         sys.stdout.flush()
         os._exit(128 + app.interrupted_by)
     return 0

@@ -76,15 +76,7 @@ HN="--method nerfels --option n_select=24 $BP"
 if has check; then
   ev "$OUT/check-nrf24-bp-gt-3" $HD --pairs "$OUT/pairs/holo22-first3.csv" $HN $GT \
     --model assets/models/hololens-000/model.pt --inversion-cache /work/cache/inv-hololens
-  "$PY" - "$OUT/check-nrf24-bp-gt-3/results.json" "$S15H/nrf24-bp-gt/results.json" > "$OUT/check.txt" <<'EOF'
-import json, sys
-import numpy as np
-new, old = (json.load(open(a)) for a in sys.argv[1:3])
-o = {(p["ref"], p["query"]): p for p in old["pairs"]}
-d = [float(np.abs(np.array(p["T_query_ref"]) - np.array(o[(p["ref"], p["query"])]["T_query_ref"])).max())
-     for p in new["pairs"] if p.get("T_query_ref") is not None]
-print(f"{sys.argv[1]}: {len(d)} pairs, max |dT| {max(d):.3g} against {sys.argv[2]}")
-EOF
+  samepose "$OUT/check-nrf24-bp-gt-3" "$S15H/nrf24-bp-gt" > "$OUT/check.txt"
   cat "$OUT/check.txt"
 fi
 has gt && ev "$OUT/holo22-nrf24-bp-gt" $HD --pairs $HP $HN $GT --model $TM --inversion-cache "$OUT/inv-holo"

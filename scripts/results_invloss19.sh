@@ -79,26 +79,12 @@ if has cgrid; then
   cat "$OUT/cgrid.md"
 fi
 
-# maxdT NEW OLD: the largest |dT| between two runs' poses on NEW's pairs, and the inversions NEW reused
-maxdT() {
-  "$PY" - "$1/results.json" "$2/results.json" <<'EOF'
-import json, sys
-import numpy as np
-new, old = (json.load(open(a)) for a in sys.argv[1:3])
-o = {(p["ref"], p["query"]): p for p in old["pairs"]}
-d = [float(np.abs(np.array(p["T_query_ref"]) - np.array(o[(p["ref"], p["query"])]["T_query_ref"])).max())
-     for p in new["pairs"] if p.get("T_query_ref") is not None]
-reused = [p["extras"].get("inversion_reused") for p in new["pairs"]]
-n_sel = [p["extras"].get("n_selected") for p in new["pairs"]]
-print(f"{sys.argv[1]}: {len(d)} pairs, max |dT| {max(d):.3g} against {sys.argv[2]}; inversions reused {reused} of {n_sel}")
-EOF
-}
 if has check; then
   ev "$OUT/check-shipped-3" $HD --pairs "$OUT/pairs/holo22-first3.csv" $HN $GT --model $SHIPPED \
     --inversion-cache /work/cache/inv-hololens
   ev "$OUT/check-control-3" $HD --pairs "$OUT/pairs/holo22-first3.csv" $HN $GT --model $CTRL \
     --inversion-cache /work/cache/inv-ctrl18
-  { maxdT "$OUT/check-shipped-3" $S15H/nrf24-bp-gt; maxdT "$OUT/check-control-3" $C18/holo22-nrf24-bp-gt; } \
+  { samepose "$OUT/check-shipped-3" $S15H/nrf24-bp-gt; samepose "$OUT/check-control-3" $C18/holo22-nrf24-bp-gt; } \
     > "$OUT/check.txt"
   cat "$OUT/check.txt"
 fi
@@ -114,7 +100,7 @@ if has more; then
   for m in $MORE; do
     ev "$OUT/check-$m-3" $HD --pairs "$OUT/pairs/holo22-first3.csv" $HN $GT --model /work/runs18/tex/$m/model.pt \
       --inversion-cache /work/cache/inv-$m-18
-    maxdT "$OUT/check-$m-3" /work/runs18/ens/$m-nrf24-bp-gt > "$OUT/check-$m.txt"; cat "$OUT/check-$m.txt"
+    samepose "$OUT/check-$m-3" /work/runs18/ens/$m-nrf24-bp-gt > "$OUT/check-$m.txt"; cat "$OUT/check-$m.txt"
     ev "$OUT/$m-$MOREVAR-gt" $HD --pairs $P/holo-22.csv $HN $GT ${VOPT[$MOREVAR]} --model /work/runs18/tex/$m/model.pt \
       --inversion-cache "$OUT/inv-$MOREVAR"
   done

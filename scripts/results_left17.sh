@@ -57,17 +57,6 @@ with open(sys.argv[3], "w", newline="") as f:
 EOF
 head -4 $PAIRS > "$OUT/weak150-first3.csv"; head -4 $P/kitchen-20.csv > "$OUT/kitchen-first3.csv"
 head -4 $P/holo-22.csv > "$OUT/holo22-first3.csv"
-samepose() {  # samepose NEW SAVED: the largest |dT| entry over NEW's pairs (0.0 = the saved poses)
-  "$PY" - "$1/results.json" "$2/results.json" <<'EOF'
-import json, sys
-import numpy as np
-new, old = (json.load(open(a)) for a in sys.argv[1:3])
-o = {(p["ref"], p["query"]): p for p in old["pairs"]}
-d = [float(np.abs(np.array(p["T_query_ref"]) - np.array(o[(p["ref"], p["query"])]["T_query_ref"])).max())
-     for p in new["pairs"] if p.get("T_query_ref") is not None]
-print(f"{sys.argv[1]}: {len(d)} pairs, max |dT| {max(d):.3g} against {sys.argv[2]}")
-EOF
-}
 
 if has check; then
   ev "$Wk/check-chi2-3" $W --pairs "$OUT/weak150-first3.csv" $CHI2

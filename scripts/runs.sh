@@ -52,6 +52,22 @@ sys.exit(0 if all((r["ref"], r["query"]) in have for r in csv.DictReader(open(sy
   nice -n 10 /usr/bin/time -v -o "$out.time.$(basename "$pairs" .csv)" env OMP_NUM_THREADS=1 MKL_NUM_THREADS=1 \
     PYTHONPATH=$PWD "$PY" -m nerfels.cli eval "$@" --pairs "$pairs" --out "$out" >> "$out.log" 2>&1
 }
+# samepose NEW SAVED: the largest |dT| entry between two runs' poses over NEW's pairs (0.0 = the saved
+# poses), and, for a nerfels run, the inversions NEW reused from its cache per pair
+samepose() {
+  "$PY" - "$1/results.json" "$2/results.json" <<'EOF'
+import json, sys
+import numpy as np
+new, old = (json.load(open(a)) for a in sys.argv[1:3])
+o = {(p["ref"], p["query"]): p for p in old["pairs"]}
+d = [float(np.abs(np.array(p["T_query_ref"]) - np.array(o[(p["ref"], p["query"])]["T_query_ref"])).max())
+     for p in new["pairs"] if p.get("T_query_ref") is not None]
+reused = [p["extras"].get("inversion_reused") for p in new["pairs"]]
+extra = (f"; inversions reused {reused} of {[p['extras'].get('n_selected') for p in new['pairs']]}"
+         if any(r is not None for r in reused) else "")
+print(f"{sys.argv[1]}: {len(d)} pairs, max |dT| {max(d):.3g} against {sys.argv[2]}{extra}")
+EOF
+}
 cpus() { cat "$1".time* | awk -F': ' '/User time|System time/ {s += $2} END {printf "%.1f\n", s}'; }
 
 timed() {

@@ -4,9 +4,6 @@ reads 0 against it."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 import torch
 
@@ -14,13 +11,11 @@ from nerfels.eval.frame_corrections import corrected_relative_pose
 from nerfels.geometry.se3 import random_se3
 from nerfels.train.frame_poses import FrameCorrections
 
+from tests.helpers import load_script
+
 
 def _script():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "frame_pose_truth.py"
-    spec = importlib.util.spec_from_file_location("frame_pose_truth", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("frame_pose_truth")
 
 
 def test_corrections_equal_to_the_truths_error_are_read_as_such():

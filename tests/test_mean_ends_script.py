@@ -5,19 +5,14 @@ offset is that offset."""
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from tests.helpers import load_script
+
 
 def _script():
-    path = Path(__file__).resolve().parents[1] / "scripts" / "mean_ends.py"
-    spec = importlib.util.spec_from_file_location("mean_ends", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("mean_ends")
 
 
 def _pose(R: np.ndarray, centre: np.ndarray) -> np.ndarray:

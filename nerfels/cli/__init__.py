@@ -31,7 +31,7 @@ from importlib.metadata import entry_points
 from types import ModuleType
 
 from nerfels._version import __version__
-from nerfels.cli._signals import interrupt_on_signals, signal_name, silence_stdout, stdout_closed
+from nerfels.cli._signals import interrupt_on_signals, interrupted, silence_stdout, stdout_closed
 from nerfels.errors import NerfelsError
 
 
@@ -195,8 +195,7 @@ def main(argv: list[str] | None = None) -> int:
             sys.stdout.flush()  # a closed pipe raises here, where it is handled, not at exit
         except KeyboardInterrupt as exc:
             signum = getattr(exc, "signum", signal.SIGINT)  # Terminated says which signal
-            how = "interrupted" if signum == signal.SIGINT else f"interrupted by {signal_name(signum)}"
-            print(f"{command}: {how}; {kept_text(args)}", file=sys.stderr)
+            print(f"{command}: {interrupted(signum)}; {kept_text(args)}", file=sys.stderr)
             return 128 + signum
         except BrokenPipeError:
             if not stdout_closed():
@@ -205,8 +204,7 @@ def main(argv: list[str] | None = None) -> int:
             return 128 + signal.SIGPIPE
     if received:
         # A command that stops early on an interrupt and returns (the viewer's server).
-        how = "interrupted" if received[0] == signal.SIGINT else f"interrupted by {signal_name(received[0])}"
-        print(f"{command}: {how}; {kept_text(args)}", file=sys.stderr)
+        print(f"{command}: {interrupted(received[0])}; {kept_text(args)}", file=sys.stderr)
         return 128 + received[0]
     return status
 

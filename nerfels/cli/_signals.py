@@ -60,6 +60,11 @@ def signal_name(signum: int) -> str:
         return str(signum)
 
 
+def interrupted(signum: int) -> str:
+    """"interrupted" (Ctrl-C) or "interrupted by SIGTERM": how an ended run's line says it."""
+    return "interrupted" if signum == signal.SIGINT else f"interrupted by {signal_name(signum)}"
+
+
 @contextlib.contextmanager
 def interrupt_on_signals(signals: tuple[int, ...] = TERMINATING, *, ctrl_c: bool = False) -> Iterator[list[int]]:
     """``with interrupt_on_signals() as received: ...`` raises :class:`Terminated` in the

@@ -93,7 +93,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    import math
     import time
     from pathlib import Path
 
@@ -112,11 +111,7 @@ def run(args: argparse.Namespace) -> int:
     out = Path(args.out)
     progress = not args.quiet
     max_seconds = run_limits(args)
-    loss_over = {}  # loss weights from the flags, checked before any file is read
-    if args.depth_spread_weight is not None:
-        if not (math.isfinite(args.depth_spread_weight) and args.depth_spread_weight >= 0):
-            raise ConfigError(f"--depth-spread-weight must be a finite number >= 0, got {args.depth_spread_weight}")
-        loss_over["depth_spread_weight"] = args.depth_spread_weight
+    later = _resumable_overrides(args)  # loss weights checked before any file is read
 
     # ---- the checkpoint of --resume first: a wrong or unsafe file fails before mining
     def restore(path: Path):
@@ -126,28 +121,15 @@ def run(args: argparse.Namespace) -> int:
 
     if args.texture_res is not None and args.texture_res < 2:
         raise ConfigError(f"--texture-res must be >= 2, got {args.texture_res}")
-    if args.texture_smooth is not None and not (math.isfinite(args.texture_smooth) and args.texture_smooth >= 0):
-        raise ConfigError(f"--texture-smooth must be a finite number >= 0, got {args.texture_smooth}")
     trainer, history, preset = resume_from(args, out, restore)
     # the new trainer's config before the data: a bad flag (--lr nan) fails before minutes of mining
-    poses_over = _frame_pose_overrides(args)
-    config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds), **poses_over) if trainer is None else None
-    if trainer is not None and poses_over:  # the corrections may start (or change) on a resumed run
-        trainer.config = trainer.config.replace(**poses_over)
+    config = TrainConfig.preset(preset, **preset_overrides(args, max_seconds), **later) if trainer is None else None
+    if trainer is not None and later:  # a resumed run's from here on (fine-tuning with a term or the frame poses)
+        trainer.config = trainer.config.replace(**later)
     if args.texture_res is not None:
         _retexture(trainer, config, args.texture_res, out)
         if config is not None:
             config = config.replace(decoder=config.decoder.replace(texture_res=args.texture_res))
-    if args.texture_smooth is not None:  # a loss weight: a new run's, or a resumed one's from here on
-        if trainer is not None:
-            trainer.config = trainer.config.replace(texture_smooth=args.texture_smooth)
-        else:
-            config = config.replace(texture_smooth=args.texture_smooth)
-    if loss_over:  # a loss weight: a new run's, or a resumed one's from here on (fine-tuning with the term)
-        if trainer is not None:
-            trainer.config = trainer.config.replace(**loss_over)
-        else:
-            config = config.replace(**loss_over)
 
     # ---- data
     if args.mined:
@@ -339,10 +321,22 @@ def _retexture(trainer, config, R: int, out) -> None:
              f"multiple of {old - 1}") + ")")
 
 
-def _frame_pose_overrides(args) -> dict:
-    """The ``frame_pose_*`` config fields given on the command line."""
-    given = {"frame_pose_lr": args.frame_pose_lr, "frame_pose_warmup": args.frame_pose_warmup,
-             "frame_pose_prior": args.frame_pose_prior}
+def _resumable_overrides(args) -> dict:
+    """The config fields the flags give that a resumed run takes too (a new run's, or a
+    resumed one's from here on): the loss weights (``--texture-smooth``,
+    ``--depth-spread-weight``: ConfigError naming the flag unless a finite number >= 0) and
+    the frame poses' ``frame_pose_*``."""
+    import math
+
+    from nerfels.errors import ConfigError
+
+    weights = {"texture_smooth": ("--texture-smooth", args.texture_smooth),
+               "depth_spread_weight": ("--depth-spread-weight", args.depth_spread_weight)}
+    for flag, value in weights.values():
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise ConfigError(f"{flag} must be a finite number >= 0, got {value}")
+    given = {**{k: value for k, (_, value) in weights.items()}, "frame_pose_lr": args.frame_pose_lr,
+             "frame_pose_warmup": args.frame_pose_warmup, "frame_pose_prior": args.frame_pose_prior}
     return {k: v for k, v in given.items() if v is not None}
 
 

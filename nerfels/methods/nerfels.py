@@ -186,8 +186,8 @@ def inversion_config(options: dict[str, Any], model) -> Any:
     # the loss and the code's rate (docs/results.md §3.81): a negative number keeps the preset's
     floats = {"inversion_depth_weight": "depth_weight", "inversion_depth_spread": "depth_spread_weight",
               "inversion_lr_code": "lr_code"}
-    changes.update({f: float(options.get(k, -1.0)) for k, f in floats.items() if float(options.get(k, -1.0)) >= 0})
-    if str(options.get("inversion_code_init", "")):
+    changes.update({f: v for k, f in floats.items() if (v := float(options[k])) >= 0})
+    if str(options["inversion_code_init"]):
         changes["code_init"] = str(options["inversion_code_init"])
     return cfg.replace(**changes) if changes else cfg
 

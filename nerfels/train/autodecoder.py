@@ -83,8 +83,7 @@ from nerfels._config import Config, setting
 from nerfels.errors import ConfigError
 from nerfels.geometry import PinholeCamera
 from nerfels.numerics import seeded_torch
-from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays
-from nerfels.render.volume import weight_spread  # the spread term: also the inversion's (solve.inversion)
+from nerfels.render import DecoderConfig, NerfelDecoder, RenderConfig, render_rays, weight_spread
 from nerfels.render.crops import FREE, INSIDE, classify_pixels, crop_surface_points
 from nerfels.render.decoder import init_codes
 from nerfels.render.texture import join_latents

@@ -192,7 +192,6 @@ class FramePoses:
         """Tensors, numbers and strings only (``model.pt`` is read without running code)."""
         return {"twist": self.twist.detach().clone(), "observed": self.observed.clone(),
                 "optimizer": self.optimizer.state_dict(), "steps": self.steps, "lr": self.lr,
-
                 "warmup": self.warmup, "prior": self.prior, "convention": CONVENTION,
                 "frame_names": list(self.frame_names) if self.frame_names is not None else None}
 
@@ -234,6 +233,7 @@ def report(poses: FramePoses, crops_per_frame: np.ndarray | None = None) -> dict
     in degrees and cm (median, 90th percentile and max over the observed frames)."""
     twist = poses.twist.detach().numpy()
     rot, trans = sizes(twist)
+    t_cm = 100.0 * se3_exp(torch.as_tensor(twist)).numpy()[:, :3, 3]  # [F, 3]
     obs = poses.observed.numpy()
 
     def stats(x: np.ndarray) -> dict:
@@ -245,14 +245,12 @@ def report(poses: FramePoses, crops_per_frame: np.ndarray | None = None) -> dict
     names = poses.frame_names or tuple(str(f) for f in range(poses.n_frames))
     per_frame = []
     for f in range(poses.n_frames):
-        E = se3_exp(torch.as_tensor(twist[f])).numpy()
         per_frame.append({"frame": names[f], "observed": bool(obs[f]),
                           **({} if crops_per_frame is None else {"train_crops": int(crops_per_frame[f])}),
                           "rotation_deg": round(float(rot[f]), 5), "translation_cm": round(float(trans[f]), 4),
                           "omega_deg": [round(float(x), 5) for x in np.degrees(twist[f, :3])],
-                          "t_cm": [round(float(x), 4) for x in 100.0 * E[:3, 3]]})
+                          "t_cm": [round(float(x), 4) for x in t_cm[f]]})
     return {"lr": poses.lr, "warmup": poses.warmup, "prior": poses.prior, "steps": poses.steps,
-
             "convention": CONVENTION,
             "gauge": "mean twist over the observed frames removed after every step; unobserved frames held at 0",
             "n_frames": poses.n_frames, "n_observed": int(obs.sum()),

@@ -347,7 +347,7 @@ class RayMoments:
 def ray_moments(out, depth: torch.Tensor,  # [R] measured z-depth (the rays' t)
                 ) -> RayMoments:
     """The weights' moments of a ``RenderOutput`` of ``R`` rays (all pairs of a ray summed)."""
-    from nerfels.train.autodecoder import weight_spread
+    from nerfels.render import weight_spread
 
     w, t = out.weights.double(), out.t_samples.double()  # [P, S]
     R = depth.numel()
