@@ -35,7 +35,9 @@ Thread counts and the global RNGs are process state too, set here only:
 (a command's ``run``, the viewer's start, an evaluation worker's start), never from a
 library function or a worker thread (torch's count is process-wide: a call from any
 thread changes every thread's); :func:`seed_global_rngs` is the one reseeding of the
-global generators, by the evaluation harness at the start of each pair;
+global generators, by the evaluation harness for each pair through
+:func:`global_rngs_seeded`, which puts them back after the pair (an in-process
+evaluation leaves the caller's generators as it found them; session 20);
 :func:`seeded_torch` draws a network's initial weights from a seed without touching them
 (the trainers' constructors).
 """
@@ -123,6 +125,51 @@ def seed_global_rngs(seed: int) -> None:
         torch.manual_seed(seed)
     if cv2 is not None:
         cv2.setRNGSeed(seed & 0x7FFFFFFF)  # a C int
+
+
+def global_rng_states() -> dict[str, Any]:
+    """The states of the global generators of ``random``, numpy and (when loaded) torch's
+    default CPU generator: what :func:`restore_global_rngs` puts back.  OpenCV's global
+    generator cannot be read from Python (``cv2.setRNGSeed`` has no getter), so it is not
+    among them."""
+    import random
+
+    import numpy as np
+
+    states: dict[str, Any] = {"random": random.getstate(), "numpy": np.random.get_state()}
+    torch = sys.modules.get("torch")
+    if torch is not None:
+        states["torch"] = torch.random.get_rng_state()
+    return states
+
+
+def restore_global_rngs(states: dict[str, Any]) -> None:
+    """Put back the generator states :func:`global_rng_states` read."""
+    import random
+
+    import numpy as np
+
+    random.setstate(states["random"])
+    np.random.set_state(states["numpy"])
+    torch = sys.modules.get("torch")
+    if torch is not None and "torch" in states:
+        torch.random.set_rng_state(states["torch"])
+
+
+@contextlib.contextmanager
+def global_rngs_seeded(seed: int) -> Iterator[None]:
+    """Inside, the global generators start from ``seed`` (:func:`seed_global_rngs`); on
+    leaving, also by an exception or Ctrl-C, ``random``'s, numpy's and torch's are put back
+    as they were (:func:`global_rng_states`), so one pair's evaluation in a process (the
+    API, a test, the viewer) leaves the caller's generators as it found them.  OpenCV's is
+    left reseeded (it cannot be read back); torch loaded inside the block starts from its
+    own default seed and is left so."""
+    states = global_rng_states()
+    try:
+        seed_global_rngs(seed)
+        yield
+    finally:
+        restore_global_rngs(states)
 
 
 @contextlib.contextmanager

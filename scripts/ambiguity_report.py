@@ -205,7 +205,7 @@ def synthetic(args: argparse.Namespace) -> None:
 
     old = _load_module(args.old) if args.old else None
     seq = open_sequence(write_synthetic_sequence(Path(args.out), SynthConfig(frames=4, width=160, height=120),
-                                                 progress=False))
+                                                 overwrite=True, progress=False))
     for noise in (1.0, 1.5, 2.0):
         for a, b in ((0, 1), (0, 2), (1, 2), (2, 3)):
             m = get_method("pnp", MethodContext(features="gt", keypoint_noise_px=noise, seed=3,

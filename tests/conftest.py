@@ -15,8 +15,9 @@ before any other fixture (``_one_thread_session``) and put back after each test
 (``_threads_as_found``): no test's threads depend on the files that ran before it.  A test
 that wants another count sets it (``tests.helpers.torch_threads``).  Any other process state
 the numerics read that a test leaves changed (``tests.helpers.process_state``: numeric
-libraries' environment variables, OpenCV's threads, torch's global flags) fails that test
-(``_process_state_kept``).
+libraries' environment variables, OpenCV's threads, torch's global flags, and the global
+generators of ``random``, numpy and torch where the library reseeded them and did not put
+them back) fails that test (``_process_state_kept``).
 """
 
 from __future__ import annotations
@@ -40,6 +41,14 @@ def shared_data() -> Path:
     if not path.is_dir():
         pytest.skip(f"real RGB-D data not available: {path} is absent")
     return path
+
+
+def pytest_configure(config) -> None:
+    # before any test module imports nerfels.numerics' reseed: the library's are counted
+    # (``_process_state_kept``, ``tests.helpers.watch_library_reseeds``)
+    from tests.helpers import watch_library_reseeds
+
+    watch_library_reseeds()
 
 
 def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
@@ -131,16 +140,24 @@ def _process_state_kept(request):
     """The test fails (at its teardown, one line naming it and what changed) when it left
     the process state the numerics read other than it found it (``tests.helpers.process_state``:
     the environment variables numeric libraries read, torch's and OpenCV's thread counts,
-    torch's global flags, numpy's error handling), after ``_threads_as_found`` has put the
-    thread counts back.  Such a leak reaches the tests after it and the workers they spawn
+    torch's global flags, numpy's error handling, and the global generators of ``random``,
+    numpy and torch when the library reseeded them in the test and did not put them back:
+    ``tests.helpers.LIBRARY_RESEEDS``; a test's own draws and seeds are its own), after
+    ``_threads_as_found`` has put the thread counts back.  Such a leak reaches the tests after it and the workers they spawn
     (session 18: an in-process ``nerfels demo`` set ``MKL_CBWR`` for the basin's workers,
     whose poses then differed from the main process's in the last bits).  What changed is
     put back, so one leak fails one test."""
-    from tests.helpers import process_state, restore_process_state, state_changes
+    from tests.helpers import LIBRARY_RESEEDS, process_state, restore_process_state, state_changes
 
+    LIBRARY_RESEEDS["pending"], LIBRARY_RESEEDS["by"] = 0, []
     before = process_state()
     yield
-    changes = state_changes(before, process_state())
+    after = process_state()
+    if not LIBRARY_RESEEDS["pending"]:  # the generators moved by the test's own draws and seeds: its own
+        after.update({k: v for k, v in before.items() if k.startswith("rng:")})
+    changes = state_changes(before, after)
+    if LIBRARY_RESEEDS["pending"] and "rng:" in changes:
+        changes += f" (reseeded by {', '.join(dict.fromkeys(LIBRARY_RESEEDS['by']))} and not put back)"
     if changes:
         restore_process_state(before)
         pytest.fail(f"{request.node.nodeid} left process state changed: {changes}", pytrace=False)

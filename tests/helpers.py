@@ -39,14 +39,87 @@ a test that trains with a t-SNE): the first test to load it is not at fault, so 
 with these values is no change."""
 
 
+class RngState:
+    """One global generator's state in a :func:`process_state` reading: compared by a short
+    digest of the state (cheap to compare, readable in a failure line), and holding the
+    state itself so that :func:`restore_process_state` can put it back."""
+
+    def __init__(self, state: object, data: bytes):
+        import hashlib
+
+        self.state = state
+        self.digest = hashlib.blake2b(data, digest_size=6).hexdigest()
+
+    def __eq__(self, other: object) -> bool:
+        return isinstance(other, RngState) and other.digest == self.digest
+
+    def __repr__(self) -> str:
+        return f"state {self.digest}"
+
+
+def rng_states() -> dict[str, RngState]:
+    """``rng:random``, ``rng:numpy`` and (when torch is loaded) ``rng:torch``: the global
+    generators' states (``nerfels.numerics.global_rng_states``)."""
+    from nerfels.numerics import global_rng_states
+
+    states = global_rng_states()
+    out = {"rng:random": RngState(states["random"], repr(states["random"]).encode()),
+           "rng:numpy": RngState(states["numpy"], states["numpy"][1].tobytes() + repr(states["numpy"][2:]).encode())}
+    if "torch" in states:
+        out["rng:torch"] = RngState(states["torch"], states["torch"].numpy().tobytes())
+    return out
+
+
+LIBRARY_RESEEDS: dict[str, object] = {"pending": 0, "by": []}
+"""The library's reseeds of the global generators during the running test (``watch_library_reseeds``):
+``pending`` counts ``nerfels.numerics.seed_global_rngs`` calls from the packages' own code not yet
+followed by a ``restore_global_rngs``, ``by`` names their callers (``file:line``)."""
+
+_PACKAGES = tuple(str(Path(__file__).resolve().parents[1] / name) + os.sep for name in ("nerfels", "nerfels_viz"))
+
+
+def watch_library_reseeds() -> None:
+    """Wrap ``nerfels.numerics.seed_global_rngs`` and ``restore_global_rngs`` (once, before any
+    test module imports them: ``tests/conftest.py``'s ``pytest_configure``) so that a reseed by the
+    packages' own code is counted in :data:`LIBRARY_RESEEDS` until a restore puts the generators
+    back (``global_rngs_seeded``).  A test's or a script's own reseed is not counted: the global
+    generators are theirs to draw from (``_process_state_kept``)."""
+    import sys
+
+    from nerfels import numerics
+
+    if getattr(numerics.seed_global_rngs, "_watched", False):
+        return
+    seed, restore = numerics.seed_global_rngs, numerics.restore_global_rngs
+
+    def watched_seed(value: int) -> None:
+        caller = sys._getframe(1)
+        if caller.f_code.co_filename.startswith(_PACKAGES):
+            LIBRARY_RESEEDS["pending"] += 1
+            where = caller  # the library's own caller, past numerics' context manager
+            while where.f_back is not None and where.f_code.co_filename.endswith(("numerics.py", "contextlib.py")):
+                where = where.f_back
+            name = os.path.relpath(where.f_code.co_filename, Path(__file__).resolve().parents[1])
+            LIBRARY_RESEEDS["by"].append(f"{name}:{where.f_lineno}")
+        seed(value)
+
+    def watched_restore(states) -> None:
+        restore(states)
+        LIBRARY_RESEEDS["pending"] = max(0, LIBRARY_RESEEDS["pending"] - 1)
+
+    watched_seed._watched = True
+    numerics.seed_global_rngs, numerics.restore_global_rngs = watched_seed, watched_restore
+
+
 def process_state() -> dict[str, object]:
     """What a test must leave as it found it (``tests/conftest.py``, ``_process_state_kept``),
     read in a few microseconds: ``env:NAME`` for every variable of ``STATE_ENV_PREFIXES`` that
     is set, torch's intra- and inter-op thread counts and global flags (default dtype, grad
     mode, deterministic algorithms, anomaly detection, float32 matmul precision), numpy's
     floating-point error handling, and OpenCV's thread count and optimisation switch where
-    OpenCV is loaded.  The global RNGs are not in it: the evaluation harness reseeds them at
-    every pair on purpose (``nerfels.numerics.seed_global_rngs``), and tests seed them."""
+    OpenCV is loaded, and the global generators of ``random``, numpy and torch (:func:`rng_states`;
+    since session 20, when the evaluation harness puts them back after each pair,
+    ``nerfels.numerics.global_rngs_seeded``).  OpenCV's generator cannot be read."""
     import sys
 
     import numpy as np
@@ -70,6 +143,7 @@ def process_state() -> dict[str, object]:
     if cv2 is not None:
         state["cv2.getNumThreads"] = cv2.getNumThreads()
         state["cv2.useOptimized"] = cv2.useOptimized()
+    state.update(rng_states())
     return state
 
 
@@ -107,6 +181,11 @@ def restore_process_state(state: dict[str, object]) -> None:
         torch.autograd.set_detect_anomaly(state["torch.is_anomaly_enabled"])
         torch.set_float32_matmul_precision(state["torch.get_float32_matmul_precision"])
     np.seterr(**dict(state["numpy.geterr"]))
+    from nerfels.numerics import restore_global_rngs
+
+    rngs = {k[4:]: v.state for k, v in state.items() if k.startswith("rng:")}
+    if rngs:
+        restore_global_rngs(rngs)
     cv2 = sys.modules.get("cv2")
     if cv2 is not None and "cv2.getNumThreads" in state:
         cv2.setNumThreads(state["cv2.getNumThreads"])
@@ -146,7 +225,8 @@ def tiny_room(base: Path):
     root = Path(base) / "tiny_room"
     seq, done = root / "seq", root / "seq.done"
     if not done.exists():
-        write_synthetic_sequence(seq, SynthConfig(frames=12, width=160, height=120), progress=False)
+        # the helper's own cache (done marks it complete): a folder without the mark is replaced
+        write_synthetic_sequence(seq, SynthConfig(frames=12, width=160, height=120), overwrite=True, progress=False)
         done.touch()
     mined, _ = mine_dataset(seq, root / "mined", MiningConfig(crop_size=12, max_nerfels=16, min_spacing=0.3),
                             progress=False)

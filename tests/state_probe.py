@@ -5,8 +5,11 @@ the code that leaked it, and the test after it must start from the state before.
 from __future__ import annotations
 
 import os
+from pathlib import Path
 
 import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
 
 LEAKS = {
     # session 18's leak: the old pin_cpu_numerics set its variables after torch had loaded
@@ -18,7 +21,26 @@ LEAKS = {
     "cv2-threads": lambda: __import__("cv2").setNumThreads(5),
     "numpy-err": lambda: __import__("numpy").seterr(all="raise"),
     "threads": lambda: __import__("nerfels.numerics").numerics.set_threads(2),  # --threads 2: reset, allowed
+    # session 20: the old PairEvaluator.evaluate's reseed, made from a line of the library's own
+    # code (the check counts the packages' reseeds only), left reseeded
+    "library-reseed": lambda: exec(compile("seed_global_rngs(8)", str(ROOT / "nerfels" / "eval" / "pair_solver.py"),
+                                           "exec"), {"seed_global_rngs": _numerics().seed_global_rngs}),
+    # a test's own seed and draws: its own (no failure, not put back)
+    "own-reseed": lambda: _own_reseed(),
 }
+AFTER_OWN: list = []  # the generators' states the own-reseed case left
+
+
+def _numerics():
+    return __import__("nerfels.numerics").numerics
+
+
+def _own_reseed() -> None:
+    import torch
+
+    _numerics().seed_global_rngs(7)
+    torch.rand(3)
+    AFTER_OWN.append(_numerics().global_rng_states())
 
 
 @pytest.mark.parametrize("leak", os.environ.get("STATE_PROBE_LEAK", "").split(","))
@@ -35,3 +57,9 @@ def test_after():
     assert "MKL_CBWR" not in os.environ and torch.get_default_dtype() == torch.float32
     assert torch.is_grad_enabled() and not torch.are_deterministic_algorithms_enabled()
     assert torch.get_num_threads() == 1 and np.geterr()["divide"] == "warn"
+    if AFTER_OWN:  # a library's reseed after the test's own was put back: the own one's states
+        import random
+
+        want = AFTER_OWN[-1]
+        assert random.getstate() == want["random"] and torch.equal(torch.random.get_rng_state(), want["torch"])
+        assert np.array_equal(np.random.get_state()[1], want["numpy"][1])

@@ -31,8 +31,13 @@ def test_writers_take_overwrite_with_the_commands_default():
     from nerfels.eval.report import compare_runs
     from nerfels_viz.rerun_sink import RerunSink
 
-    for fn in (nerfels.evaluate, nerfels.demo_scene, Recorder.save, RerunSink.__init__, compare_runs):
+    from nerfels.data.degrade import write_degraded_sequence
+    from nerfels.data.synth import write_synthetic_sequence
+
+    for fn in (nerfels.evaluate, nerfels.demo_scene, Recorder.save, RerunSink.__init__, compare_runs,
+               write_synthetic_sequence, write_degraded_sequence):  # the last two since session 20
         assert inspect.signature(fn).parameters["overwrite"].default is False, fn
+        assert "force" not in inspect.signature(fn).parameters, fn  # one keyword, the rule's
 
 
 def test_recorder_save_keeps_an_existing_file(tmp_path):
@@ -102,3 +107,37 @@ def test_demo_scene_keeps_a_folder_that_is_not_the_demo_scene(tmp_path, monkeypa
     monkeypatch.setattr("nerfels.data.synth.write_synthetic_sequence", render)
     with pytest.raises(Rendered):
         nerfels.demo_scene(folder, overwrite=True)
+
+
+def test_the_demo_renders_over_a_stale_scene_of_its_own_and_keeps_a_users_folder(tmp_path, monkeypatch):
+    """``nerfels demo`` (and ``make demo``) where a demo room already exists: the scene cache
+    (``ensure_scene`` without ``keep``) renders over a stale synthetic scene in its folder,
+    passing ``overwrite=True`` since session 20's writers keep their earlier output, and a
+    folder of the user's is still kept, by the writer's one line."""
+    from nerfels.data import demo, synth
+    from nerfels.data.synth import SynthConfig, write_synthetic_sequence
+
+    stale = write_synthetic_sequence(tmp_path / "scene", SynthConfig(frames=2, width=32, height=24), progress=False)
+    mine = tmp_path / "notes"
+    mine.mkdir()
+    (mine / "keep.txt").write_text("mine")
+    calls = []
+
+    class Rendered(Exception):
+        pass
+
+    real = synth.write_synthetic_sequence
+
+    def spy(out, *a, **k):
+        calls.append((out, k.get("overwrite", False)))
+        if k.get("overwrite"):
+            raise Rendered(str(out))  # stopped here: the render takes seconds
+        return real(out, *a, **k)
+
+    monkeypatch.setattr(synth, "write_synthetic_sequence", spy)
+    with pytest.raises(Rendered):
+        demo.ensure_scene(demo.load_assets(), stale, progress=False)
+    with pytest.raises(OutputExistsError, match=f"^out {mine} exists and is not empty; pass overwrite=True"):
+        demo.ensure_scene(demo.load_assets(), mine, progress=False)
+    assert calls == [(stale, True), (mine, False)]
+    assert (mine / "keep.txt").read_text() == "mine"

@@ -45,6 +45,18 @@ def test_session_18s_leak_fails_the_test_that_left_it_in_one_line_and_a_reset_th
                        if k != "OPENBLAS_NUM_THREADS"]  # the session's 1 already: no change
 
 
+def test_the_librarys_reseed_of_the_global_generators_fails_the_test_and_a_tests_own_does_not():
+    # session 20: an in-process evaluation left random's, numpy's and torch's generators at its
+    # last pair's seed (PairEvaluator.evaluate); the library's reseed not put back fails the test
+    # that ran it, naming the three and the line, and is put back; a test's own seed and draws do not
+    summary, messages = _probe("own-reseed,library-reseed")
+    assert len(summary) == 1, summary
+    assert summary[0].startswith("ERROR tests/state_probe.py::test_leaks[library-reseed] - Failed: ")
+    changed = messages[0].split(" changed: ", 1)[1]
+    assert [c.split(":")[1] for c in changed.split("; ")] == ["random", "numpy", "torch"], changed
+    assert changed.endswith(" (reseeded by nerfels/eval/pair_solver.py:1 and not put back)"), changed
+
+
 @pytest.mark.parametrize("leak, named", [
     ("env", "env:MKL_CBWR: unset -> 'AVX2'"),
     ("dtype", "torch.get_default_dtype: torch.float32 -> torch.float64"),

@@ -58,7 +58,7 @@ def run(args) -> int:
     if out.is_dir() and not (Path(args.src).is_dir() and out.resolve() == Path(args.src).resolve()):
         keep_existing("OUT", args.out, overwrite=args.overwrite)  # SRC as OUT, or a file: the writer's own error
     start = time.perf_counter()
-    out = write_degraded_sequence(args.src, args.out, config, force=args.overwrite, progress=not args.quiet)
+    out = write_degraded_sequence(args.src, args.out, config, overwrite=args.overwrite, progress=not args.quiet)
     if not args.quiet:
         causes = "; ".join(describe(config)) or "nothing planted (an identical copy)"
         print(f"wrote {out} in {time.perf_counter() - start:.1f} s: {causes}")

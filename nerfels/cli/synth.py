@@ -52,7 +52,7 @@ def run(args) -> int:
     config = SynthConfig(seed=args.seed, frames=args.frames, width=args.width, height=args.height,
                          hfov_deg=args.hfov, mesh_up=args.up, supersample=args.supersample)
     start = time.perf_counter()
-    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, force=args.overwrite,
+    out = write_synthetic_sequence(args.out, config, mesh=args.mesh, overwrite=args.overwrite,
                                    progress=not args.quiet, workers=args.workers)
     seconds = time.perf_counter() - start
     if not args.quiet:

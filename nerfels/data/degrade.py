@@ -399,15 +399,17 @@ def degrade_frame(src: Path, info: dict, config: DegradeConfig, index: int, room
     return rgb, depth, record
 
 
-def write_degraded_sequence(src: str | Path, out: str | Path, config: DegradeConfig, *, force: bool = False,
+def write_degraded_sequence(src: str | Path, out: str | Path, config: DegradeConfig, *, overwrite: bool = False,
                             progress: bool = True) -> Path:
     """Write ``src`` (a ``nerfels synth`` output) degraded by ``config`` into ``out``.
 
     Pose files, intrinsics, normals and ``scene.json`` are copied unchanged (the exact
     truth); colour and depth are written degraded; ``degrade.json`` records ``config``,
     the source and each frame's exposure draws.  Written into a temporary sibling folder
-    that replaces ``out`` only when complete (``out`` may be missing, empty or an earlier
-    degraded copy; anything else needs ``force``).
+    that replaces ``out`` only when complete.  ``out`` may be missing or empty; a non-empty
+    folder, an earlier degraded copy too, is kept (``nerfels.errors.OutputExistsError``, one
+    line naming it, before anything is read) unless ``overwrite`` (``nerfels degrade
+    --overwrite``; before session 20 an earlier degraded copy was replaced silently).
     """
     from nerfels.data.synth import SCENE_FILE, write_frame
     from nerfels.jsonio import dumps
@@ -419,9 +421,9 @@ def write_degraded_sequence(src: str | Path, out: str | Path, config: DegradeCon
         raise DatasetError(out, "OUT must differ from SRC")
     if out.exists() and not out.is_dir():
         raise DatasetError(out, "exists and is not a folder")
-    if out.is_dir() and any(out.iterdir()) and not (out / DEGRADE_FILE).exists() and not force:
-        raise DatasetError(out, f"folder is not empty and holds no {DEGRADE_FILE}; pass force=True (the CLI's "
-                                f"--overwrite) to replace it")
+    from nerfels.errors import keep_existing
+
+    keep_existing("out", out, overwrite=overwrite, how="pass overwrite=True (the CLI's --overwrite) to replace it")
     n = int(info["frames"])
     room = _room(info, src) if config.renders else None
     out.parent.mkdir(parents=True, exist_ok=True)

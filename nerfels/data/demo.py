@@ -212,7 +212,7 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True, 
     --scene DIR`` without ``--overwrite``)."""
     from dataclasses import asdict
 
-    from nerfels.data.synth import GENERATOR_VERSION, SCENE_FILE, write_synthetic_sequence
+    from nerfels.data.synth import GENERATOR_VERSION, SCENE_FILE, _is_synth_output, write_synthetic_sequence
     from nerfels.errors import NerfelsError
 
     folder = Path(folder)
@@ -236,7 +236,9 @@ def ensure_scene(assets: DemoAssets, folder: str | Path, progress: bool = True, 
 
         flag = "--overwrite" if keep.startswith("--") else "overwrite=True"  # a command's flag, or the API's keyword
         keep_existing(keep, folder, overwrite=False, how=f"it is not the demo scene; pass {flag} to replace it")
-    write_synthetic_sequence(folder, assets.synth, progress=progress)
+    # a stale scene of this generator (the cache's own, or the one `keep` let through) is
+    # rendered over; anything else is kept (the writer's OutputExistsError names the folder)
+    write_synthetic_sequence(folder, assets.synth, progress=progress, overwrite=_is_synth_output(folder))
     digest = scene_digest(folder)
     if digest != assets.content_sha256:
         raise NerfelsError(f"the scene rendered into {folder} from {assets.root / RECIPE_FILE} has content digest "

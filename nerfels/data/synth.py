@@ -760,12 +760,15 @@ def _is_synth_output(path: Path) -> bool:
         return False
 
 
-def _check_target(out: Path, force: bool) -> None:
+def _check_target(out: Path, overwrite: bool) -> None:
+    """``out`` may be written: missing or an empty folder, or any folder with ``overwrite``
+    (``OutputExistsError`` naming it otherwise, the rule of every library writer); a file
+    is never replaced by a folder."""
+    from nerfels.errors import keep_existing
+
     if out.exists() and not out.is_dir():
         raise DatasetError(out, "exists and is not a folder; choose another output path")
-    if out.is_dir() and any(out.iterdir()) and not _is_synth_output(out) and not force:
-        raise DatasetError(out, f"folder is not empty and holds no {SCENE_FILE} from {GENERATOR}; "
-                                "pass force=True (the CLI's --overwrite) to replace it")
+    keep_existing("out", out, overwrite=overwrite, how="pass overwrite=True (the CLI's --overwrite) to replace it")
 
 
 def write_frame(folder: Path, index: int, rgb: np.ndarray, depth: np.ndarray, normals: np.ndarray, T_world_cam: np.ndarray) -> None:
@@ -785,7 +788,7 @@ def write_frame(folder: Path, index: int, rgb: np.ndarray, depth: np.ndarray, no
 
 def write_synthetic_sequence(
     out: str | Path, config: SynthConfig = SynthConfig(), mesh: str | Path | None = None, *,
-    force: bool = False, progress: bool = True, workers: int | None = None,
+    overwrite: bool = False, progress: bool = True, workers: int | None = None,
 ) -> Path:
     """Render and write a sequence into folder ``out``; returns its path.
 
@@ -793,10 +796,12 @@ def write_synthetic_sequence(
     ``room_trajectory``; otherwise the mesh file along ``orbit_trajectory``. Everything
     is written into a temporary sibling folder that replaces ``out`` only when complete,
     so an interrupted run never leaves half a scene over a good one. ``out`` may be
-    missing, empty or a previous output of this generator, which is replaced (its purpose:
-    the demo's scene cache is rendered again over a stale one, ``nerfels.data.demo``);
-    anything else needs ``force``.  ``nerfels synth`` keeps any non-empty ``out`` without
-    ``--overwrite`` before it calls this.
+    missing or empty; a non-empty folder, an earlier output of this generator too, is
+    kept (``nerfels.errors.OutputExistsError``, one line naming it, before anything is
+    rendered) unless ``overwrite``, as every library writer and command keeps its output
+    (STYLE principle 20; before session 20 an earlier output of this generator was
+    replaced silently).  ``nerfels synth --overwrite`` passes ``overwrite=True``; the demo's
+    scene cache passes it over a stale scene of its own (``nerfels.data.demo.ensure_scene``).
     Same config and mesh -> byte-identical files, whatever ``workers``.
 
     ``workers`` frames are rendered at once in threads (Embree, NumPy's large-array
@@ -810,7 +815,7 @@ def write_synthetic_sequence(
         raise ConfigError(f"workers must be at least 1, got {workers}")
 
     out = Path(out)
-    _check_target(out, force)
+    _check_target(out, overwrite)
     out.parent.mkdir(parents=True, exist_ok=True)
     if mesh is None:
         scene = build_room(config)
@@ -864,16 +869,16 @@ def write_synthetic_sequence(
             "scene": scene.description, "trajectory": traj, "config": asdict(config),
         }
         (tmp / SCENE_FILE).write_text(dumps(info, indent=2, sort_keys=True) + "\n")
-        _replace_folder(tmp, out, force)
+        _replace_folder(tmp, out, overwrite)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
     return out
 
 
-def _replace_folder(tmp: Path, out: Path, force: bool) -> None:
+def _replace_folder(tmp: Path, out: Path, overwrite: bool) -> None:
     """Move the finished ``tmp`` into place at ``out``, replacing what is allowed to be replaced."""
-    _check_target(out, force)  # again: something may have appeared while we rendered
+    _check_target(out, overwrite)  # again: something may have appeared while we rendered
     if out.exists():
         # Renaming onto an empty folder is allowed: a unique one avoids leftovers of a crash.
         old = Path(tempfile.mkdtemp(prefix=f".{out.name}.old-", dir=out.parent))

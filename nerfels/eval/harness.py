@@ -14,8 +14,8 @@ and keeps ``OUT/results.json`` up to date:
   a different config is refused (``ConfigError``) unless ``overwrite``;
 - **deterministic**: each pair's randomness comes from ``pair_seed(seed, ref, query)``
   (``nerfels.data.pairs.pair_seed``: methods derive their generators from it, and the
-  harness reseeds the global RNGs with it before each pair, ``numerics.seed_global_rngs``,
-  for any method that draws from those), and records are ordered as in the pairs file,
+  harness reseeds the global RNGs with it for each pair, ``numerics.global_rngs_seeded``,
+  for any method that draws from those, and puts the caller's back after it), and records are ordered as in the pairs file,
   so ``workers=1`` and ``workers=N`` write the same file up to the ``seconds`` timings;
 - **robust**: a method that returns ``failed`` or raises gives a failed record (error
   ``null``, the exception as ``reason``), never a dead run;

@@ -28,7 +28,7 @@ from nerfels.errors import ConfigError, NerfelsError
 from nerfels.geometry.numpy_ops import pose_errors_np, relative_pose
 from nerfels.jsonio import jsonable
 from nerfels.methods import MethodContext, PoseResult, get_method
-from nerfels.numerics import seed_global_rngs
+from nerfels.numerics import global_rngs_seeded
 
 # Traceback lines kept in a record of a method that raised: enough to find the bug.
 _TRACEBACK_LINES = 12
@@ -91,7 +91,12 @@ class PairEvaluator:
         """The JSON record of one pair of ``sequence`` (default: the evaluator's; see
         ``run_evaluation`` for its keys)."""
         seq = self.sequence if sequence is None else sequence
-        seed_global_rngs(pair_seed(self.context.seed, ref_name, query_name))  # each pair starts from its own seed
+        # each pair starts from its own seed, and the caller's generators are put back after
+        # it (an in-process evaluation left them reseeded before session 20)
+        with global_rngs_seeded(pair_seed(self.context.seed, ref_name, query_name)):
+            return self._evaluate(seq, ref_name, query_name)
+
+    def _evaluate(self, seq, ref_name: str, query_name: str) -> dict:
         t0 = time.perf_counter()
         # Frames that cannot be read are a dataset problem, not a method failure: raise.
         ref, query = seq[ref_name], seq[query_name]

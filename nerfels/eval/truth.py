@@ -342,17 +342,18 @@ def pnp_stage(features: str = "sift", match_cache=None, seed: int = 0, options: 
 
 def solve_with_truth(stage, ref, query, seed: int = 0):
     """``(stage.solve(ref, query), the file's T_query_ref [4, 4], the pair's seed)``: the
-    global generators seeded with the pair's seed first (as ``nerfels eval`` does), the
+    global generators seeded with the pair's seed for the solve and put back after it (as
+    ``nerfels eval`` does), the
     truth ``inv(T_world_query) T_world_ref`` projected onto SE(3) (float32 pose files);
     ``scripts/gt_floor.py collect`` and ``check_pairs`` share it."""
     from nerfels.data.pairs import pair_seed
     from nerfels.geometry.numpy_ops import nearest_rigid, relative_pose
-    from nerfels.numerics import seed_global_rngs
+    from nerfels.numerics import global_rngs_seeded
 
     s = pair_seed(seed, ref.name, query.name)
-    seed_global_rngs(s)
     T = relative_pose(nearest_rigid(ref.T_world_cam), nearest_rigid(query.T_world_cam))
-    return stage.solve(ref, query), T, s
+    with global_rngs_seeded(s):  # the caller's generators put back after the solve
+        return stage.solve(ref, query), T, s
 
 
 def check_pairs(seq, pairs: Sequence[tuple[str, str]], *, features: str = "sift", match_cache=None,

@@ -203,10 +203,21 @@ def test_bad_input_is_one_line(clean, tmp_path):
         D.write_degraded_sequence(once, tmp_path / "twice", D.DegradeConfig(), progress=False)
     (tmp_path / "busy").mkdir()
     (tmp_path / "busy" / "keep.txt").write_text("mine")
-    with pytest.raises(DatasetError, match="not empty"):
+    from nerfels.errors import OutputExistsError
+
+    with pytest.raises(OutputExistsError, match=f"^out {tmp_path / 'busy'} exists and is not empty; pass overwrite"):
         D.write_degraded_sequence(clean, tmp_path / "busy", D.DegradeConfig(), progress=False)
     assert (tmp_path / "busy" / "keep.txt").read_text() == "mine"
+    # session 20: an earlier degraded copy is kept too unless overwrite=True (before: replaced)
+    kept = {p.name: p.read_bytes() for p in once.iterdir()}
+    with pytest.raises(OutputExistsError, match=f"^out {once} exists and is not empty; pass overwrite=True"):
+        D.write_degraded_sequence(clean, once, D.DegradeConfig(gain_sigma=0.2), progress=False)
+    assert {p.name: p.read_bytes() for p in once.iterdir()} == kept
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no partial folder left
+    D.write_degraded_sequence(clean, once, D.DegradeConfig(gain_sigma=0.2), overwrite=True, progress=False)
+    assert json.loads((once / D.DEGRADE_FILE).read_text())["config"]["gain_sigma"] == 0.2
+    D.write_degraded_sequence(clean, tmp_path / "busy", D.DegradeConfig(), overwrite=True, progress=False)
+    assert not (tmp_path / "busy" / "keep.txt").exists()
 
 
 def test_cli_writes_and_rejects(clean, tmp_path, capsys):

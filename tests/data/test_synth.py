@@ -295,12 +295,14 @@ def test_textured_mesh_uses_its_texture(tmp_path):
         np.testing.assert_array_equal(rgb[15, 15], colour)
 
 
-def test_refuses_to_overwrite_foreign_folders_and_survives_interruption(tmp_path, monkeypatch):
+def test_keeps_any_non_empty_folder_unless_overwrite_and_survives_interruption(tmp_path, monkeypatch):
+    from nerfels.errors import OutputExistsError
+
     cfg = SynthConfig(seed=0, frames=2, width=32, height=24)
     foreign = tmp_path / "notes"
     foreign.mkdir()
     (foreign / "keep.txt").write_text("mine")
-    with pytest.raises(DatasetError, match="not empty"):
+    with pytest.raises(OutputExistsError, match=f"^out {foreign} exists and is not empty; pass overwrite=True"):
         write_synthetic_sequence(foreign, cfg, progress=False)
     assert (foreign / "keep.txt").read_text() == "mine"
 
@@ -318,15 +320,20 @@ def test_refuses_to_overwrite_foreign_folders_and_survives_interruption(tmp_path
     real_render = synth.render_frame
     monkeypatch.setattr(synth, "render_frame", failing_render)
     with pytest.raises(KeyboardInterrupt):
-        write_synthetic_sequence(out, replace(cfg, seed=5), progress=False)
+        write_synthetic_sequence(out, replace(cfg, seed=5), overwrite=True, progress=False)
     monkeypatch.undo()
     assert {p.name: p.read_bytes() for p in out.iterdir()} == before, "the good scene was touched"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "seq"], "partial folder left behind"
 
-    # A previous synth output is replaced without --force; a foreign folder with it.
-    write_synthetic_sequence(out, replace(cfg, seed=5), progress=False)
+    # Session 20: a previous synth output is kept too (one line naming the folder, nothing
+    # rendered: no temporary folder), and replaced with overwrite=True, as a foreign folder is.
+    with pytest.raises(OutputExistsError, match=f"^out {out} exists and is not empty; pass overwrite=True"):
+        write_synthetic_sequence(out, replace(cfg, seed=5), progress=False)
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["notes", "seq"]
+    write_synthetic_sequence(out, replace(cfg, seed=5), overwrite=True, progress=False)
     assert json.loads((out / "scene.json").read_text())["seed"] == 5
-    write_synthetic_sequence(foreign, cfg, force=True, progress=False)
+    write_synthetic_sequence(foreign, cfg, overwrite=True, progress=False)
     assert not (foreign / "keep.txt").exists() and (foreign / "scene.json").exists()
 
 
