@@ -211,16 +211,35 @@ class _HeadlessViewer:
         except ProcessLookupError:
             return False
 
+    def members(self) -> list[int]:
+        """Pids of the viewer's process group (the wrapper and the binary it started) that
+        are still running, zombies left out (an orphan's zombie waits for whoever reaps it)."""
+        import psutil  # a dependency of rerun-sdk
+
+        found = []
+        for p in psutil.process_iter(["status"]):
+            try:
+                if os.getpgid(p.pid) == self.proc.pid and p.info["status"] != psutil.STATUS_ZOMBIE:
+                    found.append(p.pid)
+            except (ProcessLookupError, PermissionError, psutil.Error):
+                continue
+        return found
+
     def close(self) -> None:
-        """Stop the wrapper and the viewer (SIGTERM, then SIGKILL after 10 s)."""
+        """Stop the wrapper and the viewer (SIGTERM, then SIGKILL after 10 s), and return once
+        neither runs any more (a SIGKILLed viewer on a loaded machine takes a while to end:
+        before, close returned while it was still exiting)."""
         self._signal_group(signal.SIGTERM)
         deadline = time.monotonic() + 10
-        while self._group_alive() and time.monotonic() < deadline:
+        while self._group_alive() and self.members() and time.monotonic() < deadline:
             self.proc.poll()  # reap the wrapper, else its zombie keeps the group alive
             time.sleep(0.1)
-        if self._group_alive():
+        if self.members():
             self._signal_group(signal.SIGKILL)
         self.proc.wait(5)
+        deadline = time.monotonic() + 30
+        while self.members() and time.monotonic() < deadline:
+            time.sleep(0.1)
         self._log.close()
         self._tmp.cleanup()
 
@@ -280,6 +299,15 @@ def take_screenshot(rrd: str | Path, out: str | Path, config: ScreenshotConfig =
         when = {"sequence": {"sequence": t}, "duration": {"duration": np.timedelta64(t, "ns")},
                 "timestamp": {"timestamp": np.datetime64(t, "ns")}}[kind]
         client.set_time(name, play_state="paused", recording=store, **when)
+        while True:  # the cursor where it was asked before any shot counts (the viewer takes commands asynchronously)
+            rec = next((r for r in client.get_state().recordings if r.store_id == store), None)
+            if rec is not None and (rec.current_timeline, rec.current_time) == (name, t):
+                break
+            if viewer.proc.poll() is not None:
+                raise viewer.failure(f"exited with status {viewer.proc.returncode} while moving to {name} = {t}")
+            if time.monotonic() > deadline:
+                raise viewer.failure(f"the time cursor did not reach {name} = {t} within {config.timeout_s:.0f} s")
+            time.sleep(0.1)
         progress(f"viewer up, {rrd.name} loaded; showing {name} = {t}")
 
         previous, png, shots, settled = None, None, 0, False

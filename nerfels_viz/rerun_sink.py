@@ -123,6 +123,7 @@ from __future__ import annotations
 import contextlib
 import os
 import uuid
+import weakref
 from pathlib import Path
 from typing import Any
 
@@ -351,6 +352,7 @@ class RerunSink(_Recording):
         # (a Ctrl-C while rerun starts its writer: the sink is never returned, so no ``with``
         # block would abort it; measured: `nerfels demo` interrupted then kept its temporary).
         created = True
+        self._tmp_left: weakref.finalize | None = None
         try:
             if parent is None:
                 # Created here first, so that a folder the user cannot write (read-only, not a
@@ -360,6 +362,11 @@ class RerunSink(_Recording):
                 except OSError:
                     created = False  # its name is new: never another's file to remove
                     raise
+                # A sink that is returned but never closed or aborted removes its temporary
+                # when it is collected or the process ends: a Ctrl-C between this constructor's
+                # return and ``__enter__`` (``with RerunSink(...) as sink``: no ``with`` block
+                # has started, so none aborts it) kept the temporary before session 20.
+                self._tmp_left = weakref.finalize(self, _unlink_left, self.tmp_path)
                 try:
                     self.rec.save(self.tmp_path)  # before any log call: rerun streams from here on
                 except RuntimeError as exc:
@@ -955,6 +962,7 @@ class RerunSink(_Recording):
             self._discard()
             raise
         os.replace(self.tmp_path, self.path)
+        self._tmp_left.detach()  # published: no temporary left to remove
         return self.path
 
     def _write_failed(self, exc: BaseException) -> Exception:
@@ -1020,6 +1028,11 @@ class RerunSink(_Recording):
         self.rr.unregister_shutdown()
         _abandon(self.rec)
         skip_finalisation()
+
+
+def _unlink_left(path: Path) -> None:
+    """A recording's temporary file removed, if it is still there (``RerunSink``'s finaliser)."""
+    path.unlink(missing_ok=True)
 
 
 _ABANDONED: set[int] = set()  # ids of the recording streams _abandon has kept alive

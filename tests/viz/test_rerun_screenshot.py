@@ -94,11 +94,30 @@ def _colour_fraction(png_path, bgr) -> float:
     return float((np.abs(img - np.array(bgr)).sum(-1) < 60).mean())
 
 
-@pytest.mark.timeout(120)
+@pytest.mark.timeout(300)
 @pytest.mark.skipif(not _vulkan_driver(), reason="no Vulkan driver: rerun's headless viewer needs one "
                                                  "(without a GPU: apt-get install mesa-vulkan-drivers)")
-def test_headless_viewer_shows_the_chosen_time(tmp_path):
+def test_headless_viewer_shows_the_chosen_time(tmp_path, monkeypatch):
+    """Each screenshot is a settled one (two equal shots in a row, taken once the viewer's
+    cursor is at the time asked) and shows that time's colour only; both viewers this test
+    started (its own process groups: another run's viewer of the same size on a shared
+    machine is not this test's) have ended when ``take_screenshot`` returns.  Session 19 saw
+    it fail once under load: the 6-shot cap accepted an unsettled last shot and the test did
+    not ask, the cursor was not waited for, ``close`` returned while a SIGKILLed viewer was
+    still ending, any 480x320 headless viewer on the machine counted, and 120 s bounded two
+    viewers' starts on a loaded 2-core machine (session 20)."""
     import rerun.blueprint as rrb
+
+    from nerfels_viz import rerun_screenshot
+
+    started = []
+    real = rerun_screenshot._HeadlessViewer.__init__
+
+    def spy(self, *a, **k):  # the real viewer; its process group noted
+        real(self, *a, **k)
+        started.append(self)
+
+    monkeypatch.setattr(rerun_screenshot._HeadlessViewer, "__init__", spy)
 
     rrd = tmp_path / "tiny.rrd"
     rec = rr.RecordingStream("nerfels-test-screenshot")
@@ -113,27 +132,32 @@ def test_headless_viewer_shows_the_chosen_time(tmp_path):
     rec.flush()
     rec.disconnect()
 
-    cfg = ScreenshotConfig(width=480, height=320, max_shots=6, timeout_s=60)
+    cfg = ScreenshotConfig(width=480, height=320, max_shots=30, timeout_s=120)
     end = take_screenshot(rrd, tmp_path / "end.png", cfg, progress=lambda *_: None)
-    assert (end.width, end.height, end.timeline, end.time) == (480, 320, "refine_step", 3)
+    assert (end.width, end.height, end.timeline, end.time, end.settled) == (480, 320, "refine_step", 3, True)
     assert png_size((tmp_path / "end.png").read_bytes()) == (480, 320)
     green, red = _colour_fraction(end.path, (0, 255, 0)), _colour_fraction(end.path, (0, 0, 255))
     assert green > 0.01 and red == 0.0, (green, red)  # the step-3 points, not the step-0 ones
 
     start = take_screenshot(rrd, tmp_path / "start.png", ScreenshotConfig(**{**cfg.__dict__, "time": 0}),
                             progress=lambda *_: None)
-    assert start.time == 0
+    assert (start.time, start.settled) == (0, True)
     green, red = _colour_fraction(start.path, (0, 255, 0)), _colour_fraction(start.path, (0, 0, 255))
     assert red > 0.01 and green == 0.0, (green, red)
-    assert _viewers(cfg) == []  # both viewers (the rerun wrapper and its binary) were stopped
+    assert len(started) == 2
+    assert _viewers([v.proc.pid for v in started]) == []  # both viewers (the wrapper and its binary) were stopped
 
 
-def _viewers(cfg) -> list[int]:
-    """Pids of running headless rerun viewers of ``cfg``'s size."""
-    size = f"{cfg.width}x{cfg.height}"
+def _viewers(groups: list[int]) -> list[int]:
+    """Pids of running (not zombie) processes in the process groups ``groups``: the headless
+    viewers this test started (each in a session of its own)."""
+    import os
+
     found = []
-    for p in psutil.process_iter(["cmdline", "status"]):
-        cmd = p.info["cmdline"] or []
-        if "--headless" in cmd and size in cmd and p.info["status"] != psutil.STATUS_ZOMBIE:
-            found.append(p.pid)
+    for p in psutil.process_iter(["status"]):
+        try:
+            if os.getpgid(p.pid) in groups and p.info["status"] != psutil.STATUS_ZOMBIE:
+                found.append(p.pid)
+        except (ProcessLookupError, PermissionError, psutil.Error):
+            continue
     return found
