@@ -174,3 +174,70 @@ def test_two_groups_sharing_a_drift_err_the_same_way_and_opposite_drifts_do_not(
     assert np.isclose(opposite["median"]["between_r_deg"], 1.0, atol=1e-9)
     assert np.isclose(opposite["median"]["cos_r"], -1.0) and opposite["cos_r_positive"] == 0
     assert np.isclose(opposite["median"]["between_c_cm"], 2.0, atol=1e-9)
+
+
+def _runs_with_drifts(tmp_path, monkeypatch, drifts: dict[str, dict[tuple[str, str], tuple]]) -> dict[str, object]:
+    """Runs ``name -> {pair: (rotvec_deg, centre offset m) or None (failed)}`` on four frames of
+    a fake sequence (``nerfels.data.open_sequence`` patched): each run's folder by name."""
+    import json
+    import types
+
+    import nerfels.data
+
+    frames = {f"{i:05d}": _pose(Rotation.from_rotvec([0.1 * i, -0.05, 0.2]).as_matrix(), np.array([0.1 * i, 0.0, 0.3]))
+              for i in range(4)}
+    T_world_cam = {k: np.linalg.inv(v) for k, v in frames.items()}
+    fake = types.SimpleNamespace(find_frame=lambda name: types.SimpleNamespace(T_world_cam=T_world_cam[name]))
+    monkeypatch.setattr(nerfels.data, "open_sequence", lambda dataset: fake)
+    out = {}
+    for name, per_pair in drifts.items():
+        rows = []
+        for (ref, query), drift in per_pair.items():
+            G = frames[query] @ np.linalg.inv(frames[ref])
+            T = G if drift is None else _drifted(G, np.asarray(drift[0], float), np.asarray(drift[1], float))
+            rows.append({"ref": ref, "query": query, "status": "failed" if drift is None else "ok",
+                         "T_query_ref": T.tolist()})
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "results.json").write_text(json.dumps({"pairs": rows}))
+        out[name] = tmp_path / name
+    return out
+
+
+P1, P2 = ("00000", "00001"), ("00002", "00003")
+
+
+def test_vs_reads_the_pairs_every_run_of_both_groups_solved_and_counts_each_direction_apart(tmp_path, monkeypatch):
+    """B's second run failed the second pair: only the first pair is compared (a pair group A
+    and B's first run solved is not every run's).  On it both groups err the same way in
+    rotation and opposite ways in the centre: positive rotation cosines 1, positive centre
+    cosines 0."""
+    m = _script()
+    d_r, d_c = [0.3, 0.0, -0.4], [0.01, 0.0, 0.0]
+    minus = [-0.01, 0.0, 0.0]
+    runs = _runs_with_drifts(tmp_path, monkeypatch, {
+        "a1": {P1: (d_r, d_c), P2: (d_r, d_c)}, "a2": {P1: (d_r, d_c), P2: (d_r, d_c)},
+        "b1": {P1: (d_r, minus), P2: (d_r, minus)}, "b2": {P1: (d_r, minus), P2: None}})
+    vs = m.compare_groups("x", [runs["a1"], runs["a2"]], [runs["b1"], runs["b2"]])
+    assert vs["pairs"] == 1 and [r["pair"] for r in vs["per_pair"]] == [list(P1)]
+    assert (vs["cos_r_positive"], vs["cos_c_positive"]) == (1, 0)
+    assert np.isclose(vs["median"]["cos_r"], 1.0) and np.isclose(vs["median"]["cos_c"], -1.0)
+
+
+def test_main_prints_the_first_groups_mean_as_a_and_the_vs_groups_as_b(tmp_path, monkeypatch, capsys):
+    """Group A errs 0.5 degrees (its runs' mean), group B 1.0: ``main`` prints them in that
+    order, and its JSON says which folders each group held."""
+    import json
+
+    m = _script()
+    small, big, c0 = [0.3, 0.0, -0.4], [0.6, 0.0, -0.8], [0.0, 0.0, 0.0]
+    runs = _runs_with_drifts(tmp_path, monkeypatch, {
+        "a1": {P1: (small, c0)}, "a2": {P1: (small, c0)}, "b1": {P1: (big, c0)}, "b2": {P1: (big, c0)}})
+    out = tmp_path / "vs.json"
+    assert m.main(["x", str(runs["a1"]), str(runs["a2"]), "--vs", str(runs["b1"]), str(runs["b2"]),
+                   "--json", str(out)]) == 0
+    said = capsys.readouterr().out
+    assert "the mean of the 2 runs (A) against the mean of the 2 --vs runs (B), 1 pairs every run solved:" in said
+    assert "error A 0.500 deg / 0.00 cm, B 1.000 / 0.00; A to B 0.500 / 0.00" in said
+    doc = json.loads(out.read_text())
+    assert doc["vs"]["group_a"] == [str(runs["a1"]), str(runs["a2"])]
+    assert doc["vs"]["group_b"] == [str(runs["b1"]), str(runs["b2"])]

@@ -201,3 +201,26 @@ def test_kept_text_names_what_a_command_wrote_or_nothing():
     args._kept = lambda a: 1 / 0
     assert kept_text(args).startswith("(what was kept could not be read: ")
     note_written(argparse.Namespace(), "x")  # no list: nothing to record, no error
+
+
+def test_kept_text_falls_back_to_the_files_when_the_commands_account_is_empty():
+    import argparse
+
+    from nerfels.cli import kept_text
+
+    args = argparse.Namespace(_written=[Path("a/b.rrd")], _kept=lambda a: "")
+    assert kept_text(args) == "kept a/b.rrd"  # not an empty "interrupted; " line
+    args._kept = lambda a: None
+    assert kept_text(args) == "kept a/b.rrd"
+
+
+def test_kept_records_counts_the_saved_list_or_says_none(tmp_path):
+    from nerfels.cli._signals import kept_records
+
+    path = tmp_path / "results.json"
+    assert kept_records(path, "pairs", "pairs") is None  # nothing saved
+    for broken in ("{not json", '{"config": {}}', '{"pairs": 3}', "[1, 2]"):
+        path.write_text(broken)
+        assert kept_records(path, "pairs", "pairs") is None, broken  # no readable list: nothing to name
+    path.write_text('{"pairs": [{}, {}, {}]}')
+    assert kept_records(path, "pairs", "pairs", "; rerun") == f"kept 3 finished pairs in {path}; rerun"

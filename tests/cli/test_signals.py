@@ -136,6 +136,51 @@ def test_first_signal_raises_later_ones_are_recorded_and_handlers_restored(sigte
     assert seen == [(sigterm_guard, [])]
 
 
+def test_ctrl_c_watched_raises_each_time_and_is_recorded(sigterm_guard):
+    """``ctrl_c=True`` (``main``'s): SIGINT raises a ``KeyboardInterrupt`` every time it comes,
+    a second one too (it breaks a slow cleanup, as Python's own handler does), and is
+    recorded; a later SIGTERM during that cleanup is recorded only.  Without ``ctrl_c`` SIGINT
+    is Python's own handler's, as before, and never recorded."""
+    before = signal.getsignal(signal.SIGINT)
+    with interrupt_on_signals(ctrl_c=True) as received:
+        for _ in range(2):
+            with pytest.raises(KeyboardInterrupt) as exc:
+                signal.raise_signal(signal.SIGINT)
+            assert isinstance(exc.value, Terminated) and exc.value.signum == signal.SIGINT
+        signal.raise_signal(signal.SIGTERM)  # during the cleanup: recorded, no raise
+        assert received == [signal.SIGINT, signal.SIGINT, signal.SIGTERM]
+    assert signal.getsignal(signal.SIGINT) is before
+    with interrupt_on_signals() as received:
+        assert signal.getsignal(signal.SIGINT) is before
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+        assert received == []
+
+
+@pytest.mark.parametrize("first, then, status", [(signal.SIGINT, None, 130), (signal.SIGTERM, signal.SIGINT, 143)])
+def test_a_command_that_catches_the_interrupt_and_returns_ends_with_the_first_signal(monkeypatch, capsys,
+                                                                                   sigterm_guard, first, then,
+                                                                                   status):
+    """A command that stops on Ctrl-C and returns 0 (the demo's and the viewer's servers):
+    ``main`` still ends with 128 + the signal that stopped it, the first one when a second
+    came during its cleanup, and says so in its one line."""
+    import nerfels.cli.info as info
+
+    def serve(args):
+        for sig in (first, then):
+            if sig is not None:
+                try:
+                    signal.raise_signal(sig)
+                except KeyboardInterrupt:
+                    pass  # the server closes and returns, as ViewerApp.wait does
+        return 0
+
+    monkeypatch.setattr(info, "run", serve)
+    assert main(["info", "."]) == status
+    how = "interrupted" if first == signal.SIGINT else "interrupted by SIGTERM"
+    assert capsys.readouterr().err.strip().splitlines()[-1] == f"nerfels info: {how}; nothing written"
+
+
 def test_stdout_closed_tells_a_gone_reader(monkeypatch, tmp_path):
     r, w = os.pipe()
     with os.fdopen(w, "w") as stream:

@@ -317,3 +317,44 @@ def test_the_cross_view_metric_gives_the_inversion_the_training_codes(tiny_model
     again = cross_view_psnr(model, mined, per_bin=1, inversion=cfg)[0]
     assert again.nerfel == rand.nerfel and again.pairs == rand.pairs
     assert mean.nerfel != rand.nerfel  # the mean code renders otherwise than the random one
+
+
+def test_the_batch_gives_each_nerfel_the_spread_about_its_own_crops_depth(plane, decoder):
+    """Two Nerfels whose crops differ only in depth (the second's surface 3 cm farther), in one
+    ``invert_nerfels`` call: each gets what it gets alone, so each Nerfel's spread term is
+    measured about its own crop's depth (the batch's one render holds every Nerfel's rays)."""
+    import dataclasses
+
+    near = plane.crop()
+    far = dataclasses.replace(near, depth=torch.where(near.depth > 0, near.depth + 0.03, near.depth))
+    cfg = InversionConfig.preset("depth-lean", depth_spread_weight=2.0, iters=8)
+    one = [invert_nerfel(decoder, c, cfg.replace(seed=s), _render(c), up_cam=plane.up)
+           for c, s in ((near, 0), (far, 1))]
+    both = invert_nerfels(decoder, [near, far], [cfg, cfg.replace(seed=1)], _render(near), up_cam=plane.up)
+    for a, b in zip(one, both):
+        assert torch.allclose(a.code, b.code, atol=1e-5) and torch.allclose(a.T_cam_nerfel, b.T_cam_nerfel, atol=1e-6)
+        assert a.loss_final == pytest.approx(b.loss_final, rel=1e-4)
+    assert not torch.allclose(one[0].code, one[1].code, atol=1e-4)  # the depths make a difference
+
+
+def test_each_steps_losses_are_the_best_hypothesis_own_terms(plane, decoder):
+    """With several hypotheses and the spread on, every step's reported ``total`` is the
+    weighted sum of the reported terms, ``spread`` among them: all of one hypothesis, the
+    best one (hypothesis 0 is not the best at every step here)."""
+    from nerfels.solve.events import Recorder, StepState
+
+    crop = plane.crop()
+    cfg = InversionConfig.preset("depth-lean", depth_spread_weight=1.5, iters=6, n_hypotheses=4, init="cone")
+    rec = Recorder()
+    invert_nerfel(decoder, crop, cfg, _render(crop), up_cam=plane.up, observers=[rec])
+    steps = [e for e in rec.events if isinstance(e, StepState)]
+    assert steps
+    best_not_first = 0
+    for e in steps:
+        L = e.losses
+        parts = (cfg.rgb_weight * L["photometric"] + cfg.alpha_weight * L["alpha"] + cfg.depth_weight * L["depth"]
+                 + cfg.depth_spread_weight * L["spread"])
+        assert L["total"] == pytest.approx(parts, rel=1e-6, abs=1e-9), e.step
+        alive = np.isfinite(e.patch_losses)
+        best_not_first += int(np.nanargmin(np.where(alive, e.patch_losses, np.nan)) != 0)
+    assert best_not_first > 0

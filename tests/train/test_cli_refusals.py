@@ -132,3 +132,28 @@ def test_reports_fit_their_budget_and_say_what_they_cut(tiny_mined, tmp_path, ca
     assert capped["strip crops"]["used"] == 0 and "strip" not in report
     text = capsys.readouterr().out
     assert "reports cut to fit 0 s" in text and "cross-view PSNR skipped" in text
+
+
+def test_resumable_overrides_take_zero_weights_and_every_frame_pose_flag_and_refuse_the_rest():
+    """What a new or resumed ``nerfels train`` takes from the flags (``_resumable_overrides``):
+    a loss weight of 0 is a weight (the term off), not refused; every ``--frame-pose-*`` flag
+    given is taken, the warm-up too; a negative, NaN or infinite weight is refused naming its flag."""
+    import argparse
+    import math
+
+    from nerfels.cli.train import _resumable_overrides
+    from nerfels.errors import ConfigError
+
+    def flags(**given):
+        return argparse.Namespace(**{"texture_smooth": None, "depth_spread_weight": None, "frame_pose_lr": None,
+                                     "frame_pose_warmup": None, "frame_pose_prior": None, **given})
+
+    assert _resumable_overrides(flags()) == {}
+    assert _resumable_overrides(flags(texture_smooth=0.0, depth_spread_weight=0.0)) == {
+        "texture_smooth": 0.0, "depth_spread_weight": 0.0}
+    assert _resumable_overrides(flags(frame_pose_lr=1e-3, frame_pose_warmup=7, frame_pose_prior=0.2)) == {
+        "frame_pose_lr": 1e-3, "frame_pose_warmup": 7, "frame_pose_prior": 0.2}
+    for flag, key in (("--texture-smooth", "texture_smooth"), ("--depth-spread-weight", "depth_spread_weight")):
+        for bad in (-0.1, math.nan, math.inf):
+            with pytest.raises(ConfigError, match=f"^{flag} must be a finite number >= 0, got {bad}$"):
+                _resumable_overrides(flags(**{key: bad}))

@@ -127,3 +127,27 @@ def test_a_cut_scores_a_subset_of_the_full_report_and_says_so(two_budgets):
     assert set(cut["validation"]["per_crop"]["row"]) <= set(full["validation"]["per_crop"]["row"])
     assert cut["reports"]["capped"]["held-out crops"] == used
     assert "cross_view_psnr" not in cut and scored_counts(cut)["cross-view pairs"] == 0
+
+
+def test_every_bins_cut_is_a_subset_of_that_bins_full_draw():
+    """Camera centres on an arc about one Nerfel, every crop held out: each baseline bin holds
+    more pairs than ``per_bin``, so every bin's full report is a seeded draw, and a cut's
+    pairs are, bin by bin, among the full report's (the cut's own generator: taking the cut
+    from the per-bin draw's generator shifts every later bin's draw, so a cut scored pairs
+    the full report never had)."""
+    from types import SimpleNamespace
+
+    from nerfels.eval.crossview import BINS, bin_of
+
+    ang = np.radians([0.0, 2.0, 3.5, 7.0, 9.0, 13.0, 17.0, 24.0, 31.0, 38.0, 47.0, 58.0, 70.0])
+    T = np.tile(np.eye(4), (len(ang), 1, 1))
+    T[:, :3, 3] = np.stack([np.sin(ang), np.zeros_like(ang), -np.cos(ang)], -1)  # 1 m from the Nerfel
+    mined = SimpleNamespace(is_val=np.ones(len(ang), bool), nerfel_index=np.zeros(len(ang), int), T_nerfel_cam=T)
+    per_bin = 3
+    full = held_out_pairs(mined, per_bin)
+    counts = [sum(bin_of(p[2]) == k for p in full) for k in range(len(BINS))]
+    assert counts == [per_bin] * len(BINS), counts  # every bin drawn from more than it keeps
+    for take in (1, 2):
+        cut = held_out_pairs(mined, per_bin, take=take)
+        assert set(cut) <= set(full), take
+        assert [sum(bin_of(p[2]) == k for p in cut) for k in range(len(BINS))] == [take] * len(BINS)

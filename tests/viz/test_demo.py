@@ -259,3 +259,40 @@ def test_demo_paths_are_read_relative_to_the_file_from_any_working_folder(tmp_pa
                                                          "scene": "demo/scene"})
     assert cli_demo.read_demo(tmp_path / "run" / "demo")["recording"] == tmp_path / "other" / "demo" / "demo.rrd"
     assert cli_demo.read_demo(tmp_path / "other") is None  # no demo.json
+
+
+def test_demo_arguments_keep_what_the_user_gave_and_a_model_path(tmp_path):
+    """``nerfels view DIR --ref R --option K=V --pairs P`` of a demo folder: the user's pair
+    end, options (after the demo's, so that they win) and pairs are kept, the demo's fill in
+    the rest; a demo run with another model (``model`` a path relative to DIR) opens that file,
+    not the shipped one, and the shipped model's name ``demo`` is never read as a path."""
+    import argparse
+
+    from nerfels.jsonio import write_json
+    from nerfels_viz.cli_view import demo_arguments
+
+    out = tmp_path / "d"
+    (out / "scene").mkdir(parents=True)
+    (out / "demo.npz").write_bytes(b"history")
+    (tmp_path / "mine.pt").write_bytes(b"model")
+    doc = {**cli_demo.demo_paths(out, recording=out / "demo.rrd", history=out / "demo.npz", scene=out / "scene"),
+           "ref": "frame-000010", "query": "frame-000014", "method": "nerfels", "features": "sift",
+           "options": {"iters": 40, "n_select": 6}, "keypoint_noise_px": 0.5, "model": "demo"}
+    write_json(out / "demo.json", doc)
+
+    def args(**given):
+        return argparse.Namespace(**{"dataset": str(out), "model": None, "pairs": None, "history": None, "ref": None,
+                                     "query": None, "method": "planar", "features": "gt", "option": [],
+                                     "keypoint_noise": 0.0, **given})
+
+    a = args(ref="frame-000011", option=[("iters", 5)], pairs="my.csv")
+    assert demo_arguments(a) == "my.csv"
+    assert (a.ref, a.query) == ("frame-000011", "frame-000014")
+    assert dict(a.option) == {"iters": 5, "n_select": 6}  # the user's --option wins
+    assert a.model == cli_demo.load_assets().model and a.keypoint_noise == 0.5
+    assert cli_demo.read_demo(out)["model"] == "demo"  # the shipped model's name, not a path
+
+    write_json(out / "demo.json", {**doc, "model": "../mine.pt"})
+    b = args()
+    assert demo_arguments(b) is None  # another model: no shipped pairs to offer
+    assert Path(b.model) == tmp_path / "mine.pt"

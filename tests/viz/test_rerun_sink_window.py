@@ -59,3 +59,35 @@ def test_a_closed_sink_keeps_its_recording_and_an_aborted_one_nothing(tmp_path):
             raise ValueError("stopped")
     gc.collect()
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a.rrd"]
+
+
+def test_a_ctrl_c_inside_the_constructor_removes_the_temporary_before_the_caller_sees_it(tmp_path, monkeypatch):
+    # rerun starting its writer or the first row logged, after the temporary exists (the
+    # coordinator's fix in session 19): removed before the interrupt reaches the caller, not
+    # only once the half-built sink is collected (the traceback keeps it alive here)
+    def interrupted(self, *a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(RerunSink, "_log_static", interrupted)
+    try:
+        RerunSink(tmp_path / "demo.rrd")
+    except KeyboardInterrupt:
+        left = sorted(p.name for p in tmp_path.iterdir())
+    assert left == []
+
+
+def test_a_compare_runs_failing_constructor_keeps_its_parents_temporary(tmp_path, monkeypatch):
+    main = RerunSink(tmp_path / "c.rrd")
+    real = RerunSink._log_static
+
+    def fails_for_a_run(self, *a, **k):
+        if self.parent is not None:
+            raise RuntimeError("a run's first row failed")
+        return real(self, *a, **k)
+
+    monkeypatch.setattr(RerunSink, "_log_static", fails_for_a_run)
+    with pytest.raises(RuntimeError):
+        RerunSink(tmp_path / "c.rrd", parent=main, root="runs/a", label="a")
+    assert main.tmp_path.exists()  # the parent's recording goes on
+    main.abort()
+    assert sorted(p.name for p in tmp_path.iterdir()) == []
