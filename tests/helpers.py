@@ -72,8 +72,9 @@ def rng_states() -> dict[str, RngState]:
 
 LIBRARY_RESEEDS: dict[str, object] = {"pending": 0, "by": []}
 """The library's reseeds of the global generators during the running test (``watch_library_reseeds``):
-``pending`` counts ``nerfels.numerics.seed_global_rngs`` calls from the packages' own code not yet
-followed by a ``restore_global_rngs``, ``by`` names their callers (``file:line``)."""
+``pending`` counts ``nerfels.numerics.seed_global_rngs`` calls from the packages' own code in the
+main thread (the test's) not yet followed by a ``restore_global_rngs``, ``by`` names their callers
+(``file:line``)."""
 
 _PACKAGES = tuple(str(Path(__file__).resolve().parents[1] / name) + os.sep for name in ("nerfels", "nerfels_viz"))
 
@@ -85,6 +86,7 @@ def watch_library_reseeds() -> None:
     back (``global_rngs_seeded``).  A test's or a script's own reseed is not counted: the global
     generators are theirs to draw from (``_process_state_kept``)."""
     import sys
+    import threading
 
     from nerfels import numerics
 
@@ -94,7 +96,9 @@ def watch_library_reseeds() -> None:
 
     def watched_seed(value: int) -> None:
         caller = sys._getframe(1)
-        if caller.f_code.co_filename.startswith(_PACKAGES):
+        # the test's own thread only: a viewer's worker thread mid-pair at a test's teardown
+        # (a module's app solving in the background) is not that test's leak
+        if threading.current_thread() is threading.main_thread() and caller.f_code.co_filename.startswith(_PACKAGES):
             LIBRARY_RESEEDS["pending"] += 1
             where = caller  # the library's own caller, past numerics' context manager
             while where.f_back is not None and where.f_code.co_filename.endswith(("numerics.py", "contextlib.py")):
@@ -105,7 +109,8 @@ def watch_library_reseeds() -> None:
 
     def watched_restore(states) -> None:
         restore(states)
-        LIBRARY_RESEEDS["pending"] = max(0, LIBRARY_RESEEDS["pending"] - 1)
+        if threading.current_thread() is threading.main_thread():
+            LIBRARY_RESEEDS["pending"] = max(0, LIBRARY_RESEEDS["pending"] - 1)
 
     watched_seed._watched = True
     numerics.seed_global_rngs, numerics.restore_global_rngs = watched_seed, watched_restore
