@@ -154,7 +154,8 @@ def _process_state_kept(request):
     yield
     after = process_state()
     if not LIBRARY_RESEEDS["pending"]:  # the generators moved by the test's own draws and seeds: its own
-        after.update({k: v for k, v in before.items() if k.startswith("rng:")})
+        before = {k: v for k, v in before.items() if not k.startswith("rng:")}
+        after = {k: v for k, v in after.items() if not k.startswith("rng:")}
     changes = state_changes(before, after)
     if LIBRARY_RESEEDS["pending"] and "rng:" in changes:
         changes += f" (reseeded by {', '.join(dict.fromkeys(LIBRARY_RESEEDS['by']))} and not put back)"

@@ -41,17 +41,30 @@ with these values is no change."""
 
 class RngState:
     """One global generator's state in a :func:`process_state` reading: compared by a short
-    digest of the state (cheap to compare, readable in a failure line), and holding the
-    state itself so that :func:`restore_process_state` can put it back."""
+    digest of the state (readable in a failure line; computed only when compared, so a
+    reading costs only the copy of the state), and holding the state itself so that
+    :func:`restore_process_state` can put it back."""
 
-    def __init__(self, state: object, data: bytes):
-        import hashlib
+    def __init__(self, name: str, state: object):
+        self.name, self.state = name, state
+        self._digest: str | None = None
 
-        self.state = state
-        self.digest = hashlib.blake2b(data, digest_size=6).hexdigest()
+    @property
+    def digest(self) -> str:
+        if self._digest is None:
+            import hashlib
+
+            if self.name == "numpy":
+                data = self.state[1].tobytes() + repr(self.state[2:]).encode()
+            elif self.name == "torch":
+                data = self.state.numpy().tobytes()
+            else:
+                data = repr(self.state).encode()
+            self._digest = hashlib.blake2b(data, digest_size=6).hexdigest()
+        return self._digest
 
     def __eq__(self, other: object) -> bool:
-        return isinstance(other, RngState) and other.digest == self.digest
+        return isinstance(other, RngState) and (other is self or other.digest == self.digest)
 
     def __repr__(self) -> str:
         return f"state {self.digest}"
@@ -62,12 +75,7 @@ def rng_states() -> dict[str, RngState]:
     generators' states (``nerfels.numerics.global_rng_states``)."""
     from nerfels.numerics import global_rng_states
 
-    states = global_rng_states()
-    out = {"rng:random": RngState(states["random"], repr(states["random"]).encode()),
-           "rng:numpy": RngState(states["numpy"], states["numpy"][1].tobytes() + repr(states["numpy"][2:]).encode())}
-    if "torch" in states:
-        out["rng:torch"] = RngState(states["torch"], states["torch"].numpy().tobytes())
-    return out
+    return {f"rng:{k}": RngState(k, v) for k, v in global_rng_states().items()}
 
 
 LIBRARY_RESEEDS: dict[str, object] = {"pending": 0, "by": []}
