@@ -136,7 +136,7 @@ def test_first_signal_raises_later_ones_are_recorded_and_handlers_restored(sigte
     assert seen == [(sigterm_guard, [])]
 
 
-def test_ctrl_c_watched_raises_each_time_and_is_recorded(sigterm_guard):
+def test_ctrl_c_watched_raises_each_time_and_is_recorded(sigterm_guard, sigint_at_default):
     """``ctrl_c=True`` (``main``'s): SIGINT raises a ``KeyboardInterrupt`` every time it comes,
     a second one too (it breaks a slow cleanup, as Python's own handler does), and is
     recorded; a later SIGTERM during that cleanup is recorded only.  Without ``ctrl_c`` SIGINT
@@ -159,8 +159,8 @@ def test_ctrl_c_watched_raises_each_time_and_is_recorded(sigterm_guard):
 
 @pytest.mark.parametrize("first, then, status", [(signal.SIGINT, None, 130), (signal.SIGTERM, signal.SIGINT, 143)])
 def test_a_command_that_catches_the_interrupt_and_returns_ends_with_the_first_signal(monkeypatch, capsys,
-                                                                                   sigterm_guard, first, then,
-                                                                                   status):
+                                                                                   sigterm_guard, sigint_at_default,
+                                                                                   first, then, status):
     """A command that stops on Ctrl-C and returns 0 (the demo's and the viewer's servers):
     ``main`` still ends with 128 + the signal that stopped it, the first one when a second
     came during its cleanup, and says so in its one line."""
