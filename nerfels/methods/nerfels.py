@@ -91,7 +91,16 @@ the refinement then start from; ``regrid``, ``regrid_tol_deg``, ``regrid_tol_m``
   ``sum_i w_i |t_i - z*|`` per inside ray, 0 in every preset), ``inversion_lr_code`` (the
   code's Adam rate, ``lr_code``; each of the three a number >= 0, negative: the preset's) and
   ``inversion_code_init`` (``random`` or ``mean``, ``code_init``; empty: the preset's)
-  override it (docs/results.md §3.81); ``use_up`` (true).
+  override it (docs/results.md §3.81); ``use_up`` (true);
+- ``inversion_views``: ``K``, the views each Nerfel is fitted to (1, default: the reference
+  crop alone, as before, bit for bit); ``K > 1``: the reference plus up to ``K - 1`` other
+  frames of ``inversion_views_dataset`` (a path: the sequence being evaluated) that see
+  the Nerfel's centre, with their file poses and depth, never the query nor a frame within
+  ``inversion_views_exclude`` (4) sequence positions of it, within
+  ``inversion_views_max_deg`` (30) of the reference's view and passing the visibility test
+  at ``inversion_views_depth_tol`` (0.1 m; ``nerfels.methods.views``); the loss summed over
+  the views (``nerfels.solve.inversion.stack_views``), ``extras["inversion_views"]`` the
+  frames of each Nerfel (docs/results.md §3.83).
 
 With ``MethodContext.inversion_memo`` (``nerfels.methods.memo.InversionMemo``) the
 inversion and the bake are answered from the memo where a method built with it already
@@ -145,7 +154,13 @@ PATCH_DEFAULTS: dict[str, Any] = {
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
     "inversion_texture_res": -1, "inversion_texture_iters": -1, "inversion_depth_weight": -1.0,
     "inversion_depth_spread": -1.0, "inversion_lr_code": -1.0, "inversion_code_init": "", "use_up": True,
+    # several views per Nerfel (nerfels.methods.views, docs/results.md §3.83); 1: the reference crop alone
+    "inversion_views": 1, "inversion_views_dataset": "", "inversion_views_exclude": 4,
+    "inversion_views_max_deg": 30.0, "inversion_views_depth_tol": 0.1,
 }
+# the options of nerfels.methods.views.ViewConfig's fields
+VIEW_OPTIONS = {"inversion_views": "views", "inversion_views_exclude": "exclude", "inversion_views_max_deg": "max_deg",
+                "inversion_views_depth_tol": "depth_tol"}
 
 
 def _mined_crop_size(model) -> int | None:
@@ -253,6 +268,16 @@ class NerfelSource(PatchSource):
             render = render.replace(n_fine=int(options["render_fine"]))
         self.render = render.replace(density_noise_std=0.0)
         self.pe_alphas = self._pe_alphas(options)
+        self.views = None  # the other frames of each Nerfel (inversion_views > 1)
+        if "inversion_views" in self.options:
+            from nerfels.methods.views import ViewConfig, ViewSource
+
+            try:
+                vcfg = ViewConfig(**{f: self.options[k] for k, f in VIEW_OPTIONS.items()})
+            except (ValueError, TypeError) as exc:
+                raise ConfigError(f"{self.model_method} option inversion_views*: {exc}") from None
+            if vcfg.views > 1:
+                self.views = ViewSource(str(self.options["inversion_views_dataset"]), vcfg)
 
     def _pe_alphas(self, options: dict[str, Any]) -> tuple[float, ...]:
         """The ``pe_anneal`` option's window positions (module docstring); ConfigError naming it."""
@@ -307,15 +332,18 @@ class NerfelSource(PatchSource):
         if self.options["use_up"] and ref.T_world_cam is not None and np.isfinite(ref.T_world_cam).all():
             up = torch.as_tensor(np.asarray(ref.T_world_cam, np.float64)[:3, :3].T[:, 1].copy())  # R_cam_world[:, 1]
         codes, poses, inv_report, kept, skipped = [], [], [], [], []
+        views = None if self.views is None else self.views.bind(ref, query, chosen.camera_ref, self.inversion.crop_size,
+                                                                 float(self.model.radius), self.inversion.antialias)
         with stage.timed("invert"):
             def invert():
                 return invert_keypoints(self.model, ref.rgb, ref.depth, chosen.camera_ref, chosen.xy_ref,
                                         chosen.depth_ref, self.inversion, up_cam=up, observers=stage.observers,
                                         skip_unusable=True,
-                                        memo=None if self.memo is None else self.memo.bind(self.model))
+                                        memo=None if self.memo is None else self.memo.bind(self.model), views=views)
 
             try:
-                if self.memo is not None and not Emitter(stage.observers).active:
+                # the list's key knows only the reference: with other views, Nerfel by Nerfel (each key names its views)
+                if self.memo is not None and views is None and not Emitter(stage.observers).active:
                     # a re-run of this reference and these keypoints: the list at once, not crop by crop
                     # (with observers, invert_keypoints streams each reused Nerfel's events)
                     from nerfels.methods.memo import keypoints_key
@@ -342,6 +370,8 @@ class NerfelSource(PatchSource):
             inversion_reused=int(sum(not isinstance(r, ValueError) and r.reused for r in inverted)),
             n_selected=int(len(kept_idx)), selected=chosen.xy_ref[kept_idx], skipped=skipped, inversion=inv_report,
             up_known=up is not None)
+        if views is not None:  # the frames each kept Nerfel was fitted to, the reference first
+            stage.extras["inversion_views"] = [views.used.get(int(j), [ref.name]) for j in kept_idx]
         patches = self.nerfel_patches(stage.st, chosen.camera_query, codes, poses, stage)
         geometry, appearance = str(self.options.get("geometry", "field")), str(self.options.get("appearance", "field"))
         if patches is None or (geometry, appearance) == ("field", "field"):
@@ -405,6 +435,8 @@ class NerfelSource(PatchSource):
                 out[key] = self.options[key]
         if self.inversion is not None:
             out["inversion_config"] = self.inversion.to_dict()
+        if self.views is not None:
+            out["inversion_views_config"] = self.views.config.to_dict()
         return out
 
 

@@ -276,17 +276,27 @@ class InversionConfig(Config):
 
 @dataclass(frozen=True, eq=False)
 class ReferenceCrop:
-    """The crop of a reference frame around one keypoint's sphere (``S x S`` pixels).
+    """The crop of a reference frame around one keypoint's sphere (``S x S`` pixels), or
+    the crops of ``V`` views of that sphere stacked (``stack_views``: view 0 the
+    reference, the others other frames, every ray expressed in the reference camera).
 
     Attributes:
-        rgb: ``[S, S, 3]`` float32 in ``[0, 1]``.
-        depth: ``[S, S]`` float32 camera z-depth (0 = invalid).
+        rgb: ``[S, S, 3]`` float32 in ``[0, 1]`` (stacked: ``[V, S, S, 3]``).
+        depth: ``[S, S]`` float32 camera z-depth (0 = invalid) (stacked: ``[V, S, S]``,
+            each view's own z-depth).
         mask: ``[S, S]`` bool, depth back-projects into the sphere around ``center_cam``.
         classes: ``[S, S]`` uint8 pixel classes (``nerfels.render.crops`` INSIDE, FREE, ...).
-        rays_d: ``[S * S, 3]`` float64 camera-frame ray directions (``z = 1``), row-major.
+        rays_d: ``[S * S, 3]`` float64 camera-frame ray directions (``z = 1``), row-major
+            (stacked: ``[V S S, 3]``, view ``v``'s rotated into the reference camera, so
+            the ray parameter is still view ``v``'s z-depth).
         center_cam: ``[3]`` float64 the back-projected keypoint (sphere centre), camera frame.
-        K_crop: ``[4]`` float64 crop intrinsics ``(fx, fy, cx, cy)``.
+        K_crop: ``[4]`` float64 crop intrinsics ``(fx, fy, cx, cy)`` (stacked: ``[V, 4]``).
         radius: sphere radius ``r_s`` (metres).
+        rays_o: None (every ray starts at the camera centre, the origin), or stacked:
+            ``[V S S, 3]`` float64 each ray's origin in the reference camera (view ``v``'s
+            centre).
+        view: None, or stacked: ``[V S S]`` int64 the view of each pixel.
+        views: the frames' names, the reference first (stacked), else ``()``.
     """
 
     rgb: Tensor
@@ -297,10 +307,28 @@ class ReferenceCrop:
     center_cam: Tensor
     K_crop: np.ndarray
     radius: float
+    rays_o: Tensor | None = None
+    view: Tensor | None = None
+    views: tuple[str, ...] = ()
 
     @property
     def size(self) -> int:
-        return int(self.rgb.shape[0])
+        """The side ``S`` of each view's crop."""
+        return int(self.rgb.shape[-2])
+
+    @property
+    def n_views(self) -> int:
+        """``V``: 1 for one crop."""
+        return 1 if self.view is None else int(self.rgb.shape[0])
+
+    def reference_view(self) -> "ReferenceCrop":
+        """The reference's own crop (view 0; this crop when it is one view)."""
+        if self.view is None:
+            return self
+        n = self.size ** 2
+        return ReferenceCrop(rgb=self.rgb[0], depth=self.depth[0], mask=self.mask[0], classes=self.classes[0],
+                             rays_d=self.rays_d[:n], center_cam=self.center_cam, K_crop=self.K_crop[0],
+                             radius=self.radius)
 
     @property
     def loss_pixels(self) -> Tensor:
@@ -358,6 +386,35 @@ def crop_from_arrays(rgb: np.ndarray,  # [S, S, 3] uint8
                          radius=float(radius))
 
 
+def stack_views(crops: Sequence[ReferenceCrop],  # V single-view crops, the reference's first
+                T_ref_view: Sequence[np.ndarray],  # V [4, 4] each view's camera in the reference camera
+                names: Sequence[str] = ()) -> ReferenceCrop:
+    """The ``V`` crops of one sphere in ``V`` frames as one crop whose rays all live in the
+    reference camera (``ReferenceCrop``'s stacked form): view ``v``'s ray ``o_v + t d_v``
+    (``d_v`` with ``z = 1`` in view ``v``) becomes ``T_ref_view[v] o`` + ``t R d_v``, the
+    same parameter ``t`` (a rotation keeps it), so the depth terms read each view's own
+    z-depth.  Each view keeps its own pixel classes (cut and classified in its own frame,
+    ``reference_crop`` around the centre's projection).  View 0 must be the reference
+    (``T_ref_view[0]`` the identity): its rays are kept bit for bit."""
+    if not crops or len(crops) != len(T_ref_view):
+        raise ValueError(f"stack_views: {len(crops)} crops but {len(T_ref_view)} poses (at least one of each)")
+    if any(c.view is not None for c in crops) or len({c.size for c in crops}) != 1:
+        raise ValueError("stack_views: single-view crops of one size")
+    if not np.allclose(np.asarray(T_ref_view[0], np.float64), np.eye(4), atol=1e-9):
+        raise ValueError("stack_views: view 0 is the reference (T_ref_view[0] must be the identity)")
+    n = crops[0].size ** 2
+    d, o = [crops[0].rays_d], [torch.zeros(n, 3, dtype=torch.float64)]
+    for c, T in zip(crops[1:], T_ref_view[1:]):
+        T = torch.as_tensor(np.asarray(T, np.float64))
+        d.append(c.rays_d.double() @ T[:3, :3].T)
+        o.append(T[:3, 3].expand(n, 3).clone())
+    return ReferenceCrop(rgb=torch.stack([c.rgb for c in crops]), depth=torch.stack([c.depth for c in crops]),
+                         mask=torch.stack([c.mask for c in crops]), classes=torch.stack([c.classes for c in crops]),
+                         rays_d=torch.cat(d), center_cam=crops[0].center_cam,
+                         K_crop=np.stack([c.K_crop for c in crops]), radius=crops[0].radius, rays_o=torch.cat(o),
+                         view=torch.arange(len(crops)).repeat_interleave(n), views=tuple(names))
+
+
 # ------------------------------------------------------------------ initial poses
 
 
@@ -404,6 +461,7 @@ def depth_pose(crop: ReferenceCrop, up_cam: Tensor | None = None,  # [3]
     ``up_cam`` (else an upright camera's up, ``-y``).  None when no normal is valid."""
     from nerfels.geometry.depth import depth_to_normals
 
+    crop = crop.reference_view()  # several views: the reference's own depth, as with one
     S = crop.size
     inside = (crop.classes == INSIDE) & (crop.depth > 0)
     if not bool(inside.any()):
@@ -467,7 +525,10 @@ def fit_texture(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d
     T_nc = se3_inverse(T_cam_nerfel.double())
     d_cam = crop.rays_d[pix]  # [n, 3] z = 1
     d_n = (d_cam @ T_nc[:3, :3].T).to(dtype)
-    o_n = T_nc[:3, 3].expand_as(d_cam).to(dtype)
+    if crop.rays_o is None:
+        o_n = T_nc[:3, 3].expand_as(d_cam).to(dtype)
+    else:  # several views: each ray from its own camera centre
+        o_n = (crop.rays_o[pix] @ T_nc[:3, :3].T + T_nc[:3, 3]).to(dtype)
     target = crop.rgb.reshape(-1, 3)[pix].to(dtype)
     code = code.detach().to(dtype)
     n_in = max(int(inside.sum()), 1)
@@ -483,11 +544,24 @@ def fit_texture(decoder: RadianceField, crop: ReferenceCrop, code: Tensor,  # [d
         base = out.rgb / out.alpha.clamp_min(1e-6)[..., None]  # the code's own colour at each pixel
         depth = crop.depth.reshape(-1)[pix].double()
         has = inside & (depth > 0) & (out.alpha > 1e-3)
-        p_n = (d_cam[has] * depth[has, None]) @ T_nc[:3, :3].T + T_nc[:3, 3]
+        p_n = _lifted(crop, pix, has, depth, T_nc)
         tex = residual_texture((p_n[:, :2] / crop.radius).to(dtype), target[has], base[has], R)
     fit = _TextureFit(tex.clone().requires_grad_(True), lambda t: photometric(join_latents(code, t))[0])
     run = minimise(fit, AdamSolver(Schedule.constant(lr), rule="torch"), Stop(int(iters)))
     return fit.texture.detach(), float(before), float(run.last.cost)
+
+
+def _lifted(crop: ReferenceCrop, pix: Tensor,  # [n] loss pixels
+            has: Tensor,  # [n] bool, the pixels lifted
+            depth: Tensor,  # [n] float64 their z-depth
+            T_nc: Tensor,  # [4, 4] T_nerfel_cam
+            ) -> Tensor:  # [m, 3]
+    """The crop's pixels ``pix[has]`` lifted with their depth into the Nerfel frame
+    (several views: each from its own camera centre, ``rays_o``)."""
+    p = crop.rays_d[pix][has] * depth[has, None]
+    if crop.rays_o is not None:
+        p = crop.rays_o[pix][has] + p
+    return p @ T_nc[:3, :3].T + T_nc[:3, 3]
 
 
 class _TextureFit(Problem):
@@ -585,7 +659,7 @@ def fit_texture_weights(crop: ReferenceCrop, samples: FrozenSamples, T_cam_nerfe
         base = samples.rgb / samples.alpha.clamp_min(1e-6)[..., None]
         depth = crop.depth.reshape(-1)[pix].double()
         has = inside & (depth > 0) & (samples.alpha > 1e-3)
-        p_n = (d_cam[has] * depth[has, None]) @ T_nc[:3, :3].T + T_nc[:3, 3]
+        p_n = _lifted(crop, pix, has, depth, T_nc)
         tex = residual_texture((p_n[:, :2] / crop.radius).to(dtype), target[has], base[has].to(dtype), R)
     P, S = samples.weights.shape
     idx, bw = _bilinear(samples.x.reshape(P * S, 3), R)  # [P S, 4]
@@ -837,8 +911,11 @@ class NerfelInversion(Problem):
         flat_cls = crop.classes.reshape(-1)
         self.inside_all = flat_cls == INSIDE  # [S*S]
         self.target_all = torch.where(self.inside_all[:, None], crop.rgb.reshape(-1, 3),
-                                      torch.full((crop.size ** 2, 3), self.background)).to(self.dtype)
+                                      torch.full((crop.classes.numel(), 3), self.background)).to(self.dtype)
         self.depth_all = crop.depth.reshape(-1).to(self.dtype)
+        # several views (a stacked crop): each view's loss pixels, drawn and normalised per view
+        self.view_pixels = None if crop.view is None else [self.pixels[crop.view[self.pixels] == v]
+                                                           for v in range(crop.n_views)]
         self.window = torch.zeros(H, dtype=torch.float64)  # summed losses since the last prune
         self.window_steps = 0
         self.frozen_loss = torch.full((H,), float("nan"), dtype=torch.float64)
@@ -868,6 +945,9 @@ class NerfelInversion(Problem):
         """This step's loss pixels ``[n]`` (row-major crop indices), shared by all hypotheses."""
         budget = self.config.ray_budget
         n = None if budget is None else max(1, budget // max(int(self.alive.numel()), 1))
+        if self.view_pixels is not None:  # several views: each draws its own n (the cost grows with V)
+            return torch.cat([p if n is None or n >= p.numel() else
+                              p[torch.randperm(p.numel(), generator=self.generator)[:n]] for p in self.view_pixels])
         if n is None or n >= self.pixels.numel():
             return self.pixels
         return self.pixels[torch.randperm(self.pixels.numel(), generator=self.generator)[:n]]
@@ -882,7 +962,10 @@ class NerfelInversion(Problem):
         T_nc = se3_inverse(self.poses()[which]).to(self.dtype)  # [A, 4, 4]
         d = self.crop.rays_d[pix].to(self.dtype)  # [n, 3] camera frame
         d_n = d @ T_nc[:, :3, :3].transpose(-1, -2)  # [A, n, 3] in each hypothesis's frame
-        o_n = T_nc[:, None, :3, 3].expand(A, n, 3)
+        if self.crop.rays_o is None:
+            o_n = T_nc[:, None, :3, 3].expand(A, n, 3)
+        else:  # several views: each ray from its view's camera centre
+            o_n = self.crop.rays_o[pix].to(self.dtype) @ T_nc[:, :3, :3].transpose(-1, -2) + T_nc[:, None, :3, 3]
         codes = self.code[which][:, None, :].expand(A, n, self.code.shape[-1])
         return o_n, d_n, codes
 
@@ -893,7 +976,15 @@ class NerfelInversion(Problem):
                  spread: Tensor | None = None,  # [A, n] weight_spread per ray (depth_spread_weight > 0)
                  ) -> tuple[_Terms, Tensor]:
         """Per-hypothesis loss terms of a rendering of ``ray_batch(which, pix)``, and the
-        composited colours ``[A, n, 3]``."""
+        composited colours ``[A, n, 3]``.  Several views: each term is the sum over the
+        views of that view's own term (its means over its own pixels)."""
+        if self.view_pixels is not None:
+            return self._view_terms(rgb, alpha, t, pix, spread)
+        return self._single_terms(rgb, alpha, t, pix, spread)
+
+    def _single_terms(self, rgb: Tensor, alpha: Tensor, t: Tensor, pix: Tensor, spread: Tensor | None
+                      ) -> tuple[_Terms, Tensor]:
+        """``terms_of``'s arithmetic on one view's pixels ``pix``."""
         inside = self.inside_all[pix].to(self.dtype)  # [n]
         pred = rgb + (1 - alpha[..., None]) * self.background  # [A, n, 3]
         n_in = inside.sum().clamp_min(1.0)
@@ -907,6 +998,23 @@ class NerfelInversion(Problem):
             spread_mean = (spread * inside).sum(-1) / n_in
             total = total + c.depth_spread_weight * spread_mean
         return _Terms(total=total, photometric=photo, alpha=alpha_err, depth=depth, spread=spread_mean), pred
+
+    def _view_terms(self, rgb: Tensor, alpha: Tensor, t: Tensor, pix: Tensor, spread: Tensor | None
+                    ) -> tuple[_Terms, Tensor]:
+        """``terms_of`` over several views: one crop's terms per view, summed."""
+        view = self.crop.view[pix]
+        parts = []
+        for v in range(self.crop.n_views):
+            m = view == v
+            if bool(m.any()):
+                parts.append(self._single_terms(rgb[:, m], alpha[:, m], t[:, m], pix[m],
+                                                None if spread is None else spread[:, m])[0])
+        pred = rgb + (1 - alpha[..., None]) * self.background
+        total = torch.stack([q.total for q in parts]).sum(0)
+        spread_sum = None if parts[0].spread is None else torch.stack([q.spread for q in parts]).sum(0)
+        return _Terms(total=total, photometric=torch.stack([q.photometric for q in parts]).sum(0),
+                      alpha=torch.stack([q.alpha for q in parts]).sum(0),
+                      depth=torch.stack([q.depth for q in parts]).sum(0), spread=spread_sum), pred
 
     def spread_of(self, out: Any, A: int, pix: Tensor,  # [n]
                   ) -> Tensor | None:
@@ -1060,11 +1168,14 @@ def _patch_images(inv: NerfelInversion) -> PatchImages:
     H, S = inv.n_hypotheses, inv.crop.size
     out, pred, pix = inv.last["render"]
     which = inv.last["which"]
+    if inv.crop.view is not None:  # several views: the images show the reference's crop
+        ref = pix < S * S
+        pred, pix = pred[:, ref], pix[ref]
     rendered = torch.zeros(H, S * S, 3, dtype=torch.float64)
     mask = torch.zeros(H, S * S, dtype=torch.bool)
     rendered[which[:, None], pix[None, :]] = pred.detach().double()
     mask[which[:, None], pix[None, :]] = True
-    observed = inv.target_all.double()[None].expand(H, -1, -1)
+    observed = inv.target_all[:S * S].double()[None].expand(H, -1, -1)
     residual = torch.where(mask[..., None], rendered - observed, torch.zeros_like(rendered))
     v, u = torch.meshgrid(torch.arange(S, dtype=torch.float64), torch.arange(S, dtype=torch.float64), indexing="ij")
     uv = torch.stack([u, v], -1)[None].expand(H, S, S, 2)
@@ -1344,6 +1455,10 @@ def inversion_key(model_digest: str, crop: ReferenceCrop, config: InversionConfi
                          "radius": float(crop.radius)}, sort_keys=True).encode())
     for name in ("rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop"):
         feed_digest(h, name, getattr(crop, name))
+    if crop.view is not None:  # several views (one view: the key of the results stored before them)
+        for name in ("rays_o", "view"):
+            feed_digest(h, name, getattr(crop, name))
+        h.update(json.dumps({"views": list(crop.views)}).encode())
     feed_digest(h, "up_cam", None if up_cam is None else torch.as_tensor(up_cam, dtype=torch.float64).reshape(3))
     return h.hexdigest()
 
@@ -1374,7 +1489,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
                      up_cam: Tensor | None = None,  # [3]
                      observers: Sequence[Any] = (), progress: bool = False,
                      skip_unusable: bool = False, memo: Any = None,
-                     batch: bool = False) -> list[InversionResult | ValueError]:
+                     batch: bool = False, views: Any = None) -> list[InversionResult | ValueError]:
     """Invert one Nerfel per keypoint with a trained ``NerfelModel`` (``nerfels.train.load_model``).
 
     Nerfel ``i`` of the events is keypoint ``i``; seeds are ``config.seed + i``.  A
@@ -1390,6 +1505,11 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     always when an observer listens: it streams each Nerfel's steps).  Off by default:
     on the CPU the batch costs the same CPU seconds as the Nerfels one by one (the
     decoder's arithmetic dominates, not the calls; docs/results.md section 3.19).
+    ``views``: None (each Nerfel from its reference crop alone), or a callable
+    ``views(i, crop) -> ReferenceCrop`` giving keypoint ``i``'s crop stacked with its
+    crops in other frames (``stack_views``; the crop itself when no other frame sees it):
+    the Nerfel is then fitted to every view's crop (the loss summed over the views;
+    ``nerfels.methods.views``, docs/results.md §3.83).
     """
     from nerfels.progress import progress as progress_bar
 
@@ -1406,6 +1526,8 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
             t0 = time.perf_counter()
             crop = reference_crop(rgb, depth, camera, xy[i], float(z[i]), model.radius, config.crop_size,
                                   antialias=config.antialias)
+            if views is not None:
+                crop = views(i, crop)
             cfg = config.replace(seed=config.seed + i)
             key = None if memo is None else inversion_key(memo.model_digest, crop, cfg, up_cam)
             found = None if key is None else memo.get(key)
@@ -1439,7 +1561,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     return out
 
 
-__all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "initial_poses",
+__all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "stack_views", "initial_poses",
            "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "invert_nerfels", "depth_pose",
            "fit_texture",
            "fit_texture_weights", "frozen_samples", "FrozenSamples", "mean_code",
