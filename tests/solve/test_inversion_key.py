@@ -32,6 +32,8 @@ def _changed(value):
         out = value.copy()
         out.reshape(-1)[0] += 1
         return out
+    if isinstance(value, tuple):
+        return value + ("another",)
     return value * 1.5
 
 
@@ -41,11 +43,29 @@ def test_each_input_changed_alone_changes_the_key():
     key = inversion_key("model-a", crop, cfg, up)
     assert key == inversion_key("model-a", _crop(), InversionConfig(), up.clone())  # equal inputs, equal keys
     fields = [f.name for f in dataclasses.fields(crop)]
-    assert set(fields) == {"rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop", "radius"}
-    for name in fields:
+    several = {"rays_o", "view", "views"}  # a stacked crop's (several views; None / () for one view)
+    assert set(fields) == {"rgb", "depth", "mask", "classes", "rays_d", "center_cam", "K_crop", "radius"} | several
+    for name in [f for f in fields if f not in several]:
         moved = dataclasses.replace(crop, **{name: _changed(getattr(crop, name))})
         assert inversion_key("model-a", moved, cfg, up) != key, name
     assert inversion_key("model-b", crop, cfg, up) != key
     assert inversion_key("model-a", crop, dataclasses.replace(cfg, seed=cfg.seed + 1), up) != key
     assert inversion_key("model-a", crop, cfg, torch.tensor([0.0, 0.0, 1.0], dtype=torch.float64)) != key
     assert inversion_key("model-a", crop, cfg, None) != key
+
+
+def test_each_input_of_a_stacked_crop_changed_alone_changes_the_key():
+    """Several views (``stack_views``): every field, the other views' origins, view indices
+    and frame names included, changed alone gives another key, and the stacked crop's key is
+    not its reference view's."""
+    from nerfels.solve.inversion import stack_views
+
+    T = np.eye(4)
+    T[:3, 3] = [0.2, 0.0, 0.05]
+    crop, cfg = stack_views([_crop(), _crop()], [np.eye(4), T], ("a", "b")), InversionConfig()
+    key = inversion_key("model-a", crop, cfg)
+    assert key == inversion_key("model-a", stack_views([_crop(), _crop()], [np.eye(4), T], ("a", "b")), cfg)
+    assert key != inversion_key("model-a", crop.reference_view(), cfg)
+    for f in dataclasses.fields(crop):
+        moved = dataclasses.replace(crop, **{f.name: _changed(getattr(crop, f.name))})
+        assert inversion_key("model-a", moved, cfg) != key, f.name

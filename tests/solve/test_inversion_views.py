@@ -226,3 +226,4 @@ def test_the_query_is_never_a_candidate_and_a_planted_query_is_refused(room):
         choose_views(*args, candidate_frames(names, ref, query, 1) + [query], *rest)
     with pytest.raises(ValueError, match="query"):
         choose_views(*args, [query], *rest)
+
