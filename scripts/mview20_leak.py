@@ -1,6 +1,6 @@
 """Leakage of the training Nerfels into a `nerfels-known` run (docs/results.md §3.83, step 1).
 
-    python scripts/mview20_leak.py MINED.npz RUN [RUN...] [--pnp PNP_RUN]
+    python scripts/mview20_leak.py MINED.npz RUN [RUN...] [--pnp PNP_RUN] [--min-selected N]
 
 For every pair of each run: how many of the Nerfels it selected (`extras.nerfel_index`) had a
 crop in the query frame in the mined set (training or held out): those codes and canonical
@@ -40,6 +40,7 @@ def main() -> None:
     ap.add_argument("mined")
     ap.add_argument("runs", nargs="+")
     ap.add_argument("--pnp", default=None, help="a PnP run's results.json, for its medians on the same pairs")
+    ap.add_argument("--min-selected", type=int, default=12, help="also split the pairs by this many selected Nerfels")
     a = ap.parse_args()
     pnp = {}
     if a.pnp:
@@ -52,7 +53,9 @@ def main() -> None:
         for r in rows:
             print(f"| {r['ref']} | {r['query']} | {r['n']} | {r['train']} / {r['val']} | {r['r']:.3f} | {100 * r['t']:.2f} |")
         groups = {"all": rows, "clean (no selected Nerfel has a crop in the query)": [r for r in rows if r["train"] + r["val"] == 0],
-                  "affected": [r for r in rows if r["train"] + r["val"] > 0]}
+                  "affected": [r for r in rows if r["train"] + r["val"] > 0],
+                  f"at least {a.min_selected} selected": [r for r in rows if r["n"] >= a.min_selected],
+                  f"fewer than {a.min_selected} selected": [r for r in rows if r["n"] < a.min_selected]}
         print(f"\nquery frames in the mined set: {sum(r['query_mined'] for r in rows)} of {len(rows)}")
         for g, rs in groups.items():
             ok = [r for r in rs if r["ok"]]

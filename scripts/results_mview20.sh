@@ -40,3 +40,48 @@ for K in 3 5; do
   ev $R/seed0-k$K-gt $HOLO "${COMMON[@]}" --method nerfels --model $SEED0 "${VIEWS[@]}" --option inversion_views=$K "${GT[@]}"
 done
 stage gt
+
+# pair by pair against each model's own K = 1, and the two models' means (K against K = 1)
+K1_SHIPPED=/work/runs15-saved/bstH/bH/nrf24-bp-gt
+K1_SEED0=/work/runs19-saved/seeds19/s19/ev/seed0-nrf24-bp-gt
+cmp() { PYTHONPATH=$PWD "$PY" -m nerfels.cli compare "$@" --overwrite > /dev/null; }
+for K in 3 5; do
+  cmp $R/shipped-k$K-gt --baseline $K1_SHIPPED --line 0.75 --out $R/cmp/shipped-k$K-vs-k1
+  cmp $R/seed0-k$K-gt --baseline $K1_SEED0 --line 0.75 --out $R/cmp/seed0-k$K-vs-k1
+  cmp $R/shipped-k$K-gt $R/seed0-k$K-gt --baseline /work/runs9/base/H-pnp --line 0.75 --out $R/cmp/k$K-pnp
+  PYTHONPATH=$PWD "$PY" scripts/mean_ends.py $HOLO $R/shipped-k$K-gt $R/seed0-k$K-gt --vs $K1_SHIPPED $K1_SEED0 \
+    --json $R/mean-k$K-vs-k1.json > $R/mean-k$K-vs-k1.txt
+done
+cmp $R/known-shipped-gt $R/known-seed0-gt --baseline /work/runs9/base/H-pnp --line 0.75 --out $R/cmp/known-pnp
+"$PY" scripts/mview20_views.py $R/{shipped,seed0}-k{3,5}-gt/results.json > $R/views.txt
+for m in shipped seed0; do
+  "$PY" scripts/mview20_leak.py /work/runs18/tex/holo.mined.npz $R/known-$m-gt/results.json \
+    --pnp /work/runs9/base/H-pnp/results.json > $R/leak-$m.txt
+done
+stage cmp
+
+# goal 2: the defaults from PnP with the better K (KBEST), the shipped model
+KBEST=${KBEST:-3}
+ev $R/check/shipped-k1-def-first3 $HOLO "${FIRST3[@]}" --method nerfels --model $SHIPPED --inversion-cache /work/cache/inv-hololens
+samepose $R/check/shipped-k1-def-first3 /work/runs15-saved/bstH/bH/nrf24-bp-def | tee $R/check/shipped-def.txt
+ev $R/shipped-k$KBEST-def $HOLO "${COMMON[@]}" --method nerfels --model $SHIPPED "${VIEWS[@]}" --option inversion_views=$KBEST
+cmp $R/shipped-k$KBEST-def --baseline /work/runs15-saved/bstH/bH/nrf24-bp-def --line 0.85 --out $R/cmp/shipped-k$KBEST-def-vs-k1
+cmp $R/shipped-k$KBEST-def --baseline /work/runs9/base/H-pnp --line 0.85 --out $R/cmp/shipped-k$KBEST-def-pnp
+stage def
+
+# the exact room (synth-20: no error in the file poses, so only the inversion can differ): K = 1 check, K = KBEST
+ROOM=/work/runs9/demo-room
+RCOMMON=(--pairs /work/runs9/pairs/synth-20.csv --features sift --match-cache /work/cache/demo-room-sift --workers 1
+         --threads 1 --no-progress --option n_select=24 --option brightness=patch --option robust_photo=student-t)
+head -4 /work/runs9/pairs/synth-20.csv > $R/synth-20-first3.csv
+RFIRST3=("${RCOMMON[@]}")
+RFIRST3[1]=$R/synth-20-first3.csv
+ev $R/check/room-k1-first3 $ROOM "${RFIRST3[@]}" --method nerfels --model assets/demo/model.pt \
+  --inversion-cache /work/cache/inv-room "${GT[@]}"
+samepose $R/check/room-k1-first3 /work/runs15-saved/bstR/bstR/R-nrf24-bp-gt | tee $R/check/room.txt
+ev $R/room-k$KBEST-gt $ROOM "${RCOMMON[@]}" --method nerfels --model assets/demo/model.pt \
+  --option inversion_views_dataset=$ROOM --inversion-cache $R/inv-views --option inversion_views=$KBEST "${GT[@]}"
+cmp $R/room-k$KBEST-gt --baseline /work/runs15-saved/bstR/bstR/R-nrf24-bp-gt --line 0.75 --out $R/cmp/room-k$KBEST-vs-k1
+cmp $R/room-k$KBEST-gt /work/runs15-saved/bstR/bstR/R-nrf24-bp-gt --baseline /work/runs9/base/R-pnp --line 0.75 --out $R/cmp/room-pnp
+"$PY" scripts/mview20_views.py $R/room-k$KBEST-gt/results.json >> $R/views.txt
+stage room
