@@ -4,7 +4,7 @@
 
 Inverts the first M Nerfels RUN's pair N selected (`extras.selected`, the reference depth at each)
 with the `nerfels` method's own inversion config for MODEL, once per K of `--views`
-(`nerfels.methods.views`, the pair's query and its window excluded), no memo, and prints the
+(`nerfels.methods.nerfels.choose_views`, the pair's query and its window excluded), no memo, and prints the
 thread CPU seconds per Nerfel and the views each got (one torch thread).
 """
 
@@ -22,7 +22,7 @@ def main() -> None:
     from nerfels.geometry import PinholeCamera
     from nerfels.data.collection import open_dataset
     from nerfels.methods.nerfels import PATCH_DEFAULTS, inversion_config
-    from nerfels.methods.views import ViewConfig, ViewSource
+    from nerfels.methods.nerfels import ViewConfig, ViewSource
     from nerfels.solve.inversion import invert_keypoints
     from nerfels.train import load_model
 

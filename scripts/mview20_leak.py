@@ -51,8 +51,10 @@ def main() -> None:
         print("| ref | query | selected | trained on the query (train / held-out only) | R (deg) | t (cm) |")
         print("|---|---|---|---|---|---|")
         for r in rows:
-            print(f"| {r['ref']} | {r['query']} | {r['n']} | {r['train']} / {r['val']} | {r['r']:.3f} | {100 * r['t']:.2f} |")
-        groups = {"all": rows, "clean (no selected Nerfel has a crop in the query)": [r for r in rows if r["train"] + r["val"] == 0],
+            print(f"| {r['ref']} | {r['query']} | {r['n']} | {r['train']} / {r['val']} | {r['r']:.3f} "
+                  f"| {100 * r['t']:.2f} |")
+        groups = {"all": rows,
+                  "clean (no selected Nerfel has a crop in the query)": [r for r in rows if r["train"] + r["val"] == 0],
                   "affected": [r for r in rows if r["train"] + r["val"] > 0],
                   f"at least {a.min_selected} selected": [r for r in rows if r["n"] >= a.min_selected],
                   f"fewer than {a.min_selected} selected": [r for r in rows if r["n"] < a.min_selected]}
@@ -68,8 +70,8 @@ def main() -> None:
             if pnp and both:
                 pr = np.median([pnp[(r["ref"], r["query"])]["r_err_deg"] for r in both])
                 pt = np.median([pnp[(r["ref"], r["query"])]["t_err_m"] for r in both])
-                line += (f"; PnP on them {pr:.3f} deg / {100 * pt:.2f} cm "
-                         f"({np.median([r['r'] for r in both]) / pr:.2f}x / {np.median([r['t'] for r in both]) / pt:.2f}x)")
+                mr, mt = np.median([r["r"] for r in both]), np.median([r["t"] for r in both])
+                line += f"; PnP on them {pr:.3f} deg / {100 * pt:.2f} cm ({mr / pr:.2f}x / {mt / pt:.2f}x)"
             print(line)
         print()
 

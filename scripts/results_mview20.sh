@@ -85,3 +85,8 @@ cmp $R/room-k$KBEST-gt --baseline /work/runs15-saved/bstR/bstR/R-nrf24-bp-gt --l
 cmp $R/room-k$KBEST-gt /work/runs15-saved/bstR/bstR/R-nrf24-bp-gt --baseline /work/runs9/base/R-pnp --line 0.75 --out $R/cmp/room-pnp
 "$PY" scripts/mview20_views.py $R/room-k$KBEST-gt/results.json >> $R/views.txt
 stage room
+
+# 4. the inversion's CPU per Nerfel against K (thread CPU seconds, no memo), pair 00031 -> 00035's first 8 Nerfels
+timed $R cost "$PY" scripts/mview20_cost.py $HOLO $SHIPPED $R/shipped-k3-gt/results.json --pair 4 --nerfels 8 \
+  --views 1,3,5 | tee $R/cost.txt
+stage cost

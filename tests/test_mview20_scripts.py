@@ -22,7 +22,8 @@ def test_leaks_counts_the_selected_nerfels_trained_on_the_query(tmp_path):
     run = {"pairs": [
         {"ref": "a", "query": "b", "status": "ok", "r_err_deg": 0.1, "t_err_m": 0.01,
          "extras": {"nerfel_index": [0, 1, 2, 3]}},
-        {"ref": "a", "query": "c", "status": "ok", "r_err_deg": 0.2, "t_err_m": 0.02, "extras": {"nerfel_index": [0, 1]}},
+        {"ref": "a", "query": "c", "status": "ok", "r_err_deg": 0.2, "t_err_m": 0.02,
+         "extras": {"nerfel_index": [0, 1]}},
         {"ref": "a", "query": "z", "status": "ok", "r_err_deg": 0.3, "t_err_m": 0.03, "extras": {"nerfel_index": [3]}}]}
     (tmp_path / "r.json").write_text(json.dumps(run))
     rows = load_script("mview20_leak").leaks(str(tmp_path / "m.npz"), str(tmp_path / "r.json"))

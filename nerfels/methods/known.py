@@ -43,7 +43,6 @@ frames), ``n_selected``, ``nerfel_index`` (training indices of the selected Nerf
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -51,7 +50,9 @@ import numpy as np
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError
 from nerfels.methods.base import MethodContext
-from nerfels.methods.nerfels import PATCH_DEFAULTS, NerfelSource
+# the visibility test lives beside the nerfels method, which uses it for a Nerfel's other views too
+from nerfels.methods.nerfels import (FOOTPRINT_GRID, PATCH_DEFAULTS, VISIBLE_SHARE, NerfelSource, VisibleNerfels,
+                                     _pixels_in_image, footprint_points, footprint_share, visible_nerfels)
 from nerfels.methods.refine import PatchStage, register_patch_method
 from nerfels.methods.stages import PairFailed
 
@@ -59,117 +60,8 @@ KNOWN_DEFAULTS: dict[str, Any] = {
     **{k: PATCH_DEFAULTS[k] for k in ("renderer", "bake_resolution", "patch_size", "render_coarse", "render_fine",
                                       "mlp_view", "bake_colour", "bake_density", "view_from")},
     "visible_depth_tol": 0.1,
-    "visible_share": 0.5,
+    "visible_share": VISIBLE_SHARE,
 }
-FOOTPRINT_GRID = 7  # footprint_points: a 7 x 7 grid over the square around the disc, 29 points in it
-
-
-@dataclass(frozen=True, eq=False)
-class VisibleNerfels:
-    """Training Nerfels visible in a reference frame (module docstring, step 2).
-
-    Attributes:
-        index: ``[K]`` int64 indices into the model's Nerfels (codes, frames).
-        xy_ref: ``[K, 2]`` their centres' reference pixels.
-        depth: ``[K]`` their centres' z in the reference camera (metres).
-        T_ref_nerfel: ``[K, 4, 4]`` float64 canonical frames in the reference camera.
-    """
-
-    index: np.ndarray  # [K]
-    xy_ref: np.ndarray  # [K, 2]
-    depth: np.ndarray  # [K]
-    T_ref_nerfel: np.ndarray  # [K, 4, 4]
-
-    def subset(self, keep: np.ndarray) -> "VisibleNerfels":
-        """The rows ``keep`` (bool ``[K]`` or indices)."""
-        return VisibleNerfels(self.index[keep], self.xy_ref[keep], self.depth[keep], self.T_ref_nerfel[keep])
-
-
-def footprint_points(centres: np.ndarray,  # [N, 3] sphere centres in the camera frame, z > 0
-                     radius: float, grid: int = FOOTPRINT_GRID) -> np.ndarray:
-    """``[N, S, 3]`` points of each sphere's cross-section facing the camera: the disc of
-    ``radius`` through the centre, perpendicular to the ray to it, sampled by the points of
-    a ``grid x grid`` grid over its bounding square that lie in it (``S = 29`` for 7).
-    Every point is inside the sphere, so its pixel's ray meets the sphere: the pixels are
-    the patch's footprint in that camera."""
-    c = np.asarray(centres, np.float64).reshape(-1, 3)
-    view = c / np.linalg.norm(c, axis=1, keepdims=True)  # [N, 3]
-    e1 = np.cross(np.array([0.0, 1.0, 0.0]), view)  # (v_z, 0, -v_x): non-zero for v_z > 0
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(view, e1)
-    s = np.linspace(-1.0, 1.0, grid)
-    ss, tt = np.meshgrid(s, s, indexing="ij")
-    disc = (ss * ss + tt * tt) <= 1.0 + 1e-12
-    ss, tt = ss[disc], tt[disc]  # [S]
-    return c[:, None, :] + radius * (ss[None, :, None] * e1[:, None, :] + tt[None, :, None] * e2[:, None, :])
-
-
-def _pixels_in_image(P: np.ndarray,  # [..., 3] in the camera, z > 0 where it matters
-                     K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
-    """``(uv [..., 2], inside [...])``: the pinhole pixels of camera points ``P`` and whether
-    each one's nearest pixel is in a ``width`` x ``height`` image (``-0.5 <= u < W - 0.5``)."""
-    uv = P[..., :2] / P[..., 2:3] * np.diag(K)[:2] + K[:2, 2]
-    inside = (uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5)
-    return uv, inside
-
-
-def _depth_at_nearest(uv: np.ndarray, depth: np.ndarray) -> np.ndarray:  # [..., 2], [H, W] -> [...]
-    """The depth map's value (float64) at each ``uv``'s nearest pixel, clipped into the image
-    (read it only where ``_pixels_in_image`` says inside)."""
-    H, W = depth.shape
-    ui = np.clip(np.round(uv[..., 0]), 0, W - 1).astype(np.int64)
-    vi = np.clip(np.round(uv[..., 1]), 0, H - 1).astype(np.int64)
-    return depth[vi, ui].astype(np.float64)
-
-
-def footprint_share(centres: np.ndarray,  # [N, 3] in the reference camera, z > radius
-                    K: np.ndarray, depth_ref: np.ndarray,  # [3, 3], [H, W] metres, 0 = invalid
-                    radius: float, depth_tol: float) -> np.ndarray:
-    """``[N]`` the share of each footprint's samples (``footprint_points``, at their nearest
-    pixels inside the image with valid depth) whose surface is not in front of the sphere:
-    depth ``>= z - radius - depth_tol`` (no point of the sphere is nearer than ``z - radius``).
-    1 where no sample has a valid depth (the centre's own test decides)."""
-    H, W = depth_ref.shape
-    uv, inside = _pixels_in_image(footprint_points(centres, radius), K, W, H)  # [N, S, 2], [N, S]
-    d = _depth_at_nearest(uv, depth_ref)  # [N, S]
-    known = inside & (d > 0)
-    seen = known & (d >= np.asarray(centres, np.float64)[:, 2:3] - radius - depth_tol)
-    n = known.sum(1)
-    return np.where(n > 0, seen.sum(1) / np.maximum(n, 1), 1.0)
-
-
-def visible_nerfels(T_world_nerfel: np.ndarray,  # [N, 4, 4]
-                    T_world_ref: np.ndarray,  # [4, 4]
-                    K: np.ndarray,  # [3, 3] reference intrinsics
-                    depth_ref: np.ndarray,  # [H, W] metres, 0 = invalid
-                    radius: float, depth_tol: float, share: float = KNOWN_DEFAULTS["visible_share"]) -> VisibleNerfels:
-    """The Nerfels whose centre is in front (``z > 1.05 radius``), inside the reference
-    image and within ``depth_tol`` of the reference depth at its nearest pixel, and at
-    least ``share`` of whose footprint is not behind a nearer surface (``footprint_share``;
-    ``share=0``: the centre alone, the test before session 10)."""
-    from nerfels.geometry.numpy_ops import invert_pose
-
-    T_wn = np.asarray(T_world_nerfel, np.float64)
-    depth_ref = np.asarray(depth_ref)
-    if T_wn.ndim != 3 or T_wn.shape[1:] != (4, 4) or depth_ref.ndim != 2:
-        raise ValueError(f"visible_nerfels: need T_world_nerfel [N, 4, 4] and depth_ref [H, W], got "
-                         f"{T_wn.shape} and {depth_ref.shape}")
-    H, W = depth_ref.shape
-    T_rn = invert_pose(np.asarray(T_world_ref, np.float64)) @ T_wn  # [N, 4, 4]
-    c = T_rn[:, :3, 3]  # [N, 3] centres in the reference camera
-    z = c[:, 2]
-    front = z > 1.05 * radius
-    zs = np.where(front, z, 1.0)  # no division by ~0 behind the camera
-    uv, inside = _pixels_in_image(np.column_stack([c[:, :2], zs]), K, W, H)  # [N, 2], [N]
-    inside &= front
-    d = _depth_at_nearest(uv, depth_ref)  # [N] the surface seen at the centre's pixel
-    keep = inside & (d > 0) & (np.abs(d - z) <= depth_tol)
-    if share > 0 and keep.any():
-        keep[keep] = footprint_share(c[keep], K, depth_ref, radius, depth_tol) >= share
-    idx = np.flatnonzero(keep)
-    return VisibleNerfels(idx.astype(np.int64), uv[idx], z[idx], T_rn[idx])
-
-
 def select_known_nerfels(vis: VisibleNerfels, T_query_ref_init: np.ndarray,  # [4, 4]
                          width_query: int, height_query: int, K_query: np.ndarray,  # [3, 3]
                          anchors_ref: np.ndarray,  # [M, 2] PnP-inlier reference keypoints

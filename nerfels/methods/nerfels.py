@@ -98,7 +98,7 @@ the refinement then start from; ``regrid``, ``regrid_tol_deg``, ``regrid_tol_m``
   the Nerfel's centre, with their file poses and depth, never the query nor a frame within
   ``inversion_views_exclude`` (4) sequence positions of it, within
   ``inversion_views_max_deg`` (30) of the reference's view and passing the visibility test
-  at ``inversion_views_depth_tol`` (0.1 m; ``nerfels.methods.views``); the loss summed over
+  at ``inversion_views_depth_tol`` (0.1 m; ``choose_views``); the loss summed over
   the views (``nerfels.solve.inversion.stack_views``), ``extras["inversion_views"]`` the
   frames of each Nerfel (docs/results.md §3.83).
 
@@ -119,11 +119,14 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
+from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from nerfels._config import Config, check_fields
 from nerfels.data.frame import Frame
 from nerfels.errors import ConfigError, did_you_mean
 from nerfels.methods.base import MethodContext, load_method_model
@@ -154,11 +157,11 @@ PATCH_DEFAULTS: dict[str, Any] = {
     "inversion_coarse": -1, "inversion_fine": -1, "inversion_crop_size": -1, "inversion_step_coarse": -1,
     "inversion_texture_res": -1, "inversion_texture_iters": -1, "inversion_depth_weight": -1.0,
     "inversion_depth_spread": -1.0, "inversion_lr_code": -1.0, "inversion_code_init": "", "use_up": True,
-    # several views per Nerfel (nerfels.methods.views, docs/results.md §3.83); 1: the reference crop alone
+    # several views per Nerfel (ViewSource below, docs/results.md §3.83); 1: the reference crop alone
     "inversion_views": 1, "inversion_views_dataset": "", "inversion_views_exclude": 4,
     "inversion_views_max_deg": 30.0, "inversion_views_depth_tol": 0.1,
 }
-# the options of nerfels.methods.views.ViewConfig's fields
+# the options of nerfels.methods.nerfels.ViewConfig's fields
 VIEW_OPTIONS = {"inversion_views": "views", "inversion_views_exclude": "exclude", "inversion_views_max_deg": "max_deg",
                 "inversion_views_depth_tol": "depth_tol"}
 
@@ -270,8 +273,6 @@ class NerfelSource(PatchSource):
         self.pe_alphas = self._pe_alphas(options)
         self.views = None  # the other frames of each Nerfel (inversion_views > 1)
         if "inversion_views" in self.options:
-            from nerfels.methods.views import ViewConfig, ViewSource
-
             try:
                 vcfg = ViewConfig(**{f: self.options[k] for k, f in VIEW_OPTIONS.items()})
             except (ValueError, TypeError) as exc:
@@ -440,5 +441,321 @@ class NerfelSource(PatchSource):
         return out
 
 
+# ------------------------------------------------------------------ where a Nerfel is seen
+# The visibility test of a sphere in a frame (``nerfels-known``'s, reused for the other views below).
+
+VISIBLE_SHARE = 0.5  # nerfels-known's visible_share
+FOOTPRINT_GRID = 7  # footprint_points: a 7 x 7 grid over the square around the disc, 29 points in it
+
+
+@dataclass(frozen=True, eq=False)
+class VisibleNerfels:
+    """Training Nerfels visible in a reference frame (``nerfels.methods.known``, step 2).
+
+    Attributes:
+        index: ``[K]`` int64 indices into the model's Nerfels (codes, frames).
+        xy_ref: ``[K, 2]`` their centres' reference pixels.
+        depth: ``[K]`` their centres' z in the reference camera (metres).
+        T_ref_nerfel: ``[K, 4, 4]`` float64 canonical frames in the reference camera.
+    """
+
+    index: np.ndarray  # [K]
+    xy_ref: np.ndarray  # [K, 2]
+    depth: np.ndarray  # [K]
+    T_ref_nerfel: np.ndarray  # [K, 4, 4]
+
+    def subset(self, keep: np.ndarray) -> "VisibleNerfels":
+        """The rows ``keep`` (bool ``[K]`` or indices)."""
+        return VisibleNerfels(self.index[keep], self.xy_ref[keep], self.depth[keep], self.T_ref_nerfel[keep])
+
+
+def footprint_points(centres: np.ndarray,  # [N, 3] sphere centres in the camera frame, z > 0
+                     radius: float, grid: int = FOOTPRINT_GRID) -> np.ndarray:
+    """``[N, S, 3]`` points of each sphere's cross-section facing the camera: the disc of
+    ``radius`` through the centre, perpendicular to the ray to it, sampled by the points of
+    a ``grid x grid`` grid over its bounding square that lie in it (``S = 29`` for 7).
+    Every point is inside the sphere, so its pixel's ray meets the sphere: the pixels are
+    the patch's footprint in that camera."""
+    c = np.asarray(centres, np.float64).reshape(-1, 3)
+    view = c / np.linalg.norm(c, axis=1, keepdims=True)  # [N, 3]
+    e1 = np.cross(np.array([0.0, 1.0, 0.0]), view)  # (v_z, 0, -v_x): non-zero for v_z > 0
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(view, e1)
+    s = np.linspace(-1.0, 1.0, grid)
+    ss, tt = np.meshgrid(s, s, indexing="ij")
+    disc = (ss * ss + tt * tt) <= 1.0 + 1e-12
+    ss, tt = ss[disc], tt[disc]  # [S]
+    return c[:, None, :] + radius * (ss[None, :, None] * e1[:, None, :] + tt[None, :, None] * e2[:, None, :])
+
+
+def _pixels_in_image(P: np.ndarray,  # [..., 3] in the camera, z > 0 where it matters
+                     K: np.ndarray, width: int, height: int) -> tuple[np.ndarray, np.ndarray]:
+    """``(uv [..., 2], inside [...])``: the pinhole pixels of camera points ``P`` and whether
+    each one's nearest pixel is in a ``width`` x ``height`` image (``-0.5 <= u < W - 0.5``)."""
+    uv = P[..., :2] / P[..., 2:3] * np.diag(K)[:2] + K[:2, 2]
+    inside = (uv[..., 0] >= -0.5) & (uv[..., 0] < width - 0.5) & (uv[..., 1] >= -0.5) & (uv[..., 1] < height - 0.5)
+    return uv, inside
+
+
+def _depth_at_nearest(uv: np.ndarray, depth: np.ndarray) -> np.ndarray:  # [..., 2], [H, W] -> [...]
+    """The depth map's value (float64) at each ``uv``'s nearest pixel, clipped into the image
+    (read it only where ``_pixels_in_image`` says inside)."""
+    H, W = depth.shape
+    ui = np.clip(np.round(uv[..., 0]), 0, W - 1).astype(np.int64)
+    vi = np.clip(np.round(uv[..., 1]), 0, H - 1).astype(np.int64)
+    return depth[vi, ui].astype(np.float64)
+
+
+def footprint_share(centres: np.ndarray,  # [N, 3] in the reference camera, z > radius
+                    K: np.ndarray, depth_ref: np.ndarray,  # [3, 3], [H, W] metres, 0 = invalid
+                    radius: float, depth_tol: float) -> np.ndarray:
+    """``[N]`` the share of each footprint's samples (``footprint_points``, at their nearest
+    pixels inside the image with valid depth) whose surface is not in front of the sphere:
+    depth ``>= z - radius - depth_tol`` (no point of the sphere is nearer than ``z - radius``).
+    1 where no sample has a valid depth (the centre's own test decides)."""
+    H, W = depth_ref.shape
+    uv, inside = _pixels_in_image(footprint_points(centres, radius), K, W, H)  # [N, S, 2], [N, S]
+    d = _depth_at_nearest(uv, depth_ref)  # [N, S]
+    known = inside & (d > 0)
+    seen = known & (d >= np.asarray(centres, np.float64)[:, 2:3] - radius - depth_tol)
+    n = known.sum(1)
+    return np.where(n > 0, seen.sum(1) / np.maximum(n, 1), 1.0)
+
+
+def visible_nerfels(T_world_nerfel: np.ndarray,  # [N, 4, 4]
+                    T_world_ref: np.ndarray,  # [4, 4]
+                    K: np.ndarray,  # [3, 3] reference intrinsics
+                    depth_ref: np.ndarray,  # [H, W] metres, 0 = invalid
+                    radius: float, depth_tol: float, share: float = VISIBLE_SHARE) -> VisibleNerfels:
+    """The Nerfels whose centre is in front (``z > 1.05 radius``), inside the reference
+    image and within ``depth_tol`` of the reference depth at its nearest pixel, and at
+    least ``share`` of whose footprint is not behind a nearer surface (``footprint_share``;
+    ``share=0``: the centre alone, the test before session 10)."""
+    from nerfels.geometry.numpy_ops import invert_pose
+
+    T_wn = np.asarray(T_world_nerfel, np.float64)
+    depth_ref = np.asarray(depth_ref)
+    if T_wn.ndim != 3 or T_wn.shape[1:] != (4, 4) or depth_ref.ndim != 2:
+        raise ValueError(f"visible_nerfels: need T_world_nerfel [N, 4, 4] and depth_ref [H, W], got "
+                         f"{T_wn.shape} and {depth_ref.shape}")
+    H, W = depth_ref.shape
+    T_rn = invert_pose(np.asarray(T_world_ref, np.float64)) @ T_wn  # [N, 4, 4]
+    c = T_rn[:, :3, 3]  # [N, 3] centres in the reference camera
+    z = c[:, 2]
+    front = z > 1.05 * radius
+    zs = np.where(front, z, 1.0)  # no division by ~0 behind the camera
+    uv, inside = _pixels_in_image(np.column_stack([c[:, :2], zs]), K, W, H)  # [N, 2], [N]
+    inside &= front
+    d = _depth_at_nearest(uv, depth_ref)  # [N] the surface seen at the centre's pixel
+    keep = inside & (d > 0) & (np.abs(d - z) <= depth_tol)
+    if share > 0 and keep.any():
+        keep[keep] = footprint_share(c[keep], K, depth_ref, radius, depth_tol) >= share
+    idx = np.flatnonzero(keep)
+    return VisibleNerfels(idx.astype(np.int64), uv[idx], z[idx], T_rn[idx])
+
+
+# ------------------------------------------------------------------ a Nerfel's other views
+# Other frames of a Nerfel's sphere, for an inversion fitted to several views (docs/results.md §3.83).
+#
+# The ``nerfels`` method inverts each selected Nerfel from its reference crop alone.  With the
+# option ``inversion_views=K`` (K > 1) each Nerfel is fitted to its crop in the reference
+# *and* in up to ``K - 1`` other frames of the dataset (``inversion_views_dataset``) that see
+# its centre, with those frames' poses and depth from the dataset's files (the training's
+# crops were placed the same way: ``nerfels mine``).  Which frames:
+#
+# 1. **Candidates** (``candidate_frames``): every frame of the sequence but the reference,
+#    **the query**, and every frame within ``exclude`` positions of the query in the
+#    sequence (``inversion_views_exclude``, default 4: a view that nearly repeats the query
+#    would hand the solve the query's own appearance and that frame's file pose; holo-22's
+#    pairs lie 2--8 positions apart, so 4 keeps out every frame nearer the query than a
+#    typical reference).  ``choose_views`` refuses a candidate list holding the query.
+# 2. **Geometry** (poses only, no image read): the centre in front of the frame's camera
+#    (``z > 1.05 r_s``: the whole sphere, as a crop needs), projecting inside its image,
+#    and seen within ``max_deg`` (30 degrees) of the reference's viewing direction at the
+#    centre (wider views see another side of the surface and more occlusion).
+# 3. **Spread**: greedily the candidate whose viewing direction at the centre is farthest
+#    from every direction chosen so far (the reference's first), at least ``min_deg`` (3
+#    degrees) from each (a near copy of a chosen view adds little); the sequence order
+#    breaks ties.
+# 4. **Visibility** (that frame's depth, read only for the frames step 3 offers):
+#    ``visible_nerfels`` (above), the test ``nerfels-known`` asks of the
+#    reference: the frame's depth at the centre's pixel valid and within ``depth_tol``
+#    (0.1 m) of the centre's z, and at least half of the sphere's footprint not behind a
+#    nearer surface.  A frame failing it is dropped and step 3 goes on.
+
+
+@dataclass(frozen=True)
+class ViewConfig(Config):
+    """How a Nerfel's other views are chosen (the comment above, steps 1--4).
+
+    Attributes:
+        views: ``K``, the views per Nerfel, the reference's included (1: the reference alone).
+        exclude: frames within this many sequence positions of the query are never used.
+        max_deg: the widest angle at the centre between a view's and the reference's rays.
+        min_deg: the narrowest angle between two chosen views' rays at the centre.
+        depth_tol: metres, the visibility test's depth tolerance.
+        share: the visibility test's share of the footprint not behind a nearer surface.
+    """
+
+    views: int = 1
+    exclude: int = 4
+    max_deg: float = 30.0
+    min_deg: float = 3.0
+    depth_tol: float = 0.1
+    share: float = 0.5
+
+    def __post_init__(self) -> None:
+        def is_int(v, lo):
+            return isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v >= lo
+
+        check_fields(self, [
+            ("views", is_int(self.views, 1) and self.views <= 16, "an integer in [1, 16]"),
+            ("exclude", is_int(self.exclude, 0), "an integer >= 0 (sequence positions)"),
+            ("max_deg", 0 < self.max_deg <= 90, "in (0, 90] degrees"),
+            ("min_deg", 0 <= self.min_deg < self.max_deg, "in [0, max_deg) degrees"),
+            ("depth_tol", math.isfinite(self.depth_tol) and self.depth_tol > 0, "> 0 (metres)"),
+            ("share", 0 <= self.share <= 1, "in [0, 1]"),
+        ])
+
+
+def candidate_frames(names: Sequence[str], ref: str, query: str, exclude: int) -> list[str]:
+    """The frames of ``names`` (a sequence's, in order) a Nerfel's other views may come
+    from: all but ``ref``, ``query`` and the frames within ``exclude`` positions of
+    ``query`` (the comment above ``ViewConfig``, step 1).  ValueError when ``ref`` or ``query`` is not in
+    ``names``."""
+    names = list(names)
+    for what, name in (("reference", ref), ("query", query)):
+        if name not in names:
+            raise ValueError(f"the {what} frame {name!r} is not in the sequence the views come from")
+    q = names.index(query)
+    return [n for i, n in enumerate(names) if n != ref and n != query and abs(i - q) > exclude]
+
+
+def _angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:  # [..., 3] unit, [..., 3] unit -> [...]
+    return np.degrees(np.arccos(np.clip((a * b).sum(-1), -1.0, 1.0)))
+
+
+def choose_views(centre_world: np.ndarray,  # [3] the Nerfel's centre in the world
+                 T_world_ref: np.ndarray,  # [4, 4]
+                 candidates: Sequence[str],
+                 poses: dict[str, np.ndarray],  # name -> [4, 4] T_world_cam (the file poses)
+                 K: np.ndarray,  # [3, 3] the frames' intrinsics
+                 width: int, height: int, radius: float, config: ViewConfig, query: str,
+                 depth_of: Callable[[str], np.ndarray],  # name -> [H, W] metres, 0 = invalid
+                 ) -> list[str]:
+    """Up to ``config.views - 1`` frames of ``candidates`` that see the centre (the comment
+    above ``ViewConfig``, steps 2--4), in the order chosen.  **ValueError** when ``query`` is among
+    the candidates: a Nerfel is never fitted to the query frame."""
+    from nerfels.geometry.numpy_ops import invert_pose
+
+    if query in candidates:
+        raise ValueError(f"the query frame {query!r} is among the candidate views: refused (a Nerfel is never "
+                         f"fitted to the frame whose pose is being solved)")
+    want = int(config.views) - 1
+    if want <= 0 or not len(candidates):
+        return []
+    c = np.asarray(centre_world, np.float64).reshape(3)
+    T = np.stack([np.asarray(poses[n], np.float64) for n in candidates])  # [M, 4, 4]
+    c_cam = (invert_pose(T) @ np.append(c, 1.0))[:, :3]  # [M, 3] the centre in each candidate camera
+    z = c_cam[:, 2]
+    front = z > 1.05 * radius
+    zs = np.where(front, z, 1.0)
+    uv = c_cam[:, :2] / zs[:, None] * np.diag(K)[:2] + K[:2, 2]
+    inside = front & (uv[:, 0] >= -0.5) & (uv[:, 0] < width - 0.5) & (uv[:, 1] >= -0.5) & (uv[:, 1] < height - 0.5)
+    dirs = T[:, :3, 3] - c
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    d_ref = np.asarray(T_world_ref, np.float64)[:3, 3] - c
+    d_ref /= np.linalg.norm(d_ref)
+    ok = inside & (_angle_deg(dirs, d_ref[None]) <= config.max_deg)
+    chosen_dirs, out = [d_ref], []
+    left = list(np.flatnonzero(ok))
+    T_cn = np.eye(4)
+    T_cn[:3, 3] = c
+    while left and len(out) < want:
+        far = np.array([_angle_deg(dirs[j][None], np.stack(chosen_dirs)).min() for j in left])  # [L]
+        k = int(np.argmax(far))  # the first of the farthest: the sequence order breaks ties
+        if far[k] < config.min_deg:
+            break
+        j = left.pop(k)
+        vis = visible_nerfels(T_cn[None], T[j], K, depth_of(candidates[j]), radius, config.depth_tol, config.share)
+        if len(vis.index):
+            out.append(candidates[j])
+            chosen_dirs.append(dirs[j])
+    return out
+
+
+class ViewSource:
+    """Other views of the selected Nerfels for ``invert_keypoints(..., views=...)``: the
+    frames of ``dataset`` (a path, opened once) chosen by ``choose_views``, their crops cut
+    as the reference's (``reference_crop`` around the centre's projection) and stacked with
+    it (``stack_views``).  ``used`` keeps, per keypoint, the frames each Nerfel was fitted to
+    (the reference first)."""
+
+    def __init__(self, dataset: str, config: ViewConfig):
+        from nerfels.data.collection import open_dataset
+
+        if not str(dataset):
+            raise ConfigError("nerfels option 'inversion_views' > 1 needs 'inversion_views_dataset': the dataset "
+                              "the other views come from (the sequence being evaluated)")
+        seq = open_dataset(dataset)
+        if not hasattr(seq, "poses"):
+            raise ConfigError(f"nerfels option 'inversion_views_dataset': {dataset!r} is a collection of scenes; "
+                              f"name one sequence")
+        self.seq, self.config = seq, config
+        self.poses = {n: np.asarray(seq.poses[i], np.float64) for i, n in enumerate(seq.names)}
+
+    def bind(self, ref, query, camera, crop_size: int, radius: float, antialias: bool) -> "BoundViews":
+        """The callable ``invert_keypoints`` takes for the pair ``(ref, query)`` (``Frame``s)."""
+        return BoundViews(self, ref, query, camera, int(crop_size), float(radius), bool(antialias))
+
+
+@dataclass(eq=False)
+class BoundViews:
+    """``ViewSource.bind``'s callable: ``(i, crop) -> stacked crop``; ``used[i]`` the frames."""
+
+    source: ViewSource
+    ref: Any
+    query: Any
+    camera: Any
+    crop_size: int
+    radius: float
+    antialias: bool
+
+    def __post_init__(self) -> None:
+        self.used: dict[int, list[str]] = {}
+        self.candidates = candidate_frames(self.source.seq.names, self.ref.name, self.query.name,
+                                           self.source.config.exclude)
+        self.T_world_ref = np.asarray(self.ref.T_world_cam, np.float64)
+
+    def __call__(self, i: int, crop):
+        from nerfels.geometry import PinholeCamera
+        from nerfels.geometry.numpy_ops import invert_pose
+        from nerfels.solve.inversion import reference_crop, stack_views
+
+        seq, cfg = self.source.seq, self.source.config
+        c_ref = crop.center_cam.double().numpy()
+        c_w = self.T_world_ref[:3, :3] @ c_ref + self.T_world_ref[:3, 3]
+        names = choose_views(c_w, self.T_world_ref, self.candidates, self.source.poses, seq.K, seq.width,
+                             seq.height, self.radius, cfg, self.query.name, lambda n: seq[n].depth)
+        crops, T_rv, used = [crop], [np.eye(4)], [self.ref.name]
+        T_ref_world = invert_pose(self.T_world_ref)
+        for n in names:
+            f = seq[n]
+            T_vw = invert_pose(np.asarray(f.T_world_cam, np.float64))
+            c_v = T_vw[:3, :3] @ c_w + T_vw[:3, 3]
+            cam = PinholeCamera.from_K(f.K, f.width, f.height)
+            xy = np.array([cam.fx * c_v[0] / c_v[2] + cam.cx, cam.fy * c_v[1] / c_v[2] + cam.cy])
+            try:
+                crops.append(reference_crop(f.rgb, f.depth, cam, xy, float(c_v[2]), self.radius, self.crop_size,
+                                            antialias=self.antialias))
+            except ValueError:  # the sphere not entirely in front of that camera: no crop
+                continue
+            T_rv.append(T_ref_world @ np.asarray(f.T_world_cam, np.float64))
+            used.append(n)
+        self.used[i] = used
+        return crop if len(crops) == 1 else stack_views(crops, T_rv, used)
+
+
 __all__ = ["NerfelSource", "inversion_config", "load_nerfel_model", "PATCH_DEFAULTS", "PAIR_INVERSION", "RENDERERS",
-           "RENDERER_PARTS"]
+           "RENDERER_PARTS", "VisibleNerfels", "footprint_points", "footprint_share", "visible_nerfels", "ViewConfig",
+           "ViewSource", "BoundViews", "candidate_frames", "choose_views", "VIEW_OPTIONS"]

@@ -1509,7 +1509,7 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     ``views(i, crop) -> ReferenceCrop`` giving keypoint ``i``'s crop stacked with its
     crops in other frames (``stack_views``; the crop itself when no other frame sees it):
     the Nerfel is then fitted to every view's crop (the loss summed over the views;
-    ``nerfels.methods.views``, docs/results.md §3.83).
+    ``nerfels.methods.nerfels.ViewSource``, docs/results.md §3.83).
     """
     from nerfels.progress import progress as progress_bar
 
@@ -1561,7 +1561,8 @@ def invert_keypoints(model, rgb: np.ndarray,  # [H, W, 3] uint8 reference image
     return out
 
 
-__all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "stack_views", "initial_poses",
+__all__ = ["STAGE", "PRESETS", "InversionConfig", "ReferenceCrop", "reference_crop", "stack_views",
+           "initial_poses",
            "crop_from_arrays", "InversionResult", "pose_errors_to", "nearest_code", "NerfelInversion", "invert_nerfel", "invert_nerfels", "depth_pose",
            "fit_texture",
            "fit_texture_weights", "frozen_samples", "FrozenSamples", "mean_code",

@@ -1,4 +1,4 @@
-"""The ``nerfels`` method's ``inversion_views`` option (``nerfels.methods.views``,
+"""The ``nerfels`` method's ``inversion_views`` option (``nerfels.methods.nerfels.ViewSource``,
 docs/results.md §3.83) on a pair of the tiny room: the frames of each Nerfel are reported and
 never the query's neighbourhood, the option is refused without its dataset, and one view is
 the method as without the option."""

@@ -1,5 +1,5 @@
 """A Nerfel fitted to several views (``stack_views``, ``invert_keypoints(..., views=)``,
-``nerfels.methods.views``; docs/results.md §3.83): the stacked loss is the sum of each
+``nerfels.methods.nerfels.ViewSource``; docs/results.md §3.83): the stacked loss is the sum of each
 view's own loss, a single view is bit for bit the inversion and the memo key as before, on
 an exact closed-form plane a Nerfel fitted to three views ends nearer the truth and renders
 held-out views better than one fitted to the reference alone, and a planted wrong pose on
@@ -14,11 +14,11 @@ import torch
 
 from nerfels.geometry import PinholeCamera
 from nerfels.geometry.se3 import se3_exp, se3_inverse
-from nerfels.methods.views import ViewConfig, candidate_frames, choose_views
+from nerfels.methods.nerfels import ViewConfig, candidate_frames, choose_views
 from nerfels.render import RenderConfig, render_nerfels, render_rays
 from nerfels.render.crops import INSIDE
-from nerfels.solve.inversion import (_LATER_FIELDS, InversionConfig, NerfelInversion, inversion_key, invert_keypoints, invert_nerfel,
-                                     reference_crop, stack_views)
+from nerfels.solve.inversion import (_LATER_FIELDS, InversionConfig, NerfelInversion, inversion_key, invert_keypoints,
+                                     invert_nerfel, reference_crop, stack_views)
 
 from .test_inversion_lean import key_as_stored_then
 
