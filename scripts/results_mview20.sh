@@ -87,6 +87,19 @@ cmp $R/room-k$KBEST-gt /work/runs15-saved/bstR/bstR/R-nrf24-bp-gt --baseline /wo
 stage room
 
 # 4. the inversion's CPU per Nerfel against K (thread CPU seconds, no memo), pair 00031 -> 00035's first 8 Nerfels
-timed $R cost "$PY" scripts/mview20_cost.py $HOLO $SHIPPED $R/shipped-k3-gt/results.json --pair 4 --nerfels 8 \
-  --views 1,3,5 | tee $R/cost.txt
+[ -s $R/cost.txt ] || timed $R cost "$PY" scripts/mview20_cost.py $HOLO $SHIPPED $R/shipped-k3-gt/results.json \
+  --pair 4 --nerfels 8 --views 1,3,5 | tee $R/cost.txt
 stage cost
+
+# a third model: seed 1 (§3.82), K = 1 check and K = 3 from the truth
+SEED1=/work/runs19-saved/seeds19/s19/seed1/model.pt
+K1_SEED1=/work/runs19-saved/seeds19/s19/ev/seed1-nrf24-bp-gt
+[ -d $R/inv-seed1 ] || cp -r /work/runs19-saved/seeds19/s19/inv-seed1 $R/inv-seed1  # a copy: the saved one stays read-only
+ev $R/check/seed1-k1-first3 $HOLO "${FIRST3[@]}" --method nerfels --model $SEED1 --inversion-cache $R/inv-seed1 "${GT[@]}"
+samepose $R/check/seed1-k1-first3 $K1_SEED1 | tee $R/check/seed1.txt
+ev $R/seed1-k3-gt $HOLO "${COMMON[@]}" --method nerfels --model $SEED1 "${VIEWS[@]}" --option inversion_views=3 "${GT[@]}"
+cmp $R/seed1-k3-gt --baseline $K1_SEED1 --line 0.75 --out $R/cmp/seed1-k3-vs-k1
+cmp $R/seed1-k3-gt --baseline /work/runs9/base/H-pnp --line 0.75 --out $R/cmp/seed1-k3-pnp
+PYTHONPATH=$PWD "$PY" scripts/mean_ends.py $HOLO $R/shipped-k3-gt $R/seed0-k3-gt $R/seed1-k3-gt \
+  --vs $K1_SHIPPED $K1_SEED0 $K1_SEED1 --json $R/mean3-k3-vs-k1.json > $R/mean3-k3-vs-k1.txt
+stage more
