@@ -21,6 +21,7 @@ examples:
   nerfels mine ../shared/data/hololens-000 --out mined/hololens --max-frames 60
   nerfels mine ../shared/data/7scenes-redkitchen --out mined/kitchen --crop-size 48 --max-nerfels 128
   nerfels mine synth/room --out mined/room --t-f 5 --paper
+  nerfels mine ../shared/data/hololens-000 --out mined/holo-fixed --poses fixed.txt --replace-crops mined/holo.npz
 """
 
 
@@ -36,6 +37,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     add_overwrite_argument(parser, "MINED, recomputed even with the same settings (which are otherwise reused; "
                                    "--force: the same, its older name)", "--force")
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
+    parser.add_argument("--poses", default=None, metavar="FILE",
+                        help="mine with these frame poses (T_world_cam) in place of the sequence's: a text file, "
+                        "one frame a line, NAME and a row-major 4x4 (nerfels.data.pose_file); every frame used needs one")
+    parser.add_argument("--replace-crops", default=None, metavar="MINED",
+                        help="with --poses: keep MINED's Nerfels, crop rows and held-out split and cut its crops again "
+                        "at the file's poses (a corrected truth; its mining settings, not this command's)")
     add_mining_arguments(parser)
 
 
@@ -60,7 +67,7 @@ def run(args: argparse.Namespace) -> int:
         raise OSError(exc.errno, exc.strerror, str(npz)) from None
     mined, reused = mine_dataset(args.dataset, args.out, config, format=args.format, max_frames=args.max_frames,
                                  force=args.overwrite, progress=not args.quiet, overwrite=args.overwrite,
-                                 flag="--out")
+                                 flag="--out", poses_file=args.poses, replace=args.replace_crops)
     counts = mined.meta.get("counts", {})
     detail = ""
     if counts:

@@ -13,12 +13,12 @@ canonical frames and crops it computes are ``nerfels.render.canonical`` and
 """
 
 from nerfels.mining.mine import (MINING_VERSION, MinedSet, MiningConfig, config_hash, mine, mine_dataset, mined_paths,
-                                 split_observations)
+                                 replace_crops, split_observations)
 from nerfels.mining.tracks import (AssociationConfig, TrackSelection, TrackSelectionConfig, Tracks, associate,
                                    select_tracks)
 
 __all__ = [
     "MINING_VERSION", "MinedSet", "MiningConfig", "config_hash", "mine",
-    "mine_dataset", "mined_paths", "split_observations", "AssociationConfig", "TrackSelection", "TrackSelectionConfig",
+    "mine_dataset", "mined_paths", "replace_crops", "split_observations", "AssociationConfig", "TrackSelection", "TrackSelectionConfig",
     "Tracks", "associate", "select_tracks",
 ]

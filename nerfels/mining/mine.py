@@ -625,6 +625,41 @@ def mine(
     )
 
 
+def replace_crops(mined: MinedSet, sequence: Sequence, *, progress: bool = True) -> MinedSet:
+    """``mined``'s crops cut again at ``sequence``'s frame poses: the same Nerfels
+    (``T_world_nerfel``), the same (Nerfel, frame) rows and held-out split, each crop's
+    pixels, depth, mask, intrinsics and ``T_nerfel_cam`` those :func:`mine`'s crop stage
+    gives with the frame's pose in ``sequence`` (a corrected truth: ``nerfels.data.pose_file``).
+
+    With the poses ``mined`` was mined with it returns the same crops bit for bit.
+    NerfelsError naming the frame and the Nerfel when a sphere no longer lies in front
+    of its camera; DatasetError when a frame of ``mined`` is not in ``sequence``.
+    """
+    from nerfels.progress import progress as progress_bar
+
+    cfg = mined.meta.get("config", {})
+    antialias = bool(cfg.get("antialias", True))
+    camera = PinholeCamera.from_K(sequence.K, sequence.width, sequence.height)
+    rgb, depth, mask = mined.rgb.copy(), mined.depth.copy(), mined.mask.copy()
+    K_crop, T_nc = mined.K_crop.copy(), mined.T_nerfel_cam.copy()
+    frames = np.unique(mined.frame_index)
+    for f in progress_bar(frames, desc="replace crops", unit="frame", disable=not progress):
+        name = mined.frame_names[int(f)]
+        if name not in sequence.names:
+            raise DatasetError(sequence.root, f"frame {name} of the mined set is not in the sequence")
+        rows = np.flatnonzero(mined.frame_index == f)
+        frame = sequence[name]
+        c = extract_crops(frame.rgb, frame.depth, camera, frame.T_world_cam,
+                          mined.T_world_nerfel[mined.nerfel_index[rows]], mined.radius, mined.crop_size, antialias)
+        if not c.ok.all():
+            bad = int(mined.nerfel_index[rows[np.flatnonzero(~c.ok)[0]]])
+            raise NerfelsError(f"{sequence.root}: frame {name}: Nerfel {bad}'s sphere is not in front of the camera "
+                               "at the given pose (a pose far from the one the set was mined with?)")
+        rgb[rows], depth[rows], mask[rows] = c.rgb, c.depth, c.mask
+        K_crop[rows], T_nc[rows] = c.K_crop, c.T_nerfel_cam.astype(T_nc.dtype)
+    return dataclasses.replace(mined, rgb=rgb, depth=depth, mask=mask, K_crop=K_crop, T_nerfel_cam=T_nc)
+
+
 # ----------------------------------------------------------------------------- cache
 
 
@@ -656,6 +691,8 @@ def mine_dataset(
     progress: bool = True,
     overwrite: bool = True,
     flag: str = "out",
+    poses_file: str | Path | None = None,
+    replace: str | Path | None = None,
 ) -> tuple[MinedSet, bool]:
     """Mine ``dataset`` into ``out`` (``.npz`` + ``.json``), reusing a matching earlier result.
 
@@ -669,6 +706,12 @@ def mine_dataset(
             ``force``); False keeps it: ``nerfels.errors.OutputExistsError`` naming ``flag``
             and ``out``, before any mining (``nerfels mine`` and ``nerfels train`` without
             ``--overwrite``, STYLE principle 20).
+        poses_file: a pose file (``nerfels.data.pose_file``) whose ``T_world_cam`` replace
+            the sequence's for every frame used (each must have one); its digest joins
+            the cache key.
+        replace: with ``poses_file``, a mined set whose Nerfels and crop rows are kept and
+            whose crops are cut again at the file's poses (:func:`replace_crops`)
+            instead of mining afresh (its mining settings and frames, not ``config``'s).
     Returns:
         the set and whether it was reused from disk.
     """
@@ -681,7 +724,24 @@ def mine_dataset(
     if max_frames is not None and max_frames < 2:
         raise ConfigError(f"max_frames must be at least 2, got {max_frames}")
     frames = np.arange(len(sequence) if max_frames is None else min(max_frames, len(sequence)))
+    if replace is not None and poses_file is None:
+        raise ConfigError("replacing a mined set's crops needs a pose file (--poses)")
+    base = None
+    if replace is not None:
+        base = MinedSet.load(replace)
+        names = base.meta.get("frames_used") or list(base.frame_names)
+        frames = np.asarray([sequence.index(n) for n in names], np.int64)
+        config = MiningConfig.from_dict(base.meta["config"]) if "config" in base.meta else config
     key = config_hash(config, sequence, frames)
+    if poses_file is not None:
+        from nerfels.data.pose_file import poses_digest, read_pose_file, with_poses
+
+        overrides = read_pose_file(poses_file)
+        sequence = with_poses(sequence, overrides, poses_file, frames)
+        extra = {"poses": poses_digest(overrides)}
+        if base is not None:
+            extra["replaced"] = base.meta.get("config_hash")
+        key = hashlib.sha256((key + dumps(extra, sort_keys=True)).encode()).hexdigest()
     npz, js = mined_paths(out)
     if not force and npz.is_file() and js.is_file():
         try:
@@ -696,9 +756,15 @@ def mine_dataset(
         keep_existing(flag, npz if npz.exists() else js, overwrite=overwrite,
                       how="pass --overwrite to recompute and replace it" if force
                       else "it was mined with other settings; pass --overwrite to replace it")
-    mined = mine(sequence, config, frames=frames, progress=progress)
-    mined = dataclasses.replace(mined, meta={**mined.meta, "config_hash": key,
-                                             "frames_used": [sequence.names[int(f)] for f in frames]})
+    if base is not None:
+        mined = replace_crops(base, sequence, progress=progress)
+    else:
+        mined = mine(sequence, config, frames=frames, progress=progress)
+    meta = {**mined.meta, "config_hash": key, "frames_used": [sequence.names[int(f)] for f in frames]}
+    if poses_file is not None:
+        meta["poses_file"] = {"path": str(poses_file), "digest": extra["poses"],
+                              **({"replaced": str(replace)} if base is not None else {})}
+    mined = dataclasses.replace(mined, meta=meta)
     mined.save(npz)
     return mined, False
 
