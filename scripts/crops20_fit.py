@@ -28,7 +28,7 @@ def main(argv: list[str]) -> int:
     import torch
     from gt_calibrate import load_pairs
 
-    from nerfels.data.pose_file import write_pose_file
+    from nerfels.data.io import write_pose_file
     from nerfels.data.readers import open_sequence
     from nerfels.eval.gt_calibrate import CameraModel, fit_frame_corrections
     from nerfels.geometry.se3 import se3_exp

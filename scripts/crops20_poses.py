@@ -61,7 +61,7 @@ def main(argv: list[str]) -> int:
     ap.add_argument("mined")
     ap.add_argument("--out", required=True)
     a = ap.parse_args(argv)
-    from nerfels.data.pose_file import write_pose_file
+    from nerfels.data.io import write_pose_file
 
     names, poses, rot, cm = corrected_poses(a.model, a.dataset, a.mined)
     moved = rot > 0

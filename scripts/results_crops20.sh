@@ -4,7 +4,7 @@
 # --report-minutes 4), each with one change, against seeds19's seed 0 (the same-seed control):
 #   fp   frame poses learnt from step 0 (--frame-pose-lr 1e-4 --frame-pose-warmup 500);
 #   rc   the mined set's crops cut again at fp's learnt frame poses (nerfels mine --poses --replace-crops);
-#   mf   the same at §3.38's per-frame fit from the SIFT matches of a chain of pairs covering every frame.
+#   mf   the same at §3.38's per-frame fit from the SIFT matches of holo-150's PnP solves (130 frames).
 # Each on holo-22 from the truth (24 Nerfels + bp, its own inversion cache), pair by pair against seed 0
 # and against PnP, its render (model.json), how far its poses moved, their agreement with §3.38's fit,
 # and the N-cornered hat (§3.73) on holo-22 with the seeds' ends as extras.  Resumable; OUT=runs/c20.
@@ -15,7 +15,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/c20}
-PARTS=${PARTS:-check train ev cmp truth hat table}
+PARTS=${PARTS:-check train ev cmp truth hatdata hat render table}
 ARMS=${ARMS:-fp rc mf}
 HOLO=../shared/data/hololens-000
 MINED=/work/runs18/tex/holo.mined.npz
@@ -59,13 +59,11 @@ if has train; then
   [ -f "$OUT/fp-poses.txt" ] || $NP "$PY" scripts/crops20_poses.py $OUT/fp/model.pt $HOLO $MINED --out $OUT/fp-poses.txt
   $NP "$PY" -m nerfels.cli mine $HOLO --out $OUT/rc-mined --poses $OUT/fp-poses.txt --replace-crops $MINED --quiet
   train rc $OUT/rc-mined.npz
-  # arm 2b: §3.38's per-frame fit from the matches of pairs covering every frame (each frame with the next
-  # two) and holo-150's PnP solves; the crops cut again there, the same training
-  [ -f "$OUT/pairs/chain12.csv" ] || $NP "$PY" scripts/crops20_chain.py $HOLO $OUT/pairs/chain12.csv
-  [ -f "$OUT/fit/chain-data.npz" ] || { mkdir -p $OUT/fit; timed $OUT/fit collect "$PY" scripts/gt_floor.py collect \
-    $HOLO $OUT/pairs/chain12.csv $OUT/fit/chain-data.npz --match-cache /work/cache/hololens-000-sift > $OUT/fit/collect.log 2>&1; }
-  [ -f "$OUT/mf-poses.txt" ] || $NP "$PY" scripts/crops20_fit.py $HOLO $OUT/fit/chain-data.npz \
-    /work/runs18-saved/pose18/p18/H150-data.npz --out $OUT/mf-poses.txt --json $OUT/fit/fit.json
+  # arm 2b: §3.38's per-frame fit from the matches of holo-150's 102 PnP solves (130 of the 187 frames; the
+  # others keep the file pose), mean removed; the crops cut again there, the same training.  (A chain of pairs
+  # covering every frame, scripts/crops20_chain.py + gt_floor.py collect, was not run: time.)
+  [ -f "$OUT/mf-poses.txt" ] || { mkdir -p $OUT/fit; $NP "$PY" scripts/crops20_fit.py $HOLO \
+    /work/runs18-saved/pose18/p18/H150-data.npz --out $OUT/mf-poses.txt --json $OUT/fit/fit.json; }
   $NP "$PY" -m nerfels.cli mine $HOLO --out $OUT/mf-mined --poses $OUT/mf-poses.txt --replace-crops $MINED --quiet
   train mf $OUT/mf-mined.npz
 fi
@@ -99,9 +97,8 @@ if has truth; then
   $NP "$PY" scripts/crops20_agree.py $OUT/fp/model.pt $OUT/fit/fit.json | tee $OUT/agree-fp-mf.txt
 fi
 
-if has hat; then
-  # the N-cornered hat (§3.73) on holo-22: SIFT and ALIKED + LightGlue collects of its pairs, the base
-  # T, P, E_aliked, E_sift, P_aliked; the oracle, seed 0 and each arm from the truth added alone
+if has hatdata; then
+  # the N-cornered hat's inputs (§3.73) on holo-22: SIFT and ALIKED + LightGlue collects of its pairs
   mkdir -p $OUT/hat
   [ -f $OUT/hat/H22-sift-data.npz ] || timed $OUT/hat sift "$PY" scripts/gt_floor.py collect $HOLO \
     /work/runs9/pairs/holo-22.csv $OUT/hat/H22-sift-data.npz --match-cache /work/cache/hololens-000-sift > $OUT/hat/sift.log 2>&1
@@ -109,6 +106,10 @@ if has hat; then
   [ -f $OUT/hat/H22-al-data.npz ] || timed $OUT/hat al "$PY" scripts/gt_floor.py collect $HOLO \
     /work/runs9/pairs/holo-22.csv $OUT/hat/H22-al-data.npz --features aliked+lightglue --match-cache $OUT/hat/cache-al \
     > $OUT/hat/al.log 2>&1
+fi
+
+if has hat; then
+  # the hat: the base T, P, E_aliked, E_sift, P_aliked; the oracle, seed 0 and each arm from the truth added alone
   RUNS=(--run P=$PNP/results.json --run O_gt=$ORACLE/results.json --run N_s0=$SEED0/results.json)
   EXTRA=O_gt,N_s0
   SHARED=(--shared O_gt~T --shared O_gt~P --shared O_gt~P_aliked --shared N_s0~T --shared N_s0~P --shared N_s0~P_aliked)
@@ -125,6 +126,19 @@ if has hat; then
     --extra $EXTRA "${SHARED[@]}" --label h22 --out $OUT/hat/h22.json --png $OUT/hat/h22.png > $OUT/hat/h22.log 2>&1
   $NP "$PY" scripts/cornered_hat.py --table $OUT/hat/h22.json > $OUT/hat/h22.md
   tail -20 $OUT/hat/h22.md
+fi
+
+if has render; then
+  # every model scored on the same crops (scripts/pose18_render.py; 512 held-out crops, no cross-view): the
+  # mined set's own crops at the file poses, and each re-cut set's crops at its corrected poses
+  R="$S19/seed0/model.pt $(for a in $ARMS; do [ -f $OUT/$a/model.json ] && echo $OUT/$a/model.pt; done)"
+  [ -f $OUT/render-file.json ] || $NP "$PY" scripts/pose18_render.py $MINED $R --cross-view 0 --json $OUT/render-file.json
+  # seed 0 on each re-cut set, with the cross-view PSNR (12 pairs a bin; the arm's own is in its model.json,
+  # scored on the same crops and pairs: its reports were not cut)
+  for a in rc mf; do
+    [ -f $OUT/$a/model.json ] && { [ -f $OUT/render-$a.json ] || $NP "$PY" scripts/pose18_render.py $OUT/$a-mined.npz \
+      $S19/seed0/model.pt --cross-view 12 --json $OUT/render-$a.json; }
+  done
 fi
 
 if has table; then

@@ -43,3 +43,18 @@ def test_agree_reads_the_same_corrections_as_one_and_their_opposite_as_minus_one
     np.testing.assert_allclose([opp["cos_median"], opp["corr_rot_pooled"]], -1.0, atol=1e-12)
     assert opp["cos_positive"] == 0
     np.testing.assert_allclose(opp["a_rot_deg"], opp["b_rot_deg"])
+
+
+def test_vs_truth_errors_read_a_known_rotation_and_offset():
+    vs = load_script("crops20_vs_truth")
+    rng = np.random.default_rng(3)
+    T_ref = se3_exp(torch.as_tensor(rng.normal(size=6))).numpy()  # not the identity: a wrong chart fails
+    axis = np.array([1.0, 2.0, -2.0]) / 3.0
+    D = se3_exp(torch.as_tensor(np.r_[np.radians(0.4) * axis, 0, 0, 0])).numpy()
+    T = D @ T_ref
+    T[:3, 3] += [0.003, 0, -0.004]  # 0.5 cm beside the rotated translation
+    r, t = vs.errors(T, T_ref)
+    np.testing.assert_allclose(r, 0.4, rtol=1e-6)
+    expected = np.linalg.norm(D[:3, :3] @ T_ref[:3, 3] - T_ref[:3, 3] + [0.003, 0, -0.004]) * 100
+    np.testing.assert_allclose(t, expected, rtol=1e-9)
+    assert vs.errors(T_ref, T_ref) == (0.0, 0.0)

@@ -39,7 +39,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
     parser.add_argument("--poses", default=None, metavar="FILE",
                         help="mine with these frame poses (T_world_cam) in place of the sequence's: a text file, "
-                        "one frame a line, NAME and a row-major 4x4 (nerfels.data.pose_file); every frame used needs one")
+                        "one frame a line, NAME and a row-major 4x4 (nerfels.data.io); every frame used needs one")
     parser.add_argument("--replace-crops", default=None, metavar="MINED",
                         help="with --poses: keep MINED's Nerfels, crop rows and held-out split and cut its crops again "
                         "at the file's poses (a corrected truth; its mining settings, not this command's)")

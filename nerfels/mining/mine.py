@@ -629,7 +629,7 @@ def replace_crops(mined: MinedSet, sequence: Sequence, *, progress: bool = True)
     """``mined``'s crops cut again at ``sequence``'s frame poses: the same Nerfels
     (``T_world_nerfel``), the same (Nerfel, frame) rows and held-out split, each crop's
     pixels, depth, mask, intrinsics and ``T_nerfel_cam`` those :func:`mine`'s crop stage
-    gives with the frame's pose in ``sequence`` (a corrected truth: ``nerfels.data.pose_file``).
+    gives with the frame's pose in ``sequence`` (a corrected truth: ``nerfels.data.io``).
 
     With the poses ``mined`` was mined with it returns the same crops bit for bit.
     NerfelsError naming the frame and the Nerfel when a sphere no longer lies in front
@@ -706,7 +706,7 @@ def mine_dataset(
             ``force``); False keeps it: ``nerfels.errors.OutputExistsError`` naming ``flag``
             and ``out``, before any mining (``nerfels mine`` and ``nerfels train`` without
             ``--overwrite``, STYLE principle 20).
-        poses_file: a pose file (``nerfels.data.pose_file``) whose ``T_world_cam`` replace
+        poses_file: a pose file (``nerfels.data.io``) whose ``T_world_cam`` replace
             the sequence's for every frame used (each must have one); its digest joins
             the cache key.
         replace: with ``poses_file``, a mined set whose Nerfels and crop rows are kept and
@@ -734,7 +734,7 @@ def mine_dataset(
         config = MiningConfig.from_dict(base.meta["config"]) if "config" in base.meta else config
     key = config_hash(config, sequence, frames)
     if poses_file is not None:
-        from nerfels.data.pose_file import poses_digest, read_pose_file, with_poses
+        from nerfels.data.io import poses_digest, read_pose_file, with_poses
 
         overrides = read_pose_file(poses_file)
         sequence = with_poses(sequence, overrides, poses_file, frames)

@@ -1,5 +1,5 @@
 """Crops cut again at corrected frame poses (``replace_crops``, ``nerfels mine --poses
---replace-crops``) and the named pose file they read (``nerfels.data.pose_file``)."""
+--replace-crops``) and the named pose file they read (``nerfels.data.io``)."""
 
 from __future__ import annotations
 
@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from nerfels.cli import main
-from nerfels.data.pose_file import read_pose_file, with_poses, write_pose_file
+from nerfels.data.io import read_pose_file, with_poses, write_pose_file
 from nerfels.data.readers import open_sequence
 from nerfels.data.synth import SynthConfig, write_synthetic_sequence
 from nerfels.errors import DatasetError
