@@ -15,7 +15,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 source scripts/runs.sh
 OUT=${OUT:-runs/c20}
-PARTS=${PARTS:-check train ev cmp truth hatdata hat render table}
+PARTS=${PARTS:-check train ev cmp truth vstruth hatdata hat render table}
 ARMS=${ARMS:-fp rc mf}
 HOLO=../shared/data/hololens-000
 MINED=/work/runs18/tex/holo.mined.npz
@@ -97,6 +97,17 @@ if has truth; then
   $NP "$PY" scripts/crops20_agree.py $OUT/fp/model.pt $OUT/fit/fit.json | tee $OUT/agree-fp-mf.txt
 fi
 
+if has vstruth; then
+  # every end against the file truth and against each corrected truth, on the pairs whose two frames it corrects
+  R="$PNP $ORACLE $SEED0 $(for a in $ARMS; do echo $OUT/ev/$a-nrf24-bp-gt; done)"
+  $NP "$PY" -c "
+import json; from nerfels.train.frame_poses import read_frame_poses
+fc = read_frame_poses('$OUT/fp/model.pt')
+json.dump({'xi': {n: fc.twist[i].tolist() for i, n in enumerate(fc.frame_names) if fc.observed[i]}}, open('$OUT/fit/fp-frames.json', 'w'))"
+  $NP "$PY" scripts/crops20_vs_truth.py $HOLO $OUT/mf-poses.txt $OUT/fit/fit.json $R --json $OUT/vs-mf-truth.json
+  $NP "$PY" scripts/crops20_vs_truth.py $HOLO $OUT/fp-poses.txt $OUT/fit/fp-frames.json $R --json $OUT/vs-fp-truth.json
+fi
+
 if has hatdata; then
   # the N-cornered hat's inputs (§3.73) on holo-22: SIFT and ALIKED + LightGlue collects of its pairs
   mkdir -p $OUT/hat
@@ -123,15 +134,16 @@ if has hat; then
     --depth-free aliked=$OUT/hat/H22-al-data.npz --depth-free sift=$OUT/hat/H22-sift-data.npz \
     --pnp-of aliked=$OUT/hat/H22-al-data.npz \
     --base T,P,E_aliked,E_sift,P_aliked --shared P~E_sift --shared P~P_aliked --shared E_aliked~P_aliked \
-    --extra $EXTRA "${SHARED[@]}" --label h22 --out $OUT/hat/h22.json --png $OUT/hat/h22.png > $OUT/hat/h22.log 2>&1
+    --extra $EXTRA "${SHARED[@]}" --draws 300 --label h22 --out $OUT/hat/h22.json --png $OUT/hat/h22.png > $OUT/hat/h22.log 2>&1
   $NP "$PY" scripts/cornered_hat.py --table $OUT/hat/h22.json > $OUT/hat/h22.md
   tail -20 $OUT/hat/h22.md
 fi
 
 if has render; then
   # every model scored on the same crops (scripts/pose18_render.py; 512 held-out crops, no cross-view): the
-  # mined set's own crops at the file poses, and each re-cut set's crops at its corrected poses
-  R="$S19/seed0/model.pt $(for a in $ARMS; do [ -f $OUT/$a/model.json ] && echo $OUT/$a/model.pt; done)"
+  # re-cut arms on the mined set's own crops at the file poses (seed 0's and fp's are their model.json's: the
+  # same 512 rows, every one scored), and seed 0 on each re-cut set's crops at its corrected poses
+  R="$(for a in rc mf; do [ -f $OUT/$a/model.json ] && echo $OUT/$a/model.pt; done)"
   [ -f $OUT/render-file.json ] || $NP "$PY" scripts/pose18_render.py $MINED $R --cross-view 0 --json $OUT/render-file.json
   # seed 0 on each re-cut set, with the cross-view PSNR (12 pairs a bin; the arm's own is in its model.json,
   # scored on the same crops and pairs: its reports were not cut)
