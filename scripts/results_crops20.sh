@@ -97,7 +97,7 @@ if has truth; then
   $NP "$PY" scripts/crops20_agree.py $OUT/fp/model.pt $OUT/fit/fit.json | tee $OUT/agree-fp-mf.txt
   # and against §3.77's fine-tune and its replicate (another lineage: does a part repeat?)
   for m in /work/runs18-saved/pose18/p18/pose/model.pt /work/runs18-saved/pose18/p18/rep/t1/model.pt; do
-    $NP "$PY" scripts/crops20_agree.py $OUT/fp/model.pt $m | head -1
+    $NP "$PY" scripts/crops20_agree.py $OUT/fp/model.pt $m | sed -n 1p
   done | tee $OUT/agree-fp-pose18.txt
 fi
 
