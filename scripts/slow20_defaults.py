@@ -12,7 +12,8 @@ the ``paper`` configuration is left out.  Per warm solve it writes the wall and 
 seconds, the stage seconds and the pose, and with:
 
 - ``--cprofile``: the Python function-call counts of the warm solves (deterministic:
-  ``calls.json``, ``{function: [calls, own seconds]}``);
+  ``calls.json``, ``{function: [calls, own seconds, cumulative seconds]}``; ``--stage invert``:
+  inside that stage only);
 - ``--callgrind LIB``: the callgrind client requests of ``LIB`` (a tiny C library:
   ``cg_start`` / ``cg_stop`` / ``cg_dump``) start instrumentation before the warm solves
   and dump one profile per solve (``valgrind --tool=callgrind --instr-atstart=no``), so
@@ -163,7 +164,7 @@ def main(argv: list[str] | None = None) -> int:
 
         st = pstats.Stats(prof)
         st.sort_stats("tottime").print_stats(25)
-        calls = {f"{Path(f).name}:{line}:{fn}": [nc, tt] for (f, line, fn), (cc, nc, tt, ct, _) in st.stats.items()}
+        calls = {f"{Path(f).name}:{line}:{fn}": [nc, tt, ct] for (f, line, fn), (cc, nc, tt, ct, _) in st.stats.items()}
         Path(args.out).with_suffix(".calls.json").write_text(json.dumps(calls, indent=0, sort_keys=True))
     print(f"wrote {args.out}: " + ", ".join(f"{r['seconds']:.3f} s ({r['cpu_seconds']:.3f} CPU)" for r in runs))
     return 0

@@ -19,7 +19,7 @@ from pathlib import Path
 def by_function(calls: dict) -> dict:
     """``{file:function: calls}`` (line numbers dropped: they move between commits)."""
     out: dict[str, int] = {}
-    for key, (n, _) in calls.items():
+    for key, (n, *_) in calls.items():
         f, _, fn = key.split(":", 2)
         if fn.startswith("<built-in method __new__") or "at 0x" in fn:  # addresses differ per process
             fn = fn.split(" at 0x")[0]
