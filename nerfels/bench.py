@@ -13,6 +13,7 @@ from __future__ import annotations
 import dataclasses
 import os
 import platform
+import sys
 import tempfile
 import time
 from dataclasses import dataclass
@@ -594,6 +595,7 @@ def machine_info() -> dict:
     load = os.getloadavg() if hasattr(os, "getloadavg") else None
     return {"platform": platform.platform(), "python": platform.python_version(), "cpus": os.cpu_count(),
             "torch": torch.__version__, "torch_threads": torch.get_num_threads(),
+            "opencv_threads": sys.modules["cv2"].getNumThreads() if "cv2" in sys.modules else None,
             "load_average_1_5_15": list(load) if load else None}
 
 
@@ -603,8 +605,9 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
                    threads: int | None = 1, options: dict | None = None) -> dict:
     """Run the named benchmarks; returns ``{"machine": ..., "threads": ..., "results": {name: dict}}``
     (``tiny``, ``model``, ``pairs``, ``pair``, ``options``: ``BenchContext``'s).  ``threads``: torch's intra-op
-    threads while the benchmarks run (``nerfels.numerics.set_threads``; restored after),
-    recorded in the JSON with ``machine.torch_threads``; None leaves torch's setting."""
+    threads while the benchmarks run, and OpenCV's (SIFT features), as ``nerfels eval`` sets them
+    (``nerfels.numerics.set_threads(..., opencv=True)``; restored after), recorded in the JSON with
+    ``machine.torch_threads`` and ``machine.opencv_threads``; None leaves both settings."""
     from nerfels.progress import progress as progress_bar
 
     from nerfels.errors import ConfigError
@@ -623,7 +626,7 @@ def run_benchmarks(names: list[str], dataset: Path | None = None, repeats: int =
         raise ConfigError("bench pair: --dataset needs --model MODEL.pt (a model trained on that sequence)")
     from nerfels.numerics import restore_threads, set_threads
 
-    before = None if threads is None else set_threads(threads, "--threads")
+    before = None if threads is None else set_threads(threads, "--threads", opencv=True)
     try:
         return _run_benchmarks(benchmarks, names, dataset, repeats, workdir, progress, tiny, model, pairs, threads,
                                pair, dict(options or {}))

@@ -37,13 +37,19 @@ def test_cli_writes_json_file(tmp_path, capsys):
 
 
 def test_threads_are_set_recorded_and_restored(tmp_path):
+    import cv2
     import torch
 
-    before = torch.get_num_threads()
+    before, cv_before = torch.get_num_threads(), cv2.getNumThreads()
     want = 2 if before == 1 else 1
-    res = run_benchmarks(["se3"], repeats=1, workdir=tmp_path, progress=False, threads=want)
-    assert res["threads"] == want and res["machine"]["torch_threads"] == want
-    assert torch.get_num_threads() == before
+    cv2.setNumThreads(3)  # neither setting: the run's OpenCV threads are the bench's, as eval's
+    try:
+        res = run_benchmarks(["se3"], repeats=1, workdir=tmp_path, progress=False, threads=want)
+        assert res["threads"] == want and res["machine"]["torch_threads"] == want
+        assert res["machine"]["opencv_threads"] == want
+        assert torch.get_num_threads() == before and cv2.getNumThreads() == 3
+    finally:
+        cv2.setNumThreads(cv_before)
     with pytest.raises(ConfigError, match="--threads must be an integer >= 1"):
         run_benchmarks(["se3"], progress=False, threads=0)
     out = tmp_path / "b.json"

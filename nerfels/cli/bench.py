@@ -37,7 +37,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--option", action="append", default=[], metavar="KEY=VALUE",
                    help="`pair`: a nerfels method option of the configuration measured in place of the defaults "
                         "(repeatable; a candidate for new defaults, beside the paper preset)")
-    add_threads_argument(p, "torch threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
+    add_threads_argument(p, "torch and OpenCV threads while the benchmarks run (default 1, as `nerfels eval`; recorded in the JSON)")
     p.add_argument("--out", help="write the JSON here (atomically) instead of stdout")
     add_overwrite_argument(p, "the --out JSON")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
