@@ -190,6 +190,18 @@ class _HeadlessViewer:
         keep = [ln for ln in lines if not ln.lstrip()[:1].isdigit() and not ln.lstrip().startswith("at ")]
         return "\n".join(keep[-n:])
 
+    def wait_for(self, ready, deadline: float, doing: str, late: str, period: float):
+        """Call ``ready()`` every ``period`` s until it returns something true, and return that;
+        the viewer's exit (``doing``: what it was doing, e.g. "while loading X") or the
+        monotonic ``deadline`` (``late``: the message) raises its ``failure``."""
+        while not (got := ready()):
+            if self.proc.poll() is not None:
+                raise self.failure(f"exited with status {self.proc.returncode} {doing}")
+            if time.monotonic() > deadline:
+                raise self.failure(late)
+            time.sleep(period)
+        return got
+
     def failure(self, what: str) -> NerfelsError:
         tail = self.log_tail()
         hint = ""
@@ -279,16 +291,18 @@ def take_screenshot(rrd: str | Path, out: str | Path, config: ScreenshotConfig =
         if not opened.store_ids:
             raise DatasetError(rrd, "rerun opened no recording from this file")
         store = opened.store_ids[0]
-        while True:  # `open` returns after ~10 s at most; poll until the file is read
+
+        def recording(state):  # this file's recording in the viewer's state, None before it shows
+            return next((r for r in state.recordings if r.store_id == store), None)
+
+        def loaded():
             state = client.get_state()
-            rec = next((r for r in state.recordings if r.store_id == store), None)
-            if not state.loading and rec is not None and rec.timelines:
-                break
-            if viewer.proc.poll() is not None:
-                raise viewer.failure(f"exited with status {viewer.proc.returncode} while loading {rrd}")
-            if time.monotonic() > deadline:
-                raise viewer.failure(f"{rrd} still loading after {config.timeout_s:.0f} s")
-            time.sleep(0.5)
+            rec = recording(state)
+            return rec if not state.loading and rec is not None and rec.timelines else None
+
+        # `open` returns after ~10 s at most; poll until the file is read
+        rec = viewer.wait_for(loaded, deadline, f"while loading {rrd}",
+                              f"{rrd} still loading after {config.timeout_s:.0f} s", period=0.5)
         name, kind, t = pick_time(rec.timelines, config.timeline, config.time)
         if config.collapse_panels:
             bp = client.get_blueprint(store_id=store)
@@ -299,15 +313,13 @@ def take_screenshot(rrd: str | Path, out: str | Path, config: ScreenshotConfig =
         when = {"sequence": {"sequence": t}, "duration": {"duration": np.timedelta64(t, "ns")},
                 "timestamp": {"timestamp": np.datetime64(t, "ns")}}[kind]
         client.set_time(name, play_state="paused", recording=store, **when)
-        while True:  # the cursor where it was asked before any shot counts (the viewer takes commands asynchronously)
-            rec = next((r for r in client.get_state().recordings if r.store_id == store), None)
-            if rec is not None and (rec.current_timeline, rec.current_time) == (name, t):
-                break
-            if viewer.proc.poll() is not None:
-                raise viewer.failure(f"exited with status {viewer.proc.returncode} while moving to {name} = {t}")
-            if time.monotonic() > deadline:
-                raise viewer.failure(f"the time cursor did not reach {name} = {t} within {config.timeout_s:.0f} s")
-            time.sleep(0.1)
+        def at_cursor():
+            rec = recording(client.get_state())
+            return rec is not None and (rec.current_timeline, rec.current_time) == (name, t)
+
+        # the cursor where it was asked before any shot counts (the viewer takes commands asynchronously)
+        viewer.wait_for(at_cursor, deadline, f"while moving to {name} = {t}",
+                        f"the time cursor did not reach {name} = {t} within {config.timeout_s:.0f} s", period=0.1)
         progress(f"viewer up, {rrd.name} loaded; showing {name} = {t}")
 
         previous, png, shots, settled = None, None, 0, False

@@ -5,15 +5,8 @@ the method as without the option."""
 
 import numpy as np
 import pytest
-import torch
 
-
-@pytest.fixture(autouse=True)
-def _one_thread():
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_the_method_fits_its_nerfels_to_other_frames_never_the_query(nerfels_scene):

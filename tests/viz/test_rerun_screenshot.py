@@ -161,3 +161,31 @@ def _viewers(groups: list[int]) -> list[int]:
         except (ProcessLookupError, PermissionError, psutil.Error):
             continue
     return found
+
+
+def test_waiting_on_the_viewer_returns_what_was_ready_or_names_the_exit_or_the_deadline(tmp_path):
+    """``_HeadlessViewer.wait_for`` (the loading and time-cursor waits of ``take_screenshot``):
+    it returns the first true value ``ready`` gives, after polling; a viewer that exited fails
+    with its status and what it was doing; one still running past the deadline fails with the
+    late message; each failure carries the viewer's log."""
+    import subprocess
+    import sys
+    import time
+
+    from nerfels.errors import NerfelsError
+    from nerfels_viz.rerun_screenshot import _HeadlessViewer
+
+    viewer = object.__new__(_HeadlessViewer)  # its waits alone: no rerun started
+    viewer.log_path = tmp_path / "viewer.log"
+    viewer.log_path.write_text("the viewer's last words\n")
+    viewer.proc = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(30)"])
+    try:
+        answers = iter([None, 0, "", {"rec": 1}])
+        assert viewer.wait_for(lambda: next(answers), time.monotonic() + 30, "while x", "late", 0.01) == {"rec": 1}
+        with pytest.raises(NerfelsError, match=r"still loading(.|\n)*the viewer's last words"):
+            viewer.wait_for(lambda: None, time.monotonic() + 0.05, "while x", "still loading", 0.01)
+    finally:
+        viewer.proc.kill()
+        viewer.proc.wait()
+    with pytest.raises(NerfelsError, match=r"exited with status -9 while loading a.rrd(.|\n)*last words"):
+        viewer.wait_for(lambda: None, time.monotonic() + 30, "while loading a.rrd", "late", 0.01)
